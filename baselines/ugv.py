@@ -1,0 +1,69 @@
+"""Reference UGV controller: velocity alignment plus potential forces (MODEL.md M4-M7).
+
+The controller is written on the quantities a UGV holds on board, with any leading batch
+shape ``...`` and K table entries per UGV, so the same function serves the batched core
+(K = N, the whole table, masked by the adjacency) and a policy acting from an observation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from recon_env.config import ReconConfig
+from recon_env.core import UGVView
+
+
+def ugv_reference_accel(
+    nbr_rel_pos: np.ndarray,
+    nbr_vel: np.ndarray,
+    nbr_mask: np.ndarray,
+    own_vel_tilde: np.ndarray,
+    vel_now: np.ndarray,
+    *,
+    T: float,
+    a: float,
+    r_d: float,
+    kappa: float = 1.0,
+) -> np.ndarray:
+    """Acceleration alpha_i [m/s^2] of M7 so that u_i(k+1) = u_bar_i + f_i.
+
+    nbr_rel_pos: (..., K, 2) r^_ij - r^_ii [m], neighbour's compensated position relative to
+        the UGV's own entry (own last broadcast, or its current position, per ``own_state``).
+    nbr_vel: (..., K, 2) u~_ij [m/s]; nbr_mask: (..., K) bool, j in N_i.
+    own_vel_tilde: (..., 2) u~_ii [m/s]; vel_now: (..., 2) u_i(k) [m/s].
+    Returns (..., 2). A coincident pair (rho_ij = 0) exerts no force (M5).
+    """
+    mask = nbr_mask.astype(np.float64)[..., None]  # (..., K, 1)
+    n_i = mask.sum(axis=-2)  # (..., 1)
+    # M4 velocity alignment
+    u_bar = (own_vel_tilde + (mask * nbr_vel).sum(axis=-2)) / (1.0 + n_i)
+    # M5 pair forces: q_ij = r^_ii - r^_ij, e_ij = q_ij / rho_ij, v_ij = u~_ii - u~_ij
+    q = -nbr_rel_pos
+    rho = np.sqrt(np.einsum("...c,...c->...", q, q))[..., None]  # (..., K, 1)
+    apart = rho > 0.0
+    e = np.divide(q, rho, out=np.zeros_like(q), where=apart)
+    v = own_vel_tilde[..., None, :] - nbr_vel
+    pred = rho - r_d + kappa * T * np.einsum("...c,...c->...", e, v)[..., None]
+    f_ij = np.where(apart, 2.0 * a * pred, 0.0) * e * mask
+    # M6 total force (m/s) and M7 action
+    f_i = -T * f_ij.sum(axis=-2)
+    return (u_bar + f_i - vel_now) / T
+
+
+def ugv_reference_from_view(view: UGVView, config: ReconConfig) -> np.ndarray:
+    """M4-M7 for every UGV of every environment from the core's view: (B, N, 2) [m/s^2]."""
+    n = view.pos_hat.shape[1]
+    i = np.arange(n)
+    own_pos = view.pos_hat[:, i, i]  # (B, N, 2) r^_ii
+    own_vel = view.vel_tilde[:, i, i]  # (B, N, 2) u~_ii
+    return ugv_reference_accel(
+        view.pos_hat - own_pos[:, :, None, :],
+        view.vel_tilde,
+        view.adjacency,
+        own_vel,
+        view.vel,
+        T=config.T,
+        a=config.a,
+        r_d=config.r_d,
+        kappa=config.kappa,
+    )

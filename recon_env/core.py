@@ -1,0 +1,336 @@
+"""The simulator core: MODEL.md M1-M3, M8, M9 and the UGV and UAV plants, batched.
+
+Every array has a leading environment axis of length B; the single environment is B = 1 and
+there is no second implementation. Shapes are written in comments with B environments,
+N UGVs, M UAVs; ``(B, N, N, 2)`` tables are indexed ``[env, receiver i, subject j, axis]``.
+
+The state held by :class:`ReconCore` is always the state *after* the TDMA broadcast of the
+current step k (MODEL.md section 4, item 1): :meth:`ReconCore.reset` ends with the broadcast of
+k = 0 and :meth:`ReconCore.advance` (item 3) ends with the broadcast of k + 1. Between the two,
+agents observe through :meth:`ReconCore.ugv_view` and :meth:`ReconCore.uav_view` (item 2).
+
+Choices where MODEL.md is silent (documented here and in the issue notes):
+
+- Initial draws per environment, in this order: UGV positions (redrawn as a whole while some
+  pair is closer than ``ugv_min_separation`` or, for ``graph="knearest"``, while the k-nearest
+  graph is disconnected), UGV velocities, UAV positions, the UAV heading vectors.
+- With ``actuation_latency=1`` the rate applied over [0, 1] is 0 (straight flight): nothing was
+  chosen before k = 0.
+- UAV headings are kept wrapped to [-pi, pi).
+- The UAVs share one table (all of them hear every UGV broadcast, M9), so c_hat is (B, 2).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from recon_env import graph as _graph
+from recon_env.config import ReconConfig
+
+_MAX_REDRAWS = 100_000
+
+
+@dataclass(frozen=True)
+class UGVView:
+    """What every UGV holds on board at step k (after the broadcast), batched.
+
+    pos, vel, cen: (B, N, 2) the true current r_i(k) [m], u_i(k) [m/s], c_i(k) [m].
+    adjacency: (B, N, N) bool, A_ij.
+    age: (B, N, N) int, tau_ij(k) = k - sigma_ij in steps (M2).
+    pos_hat, cen_hat: (B, N, N, 2) compensated table entries r^_ij, c^_ij (M3) [m].
+    vel_tilde: (B, N, N, 2) table velocities u~_ij [m/s].
+    The diagonal [i, i] holds agent i's own entry as selected by ``own_state``: its last
+    broadcast (compensated like any entry) or, with ``own_state="current"``, its true state.
+    """
+
+    pos: np.ndarray
+    vel: np.ndarray
+    cen: np.ndarray
+    adjacency: np.ndarray
+    age: np.ndarray
+    pos_hat: np.ndarray
+    vel_tilde: np.ndarray
+    cen_hat: np.ndarray
+
+
+@dataclass(frozen=True)
+class UAVView:
+    """What every UAV holds on board at step k, batched (inputs of M10-M16).
+
+    pos, prev_pos: (B, M, 2) p(k), p(k-1) [m]; heading: (B, M) theta(k) [rad].
+    chat, prev_chat: (B, 2) c_hat(k), c_hat(k-1) of M9 [m]. At k = 0 the k-1 values equal
+    the k = 0 values (M10).
+    """
+
+    pos: np.ndarray
+    prev_pos: np.ndarray
+    heading: np.ndarray
+    chat: np.ndarray
+    prev_chat: np.ndarray
+
+
+def wrap_angle(theta: np.ndarray) -> np.ndarray:
+    """Wrap angles to [-pi, pi)."""
+    return np.mod(theta + np.pi, 2.0 * np.pi) - np.pi
+
+
+def uav_plant(
+    pos: np.ndarray, heading: np.ndarray, omega: np.ndarray, V: float, T: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Exact discretization of the unicycle for a rate held constant over one step (M, [9]).
+
+    pos (..., 2) [m], heading (...) [rad], omega (...) [rad/s] -> p(k+1), theta(k+1).
+    p(k+1) = p + V T sinc(phi) (cos(theta + phi), sin(theta + phi)), phi = omega T / 2,
+    with numpy's normalized sinc (stable and exactly 1 at phi = 0).
+    """
+    phi = 0.5 * T * omega
+    step = V * T * np.sinc(phi / np.pi)
+    mid = heading + phi
+    new_pos = pos + step[..., None] * np.stack((np.cos(mid), np.sin(mid)), axis=-1)
+    return new_pos, wrap_angle(heading + T * omega)
+
+
+def sample_initial_state(config: ReconConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """Draw one environment's initial condition (MODEL.md section 5).
+
+    Returns ``ugv_pos`` (N, 2), ``ugv_vel`` (N, 2), ``uav_pos`` (M, 2), ``uav_heading`` (M,)
+    and, for ``graph="knearest"``, ``adjacency`` (N, N) bool.
+    """
+    n, m = config.n_ugv, config.n_uav
+    lo, hi = config.ugv_pos_range
+    for _ in range(_MAX_REDRAWS):
+        pos = rng.uniform(lo, hi, size=(n, 2))
+        if _min_pair_distance(pos) < config.ugv_min_separation:
+            continue
+        if config.graph == "knearest":
+            adj = _graph.knearest(pos[None], config.knn_k)[0]
+            if not config.allow_disconnected and not _graph.is_connected(adj):
+                continue
+        break
+    else:  # pragma: no cover - excluded by the packing check of ReconConfig
+        raise RuntimeError("could not draw UGV positions satisfying the configuration")
+    state = {
+        "ugv_pos": pos,
+        "ugv_vel": rng.uniform(*config.ugv_vel_range, size=(n, 2)),
+        "uav_pos": rng.uniform(*config.uav_pos_range, size=(m, 2)),
+    }
+    vec = rng.uniform(*config.uav_heading_range, size=(m, 2))
+    state["uav_heading"] = np.arctan2(vec[:, 1], vec[:, 0])
+    if config.graph == "knearest":
+        state["adjacency"] = adj
+    return state
+
+
+def _min_pair_distance(pos: np.ndarray) -> float:
+    diff = pos[:, None, :] - pos[None, :, :]
+    dist = np.sqrt(np.einsum("ijc,ijc->ij", diff, diff))
+    np.fill_diagonal(dist, np.inf)
+    return float(dist.min())
+
+
+def validate_initial_state(config: ReconConfig, state: Mapping[str, object]) -> dict:
+    """Check a user-given initial state: keys, shapes, finiteness. Returns float64 copies."""
+    n, m = config.n_ugv, config.n_uav
+    shapes = {"ugv_pos": (n, 2), "ugv_vel": (n, 2), "uav_pos": (m, 2), "uav_heading": (m,)}
+    unknown = set(state) - set(shapes) - {"adjacency"}
+    if unknown:
+        raise ValueError(f"initial_state: unknown keys {sorted(unknown)}; expected {list(shapes)}")
+    out: dict[str, np.ndarray] = {}
+    for key, shape in shapes.items():
+        if key not in state:
+            raise ValueError(f"initial_state: missing {key!r} of shape {shape}")
+        arr = np.array(state[key], dtype=np.float64)
+        if arr.shape != shape:
+            raise ValueError(f"initial_state[{key!r}]: shape {arr.shape}, expected {shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"initial_state[{key!r}]: contains NaN or inf")
+        out[key] = arr
+    if config.graph == "knearest":
+        adj = _graph.knearest(out["ugv_pos"][None], config.knn_k)[0]
+        if not config.allow_disconnected and not _graph.is_connected(adj):
+            raise ValueError(
+                "initial_state: the k-nearest graph of these UGV positions is not connected "
+                "(set allow_disconnected=True to accept it)"
+            )
+        out["adjacency"] = adj
+    return out
+
+
+class ReconCore:
+    """Batched state and dynamics of B independent environments of one configuration.
+
+    Parameters
+    ----------
+    config: the model (MODEL.md).
+    batch_size: number B of environments stepped together.
+    """
+
+    def __init__(self, config: ReconConfig, batch_size: int = 1) -> None:
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        self.config = config
+        self.B = int(batch_size)
+        self.N, self.M = config.n_ugv, config.n_uav
+        self._order = config.order()  # (N,)
+        self._eye = np.eye(self.N, dtype=bool)
+        self._uav_other = ~np.eye(self.M, dtype=bool)  # (M, M) j != m
+        self._barange = np.arange(self.B)
+        self._ready = False
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        rngs: Sequence[np.random.Generator],
+        initial_states: Sequence[Mapping[str, object] | None] | None = None,
+    ) -> None:
+        """Draw (or take) the initial state of every environment and broadcast k = 0.
+
+        rngs: one ``numpy.random.Generator`` per environment (length B).
+        initial_states: optional per-environment dicts replacing the random draw.
+        """
+        cfg, B, N, M = self.config, self.B, self.N, self.M
+        if len(rngs) != B:
+            raise ValueError(f"reset needs {B} generators, got {len(rngs)}")
+        given = initial_states if initial_states is not None else [None] * B
+        if len(given) != B:
+            raise ValueError(f"reset needs {B} initial states, got {len(given)}")
+        draws = [
+            sample_initial_state(cfg, rng) if s is None else validate_initial_state(cfg, s)
+            for rng, s in zip(rngs, given, strict=True)
+        ]
+        stack = lambda key: np.stack([d[key] for d in draws])  # noqa: E731
+        self.k = np.zeros(B, dtype=np.int64)
+        self.ugv_pos = stack("ugv_pos")  # (B, N, 2)
+        self.ugv_vel = stack("ugv_vel")  # (B, N, 2)
+        self.ugv_cen = self.ugv_pos.copy()  # (B, N, 2), c_i(0) = r_i(0) (M8)
+        if cfg.graph == "knearest":
+            self.adjacency = stack("adjacency")  # (B, N, N)
+        else:
+            self.adjacency = np.broadcast_to(cfg.static_adjacency(), (B, N, N)).copy()
+        self.degree = self.adjacency.sum(axis=-1)  # (B, N) n_i
+        # Receivers of a broadcast by s: the neighbours of s and s itself (M1).
+        self._hears = self.adjacency | self._eye  # (B, N, N) [i, s]
+        self._weights = self._hears / (1.0 + self.degree)[..., None]  # (B, N, N) (I+D)^-1 (I+A)
+        # Tables: every entry holds the true initial state with stamp 0.
+        self.tab_pos = np.broadcast_to(self.ugv_pos[:, None], (B, N, N, 2)).copy()
+        self.tab_vel = np.broadcast_to(self.ugv_vel[:, None], (B, N, N, 2)).copy()
+        self.tab_cen = np.broadcast_to(self.ugv_cen[:, None], (B, N, N, 2)).copy()
+        self.tab_stamp = np.zeros((B, N, N), dtype=np.int64)
+        self.uav_tab_vel = self.ugv_vel.copy()  # (B, N, 2)
+        self.uav_tab_cen = self.ugv_cen.copy()  # (B, N, 2)
+        self.uav_tab_stamp = np.zeros((B, N), dtype=np.int64)
+        self.uav_pos = stack("uav_pos").reshape(B, M, 2)  # (B, M, 2)
+        self.uav_heading = wrap_angle(stack("uav_heading").reshape(B, M))  # (B, M)
+        self.uav_prev_pos = self.uav_pos.copy()
+        self.uav_prev_chat = np.zeros((B, 2))  # replaced by c_hat(0) at k = 0
+        self.uav_pending = np.zeros((B, M))  # rate chosen at k-1 (actuation_latency = 1)
+        self._ready = True
+        self._broadcast()
+
+    # ------------------------------------------------------------------ M1-M3, M9
+    def _broadcast(self) -> None:
+        """TDMA step of the current k (M1), then the compensated views (M2, M3, M9)."""
+        cfg, b = self.config, self._barange
+        s = self._order[self.k % self.N]  # (B,) broadcaster s(k)
+        hears = self._hears[b, :, s]  # (B, N) receivers of s
+        for tab, src in ((self.tab_pos, self.ugv_pos), (self.tab_vel, self.ugv_vel)):
+            col = tab[b, :, s]  # (B, N, 2) entries about s, per receiver
+            tab[b, :, s] = np.where(hears[..., None], src[b, s][:, None, :], col)
+        col = self.tab_cen[b, :, s]
+        self.tab_cen[b, :, s] = np.where(hears[..., None], self.ugv_cen[b, s][:, None, :], col)
+        self.tab_stamp[b, :, s] = np.where(hears, self.k[:, None], self.tab_stamp[b, :, s])
+        self.uav_tab_vel[b, s] = self.ugv_vel[b, s]
+        self.uav_tab_cen[b, s] = self.ugv_cen[b, s]
+        self.uav_tab_stamp[b, s] = self.k
+
+        # M2 ages and M3 compensation, receiver tables.
+        age = self.k[:, None, None] - self.tab_stamp  # (B, N, N)
+        if cfg.delay_compensation:
+            lag = (age * cfg.T)[..., None]  # (B, N, N, 1) [s]
+            pos_hat = self.tab_pos + lag * self.tab_vel
+            cen_hat = self.tab_cen + lag * self.tab_vel
+        else:
+            pos_hat, cen_hat = self.tab_pos.copy(), self.tab_cen.copy()
+        vel_tilde = self.tab_vel.copy()
+        if cfg.own_state == "current":
+            i = np.arange(self.N)
+            pos_hat[:, i, i] = self.ugv_pos
+            vel_tilde[:, i, i] = self.ugv_vel
+            cen_hat[:, i, i] = self.ugv_cen
+        self._ugv_view = UGVView(
+            pos=self.ugv_pos,
+            vel=self.ugv_vel,
+            cen=self.ugv_cen,
+            adjacency=self.adjacency,
+            age=age,
+            pos_hat=pos_hat,
+            vel_tilde=vel_tilde,
+            cen_hat=cen_hat,
+        )
+        # M9: UAV centroid estimate from the shared UAV table.
+        uav_age = self.k[:, None] - self.uav_tab_stamp  # (B, N)
+        c_hat_j = self.uav_tab_cen
+        if cfg.delay_compensation:
+            c_hat_j = c_hat_j + (uav_age * cfg.T)[..., None] * self.uav_tab_vel
+        chat = c_hat_j.mean(axis=1)  # (B, 2)
+        self.uav_age = uav_age
+        self.chat = chat
+        first = (self.k == 0)[:, None]
+        prev_chat = np.where(first, chat, self.uav_prev_chat)
+        self._uav_view = UAVView(
+            pos=self.uav_pos,
+            prev_pos=self.uav_prev_pos,
+            heading=self.uav_heading,
+            chat=chat,
+            prev_chat=prev_chat,
+        )
+
+    def ugv_view(self) -> UGVView:
+        """The UGVs' on-board data at the current step (read-only by convention)."""
+        self._check_ready()
+        return self._ugv_view
+
+    def uav_view(self) -> UAVView:
+        """The UAVs' on-board data at the current step (read-only by convention)."""
+        self._check_ready()
+        return self._uav_view
+
+    def _check_ready(self) -> None:
+        if not self._ready:
+            raise RuntimeError("ReconCore: call reset() before stepping or observing")
+
+    # ------------------------------------------------------------------ plants, M8
+    def advance(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Advance every environment from k to k+1 (MODEL.md section 4, item 3).
+
+        alpha: (B, N, 2) UGV accelerations [m/s^2]; omega: (B, M) UAV turn rates [rad/s].
+        Both are clipped by the plants. Returns the applied (alpha, omega): omega is the rate
+        flown over [k, k+1], which with ``actuation_latency=1`` is the one chosen at k-1.
+        All right-hand sides use step-k values.
+        """
+        self._check_ready()
+        cfg, view = self.config, self._ugv_view
+        alpha = np.clip(alpha, -cfg.alpha_max, cfg.alpha_max)
+        omega = np.clip(omega, -cfg.omega_max, cfg.omega_max)
+        if cfg.actuation_latency:
+            applied, self.uav_pending = self.uav_pending, omega
+        else:
+            applied = omega
+        # M8: c_i(k+1) = (c^_ii + sum_{j in N_i} c^_ij) / (1 + n_i) + T u_i(k)
+        cen_next = np.einsum("bij,bijc->bic", self._weights, view.cen_hat) + cfg.T * self.ugv_vel
+        # UGV plant [1, 2]
+        self.ugv_pos = self.ugv_pos + cfg.T * self.ugv_vel
+        self.ugv_vel = self.ugv_vel + cfg.T * alpha
+        self.ugv_cen = cen_next
+        # UAV plant [9] and the k-1 memory of M10
+        self.uav_prev_pos = self.uav_pos
+        self.uav_prev_chat = self.chat
+        self.uav_pos, self.uav_heading = uav_plant(
+            self.uav_pos, self.uav_heading, applied, cfg.V, cfg.T
+        )
+        self.k = self.k + 1
+        self._broadcast()
+        return alpha, applied
