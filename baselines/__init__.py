@@ -7,7 +7,7 @@ from baselines.uav import (
     uav_reference_from_view,
     uav_reference_rate,
 )
-from baselines.ugv import ugv_reference_accel, ugv_reference_from_view
+from baselines.ugv import ugv_pair_forces, ugv_reference_accel, ugv_reference_from_view
 
 __all__ = [
     "avoidance",
@@ -15,6 +15,7 @@ __all__ = [
     "tracking_rate",
     "uav_reference_from_view",
     "uav_reference_rate",
+    "ugv_pair_forces",
     "ugv_reference_accel",
     "ugv_reference_from_view",
 ]

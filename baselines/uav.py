@@ -128,9 +128,7 @@ def uav_reference_rate(
     return np.where(active, omega_ca, omega_trk), active
 
 
-def uav_reference_from_view(
-    view: UAVView, config: ReconConfig
-) -> tuple[np.ndarray, np.ndarray]:
+def uav_reference_from_view(view: UAVView, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """M10-M16 for every UAV of every environment: omega (B, M) [rad/s], active (B, M)."""
     chat = view.chat[:, None, :]  # (B, 1, 2)
     prev_chat = view.prev_chat[:, None, :]

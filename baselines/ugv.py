@@ -13,6 +13,35 @@ from recon_env.config import ReconConfig
 from recon_env.core import UGVView
 
 
+def ugv_pair_forces(
+    nbr_rel_pos: np.ndarray,
+    nbr_vel: np.ndarray,
+    nbr_mask: np.ndarray,
+    own_vel_tilde: np.ndarray,
+    *,
+    T: float,
+    a: float,
+    r_d: float,
+    kappa: float = 1.0,
+) -> np.ndarray:
+    """Pair forces f_ij of M5, (..., K, 2) [m/s^2 per unit T: f_i = -T sum_j f_ij is m/s].
+
+    nbr_rel_pos: (..., K, 2) r^_ij - r^_ii [m], neighbour's compensated position relative to
+        the UGV's own entry (own last broadcast, or its current position, per ``own_state``).
+    nbr_vel: (..., K, 2) u~_ij [m/s]; nbr_mask: (..., K) bool, j in N_i.
+    own_vel_tilde: (..., 2) u~_ii [m/s].
+    A coincident pair (rho_ij = 0) and a masked slot exert no force.
+    """
+    # q_ij = r^_ii - r^_ij, e_ij = q_ij / rho_ij, v_ij = u~_ii - u~_ij
+    q = -nbr_rel_pos
+    rho = np.sqrt(np.einsum("...c,...c->...", q, q))[..., None]  # (..., K, 1)
+    apart = (rho > 0.0) & nbr_mask[..., None]
+    e = np.divide(q, rho, out=np.zeros_like(q), where=apart)
+    v = own_vel_tilde[..., None, :] - nbr_vel
+    pred = rho - r_d + kappa * T * np.einsum("...c,...c->...", e, v)[..., None]
+    return np.where(apart, 2.0 * a * pred, 0.0) * e
+
+
 def ugv_reference_accel(
     nbr_rel_pos: np.ndarray,
     nbr_vel: np.ndarray,
@@ -25,45 +54,41 @@ def ugv_reference_accel(
     r_d: float,
     kappa: float = 1.0,
 ) -> np.ndarray:
-    """Acceleration alpha_i [m/s^2] of M7 so that u_i(k+1) = u_bar_i + f_i.
+    """Acceleration alpha_i [m/s^2] of M7, so that u_i(k+1) = u_bar_i + f_i.
 
-    nbr_rel_pos: (..., K, 2) r^_ij - r^_ii [m], neighbour's compensated position relative to
-        the UGV's own entry (own last broadcast, or its current position, per ``own_state``).
-    nbr_vel: (..., K, 2) u~_ij [m/s]; nbr_mask: (..., K) bool, j in N_i.
-    own_vel_tilde: (..., 2) u~_ii [m/s]; vel_now: (..., 2) u_i(k) [m/s].
-    Returns (..., 2). A coincident pair (rho_ij = 0) exerts no force (M5).
+    Arguments as :func:`ugv_pair_forces`, plus vel_now: (..., 2) u_i(k) [m/s].
+    Returns (..., 2).
     """
-    mask = nbr_mask.astype(np.float64)[..., None]  # (..., K, 1)
+    mask = nbr_mask[..., None]  # (..., K, 1)
     n_i = mask.sum(axis=-2)  # (..., 1)
     # M4 velocity alignment
-    u_bar = (own_vel_tilde + (mask * nbr_vel).sum(axis=-2)) / (1.0 + n_i)
-    # M5 pair forces: q_ij = r^_ii - r^_ij, e_ij = q_ij / rho_ij, v_ij = u~_ii - u~_ij
-    q = -nbr_rel_pos
-    rho = np.sqrt(np.einsum("...c,...c->...", q, q))[..., None]  # (..., K, 1)
-    apart = rho > 0.0
-    e = np.divide(q, rho, out=np.zeros_like(q), where=apart)
-    v = own_vel_tilde[..., None, :] - nbr_vel
-    pred = rho - r_d + kappa * T * np.einsum("...c,...c->...", e, v)[..., None]
-    f_ij = np.where(apart, 2.0 * a * pred, 0.0) * e * mask
-    # M6 total force (m/s) and M7 action
+    u_bar = (own_vel_tilde + np.where(mask, nbr_vel, 0.0).sum(axis=-2)) / (1.0 + n_i)
+    # M5, M6 potential forces (m/s)
+    f_ij = ugv_pair_forces(
+        nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, T=T, a=a, r_d=r_d, kappa=kappa
+    )
     f_i = -T * f_ij.sum(axis=-2)
+    # M7
     return (u_bar + f_i - vel_now) / T
+
+
+def _view_inputs(view: UGVView) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde) of every UGV from the core's view."""
+    i = np.arange(view.pos_hat.shape[1])
+    own_pos = view.pos_hat[:, i, i]  # (B, N, 2) r^_ii
+    own_vel = view.vel_tilde[:, i, i]  # (B, N, 2) u~_ii
+    return view.pos_hat - own_pos[:, :, None, :], view.vel_tilde, view.adjacency, own_vel
+
+
+def ugv_pair_forces_from_view(view: UGVView, config: ReconConfig) -> np.ndarray:
+    """f_ij of M5 for every ordered pair of every environment: (B, N, N, 2)."""
+    return ugv_pair_forces(
+        *_view_inputs(view), T=config.T, a=config.a, r_d=config.r_d, kappa=config.kappa
+    )
 
 
 def ugv_reference_from_view(view: UGVView, config: ReconConfig) -> np.ndarray:
     """M4-M7 for every UGV of every environment from the core's view: (B, N, 2) [m/s^2]."""
-    n = view.pos_hat.shape[1]
-    i = np.arange(n)
-    own_pos = view.pos_hat[:, i, i]  # (B, N, 2) r^_ii
-    own_vel = view.vel_tilde[:, i, i]  # (B, N, 2) u~_ii
     return ugv_reference_accel(
-        view.pos_hat - own_pos[:, :, None, :],
-        view.vel_tilde,
-        view.adjacency,
-        own_vel,
-        view.vel,
-        T=config.T,
-        a=config.a,
-        r_d=config.r_d,
-        kappa=config.kappa,
+        *_view_inputs(view), view.vel, T=config.T, a=config.a, r_d=config.r_d, kappa=config.kappa
     )

@@ -200,13 +200,17 @@ class ReconConfig:
         elif self.adjacency is not None:
             _fail("adjacency", f'is only used with graph="matrix", not graph={self.graph!r}')
         set_(self, "allow_disconnected", bool(self.allow_disconnected))
-        if self.graph in ("complete", "ring", "matrix") and not self.allow_disconnected:
-            if not _graph.is_connected(self.static_adjacency()):
-                _fail(
-                    "adjacency" if self.graph == "matrix" else "graph",
-                    "the UGV graph is not connected, so velocity consensus is impossible "
-                    "(set allow_disconnected=True to accept it)",
-                )
+        static = self.graph in ("complete", "ring", "matrix")
+        if (
+            static
+            and not self.allow_disconnected
+            and not _graph.is_connected(self.static_adjacency())
+        ):
+            _fail(
+                "adjacency" if self.graph == "matrix" else "graph",
+                "the UGV graph is not connected, so velocity consensus is impossible "
+                "(set allow_disconnected=True to accept it)",
+            )
         if isinstance(self.tdma_order, str):
             if self.tdma_order != "ascending":
                 _fail(

@@ -1,0 +1,128 @@
+"""Metrics of a closed-loop episode (used by the tests, the CLI and the benchmark).
+
+Every function takes a :class:`~recon_env.rollout.Rollout` (or its arrays) and returns numpy
+arrays or floats in SI units. Definitions:
+
+- velocity spread s(k) = max_i ||u_i(k) - mean_j u_j(k)|| [m/s], k = 0..K;
+  convergence step: the last k with s(k) > 3 % of max_k s(k) (0 if never above).
+- inter-UGV distances ||r_i(k) - r_j(k)|| for every pair i < j [m].
+- centroid-estimate error: ||c_hat(k) - mean_j r_j(k)|| for the UAVs' c_hat of M9 [m],
+  k = 0..K-1; the UGVs' own estimates: max_i ||c_i(k) - mean_j r_j(k)|| [m], k = 0..K.
+- UAV radius error: ||p_m(k) - c_hat(k)|| - d_m [m], k = 0..K-1, measured about the centroid
+  estimate the UAV orbits (the true centroid differs from it by the estimator's bias).
+- on-orbit fraction: share of (step, UAV) samples of the last ``window`` steps with
+  |radius error| < ``tolerance`` (5 cm, 1000 steps by default).
+- UAV separation: min over pairs of ||p_m(k) - p_j(k)|| [m] (inf with fewer than 2 UAVs).
+- avoidance-active fraction: share of (step, UAV) samples in which A_m is non-empty (M14).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from recon_env.rollout import Rollout
+
+CONVERGENCE_FRACTION = 0.03
+ORBIT_TOLERANCE = 0.05  # m
+ORBIT_WINDOW = 1000  # steps
+
+
+def velocity_spread(ugv_vel: np.ndarray) -> np.ndarray:
+    """(K+1, N, 2) -> (K+1,) max_i ||u_i - mean u|| [m/s]."""
+    dev = ugv_vel - ugv_vel.mean(axis=-2, keepdims=True)
+    return np.sqrt(np.einsum("...c,...c->...", dev, dev)).max(axis=-1)
+
+
+def convergence_step(spread: np.ndarray, fraction: float = CONVERGENCE_FRACTION) -> int:
+    """Last step at which the spread is above ``fraction`` of its peak (0 if none)."""
+    above = np.nonzero(spread > fraction * spread.max())[0]
+    return int(above[-1]) if above.size else 0
+
+
+def pair_distances(pos: np.ndarray) -> np.ndarray:
+    """(K+1, N, 2) -> (K+1, N(N-1)/2) distances of the pairs i < j [m]."""
+    n = pos.shape[-2]
+    i, j = np.triu_indices(n, 1)
+    diff = pos[..., i, :] - pos[..., j, :]
+    return np.sqrt(np.einsum("...c,...c->...", diff, diff))
+
+
+def linked_pair_distance_error(rollout: Rollout) -> np.ndarray:
+    """(K+1,) mean over linked pairs of | ||r_i - r_j|| - r_d | [m]."""
+    n = rollout.ugv_pos.shape[1]
+    i, j = np.triu_indices(n, 1)
+    linked = rollout.adjacency[i, j]
+    dist = pair_distances(rollout.ugv_pos)[:, linked]
+    return np.abs(dist - rollout.config.r_d).mean(axis=-1)
+
+
+def uav_centroid_error(rollout: Rollout) -> np.ndarray:
+    """(K,) ||c_hat(k) - true centroid(k)|| of the UAVs' estimate (M9) [m]."""
+    true_c = rollout.ugv_pos[:-1].mean(axis=1)  # (K, 2)
+    if rollout.uav_centroid_est.shape[1] == 0:
+        return np.zeros(rollout.steps)
+    diff = rollout.uav_centroid_est[:, 0] - true_c
+    return np.sqrt(np.einsum("kc,kc->k", diff, diff))
+
+
+def ugv_centroid_error(rollout: Rollout) -> np.ndarray:
+    """(K+1,) max_i ||c_i(k) - true centroid(k)|| of the UGVs' estimates (M8) [m]."""
+    diff = rollout.ugv_centroid_est - rollout.ugv_pos.mean(axis=1, keepdims=True)
+    return np.sqrt(np.einsum("...c,...c->...", diff, diff)).max(axis=-1)
+
+
+def uav_radius_error(rollout: Rollout) -> np.ndarray:
+    """(K, M) ||p_m(k) - c_hat(k)|| - d_m [m]."""
+    rel = rollout.uav_pos[:-1] - rollout.uav_centroid_est
+    return np.sqrt(np.einsum("...c,...c->...", rel, rel)) - np.asarray(rollout.config.d)
+
+
+def on_orbit_fraction(
+    radius_error: np.ndarray, window: int = ORBIT_WINDOW, tolerance: float = ORBIT_TOLERANCE
+) -> float:
+    """Share of the last ``window`` steps (all UAVs) with |radius error| < tolerance."""
+    tail = radius_error[-window:]
+    return float((np.abs(tail) < tolerance).mean()) if tail.size else float("nan")
+
+
+def uav_separation(uav_pos: np.ndarray) -> np.ndarray:
+    """(K+1, M, 2) -> (K+1,) smallest distance between two UAVs [m] (inf if M < 2)."""
+    if uav_pos.shape[-2] < 2:
+        return np.full(uav_pos.shape[0], np.inf)
+    return pair_distances(uav_pos).min(axis=-1)
+
+
+def summarize(rollout: Rollout) -> dict[str, Any]:
+    """The scalar metrics of one episode, as plain Python numbers (JSON-ready)."""
+    spread = velocity_spread(rollout.ugv_vel)
+    dist = pair_distances(rollout.ugv_pos)
+    chat_err = uav_centroid_error(rollout)
+    rad = uav_radius_error(rollout)
+    sep = uav_separation(rollout.uav_pos)
+    has_uav = rollout.uav_pos.shape[1] > 0 and rollout.steps > 0
+
+    def f(x: float) -> float | None:
+        x = float(x)
+        return x if np.isfinite(x) else None
+
+    return {
+        "seed": rollout.seed,
+        "steps": rollout.steps,
+        "ugv_velocity_spread_peak": f(spread.max()),
+        "ugv_velocity_spread_final": f(spread[-1]),
+        "ugv_convergence_step": convergence_step(spread),
+        "ugv_min_distance": f(dist.min()),
+        "ugv_final_min_distance": f(dist[-1].min()),
+        "ugv_linked_distance_error_final": f(linked_pair_distance_error(rollout)[-1]),
+        "ugv_centroid_error_final": f(ugv_centroid_error(rollout)[-1]),
+        "uav_centroid_error_median": f(np.median(chat_err)) if rollout.steps else None,
+        "uav_centroid_error_final": f(chat_err[-1]) if rollout.steps else None,
+        "uav_radius_error_mean": f(np.abs(rad).mean()) if has_uav else None,
+        "uav_radius_error_final": f(np.abs(rad[-1]).mean()) if has_uav else None,
+        "uav_on_orbit_fraction": f(on_orbit_fraction(rad)) if has_uav else None,
+        "uav_min_separation": f(sep.min()),
+        "uav_avoidance_fraction": f(rollout.uav_avoiding.mean()) if has_uav else None,
+        "uav_mean_abs_omega": f(np.abs(rollout.uav_omega).mean()) if has_uav else None,
+    }
