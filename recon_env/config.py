@@ -158,7 +158,11 @@ class ReconConfig:
         return cls().replace(**overrides) if overrides else cls()
 
     def replace(self, **overrides: Any) -> ReconConfig:
-        """`dataclasses.replace` that names unknown fields in its error."""
+        """`dataclasses.replace` that names unknown fields in its error.
+
+        Changing ``d`` alone also sets ``n_uav = len(d)`` (plain `dataclasses.replace` keeps
+        the old ``n_uav`` and so rejects a new number of radii).
+        """
         names = {f.name for f in dataclasses.fields(self) if f.init}
         unknown = sorted(set(overrides) - names)
         if unknown:
@@ -166,6 +170,10 @@ class ReconConfig:
                 f"ReconConfig: unknown field(s) {', '.join(unknown)}; valid fields: "
                 + ", ".join(sorted(names))
             )
+        if "d" in overrides and "n_uav" not in overrides:
+            # The number of UAVs follows the radii unless it is given as well.
+            d = overrides["d"]
+            overrides["n_uav"] = len(d) if hasattr(d, "__len__") else 1
         return dataclasses.replace(self, **overrides)
 
     def __post_init__(self) -> None:

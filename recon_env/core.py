@@ -73,8 +73,9 @@ class UAVView:
 
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
-    """Wrap angles to [-pi, pi)."""
-    return np.mod(theta + np.pi, 2.0 * np.pi) - np.pi
+    """Wrap angles to [-pi, pi); angles already inside are returned unchanged (bit for bit)."""
+    inside = (theta >= -np.pi) & (theta < np.pi)
+    return np.where(inside, theta, np.mod(theta + np.pi, 2.0 * np.pi) - np.pi)
 
 
 def uav_plant(
