@@ -141,7 +141,7 @@ def test_m11_guard_replaces_small_denominators_exactly():
     delta = np.array([1.0, -4e-10])
     num = -1.0  # -V^2 with r = d^2/2, r_dot = 0, beta = 0
     w = tracking_rate(
-        delta, delta, np.zeros(2), np.float64(1.0), np.float64(0.0), np.float64(np.sqrt(2 * 0.5 * delta @ delta)),
+        delta, delta, np.zeros(2), np.float64(1.0), np.float64(0.0), np.sqrt(delta @ delta),
         V=1.0, q=1.0, T=1e-3, omega_max=1e12,
     )  # fmt: skip
     assert w == pytest.approx(num / -DEN_EPS, rel=1e-6)
@@ -168,7 +168,7 @@ def test_m16_closest_point_of_approach(mu, u_m, u_j, imminent):
     assert bool(got) is imminent
 
 
-AVOID = dict(V=V, R_c=1.7513, omega_max=300.0, tau_h=0.01, d_safe=0.1)
+AVOID = {"V": V, "R_c": 1.7513, "omega_max": 300.0, "tau_h": 0.01, "d_safe": 0.1}
 
 
 def test_m13_head_on_both_turn_apart():

@@ -30,7 +30,7 @@ def test_tdma_sender_stamps_and_ages(order, graph):
     seq = cfg.order()
     adj = cfg.static_adjacency()
     core = make_core(cfg)
-    last = {j: 0 for j in range(4)}  # initial stamps are 0
+    last = dict.fromkeys(range(4), 0)  # initial stamps are 0
     for k in range(14):
         s = seq[k % 4]  # M1: s(k) = order[k mod N]
         last[s] = k
