@@ -46,6 +46,12 @@ def _positive(name: str, value: Any) -> float:
     return v
 
 
+def _int(name: str, value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        _fail(name, f"must be an int, got {value!r}")
+    return int(value)
+
+
 def _range(name: str, value: Any) -> tuple[float, float]:
     try:
         lo, hi = value
@@ -179,17 +185,13 @@ class ReconConfig:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         # --- team
-        if isinstance(self.n_ugv, bool) or not isinstance(self.n_ugv, int | np.integer):
-            _fail("n_ugv", f"must be an int, got {self.n_ugv!r}")
-        n = int(self.n_ugv)
+        n = _int("n_ugv", self.n_ugv)
         if n < 2:
             _fail("n_ugv", f"needs at least 2 UGVs, got {n}")
         set_(self, "n_ugv", n)
         if self.graph not in GRAPHS:
             _fail("graph", f"unknown graph {self.graph!r}; choose one of {GRAPHS}")
-        if isinstance(self.knn_k, bool) or not isinstance(self.knn_k, int | np.integer):
-            _fail("knn_k", f"must be an int, got {self.knn_k!r}")
-        set_(self, "knn_k", int(self.knn_k))
+        set_(self, "knn_k", _int("knn_k", self.knn_k))
         if self.graph == "knearest" and not 1 <= self.knn_k <= n - 1:
             _fail("knn_k", f"must be in 1..N-1 = 1..{n - 1}, got {self.knn_k}")
         if self.graph == "matrix":
@@ -226,7 +228,12 @@ class ReconConfig:
                     f'unknown order {self.tdma_order!r}; use "ascending" or a permutation',
                 )
         else:
-            order = tuple(int(x) for x in self.tdma_order)
+            try:
+                order = tuple(_int("tdma_order", x) for x in self.tdma_order)
+            except TypeError:
+                _fail(
+                    "tdma_order", f'must be "ascending" or a permutation, got {self.tdma_order!r}'
+                )
             if sorted(order) != list(range(n)):
                 _fail("tdma_order", f"must be a permutation of 0..{n - 1}, got {order}")
             set_(self, "tdma_order", order)
@@ -243,17 +250,19 @@ class ReconConfig:
         set_(self, "kappa", _finite("kappa", self.kappa))
         set_(self, "alpha_max", _positive("alpha_max", self.alpha_max))
         # --- UAVs
+        if isinstance(self.d, str):
+            _fail("d", f"must be a sequence of radii in m, got {self.d!r}")
         try:
-            d = tuple(float(x) for x in self.d)
+            d = tuple(_finite("d", x) for x in self.d)
         except TypeError:
-            d = (float(self.d),)
+            d = (_finite("d", self.d),)
         for x in d:
             if not (math.isfinite(x) and x > 0):
                 _fail("d", f"every orbit radius must be finite and > 0, got {d}")
         set_(self, "d", d)
         if self.n_uav is None:
             set_(self, "n_uav", len(d))
-        elif int(self.n_uav) != len(d):
+        elif _int("n_uav", self.n_uav) != len(d):
             _fail("d", f"len(d) = {len(d)} must equal n_uav = {self.n_uav}")
         set_(self, "n_uav", int(self.n_uav))
         set_(self, "V", _positive("V", self.V))
@@ -268,7 +277,7 @@ class ReconConfig:
             )
         set_(self, "tau_h", _positive("tau_h", self.tau_h))
         set_(self, "d_safe", _positive("d_safe", self.d_safe))
-        if self.actuation_latency not in (0, 1) or isinstance(self.actuation_latency, bool):
+        if _int("actuation_latency", self.actuation_latency) not in (0, 1):
             _fail("actuation_latency", f"must be 0 or 1, got {self.actuation_latency!r}")
         set_(self, "actuation_latency", int(self.actuation_latency))
         if self.avoidance_trigger not in AVOIDANCE_TRIGGERS:
@@ -277,11 +286,7 @@ class ReconConfig:
                 f"unknown option {self.avoidance_trigger!r}; choose one of {AVOIDANCE_TRIGGERS}",
             )
         # --- episode and initial conditions
-        if isinstance(self.episode_steps, bool) or not isinstance(
-            self.episode_steps, int | np.integer
-        ):
-            _fail("episode_steps", f"must be an int, got {self.episode_steps!r}")
-        if self.episode_steps < 1:
+        if _int("episode_steps", self.episode_steps) < 1:
             _fail("episode_steps", f"must be >= 1, got {self.episode_steps}")
         set_(self, "episode_steps", int(self.episode_steps))
         for name in ("ugv_pos_range", "ugv_vel_range", "uav_pos_range", "uav_heading_range"):

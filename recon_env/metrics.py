@@ -59,10 +59,10 @@ def linked_pair_distance_error(rollout: Rollout) -> np.ndarray:
 
 
 def uav_centroid_error(rollout: Rollout) -> np.ndarray:
-    """(K,) ||c_hat(k) - true centroid(k)|| of the UAVs' estimate (M9) [m]."""
+    """(K,) ||c_hat(k) - true centroid(k)|| of the UAVs' estimate (M9) [m]; NaN if M = 0."""
     true_c = rollout.ugv_pos[:-1].mean(axis=1)  # (K, 2)
     if rollout.uav_centroid_est.shape[1] == 0:
-        return np.zeros(rollout.steps)
+        return np.full(rollout.steps, np.nan)
     diff = rollout.uav_centroid_est[:, 0] - true_c
     return np.sqrt(np.einsum("kc,kc->k", diff, diff))
 
@@ -117,8 +117,8 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "ugv_final_min_distance": f(dist[-1].min()),
         "ugv_linked_distance_error_final": f(linked_pair_distance_error(rollout)[-1]),
         "ugv_centroid_error_final": f(ugv_centroid_error(rollout)[-1]),
-        "uav_centroid_error_median": f(np.median(chat_err)) if rollout.steps else None,
-        "uav_centroid_error_final": f(chat_err[-1]) if rollout.steps else None,
+        "uav_centroid_error_median": f(np.median(chat_err)) if has_uav else None,
+        "uav_centroid_error_final": f(chat_err[-1]) if has_uav else None,
         "uav_radius_error_mean": f(np.abs(rad).mean()) if has_uav else None,
         "uav_radius_error_final": f(np.abs(rad[-1]).mean()) if has_uav else None,
         "uav_on_orbit_fraction": f(on_orbit_fraction(rad)) if has_uav else None,

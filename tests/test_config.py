@@ -87,6 +87,13 @@ SELF_LOOP = ((1, 1, 1), (1, 0, 1), (1, 1, 0))
         ({"ugv_pos_range": (1.0, -1.0)}, "ugv_pos_range", "low < high"),
         ({"uav_pos_range": (0.0,)}, "uav_pos_range", "pair"),
         ({"ugv_min_separation": 5.0}, "ugv_min_separation", "too large"),
+        ({"d": (0.3, 0.6), "n_uav": 2.5}, "n_uav", "int"),
+        ({"d": (0.3,), "n_uav": True}, "n_uav", "int"),
+        ({"d": "0.3"}, "d", "sequence"),
+        ({"d": (0.3, "x")}, "d", "real number"),
+        ({"tdma_order": (0.5, 1, 2, 3, 4, 5, 6)}, "tdma_order", "int"),
+        ({"actuation_latency": 1.0}, "actuation_latency", "int"),
+        ({"knn_k": "3"}, "knn_k", "int"),
     ],
 )
 def test_invalid_configuration_names_field(overrides, field, reason):
