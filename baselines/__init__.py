@@ -1,21 +1,25 @@
 """Analytic reference controllers of the paper (MODEL.md M4-M7 and M10-M16)."""
 
-from baselines.uav import (
-    avoidance,
-    collision_imminent,
-    tracking_rate,
-    uav_reference_from_view,
-    uav_reference_rate,
+from baselines.policies import (
+    UAVReferencePolicy,
+    UGVReferencePolicy,
+    uav_action_from_obs,
+    ugv_action_from_obs,
+    ugv_inputs_from_obs,
 )
-from baselines.ugv import ugv_pair_forces, ugv_reference_accel, ugv_reference_from_view
+from baselines.uav import avoidance, collision_imminent, tracking_rate, uav_reference_rate
+from baselines.ugv import ugv_pair_forces, ugv_reference_accel
 
 __all__ = [
+    "UAVReferencePolicy",
+    "UGVReferencePolicy",
     "avoidance",
     "collision_imminent",
     "tracking_rate",
-    "uav_reference_from_view",
+    "uav_action_from_obs",
     "uav_reference_rate",
+    "ugv_action_from_obs",
+    "ugv_inputs_from_obs",
     "ugv_pair_forces",
     "ugv_reference_accel",
-    "ugv_reference_from_view",
 ]

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 from recon_env.config import ReconConfig
-from recon_env.core import UAVView
 
 DEN_EPS = 1e-9  # M11 guard on |V delta . eta|
 
@@ -126,25 +125,3 @@ def uav_reference_rate(
         tau_h=config.tau_h, d_safe=config.d_safe, trigger=config.avoidance_trigger,
     )  # fmt: skip
     return np.where(active, omega_ca, omega_trk), active
-
-
-def uav_reference_from_view(view: UAVView, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
-    """M10-M16 for every UAV of every environment: omega (B, M) [rad/s], active (B, M)."""
-    chat = view.chat[:, None, :]  # (B, 1, 2)
-    prev_chat = view.prev_chat[:, None, :]
-    cos_th, sin_th = np.cos(view.heading), np.sin(view.heading)  # (B, M)
-    vel = config.V * np.stack((cos_th, sin_th), axis=-1)  # (B, M, 2)
-    mu = view.pos[:, None, :, :] - view.pos[:, :, None, :]  # (B, M, J=M, 2) p_j - p_m
-    m = view.pos.shape[1]
-    return uav_reference_rate(
-        view.pos - chat,
-        view.prev_pos - prev_chat,
-        np.broadcast_to(chat - prev_chat, view.pos.shape),
-        cos_th,
-        sin_th,
-        np.asarray(config.d),
-        mu,
-        np.broadcast_to(vel[:, None, :, :], mu.shape),
-        ~np.eye(m, dtype=bool),
-        config,
-    )

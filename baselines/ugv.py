@@ -9,9 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon_env.config import ReconConfig
-from recon_env.core import UGVView
-
 
 def ugv_pair_forces(
     nbr_rel_pos: np.ndarray,
@@ -70,25 +67,3 @@ def ugv_reference_accel(
     f_i = -T * f_ij.sum(axis=-2)
     # M7
     return (u_bar + f_i - vel_now) / T
-
-
-def _view_inputs(view: UGVView) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde) of every UGV from the core's view."""
-    i = np.arange(view.pos_hat.shape[1])
-    own_pos = view.pos_hat[:, i, i]  # (B, N, 2) r^_ii
-    own_vel = view.vel_tilde[:, i, i]  # (B, N, 2) u~_ii
-    return view.pos_hat - own_pos[:, :, None, :], view.vel_tilde, view.adjacency, own_vel
-
-
-def ugv_pair_forces_from_view(view: UGVView, config: ReconConfig) -> np.ndarray:
-    """f_ij of M5 for every ordered pair of every environment: (B, N, N, 2)."""
-    return ugv_pair_forces(
-        *_view_inputs(view), T=config.T, a=config.a, r_d=config.r_d, kappa=config.kappa
-    )
-
-
-def ugv_reference_from_view(view: UGVView, config: ReconConfig) -> np.ndarray:
-    """M4-M7 for every UGV of every environment from the core's view: (B, N, 2) [m/s^2]."""
-    return ugv_reference_accel(
-        *_view_inputs(view), view.vel, T=config.T, a=config.a, r_d=config.r_d, kappa=config.kappa
-    )

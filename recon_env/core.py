@@ -72,6 +72,14 @@ class UAVView:
     prev_chat: np.ndarray
 
 
+def compensate(value: np.ndarray, vel: np.ndarray, age: np.ndarray, T: float) -> np.ndarray:
+    """M3 constant-velocity extrapolation of a table entry: value + tau T u~.
+
+    value, vel: (..., 2) [m], [m/s]; age: (...) tau in steps; T: sampling period [s].
+    """
+    return value + (age * T)[..., None] * vel
+
+
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
     """Wrap angles to [-pi, pi); angles already inside are returned unchanged (bit for bit)."""
     inside = (theta >= -np.pi) & (theta < np.pi)
@@ -250,9 +258,8 @@ class ReconCore:
         # M2 ages and M3 compensation, receiver tables.
         age = self.k[:, None, None] - self.tab_stamp  # (B, N, N)
         if cfg.delay_compensation:
-            lag = (age * cfg.T)[..., None]  # (B, N, N, 1) [s]
-            pos_hat = self.tab_pos + lag * self.tab_vel
-            cen_hat = self.tab_cen + lag * self.tab_vel
+            pos_hat = compensate(self.tab_pos, self.tab_vel, age, cfg.T)
+            cen_hat = compensate(self.tab_cen, self.tab_vel, age, cfg.T)
         else:
             pos_hat, cen_hat = self.tab_pos.copy(), self.tab_cen.copy()
         vel_tilde = self.tab_vel.copy()
@@ -275,7 +282,7 @@ class ReconCore:
         uav_age = self.k[:, None] - self.uav_tab_stamp  # (B, N)
         c_hat_j = self.uav_tab_cen
         if cfg.delay_compensation:
-            c_hat_j = c_hat_j + (uav_age * cfg.T)[..., None] * self.uav_tab_vel
+            c_hat_j = compensate(c_hat_j, self.uav_tab_vel, uav_age, cfg.T)
         chat = c_hat_j.mean(axis=1)  # (B, 2)
         self.uav_age = uav_age
         self.chat = chat

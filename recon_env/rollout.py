@@ -9,6 +9,7 @@ import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
+from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 
 
 @dataclass(frozen=True)
@@ -63,8 +64,7 @@ def simulate_batch(
     Environment b is seeded with ``numpy.random.default_rng(seeds[b])``, so the result for a
     seed does not depend on which batch it ran in.
     """
-    from baselines.uav import uav_reference_from_view
-    from baselines.ugv import ugv_reference_from_view
+    from baselines.policies import uav_action_from_obs, ugv_action_from_obs
 
     cfg = config if config is not None else ReconConfig.paper()
     if not isinstance(cfg, ReconConfig):
@@ -78,6 +78,8 @@ def simulate_batch(
         raise ValueError("simulate_batch needs at least one seed")
     core = ReconCore(cfg, B)
     core.reset([np.random.default_rng(s) for s in seeds], initial_states)
+    observer = OnBoardObserver(cfg)
+    ugv_lay, uav_lay = ugv_layout(cfg), uav_layout(cfg)
 
     ugv_pos = np.empty((K + 1, B, N, 2))
     ugv_vel = np.empty((K + 1, B, N, 2))
@@ -98,8 +100,9 @@ def simulate_batch(
         uav_pos[k], uav_heading[k] = core.uav_pos, core.uav_heading
         if k == K:
             break
-        alpha = ugv_reference_from_view(core.ugv_view(), cfg)
-        omega, avoiding = uav_reference_from_view(core.uav_view(), cfg)
+        # The reference controllers act from the on-board observations, as in the envs.
+        alpha = ugv_action_from_obs(observer.ugv(core), cfg, ugv_lay)
+        omega, avoiding = uav_action_from_obs(observer.uav(core), cfg, uav_lay)
         uav_chat[k] = core.chat
         uav_avoiding[k] = avoiding
         _, uav_omega[k] = core.advance(alpha, omega)

@@ -5,15 +5,16 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
+from baselines.policies import uav_action_from_obs
 from baselines.uav import (
     DEN_EPS,
     avoidance,
     collision_imminent,
     tracking_rate,
-    uav_reference_from_view,
 )
 from recon_env import ReconConfig, ReconCore
 from recon_env.core import uav_plant
+from recon_env.observations import OnBoardObserver
 
 V, T = 50.0, 1e-3
 
@@ -224,7 +225,7 @@ def test_m14_switching_in_the_closed_loop():
     }
     core.reset([np.random.default_rng(0)], [state])
     view = core.uav_view()
-    omega, active = uav_reference_from_view(view, cfg)
+    omega, active = uav_action_from_obs(OnBoardObserver(cfg).uav(core), cfg)
     np.testing.assert_array_equal(active[0], [True, True, False, False])
     np.testing.assert_array_equal(omega[0, :2], -cfg.omega_max)
     delta = view.pos[0, 2:] - view.chat[0]

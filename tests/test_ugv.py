@@ -4,12 +4,26 @@ centroid estimator (M8), on hand-computed cases and against per-agent loop oracl
 import numpy as np
 import pytest
 
-from baselines.ugv import (
-    ugv_pair_forces_from_view,
-    ugv_reference_accel,
-    ugv_reference_from_view,
-)
+from baselines.policies import ugv_action_from_obs, ugv_inputs_from_obs
+from baselines.ugv import ugv_pair_forces, ugv_reference_accel
 from recon_env import ReconConfig, ReconCore, simulate
+from recon_env.observations import OnBoardObserver
+
+
+def reference_accel(core: ReconCore, cfg: ReconConfig) -> np.ndarray:
+    """The reference action through the on-board observation, the only route it acts by."""
+    return ugv_action_from_obs(OnBoardObserver(cfg).ugv(core), cfg)
+
+
+def pair_forces(core: ReconCore, cfg: ReconConfig) -> np.ndarray:
+    """f_ij (B, N, N, 2), indexed by the other UGV j, from the on-board observations."""
+    rel, vel, mask, own_vel, _ = ugv_inputs_from_obs(OnBoardObserver(cfg).ugv(core), cfg)
+    f = ugv_pair_forces(rel, vel, mask, own_vel, T=cfg.T, a=cfg.a, r_d=cfg.r_d, kappa=cfg.kappa)
+    n = core.N
+    full = np.zeros((core.B, n, n, 2))
+    others = ~np.eye(n, dtype=bool)
+    full[:, others] = f.reshape(core.B, -1, 2)
+    return full
 
 
 def make_core(cfg: ReconConfig, seed: int = 0, batch: int = 1) -> ReconCore:
@@ -152,7 +166,7 @@ def test_controller_matches_per_agent_oracle(graph, own_state):
     for _ in range(9):
         core.advance(rng.normal(0, 50, (1, 6, 2)), np.zeros((1, 4)))
     view = core.ugv_view()
-    alpha = ugv_reference_from_view(view, cfg)
+    alpha = reference_accel(core, cfg)
     for i in range(6):
         np.testing.assert_allclose(alpha[0, i], loop_oracle(view, cfg, i), rtol=1e-9, atol=1e-6)
 
@@ -164,17 +178,20 @@ def test_pair_forces_antisymmetric_under_broadcast(graph):
     rng = np.random.default_rng(0)
     for k in range(30):
         view = core.ugv_view()
-        f = ugv_pair_forces_from_view(view, cfg)
+        f = pair_forces(core, cfg)
         linked = view.adjacency[0]
         if graph == "complete" or k >= cfg.n_ugv:
-            # bit for bit: both ends use the same broadcast entries
-            np.testing.assert_array_equal(f[0][linked], -np.swapaxes(f[0], 0, 1)[linked])
+            # both ends use the same broadcast entries (equal up to rounding of the
+            # egocentric observation, which is relative to each UGV's current position)
+            np.testing.assert_allclose(
+                f[0][linked], -np.swapaxes(f[0], 0, 1)[linked], rtol=1e-9, atol=1e-9
+            )
         core.advance(rng.normal(0, 100, (1, 7, 2)), np.zeros((1, 4)))
     # with own_state="current" the ends use different data and antisymmetry is lost
     cur = make_core(cfg.replace(own_state="current"), seed=2)
     for _ in range(5):
         cur.advance(rng.normal(0, 100, (1, 7, 2)), np.zeros((1, 4)))
-    fc = ugv_pair_forces_from_view(cur.ugv_view(), cur.config)[0]
+    fc = pair_forces(cur, cur.config)[0]
     assert not np.allclose(fc + np.swapaxes(fc, 0, 1), 0.0)
 
 
@@ -184,8 +201,8 @@ def test_reference_velocity_update_is_u_bar_plus_f():
     for _ in range(4):
         core.advance(*zero_actions(core))
     view = core.ugv_view()
-    alpha = ugv_reference_from_view(view, cfg)
-    f = -cfg.T * ugv_pair_forces_from_view(view, cfg).sum(axis=2)
+    alpha = reference_accel(core, cfg)
+    f = -cfg.T * pair_forces(core, cfg).sum(axis=2)
     u_bar = view.vel_tilde.mean(axis=2)  # complete graph: (u~_ii + sum_j u~_ij) / N
     core.advance(alpha, np.zeros((1, 4)))
     np.testing.assert_allclose(core.ugv_vel, u_bar + f, rtol=1e-9, atol=1e-12)  # M7
