@@ -110,14 +110,18 @@ class _ReferencePolicy:
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
     ) -> tuple[np.ndarray, None]:
-        """Actions for one observation (D,) or a batch (..., D), as float32 like the spaces.
+        """Actions for one observation (D,) or a batch (..., D).
 
         Returns (actions, None), the SB3 convention; the policy is stateless and deterministic.
+        Actions are float32 like the action spaces, or float64 for float64 observations (so a
+        float64 rollout reproduces :func:`recon_env.simulate` exactly).
         """
-        act = self._act(np.asarray(observation, dtype=np.float64))
+        obs = np.asarray(observation)
+        dtype = np.float64 if obs.dtype == np.float64 else np.float32
+        act = self._act(obs.astype(np.float64))
         if self.normalize_actions:
             act = np.clip(act / self.action_scale, -1.0, 1.0)
-        return act.astype(np.float32), None
+        return act.astype(dtype), None
 
 
 class UGVReferencePolicy(_ReferencePolicy):

@@ -1,0 +1,359 @@
+"""The PettingZoo environments: API conformance, determinism, actions, observations, hooks."""
+
+import copy
+import pickle
+
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    state_test,
+)
+
+import recon_env
+import recon_env.environment as env_module
+from baselines import UAVReferencePolicy, UGVReferencePolicy
+from recon_env import ReconConfig, ReconParallelEnv, simulate
+from recon_env.hooks import UAVOrbitReward, World
+
+SHORT = {"episode_steps": 60}
+GRID = [
+    {"learners": ("ugv", "uav")},
+    {"learners": ("uav",), "graph": "ring"},
+    {"learners": ("ugv",), "delay_compensation": False, "normalize_actions": True},
+    {"learners": ("ugv", "uav"), "own_state": "current", "normalize_actions": True},
+    {"learners": ("ugv", "uav"), "graph": "knearest", "knn_k": 2},
+]
+
+
+def make(**kw):
+    return ReconParallelEnv(**{**SHORT, **kw})
+
+
+@pytest.mark.parametrize("kw", GRID)
+def test_pettingzoo_parallel_api(kw):
+    parallel_api_test(make(**kw), num_cycles=80)
+
+
+@pytest.mark.parametrize("kw", GRID[:3])
+def test_pettingzoo_aec_api(kw):
+    api_test(recon_env.env(**SHORT, **kw), num_cycles=80)
+
+
+@pytest.mark.parametrize("kw", GRID[:3])
+def test_pettingzoo_seed_test(kw):
+    parallel_seed_test(lambda: make(**kw), num_cycles=50)
+
+
+def test_pettingzoo_max_cycles_and_state():
+    max_cycles_test(env_module)
+    state_test(recon_env.env(**SHORT), make())
+
+
+def test_pettingzoo_render(monkeypatch):
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    render_test(lambda render_mode=None: recon_env.env(render_mode=render_mode, **SHORT))
+    e = make(render_mode="rgb_array")
+    e.reset(seed=0)
+    frame = e.render()
+    assert frame.dtype == np.uint8 and frame.ndim == 3 and frame.shape[2] == 3
+    assert frame.std() > 0  # something was drawn
+    e.close()
+
+
+def test_registered_with_pettingzoo():
+    par = pettingzoo.make("parallel", "recon_env/Recon-v0", episode_steps=5)
+    assert isinstance(par, ReconParallelEnv)
+    aec = pettingzoo.make("aec", "recon_env/Recon-v0", max_cycles=5)
+    aec.reset(seed=0)
+    assert aec.unwrapped.config.episode_steps == 5
+    assert ReconParallelEnv.metadata["name"] == recon_env.ENV_ID
+
+
+def test_agents_and_learners():
+    assert make().possible_agents == [f"ugv_{i}" for i in range(7)] + [f"uav_{m}" for m in range(4)]
+    assert make(learners=("uav",)).possible_agents == [f"uav_{m}" for m in range(4)]
+    replay = make(learners=())
+    obs, _ = replay.reset(seed=0)
+    assert obs == {} and replay.agents == []
+    for _ in range(60):
+        replay.step({})
+    with pytest.raises(RuntimeError, match="reset"):
+        replay.step({})
+    with pytest.raises(ValueError, match="learners"):
+        make(learners=("ugv", "boat"))
+    with pytest.raises(TypeError, match="bogus"):
+        make(bogus=3)
+    with pytest.raises(ValueError, match=r"ReconConfig\.T"):
+        make(T=-1.0)
+
+
+def rollout(e, policy_for, seed, steps=None):
+    """Observations, rewards, terminations, truncations, infos of a whole episode."""
+    out = [e.reset(seed=seed)]
+    obs = out[0][0]
+    while e.agents and (steps is None or len(out) <= steps):
+        actions = {a: policy_for(a, obs[a]) for a in e.agents}
+        step = e.step(actions)
+        obs = step[0]
+        out.append(step)
+    return out
+
+
+def assert_same(x, y, path="root"):
+    if isinstance(x, dict):
+        assert x.keys() == y.keys(), path
+        for key in x:
+            assert_same(x[key], y[key], f"{path}.{key}")
+    elif isinstance(x, tuple | list):
+        assert len(x) == len(y), path
+        for i, (a, b) in enumerate(zip(x, y, strict=True)):
+            assert_same(a, b, f"{path}[{i}]")
+    elif isinstance(x, np.ndarray):
+        np.testing.assert_array_equal(x, y, err_msg=path)
+    else:
+        assert x == y, path
+
+
+def test_full_episode_determinism():
+    rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+    e1, e2 = make(episode_steps=300), make(episode_steps=300)
+    spaces = {a: e1.action_space(a) for a in e1.possible_agents}
+    ep1 = rollout(e1, lambda a, o: rng_a.uniform(-1, 1, spaces[a].shape) * spaces[a].high, 3)
+    ep2 = rollout(e2, lambda a, o: rng_b.uniform(-1, 1, spaces[a].shape) * spaces[a].high, 3)
+    assert len(ep1) == 301
+    assert_same(ep1, ep2)
+    # a different seed gives a different episode
+    ep3 = rollout(make(episode_steps=5), lambda a, o: np.zeros(spaces[a].shape), 4)
+    assert not np.array_equal(ep3[0][0]["ugv_0"], ep1[0][0]["ugv_0"])
+
+
+def reference_driver(e):
+    """All agents on their reference policies, one batched predict per group."""
+    pol = {"ugv": UGVReferencePolicy.from_env(e), "uav": UAVReferencePolicy.from_env(e)}
+
+    def act(obs):
+        out = {}
+        for g, p in pol.items():
+            names = [a for a in e.agents if a.startswith(g)]
+            if names:
+                out.update(zip(names, p.predict(np.stack([obs[a] for a in names]))[0], strict=True))
+        return out
+
+    return act
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"graph": "ring", "own_state": "current"}, {"delay_compensation": False}],
+)
+def test_reference_policies_reproduce_simulate(overrides):
+    cfg = ReconConfig.paper(episode_steps=1500, **overrides)
+    e = ReconParallelEnv(cfg, observation_dtype=np.float64, normalize_actions=True)
+    pos = []
+    drive = reference_driver(e)
+    obs = e.reset(seed=2)[0]
+    while e.agents:
+        obs = e.step(drive(obs))[0]
+        pos.append((e.core.ugv_pos[0].copy(), e.core.uav_pos[0].copy()))
+    ref = simulate(cfg, seed=2)
+    ugv = np.array([p[0] for p in pos])
+    uav = np.array([p[1] for p in pos])
+    np.testing.assert_allclose(ugv, ref.ugv_pos[1:], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(uav, ref.uav_pos[1:], rtol=0, atol=1e-9)
+
+
+def test_autopilot_group_is_the_reference_controller():
+    cfg = ReconConfig.paper(episode_steps=400)
+    e = ReconParallelEnv(cfg, learners=("uav",), observation_dtype=np.float64)
+    drive = reference_driver(e)
+    obs = e.reset(seed=5)[0]
+    while e.agents:
+        obs = e.step(drive(obs))[0]
+    ref = simulate(cfg, seed=5)
+    np.testing.assert_array_equal(e.core.ugv_pos[0], ref.ugv_pos[-1])
+    np.testing.assert_allclose(e.core.uav_pos[0], ref.uav_pos[-1], rtol=0, atol=1e-9)
+
+
+def test_float32_reference_rollout_stays_close():
+    e = make(episode_steps=3000)
+    drive = reference_driver(e)
+    obs = e.reset(seed=0)[0]
+    infos = {}
+    while e.agents:
+        obs, _, _, _, infos = e.step(drive(obs))
+        for a, o in obs.items():
+            assert e.observation_space(a).contains(o), a
+    assert all(abs(infos[f"uav_{m}"]["radius_error"]) < 0.05 for m in range(4))
+
+
+def test_observations_in_space_and_layout():
+    e = make(episode_steps=200)
+    rng = np.random.default_rng(0)
+    obs = e.reset(seed=1)[0]
+    while e.agents:
+        for a, o in obs.items():
+            assert o.dtype == np.float32 and np.all(np.isfinite(o))
+            assert e.observation_space(a).contains(o), a
+        acts = {a: e.action_space(a).sample() * rng.uniform() for a in e.agents}
+        obs = e.step(acts)[0]
+    lay = e.observation_layout("ugv_3")
+    assert lay["nbr_mask"].stop - lay["nbr_mask"].start == 6
+    assert sum(s.stop - s.start for s in lay.values()) == e.observation_space("ugv_3").shape[0]
+    ulay = e.observation_layout("uav_0")
+    assert sum(s.stop - s.start for s in ulay.values()) == e.observation_space("uav_0").shape[0]
+
+
+def test_observation_content_is_on_board_data():
+    cfg = ReconConfig.paper(graph="ring", delay_compensation=False)
+    e = ReconParallelEnv(cfg, observation_dtype=np.float64)
+    obs = e.reset(seed=0)[0]
+    for _ in range(9):
+        obs = e.step({a: np.zeros(e.action_space(a).shape) for a in e.agents})[0]
+    core, lay = e.core, e.observation_layout("ugv_0")
+    o = obs["ugv_0"]
+    # UGV 0 on a ring of 7: neighbours 1 and 6 are the first and last of its 6 slots
+    np.testing.assert_array_equal(o[lay["nbr_mask"]], [1, 0, 0, 0, 0, 1])
+    np.testing.assert_allclose(
+        o[lay["nbr_pos"]].reshape(6, 2)[0], core.tab_pos[0, 0, 1] - core.ugv_pos[0, 0]
+    )
+    assert o[lay["nbr_age"]][0] == core.k[0] - core.tab_stamp[0, 0, 1]
+    np.testing.assert_array_equal(o[lay["nbr_pos"]].reshape(6, 2)[1:5], 0.0)  # no leak
+    ulay = e.observation_layout("uav_1")
+    u = obs["uav_1"]
+    np.testing.assert_allclose(u[ulay["delta"]], core.uav_pos[0, 1] - core.chat[0])
+    assert u[ulay["radius"]][0] == cfg.d[1]
+
+
+def test_bad_actions_raise_and_leave_state_unchanged():
+    e = make()
+    e.reset(seed=0)
+    good = {a: np.zeros(e.action_space(a).shape, np.float32) for a in e.agents}
+    before = pickle.dumps(e.core.__dict__)
+    cases = [
+        ({**good, "ugv_2": np.array([np.nan, 0.0])}, "ugv_2"),
+        ({**good, "uav_1": np.array([np.inf])}, "uav_1"),
+        ({**good, "ugv_0": np.zeros(3)}, "ugv_0"),
+        ({**good, "uav_0": np.zeros((1, 1))}, "uav_0"),
+        ({k: v for k, v in good.items() if k != "uav_3"}, "uav_3"),
+        ({**good, "uav_9": np.zeros(1)}, "uav_9"),
+        ({**good, "ugv_1": "fast"}, "ugv_1"),
+    ]
+    for actions, agent in cases:
+        with pytest.raises(ValueError, match=agent):
+            e.step(actions)
+        assert pickle.dumps(e.core.__dict__) == before
+    ugv_only = make(learners=("uav",))
+    ugv_only.reset(seed=0)
+    with pytest.raises(ValueError, match="ugv_0"):
+        ugv_only.step({"ugv_0": np.zeros(2), **{f"uav_{m}": np.zeros(1) for m in range(4)}})
+
+
+def test_out_of_bounds_actions_are_clipped_and_flagged():
+    e = make(normalize_actions=True)
+    e.reset(seed=0)
+    acts = {a: np.zeros(e.action_space(a).shape, np.float32) for a in e.agents}
+    acts["uav_2"] = np.array([3.0], np.float32)
+    acts["ugv_4"] = np.array([0.5, -2.0], np.float32)
+    _, _, _, _, infos = e.step(acts)
+    assert infos["uav_2"]["action_clipped"] and infos["ugv_4"]["action_clipped"]
+    assert not infos["uav_0"]["action_clipped"]
+    assert infos["uav_2"]["omega"] == e.config.omega_max  # 1.0 * omega_max
+    np.testing.assert_allclose(e._world.ugv_alpha[0, 4], [0.5e4, -1e4])
+
+
+def test_pickle_and_deepcopy_continue_identically():
+    e = make(episode_steps=120)
+    rng = np.random.default_rng(0)
+    e.reset(seed=9)
+    for _ in range(40):
+        e.step({a: e.action_space(a).sample() * 0.1 for a in e.agents})
+    clones = [copy.deepcopy(e), pickle.loads(pickle.dumps(e))]
+    actions = [
+        {a: rng.uniform(-1, 1, e.action_space(a).shape) * e.action_space(a).high for a in e.agents}
+        for _ in range(80)
+    ]
+    runs = []
+    for env in [e, *clones]:
+        runs.append([env.step(acts) for acts in actions])
+    assert_same(runs[0], runs[1])
+    assert_same(runs[0], runs[2])
+    assert e.agents == []
+
+
+def test_truncation_and_collision_termination():
+    e = make(episode_steps=10)
+    e.reset(seed=0)
+    for _ in range(10):
+        _, _, term, trunc, _ = e.step({a: np.zeros(e.action_space(a).shape) for a in e.agents})
+    assert all(trunc.values()) and not any(term.values()) and e.agents == []
+    state = {
+        "ugv_pos": np.array([[0.0, 0.0], [0.03, 0.0], [1.0, 0.0], [0, 1], [1, 1], [2, 0], [0, 2]]),
+        "ugv_vel": np.zeros((7, 2)),
+        "uav_pos": np.array([[5.0, 5.0], [-5, 5], [5, -5], [-5, -5]]),
+        "uav_heading": np.zeros(4),
+    }
+    c = make(terminate_on_collision=True)
+    c.reset(seed=0, options={"initial_state": state})
+    _, _, term, trunc, _ = c.step({a: np.zeros(c.action_space(a).shape) for a in c.agents})
+    assert all(term.values()) and not any(trunc.values()) and c.agents == []
+
+
+def test_hooks_custom_observation_and_reward():
+    from gymnasium import spaces
+
+    class Positions:
+        def spaces(self, config):
+            return {
+                "ugv": spaces.Box(-1e3, 1e3, (2,), np.float64),
+                "uav": spaces.Box(-1e3, 1e3, (2,), np.float64),
+            }
+
+        def __call__(self, world: World):
+            with pytest.raises(ValueError):
+                world.ugv_pos[0, 0, 0] = 1.0  # the view is read-only
+            return {"ugv": world.ugv_pos, "uav": world.uav_pos}
+
+    def pay_k(world: World):
+        return {"uav": np.broadcast_to(world.k[:, None] * 1.0, world.uav_heading.shape)}
+
+    e = make(observation_fn=Positions(), reward_fn=pay_k)
+    obs, _ = e.reset(seed=0)
+    assert obs["uav_0"].shape == (2,) and e.observation_space("ugv_0").shape == (2,)
+    np.testing.assert_allclose(obs["uav_0"], e.core.uav_pos[0, 0], rtol=1e-6)
+    _, rew, _, _, _ = e.step({a: np.zeros(e.action_space(a).shape) for a in e.agents})
+    assert rew["uav_0"] == 1.0 and rew["ugv_0"] == 0.0
+    with pytest.raises(NotImplementedError):
+        e.observation_layout("ugv_0")
+    with pytest.raises(ValueError, match="unknown name"):
+        make(reward_fn="bogus")
+    shared = make(reward_fn=UAVOrbitReward(shared=True, w_radius=2.0), learners=("uav",))
+    shared.reset(seed=0)
+    _, rew, _, _, _ = shared.step({a: np.zeros(1) for a in shared.agents})
+    assert len(set(rew.values())) == 1 and rew["uav_0"] < 0
+
+
+def test_builtin_rewards_prefer_the_reference_controller():
+    """The analytic controllers earn more than doing nothing under the built-in rewards."""
+    totals = {}
+    for name in ("reference", "zero"):
+        e = make(episode_steps=1500, reward_fn="default")
+        drive = reference_driver(e) if name == "reference" else None
+        obs = e.reset(seed=4)[0]
+        total = dict.fromkeys(e.possible_agents, 0.0)
+        while e.agents:
+            zero = {a: np.zeros(e.action_space(a).shape) for a in e.agents}
+            acts = drive(obs) if drive else zero
+            obs, rew, _, _, _ = e.step(acts)
+            for a, r in rew.items():
+                total[a] += r
+        totals[name] = total
+    for group in ("ugv", "uav"):
+        ref = sum(v for a, v in totals["reference"].items() if a.startswith(group))
+        zero = sum(v for a, v in totals["zero"].items() if a.startswith(group))
+        assert ref > zero, group
