@@ -190,52 +190,75 @@ class ReconCore:
         self._ready = False
 
     # ------------------------------------------------------------------ reset
+    # Arrays of the state, each with the environment as its leading axis.
+    STATE = (
+        "k", "ugv_pos", "ugv_vel", "ugv_cen", "adjacency", "degree", "_hears", "_weights",
+        "tab_pos", "tab_vel", "tab_cen", "tab_stamp", "uav_tab_vel", "uav_tab_cen",
+        "uav_tab_stamp", "uav_pos", "uav_heading", "uav_prev_pos", "uav_prev_chat",
+        "uav_pending",
+    )  # fmt: skip
+
     def reset(
         self,
         rngs: Sequence[np.random.Generator],
         initial_states: Sequence[Mapping[str, object] | None] | None = None,
+        env_ids: Sequence[int] | np.ndarray | None = None,
     ) -> None:
-        """Draw (or take) the initial state of every environment and broadcast k = 0.
+        """Draw (or take) the initial state of environments and broadcast their k = 0.
 
-        rngs: one ``numpy.random.Generator`` per environment (length B).
+        rngs: one ``numpy.random.Generator`` per environment reset.
         initial_states: optional per-environment dicts replacing the random draw.
+        env_ids: the environments to reset (default: all B). The others keep their state
+            (their broadcast of the current step is repeated, which changes nothing).
         """
-        cfg, B, N, M = self.config, self.B, self.N, self.M
-        if len(rngs) != B:
-            raise ValueError(f"reset needs {B} generators, got {len(rngs)}")
-        given = initial_states if initial_states is not None else [None] * B
-        if len(given) != B:
-            raise ValueError(f"reset needs {B} initial states, got {len(given)}")
+        cfg, N, M = self.config, self.N, self.M
+        ids = np.arange(self.B) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
+        n = len(ids)
+        if env_ids is not None and not self._ready and n != self.B:
+            raise RuntimeError("ReconCore: the first reset must reset every environment")
+        if len(rngs) != n:
+            raise ValueError(f"reset needs {n} generators, got {len(rngs)}")
+        given = initial_states if initial_states is not None else [None] * n
+        if len(given) != n:
+            raise ValueError(f"reset needs {n} initial states, got {len(given)}")
         draws = [
             sample_initial_state(cfg, rng) if s is None else validate_initial_state(cfg, s)
             for rng, s in zip(rngs, given, strict=True)
         ]
         stack = lambda key: np.stack([d[key] for d in draws])  # noqa: E731
-        self.k = np.zeros(B, dtype=np.int64)
-        self.ugv_pos = stack("ugv_pos")  # (B, N, 2)
-        self.ugv_vel = stack("ugv_vel")  # (B, N, 2)
-        self.ugv_cen = self.ugv_pos.copy()  # (B, N, 2), c_i(0) = r_i(0) (M8)
+        new: dict[str, np.ndarray] = {}
+        new["k"] = np.zeros(n, dtype=np.int64)
+        new["ugv_pos"] = stack("ugv_pos")  # (n, N, 2)
+        new["ugv_vel"] = stack("ugv_vel")  # (n, N, 2)
+        new["ugv_cen"] = new["ugv_pos"].copy()  # c_i(0) = r_i(0) (M8)
         if cfg.graph == "knearest":
-            self.adjacency = stack("adjacency")  # (B, N, N)
+            new["adjacency"] = stack("adjacency")  # (n, N, N)
         else:
-            self.adjacency = np.broadcast_to(cfg.static_adjacency(), (B, N, N)).copy()
-        self.degree = self.adjacency.sum(axis=-1)  # (B, N) n_i
+            new["adjacency"] = np.broadcast_to(cfg.static_adjacency(), (n, N, N)).copy()
+        new["degree"] = new["adjacency"].sum(axis=-1)  # (n, N) n_i
         # Receivers of a broadcast by s: the neighbours of s and s itself (M1).
-        self._hears = self.adjacency | self._eye  # (B, N, N) [i, s]
-        self._weights = self._hears / (1.0 + self.degree)[..., None]  # (B, N, N) (I+D)^-1 (I+A)
+        new["_hears"] = new["adjacency"] | self._eye  # (n, N, N) [i, s]
+        new["_weights"] = new["_hears"] / (1.0 + new["degree"])[..., None]  # (I+D)^-1 (I+A)
         # Tables: every entry holds the true initial state with stamp 0.
-        self.tab_pos = np.broadcast_to(self.ugv_pos[:, None], (B, N, N, 2)).copy()
-        self.tab_vel = np.broadcast_to(self.ugv_vel[:, None], (B, N, N, 2)).copy()
-        self.tab_cen = np.broadcast_to(self.ugv_cen[:, None], (B, N, N, 2)).copy()
-        self.tab_stamp = np.zeros((B, N, N), dtype=np.int64)
-        self.uav_tab_vel = self.ugv_vel.copy()  # (B, N, 2)
-        self.uav_tab_cen = self.ugv_cen.copy()  # (B, N, 2)
-        self.uav_tab_stamp = np.zeros((B, N), dtype=np.int64)
-        self.uav_pos = stack("uav_pos").reshape(B, M, 2)  # (B, M, 2)
-        self.uav_heading = wrap_angle(stack("uav_heading").reshape(B, M))  # (B, M)
-        self.uav_prev_pos = self.uav_pos.copy()
-        self.uav_prev_chat = np.zeros((B, 2))  # replaced by c_hat(0) at k = 0
-        self.uav_pending = np.zeros((B, M))  # rate chosen at k-1 (actuation_latency = 1)
+        for tab, key in (("tab_pos", "ugv_pos"), ("tab_vel", "ugv_vel"), ("tab_cen", "ugv_cen")):
+            new[tab] = np.broadcast_to(new[key][:, None], (n, N, N, 2)).copy()
+        new["tab_stamp"] = np.zeros((n, N, N), dtype=np.int64)
+        new["uav_tab_vel"] = new["ugv_vel"].copy()  # (n, N, 2)
+        new["uav_tab_cen"] = new["ugv_cen"].copy()  # (n, N, 2)
+        new["uav_tab_stamp"] = np.zeros((n, N), dtype=np.int64)
+        new["uav_pos"] = stack("uav_pos").reshape(n, M, 2)  # (n, M, 2)
+        new["uav_heading"] = wrap_angle(stack("uav_heading").reshape(n, M))  # (n, M)
+        new["uav_prev_pos"] = new["uav_pos"].copy()
+        new["uav_prev_chat"] = np.zeros((n, 2))  # replaced by c_hat(0) at k = 0
+        new["uav_pending"] = np.zeros((n, M))  # rate chosen at k-1 (actuation_latency = 1)
+        if env_ids is None:
+            for name in self.STATE:
+                setattr(self, name, new[name])
+        else:
+            for name in self.STATE:
+                arr = getattr(self, name).copy()  # never write into arrays handed out
+                arr[ids] = new[name]
+                setattr(self, name, arr)
         self._ready = True
         self._broadcast()
 

@@ -11,20 +11,33 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from baselines.policies import uav_action_from_obs, ugv_action_from_obs
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
-from recon_env.hooks import (
-    GROUPS,
-    World,
-    read_only,
-    resolve_observation_fn,
-    resolve_reward_fn,
-)
-from recon_env.observations import OnBoardObserver, bounds, uav_layout, ugv_layout
+from recon_env.hooks import GROUPS, World
+from recon_env.observations import bounds
 from recon_env.rollout import resolve_seed
+from recon_env.team import ACTION_DIM, BatchedTeam
 
 ENV_ID = "recon_env/Recon-v0"
+
+
+def state_space(cfg: ReconConfig) -> spaces.Box:
+    """Box of :meth:`ReconParallelEnv.state` (float32, finite bounds of :func:`bounds`)."""
+    N, M, b = cfg.n_ugv, cfg.n_uav, bounds(cfg)
+    high = np.concatenate(
+        [
+            np.full(2 * N, b.pos),  # ugv_pos [m]
+            np.full(2 * N, b.vel),  # ugv_vel [m/s]
+            np.full(2 * N, b.pos),  # ugv_cen [m]
+            np.full(2 * M, b.pos),  # uav_pos [m]
+            np.ones(2 * M),  # uav cos, sin
+            np.full(2, b.pos),  # c_hat [m]
+            np.ones(1),  # k / K
+        ]
+    )
+    low = -high
+    low[-1] = 0.0
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
 class ReconParallelEnv(ParallelEnv):
@@ -122,40 +135,32 @@ class ReconParallelEnv(ParallelEnv):
         if max_cycles is not None:
             overrides["episode_steps"] = max_cycles
         self.config = cfg.replace(**overrides) if overrides else cfg
-        learners = tuple(learners) if not isinstance(learners, str) else (learners,)
-        for g in learners:
-            if g not in GROUPS:
-                raise ValueError(f"learners: unknown group {g!r}; choose from {GROUPS}")
-        if len(set(learners)) != len(learners):
-            raise ValueError(f"learners: repeated group in {learners}")
-        self.learners = tuple(g for g in GROUPS if g in learners)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
             )
         self.render_mode = render_mode
-        self.normalize_actions = bool(normalize_actions)
-        self.terminate_on_collision = bool(terminate_on_collision)
-        for name, value in (
-            ("ugv_collision_radius", ugv_collision_radius),
-            ("uav_collision_radius", uav_collision_radius),
-        ):
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: must be finite and >= 0, got {value!r}")
-        self.ugv_collision_radius = float(ugv_collision_radius)
-        self.uav_collision_radius = float(uav_collision_radius)
         self.observation_dtype = np.dtype(observation_dtype)
         if self.observation_dtype not in (np.float32, np.float64):
             raise ValueError(f"observation_dtype: float32 or float64, got {observation_dtype!r}")
-        self.observation_fn = resolve_observation_fn(observation_fn)
-        self.reward_fn = resolve_reward_fn(reward_fn)
-
-        cfg, N, M = self.config, self.config.n_ugv, self.config.n_uav
-        self._names = {"ugv": [f"ugv_{i}" for i in range(N)], "uav": [f"uav_{m}" for m in range(M)]}
+        self._team = BatchedTeam(
+            self.config,
+            1,
+            learners=learners,
+            observation_fn=observation_fn,
+            reward_fn=reward_fn,
+            normalize_actions=normalize_actions,
+            terminate_on_collision=terminate_on_collision,
+            ugv_collision_radius=ugv_collision_radius,
+            uav_collision_radius=uav_collision_radius,
+        )
+        team, cfg = self._team, self.config
+        self.learners = team.learners
+        self.normalize_actions = team.normalize_actions
+        self.observation_fn, self.reward_fn = team.observation_fn, team.reward_fn
+        self._names = team.names
         self.possible_agents = [a for g in self.learners for a in self._names[g]]
         self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
-        self._scale = {"ugv": cfg.alpha_max, "uav": cfg.omega_max}
-        self._act_shape = {"ugv": (2,), "uav": (1,)}
         obs_spaces = self.observation_fn.spaces(cfg)
         self._group_obs_space = {
             g: spaces.Box(
@@ -171,28 +176,9 @@ class ReconParallelEnv(ParallelEnv):
             g = self._agent_index[a][0]
             box = self._group_obs_space[g]
             self._obs_spaces[a] = spaces.Box(box.low, box.high, dtype=self.observation_dtype)
-            bound = 1.0 if self.normalize_actions else self._scale[g]
-            self._act_spaces[a] = spaces.Box(-bound, bound, self._act_shape[g], np.float32)
-        b = bounds(cfg)
-        state_high = np.concatenate(
-            [
-                np.full(6 * N, b.pos),  # ugv_pos, ugv_cen (and vel below)
-                np.full(2 * M, b.pos),  # uav_pos
-                np.ones(2 * M),  # uav cos, sin
-                np.full(2, b.pos),  # c_hat
-                np.ones(1),  # k / K
-            ]
-        )
-        state_high[2 * N : 4 * N] = b.vel
-        state_low = -state_high
-        state_low[-1] = 0.0
-        self.state_space = spaces.Box(
-            state_low.astype(np.float32), state_high.astype(np.float32), dtype=np.float32
-        )
-
-        self._core = ReconCore(cfg, 1)
-        self._observer = OnBoardObserver(cfg)
-        self._layouts = {"ugv": ugv_layout(cfg), "uav": uav_layout(cfg)}
+            bound = 1.0 if self.normalize_actions else team.scale[g]
+            self._act_spaces[a] = spaces.Box(-bound, bound, (ACTION_DIM[g],), np.float32)
+        self.state_space = state_space(cfg)
         self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self.agents: list[str] = []
@@ -223,12 +209,17 @@ class ReconParallelEnv(ParallelEnv):
     @property
     def k(self) -> int:
         """Current step k."""
-        return int(self._core.k[0]) if self._core._ready else 0
+        return int(self.core.k[0]) if self.core._ready else 0
 
     @property
     def core(self) -> ReconCore:
         """The simulator core (B = 1) holding the state; read it, do not write it."""
-        return self._core
+        return self._team.core
+
+    @property
+    def world(self) -> World:
+        """The read-only world view of the current step (what the hooks see)."""
+        return self._team.world
 
     # ------------------------------------------------------------------ episode
     def reset(
@@ -248,31 +239,18 @@ class ReconParallelEnv(ParallelEnv):
         elif self._rng is None:
             self._rng = np.random.default_rng(resolve_seed(None))
         state = options.get("initial_state")
-        self._core.reset([self._rng], None if state is None else [state])
-        B, N, M = 1, self.config.n_ugv, self.config.n_uav
-        self._alpha = np.zeros((B, N, 2))
-        self._omega = np.zeros((B, M))
-        self._clipped = dict.fromkeys(self.possible_agents, False)
+        self._team.reset([self._rng], None if state is None else [state])
         self.agents = list(self.possible_agents)
         self._done = False
-        self._observe()
         return self._agent_obs(), self._infos()
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._done:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        alpha, omega = self._actions(actions)  # validates everything before any change
-        self._alpha, self._omega = self._core.advance(alpha, omega)
-        self._observe()
-        k = self.k
+        self._team.step(self._actions(actions))  # validates everything before any change
         rewards = self._rewards()
-        collided = False
-        if self.terminate_on_collision:
-            collided = bool(
-                (self._world.ugv_separation() < self.ugv_collision_radius).any()
-                or (self._world.uav_separation() < self.uav_collision_radius).any()
-            )
-        truncated = k >= self.config.episode_steps
+        collided = bool(self._team.terminated()[0])
+        truncated = bool(self._team.truncated()[0])
         obs, infos = self._agent_obs(), self._infos()
         terminations = dict.fromkeys(self.agents, collided)
         truncations = dict.fromkeys(self.agents, truncated and not collided)
@@ -284,7 +262,8 @@ class ReconParallelEnv(ParallelEnv):
         return obs, rewards, terminations, truncations, infos
 
     # ------------------------------------------------------------------ internals
-    def _actions(self, actions: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    def _actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Group arrays (1, n, dim) from the agents' actions; names the agent on any error."""
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         for a in actions:
@@ -295,17 +274,11 @@ class ReconParallelEnv(ParallelEnv):
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for agent {missing[0]!r} (missing: {missing})")
-        acts: dict[str, np.ndarray] = {}  # group -> (1, n, action dim), physical units
-        if "ugv" not in self.learners:
-            acts["ugv"] = self._ref_alpha
-        if "uav" not in self.learners:
-            acts["uav"] = self._ref_omega[..., None]
-        clipped: dict[str, bool] = {}
+        out = {}
         for g in self.learners:
-            names = self._names[g]
-            shape = self._act_shape[g]
-            group = np.empty((len(names), *shape))
-            for i, a in enumerate(names):
+            shape = (ACTION_DIM[g],)
+            group = np.empty((1, len(self._names[g]), shape[0]))
+            for i, a in enumerate(self._names[g]):
                 try:
                     act = np.asarray(actions[a], dtype=np.float64)
                 except (TypeError, ValueError) as exc:
@@ -314,103 +287,51 @@ class ReconParallelEnv(ParallelEnv):
                     raise ValueError(
                         f"action of agent {a!r} has shape {act.shape}, expected {shape}"
                     )
-                group[i] = act
-            finite = np.isfinite(group).all(axis=-1)
-            if not finite.all():
-                bad = names[int(np.argmin(finite))]
-                raise ValueError(f"action of agent {bad!r} is not finite: {actions[bad]!r}")
-            bound = 1.0 if self.normalize_actions else self._scale[g]
-            over = (np.abs(group) > bound).any(axis=-1)
-            clipped.update(zip(names, over.tolist(), strict=True))
-            group = np.clip(group, -bound, bound)
-            if self.normalize_actions:
-                group = group * self._scale[g]
-            acts[g] = group[None]
-        self._clipped = clipped
-        return acts["ugv"], acts["uav"][..., 0]
-
-    def _observe(self) -> None:
-        """Default observations, the autopilots' next actions and the world view."""
-        core, cfg = self._core, self.config
-        ugv_obs = self._observer.ugv(core)
-        uav_obs = self._observer.uav(core)
-        self._ref_omega, avoiding = uav_action_from_obs(uav_obs, cfg, self._layouts["uav"])
-        if "ugv" not in self.learners:
-            self._ref_alpha = ugv_action_from_obs(ugv_obs, cfg, self._layouts["ugv"])
-        ro = read_only
-        self._world = World(
-            config=cfg,
-            k=ro(core.k),
-            ugv_pos=ro(core.ugv_pos),
-            ugv_vel=ro(core.ugv_vel),
-            ugv_cen=ro(core.ugv_cen),
-            adjacency=ro(core.adjacency),
-            uav_pos=ro(core.uav_pos),
-            uav_heading=ro(core.uav_heading),
-            uav_chat=ro(core.chat),
-            ugv_alpha=ro(self._alpha),
-            uav_omega=ro(self._omega),
-            uav_avoiding=ro(avoiding),
-            ugv_obs=ro(ugv_obs),
-            uav_obs=ro(uav_obs),
-            ugv_tables=core.ugv_view(),
-        )
+                group[0, i] = act
+            out[g] = group
+        return out
 
     def _agent_obs(self) -> dict[str, np.ndarray]:
         if not self.agents:
             return {}
-        out = self.observation_fn(self._world)
         result = {}
-        for g in self.learners:
+        for g, arr in self._team.observations().items():
             box = self._group_obs_space[g]
-            arr = np.nan_to_num(np.asarray(out[g][0], dtype=np.float64), nan=0.0)
-            arr = np.clip(arr, box.low, box.high).astype(self.observation_dtype)
+            arr = np.clip(arr[0], box.low, box.high).astype(self.observation_dtype)
             result.update(zip(self._names[g], arr, strict=True))
         return result
 
     def _rewards(self) -> dict[str, float]:
         if not self.agents:
             return {}
-        r = self.reward_fn(self._world)
         out = {}
-        for a in self.agents:
-            g, i = self._agent_index[a]
-            arr = r.get(g)
-            value = 0.0 if arr is None else float(np.asarray(arr)[0, i])
-            if not np.isfinite(value):
-                raise FloatingPointError(f"reward_fn returned {value} for agent {a!r}")
-            out[a] = value
+        for g, arr in self._team.rewards().items():
+            out.update(zip(self._names[g], arr[0].tolist(), strict=True))
         return out
 
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
             return {}
-        w, k = self._world, self.k
-        ugv_sep = w.ugv_separation()[0]
-        dev = w.ugv_vel[0] - w.ugv_vel[0].mean(axis=0)
-        vel_err = np.sqrt(np.einsum("ic,ic->i", dev, dev))
-        ages = w.ugv_obs[0][:, self._layouts["ugv"]["nbr_age"]].astype(np.int64)
-        rad = w.uav_radius_error()[0]
-        uav_sep = w.uav_separation()[0]
+        m, k, clipped = self._team.metrics(), self.k, self._team.clipped
         infos = {}
         for a in self.agents:
             g, i = self._agent_index[a]
             if g == "ugv":
                 infos[a] = {
                     "step": k,
-                    "action_clipped": self._clipped.get(a, False),
-                    "ages": ages[i],
-                    "min_distance": float(ugv_sep[i]),
-                    "velocity_error": float(vel_err[i]),
+                    "action_clipped": bool(clipped["ugv"][0, i]),
+                    "ages": m["ugv_ages"][0, i],
+                    "min_distance": float(m["ugv_min_distance"][0, i]),
+                    "velocity_error": float(m["ugv_velocity_error"][0, i]),
                 }
             else:
                 infos[a] = {
                     "step": k,
-                    "action_clipped": self._clipped.get(a, False),
-                    "radius_error": float(rad[i]),
-                    "avoiding": bool(w.uav_avoiding[0, i]),
-                    "min_separation": float(uav_sep[i]),
-                    "omega": float(w.uav_omega[0, i]),
+                    "action_clipped": bool(clipped["uav"][0, i]),
+                    "radius_error": float(m["uav_radius_error"][0, i]),
+                    "avoiding": bool(m["uav_avoiding"][0, i]),
+                    "min_separation": float(m["uav_min_separation"][0, i]),
+                    "omega": float(m["uav_omega"][0, i]),
                 }
         return infos
 
@@ -419,9 +340,9 @@ class ReconParallelEnv(ParallelEnv):
         """Global state for centralized critics, float32 in ``state_space``: UGV positions,
         velocities, centroid estimates (N x 2 each), UAV positions (M x 2), UAV cos/sin
         headings (M x 2), c_hat (2), k / episode_steps."""
-        if not self._core._ready:
+        if not self.core._ready:
             raise RuntimeError("call reset() before state()")
-        c = self._core
+        c = self.core
         th = c.uav_heading[0]
         s = np.concatenate(
             [
@@ -441,13 +362,13 @@ class ReconParallelEnv(ParallelEnv):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode; returning None")
             return None
-        if not self._core._ready:
+        if not self.core._ready:
             raise RuntimeError("call reset() before render()")
         if self._renderer is None:
             from recon_env.render import Renderer
 
             self._renderer = Renderer(self.config, human=self.render_mode == "human")
-        frame = self._renderer.draw(self._core, self._world.uav_avoiding[0])
+        frame = self._renderer.draw(self.core, self._team.world.uav_avoiding[0])
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:

@@ -264,7 +264,7 @@ def test_out_of_bounds_actions_are_clipped_and_flagged():
     assert infos["uav_2"]["action_clipped"] and infos["ugv_4"]["action_clipped"]
     assert not infos["uav_0"]["action_clipped"]
     assert infos["uav_2"]["omega"] == e.config.omega_max  # 1.0 * omega_max
-    np.testing.assert_allclose(e._world.ugv_alpha[0, 4], [0.5e4, -1e4])
+    np.testing.assert_allclose(e.world.ugv_alpha[0, 4], [0.5e4, -1e4])
 
 
 def test_pickle_and_deepcopy_continue_identically():

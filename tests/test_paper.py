@@ -140,3 +140,31 @@ def test_options_run_without_nan(overrides):
     for name, arr in rollout_arrays(r).items():
         if arr.dtype.kind == "f":
             assert np.all(np.isfinite(arr)), name
+
+
+def test_partial_reset_matches_independent_environments():
+    from recon_env import ReconCore
+
+    cfg = ReconConfig.paper()
+    batch = ReconCore(cfg, 3)
+    batch.reset([np.random.default_rng(s) for s in (0, 1, 2)])
+    singles = [ReconCore(cfg, 1) for _ in range(3)]
+    for s, core in enumerate(singles):
+        core.reset([np.random.default_rng(s)])
+    rng = np.random.default_rng(0)
+
+    def step_all(n):
+        for _ in range(n):
+            alpha, omega = rng.normal(0, 100, (3, 7, 2)), rng.normal(0, 100, (3, 4))
+            batch.advance(alpha, omega)
+            for b, core in enumerate(singles):
+                core.advance(alpha[b : b + 1], omega[b : b + 1])
+
+    step_all(25)
+    batch.reset([np.random.default_rng(9)], env_ids=[1])
+    singles[1].reset([np.random.default_rng(9)])
+    step_all(25)
+    assert list(batch.k) == [50, 25, 50]
+    for b, core in enumerate(singles):
+        for name in ReconCore.STATE:
+            np.testing.assert_array_equal(getattr(batch, name)[b], getattr(core, name)[0], name)

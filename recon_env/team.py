@@ -1,0 +1,252 @@
+"""The task layer, batched: autopilots, hooks, actions, rewards and episode ends over B envs.
+
+:class:`BatchedTeam` sits between the physics (:class:`recon_env.core.ReconCore`) and the
+APIs: the PettingZoo ParallelEnv is a batch of one, the SB3 VecEnv and the benchmark step
+many environments together. It owns no per-agent Python loops: actions, observations and
+rewards are (B, n, ...) arrays per group.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from recon_env.config import ReconConfig
+from recon_env.core import ReconCore
+from recon_env.hooks import (
+    GROUPS,
+    World,
+    read_only,
+    resolve_observation_fn,
+    resolve_reward_fn,
+)
+from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
+
+ACTION_DIM = {"ugv": 2, "uav": 1}
+
+
+def agent_names(config: ReconConfig) -> dict[str, list[str]]:
+    """Agent names per group: ``ugv_0 .. ugv_{N-1}``, ``uav_0 .. uav_{M-1}`` (MODEL.md 6)."""
+    return {
+        "ugv": [f"ugv_{i}" for i in range(config.n_ugv)],
+        "uav": [f"uav_{m}" for m in range(config.n_uav)],
+    }
+
+
+def check_learners(learners: Iterable[str] | str) -> tuple[str, ...]:
+    """Validate a learner-group selection; returns it in canonical order."""
+    chosen = (learners,) if isinstance(learners, str) else tuple(learners)
+    for g in chosen:
+        if g not in GROUPS:
+            raise ValueError(f"learners: unknown group {g!r}; choose from {GROUPS}")
+    if len(set(chosen)) != len(chosen):
+        raise ValueError(f"learners: repeated group in {chosen}")
+    return tuple(g for g in GROUPS if g in chosen)
+
+
+class BatchedTeam:
+    """B environments of one configuration with learner groups acting through arrays.
+
+    Parameters
+    ----------
+    config: the model. batch_size: B.
+    learners: groups whose actions are given to :meth:`step`; the others fly on their
+        reference controllers (acting from the float64 on-board observations).
+    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    normalize_actions: actions are in [-1, 1], scaled to +-alpha_max, +-omega_max.
+    terminate_on_collision, ugv_collision_radius, uav_collision_radius: episode end on a
+        UGV pair closer than ``ugv_collision_radius`` [m] or a UAV pair closer than
+        ``uav_collision_radius`` [m].
+    """
+
+    def __init__(
+        self,
+        config: ReconConfig,
+        batch_size: int = 1,
+        *,
+        learners: Iterable[str] = GROUPS,
+        observation_fn: Any = None,
+        reward_fn: Any = None,
+        normalize_actions: bool = False,
+        terminate_on_collision: bool = False,
+        ugv_collision_radius: float = 0.05,
+        uav_collision_radius: float = 0.02,
+    ) -> None:
+        if not isinstance(config, ReconConfig):
+            raise TypeError(f"config must be a ReconConfig, got {type(config).__name__}")
+        self.config = config
+        self.learners = check_learners(learners)
+        for name, value in (
+            ("ugv_collision_radius", ugv_collision_radius),
+            ("uav_collision_radius", uav_collision_radius),
+        ):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {value!r}")
+        self.normalize_actions = bool(normalize_actions)
+        self.terminate_on_collision = bool(terminate_on_collision)
+        self.ugv_collision_radius = float(ugv_collision_radius)
+        self.uav_collision_radius = float(uav_collision_radius)
+        self.observation_fn = resolve_observation_fn(observation_fn)
+        self.reward_fn = resolve_reward_fn(reward_fn)
+        self.names = agent_names(config)
+        self.scale = {"ugv": config.alpha_max, "uav": config.omega_max}
+        self.layouts = {"ugv": ugv_layout(config), "uav": uav_layout(config)}
+        # The autopilots are the reference controllers of `baselines` (imported here, not at
+        # module level: `baselines` itself builds on `recon_env`).
+        from baselines.policies import uav_action_from_obs, ugv_action_from_obs
+
+        self._uav_reference, self._ugv_reference = uav_action_from_obs, ugv_action_from_obs
+        self.core = ReconCore(config, batch_size)
+        self.B = self.core.B
+        self._observer = OnBoardObserver(config)
+        self.world: World | None = None
+
+    # ------------------------------------------------------------------ episode
+    def reset(
+        self,
+        rngs: Sequence[np.random.Generator],
+        initial_states: Sequence[Mapping[str, object] | None] | None = None,
+        env_ids: Sequence[int] | np.ndarray | None = None,
+    ) -> None:
+        """Reset all environments, or those in ``env_ids`` (see :meth:`ReconCore.reset`)."""
+        B, N, M = self.B, self.config.n_ugv, self.config.n_uav
+        self.core.reset(rngs, initial_states, env_ids)
+        if env_ids is None or self.world is None:
+            self._alpha = np.zeros((B, N, 2))
+            self._omega = np.zeros((B, M))
+            self.clipped = {g: np.zeros((B, len(self.names[g])), dtype=bool) for g in GROUPS}
+        else:
+            self._alpha, self._omega = self._alpha.copy(), self._omega.copy()
+            self._alpha[env_ids], self._omega[env_ids] = 0.0, 0.0
+            for g in GROUPS:
+                self.clipped[g] = self.clipped[g].copy()
+                self.clipped[g][env_ids] = False
+        self._observe()
+
+    def prepare(self, group: str, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Physical actions (B, n, dim) from a learner group's raw actions of that shape, and
+        the (B, n) flags of the entries that were outside the box and got clipped.
+
+        Non-finite entries raise ``ValueError`` naming the agent (and the environment when
+        B > 1).
+        """
+        names, dim = self.names[group], ACTION_DIM[group]
+        expected = (self.B, len(names), dim)
+        arr = np.asarray(actions, dtype=np.float64)
+        if arr.shape != expected:
+            raise ValueError(f"{group} actions have shape {arr.shape}, expected {expected}")
+        finite = np.isfinite(arr).all(axis=-1)  # (B, n)
+        if not finite.all():
+            b, i = np.argwhere(~finite)[0]
+            where = f" in environment {b}" if self.B > 1 else ""
+            raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
+        bound = 1.0 if self.normalize_actions else self.scale[group]
+        over = (np.abs(arr) > bound).any(axis=-1)
+        arr = np.clip(arr, -bound, bound)
+        return (arr * self.scale[group] if self.normalize_actions else arr), over
+
+    def step(self, actions: Mapping[str, np.ndarray]) -> None:
+        """Advance every environment one step.
+
+        actions: for each learner group, raw actions (B, n, dim) as for :meth:`prepare`
+        (normalized if ``normalize_actions``). Everything is validated before the state
+        changes.
+        """
+        missing = [g for g in self.learners if g not in actions]
+        if missing:
+            raise ValueError(f"missing actions for group(s) {missing}")
+        extra = [g for g in actions if g not in self.learners]
+        if extra:
+            raise ValueError(f"group(s) {extra} are not learners here (learners: {self.learners})")
+        prepared = {g: self.prepare(g, actions[g]) for g in self.learners}
+        alpha = prepared["ugv"][0] if "ugv" in prepared else self._ref_alpha
+        omega = prepared["uav"][0][..., 0] if "uav" in prepared else self._ref_omega
+        self._alpha, self._omega = self.core.advance(alpha, omega)
+        for g in GROUPS:
+            self.clipped[g] = prepared[g][1] if g in prepared else np.zeros_like(self.clipped[g])
+        self._observe()
+
+    # ------------------------------------------------------------------ results
+    def _observe(self) -> None:
+        """Default observations, the autopilots' next actions and the world view."""
+        core, cfg = self.core, self.config
+        ugv_obs = self._observer.ugv(core)
+        uav_obs = self._observer.uav(core)
+        self._ref_omega, avoiding = self._uav_reference(uav_obs, cfg, self.layouts["uav"])
+        self._ref_alpha = (
+            self._ugv_reference(ugv_obs, cfg, self.layouts["ugv"])
+            if "ugv" not in self.learners
+            else None
+        )
+        ro = read_only
+        self.world = World(
+            config=cfg,
+            k=ro(core.k),
+            ugv_pos=ro(core.ugv_pos),
+            ugv_vel=ro(core.ugv_vel),
+            ugv_cen=ro(core.ugv_cen),
+            adjacency=ro(core.adjacency),
+            uav_pos=ro(core.uav_pos),
+            uav_heading=ro(core.uav_heading),
+            uav_chat=ro(core.chat),
+            ugv_alpha=ro(self._alpha),
+            uav_omega=ro(self._omega),
+            uav_avoiding=ro(avoiding),
+            ugv_obs=ro(ugv_obs),
+            uav_obs=ro(uav_obs),
+            ugv_tables=core.ugv_view(),
+        )
+
+    def observations(self) -> dict[str, np.ndarray]:
+        """The observation hook's output per learner group, (B, n, D) float64, made finite."""
+        out = self.observation_fn(self.world)
+        return {
+            g: np.nan_to_num(np.asarray(out[g], dtype=np.float64), nan=0.0) for g in self.learners
+        }
+
+    def rewards(self) -> dict[str, np.ndarray]:
+        """The reward hook's output per learner group, (B, n) float64 (0 where left out)."""
+        r = self.reward_fn(self.world)
+        out = {}
+        for g in self.learners:
+            n = len(self.names[g])
+            arr = r.get(g)
+            arr = np.zeros((self.B, n)) if arr is None else np.asarray(arr, dtype=np.float64)
+            if arr.shape != (self.B, n):
+                raise ValueError(f"reward_fn returned shape {arr.shape} for {g}, not {(self.B, n)}")
+            if not np.all(np.isfinite(arr)):
+                b, i = np.argwhere(~np.isfinite(arr))[0]
+                raise FloatingPointError(
+                    f"reward_fn returned {arr[b, i]} for agent {self.names[g][i]!r}"
+                )
+            out[g] = arr
+        return out
+
+    def truncated(self) -> np.ndarray:
+        """(B,) bool: the episode length is reached."""
+        return self.core.k >= self.config.episode_steps
+
+    def terminated(self) -> np.ndarray:
+        """(B,) bool: a collision ended the episode (``terminate_on_collision``)."""
+        if not self.terminate_on_collision:
+            return np.zeros(self.B, dtype=bool)
+        w = self.world
+        return (w.ugv_separation() < self.ugv_collision_radius).any(axis=-1) | (
+            w.uav_separation() < self.uav_collision_radius
+        ).any(axis=-1)
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        """Per-agent metrics of the current step (the envs' infos), batched."""
+        w = self.world
+        dev = w.ugv_vel - w.ugv_vel.mean(axis=1, keepdims=True)
+        return {
+            "ugv_ages": w.ugv_obs[..., self.layouts["ugv"]["nbr_age"]].astype(np.int64),
+            "ugv_min_distance": w.ugv_separation(),
+            "ugv_velocity_error": np.sqrt(np.einsum("...c,...c->...", dev, dev)),
+            "uav_radius_error": w.uav_radius_error(),
+            "uav_avoiding": np.asarray(w.uav_avoiding),
+            "uav_min_separation": w.uav_separation(),
+            "uav_omega": np.asarray(w.uav_omega),
+        }
