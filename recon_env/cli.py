@@ -255,7 +255,63 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument(
         "--no-figures", action="store_true", help="write summary.json only (faster sweeps)"
     )
+    ren = sub.add_parser(
+        "render",
+        help="record an episode of the reference team as a GIF (or MP4 with ffmpeg)",
+        description="Run the PettingZoo environment with both groups on their reference "
+        "controllers and write every --every-th rgb_array frame into --out (.gif or .mp4).",
+    )
+    ren.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="(default: paper)")
+    ren.add_argument("--seed", type=_seed, default=None, help="RNG seed (default: fresh)")
+    ren.add_argument("--steps", type=_positive_int, default=None, help="episode length K")
+    ren.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        help="override a ReconConfig field (repeatable)",
+    )  # fmt: skip
+    ren.add_argument("--every", type=_positive_int, default=20, help="frame every N steps")
+    ren.add_argument("--fps", type=_positive_int, default=25, help="frames per second")
+    ren.add_argument("--out", type=Path, required=True, help="output file, .gif or .mp4")
+    ren.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from recon_env.environment import ReconParallelEnv
+    from recon_env.render import save_animation
+    from recon_env.rollout import resolve_seed
+
+    if args.out.suffix.lower() not in (".gif", ".mp4"):
+        raise UsageError(f"--out must end in .gif or .mp4, got {args.out}")
+    overrides = parse_overrides(args.overrides)
+    if args.steps is not None:
+        overrides["episode_steps"] = args.steps
+    config = build_config(args.preset, overrides)
+    seed = resolve_seed(args.seed)
+    env = ReconParallelEnv(config, learners=(), render_mode="rgb_array")
+    env.reset(seed=seed)
+    frames = [env.render()]
+    steps = config.episode_steps
+    bar = None
+    if not args.no_progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc="render", unit="step", leave=False)
+    for k in range(1, steps + 1):
+        env.step({})
+        if k % args.every == 0 or k == steps:
+            frames.append(env.render())
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    env.close()
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        save_animation(frames, str(args.out), fps=args.fps)
+    except RuntimeError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"seed {seed}: {len(frames)} frames of {steps} steps written to {args.out}")
+    return 0
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
@@ -296,7 +352,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {"simulate": cmd_simulate}
+COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
+    "simulate": cmd_simulate,
+    "render": cmd_render,
+}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

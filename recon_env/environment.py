@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import deque
 from collections.abc import Iterable, Mapping
 from typing import Any, ClassVar
 
@@ -19,6 +20,7 @@ from recon_env.rollout import resolve_seed
 from recon_env.team import ACTION_DIM, BatchedTeam
 
 ENV_ID = "recon_env/Recon-v0"
+TRAIL = 30  # steps of UAV path kept for rendering
 
 
 def state_space(cfg: ReconConfig) -> spaces.Box:
@@ -240,6 +242,7 @@ class ReconParallelEnv(ParallelEnv):
             self._rng = np.random.default_rng(resolve_seed(None))
         state = options.get("initial_state")
         self._team.reset([self._rng], None if state is None else [state])
+        self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self.agents = list(self.possible_agents)
         self._done = False
         return self._agent_obs(), self._infos()
@@ -257,8 +260,10 @@ class ReconParallelEnv(ParallelEnv):
         if collided or truncated:
             self._done = True
             self.agents = []
-        if self.render_mode == "human":
-            self.render()
+        if self.render_mode is not None:
+            self._trail.append(self.core.uav_pos[0].copy())
+            if self.render_mode == "human":
+                self.render()
         return obs, rewards, terminations, truncations, infos
 
     # ------------------------------------------------------------------ internals
@@ -368,7 +373,7 @@ class ReconParallelEnv(ParallelEnv):
             from recon_env.render import Renderer
 
             self._renderer = Renderer(self.config, human=self.render_mode == "human")
-        frame = self._renderer.draw(self.core, self._team.world.uav_avoiding[0])
+        frame = self._renderer.draw(self.core, self._team.world.uav_avoiding[0], list(self._trail))
         return frame if self.render_mode == "rgb_array" else None
 
     def close(self) -> None:

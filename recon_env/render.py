@@ -14,7 +14,7 @@ import numpy as np
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 
-TRAIL = 40  # steps of UAV path drawn
+TRAIL = 40  # UAV positions kept for the path drawn
 
 
 class Renderer:
@@ -39,11 +39,16 @@ class Renderer:
         self.trail: deque[np.ndarray] = deque(maxlen=TRAIL)
         self.half_width = max(config.d, default=0.0) + 2.0 * config.r_d + 0.5
 
-    def draw(self, core: ReconCore, avoiding: np.ndarray) -> np.ndarray:
+    def draw(
+        self, core: ReconCore, avoiding: np.ndarray, trail: list[np.ndarray] | None = None
+    ) -> np.ndarray:
+        """Draw environment 0 of ``core``; ``trail``: recent UAV positions, each (M, 2)."""
         cfg, ax = self.config, self.ax
         pos, cen = core.ugv_pos[0], core.ugv_cen[0]
         uav, th, chat = core.uav_pos[0], core.uav_heading[0], core.chat[0]
-        self.trail.append(uav.copy())
+        if trail is None:
+            self.trail.append(uav.copy())
+            trail = list(self.trail)
         centre = pos.mean(axis=0)
         ax.clear()
         i, j = np.nonzero(np.triu(core.adjacency[0]))
@@ -58,7 +63,7 @@ class Renderer:
             for d in cfg.d:
                 ax.plot(chat[0] + d * np.cos(phi), chat[1] + d * np.sin(phi), ls="--",
                         lw=0.6, color="tab:purple", alpha=0.6)  # fmt: skip
-            path = np.stack(self.trail)  # (T, M, 2)
+            path = np.stack(trail)  # (T, M, 2)
             for m in range(uav.shape[0]):
                 ax.plot(*path[:, m].T, lw=0.8, color="tab:red" if avoiding[m] else "tab:green")
             colors = np.where(avoiding, "tab:red", "tab:green")

@@ -162,3 +162,14 @@ def test_python_dash_m(tmp_path):
     )
     assert proc.returncode == 0, proc.stderr
     assert json.loads((out / "summary.json").read_text())["seed"] == 3
+
+
+def test_render_writes_a_gif(tmp_path):
+    from PIL import Image
+
+    out = tmp_path / "run.gif"
+    args = ["render", "--seed", "0", "--steps", "20", "--every", "10", "--no-progress"]
+    assert main([*args, "--out", str(out)]) == 0
+    with Image.open(out) as im:
+        assert im.n_frames == 3 and im.size[0] > 100
+    assert main([*args, "--out", str(tmp_path / "run.txt")]) == 2
