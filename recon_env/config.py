@@ -118,9 +118,26 @@ class ReconConfig:
     uav_heading_range: theta_m(0) = atan2 of a vector with coordinates uniform in this
         interval [m] (the paper's construction; only its direction matters).
 
+    Faults (docs/faults.md; all off by default, so the model is MODEL.md exactly)
+    ----------------------------------------------------------------------------
+    packet_loss: probability that a broadcast is lost [0, 1] (F1); a lost packet updates no
+        table, not even the sender's own entry, so ages grow beyond N - 1.
+    burst_p_enter: per-step probability that the Gilbert-Elliott channel goes from good to
+        bad (F2); 0 keeps the channel good (Bernoulli loss at ``packet_loss``).
+    burst_p_exit: per-step probability that the channel goes from bad back to good (F2).
+    burst_loss: loss probability while the channel is bad [0, 1] (F2).
+    jammed_ugv: index of a UGV whose TDMA slot is jammed: none of its broadcasts arrive (F3).
+    ugv_failure: index of a UGV that fails (F4): from its failure step it stops moving
+        (velocity 0) and broadcasting; the others keep its last entry.
+    ugv_failure_step: step of that failure; None draws it uniformly in 1..K-1 at reset.
+    forget_after: entries older than this many steps are dropped from the neighbour set
+        (and from the UAVs' centroid mean) (F5); None keeps every entry forever.
+    uav_lost: index of a UAV that is lost (F6): it stops and vanishes from the others' sensing.
+    uav_lost_step: step of that loss; None draws it uniformly in 1..K-1 at reset.
+
     Version history
     ---------------
-    v0: first release (MODEL.md M1-M16).
+    v0: first release (MODEL.md M1-M16, fault models F1-F6).
     """
 
     # team and communication
@@ -156,6 +173,17 @@ class ReconConfig:
     ugv_min_separation: float = 0.2
     uav_pos_range: tuple[float, float] = (-4.89, 2.89)
     uav_heading_range: tuple[float, float] = (-4.89, 2.89)
+    # faults (docs/faults.md)
+    packet_loss: float = 0.0
+    burst_p_enter: float = 0.0
+    burst_p_exit: float = 1.0
+    burst_loss: float = 1.0
+    jammed_ugv: int | None = None
+    ugv_failure: int | None = None
+    ugv_failure_step: int | None = None
+    forget_after: int | None = None
+    uav_lost: int | None = None
+    uav_lost_step: int | None = None
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -303,8 +331,49 @@ class ReconConfig:
                 f"{sep} m is too large to place {n} UGVs in ugv_pos_range {self.ugv_pos_range}",
             )
         set_(self, "ugv_min_separation", sep)
+        # --- faults
+        for name in ("packet_loss", "burst_p_enter", "burst_loss"):
+            p = _finite(name, getattr(self, name))
+            if not 0.0 <= p <= 1.0:
+                _fail(name, f"is a probability in [0, 1], got {p}")
+            set_(self, name, p)
+        p = _finite("burst_p_exit", self.burst_p_exit)
+        if not 0.0 < p <= 1.0:
+            _fail(
+                "burst_p_exit",
+                f"is a probability in (0, 1] (0 never leaves the bad state), got {p}",
+            )
+        set_(self, "burst_p_exit", p)
+        for name, count in (("jammed_ugv", n), ("ugv_failure", n), ("uav_lost", len(d))):
+            value = getattr(self, name)
+            if value is not None:
+                if not 0 <= _int(name, value) < count:
+                    _fail(name, f"must be an index in 0..{count - 1}, got {value}")
+                set_(self, name, int(value))
+        for name, owner in (("ugv_failure_step", "ugv_failure"), ("uav_lost_step", "uav_lost")):
+            value = getattr(self, name)
+            if value is not None:
+                if getattr(self, owner) is None:
+                    _fail(name, f"is set but {owner} is None")
+                if _int(name, value) < 0:
+                    _fail(name, f"must be >= 0, got {value}")
+                set_(self, name, int(value))
+        if self.forget_after is not None and _int("forget_after", self.forget_after) < 1:
+            _fail("forget_after", f"must be >= 1 step or None, got {self.forget_after}")
 
     # ------------------------------------------------------------------ derived values
+    @property
+    def has_faults(self) -> bool:
+        """True when any fault model of docs/faults.md is switched on."""
+        return (
+            self.packet_loss > 0
+            or self.burst_p_enter > 0
+            or self.jammed_ugv is not None
+            or self.ugv_failure is not None
+            or self.forget_after is not None
+            or self.uav_lost is not None
+        )
+
     @property
     def n_agents(self) -> int:
         return self.n_ugv + self.n_uav

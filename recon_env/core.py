@@ -38,7 +38,8 @@ class UGVView:
     """What every UGV holds on board at step k (after the broadcast), batched.
 
     pos, vel, cen: (B, N, 2) the true current r_i(k) [m], u_i(k) [m/s], c_i(k) [m].
-    adjacency: (B, N, N) bool, A_ij.
+    adjacency: (B, N, N) bool, the neighbour sets N_i in force: A_ij, less the entries
+        forgotten under ``forget_after`` (F5).
     age: (B, N, N) int, tau_ij(k) = k - sigma_ij in steps (M2).
     pos_hat, cen_hat: (B, N, N, 2) compensated table entries r^_ij, c^_ij (M3) [m].
     vel_tilde: (B, N, N, 2) table velocities u~_ij [m/s].
@@ -78,6 +79,26 @@ def compensate(value: np.ndarray, vel: np.ndarray, age: np.ndarray, T: float) ->
     value, vel: (..., 2) [m], [m/s]; age: (...) tau in steps; T: sampling period [s].
     """
     return value + (age * T)[..., None] * vel
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+_STREAM = np.uint64(0xD1B54A32D192ED03)
+
+
+def counter_uniform(key: np.ndarray, k: np.ndarray, stream: int) -> np.ndarray:
+    """Uniform [0, 1) numbers that are a pure function of (key, k, stream), batched.
+
+    key: (B,) uint64 per-environment keys; k: (B,) steps. splitmix64 of the combined counter,
+    so a draw never depends on the batch an environment runs in, nor on how often a step
+    is evaluated (the fault models of docs/faults.md use it).
+    """
+    with np.errstate(over="ignore"):
+        x = key ^ (k.astype(np.uint64) * _GOLDEN) ^ (np.uint64(stream + 1) * _STREAM)
+        x = x + _GOLDEN
+        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        x = x ^ (x >> np.uint64(31))
+    return (x >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
@@ -195,7 +216,8 @@ class ReconCore:
         "k", "ugv_pos", "ugv_vel", "ugv_cen", "adjacency", "degree", "_hears", "_weights",
         "tab_pos", "tab_vel", "tab_cen", "tab_stamp", "uav_tab_vel", "uav_tab_cen",
         "uav_tab_stamp", "uav_pos", "uav_heading", "uav_prev_pos", "uav_prev_chat",
-        "uav_pending",
+        "uav_pending", "nbr_mask", "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at",
+        "channel_bad", "fault_key",
     )  # fmt: skip
 
     def reset(
@@ -251,6 +273,8 @@ class ReconCore:
         new["uav_prev_pos"] = new["uav_pos"].copy()
         new["uav_prev_chat"] = np.zeros((n, 2))  # replaced by c_hat(0) at k = 0
         new["uav_pending"] = np.zeros((n, M))  # rate chosen at k-1 (actuation_latency = 1)
+        new["nbr_mask"] = new["adjacency"].copy()  # effective neighbours (F5 forgets)
+        new.update(self._fault_state(rngs, n))
         if env_ids is None:
             for name in self.STATE:
                 setattr(self, name, new[name])
@@ -268,18 +292,32 @@ class ReconCore:
         cfg, b = self.config, self._barange
         s = self._order[self.k % self.N]  # (B,) broadcaster s(k)
         hears = self._hears[b, :, s]  # (B, N) receivers of s
+        faults = cfg.has_faults
+        if faults:
+            delivered = ~self._faults_at_broadcast(s)  # (B,) a lost packet updates no table
+            hears = hears & delivered[:, None]
         for tab, src in ((self.tab_pos, self.ugv_pos), (self.tab_vel, self.ugv_vel)):
             col = tab[b, :, s]  # (B, N, 2) entries about s, per receiver
             tab[b, :, s] = np.where(hears[..., None], src[b, s][:, None, :], col)
         col = self.tab_cen[b, :, s]
         self.tab_cen[b, :, s] = np.where(hears[..., None], self.ugv_cen[b, s][:, None, :], col)
         self.tab_stamp[b, :, s] = np.where(hears, self.k[:, None], self.tab_stamp[b, :, s])
-        self.uav_tab_vel[b, s] = self.ugv_vel[b, s]
-        self.uav_tab_cen[b, s] = self.ugv_cen[b, s]
-        self.uav_tab_stamp[b, s] = self.k
+        if faults:
+            d2 = delivered[:, None]
+            self.uav_tab_vel[b, s] = np.where(d2, self.ugv_vel[b, s], self.uav_tab_vel[b, s])
+            self.uav_tab_cen[b, s] = np.where(d2, self.ugv_cen[b, s], self.uav_tab_cen[b, s])
+            self.uav_tab_stamp[b, s] = np.where(delivered, self.k, self.uav_tab_stamp[b, s])
+        else:
+            self.uav_tab_vel[b, s] = self.ugv_vel[b, s]
+            self.uav_tab_cen[b, s] = self.ugv_cen[b, s]
+            self.uav_tab_stamp[b, s] = self.k
 
         # M2 ages and M3 compensation, receiver tables.
         age = self.k[:, None, None] - self.tab_stamp  # (B, N, N)
+        if cfg.forget_after is not None:  # F5: stale entries leave the neighbour set
+            self.nbr_mask = self.adjacency & (age <= cfg.forget_after)
+            eff = self.nbr_mask | self._eye
+            self._weights = eff / eff.sum(axis=-1, keepdims=True)  # (I+D)^-1 (I+A), effective
         if cfg.delay_compensation:
             pos_hat = compensate(self.tab_pos, self.tab_vel, age, cfg.T)
             cen_hat = compensate(self.tab_cen, self.tab_vel, age, cfg.T)
@@ -295,7 +333,7 @@ class ReconCore:
             pos=self.ugv_pos,
             vel=self.ugv_vel,
             cen=self.ugv_cen,
-            adjacency=self.adjacency,
+            adjacency=self.nbr_mask,
             age=age,
             pos_hat=pos_hat,
             vel_tilde=vel_tilde,
@@ -306,7 +344,12 @@ class ReconCore:
         c_hat_j = self.uav_tab_cen
         if cfg.delay_compensation:
             c_hat_j = compensate(c_hat_j, self.uav_tab_vel, uav_age, cfg.T)
-        chat = c_hat_j.mean(axis=1)  # (B, 2)
+        if cfg.forget_after is None:
+            chat = c_hat_j.mean(axis=1)  # (B, 2)
+        else:  # F5: mean over the fresh entries (all of them if none is fresh)
+            fresh = uav_age <= cfg.forget_after
+            fresh = np.where(fresh.any(axis=1, keepdims=True), fresh, True)[..., None]
+            chat = (c_hat_j * fresh).sum(axis=1) / fresh.sum(axis=1)
         self.uav_age = uav_age
         self.chat = chat
         first = (self.k == 0)[:, None]
@@ -318,6 +361,48 @@ class ReconCore:
             chat=chat,
             prev_chat=prev_chat,
         )
+
+    def _fault_state(self, rngs: Sequence[np.random.Generator], n: int) -> dict:
+        """Per-environment fault draws (docs/faults.md), after the initial-state draws.
+
+        Nothing is drawn when every fault is off, so the fault-free model is untouched.
+        """
+        cfg, never = self.config, np.iinfo(np.int64).max
+        out = {
+            "ugv_alive": np.ones((n, self.N), dtype=bool),
+            "uav_alive": np.ones((n, self.M), dtype=bool),
+            "ugv_fail_at": np.full(n, never, dtype=np.int64),
+            "uav_lost_at": np.full(n, never, dtype=np.int64),
+            "channel_bad": np.zeros(n, dtype=bool),
+            "fault_key": np.zeros(n, dtype=np.uint64),
+        }
+        if not cfg.has_faults:
+            return out
+        high = max(cfg.episode_steps, 2)
+        for e, rng in enumerate(rngs):
+            out["fault_key"][e] = rng.integers(0, 2**63, dtype=np.int64)
+            if cfg.ugv_failure is not None:
+                step = cfg.ugv_failure_step
+                out["ugv_fail_at"][e] = rng.integers(1, high) if step is None else step
+            if cfg.uav_lost is not None:
+                step = cfg.uav_lost_step
+                out["uav_lost_at"][e] = rng.integers(1, high) if step is None else step
+        return out
+
+    def _faults_at_broadcast(self, s: np.ndarray) -> np.ndarray:
+        """Alive flags at step k (F4, F6) and which broadcasts are lost (F1-F4): (B,) bool."""
+        cfg, b = self.config, self._barange
+        if cfg.ugv_failure is not None:
+            self.ugv_alive = self.ugv_alive.copy()
+            self.ugv_alive[:, cfg.ugv_failure] = self.k < self.ugv_fail_at
+        if cfg.uav_lost is not None:
+            self.uav_alive = self.uav_alive.copy()
+            self.uav_alive[:, cfg.uav_lost] = self.k < self.uav_lost_at
+        p_loss = np.where(self.channel_bad, cfg.burst_loss, cfg.packet_loss)
+        lost = counter_uniform(self.fault_key, self.k, 0) < p_loss
+        if cfg.jammed_ugv is not None:
+            lost |= s == cfg.jammed_ugv
+        return lost | ~self.ugv_alive[b, s]  # a failed UGV broadcasts nothing
 
     def ugv_view(self) -> UGVView:
         """The UGVs' on-board data at the current step (read-only by convention)."""
@@ -353,15 +438,28 @@ class ReconCore:
         # M8: c_i(k+1) = (c^_ii + sum_{j in N_i} c^_ij) / (1 + n_i) + T u_i(k)
         cen_next = np.einsum("bij,bijc->bic", self._weights, view.cen_hat) + cfg.T * self.ugv_vel
         # UGV plant [1, 2]
-        self.ugv_pos = self.ugv_pos + cfg.T * self.ugv_vel
-        self.ugv_vel = self.ugv_vel + cfg.T * alpha
-        self.ugv_cen = cen_next
+        pos_next = self.ugv_pos + cfg.T * self.ugv_vel
+        vel_next = self.ugv_vel + cfg.T * alpha
         # UAV plant [9] and the k-1 memory of M10
+        uav_next, heading_next = uav_plant(self.uav_pos, self.uav_heading, applied, cfg.V, cfg.T)
+        if cfg.has_faults:
+            # F4: a failed UGV stands still; F6: a lost UAV is frozen where it was lost
+            alive = self.ugv_alive[..., None]
+            pos_next = np.where(alive, pos_next, self.ugv_pos)
+            vel_next = np.where(alive, vel_next, 0.0)
+            cen_next = np.where(alive, cen_next, self.ugv_cen)
+            flying = self.uav_alive
+            uav_next = np.where(flying[..., None], uav_next, self.uav_pos)
+            heading_next = np.where(flying, heading_next, self.uav_heading)
+            # F2: the Gilbert-Elliott channel moves to its state of step k+1
+            u = counter_uniform(self.fault_key, self.k + 1, 1)
+            self.channel_bad = np.where(
+                self.channel_bad, u >= cfg.burst_p_exit, u < cfg.burst_p_enter
+            )
+        self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_next, vel_next, cen_next
         self.uav_prev_pos = self.uav_pos
         self.uav_prev_chat = self.chat
-        self.uav_pos, self.uav_heading = uav_plant(
-            self.uav_pos, self.uav_heading, applied, cfg.V, cfg.T
-        )
+        self.uav_pos, self.uav_heading = uav_next, heading_next
         self.k = self.k + 1
         self._broadcast()
         return alpha, applied

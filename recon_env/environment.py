@@ -84,6 +84,8 @@ class ReconParallelEnv(ParallelEnv):
 
     ## Episode end
     Truncation for every agent after ``episode_steps`` steps (3000 on the paper preset).
+    A UGV that fails (``ugv_failure``) or a UAV that is lost (``uav_lost``) terminates at
+    that step and leaves ``agents``; the others keep running (docs/faults.md).
     With ``terminate_on_collision=True`` every agent terminates when two UGVs come closer than
     ``ugv_collision_radius`` or two UAVs closer than ``uav_collision_radius``.
 
@@ -255,11 +257,17 @@ class ReconParallelEnv(ParallelEnv):
         collided = bool(self._team.terminated()[0])
         truncated = bool(self._team.truncated()[0])
         obs, infos = self._agent_obs(), self._infos()
-        terminations = dict.fromkeys(self.agents, collided)
-        truncations = dict.fromkeys(self.agents, truncated and not collided)
+        alive = {"ugv": self.core.ugv_alive[0], "uav": self.core.uav_alive[0]}
+        terminations = {
+            a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
+            for a in self.agents
+        }  # a failed UGV or a lost UAV terminates; the others keep running
+        truncations = {a: truncated and not terminations[a] for a in self.agents}
         if collided or truncated:
             self._done = True
             self.agents = []
+        else:
+            self.agents = [a for a in self.agents if not terminations[a]]
         if self.render_mode is not None:
             self._trail.append(self.core.uav_pos[0].copy())
             if self.render_mode == "human":
@@ -284,6 +292,9 @@ class ReconParallelEnv(ParallelEnv):
             shape = (ACTION_DIM[g],)
             group = np.empty((1, len(self._names[g]), shape[0]))
             for i, a in enumerate(self._names[g]):
+                if a not in actions:  # a failed UGV or lost UAV (docs/faults.md): no action
+                    group[0, i] = 0.0
+                    continue
                 try:
                     act = np.asarray(actions[a], dtype=np.float64)
                 except (TypeError, ValueError) as exc:
@@ -304,7 +315,7 @@ class ReconParallelEnv(ParallelEnv):
             box = self._group_obs_space[g]
             arr = np.clip(arr[0], box.low, box.high).astype(self.observation_dtype)
             result.update(zip(self._names[g], arr, strict=True))
-        return result
+        return {a: result[a] for a in self.agents}
 
     def _rewards(self) -> dict[str, float]:
         if not self.agents:
@@ -312,7 +323,7 @@ class ReconParallelEnv(ParallelEnv):
         out = {}
         for g, arr in self._team.rewards().items():
             out.update(zip(self._names[g], arr[0].tolist(), strict=True))
-        return out
+        return {a: out[a] for a in self.agents}
 
     def _infos(self) -> dict[str, dict]:
         if not self.agents:

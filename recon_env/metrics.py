@@ -14,6 +14,8 @@ arrays or floats in SI units. Definitions:
   |radius error| < ``tolerance`` (5 cm, 1000 steps by default).
 - UAV separation: min over pairs of ||p_m(k) - p_j(k)|| [m] (inf with fewer than 2 UAVs).
 - avoidance-active fraction: share of (step, UAV) samples in which A_m is non-empty (M14).
+- near misses: events in which a UAV pair comes closer than ``radius`` (0.1 m by default); a
+  pair that stays inside for several steps counts once, a pair inside at k = 0 counts once.
 """
 
 from __future__ import annotations
@@ -27,12 +29,19 @@ from recon_env.rollout import Rollout
 CONVERGENCE_FRACTION = 0.03
 ORBIT_TOLERANCE = 0.05  # m
 ORBIT_WINDOW = 1000  # steps
+NEAR_MISS_RADIUS = 0.1  # m
 
 
-def velocity_spread(ugv_vel: np.ndarray) -> np.ndarray:
-    """(K+1, N, 2) -> (K+1,) max_i ||u_i - mean u|| [m/s]."""
-    dev = ugv_vel - ugv_vel.mean(axis=-2, keepdims=True)
-    return np.sqrt(np.einsum("...c,...c->...", dev, dev)).max(axis=-1)
+def velocity_spread(ugv_vel: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """(K+1, N, 2) -> (K+1,) max_i ||u_i - mean u|| [m/s] over the UGVs still working
+    (``alive`` (K+1, N), default all; a failed UGV stands still and is left out)."""
+    if alive is None:
+        dev = ugv_vel - ugv_vel.mean(axis=-2, keepdims=True)
+        return np.sqrt(np.einsum("...c,...c->...", dev, dev)).max(axis=-1)
+    w = alive[..., None].astype(np.float64)
+    mean = (ugv_vel * w).sum(axis=-2, keepdims=True) / np.maximum(w.sum(axis=-2, keepdims=True), 1)
+    dev = ugv_vel - mean
+    return np.where(alive, np.sqrt(np.einsum("...c,...c->...", dev, dev)), 0.0).max(axis=-1)
 
 
 def convergence_step(spread: np.ndarray, fraction: float = CONVERGENCE_FRACTION) -> int:
@@ -80,27 +89,55 @@ def uav_radius_error(rollout: Rollout) -> np.ndarray:
 
 
 def on_orbit_fraction(
-    radius_error: np.ndarray, window: int = ORBIT_WINDOW, tolerance: float = ORBIT_TOLERANCE
+    radius_error: np.ndarray,
+    window: int = ORBIT_WINDOW,
+    tolerance: float = ORBIT_TOLERANCE,
+    alive: np.ndarray | None = None,
 ) -> float:
-    """Share of the last ``window`` steps (all UAVs) with |radius error| < tolerance."""
+    """Share of the last ``window`` steps (all flying UAVs) with |radius error| < tolerance."""
     tail = radius_error[-window:]
+    if alive is not None:
+        tail = tail[alive[-window:]]
     return float((np.abs(tail) < tolerance).mean()) if tail.size else float("nan")
 
 
-def uav_separation(uav_pos: np.ndarray) -> np.ndarray:
-    """(K+1, M, 2) -> (K+1,) smallest distance between two UAVs [m] (inf if M < 2)."""
-    if uav_pos.shape[-2] < 2:
+def uav_separation(uav_pos: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
+    """(K+1, M, 2) -> (K+1,) smallest distance between two flying UAVs [m] (inf if fewer
+    than 2); ``alive`` (K+1, M) leaves lost UAVs out."""
+    m = uav_pos.shape[-2]
+    if m < 2:
         return np.full(uav_pos.shape[0], np.inf)
-    return pair_distances(uav_pos).min(axis=-1)
+    dist = pair_distances(uav_pos)
+    if alive is not None:
+        i, j = np.triu_indices(m, 1)
+        dist = np.where(alive[..., i] & alive[..., j], dist, np.inf)
+    return dist.min(axis=-1)
+
+
+def near_miss_count(
+    uav_pos: np.ndarray, radius: float = NEAR_MISS_RADIUS, alive: np.ndarray | None = None
+) -> int:
+    """(K+1, M, 2) -> number of near-miss events: entries of a UAV pair into distance < radius
+    (``alive`` (K+1, M) leaves lost UAVs out)."""
+    m = uav_pos.shape[-2]
+    if m < 2 or uav_pos.shape[0] == 0:
+        return 0
+    close = pair_distances(uav_pos) < radius  # (K+1, pairs)
+    if alive is not None:
+        i, j = np.triu_indices(m, 1)
+        close &= alive[..., i] & alive[..., j]
+    onsets = close[1:] & ~close[:-1]
+    return int(close[0].sum() + onsets.sum())
 
 
 def summarize(rollout: Rollout) -> dict[str, Any]:
     """The scalar metrics of one episode, as plain Python numbers (JSON-ready)."""
-    spread = velocity_spread(rollout.ugv_vel)
+    spread = velocity_spread(rollout.ugv_vel, rollout.ugv_alive)
     dist = pair_distances(rollout.ugv_pos)
     chat_err = uav_centroid_error(rollout)
     rad = uav_radius_error(rollout)
-    sep = uav_separation(rollout.uav_pos)
+    flying = rollout.uav_alive[:-1]
+    sep = uav_separation(rollout.uav_pos, rollout.uav_alive)
     has_uav = rollout.uav_pos.shape[1] > 0 and rollout.steps > 0
 
     def f(x: float) -> float | None:
@@ -119,9 +156,9 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "ugv_centroid_error_final": f(ugv_centroid_error(rollout)[-1]),
         "uav_centroid_error_median": f(np.median(chat_err)) if has_uav else None,
         "uav_centroid_error_final": f(chat_err[-1]) if has_uav else None,
-        "uav_radius_error_mean": f(np.abs(rad).mean()) if has_uav else None,
-        "uav_radius_error_final": f(np.abs(rad[-1]).mean()) if has_uav else None,
-        "uav_on_orbit_fraction": f(on_orbit_fraction(rad)) if has_uav else None,
+        "uav_radius_error_mean": f(np.abs(rad[flying]).mean()) if has_uav else None,
+        "uav_radius_error_final": f(np.abs(rad[-1][flying[-1]]).mean()) if has_uav else None,
+        "uav_on_orbit_fraction": f(on_orbit_fraction(rad, alive=flying)) if has_uav else None,
         "uav_min_separation": f(sep.min()),
         "uav_avoidance_fraction": f(rollout.uav_avoiding.mean()) if has_uav else None,
         "uav_mean_abs_omega": f(np.abs(rollout.uav_omega).mean()) if has_uav else None,

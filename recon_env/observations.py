@@ -21,7 +21,7 @@ name           shape      meaning                                               
 ``nbr_vel``    (N-1, 2)   u~_ij, delayed neighbour velocity                       m/s
 ``nbr_cen``    (N-1, 2)   c~_ij - r_i(k), delayed neighbour centroid estimate     m
 ``nbr_age``    (N-1,)     tau_ij (M2)                                             steps
-``nbr_mask``   (N-1,)     1 if j is a neighbour (j in N_i), else 0                -
+``nbr_mask``   (N-1,)     1 if j is a neighbour in force (j in N_i), else 0       -
 =============  =========  ======================================================  =======
 
 Table entries are the raw received values (~); the compensation of M3 is the receiver's
@@ -191,7 +191,7 @@ class OnBoardObserver:
             own_pos = core.tab_pos[:, i, i] - pos
             own_vel = core.tab_vel[:, i, i]
             own_age = age[:, i, i][..., None].astype(np.float64)
-        mask = core.adjacency[:, rows, others]  # (B, N, N-1)
+        mask = core.nbr_mask[:, rows, others]  # (B, N, N-1) neighbours in force
         m2 = mask[..., None]
         nbr_pos = np.where(m2, core.tab_pos[:, rows, others] - pos[:, :, None, :], 0.0)
         nbr_vel = np.where(m2, core.tab_vel[:, rows, others], 0.0)
@@ -226,6 +226,7 @@ class OnBoardObserver:
         slots = others.shape[1]
         mu = view.pos[:, others, :] - view.pos[:, :, None, :]  # (B, M, M-1, 2) p_j - p_m
         sensed = np.einsum("...c,...c->...", mu, mu) <= cfg.R_c**2  # (B, M, M-1)
+        sensed &= core.uav_alive[:, others]  # a lost UAV is not sensed (F6)
         s2 = sensed[..., None]
         other_vel = np.where(s2, cfg.V * heading[:, others, :], 0.0)
         obs = np.concatenate(

@@ -22,6 +22,8 @@ class Rollout:
     uav_avoiding: (K, M) bool, A_m non-empty at step k (M14).
     uav_centroid_est: (K, M, 2) each UAV's c_hat(k) of M9 [m].
     adjacency: (N, N) bool, the UGV graph used (it is drawn at reset for ``knearest``).
+    ugv_alive, uav_alive: (K+1, N), (K+1, M) bool, False once a UGV has failed or a UAV is
+        lost (docs/faults.md; always True without faults).
     config, seed: what produced it (seed is the integer the generator was built from).
     """
 
@@ -34,6 +36,8 @@ class Rollout:
     uav_avoiding: np.ndarray
     uav_centroid_est: np.ndarray
     adjacency: np.ndarray
+    ugv_alive: np.ndarray
+    uav_alive: np.ndarray
     config: ReconConfig
     seed: int | None
 
@@ -88,6 +92,8 @@ def simulate_batch(
     uav_heading = np.empty((K + 1, B, M))
     uav_omega = np.empty((K, B, M))
     uav_avoiding = np.empty((K, B, M), dtype=bool)
+    ugv_alive = np.empty((K + 1, B, N), dtype=bool)
+    uav_alive = np.empty((K + 1, B, M), dtype=bool)
     uav_chat = np.empty((K, B, 2))
 
     bar = None
@@ -97,6 +103,7 @@ def simulate_batch(
         bar = tqdm(total=K, desc="simulate", unit="step", leave=False)
     for k in range(K + 1):
         ugv_pos[k], ugv_vel[k], ugv_cen[k] = core.ugv_pos, core.ugv_vel, core.ugv_cen
+        ugv_alive[k], uav_alive[k] = core.ugv_alive, core.uav_alive
         uav_pos[k], uav_heading[k] = core.uav_pos, core.uav_heading
         if k == K:
             break
@@ -126,6 +133,8 @@ def simulate_batch(
                 uav_avoiding=uav_avoiding[:, b].copy(),
                 uav_centroid_est=np.broadcast_to(uav_chat[:, b, None, :], (K, M, 2)).copy(),
                 adjacency=core.adjacency[b].copy(),
+                ugv_alive=ugv_alive[:, b].copy(),
+                uav_alive=uav_alive[:, b].copy(),
                 config=cfg,
                 seed=seed,
             )

@@ -94,6 +94,16 @@ SELF_LOOP = ((1, 1, 1), (1, 0, 1), (1, 1, 0))
         ({"tdma_order": (0.5, 1, 2, 3, 4, 5, 6)}, "tdma_order", "int"),
         ({"actuation_latency": 1.0}, "actuation_latency", "int"),
         ({"knn_k": "3"}, "knn_k", "int"),
+        ({"packet_loss": 1.5}, "packet_loss", "probability"),
+        ({"burst_p_enter": -0.1}, "burst_p_enter", "probability"),
+        ({"burst_p_exit": 0.0}, "burst_p_exit", "never leaves"),
+        ({"burst_loss": 2.0}, "burst_loss", "probability"),
+        ({"jammed_ugv": 7}, "jammed_ugv", "index"),
+        ({"ugv_failure": -1}, "ugv_failure", "index"),
+        ({"uav_lost": 4}, "uav_lost", "index"),
+        ({"ugv_failure_step": 10}, "ugv_failure_step", "ugv_failure is None"),
+        ({"uav_lost": 1, "uav_lost_step": -2}, "uav_lost_step", ">= 0"),
+        ({"forget_after": 0}, "forget_after", ">= 1"),
     ],
 )
 def test_invalid_configuration_names_field(overrides, field, reason):

@@ -28,6 +28,7 @@ GRID = [
     {"learners": ("ugv",), "delay_compensation": False, "normalize_actions": True},
     {"learners": ("ugv", "uav"), "own_state": "current", "normalize_actions": True},
     {"learners": ("ugv", "uav"), "graph": "knearest", "knn_k": 2},
+    {"packet_loss": 0.3, "ugv_failure": 1, "ugv_failure_step": 20, "uav_lost": 2},
 ]
 
 
