@@ -1,0 +1,118 @@
+"""Robustness: property-based tests over random valid configurations and action sequences,
+invalid configurations, edge cases, and a reduced soak run."""
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from recon_env import ReconConfig, ReconParallelEnv, simulate
+from recon_env.soak import soak
+
+
+@st.composite
+def configs(draw):
+    n = draw(st.integers(2, 8))
+    m = draw(st.integers(0, 4))
+    d = tuple(sorted(draw(st.lists(st.floats(0.2, 1.5), min_size=m, max_size=m))))
+    graph = draw(st.sampled_from(["complete", "ring", "knearest"]))
+    kw = {
+        "n_ugv": n,
+        "d": d,
+        "graph": graph,
+        "knn_k": draw(st.integers(1, n - 1)),
+        "delay_compensation": draw(st.booleans()),
+        "own_state": draw(st.sampled_from(["broadcast", "current"])),
+        "actuation_latency": draw(st.integers(0, 1)),
+        "avoidance_trigger": draw(st.sampled_from(["cpa", "distance"])),
+        "a": draw(st.floats(0.0, 400.0)),
+        "kappa": draw(st.floats(-1.0, 2.0)),
+        "episode_steps": draw(st.integers(1, 25)),
+        "packet_loss": draw(st.sampled_from([0.0, 0.3, 1.0])),
+        "ugv_failure": draw(st.none() | st.integers(0, n - 1)),
+        "uav_lost": draw(st.none() | st.integers(0, m - 1)) if m else None,
+        "forget_after": draw(st.none() | st.integers(1, 10)),
+    }
+    if d:
+        kw["omega_max"] = 300.0 * max(1.0, 0.2432 / min(d)) * 1.01
+    return ReconConfig.paper(**kw)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(cfg=configs(), seed=st.integers(0, 2**31), scale=st.sampled_from([0.0, 1.0, 1e6]))
+def test_random_configs_and_actions_never_produce_nan(cfg, seed, scale):
+    env = ReconParallelEnv(cfg, normalize_actions=scale <= 1.0)
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    while True:
+        for a, o in obs.items():
+            assert np.all(np.isfinite(o)), a
+            assert env.observation_space(a).contains(o), a
+        state = env.state()
+        assert np.all(np.isfinite(state)) and env.state_space.contains(state)
+        if not env.agents:
+            break
+        actions = {
+            a: (rng.uniform(-1, 1, env.action_space(a).shape) * scale).astype(np.float32)
+            for a in env.agents
+        }
+        obs, rewards, _, _, _ = env.step(actions)
+        assert all(np.isfinite(r) for r in rewards.values())
+
+
+NUMERIC_FIELDS = ["T", "a", "r_d", "V", "R_c", "q", "omega_max", "tau_h", "d_safe", "alpha_max"]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    field=st.sampled_from(NUMERIC_FIELDS),
+    value=st.sampled_from([float("nan"), float("inf"), -float("inf"), -1.0, "x", None]),
+)
+def test_invalid_values_are_rejected_with_the_field_named(field, value):
+    with pytest.raises(ValueError, match=rf"ReconConfig\.{field}\b"):
+        ReconConfig.paper(**{field: value})
+
+
+def finite_rollout(r):
+    for name in ("ugv_pos", "ugv_vel", "ugv_centroid_est", "uav_pos", "uav_heading", "uav_omega"):
+        assert np.all(np.isfinite(getattr(r, name))), name
+
+
+def test_uav_exactly_on_the_centroid_and_zero_velocities():
+    pos = np.random.default_rng(0).uniform(-1.7, 1.7, (7, 2))
+    state = {
+        "ugv_pos": pos,
+        "ugv_vel": np.zeros((7, 2)),
+        "uav_pos": np.broadcast_to(pos.mean(axis=0), (4, 2)).copy(),  # all four on c_hat
+        "uav_heading": np.zeros(4),
+    }
+    r = simulate(seed=0, steps=400, initial_state=state)
+    finite_rollout(r)
+    # coincident UAVs are no CPA threat (t* = 0 is not in (0, tau_h)); under the literal
+    # distance trigger they are, and the zero-length mu adds nothing to S_m (no NaN)
+    assert not r.uav_avoiding[0].any()
+    lit = simulate(ReconConfig.paper(avoidance_trigger="distance"), seed=0, steps=50,
+                   initial_state=state)  # fmt: skip
+    finite_rollout(lit)
+    assert lit.uav_avoiding[0].all()
+    np.testing.assert_array_equal(lit.uav_omega[0], -300.0)  # S_m = 0 -> sgn = -1
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [{"n_ugv": 2, "d": ()}, {"n_ugv": 2, "d": (0.5,)}, {"d": ()}, {"d": (0.4,)}],
+)
+def test_small_teams(overrides):
+    cfg = ReconConfig.paper(**overrides)
+    finite_rollout(simulate(cfg, seed=1, steps=300))
+    env = ReconParallelEnv(cfg, episode_steps=1)
+    env.reset(seed=0)
+    out = env.step({a: env.action_space(a).sample() for a in env.agents})
+    assert env.agents == [] and all(out[3].values())  # episode length 1: truncated at once
+
+
+def test_reduced_soak_run():
+    res = soak(ReconConfig.paper(episode_steps=60, packet_loss=0.3, ugv_failure=2, uav_lost=0),
+               envs=32, steps=150)  # fmt: skip
+    assert res.env_steps == 32 * 150 and res.resets >= 32 * 2
+    assert res.nonfinite == 0
