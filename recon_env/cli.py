@@ -272,6 +272,9 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--fps", type=_positive_int, default=25, help="frames per second")
     ren.add_argument("--out", type=Path, required=True, help="output file, .gif or .mp4")
     ren.add_argument("--no-progress", action="store_true", help="no progress bar")
+    from recon_env.benchmark import add_parser as add_benchmark_parser
+
+    add_benchmark_parser(sub)  # recon-env benchmark (recon_env.benchmark)
     return parser
 
 
@@ -352,9 +355,16 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_benchmark(args: argparse.Namespace) -> int:
+    from recon_env.benchmark import cli_main
+
+    return cli_main(args)
+
+
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "simulate": cmd_simulate,
     "render": cmd_render,
+    "benchmark": cmd_benchmark,
 }
 
 

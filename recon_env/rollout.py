@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
-from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 
 
 @dataclass(frozen=True)
@@ -55,20 +55,85 @@ def resolve_seed(seed: int | None) -> int:
     return int(seed)
 
 
-def simulate_batch(
+class RolloutRecorder:
+    """Records the states of a batch of B environments into :class:`Rollout` arrays.
+
+    ``state(k, core)`` stores the state at k (k = 0..K), ``step(k, world)`` what happened at
+    step k (k = 0..K-1): the centroid estimate, the avoidance flags and the applied rates.
+    """
+
+    def __init__(self, core: ReconCore, steps: int) -> None:
+        K, B, N, M = steps, core.B, core.N, core.M
+        self.K, self.core = K, core
+        self.ugv_pos = np.empty((K + 1, B, N, 2))
+        self.ugv_vel = np.empty((K + 1, B, N, 2))
+        self.ugv_cen = np.empty((K + 1, B, N, 2))
+        self.uav_pos = np.empty((K + 1, B, M, 2))
+        self.uav_heading = np.empty((K + 1, B, M))
+        self.ugv_alive = np.empty((K + 1, B, N), dtype=bool)
+        self.uav_alive = np.empty((K + 1, B, M), dtype=bool)
+        self.uav_omega = np.empty((K, B, M))
+        self.uav_avoiding = np.empty((K, B, M), dtype=bool)
+        self.uav_chat = np.empty((K, B, 2))
+
+    def state(self, k: int) -> None:
+        c = self.core
+        self.ugv_pos[k], self.ugv_vel[k], self.ugv_cen[k] = c.ugv_pos, c.ugv_vel, c.ugv_cen
+        self.uav_pos[k], self.uav_heading[k] = c.uav_pos, c.uav_heading
+        self.ugv_alive[k], self.uav_alive[k] = c.ugv_alive, c.uav_alive
+
+    def before_step(self, k: int, avoiding: np.ndarray) -> None:
+        self.uav_chat[k] = self.core.chat
+        self.uav_avoiding[k] = avoiding
+
+    def after_step(self, k: int, omega: np.ndarray) -> None:
+        self.uav_omega[k] = omega
+
+    def rollouts(self, config: ReconConfig, seeds: Sequence[int]) -> list[Rollout]:
+        K, M = self.K, self.core.M
+        return [
+            Rollout(
+                ugv_pos=self.ugv_pos[:, b].copy(),
+                ugv_vel=self.ugv_vel[:, b].copy(),
+                ugv_centroid_est=self.ugv_cen[:, b].copy(),
+                uav_pos=self.uav_pos[:, b].copy(),
+                uav_heading=self.uav_heading[:, b].copy(),
+                uav_omega=self.uav_omega[:, b].copy(),
+                uav_avoiding=self.uav_avoiding[:, b].copy(),
+                uav_centroid_est=np.broadcast_to(self.uav_chat[:, b, None, :], (K, M, 2)).copy(),
+                adjacency=self.core.adjacency[b].copy(),
+                ugv_alive=self.ugv_alive[:, b].copy(),
+                uav_alive=self.uav_alive[:, b].copy(),
+                config=config,
+                seed=seed,
+            )
+            for b, seed in enumerate(seeds)
+        ]
+
+
+def run_policies(
     config: ReconConfig | None = None,
     *,
     seeds: Sequence[int | None],
+    policies: Mapping[str, Any] | None = None,
     steps: int | None = None,
     initial_states: Sequence[Mapping[str, object] | None] | None = None,
     progress: bool | Callable[[int], None] = False,
-) -> list[Rollout]:
-    """Run ``len(seeds)`` episodes together through one :class:`ReconCore` (B = len(seeds)).
+    reward_fn: Any = None,
+) -> tuple[list[Rollout], dict[str, np.ndarray]]:
+    """Episodes of ``len(seeds)`` environments stepped together (B = len(seeds)).
 
+    policies: group -> policy for the groups flown by a policy; the other groups fly on their
+        reference controllers. A policy has SB3's ``predict(obs, deterministic=True)``, takes
+        the (B * n, D) float32 default observations clipped into the group's Box, and returns
+        (B * n, dim) actions in [-1, 1], or in physical units if it has
+        ``normalize_actions = False``.
+    reward_fn: when given, the episode return of every agent under it is accumulated.
+    Returns the rollouts and the returns {group: (B, n)} (empty without ``reward_fn``).
     Environment b is seeded with ``numpy.random.default_rng(seeds[b])``, so the result for a
     seed does not depend on which batch it ran in.
     """
-    from baselines.policies import uav_action_from_obs, ugv_action_from_obs
+    from recon_env.team import ACTION_DIM, BatchedTeam
 
     cfg = config if config is not None else ReconConfig.paper()
     if not isinstance(cfg, ReconConfig):
@@ -77,24 +142,26 @@ def simulate_batch(
     if K < 0:
         raise ValueError(f"steps must be >= 0, got {steps}")
     seeds = [resolve_seed(s) for s in seeds]
-    B, N, M = len(seeds), cfg.n_ugv, cfg.n_uav
-    if B < 1:
-        raise ValueError("simulate_batch needs at least one seed")
-    core = ReconCore(cfg, B)
-    core.reset([np.random.default_rng(s) for s in seeds], initial_states)
-    observer = OnBoardObserver(cfg)
-    ugv_lay, uav_lay = ugv_layout(cfg), uav_layout(cfg)
-
-    ugv_pos = np.empty((K + 1, B, N, 2))
-    ugv_vel = np.empty((K + 1, B, N, 2))
-    ugv_cen = np.empty((K + 1, B, N, 2))
-    uav_pos = np.empty((K + 1, B, M, 2))
-    uav_heading = np.empty((K + 1, B, M))
-    uav_omega = np.empty((K, B, M))
-    uav_avoiding = np.empty((K, B, M), dtype=bool)
-    ugv_alive = np.empty((K + 1, B, N), dtype=bool)
-    uav_alive = np.empty((K + 1, B, M), dtype=bool)
-    uav_chat = np.empty((K, B, 2))
+    if not seeds:
+        raise ValueError("at least one seed is needed")
+    policies = dict(policies or {})
+    normalized = {g: bool(getattr(p, "normalize_actions", True)) for g, p in policies.items()}
+    if len(set(normalized.values())) > 1:
+        raise ValueError("the policies of both groups must agree on normalize_actions")
+    team = BatchedTeam(
+        cfg,
+        len(seeds),
+        learners=tuple(policies),
+        reward_fn=reward_fn,
+        normalize_actions=next(iter(normalized.values()), True),
+    )
+    team.reset([np.random.default_rng(s) for s in seeds], initial_states)
+    boxes = {g: team.observation_fn.spaces(cfg)[g] for g in policies}
+    limits = {g: (b.low.astype(np.float32), b.high.astype(np.float32)) for g, b in boxes.items()}
+    B = team.B
+    rec = RolloutRecorder(team.core, K)
+    returns = {g: np.zeros((B, len(team.names[g]))) for g in team.learners}
+    returns = returns if reward_fn is not None else {}
 
     bar = None
     if progress is True:
@@ -102,44 +169,50 @@ def simulate_batch(
 
         bar = tqdm(total=K, desc="simulate", unit="step", leave=False)
     for k in range(K + 1):
-        ugv_pos[k], ugv_vel[k], ugv_cen[k] = core.ugv_pos, core.ugv_vel, core.ugv_cen
-        ugv_alive[k], uav_alive[k] = core.ugv_alive, core.uav_alive
-        uav_pos[k], uav_heading[k] = core.uav_pos, core.uav_heading
+        rec.state(k)
         if k == K:
             break
-        # The reference controllers act from the on-board observations, as in the envs.
-        alpha = ugv_action_from_obs(observer.ugv(core), cfg, ugv_lay)
-        omega, avoiding = uav_action_from_obs(observer.uav(core), cfg, uav_lay)
-        uav_chat[k] = core.chat
-        uav_avoiding[k] = avoiding
-        _, uav_omega[k] = core.advance(alpha, omega)
+        rec.before_step(k, team.world.uav_avoiding)
+        actions = {}
+        if policies:
+            obs = team.observations()
+            for g, policy in policies.items():
+                n, dim = len(team.names[g]), ACTION_DIM[g]
+                x = np.clip(obs[g].reshape(B * n, -1), *limits[g]).astype(np.float32)
+                act, _ = policy.predict(x, deterministic=True)
+                actions[g] = np.asarray(act, dtype=np.float64).reshape(B, n, dim)
+        team.step(actions)
+        rec.after_step(k, team.world.uav_omega)
+        if reward_fn is not None:
+            for g, r in team.rewards().items():
+                returns[g] += r
         if bar is not None:
             bar.update(1)
         elif callable(progress):
             progress(k + 1)
     if bar is not None:
         bar.close()
+    return rec.rollouts(cfg, seeds), returns
 
-    out = []
-    for b, seed in enumerate(seeds):
-        out.append(
-            Rollout(
-                ugv_pos=ugv_pos[:, b].copy(),
-                ugv_vel=ugv_vel[:, b].copy(),
-                ugv_centroid_est=ugv_cen[:, b].copy(),
-                uav_pos=uav_pos[:, b].copy(),
-                uav_heading=uav_heading[:, b].copy(),
-                uav_omega=uav_omega[:, b].copy(),
-                uav_avoiding=uav_avoiding[:, b].copy(),
-                uav_centroid_est=np.broadcast_to(uav_chat[:, b, None, :], (K, M, 2)).copy(),
-                adjacency=core.adjacency[b].copy(),
-                ugv_alive=ugv_alive[:, b].copy(),
-                uav_alive=uav_alive[:, b].copy(),
-                config=cfg,
-                seed=seed,
-            )
-        )
-    return out
+
+def simulate_batch(
+    config: ReconConfig | None = None,
+    *,
+    seeds: Sequence[int | None],
+    steps: int | None = None,
+    initial_states: Sequence[Mapping[str, object] | None] | None = None,
+    progress: bool | Callable[[int], None] = False,
+) -> list[Rollout]:
+    """Run ``len(seeds)`` reference-controller episodes together (B = len(seeds)).
+
+    Both groups fly on the reference controllers, acting from the on-board observations as
+    the environments' autopilots do (:func:`run_policies` with no policies).
+    """
+    if len(seeds) < 1:
+        raise ValueError("simulate_batch needs at least one seed")
+    return run_policies(
+        config, seeds=seeds, steps=steps, initial_states=initial_states, progress=progress
+    )[0]
 
 
 def simulate(

@@ -1,0 +1,391 @@
+"""The benchmark harness (recon_env.benchmark): fairness, determinism, statistics, outputs,
+policy loading and its errors."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recon_env import ReconConfig, metrics, simulate_batch
+from recon_env import benchmark as bm
+from recon_env.benchmark import BenchmarkError, mean_ci, run_benchmark, t_ppf
+from recon_env.cli import main
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+SHORT = {"episode_steps": 300}
+
+
+def _no_episodes(monkeypatch):
+    """Make any episode run fail the test: errors must come before the first episode."""
+
+    def fail(*args, **kwargs):
+        raise AssertionError("an episode ran before the error was raised")
+
+    monkeypatch.setattr(bm, "_run_batch", fail)
+
+
+# ------------------------------------------------------------------ statistics
+def test_t_quantiles_hand_values():
+    # Closed forms: df = 1 (Cauchy) and df = 2; tabulated: df = 4, 9, 19.
+    assert t_ppf(0.975, 1) == pytest.approx(math.tan(math.pi * 0.475), rel=1e-13)
+    assert t_ppf(0.975, 1) == pytest.approx(12.7062047, rel=1e-8)
+    p = 0.975
+    assert t_ppf(p, 2) == pytest.approx((2 * p - 1) / math.sqrt(2 * p * (1 - p)), rel=1e-12)
+    assert t_ppf(0.975, 4) == pytest.approx(2.7764451, rel=1e-7)
+    assert t_ppf(0.975, 9) == pytest.approx(2.2621572, rel=1e-7)
+    assert t_ppf(0.975, 19) == pytest.approx(2.0930241, rel=1e-7)
+    assert t_ppf(0.5, 7) == 0.0
+    assert t_ppf(0.025, 4) == -t_ppf(0.975, 4)
+    with pytest.raises(ValueError):
+        t_ppf(1.0, 3)
+
+
+def test_t_quantiles_match_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    for df in [*range(1, 61), 75, 100, 250, 1000, 10_000, 0.5, 2.5]:
+        for p in (0.6, 0.9, 0.95, 0.975, 0.99, 0.995, 0.9995, 0.1, 0.025):
+            assert t_ppf(p, df) == pytest.approx(stats.t.ppf(p, df), rel=1e-10, abs=1e-12), (
+                df,
+                p,
+            )
+    for df in (1, 3, 19):
+        for t in (-5.0, -0.3, 0.0, 0.7, 2.0, 40.0):
+            assert bm.t_cdf(t, df) == pytest.approx(stats.t.cdf(t, df), rel=1e-11, abs=1e-14)
+
+
+def test_confidence_interval_by_hand():
+    st = mean_ci([1.0, 2.0, 3.0, 4.0, 5.0])
+    # mean 3, s = sqrt(2.5), t_{0.975, 4} = 2.776445105 (tables): 2.776445 * 1.581139 / sqrt 5
+    assert st.n == 5 and st.mean == 3.0
+    assert st.std == pytest.approx(math.sqrt(2.5), rel=1e-14)
+    assert st.half_width == pytest.approx(1.963243, abs=5e-7)
+    assert (st.low, st.high) == pytest.approx((3.0 - st.half_width, 3.0 + st.half_width))
+    # Missing and non-finite values are left out; one value has no interval.
+    st = mean_ci([2.0, None, float("inf"), 4.0])
+    assert st.n == 2 and st.mean == 3.0
+    assert st.half_width == pytest.approx(12.7062047 * math.sqrt(2.0) / math.sqrt(2.0), rel=1e-8)
+    one = mean_ci([7.0])
+    assert one.n == 1 and one.mean == 7.0 and math.isnan(one.half_width)
+    assert mean_ci([]).n == 0
+
+
+def test_confidence_interval_matches_scipy():
+    stats = pytest.importorskip("scipy.stats")
+    x = np.random.default_rng(3).normal(size=17)
+    st = mean_ci(x.tolist())
+    low, high = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
+    assert (st.low, st.high) == pytest.approx((low, high), rel=1e-11)
+
+
+def test_near_miss_count_counts_entries():
+    # Two UAVs: inside 0.1 m at k = 0, out, in for two steps, out.
+    gaps = [0.05, 0.5, 0.08, 0.09, 0.3]
+    pos = np.zeros((len(gaps), 3, 2))
+    pos[:, 1, 0] = gaps
+    pos[:, 2, 0] = 100.0  # far from both
+    assert metrics.near_miss_count(pos) == 2
+    assert metrics.near_miss_count(pos, radius=0.01) == 0
+    assert metrics.near_miss_count(pos[:, :1]) == 0
+
+
+# ------------------------------------------------------------------ scenarios
+def test_scenarios_registry():
+    required = {
+        "paper",
+        "ring",
+        "knearest",
+        "no-compensation",
+        "current-own-state",
+        "latency",
+        "distance-trigger",
+        "large",
+    }
+    assert required <= set(bm.SCENARIOS)
+    cfgs = {name: bm.SCENARIOS[name].config() for name in required}
+    assert cfgs["paper"] == ReconConfig.paper()
+    assert cfgs["ring"].graph == "ring"
+    assert (cfgs["knearest"].graph, cfgs["knearest"].knn_k) == ("knearest", 3)
+    assert cfgs["no-compensation"].delay_compensation is False
+    assert cfgs["current-own-state"].own_state == "current"
+    assert cfgs["latency"].actuation_latency == 1
+    assert cfgs["distance-trigger"].avoidance_trigger == "distance"
+    large = cfgs["large"]
+    assert (large.n_ugv, large.n_uav) == (20, 8)
+    assert min(large.d) == pytest.approx(0.25) and max(large.d) == pytest.approx(1.6)
+    assert large.omega_max >= large.V / min(large.d)
+    assert bm.SCENARIOS["ring"].config(episode_steps=50).episode_steps == 50
+    bm.register_scenario("test-a0", "no potential forces", {"a": 0.0})
+    try:
+        assert bm.SCENARIOS["test-a0"].config().a == 0.0
+    finally:
+        del bm.SCENARIOS["test-a0"]
+
+
+# ------------------------------------------------------------------ behaviour
+def test_analytic_beats_zero_and_random_on_paper_preset():
+    """Full 3000-step episodes, 3 seeds, both groups flown by each policy."""
+    r = run_benchmark(["analytic", "zero", "random"], group="both", seeds=3, progress=False)
+    s = r.summary["paper"]
+    a = s["analytic"]
+    for other in ("zero", "random"):
+        o = s[other]
+        assert a["uav_on_orbit_fraction"].mean > 0.8 > o["uav_on_orbit_fraction"].mean + 0.7
+        for m in (
+            "uav_radius_error_mean",
+            "uav_radius_error_final",
+            "ugv_convergence_step",
+            "ugv_velocity_spread_final",
+            "ugv_linked_distance_error_final",
+        ):
+            assert a[m].mean < o[m].mean, (other, m)
+        for m in ("return_uav", "return_ugv", "ugv_min_distance"):
+            assert a[m].mean > o[m].mean, (other, m)
+    # Per episode, too: the analytic controller wins on every seed.
+    rows = {(e["policy"], e["seed"]): e for e in r.episodes}
+    for seed in r.seeds:
+        for other in ("zero", "random"):
+            assert (
+                rows["analytic", seed]["uav_radius_error_mean"]
+                < rows[other, seed]["uav_radius_error_mean"]
+            )
+            assert rows["analytic", seed]["return_ugv"] > rows[other, seed]["return_ugv"]
+    assert "analytic" in r.best("paper", "uav_on_orbit_fraction")
+
+
+def test_analytic_reproduces_simulate_exactly():
+    cfg = ReconConfig.paper(**SHORT)
+    seeds = [2, 11]
+    r = run_benchmark(["analytic"], group="uav", seeds=seeds, progress=False, overrides=SHORT)
+    ref = [metrics.summarize(ro) for ro in simulate_batch(cfg, seeds=seeds)]
+    for row, m in zip(r.episodes, ref, strict=True):
+        for key in bm.METRICS:
+            if key in m:
+                assert row[key] == m[key], key
+    # The same through module:callable (the reference policy class, called with config).
+    r2 = run_benchmark(
+        ["baselines.policies:UAVReferencePolicy"],
+        group="uav",
+        seeds=seeds,
+        progress=False,
+        overrides=SHORT,
+    )
+    for a, b in zip(r.episodes, r2.episodes, strict=True):
+        for key in bm.METRICS:
+            if key not in bm.TIMING_COLUMNS:
+                assert a[key] == b[key], key
+
+
+def _strip(episodes):
+    return [{k: v for k, v in e.items() if k not in bm.TIMING_COLUMNS} for e in episodes]
+
+
+def test_benchmark_is_deterministic_and_fair():
+    kw = {"group": "uav", "progress": False, "overrides": SHORT, "scenarios": ("paper", "latency")}
+    a = run_benchmark(["analytic", "zero", "random"], seeds=[4, 7], **kw)
+    b = run_benchmark(["analytic", "zero", "random"], seeds=[4, 7], **kw)
+    assert _strip(a.episodes) == _strip(b.episodes)
+    for scen in a.scenarios:
+        for p in a.policies:
+            for name in a.timeseries[scen][p]:
+                np.testing.assert_array_equal(
+                    a.timeseries[scen][p][name], b.timeseries[scen][p][name]
+                )
+    # Common random numbers: a seed's episode does not depend on the batch it ran in.
+    alone = run_benchmark(["random", "zero"], seeds=[7], **kw)
+    by_key = {(e["policy"], e["scenario"], e["seed"]): e for e in _strip(a.episodes)}
+    for e in _strip(alone.episodes):
+        assert e | {"batch_size": 2} == by_key[e["policy"], e["scenario"], 7] | {"batch_size": 2}
+    # Same initial conditions for every policy: the UAV error at k = 0 is the same.
+    ts = a.timeseries["paper"]
+    assert ts["analytic"]["uav_radius_error"][0] == ts["zero"]["uav_radius_error"][0]
+    assert ts["zero"]["uav_radius_error"][0] == ts["random"]["uav_radius_error"][0]
+
+
+# ------------------------------------------------------------------ outputs
+def test_output_files(tmp_path):
+    out = tmp_path / "bench"
+    policies, scenarios, seeds = ["analytic", "random"], ["paper", "ring"], [0, 5]
+    r = run_benchmark(
+        policies,
+        group="uav",
+        seeds=seeds,
+        scenarios=scenarios,
+        out=out,
+        progress=False,
+        overrides={"episode_steps": 150},
+    )
+    names = {p.name for p in r.files}
+    expected = {"results.md", "results.csv", "results.json"}
+    expected |= {f"box_{s}.png" for s in scenarios} | {f"timeseries_{s}.png" for s in scenarios}
+    assert names == expected
+    for s in scenarios:
+        for kind in ("box", "timeseries"):
+            data = (out / f"{kind}_{s}.png").read_bytes()
+            assert data.startswith(PNG_SIGNATURE) and len(data) > 5000
+    with (out / "results.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == len(policies) * len(scenarios) * len(seeds)
+    combos = {(row["policy"], row["scenario"], int(row["seed"])) for row in rows}
+    assert combos == {(p, s, x) for p in policies for s in scenarios for x in seeds}
+    assert set(rows[0]) == set(bm.EPISODE_COLUMNS)
+    assert all(float(row["uav_on_orbit_fraction"]) >= 0 for row in rows)
+    data = json.loads((out / "results.json").read_text())
+    assert len(data["episodes"]) == len(rows)
+    assert data["seeds"] == seeds and data["group"] == "uav"
+    assert set(data["summary"]) == set(scenarios)
+    st = data["summary"]["ring"]["random"]["uav_radius_error_mean"]
+    vals = [e["uav_radius_error_mean"] for e in data["episodes"]]
+    vals = [
+        v
+        for v, e in zip(vals, data["episodes"], strict=True)
+        if (e["policy"], e["scenario"]) == ("random", "ring")
+    ]
+    assert st["mean"] == pytest.approx(np.mean(vals)) and st["n"] == 2
+    assert st["ci95_half_width"] == pytest.approx(
+        t_ppf(0.975, 1) * np.std(vals, ddof=1) / math.sqrt(2)
+    )
+    md = (out / "results.md").read_text()
+    assert "### paper" in md and "### ring" in md
+    assert "| metric | | analytic | random |" in md
+    assert md.count("**") >= 2  # best values in bold
+    assert r.markdown() in md
+
+
+def test_cli_benchmark_prints_table(tmp_path, capsys):
+    out = tmp_path / "cli"
+    argv = ["benchmark", "--policies", "analytic,zero", "--group", "ugv", "--seeds", "3,8"]
+    argv += ["--scenarios", "paper,no-compensation", "--steps", "100", "--out", str(out)]
+    assert main([*argv, "--no-progress", "--no-plots"]) == 0
+    text = capsys.readouterr().out
+    assert "| UGV convergence step [step] |" in text and "### no-compensation" in text
+    assert "recon-env benchmark --policies analytic,zero --group ugv --seeds 3,8" in text
+    with (out / "results.csv").open() as fh:
+        assert len(list(csv.DictReader(fh))) == 2 * 2 * 2
+    assert not list(out.glob("*.png"))
+
+
+def test_parse_seeds():
+    assert bm.parse_seeds("3") == [0, 1, 2]
+    assert bm.parse_seeds("3,5,8") == [3, 5, 8]
+    assert bm.parse_seeds("5,") == [5]
+    assert bm.parse_seeds("100-103") == [100, 101, 102, 103]
+    for bad in ("x", "0", "5-2"):
+        with pytest.raises(BenchmarkError):
+            bm.parse_seeds(bad)
+
+
+# ------------------------------------------------------------------ errors before episodes
+def test_missing_policy_file_fails_before_any_episode(tmp_path, monkeypatch, capsys):
+    _no_episodes(monkeypatch)
+    missing = tmp_path / "nope.zip"
+    with pytest.raises(BenchmarkError, match="does not exist"):
+        run_benchmark(["analytic", str(missing)], seeds=2, progress=False)
+    out = tmp_path / "out"
+    rc = main(["benchmark", "--policies", f"analytic,{missing}", "--out", str(out)])
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "nope.zip" in err and "does not exist" in err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("policies", "scenarios", "message"),
+    [
+        (["analytic", "bogus"], ("paper",), "unknown policy 'bogus'"),
+        (["analytic"], ("paper", "nowhere"), "unknown scenario"),
+        (["analytic", "analytic"], ("paper",), "repeated policy name"),
+        (["no_such_module_xyz:make"], ("paper",), "cannot import"),
+        (["baselines.policies:Nothing"], ("paper",), "has no attribute"),
+        # a UGV policy offered for the UAVs (its .group says so)
+        (["baselines.policies:UGVReferencePolicy"], ("paper",), "not a uav policy"),
+    ],
+)
+def test_bad_policies_fail_before_any_episode(monkeypatch, policies, scenarios, message):
+    _no_episodes(monkeypatch)
+    with pytest.raises(BenchmarkError, match=message):
+        run_benchmark(policies, group="uav", seeds=2, scenarios=scenarios, progress=False)
+
+
+def test_not_a_zip_fails_clearly(tmp_path, monkeypatch):
+    _no_episodes(monkeypatch)
+    bad = tmp_path / "broken.zip"
+    bad.write_bytes(b"not a zip at all")
+    with pytest.raises(BenchmarkError, match="not a zip file"):
+        run_benchmark([str(bad)], seeds=1, progress=False)
+
+
+# ------------------------------------------------------------------ SB3 model files
+def _tiny_model(group: str, path: Path, algo: str = "PPO", vecnormalize: bool = False):
+    """An untrained SB3 model with the spaces of ``group`` on the paper preset."""
+    pytest.importorskip("stable_baselines3")
+    import gymnasium as gym
+    import stable_baselines3 as sb3
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    from recon_env.hooks import OnBoardObservation
+
+    box = OnBoardObservation().spaces(ReconConfig.paper())[group]
+
+    class Env(gym.Env):
+        observation_space = gym.spaces.Box(
+            box.low.astype(np.float32), box.high.astype(np.float32), dtype=np.float32
+        )
+        action_space = gym.spaces.Box(-1.0, 1.0, ({"ugv": 2, "uav": 1}[group],), np.float32)
+
+        def reset(self, seed=None, options=None):
+            return np.zeros(self.observation_space.shape, np.float32), {}
+
+        def step(self, action):
+            return np.zeros(self.observation_space.shape, np.float32), 0.0, False, False, {}
+
+    kwargs = {"n_steps": 8, "batch_size": 8} if algo == "PPO" else {}
+    model = getattr(sb3, algo)("MlpPolicy", Env(), device="cpu", seed=0, **kwargs)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    model.save(str(path))
+    vn = None
+    if vecnormalize:
+        vn = VecNormalize(DummyVecEnv([Env]))
+        vn.obs_rms.mean = np.linspace(-1.0, 1.0, box.shape[0])
+        vn.obs_rms.var = np.full(box.shape[0], 4.0)
+        vn.save(str(path.with_name("vecnormalize.pkl")))
+    return model, vn
+
+
+def test_sb3_model_of_the_wrong_group_fails_before_any_episode(tmp_path, monkeypatch):
+    path = tmp_path / "ugv_model.zip"
+    _tiny_model("ugv", path)
+    _no_episodes(monkeypatch)
+    with pytest.raises(BenchmarkError, match=r"matches the ugv group \(use --group ugv\)"):
+        run_benchmark(["analytic", str(path)], group="uav", seeds=2, progress=False)
+    # The UAV spaces of another team size do not fit either.
+    uav = tmp_path / "uav" / "model.zip"
+    _tiny_model("uav", uav)
+    with pytest.raises(BenchmarkError, match="M = 8 UAVs"):
+        run_benchmark([str(uav)], group="uav", seeds=1, scenarios=("large",), progress=False)
+
+
+def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
+    path = tmp_path / "sac" / "model.zip"
+    model, vn = _tiny_model("uav", path, algo="SAC", vecnormalize=True)
+    pol = bm.resolve_policy(f"learned={path}")
+    assert pol.name == "learned" and pol.payload["algorithm"] == "SAC"
+    assert pol.payload["vecnormalize"] is not None
+    cfg = ReconConfig.paper(**SHORT)
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(6, 24))
+    act = pol.actor(cfg, "uav", [0], {"ugv": 57, "uav": 24})(obs)
+    space = model.observation_space  # the actor clips into it, as the environments do
+    seen = np.clip(obs, space.low, space.high).astype(np.float32)
+    expected, _ = model.predict(vn.normalize_obs(seen), deterministic=True)
+    np.testing.assert_allclose(act, expected * cfg.omega_max)  # [-1, 1] box: normalized
+    r = run_benchmark(
+        ["analytic", f"learned={path}"], group="uav", seeds=2, progress=False, overrides=SHORT
+    )
+    assert [e["policy"] for e in r.episodes] == ["analytic", "analytic", "learned", "learned"]
+    ppo = tmp_path / "ppo" / "model.zip"
+    _tiny_model("uav", ppo, algo="PPO")
+    assert bm.resolve_policy(str(ppo)).payload["algorithm"] == "PPO"
