@@ -60,7 +60,7 @@ import numpy as np
 
 from recon_env import metrics
 from recon_env.config import ReconConfig
-from recon_env.rollout import Rollout
+from recon_env.rollout import Rollout, RolloutRecorder
 
 GROUP_CHOICES = ("ugv", "uav", "both")
 _GROUPS = ("ugv", "uav")
@@ -958,44 +958,21 @@ def _run_batch(
 
     groups = _GROUPS if group == "both" else (group,)
     t0 = time.perf_counter()
-    B, N, M, K = len(seeds), config.n_ugv, config.n_uav, config.episode_steps
+    B, K = len(seeds), config.episode_steps
     team = BatchedTeam(config, B, learners=groups, reward_fn=reward_fn)
     team.reset([np.random.default_rng(s) for s in seeds])
     spaces = team.observation_fn.spaces(config)
     obs_dims = {g: int(spaces[g].shape[-1]) for g in _GROUPS}
     actors = {g: policy.actor(config, g, seeds, obs_dims) for g in groups if team.names[g]}
-    core = team.core
-
-    ugv_pos = np.empty((K + 1, B, N, 2))
-    ugv_vel = np.empty((K + 1, B, N, 2))
-    ugv_cen = np.empty((K + 1, B, N, 2))
-    uav_pos = np.empty((K + 1, B, M, 2))
-    uav_heading = np.empty((K + 1, B, M))
-    uav_omega = np.empty((K, B, M))
-    uav_avoiding = np.empty((K, B, M), dtype=bool)
-    uav_chat = np.empty((K, B, 2))
-    # Alive flags of the fault models (recorded when the core and Rollout have them).
-    alive_fields = [
-        f
-        for f in ("ugv_alive", "uav_alive")
-        if f in {x.name for x in dataclasses.fields(Rollout)} and hasattr(core, f)
-    ]
-    alive = {
-        f: np.empty((K + 1, B, N if f == "ugv_alive" else M), dtype=bool) for f in alive_fields
-    }
+    rec = RolloutRecorder(team.core, K)
     returns = {g: np.zeros(B) for g in _GROUPS}
     paid = dict.fromkeys(_GROUPS, False)
 
     for k in range(K + 1):
-        ugv_pos[k], ugv_vel[k], ugv_cen[k] = core.ugv_pos, core.ugv_vel, core.ugv_cen
-        uav_pos[k], uav_heading[k] = core.uav_pos, core.uav_heading
-        for f in alive_fields:
-            alive[f][k] = getattr(core, f)
+        rec.state(k)
         if k == K:
             break
-        world = team.world
-        uav_chat[k] = core.chat
-        uav_avoiding[k] = world.uav_avoiding
+        rec.before_step(k, team.world.uav_avoiding)
         obs = _default_obs(team)
         actions = {}
         for g in groups:
@@ -1007,7 +984,7 @@ def _run_batch(
             act = _shape_actions(actors[g](flat), B * n, dim)
             actions[g] = act.reshape(B, n, dim)
         team.step(actions)
-        uav_omega[k] = team.world.uav_omega
+        rec.after_step(k, team.world.uav_omega)
         rewards = team.reward_fn(team.world)
         for g in _GROUPS:
             r = rewards.get(g)
@@ -1018,23 +995,7 @@ def _run_batch(
             on_step(k + 1)
     wall = time.perf_counter() - t0
 
-    rollouts = [
-        Rollout(
-            ugv_pos=ugv_pos[:, b],
-            ugv_vel=ugv_vel[:, b],
-            ugv_centroid_est=ugv_cen[:, b],
-            uav_pos=uav_pos[:, b],
-            uav_heading=uav_heading[:, b],
-            uav_omega=uav_omega[:, b],
-            uav_avoiding=uav_avoiding[:, b],
-            uav_centroid_est=np.broadcast_to(uav_chat[:, b, None, :], (K, M, 2)),
-            adjacency=core.adjacency[b].copy(),
-            **{f: alive[f][:, b] for f in alive_fields},
-            config=config,
-            seed=int(seed),
-        )
-        for b, seed in enumerate(seeds)
-    ]
+    rollouts = rec.rollouts(config, [int(seed) for seed in seeds])
     out_returns = {g: (returns[g] if paid[g] else np.full(B, np.nan)) for g in _GROUPS}
     return rollouts, out_returns, wall
 
