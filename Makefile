@@ -1,6 +1,7 @@
 # Two set-up commands on a fresh machine (see README.md):
 #   make demo   creates .venv, installs recon-env, runs the paper scenario, writes figures + summary
-#   make test   creates .venv, installs recon-env with the dev extra, runs the whole test suite
+#   make test   creates .venv, installs recon-env with the dev, train and rllib extras, runs the
+#               tests
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -19,8 +20,10 @@ $(VENV)/.installed: $(VENV)/.created pyproject.toml constraints.txt
 	$(PIP) -e .
 	touch $@
 
+# torch first, pinned (the CPU build on this machine's disk), then the dev, train and rllib extras.
 $(VENV)/.dev: $(VENV)/.installed
-	$(PIP) -e ".[dev]"
+	$(PIP) torch==2.13.0
+	$(PIP) -e ".[dev,train,rllib]"
 	touch $@
 
 venv: $(VENV)/.installed

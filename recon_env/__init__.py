@@ -1,7 +1,9 @@
 """recon-env: a multi-agent RL environment of a UGV/UAV reconnaissance team (MODEL.md).
 
 Importing the package registers ``recon_env/Recon-v0`` with PettingZoo's registry
-(``pettingzoo.make("parallel", "recon_env/Recon-v0")`` and ``"aec"``).
+(``pettingzoo.make("parallel", "recon_env/Recon-v0")`` and ``"aec"``) and the Gymnasium
+single-agent views ``recon_env/UAVOrbit-v0``, ``UAVTeam-v0``, ``UGVFlock-v0``, ``UGVTeam-v0``
+(:mod:`recon_env.gym_envs`).
 """
 
 from recon_env.config import ReconConfig
@@ -20,6 +22,9 @@ def _register() -> None:
         pettingzoo.register("parallel", ENV_ID, entry_point="recon_env.environment:parallel_env")
     if ENV_ID not in aec_registry:
         pettingzoo.register("aec", ENV_ID, entry_point="recon_env.environment:env")
+    from recon_env.gym_envs import register_gym_envs  # Gymnasium single-agent views
+
+    register_gym_envs()
 
 
 _register()

@@ -199,6 +199,22 @@ class BatchedTeam:
             ugv_tables=core.ugv_view(),
         )
 
+    def reference_actions(self, group: str) -> np.ndarray:
+        """(B, n, dim) physical actions of ``group``'s reference controller at the current step
+        (what its autopilot would fly now), computed from the default on-board observations.
+
+        Used to fly one learner among autopilots of its own group (``recon_env.gym_envs``).
+        """
+        if group not in GROUPS:
+            raise ValueError(f"unknown group {group!r}; choose from {GROUPS}")
+        if self.world is None:
+            raise RuntimeError("call reset() before reference_actions()")
+        if group == "uav":
+            return np.asarray(self._ref_omega, dtype=np.float64)[..., None]
+        if self._ref_alpha is not None:
+            return np.asarray(self._ref_alpha, dtype=np.float64)
+        return self._ugv_reference(self.world.ugv_obs, self.config, self.layouts["ugv"])
+
     def observations(self) -> dict[str, np.ndarray]:
         """The observation hook's output per learner group, (B, n, D) float64, made finite."""
         out = self.observation_fn(self.world)

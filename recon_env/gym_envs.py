@@ -1,0 +1,248 @@
+"""Single-agent Gymnasium views of the team, registered when :mod:`recon_env` is imported.
+
+==========================  ============================================================
+id                          what the agent controls
+==========================  ============================================================
+``recon_env/UAVOrbit-v0``   one UAV (``agent_index``, default 0); the other UAVs fly the
+                            analytic controller and the UGVs their reference controller
+``recon_env/UAVTeam-v0``    all M UAVs: one joint action Box(M,), the M observations
+                            concatenated; the UGVs on autopilot
+``recon_env/UGVFlock-v0``   one UGV (``agent_index``) among reference UGVs; UAVs on autopilot
+``recon_env/UGVTeam-v0``    all N UGVs: joint action Box(2N,), concatenated observations
+==========================  ============================================================
+
+Each is a batch of one of :class:`recon_env.team.BatchedTeam` with the agent's group as the
+learner. Actions are normalized to [-1, 1] (float32), scaled to +-omega_max [rad/s] or
++-alpha_max [m/s^2]; the autopilots of the learner's own group fly their reference actions
+(:meth:`BatchedTeam.reference_actions`). Observations are the group's default Box (or that of
+``observation_fn``) cast to float32. The reward is ``reward_fn``'s (default: the team reward of
+:mod:`recon_env.hooks`): the agent's own for a single agent, the group mean for a team.
+Episodes are truncated after ``episode_steps`` and, with ``terminate_on_collision``, terminated
+on a collision. ``reset(seed=s)`` draws the initial state from ``numpy.random.default_rng(s)``
+(the same as :func:`recon_env.simulate` with ``seed=s``).
+
+``gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, episode_steps=500)``: keyword
+arguments are those of :class:`ReconSingleAgentEnv`, and any :class:`ReconConfig` field.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from recon_env.config import ReconConfig
+from recon_env.hooks import GROUPS
+from recon_env.rollout import resolve_seed
+from recon_env.team import ACTION_DIM, BatchedTeam
+
+#: Per-agent info keys, from :meth:`BatchedTeam.metrics` (metric name -> info key).
+INFO_KEYS = {
+    "ugv": {
+        "ugv_min_distance": "min_distance",
+        "ugv_velocity_error": "velocity_error",
+    },
+    "uav": {
+        "uav_radius_error": "radius_error",
+        "uav_avoiding": "avoiding",
+        "uav_min_separation": "min_separation",
+        "uav_omega": "omega",
+    },
+}
+
+
+class ReconSingleAgentEnv(gymnasium.Env):
+    """One agent (``team=False``) or a whole group as one joint agent (``team=True``).
+
+    Parameters
+    ----------
+    group: ``"uav"`` or ``"ugv"``.
+    team: control every agent of the group with one joint action.
+    agent_index: the controlled agent when ``team=False``.
+    config: the model (default: the paper preset); ``**overrides`` are applied to it.
+    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
+        :class:`BatchedTeam`.
+    render_mode: None or ``"rgb_array"``.
+
+    ``info``: ``step``, the controlled agent's metrics (``radius_error``, ``min_separation``,
+    ``avoiding``, ``omega`` for a UAV; ``min_distance``, ``velocity_error`` for a UGV; arrays
+    over the group for a team) and ``action_clipped``.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
+
+    def __init__(
+        self,
+        group: str = "uav",
+        team: bool = False,
+        agent_index: int = 0,
+        config: ReconConfig | None = None,
+        *,
+        observation_fn: Any = None,
+        reward_fn: Any = None,
+        terminate_on_collision: bool = False,
+        ugv_collision_radius: float = 0.05,
+        uav_collision_radius: float = 0.02,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if group not in GROUPS:
+            raise ValueError(f"group: unknown group {group!r}; choose from {GROUPS}")
+        cfg = ReconConfig.paper() if config is None else config
+        if not isinstance(cfg, ReconConfig):
+            raise TypeError(f"config must be a ReconConfig, got {type(cfg).__name__}")
+        self.config = cfg.replace(**overrides) if overrides else cfg
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode: None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
+        self._team = BatchedTeam(
+            self.config,
+            1,
+            learners=(group,),
+            observation_fn=observation_fn,
+            reward_fn=reward_fn,
+            normalize_actions=True,
+            terminate_on_collision=terminate_on_collision,
+            ugv_collision_radius=ugv_collision_radius,
+            uav_collision_radius=uav_collision_radius,
+        )
+        self.group, self.team = group, bool(team)
+        self.normalize_actions = True
+        n = len(self._team.names[group])
+        if n == 0:
+            raise ValueError(f"group {group!r} has no agents in this configuration")
+        if isinstance(agent_index, bool) or not isinstance(agent_index, int | np.integer):
+            raise ValueError(f"agent_index must be an int, got {agent_index!r}")
+        if not 0 <= agent_index < n:
+            raise ValueError(f"agent_index: {agent_index} is not in 0..{n - 1}")
+        self.agent_index = int(agent_index)
+        self.n_agents, self.dim = n, ACTION_DIM[group]
+        box = self._team.observation_fn.spaces(self.config)[group]
+        low, high = box.low.astype(np.float32), box.high.astype(np.float32)
+        if self.team:
+            low, high = np.tile(low, n), np.tile(high, n)
+            shape = (n * self.dim,)
+        else:
+            shape = (self.dim,)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape, np.float32)
+        self._rng: np.random.Generator | None = None
+        self._renderer: Any = None
+        self._done = True
+
+    @property
+    def agent_names(self) -> list[str]:
+        """The controlled agents."""
+        names = self._team.names[self.group]
+        return list(names) if self.team else [names[self.agent_index]]
+
+    # ------------------------------------------------------------------ API
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode; ``options={"initial_state": {...}}`` as in :func:`simulate`."""
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if seed is not None:
+            self._rng = np.random.default_rng(resolve_seed(seed))
+        elif self._rng is None:
+            self._rng = np.random.default_rng(resolve_seed(None))
+        state = options.get("initial_state")
+        self._team.reset([self._rng], None if state is None else [state])
+        self._done = False
+        return self._obs(), self._info()
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._done:
+            raise RuntimeError("the episode is over (or not started): call reset()")
+        act = np.asarray(action, dtype=np.float64)
+        if act.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {act.shape}, expected {self.action_space.shape}")
+        team = self._team
+        if self.team:
+            group_act = act.reshape(1, self.n_agents, self.dim)
+        else:
+            scale = team.scale[self.group]
+            group_act = np.clip(team.reference_actions(self.group) / scale, -1.0, 1.0)
+            group_act[0, self.agent_index] = act
+        team.step({self.group: group_act})
+        r = team.rewards()[self.group][0]
+        reward = float(r.mean() if self.team else r[self.agent_index])
+        terminated = bool(team.terminated()[0])
+        truncated = bool(team.truncated()[0]) and not terminated
+        self._done = terminated or truncated
+        return self._obs(), reward, terminated, truncated, self._info()
+
+    def _obs(self) -> np.ndarray:
+        arr = self._team.observations()[self.group][0]
+        arr = arr.reshape(-1) if self.team else arr[self.agent_index]
+        return np.clip(arr, self.observation_space.low, self.observation_space.high).astype(
+            np.float32
+        )
+
+    def _info(self) -> dict[str, Any]:
+        m, team = self._team.metrics(), self._team
+        sel = slice(None) if self.team else self.agent_index
+        info: dict[str, Any] = {"step": int(team.core.k[0])}
+        for name, key in INFO_KEYS[self.group].items():
+            v = np.asarray(m[name][0, sel])
+            info[key] = v.copy() if self.team else v.item()
+        clipped = team.clipped[self.group][0, sel]
+        info["action_clipped"] = np.asarray(clipped).copy() if self.team else bool(clipped)
+        return info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; returning None")
+            return None
+        if self._team.world is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from recon_env.render import Renderer
+
+            self._renderer = Renderer(self.config)
+        return self._renderer.draw(self._team.core, self._team.world.uav_avoiding[0])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def uav_orbit_env(**kwargs: Any) -> ReconSingleAgentEnv:
+    """``recon_env/UAVOrbit-v0``: one learning UAV among autopilots."""
+    return ReconSingleAgentEnv("uav", False, **kwargs)
+
+
+def uav_team_env(**kwargs: Any) -> ReconSingleAgentEnv:
+    """``recon_env/UAVTeam-v0``: all UAVs as one joint action."""
+    return ReconSingleAgentEnv("uav", True, **kwargs)
+
+
+def ugv_flock_env(**kwargs: Any) -> ReconSingleAgentEnv:
+    """``recon_env/UGVFlock-v0``: one learning UGV among autopilots."""
+    return ReconSingleAgentEnv("ugv", False, **kwargs)
+
+
+def ugv_team_env(**kwargs: Any) -> ReconSingleAgentEnv:
+    """``recon_env/UGVTeam-v0``: all UGVs as one joint action."""
+    return ReconSingleAgentEnv("ugv", True, **kwargs)
+
+
+#: The registered ids and their entry points.
+ENV_IDS = {
+    "recon_env/UAVOrbit-v0": "recon_env.gym_envs:uav_orbit_env",
+    "recon_env/UAVTeam-v0": "recon_env.gym_envs:uav_team_env",
+    "recon_env/UGVFlock-v0": "recon_env.gym_envs:ugv_flock_env",
+    "recon_env/UGVTeam-v0": "recon_env.gym_envs:ugv_team_env",
+}
+
+
+def register_gym_envs() -> None:
+    """Register the four ids with Gymnasium (idempotent)."""
+    for env_id, entry_point in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point=entry_point, disable_env_checker=False)

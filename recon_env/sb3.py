@@ -1,0 +1,276 @@
+"""A stable-baselines3 VecEnv over the batched task layer (:class:`recon_env.team.BatchedTeam`).
+
+Every agent of the learning group in every simulated environment is one VecEnv slot, and all
+slots share one policy: with ``n_envs`` environments of M UAVs, ``num_envs = n_envs * M`` and
+slot ``b * M + m`` is UAV m of environment b. The other group flies on its reference controller
+inside the team (autopilot). All environments step together in one batched core: no
+subprocesses.
+
+Episode ends follow SB3's conventions: when environment b is truncated (``episode_steps``
+reached) or terminated (a collision, with ``terminate_on_collision=True``), every slot of b
+reports ``done``, ``infos[i]["terminal_observation"]`` (the last observation of the episode)
+and ``infos[i]["TimeLimit.truncated"] = truncated and not terminated`` (so SB3 bootstraps
+from the value of the terminal observation at time limits), and environment b alone is reset;
+the observation returned for its slots is the first one of the new episode.
+
+Seeding: environment b draws its initial states from ``numpy.random.default_rng(seed + b)``
+at its first reset and continues with that same generator at its later resets, so
+``make_vec_env(seed=s)`` reproduces a run exactly. :meth:`ReconVecEnv.seed` (which SB3 calls
+with the model's seed) replaces the generators the same way, for the next :meth:`reset`.
+
+Example::
+
+    from stable_baselines3 import PPO
+    from recon_env.sb3 import make_vec_env
+
+    venv = make_vec_env("uav", n_envs=8, seed=0)  # 32 slots on the paper preset
+    model = PPO("MlpPolicy", venv, seed=0).learn(10_000)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+
+from recon_env.config import ReconConfig
+from recon_env.gym_envs import INFO_KEYS
+from recon_env.hooks import GROUPS
+from recon_env.team import ACTION_DIM, BatchedTeam
+
+
+def group_observation_space(team: BatchedTeam, group: str) -> spaces.Box:
+    """The observation hook's Box of ``group`` cast to float32 (as the ParallelEnv does)."""
+    box = team.observation_fn.spaces(team.config)[group]
+    return spaces.Box(
+        low=box.low.astype(np.float32), high=box.high.astype(np.float32), dtype=np.float32
+    )
+
+
+class ReconVecEnv(VecEnv):
+    """SB3 VecEnv: the agents of ``group`` in ``n_envs`` environments, one slot each.
+
+    Parameters
+    ----------
+    group: the learning group, ``"uav"`` or ``"ugv"``.
+    n_envs: number of simulated environments B.
+    config: the model (default: the paper preset).
+    reward_fn, observation_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    seed: environment b is seeded with ``numpy.random.default_rng(seed + b)``.
+    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
+        :class:`BatchedTeam`.
+    render_mode: None or ``"rgb_array"`` (:meth:`get_images` draws each environment).
+
+    Actions are normalized: ``Box(-1, 1, (dim,), float32)`` scaled to +-omega_max (UAV) or
+    +-alpha_max (UGV). Observations are the hook's Box cast to float32 (values clipped into
+    it). ``infos[i]`` holds ``step``, ``env_index``, ``agent``, ``action_clipped`` and the
+    agent's metrics (UAV: ``radius_error`` [m], ``avoiding``, ``min_separation`` [m],
+    ``omega`` [rad/s]; UGV: ``min_distance`` [m], ``velocity_error`` [m/s]).
+    """
+
+    def __init__(
+        self,
+        group: str = "uav",
+        n_envs: int = 8,
+        config: ReconConfig | None = None,
+        reward_fn: Any = None,
+        seed: int = 0,
+        *,
+        observation_fn: Any = None,
+        terminate_on_collision: bool = False,
+        ugv_collision_radius: float = 0.05,
+        uav_collision_radius: float = 0.02,
+        render_mode: str | None = None,
+    ) -> None:
+        if group not in GROUPS:
+            raise ValueError(f"group: unknown group {group!r}; choose from {GROUPS}")
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: None or 'rgb_array', got {render_mode!r}")
+        cfg = ReconConfig.paper() if config is None else config
+        self.team = BatchedTeam(
+            cfg,
+            int(n_envs),
+            learners=(group,),
+            observation_fn=observation_fn,
+            reward_fn=reward_fn,
+            normalize_actions=True,
+            terminate_on_collision=terminate_on_collision,
+            ugv_collision_radius=ugv_collision_radius,
+            uav_collision_radius=uav_collision_radius,
+        )
+        self.config = cfg
+        self.group = group
+        self.n_envs = int(n_envs)
+        self.n_agents = len(self.team.names[group])
+        if self.n_agents == 0:
+            raise ValueError(f"group {group!r} has no agents in this configuration")
+        self.normalize_actions = True
+        self.render_mode = render_mode
+        self.dim = ACTION_DIM[group]
+        obs_space = group_observation_space(self.team, group)
+        act_space = spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
+        self._low, self._high = obs_space.low, obs_space.high
+        self._seed_base = self._check_seed(seed)
+        self._rngs = self._make_rngs(self._seed_base)
+        self._actions: np.ndarray | None = None
+        self._started = False
+        self._renderers: list[Any] | None = None
+        self._slot_names = [a for _ in range(self.n_envs) for a in self.team.names[group]]
+        self._slot_env = np.repeat(np.arange(self.n_envs), self.n_agents)
+        super().__init__(self.n_envs * self.n_agents, obs_space, act_space)
+
+    # ------------------------------------------------------------------ seeding
+    @staticmethod
+    def _check_seed(seed: Any) -> int:
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"seed must be a non-negative int, got {seed!r}")
+        return int(seed)
+
+    def _make_rngs(self, base: int) -> list[np.random.Generator]:
+        return [np.random.default_rng(base + b) for b in range(self.n_envs)]
+
+    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+        """Re-seed: at the next :meth:`reset`, environment b starts from
+        ``default_rng(seed + b)``. Returns the seed of each slot's environment."""
+        if seed is None:
+            seed = int(np.random.SeedSequence().entropy % (2**32))
+        self._seed_base = self._check_seed(seed)
+        self._rngs = self._make_rngs(self._seed_base)
+        return [self._seed_base + int(b) for b in self._slot_env]
+
+    # ------------------------------------------------------------------ episode
+    def reset(self) -> np.ndarray:
+        """Reset every environment (continuing each one's generator) and return (num_envs, D)."""
+        self.team.reset(self._rngs)
+        self._started = True
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = self._infos(np.zeros(self.num_envs, dtype=bool))
+        return self._obs()
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if not self._started:
+            raise RuntimeError("ReconVecEnv: call reset() before step()")
+        if self._actions is None:
+            raise RuntimeError("ReconVecEnv: step_wait() without step_async()")
+        acts = self._actions.reshape(self.n_envs, self.n_agents, self.dim)
+        self._actions = None
+        team = self.team
+        team.step({self.group: acts})
+        rewards = team.rewards()[self.group].reshape(-1).astype(np.float32)
+        clipped = team.clipped[self.group].reshape(-1)
+        obs = self._obs()
+        truncated, terminated = team.truncated(), team.terminated()
+        ended = truncated | terminated
+        infos = self._infos(clipped)
+        dones = np.repeat(ended, self.n_agents)
+        if ended.any():
+            ids = np.flatnonzero(ended)
+            time_limit = np.repeat(truncated & ~terminated, self.n_agents)
+            for i in np.flatnonzero(dones):
+                infos[i]["terminal_observation"] = obs[i].copy()
+                infos[i]["TimeLimit.truncated"] = bool(time_limit[i])
+            team.reset([self._rngs[b] for b in ids], env_ids=ids)
+            obs = self._obs()
+        return obs, rewards, dones, infos
+
+    def _obs(self) -> np.ndarray:
+        arr = self.team.observations()[self.group].reshape(self.num_envs, -1)
+        return np.clip(arr, self._low, self._high).astype(np.float32)
+
+    def _infos(self, clipped: np.ndarray) -> list[dict[str, Any]]:
+        team = self.team
+        m = team.metrics()
+        cols = {key: m[name].reshape(-1).tolist() for name, key in INFO_KEYS[self.group].items()}
+        steps = np.repeat(team.core.k, self.n_agents).tolist()
+        env_idx = self._slot_env.tolist()
+        clipped = np.asarray(clipped).reshape(-1).tolist()
+        keys = list(cols)
+        values = list(zip(*(cols[k] for k in keys), strict=True))
+        return [
+            {
+                "step": steps[i],
+                "env_index": env_idx[i],
+                "agent": self._slot_names[i],
+                "action_clipped": bool(clipped[i]),
+                **dict(zip(keys, values[i], strict=True)),
+            }
+            for i in range(self.num_envs)
+        ]
+
+    def close(self) -> None:
+        if self._renderers is not None:
+            for r in self._renderers:
+                if r is not None:
+                    r.close()
+            self._renderers = None
+
+    # ------------------------------------------------------------------ attributes
+    # All slots share one object (this VecEnv): attributes are read from and written to it,
+    # and a method is called once, its result repeated for every requested slot.
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        value = getattr(self, attr_name)
+        return [value for _ in self._get_indices(indices)]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        idx = list(self._get_indices(indices))
+        if len(idx) != self.num_envs:
+            raise ValueError("ReconVecEnv: attributes are shared by all slots; set them on all")
+        setattr(self, attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs
+    ) -> list[Any]:
+        idx = list(self._get_indices(indices))
+        result = getattr(self, method_name)(*method_args, **method_kwargs)
+        return [result for _ in idx]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        return [False for _ in self._get_indices(indices)]
+
+    # ------------------------------------------------------------------ rendering
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One frame per slot: slot i shows its environment (drawn once per environment)."""
+        if self.render_mode != "rgb_array":
+            return [None] * self.num_envs
+        if not self._started:
+            raise RuntimeError("ReconVecEnv: call reset() before rendering")
+        from types import SimpleNamespace
+
+        from recon_env.render import Renderer
+
+        if self._renderers is None:
+            self._renderers = [Renderer(self.config) for _ in range(self.n_envs)]
+        frames = []
+        core, avoiding = self.team.core, self.team.world.uav_avoiding
+        for b, renderer in enumerate(self._renderers):
+            names = ("k", "ugv_pos", "ugv_cen", "adjacency", "uav_pos", "uav_heading", "chat")
+            one = SimpleNamespace(**{name: getattr(core, name)[b : b + 1] for name in names})
+            frames.append(renderer.draw(one, avoiding[b]))
+        return [frames[b] for b in self._slot_env]
+
+
+def make_vec_env(
+    group: str = "uav",
+    n_envs: int = 8,
+    config: ReconConfig | None = None,
+    reward_fn: Any = None,
+    seed: int = 0,
+    **env_kwargs: Any,
+) -> ReconVecEnv:
+    """A :class:`ReconVecEnv` of ``n_envs`` environments in which every agent of ``group`` is
+    one slot (``num_envs = n_envs * n_agents``); ``env_kwargs`` go to :class:`ReconVecEnv`
+    (``observation_fn``, ``terminate_on_collision``, collision radii, ``render_mode``)."""
+    return ReconVecEnv(group, n_envs, config, reward_fn, seed, **env_kwargs)
+
+
+__all__ = ["INFO_KEYS", "ReconVecEnv", "group_observation_space", "make_vec_env"]

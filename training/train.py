@@ -1,0 +1,414 @@
+"""Train a UAV or UGV policy with stable-baselines3 on the batched VecEnv.
+
+    python -m training.train --group uav --algo ppo --total-timesteps N --n-envs K --seed S \
+        --out runs/NAME [--config training/configs/uav_ppo_paper.json] \
+        [--resume runs/NAME/checkpoints/model_X_steps.zip] [--set field=value ...] \
+        [--export baselines/pretrained]
+
+Precedence: :class:`training.config.TrainConfig` defaults < ``--config`` JSON < the flags.
+``--out`` (default ``runs/{group}_{algo}_seed{seed}``) receives:
+
+- ``model.zip`` and ``vecnormalize.pkl`` (the observation/reward statistics), ``config.json``
+  and ``versions.json``, ``train_info.json`` (wall time, timesteps);
+- ``tb/``: TensorBoard logs (``tensorboard --logdir runs``), with ``eval_learned/*`` and
+  ``eval_analytic/*``: the :func:`recon_env.metrics.summarize` metrics of the learned policy
+  and of the analytic controller on the same held-out seeds;
+- ``evaluations.csv`` and ``evaluations.jsonl``: those evaluations per seed;
+- ``checkpoints/model_{T}_steps.zip`` (+ ``model_vecnormalize_{T}_steps.pkl``).
+
+``--resume CKPT`` continues a run from a checkpoint: the timestep counter goes on from the
+checkpoint's (``reset_num_timesteps=False``) up to ``total_timesteps``, with the checkpoint's
+normalization statistics; the configuration is the run's ``config.json`` unless given.
+``--export DIR`` copies the final model, its statistics, config and versions to DIR and writes
+the 20-seed evaluation against the analytic controller there (``evaluation.json``,
+``evaluation.md``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.config import TrainConfig, algo_class, load_model
+from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
+
+EXPORT_SEEDS = tuple(range(1000, 1020))
+
+
+# ---------------------------------------------------------------------- environment
+def make_env(tc: TrainConfig, seed: int | None = None) -> Any:
+    """The training VecEnv: :class:`recon_env.sb3.ReconVecEnv` (n_envs environments, one slot
+    per agent of ``tc.group``) under ``VecMonitor`` and, if enabled, ``VecNormalize``."""
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    import baselines.learned  # noqa: F401  (registers the "uav_body" observation)
+    from recon_env.sb3 import make_vec_env
+
+    venv = make_vec_env(
+        tc.group,
+        tc.n_envs,
+        tc.env_config(),
+        tc.reward_fn(),
+        tc.seed if seed is None else seed,
+        observation_fn=tc.observation,
+        terminate_on_collision=tc.terminate_on_collision,
+    )
+    venv = VecMonitor(venv)
+    if tc.normalize_obs or tc.normalize_reward:
+        venv = VecNormalize(
+            venv,
+            norm_obs=tc.normalize_obs,
+            norm_reward=tc.normalize_reward,
+            clip_obs=tc.clip_obs,
+            gamma=tc.gamma,
+        )
+    return venv
+
+
+def versions() -> dict[str, str]:
+    """Versions of what a model depends on (saved as ``versions.json``)."""
+    import gymnasium
+    import pettingzoo
+    import stable_baselines3
+    import torch
+
+    import recon_env
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "stable_baselines3": stable_baselines3.__version__,
+        "gymnasium": gymnasium.__version__,
+        "pettingzoo": pettingzoo.__version__,
+        "recon_env": recon_env.__version__,
+        "platform": platform.platform(),
+    }
+
+
+def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
+    import torch
+
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[tc.activation]
+    common = {
+        "learning_rate": tc.learning_rate,
+        "gamma": tc.gamma,
+        "seed": tc.seed,
+        "device": "cpu",
+        "verbose": 0,
+        "tensorboard_log": tb_dir,
+    }
+    if tc.algo == "ppo":
+        return algo_class("ppo")(
+            "MlpPolicy",
+            venv,
+            n_steps=tc.n_steps,
+            batch_size=tc.batch_size,
+            n_epochs=tc.n_epochs,
+            gae_lambda=tc.gae_lambda,
+            clip_range=tc.clip_range,
+            ent_coef=tc.ent_coef,
+            vf_coef=tc.vf_coef,
+            max_grad_norm=tc.max_grad_norm,
+            target_kl=tc.target_kl,
+            policy_kwargs={
+                "net_arch": list(tc.net_arch),
+                "activation_fn": act,
+                "log_std_init": tc.log_std_init,
+            },
+            **common,
+        )
+    return algo_class("sac")(
+        "MlpPolicy",
+        venv,
+        buffer_size=tc.buffer_size,
+        learning_starts=tc.learning_starts,
+        batch_size=tc.sac_batch_size,
+        train_freq=tc.train_freq,
+        gradient_steps=tc.gradient_steps,
+        tau=tc.tau,
+        policy_kwargs={
+            "net_arch": list(tc.net_arch),
+            "activation_fn": act,
+            "log_std_init": tc.log_std_init,
+        },
+        **common,
+    )
+
+
+def _obs_stats(venv: Any) -> tuple[Any, float, float]:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(venv, VecNormalize) and venv.norm_obs:
+        return venv.obs_rms, venv.clip_obs, venv.epsilon
+    return None, 10.0, 1e-8
+
+
+def learned_policy(model: Any, tc: TrainConfig, venv: Any) -> Any:
+    """The model as a :class:`baselines.learned.LearnedPolicy` acting from default observations
+    (normalized actions), with the current normalization statistics."""
+    from baselines.learned import LearnedPolicy
+
+    obs_rms, clip_obs, eps = _obs_stats(venv)
+    return LearnedPolicy(
+        model,
+        tc.group,
+        tc.eval_config(),
+        obs_rms=obs_rms,
+        clip_obs=clip_obs,
+        epsilon=eps,
+        observation=tc.observation,
+        normalize_actions=True,
+    )
+
+
+# ---------------------------------------------------------------------- evaluation callback
+def make_eval_callback(tc: TrainConfig, out: Path) -> Any:
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class ComparisonEvalCallback(BaseCallback):
+        """Every ``eval_freq`` timesteps (and at the end), run the learned policy and the
+        analytic controller on ``eval_seeds`` and log :func:`metrics.summarize` of both."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.last = None
+            self.analytic: list[dict] | None = None
+            self.history: list[dict[str, Any]] = []
+
+        def _init_callback(self) -> None:
+            self.last = self.num_timesteps
+
+        def _evaluate(self) -> None:
+            cfg = tc.eval_config()
+            seeds = list(tc.eval_seeds)
+            if self.analytic is None:
+                self.analytic = evaluate_policy_on_seeds(
+                    "analytic", tc.group, seeds, cfg, steps=tc.eval_steps
+                )
+            policy = learned_policy(self.model, tc, self.model.get_env())
+            learned = evaluate_policy_on_seeds(policy, tc.group, seeds, cfg, steps=tc.eval_steps)
+            t = int(self.num_timesteps)
+            for name, res in (("learned", learned), ("analytic", self.analytic)):
+                agg = aggregate(res, tc.group)
+                for key, value in agg.items():
+                    if value is not None:
+                        self.logger.record(f"eval_{name}/{key}", value)
+                for r in res:
+                    self._write({"timesteps": t, "controller": name, **r})
+            self.history.append(
+                {
+                    "timesteps": t,
+                    "learned": aggregate(learned, tc.group),
+                    "analytic": aggregate(self.analytic, tc.group),
+                }
+            )
+            self.logger.dump(t)
+            self.last = t
+
+        def _write(self, row: dict[str, Any]) -> None:
+            with open(out / "evaluations.jsonl", "a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            path = out / "evaluations.csv"
+            new = not path.exists()
+            with open(path, "a", newline="") as fh:
+                w = csv.DictWriter(fh, fieldnames=list(row))
+                if new:
+                    w.writeheader()
+                w.writerow(row)
+
+        def _on_step(self) -> bool:
+            if tc.eval_freq and self.num_timesteps - self.last >= tc.eval_freq:
+                self._evaluate()
+            return True
+
+        def _on_training_end(self) -> None:
+            if tc.eval_freq and self.last != self.num_timesteps:
+                self._evaluate()
+
+    return ComparisonEvalCallback()
+
+
+# ---------------------------------------------------------------------- main
+def _parse_value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n")[0])
+    p.add_argument("--config", help="TrainConfig JSON (training/configs/*.json)")
+    p.add_argument("--group", choices=("uav", "ugv"))
+    p.add_argument("--algo", choices=("ppo", "sac"))
+    p.add_argument("--total-timesteps", type=int)
+    p.add_argument("--n-envs", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--out", help="run folder (default runs/{group}_{algo}_seed{seed})")
+    p.add_argument("--resume", help="checkpoint .zip to continue from")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="FIELD=VALUE", help="any TrainConfig field"
+    )
+    p.add_argument("--no-progress-bar", action="store_true")
+    p.add_argument("--export", help="copy the final policy and its 20-seed evaluation here")
+    return p.parse_args(argv)
+
+
+def resolve_config(args: argparse.Namespace) -> TrainConfig:
+    base: dict[str, Any] = {}
+    if args.config:
+        base = json.loads(Path(args.config).read_text())
+    elif args.resume:
+        run_cfg = Path(args.resume).resolve().parent.parent / "config.json"
+        if run_cfg.exists():
+            base = json.loads(run_cfg.read_text())
+    flags = {
+        "group": args.group,
+        "algo": args.algo,
+        "total_timesteps": args.total_timesteps,
+        "n_envs": args.n_envs,
+        "seed": args.seed,
+    }
+    base.update({k: v for k, v in flags.items() if v is not None})
+    for item in args.set:
+        if "=" not in item:
+            raise SystemExit(f"--set needs FIELD=VALUE, got {item!r}")
+        key, value = item.split("=", 1)
+        base[key.strip()] = _parse_value(value)
+    if args.no_progress_bar:
+        base["progress_bar"] = False
+    return TrainConfig.from_dict(base)
+
+
+def checkpoint_stats(ckpt: Path) -> Path | None:
+    """The VecNormalize statistics saved beside a CheckpointCallback model."""
+    m = re.match(r"(.*)_(\d+)_steps\.zip$", ckpt.name)
+    if m:
+        cand = ckpt.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl")
+        if cand.exists():
+            return cand
+    cand = ckpt.with_name("vecnormalize.pkl")
+    return cand if cand.exists() else None
+
+
+def train(tc: TrainConfig, out: str | Path, resume: str | Path | None = None) -> dict[str, Any]:
+    """Run (or continue) a training; returns ``train_info`` (also saved as JSON)."""
+    import torch
+    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    torch.set_num_threads(tc.torch_threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tc.to_json(out / "config.json")
+    (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
+    tb_dir = str(out / "tb") if tc.tensorboard else None
+    venv = make_env(tc)
+    start = 0
+    if resume is not None:
+        resume = Path(resume)
+        stats = checkpoint_stats(resume)
+        if isinstance(venv, VecNormalize) and stats is not None:
+            venv = VecNormalize.load(str(stats), venv.venv)
+        model = load_model(tc.algo, resume, env=venv, tensorboard_log=tb_dir)
+        start = int(model.num_timesteps)
+    else:
+        model = build_model(tc, venv, tb_dir)
+    callbacks = [make_eval_callback(tc, out)]
+    if tc.checkpoint_freq:
+        callbacks.append(
+            CheckpointCallback(
+                save_freq=max(tc.checkpoint_freq // venv.num_envs, 1),
+                save_path=str(out / "checkpoints"),
+                name_prefix="model",
+                save_vecnormalize=True,
+            )
+        )
+    remaining = max(tc.total_timesteps - start, 0)
+    t0 = time.perf_counter()
+    model.learn(
+        total_timesteps=remaining,
+        callback=CallbackList(callbacks),
+        reset_num_timesteps=resume is None,
+        progress_bar=tc.progress_bar,
+        tb_log_name="run",
+    )
+    wall = time.perf_counter() - t0
+    model.save(str(out / "model.zip"))
+    if isinstance(venv, VecNormalize):
+        venv.save(str(out / "vecnormalize.pkl"))
+    info = {
+        "run_name": tc.run_name(),
+        "timesteps": int(model.num_timesteps),
+        "resumed_from": None if resume is None else str(resume),
+        "start_timesteps": start,
+        "wall_time_s": round(wall, 1),
+        "timesteps_per_s": round((model.num_timesteps - start) / max(wall, 1e-9), 1),
+        "command": " ".join(["python", "-m", "training.train", *sys.argv[1:]]),
+        "evaluations": callbacks[0].history,
+    }
+    (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
+    venv.close()
+    return info
+
+
+def export(run: Path, dest: Path, info: dict[str, Any], seeds=EXPORT_SEEDS) -> dict[str, Any]:
+    """Copy a run's policy to ``dest`` and evaluate it there against the analytic controller."""
+    from baselines.learned import LearnedPolicy
+
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("model.zip", "vecnormalize.pkl", "config.json", "versions.json"):
+        if (run / name).exists():
+            shutil.copy2(run / name, dest / name)
+    tc = TrainConfig.from_json(dest / "config.json")
+    cfg = tc.eval_config()
+    policy = LearnedPolicy.load(dest, cfg, normalize_actions=True)
+    learned = evaluate_policy_on_seeds(policy, tc.group, seeds, cfg)
+    analytic = evaluate_policy_on_seeds("analytic", tc.group, seeds, cfg)
+    result = {
+        "command": info["command"],
+        "wall_time_s": info["wall_time_s"],
+        "timesteps": info["timesteps"],
+        "seeds": list(seeds),
+        "learned": learned,
+        "analytic": analytic,
+        "learned_summary": aggregate(learned, tc.group),
+        "analytic_summary": aggregate(analytic, tc.group),
+    }
+    (dest / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    (dest / "evaluation.md").write_text(format_table(learned, analytic, tc.group) + "\n")
+    (run / "export_evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    tc = resolve_config(args)
+    out = Path(args.out) if args.out else Path("runs") / tc.run_name()
+    info = train(tc, out, args.resume)
+    print(
+        f"{info['run_name']}: {info['timesteps']} timesteps in {info['wall_time_s']} s "
+        f"({info['timesteps_per_s']} /s); model saved to {out / 'model.zip'}"
+    )
+    if args.export:
+        res = export(out, Path(args.export), info)
+        print(format_table(res["learned"], res["analytic"], tc.group))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
+
+
+__all__ = ["export", "learned_policy", "make_env", "train"]
