@@ -60,6 +60,7 @@ import numpy as np
 
 from recon_env import metrics
 from recon_env.config import ReconConfig
+from recon_env.metrics import json_safe
 from recon_env.rollout import Rollout, RolloutRecorder
 
 GROUP_CHOICES = ("ugv", "uav", "both")
@@ -330,6 +331,11 @@ def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> Stat:
 
 
 # ================================================================== policies
+def summarize_rows(rows: Sequence[dict[str, Any]]) -> dict[str, Stat]:
+    """Mean and confidence interval of every metric over episode rows."""
+    return {metric: mean_ci(r[metric] for r in rows) for metric in METRICS}
+
+
 def _scale(config: ReconConfig, group: str) -> float:
     return config.alpha_max if group == "ugv" else config.omega_max
 
@@ -787,7 +793,7 @@ class BenchmarkResult:
 
     # ---------------------------------------------------------------- files
     def to_json(self) -> dict[str, Any]:
-        return _json_safe(
+        return json_safe(
             {
                 "command": self.command,
                 "group": self.group,
@@ -865,18 +871,6 @@ def _cell(st: Stat, fmt: str, n_total: int, interval: bool = True) -> str:
     if st.n < n_total:
         text += f" (n={st.n})"
     return text
-
-
-def _json_safe(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def _check_policies(policies: list[_Policy], configs: dict[str, ReconConfig], group: str) -> None:
@@ -1112,7 +1106,7 @@ def _run_benchmark_ray(
                 if row["scenario"] == scen and row["policy"] == pol
             ]
             episodes += rows
-            summary[scen][pol] = {metric: mean_ci(r[metric] for r in rows) for metric in METRICS}
+            summary[scen][pol] = summarize_rows(rows)
     result = BenchmarkResult(
         group=group,
         policies=names,
@@ -1226,9 +1220,7 @@ def run_benchmark(
                 row["batch_wall_time_s"] = wall
                 rows.append({k: row.get(k) for k in EPISODE_COLUMNS})
             episodes += rows
-            summary[scen][pol.name] = {
-                metric: mean_ci(r[metric] for r in rows) for metric in METRICS
-            }
+            summary[scen][pol.name] = summarize_rows(rows)
             first = rollouts[0]
             timeseries[scen][pol.name] = {
                 "uav_radius_error": (

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import re
 import sys
 import time
@@ -29,9 +28,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from recon_env.config import ReconConfig
+from recon_env.metrics import json_safe
 
 PRESETS: dict[str, Callable[..., ReconConfig]] = {
     "paper": ReconConfig.paper,
@@ -166,19 +164,6 @@ def build_config(preset: str, overrides: dict[str, Any]) -> ReconConfig:
 
 
 # ---------------------------------------------------------------------------- output
-def _json_safe(value: Any) -> Any:
-    """Tuples -> lists, numpy scalars -> Python numbers, non-finite floats -> None."""
-    if isinstance(value, dict):
-        return {str(k): _json_safe(v) for k, v in value.items()}
-    if isinstance(value, list | tuple | np.ndarray):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
-
-
 def _fmt(value: Any, spec: str, unit: str = "") -> str:
     if value is None:
         return "n/a"
@@ -349,7 +334,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "wall_time_s": wall,
         "plot_time_s": plot_wall,
     }
-    text = json.dumps(_json_safe(summary), indent=2, allow_nan=False)
+    text = json.dumps(json_safe(summary), indent=2, allow_nan=False)
     (out_dir / "summary.json").write_text(text + "\n", encoding="utf-8")
     _print_summary(summary_metrics, config.n_uav, out_dir, wall)
     return 0

@@ -32,6 +32,19 @@ ORBIT_WINDOW = 1000  # steps
 NEAR_MISS_RADIUS = 0.1  # m
 
 
+def json_safe(value: Any) -> Any:
+    """Tuples -> lists, numpy scalars -> Python numbers, non-finite floats -> None."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple | np.ndarray):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def velocity_spread(ugv_vel: np.ndarray, alive: np.ndarray | None = None) -> np.ndarray:
     """(K+1, N, 2) -> (K+1,) max_i ||u_i - mean u|| [m/s] over the UGVs still working
     (``alive`` (K+1, N), default all; a failed UGV stands still and is left out)."""
