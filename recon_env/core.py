@@ -33,7 +33,6 @@ from recon_env.config import ReconConfig
 _MAX_REDRAWS = 100_000
 
 
-@dataclass(frozen=True)
 class UGVView:
     """What every UGV holds on board at step k (after the broadcast), batched.
 
@@ -45,16 +44,41 @@ class UGVView:
     vel_tilde: (B, N, N, 2) table velocities u~_ij [m/s].
     The diagonal [i, i] holds agent i's own entry as selected by ``own_state``: its last
     broadcast (compensated like any entry) or, with ``own_state="current"``, its true state.
+
+    The table-derived arrays are computed on first access (the hot path needs only
+    ``cen_hat``, for M8) from the tables of step k: read them during step k.
     """
 
-    pos: np.ndarray
-    vel: np.ndarray
-    cen: np.ndarray
-    adjacency: np.ndarray
-    age: np.ndarray
-    pos_hat: np.ndarray
-    vel_tilde: np.ndarray
-    cen_hat: np.ndarray
+    def __init__(self, core: ReconCore, age: np.ndarray) -> None:
+        self._core, self.age = core, age
+        self.pos, self.vel, self.cen = core.ugv_pos, core.ugv_vel, core.ugv_cen
+        self.adjacency = core.nbr_mask
+        self._cache: dict[str, np.ndarray] = {}
+
+    def _table(self, name: str, table: np.ndarray, own: np.ndarray, hat: bool) -> np.ndarray:
+        if name not in self._cache:
+            cfg = self._core.config
+            if hat and cfg.delay_compensation:
+                out = compensate(table, self._core.tab_vel, self.age, cfg.T)
+            else:
+                out = table.copy()
+            if cfg.own_state == "current":
+                i = np.arange(out.shape[1])
+                out[:, i, i] = own
+            self._cache[name] = out
+        return self._cache[name]
+
+    @property
+    def pos_hat(self) -> np.ndarray:
+        return self._table("pos_hat", self._core.tab_pos, self.pos, True)
+
+    @property
+    def vel_tilde(self) -> np.ndarray:
+        return self._table("vel_tilde", self._core.tab_vel, self.vel, False)
+
+    @property
+    def cen_hat(self) -> np.ndarray:
+        return self._table("cen_hat", self._core.tab_cen, self.cen, True)
 
 
 @dataclass(frozen=True)
@@ -318,27 +342,7 @@ class ReconCore:
             self.nbr_mask = self.adjacency & (age <= cfg.forget_after)
             eff = self.nbr_mask | self._eye
             self._weights = eff / eff.sum(axis=-1, keepdims=True)  # (I+D)^-1 (I+A), effective
-        if cfg.delay_compensation:
-            pos_hat = compensate(self.tab_pos, self.tab_vel, age, cfg.T)
-            cen_hat = compensate(self.tab_cen, self.tab_vel, age, cfg.T)
-        else:
-            pos_hat, cen_hat = self.tab_pos.copy(), self.tab_cen.copy()
-        vel_tilde = self.tab_vel.copy()
-        if cfg.own_state == "current":
-            i = np.arange(self.N)
-            pos_hat[:, i, i] = self.ugv_pos
-            vel_tilde[:, i, i] = self.ugv_vel
-            cen_hat[:, i, i] = self.ugv_cen
-        self._ugv_view = UGVView(
-            pos=self.ugv_pos,
-            vel=self.ugv_vel,
-            cen=self.ugv_cen,
-            adjacency=self.nbr_mask,
-            age=age,
-            pos_hat=pos_hat,
-            vel_tilde=vel_tilde,
-            cen_hat=cen_hat,
-        )
+        self._ugv_view = UGVView(self, age)
         # M9: UAV centroid estimate from the shared UAV table.
         uav_age = self.k[:, None] - self.uav_tab_stamp  # (B, N)
         c_hat_j = self.uav_tab_cen

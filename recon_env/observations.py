@@ -42,9 +42,10 @@ name             shape      meaning                                             
 ``other_mask``   (M-1,)     1 if ||p_j - p_m|| <= R_c (sensed), else 0          -
 ===============  =========  ==================================================  =====
 
-Slots of UAVs beyond R_c are all zero. Every value is clipped into the declared finite bounds
-(:func:`bounds`), which hold for any action sequence of a valid configuration started from its
-initial-condition ranges, so the clip only acts on user-given initial states far outside them.
+Slots of UAVs beyond R_c are all zero. The APIs clip every value into the declared finite
+bounds (:func:`bounds`), which hold for any action sequence of a valid configuration started
+from its initial-condition ranges, so the clip only acts on user-given initial states far
+outside them.
 """
 
 from __future__ import annotations
@@ -164,82 +165,89 @@ def other_slots(n: int) -> np.ndarray:
 
 
 class OnBoardObserver:
-    """Builds the default observations of every agent of a :class:`ReconCore`, batched."""
+    """Builds the default observations of every agent of a :class:`ReconCore`, batched.
+
+    The arrays are the raw on-board values; the APIs clip them into the declared bounds
+    (which they only leave for initial states far outside the configured ranges).
+    """
 
     def __init__(self, config: ReconConfig) -> None:
         self.config = config
         N, M = config.n_ugv, config.n_uav
         self.ugv_others = other_slots(N)  # (N, N-1)
         self.uav_others = other_slots(M)  # (M, M-1)
-        self._rows_ugv = np.arange(N)[:, None]
+        # flat indices i * N + j of the (receiver i, other j) slots and of the diagonal
+        self._ugv_flat = (np.arange(N)[:, None] * N + self.ugv_others).ravel()
+        self._ugv_diag = np.arange(N) * (N + 1)
+        self._uav_flat = self.uav_others.ravel()
+        self.ugv_layout, self.uav_layout = ugv_layout(config), uav_layout(config)
         self.ugv_low, self.ugv_high = ugv_limits(config)
         self.uav_low, self.uav_high = uav_limits(config)
         self.ugv_dim, self.uav_dim = self.ugv_low.size, self.uav_low.size
 
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 9 + 8 (N-1)) float64 default UGV observations."""
-        cfg, B, N = self.config, core.B, core.N
-        i, others = np.arange(N), self.ugv_others
-        rows = self._rows_ugv
+        cfg, B, N, lay = self.config, core.B, core.N, self.ugv_layout
+        S = N - 1
+        flat, diag = self._ugv_flat, self._ugv_diag
+        obs = np.empty((B, N, self.ugv_dim))
         pos = core.ugv_pos  # (B, N, 2)
-        age = core.k[:, None, None] - core.tab_stamp  # (B, N, N)
+
+        def slots(table: np.ndarray) -> np.ndarray:  # (B, N, N, ...) -> (B, N, N-1, ...)
+            rest = table.shape[3:]
+            return np.take(table.reshape(B, N * N, *rest), flat, axis=1).reshape(B, N, S, *rest)
+
+        def own(table: np.ndarray) -> np.ndarray:  # (B, N, N, ...) -> (B, N, ...) diagonal
+            return np.take(table.reshape(B, N * N, *table.shape[3:]), diag, axis=1)
+
+        obs[..., lay["vel"]] = core.ugv_vel
+        np.subtract(core.ugv_cen, pos, out=obs[..., lay["cen"]])
         if cfg.own_state == "current":
-            own_pos = np.zeros((B, N, 2))
-            own_vel = core.ugv_vel
-            own_age = np.zeros((B, N, 1))
+            obs[..., lay["own_pos"]] = 0.0
+            obs[..., lay["own_vel"]] = core.ugv_vel
+            obs[..., lay["own_age"]] = 0.0
         else:
-            own_pos = core.tab_pos[:, i, i] - pos
-            own_vel = core.tab_vel[:, i, i]
-            own_age = age[:, i, i][..., None].astype(np.float64)
-        mask = core.nbr_mask[:, rows, others]  # (B, N, N-1) neighbours in force
+            np.subtract(own(core.tab_pos), pos, out=obs[..., lay["own_pos"]])
+            obs[..., lay["own_vel"]] = own(core.tab_vel)
+            obs[..., lay["own_age"]] = (core.k[:, None] - own(core.tab_stamp))[..., None]
+        mask = slots(core.nbr_mask).astype(np.float64)  # (B, N, N-1) neighbours in force
         m2 = mask[..., None]
-        nbr_pos = np.where(m2, core.tab_pos[:, rows, others] - pos[:, :, None, :], 0.0)
-        nbr_vel = np.where(m2, core.tab_vel[:, rows, others], 0.0)
-        nbr_cen = np.where(m2, core.tab_cen[:, rows, others] - pos[:, :, None, :], 0.0)
-        nbr_age = np.where(mask, age[:, rows, others], 0).astype(np.float64)
-        obs = np.concatenate(
-            (
-                core.ugv_vel,
-                core.ugv_cen - pos,
-                own_pos,
-                own_vel,
-                own_age,
-                nbr_pos.reshape(B, N, 2 * (N - 1)),
-                nbr_vel.reshape(B, N, 2 * (N - 1)),
-                nbr_cen.reshape(B, N, 2 * (N - 1)),
-                nbr_age,
-                mask.astype(np.float64),
-            ),
-            axis=-1,
-        )
-        return np.clip(obs, self.ugv_low, self.ugv_high)
+        rel = pos[:, :, None, :]
+        out = obs[..., lay["nbr_pos"]].reshape(B, N, S, 2)
+        np.multiply(slots(core.tab_pos) - rel, m2, out=out)
+        out = obs[..., lay["nbr_vel"]].reshape(B, N, S, 2)
+        np.multiply(slots(core.tab_vel), m2, out=out)
+        out = obs[..., lay["nbr_cen"]].reshape(B, N, S, 2)
+        np.multiply(slots(core.tab_cen) - rel, m2, out=out)
+        age = core.k[:, None, None] - slots(core.tab_stamp)
+        np.multiply(age, mask, out=obs[..., lay["nbr_age"]])
+        obs[..., lay["nbr_mask"]] = mask
+        return obs
 
     def uav(self, core: ReconCore) -> np.ndarray:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
-        cfg, B, M = self.config, core.B, core.M
+        cfg, B, M, lay = self.config, core.B, core.M, self.uav_layout
+        S = max(M - 1, 0)
         view = core.uav_view()
+        obs = np.empty((B, M, self.uav_dim))
         chat = view.chat[:, None, :]
         prev_chat = view.prev_chat[:, None, :]
-        cos_th, sin_th = np.cos(view.heading), np.sin(view.heading)  # (B, M)
-        heading = np.stack((cos_th, sin_th), axis=-1)
-        others = self.uav_others
-        slots = others.shape[1]
-        mu = view.pos[:, others, :] - view.pos[:, :, None, :]  # (B, M, M-1, 2) p_j - p_m
+        np.subtract(view.pos, chat, out=obs[..., lay["delta"]])
+        np.subtract(view.prev_pos, prev_chat, out=obs[..., lay["delta_prev"]])
+        heading = obs[..., lay["heading"]]
+        np.cos(view.heading, out=heading[..., 0])
+        np.sin(view.heading, out=heading[..., 1])
+        obs[..., lay["dc"]] = chat - prev_chat
+        obs[..., lay["radius"]] = np.asarray(cfg.d)[:, None]
+        if S == 0:
+            return obs
+        flat = self._uav_flat
+        mu = np.take(view.pos, flat, axis=1).reshape(B, M, S, 2) - view.pos[:, :, None, :]
         sensed = np.einsum("...c,...c->...", mu, mu) <= cfg.R_c**2  # (B, M, M-1)
-        sensed &= core.uav_alive[:, others]  # a lost UAV is not sensed (F6)
-        s2 = sensed[..., None]
-        other_vel = np.where(s2, cfg.V * heading[:, others, :], 0.0)
-        obs = np.concatenate(
-            (
-                view.pos - chat,
-                view.prev_pos - prev_chat,
-                heading,
-                np.broadcast_to(chat - prev_chat, (B, M, 2)),
-                np.broadcast_to(np.asarray(cfg.d), (B, M))[..., None],
-                np.where(s2, mu, 0.0).reshape(B, M, 2 * slots),
-                other_vel.reshape(B, M, 2 * slots),
-                sensed.astype(np.float64),
-            ),
-            axis=-1,
-        )
-        return np.clip(obs, self.uav_low, self.uav_high)
+        sensed &= np.take(core.uav_alive, flat, axis=1).reshape(B, M, S)  # F6: lost unseen
+        s = sensed.astype(np.float64)
+        np.multiply(mu, s[..., None], out=obs[..., lay["other_pos"]].reshape(B, M, S, 2))
+        vel = np.take(heading, flat, axis=1).reshape(B, M, S, 2)
+        np.multiply(vel, cfg.V * s[..., None], out=obs[..., lay["other_vel"]].reshape(B, M, S, 2))
+        obs[..., lay["other_mask"]] = s
+        return obs
