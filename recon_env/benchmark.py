@@ -132,8 +132,31 @@ for _name, _description, _overrides in (
     ("latency", "actuation latency of one step", {"actuation_latency": 1}),
     ("distance-trigger", "literal distance avoidance trigger", {"avoidance_trigger": "distance"}),
     ("large", "N = 20 UGVs, M = 8 UAVs, d = 0.25..1.6 m", _large_overrides()),
+    # fault scenarios (docs/faults.md)
+    ("loss-10", "10 % packet loss (F1)", {"packet_loss": 0.1}),
+    ("loss-30", "30 % packet loss (F1)", {"packet_loss": 0.3}),
+    ("loss-50", "50 % packet loss (F1)", {"packet_loss": 0.5}),
+    (
+        "burst",
+        "Gilbert-Elliott bursts: 5 % loss good, 90 % bad, enter 0.01, exit 0.1 (F2)",
+        {"packet_loss": 0.05, "burst_p_enter": 0.01, "burst_p_exit": 0.1, "burst_loss": 0.9},
+    ),
+    ("jammed", "the slot of UGV 2 jammed (F3)", {"jammed_ugv": 2}),
+    ("ugv-failure", "UGV 3 fails at a random step (F4)", {"ugv_failure": 3}),
+    (
+        "ugv-failure-forget",
+        "UGV 3 fails at a random step, entries forgotten after 50 steps (F4, F5)",
+        {"ugv_failure": 3, "forget_after": 50},
+    ),
+    ("uav-lost", "UAV 1 is lost at a random step (F6)", {"uav_lost": 1}),
 ):
     register_scenario(_name, _description, _overrides)
+
+#: The fault scenarios of docs/faults.md.
+FAULT_SCENARIOS = (
+    "loss-10", "loss-30", "loss-50", "burst", "jammed", "ugv-failure", "ugv-failure-forget",
+    "uav-lost",
+)  # fmt: skip
 
 
 # ================================================================== metrics

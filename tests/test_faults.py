@@ -180,3 +180,16 @@ def test_failed_agents_terminate_in_the_parallel_env():
         assert set(rewards) == set(term) == set(trunc)
     assert ended == {"ugv_2": 10, "uav_0": 20}
     assert e.k == 40 and all(trunc.values()) and len(trunc) == 9
+
+
+def test_fault_scenarios_run_in_the_benchmark():
+    from recon_env.benchmark import FAULT_SCENARIOS, SCENARIOS, run_benchmark
+
+    assert {"loss-10", "loss-30", "loss-50", "burst", "ugv-failure"} <= set(FAULT_SCENARIOS)
+    assert all(SCENARIOS[s].config().has_faults for s in FAULT_SCENARIOS)
+    res = run_benchmark(
+        "analytic", group="both", seeds=[0, 1], scenarios=FAULT_SCENARIOS,
+        overrides={"episode_steps": 80}, progress=False,
+    )  # fmt: skip
+    assert len(res.episodes) == 2 * len(FAULT_SCENARIOS)
+    assert all(np.isfinite(row["uav_radius_error_mean"]) for row in res.episodes)
