@@ -1,0 +1,156 @@
+"""benchmarks/throughput.py runs in --quick mode and writes a consistent report (not its speed)."""
+
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "throughput.py"
+REQUIRED = (
+    "parallel_env_steps_per_s",
+    "batched_env_steps_per_s_4096",
+    "vec_env_steps_per_s",
+    "mpe2_steps_per_s",
+)
+
+
+def _load():
+    spec = importlib.util.spec_from_file_location("recon_throughput", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look the module up while the class is made
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules[spec.name]
+    return module
+
+
+def _positive(x):
+    return isinstance(x, float | int) and math.isfinite(x) and x > 0
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    """One --quick run with a memory limit small enough that some scaling cells are skipped."""
+    out = tmp_path_factory.mktemp("throughput") / "results.json"
+    returned = _load().main(["--quick", "--json", str(out), "--memory-limit-gib", "0.02"])
+    return returned, json.loads(out.read_text())
+
+
+def test_json_has_the_required_keys_and_machine(quick):
+    returned, data = quick
+    for key in REQUIRED:
+        assert key in data
+    assert data["mode"] == "quick"
+    mach = data["machine"]
+    assert {"processor", "cpu_model", "cpu_count", "python", "numpy"} <= set(mach)
+    assert mach["cpu_count"] >= 1
+    assert data["settings"]["repeats"] == 1
+    assert json.loads(json.dumps(returned)) == data  # main returns what it wrote
+
+
+def test_measured_numbers_are_positive_and_ratios_consistent(quick):
+    _, data = quick
+    assert _positive(data["parallel_env_steps_per_s"])
+    assert _positive(data["batched_env_steps_per_s_1"])
+    assert _positive(data["batched_env_steps_per_s_256"])
+    assert data["batched_env_steps_per_s_4096"] is None  # --quick stops at B = 256
+    assert _positive(data["vec_env_steps_per_s"])
+    assert data["vec_env_n_envs"] == 256
+    assert data["vec_env_steps_per_s"] == data["vec_env_steps_per_s_256"]
+    mpe2 = data["mpe2_steps_per_s"]
+    rows = data["throughput"]
+    assert len(rows) == (1 if mpe2 is not None else 0) + 1 + 2 + 2
+    for r in rows:
+        for key in ("env_steps_per_s", "agent_steps_per_s", "us_per_env_step", "peak_mib"):
+            assert _positive(r[key]), (r["name"], key)
+        assert r["env_steps_per_s"] * r["us_per_env_step"] == pytest.approx(1e6)
+        assert r["agent_steps_per_s"] == pytest.approx(11 * r["env_steps_per_s"])
+        assert r["mib_per_env"] == pytest.approx(r["peak_mib"] / r["n_envs"])
+        if mpe2 is None:
+            assert r["vs_mpe2"] is None
+        else:
+            assert r["vs_mpe2"] == pytest.approx(r["env_steps_per_s"] / mpe2)
+    if mpe2 is not None:
+        assert _positive(mpe2)
+        ratio = data["parallel_env_steps_per_s"] / mpe2
+        assert data["parallel_env_vs_mpe2"] == pytest.approx(ratio)
+    for b in ("1", "256"):
+        cost = data["batched_env_steps_per_s_" + b] / data["vec_env_steps_per_s_" + b]
+        assert data["vec_env_cost_vs_batched"][b] == pytest.approx(cost)
+    assert _positive(data["peak_rss_mib"])
+
+
+def test_targets_are_evaluated_from_the_numbers(quick):
+    _, data = quick
+    t = data["targets"]
+    assert set(t) == {
+        "parallel_env_vs_mpe2",
+        "batched_env_steps_per_s_4096",
+        "vec_env_cost_vs_batched",
+        "scaling_n200_deg6_vs_n7",
+    }
+    vec = t["vec_env_cost_vs_batched"]
+    assert vec["value"] == pytest.approx(data["vec_env_cost_vs_batched"]["256"])
+    assert vec["met"] is (vec["value"] <= 1.5)
+    par = t["parallel_env_vs_mpe2"]
+    if data["mpe2_steps_per_s"] is None:
+        assert par["value"] is None and par["met"] is None
+    else:
+        assert par["met"] is (par["value"] >= 50)
+    # not measured in --quick: B = 4096 and N = 200
+    assert t["batched_env_steps_per_s_4096"]["met"] is None
+    assert t["scaling_n200_deg6_vs_n7"]["met"] is None
+
+
+def test_scaling_cells_measured_or_marked_skipped(quick):
+    _, data = quick
+    cells = data["scaling"]
+    assert {(c["n_ugv"], c["graph"], c["n_envs"]) for c in cells} == {
+        (n, g, b) for n in (7, 50) for g in ("complete", "degree6") for b in (1, 256)
+    }
+    limit = 0.02 * 2**30
+    for c in cells:
+        assert c["degree"] == (c["n_ugv"] - 1 if c["graph"] == "complete" else 6)
+        if c["estimated_table_bytes"] > limit:
+            assert c["status"] == "skipped (memory)"
+            assert "env_steps_per_s" not in c
+        else:
+            assert c["status"] == "ok"
+            for key in ("env_steps_per_s", "us_per_env_step", "us_per_ugv_step", "mib_per_env"):
+                assert _positive(c[key]), (c, key)
+            assert c["us_per_ugv_step"] == pytest.approx(c["us_per_env_step"] / c["n_ugv"])
+            assert c["env_steps_per_s"] * c["us_per_env_step"] == pytest.approx(1e6)
+    skipped = {(c["n_ugv"], c["n_envs"]) for c in cells if c["status"] != "ok"}
+    assert skipped == {(50, 256)}  # 256 * 50^2 * 2 * 8 * 22 bytes = 225 MB > 21 MB
+    ok = {(c["n_ugv"], c["graph"], c["n_envs"]): c for c in cells if c["status"] == "ok"}
+    ratios = data["scaling_deg6_cost_per_ugv_step_vs_n7"]
+    assert ratios == {"50": {"1": pytest.approx(ratios["50"]["1"])}}
+    expected = ok[(50, "degree6", 1)]["us_per_ugv_step"] / ok[(7, "degree6", 1)]["us_per_ugv_step"]
+    assert ratios["50"]["1"] == pytest.approx(expected)
+
+
+def test_report_is_printed(quick):
+    module = _load()
+    _, data = quick
+    text = module.format_report(data)
+    assert "| measurement |" in text and "| N | graph |" in text
+    assert "skipped (memory)" in text
+    if data["mpe2_steps_per_s"] is None:
+        assert "MPE2 is not importable" in text
+
+
+def test_missing_mpe2_is_a_note_not_a_failure(monkeypatch, tmp_path):
+    monkeypatch.setitem(sys.modules, "mpe2", None)  # import mpe2 raises ImportError
+    out = tmp_path / "r.json"
+    _load().main(["--quick", "--no-scaling", "--json", str(out)])
+    data = json.loads(out.read_text())
+    assert data["mpe2_steps_per_s"] is None
+    assert data["parallel_env_vs_mpe2"] is None
+    assert all(r["vs_mpe2"] is None for r in data["throughput"])
+    assert any("MPE2 is not importable" in n for n in data["notes"])
+    assert data["targets"]["parallel_env_vs_mpe2"]["met"] is None
+    assert _positive(data["parallel_env_steps_per_s"])
