@@ -49,7 +49,8 @@ class World:
     uav_avoiding: (B, M) bool, A_m of M13 non-empty now (whoever flies the UAV).
     ugv_obs, uav_obs: (B, N, D), (B, M, D) the default on-board observations, float64
         (layouts: :func:`recon_env.observations.ugv_layout`, ``uav_layout``).
-    ugv_tables: the UGVs' TDMA tables (:class:`recon_env.core.UGVView`).
+    ugv_tables: the UGVs' TDMA tables (:class:`recon_env.core.UGVView`), valid during the
+        step the World belongs to (read them in the hook, do not keep them).
     """
 
     config: ReconConfig
