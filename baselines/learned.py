@@ -213,14 +213,26 @@ class LearnedPolicy:
         cls, path: str | Path, config: ReconConfig | None = None, *, normalize_actions: bool = False
     ) -> LearnedPolicy:
         """Load a policy saved by ``training.train``: a run folder (or a model ``.zip`` with
-        ``vecnormalize.pkl`` and ``config.json`` beside it)."""
+        ``vecnormalize.pkl`` and ``config.json`` beside it).
+
+        **Safety:** SB3 model files and ``vecnormalize.pkl`` are unpickled, which can run code;
+        only the files named here are read, so load only files you trust. A missing,
+        corrupted or mismatched file (observation or action shape other than this group's
+        in ``config``) raises ``ValueError`` before the policy is used.
+        """
         from training.config import TrainConfig, load_model
 
         path = Path(path)
         folder = path if path.is_dir() else path.parent
         zip_path = folder / "model.zip" if path.is_dir() else path
+        for needed in (zip_path, folder / "config.json"):
+            if not needed.is_file():
+                raise ValueError(f"LearnedPolicy.load: {needed} does not exist")
         tc = TrainConfig.from_json(folder / "config.json")
-        model = load_model(tc.algo, zip_path)
+        try:
+            model = load_model(tc.algo, zip_path)
+        except Exception as exc:  # a corrupted or foreign file: say which, run nothing
+            raise ValueError(f"LearnedPolicy.load: cannot load {zip_path}: {exc}") from exc
         vn = folder / "vecnormalize.pkl"
         obs_rms, clip_obs, eps = None, 10.0, 1e-8
         if vn.exists():
@@ -228,7 +240,7 @@ class LearnedPolicy:
                 stats = pickle.load(fh)
             if getattr(stats, "norm_obs", False):
                 obs_rms, clip_obs, eps = stats.obs_rms, stats.clip_obs, stats.epsilon
-        return cls(
+        policy = cls(
             model,
             tc.group,
             tc.env_config() if config is None else config,
@@ -238,6 +250,36 @@ class LearnedPolicy:
             observation=tc.observation,
             normalize_actions=normalize_actions,
         )
+        policy.check_spaces(str(zip_path))
+        return policy
+
+    def check_spaces(self, name: str = "the model") -> None:
+        """Raise ``ValueError`` unless the model's spaces fit this group and configuration."""
+        from recon_env.observations import uav_limits, ugv_limits
+
+        limits = uav_limits if self.group == "uav" else ugv_limits
+        dim = limits(self.config)[0].size
+        raw = OBS_TRANSFORMS[self.observation](self.group, np.zeros((1, dim)), self.config)
+        seen = raw.shape[-1]
+        stats = None if self.obs_rms is None else np.shape(self.obs_rms.mean)
+        if stats is not None and stats != (seen,):
+            raise ValueError(
+                f"{name}: its normalization statistics have shape {stats}, but the "
+                f"{self.group} observation of this configuration gives ({seen},)"
+            )
+        obs_space = getattr(self.model, "observation_space", None)
+        if obs_space is not None and tuple(obs_space.shape) != (seen,):
+            raise ValueError(
+                f"{name}: the model observes shape {tuple(obs_space.shape)}, but the "
+                f"{self.group} observation of this configuration gives ({seen},)"
+            )
+        act_space = getattr(self.model, "action_space", None)
+        expected = (1,) if self.group == "uav" else (2,)
+        if act_space is not None and tuple(act_space.shape) != expected:
+            raise ValueError(
+                f"{name}: the model acts with shape {tuple(act_space.shape)}, but a "
+                f"{self.group} acts with {expected}"
+            )
 
 
 class PretrainedUAVPolicy(LearnedPolicy):

@@ -195,3 +195,20 @@ def test_pretrained_policy_loads_and_reproduces_its_evaluation():
         ref = by_seed[r["seed"]]
         assert r["uav_on_orbit_fraction"] == pytest.approx(ref["uav_on_orbit_fraction"], abs=0.02)
         assert r["uav_radius_error_mean"] == pytest.approx(ref["uav_radius_error_mean"], abs=0.01)
+
+
+def test_policy_loader_fails_clearly_on_bad_files(tmp_path):
+    import shutil
+
+    from baselines.learned import PRETRAINED_DIR, PretrainedUAVPolicy
+    from recon_env import ReconConfig
+
+    with pytest.raises(ValueError, match="does not exist"):
+        PretrainedUAVPolicy.load(tmp_path / "nothing.zip")
+    shutil.copy(PRETRAINED_DIR / "config.json", tmp_path)
+    (tmp_path / "model.zip").write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="cannot load"):
+        PretrainedUAVPolicy.load(tmp_path)
+    five = ReconConfig.paper(d=(0.3, 0.5, 0.7, 0.9, 1.1))  # 5 UAVs: another observation size
+    with pytest.raises(ValueError, match=r"shape \(26,\).*\(32,\)"):
+        PretrainedUAVPolicy.load(config=five)
