@@ -64,12 +64,16 @@ class ReconVecEnv(VecEnv):
     terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
         :class:`BatchedTeam`.
     render_mode: None or ``"rgb_array"`` (:meth:`get_images` draws each environment).
+    info_metrics: fill every slot's info with its agent's metrics at every step (below).
+        Off by default: building one dict per slot per step costs about a quarter of a step
+        at thousands of slots, and SB3 needs only the episode-end keys.
 
     Actions are normalized: ``Box(-1, 1, (dim,), float32)`` scaled to +-omega_max (UAV) or
     +-alpha_max (UGV). Observations are the hook's Box cast to float32 (values clipped into
-    it). ``infos[i]`` holds ``step``, ``env_index``, ``agent``, ``action_clipped`` and the
-    agent's metrics (UAV: ``radius_error`` [m], ``avoiding``, ``min_separation`` [m],
-    ``omega`` [rad/s]; UGV: ``min_distance`` [m], ``velocity_error`` [m/s]).
+    it). With ``info_metrics=True``, ``infos[i]`` holds ``step``, ``env_index``, ``agent``,
+    ``action_clipped`` and the agent's metrics (UAV: ``radius_error`` [m], ``avoiding``,
+    ``min_separation`` [m], ``omega`` [rad/s]; UGV: ``min_distance`` [m], ``velocity_error``
+    [m/s]); otherwise an info is empty but at an episode end.
     """
 
     def __init__(
@@ -85,9 +89,11 @@ class ReconVecEnv(VecEnv):
         ugv_collision_radius: float = 0.05,
         uav_collision_radius: float = 0.02,
         render_mode: str | None = None,
+        info_metrics: bool = False,
     ) -> None:
         if group not in GROUPS:
             raise ValueError(f"group: unknown group {group!r}; choose from {GROUPS}")
+        self.info_metrics = bool(info_metrics)
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
         if render_mode not in (None, "rgb_array"):
@@ -188,6 +194,8 @@ class ReconVecEnv(VecEnv):
         return np.clip(arr, self._low, self._high).astype(np.float32)
 
     def _infos(self, clipped: np.ndarray) -> list[dict[str, Any]]:
+        if not self.info_metrics:
+            return [{} for _ in range(self.num_envs)]
         team = self.team
         m = team.metrics()
         cols = {key: m[name].reshape(-1).tolist() for name, key in INFO_KEYS[self.group].items()}
@@ -269,7 +277,8 @@ def make_vec_env(
 ) -> ReconVecEnv:
     """A :class:`ReconVecEnv` of ``n_envs`` environments in which every agent of ``group`` is
     one slot (``num_envs = n_envs * n_agents``); ``env_kwargs`` go to :class:`ReconVecEnv`
-    (``observation_fn``, ``terminate_on_collision``, collision radii, ``render_mode``)."""
+    (``observation_fn``, ``terminate_on_collision``, collision radii, ``render_mode``,
+    ``info_metrics``)."""
     return ReconVecEnv(group, n_envs, config, reward_fn, seed, **env_kwargs)
 
 

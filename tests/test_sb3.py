@@ -28,7 +28,7 @@ def random_actions(venv, rng):
 
 @pytest.mark.parametrize(("group", "n"), [("uav", 4), ("ugv", 7)])
 def test_slots_and_spaces(group, n):
-    venv = make_vec_env(group, n_envs=3, config=SHORT, seed=0)
+    venv = make_vec_env(group, n_envs=3, config=SHORT, seed=0, info_metrics=True)
     assert isinstance(venv, ReconVecEnv)
     assert venv.num_envs == 3 * n
     obs = venv.reset()
@@ -51,7 +51,7 @@ def test_truncation_terminal_observation_and_reset():
         obs, _, done, infos = venv.step(random_actions(venv, rng))
         if k < SHORT.episode_steps:
             assert not done.any()
-            assert all("terminal_observation" not in i for i in infos)
+            assert all(i == {} for i in infos)  # info_metrics off: nothing but at the end
             last = obs
     assert done.all()
     for i, info in enumerate(infos):
@@ -77,6 +77,7 @@ def test_termination_resets_only_that_environment():
         "config": ReconConfig.paper(episode_steps=30),
         "terminate_on_collision": True,
         "uav_collision_radius": 1.0,
+        "info_metrics": True,
     }
     venv = make_vec_env("uav", n_envs=3, seed=10, **kw)
     singles = [make_vec_env("uav", n_envs=1, seed=10 + b, **kw) for b in range(3)]
