@@ -177,10 +177,8 @@ def table_bytes(batch: int, n: int) -> float:
 
 
 # ---------------------------------------------------------------------- the environments
-def build_mpe2() -> Callable[[], Any]:
-    from mpe2 import simple_spread_v3
-
-    env = simple_spread_v3.parallel_env(N=AGENTS, continuous_actions=True, max_cycles=EPISODE)
+def zero_action_stepper(env: Any) -> Callable[[], None]:
+    """One parallel-API step with fixed zero actions per call, resetting when agents run out."""
     env.reset(seed=0)
     actions = {
         a: np.zeros(env.action_space(a).shape, env.action_space(a).dtype) for a in env.agents
@@ -192,23 +190,20 @@ def build_mpe2() -> Callable[[], Any]:
         env.step(actions)
 
     return step
+
+
+def build_mpe2() -> Callable[[], Any]:
+    from mpe2 import simple_spread_v3
+
+    return zero_action_stepper(
+        simple_spread_v3.parallel_env(N=AGENTS, continuous_actions=True, max_cycles=EPISODE)
+    )
 
 
 def build_parallel() -> Callable[[], Any]:
     import recon_env
 
-    env = recon_env.ReconParallelEnv()
-    env.reset(seed=0)
-    actions = {
-        a: np.zeros(env.action_space(a).shape, env.action_space(a).dtype) for a in env.agents
-    }
-
-    def step() -> None:
-        if not env.agents:
-            env.reset(seed=0)
-        env.step(actions)
-
-    return step
+    return zero_action_stepper(recon_env.ReconParallelEnv())
 
 
 def timed_config() -> Any:

@@ -69,18 +69,30 @@ class World:
     uav_obs: np.ndarray
     ugv_tables: UGVView = field(repr=False)
 
+    def _memo(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
+        """Compute a derived array once per World (rewards, infos and episode ends of a
+        step all ask for the same ones); returned read-only."""
+        cache = self.__dict__.setdefault("_derived", {})  # frozen: bypass __setattr__
+        if name not in cache:
+            cache[name] = read_only(compute())
+        return cache[name]
+
     def uav_radius_error(self) -> np.ndarray:
         """(B, M) ||p_m - c_hat|| - d_m [m]."""
-        rel = self.uav_pos - self.uav_chat[:, None, :]
-        return np.sqrt(np.einsum("...c,...c->...", rel, rel)) - np.asarray(self.config.d)
+
+        def compute() -> np.ndarray:
+            rel = self.uav_pos - self.uav_chat[:, None, :]
+            return np.sqrt(np.einsum("...c,...c->...", rel, rel)) - np.asarray(self.config.d)
+
+        return self._memo("uav_radius_error", compute)
 
     def uav_separation(self) -> np.ndarray:
         """(B, M) distance of each UAV to its nearest other UAV [m] (inf if M < 2)."""
-        return _nearest(self.uav_pos)
+        return self._memo("uav_separation", lambda: _nearest(self.uav_pos))
 
     def ugv_separation(self) -> np.ndarray:
         """(B, N) distance of each UGV to its nearest other UGV [m]."""
-        return _nearest(self.ugv_pos)
+        return self._memo("ugv_separation", lambda: _nearest(self.ugv_pos))
 
 
 def _nearest(pos: np.ndarray) -> np.ndarray:
