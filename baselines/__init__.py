@@ -1,6 +1,7 @@
 """Analytic reference controllers of the paper (MODEL.md M4-M7 and M10-M16)."""
 
 from baselines.policies import (
+    CoreAutopilot,
     UAVReferencePolicy,
     UGVReferencePolicy,
     uav_action_from_obs,
@@ -11,6 +12,7 @@ from baselines.uav import avoidance, collision_imminent, tracking_rate, uav_refe
 from baselines.ugv import ugv_pair_forces, ugv_reference_accel
 
 __all__ = [
+    "CoreAutopilot",
     "UAVReferencePolicy",
     "UGVReferencePolicy",
     "avoidance",

@@ -1,9 +1,11 @@
 """The analytic controllers acting from the default on-board observation.
 
 ``ugv_action_from_obs`` and ``uav_action_from_obs`` take observations of any leading shape
-``(..., D)`` laid out as in :mod:`recon_env.observations` and return physical actions. They are
-the only route by which the reference controllers act: :func:`recon_env.simulate`, the
-environments' autopilots and the SB3-style policy classes below all call them.
+``(..., D)`` laid out as in :mod:`recon_env.observations` and return physical actions; the
+environments' autopilots (:class:`CoreAutopilot`, used by :func:`recon_env.simulate`) run the
+same compiled row builders and controllers without materializing the observations, and the
+SB3-style policy classes below call the former. A reference controller never sees more than an
+agent's on-board observation.
 """
 
 from __future__ import annotations
@@ -12,24 +14,24 @@ from typing import Any
 
 import numpy as np
 
-from baselines.uav import uav_reference_rate
-from baselines.ugv import ugv_reference_accel
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
-from recon_env.core import compensate
+from recon_env.core import ReconCore, compensate, kernel_params, ugv_slots
 from recon_env.observations import uav_layout, ugv_layout
 
 
 def ugv_inputs_from_obs(
     obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, vel_now) of M4-M7 from observations.
+    """(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, vel_now) of M4-M7 from observations,
+    the arguments of :func:`baselines.ugv.ugv_reference_accel` (for inspection and tests).
 
     nbr_rel_pos = r^_ij - r^_ii with the M3 compensation when ``delay_compensation`` is on.
     """
     lay = layout or ugv_layout(config)
     obs = np.asarray(obs, dtype=np.float64)
-    lead = obs.shape[:-1]
-    slot = lambda name, w: obs[..., lay[name]].reshape(*lead, config.n_ugv - 1, w)  # noqa: E731
+    lead, S = obs.shape[:-1], ugv_slots(config)
+    slot = lambda name, w: obs[..., lay[name]].reshape(*lead, S, w)  # noqa: E731
     own_pos, own_vel = obs[..., lay["own_pos"]], obs[..., lay["own_vel"]]
     nbr_pos, nbr_vel = slot("nbr_pos", 2), slot("nbr_vel", 2)
     if config.delay_compensation:
@@ -39,40 +41,75 @@ def ugv_inputs_from_obs(
     return nbr_pos - own_pos[..., None, :], nbr_vel, mask, own_vel, obs[..., lay["vel"]]
 
 
+def _rows(obs: np.ndarray, dim: int, group: str) -> np.ndarray:
+    obs = np.asarray(obs, dtype=np.float64)
+    if obs.ndim < 1 or obs.shape[-1] != dim:
+        raise ValueError(f"{group} observations must have shape (..., {dim}), got {obs.shape}")
+    return np.ascontiguousarray(obs.reshape(-1, dim))
+
+
 def ugv_action_from_obs(
     obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
 ) -> np.ndarray:
-    """Reference UGV acceleration (M4-M7) [m/s^2], shape (..., 2), from (..., D) observations."""
-    return ugv_reference_accel(
-        *ugv_inputs_from_obs(obs, config, layout),
-        T=config.T,
-        a=config.a,
-        r_d=config.r_d,
-        kappa=config.kappa,
-    )
+    """Reference UGV acceleration (M3-M7) [m/s^2], shape (..., 2), from (..., D) default
+    observations (``layout`` is accepted for compatibility; the default layout is assumed)."""
+    S = ugv_slots(config)
+    rows = _rows(obs, K.ugv_offsets(S)[5], "UGV")
+    prm, ip = kernel_params(config)
+    out = np.empty((rows.shape[0], 2))
+    K.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, bool(ip[K.I_COMP]))
+    return out.reshape(*np.shape(obs)[:-1], 2)
 
 
 def uav_action_from_obs(
     obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Reference UAV turn rate (M10-M16) [rad/s] and the avoidance flag (M14), shape (...)."""
-    lay = layout or uav_layout(config)
-    obs = np.asarray(obs, dtype=np.float64)
-    lead = obs.shape[:-1]
-    g = lambda name: obs[..., lay[name]]  # noqa: E731
-    heading = g("heading")
-    return uav_reference_rate(
-        g("delta"),
-        g("delta_prev"),
-        g("dc"),
-        heading[..., 0],
-        heading[..., 1],
-        g("radius")[..., 0],
-        g("other_pos").reshape(*lead, max(config.n_uav - 1, 0), 2),
-        g("other_vel").reshape(*lead, max(config.n_uav - 1, 0), 2),
-        g("other_mask") > 0.5,
-        config,
-    )
+    """Reference UAV turn rate (M10-M16) [rad/s] and the avoidance flag (M14), shape (...),
+    from (..., D) default observations (the default layout is assumed)."""
+    J = max(config.n_uav - 1, 0)
+    rows = _rows(obs, K.uav_offsets(J)[3], "UAV")
+    prm, ip = kernel_params(config)
+    omega, active = np.empty(rows.shape[0]), np.empty(rows.shape[0], dtype=bool)
+    K.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[K.I_CPA]))
+    lead = np.shape(obs)[:-1]
+    return omega.reshape(lead), active.reshape(lead)
+
+
+class CoreAutopilot:
+    """The reference controllers flying a :class:`recon_env.core.ReconCore` directly.
+
+    Each agent's default observation is built into a scratch row by the same compiled code
+    as :class:`recon_env.observations.OnBoardObserver` and fed to the same controller as
+    :func:`ugv_action_from_obs` / :func:`uav_action_from_obs`, so the actions are bit for bit
+    those of the policies acting from the float64 observations, without materializing them.
+    """
+
+    def __init__(self, config: ReconConfig) -> None:
+        self.config = config
+        self._prm, ip = kernel_params(config)
+        self._comp, self._cpa = bool(ip[K.I_COMP]), bool(ip[K.I_CPA])
+        self._own_current = bool(ip[K.I_OWN_CURRENT])
+        self._d = np.asarray(config.d, dtype=np.float64).reshape(config.n_uav)
+
+    def ugv(self, core: ReconCore) -> np.ndarray:
+        """(B, N, 2) reference accelerations [m/s^2] (M3-M7)."""
+        out = np.empty((core.B, core.N, 2))
+        K.ugv_reference_kernel(
+            core.B, out, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos,
+            core.slot_vel, core.slot_cen, core.slot_stamp, core.in_force, core.deg,
+            self._own_current, self._prm, self._comp,
+        )  # fmt: skip
+        return out
+
+    def uav(self, core: ReconCore) -> tuple[np.ndarray, np.ndarray]:
+        """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
+        view = core.uav_view()
+        omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
+        K.uav_reference_kernel(
+            core.B, omega, active, view.pos, view.prev_pos, view.heading, view.chat,
+            view.prev_chat, core.uav_alive, self._d, self._prm, self._cpa,
+        )  # fmt: skip
+        return omega, active
 
 
 class _ReferencePolicy:

@@ -1,26 +1,22 @@
 """Reference UAV controller: feedback-linearizing orbit tracking with gyroscopic collision
 avoidance (MODEL.md M10-M14 and M16).
 
-Written on what a UAV holds on board, with any leading batch shape ``...`` and J other UAVs,
-so that the batched core and a policy acting from an observation share it.
+The equations are the compiled scalar functions of :mod:`recon_env.kernels`
+(``tracking_rate1``: M10-M12, ``collision_imminent1``: M16, ``avoidance1``: M13, ``uav_rate1``:
+M14); the functions here apply them to arrays of any leading batch shape ``...`` with J other
+UAVs, for users and tests. The environments' autopilots and :mod:`baselines.policies` run the
+same scalar functions on the on-board observation rows.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
+from recon_env.core import broadcast_rows, kernel_params
 
-DEN_EPS = 1e-9  # M11 guard on |V delta . eta|
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """2-D cross product a x b = a_x b_y - a_y b_x over the last axis."""
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...c,...c->...", a, b)
+DEN_EPS = K.DEN_EPS  # M11 guard on |V delta . eta|
 
 
 def tracking_rate(
@@ -42,18 +38,12 @@ def tracking_rate(
     [m]; cos_th, sin_th: (...) heading; d: (...) orbit radius [m].
     dp = p(k) - p(k-1) is recovered as delta - delta_prev + dc.
     """
-    eta = np.stack((-sin_th, cos_th), axis=-1)  # (..., 2)
-    r = 0.5 * _dot(delta, delta)
-    r_prev = 0.5 * _dot(delta_prev, delta_prev)
-    r_dot = (r - r_prev) / T
-    dp = delta - delta_prev + dc
-    beta_hat = (-2.0 * _dot(dp, dc) + _dot(dc, dc)) / T**2
-    num = -(V**2) - q**2 * (r - 0.5 * d**2) - 2.0 * q * r_dot - beta_hat
-    den = V * _dot(delta, eta)
-    # M11 guard: |den| < 1e-9 -> +-1e-9, + when den is exactly 0
-    small = np.abs(den) < DEN_EPS
-    den = np.where(small, np.where(den < 0.0, -DEN_EPS, DEN_EPS), den)
-    return np.clip(num / den, -omega_max, omega_max)  # M12
+    lead, (dl, pr, c_, c, s, dd) = broadcast_rows(
+        delta, delta_prev, dc, cos_th, sin_th, d, trailing=(1, 1, 1, 0, 0, 0)
+    )
+    out = np.empty(c.shape[0])
+    K.tracking_map(out.size, out, dl, pr, c_, c, s, dd, V, q, T, omega_max)
+    return out.reshape(lead)
 
 
 def collision_imminent(
@@ -64,11 +54,10 @@ def collision_imminent(
     mu: (..., 2) p_j - p_m [m]; rel_vel: (..., 2) u_j - u_m [m/s]. A pair with zero relative
     velocity keeps its distance and is never imminent (t* is undefined).
     """
-    vv = _dot(rel_vel, rel_vel)
-    moving = vv > 0.0
-    t_star = np.divide(-_dot(mu, rel_vel), vv, out=np.zeros_like(vv), where=moving)
-    miss = mu + t_star[..., None] * rel_vel
-    return moving & (t_star > 0.0) & (t_star < tau_h) & (_dot(miss, miss) < d_safe**2)
+    lead, (m, rv) = broadcast_rows(mu, rel_vel, trailing=(1, 1))
+    out = np.empty(m.shape[0], dtype=bool)
+    K.imminent_map(out.size, out, m, rv, tau_h, d_safe)
+    return out.reshape(lead)
 
 
 def avoidance(
@@ -91,15 +80,16 @@ def avoidance(
     bool, the slots that hold another UAV. A coincident pair (mu = 0) counts in A_m but adds
     nothing to S_m. sgn(0) = -1.
     """
-    u_m = V * np.stack((cos_th, sin_th), axis=-1)[..., None, :]  # (..., 1, 2)
-    dist2 = _dot(mu, mu)  # (..., J)
-    near = other_mask & (dist2 <= R_c**2)
-    if trigger == "cpa":
-        near &= collision_imminent(mu, vel_other - u_m, tau_h=tau_h, d_safe=d_safe)
-    terms = np.divide(_cross(mu, u_m), dist2, out=np.zeros_like(dist2), where=near & (dist2 > 0))
-    s = terms.sum(axis=-1)
-    omega_ca = np.where(s > 0.0, omega_max, -omega_max)
-    return omega_ca, near.any(axis=-1)
+    mask = np.asarray(other_mask, dtype=np.float64)
+    lead, (m, v, k, c, s) = broadcast_rows(
+        mu, vel_other, mask, cos_th, sin_th, trailing=(2, 2, 1, 0, 0)
+    )
+    omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
+    K.avoidance_map(
+        omega.size, omega, active, m, v, k, c, s, V, R_c, omega_max, tau_h, d_safe,
+        trigger == "cpa",
+    )  # fmt: skip
+    return omega.reshape(lead), active.reshape(lead)
 
 
 def uav_reference_rate(
@@ -115,13 +105,12 @@ def uav_reference_rate(
     config: ReconConfig,
 ) -> tuple[np.ndarray, np.ndarray]:
     """M14 switching: omega_ca while A_m is non-empty, else omega_trk. Returns (omega, active)."""
-    omega_trk = tracking_rate(
-        delta, delta_prev, dc, cos_th, sin_th, d,
-        V=config.V, q=config.q, T=config.T, omega_max=config.omega_max,
+    mask = np.asarray(other_mask, dtype=np.float64)
+    lead, (dl, pr, c_, c, s, dd, m, v, k) = broadcast_rows(
+        delta, delta_prev, dc, cos_th, sin_th, d, mu, vel_other, mask,
+        trailing=(1, 1, 1, 0, 0, 0, 2, 2, 1),
     )  # fmt: skip
-    omega_ca, active = avoidance(
-        mu, vel_other, other_mask, cos_th, sin_th,
-        V=config.V, R_c=config.R_c, omega_max=config.omega_max,
-        tau_h=config.tau_h, d_safe=config.d_safe, trigger=config.avoidance_trigger,
-    )  # fmt: skip
-    return np.where(active, omega_ca, omega_trk), active
+    prm, ip = kernel_params(config)
+    omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
+    K.uav_rate_map(omega.size, omega, active, dl, pr, c_, c, s, dd, m, v, k, prm, bool(ip[K.I_CPA]))
+    return omega.reshape(lead), active.reshape(lead)

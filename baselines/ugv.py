@@ -1,13 +1,25 @@
 """Reference UGV controller: velocity alignment plus potential forces (MODEL.md M4-M7).
 
-The controller is written on the quantities a UGV holds on board, with any leading batch
-shape ``...`` and K table entries per UGV, so the same function serves the batched core
-(K = N, the whole table, masked by the adjacency) and a policy acting from an observation.
+The equations are the compiled scalar functions :func:`recon_env.kernels.pair_force` (M5) and
+:func:`recon_env.kernels.ugv_accel` (M4, M6, M7); the functions here apply them to arrays of
+any leading batch shape ``...`` with K table entries per UGV, for users and tests. The
+environments' autopilots and :mod:`baselines.policies` run the same scalar functions on the
+on-board observation rows.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from recon_env import kernels as K
+from recon_env.core import broadcast_rows
+
+
+def _inputs(*arrays: np.ndarray) -> tuple[tuple[int, ...], list[np.ndarray]]:
+    """(rel, vel, mask, own_vel[, vel_now]) flattened to rows, the mask as 0/1 floats."""
+    rel, vel, mask, *rest = arrays
+    mask = np.asarray(mask, dtype=np.float64)
+    return broadcast_rows(rel, vel, mask, *rest, trailing=(2, 2, 1, 1, 1)[: len(arrays)])
 
 
 def ugv_pair_forces(
@@ -29,14 +41,10 @@ def ugv_pair_forces(
     own_vel_tilde: (..., 2) u~_ii [m/s].
     A coincident pair (rho_ij = 0) and a masked slot exert no force.
     """
-    # q_ij = r^_ii - r^_ij, e_ij = q_ij / rho_ij, v_ij = u~_ii - u~_ij
-    q = -nbr_rel_pos
-    rho = np.sqrt(np.einsum("...c,...c->...", q, q))[..., None]  # (..., K, 1)
-    apart = (rho > 0.0) & nbr_mask[..., None]
-    e = np.divide(q, rho, out=np.zeros_like(q), where=apart)
-    v = own_vel_tilde[..., None, :] - nbr_vel
-    pred = rho - r_d + kappa * T * np.einsum("...c,...c->...", e, v)[..., None]
-    return np.where(apart, 2.0 * a * pred, 0.0) * e
+    lead, (rel, vel, mask, own) = _inputs(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde)
+    out = np.empty_like(rel)
+    K.pair_forces_map(rel.shape[0], out, rel, vel, mask, own, T, a, r_d, kappa)
+    return out.reshape(*lead, *rel.shape[1:])
 
 
 def ugv_reference_accel(
@@ -56,14 +64,9 @@ def ugv_reference_accel(
     Arguments as :func:`ugv_pair_forces`, plus vel_now: (..., 2) u_i(k) [m/s].
     Returns (..., 2).
     """
-    mask = nbr_mask[..., None]  # (..., K, 1)
-    n_i = mask.sum(axis=-2)  # (..., 1)
-    # M4 velocity alignment
-    u_bar = (own_vel_tilde + np.where(mask, nbr_vel, 0.0).sum(axis=-2)) / (1.0 + n_i)
-    # M5, M6 potential forces (m/s)
-    f_ij = ugv_pair_forces(
-        nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, T=T, a=a, r_d=r_d, kappa=kappa
+    lead, (rel, vel, mask, own, now) = _inputs(
+        nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, vel_now
     )
-    f_i = -T * f_ij.sum(axis=-2)
-    # M7
-    return (u_bar + f_i - vel_now) / T
+    out = np.empty((rel.shape[0], 2))
+    K.ugv_accel_map(rel.shape[0], out, rel, vel, mask, own, now, T, a, r_d, kappa)
+    return out.reshape(*lead, 2)

@@ -1,8 +1,16 @@
 """The simulator core: MODEL.md M1-M3, M8, M9 and the UGV and UAV plants, batched.
 
 Every array has a leading environment axis of length B; the single environment is B = 1 and
-there is no second implementation. Shapes are written in comments with B environments,
-N UGVs, M UAVs; ``(B, N, N, 2)`` tables are indexed ``[env, receiver i, subject j, axis]``.
+there is no second implementation. The equations run in the compiled kernels of
+:mod:`recon_env.kernels`; this module holds the state and hands it to them. Shapes are written
+in comments with B environments, N UGVs, M UAVs and S neighbour slots per UGV.
+
+The UGV tables are slot-based, so their size and the work of a step grow with N * S, not
+N^2: ``slot_pos[b, i, 0]`` is UGV i's own entry, ``slot_pos[b, i, 1 + q]`` its entry about
+its q-th neighbour ``nbr[g, i, q]`` (neighbours in increasing index order; g = 0 for a graph
+fixed by the configuration, g = b for ``graph="knearest"``). The dense ``(B, N, N, 2)`` tables
+indexed ``[env, receiver i, subject j, axis]`` of MODEL.md are available as ``tab_pos`` etc.,
+built on access (an entry i never heard from j holds j's initial state, stamped 0).
 
 The state held by :class:`ReconCore` is always the state *after* the TDMA broadcast of the
 current step k (MODEL.md section 4, item 1): :meth:`ReconCore.reset` ends with the broadcast of
@@ -18,6 +26,7 @@ Choices where MODEL.md is silent (documented here and in the issue notes):
   chosen before k = 0.
 - UAV headings are kept wrapped to [-pi, pi).
 - The UAVs share one table (all of them hear every UGV broadcast, M9), so c_hat is (B, 2).
+- Sums over neighbours (M4, M6, M8, M9) run in increasing neighbour index, own entry first.
 """
 
 from __future__ import annotations
@@ -28,13 +37,59 @@ from dataclasses import dataclass
 import numpy as np
 
 from recon_env import graph as _graph
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
 
 _MAX_REDRAWS = 100_000
 
 
+def ugv_slots(config: ReconConfig) -> int:
+    """S, the neighbour slots per UGV: the largest degree of a graph fixed by the
+    configuration, N - 1 for ``graph="knearest"`` (whose degrees depend on the draw)."""
+    if config.graph == "knearest":
+        return config.n_ugv - 1
+    return int(config.static_adjacency().sum(axis=1).max(initial=0))
+
+
+def kernel_params(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The configuration packed for the kernels: (float parameters, integer flags)."""
+    prm = np.zeros(K.N_FLOAT_PARAMS)
+    prm[K.P_T], prm[K.P_V], prm[K.P_Q], prm[K.P_A] = config.T, config.V, config.q, config.a
+    prm[K.P_RD], prm[K.P_KAPPA] = config.r_d, config.kappa
+    prm[K.P_ALPHA_MAX], prm[K.P_OMEGA_MAX] = config.alpha_max, config.omega_max
+    prm[K.P_RC], prm[K.P_TAU_H], prm[K.P_D_SAFE] = config.R_c, config.tau_h, config.d_safe
+    prm[K.P_LOSS], prm[K.P_BURST_LOSS] = config.packet_loss, config.burst_loss
+    prm[K.P_P_ENTER], prm[K.P_P_EXIT] = config.burst_p_enter, config.burst_p_exit
+    ip = np.zeros(K.N_INT_PARAMS, dtype=np.int64)
+    ip[K.I_COMP] = config.delay_compensation
+    ip[K.I_OWN_CURRENT] = config.own_state == "current"
+    ip[K.I_LATENCY] = config.actuation_latency
+    ip[K.I_CPA] = config.avoidance_trigger == "cpa"
+    ip[K.I_FAULTS] = config.has_faults
+    none = lambda v: -1 if v is None else int(v)  # noqa: E731
+    ip[K.I_FAIL_UGV], ip[K.I_LOST_UAV] = none(config.ugv_failure), none(config.uav_lost)
+    ip[K.I_JAMMED] = none(config.jammed_ugv)
+    ip[K.I_FORGET] = config.forget_after is not None
+    ip[K.I_FORGET_AFTER] = config.forget_after or 0
+    return prm, ip
+
+
+def broadcast_rows(*arrays: np.ndarray, trailing: Sequence[int]) -> tuple[tuple[int, ...], list]:
+    """Broadcast the leading axes of arrays with ``trailing[i]`` trailing axes each; returns
+    the leading shape and C-contiguous float64 arrays of shape (P, *trailing axes)."""
+    arrays = [np.asarray(a, dtype=np.float64) for a in arrays]
+    lead = np.broadcast_shapes(
+        *(a.shape[: a.ndim - t] for a, t in zip(arrays, trailing, strict=True))
+    )
+    out = []
+    for a, t in zip(arrays, trailing, strict=True):
+        tail = a.shape[a.ndim - t :]
+        out.append(np.ascontiguousarray(np.broadcast_to(a, lead + tail).reshape(-1, *tail)))
+    return lead, out
+
+
 class UGVView:
-    """What every UGV holds on board at step k (after the broadcast), batched.
+    """What every UGV holds on board at step k (after the broadcast), batched and dense.
 
     pos, vel, cen: (B, N, 2) the true current r_i(k) [m], u_i(k) [m/s], c_i(k) [m].
     adjacency: (B, N, N) bool, the neighbour sets N_i in force: A_ij, less the entries
@@ -45,40 +100,41 @@ class UGVView:
     The diagonal [i, i] holds agent i's own entry as selected by ``own_state``: its last
     broadcast (compensated like any entry) or, with ``own_state="current"``, its true state.
 
-    The table-derived arrays are computed on first access (the hot path needs only
-    ``cen_hat``, for M8) from the tables of step k: read them during step k.
+    Everything but pos, vel, cen is computed on first access, O(N^2) per environment, from
+    the tables of step k: read them during step k. The simulator itself never builds them.
     """
 
-    def __init__(self, core: ReconCore, age: np.ndarray) -> None:
-        self._core, self.age = core, age
+    def __init__(self, core: ReconCore) -> None:
+        self._core = core
         self.pos, self.vel, self.cen = core.ugv_pos, core.ugv_vel, core.ugv_cen
-        self.adjacency = core.nbr_mask
         self._cache: dict[str, np.ndarray] = {}
 
-    def _table(self, name: str, table: np.ndarray, own: np.ndarray, hat: bool) -> np.ndarray:
+    def _get(self, name: str) -> np.ndarray:
         if name not in self._cache:
-            cfg = self._core.config
-            if hat and cfg.delay_compensation:
-                out = compensate(table, self._core.tab_vel, self.age, cfg.T)
+            core, cfg = self._core, self._core.config
+            if name == "age":
+                out = core.k[:, None, None] - core.tab_stamp
+            elif name == "adjacency":
+                out = core.nbr_mask
             else:
-                out = table.copy()
-            if cfg.own_state == "current":
-                i = np.arange(out.shape[1])
-                out[:, i, i] = own
+                table = {"pos_hat": core.tab_pos, "vel_tilde": core.tab_vel}.get(name)
+                table = core.tab_cen if table is None else table
+                if name != "vel_tilde" and cfg.delay_compensation:
+                    out = compensate(table, core.tab_vel, self.age, cfg.T)
+                else:
+                    out = table.copy()
+                if cfg.own_state == "current":
+                    own = {"pos_hat": self.pos, "vel_tilde": self.vel, "cen_hat": self.cen}
+                    i = np.arange(out.shape[1])
+                    out[:, i, i] = own[name]
             self._cache[name] = out
         return self._cache[name]
 
-    @property
-    def pos_hat(self) -> np.ndarray:
-        return self._table("pos_hat", self._core.tab_pos, self.pos, True)
-
-    @property
-    def vel_tilde(self) -> np.ndarray:
-        return self._table("vel_tilde", self._core.tab_vel, self.vel, False)
-
-    @property
-    def cen_hat(self) -> np.ndarray:
-        return self._table("cen_hat", self._core.tab_cen, self.cen, True)
+    age = property(lambda self: self._get("age"))
+    adjacency = property(lambda self: self._get("adjacency"))
+    pos_hat = property(lambda self: self._get("pos_hat"))
+    vel_tilde = property(lambda self: self._get("vel_tilde"))
+    cen_hat = property(lambda self: self._get("cen_hat"))
 
 
 @dataclass(frozen=True)
@@ -102,11 +158,11 @@ def compensate(value: np.ndarray, vel: np.ndarray, age: np.ndarray, T: float) ->
 
     value, vel: (..., 2) [m], [m/s]; age: (...) tau in steps; T: sampling period [s].
     """
-    return value + (age * T)[..., None] * vel
-
-
-_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
-_STREAM = np.uint64(0xD1B54A32D192ED03)
+    age2 = np.asarray(age, dtype=np.float64)[..., None]
+    lead, (x, u, a) = broadcast_rows(value, vel, age2, trailing=(0, 0, 0))
+    out = np.empty(x.shape[0])
+    K.compensate_map(out.size, out, x, u, a, float(T))
+    return out.reshape(lead)
 
 
 def counter_uniform(key: np.ndarray, k: np.ndarray, stream: int) -> np.ndarray:
@@ -116,19 +172,18 @@ def counter_uniform(key: np.ndarray, k: np.ndarray, stream: int) -> np.ndarray:
     so a draw never depends on the batch an environment runs in, nor on how often a step
     is evaluated (the fault models of docs/faults.md use it).
     """
-    with np.errstate(over="ignore"):
-        x = key ^ (k.astype(np.uint64) * _GOLDEN) ^ (np.uint64(stream + 1) * _STREAM)
-        x = x + _GOLDEN
-        x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-        x = x ^ (x >> np.uint64(31))
-    return (x >> np.uint64(11)).astype(np.float64) * 2.0**-53
+    key, k = np.broadcast_arrays(np.asarray(key, dtype=np.uint64), np.asarray(k, dtype=np.int64))
+    out = np.empty(key.size)
+    K.uniform_map(out.size, out, key.ravel().copy(), k.ravel().copy(), int(stream))
+    return out.reshape(key.shape)
 
 
 def wrap_angle(theta: np.ndarray) -> np.ndarray:
     """Wrap angles to [-pi, pi); angles already inside are returned unchanged (bit for bit)."""
-    inside = (theta >= -np.pi) & (theta < np.pi)
-    return np.where(inside, theta, np.mod(theta + np.pi, 2.0 * np.pi) - np.pi)
+    th = np.asarray(theta, dtype=np.float64)
+    out = np.empty(th.size)
+    K.wrap_map(out.size, out, np.ascontiguousarray(th).ravel())
+    return out.reshape(th.shape)
 
 
 def uav_plant(
@@ -137,14 +192,12 @@ def uav_plant(
     """Exact discretization of the unicycle for a rate held constant over one step (M, [9]).
 
     pos (..., 2) [m], heading (...) [rad], omega (...) [rad/s] -> p(k+1), theta(k+1).
-    p(k+1) = p + V T sinc(phi) (cos(theta + phi), sin(theta + phi)), phi = omega T / 2,
-    with numpy's normalized sinc (stable and exactly 1 at phi = 0).
+    p(k+1) = p + V T sinc(phi) (cos(theta + phi), sin(theta + phi)), phi = omega T / 2.
     """
-    phi = 0.5 * T * omega
-    step = V * T * np.sinc(phi / np.pi)
-    mid = heading + phi
-    new_pos = pos + step[..., None] * np.stack((np.cos(mid), np.sin(mid)), axis=-1)
-    return new_pos, wrap_angle(heading + T * omega)
+    lead, (p, th, w) = broadcast_rows(pos, heading, omega, trailing=(1, 0, 0))
+    out_p, out_th = np.empty_like(p), np.empty(th.shape[0])
+    K.plant_map(out_th.size, out_p, out_th, p, th, w, float(V), float(T))
+    return out_p.reshape(*lead, 2), out_th.reshape(lead)
 
 
 def sample_initial_state(config: ReconConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -222,28 +275,35 @@ class ReconCore:
     batch_size: number B of environments stepped together.
     """
 
+    # Arrays of the state, each with the environment as its leading axis (the graph arrays
+    # nbr, rev, deg and the adjacency are per environment only for graph="knearest").
+    STATE = (
+        "k", "ugv_pos", "ugv_vel", "ugv_cen", "ugv_init", "slot_pos", "slot_vel", "slot_cen",
+        "slot_stamp", "in_force", "uav_tab_vel", "uav_tab_cen", "uav_tab_stamp", "uav_pos",
+        "uav_heading", "uav_prev_pos", "uav_prev_chat", "uav_pending", "chat", "prev_chat",
+        "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at", "channel_bad", "fault_key",
+    )  # fmt: skip
+    GRAPH = ("nbr", "rev", "deg", "_adjacency")
+
     def __init__(self, config: ReconConfig, batch_size: int = 1) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         self.config = config
         self.B = int(batch_size)
         self.N, self.M = config.n_ugv, config.n_uav
-        self._order = config.order()  # (N,)
-        self._eye = np.eye(self.N, dtype=bool)
-        self._uav_other = ~np.eye(self.M, dtype=bool)  # (M, M) j != m
+        self.S = ugv_slots(config)
+        self._order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,)
+        self._prm, self._ip = kernel_params(config)
+        self._d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,)
+        self._per_env_graph = config.graph == "knearest"
+        if not self._per_env_graph:
+            adj = config.static_adjacency()
+            self.nbr, self.rev, self.deg = K.neighbour_slots(adj[None], self.S)  # (1, N, S)
+            self._adjacency = adj[None]  # (1, N, N)
         self._barange = np.arange(self.B)
         self._ready = False
 
     # ------------------------------------------------------------------ reset
-    # Arrays of the state, each with the environment as its leading axis.
-    STATE = (
-        "k", "ugv_pos", "ugv_vel", "ugv_cen", "adjacency", "degree", "_hears", "_weights",
-        "tab_pos", "tab_vel", "tab_cen", "tab_stamp", "uav_tab_vel", "uav_tab_cen",
-        "uav_tab_stamp", "uav_pos", "uav_heading", "uav_prev_pos", "uav_prev_chat",
-        "uav_pending", "nbr_mask", "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at",
-        "channel_bad", "fault_key",
-    )  # fmt: skip
-
     def reset(
         self,
         rngs: Sequence[np.random.Generator],
@@ -254,10 +314,9 @@ class ReconCore:
 
         rngs: one ``numpy.random.Generator`` per environment reset.
         initial_states: optional per-environment dicts replacing the random draw.
-        env_ids: the environments to reset (default: all B). The others keep their state
-            (their broadcast of the current step is repeated, which changes nothing).
+        env_ids: the environments to reset (default: all B). The others keep their state.
         """
-        cfg, N, M = self.config, self.N, self.M
+        cfg, N, M, S = self.config, self.N, self.M, self.S
         ids = np.arange(self.B) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
         n = len(ids)
         if env_ids is not None and not self._ready and n != self.B:
@@ -273,22 +332,30 @@ class ReconCore:
         ]
         stack = lambda key: np.stack([d[key] for d in draws])  # noqa: E731
         new: dict[str, np.ndarray] = {}
+        if self._per_env_graph:
+            new["_adjacency"] = stack("adjacency")  # (n, N, N)
+            new["nbr"], new["rev"], new["deg"] = K.neighbour_slots(new["_adjacency"], S)
+            nbr, deg = new["nbr"], new["deg"]
+        else:
+            nbr = np.broadcast_to(self.nbr, (n, N, S))
+            deg = np.broadcast_to(self.deg, (n, N))
         new["k"] = np.zeros(n, dtype=np.int64)
         new["ugv_pos"] = stack("ugv_pos")  # (n, N, 2)
         new["ugv_vel"] = stack("ugv_vel")  # (n, N, 2)
         new["ugv_cen"] = new["ugv_pos"].copy()  # c_i(0) = r_i(0) (M8)
-        if cfg.graph == "knearest":
-            new["adjacency"] = stack("adjacency")  # (n, N, N)
-        else:
-            new["adjacency"] = np.broadcast_to(cfg.static_adjacency(), (n, N, N)).copy()
-        new["degree"] = new["adjacency"].sum(axis=-1)  # (n, N) n_i
-        # Receivers of a broadcast by s: the neighbours of s and s itself (M1).
-        new["_hears"] = new["adjacency"] | self._eye  # (n, N, N) [i, s]
-        new["_weights"] = new["_hears"] / (1.0 + new["degree"])[..., None]  # (I+D)^-1 (I+A)
+        # (n, 3, N, 2): the initial pos, vel, cen, what an entry never heard again holds
+        new["ugv_init"] = np.stack((new["ugv_pos"], new["ugv_vel"], new["ugv_cen"]), axis=1)
         # Tables: every entry holds the true initial state with stamp 0.
-        for tab, key in (("tab_pos", "ugv_pos"), ("tab_vel", "ugv_vel"), ("tab_cen", "ugv_cen")):
-            new[tab] = np.broadcast_to(new[key][:, None], (n, N, N, 2)).copy()
-        new["tab_stamp"] = np.zeros((n, N, N), dtype=np.int64)
+        b = np.arange(n)[:, None, None]
+        valid = np.arange(S) < deg[..., None]  # (n, N, S) slots that hold a neighbour
+        for tab, key in (("slot_pos", "ugv_pos"), ("slot_vel", "ugv_vel"), ("slot_cen", "ugv_cen")):
+            src = new[key]
+            table = np.zeros((n, N, S + 1, 2))
+            table[:, :, 0] = src
+            table[:, :, 1:] = np.where(valid[..., None], src[b, np.maximum(nbr, 0)], 0.0)
+            new[tab] = table
+        new["slot_stamp"] = np.zeros((n, N, S + 1), dtype=np.int64)
+        new["in_force"] = valid.copy()  # effective neighbours (F5 forgets)
         new["uav_tab_vel"] = new["ugv_vel"].copy()  # (n, N, 2)
         new["uav_tab_cen"] = new["ugv_cen"].copy()  # (n, N, 2)
         new["uav_tab_stamp"] = np.zeros((n, N), dtype=np.int64)
@@ -297,67 +364,43 @@ class ReconCore:
         new["uav_prev_pos"] = new["uav_pos"].copy()
         new["uav_prev_chat"] = np.zeros((n, 2))  # replaced by c_hat(0) at k = 0
         new["uav_pending"] = np.zeros((n, M))  # rate chosen at k-1 (actuation_latency = 1)
-        new["nbr_mask"] = new["adjacency"].copy()  # effective neighbours (F5 forgets)
+        new["chat"] = np.zeros((n, 2))  # set by the broadcast
+        new["prev_chat"] = np.zeros((n, 2))
         new.update(self._fault_state(rngs, n))
+        names = self.STATE + (self.GRAPH if self._per_env_graph else ())
         if env_ids is None:
-            for name in self.STATE:
-                setattr(self, name, new[name])
+            for name in names:
+                setattr(self, name, np.ascontiguousarray(new[name]))
         else:
-            for name in self.STATE:
+            for name in names:
                 arr = getattr(self, name).copy()  # never write into arrays handed out
                 arr[ids] = new[name]
                 setattr(self, name, arr)
         self._ready = True
-        self._broadcast()
+        self._broadcast(ids)
 
     # ------------------------------------------------------------------ M1-M3, M9
-    def _broadcast(self) -> None:
-        """TDMA step of the current k (M1), then the compensated views (M2, M3, M9)."""
-        cfg, b = self.config, self._barange
-        s = self._order[self.k % self.N]  # (B,) broadcaster s(k)
-        hears = self._hears[b, :, s]  # (B, N) receivers of s
-        faults = cfg.has_faults
-        if faults:
-            delivered = ~self._faults_at_broadcast(s)  # (B,) a lost packet updates no table
-            hears = hears & delivered[:, None]
-        for tab, src in ((self.tab_pos, self.ugv_pos), (self.tab_vel, self.ugv_vel)):
-            col = tab[b, :, s]  # (B, N, 2) entries about s, per receiver
-            tab[b, :, s] = np.where(hears[..., None], src[b, s][:, None, :], col)
-        col = self.tab_cen[b, :, s]
-        self.tab_cen[b, :, s] = np.where(hears[..., None], self.ugv_cen[b, s][:, None, :], col)
-        self.tab_stamp[b, :, s] = np.where(hears, self.k[:, None], self.tab_stamp[b, :, s])
-        if faults:
-            d2 = delivered[:, None]
-            self.uav_tab_vel[b, s] = np.where(d2, self.ugv_vel[b, s], self.uav_tab_vel[b, s])
-            self.uav_tab_cen[b, s] = np.where(d2, self.ugv_cen[b, s], self.uav_tab_cen[b, s])
-            self.uav_tab_stamp[b, s] = np.where(delivered, self.k, self.uav_tab_stamp[b, s])
+    def _broadcast(self, envs: np.ndarray) -> None:
+        """TDMA step of the current k (M1) in environments ``envs``, then M9."""
+        cfg = self.config
+        if cfg.ugv_failure is not None:  # alive flags handed out stay as they were
+            self.ugv_alive = self.ugv_alive.copy()
+        if cfg.uav_lost is not None:
+            self.uav_alive = self.uav_alive.copy()
+        if len(envs) == self.B:
+            chat, prev_chat = np.empty((self.B, 2)), np.empty((self.B, 2))
         else:
-            self.uav_tab_vel[b, s] = self.ugv_vel[b, s]
-            self.uav_tab_cen[b, s] = self.ugv_cen[b, s]
-            self.uav_tab_stamp[b, s] = self.k
-
-        # M2 ages and M3 compensation, receiver tables.
-        age = self.k[:, None, None] - self.tab_stamp  # (B, N, N)
-        if cfg.forget_after is not None:  # F5: stale entries leave the neighbour set
-            self.nbr_mask = self.adjacency & (age <= cfg.forget_after)
-            eff = self.nbr_mask | self._eye
-            self._weights = eff / eff.sum(axis=-1, keepdims=True)  # (I+D)^-1 (I+A), effective
-        self._ugv_view = UGVView(self, age)
-        # M9: UAV centroid estimate from the shared UAV table.
-        uav_age = self.k[:, None] - self.uav_tab_stamp  # (B, N)
-        c_hat_j = self.uav_tab_cen
-        if cfg.delay_compensation:
-            c_hat_j = compensate(c_hat_j, self.uav_tab_vel, uav_age, cfg.T)
-        if cfg.forget_after is None:
-            chat = c_hat_j.mean(axis=1)  # (B, 2)
-        else:  # F5: mean over the fresh entries (all of them if none is fresh)
-            fresh = uav_age <= cfg.forget_after
-            fresh = np.where(fresh.any(axis=1, keepdims=True), fresh, True)[..., None]
-            chat = (c_hat_j * fresh).sum(axis=1) / fresh.sum(axis=1)
-        self.uav_age = uav_age
-        self.chat = chat
-        first = (self.k == 0)[:, None]
-        prev_chat = np.where(first, chat, self.uav_prev_chat)
+            chat, prev_chat = self.chat.copy(), self.prev_chat.copy()
+        K.broadcast_kernel(
+            len(envs), np.ascontiguousarray(envs, dtype=np.int64), self.k, self.ugv_pos,
+            self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel, self.slot_cen,
+            self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg, self._order,
+            self.uav_tab_vel, self.uav_tab_cen, self.uav_tab_stamp, self.ugv_alive,
+            self.uav_alive, self.channel_bad, self.fault_key, self.ugv_fail_at,
+            self.uav_lost_at, self.uav_prev_chat, self._prm, self._ip, chat, prev_chat,
+        )  # fmt: skip
+        self.chat, self.prev_chat = chat, prev_chat
+        self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(
             pos=self.uav_pos,
             prev_pos=self.uav_prev_pos,
@@ -393,24 +436,64 @@ class ReconCore:
                 out["uav_lost_at"][e] = rng.integers(1, high) if step is None else step
         return out
 
-    def _faults_at_broadcast(self, s: np.ndarray) -> np.ndarray:
-        """Alive flags at step k (F4, F6) and which broadcasts are lost (F1-F4): (B,) bool."""
-        cfg, b = self.config, self._barange
-        if cfg.ugv_failure is not None:
-            self.ugv_alive = self.ugv_alive.copy()
-            self.ugv_alive[:, cfg.ugv_failure] = self.k < self.ugv_fail_at
-        if cfg.uav_lost is not None:
-            self.uav_alive = self.uav_alive.copy()
-            self.uav_alive[:, cfg.uav_lost] = self.k < self.uav_lost_at
-        p_loss = np.where(self.channel_bad, cfg.burst_loss, cfg.packet_loss)
-        lost = counter_uniform(self.fault_key, self.k, 0) < p_loss
-        if cfg.jammed_ugv is not None:
-            lost |= s == cfg.jammed_ugv
-        return lost | ~self.ugv_alive[b, s]  # a failed UGV broadcasts nothing
+    # ------------------------------------------------------------------ dense views
+    def _dense(self, slots: np.ndarray, init: np.ndarray) -> np.ndarray:
+        """(B, N, N, ...) table from (B, N, S + 1, ...) slots; unheard entries hold ``init``
+        (B, N, ...) of the subject."""
+        B, N = self.B, self.N
+        out = np.broadcast_to(init[:, None], (B, N, *init.shape[1:])).copy()
+        i = np.arange(N)
+        out[:, i, i] = slots[:, :, 0]
+        nbr = np.broadcast_to(self.nbr, (B, N, self.S))
+        bb, ii, qq = np.nonzero(nbr >= 0)
+        out[bb, ii, nbr[bb, ii, qq]] = slots[bb, ii, 1 + qq]
+        return out
+
+    @property
+    def tab_pos(self) -> np.ndarray:
+        """(B, N, N, 2) r~_ij [m], the dense form of ``slot_pos`` (a new array)."""
+        return self._dense(self.slot_pos, self.ugv_init[:, 0])
+
+    @property
+    def tab_vel(self) -> np.ndarray:
+        """(B, N, N, 2) u~_ij [m/s] (a new array)."""
+        return self._dense(self.slot_vel, self.ugv_init[:, 1])
+
+    @property
+    def tab_cen(self) -> np.ndarray:
+        """(B, N, N, 2) c~_ij [m] (a new array)."""
+        return self._dense(self.slot_cen, self.ugv_init[:, 2])
+
+    @property
+    def tab_stamp(self) -> np.ndarray:
+        """(B, N, N) sigma_ij, the step of the entry (M2) (a new array)."""
+        return self._dense(self.slot_stamp, np.zeros((self.B, self.N), dtype=np.int64))
+
+    @property
+    def adjacency(self) -> np.ndarray:
+        """(B, N, N) bool UGV graph A (read-only; shared by all environments for a graph
+        fixed by the configuration)."""
+        return np.broadcast_to(self._adjacency, (self.B, self.N, self.N))
+
+    @property
+    def nbr_mask(self) -> np.ndarray:
+        """(B, N, N) bool, the neighbour sets in force (A less the F5-forgotten entries)."""
+        out = np.zeros((self.B, self.N, self.N), dtype=bool)
+        nbr = np.broadcast_to(self.nbr, (self.B, self.N, self.S))
+        bb, ii, qq = np.nonzero((nbr >= 0) & self.in_force)
+        out[bb, ii, nbr[bb, ii, qq]] = True
+        return out
+
+    @property
+    def degree(self) -> np.ndarray:
+        """(B, N) n_i, the degree of each UGV in A."""
+        return np.broadcast_to(self.deg, (self.B, self.N))
 
     def ugv_view(self) -> UGVView:
-        """The UGVs' on-board data at the current step (read-only by convention)."""
+        """The UGVs' on-board data at the current step, dense (read-only by convention)."""
         self._check_ready()
+        if self._ugv_view is None:
+            self._ugv_view = UGVView(self)
         return self._ugv_view
 
     def uav_view(self) -> UAVView:
@@ -426,44 +509,32 @@ class ReconCore:
     def advance(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance every environment from k to k+1 (MODEL.md section 4, item 3).
 
-        alpha: (B, N, 2) UGV accelerations [m/s^2]; omega: (B, M) UAV turn rates [rad/s].
-        Both are clipped by the plants. Returns the applied (alpha, omega): omega is the rate
-        flown over [k, k+1], which with ``actuation_latency=1`` is the one chosen at k-1.
-        All right-hand sides use step-k values.
+        alpha: (B, N, 2) UGV accelerations [m/s^2]; omega: (B, M) UAV turn rates [rad/s]
+        (broadcast to these shapes). Both are clipped by the plants. Returns the applied
+        (alpha, omega): omega is the rate flown over [k, k+1], which with
+        ``actuation_latency=1`` is the one chosen at k-1. All right-hand sides use step-k
+        values.
         """
         self._check_ready()
-        cfg, view = self.config, self._ugv_view
-        alpha = np.clip(alpha, -cfg.alpha_max, cfg.alpha_max)
-        omega = np.clip(omega, -cfg.omega_max, cfg.omega_max)
-        if cfg.actuation_latency:
-            applied, self.uav_pending = self.uav_pending, omega
-        else:
-            applied = omega
-        # M8: c_i(k+1) = (c^_ii + sum_{j in N_i} c^_ij) / (1 + n_i) + T u_i(k)
-        cen_next = np.einsum("bij,bijc->bic", self._weights, view.cen_hat) + cfg.T * self.ugv_vel
-        # UGV plant [1, 2]
-        pos_next = self.ugv_pos + cfg.T * self.ugv_vel
-        vel_next = self.ugv_vel + cfg.T * alpha
-        # UAV plant [9] and the k-1 memory of M10
-        uav_next, heading_next = uav_plant(self.uav_pos, self.uav_heading, applied, cfg.V, cfg.T)
-        if cfg.has_faults:
-            # F4: a failed UGV stands still; F6: a lost UAV is frozen where it was lost
-            alive = self.ugv_alive[..., None]
-            pos_next = np.where(alive, pos_next, self.ugv_pos)
-            vel_next = np.where(alive, vel_next, 0.0)
-            cen_next = np.where(alive, cen_next, self.ugv_cen)
-            flying = self.uav_alive
-            uav_next = np.where(flying[..., None], uav_next, self.uav_pos)
-            heading_next = np.where(flying, heading_next, self.uav_heading)
-            # F2: the Gilbert-Elliott channel moves to its state of step k+1
-            u = counter_uniform(self.fault_key, self.k + 1, 1)
-            self.channel_bad = np.where(
-                self.channel_bad, u >= cfg.burst_p_exit, u < cfg.burst_p_enter
-            )
-        self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_next, vel_next, cen_next
+        B, N, M = self.B, self.N, self.M
+        alpha = np.ascontiguousarray(np.broadcast_to(alpha, (B, N, 2)), dtype=np.float64)
+        omega = np.ascontiguousarray(np.broadcast_to(omega, (B, M)), dtype=np.float64)
+        pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
+        alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
+        pending_n, omega_n = np.empty((B, M)), np.empty((B, M))
+        channel_n = np.empty(B, dtype=bool)
+        K.step_kernel(
+            B, self.k, self.ugv_pos, self.ugv_vel, self.ugv_cen, self.slot_vel, self.slot_cen,
+            self.slot_stamp, self.in_force, self.deg, self.ugv_alive, self.uav_pos,
+            self.uav_heading, self.uav_pending, self.uav_alive, self.channel_bad,
+            self.fault_key, alpha, omega, self._prm, self._ip, pos_n, vel_n, cen_n, alpha_n,
+            uav_n, heading_n, pending_n, omega_n, channel_n,
+        )  # fmt: skip
+        self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
         self.uav_prev_pos = self.uav_pos
         self.uav_prev_chat = self.chat
-        self.uav_pos, self.uav_heading = uav_next, heading_next
+        self.uav_pos, self.uav_heading, self.uav_pending = uav_n, heading_n, pending_n
+        self.channel_bad = channel_n
         self.k = self.k + 1
-        self._broadcast()
-        return alpha, applied
+        self._broadcast(self._barange)
+        return alpha_n, omega_n

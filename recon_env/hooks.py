@@ -22,9 +22,16 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from gymnasium import spaces
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
-from recon_env.core import UGVView
-from recon_env.observations import uav_layout, uav_limits, ugv_layout, ugv_limits
+from recon_env.core import ReconCore, UGVView
+from recon_env.observations import (
+    OnBoardObserver,
+    uav_layout,
+    uav_limits,
+    ugv_layout,
+    ugv_limits,
+)
 
 GROUPS = ("ugv", "uav")
 
@@ -36,6 +43,32 @@ def read_only(a: np.ndarray) -> np.ndarray:
     return v
 
 
+class StepSource:
+    """What a :class:`World` builds on demand from the core of its step: the default
+    observations and the dense tables. Valid only during that step (the core's tables move
+    on with the next step); asking later raises ``RuntimeError``."""
+
+    def __init__(self, core: ReconCore, observer: OnBoardObserver) -> None:
+        self._core, self._observer, self._k = core, observer, core.k
+
+    def _check(self, what: str) -> ReconCore:
+        if self._core.k is not self._k:
+            raise RuntimeError(
+                f"World.{what} is only available during the step the World belongs to "
+                "(read it in the hook; copy it to keep it)"
+            )
+        return self._core
+
+    def ugv_obs(self) -> np.ndarray:
+        return self._observer.ugv(self._check("ugv_obs"))
+
+    def uav_obs(self) -> np.ndarray:
+        return self._observer.uav(self._check("uav_obs"))
+
+    def ugv_tables(self) -> UGVView:
+        return self._check("ugv_tables").ugv_view()
+
+
 @dataclass(frozen=True)
 class World:
     """Read-only snapshot of B environments after a step (SI units; arrays not writeable).
@@ -43,14 +76,18 @@ class World:
     config: the model. k: (B,) current step.
     ugv_pos, ugv_vel, ugv_cen: (B, N, 2) true r_i(k) [m], u_i(k) [m/s], estimates c_i(k) [m].
     adjacency: (B, N, N) bool UGV graph.
+    ugv_neighbours: (nbr, deg), the graph in slot form: nbr (G, N, S) the neighbours of each
+        UGV in increasing index (-1 after the last), deg (G, N) their number; G = 1 for a graph
+        fixed by the configuration, B for ``graph="knearest"``.
     uav_pos: (B, M, 2) [m]; uav_heading: (B, M) [rad]; uav_chat: (B, 2) c_hat(k) of M9 [m].
     ugv_alpha: (B, N, 2) acceleration applied over the last step [m/s^2] (0 after reset).
     uav_omega: (B, M) turn rate applied over the last step [rad/s] (0 after reset).
     uav_avoiding: (B, M) bool, A_m of M13 non-empty now (whoever flies the UAV).
+
+    Built on first access during the step (read them in the hook; they raise afterwards):
     ugv_obs, uav_obs: (B, N, D), (B, M, D) the default on-board observations, float64
-        (layouts: :func:`recon_env.observations.ugv_layout`, ``uav_layout``).
-    ugv_tables: the UGVs' TDMA tables (:class:`recon_env.core.UGVView`), valid during the
-        step the World belongs to (read them in the hook, do not keep them).
+    (layouts: :func:`recon_env.observations.ugv_layout`, ``uav_layout``);
+    ugv_tables: the UGVs' dense TDMA tables (:class:`recon_env.core.UGVView`).
     """
 
     config: ReconConfig
@@ -59,30 +96,44 @@ class World:
     ugv_vel: np.ndarray
     ugv_cen: np.ndarray
     adjacency: np.ndarray
+    ugv_neighbours: tuple[np.ndarray, np.ndarray]
     uav_pos: np.ndarray
     uav_heading: np.ndarray
     uav_chat: np.ndarray
     ugv_alpha: np.ndarray
     uav_omega: np.ndarray
     uav_avoiding: np.ndarray
-    ugv_obs: np.ndarray
-    uav_obs: np.ndarray
-    ugv_tables: UGVView = field(repr=False)
+    source: StepSource = field(repr=False, compare=False)
 
-    def _memo(self, name: str, compute: Callable[[], np.ndarray]) -> np.ndarray:
-        """Compute a derived array once per World (rewards, infos and episode ends of a
-        step all ask for the same ones); returned read-only."""
+    def _memo(self, name: str, compute: Callable[[], Any]) -> Any:
+        """Compute a derived value once per World (rewards, infos and episode ends of a
+        step all ask for the same ones); arrays are returned read-only."""
         cache = self.__dict__.setdefault("_derived", {})  # frozen: bypass __setattr__
         if name not in cache:
-            cache[name] = read_only(compute())
+            value = compute()
+            cache[name] = read_only(value) if isinstance(value, np.ndarray) else value
         return cache[name]
+
+    @property
+    def ugv_obs(self) -> np.ndarray:
+        return self._memo("ugv_obs", self.source.ugv_obs)
+
+    @property
+    def uav_obs(self) -> np.ndarray:
+        return self._memo("uav_obs", self.source.uav_obs)
+
+    @property
+    def ugv_tables(self) -> UGVView:
+        return self._memo("ugv_tables", self.source.ugv_tables)
 
     def uav_radius_error(self) -> np.ndarray:
         """(B, M) ||p_m - c_hat|| - d_m [m]."""
 
         def compute() -> np.ndarray:
-            rel = self.uav_pos - self.uav_chat[:, None, :]
-            return np.sqrt(np.einsum("...c,...c->...", rel, rel)) - np.asarray(self.config.d)
+            B, M = self.uav_pos.shape[:2]
+            out, d = np.empty((B, M)), np.asarray(self.config.d, dtype=np.float64).reshape(M)
+            K.radius_error_kernel(B, out, self.uav_pos, self.uav_chat, d)
+            return out
 
         return self._memo("uav_radius_error", compute)
 
@@ -94,13 +145,27 @@ class World:
         """(B, N) distance of each UGV to its nearest other UGV [m]."""
         return self._memo("ugv_separation", lambda: _nearest(self.ugv_pos))
 
+    def ugv_flock_errors(self) -> tuple[np.ndarray, np.ndarray]:
+        """(B, N) ||u_i - mean_{j in N_i} u_j|| [m/s] and (B, N) mean_{j in N_i}
+        | ||r_i - r_j|| - r_d | [m], over the graph A on true states (an isolated UGV: mean
+        velocity 0, distance error 0)."""
+
+        def compute() -> tuple[np.ndarray, np.ndarray]:
+            B, N = self.ugv_pos.shape[:2]
+            vel_err, dist_err = np.empty((B, N)), np.empty((B, N))
+            nbr, deg = self.ugv_neighbours
+            K.flock_kernel(
+                B, vel_err, dist_err, self.ugv_pos, self.ugv_vel, nbr, deg, self.config.r_d
+            )
+            return read_only(vel_err), read_only(dist_err)
+
+        return self._memo("ugv_flock_errors", compute)
+
 
 def _nearest(pos: np.ndarray) -> np.ndarray:
-    diff = pos[:, :, None, :] - pos[:, None, :, :]
-    dist = np.sqrt(np.einsum("...c,...c->...", diff, diff))
-    n = pos.shape[1]
-    dist[:, np.arange(n), np.arange(n)] = np.inf
-    return dist.min(axis=-1) if n > 1 else np.full(pos.shape[:2], np.inf)
+    out = np.empty(pos.shape[:2])
+    K.nearest_kernel(pos.shape[0], out, np.ascontiguousarray(pos, dtype=np.float64))
+    return out
 
 
 # ---------------------------------------------------------------------- observation hooks
@@ -175,14 +240,7 @@ class UGVFlockReward:
     shared: bool = False
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
-        adj = world.adjacency.astype(np.float64)  # (B, N, N)
-        deg = np.maximum(adj.sum(axis=-1), 1.0)  # (B, N); an isolated UGV has no error terms
-        nbr_mean = np.einsum("bij,bjc->bic", adj, world.ugv_vel) / deg[..., None]
-        dv = world.ugv_vel - nbr_mean
-        vel_err = np.sqrt(np.einsum("...c,...c->...", dv, dv))
-        diff = world.ugv_pos[:, :, None, :] - world.ugv_pos[:, None, :, :]
-        dist = np.sqrt(np.einsum("...c,...c->...", diff, diff))
-        dist_err = (adj * np.abs(dist - world.config.r_d)).sum(axis=-1) / deg
+        vel_err, dist_err = world.ugv_flock_errors()
         r = -(
             self.w_velocity * vel_err
             + self.w_distance * dist_err

@@ -2,12 +2,16 @@
 
 The default observation of an agent is exactly its on-board data (MODEL.md sections 1-3),
 translated so that the agent sits at the origin (axes stay world-aligned, so no rotation adds
-rounding). Arrays are built for all environments and agents at once, in float64; the
-environments cast them to their observation dtype. The reference policies
+rounding). Arrays are built for all environments and agents at once, in float64, by the
+compiled kernels of :mod:`recon_env.kernels` (``ugv_row``, ``uav_row``); the environments cast
+them to their observation dtype. The reference policies
 (:mod:`baselines.policies`) act from these arrays alone, and :func:`recon_env.simulate`
 runs them on exactly these arrays, so a policy sees nothing the analytic controller does not.
 
-UGV i (``N - 1`` neighbour slots, the other UGVs in index order):
+UGV i (S neighbour slots: slot q holds the q-th neighbour of i in the graph A, neighbours in
+increasing index order; S is the largest degree of the graph, so N - 1 slots holding the other
+UGVs in index order on the complete graph, 2 on a ring, and N - 1 for ``graph="knearest"``,
+whose degrees depend on the draw; see :func:`recon_env.core.ugv_slots`):
 
 =============  =========  ======================================================  =======
 name           shape      meaning                                                 unit
@@ -17,15 +21,16 @@ name           shape      meaning                                               
 ``own_pos``    (2,)       r~_ii - r_i(k), own table entry (0 if own_state=current) m
 ``own_vel``    (2,)       u~_ii, own table entry (u_i(k) if own_state=current)    m/s
 ``own_age``    (1,)       tau_ii, age of the own entry (M2)                       steps
-``nbr_pos``    (N-1, 2)   r~_ij - r_i(k), delayed neighbour position              m
-``nbr_vel``    (N-1, 2)   u~_ij, delayed neighbour velocity                       m/s
-``nbr_cen``    (N-1, 2)   c~_ij - r_i(k), delayed neighbour centroid estimate     m
-``nbr_age``    (N-1,)     tau_ij (M2)                                             steps
-``nbr_mask``   (N-1,)     1 if j is a neighbour in force (j in N_i), else 0       -
+``nbr_pos``    (S, 2)     r~_ij - r_i(k), delayed neighbour position              m
+``nbr_vel``    (S, 2)     u~_ij, delayed neighbour velocity                       m/s
+``nbr_cen``    (S, 2)     c~_ij - r_i(k), delayed neighbour centroid estimate     m
+``nbr_age``    (S,)       tau_ij (M2)                                             steps
+``nbr_mask``   (S,)       1 if the slot's j is a neighbour in force (j in N_i)    -
 =============  =========  ======================================================  =======
 
 Table entries are the raw received values (~); the compensation of M3 is the receiver's
-processing (:func:`recon_env.core.compensate`). Slots of non-neighbours are all zero.
+processing (:func:`recon_env.core.compensate`). Empty slots (beyond the degree of i, or a
+neighbour forgotten under ``forget_after``) are all zero.
 
 UAV m (``M - 1`` slots, the other UAVs in index order):
 
@@ -54,8 +59,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
-from recon_env.core import ReconCore
+from recon_env.core import ReconCore, ugv_slots
 
 UGV_FIELDS: tuple[tuple[str, int, str], ...] = (
     # name, width per slot, kind ("own" or "slot")
@@ -92,8 +98,8 @@ def _layout(fields: tuple[tuple[str, int, str], ...], slots: int) -> dict[str, s
 
 
 def ugv_layout(config: ReconConfig) -> dict[str, slice]:
-    """Name -> slice of the default UGV observation (length 9 + 8 (N - 1))."""
-    return _layout(UGV_FIELDS, config.n_ugv - 1)
+    """Name -> slice of the default UGV observation (length 9 + 8 S, S = ugv_slots)."""
+    return _layout(UGV_FIELDS, ugv_slots(config))
 
 
 def uav_layout(config: ReconConfig) -> dict[str, slice]:
@@ -150,18 +156,12 @@ def _limits(
 
 def ugv_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the default UGV observation, float64 arrays."""
-    return _limits(UGV_FIELDS, config.n_ugv - 1, bounds(config), config)
+    return _limits(UGV_FIELDS, ugv_slots(config), bounds(config), config)
 
 
 def uav_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the default UAV observation, float64 arrays."""
     return _limits(UAV_FIELDS, max(config.n_uav - 1, 0), bounds(config), config)
-
-
-def other_slots(n: int) -> np.ndarray:
-    """(n, n-1) index of the other agents of each agent, in index order."""
-    full = np.broadcast_to(np.arange(n), (n, n))
-    return full[~np.eye(n, dtype=bool)].reshape(n, n - 1) if n > 1 else np.zeros((n, 0), int)
 
 
 class OnBoardObserver:
@@ -173,81 +173,29 @@ class OnBoardObserver:
 
     def __init__(self, config: ReconConfig) -> None:
         self.config = config
-        N, M = config.n_ugv, config.n_uav
-        self.ugv_others = other_slots(N)  # (N, N-1)
-        self.uav_others = other_slots(M)  # (M, M-1)
-        # flat indices i * N + j of the (receiver i, other j) slots and of the diagonal
-        self._ugv_flat = (np.arange(N)[:, None] * N + self.ugv_others).ravel()
-        self._ugv_diag = np.arange(N) * (N + 1)
-        self._uav_flat = self.uav_others.ravel()
         self.ugv_layout, self.uav_layout = ugv_layout(config), uav_layout(config)
         self.ugv_low, self.ugv_high = ugv_limits(config)
         self.uav_low, self.uav_high = uav_limits(config)
         self.ugv_dim, self.uav_dim = self.ugv_low.size, self.uav_low.size
+        self._own_current = config.own_state == "current"
+        self._d = np.asarray(config.d, dtype=np.float64).reshape(config.n_uav)
 
     def ugv(self, core: ReconCore) -> np.ndarray:
-        """(B, N, 9 + 8 (N-1)) float64 default UGV observations."""
-        cfg, B, N, lay = self.config, core.B, core.N, self.ugv_layout
-        S = N - 1
-        flat, diag = self._ugv_flat, self._ugv_diag
-        obs = np.empty((B, N, self.ugv_dim))
-        pos = core.ugv_pos  # (B, N, 2)
-
-        def slots(table: np.ndarray) -> np.ndarray:  # (B, N, N, ...) -> (B, N, N-1, ...)
-            rest = table.shape[3:]
-            return np.take(table.reshape(B, N * N, *rest), flat, axis=1).reshape(B, N, S, *rest)
-
-        def own(table: np.ndarray) -> np.ndarray:  # (B, N, N, ...) -> (B, N, ...) diagonal
-            return np.take(table.reshape(B, N * N, *table.shape[3:]), diag, axis=1)
-
-        obs[..., lay["vel"]] = core.ugv_vel
-        np.subtract(core.ugv_cen, pos, out=obs[..., lay["cen"]])
-        if cfg.own_state == "current":
-            obs[..., lay["own_pos"]] = 0.0
-            obs[..., lay["own_vel"]] = core.ugv_vel
-            obs[..., lay["own_age"]] = 0.0
-        else:
-            np.subtract(own(core.tab_pos), pos, out=obs[..., lay["own_pos"]])
-            obs[..., lay["own_vel"]] = own(core.tab_vel)
-            obs[..., lay["own_age"]] = (core.k[:, None] - own(core.tab_stamp))[..., None]
-        mask = slots(core.nbr_mask).astype(np.float64)  # (B, N, N-1) neighbours in force
-        m2 = mask[..., None]
-        rel = pos[:, :, None, :]
-        out = obs[..., lay["nbr_pos"]].reshape(B, N, S, 2)
-        np.multiply(slots(core.tab_pos) - rel, m2, out=out)
-        out = obs[..., lay["nbr_vel"]].reshape(B, N, S, 2)
-        np.multiply(slots(core.tab_vel), m2, out=out)
-        out = obs[..., lay["nbr_cen"]].reshape(B, N, S, 2)
-        np.multiply(slots(core.tab_cen) - rel, m2, out=out)
-        age = core.k[:, None, None] - slots(core.tab_stamp)
-        np.multiply(age, mask, out=obs[..., lay["nbr_age"]])
-        obs[..., lay["nbr_mask"]] = mask
+        """(B, N, 9 + 8 S) float64 default UGV observations."""
+        obs = np.empty((core.B, core.N, self.ugv_dim))
+        K.ugv_obs_kernel(
+            core.B, obs, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos,
+            core.slot_vel, core.slot_cen, core.slot_stamp, core.in_force, core.deg,
+            self._own_current,
+        )  # fmt: skip
         return obs
 
     def uav(self, core: ReconCore) -> np.ndarray:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
-        cfg, B, M, lay = self.config, core.B, core.M, self.uav_layout
-        S = max(M - 1, 0)
-        view = core.uav_view()
-        obs = np.empty((B, M, self.uav_dim))
-        chat = view.chat[:, None, :]
-        prev_chat = view.prev_chat[:, None, :]
-        np.subtract(view.pos, chat, out=obs[..., lay["delta"]])
-        np.subtract(view.prev_pos, prev_chat, out=obs[..., lay["delta_prev"]])
-        heading = obs[..., lay["heading"]]
-        np.cos(view.heading, out=heading[..., 0])
-        np.sin(view.heading, out=heading[..., 1])
-        obs[..., lay["dc"]] = chat - prev_chat
-        obs[..., lay["radius"]] = np.asarray(cfg.d)[:, None]
-        if S == 0:
-            return obs
-        flat = self._uav_flat
-        mu = np.take(view.pos, flat, axis=1).reshape(B, M, S, 2) - view.pos[:, :, None, :]
-        sensed = np.einsum("...c,...c->...", mu, mu) <= cfg.R_c**2  # (B, M, M-1)
-        sensed &= np.take(core.uav_alive, flat, axis=1).reshape(B, M, S)  # F6: lost unseen
-        s = sensed.astype(np.float64)
-        np.multiply(mu, s[..., None], out=obs[..., lay["other_pos"]].reshape(B, M, S, 2))
-        vel = np.take(heading, flat, axis=1).reshape(B, M, S, 2)
-        np.multiply(vel, cfg.V * s[..., None], out=obs[..., lay["other_vel"]].reshape(B, M, S, 2))
-        obs[..., lay["other_mask"]] = s
+        view, cfg = core.uav_view(), self.config
+        obs = np.empty((core.B, core.M, self.uav_dim))
+        K.uav_obs_kernel(
+            core.B, obs, view.pos, view.prev_pos, view.heading, view.chat, view.prev_chat,
+            core.uav_alive, self._d, float(cfg.V), float(cfg.R_c),
+        )  # fmt: skip
         return obs

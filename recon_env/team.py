@@ -17,6 +17,7 @@ from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import (
     GROUPS,
+    StepSource,
     World,
     read_only,
     resolve_observation_fn,
@@ -95,9 +96,9 @@ class BatchedTeam:
         self.layouts = {"ugv": ugv_layout(config), "uav": uav_layout(config)}
         # The autopilots are the reference controllers of `baselines` (imported here, not at
         # module level: `baselines` itself builds on `recon_env`).
-        from baselines.policies import uav_action_from_obs, ugv_action_from_obs
+        from baselines.policies import CoreAutopilot
 
-        self._uav_reference, self._ugv_reference = uav_action_from_obs, ugv_action_from_obs
+        self._autopilot = CoreAutopilot(config)
         self.core = ReconCore(config, batch_size)
         self.B = self.core.B
         self._observer = OnBoardObserver(config)
@@ -170,16 +171,10 @@ class BatchedTeam:
 
     # ------------------------------------------------------------------ results
     def _observe(self) -> None:
-        """Default observations, the autopilots' next actions and the world view."""
+        """The autopilots' next actions and the world view (observations built on demand)."""
         core, cfg = self.core, self.config
-        ugv_obs = self._observer.ugv(core)
-        uav_obs = self._observer.uav(core)
-        self._ref_omega, avoiding = self._uav_reference(uav_obs, cfg, self.layouts["uav"])
-        self._ref_alpha = (
-            self._ugv_reference(ugv_obs, cfg, self.layouts["ugv"])
-            if "ugv" not in self.learners
-            else None
-        )
+        self._ref_omega, avoiding = self._autopilot.uav(core)
+        self._ref_alpha = self._autopilot.ugv(core) if "ugv" not in self.learners else None
         ro = read_only
         self.world = World(
             config=cfg,
@@ -187,16 +182,15 @@ class BatchedTeam:
             ugv_pos=ro(core.ugv_pos),
             ugv_vel=ro(core.ugv_vel),
             ugv_cen=ro(core.ugv_cen),
-            adjacency=ro(core.adjacency),
+            adjacency=core.adjacency,
+            ugv_neighbours=(ro(core.nbr), ro(core.deg)),
             uav_pos=ro(core.uav_pos),
             uav_heading=ro(core.uav_heading),
             uav_chat=ro(core.chat),
             ugv_alpha=ro(self._alpha),
             uav_omega=ro(self._omega),
             uav_avoiding=ro(avoiding),
-            ugv_obs=ro(ugv_obs),
-            uav_obs=ro(uav_obs),
-            ugv_tables=core.ugv_view(),
+            source=StepSource(core, self._observer),
         )
 
     def reference_actions(self, group: str) -> np.ndarray:
@@ -211,9 +205,9 @@ class BatchedTeam:
             raise RuntimeError("call reset() before reference_actions()")
         if group == "uav":
             return np.asarray(self._ref_omega, dtype=np.float64)[..., None]
-        if self._ref_alpha is not None:
-            return np.asarray(self._ref_alpha, dtype=np.float64)
-        return self._ugv_reference(self.world.ugv_obs, self.config, self.layouts["ugv"])
+        if self._ref_alpha is None:
+            self._ref_alpha = self._autopilot.ugv(self.core)
+        return np.asarray(self._ref_alpha, dtype=np.float64)
 
     def observations(self) -> dict[str, np.ndarray]:
         """The observation hook's output per learner group, (B, n, D) float64, made finite."""

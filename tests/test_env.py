@@ -218,13 +218,15 @@ def test_observation_content_is_on_board_data():
         obs = e.step({a: np.zeros(e.action_space(a).shape) for a in e.agents})[0]
     core, lay = e.core, e.observation_layout("ugv_0")
     o = obs["ugv_0"]
-    # UGV 0 on a ring of 7: neighbours 1 and 6 are the first and last of its 6 slots
-    np.testing.assert_array_equal(o[lay["nbr_mask"]], [1, 0, 0, 0, 0, 1])
-    np.testing.assert_allclose(
-        o[lay["nbr_pos"]].reshape(6, 2)[0], core.tab_pos[0, 0, 1] - core.ugv_pos[0, 0]
-    )
-    assert o[lay["nbr_age"]][0] == core.k[0] - core.tab_stamp[0, 0, 1]
-    np.testing.assert_array_equal(o[lay["nbr_pos"]].reshape(6, 2)[1:5], 0.0)  # no leak
+    # UGV 0 on a ring of 7 has 2 slots: its neighbours 1 and 6, in index order
+    assert lay["nbr_mask"].stop - lay["nbr_mask"].start == 2
+    np.testing.assert_array_equal(o[lay["nbr_mask"]], [1, 1])
+    tab_pos, tab_stamp = core.tab_pos, core.tab_stamp
+    for q, j in enumerate((1, 6)):
+        np.testing.assert_allclose(
+            o[lay["nbr_pos"]].reshape(2, 2)[q], tab_pos[0, 0, j] - core.ugv_pos[0, 0]
+        )
+        assert o[lay["nbr_age"]][q] == core.k[0] - tab_stamp[0, 0, j]
     ulay = e.observation_layout("uav_1")
     u = obs["uav_1"]
     np.testing.assert_allclose(u[ulay["delta"]], core.uav_pos[0, 1] - core.chat[0])

@@ -126,7 +126,7 @@ def test_forgetting_drops_stale_neighbours():
         core.advance(np.zeros((1, 7, 2)), np.zeros((1, 4)))
     assert not core.nbr_mask[0, 1:, 0].any()  # everyone forgot UGV 0
     assert core.nbr_mask[0, 1:, 1:].sum() == 6 * 5  # and kept the others
-    np.testing.assert_allclose(core._weights[0, 1:, 1:].sum(axis=-1), 1.0)
+    assert not core.in_force[0, 1:, 0].any() and core.in_force[0, 1:, 1:].all()  # slot form
     obs = OnBoardObserver(cfg).ugv(core)
     lay = ReconParallelEnv(cfg).observation_layout("ugv_3")
     assert obs[0, 3, lay["nbr_mask"]][0] == 0.0  # slot of UGV 0 is empty

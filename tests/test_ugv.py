@@ -19,10 +19,10 @@ def pair_forces(core: ReconCore, cfg: ReconConfig) -> np.ndarray:
     """f_ij (B, N, N, 2), indexed by the other UGV j, from the on-board observations."""
     rel, vel, mask, own_vel, _ = ugv_inputs_from_obs(OnBoardObserver(cfg).ugv(core), cfg)
     f = ugv_pair_forces(rel, vel, mask, own_vel, T=cfg.T, a=cfg.a, r_d=cfg.r_d, kappa=cfg.kappa)
-    n = core.N
-    full = np.zeros((core.B, n, n, 2))
-    others = ~np.eye(n, dtype=bool)
-    full[:, others] = f.reshape(core.B, -1, 2)
+    full = np.zeros((core.B, core.N, core.N, 2))
+    nbr = np.broadcast_to(core.nbr, (core.B, core.N, core.S))  # slot q of i holds nbr[i, q]
+    bb, ii, qq = np.nonzero(nbr >= 0)
+    full[bb, ii, nbr[bb, ii, qq]] = f[bb, ii, qq]
     return full
 
 
