@@ -78,10 +78,11 @@ def uav_action_from_obs(
 class CoreAutopilot:
     """The reference controllers flying a :class:`recon_env.core.ReconCore` directly.
 
-    Each agent's default observation is built into a scratch row by the same compiled code
-    as :class:`recon_env.observations.OnBoardObserver` and fed to the same controller as
-    :func:`ugv_action_from_obs` / :func:`uav_action_from_obs`, so the actions are bit for bit
-    those of the policies acting from the float64 observations, without materializing them.
+    The kernels read each agent's on-board data straight from the core's tables with the same
+    arithmetic, in the same order, as building its default observation and acting from it
+    (:func:`ugv_action_from_obs` / :func:`uav_action_from_obs`), and call the same compiled
+    equations; so the actions are bit for bit those of the policies acting from the float64
+    observations (tested), without materializing the observations.
     """
 
     def __init__(self, config: ReconConfig) -> None:
@@ -95,9 +96,8 @@ class CoreAutopilot:
         """(B, N, 2) reference accelerations [m/s^2] (M3-M7)."""
         out = np.empty((core.B, core.N, 2))
         K.ugv_reference_kernel(
-            core.B, out, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos,
-            core.slot_vel, core.slot_cen, core.slot_stamp, core.in_force, core.deg,
-            self._own_current, self._prm, self._comp,
+            core.B, out, core.k, core.ugv_pos, core.ugv_vel, core.slot_pos, core.slot_vel,
+            core.slot_stamp, core.in_force, core.deg, self._own_current, self._prm, self._comp,
         )  # fmt: skip
         return out
 

@@ -37,7 +37,10 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency of the pa
     ) from exc
 
 _OPTIONS: dict[str, Any] = {"cache": True, "nogil": True, "error_model": "numpy"}
-jit = numba.njit(**_OPTIONS)  # scalar equations, inlined into the kernels by LLVM
+jit = numba.njit(**_OPTIONS)  # scalar equations (LLVM inlines them into the kernels)
+# Helpers that take arrays are inlined by numba itself: a call with array arguments would
+# pay reference counting on every array, which costs more than the arithmetic here.
+jit_inline = numba.njit(inline="always", **_OPTIONS)
 
 PARALLEL_MIN_BATCH = 32  # below this many environments the serial kernel is faster
 
@@ -153,25 +156,64 @@ def pair_force(qx, qy, vx, vy, T, a, r_d, kappa):
 
 
 @jit
+def ugv_pair_term(rel_x, rel_y, vx, vy, own_vx, own_vy, T, a, r_d, kappa):
+    """One neighbour's share of M4-M6: its velocity u~_ij (summed by M4) and f_ij (M5, summed
+    by M6), for rel = r^_ij - r^_ii [m] and u~_ii = own_v."""
+    fx, fy = pair_force(-rel_x, -rel_y, own_vx - vx, own_vy - vy, T, a, r_d, kappa)
+    return vx, vy, fx, fy
+
+
+@jit
+def ugv_accel_finish(sum_vx, sum_vy, n, fx, fy, now_x, now_y, T):
+    """M4, M6, M7 from the sums: u_bar = (u~_ii + sum u~_ij) / (1 + n_i) (sum_v includes
+    u~_ii), f_i = -T sum f_ij, alpha = (u_bar + f_i - u_i(k)) / T."""
+    return (sum_vx / (1.0 + n) - T * fx - now_x) / T, (sum_vy / (1.0 + n) - T * fy - now_y) / T
+
+
+@jit_inline
 def ugv_accel(rel, vel, mask, own_vx, own_vy, now_x, now_y, T, a, r_d, kappa):
     """M4-M7: alpha_i [m/s^2] with u_i(k+1) = u_bar_i + f_i.
 
     rel: (K, 2) r^_ij - r^_ii [m]; vel: (K, 2) u~_ij [m/s]; mask: (K,) > 0.5 for j in N_i;
-    own_v: u~_ii; now: u_i(k). u_bar = (u~_ii + sum u~_ij) / (1 + n_i) (M4),
-    f_i = -T sum f_ij (M6), alpha = (u_bar + f_i - u_i(k)) / T (M7).
+    own_v: u~_ii; now: u_i(k). Neighbours are summed in slot order after the own entry.
     """
     sx, sy, n, fx, fy = own_vx, own_vy, 0, 0.0, 0.0
     for j in range(rel.shape[0]):
         if mask[j] > 0.5:
-            sx += vel[j, 0]
-            sy += vel[j, 1]
-            n += 1
-            px, py = pair_force(
-                -rel[j, 0], -rel[j, 1], own_vx - vel[j, 0], own_vy - vel[j, 1], T, a, r_d, kappa
+            ux, uy, px, py = ugv_pair_term(
+                rel[j, 0], rel[j, 1], vel[j, 0], vel[j, 1], own_vx, own_vy, T, a, r_d, kappa
             )
-            fx += px
-            fy += py
-    return (sx / (1.0 + n) - T * fx - now_x) / T, (sy / (1.0 + n) - T * fy - now_y) / T
+            sx, sy, n, fx, fy = sx + ux, sy + uy, n + 1, fx + px, fy + py
+    return ugv_accel_finish(sx, sy, n, fx, fy, now_x, now_y, T)
+
+
+@jit_inline
+def ugv_accel_state(
+    b, i, gb, k, pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm, comp
+):
+    """M3-M7 for UGV i of environment b straight from the core's tables: the same arithmetic,
+    in the same order, as :func:`ugv_row` followed by :func:`ugv_accel_row` (so the same
+    bits), without building the row."""
+    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
+    px, py = pos[b, i, 0], pos[b, i, 1]
+    if own_current:
+        opx, opy, ovx, ovy, oage = 0.0, 0.0, vel[b, i, 0], vel[b, i, 1], 0.0
+    else:
+        opx, opy = tpos[b, i, 0, 0] - px, tpos[b, i, 0, 1] - py
+        ovx, ovy, oage = tvel[b, i, 0, 0], tvel[b, i, 0, 1], np.float64(k - tstamp[b, i, 0])
+    if comp:
+        opx, opy = compensate1(opx, ovx, oage, T), compensate1(opy, ovy, oage, T)
+    sx, sy, n, fx, fy = ovx, ovy, 0, 0.0, 0.0
+    for q in range(min(deg[gb, i], in_force.shape[2])):
+        if in_force[b, i, q]:
+            vx, vy = tvel[b, i, 1 + q, 0], tvel[b, i, 1 + q, 1]
+            nx, ny = tpos[b, i, 1 + q, 0] - px, tpos[b, i, 1 + q, 1] - py
+            if comp:
+                age = np.float64(k - tstamp[b, i, 1 + q])
+                nx, ny = compensate1(nx, vx, age, T), compensate1(ny, vy, age, T)
+            ux, uy, qx, qy = ugv_pair_term(nx - opx, ny - opy, vx, vy, ovx, ovy, T, a, r_d, kappa)
+            sx, sy, n, fx, fy = sx + ux, sy + uy, n + 1, fx + qx, fy + qy
+    return ugv_accel_finish(sx, sy, n, fx, fy, vel[b, i, 0], vel[b, i, 1], T)
 
 
 DEN_EPS = 1e-9  # M11 guard on |V delta . eta|
@@ -188,8 +230,8 @@ def tracking_rate1(dx, dy, px, py, cx, cy, c, s, d, V, q, T, omega_max):
     r_prev = 0.5 * (px * px + py * py)
     r_dot = (r - r_prev) / T
     dpx, dpy = dx - px + cx, dy - py + cy
-    beta_hat = (-2.0 * (dpx * cx + dpy * cy) + (cx * cx + cy * cy)) / T**2
-    num = -(V**2) - q**2 * (r - 0.5 * d**2) - 2.0 * q * r_dot - beta_hat
+    beta_hat = (-2.0 * (dpx * cx + dpy * cy) + (cx * cx + cy * cy)) / (T * T)
+    num = -(V * V) - (q * q) * (r - 0.5 * (d * d)) - 2.0 * q * r_dot - beta_hat
     den = V * (dx * -s + dy * c)  # V delta . eta, eta = (-sin, cos)
     if abs(den) < DEN_EPS:  # M11 guard: +-1e-9, + when den is exactly 0
         den = -DEN_EPS if den < 0.0 else DEN_EPS
@@ -205,10 +247,10 @@ def collision_imminent1(mx, my, rx, ry, tau_h, d_safe):
         return False
     t = -(mx * rx + my * ry) / vv
     wx, wy = mx + t * rx, my + t * ry
-    return t > 0.0 and t < tau_h and wx * wx + wy * wy < d_safe**2
+    return t > 0.0 and t < tau_h and wx * wx + wy * wy < (d_safe * d_safe)
 
 
-@jit
+@jit_inline
 def avoidance1(mu, vel_other, mask, c, s, V, R_c, omega_max, tau_h, d_safe, cpa):
     """M13 gyroscopic avoidance: (omega_ca, active), active = A_m non-empty.
 
@@ -222,7 +264,7 @@ def avoidance1(mu, vel_other, mask, c, s, V, R_c, omega_max, tau_h, d_safe, cpa)
             continue
         mx, my = mu[j, 0], mu[j, 1]
         dist2 = mx * mx + my * my
-        if not dist2 <= R_c**2:
+        if not dist2 <= (R_c * R_c):
             continue
         if cpa and not collision_imminent1(
             mx, my, vel_other[j, 0] - umx, vel_other[j, 1] - umy, tau_h, d_safe
@@ -235,7 +277,7 @@ def avoidance1(mu, vel_other, mask, c, s, V, R_c, omega_max, tau_h, d_safe, cpa)
 
 
 # ---------------------------------------------------------------------- rows
-@jit
+@jit_inline
 def ugv_row(row, b, i, gb, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg, own_current):
     """Write UGV i's default observation (recon_env.observations) of environment b."""
     S = in_force.shape[2]
@@ -267,7 +309,7 @@ def ugv_row(row, b, i, gb, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
             row[o_age + q] = row[o_mask + q] = 0.0
 
 
-@jit
+@jit_inline
 def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
     """M3 (the receiver's compensation) then M4-M7 from one default UGV observation row.
 
@@ -290,7 +332,7 @@ def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
     return ugv_accel(rel, vel, mask, own_vx, own_vy, row[0], row[1], T, a, r_d, kappa)
 
 
-@jit
+@jit_inline
 def uav_row(row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c):
     """Write UAV m's default observation (recon_env.observations) of environment b."""
     M = pos.shape[1]
@@ -307,7 +349,7 @@ def uav_row(row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c
         if j == m:
             continue
         mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
-        if mx * mx + my * my <= R_c**2 and alive[b, j]:
+        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
             row[o_pos + 2 * q], row[o_pos + 2 * q + 1] = mx, my
             row[o_vel + 2 * q] = V * math.cos(heading[b, j])
             row[o_vel + 2 * q + 1] = V * math.sin(heading[b, j])
@@ -319,7 +361,7 @@ def uav_row(row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c
         q += 1
 
 
-@jit
+@jit_inline
 def uav_rate1(dx, dy, px, py, cx, cy, c, s, d, mu, vel, mask, prm, cpa):
     """M14 switching: (omega_ca, True) while A_m is non-empty (M13), else (omega_trk, False)
     (M10-M12). Arguments as :func:`tracking_rate1` and :func:`avoidance1`."""
@@ -332,7 +374,33 @@ def uav_rate1(dx, dy, px, py, cx, cy, c, s, d, mu, vel, mask, prm, cpa):
     return tracking_rate1(dx, dy, px, py, cx, cy, c, s, d, V, prm[P_Q], prm[P_T], omega_max), False
 
 
-@jit
+@jit_inline
+def uav_rate_state(b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mask, prm, cpa):
+    """M10-M16 for UAV m of environment b straight from the state: the same arithmetic as
+    :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
+    (cos, sin) ``cs`` (M, 2) computed once per environment; mu, vel, mask scratch arrays."""
+    M = pos.shape[1]
+    V, R_c = prm[P_V], prm[P_RC]
+    px, py = pos[b, m, 0], pos[b, m, 1]
+    cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
+    q = 0
+    for j in range(M):
+        if j == m:
+            continue
+        mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
+        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
+            mu[q, 0], mu[q, 1], mask[q] = mx, my, 1.0
+            vel[q, 0], vel[q, 1] = V * cs[j, 0], V * cs[j, 1]
+        else:
+            mu[q, 0] = mu[q, 1] = vel[q, 0] = vel[q, 1] = mask[q] = 0.0
+        q += 1
+    return uav_rate1(
+        px - cx, py - cy, prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy, cx - qx, cy - qy,
+        cs[m, 0], cs[m, 1], d[m], mu, vel, mask, prm, cpa,
+    )  # fmt: skip
+
+
+@jit_inline
 def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
     """M14 from one default UAV observation row: (omega, active); mu, vel (J, 2), mask (J,)
     scratch arrays."""
@@ -356,8 +424,15 @@ def graph_index(b, G):
 
 @jit
 def _chunks(n):
-    """Number of work chunks over n rows (each chunk allocates its scratch once)."""
+    """Number of contiguous work chunks over n rows (each allocates its scratch once)."""
     return min(n, 64)
+
+
+@jit
+def _chunk(c, n):
+    """Rows [start, stop) of chunk c of :func:`_chunks` (n)."""
+    nc = _chunks(n)
+    return c * n // nc, (c + 1) * n // nc
 
 
 @Kernel
@@ -537,44 +612,39 @@ def uav_obs_kernel(out, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_
 
 @Kernel
 def ugv_reference_kernel(
-    out, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg, own_current, prm, comp
+    out, k, pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm, comp
 ):  # fmt: skip
-    """out (B, N, 2): reference accelerations (M4-M7) from the default observations, each
-    built into a scratch row (the same code as :data:`ugv_obs_kernel`, so the same bits)."""
+    """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the
+    default observations (:func:`ugv_accel_state`)."""
     B, N = pos.shape[0], pos.shape[1]
-    S = in_force.shape[2]
-    D = ugv_offsets(S)[5]
     G = deg.shape[0]
-    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
     for b in numba.prange(B):
         gb = graph_index(b, G)
-        row, rel, vv, mask = np.empty(D), np.empty((S, 2)), np.empty((S, 2)), np.empty(S)
         for i in range(N):
-            ugv_row(
-                row, b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
-                own_current,
+            out[b, i, 0], out[b, i, 1] = ugv_accel_state(
+                b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm,
+                comp,
             )  # fmt: skip
-            out[b, i, 0], out[b, i, 1] = ugv_accel_row(
-                row, S, rel, vv, mask, T, a, r_d, kappa, comp
-            )
 
 
 @Kernel
 def uav_reference_kernel(
     omega, active, pos, prev_pos, heading, chat, prev_chat, alive, d, prm, cpa
 ):  # fmt: skip
-    """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, from the default
-    observations built into a scratch row."""
+    """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
+    computed from the default observations (:func:`uav_rate_state`)."""
     B, M = pos.shape[0], pos.shape[1]
     J = max(M - 1, 0)
-    D = uav_offsets(J)[3]
-    for b in numba.prange(B):
-        row, mu, vv, mask = np.empty(D), np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
-        for m in range(M):
-            uav_row(
-                row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, prm[P_V], prm[P_RC]
-            )
-            omega[b, m], active[b, m] = uav_rate_row(row, J, mu, vv, mask, prm, cpa)
+    for c in numba.prange(_chunks(B)):
+        cs, mu, vv, mask = np.empty((M, 2)), np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
+        start, stop = _chunk(c, B)
+        for b in range(start, stop):
+            for m in range(M):
+                cs[m, 0], cs[m, 1] = math.cos(heading[b, m]), math.sin(heading[b, m])
+            for m in range(M):
+                omega[b, m], active[b, m] = uav_rate_state(
+                    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mask, prm, cpa
+                )
 
 
 @Kernel
@@ -584,7 +654,8 @@ def ugv_accel_obs_kernel(out, obs, S, prm, comp):
     T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
     for c in numba.prange(_chunks(P)):
         rel, vv, mask = np.empty((S, 2)), np.empty((S, 2)), np.empty(S)
-        for p in range(c, P, _chunks(P)):
+        start, stop = _chunk(c, P)
+        for p in range(start, stop):
             out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
 
 
@@ -594,7 +665,8 @@ def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
     P = obs.shape[0]
     for c in numba.prange(_chunks(P)):
         mu, vv, mask = np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
-        for p in range(c, P, _chunks(P)):
+        start, stop = _chunk(c, P)
+        for p in range(start, stop):
             omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)
 
 
