@@ -266,6 +266,18 @@ def validate_initial_state(config: ReconConfig, state: Mapping[str, object]) -> 
     return out
 
 
+def _as_input(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """``a`` broadcast to ``shape`` as a C-contiguous float64 array (itself if it is one)."""
+    if (
+        type(a) is np.ndarray
+        and a.shape == shape
+        and a.dtype == np.float64
+        and a.flags.c_contiguous
+    ):
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=np.float64)
+
+
 class ReconCore:
     """Batched state and dynamics of B independent environments of one configuration.
 
@@ -473,7 +485,11 @@ class ReconCore:
     def adjacency(self) -> np.ndarray:
         """(B, N, N) bool UGV graph A (read-only; shared by all environments for a graph
         fixed by the configuration)."""
-        return np.broadcast_to(self._adjacency, (self.B, self.N, self.N))
+        source, view = self.__dict__.get("_adjacency_view", (None, None))
+        if source is not self._adjacency:
+            view = np.broadcast_to(self._adjacency, (self.B, self.N, self.N))
+            self._adjacency_view = (self._adjacency, view)
+        return view
 
     @property
     def nbr_mask(self) -> np.ndarray:
@@ -517,8 +533,7 @@ class ReconCore:
         """
         self._check_ready()
         B, N, M = self.B, self.N, self.M
-        alpha = np.ascontiguousarray(np.broadcast_to(alpha, (B, N, 2)), dtype=np.float64)
-        omega = np.ascontiguousarray(np.broadcast_to(omega, (B, M)), dtype=np.float64)
+        alpha, omega = _as_input(alpha, (B, N, 2)), _as_input(omega, (B, M))
         pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
         alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
         pending_n, omega_n = np.empty((B, M)), np.empty((B, M))

@@ -12,6 +12,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import GROUPS, World
@@ -174,6 +175,11 @@ class ReconParallelEnv(ParallelEnv):
             )
             for g in self.learners
         }
+        # float64 limits of the clip; the cast to observation_dtype keeps them in the Box
+        self._obs_limits = {
+            g: (box.low.astype(np.float64), box.high.astype(np.float64))
+            for g, box in self._group_obs_space.items()
+        }
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._act_spaces: dict[str, spaces.Box] = {}
         for a in self.possible_agents:
@@ -186,6 +192,7 @@ class ReconParallelEnv(ParallelEnv):
         self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self.agents: list[str] = []
+        self._live: frozenset[str] = frozenset()
         self._done = True
 
     # ------------------------------------------------------------------ spaces
@@ -245,7 +252,7 @@ class ReconParallelEnv(ParallelEnv):
         state = options.get("initial_state")
         self._team.reset([self._rng], None if state is None else [state])
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
-        self.agents = list(self.possible_agents)
+        self._set_agents(list(self.possible_agents))
         self._done = False
         return self._agent_obs(), self._infos()
 
@@ -257,32 +264,54 @@ class ReconParallelEnv(ParallelEnv):
         collided = bool(self._team.terminated()[0])
         truncated = bool(self._team.truncated()[0])
         obs, infos = self._agent_obs(), self._infos()
-        alive = {"ugv": self.core.ugv_alive[0], "uav": self.core.uav_alive[0]}
-        terminations = {
-            a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
-            for a in self.agents
-        }  # a failed UGV or a lost UAV terminates; the others keep running
+        if self.config.has_faults:  # a failed UGV or a lost UAV terminates; the others run on
+            alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
+            terminations = {
+                a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
+                for a in self.agents
+            }
+        else:
+            terminations = dict.fromkeys(self.agents, collided)
         truncations = {a: truncated and not terminations[a] for a in self.agents}
         if collided or truncated:
             self._done = True
-            self.agents = []
-        else:
-            self.agents = [a for a in self.agents if not terminations[a]]
+            self._set_agents([])
+        elif self.config.has_faults:
+            self._set_agents([a for a in self.agents if not terminations[a]])
         if self.render_mode is not None:
             self._trail.append(self.core.uav_pos[0].copy())
             if self.render_mode == "human":
                 self.render()
         return obs, rewards, terminations, truncations, infos
 
+    def _set_agents(self, agents: list[str]) -> None:
+        self.agents = agents
+        self._live = frozenset(agents)
+
     # ------------------------------------------------------------------ internals
     def _actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
         """Group arrays (1, n, dim) from the agents' actions; names the agent on any error."""
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        if actions.keys() == self._live and len(self._live) == len(self.possible_agents):
+            out = {}
+            for g in self.learners:  # fast path: every agent acts with a well-formed action
+                try:
+                    group = np.array([actions[a] for a in self._names[g]], dtype=np.float64)
+                except (TypeError, ValueError):
+                    break
+                if group.shape != (len(self._names[g]), ACTION_DIM[g]):
+                    break
+                out[g] = group[None]
+            else:
+                return out
+        return self._actions_checked(actions)
+
+    def _actions_checked(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
         for a in actions:
             if a not in self._agent_index:
                 raise ValueError(f"unknown agent {a!r} in actions")
-            if a not in self.agents:
+            if a not in self._live:
                 raise ValueError(f"agent {a!r} is not acting in this environment")
         missing = [a for a in self.agents if a not in actions]
         if missing:
@@ -312,9 +341,12 @@ class ReconParallelEnv(ParallelEnv):
             return {}
         result = {}
         for g, arr in self._team.observations().items():
-            box = self._group_obs_space[g]
-            arr = np.clip(arr[0], box.low, box.high).astype(self.observation_dtype)
-            result.update(zip(self._names[g], arr, strict=True))
+            low, high = self._obs_limits[g]
+            out = np.empty(arr.shape[1:], dtype=self.observation_dtype)
+            K.clip_cast(out, np.ascontiguousarray(arr[0]), low, high)
+            result.update(zip(self._names[g], out, strict=True))
+        if len(result) == len(self.agents):
+            return result
         return {a: result[a] for a in self.agents}
 
     def _rewards(self) -> dict[str, float]:
@@ -323,6 +355,8 @@ class ReconParallelEnv(ParallelEnv):
         out = {}
         for g, arr in self._team.rewards().items():
             out.update(zip(self._names[g], arr[0].tolist(), strict=True))
+        if len(out) == len(self.agents):
+            return out
         return {a: out[a] for a in self.agents}
 
     def _infos(self) -> dict[str, dict]:
@@ -330,26 +364,45 @@ class ReconParallelEnv(ParallelEnv):
             return {}
         m, k, clipped = self._team.metrics(), self.k, self._team.clipped
         infos = {}
-        for a in self.agents:
-            g, i = self._agent_index[a]
-            if g == "ugv":
+        if "ugv" in self.learners:
+            ages = m["ugv_ages"][0]
+            for i, (a, clip, dist, err) in enumerate(
+                zip(
+                    self._names["ugv"],
+                    clipped["ugv"][0].tolist(),
+                    m["ugv_min_distance"][0].tolist(),
+                    m["ugv_velocity_error"][0].tolist(),
+                    strict=True,
+                )
+            ):
                 infos[a] = {
                     "step": k,
-                    "action_clipped": bool(clipped["ugv"][0, i]),
-                    "ages": m["ugv_ages"][0, i],
-                    "min_distance": float(m["ugv_min_distance"][0, i]),
-                    "velocity_error": float(m["ugv_velocity_error"][0, i]),
+                    "action_clipped": clip,
+                    "ages": ages[i],
+                    "min_distance": dist,
+                    "velocity_error": err,
                 }
-            else:
+        if "uav" in self.learners:
+            for a, clip, err, avoid, sep, w in zip(
+                self._names["uav"],
+                clipped["uav"][0].tolist(),
+                m["uav_radius_error"][0].tolist(),
+                m["uav_avoiding"][0].tolist(),
+                m["uav_min_separation"][0].tolist(),
+                m["uav_omega"][0].tolist(),
+                strict=True,
+            ):
                 infos[a] = {
                     "step": k,
-                    "action_clipped": bool(clipped["uav"][0, i]),
-                    "radius_error": float(m["uav_radius_error"][0, i]),
-                    "avoiding": bool(m["uav_avoiding"][0, i]),
-                    "min_separation": float(m["uav_min_separation"][0, i]),
-                    "omega": float(m["uav_omega"][0, i]),
+                    "action_clipped": clip,
+                    "radius_error": err,
+                    "avoiding": avoid,
+                    "min_separation": sep,
+                    "omega": w,
                 }
-        return infos
+        if len(infos) == len(self.agents):
+            return infos
+        return {a: infos[a] for a in self.agents}
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:

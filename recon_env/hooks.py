@@ -16,7 +16,7 @@ extended with :func:`register_observation` and :func:`register_reward`).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -38,8 +38,8 @@ GROUPS = ("ugv", "uav")
 
 def read_only(a: np.ndarray) -> np.ndarray:
     """A non-writeable view of an array (no copy)."""
-    v = np.asarray(a).view()
-    v.flags.writeable = False
+    v = (a if type(a) is np.ndarray else np.asarray(a)).view()
+    v.setflags(write=False)
     return v
 
 
@@ -105,6 +105,18 @@ class World:
     uav_avoiding: np.ndarray
     source: StepSource = field(repr=False, compare=False)
 
+    @classmethod
+    def make(cls, **fields: Any) -> World:
+        """Construct without the frozen dataclass's per-field ``__setattr__`` (the hot path
+        builds one World per step); the fields must be exactly those of the class."""
+        if fields.keys() != _WORLD_FIELDS:
+            raise TypeError(
+                f"World.make: fields {sorted(fields)}, expected {sorted(_WORLD_FIELDS)}"
+            )
+        world = object.__new__(cls)
+        world.__dict__.update(fields)
+        return world
+
     def _memo(self, name: str, compute: Callable[[], Any]) -> Any:
         """Compute a derived value once per World (rewards, infos and episode ends of a
         step all ask for the same ones); arrays are returned read-only."""
@@ -126,46 +138,50 @@ class World:
     def ugv_tables(self) -> UGVView:
         return self._memo("ugv_tables", self.source.ugv_tables)
 
+    def _uav_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        def compute() -> tuple[np.ndarray, np.ndarray]:
+            B, M = self.uav_pos.shape[:2]
+            err, sep = np.empty((B, M)), np.empty((B, M))
+            d = np.asarray(self.config.d, dtype=np.float64).reshape(M)
+            K.uav_terms_kernel(B, err, sep, self.uav_pos, self.uav_chat, d)
+            return read_only(err), read_only(sep)
+
+        return self._memo("uav_terms", compute)
+
+    def _ugv_terms(self) -> tuple[np.ndarray, ...]:
+        def compute() -> tuple[np.ndarray, ...]:
+            B, N = self.ugv_pos.shape[:2]
+            out = [np.empty((B, N)) for _ in range(4)]
+            nbr, deg = self.ugv_neighbours
+            K.ugv_terms_kernel(B, *out, self.ugv_pos, self.ugv_vel, nbr, deg, self.config.r_d)
+            return tuple(read_only(a) for a in out)
+
+        return self._memo("ugv_terms", compute)
+
     def uav_radius_error(self) -> np.ndarray:
         """(B, M) ||p_m - c_hat|| - d_m [m]."""
-
-        def compute() -> np.ndarray:
-            B, M = self.uav_pos.shape[:2]
-            out, d = np.empty((B, M)), np.asarray(self.config.d, dtype=np.float64).reshape(M)
-            K.radius_error_kernel(B, out, self.uav_pos, self.uav_chat, d)
-            return out
-
-        return self._memo("uav_radius_error", compute)
+        return self._uav_terms()[0]
 
     def uav_separation(self) -> np.ndarray:
         """(B, M) distance of each UAV to its nearest other UAV [m] (inf if M < 2)."""
-        return self._memo("uav_separation", lambda: _nearest(self.uav_pos))
+        return self._uav_terms()[1]
 
     def ugv_separation(self) -> np.ndarray:
         """(B, N) distance of each UGV to its nearest other UGV [m]."""
-        return self._memo("ugv_separation", lambda: _nearest(self.ugv_pos))
+        return self._ugv_terms()[2]
 
     def ugv_flock_errors(self) -> tuple[np.ndarray, np.ndarray]:
         """(B, N) ||u_i - mean_{j in N_i} u_j|| [m/s] and (B, N) mean_{j in N_i}
         | ||r_i - r_j|| - r_d | [m], over the graph A on true states (an isolated UGV: mean
         velocity 0, distance error 0)."""
+        return self._ugv_terms()[:2]
 
-        def compute() -> tuple[np.ndarray, np.ndarray]:
-            B, N = self.ugv_pos.shape[:2]
-            vel_err, dist_err = np.empty((B, N)), np.empty((B, N))
-            nbr, deg = self.ugv_neighbours
-            K.flock_kernel(
-                B, vel_err, dist_err, self.ugv_pos, self.ugv_vel, nbr, deg, self.config.r_d
-            )
-            return read_only(vel_err), read_only(dist_err)
-
-        return self._memo("ugv_flock_errors", compute)
+    def ugv_velocity_error(self) -> np.ndarray:
+        """(B, N) ||u_i - mean_j u_j|| over the whole team [m/s]."""
+        return self._ugv_terms()[3]
 
 
-def _nearest(pos: np.ndarray) -> np.ndarray:
-    out = np.empty(pos.shape[:2])
-    K.nearest_kernel(pos.shape[0], out, np.ascontiguousarray(pos, dtype=np.float64))
-    return out
+_WORLD_FIELDS = {f.name for f in fields(World)}
 
 
 # ---------------------------------------------------------------------- observation hooks
@@ -212,15 +228,14 @@ class UAVOrbitReward:
     shared: bool = False
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
-        err = np.abs(world.uav_radius_error())
-        sep = world.uav_separation()
-        effort = np.abs(world.uav_omega) / world.config.omega_max
-        r = -(
-            self.w_radius * err
-            + self.w_near_miss * (sep < self.near_miss_radius)
-            + self.w_collision * (sep < self.collision_radius)
-            + self.w_effort * effort
-        )
+        err, sep = world.uav_radius_error(), world.uav_separation()
+        r = np.empty(err.shape)
+        K.uav_orbit_reward_kernel(
+            r.reshape(-1), err.reshape(-1), sep.reshape(-1),
+            np.ascontiguousarray(world.uav_omega, dtype=np.float64).reshape(-1),
+            self.w_radius, self.w_near_miss, self.near_miss_radius, self.w_collision,
+            self.collision_radius, self.w_effort, world.config.omega_max,
+        )  # fmt: skip
         if self.shared and r.shape[1]:
             r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
         return {"uav": r}
@@ -241,11 +256,12 @@ class UGVFlockReward:
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         vel_err, dist_err = world.ugv_flock_errors()
-        r = -(
-            self.w_velocity * vel_err
-            + self.w_distance * dist_err
-            + self.w_collision * (world.ugv_separation() < self.collision_radius)
-        )
+        r = np.empty(vel_err.shape)
+        K.ugv_flock_reward_kernel(
+            r.reshape(-1), vel_err.reshape(-1), dist_err.reshape(-1),
+            world.ugv_separation().reshape(-1), self.w_velocity, self.w_distance,
+            self.w_collision, self.collision_radius,
+        )  # fmt: skip
         if self.shared:
             r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
         return {"ugv": r}

@@ -760,30 +760,63 @@ def uniform_map(out, key, k, stream):
         out[p] = splitmix_uniform(key[p], k[p], stream)
 
 
+@jit
+def prepare_kernel(out, over, raw, bound, scale):
+    """Learner actions: out = clip(raw, -bound, bound) * scale, over (P,) = some entry of the
+    row was outside the box; raw, out (P, dim). Returns the first row with a non-finite
+    entry, or -1 (then out is complete)."""
+    P, dim = raw.shape[0], raw.shape[1]
+    for p in range(P):
+        flag = False
+        for c in range(dim):
+            x = raw[p, c]
+            if not math.isfinite(x):
+                return p
+            if abs(x) > bound:
+                flag = True
+            out[p, c] = min(max(x, -bound), bound) * scale
+        over[p] = flag
+    return -1
+
+
 # ---------------------------------------------------------------------- rewards, metrics
-@Kernel
-def nearest_kernel(out, pos):
-    """out (B, n): distance of each vehicle to its nearest other one [m] (inf if n < 2)."""
-    B, n = pos.shape[0], pos.shape[1]
-    for b in numba.prange(B):
-        for i in range(n):
-            best = np.inf
-            for j in range(n):
-                if j != i:
-                    dx, dy = pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]
-                    best = min(best, math.sqrt(dx * dx + dy * dy))
-            out[b, i] = best
+@jit
+def nearest1(pos, b, i):
+    """Distance of vehicle i of environment b to its nearest other one [m] (inf if alone)."""
+    best = np.inf
+    for j in range(pos.shape[1]):
+        if j != i:
+            dx, dy = pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]
+            best = min(best, math.sqrt(dx * dx + dy * dy))
+    return best
 
 
 @Kernel
-def flock_kernel(vel_err, dist_err, pos, vel, nbr, deg, r_d):
-    """UGVFlockReward's terms over the graph's neighbours, true states: vel_err (B, N) =
-    ||u_i - mean_j u_j||, dist_err (B, N) = mean_j | ||r_i - r_j|| - r_d |; an isolated UGV
-    has mean 0 (vel_err = ||u_i||) and dist_err 0."""
+def uav_terms_kernel(radius_err, separation, pos, chat, d):
+    """radius_err (B, M) = ||p_m - c_hat|| - d_m [m]; separation (B, M) = distance to the
+    nearest other UAV [m] (inf if M < 2)."""
+    for b in numba.prange(pos.shape[0]):
+        for m in range(pos.shape[1]):
+            dx, dy = pos[b, m, 0] - chat[b, 0], pos[b, m, 1] - chat[b, 1]
+            radius_err[b, m] = math.sqrt(dx * dx + dy * dy) - d[m]
+            separation[b, m] = nearest1(pos, b, m)
+
+
+@Kernel
+def ugv_terms_kernel(vel_err, dist_err, separation, team_err, pos, vel, nbr, deg, r_d):
+    """On true states, per UGV (B, N): vel_err = ||u_i - mean_{j in N_i} u_j||, dist_err =
+    mean_{j in N_i} | ||r_i - r_j|| - r_d | (an isolated UGV: mean velocity 0, error 0),
+    separation = distance to the nearest other UGV [m], team_err = ||u_i - mean_j u_j||
+    over the whole team [m/s]."""
     B, N = pos.shape[0], pos.shape[1]
     G = deg.shape[0]
     for b in numba.prange(B):
         gb = graph_index(b, G)
+        tx, ty = 0.0, 0.0
+        for i in range(N):
+            tx += vel[b, i, 0]
+            ty += vel[b, i, 1]
+        tx, ty = tx / N, ty / N
         for i in range(N):
             n = deg[gb, i]
             mx, my, de = 0.0, 0.0, 0.0
@@ -797,15 +830,45 @@ def flock_kernel(vel_err, dist_err, pos, vel, nbr, deg, r_d):
             ex, ey = vel[b, i, 0] - mx / w, vel[b, i, 1] - my / w
             vel_err[b, i] = math.sqrt(ex * ex + ey * ey)
             dist_err[b, i] = de / w
+            separation[b, i] = nearest1(pos, b, i)
+            ex, ey = vel[b, i, 0] - tx, vel[b, i, 1] - ty
+            team_err[b, i] = math.sqrt(ex * ex + ey * ey)
 
 
-@Kernel
-def radius_error_kernel(out, pos, chat, d):
-    """out (B, M): ||p_m - c_hat|| - d_m [m]."""
-    for b in numba.prange(pos.shape[0]):
-        for m in range(pos.shape[1]):
-            dx, dy = pos[b, m, 0] - chat[b, 0], pos[b, m, 1] - chat[b, 1]
-            out[b, m] = math.sqrt(dx * dx + dy * dy) - d[m]
+@jit
+def uav_orbit_reward_kernel(
+    out, err, sep, omega, w_radius, w_near, r_near, w_coll, r_coll, w_effort, omega_max
+):
+    """UAVOrbitReward over (P,) arrays: -(w_radius |err| + w_near 1[sep < r_near]
+    + w_coll 1[sep < r_coll] + w_effort |omega| / omega_max)."""
+    for p in range(out.shape[0]):
+        s = sep[p]
+        out[p] = -(
+            w_radius * abs(err[p])
+            + w_near * (1.0 if s < r_near else 0.0)
+            + w_coll * (1.0 if s < r_coll else 0.0)
+            + w_effort * (abs(omega[p]) / omega_max)
+        )
+
+
+@jit
+def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w_velocity, w_distance, w_coll, r_coll):
+    """UGVFlockReward over (P,) arrays: -(w_velocity vel_err + w_distance dist_err
+    + w_coll 1[sep < r_coll])."""
+    for p in range(out.shape[0]):
+        out[p] = -(
+            w_velocity * vel_err[p]
+            + w_distance * dist_err[p]
+            + w_coll * (1.0 if sep[p] < r_coll else 0.0)
+        )
+
+
+@jit
+def clip_cast(out, x, low, high):
+    """out (P, D) = clip(x (P, D), low (D,), high (D,)), cast to out's dtype."""
+    for p in range(x.shape[0]):
+        for c in range(x.shape[1]):
+            out[p, c] = min(max(x[p, c], low[c]), high[c])
 
 
 # ---------------------------------------------------------------------- graphs

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import (
@@ -102,6 +103,7 @@ class BatchedTeam:
         self.core = ReconCore(config, batch_size)
         self.B = self.core.B
         self._observer = OnBoardObserver(config)
+        self._graph_views: tuple[Any, Any] = (None, None)
         self.world: World | None = None
 
     # ------------------------------------------------------------------ episode
@@ -134,19 +136,22 @@ class BatchedTeam:
         B > 1).
         """
         names, dim = self.names[group], ACTION_DIM[group]
-        expected = (self.B, len(names), dim)
+        B, n = self.B, len(names)
         arr = np.asarray(actions, dtype=np.float64)
-        if arr.shape != expected:
-            raise ValueError(f"{group} actions have shape {arr.shape}, expected {expected}")
-        finite = np.isfinite(arr).all(axis=-1)  # (B, n)
-        if not finite.all():
-            b, i = np.argwhere(~finite)[0]
-            where = f" in environment {b}" if self.B > 1 else ""
-            raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
+        if arr.shape != (B, n, dim):
+            raise ValueError(f"{group} actions have shape {arr.shape}, expected {(B, n, dim)}")
         bound = 1.0 if self.normalize_actions else self.scale[group]
-        over = (np.abs(arr) > bound).any(axis=-1)
-        arr = np.clip(arr, -bound, bound)
-        return (arr * self.scale[group] if self.normalize_actions else arr), over
+        scale = self.scale[group] if self.normalize_actions else 1.0
+        out, over = np.empty((B, n, dim)), np.empty((B, n), dtype=bool)
+        rows = np.ascontiguousarray(arr).reshape(B * n, dim)
+        bad = K.prepare_kernel(
+            out.reshape(B * n, dim), over.reshape(B * n), rows, float(bound), float(scale)
+        )
+        if bad >= 0:
+            b, i = divmod(int(bad), n)
+            where = f" in environment {b}" if B > 1 else ""
+            raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
+        return out, over
 
     def step(self, actions: Mapping[str, np.ndarray]) -> None:
         """Advance every environment one step.
@@ -176,14 +181,16 @@ class BatchedTeam:
         self._ref_omega, avoiding = self._autopilot.uav(core)
         self._ref_alpha = self._autopilot.ugv(core) if "ugv" not in self.learners else None
         ro = read_only
-        self.world = World(
+        if self._graph_views[0] is not core.nbr:  # new per-environment graphs (knearest)
+            self._graph_views = (core.nbr, (ro(core.nbr), ro(core.deg)))
+        self.world = World.make(
             config=cfg,
             k=ro(core.k),
             ugv_pos=ro(core.ugv_pos),
             ugv_vel=ro(core.ugv_vel),
             ugv_cen=ro(core.ugv_cen),
             adjacency=core.adjacency,
-            ugv_neighbours=(ro(core.nbr), ro(core.deg)),
+            ugv_neighbours=self._graph_views[1],
             uav_pos=ro(core.uav_pos),
             uav_heading=ro(core.uav_heading),
             uav_chat=ro(core.chat),
@@ -212,9 +219,11 @@ class BatchedTeam:
     def observations(self) -> dict[str, np.ndarray]:
         """The observation hook's output per learner group, (B, n, D) float64, made finite."""
         out = self.observation_fn(self.world)
-        return {
-            g: np.nan_to_num(np.asarray(out[g], dtype=np.float64), nan=0.0) for g in self.learners
-        }
+        result = {}
+        for g in self.learners:
+            arr = np.asarray(out[g], dtype=np.float64)
+            result[g] = arr if np.isfinite(arr).all() else np.nan_to_num(arr, nan=0.0)
+        return result
 
     def rewards(self) -> dict[str, np.ndarray]:
         """The reward hook's output per learner group, (B, n) float64 (0 where left out)."""
@@ -226,7 +235,7 @@ class BatchedTeam:
             arr = np.zeros((self.B, n)) if arr is None else np.asarray(arr, dtype=np.float64)
             if arr.shape != (self.B, n):
                 raise ValueError(f"reward_fn returned shape {arr.shape} for {g}, not {(self.B, n)}")
-            if not np.all(np.isfinite(arr)):
+            if not np.isfinite(arr).all():
                 b, i = np.argwhere(~np.isfinite(arr))[0]
                 raise FloatingPointError(
                     f"reward_fn returned {arr[b, i]} for agent {self.names[g][i]!r}"
@@ -250,11 +259,10 @@ class BatchedTeam:
     def metrics(self) -> dict[str, np.ndarray]:
         """Per-agent metrics of the current step (the envs' infos), batched."""
         w = self.world
-        dev = w.ugv_vel - w.ugv_vel.mean(axis=1, keepdims=True)
         return {
             "ugv_ages": w.ugv_obs[..., self.layouts["ugv"]["nbr_age"]].astype(np.int64),
             "ugv_min_distance": w.ugv_separation(),
-            "ugv_velocity_error": np.sqrt(np.einsum("...c,...c->...", dev, dev)),
+            "ugv_velocity_error": w.ugv_velocity_error(),
             "uav_radius_error": w.uav_radius_error(),
             "uav_avoiding": np.asarray(w.uav_avoiding),
             "uav_min_separation": w.uav_separation(),
