@@ -27,8 +27,9 @@ Measurements (all with fixed valid actions, or the reference controllers):
   graph (i ~ j iff (i - j) mod N in {1, 2, 3, N-3, N-2, N-1}; for N = 7 that is the complete
   graph), positions drawn in a square whose side grows with sqrt(N) (the paper's density) and
   ``ugv_min_separation=0`` (a whole-set redraw never succeeds for hundreds of UGVs).
-  Combinations whose dense (B, N, N, 2) tables would need more than ``--memory-limit-gib``
-  (estimated as B * N * N * 2 * 8 bytes * 22, the measured peak) are marked "skipped (memory)".
+  Combinations whose tables would need more than ``--memory-limit-gib`` (estimated as
+  B * N * (S + 1) * 56 bytes * 3, S the degree, from the measured peaks) are marked
+  "skipped (memory)".
 """
 
 from __future__ import annotations
@@ -82,7 +83,7 @@ FULL = Settings(
     batch_sizes=(1, 256, 4096),
     scaling_n=(7, 50, 200, 1000),
     scaling_batch_sizes=(1, 256, 4096),
-    memory_limit_gib=4.0,
+    memory_limit_gib=6.0,
 )
 QUICK = Settings(
     repeats=1,
@@ -165,15 +166,16 @@ def measure(build: Callable[[], Callable[[], Any]], s: Settings) -> dict[str, fl
     return out
 
 
-# Dense (B, N, N, 2) float64 arrays alive at once, for the skip estimate: the traced peak of
-# building, resetting and stepping a team is about 22 of them (3.5-3.7x the first guess of 6,
-# measured for N >= 50 or B >= 256 on the paper preset's code of issue 6).
-TABLE_FACTOR = 22
+# The core's slot tables hold 56 bytes per (UGV, slot) (position, velocity, centroid: 2
+# float64 each; the stamp: int64) with S + 1 slots per UGV (own entry and S neighbours). The
+# traced peak of building, resetting and stepping a team was 1.5-2.9 times that (N = 50..1000,
+# B = 256 and 4096); the skip estimate takes 3.
+TABLE_FACTOR = 3.0
 
 
-def table_bytes(batch: int, n: int) -> float:
-    """Estimated memory of the core's dense (B, N, N, 2) float64 tables and their temporaries."""
-    return float(batch) * n * n * 2 * 8 * TABLE_FACTOR
+def table_bytes(batch: int, n: int, slots: int) -> float:
+    """Estimated peak memory [bytes] of B environments with N UGVs and S slots each."""
+    return float(batch) * n * (slots + 1) * 56 * TABLE_FACTOR
 
 
 # ---------------------------------------------------------------------- the environments
@@ -359,7 +361,9 @@ def run_scaling(s: Settings, results: dict[str, Any], log: Callable[[str], None]
                     "graph": graph,
                     "degree": n - 1 if graph == "complete" else min(6, n - 1),
                     "n_envs": batch,
-                    "estimated_table_bytes": table_bytes(batch, n),
+                    "estimated_table_bytes": table_bytes(
+                        batch, n, n - 1 if graph == "complete" else min(6, n - 1)
+                    ),
                 }
                 if cell["estimated_table_bytes"] > limit:
                     cell["status"] = SKIPPED_MEMORY

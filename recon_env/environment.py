@@ -343,7 +343,7 @@ class ReconParallelEnv(ParallelEnv):
         for g, arr in self._team.observations().items():
             low, high = self._obs_limits[g]
             out = np.empty(arr.shape[1:], dtype=self.observation_dtype)
-            K.clip_cast(out, np.ascontiguousarray(arr[0]), low, high)
+            K.clip_cast(1, out, np.ascontiguousarray(arr[0]), low, high)
             result.update(zip(self._names[g], out, strict=True))
         if len(result) == len(self.agents):
             return result

@@ -15,7 +15,7 @@ extended with :func:`register_observation` and :func:`register_reward`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from typing import Any, Protocol, runtime_checkable
 
@@ -41,6 +41,29 @@ def read_only(a: np.ndarray) -> np.ndarray:
     v = (a if type(a) is np.ndarray else np.asarray(a)).view()
     v.setflags(write=False)
     return v
+
+
+class LazyGroups(Mapping):
+    """A read-only group -> array mapping whose values are computed on first access (the
+    built-in hooks return one, so an environment whose learners are one group never computes
+    the other group's observations or rewards)."""
+
+    def __init__(self, factories: Mapping[str, Callable[[], Any]]) -> None:
+        self._factories, self._values = dict(factories), {}
+
+    def __getitem__(self, group: str) -> Any:
+        if group not in self._values:
+            self._values[group] = self._factories[group]()
+        return self._values[group]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._factories)
+
+    def __len__(self) -> int:
+        return len(self._factories)
+
+    def __repr__(self) -> str:
+        return f"LazyGroups({sorted(self._factories)})"
 
 
 class StepSource:
@@ -205,8 +228,8 @@ class OnBoardObservation:
     def layout(self, group: str, config: ReconConfig) -> dict[str, slice]:
         return ugv_layout(config) if group == "ugv" else uav_layout(config)
 
-    def __call__(self, world: World) -> dict[str, np.ndarray]:
-        return {"ugv": world.ugv_obs, "uav": world.uav_obs}
+    def __call__(self, world: World) -> Mapping[str, np.ndarray]:
+        return LazyGroups({"ugv": lambda: world.ugv_obs, "uav": lambda: world.uav_obs})
 
 
 # ---------------------------------------------------------------------- reward hooks
@@ -274,8 +297,10 @@ class TeamReward:
     uav: Callable[[World], dict[str, np.ndarray]] = field(default_factory=UAVOrbitReward)
     ugv: Callable[[World], dict[str, np.ndarray]] = field(default_factory=UGVFlockReward)
 
-    def __call__(self, world: World) -> dict[str, np.ndarray]:
-        return {**self.ugv(world), **self.uav(world)}
+    def __call__(self, world: World) -> Mapping[str, np.ndarray]:
+        return LazyGroups(
+            {"ugv": lambda: self.ugv(world)["ugv"], "uav": lambda: self.uav(world)["uav"]}
+        )
 
 
 OBSERVATIONS: dict[str, Callable[[], Any]] = {"default": OnBoardObservation}

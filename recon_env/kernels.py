@@ -333,15 +333,23 @@ def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
 
 
 @jit_inline
-def uav_row(row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c):
-    """Write UAV m's default observation (recon_env.observations) of environment b."""
+def headings_cs(cs, heading, b):
+    """cs (M, 2) = (cos, sin) of environment b's UAV headings."""
+    for m in range(heading.shape[1]):
+        cs[m, 0], cs[m, 1] = math.cos(heading[b, m]), math.sin(heading[b, m])
+
+
+@jit_inline
+def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
+    """Write UAV m's default observation (recon_env.observations) of environment b; cs (M, 2)
+    holds the environment's (cos, sin) of the headings (:func:`headings_cs`)."""
     M = pos.shape[1]
     o_pos, o_vel, o_mask, _ = uav_offsets(M - 1)
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
     row[0], row[1] = px - cx, py - cy
     row[2], row[3] = prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy
-    row[4], row[5] = math.cos(heading[b, m]), math.sin(heading[b, m])
+    row[4], row[5] = cs[m, 0], cs[m, 1]
     row[6], row[7] = cx - qx, cy - qy
     row[8] = d[m]
     q = 0
@@ -351,8 +359,8 @@ def uav_row(row, b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c
         mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
         if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
             row[o_pos + 2 * q], row[o_pos + 2 * q + 1] = mx, my
-            row[o_vel + 2 * q] = V * math.cos(heading[b, j])
-            row[o_vel + 2 * q + 1] = V * math.sin(heading[b, j])
+            row[o_vel + 2 * q] = V * cs[j, 0]
+            row[o_vel + 2 * q + 1] = V * cs[j, 1]
             row[o_mask + q] = 1.0
         else:
             row[o_pos + 2 * q] = row[o_pos + 2 * q + 1] = 0.0
@@ -605,9 +613,13 @@ def ugv_obs_kernel(out, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, de
 def uav_obs_kernel(out, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c):
     """out (B, M, D): the default UAV observations."""
     B, M = pos.shape[0], pos.shape[1]
-    for b in numba.prange(B):
-        for m in range(M):
-            uav_row(out[b, m], b, m, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c)
+    for c in numba.prange(_chunks(B)):
+        cs = np.empty((M, 2))
+        start, stop = _chunk(c, B)
+        for b in range(start, stop):
+            headings_cs(cs, heading, b)
+            for m in range(M):
+                uav_row(out[b, m], b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c)
 
 
 @Kernel
@@ -639,8 +651,7 @@ def uav_reference_kernel(
         cs, mu, vv, mask = np.empty((M, 2)), np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
-            for m in range(M):
-                cs[m, 0], cs[m, 1] = math.cos(heading[b, m]), math.sin(heading[b, m])
+            headings_cs(cs, heading, b)
             for m in range(M):
                 omega[b, m], active[b, m] = uav_rate_state(
                     b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mask, prm, cpa
@@ -863,10 +874,10 @@ def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w_velocity, w_distance,
         )
 
 
-@jit
+@Kernel
 def clip_cast(out, x, low, high):
     """out (P, D) = clip(x (P, D), low (D,), high (D,)), cast to out's dtype."""
-    for p in range(x.shape[0]):
+    for p in numba.prange(x.shape[0]):
         for c in range(x.shape[1]):
             out[p, c] = min(max(x[p, c], low[c]), high[c])
 

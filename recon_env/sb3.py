@@ -37,6 +37,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
+from recon_env import kernels as K
 from recon_env.config import ReconConfig
 from recon_env.gym_envs import INFO_KEYS
 from recon_env.hooks import GROUPS
@@ -191,7 +192,9 @@ class ReconVecEnv(VecEnv):
 
     def _obs(self) -> np.ndarray:
         arr = self.team.observations()[self.group].reshape(self.num_envs, -1)
-        return np.clip(arr, self._low, self._high).astype(np.float32)
+        out = np.empty(arr.shape, dtype=np.float32)
+        K.clip_cast(self.num_envs, out, np.ascontiguousarray(arr), self._low, self._high)
+        return out
 
     def _infos(self, clipped: np.ndarray) -> list[dict[str, Any]]:
         if not self.info_metrics:

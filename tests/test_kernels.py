@@ -1,0 +1,156 @@
+"""The compiled kernels (issue 6): one implementation per equation, exact against the
+observation path, the same bits serial and parallel, slot tables without N^2 work."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from baselines.policies import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
+from recon_env import ReconConfig, ReconCore, simulate, simulate_batch
+from recon_env import kernels as K
+from recon_env.core import ugv_slots
+from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
+from recon_env.team import BatchedTeam
+
+CONFIGS = {
+    "paper": {},
+    "ring": {"graph": "ring"},
+    "knearest": {"graph": "knearest", "knn_k": 2},
+    "own-current": {"own_state": "current", "delay_compensation": False},
+    "latency-distance": {"actuation_latency": 1, "avoidance_trigger": "distance"},
+    "faults": {
+        "packet_loss": 0.3,
+        "ugv_failure": 2,
+        "ugv_failure_step": 40,
+        "forget_after": 15,
+        "uav_lost": 1,
+        "uav_lost_step": 60,
+    },
+}
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_autopilot_equals_the_policies_acting_from_observations(name):
+    """CoreAutopilot reads the tables directly; its actions must be bit for bit those of the
+    reference controllers acting from the materialized float64 observations."""
+    cfg = ReconConfig.paper(**CONFIGS[name])
+    core = ReconCore(cfg, 3)
+    core.reset([np.random.default_rng(s) for s in (0, 1, 2)])
+    auto, observer = CoreAutopilot(cfg), OnBoardObserver(cfg)
+    rng = np.random.default_rng(7)
+    for k in range(120):
+        alpha = auto.ugv(core)
+        omega, active = auto.uav(core)
+        np.testing.assert_array_equal(alpha, ugv_action_from_obs(observer.ugv(core), cfg))
+        w_obs, a_obs = uav_action_from_obs(observer.uav(core), cfg)
+        np.testing.assert_array_equal(omega, w_obs)
+        np.testing.assert_array_equal(active, a_obs)
+        if k % 3 == 0:  # leave the reference trajectory now and then
+            alpha = alpha + rng.normal(0, 5, alpha.shape)
+        core.advance(alpha, omega)
+
+
+def test_parallel_kernels_give_the_bits_of_single_environments():
+    """B >= PARALLEL_MIN_BATCH runs the prange builds; each environment must still be the
+    single-environment run of its seed, bit for bit (issue 6: batched = B single runs)."""
+    cfg = ReconConfig.paper(packet_loss=0.2, forget_after=10)
+    B = K.PARALLEL_MIN_BATCH + 3
+    batch = simulate_batch(cfg, seeds=list(range(B)), steps=150)
+    for b in (0, 17, B - 1):
+        single = simulate(cfg, seed=b, steps=150)
+        for field in ("ugv_pos", "ugv_vel", "ugv_centroid_est", "uav_pos", "uav_omega"):
+            np.testing.assert_array_equal(getattr(batch[b], field), getattr(single, field))
+
+
+def test_kernel_offsets_match_the_documented_layouts():
+    for cfg in (ReconConfig.paper(), ReconConfig.paper(graph="ring", n_ugv=9, d=(5.0,))):
+        S, J = ugv_slots(cfg), max(cfg.n_uav - 1, 0)
+        lay, ulay = ugv_layout(cfg), uav_layout(cfg)
+        o_pos, o_vel, o_cen, o_age, o_mask, D = K.ugv_offsets(S)
+        assert (lay["nbr_pos"].start, lay["nbr_vel"].start, lay["nbr_cen"].start) == (
+            o_pos,
+            o_vel,
+            o_cen,
+        )
+        assert (lay["nbr_age"].start, lay["nbr_mask"].start, lay["nbr_mask"].stop) == (
+            o_age,
+            o_mask,
+            D,
+        )
+        assert (lay["vel"].start, lay["cen"].start, lay["own_pos"].start) == (0, 2, 4)
+        assert (lay["own_vel"].start, lay["own_age"].start) == (6, 8)
+        u_pos, u_vel, u_mask, UD = K.uav_offsets(J)
+        assert (ulay["other_pos"].start, ulay["other_vel"].start) == (u_pos, u_vel)
+        assert (ulay["other_mask"].start, ulay["other_mask"].stop) == (u_mask, UD)
+        assert [ulay[k].start for k in ("delta", "delta_prev", "heading", "dc", "radius")] == [
+            0,
+            2,
+            4,
+            6,
+            8,
+        ]
+
+
+def test_sparse_graphs_have_slot_tables_not_n_squared():
+    """N = 200 on a degree-6 circulant graph: tables and observations grow with N * 6."""
+    n = 200
+    idx = np.arange(n)
+    off = (idx[:, None] - idx[None, :]) % n
+    adj = np.isin(off, (1, 2, 3, n - 3, n - 2, n - 1)).astype(int)
+    cfg = ReconConfig.paper(
+        n_ugv=n, d=(), graph="matrix", adjacency=adj, ugv_min_separation=0.0,
+        ugv_pos_range=(-9.0, 9.0),
+    )  # fmt: skip
+    team = BatchedTeam(cfg, 2, learners=("ugv",))
+    team.reset([np.random.default_rng(0), np.random.default_rng(1)])
+    core = team.core
+    assert core.S == 6
+    assert core.slot_pos.shape == (2, n, 7, 2) and core.slot_stamp.shape == (2, n, 7)
+    assert core.nbr.shape == (1, n, 6)  # one graph shared by the environments
+    assert team.observations()["ugv"].shape == (2, n, 9 + 8 * 6)
+    # the slot of each neighbour holds what it broadcast (M1): at k = N - 1 UGV j last
+    # broadcast at k = j, so every slot is stamped with its neighbour's index
+    for _ in range(n - 1):
+        team.step({"ugv": team.reference_actions("ugv")})
+    stamps = core.slot_stamp[0, :, 1:]
+    np.testing.assert_array_equal(stamps, core.nbr[0])  # UGV j broadcast at k = j
+    np.testing.assert_array_equal(core.slot_stamp[0, :, 0], idx)
+
+
+def test_dense_tables_are_the_slot_tables_scattered():
+    cfg = ReconConfig.paper(graph="ring")
+    core = ReconCore(cfg, 2)
+    core.reset([np.random.default_rng(3), np.random.default_rng(4)])
+    for _ in range(5):
+        core.advance(np.ones((2, 7, 2)), np.zeros((2, 4)))
+    tab, nbr = core.tab_pos, core.nbr[0]
+    for i in range(7):
+        np.testing.assert_array_equal(tab[:, i, i], core.slot_pos[:, i, 0])
+        for q in range(2):
+            np.testing.assert_array_equal(tab[:, i, nbr[i, q]], core.slot_pos[:, i, 1 + q])
+    # never heard: the initial state, stamp 0
+    np.testing.assert_array_equal(tab[:, 0, 3], core.ugv_init[:, 0, 3])
+    assert (core.tab_stamp[:, 0, 3] == 0).all()
+
+
+def test_missing_numba_is_a_clear_error():
+    code = (
+        "import sys; sys.modules['numba'] = None\n"
+        "try:\n    import recon_env.kernels\nexcept ImportError as e:\n    print(e)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert "recon-env needs numba" in out and "pip install" in out
+
+
+def test_prepare_kernel_names_the_first_bad_row():
+    out, over = np.empty((3, 2)), np.empty(3, dtype=bool)
+    raw = np.array([[0.5, -2.0], [np.nan, 0.0], [1.0, 1.0]])
+    assert K.prepare_kernel(out, over, raw, 1.0, 3.0) == 1
+    raw[1, 0] = 0.25
+    assert K.prepare_kernel(out, over, raw, 1.0, 3.0) == -1
+    np.testing.assert_array_equal(out, [[1.5, -3.0], [0.75, 0.0], [3.0, 3.0]])
+    np.testing.assert_array_equal(over, [True, False, False])
