@@ -124,13 +124,18 @@ def test_scaling_cells_measured_or_marked_skipped(quick):
                 assert _positive(c[key]), (c, key)
             assert c["us_per_ugv_step"] == pytest.approx(c["us_per_env_step"] / c["n_ugv"])
             assert c["env_steps_per_s"] * c["us_per_env_step"] == pytest.approx(1e6)
-    skipped = {(c["n_ugv"], c["n_envs"]) for c in cells if c["status"] != "ok"}
-    assert skipped == {(50, 256)}  # 256 * 50^2 * 2 * 8 * 22 bytes = 225 MB > 21 MB
+    skipped = {(c["n_ugv"], c["graph"], c["n_envs"]) for c in cells if c["status"] != "ok"}
+    # slot tables: 256 * 50 * (49 + 1) * 56 * 3 bytes = 107 MB > 21 MB on the complete graph,
+    # 256 * 50 * (6 + 1) * 56 * 3 bytes = 15 MB on the degree-6 one
+    assert skipped == {(50, "complete", 256)}
     ok = {(c["n_ugv"], c["graph"], c["n_envs"]): c for c in cells if c["status"] == "ok"}
     ratios = data["scaling_deg6_cost_per_ugv_step_vs_n7"]
-    assert ratios == {"50": {"1": pytest.approx(ratios["50"]["1"])}}
-    expected = ok[(50, "degree6", 1)]["us_per_ugv_step"] / ok[(7, "degree6", 1)]["us_per_ugv_step"]
-    assert ratios["50"]["1"] == pytest.approx(expected)
+    assert set(ratios) == {"50"} and set(ratios["50"]) == {"1", "256"}
+    for b in (1, 256):
+        expected = (
+            ok[(50, "degree6", b)]["us_per_ugv_step"] / ok[(7, "degree6", b)]["us_per_ugv_step"]
+        )
+        assert ratios["50"][str(b)] == pytest.approx(expected)
 
 
 def test_report_is_printed(quick):
