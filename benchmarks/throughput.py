@@ -156,8 +156,25 @@ def time_steps(step: Callable[[], Any], s: Settings) -> dict[str, float]:
     }
 
 
+def warm_up() -> None:
+    """Load (or compile) every kernel the measurements use, serial and parallel builds, so
+    that neither compile time nor numba's code is measured as the environments'."""
+    from recon_env import ReconConfig
+
+    cfg = ReconConfig.paper(episode_steps=10)
+    for batch in (1, 64):
+        build_batched(cfg, batch)()
+        build_vec(cfg, batch)()
+    from recon_env import ReconParallelEnv
+
+    zero_action_stepper(ReconParallelEnv(episode_steps=10))()
+
+
 def measure(build: Callable[[], Callable[[], Any]], s: Settings) -> dict[str, float]:
-    """Build (and reset) under tracemalloc, step once there, then time without tracing."""
+    """Build (and reset) under tracemalloc, step once there, then time without tracing.
+
+    :func:`warm_up` has loaded the compiled kernels before, so their code is not counted.
+    """
     with traced_peak() as mem:
         step = build()
         step()
@@ -558,6 +575,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
+    log("warm-up (loading the compiled kernels)")
+    warm_up()
     log("throughput:")
     run_throughput(s, results, log)
     if args.no_scaling:

@@ -72,9 +72,11 @@ class ReconParallelEnv(ParallelEnv):
     ## Observation space
     By default each agent's on-board data, egocentric (translated to the agent, world axes),
     float32, with finite bounds; the layout is in :mod:`recon_env.observations` and by name in
-    :meth:`observation_layout`. UGV (9 + 8 (N-1) values): own velocity [m/s], own centroid
-    estimate [m], own table entry [m, m/s, steps], and per other UGV its delayed table entry:
-    position [m], velocity [m/s], centroid estimate [m], age [steps], neighbour mask. UAV
+    :meth:`observation_layout`. UGV (9 + 8 S values): own velocity [m/s], own centroid
+    estimate [m], own table entry [m, m/s, steps], and S neighbour slots (the UGV's neighbours
+    in increasing index; S = N - 1 on the complete graph and for ``graph="knearest"``, the
+    largest degree otherwise, e.g. 2 on a ring), each with the delayed table entry: position
+    [m], velocity [m/s], centroid estimate [m], age [steps], neighbour mask. UAV
     (9 + 5 (M-1)): p - c_hat now and one step ago [m], heading cos/sin, the c_hat increment
     [m], its orbit radius [m], and per other UAV its relative position [m], velocity [m/s] and
     a mask (1 within R_c; slots beyond R_c are zero). ``observation_fn`` replaces it.
@@ -102,13 +104,16 @@ class ReconParallelEnv(ParallelEnv):
     max_cycles: alias of ``episode_steps`` (what ``pettingzoo.make`` passes).
 
     ## Info
-    UGV: ``action_clipped``, ``ages`` (of its table entries about the other UGVs, steps),
+    UGV: ``action_clipped``, ``ages`` (of its neighbour-slot table entries, steps),
     ``min_distance`` [m], ``velocity_error`` [m/s] (to the team mean). UAV:
     ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13 non-empty),
     ``min_separation`` [m], ``omega`` applied [rad/s]. Every agent: ``step``.
 
     ## Version history
-    v0: first release.
+    v0: first release. Before the first tagged release (issue 6), the UGV observation on
+    graphs other than the complete one changed from N - 1 slots (every other UGV, zero for
+    non-neighbours) to S neighbour slots; on the complete graph (the paper preset) it is
+    unchanged.
     """
 
     metadata: ClassVar[dict[str, Any]] = {

@@ -6,6 +6,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "throughput.py"
@@ -159,3 +160,22 @@ def test_missing_mpe2_is_a_note_not_a_failure(monkeypatch, tmp_path):
     assert any("MPE2 is not importable" in n for n in data["notes"])
     assert data["targets"]["parallel_env_vs_mpe2"]["met"] is None
     assert _positive(data["parallel_env_steps_per_s"])
+
+
+def test_profile_script_reports_every_part():
+    """benchmarks/profile_steps.py with tiny budgets: every part is reported (not its speed)."""
+    spec = importlib.util.spec_from_file_location(
+        "profile_steps", Path(__file__).parents[1] / "benchmarks" / "profile_steps.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    batched = module.profile_batched(4, 2)
+    assert {"step_kernel", "broadcast_kernel", "ugv_reference_kernel", "uav_reference_kernel"} <= (
+        set(batched)
+    )
+    assert batched["total"] > 0 and np.isfinite(list(batched.values())).all()
+    pe = module.profile_parallel_env(5, 1)
+    assert {"actions (dict -> arrays)", "rewards", "observations", "infos"} <= set(pe)
+    assert pe["total env.step"] > 0
+    vec = module.profile_vec_env(2, 2, 1)
+    assert vec["VecEnv / closed loop"] > 0 and vec["infos (one dict per slot)"] > 0

@@ -1,0 +1,172 @@
+"""Where a step's time goes (issue 6): the profiles behind the optimizations.
+
+Run as ``python benchmarks/profile_steps.py [--envs 4096] [--steps 30]``. Prints, per step:
+
+1. the batched closed loop (``BatchedTeam(cfg, B, learners=())``): the time in each compiled
+   kernel and the rest (Python and numpy glue);
+2. the PettingZoo ``ReconParallelEnv`` (B = 1, all 11 agents learners, zero actions): the time
+   of each phase of ``step`` (actions, the team's step, rewards, observations, infos);
+3. the SB3 VecEnv (``make_vec_env("uav", n_envs=B)``): the team's step, rewards, observations
+   and the list of per-slot info dicts SB3's API requires.
+
+The phases are timed separately (each after a fresh team step, so the memoized terms that a
+step shares between rewards, infos and episode ends are charged to the phase that computes
+them first, in the order ``ReconParallelEnv.step`` runs them). Timings are medians of
+``--repeats`` runs of ``time.perf_counter``; compare numbers from one run only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+
+def _median_us(fn: Callable[[], Any], steps: int, repeats: int) -> float:
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        out.append((time.perf_counter() - t0) / steps * 1e6)
+    return statistics.median(out)
+
+
+def profile_batched(envs: int, steps: int) -> dict[str, float]:
+    """us per step in each kernel of the closed loop, and in the rest."""
+    from recon_env import ReconConfig
+    from recon_env import kernels as K
+    from recon_env.team import BatchedTeam
+
+    team = BatchedTeam(ReconConfig.paper(episode_steps=10**9), envs, learners=())
+    team.reset([np.random.default_rng(b) for b in range(envs)])
+    spent: dict[str, float] = {}
+    original = K.Kernel.__call__
+
+    def timed(self: Any, batch: int, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        out = original(self, batch, *args)
+        spent[self.__name__] = spent.get(self.__name__, 0.0) + time.perf_counter() - t0
+        return out
+
+    for _ in range(3):
+        team.step({})
+    K.Kernel.__call__ = timed  # type: ignore[method-assign]
+    try:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            team.step({})
+        total = time.perf_counter() - t0
+    finally:
+        K.Kernel.__call__ = original  # type: ignore[method-assign]
+    out = {name: 1e6 * t / steps for name, t in sorted(spent.items(), key=lambda kv: -kv[1])}
+    out["rest (Python, numpy)"] = 1e6 * (total - sum(spent.values())) / steps
+    out["total"] = 1e6 * total / steps
+    return out
+
+
+def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
+    """us per ReconParallelEnv.step, by phase."""
+    import recon_env
+
+    env = recon_env.ReconParallelEnv(episode_steps=10**9)
+    env.reset(seed=0)
+    acts = {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}
+    team = env._team
+    grouped = env._actions(acts)
+
+    def fresh() -> None:
+        team.step(grouped)
+
+    for _ in range(50):
+        env.step(acts)
+    base = _median_us(fresh, steps, repeats)
+    phases = {
+        "actions (dict -> arrays)": _median_us(lambda: env._actions(acts), steps, repeats),
+        "team step (core, autopilot, World)": base,
+    }
+    sequence = [("rewards", env._rewards), ("observations", env._agent_obs), ("infos", env._infos)]
+    previous = base
+    for n, (name, _) in enumerate(sequence):
+        fns = [fn for _, fn in sequence[: n + 1]]
+
+        def run(fns: list = fns) -> None:
+            fresh()
+            for fn in fns:
+                fn()
+
+        t = _median_us(run, steps, repeats)
+        phases[name], previous = t - previous, t
+    phases["total env.step"] = _median_us(lambda: env.step(acts), steps, repeats)
+    phases["other (terminations, truncations, dicts)"] = phases["total env.step"] - sum(
+        v for k, v in phases.items() if k != "total env.step"
+    )
+    return phases
+
+
+def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
+    """us per VecEnv step, by phase, and the batched closed loop at the same B."""
+    from recon_env import ReconConfig
+    from recon_env.sb3 import make_vec_env
+    from recon_env.team import BatchedTeam
+
+    cfg = ReconConfig.paper(episode_steps=10**9)
+    vec = make_vec_env("uav", n_envs=envs, config=cfg)
+    vec.reset()
+    zeros = np.zeros((vec.num_envs, 1), np.float32)
+    team = vec.team
+    acts = {"uav": zeros.reshape(envs, -1, 1)}
+    core_team = BatchedTeam(cfg, envs, learners=())
+    core_team.reset([np.random.default_rng(b) for b in range(envs)])
+    for _ in range(3):
+        vec.step(zeros)
+        core_team.step({})
+    step = _median_us(lambda: team.step(acts), steps, repeats)
+    with_rewards = _median_us(lambda: (team.step(acts), team.rewards()), steps, repeats)
+    with_obs = _median_us(lambda: (team.step(acts), team.rewards(), vec._obs()), steps, repeats)
+    infos = _median_us(lambda: vec._infos(team.clipped["uav"]), steps, repeats)
+    total = _median_us(lambda: vec.step(zeros), steps, repeats)
+    core = _median_us(lambda: core_team.step({}), steps, repeats)
+    return {
+        "team step (core, UGV autopilot, UAV flags, World)": step,
+        "rewards": with_rewards - step,
+        "observations (kernel, clip, float32)": with_obs - with_rewards,
+        "infos (one dict per slot)": infos,
+        "total VecEnv step": total,
+        "batched closed loop, same B": core,
+        "VecEnv / closed loop": total / core,
+    }
+
+
+def _print(title: str, rows: dict[str, float]) -> None:
+    print(f"\n{title}\n")
+    print("| part | us per step |\n|---|---|")
+    for name, value in rows.items():
+        print(f"| {name} | {value:,.3g} |" if "/" in name else f"| {name} | {value:,.1f} |")
+
+
+def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--envs", type=int, default=4096, help="B of the batched runs")
+    parser.add_argument("--steps", type=int, default=30, help="steps per timed run")
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args(argv)
+    if args.envs < 1 or args.steps < 1 or args.repeats < 1:
+        raise SystemExit("--envs, --steps and --repeats must be >= 1")
+    out = {
+        "batched": profile_batched(args.envs, args.steps),
+        "parallel_env": profile_parallel_env(max(args.steps, 1000), args.repeats),
+        "vec_env": profile_vec_env(args.envs, args.steps, args.repeats),
+    }
+    _print(f"Batched closed loop, B = {args.envs}: time per step by kernel", out["batched"])
+    _print("ReconParallelEnv (B = 1, 11 learners): time per step by phase", out["parallel_env"])
+    _print(f"SB3 VecEnv (uav, n_envs = {args.envs}): time per step by phase", out["vec_env"])
+    return out
+
+
+if __name__ == "__main__":
+    main()
