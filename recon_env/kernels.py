@@ -875,6 +875,22 @@ def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w_velocity, w_distance,
 
 
 @Kernel
+def count_nonfinite(x):
+    """Number of NaN or inf entries of a flat float array."""
+    bad = 0
+    for p in numba.prange(x.shape[0]):
+        if not math.isfinite(x[p]):
+            bad += 1
+    return bad
+
+
+def all_finite(x: np.ndarray) -> bool:
+    """True if a float64 array holds no NaN or inf (a compiled, parallel check)."""
+    flat = np.ascontiguousarray(x, dtype=np.float64).reshape(-1)
+    return count_nonfinite(flat.size // 8, flat) == 0
+
+
+@Kernel
 def clip_cast(out, x, low, high):
     """out (P, D) = clip(x (P, D), low (D,), high (D,)), cast to out's dtype."""
     for p in numba.prange(x.shape[0]):

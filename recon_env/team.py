@@ -222,7 +222,7 @@ class BatchedTeam:
         result = {}
         for g in self.learners:
             arr = np.asarray(out[g], dtype=np.float64)
-            result[g] = arr if np.isfinite(arr).all() else np.nan_to_num(arr, nan=0.0)
+            result[g] = arr if K.all_finite(arr) else np.nan_to_num(arr, nan=0.0)
         return result
 
     def rewards(self) -> dict[str, np.ndarray]:
@@ -235,7 +235,7 @@ class BatchedTeam:
             arr = np.zeros((self.B, n)) if arr is None else np.asarray(arr, dtype=np.float64)
             if arr.shape != (self.B, n):
                 raise ValueError(f"reward_fn returned shape {arr.shape} for {g}, not {(self.B, n)}")
-            if not np.isfinite(arr).all():
+            if not K.all_finite(arr):
                 b, i = np.argwhere(~np.isfinite(arr))[0]
                 raise FloatingPointError(
                     f"reward_fn returned {arr[b, i]} for agent {self.names[g][i]!r}"
