@@ -340,6 +340,30 @@ def headings_cs(cs, heading, b):
 
 
 @jit_inline
+def uav_sense(b, m, pos, cs, alive, V, R_c, out_pos, out_vel, out_mask, o_pos, o_vel, o_mask):
+    """What UAV m of environment b senses of the others (index order, itself skipped):
+    p_j - p_m and u_j = V (cos, sin) theta_j where ||p_j - p_m|| <= R_c and j is not lost,
+    zeros elsewhere; slot q goes to out_pos[o_pos + 2q : + 2], out_vel[o_vel + 2q : + 2],
+    out_mask[o_mask + q] (1D arrays: an observation row, or flat scratch arrays)."""
+    px, py = pos[b, m, 0], pos[b, m, 1]
+    q = 0
+    for j in range(pos.shape[1]):
+        if j == m:
+            continue
+        mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
+        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
+            out_pos[o_pos + 2 * q], out_pos[o_pos + 2 * q + 1] = mx, my
+            out_vel[o_vel + 2 * q] = V * cs[j, 0]
+            out_vel[o_vel + 2 * q + 1] = V * cs[j, 1]
+            out_mask[o_mask + q] = 1.0
+        else:
+            out_pos[o_pos + 2 * q] = out_pos[o_pos + 2 * q + 1] = 0.0
+            out_vel[o_vel + 2 * q] = out_vel[o_vel + 2 * q + 1] = 0.0
+            out_mask[o_mask + q] = 0.0
+        q += 1
+
+
+@jit_inline
 def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
     """Write UAV m's default observation (recon_env.observations) of environment b; cs (M, 2)
     holds the environment's (cos, sin) of the headings (:func:`headings_cs`)."""
@@ -352,21 +376,7 @@ def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
     row[4], row[5] = cs[m, 0], cs[m, 1]
     row[6], row[7] = cx - qx, cy - qy
     row[8] = d[m]
-    q = 0
-    for j in range(M):
-        if j == m:
-            continue
-        mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
-        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
-            row[o_pos + 2 * q], row[o_pos + 2 * q + 1] = mx, my
-            row[o_vel + 2 * q] = V * cs[j, 0]
-            row[o_vel + 2 * q + 1] = V * cs[j, 1]
-            row[o_mask + q] = 1.0
-        else:
-            row[o_pos + 2 * q] = row[o_pos + 2 * q + 1] = 0.0
-            row[o_vel + 2 * q] = row[o_vel + 2 * q + 1] = 0.0
-            row[o_mask + q] = 0.0
-        q += 1
+    uav_sense(b, m, pos, cs, alive, V, R_c, row, row, row, o_pos, o_vel, o_mask)
 
 
 @jit_inline
@@ -386,22 +396,15 @@ def uav_rate1(dx, dy, px, py, cx, cy, c, s, d, mu, vel, mask, prm, cpa):
 def uav_rate_state(b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mask, prm, cpa):
     """M10-M16 for UAV m of environment b straight from the state: the same arithmetic as
     :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
-    (cos, sin) ``cs`` (M, 2) computed once per environment; mu, vel, mask scratch arrays."""
-    M = pos.shape[1]
-    V, R_c = prm[P_V], prm[P_RC]
+    (cos, sin) ``cs`` (M, 2) computed once per environment; mu, vel (J, 2), mask (J,)
+    C-contiguous scratch arrays."""
+    J = mu.shape[0]
+    uav_sense(
+        b, m, pos, cs, alive, prm[P_V], prm[P_RC], mu.reshape(2 * J), vel.reshape(2 * J), mask,
+        0, 0, 0,
+    )  # fmt: skip
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
-    q = 0
-    for j in range(M):
-        if j == m:
-            continue
-        mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
-        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
-            mu[q, 0], mu[q, 1], mask[q] = mx, my, 1.0
-            vel[q, 0], vel[q, 1] = V * cs[j, 0], V * cs[j, 1]
-        else:
-            mu[q, 0] = mu[q, 1] = vel[q, 0] = vel[q, 1] = mask[q] = 0.0
-        q += 1
     return uav_rate1(
         px - cx, py - cy, prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy, cx - qx, cy - qy,
         cs[m, 0], cs[m, 1], d[m], mu, vel, mask, prm, cpa,
