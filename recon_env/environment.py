@@ -12,7 +12,6 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from recon_env import kernels as K
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import GROUPS, World
@@ -163,6 +162,7 @@ class ReconParallelEnv(ParallelEnv):
             terminate_on_collision=terminate_on_collision,
             ugv_collision_radius=ugv_collision_radius,
             uav_collision_radius=uav_collision_radius,
+            observation_dtype=self.observation_dtype,
         )
         team, cfg = self._team, self.config
         self.learners = team.learners
@@ -179,11 +179,6 @@ class ReconParallelEnv(ParallelEnv):
                 dtype=self.observation_dtype,
             )
             for g in self.learners
-        }
-        # float64 limits of the clip; the cast to observation_dtype keeps them in the Box
-        self._obs_limits = {
-            g: (box.low.astype(np.float64), box.high.astype(np.float64))
-            for g, box in self._group_obs_space.items()
         }
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._act_spaces: dict[str, spaces.Box] = {}
@@ -345,11 +340,8 @@ class ReconParallelEnv(ParallelEnv):
         if not self.agents:
             return {}
         result = {}
-        for g, arr in self._team.observations().items():
-            low, high = self._obs_limits[g]
-            out = np.empty(arr.shape[1:], dtype=self.observation_dtype)
-            K.clip_cast(1, out, np.ascontiguousarray(arr[0]), low, high)
-            result.update(zip(self._names[g], out, strict=True))
+        for g, arr in self._team.api_observations().items():
+            result.update(zip(self._names[g], arr[0], strict=True))
         if len(result) == len(self.agents):
             return result
         return {a: result[a] for a in self.agents}

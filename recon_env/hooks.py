@@ -181,6 +181,15 @@ class World:
 
         return self._memo("ugv_terms", compute)
 
+    def ugv_ages(self) -> np.ndarray:
+        """(B, N, S) int, tau of each UGV's neighbour-slot table entries (0 for empty slots)."""
+
+        def compute() -> np.ndarray:
+            lay = ugv_layout(self.config)["nbr_age"]
+            return self.ugv_obs[..., lay].astype(np.int64)
+
+        return self._memo("ugv_ages", compute)
+
     def uav_radius_error(self) -> np.ndarray:
         """(B, M) ||p_m - c_hat|| - d_m [m]."""
         return self._uav_terms()[0]
@@ -250,18 +259,25 @@ class UAVOrbitReward:
     collision_radius: float = 0.02
     shared: bool = False
 
+    def weights(self) -> np.ndarray:
+        """The weights packed for the kernels (:data:`recon_env.kernels.UAV_REWARD_PARAMS`)."""
+        return np.array([getattr(self, name) for name in K.UAV_REWARD_PARAMS], dtype=np.float64)
+
+    def finish(self, r: np.ndarray) -> np.ndarray:
+        """The per-UAV rewards (B, M) as paid: the group mean with ``shared``."""
+        if self.shared and r.shape[1]:
+            return np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
+        return r
+
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         err, sep = world.uav_radius_error(), world.uav_separation()
         r = np.empty(err.shape)
         K.uav_orbit_reward_kernel(
             r.reshape(-1), err.reshape(-1), sep.reshape(-1),
             np.ascontiguousarray(world.uav_omega, dtype=np.float64).reshape(-1),
-            self.w_radius, self.w_near_miss, self.near_miss_radius, self.w_collision,
-            self.collision_radius, self.w_effort, world.config.omega_max,
+            self.weights(), world.config.omega_max,
         )  # fmt: skip
-        if self.shared and r.shape[1]:
-            r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
-        return {"uav": r}
+        return {"uav": self.finish(r)}
 
 
 @dataclass(frozen=True)
@@ -277,17 +293,24 @@ class UGVFlockReward:
     collision_radius: float = 0.05
     shared: bool = False
 
+    def weights(self) -> np.ndarray:
+        """The weights packed for the kernels (:data:`recon_env.kernels.UGV_REWARD_PARAMS`)."""
+        return np.array([getattr(self, name) for name in K.UGV_REWARD_PARAMS], dtype=np.float64)
+
+    def finish(self, r: np.ndarray) -> np.ndarray:
+        """The per-UGV rewards (B, N) as paid: the team mean with ``shared``."""
+        if self.shared:
+            return np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
+        return r
+
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         vel_err, dist_err = world.ugv_flock_errors()
         r = np.empty(vel_err.shape)
         K.ugv_flock_reward_kernel(
             r.reshape(-1), vel_err.reshape(-1), dist_err.reshape(-1),
-            world.ugv_separation().reshape(-1), self.w_velocity, self.w_distance,
-            self.w_collision, self.collision_radius,
+            world.ugv_separation().reshape(-1), self.weights(),
         )  # fmt: skip
-        if self.shared:
-            r = np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
-        return {"ugv": r}
+        return {"ugv": self.finish(r)}
 
 
 @dataclass(frozen=True)
@@ -301,6 +324,23 @@ class TeamReward:
         return LazyGroups(
             {"ugv": lambda: self.ugv(world)["ugv"], "uav": lambda: self.uav(world)["uav"]}
         )
+
+
+def builtin_rewards(reward_fn: Any) -> dict[str, Any]:
+    """The built-in per-group reward objects a reward hook is made of ({} if it is not one of
+    :class:`TeamReward` of the built-in classes, :class:`UAVOrbitReward` or
+    :class:`UGVFlockReward`, exactly: a subclass may compute anything)."""
+    if type(reward_fn) is UAVOrbitReward:
+        return {"uav": reward_fn}
+    if type(reward_fn) is UGVFlockReward:
+        return {"ugv": reward_fn}
+    if (
+        type(reward_fn) is TeamReward
+        and type(reward_fn.uav) is UAVOrbitReward
+        and type(reward_fn.ugv) is UGVFlockReward
+    ):
+        return {"uav": reward_fn.uav, "ugv": reward_fn.ugv}
+    return {}
 
 
 OBSERVATIONS: dict[str, Callable[[], Any]] = {"default": OnBoardObservation}

@@ -393,16 +393,27 @@ def uav_rate1(dx, dy, px, py, cx, cy, c, s, d, mu, vel, mask, prm, cpa):
 
 
 @jit_inline
-def uav_rate_state(b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mask, prm, cpa):
+def uav_scratch(M):
+    """Scratch arrays of the UAV autopilot: cs (M, 2), mu, vel (J, 2), their flat views and
+    mask (J,), J = M - 1 (allocated once per chunk of environments)."""
+    J = max(M - 1, 0)
+    mu_flat, vel_flat = np.empty(2 * J), np.empty(2 * J)
+    return (
+        np.empty((M, 2)), mu_flat.reshape((J, 2)), vel_flat.reshape((J, 2)), mu_flat,
+        vel_flat, np.empty(J),
+    )  # fmt: skip
+
+
+@jit_inline
+def uav_rate_state(
+    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mu_flat, vel_flat, mask, prm,
+    cpa,
+):  # fmt: skip
     """M10-M16 for UAV m of environment b straight from the state: the same arithmetic as
     :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
-    (cos, sin) ``cs`` (M, 2) computed once per environment; mu, vel (J, 2), mask (J,)
-    C-contiguous scratch arrays."""
-    J = mu.shape[0]
-    uav_sense(
-        b, m, pos, cs, alive, prm[P_V], prm[P_RC], mu.reshape(2 * J), vel.reshape(2 * J), mask,
-        0, 0, 0,
-    )  # fmt: skip
+    (cos, sin) ``cs`` (M, 2) computed once per environment. Scratch: mu, vel (J, 2) and their
+    flat (2J,) views mu_flat, vel_flat (:func:`uav_scratch`), mask (J,)."""
+    uav_sense(b, m, pos, cs, alive, prm[P_V], prm[P_RC], mu_flat, vel_flat, mask, 0, 0, 0)
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
     return uav_rate1(
@@ -649,16 +660,16 @@ def uav_reference_kernel(
     """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
     computed from the default observations (:func:`uav_rate_state`)."""
     B, M = pos.shape[0], pos.shape[1]
-    J = max(M - 1, 0)
     for c in numba.prange(_chunks(B)):
-        cs, mu, vv, mask = np.empty((M, 2)), np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
+        cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
             headings_cs(cs, heading, b)
             for m in range(M):
                 omega[b, m], active[b, m] = uav_rate_state(
-                    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mask, prm, cpa
-                )
+                    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mu_f, vv_f,
+                    mask, prm, cpa,
+                )  # fmt: skip
 
 
 @Kernel
@@ -805,76 +816,174 @@ def nearest1(pos, b, i):
     return best
 
 
+@jit
+def uav_terms1(pos, chat, d, b, m):
+    """(||p_m - c_hat|| - d_m, distance to the nearest other UAV) [m] of UAV m, env b."""
+    dx, dy = pos[b, m, 0] - chat[b, 0], pos[b, m, 1] - chat[b, 1]
+    return math.sqrt(dx * dx + dy * dy) - d[m], nearest1(pos, b, m)
+
+
+@jit
+def team_mean_velocity(vel, b):
+    """mean_j u_j of environment b's UGVs [m/s]."""
+    N = vel.shape[1]
+    tx, ty = 0.0, 0.0
+    for i in range(N):
+        tx += vel[b, i, 0]
+        ty += vel[b, i, 1]
+    return tx / N, ty / N
+
+
+@jit_inline
+def ugv_terms1(pos, vel, nbr, deg, r_d, b, gb, i, tx, ty):
+    """UGV i of env b on true states: (||u_i - mean_{j in N_i} u_j||, mean_{j in N_i}
+    | ||r_i - r_j|| - r_d |, nearest other UGV, ||u_i - team mean (tx, ty)||); an isolated
+    UGV has mean velocity 0 and distance error 0."""
+    n = deg[gb, i]
+    mx, my, de = 0.0, 0.0, 0.0
+    for q in range(n):
+        j = nbr[gb, i, q]
+        mx += vel[b, j, 0]
+        my += vel[b, j, 1]
+        dx, dy = pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]
+        de += abs(math.sqrt(dx * dx + dy * dy) - r_d)
+    w = max(n, 1)
+    ex, ey = vel[b, i, 0] - mx / w, vel[b, i, 1] - my / w
+    fx, fy = vel[b, i, 0] - tx, vel[b, i, 1] - ty
+    return (math.sqrt(ex * ex + ey * ey), de / w, nearest1(pos, b, i), math.sqrt(fx * fx + fy * fy))
+
+
 @Kernel
 def uav_terms_kernel(radius_err, separation, pos, chat, d):
     """radius_err (B, M) = ||p_m - c_hat|| - d_m [m]; separation (B, M) = distance to the
     nearest other UAV [m] (inf if M < 2)."""
     for b in numba.prange(pos.shape[0]):
         for m in range(pos.shape[1]):
-            dx, dy = pos[b, m, 0] - chat[b, 0], pos[b, m, 1] - chat[b, 1]
-            radius_err[b, m] = math.sqrt(dx * dx + dy * dy) - d[m]
-            separation[b, m] = nearest1(pos, b, m)
+            radius_err[b, m], separation[b, m] = uav_terms1(pos, chat, d, b, m)
 
 
 @Kernel
 def ugv_terms_kernel(vel_err, dist_err, separation, team_err, pos, vel, nbr, deg, r_d):
-    """On true states, per UGV (B, N): vel_err = ||u_i - mean_{j in N_i} u_j||, dist_err =
-    mean_{j in N_i} | ||r_i - r_j|| - r_d | (an isolated UGV: mean velocity 0, error 0),
-    separation = distance to the nearest other UGV [m], team_err = ||u_i - mean_j u_j||
-    over the whole team [m/s]."""
-    B, N = pos.shape[0], pos.shape[1]
+    """Per UGV (B, N), :func:`ugv_terms1`: vel_err, dist_err, separation, team_err."""
     G = deg.shape[0]
-    for b in numba.prange(B):
+    for b in numba.prange(pos.shape[0]):
         gb = graph_index(b, G)
-        tx, ty = 0.0, 0.0
-        for i in range(N):
-            tx += vel[b, i, 0]
-            ty += vel[b, i, 1]
-        tx, ty = tx / N, ty / N
-        for i in range(N):
-            n = deg[gb, i]
-            mx, my, de = 0.0, 0.0, 0.0
-            for q in range(n):
-                j = nbr[gb, i, q]
-                mx += vel[b, j, 0]
-                my += vel[b, j, 1]
-                dx, dy = pos[b, i, 0] - pos[b, j, 0], pos[b, i, 1] - pos[b, j, 1]
-                de += abs(math.sqrt(dx * dx + dy * dy) - r_d)
-            w = max(n, 1)
-            ex, ey = vel[b, i, 0] - mx / w, vel[b, i, 1] - my / w
-            vel_err[b, i] = math.sqrt(ex * ex + ey * ey)
-            dist_err[b, i] = de / w
-            separation[b, i] = nearest1(pos, b, i)
-            ex, ey = vel[b, i, 0] - tx, vel[b, i, 1] - ty
-            team_err[b, i] = math.sqrt(ex * ex + ey * ey)
+        tx, ty = team_mean_velocity(vel, b)
+        for i in range(pos.shape[1]):
+            vel_err[b, i], dist_err[b, i], separation[b, i], team_err[b, i] = ugv_terms1(
+                pos, vel, nbr, deg, r_d, b, gb, i, tx, ty
+            )
+
+
+# Reward weights packed for the kernels (recon_env.hooks): UAVOrbitReward, UGVFlockReward.
+UAV_REWARD_PARAMS = ("w_radius", "w_near_miss", "near_miss_radius", "w_collision",
+                     "collision_radius", "w_effort")  # fmt: skip
+UGV_REWARD_PARAMS = ("w_velocity", "w_distance", "w_collision", "collision_radius")
 
 
 @jit
-def uav_orbit_reward_kernel(
-    out, err, sep, omega, w_radius, w_near, r_near, w_coll, r_coll, w_effort, omega_max
-):
-    """UAVOrbitReward over (P,) arrays: -(w_radius |err| + w_near 1[sep < r_near]
-    + w_coll 1[sep < r_coll] + w_effort |omega| / omega_max)."""
-    for p in range(out.shape[0]):
-        s = sep[p]
-        out[p] = -(
-            w_radius * abs(err[p])
-            + w_near * (1.0 if s < r_near else 0.0)
-            + w_coll * (1.0 if s < r_coll else 0.0)
-            + w_effort * (abs(omega[p]) / omega_max)
-        )
+def uav_orbit_reward1(err, sep, omega, w, omega_max):
+    """UAVOrbitReward: -(w_radius |err| + w_near 1[sep < r_near] + w_coll 1[sep < r_coll]
+    + w_effort |omega| / omega_max), w as :data:`UAV_REWARD_PARAMS`."""
+    return -(
+        w[0] * abs(err)
+        + w[1] * (1.0 if sep < w[2] else 0.0)
+        + w[3] * (1.0 if sep < w[4] else 0.0)
+        + w[5] * (abs(omega) / omega_max)
+    )
 
 
 @jit
-def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w_velocity, w_distance, w_coll, r_coll):
-    """UGVFlockReward over (P,) arrays: -(w_velocity vel_err + w_distance dist_err
-    + w_coll 1[sep < r_coll])."""
+def ugv_flock_reward1(vel_err, dist_err, sep, w):
+    """UGVFlockReward: -(w_velocity vel_err + w_distance dist_err + w_coll 1[sep < r_coll]),
+    w as :data:`UGV_REWARD_PARAMS`."""
+    return -(w[0] * vel_err + w[1] * dist_err + w[2] * (1.0 if sep < w[3] else 0.0))
+
+
+@jit
+def uav_orbit_reward_kernel(out, err, sep, omega, w, omega_max):
+    """:func:`uav_orbit_reward1` over (P,) arrays."""
     for p in range(out.shape[0]):
-        out[p] = -(
-            w_velocity * vel_err[p]
-            + w_distance * dist_err[p]
-            + w_coll * (1.0 if sep[p] < r_coll else 0.0)
-        )
+        out[p] = uav_orbit_reward1(err[p], sep[p], omega[p], w, omega_max)
+
+
+@jit
+def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w):
+    """:func:`ugv_flock_reward1` over (P,) arrays."""
+    for p in range(out.shape[0]):
+        out[p] = ugv_flock_reward1(vel_err[p], dist_err[p], sep[p], w)
+
+
+@jit_inline
+def clip_row(out, row, low, high):
+    """out = clip(row, low, high), cast to out's dtype (an observation row for the APIs)."""
+    for c in range(row.shape[0]):
+        out[c] = min(max(row[c], low[c]), high[c])
+
+
+@Kernel
+def team_outputs_kernel(
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, deg,
+    uav_pos, uav_prev_pos, heading, chat, prev_chat, uav_alive, d, uav_omega, prm, flags,
+    ugv_ref, uav_ref, uav_active,
+    ugv_obs, ugv_low, ugv_high, ugv_ages, uav_obs, uav_low, uav_high,
+    ugv_terms, uav_terms, ugv_reward, ugv_w, uav_reward, uav_w,
+):  # fmt: skip
+    """Everything a step of the APIs needs with the built-in hooks, in one pass: the
+    autopilots (:data:`ugv_reference_kernel` when flags[0], the UAV rates and flags), the
+    default observations of the groups asked (flags[1] UGV, flags[2] UAV) clipped into their
+    boxes and cast (the same rows as :data:`ugv_obs_kernel` / :data:`uav_obs_kernel`), with
+    the UGV rows the table ages (B, N, S), the built-in rewards (flags[3] UGV, flags[4] UAV;
+    uav_omega is the rate applied over the last step) and, for a group whose observations or
+    rewards are computed, its reward terms: ugv_terms (4, B, N) of :func:`ugv_terms1`,
+    uav_terms (2, B, M) of :func:`uav_terms1`."""
+    B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
+    S, J, G = in_force.shape[2], max(M - 1, 0), deg.shape[0]
+    o_age = ugv_offsets(S)[3]
+    comp, own_current, cpa = flags[5] != 0, flags[6] != 0, flags[7] != 0
+    V, R_c, omega_max = prm[P_V], prm[P_RC], prm[P_OMEGA_MAX]
+    for c in numba.prange(_chunks(B)):
+        urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
+        cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
+        start, stop = _chunk(c, B)
+        for b in range(start, stop):
+            gb = graph_index(b, G)
+            headings_cs(cs, heading, b)
+            for m in range(M):
+                uav_ref[b, m], uav_active[b, m] = uav_rate_state(
+                    b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
+                    mu_f, vv_f, mask, prm, cpa,
+                )  # fmt: skip
+                if flags[2]:
+                    uav_row(arow, b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
+                            d, V, R_c)  # fmt: skip
+                    clip_row(uav_obs[b, m], arow, uav_low, uav_high)
+                if flags[2] or flags[4]:
+                    err, sep = uav_terms1(uav_pos, chat, d, b, m)
+                    uav_terms[0, b, m], uav_terms[1, b, m] = err, sep
+                    if flags[4]:
+                        uav_reward[b, m] = uav_orbit_reward1(err, sep, uav_omega[b, m], uav_w,
+                                                             omega_max)  # fmt: skip
+            tx, ty = team_mean_velocity(vel, b)
+            for i in range(N):
+                if flags[0]:
+                    ugv_ref[b, i, 0], ugv_ref[b, i, 1] = ugv_accel_state(
+                        b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg,
+                        own_current, prm, comp,
+                    )  # fmt: skip
+                if flags[1]:
+                    ugv_row(urow, b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp,
+                            in_force, deg, own_current)  # fmt: skip
+                    for q in range(S):
+                        ugv_ages[b, i, q] = np.int64(urow[o_age + q])
+                    clip_row(ugv_obs[b, i], urow, ugv_low, ugv_high)
+                if not (flags[1] or flags[3]):
+                    continue
+                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[P_RD], b, gb, i, tx, ty)
+                ugv_terms[0, b, i], ugv_terms[1, b, i] = ve, de
+                ugv_terms[2, b, i], ugv_terms[3, b, i] = sep, te
+                if flags[3]:
+                    ugv_reward[b, i] = ugv_flock_reward1(ve, de, sep, ugv_w)
 
 
 @Kernel

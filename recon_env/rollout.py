@@ -154,10 +154,9 @@ def run_policies(
         learners=tuple(policies),
         reward_fn=reward_fn,
         normalize_actions=next(iter(normalized.values()), True),
+        observation_dtype=np.float32,
     )
     team.reset([np.random.default_rng(s) for s in seeds], initial_states)
-    boxes = {g: team.observation_fn.spaces(cfg)[g] for g in policies}
-    limits = {g: (b.low.astype(np.float32), b.high.astype(np.float32)) for g, b in boxes.items()}
     B = team.B
     rec = RolloutRecorder(team.core, K)
     returns = {g: np.zeros((B, len(team.names[g]))) for g in team.learners}
@@ -175,10 +174,10 @@ def run_policies(
         rec.before_step(k, team.world.uav_avoiding)
         actions = {}
         if policies:
-            obs = team.observations()
+            obs = team.api_observations()  # float32, clipped into the group's Box
             for g, policy in policies.items():
                 n, dim = len(team.names[g]), ACTION_DIM[g]
-                x = np.clip(obs[g].reshape(B * n, -1), *limits[g]).astype(np.float32)
+                x = obs[g].reshape(B * n, -1)
                 act, _ = policy.predict(x, deterministic=True)
                 actions[g] = np.asarray(act, dtype=np.float64).reshape(B, n, dim)
         team.step(actions)

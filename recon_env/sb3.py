@@ -37,7 +37,6 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from recon_env import kernels as K
 from recon_env.config import ReconConfig
 from recon_env.gym_envs import INFO_KEYS
 from recon_env.hooks import GROUPS
@@ -110,6 +109,7 @@ class ReconVecEnv(VecEnv):
             terminate_on_collision=terminate_on_collision,
             ugv_collision_radius=ugv_collision_radius,
             uav_collision_radius=uav_collision_radius,
+            observation_dtype=np.float32,
         )
         self.config = cfg
         self.group = group
@@ -122,7 +122,6 @@ class ReconVecEnv(VecEnv):
         self.dim = ACTION_DIM[group]
         obs_space = group_observation_space(self.team, group)
         act_space = spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
-        self._low, self._high = obs_space.low, obs_space.high
         self._seed_base = self._check_seed(seed)
         self._rngs = self._make_rngs(self._seed_base)
         self._actions: np.ndarray | None = None
@@ -191,10 +190,7 @@ class ReconVecEnv(VecEnv):
         return obs, rewards, dones, infos
 
     def _obs(self) -> np.ndarray:
-        arr = self.team.observations()[self.group].reshape(self.num_envs, -1)
-        out = np.empty(arr.shape, dtype=np.float32)
-        K.clip_cast(self.num_envs, out, np.ascontiguousarray(arr), self._low, self._high)
-        return out
+        return self.team.api_observations()[self.group].reshape(self.num_envs, -1)
 
     def _infos(self, clipped: np.ndarray) -> list[dict[str, Any]]:
         if not self.info_metrics:

@@ -15,11 +15,13 @@ import numpy as np
 
 from recon_env import kernels as K
 from recon_env.config import ReconConfig
-from recon_env.core import ReconCore
+from recon_env.core import ReconCore, kernel_params
 from recon_env.hooks import (
     GROUPS,
+    OnBoardObservation,
     StepSource,
     World,
+    builtin_rewards,
     read_only,
     resolve_observation_fn,
     resolve_reward_fn,
@@ -27,6 +29,10 @@ from recon_env.hooks import (
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 
 ACTION_DIM = {"ugv": 2, "uav": 1}
+# placeholder arrays for the outputs a fused pass does not produce: {(dtype, ndim): array}
+_EMPTY = {
+    (dt, nd): np.empty((0,) * nd, dtype=dt) for dt in (np.float32, np.float64) for nd in (1, 3)
+}
 
 
 def agent_names(config: ReconConfig) -> dict[str, list[str]]:
@@ -61,6 +67,13 @@ class BatchedTeam:
     terminate_on_collision, ugv_collision_radius, uav_collision_radius: episode end on a
         UGV pair closer than ``ugv_collision_radius`` [m] or a UAV pair closer than
         ``uav_collision_radius`` [m].
+    observation_dtype: dtype of :meth:`api_observations` (float32 or float64).
+
+    With the built-in hooks (``OnBoardObservation``; ``TeamReward``, ``UAVOrbitReward``,
+    ``UGVFlockReward``, exactly those classes) one compiled pass after each step computes the
+    autopilots, the learners' observations as the APIs return them, the reward terms and the
+    rewards (:data:`recon_env.kernels.team_outputs_kernel`), with the same functions the hooks
+    call, so the results are the hooks' bit for bit (tested); other hooks are called.
     """
 
     def __init__(
@@ -75,6 +88,7 @@ class BatchedTeam:
         terminate_on_collision: bool = False,
         ugv_collision_radius: float = 0.05,
         uav_collision_radius: float = 0.02,
+        observation_dtype: Any = np.float64,
     ) -> None:
         if not isinstance(config, ReconConfig):
             raise TypeError(f"config must be a ReconConfig, got {type(config).__name__}")
@@ -105,6 +119,31 @@ class BatchedTeam:
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
         self.world: World | None = None
+        self.observation_dtype = np.dtype(observation_dtype)
+        if self.observation_dtype not in (np.float32, np.float64):
+            raise ValueError(f"observation_dtype: float32 or float64, got {observation_dtype!r}")
+        boxes = self.observation_fn.spaces(config)
+        cast = lambda a: np.ascontiguousarray(  # noqa: E731 - the box as the dtype holds it
+            np.asarray(a).astype(self.observation_dtype), dtype=np.float64
+        )
+        self._api_limits = {g: (cast(boxes[g].low), cast(boxes[g].high)) for g in self.learners}
+        # the built-in hooks computed in one compiled pass (see the class docstring)
+        self._fused_obs = type(self.observation_fn) is OnBoardObservation
+        self._fused_rewards = {
+            g: hook for g, hook in builtin_rewards(self.reward_fn).items() if g in self.learners
+        }
+        self._reward_w = {g: hook.weights() for g, hook in self._fused_rewards.items()}
+        self._fused = bool(self.learners) and (self._fused_obs or bool(self._fused_rewards))
+        self._flags = np.zeros(8, dtype=np.int64)
+        self._flags[0] = "ugv" not in self.learners
+        self._flags[1] = self._fused_obs and "ugv" in self.learners
+        self._flags[2] = self._fused_obs and "uav" in self.learners
+        self._flags[3] = "ugv" in self._fused_rewards
+        self._flags[4] = "uav" in self._fused_rewards
+        ip = kernel_params(config)[1]
+        self._flags[5:] = ip[K.I_COMP], ip[K.I_OWN_CURRENT], ip[K.I_CPA]
+        self._api_obs: dict[str, np.ndarray] = {}
+        self._builtin_out: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------ episode
     def reset(
@@ -176,10 +215,15 @@ class BatchedTeam:
 
     # ------------------------------------------------------------------ results
     def _observe(self) -> None:
-        """The autopilots' next actions and the world view (observations built on demand)."""
+        """The autopilots' next actions and the world view (observations built on demand, or
+        with the built-in hooks in the one pass of :meth:`_fused_outputs`)."""
         core, cfg = self.core, self.config
-        self._ref_omega, avoiding = self._autopilot.uav(core)
-        self._ref_alpha = self._autopilot.ugv(core) if "ugv" not in self.learners else None
+        if self._fused:
+            avoiding, derived = self._fused_outputs()
+        else:
+            self._ref_omega, avoiding = self._autopilot.uav(core)
+            self._ref_alpha = self._autopilot.ugv(core) if "ugv" not in self.learners else None
+            derived = {}
         ro = read_only
         if self._graph_views[0] is not core.nbr:  # new per-environment graphs (knearest)
             self._graph_views = (core.nbr, (ro(core.nbr), ro(core.deg)))
@@ -199,6 +243,49 @@ class BatchedTeam:
             uav_avoiding=ro(avoiding),
             source=StepSource(core, self._observer),
         )
+        if derived:
+            self.world.__dict__["_derived"] = derived
+
+    def _fused_outputs(self) -> tuple[np.ndarray, dict[str, Any]]:
+        """One compiled pass for the built-in hooks: sets the autopilots' actions, the API
+        observations and the built-in rewards; returns the avoidance flags and the World's
+        derived values (reward terms, table ages) the hooks would compute."""
+        core, f = self.core, self._flags
+        B, N, M, S, dt = core.B, core.N, core.M, core.S, self.observation_dtype
+        ugv_ref = np.empty((B, N, 2)) if f[0] else _EMPTY[np.float64, 3]
+        uav_ref, active = np.empty((B, M)), np.empty((B, M), dtype=bool)
+        empty1 = _EMPTY[np.float64, 1]
+        ugv_obs = np.empty((B, N, self._observer.ugv_dim), dt) if f[1] else _EMPTY[dt.type, 3]
+        uav_obs = np.empty((B, M, self._observer.uav_dim), dt) if f[2] else _EMPTY[dt.type, 3]
+        ugv_lim = self._api_limits["ugv"] if f[1] else (empty1, empty1)
+        uav_lim = self._api_limits["uav"] if f[2] else (empty1, empty1)
+        ages = np.empty((B, N, S) if f[1] else (0, 0, 0), dtype=np.int64)
+        ugv_terms, uav_terms = np.empty((4, B, N)), np.empty((2, B, M))
+        ugv_r, uav_r = np.empty((B, N)), np.empty((B, M))
+        K.team_outputs_kernel(
+            B, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos, core.slot_vel,
+            core.slot_cen, core.slot_stamp, core.in_force, core.nbr, core.deg, core.uav_pos,
+            core.uav_prev_pos, core.uav_heading, core.chat, core.prev_chat, core.uav_alive,
+            self._observer._d, self._omega, self._autopilot._prm, f, ugv_ref, uav_ref, active,
+            ugv_obs, *ugv_lim, ages, uav_obs, *uav_lim, ugv_terms, uav_terms,
+            ugv_r, self._reward_w.get("ugv", empty1), uav_r, self._reward_w.get("uav", empty1),
+        )  # fmt: skip
+        self._ref_omega, self._ref_alpha = uav_ref, (ugv_ref if f[0] else None)
+        self._api_obs = {}
+        if f[1]:
+            self._api_obs["ugv"] = ugv_obs
+        if f[2]:
+            self._api_obs["uav"] = uav_obs
+        out = {"ugv": ugv_r, "uav": uav_r}
+        self._builtin_out = {g: hook.finish(out[g]) for g, hook in self._fused_rewards.items()}
+        ro, derived = read_only, {}
+        if f[1] or f[3]:
+            derived["ugv_terms"] = tuple(ro(a) for a in ugv_terms)
+        if f[1]:
+            derived["ugv_ages"] = ro(ages)
+        if f[2] or f[4]:
+            derived["uav_terms"] = (ro(uav_terms[0]), ro(uav_terms[1]))
+        return active, derived
 
     def reference_actions(self, group: str) -> np.ndarray:
         """(B, n, dim) physical actions of ``group``'s reference controller at the current step
@@ -225,12 +312,37 @@ class BatchedTeam:
             result[g] = arr if K.all_finite(arr) else np.nan_to_num(arr, nan=0.0)
         return result
 
+    def api_observations(self) -> dict[str, np.ndarray]:
+        """Per learner group, (B, n, D) observations as the APIs return them: the hook's,
+        made finite, clipped into its Box and cast to ``observation_dtype`` (new arrays)."""
+        out = dict(self._api_obs) if self._fused_obs else {}
+        missing = [g for g in self.learners if g not in out]
+        if missing:
+            obs = self.observations()
+            for g in missing:
+                arr = np.ascontiguousarray(obs[g])
+                low, high = self._api_limits[g]
+                if arr.shape[-1:] != low.shape:
+                    raise ValueError(
+                        f"observation_fn returned shape {arr.shape} for {g}; its space has "
+                        f"{low.shape[0]} values"
+                    )
+                res = np.empty(arr.shape, dtype=self.observation_dtype)
+                flat = arr.reshape(-1, low.shape[0])
+                K.clip_cast(flat.shape[0], res.reshape(flat.shape), flat, low, high)
+                out[g] = res
+        return out
+
     def rewards(self) -> dict[str, np.ndarray]:
         """The reward hook's output per learner group, (B, n) float64 (0 where left out)."""
-        r = self.reward_fn(self.world)
+        r = None
         out = {}
         for g in self.learners:
+            if g in self._builtin_out:  # the built-in hook's result, from the fused pass
+                out[g] = self._builtin_out[g]
+                continue
             n = len(self.names[g])
+            r = self.reward_fn(self.world) if r is None else r
             arr = r.get(g)
             arr = np.zeros((self.B, n)) if arr is None else np.asarray(arr, dtype=np.float64)
             if arr.shape != (self.B, n):
@@ -260,7 +372,7 @@ class BatchedTeam:
         """Per-agent metrics of the current step (the envs' infos), batched."""
         w = self.world
         return {
-            "ugv_ages": w.ugv_obs[..., self.layouts["ugv"]["nbr_age"]].astype(np.int64),
+            "ugv_ages": w.ugv_ages(),
             "ugv_min_distance": w.ugv_separation(),
             "ugv_velocity_error": w.ugv_velocity_error(),
             "uav_radius_error": w.uav_radius_error(),

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from baselines.policies import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
-from recon_env import ReconConfig, ReconCore, simulate, simulate_batch
+from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
 from recon_env import kernels as K
 from recon_env.core import ugv_slots
+from recon_env.hooks import OnBoardObservation, TeamReward, UAVOrbitReward, UGVFlockReward
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 from recon_env.team import BatchedTeam
 
@@ -154,3 +155,75 @@ def test_prepare_kernel_names_the_first_bad_row():
     assert K.prepare_kernel(out, over, raw, 1.0, 3.0) == -1
     np.testing.assert_array_equal(out, [[1.5, -3.0], [0.75, 0.0], [3.0, 3.0]])
     np.testing.assert_array_equal(over, [True, False, False])
+
+
+class _PlainObservation(OnBoardObservation):
+    """The default observation through the generic hook path (not the exact class)."""
+
+
+class _PlainTeamReward(TeamReward):
+    """The default rewards through the generic hook path (not the exact class)."""
+
+
+@pytest.mark.parametrize(
+    ("overrides", "learners", "reward"),
+    [
+        ({}, ("ugv", "uav"), None),
+        ({"graph": "ring", "packet_loss": 0.2}, ("uav",), None),
+        ({"ugv_failure": 1, "ugv_failure_step": 30, "uav_lost": 2, "uav_lost_step": 50},
+         ("ugv",), None),
+        ({}, ("ugv", "uav"), "shared"),
+    ],
+)  # fmt: skip
+def test_fused_builtin_hooks_equal_the_generic_hook_path(overrides, learners, reward):
+    """With the built-in hooks a step's outputs come from one compiled pass; they must be bit
+    for bit what the hooks compute when called (observations, rewards, infos, episode ends)."""
+    cfg = ReconConfig.paper(episode_steps=120, **overrides)
+    if reward == "shared":
+        fused_reward = TeamReward(uav=UAVOrbitReward(shared=True), ugv=UGVFlockReward(shared=True))
+    else:
+        fused_reward = TeamReward()
+    plain_reward = _PlainTeamReward(uav=fused_reward.uav, ugv=fused_reward.ugv)
+    fused = ReconParallelEnv(cfg, learners=learners, reward_fn=fused_reward)
+    plain = ReconParallelEnv(
+        cfg, learners=learners, observation_fn=_PlainObservation(), reward_fn=plain_reward
+    )
+    assert fused._team._fused and not plain._team._fused
+    out_f, out_p = fused.reset(seed=3), plain.reset(seed=3)
+    rng = np.random.default_rng(0)
+    while True:
+        for a, b in zip(out_f, out_p, strict=True):
+            assert a.keys() == b.keys()
+            for agent in a:
+                if isinstance(a[agent], dict):
+                    assert a[agent].keys() == b[agent].keys()
+                    for key in a[agent]:
+                        np.testing.assert_array_equal(a[agent][key], b[agent][key], key)
+                else:
+                    np.testing.assert_array_equal(a[agent], b[agent], agent)
+        if not fused.agents:
+            break
+        acts = {a: fused.action_space(a).sample() * rng.uniform() for a in fused.agents}
+        out_f, out_p = fused.step(acts), plain.step(acts)
+
+
+def test_fused_vec_env_equals_the_generic_hook_path():
+    from recon_env.sb3 import make_vec_env
+
+    cfg = ReconConfig.paper(episode_steps=40)
+    fused = make_vec_env("uav", n_envs=40, config=cfg, info_metrics=True)
+    plain = make_vec_env(
+        "uav", n_envs=40, config=cfg, info_metrics=True, observation_fn=_PlainObservation(),
+        reward_fn=_PlainTeamReward(),
+    )  # fmt: skip
+    np.testing.assert_array_equal(fused.reset(), plain.reset())
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        act = rng.uniform(-1, 1, (fused.num_envs, 1)).astype(np.float32)
+        f, p = fused.step(act), plain.step(act)
+        for x, y in zip(f[:3], p[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+        for i, j in zip(f[3], p[3], strict=True):
+            assert i.keys() == j.keys()
+            for key in i:
+                np.testing.assert_array_equal(i[key], j[key], key)

@@ -67,7 +67,8 @@ def test_truncation_terminal_observation_and_reset():
         second = sample_initial_state(SHORT, rng_b)
         np.testing.assert_array_equal(venv.team.core.ugv_pos[b], second["ugv_pos"])
         np.testing.assert_array_equal(venv.team.core.uav_pos[b], second["uav_pos"])
-    np.testing.assert_array_equal(obs, np.clip(obs, venv._low, venv._high))
+    box = venv.observation_space
+    np.testing.assert_array_equal(obs, np.clip(obs, box.low, box.high))
 
 
 def test_termination_resets_only_that_environment():
