@@ -32,7 +32,6 @@ Choices where MODEL.md is silent (documented here and in the issue notes):
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -137,7 +136,6 @@ class UGVView:
     cen_hat = property(lambda self: self._get("cen_hat"))
 
 
-@dataclass(frozen=True)
 class UAVView:
     """What every UAV holds on board at step k, batched (inputs of M10-M16).
 
@@ -146,11 +144,18 @@ class UAVView:
     the k = 0 values (M10).
     """
 
-    pos: np.ndarray
-    prev_pos: np.ndarray
-    heading: np.ndarray
-    chat: np.ndarray
-    prev_chat: np.ndarray
+    __slots__ = ("chat", "heading", "pos", "prev_chat", "prev_pos")
+
+    def __init__(
+        self,
+        pos: np.ndarray,
+        prev_pos: np.ndarray,
+        heading: np.ndarray,
+        chat: np.ndarray,
+        prev_chat: np.ndarray,
+    ) -> None:
+        self.pos, self.prev_pos, self.heading = pos, prev_pos, heading
+        self.chat, self.prev_chat = chat, prev_chat
 
 
 def compensate(value: np.ndarray, vel: np.ndarray, age: np.ndarray, T: float) -> np.ndarray:
@@ -394,11 +399,7 @@ class ReconCore:
     # ------------------------------------------------------------------ M1-M3, M9
     def _broadcast(self, envs: np.ndarray) -> None:
         """TDMA step of the current k (M1) in environments ``envs``, then M9."""
-        cfg = self.config
-        if cfg.ugv_failure is not None:  # alive flags handed out stay as they were
-            self.ugv_alive = self.ugv_alive.copy()
-        if cfg.uav_lost is not None:
-            self.uav_alive = self.uav_alive.copy()
+        self._copy_alive()
         if len(envs) == self.B:
             chat, prev_chat = np.empty((self.B, 2)), np.empty((self.B, 2))
         else:
@@ -411,15 +412,20 @@ class ReconCore:
             self.uav_alive, self.channel_bad, self.fault_key, self.ugv_fail_at,
             self.uav_lost_at, self.uav_prev_chat, self._prm, self._ip, chat, prev_chat,
         )  # fmt: skip
+        self._set_views(chat, prev_chat)
+
+    def _copy_alive(self) -> None:
+        """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
+        cfg = self.config
+        if cfg.ugv_failure is not None:
+            self.ugv_alive = self.ugv_alive.copy()
+        if cfg.uav_lost is not None:
+            self.uav_alive = self.uav_alive.copy()
+
+    def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
         self.chat, self.prev_chat = chat, prev_chat
         self._ugv_view: UGVView | None = None
-        self._uav_view = UAVView(
-            pos=self.uav_pos,
-            prev_pos=self.uav_prev_pos,
-            heading=self.uav_heading,
-            chat=chat,
-            prev_chat=prev_chat,
-        )
+        self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
     def _fault_state(self, rngs: Sequence[np.random.Generator], n: int) -> dict:
         """Per-environment fault draws (docs/faults.md), after the initial-state draws.
@@ -537,19 +543,21 @@ class ReconCore:
         pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
         alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
         pending_n, omega_n = np.empty((B, M)), np.empty((B, M))
-        channel_n = np.empty(B, dtype=bool)
-        K.step_kernel(
-            B, self.k, self.ugv_pos, self.ugv_vel, self.ugv_cen, self.slot_vel, self.slot_cen,
-            self.slot_stamp, self.in_force, self.deg, self.ugv_alive, self.uav_pos,
-            self.uav_heading, self.uav_pending, self.uav_alive, self.channel_bad,
-            self.fault_key, alpha, omega, self._prm, self._ip, pos_n, vel_n, cen_n, alpha_n,
-            uav_n, heading_n, pending_n, omega_n, channel_n,
+        channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
+        chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
+        self._copy_alive()
+        K.advance_kernel(
+            B, self.k, self.ugv_pos, self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel,
+            self.slot_cen, self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg,
+            self._order, self.ugv_alive, self.uav_pos, self.uav_heading, self.uav_pending,
+            self.uav_alive, self.channel_bad, self.fault_key, self.uav_tab_vel,
+            self.uav_tab_cen, self.uav_tab_stamp, self.ugv_fail_at, self.uav_lost_at,
+            self.chat, alpha, omega, self._prm, self._ip, k_n, pos_n, vel_n, cen_n, alpha_n,
+            uav_n, heading_n, pending_n, omega_n, channel_n, chat_n, prev_chat_n,
         )  # fmt: skip
         self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
-        self.uav_prev_pos = self.uav_pos
-        self.uav_prev_chat = self.chat
+        self.uav_prev_pos, self.uav_prev_chat = self.uav_pos, self.chat
         self.uav_pos, self.uav_heading, self.uav_pending = uav_n, heading_n, pending_n
-        self.channel_bad = channel_n
-        self.k = self.k + 1
-        self._broadcast(self._barange)
+        self.channel_bad, self.k = channel_n, k_n
+        self._set_views(chat_n, prev_chat_n)
         return alpha_n, omega_n

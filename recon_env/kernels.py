@@ -457,6 +457,79 @@ def _chunk(c, n):
     return c * n // nc, (c + 1) * n // nc
 
 
+@jit_inline
+def step_env(
+    b,
+    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
+    uav_pos, heading, pending, alive_uav, channel_bad, fault_key,
+    alpha, omega, prm, ip,
+    pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+):  # fmt: skip
+    """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
+    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays."""
+    N, M = pos.shape[1], uav_pos.shape[1]
+    S = in_force.shape[2]
+    G = deg.shape[0]
+    T, am, wm = prm[P_T], prm[P_ALPHA_MAX], prm[P_OMEGA_MAX]
+    comp, own_current, faults = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_FAULTS] != 0
+    gb = graph_index(b, G)
+    kb = k[b]
+    for i in range(N):
+        # M8: c_i(k+1) = (c^_ii + sum_{j in N_i} c^_ij) / (1 + n_i) + T u_i(k)
+        if own_current:
+            sx, sy = cen[b, i, 0], cen[b, i, 1]
+        elif comp:
+            age = kb - tstamp[b, i, 0]
+            sx = compensate1(tcen[b, i, 0, 0], tvel[b, i, 0, 0], age, T)
+            sy = compensate1(tcen[b, i, 0, 1], tvel[b, i, 0, 1], age, T)
+        else:
+            sx, sy = tcen[b, i, 0, 0], tcen[b, i, 0, 1]
+        n = 0
+        for q in range(min(deg[gb, i], S)):
+            if in_force[b, i, q]:
+                n += 1
+                if comp:
+                    age = kb - tstamp[b, i, 1 + q]
+                    sx += compensate1(tcen[b, i, 1 + q, 0], tvel[b, i, 1 + q, 0], age, T)
+                    sy += compensate1(tcen[b, i, 1 + q, 1], tvel[b, i, 1 + q, 1], age, T)
+                else:
+                    sx += tcen[b, i, 1 + q, 0]
+                    sy += tcen[b, i, 1 + q, 1]
+        ax = min(max(alpha[b, i, 0], -am), am)
+        ay = min(max(alpha[b, i, 1], -am), am)
+        alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
+        if faults and not alive_ugv[b, i]:  # F4: a failed UGV stands still
+            pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
+            vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
+            cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
+            continue
+        cen_n[b, i, 0] = sx / (1.0 + n) + T * vel[b, i, 0]
+        cen_n[b, i, 1] = sy / (1.0 + n) + T * vel[b, i, 1]
+        # UGV plant [1, 2]
+        pos_n[b, i, 0] = pos[b, i, 0] + T * vel[b, i, 0]
+        pos_n[b, i, 1] = pos[b, i, 1] + T * vel[b, i, 1]
+        vel_n[b, i, 0] = vel[b, i, 0] + T * ax
+        vel_n[b, i, 1] = vel[b, i, 1] + T * ay
+    for m in range(M):
+        w = min(max(omega[b, m], -wm), wm)
+        applied = pending[b, m] if ip[I_LATENCY] else w
+        pending_n[b, m] = w
+        omega_n[b, m] = applied
+        if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
+            uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
+            heading_n[b, m] = heading[b, m]
+            continue
+        x, y, th = uav_plant1(
+            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[P_V], T
+        )
+        uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
+    if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
+        u = splitmix_uniform(fault_key[b], kb + 1, 1)
+        channel_n[b] = (u >= prm[P_P_EXIT]) if channel_bad[b] else (u < prm[P_P_ENTER])
+    else:
+        channel_n[b] = channel_bad[b]
+
+
 @Kernel
 def step_kernel(
     k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
@@ -464,149 +537,131 @@ def step_kernel(
     alpha, omega, prm, ip,
     pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
 ):  # fmt: skip
-    """Advance every environment from k to k+1 (MODEL.md 4, item 3): M8, the UGV plant, the
-    UAV plant with the actuation latency, the F4/F6 freezes and the F2 channel. Writes the
-    step-(k+1) state into the ``*_n`` arrays and the applied (clipped) actions."""
-    B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
-    S = in_force.shape[2]
-    G = deg.shape[0]
-    T, am, wm = prm[P_T], prm[P_ALPHA_MAX], prm[P_OMEGA_MAX]
-    comp, own_current, faults = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_FAULTS] != 0
-    for b in numba.prange(B):
-        gb = graph_index(b, G)
-        kb = k[b]
-        for i in range(N):
-            # M8: c_i(k+1) = (c^_ii + sum_{j in N_i} c^_ij) / (1 + n_i) + T u_i(k)
-            if own_current:
-                sx, sy = cen[b, i, 0], cen[b, i, 1]
-            elif comp:
-                age = kb - tstamp[b, i, 0]
-                sx = compensate1(tcen[b, i, 0, 0], tvel[b, i, 0, 0], age, T)
-                sy = compensate1(tcen[b, i, 0, 1], tvel[b, i, 0, 1], age, T)
-            else:
-                sx, sy = tcen[b, i, 0, 0], tcen[b, i, 0, 1]
-            n = 0
-            for q in range(min(deg[gb, i], S)):
-                if in_force[b, i, q]:
-                    n += 1
-                    if comp:
-                        age = kb - tstamp[b, i, 1 + q]
-                        sx += compensate1(tcen[b, i, 1 + q, 0], tvel[b, i, 1 + q, 0], age, T)
-                        sy += compensate1(tcen[b, i, 1 + q, 1], tvel[b, i, 1 + q, 1], age, T)
-                    else:
-                        sx += tcen[b, i, 1 + q, 0]
-                        sy += tcen[b, i, 1 + q, 1]
-            ax = min(max(alpha[b, i, 0], -am), am)
-            ay = min(max(alpha[b, i, 1], -am), am)
-            alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
-            if faults and not alive_ugv[b, i]:  # F4: a failed UGV stands still
-                pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
-                vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
-                cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
-                continue
-            cen_n[b, i, 0] = sx / (1.0 + n) + T * vel[b, i, 0]
-            cen_n[b, i, 1] = sy / (1.0 + n) + T * vel[b, i, 1]
-            # UGV plant [1, 2]
-            pos_n[b, i, 0] = pos[b, i, 0] + T * vel[b, i, 0]
-            pos_n[b, i, 1] = pos[b, i, 1] + T * vel[b, i, 1]
-            vel_n[b, i, 0] = vel[b, i, 0] + T * ax
-            vel_n[b, i, 1] = vel[b, i, 1] + T * ay
-        for m in range(M):
-            w = min(max(omega[b, m], -wm), wm)
-            applied = pending[b, m] if ip[I_LATENCY] else w
-            pending_n[b, m] = w
-            omega_n[b, m] = applied
-            if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
-                uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
-                heading_n[b, m] = heading[b, m]
-                continue
-            x, y, th = uav_plant1(
-                uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[P_V], T
-            )
-            uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
-        if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
-            u = splitmix_uniform(fault_key[b], kb + 1, 1)
-            channel_n[b] = (u >= prm[P_P_EXIT]) if channel_bad[b] else (u < prm[P_P_ENTER])
-        else:
-            channel_n[b] = channel_bad[b]
+    """Advance every environment from k to k+1 (MODEL.md 4, item 3) with :func:`step_env`.
+    Writes the step-(k+1) state into the ``*_n`` arrays and the applied (clipped) actions."""
+    for b in numba.prange(pos.shape[0]):
+        step_env(
+            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
+            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
+            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+        )  # fmt: skip
 
 
-@Kernel
-def broadcast_kernel(
-    envs, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+@jit_inline
+def broadcast_env(
+    b,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
     uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
     fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
 ):  # fmt: skip
-    """The TDMA broadcast of the current step k in the environments ``envs`` (M1), the F5
-    neighbour sets in force, and M9 (c_hat and the c_hat(k-1) the UAVs see)."""
+    """The TDMA broadcast of the current step k[b] in environment b (M1), the F5 neighbour
+    sets in force, and M9 (c_hat and the c_hat(k-1) the UAVs see)."""
     N = pos.shape[1]
     S = in_force.shape[2]
     G = deg.shape[0]
     T = prm[P_T]
     faults, comp, forget = ip[I_FAULTS] != 0, ip[I_COMP] != 0, ip[I_FORGET] != 0
     horizon = ip[I_FORGET_AFTER]
-    for e in numba.prange(envs.shape[0]):
-        b = envs[e]
-        gb = graph_index(b, G)
-        kb = k[b]
-        s = order[kb % N]  # M1: s(k) = order[k mod N]
-        delivered = True
-        if faults:  # F1-F4, F6 (docs/faults.md)
-            if ip[I_FAIL_UGV] >= 0:
-                alive_ugv[b, ip[I_FAIL_UGV]] = kb < fail_at[b]
-            if ip[I_LOST_UAV] >= 0:
-                alive_uav[b, ip[I_LOST_UAV]] = kb < lost_at[b]
-            p_loss = prm[P_BURST_LOSS] if channel_bad[b] else prm[P_LOSS]
-            lost = splitmix_uniform(fault_key[b], kb, 0) < p_loss
-            if ip[I_JAMMED] >= 0 and s == ip[I_JAMMED]:
-                lost = True
-            delivered = not lost and alive_ugv[b, s]  # a failed UGV broadcasts nothing
-        if delivered:  # s and its neighbours store s's state of step k, stamped k (M2)
+    gb = graph_index(b, G)
+    kb = k[b]
+    s = order[kb % N]  # M1: s(k) = order[k mod N]
+    delivered = True
+    if faults:  # F1-F4, F6 (docs/faults.md)
+        if ip[I_FAIL_UGV] >= 0:
+            alive_ugv[b, ip[I_FAIL_UGV]] = kb < fail_at[b]
+        if ip[I_LOST_UAV] >= 0:
+            alive_uav[b, ip[I_LOST_UAV]] = kb < lost_at[b]
+        p_loss = prm[P_BURST_LOSS] if channel_bad[b] else prm[P_LOSS]
+        lost = splitmix_uniform(fault_key[b], kb, 0) < p_loss
+        if ip[I_JAMMED] >= 0 and s == ip[I_JAMMED]:
+            lost = True
+        delivered = not lost and alive_ugv[b, s]  # a failed UGV broadcasts nothing
+    if delivered:  # s and its neighbours store s's state of step k, stamped k (M2)
+        for c in range(2):
+            tpos[b, s, 0, c], tvel[b, s, 0, c], tcen[b, s, 0, c] = (
+                pos[b, s, c],
+                vel[b, s, c],
+                cen[b, s, c],
+            )
+            uav_tvel[b, s, c], uav_tcen[b, s, c] = vel[b, s, c], cen[b, s, c]
+        tstamp[b, s, 0] = kb
+        uav_tstamp[b, s] = kb
+        for q in range(min(deg[gb, s], S)):
+            j, r = nbr[gb, s, q], 1 + rev[gb, s, q]
             for c in range(2):
-                tpos[b, s, 0, c], tvel[b, s, 0, c], tcen[b, s, 0, c] = (
+                tpos[b, j, r, c], tvel[b, j, r, c], tcen[b, j, r, c] = (
                     pos[b, s, c],
                     vel[b, s, c],
                     cen[b, s, c],
                 )
-                uav_tvel[b, s, c], uav_tcen[b, s, c] = vel[b, s, c], cen[b, s, c]
-            tstamp[b, s, 0] = kb
-            uav_tstamp[b, s] = kb
-            for q in range(min(deg[gb, s], S)):
-                j, r = nbr[gb, s, q], 1 + rev[gb, s, q]
-                for c in range(2):
-                    tpos[b, j, r, c], tvel[b, j, r, c], tcen[b, j, r, c] = (
-                        pos[b, s, c],
-                        vel[b, s, c],
-                        cen[b, s, c],
-                    )
-                tstamp[b, j, r] = kb
-        if forget:  # F5: entries older than forget_after leave the neighbour sets
-            for i in range(N):
-                for q in range(min(deg[gb, i], S)):
-                    in_force[b, i, q] = kb - tstamp[b, i, 1 + q] <= horizon
-        # M9: c_hat = mean_j of the compensated UAV-table centroids (F5: the fresh ones)
-        n_fresh = 0
-        if forget:
-            for j in range(N):
-                if kb - uav_tstamp[b, j] <= horizon:
-                    n_fresh += 1
-        sx, sy, n = 0.0, 0.0, 0
+            tstamp[b, j, r] = kb
+    if forget:  # F5: entries older than forget_after leave the neighbour sets
+        for i in range(N):
+            for q in range(min(deg[gb, i], S)):
+                in_force[b, i, q] = kb - tstamp[b, i, 1 + q] <= horizon
+    # M9: c_hat = mean_j of the compensated UAV-table centroids (F5: the fresh ones)
+    n_fresh = 0
+    if forget:
         for j in range(N):
-            age = kb - uav_tstamp[b, j]
-            if forget and n_fresh > 0 and not age <= horizon:
-                continue
-            if comp:
-                sx += compensate1(uav_tcen[b, j, 0], uav_tvel[b, j, 0], age, T)
-                sy += compensate1(uav_tcen[b, j, 1], uav_tvel[b, j, 1], age, T)
-            else:
-                sx += uav_tcen[b, j, 0]
-                sy += uav_tcen[b, j, 1]
-            n += 1
-        chat[b, 0], chat[b, 1] = sx / n, sy / n
-        if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
-            chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
+            if kb - uav_tstamp[b, j] <= horizon:
+                n_fresh += 1
+    sx, sy, n = 0.0, 0.0, 0
+    for j in range(N):
+        age = kb - uav_tstamp[b, j]
+        if forget and n_fresh > 0 and not age <= horizon:
+            continue
+        if comp:
+            sx += compensate1(uav_tcen[b, j, 0], uav_tvel[b, j, 0], age, T)
+            sy += compensate1(uav_tcen[b, j, 1], uav_tvel[b, j, 1], age, T)
         else:
-            chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
+            sx += uav_tcen[b, j, 0]
+            sy += uav_tcen[b, j, 1]
+        n += 1
+    chat[b, 0], chat[b, 1] = sx / n, sy / n
+    if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
+    else:
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
+
+
+@Kernel
+def broadcast_kernel(
+    envs,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+):  # fmt: skip
+    """:func:`broadcast_env` in the environments ``envs``."""
+    for e in numba.prange(envs.shape[0]):
+        broadcast_env(
+            envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+            uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+            fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+        )  # fmt: skip
+
+
+@Kernel
+def advance_kernel(
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order, alive_ugv,
+    uav_pos, heading, pending, alive_uav, channel_bad, fault_key, uav_tvel, uav_tcen,
+    uav_tstamp, fail_at, lost_at, chat, alpha, omega, prm, ip,
+    k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+    chat_n, chat_prev_view_n,
+):  # fmt: skip
+    """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
+    (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass."""
+    for b in numba.prange(pos.shape[0]):
+        step_env(
+            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
+            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
+            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+        )  # fmt: skip
+        k_n[b] = k[b] + 1
+        broadcast_env(
+            b, k_n, pos_n, vel_n, cen_n, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg,
+            order, uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_n, fault_key,
+            fail_at, lost_at, chat, prm, ip, chat_n, chat_prev_view_n,
+        )  # fmt: skip
 
 
 @Kernel

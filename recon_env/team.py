@@ -278,13 +278,15 @@ class BatchedTeam:
             self._api_obs["uav"] = uav_obs
         out = {"ugv": ugv_r, "uav": uav_r}
         self._builtin_out = {g: hook.finish(out[g]) for g, hook in self._fused_rewards.items()}
-        ro, derived = read_only, {}
+        derived: dict[str, Any] = {}
+        for a in (ugv_terms, uav_terms, ages):
+            a.setflags(write=False)  # owned here: read-only in place (views inherit it)
         if f[1] or f[3]:
-            derived["ugv_terms"] = tuple(ro(a) for a in ugv_terms)
+            derived["ugv_terms"] = tuple(ugv_terms)
         if f[1]:
-            derived["ugv_ages"] = ro(ages)
+            derived["ugv_ages"] = ages
         if f[2] or f[4]:
-            derived["uav_terms"] = (ro(uav_terms[0]), ro(uav_terms[1]))
+            derived["uav_terms"] = tuple(uav_terms)
         return active, derived
 
     def reference_actions(self, group: str) -> np.ndarray:

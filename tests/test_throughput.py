@@ -170,9 +170,7 @@ def test_profile_script_reports_every_part():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     batched = module.profile_batched(4, 2)
-    assert {"step_kernel", "broadcast_kernel", "ugv_reference_kernel", "uav_reference_kernel"} <= (
-        set(batched)
-    )
+    assert {"advance_kernel", "ugv_reference_kernel", "uav_reference_kernel"} <= (set(batched))
     assert batched["total"] > 0 and np.isfinite(list(batched.values())).all()
     pe = module.profile_parallel_env(5, 1)
     assert {"actions (dict -> arrays)", "rewards", "observations", "infos"} <= set(pe)
