@@ -9,10 +9,11 @@ Run as ``python benchmarks/profile_steps.py [--envs 4096] [--steps 30]``. Prints
 3. the SB3 VecEnv (``make_vec_env("uav", n_envs=B)``): the team's step, rewards, observations
    and the list of per-slot info dicts SB3's API requires.
 
-The phases are timed separately (each after a fresh team step, so the memoized terms that a
-step shares between rewards, infos and episode ends are charged to the phase that computes
-them first, in the order ``ReconParallelEnv.step`` runs them). Timings are medians of
-``--repeats`` runs of ``time.perf_counter``; compare numbers from one run only.
+The phases are timed separately, each after a fresh team step. With the built-in hooks the
+observations, reward terms and rewards are computed in the team step's one compiled pass
+(:meth:`recon_env.team.BatchedTeam._fused_outputs`); the later phases only hand them out.
+Timings are medians of ``--repeats`` runs of ``time.perf_counter``; compare numbers from one
+run only.
 """
 
 from __future__ import annotations
@@ -87,9 +88,13 @@ def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
     base = _median_us(fresh, steps, repeats)
     phases = {
         "actions (dict -> arrays)": _median_us(lambda: env._actions(acts), steps, repeats),
-        "team step (core, autopilot, World)": base,
+        "team step (advance kernel; fused pass: autopilot, observations, rewards; World)": base,
     }
-    sequence = [("rewards", env._rewards), ("observations", env._agent_obs), ("infos", env._infos)]
+    sequence = [
+        ("rewards (hand-out as dict)", env._rewards),
+        ("observations (hand-out as dict)", env._agent_obs),
+        ("infos (metrics, 11 dicts)", env._infos),
+    ]
     previous = base
     for n, (name, _) in enumerate(sequence):
         fns = [fn for _, fn in sequence[: n + 1]]
@@ -126,15 +131,13 @@ def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
         vec.step(zeros)
         core_team.step({})
     step = _median_us(lambda: team.step(acts), steps, repeats)
-    with_rewards = _median_us(lambda: (team.step(acts), team.rewards()), steps, repeats)
-    with_obs = _median_us(lambda: (team.step(acts), team.rewards(), vec._obs()), steps, repeats)
+    with_out = _median_us(lambda: (team.step(acts), team.rewards(), vec._obs()), steps, repeats)
     infos = _median_us(lambda: vec._infos(team.clipped["uav"]), steps, repeats)
     total = _median_us(lambda: vec.step(zeros), steps, repeats)
     core = _median_us(lambda: core_team.step({}), steps, repeats)
     return {
-        "team step (core, UGV autopilot, UAV flags, World)": step,
-        "rewards": with_rewards - step,
-        "observations (kernel, clip, float32)": with_obs - with_rewards,
+        "team step (advance; fused pass: UGV autopilot, UAV flags, observations, rewards)": step,
+        "rewards and observations (hand-out)": with_out - step,
         "infos (one dict per slot)": infos,
         "total VecEnv step": total,
         "batched closed loop, same B": core,

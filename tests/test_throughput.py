@@ -173,7 +173,7 @@ def test_profile_script_reports_every_part():
     assert {"advance_kernel", "ugv_reference_kernel", "uav_reference_kernel"} <= (set(batched))
     assert batched["total"] > 0 and np.isfinite(list(batched.values())).all()
     pe = module.profile_parallel_env(5, 1)
-    assert {"actions (dict -> arrays)", "rewards", "observations", "infos"} <= set(pe)
+    assert {"actions (dict -> arrays)", "infos (metrics, 11 dicts)"} <= set(pe)
     assert pe["total env.step"] > 0
     vec = module.profile_vec_env(2, 2, 1)
     assert vec["VecEnv / closed loop"] > 0 and vec["infos (one dict per slot)"] > 0
