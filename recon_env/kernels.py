@@ -530,23 +530,6 @@ def step_env(
         channel_n[b] = channel_bad[b]
 
 
-@Kernel
-def step_kernel(
-    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
-    uav_pos, heading, pending, alive_uav, channel_bad, fault_key,
-    alpha, omega, prm, ip,
-    pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
-):  # fmt: skip
-    """Advance every environment from k to k+1 (MODEL.md 4, item 3) with :func:`step_env`.
-    Writes the step-(k+1) state into the ``*_n`` arrays and the applied (clipped) actions."""
-    for b in numba.prange(pos.shape[0]):
-        step_env(
-            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
-            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
-            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
-        )  # fmt: skip
-
-
 @jit_inline
 def broadcast_env(
     b,
