@@ -108,6 +108,7 @@ class ReconSingleAgentEnv(gymnasium.Env):
             terminate_on_collision=terminate_on_collision,
             ugv_collision_radius=ugv_collision_radius,
             uav_collision_radius=uav_collision_radius,
+            observation_dtype=np.float32,
         )
         self.group, self.team = group, bool(team)
         self.normalize_actions = True
@@ -177,11 +178,8 @@ class ReconSingleAgentEnv(gymnasium.Env):
         return self._obs(), reward, terminated, truncated, self._info()
 
     def _obs(self) -> np.ndarray:
-        arr = self._team.observations()[self.group][0]
-        arr = arr.reshape(-1) if self.team else arr[self.agent_index]
-        return np.clip(arr, self.observation_space.low, self.observation_space.high).astype(
-            np.float32
-        )
+        arr = self._team.api_observations()[self.group][0]  # float32, clipped into the Box
+        return arr.reshape(-1) if self.team else arr[self.agent_index]
 
     def _info(self) -> dict[str, Any]:
         m, team = self._team.metrics(), self._team

@@ -227,3 +227,14 @@ def test_fused_vec_env_equals_the_generic_hook_path():
             assert i.keys() == j.keys()
             for key in i:
                 np.testing.assert_array_equal(i[key], j[key], key)
+
+
+def test_custom_observation_hook_of_the_wrong_width_is_a_clear_error():
+    class Narrow(OnBoardObservation):
+        def __call__(self, world):
+            obs = super().__call__(world)
+            return {"ugv": obs["ugv"][..., :-1], "uav": obs["uav"]}
+
+    env = ReconParallelEnv(observation_fn=Narrow(), learners=("ugv",))
+    with pytest.raises(ValueError, match=r"observation_fn returned shape .* for ugv"):
+        env.reset(seed=0)
