@@ -316,7 +316,9 @@ class BatchedTeam:
 
     def api_observations(self) -> dict[str, np.ndarray]:
         """Per learner group, (B, n, D) observations as the APIs return them: the hook's,
-        made finite, clipped into its Box and cast to ``observation_dtype`` (new arrays)."""
+        made finite, clipped into its Box and cast to ``observation_dtype`` (arrays of this
+        step, not shared with the state; with the built-in observation hook the same arrays
+        for every call during a step)."""
         out = dict(self._api_obs) if self._fused_obs else {}
         missing = [g for g in self.learners if g not in out]
         if missing:
