@@ -44,33 +44,19 @@ class UsageError(Exception):
 
 
 # ---------------------------------------------------------------------------- value parsing
-def _split_union(annotation: str) -> list[str]:
-    """Split ``"A | B[C, D] | None"`` on top-level ``|`` only."""
+def _split_top(text: str, sep: str) -> list[str]:
+    """Split ``text`` on ``sep`` outside brackets: ``"A | B[C, D] | None"`` on ``|`` (the
+    alternatives of a union), ``"int, tuple[float, float]"`` on ``,`` (tuple arguments)."""
     parts, depth, start = [], 0, 0
-    for pos, ch in enumerate(annotation):
+    for pos, ch in enumerate(text):
         if ch == "[":
             depth += 1
         elif ch == "]":
             depth -= 1
-        elif ch == "|" and depth == 0:
-            parts.append(annotation[start:pos].strip())
+        elif ch == sep and depth == 0:
+            parts.append(text[start:pos].strip())
             start = pos + 1
-    parts.append(annotation[start:].strip())
-    return parts
-
-
-def _split_args(inner: str) -> list[str]:
-    """Split the arguments of ``tuple[...]`` on top-level commas."""
-    parts, depth, start = [], 0, 0
-    for pos, ch in enumerate(inner):
-        if ch == "[":
-            depth += 1
-        elif ch == "]":
-            depth -= 1
-        elif ch == "," and depth == 0:
-            parts.append(inner[start:pos].strip())
-            start = pos + 1
-    parts.append(inner[start:].strip())
+    parts.append(text[start:].strip())
     return parts
 
 
@@ -104,7 +90,7 @@ def _parse_scalar(kind: str, text: str) -> Any:
 
 def parse_value(annotation: str, text: str) -> Any:
     """Parse ``text`` as a value of the annotation string ``annotation`` (see module doc)."""
-    alternatives = _split_union(annotation)
+    alternatives = _split_top(annotation, "|")
     if len(alternatives) > 1:
         # Try the specific alternatives first: "none" -> None, then tuples/numbers, str last.
         order = sorted(alternatives, key=lambda a: {"None": 0, "str": 2}.get(a, 1))
@@ -119,7 +105,7 @@ def parse_value(annotation: str, text: str) -> Any:
     match = re.fullmatch(r"tuple\[(.*)\]", kind)
     if match is None:
         return _parse_scalar(kind, text)
-    args = _split_args(match.group(1))
+    args = _split_top(match.group(1), ",")
     nested = args[0].startswith("tuple[")
     sep = ";" if nested else ","
     text = text.strip()

@@ -107,6 +107,11 @@ def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
         "device": "cpu",
         "verbose": 0,
         "tensorboard_log": tb_dir,
+        "policy_kwargs": {
+            "net_arch": list(tc.net_arch),
+            "activation_fn": act,
+            "log_std_init": tc.log_std_init,
+        },
     }
     if tc.algo == "ppo":
         return algo_class("ppo")(
@@ -121,11 +126,6 @@ def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
             vf_coef=tc.vf_coef,
             max_grad_norm=tc.max_grad_norm,
             target_kl=tc.target_kl,
-            policy_kwargs={
-                "net_arch": list(tc.net_arch),
-                "activation_fn": act,
-                "log_std_init": tc.log_std_init,
-            },
             **common,
         )
     return algo_class("sac")(
@@ -137,11 +137,6 @@ def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
         train_freq=tc.train_freq,
         gradient_steps=tc.gradient_steps,
         tau=tc.tau,
-        policy_kwargs={
-            "net_arch": list(tc.net_arch),
-            "activation_fn": act,
-            "log_std_init": tc.log_std_init,
-        },
         **common,
     )
 
