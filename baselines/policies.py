@@ -1,200 +1,23 @@
-"""The analytic controllers acting from the default on-board observation.
+"""The analytic controllers acting from the default on-board observation (re-exported).
 
-``ugv_action_from_obs`` and ``uav_action_from_obs`` take observations of any leading shape
-``(..., D)`` laid out as in :mod:`recon_env.observations` and return physical actions; the
-environments' autopilots (:class:`CoreAutopilot`, used by :func:`recon_env.simulate`) run the
-same compiled row builders and controllers without materializing the observations, and the
-SB3-style policy classes below call the former. A reference controller never sees more than an
-agent's on-board observation.
+They live in :mod:`recon_env.controllers` (the environments fly their autopilots with them, and
+``recon_env`` never imports ``baselines``); this module keeps the public ``baselines`` API.
 """
 
-from __future__ import annotations
+from recon_env.controllers import (
+    CoreAutopilot,
+    UAVReferencePolicy,
+    UGVReferencePolicy,
+    uav_action_from_obs,
+    ugv_action_from_obs,
+    ugv_inputs_from_obs,
+)
 
-from typing import Any
-
-import numpy as np
-
-from recon_env import kernels as K
-from recon_env.config import ReconConfig
-from recon_env.core import ReconCore, compensate, kernel_params, ugv_slots
-from recon_env.observations import uav_layout, ugv_layout
-
-
-def ugv_inputs_from_obs(
-    obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, vel_now) of M4-M7 from observations,
-    the arguments of :func:`baselines.ugv.ugv_reference_accel` (for inspection and tests).
-
-    nbr_rel_pos = r^_ij - r^_ii with the M3 compensation when ``delay_compensation`` is on.
-    """
-    lay = layout or ugv_layout(config)
-    obs = np.asarray(obs, dtype=np.float64)
-    lead, S = obs.shape[:-1], ugv_slots(config)
-    slot = lambda name, w: obs[..., lay[name]].reshape(*lead, S, w)  # noqa: E731
-    own_pos, own_vel = obs[..., lay["own_pos"]], obs[..., lay["own_vel"]]
-    nbr_pos, nbr_vel = slot("nbr_pos", 2), slot("nbr_vel", 2)
-    if config.delay_compensation:
-        own_pos = compensate(own_pos, own_vel, obs[..., lay["own_age"]][..., 0], config.T)
-        nbr_pos = compensate(nbr_pos, nbr_vel, obs[..., lay["nbr_age"]], config.T)
-    mask = obs[..., lay["nbr_mask"]] > 0.5
-    return nbr_pos - own_pos[..., None, :], nbr_vel, mask, own_vel, obs[..., lay["vel"]]
-
-
-def _rows(obs: np.ndarray, dim: int, group: str) -> np.ndarray:
-    obs = np.asarray(obs, dtype=np.float64)
-    if obs.ndim < 1 or obs.shape[-1] != dim:
-        raise ValueError(f"{group} observations must have shape (..., {dim}), got {obs.shape}")
-    return np.ascontiguousarray(obs.reshape(-1, dim))
-
-
-def ugv_action_from_obs(
-    obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
-) -> np.ndarray:
-    """Reference UGV acceleration (M3-M7) [m/s^2], shape (..., 2), from (..., D) default
-    observations (``layout`` is accepted for compatibility; the default layout is assumed)."""
-    S = ugv_slots(config)
-    rows = _rows(obs, K.ugv_offsets(S)[5], "UGV")
-    prm, ip = kernel_params(config)
-    out = np.empty((rows.shape[0], 2))
-    K.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, bool(ip[K.I_COMP]))
-    return out.reshape(*np.shape(obs)[:-1], 2)
-
-
-def uav_action_from_obs(
-    obs: np.ndarray, config: ReconConfig, layout: dict[str, slice] | None = None
-) -> tuple[np.ndarray, np.ndarray]:
-    """Reference UAV turn rate (M10-M16) [rad/s] and the avoidance flag (M14), shape (...),
-    from (..., D) default observations (the default layout is assumed)."""
-    J = max(config.n_uav - 1, 0)
-    rows = _rows(obs, K.uav_offsets(J)[3], "UAV")
-    prm, ip = kernel_params(config)
-    omega, active = np.empty(rows.shape[0]), np.empty(rows.shape[0], dtype=bool)
-    K.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[K.I_CPA]))
-    lead = np.shape(obs)[:-1]
-    return omega.reshape(lead), active.reshape(lead)
-
-
-class CoreAutopilot:
-    """The reference controllers flying a :class:`recon_env.core.ReconCore` directly.
-
-    The kernels read each agent's on-board data straight from the core's tables with the same
-    arithmetic, in the same order, as building its default observation and acting from it
-    (:func:`ugv_action_from_obs` / :func:`uav_action_from_obs`), and call the same compiled
-    equations; so the actions are bit for bit those of the policies acting from the float64
-    observations (tested), without materializing the observations.
-    """
-
-    def __init__(self, config: ReconConfig) -> None:
-        self.config = config
-        self._prm, ip = kernel_params(config)
-        self._comp, self._cpa = bool(ip[K.I_COMP]), bool(ip[K.I_CPA])
-        self._own_current = bool(ip[K.I_OWN_CURRENT])
-        self._d = np.asarray(config.d, dtype=np.float64).reshape(config.n_uav)
-
-    def ugv(self, core: ReconCore) -> np.ndarray:
-        """(B, N, 2) reference accelerations [m/s^2] (M3-M7)."""
-        out = np.empty((core.B, core.N, 2))
-        K.ugv_reference_kernel(
-            core.B, out, core.k, core.ugv_pos, core.ugv_vel, core.slot_pos, core.slot_vel,
-            core.slot_stamp, core.in_force, core.deg, self._own_current, self._prm, self._comp,
-        )  # fmt: skip
-        return out
-
-    def uav(self, core: ReconCore) -> tuple[np.ndarray, np.ndarray]:
-        """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
-        view = core.uav_view()
-        omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
-        K.uav_reference_kernel(
-            core.B, omega, active, view.pos, view.prev_pos, view.heading, view.chat,
-            view.prev_chat, core.uav_alive, self._d, self._prm, self._cpa,
-        )  # fmt: skip
-        return omega, active
-
-
-class _ReferencePolicy:
-    """Common part of the reference policies: SB3-style ``predict`` over observations."""
-
-    group: str = ""
-
-    def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
-        self.config = config
-        self.normalize_actions = bool(normalize_actions)
-
-    @classmethod
-    def from_env(cls, env: Any) -> _ReferencePolicy:
-        """Build the policy for an environment of this package (ParallelEnv, AEC or VecEnv)."""
-        base = getattr(env, "unwrapped", env)
-        config = getattr(base, "config", None)
-        if not isinstance(config, ReconConfig):
-            raise TypeError(f"{cls.__name__}.from_env: {type(env).__name__} has no ReconConfig")
-        return cls(config, normalize_actions=getattr(base, "normalize_actions", False))
-
-    @property
-    def action_scale(self) -> float:
-        raise NotImplementedError
-
-    def _act(self, obs: np.ndarray) -> np.ndarray:
-        raise NotImplementedError
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.predict(obs)[0]
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """Actions for one observation (D,) or a batch (..., D).
-
-        Returns (actions, None), the SB3 convention; the policy is stateless and deterministic.
-        Actions are float32 like the action spaces, or float64 for float64 observations (so a
-        float64 rollout reproduces :func:`recon_env.simulate` exactly).
-        """
-        obs = np.asarray(observation)
-        dtype = np.float64 if obs.dtype == np.float64 else np.float32
-        act = self._act(obs.astype(np.float64))
-        if self.normalize_actions:
-            act = np.clip(act / self.action_scale, -1.0, 1.0)
-        return act.astype(dtype), None
-
-
-class UGVReferencePolicy(_ReferencePolicy):
-    """The paper's UGV controller (M4-M7) as a policy: observation (..., D) -> (..., 2)."""
-
-    group = "ugv"
-
-    def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
-        super().__init__(config, normalize_actions=normalize_actions)
-        self.layout = ugv_layout(config)
-
-    @property
-    def action_scale(self) -> float:
-        return self.config.alpha_max
-
-    def _act(self, obs: np.ndarray) -> np.ndarray:
-        return np.clip(
-            ugv_action_from_obs(obs, self.config, self.layout),
-            -self.config.alpha_max,
-            self.config.alpha_max,
-        )
-
-
-class UAVReferencePolicy(_ReferencePolicy):
-    """The paper's UAV controller (M10-M16) as a policy: observation (..., D) -> (..., 1)."""
-
-    group = "uav"
-
-    def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
-        super().__init__(config, normalize_actions=normalize_actions)
-        self.layout = uav_layout(config)
-
-    @property
-    def action_scale(self) -> float:
-        return self.config.omega_max
-
-    def _act(self, obs: np.ndarray) -> np.ndarray:
-        omega, _ = uav_action_from_obs(obs, self.config, self.layout)
-        return omega[..., None]
+__all__ = [
+    "CoreAutopilot",
+    "UAVReferencePolicy",
+    "UGVReferencePolicy",
+    "uav_action_from_obs",
+    "ugv_action_from_obs",
+    "ugv_inputs_from_obs",
+]

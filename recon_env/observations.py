@@ -5,7 +5,7 @@ translated so that the agent sits at the origin (axes stay world-aligned, so no 
 rounding). Arrays are built for all environments and agents at once, in float64, by the
 compiled kernels of :mod:`recon_env.kernels` (``ugv_row``, ``uav_row``); the environments cast
 them to their observation dtype. The reference policies
-(:mod:`baselines.policies`) act from these arrays alone, and :func:`recon_env.simulate`
+(:mod:`recon_env.controllers`) act from these arrays alone, and :func:`recon_env.simulate`
 runs them on exactly these arrays, so a policy sees nothing the analytic controller does not.
 
 UGV i (S neighbour slots: slot q holds the q-th neighbour of i in the graph A, neighbours in

@@ -15,6 +15,7 @@ import numpy as np
 
 from recon_env import kernels as K
 from recon_env.config import ReconConfig
+from recon_env.controllers import CoreAutopilot
 from recon_env.core import ReconCore, kernel_params
 from recon_env.hooks import (
     GROUPS,
@@ -109,10 +110,6 @@ class BatchedTeam:
         self.names = agent_names(config)
         self.scale = {"ugv": config.alpha_max, "uav": config.omega_max}
         self.layouts = {"ugv": ugv_layout(config), "uav": uav_layout(config)}
-        # The autopilots are the reference controllers of `baselines` (imported here, not at
-        # module level: `baselines` itself builds on `recon_env`).
-        from baselines.policies import CoreAutopilot
-
         self._autopilot = CoreAutopilot(config)
         self.core = ReconCore(config, batch_size)
         self.B = self.core.B

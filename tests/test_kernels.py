@@ -7,9 +7,9 @@ import sys
 import numpy as np
 import pytest
 
-from baselines.policies import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
 from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
 from recon_env import kernels as K
+from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
 from recon_env.core import ugv_slots
 from recon_env.hooks import OnBoardObservation, TeamReward, UAVOrbitReward, UGVFlockReward
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
@@ -238,3 +238,35 @@ def test_custom_observation_hook_of_the_wrong_width_is_a_clear_error():
     env = ReconParallelEnv(observation_fn=Narrow(), learners=("ugv",))
     with pytest.raises(ValueError, match=r"observation_fn returned shape .* for ugv"):
         env.reset(seed=0)
+
+
+def _imported_modules(path):
+    import ast
+
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            yield node.module
+
+
+def test_recon_env_never_imports_the_layers_built_on_it():
+    """``baselines`` and ``training`` build on ``recon_env`` (issue 16): no import runs back
+    up, at module level or inside a function."""
+    from pathlib import Path
+
+    import recon_env
+
+    root = Path(recon_env.__file__).parent
+    # recon_env/benchmark.py is being split into a package on another branch (issue 16,
+    # item 1), which removes its imports of baselines; it is checked once that lands.
+    skip = {root / "benchmark.py"}
+    offenders = {
+        f"{path.relative_to(root.parent)}: {name}"
+        for path in sorted(root.rglob("*.py"))
+        if path not in skip
+        for name in _imported_modules(path)
+        if name.split(".")[0] in ("baselines", "training")
+    }
+    assert not offenders, sorted(offenders)

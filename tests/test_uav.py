@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from baselines.policies import uav_action_from_obs
 from baselines.uav import (
     DEN_EPS,
     avoidance,
@@ -13,6 +12,7 @@ from baselines.uav import (
     tracking_rate,
 )
 from recon_env import ReconConfig, ReconCore
+from recon_env.controllers import uav_action_from_obs
 from recon_env.core import uav_plant
 from recon_env.observations import OnBoardObserver
 

@@ -4,9 +4,9 @@ centroid estimator (M8), on hand-computed cases and against per-agent loop oracl
 import numpy as np
 import pytest
 
-from baselines.policies import ugv_action_from_obs, ugv_inputs_from_obs
 from baselines.ugv import ugv_pair_forces, ugv_reference_accel
 from recon_env import ReconConfig, ReconCore, simulate
+from recon_env.controllers import ugv_action_from_obs, ugv_inputs_from_obs
 from recon_env.observations import OnBoardObserver
 
 
