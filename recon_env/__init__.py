@@ -6,6 +6,7 @@ single-agent views ``recon_env/UAVOrbit-v0``, ``UAVTeam-v0``, ``UGVFlock-v0``, `
 (:mod:`recon_env.gym_envs`).
 """
 
+from recon_env import body_frame  # noqa: F401  (registers the "uav_body" observation)
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, UAVView, UGVView
 from recon_env.environment import ENV_ID, ReconParallelEnv, env, parallel_env

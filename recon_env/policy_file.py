@@ -1,0 +1,455 @@
+"""The policy file format: a learned policy that loads without running code.
+
+A policy folder holds two files:
+
+- ``policy.json``: ``{"format": "recon-env-policy", "version": 1, "group": "uav" | "ugv",
+  "observation": the observation hook it was trained on ("default" or "uav_body"), "obs_dim",
+  "act_dim", "hidden": [64, 64], "activation": "tanh" | "relu", "output": "clip" | "tanh" (how
+  the network's output becomes an action in [-1, 1]), "obs_norm": null or {"mean": [...],
+  "var": [...], "clip": 10.0, "epsilon": 1e-8}, "config": {the ReconConfig fields it was
+  trained on}, "algorithm": str, "training": {free-form: command, seed, wall_time_s,
+  timesteps, versions}}``;
+- ``weights.safetensors``: tensors ``hidden.0.weight``, ``hidden.0.bias``, ...,
+  ``out.weight``, ``out.bias``, weights of shape (out, in) like ``torch.nn.Linear``.
+
+:func:`load_policy` reads them with ``json`` and ``safetensors.numpy`` only (no pickle, no
+torch) and returns an :class:`MLPPolicy`, which acts, like the reference policies, from the
+*default* on-board observation of its group: observation transform (:data:`OBS_TRANSFORMS`),
+normalization, the MLP in numpy, the output map, and the action scaling (physical units:
++-omega_max rad/s for UAVs, +-alpha_max m/s^2 for UGVs, or [-1, 1] with
+``normalize_actions=True``). A missing, corrupted, truncated or mismatched file raises
+``ValueError`` naming the file, at load.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recon_env.body_frame import OBS_TRANSFORMS, default_obs_dim, transformed_obs_dim
+from recon_env.config import ReconConfig
+
+FORMAT = "recon-env-policy"
+VERSION = 1
+POLICY_JSON = "policy.json"
+WEIGHTS = "weights.safetensors"
+ACT_DIM = {"uav": 1, "ugv": 2}
+ACTIVATIONS = ("tanh", "relu")
+OUTPUTS = ("clip", "tanh")
+
+
+# ---------------------------------------------------------------------- configuration <-> JSON
+def config_to_json(config: ReconConfig) -> dict[str, Any]:
+    """Every field of ``config`` as JSON-safe values (tuples become lists)."""
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, tuple | list):
+            return [plain(x) for x in v]
+        if isinstance(v, np.generic):
+            return v.item()
+        return v
+
+    return {f.name: plain(getattr(config, f.name)) for f in dataclasses.fields(config) if f.init}
+
+
+def config_from_json(fields: Mapping[str, Any]) -> ReconConfig:
+    """The inverse of :func:`config_to_json` (lists become tuples); raises ``TypeError`` or
+    ``ValueError`` naming the field for unknown fields or bad values."""
+
+    def tup(v: Any) -> Any:
+        return tuple(tup(x) for x in v) if isinstance(v, list) else v
+
+    if not isinstance(fields, Mapping):
+        raise TypeError(f"a configuration is a JSON object, got {type(fields).__name__}")
+    return ReconConfig.paper(**{str(k): tup(v) for k, v in fields.items()})
+
+
+def _json_safe(obj: Any, what: str) -> Any:
+    try:
+        json.dumps(obj, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"save_policy: {what} is not JSON-safe: {exc}") from exc
+    return obj
+
+
+# ---------------------------------------------------------------------- the policy
+class MLPPolicy:
+    """A feed-forward policy acting from the default on-board observation of its group.
+
+    ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, None)``
+    for one observation (D,) or any batch (..., D); float64 observations give float64 actions,
+    anything else float32. Attributes: group, config, normalize_actions, obs_dim (what the
+    network sees, after the observation transform), act_dim, observation, activation, output,
+    obs_norm, metadata (the ``policy.json`` contents), layers ([(W, b), ...]).
+    """
+
+    def __init__(
+        self,
+        layers: Sequence[tuple[np.ndarray, np.ndarray]],
+        *,
+        group: str,
+        config: ReconConfig,
+        activation: str,
+        output: str,
+        observation: str = "default",
+        obs_norm: Mapping[str, Any] | None = None,
+        normalize_actions: bool = False,
+        metadata: Mapping[str, Any] | None = None,
+        name: str = "policy",
+    ) -> None:
+        self.name = name
+        self.layers = [(np.asarray(w), np.asarray(b)) for w, b in layers]
+        self.group, self.config = group, config
+        self.activation, self.output, self.observation = activation, output, observation
+        self.normalize_actions = bool(normalize_actions)
+        self.obs_dim = int(self.layers[0][0].shape[1])
+        self.act_dim = int(self.layers[-1][0].shape[0])
+        self.metadata = dict(metadata or {})
+        self.obs_norm = None if obs_norm is None else dict(obs_norm)
+        if self.obs_norm is not None:
+            self._mean = np.asarray(self.obs_norm["mean"], dtype=np.float64)
+            self._scale = np.sqrt(
+                np.asarray(self.obs_norm["var"], dtype=np.float64) + float(self.obs_norm["epsilon"])
+            )
+            self._clip = float(self.obs_norm["clip"])
+        self.input_dim = default_obs_dim(group, config)
+        self.action_scale = config.omega_max if group == "uav" else config.alpha_max
+
+    def features(self, observation: np.ndarray) -> np.ndarray:
+        """Default observation (..., D) -> what the network sees (..., obs_dim), float32."""
+        obs = np.asarray(observation)
+        if obs.ndim == 0 or obs.shape[-1] != self.input_dim:
+            raise ValueError(
+                f"{self.name}: expects the default {self.group} observation of width "
+                f"{self.input_dim} in its last axis, got shape {obs.shape}"
+            )
+        x = OBS_TRANSFORMS[self.observation](self.group, obs, self.config)
+        if self.obs_norm is not None:
+            x = np.clip((x - self._mean) / self._scale, -self._clip, self._clip)
+        return x.astype(np.float32)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """The network on features (..., obs_dim) -> actions in [-1, 1] (..., act_dim)."""
+        x = np.asarray(x, dtype=self.layers[0][0].dtype)
+        for w, b in self.layers[:-1]:
+            x = x @ w.T + b
+            x = np.tanh(x) if self.activation == "tanh" else np.maximum(x, 0)
+        w, b = self.layers[-1]
+        y = x @ w.T + b
+        return np.tanh(y) if self.output == "tanh" else np.clip(y, -1.0, 1.0)
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, None]:
+        """Actions for one observation (D,) or a batch (..., D); returns (actions, None)."""
+        obs = np.asarray(observation)
+        dtype = np.float64 if obs.dtype == np.float64 else np.float32
+        act = self.forward(self.features(obs)).astype(np.float64)
+        if not self.normalize_actions:
+            act = act * self.action_scale
+        return act.astype(dtype), None
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.predict(obs)[0]
+
+    def __repr__(self) -> str:
+        hidden = [int(w.shape[0]) for w, _ in self.layers[:-1]]
+        return (
+            f"MLPPolicy({self.name!r}, group={self.group!r}, observation={self.observation!r}, "
+            f"obs_dim={self.obs_dim}, hidden={hidden}, act_dim={self.act_dim})"
+        )
+
+
+# ---------------------------------------------------------------------- checks
+def _fail(where: Any, reason: str) -> None:
+    raise ValueError(f"{where}: {reason}")
+
+
+def _int(where: Any, name: str, v: Any, low: int = 1) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or v < low:
+        _fail(where, f'"{name}" must be an integer >= {low}, got {v!r}')
+    return v
+
+
+def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
+    """Everything in policy.json that does not need the weights or a configuration."""
+    if meta.get("format") != FORMAT:
+        _fail(where, f'not a recon-env policy file ("format" is {meta.get("format")!r})')
+    if meta.get("version") != VERSION:
+        _fail(where, f'unsupported "version" {meta.get("version")!r} (this reader: {VERSION})')
+    group = meta.get("group")
+    if group not in ACT_DIM:
+        _fail(where, f'"group" must be one of {sorted(ACT_DIM)}, got {group!r}')
+    if meta.get("observation") not in OBS_TRANSFORMS:
+        _fail(
+            where,
+            f'"observation" must be one of {sorted(OBS_TRANSFORMS)}, '
+            f"got {meta.get('observation')!r}",
+        )
+    if meta.get("activation") not in ACTIVATIONS:
+        _fail(where, f'"activation" must be one of {ACTIVATIONS}, got {meta.get("activation")!r}')
+    if meta.get("output") not in OUTPUTS:
+        _fail(where, f'"output" must be one of {OUTPUTS}, got {meta.get("output")!r}')
+    obs_dim = _int(where, "obs_dim", meta.get("obs_dim"))
+    act_dim = _int(where, "act_dim", meta.get("act_dim"))
+    if act_dim != ACT_DIM[group]:
+        _fail(where, f'"act_dim" is {act_dim}, but a {group} acts with {ACT_DIM[group]}')
+    hidden = meta.get("hidden")
+    if not isinstance(hidden, list):
+        _fail(where, f'"hidden" must be a list of layer widths, got {hidden!r}')
+    for h in hidden:
+        _int(where, "hidden", h)
+    norm = meta.get("obs_norm")
+    if norm is not None:
+        if not isinstance(norm, Mapping) or set(norm) != {"mean", "var", "clip", "epsilon"}:
+            _fail(where, '"obs_norm" must be null or {"mean", "var", "clip", "epsilon"}')
+        for key in ("mean", "var"):
+            v = norm[key]
+            ok = isinstance(v, list) and all(
+                isinstance(x, int | float) and not isinstance(x, bool) for x in v
+            )
+            arr = np.asarray(v, dtype=np.float64) if ok else None
+            if arr is None or arr.shape != (obs_dim,) or not np.isfinite(arr).all():
+                _fail(where, f'"obs_norm.{key}" must be {obs_dim} finite numbers')
+            if key == "var" and (arr < 0).any():
+                _fail(where, '"obs_norm.var" must be >= 0')
+        for key in ("clip", "epsilon"):
+            v = norm[key]
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, int | float)
+                or not math.isfinite(v)
+                or v <= 0
+            ):
+                _fail(where, f'"obs_norm.{key}" must be a finite number > 0, got {v!r}')
+    if not isinstance(meta.get("config"), Mapping):
+        _fail(where, '"config" must be an object of ReconConfig fields')
+    if not isinstance(meta.get("algorithm", ""), str):
+        _fail(where, '"algorithm" must be a string')
+    if not isinstance(meta.get("training", {}), Mapping):
+        _fail(where, '"training" must be an object')
+
+
+def _check_layers(
+    where: Any, layers: Sequence[tuple[Any, Any]], obs_dim: int | None = None
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Consistent (W (out, in), b (out,)) pairs of finite floats."""
+    if len(layers) < 1:
+        _fail(where, "a policy needs at least the output layer")
+    out: list[tuple[np.ndarray, np.ndarray]] = []
+    width = obs_dim
+    for i, pair in enumerate(layers):
+        label = "out" if i == len(layers) - 1 else f"hidden.{i}"
+        if len(pair) != 2:
+            _fail(where, f"layer {label}: needs (weight, bias)")
+        w, b = np.asarray(pair[0]), np.asarray(pair[1])
+        for t, kind in ((w, "weight"), (b, "bias")):
+            if t.dtype.kind != "f":
+                _fail(where, f"{label}.{kind}: floating-point values needed, got {t.dtype}")
+            if not np.isfinite(t).all():
+                _fail(where, f"{label}.{kind}: non-finite values")
+        if w.ndim != 2 or w.shape[0] < 1 or w.shape[1] < 1:
+            _fail(where, f"{label}.weight: shape (out, in) needed, got {w.shape}")
+        if width is not None and w.shape[1] != width:
+            _fail(where, f"{label}.weight has {w.shape[1]} inputs, expected {width}")
+        if b.shape != (w.shape[0],):
+            _fail(where, f"{label}.bias has shape {b.shape}, expected ({w.shape[0]},)")
+        width = int(w.shape[0])
+        out.append((w, b))
+    return out
+
+
+def _layer_names(n_hidden: int) -> list[tuple[str, str]]:
+    return [(f"hidden.{i}.weight", f"hidden.{i}.bias") for i in range(n_hidden)] + [
+        ("out.weight", "out.bias")
+    ]
+
+
+def _check_obs_dim(where: Any, meta: Mapping[str, Any], config: ReconConfig, whose: str) -> None:
+    try:
+        seen = transformed_obs_dim(meta["observation"], meta["group"], config)
+    except Exception as exc:  # a transform that cannot run on this configuration
+        raise ValueError(f"{where}: observation {meta['observation']!r}: {exc}") from exc
+    if seen != meta["obs_dim"]:
+        _fail(
+            where,
+            f"the policy observes {meta['obs_dim']} values, but the {meta['group']} "
+            f"observation {meta['observation']!r} of {whose} gives {seen}",
+        )
+
+
+# ---------------------------------------------------------------------- save / load
+def save_policy(
+    path: str | Path,
+    *,
+    group: str,
+    layers: Sequence[tuple[np.ndarray, np.ndarray]],
+    activation: str,
+    output: str,
+    observation: str = "default",
+    obs_norm: Mapping[str, Any] | None = None,
+    config: ReconConfig | Mapping[str, Any] | None = None,
+    algorithm: str = "",
+    training: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write a policy folder (``policy.json`` + ``weights.safetensors``) at ``path``.
+
+    layers: the hidden layers then the output layer, each (W (out, in), b (out,)); their
+    dtype is kept (float32 for torch-trained networks). obs_norm: None or {"mean", "var",
+    "clip", "epsilon"} (VecNormalize's statistics). config: the ReconConfig trained on (None:
+    the paper preset). Everything is checked before anything is written, and the files are
+    replaced atomically. Returns the folder.
+    """
+    from safetensors.numpy import save_file
+
+    path = Path(path)
+    where = f"save_policy({path})"
+    checked = _check_layers(where, layers)
+    if isinstance(config, ReconConfig):
+        cfg = config
+    else:
+        try:
+            cfg = config_from_json(config or {})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: config: {exc}") from exc
+    norm = None
+    if obs_norm is not None:
+        norm = {
+            "mean": [float(x) for x in np.asarray(obs_norm["mean"], dtype=np.float64).ravel()],
+            "var": [float(x) for x in np.asarray(obs_norm["var"], dtype=np.float64).ravel()],
+            "clip": float(obs_norm.get("clip", 10.0)),
+            "epsilon": float(obs_norm.get("epsilon", 1e-8)),
+        }
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "group": group,
+        "observation": observation,
+        "obs_dim": int(checked[0][0].shape[1]),
+        "act_dim": int(checked[-1][0].shape[0]),
+        "hidden": [int(w.shape[0]) for w, _ in checked[:-1]],
+        "activation": activation,
+        "output": output,
+        "obs_norm": norm,
+        "config": config_to_json(cfg),
+        "algorithm": str(algorithm),
+        "training": _json_safe(dict(training or {}), "training"),
+    }
+    _check_header(where, meta)
+    _check_obs_dim(where, meta, cfg, "its configuration")
+    tensors: dict[str, np.ndarray] = {}
+    for (wn, bn), (w, b) in zip(_layer_names(len(checked) - 1), checked, strict=True):
+        tensors[wn], tensors[bn] = np.ascontiguousarray(w), np.ascontiguousarray(b)
+    text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+    path.mkdir(parents=True, exist_ok=True)
+    tmp_w, tmp_j = path / f".{WEIGHTS}.tmp", path / f".{POLICY_JSON}.tmp"
+    try:
+        save_file(tensors, str(tmp_w), metadata={"format": FORMAT})
+        tmp_j.write_text(text)
+        os.replace(tmp_w, path / WEIGHTS)
+        os.replace(tmp_j, path / POLICY_JSON)
+    finally:
+        for tmp in (tmp_w, tmp_j):
+            tmp.unlink(missing_ok=True)
+    return path
+
+
+def is_policy_folder(path: str | Path) -> bool:
+    """True when ``path`` is a folder holding ``policy.json`` (or that file itself)."""
+    p = Path(path)
+    return (p.is_dir() and (p / POLICY_JSON).is_file()) or (p.name == POLICY_JSON and p.is_file())
+
+
+def read_policy_json(path: str | Path) -> dict[str, Any]:
+    """The checked contents of a policy folder's ``policy.json`` (no weights read)."""
+    p = Path(path)
+    file = p if p.name == POLICY_JSON and not p.is_dir() else p / POLICY_JSON
+    if not file.is_file():
+        what = "is not a policy folder" if p.exists() else "does not exist"
+        _fail(p, f"{what} (a policy folder holds {POLICY_JSON} and {WEIGHTS})")
+    try:
+        meta = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{file}: cannot read the policy description: {exc}") from exc
+    if not isinstance(meta, dict):
+        _fail(file, f"must hold a JSON object, got {type(meta).__name__}")
+    _check_header(file, meta)
+    return meta
+
+
+def load_policy(
+    path: str | Path, config: ReconConfig | None = None, *, normalize_actions: bool = False
+) -> MLPPolicy:
+    """Load a policy folder (or its ``policy.json``) as an :class:`MLPPolicy`.
+
+    config: the configuration to act in (None: the one in the file); its observation must give
+    the width the policy was trained on. Reads JSON and safetensors only.
+    """
+    from safetensors.numpy import load_file
+
+    p = Path(path)
+    folder = p.parent if p.name == POLICY_JSON and not p.is_dir() else p
+    meta = read_policy_json(folder)
+    file = folder / POLICY_JSON
+    try:
+        own = config_from_json(meta["config"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f'{file}: "config": {exc}') from exc
+    if config is not None and not isinstance(config, ReconConfig):
+        raise TypeError(f"load_policy: config must be a ReconConfig, got {type(config).__name__}")
+    cfg = own if config is None else config
+    _check_obs_dim(file, meta, cfg, "its configuration" if config is None else "this configuration")
+    wfile = folder / WEIGHTS
+    if not wfile.is_file():
+        _fail(wfile, "does not exist")
+    try:
+        tensors = load_file(str(wfile))
+    except Exception as exc:  # SafetensorError, OSError, ...: a truncated or foreign file
+        raise ValueError(f"{wfile}: cannot read the weights: {exc}") from exc
+    names = _layer_names(len(meta["hidden"]))
+    expected = {n for pair in names for n in pair}
+    if set(tensors) != expected:
+        missing, extra = sorted(expected - set(tensors)), sorted(set(tensors) - expected)
+        _fail(wfile, f"tensors do not match policy.json (missing {missing}, unexpected {extra})")
+    layers = _check_layers(wfile, [(tensors[w], tensors[b]) for w, b in names], meta["obs_dim"])
+    widths = [int(w.shape[0]) for w, _ in layers]
+    if widths != [*meta["hidden"], meta["act_dim"]]:
+        _fail(wfile, f"layer widths {widths} differ from hidden + act_dim in {file}")
+    return MLPPolicy(
+        layers,
+        group=meta["group"],
+        config=cfg,
+        activation=meta["activation"],
+        output=meta["output"],
+        observation=meta["observation"],
+        obs_norm=meta["obs_norm"],
+        normalize_actions=normalize_actions,
+        metadata=meta,
+        name=str(folder),
+    )
+
+
+__all__ = [
+    "FORMAT",
+    "POLICY_JSON",
+    "VERSION",
+    "WEIGHTS",
+    "MLPPolicy",
+    "config_from_json",
+    "config_to_json",
+    "is_policy_folder",
+    "load_policy",
+    "read_policy_json",
+    "save_policy",
+]

@@ -1,0 +1,299 @@
+"""The policy file format (recon_env.policy_file): round trip, errors naming the file, and
+loading that never unpickles."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recon_env import ReconConfig
+from recon_env.body_frame import OBS_TRANSFORMS, default_obs_dim, transformed_obs_dim
+from recon_env.policy_file import (
+    POLICY_JSON,
+    WEIGHTS,
+    MLPPolicy,
+    config_from_json,
+    config_to_json,
+    load_policy,
+    save_policy,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def random_layers(rng, sizes, dtype=np.float32):
+    return [
+        (
+            rng.normal(0, 1 / np.sqrt(n_in), (n_out, n_in)).astype(dtype),
+            rng.normal(0, 0.1, n_out).astype(dtype),
+        )
+        for n_in, n_out in itertools.pairwise(sizes)
+    ]
+
+
+def reference_forward(obs, group, observation, config, layers, activation, output, norm):
+    """The policy written out by hand: transform, normalize, MLP, output map."""
+    x = OBS_TRANSFORMS[observation](group, obs, config)
+    if norm is not None:
+        x = (x - np.asarray(norm["mean"])) / np.sqrt(np.asarray(norm["var"]) + norm["epsilon"])
+        x = np.clip(x, -norm["clip"], norm["clip"])
+    x = x.astype(np.float32)
+    act = {"tanh": np.tanh, "relu": lambda v: np.maximum(v, 0)}[activation]
+    for w, b in layers[:-1]:
+        x = act(x @ w.T + b)
+    y = x @ layers[-1][0].T + layers[-1][1]
+    return np.tanh(y) if output == "tanh" else np.clip(y, -1, 1)
+
+
+def make_policy(tmp_path, rng, *, group="uav", observation="uav_body", config=None, **kw):
+    cfg = config or ReconConfig.paper()
+    dim = transformed_obs_dim(observation, group, cfg)
+    layers = random_layers(rng, [dim, 16, 8, 1 if group == "uav" else 2])
+    norm = {
+        "mean": rng.normal(0, 1, dim).tolist(),
+        "var": rng.uniform(0.1, 4.0, dim).tolist(),
+        "clip": 3.0,
+        "epsilon": 1e-8,
+    }
+    args = {
+        "group": group,
+        "layers": layers,
+        "activation": "tanh",
+        "output": "clip",
+        "observation": observation,
+        "obs_norm": norm,
+        "config": cfg,
+        "algorithm": "test",
+        "training": {"seed": 3},
+        **kw,
+    }
+    folder = save_policy(tmp_path / "pol", **args)
+    return folder, args
+
+
+@pytest.mark.parametrize(
+    ("group", "observation", "activation", "output"),
+    [
+        ("uav", "uav_body", "tanh", "clip"),
+        ("uav", "default", "relu", "tanh"),
+        ("ugv", "default", "tanh", "tanh"),
+    ],
+)
+def test_round_trip_equals_direct_forward(tmp_path, group, observation, activation, output):
+    rng = np.random.default_rng(0)
+    cfg = ReconConfig.paper(episode_steps=100)
+    folder, args = make_policy(
+        tmp_path,
+        rng,
+        group=group,
+        observation=observation,
+        config=cfg,
+        activation=activation,
+        output=output,
+    )
+    pol = load_policy(folder)
+    assert isinstance(pol, MLPPolicy)
+    assert (pol.group, pol.obs_dim, pol.act_dim) == (
+        group,
+        args["layers"][0][0].shape[1],
+        args["layers"][-1][0].shape[0],
+    )
+    assert pol.config == cfg and pol.metadata["training"] == {"seed": 3}
+    obs = rng.normal(0, 2, (3, 4, default_obs_dim(group, cfg)))
+    act, state = pol.predict(obs)
+    assert state is None and act.shape == (3, 4, pol.act_dim) and act.dtype == np.float64
+    ref = reference_forward(
+        obs, group, observation, cfg, args["layers"], activation, output, args["obs_norm"]
+    )
+    scale = cfg.omega_max if group == "uav" else cfg.alpha_max
+    np.testing.assert_allclose(act, ref * scale, rtol=1e-6, atol=1e-6 * scale)
+    assert np.abs(act).max() <= scale
+    # normalized actions are the same actions over the bound; one row acts like the batch
+    unit = load_policy(folder, normalize_actions=True)
+    np.testing.assert_allclose(unit.predict(obs)[0] * scale, act, rtol=1e-12)
+    one, _ = pol.predict(obs[1, 2].astype(np.float32))
+    assert one.shape == (pol.act_dim,) and one.dtype == np.float32
+    np.testing.assert_allclose(one, act[1, 2], rtol=1e-5, atol=1e-5 * scale)
+    # the files are what the format says
+    meta = json.loads((folder / POLICY_JSON).read_text())
+    assert meta["format"] == "recon-env-policy" and meta["version"] == 1
+    assert meta["hidden"] == [16, 8] and meta["observation"] == observation
+    from safetensors.numpy import load_file
+
+    names = set(load_file(str(folder / WEIGHTS)))
+    layers = ("hidden.0", "hidden.1", "out")
+    assert names == {f"{k}.{p}" for k in layers for p in ("weight", "bias")}
+
+
+def test_config_json_round_trip():
+    cfg = ReconConfig.paper(
+        graph="ring", d=(0.3, 0.6), packet_loss=0.1, tdma_order=(2, 0, 1, 3, 4, 5, 6)
+    )
+    back = config_from_json(json.loads(json.dumps(config_to_json(cfg))))
+    assert back == cfg
+
+
+def test_wrong_observation_width_is_named(tmp_path):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(1))
+    pol = load_policy(folder)
+    with pytest.raises(ValueError, match="width"):
+        pol.predict(np.zeros((2, default_obs_dim("uav", pol.config) + 1)))
+
+
+def _corrupt_cases(folder: Path) -> dict[str, tuple[Path, callable]]:
+    pj, wf = folder / POLICY_JSON, folder / WEIGHTS
+
+    def edit_json(**changes):
+        def run():
+            meta = json.loads(pj.read_text())
+            meta.update(changes)
+            pj.write_text(json.dumps(meta))
+
+        return run
+
+    def truncate(file, n):
+        return lambda: file.write_bytes(file.read_bytes()[:n])
+
+    def reshape_weights():
+        from safetensors.numpy import load_file, save_file
+
+        t = load_file(str(wf))
+        t["hidden.1.weight"] = t["hidden.1.weight"][:, :-1].copy()
+        save_file(t, str(wf))
+
+    def drop_tensor():
+        from safetensors.numpy import load_file, save_file
+
+        t = load_file(str(wf))
+        del t["out.bias"]
+        save_file(t, str(wf))
+
+    return {
+        "missing policy.json": (pj, pj.unlink),
+        "missing weights": (wf, wf.unlink),
+        "truncated policy.json": (pj, truncate(pj, 40)),
+        "truncated weights": (wf, truncate(wf, 100)),
+        "weights header only": (wf, truncate(wf, 8)),
+        "garbage weights": (wf, lambda: wf.write_bytes(b"\x80\x04not safetensors" * 10)),
+        "layer shapes inconsistent": (wf, reshape_weights),
+        "tensor missing": (wf, drop_tensor),
+        "obs_dim mismatch": (pj, edit_json(obs_dim=41)),
+        "wrong format": (pj, edit_json(format="something-else")),
+        "future version": (pj, edit_json(version=99)),
+        "bad group": (pj, edit_json(group="tank")),
+        "bad activation": (pj, edit_json(activation="gelu")),
+        "bad norm": (
+            pj,
+            edit_json(obs_norm={"mean": [0.0], "var": [1.0], "clip": 10.0, "epsilon": 1e-8}),
+        ),
+        "hidden widths differ": (pj, edit_json(hidden=[16, 9])),
+        "bad config field": (pj, edit_json(config={"n_ugv": 7, "warp_drive": 1})),
+        "not an object": (pj, lambda: pj.write_text("[1, 2, 3]")),
+    }
+
+
+@pytest.mark.parametrize("case", list(_corrupt_cases(Path("x"))))
+def test_bad_files_raise_valueerror_naming_the_file(tmp_path, case):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(2))
+    file, corrupt = _corrupt_cases(folder)[case]
+    corrupt()
+    with pytest.raises(ValueError) as err:
+        load_policy(folder)
+    assert str(file) in str(err.value) or (
+        case == "missing policy.json" and str(folder) in str(err.value)
+    )
+
+
+def test_mismatched_configuration_is_named(tmp_path):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(3))
+    with pytest.raises(ValueError, match="this configuration") as err:
+        load_policy(folder, ReconConfig.paper(d=(0.3, 0.6, 0.9)))
+    assert str(folder / POLICY_JSON) in str(err.value)
+    # a configuration of the same width is accepted and acts with its own bound
+    pol = load_policy(folder, ReconConfig.paper(omega_max=400.0))
+    assert pol.action_scale == 400.0
+
+
+def test_not_a_policy_folder(tmp_path):
+    zip_file = tmp_path / "model.zip"
+    zip_file.write_bytes(b"PK\x03\x04")
+    for p in (tmp_path, zip_file, tmp_path / "absent"):
+        with pytest.raises(ValueError, match=str(p)):
+            load_policy(p)
+
+
+def test_save_checks_before_writing(tmp_path):
+    rng = np.random.default_rng(4)
+    cfg = ReconConfig.paper()
+    dim = transformed_obs_dim("uav_body", "uav", cfg)
+    good = random_layers(rng, [dim, 8, 1])
+    bad_cases = {
+        "shapes": [good[0], (good[1][0][:, :-1], good[1][1])],
+        "obs_dim": random_layers(rng, [dim + 1, 8, 1]),
+        "act_dim": random_layers(rng, [dim, 8, 2]),
+        "nan": [good[0], (good[1][0] * np.nan, good[1][1])],
+    }
+    for name, layers in bad_cases.items():
+        target = tmp_path / name
+        with pytest.raises(ValueError, match="save_policy"):
+            save_policy(
+                target,
+                group="uav",
+                layers=layers,
+                activation="tanh",
+                output="clip",
+                observation="uav_body",
+                config=cfg,
+            )
+        assert not target.exists(), name
+    with pytest.raises(ValueError, match="JSON-safe"):
+        save_policy(
+            tmp_path / "meta",
+            group="uav",
+            layers=good,
+            activation="tanh",
+            output="clip",
+            observation="uav_body",
+            training={"x": object()},
+        )
+    assert not (tmp_path / "meta").exists()
+
+
+def test_loading_never_unpickles(tmp_path, monkeypatch):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(5))
+    # a pickle beside the policy is never read
+    (folder / "vecnormalize.pkl").write_bytes(pickle.dumps({"x": 1}))
+
+    def forbidden(*a, **k):
+        raise AssertionError("loading a policy file must not unpickle")
+
+    monkeypatch.setattr(pickle, "load", forbidden)
+    monkeypatch.setattr(pickle, "loads", forbidden)
+    monkeypatch.setattr(pickle, "Unpickler", forbidden)
+    torch = pytest.importorskip("torch")
+    monkeypatch.setattr(torch, "load", forbidden)
+    pol = load_policy(folder)
+    assert np.isfinite(pol.predict(np.zeros(default_obs_dim("uav", pol.config)))[0]).all()
+
+
+def test_loading_imports_neither_torch_nor_sb3(tmp_path):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(6))
+    code = (
+        "import sys; from recon_env.policy_file import load_policy; "
+        f"p = load_policy({str(folder)!r}); import numpy as np; "
+        "a = p.predict(np.zeros(p.input_dim))[0]; "
+        "bad = [m for m in ('torch', 'stable_baselines3', 'cloudpickle') if m in sys.modules]; "
+        "assert not bad, bad; print(a.shape)"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=240
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "(1,)"
