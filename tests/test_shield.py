@@ -1,0 +1,126 @@
+"""The UAV safety shield: M13/M16 avoidance takes over while a collision is imminent and hands
+control back to the wrapped policy as soon as the threat set is empty."""
+
+import numpy as np
+import pytest
+
+from baselines.policies import UAVReferencePolicy
+from baselines.shield import UAVShield
+from recon_env import ReconConfig
+from recon_env.observations import uav_layout
+from recon_env.rollout import run_policies
+from recon_env.team import BatchedTeam
+
+CFG = ReconConfig.paper(episode_steps=40)
+
+
+class Straight:
+    """Flies straight (omega = 0), physical units."""
+
+    group = "uav"
+    normalize_actions = False
+
+    def __init__(self, config):
+        self.config = config
+        self.calls = 0
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        self.calls += 1
+        return np.zeros((*np.shape(obs)[:-1], 1), dtype=np.float32), state
+
+
+def head_on_state(gap=0.6, offset=0.01):
+    """UAVs 0 and 1 head on (1 slightly offset), UAVs 2 and 3 far away."""
+    rng = np.random.default_rng(1)
+    return {
+        "ugv_pos": rng.uniform(-1.7, 1.7, (7, 2)),
+        "ugv_vel": np.zeros((7, 2)),
+        "uav_pos": np.array([[0.0, 0.0], [gap, offset], [4.0, 4.0], [-4.0, 4.0]]),
+        "uav_heading": np.array([0.0, np.pi, 0.0, 1.0]),
+    }
+
+
+def observations(state, cfg=CFG):
+    team = BatchedTeam(cfg, 1, learners=("uav",), observation_dtype=np.float32)
+    team.reset([np.random.default_rng(0)], [state])
+    return team.api_observations()["uav"][0]  # (M, D) float32, as the APIs return it
+
+
+def test_no_threat_passes_the_wrapped_actions_bit_for_bit():
+    ref = UAVReferencePolicy(CFG)
+    shield = UAVShield(ref)
+    rng = np.random.default_rng(0)
+    obs = observations(head_on_state(gap=3.0))  # nobody within R_c of UAV 0..3's paths
+    obs = np.repeat(obs[None], 5, axis=0) + rng.normal(0, 1e-3, (5, *obs.shape)).astype(np.float32)
+    lay = uav_layout(CFG)
+    obs[..., lay["other_mask"]] = 0.0  # nothing sensed: A_m is empty by construction
+    got, _ = shield.predict(obs)
+    np.testing.assert_array_equal(got, ref.predict(obs)[0])
+    assert not shield.last_active.any()
+
+
+@pytest.mark.parametrize("normalized", [False, True])
+def test_imminent_collision_hands_control_to_the_avoidance_law(normalized):
+    obs = observations(head_on_state())
+    wrapped = Straight(CFG)
+    wrapped.normalize_actions = normalized
+    shield = UAVShield(wrapped)
+    act, _ = shield.predict(obs)
+    # head on: S_m = 0, sgn(0) = -1, both turn clockwise at full rate (the paper's example)
+    full = -1.0 if normalized else -CFG.omega_max
+    np.testing.assert_array_equal(shield.last_active, [True, True, False, False])
+    np.testing.assert_array_equal(act[:2, 0], [full, full])
+    np.testing.assert_array_equal(act[2:, 0], [0.0, 0.0])  # the others: wrapped policy
+    # the same decision as the analytic controller's M14 switch on this observation
+    ref_omega, ref_active = UAVShield(UAVReferencePolicy(CFG)).threats(obs)
+    np.testing.assert_array_equal(ref_active, shield.last_active)
+    np.testing.assert_array_equal(ref_omega[:2], [-CFG.omega_max] * 2)
+
+
+def test_conservative_trigger_acts_earlier():
+    obs = observations(head_on_state(gap=1.2, offset=0.15))  # miss 15 cm, 12 ms away
+    assert not UAVShield(Straight(CFG)).threats(obs)[1].any()  # d_safe 0.1 m, tau_h 10 ms
+    wide = UAVShield(Straight(CFG), d_safe=0.2, tau_h=0.02)
+    assert wide.threats(obs)[1][:2].all()
+
+
+def test_closed_loop_avoids_then_hands_back():
+    state = head_on_state(gap=1.5)  # 15 ms apart: not yet imminent at k = 0
+    straight = Straight(CFG)
+    rollouts, _ = run_policies(CFG, seeds=[0], policies={"uav": straight}, initial_states=[state])
+    sep_free = np.linalg.norm(rollouts[0].uav_pos[:, 0] - rollouts[0].uav_pos[:, 1], axis=-1)
+
+    flags = []
+
+    class Recording(UAVShield):
+        def predict(self, obs, *args, **kwargs):
+            out = super().predict(obs, *args, **kwargs)
+            flags.append(self.last_active.copy())
+            return out
+
+    shield = Recording(Straight(CFG))
+    rollouts, _ = run_policies(CFG, seeds=[0], policies={"uav": shield}, initial_states=[state])
+    sep = np.linalg.norm(rollouts[0].uav_pos[:, 0] - rollouts[0].uav_pos[:, 1], axis=-1)
+    active = np.array(flags)[:, :2]  # (K, 2) UAVs 0 and 1
+    assert sep_free.min() < 0.02  # straight flight passes within 2 cm
+    assert sep.min() > 2.5 * sep_free.min() and sep.min() > 0.05
+    onset = np.argmax(active.any(axis=1))
+    release = onset + np.argmin(active[onset:].any(axis=1))
+    assert 0 < onset < release < CFG.episode_steps  # takes over, then hands back
+    # after the release the UAVs fly the wrapped policy again: omega = 0 is applied
+    omega = rollouts[0].uav_omega[:, :2]
+    assert np.all(omega[onset:release] == -CFG.omega_max)
+    assert np.all(omega[release:][~active[release:]] == 0.0)
+
+
+def test_bad_inputs():
+    with pytest.raises(TypeError, match="config"):
+        UAVShield(lambda obs: obs[..., :1])
+    with pytest.raises(ValueError, match="d_safe"):
+        UAVShield(Straight(CFG), d_safe=-1.0)
+    with pytest.raises(ValueError, match="shape"):
+        UAVShield(Straight(CFG)).predict(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="ugv"):
+        ugv = Straight(CFG)
+        ugv.group = "ugv"
+        UAVShield(ugv)
