@@ -3,17 +3,13 @@
 Runs one closed-loop episode on the reference controllers, writes the figures of
 :mod:`recon_env.plots` and ``summary.json`` (config, seed, metrics, files, wall time) into
 ``--out`` and prints a short summary. ``--set key=value`` (repeatable) overrides any
-:class:`~recon_env.config.ReconConfig` field; the value is parsed by the field's declared type:
+:class:`~recon_env.config.ReconConfig` field, parsed by the field's declared type
+(:mod:`recon_env.overrides`). ``recon-env render`` records an episode as a GIF/MP4;
+``recon-env benchmark`` is :mod:`recon_env.benchmark.cli`; ``recon-env --version`` prints
+the version (:data:`recon_env.__version__`).
 
-- ``int``, ``float``, ``str``; ``bool``: true/false, 1/0, yes/no, on/off;
-- ``X | None``: ``none`` gives None;
-- tuples: comma-separated (``d=0.3,0.6``, ``ugv_pos_range=-2,2``, ``tdma_order=2,0,1``); an
-  empty value is the empty tuple (``d=`` together with ``n_uav=0`` gives no UAVs);
-- nested tuples (``adjacency``): rows separated by ``;``, e.g. ``adjacency=0,1;1,0``;
-- a union tries its alternatives in turn, ``str`` last (``tdma_order=ascending``).
-
-Exit codes: 0 success, 2 usage error (unknown option or field, value that does not parse or
-that ReconConfig rejects).
+Exit codes: 0 success, 2 usage error (unknown option or field, a value that does not parse or
+that ReconConfig rejects, an ``--out`` that cannot be written), reported on one line of stderr.
 """
 
 from __future__ import annotations
@@ -21,132 +17,39 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import re
 import sys
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import recon_env
+from recon_env import overrides as overrides_mod
+from recon_env.benchmark.cli import add_parser as add_benchmark_parser
+from recon_env.benchmark.cli import cli_main as benchmark_main
 from recon_env.config import ReconConfig
 from recon_env.metrics import json_safe
+from recon_env.overrides import (
+    UsageError,
+    check_output_dir,
+    check_output_file,
+    int_at_least,
+    parse_overrides,
+    parse_value,
+)
+
+__all__ = ["COMMANDS", "PRESETS", "UsageError", "build_parser", "main", "parse_value"]
 
 PRESETS: dict[str, Callable[..., ReconConfig]] = {
     "paper": ReconConfig.paper,
 }
-
-_TRUE = {"true", "1", "yes", "on"}
-_FALSE = {"false", "0", "no", "off"}
-
-
-class UsageError(Exception):
-    """A command-line value that cannot be used; reported on one line, exit code 2."""
-
-
-# ---------------------------------------------------------------------------- value parsing
-def _split_top(text: str, sep: str) -> list[str]:
-    """Split ``text`` on ``sep`` outside brackets: ``"A | B[C, D] | None"`` on ``|`` (the
-    alternatives of a union), ``"int, tuple[float, float]"`` on ``,`` (tuple arguments)."""
-    parts, depth, start = [], 0, 0
-    for pos, ch in enumerate(text):
-        if ch == "[":
-            depth += 1
-        elif ch == "]":
-            depth -= 1
-        elif ch == sep and depth == 0:
-            parts.append(text[start:pos].strip())
-            start = pos + 1
-    parts.append(text[start:].strip())
-    return parts
-
-
-def _parse_scalar(kind: str, text: str) -> Any:
-    text = text.strip()
-    if kind == "int":
-        try:
-            return int(text)
-        except ValueError:
-            raise ValueError(f"expected an integer, got {text!r}") from None
-    if kind == "float":
-        try:
-            return float(text)
-        except ValueError:
-            raise ValueError(f"expected a number, got {text!r}") from None
-    if kind == "bool":
-        low = text.lower()
-        if low in _TRUE:
-            return True
-        if low in _FALSE:
-            return False
-        raise ValueError(f"expected true/false (1/0, yes/no, on/off), got {text!r}")
-    if kind == "str":
-        return text
-    if kind == "None":
-        if text.lower() == "none":
-            return None
-        raise ValueError(f"expected none, got {text!r}")
-    raise ValueError(f"cannot parse a value of type {kind}")
-
-
-def parse_value(annotation: str, text: str) -> Any:
-    """Parse ``text`` as a value of the annotation string ``annotation`` (see module doc)."""
-    alternatives = _split_top(annotation, "|")
-    if len(alternatives) > 1:
-        # Try the specific alternatives first: "none" -> None, then tuples/numbers, str last.
-        order = sorted(alternatives, key=lambda a: {"None": 0, "str": 2}.get(a, 1))
-        errors = []
-        for alt in order:
-            try:
-                return parse_value(alt, text)
-            except ValueError as exc:
-                errors.append(str(exc))
-        raise ValueError("; ".join(errors))
-    kind = alternatives[0]
-    match = re.fullmatch(r"tuple\[(.*)\]", kind)
-    if match is None:
-        return _parse_scalar(kind, text)
-    args = _split_top(match.group(1), ",")
-    nested = args[0].startswith("tuple[")
-    sep = ";" if nested else ","
-    text = text.strip()
-    items = [] if text == "" else text.split(sep)
-    if len(args) == 2 and args[1] == "...":
-        return tuple(parse_value(args[0], item) for item in items)
-    if len(items) != len(args):
-        raise ValueError(f"expected {len(args)} values separated by {sep!r}, got {text!r}")
-    return tuple(parse_value(a, item) for a, item in zip(args, items, strict=True))
-
-
-def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
-    """``["key=value", ...]`` -> ReconConfig keyword overrides (raises :class:`UsageError`)."""
-    fields = {f.name: f for f in dataclasses.fields(ReconConfig) if f.init}
-    out: dict[str, Any] = {}
-    for pair in pairs:
-        key, eq, text = pair.partition("=")
-        key = key.strip()
-        if not eq or not key:
-            raise UsageError(f"--set {pair!r}: expected key=value")
-        if key not in fields:
-            raise UsageError(
-                f"--set {key}: unknown ReconConfig field; valid fields: "
-                + ", ".join(sorted(fields))
-            )
-        annotation = fields[key].type
-        if not isinstance(annotation, str):  # a real type object (no postponed annotations)
-            annotation = getattr(annotation, "__name__", str(annotation))
-        try:
-            out[key] = parse_value(annotation, text)
-        except ValueError as exc:
-            raise UsageError(f"--set {key}={text}: {exc} (field type {annotation})") from None
-    return out
+_seed = int_at_least(0)
+_count = int_at_least(1)
 
 
 def build_config(preset: str, overrides: dict[str, Any]) -> ReconConfig:
     """The preset with the overrides applied; ReconConfig's errors become :class:`UsageError`."""
-    try:
-        return PRESETS[preset](**overrides)
-    except (TypeError, ValueError) as exc:
-        raise UsageError(f"--set: {exc}") from None
+    return overrides_mod.build_config(PRESETS[preset], overrides)
 
 
 # ---------------------------------------------------------------------------- output
@@ -175,30 +78,11 @@ def _print_summary(m: dict[str, Any], n_uav: int, out_dir: Path, wall: float, fi
 
 
 # ---------------------------------------------------------------------------- commands
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {value}")
-    return value
-
-
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="recon-env", description="UGV/UAV reconnaissance team simulator (MODEL.md)."
     )
+    parser.add_argument("--version", action="version", version=f"recon-env {recon_env.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     sim = sub.add_parser(
         "simulate",
@@ -211,7 +95,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--seed", type=_seed, default=None, help="RNG seed (default: fresh entropy, recorded)"
     )
     sim.add_argument(
-        "--steps", type=_positive_int, default=None, help="episode length K (default: preset's)"
+        "--steps", type=_count, default=None, help="episode length K (default: preset's)"
     )
     sim.add_argument(
         "--set",
@@ -234,17 +118,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ren.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="(default: paper)")
     ren.add_argument("--seed", type=_seed, default=None, help="RNG seed (default: fresh)")
-    ren.add_argument("--steps", type=_positive_int, default=None, help="episode length K")
+    ren.add_argument("--steps", type=_count, default=None, help="episode length K")
     ren.add_argument(
         "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
         help="override a ReconConfig field (repeatable)",
     )  # fmt: skip
-    ren.add_argument("--every", type=_positive_int, default=20, help="frame every N steps")
-    ren.add_argument("--fps", type=_positive_int, default=25, help="frames per second")
+    ren.add_argument("--every", type=_count, default=20, help="frame every N steps")
+    ren.add_argument("--fps", type=_count, default=25, help="frames per second")
     ren.add_argument("--out", type=Path, required=True, help="output file, .gif or .mp4")
     ren.add_argument("--no-progress", action="store_true", help="no progress bar")
-    from recon_env.benchmark import add_parser as add_benchmark_parser
-
     add_benchmark_parser(sub)  # recon-env benchmark (recon_env.benchmark)
     return parser
 
@@ -256,6 +138,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     if args.out.suffix.lower() not in (".gif", ".mp4"):
         raise UsageError(f"--out must end in .gif or .mp4, got {args.out}")
+    check_output_file(args.out)
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:
         overrides["episode_steps"] = args.steps
@@ -292,6 +175,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     from recon_env import metrics, plots
     from recon_env.rollout import resolve_seed, simulate
 
+    check_output_dir(args.out)
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:
         overrides["episode_steps"] = args.steps
@@ -326,16 +210,10 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_benchmark(args: argparse.Namespace) -> int:
-    from recon_env.benchmark import cli_main
-
-    return cli_main(args)
-
-
 COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
     "simulate": cmd_simulate,
     "render": cmd_render,
-    "benchmark": cmd_benchmark,
+    "benchmark": benchmark_main,
 }
 
 

@@ -1,4 +1,5 @@
-"""Metrics of a closed-loop episode (used by the tests, the CLI and the benchmark).
+"""Metrics of a closed-loop episode (used by the tests, the CLI, the benchmark and the
+training evaluation).
 
 Every function takes a :class:`~recon_env.rollout.Rollout` (or its arrays) and returns numpy
 arrays or floats in SI units. Definitions:
@@ -15,7 +16,8 @@ arrays or floats in SI units. Definitions:
 - UAV separation: min over pairs of ||p_m(k) - p_j(k)|| [m] (inf with fewer than 2 UAVs).
 - avoidance-active fraction: share of (step, UAV) samples in which A_m is non-empty (M14).
 - near misses: events in which a UAV pair comes closer than ``radius`` (0.1 m by default); a
-  pair that stays inside for several steps counts once, a pair inside at k = 0 counts once.
+  pair that stays inside for several steps counts once, a pair inside at k = 0 counts once
+  (``uav_near_miss_count`` of :func:`summarize`, the one name every entry point reports).
 """
 
 from __future__ import annotations
@@ -173,6 +175,7 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "uav_radius_error_final": f(np.abs(rad[-1][flying[-1]]).mean()) if has_uav else None,
         "uav_on_orbit_fraction": f(on_orbit_fraction(rad, alive=flying)) if has_uav else None,
         "uav_min_separation": f(sep.min()),
+        "uav_near_miss_count": near_miss_count(rollout.uav_pos, alive=rollout.uav_alive),
         "uav_avoidance_fraction": f(rollout.uav_avoiding.mean()) if has_uav else None,
         "uav_mean_abs_omega": f(np.abs(rollout.uav_omega).mean()) if has_uav else None,
     }

@@ -111,6 +111,23 @@ class RolloutRecorder:
         ]
 
 
+def policy_actions(actions: Any, rows: int, dim: int, group: str) -> np.ndarray:
+    """(rows, dim) float64 actions from a policy's output for ``rows`` observations.
+
+    Accepted: shape (rows, dim), or of that size (rows,), (rows * dim,) or (rows, 1, dim)
+    (rows in C order). Anything else raises ``ValueError`` naming ``group``.
+    """
+    act = np.asarray(actions, dtype=np.float64)
+    if act.shape == (rows, dim):
+        return act
+    if act.size == rows * dim and act.shape in ((rows,), (rows * dim,), (rows, 1, dim)):
+        return act.reshape(rows, dim)
+    raise ValueError(
+        f"the {group} policy returned actions of shape {act.shape} for {rows} observations; "
+        f"expected ({rows}, {dim})"
+    )
+
+
 def run_policies(
     config: ReconConfig | None = None,
     *,
@@ -121,15 +138,24 @@ def run_policies(
     progress: bool | Callable[[int], None] = False,
     reward_fn: Any = None,
 ) -> tuple[list[Rollout], dict[str, np.ndarray]]:
-    """Episodes of ``len(seeds)`` environments stepped together (B = len(seeds)).
+    """Episodes of ``len(seeds)`` environments stepped together (B = len(seeds)): the one
+    episode loop of the package (simulate, the benchmark, the SB3 and RLlib evaluations).
 
     policies: group -> policy for the groups flown by a policy; the other groups fly on their
-        reference controllers. A policy has SB3's ``predict(obs, deterministic=True)``, takes
-        the (B * n, D) float32 default observations clipped into the group's Box, and returns
-        (B * n, dim) actions in [-1, 1], or in physical units if it has
-        ``normalize_actions = False``.
-    reward_fn: when given, the episode return of every agent under it is accumulated.
-    Returns the rollouts and the returns {group: (B, n)} (empty without ``reward_fn``).
+        reference controllers (the autopilots, from the float64 on-board observations). A
+        policy has SB3's ``predict(obs, deterministic=True) -> (actions, state)``. It is
+        called once per step with the (B * n, D) observations of its group as every API
+        returns them (:meth:`recon_env.team.BatchedTeam.api_observations`: the default
+        on-board observation clipped into the group's Box, float32), and returns (B * n, dim)
+        actions (or a shape :func:`policy_actions` accepts) in [-1, 1], or in physical units
+        [m/s^2, rad/s] if it has ``normalize_actions = False`` (both policies must agree).
+        A group without agents is not asked.
+    progress: True for a progress bar, or a callable called with k after step k (k = 1..K).
+    reward_fn: when given, the episode return of every agent under it is accumulated, for
+        the policies' groups (0 where the reward leaves a group out, as the APIs pay it) and
+        for the groups on their reference controllers that the reward pays.
+    Returns the rollouts and the returns {group: (B, n) summed over the K steps} (empty
+    without ``reward_fn``).
     Environment b is seeded with ``numpy.random.default_rng(seeds[b])``, so the result for a
     seed does not depend on which batch it ran in.
     """
@@ -159,8 +185,9 @@ def run_policies(
     team.reset([np.random.default_rng(s) for s in seeds], initial_states)
     B = team.B
     rec = RolloutRecorder(team.core, K)
-    returns = {g: np.zeros((B, len(team.names[g]))) for g in team.learners}
-    returns = returns if reward_fn is not None else {}
+    returns: dict[str, np.ndarray] = {}
+    # groups flown by their reference controllers whose rewards the reward hook may pay
+    others = [g for g in team.names if g not in team.learners]
 
     bar = None
     if progress is True:
@@ -177,14 +204,19 @@ def run_policies(
             obs = team.api_observations()  # float32, clipped into the group's Box
             for g, policy in policies.items():
                 n, dim = len(team.names[g]), ACTION_DIM[g]
-                x = obs[g].reshape(B * n, -1)
-                act, _ = policy.predict(x, deterministic=True)
-                actions[g] = np.asarray(act, dtype=np.float64).reshape(B, n, dim)
+                if n == 0:
+                    actions[g] = np.zeros((B, 0, dim))
+                    continue
+                act, _ = policy.predict(obs[g].reshape(B * n, -1), deterministic=True)
+                actions[g] = policy_actions(act, B * n, dim, g).reshape(B, n, dim)
         team.step(actions)
         rec.after_step(k, team.world.uav_omega)
         if reward_fn is not None:
-            for g, r in team.rewards().items():
-                returns[g] += r
+            paid = team.rewards()
+            if others:
+                paid.update(_reference_rewards(team, others))
+            for g, r in paid.items():
+                returns[g] = returns[g] + r if g in returns else np.array(r, dtype=np.float64)
         if bar is not None:
             bar.update(1)
         elif callable(progress):
@@ -192,6 +224,28 @@ def run_policies(
     if bar is not None:
         bar.close()
     return rec.rollouts(cfg, seeds), returns
+
+
+def _reference_rewards(team: Any, groups: Sequence[str]) -> dict[str, np.ndarray]:
+    """The reward hook's (B, n) rewards of the ``groups`` it pays that fly on their reference
+    controllers (the team's :meth:`~recon_env.team.BatchedTeam.rewards` covers its learners)."""
+    out = team.reward_fn(team.world)
+    paid = {}
+    for g in groups:
+        if g not in out:
+            continue
+        arr = np.asarray(out[g], dtype=np.float64)
+        if arr.shape != (team.B, len(team.names[g])):
+            raise ValueError(
+                f"reward_fn returned shape {arr.shape} for {g}, not {(team.B, len(team.names[g]))}"
+            )
+        if not np.isfinite(arr).all():
+            b, i = np.argwhere(~np.isfinite(arr))[0]
+            raise FloatingPointError(
+                f"reward_fn returned {arr[b, i]} for agent {team.names[g][i]!r}"
+            )
+        paid[g] = arr
+    return paid
 
 
 def simulate_batch(

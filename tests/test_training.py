@@ -18,7 +18,6 @@ from training.evaluate import (
     aggregate,
     evaluate_policy_on_seeds,
     format_table,
-    near_misses,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -132,10 +131,8 @@ def test_evaluation_matches_metrics_and_reference_policy():
     cfg = ReconConfig.paper(episode_steps=200)
     seeds = [1000, 1001]
     analytic = evaluate_policy_on_seeds("analytic", "uav", seeds, cfg)
-    assert analytic[0] == {
-        **metrics.summarize(simulate_batch(cfg, seeds=[1000])[0]),
-        "uav_near_misses": analytic[0]["uav_near_misses"],
-    }
+    assert analytic[0] == metrics.summarize(simulate_batch(cfg, seeds=[1000])[0])
+    assert isinstance(analytic[0]["uav_near_miss_count"], int)
     # the reference policy flown through the team: the same episodes up to float32 rounding
     ref = evaluate_policy_on_seeds(
         UAVReferencePolicy(cfg, normalize_actions=True), "uav", seeds, cfg
@@ -148,7 +145,8 @@ def test_evaluation_matches_metrics_and_reference_policy():
     table = format_table(ref, analytic, "uav")
     assert table.count("\n") == 2 + len(seeds)
     run = simulate_batch(cfg, seeds=[1016])[0]
-    assert near_misses(run) == 0 or metrics.uav_separation(run.uav_pos).min() < 0.1
+    misses = metrics.summarize(run)["uav_near_miss_count"]
+    assert misses == 0 or metrics.uav_separation(run.uav_pos).min() < 0.1
 
 
 def test_body_features_are_rotation_invariant():

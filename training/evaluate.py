@@ -4,7 +4,8 @@
 :class:`recon_env.team.BatchedTeam` (B = number of seeds, the other group on autopilot),
 records every episode into a :class:`recon_env.rollout.Rollout` with the loop of
 :func:`recon_env.rollout.run_policies` (the one :func:`recon_env.simulate_batch` uses), and
-returns :func:`recon_env.metrics.summarize` of each.
+returns :func:`recon_env.metrics.summarize` of each (near misses included:
+``uav_near_miss_count``).
 Environment b starts from ``numpy.random.default_rng(seeds[b])``, the same initial state as
 ``simulate(seed=seeds[b])``, so a learned policy and the analytic controller are compared on
 the same episodes. ``policy_or_model="analytic"`` (or None) runs the analytic controller
@@ -30,7 +31,7 @@ GROUP_METRICS = {
         "uav_radius_error_mean",
         "uav_radius_error_final",
         "uav_min_separation",
-        "uav_near_misses",
+        "uav_near_miss_count",
         "uav_avoidance_fraction",
         "uav_mean_abs_omega",
     ),
@@ -43,20 +44,6 @@ GROUP_METRICS = {
         "ugv_linked_distance_error_final",
     ),
 }
-NEAR_MISS = 0.1  # m, a UAV pair closer than this is a near miss (the reward's radius)
-
-
-def near_misses(rollout: Rollout, radius: float = NEAR_MISS) -> int:
-    """Number of near-miss events (:func:`recon_env.metrics.near_miss_count`): a pair of flying
-    UAVs coming closer than ``radius``, counted once per approach."""
-    return metrics.near_miss_count(rollout.uav_pos, radius, alive=rollout.uav_alive)
-
-
-def summarize(rollout: Rollout) -> dict[str, Any]:
-    """:func:`recon_env.metrics.summarize` plus ``uav_near_misses`` (closer than 0.1 m)."""
-    out = metrics.summarize(rollout)
-    out["uav_near_misses"] = near_misses(rollout)
-    return out
 
 
 def rollouts_on_seeds(
@@ -97,11 +84,12 @@ def evaluate_policy_on_seeds(
     steps: int | None = None,
     deterministic: bool = True,
 ) -> list[dict[str, Any]]:
-    """:func:`summarize` of each episode of :func:`rollouts_on_seeds` (one dict per seed)."""
+    """:func:`recon_env.metrics.summarize` of each episode of :func:`rollouts_on_seeds` (one
+    dict per seed)."""
     runs = rollouts_on_seeds(
         policy_or_model, group, seeds, config, steps=steps, deterministic=deterministic
     )
-    return [summarize(r) for r in runs]
+    return [metrics.summarize(r) for r in runs]
 
 
 def aggregate(results: Sequence[dict[str, Any]], group: str | None = None) -> dict[str, Any]:
@@ -115,7 +103,7 @@ def aggregate(results: Sequence[dict[str, Any]], group: str | None = None) -> di
             out[key] = None
         elif key in ("uav_min_separation", "ugv_min_distance", "ugv_final_min_distance"):
             out[key] = float(np.min(vals))
-        elif key == "uav_near_misses":
+        elif key == "uav_near_miss_count":
             out[key] = int(np.sum(vals))
         else:
             out[key] = float(np.mean(vals))
@@ -127,7 +115,7 @@ TABLE_COLUMNS = {
         ("uav_on_orbit_fraction", "on-orbit fraction", "{:.3f}"),
         ("uav_radius_error_mean", "mean radius err [m]", "{:.3f}"),
         ("uav_min_separation", "min UAV sep [m]", "{:.3f}"),
-        ("uav_near_misses", "near misses (<0.1 m)", "{:d}"),
+        ("uav_near_miss_count", "near misses (<0.1 m)", "{:d}"),
     ),
     "ugv": (
         ("ugv_convergence_step", "convergence step", "{:d}"),
@@ -157,7 +145,7 @@ def format_table(
     al, aa = aggregate(learned, group), aggregate(analytic, group)
     summary = []
     for k, _, fmt in cols:
-        f = "{:.1f}" if fmt == "{:d}" and k != "uav_near_misses" else fmt
+        f = "{:.1f}" if fmt == "{:d}" and k != "uav_near_miss_count" else fmt
         summary.append(cell(f, al.get(k), aa.get(k)))
     lines.append("| **all** | " + " | ".join(summary) + " |")
     return "\n".join(lines)
@@ -200,7 +188,5 @@ __all__ = [
     "evaluate_policy_on_seeds",
     "format_table",
     "main",
-    "near_misses",
     "rollouts_on_seeds",
-    "summarize",
 ]

@@ -1,0 +1,134 @@
+"""Benchmark harness: policies against the analytic baseline, with tables and plots.
+
+``run_benchmark(policies, group="uav", seeds=20, scenarios=("paper",), out=DIR)`` (and the
+command ``recon-env benchmark``) runs every policy on every scenario for every seed and
+reports per-episode metrics (:mod:`recon_env.metrics`), their means with 95 % Student-t
+confidence intervals, box plots and time series.
+
+Fairness
+    Environment b of seed s is reset with ``numpy.random.default_rng(s)`` for every policy and
+    scenario, so all policies start from the same initial conditions. The built-in ``random``
+    policy draws its actions from its own generator per (seed, group), seeded from s alone
+    (common random numbers: the same stream in every scenario and batch).
+
+Batching
+    All seeds of one (policy, scenario) run together in one batch of B = number of seeds
+    through :func:`recon_env.rollout.run_policies`, the package's one episode loop; a policy
+    is called once per step on the stacked ``(B * n, D)`` observations of its group. The group
+    not under test flies its reference controller. The wall time of an episode is the batch's
+    wall time divided by B.
+
+Observations
+    Every policy acts from the observations every API returns
+    (:meth:`recon_env.team.BatchedTeam.api_observations`): the default on-board observation
+    made finite, clipped into the group's observation Box and cast to float32, as the
+    PettingZoo env, the Gymnasium views and the SB3 VecEnv give it to a learner. (Only the
+    environments' autopilots, which are the ``analytic`` policy, act from the unclipped
+    float64 observation.)
+
+Returns
+    ``return_ugv`` / ``return_uav``: the episode return under the benchmark's reward, summed
+    over the steps and averaged over the group's agents, for both groups (also the group on
+    its reference controller); empty (n/a) for a group the reward does not pay.
+
+Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
+    ``analytic``  the reference controllers (:mod:`baselines.policies`), flown by the
+                  environment's autopilot: the episodes are :func:`recon_env.simulate`'s;
+    ``zero``      all-zero actions; ``random``: uniform in the action box;
+    ``PATH.zip``  a stable-baselines3 model, loaded with its algorithm (read from the zip's
+                  ``data`` entry; PPO, SAC, TD3, A2C, DDPG are tried in turn otherwise). A
+                  ``vecnormalize.pkl`` beside it supplies the observation normalization.
+                  An action box of [-1, 1] is taken as normalized (scaled to +-alpha_max or
+                  +-omega_max), any other box as physical units;
+    ``module:callable``  called with the keyword arguments among ``config`` and ``group`` that
+                  it accepts; returns an object with ``predict(obs) -> actions`` (or
+                  ``(actions, state)``), physical units unless the object has
+                  ``normalize_actions = True``, or a dict ``{group: such object}``;
+    ``A+B``       for ``group="both"``: the first part that fits each group acts for it.
+
+    **Security**: SB3 model files and ``vecnormalize.pkl`` are unpickled when loaded, which can
+    run arbitrary code. The benchmark loads only the files the user names (and the
+    ``vecnormalize.pkl`` beside a named model); never benchmark files from untrusted sources.
+
+Every policy is resolved, loaded and checked against every scenario (observation and action
+shapes, one probe call on a real observation) before the first episode runs; a missing file,
+an unknown name or a policy of the wrong group raises :class:`BenchmarkError` with the reason.
+
+Modules: :mod:`~recon_env.benchmark.scenarios` (the registry), :mod:`~.stats` (mean and
+Student-t interval, quantiles from :func:`scipy.stats.t.ppf`), :mod:`~.metric_specs` (what is
+reported), :mod:`~.policies` (specs, built-in actors, SB3 files), :mod:`~.run` (local and Ray
+runners), :mod:`~.report` (Markdown, CSV, JSON, figures), :mod:`~.cli` (the subcommand).
+"""
+
+from __future__ import annotations
+
+from recon_env.benchmark.cli import add_parser, cli_main, command_line, parse_seeds
+from recon_env.benchmark.errors import BenchmarkError
+from recon_env.benchmark.metric_specs import (
+    EPISODE_COLUMNS,
+    METRICS,
+    TIMING_COLUMNS,
+    MetricSpec,
+    episode_metrics,
+    summarize_rows,
+    table_metrics,
+)
+from recon_env.benchmark.policies import (
+    BUILTIN_POLICIES,
+    RANDOM_POLICY_STREAM,
+    SB3_ALGORITHMS,
+    Actor,
+    ActorPolicy,
+    ResolvedPolicy,
+    check_policies,
+    load_sb3,
+    resolve_policy,
+)
+from recon_env.benchmark.report import BenchmarkResult, save_plots
+from recon_env.benchmark.run import GROUP_CHOICES, MAX_SEEDS, resolve_seeds, run_benchmark
+from recon_env.benchmark.scenarios import (
+    FAULT_SCENARIOS,
+    SCENARIOS,
+    Scenario,
+    register_scenario,
+    resolve_scenarios,
+)
+from recon_env.benchmark.stats import Stat, mean_ci, t_ppf
+
+__all__ = [
+    "BUILTIN_POLICIES",
+    "EPISODE_COLUMNS",
+    "FAULT_SCENARIOS",
+    "GROUP_CHOICES",
+    "MAX_SEEDS",
+    "METRICS",
+    "RANDOM_POLICY_STREAM",
+    "SB3_ALGORITHMS",
+    "SCENARIOS",
+    "TIMING_COLUMNS",
+    "Actor",
+    "ActorPolicy",
+    "BenchmarkError",
+    "BenchmarkResult",
+    "MetricSpec",
+    "ResolvedPolicy",
+    "Scenario",
+    "Stat",
+    "add_parser",
+    "check_policies",
+    "cli_main",
+    "command_line",
+    "episode_metrics",
+    "load_sb3",
+    "mean_ci",
+    "parse_seeds",
+    "register_scenario",
+    "resolve_policy",
+    "resolve_scenarios",
+    "resolve_seeds",
+    "run_benchmark",
+    "save_plots",
+    "summarize_rows",
+    "t_ppf",
+    "table_metrics",
+]
