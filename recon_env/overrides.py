@@ -144,7 +144,17 @@ def build_config(
     try:
         return make(**overrides)
     except CONFIG_ERRORS as exc:
-        raise UsageError(f"{what}: {exc}") from None
+        raise UsageError(f"{what}: {config_error_text(exc, overrides)}") from None
+
+
+def config_error_text(exc: BaseException, overrides: Mapping[str, Any]) -> str:
+    """ReconConfig's error message, with the overrides in front (and the error's type) when
+    it names none of them (an overflow while checking a huge value names no field)."""
+    text = str(exc) or type(exc).__name__
+    if overrides and not any(key in text for key in overrides):
+        given = ", ".join(f"{key}={value!r}" for key, value in overrides.items())
+        text = f"{given} rejected: {type(exc).__name__}: {text}"
+    return text
 
 
 # ---------------------------------------------------------------------------- options

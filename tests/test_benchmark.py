@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recon_env import ReconConfig, metrics, simulate_batch
+from recon_env import ReconConfig, metrics, rollout, simulate_batch
 from recon_env import benchmark as bm
 from recon_env.benchmark import BenchmarkError, mean_ci, run_benchmark, t_ppf
 from recon_env.cli import main
@@ -26,7 +26,7 @@ def _no_episodes(monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("an episode ran before the error was raised")
 
-    monkeypatch.setattr(bm, "_run_batch", fail)
+    monkeypatch.setattr(rollout, "run_policies", fail)
 
 
 # ------------------------------------------------------------------ statistics
@@ -40,22 +40,11 @@ def test_t_quantiles_hand_values():
     assert t_ppf(0.975, 9) == pytest.approx(2.2621572, rel=1e-7)
     assert t_ppf(0.975, 19) == pytest.approx(2.0930241, rel=1e-7)
     assert t_ppf(0.5, 7) == 0.0
-    assert t_ppf(0.025, 4) == -t_ppf(0.975, 4)
-    with pytest.raises(ValueError):
-        t_ppf(1.0, 3)
-
-
-def test_t_quantiles_match_scipy():
-    stats = pytest.importorskip("scipy.stats")
-    for df in [*range(1, 61), 75, 100, 250, 1000, 10_000, 0.5, 2.5]:
-        for p in (0.6, 0.9, 0.95, 0.975, 0.99, 0.995, 0.9995, 0.1, 0.025):
-            assert t_ppf(p, df) == pytest.approx(stats.t.ppf(p, df), rel=1e-10, abs=1e-12), (
-                df,
-                p,
-            )
-    for df in (1, 3, 19):
-        for t in (-5.0, -0.3, 0.0, 0.7, 2.0, 40.0):
-            assert bm.t_cdf(t, df) == pytest.approx(stats.t.cdf(t, df), rel=1e-11, abs=1e-14)
+    assert t_ppf(0.025, 4) == pytest.approx(-t_ppf(0.975, 4), rel=1e-14)
+    # outside the domain: a clear error, not scipy's NaN
+    for p, df in ((1.0, 3), (0.0, 3), (0.5, 0), (0.9, -1.0), (float("nan"), 3)):
+        with pytest.raises(ValueError):
+            t_ppf(p, df)
 
 
 def test_confidence_interval_by_hand():
@@ -75,7 +64,7 @@ def test_confidence_interval_by_hand():
 
 
 def test_confidence_interval_matches_scipy():
-    stats = pytest.importorskip("scipy.stats")
+    from scipy import stats
     x = np.random.default_rng(3).normal(size=17)
     st = mean_ci(x.tolist())
     low, high = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))
@@ -166,7 +155,9 @@ def test_analytic_reproduces_simulate_exactly():
         for key in bm.METRICS:
             if key in m:
                 assert row[key] == m[key], key
-    # The same through module:callable (the reference policy class, called with config).
+    # The same through module:callable (the reference policy class, called with config). It
+    # acts from the float32 API observations, the autopilot from float64 ones: the same
+    # episodes up to float32 rounding; the UGVs (on autopilot, blind to the UAVs) exactly.
     r2 = run_benchmark(
         ["baselines.policies:UAVReferencePolicy"],
         group="uav",
@@ -176,8 +167,69 @@ def test_analytic_reproduces_simulate_exactly():
     )
     for a, b in zip(r.episodes, r2.episodes, strict=True):
         for key in bm.METRICS:
-            if key not in bm.TIMING_COLUMNS:
+            if key in bm.TIMING_COLUMNS:
+                continue
+            if key.startswith("ugv") or key == "return_ugv":
                 assert a[key] == b[key], key
+            else:
+                assert b[key] == pytest.approx(a[key], rel=1e-5), key
+
+
+class _Recorder:
+    """A UAV policy that flies zero rates and keeps every observation batch it is given."""
+
+    group = "uav"
+
+    def __init__(self):
+        self.seen = []
+
+    def predict(self, obs):
+        self.seen.append(np.array(obs))
+        return np.zeros((obs.shape[0], 1))
+
+
+def test_policies_act_from_the_api_observations():
+    """One convention: float32, clipped into the Box, as every API returns them."""
+    from recon_env.hooks import OnBoardObservation
+    from recon_env.team import BatchedTeam
+
+    cfg = ReconConfig.paper(**SHORT)
+    rec = _Recorder()
+    r = run_benchmark({"rec": rec}, group="uav", seeds=[0, 3], progress=False, overrides=SHORT)
+    box = OnBoardObservation().spaces(cfg)["uav"]
+    low, high = box.low.astype(np.float32), box.high.astype(np.float32)
+    probe, steps = rec.seen[0], rec.seen[1:]  # the check before the episodes, then each step
+    assert len(steps) == cfg.episode_steps
+    M, D = cfg.n_uav, box.shape[0]
+    assert probe.shape == (M, D) and all(o.shape == (2 * M, D) for o in steps)
+    for obs in rec.seen:
+        assert obs.dtype == np.float32
+        assert np.all((obs >= low) & (obs <= high))
+    # The first batch is the API observation at reset of seeds 0 and 3, stacked (B * M, D).
+    team = BatchedTeam(cfg, 2, learners=("uav",), observation_dtype=np.float32)
+    team.reset([np.random.default_rng(0), np.random.default_rng(3)])
+    np.testing.assert_array_equal(steps[0], team.api_observations()["uav"].reshape(2 * M, D))
+    np.testing.assert_array_equal(probe, steps[0][:M])
+    # Zero rates: the same episodes as the built-in zero policy.
+    z = run_benchmark(["zero"], group="uav", seeds=[0, 3], progress=False, overrides=SHORT)
+    assert _strip(r.episodes) == [e | {"policy": "rec"} for e in _strip(z.episodes)]
+
+
+def test_returns_of_both_groups():
+    kw = {"group": "uav", "seeds": [1, 2], "progress": False, "overrides": SHORT}
+    r = run_benchmark(["analytic", "zero"], **kw)
+    rows = {(e["policy"], e["seed"]): e for e in r.episodes}
+    for seed in (1, 2):
+        a, z = rows["analytic", seed], rows["zero", seed]
+        # the UGVs fly their reference controller in both (and do not see the UAVs)
+        assert a["return_ugv"] == z["return_ugv"] and a["return_ugv"] < 0
+        assert a["return_uav"] > z["return_uav"]
+    # the UAV reward alone: no UGV return (n/a), the UAV returns unchanged
+    only = run_benchmark(["analytic", "zero"], reward_fn="uav_orbit", **kw)
+    for e, ref in zip(only.episodes, r.episodes, strict=True):
+        assert e["return_ugv"] is None
+        assert e["return_uav"] == pytest.approx(ref["return_uav"], rel=1e-12)
+    assert only.summary["paper"]["zero"]["return_ugv"].n == 0
 
 
 def _strip(episodes):

@@ -1,8 +1,10 @@
-"""The ``recon-env simulate`` command line: outputs, --set overrides, errors, M = 0."""
+"""The ``recon-env`` command line: simulate's outputs, --set overrides, render, --version,
+and the usage errors (one line on stderr, exit code 2) of all three commands."""
 
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,11 +12,13 @@ from pathlib import Path
 import pytest
 
 from recon_env import metrics
-from recon_env.cli import main, parse_value
+from recon_env.cli import main
 from recon_env.config import ReconConfig
+from recon_env.overrides import parse_value
 from recon_env.plots import FIGURES, save_all
 from recon_env.rollout import simulate
 
+ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNGS = (
     "fig2_initial.png",
@@ -173,3 +177,134 @@ def test_render_writes_a_gif(tmp_path):
     with Image.open(out) as im:
         assert im.n_frames == 3 and im.size[0] > 100
     assert main([*args, "--out", str(tmp_path / "run.txt")]) == 2
+
+
+# ---------------------------------------------------------------------- version, bad values
+def test_version_prints_the_package_version(capsys):
+    import tomllib
+
+    import recon_env
+
+    assert main(["--version"]) == 0
+    out = capsys.readouterr().out
+    assert out == f"recon-env {recon_env.__version__}\n"
+    assert re.fullmatch(r"recon-env \d+\.\d+\.\d+\n", out)
+    # the distribution's version is the package's (one source of truth)
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    if "version" in project:
+        assert project["version"] == recon_env.__version__
+    else:
+        assert "version" in project.get("dynamic", [])
+
+
+def _one_line_error(capsys, *needles: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert "error" in err and "Traceback" not in err
+    for needle in needles:
+        assert needle in err, (needle, err)
+    return err
+
+
+def _commands(tmp_path: Path) -> dict[str, list[str]]:
+    """The three commands, each as short as it gets."""
+    return {
+        "simulate": ["simulate", "--steps", "2", "--no-progress", "--no-figures"],
+        "render": ["render", "--steps", "2", "--no-progress"],
+        "benchmark": ["benchmark", "--policies", "zero", "--seeds", "1", "--steps", "2"]
+        + ["--no-progress", "--no-plots"],
+    }
+
+
+def _out(command: str, tmp_path: Path) -> Path:
+    return tmp_path / ("run.gif" if command == "render" else "out")
+
+
+@pytest.mark.parametrize("command", ["simulate", "render", "benchmark"])
+def test_overflowing_set_value_is_a_usage_error(tmp_path, capsys, command):
+    argv = [*_commands(tmp_path)[command], "--out", str(_out(command, tmp_path))]
+    assert main([*argv, "--set", "ugv_min_separation=1e300"]) == 2
+    _one_line_error(capsys, "ugv_min_separation")
+    assert not _out(command, tmp_path).exists()
+
+
+@pytest.mark.parametrize("error", [ValueError, OverflowError, TypeError])
+@pytest.mark.parametrize("command", ["simulate", "render", "benchmark"])
+def test_any_config_rejection_is_a_usage_error(tmp_path, capsys, monkeypatch, command, error):
+    """Whatever ReconConfig raises of these for a --set value: one line, exit code 2."""
+    from recon_env import benchmark, cli
+
+    def reject(**overrides):
+        if "T" in overrides:
+            raise error(f"T: rejected ({error.__name__})")
+        return ReconConfig.paper(**overrides)
+
+    monkeypatch.setitem(cli.PRESETS, "paper", reject)
+    monkeypatch.setitem(
+        benchmark.SCENARIOS, "paper", benchmark.Scenario("paper", "rejecting", reject)
+    )
+    argv = [*_commands(tmp_path)[command], "--out", str(_out(command, tmp_path))]
+    assert main([*argv, "--set", "T=0.5"]) == 2
+    _one_line_error(capsys, "T: rejected", error.__name__)
+
+
+@pytest.mark.parametrize("seeds", ["99999999999999999999999", "0-99999999999999999999999"])
+def test_huge_seed_count_is_a_usage_error(tmp_path, capsys, seeds):
+    out = tmp_path / "out"
+    argv = ["benchmark", "--policies", "zero", "--seeds", seeds, "--out", str(out)]
+    assert main([*argv, "--no-progress"]) == 2
+    _one_line_error(capsys, "--seeds", "at most")
+    assert not out.exists()
+
+
+def test_huge_seed_value_is_a_seed(tmp_path):
+    """A seed is any non-negative integer (numpy's SeedSequence takes big ones)."""
+    big = 99999999999999999999999
+    argv = ["simulate", "--seed", str(big), "--steps", "2", "--no-progress", "--no-figures"]
+    assert main([*argv, "--out", str(tmp_path / "big")]) == 0
+    assert json.loads((tmp_path / "big" / "summary.json").read_text())["seed"] == big
+
+
+@pytest.mark.parametrize("command", ["simulate", "benchmark"])
+def test_out_naming_an_existing_file(tmp_path, capsys, command):
+    existing = tmp_path / "taken"
+    existing.write_text("keep me")
+    argv = [*_commands(tmp_path)[command], "--out", str(existing)]
+    assert main(argv) == 2
+    _one_line_error(capsys, "--out", "taken", "not a directory")
+    assert existing.read_text() == "keep me"
+    # a file where a parent folder must be
+    assert main([*_commands(tmp_path)[command], "--out", str(existing / "sub")]) == 2
+    _one_line_error(capsys, "--out", "not a directory")
+
+
+def test_render_out_must_be_a_writable_file_name(tmp_path, capsys):
+    folder = tmp_path / "clip.gif"
+    folder.mkdir()
+    argv = _commands(tmp_path)["render"]
+    assert main([*argv, "--out", str(folder)]) == 2
+    _one_line_error(capsys, "--out", "is a directory")
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
+    assert main([*argv, "--out", str(blocker / "run.gif")]) == 2
+    _one_line_error(capsys, "--out", "not a directory")
+
+
+def test_usage_errors_leave_no_traceback_in_a_process(tmp_path):
+    """The installed entry point: exit code 2 and one line on stderr, nothing else."""
+    (tmp_path / "taken").write_text("")
+    for extra in (
+        ["benchmark", "--seeds", "99999999999999999999999", "--out", str(tmp_path / "b")],
+        ["simulate", "--out", str(tmp_path / "taken")],
+        ["simulate", "--set", "ugv_min_separation=1e300", "--out", str(tmp_path / "s")],
+    ):
+        proc = subprocess.run(
+            [sys.executable, "-m", "recon_env", *extra, "--no-progress"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        assert proc.returncode == 2, (extra, proc.stderr)
+        assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert proc.stdout == ""

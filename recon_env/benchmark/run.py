@@ -29,7 +29,7 @@ from recon_env.benchmark.scenarios import SCENARIOS, resolve_scenarios
 from recon_env.benchmark.stats import Stat
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
-from recon_env.overrides import CONFIG_ERRORS
+from recon_env.overrides import CONFIG_ERRORS, config_error_text
 from recon_env.rollout import Rollout
 
 GROUP_CHOICES = ("ugv", "uav", "both")
@@ -130,7 +130,8 @@ def _prepare(
         try:
             configs[s] = SCENARIOS[s].config(**dict(overrides or {}))
         except CONFIG_ERRORS as exc:
-            raise BenchmarkError(f"scenario {s!r}: {exc}") from None
+            text = config_error_text(exc, overrides or {})
+            raise BenchmarkError(f"scenario {s!r}: {text}") from None
     try:
         reward = resolve_reward_fn(reward_fn)
     except (TypeError, ValueError) as exc:
