@@ -65,6 +65,7 @@ def test_confidence_interval_by_hand():
 
 def test_confidence_interval_matches_scipy():
     from scipy import stats
+
     x = np.random.default_rng(3).normal(size=17)
     st = mean_ci(x.tolist())
     low, high = stats.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=stats.sem(x))

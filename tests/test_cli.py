@@ -211,8 +211,10 @@ def _commands(tmp_path: Path) -> dict[str, list[str]]:
     return {
         "simulate": ["simulate", "--steps", "2", "--no-progress", "--no-figures"],
         "render": ["render", "--steps", "2", "--no-progress"],
-        "benchmark": ["benchmark", "--policies", "zero", "--seeds", "1", "--steps", "2"]
-        + ["--no-progress", "--no-plots"],
+        "benchmark": [
+            *("benchmark", "--policies", "zero", "--seeds", "1", "--steps", "2"),
+            *("--no-progress", "--no-plots"),
+        ],
     }
 
 
