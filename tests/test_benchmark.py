@@ -442,3 +442,29 @@ def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
     ppo = tmp_path / "ppo" / "model.zip"
     _tiny_model("uav", ppo, algo="PPO")
     assert bm.resolve_policy(str(ppo)).payload["algorithm"] == "PPO"
+
+
+class _Transposed:
+    """A UAV policy answering (1, rows) for rows observations: the right size, wrong shape."""
+
+    def predict(self, obs):
+        return np.zeros((1, obs.shape[0]))
+
+
+def test_actions_of_the_wrong_shape_fail_before_any_episode(monkeypatch):
+    _no_episodes(monkeypatch)
+    with pytest.raises(BenchmarkError, match=r"shape \(1, 4\) for 4 observations"):
+        run_benchmark({"t": _Transposed()}, group="uav", seeds=2, progress=False)
+
+
+def test_the_benchmark_does_not_import_the_cli():
+    """No import cycle: recon_env.cli imports the benchmark's subcommand, never the reverse."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, recon_env.benchmark, recon_env.overrides; "
+        "assert 'recon_env.cli' not in sys.modules, 'recon_env.cli was imported'"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
