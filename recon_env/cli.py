@@ -24,13 +24,13 @@ from pathlib import Path
 from typing import Any
 
 import recon_env
-from recon_env import overrides as overrides_mod
 from recon_env.benchmark.cli import add_parser as add_benchmark_parser
 from recon_env.benchmark.cli import cli_main as benchmark_main
 from recon_env.config import ReconConfig
 from recon_env.metrics import json_safe
 from recon_env.overrides import (
     UsageError,
+    build_config,
     check_output_dir,
     check_output_file,
     int_at_least,
@@ -45,11 +45,6 @@ PRESETS: dict[str, Callable[..., ReconConfig]] = {
 }
 _seed = int_at_least(0)
 _count = int_at_least(1)
-
-
-def build_config(preset: str, overrides: dict[str, Any]) -> ReconConfig:
-    """The preset with the overrides applied; ReconConfig's errors become :class:`UsageError`."""
-    return overrides_mod.build_config(PRESETS[preset], overrides)
 
 
 # ---------------------------------------------------------------------------- output
@@ -142,7 +137,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:
         overrides["episode_steps"] = args.steps
-    config = build_config(args.preset, overrides)
+    config = build_config(PRESETS[args.preset], overrides)
     seed = resolve_seed(args.seed)
     env = ReconParallelEnv(config, learners=(), render_mode="rgb_array")
     env.reset(seed=seed)
@@ -179,7 +174,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:
         overrides["episode_steps"] = args.steps
-    config = build_config(args.preset, overrides)
+    config = build_config(PRESETS[args.preset], overrides)
     seed = resolve_seed(args.seed)
 
     t0 = time.perf_counter()
