@@ -160,7 +160,7 @@ def test_analytic_reproduces_simulate_exactly():
     # acts from the float32 API observations, the autopilot from float64 ones: the same
     # episodes up to float32 rounding; the UGVs (on autopilot, blind to the UAVs) exactly.
     r2 = run_benchmark(
-        ["baselines.policies:UAVReferencePolicy"],
+        ["recon_env.controllers:UAVReferencePolicy"],
         group="uav",
         seeds=seeds,
         progress=False,
@@ -353,9 +353,9 @@ def test_missing_policy_file_fails_before_any_episode(tmp_path, monkeypatch, cap
         (["analytic"], ("paper", "nowhere"), "unknown scenario"),
         (["analytic", "analytic"], ("paper",), "repeated policy name"),
         (["no_such_module_xyz:make"], ("paper",), "cannot import"),
-        (["baselines.policies:Nothing"], ("paper",), "has no attribute"),
+        (["recon_env.controllers:Nothing"], ("paper",), "has no attribute"),
         # a UGV policy offered for the UAVs (its .group says so)
-        (["baselines.policies:UGVReferencePolicy"], ("paper",), "not a uav policy"),
+        (["recon_env.controllers:UGVReferencePolicy"], ("paper",), "not a uav policy"),
     ],
 )
 def test_bad_policies_fail_before_any_episode(monkeypatch, policies, scenarios, message):

@@ -32,7 +32,7 @@ Returns
     its reference controller); empty (n/a) for a group the reward does not pay.
 
 Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
-    ``analytic``  the reference controllers (:mod:`baselines.policies`), flown by the
+    ``analytic``  the reference controllers (:mod:`recon_env.controllers`), flown by the
                   environment's autopilot: the episodes are :func:`recon_env.simulate`'s;
     ``zero``      all-zero actions; ``random``: uniform in the action box;
     ``PATH.zip``  a stable-baselines3 model, loaded with its algorithm (read from the zip's

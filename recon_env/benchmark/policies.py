@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from recon_env.benchmark.errors import BenchmarkError
+from recon_env.body_frame import OBS_TRANSFORMS
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 from recon_env.rollout import policy_actions
@@ -256,13 +257,6 @@ def _sb3_transform(payload: dict, group: str, config: ReconConfig) -> Callable |
     name = "default" if train is None else str(train.get("observation", "default"))
     if name == "default":
         return None
-    try:
-        from baselines.learned import OBS_TRANSFORMS
-    except ImportError as exc:
-        raise BenchmarkError(
-            f"policy {str(payload['path'])!r} was trained on observation {name!r}, but "
-            f"baselines.learned cannot be imported: {exc}"
-        ) from exc
     if name not in OBS_TRANSFORMS:
         raise BenchmarkError(
             f"policy {str(payload['path'])!r} was trained on observation {name!r}, which is "
