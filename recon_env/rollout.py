@@ -1,4 +1,6 @@
-"""Closed loop: both groups on their reference controllers through the batched core."""
+"""Closed-loop episodes recorded as :class:`Rollout` s: :func:`run_policies`, the package's one
+episode loop (policies for some groups, the reference controllers for the others), and
+:func:`simulate` / :func:`simulate_batch`, both groups on their reference controllers."""
 
 from __future__ import annotations
 
