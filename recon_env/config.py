@@ -10,19 +10,33 @@ Derived overrides go through :func:`dataclasses.replace` or :meth:`ReconConfig.r
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from recon_env import consensus as _consensus
 from recon_env import graph as _graph
+from recon_env.consensus import OWN_STATES
 
 GRAPHS = ("complete", "ring", "knearest", "matrix")
-OWN_STATES = ("broadcast", "current")
 AVOIDANCE_TRIGGERS = ("cpa", "distance")
 
 PAPER_D = (0.2432, 0.4865, 0.7297, 0.9730)
+
+# Sane limits (documented in the ReconConfig docstring). Inside them every quantity the
+# simulator computes stays finite in float64 and every observation finite in float32.
+FLOAT_LIMIT = 1e15  # |x| of every real field and range end [SI units]
+T_MIN = 1e-9  # smallest sampling period [s] (the M10 finite differences divide by T^2)
+STATE_LIMIT = 1e30  # largest position / velocity bound over an episode (observations.bounds)
+MAX_STEPS = 10**12  # episode_steps and every step-valued field
+MAX_UGV = 10**6
+MAX_UAV = 10**4
+MAX_EXPECTED_DRAWS = 10_000  # whole-set redraws of the UGV positions accepted on average
+STABILITY_MAX_N = 64  # the loop-stability check is made for N <= this (its cost grows as N^4)
+STABILITY_TOL = 1e-6  # growth per TDMA cycle tolerated in the relative modes
 
 
 def _fail(name: str, reason: str) -> None:
@@ -30,13 +44,24 @@ def _fail(name: str, reason: str) -> None:
 
 
 def _finite(name: str, value: Any) -> float:
+    if isinstance(value, bool | np.bool_):
+        _fail(name, f"must be a real number, got {value!r}")
     try:
         v = float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         _fail(name, f"must be a real number, got {value!r}")
     if not math.isfinite(v):
         _fail(name, f"must be finite, got {value!r}")
+    if abs(v) > FLOAT_LIMIT:
+        _fail(name, f"|{v:.6g}| exceeds the limit {FLOAT_LIMIT:.0e} of a real field")
     return v
+
+
+def _bool(name: str, value: Any) -> bool:
+    """Only bool and numpy bool: strings such as "false", numbers or NaN are refused."""
+    if not isinstance(value, bool | np.bool_):
+        _fail(name, f"must be a bool (True or False), got {value!r}")
+    return bool(value)
 
 
 def _positive(name: str, value: Any) -> float:
@@ -46,10 +71,75 @@ def _positive(name: str, value: Any) -> float:
     return v
 
 
-def _int(name: str, value: Any) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+def _int(name: str, value: Any, limit: int = MAX_STEPS) -> int:
+    """An int (Python or numpy, not bool) with |value| <= limit (so it fits int64)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
         _fail(name, f"must be an int, got {value!r}")
-    return int(value)
+    v = int(value)
+    if abs(v) > limit:
+        _fail(name, f"{v} exceeds the limit {limit:.0e}")
+    return v
+
+
+def _pair_close_probability(sep: float, side: float) -> float:
+    """P(||x - y|| < sep) for x, y uniform in a square of side ``side`` (exact for
+    sep <= side; 1 above, a conservative value)."""
+    t = sep / side
+    if t >= 1.0:
+        return 1.0
+    return math.pi * t**2 - 8.0 / 3.0 * t**3 + 0.5 * t**4
+
+
+def separation_draw_probability(n: int, sep: float, side: float) -> float:
+    """Estimated probability that one draw of n uniform positions in a square of side
+    ``side`` keeps every pair at least ``sep`` apart: prod_{k<n} (1 - k p), p the probability
+    that one pair is closer (UGV k must avoid the k before it; overlaps of their exclusion
+    disks are ignored, which errs on the low side)."""
+    if sep <= 0.0:
+        return 1.0
+    p = _pair_close_probability(sep, side)
+    log_p = 0.0
+    for k in range(1, n):
+        if k * p >= 1.0:
+            return 0.0
+        log_p += math.log1p(-k * p)
+    return math.exp(log_p)
+
+
+@functools.lru_cache(maxsize=256)
+def knearest_connect_probability(n: int, k: int) -> float | None:
+    """Estimated probability that the symmetrized k-nearest graph of n uniform positions in a
+    square is connected (scale-free, so one value per (n, k)): the fraction of a fixed-seed
+    pilot of min(10^4, 2e6 / n^2) draws; None when that pilot would be below 16 draws (n > 353;
+    not estimated). Costs about 10-50 ms once per (n, k)."""
+    pilot = min(10_000, 2_000_000 // (n * n))
+    if pilot < 16:
+        return None
+    rng = np.random.default_rng([0x6B6E6E, n, k])
+    done = 0
+    hits = 0
+    while done < pilot:
+        size = min(pilot - done, 1000)
+        pos = rng.uniform(0.0, 1.0, size=(size, n, 2))
+        hits += int(np.count_nonzero(_graph.is_connected(_graph.knearest(pos, k))))
+        done += size
+    return hits / pilot
+
+
+@functools.lru_cache(maxsize=256)
+def _relative_radius(
+    adjacency: tuple, order: tuple, own_state: str, compensation: bool, gain: float, kappa: float
+) -> float:
+    n = len(order)
+    adj = np.array(adjacency, dtype=bool).reshape(n, n)
+    cycle = _consensus.linearized_cycle_map(
+        adj, order, own_state, delay_compensation=compensation, gain=gain, kappa=kappa
+    )
+    # Fast path: with no eigenvalue above the tolerance there is nothing to classify.
+    radius = float(np.abs(np.linalg.eigvals(cycle)).max())
+    if radius <= 1.0 + STABILITY_TOL:
+        return radius
+    return _consensus.relative_spectral_radius(cycle, n)
 
 
 def _range(name: str, value: Any) -> tuple[float, float]:
@@ -92,6 +182,17 @@ class ReconConfig:
     r_d: desired inter-UGV distance [m].
     kappa: weight of the predicted-distance term in M5 [dimensionless].
     alpha_max: per-axis UGV acceleration bound applied by the plant [m/s^2].
+    allow_unstable: accept a configuration whose UGV reference loop is linearly unstable
+        (bool, default False). The check (docs/stability.md): the TDMA cycle map of M1-M7
+        with every pair potential linearized as an isotropic spring of stiffness 2a (its
+        largest curvature), per axis, in y = T u units, depends on g = 2 a T^2 [-], kappa,
+        the graph (``knearest``: the complete graph, its densest case), tdma_order,
+        own_state and delay_compensation; a configuration is refused, naming ``T``, when a
+        mode that moves the UGVs relative to each other has modulus > 1 + 1e-6 per cycle,
+        for kappa as configured and for kappa = 0 (the undamped cross-link direction).
+        Rigid motions of the whole flock are not counted. Checked for N <= 64 (the cost
+        grows as N^4; above, nothing is checked) and a > 0. Examples, paper preset: T = 1e-3
+        s gives 0.981, T = 5e-3 s 0.617, T = 0.01 s 2.27 (refused), T = 0.05 s 2300.
 
     UAVs (MODEL.md section 3)
     -------------------------
@@ -113,7 +214,18 @@ class ReconConfig:
     ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m].
     ugv_vel_range: each coordinate of u_i(0) uniform in this interval [m/s].
     ugv_min_separation: UGV positions are redrawn while some pair is closer than this [m]
-        (0 disables the redraw).
+        (0 disables the redraw). A configuration whose redraw cannot succeed quickly is
+        refused at construction (issue 15, item 3): the probability that one whole-set draw
+        succeeds is estimated as prod_{k<N} (1 - k p), p the exact probability that two
+        uniform points of the square are closer than the separation, times (for
+        ``graph="knearest"`` without ``allow_disconnected``) the connection probability of
+        the k-nearest graph measured once per (N, knn_k) by a fixed-seed pilot of
+        min(10^4, 2e6 / N^2) uniform draws (not estimated for N > 353); when more than 10^4
+        redraws are expected, ``ugv_min_separation`` (or ``knn_k`` when the graph dominates)
+        is named with the numbers. The sampler itself is unchanged, so accepted
+        configurations draw exactly what they drew before (the paper preset: probability
+        0.81 per draw). Examples: N = 100 or 60 in the paper's square, or ``knn_k=1`` with
+        N = 30, are refused; N = 38 is accepted.
     uav_pos_range: each coordinate of p_m(0) uniform in this interval [m].
     uav_heading_range: theta_m(0) = atan2 of a vector with coordinates uniform in this
         interval [m] (the paper's construction; only its direction matters).
@@ -135,9 +247,21 @@ class ReconConfig:
     uav_lost: index of a UAV that is lost (F6): it stops and vanishes from the others' sensing.
     uav_lost_step: step of that loss; None draws it uniformly in 1..K-1 at reset.
 
+    Limits (issue 15, items 5 and 7; values beyond them are refused, naming the field)
+    -------------------------------------------------------------------------------
+    Every real field and range end: finite, |x| <= 1e15. T >= 1e-9 s. Integers: int or
+    numpy int (not bool), n_ugv <= 1e6, len(d) <= 1e4, episode_steps, forget_after and the
+    fault steps <= 1e12. The worst-case bounds of ``recon_env.observations.bounds`` (from
+    alpha_max T K and K T max(|u|, V)) must stay <= 1e30, so that observations are finite
+    in float32 and no product of the simulator overflows float64. Booleans: bool or numpy
+    bool only (a string such as ``"false"`` is refused, not read as True).
+
     Version history
     ---------------
     v0: first release (MODEL.md M1-M16, fault models F1-F6).
+    v0 (issue 15): stricter validation (limits, booleans, drawable initial conditions, loop
+    stability with ``allow_unstable``); every configuration accepted draws and steps as
+    before.
     """
 
     # team and communication
@@ -155,6 +279,7 @@ class ReconConfig:
     r_d: float = 1.0
     kappa: float = 1.0
     alpha_max: float = 1e4
+    allow_unstable: bool = False
     # UAVs
     d: tuple[float, ...] = PAPER_D
     n_uav: int | None = None
@@ -213,21 +338,26 @@ class ReconConfig:
     def __post_init__(self) -> None:
         set_ = object.__setattr__
         # --- team
-        n = _int("n_ugv", self.n_ugv)
+        n = _int("n_ugv", self.n_ugv, MAX_UGV)
         if n < 2:
             _fail("n_ugv", f"needs at least 2 UGVs, got {n}")
         set_(self, "n_ugv", n)
         if self.graph not in GRAPHS:
             _fail("graph", f"unknown graph {self.graph!r}; choose one of {GRAPHS}")
-        set_(self, "knn_k", _int("knn_k", self.knn_k))
+        set_(self, "knn_k", _int("knn_k", self.knn_k, MAX_UGV))
         if self.graph == "knearest" and not 1 <= self.knn_k <= n - 1:
             _fail("knn_k", f"must be in 1..N-1 = 1..{n - 1}, got {self.knn_k}")
         if self.graph == "matrix":
             if self.adjacency is None:
                 _fail("adjacency", 'graph="matrix" needs an adjacency matrix')
-            adj = np.asarray(self.adjacency)
+            try:
+                adj = np.asarray(self.adjacency)
+            except (TypeError, ValueError):  # ragged rows
+                _fail("adjacency", f"must be an N x N = {n} x {n} matrix of 0/1 (ragged rows?)")
             if adj.shape != (n, n):
                 _fail("adjacency", f"must be N x N = {n} x {n}, got shape {adj.shape}")
+            if adj.dtype.kind not in "biuf":
+                _fail("adjacency", f"entries must be 0 or 1, got dtype {adj.dtype}")
             if not np.all((adj == 0) | (adj == 1)):
                 _fail("adjacency", "entries must be 0 or 1")
             if np.any(np.diag(adj) != 0):
@@ -237,10 +367,11 @@ class ReconConfig:
             set_(self, "adjacency", tuple(tuple(int(x) for x in row) for row in adj))
         elif self.adjacency is not None:
             _fail("adjacency", f'is only used with graph="matrix", not graph={self.graph!r}')
-        set_(self, "allow_disconnected", bool(self.allow_disconnected))
-        static = self.graph in ("complete", "ring", "matrix")
+        set_(self, "allow_disconnected", _bool("allow_disconnected", self.allow_disconnected))
+        set_(self, "allow_unstable", _bool("allow_unstable", self.allow_unstable))
+        # complete and ring graphs (N >= 2) are connected: no (N, N) matrix is built for them.
         if (
-            static
+            self.graph == "matrix"
             and not self.allow_disconnected
             and not _graph.is_connected(self.static_adjacency())
         ):
@@ -257,7 +388,7 @@ class ReconConfig:
                 )
         else:
             try:
-                order = tuple(_int("tdma_order", x) for x in self.tdma_order)
+                order = tuple(_int("tdma_order", x, MAX_UGV) for x in self.tdma_order)
             except TypeError:
                 _fail(
                     "tdma_order", f'must be "ascending" or a permutation, got {self.tdma_order!r}'
@@ -265,11 +396,13 @@ class ReconConfig:
             if sorted(order) != list(range(n)):
                 _fail("tdma_order", f"must be a permutation of 0..{n - 1}, got {order}")
             set_(self, "tdma_order", order)
-        set_(self, "delay_compensation", bool(self.delay_compensation))
+        set_(self, "delay_compensation", _bool("delay_compensation", self.delay_compensation))
         if self.own_state not in OWN_STATES:
             _fail("own_state", f"unknown option {self.own_state!r}; choose one of {OWN_STATES}")
         # --- UGVs
         set_(self, "T", _positive("T", self.T))
+        if self.T < T_MIN:
+            _fail("T", f"{self.T:.6g} s is below the smallest sampling period {T_MIN:.0e} s")
         a = _finite("a", self.a)
         if a < 0:
             _fail("a", f"must be >= 0, got {self.a!r}")
@@ -288,6 +421,8 @@ class ReconConfig:
             if not (math.isfinite(x) and x > 0):
                 _fail("d", f"every orbit radius must be finite and > 0, got {d}")
         set_(self, "d", d)
+        if len(d) > MAX_UAV:
+            _fail("d", f"{len(d)} UAVs exceed the limit {MAX_UAV}")
         if self.n_uav is None:
             set_(self, "n_uav", len(d))
         elif _int("n_uav", self.n_uav) != len(d):
@@ -314,7 +449,7 @@ class ReconConfig:
                 f"unknown option {self.avoidance_trigger!r}; choose one of {AVOIDANCE_TRIGGERS}",
             )
         # --- episode and initial conditions
-        if _int("episode_steps", self.episode_steps) < 1:
+        if _int("episode_steps", self.episode_steps, MAX_STEPS) < 1:
             _fail("episode_steps", f"must be >= 1, got {self.episode_steps}")
         set_(self, "episode_steps", int(self.episode_steps))
         for name in ("ugv_pos_range", "ugv_vel_range", "uav_pos_range", "uav_heading_range"):
@@ -322,15 +457,8 @@ class ReconConfig:
         sep = _finite("ugv_min_separation", self.ugv_min_separation)
         if sep < 0:
             _fail("ugv_min_separation", f"must be >= 0, got {sep}")
-        lo, hi = self.ugv_pos_range
-        # A redraw that can never succeed would loop forever: require the square to hold N
-        # disks of diameter `sep` with a wide margin (packing density below 0.3).
-        if sep > 0 and n * math.pi * (sep / 2) ** 2 > 0.3 * (hi - lo + sep) ** 2:
-            _fail(
-                "ugv_min_separation",
-                f"{sep} m is too large to place {n} UGVs in ugv_pos_range {self.ugv_pos_range}",
-            )
         set_(self, "ugv_min_separation", sep)
+        self._check_draws()
         # --- faults
         for name in ("packet_loss", "burst_p_enter", "burst_loss"):
             p = _finite(name, getattr(self, name))
@@ -347,7 +475,7 @@ class ReconConfig:
         for name, count in (("jammed_ugv", n), ("ugv_failure", n), ("uav_lost", len(d))):
             value = getattr(self, name)
             if value is not None:
-                if not 0 <= _int(name, value) < count:
+                if not 0 <= _int(name, value, MAX_UGV) < count:
                     _fail(name, f"must be an index in 0..{count - 1}, got {value}")
                 set_(self, name, int(value))
         for name, owner in (("ugv_failure_step", "ugv_failure"), ("uav_lost_step", "uav_lost")):
@@ -355,11 +483,102 @@ class ReconConfig:
             if value is not None:
                 if getattr(self, owner) is None:
                     _fail(name, f"is set but {owner} is None")
-                if _int(name, value) < 0:
+                if _int(name, value, MAX_STEPS) < 0:
                     _fail(name, f"must be >= 0, got {value}")
                 set_(self, name, int(value))
-        if self.forget_after is not None and _int("forget_after", self.forget_after) < 1:
-            _fail("forget_after", f"must be >= 1 step or None, got {self.forget_after}")
+        if self.forget_after is not None:
+            if _int("forget_after", self.forget_after, MAX_STEPS) < 1:
+                _fail("forget_after", f"must be >= 1 step or None, got {self.forget_after}")
+            set_(self, "forget_after", int(self.forget_after))
+        self._check_bounds()
+        if not self.allow_unstable:
+            self._check_stability()
+
+    def _check_draws(self) -> None:
+        """Item 3 of issue 15: refuse initial conditions whose whole-set redraw (recon_env.core
+        .sample_initial_state) needs more than MAX_EXPECTED_DRAWS draws on average."""
+        n, sep = self.n_ugv, self.ugv_min_separation
+        lo, hi = self.ugv_pos_range
+        side = hi - lo
+        # A redraw that can never succeed would loop forever: require the square to hold N
+        # disks of diameter `sep` with a wide margin (packing density below 0.3).
+        if sep > 0 and n * math.pi * (sep / 2) ** 2 > 0.3 * (side + sep) ** 2:
+            _fail(
+                "ugv_min_separation",
+                f"{sep} m is too large to place {n} UGVs in ugv_pos_range {self.ugv_pos_range}",
+            )
+        p_sep = separation_draw_probability(n, sep, side)
+        p_conn = 1.0
+        if self.graph == "knearest" and not self.allow_disconnected:
+            p_conn = knearest_connect_probability(n, self.knn_k)
+            p_conn = 1.0 if p_conn is None else p_conn
+        p = p_sep * p_conn
+        if p * MAX_EXPECTED_DRAWS < 1.0:
+            field = "knn_k" if p_conn < p_sep else "ugv_min_separation"
+            draws = f"{1.0 / p:.3g}" if p > 0 else "infinitely many"
+            _fail(
+                field,
+                f"too large/small to draw: one draw of {n} UGVs in ugv_pos_range "
+                f"{self.ugv_pos_range} succeeds with estimated probability {p:.3g} (minimum "
+                f"separation {sep} m: {p_sep:.3g}; connected k-nearest graph: {p_conn:.3g}), "
+                f"so about {draws} whole-set redraws are needed (limit {MAX_EXPECTED_DRAWS}); "
+                "widen ugv_pos_range, or lower ugv_min_separation or n_ugv"
+                + (", or raise knn_k" if self.graph == "knearest" else ""),
+            )
+
+    def _check_bounds(self) -> None:
+        """Item 5 of issue 15: the worst-case state bounds must stay far inside float32."""
+        pos, vel, _ = self.state_bounds()
+        K, T = self.episode_steps, self.T
+        if not vel <= STATE_LIMIT:
+            _fail(
+                "alpha_max",
+                f"the velocity bound max|u(0)| + alpha_max T K = {vel:.3g} m/s (alpha_max = "
+                f"{self.alpha_max:.3g}, T = {T:.3g}, episode_steps = {K}) exceeds "
+                f"{STATE_LIMIT:.0e}",
+            )
+        if not pos <= STATE_LIMIT:
+            field = "V" if self.V > vel else "episode_steps"
+            _fail(
+                field,
+                f"the position bound 2 (extent + K T max(|u|, V) sqrt 2) = {pos:.3g} m (V = "
+                f"{self.V:.3g}, velocity bound {vel:.3g}, T = {T:.3g}, episode_steps = {K}) "
+                f"exceeds {STATE_LIMIT:.0e}",
+            )
+
+    def _check_stability(self) -> None:
+        """Item 10 of issue 15: refuse a linearly unstable reference loop (docs/stability.md)."""
+        n = self.n_ugv
+        if n > STABILITY_MAX_N or self.a == 0.0:
+            return
+        adj = _graph.complete(n) if self.graph == "knearest" else self.static_adjacency()
+        gain = 2.0 * self.a * self.T**2
+        key = (tuple(adj.ravel().tolist()), tuple(self.order().tolist()), self.own_state)
+        key += (self.delay_compensation,)
+        for kappa in (self.kappa, 0.0):  # along the links, and across them (no damping)
+            radius = _relative_radius(*key, gain, kappa)
+            if radius > 1.0 + STABILITY_TOL:
+                _fail(
+                    "T",
+                    f"the UGV reference loop is unstable: the linearized TDMA cycle map "
+                    f"(docs/stability.md) has a relative mode of modulus {radius:.4g} > 1 per "
+                    f"cycle for the gain 2 a T^2 = {gain:.4g} (a = {self.a:.6g}, T = "
+                    f"{self.T:.6g}, kappa = {kappa:.3g}, graph = {self.graph!r}, N = {n}); "
+                    "lower T or a, or set allow_unstable=True",
+                )
+
+    def state_bounds(self) -> tuple[float, float, float]:
+        """Worst-case (position [m], velocity [m/s], age [steps]) bounds over an episode for
+        any admissible actions (used by ``recon_env.observations.bounds``).
+
+        |u| <= max|u(0)| + alpha_max T K per axis; a position moves at most K T max(|u|, V)
+        from its initial range, and a difference of two positions is at most twice that.
+        """
+        K, T = self.episode_steps, self.T
+        vel = max(abs(x) for x in self.ugv_vel_range) + self.alpha_max * T * K
+        extent = max(abs(x) for x in (*self.ugv_pos_range, *self.uav_pos_range))
+        pos = 2.0 * (extent + K * T * max(vel, self.V) * math.sqrt(2.0))
+        return float(pos), float(vel), float(K)
 
     # ------------------------------------------------------------------ derived values
     @property

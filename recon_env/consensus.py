@@ -34,7 +34,7 @@ import numpy as np
 
 from recon_env import graph as _graph
 
-OWN_STATES = ("broadcast", "current")
+OWN_STATES = ("broadcast", "current")  # the own_state options (also ReconConfig)
 
 __all__ = [
     "OWN_STATES",
@@ -42,7 +42,9 @@ __all__ = [
     "convergence_rate",
     "cycle_matrix",
     "kept_indices",
+    "linearized_cycle_map",
     "reduced_cycle_matrix",
+    "relative_spectral_radius",
     "step_matrix",
     "tdma_ages",
     "weight_matrix",
@@ -266,3 +268,74 @@ def consensus_weights(
     rhs[-1] = 1.0
     w, *_ = np.linalg.lstsq(lhs, rhs, rcond=None)
     return w
+
+
+# ---------------------------------------------------------------------- closed-loop stability
+def linearized_cycle_map(
+    adjacency: object,
+    order: object = None,
+    own_state: str = "broadcast",
+    *,
+    delay_compensation: bool = True,
+    gain: float,
+    kappa: float = 1.0,
+) -> np.ndarray:
+    """One TDMA cycle of the linearized closed loop of M1-M7 (per axis), shape (4N, 4N).
+
+    The reference controller u_i(k+1) = u_bar_i + f_i with every pair potential replaced by
+    its worst-case linearization, an isotropic spring of stiffness 2a (the Hessian of
+    a (||r|| - r_d)^2 has eigenvalues 2a along the link and 2a (1 - r_d/||r||) < 2a across it),
+    so the axes decouple (docs/stability.md). State per axis, with y = T u:
+
+        X(k) = [r(k), y(k), r~(k), y~(k)],   each block (N,): true states, then the table
+        entry every receiver holds about j (one stamp per subject, see the module docstring).
+
+    One step where s = ``order[t]`` broadcasts: r~_s, y~_s <- r_s, y_s (M1); with the ages
+    tau of :func:`tdma_ages`, r^_j = r~_j + tau_j y~_j (M3, if ``delay_compensation``),
+    y_i(k+1) = sum_j W_ij y~_j - gain sum_{j in N_i} [(r^_i - r^_j) + kappa (y~_i - y~_j)]
+    and r_i(k+1) = r_i + y_i, the own entries (index i) per ``own_state``. ``gain`` is
+    g = 2 a T^2 (dimensionless). Returns the product over t = 0..N-1 (cycle starting where
+    ``order[0]`` broadcasts).
+    """
+    own_state = _check_own_state(own_state)
+    adj = _check_adjacency(adjacency, allow_disconnected=True)
+    n = adj.shape[0]
+    perm = _check_order(order, n)
+    g, kap = float(gain), float(kappa)
+    w = weight_matrix(adj, allow_disconnected=True)
+    w_own, w_off = np.diag(w).copy(), w * ~np.eye(n, dtype=bool)
+    a_mat = adj.astype(np.float64)
+    deg = a_mat.sum(axis=1)
+    x = np.eye(4 * n)  # rows: r, y, r~, y~ as linear forms of the cycle's initial state
+    for t in range(n):
+        s = perm[t]
+        x[2 * n + s] = x[s]  # M1: the broadcaster's table entry is its current state
+        x[3 * n + s] = x[n + s]
+        r, y, rt, yt = x[:n], x[n : 2 * n], x[2 * n : 3 * n], x[3 * n :]
+        tau = tdma_ages(n, perm, t).astype(np.float64)
+        rhat = rt + tau[:, None] * yt if delay_compensation else rt
+        r_own, y_own = (r, y) if own_state == "current" else (rhat, yt)
+        ybar = w_own[:, None] * y_own + w_off @ yt
+        force = deg[:, None] * (r_own + kap * y_own) - a_mat @ (rhat + kap * yt)
+        x = np.vstack((r + y, ybar - g * force, rt, yt))
+    return x
+
+
+def relative_spectral_radius(cycle_map: np.ndarray, n: int) -> float:
+    """Largest eigenvalue modulus of a :func:`linearized_cycle_map` over the modes that move
+    the UGVs relative to each other.
+
+    Rigid motions of the whole flock (eigenvectors whose r_j and whose y_j are equal to within
+    1e-3 of the largest entry: a common translation or velocity) are left out; they
+    include the neutral pair at 1 and, with ``delay_compensation=False``, the slow growth of
+    the common velocity caused by the uncompensated lag (docs/stability.md).
+    """
+    vals, vecs = np.linalg.eig(cycle_map)
+    worst = 0.0
+    for lam, vec in zip(vals, vecs.T, strict=True):
+        size = np.abs(vec).max()
+        r, y = vec[:n], vec[n : 2 * n]
+        spread = max(np.ptp(r.real) + np.ptp(r.imag), np.ptp(y.real) + np.ptp(y.imag))
+        if spread > 1e-3 * size:
+            worst = max(worst, float(abs(lam)))
+    return worst

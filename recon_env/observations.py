@@ -118,16 +118,15 @@ class Bounds:
 
 
 def bounds(config: ReconConfig) -> Bounds:
-    """Worst-case bounds over an episode for any admissible actions.
+    """Worst-case bounds over an episode for any admissible actions
+    (:meth:`ReconConfig.state_bounds`, which the configuration keeps below 1e30, so the
+    bounds are finite in float32).
 
     |u| <= max|u(0)| + alpha_max T K per axis; a position moves at most K T max(|u|, V) from
     its initial range, and a difference of two positions is at most twice that.
     """
-    K, T = config.episode_steps, config.T
-    vel = max(abs(x) for x in config.ugv_vel_range) + config.alpha_max * T * K
-    extent = max(abs(x) for x in (*config.ugv_pos_range, *config.uav_pos_range))
-    pos = 2.0 * (extent + K * T * max(vel, config.V) * np.sqrt(2.0))
-    return Bounds(pos=float(pos), vel=float(vel), age=float(K))
+    pos, vel, age = config.state_bounds()
+    return Bounds(pos=pos, vel=vel, age=age)
 
 
 def _limits(
