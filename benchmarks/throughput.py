@@ -271,6 +271,9 @@ def scaling_config(n: int, graph: str) -> Any:
         episode_steps=10**9,
         ugv_pos_range=(-half, half),
         ugv_min_separation=0.0,
+        # A throughput measurement, not a closed-loop study: the complete graph of N = 50 at
+        # the paper's gains is linearly unstable (docs/stability.md), which is beside the point.
+        allow_unstable=True,
         **extra,
     )
 

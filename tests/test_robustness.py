@@ -1,6 +1,9 @@
 """Robustness: property-based tests over random valid configurations and action sequences,
 invalid configurations, edge cases, and a reduced soak run."""
 
+import dataclasses
+import re
+
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -8,6 +11,7 @@ from hypothesis import strategies as st
 
 from recon_env import ReconConfig, ReconParallelEnv, simulate
 from recon_env.soak import soak
+from recon_env.team import BatchedTeam
 
 
 @st.composite
@@ -116,3 +120,72 @@ def test_reduced_soak_run():
                envs=32, steps=150)  # fmt: skip
     assert res.env_steps == 32 * 150 and res.resets >= 32 * 2
     assert res.nonfinite == 0
+
+
+# Issue 15, items 5 and 7: huge-but-finite values of every numeric field. Each is either
+# refused with a ValueError naming a field, or runs with finite observations and rewards.
+REAL_FIELDS = [
+    "T", "a", "r_d", "kappa", "alpha_max", "V", "R_c", "q", "omega_max", "tau_h", "d_safe",
+    "ugv_min_separation",
+]  # fmt: skip
+RANGE_FIELDS = ["ugv_pos_range", "ugv_vel_range", "uav_pos_range", "uav_heading_range"]
+INT_FIELDS = ["n_ugv", "knn_k", "episode_steps", "forget_after", "ugv_failure_step",
+              "uav_lost_step", "jammed_ugv", "ugv_failure", "uav_lost", "actuation_latency"]  # fmt: skip
+huge_real = st.floats(1e3, 1.7e308) | st.floats(-1.7e308, -1e3)
+huge_int = st.integers(10**3, 2**200) | st.integers(-(2**200), -(10**3)) | st.integers(2, 64)
+
+
+@st.composite
+def huge_overrides(draw):
+    kw = {}
+    for _ in range(draw(st.integers(1, 3))):
+        kind = draw(st.sampled_from(["real", "range", "int", "d"]))
+        if kind == "real":
+            kw[draw(st.sampled_from(REAL_FIELDS))] = draw(huge_real)
+        elif kind == "range":
+            lo, hi = sorted((draw(huge_real), draw(huge_real)))
+            kw[draw(st.sampled_from(RANGE_FIELDS))] = (lo, hi)
+        elif kind == "d":
+            kw["d"] = tuple(draw(st.lists(st.floats(1e3, 1.7e308), min_size=1, max_size=3)))
+        else:
+            name = draw(st.sampled_from(INT_FIELDS))
+            kw[name] = draw(huge_int)
+            if name == "ugv_failure_step":
+                kw["ugv_failure"] = 0
+            if name == "uav_lost_step":
+                kw["uav_lost"] = 0
+    kw["allow_unstable"] = draw(st.booleans())
+    return kw
+
+
+FIELD_NAMES = {f.name for f in dataclasses.fields(ReconConfig)}
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(overrides=huge_overrides())
+def test_huge_values_are_refused_by_name_or_run_finite(overrides):
+    try:
+        cfg = ReconConfig.paper(**overrides)
+    except ValueError as err:
+        match = re.match(r"ReconConfig\.(\w+): ", str(err))
+        assert match and match.group(1) in FIELD_NAMES, str(err)
+        return
+    env = ReconParallelEnv(cfg)
+    obs, _ = env.reset(seed=0)
+    for _ in range(3):
+        assert all(np.all(np.isfinite(o)) for o in obs.values())
+        if not env.agents:
+            break
+        actions = {a: env.action_space(a).high for a in env.agents}  # the largest actions
+        obs, rewards, _, _, _ = env.step(actions)
+        assert all(np.isfinite(r) for r in rewards.values())
+    team = BatchedTeam(cfg, 2)
+    team.reset([np.random.default_rng(0), np.random.default_rng(1)])
+    for _ in range(3):
+        for group, arr in team.api_observations().items():
+            assert np.all(np.isfinite(arr)), group
+        for group, arr in team.rewards().items():
+            assert np.all(np.isfinite(arr)), group
+        if team.core.k[0] >= cfg.episode_steps:
+            break
+        team.step({g: -team.reference_actions(g) * 1e6 for g in team.learners})
