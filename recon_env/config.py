@@ -538,7 +538,7 @@ class ReconConfig:
                 f"{STATE_LIMIT:.0e}",
             )
         if not pos <= STATE_LIMIT:
-            field = "V" if self.V > vel else "episode_steps"
+            field = "V" if vel < self.V else "episode_steps"
             _fail(
                 field,
                 f"the position bound 2 (extent + K T max(|u|, V) sqrt 2) = {pos:.3g} m (V = "

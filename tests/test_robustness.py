@@ -129,8 +129,10 @@ REAL_FIELDS = [
     "ugv_min_separation",
 ]  # fmt: skip
 RANGE_FIELDS = ["ugv_pos_range", "ugv_vel_range", "uav_pos_range", "uav_heading_range"]
-INT_FIELDS = ["n_ugv", "knn_k", "episode_steps", "forget_after", "ugv_failure_step",
-              "uav_lost_step", "jammed_ugv", "ugv_failure", "uav_lost", "actuation_latency"]  # fmt: skip
+INT_FIELDS = [
+    "n_ugv", "knn_k", "episode_steps", "forget_after", "ugv_failure_step", "uav_lost_step",
+    "jammed_ugv", "ugv_failure", "uav_lost", "actuation_latency",
+]  # fmt: skip
 huge_real = st.floats(1e3, 1.7e308) | st.floats(-1.7e308, -1e3)
 huge_int = st.integers(10**3, 2**200) | st.integers(-(2**200), -(10**3)) | st.integers(2, 64)
 
