@@ -128,10 +128,20 @@ def knearest_connect_probability(n: int, k: int) -> float | None:
 
 @functools.lru_cache(maxsize=256)
 def _relative_radius(
-    adjacency: tuple, order: tuple, own_state: str, compensation: bool, gain: float, kappa: float
+    graph: str,
+    adjacency: tuple | None,
+    order: tuple,
+    own_state: str,
+    compensation: bool,
+    gain: float,
+    kappa: float,
 ) -> float:
+    """Relative spectral radius of the loop (cached: configurations are built often)."""
     n = len(order)
-    adj = np.array(adjacency, dtype=bool).reshape(n, n)
+    if graph == "matrix":
+        adj = np.array(adjacency, dtype=bool)
+    else:  # knearest: its densest case, the complete graph
+        adj = _graph.ring(n) if graph == "ring" else _graph.complete(n)
     cycle = _consensus.linearized_cycle_map(
         adj, order, own_state, delay_compensation=compensation, gain=gain, kappa=kappa
     )
@@ -551,10 +561,9 @@ class ReconConfig:
         n = self.n_ugv
         if n > STABILITY_MAX_N or self.a == 0.0:
             return
-        adj = _graph.complete(n) if self.graph == "knearest" else self.static_adjacency()
         gain = 2.0 * self.a * self.T**2
-        key = (tuple(adj.ravel().tolist()), tuple(self.order().tolist()), self.own_state)
-        key += (self.delay_compensation,)
+        order = tuple(range(n)) if isinstance(self.tdma_order, str) else self.tdma_order
+        key = (self.graph, self.adjacency, order, self.own_state, self.delay_compensation)
         for kappa in (self.kappa, 0.0):  # along the links, and across them (no damping)
             radius = _relative_radius(*key, gain, kappa)
             if radius > 1.0 + STABILITY_TOL:
