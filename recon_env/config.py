@@ -528,9 +528,10 @@ class ReconConfig:
             draws = f"{1.0 / p:.3g}" if p > 0 else "infinitely many"
             _fail(
                 field,
-                f"too large/small to draw: one draw of {n} UGVs in ugv_pos_range "
-                f"{self.ugv_pos_range} succeeds with estimated probability {p:.3g} (minimum "
-                f"separation {sep} m: {p_sep:.3g}; connected k-nearest graph: {p_conn:.3g}), "
+                f"the initial UGV positions cannot be drawn quickly: one draw of {n} UGVs "
+                f"in ugv_pos_range {self.ugv_pos_range} succeeds with estimated probability "
+                f"{p:.3g} (minimum separation {sep} m: {p_sep:.3g}; connected k-nearest "
+                f"graph: {p_conn:.3g}), "
                 f"so about {draws} whole-set redraws are needed (limit {MAX_EXPECTED_DRAWS}); "
                 "widen ugv_pos_range, or lower ugv_min_separation or n_ugv"
                 + (", or raise knn_k" if self.graph == "knearest" else ""),

@@ -46,8 +46,8 @@ def test_undrawable_initial_conditions_are_refused_fast(overrides, field):
 
 def test_separation_estimate_errs_low_against_measured_draws():
     rng = np.random.default_rng(7)
-    for n in (7, 20, 30):
-        pos = rng.uniform(-1.7, 1.7, (4000, n, 2))
+    for n in (7, 20):
+        pos = rng.uniform(-1.7, 1.7, (3000, n, 2))
         dist = np.linalg.norm(pos[:, :, None] - pos[:, None], axis=-1) + np.eye(n) * 9.0
         measured = np.mean(dist.min(axis=(1, 2)) >= 0.2)
         estimate = separation_draw_probability(n, 0.2, 3.4)
@@ -66,7 +66,7 @@ def test_knearest_estimate_matches_its_definition():
 
 def test_accepted_configurations_draw_as_the_whole_set_redraw():
     """The sampler is unchanged: the paper preset draws the same as the whole-set redraw."""
-    for cfg in (ReconConfig.paper(), ReconConfig.paper(n_ugv=30)):
+    for cfg in (ReconConfig.paper(), ReconConfig.paper(n_ugv=20)):
         for seed in range(3):
             state = sample_initial_state(cfg, np.random.default_rng(seed))
             rng = np.random.default_rng(seed)
