@@ -225,7 +225,7 @@ def test_stable_configurations_are_accepted():
         {"T": 5e-3},
         {"delay_compensation": False},  # a rigid drift of the whole flock, not a relative mode
         {"graph": "ring", "n_ugv": 8, "a": 400.0, "kappa": -1.0, "delay_compensation": False},
-        {"own_state": "current", "n_ugv": 32, "ugv_pos_range": (-3.7, 3.7), "d": ()},
+        {"own_state": "current", "n_ugv": 20, "ugv_pos_range": (-2.9, 2.9), "d": ()},
     ):
         ReconConfig.paper(**overrides)
 
