@@ -235,7 +235,7 @@ class ReconConfig:
         is named with the numbers. The sampler itself is unchanged, so accepted
         configurations draw exactly what they drew before (the paper preset: probability
         0.81 per draw). Examples: N = 100 or 60 in the paper's square, or ``knn_k=1`` with
-        N = 30, are refused; N = 38 is accepted.
+        N = 30, are refused; N = 39 is accepted (estimate 7.6e3 redraws), N = 40 refused.
     uav_pos_range: each coordinate of p_m(0) uniform in this interval [m].
     uav_heading_range: theta_m(0) = atan2 of a vector with coordinates uniform in this
         interval [m] (the paper's construction; only its direction matters).

@@ -126,12 +126,12 @@ def test_reduced_soak_run():
 # refused with a ValueError naming a field, or runs with finite observations and rewards.
 REAL_FIELDS = [
     "T", "a", "r_d", "kappa", "alpha_max", "V", "R_c", "q", "omega_max", "tau_h", "d_safe",
-    "ugv_min_separation",
+    "ugv_min_separation", "packet_loss", "burst_p_enter", "burst_p_exit", "burst_loss",
 ]  # fmt: skip
 RANGE_FIELDS = ["ugv_pos_range", "ugv_vel_range", "uav_pos_range", "uav_heading_range"]
 INT_FIELDS = [
     "n_ugv", "knn_k", "episode_steps", "forget_after", "ugv_failure_step", "uav_lost_step",
-    "jammed_ugv", "ugv_failure", "uav_lost", "actuation_latency",
+    "jammed_ugv", "ugv_failure", "uav_lost", "actuation_latency", "n_uav",
 ]  # fmt: skip
 huge_real = st.floats(1e3, 1.7e308) | st.floats(-1.7e308, -1e3)
 huge_int = st.integers(10**3, 2**200) | st.integers(-(2**200), -(10**3)) | st.integers(2, 64)
