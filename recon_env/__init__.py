@@ -1,16 +1,19 @@
 """recon-env: a multi-agent RL environment of a UGV/UAV reconnaissance team (MODEL.md).
 
-Importing the package registers ``recon_env/Recon-v0`` with PettingZoo's registry
-(``pettingzoo.make("parallel", "recon_env/Recon-v0")`` and ``"aec"``) and the Gymnasium
-single-agent views ``recon_env/UAVOrbit-v0``, ``UAVTeam-v0``, ``UGVFlock-v0``, ``UGVTeam-v0``
+Importing the package registers ``recon_env/Recon-v1`` (the newest version; [-1, 1] action
+boxes) and ``recon_env/Recon-v0`` (physical action boxes by default) with PettingZoo's
+registry (``pettingzoo.make("parallel", "recon_env/Recon-v1")`` and ``"aec"``; see the version
+history of :class:`ReconParallelEnv`) and the Gymnasium single-agent views
+``recon_env/UAVOrbit-v0``, ``UAVTeam-v0``, ``UGVFlock-v0``, ``UGVTeam-v0``
 (:mod:`recon_env.gym_envs`).
 """
 
 from recon_env import body_frame  # noqa: F401  (registers the "uav_body" observation)
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, UAVView, UGVView
-from recon_env.environment import ENV_ID, ReconParallelEnv, env, parallel_env
+from recon_env.environment import ENV_ID, ENV_ID_V0, ReconParallelEnv, env, parallel_env
 from recon_env.rollout import Rollout, simulate, simulate_batch
+from recon_env.team import TaskOptions, UnknownAgentError
 
 __version__ = "0.1.0"
 
@@ -19,10 +22,14 @@ def _register() -> None:
     import pettingzoo
     from pettingzoo.env_registry.registration import aec_registry, parallel_registry
 
-    if ENV_ID not in parallel_registry:
-        pettingzoo.register("parallel", ENV_ID, entry_point="recon_env.environment:parallel_env")
-    if ENV_ID not in aec_registry:
-        pettingzoo.register("aec", ENV_ID, entry_point="recon_env.environment:env")
+    for env_id, parallel, aec in (
+        (ENV_ID, "parallel_env", "env"),
+        (ENV_ID_V0, "parallel_env_v0", "env_v0"),
+    ):
+        if env_id not in parallel_registry:
+            pettingzoo.register("parallel", env_id, entry_point=f"recon_env.environment:{parallel}")
+        if env_id not in aec_registry:
+            pettingzoo.register("aec", env_id, entry_point=f"recon_env.environment:{aec}")
     from recon_env.gym_envs import register_gym_envs  # Gymnasium single-agent views
 
     register_gym_envs()
@@ -32,12 +39,15 @@ _register()
 
 __all__ = [
     "ENV_ID",
+    "ENV_ID_V0",
     "ReconConfig",
     "ReconCore",
     "ReconParallelEnv",
     "Rollout",
+    "TaskOptions",
     "UAVView",
     "UGVView",
+    "UnknownAgentError",
     "__version__",
     "env",
     "parallel_env",

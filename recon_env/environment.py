@@ -17,9 +17,19 @@ from recon_env.core import ReconCore
 from recon_env.hooks import GROUPS, World
 from recon_env.observations import bounds
 from recon_env.rollout import resolve_seed
-from recon_env.team import ACTION_DIM, BatchedTeam
+from recon_env.team import (
+    ACTION_DIM,
+    REAL_KINDS,
+    BatchedTeam,
+    TaskOptions,
+    UnknownAgentError,
+    agent_infos,
+    check_real,
+    split_task_keywords,
+)
 
-ENV_ID = "recon_env/Recon-v0"
+ENV_ID = "recon_env/Recon-v1"  # the newest version: parallel_env() and env() build it
+ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the version history)
 TRAIL = 30  # steps of UAV path kept for rendering
 
 
@@ -61,12 +71,18 @@ class ReconParallelEnv(ParallelEnv):
     replays the reference team.
 
     ## Action space
-    - UGV: ``Box(-alpha_max, alpha_max, (2,), float32)``, acceleration (x, y) in m/s^2.
-    - UAV: ``Box(-omega_max, omega_max, (1,), float32)``, turn rate in rad/s.
-    With ``normalize_actions=True`` both are ``Box(-1, 1)`` scaled to those bounds. Finite
-    actions outside the box are clipped (``infos[agent]["action_clipped"]``); NaN or inf, a
-    wrong shape, a missing or an unknown agent raise ``ValueError`` naming the agent, and the
-    state is left unchanged.
+    - UGV: ``Box(-1, 1, (2,), float32)``, acceleration (x, y) scaled to +-alpha_max [m/s^2].
+    - UAV: ``Box(-1, 1, (1,), float32)``, turn rate scaled to +-omega_max [rad/s].
+    With ``normalize_actions=False`` (the default of ``recon_env/Recon-v0``) the boxes are
+    physical: ``Box(-alpha_max, alpha_max, (2,))`` in m/s^2 and ``Box(-omega_max, omega_max,
+    (1,))`` in rad/s. Finite actions outside the box are clipped
+    (``infos[agent]["action_clipped"]``). An action must be real numbers (float or integer
+    dtype); NaN or inf, another dtype (bool, complex, strings, dates, objects), a wrong shape
+    or a missing agent raise ``ValueError`` naming the agent, and the state is left unchanged.
+    A name that is not one of ``possible_agents`` raises :class:`recon_env.UnknownAgentError`
+    (a ``KeyError`` and a ``ValueError``). Actions for agents that terminated earlier in the
+    episode (a failed UGV, a lost UAV) are accepted and ignored, as PettingZoo's
+    ``aec_to_parallel`` sends them.
 
     ## Observation space
     By default each agent's on-board data, egocentric (translated to the agent, world axes),
@@ -92,31 +108,39 @@ class ReconParallelEnv(ParallelEnv):
     ``ugv_collision_radius`` or two UAVs closer than ``uav_collision_radius``.
 
     ## Arguments
-    config: a :class:`ReconConfig` (default: the paper preset); ``**overrides`` are applied
-        to it (unknown names raise ``TypeError``).
+    config: a :class:`ReconConfig` (default: the paper preset).
     learners: groups acting through the API, any of ``("ugv", "uav")``.
-    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``).
     render_mode: None, ``"rgb_array"`` or ``"human"``.
-    normalize_actions: expose [-1, 1] action boxes.
-    terminate_on_collision, ugv_collision_radius [m], uav_collision_radius [m]: see above.
-    observation_dtype: ``numpy.float32`` (default) or ``numpy.float64``.
     max_cycles: alias of ``episode_steps`` (what ``pettingzoo.make`` passes).
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``: hooks or
+        registered names of :mod:`recon_env.hooks`; ``normalize_actions`` (default True);
+        ``terminate_on_collision``, ``ugv_collision_radius`` [m], ``uav_collision_radius``
+        [m]: see above; ``observation_dtype``: ``numpy.float32`` (default) or
+        ``numpy.float64``), applied over ``options``, and :class:`ReconConfig` fields,
+        applied over ``config``. Any other name raises ``TypeError`` listing the valid ones.
 
     ## Info
-    UGV: ``action_clipped``, ``ages`` (of its neighbour-slot table entries, steps),
-    ``min_distance`` [m], ``velocity_error`` [m/s] (to the team mean). UAV:
-    ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13 non-empty),
-    ``min_separation`` [m], ``omega`` applied [rad/s]. Every agent: ``step``.
+    :data:`recon_env.team.INFO_KEYS`, built by :func:`recon_env.team.agent_infos` as in the
+    Gymnasium views and the SB3 VecEnv. UGV: ``action_clipped``, ``ages`` (of its
+    neighbour-slot table entries, steps), ``min_distance`` [m], ``velocity_error`` [m/s] (to
+    the team mean). UAV: ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13
+    non-empty), ``min_separation`` [m], ``omega`` applied [rad/s]. Every agent: ``step``.
 
     ## Version history
-    v0: first release. Before the first tagged release (issue 6), the UGV observation on
-    graphs other than the complete one changed from N - 1 slots (every other UGV, zero for
-    non-neighbours) to S neighbour slots; on the complete graph (the paper preset) it is
-    unchanged.
+    v1 (``recon_env/Recon-v1``; ``parallel_env()``, ``env()`` and ``ReconParallelEnv(...)``
+    itself): ``normalize_actions`` defaults to True, i.e. [-1, 1] action boxes, the default of
+    the Gymnasium views and the SB3 VecEnv. Everything else is v0's.
+    v0 (``recon_env/Recon-v0``, still registered; ``parallel_env_v0()``, ``env_v0()``):
+    physical action boxes by default (+-alpha_max m/s^2, +-omega_max rad/s; ``1e4`` and
+    ``300`` on the paper preset). Before the first tagged release (issue 6), the UGV
+    observation on graphs other than the complete one changed from N - 1 slots (every other
+    UGV, zero for non-neighbours) to S neighbour slots; on the complete graph (the paper
+    preset) it is unchanged.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "name": "recon_env/Recon-v0",
+        "name": ENV_ID,
         "render_modes": ["human", "rgb_array"],
         "render_fps": 25,
         "is_parallelizable": True,
@@ -127,67 +151,39 @@ class ReconParallelEnv(ParallelEnv):
         config: ReconConfig | None = None,
         *,
         learners: Iterable[str] = GROUPS,
-        observation_fn: Any = None,
-        reward_fn: Any = None,
+        options: TaskOptions | None = None,
         render_mode: str | None = None,
-        normalize_actions: bool = False,
-        terminate_on_collision: bool = False,
-        ugv_collision_radius: float = 0.05,
-        uav_collision_radius: float = 0.02,
-        observation_dtype: Any = np.float32,
         max_cycles: int | None = None,
-        **overrides: Any,
+        **fields: Any,
     ) -> None:
-        cfg = ReconConfig.paper() if config is None else config
-        if not isinstance(cfg, ReconConfig):
-            raise TypeError(f"config must be a ReconConfig, got {type(cfg).__name__}")
         if max_cycles is not None:
-            overrides["episode_steps"] = max_cycles
-        self.config = cfg.replace(**overrides) if overrides else cfg
+            fields["episode_steps"] = max_cycles
+        own = ("config", "learners", "options", "render_mode", "max_cycles")
+        self.config, self.options = split_task_keywords(
+            "ReconParallelEnv", config, fields, options, own
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
             )
         self.render_mode = render_mode
-        self.observation_dtype = np.dtype(observation_dtype)
-        if self.observation_dtype not in (np.float32, np.float64):
-            raise ValueError(f"observation_dtype: float32 or float64, got {observation_dtype!r}")
-        self._team = BatchedTeam(
-            self.config,
-            1,
-            learners=learners,
-            observation_fn=observation_fn,
-            reward_fn=reward_fn,
-            normalize_actions=normalize_actions,
-            terminate_on_collision=terminate_on_collision,
-            ugv_collision_radius=ugv_collision_radius,
-            uav_collision_radius=uav_collision_radius,
-            observation_dtype=self.observation_dtype,
-        )
+        self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
         team, cfg = self._team, self.config
         self.learners = team.learners
         self.normalize_actions = team.normalize_actions
+        self.observation_dtype = team.observation_dtype
         self.observation_fn, self.reward_fn = team.observation_fn, team.reward_fn
         self._names = team.names
         self.possible_agents = [a for g in self.learners for a in self._names[g]]
         self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
-        obs_spaces = self.observation_fn.spaces(cfg)
-        self._group_obs_space = {
-            g: spaces.Box(
-                low=obs_spaces[g].low.astype(self.observation_dtype),
-                high=obs_spaces[g].high.astype(self.observation_dtype),
-                dtype=self.observation_dtype,
-            )
-            for g in self.learners
-        }
+        self._possible = frozenset(self.possible_agents)
+        # one Box object per agent (each samples from its own generator)
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._act_spaces: dict[str, spaces.Box] = {}
         for a in self.possible_agents:
             g = self._agent_index[a][0]
-            box = self._group_obs_space[g]
-            self._obs_spaces[a] = spaces.Box(box.low, box.high, dtype=self.observation_dtype)
-            bound = 1.0 if self.normalize_actions else team.scale[g]
-            self._act_spaces[a] = spaces.Box(-bound, bound, (ACTION_DIM[g],), np.float32)
+            self._obs_spaces[a] = team.observation_space(g)
+            self._act_spaces[a] = team.action_space(g)
         self.state_space = state_space(cfg)
         self._rng: np.random.Generator | None = None
         self._renderer: Any = None
@@ -197,10 +193,18 @@ class ReconParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
-        return self._obs_spaces[agent]
+        """The agent's observation Box; an unknown name raises :class:`UnknownAgentError`."""
+        try:
+            return self._obs_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown(agent) from None
 
     def action_space(self, agent: str) -> spaces.Box:
-        return self._act_spaces[agent]
+        """The agent's action Box; an unknown name raises :class:`UnknownAgentError`."""
+        try:
+            return self._act_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown(agent) from None
 
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Name -> slice of the agent's observation vector."""
@@ -213,9 +217,16 @@ class ReconParallelEnv(ParallelEnv):
         return layout(group, self.config)
 
     def _group_of(self, agent: str) -> str:
-        if agent not in self._agent_index:
-            raise ValueError(f"unknown agent {agent!r}")
+        if not isinstance(agent, str) or agent not in self._obs_spaces:
+            raise self._unknown(agent)
         return self._agent_index[agent][0]
+
+    def _unknown(self, agent: object) -> UnknownAgentError:
+        """The error for a name that is not one of ``possible_agents``."""
+        note = ""
+        if isinstance(agent, str) and agent in self._agent_index:
+            note = f" (its group {self._agent_index[agent][0]!r} is not a learner here)"
+        return UnknownAgentError(agent, self.possible_agents, note)
 
     @property
     def k(self) -> int:
@@ -297,22 +308,22 @@ class ReconParallelEnv(ParallelEnv):
             out = {}
             for g in self.learners:  # fast path: every agent acts with a well-formed action
                 try:
-                    group = np.array([actions[a] for a in self._names[g]], dtype=np.float64)
+                    group = np.array([actions[a] for a in self._names[g]])
                 except (TypeError, ValueError):
+                    break
+                if group.dtype.kind not in REAL_KINDS:
                     break
                 if group.shape != (len(self._names[g]), ACTION_DIM[g]):
                     break
-                out[g] = group[None]
+                out[g] = group[None]  # BatchedTeam.prepare casts to float64 and checks finite
             else:
                 return out
         return self._actions_checked(actions)
 
     def _actions_checked(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
         for a in actions:
-            if a not in self._agent_index:
-                raise ValueError(f"unknown agent {a!r} in actions")
-            if a not in self._live:
-                raise ValueError(f"agent {a!r} is not acting in this environment")
+            if a not in self._possible:
+                raise self._unknown(a)
         missing = [a for a in self.agents if a not in actions]
         if missing:
             raise ValueError(f"missing action for agent {missing[0]!r} (missing: {missing})")
@@ -321,13 +332,14 @@ class ReconParallelEnv(ParallelEnv):
             shape = (ACTION_DIM[g],)
             group = np.empty((1, len(self._names[g]), shape[0]))
             for i, a in enumerate(self._names[g]):
-                if a not in actions:  # a failed UGV or lost UAV (docs/faults.md): no action
+                if a not in self._live:  # terminated in this episode: no action, or ignored
                     group[0, i] = 0.0
                     continue
                 try:
-                    act = np.asarray(actions[a], dtype=np.float64)
+                    act = np.asarray(actions[a])
                 except (TypeError, ValueError) as exc:
                     raise ValueError(f"action of agent {a!r} is not numeric: {exc}") from None
+                check_real(act, f"action of agent {a!r}")
                 if act.shape != shape:
                     raise ValueError(
                         f"action of agent {a!r} has shape {act.shape}, expected {shape}"
@@ -359,44 +371,10 @@ class ReconParallelEnv(ParallelEnv):
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
             return {}
-        m, k, clipped = self._team.metrics(), self.k, self._team.clipped
-        infos = {}
-        if "ugv" in self.learners:
-            ages = m["ugv_ages"][0]
-            for i, (a, clip, dist, err) in enumerate(
-                zip(
-                    self._names["ugv"],
-                    clipped["ugv"][0].tolist(),
-                    m["ugv_min_distance"][0].tolist(),
-                    m["ugv_velocity_error"][0].tolist(),
-                    strict=True,
-                )
-            ):
-                infos[a] = {
-                    "step": k,
-                    "action_clipped": clip,
-                    "ages": ages[i],
-                    "min_distance": dist,
-                    "velocity_error": err,
-                }
-        if "uav" in self.learners:
-            for a, clip, err, avoid, sep, w in zip(
-                self._names["uav"],
-                clipped["uav"][0].tolist(),
-                m["uav_radius_error"][0].tolist(),
-                m["uav_avoiding"][0].tolist(),
-                m["uav_min_separation"][0].tolist(),
-                m["uav_omega"][0].tolist(),
-                strict=True,
-            ):
-                infos[a] = {
-                    "step": k,
-                    "action_clipped": clip,
-                    "radius_error": err,
-                    "avoiding": avoid,
-                    "min_separation": sep,
-                    "omega": w,
-                }
+        team = self._team
+        metrics, infos = team.metrics(self.learners), {}
+        for g in self.learners:
+            infos.update(zip(self._names[g], agent_infos(team, g, metrics), strict=True))
         if len(infos) == len(self.agents):
             return infos
         return {a: infos[a] for a in self.agents}
@@ -449,10 +427,27 @@ class ReconParallelEnv(ParallelEnv):
 
 
 def parallel_env(**kwargs: Any) -> ReconParallelEnv:
-    """``ReconParallelEnv(**kwargs)`` (PettingZoo's module-level constructor)."""
+    """``recon_env/Recon-v1``: ``ReconParallelEnv(**kwargs)`` (PettingZoo's module-level
+    constructor; the newest version)."""
     return ReconParallelEnv(**kwargs)
 
 
 def env(**kwargs: Any):
-    """The AEC form: PettingZoo's parallel-to-AEC conversion with its order enforcing."""
+    """The AEC form of ``recon_env/Recon-v1``: PettingZoo's parallel-to-AEC conversion with
+    its order enforcing."""
     return parallel_to_aec(ReconParallelEnv(**kwargs))
+
+
+def parallel_env_v0(**kwargs: Any) -> ReconParallelEnv:
+    """``recon_env/Recon-v0``: v1 with physical action boxes by default
+    (``normalize_actions=False`` unless given, or unless an ``options`` object decides)."""
+    if "options" not in kwargs:
+        kwargs.setdefault("normalize_actions", False)
+    par = ReconParallelEnv(**kwargs)
+    par.metadata = {**par.metadata, "name": ENV_ID_V0}
+    return par
+
+
+def env_v0(**kwargs: Any):
+    """The AEC form of ``recon_env/Recon-v0``."""
+    return parallel_to_aec(parallel_env_v0(**kwargs))

@@ -12,17 +12,19 @@ id                          what the agent controls
 ==========================  ============================================================
 
 Each is a batch of one of :class:`recon_env.team.BatchedTeam` with the agent's group as the
-learner. Actions are normalized to [-1, 1] (float32), scaled to +-omega_max [rad/s] or
-+-alpha_max [m/s^2]; the autopilots of the learner's own group fly their reference actions
-(:meth:`BatchedTeam.reference_actions`). Observations are the group's default Box (or that of
-``observation_fn``) cast to float32. The reward is ``reward_fn``'s (default: the team reward of
-:mod:`recon_env.hooks`): the agent's own for a single agent, the group mean for a team.
-Episodes are truncated after ``episode_steps`` and, with ``terminate_on_collision``, terminated
-on a collision. ``reset(seed=s)`` draws the initial state from ``numpy.random.default_rng(s)``
-(the same as :func:`recon_env.simulate` with ``seed=s``).
+learner. Actions are normalized to [-1, 1] (float32) by default, scaled to +-omega_max [rad/s]
+or +-alpha_max [m/s^2] (``normalize_actions=False``: physical boxes); the autopilots of the
+learner's own group fly their reference actions (:meth:`BatchedTeam.reference_actions`).
+Observations are the group's default Box (or that of ``observation_fn``) cast to
+``observation_dtype`` (float32 by default). The reward is ``reward_fn``'s (default: the team
+reward of :mod:`recon_env.hooks`): the agent's own for a single agent, the group mean for a
+team. Episodes are truncated after ``episode_steps`` and, with ``terminate_on_collision``,
+terminated on a collision. ``reset(seed=s)`` draws the initial state from
+``numpy.random.default_rng(s)`` (the same as :func:`recon_env.simulate` with ``seed=s``).
 
 ``gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, episode_steps=500)``: keyword
-arguments are those of :class:`ReconSingleAgentEnv`, and any :class:`ReconConfig` field.
+arguments are those of :class:`ReconSingleAgentEnv`, the :class:`recon_env.team.TaskOptions`
+fields and any :class:`ReconConfig` field, as for every entry point.
 """
 
 from __future__ import annotations
@@ -36,21 +38,18 @@ from gymnasium import spaces
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 from recon_env.rollout import resolve_seed
-from recon_env.team import ACTION_DIM, BatchedTeam
+from recon_env.team import (
+    ACTION_DIM,
+    INFO_KEYS,
+    BatchedTeam,
+    TaskOptions,
+    agent_infos,
+    check_real,
+    info_columns,
+    split_task_keywords,
+)
 
-#: Per-agent info keys, from :meth:`BatchedTeam.metrics` (metric name -> info key).
-INFO_KEYS = {
-    "ugv": {
-        "ugv_min_distance": "min_distance",
-        "ugv_velocity_error": "velocity_error",
-    },
-    "uav": {
-        "uav_radius_error": "radius_error",
-        "uav_avoiding": "avoiding",
-        "uav_min_separation": "min_separation",
-        "uav_omega": "omega",
-    },
-}
+__all__ = ["ENV_IDS", "INFO_KEYS", "ReconSingleAgentEnv", "register_gym_envs"]
 
 
 class ReconSingleAgentEnv(gymnasium.Env):
@@ -61,15 +60,19 @@ class ReconSingleAgentEnv(gymnasium.Env):
     group: ``"uav"`` or ``"ugv"``.
     team: control every agent of the group with one joint action.
     agent_index: the controlled agent when ``team=False``.
-    config: the model (default: the paper preset); ``**overrides`` are applied to it.
-    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
-    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
-        :class:`BatchedTeam`.
+    config: the model (default: the paper preset).
+    options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``: normalized
+        actions, float32 observations).
     render_mode: None or ``"rgb_array"``.
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``,
+        ``normalize_actions``, ``terminate_on_collision``, the collision radii,
+        ``observation_dtype``) over ``options`` and :class:`ReconConfig` fields over
+        ``config``; other names raise ``TypeError`` listing the valid ones.
 
-    ``info``: ``step``, the controlled agent's metrics (``radius_error``, ``min_separation``,
-    ``avoiding``, ``omega`` for a UAV; ``min_distance``, ``velocity_error`` for a UGV; arrays
-    over the group for a team) and ``action_clipped``.
+    ``info``: ``step``, the controlled agent's metrics (:data:`recon_env.team.INFO_KEYS`:
+    ``radius_error``, ``min_separation``, ``avoiding``, ``omega`` for a UAV; ``ages``,
+    ``min_distance``, ``velocity_error`` for a UGV; arrays over the group for a team) and
+    ``action_clipped``.
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 25}
@@ -81,37 +84,22 @@ class ReconSingleAgentEnv(gymnasium.Env):
         agent_index: int = 0,
         config: ReconConfig | None = None,
         *,
-        observation_fn: Any = None,
-        reward_fn: Any = None,
-        terminate_on_collision: bool = False,
-        ugv_collision_radius: float = 0.05,
-        uav_collision_radius: float = 0.02,
+        options: TaskOptions | None = None,
         render_mode: str | None = None,
-        **overrides: Any,
+        **fields: Any,
     ) -> None:
         if group not in GROUPS:
             raise ValueError(f"group: unknown group {group!r}; choose from {GROUPS}")
-        cfg = ReconConfig.paper() if config is None else config
-        if not isinstance(cfg, ReconConfig):
-            raise TypeError(f"config must be a ReconConfig, got {type(cfg).__name__}")
-        self.config = cfg.replace(**overrides) if overrides else cfg
+        own = ("group", "team", "agent_index", "config", "options", "render_mode")
+        self.config, self.options = split_task_keywords(
+            "ReconSingleAgentEnv", config, fields, options, own
+        )
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode: None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
-        self._team = BatchedTeam(
-            self.config,
-            1,
-            learners=(group,),
-            observation_fn=observation_fn,
-            reward_fn=reward_fn,
-            normalize_actions=True,
-            terminate_on_collision=terminate_on_collision,
-            ugv_collision_radius=ugv_collision_radius,
-            uav_collision_radius=uav_collision_radius,
-            observation_dtype=np.float32,
-        )
+        self._team = BatchedTeam(self.config, 1, learners=(group,), options=self.options)
         self.group, self.team = group, bool(team)
-        self.normalize_actions = True
+        self.normalize_actions = self._team.normalize_actions
         n = len(self._team.names[group])
         if n == 0:
             raise ValueError(f"group {group!r} has no agents in this configuration")
@@ -121,15 +109,13 @@ class ReconSingleAgentEnv(gymnasium.Env):
             raise ValueError(f"agent_index: {agent_index} is not in 0..{n - 1}")
         self.agent_index = int(agent_index)
         self.n_agents, self.dim = n, ACTION_DIM[group]
-        box = self._team.observation_fn.spaces(self.config)[group]
-        low, high = box.low.astype(np.float32), box.high.astype(np.float32)
-        if self.team:
-            low, high = np.tile(low, n), np.tile(high, n)
-            shape = (n * self.dim,)
-        else:
-            shape = (self.dim,)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape, np.float32)
+        obs_box, act_box = self._team.observation_space(group), self._team.action_space(group)
+        if self.team:  # the group's boxes, concatenated
+            obs_box, act_box = (
+                spaces.Box(np.tile(b.low, n), np.tile(b.high, n), dtype=b.dtype)
+                for b in (obs_box, act_box)
+            )
+        self.observation_space, self.action_space = obs_box, act_box
         self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self._done = True
@@ -159,15 +145,19 @@ class ReconSingleAgentEnv(gymnasium.Env):
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if self._done:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        act = np.asarray(action, dtype=np.float64)
+        act = np.asarray(action)
+        check_real(act, "action")
         if act.shape != self.action_space.shape:
             raise ValueError(f"action has shape {act.shape}, expected {self.action_space.shape}")
         team = self._team
         if self.team:
             group_act = act.reshape(1, self.n_agents, self.dim)
-        else:
-            scale = team.scale[self.group]
-            group_act = np.clip(team.reference_actions(self.group) / scale, -1.0, 1.0)
+        else:  # the group's autopilots fly their reference actions, inside the box
+            ref = team.reference_actions(self.group)
+            if team.normalize_actions:
+                ref = ref / team.scale[self.group]
+            bound = float(self.action_space.high[0])
+            group_act = np.clip(ref, -bound, bound)
             group_act[0, self.agent_index] = act
         team.step({self.group: group_act})
         r = team.rewards()[self.group][0]
@@ -182,14 +172,14 @@ class ReconSingleAgentEnv(gymnasium.Env):
         return arr.reshape(-1) if self.team else arr[self.agent_index]
 
     def _info(self) -> dict[str, Any]:
-        m, team = self._team.metrics(), self._team
-        sel = slice(None) if self.team else self.agent_index
+        team = self._team
+        metrics = team.metrics((self.group,))
+        if not self.team:
+            return agent_infos(team, self.group, metrics)[self.agent_index]
         info: dict[str, Any] = {"step": int(team.core.k[0])}
-        for name, key in INFO_KEYS[self.group].items():
-            v = np.asarray(m[name][0, sel])
-            info[key] = v.copy() if self.team else v.item()
-        clipped = team.clipped[self.group][0, sel]
-        info["action_clipped"] = np.asarray(clipped).copy() if self.team else bool(clipped)
+        for key, col in info_columns(team, self.group, metrics).items():
+            if key != "step":
+                info[key] = np.array(col[0])  # arrays over the group (copies)
         return info
 
     def render(self) -> np.ndarray | None:

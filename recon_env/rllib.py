@@ -40,14 +40,15 @@ def policy_mapping_fn(agent_id: str, episode: Any = None, **kwargs: Any) -> str:
 class ReconMultiAgentEnv(MultiAgentEnv):
     """:class:`recon_env.ReconParallelEnv` as an RLlib ``MultiAgentEnv``.
 
-    ``env_config`` holds the keyword arguments of ReconParallelEnv (config fields as
-    overrides included); actions are normalized to [-1, 1] unless it says otherwise.
+    ``env_config`` holds the keyword arguments of ReconParallelEnv, as for every entry point:
+    ``config``, ``learners``, ``options``, ``render_mode``, :class:`recon_env.team.TaskOptions`
+    fields and :class:`recon_env.ReconConfig` fields (unknown names raise ``TypeError``
+    listing the valid ones). Actions are normalized to [-1, 1] unless it says
+    ``normalize_actions=False`` (``recon_env/Recon-v1``'s default).
     """
 
     def __init__(self, env_config: dict | None = None) -> None:
-        kwargs = dict(env_config or {})
-        kwargs.setdefault("normalize_actions", True)
-        self.par_env = ReconParallelEnv(**kwargs)
+        self.par_env = ReconParallelEnv(**dict(env_config or {}))
         self.possible_agents = list(self.par_env.possible_agents)
         self.agents = list(self.possible_agents)
         self.observation_spaces = {

@@ -33,22 +33,20 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from recon_env.config import ReconConfig
-from recon_env.gym_envs import INFO_KEYS
 from recon_env.hooks import GROUPS
-from recon_env.team import ACTION_DIM, BatchedTeam
-
-
-def group_observation_space(team: BatchedTeam, group: str) -> spaces.Box:
-    """The observation hook's Box of ``group`` cast to float32 (as the ParallelEnv does)."""
-    box = team.observation_fn.spaces(team.config)[group]
-    return spaces.Box(
-        low=box.low.astype(np.float32), high=box.high.astype(np.float32), dtype=np.float32
-    )
+from recon_env.team import (
+    ACTION_DIM,
+    INFO_KEYS,
+    BatchedTeam,
+    TaskOptions,
+    agent_infos,
+    check_real,
+    split_task_keywords,
+)
 
 
 class ReconVecEnv(VecEnv):
@@ -59,21 +57,29 @@ class ReconVecEnv(VecEnv):
     group: the learning group, ``"uav"`` or ``"ugv"``.
     n_envs: number of simulated environments B.
     config: the model (default: the paper preset).
-    reward_fn, observation_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    reward_fn: a hook or registered name (:mod:`recon_env.hooks`), as the task option.
     seed: environment b is seeded with ``numpy.random.default_rng(seed + b)``.
-    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
-        :class:`BatchedTeam`.
+    options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``: normalized
+        actions, float32 observations).
     render_mode: None or ``"rgb_array"`` (:meth:`get_images` draws each environment).
     info_metrics: fill every slot's info with its agent's metrics at every step (below).
         Off by default: building one dict per slot per step costs about a quarter of a step
         at thousands of slots, and SB3 needs only the episode-end keys.
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``normalize_actions``,
+        ``terminate_on_collision``, the collision radii, ``observation_dtype``) over
+        ``options`` and :class:`ReconConfig` fields (``episode_steps=200``, ...) over
+        ``config``; other names raise ``TypeError`` listing the valid ones.
 
-    Actions are normalized: ``Box(-1, 1, (dim,), float32)`` scaled to +-omega_max (UAV) or
-    +-alpha_max (UGV). Observations are the hook's Box cast to float32 (values clipped into
-    it). With ``info_metrics=True``, ``infos[i]`` holds ``step``, ``env_index``, ``agent``,
-    ``action_clipped`` and the agent's metrics (UAV: ``radius_error`` [m], ``avoiding``,
-    ``min_separation`` [m], ``omega`` [rad/s]; UGV: ``min_distance`` [m], ``velocity_error``
-    [m/s]); otherwise an info is empty but at an episode end.
+    Actions: one row per slot, an array of shape exactly ``(num_envs, dim)`` (what SB3's
+    algorithms pass for a ``Box((dim,))``) of real numbers, in ``Box(-1, 1, (dim,), float32)``
+    scaled to +-omega_max (UAV) or +-alpha_max (UGV) (``normalize_actions=False``: the
+    physical box). Another shape or dtype, or NaN/inf (named by slot, agent and environment),
+    raises ``ValueError`` and nothing steps. Observations are the hook's Box cast to
+    ``observation_dtype`` (values clipped into it). With ``info_metrics=True``, ``infos[i]``
+    holds ``step``, ``env_index``, ``agent``, ``action_clipped`` and the agent's metrics
+    (:data:`recon_env.team.INFO_KEYS`; UAV: ``radius_error`` [m], ``avoiding``,
+    ``min_separation`` [m], ``omega`` [rad/s]; UGV: ``ages`` [steps], ``min_distance`` [m],
+    ``velocity_error`` [m/s]); otherwise an info is empty but at an episode end.
     """
 
     def __init__(
@@ -84,12 +90,10 @@ class ReconVecEnv(VecEnv):
         reward_fn: Any = None,
         seed: int = 0,
         *,
-        observation_fn: Any = None,
-        terminate_on_collision: bool = False,
-        ugv_collision_radius: float = 0.05,
-        uav_collision_radius: float = 0.02,
+        options: TaskOptions | None = None,
         render_mode: str | None = None,
         info_metrics: bool = False,
+        **fields: Any,
     ) -> None:
         if group not in GROUPS:
             raise ValueError(f"group: unknown group {group!r}; choose from {GROUPS}")
@@ -98,30 +102,21 @@ class ReconVecEnv(VecEnv):
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: None or 'rgb_array', got {render_mode!r}")
-        cfg = ReconConfig.paper() if config is None else config
-        self.team = BatchedTeam(
-            cfg,
-            int(n_envs),
-            learners=(group,),
-            observation_fn=observation_fn,
-            reward_fn=reward_fn,
-            normalize_actions=True,
-            terminate_on_collision=terminate_on_collision,
-            ugv_collision_radius=ugv_collision_radius,
-            uav_collision_radius=uav_collision_radius,
-            observation_dtype=np.float32,
-        )
-        self.config = cfg
+        if reward_fn is not None:
+            fields["reward_fn"] = reward_fn
+        own = ("group", "n_envs", "config", "seed", "options", "render_mode", "info_metrics")
+        self.config, self.options = split_task_keywords("ReconVecEnv", config, fields, options, own)
+        self.team = BatchedTeam(self.config, int(n_envs), learners=(group,), options=self.options)
         self.group = group
         self.n_envs = int(n_envs)
         self.n_agents = len(self.team.names[group])
         if self.n_agents == 0:
             raise ValueError(f"group {group!r} has no agents in this configuration")
-        self.normalize_actions = True
+        self.normalize_actions = self.team.normalize_actions
         self.render_mode = render_mode
         self.dim = ACTION_DIM[group]
-        obs_space = group_observation_space(self.team, group)
-        act_space = spaces.Box(-1.0, 1.0, (self.dim,), np.float32)
+        obs_space = self.team.observation_space(group)
+        act_space = self.team.action_space(group)
         self._seed_base = self._check_seed(seed)
         self._rngs = self._make_rngs(self._seed_base)
         self._actions: np.ndarray | None = None
@@ -157,27 +152,41 @@ class ReconVecEnv(VecEnv):
         self._started = True
         self._reset_seeds()
         self._reset_options()
-        self.reset_infos = self._infos(np.zeros(self.num_envs, dtype=bool))
+        self.reset_infos = self._infos()
         return self._obs()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions)
+        """Check the actions, (num_envs, dim) real and finite; nothing changes on an error."""
+        arr = np.asarray(actions)
+        check_real(arr, "ReconVecEnv: the actions")
+        expected = (self.num_envs, self.dim)
+        if arr.shape != expected:
+            raise ValueError(
+                f"ReconVecEnv: actions must have shape (num_envs, dim) = {expected} (row "
+                f"b * {self.n_agents} + i: {self.group}_i of environment b), got {arr.shape}"
+            )
+        finite = np.isfinite(arr)
+        if not finite.all():
+            slot = int(np.flatnonzero(~finite.all(axis=1))[0])
+            raise ValueError(
+                f"ReconVecEnv: action of slot {slot} (agent {self._slot_names[slot]!r} of "
+                f"environment {int(self._slot_env[slot])}) is not finite: {arr[slot]}"
+            )
+        self._actions = arr.reshape(self.n_envs, self.n_agents, self.dim)
 
     def step_wait(self) -> VecEnvStepReturn:
         if not self._started:
             raise RuntimeError("ReconVecEnv: call reset() before step()")
         if self._actions is None:
             raise RuntimeError("ReconVecEnv: step_wait() without step_async()")
-        acts = self._actions.reshape(self.n_envs, self.n_agents, self.dim)
-        self._actions = None
+        acts, self._actions = self._actions, None
         team = self.team
         team.step({self.group: acts})
         rewards = team.rewards()[self.group].reshape(-1).astype(np.float32)
-        clipped = team.clipped[self.group].reshape(-1)
         obs = self._obs()
         truncated, terminated = team.truncated(), team.terminated()
         ended = truncated | terminated
-        infos = self._infos(clipped)
+        infos = self._infos()
         dones = np.repeat(ended, self.n_agents)
         if ended.any():
             ids = np.flatnonzero(ended)
@@ -192,27 +201,11 @@ class ReconVecEnv(VecEnv):
     def _obs(self) -> np.ndarray:
         return self.team.api_observations()[self.group].reshape(self.num_envs, -1)
 
-    def _infos(self, clipped: np.ndarray) -> list[dict[str, Any]]:
+    def _infos(self) -> list[dict[str, Any]]:
         if not self.info_metrics:
             return [{} for _ in range(self.num_envs)]
-        team = self.team
-        m = team.metrics()
-        cols = {key: m[name].reshape(-1).tolist() for name, key in INFO_KEYS[self.group].items()}
-        steps = np.repeat(team.core.k, self.n_agents).tolist()
-        env_idx = self._slot_env.tolist()
-        clipped = np.asarray(clipped).reshape(-1).tolist()
-        keys = list(cols)
-        values = list(zip(*(cols[k] for k in keys), strict=True))
-        return [
-            {
-                "step": steps[i],
-                "env_index": env_idx[i],
-                "agent": self._slot_names[i],
-                "action_clipped": bool(clipped[i]),
-                **dict(zip(keys, values[i], strict=True)),
-            }
-            for i in range(self.num_envs)
-        ]
+        extra = {"env_index": self._slot_env.tolist(), "agent": self._slot_names}
+        return agent_infos(self.team, self.group, self.team.metrics((self.group,)), extra)
 
     def close(self) -> None:
         if self._renderers is not None:
@@ -272,13 +265,13 @@ def make_vec_env(
     config: ReconConfig | None = None,
     reward_fn: Any = None,
     seed: int = 0,
-    **env_kwargs: Any,
+    **kwargs: Any,
 ) -> ReconVecEnv:
     """A :class:`ReconVecEnv` of ``n_envs`` environments in which every agent of ``group`` is
-    one slot (``num_envs = n_envs * n_agents``); ``env_kwargs`` go to :class:`ReconVecEnv`
-    (``observation_fn``, ``terminate_on_collision``, collision radii, ``render_mode``,
-    ``info_metrics``)."""
-    return ReconVecEnv(group, n_envs, config, reward_fn, seed, **env_kwargs)
+    one slot (``num_envs = n_envs * n_agents``); ``kwargs`` go to :class:`ReconVecEnv`:
+    ``options``, ``render_mode``, ``info_metrics``, :class:`recon_env.team.TaskOptions` fields
+    and :class:`ReconConfig` fields (``make_vec_env("uav", episode_steps=200)``)."""
+    return ReconVecEnv(group, n_envs, config, reward_fn, seed, **kwargs)
 
 
-__all__ = ["INFO_KEYS", "ReconVecEnv", "group_observation_space", "make_vec_env"]
+__all__ = ["INFO_KEYS", "ReconVecEnv", "make_vec_env"]

@@ -8,10 +8,16 @@ rewards are (B, n, ...) arrays per group.
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import math
+import numbers
 from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from gymnasium import spaces
 
 from recon_env import kernels as K
 from recon_env.config import ReconConfig
@@ -44,6 +50,168 @@ def agent_names(config: ReconConfig) -> dict[str, list[str]]:
     }
 
 
+class UnknownAgentError(KeyError, ValueError):
+    """An agent name that is not an agent of the environment.
+
+    A :class:`KeyError` (a lookup by name failed) and a :class:`ValueError` (a bad argument),
+    so handlers of either keep working; ``agent`` is the name, ``valid`` the agents there are.
+    """
+
+    def __init__(self, agent: object, valid: Sequence[str], note: str = "") -> None:
+        self.agent, self.valid = agent, tuple(valid)
+        listed = _name_ranges(self.valid) if self.valid else "none (learners=())"
+        super().__init__(f"unknown agent {agent!r}{note}; the agents here: {listed}")
+
+    def __str__(self) -> str:  # KeyError's own str() would quote the message
+        return str(self.args[0])
+
+
+def _name_ranges(names: Sequence[str]) -> str:
+    """``ugv_0..ugv_6, uav_0..uav_3`` for the agent names of :func:`agent_names` order."""
+    runs: list[list[str]] = []
+    for a in names:
+        if runs and runs[-1][0].rsplit("_", 1)[0] == a.rsplit("_", 1)[0]:
+            runs[-1].append(a)
+        else:
+            runs.append([a])
+    return ", ".join(r[0] if len(r) == 1 else f"{r[0]}..{r[-1]}" for r in runs)
+
+
+#: dtype kinds accepted as actions: floats, signed and unsigned integers. Booleans are not
+#: actions (numpy would fly True as a full-scale command), nor complex numbers, strings,
+#: dates or objects.
+REAL_KINDS = frozenset("fiu")
+
+
+def check_real(values: np.ndarray, what: str) -> None:
+    """Raise ``ValueError`` naming ``what`` unless ``values`` has a real numeric dtype."""
+    if values.dtype.kind not in REAL_KINDS:
+        raise ValueError(
+            f"{what} has dtype {values.dtype}: actions must be real numbers (floats or "
+            "integers; booleans, complex numbers, strings, dates and objects are rejected)"
+        )
+
+
+@dataclass(frozen=True, kw_only=True)
+class TaskOptions:
+    """How a task presents the team to its learners; one object, built once by each entry
+    point (the PettingZoo env, the Gymnasium views, the SB3 VecEnv) and handed to
+    :class:`BatchedTeam`.
+
+    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`); names are
+        checked here, and each team resolves its own hook instances.
+    normalize_actions: actions in [-1, 1], scaled to +-alpha_max [m/s^2] (UGV) and
+        +-omega_max [rad/s] (UAV); ``False``: physical actions in those boxes.
+    terminate_on_collision: every agent terminates when two UGVs come closer than
+        ``ugv_collision_radius`` [m] or two UAVs closer than ``uav_collision_radius`` [m].
+    observation_dtype: dtype of the observations, ``numpy.float32`` or ``numpy.float64``.
+
+    The defaults are every entry point's: normalized actions, float32 observations. Unknown
+    keywords raise ``TypeError`` naming them and listing the fields; bad values raise
+    ``ValueError`` naming the field.
+    """
+
+    observation_fn: Any = None
+    reward_fn: Any = None
+    normalize_actions: bool = True
+    terminate_on_collision: bool = False
+    ugv_collision_radius: float = 0.05
+    uav_collision_radius: float = 0.02
+    observation_dtype: Any = np.float32
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> TaskOptions:
+        unknown = sorted(set(kwargs) - set(task_option_names()))
+        if unknown:
+            raise TypeError(
+                f"TaskOptions: unknown keyword(s) {', '.join(unknown)}; valid: "
+                + ", ".join(task_option_names())
+            )
+        return super().__new__(cls)
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        resolve_observation_fn(self.observation_fn)  # unknown names and bad objects fail now
+        resolve_reward_fn(self.reward_fn)
+        for name in ("normalize_actions", "terminate_on_collision"):
+            value = getattr(self, name)
+            if not isinstance(value, bool | np.bool_):
+                raise ValueError(f"TaskOptions.{name}: must be True or False, got {value!r}")
+            set_(self, name, bool(value))
+        for name in ("ugv_collision_radius", "uav_collision_radius"):
+            value = getattr(self, name)
+            if isinstance(value, bool | np.bool_) or not isinstance(value, numbers.Real):
+                raise ValueError(f"TaskOptions.{name}: must be a real number, got {value!r}")
+            try:
+                radius = float(value)
+            except OverflowError:
+                radius = math.inf
+            if not (math.isfinite(radius) and radius >= 0):
+                raise ValueError(f"TaskOptions.{name}: must be finite and >= 0, got {value!r}")
+            set_(self, name, radius)
+        try:
+            dtype = np.dtype(self.observation_dtype)
+        except TypeError:
+            dtype = None
+        if dtype not in (np.float32, np.float64):
+            raise ValueError(
+                f"TaskOptions.observation_dtype: float32 or float64, got {self.observation_dtype!r}"
+            )
+        set_(self, "observation_dtype", dtype)
+
+    def replace(self, **changes: Any) -> TaskOptions:
+        """A copy with ``changes`` (checked like the constructor's keywords)."""
+        return dataclasses.replace(self, **changes)
+
+
+def task_option_names() -> tuple[str, ...]:
+    """The fields of :class:`TaskOptions`, in order."""
+    return tuple(f.name for f in dataclasses.fields(TaskOptions))
+
+
+#: What :class:`BatchedTeam` uses when it is given no :class:`TaskOptions`: the simulator-
+#: facing layer's defaults (physical actions, float64 observations), as the benchmark and the
+#: rollouts feed their policies. The APIs hand it a TaskOptions of their own.
+RAW_TASK_DEFAULTS: dict[str, Any] = {"normalize_actions": False, "observation_dtype": np.float64}
+
+
+def split_task_keywords(
+    entry: str,
+    config: ReconConfig | None,
+    keywords: Mapping[str, Any],
+    options: TaskOptions | None = None,
+    own: Sequence[str] = (),
+) -> tuple[ReconConfig, TaskOptions]:
+    """The configuration and the task options of an entry point's keywords.
+
+    ``keywords`` may hold :class:`TaskOptions` fields (applied over ``options``, default
+    ``TaskOptions()``) and :class:`ReconConfig` fields (applied over ``config``, default the
+    paper preset). Anything else raises ``TypeError`` naming it and listing what ``entry``
+    takes: its own arguments ``own``, the task options and the configuration fields.
+    """
+    cfg = ReconConfig.paper() if config is None else config
+    if not isinstance(cfg, ReconConfig):
+        raise TypeError(f"{entry}: config must be a ReconConfig, got {type(cfg).__name__}")
+    if options is not None and not isinstance(options, TaskOptions):
+        raise TypeError(f"{entry}: options must be a TaskOptions, got {type(options).__name__}")
+    opt_names = task_option_names()
+    cfg_names = [f.name for f in dataclasses.fields(ReconConfig) if f.init]
+    unknown = [k for k in keywords if k not in opt_names and k not in cfg_names]
+    if unknown:
+        raise TypeError(
+            f"{entry}: unknown keyword(s) {', '.join(map(repr, unknown))}. Valid: "
+            + (f"its arguments {', '.join(own)}; " if own else "")
+            + f"task options {', '.join(opt_names)}; "
+            + f"ReconConfig fields {', '.join(cfg_names)}"
+        )
+    changes = {k: v for k, v in keywords.items() if k in opt_names}
+    if options is None:
+        options = TaskOptions(**changes)
+    elif changes:
+        options = options.replace(**changes)
+    fields = {k: v for k, v in keywords.items() if k not in opt_names}
+    return (cfg.replace(**fields) if fields else cfg), options
+
+
 def check_learners(learners: Iterable[str] | str) -> tuple[str, ...]:
     """Validate a learner-group selection; returns it in canonical order."""
     chosen = (learners,) if isinstance(learners, str) else tuple(learners)
@@ -63,12 +231,9 @@ class BatchedTeam:
     config: the model. batch_size: B.
     learners: groups whose actions are given to :meth:`step`; the others fly on their
         reference controllers (acting from the float64 on-board observations).
-    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
-    normalize_actions: actions are in [-1, 1], scaled to +-alpha_max, +-omega_max.
-    terminate_on_collision, ugv_collision_radius, uav_collision_radius: episode end on a
-        UGV pair closer than ``ugv_collision_radius`` [m] or a UAV pair closer than
-        ``uav_collision_radius`` [m].
-    observation_dtype: dtype of :meth:`api_observations` (float32 or float64).
+    options: a :class:`TaskOptions` (hooks, action normalization, collision ends, the dtype
+        of :meth:`api_observations`), as the APIs build it; or, without it, its fields as
+        keywords over :data:`RAW_TASK_DEFAULTS` (physical actions, float64 observations).
 
     With the built-in hooks (``OnBoardObservation``; ``TeamReward``, ``UAVOrbitReward``,
     ``UGVFlockReward``, exactly those classes) one compiled pass after each step computes the
@@ -83,30 +248,29 @@ class BatchedTeam:
         batch_size: int = 1,
         *,
         learners: Iterable[str] = GROUPS,
-        observation_fn: Any = None,
-        reward_fn: Any = None,
-        normalize_actions: bool = False,
-        terminate_on_collision: bool = False,
-        ugv_collision_radius: float = 0.05,
-        uav_collision_radius: float = 0.02,
-        observation_dtype: Any = np.float64,
+        options: TaskOptions | None = None,
+        **option_fields: Any,
     ) -> None:
         if not isinstance(config, ReconConfig):
             raise TypeError(f"config must be a ReconConfig, got {type(config).__name__}")
         self.config = config
         self.learners = check_learners(learners)
-        for name, value in (
-            ("ugv_collision_radius", ugv_collision_radius),
-            ("uav_collision_radius", uav_collision_radius),
-        ):
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name}: must be finite and >= 0, got {value!r}")
-        self.normalize_actions = bool(normalize_actions)
-        self.terminate_on_collision = bool(terminate_on_collision)
-        self.ugv_collision_radius = float(ugv_collision_radius)
-        self.uav_collision_radius = float(uav_collision_radius)
-        self.observation_fn = resolve_observation_fn(observation_fn)
-        self.reward_fn = resolve_reward_fn(reward_fn)
+        if options is None:
+            options = TaskOptions(**{**RAW_TASK_DEFAULTS, **option_fields})
+        elif not isinstance(options, TaskOptions):
+            raise TypeError(f"options must be a TaskOptions, got {type(options).__name__}")
+        elif option_fields:
+            raise TypeError(
+                f"BatchedTeam: give the task options in options= or as keywords, not both "
+                f"(keywords: {sorted(option_fields)})"
+            )
+        self.options = options
+        self.normalize_actions = options.normalize_actions
+        self.terminate_on_collision = options.terminate_on_collision
+        self.ugv_collision_radius = options.ugv_collision_radius
+        self.uav_collision_radius = options.uav_collision_radius
+        self.observation_fn = resolve_observation_fn(options.observation_fn)
+        self.reward_fn = resolve_reward_fn(options.reward_fn)
         self.names = agent_names(config)
         self.scale = {"ugv": config.alpha_max, "uav": config.omega_max}
         self.layouts = {"ugv": ugv_layout(config), "uav": uav_layout(config)}
@@ -116,9 +280,7 @@ class BatchedTeam:
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
         self.world: World | None = None
-        self.observation_dtype = np.dtype(observation_dtype)
-        if self.observation_dtype not in (np.float32, np.float64):
-            raise ValueError(f"observation_dtype: float32 or float64, got {observation_dtype!r}")
+        self.observation_dtype = options.observation_dtype
         boxes = self.observation_fn.spaces(config)
         cast = lambda a: np.ascontiguousarray(  # noqa: E731 - the box as the dtype holds it
             np.asarray(a).astype(self.observation_dtype), dtype=np.float64
@@ -369,15 +531,91 @@ class BatchedTeam:
             w.uav_separation() < self.uav_collision_radius
         ).any(axis=-1)
 
-    def metrics(self) -> dict[str, np.ndarray]:
-        """Per-agent metrics of the current step (the envs' infos), batched."""
-        w = self.world
-        return {
-            "ugv_ages": w.ugv_ages(),
-            "ugv_min_distance": w.ugv_separation(),
-            "ugv_velocity_error": w.ugv_velocity_error(),
-            "uav_radius_error": w.uav_radius_error(),
-            "uav_avoiding": np.asarray(w.uav_avoiding),
-            "uav_min_separation": w.uav_separation(),
-            "uav_omega": np.asarray(w.uav_omega),
-        }
+    def metrics(self, groups: Iterable[str] = GROUPS) -> dict[str, np.ndarray]:
+        """Per-agent metrics of the current step (the envs' infos, :data:`INFO_KEYS`), batched:
+        ``{metric: (B, n[, ...]) array}`` for the agents of ``groups``."""
+        w, out = self.world, {}
+        if "ugv" in groups:
+            out["ugv_ages"] = w.ugv_ages()
+            out["ugv_min_distance"] = w.ugv_separation()
+            out["ugv_velocity_error"] = w.ugv_velocity_error()
+        if "uav" in groups:
+            out["uav_radius_error"] = w.uav_radius_error()
+            out["uav_avoiding"] = np.asarray(w.uav_avoiding)
+            out["uav_min_separation"] = w.uav_separation()
+            out["uav_omega"] = np.asarray(w.uav_omega)
+        return out
+
+    # ------------------------------------------------------------------ spaces
+    def action_space(self, group: str) -> spaces.Box:
+        """One agent's action Box: [-1, 1] if ``normalize_actions``, else the physical bounds
+        +-alpha_max [m/s^2] (UGV) or +-omega_max [rad/s] (UAV); float32."""
+        bound = 1.0 if self.normalize_actions else self.scale[group]
+        return spaces.Box(-bound, bound, (ACTION_DIM[group],), np.float32)
+
+    def observation_space(self, group: str) -> spaces.Box:
+        """One agent's observation Box: the observation hook's, cast to ``observation_dtype``
+        (the values :meth:`api_observations` returns lie in it)."""
+        box, dt = self.observation_fn.spaces(self.config)[group], self.observation_dtype
+        return spaces.Box(box.low.astype(dt), box.high.astype(dt), dtype=dt)
+
+
+#: Per-agent info keys of every entry point, per group: metric of :meth:`BatchedTeam.metrics`
+#: -> info key (besides ``step`` and ``action_clipped``). UGV: ``ages`` of its neighbour-slot
+#: table entries [steps], ``min_distance`` [m], ``velocity_error`` [m/s] (to the team mean);
+#: UAV: ``radius_error`` [m], ``avoiding`` (A_m of M13 non-empty), ``min_separation`` [m],
+#: ``omega`` applied [rad/s].
+INFO_KEYS = {
+    "ugv": {
+        "ugv_ages": "ages",
+        "ugv_min_distance": "min_distance",
+        "ugv_velocity_error": "velocity_error",
+    },
+    "uav": {
+        "uav_radius_error": "radius_error",
+        "uav_avoiding": "avoiding",
+        "uav_min_separation": "min_separation",
+        "uav_omega": "omega",
+    },
+}
+
+
+def info_columns(
+    team: BatchedTeam, group: str, metrics: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
+    """The infos of ``group``'s agents as (B, n[, ...]) arrays: ``step``, ``action_clipped``
+    and the :data:`INFO_KEYS` metrics (from ``metrics``, :meth:`BatchedTeam.metrics`' output)."""
+    n = len(team.names[group])
+    cols = {
+        "step": np.repeat(team.core.k[:, None], n, axis=1),
+        "action_clipped": team.clipped[group],
+    }
+    cols.update({key: metrics[name] for name, key in INFO_KEYS[group].items()})
+    return cols
+
+
+def agent_infos(
+    team: BatchedTeam,
+    group: str,
+    metrics: Mapping[str, np.ndarray],
+    extra: Mapping[str, Sequence[Any]] | None = None,
+) -> list[dict[str, Any]]:
+    """One info dict per agent of ``group`` in every environment, in slot order ``b * n + i``:
+    the values of :func:`info_columns` as Python scalars (``ages``: the agent's row, an
+    array), and the per-slot values of ``extra`` (key -> B * n values)."""
+    B, n = team.B, len(team.names[group])
+    keys = _ROW_KEYS[group]
+    steps = team.core.k.tolist() * n if B == 1 else np.repeat(team.core.k, n).tolist()
+    values = [steps, team.clipped[group].reshape(B * n).tolist()]
+    for name in INFO_KEYS[group]:
+        v = metrics[name]
+        flat = v.reshape(B * n, *v.shape[2:])
+        values.append(flat.tolist() if v.ndim == 2 else list(flat))
+    if extra:
+        keys = (*keys, *extra)
+        values += extra.values()
+    return list(map(dict, map(zip, itertools.repeat(keys), zip(*values, strict=True))))
+
+
+#: The keys of an :func:`agent_infos` dict, per group, in order.
+_ROW_KEYS = {g: ("step", "action_clipped", *INFO_KEYS[g].values()) for g in INFO_KEYS}
