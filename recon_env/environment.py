@@ -76,9 +76,10 @@ class ReconParallelEnv(ParallelEnv):
     With ``normalize_actions=False`` (the default of ``recon_env/Recon-v0``) the boxes are
     physical: ``Box(-alpha_max, alpha_max, (2,))`` in m/s^2 and ``Box(-omega_max, omega_max,
     (1,))`` in rad/s. Finite actions outside the box are clipped
-    (``infos[agent]["action_clipped"]``). An action must be real numbers (float or integer
-    dtype); NaN or inf, another dtype (bool, complex, strings, dates, objects), a wrong shape
-    or a missing agent raise ``ValueError`` naming the agent, and the state is left unchanged.
+    (``infos[agent]["action_clipped"]``). An action must be real numbers: a float, integer or
+    bool dtype (bool as 0 or 1, as Gymnasium's ``Box.contains`` takes it); NaN or inf,
+    another dtype (complex numbers, strings, dates, objects), a wrong shape or a missing
+    agent raise ``ValueError`` naming the agent, and the state is left unchanged.
     A name that is not one of ``possible_agents`` raises :class:`recon_env.UnknownAgentError`
     (a ``KeyError`` and a ``ValueError``). Actions for agents that terminated earlier in the
     episode (a failed UGV, a lost UAV) are accepted and ignored, as PettingZoo's

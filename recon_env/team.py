@@ -77,18 +77,19 @@ def _name_ranges(names: Sequence[str]) -> str:
     return ", ".join(r[0] if len(r) == 1 else f"{r[0]}..{r[-1]}" for r in runs)
 
 
-#: dtype kinds accepted as actions: floats, signed and unsigned integers. Booleans are not
-#: actions (numpy would fly True as a full-scale command), nor complex numbers, strings,
-#: dates or objects.
-REAL_KINDS = frozenset("fiu")
+#: dtype kinds accepted as actions: floats, signed and unsigned integers, and booleans (0 or
+#: 1), the dtypes that cast safely to a float Box (what Gymnasium's ``Box.contains`` accepts).
+#: Complex numbers, strings, dates, durations and objects are rejected: numpy would drop an
+#: imaginary part, parse a string or count nanoseconds.
+REAL_KINDS = frozenset("biuf")
 
 
 def check_real(values: np.ndarray, what: str) -> None:
     """Raise ``ValueError`` naming ``what`` unless ``values`` has a real numeric dtype."""
     if values.dtype.kind not in REAL_KINDS:
         raise ValueError(
-            f"{what} has dtype {values.dtype}: actions must be real numbers (floats or "
-            "integers; booleans, complex numbers, strings, dates and objects are rejected)"
+            f"{what} has dtype {values.dtype}: actions must be real numbers (float, integer "
+            "or bool dtypes; complex numbers, strings, dates and objects are rejected)"
         )
 
 

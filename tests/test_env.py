@@ -1,11 +1,15 @@
 """The PettingZoo environments: API conformance, determinism, actions, observations, hooks."""
 
 import copy
+import dataclasses
 import pickle
+import warnings
 
+import gymnasium
 import numpy as np
 import pettingzoo
 import pytest
+from gymnasium import spaces
 from pettingzoo.test import (
     api_test,
     max_cycles_test,
@@ -18,8 +22,9 @@ from pettingzoo.test import (
 import recon_env
 import recon_env.environment as env_module
 from baselines import UAVReferencePolicy, UGVReferencePolicy
-from recon_env import ReconConfig, ReconParallelEnv, simulate
+from recon_env import ReconConfig, ReconParallelEnv, TaskOptions, UnknownAgentError, simulate
 from recon_env.hooks import UAVOrbitReward, World
+from recon_env.team import INFO_KEYS, BatchedTeam
 
 SHORT = {"episode_steps": 60}
 GRID = [
@@ -68,12 +73,272 @@ def test_pettingzoo_render(monkeypatch):
 
 
 def test_registered_with_pettingzoo():
-    par = pettingzoo.make("parallel", "recon_env/Recon-v0", episode_steps=5)
-    assert isinstance(par, ReconParallelEnv)
-    aec = pettingzoo.make("aec", "recon_env/Recon-v0", max_cycles=5)
-    aec.reset(seed=0)
-    assert aec.unwrapped.config.episode_steps == 5
-    assert ReconParallelEnv.metadata["name"] == recon_env.ENV_ID
+    for env_id in ("recon_env/Recon-v1", "recon_env/Recon-v0"):
+        par = pettingzoo.make("parallel", env_id, episode_steps=5)
+        assert isinstance(par, ReconParallelEnv) and par.metadata["name"] == env_id
+        aec = pettingzoo.make("aec", env_id, max_cycles=5)
+        aec.reset(seed=0)
+        assert aec.unwrapped.config.episode_steps == 5
+        assert aec.unwrapped.metadata["name"] == env_id
+    assert ReconParallelEnv.metadata["name"] == recon_env.ENV_ID == "recon_env/Recon-v1"
+    assert recon_env.ENV_ID_V0 == "recon_env/Recon-v0"
+
+
+# ---------------------------------------------------------------------- versions (v1, v0)
+def test_v1_normalizes_actions_and_v0_keeps_physical_boxes():
+    """v1 (ReconParallelEnv itself, parallel_env(), env()) defaults to [-1, 1] boxes, the
+    default of the Gymnasium views and the VecEnv; v0 keeps its physical boxes."""
+    cfg = ReconConfig.paper()
+    v1 = [
+        ReconParallelEnv(),
+        recon_env.parallel_env(),
+        recon_env.env().unwrapped,
+        pettingzoo.make("parallel", "recon_env/Recon-v1"),
+    ]
+    v0 = [
+        env_module.parallel_env_v0(),
+        env_module.env_v0().unwrapped,
+        pettingzoo.make("parallel", "recon_env/Recon-v0"),
+    ]
+    for e in v1:
+        assert e.normalize_actions
+        assert e.action_space("ugv_0") == spaces.Box(-1, 1, (2,), np.float32)
+        assert e.action_space("uav_0") == spaces.Box(-1, 1, (1,), np.float32)
+    for e in v0:
+        assert not e.normalize_actions and e.metadata["name"] == "recon_env/Recon-v0"
+        box = spaces.Box(-cfg.alpha_max, cfg.alpha_max, (2,), np.float32)
+        assert e.action_space("ugv_0") == box
+        assert e.action_space("uav_0").high[0] == np.float32(cfg.omega_max) == 300.0
+    # either default can be asked for explicitly, in either version
+    assert not ReconParallelEnv(normalize_actions=False).normalize_actions
+    assert env_module.parallel_env_v0(normalize_actions=True).normalize_actions
+    assert env_module.parallel_env_v0(options=TaskOptions()).normalize_actions
+
+
+def test_v0_and_v1_fly_the_same_team():
+    """The same physical actions through v0's boxes and scaled through v1's give the same
+    trajectory; the reference policies read the box from the env (from_env)."""
+    runs, kw = [], {"episode_steps": 200, "observation_dtype": np.float64}
+    for e in (make(**kw), env_module.parallel_env_v0(**kw)):
+        drive = reference_driver(e)
+        obs = e.reset(seed=3)[0]
+        while e.agents:
+            obs = e.step(drive(obs))[0]
+        runs.append((e.core.ugv_pos[0].copy(), e.core.uav_pos[0].copy()))
+    np.testing.assert_allclose(runs[0][0], runs[1][0], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(runs[0][1], runs[1][1], rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("env_id", ["recon_env/Recon-v1", "recon_env/Recon-v0"])
+def test_pettingzoo_api_of_each_registered_version(env_id):
+    parallel_api_test(pettingzoo.make("parallel", env_id, **SHORT), num_cycles=80)
+    api_test(pettingzoo.make("aec", env_id, **SHORT), num_cycles=80)
+
+
+# ---------------------------------------------------------------------- options, keywords
+def test_task_options_validated_at_construction():
+    opts = TaskOptions()
+    assert opts.normalize_actions and opts.observation_dtype == np.float32
+    assert not opts.terminate_on_collision
+    with pytest.raises(TypeError, match="bogus") as err:
+        TaskOptions(bogus=1)
+    for name in ("observation_fn", "reward_fn", "normalize_actions", "observation_dtype"):
+        assert name in str(err.value)  # the valid keywords are listed
+    with pytest.raises(TypeError, match="colision_radius"):
+        opts.replace(ugv_colision_radius=1.0)
+    bad = [
+        ({"normalize_actions": "no"}, "normalize_actions"),
+        ({"terminate_on_collision": np.nan}, "terminate_on_collision"),
+        ({"ugv_collision_radius": -1.0}, "ugv_collision_radius"),
+        ({"uav_collision_radius": np.inf}, "uav_collision_radius"),
+        ({"uav_collision_radius": "0.1"}, "uav_collision_radius"),
+        ({"ugv_collision_radius": True}, "ugv_collision_radius"),
+        ({"ugv_collision_radius": 10**400}, "ugv_collision_radius"),
+        ({"observation_dtype": np.int32}, "observation_dtype"),
+        ({"observation_dtype": "bogus"}, "observation_dtype"),
+        ({"reward_fn": "bogus"}, "reward_fn"),
+        ({"observation_fn": "bogus"}, "observation_fn"),
+    ]
+    for kw, field in bad:
+        with pytest.raises(ValueError, match=field):
+            TaskOptions(**kw)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        opts.normalize_actions = False
+    changed = opts.replace(observation_dtype="float64", ugv_collision_radius=1)
+    assert changed.observation_dtype == np.float64 and changed.ugv_collision_radius == 1.0
+    assert isinstance(changed.ugv_collision_radius, float)
+    assert pickle.loads(pickle.dumps(changed)) == changed
+    # BatchedTeam takes the object, or its fields as keywords, not both
+    with pytest.raises(TypeError, match="not both"):
+        BatchedTeam(ReconConfig.paper(), options=opts, normalize_actions=False)
+
+
+def test_configuration_keywords_everywhere():
+    """Every entry point takes task options and ReconConfig fields as keywords, and names an
+    unknown keyword with the valid ones."""
+    opts = TaskOptions(normalize_actions=False, observation_dtype=np.float64)
+    e = ReconParallelEnv(options=opts, episode_steps=7, uav_collision_radius=0.5)
+    assert e.config.episode_steps == 7 and e.options.uav_collision_radius == 0.5
+    assert not e.normalize_actions and e.observation_space("uav_0").dtype == np.float64
+    assert opts.uav_collision_radius == 0.02  # the caller's object is left as it was
+    assert e._team.options is e.options
+    for build in (
+        lambda: ReconParallelEnv(bogus=3),
+        lambda: recon_env.parallel_env(bogus=3),
+        lambda: pettingzoo.make("parallel", "recon_env/Recon-v0", bogus=3),
+        lambda: gymnasium.make("recon_env/UAVOrbit-v0", bogus=3),
+    ):
+        with pytest.raises(TypeError, match="bogus") as err:
+            build()
+        for listed in ("normalize_actions", "reward_fn", "episode_steps", "n_ugv"):
+            assert listed in str(err.value)
+    with pytest.raises(TypeError, match="options must be a TaskOptions"):
+        ReconParallelEnv(options={"normalize_actions": True})
+    with pytest.raises(ValueError, match="normalize_actions"):
+        ReconParallelEnv(normalize_actions="yes")
+
+
+def test_one_options_object_for_every_entry_point():
+    """The same TaskOptions gives the same spaces in the ParallelEnv and the Gymnasium view."""
+    for opts in (TaskOptions(), TaskOptions(normalize_actions=False, observation_dtype="float64")):
+        par = ReconParallelEnv(options=opts, learners=("uav",))
+        gym = gymnasium.make("recon_env/UAVOrbit-v0", options=opts).unwrapped
+        assert gym.action_space == par.action_space("uav_0")
+        assert gym.observation_space == par.observation_space("uav_0")
+        assert gym.normalize_actions == par.normalize_actions == opts.normalize_actions
+
+
+def test_infos_are_the_same_in_every_entry_point():
+    """Same seed, same UAV actions: the ParallelEnv, the Gymnasium views and the VecEnv
+    report the same per-agent infos, from one table (recon_env.team.INFO_KEYS)."""
+    from recon_env.sb3 import make_vec_env
+
+    zero, orbit_twin = make(learners=("uav",)), make(learners=("uav",))
+    orbit = gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, **SHORT).unwrapped
+    team = gymnasium.make("recon_env/UAVTeam-v0", **SHORT).unwrapped
+    venv = make_vec_env("uav", n_envs=1, seed=6, info_metrics=True, **SHORT)
+    venv.reset()
+    p, t, v = zero.reset(seed=6)[1], team.reset(seed=6)[1], venv.reset_infos
+    q, o = orbit_twin.reset(seed=6)[1], orbit.reset(seed=6)[1]
+    omega_max = zero.config.omega_max
+    for k in range(8):
+        if k:
+            p = zero.step({a: np.zeros(1) for a in zero.agents})[4]
+            t = team.step(np.zeros(4, np.float32))[4]
+            v = venv.step(np.zeros((4, 1), np.float32))[3]
+            # the Gymnasium view flies the other UAVs on their reference controller
+            ref = np.clip(orbit_twin._team.reference_actions("uav")[0] / omega_max, -1, 1)
+            q = orbit_twin.step({f"uav_{m}": ref[m] if m != 2 else np.zeros(1) for m in range(4)})
+            q, o = q[4], orbit.step(np.zeros(1, np.float32))[4]
+        assert set(p["uav_2"]) == {"step", "action_clipped", *INFO_KEYS["uav"].values()}
+        assert p["uav_0"]["step"] == k and o == q["uav_2"]
+        for m in range(4):
+            assert v[m] == {**p[f"uav_{m}"], "env_index": 0, "agent": f"uav_{m}"}
+            for key, value in p[f"uav_{m}"].items():
+                assert (t[key] if key == "step" else t[key][m]) == value
+    ugv = make(learners=("ugv",))
+    flock = gymnasium.make("recon_env/UGVFlock-v0", agent_index=4, **SHORT).unwrapped
+    pi, fi = ugv.reset(seed=1)[1], flock.reset(seed=1)[1]
+    assert set(pi["ugv_4"]) == set(fi) == {"step", "action_clipped", *INFO_KEYS["ugv"].values()}
+    for key in fi:
+        np.testing.assert_array_equal(fi[key], pi["ugv_4"][key])
+
+
+# ---------------------------------------------------------------------- agent names
+def test_unknown_agents_raise_a_named_error():
+    e = make(learners=("uav",))
+    e.reset(seed=0)
+    calls = [
+        lambda: e.observation_space("uav_9"),
+        lambda: e.action_space("uav_9"),
+        lambda: e.observation_layout("uav_9"),
+        lambda: e.step({**{f"uav_{m}": np.zeros(1) for m in range(4)}, "uav_9": np.zeros(1)}),
+        lambda: e.observation_space("ugv_0"),  # a real UGV, but not a learner here
+        lambda: e.observation_space(3),
+    ]
+    before = pickle.dumps(e.core.__dict__)
+    for call in calls:
+        with pytest.raises(UnknownAgentError) as err:
+            call()
+        assert isinstance(err.value, KeyError) and isinstance(err.value, ValueError)
+        assert "uav_0..uav_3" in str(err.value)  # the valid agents
+        assert not str(err.value).startswith("'")  # KeyError's quoting is not applied
+    assert pickle.dumps(e.core.__dict__) == before
+    with pytest.raises(KeyError, match="'uav_9'"):
+        e.observation_space("uav_9")
+    with pytest.raises(ValueError, match="not a learner"):
+        e.action_space("ugv_0")
+    assert recon_env.UnknownAgentError is UnknownAgentError
+    with pytest.raises(UnknownAgentError, match="none"):
+        make(learners=()).observation_space("uav_0")
+
+
+def test_actions_of_terminated_agents_are_ignored():
+    """PettingZoo's aec_to_parallel convention: after ugv_2 fails, an action for it (any
+    value) is accepted and ignored; unknown names are still errors."""
+    kw = {"ugv_failure": 2, "ugv_failure_step": 5, "episode_steps": 30}
+    runs = []
+    for send_failed in (False, True, "nan"):
+        e = make(**kw)
+        e.reset(seed=4)
+        rng = np.random.default_rng(0)
+        out = []
+        while e.agents:
+            acts = {a: rng.uniform(-1, 1, e.action_space(a).shape) for a in e.possible_agents}
+            if send_failed == "nan" and "ugv_2" not in e.agents:
+                acts["ugv_2"] = np.full(2, np.nan)  # any value: it is not looked at
+            live = acts if send_failed else {a: acts[a] for a in e.agents}
+            out.append(e.step(live))
+            if e.k >= 5:
+                assert "ugv_2" not in e.agents
+        runs.append(out)
+        if send_failed == "nan":
+            e.reset(seed=4)
+            for _ in range(6):
+                e.step({a: np.zeros(e.action_space(a).shape) for a in e.possible_agents})
+            before = pickle.dumps(e.core.__dict__)
+            with pytest.raises(UnknownAgentError, match="ugv_7"):
+                e.step({**{a: np.zeros(e.action_space(a).shape) for a in e.agents}, "ugv_7": 0})
+            assert pickle.dumps(e.core.__dict__) == before
+    assert len(runs[0]) == 30
+    assert_same(runs[0], runs[1])
+    assert_same(runs[0], runs[2])
+
+
+# ---------------------------------------------------------------------- action dtypes
+def test_actions_must_be_real_numbers():
+    """Complex numbers, numeric strings, datetime64 and objects are not actions: ValueError
+    naming the agent, no warning, the state unchanged; ints and bools (0/1) are fine."""
+    e = make()
+    e.reset(seed=0)
+    good = {a: np.zeros(e.action_space(a).shape, np.float32) for a in e.agents}
+    before = pickle.dumps(e.core.__dict__)
+    cases = [
+        ("ugv_3", np.array([1.0 + 2.0j, 0.0])),
+        ("uav_1", np.array([0.5 + 0j])),
+        ("ugv_0", ["1.5", "0.0"]),
+        ("uav_2", np.array(["1.5"])),
+        ("uav_0", np.array(["2026-01-01"], dtype="datetime64[D]")),
+        ("ugv_6", np.array([np.timedelta64(1, "s"), np.timedelta64(2, "s")])),
+        ("ugv_1", np.array([0.1, 0.2], dtype=object)),
+        ("uav_3", [None]),
+        ("ugv_4", [b"1", b"0"]),
+    ]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # e.g. numpy's ComplexWarning would be a failure
+        for agent, action in cases:
+            with pytest.raises(ValueError, match=agent):
+                e.step({**good, agent: action})
+            assert pickle.dumps(e.core.__dict__) == before
+    ints = {**good, "ugv_0": np.array([1, -1]), "uav_0": [0], "ugv_1": np.array([0, 1], np.uint8)}
+    ints.update({"ugv_5": np.array([True, False]), "uav_3": [True]})
+    floats = {**good, "ugv_0": np.array([1.0, -1.0]), "uav_0": [0.0], "ugv_1": np.array([0.0, 1])}
+    floats.update({"ugv_5": np.array([1.0, 0.0]), "uav_3": [1.0]})
+    twin = copy.deepcopy(e)
+    assert_same(e.step(ints), twin.step(floats))
+    every_bool = {a: np.ones(e.action_space(a).shape, bool) for a in e.agents}  # the fast path
+    every_one = {a: np.ones(e.action_space(a).shape) for a in e.agents}
+    assert_same(e.step(every_bool), twin.step(every_one))
 
 
 def test_agents_and_learners():
