@@ -1,5 +1,6 @@
 """The SB3 VecEnv over the batched team and the registered Gymnasium single-agent views."""
 
+import pickle
 import warnings
 
 import gymnasium
@@ -13,7 +14,7 @@ from stable_baselines3.common.env_checker import check_env as sb3_check_env
 from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormalize
 
 import recon_env  # noqa: F401  (registers the ids)
-from recon_env import ReconConfig, simulate
+from recon_env import ReconConfig, TaskOptions, simulate
 from recon_env.core import sample_initial_state
 from recon_env.gym_envs import ENV_IDS
 from recon_env.sb3 import ReconVecEnv, make_vec_env
@@ -204,6 +205,91 @@ def test_bad_arguments():
         venv.step(np.full((4, 1), np.nan, np.float32))
 
 
+def test_actions_of_exactly_num_envs_by_dim():
+    """Only (num_envs, dim) is an action array: transposed, flat, extra axes or a wrong count
+    raise ValueError naming the expected shape, and nothing steps."""
+    venv = make_vec_env("ugv", n_envs=3, config=SHORT, seed=0)  # 21 slots of Box(2,)
+    venv.reset()
+    before = pickle.dumps(venv.team.core.__dict__)
+    rng = np.random.default_rng(0)
+    good = random_actions(venv, rng)
+    assert good.shape == (21, 2)
+    for bad in (good.T, good.reshape(-1), good[..., None], good[:-1], good[None], good[:, :1]):
+        with pytest.raises(ValueError, match=r"\(num_envs, dim\) = \(21, 2\)"):
+            venv.step(bad)
+        assert pickle.dumps(venv.team.core.__dict__) == before
+    for bad in (good.astype(complex), good.astype(str), np.full((21, 2), None)):
+        with pytest.raises(ValueError, match="dtype"):
+            venv.step(bad)
+    assert pickle.dumps(venv.team.core.__dict__) == before
+    uav = make_vec_env("uav", n_envs=2, config=SHORT, seed=0)  # dim 1: (8,) is not accepted
+    uav.reset()
+    with pytest.raises(ValueError, match=r"\(8, 1\)"):
+        uav.step(np.zeros(8, np.float32))
+    twin = make_vec_env("ugv", n_envs=3, config=SHORT, seed=0)
+    twin.reset()
+    out = venv.step(good)
+    ref = twin.step(good.astype(np.float64).tolist())  # a nested list of that shape is fine
+    for x, y in zip(out[:3], ref[:3], strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_non_finite_action_names_slot_agent_and_environment():
+    venv = make_vec_env("uav", n_envs=3, config=SHORT, seed=0)
+    venv.reset()
+    before = pickle.dumps(venv.team.core.__dict__)
+    acts = np.zeros((12, 1), np.float32)
+    acts[9] = np.inf  # slot 9 = 2 * 4 + 1: uav_1 of environment 2
+    with pytest.raises(ValueError, match=r"slot 9 \(agent 'uav_1' of environment 2\)"):
+        venv.step(acts)
+    assert pickle.dumps(venv.team.core.__dict__) == before
+    single = make_vec_env("uav", n_envs=1, config=SHORT)
+    single.reset()
+    with pytest.raises(ValueError, match="'uav_3' of environment 0"):
+        single.step(np.array([[0.0], [0.0], [0.0], [np.nan]]))
+
+
+@pytest.mark.parametrize("algo", ["PPO", "A2C", "SAC"])
+def test_sb3_algorithms_step_the_vec_env(algo):
+    """What SB3's algorithms pass for Box actions, (num_envs, dim), is what is accepted."""
+    import stable_baselines3 as sb3
+
+    kw = {
+        "PPO": {"n_steps": 8, "batch_size": 8, "n_epochs": 1},
+        "A2C": {"n_steps": 4},
+        "SAC": {"learning_starts": 8, "batch_size": 16, "buffer_size": 200},
+    }[algo]
+    for group in ("uav", "ugv"):
+        venv = make_vec_env(group, n_envs=1, config=SHORT, seed=0)
+        model = getattr(sb3, algo)("MlpPolicy", venv, seed=0, device="cpu", **kw)
+        model.learn(16 * venv.num_envs)
+        assert model.num_timesteps >= 16 * venv.num_envs
+        act, _ = model.predict(venv.reset())
+        assert act.shape == (venv.num_envs, venv.dim)
+
+
+def test_keywords_are_config_fields_and_task_options():
+    """make_vec_env takes ReconConfig fields and TaskOptions fields as keywords, like the
+    ParallelEnv and gymnasium.make; anything else is a TypeError listing the valid ones."""
+    venv = make_vec_env("uav", n_envs=1, episode_steps=200, seed=0)
+    assert venv.config == ReconConfig.paper(episode_steps=200)
+    venv = make_vec_env("uav", config=SHORT, n_ugv=5, uav_collision_radius=0.5)
+    assert venv.config.n_ugv == 5 and venv.config.episode_steps == 8
+    assert venv.team.uav_collision_radius == 0.5 and venv.normalize_actions
+    with pytest.raises(TypeError, match="episode_step'") as err:
+        make_vec_env("uav", episode_step=200)
+    for listed in ("episode_steps", "normalize_actions", "observation_fn", "info_metrics"):
+        assert listed in str(err.value)
+    physical = make_vec_env(
+        "ugv", options=TaskOptions(normalize_actions=False, observation_dtype=np.float64)
+    )
+    box = physical.team.config.alpha_max
+    assert physical.action_space == gymnasium.spaces.Box(-box, box, (2,), np.float32)
+    assert physical.observation_space.dtype == np.float64
+    assert physical.reset().dtype == np.float64
+    assert make_vec_env("uav", reward_fn="uav_orbit").team.options.reward_fn == "uav_orbit"
+
+
 # ---------------------------------------------------------------------- Gymnasium views
 @pytest.mark.parametrize("env_id", sorted(ENV_IDS))
 def test_registered_ids_pass_env_checkers(env_id):
@@ -256,3 +342,33 @@ def test_reference_actions_of_ugv_learners_match_autopilot():
         auto.step({})
     np.testing.assert_array_equal(learn.core.ugv_pos, auto.core.ugv_pos)
     assert learn.reference_actions("uav").shape == (2, 4, 1)
+
+
+def test_views_with_physical_actions_reproduce_simulate():
+    """normalize_actions=False: the physical box, and the reference action flies simulate."""
+    cfg = ReconConfig.paper(episode_steps=20)
+    env = gymnasium.make(
+        "recon_env/UAVOrbit-v0", config=cfg, agent_index=1, normalize_actions=False
+    ).unwrapped
+    assert env.action_space == gymnasium.spaces.Box(-300.0, 300.0, (1,), np.float32)
+    assert not env.normalize_actions
+    env.reset(seed=3)
+    ref = simulate(cfg, seed=3)
+    for k in range(cfg.episode_steps):
+        env.step(env._team.reference_actions("uav")[0, 1])
+        np.testing.assert_allclose(env._team.core.uav_pos[0], ref.uav_pos[k + 1], atol=1e-9)
+    team = gymnasium.make("recon_env/UGVTeam-v0", normalize_actions=False, episode_steps=5)
+    assert team.action_space.high[0] == cfg.alpha_max and team.action_space.shape == (14,)
+
+
+def test_views_reject_bad_actions_and_keywords():
+    env = gymnasium.make("recon_env/UGVFlock-v0", episode_steps=10).unwrapped
+    env.reset(seed=0)
+    before = pickle.dumps(env._team.core.__dict__)
+    for bad in (np.array([1j, 0]), np.array(["1.5", "0"]), np.zeros(3), np.array([np.nan, 0])):
+        with pytest.raises(ValueError, match="action"):
+            env.step(bad)
+    assert pickle.dumps(env._team.core.__dict__) == before
+    with pytest.raises(TypeError, match="agent_idx") as err:
+        gymnasium.make("recon_env/UGVFlock-v0", agent_idx=2)
+    assert "agent_index" in str(err.value) and "normalize_actions" in str(err.value)
