@@ -9,10 +9,10 @@ rewards are (B, n, ...) arrays per group.
 from __future__ import annotations
 
 import dataclasses
-import itertools
+import functools
 import math
 import numbers
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -605,18 +605,36 @@ def agent_infos(
     the values of :func:`info_columns` as Python scalars (``ages``: the agent's row, an
     array), and the per-slot values of ``extra`` (key -> B * n values)."""
     B, n = team.B, len(team.names[group])
-    keys = _ROW_KEYS[group]
-    steps = team.core.k.tolist() * n if B == 1 else np.repeat(team.core.k, n).tolist()
-    values = [steps, team.clipped[group].reshape(B * n).tolist()]
-    for name in INFO_KEYS[group]:
-        v = metrics[name]
-        flat = v.reshape(B * n, *v.shape[2:])
-        values.append(flat.tolist() if v.ndim == 2 else list(flat))
-    if extra:
-        keys = (*keys, *extra)
-        values += extra.values()
-    return list(map(dict, map(zip, itertools.repeat(keys), zip(*values, strict=True))))
+    keys, one = _INFO_ROW_KEYS[group], B == 1  # B = 1: the ParallelEnv's case, every step
+    values = [team.core.k.tolist() * n if one else np.repeat(team.core.k, n).tolist()]
+    for c in (team.clipped[group], *map(metrics.__getitem__, INFO_KEYS[group])):
+        c = c[0] if one else c.reshape(B * n, *c.shape[2:])
+        values.append(c.tolist() if c.ndim == 1 else list(c))
+    if not extra:
+        return _INFO_ROWS[group](*values)
+    values += extra.values()
+    return _dict_rows((*keys, *extra))(*values)
 
 
 #: The keys of an :func:`agent_infos` dict, per group, in order.
-_ROW_KEYS = {g: ("step", "action_clipped", *INFO_KEYS[g].values()) for g in INFO_KEYS}
+_INFO_ROW_KEYS = {g: ("step", "action_clipped", *keys.values()) for g, keys in INFO_KEYS.items()}
+
+
+@functools.cache
+def _dict_rows(keys: tuple[str, ...]) -> Callable[..., list[dict[str, Any]]]:
+    """``rows(*columns)``: one dict with ``keys`` per row of the columns. Compiled once per key
+    tuple, because a dict display is several times faster than ``dict(zip(keys, row))``
+    (measured: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step, and the whole
+    ParallelEnv infos within about 1.5 us of the hand-written dicts they replace)."""
+    if not all(isinstance(k, str) and k.isidentifier() for k in keys):
+        raise ValueError(f"info keys must be identifiers, got {keys}")
+    cols = ", ".join(f"c{i}" for i in range(len(keys)))
+    vals = ", ".join(f"v{i}" for i in range(len(keys)))
+    display = ", ".join(f"{k!r}: v{i}" for i, k in enumerate(keys))
+    src = f"def rows({cols}):\n    return [{{{display}}} for {vals}, in zip({cols}, strict=True)]\n"
+    namespace: dict[str, Any] = {}
+    exec(compile(src, f"<info rows {keys}>", "exec"), namespace)  # keys checked above
+    return namespace["rows"]
+
+
+_INFO_ROWS = {g: _dict_rows(keys) for g, keys in _INFO_ROW_KEYS.items()}
