@@ -132,7 +132,7 @@ def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
         core_team.step({})
     step = _median_us(lambda: team.step(acts), steps, repeats)
     with_out = _median_us(lambda: (team.step(acts), team.rewards(), vec._obs()), steps, repeats)
-    infos = _median_us(lambda: vec._infos(team.clipped["uav"]), steps, repeats)
+    infos = _median_us(vec._infos, steps, repeats)
     total = _median_us(lambda: vec.step(zeros), steps, repeats)
     core = _median_us(lambda: core_team.step({}), steps, repeats)
     return {
