@@ -34,6 +34,26 @@ def test_multi_agent_env_wrapper():
     assert "ugv_1" not in env.agents and trunc["__all__"] and not term["__all__"]
 
 
+def test_env_config_takes_the_keywords_of_every_entry_point():
+    """env_config holds ReconParallelEnv's keywords: task options and ReconConfig fields;
+    actions are normalized by default (Recon-v1's default), unknown names are a TypeError."""
+    from recon_env import TaskOptions
+
+    env = ReconMultiAgentEnv({"episode_steps": 5, "learners": ("uav",)})
+    assert env.par_env.config.episode_steps == 5 and env.possible_agents == [
+        "uav_0",
+        "uav_1",
+        "uav_2",
+        "uav_3",
+    ]
+    assert env.action_spaces["uav_0"].high[0] == 1.0
+    physical = ReconMultiAgentEnv({"options": TaskOptions(normalize_actions=False)})
+    assert physical.action_spaces["ugv_0"].high[0] == physical.par_env.config.alpha_max
+    with pytest.raises(TypeError, match="episode_step'") as err:
+        ReconMultiAgentEnv({"episode_step": 5})
+    assert "episode_steps" in str(err.value) and "normalize_actions" in str(err.value)
+
+
 def test_tiny_run_trains_both_policies_checkpoints_and_resumes(local_ray, tmp_path):
     cfg = RLlibTrainConfig(
         iterations=1,
