@@ -146,6 +146,16 @@ def default_obs_dim(group: str, config: ReconConfig) -> int:
     return int(limits(config)[0].size)
 
 
+def observation_limits(
+    observation: str, group: str, config: ReconConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Box (low, high) of what a policy trained on ``observation`` sees for ``group``: the
+    hook's space, into which the VecEnv clipped the observations it trained on."""
+    if observation == "uav_body" and group == "uav":
+        return uav_body_limits(config)
+    return (uav_limits if group == "uav" else ugv_limits)(config)
+
+
 def transformed_obs_dim(observation: str, group: str, config: ReconConfig) -> int:
     """Width of what a policy trained on ``observation`` sees for ``group`` in ``config``."""
     zeros = np.zeros((1, default_obs_dim(group, config)))
@@ -159,6 +169,7 @@ __all__ = [
     "UAV_BODY_FIELDS",
     "UAVBodyFrameObservation",
     "default_obs_dim",
+    "observation_limits",
     "transformed_obs_dim",
     "uav_body_dim",
     "uav_body_features",

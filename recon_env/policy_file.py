@@ -33,7 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from recon_env.body_frame import OBS_TRANSFORMS, default_obs_dim, transformed_obs_dim
+from recon_env.body_frame import (
+    OBS_TRANSFORMS,
+    default_obs_dim,
+    observation_limits,
+    transformed_obs_dim,
+)
 from recon_env.config import ReconConfig
 
 FORMAT = "recon-env-policy"
@@ -69,14 +74,6 @@ def config_from_json(fields: Mapping[str, Any]) -> ReconConfig:
     if not isinstance(fields, Mapping):
         raise TypeError(f"a configuration is a JSON object, got {type(fields).__name__}")
     return ReconConfig.paper(**{str(k): tup(v) for k, v in fields.items()})
-
-
-def _json_safe(obj: Any, what: str) -> Any:
-    try:
-        json.dumps(obj, allow_nan=False)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"save_policy: {what} is not JSON-safe: {exc}") from exc
-    return obj
 
 
 # ---------------------------------------------------------------------- the policy
@@ -120,8 +117,94 @@ class MLPPolicy:
             )
             self._clip = float(self.obs_norm["clip"])
         self.input_dim = default_obs_dim(group, config)
+        self._lo, self._hi = observation_limits(observation, group, config)
         self.action_scale = config.omega_max if group == "uav" else config.alpha_max
 
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_folder(
+        cls, path: str | Path, config: ReconConfig | None = None, *, normalize_actions: bool = False
+    ) -> MLPPolicy:
+        """:func:`load_policy` (an instance of ``cls``)."""
+        from safetensors.numpy import load_file
+
+        p = Path(path)
+        folder = p.parent if p.name == POLICY_JSON and not p.is_dir() else p
+        meta = read_policy_json(folder)
+        file = folder / POLICY_JSON
+        try:
+            own = config_from_json(meta["config"])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f'{file}: "config": {exc}') from exc
+        cfg = own if config is None else _as_config(config)
+        whose = "its configuration" if config is None else "this configuration"
+        _check_obs_dim(file, meta, cfg, whose)
+        wfile = folder / WEIGHTS
+        if not wfile.is_file():
+            _fail(wfile, "does not exist")
+        try:
+            tensors = load_file(str(wfile))
+        except Exception as exc:  # SafetensorError, OSError, ...: a truncated or foreign file
+            raise ValueError(f"{wfile}: cannot read the weights: {exc}") from exc
+        names = _layer_names(len(meta["hidden"]))
+        expected = {n for pair in names for n in pair}
+        if set(tensors) != expected:
+            missing, extra = sorted(expected - set(tensors)), sorted(set(tensors) - expected)
+            _fail(wfile, f"tensors do not match {file} (missing {missing}, unexpected {extra})")
+        layers = _check_layers(wfile, [(tensors[w], tensors[b]) for w, b in names], meta["obs_dim"])
+        widths = [int(w.shape[0]) for w, _ in layers]
+        if widths != [*meta["hidden"], meta["act_dim"]]:
+            _fail(wfile, f"layer widths {widths} differ from hidden + act_dim in {file}")
+        return cls._build(meta, layers, cfg, normalize_actions, str(folder))
+
+    @classmethod
+    def from_fields(
+        cls,
+        fields: Mapping[str, Any],
+        config: ReconConfig | None = None,
+        *,
+        normalize_actions: bool = False,
+        name: str = "policy",
+    ) -> MLPPolicy:
+        """A policy from :func:`save_policy`'s arguments, in memory, with the same checks."""
+        meta, layers, own = _describe(name, **fields)
+        cfg = own if config is None else _as_config(config)
+        if config is not None:
+            _check_obs_dim(name, meta, cfg, "this configuration")
+        return cls._build(meta, layers, cfg, normalize_actions, name)
+
+    @classmethod
+    def _build(cls, meta, layers, cfg, normalize_actions, name) -> MLPPolicy:
+        return cls(
+            layers,
+            group=meta["group"],
+            config=cfg,
+            activation=meta["activation"],
+            output=meta["output"],
+            observation=meta["observation"],
+            obs_norm=meta["obs_norm"],
+            normalize_actions=normalize_actions,
+            metadata=meta,
+            name=name,
+        )
+
+    def save(self, path: str | Path) -> Path:
+        """Write this policy as a policy folder (:func:`save_policy`)."""
+        m = self.metadata
+        return save_policy(
+            path,
+            group=self.group,
+            layers=self.layers,
+            activation=self.activation,
+            output=self.output,
+            observation=self.observation,
+            obs_norm=self.obs_norm,
+            config=config_from_json(m["config"]) if "config" in m else self.config,
+            algorithm=m.get("algorithm", ""),
+            training=m.get("training"),
+        )
+
+    # ------------------------------------------------------------------ acting
     def features(self, observation: np.ndarray) -> np.ndarray:
         """Default observation (..., D) -> what the network sees (..., obs_dim), float32."""
         obs = np.asarray(observation)
@@ -131,6 +214,7 @@ class MLPPolicy:
                 f"{self.input_dim} in its last axis, got shape {obs.shape}"
             )
         x = OBS_TRANSFORMS[self.observation](self.group, obs, self.config)
+        x = np.clip(x, self._lo, self._hi)  # the Box the VecEnv clipped into in training
         if self.obs_norm is not None:
             x = np.clip((x - self._mean) / self._scale, -self._clip, self._clip)
         return x.astype(np.float32)
@@ -172,6 +256,12 @@ class MLPPolicy:
 
 
 # ---------------------------------------------------------------------- checks
+def _as_config(config: Any) -> ReconConfig:
+    if not isinstance(config, ReconConfig):
+        raise TypeError(f"config must be a ReconConfig, got {type(config).__name__}")
+    return config
+
+
 def _fail(where: Any, reason: str) -> None:
     raise ValueError(f"{where}: {reason}")
 
@@ -290,6 +380,64 @@ def _check_obs_dim(where: Any, meta: Mapping[str, Any], config: ReconConfig, who
 
 
 # ---------------------------------------------------------------------- save / load
+def _describe(
+    where: Any,
+    *,
+    group: str,
+    layers: Sequence[tuple[np.ndarray, np.ndarray]],
+    activation: str,
+    output: str,
+    observation: str = "default",
+    obs_norm: Mapping[str, Any] | None = None,
+    config: ReconConfig | Mapping[str, Any] | None = None,
+    algorithm: str = "",
+    training: Mapping[str, Any] | None = None,
+) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], ReconConfig]:
+    """(policy.json contents, checked layers, configuration) of a policy; ValueError names
+    ``where``."""
+    checked = _check_layers(where, layers)
+    if isinstance(config, ReconConfig):
+        cfg = config
+    else:
+        try:
+            cfg = config_from_json(config or {})
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: config: {exc}") from exc
+    norm = None
+    if obs_norm is not None:
+        try:
+            norm = {
+                "mean": [float(x) for x in np.asarray(obs_norm["mean"], np.float64).ravel()],
+                "var": [float(x) for x in np.asarray(obs_norm["var"], np.float64).ravel()],
+                "clip": float(obs_norm.get("clip", 10.0)),
+                "epsilon": float(obs_norm.get("epsilon", 1e-8)),
+            }
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: obs_norm: {exc}") from exc
+    try:
+        json.dumps(dict(training or {}), allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: training is not JSON-safe: {exc}") from exc
+    meta: dict[str, Any] = {
+        "format": FORMAT,
+        "version": VERSION,
+        "group": group,
+        "observation": observation,
+        "obs_dim": int(checked[0][0].shape[1]),
+        "act_dim": int(checked[-1][0].shape[0]),
+        "hidden": [int(w.shape[0]) for w, _ in checked[:-1]],
+        "activation": activation,
+        "output": output,
+        "obs_norm": norm,
+        "config": config_to_json(cfg),
+        "algorithm": str(algorithm),
+        "training": dict(training or {}),
+    }
+    _check_header(where, meta)
+    _check_obs_dim(where, meta, cfg, "its configuration")
+    return meta, checked, cfg
+
+
 def save_policy(
     path: str | Path,
     *,
@@ -311,43 +459,21 @@ def save_policy(
     the paper preset). Everything is checked before anything is written, and the files are
     replaced atomically. Returns the folder.
     """
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
     path = Path(path)
-    where = f"save_policy({path})"
-    checked = _check_layers(where, layers)
-    if isinstance(config, ReconConfig):
-        cfg = config
-    else:
-        try:
-            cfg = config_from_json(config or {})
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: config: {exc}") from exc
-    norm = None
-    if obs_norm is not None:
-        norm = {
-            "mean": [float(x) for x in np.asarray(obs_norm["mean"], dtype=np.float64).ravel()],
-            "var": [float(x) for x in np.asarray(obs_norm["var"], dtype=np.float64).ravel()],
-            "clip": float(obs_norm.get("clip", 10.0)),
-            "epsilon": float(obs_norm.get("epsilon", 1e-8)),
-        }
-    meta: dict[str, Any] = {
-        "format": FORMAT,
-        "version": VERSION,
-        "group": group,
-        "observation": observation,
-        "obs_dim": int(checked[0][0].shape[1]),
-        "act_dim": int(checked[-1][0].shape[0]),
-        "hidden": [int(w.shape[0]) for w, _ in checked[:-1]],
-        "activation": activation,
-        "output": output,
-        "obs_norm": norm,
-        "config": config_to_json(cfg),
-        "algorithm": str(algorithm),
-        "training": _json_safe(dict(training or {}), "training"),
-    }
-    _check_header(where, meta)
-    _check_obs_dim(where, meta, cfg, "its configuration")
+    meta, checked, _ = _describe(
+        f"save_policy({path})",
+        group=group,
+        layers=layers,
+        activation=activation,
+        output=output,
+        observation=observation,
+        obs_norm=obs_norm,
+        config=config,
+        algorithm=algorithm,
+        training=training,
+    )
     tensors: dict[str, np.ndarray] = {}
     for (wn, bn), (w, b) in zip(_layer_names(len(checked) - 1), checked, strict=True):
         tensors[wn], tensors[bn] = np.ascontiguousarray(w), np.ascontiguousarray(b)
@@ -355,7 +481,7 @@ def save_policy(
     path.mkdir(parents=True, exist_ok=True)
     tmp_w, tmp_j = path / f".{WEIGHTS}.tmp", path / f".{POLICY_JSON}.tmp"
     try:
-        save_file(tensors, str(tmp_w), metadata={"format": FORMAT})
+        tmp_w.write_bytes(save(tensors, metadata={"format": FORMAT}))
         tmp_j.write_text(text)
         os.replace(tmp_w, path / WEIGHTS)
         os.replace(tmp_j, path / POLICY_JSON)
@@ -396,48 +522,7 @@ def load_policy(
     config: the configuration to act in (None: the one in the file); its observation must give
     the width the policy was trained on. Reads JSON and safetensors only.
     """
-    from safetensors.numpy import load_file
-
-    p = Path(path)
-    folder = p.parent if p.name == POLICY_JSON and not p.is_dir() else p
-    meta = read_policy_json(folder)
-    file = folder / POLICY_JSON
-    try:
-        own = config_from_json(meta["config"])
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f'{file}: "config": {exc}') from exc
-    if config is not None and not isinstance(config, ReconConfig):
-        raise TypeError(f"load_policy: config must be a ReconConfig, got {type(config).__name__}")
-    cfg = own if config is None else config
-    _check_obs_dim(file, meta, cfg, "its configuration" if config is None else "this configuration")
-    wfile = folder / WEIGHTS
-    if not wfile.is_file():
-        _fail(wfile, "does not exist")
-    try:
-        tensors = load_file(str(wfile))
-    except Exception as exc:  # SafetensorError, OSError, ...: a truncated or foreign file
-        raise ValueError(f"{wfile}: cannot read the weights: {exc}") from exc
-    names = _layer_names(len(meta["hidden"]))
-    expected = {n for pair in names for n in pair}
-    if set(tensors) != expected:
-        missing, extra = sorted(expected - set(tensors)), sorted(set(tensors) - expected)
-        _fail(wfile, f"tensors do not match policy.json (missing {missing}, unexpected {extra})")
-    layers = _check_layers(wfile, [(tensors[w], tensors[b]) for w, b in names], meta["obs_dim"])
-    widths = [int(w.shape[0]) for w, _ in layers]
-    if widths != [*meta["hidden"], meta["act_dim"]]:
-        _fail(wfile, f"layer widths {widths} differ from hidden + act_dim in {file}")
-    return MLPPolicy(
-        layers,
-        group=meta["group"],
-        config=cfg,
-        activation=meta["activation"],
-        output=meta["output"],
-        observation=meta["observation"],
-        obs_norm=meta["obs_norm"],
-        normalize_actions=normalize_actions,
-        metadata=meta,
-        name=str(folder),
-    )
+    return MLPPolicy.from_folder(path, config, normalize_actions=normalize_actions)
 
 
 __all__ = [

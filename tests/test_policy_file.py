@@ -14,7 +14,12 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig
-from recon_env.body_frame import OBS_TRANSFORMS, default_obs_dim, transformed_obs_dim
+from recon_env.body_frame import (
+    OBS_TRANSFORMS,
+    default_obs_dim,
+    observation_limits,
+    transformed_obs_dim,
+)
 from recon_env.policy_file import (
     POLICY_JSON,
     WEIGHTS,
@@ -40,7 +45,10 @@ def random_layers(rng, sizes, dtype=np.float32):
 
 def reference_forward(obs, group, observation, config, layers, activation, output, norm):
     """The policy written out by hand: transform, normalize, MLP, output map."""
-    x = OBS_TRANSFORMS[observation](group, obs, config)
+    x = np.clip(
+        OBS_TRANSFORMS[observation](group, obs, config),
+        *observation_limits(observation, group, config),
+    )
     if norm is not None:
         x = (x - np.asarray(norm["mean"])) / np.sqrt(np.asarray(norm["var"]) + norm["epsilon"])
         x = np.clip(x, -norm["clip"], norm["clip"])

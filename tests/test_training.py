@@ -48,8 +48,11 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     assert info["timesteps"] >= tc.total_timesteps
     for name in ("model.zip", "config.json", "versions.json", "train_info.json"):
         assert (tmp_path / name).exists(), name
-    assert (tmp_path / "vecnormalize.pkl").exists()
+    for name in ("policy.json", "weights.safetensors", "vecnormalize.json"):
+        assert (tmp_path / name).exists(), name
+    assert not list(tmp_path.rglob("*.pkl"))  # new runs write no pickle
     assert list((tmp_path / "checkpoints").glob("model_*_steps.zip"))
+    assert list((tmp_path / "checkpoints").glob("model_vecnormalize_*_steps.json"))
     assert list((tmp_path / "tb").rglob("events.out.tfevents*"))
     assert TrainConfig.from_json(tmp_path / "config.json") == tc
     versions = json.loads((tmp_path / "versions.json").read_text())
@@ -76,6 +79,24 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     assert np.all(np.abs(act) <= bound)
     act1, _ = policy.predict(obs[0, 0])
     np.testing.assert_allclose(act1, act[0, 0], rtol=1e-5)
+    # the numpy policy acts like the SB3 model it was saved from (torch, its VecNormalize)
+    from recon_env.body_frame import OBS_TRANSFORMS, observation_limits
+    from recon_env.sb3_run import read_vecnormalize_json
+    from training.config import load_model
+
+    model = load_model(algo, tmp_path / "model.zip")  # our own archive, just written
+    stats = read_vecnormalize_json(tmp_path / "vecnormalize.json")
+    flat = obs.reshape(-1, obs.shape[-1])
+    seen = np.clip(
+        OBS_TRANSFORMS[tc.observation](group, flat, cfg),
+        *observation_limits(tc.observation, group, cfg),
+    )
+    mean, var = (np.asarray(stats["obs_rms"][k]) for k in ("mean", "var"))
+    normed = np.clip((seen - mean) / np.sqrt(var + stats["epsilon"]), -10, 10)
+    sb3_act, _ = model.predict(normed.astype(np.float32), deterministic=True)
+    unit = LearnedPolicy.load(tmp_path, cfg, normalize_actions=True)
+    np.testing.assert_allclose(unit.predict(flat)[0], sb3_act, atol=2e-6)
+    np.testing.assert_allclose(unit.predict(flat)[0] * bound, act.reshape(-1, dim), rtol=1e-6)
 
 
 def test_resume_continues_the_step_counter(tmp_path):
@@ -170,43 +191,243 @@ def test_body_features_are_rotation_invariant():
 
 
 # ---------------------------------------------------------------------- pretrained policy
-@pytest.mark.skipif(not (PRETRAINED / "model.zip").exists(), reason="no pretrained policy")
-def test_pretrained_policy_loads_and_reproduces_its_evaluation():
+#: How far the shipped policy's metrics may move from its recorded evaluation. It was recorded
+#: with the torch float32 forward; the numpy one differs in the last bits, and that moves
+#: trajectories slightly: on the 20 seeds the largest differences seen were 1.7e-7 m (mean
+#: radius error), 1.4e-7 m (min separation), 0 in the on-orbit fraction and near misses. The
+#: tolerances leave room for other BLAS builds and CPUs (x1000 and more) and still fail for a
+#: wrong transform, normalization or weight (see the negative control below).
+TOLERANCE = {
+    "uav_on_orbit_fraction": 2e-3,  # 24 of the 12,000 UAV-steps of an episode
+    "uav_radius_error_mean": 1e-3,  # 1 mm (recorded 0.06-0.08 m; analytic 0.16-0.63 m)
+    "uav_min_separation": 5e-3,  # 5 mm (near-miss radius: 0.1 m)
+    "uav_near_misses": 0,
+}
+
+
+def _max_deviation(runs, recorded):
+    by_seed = {r["seed"]: r for r in recorded}
+    return {k: max(abs(r[k] - by_seed[r["seed"]][k]) for r in runs) for k in TOLERANCE}
+
+
+def test_pretrained_policy_loads_without_pickle_and_reproduces_its_evaluation(monkeypatch):
+    import pickle
+
+    def forbidden(*a, **k):
+        raise AssertionError("the shipped policy must load without unpickling")
+
+    for name in ("load", "loads", "Unpickler"):
+        monkeypatch.setattr(pickle, name, forbidden)
+    import torch
+
+    monkeypatch.setattr(torch, "load", forbidden)
+    assert not list(PRETRAINED.glob("*.pkl")) and not list(PRETRAINED.glob("*.zip"))
     report = json.loads((PRETRAINED / "evaluation.json").read_text())
     policy = PretrainedUAVPolicy.load()
-    assert policy.group == "uav"
+    assert isinstance(policy, PretrainedUAVPolicy) and policy.group == "uav"
+    assert policy.metadata["training"]["command"] == report["command"]
     cfg = ReconConfig.paper()
     obs = np.zeros((3, 4, OnBoardObserver(cfg).uav_dim), np.float32)
     act, state = policy.predict(obs)
     assert act.shape == (3, 4, 1) and state is None
     assert np.all(np.abs(act) <= cfg.omega_max)
     seeds = report["seeds"][:3]
-    runs = evaluate_policy_on_seeds(PretrainedUAVPolicy.load(normalize_actions=True), "uav", seeds)
-    learned = report["learned"]
-    lo = {k: min(r[k] for r in learned) for k in ("uav_on_orbit_fraction", "uav_min_separation")}
-    hi = {k: max(r[k] for r in learned) for k in ("uav_radius_error_mean",)}
-    by_seed = {r["seed"]: r for r in learned}
-    for r in runs:
-        assert r["uav_on_orbit_fraction"] >= lo["uav_on_orbit_fraction"] - 1e-9
-        assert r["uav_min_separation"] >= lo["uav_min_separation"] - 1e-9
-        assert r["uav_radius_error_mean"] <= hi["uav_radius_error_mean"] + 1e-9
-        ref = by_seed[r["seed"]]
-        assert r["uav_on_orbit_fraction"] == pytest.approx(ref["uav_on_orbit_fraction"], abs=0.02)
-        assert r["uav_radius_error_mean"] == pytest.approx(ref["uav_radius_error_mean"], abs=0.01)
+    assert seeds == [1000, 1001, 1002]
+    unit = PretrainedUAVPolicy.load(config=cfg, normalize_actions=True)
+    runs = evaluate_policy_on_seeds(unit, "uav", seeds, cfg)
+    dev = _max_deviation(runs, report["learned"])
+    assert all(dev[k] <= tol for k, tol in TOLERANCE.items()), dev
+    # negative control: without its normalization statistics the same weights fail the check
+    unit.obs_norm = None
+    broken = _max_deviation(evaluate_policy_on_seeds(unit, "uav", seeds, cfg), report["learned"])
+    assert any(broken[k] > tol for k, tol in TOLERANCE.items()), broken
 
 
 def test_policy_loader_fails_clearly_on_bad_files(tmp_path):
     import shutil
 
     from baselines.learned import PRETRAINED_DIR, PretrainedUAVPolicy
-    from recon_env import ReconConfig
 
     with pytest.raises(ValueError, match="does not exist"):
-        PretrainedUAVPolicy.load(tmp_path / "nothing.zip")
+        PretrainedUAVPolicy.load(tmp_path / "nothing")
+    with pytest.raises(ValueError, match="does not exist"):
+        LearnedPolicy.load(tmp_path / "nothing.zip")
     shutil.copy(PRETRAINED_DIR / "config.json", tmp_path)
     (tmp_path / "model.zip").write_bytes(b"not a zip file")
-    with pytest.raises(ValueError, match="cannot load"):
-        PretrainedUAVPolicy.load(tmp_path)
+    with pytest.raises(ValueError, match="trust_pickle"):
+        LearnedPolicy.load(tmp_path)
+    with pytest.raises(ValueError, match=f"{tmp_path / 'model.zip'}: not a readable zip"):
+        LearnedPolicy.load(tmp_path, trust_pickle=True)
     five = ReconConfig.paper(d=(0.3, 0.5, 0.7, 0.9, 1.1))  # 5 UAVs: another observation size
-    with pytest.raises(ValueError, match=r"shape \(26,\).*\(32,\)"):
+    with pytest.raises(ValueError, match=r"policy.json: the policy observes 26 .* gives 32"):
         PretrainedUAVPolicy.load(config=five)
+
+
+# ---------------------------------------------------------------------- SB3 runs and export
+@pytest.fixture(scope="module")
+def legacy_run(tmp_path_factory):
+    """A tiny run as training.train wrote it before the policy file format: model.zip,
+    config.json and vecnormalize.pkl only (plus the policy folder it wrote now, kept aside)."""
+    import shutil
+
+    from recon_env.sb3_run import read_vecnormalize_json, restore_vecnormalize
+
+    root = tmp_path_factory.mktemp("runs")
+    tc = TrainConfig(
+        group="uav",
+        algo="ppo",
+        seed=1,
+        observation="uav_body",
+        **{
+            **TINY,
+            "eval_freq": 0,
+            "checkpoint_freq": 0,
+            "tensorboard": False,
+        },
+    )
+    train_mod.train(tc, root / "new")
+    legacy = root / "legacy"
+    legacy.mkdir()
+    for name in ("model.zip", "config.json", "versions.json", "train_info.json"):
+        shutil.copy(root / "new" / name, legacy / name)
+    venv = train_mod.make_env(tc)
+    restore_vecnormalize(venv, read_vecnormalize_json(root / "new" / "vecnormalize.json"))
+    venv.save(str(legacy / "vecnormalize.pkl"))
+    venv.close()
+    return root
+
+
+class _Payload:
+    """Unpickling it writes a marker file (what a hostile pickle would do, harmlessly)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
+
+
+def _copy_run(src, dst):
+    import shutil
+
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_export_of_a_legacy_run_equals_the_policy_the_run_wrote(legacy_run, tmp_path):
+    from recon_env.policy_file import load_policy
+    from training import export
+
+    with pytest.raises(ValueError, match=r"vecnormalize\.pkl: is a pickle"):
+        export.export_run(legacy_run / "legacy", tmp_path / "x")
+    assert not (tmp_path / "x").exists()
+    assert export.main([str(legacy_run / "legacy"), "--out", str(tmp_path / "x")]) == 2
+    rc = export.main([str(legacy_run / "legacy"), "--out", str(tmp_path / "out"), "--trust-pickle"])
+    assert rc == 0
+    for name in ("policy.json", "weights.safetensors", "config.json", "versions.json"):
+        assert (tmp_path / "out" / name).is_file(), name
+    ours, theirs = load_policy(tmp_path / "out"), load_policy(legacy_run / "new")
+    for (w1, b1), (w2, b2) in zip(ours.layers, theirs.layers, strict=True):
+        np.testing.assert_array_equal(w1, w2)
+        np.testing.assert_array_equal(b1, b2)
+    np.testing.assert_allclose(ours.obs_norm["mean"], theirs.obs_norm["mean"], rtol=1e-12)
+    np.testing.assert_allclose(ours.obs_norm["var"], theirs.obs_norm["var"], rtol=1e-12)
+    rec = ours.metadata["training"]
+    assert rec["seed"] == 1 and rec["timesteps"] >= 1536 and rec["command"]
+    assert rec["versions"]["torch"] and rec["num_timesteps"] == rec["timesteps"]
+    # a trusted legacy zip loads once, as the same policy
+    obs = np.random.default_rng(0).normal(size=(5, theirs.input_dim)).astype(np.float32)
+    trusted = LearnedPolicy.load(legacy_run / "legacy" / "model.zip", trust_pickle=True)
+    np.testing.assert_allclose(trusted.predict(obs)[0], theirs.predict(obs)[0], rtol=1e-6)
+    with pytest.raises(ValueError, match="trust_pickle"):
+        LearnedPolicy.load(legacy_run / "legacy" / "model.zip")
+    with pytest.raises(ValueError, match="is a policy folder: load that"):
+        LearnedPolicy.load(legacy_run / "new" / "model.zip")
+
+
+def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path):
+    import pickle
+
+    from training import export
+
+    run = _copy_run(legacy_run / "legacy", tmp_path / "run")
+    marker = tmp_path / "marker"
+    (run / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    for call in (
+        lambda: LearnedPolicy.load(run),
+        lambda: LearnedPolicy.load(run / "model.zip"),
+        lambda: export.export_run(run, tmp_path / "out"),
+    ):
+        with pytest.raises(ValueError, match="trust"):
+            call()
+        assert not marker.exists()
+    # trusted, it is still refused before it runs: it names no class of a VecNormalize
+    for call in (
+        lambda: LearnedPolicy.load(run, trust_pickle=True),
+        lambda: export.export_run(run, tmp_path / "out", trust_pickle=True),
+    ):
+        with pytest.raises(ValueError, match=r"vecnormalize.pkl: not a VecNormalize pickle"):
+            call()
+        assert not marker.exists()
+    assert not (tmp_path / "out").exists()
+
+
+def test_serialized_entries_of_a_model_zip_are_never_deserialized(legacy_run, tmp_path):
+    import base64
+    import pickle
+    import zipfile
+
+    from recon_env.sb3_run import read_sb3_zip
+    from training import export
+
+    run = _copy_run(legacy_run / "legacy", tmp_path / "run")
+    marker = tmp_path / "marker"
+    with zipfile.ZipFile(legacy_run / "legacy" / "model.zip") as src:
+        entries = {n: src.read(n) for n in src.namelist()}
+    data = json.loads(entries["data"])
+    evil = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+    for key in ("policy_class", "observation_space", "action_space", "lr_schedule"):
+        data[key] = {":type:": "<class 'x'>", ":serialized:": evil}
+    entries["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(run / "model.zip", "w") as dst:
+        for n, b in entries.items():
+            dst.writestr(n, b)
+    plain, state = read_sb3_zip(run / "model.zip")
+    assert plain["policy_class"] is None and "action_net.weight" in state
+    export.export_run(run, tmp_path / "out", trust_pickle=True)  # only the VecNormalize
+    LearnedPolicy.load(run, trust_pickle=True)
+    assert not marker.exists()
+
+
+def test_non_vecnormalize_and_truncated_files_are_rejected(legacy_run, tmp_path):
+    import collections
+    import pickle
+
+    run = _copy_run(legacy_run / "legacy", tmp_path / "run")
+    vn = run / "vecnormalize.pkl"
+    good = vn.read_bytes()
+    cases = {
+        "a dict": (vn, pickle.dumps({"mean": [0.0] * 26}), "holds a dict, not a VecNormalize"),
+        "another class": (vn, pickle.dumps(collections.OrderedDict()), "not a VecNormalize"),
+        "truncated pickle": (vn, good[: len(good) // 2], "cannot unpickle"),
+        "truncated zip": (run / "model.zip", None, "model.zip: not a"),
+        "truncated config": (run / "config.json", None, "config.json: cannot read"),
+    }
+    for name, (file, content, message) in cases.items():
+        backup = file.read_bytes()
+        file.write_bytes(content if content is not None else backup[: len(backup) // 2])
+        with pytest.raises(ValueError, match=message) as err:
+            LearnedPolicy.load(run, trust_pickle=True)
+        assert str(file) in str(err.value), name
+        file.write_bytes(backup)
+    # a VecNormalize of another observation width
+    other = _copy_run(legacy_run / "legacy", tmp_path / "other")
+    tc = TrainConfig.from_json(other / "config.json").replace(observation="default")
+    venv = train_mod.make_env(tc)
+    venv.save(str(other / "vecnormalize.pkl"))
+    venv.close()
+    with pytest.raises(
+        ValueError,
+        match=r"vecnormalize.pkl: the normalization statistics have shape \(24,\).*\(26,\)",
+    ):
+        LearnedPolicy.load(other, trust_pickle=True)

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from recon_env.config import ReconConfig
+from recon_env.policy_file import config_from_json
 
 ALGOS = ("ppo", "sac")
 GROUP_NAMES = ("uav", "ugv")
@@ -124,11 +125,11 @@ class TrainConfig:
     # ------------------------------------------------------------------ derived
     def env_config(self) -> ReconConfig:
         """The ReconConfig trained on (the preset with ``env_overrides``)."""
-        return ReconConfig.paper(**_config_fields(self.env_overrides))
+        return config_from_json(self.env_overrides)
 
     def eval_config(self) -> ReconConfig:
         """The ReconConfig evaluated on (the preset with ``eval_overrides``)."""
-        return ReconConfig.paper(**_config_fields(self.eval_overrides))
+        return config_from_json(self.eval_overrides)
 
     def reward_fn(self) -> Any:
         """The reward hook: the team reward with this group's term from ``reward``."""
@@ -175,11 +176,6 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
 
-def _config_fields(overrides: dict[str, Any]) -> dict[str, Any]:
-    """JSON lists -> tuples for the tuple-valued ReconConfig fields."""
-    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
-
-
 def algo_class(algo: str) -> Any:
     from stable_baselines3 import PPO, SAC
 
@@ -187,5 +183,7 @@ def algo_class(algo: str) -> Any:
 
 
 def load_model(algo: str, path: str | Path, env: Any = None, **kwargs: Any) -> Any:
-    """Load a saved SB3 model of ``algo`` (on the CPU)."""
+    """Load a saved SB3 model of ``algo`` (on the CPU), to resume training it. SB3's loader
+    deserializes the archive's pickled entries: only for checkpoints you made (policies are
+    loaded with :func:`recon_env.policy_file.load_policy`)."""
     return algo_class(algo).load(str(path), env=env, device="cpu", **kwargs)

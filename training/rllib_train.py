@@ -22,7 +22,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -30,6 +29,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from recon_env.versions import versions as _versions
 
 EVAL_KEYS = (
     "ugv_convergence_step",
@@ -131,22 +132,8 @@ def evaluate(algo: Any, cfg: RLlibTrainConfig) -> dict[str, Any]:
 
 
 def versions() -> dict[str, str]:
-    import gymnasium
-    import pettingzoo
-    import ray
-    import torch
-
-    import recon_env
-
-    return {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "ray": ray.__version__,
-        "gymnasium": gymnasium.__version__,
-        "pettingzoo": pettingzoo.__version__,
-        "recon_env": recon_env.__version__,
-    }
+    """:func:`recon_env.versions.versions` of what an RLlib run depends on."""
+    return _versions("torch", "ray")
 
 
 def _returns(result: dict[str, Any]) -> dict[str, float]:

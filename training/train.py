@@ -8,20 +8,25 @@
 Precedence: :class:`training.config.TrainConfig` defaults < ``--config`` JSON < the flags.
 ``--out`` (default ``runs/{group}_{algo}_seed{seed}``) receives:
 
-- ``model.zip`` and ``vecnormalize.pkl`` (the observation/reward statistics), ``config.json``
-  and ``versions.json``, ``train_info.json`` (wall time, timesteps);
+- ``policy.json`` + ``weights.safetensors``: the final policy (:mod:`recon_env.policy_file`;
+  the run folder is a policy folder, loaded by ``recon_env.policy_file.load_policy``, the
+  benchmark and ``baselines.learned.LearnedPolicy.load`` without running code);
+- ``model.zip`` (SB3's archive, for resuming training), ``vecnormalize.json`` (the
+  observation/reward statistics), ``config.json`` and ``versions.json``, ``train_info.json``
+  (wall time, timesteps);
 - ``tb/``: TensorBoard logs (``tensorboard --logdir runs``), with ``eval_learned/*`` and
   ``eval_analytic/*``: the :func:`recon_env.metrics.summarize` metrics of the learned policy
   and of the analytic controller on the same held-out seeds;
 - ``evaluations.csv`` and ``evaluations.jsonl``: those evaluations per seed;
-- ``checkpoints/model_{T}_steps.zip`` (+ ``model_vecnormalize_{T}_steps.pkl``).
+- ``checkpoints/model_{T}_steps.zip`` (+ ``model_vecnormalize_{T}_steps.json``).
 
 ``--resume CKPT`` continues a run from a checkpoint: the timestep counter goes on from the
 checkpoint's (``reset_num_timesteps=False``) up to ``total_timesteps``, with the checkpoint's
-normalization statistics; the configuration is the run's ``config.json`` unless given.
-``--export DIR`` copies the final model, its statistics, config and versions to DIR and writes
-the 20-seed evaluation against the analytic controller there (``evaluation.json``,
-``evaluation.md``).
+normalization statistics (JSON; checkpoints of older runs have a ``.pkl``, read only with
+``--trust-pickle``); the configuration is the run's ``config.json`` unless given.
+``--export DIR`` writes the final policy folder, config and versions to DIR
+(:func:`training.export.export_run`) and the 20-seed evaluation against the analytic
+controller there (``evaluation.json``, ``evaluation.md``).
 """
 
 from __future__ import annotations
@@ -29,20 +34,28 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import platform
 import re
-import shutil
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from recon_env.sb3_run import (
+    read_vecnormalize_json,
+    read_vecnormalize_pickle,
+    restore_vecnormalize,
+    vecnormalize_to_json,
+)
 from training.config import TrainConfig, algo_class, load_model
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
-
-EXPORT_SEEDS = tuple(range(1000, 1020))
+from training.export import (
+    EXPORT_SEEDS,
+    evaluate_export,
+    export_run,
+    learned_policy,
+    save_run_policy,
+    sb3_versions,
+)
 
 
 # ---------------------------------------------------------------------- environment
@@ -51,7 +64,6 @@ def make_env(tc: TrainConfig, seed: int | None = None) -> Any:
     per agent of ``tc.group``) under ``VecMonitor`` and, if enabled, ``VecNormalize``."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    import baselines.learned  # noqa: F401  (registers the "uav_body" observation)
     from recon_env.sb3 import make_vec_env
 
     venv = make_vec_env(
@@ -73,27 +85,6 @@ def make_env(tc: TrainConfig, seed: int | None = None) -> Any:
             gamma=tc.gamma,
         )
     return venv
-
-
-def versions() -> dict[str, str]:
-    """Versions of what a model depends on (saved as ``versions.json``)."""
-    import gymnasium
-    import pettingzoo
-    import stable_baselines3
-    import torch
-
-    import recon_env
-
-    return {
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "torch": torch.__version__,
-        "stable_baselines3": stable_baselines3.__version__,
-        "gymnasium": gymnasium.__version__,
-        "pettingzoo": pettingzoo.__version__,
-        "recon_env": recon_env.__version__,
-        "platform": platform.platform(),
-    }
 
 
 def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
@@ -138,32 +129,6 @@ def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
         gradient_steps=tc.gradient_steps,
         tau=tc.tau,
         **common,
-    )
-
-
-def _obs_stats(venv: Any) -> tuple[Any, float, float]:
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    if isinstance(venv, VecNormalize) and venv.norm_obs:
-        return venv.obs_rms, venv.clip_obs, venv.epsilon
-    return None, 10.0, 1e-8
-
-
-def learned_policy(model: Any, tc: TrainConfig, venv: Any) -> Any:
-    """The model as a :class:`baselines.learned.LearnedPolicy` acting from default observations
-    (normalized actions), with the current normalization statistics."""
-    from baselines.learned import LearnedPolicy
-
-    obs_rms, clip_obs, eps = _obs_stats(venv)
-    return LearnedPolicy(
-        model,
-        tc.group,
-        tc.eval_config(),
-        obs_rms=obs_rms,
-        clip_obs=clip_obs,
-        epsilon=eps,
-        observation=tc.observation,
-        normalize_actions=True,
     )
 
 
@@ -257,6 +222,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--no-progress-bar", action="store_true")
     p.add_argument("--export", help="copy the final policy and its 20-seed evaluation here")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="--resume from a checkpoint of an older run whose statistics are a .pkl (a pickle)",
+    )
     return p.parse_args(argv)
 
 
@@ -287,27 +257,61 @@ def resolve_config(args: argparse.Namespace) -> TrainConfig:
 
 
 def checkpoint_stats(ckpt: Path) -> Path | None:
-    """The VecNormalize statistics saved beside a CheckpointCallback model."""
+    """The VecNormalize statistics saved beside a checkpoint (or a run's ``model.zip``):
+    ``.json``, else the ``.pkl`` of older runs."""
     m = re.match(r"(.*)_(\d+)_steps\.zip$", ckpt.name)
-    if m:
-        cand = ckpt.with_name(f"{m.group(1)}_vecnormalize_{m.group(2)}_steps.pkl")
-        if cand.exists():
-            return cand
-    cand = ckpt.with_name("vecnormalize.pkl")
-    return cand if cand.exists() else None
+    stems = [f"{m.group(1)}_vecnormalize_{m.group(2)}_steps"] if m else []
+    for ext in ("json", "pkl"):
+        for stem in [*stems, "vecnormalize"]:
+            cand = ckpt.with_name(f"{stem}.{ext}")
+            if cand.exists():
+                return cand
+    return None
 
 
-def train(tc: TrainConfig, out: str | Path, resume: str | Path | None = None) -> dict[str, Any]:
-    """Run (or continue) a training; returns ``train_info`` (also saved as JSON)."""
+def make_checkpoint_callback(tc: TrainConfig, venv: Any, out: Path) -> Any:
+    """SB3's CheckpointCallback, with the VecNormalize statistics beside each checkpoint as
+    JSON (``model_vecnormalize_{T}_steps.json``) instead of a pickle."""
+    from stable_baselines3.common.callbacks import CheckpointCallback
+
+    class JsonCheckpointCallback(CheckpointCallback):
+        def _on_step(self) -> bool:
+            due = self.n_calls % self.save_freq == 0
+            super()._on_step()
+            vn = self.model.get_vec_normalize_env()
+            if due and vn is not None:
+                path = Path(self._checkpoint_path("vecnormalize_", extension="json"))
+                path.write_text(json.dumps(vecnormalize_to_json(vn), allow_nan=False) + "\n")
+            return True
+
+    return JsonCheckpointCallback(
+        save_freq=max(tc.checkpoint_freq // venv.num_envs, 1),
+        save_path=str(out / "checkpoints"),
+        name_prefix="model",
+        save_vecnormalize=False,
+    )
+
+
+def train(
+    tc: TrainConfig,
+    out: str | Path,
+    resume: str | Path | None = None,
+    *,
+    trust_pickle: bool = False,
+) -> dict[str, Any]:
+    """Run (or continue) a training; returns ``train_info`` (also saved as JSON).
+
+    trust_pickle: resuming from a checkpoint of an older run, read its ``.pkl`` statistics.
+    """
     import torch
-    from stable_baselines3.common.callbacks import CallbackList, CheckpointCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.vec_env import VecNormalize
 
     torch.set_num_threads(tc.torch_threads)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     tc.to_json(out / "config.json")
-    (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
+    (out / "versions.json").write_text(json.dumps(sb3_versions(), indent=2) + "\n")
     tb_dir = str(out / "tb") if tc.tensorboard else None
     venv = make_env(tc)
     start = 0
@@ -315,21 +319,19 @@ def train(tc: TrainConfig, out: str | Path, resume: str | Path | None = None) ->
         resume = Path(resume)
         stats = checkpoint_stats(resume)
         if isinstance(venv, VecNormalize) and stats is not None:
-            venv = VecNormalize.load(str(stats), venv.venv)
+            if stats.suffix == ".json":
+                restore_vecnormalize(venv, read_vecnormalize_json(stats))
+            else:
+                restore_vecnormalize(
+                    venv, read_vecnormalize_pickle(stats, trust_pickle=trust_pickle)
+                )
         model = load_model(tc.algo, resume, env=venv, tensorboard_log=tb_dir)
         start = int(model.num_timesteps)
     else:
         model = build_model(tc, venv, tb_dir)
     callbacks = [make_eval_callback(tc, out)]
     if tc.checkpoint_freq:
-        callbacks.append(
-            CheckpointCallback(
-                save_freq=max(tc.checkpoint_freq // venv.num_envs, 1),
-                save_path=str(out / "checkpoints"),
-                name_prefix="model",
-                save_vecnormalize=True,
-            )
-        )
+        callbacks.append(make_checkpoint_callback(tc, venv, out))
     remaining = max(tc.total_timesteps - start, 0)
     t0 = time.perf_counter()
     model.learn(
@@ -341,8 +343,6 @@ def train(tc: TrainConfig, out: str | Path, resume: str | Path | None = None) ->
     )
     wall = time.perf_counter() - t0
     model.save(str(out / "model.zip"))
-    if isinstance(venv, VecNormalize):
-        venv.save(str(out / "vecnormalize.pkl"))
     info = {
         "run_name": tc.run_name(),
         "timesteps": int(model.num_timesteps),
@@ -353,36 +353,25 @@ def train(tc: TrainConfig, out: str | Path, resume: str | Path | None = None) ->
         "command": " ".join(["python", "-m", "training.train", *sys.argv[1:]]),
         "evaluations": callbacks[0].history,
     }
+    save_run_policy(
+        model,
+        venv,
+        tc,
+        out,
+        command=info["command"],
+        wall_time_s=info["wall_time_s"],
+        timesteps=info["timesteps"],
+    )
     (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
     venv.close()
     return info
 
 
 def export(run: Path, dest: Path, info: dict[str, Any], seeds=EXPORT_SEEDS) -> dict[str, Any]:
-    """Copy a run's policy to ``dest`` and evaluate it there against the analytic controller."""
-    from baselines.learned import LearnedPolicy
-
-    dest.mkdir(parents=True, exist_ok=True)
-    for name in ("model.zip", "vecnormalize.pkl", "config.json", "versions.json"):
-        if (run / name).exists():
-            shutil.copy2(run / name, dest / name)
-    tc = TrainConfig.from_json(dest / "config.json")
-    cfg = tc.eval_config()
-    policy = LearnedPolicy.load(dest, cfg, normalize_actions=True)
-    learned = evaluate_policy_on_seeds(policy, tc.group, seeds, cfg)
-    analytic = evaluate_policy_on_seeds("analytic", tc.group, seeds, cfg)
-    result = {
-        "command": info["command"],
-        "wall_time_s": info["wall_time_s"],
-        "timesteps": info["timesteps"],
-        "seeds": list(seeds),
-        "learned": learned,
-        "analytic": analytic,
-        "learned_summary": aggregate(learned, tc.group),
-        "analytic_summary": aggregate(analytic, tc.group),
-    }
-    (dest / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
-    (dest / "evaluation.md").write_text(format_table(learned, analytic, tc.group) + "\n")
+    """Write a run's policy folder to ``dest`` (:func:`training.export.export_run`) and
+    evaluate it there against the analytic controller."""
+    export_run(run, dest)
+    result = evaluate_export(dest, info, seeds)
     (run / "export_evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
     return result
 
@@ -391,10 +380,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     tc = resolve_config(args)
     out = Path(args.out) if args.out else Path("runs") / tc.run_name()
-    info = train(tc, out, args.resume)
+    info = train(tc, out, args.resume, trust_pickle=args.trust_pickle)
     print(
         f"{info['run_name']}: {info['timesteps']} timesteps in {info['wall_time_s']} s "
-        f"({info['timesteps_per_s']} /s); model saved to {out / 'model.zip'}"
+        f"({info['timesteps_per_s']} /s); policy saved to {out / 'policy.json'}"
     )
     if args.export:
         res = export(out, Path(args.export), info)

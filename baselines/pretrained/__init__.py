@@ -1,14 +1,18 @@
-"""The pretrained UAV policy (PPO, small MLP) shipped with recon-env.
+"""The pretrained UAV policy (PPO, MLP 64x64, body-frame observation) shipped with recon-env.
 
-Files: ``model.zip`` (stable-baselines3 PPO), ``vecnormalize.pkl`` (its observation
-statistics), ``config.json`` (the :class:`training.config.TrainConfig` it was trained with),
-``versions.json``, ``evaluation.json`` / ``evaluation.md`` (20 held-out seeds of the paper
-preset against the analytic controller). Produced by the command in README.md ("Training").
+Files: ``policy.json`` + ``weights.safetensors`` (the policy, :mod:`recon_env.policy_file`:
+architecture, observation statistics, the configuration it was trained on, and the command,
+seed, wall time, timesteps and versions of its training), ``config.json`` (the
+``training.config.TrainConfig`` it was trained with), ``versions.json``,
+``evaluation.json`` / ``evaluation.md`` (20 held-out seeds of the paper preset against the
+analytic controller). Produced by the command in README.md ("Training"), then converted with
+``python -m training.export``.
 
     from baselines.pretrained import load
     policy = load()  # PretrainedUAVPolicy: predict(obs) -> (omega [rad/s], None)
 
-Needs the ``train`` extra (torch, stable-baselines3).
+Loading reads JSON and safetensors only: it needs numpy and safetensors, no torch, and runs
+no code from the files.
 """
 
 from __future__ import annotations
