@@ -188,6 +188,28 @@ class MLPPolicy:
             name=name,
         )
 
+    def for_config(
+        self, config: ReconConfig, *, normalize_actions: bool | None = None
+    ) -> MLPPolicy:
+        """The same network acting in ``config`` (its observation must have the width the
+        policy was trained on; ValueError names the policy otherwise)."""
+        own = {"observation": self.observation, "group": self.group, "obs_dim": self.obs_dim}
+        _check_obs_dim(self.name, own, _as_config(config), "this configuration")
+        return type(self)(
+            self.layers,
+            group=self.group,
+            config=config,
+            activation=self.activation,
+            output=self.output,
+            observation=self.observation,
+            obs_norm=self.obs_norm,
+            normalize_actions=(
+                self.normalize_actions if normalize_actions is None else normalize_actions
+            ),
+            metadata=self.metadata,
+            name=self.name,
+        )
+
     def save(self, path: str | Path) -> Path:
         """Write this policy as a policy folder (:func:`save_policy`)."""
         m = self.metadata

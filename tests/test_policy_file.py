@@ -227,6 +227,14 @@ def test_mismatched_configuration_is_named(tmp_path):
     # a configuration of the same width is accepted and acts with its own bound
     pol = load_policy(folder, ReconConfig.paper(omega_max=400.0))
     assert pol.action_scale == 400.0
+    # the loaded network, moved to another configuration: the same check, the same actions
+    base = load_policy(folder)
+    moved = base.for_config(ReconConfig.paper(omega_max=400.0))
+    obs = np.random.default_rng(0).normal(size=(6, moved.input_dim))
+    np.testing.assert_allclose(moved.predict(obs)[0], pol.predict(obs)[0], rtol=1e-12)
+    np.testing.assert_allclose(moved.predict(obs)[0] * 300.0, base.predict(obs)[0] * 400.0)
+    with pytest.raises(ValueError, match="this configuration"):
+        base.for_config(ReconConfig.paper(d=(0.3, 0.6, 0.9)))
 
 
 def test_not_a_policy_folder(tmp_path):
