@@ -166,7 +166,10 @@ class MLPPolicy:
         normalize_actions: bool = False,
         name: str = "policy",
     ) -> MLPPolicy:
-        """A policy from :func:`save_policy`'s arguments, in memory, with the same checks."""
+        """A policy from :func:`save_policy`'s arguments, in memory, with the same checks
+        (fields without a configuration take ``config``)."""
+        if config is not None and fields.get("config") is None:
+            fields = {**fields, "config": _as_config(config)}
         meta, layers, own = _describe(name, **fields)
         cfg = own if config is None else _as_config(config)
         if config is not None:

@@ -431,3 +431,36 @@ def test_non_vecnormalize_and_truncated_files_are_rejected(legacy_run, tmp_path)
         match=r"vecnormalize.pkl: the normalization statistics have shape \(24,\).*\(26,\)",
     ):
         LearnedPolicy.load(other, trust_pickle=True)
+
+
+def test_a_foreign_sb3_zip_loads_once_and_only_when_trusted(tmp_path, monkeypatch):
+    import stable_baselines3 as sb3
+
+    from recon_env.sb3 import make_vec_env
+
+    cfg = ReconConfig.paper(episode_steps=50)
+    venv = make_vec_env("ugv", 1, cfg)
+    sb3.PPO("MlpPolicy", venv, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu").save(
+        str(tmp_path / "model.zip")
+    )  # no config.json beside: not a training.train run
+    with pytest.raises(ValueError, match="trust_pickle"):
+        LearnedPolicy.load(tmp_path / "model.zip")
+    calls = []
+    for name in ("PPO", "SAC", "TD3", "A2C", "DDPG"):
+        cls = getattr(sb3, name)
+        real = cls.load.__func__
+
+        def counted(klass, *a, _real=real, _name=name, **k):
+            calls.append(_name)
+            return _real(klass, *a, **k)
+
+        monkeypatch.setattr(cls, "load", classmethod(counted))
+    policy = LearnedPolicy.load(tmp_path / "model.zip", cfg, trust_pickle=True)
+    assert calls == ["PPO"]  # the algorithm from the archive's data keys, loaded once
+    assert policy.group == "ugv" and policy.obs_norm is None and policy.activation == "tanh"
+    model = sb3.PPO.load(str(tmp_path / "model.zip"), device="cpu")
+    obs = venv.reset()
+    want, _ = model.predict(obs, deterministic=True)
+    got = policy.predict(obs)[0] / cfg.alpha_max
+    np.testing.assert_allclose(got, np.clip(want, -1, 1), atol=2e-6)
+    venv.close()
