@@ -313,3 +313,17 @@ def test_loading_imports_neither_torch_nor_sb3(tmp_path):
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "(1,)"
+
+
+def test_baselines_never_imports_training():
+    """``training`` builds on ``baselines`` (issue 16): the loaders read config.json
+    themselves."""
+    from test_kernels import _imported_modules  # the import walker of the layering test
+
+    offenders = {
+        f"{path.relative_to(ROOT)}: {name}"
+        for path in sorted((ROOT / "baselines").rglob("*.py"))
+        for name in _imported_modules(path)
+        if name.split(".")[0] == "training"
+    }
+    assert not offenders, sorted(offenders)
