@@ -275,8 +275,9 @@ class MLPPolicy:
     def __repr__(self) -> str:
         hidden = [int(w.shape[0]) for w, _ in self.layers[:-1]]
         return (
-            f"MLPPolicy({self.name!r}, group={self.group!r}, observation={self.observation!r}, "
-            f"obs_dim={self.obs_dim}, hidden={hidden}, act_dim={self.act_dim})"
+            f"{type(self).__name__}({self.name!r}, group={self.group!r}, "
+            f"observation={self.observation!r}, obs_dim={self.obs_dim}, hidden={hidden}, "
+            f"act_dim={self.act_dim})"
         )
 
 

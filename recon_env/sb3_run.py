@@ -382,7 +382,7 @@ def sb3_policy_fields(path: str | Path, *, trust_pickle: bool = False) -> dict[s
         "obs_norm": obs_norm_of(stats, obs_dim, stats_file),
         "config": run["env_config"],
         "algorithm": run["algo"],
-        "training": {k: plain[k] for k in ("num_timesteps", "seed", "n_envs") if k in plain},
+        "training": {k: plain[k] for k in ("num_timesteps", "seed") if k in plain},
     }
 
 
