@@ -124,7 +124,7 @@ def read_sb3_zip(path: str | Path) -> tuple[dict[str, Any], dict[str, np.ndarray
                     raise ValueError(f"{path}: not a stable-baselines3 archive (no {needed!r})")
             data_raw, weights_raw = zf.read("data"), zf.read("policy.pth")
     except (zipfile.BadZipFile, OSError, EOFError, zipfile.LargeZipFile) as exc:
-        raise ValueError(f"{path}: not a readable zip file: {exc}") from exc
+        raise ValueError(f"{path}: not a zip file (an SB3 archive): {exc}") from exc
     try:
         data = json.loads(data_raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -448,6 +448,8 @@ def load_sb3(
         raise ValueError(f"{folder}: is a policy folder; load it with load_policy")
     if not zip_path.is_file():
         raise ValueError(f"{zip_path}: does not exist")
+    if not zipfile.is_zipfile(zip_path):
+        raise ValueError(f"{zip_path}: not a zip file (an SB3 archive)")
     if not trust_pickle:
         hint = (
             f"its folder {folder} is a policy folder: load that"

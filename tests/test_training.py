@@ -254,10 +254,9 @@ def test_policy_loader_fails_clearly_on_bad_files(tmp_path):
         LearnedPolicy.load(tmp_path / "nothing.zip")
     shutil.copy(PRETRAINED_DIR / "config.json", tmp_path)
     (tmp_path / "model.zip").write_bytes(b"not a zip file")
-    with pytest.raises(ValueError, match="trust_pickle"):
-        LearnedPolicy.load(tmp_path)
-    with pytest.raises(ValueError, match=f"{tmp_path / 'model.zip'}: not a readable zip"):
-        LearnedPolicy.load(tmp_path, trust_pickle=True)
+    for trust in (False, True):
+        with pytest.raises(ValueError, match=f"{tmp_path / 'model.zip'}: not a zip file"):
+            LearnedPolicy.load(tmp_path, trust_pickle=trust)
     five = ReconConfig.paper(d=(0.3, 0.5, 0.7, 0.9, 1.1))  # 5 UAVs: another observation size
     with pytest.raises(ValueError, match=r"policy.json: the policy observes 26 .* gives 32"):
         PretrainedUAVPolicy.load(config=five)
