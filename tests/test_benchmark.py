@@ -414,34 +414,104 @@ def test_sb3_model_of_the_wrong_group_fails_before_any_episode(tmp_path, monkeyp
     _tiny_model("ugv", path)
     _no_episodes(monkeypatch)
     with pytest.raises(BenchmarkError, match=r"matches the ugv group \(use --group ugv\)"):
-        run_benchmark(["analytic", str(path)], group="uav", seeds=2, progress=False)
+        run_benchmark(
+            ["analytic", str(path)], group="uav", seeds=2, progress=False, trust_pickle=True
+        )
     # The UAV spaces of another team size do not fit either.
     uav = tmp_path / "uav" / "model.zip"
     _tiny_model("uav", uav)
     with pytest.raises(BenchmarkError, match="M = 8 UAVs"):
-        run_benchmark([str(uav)], group="uav", seeds=1, scenarios=("large",), progress=False)
+        run_benchmark(
+            [str(uav)], group="uav", seeds=1, scenarios=("large",), progress=False,
+            trust_pickle=True,
+        )  # fmt: skip
 
 
 def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
     path = tmp_path / "sac" / "model.zip"
     model, vn = _tiny_model("uav", path, algo="SAC", vecnormalize=True)
-    pol = bm.resolve_policy(f"learned={path}")
-    assert pol.name == "learned" and pol.payload["algorithm"] == "SAC"
-    assert pol.payload["vecnormalize"] is not None
+    with pytest.raises(BenchmarkError, match=r"pickled entries.*--trust-pickle"):
+        bm.resolve_policy(f"learned={path}")
+    pol = bm.resolve_policy(f"learned={path}", trust_pickle=True)
+    assert pol.name == "learned" and pol.payload.metadata["algorithm"] == "SAC"
+    assert pol.payload.obs_norm is not None
     cfg = ReconConfig.paper(**SHORT)
     obs = np.random.default_rng(0).uniform(-1, 1, size=(6, 24))
     act = pol.actor(cfg, "uav", [0], {"ugv": 57, "uav": 24})(obs)
     space = model.observation_space  # the actor clips into it, as the environments do
     seen = np.clip(obs, space.low, space.high).astype(np.float32)
     expected, _ = model.predict(vn.normalize_obs(seen), deterministic=True)
-    np.testing.assert_allclose(act, expected * cfg.omega_max)  # [-1, 1] box: normalized
+    # [-1, 1] box: normalized; the numpy forward equals torch's to float32 rounding
+    np.testing.assert_allclose(act, expected * cfg.omega_max, rtol=1e-5, atol=1e-3)
     r = run_benchmark(
-        ["analytic", f"learned={path}"], group="uav", seeds=2, progress=False, overrides=SHORT
-    )
+        ["analytic", f"learned={path}"], group="uav", seeds=2, progress=False, overrides=SHORT,
+        trust_pickle=True,
+    )  # fmt: skip
     assert [e["policy"] for e in r.episodes] == ["analytic", "analytic", "learned", "learned"]
     ppo = tmp_path / "ppo" / "model.zip"
     _tiny_model("uav", ppo, algo="PPO")
-    assert bm.resolve_policy(str(ppo)).payload["algorithm"] == "PPO"
+    assert bm.resolve_policy(str(ppo), trust_pickle=True).payload.metadata["algorithm"] == "PPO"
+
+
+class _Payload:
+    """Unpickling it writes a marker file (what a hostile pickle would do, harmlessly)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
+
+
+def test_pickles_are_refused_unless_trusted_and_hostile_ones_never_run(tmp_path, monkeypatch):
+    import pickle
+
+    _no_episodes(monkeypatch)
+    path = tmp_path / "run" / "model.zip"
+    _tiny_model("uav", path)
+    marker = tmp_path / "marker"
+    (path.parent / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    with pytest.raises(BenchmarkError, match="--trust-pickle"):
+        run_benchmark([str(path)], seeds=1, progress=False)
+    with pytest.raises(BenchmarkError, match="--trust-pickle"):
+        run_benchmark([str(path.parent)], seeds=1, progress=False)  # the run folder
+    # trusted, the pickle is still refused before it runs: it is not a VecNormalize
+    with pytest.raises(BenchmarkError, match="not a VecNormalize pickle"):
+        run_benchmark([str(path)], seeds=1, progress=False, trust_pickle=True)
+    out = tmp_path / "out"
+    assert main(["benchmark", "--policies", str(path), "--out", str(out)]) == 2
+    assert main(["benchmark", "--policies", str(path), "--trust-pickle", "--out", str(out)]) == 2
+    assert not marker.exists() and not out.exists()
+
+
+def test_policy_folders_and_the_shipped_policy_by_name(tmp_path, capsys):
+    from recon_env.policy_file import load_policy
+
+    shipped = bm.pretrained_folder("pretrained")
+    assert shipped is not None and (shipped / "policy.json").is_file()
+    assert bm.pretrained_folder("../../etc") is None and bm.pretrained_folder("nothing") is None
+    pol = bm.resolve_policy("pretrained")
+    assert (pol.name, pol.kind, pol.payload.group) == ("pretrained", "learned", "uav")
+    folder = load_policy(shipped).save(tmp_path / "copy")  # a policy folder given by path
+    copy = bm.resolve_policy(f"mine={folder}")
+    assert copy.name == "mine" and copy.kind == "learned"
+    cfg = ReconConfig.paper(**SHORT)
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(8, 24)).astype(np.float32)
+    dims = {"ugv": 57, "uav": 24}
+    a, b = pol.actor(cfg, "uav", [0], dims)(obs), copy.actor(cfg, "uav", [0], dims)(obs)
+    np.testing.assert_array_equal(a, b)
+    assert np.abs(a).max() <= cfg.omega_max and a.shape == (8, 1)
+    assert "use --group uav" in pol.fits(cfg, "ugv", dims)
+    assert pol.fits(cfg, "uav", dims) is None
+    out = tmp_path / "out"
+    rc = main([
+        "benchmark", "--policies", f"analytic,pretrained,mine={folder}", "--seeds", "1",
+        "--steps", "50", "--no-progress", "--no-plots", "--out", str(out),
+    ])  # fmt: skip
+    assert rc == 0
+    rows = json.loads((out / "results.json").read_text())["episodes"]
+    by = {r["policy"]: r for r in rows}
+    assert by["pretrained"]["uav_radius_error_mean"] == by["mine"]["uav_radius_error_mean"]
 
 
 class _Transposed:

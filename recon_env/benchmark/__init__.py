@@ -35,20 +35,27 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
     ``analytic``  the reference controllers (:mod:`recon_env.controllers`), flown by the
                   environment's autopilot: the episodes are :func:`recon_env.simulate`'s;
     ``zero``      all-zero actions; ``random``: uniform in the action box;
-    ``PATH.zip``  a stable-baselines3 model, loaded with its algorithm (read from the zip's
-                  ``data`` entry; PPO, SAC, TD3, A2C, DDPG are tried in turn otherwise). A
-                  ``vecnormalize.pkl`` beside it supplies the observation normalization.
-                  An action box of [-1, 1] is taken as normalized (scaled to +-alpha_max or
-                  +-omega_max), any other box as physical units;
+    ``pretrained`` the shipped UAV policy (``baselines/pretrained``; ``NAME``: the policy
+                  folder ``baselines/pretrained/NAME``);
+    ``DIR``       a policy folder (``policy.json`` + ``weights.safetensors``,
+                  :mod:`recon_env.policy_file`; every ``training.train`` run folder is one,
+                  ``python -m training.export`` makes one from older runs), read without
+                  running code;
+    ``PATH.zip``  a stable-baselines3 archive, only with ``trust_pickle=True``
+                  (``--trust-pickle``): beside its run's ``config.json`` its weights are read
+                  as plain tensors (and a ``vecnormalize.pkl`` with the classes of a
+                  VecNormalize only); without, it is loaded once with the algorithm its
+                  ``data`` names (:func:`recon_env.sb3_run.load_sb3`);
     ``module:callable``  called with the keyword arguments among ``config`` and ``group`` that
                   it accepts; returns an object with ``predict(obs) -> actions`` (or
                   ``(actions, state)``), physical units unless the object has
                   ``normalize_actions = True``, or a dict ``{group: such object}``;
     ``A+B``       for ``group="both"``: the first part that fits each group acts for it.
 
-    **Security**: SB3 model files and ``vecnormalize.pkl`` are unpickled when loaded, which can
-    run arbitrary code. The benchmark loads only the files the user names (and the
-    ``vecnormalize.pkl`` beside a named model); never benchmark files from untrusted sources.
+    **Security**: policy folders are JSON and safetensors, loaded without running code. SB3
+    archives and ``vecnormalize.pkl`` are pickles, which can run arbitrary code when loaded:
+    they are refused unless ``trust_pickle=True`` (``--trust-pickle``); never trust files
+    from untrusted sources.
 
 Every policy is resolved, loaded and checked against every scenario (observation and action
 shapes, one probe call on a real observation) before the first episode runs; a missing file,
@@ -56,8 +63,9 @@ an unknown name or a policy of the wrong group raises :class:`BenchmarkError` wi
 
 Modules: :mod:`~recon_env.benchmark.scenarios` (the registry), :mod:`~.stats` (mean and
 Student-t interval, quantiles from :func:`scipy.stats.t.ppf`), :mod:`~.metric_specs` (what is
-reported), :mod:`~.policies` (specs, built-in actors, SB3 files), :mod:`~.run` (local and Ray
-runners), :mod:`~.report` (Markdown, CSV, JSON, figures), :mod:`~.cli` (the subcommand).
+reported), :mod:`~.policies` (specs, built-in actors, learned policy files), :mod:`~.run`
+(local and Ray runners), :mod:`~.report` (Markdown, CSV, JSON, figures), :mod:`~.cli` (the
+subcommand).
 """
 
 from __future__ import annotations
@@ -76,12 +84,12 @@ from recon_env.benchmark.metric_specs import (
 from recon_env.benchmark.policies import (
     BUILTIN_POLICIES,
     RANDOM_POLICY_STREAM,
-    SB3_ALGORITHMS,
     Actor,
     ActorPolicy,
     ResolvedPolicy,
     check_policies,
-    load_sb3,
+    load_learned,
+    pretrained_folder,
     resolve_policy,
 )
 from recon_env.benchmark.report import BenchmarkResult, save_plots
@@ -103,7 +111,6 @@ __all__ = [
     "MAX_SEEDS",
     "METRICS",
     "RANDOM_POLICY_STREAM",
-    "SB3_ALGORITHMS",
     "SCENARIOS",
     "TIMING_COLUMNS",
     "Actor",
@@ -119,9 +126,10 @@ __all__ = [
     "cli_main",
     "command_line",
     "episode_metrics",
-    "load_sb3",
+    "load_learned",
     "mean_ci",
     "parse_seeds",
+    "pretrained_folder",
     "register_scenario",
     "resolve_policy",
     "resolve_scenarios",

@@ -46,13 +46,15 @@ def add_parser(sub: Any) -> Any:
         help="compare policies against the analytic controllers over seeds and scenarios",
         description="Run policies on named scenarios over seeds (same initial conditions for "
         "every policy) and write results.md, results.csv, results.json and box/time-series "
-        "plots into --out. SB3 model files are unpickled: name only files you trust.",
+        "plots into --out. Policy folders (policy.json) load without running code; SB3 .zip "
+        "files are pickles, refused unless --trust-pickle.",
     )
     p.add_argument(
         "--policies",
         default="analytic,zero,random",
-        help="comma-separated: analytic, zero, random, PATH.zip (SB3), module:callable, "
-        "NAME=SPEC, A+B (default: analytic,zero,random)",
+        help="comma-separated: analytic, zero, random, pretrained (or NAME of a policy in "
+        "baselines/pretrained/), DIR (a policy folder), PATH.zip (SB3, with --trust-pickle), "
+        "module:callable, NAME=SPEC, A+B (default: analytic,zero,random)",
     )
     p.add_argument("--group", choices=GROUP_CHOICES, default="uav", help="(default: uav)")
     p.add_argument(
@@ -78,6 +80,12 @@ def add_parser(sub: Any) -> Any:
     p.add_argument("--out", type=Path, required=True, help="output directory (created)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="tables and data files only")
+    p.add_argument(
+        "--trust-pickle",
+        action="store_true",
+        help="allow SB3 .zip policies (and a vecnormalize.pkl beside them): pickles, which can "
+        "run code when loaded; only for files you trust",
+    )
     p.add_argument(
         "--ray",
         action="store_true",
@@ -105,6 +113,8 @@ def command_line(args: Any) -> str:
     parts += [f"--set {o}" for o in args.overrides]
     if args.reward != "default":
         parts.append(f"--reward {args.reward}")
+    if getattr(args, "trust_pickle", False):
+        parts.append("--trust-pickle")
     if getattr(args, "ray", False):
         parts.append("--ray")
     parts.append(f"--out {args.out}")
@@ -133,6 +143,7 @@ def cli_main(args: Any) -> int:
             command=command,
             use_ray=args.ray,
             ray_address=args.address,
+            trust_pickle=args.trust_pickle,
         )
     except BenchmarkError as exc:
         raise UsageError(str(exc)) from None

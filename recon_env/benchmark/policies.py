@@ -1,4 +1,10 @@
-"""Benchmark policies: resolving the specs, the built-in actors and SB3 model files.
+"""Benchmark policies: resolving the specs, the built-in actors and learned policy files.
+
+Learned policies are policy folders (``policy.json`` + ``weights.safetensors``,
+:mod:`recon_env.policy_file`; a ``training.train`` run folder is one), named shipped policies
+(``pretrained``: ``baselines/pretrained``; ``NAME``: ``baselines/pretrained/NAME``), all read
+without running code; a stable-baselines3 ``.zip`` holds pickles and is read only with
+``trust_pickle=True`` (``--trust-pickle``), through :func:`recon_env.sb3_run.load_sb3`.
 
 A spec resolves to a :class:`ResolvedPolicy` (files are loaded then, so a bad file fails
 before any episode); ``actor(config, group, seeds, obs_dims)`` builds its per-batch actor, a
@@ -11,9 +17,9 @@ analytic rows reproduce :func:`recon_env.simulate` exactly).
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
-import json
-import zipfile
+import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,16 +28,16 @@ from typing import Any
 import numpy as np
 
 from recon_env.benchmark.errors import BenchmarkError
-from recon_env.body_frame import OBS_TRANSFORMS
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
+from recon_env.policy_file import MLPPolicy, is_policy_folder, load_policy
 from recon_env.rollout import policy_actions
 from recon_env.team import ACTION_DIM
 
 BUILTIN_POLICIES = ("analytic", "zero", "random")
 # Spawn key of the ``random`` policy's streams: SeedSequence(seed, spawn_key=(key, group)).
 RANDOM_POLICY_STREAM = 0x52414E44  # "RAND"
-SB3_ALGORITHMS = ("PPO", "SAC", "TD3", "A2C", "DDPG")
+PRETRAINED = "pretrained"  # baselines/pretrained; another NAME: baselines/pretrained/NAME
 
 
 def _scale(config: ReconConfig, group: str) -> float:
@@ -49,7 +55,7 @@ class ResolvedPolicy:
 
     name: str
     spec: str
-    kind: str  # builtin, sb3, callable, object, composite
+    kind: str  # builtin, learned, callable, object, composite
     payload: Any = None
     parts: list[ResolvedPolicy] = field(default_factory=list)
 
@@ -58,8 +64,8 @@ class ResolvedPolicy:
         """None if this policy can act for ``group``, else the reason why not."""
         if self.kind == "builtin":
             return None
-        if self.kind == "sb3":
-            return _sb3_mismatch(self.payload, config, group, obs_dims)
+        if self.kind == "learned":
+            return _learned_mismatch(self.payload, config, group)
         if self.kind == "composite":
             reasons = [p.fits(config, group, obs_dims) for p in self.parts]
             if any(r is None for r in reasons):
@@ -114,8 +120,8 @@ class ResolvedPolicy:
             raise BenchmarkError(f"policy {self.spec!r}: no part acts for group {group!r}")
         if self.kind == "builtin":
             return _builtin_actor(self.payload, config, group, seeds)
-        if self.kind == "sb3":
-            return _sb3_actor(self.payload, config, group)
+        if self.kind == "learned":
+            return _learned_actor(self.payload, config)
         obj = self._instance(config, group)
         scale = _scale(config, group) if getattr(obj, "normalize_actions", False) else 1.0
 
@@ -151,185 +157,66 @@ def _builtin_actor(
     return act
 
 
-# ---------------------------------------------------------------- stable-baselines3
-def _sb3_algorithm_hint(path: Path) -> str | None:
-    """The algorithm named by the keys of an SB3 zip's ``data`` JSON (no unpickling)."""
+# ---------------------------------------------------------------- learned policies
+def pretrained_folder(name: str) -> Path | None:
+    """The shipped policy folder called ``name`` (``pretrained``: ``baselines/pretrained``,
+    else ``baselines/pretrained/NAME``), found without importing ``baselines``; None if there
+    is none."""
+    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", name):
+        return None
+    spec = importlib.util.find_spec("baselines")  # a top-level name: located, not imported
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    root = Path(next(iter(spec.submodule_search_locations))) / PRETRAINED
+    folder = root if name == PRETRAINED else root / name
+    return folder if is_policy_folder(folder) else None
+
+
+def load_learned(path: str | Path, *, trust_pickle: bool = False) -> MLPPolicy:
+    """A policy folder (no code runs), or an SB3 ``.zip`` / run folder without
+    ``policy.json`` (only with ``trust_pickle``). Raises :class:`BenchmarkError`."""
+    from recon_env.sb3_run import load_sb3
+
     try:
-        with zipfile.ZipFile(path) as zf:
-            data = json.loads(zf.read("data"))
-    except (zipfile.BadZipFile, KeyError, ValueError, OSError):
-        return None
-    if not isinstance(data, dict):
-        return None
-    if "clip_range" in data:
-        return "PPO"
-    if "target_entropy" in data:
-        return "SAC"
-    if "policy_delay" in data:
-        ddpg = data.get("policy_delay") == 1 and data.get("target_noise_clip") == 0.0
-        return "DDPG" if ddpg else "TD3"
-    if "gae_lambda" in data:
-        return "A2C"
-    return None
+        if is_policy_folder(path):
+            return load_policy(path)
+        return load_sb3(path, trust_pickle=trust_pickle)
+    except ValueError as exc:
+        hint = " (--trust-pickle)" if "trust_pickle" in str(exc) else ""
+        raise BenchmarkError(f"policy {str(path)!r}: {exc}{hint}") from exc
 
 
-def _training_config(path: Path) -> dict[str, Any] | None:
-    """The ``config.json`` that ``training.train`` saves beside a model, if there is one."""
-    cfg_path = path.with_name("config.json")
-    if not cfg_path.is_file():
-        return None
-    try:
-        data = json.loads(cfg_path.read_text(encoding="utf-8"))
-    except (ValueError, OSError):
-        return None
-    if isinstance(data, dict) and "algo" in data and "group" in data:
-        return data
-    return None
-
-
-def load_sb3(path: str | Path) -> dict[str, Any]:
-    """Load an SB3 model file, with the ``vecnormalize.pkl`` and training ``config.json``
-    beside it when present.
-
-    Unpickles the files: load only files you trust. Raises :class:`BenchmarkError` when the
-    file is missing, not an SB3 zip, or no algorithm of :data:`SB3_ALGORITHMS` loads it.
-    Returns ``{"model", "algorithm", "vecnormalize", "train_config", "path"}``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise BenchmarkError(f"policy file {str(path)!r} does not exist")
-    if not zipfile.is_zipfile(path):
-        raise BenchmarkError(f"policy file {str(path)!r} is not a zip file (an SB3 model)")
-    try:
-        import stable_baselines3 as sb3
-    except ImportError:
-        raise BenchmarkError(
-            f"policy file {str(path)!r}: stable-baselines3 is not installed "
-            "(pip install 'recon-env[train]')"
-        ) from None
-    train = _training_config(path)
-    hint = _sb3_algorithm_hint(path)
-    if train is not None and str(train["algo"]).upper() in SB3_ALGORITHMS:
-        hint = str(train["algo"]).upper()
-    order = ([hint] if hint else []) + [a for a in SB3_ALGORITHMS if a != hint]
-    errors = []
-    model = algorithm = None
-    for name in order:
-        try:
-            model = getattr(sb3, name).load(str(path), device="cpu")
-            algorithm = name
-            break
-        except Exception as exc:  # any loader failure: try the next algorithm
-            errors.append(f"{name}: {type(exc).__name__}: {str(exc)[:200]}")
-    if model is None:
-        raise BenchmarkError(
-            f"policy file {str(path)!r}: no stable-baselines3 algorithm of {SB3_ALGORITHMS} "
-            "could load it:\n  " + "\n  ".join(errors)
-        )
-    vecnorm = None
-    vn_path = path.with_name("vecnormalize.pkl")
-    if vn_path.is_file():
-        import pickle
-
-        try:
-            with vn_path.open("rb") as fh:
-                vecnorm = pickle.load(fh)  # trusted: beside a file the user named
-        except Exception as exc:
-            raise BenchmarkError(
-                f"{str(vn_path)!r} (beside policy {str(path)!r}) could not be loaded: "
-                f"{type(exc).__name__}: {exc}"
-            ) from exc
-        if not callable(getattr(vecnorm, "normalize_obs", None)):
-            raise BenchmarkError(f"{str(vn_path)!r} is not a VecNormalize object")
-    return {
-        "model": model,
-        "algorithm": algorithm,
-        "vecnormalize": vecnorm,
-        "train_config": train,
-        "path": path,
-    }
-
-
-def _sb3_transform(payload: dict, group: str, config: ReconConfig) -> Callable | None:
-    """The observation transform named by the training config (None: the default
-    observation). Raises :class:`BenchmarkError` for a name this package does not know."""
-    train = payload["train_config"]
-    name = "default" if train is None else str(train.get("observation", "default"))
-    if name == "default":
-        return None
-    if name not in OBS_TRANSFORMS:
-        raise BenchmarkError(
-            f"policy {str(payload['path'])!r} was trained on observation {name!r}, which is "
-            f"not one of {sorted(OBS_TRANSFORMS)}"
-        )
-    fn = OBS_TRANSFORMS[name]
-    return lambda obs: fn(group, obs, config)
-
-
-def _sb3_mismatch(
-    payload: dict, config: ReconConfig, group: str, obs_dims: Mapping[str, int]
-) -> str | None:
-    """None if the model can act for ``group`` of ``config``, else the reason."""
-    model, train = payload["model"], payload["train_config"]
-    if train is not None and train.get("group") in GROUPS and train["group"] != group:
+def _learned_mismatch(policy: MLPPolicy, config: ReconConfig, group: str) -> str | None:
+    """None if the policy can act for ``group`` of ``config``, else the reason."""
+    if policy.group != group:
         return (
-            f"its config.json says it was trained for the {train['group']} group "
-            f"(use --group {train['group']})"
+            f"it is a {policy.group} policy; it matches the {policy.group} group "
+            f"(use --group {policy.group})"
         )
-    obs_shape = getattr(model.observation_space, "shape", None)
-    act_shape = getattr(model.action_space, "shape", None)
-    transform = _sb3_transform(payload, group, config)
-
-    def seen(g: str) -> tuple[int, ...]:  # the observation shape the model gets for group g
-        if g != group or transform is None:
-            return (obs_dims[g],)
-        return (int(np.asarray(transform(np.zeros((1, obs_dims[g])))).shape[-1]),)
-
-    want = (seen(group), (ACTION_DIM[group],))
-    if (obs_shape, act_shape) == want:
-        vn = payload["vecnormalize"]
-        vn_shape = getattr(getattr(vn, "observation_space", None), "shape", None)
-        if vn is not None and vn_shape is not None and vn_shape != obs_shape:
-            return f"its vecnormalize.pkl has observations of shape {vn_shape}, not {obs_shape}"
-        return None
-    other = [
-        g
-        for g in GROUPS
-        if g != group and (obs_shape, act_shape) == ((obs_dims[g],), (ACTION_DIM[g],))
-    ]
-    hint = f"; it matches the {other[0]} group (use --group {other[0]})" if other else ""
-    return (
-        f"its observation space {obs_shape} / action space {act_shape} do not match group "
-        f"{group!r} (observations {want[0]}, actions {want[1]}) with N = {config.n_ugv} UGVs, "
-        f"M = {config.n_uav} UAVs{hint}"
-    )
+    try:
+        policy.for_config(config)
+    except ValueError as exc:
+        return f"{exc} (N = {config.n_ugv} UGVs, M = {config.n_uav} UAVs)"
+    return None
 
 
-def _sb3_actor(payload: dict, config: ReconConfig, group: str) -> Actor:
-    model, vecnorm = payload["model"], payload["vecnormalize"]
-    obs_space, act_space = model.observation_space, model.action_space
-    transform = _sb3_transform(payload, group, config)
-    low, high = np.asarray(act_space.low, np.float64), np.asarray(act_space.high, np.float64)
-    normalized = bool(np.allclose(low, -1.0) and np.allclose(high, 1.0))
-    scale = _scale(config, group) if normalized else 1.0
-    dtype = obs_space.dtype if obs_space.dtype is not None else np.float32
+def _learned_actor(policy: MLPPolicy, config: ReconConfig) -> Actor:
+    acting = policy.for_config(config, normalize_actions=False)  # physical units
 
     def act(obs: np.ndarray) -> np.ndarray:
-        o = obs if transform is None else np.asarray(transform(obs), dtype=np.float64)
-        o = np.clip(o, obs_space.low, obs_space.high).astype(dtype)
-        if vecnorm is not None:
-            o = vecnorm.normalize_obs(o)
-        a, _ = model.predict(o, deterministic=True)
-        return np.asarray(a, dtype=np.float64) * scale
+        return np.asarray(acting.predict(obs)[0], dtype=np.float64)
 
     return act
 
 
 # ---------------------------------------------------------------- resolving specs
-def resolve_policy(spec: Any, name: str | None = None) -> ResolvedPolicy:
+def resolve_policy(
+    spec: Any, name: str | None = None, *, trust_pickle: bool = False
+) -> ResolvedPolicy:
     """A policy spec (see the module doc) or an object with ``predict`` -> resolved policy.
 
-    Files are loaded here (so a bad file fails before any episode).
+    Files are loaded here (so a bad file fails before any episode). trust_pickle: allow SB3
+    ``.zip`` archives (and a ``vecnormalize.pkl`` beside them), which hold pickles.
     """
     if not isinstance(spec, str):
         if not callable(getattr(spec, "predict", None)):
@@ -344,17 +231,21 @@ def resolve_policy(spec: Any, name: str | None = None) -> ResolvedPolicy:
         raise BenchmarkError("empty policy spec")
     head, eq, rest = text.partition("=")
     if eq and head and all(ch.isalnum() or ch in "_-." for ch in head) and name is None:
-        return resolve_policy(rest, name=head)
+        return resolve_policy(rest, name=head, trust_pickle=trust_pickle)
     if "+" in text:
-        parts = [resolve_policy(p) for p in text.split("+")]
+        parts = [resolve_policy(p, trust_pickle=trust_pickle) for p in text.split("+")]
         return ResolvedPolicy(
             name or "+".join(p.name for p in parts), text, "composite", parts=parts
         )
     if text in BUILTIN_POLICIES:
         return ResolvedPolicy(name or text, text, "builtin", text)
-    if text.endswith(".zip") or Path(text).suffix == ".zip":
-        payload = load_sb3(text)
-        return ResolvedPolicy(name or Path(text).stem, text, "sb3", payload)
+    shipped = pretrained_folder(text)
+    if shipped is not None:
+        return ResolvedPolicy(name or text, text, "learned", load_learned(shipped))
+    if is_policy_folder(text) or text.endswith(".zip") or Path(text).suffix == ".zip":
+        payload = load_learned(text, trust_pickle=trust_pickle)
+        stem = Path(text).stem if Path(text).suffix == ".zip" else Path(text).name
+        return ResolvedPolicy(name or stem, text, "learned", payload)
     if ":" in text:
         module_name, _, attr = text.partition(":")
         try:
@@ -370,11 +261,18 @@ def resolve_policy(spec: Any, name: str | None = None) -> ResolvedPolicy:
         if not callable(obj):
             raise BenchmarkError(f"policy {text!r}: {attr!r} is not callable")
         return ResolvedPolicy(name or attr.rsplit(".", 1)[-1], text, "callable", obj)
+    if Path(text).is_dir() and (Path(text) / "model.zip").is_file():  # an older run folder
+        return ResolvedPolicy(
+            name or Path(text).name, text, "learned", load_learned(text, trust_pickle=trust_pickle)
+        )
     if Path(text).exists():
-        raise BenchmarkError(f"policy file {text!r}: only SB3 .zip model files are supported")
+        raise BenchmarkError(
+            f"policy file {text!r}: neither a policy folder (policy.json) nor an SB3 .zip"
+        )
     raise BenchmarkError(
-        f"unknown policy {text!r}: use one of {BUILTIN_POLICIES}, a PATH.zip SB3 model file, "
-        "or module:callable"
+        f"unknown policy {text!r}: use one of {BUILTIN_POLICIES}, {PRETRAINED!r} (or the name of "
+        "a policy in baselines/pretrained/), a policy folder (policy.json), a PATH.zip SB3 "
+        "model file (with --trust-pickle), or module:callable"
     )
 
 

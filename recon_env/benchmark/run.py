@@ -117,6 +117,7 @@ def _prepare(
     scenarios: str | Sequence[str],
     reward_fn: Any,
     overrides: Mapping[str, Any] | None,
+    trust_pickle: bool = False,
 ) -> tuple[list[str], list[int], dict[str, ReconConfig], Any, str, list[ResolvedPolicy]]:
     """Resolve and check everything before any episode runs (errors: BenchmarkError)."""
     from recon_env.hooks import resolve_reward_fn
@@ -147,9 +148,11 @@ def _prepare(
     if isinstance(policies, str):
         policies = [p for p in policies.split(",") if p.strip()]
     if isinstance(policies, Mapping):
-        resolved = [resolve_policy(v, name=k) for k, v in policies.items()]
+        resolved = [
+            resolve_policy(v, name=k, trust_pickle=trust_pickle) for k, v in policies.items()
+        ]
     else:
-        resolved = [resolve_policy(p) for p in policies]
+        resolved = [resolve_policy(p, trust_pickle=trust_pickle) for p in policies]
     if not resolved:
         raise BenchmarkError("no policies given")
     names = [p.name for p in resolved]
@@ -160,12 +163,18 @@ def _prepare(
 
 
 def _seed_task(
-    policies: Any, group: str, seed: int, scenarios: Any, reward_fn: Any, overrides: Any
+    policies: Any,
+    group: str,
+    seed: int,
+    scenarios: Any,
+    reward_fn: Any,
+    overrides: Any,
+    trust_pickle: bool = False,
 ) -> BenchmarkResult:
     """One seed of a Ray benchmark sweep (runs in a Ray worker)."""
     return run_benchmark(
         policies, group, [seed], scenarios, None, reward_fn, False, overrides=overrides,
-        plots=False,
+        plots=False, trust_pickle=trust_pickle,
     )  # fmt: skip
 
 
@@ -182,6 +191,7 @@ def _run_benchmark_ray(
     plots: bool,
     command: str | None,
     address: str | None,
+    trust_pickle: bool = False,
 ) -> BenchmarkResult:
     """The benchmark with each seed a Ray task; the same episodes as the local run (every
     episode depends on its seed alone), merged in the local order."""
@@ -190,14 +200,17 @@ def _run_benchmark_ray(
     except ImportError:
         raise BenchmarkError("--ray needs Ray: pip install 'recon-env[rllib]'") from None
     scen_names, seed_list, configs, _, reward_name, resolved = _prepare(
-        policies, group, seeds, scenarios, reward_fn, overrides
+        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle
     )
     names = [p.name for p in resolved]
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     task = ray.remote(_seed_task)
     specs = policies if isinstance(policies, str | Mapping) else list(policies)
-    refs = [task.remote(specs, group, s, scen_names, reward_fn, overrides) for s in seed_list]
+    refs = [
+        task.remote(specs, group, s, scen_names, reward_fn, overrides, trust_pickle)
+        for s in seed_list
+    ]
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -256,12 +269,13 @@ def run_benchmark(
     command: str | None = None,
     use_ray: bool = False,
     ray_address: str | None = None,
+    trust_pickle: bool = False,
 ) -> BenchmarkResult:
     """Run every policy on every scenario for every seed; see the module doc.
 
-    policies: specs (``"analytic"``, ``"zero"``, ``"random"``, ``"PATH.zip"``,
-        ``"module:callable"``, ``"NAME=SPEC"``, ``"A+B"``), objects with ``predict``, a
-        comma-separated string of specs, or a dict name -> spec/object.
+    policies: specs (``"analytic"``, ``"zero"``, ``"random"``, ``"pretrained"``, a policy
+        folder, ``"PATH.zip"``, ``"module:callable"``, ``"NAME=SPEC"``, ``"A+B"``), objects
+        with ``predict``, a comma-separated string of specs, or a dict name -> spec/object.
     group: ``"uav"``, ``"ugv"`` or ``"both"``: the group(s) the policies fly.
     seeds: a count (seeds 0..n-1) or a list of seeds.
     scenarios: names in :data:`SCENARIOS`.
@@ -271,14 +285,16 @@ def run_benchmark(
     overrides: ReconConfig fields applied on top of every scenario (e.g. ``episode_steps``).
     use_ray: run each seed as a Ray task (local Ray, or the cluster at ``ray_address`` /
         ``RAY_ADDRESS``); the results equal the local run's, wall times aside.
+    trust_pickle: allow SB3 ``.zip`` archives (pickles, which can run code when loaded).
     """
     if use_ray:
         return _run_benchmark_ray(
             policies, group, seeds, scenarios, out, reward_fn, progress,
             overrides=overrides, plots=plots, command=command, address=ray_address,
+            trust_pickle=trust_pickle,
         )  # fmt: skip
     scen_names, seed_list, configs, reward, reward_name, resolved = _prepare(
-        policies, group, seeds, scenarios, reward_fn, overrides
+        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle
     )
     names = [p.name for p in resolved]
 
