@@ -201,7 +201,7 @@ TOLERANCE = {
     "uav_on_orbit_fraction": 2e-3,  # 24 of the 12,000 UAV-steps of an episode
     "uav_radius_error_mean": 1e-3,  # 1 mm (recorded 0.06-0.08 m; analytic 0.16-0.63 m)
     "uav_min_separation": 5e-3,  # 5 mm (near-miss radius: 0.1 m)
-    "uav_near_misses": 0,
+    "uav_near_miss_count": 0,
 }
 
 
@@ -213,27 +213,28 @@ def _max_deviation(runs, recorded):
 def test_pretrained_policy_loads_without_pickle_and_reproduces_its_evaluation(monkeypatch):
     import pickle
 
+    import torch
+
     def forbidden(*a, **k):
         raise AssertionError("the shipped policy must load without unpickling")
 
-    for name in ("load", "loads", "Unpickler"):
-        monkeypatch.setattr(pickle, name, forbidden)
-    import torch
-
-    monkeypatch.setattr(torch, "load", forbidden)
     assert not list(PRETRAINED.glob("*.pkl")) and not list(PRETRAINED.glob("*.zip"))
+    cfg = ReconConfig.paper()
+    with monkeypatch.context() as m:  # loading only (numba's cache unpickles its index)
+        for name in ("load", "loads", "Unpickler"):
+            m.setattr(pickle, name, forbidden)
+        m.setattr(torch, "load", forbidden)
+        policy = PretrainedUAVPolicy.load()
+        unit = PretrainedUAVPolicy.load(config=cfg, normalize_actions=True)
     report = json.loads((PRETRAINED / "evaluation.json").read_text())
-    policy = PretrainedUAVPolicy.load()
     assert isinstance(policy, PretrainedUAVPolicy) and policy.group == "uav"
     assert policy.metadata["training"]["command"] == report["command"]
-    cfg = ReconConfig.paper()
     obs = np.zeros((3, 4, OnBoardObserver(cfg).uav_dim), np.float32)
     act, state = policy.predict(obs)
     assert act.shape == (3, 4, 1) and state is None
     assert np.all(np.abs(act) <= cfg.omega_max)
     seeds = report["seeds"][:3]
     assert seeds == [1000, 1001, 1002]
-    unit = PretrainedUAVPolicy.load(config=cfg, normalize_actions=True)
     runs = evaluate_policy_on_seeds(unit, "uav", seeds, cfg)
     dev = _max_deviation(runs, report["learned"])
     assert all(dev[k] <= tol for k, tol in TOLERANCE.items()), dev
