@@ -42,7 +42,9 @@ jit = numba.njit(**_OPTIONS)  # scalar equations (LLVM inlines them into the ker
 # pay reference counting on every array, which costs more than the arithmetic here.
 jit_inline = numba.njit(inline="always", **_OPTIONS)
 
-PARALLEL_MIN_BATCH = 32  # below this many environments the serial kernel is faster
+from recon_env import threads  # noqa: E402  (the policy: which build, how many threads)
+
+PARALLEL_MIN_BATCH = threads.PARALLEL_MIN_BATCH  # below this many environments: serial
 
 
 def _twin(fn: Callable) -> Callable:
@@ -57,16 +59,18 @@ def _twin(fn: Callable) -> Callable:
 class Kernel:
     """A batched kernel compiled from one source, serial and parallel over environments.
 
-    ``kernel(batch, *args)`` runs the parallel build when ``batch >= PARALLEL_MIN_BATCH``.
+    ``kernel(batch, *args)`` runs the build :class:`recon_env.threads.Dispatch` chooses (the
+    serial one below ``PARALLEL_MIN_BATCH`` environments or with one thread).
     """
 
     def __init__(self, fn: Callable) -> None:
         self.__doc__, self.__name__ = fn.__doc__, fn.__name__
         self.serial = numba.njit(**_OPTIONS)(fn)
         self.parallel = numba.njit(parallel=True, **_OPTIONS)(_twin(fn))
+        self.dispatch = threads.Dispatch(fn.__name__)
 
     def __call__(self, batch: int, *args: Any) -> Any:
-        return (self.parallel if batch >= PARALLEL_MIN_BATCH else self.serial)(*args)
+        return self.dispatch(self.serial, self.parallel, batch, args)
 
 
 # ---------------------------------------------------------------------- parameters
