@@ -89,6 +89,43 @@ def usable_cpus() -> int:
     return max(1, n)
 
 
+_FREE_TTL_S = 0.05  # one reading of /proc serves the probes of every kernel for this long
+_free_cache = [-1.0, 0]
+
+
+def _own_running() -> int:
+    """Threads of this process that are running or runnable now (Linux: /proc/self/task)."""
+    n = 0
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                with open(f"/proc/self/task/{tid}/stat", "rb") as f:
+                    stat = f.read()
+            except OSError:  # the thread ended meanwhile
+                continue
+            n += stat[stat.rindex(b")") + 2 : stat.rindex(b")") + 3] == b"R"
+    except OSError:  # pragma: no cover - no /proc
+        return 1
+    return n
+
+
+def free_cpus() -> int | None:
+    """CPUs not taken by other processes right now: usable CPUs minus the runnable threads of
+    other processes (``/proc/loadavg``'s instantaneous count, less this process's own). None
+    where /proc is missing. Host-wide inside a container, so a busy host counts as busy."""
+    now = time.perf_counter()
+    if now - _free_cache[0] < _FREE_TTL_S:
+        return _free_cache[1]
+    try:
+        with open("/proc/loadavg") as f:
+            running = int(f.read().split()[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    free = max(0, usable_cpus() - max(0, running - _own_running()))
+    _free_cache[0], _free_cache[1] = now, free
+    return free
+
+
 def _positive_int(value: str | None) -> int | None:
     try:
         n = int(value) if value is not None else None
@@ -117,7 +154,6 @@ class _State:
         self.fixed = policy == "fixed"
         self.policy = "fixed" if self.fixed else "adaptive"
         self.threads = numba.config.NUMBA_NUM_THREADS if self.fixed else default_num_threads()
-        self.generation = 0  # bumped by set_num_threads; threads re-apply it lazily
         self.pool_started = False
         self.wait_settings: dict[str, str] = {}
 
@@ -154,7 +190,6 @@ def set_num_threads(n: int | None) -> None:
         threads = n
     with _LOCK:
         _STATE.threads = threads
-        _STATE.generation += 1
         for d in _DISPATCHERS:
             d.reset()
 
@@ -200,20 +235,20 @@ def _start_pool() -> None:
         _STATE.pool_started = True
 
 
-def _apply_threads() -> None:
-    """numba's thread count is per calling thread: set it in this one if it is stale."""
-    if getattr(_LOCAL, "generation", -1) != _STATE.generation:
+def _use_threads(n: int) -> None:
+    """numba's thread count is per calling thread: set it in this one if it differs."""
+    if getattr(_LOCAL, "threads", 0) != n:
         if not _STATE.pool_started:
             _start_pool()
-        numba.set_num_threads(min(_STATE.threads, numba.config.NUMBA_NUM_THREADS))
-        _LOCAL.generation = _STATE.generation
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+        _LOCAL.threads = n
 
 
 # ---------------------------------------------------------------------- dispatch
 class _Bucket:
     """Adaptive choice of one kernel at batch sizes [2^(k-1), 2^k)."""
 
-    __slots__ = ("calls", "choice", "interval", "next_probe", "probing", "times")
+    __slots__ = ("calls", "choice", "interval", "next_probe", "probing", "threads", "times")
 
     def __init__(self) -> None:
         self.calls = 0
@@ -221,6 +256,7 @@ class _Bucket:
         self.interval = REPROBE_MIN_S
         self.next_probe = 0.0  # perf_counter time; the first probe at call FIRST_PROBE_CALLS
         self.probing = -1  # index into the probe sequence while probing, -1 otherwise
+        self.threads = 1  # threads of the parallel build (cores free at the last probe)
         self.times: list[list[float]] = [[], []]
 
 
@@ -246,8 +282,8 @@ class Dispatch:
         st = _STATE
         if batch < PARALLEL_MIN_BATCH or st.threads <= 1:
             return serial(*args)
-        _apply_threads()
         if st.fixed:
+            _use_threads(st.threads)
             return parallel(*args)
         key = int(batch).bit_length()
         b = self.buckets.get(key)
@@ -256,8 +292,17 @@ class Dispatch:
         if b.probing < 0:
             b.calls += 1
             if b.calls < FIRST_PROBE_CALLS or b.next_probe > time.perf_counter():
-                return (parallel if b.choice else serial)(*args)
+                if b.choice:
+                    _use_threads(b.threads)
+                    return parallel(*args)
+                return serial(*args)
+            free = free_cpus()
+            b.threads = min(st.threads, max(1, st.threads if free is None else free))
+            if b.threads <= 1:  # no core free beside this thread: serial, nothing to time
+                self._decide(b, time.perf_counter(), 0)
+                return serial(*args)
             b.probing, b.times = 0, [[], []]
+            _use_threads(b.threads)
         which = _PROBE_ORDER[b.probing]
         t0 = time.perf_counter()
         out = (parallel if which else serial)(*args)
@@ -266,13 +311,12 @@ class Dispatch:
             b.times[which].append(t1 - t0)
         b.probing += 1
         if b.probing == len(_PROBE_ORDER):
-            self._decide(b, t1)
+            serial_s, parallel_s = (sum(t) / len(t) for t in b.times)
+            self._decide(b, t1, 1 if parallel_s < PARALLEL_GAIN * serial_s else 0)
         return out
 
     @staticmethod
-    def _decide(b: _Bucket, now: float) -> None:
-        serial_s, parallel_s = (sum(t) / len(t) for t in b.times)
-        choice = 1 if parallel_s < PARALLEL_GAIN * serial_s else 0
+    def _decide(b: _Bucket, now: float, choice: int) -> None:
         b.interval = min(2 * b.interval, REPROBE_MAX_S) if choice == b.choice else REPROBE_MIN_S
         b.choice, b.probing = choice, -1
         b.next_probe = now + b.interval
@@ -288,7 +332,7 @@ def describe() -> dict[str, Any]:
     except ValueError:  # pragma: no cover - no parallel region ran yet
         layer = None
     choices = {
-        f"{d.name}@{2 ** (k - 1)}+": "parallel" if b.choice else "serial"
+        f"{d.name}@{2 ** (k - 1)}+": f"parallel ({b.threads} threads)" if b.choice else "serial"
         for d in _DISPATCHERS
         for k, b in d.buckets.items()
         if b.calls >= FIRST_PROBE_CALLS
