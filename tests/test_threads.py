@@ -196,10 +196,11 @@ def test_results_are_bit_identical_for_every_threading_layer():
         reference = trajectory_digest()
     finally:
         threads.set_num_threads(None)
+    path = str(Path(__file__).resolve())
     code = (
-        "import json, runpy, numba; m = runpy.run_path(%r); d = m['digests_by_setting']();"
+        f"import json, runpy, numba; m = runpy.run_path({path!r}); d = m['digests_by_setting']();"
         "print(json.dumps({'layer': numba.threading_layer(), 'digests': d}))"
-    ) % str(Path(__file__).resolve())
+    )
     ran = {}
     for layer in LAYERS:
         proc = _run(code, NUMBA_THREADING_LAYER=layer, NUMBA_NUM_THREADS="2")
