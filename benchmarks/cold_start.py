@@ -12,9 +12,11 @@ compiled before is reused, and times with ``time.perf_counter``:
   step of a 64-environment SB3 VecEnv (``recon_env.sb3.make_vec_env("uav", n_envs=64)``),
   plus the subprocess's whole wall time (interpreter start included). Target: <= 10 s total.
 - per API alone (``--only`` picks some): each of ``simulate``, ``parallel_env``, ``vec_env``
-  and ``batched`` (``BatchedTeam(cfg, 256, learners=())``, one ``team.step({})``: the
-  parallel builds) in its own process on its own fresh cache, ``import recon_env`` included:
-  what a user of only that API pays.
+  and ``batched`` (``BatchedTeam(cfg, 256, learners=())``, 20 ``team.step({})`` with
+  ``RECON_ENV_THREAD_POLICY=fixed``: the parallel builds, which the adaptive policy compiles
+  the first time it times them, after a few calls of a kernel and only when a core is free)
+  in its own process on its own fresh cache, ``import recon_env`` included: what a user of
+  only that API pays.
 - ``--warm``: the sequence again on the cache the first sequence filled (what every later
   process pays).
 
@@ -40,6 +42,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 APIS = ("simulate", "parallel_env", "vec_env", "batched")
 TARGET_S = 10.0
+BATCHED_STEPS = 20
 
 
 # ---------------------------------------------------------------------- the child
@@ -71,7 +74,8 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
 
             team = BatchedTeam(recon_env.ReconConfig.paper(), 256, learners=())
             team.reset([np.random.default_rng(b) for b in range(256)])
-            team.step({})
+            for _ in range(BATCHED_STEPS):
+                team.step({})
         else:
             raise SystemExit(f"unknown step {name!r}")
         times[name] = time.perf_counter() - t0
@@ -98,6 +102,8 @@ def _specializations() -> dict[str, int]:
 # ---------------------------------------------------------------------- the parent
 def run_child(steps: Sequence[str], cache_dir: str) -> dict[str, Any]:
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    if list(steps) == ["batched"]:  # the parallel builds, whatever the load
+        env["RECON_ENV_THREAD_POLICY"] = "fixed"
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     load = os.getloadavg()[0]
     t0 = time.perf_counter()

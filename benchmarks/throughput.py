@@ -591,12 +591,18 @@ CONTENTION_CELLS = (
 
 
 def run_contention(
-    seconds: float, warmup: float, log: Callable[[str], None], fixed: bool = True
+    seconds: float,
+    warmup: float,
+    log: Callable[[str], None],
+    fixed: bool = True,
+    batches: Sequence[int] = CONTENTION_BATCHES,
+    ppo: bool = True,
 ) -> dict[str, Any]:
-    """The contention table: B = 256 and 4096, alone and two at once, and SB3 PPO beside."""
+    """The contention table: B = 256 and 4096, alone and two at once, and SB3 PPO beside
+    (``fixed``: also the behaviour before the thread policy, for comparison)."""
     out: dict[str, Any] = {"seconds": seconds, "batched": {}, "ppo": {}}
     cells = [c for c in CONTENTION_CELLS if fixed or FIXED is not c[2]]
-    for batch in CONTENTION_BATCHES:
+    for batch in batches:
         row: dict[str, Any] = {}
         for key, label, env, copies in cells:
             res = run_workers("batched", batch, env, copies, seconds, warmup)
@@ -612,6 +618,8 @@ def run_contention(
                 / row["alone_fixed"]["env_steps_per_s"][0]
             )
         out["batched"][str(batch)] = row
+    if not ppo:
+        return out
     try:
         import stable_baselines3  # noqa: F401
     except ImportError as exc:

@@ -177,3 +177,39 @@ def test_profile_script_reports_every_part():
     assert pe["total env.step"] > 0
     vec = module.profile_vec_env(2, 2, 1)
     assert vec["VecEnv / closed loop"] > 0 and vec["infos (one dict per slot)"] > 0
+
+
+def test_contention_cells_run_as_concurrent_processes():
+    """--contention's machinery with tiny budgets (not its speed): every cell measured, two
+    workers per concurrent cell, the ratios from the numbers, the table printed."""
+    module = _load()
+    out = module.run_contention(0.2, 0.05, lambda msg: None, fixed=False, batches=(32,), ppo=False)
+    row = out["batched"]["32"]
+    for key, n in (("alone_default", 1), ("alone_1_thread", 1), ("two_default", 2)):
+        rates = row[key]["env_steps_per_s"]
+        assert len(rates) == n and all(_positive(r) for r in rates), key
+        for w in row[key]["workers"]:
+            assert w["policy"] == "adaptive" and w["num_threads"] >= 1
+    assert {w["num_threads"] for w in row["alone_1_thread"]["workers"]} == {1}
+    one = row["alone_1_thread"]["env_steps_per_s"][0]
+    assert row["two_default_vs_alone_1_thread"] == pytest.approx(
+        min(row["two_default"]["env_steps_per_s"]) / one
+    )
+    text = module.format_contention(out)
+    assert "| 32 |" in text and "each of two at once, default" in text
+
+
+def test_cold_start_child_reports_times_and_kernels():
+    """benchmarks/cold_start.py's child, in this process (warm): per-step times, kernels."""
+    spec = importlib.util.spec_from_file_location(
+        "cold_start", Path(__file__).parents[1] / "benchmarks" / "cold_start.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    res = module._child(["simulate", "parallel_env"])
+    assert set(res["times"]) == {"import", "simulate", "parallel_env"}
+    assert all(_positive(t) for t in res["times"].values())
+    assert res["specializations"].get("advance_kernel.serial", 0) >= 1
+    r = {**res, "wall_s": 1.0, "load_before": 0.5, "total_s": sum(res["times"].values())}
+    text = module.format_report({"cpu_count": 2, "sequence": {**r, "met": True}, "alone": {}})
+    assert "sequence (cold)" in text and "Target" in text
