@@ -20,10 +20,11 @@ compiled before is reused, and times with ``time.perf_counter``:
 - ``--warm``: the sequence again on the cache the first sequence filled (what every later
   process pays).
 
-Each child also reports how many kernel specializations it compiled (numba dispatchers'
-``signatures`` summed over :mod:`recon_env.kernels`, both builds of every batched kernel).
-Load average (``os.getloadavg``) is recorded before each child: compile times scale with
-it on shared cores.
+The CPU time (user + system) of each child is reported beside its wall time: on shared
+cores compilation waits for the CPU, and the CPU time is what it costs. Each child also
+reports how many kernel specializations it compiled (numba dispatchers' ``signatures``
+summed over :mod:`recon_env.kernels`, both builds of every batched kernel). The load average
+(``os.getloadavg``) is recorded before each child.
 """
 
 from __future__ import annotations
@@ -100,12 +101,20 @@ def _specializations() -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------- the parent
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def run_child(steps: Sequence[str], cache_dir: str) -> dict[str, Any]:
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     if list(steps) == ["batched"]:  # the parallel builds, whatever the load
         env["RECON_ENV_THREAD_POLICY"] = "fixed"
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
     load = os.getloadavg()[0]
+    cpu0 = _children_cpu()
     t0 = time.perf_counter()
     proc = subprocess.run(
         [sys.executable, __file__, "--child", *steps],
@@ -115,10 +124,12 @@ def run_child(steps: Sequence[str], cache_dir: str) -> dict[str, Any]:
         check=False,
     )
     wall = time.perf_counter() - t0
+    cpu = _children_cpu() - cpu0
     if proc.returncode != 0:
         raise RuntimeError(f"child {steps} failed:\n{proc.stderr[-4000:]}")
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     out["wall_s"] = wall
+    out["cpu_s"] = cpu  # user + system CPU time of the child: less distorted by load than wall
     out["load_before"] = load
     out["total_s"] = sum(out["times"].values())
     return out
@@ -157,15 +168,18 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 def format_report(results: dict[str, Any]) -> str:
     lines = [f"Cold start on a fresh numba cache ({results['cpu_count']} CPUs)", ""]
-    lines.append("| run | import | API step | total (in process) | process wall | kernels | load |")
-    lines.append("|---|---|---|---|---|---|---|")
+    lines.append(
+        "| run | import [s] | API steps [s] | total in process [s] | process wall [s] "
+        "| process CPU [s] | kernels | load |"
+    )
+    lines.append("|---|---|---|---|---|---|---|---|")
 
     def row(name: str, r: dict[str, Any]) -> None:
         t = r["times"]
         api = ", ".join(f"{k} {v:.2f}" for k, v in t.items() if k != "import")
         lines.append(
             f"| {name} | {t['import']:.2f} | {api} | {r['total_s']:.2f} | {r['wall_s']:.2f} "
-            f"| {sum(r['specializations'].values())} | {r['load_before']:.2f} |"
+            f"| {r['cpu_s']:.2f} | {sum(r['specializations'].values())} | {r['load_before']:.2f} |"
         )
 
     if "sequence" in results:

@@ -210,6 +210,12 @@ def test_cold_start_child_reports_times_and_kernels():
     assert set(res["times"]) == {"import", "simulate", "parallel_env"}
     assert all(_positive(t) for t in res["times"].values())
     assert res["specializations"].get("advance_kernel.serial", 0) >= 1
-    r = {**res, "wall_s": 1.0, "load_before": 0.5, "total_s": sum(res["times"].values())}
+    r = {
+        **res,
+        "wall_s": 1.0,
+        "cpu_s": 1.0,
+        "load_before": 0.5,
+        "total_s": sum(res["times"].values()),
+    }
     text = module.format_report({"cpu_count": 2, "sequence": {**r, "met": True}, "alone": {}})
     assert "sequence (cold)" in text and "Target" in text
