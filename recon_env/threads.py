@@ -303,16 +303,20 @@ class Dispatch:
                 return serial(*args)
             b.probing, b.times = 0, [[], []]
             _use_threads(b.threads)
-        which = _PROBE_ORDER[b.probing]
+        i = b.probing
+        if i >= len(_PROBE_ORDER):  # another Python thread is finishing this probe
+            return serial(*args)
+        b.probing = i + 1  # claimed before the kernel releases the GIL
+        which = _PROBE_ORDER[i]
         t0 = time.perf_counter()
         out = (parallel if which else serial)(*args)
         t1 = time.perf_counter()
-        if b.probing > 0:
+        if i > 0:  # the first call loads the parallel build and starts the pool: not timed
             b.times[which].append(t1 - t0)
-        b.probing += 1
-        if b.probing == len(_PROBE_ORDER):
-            serial_s, parallel_s = (sum(t) / len(t) for t in b.times)
-            self._decide(b, t1, 1 if parallel_s < PARALLEL_GAIN * serial_s else 0)
+        if i == len(_PROBE_ORDER) - 1:
+            serial_s, parallel_s = (sum(t) / max(1, len(t)) for t in b.times)
+            faster = 0 < parallel_s < PARALLEL_GAIN * serial_s
+            self._decide(b, t1, 1 if faster else 0)
         return out
 
     @staticmethod

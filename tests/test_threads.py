@@ -24,7 +24,7 @@ B = threads.PARALLEL_MIN_BATCH + 8  # the parallel builds run at this batch size
 STEPS = 50
 LAYERS = ("omp", "workqueue", "tbb")
 # numba.get_thread_id reads a dynamic global: the probe kernel below is compiled, not cached
-pytestmark = pytest.mark.filterwarnings("ignore:Cannot cache compiled function:UserWarning")
+pytestmark = pytest.mark.filterwarnings("ignore:Cannot cache compiled function")
 
 
 @Kernel
