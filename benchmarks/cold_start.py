@@ -17,6 +17,7 @@ compiled before is reused, and times with ``time.perf_counter``:
   the first time it times them, after a few calls of a kernel and only when a core is free)
   in its own process on its own fresh cache, ``import recon_env`` included: what a user of
   only that API pays.
+- per step, its wall time and (in parentheses) the process's CPU time during it;
 - ``--warm``: the sequence again on the cache the first sequence filled (what every later
   process pays).
 
@@ -50,14 +51,15 @@ BATCHED_STEPS = 20
 def _child(steps: Sequence[str]) -> dict[str, Any]:
     """Run ``steps`` in order in this process; seconds per step (import first, always)."""
     times: dict[str, float] = {}
-    t0 = time.perf_counter()
+    cpu: dict[str, float] = {}
+    t0, c0 = time.perf_counter(), time.process_time()
     import numpy as np
 
     import recon_env
 
-    times["import"] = time.perf_counter() - t0
+    times["import"], cpu["import"] = time.perf_counter() - t0, time.process_time() - c0
     for name in steps:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if name == "simulate":
             recon_env.simulate(steps=10, seed=0)
         elif name == "parallel_env":
@@ -79,8 +81,8 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
                 team.step({})
         else:
             raise SystemExit(f"unknown step {name!r}")
-        times[name] = time.perf_counter() - t0
-    return {"times": times, "specializations": _specializations()}
+        times[name], cpu[name] = time.perf_counter() - t0, time.process_time() - c0
+    return {"times": times, "cpu_times": cpu, "specializations": _specializations()}
 
 
 def _specializations() -> dict[str, int]:
@@ -176,7 +178,8 @@ def format_report(results: dict[str, Any]) -> str:
 
     def row(name: str, r: dict[str, Any]) -> None:
         t = r["times"]
-        api = ", ".join(f"{k} {v:.2f}" for k, v in t.items() if k != "import")
+        c = r["cpu_times"]
+        api = ", ".join(f"{k} {v:.2f} ({c[k]:.2f} CPU)" for k, v in t.items() if k != "import")
         lines.append(
             f"| {name} | {t['import']:.2f} | {api} | {r['total_s']:.2f} | {r['wall_s']:.2f} "
             f"| {r['cpu_s']:.2f} | {sum(r['specializations'].values())} | {r['load_before']:.2f} |"

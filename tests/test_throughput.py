@@ -209,6 +209,7 @@ def test_cold_start_child_reports_times_and_kernels():
     res = module._child(["simulate", "parallel_env"])
     assert set(res["times"]) == {"import", "simulate", "parallel_env"}
     assert all(_positive(t) for t in res["times"].values())
+    assert set(res["cpu_times"]) == set(res["times"])
     assert res["specializations"].get("advance_kernel.serial", 0) >= 1
     r = {
         **res,
