@@ -70,6 +70,8 @@ class Kernel:
         self.dispatch = threads.Dispatch(fn.__name__)
 
     def __call__(self, batch: int, *args: Any) -> Any:
+        if batch < PARALLEL_MIN_BATCH:  # no policy to ask (a B = 1 step pays nothing more)
+            return self.serial(*args)
         return self.dispatch(self.serial, self.parallel, batch, args)
 
 
