@@ -128,6 +128,14 @@ def test_the_kernels_use_the_thread_count_set(restore_threads):
     assert threads.get_num_threads() == threads.default_num_threads()
 
 
+def test_cpu_counts_are_within_the_machine():
+    usable = threads.usable_cpus()
+    assert 1 <= usable <= (os.cpu_count() or 1)
+    free = threads.free_cpus()
+    assert free is None or 0 <= free <= usable
+    assert 1 <= threads.default_num_threads() <= numba.config.NUMBA_NUM_THREADS
+
+
 def test_adaptive_dispatch_times_both_builds_and_chooses(restore_threads):
     """After FIRST_PROBE_CALLS calls a kernel is timed and a choice recorded per batch size."""
     threads.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
