@@ -12,11 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import broadcast_rows, kernel_params
 
-DEN_EPS = K.DEN_EPS  # M11 guard on |V delta . eta|
+DEN_EPS = kn.DEN_EPS  # M11 guard on |V delta . eta|
 
 
 def tracking_rate(
@@ -42,7 +42,7 @@ def tracking_rate(
         delta, delta_prev, dc, cos_th, sin_th, d, trailing=(1, 1, 1, 0, 0, 0)
     )
     out = np.empty(c.shape[0])
-    K.tracking_map(out.size, out, dl, pr, c_, c, s, dd, V, q, T, omega_max)
+    kn.tracking_map(out.size, out, dl, pr, c_, c, s, dd, V, q, T, omega_max)
     return out.reshape(lead)
 
 
@@ -56,7 +56,7 @@ def collision_imminent(
     """
     lead, (m, rv) = broadcast_rows(mu, rel_vel, trailing=(1, 1))
     out = np.empty(m.shape[0], dtype=bool)
-    K.imminent_map(out.size, out, m, rv, tau_h, d_safe)
+    kn.imminent_map(out.size, out, m, rv, tau_h, d_safe)
     return out.reshape(lead)
 
 
@@ -85,7 +85,7 @@ def avoidance(
         mu, vel_other, mask, cos_th, sin_th, trailing=(2, 2, 1, 0, 0)
     )
     omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
-    K.avoidance_map(
+    kn.avoidance_map(
         omega.size, omega, active, m, v, k, c, s, V, R_c, omega_max, tau_h, d_safe,
         trigger == "cpa",
     )  # fmt: skip
@@ -112,5 +112,7 @@ def uav_reference_rate(
     )  # fmt: skip
     prm, ip = kernel_params(config)
     omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
-    K.uav_rate_map(omega.size, omega, active, dl, pr, c_, c, s, dd, m, v, k, prm, bool(ip[K.I_CPA]))
+    kn.uav_rate_map(
+        omega.size, omega, active, dl, pr, c_, c, s, dd, m, v, k, prm, bool(ip[kn.I_CPA])
+    )
     return omega.reshape(lead), active.reshape(lead)

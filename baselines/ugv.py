@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.core import broadcast_rows
 
 
@@ -43,7 +43,7 @@ def ugv_pair_forces(
     """
     lead, (rel, vel, mask, own) = _inputs(nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde)
     out = np.empty_like(rel)
-    K.pair_forces_map(rel.shape[0], out, rel, vel, mask, own, T, a, r_d, kappa)
+    kn.pair_forces_map(rel.shape[0], out, rel, vel, mask, own, T, a, r_d, kappa)
     return out.reshape(*lead, *rel.shape[1:])
 
 
@@ -68,5 +68,5 @@ def ugv_reference_accel(
         nbr_rel_pos, nbr_vel, nbr_mask, own_vel_tilde, vel_now
     )
     out = np.empty((rel.shape[0], 2))
-    K.ugv_accel_map(rel.shape[0], out, rel, vel, mask, own, now, T, a, r_d, kappa)
+    kn.ugv_accel_map(rel.shape[0], out, rel, vel, mask, own, now, T, a, r_d, kappa)
     return out.reshape(*lead, 2)

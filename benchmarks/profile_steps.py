@@ -40,13 +40,13 @@ def _median_us(fn: Callable[[], Any], steps: int, repeats: int) -> float:
 def profile_batched(envs: int, steps: int) -> dict[str, float]:
     """us per step in each kernel of the closed loop, and in the rest."""
     from recon_env import ReconConfig
-    from recon_env import kernels as K
+    from recon_env import kernels as kn
     from recon_env.team import BatchedTeam
 
     team = BatchedTeam(ReconConfig.paper(episode_steps=10**9), envs, learners=())
     team.reset([np.random.default_rng(b) for b in range(envs)])
     spent: dict[str, float] = {}
-    original = K.Kernel.__call__
+    original = kn.Kernel.__call__
 
     def timed(self: Any, batch: int, *args: Any) -> Any:
         t0 = time.perf_counter()
@@ -56,14 +56,14 @@ def profile_batched(envs: int, steps: int) -> dict[str, float]:
 
     for _ in range(3):
         team.step({})
-    K.Kernel.__call__ = timed  # type: ignore[method-assign]
+    kn.Kernel.__call__ = timed  # type: ignore[method-assign]
     try:
         t0 = time.perf_counter()
         for _ in range(steps):
             team.step({})
         total = time.perf_counter() - t0
     finally:
-        K.Kernel.__call__ = original  # type: ignore[method-assign]
+        kn.Kernel.__call__ = original  # type: ignore[method-assign]
     out = {name: 1e6 * t / steps for name, t in sorted(spent.items(), key=lambda kv: -kv[1])}
     out["rest (Python, numpy)"] = 1e6 * (total - sum(spent.values())) / steps
     out["total"] = 1e6 * total / steps

@@ -37,7 +37,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from recon_env import graph as _graph
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 
 _MAX_REDRAWS = 100_000
@@ -55,24 +55,24 @@ def ugv_slots(config: ReconConfig) -> int:
 
 def kernel_params(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """The configuration packed for the kernels: (float parameters, integer flags)."""
-    prm = np.zeros(K.N_FLOAT_PARAMS)
-    prm[K.P_T], prm[K.P_V], prm[K.P_Q], prm[K.P_A] = config.T, config.V, config.q, config.a
-    prm[K.P_RD], prm[K.P_KAPPA] = config.r_d, config.kappa
-    prm[K.P_ALPHA_MAX], prm[K.P_OMEGA_MAX] = config.alpha_max, config.omega_max
-    prm[K.P_RC], prm[K.P_TAU_H], prm[K.P_D_SAFE] = config.R_c, config.tau_h, config.d_safe
-    prm[K.P_LOSS], prm[K.P_BURST_LOSS] = config.packet_loss, config.burst_loss
-    prm[K.P_P_ENTER], prm[K.P_P_EXIT] = config.burst_p_enter, config.burst_p_exit
-    ip = np.zeros(K.N_INT_PARAMS, dtype=np.int64)
-    ip[K.I_COMP] = config.delay_compensation
-    ip[K.I_OWN_CURRENT] = config.own_state == "current"
-    ip[K.I_LATENCY] = config.actuation_latency
-    ip[K.I_CPA] = config.avoidance_trigger == "cpa"
-    ip[K.I_FAULTS] = config.has_faults
+    prm = np.zeros(kn.N_FLOAT_PARAMS)
+    prm[kn.P_T], prm[kn.P_V], prm[kn.P_Q], prm[kn.P_A] = config.T, config.V, config.q, config.a
+    prm[kn.P_RD], prm[kn.P_KAPPA] = config.r_d, config.kappa
+    prm[kn.P_ALPHA_MAX], prm[kn.P_OMEGA_MAX] = config.alpha_max, config.omega_max
+    prm[kn.P_RC], prm[kn.P_TAU_H], prm[kn.P_D_SAFE] = config.R_c, config.tau_h, config.d_safe
+    prm[kn.P_LOSS], prm[kn.P_BURST_LOSS] = config.packet_loss, config.burst_loss
+    prm[kn.P_P_ENTER], prm[kn.P_P_EXIT] = config.burst_p_enter, config.burst_p_exit
+    ip = np.zeros(kn.N_INT_PARAMS, dtype=np.int64)
+    ip[kn.I_COMP] = config.delay_compensation
+    ip[kn.I_OWN_CURRENT] = config.own_state == "current"
+    ip[kn.I_LATENCY] = config.actuation_latency
+    ip[kn.I_CPA] = config.avoidance_trigger == "cpa"
+    ip[kn.I_FAULTS] = config.has_faults
     none = lambda v: -1 if v is None else int(v)  # noqa: E731
-    ip[K.I_FAIL_UGV], ip[K.I_LOST_UAV] = none(config.ugv_failure), none(config.uav_lost)
-    ip[K.I_JAMMED] = none(config.jammed_ugv)
-    ip[K.I_FORGET] = config.forget_after is not None
-    ip[K.I_FORGET_AFTER] = config.forget_after or 0
+    ip[kn.I_FAIL_UGV], ip[kn.I_LOST_UAV] = none(config.ugv_failure), none(config.uav_lost)
+    ip[kn.I_JAMMED] = none(config.jammed_ugv)
+    ip[kn.I_FORGET] = config.forget_after is not None
+    ip[kn.I_FORGET_AFTER] = config.forget_after or 0
     return prm, ip
 
 
@@ -169,7 +169,7 @@ def compensate(value: np.ndarray, vel: np.ndarray, age: np.ndarray, T: float) ->
     age2 = np.asarray(age, dtype=np.float64)[..., None]
     lead, (x, u, a) = broadcast_rows(value, vel, age2, trailing=(0, 0, 0))
     out = np.empty(x.shape[0])
-    K.compensate_map(out.size, out, x, u, a, float(T))
+    kn.compensate_map(out.size, out, x, u, a, float(T))
     return out.reshape(lead)
 
 
@@ -182,7 +182,7 @@ def counter_uniform(key: np.ndarray, k: np.ndarray, stream: int) -> np.ndarray:
     """
     key, k = np.broadcast_arrays(np.asarray(key, dtype=np.uint64), np.asarray(k, dtype=np.int64))
     out = np.empty(key.size)
-    K.uniform_map(out.size, out, key.ravel().copy(), k.ravel().copy(), int(stream))
+    kn.uniform_map(out.size, out, key.ravel().copy(), k.ravel().copy(), int(stream))
     return out.reshape(key.shape)
 
 
@@ -190,7 +190,7 @@ def wrap_angle(theta: np.ndarray) -> np.ndarray:
     """Wrap angles to [-pi, pi); angles already inside are returned unchanged (bit for bit)."""
     th = np.asarray(theta, dtype=np.float64)
     out = np.empty(th.size)
-    K.wrap_map(out.size, out, np.ascontiguousarray(th).ravel())
+    kn.wrap_map(out.size, out, np.ascontiguousarray(th).ravel())
     return out.reshape(th.shape)
 
 
@@ -204,7 +204,7 @@ def uav_plant(
     """
     lead, (p, th, w) = broadcast_rows(pos, heading, omega, trailing=(1, 0, 0))
     out_p, out_th = np.empty_like(p), np.empty(th.shape[0])
-    K.plant_map(out_th.size, out_p, out_th, p, th, w, float(V), float(T))
+    kn.plant_map(out_th.size, out_p, out_th, p, th, w, float(V), float(T))
     return out_p.reshape(*lead, 2), out_th.reshape(lead)
 
 
@@ -389,7 +389,7 @@ class ReconCore:
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
-            self.nbr, self.rev, self.deg = K.neighbour_slots(adj[None], self.S)  # (1, N, S)
+            self.nbr, self.rev, self.deg = kn.neighbour_slots(adj[None], self.S)  # (1, N, S)
             self._adjacency = adj[None]  # (1, N, N)
         self._barange = np.arange(self.B)
         self._ready = False
@@ -425,7 +425,7 @@ class ReconCore:
         new: dict[str, np.ndarray] = {}
         if self._per_env_graph:
             new["_adjacency"] = stack("adjacency")  # (n, N, N)
-            new["nbr"], new["rev"], new["deg"] = K.neighbour_slots(new["_adjacency"], S)
+            new["nbr"], new["rev"], new["deg"] = kn.neighbour_slots(new["_adjacency"], S)
             nbr, deg = new["nbr"], new["deg"]
         else:
             nbr = np.broadcast_to(self.nbr, (n, N, S))
@@ -478,7 +478,7 @@ class ReconCore:
             chat, prev_chat = np.empty((self.B, 2)), np.empty((self.B, 2))
         else:
             chat, prev_chat = self.chat.copy(), self.prev_chat.copy()
-        K.broadcast_kernel(
+        kn.broadcast_kernel(
             len(envs), np.ascontiguousarray(envs, dtype=np.int64), self.k, self.ugv_pos,
             self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel, self.slot_cen,
             self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg, self._order,
@@ -620,7 +620,7 @@ class ReconCore:
         channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
         chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
         self._copy_alive()
-        K.advance_kernel(
+        kn.advance_kernel(
             B, self.k, self.ugv_pos, self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel,
             self.slot_cen, self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg,
             self._order, self.ugv_alive, self.uav_pos, self.uav_heading, self.uav_pending,

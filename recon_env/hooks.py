@@ -22,7 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from gymnasium import spaces
 
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, UGVView
 from recon_env.observations import (
@@ -166,7 +166,7 @@ class World:
             B, M = self.uav_pos.shape[:2]
             err, sep = np.empty((B, M)), np.empty((B, M))
             d = np.asarray(self.config.d, dtype=np.float64).reshape(M)
-            K.uav_terms_kernel(B, err, sep, self.uav_pos, self.uav_chat, d)
+            kn.uav_terms_kernel(B, err, sep, self.uav_pos, self.uav_chat, d)
             return read_only(err), read_only(sep)
 
         return self._memo("uav_terms", compute)
@@ -176,7 +176,7 @@ class World:
             B, N = self.ugv_pos.shape[:2]
             out = [np.empty((B, N)) for _ in range(4)]
             nbr, deg = self.ugv_neighbours
-            K.ugv_terms_kernel(B, *out, self.ugv_pos, self.ugv_vel, nbr, deg, self.config.r_d)
+            kn.ugv_terms_kernel(B, *out, self.ugv_pos, self.ugv_vel, nbr, deg, self.config.r_d)
             return tuple(read_only(a) for a in out)
 
         return self._memo("ugv_terms", compute)
@@ -261,7 +261,7 @@ class UAVOrbitReward:
 
     def weights(self) -> np.ndarray:
         """The weights packed for the kernels (:data:`recon_env.kernels.UAV_REWARD_PARAMS`)."""
-        return np.array([getattr(self, name) for name in K.UAV_REWARD_PARAMS], dtype=np.float64)
+        return np.array([getattr(self, name) for name in kn.UAV_REWARD_PARAMS], dtype=np.float64)
 
     def finish(self, r: np.ndarray) -> np.ndarray:
         """The per-UAV rewards (B, M) as paid: the group mean with ``shared``."""
@@ -272,7 +272,7 @@ class UAVOrbitReward:
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         err, sep = world.uav_radius_error(), world.uav_separation()
         r = np.empty(err.shape)
-        K.uav_orbit_reward_kernel(
+        kn.uav_orbit_reward_kernel(
             r.reshape(-1), err.reshape(-1), sep.reshape(-1),
             np.ascontiguousarray(world.uav_omega, dtype=np.float64).reshape(-1),
             self.weights(), world.config.omega_max,
@@ -295,7 +295,7 @@ class UGVFlockReward:
 
     def weights(self) -> np.ndarray:
         """The weights packed for the kernels (:data:`recon_env.kernels.UGV_REWARD_PARAMS`)."""
-        return np.array([getattr(self, name) for name in K.UGV_REWARD_PARAMS], dtype=np.float64)
+        return np.array([getattr(self, name) for name in kn.UGV_REWARD_PARAMS], dtype=np.float64)
 
     def finish(self, r: np.ndarray) -> np.ndarray:
         """The per-UGV rewards (B, N) as paid: the team mean with ``shared``."""
@@ -306,7 +306,7 @@ class UGVFlockReward:
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         vel_err, dist_err = world.ugv_flock_errors()
         r = np.empty(vel_err.shape)
-        K.ugv_flock_reward_kernel(
+        kn.ugv_flock_reward_kernel(
             r.reshape(-1), vel_err.reshape(-1), dist_err.reshape(-1),
             world.ugv_separation().reshape(-1), self.weights(),
         )  # fmt: skip

@@ -59,7 +59,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, ugv_slots
 
@@ -182,7 +182,7 @@ class OnBoardObserver:
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 9 + 8 S) float64 default UGV observations."""
         obs = np.empty((core.B, core.N, self.ugv_dim))
-        K.ugv_obs_kernel(
+        kn.ugv_obs_kernel(
             core.B, obs, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos,
             core.slot_vel, core.slot_cen, core.slot_stamp, core.in_force, core.deg,
             self._own_current,
@@ -193,7 +193,7 @@ class OnBoardObserver:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
         view, cfg = core.uav_view(), self.config
         obs = np.empty((core.B, core.M, self.uav_dim))
-        K.uav_obs_kernel(
+        kn.uav_obs_kernel(
             core.B, obs, view.pos, view.prev_pos, view.heading, view.chat, view.prev_chat,
             core.uav_alive, self._d, float(cfg.V), float(cfg.R_c),
         )  # fmt: skip

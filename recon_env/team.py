@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
 from recon_env.core import ReconCore, kernel_params
@@ -301,7 +301,7 @@ class BatchedTeam:
         self._flags[3] = "ugv" in self._fused_rewards
         self._flags[4] = "uav" in self._fused_rewards
         ip = kernel_params(config)[1]
-        self._flags[5:] = ip[K.I_COMP], ip[K.I_OWN_CURRENT], ip[K.I_CPA]
+        self._flags[5:] = ip[kn.I_COMP], ip[kn.I_OWN_CURRENT], ip[kn.I_CPA]
         self._api_obs: dict[str, np.ndarray] = {}
         self._builtin_out: dict[str, np.ndarray] = {}
 
@@ -343,7 +343,7 @@ class BatchedTeam:
         scale = self.scale[group] if self.normalize_actions else 1.0
         out, over = np.empty((B, n, dim)), np.empty((B, n), dtype=bool)
         rows = np.ascontiguousarray(arr).reshape(B * n, dim)
-        bad = K.prepare_kernel(
+        bad = kn.prepare_kernel(
             out.reshape(B * n, dim), over.reshape(B * n), rows, float(bound), float(scale)
         )
         if bad >= 0:
@@ -422,7 +422,7 @@ class BatchedTeam:
         ages = np.empty((B, N, S) if f[1] else (0, 0, 0), dtype=np.int64)
         ugv_terms, uav_terms = np.empty((4, B, N)), np.empty((2, B, M))
         ugv_r, uav_r = np.empty((B, N)), np.empty((B, M))
-        K.team_outputs_kernel(
+        kn.team_outputs_kernel(
             B, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos, core.slot_vel,
             core.slot_cen, core.slot_stamp, core.in_force, core.nbr, core.deg, core.uav_pos,
             core.uav_prev_pos, core.uav_heading, core.chat, core.prev_chat, core.uav_alive,
@@ -471,7 +471,7 @@ class BatchedTeam:
         result = {}
         for g in self.learners:
             arr = np.asarray(out[g], dtype=np.float64)
-            result[g] = arr if K.all_finite(arr) else np.nan_to_num(arr, nan=0.0)
+            result[g] = arr if kn.all_finite(arr) else np.nan_to_num(arr, nan=0.0)
         return result
 
     def api_observations(self) -> dict[str, np.ndarray]:
@@ -493,7 +493,7 @@ class BatchedTeam:
                     )
                 res = np.empty(arr.shape, dtype=self.observation_dtype)
                 flat = arr.reshape(-1, low.shape[0])
-                K.clip_cast(flat.shape[0], res.reshape(flat.shape), flat, low, high)
+                kn.clip_cast(flat.shape[0], res.reshape(flat.shape), flat, low, high)
                 out[g] = res
         return out
 
@@ -511,7 +511,7 @@ class BatchedTeam:
             arr = np.zeros((self.B, n)) if arr is None else np.asarray(arr, dtype=np.float64)
             if arr.shape != (self.B, n):
                 raise ValueError(f"reward_fn returned shape {arr.shape} for {g}, not {(self.B, n)}")
-            if not K.all_finite(arr):
+            if not kn.all_finite(arr):
                 b, i = np.argwhere(~np.isfinite(arr))[0]
                 raise FloatingPointError(
                     f"reward_fn returned {arr[b, i]} for agent {self.names[g][i]!r}"

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
-from recon_env import kernels as K
+from recon_env import kernels as kn
 from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
 from recon_env.core import ugv_slots
 from recon_env.hooks import OnBoardObservation, TeamReward, UAVOrbitReward, UGVFlockReward
@@ -57,7 +57,7 @@ def test_parallel_kernels_give_the_bits_of_single_environments():
     """B >= PARALLEL_MIN_BATCH runs the prange builds; each environment must still be the
     single-environment run of its seed, bit for bit (issue 6: batched = B single runs)."""
     cfg = ReconConfig.paper(packet_loss=0.2, forget_after=10)
-    B = K.PARALLEL_MIN_BATCH + 3
+    B = kn.PARALLEL_MIN_BATCH + 3
     batch = simulate_batch(cfg, seeds=list(range(B)), steps=150)
     for b in (0, 17, B - 1):
         single = simulate(cfg, seed=b, steps=150)
@@ -69,7 +69,7 @@ def test_kernel_offsets_match_the_documented_layouts():
     for cfg in (ReconConfig.paper(), ReconConfig.paper(graph="ring", n_ugv=9, d=(5.0,))):
         S, J = ugv_slots(cfg), max(cfg.n_uav - 1, 0)
         lay, ulay = ugv_layout(cfg), uav_layout(cfg)
-        o_pos, o_vel, o_cen, o_age, o_mask, D = K.ugv_offsets(S)
+        o_pos, o_vel, o_cen, o_age, o_mask, D = kn.ugv_offsets(S)
         assert (lay["nbr_pos"].start, lay["nbr_vel"].start, lay["nbr_cen"].start) == (
             o_pos,
             o_vel,
@@ -82,7 +82,7 @@ def test_kernel_offsets_match_the_documented_layouts():
         )
         assert (lay["vel"].start, lay["cen"].start, lay["own_pos"].start) == (0, 2, 4)
         assert (lay["own_vel"].start, lay["own_age"].start) == (6, 8)
-        u_pos, u_vel, u_mask, UD = K.uav_offsets(J)
+        u_pos, u_vel, u_mask, UD = kn.uav_offsets(J)
         assert (ulay["other_pos"].start, ulay["other_vel"].start) == (u_pos, u_vel)
         assert (ulay["other_mask"].start, ulay["other_mask"].stop) == (u_mask, UD)
         assert [ulay[k].start for k in ("delta", "delta_prev", "heading", "dc", "radius")] == [
@@ -150,9 +150,9 @@ def test_missing_numba_is_a_clear_error():
 def test_prepare_kernel_names_the_first_bad_row():
     out, over = np.empty((3, 2)), np.empty(3, dtype=bool)
     raw = np.array([[0.5, -2.0], [np.nan, 0.0], [1.0, 1.0]])
-    assert K.prepare_kernel(out, over, raw, 1.0, 3.0) == 1
+    assert kn.prepare_kernel(out, over, raw, 1.0, 3.0) == 1
     raw[1, 0] = 0.25
-    assert K.prepare_kernel(out, over, raw, 1.0, 3.0) == -1
+    assert kn.prepare_kernel(out, over, raw, 1.0, 3.0) == -1
     np.testing.assert_array_equal(out, [[1.5, -3.0], [0.75, 0.0], [3.0, 3.0]])
     np.testing.assert_array_equal(over, [True, False, False])
 

@@ -1,0 +1,204 @@
+"""One step of the core: the plants, M8, the TDMA broadcast (M1, M2), F1-F6 and M9.
+
+:func:`step_env` advances environment b from k to k+1, :func:`broadcast_env` runs the
+broadcast of its current step; :data:`advance_kernel` runs both in one pass (MODEL.md section
+4, items 3 and 1) and :data:`broadcast_kernel` the broadcast alone (the reset's k = 0).
+The equations are the functions of :mod:`recon_env.kernels.equations`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from recon_env.kernels.compile import Kernel, graph_index, jit, jit_inline
+from recon_env.kernels.equations import (
+    age1,
+    channel_next1,
+    packet_lost1,
+    tdma_sender,
+    tdma_write,
+    uav_centroid,
+    uav_plant1,
+    ugv_centroid_next,
+    ugv_plant1,
+)
+from recon_env.kernels.params import (
+    I_COMP,
+    I_FAIL_UGV,
+    I_FAULTS,
+    I_FORGET,
+    I_FORGET_AFTER,
+    I_JAMMED,
+    I_LATENCY,
+    I_LOST_UAV,
+    I_OWN_CURRENT,
+    P_ALPHA_MAX,
+    P_BURST_LOSS,
+    P_LOSS,
+    P_OMEGA_MAX,
+    P_P_ENTER,
+    P_P_EXIT,
+    P_T,
+    P_V,
+)
+
+
+@jit_inline
+def step_env(
+    b,
+    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
+    uav_pos, heading, pending, alive_uav, channel_bad, fault_key,
+    alpha, omega, prm, ip,
+    pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+):  # fmt: skip
+    """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
+    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays."""
+    N, M = pos.shape[1], uav_pos.shape[1]
+    T, am, wm = prm[P_T], prm[P_ALPHA_MAX], prm[P_OMEGA_MAX]
+    comp, own_current, faults = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_FAULTS] != 0
+    gb = graph_index(b, deg.shape[0])
+    kb = k[b]
+    for i in range(N):
+        ax = min(max(alpha[b, i, 0], -am), am)
+        ay = min(max(alpha[b, i, 1], -am), am)
+        alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
+        if faults and not alive_ugv[b, i]:  # F4: a failed UGV stands still
+            pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
+            vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
+            cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
+            continue
+        cen_n[b, i, 0], cen_n[b, i, 1] = ugv_centroid_next(
+            b, i, gb, kb, cen, vel, tcen, tvel, tstamp, in_force, deg, T, comp, own_current
+        )
+        pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
+            pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
+        )
+    for m in range(M):
+        w = min(max(omega[b, m], -wm), wm)
+        applied = pending[b, m] if ip[I_LATENCY] else w
+        pending_n[b, m] = w
+        omega_n[b, m] = applied
+        if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
+            uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
+            heading_n[b, m] = heading[b, m]
+            continue
+        x, y, th = uav_plant1(
+            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[P_V], T
+        )
+        uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
+    if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
+        channel_n[b] = channel_next1(
+            channel_bad[b], fault_key[b], kb + 1, prm[P_P_ENTER], prm[P_P_EXIT]
+        )
+    else:
+        channel_n[b] = channel_bad[b]
+
+
+@jit_inline
+def broadcast_env(
+    b,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+):  # fmt: skip
+    """The TDMA broadcast of the current step k[b] in environment b (M1, M2), the faults
+    F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9 (c_hat and the
+    c_hat(k-1) the UAVs see)."""
+    N, S = pos.shape[1], in_force.shape[2]
+    faults, comp, forget = ip[I_FAULTS] != 0, ip[I_COMP] != 0, ip[I_FORGET] != 0
+    horizon = ip[I_FORGET_AFTER]
+    gb = graph_index(b, deg.shape[0])
+    kb = k[b]
+    s = tdma_sender(kb, order)
+    delivered = True
+    if faults:  # F1-F4, F6 (docs/faults.md)
+        if ip[I_FAIL_UGV] >= 0:  # F4
+            alive_ugv[b, ip[I_FAIL_UGV]] = kb < fail_at[b]
+        if ip[I_LOST_UAV] >= 0:  # F6
+            alive_uav[b, ip[I_LOST_UAV]] = kb < lost_at[b]
+        p_loss = prm[P_BURST_LOSS] if channel_bad[b] else prm[P_LOSS]  # F2
+        lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
+        if ip[I_JAMMED] >= 0 and s == ip[I_JAMMED]:  # F3
+            lost = True
+        delivered = not lost and alive_ugv[b, s]  # F4: a failed UGV broadcasts nothing
+    if delivered:
+        tdma_write(b, s, kb, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tvel, uav_tcen,
+                   uav_tstamp, nbr, rev, deg)  # fmt: skip
+    if forget:  # F5: entries older than forget_after leave the neighbour sets
+        for i in range(N):
+            for q in range(min(deg[gb, i], S)):
+                in_force[b, i, q] = age1(kb, tstamp[b, i, 1 + q]) <= horizon
+    chat[b, 0], chat[b, 1] = uav_centroid(
+        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[P_T], comp, forget, horizon
+    )
+    if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
+    else:
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
+
+
+@Kernel
+def broadcast_kernel(
+    envs,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+):  # fmt: skip
+    """:func:`broadcast_env` in the environments ``envs``."""
+    for e in numba.prange(envs.shape[0]):
+        broadcast_env(
+            envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+            uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+            fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+        )  # fmt: skip
+
+
+@Kernel
+def advance_kernel(
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order, alive_ugv,
+    uav_pos, heading, pending, alive_uav, channel_bad, fault_key, uav_tvel, uav_tcen,
+    uav_tstamp, fail_at, lost_at, chat, alpha, omega, prm, ip,
+    k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+    chat_n, chat_prev_view_n,
+):  # fmt: skip
+    """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
+    (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass."""
+    for b in numba.prange(pos.shape[0]):
+        step_env(
+            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
+            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
+            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+        )  # fmt: skip
+        k_n[b] = k[b] + 1
+        broadcast_env(
+            b, k_n, pos_n, vel_n, cen_n, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg,
+            order, uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_n, fault_key,
+            fail_at, lost_at, chat, prm, ip, chat_n, chat_prev_view_n,
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------- graphs
+@jit
+def neighbour_slots(adj, S):
+    """Slot form of (G, N, N) bool adjacency: nbr (G, N, S) int64 (neighbours in increasing
+    index, -1 after the last), rev (G, N, S) (the slot of i in nbr[j]), deg (G, N)."""
+    G, N = adj.shape[0], adj.shape[1]
+    nbr = np.full((G, N, S), -1, dtype=np.int64)
+    rev = np.full((G, N, S), -1, dtype=np.int64)
+    deg = np.zeros((G, N), dtype=np.int64)
+    for g in range(G):
+        for i in range(N):
+            for j in range(N):
+                if adj[g, i, j] and j != i:
+                    if deg[g, i] >= S:
+                        raise ValueError("a UGV has more neighbours than table slots")
+                    nbr[g, i, deg[g, i]] = j
+                    deg[g, i] += 1
+        for i in range(N):
+            for q in range(deg[g, i]):
+                j = nbr[g, i, q]
+                for r in range(deg[g, j]):
+                    if nbr[g, j, r] == i:
+                        rev[g, i, q] = r
+    return nbr, rev, deg
