@@ -270,3 +270,61 @@ def test_recon_env_never_imports_the_layers_built_on_it():
         if name.split(".")[0] in ("baselines", "training")
     }
     assert not offenders, sorted(offenders)
+
+
+def test_read_only_install_imports_and_steps(tmp_path):
+    """Issue 15, item 1: a read-only copy of the package, with HOME and XDG_CACHE_HOME not
+    writable, imports (compiling its kernels into a temporary directory) and steps.
+
+    Besides the permission bits (which root ignores), every cache candidate but the temporary
+    directory is made impossible to create for any user: a file where the directory would be.
+    """
+    import os
+    import shutil
+    import stat
+    from pathlib import Path
+
+    import recon_env
+
+    site = tmp_path / "site"
+    shutil.copytree(
+        Path(recon_env.__file__).parent, site / "recon_env",
+        ignore=shutil.ignore_patterns("__pycache__"),
+    )  # fmt: skip
+    (site / "recon_env" / "kernels" / "__pycache__").write_text("")
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / ".cache").write_text("")
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    read_only = stat.S_IRUSR | stat.S_IXUSR | stat.S_IRGRP | stat.S_IXGRP
+    paths = [*site.rglob("*"), site, home]
+    for path in paths:
+        path.chmod(read_only if path.is_dir() else stat.S_IRUSR | stat.S_IRGRP)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(
+        HOME=str(home), XDG_CACHE_HOME=str(home / ".cache"), TMPDIR=str(tmp),
+        PYTHONPATH=str(site), PYTHONDONTWRITEBYTECODE="1",
+    )  # fmt: skip
+    code = (
+        "import numpy as np, recon_env\n"
+        "from recon_env import kernels as kn\n"
+        "env = recon_env.ReconParallelEnv(episode_steps=50)\n"
+        "env.reset(seed=0)\n"
+        "for _ in range(3):\n"
+        "    _, rew, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})\n"
+        "assert all(np.isfinite(r) for r in rew.values())\n"
+        "print(recon_env.__file__, kn.CACHE_DIR, sep='\\n')\n"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, env=env, cwd=tmp,
+            timeout=600,
+        )  # fmt: skip
+    finally:
+        for path in paths:
+            path.chmod(stat.S_IRWXU)
+    assert out.returncode == 0, out.stderr[-3000:]
+    module, cache = out.stdout.split()
+    assert Path(module).is_relative_to(site)
+    assert Path(cache).is_relative_to(tmp) and any(Path(cache).iterdir())
