@@ -1,9 +1,14 @@
-"""The simulator core: MODEL.md M1-M3, M8, M9 and the UGV and UAV plants, batched.
+"""The simulator core: the batched state of B environments and the order of a step.
 
-Every array has a leading environment axis of length B; the single environment is B = 1 and
-there is no second implementation. The equations run in the compiled kernels of
-:mod:`recon_env.kernels`; this module holds the state and hands it to them. Shapes are written
-in comments with B environments, N UGVs, M UAVs and S neighbour slots per UGV.
+:class:`ReconCore` holds the state (every array with a leading environment axis of length B;
+the single environment is B = 1 and there is no second implementation), draws the initial
+conditions (MODEL.md section 5) and the fault draws (docs/faults.md), and runs a step in the
+order of MODEL.md section 4. It holds no equation: M1-M3, M8, M9, the plants and F1-F6 are
+the compiled functions of :mod:`recon_env.kernels` (which holds which:
+:data:`recon_env.equations.EQUATIONS`); the numpy functions here (:func:`compensate`,
+:func:`uav_plant`, :func:`wrap_angle`, :func:`counter_uniform`) are thin wrappers over the
+same functions. Shapes are written in comments with B environments, N UGVs, M UAVs and S
+neighbour slots per UGV.
 
 The UGV tables are slot-based, so their size and the work of a step grow with N * S, not
 N^2: ``slot_pos[b, i, 0]`` is UGV i's own entry, ``slot_pos[b, i, 1 + q]`` its entry about
@@ -470,7 +475,7 @@ class ReconCore:
         self._ready = True
         self._broadcast(ids)
 
-    # ------------------------------------------------------------------ M1-M3, M9
+    # ------------------------------------------------------------ broadcast (M1, M2, M9)
     def _broadcast(self, envs: np.ndarray) -> None:
         """TDMA step of the current k (M1) in environments ``envs``, then M9."""
         self._copy_alive()
@@ -601,7 +606,7 @@ class ReconCore:
         if not self._ready:
             raise RuntimeError("ReconCore: call reset() before stepping or observing")
 
-    # ------------------------------------------------------------------ plants, M8
+    # ------------------------------------------------------------ step (plants, M8)
     def advance(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance every environment from k to k+1 (MODEL.md section 4, item 3).
 

@@ -4,6 +4,7 @@ observation path, the same bits serial and parallel, slot tables without N^2 wor
 import subprocess
 import sys
 
+import numba
 import numpy as np
 import pytest
 
@@ -328,3 +329,60 @@ def test_read_only_install_imports_and_steps(tmp_path):
     module, cache = out.stdout.split()
     assert Path(module).is_relative_to(site)
     assert Path(cache).is_relative_to(tmp) and any(Path(cache).iterdir())
+
+
+def test_equation_table_names_functions_and_tests_that_exist():
+    """recon_env.equations.EQUATIONS (rendered into the docs): every kernel and wrapper
+    resolves, every test node id names a test function of its file, every label of the
+    model (M1-M14, M16) and of docs/faults.md (F1-F6) is listed once."""
+    import ast
+    from pathlib import Path
+
+    from recon_env.equations import EQUATIONS, Equation, resolve
+
+    root = Path(__file__).resolve().parent.parent
+    labels = [eq.label for eq in EQUATIONS]
+    assert len(set(labels)) == len(labels)
+    expected = {f"M{i}" for i in range(1, 17) if i != 15} | {f"F{i}" for i in range(1, 7)}
+    assert expected <= set(labels)
+    tests: dict[str, set[str]] = {}
+    for eq in EQUATIONS:
+        assert isinstance(eq, Equation) and eq.title and eq.tests
+        kernel = resolve(eq.kernel)
+        assert isinstance(kernel, (kn.Kernel, numba.core.registry.CPUDispatcher)), eq.kernel
+        if eq.wrapper is not None:
+            assert callable(resolve(eq.wrapper)) or isinstance(resolve(eq.wrapper), property)
+        for node in eq.tests:
+            path, _, name = node.partition("::")
+            if path not in tests:
+                tree = ast.parse((root / path).read_text(encoding="utf-8"))
+                tests[path] = {f.name for f in tree.body if isinstance(f, ast.FunctionDef)}
+            assert name in tests[path], node
+
+
+def test_named_equations_hand_cases():
+    """M1, M2, M3 (switchable), M8, M9 and the UGV plant as the kernels call them."""
+    order = np.array([2, 0, 1], dtype=np.int64)
+    assert [kn.tdma_sender(k, order) for k in range(7)] == [2, 0, 1, 2, 0, 1, 2]
+    assert kn.age1(np.int64(9), np.int64(4)) == 5
+    tau_t = 3 * 0.1  # M3: x + (tau T) u
+    assert kn.compensate2(1.0, -2.0, 0.5, 4.0, 3, 0.1, True) == (
+        1.0 + tau_t * 0.5,
+        -2.0 + tau_t * 4.0,
+    )
+    # off: the raw entry, bit for bit (a -0.0 stays -0.0: no "+ 0 * u")
+    x, y = kn.compensate2(-0.0, 2.0, np.inf, 1.0, 3, 0.1, False)
+    assert (np.signbit(x), y) == (True, 2.0)
+    assert kn.centroid_step1(3.0, 6.0, 2, 1.0, -1.0, 0.5) == (1.5, 1.5)
+    assert kn.ugv_plant1(1.0, 2.0, 3.0, 4.0, 10.0, -10.0, 0.5) == (2.5, 4.0, 8.0, -1.0)
+    # M9 over 3 UGVs at k = 5, entries stamped 5, 4, 0; T = 0.1
+    tcen = np.array([[[1.0, 0.0], [2.0, 0.0], [3.0, 3.0]]])
+    tvel = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, -1.0]]])
+    stamp = np.array([[5, 4, 0]], dtype=np.int64)
+    k = np.int64(5)
+    # compensated: (1, 0), (2 + 1 * .1 * 10, 0) = (3, 0), (3, 3 - 5 * .1) = (3, 2.5)
+    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, True, False, 0) == (7 / 3, 2.5 / 3)
+    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, False, 0) == (2.0, 1.0)
+    # F5 with horizon 1: the entry of age 5 is left out; horizon -1: none is fresh, all count
+    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, 1) == (1.5, 0.0)
+    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, -1) == (2.0, 1.0)
