@@ -90,28 +90,19 @@ class CoreAutopilot:
 
     def __init__(self, config: ReconConfig) -> None:
         self.config = config
-        self._prm, ip = kernel_params(config)
-        self._comp, self._cpa = bool(ip[kn.I_COMP]), bool(ip[kn.I_CPA])
-        self._own_current = bool(ip[kn.I_OWN_CURRENT])
-        self._d = np.asarray(config.d, dtype=np.float64).reshape(config.n_uav)
 
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 2) reference accelerations [m/s^2] (M3-M7)."""
+        st = core.kernel_state
         out = np.empty((core.B, core.N, 2))
-        kn.ugv_reference_kernel(
-            core.B, out, core.k, core.ugv_pos, core.ugv_vel, core.slot_pos, core.slot_vel,
-            core.slot_stamp, core.in_force, core.deg, self._own_current, self._prm, self._comp,
-        )  # fmt: skip
+        kn.ugv_reference_kernel(core.B, out, *st.tables, *st.graph, *st.params)
         return out
 
     def uav(self, core: ReconCore) -> tuple[np.ndarray, np.ndarray]:
         """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
-        view = core.uav_view()
+        st = core.kernel_state
         omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
-        kn.uav_reference_kernel(
-            core.B, omega, active, view.pos, view.prev_pos, view.heading, view.chat,
-            view.prev_chat, core.uav_alive, self._d, self._prm, self._cpa,
-        )  # fmt: skip
+        kn.uav_reference_kernel(core.B, omega, active, *st.uav, *st.faults, *st.params)
         return omega, active
 
 

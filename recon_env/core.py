@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
@@ -361,6 +362,48 @@ def _as_input(a: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=np.float64)
 
 
+class FusedOutputs(NamedTuple):
+    """The arrays :meth:`ReconCore.fused_outputs` fills (empty placeholders for what it is not
+    asked to compute), in the order of :data:`recon_env.kernels.team_outputs_kernel`."""
+
+    ugv_ref: np.ndarray  # (B, N, 2) UGV autopilot accelerations [m/s^2]
+    uav_ref: np.ndarray  # (B, M) UAV autopilot rates [rad/s]
+    uav_active: np.ndarray  # (B, M) bool, A_m non-empty (M13)
+    ugv_obs: np.ndarray  # (B, N, D) UGV observations, clipped into (ugv_low, ugv_high), cast
+    ugv_low: np.ndarray  # (D,)
+    ugv_high: np.ndarray  # (D,)
+    ugv_ages: np.ndarray  # (B, N, S) int64 table ages [steps]
+    uav_obs: np.ndarray  # (B, M, D) UAV observations, clipped, cast
+    uav_low: np.ndarray  # (D,)
+    uav_high: np.ndarray  # (D,)
+    ugv_terms: np.ndarray  # (4, B, N) reward terms (recon_env.kernels.ugv_terms1)
+    uav_terms: np.ndarray  # (2, B, M) reward terms (recon_env.kernels.uav_terms1)
+    ugv_reward: np.ndarray  # (B, N) built-in UGV rewards
+    ugv_w: np.ndarray  # UGV reward weights (recon_env.kernels.UGV_REWARD_PARAMS)
+    uav_reward: np.ndarray  # (B, M) built-in UAV rewards
+    uav_w: np.ndarray  # UAV reward weights (recon_env.kernels.UAV_REWARD_PARAMS)
+
+
+class KernelState(NamedTuple):
+    """The core's state as the kernels take it: groups of arrays in the order of the kernels'
+    parameters (:mod:`recon_env.kernels.step`), built by :attr:`ReconCore.kernel_state` once
+    per set of arrays (a step swaps them) and shared by every kernel call until then.
+
+    The kernels receive the groups unpacked (``kernel(B, *state.tables, *state.graph, ...)``):
+    numba dispatches a namedtuple of arrays about twice as slowly as the same arrays given
+    positionally (about 22 us against 10 us for 40 arrays on the project machine). Field
+    names of each group: :data:`ReconCore.KERNEL_GROUPS`.
+    """
+
+    tables: tuple  # the UGVs' TDMA tables and true state
+    graph: tuple  # slot form of the graph and the TDMA order
+    uav: tuple  # what the UAVs fly and see
+    uav_table: tuple  # the UAVs' TDMA table and c_hat(k-1)
+    actuation: tuple  # commands waiting to be applied (actuation_latency)
+    faults: tuple  # docs/faults.md state
+    params: tuple  # the configuration packed (kernel_params)
+
+
 class ReconCore:
     """Batched state and dynamics of B independent environments of one configuration.
 
@@ -379,6 +422,18 @@ class ReconCore:
         "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at", "channel_bad", "fault_key",
     )  # fmt: skip
     GRAPH = ("nbr", "rev", "deg", "_adjacency")
+    # The attributes in each group of KernelState, in the order of the kernels' parameters.
+    KERNEL_GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "tables": ("k", "ugv_pos", "ugv_vel", "ugv_cen", "slot_pos", "slot_vel", "slot_cen",
+                   "slot_stamp", "in_force"),
+        "graph": ("nbr", "rev", "deg", "order"),
+        "uav": ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d"),
+        "uav_table": ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp", "uav_prev_chat"),
+        "actuation": ("uav_pending",),
+        "faults": ("ugv_alive", "uav_alive", "channel_bad", "fault_key", "ugv_fail_at",
+                   "uav_lost_at"),
+        "params": ("prm", "ip"),
+    }  # fmt: skip
 
     def __init__(self, config: ReconConfig, batch_size: int = 1) -> None:
         if batch_size < 1:
@@ -388,9 +443,10 @@ class ReconCore:
         self.B = int(batch_size)
         self.N, self.M = config.n_ugv, config.n_uav
         self.S = ugv_slots(config)
-        self._order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,)
-        self._prm, self._ip = kernel_params(config)
-        self._d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,)
+        self.order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,) TDMA order
+        self.prm, self.ip = kernel_params(config)  # the configuration packed for the kernels
+        self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
+        self._state: KernelState | None = None
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
@@ -473,6 +529,7 @@ class ReconCore:
                 arr[ids] = new[name]
                 setattr(self, name, arr)
         self._ready = True
+        self._state = None
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -483,19 +540,17 @@ class ReconCore:
             chat, prev_chat = np.empty((self.B, 2)), np.empty((self.B, 2))
         else:
             chat, prev_chat = self.chat.copy(), self.prev_chat.copy()
+        st = self.kernel_state
         kn.broadcast_kernel(
-            len(envs), np.ascontiguousarray(envs, dtype=np.int64), self.k, self.ugv_pos,
-            self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel, self.slot_cen,
-            self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg, self._order,
-            self.uav_tab_vel, self.uav_tab_cen, self.uav_tab_stamp, self.ugv_alive,
-            self.uav_alive, self.channel_bad, self.fault_key, self.ugv_fail_at,
-            self.uav_lost_at, self.uav_prev_chat, self._prm, self._ip, chat, prev_chat,
+            len(envs), np.ascontiguousarray(envs, dtype=np.int64), *st.tables, *st.graph,
+            *st.uav_table, *st.faults, *st.params, chat, prev_chat,
         )  # fmt: skip
         self._set_views(chat, prev_chat)
 
     def _copy_alive(self) -> None:
         """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
         cfg = self.config
+        self._state = None
         if cfg.ugv_failure is not None:
             self.ugv_alive = self.ugv_alive.copy()
         if cfg.uav_lost is not None:
@@ -503,6 +558,7 @@ class ReconCore:
 
     def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
         self.chat, self.prev_chat = chat, prev_chat
+        self._state = None
         self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
@@ -625,14 +681,11 @@ class ReconCore:
         channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
         chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
         self._copy_alive()
+        st = self.kernel_state
         kn.advance_kernel(
-            B, self.k, self.ugv_pos, self.ugv_vel, self.ugv_cen, self.slot_pos, self.slot_vel,
-            self.slot_cen, self.slot_stamp, self.in_force, self.nbr, self.rev, self.deg,
-            self._order, self.ugv_alive, self.uav_pos, self.uav_heading, self.uav_pending,
-            self.uav_alive, self.channel_bad, self.fault_key, self.uav_tab_vel,
-            self.uav_tab_cen, self.uav_tab_stamp, self.ugv_fail_at, self.uav_lost_at,
-            self.chat, alpha, omega, self._prm, self._ip, k_n, pos_n, vel_n, cen_n, alpha_n,
-            uav_n, heading_n, pending_n, omega_n, channel_n, chat_n, prev_chat_n,
+            B, *st.tables, *st.graph, *st.uav, *st.uav_table, *st.actuation, *st.faults,
+            *st.params, alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n, uav_n, heading_n,
+            pending_n, omega_n, channel_n, chat_n, prev_chat_n,
         )  # fmt: skip
         self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
         self.uav_prev_pos, self.uav_prev_chat = self.uav_pos, self.chat
@@ -640,3 +693,31 @@ class ReconCore:
         self.channel_bad, self.k = channel_n, k_n
         self._set_views(chat_n, prev_chat_n)
         return alpha_n, omega_n
+
+    # ------------------------------------------------------------ kernels
+    @property
+    def kernel_state(self) -> KernelState:
+        """The current arrays grouped as the kernels take them (built once per step)."""
+        if self._state is None:
+            self._check_ready()
+            self._state = KernelState(
+                *(tuple(getattr(self, n) for n in g) for g in self.KERNEL_GROUPS.values())
+            )
+        return self._state
+
+    def fused_outputs(self, flags: np.ndarray, uav_omega: np.ndarray, out: FusedOutputs) -> None:
+        """Fill ``out`` with the fused outputs of the current step
+        (:data:`recon_env.kernels.team_outputs_kernel`): flags (N_OUTPUT_FLAGS,) int64 say
+        what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
+        st = self.kernel_state
+        kn.team_outputs_kernel(
+            self.B,
+            *st.tables,
+            *st.graph,
+            *st.uav,
+            *st.faults,
+            *st.params,
+            uav_omega,
+            flags,
+            *out,
+        )

@@ -129,15 +129,26 @@ class World:
     source: StepSource = field(repr=False, compare=False)
 
     @classmethod
-    def make(cls, **fields: Any) -> World:
+    def make(cls, derived: Mapping[str, Any] | None = None, **fields: Any) -> World:
         """Construct without the frozen dataclass's per-field ``__setattr__`` (the hot path
-        builds one World per step); the fields must be exactly those of the class."""
+        builds one World per step); the fields must be exactly those of the class.
+
+        derived: values already computed for this step, by the names the World memoizes them
+        under (``ugv_terms``, ``uav_terms``: tuples of read-only (B, n) arrays as
+        :meth:`_ugv_terms` / :meth:`_uav_terms` return; ``ugv_ages``: read-only (B, N, S)),
+        so that the World hands them out instead of computing them again.
+        """
         if fields.keys() != _WORLD_FIELDS:
             raise TypeError(
                 f"World.make: fields {sorted(fields)}, expected {sorted(_WORLD_FIELDS)}"
             )
+        unknown = set(derived or ()) - _DERIVED
+        if unknown:
+            raise TypeError(f"World.make: unknown derived values {sorted(unknown)}")
         world = object.__new__(cls)
         world.__dict__.update(fields)
+        if derived:
+            world.__dict__["_derived"] = dict(derived)
         return world
 
     def _memo(self, name: str, compute: Callable[[], Any]) -> Any:
@@ -214,6 +225,7 @@ class World:
 
 
 _WORLD_FIELDS = {f.name for f in fields(World)}
+_DERIVED = {"ugv_terms", "uav_terms", "ugv_ages", "ugv_obs", "uav_obs", "ugv_tables"}
 
 
 # ---------------------------------------------------------------------- observation hooks

@@ -176,25 +176,17 @@ class OnBoardObserver:
         self.ugv_low, self.ugv_high = ugv_limits(config)
         self.uav_low, self.uav_high = uav_limits(config)
         self.ugv_dim, self.uav_dim = self.ugv_low.size, self.uav_low.size
-        self._own_current = config.own_state == "current"
-        self._d = np.asarray(config.d, dtype=np.float64).reshape(config.n_uav)
 
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 9 + 8 S) float64 default UGV observations."""
+        st = core.kernel_state
         obs = np.empty((core.B, core.N, self.ugv_dim))
-        kn.ugv_obs_kernel(
-            core.B, obs, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos,
-            core.slot_vel, core.slot_cen, core.slot_stamp, core.in_force, core.deg,
-            self._own_current,
-        )  # fmt: skip
+        kn.ugv_obs_kernel(core.B, obs, *st.tables, *st.graph, *st.params)
         return obs
 
     def uav(self, core: ReconCore) -> np.ndarray:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
-        view, cfg = core.uav_view(), self.config
+        st = core.kernel_state
         obs = np.empty((core.B, core.M, self.uav_dim))
-        kn.uav_obs_kernel(
-            core.B, obs, view.pos, view.prev_pos, view.heading, view.chat, view.prev_chat,
-            core.uav_alive, self._d, float(cfg.V), float(cfg.R_c),
-        )  # fmt: skip
+        kn.uav_obs_kernel(core.B, obs, *st.uav, *st.faults, *st.params)
         return obs

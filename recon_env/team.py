@@ -22,7 +22,7 @@ from gymnasium import spaces
 from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
-from recon_env.core import ReconCore, kernel_params
+from recon_env.core import FusedOutputs, ReconCore
 from recon_env.hooks import (
     GROUPS,
     OnBoardObservation,
@@ -294,14 +294,12 @@ class BatchedTeam:
         }
         self._reward_w = {g: hook.weights() for g, hook in self._fused_rewards.items()}
         self._fused = bool(self.learners) and (self._fused_obs or bool(self._fused_rewards))
-        self._flags = np.zeros(8, dtype=np.int64)
-        self._flags[0] = "ugv" not in self.learners
-        self._flags[1] = self._fused_obs and "ugv" in self.learners
-        self._flags[2] = self._fused_obs and "uav" in self.learners
-        self._flags[3] = "ugv" in self._fused_rewards
-        self._flags[4] = "uav" in self._fused_rewards
-        ip = kernel_params(config)[1]
-        self._flags[5:] = ip[kn.I_COMP], ip[kn.I_OWN_CURRENT], ip[kn.I_CPA]
+        self._flags = np.zeros(kn.N_OUTPUT_FLAGS, dtype=np.int64)  # what the fused pass computes
+        self._flags[kn.O_UGV_AUTOPILOT] = "ugv" not in self.learners
+        self._flags[kn.O_UGV_OBS] = self._fused_obs and "ugv" in self.learners
+        self._flags[kn.O_UAV_OBS] = self._fused_obs and "uav" in self.learners
+        self._flags[kn.O_UGV_REWARD] = "ugv" in self._fused_rewards
+        self._flags[kn.O_UAV_REWARD] = "uav" in self._fused_rewards
         self._api_obs: dict[str, np.ndarray] = {}
         self._builtin_out: dict[str, np.ndarray] = {}
 
@@ -402,52 +400,58 @@ class BatchedTeam:
             uav_omega=ro(self._omega),
             uav_avoiding=ro(avoiding),
             source=StepSource(core, self._observer),
+            derived=derived,
         )
-        if derived:
-            self.world.__dict__["_derived"] = derived
 
     def _fused_outputs(self) -> tuple[np.ndarray, dict[str, Any]]:
-        """One compiled pass for the built-in hooks: sets the autopilots' actions, the API
-        observations and the built-in rewards; returns the avoidance flags and the World's
-        derived values (reward terms, table ages) the hooks would compute."""
+        """One compiled pass for the built-in hooks (:meth:`ReconCore.fused_outputs`): sets the
+        autopilots' actions, the API observations and the built-in rewards; returns the
+        avoidance flags and the World's derived values (reward terms, table ages) the hooks
+        would compute."""
         core, f = self.core, self._flags
         B, N, M, S, dt = core.B, core.N, core.M, core.S, self.observation_dtype
-        ugv_ref = np.empty((B, N, 2)) if f[0] else _EMPTY[np.float64, 3]
-        uav_ref, active = np.empty((B, M)), np.empty((B, M), dtype=bool)
+        ugv_ref_on, ugv_on = f[kn.O_UGV_AUTOPILOT], f[kn.O_UGV_OBS]
+        uav_on, ugv_r_on, uav_r_on = f[kn.O_UAV_OBS], f[kn.O_UGV_REWARD], f[kn.O_UAV_REWARD]
         empty1 = _EMPTY[np.float64, 1]
-        ugv_obs = np.empty((B, N, self._observer.ugv_dim), dt) if f[1] else _EMPTY[dt.type, 3]
-        uav_obs = np.empty((B, M, self._observer.uav_dim), dt) if f[2] else _EMPTY[dt.type, 3]
-        ugv_lim = self._api_limits["ugv"] if f[1] else (empty1, empty1)
-        uav_lim = self._api_limits["uav"] if f[2] else (empty1, empty1)
-        ages = np.empty((B, N, S) if f[1] else (0, 0, 0), dtype=np.int64)
-        ugv_terms, uav_terms = np.empty((4, B, N)), np.empty((2, B, M))
-        ugv_r, uav_r = np.empty((B, N)), np.empty((B, M))
-        kn.team_outputs_kernel(
-            B, core.k, core.ugv_pos, core.ugv_vel, core.ugv_cen, core.slot_pos, core.slot_vel,
-            core.slot_cen, core.slot_stamp, core.in_force, core.nbr, core.deg, core.uav_pos,
-            core.uav_prev_pos, core.uav_heading, core.chat, core.prev_chat, core.uav_alive,
-            self._observer._d, self._omega, self._autopilot._prm, f, ugv_ref, uav_ref, active,
-            ugv_obs, *ugv_lim, ages, uav_obs, *uav_lim, ugv_terms, uav_terms,
-            ugv_r, self._reward_w.get("ugv", empty1), uav_r, self._reward_w.get("uav", empty1),
-        )  # fmt: skip
-        self._ref_omega, self._ref_alpha = uav_ref, (ugv_ref if f[0] else None)
+        ugv_lim = self._api_limits["ugv"] if ugv_on else (empty1, empty1)
+        uav_lim = self._api_limits["uav"] if uav_on else (empty1, empty1)
+        out = FusedOutputs(
+            ugv_ref=np.empty((B, N, 2)) if ugv_ref_on else _EMPTY[np.float64, 3],
+            uav_ref=np.empty((B, M)),
+            uav_active=np.empty((B, M), dtype=bool),
+            ugv_obs=np.empty((B, N, self._observer.ugv_dim), dt) if ugv_on else _EMPTY[dt.type, 3],
+            ugv_low=ugv_lim[0],
+            ugv_high=ugv_lim[1],
+            ugv_ages=np.empty((B, N, S) if ugv_on else (0, 0, 0), dtype=np.int64),
+            uav_obs=np.empty((B, M, self._observer.uav_dim), dt) if uav_on else _EMPTY[dt.type, 3],
+            uav_low=uav_lim[0],
+            uav_high=uav_lim[1],
+            ugv_terms=np.empty((4, B, N)),
+            uav_terms=np.empty((2, B, M)),
+            ugv_reward=np.empty((B, N)),
+            ugv_w=self._reward_w.get("ugv", empty1),
+            uav_reward=np.empty((B, M)),
+            uav_w=self._reward_w.get("uav", empty1),
+        )
+        core.fused_outputs(f, self._omega, out)
+        self._ref_omega, self._ref_alpha = out.uav_ref, (out.ugv_ref if ugv_ref_on else None)
         self._api_obs = {}
-        if f[1]:
-            self._api_obs["ugv"] = ugv_obs
-        if f[2]:
-            self._api_obs["uav"] = uav_obs
-        out = {"ugv": ugv_r, "uav": uav_r}
-        self._builtin_out = {g: hook.finish(out[g]) for g, hook in self._fused_rewards.items()}
+        if ugv_on:
+            self._api_obs["ugv"] = out.ugv_obs
+        if uav_on:
+            self._api_obs["uav"] = out.uav_obs
+        rewards = {"ugv": out.ugv_reward, "uav": out.uav_reward}
+        self._builtin_out = {g: hook.finish(rewards[g]) for g, hook in self._fused_rewards.items()}
         derived: dict[str, Any] = {}
-        for a in (ugv_terms, uav_terms, ages):
+        for a in (out.ugv_terms, out.uav_terms, out.ugv_ages):
             a.setflags(write=False)  # owned here: read-only in place (views inherit it)
-        if f[1] or f[3]:
-            derived["ugv_terms"] = tuple(ugv_terms)
-        if f[1]:
-            derived["ugv_ages"] = ages
-        if f[2] or f[4]:
-            derived["uav_terms"] = tuple(uav_terms)
-        return active, derived
+        if ugv_on or ugv_r_on:
+            derived["ugv_terms"] = tuple(out.ugv_terms)
+        if ugv_on:
+            derived["ugv_ages"] = out.ugv_ages
+        if uav_on or uav_r_on:
+            derived["uav_terms"] = tuple(out.uav_terms)
+        return out.uav_active, derived
 
     def reference_actions(self, group: str) -> np.ndarray:
         """(B, n, dim) physical actions of ``group``'s reference controller at the current step

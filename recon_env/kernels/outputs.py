@@ -10,9 +10,9 @@ import numpy as np
 
 from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
 from recon_env.kernels.params import (
-    O_COMP,
-    O_CPA,
-    O_OWN_CURRENT,
+    I_COMP,
+    I_CPA,
+    I_OWN_CURRENT,
     O_UAV_OBS,
     O_UAV_REWARD,
     O_UGV_AUTOPILOT,
@@ -150,25 +150,31 @@ def clip_row(out, row, low, high):
 
 @Kernel
 def team_outputs_kernel(
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, deg,
-    uav_pos, uav_prev_pos, heading, chat, prev_chat, uav_alive, d, uav_omega, prm, flags,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    uav_pos, uav_prev_pos, heading, chat, prev_chat, d,
+    ugv_alive, uav_alive, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+    uav_omega, flags,
     ugv_ref, uav_ref, uav_active,
     ugv_obs, ugv_low, ugv_high, ugv_ages, uav_obs, uav_low, uav_high,
     ugv_terms, uav_terms, ugv_reward, ugv_w, uav_reward, uav_w,
 ):  # fmt: skip
-    """Everything a step of the APIs needs with the built-in hooks, in one pass; ``flags``
-    (:data:`N_OUTPUT_FLAGS` int64, named ``O_*`` in :mod:`recon_env.kernels.params`) say
-    what. The autopilots (:data:`ugv_reference_kernel` if O_UGV_AUTOPILOT; the UAV rates and
-    avoidance flags always), the default observations of the groups asked (O_UGV_OBS,
-    O_UAV_OBS) clipped into their boxes and cast (the same rows as :data:`ugv_obs_kernel` /
-    :data:`uav_obs_kernel`), with the UGV rows the table ages (B, N, S), the built-in rewards
-    (O_UGV_REWARD, O_UAV_REWARD; uav_omega is the rate applied over the last step) and, for a
-    group whose observations or rewards are computed, its reward terms: ugv_terms (4, B, N)
-    of :func:`ugv_terms1`, uav_terms (2, B, M) of :func:`uav_terms1`."""
+    """Everything a step of the APIs needs with the built-in hooks, in one pass, from the
+    core's state groups tables, graph, uav, faults, params (:mod:`recon_env.kernels.step`);
+    ``flags`` (:data:`N_OUTPUT_FLAGS` int64, named ``O_*`` in
+    :mod:`recon_env.kernels.params`) say what. The autopilots (:data:`ugv_reference_kernel`
+    if O_UGV_AUTOPILOT; the UAV rates and avoidance flags always), the default observations
+    of the groups asked (O_UGV_OBS, O_UAV_OBS) clipped into their boxes and cast (the same
+    rows as :data:`ugv_obs_kernel` / :data:`uav_obs_kernel`), with the UGV rows the table
+    ages (B, N, S), the built-in rewards (O_UGV_REWARD, O_UAV_REWARD; uav_omega is the rate
+    applied over the last step) and, for a group whose observations or rewards are computed,
+    its reward terms: ugv_terms (4, B, N) of :func:`ugv_terms1`, uav_terms (2, B, M) of
+    :func:`uav_terms1`."""
     B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
     S, J, G = in_force.shape[2], max(M - 1, 0), deg.shape[0]
     o_age = ugv_offsets(S)[3]
-    comp, own_current, cpa = flags[O_COMP] != 0, flags[O_OWN_CURRENT] != 0, flags[O_CPA] != 0
+    comp, own_current, cpa = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_CPA] != 0
     V, R_c, omega_max = prm[P_V], prm[P_RC], prm[P_OMEGA_MAX]
     for c in numba.prange(_chunks(B)):
         urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])

@@ -2,7 +2,7 @@
 
 Float parameters ``prm`` and integer flags ``ip`` are packed once per configuration by
 :func:`recon_env.core.kernel_params`; the fused outputs of a step take the ``O_*`` switches
-(:data:`N_OUTPUT_FLAGS` int64 values, packed by :func:`recon_env.core.output_flags`).
+(:data:`N_OUTPUT_FLAGS` int64 values, set by :class:`recon_env.team.BatchedTeam`).
 """
 
 from __future__ import annotations
@@ -20,13 +20,10 @@ N_FLOAT_PARAMS = 15
 ) = range(10)  # fmt: skip
 N_INT_PARAMS = 10
 # Switches of the fused outputs of a step (recon_env.kernels.outputs.team_outputs_kernel):
-# what to compute (the UGV autopilot, the UGV / UAV observations, the UGV / UAV built-in
-# rewards) and the configuration's I_COMP, I_OWN_CURRENT, I_CPA.
-(
-    O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD, O_COMP, O_OWN_CURRENT,
-    O_CPA,
-) = range(8)  # fmt: skip
-N_OUTPUT_FLAGS = 8
+# what to compute: the UGV autopilot, the UGV / UAV observations, the UGV / UAV built-in
+# rewards.
+O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD = range(5)
+N_OUTPUT_FLAGS = 5
 
 # Reward weights packed for the kernels (recon_env.hooks): UAVOrbitReward, UGVFlockReward.
 UAV_REWARD_PARAMS = ("w_radius", "w_near_miss", "near_miss_radius", "w_collision",

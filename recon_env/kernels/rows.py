@@ -25,7 +25,19 @@ from recon_env.kernels.equations import (
     ugv_accel_finish,
     ugv_pair_term,
 )
-from recon_env.kernels.params import P_A, P_KAPPA, P_RC, P_RD, P_T, P_V, uav_offsets, ugv_offsets
+from recon_env.kernels.params import (
+    I_COMP,
+    I_CPA,
+    I_OWN_CURRENT,
+    P_A,
+    P_KAPPA,
+    P_RC,
+    P_RD,
+    P_T,
+    P_V,
+    uav_offsets,
+    ugv_offsets,
+)
 
 
 # ---------------------------------------------------------------------- UGV
@@ -204,11 +216,19 @@ def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
 
 
 # ---------------------------------------------------------------------- batched kernels
+# Kernels over the core's state take its groups (recon_env.core.KernelState): tables, graph,
+# uav, faults, params (see recon_env.kernels.step).
 @Kernel
-def ugv_obs_kernel(out, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg, own_current):
+def ugv_obs_kernel(
+    out,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    prm, ip,
+):  # fmt: skip
     """out (B, N, D): the default UGV observations."""
     B, N = pos.shape[0], pos.shape[1]
     G = deg.shape[0]
+    own_current = ip[I_OWN_CURRENT] != 0
     for b in numba.prange(B):
         gb = graph_index(b, G)
         for i in range(N):
@@ -219,9 +239,15 @@ def ugv_obs_kernel(out, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, de
 
 
 @Kernel
-def uav_obs_kernel(out, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_c):
+def uav_obs_kernel(
+    out,
+    pos, prev_pos, heading, chat, prev_chat, d,
+    alive_ugv, alive, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+):  # fmt: skip
     """out (B, M, D): the default UAV observations."""
     B, M = pos.shape[0], pos.shape[1]
+    V, R_c = prm[P_V], prm[P_RC]
     for c in numba.prange(_chunks(B)):
         cs = np.empty((M, 2))
         start, stop = _chunk(c, B)
@@ -233,12 +259,16 @@ def uav_obs_kernel(out, pos, prev_pos, heading, chat, prev_chat, alive, d, V, R_
 
 @Kernel
 def ugv_reference_kernel(
-    out, k, pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm, comp
+    out,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    prm, ip,
 ):  # fmt: skip
     """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the
     default observations (:func:`ugv_accel_state`)."""
     B, N = pos.shape[0], pos.shape[1]
     G = deg.shape[0]
+    own_current, comp = ip[I_OWN_CURRENT] != 0, ip[I_COMP] != 0
     for b in numba.prange(B):
         gb = graph_index(b, G)
         for i in range(N):
@@ -250,11 +280,15 @@ def ugv_reference_kernel(
 
 @Kernel
 def uav_reference_kernel(
-    omega, active, pos, prev_pos, heading, chat, prev_chat, alive, d, prm, cpa
+    omega, active,
+    pos, prev_pos, heading, chat, prev_chat, d,
+    alive_ugv, alive, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
 ):  # fmt: skip
     """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
     computed from the default observations (:func:`uav_rate_state`)."""
     B, M = pos.shape[0], pos.shape[1]
+    cpa = ip[I_CPA] != 0
     for c in numba.prange(_chunks(B)):
         cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)

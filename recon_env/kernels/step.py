@@ -138,32 +138,52 @@ def broadcast_env(
         chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
 
 
+# The core's state as the kernels take it, group by group (recon_env.core.KernelState):
+# tables  k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force
+# graph   nbr, rev, deg, order
+# uav     uav_pos, uav_prev_pos, heading, chat, prev_chat, d
+# uav_table  uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat
+# actuation  pending
+# faults  alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at
+# params  prm, ip
 @Kernel
 def broadcast_kernel(
     envs,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
-    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
-    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
+    alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+    chat, chat_prev_view,
 ):  # fmt: skip
-    """:func:`broadcast_env` in the environments ``envs``."""
+    """:func:`broadcast_env` in the environments ``envs`` (int64): the state groups tables,
+    graph, uav_table, faults, params, then the outputs chat, chat_prev_view (B, 2)."""
     for e in numba.prange(envs.shape[0]):
         broadcast_env(
             envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
             uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
-            fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+            fail_at, lost_at, uav_prev_chat, prm, ip, chat, chat_prev_view,
         )  # fmt: skip
 
 
 @Kernel
 def advance_kernel(
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order, alive_ugv,
-    uav_pos, heading, pending, alive_uav, channel_bad, fault_key, uav_tvel, uav_tcen,
-    uav_tstamp, fail_at, lost_at, chat, alpha, omega, prm, ip,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    uav_pos, uav_prev_pos, heading, chat, prev_chat, d,
+    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
+    pending,
+    alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+    alpha, omega,
     k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
     chat_n, chat_prev_view_n,
 ):  # fmt: skip
     """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
-    (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass."""
+    (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass.
+
+    Arguments: every state group (see above), the actions alpha (B, N, 2), omega (B, M),
+    then the arrays of step k+1 it fills."""
     for b in numba.prange(pos.shape[0]):
         step_env(
             b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
