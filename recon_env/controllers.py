@@ -102,7 +102,7 @@ class CoreAutopilot:
         """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
         st = core.kernel_state
         omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
-        kn.uav_reference_kernel(core.B, omega, active, *st.uav, *st.faults, *st.params)
+        kn.uav_reference_kernel(core.B, omega, active, *st.uav, *st.params)
         return omega, active
 
 

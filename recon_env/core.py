@@ -397,7 +397,7 @@ class KernelState(NamedTuple):
 
     tables: tuple  # the UGVs' TDMA tables and true state
     graph: tuple  # slot form of the graph and the TDMA order
-    uav: tuple  # what the UAVs fly and see
+    uav: tuple  # what the UAVs fly and see, and which of them fly (F6)
     uav_table: tuple  # the UAVs' TDMA table and c_hat(k-1)
     actuation: tuple  # commands waiting to be applied (actuation_latency)
     faults: tuple  # docs/faults.md state
@@ -427,11 +427,10 @@ class ReconCore:
         "tables": ("k", "ugv_pos", "ugv_vel", "ugv_cen", "slot_pos", "slot_vel", "slot_cen",
                    "slot_stamp", "in_force"),
         "graph": ("nbr", "rev", "deg", "order"),
-        "uav": ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d"),
+        "uav": ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d", "uav_alive"),
         "uav_table": ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp", "uav_prev_chat"),
         "actuation": ("uav_pending",),
-        "faults": ("ugv_alive", "uav_alive", "channel_bad", "fault_key", "ugv_fail_at",
-                   "uav_lost_at"),
+        "faults": ("ugv_alive", "channel_bad", "fault_key", "ugv_fail_at", "uav_lost_at"),
         "params": ("prm", "ip"),
     }  # fmt: skip
 
@@ -543,7 +542,7 @@ class ReconCore:
         st = self.kernel_state
         kn.broadcast_kernel(
             len(envs), np.ascontiguousarray(envs, dtype=np.int64), *st.tables, *st.graph,
-            *st.uav_table, *st.faults, *st.params, chat, prev_chat,
+            *st.uav, *st.uav_table, *st.faults, *st.params, chat, prev_chat,
         )  # fmt: skip
         self._set_views(chat, prev_chat)
 
@@ -711,13 +710,5 @@ class ReconCore:
         what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
         st = self.kernel_state
         kn.team_outputs_kernel(
-            self.B,
-            *st.tables,
-            *st.graph,
-            *st.uav,
-            *st.faults,
-            *st.params,
-            uav_omega,
-            flags,
-            *out,
+            self.B, *st.tables, *st.graph, *st.uav, *st.params, uav_omega, flags, *out
         )

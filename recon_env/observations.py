@@ -188,5 +188,5 @@ class OnBoardObserver:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
         st = core.kernel_state
         obs = np.empty((core.B, core.M, self.uav_dim))
-        kn.uav_obs_kernel(core.B, obs, *st.uav, *st.faults, *st.params)
+        kn.uav_obs_kernel(core.B, obs, *st.uav, *st.params)
         return obs

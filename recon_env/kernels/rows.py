@@ -217,7 +217,7 @@ def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
 
 # ---------------------------------------------------------------------- batched kernels
 # Kernels over the core's state take its groups (recon_env.core.KernelState): tables, graph,
-# uav, faults, params (see recon_env.kernels.step).
+# uav, params (see recon_env.kernels.step).
 @Kernel
 def ugv_obs_kernel(
     out,
@@ -241,8 +241,7 @@ def ugv_obs_kernel(
 @Kernel
 def uav_obs_kernel(
     out,
-    pos, prev_pos, heading, chat, prev_chat, d,
-    alive_ugv, alive, channel_bad, fault_key, fail_at, lost_at,
+    pos, prev_pos, heading, chat, prev_chat, d, alive,
     prm, ip,
 ):  # fmt: skip
     """out (B, M, D): the default UAV observations."""
@@ -281,8 +280,7 @@ def ugv_reference_kernel(
 @Kernel
 def uav_reference_kernel(
     omega, active,
-    pos, prev_pos, heading, chat, prev_chat, d,
-    alive_ugv, alive, channel_bad, fault_key, fail_at, lost_at,
+    pos, prev_pos, heading, chat, prev_chat, d, alive,
     prm, ip,
 ):  # fmt: skip
     """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those

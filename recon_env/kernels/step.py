@@ -141,23 +141,24 @@ def broadcast_env(
 # The core's state as the kernels take it, group by group (recon_env.core.KernelState):
 # tables  k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force
 # graph   nbr, rev, deg, order
-# uav     uav_pos, uav_prev_pos, heading, chat, prev_chat, d
+# uav     uav_pos, uav_prev_pos, heading, chat, prev_chat, d, alive_uav
 # uav_table  uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat
 # actuation  pending
-# faults  alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at
+# faults  alive_ugv, channel_bad, fault_key, fail_at, lost_at
 # params  prm, ip
 @Kernel
 def broadcast_kernel(
     envs,
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     nbr, rev, deg, order,
+    uav_pos, uav_prev_pos, heading, chat_now, prev_chat, d, alive_uav,
     uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
-    alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at,
+    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
     prm, ip,
     chat, chat_prev_view,
 ):  # fmt: skip
     """:func:`broadcast_env` in the environments ``envs`` (int64): the state groups tables,
-    graph, uav_table, faults, params, then the outputs chat, chat_prev_view (B, 2)."""
+    graph, uav, uav_table, faults, params, then the outputs chat, chat_prev_view (B, 2)."""
     for e in numba.prange(envs.shape[0]):
         broadcast_env(
             envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
@@ -170,10 +171,10 @@ def broadcast_kernel(
 def advance_kernel(
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     nbr, rev, deg, order,
-    uav_pos, uav_prev_pos, heading, chat, prev_chat, d,
+    uav_pos, uav_prev_pos, heading, chat, prev_chat, d, alive_uav,
     uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
     pending,
-    alive_ugv, alive_uav, channel_bad, fault_key, fail_at, lost_at,
+    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
     prm, ip,
     alpha, omega,
     k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
