@@ -93,16 +93,14 @@ class CoreAutopilot:
 
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 2) reference accelerations [m/s^2] (M3-M7)."""
-        st = core.kernel_state
         out = np.empty((core.B, core.N, 2))
-        kn.ugv_reference_kernel(core.B, out, *st.tables, *st.graph, *st.params)
+        kn.ugv_reference_kernel(core.B, out, *core.kernel_args("ugv_reference"))
         return out
 
     def uav(self, core: ReconCore) -> tuple[np.ndarray, np.ndarray]:
         """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
-        st = core.kernel_state
         omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
-        kn.uav_reference_kernel(core.B, omega, active, *st.uav, *st.params)
+        kn.uav_reference_kernel(core.B, omega, active, *core.kernel_args("uav"))
         return omega, active
 
 

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping, Sequence
+from operator import attrgetter
 from typing import ClassVar, NamedTuple
 
 import numpy as np
@@ -384,26 +385,6 @@ class FusedOutputs(NamedTuple):
     uav_w: np.ndarray  # UAV reward weights (recon_env.kernels.UAV_REWARD_PARAMS)
 
 
-class KernelState(NamedTuple):
-    """The core's state as the kernels take it: groups of arrays in the order of the kernels'
-    parameters (:mod:`recon_env.kernels.step`), built by :attr:`ReconCore.kernel_state` once
-    per set of arrays (a step swaps them) and shared by every kernel call until then.
-
-    The kernels receive the groups unpacked (``kernel(B, *state.tables, *state.graph, ...)``):
-    numba dispatches a namedtuple of arrays about twice as slowly as the same arrays given
-    positionally (about 22 us against 10 us for 40 arrays on the project machine). Field
-    names of each group: :data:`ReconCore.KERNEL_GROUPS`.
-    """
-
-    tables: tuple  # the UGVs' TDMA tables and true state
-    graph: tuple  # slot form of the graph and the TDMA order
-    uav: tuple  # what the UAVs fly and see, and which of them fly (F6)
-    uav_table: tuple  # the UAVs' TDMA table and c_hat(k-1)
-    actuation: tuple  # commands waiting to be applied (actuation_latency)
-    faults: tuple  # docs/faults.md state
-    params: tuple  # the configuration packed (kernel_params)
-
-
 class ReconCore:
     """Batched state and dynamics of B independent environments of one configuration.
 
@@ -422,16 +403,36 @@ class ReconCore:
         "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at", "channel_bad", "fault_key",
     )  # fmt: skip
     GRAPH = ("nbr", "rev", "deg", "_adjacency")
-    # The attributes in each group of KernelState, in the order of the kernels' parameters.
-    KERNEL_GROUPS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "tables": ("k", "ugv_pos", "ugv_vel", "ugv_cen", "slot_pos", "slot_vel", "slot_cen",
-                   "slot_stamp", "in_force"),
-        "graph": ("nbr", "rev", "deg", "order"),
-        "uav": ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d", "uav_alive"),
-        "uav_table": ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp", "uav_prev_chat"),
-        "actuation": ("uav_pending",),
-        "faults": ("ugv_alive", "channel_bad", "fault_key", "ugv_fail_at", "uav_lost_at"),
-        "params": ("prm", "ip"),
+    # The state each kernel takes, by attribute name, in the order of its parameters
+    # (recon_env.kernels): built from these groups of the state, once per step and kernel
+    # (kernel_args), and passed positionally: numba dispatches a namedtuple of arrays about
+    # twice as slowly as the same arrays given one by one (22 us against 10 us for 40).
+    TABLES = (
+        "k",
+        "ugv_pos",
+        "ugv_vel",
+        "ugv_cen",
+        "slot_pos",
+        "slot_vel",
+        "slot_cen",
+        "slot_stamp",
+        "in_force",
+    )  # the UGVs' TDMA tables and true state
+    GRAPH_SLOTS = ("nbr", "rev", "deg", "order")  # the graph in slot form, the TDMA order
+    UAV = ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d", "uav_alive")
+    UAV_TABLE = ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp")  # the UAVs' TDMA table
+    ACTUATION = ("uav_pending",)  # commands waiting to be applied (actuation_latency)
+    FAULTS = ("ugv_alive", "channel_bad", "fault_key", "ugv_fail_at", "uav_lost_at")
+    PARAMS = ("prm", "ip")  # the configuration packed (kernel_params)
+    KERNEL_ARGS: ClassVar[dict[str, tuple[str, ...]]] = {
+        "broadcast": (*TABLES, *GRAPH_SLOTS, *UAV_TABLE, "uav_prev_chat", "uav_alive", *FAULTS,
+                      *PARAMS),
+        "advance": (*TABLES, *GRAPH_SLOTS, "uav_pos", "uav_heading", "chat", "uav_alive",
+                    *UAV_TABLE, *ACTUATION, *FAULTS, *PARAMS),
+        "outputs": (*TABLES, "nbr", "deg", *UAV, *PARAMS),
+        "ugv_obs": (*TABLES, "deg", *PARAMS),
+        "ugv_reference": (*TABLES, "deg", *PARAMS),
+        "uav": (*UAV, *PARAMS),  # the UAV observations and autopilot
     }  # fmt: skip
 
     def __init__(self, config: ReconConfig, batch_size: int = 1) -> None:
@@ -445,7 +446,7 @@ class ReconCore:
         self.order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,) TDMA order
         self.prm, self.ip = kernel_params(config)  # the configuration packed for the kernels
         self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
-        self._state: KernelState | None = None
+        self._args: dict[str, tuple] = {}  # kernel_args of the current arrays
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
@@ -528,7 +529,7 @@ class ReconCore:
                 arr[ids] = new[name]
                 setattr(self, name, arr)
         self._ready = True
-        self._state = None
+        self._args = {}
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -539,17 +540,16 @@ class ReconCore:
             chat, prev_chat = np.empty((self.B, 2)), np.empty((self.B, 2))
         else:
             chat, prev_chat = self.chat.copy(), self.prev_chat.copy()
-        st = self.kernel_state
         kn.broadcast_kernel(
-            len(envs), np.ascontiguousarray(envs, dtype=np.int64), *st.tables, *st.graph,
-            *st.uav, *st.uav_table, *st.faults, *st.params, chat, prev_chat,
+            len(envs), np.ascontiguousarray(envs, dtype=np.int64), *self.kernel_args("broadcast"),
+            chat, prev_chat,
         )  # fmt: skip
         self._set_views(chat, prev_chat)
 
     def _copy_alive(self) -> None:
         """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
         cfg = self.config
-        self._state = None
+        self._args = {}
         if cfg.ugv_failure is not None:
             self.ugv_alive = self.ugv_alive.copy()
         if cfg.uav_lost is not None:
@@ -557,7 +557,7 @@ class ReconCore:
 
     def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
         self.chat, self.prev_chat = chat, prev_chat
-        self._state = None
+        self._args = {}
         self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
@@ -680,11 +680,9 @@ class ReconCore:
         channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
         chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
         self._copy_alive()
-        st = self.kernel_state
         kn.advance_kernel(
-            B, *st.tables, *st.graph, *st.uav, *st.uav_table, *st.actuation, *st.faults,
-            *st.params, alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n, uav_n, heading_n,
-            pending_n, omega_n, channel_n, chat_n, prev_chat_n,
+            B, *self.kernel_args("advance"), alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n,
+            uav_n, heading_n, pending_n, omega_n, channel_n, chat_n, prev_chat_n,
         )  # fmt: skip
         self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
         self.uav_prev_pos, self.uav_prev_chat = self.uav_pos, self.chat
@@ -694,21 +692,20 @@ class ReconCore:
         return alpha_n, omega_n
 
     # ------------------------------------------------------------ kernels
-    @property
-    def kernel_state(self) -> KernelState:
-        """The current arrays grouped as the kernels take them (built once per step)."""
-        if self._state is None:
+    def kernel_args(self, kernel: str) -> tuple:
+        """The current arrays a kernel takes (:data:`KERNEL_ARGS`), built once per step."""
+        args = self._args.get(kernel)
+        if args is None:
             self._check_ready()
-            self._state = KernelState(
-                *(tuple(getattr(self, n) for n in g) for g in self.KERNEL_GROUPS.values())
-            )
-        return self._state
+            args = self._args[kernel] = _ARG_GETTERS[kernel](self)
+        return args
 
     def fused_outputs(self, flags: np.ndarray, uav_omega: np.ndarray, out: FusedOutputs) -> None:
         """Fill ``out`` with the fused outputs of the current step
         (:data:`recon_env.kernels.team_outputs_kernel`): flags (N_OUTPUT_FLAGS,) int64 say
         what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
-        st = self.kernel_state
-        kn.team_outputs_kernel(
-            self.B, *st.tables, *st.graph, *st.uav, *st.params, uav_omega, flags, *out
-        )
+        kn.team_outputs_kernel(self.B, *self.kernel_args("outputs"), uav_omega, flags, *out)
+
+
+# one C-level getter per kernel, returning the tuple of its arrays
+_ARG_GETTERS = {name: attrgetter(*names) for name, names in ReconCore.KERNEL_ARGS.items()}

@@ -142,12 +142,11 @@ class World:
             raise TypeError(
                 f"World.make: fields {sorted(fields)}, expected {sorted(_WORLD_FIELDS)}"
             )
-        unknown = set(derived or ()) - _DERIVED
-        if unknown:
-            raise TypeError(f"World.make: unknown derived values {sorted(unknown)}")
         world = object.__new__(cls)
         world.__dict__.update(fields)
         if derived:
+            if not derived.keys() <= _DERIVED:
+                raise TypeError(f"World.make: unknown derived values {sorted(derived)}")
             world.__dict__["_derived"] = dict(derived)
         return world
 

@@ -179,14 +179,12 @@ class OnBoardObserver:
 
     def ugv(self, core: ReconCore) -> np.ndarray:
         """(B, N, 9 + 8 S) float64 default UGV observations."""
-        st = core.kernel_state
         obs = np.empty((core.B, core.N, self.ugv_dim))
-        kn.ugv_obs_kernel(core.B, obs, *st.tables, *st.graph, *st.params)
+        kn.ugv_obs_kernel(core.B, obs, *core.kernel_args("ugv_obs"))
         return obs
 
     def uav(self, core: ReconCore) -> np.ndarray:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
-        st = core.kernel_state
         obs = np.empty((core.B, core.M, self.uav_dim))
-        kn.uav_obs_kernel(core.B, obs, *st.uav, *st.params)
+        kn.uav_obs_kernel(core.B, obs, *core.kernel_args("uav"))
         return obs

@@ -415,23 +415,21 @@ class BatchedTeam:
         empty1 = _EMPTY[np.float64, 1]
         ugv_lim = self._api_limits["ugv"] if ugv_on else (empty1, empty1)
         uav_lim = self._api_limits["uav"] if uav_on else (empty1, empty1)
-        out = FusedOutputs(
-            ugv_ref=np.empty((B, N, 2)) if ugv_ref_on else _EMPTY[np.float64, 3],
-            uav_ref=np.empty((B, M)),
-            uav_active=np.empty((B, M), dtype=bool),
-            ugv_obs=np.empty((B, N, self._observer.ugv_dim), dt) if ugv_on else _EMPTY[dt.type, 3],
-            ugv_low=ugv_lim[0],
-            ugv_high=ugv_lim[1],
-            ugv_ages=np.empty((B, N, S) if ugv_on else (0, 0, 0), dtype=np.int64),
-            uav_obs=np.empty((B, M, self._observer.uav_dim), dt) if uav_on else _EMPTY[dt.type, 3],
-            uav_low=uav_lim[0],
-            uav_high=uav_lim[1],
-            ugv_terms=np.empty((4, B, N)),
-            uav_terms=np.empty((2, B, M)),
-            ugv_reward=np.empty((B, N)),
-            ugv_w=self._reward_w.get("ugv", empty1),
-            uav_reward=np.empty((B, M)),
-            uav_w=self._reward_w.get("uav", empty1),
+        out = FusedOutputs(  # positionally: the hot path
+            np.empty((B, N, 2)) if ugv_ref_on else _EMPTY[np.float64, 3],  # ugv_ref
+            np.empty((B, M)),  # uav_ref
+            np.empty((B, M), dtype=bool),  # uav_active
+            np.empty((B, N, self._observer.ugv_dim), dt) if ugv_on else _EMPTY[dt.type, 3],
+            *ugv_lim,
+            np.empty((B, N, S) if ugv_on else (0, 0, 0), dtype=np.int64),  # ugv_ages
+            np.empty((B, M, self._observer.uav_dim), dt) if uav_on else _EMPTY[dt.type, 3],
+            *uav_lim,
+            np.empty((4, B, N)),  # ugv_terms
+            np.empty((2, B, M)),  # uav_terms
+            np.empty((B, N)),  # ugv_reward
+            self._reward_w.get("ugv", empty1),
+            np.empty((B, M)),  # uav_reward
+            self._reward_w.get("uav", empty1),
         )
         core.fused_outputs(f, self._omega, out)
         self._ref_omega, self._ref_alpha = out.uav_ref, (out.ugv_ref if ugv_ref_on else None)

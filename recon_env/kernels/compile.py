@@ -120,7 +120,8 @@ class _KernelCacheLocator(_caching._CacheLocator):
 
     @classmethod
     def from_function(cls, py_func: Callable, py_file: str) -> _KernelCacheLocator | None:
-        if CACHE_DIR is None or not str(getattr(py_func, "__module__", "")).startswith(__package__):
+        module = str(getattr(py_func, "__module__", ""))
+        if CACHE_DIR is None or not (module == __package__ or module.startswith(__package__ + ".")):
             return None
         return cls(py_func, py_file)
 

@@ -151,7 +151,7 @@ def clip_row(out, row, low, high):
 @Kernel
 def team_outputs_kernel(
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
-    nbr, rev, deg, order,
+    nbr, deg,
     uav_pos, uav_prev_pos, heading, chat, prev_chat, d, uav_alive,
     prm, ip,
     uav_omega, flags,
@@ -160,7 +160,7 @@ def team_outputs_kernel(
     ugv_terms, uav_terms, ugv_reward, ugv_w, uav_reward, uav_w,
 ):  # fmt: skip
     """Everything a step of the APIs needs with the built-in hooks, in one pass, from the
-    core's state groups tables, graph, uav, params (:mod:`recon_env.kernels.step`);
+    core's state (``recon_env.core.ReconCore.KERNEL_ARGS["outputs"]``);
     ``flags`` (:data:`N_OUTPUT_FLAGS` int64, named ``O_*`` in
     :mod:`recon_env.kernels.params`) say what. The autopilots (:data:`ugv_reference_kernel`
     if O_UGV_AUTOPILOT; the UAV rates and avoidance flags always), the default observations

@@ -216,13 +216,12 @@ def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
 
 
 # ---------------------------------------------------------------------- batched kernels
-# Kernels over the core's state take its groups (recon_env.core.KernelState): tables, graph,
-# uav, params (see recon_env.kernels.step).
+# The kernels over the core's state take the arrays of recon_env.core.ReconCore.KERNEL_ARGS,
+# in that order.
 @Kernel
 def ugv_obs_kernel(
     out,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
-    nbr, rev, deg, order,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
     prm, ip,
 ):  # fmt: skip
     """out (B, N, D): the default UGV observations."""
@@ -259,8 +258,7 @@ def uav_obs_kernel(
 @Kernel
 def ugv_reference_kernel(
     out,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
-    nbr, rev, deg, order,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
     prm, ip,
 ):  # fmt: skip
     """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the

@@ -138,27 +138,20 @@ def broadcast_env(
         chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
 
 
-# The core's state as the kernels take it, group by group (recon_env.core.KernelState):
-# tables  k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force
-# graph   nbr, rev, deg, order
-# uav     uav_pos, uav_prev_pos, heading, chat, prev_chat, d, alive_uav
-# uav_table  uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat
-# actuation  pending
-# faults  alive_ugv, channel_bad, fault_key, fail_at, lost_at
-# params  prm, ip
+# The kernels over the core's state take the arrays of recon_env.core.ReconCore.KERNEL_ARGS,
+# in that order, then their own inputs and outputs.
 @Kernel
 def broadcast_kernel(
     envs,
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     nbr, rev, deg, order,
-    uav_pos, uav_prev_pos, heading, chat_now, prev_chat, d, alive_uav,
-    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
+    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat, alive_uav,
     alive_ugv, channel_bad, fault_key, fail_at, lost_at,
     prm, ip,
     chat, chat_prev_view,
 ):  # fmt: skip
-    """:func:`broadcast_env` in the environments ``envs`` (int64): the state groups tables,
-    graph, uav, uav_table, faults, params, then the outputs chat, chat_prev_view (B, 2)."""
+    """:func:`broadcast_env` in the environments ``envs`` (int64), then the outputs chat,
+    chat_prev_view (B, 2)."""
     for e in numba.prange(envs.shape[0]):
         broadcast_env(
             envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
@@ -171,8 +164,8 @@ def broadcast_kernel(
 def advance_kernel(
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     nbr, rev, deg, order,
-    uav_pos, uav_prev_pos, heading, chat, prev_chat, d, alive_uav,
-    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat,
+    uav_pos, heading, chat, alive_uav,
+    uav_tvel, uav_tcen, uav_tstamp,
     pending,
     alive_ugv, channel_bad, fault_key, fail_at, lost_at,
     prm, ip,
@@ -183,8 +176,8 @@ def advance_kernel(
     """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
     (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass.
 
-    Arguments: every state group (see above), the actions alpha (B, N, 2), omega (B, M),
-    then the arrays of step k+1 it fills."""
+    Arguments: the state, the actions alpha (B, N, 2), omega (B, M), then the arrays of step
+    k+1 it fills."""
     for b in numba.prange(pos.shape[0]):
         step_env(
             b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
