@@ -446,7 +446,7 @@ class ReconCore:
         self.order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,) TDMA order
         self.prm, self.ip = kernel_params(config)  # the configuration packed for the kernels
         self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
-        self._args: dict[str, tuple] = {}  # kernel_args of the current arrays
+        self._args = _ArgCache()
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
@@ -529,7 +529,7 @@ class ReconCore:
                 arr[ids] = new[name]
                 setattr(self, name, arr)
         self._ready = True
-        self._args = {}
+        self._args = _ArgCache()
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -549,7 +549,7 @@ class ReconCore:
     def _copy_alive(self) -> None:
         """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
         cfg = self.config
-        self._args = {}
+        self._args = _ArgCache()
         if cfg.ugv_failure is not None:
             self.ugv_alive = self.ugv_alive.copy()
         if cfg.uav_lost is not None:
@@ -557,7 +557,7 @@ class ReconCore:
 
     def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
         self.chat, self.prev_chat = chat, prev_chat
-        self._args = {}
+        self._args = _ArgCache()
         self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
@@ -705,6 +705,14 @@ class ReconCore:
         (:data:`recon_env.kernels.team_outputs_kernel`): flags (N_OUTPUT_FLAGS,) int64 say
         what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
         kn.team_outputs_kernel(self.B, *self.kernel_args("outputs"), uav_omega, flags, *out)
+
+
+class _ArgCache(dict):
+    """:meth:`ReconCore.kernel_args` of the current arrays. Not state: it pickles and copies
+    as an empty cache."""
+
+    def __reduce__(self) -> tuple:
+        return (_ArgCache, ())
 
 
 # one C-level getter per kernel, returning the tuple of its arrays
