@@ -260,13 +260,9 @@ def test_recon_env_never_imports_the_layers_built_on_it():
     import recon_env
 
     root = Path(recon_env.__file__).parent
-    # recon_env/benchmark.py is being split into a package on another branch (issue 16,
-    # item 1), which removes its imports of baselines; it is checked once that lands.
-    skip = {root / "benchmark.py"}
     offenders = {
         f"{path.relative_to(root.parent)}: {name}"
         for path in sorted(root.rglob("*.py"))
-        if path not in skip
         for name in _imported_modules(path)
         if name.split(".")[0] in ("baselines", "training")
     }
