@@ -20,10 +20,10 @@ $(VENV)/.installed: $(VENV)/.created pyproject.toml constraints.txt
 	$(PIP) -e .
 	touch $@
 
-# torch first, pinned (the CPU build on this machine's disk), then the dev, train and rllib extras.
+# torch first, pinned (the CPU build on this machine's disk), then the dev, train, rllib and marl extras.
 $(VENV)/.dev: $(VENV)/.installed
 	$(PIP) torch==2.13.0
-	$(PIP) -e ".[dev,train,rllib]"
+	$(PIP) -e ".[dev,train,rllib,marl]"
 	touch $@
 
 venv: $(VENV)/.installed

@@ -1,0 +1,271 @@
+"""A native batched TorchRL environment over the task layer (:class:`recon_env.team.BatchedTeam`).
+
+:class:`ReconTorchRLEnv` is a :class:`torchrl.envs.EnvBase` with ``batch_size=[n_envs]``, laid
+out like TorchRL's ``VmasEnv``: one nested entry per learner group, every tensor of a group
+shaped ``[n_envs, n_agents, ...]``. With N UGVs and M UAVs:
+
+==========================================  ============================  ==================
+key                                         shape                         dtype
+==========================================  ============================  ==================
+``("uav", "observation")``                  ``[n_envs, M, D_uav]``        float32
+``("uav", "action")``                       ``[n_envs, M, 1]`` in [-1, 1]  float32
+``("uav", "reward")``                       ``[n_envs, M, 1]``            float32
+``("uav", "mask")``                         ``[n_envs, M]``               bool
+``("uav", "done" | "terminated" | ...)``    ``[n_envs, M, 1]``            bool
+``("ugv", ...)``                            ``[n_envs, N, ...]``, action 2
+``"state"``                                 ``[n_envs, 6 N + 4 M + 3]``   float32
+``"done"``, ``"terminated"``, ``"truncated"``  ``[n_envs, 1]``             bool
+==========================================  ============================  ==================
+
+- **Observations** are :meth:`BatchedTeam.api_observations` (the observation hook's, made
+  finite, clipped into its Box, float32), shared with numpy through ``torch.from_numpy``.
+- **Actions** are normalized to [-1, 1] (scaled to +-omega_max, +-alpha_max inside the team);
+  finite actions outside are clipped, NaN or inf raise ``ValueError`` naming the agent.
+- **state** is :meth:`ReconParallelEnv.state` for every environment
+  (:func:`recon_env.state.global_state`), for centralized critics.
+- **mask** is True for an agent that is still acting: False from the step at which a UGV
+  fails (``ugv_failure``) or a UAV is lost (``uav_lost``, docs/faults.md). The actions of a
+  masked agent are ignored (anything, NaN included, is accepted and replaced by 0, as the
+  ParallelEnv does for an agent that left), its reward is 0, and its episode goes on with the
+  others: a failure does not end the episode (a TorchRL ``done`` would reset it). Trainers
+  drop masked samples (``training.marl`` does).
+- **done**: ``truncated`` after ``episode_steps`` steps, ``terminated`` on a collision with
+  ``terminate_on_collision=True``; the group entries repeat the environment's for each agent
+  (``done = terminated | truncated``; ``truncated`` is False where ``terminated``).
+- **Partial resets**: ``reset(td)`` with a ``"_reset"`` entry (``[n_envs, 1]``, or a group's
+  ``[n_envs, n, 1]``, any agent of an environment resetting it) resets those environments
+  only, as TorchRL's collectors and ``rollout(break_when_any_done=False)`` do.
+- **Seeding**: environment b draws its initial states from ``numpy.random.default_rng(seed +
+  b)`` at its first reset and continues that generator at its later resets, so the first
+  episode of environment b is ``ReconParallelEnv.reset(seed=seed + b)``'s (the same mapping as
+  :class:`recon_env.sb3.ReconVecEnv`). ``set_seed(s)`` replaces the generators for the next
+  reset; ``seed=None`` draws fresh entropy (kept in :attr:`seed`).
+
+Example::
+
+    from recon_env.torchrl import ReconTorchRLEnv
+    env = ReconTorchRLEnv(n_envs=64, learners=("uav",), seed=0)  # UGVs on autopilot
+    td = env.rollout(100)  # random actions, [64, 100]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from recon_env.config import ReconConfig
+from recon_env.hooks import GROUPS
+from recon_env.rollout import resolve_seed
+from recon_env.state import global_state, state_limits
+from recon_env.team import ACTION_DIM, BatchedTeam
+
+
+def _bool_spec(*shape: int) -> Categorical:
+    return Categorical(n=2, shape=torch.Size(shape), dtype=torch.bool)
+
+
+class ReconTorchRLEnv(EnvBase):
+    """The recon team as a batched TorchRL environment (see the module doc for the layout).
+
+    Parameters
+    ----------
+    n_envs: number of environments stepped together (the batch size).
+    learners: groups acting through the ``action`` entries, any of ``("ugv", "uav")``; the
+        others fly on their reference controllers inside the team.
+    config: a :class:`ReconConfig` (default: the paper preset); ``**fields`` are applied to
+        it (unknown names raise ``TypeError``).
+    seed: base seed (environment b uses ``seed + b``); None draws one.
+    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
+    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
+        :class:`BatchedTeam`.
+    device: where the tensors are put (the simulation runs on the CPU).
+    """
+
+    _batch_locked = True
+
+    def __init__(
+        self,
+        n_envs: int = 1,
+        learners: Iterable[str] | str = GROUPS,
+        config: ReconConfig | None = None,
+        seed: int | None = None,
+        *,
+        observation_fn: Any = None,
+        reward_fn: Any = None,
+        terminate_on_collision: bool = False,
+        ugv_collision_radius: float = 0.05,
+        uav_collision_radius: float = 0.02,
+        device: Any = "cpu",
+        **fields: Any,
+    ) -> None:
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        cfg = ReconConfig.paper() if config is None else config
+        if not isinstance(cfg, ReconConfig):
+            raise TypeError(f"config must be a ReconConfig, got {type(cfg).__name__}")
+        self.config = cfg.replace(**fields) if fields else cfg
+        self.n_envs = int(n_envs)
+        super().__init__(device=device, batch_size=torch.Size([self.n_envs]))
+        self.team = BatchedTeam(
+            self.config,
+            self.n_envs,
+            learners=learners,
+            observation_fn=observation_fn,
+            reward_fn=reward_fn,
+            normalize_actions=True,
+            terminate_on_collision=terminate_on_collision,
+            ugv_collision_radius=ugv_collision_radius,
+            uav_collision_radius=uav_collision_radius,
+            observation_dtype=np.float32,
+        )
+        self.learners = self.team.learners
+        empty = [g for g in self.learners if not self.team.names[g]]
+        if empty:
+            raise ValueError(f"learner group(s) {empty} have no agents in this configuration")
+        #: group -> agent names (TorchRL's ``group_map`` convention)
+        self.group_map = {g: list(self.team.names[g]) for g in self.learners}
+        self.n_agents = {g: len(names) for g, names in self.group_map.items()}
+        self._state_limits = state_limits(self.config)
+        self._faults = self.config.ugv_failure is not None or self.config.uav_lost is not None
+        self._make_specs()
+        self.seed = resolve_seed(seed)
+        self._rngs = self._make_rngs(self.seed)
+        self._acting: dict[str, np.ndarray] = {}
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        B = self.n_envs
+        boxes = self.team.observation_fn.spaces(self.config)
+        obs: dict[str, Any] = {}
+        act: dict[str, Any] = {}
+        rew: dict[str, Any] = {}
+        done: dict[str, Any] = {key: _bool_spec(B, 1) for key in ("done", "terminated", "truncated")}
+        for g in self.learners:
+            n, box = self.n_agents[g], boxes[g]
+            low = torch.as_tensor(np.asarray(box.low, dtype=np.float32))
+            high = torch.as_tensor(np.asarray(box.high, dtype=np.float32))
+            obs[g] = Composite(
+                observation=Bounded(
+                    low.expand(B, n, -1), high.expand(B, n, -1), dtype=torch.float32
+                ),
+                mask=_bool_spec(B, n),
+                shape=(B, n),
+            )
+            act[g] = Composite(
+                action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[g]), dtype=torch.float32),
+                shape=(B, n),
+            )
+            rew[g] = Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32), shape=(B, n))
+            done[g] = Composite(
+                {key: _bool_spec(B, n, 1) for key in ("done", "terminated", "truncated")},
+                shape=(B, n),
+            )
+        s_low, s_high = (torch.as_tensor(a) for a in self._state_limits)
+        obs["state"] = Bounded(s_low.expand(B, -1), s_high.expand(B, -1), dtype=torch.float32)
+        self.full_observation_spec = Composite(obs, shape=(B,))
+        self.full_action_spec = Composite(act, shape=(B,))
+        self.full_reward_spec = Composite(rew, shape=(B,))
+        self.full_done_spec = Composite(done, shape=(B,))
+
+    # ------------------------------------------------------------------ seeding
+    def _make_rngs(self, base: int) -> list[np.random.Generator]:
+        return [np.random.default_rng(base + b) for b in range(self.n_envs)]
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.seed = resolve_seed(seed)
+        self._rngs = self._make_rngs(self.seed)
+
+    # ------------------------------------------------------------------ episode
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        ids = None if self.team.world is None else self._reset_ids(tensordict)
+        if ids is None:
+            self.team.reset(self._rngs)
+        elif ids.size:
+            self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
+        self._acting = self._alive()
+        B = self.n_envs
+        zeros = torch.zeros(B, 1, dtype=torch.bool)
+        return self._output(zeros, zeros, zeros, rewards=None)
+
+    def _reset_ids(self, tensordict: TensorDictBase | None) -> np.ndarray | None:
+        """The environments to reset (None: all) from the ``_reset`` entries."""
+        if tensordict is None:
+            return None
+        flags = None
+        for key in ("_reset", *((g, "_reset") for g in self.learners)):
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            v = value.reshape(self.n_envs, -1).any(-1)
+            flags = v if flags is None else flags | v
+        if flags is None:
+            return None
+        return np.flatnonzero(flags.cpu().numpy())
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        team = self.team
+        actions = {}
+        for g in self.learners:
+            a = tensordict.get((g, "action")).detach().cpu().numpy()
+            if self._faults:  # a failed agent's action (anything) is ignored
+                a = np.where(self._acting[g][..., None], a, 0.0)
+            actions[g] = a
+        team.step(actions)
+        rewards = team.rewards()
+        truncated, terminated = team.truncated(), team.terminated()
+        term = torch.from_numpy(terminated[:, None])
+        trunc = torch.from_numpy((truncated & ~terminated)[:, None])
+        out = self._output(term | trunc, term, trunc, rewards)
+        if self._faults:
+            self._acting = self._alive()
+        return out
+
+    def _alive(self) -> dict[str, np.ndarray]:
+        core = self.team.core
+        alive = {"ugv": core.ugv_alive, "uav": core.uav_alive}
+        return {g: np.array(alive[g], dtype=bool) for g in self.learners}
+
+    def _output(
+        self,
+        done: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        rewards: dict[str, np.ndarray] | None,
+    ) -> TensorDictBase:
+        team, B = self.team, self.n_envs
+        obs = team.api_observations()
+        alive = self._alive() if self._faults else None
+        out: dict[str, Any] = {
+            "state": torch.from_numpy(global_state(team.core, self.config, self._state_limits)),
+            "done": done,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+        for g in self.learners:
+            n = self.n_agents[g]
+            entry: dict[str, Any] = {
+                "observation": torch.from_numpy(obs[g]),
+                "mask": torch.from_numpy(alive[g])
+                if alive is not None
+                else torch.ones(B, n, dtype=torch.bool),
+                "done": done.unsqueeze(1).expand(B, n, 1).clone(),
+                "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
+                "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
+            }
+            if rewards is not None:
+                r = rewards[g]
+                if self._faults:  # no reward for an agent that was not acting in this step
+                    r = np.where(self._acting[g], r, 0.0)
+                entry["reward"] = torch.from_numpy(r.astype(np.float32)).unsqueeze(-1)
+            out[g] = TensorDict(entry, batch_size=(B, n))
+        td = TensorDict(out, batch_size=(B,))
+        return td if self.device == torch.device("cpu") else td.to(self.device)
+
+
+__all__ = ["ReconTorchRLEnv"]
