@@ -145,7 +145,8 @@ class ReconTorchRLEnv(EnvBase):
         obs: dict[str, Any] = {}
         act: dict[str, Any] = {}
         rew: dict[str, Any] = {}
-        done: dict[str, Any] = {key: _bool_spec(B, 1) for key in ("done", "terminated", "truncated")}
+        keys = ("done", "terminated", "truncated")
+        done: dict[str, Any] = {key: _bool_spec(B, 1) for key in keys}
         for g in self.learners:
             n, box = self.n_agents[g], boxes[g]
             low = torch.as_tensor(np.asarray(box.low, dtype=np.float32))
@@ -163,7 +164,7 @@ class ReconTorchRLEnv(EnvBase):
             )
             rew[g] = Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32), shape=(B, n))
             done[g] = Composite(
-                {key: _bool_spec(B, n, 1) for key in ("done", "terminated", "truncated")},
+                {key: _bool_spec(B, n, 1) for key in keys},
                 shape=(B, n),
             )
         s_low, s_high = (torch.as_tensor(a) for a in self._state_limits)

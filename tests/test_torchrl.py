@@ -51,7 +51,7 @@ def test_bad_arguments():
     env.reset()
     td = _random_actions(env, np.random.default_rng(0))
     td["uav", "action"][1, 2, 0] = float("nan")
-    with pytest.raises(ValueError, match="uav_2.*environment 1"):
+    with pytest.raises(ValueError, match=r"uav_2.*environment 1"):
         env.step(td)
 
 
@@ -156,7 +156,8 @@ def test_seeding_is_deterministic():
     b = ReconTorchRLEnv(n_envs=2, learners=("uav",), seed=99, **SHORT)
     b.set_seed(0)
     torch.testing.assert_close(a.reset(), b.reset())
-    assert not torch.equal(a.reset()["state"], ReconTorchRLEnv(2, ("uav",), seed=1).reset()["state"])
+    other = ReconTorchRLEnv(2, ("uav",), seed=1, **SHORT).reset()
+    assert not torch.equal(a.reset()["state"], other["state"])
 
 
 def test_failed_agents_masked_and_actions_ignored():
