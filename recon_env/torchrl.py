@@ -50,6 +50,7 @@ Example::
 
 from __future__ import annotations
 
+import time
 from collections.abc import Iterable
 from typing import Any
 
@@ -137,6 +138,9 @@ class ReconTorchRLEnv(EnvBase):
         self.seed = resolve_seed(seed)
         self._rngs = self._make_rngs(self.seed)
         self._acting: dict[str, np.ndarray] = {}
+        self._last: dict[str, Any] = {}
+        #: None, or a dict accumulating step_arrays' time split (seconds)
+        self.timings: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ specs
     def _make_specs(self) -> None:
@@ -184,12 +188,7 @@ class ReconTorchRLEnv(EnvBase):
 
     # ------------------------------------------------------------------ episode
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
-        ids = None if self.team.world is None else self._reset_ids(tensordict)
-        if ids is None:
-            self.team.reset(self._rngs)
-        elif ids.size:
-            self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
-        self._acting = self._alive()
+        self.reset_arrays(self._reset_ids(tensordict))
         B = self.n_envs
         zeros = torch.zeros(B, 1, dtype=torch.bool)
         return self._output(zeros, zeros, zeros, rewards=None)
@@ -210,22 +209,68 @@ class ReconTorchRLEnv(EnvBase):
         return np.flatnonzero(flags.cpu().numpy())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        team = self.team
-        actions = {}
-        for g in self.learners:
-            a = tensordict.get((g, "action")).detach().cpu().numpy()
-            if self._faults:  # a failed agent's action (anything) is ignored
-                a = np.where(self._acting[g][..., None], a, 0.0)
-            actions[g] = a
+        actions = {g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.learners}
+        self.step_arrays(actions)
+        term = torch.from_numpy(self._last["terminated"][:, None])
+        trunc = torch.from_numpy(self._last["truncated"][:, None])
+        return self._output(term | trunc, term, trunc, self._last["reward"])
+
+    def step_arrays(self, actions: dict[str, np.ndarray]) -> dict[str, Any]:
+        """One step from numpy actions {group: (n_envs, n, dim)} in [-1, 1], without
+        TensorDicts (what :meth:`step` does underneath; trainers that keep their own buffers
+        call it directly). Returns ``{"observation": {group: (n_envs, n, D) float32},
+        "reward": {group: (n_envs, n) float64}, "mask": {group: (n_envs, n) bool},
+        "terminated", "truncated": (n_envs,) bool}`` (the arrays of this step; ``truncated``
+        is False where ``terminated``). The state is :meth:`state_array`. With
+        :attr:`timings` a dict, adds the seconds spent in ``"simulate"`` (the team's step:
+        physics, radio, autopilots, fused outputs) and ``"hooks"`` (observation and reward
+        hooks outside the fused pass, clipping, casting)."""
+        team, timings = self.team, self.timings
+        t0 = time.perf_counter() if timings is not None else 0.0
+        if self._faults:  # a failed agent's action (anything) is ignored
+            actions = {
+                g: np.where(self._acting[g][..., None], actions[g], 0.0) for g in self.learners
+            }
         team.step(actions)
+        t1 = time.perf_counter() if timings is not None else 0.0
         rewards = team.rewards()
-        truncated, terminated = team.truncated(), team.terminated()
-        term = torch.from_numpy(terminated[:, None])
-        trunc = torch.from_numpy((truncated & ~terminated)[:, None])
-        out = self._output(term | trunc, term, trunc, rewards)
-        if self._faults:
+        obs = team.api_observations()
+        if self._faults:  # no reward for an agent that was not acting in this step
+            rewards = {g: np.where(self._acting[g], r, 0.0) for g, r in rewards.items()}
             self._acting = self._alive()
-        return out
+        truncated, terminated = team.truncated(), team.terminated()
+        self._last = {
+            "observation": obs,
+            "reward": rewards,
+            "mask": self._mask_arrays(),
+            "terminated": terminated,
+            "truncated": truncated & ~terminated,
+        }
+        if timings is not None:
+            t2 = time.perf_counter()
+            timings["simulate"] = timings.get("simulate", 0.0) + (t1 - t0)
+            timings["hooks"] = timings.get("hooks", 0.0) + (t2 - t1)
+        return self._last
+
+    def reset_arrays(self, env_ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Reset all environments (None) or those in ``env_ids``; returns the observations
+        {group: (n_envs, n, D) float32} of every environment (:meth:`reset` underneath)."""
+        if env_ids is None or self.team.world is None:
+            self.team.reset(self._rngs)
+        elif len(env_ids):
+            ids = np.asarray(env_ids, dtype=np.int64)
+            self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
+        self._acting = self._alive()
+        return self.team.api_observations()
+
+    def state_array(self) -> np.ndarray:
+        """(n_envs, 6 N + 4 M + 3) float32: the global state now (:func:`global_state`)."""
+        return global_state(self.team.core, self.config, self._state_limits)
+
+    def _mask_arrays(self) -> dict[str, np.ndarray]:
+        if self._faults:
+            return {g: a.copy() for g, a in self._acting.items()}
+        return {g: np.ones((self.n_envs, self.n_agents[g]), dtype=bool) for g in self.learners}
 
     def _alive(self) -> dict[str, np.ndarray]:
         core = self.team.core
@@ -239,11 +284,11 @@ class ReconTorchRLEnv(EnvBase):
         truncated: torch.Tensor,
         rewards: dict[str, np.ndarray] | None,
     ) -> TensorDictBase:
-        team, B = self.team, self.n_envs
-        obs = team.api_observations()
-        alive = self._alive() if self._faults else None
+        B = self.n_envs
+        obs = self.team.api_observations()
+        mask = self._mask_arrays()
         out: dict[str, Any] = {
-            "state": torch.from_numpy(global_state(team.core, self.config, self._state_limits)),
+            "state": torch.from_numpy(self.state_array()),
             "done": done,
             "terminated": terminated,
             "truncated": truncated,
@@ -252,18 +297,13 @@ class ReconTorchRLEnv(EnvBase):
             n = self.n_agents[g]
             entry: dict[str, Any] = {
                 "observation": torch.from_numpy(obs[g]),
-                "mask": torch.from_numpy(alive[g])
-                if alive is not None
-                else torch.ones(B, n, dtype=torch.bool),
+                "mask": torch.from_numpy(mask[g]),
                 "done": done.unsqueeze(1).expand(B, n, 1).clone(),
                 "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
                 "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
             }
             if rewards is not None:
-                r = rewards[g]
-                if self._faults:  # no reward for an agent that was not acting in this step
-                    r = np.where(self._acting[g], r, 0.0)
-                entry["reward"] = torch.from_numpy(r.astype(np.float32)).unsqueeze(-1)
+                entry["reward"] = torch.from_numpy(rewards[g].astype(np.float32)).unsqueeze(-1)
             out[g] = TensorDict(entry, batch_size=(B, n))
         td = TensorDict(out, batch_size=(B,))
         return td if self.device == torch.device("cpu") else td.to(self.device)
