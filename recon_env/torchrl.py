@@ -242,7 +242,7 @@ class ReconTorchRLEnv(EnvBase):
         self._last = {
             "observation": obs,
             "reward": rewards,
-            "mask": self._mask_arrays(),
+            "mask": self.mask_arrays(),
             "terminated": terminated,
             "truncated": truncated & ~terminated,
         }
@@ -267,7 +267,8 @@ class ReconTorchRLEnv(EnvBase):
         """(n_envs, 6 N + 4 M + 3) float32: the global state now (:func:`global_state`)."""
         return global_state(self.team.core, self.config, self._state_limits)
 
-    def _mask_arrays(self) -> dict[str, np.ndarray]:
+    def mask_arrays(self) -> dict[str, np.ndarray]:
+        """{group: (n_envs, n) bool}: the agents acting now (False once failed or lost)."""
         if self._faults:
             return {g: a.copy() for g, a in self._acting.items()}
         return {g: np.ones((self.n_envs, self.n_agents[g]), dtype=bool) for g in self.learners}
@@ -286,7 +287,7 @@ class ReconTorchRLEnv(EnvBase):
     ) -> TensorDictBase:
         B = self.n_envs
         obs = self.team.api_observations()
-        mask = self._mask_arrays()
+        mask = self.mask_arrays()
         out: dict[str, Any] = {
             "state": torch.from_numpy(self.state_array()),
             "done": done,
