@@ -1,7 +1,8 @@
 """Multi-agent PPO (IPPO and MAPPO) for the UAV and UGV groups on the native batched TorchRL env.
 
     python -m training.marl --algo mappo --groups uav \
-        --config training/configs/uav_mappo_fast.json --out runs/uav_mappo [--resume runs/uav_mappo/checkpoints/last.pt] [--set field=value ...]
+        --config training/configs/uav_mappo_fast.json --out runs/uav_mappo \
+        [--resume runs/uav_mappo/checkpoints/last.pt] [--set field=value ...]
 
 One file in the spirit of cleanrl and TorchRL's multi-agent PPO tutorial. Precedence:
 :class:`MarlConfig` defaults < ``--config`` JSON < the flags. ``--out`` receives
