@@ -1,0 +1,231 @@
+"""BenchMARL tasks for the recon team, over the native batched :class:`ReconTorchRLEnv`.
+
+Three tasks of the task family ``recon`` (:class:`ReconTask`), each with a YAML config shipped in
+``recon_env/benchmarl/conf/task/recon/`` (fields: :class:`ReconTaskConfig`):
+
+- ``recon/uav_orbit`` (:attr:`ReconTask.UAV_ORBIT`): the UAVs learn, the UGVs fly on autopilot;
+- ``recon/ugv_flock`` (:attr:`ReconTask.UGV_FLOCK`): the UGVs learn, the UAVs on autopilot;
+- ``recon/team`` (:attr:`ReconTask.TEAM`): both groups learn (BenchMARL groups ``ugv``, ``uav``).
+
+They are registered the way BenchMARL's own task families are (the enum in
+``benchmarl.environments.tasks``, every task in ``task_config_registry`` as
+``"recon/<task>"``, the config dataclass in ``_task_class_registry``) when this module is
+imported. BenchMARL's standard experiment runs them:
+
+    python -m recon_env.benchmarl algorithm=mappo task=recon/uav_orbit
+    python -m recon_env.benchmarl algorithm=ippo task=recon/ugv_flock
+    python -m recon_env.benchmarl algorithm=masac task=recon/team
+
+(``benchmarl/run.py``'s Hydra entry point with this package's tasks on the search path; every
+BenchMARL override works, e.g. ``experiment.max_n_frames=200000 task.episode_steps=500``), or
+from Python::
+
+    from benchmarl.algorithms import MappoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+    from recon_env.benchmarl import ReconTask
+
+    Experiment(
+        task=ReconTask.UAV_ORBIT.get_from_yaml(),
+        algorithm_config=MappoConfig.get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=ExperimentConfig.get_from_yaml(),
+    ).run()
+
+The environment gives BenchMARL each group's ``observation`` as the model input, the global
+``state`` as the state of centralized critics (MAPPO, MASAC, ...), the per-agent ``mask`` of
+failed agents as info, continuous actions in [-1, 1]. Seeding: BenchMARL's seed s gives
+environment b the initial draws of ``ReconParallelEnv.reset(seed=s + b)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from benchmarl.environments import Task, TaskClass
+from benchmarl.utils import DEVICE_TYPING, _read_yaml_config
+from torchrl.data import Composite
+from torchrl.envs import EnvBase
+
+from recon_env.config import ReconConfig
+from recon_env.hooks import GROUPS
+
+CONF_DIR = Path(__file__).resolve().parent / "conf"
+ENV_NAME = "recon"
+
+
+@dataclass(frozen=True)
+class ReconTaskConfig:
+    """A recon task: learners (groups acting; the others on autopilot), episode_steps (the
+    episode length, truncation), observation (hook name: ``default`` | ``uav_body``), reward
+    (``default`` = the team reward | ``uav_shaped``), reward_weights (of the UAV reward term),
+    terminate_on_collision, overrides (other :class:`ReconConfig` fields of the paper
+    preset)."""
+
+    learners: tuple[str, ...] = ("uav",)
+    episode_steps: int = 1000
+    observation: str = "default"
+    reward: str = "default"
+    reward_weights: dict[str, float] = field(default_factory=dict)
+    terminate_on_collision: bool = False
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        learners = (self.learners,) if isinstance(self.learners, str) else tuple(self.learners)
+        if not learners or any(g not in GROUPS for g in learners):
+            raise ValueError(f"ReconTaskConfig.learners: groups of {GROUPS}, got {self.learners!r}")
+        object.__setattr__(self, "learners", tuple(g for g in GROUPS if g in learners))
+        if self.observation not in ("default", "uav_body"):
+            raise ValueError(
+                f"ReconTaskConfig.observation: 'default' or 'uav_body', got {self.observation!r}"
+            )
+        if self.reward not in ("default", "uav_shaped"):
+            raise ValueError(
+                f"ReconTaskConfig.reward: 'default' or 'uav_shaped', got {self.reward!r}"
+            )
+        for name in ("reward_weights", "overrides"):
+            value = getattr(self, name)
+            if not isinstance(value, dict):
+                raise ValueError(f"ReconTaskConfig.{name}: a mapping, got {value!r}")
+            object.__setattr__(self, name, dict(value))
+        self.recon_config()  # validates episode_steps and the overrides
+        self.reward_fn()
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> ReconTaskConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"ReconTaskConfig: unknown fields {unknown}; valid: {sorted(names)}")
+        return cls(**d)
+
+    def recon_config(self) -> ReconConfig:
+        fields = {k: tuple(v) if isinstance(v, list) else v for k, v in self.overrides.items()}
+        return ReconConfig.paper(**fields, episode_steps=self.episode_steps)
+
+    def reward_fn(self) -> Any:
+        from recon_env.hooks import TeamReward, UAVOrbitReward
+
+        if self.reward == "uav_shaped":
+            from training.rewards import ShapedUAVReward
+
+            return TeamReward(uav=ShapedUAVReward(**self.reward_weights))
+        return TeamReward(uav=UAVOrbitReward(**self.reward_weights))
+
+
+class ReconClass(TaskClass):
+    """How BenchMARL builds a recon task's environments and reads their specs."""
+
+    def __init__(self, name: str, config: dict[str, Any]) -> None:
+        super().__init__(name=name, config=config)
+        self.task_config = ReconTaskConfig.from_dict(dict(config))
+
+    def get_env_fun(
+        self,
+        num_envs: int,
+        continuous_actions: bool,
+        seed: int | None,
+        device: DEVICE_TYPING,
+    ) -> Any:
+        if not continuous_actions:
+            raise ValueError("recon tasks have continuous actions only")
+        tc = copy.deepcopy(self.task_config)
+
+        def make() -> EnvBase:
+            import recon_env.body_frame  # noqa: F401  (registers "uav_body")
+            from recon_env.torchrl import ReconTorchRLEnv
+
+            return ReconTorchRLEnv(
+                n_envs=num_envs,
+                learners=tc.learners,
+                config=tc.recon_config(),
+                seed=seed,
+                observation_fn=tc.observation,
+                reward_fn=tc.reward_fn(),
+                terminate_on_collision=tc.terminate_on_collision,
+                device=device,
+            )
+
+        return make
+
+    def supports_continuous_actions(self) -> bool:
+        return True
+
+    def supports_discrete_actions(self) -> bool:
+        return False
+
+    def has_render(self, env: EnvBase) -> bool:
+        return False
+
+    def max_steps(self, env: EnvBase) -> int:
+        return int(env.config.episode_steps)
+
+    def group_map(self, env: EnvBase) -> dict[str, list[str]]:
+        return env.group_map
+
+    def observation_spec(self, env: EnvBase) -> Composite:
+        spec = env.full_observation_spec_unbatched.clone()
+        del spec["state"]
+        for g in self.group_map(env):
+            del spec[(g, "mask")]
+        return spec
+
+    def info_spec(self, env: EnvBase) -> Composite | None:
+        spec = env.full_observation_spec_unbatched.clone()
+        del spec["state"]
+        for g in self.group_map(env):
+            del spec[(g, "observation")]
+        return spec
+
+    def state_spec(self, env: EnvBase) -> Composite | None:
+        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
+
+    def action_spec(self, env: EnvBase) -> Composite:
+        return env.full_action_spec_unbatched
+
+    def action_mask_spec(self, env: EnvBase) -> Composite | None:
+        return None
+
+    @staticmethod
+    def env_name() -> str:
+        return ENV_NAME
+
+
+class ReconTask(Task):
+    """The recon tasks (``recon/uav_orbit``, ``recon/ugv_flock``, ``recon/team``)."""
+
+    UAV_ORBIT = None
+    UGV_FLOCK = None
+    TEAM = None
+
+    @staticmethod
+    def associated_class() -> type[ReconClass]:
+        return ReconClass
+
+    def get_from_yaml(self, path: str | None = None) -> ReconClass:
+        """The task with its YAML config (default: the one shipped in this package)."""
+        if path is None:
+            path = str(CONF_DIR / "task" / ENV_NAME / f"{self.name.lower()}.yaml")
+        return self.get_task(config=_read_yaml_config(path))
+
+
+def register() -> None:
+    """Add the recon family to BenchMARL's registries (idempotent; done at import)."""
+    from benchmarl import environments as envs
+
+    if ReconTask not in envs.tasks:
+        envs.tasks.append(ReconTask)
+    for task in ReconTask:
+        full = f"{ENV_NAME}/{task.name.lower()}"
+        envs.task_config_registry[full] = task
+        envs._task_class_registry[full.replace("/", "_")] = ReconTaskConfig
+
+
+register()
+
+__all__ = ["CONF_DIR", "ReconClass", "ReconTask", "ReconTaskConfig", "register"]

@@ -1,0 +1,9 @@
+# recon/uav_orbit: the UAVs learn to orbit the UGVs' centroid; the UGVs fly on their reference
+# controller (autopilot). Fields: recon_env.benchmarl.ReconTaskConfig.
+learners: [uav]
+episode_steps: 1000
+observation: default
+reward: default
+reward_weights: {}
+terminate_on_collision: false
+overrides: {}

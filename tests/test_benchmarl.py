@@ -1,0 +1,108 @@
+"""BenchMARL tasks of recon_env.benchmarl: registration, configs, and a tiny experiment each."""
+
+from __future__ import annotations
+
+import sys
+
+import pytest
+
+pytest.importorskip("benchmarl")
+
+from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig  # noqa: E402
+from benchmarl.environments import task_config_registry  # noqa: E402
+from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
+from benchmarl.models import MlpConfig  # noqa: E402
+
+from recon_env.benchmarl import CONF_DIR, ReconTask, ReconTaskConfig  # noqa: E402
+
+
+def tiny_experiment_config(tmp_path, on_policy: bool = True) -> ExperimentConfig:
+    cfg = ExperimentConfig.get_from_yaml()
+    cfg.max_n_frames = 8
+    cfg.on_policy_collected_frames_per_batch = 4
+    cfg.on_policy_n_envs_per_worker = 2
+    cfg.on_policy_n_minibatch_iters = 1
+    cfg.on_policy_minibatch_size = 4
+    cfg.off_policy_collected_frames_per_batch = 4
+    cfg.off_policy_n_envs_per_worker = 2
+    cfg.off_policy_n_optimizer_steps = 1
+    cfg.off_policy_train_batch_size = 4
+    cfg.off_policy_memory_size = 64
+    cfg.evaluation = True
+    cfg.evaluation_interval = 4
+    cfg.evaluation_episodes = 1
+    cfg.render = False
+    cfg.loggers = ["csv"]
+    cfg.create_json = False
+    cfg.save_folder = str(tmp_path)
+    cfg.checkpoint_at_end = False
+    return cfg
+
+
+def test_tasks_registered_like_benchmarl_tasks():
+    for name in ("uav_orbit", "ugv_flock", "team"):
+        assert task_config_registry[f"recon/{name}"] is ReconTask[name.upper()]
+        assert (CONF_DIR / "task" / "recon" / f"{name}.yaml").is_file()
+    learners = {t: ReconTask[t].get_from_yaml().task_config.learners for t in ReconTask.__members__}
+    assert learners == {"UAV_ORBIT": ("uav",), "UGV_FLOCK": ("ugv",), "TEAM": ("ugv", "uav")}
+    with pytest.raises(ValueError, match="unknown fields"):
+        ReconTask.UAV_ORBIT.get_task({"learners": ["uav"], "episode_step": 3})
+    with pytest.raises(ValueError, match="learners"):
+        ReconTaskConfig(learners=("tank",))
+
+
+@pytest.mark.parametrize(
+    ("task", "algo"),
+    [
+        (ReconTask.UAV_ORBIT, MappoConfig),
+        (ReconTask.UGV_FLOCK, IppoConfig),
+        (ReconTask.TEAM, MappoConfig),
+        (ReconTask.UAV_ORBIT, MasacConfig),
+    ],
+)
+def test_tiny_experiment(tmp_path, task, algo):
+    t = task.get_from_yaml()
+    t.config["episode_steps"] = 3  # episodes end inside the run: partial resets are exercised
+    t = task.get_task(t.config)
+    exp = Experiment(
+        task=t,
+        algorithm_config=algo.get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=tiny_experiment_config(tmp_path),
+    )
+    env = exp.test_env
+    assert set(exp.group_map) == set(t.task_config.learners)
+    if algo is MappoConfig:
+        assert exp.state_spec is not None and "state" in exp.state_spec.keys()
+    exp.run()
+    assert exp.total_frames >= 8
+    env.close()
+
+
+def test_hydra_entry_point(tmp_path, monkeypatch):
+    """The documented command: python -m recon_env.benchmarl algorithm=... task=recon/..."""
+    import runpy
+
+    monkeypatch.chdir(tmp_path)
+    argv = [
+        "recon_env.benchmarl",
+        "algorithm=ippo",
+        "task=recon/uav_orbit",
+        "task.episode_steps=3",
+        "experiment.max_n_frames=4",
+        "experiment.on_policy_collected_frames_per_batch=4",
+        "experiment.on_policy_n_envs_per_worker=2",
+        "experiment.on_policy_minibatch_size=4",
+        "experiment.on_policy_n_minibatch_iters=1",
+        "experiment.evaluation=false",
+        "experiment.loggers=[csv]",
+        "experiment.create_json=false",
+        f"experiment.save_folder={tmp_path}",
+        f"hydra.run.dir={tmp_path}/hydra",
+    ]
+    monkeypatch.setattr(sys, "argv", argv)
+    runpy.run_module("recon_env.benchmarl", run_name="__main__")  # raises on any failure
+    runs = list(tmp_path.glob("ippo_uav_orbit_mlp__*"))
+    assert len(runs) == 1 and any(runs[0].rglob("*.csv"))
