@@ -141,3 +141,30 @@ def test_command_line(tmp_path, capsys):
     assert "agent-steps" in capsys.readouterr().out
     with pytest.raises(SystemExit, match="groups"):
         main(["--groups", "tank", "--config", str(cfg), "--out", str(out)])
+
+
+def test_training_throughput_quick(tmp_path):
+    """benchmarks/training_throughput.py --quick: every trainer measured, the documented keys."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = tmp_path / "tt.json"
+    subprocess.run(
+        [sys.executable, str(root / "benchmarks" / "training_throughput.py"), "--quick"]
+        + ["--json", str(out)],
+        check=True,
+        cwd=root,
+        capture_output=True,
+        timeout=600,
+    )
+    res = json.loads(out.read_text())
+    for key in ("update_ceiling", "sb3", "marl", "benchmarl"):
+        assert res[f"{key}_agent_steps_per_s"] > 0
+    assert res["rllib_agent_steps_per_s"] is None and "rllib" in res["skipped"]
+    for name in ("marl", "sb3", "benchmarl"):
+        split = res["split_s"][name]
+        assert set(split) == {"environment", "hooks", "rollout_inference", "update", "total"}
+        assert split["update"] > 0 and split["environment"] > 0
+    assert 0 < res["marl_over_ceiling"]

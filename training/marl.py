@@ -84,7 +84,9 @@ class MarlConfig:
 
     Run: algo (``ippo`` | ``mappo``), groups (learning groups; the others on autopilot),
     total_frames (environment steps summed over the ``n_envs`` environments; agent-steps are
-    frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads.
+    frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads,
+    numba_threads (threads of the simulator's parallel kernels, None = numba's default: all
+    cores; 1 by default, see :func:`set_threads`).
     Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
     ``episode_steps``), observation (hook: ``default`` | ``uav_body``), reward (``default`` =
     the team reward, or ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with
@@ -106,6 +108,7 @@ class MarlConfig:
     rollout_steps: int = 64
     seed: int = 0
     torch_threads: int = 1
+    numba_threads: int | None = 1
     # environment
     env_overrides: dict[str, Any] = field(default_factory=dict)
     observation: str = "default"
@@ -152,6 +155,9 @@ class MarlConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 fail(name, f"must be an int >= 1, got {v!r}")
+        nt = self.numba_threads
+        if nt is not None and (isinstance(nt, bool) or not isinstance(nt, int) or nt < 1):
+            fail("numba_threads", f"None or an int >= 1, got {nt!r}")
         for name in ("minibatch_size",):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -273,6 +279,24 @@ class MarlConfig:
 
 def _config_fields(overrides: dict[str, Any]) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
+def set_threads(tc: MarlConfig) -> None:
+    """torch's intra-op threads and the simulator's numba threads, chosen deliberately.
+
+    The networks are small (64x64): one torch thread does a forward/backward pass of a
+    4096-sample minibatch in a few ms, more threads mostly add synchronization. The
+    simulator's parallel kernels (B >= 32) start numba's thread pool at every call; on a
+    2-core machine shared with other work that start costs more than the kernels (measured
+    at 93 ms instead of 6 ms per step of 64 environments under a load of 10), so one thread
+    is the default. Collection and update alternate, so they never compete for cores.
+    """
+    import numba
+    import torch
+
+    torch.set_num_threads(tc.torch_threads)
+    if tc.numba_threads is not None:
+        numba.set_num_threads(min(tc.numba_threads, numba.config.NUMBA_NUM_THREADS))
 
 
 # ---------------------------------------------------------------------- networks
@@ -503,7 +527,7 @@ class Trainer:
         import baselines.learned  # noqa: F401  (registers the "uav_body" observation)
         from recon_env.torchrl import ReconTorchRLEnv
 
-        torch.set_num_threads(tc.torch_threads)
+        set_threads(tc)
         torch.manual_seed(tc.seed)
         self.tc = tc
         self.env = ReconTorchRLEnv(
@@ -965,6 +989,7 @@ def train(
             "update": round(trainer.timings["update"], 3),
         },
         "torch_threads": tc.torch_threads,
+        "numba_threads": tc.numba_threads,
         "command": command or "",
         "evaluations": history,
     }
@@ -980,7 +1005,6 @@ def update_ceiling(tc: MarlConfig, iterations: int = 2) -> float:
     import torch
     from tensordict import TensorDict
 
-    torch.set_num_threads(tc.torch_threads)
     trainer = Trainer(tc)
     S_total, t_total = 0, 0.0
     for g, lr in trainer.learners.items():

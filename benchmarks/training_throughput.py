@@ -1,0 +1,394 @@
+"""Training throughput on one task, all trainers in one run (issue 12).
+
+    python benchmarks/training_throughput.py [--quick] [--json FILE] [--time-to-orbit]
+
+Task: the UAV group of the paper preset (M = 4 UAVs, UGVs on autopilot), 1000-step training
+episodes, the SB3 recipe's body-frame observation and shaped reward
+(``training/configs/uav_mappo_fast.json``). Network: MLP 64x64 (tanh) actor and critic. The
+same sizes wherever they apply: ``n_envs`` environments x ``rollout_steps`` steps per
+iteration, ``n_epochs`` epochs over minibatches of ``minibatch_size`` agent-samples.
+
+Measured, in agent-steps per second (one agent acting once; an environment step of M UAVs
+is M agent-steps), collection plus update, after one warm-up iteration:
+
+- ``update_ceiling_agent_steps_per_s``: the new trainer's update alone (its networks, its
+  TorchRL ClipPPOLoss and epochs on random data of an iteration's size, no environment);
+- ``marl_agent_steps_per_s``: ``training.marl`` (MAPPO) end to end;
+- ``sb3_agent_steps_per_s``: stable-baselines3 PPO on :class:`recon_env.sb3.ReconVecEnv`
+  with VecNormalize, as ``training.train`` runs it;
+- ``benchmarl_agent_steps_per_s``: BenchMARL's MAPPO experiment on ``recon/uav_orbit``
+  (:mod:`recon_env.benchmarl`, the native batched env);
+- ``rllib_agent_steps_per_s``: RLlib PPO (``training.rllib_train``: both groups learn, its only
+  mode; per agent-step of all 11 agents), not in ``--quick``.
+
+``null`` where not run (and ``skipped`` says why). ``split_s`` gives for every trainer where its
+wall time went: ``environment`` (the team's step: physics, radio, autopilots, the fused
+outputs), ``hooks`` (observation and reward hooks outside the fused pass, clipping and
+casting), ``rollout_inference`` (the rest of collection: policy forward passes, sampling,
+buffers), ``update`` (advantages and the gradient steps). ``--time-to-orbit`` also trains the
+fast UAV run from scratch (``training/configs/uav_mappo_fast.json``) and reports its training
+wall time to an on-orbit fraction >= 0.95 on the 20 held-out seeds (``time_to_on_orbit_s``).
+``--quick`` (tiny sizes, a test runs it) finishes in well under a minute.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+FAST_CONFIG = ROOT / "training" / "configs" / "uav_mappo_fast.json"
+KEYS = (
+    "update_ceiling_agent_steps_per_s",
+    "sb3_agent_steps_per_s",
+    "marl_agent_steps_per_s",
+    "benchmarl_agent_steps_per_s",
+    "rllib_agent_steps_per_s",
+)
+
+
+def base_config(quick: bool) -> Any:
+    from training.marl import MarlConfig
+
+    d = json.loads(FAST_CONFIG.read_text())
+    d.update(tensorboard=False, eval_every=0, stop_at_on_orbit=None)
+    if quick:
+        d.update(n_envs=8, rollout_steps=8, minibatch_size=128, n_epochs=2)
+    return MarlConfig.from_dict(d)
+
+
+def instrument_team(team: Any, timings: dict[str, float]) -> None:
+    """Accumulate the team's step (``environment``) and its hooks' outputs (``hooks``)."""
+    for name, key in (
+        ("step", "environment"),
+        ("reset", "environment"),
+        ("api_observations", "hooks"),
+        ("rewards", "hooks"),
+    ):
+        orig = getattr(team, name)
+
+        def wrapped(*args: Any, _orig: Any = orig, _key: str = key, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return _orig(*args, **kwargs)
+            finally:
+                timings[_key] = timings.get(_key, 0.0) + time.perf_counter() - t0
+
+        setattr(team, name, wrapped)
+
+
+def _split(total: float, env: float, hooks: float, update: float) -> dict[str, float]:
+    return {
+        "environment": round(env, 3),
+        "hooks": round(hooks, 3),
+        "rollout_inference": round(max(total - env - hooks - update, 0.0), 3),
+        "update": round(update, 3),
+        "total": round(total, 3),
+    }
+
+
+# ---------------------------------------------------------------------- trainers
+def measure_update_ceiling(tc: Any) -> dict[str, Any]:
+    from training.marl import update_ceiling
+
+    return {"agent_steps_per_s": round(update_ceiling(tc), 1)}
+
+
+def measure_marl(tc: Any, iterations: int) -> dict[str, Any]:
+    from training.marl import Trainer
+
+    tr = Trainer(tc)
+    tr.iterate()  # warm-up
+    tr.env.timings.clear()
+    for k in tr.timings:
+        tr.timings[k] = 0.0
+    f0 = tr.frames
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        tr.iterate()
+    wall = time.perf_counter() - t0
+    agent_steps = (tr.frames - f0) * tc.agent_steps_per_frame()
+    env_t = tr.env.timings
+    update = tr.timings["advantage"] + tr.timings["update"]
+    return {
+        "agent_steps_per_s": round(agent_steps / wall, 1),
+        "agent_steps": agent_steps,
+        "split_s": _split(wall, env_t.get("simulate", 0.0), env_t.get("hooks", 0.0), update),
+    }
+
+
+def measure_sb3(tc: Any, iterations: int) -> dict[str, Any]:
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    import recon_env.body_frame  # noqa: F401  (registers "uav_body")
+    from recon_env.sb3 import make_vec_env
+    from training.marl import set_threads
+
+    set_threads(tc)  # the same threads for every trainer
+    venv = make_vec_env(
+        "uav",
+        tc.n_envs,
+        tc.env_config(),
+        tc.reward_fn(),
+        tc.seed,
+        observation_fn=tc.observation,
+    )
+    timings: dict[str, float] = {}
+    instrument_team(venv.team, timings)
+    venv = VecNormalize(venv, norm_obs=True, norm_reward=True, gamma=tc.gamma)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=tc.rollout_steps,
+        batch_size=tc.minibatch_size,
+        n_epochs=tc.n_epochs,
+        learning_rate=tc.learning_rate,
+        gamma=tc.gamma,
+        gae_lambda=tc.gae_lambda,
+        clip_range=tc.clip_epsilon,
+        policy_kwargs={"net_arch": list(tc.hidden), "activation_fn": torch.nn.Tanh},
+        device="cpu",
+        seed=tc.seed,
+        verbose=0,
+    )
+    per_iter = tc.rollout_steps * venv.num_envs
+    update = {"s": 0.0}
+    orig_train = model.train
+
+    def timed_train() -> None:
+        t0 = time.perf_counter()
+        orig_train()
+        update["s"] += time.perf_counter() - t0
+
+    model.train = timed_train
+    model.learn(per_iter)  # warm-up
+    timings.clear()
+    update["s"] = 0.0
+    t0 = time.perf_counter()
+    model.learn(per_iter * iterations, reset_num_timesteps=False)
+    wall = time.perf_counter() - t0
+    agent_steps = per_iter * iterations
+    return {
+        "agent_steps_per_s": round(agent_steps / wall, 1),
+        "agent_steps": agent_steps,
+        "split_s": _split(
+            wall, timings.get("environment", 0.0), timings.get("hooks", 0.0), update["s"]
+        ),
+    }
+
+
+def measure_benchmarl(tc: Any, iterations: int, folder: Path) -> dict[str, Any]:
+    import torch
+    from benchmarl.algorithms import MappoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import MlpConfig
+
+    from recon_env.benchmarl import ReconTask
+    from training.marl import set_threads
+
+    set_threads(tc)
+    folder.mkdir(parents=True, exist_ok=True)
+    task = ReconTask.UAV_ORBIT.get_from_yaml()
+    cfg = dict(task.config)
+    cfg.update(
+        episode_steps=tc.env_config().episode_steps,
+        observation=tc.observation,
+        reward=tc.reward,
+        reward_weights=dict(tc.reward_weights),
+    )
+    task = ReconTask.UAV_ORBIT.get_task(cfg)
+    M = tc.env_config().n_uav
+    frames = tc.n_envs * tc.rollout_steps  # BenchMARL counts environment steps
+    ec = ExperimentConfig.get_from_yaml()
+    ec.on_policy_collected_frames_per_batch = frames
+    ec.on_policy_n_envs_per_worker = tc.n_envs
+    # minibatches of minibatch_size agent-samples = minibatch_size / M environment steps
+    ec.on_policy_minibatch_size = max(tc.minibatch_size // M, 1)
+    ec.on_policy_n_minibatch_iters = tc.n_epochs * max(frames // ec.on_policy_minibatch_size, 1)
+    ec.max_n_frames = frames * (iterations + 1)
+    ec.lr, ec.gamma = tc.learning_rate, tc.gamma
+    ec.evaluation, ec.render, ec.loggers, ec.create_json = False, False, [], False
+    ec.checkpoint_at_end, ec.save_folder = False, str(folder)
+    model = MlpConfig.get_from_yaml()
+    model.num_cells, model.activation_class = list(tc.hidden), torch.nn.Tanh
+    algo = MappoConfig.get_from_yaml()
+    exp = Experiment(
+        task=task,
+        algorithm_config=algo,
+        model_config=model,
+        critic_model_config=model,
+        seed=tc.seed,
+        config=ec,
+    )
+    base = exp.collector.env
+    while hasattr(base, "base_env"):
+        base = base.base_env
+    timings: dict[str, float] = {}
+    instrument_team(base.team, timings)
+    marks: list[tuple[float, dict[str, float], float]] = []
+    update = {"s": 0.0}
+    orig_loop, orig_process = exp._optimizer_loop, exp.algorithm.process_batch
+
+    def timed(fn: Any) -> Any:
+        def inner(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                update["s"] += time.perf_counter() - t0
+                marks.append((time.perf_counter(), dict(timings), update["s"]))
+
+        return inner
+
+    exp._optimizer_loop = timed(orig_loop)
+    exp.algorithm.process_batch = timed(orig_process)
+    t0 = time.perf_counter()
+    exp.run()
+    wall_all = time.perf_counter() - t0
+    # drop the first iteration (warm-up): its update ends at the first mark of iteration 1
+    per_iter_marks = max(len(marks) // (iterations + 1), 1)
+    t_w, env_w, up_w = marks[per_iter_marks - 1]
+    wall = t0 + wall_all - t_w
+    env = timings.get("environment", 0.0) - env_w.get("environment", 0.0)
+    hooks = timings.get("hooks", 0.0) - env_w.get("hooks", 0.0)
+    agent_steps = frames * iterations * M
+    return {
+        "agent_steps_per_s": round(agent_steps / wall, 1),
+        "agent_steps": agent_steps,
+        "split_s": _split(wall, env, hooks, update["s"] - up_w),
+    }
+
+
+def measure_rllib(iterations: int, folder: Path) -> dict[str, Any]:
+    from training.rllib_train import RLlibTrainConfig, train
+
+    cfg = RLlibTrainConfig(
+        iterations=iterations + 1,
+        episode_steps=1000,
+        num_env_runners=0,
+        train_batch_size=4096,
+        minibatch_size=512,
+        num_epochs=5,
+        eval_every=0,
+        checkpoint_every=0,
+        num_cpus=2,
+        out=str(folder),
+    )
+    train(cfg)
+    lines = [json.loads(x) for x in (folder / "progress.jsonl").read_text().splitlines()]
+    first, last = lines[0], lines[-1]
+    env_steps = last["env_steps"] - first["env_steps"]
+    wall = last["wall_s"] - first["wall_s"]
+    agents = 11  # both groups of the paper preset act at every step
+    return {
+        "agent_steps_per_s": round(env_steps * agents / wall, 1),
+        "agent_steps": env_steps * agents,
+        "note": "both groups learn (training.rllib_train's only mode); split not instrumented",
+    }
+
+
+def time_to_orbit(folder: Path) -> dict[str, Any]:
+    from training.marl import MarlConfig, train
+
+    tc = MarlConfig.from_json(FAST_CONFIG)
+    info = train(tc, folder)
+    return {
+        "marl_s": info["time_to_target_s"],
+        "marl_frames": info["frames"],
+        "marl_final_on_orbit": info["evaluations"][-1]["learned"]["uav_on_orbit_fraction"],
+        "seeds": len(tc.eval_seeds),
+    }
+
+
+# ---------------------------------------------------------------------- main
+def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
+    tc = base_config(quick)
+    iterations = 1 if quick else 5
+    result: dict[str, Any] = dict.fromkeys(KEYS)
+    result.update(
+        {
+            "quick": quick,
+            "task": "uav group, paper preset, M = 4, UGVs on autopilot",
+            "settings": {
+                "n_envs": tc.n_envs,
+                "rollout_steps": tc.rollout_steps,
+                "n_epochs": tc.n_epochs,
+                "minibatch_size": tc.minibatch_size,
+                "hidden": list(tc.hidden),
+                "observation": tc.observation,
+                "reward": tc.reward,
+                "torch_threads": tc.torch_threads,
+                "numba_threads": tc.numba_threads,
+                "iterations_timed": iterations,
+            },
+            "split_s": {},
+            "skipped": {},
+            "time_to_on_orbit_s": None,
+            "load_average_before": list(os.getloadavg()),
+        }
+    )
+    t_start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp_path = Path(tmp)
+        runs = {
+            "update_ceiling": lambda: measure_update_ceiling(tc),
+            "marl": lambda: measure_marl(tc, iterations),
+            "sb3": lambda: measure_sb3(tc, iterations),
+            "benchmarl": lambda: measure_benchmarl(tc, iterations, tmp_path / "benchmarl"),
+        }
+        if with_rllib:
+            runs["rllib"] = lambda: measure_rllib(iterations, tmp_path / "rllib")
+        else:
+            result["skipped"]["rllib"] = "not in --quick (Ray start-up); run without --quick"
+        for name, fn in runs.items():
+            try:
+                res = fn()
+            except ImportError as exc:  # an extra that is not installed
+                result["skipped"][name] = f"not installed: {exc}"
+                continue
+            result[f"{name}_agent_steps_per_s"] = res["agent_steps_per_s"]
+            if "split_s" in res:
+                result["split_s"][name] = res["split_s"]
+            if "note" in res:
+                result["skipped"][f"{name}_note"] = res["note"]
+        if with_orbit:
+            result["time_to_on_orbit_s"] = time_to_orbit(tmp_path / "orbit")
+    ceiling, marl = result["update_ceiling_agent_steps_per_s"], result["marl_agent_steps_per_s"]
+    result["marl_over_ceiling"] = round(marl / ceiling, 3) if ceiling and marl else None
+    result["wall_s"] = round(time.perf_counter() - t_start, 1)
+    result["load_average_after"] = list(os.getloadavg())
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--quick", action="store_true", help="tiny sizes (< 60 s)")
+    p.add_argument("--json", help="write the result here")
+    p.add_argument("--no-rllib", action="store_true", help="skip RLlib (Ray)")
+    p.add_argument(
+        "--time-to-orbit", action="store_true", help="also train the fast UAV run to on-orbit"
+    )
+    args = p.parse_args(argv)
+    result = run(
+        args.quick, with_rllib=not (args.quick or args.no_rllib), with_orbit=args.time_to_orbit
+    )
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.json:
+        Path(args.json).write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
