@@ -8,12 +8,12 @@ import pytest
 
 pytest.importorskip("benchmarl")
 
-from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig  # noqa: E402
-from benchmarl.environments import task_config_registry  # noqa: E402
-from benchmarl.experiment import Experiment, ExperimentConfig  # noqa: E402
-from benchmarl.models import MlpConfig  # noqa: E402
+from benchmarl.algorithms import IppoConfig, MappoConfig, MasacConfig
+from benchmarl.environments import task_config_registry
+from benchmarl.experiment import Experiment, ExperimentConfig
+from benchmarl.models import MlpConfig
 
-from recon_env.benchmarl import CONF_DIR, ReconTask, ReconTaskConfig  # noqa: E402
+from recon_env.benchmarl import CONF_DIR, ReconTask, ReconTaskConfig
 
 
 def tiny_experiment_config(tmp_path, on_policy: bool = True) -> ExperimentConfig:
@@ -75,7 +75,7 @@ def test_tiny_experiment(tmp_path, task, algo):
     env = exp.test_env
     assert set(exp.group_map) == set(t.task_config.learners)
     if algo is MappoConfig:
-        assert exp.state_spec is not None and "state" in exp.state_spec.keys()
+        assert exp.state_spec is not None and "state" in exp.state_spec
     exp.run()
     assert exp.total_frames >= 8
     env.close()

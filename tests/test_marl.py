@@ -12,8 +12,8 @@ pytest.importorskip("torchrl")
 
 from recon_env.benchmark import run_benchmark  # noqa: E402
 from recon_env.policy_file import load_policy  # noqa: E402
-from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 from training.evaluate import GROUP_METRICS  # noqa: E402
+from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 
 TINY = {
     "n_envs": 4,
@@ -152,8 +152,13 @@ def test_training_throughput_quick(tmp_path):
     root = Path(__file__).resolve().parent.parent
     out = tmp_path / "tt.json"
     subprocess.run(
-        [sys.executable, str(root / "benchmarks" / "training_throughput.py"), "--quick"]
-        + ["--json", str(out)],
+        [
+            sys.executable,
+            str(root / "benchmarks" / "training_throughput.py"),
+            "--quick",
+            "--json",
+            str(out),
+        ],
         check=True,
         cwd=root,
         capture_output=True,
@@ -167,4 +172,4 @@ def test_training_throughput_quick(tmp_path):
         split = res["split_s"][name]
         assert set(split) == {"environment", "hooks", "rollout_inference", "update", "total"}
         assert split["update"] > 0 and split["environment"] > 0
-    assert 0 < res["marl_over_ceiling"]
+    assert res["marl_over_ceiling"] > 0
