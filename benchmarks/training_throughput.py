@@ -131,7 +131,6 @@ def measure_sb3(tc: Any, iterations: int) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    import recon_env.body_frame  # noqa: F401  (registers "uav_body")
     from recon_env.sb3 import make_vec_env
     from training.marl import set_threads
 

@@ -524,7 +524,6 @@ class Trainer:
     def __init__(self, tc: MarlConfig, seed_offset: int = 0) -> None:
         import torch
 
-        import baselines.learned  # noqa: F401  (registers the "uav_body" observation)
         from recon_env.torchrl import ReconTorchRLEnv
 
         set_threads(tc)

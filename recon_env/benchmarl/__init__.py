@@ -137,7 +137,6 @@ class ReconClass(TaskClass):
         tc = copy.deepcopy(self.task_config)
 
         def make() -> EnvBase:
-            import recon_env.body_frame  # noqa: F401  (registers "uav_body")
             from recon_env.torchrl import ReconTorchRLEnv
 
             return ReconTorchRLEnv(
