@@ -69,14 +69,11 @@ def test_tiny_run_saves_resumes_and_benchmarks(tmp_path, algo):
     assert len((out / "progress.csv").read_text().splitlines()) == 3  # header + 2 iterations
 
     # resume: continues from the checkpoint's counters up to the new budget
+    ckpt = out / "checkpoints" / "last.pt"
+    with pytest.raises(ValueError, match=r"learning_rate"):
+        train(tc.replace(learning_rate=1e-2), tmp_path / "other", resume=ckpt)
     bigger = tc.replace(total_frames=96)
-    with pytest.raises(ValueError, match="another configuration"):
-        train(bigger, tmp_path / "other", resume=out / "checkpoints" / "last.pt")
-    (out / "config.json").write_text(json.dumps(bigger.to_dict()))
-    ckpt = torch.load(out / "checkpoints" / "last.pt", weights_only=True)
-    ckpt["config"] = bigger.to_dict()
-    torch.save(ckpt, out / "checkpoints" / "last.pt")
-    info2 = train(bigger, out, resume=out / "checkpoints" / "last.pt")
+    info2 = train(bigger, out, resume=ckpt)
     assert info2["start_frames"] == 64 and info2["frames"] == 96
 
     # the saved policies load as predict(obs) policies and run in the benchmark

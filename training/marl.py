@@ -75,6 +75,10 @@ from recon_env.hooks import GROUPS
 
 ALGOS = ("ippo", "mappo")
 EVAL_SEEDS = tuple(range(1000, 1020))
+#: fields a resumed run may change (the budget, evaluation and logging)
+RESUMABLE = frozenset(
+    {"total_frames", "eval_every", "checkpoint_every", "stop_at_on_orbit", "tensorboard"}
+)
 
 
 # ---------------------------------------------------------------------- configuration
@@ -886,9 +890,13 @@ def train(
     start_state = None
     if resume is not None:
         start_state = torch.load(str(resume), map_location="cpu", weights_only=True)
-        if start_state.get("config") != tc.to_dict():
+        theirs, ours = dict(start_state.get("config") or {}), tc.to_dict()
+        fields = (set(theirs) | set(ours)) - RESUMABLE
+        changed = sorted(k for k in fields if theirs.get(k) != ours.get(k))
+        if changed:
             raise ValueError(
-                f"--resume {resume}: the checkpoint was written with another configuration"
+                f"--resume {resume}: the checkpoint was written with another configuration "
+                f"(fields {changed} differ; only {sorted(RESUMABLE)} may change)"
             )
     offset = 0 if start_state is None else int(start_state["iteration"])
     trainer = Trainer(tc, seed_offset=offset)
@@ -903,10 +911,11 @@ def train(
     history: list[dict[str, Any]] = []
     wall, eval_time, time_to_target = 0.0, 0.0, None
     last_eval, last_ckpt = trainer.frames, trainer.frames
-    training_info = {"command": command or "", "seed": tc.seed}
+    training_info: dict[str, Any] = {"command": command or "", "seed": tc.seed}
 
     def run_eval() -> dict[str, Any]:
         nonlocal analytic
+        training_info.update(frames=trainer.frames, wall_time_s=round(wall, 3))
         paths = trainer.save_policies(out, training_info)
         learned = evaluate(load_policies(paths, tc), tc)
         if analytic is None:
