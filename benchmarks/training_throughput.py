@@ -12,7 +12,8 @@ Measured, in agent-steps per second (one agent acting once; an environment step 
 is M agent-steps), collection plus update, after one warm-up iteration:
 
 - ``update_ceiling_agent_steps_per_s``: the new trainer's update alone (its networks, its
-  TorchRL ClipPPOLoss and epochs on random data of an iteration's size, no environment);
+  TorchRL ClipPPOLoss and epochs on random data of an iteration's size, no environment),
+  timed interleaved with the trainer's own iterations (so load changes hit both alike);
 - ``marl_agent_steps_per_s``: ``training.marl`` (MAPPO) end to end;
 - ``sb3_agent_steps_per_s``: stable-baselines3 PPO on :class:`recon_env.sb3.ReconVecEnv`
   with VecNormalize, as ``training.train`` runs it;
@@ -97,32 +98,41 @@ def _split(total: float, env: float, hooks: float, update: float) -> dict[str, f
 
 
 # ---------------------------------------------------------------------- trainers
-def measure_update_ceiling(tc: Any) -> dict[str, Any]:
-    from training.marl import update_ceiling
-
-    return {"agent_steps_per_s": round(update_ceiling(tc), 1)}
-
-
-def measure_marl(tc: Any, iterations: int) -> dict[str, Any]:
-    from training.marl import Trainer
+def measure_marl(tc: Any, iterations: int) -> dict[str, dict[str, Any]]:
+    """``training.marl`` end to end and its update ceiling, interleaved (one real iteration,
+    then the same update on random data of the same size, and so on) so that a change of the
+    machine's load during the run affects both alike."""
+    from training.marl import Trainer, random_batch
 
     tr = Trainer(tc)
     tr.iterate()  # warm-up
+    batches = {g: random_batch(tr, g) for g in tr.learners}
+    for g, flat in batches.items():
+        tr.update(g, flat)
     tr.env.timings.clear()
     for k in tr.timings:
         tr.timings[k] = 0.0
-    f0 = tr.frames
-    t0 = time.perf_counter()
+    wall, ceiling_wall, frames = 0.0, 0.0, 0
     for _ in range(iterations):
+        f0, t0 = tr.frames, time.perf_counter()
         tr.iterate()
-    wall = time.perf_counter() - t0
-    agent_steps = (tr.frames - f0) * tc.agent_steps_per_frame()
+        wall += time.perf_counter() - t0
+        frames += tr.frames - f0
+        t1 = time.perf_counter()
+        for g, flat in batches.items():
+            tr.update(g, flat)
+        ceiling_wall += time.perf_counter() - t1
+    agent_steps = frames * tc.agent_steps_per_frame()
+    samples = sum(int(flat.batch_size[0]) for flat in batches.values()) * iterations
     env_t = tr.env.timings
     update = tr.timings["advantage"] + tr.timings["update"]
     return {
-        "agent_steps_per_s": round(agent_steps / wall, 1),
-        "agent_steps": agent_steps,
-        "split_s": _split(wall, env_t.get("simulate", 0.0), env_t.get("hooks", 0.0), update),
+        "marl": {
+            "agent_steps_per_s": round(agent_steps / wall, 1),
+            "agent_steps": agent_steps,
+            "split_s": _split(wall, env_t.get("simulate", 0.0), env_t.get("hooks", 0.0), update),
+        },
+        "update_ceiling": {"agent_steps_per_s": round(samples / ceiling_wall, 1)},
     }
 
 
@@ -341,7 +351,6 @@ def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         tmp_path = Path(tmp)
         runs = {
-            "update_ceiling": lambda: measure_update_ceiling(tc),
             "marl": lambda: measure_marl(tc, iterations),
             "sb3": lambda: measure_sb3(tc, iterations),
             "benchmarl": lambda: measure_benchmarl(tc, iterations, tmp_path / "benchmarl"),
@@ -352,15 +361,16 @@ def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
             result["skipped"]["rllib"] = "not in --quick (Ray start-up); run without --quick"
         for name, fn in runs.items():
             try:
-                res = fn()
+                out = fn()
             except ImportError as exc:  # an extra that is not installed
                 result["skipped"][name] = f"not installed: {exc}"
                 continue
-            result[f"{name}_agent_steps_per_s"] = res["agent_steps_per_s"]
-            if "split_s" in res:
-                result["split_s"][name] = res["split_s"]
-            if "note" in res:
-                result["skipped"][f"{name}_note"] = res["note"]
+            for key, res in out.items() if name == "marl" else [(name, out)]:
+                result[f"{key}_agent_steps_per_s"] = res["agent_steps_per_s"]
+                if "split_s" in res:
+                    result["split_s"][key] = res["split_s"]
+                if "note" in res:
+                    result["skipped"][f"{key}_note"] = res["note"]
         if with_orbit:
             result["time_to_on_orbit_s"] = time_to_orbit(tmp_path / "orbit")
     ceiling, marl = result["update_ceiling_agent_steps_per_s"], result["marl_agent_steps_per_s"]

@@ -1006,37 +1006,29 @@ def train(
     return info
 
 
-def update_ceiling(tc: MarlConfig, iterations: int = 2) -> float:
-    """Agent-steps/s of the update alone: the trainer's own networks, loss and epochs on one
-    random batch of an iteration's size (``n_envs x rollout_steps x n`` per group), no
-    environment (issue 12's "update ceiling")."""
+def random_batch(trainer: Trainer, g: str) -> Any:
+    """A flat update batch of group ``g`` of an iteration's size (``n_envs x rollout_steps x
+    n`` samples) filled with random data (the update ceiling of
+    ``benchmarks/training_throughput.py`` trains on it)."""
     import torch
     from tensordict import TensorDict
 
-    trainer = Trainer(tc)
-    S_total, t_total = 0, 0.0
-    for g, lr in trainer.learners.items():
-        S = tc.n_envs * tc.rollout_steps * trainer.env.n_agents[g]
-        flat = TensorDict(batch_size=[S])
-        flat[g] = TensorDict(
-            {
-                "observation": torch.randn(S, lr.obs_dim),
-                "action": torch.randn(S, lr.act_dim),
-                "action_log_prob": torch.randn(S) - 1.0,
-                "advantage": torch.randn(S, 1),
-                "value_target": torch.randn(S, 1),
-            },
-            batch_size=[S],
-        )
-        if tc.algo == "mappo":
-            flat["state"] = torch.randn(S, trainer.env.full_observation_spec["state"].shape[-1])
-        trainer.update(g, flat)  # warm-up
-        t0 = time.perf_counter()
-        for _ in range(iterations):
-            trainer.update(g, flat)
-        t_total += (time.perf_counter() - t0) / iterations
-        S_total += S
-    return S_total / t_total
+    tc, lr = trainer.tc, trainer.learners[g]
+    S = tc.n_envs * tc.rollout_steps * trainer.env.n_agents[g]
+    flat = TensorDict(batch_size=[S])
+    flat[g] = TensorDict(
+        {
+            "observation": torch.randn(S, lr.obs_dim),
+            "action": torch.randn(S, lr.act_dim),
+            "action_log_prob": torch.randn(S) - 1.0,
+            "advantage": torch.randn(S, 1),
+            "value_target": torch.randn(S, 1),
+        },
+        batch_size=[S],
+    )
+    if tc.algo == "mappo":
+        flat["state"] = torch.randn(S, trainer.env.full_observation_spec["state"].shape[-1])
+    return flat
 
 
 # ---------------------------------------------------------------------- command line
@@ -1108,4 +1100,12 @@ if __name__ == "__main__":
     raise SystemExit(main())
 
 
-__all__ = ["MarlConfig", "Trainer", "evaluate", "mean_metrics", "train", "update_ceiling"]
+__all__ = [
+    "MarlConfig",
+    "Trainer",
+    "evaluate",
+    "mean_metrics",
+    "random_batch",
+    "set_threads",
+    "train",
+]
