@@ -193,3 +193,17 @@ def test_failed_agents_masked_and_actions_ignored():
     assert not first["done"].any()  # a failure does not end the episode
     for g in ("ugv", "uav"):
         assert torch.isfinite(first[g, "observation"]).all()
+
+
+def test_global_state_is_the_parallel_env_state():
+    from recon_env.state import global_state, state_dim
+
+    cfg = ReconConfig.paper(**SHORT)
+    pz = ReconParallelEnv(cfg)
+    pz.reset(seed=4)
+    for _ in range(3):
+        pz.step({a: pz.action_space(a).sample() * 0 for a in pz.agents})
+    s = global_state(pz.core, cfg)
+    assert s.shape == (1, state_dim(cfg)) and s.dtype == np.float32
+    np.testing.assert_array_equal(s[0], pz.state())
+    assert pz.state_space.contains(s[0])
