@@ -203,6 +203,7 @@ def measure_benchmarl(tc: Any, iterations: int, folder: Path) -> dict[str, Any]:
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models import MlpConfig
 
+    import training.rewards  # noqa: F401  (registers "uav_shaped" for the task)
     from recon_env.benchmarl import ReconTask
     from training.marl import set_threads
 

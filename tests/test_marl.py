@@ -129,6 +129,20 @@ def test_failed_agents_left_out_of_the_update():
     tr.update("ugv", flat)
 
 
+def test_shipped_configs():
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    paths = sorted((root / "training" / "configs").glob("*ppo*.json"))
+    paths = [p for p in paths if "mappo" in p.stem or "ippo" in p.stem]
+    assert root / "training" / "configs" / "uav_mappo_fast.json" in paths
+    for path in paths:
+        tc = MarlConfig.from_json(path)
+        assert path.stem.startswith(f"{'_'.join(tc.groups)}_{tc.algo}")
+    fast = MarlConfig.from_json(root / "training" / "configs" / "uav_mappo_fast.json")
+    assert fast.eval_seeds == tuple(range(1000, 1020)) and fast.eval_config().episode_steps == 3000
+
+
 def test_command_line(tmp_path, capsys):
     cfg = tmp_path / "cfg.json"
     cfg.write_text(json.dumps({**TINY, "total_frames": 32}))

@@ -113,6 +113,8 @@ def test_resume_continues_the_step_counter(tmp_path):
 
 def test_cli_main_and_config_files(tmp_path):
     for path in sorted((ROOT / "training" / "configs").glob("*.json")):
+        if "mappo" in path.stem or "ippo" in path.stem:  # training.marl's (tests/test_marl.py)
+            continue
         tc = TrainConfig.from_json(path)
         assert path.stem.startswith(f"{tc.group}_{tc.algo}")
     rc = train_mod.main(

@@ -43,7 +43,7 @@ The algorithm
 Evaluation: every ``eval_every`` frames, at a target and at the end, the saved policies fly
 their groups on the held-out ``eval_seeds`` of the evaluation preset through
 :func:`recon_env.rollout.run_policies` (the other group on autopilot), scored with
-:func:`recon_env.metrics.summarize` (+ near misses), beside the analytic controllers on the
+:func:`recon_env.metrics.summarize`, beside the analytic controllers on the
 same seeds. ``wall_time_s`` is the training time (collection + update), evaluations and
 checkpoints excluded (their time is ``eval_time_s``). With ``stop_at_on_orbit`` the run stops
 at the first evaluation whose mean UAV on-orbit fraction reaches it (``time_to_target_s``).
@@ -812,10 +812,10 @@ def mean_metrics(results: list[dict[str, Any]], groups: tuple[str, ...]) -> dict
 def evaluate(
     policies: dict[str, Any], tc: MarlConfig, seeds: tuple[int, ...] | None = None
 ) -> list[dict[str, Any]]:
-    """Per seed :func:`training.evaluate.summarize` of the policies flying their groups on
+    """Per seed :func:`recon_env.metrics.summarize` of the policies flying their groups on
     the evaluation preset (``{}``: the analytic controllers)."""
+    from recon_env.metrics import summarize
     from recon_env.rollout import run_policies
-    from training.evaluate import summarize
 
     seeds = tc.eval_seeds if seeds is None else seeds
     rollouts, _ = run_policies(

@@ -63,7 +63,8 @@ ENV_NAME = "recon"
 class ReconTaskConfig:
     """A recon task: learners (groups acting; the others on autopilot), episode_steps (the
     episode length, truncation), observation (hook name: ``default`` | ``uav_body``), reward
-    (``default`` = the team reward | ``uav_shaped``), reward_weights (of the UAV reward term),
+    (``default`` = the team reward, or a registered UAV reward name such as ``uav_shaped``),
+    reward_weights (of the UAV reward term),
     terminate_on_collision, overrides (other :class:`ReconConfig` fields of the paper
     preset)."""
 
@@ -84,10 +85,8 @@ class ReconTaskConfig:
             raise ValueError(
                 f"ReconTaskConfig.observation: 'default' or 'uav_body', got {self.observation!r}"
             )
-        if self.reward not in ("default", "uav_shaped"):
-            raise ValueError(
-                f"ReconTaskConfig.reward: 'default' or 'uav_shaped', got {self.reward!r}"
-            )
+        if not isinstance(self.reward, str):
+            raise ValueError(f"ReconTaskConfig.reward: a reward name, got {self.reward!r}")
         for name in ("reward_weights", "overrides"):
             value = getattr(self, name)
             if not isinstance(value, dict):
@@ -109,13 +108,21 @@ class ReconTaskConfig:
         return ReconConfig.paper(**fields, episode_steps=self.episode_steps)
 
     def reward_fn(self) -> Any:
-        from recon_env.hooks import TeamReward, UAVOrbitReward
+        """The team reward; its UAV term is ``UAVOrbitReward(**reward_weights)`` for
+        ``default``, else the registered reward of that name (``uav_shaped`` is registered by
+        ``training.rewards``, which ``python -m recon_env.benchmarl`` cannot import for you:
+        recon_env does not import the layers built on it; ``import training.rewards`` first)."""
+        from recon_env.hooks import REWARDS, TeamReward, UAVOrbitReward
 
-        if self.reward == "uav_shaped":
-            from training.rewards import ShapedUAVReward
-
-            return TeamReward(uav=ShapedUAVReward(**self.reward_weights))
-        return TeamReward(uav=UAVOrbitReward(**self.reward_weights))
+        if self.reward == "default":
+            return TeamReward(uav=UAVOrbitReward(**self.reward_weights))
+        if self.reward not in REWARDS:
+            raise ValueError(
+                f"ReconTaskConfig.reward: {self.reward!r} is not registered "
+                f"(known: {sorted(REWARDS)}); 'uav_shaped' is registered by importing "
+                "training.rewards"
+            )
+        return TeamReward(uav=REWARDS[self.reward](**self.reward_weights))
 
 
 class ReconClass(TaskClass):
