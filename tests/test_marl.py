@@ -94,6 +94,15 @@ def test_tiny_run_saves_resumes_and_benchmarks(tmp_path, algo):
         assert res is not None
 
 
+def test_threads_are_what_the_config_says():
+    import numba
+
+    from training.marl import set_threads
+
+    set_threads(MarlConfig(torch_threads=1, numba_threads=1))
+    assert torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+
+
 def test_same_seed_same_run():
     tc = MarlConfig.from_dict({**TINY, "groups": ["uav"], "total_frames": 32})
 

@@ -298,9 +298,12 @@ def set_threads(tc: MarlConfig) -> None:
     import numba
     import torch
 
-    torch.set_num_threads(tc.torch_threads)
     if tc.numba_threads is not None:
         numba.set_num_threads(min(tc.numba_threads, numba.config.NUMBA_NUM_THREADS))
+    # after numba: with its OpenMP layer, numba.set_num_threads resets the OpenMP thread
+    # count torch uses too (measured: torch then ran with 2 threads, and a 64x64 forward and
+    # backward pass took 25 ms instead of 5 beside the simulator's OpenMP threads)
+    torch.set_num_threads(tc.torch_threads)
 
 
 # ---------------------------------------------------------------------- networks
