@@ -15,6 +15,15 @@ from recon_env.policy_file import load_policy  # noqa: E402
 from training.evaluate import GROUP_METRICS  # noqa: E402
 from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 
+@pytest.fixture(autouse=True)
+def _default_threads():
+    """The trainer sets the process's kernel threads (numba_threads); restore the default."""
+    yield
+    from recon_env import threads
+
+    threads.set_num_threads(None)
+
+
 TINY = {
     "n_envs": 4,
     "rollout_steps": 8,
@@ -95,12 +104,14 @@ def test_tiny_run_saves_resumes_and_benchmarks(tmp_path, algo):
 
 
 def test_threads_are_what_the_config_says():
-    import numba
-
+    from recon_env import threads
     from training.marl import set_threads
 
-    set_threads(MarlConfig(torch_threads=1, numba_threads=1))
-    assert torch.get_num_threads() == 1 and numba.get_num_threads() == 1
+    try:
+        set_threads(MarlConfig(torch_threads=1, numba_threads=1))
+        assert torch.get_num_threads() == 1 and threads.get_num_threads() == 1
+    finally:
+        threads.set_num_threads(None)
 
 
 def test_same_seed_same_run():

@@ -89,8 +89,8 @@ class MarlConfig:
     Run: algo (``ippo`` | ``mappo``), groups (learning groups; the others on autopilot),
     total_frames (environment steps summed over the ``n_envs`` environments; agent-steps are
     frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads,
-    numba_threads (threads of the simulator's parallel kernels, None = numba's default: all
-    cores; 1 by default, see :func:`set_threads`).
+    numba_threads (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
+    None = the project's default; 1 by default, see :func:`set_threads`).
     Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
     ``episode_steps``), observation (hook: ``default`` | ``uav_body``), reward (``default`` =
     the team reward, or ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with
@@ -286,23 +286,23 @@ def _config_fields(overrides: dict[str, Any]) -> dict[str, Any]:
 
 
 def set_threads(tc: MarlConfig) -> None:
-    """torch's intra-op threads and the simulator's numba threads, chosen deliberately.
+    """torch's intra-op threads and the simulator's kernel threads, chosen deliberately.
 
-    The networks are small (64x64): one torch thread does a forward/backward pass of a
-    4096-sample minibatch in a few ms, more threads mostly add synchronization. The
-    simulator's parallel kernels (B >= 32) start numba's thread pool at every call; on a
-    2-core machine shared with other work that start costs more than the kernels (measured
-    at 93 ms instead of 6 ms per step of 64 environments under a load of 10), so one thread
-    is the default. Collection and update alternate, so they never compete for cores.
+    The networks are small (64x64): one torch thread does a forward and backward pass of a
+    4096-sample minibatch in a few ms; more threads mostly add synchronization. The simulator's
+    threads are :func:`recon_env.threads.set_num_threads` (``numba_threads``; 1 by default:
+    serial kernels, numba's pool never starts; on this 2-core shared machine 64 environments
+    stepped in 6 ms with one thread against 93 ms with the parallel kernels under a load of 10,
+    before issue 14's adaptive dispatch). Collection and update alternate, so they never compete
+    for cores. torch's count is set last: numba's OpenMP layer shares it (measured: a numba
+    thread change left torch on 2 threads, and a 64x64 pass took 25 ms instead of 5).
     """
-    import numba
     import torch
 
+    from recon_env import threads
+
     if tc.numba_threads is not None:
-        numba.set_num_threads(min(tc.numba_threads, numba.config.NUMBA_NUM_THREADS))
-    # after numba: with its OpenMP layer, numba.set_num_threads resets the OpenMP thread
-    # count torch uses too (measured: torch then ran with 2 threads, and a 64x64 forward and
-    # backward pass took 25 ms instead of 5 beside the simulator's OpenMP threads)
+        threads.set_num_threads(min(tc.numba_threads, threads.numba.config.NUMBA_NUM_THREADS))
     torch.set_num_threads(tc.torch_threads)
 
 
