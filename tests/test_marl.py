@@ -15,6 +15,7 @@ from recon_env.policy_file import load_policy  # noqa: E402
 from training.evaluate import GROUP_METRICS  # noqa: E402
 from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 
+
 @pytest.fixture(autouse=True)
 def _default_threads():
     """The trainer sets the process's kernel threads (numba_threads); restore the default."""
