@@ -19,6 +19,10 @@ is M agent-steps), collection plus update, after one warm-up iteration:
   with VecNormalize, as ``training.train`` runs it;
 - ``benchmarl_agent_steps_per_s``: BenchMARL's MAPPO experiment on ``recon/uav_orbit``
   (:mod:`recon_env.benchmarl`, the native batched env);
+- ``benchmarl_pettingzoo_agent_steps_per_s``: the same experiment with the task's
+  ``backend=pettingzoo``: TorchRL's ``PettingZooWrapper`` over one ``ReconParallelEnv`` per
+  environment, stacked by BenchMARL in a ``SerialEnv`` (the generic route a user without
+  the native env takes);
 - ``rllib_agent_steps_per_s``: RLlib PPO (``training.rllib_train``: both groups learn, its only
   mode; per agent-step of all 11 agents), not in ``--quick``.
 
@@ -54,6 +58,7 @@ KEYS = (
     "marl_agent_steps_per_s",
     "benchmarl_agent_steps_per_s",
     "rllib_agent_steps_per_s",
+    "benchmarl_pettingzoo_agent_steps_per_s",
 )
 
 
@@ -197,7 +202,21 @@ def measure_sb3(tc: Any, iterations: int) -> dict[str, Any]:
     }
 
 
-def measure_benchmarl(tc: Any, iterations: int, folder: Path) -> dict[str, Any]:
+def _teams(env: Any) -> list[Any]:
+    """The BatchedTeams under a (possibly serial, wrapped) TorchRL env."""
+    while hasattr(env, "base_env"):
+        env = env.base_env
+    if hasattr(env, "team"):  # recon_env.torchrl.ReconTorchRLEnv
+        return [env.team]
+    if hasattr(env, "_envs"):  # SerialEnv of PettingZooWrapper(ReconParallelEnv)
+        return [t for e in env._envs for t in _teams(e)]
+    inner = getattr(env, "_env", None)
+    return [inner._team] if hasattr(inner, "_team") else []
+
+
+def measure_benchmarl(
+    tc: Any, iterations: int, folder: Path, backend: str = "native"
+) -> dict[str, Any]:
     import torch
     from benchmarl.algorithms import MappoConfig
     from benchmarl.experiment import Experiment, ExperimentConfig
@@ -216,6 +235,7 @@ def measure_benchmarl(tc: Any, iterations: int, folder: Path) -> dict[str, Any]:
         observation=tc.observation,
         reward=tc.reward,
         reward_weights=dict(tc.reward_weights),
+        backend=backend,
     )
     task = ReconTask.UAV_ORBIT.get_task(cfg)
     M = tc.env_config().n_uav
@@ -241,11 +261,13 @@ def measure_benchmarl(tc: Any, iterations: int, folder: Path) -> dict[str, Any]:
         seed=tc.seed,
         config=ec,
     )
-    base = exp.collector.env
-    while hasattr(base, "base_env"):
-        base = base.base_env
     timings: dict[str, float] = {}
-    instrument_team(base.team, timings)
+    env = exp.collector.env
+    serial = getattr(env, "base_env", None)
+    if hasattr(serial, "_start_workers") and serial.is_closed:
+        serial.start()  # a SerialEnv builds its environments lazily
+    for team in _teams(env):
+        instrument_team(team, timings)
     marks: list[tuple[float, dict[str, float], float]] = []
     update = {"s": 0.0}
     orig_loop, orig_process = exp._optimizer_loop, exp.algorithm.process_batch
@@ -355,6 +377,9 @@ def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
             "marl": lambda: measure_marl(tc, iterations),
             "sb3": lambda: measure_sb3(tc, iterations),
             "benchmarl": lambda: measure_benchmarl(tc, iterations, tmp_path / "benchmarl"),
+            "benchmarl_pettingzoo": lambda: measure_benchmarl(
+                tc, iterations, tmp_path / "benchmarl_pz", backend="pettingzoo"
+            ),
         }
         if with_rllib:
             runs["rllib"] = lambda: measure_rllib(iterations, tmp_path / "rllib")

@@ -81,6 +81,44 @@ def test_tiny_experiment(tmp_path, task, algo):
     env.close()
 
 
+@pytest.mark.parametrize("task", [ReconTask.UAV_ORBIT, ReconTask.TEAM])
+def test_pettingzoo_backend_is_the_same_task(tmp_path, task):
+    """backend=pettingzoo: TorchRL's PettingZooWrapper over ReconParallelEnv, one env per
+    SerialEnv slot; the groups, spaces and state are the native env's."""
+    specs = {}
+    for backend in ("native", "pettingzoo"):
+        t = task.get_from_yaml()
+        t.config.update(episode_steps=3, backend=backend)
+        t = task.get_task(t.config)
+        (tmp_path / backend).mkdir()
+        exp = Experiment(
+            task=t,
+            algorithm_config=MappoConfig.get_from_yaml(),
+            model_config=MlpConfig.get_from_yaml(),
+            critic_model_config=MlpConfig.get_from_yaml(),
+            seed=0,
+            config=tiny_experiment_config(tmp_path / backend),
+        )
+        specs[backend] = {
+            g: (exp.observation_spec[g, "observation"].shape, exp.action_spec[g, "action"])
+            for g in exp.group_map
+        }
+        specs[backend]["state"] = exp.state_spec["state"].shape
+        exp.run()
+        assert exp.total_frames >= 8
+        exp.test_env.close()
+    native, pz = specs["native"], specs["pettingzoo"]
+    assert native.keys() == pz.keys()
+    for g in t.task_config.learners:
+        assert native[g][0] == pz[g][0]
+        assert native[g][1].shape == pz[g][1].shape
+        assert (native[g][1].space.low == pz[g][1].space.low).all()
+        assert (native[g][1].space.high == pz[g][1].space.high).all()
+    assert native["state"] == pz["state"]
+    with pytest.raises(ValueError, match="backend"):
+        ReconTaskConfig(backend="gym")
+
+
 def test_hydra_entry_point(tmp_path, monkeypatch):
     """The documented command: python -m recon_env.benchmarl algorithm=... task=recon/..."""
     import runpy

@@ -56,6 +56,7 @@ from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
+BACKENDS = ("native", "pettingzoo")
 ENV_NAME = "recon"
 
 
@@ -66,7 +67,10 @@ class ReconTaskConfig:
     (``default`` = the team reward, or a registered UAV reward name such as ``uav_shaped``),
     reward_weights (of the UAV reward term),
     terminate_on_collision, overrides (other :class:`ReconConfig` fields of the paper
-    preset)."""
+    preset), backend: ``native`` (default: :class:`recon_env.torchrl.ReconTorchRLEnv`, all
+    environments in one batched step) or ``pettingzoo`` (TorchRL's ``PettingZooWrapper``
+    over one :class:`recon_env.ReconParallelEnv` per environment, which BenchMARL stacks in
+    a ``SerialEnv``: the generic route, for comparison; same task, same spaces and rewards)."""
 
     learners: tuple[str, ...] = ("uav",)
     episode_steps: int = 1000
@@ -75,6 +79,7 @@ class ReconTaskConfig:
     reward_weights: dict[str, float] = field(default_factory=dict)
     terminate_on_collision: bool = False
     overrides: dict[str, Any] = field(default_factory=dict)
+    backend: str = "native"
 
     def __post_init__(self) -> None:
         learners = (self.learners,) if isinstance(self.learners, str) else tuple(self.learners)
@@ -85,6 +90,8 @@ class ReconTaskConfig:
             raise ValueError(
                 f"ReconTaskConfig.observation: 'default' or 'uav_body', got {self.observation!r}"
             )
+        if self.backend not in BACKENDS:
+            raise ValueError(f"ReconTaskConfig.backend: one of {BACKENDS}, got {self.backend!r}")
         if not isinstance(self.reward, str):
             raise ValueError(f"ReconTaskConfig.reward: a reward name, got {self.reward!r}")
         for name in ("reward_weights", "overrides"):
@@ -142,6 +149,8 @@ class ReconClass(TaskClass):
         if not continuous_actions:
             raise ValueError("recon tasks have continuous actions only")
         tc = copy.deepcopy(self.task_config)
+        if tc.backend == "pettingzoo":
+            return self._pettingzoo_env_fun(tc, seed, device)
 
         def make() -> EnvBase:
             from recon_env.torchrl import ReconTorchRLEnv
@@ -159,6 +168,39 @@ class ReconClass(TaskClass):
 
         return make
 
+    @staticmethod
+    def _pettingzoo_env_fun(tc: ReconTaskConfig, seed: int | None, device: DEVICE_TYPING) -> Any:
+        """One ``ReconParallelEnv`` behind TorchRL's ``PettingZooWrapper`` (BenchMARL stacks
+        ``num_envs`` of them in a ``SerialEnv``), grouped by agent group like the native env;
+        the global state is ``ReconParallelEnv.state()``."""
+
+        def make() -> EnvBase:
+            from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+            from recon_env.environment import ReconParallelEnv
+
+            env = ReconParallelEnv(
+                tc.recon_config(),
+                learners=tc.learners,
+                observation_fn=tc.observation,
+                reward_fn=tc.reward_fn(),
+                terminate_on_collision=tc.terminate_on_collision,
+            )
+            groups = {g: [a for a in env.possible_agents if a.startswith(g)] for g in tc.learners}
+            return PettingZooWrapper(
+                env,
+                return_state=True,
+                group_map=groups,
+                categorical_actions=False,
+                seed=seed,
+                device=device,
+            )
+
+        return make
+
+    def _native(self) -> bool:
+        return self.task_config.backend == "native"
+
     def supports_continuous_actions(self) -> bool:
         return True
 
@@ -174,25 +216,30 @@ class ReconClass(TaskClass):
     def group_map(self, env: EnvBase) -> dict[str, list[str]]:
         return env.group_map
 
-    def observation_spec(self, env: EnvBase) -> Composite:
-        spec = env.full_observation_spec_unbatched.clone()
+    def _group_entries(self, env: EnvBase, keep: str) -> Composite:
+        """The observation spec with only the entry ``keep`` of every group, no state."""
+        spec = (
+            env.full_observation_spec_unbatched if self._native() else env.observation_spec
+        ).clone()
         del spec["state"]
         for g in self.group_map(env):
-            del spec[(g, "mask")]
+            for key in list(spec[g].keys()):
+                if key != keep:
+                    del spec[(g, key)]
         return spec
+
+    def observation_spec(self, env: EnvBase) -> Composite:
+        return self._group_entries(env, "observation")
 
     def info_spec(self, env: EnvBase) -> Composite | None:
-        spec = env.full_observation_spec_unbatched.clone()
-        del spec["state"]
-        for g in self.group_map(env):
-            del spec[(g, "observation")]
-        return spec
+        return self._group_entries(env, "mask" if self._native() else "info")
 
     def state_spec(self, env: EnvBase) -> Composite | None:
-        return Composite({"state": env.full_observation_spec_unbatched["state"].clone()})
+        spec = env.full_observation_spec_unbatched if self._native() else env.observation_spec
+        return Composite({"state": spec["state"].clone()})
 
     def action_spec(self, env: EnvBase) -> Composite:
-        return env.full_action_spec_unbatched
+        return env.full_action_spec_unbatched if self._native() else env.full_action_spec
 
     def action_mask_spec(self, env: EnvBase) -> Composite | None:
         return None
@@ -234,4 +281,4 @@ def register() -> None:
 
 register()
 
-__all__ = ["CONF_DIR", "ReconClass", "ReconTask", "ReconTaskConfig", "register"]
+__all__ = ["BACKENDS", "CONF_DIR", "ReconClass", "ReconTask", "ReconTaskConfig", "register"]
