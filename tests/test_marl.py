@@ -197,10 +197,10 @@ def test_training_throughput_quick(tmp_path):
         timeout=600,
     )
     res = json.loads(out.read_text())
-    for key in ("update_ceiling", "sb3", "marl", "benchmarl"):
+    for key in ("update_ceiling", "sb3", "marl", "benchmarl", "benchmarl_pettingzoo"):
         assert res[f"{key}_agent_steps_per_s"] > 0
     assert res["rllib_agent_steps_per_s"] is None and "rllib" in res["skipped"]
-    for name in ("marl", "sb3", "benchmarl"):
+    for name in ("marl", "sb3", "benchmarl", "benchmarl_pettingzoo"):
         split = res["split_s"][name]
         assert set(split) == {"environment", "hooks", "rollout_inference", "update", "total"}
         assert split["update"] > 0 and split["environment"] > 0
