@@ -32,7 +32,9 @@ outputs), ``hooks`` (observation and reward hooks outside the fused pass, clippi
 casting), ``rollout_inference`` (the rest of collection: policy forward passes, sampling,
 buffers), ``update`` (advantages and the gradient steps). ``--time-to-orbit`` also trains the
 fast UAV run from scratch (``training/configs/uav_mappo_fast.json``) and reports its training
-wall time to an on-orbit fraction >= 0.95 on the 20 held-out seeds (``time_to_on_orbit_s``).
+wall time to an on-orbit fraction >= 0.95 on the 20 held-out seeds (``time_to_on_orbit_s``),
+and the shipped SB3 recipe's (``training/configs/uav_ppo_paper.json``) to the same result in
+the same run (``sb3_recipe_s``: evaluated every 262,144 timesteps, evaluations not timed).
 ``--quick`` (tiny sizes, a test runs it) finishes in well under a minute.
 """
 
@@ -52,6 +54,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 FAST_CONFIG = ROOT / "training" / "configs" / "uav_mappo_fast.json"
+SB3_RECIPE = ROOT / "training" / "configs" / "uav_ppo_paper.json"
 KEYS = (
     "update_ceiling_agent_steps_per_s",
     "sb3_agent_steps_per_s",
@@ -330,15 +333,55 @@ def measure_rllib(iterations: int, folder: Path) -> dict[str, Any]:
     }
 
 
+def sb3_time_to_orbit(
+    seeds: list[int], target: float, every: int = 262_144, budget: int = 4_000_000
+) -> dict[str, Any]:
+    """The shipped SB3 recipe (``training/configs/uav_ppo_paper.json``, as ``training.train``
+    builds it) trained in chunks of ``every`` timesteps; after each chunk the policy flies the
+    held-out ``seeds`` (3000-step paper episodes, outside the timed training) until the mean
+    on-orbit fraction reaches ``target``. Returns the training wall time to that point."""
+    from training.config import TrainConfig
+    from training.evaluate import aggregate, evaluate_policy_on_seeds
+    from training.export import learned_policy
+    from training.train import build_model, make_env
+
+    tc = TrainConfig.from_json(SB3_RECIPE).replace(eval_freq=0, tensorboard=False)
+    import torch
+
+    torch.set_num_threads(tc.torch_threads)
+    venv = make_env(tc)
+    model = build_model(tc, venv, None)
+    trained, steps, history = 0.0, 0, []
+    while steps < budget:
+        t0 = time.perf_counter()
+        model.learn(every, reset_num_timesteps=steps == 0, progress_bar=False)
+        trained += time.perf_counter() - t0
+        steps = int(model.num_timesteps)
+        res = evaluate_policy_on_seeds(
+            learned_policy(model, tc, venv), "uav", seeds, tc.eval_config()
+        )
+        on_orbit = aggregate(res, "uav")["uav_on_orbit_fraction"]
+        history.append({"timesteps": steps, "train_s": round(trained, 1), "on_orbit": on_orbit})
+        if on_orbit >= target:
+            break
+    venv.close()
+    reached = history[-1]["on_orbit"] >= target
+    return {"s": round(trained, 1) if reached else None, "timesteps": steps, "history": history}
+
+
 def time_to_orbit(folder: Path) -> dict[str, Any]:
     from training.marl import MarlConfig, train
 
     tc = MarlConfig.from_json(FAST_CONFIG)
     info = train(tc, folder)
+    sb3 = sb3_time_to_orbit(list(tc.eval_seeds), float(tc.stop_at_on_orbit or 0.95))
     return {
         "marl_s": info["time_to_target_s"],
         "marl_frames": info["frames"],
         "marl_final_on_orbit": info["evaluations"][-1]["learned"]["uav_on_orbit_fraction"],
+        "sb3_recipe_s": sb3["s"],
+        "sb3_recipe_timesteps": sb3["timesteps"],
+        "sb3_recipe_history": sb3["history"],
         "seeds": len(tc.eval_seeds),
     }
 
