@@ -11,7 +11,7 @@ import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -110,6 +110,46 @@ def _obs_dims(config: ReconConfig) -> dict[str, int]:
     return {g: int(spaces[g].shape[-1]) for g in GROUPS}
 
 
+class _Plan(NamedTuple):
+    """What :func:`_prepare` resolved and checked before any episode runs."""
+
+    scenarios: list[str]
+    seeds: list[int]
+    configs: dict[str, ReconConfig]
+    reward: Any
+    reward_name: str
+    policies: list[ResolvedPolicy]
+
+    def finish(
+        self,
+        group: str,
+        episodes: list[dict[str, Any]],
+        summary: dict[str, dict[str, dict[str, Stat]]],
+        timeseries: dict[str, dict[str, dict[str, np.ndarray]]],
+        *,
+        command: str | None,
+        out: str | Path | None,
+        plots: bool,
+    ) -> BenchmarkResult:
+        """The benchmark's result, written to ``out`` unless None."""
+        result = BenchmarkResult(
+            group=group,
+            policies=[p.name for p in self.policies],
+            policy_specs=[p.spec for p in self.policies],
+            scenarios=self.scenarios,
+            seeds=self.seeds,
+            configs=self.configs,
+            reward=self.reward_name,
+            episodes=episodes,
+            summary=summary,
+            timeseries=timeseries,
+            command=command,
+        )
+        if out is not None:
+            result.write(out, plots=plots)
+        return result
+
+
 def _prepare(
     policies: Any,
     group: str,
@@ -118,7 +158,7 @@ def _prepare(
     reward_fn: Any,
     overrides: Mapping[str, Any] | None,
     trust_pickle: bool = False,
-) -> tuple[list[str], list[int], dict[str, ReconConfig], Any, str, list[ResolvedPolicy]]:
+) -> _Plan:
     """Resolve and check everything before any episode runs (errors: BenchmarkError)."""
     from recon_env.hooks import resolve_reward_fn
 
@@ -159,7 +199,7 @@ def _prepare(
     if len(set(names)) != len(names):
         raise BenchmarkError(f"repeated policy name in {names}; name them with NAME=SPEC")
     check_policies(resolved, configs, group)
-    return scen_names, seed_list, configs, reward, str(reward_name), resolved
+    return _Plan(scen_names, seed_list, configs, reward, str(reward_name), resolved)
 
 
 def _seed_task(
@@ -199,10 +239,8 @@ def _run_benchmark_ray(
         import ray
     except ImportError:
         raise BenchmarkError("--ray needs Ray: pip install 'recon-env[rllib]'") from None
-    scen_names, seed_list, configs, _, reward_name, resolved = _prepare(
-        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle
-    )
-    names = [p.name for p in resolved]
+    plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    scen_names, seed_list, names = plan.scenarios, plan.seeds, [p.name for p in plan.policies]
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
     task = ray.remote(_seed_task)
@@ -237,22 +275,9 @@ def _run_benchmark_ray(
             ]
             episodes += rows
             summary[scen][pol] = summarize_rows(rows)
-    result = BenchmarkResult(
-        group=group,
-        policies=names,
-        policy_specs=[p.spec for p in resolved],
-        scenarios=scen_names,
-        seeds=seed_list,
-        configs=configs,
-        reward=reward_name,
-        episodes=episodes,
-        summary=summary,
-        timeseries=parts[0].timeseries,
-        command=command,
+    return plan.finish(
+        group, episodes, summary, parts[0].timeseries, command=command, out=out, plots=plots
     )
-    if out is not None:
-        result.write(out, plots=plots)
-    return result
 
 
 def run_benchmark(
@@ -293,10 +318,8 @@ def run_benchmark(
             overrides=overrides, plots=plots, command=command, address=ray_address,
             trust_pickle=trust_pickle,
         )  # fmt: skip
-    scen_names, seed_list, configs, reward, reward_name, resolved = _prepare(
-        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle
-    )
-    names = [p.name for p in resolved]
+    plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    scen_names, seed_list, configs, reward, _, resolved = plan
 
     # ------------------------------------------------------------ episodes
     total = len(resolved) * len(scen_names) * len(seed_list)
@@ -369,19 +392,4 @@ def run_benchmark(
         bar.refresh()
         bar.close()
 
-    result = BenchmarkResult(
-        group=group,
-        policies=names,
-        policy_specs=[p.spec for p in resolved],
-        scenarios=scen_names,
-        seeds=seed_list,
-        configs=configs,
-        reward=str(reward_name),
-        episodes=episodes,
-        summary=summary,
-        timeseries=timeseries,
-        command=command,
-    )
-    if out is not None:
-        result.write(out, plots=plots)
-    return result
+    return plan.finish(group, episodes, summary, timeseries, command=command, out=out, plots=plots)
