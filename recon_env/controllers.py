@@ -21,6 +21,7 @@ from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, compensate, kernel_params, ugv_slots
 from recon_env.observations import uav_layout, ugv_layout
+from recon_env.policy import Policy, action_dtype
 
 
 def ugv_inputs_from_obs(
@@ -104,7 +105,7 @@ class CoreAutopilot:
         return omega, active
 
 
-class _ReferencePolicy:
+class _ReferencePolicy(Policy):
     """Common part of the reference policies: SB3-style ``predict`` over observations."""
 
     group: str = ""
@@ -129,28 +130,13 @@ class _ReferencePolicy:
     def _act(self, obs: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.predict(obs)[0]
-
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """Actions for one observation (D,) or a batch (..., D).
-
-        Returns (actions, None), the SB3 convention; the policy is stateless and deterministic.
-        Actions are float32 like the action spaces, or float64 for float64 observations (so a
-        float64 rollout reproduces :func:`recon_env.simulate` exactly).
-        """
-        obs = np.asarray(observation)
-        dtype = np.float64 if obs.dtype == np.float64 else np.float32
+    def _actions(self, obs: np.ndarray) -> np.ndarray:
+        """Physical actions of :meth:`_act`, in [-1, 1] with ``normalize_actions``; float32
+        like the action spaces, or float64 for float64 observations."""
         act = self._act(obs.astype(np.float64))
         if self.normalize_actions:
             act = np.clip(act / self.action_scale, -1.0, 1.0)
-        return act.astype(dtype), None
+        return act.astype(action_dtype(obs))
 
 
 class UGVReferencePolicy(_ReferencePolicy):

@@ -40,6 +40,7 @@ from recon_env.body_frame import (
     transformed_obs_dim,
 )
 from recon_env.config import ReconConfig
+from recon_env.policy import Policy, action_dtype
 
 FORMAT = "recon-env-policy"
 VERSION = 1
@@ -77,7 +78,7 @@ def config_from_json(fields: Mapping[str, Any]) -> ReconConfig:
 
 
 # ---------------------------------------------------------------------- the policy
-class MLPPolicy:
+class MLPPolicy(Policy):
     """A feed-forward policy acting from the default on-board observation of its group.
 
     ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, None)``
@@ -254,23 +255,11 @@ class MLPPolicy:
         y = x @ w.T + b
         return np.tanh(y) if self.output == "tanh" else np.clip(y, -1.0, 1.0)
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
-        """Actions for one observation (D,) or a batch (..., D); returns (actions, None)."""
-        obs = np.asarray(observation)
-        dtype = np.float64 if obs.dtype == np.float64 else np.float32
+    def _actions(self, obs: np.ndarray) -> np.ndarray:
         act = self.forward(self.features(obs)).astype(np.float64)
         if not self.normalize_actions:
             act = act * self.action_scale
-        return act.astype(dtype), None
-
-    def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.predict(obs)[0]
+        return act.astype(action_dtype(obs))
 
     def __repr__(self) -> str:
         hidden = [int(w.shape[0]) for w, _ in self.layers[:-1]]

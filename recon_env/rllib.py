@@ -23,6 +23,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
     ) from exc
 
 from recon_env.environment import ReconParallelEnv
+from recon_env.policy import Policy
 
 RLLIB_ENV_NAME = "recon_env_multiagent"
 
@@ -87,7 +88,7 @@ def register(name: str = RLLIB_ENV_NAME) -> str:
     return name
 
 
-class RLlibModulePolicy:
+class RLlibModulePolicy(Policy):
     """A trained RLlib module as a policy: ``predict(obs) -> (actions, None)``, deterministic
     (the mean of the diagonal Gaussian), actions in [-1, 1] like ``normalize_actions=True``."""
 
@@ -96,13 +97,7 @@ class RLlibModulePolicy:
     def __init__(self, module: Any) -> None:
         self.module = module
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
+    def _actions(self, observation: np.ndarray) -> np.ndarray:
         import torch
 
         obs = np.asarray(observation, dtype=np.float32)
@@ -113,4 +108,4 @@ class RLlibModulePolicy:
         dist = out["action_dist_inputs"].numpy()
         mean = dist[..., : dist.shape[-1] // 2]  # TorchDiagGaussian: [mean, log_std]
         act = np.clip(mean, -1.0, 1.0).astype(np.float32)
-        return (act[0] if single else act.reshape(*obs.shape[:-1], -1)), None
+        return act[0] if single else act.reshape(*obs.shape[:-1], -1)
