@@ -73,6 +73,20 @@ def _print_summary(m: dict[str, Any], n_uav: int, out_dir: Path, wall: float, fi
 
 
 # ---------------------------------------------------------------------------- commands
+def _add_episode_arguments(
+    parser: argparse.ArgumentParser, *, seed_help: str, steps_help: str, set_help: str
+) -> None:
+    """--preset, --seed, --steps and --set KEY=VALUE of a command that runs an episode."""
+    parser.add_argument(
+        "--preset", choices=sorted(PRESETS), default="paper", help="(default: paper)"
+    )
+    parser.add_argument("--seed", type=_seed, default=None, help=seed_help)
+    parser.add_argument("--steps", type=_count, default=None, help=steps_help)
+    parser.add_argument(
+        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE", help=set_help
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="recon-env", description="UGV/UAV reconnaissance team simulator (MODEL.md)."
@@ -85,20 +99,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run one closed-loop episode on the reference controllers and write the "
         "figures and summary.json into --out.",
     )
-    sim.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="(default: paper)")
-    sim.add_argument(
-        "--seed", type=_seed, default=None, help="RNG seed (default: fresh entropy, recorded)"
-    )
-    sim.add_argument(
-        "--steps", type=_count, default=None, help="episode length K (default: preset's)"
-    )
-    sim.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a ReconConfig field (repeatable), e.g. --set a=0 --set d=0.3,0.6",
+    _add_episode_arguments(
+        sim,
+        seed_help="RNG seed (default: fresh entropy, recorded)",
+        steps_help="episode length K (default: preset's)",
+        set_help="override a ReconConfig field (repeatable), e.g. --set a=0 --set d=0.3,0.6",
     )
     sim.add_argument("--out", type=Path, required=True, help="output directory (created)")
     sim.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -111,13 +116,12 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the PettingZoo environment with both groups on their reference "
         "controllers and write every --every-th rgb_array frame into --out (.gif or .mp4).",
     )
-    ren.add_argument("--preset", choices=sorted(PRESETS), default="paper", help="(default: paper)")
-    ren.add_argument("--seed", type=_seed, default=None, help="RNG seed (default: fresh)")
-    ren.add_argument("--steps", type=_count, default=None, help="episode length K")
-    ren.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-        help="override a ReconConfig field (repeatable)",
-    )  # fmt: skip
+    _add_episode_arguments(
+        ren,
+        seed_help="RNG seed (default: fresh)",
+        steps_help="episode length K",
+        set_help="override a ReconConfig field (repeatable)",
+    )
     ren.add_argument("--every", type=_count, default=20, help="frame every N steps")
     ren.add_argument("--fps", type=_count, default=25, help="frames per second")
     ren.add_argument("--out", type=Path, required=True, help="output file, .gif or .mp4")

@@ -75,21 +75,11 @@ def rollouts_on_seeds(
     return run_policies(cfg, seeds=seeds, policies={group: policy_or_model}, steps=steps)[0]
 
 
-def evaluate_policy_on_seeds(
-    policy_or_model: Any,
-    group: str,
-    seeds: Sequence[int],
-    config: ReconConfig | None = None,
-    *,
-    steps: int | None = None,
-    deterministic: bool = True,
-) -> list[dict[str, Any]]:
+def evaluate_policy_on_seeds(*args: Any, **kwargs: Any) -> list[dict[str, Any]]:
     """:func:`recon_env.metrics.summarize` of each episode of :func:`rollouts_on_seeds` (one
-    dict per seed)."""
-    runs = rollouts_on_seeds(
-        policy_or_model, group, seeds, config, steps=steps, deterministic=deterministic
-    )
-    return [metrics.summarize(r) for r in runs]
+    dict per seed), which takes the arguments (``policy_or_model, group, seeds, config=None,
+    *, steps=None, deterministic=True``)."""
+    return [metrics.summarize(r) for r in rollouts_on_seeds(*args, **kwargs)]
 
 
 def aggregate(results: Sequence[dict[str, Any]], group: str | None = None) -> dict[str, Any]:
