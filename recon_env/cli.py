@@ -130,19 +130,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _episode_config(args: argparse.Namespace) -> tuple[ReconConfig, int]:
+    """The configuration (--preset, --set, --steps) and the seed (--seed, else fresh) of a
+    command that runs an episode."""
+    from recon_env.rollout import resolve_seed
+
+    overrides = parse_overrides(args.overrides)
+    if args.steps is not None:
+        overrides["episode_steps"] = args.steps
+    return build_config(PRESETS[args.preset], overrides), resolve_seed(args.seed)
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     from recon_env.environment import ReconParallelEnv
     from recon_env.render import save_animation
-    from recon_env.rollout import resolve_seed
 
     if args.out.suffix.lower() not in (".gif", ".mp4"):
         raise UsageError(f"--out must end in .gif or .mp4, got {args.out}")
     check_output_file(args.out)
-    overrides = parse_overrides(args.overrides)
-    if args.steps is not None:
-        overrides["episode_steps"] = args.steps
-    config = build_config(PRESETS[args.preset], overrides)
-    seed = resolve_seed(args.seed)
+    config, seed = _episode_config(args)
     env = ReconParallelEnv(config, learners=(), render_mode="rgb_array")
     env.reset(seed=seed)
     frames = [env.render()]
@@ -172,14 +178,10 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     from recon_env import metrics, plots
-    from recon_env.rollout import resolve_seed, simulate
+    from recon_env.rollout import simulate
 
     check_output_dir(args.out)
-    overrides = parse_overrides(args.overrides)
-    if args.steps is not None:
-        overrides["episode_steps"] = args.steps
-    config = build_config(PRESETS[args.preset], overrides)
-    seed = resolve_seed(args.seed)
+    config, seed = _episode_config(args)
 
     t0 = time.perf_counter()
     rollout = simulate(config, seed=seed, progress=not args.no_progress)

@@ -409,7 +409,13 @@ def _describe(
     training: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], ReconConfig]:
     """(policy.json contents, checked layers, configuration) of a policy; ValueError names
-    ``where``."""
+    ``where``.
+
+    layers: the hidden layers then the output layer, each (W (out, in), b (out,)); their
+    dtype is kept (float32 for torch-trained networks). obs_norm: None or {"mean", "var",
+    "clip", "epsilon"} (VecNormalize's statistics). config: the ReconConfig trained on (None:
+    the paper preset).
+    """
     checked = _check_layers(where, layers)
     if isinstance(config, ReconConfig):
         cfg = config
@@ -453,42 +459,19 @@ def _describe(
     return meta, checked, cfg
 
 
-def save_policy(
-    path: str | Path,
-    *,
-    group: str,
-    layers: Sequence[tuple[np.ndarray, np.ndarray]],
-    activation: str,
-    output: str,
-    observation: str = "default",
-    obs_norm: Mapping[str, Any] | None = None,
-    config: ReconConfig | Mapping[str, Any] | None = None,
-    algorithm: str = "",
-    training: Mapping[str, Any] | None = None,
-) -> Path:
+def save_policy(path: str | Path, **fields: Any) -> Path:
     """Write a policy folder (``policy.json`` + ``weights.safetensors``) at ``path``.
 
-    layers: the hidden layers then the output layer, each (W (out, in), b (out,)); their
-    dtype is kept (float32 for torch-trained networks). obs_norm: None or {"mean", "var",
-    "clip", "epsilon"} (VecNormalize's statistics). config: the ReconConfig trained on (None:
-    the paper preset). Everything is checked before anything is written, and the files are
-    replaced atomically. Returns the folder.
+    fields: the keywords of the policy (``group``, ``layers``, ``activation``, ``output``;
+    ``observation="default"``, ``obs_norm=None``, ``config=None``, ``algorithm=""``,
+    ``training=None``), as :meth:`MLPPolicy.from_fields` takes them (:func:`_describe`).
+    Everything is checked before anything is written, and the files are replaced atomically.
+    Returns the folder.
     """
     from safetensors.numpy import save
 
     path = Path(path)
-    meta, checked, _ = _describe(
-        f"save_policy({path})",
-        group=group,
-        layers=layers,
-        activation=activation,
-        output=output,
-        observation=observation,
-        obs_norm=obs_norm,
-        config=config,
-        algorithm=algorithm,
-        training=training,
-    )
+    meta, checked, _ = _describe(f"save_policy({path})", **fields)
     tensors: dict[str, np.ndarray] = {}
     for (wn, bn), (w, b) in zip(_layer_names(len(checked) - 1), checked, strict=True):
         tensors[wn], tensors[bn] = np.ascontiguousarray(w), np.ascontiguousarray(b)

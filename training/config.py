@@ -13,6 +13,14 @@ from recon_env.config import ReconConfig
 from recon_env.policy_file import config_from_json
 
 ALGOS = ("ppo", "sac")
+#: The TrainConfig fields each algorithm's SB3 constructor takes (``sac_batch_size`` is SAC's
+#: ``batch_size``).
+ALGO_FIELDS = {
+    "ppo": ("n_steps", "batch_size", "n_epochs", "gae_lambda", "clip_range", "ent_coef",
+            "vf_coef", "max_grad_norm", "target_kl"),
+    "sac": ("buffer_size", "learning_starts", "sac_batch_size", "train_freq", "gradient_steps",
+            "tau"),
+}  # fmt: skip
 GROUP_NAMES = ("uav", "ugv")
 
 
@@ -146,6 +154,10 @@ class TrainConfig:
             raise ValueError("TrainConfig.reward: 'uav_shaped' is a UAV reward")
         term = classes[self.reward](**self.reward_weights)
         return TeamReward(**{self.group: term})
+
+    def algo_kwargs(self) -> dict[str, Any]:
+        """The keywords of this algorithm's own SB3 constructor (:data:`ALGO_FIELDS`)."""
+        return {name.removeprefix("sac_"): getattr(self, name) for name in ALGO_FIELDS[self.algo]}
 
     def run_name(self) -> str:
         """Seeded run name: ``{group}_{algo}_seed{seed}``."""

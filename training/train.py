@@ -104,32 +104,7 @@ def build_model(tc: TrainConfig, venv: Any, tb_dir: str | None) -> Any:
             "log_std_init": tc.log_std_init,
         },
     }
-    if tc.algo == "ppo":
-        return algo_class("ppo")(
-            "MlpPolicy",
-            venv,
-            n_steps=tc.n_steps,
-            batch_size=tc.batch_size,
-            n_epochs=tc.n_epochs,
-            gae_lambda=tc.gae_lambda,
-            clip_range=tc.clip_range,
-            ent_coef=tc.ent_coef,
-            vf_coef=tc.vf_coef,
-            max_grad_norm=tc.max_grad_norm,
-            target_kl=tc.target_kl,
-            **common,
-        )
-    return algo_class("sac")(
-        "MlpPolicy",
-        venv,
-        buffer_size=tc.buffer_size,
-        learning_starts=tc.learning_starts,
-        batch_size=tc.sac_batch_size,
-        train_freq=tc.train_freq,
-        gradient_steps=tc.gradient_steps,
-        tau=tc.tau,
-        **common,
-    )
+    return algo_class(tc.algo)("MlpPolicy", venv, **tc.algo_kwargs(), **common)
 
 
 # ---------------------------------------------------------------------- evaluation callback
