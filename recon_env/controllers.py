@@ -21,7 +21,7 @@ from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, compensate, kernel_params, ugv_slots
 from recon_env.observations import uav_layout, ugv_layout
-from recon_env.policy import Policy, action_dtype
+from recon_env.policy import Policy, action_dtype, action_scale
 
 
 def ugv_inputs_from_obs(
@@ -113,6 +113,7 @@ class _ReferencePolicy(Policy):
     def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
         self.config = config
         self.normalize_actions = bool(normalize_actions)
+        self.layout = {"ugv": ugv_layout, "uav": uav_layout}[self.group](config)
 
     @classmethod
     def from_env(cls, env: Any) -> _ReferencePolicy:
@@ -125,7 +126,7 @@ class _ReferencePolicy(Policy):
 
     @property
     def action_scale(self) -> float:
-        raise NotImplementedError
+        return action_scale(self.config, self.group)
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -144,14 +145,6 @@ class UGVReferencePolicy(_ReferencePolicy):
 
     group = "ugv"
 
-    def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
-        super().__init__(config, normalize_actions=normalize_actions)
-        self.layout = ugv_layout(config)
-
-    @property
-    def action_scale(self) -> float:
-        return self.config.alpha_max
-
     def _act(self, obs: np.ndarray) -> np.ndarray:
         return np.clip(
             ugv_action_from_obs(obs, self.config, self.layout),
@@ -164,14 +157,6 @@ class UAVReferencePolicy(_ReferencePolicy):
     """The paper's UAV controller (M10-M16) as a policy: observation (..., D) -> (..., 1)."""
 
     group = "uav"
-
-    def __init__(self, config: ReconConfig, *, normalize_actions: bool = False) -> None:
-        super().__init__(config, normalize_actions=normalize_actions)
-        self.layout = uav_layout(config)
-
-    @property
-    def action_scale(self) -> float:
-        return self.config.omega_max
 
     def _act(self, obs: np.ndarray) -> np.ndarray:
         omega, _ = uav_action_from_obs(obs, self.config, self.layout)

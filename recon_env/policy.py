@@ -14,6 +14,12 @@ from typing import Any
 import numpy as np
 
 
+def action_scale(config: Any, group: str) -> float:
+    """The physical action that 1 in [-1, 1] stands for: ``alpha_max`` [m/s^2] for the UGVs,
+    ``omega_max`` [rad/s] for the UAVs."""
+    return config.alpha_max if group == "ugv" else config.omega_max
+
+
 def action_dtype(obs: np.ndarray) -> type[np.floating]:
     """float64 actions for float64 observations (a float64 rollout reproduces
     :func:`recon_env.simulate` exactly), float32 (the action spaces' dtype) otherwise."""

@@ -40,7 +40,7 @@ from recon_env.body_frame import (
     transformed_obs_dim,
 )
 from recon_env.config import ReconConfig
-from recon_env.policy import Policy, action_dtype
+from recon_env.policy import Policy, action_dtype, action_scale
 
 FORMAT = "recon-env-policy"
 VERSION = 1
@@ -119,7 +119,7 @@ class MLPPolicy(Policy):
             self._clip = float(self.obs_norm["clip"])
         self.input_dim = default_obs_dim(group, config)
         self._lo, self._hi = observation_limits(observation, group, config)
-        self.action_scale = config.omega_max if group == "uav" else config.alpha_max
+        self.action_scale = action_scale(config, group)
 
     # ------------------------------------------------------------------ construction
     @classmethod

@@ -453,24 +453,14 @@ def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
     assert bm.resolve_policy(str(ppo), trust_pickle=True).payload.metadata["algorithm"] == "PPO"
 
 
-class _Payload:
-    """Unpickling it writes a marker file (what a hostile pickle would do, harmlessly)."""
-
-    def __init__(self, marker):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
-
-
-def test_pickles_are_refused_unless_trusted_and_hostile_ones_never_run(tmp_path, monkeypatch):
-    import pickle
-
+def test_pickles_are_refused_unless_trusted_and_hostile_ones_never_run(
+    tmp_path, monkeypatch, hostile_pickle
+):
     _no_episodes(monkeypatch)
     path = tmp_path / "run" / "model.zip"
     _tiny_model("uav", path)
     marker = tmp_path / "marker"
-    (path.parent / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    (path.parent / "vecnormalize.pkl").write_bytes(hostile_pickle(marker))
     with pytest.raises(BenchmarkError, match="--trust-pickle"):
         run_benchmark([str(path)], seeds=1, progress=False)
     with pytest.raises(BenchmarkError, match="--trust-pickle"):

@@ -76,13 +76,18 @@ SELF_LOOP = ((1, 1, 1), (1, 0, 1), (1, 1, 0))
         ({"actuation_latency": 2}, "actuation_latency", "0 or 1"),
         ({"episode_steps": 0}, "episode_steps", ">= 1"),
         ({"a": -1.0}, "a", ">= 0"),
-        ({"V": 0.0}, "V", "> 0"),
-        ({"R_c": -1.0}, "R_c", "> 0"),
-        ({"q": 0.0}, "q", "> 0"),
-        ({"alpha_max": 0.0}, "alpha_max", "> 0"),
-        ({"tau_h": 0.0}, "tau_h", "> 0"),
-        ({"d_safe": -0.1}, "d_safe", "> 0"),
-        ({"r_d": 0.0}, "r_d", "> 0"),
+        *(
+            ({name: value}, name, "> 0")
+            for name, value in {
+                "V": 0.0,
+                "R_c": -1.0,
+                "q": 0.0,
+                "alpha_max": 0.0,
+                "tau_h": 0.0,
+                "d_safe": -0.1,
+                "r_d": 0.0,
+            }.items()
+        ),
         ({"kappa": float("inf")}, "kappa", "finite"),
         ({"ugv_pos_range": (1.0, -1.0)}, "ugv_pos_range", "low < high"),
         ({"uav_pos_range": (0.0,)}, "uav_pos_range", "pair"),

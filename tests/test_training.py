@@ -299,16 +299,6 @@ def legacy_run(tmp_path_factory):
     return root
 
 
-class _Payload:
-    """Unpickling it writes a marker file (what a hostile pickle would do, harmlessly)."""
-
-    def __init__(self, marker):
-        self.marker = str(marker)
-
-    def __reduce__(self):
-        return (exec, (f"open({self.marker!r}, 'w').write('ran')",))
-
-
 def _copy_run(src, dst):
     import shutil
 
@@ -347,14 +337,12 @@ def test_export_of_a_legacy_run_equals_the_policy_the_run_wrote(legacy_run, tmp_
         LearnedPolicy.load(legacy_run / "new" / "model.zip")
 
 
-def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path):
-    import pickle
-
+def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path, hostile_pickle):
     from training import export
 
     run = _copy_run(legacy_run / "legacy", tmp_path / "run")
     marker = tmp_path / "marker"
-    (run / "vecnormalize.pkl").write_bytes(pickle.dumps(_Payload(marker)))
+    (run / "vecnormalize.pkl").write_bytes(hostile_pickle(marker))
     for call in (
         lambda: LearnedPolicy.load(run),
         lambda: LearnedPolicy.load(run / "model.zip"),
@@ -374,9 +362,10 @@ def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_serialized_entries_of_a_model_zip_are_never_deserialized(legacy_run, tmp_path):
+def test_serialized_entries_of_a_model_zip_are_never_deserialized(
+    legacy_run, tmp_path, hostile_pickle
+):
     import base64
-    import pickle
     import zipfile
 
     from recon_env.sb3_run import read_sb3_zip
@@ -387,7 +376,7 @@ def test_serialized_entries_of_a_model_zip_are_never_deserialized(legacy_run, tm
     with zipfile.ZipFile(legacy_run / "legacy" / "model.zip") as src:
         entries = {n: src.read(n) for n in src.namelist()}
     data = json.loads(entries["data"])
-    evil = base64.b64encode(pickle.dumps(_Payload(marker))).decode()
+    evil = base64.b64encode(hostile_pickle(marker)).decode()
     for key in ("policy_class", "observation_space", "action_space", "lr_schedule"):
         data[key] = {":type:": "<class 'x'>", ":serialized:": evil}
     entries["data"] = json.dumps(data).encode()
