@@ -7,7 +7,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Self
 
 from recon_env.config import ReconConfig
 from recon_env.policy_file import config_from_json
@@ -28,8 +28,48 @@ def _tuple(x: Any) -> tuple:
     return tuple(x) if isinstance(x, list | tuple) else (x,)
 
 
+class JsonConfig:
+    """The I/O of a frozen dataclass configuration saved as a run's ``config.json``:
+    :meth:`to_dict` is its JSON (tuple fields as lists), :meth:`from_dict` rejects unknown
+    fields (a ``_comment`` aside)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
+
+    def to_json(self, path: str | Path) -> None:
+        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Self:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names - {"_comment"})
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown fields {unknown}")
+        return cls(**{k: v for k, v in d.items() if k in names})
+
+    @classmethod
+    def from_json(cls, path: str | Path) -> Self:
+        return cls.from_dict(json.loads(Path(path).read_text()))
+
+    def replace(self, **changes: Any) -> Self:
+        return dataclasses.replace(self, **changes)
+
+
+def run_fields(config: str | Path | None, resume: str | Path | None) -> dict[str, Any]:
+    """The fields a run starts from: the ``--config`` JSON, else the ``config.json`` of the
+    run whose checkpoint ``--resume`` continues (``RUN/checkpoints/CKPT``), else none."""
+    if config:
+        return json.loads(Path(config).read_text())
+    if resume:
+        run_cfg = Path(resume).resolve().parent.parent / "config.json"
+        if run_cfg.exists():
+            return json.loads(run_cfg.read_text())
+    return {}
+
+
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(JsonConfig):
     """Everything a training run depends on (saved as ``config.json`` beside the model).
 
     Run: algo (``ppo`` | ``sac``), group (``uav`` | ``ugv``), total_timesteps (summed over
@@ -162,30 +202,6 @@ class TrainConfig:
     def run_name(self) -> str:
         """Seeded run name: ``{group}_{algo}_seed{seed}``."""
         return f"{self.group}_{self.algo}_seed{self.seed}"
-
-    # ------------------------------------------------------------------ I/O
-    def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["net_arch"], d["eval_seeds"] = list(self.net_arch), list(self.eval_seeds)
-        return d
-
-    def to_json(self, path: str | Path) -> None:
-        Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names - {"_comment"})
-        if unknown:
-            raise ValueError(f"TrainConfig: unknown fields {unknown}")
-        return cls(**{k: v for k, v in d.items() if k in names})
-
-    @classmethod
-    def from_json(cls, path: str | Path) -> TrainConfig:
-        return cls.from_dict(json.loads(Path(path).read_text()))
-
-    def replace(self, **changes: Any) -> TrainConfig:
-        return dataclasses.replace(self, **changes)
 
 
 def algo_class(algo: str) -> Any:

@@ -46,7 +46,7 @@ from recon_env.sb3_run import (
     restore_vecnormalize,
     vecnormalize_to_json,
 )
-from training.config import TrainConfig, algo_class, load_model
+from training.config import TrainConfig, algo_class, load_model, run_fields
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
 from training.export import (
     EXPORT_SEEDS,
@@ -206,13 +206,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def resolve_config(args: argparse.Namespace) -> TrainConfig:
-    base: dict[str, Any] = {}
-    if args.config:
-        base = json.loads(Path(args.config).read_text())
-    elif args.resume:
-        run_cfg = Path(args.resume).resolve().parent.parent / "config.json"
-        if run_cfg.exists():
-            base = json.loads(run_cfg.read_text())
+    base = run_fields(args.config, args.resume)
     flags = {
         "group": args.group,
         "algo": args.algo,
