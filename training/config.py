@@ -68,6 +68,19 @@ def run_fields(config: str | Path | None, resume: str | Path | None) -> dict[str
     return {}
 
 
+def apply_set(fields: dict[str, Any], items: list[str]) -> None:
+    """Apply ``--set FIELD=VALUE`` items to ``fields`` in order (VALUE as JSON, else the text);
+    SystemExit for an item without ``=``."""
+    for item in items:
+        if "=" not in item:
+            raise SystemExit(f"--set needs FIELD=VALUE, got {item!r}")
+        key, text = item.split("=", 1)
+        try:
+            fields[key.strip()] = json.loads(text)
+        except json.JSONDecodeError:
+            fields[key.strip()] = text
+
+
 @dataclass(frozen=True)
 class TrainConfig(JsonConfig):
     """Everything a training run depends on (saved as ``config.json`` beside the model).

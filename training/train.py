@@ -46,7 +46,7 @@ from recon_env.sb3_run import (
     restore_vecnormalize,
     vecnormalize_to_json,
 )
-from training.config import TrainConfig, algo_class, load_model, run_fields
+from training.config import TrainConfig, algo_class, apply_set, load_model, run_fields
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
 from training.export import (
     EXPORT_SEEDS,
@@ -175,13 +175,6 @@ def make_eval_callback(tc: TrainConfig, out: Path) -> Any:
 
 
 # ---------------------------------------------------------------------- main
-def _parse_value(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return text
-
-
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m training.train", description=__doc__.split("\n")[0])
     p.add_argument("--config", help="TrainConfig JSON (training/configs/*.json)")
@@ -215,11 +208,7 @@ def resolve_config(args: argparse.Namespace) -> TrainConfig:
         "seed": args.seed,
     }
     base.update({k: v for k, v in flags.items() if v is not None})
-    for item in args.set:
-        if "=" not in item:
-            raise SystemExit(f"--set needs FIELD=VALUE, got {item!r}")
-        key, value = item.split("=", 1)
-        base[key.strip()] = _parse_value(value)
+    apply_set(base, args.set)
     if args.no_progress_bar:
         base["progress_bar"] = False
     return TrainConfig.from_dict(base)
