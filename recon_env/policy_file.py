@@ -192,6 +192,11 @@ class MLPPolicy(Policy):
             name=name,
         )
 
+    def _network(self) -> dict[str, Any]:
+        """The keywords that describe the network (of the constructor and :func:`save_policy`)."""
+        names = ("layers", "group", "activation", "output", "observation", "obs_norm")
+        return {name: getattr(self, name) for name in names}
+
     def for_config(
         self, config: ReconConfig, *, normalize_actions: bool | None = None
     ) -> MLPPolicy:
@@ -200,13 +205,8 @@ class MLPPolicy(Policy):
         own = {"observation": self.observation, "group": self.group, "obs_dim": self.obs_dim}
         _check_obs_dim(self.name, own, _as_config(config), "this configuration")
         return type(self)(
-            self.layers,
-            group=self.group,
+            **self._network(),
             config=config,
-            activation=self.activation,
-            output=self.output,
-            observation=self.observation,
-            obs_norm=self.obs_norm,
             normalize_actions=(
                 self.normalize_actions if normalize_actions is None else normalize_actions
             ),
@@ -219,12 +219,7 @@ class MLPPolicy(Policy):
         m = self.metadata
         return save_policy(
             path,
-            group=self.group,
-            layers=self.layers,
-            activation=self.activation,
-            output=self.output,
-            observation=self.observation,
-            obs_norm=self.obs_norm,
+            **self._network(),
             config=config_from_json(m["config"]) if "config" in m else self.config,
             algorithm=m.get("algorithm", ""),
             training=m.get("training"),
