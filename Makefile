@@ -1,15 +1,23 @@
 # Two set-up commands on a fresh machine (see README.md):
 #   make demo   creates .venv, installs recon-env, runs the paper scenario, writes figures + summary
-#   make test   creates .venv, installs recon-env with the dev, train and rllib extras, runs the
-#               tests
+#   make test   creates .venv, installs recon-env with the dev, train, rllib and docs extras (and,
+#               where it can, Debian's chromium for the browser check), runs ruff and the tests,
+#               which build the documentation site and check it in the browser
+# Documentation:
+#   make docs        builds the site into out/docs/html (Sphinx, warnings as errors)
+#   make docs-check  builds it and loads pages in headless Chromium (screenshots: out/docs/)
+#   make docs-deps   installs Debian's chromium if it is missing, when run as root with apt-get
+#                    (otherwise it says so, and the browser test is skipped)
 PYTHON ?= python3
-VENV   := .venv
+VENV   ?= .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt
 OUT    ?= out/paper
 SEED   ?= 0
 
-.PHONY: demo test lint format clean venv
+DOCS_OUT ?= out/docs
+
+.PHONY: demo test lint format clean venv docs docs-check docs-deps
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
@@ -26,16 +34,41 @@ $(VENV)/.dev: $(VENV)/.installed
 	$(PIP) -e ".[dev,train,rllib,marl]"
 	touch $@
 
+# The docs extra: Sphinx, furo, MyST, MathJax (served from the site) and playwright (drives
+# Debian's chromium in the browser check).
+$(VENV)/.docs: $(VENV)/.dev
+	$(PIP) -e ".[dev,train,rllib,docs]"
+	touch $@
+
 venv: $(VENV)/.installed
 
 demo: $(VENV)/.installed
 	$(VENV)/bin/recon-env simulate --preset paper --seed $(SEED) --out $(OUT)
 	@echo "Figures and summary.json written to $(OUT)/"
 
-test: $(VENV)/.dev
+test: $(VENV)/.docs docs-deps
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(PY) -m pytest -q
+
+docs: $(VENV)/.docs
+	$(PY) -m sphinx -b html -W --keep-going -q docs $(DOCS_OUT)/html
+	@echo "Site written to $(DOCS_OUT)/html/index.html"
+
+docs-check: docs docs-deps
+	$(PY) docs/check_browser.py $(DOCS_OUT)/html --screenshots $(DOCS_OUT)/screenshots
+
+# Guarded: only installs as root on a machine with apt-get (Debian), and only when missing.
+docs-deps:
+	@if command -v chromium >/dev/null 2>&1; then \
+		echo "docs-deps: chromium is $$(command -v chromium)"; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "docs-deps: installing Debian's chromium for the browser check"; \
+		apt-get update -q && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium; \
+	else \
+		echo "docs-deps: chromium is missing and cannot be installed here (needs root and"; \
+		echo "apt-get); install it to run the browser check, which is skipped without it"; \
+	fi
 
 lint: $(VENV)/.dev
 	$(VENV)/bin/ruff check .
@@ -46,4 +79,4 @@ format: $(VENV)/.dev
 	$(VENV)/bin/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache
+	rm -rf $(VENV) out .pytest_cache .ruff_cache docs/_api docs/_generated

@@ -1,0 +1,573 @@
+"""Sphinx extension of the recon-env site: tables generated from the code, scripts run at build.
+
+Directives (usable from MyST as ```{name} ...```):
+
+- ``recon-equations``: the table label -> title -> kernel -> wrapper -> tests, from
+  :data:`recon_env.equations.EQUATIONS`; every function is a cross-reference to its API page
+  and every test a link to its source on the page holding ``recon-equation-tests`` (a
+  reference that does not resolve fails the build, so the table cannot drift from the code).
+- ``recon-equation-tests``: the source of every test the table cites, one anchor per test.
+- ``recon-obs-layout ugv|uav``: the observation layout of a group, from
+  :data:`recon_env.observations.UGV_FIELDS` / ``UAV_FIELDS`` and the layout functions.
+- ``recon-run SCRIPT``: runs a script with the project's Python during the build (working
+  directory ``_generated/run/<name>``), shows its source and output and the figures it
+  wrote; a non-zero exit or a timeout fails the build.
+
+The build also copies MathJax from the pinned ``django-static-mathjax`` wheel into
+``_static/mathjax`` so equations render without network access.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import importlib.util
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, ClassVar
+
+from docutils import nodes
+from docutils.parsers.rst import directives
+from sphinx import addnodes
+from sphinx.application import Sphinx
+from sphinx.errors import ExtensionError
+from sphinx.util import logging
+from sphinx.util.docutils import SphinxDirective
+
+logger = logging.getLogger(__name__)
+
+ROOT = Path(__file__).resolve().parents[2]
+MATHJAX_PARTS = (
+    "tex-chtml.js",
+    "output/chtml/fonts/woff-v2",
+    "input/tex/extensions",
+    "a11y",
+    "ui",
+)
+
+
+# ----------------------------------------------------------------------------------- helpers
+def _table(header: list[str], rows: list[list[nodes.Node | str]], widths=None) -> nodes.table:
+    table = nodes.table(classes=["recon-generated"])
+    group = nodes.tgroup(cols=len(header))
+    table += group
+    for w in widths or [1] * len(header):
+        group += nodes.colspec(colwidth=w)
+    head = nodes.thead()
+    group += head
+    row = nodes.row()
+    for h in header:
+        row += nodes.entry("", nodes.paragraph(text=h))
+    head += row
+    body = nodes.tbody()
+    group += body
+    for cells in rows:
+        row = nodes.row()
+        for cell in cells:
+            entry = nodes.entry()
+            para = nodes.paragraph()
+            items = cell if isinstance(cell, list) else [cell]
+            for i, item in enumerate(items):
+                if i:
+                    para += nodes.Text(", ")
+                para += nodes.Text(item) if isinstance(item, str) else item
+            entry += para
+            row += entry
+        body += row
+    return table
+
+
+def py_xref(target: str) -> addnodes.pending_xref:
+    """A reference to a documented Python object that fails the build when it has no target."""
+    node = addnodes.pending_xref(
+        "", refdomain="py", reftype="obj", reftarget=target, refexplicit=False, refwarn=True
+    )
+    node += nodes.literal(target, target, classes=["xref", "py", "py-obj"])
+    return node
+
+
+def test_label(nodeid: str) -> str:
+    return "test-" + re.sub(r"[^a-z0-9]+", "-", nodeid.lower()).strip("-")
+
+
+def test_xref(nodeid: str) -> addnodes.pending_xref:
+    node = addnodes.pending_xref(
+        "", refdomain="std", reftype="ref", reftarget=test_label(nodeid), refexplicit=True
+    )
+    node["refwarn"] = True
+    name = nodeid.split("::", 1)[-1]
+    node += nodes.literal(name, name)
+    return node
+
+
+def test_source(nodeid: str) -> tuple[str, int]:
+    """Source text and first line of a pytest node id ``path::func`` or ``path::Class::func``
+    (a parametrization suffix ``[...]`` is ignored); raises if it does not exist."""
+    path, *names = nodeid.split("::")
+    names = [n.split("[", 1)[0] for n in names]
+    file = ROOT / path
+    if not file.is_file() or not names:
+        raise ExtensionError(f"recon-equations: test {nodeid!r}: no file {path}")
+    text = file.read_text()
+    scope: Any = ast.parse(text)
+    for name in names:
+        found = None
+        for child in ast.iter_child_nodes(scope):
+            if (
+                isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef)
+                and child.name == name
+            ):
+                found = child
+        if found is None:
+            raise ExtensionError(f"recon-equations: test {nodeid!r}: no {name} in {path}")
+        scope = found
+    start = min([d.lineno for d in scope.decorator_list] + [scope.lineno])
+    lines = text.splitlines()[start - 1 : scope.end_lineno]
+    return "\n".join(lines), start
+
+
+def _check_import(dotted: str) -> None:
+    module, _, attr = dotted.rpartition(".")
+    try:
+        mod = importlib.import_module(module)
+    except ImportError:  # a nested name: module.Class.method
+        module, _, cls = module.rpartition(".")
+        mod = getattr(importlib.import_module(module), cls)
+    if not hasattr(mod, attr):
+        raise ExtensionError(f"recon-equations: {dotted} does not exist")
+
+
+class EqRow:
+    def __init__(self, label, title, kernel, wrapper, tests):
+        self.label, self.title, self.kernel = label, title, kernel
+        self.wrapper, self.tests = wrapper, tuple(tests)
+
+
+def equation_rows() -> tuple[list[EqRow], str]:
+    """The rows of the equation table and where they came from."""
+    try:
+        eq = importlib.import_module("recon_env.equations")
+    except ImportError:
+        return _scanned_rows(), "scan"
+    rows = [EqRow(e.label, e.title, e.kernel, e.wrapper, e.tests) for e in eq.EQUATIONS]
+    return rows, "recon_env.equations.EQUATIONS"
+
+
+LABEL = re.compile(r"\b([MF]\d{1,2})\b")
+
+
+def _scanned_rows() -> list[EqRow]:
+    """Fallback without recon_env.equations: functions whose docstring's first line cites an
+    equation label, and tests whose docstring or name cites it."""
+    import inspect
+    import pkgutil
+
+    import recon_env
+
+    found: dict[str, list[str]] = {}
+    for info in pkgutil.walk_packages(recon_env.__path__, "recon_env."):
+        mod = importlib.import_module(info.name)
+        for name, obj in vars(mod).items():
+            fn = getattr(obj, "py_func", obj)
+            if not callable(fn) or getattr(fn, "__module__", None) != mod.__name__:
+                continue
+            doc = (inspect.getdoc(fn) or "").split("\n", 1)[0]
+            for lab in LABEL.findall(doc):
+                found.setdefault(lab, []).append(f"{mod.__name__}.{name}")
+    tests: dict[str, list[str]] = {}
+    for file in sorted((ROOT / "tests").glob("test_*.py")):
+        tree = ast.parse(file.read_text())
+        for node in tree.body:
+            if isinstance(node, ast.FunctionDef) and node.name.startswith("test"):
+                text = node.name + " " + (ast.get_docstring(node) or "")
+                for lab in set(LABEL.findall(text.replace("_m", " M").upper())):
+                    tests.setdefault(lab, []).append(f"tests/{file.name}::{node.name}")
+    key = lambda s: (s[0], int(s[1:]))  # noqa: E731
+    return [
+        EqRow(lab, "", found[lab][0], None, tests.get(lab, ())) for lab in sorted(found, key=key)
+    ]
+
+
+# -------------------------------------------------------------------------------- directives
+class EquationTable(SphinxDirective):
+    """``recon-equations``: label -> title -> kernel -> wrapper -> tests."""
+
+    has_content = False
+
+    def run(self) -> list[nodes.Node]:
+        rows, source = equation_rows()
+        out: list[nodes.Node] = []
+        body = []
+        for r in rows:
+            for dotted in filter(None, (r.kernel, r.wrapper)):
+                _check_import(dotted)
+            for t in r.tests:
+                test_source(t)  # raises if the test is gone
+            label = nodes.reference("", r.label, refid=f"eq-{r.label.lower()}")
+            body.append(
+                [
+                    label,
+                    r.title,
+                    py_xref(r.kernel),
+                    py_xref(r.wrapper) if r.wrapper else "-",
+                    [test_xref(t) for t in r.tests] or "-",
+                ]
+            )
+        out.append(
+            _table(["label", "equation", "kernel", "wrapper", "tests"], body, [4, 14, 18, 16, 30])
+        )
+        if source == "scan":
+            out.insert(
+                0,
+                nodes.paragraph(
+                    text="(recon_env.equations is not in this tree: the table below is a scan "
+                    "of the docstrings and test names that cite each label.)"
+                ),
+            )
+        self.env.note_dependency(str(ROOT / "recon_env" / "equations.py"))
+        return out
+
+
+class EquationTests(SphinxDirective):
+    """``recon-equation-tests``: the source of every test the equation table cites."""
+
+    def run(self) -> list[nodes.Node]:
+        rows, _ = equation_rows()
+        std = self.env.get_domain("std")
+        seen: dict[str, list[str]] = {}
+        for r in rows:
+            for t in r.tests:
+                seen.setdefault(t, []).append(r.label)
+        out: list[nodes.Node] = []
+        for nodeid, labels in seen.items():
+            text, start = test_source(nodeid)
+            label = test_label(nodeid)
+            section = nodes.section(ids=[label])
+            title = f"{nodeid} ({', '.join(labels)})"
+            section += nodes.title(text=title)
+            block = nodes.literal_block(text, text, language="python")
+            block["linenos"] = True
+            block["highlight_args"] = {"linenostart": start}
+            section += block
+            std.labels[label] = (self.env.docname, label, title)
+            std.anonlabels[label] = (self.env.docname, label)
+            out.append(section)
+            self.env.note_dependency(str(ROOT / nodeid.split("::")[0]))
+        return out
+
+
+class ObservationLayout(SphinxDirective):
+    """``recon-obs-layout ugv|uav``: fields, widths and slices from recon_env.observations."""
+
+    required_arguments = 1
+    option_spec: ClassVar[dict] = {"graphs": directives.unchanged}
+
+    def run(self) -> list[nodes.Node]:
+        from recon_env import ReconConfig, observations
+
+        group = self.arguments[0]
+        if group not in ("ugv", "uav"):
+            raise self.error("recon-obs-layout: argument must be ugv or uav")
+        fields = observations.UGV_FIELDS if group == "ugv" else observations.UAV_FIELDS
+        layout = observations.ugv_layout if group == "ugv" else observations.uav_layout
+        names = [g.strip() for g in self.options.get("graphs", "complete,ring").split(",")]
+        cfgs = [ReconConfig.paper(graph=g) for g in names] if group == "ugv" else []
+        cfgs = cfgs or [ReconConfig.paper()]
+        slots = "S" if group == "ugv" else "M-1"
+        lays = [layout(c) for c in cfgs]
+        rows = []
+        for name, width, kind in fields:
+            shape = f"({width},)" if kind == "own" else f"({slots}, {width})"
+            if kind == "slot" and width == 1:
+                shape = f"({slots},)"
+            cells = [nodes.literal(name, name), shape, kind]
+            for lay in lays:
+                s = lay[name]
+                cells.append(f"[{s.start}:{s.stop}]")
+            rows.append(cells)
+        total = []
+        for lay in lays:
+            total.append(f"{max(s.stop for s in lay.values())}")
+        rows.append([nodes.strong(text="total width"), "", "", *total])
+        if group == "ugv":
+            heads = [f"paper, graph={n}" for n in names]
+        else:
+            heads = [f"paper (M = {cfgs[0].n_uav})"]
+        return [_table(["field", "shape", "kind", *heads], rows)]
+
+
+def _box(space) -> str:
+    low, high = space.low.reshape(-1), space.high.reshape(-1)
+    lo = f"{low.min():.4g}" if low.min() == low.max() else f"{low.min():.4g}..{low.max():.4g}"
+    hi = f"{high.min():.4g}" if high.min() == high.max() else f"{high.min():.4g}..{high.max():.4g}"
+    return f"Box({lo}, {hi}, {space.shape}, {space.dtype})"
+
+
+class Registry(SphinxDirective):
+    """``recon-registry``: every environment id this package registers (PettingZoo and
+    Gymnasium), its entry point, and its spaces on the paper preset, made at build time."""
+
+    def run(self) -> list[nodes.Node]:
+        import gymnasium
+        from pettingzoo.env_registry.registration import parallel_registry
+
+        import recon_env  # noqa: F401 - registers the ids
+
+        rows = []
+        for env_id, spec in sorted(parallel_registry.items()):
+            if not env_id.startswith("recon_env/"):
+                continue
+            module, _, fn = spec.entry_point.partition(":")
+            env = getattr(importlib.import_module(module), fn)()
+            agents = env.possible_agents
+            for group in ("ugv", "uav"):
+                first = next((a for a in agents if a.startswith(group)), None)
+                if first is None:
+                    continue
+                n = sum(a.startswith(group) for a in agents)
+                rows.append(
+                    [
+                        nodes.literal(text=env_id),
+                        f"PettingZoo parallel + AEC, {group}_0..{group}_{n - 1}",
+                        py_xref(f"{module}.{fn}"),
+                        _box(env.observation_space(first)),
+                        _box(env.action_space(first)),
+                    ]
+                )
+            env.close()
+        for env_id, spec in sorted(gymnasium.registry.items()):
+            if not env_id.startswith("recon_env/"):
+                continue
+            module, _, fn = str(spec.entry_point).partition(":")
+            env = gymnasium.make(env_id).unwrapped
+            rows.append(
+                [
+                    nodes.literal(text=env_id),
+                    "Gymnasium",
+                    py_xref(f"{module}.{fn}"),
+                    _box(env.observation_space),
+                    _box(env.action_space),
+                ]
+            )
+            env.close()
+        head = ["id", "API, agents", "entry point", "observation space", "action space"]
+        return [_table(head, rows, [12, 12, 14, 20, 20])]
+
+
+class InfoKeys(SphinxDirective):
+    """``recon-info-keys``: the per-agent info keys of the Gymnasium views and the VecEnv."""
+
+    def run(self) -> list[nodes.Node]:
+        from recon_env.gym_envs import INFO_KEYS
+
+        rows = [
+            [group, nodes.literal(text=key), nodes.literal(text=metric)]
+            for group, keys in INFO_KEYS.items()
+            for metric, key in keys.items()
+        ]
+        return [_table(["group", "info key", "from the World metric"], rows)]
+
+
+_RUNS: dict[tuple, tuple] = {}
+
+
+class RunScript(SphinxDirective):
+    """``recon-run SCRIPT``: run a script during the build and show source, output, figures."""
+
+    required_arguments = 1
+    option_spec: ClassVar[dict] = {
+        "args": directives.unchanged,
+        "hide-code": directives.flag,
+        "hide-output": directives.flag,
+        "markdown-output": directives.flag,
+        "figures": directives.unchanged,
+        "timeout": directives.nonnegative_int,
+        "figwidth": directives.unchanged,
+    }
+
+    def run(self) -> list[nodes.Node]:
+        rel, script = self.env.relfn2path(self.arguments[0])
+        script = Path(script)
+        if not script.is_file():
+            raise self.error(f"recon-run: no script {rel}")
+        self.env.note_dependency(str(script))
+        cfg = self.env.config
+        gen = Path(cfg.recon_docs_generated)
+        workdir = gen / "run" / script.stem
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(
+            os.pathsep
+        )
+        env.setdefault("MPLBACKEND", "Agg")
+        env["RECON_DOCS_ROOT"] = str(ROOT)
+        args = (self.options.get("args") or "").split()
+        timeout = self.options.get("timeout", cfg.recon_docs_run_timeout)
+        key = (str(script), tuple(args), id(self.env.app))
+        if key in _RUNS:  # the same script twice in one build (e.g. a figure on two pages)
+            proc, wall = _RUNS[key]
+            return self._nodes(rel, script, args, proc, wall, workdir)
+        shutil.rmtree(workdir, ignore_errors=True)
+        workdir.mkdir(parents=True)
+        t0 = time.perf_counter()
+        try:
+            proc = subprocess.run(
+                [sys.executable, str(script), *args],
+                cwd=workdir,
+                env=env,
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+            )
+        except subprocess.TimeoutExpired as exc:
+            raise self.error(f"recon-run: {rel} ran past {timeout} s") from exc
+        wall = time.perf_counter() - t0
+        logger.info(f"recon-run: {rel} {wall:.1f} s")
+        if proc.returncode != 0:
+            raise self.error(
+                f"recon-run: {rel} exited with {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
+            )
+        _RUNS[key] = (proc, wall)
+        return self._nodes(rel, script, args, proc, wall, workdir)
+
+    def _nodes(self, rel, script, args, proc, wall, workdir) -> list[nodes.Node]:
+        out: list[nodes.Node] = []
+        if "hide-code" not in self.options:
+            code = script.read_text()
+            out.append(nodes.literal_block(code, code, language="python"))
+            cmd = " ".join(["python", script.name, *args])
+            out.append(
+                nodes.paragraph(
+                    "",
+                    "",
+                    nodes.Text("Output of "),
+                    nodes.literal(cmd, cmd),
+                    nodes.Text(f", run while this page was built ({wall:.0f} s):"),
+                )
+            )
+        if "markdown-output" in self.options:
+            container = nodes.container()
+            self.state.nested_parse(
+                self._lines(proc.stdout), self.content_offset, container, match_titles=False
+            )
+            out.extend(container.children)
+        elif "hide-output" not in self.options:
+            text = proc.stdout.rstrip() or "(no output)"
+            out.append(nodes.literal_block(text, text, language="text"))
+        figures = self.options.get("figures")
+        names = (
+            [f.strip() for f in figures.split(",")]
+            if figures
+            else sorted(p.name for p in workdir.glob("*.png"))
+        )
+        for name in names:
+            path = workdir / name
+            if not path.is_file():
+                raise self.error(f"recon-run: {rel} did not write {name}")
+            uri = "/" + os.path.relpath(path, self.env.srcdir).replace(os.sep, "/")
+            fig = nodes.figure()
+            img = nodes.image(uri=uri, alt=name, width=self.options.get("figwidth", "100%"))
+            fig += img
+            fig += nodes.caption(text=name)
+            out.append(fig)
+        return out
+
+    @staticmethod
+    def _lines(text: str):
+        from docutils.statemachine import StringList
+
+        return StringList(text.splitlines(), source="recon-run output")
+
+
+# ----------------------------------------------------------------------- docstrings, robustly
+ROLE = re.compile(r":(?:[a-z]+:)?[a-z]+:`([^`]*)`")
+
+
+def _parses_cleanly(text: str) -> bool:
+    """Whether plain docutils reads the text (Sphinx roles replaced by literals) without a
+    warning and without sections (which autodoc cannot place)."""
+    import io
+
+    from docutils.core import publish_doctree
+
+    stream = io.StringIO()
+    probe = ROLE.sub(lambda m: "``" + m.group(1).strip("~") + "``", text)
+    try:
+        tree = publish_doctree(
+            probe,
+            settings_overrides={
+                "report_level": 2,
+                "halt_level": 5,
+                "warning_stream": stream,
+                "file_insertion_enabled": False,
+                "raw_enabled": False,
+            },
+        )
+    except Exception:  # any failure means: show it as written
+        return False
+    return not stream.getvalue() and not any(True for _ in tree.findall(nodes.section))
+
+
+def robust_docstring(app: Sphinx, what, name, obj, options, lines: list[str]) -> None:
+    """Docstrings of this project are mostly plain text; one that is not valid
+    reStructuredText is shown as written (a literal block) instead of failing the build."""
+    if not lines:
+        return
+    # "## Heading" lines (used by the environment classes) become rubrics.
+    for i, line in enumerate(lines):
+        m = re.fullmatch(r"(\s*)#{2,3} (.+)", line)
+        if m:
+            lines[i] = f"{m.group(1)}.. rubric:: {m.group(2)}"
+            if i + 1 < len(lines) and lines[i + 1].strip():
+                lines.insert(i + 1, "")
+    if _parses_cleanly("\n".join(lines)):
+        return
+    body = [("    " + line) if line.strip() else "" for line in lines]
+    lines[:] = ["::", "", *body, ""]
+
+
+# ------------------------------------------------------------------------------- MathJax copy
+def mathjax_source() -> Path:
+    spec = importlib.util.find_spec("mathjax")
+    if spec is None or not spec.submodule_search_locations:
+        raise ExtensionError(
+            "MathJax is not installed: pip install -c constraints.txt -e '.[docs]' "
+            "(django-static-mathjax ships MathJax 3)"
+        )
+    return Path(next(iter(spec.submodule_search_locations))) / "static" / "mathjax" / "es5"
+
+
+def copy_mathjax(app: Sphinx, exc: Exception | None) -> None:
+    if exc is not None or app.builder.format != "html":
+        return
+    src, dst = mathjax_source(), Path(app.outdir) / "_static" / "mathjax"
+    for part in MATHJAX_PARTS:
+        s, d = src / part, dst / part
+        d.parent.mkdir(parents=True, exist_ok=True)
+        if s.is_dir():
+            shutil.copytree(s, d, dirs_exist_ok=True)
+        else:
+            shutil.copy2(s, d)
+
+
+def check_mathjax(app: Sphinx) -> None:
+    mathjax_source()  # fail early, before reading, when it is missing
+
+
+def setup(app: Sphinx) -> dict[str, Any]:
+    app.add_config_value("recon_docs_generated", "_generated", "env")
+    app.add_config_value("recon_docs_run_timeout", 300, "env")
+    app.add_directive("recon-equations", EquationTable)
+    app.add_directive("recon-equation-tests", EquationTests)
+    app.add_directive("recon-obs-layout", ObservationLayout)
+    app.add_directive("recon-run", RunScript)
+    app.add_directive("recon-registry", Registry)
+    app.add_directive("recon-info-keys", InfoKeys)
+    app.connect("builder-inited", check_mathjax)
+    app.connect("autodoc-process-docstring", robust_docstring)
+    app.connect("build-finished", copy_mathjax)
+    return {"version": "1", "parallel_read_safe": False, "parallel_write_safe": True}

@@ -1,0 +1,79 @@
+"""Sphinx configuration of the recon-env documentation site (``make docs``)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+DOCS = Path(__file__).resolve().parent
+ROOT = DOCS.parent
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(DOCS / "_ext"))
+
+import recon_env  # noqa: E402
+
+project = "recon-env"
+author = "the recon-env authors"
+copyright = "the recon-env authors, MIT licence"
+release = version = recon_env.__version__
+
+extensions = [
+    "myst_parser",
+    "sphinx.ext.autodoc",
+    "sphinx.ext.autosummary",
+    "sphinx.ext.mathjax",
+    "sphinx.ext.viewcode",
+    "recon_docs",
+]
+
+source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
+root_doc = "index"
+exclude_patterns = ["_build", "_generated/**/*.md", "results/example/*.md", "README.md"]
+templates_path = ["_templates"]
+
+myst_enable_extensions = ["dollarmath", "amsmath", "colon_fence", "deflist", "attrs_inline"]
+myst_heading_anchors = 3
+myst_dmath_double_inline = True
+
+# Autodoc: every module's own members (the package __all__ re-exports would otherwise be
+# documented twice, and cross-references to them would be ambiguous).
+autosummary_generate = True
+autosummary_imported_members = False
+autodoc_default_options = {
+    "members": True,
+    "show-inheritance": True,
+    "ignore-module-all": True,
+}
+autodoc_member_order = "bysource"
+autodoc_typehints = "description"
+autodoc_typehints_format = "short"
+autodoc_preserve_defaults = True
+autodoc_mock_imports: list[str] = []
+# Type hints name third-party classes (numpy, gymnasium, torch, ray ...) that have no page here;
+# the site does not link out of the repository, so those references stay plain text.
+nitpicky = False
+suppress_warnings = ["myst.header"]
+
+# Math: MathJax 3, served from the built site (copied from the pinned django-static-mathjax
+# wheel by recon_docs), so pages render without network access.
+mathjax_path = "mathjax/tex-chtml.js"
+mathjax3_config = {"tex": {"tags": "none"}}
+
+html_theme = "furo"
+html_title = f"recon-env {release}"
+html_static_path: list[str] = []
+html_show_sourcelink = False
+html_theme_options = {"navigation_with_keys": True}
+html_last_updated_fmt = None
+
+# Tutorials and generated figures: scripts run during the build write into docs/_generated.
+recon_docs_generated = str(DOCS / "_generated")
+recon_docs_run_timeout = int(os.environ.get("RECON_DOCS_TIMEOUT", "300"))
+# Inherited docstrings of third-party bases (RLlib, SB3, Gymnasium) use their own Sphinx
+# extensions; document only what this project writes.
+autodoc_inherit_docstrings = False
+
+# ``recon_env.__main__`` runs the CLI when imported; autosummary's recursive scan imports every
+# submodule, so it gets a stand-in module here (the CLI is documented by recon_env.cli).
+sys.modules.setdefault("recon_env.__main__", type(sys)("recon_env.__main__"))

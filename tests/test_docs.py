@@ -1,0 +1,128 @@
+"""The documentation site: it builds with no warning (tutorials and figure scripts run during
+the build), the generated tables say what the code says, no page links out of the repository,
+and the pages work in a real headless browser."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+for _mod in ("sphinx", "myst_parser", "furo", "mathjax"):
+    pytest.importorskip(_mod, reason="the docs extra is not installed (make test installs it)")
+
+
+@pytest.fixture(scope="module")
+def site(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("docs") / "html"
+    done = subprocess.run(
+        [sys.executable, "-m", "sphinx", "-b", "html", "-W", "--keep-going", "-q", "docs", out],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "WARNING" not in done.stderr and "ERROR" not in done.stderr, done.stderr
+    return out
+
+
+def read(site: Path, page: str) -> str:
+    return (site / page).read_text(encoding="utf-8")
+
+
+def test_pages_exist(site):
+    for page in (
+        "index.html",
+        "getting-started.html",
+        "model.html",
+        "model-tests.html",
+        "environments.html",
+        "faults.html",
+        "performance.html",
+        "results.html",
+        "api.html",
+        "tutorials/hooks.html",
+        "tutorials/train_uav.html",
+        "tutorials/faults_benchmark.html",
+        "tutorials/ray.html",
+        "_api/recon_env.html",
+        "_api/baselines.html",
+        "_api/training.html",
+        "_static/mathjax/tex-chtml.js",
+    ):
+        assert (site / page).is_file(), page
+
+
+def test_equation_table_links_every_label_to_code_and_tests(site):
+    html = read(site, "model.html")
+    table = html[html.index("recon-generated") :]
+    table = table[: table.index("</table>")]
+    rows = re.findall(r"<tr[^>]*>(.*?)</tr>", table, flags=re.S)[1:]
+    labels = {}
+    for row in rows:
+        label = re.search(r'href="#eq-([mf]\d+)"', row)
+        assert label, row
+        labels[label.group(1).upper()] = row
+        # the kernel: a resolved link to its API page
+        assert re.search(r'href="_api/recon_env[^"]*#recon_env\.', row), row
+    expected = {f"M{i}" for i in range(1, 17) if i != 15} | {f"F{i}" for i in range(1, 7)}
+    assert expected <= set(labels), sorted(expected - set(labels))
+    for label in labels:  # every label has its anchor on the page, the target of the link
+        assert f'id="eq-{label.lower()}"' in html, label
+    # each cited test links to its source on the tests page, and that page holds it
+    tests_page = read(site, "model-tests.html")
+    cited = set(re.findall(r'href="model-tests.html#(test-[a-z0-9-]+)"', table))
+    assert cited
+    for anchor in cited:
+        assert f'id="{anchor}"' in tests_page, anchor
+
+
+def test_observation_layouts_are_generated_from_the_code(site):
+    from recon_env import ReconConfig
+    from recon_env.observations import UAV_FIELDS, UGV_FIELDS, uav_layout, ugv_layout
+
+    html = read(site, "environments.html")
+    for name, *_ in UGV_FIELDS + UAV_FIELDS:
+        assert f"<code class=\"docutils literal notranslate\"><span class=\"pre\">{name}" in html
+    for lay in (ugv_layout(ReconConfig.paper()), uav_layout(ReconConfig.paper())):
+        for s in lay.values():
+            assert f"[{s.start}:{s.stop}]" in html
+    assert "recon_env/Recon-v0" in html and "recon_env/UAVOrbit-v0" in html
+
+
+def test_no_page_links_out_of_the_repository(site):
+    outside = re.compile(r'(?:href|src)="(?:https?:)?//[^"]*"')
+    found = {}
+    for page in site.rglob("*.html"):
+        hits = outside.findall(page.read_text(encoding="utf-8"))
+        if hits:
+            found[str(page.relative_to(site))] = hits[:3]
+    assert not found, found
+
+
+def test_tutorials_ran_during_the_build(site):
+    html = read(site, "tutorials/hooks.html")
+    assert "returns under the custom reward" in html
+    html = read(site, "tutorials/train_uav.html")
+    assert "trained for" in html
+    html = read(site, "results.html")
+    assert "Command: " in html and "bars_uav.png" in html
+
+
+def test_pages_in_a_headless_browser(site):
+    sys.path.insert(0, str(ROOT / "docs"))
+    import check_browser
+
+    if check_browser.find_chromium() is None:
+        pytest.skip("Chromium is not installed (make docs-deps installs Debian's chromium)")
+    pytest.importorskip("playwright", reason="the docs extra is not installed")
+    shots = ROOT / "out" / "docs" / "screenshots"
+    problems = check_browser.check(site, shots, check_browser.find_chromium())
+    assert not problems, problems
+    for page in check_browser.PAGES:
+        assert (shots / (page.replace("/", "_") + ".png")).stat().st_size > 10_000
