@@ -35,7 +35,8 @@ PAGE_STATE = """() => {
     math: math.length,
     typeset: document.querySelectorAll('mjx-container').length,
     untypeset: raw.slice(0, 3).map(e => e.textContent.slice(0, 80)),
-    merror: document.querySelectorAll('mjx-merror').length,
+    merror: [...document.querySelectorAll('mjx-merror')].map(
+      e => (e.getAttribute('data-mjx-error') || '') + ': ' + e.textContent.slice(0, 60)),
     images: imgs.length,
     broken: imgs.filter(i => !(i.complete && i.naturalWidth > 0)).map(i => i.src),
     title: document.title,
@@ -111,7 +112,7 @@ def check(site: Path, shots: Path, chromium: str) -> list[str]:
                 if state["untypeset"]:
                     mine.append(f"equations not typeset: {state['untypeset']}")
                 if state["merror"]:
-                    mine.append(f"{state['merror']} MathJax errors")
+                    mine.append(f"MathJax errors: {state['merror']}")
                 if state["images"] < min_images:
                     mine.append(f"{state['images']} figures, expected at least {min_images}")
                 if state["broken"]:

@@ -88,7 +88,7 @@ def test_observation_layouts_are_generated_from_the_code(site):
 
     html = read(site, "environments.html")
     for name, *_ in UGV_FIELDS + UAV_FIELDS:
-        assert f"<code class=\"docutils literal notranslate\"><span class=\"pre\">{name}" in html
+        assert f'<code class="docutils literal notranslate"><span class="pre">{name}' in html
     for lay in (ugv_layout(ReconConfig.paper()), uav_layout(ReconConfig.paper())):
         for s in lay.values():
             assert f"[{s.start}:{s.stop}]" in html

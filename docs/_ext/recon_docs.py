@@ -398,14 +398,16 @@ class RunScript(SphinxDirective):
         self.env.note_dependency(str(script))
         cfg = self.env.config
         gen = Path(cfg.recon_docs_generated)
-        workdir = gen / "run" / script.stem
+        args = (self.options.get("args") or "").split()
+        # one working directory per script and arguments (a script may run twice per build)
+        tag = re.sub(r"[^A-Za-z0-9]+", "-", " ".join(args)).strip("-")
+        workdir = gen / "run" / (script.stem + (f"-{tag}" if tag else ""))
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(
             os.pathsep
         )
         env.setdefault("MPLBACKEND", "Agg")
         env["RECON_DOCS_ROOT"] = str(ROOT)
-        args = (self.options.get("args") or "").split()
         timeout = self.options.get("timeout", cfg.recon_docs_run_timeout)
         key = (str(script), tuple(args), id(self.env.app))
         if key in _RUNS:  # the same script twice in one build (e.g. a figure on two pages)

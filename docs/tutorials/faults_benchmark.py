@@ -19,7 +19,7 @@ for name, cfg in (("fault-free", base), ("loss 30 % + UGV 2 fails", faulty)):
 # The benchmark: the same seeds for every policy, each (policy, scenario) batched.
 names = ("paper", "loss-30", "ugv-failure")
 print("scenarios:", {n: SCENARIOS[n].description for n in names})
-result = run_benchmark(
+run_benchmark(
     "analytic,zero",
     group="uav",
     seeds=[1000, 1001],
@@ -28,6 +28,11 @@ result = run_benchmark(
     overrides={"episode_steps": 300},
     progress=False,
 )
-print((Path("bench") / "results.md").read_text()[:1500])
-rows = json.loads((Path("bench") / "results.json").read_text())
-print("results.json keys:", sorted(rows)[:6])
+print("wrote", sorted(p.name for p in Path("bench").iterdir()))
+summary = json.loads((Path("bench") / "results.json").read_text())["summary"]
+for scenario in names:
+    cells = []
+    for policy in ("analytic", "zero"):
+        stat = summary[scenario][policy]["uav_radius_error_mean"]
+        cells.append(f"{policy} {stat['mean']:.2f} ± {stat['ci95_half_width']:.2f} m")
+    print(f"{scenario:12s} UAV mean radius error: " + ", ".join(cells))
