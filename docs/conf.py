@@ -42,6 +42,7 @@ autosummary_generate = True
 autosummary_imported_members = False
 autodoc_default_options = {
     "members": True,
+    "undoc-members": True,
     "show-inheritance": True,
     "ignore-module-all": True,
 }

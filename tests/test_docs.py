@@ -4,6 +4,7 @@ and the pages work in a real headless browser."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -12,12 +13,12 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-for _mod in ("sphinx", "myst_parser", "furo", "mathjax"):
-    pytest.importorskip(_mod, reason="the docs extra is not installed (make test installs it)")
 
 
 @pytest.fixture(scope="module")
 def site(tmp_path_factory) -> Path:
+    for mod in ("sphinx", "myst_parser", "furo", "mathjax"):
+        pytest.importorskip(mod, reason="the docs extra is not installed (make test installs it)")
     out = tmp_path_factory.mktemp("docs") / "html"
     done = subprocess.run(
         [sys.executable, "-m", "sphinx", "-b", "html", "-W", "--keep-going", "-q", "docs", out],
@@ -65,15 +66,15 @@ def test_equation_table_links_every_label_to_code_and_tests(site):
     rows = re.findall(r"<tr[^>]*>(.*?)</tr>", table, flags=re.S)[1:]
     labels = {}
     for row in rows:
-        label = re.search(r'href="#eq-([mf]\d+)"', row)
+        label = re.search(r'href="#(eq-[a-z0-9-]+)">([^<]+)<', row)
         assert label, row
-        labels[label.group(1).upper()] = row
+        labels[label.group(2)] = label.group(1)
         # the kernel: a resolved link to its API page
         assert re.search(r'href="_api/recon_env[^"]*#recon_env\.', row), row
     expected = {f"M{i}" for i in range(1, 17) if i != 15} | {f"F{i}" for i in range(1, 7)}
     assert expected <= set(labels), sorted(expected - set(labels))
-    for label in labels:  # every label has its anchor on the page, the target of the link
-        assert f'id="eq-{label.lower()}"' in html, label
+    for label, anchor in labels.items():  # each label's link has its target on the page
+        assert f'id="{anchor}"' in html, label
     # each cited test links to its source on the tests page, and that page holds it
     tests_page = read(site, "model-tests.html")
     cited = set(re.findall(r'href="model-tests.html#(test-[a-z0-9-]+)"', table))
@@ -126,3 +127,39 @@ def test_pages_in_a_headless_browser(site):
     assert not problems, problems
     for page in check_browser.PAGES:
         assert (shots / (page.replace("/", "_") + ".png")).stat().st_size > 10_000
+
+
+# ------------------------------------------------------------------------------ the README
+README = (ROOT / "README.md").read_text(encoding="utf-8")
+
+
+def test_readme_is_a_front_page_linking_only_inside_the_repository():
+    assert len(README.encode()) <= 10_500
+    links = re.findall(r"\]\(([^)]+)\)", README)
+    assert links
+    for link in links:
+        assert "://" not in link and not link.startswith(".."), link
+        assert (ROOT / link.split("#")[0]).exists(), link
+
+
+def test_readme_headline_table_is_the_committed_benchmark():
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import make_results
+
+    run = json.loads((ROOT / "docs/results/benchmark_uav.json").read_text())
+    assert make_results.headline(run) in README
+
+
+def test_readme_layout_names_every_module():
+    layout = README[README.index("## Layout") :]
+    for package in ("recon_env", "baselines", "training"):
+        assert f"{package}/" in layout
+        for path in sorted((ROOT / package).iterdir()):
+            name = path.stem
+            if name.startswith("_") or path.suffix not in (".py", "") or name == "configs":
+                continue
+            if name == "pretrained" or not (
+                path.suffix == ".py" or (path / "__init__.py").exists()
+            ):
+                continue
+            assert re.search(rf"\b{name}\b", layout), f"{package}/{path.name} is not in the layout"

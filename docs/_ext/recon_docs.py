@@ -91,6 +91,11 @@ def py_xref(target: str) -> addnodes.pending_xref:
     return node
 
 
+def equation_anchor(label: str) -> str:
+    """The id of an equation's target on the model page: M5 -> eq-m5, UGV plant -> eq-ugv-plant."""
+    return "eq-" + re.sub(r"[^a-z0-9]+", "-", label.lower()).strip("-")
+
+
 def test_label(nodeid: str) -> str:
     return "test-" + re.sub(r"[^a-z0-9]+", "-", nodeid.lower()).strip("-")
 
@@ -208,7 +213,7 @@ class EquationTable(SphinxDirective):
                 _check_import(dotted)
             for t in r.tests:
                 test_source(t)  # raises if the test is gone
-            label = nodes.reference("", r.label, refid=f"eq-{r.label.lower()}")
+            label = nodes.reference("", r.label, refid=equation_anchor(r.label))
             body.append(
                 [
                     label,

@@ -81,6 +81,28 @@ def tables(run: dict) -> str:
     return "\n".join(out)
 
 
+def headline(run: dict, policies: tuple[str, ...] = ("analytic", "pretrained")) -> str:
+    """The README's results table: the headline metrics of the group for two policies, one row
+    per scenario (tests/test_docs.py checks that the README shows exactly this)."""
+    names = [n for n in HEADLINE[run["group"]] if n in run["metrics"]]
+    head, rule = ["scenario"], ["---"]
+    for name in names:
+        spec = run["metrics"][name]
+        unit = f" [{spec['unit']}]" if spec["unit"] else ""
+        for p in policies:
+            head.append(f"{spec['label']}{unit} {ARROWS[spec['direction']]}: {p}")
+            rule.append("---")
+    lines = ["| " + " | ".join(head) + " |", "|" + "|".join(rule) + "|"]
+    for scen in run["scenarios"]:
+        cells = [scen]
+        for name in names:
+            for p in policies:
+                st = run["summary"][scen][p][name]
+                cells.append(f"{fmt(st['mean'])} ± {fmt(st['ci95_half_width'])}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def bars(run: dict, path: Path) -> None:
     """Headline metrics of the group: one panel each, scenarios on x, one bar per policy."""
     from matplotlib.figure import Figure
@@ -121,9 +143,13 @@ def find(path: Path) -> Path:
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("results", nargs="*", type=Path, help="results.json of benchmark runs")
+    p.add_argument("--headline", action="store_true", help="only the README's headline table")
     args = p.parse_args(argv)
     for path in args.results:
         run = json.loads(find(path).read_text())
+        if args.headline:
+            print(headline(run))
+            continue
         print(tables(run))
         bars(run, Path(f"bars_{run['group']}.png"))
 
