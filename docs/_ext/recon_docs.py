@@ -306,6 +306,10 @@ class ObservationLayout(SphinxDirective):
         return [_table(["field", "shape", "kind", *heads], rows)]
 
 
+def _shape(space) -> str:
+    return f"Box{space.shape}, {space.dtype}"
+
+
 def _box(space) -> str:
     low, high = space.low.reshape(-1), space.high.reshape(-1)
     lo = f"{low.min():.4g}" if low.min() == low.max() else f"{low.min():.4g}..{low.max():.4g}"
@@ -340,7 +344,7 @@ class Registry(SphinxDirective):
                         nodes.literal(text=env_id),
                         f"PettingZoo parallel + AEC, {group}_0..{group}_{n - 1}",
                         py_xref(f"{module}.{fn}"),
-                        _box(env.observation_space(first)),
+                        _shape(env.observation_space(first)),
                         _box(env.action_space(first)),
                     ]
                 )
@@ -355,13 +359,16 @@ class Registry(SphinxDirective):
                     nodes.literal(text=env_id),
                     "Gymnasium",
                     py_xref(f"{module}.{fn}"),
-                    _box(env.observation_space),
+                    _shape(env.observation_space),
                     _box(env.action_space),
                 ]
             )
             env.close()
-        head = ["id", "API, agents", "entry point", "observation space", "action space"]
-        return [_table(head, rows, [12, 12, 14, 20, 20])]
+        head = ["id", "API, agents", "entry point", "observation", "action space"]
+        note = nodes.paragraph(
+            text="Observation boxes have finite per-field bounds (recon_env.observations.bounds)."
+        )
+        return [_table(head, rows, [14, 14, 18, 12, 22]), note]
 
 
 class InfoKeys(SphinxDirective):
