@@ -78,3 +78,9 @@ autodoc_inherit_docstrings = False
 # ``recon_env.__main__`` runs the CLI when imported; autosummary's recursive scan imports every
 # submodule, so it gets a stand-in module here (the CLI is documented by recon_env.cli).
 sys.modules.setdefault("recon_env.__main__", type(sys)("recon_env.__main__"))
+
+# The API pages are generated afresh at every build, so a module that was moved or removed
+# leaves no stale page behind.
+import shutil  # noqa: E402
+
+shutil.rmtree(DOCS / "_api", ignore_errors=True)
