@@ -163,34 +163,50 @@ def equation_rows() -> tuple[list[EqRow], str]:
     return rows, "recon_env.equations.EQUATIONS"
 
 
-LABEL = re.compile(r"\b([MF]\d{1,2})\b")
+LABEL = re.compile(r"\b([MF])(\d{1,2})(?:-[MF]?(\d{1,2}))?\b")
+
+
+SPEC_LABELS = {f"M{i}" for i in range(1, 17) if i != 15} | {f"F{i}" for i in range(1, 7)}
+
+
+def _labels(text: str) -> list[str]:
+    """Labels of the specification cited in a text, ranges expanded ("M10-M12")."""
+    out = []
+    for kind, first, last in LABEL.findall(text):
+        out += [f"{kind}{n}" for n in range(int(first), int(last or first) + 1)]
+    return [lab for lab in out if lab in SPEC_LABELS]
 
 
 def _scanned_rows() -> list[EqRow]:
-    """Fallback without recon_env.equations: functions whose docstring's first line cites an
-    equation label, and tests whose docstring or name cites it."""
+    """Fallback without recon_env.equations: for each label, the first function (kernels
+    first) whose docstring cites it, and the tests whose name or docstring cites it."""
     import inspect
     import pkgutil
 
     import recon_env
 
+    names = sorted(
+        (info.name for info in pkgutil.walk_packages(recon_env.__path__, "recon_env.")),
+        key=lambda n: (".kernels" not in n, n),
+    )
     found: dict[str, list[str]] = {}
-    for info in pkgutil.walk_packages(recon_env.__path__, "recon_env."):
-        mod = importlib.import_module(info.name)
+    for modname in names:
+        if modname.endswith("__main__"):
+            continue
+        mod = importlib.import_module(modname)
         for name, obj in vars(mod).items():
             fn = getattr(obj, "py_func", obj)
-            if not callable(fn) or getattr(fn, "__module__", None) != mod.__name__:
+            if not inspect.isfunction(fn) or fn.__module__ != mod.__name__:
                 continue
-            doc = (inspect.getdoc(fn) or "").split("\n", 1)[0]
-            for lab in LABEL.findall(doc):
+            for lab in _labels(inspect.getdoc(fn) or ""):
                 found.setdefault(lab, []).append(f"{mod.__name__}.{name}")
     tests: dict[str, list[str]] = {}
     for file in sorted((ROOT / "tests").glob("test_*.py")):
         tree = ast.parse(file.read_text())
         for node in tree.body:
             if isinstance(node, ast.FunctionDef) and node.name.startswith("test"):
-                text = node.name + " " + (ast.get_docstring(node) or "")
-                for lab in set(LABEL.findall(text.replace("_m", " M").upper())):
+                text = node.name.upper().replace("_", " ") + " " + (ast.get_docstring(node) or "")
+                for lab in dict.fromkeys(_labels(text)):
                     tests.setdefault(lab, []).append(f"tests/{file.name}::{node.name}")
     key = lambda s: (s[0], int(s[1:]))  # noqa: E731
     return [
