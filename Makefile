@@ -37,7 +37,7 @@ $(VENV)/.dev: $(VENV)/.installed
 # The docs extra: Sphinx, furo, MyST, MathJax (served from the site) and playwright (drives
 # Debian's chromium in the browser check).
 $(VENV)/.docs: $(VENV)/.dev
-	$(PIP) -e ".[dev,train,rllib,docs]"
+	$(PIP) -e ".[docs]"
 	touch $@
 
 venv: $(VENV)/.installed
