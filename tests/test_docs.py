@@ -169,3 +169,13 @@ def test_readme_layout_names_every_module():
             ):
                 continue
             assert re.search(rf"\b{name}\b", layout), f"{package}/{path.name} is not in the layout"
+
+
+def test_getting_started_python_blocks_run(capsys):
+    page = ROOT / "docs" / "getting-started.md"
+    blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+    assert len(blocks) >= 2
+    for code in blocks:
+        exec(compile(code, str(page), "exec"), {})
+    out = capsys.readouterr().out
+    assert "uav_0" in out and out.strip().splitlines()[-1].isdigit()
