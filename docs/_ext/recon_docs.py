@@ -82,12 +82,16 @@ def _table(header: list[str], rows: list[list[nodes.Node | str]], widths=None) -
     return table
 
 
-def py_xref(target: str) -> addnodes.pending_xref:
-    """A reference to a documented Python object that fails the build when it has no target."""
+def py_xref(target: str, short: bool = False) -> addnodes.pending_xref:
+    """A reference to a documented Python object that fails the build when it has no target
+    (``short``: shown without its package and ``kernels.equations`` prefix)."""
     node = addnodes.pending_xref(
-        "", refdomain="py", reftype="obj", reftarget=target, refexplicit=False, refwarn=True
+        "", refdomain="py", reftype="obj", reftarget=target, refexplicit=short, refwarn=True
     )
-    node += nodes.literal(target, target, classes=["xref", "py", "py-obj"])
+    text = target
+    if short:
+        text = target.removeprefix("recon_env.kernels.equations.").removeprefix("recon_env.")
+    node += nodes.literal(text, text, classes=["xref", "py", "py-obj"])
     return node
 
 
@@ -234,13 +238,13 @@ class EquationTable(SphinxDirective):
                 [
                     label,
                     r.title,
-                    py_xref(r.kernel),
-                    py_xref(r.wrapper) if r.wrapper else "-",
+                    py_xref(r.kernel, short=True),
+                    py_xref(r.wrapper, short=True) if r.wrapper else "-",
                     [test_xref(t) for t in r.tests] or "-",
                 ]
             )
         out.append(
-            _table(["label", "equation", "kernel", "wrapper", "tests"], body, [4, 14, 18, 16, 30])
+            _table(["label", "equation", "kernel", "wrapper", "tests"], body, [4, 30, 14, 16, 30])
         )
         if source == "scan":
             out.insert(
@@ -251,6 +255,12 @@ class EquationTable(SphinxDirective):
                 ),
             )
         self.env.note_dependency(str(ROOT / "recon_env" / "equations.py"))
+        out.append(
+            nodes.paragraph(
+                text="Kernels without a module are in recon_env.kernels.equations; the other "
+                "paths are relative to recon_env (baselines.* is the baselines package)."
+            )
+        )
         return out
 
 
