@@ -53,7 +53,7 @@ MATHJAX_PARTS = (
 
 # ----------------------------------------------------------------------------------- helpers
 def _table(header: list[str], rows: list[list[nodes.Node | str]], widths=None) -> nodes.table:
-    table = nodes.table(classes=["recon-generated"])
+    table = nodes.table(classes=["recon-generated"] + (["colwidths-given"] if widths else []))
     group = nodes.tgroup(cols=len(header))
     table += group
     for w in widths or [1] * len(header):
