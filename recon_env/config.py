@@ -33,6 +33,7 @@ T_MIN = 1e-9  # smallest sampling period [s] (the M10 finite differences divide 
 STATE_LIMIT = 1e30  # largest position / velocity bound over an episode (observations.bounds)
 MAX_STEPS = 10**12  # episode_steps and every step-valued field
 MAX_UGV = 10**6
+MAX_ACTUATION_LATENCY = 64  # steps (the core keeps a (B, M, L) buffer of commands in flight)
 MAX_UAV = 10**4
 MAX_EXPECTED_DRAWS = 10_000  # whole-set redraws of the UGV positions accepted on average
 STABILITY_MAX_N = 64  # the loop-stability check is made for N <= this (its cost grows as N^4)
@@ -215,7 +216,12 @@ class ReconConfig:
         smallest radius is infeasible.
     tau_h: closest-point-of-approach horizon of M16 [s].
     d_safe: miss distance below which M16 calls a collision imminent [m].
-    actuation_latency: 0 or 1 steps between choosing omega and applying it.
+    actuation_latency: L steps between choosing omega and applying it, 0..64. The rate
+        chosen at step k is flown over [k+L, k+L+1]; over the first L steps (k < L, before
+        anything was chosen) the applied rate is 0, straight flight. The L commands still in
+        flight (chosen at k-L..k-1, oldest first) are part of the state
+        (``World.uav_pending`` (B, M, L)); the default observation does not show them, the
+        ``"uav_body_delay"`` observation hook does (recon_env.body_frame).
     avoidance_trigger: ``"cpa"`` (M16) or ``"distance"`` (every UAV within R_c triggers).
 
     Episode and initial conditions (MODEL.md section 5)
@@ -450,8 +456,11 @@ class ReconConfig:
             )
         set_(self, "tau_h", _positive("tau_h", self.tau_h))
         set_(self, "d_safe", _positive("d_safe", self.d_safe))
-        if _int("actuation_latency", self.actuation_latency) not in (0, 1):
-            _fail("actuation_latency", f"must be 0 or 1, got {self.actuation_latency!r}")
+        if not 0 <= _int("actuation_latency", self.actuation_latency) <= MAX_ACTUATION_LATENCY:
+            _fail(
+                "actuation_latency",
+                f"must be 0..{MAX_ACTUATION_LATENCY} steps, got {self.actuation_latency!r}",
+            )
         set_(self, "actuation_latency", int(self.actuation_latency))
         if self.avoidance_trigger not in AVOIDANCE_TRIGGERS:
             _fail(

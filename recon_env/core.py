@@ -27,8 +27,9 @@ Choices where MODEL.md is silent (documented here and in the issue notes):
 - Initial draws per environment, in this order: UGV positions (redrawn as a whole while some
   pair is closer than ``ugv_min_separation`` or, for ``graph="knearest"``, while the k-nearest
   graph is disconnected), UGV velocities, UAV positions, the UAV heading vectors.
-- With ``actuation_latency=1`` the rate applied over [0, 1] is 0 (straight flight): nothing was
-  chosen before k = 0.
+- With ``actuation_latency=L`` the rate applied over [k, k+1] is the one chosen at k-L, and 0
+  (straight flight) for k < L: nothing was chosen before k = 0. The commands in flight are the
+  state ``uav_pending`` (B, M, L), oldest first (zero-width for L = 0).
 - UAV headings are kept wrapped to [-pi, pi).
 - The UAVs share one table (all of them hear every UGV broadcast, M9), so c_hat is (B, 2).
 - Sums over neighbours (M4, M6, M8, M9) run in increasing neighbour index, own entry first.
@@ -226,7 +227,8 @@ def estimate_memory(config: ReconConfig, batch_size: int) -> int:
     in-force mask B*N*S, the neighbour arrays nbr/rev G*N*S int64 and the adjacency G*N*N
     bool (G = B for ``graph="knearest"``, else 1), the UGV states (pos, vel, cen, initial
     pos/vel/cen: 6 * B*N*2 float64) and the UAV tables B*N*(2+2+1), the UAV states
-    B*M*(2+2+1+1+1) and the per-environment scalars. S is the slot count of
+    B*M*(2+2+1+1+1) (B*M*(2+2+1+L+1) with the L = ``actuation_latency`` commands in flight)
+    and the per-environment scalars. S is the slot count of
     :func:`ugv_slots` (no (N, N) matrix is built for complete or ring graphs).
     """
     B, N, M, S = int(batch_size), config.n_ugv, config.n_uav, ugv_slots(config)
@@ -238,6 +240,7 @@ def estimate_memory(config: ReconConfig, batch_size: int) -> int:
     total += 2 * G * N * S * f8 + G * N * f8 + G * N * N  # nbr, rev, deg, adjacency
     total += 6 * B * N * 2 * f8 + B * N * (2 + 2 + 1) * f8 + B * N * 2  # UGV states, UAV tables
     total += B * M * 7 * f8 + B * M * 2  # UAV states, alive flags
+    total += B * M * (config.actuation_latency - 1) * f8  # the (B, M, L) commands in flight
     total += B * 16 * f8  # k, c_hat, channel, keys, fault steps
     return int(total)
 
@@ -515,7 +518,8 @@ class ReconCore:
         new["uav_heading"] = wrap_angle(stack("uav_heading").reshape(n, M))  # (n, M)
         new["uav_prev_pos"] = new["uav_pos"].copy()
         new["uav_prev_chat"] = np.zeros((n, 2))  # replaced by c_hat(0) at k = 0
-        new["uav_pending"] = np.zeros((n, M))  # rate chosen at k-1 (actuation_latency = 1)
+        # (n, M, L) rates chosen at k-L..k-1, oldest first (L = actuation_latency); 0 for k < L
+        new["uav_pending"] = np.zeros((n, M, cfg.actuation_latency))
         new["chat"] = np.zeros((n, 2))  # set by the broadcast
         new["prev_chat"] = np.zeros((n, 2))
         new.update(self._fault_state(rngs, n))
@@ -668,15 +672,15 @@ class ReconCore:
         alpha: (B, N, 2) UGV accelerations [m/s^2]; omega: (B, M) UAV turn rates [rad/s]
         (broadcast to these shapes). Both are clipped by the plants. Returns the applied
         (alpha, omega): omega is the rate flown over [k, k+1], which with
-        ``actuation_latency=1`` is the one chosen at k-1. All right-hand sides use step-k
-        values.
+        ``actuation_latency=L`` is the one chosen at k-L (0 for k < L). All right-hand sides
+        use step-k values.
         """
         self._check_ready()
         B, N, M = self.B, self.N, self.M
         alpha, omega = _as_input(alpha, (B, N, 2)), _as_input(omega, (B, M))
         pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
         alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
-        pending_n, omega_n = np.empty((B, M)), np.empty((B, M))
+        pending_n, omega_n = np.empty((B, M, self.config.actuation_latency)), np.empty((B, M))
         channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
         chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
         self._copy_alive()

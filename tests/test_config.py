@@ -73,7 +73,8 @@ SELF_LOOP = ((1, 1, 1), (1, 0, 1), (1, 1, 0))
         ({"avoidance_trigger": "radar"}, "avoidance_trigger", "unknown option"),
         ({"tdma_order": "random"}, "tdma_order", "unknown order"),
         ({"tdma_order": (0, 1, 2, 3, 4, 5, 5)}, "tdma_order", "permutation"),
-        ({"actuation_latency": 2}, "actuation_latency", "0 or 1"),
+        ({"actuation_latency": -1}, "actuation_latency", "0..64"),
+        ({"actuation_latency": 65}, "actuation_latency", "0..64"),
         ({"episode_steps": 0}, "episode_steps", ">= 1"),
         ({"a": -1.0}, "a", ">= 0"),
         *(

@@ -30,7 +30,6 @@ from recon_env.kernels.params import (
     I_FORGET,
     I_FORGET_AFTER,
     I_JAMMED,
-    I_LATENCY,
     I_LOST_UAV,
     I_OWN_CURRENT,
     P_ALPHA_MAX,
@@ -53,7 +52,10 @@ def step_env(
     pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
 ):  # fmt: skip
     """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
-    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays."""
+    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays.
+
+    pending (B, M, L): the rates chosen at k-L..k-1 (oldest first, L = actuation_latency,
+    zeros before anything was chosen); the one chosen at k-L is flown over [k, k+1]."""
     N, M = pos.shape[1], uav_pos.shape[1]
     T, am, wm = prm[P_T], prm[P_ALPHA_MAX], prm[P_OMEGA_MAX]
     comp, own_current, faults = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_FAULTS] != 0
@@ -74,10 +76,16 @@ def step_env(
         pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
         )
+    L = pending.shape[2]  # ip[I_LATENCY]: the commands in flight, oldest first
     for m in range(M):
         w = min(max(omega[b, m], -wm), wm)
-        applied = pending[b, m] if ip[I_LATENCY] else w
-        pending_n[b, m] = w
+        if L > 0:  # fly the command chosen at k-L, shift the others, append the new one
+            applied = pending[b, m, 0]
+            for j in range(L - 1):
+                pending_n[b, m, j] = pending[b, m, j + 1]
+            pending_n[b, m, L - 1] = w
+        else:
+            applied = w
         omega_n[b, m] = applied
         if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
             uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
