@@ -17,6 +17,25 @@ world; in the body frame the policy does not have to learn that invariance. Per 
   (u_j - u_m) in body axes / V (2), its distance [m], and the sensed mask (R_c).
 
 UGV observations are passed through unchanged. Importing :mod:`recon_env` registers the hook.
+
+Delay-aware observations (``actuation_latency`` L >= 1, where a command chosen now is flown L
+steps later): :func:`pending_features`, a fixed window of :data:`DELAY_WINDOW` = 5 slots, slot
+j the command flown j steps from now, ``World.uav_pending[..., j]`` / omega_max in [-1, 1]
+(chosen at k-L+j: oldest first), 0 for j >= L (all zeros for L = 0), then ``latency`` = L / 5,
+so one policy of one width acts under every latency 0..5 (a configuration with L > 5 is
+refused by these hooks). Appended to the UAV row by two registered hooks:
+
+- ``"uav_delay"`` (:class:`UAVDelayObservation`): the default UAV observation (D) followed by
+  the 6 delay values, width D + 6 (the default layout is a prefix, so anything reading
+  default fields, the shield included, works on it);
+- ``"uav_body_delay"`` (:class:`UAVBodyDelayObservation`): the body-frame features followed
+  by the 6 delay values, width :func:`uav_body_dim` + 6.
+
+A transform from the default observation alone cannot see the pending commands, so a policy
+file trained on ``"uav_body_delay"`` acts from the ``"uav_delay"`` observation
+(:data:`INPUT_OBSERVATIONS`; :func:`input_obs_dim` is its width): ``OBS_TRANSFORMS
+["uav_body_delay"]`` turns that (..., D + 6) row into the hook's features, and whoever runs
+the policy builds the environment with ``observation_fn=input_observation(...)``.
 """
 
 from __future__ import annotations
@@ -128,8 +147,102 @@ class UAVBodyFrameObservation:
 
 register_observation("uav_body", UAVBodyFrameObservation)
 
+
+DELAY_WINDOW = 5  # steps of commands in flight the delay-aware observations show
+DELAY_WIDTH = DELAY_WINDOW + 1  # the window, then latency / DELAY_WINDOW
+
+
+def check_delay_window(config: ReconConfig, what: str = "the delay-aware observation") -> None:
+    """ValueError when ``config.actuation_latency`` exceeds :data:`DELAY_WINDOW`."""
+    if config.actuation_latency > DELAY_WINDOW:
+        raise ValueError(
+            f"{what}: actuation_latency {config.actuation_latency} is above the "
+            f"{DELAY_WINDOW} steps of commands in flight it shows"
+        )
+
+
+def pending_features(pending: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """(..., M, L) commands in flight [rad/s] (``World.uav_pending``) -> (..., M,
+    :data:`DELAY_WIDTH`): slot j the one flown j steps from now / omega_max (0 for j >= L),
+    then L / DELAY_WINDOW."""
+    check_delay_window(config)
+    pending = np.asarray(pending, dtype=np.float64)
+    L = pending.shape[-1]
+    out = np.zeros((*pending.shape[:-1], DELAY_WIDTH))
+    out[..., :L] = pending / config.omega_max
+    out[..., DELAY_WINDOW] = L / DELAY_WINDOW
+    return out
+
+
+def _pending_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+    check_delay_window(config)
+    lo, hi = np.full(DELAY_WIDTH, -1.0), np.full(DELAY_WIDTH, 1.0)
+    lo[DELAY_WINDOW] = 0.0
+    return lo, hi
+
+
+def uav_delay_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the ``"uav_delay"`` UAV row: the default limits, then +-1 per command."""
+    (lo, hi), (plo, phi) = uav_limits(config), _pending_limits(config)
+    return np.concatenate((lo, plo)), np.concatenate((hi, phi))
+
+
+def uav_body_delay_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of the ``"uav_body_delay"`` UAV row."""
+    (lo, hi), (plo, phi) = uav_body_limits(config), _pending_limits(config)
+    return np.concatenate((lo, plo)), np.concatenate((hi, phi))
+
+
+def uav_body_delay_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """(..., D + DELAY_WIDTH) ``"uav_delay"`` rows -> (..., :func:`uav_body_dim` +
+    DELAY_WIDTH), clipped into :func:`uav_body_delay_limits`."""
+    obs = np.asarray(obs, dtype=np.float64)
+    D = default_obs_dim("uav", config)
+    feats = np.clip(uav_body_features(obs[..., :D], config), *uav_body_limits(config))
+    return np.clip(np.concatenate((feats, obs[..., D:]), axis=-1), *uav_body_delay_limits(config))
+
+
+class UAVDelayObservation:
+    """Observation hook: UAVs see the default observation followed by
+    :func:`pending_features` (the commands in flight), UGVs the default observation."""
+
+    def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
+        ulo, uhi = ugv_limits(config)
+        alo, ahi = uav_delay_limits(config)
+        return {
+            "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
+            "uav": spaces.Box(alo, ahi, dtype=np.float64),
+        }
+
+    def __call__(self, world: Any) -> dict[str, np.ndarray]:
+        pending = pending_features(world.uav_pending, world.config)
+        return {"ugv": world.ugv_obs, "uav": np.concatenate((world.uav_obs, pending), axis=-1)}
+
+
+class UAVBodyDelayObservation:
+    """Observation hook: UAVs see :func:`uav_body_features` followed by
+    :func:`pending_features` (the commands in flight), UGVs the default observation."""
+
+    def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
+        ulo, uhi = ugv_limits(config)
+        alo, ahi = uav_body_delay_limits(config)
+        return {
+            "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
+            "uav": spaces.Box(alo, ahi, dtype=np.float64),
+        }
+
+    def __call__(self, world: Any) -> dict[str, np.ndarray]:
+        pending = pending_features(world.uav_pending, world.config)
+        row = np.concatenate((world.uav_obs, pending), axis=-1)
+        return {"ugv": world.ugv_obs, "uav": uav_body_delay_features(row, world.config)}
+
+
+register_observation("uav_delay", UAVDelayObservation)
+register_observation("uav_body_delay", UAVBodyDelayObservation)
+
 #: Observation transforms a learned policy can be trained on: name -> f(group, obs, config),
-#: from the default on-board observation (..., D) of the group to what the policy sees.
+#: from the observation of the group named by :data:`INPUT_OBSERVATIONS` (the default
+#: on-board observation (..., D) unless named there) to what the policy sees.
 OBS_TRANSFORMS: dict[str, Callable[[str, np.ndarray, ReconConfig], np.ndarray]] = {
     "default": lambda group, obs, config: np.asarray(obs, dtype=np.float64),
     "uav_body": lambda group, obs, config: (
@@ -137,13 +250,36 @@ OBS_TRANSFORMS: dict[str, Callable[[str, np.ndarray, ReconConfig], np.ndarray]] 
         if group == "uav"
         else np.asarray(obs, dtype=np.float64)
     ),
+    "uav_body_delay": lambda group, obs, config: (
+        uav_body_delay_features(obs, config)
+        if group == "uav"
+        else np.asarray(obs, dtype=np.float64)
+    ),
 }
+
+#: The observation hook a transform of :data:`OBS_TRANSFORMS` acts from, where it is not the
+#: default one: "uav_body_delay" needs the commands in flight, which the default observation
+#: does not hold, so it takes the ``"uav_delay"`` rows (default + pending) of the UAVs.
+INPUT_OBSERVATIONS: dict[str, str] = {"uav_body_delay": "uav_delay"}
+
+
+def input_observation(observation: str) -> str:
+    """The observation hook whose rows a policy trained on ``observation`` takes
+    (``"default"`` or a name of :data:`INPUT_OBSERVATIONS`)."""
+    return INPUT_OBSERVATIONS.get(observation, "default")
 
 
 def default_obs_dim(group: str, config: ReconConfig) -> int:
     """Width of the default on-board observation of ``group`` ("uav" | "ugv")."""
     limits = uav_limits if group == "uav" else ugv_limits
     return int(limits(config)[0].size)
+
+
+def input_obs_dim(observation: str, group: str, config: ReconConfig) -> int:
+    """Width of the rows a policy trained on ``observation`` takes for ``group``: the default
+    width, plus :data:`DELAY_WIDTH` for a UAV transform reading ``"uav_delay"``."""
+    extra = DELAY_WIDTH if group == "uav" and observation in INPUT_OBSERVATIONS else 0
+    return default_obs_dim(group, config) + extra
 
 
 def observation_limits(
@@ -153,25 +289,39 @@ def observation_limits(
     hook's space, into which the VecEnv clipped the observations it trained on."""
     if observation == "uav_body" and group == "uav":
         return uav_body_limits(config)
+    if observation == "uav_body_delay" and group == "uav":
+        return uav_body_delay_limits(config)
     return (uav_limits if group == "uav" else ugv_limits)(config)
 
 
 def transformed_obs_dim(observation: str, group: str, config: ReconConfig) -> int:
     """Width of what a policy trained on ``observation`` sees for ``group`` in ``config``."""
-    zeros = np.zeros((1, default_obs_dim(group, config)))
+    zeros = np.zeros((1, input_obs_dim(observation, group, config)))
     return int(OBS_TRANSFORMS[observation](group, zeros, config).shape[-1])
 
 
 __all__ = [
+    "DELAY_WIDTH",
+    "DELAY_WINDOW",
     "FINE_SCALE",
+    "INPUT_OBSERVATIONS",
     "OBS_TRANSFORMS",
     "SLOT_WIDTH",
     "UAV_BODY_FIELDS",
+    "UAVBodyDelayObservation",
     "UAVBodyFrameObservation",
+    "UAVDelayObservation",
+    "check_delay_window",
     "default_obs_dim",
+    "input_obs_dim",
+    "input_observation",
     "observation_limits",
+    "pending_features",
     "transformed_obs_dim",
+    "uav_body_delay_features",
+    "uav_body_delay_limits",
     "uav_body_dim",
     "uav_body_features",
     "uav_body_limits",
+    "uav_delay_limits",
 ]

@@ -73,6 +73,7 @@ class StepSource:
 
     def __init__(self, core: ReconCore, observer: OnBoardObserver) -> None:
         self._core, self._observer, self._k = core, observer, core.k
+        self._pending = core.uav_pending  # (B, M, L) of this step (the core replaces it)
 
     def _check(self, what: str) -> ReconCore:
         if self._core.k is not self._k:
@@ -91,6 +92,9 @@ class StepSource:
     def ugv_tables(self) -> UGVView:
         return self._check("ugv_tables").ugv_view()
 
+    def uav_pending(self) -> np.ndarray:
+        return self._pending
+
 
 @dataclass(frozen=True)
 class World:
@@ -106,6 +110,9 @@ class World:
     ugv_alpha: (B, N, 2) acceleration applied over the last step [m/s^2] (0 after reset).
     uav_omega: (B, M) turn rate applied over the last step [rad/s] (0 after reset).
     uav_avoiding: (B, M) bool, A_m of M13 non-empty now (whoever flies the UAV).
+    uav_pending: (B, M, L) the turn rates chosen but not yet flown [rad/s], L =
+        ``actuation_latency``: those chosen at k-L..k-1, oldest first (the next one flown
+        first; 0 for the steps before k = 0; zero-width for L = 0). Clipped to omega_max.
 
     Built on first access during the step (read them in the hook; they raise afterwards):
     ugv_obs, uav_obs: (B, N, D), (B, M, D) the default on-board observations, float64
@@ -170,6 +177,10 @@ class World:
     @property
     def ugv_tables(self) -> UGVView:
         return self._memo("ugv_tables", self.source.ugv_tables)
+
+    @property
+    def uav_pending(self) -> np.ndarray:
+        return self._memo("uav_pending", self.source.uav_pending)
 
     def _uav_terms(self) -> tuple[np.ndarray, np.ndarray]:
         def compute() -> tuple[np.ndarray, np.ndarray]:

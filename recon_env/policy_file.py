@@ -3,7 +3,8 @@
 A policy folder holds two files:
 
 - ``policy.json``: ``{"format": "recon-env-policy", "version": 1, "group": "uav" | "ugv",
-  "observation": the observation hook it was trained on ("default" or "uav_body"), "obs_dim",
+  "observation": the observation hook it was trained on ("default", "uav_body" or
+  "uav_body_delay", which acts from the "uav_delay" rows: recon_env.body_frame), "obs_dim",
   "act_dim", "hidden": [64, 64], "activation": "tanh" | "relu", "output": "clip" | "tanh" (how
   the network's output becomes an action in [-1, 1]), "obs_norm": null or {"mean": [...],
   "var": [...], "clip": 10.0, "epsilon": 1e-8}, "config": {the ReconConfig fields it was
@@ -35,7 +36,8 @@ import numpy as np
 
 from recon_env.body_frame import (
     OBS_TRANSFORMS,
-    default_obs_dim,
+    input_obs_dim,
+    input_observation,
     observation_limits,
     transformed_obs_dim,
 )
@@ -117,7 +119,10 @@ class MLPPolicy(Policy):
                 np.asarray(self.obs_norm["var"], dtype=np.float64) + float(self.obs_norm["epsilon"])
             )
             self._clip = float(self.obs_norm["clip"])
-        self.input_dim = default_obs_dim(group, config)
+        self.input_dim = input_obs_dim(observation, group, config)
+        # the observation hook whose rows predict() takes ("default" unless the transform
+        # needs more, e.g. "uav_delay" for "uav_body_delay": recon_env.body_frame)
+        self.input_observation = input_observation(observation) if group == "uav" else "default"
         self._lo, self._hi = observation_limits(observation, group, config)
         self.action_scale = action_scale(config, group)
 
@@ -227,11 +232,13 @@ class MLPPolicy(Policy):
 
     # ------------------------------------------------------------------ acting
     def features(self, observation: np.ndarray) -> np.ndarray:
-        """Default observation (..., D) -> what the network sees (..., obs_dim), float32."""
+        """Input observation (..., D) (the default one, or that of :attr:`input_observation`)
+        -> what the network sees (..., obs_dim), float32."""
         obs = np.asarray(observation)
         if obs.ndim == 0 or obs.shape[-1] != self.input_dim:
             raise ValueError(
-                f"{self.name}: expects the default {self.group} observation of width "
+                f"{self.name}: expects the {self.input_observation} {self.group} observation of "
+                f"width "
                 f"{self.input_dim} in its last axis, got shape {obs.shape}"
             )
         x = OBS_TRANSFORMS[self.observation](self.group, obs, self.config)

@@ -96,6 +96,7 @@ from recon_env.benchmark.report import BenchmarkResult, save_plots
 from recon_env.benchmark.run import GROUP_CHOICES, MAX_SEEDS, resolve_seeds, run_benchmark
 from recon_env.benchmark.scenarios import (
     FAULT_SCENARIOS,
+    LATENCY_SCENARIOS,
     SCENARIOS,
     Scenario,
     register_scenario,
@@ -108,6 +109,7 @@ __all__ = [
     "EPISODE_COLUMNS",
     "FAULT_SCENARIOS",
     "GROUP_CHOICES",
+    "LATENCY_SCENARIOS",
     "MAX_SEEDS",
     "METRICS",
     "RANDOM_POLICY_STREAM",

@@ -59,6 +59,9 @@ def _large_overrides() -> dict[str, Any]:
     return {"n_ugv": 20, "d": d, "omega_max": omega_max}
 
 
+# The Gilbert-Elliott parameters of the "burst" scenario (F2).
+_BURST = {"packet_loss": 0.05, "burst_p_enter": 0.01, "burst_p_exit": 0.1, "burst_loss": 0.9}
+
 for _name, _description, _overrides in (
     ("paper", "the paper preset (MODEL.md section 5)", {}),
     ("ring", "ring UGV graph (i ~ i+-1)", {"graph": "ring"}),
@@ -70,6 +73,8 @@ for _name, _description, _overrides in (
     ("no-compensation", "M3 delay compensation off", {"delay_compensation": False}),
     ("current-own-state", 'own_state="current"', {"own_state": "current"}),
     ("latency", "actuation latency of one step", {"actuation_latency": 1}),
+    ("latency-2", "actuation latency of two steps", {"actuation_latency": 2}),
+    ("latency-5", "actuation latency of five steps", {"actuation_latency": 5}),
     ("distance-trigger", "literal distance avoidance trigger", {"avoidance_trigger": "distance"}),
     ("large", "N = 20 UGVs, M = 8 UAVs, d = 0.25..1.6 m", _large_overrides()),
     # fault scenarios (docs/faults.md)
@@ -79,7 +84,7 @@ for _name, _description, _overrides in (
     (
         "burst",
         "Gilbert-Elliott bursts: 5 % loss good, 90 % bad, enter 0.01, exit 0.1 (F2)",
-        {"packet_loss": 0.05, "burst_p_enter": 0.01, "burst_p_exit": 0.1, "burst_loss": 0.9},
+        _BURST,
     ),
     ("jammed", "the slot of UGV 2 jammed (F3)", {"jammed_ugv": 2}),
     ("ugv-failure", "UGV 3 fails at a random step (F4)", {"ugv_failure": 3}),
@@ -89,6 +94,17 @@ for _name, _description, _overrides in (
         {"ugv_failure": 3, "forget_after": 50},
     ),
     ("uav-lost", "UAV 1 is lost at a random step (F6)", {"uav_lost": 1}),
+    # combinations: latency with the faults
+    (
+        "latency-2-loss-30-ring",
+        "actuation latency of two steps, 30 % packet loss (F1), ring UGV graph",
+        {"actuation_latency": 2, "packet_loss": 0.3, "graph": "ring"},
+    ),
+    (
+        "latency-5-burst",
+        "actuation latency of five steps, the Gilbert-Elliott bursts of 'burst' (F2)",
+        {"actuation_latency": 5, **_BURST},
+    ),
 ):
     register_scenario(_name, _description, _overrides)
 
@@ -97,6 +113,9 @@ FAULT_SCENARIOS = (
     "loss-10", "loss-30", "loss-50", "burst", "jammed", "ugv-failure", "ugv-failure-forget",
     "uav-lost",
 )  # fmt: skip
+#: The actuation-latency scenarios (ReconConfig.actuation_latency), alone and with faults.
+LATENCY_SCENARIOS = ("latency", "latency-2", "latency-5", "latency-2-loss-30-ring",
+                     "latency-5-burst")  # fmt: skip
 
 
 def resolve_scenarios(names: str | Sequence[str]) -> list[str]:
