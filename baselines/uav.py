@@ -15,8 +15,11 @@ import numpy as np
 from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import broadcast_rows, kernel_params
+from recon_env.shield import avoidance  # M13 (the shield's wrapper; re-exported here)
 
 DEN_EPS = kn.DEN_EPS  # M11 guard on |V delta . eta|
+
+__all__ = ["DEN_EPS", "avoidance", "collision_imminent", "tracking_rate", "uav_reference_rate"]
 
 
 def tracking_rate(
@@ -58,38 +61,6 @@ def collision_imminent(
     out = np.empty(m.shape[0], dtype=bool)
     kn.imminent_map(out.size, out, m, rv, tau_h, d_safe)
     return out.reshape(lead)
-
-
-def avoidance(
-    mu: np.ndarray,
-    vel_other: np.ndarray,
-    other_mask: np.ndarray,
-    cos_th: np.ndarray,
-    sin_th: np.ndarray,
-    *,
-    V: float,
-    R_c: float,
-    omega_max: float,
-    tau_h: float,
-    d_safe: float,
-    trigger: str = "cpa",
-) -> tuple[np.ndarray, np.ndarray]:
-    """M13 gyroscopic avoidance: (omega_ca, active) with active = A_m non-empty.
-
-    mu: (..., J, 2) p_j - p_m [m]; vel_other: (..., J, 2) u_j [m/s]; other_mask: (..., J)
-    bool, the slots that hold another UAV. A coincident pair (mu = 0) counts in A_m but adds
-    nothing to S_m. sgn(0) = -1.
-    """
-    mask = np.asarray(other_mask, dtype=np.float64)
-    lead, (m, v, k, c, s) = broadcast_rows(
-        mu, vel_other, mask, cos_th, sin_th, trailing=(2, 2, 1, 0, 0)
-    )
-    omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
-    kn.avoidance_map(
-        omega.size, omega, active, m, v, k, c, s, V, R_c, omega_max, tau_h, d_safe,
-        trigger == "cpa",
-    )  # fmt: skip
-    return omega.reshape(lead), active.reshape(lead)
 
 
 def uav_reference_rate(

@@ -139,6 +139,7 @@ def run_policies(
     initial_states: Sequence[Mapping[str, object] | None] | None = None,
     progress: bool | Callable[[int], None] = False,
     reward_fn: Any = None,
+    observation_fn: Any = None,
 ) -> tuple[list[Rollout], dict[str, np.ndarray]]:
     """Episodes of ``len(seeds)`` environments stepped together (B = len(seeds)): the one
     episode loop of the package (simulate, the benchmark, the SB3 and RLlib evaluations).
@@ -156,6 +157,9 @@ def run_policies(
     reward_fn: when given, the episode return of every agent under it is accumulated, for
         the policies' groups (0 where the reward leaves a group out, as the APIs pay it) and
         for the groups on their reference controllers that the reward pays.
+    observation_fn: the observation hook the policies act from (default: the default
+        on-board observation), e.g. ``"uav_delay"`` for a policy that sees the commands in
+        flight (:mod:`recon_env.body_frame`).
     Returns the rollouts and the returns {group: (B, n) summed over the K steps} (empty
     without ``reward_fn``).
     Environment b is seeded with ``numpy.random.default_rng(seeds[b])``, so the result for a
@@ -181,6 +185,7 @@ def run_policies(
         len(seeds),
         learners=tuple(policies),
         reward_fn=reward_fn,
+        observation_fn=observation_fn,
         normalize_actions=next(iter(normalized.values()), True),
         observation_dtype=np.float32,
     )

@@ -204,3 +204,31 @@ def test_policy_file_acts_from_the_delay_rows(tmp_path):
     expect = np.tanh(x @ layers[1][0].T + layers[1][1]) * cfg.omega_max
     # the network sees float32 features
     np.testing.assert_allclose(policy.predict(rows)[0], expect, rtol=1e-5, atol=1e-6)
+
+
+def test_benchmark_runs_a_delay_aware_policy_from_the_delay_rows(tmp_path):
+    from recon_env.benchmark import resolve_policy, run_benchmark
+    from recon_env.rollout import run_policies
+
+    cfg = ReconConfig.paper(actuation_latency=2, episode_steps=30)
+    obs_dim = uav_body_dim(cfg) + DELAY_WIDTH
+    rng = np.random.default_rng(1)
+    layers = [(rng.normal(0, 0.3, (8, obs_dim)), np.zeros(8)), (rng.normal(0, 0.3, (1, 8)), [0.0])]
+    save_policy(tmp_path / "d", group="uav", layers=layers, activation="tanh", output="tanh",
+                observation="uav_body_delay", config=cfg)  # fmt: skip
+    spec = str(tmp_path / "d")
+    assert resolve_policy(spec).observation_fn(cfg, "uav") == "uav_delay"
+    assert resolve_policy(spec + "+shield").observation_fn(cfg, "uav") == "uav_delay"
+    res = run_benchmark({"d": spec, "ds": spec + "+shield"}, group="uav", seeds=[0, 1],
+                        progress=False, overrides={"episode_steps": 30},
+                        scenarios=("paper", "latency-2", "latency-5"), plots=False)  # fmt: skip
+    assert len(res.episodes) == 12
+    # the benchmark's episodes are run_policies' under the "uav_delay" hook
+    from recon_env.metrics import summarize
+
+    policy = load_policy(tmp_path / "d", cfg)
+    rollouts, _ = run_policies(cfg, seeds=[0, 1], policies={"uav": policy},
+                               observation_fn="uav_delay")  # fmt: skip
+    bench = [r for r in res.episodes if r["policy"] == "d" and r["scenario"] == "latency-2"]
+    for row, ro in zip(bench, rollouts, strict=True):
+        assert row["uav_radius_error_mean"] == summarize(ro)["uav_radius_error_mean"]

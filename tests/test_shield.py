@@ -124,3 +124,49 @@ def test_bad_inputs():
         ugv = Straight(CFG)
         ugv.group = "ugv"
         UAVShield(ugv)
+
+
+# ---------------------------------------------------------------- recon-env benchmark
+def test_baselines_shield_is_the_recon_env_shield():
+    import baselines.shield
+    import baselines.uav
+    import recon_env.shield
+
+    assert baselines.shield.UAVShield is recon_env.shield.UAVShield
+    assert baselines.uav.avoidance is recon_env.shield.avoidance
+
+
+def _rows(result):
+    drop = {"policy", "wall_time_s", "batch_wall_time_s"}
+    return [{k: v for k, v in r.items() if k not in drop} for r in result.episodes]
+
+
+def test_shield_suffix_resolves_and_wraps_the_uav_part():
+    from recon_env.benchmark import BenchmarkError, resolve_policy, run_benchmark
+    from recon_env.benchmark.policies import pretrained_folder, probe_observations
+    from recon_env.policy_file import load_policy
+
+    for spec in ("analytic+shield", "pretrained+shield", "shield+pretrained"):
+        pol = resolve_policy(spec)
+        assert pol.kind == "shielded" and pol.name.endswith("+shield")
+    with pytest.raises(BenchmarkError, match="wraps a policy"):
+        resolve_policy("shield+shield")
+    # analytic+shield: the reference controller, which switches to the same law itself (M14)
+    assert resolve_policy("analytic+shield").actor(CFG, "uav", [0], {}) is None
+    short = {"episode_steps": 60}
+    res = run_benchmark("analytic,analytic+shield", group="uav", seeds=[0, 1], progress=False,
+                        overrides=short, plots=False)  # fmt: skip
+    rows = _rows(res)
+    assert rows[:2] == rows[2:]
+    # pretrained+shield: the learned UAV actor, wrapped in UAVShield (physical units)
+    cfg = CFG.replace(**short)
+    obs = probe_observations(cfg)["uav"][0]
+    actor = resolve_policy("pretrained+shield").actor(cfg, "uav", [0], {})
+    learned = load_policy(pretrained_folder("pretrained"), cfg)
+    want = UAVShield(learned, cfg).predict(obs)[0]
+    np.testing.assert_array_equal(actor(obs), want)
+    # and it runs in the benchmark, under latency too
+    res = run_benchmark("pretrained,pretrained+shield", group="uav", seeds=[0], progress=False,
+                        overrides=short, scenarios=("paper", "latency-2"), plots=False)  # fmt: skip
+    assert len(res.episodes) == 4
+    assert all(np.isfinite(r["steps"]) for r in res.episodes)

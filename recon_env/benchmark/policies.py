@@ -6,6 +6,16 @@ Learned policies are policy folders (``policy.json`` + ``weights.safetensors``,
 without running code; a stable-baselines3 ``.zip`` holds pickles and is read only with
 ``trust_pickle=True`` (``--trust-pickle``), through :func:`recon_env.sb3_run.load_sb3`.
 
+``SPEC+shield`` (``shield`` as a part of an ``A+B`` spec) wraps the UAV actor of the rest of
+the spec in the safety shield :class:`recon_env.shield.UAVShield` (the M13/M16 avoidance law
+takes over while a collision is imminent, under the configuration's trigger); the UGV part is
+unchanged, and ``analytic+shield`` is ``analytic`` (the reference controller switches to the
+same law itself, M14).
+
+A learned policy trained on ``"uav_body_delay"`` acts from the ``"uav_delay"`` rows (the
+default observation followed by the commands in flight, :mod:`recon_env.body_frame`):
+:meth:`ResolvedPolicy.observation_fn` names the hook its episodes run with.
+
 A spec resolves to a :class:`ResolvedPolicy` (files are loaded then, so a bad file fails
 before any episode); ``actor(config, group, seeds, obs_dims)`` builds its per-batch actor, a
 function from the (B * n, D) float32 API observations of the group (clipped into its Box, as
@@ -38,6 +48,7 @@ BUILTIN_POLICIES = ("analytic", "zero", "random")
 # Spawn key of the ``random`` policy's streams: SeedSequence(seed, spawn_key=(key, group)).
 RANDOM_POLICY_STREAM = 0x52414E44  # "RAND"
 PRETRAINED = "pretrained"  # baselines/pretrained; another NAME: baselines/pretrained/NAME
+SHIELD = "shield"  # the part of a spec SPEC+shield: the UAV actor wrapped in recon_env.shield
 
 
 def _scale(config: ReconConfig, group: str) -> float:
@@ -55,7 +66,7 @@ class ResolvedPolicy:
 
     name: str
     spec: str
-    kind: str  # builtin, learned, callable, object, composite
+    kind: str  # builtin, learned, callable, object, composite, shielded
     payload: Any = None
     parts: list[ResolvedPolicy] = field(default_factory=list)
 
@@ -66,6 +77,8 @@ class ResolvedPolicy:
             return None
         if self.kind == "learned":
             return _learned_mismatch(self.payload, config, group)
+        if self.kind == "shielded":
+            return self.parts[0].fits(config, group, obs_dims)
         if self.kind == "composite":
             reasons = [p.fits(config, group, obs_dims) for p in self.parts]
             if any(r is None for r in reasons):
@@ -107,12 +120,33 @@ class ResolvedPolicy:
             )
         return obj
 
+    def observation_fn(self, config: ReconConfig, group: str) -> str:
+        """The observation hook the episodes of ``group`` run with: ``"default"``, or
+        ``"uav_delay"`` for a learned UAV policy that acts from the commands in flight."""
+        if self.kind == "learned":
+            return getattr(self.payload, "input_observation", "default")
+        if self.kind == "shielded":
+            return self.parts[0].observation_fn(config, group)
+        if self.kind == "composite":
+            for p in self.parts:
+                if p.fits(config, group, {}) is None:
+                    return p.observation_fn(config, group)
+        return "default"
+
     def actor(
         self, config: ReconConfig, group: str, seeds: Sequence[int], obs_dims: Mapping[str, int]
     ) -> Actor | None:
         """The actor of ``group`` for a batch of ``seeds``; None for ``analytic`` (the group
         flies its reference controller); for an ``A+B`` spec, that of the first part that
         fits."""
+        if self.kind == "shielded":
+            inner = self.parts[0].actor(config, group, seeds, obs_dims)
+            if inner is None or group != "uav":  # the reference controller is its own shield
+                return inner
+            from recon_env.shield import UAVShield
+
+            shield = UAVShield(inner, config)  # physical units, like the actor it wraps
+            return lambda obs: shield.predict(obs)[0]
         if self.kind == "composite":
             for p in self.parts:
                 if p.fits(config, group, obs_dims) is None:
@@ -233,7 +267,14 @@ def resolve_policy(
     if eq and head and all(ch.isalnum() or ch in "_-." for ch in head) and name is None:
         return resolve_policy(rest, name=head, trust_pickle=trust_pickle)
     if "+" in text:
-        parts = [resolve_policy(p, trust_pickle=trust_pickle) for p in text.split("+")]
+        pieces = [p.strip() for p in text.split("+")]
+        if SHIELD in pieces:
+            rest = [p for p in pieces if p != SHIELD]
+            if not rest:
+                raise BenchmarkError(f"policy {text!r}: {SHIELD!r} wraps a policy (SPEC+shield)")
+            inner = resolve_policy("+".join(rest), trust_pickle=trust_pickle)
+            return ResolvedPolicy(name or f"{inner.name}+{SHIELD}", text, "shielded", parts=[inner])
+        parts = [resolve_policy(p, trust_pickle=trust_pickle) for p in pieces]
         return ResolvedPolicy(
             name or "+".join(p.name for p in parts), text, "composite", parts=parts
         )
@@ -289,12 +330,27 @@ class ActorPolicy:
         return self.actor(obs), None
 
 
-def probe_observations(config: ReconConfig) -> dict[str, np.ndarray]:
-    """The (1, n, D) float32 API observations of both groups at k = 0 of seed 0 (what the
-    policies act from; see :func:`recon_env.rollout.run_policies`)."""
+def episode_observation(policy: ResolvedPolicy, config: ReconConfig, groups: Sequence[str]) -> str:
+    """The one observation hook the episodes of ``policy`` for ``groups`` run with (see
+    :meth:`ResolvedPolicy.observation_fn`; the ``"uav_delay"`` hook gives the UGVs their
+    default observation). Raises :class:`BenchmarkError` if the groups need different ones."""
+    hooks = {policy.observation_fn(config, g) for g in groups} - {"default"}
+    if len(hooks) > 1:
+        raise BenchmarkError(f"policy {policy.spec!r}: its groups act from {sorted(hooks)}")
+    return hooks.pop() if hooks else "default"
+
+
+def probe_observations(
+    config: ReconConfig, observation_fn: str = "default"
+) -> dict[str, np.ndarray]:
+    """The (1, n, D) float32 API observations of both groups at k = 0 of seed 0 under the
+    observation hook ``observation_fn`` (what the policies act from; see
+    :func:`recon_env.rollout.run_policies`)."""
     from recon_env.team import BatchedTeam
 
-    team = BatchedTeam(config, 1, learners=GROUPS, observation_dtype=np.float32)
+    team = BatchedTeam(
+        config, 1, learners=GROUPS, observation_dtype=np.float32, observation_fn=observation_fn
+    )
     team.reset([np.random.default_rng(0)])
     return team.api_observations()
 
@@ -306,13 +362,17 @@ def check_policies(
     call on the scenario's first observation (seed 0). Raises :class:`BenchmarkError`."""
     groups = GROUPS if group == "both" else (group,)
     for scen, cfg in configs.items():
-        obs = probe_observations(cfg)
-        obs_dims = {g: obs[g].shape[-1] for g in GROUPS}
+        probes = {"default": probe_observations(cfg)}
         for g in groups:
-            n, dim, obs_dim = obs[g].shape[1], ACTION_DIM[g], obs_dims[g]
-            if n == 0:
-                continue
             for pol in policies:
+                hook = episode_observation(pol, cfg, groups)
+                if hook not in probes:
+                    probes[hook] = probe_observations(cfg, hook)
+                obs = probes[hook]
+                obs_dims = {h: obs[h].shape[-1] for h in GROUPS}
+                n, dim, obs_dim = obs[g].shape[1], ACTION_DIM[g], obs_dims[g]
+                if n == 0:
+                    continue
                 reason = pol.fits(cfg, g, obs_dims)
                 if reason is not None:
                     raise BenchmarkError(

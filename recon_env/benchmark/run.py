@@ -22,6 +22,7 @@ from recon_env.benchmark.policies import (
     ActorPolicy,
     ResolvedPolicy,
     check_policies,
+    episode_observation,
     resolve_policy,
 )
 from recon_env.benchmark.report import BenchmarkResult
@@ -84,15 +85,17 @@ def _run_episodes(
     """
     t0 = time.perf_counter()
     groups = GROUPS if group == "both" else (group,)
-    obs_dims = _obs_dims(config)
+    hook = episode_observation(policy, config, groups)  # "uav_delay" for delay-aware UAVs
+    obs_dims = _obs_dims(config, hook)
     policies = {}
     for g in groups:
         actor = policy.actor(config, g, seeds, obs_dims)
         if actor is not None:  # None: the group flies its reference controller
             policies[g] = ActorPolicy(actor)
     rollouts, returns = rollout.run_policies(
-        config, seeds=seeds, policies=policies, reward_fn=reward_fn, progress=on_step or False
-    )
+        config, seeds=seeds, policies=policies, reward_fn=reward_fn, progress=on_step or False,
+        observation_fn=hook,
+    )  # fmt: skip
     wall = time.perf_counter() - t0
     B = len(seeds)
     means = {}
@@ -102,11 +105,11 @@ def _run_episodes(
     return rollouts, means, wall
 
 
-def _obs_dims(config: ReconConfig) -> dict[str, int]:
-    """Observation width D per group under the default observation hook."""
-    from recon_env.hooks import OnBoardObservation
+def _obs_dims(config: ReconConfig, observation_fn: str = "default") -> dict[str, int]:
+    """Observation width D per group under the observation hook ``observation_fn``."""
+    from recon_env.hooks import resolve_observation_fn
 
-    spaces = OnBoardObservation().spaces(config)
+    spaces = resolve_observation_fn(observation_fn).spaces(config)
     return {g: int(spaces[g].shape[-1]) for g in GROUPS}
 
 

@@ -1,0 +1,196 @@
+"""A safety layer for any UAV policy: the paper's avoidance law takes over near a collision.
+
+:class:`UAVShield` wraps a policy that acts from the default on-board UAV observation (a
+reference policy, a learned policy loaded with :func:`recon_env.policy_file.load_policy`, an
+SB3 model wrapped by :class:`baselines.learned.LearnedPolicy`, a TorchRL actor exported to the
+policy format, or any callable ``obs -> actions``), or from the ``"uav_delay"`` rows (the
+default observation followed by the commands in flight, :mod:`recon_env.body_frame`; the
+shield reads their default prefix). In ``recon-env benchmark`` a spec ``SPEC+shield`` wraps
+the UAV part of SPEC (:mod:`recon_env.benchmark.policies`); ``baselines.shield`` re-exports
+this module. At every step and for every UAV it
+evaluates the threat set A_m of MODEL.md M13 with the trigger of M16 (closest point of
+approach within ``tau_h`` seconds closer than ``d_safe``, among the UAVs sensed within
+``R_c``) from the observation alone:
+
+- A_m non-empty: the UAV flies the gyroscopic avoidance rate omega_ca = omega_max sgn(S_m)
+  of M13 (the wrapped policy's action is discarded);
+- A_m empty: the wrapped policy's action, unchanged (bit for bit).
+
+The shield keeps no state: it hands control back to the wrapped policy at the first step at
+which the threat set is empty again, exactly like the M14 switch of the analytic controller.
+Its trigger may be made more conservative than the configuration's (``d_safe``, ``tau_h``
+and ``R_c`` keywords), e.g. to keep a margin under actuation latency, where a command takes
+effect ``actuation_latency`` steps after it is chosen.
+
+Shapes: observations (..., D) with D the default UAV observation width
+(:func:`recon_env.observations.uav_layout`), or (..., D + :data:`recon_env.body_frame.DELAY_WIDTH`)
+``"uav_delay"`` rows; actions (..., 1), in [-1, 1] when the wrapped
+policy has ``normalize_actions = True``, else in rad/s.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from recon_env import kernels as kn
+from recon_env.body_frame import DELAY_WIDTH
+from recon_env.config import ReconConfig
+from recon_env.core import broadcast_rows
+from recon_env.observations import uav_layout
+
+
+def avoidance(
+    mu: np.ndarray,
+    vel_other: np.ndarray,
+    other_mask: np.ndarray,
+    cos_th: np.ndarray,
+    sin_th: np.ndarray,
+    *,
+    V: float,
+    R_c: float,
+    omega_max: float,
+    tau_h: float,
+    d_safe: float,
+    trigger: str = "cpa",
+) -> tuple[np.ndarray, np.ndarray]:
+    """M13 gyroscopic avoidance: (omega_ca, active) with active = A_m non-empty.
+
+    mu: (..., J, 2) p_j - p_m [m]; vel_other: (..., J, 2) u_j [m/s]; other_mask: (..., J)
+    bool, the slots that hold another UAV. A coincident pair (mu = 0) counts in A_m but adds
+    nothing to S_m. sgn(0) = -1. (``baselines.uav.avoidance`` is this function.)
+    """
+    mask = np.asarray(other_mask, dtype=np.float64)
+    lead, (m, v, k, c, s) = broadcast_rows(
+        mu, vel_other, mask, cos_th, sin_th, trailing=(2, 2, 1, 0, 0)
+    )
+    omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
+    kn.avoidance_map(
+        omega.size, omega, active, m, v, k, c, s, V, R_c, omega_max, tau_h, d_safe,
+        trigger == "cpa",
+    )  # fmt: skip
+    return omega.reshape(lead), active.reshape(lead)
+
+
+class UAVShield:
+    """``policy`` with the M13/M16 avoidance law switched in while a collision is imminent.
+
+    Parameters
+    ----------
+    policy: an object with SB3's ``predict(obs, state=None, episode_start=None,
+        deterministic=True) -> (actions, state)``, or a callable ``obs -> actions``; it acts
+        from the default UAV observation (..., D).
+    config: the model; default ``policy.config``.
+    d_safe, tau_h, R_c: the shield's trigger (M16 miss distance [m], horizon [s], sensing
+        radius [m]); default the configuration's. ``R_c`` above the configuration's has no
+        effect: the observation holds only the UAVs sensed within it.
+    trigger: ``"cpa"`` (M16) or ``"distance"`` (every sensed UAV within R_c); default the
+        configuration's ``avoidance_trigger``.
+
+    Attributes: ``normalize_actions`` (the wrapped policy's), ``group = "uav"``,
+    ``last_active`` (the (...) bool threat flags of the last :meth:`predict`).
+    """
+
+    group = "uav"
+
+    def __init__(
+        self,
+        policy: Any,
+        config: ReconConfig | None = None,
+        *,
+        d_safe: float | None = None,
+        tau_h: float | None = None,
+        R_c: float | None = None,
+        trigger: str | None = None,
+    ) -> None:
+        if not (callable(getattr(policy, "predict", None)) or callable(policy)):
+            raise TypeError(
+                f"UAVShield: policy must have predict(obs) or be callable, got {policy!r}"
+            )
+        cfg = config if config is not None else getattr(policy, "config", None)
+        if not isinstance(cfg, ReconConfig):
+            raise TypeError(
+                "UAVShield: give config= (the wrapped policy has no ReconConfig .config)"
+            )
+        group = getattr(policy, "group", "uav")
+        if group != "uav":
+            raise ValueError(f"UAVShield: the wrapped policy acts for {group!r}, not 'uav'")
+        self.policy, self.config = policy, cfg
+        self.d_safe = cfg.d_safe if d_safe is None else _positive("d_safe", d_safe)
+        self.tau_h = cfg.tau_h if tau_h is None else _positive("tau_h", tau_h)
+        self.R_c = cfg.R_c if R_c is None else _positive("R_c", R_c)
+        self.trigger = cfg.avoidance_trigger if trigger is None else trigger
+        if self.trigger not in ("cpa", "distance"):
+            raise ValueError(f"UAVShield.trigger: 'cpa' or 'distance', got {self.trigger!r}")
+        self.normalize_actions = bool(getattr(policy, "normalize_actions", False))
+        self.layout = uav_layout(cfg)
+        self.obs_dim = self.layout["other_mask"].stop
+        self.last_active: np.ndarray | None = None
+
+    def threats(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(omega_ca [rad/s], active) of M13 for observations (..., D): the avoidance rate
+        and whether the threat set A_m is non-empty, under the shield's trigger."""
+        obs = np.asarray(observation, dtype=np.float64)
+        if obs.ndim == 0 or obs.shape[-1] not in (self.obs_dim, self.obs_dim + DELAY_WIDTH):
+            raise ValueError(
+                f"UAVShield: UAV observations must have shape (..., {self.obs_dim}) (default) "
+                f"or (..., {self.obs_dim + DELAY_WIDTH}) (uav_delay), got {obs.shape}"
+            )
+        lay, lead = self.layout, obs.shape[:-1]
+        J = max(self.config.n_uav - 1, 0)
+        mu = obs[..., lay["other_pos"]].reshape(*lead, J, 2)
+        vel = obs[..., lay["other_vel"]].reshape(*lead, J, 2)
+        mask = obs[..., lay["other_mask"]] > 0.5
+        heading = obs[..., lay["heading"]]
+        cfg = self.config
+        return avoidance(
+            mu, vel, mask, heading[..., 0], heading[..., 1], V=cfg.V, R_c=self.R_c,
+            omega_max=cfg.omega_max, tau_h=self.tau_h, d_safe=self.d_safe, trigger=self.trigger,
+        )  # fmt: skip
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]:
+        """The wrapped policy's actions, replaced by omega_ca where a collision is imminent.
+
+        Returns (actions (..., 1), the wrapped policy's state)."""
+        obs = np.asarray(observation)
+        if callable(getattr(self.policy, "predict", None)):
+            act, state = self.policy.predict(obs, state, episode_start, deterministic)
+        else:
+            act = self.policy(obs)
+        act = np.asarray(act)
+        dtype = act.dtype if np.issubdtype(act.dtype, np.floating) else np.float32
+        act = act.astype(dtype).reshape(*obs.shape[:-1], 1)
+        omega_ca, active = self.threats(obs)
+        if self.normalize_actions:
+            omega_ca = omega_ca / self.config.omega_max
+        self.last_active = active
+        out = np.where(active[..., None], omega_ca[..., None].astype(dtype), act)
+        return out, state
+
+    def __call__(self, observation: np.ndarray) -> np.ndarray:
+        return self.predict(observation)[0]
+
+
+def shielded(policy: Any, config: ReconConfig | None = None, **trigger: Any) -> UAVShield:
+    """``UAVShield(policy, config, **trigger)`` (a factory for benchmark specs)."""
+    return UAVShield(policy, config, **trigger)
+
+
+def _positive(name: str, value: Any) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"UAVShield.{name}: must be finite and > 0, got {value!r}")
+    return v
+
+
+ShieldFactory = Callable[..., UAVShield]
+
+__all__ = ["UAVShield", "avoidance", "shielded"]
