@@ -113,3 +113,32 @@ def test_trajectory_reproducible_and_batch_invariant():
         for name in ("ugv_pos", "uav_pos", "uav_omega", "ugv_alive", "uav_alive"):
             np.testing.assert_array_equal(getattr(batched[b], name), getattr(alone, name))
             np.testing.assert_array_equal(getattr(batched[b], name), getattr(again[b], name))
+
+
+def test_marl_trainer_redraws_the_conditions_per_episode(tmp_path):
+    pytest.importorskip("torch")
+    pytest.importorskip("torchrl")
+    from training.marl import MarlConfig, Trainer, train
+
+    tiny = {"n_envs": 2, "rollout_steps": 10, "total_frames": 40, "minibatch_size": 20,
+            "n_epochs": 1, "env_overrides": {"episode_steps": 4},
+            "eval_overrides": {"episode_steps": 6}, "eval_seeds": [1000],
+            "tensorboard": False, "observation": "uav_body_delay",
+            "conditions": {"latency": [0, 2, 5], "graphs": ["complete", "ring"]}}  # fmt: skip
+    tc = MarlConfig.from_dict(tiny)
+    assert MarlConfig.from_dict(tc.to_dict()) == tc
+    tr = Trainer(tc)
+    assert tr.env.config == tc.episode_config(0, 0)
+    tr.collect()  # 10 steps of 4-step episodes: two boundaries
+    assert tr.episode == 2 and tr.env.config == tc.episode_config(0, 2)
+    drawn = {tc.episode_config(0, e).actuation_latency for e in range(30)}
+    assert drawn == {0, 2, 5}
+    with pytest.raises(ValueError, match=r"MarlConfig\.conditions"):
+        MarlConfig.from_dict({**tiny, "conditions": {"latency": [9]}, "groups": ["ugv"]})
+    with pytest.raises(ValueError, match=r"MarlConfig\.conditions"):
+        MarlConfig.from_dict({**tiny, "terminate_on_collision": True})
+    with pytest.raises(ValueError, match=r"MarlConfig\.conditions.*latency"):
+        MarlConfig.from_dict({**tiny, "conditions": {"latency": [99]}})
+    # a whole run: trains, saves a delay-aware policy, evaluates it from the delay rows
+    run = train(tc, tmp_path / "run")
+    assert run is not None

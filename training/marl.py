@@ -74,6 +74,7 @@ from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 
 ALGOS = ("ippo", "mappo")
+OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
 EVAL_SEEDS = tuple(range(1000, 1020))
 #: fields a resumed run may change (the budget, evaluation and logging)
 RESUMABLE = frozenset(
@@ -92,9 +93,13 @@ class MarlConfig:
     numba_threads (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
     None = the project's default; 1 by default, see :func:`set_threads`).
     Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
-    ``episode_steps``), observation (hook: ``default`` | ``uav_body``), reward (``default`` =
-    the team reward, or ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with
-    reward_weights), terminate_on_collision.
+    ``episode_steps``), observation (hook: ``default`` | ``uav_body`` | ``uav_body_delay``, the
+    delay-aware one of :mod:`recon_env.body_frame`), reward (``default`` = the team reward, or
+    ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with reward_weights),
+    terminate_on_collision, conditions (None, or the fields of a
+    :class:`recon_env.conditions.ConditionDistribution`: the batch's conditions are redrawn
+    at every episode, from ``episode_seed(seed, seed_offset, episode)``, over the
+    ``env_overrides`` preset; the whole batch shares one draw, see recon_env/conditions.py).
     PPO: learning_rate, anneal_lr, gamma, gae_lambda, n_epochs, minibatch_size (samples),
     clip_epsilon, ent_coef, vf_coef, max_grad_norm, hidden (MLP widths), activation,
     log_std_init, normalize_obs, normalize_reward, clip_obs.
@@ -119,6 +124,7 @@ class MarlConfig:
     reward: str = "default"
     reward_weights: dict[str, float] = field(default_factory=dict)
     terminate_on_collision: bool = False
+    conditions: dict[str, Any] | None = None
     # PPO
     learning_rate: float = 3e-4
     anneal_lr: bool = False
@@ -190,8 +196,8 @@ class MarlConfig:
             fail("log_std_init", f"must be finite, got {self.log_std_init!r}")
         if self.activation not in ("tanh", "relu"):
             fail("activation", f"tanh or relu, got {self.activation!r}")
-        if self.observation not in ("default", "uav_body"):
-            fail("observation", f"'default' or 'uav_body', got {self.observation!r}")
+        if self.observation not in OBSERVATIONS:
+            fail("observation", f"one of {OBSERVATIONS}, got {self.observation!r}")
         if self.reward not in ("default", "uav_shaped"):
             fail("reward", f"'default' or 'uav_shaped', got {self.reward!r}")
         if self.reward == "uav_shaped" and "uav" not in self.groups:
@@ -221,6 +227,22 @@ class MarlConfig:
             if not isinstance(v, dict):
                 fail(name, f"must be a JSON object, got {type(v).__name__}")
             object.__setattr__(self, name, dict(v))
+        if self.conditions is not None:
+            from recon_env.conditions import as_distribution
+
+            if not isinstance(self.conditions, dict):
+                fail("conditions", f"None or a JSON object, got {type(self.conditions).__name__}")
+            try:
+                dist = as_distribution(self.conditions)
+            except ValueError as exc:
+                fail("conditions", str(exc))
+            if self.terminate_on_collision:
+                fail("conditions", "needs terminate_on_collision=False (a batch is redrawn "
+                     "when all its episodes end together)")  # fmt: skip
+            if "ugv" in self.groups and len(set(dist.graphs)) > 1:
+                fail("conditions", "the UGV observation's width depends on the graph: a UGV "
+                     "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
+            object.__setattr__(self, "conditions", dict(self.conditions))
         try:
             self.env_config()
             self.eval_config()
@@ -232,6 +254,16 @@ class MarlConfig:
     def env_config(self) -> ReconConfig:
         """The ReconConfig trained on (the paper preset with ``env_overrides``)."""
         return ReconConfig.paper(**_config_fields(self.env_overrides))
+
+    def episode_config(self, seed_offset: int, episode: int) -> ReconConfig:
+        """The ReconConfig of episode ``episode`` of the batch ``seed_offset``:
+        :meth:`env_config`, with the conditions drawn when ``conditions`` is set."""
+        from recon_env.conditions import as_distribution, episode_seed
+
+        dist = as_distribution(self.conditions)
+        if dist is None:
+            return self.env_config()
+        return dist.draw(episode_seed(self.seed, seed_offset, episode), self.env_config())
 
     def eval_config(self) -> ReconConfig:
         """The ReconConfig evaluated on (the paper preset with ``eval_overrides``)."""
@@ -536,15 +568,24 @@ class Trainer:
         set_threads(tc)
         torch.manual_seed(tc.seed)
         self.tc = tc
-        self.env = ReconTorchRLEnv(
-            n_envs=tc.n_envs,
-            learners=tc.groups,
-            config=tc.env_config(),
-            seed=tc.seed * 100_003 + seed_offset * tc.n_envs,
-            observation_fn=tc.observation,
-            reward_fn=tc.reward_fn(),
-            terminate_on_collision=tc.terminate_on_collision,
-        )
+        self._seed_offset, self.episode = seed_offset, 0
+
+        def make_env(episode: int) -> ReconTorchRLEnv:
+            seed = tc.seed * 100_003 + seed_offset * tc.n_envs
+            if tc.conditions is not None:  # a new batch per episode: seeds from its draw
+                seed = int(np.random.SeedSequence(seed, spawn_key=(episode,)).generate_state(1)[0])
+            return ReconTorchRLEnv(
+                n_envs=tc.n_envs,
+                learners=tc.groups,
+                config=tc.episode_config(seed_offset, episode),
+                seed=seed,
+                observation_fn=tc.observation,
+                reward_fn=tc.reward_fn(),
+                terminate_on_collision=tc.terminate_on_collision,
+            )
+
+        self._make_env = make_env
+        self.env = make_env(0)
         self.env.timings = {}
         spec = self.env.full_observation_spec
         state_dim = spec["state"].shape[-1]
@@ -564,6 +605,22 @@ class Trainer:
         self._obs = self.env.reset_arrays()
         self._state = self.env.state_array()
         self._mask = {g: np.ones((tc.n_envs, self.env.n_agents[g]), dtype=bool) for g in tc.groups}
+
+    def _redraw(self, old: Any) -> Any:
+        """The environment of the next episode's conditions (same spaces, same timings)."""
+        env = self._make_env(self.episode)
+        for g in self.tc.groups:
+            a, b = (
+                old.full_observation_spec[g, "observation"],
+                env.full_observation_spec[g, "observation"],
+            )
+            if a.shape != b.shape:
+                raise ValueError(
+                    f"MarlConfig.conditions: the {g} observation changed width "
+                    f"({a.shape[-1]} -> {b.shape[-1]}) with the drawn conditions"
+                )
+        env.timings = old.timings
+        return env
 
     # -------------------------------------------------------------- collection
     def collect(self) -> dict[str, Any]:
@@ -613,7 +670,13 @@ class Trainer:
                 buf[g]["next_mask"][t] = out["mask"][g]
                 buf[g]["next_obs"][t] = lr.normalize(out["observation"][g])
             self.timings["inference"] += time.perf_counter() - t1
-            if done.any():
+            if tc.conditions is not None and done.all():  # the next draw of the conditions
+                self.episode += 1
+                env = self.env = self._redraw(env)
+                self._obs = env.reset_arrays()
+                self._state = env.state_array()
+                self._mask = env.mask_arrays()
+            elif done.any():
                 ids = np.flatnonzero(done)
                 self._obs = env.reset_arrays(ids)
                 self._state = env.state_array()
@@ -821,9 +884,13 @@ def evaluate(
     from recon_env.rollout import run_policies
 
     seeds = tc.eval_seeds if seeds is None else seeds
+    # a delay-aware policy file acts from the "uav_delay" rows (recon_env.body_frame)
+    hooks = {getattr(p, "input_observation", "default") for p in policies.values()}
+    hook = next(iter(hooks - {"default"}), None)
     rollouts, _ = run_policies(
-        tc.eval_config(), seeds=list(seeds), policies=policies, steps=tc.eval_steps
-    )
+        tc.eval_config(), seeds=list(seeds), policies=policies, steps=tc.eval_steps,
+        observation_fn=hook,
+    )  # fmt: skip
     return [{"seed": s, **summarize(r)} for s, r in zip(seeds, rollouts, strict=True)]
 
 
