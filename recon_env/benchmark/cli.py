@@ -54,7 +54,8 @@ def add_parser(sub: Any) -> Any:
         default="analytic,zero,random",
         help="comma-separated: analytic, zero, random, pretrained (or NAME of a policy in "
         "baselines/pretrained/), DIR (a policy folder), PATH.zip (SB3, with --trust-pickle), "
-        "module:callable, NAME=SPEC, A+B (default: analytic,zero,random)",
+        "module:callable, NAME=SPEC, A+B, SPEC+shield (its UAV actor shielded) "
+        "(default: analytic,zero,random)",
     )
     p.add_argument("--group", choices=GROUP_CHOICES, default="uav", help="(default: uav)")
     p.add_argument(
