@@ -111,7 +111,7 @@ EQUATIONS: tuple[Equation, ...] = (
     ),
     Equation(
         "M13", "Gyroscopic avoidance: omega_ca = omega_max sgn(S_m)", _EQ + "avoidance1",
-        "baselines.uav.avoidance",
+        "recon_env.shield.avoidance",
         (_UAV_TESTS + "test_m13_head_on_both_turn_apart",
          _UAV_TESTS + "test_m13_sign_follows_cross_product",
          _UAV_TESTS + "test_m13_distance_trigger_and_range"),
