@@ -46,9 +46,10 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.hooks import register_observation
-from recon_env.observations import bounds, uav_layout, uav_limits, ugv_limits
+from recon_env.observations import bounds, uav_limits, ugv_limits
 
 UAV_BODY_FIELDS = (
     "radius_error",
@@ -69,47 +70,17 @@ def uav_body_dim(config: ReconConfig) -> int:
 
 
 def uav_body_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
-    """(..., D_default) default UAV observations -> (..., :func:`uav_body_dim`) features."""
-    lay = uav_layout(config)
+    """(..., D_default) default UAV observations -> (..., :func:`uav_body_dim`) features: a
+    thin wrapper over the compiled rows (:func:`recon_env.kernels.uav_body_row`) that the
+    fused pass of a step runs too, so the two cannot differ."""
     obs = np.asarray(obs, dtype=np.float64)
-    lead = obs.shape[:-1]
-    J = max(config.n_uav - 1, 0)
-    g = lambda name: obs[..., lay[name]]  # noqa: E731
-    delta, delta_prev, heading, dc = g("delta"), g("delta_prev"), g("heading"), g("dc")
-    d = g("radius")[..., 0]
-    h = heading
-    eta = np.stack((-h[..., 1], h[..., 0]), axis=-1)
-
-    def body(v: np.ndarray) -> np.ndarray:  # (..., [J,] 2) world -> body axes
-        hh = h if v.ndim == h.ndim else h[..., None, :]
-        ee = eta if v.ndim == eta.ndim else eta[..., None, :]
-        return np.stack(((v * hh).sum(-1), (v * ee).sum(-1)), axis=-1)
-
-    rho = np.sqrt((delta * delta).sum(-1))
-    rho_prev = np.sqrt((delta_prev * delta_prev).sum(-1))
-    safe = np.where(rho > 0.0, rho, 1.0)
-    u = np.where((rho > 0.0)[..., None], -delta / safe[..., None], 0.0)
-    step = config.V * config.T
-    err = rho - d
-    own = np.concatenate(
-        (
-            err[..., None],
-            np.tanh(err / FINE_SCALE)[..., None],
-            d[..., None],
-            body(u),
-            ((rho - rho_prev) / step)[..., None],
-            body(dc) / step,
-        ),
-        axis=-1,
-    )
-    mu = g("other_pos").reshape(*lead, J, 2)
-    vel = g("other_vel").reshape(*lead, J, 2)
-    mask = g("other_mask")[..., None]
-    u_m = config.V * h[..., None, :]
-    rel_vel = np.where(mask > 0.5, (vel - u_m) / config.V, 0.0)
-    dist = np.sqrt((mu * mu).sum(-1, keepdims=True))
-    slots = np.concatenate((body(mu), body(rel_vel), dist, mask), axis=-1)
-    return np.concatenate((own, slots.reshape(*lead, J * SLOT_WIDTH)), axis=-1)
+    lead, D, J = obs.shape[:-1], obs.shape[-1], max(config.n_uav - 1, 0)
+    if kn.uav_offsets(J)[3] != D:
+        raise ValueError(f"uav_body_features: observations of width {D}, not the default's")
+    rows = np.ascontiguousarray(obs).reshape(-1, D)
+    out = np.empty((rows.shape[0], uav_body_dim(config)))
+    kn.uav_body_kernel(out, rows, J, config.V, config.V * config.T)
+    return out.reshape(*lead, out.shape[-1])
 
 
 def uav_body_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:

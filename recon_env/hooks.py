@@ -303,6 +303,59 @@ class UAVOrbitReward:
 
 
 @dataclass(frozen=True)
+class ShapedUAVReward:
+    """UAV reward per step with shaping terms (registered reward ``"uav_shaped"``, the one the
+    shipped SB3 recipe trains on):
+
+        -(w_radius min(|e|, radius_clip) + w_rate |de| / (V T)
+          + w_near_miss 1[sep < near_miss_radius] + w_collision 1[sep < collision_radius]
+          + w_proximity max(0, 1 - sep / proximity_radius)^2 + w_effort |omega| / omega_max)
+        + w_on_orbit 1[|e| < on_orbit_tolerance]
+
+    with e = ||p - c_hat|| - d [m] the radius error, de = ||delta(k)|| - ||delta(k-1)|| its
+    change over the last step, sep the distance to the nearest other UAV [m]. With the
+    defaults this is :class:`UAVOrbitReward`. Computed by
+    :func:`recon_env.kernels.uav_shaped_reward1`, in the fused pass of a step when the hook is
+    exactly this class.
+    """
+
+    w_radius: float = 1.0
+    radius_clip: float = float("inf")
+    w_rate: float = 0.0
+    w_on_orbit: float = 0.0
+    w_near_miss: float = 1.0
+    w_collision: float = 10.0
+    w_effort: float = 0.01
+    w_proximity: float = 0.0
+    proximity_radius: float = 0.2
+    near_miss_radius: float = 0.1
+    collision_radius: float = 0.02
+    on_orbit_tolerance: float = 0.05
+
+    def weights(self) -> np.ndarray:
+        """The weights packed for the kernels (:data:`recon_env.kernels.SHAPED_REWARD_PARAMS`)."""
+        return np.array(
+            [getattr(self, name) for name in kn.SHAPED_REWARD_PARAMS], dtype=np.float64
+        )
+
+    def finish(self, r: np.ndarray) -> np.ndarray:
+        """The per-UAV rewards (B, M) as paid."""
+        return r
+
+    def __call__(self, world: World) -> dict[str, np.ndarray]:
+        cfg = world.config
+        err, sep = world.uav_radius_error(), world.uav_separation()
+        obs = np.ascontiguousarray(world.uav_obs, dtype=np.float64)
+        r = np.empty(err.shape)
+        kn.uav_shaped_reward_kernel(
+            r.reshape(-1), err.reshape(-1), sep.reshape(-1), obs.reshape(-1, obs.shape[-1]),
+            np.ascontiguousarray(world.uav_omega, dtype=np.float64).reshape(-1),
+            self.weights(), cfg.omega_max, cfg.V * cfg.T,
+        )  # fmt: skip
+        return {"uav": r}
+
+
+@dataclass(frozen=True)
 class UGVFlockReward:
     """UGV reward per step: -(w_velocity ||u_i - mean_{j in N_i} u_j|| [s/m]
     + w_distance mean_{j in N_i} | ||r_i - r_j|| - r_d | [1/m] + w_collision 1[min_j
@@ -350,25 +403,29 @@ class TeamReward:
 
 def builtin_rewards(reward_fn: Any) -> dict[str, Any]:
     """The built-in per-group reward objects a reward hook is made of ({} if it is not one of
-    :class:`TeamReward` of the built-in classes, :class:`UAVOrbitReward` or
-    :class:`UGVFlockReward`, exactly: a subclass may compute anything)."""
-    if type(reward_fn) is UAVOrbitReward:
+    :class:`TeamReward` of the built-in classes, :class:`UAVOrbitReward`,
+    :class:`ShapedUAVReward` or :class:`UGVFlockReward`, exactly: a subclass may compute
+    anything)."""
+    kind = type(reward_fn)
+    if kind in _BUILTIN_UAV:
         return {"uav": reward_fn}
-    if type(reward_fn) is UGVFlockReward:
+    if kind is UGVFlockReward:
         return {"ugv": reward_fn}
     if (
-        type(reward_fn) is TeamReward
-        and type(reward_fn.uav) is UAVOrbitReward
+        kind is TeamReward
+        and type(reward_fn.uav) in _BUILTIN_UAV
         and type(reward_fn.ugv) is UGVFlockReward
     ):
         return {"uav": reward_fn.uav, "ugv": reward_fn.ugv}
     return {}
 
 
+_BUILTIN_UAV = (UAVOrbitReward, ShapedUAVReward)  # the UAV rewards of the fused pass
 OBSERVATIONS: dict[str, Callable[[], Any]] = {"default": OnBoardObservation}
 REWARDS: dict[str, Callable[[], Any]] = {
     "default": TeamReward,
     "uav_orbit": UAVOrbitReward,
+    "uav_shaped": ShapedUAVReward,
     "ugv_flock": UGVFlockReward,
 }
 

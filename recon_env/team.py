@@ -20,6 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env import kernels as kn
+from recon_env.body_frame import UAVBodyFrameObservation
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
 from recon_env.core import FusedOutputs, ReconCore
@@ -28,6 +29,7 @@ from recon_env.hooks import (
     OnBoardObservation,
     StepSource,
     World,
+    ShapedUAVReward,
     builtin_rewards,
     read_only,
     resolve_observation_fn,
@@ -288,7 +290,9 @@ class BatchedTeam:
         )
         self._api_limits = {g: (cast(boxes[g].low), cast(boxes[g].high)) for g in self.learners}
         # the built-in hooks computed in one compiled pass (see the class docstring)
-        self._fused_obs = type(self.observation_fn) is OnBoardObservation
+        obs_kind = type(self.observation_fn)
+        body = obs_kind is UAVBodyFrameObservation and "uav" in self.learners
+        self._fused_obs = obs_kind is OnBoardObservation or obs_kind is UAVBodyFrameObservation
         self._fused_rewards = {
             g: hook for g, hook in builtin_rewards(self.reward_fn).items() if g in self.learners
         }
@@ -300,6 +304,9 @@ class BatchedTeam:
         self._flags[kn.O_UAV_OBS] = self._fused_obs and "uav" in self.learners
         self._flags[kn.O_UGV_REWARD] = "ugv" in self._fused_rewards
         self._flags[kn.O_UAV_REWARD] = "uav" in self._fused_rewards
+        self._flags[kn.O_UAV_BODY] = body
+        self._flags[kn.O_UAV_SHAPED] = type(self._fused_rewards.get("uav")) is ShapedUAVReward
+        self._obs_dims = {g: low.shape[0] for g, (low, _) in self._api_limits.items()}
         self._api_obs: dict[str, np.ndarray] = {}
         self._builtin_out: dict[str, np.ndarray] = {}
 
@@ -419,10 +426,10 @@ class BatchedTeam:
             np.empty((B, N, 2)) if ugv_ref_on else _EMPTY[np.float64, 3],  # ugv_ref
             np.empty((B, M)),  # uav_ref
             np.empty((B, M), dtype=bool),  # uav_active
-            np.empty((B, N, self._observer.ugv_dim), dt) if ugv_on else _EMPTY[dt.type, 3],
+            np.empty((B, N, self._obs_dims["ugv"]), dt) if ugv_on else _EMPTY[dt.type, 3],
             *ugv_lim,
             np.empty((B, N, S) if ugv_on else (0, 0, 0), dtype=np.int64),  # ugv_ages
-            np.empty((B, M, self._observer.uav_dim), dt) if uav_on else _EMPTY[dt.type, 3],
+            np.empty((B, M, self._obs_dims["uav"]), dt) if uav_on else _EMPTY[dt.type, 3],
             *uav_lim,
             np.empty((4, B, N)),  # ugv_terms
             np.empty((2, B, M)),  # uav_terms

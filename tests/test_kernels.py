@@ -12,7 +12,19 @@ from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simula
 from recon_env import kernels as kn
 from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
 from recon_env.core import ugv_slots
-from recon_env.hooks import OnBoardObservation, TeamReward, UAVOrbitReward, UGVFlockReward
+from recon_env.body_frame import (
+    SLOT_WIDTH,
+    UAV_BODY_FIELDS,
+    UAVBodyFrameObservation,
+    uav_body_features,
+)
+from recon_env.hooks import (
+    OnBoardObservation,
+    ShapedUAVReward,
+    TeamReward,
+    UAVOrbitReward,
+    UGVFlockReward,
+)
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 from recon_env.team import BatchedTeam
 
@@ -228,6 +240,135 @@ def test_fused_vec_env_equals_the_generic_hook_path():
             assert i.keys() == j.keys()
             for key in i:
                 np.testing.assert_array_equal(i[key], j[key], key)
+
+
+class _PlainBody(UAVBodyFrameObservation):
+    """The body-frame observation through the generic hook path."""
+
+
+class _PlainShaped(ShapedUAVReward):
+    """The shaped UAV reward through the generic hook path."""
+
+
+RECIPE_WEIGHTS = {"w_near_miss": 5.0, "near_miss_radius": 0.12, "w_proximity": 2.0}
+SHAPED_ALL = {"w_rate": 0.5, "w_on_orbit": 0.3, "radius_clip": 0.4, "w_proximity": 2.0}
+
+
+@pytest.mark.parametrize(
+    ("overrides", "learners", "weights"),
+    [
+        ({}, ("uav",), RECIPE_WEIGHTS),
+        ({"uav_lost": 1, "uav_lost_step": 30}, ("ugv", "uav"), SHAPED_ALL),
+    ],
+)  # fmt: skip
+def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
+    overrides, learners, weights
+):
+    """The recipe's hooks (``"uav_body"``, ``"uav_shaped"``) run in the fused pass; a step's
+    outputs must be bit for bit those of the same hooks called on the World."""
+    cfg = ReconConfig.paper(episode_steps=80, **overrides)
+    fused = ReconParallelEnv(
+        cfg, learners=learners, observation_fn="uav_body",
+        reward_fn=TeamReward(uav=ShapedUAVReward(**weights)),
+    )  # fmt: skip
+    plain = ReconParallelEnv(
+        cfg, learners=learners, observation_fn=_PlainBody(),
+        reward_fn=TeamReward(uav=_PlainShaped(**weights)),
+    )  # fmt: skip
+    f = fused._team._flags
+    assert fused._team._fused and f[kn.O_UAV_BODY] and f[kn.O_UAV_SHAPED]
+    assert not plain._team._flags[kn.O_UAV_BODY] and not plain._team._flags[kn.O_UAV_SHAPED]
+    out_f, out_p = fused.reset(seed=5), plain.reset(seed=5)
+    rng = np.random.default_rng(2)
+    while True:
+        for a, b in zip(out_f, out_p, strict=True):
+            assert a.keys() == b.keys()
+            for agent in a:
+                x, y = a[agent], b[agent]
+                for key in x if isinstance(x, dict) else [None]:
+                    xv, yv = (x, y) if key is None else (x[key], y[key])
+                    np.testing.assert_array_equal(xv, yv, f"{agent} {key}")
+        if not fused.agents:
+            break
+        acts = {a: fused.action_space(a).sample() * rng.uniform() for a in fused.agents}
+        out_f, out_p = fused.step(acts), plain.step(acts)
+
+
+def test_fused_recipe_vec_env_equals_the_generic_hook_path():
+    from recon_env.sb3 import make_vec_env
+
+    cfg = ReconConfig.paper(episode_steps=40)
+    make = lambda obs, rew: make_vec_env(  # noqa: E731
+        "uav", n_envs=40, config=cfg, info_metrics=True, observation_fn=obs,
+        reward_fn=TeamReward(uav=rew(**RECIPE_WEIGHTS)),
+    )  # fmt: skip
+    fused, plain = make("uav_body", ShapedUAVReward), make(_PlainBody(), _PlainShaped)
+    assert fused.team._flags[kn.O_UAV_BODY] and fused.team._flags[kn.O_UAV_SHAPED]
+    np.testing.assert_array_equal(fused.reset(), plain.reset())
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        act = rng.uniform(-1, 1, (fused.num_envs, 1)).astype(np.float32)
+        for x, y in zip(fused.step(act)[:3], plain.step(act)[:3], strict=True):
+            np.testing.assert_array_equal(x, y)
+
+
+def _body_features_numpy(obs, cfg):
+    """The former numpy formulation of the body-frame features (the reference)."""
+    lay, J = uav_layout(cfg), max(cfg.n_uav - 1, 0)
+    g = lambda name: obs[..., lay[name]]  # noqa: E731
+    delta, prev, h, dc, d = g("delta"), g("delta_prev"), g("heading"), g("dc"), g("radius")[..., 0]
+    eta = np.stack((-h[..., 1], h[..., 0]), axis=-1)
+
+    def body(v):
+        hh, ee = (h, eta) if v.ndim == h.ndim else (h[..., None, :], eta[..., None, :])
+        return np.stack(((v * hh).sum(-1), (v * ee).sum(-1)), axis=-1)
+
+    rho, rho_prev = np.sqrt((delta * delta).sum(-1)), np.sqrt((prev * prev).sum(-1))
+    u = np.where((rho > 0)[..., None], -delta / np.where(rho > 0, rho, 1.0)[..., None], 0.0)
+    step, err = cfg.V * cfg.T, rho - d
+    own = np.concatenate(
+        (err[..., None], np.tanh(err / 0.1)[..., None], d[..., None], body(u),
+         ((rho - rho_prev) / step)[..., None], body(dc) / step), axis=-1,
+    )  # fmt: skip
+    mu, vel = g("other_pos").reshape(*obs.shape[:-1], J, 2), g("other_vel").reshape(
+        *obs.shape[:-1], J, 2
+    )
+    mask = g("other_mask")[..., None]
+    rel = np.where(mask > 0.5, (vel - cfg.V * h[..., None, :]) / cfg.V, 0.0)
+    dist = np.sqrt((mu * mu).sum(-1, keepdims=True))
+    slots = np.concatenate((body(mu), body(rel), dist, mask), axis=-1)
+    return np.concatenate((own, slots.reshape(*obs.shape[:-1], -1)), axis=-1)
+
+
+def test_compiled_body_features_and_shaped_reward_match_the_numpy_formulas():
+    """The compiled rows against the former numpy formulas: within 1 ulp (math.tanh against
+    np.tanh; every other entry is the same arithmetic), and the layout constants agree."""
+    assert (kn.UAV_BODY_OWN, kn.UAV_BODY_SLOT) == (len(UAV_BODY_FIELDS), SLOT_WIDTH)
+    assert kn.SHAPED_REWARD_PARAMS == tuple(
+        f.name for f in __import__("dataclasses").fields(ShapedUAVReward)
+    )
+    cfg = ReconConfig.paper(episode_steps=10**6)
+    team = BatchedTeam(cfg, 16, learners=())
+    team.reset([np.random.default_rng(b) for b in range(16)])
+    for _ in range(40):
+        team.step({})
+    obs = team.world.uav_obs
+    np.testing.assert_array_max_ulp(uav_body_features(obs, cfg), _body_features_numpy(obs, cfg), 1)
+    w = ShapedUAVReward(**SHAPED_ALL)
+    err, sep = np.abs(team.world.uav_radius_error()), team.world.uav_separation()
+    lay = uav_layout(cfg)
+    rate = np.abs(
+        np.linalg.norm(obs[..., lay["delta"]], axis=-1)
+        - np.linalg.norm(obs[..., lay["delta_prev"]], axis=-1)
+    ) / (cfg.V * cfg.T)
+    effort = np.abs(team.world.uav_omega) / cfg.omega_max
+    ref = -(
+        w.w_radius * np.minimum(err, w.radius_clip) + w.w_rate * rate
+        + w.w_near_miss * (sep < w.near_miss_radius) + w.w_collision * (sep < w.collision_radius)
+        + w.w_proximity * np.maximum(0.0, 1.0 - sep / w.proximity_radius) ** 2
+        + w.w_effort * effort
+    ) + w.w_on_orbit * (err < w.on_orbit_tolerance)  # fmt: skip
+    np.testing.assert_array_equal(w(team.world)["uav"], ref)
 
 
 def test_custom_observation_hook_of_the_wrong_width_is_a_clear_error():

@@ -13,20 +13,26 @@ from recon_env.kernels.params import (
     I_COMP,
     I_CPA,
     I_OWN_CURRENT,
+    O_UAV_BODY,
     O_UAV_OBS,
     O_UAV_REWARD,
+    O_UAV_SHAPED,
     O_UGV_AUTOPILOT,
     O_UGV_OBS,
     O_UGV_REWARD,
     P_OMEGA_MAX,
     P_RC,
     P_RD,
+    P_T,
     P_V,
+    UAV_BODY_OWN,
+    UAV_BODY_SLOT,
     uav_offsets,
     ugv_offsets,
 )
 from recon_env.kernels.rows import (
     headings_cs,
+    uav_body_row,
     uav_rate_state,
     uav_row,
     uav_scratch,
@@ -140,6 +146,40 @@ def ugv_flock_reward_kernel(out, vel_err, dist_err, sep, w):
         out[p] = ugv_flock_reward1(vel_err[p], dist_err[p], sep[p], w)
 
 
+@jit
+def uav_radial_rate1(dx, dy, qx, qy, step):
+    """| ||delta|| - ||delta_prev|| | / step: the radius change over the last step, delta =
+    (dx, dy) = p - c_hat now, (qx, qy) the step before, step = V T [m]."""
+    return abs(math.sqrt(dx * dx + dy * dy) - math.sqrt(qx * qx + qy * qy)) / step
+
+
+@jit
+def uav_shaped_reward1(err, sep, rate, omega, w, omega_max):
+    """ShapedUAVReward (recon_env.hooks): -(w_radius min(|err|, radius_clip) + w_rate rate
+    + w_near 1[sep < r_near] + w_coll 1[sep < r_coll] + w_prox max(0, 1 - sep / r_prox)^2
+    + w_effort |omega| / omega_max) + w_on_orbit 1[|err| < tol], w as
+    :data:`SHAPED_REWARD_PARAMS`, rate of :func:`uav_radial_rate1`."""
+    e = abs(err)
+    prox = max(0.0, 1.0 - sep / w[8])
+    return -(
+        w[0] * (e if not e > w[1] else w[1])
+        + w[2] * rate
+        + w[4] * (1.0 if sep < w[9] else 0.0)
+        + w[5] * (1.0 if sep < w[10] else 0.0)
+        + w[7] * (prox * prox)
+        + w[6] * (abs(omega) / omega_max)
+    ) + w[3] * (1.0 if e < w[11] else 0.0)
+
+
+@jit
+def uav_shaped_reward_kernel(out, err, sep, obs, omega, w, omega_max, step):
+    """:func:`uav_shaped_reward1` over (P,) arrays, the rate from P default UAV observation
+    rows (P, D) (delta 0:2, delta_prev 2:4)."""
+    for p in range(out.shape[0]):
+        rate = uav_radial_rate1(obs[p, 0], obs[p, 1], obs[p, 2], obs[p, 3], step)
+        out[p] = uav_shaped_reward1(err[p], sep[p], rate, omega[p], w, omega_max)
+
+
 # ---------------------------------------------------------------------- the fused pass
 @jit_inline
 def clip_row(out, row, low, high):
@@ -162,7 +202,9 @@ def team_outputs_kernel(
     """Everything a step of the APIs needs with the built-in hooks, in one pass, from the
     core's state (``recon_env.core.ReconCore.KERNEL_ARGS["outputs"]``);
     ``flags`` (:data:`N_OUTPUT_FLAGS` int64, named ``O_*`` in
-    :mod:`recon_env.kernels.params`) say what. The autopilots (:data:`ugv_reference_kernel`
+    :mod:`recon_env.kernels.params`) say what; with O_UAV_BODY the UAV observations are the
+    body-frame features of their default rows (:func:`uav_body_row`), with O_UAV_SHAPED the
+    UAV reward is :func:`uav_shaped_reward1`. The autopilots (:data:`ugv_reference_kernel`
     if O_UGV_AUTOPILOT; the UAV rates and avoidance flags always), the default observations
     of the groups asked (O_UGV_OBS, O_UAV_OBS) clipped into their boxes and cast (the same
     rows as :data:`ugv_obs_kernel` / :data:`uav_obs_kernel`), with the UGV rows the table
@@ -175,8 +217,11 @@ def team_outputs_kernel(
     o_age = ugv_offsets(S)[3]
     comp, own_current, cpa = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_CPA] != 0
     V, R_c, omega_max = prm[P_V], prm[P_RC], prm[P_OMEGA_MAX]
+    step = V * prm[P_T]
+    body, shaped = flags[O_UAV_BODY] != 0, flags[O_UAV_SHAPED] != 0
     for c in numba.prange(_chunks(B)):
         urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
+        brow = np.empty(UAV_BODY_OWN + UAV_BODY_SLOT * J)
         cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
@@ -190,11 +235,23 @@ def team_outputs_kernel(
                 if flags[O_UAV_OBS]:
                     uav_row(arow, b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
                             d, V, R_c)  # fmt: skip
-                    clip_row(uav_obs[b, m], arow, uav_low, uav_high)
+                    if body:
+                        uav_body_row(brow, arow, J, V, step)
+                        clip_row(uav_obs[b, m], brow, uav_low, uav_high)
+                    else:
+                        clip_row(uav_obs[b, m], arow, uav_low, uav_high)
                 if flags[O_UAV_OBS] or flags[O_UAV_REWARD]:
                     err, sep = uav_terms1(uav_pos, chat, d, b, m)
                     uav_terms[0, b, m], uav_terms[1, b, m] = err, sep
-                    if flags[O_UAV_REWARD]:
+                    if flags[O_UAV_REWARD] and shaped:
+                        rate = uav_radial_rate1(
+                            uav_pos[b, m, 0] - chat[b, 0], uav_pos[b, m, 1] - chat[b, 1],
+                            uav_prev_pos[b, m, 0] - prev_chat[b, 0],
+                            uav_prev_pos[b, m, 1] - prev_chat[b, 1], step,
+                        )  # fmt: skip
+                        uav_reward[b, m] = uav_shaped_reward1(err, sep, rate, uav_omega[b, m],
+                                                              uav_w, omega_max)  # fmt: skip
+                    elif flags[O_UAV_REWARD]:
                         uav_reward[b, m] = uav_orbit_reward1(err, sep, uav_omega[b, m], uav_w,
                                                              omega_max)  # fmt: skip
             tx, ty = team_mean_velocity(vel, b)

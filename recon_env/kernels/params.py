@@ -21,14 +21,20 @@ N_FLOAT_PARAMS = 15
 N_INT_PARAMS = 10
 # Switches of the fused outputs of a step (recon_env.kernels.outputs.team_outputs_kernel):
 # what to compute: the UGV autopilot, the UGV / UAV observations, the UGV / UAV built-in
-# rewards.
-O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD = range(5)
-N_OUTPUT_FLAGS = 5
+# rewards; O_UAV_BODY: the UAV observations are the body-frame features
+# (recon_env.body_frame, "uav_body"); O_UAV_SHAPED: the UAV reward is ShapedUAVReward.
+O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD, O_UAV_BODY, O_UAV_SHAPED = (
+    range(7)
+)
+N_OUTPUT_FLAGS = 7
 
 # Reward weights packed for the kernels (recon_env.hooks): UAVOrbitReward, UGVFlockReward.
 UAV_REWARD_PARAMS = ("w_radius", "w_near_miss", "near_miss_radius", "w_collision",
                      "collision_radius", "w_effort")  # fmt: skip
 UGV_REWARD_PARAMS = ("w_velocity", "w_distance", "w_collision", "collision_radius")
+SHAPED_REWARD_PARAMS = ("w_radius", "radius_clip", "w_rate", "w_on_orbit", "w_near_miss",
+                        "w_collision", "w_effort", "w_proximity", "proximity_radius",
+                        "near_miss_radius", "collision_radius", "on_orbit_tolerance")  # fmt: skip
 
 
 # Offsets of the default observations (recon_env.observations.UGV_FIELDS / UAV_FIELDS; a test
@@ -45,3 +51,8 @@ def uav_offsets(J):
     """(other_pos, other_vel, other_mask, D) offsets of a UAV row with J other UAVs; the own
     part is delta 0:2, delta_prev 2:4, heading 4:6, dc 6:8, radius 8."""
     return 9, 9 + 2 * J, 9 + 4 * J, 9 + 5 * J
+
+
+# The body-frame UAV features (recon_env.body_frame.UAV_BODY_FIELDS, then SLOT_WIDTH per other
+# UAV; a test checks that they agree).
+UAV_BODY_OWN, UAV_BODY_SLOT = 8, 6

@@ -16,7 +16,7 @@ import math
 import numba
 import numpy as np
 
-from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit_inline
+from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
 from recon_env.kernels.equations import (
     age1,
     compensate2,
@@ -35,6 +35,8 @@ from recon_env.kernels.params import (
     P_RD,
     P_T,
     P_V,
+    UAV_BODY_OWN,
+    UAV_BODY_SLOT,
     uav_offsets,
     ugv_offsets,
 )
@@ -213,6 +215,50 @@ def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
         row[0], row[1], row[2], row[3], row[6], row[7], row[4], row[5], row[8], mu, vel, mask,
         prm, cpa,
     )  # fmt: skip
+
+
+BODY_FINE_SCALE = 0.1  # m, recon_env.body_frame.FINE_SCALE
+
+
+@jit_inline
+def uav_body_row(out, row, J, V, step):
+    """Write the body-frame features (recon_env.body_frame, ``"uav_body"``) of one default UAV
+    observation row: axes h (the heading) and eta = (-h_y, h_x); step = V T [m]. The one
+    implementation: the numpy :func:`recon_env.body_frame.uav_body_features` runs it over
+    rows (:func:`uav_body_kernel`), the fused pass on the row it has just built."""
+    o_pos, o_vel, o_mask, _ = uav_offsets(J)
+    hx, hy = row[4], row[5]
+    ex, ey = -hy, hx
+    dx, dy = row[0], row[1]
+    rho = math.sqrt(dx * dx + dy * dy)
+    rho_prev = math.sqrt(row[2] * row[2] + row[3] * row[3])
+    ux, uy = (-dx / rho, -dy / rho) if rho > 0.0 else (0.0, 0.0)
+    d = row[8]
+    err = rho - d
+    out[0], out[1], out[2] = err, math.tanh(err / BODY_FINE_SCALE), d
+    out[3], out[4] = ux * hx + uy * hy, ux * ex + uy * ey
+    out[5] = (rho - rho_prev) / step
+    cx, cy = row[6], row[7]
+    out[6], out[7] = (cx * hx + cy * hy) / step, (cx * ex + cy * ey) / step
+    umx, umy = V * hx, V * hy
+    for q in range(J):
+        o = UAV_BODY_OWN + UAV_BODY_SLOT * q
+        mx, my = row[o_pos + 2 * q], row[o_pos + 2 * q + 1]
+        mask = row[o_mask + q]
+        if mask > 0.5:
+            vx, vy = (row[o_vel + 2 * q] - umx) / V, (row[o_vel + 2 * q + 1] - umy) / V
+        else:
+            vx, vy = 0.0, 0.0
+        out[o], out[o + 1] = mx * hx + my * hy, mx * ex + my * ey
+        out[o + 2], out[o + 3] = vx * hx + vy * hy, vx * ex + vy * ey
+        out[o + 4], out[o + 5] = math.sqrt(mx * mx + my * my), mask
+
+
+@jit
+def uav_body_kernel(out, obs, J, V, step):
+    """out (P, 8 + 6 J): :func:`uav_body_row` of P default UAV observation rows (P, D)."""
+    for p in range(obs.shape[0]):
+        uav_body_row(out[p], obs[p], J, V, step)
 
 
 # ---------------------------------------------------------------------- batched kernels
