@@ -334,9 +334,7 @@ class ShapedUAVReward:
 
     def weights(self) -> np.ndarray:
         """The weights packed for the kernels (:data:`recon_env.kernels.SHAPED_REWARD_PARAMS`)."""
-        return np.array(
-            [getattr(self, name) for name in kn.SHAPED_REWARD_PARAMS], dtype=np.float64
-        )
+        return np.array([getattr(self, name) for name in kn.SHAPED_REWARD_PARAMS], dtype=np.float64)
 
     def finish(self, r: np.ndarray) -> np.ndarray:
         """The per-UAV rewards (B, M) as paid."""

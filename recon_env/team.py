@@ -27,9 +27,9 @@ from recon_env.core import FusedOutputs, ReconCore
 from recon_env.hooks import (
     GROUPS,
     OnBoardObservation,
+    ShapedUAVReward,
     StepSource,
     World,
-    ShapedUAVReward,
     builtin_rewards,
     read_only,
     resolve_observation_fn,

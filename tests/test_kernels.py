@@ -10,14 +10,14 @@ import pytest
 
 from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
 from recon_env import kernels as kn
-from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
-from recon_env.core import ugv_slots
 from recon_env.body_frame import (
     SLOT_WIDTH,
     UAV_BODY_FIELDS,
     UAVBodyFrameObservation,
     uav_body_features,
 )
+from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
+from recon_env.core import ugv_slots
 from recon_env.hooks import (
     OnBoardObservation,
     ShapedUAVReward,
@@ -330,8 +330,9 @@ def _body_features_numpy(obs, cfg):
         (err[..., None], np.tanh(err / 0.1)[..., None], d[..., None], body(u),
          ((rho - rho_prev) / step)[..., None], body(dc) / step), axis=-1,
     )  # fmt: skip
-    mu, vel = g("other_pos").reshape(*obs.shape[:-1], J, 2), g("other_vel").reshape(
-        *obs.shape[:-1], J, 2
+    mu, vel = (
+        g("other_pos").reshape(*obs.shape[:-1], J, 2),
+        g("other_vel").reshape(*obs.shape[:-1], J, 2),
     )
     mask = g("other_mask")[..., None]
     rel = np.where(mask > 0.5, (vel - cfg.V * h[..., None, :]) / cfg.V, 0.0)
@@ -343,9 +344,10 @@ def _body_features_numpy(obs, cfg):
 def test_compiled_body_features_and_shaped_reward_match_the_numpy_formulas():
     """The compiled rows against the former numpy formulas: within 1 ulp (math.tanh against
     np.tanh; every other entry is the same arithmetic), and the layout constants agree."""
-    assert (kn.UAV_BODY_OWN, kn.UAV_BODY_SLOT) == (len(UAV_BODY_FIELDS), SLOT_WIDTH)
-    assert kn.SHAPED_REWARD_PARAMS == tuple(
-        f.name for f in __import__("dataclasses").fields(ShapedUAVReward)
+    assert (len(UAV_BODY_FIELDS), SLOT_WIDTH) == (kn.UAV_BODY_OWN, kn.UAV_BODY_SLOT)
+    assert (
+        tuple(f.name for f in __import__("dataclasses").fields(ShapedUAVReward))
+        == kn.SHAPED_REWARD_PARAMS
     )
     cfg = ReconConfig.paper(episode_steps=10**6)
     team = BatchedTeam(cfg, 16, learners=())

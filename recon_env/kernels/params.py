@@ -23,8 +23,8 @@ N_INT_PARAMS = 10
 # what to compute: the UGV autopilot, the UGV / UAV observations, the UGV / UAV built-in
 # rewards; O_UAV_BODY: the UAV observations are the body-frame features
 # (recon_env.body_frame, "uav_body"); O_UAV_SHAPED: the UAV reward is ShapedUAVReward.
-O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD, O_UAV_BODY, O_UAV_SHAPED = (
-    range(7)
+O_UGV_AUTOPILOT, O_UGV_OBS, O_UAV_OBS, O_UGV_REWARD, O_UAV_REWARD, O_UAV_BODY, O_UAV_SHAPED = range(
+    7
 )
 N_OUTPUT_FLAGS = 7
 
