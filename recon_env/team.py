@@ -238,11 +238,13 @@ class BatchedTeam:
         of :meth:`api_observations`), as the APIs build it; or, without it, its fields as
         keywords over :data:`RAW_TASK_DEFAULTS` (physical actions, float64 observations).
 
-    With the built-in hooks (``OnBoardObservation``; ``TeamReward``, ``UAVOrbitReward``,
-    ``UGVFlockReward``, exactly those classes) one compiled pass after each step computes the
-    autopilots, the learners' observations as the APIs return them, the reward terms and the
-    rewards (:data:`recon_env.kernels.team_outputs_kernel`), with the same functions the hooks
-    call, so the results are the hooks' bit for bit (tested); other hooks are called.
+    With the built-in hooks (``OnBoardObservation`` or the body-frame
+    ``UAVBodyFrameObservation``, ``"uav_body"``; ``TeamReward``, ``UAVOrbitReward``,
+    ``ShapedUAVReward``, ``UGVFlockReward``, exactly those classes) one compiled pass after
+    each step computes the autopilots, the learners' observations as the APIs return them,
+    the reward terms and the rewards (:data:`recon_env.kernels.team_outputs_kernel`), with the
+    same functions the hooks call, so the results are the hooks' bit for bit (tested); other
+    hooks are called. Without learners the same pass computes the autopilots alone.
     """
 
     def __init__(
@@ -297,7 +299,9 @@ class BatchedTeam:
             g: hook for g, hook in builtin_rewards(self.reward_fn).items() if g in self.learners
         }
         self._reward_w = {g: hook.weights() for g, hook in self._fused_rewards.items()}
-        self._fused = bool(self.learners) and (self._fused_obs or bool(self._fused_rewards))
+        # with no learners (the closed loop) the pass computes the autopilots alone: the same
+        # bits as recon_env.controllers.CoreAutopilot, and one kernel compiled for every API
+        self._fused = not self.learners or self._fused_obs or bool(self._fused_rewards)
         self._flags = np.zeros(kn.N_OUTPUT_FLAGS, dtype=np.int64)  # what the fused pass computes
         self._flags[kn.O_UGV_AUTOPILOT] = "ugv" not in self.learners
         self._flags[kn.O_UGV_OBS] = self._fused_obs and "ugv" in self.learners

@@ -95,14 +95,14 @@ def splitmix_uniform(key, k, stream):
 def packet_lost1(key, k, p_loss):
     """F1: the packet of step k is lost iff U_0(k) < p_k (p_k from F2 while the channel is
     bad)."""
-    return splitmix_uniform(key, k, 0) < p_loss
+    return splitmix_uniform(key, k, np.int64(0)) < p_loss
 
 
 @jit
 def channel_next1(bad, key, k_next, p_enter, p_exit):
     """F2: the Gilbert-Elliott channel's state at step k + 1 from its state at k:
     U_1(k+1) >= p_exit if bad, else U_1(k+1) < p_enter."""
-    u = splitmix_uniform(key, k_next, 1)
+    u = splitmix_uniform(key, k_next, np.int64(1))
     return (u >= p_exit) if bad else (u < p_enter)
 
 
@@ -180,7 +180,7 @@ def ugv_accel(rel, vel, mask, own_vx, own_vy, now_x, now_y, T, a, r_d, kappa):
                 rel[j, 0], rel[j, 1], vel[j, 0], vel[j, 1], own_vx, own_vy, T, a, r_d, kappa
             )
             sx, sy, n, fx, fy = sx + ux, sy + uy, n + 1, fx + px, fy + py
-    return ugv_accel_finish(sx, sy, n, fx, fy, now_x, now_y, T)
+    return ugv_accel_finish(sx, sy, np.int64(n), fx, fy, now_x, now_y, T)
 
 
 # ---------------------------------------------------------------------- estimators (M8, M9)
@@ -202,7 +202,7 @@ def ugv_centroid_next(b, i, gb, k, cen, vel, tcen, tvel, tstamp, in_force, deg, 
     else:
         sx, sy = compensate2(
             tcen[b, i, 0, 0], tcen[b, i, 0, 1], tvel[b, i, 0, 0], tvel[b, i, 0, 1],
-            age1(k, tstamp[b, i, 0]), T, comp,
+            np.float64(age1(k, tstamp[b, i, 0])), T, comp,
         )  # fmt: skip
     n = 0
     for q in range(min(deg[gb, i], in_force.shape[2])):
@@ -210,11 +210,11 @@ def ugv_centroid_next(b, i, gb, k, cen, vel, tcen, tvel, tstamp, in_force, deg, 
             n += 1
             cx, cy = compensate2(
                 tcen[b, i, 1 + q, 0], tcen[b, i, 1 + q, 1], tvel[b, i, 1 + q, 0],
-                tvel[b, i, 1 + q, 1], age1(k, tstamp[b, i, 1 + q]), T, comp,
+                tvel[b, i, 1 + q, 1], np.float64(age1(k, tstamp[b, i, 1 + q])), T, comp,
             )  # fmt: skip
             sx += cx
             sy += cy
-    return centroid_step1(sx, sy, n, vel[b, i, 0], vel[b, i, 1], T)
+    return centroid_step1(sx, sy, np.int64(n), vel[b, i, 0], vel[b, i, 1], T)
 
 
 @jit_inline
@@ -234,8 +234,8 @@ def uav_centroid(b, k, uav_tcen, uav_tvel, uav_tstamp, T, comp, forget, horizon)
         if forget and n_fresh > 0 and not age <= horizon:
             continue
         cx, cy = compensate2(
-            uav_tcen[b, j, 0], uav_tcen[b, j, 1], uav_tvel[b, j, 0], uav_tvel[b, j, 1], age, T,
-            comp,
+            uav_tcen[b, j, 0], uav_tcen[b, j, 1], uav_tvel[b, j, 0], uav_tvel[b, j, 1],
+            np.float64(age), T, comp,
         )  # fmt: skip
         sx += cx
         sy += cy

@@ -121,7 +121,7 @@ def ugv_accel_state(
             )  # fmt: skip
             ux, uy, qx, qy = ugv_pair_term(nx - opx, ny - opy, vx, vy, ovx, ovy, T, a, r_d, kappa)
             sx, sy, n, fx, fy = sx + ux, sy + uy, n + 1, fx + qx, fy + qy
-    return ugv_accel_finish(sx, sy, n, fx, fy, vel[b, i, 0], vel[b, i, 1], T)
+    return ugv_accel_finish(sx, sy, np.int64(n), fx, fy, vel[b, i, 0], vel[b, i, 1], T)
 
 
 # ---------------------------------------------------------------------- UAV
