@@ -7,7 +7,11 @@ Run as ``python benchmarks/profile_steps.py [--envs 4096] [--steps 30]``. Prints
 2. the PettingZoo ``ReconParallelEnv`` (B = 1, all 11 agents learners, zero actions): the time
    of each phase of ``step`` (actions, the team's step, rewards, observations, infos);
 3. the SB3 VecEnv (``make_vec_env("uav", n_envs=B)``): the team's step, rewards, observations
-   and the list of per-slot info dicts SB3's API requires.
+   and the list of per-slot info dicts SB3's API requires;
+4. the shipped SB3 recipe's VecEnv (``training/configs/uav_ppo_paper.json``: observation
+   ``"uav_body"``, reward ``"uav_shaped"`` with its weights) against the plain VecEnv and the
+   same two hooks through the generic hook path (subclasses, so not fused), at ``--recipe-envs``
+   environments (16 as the recipe, by default).
 
 The phases are timed separately, each after a fresh team step. With the built-in hooks the
 observations, reward terms and rewards are computed in the team step's one compiled pass
@@ -19,12 +23,16 @@ run only.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _median_us(fn: Callable[[], Any], steps: int, repeats: int) -> float:
@@ -145,6 +153,49 @@ def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
     }
 
 
+def profile_recipe(envs: int, steps: int, repeats: int) -> dict[str, float]:
+    """us per VecEnv step of the shipped SB3 recipe's environment: fused, hook path, plain."""
+    from recon_env import ReconConfig
+    from recon_env.body_frame import UAVBodyFrameObservation
+    from recon_env.hooks import ShapedUAVReward, TeamReward
+    from recon_env.sb3 import make_vec_env
+
+    class HookBody(UAVBodyFrameObservation):  # not the exact class: the generic hook path
+        pass
+
+    class HookShaped(ShapedUAVReward):
+        pass
+
+    weights = json.loads((ROOT / "training/configs/uav_ppo_paper.json").read_text())
+    weights = weights["reward_weights"]
+    cfg = ReconConfig.paper(episode_steps=10**9)
+    vecs = {
+        "recipe, fused (uav_body + uav_shaped)": make_vec_env(
+            "uav", n_envs=envs, config=cfg, observation_fn="uav_body",
+            reward_fn=TeamReward(uav=ShapedUAVReward(**weights)),
+        ),
+        "recipe through the hook path": make_vec_env(
+            "uav", n_envs=envs, config=cfg, observation_fn=HookBody(),
+            reward_fn=TeamReward(uav=HookShaped(**weights)),
+        ),
+        "plain VecEnv (default hooks)": make_vec_env("uav", n_envs=envs, config=cfg),
+    }  # fmt: skip
+    zeros = None
+    for vec in vecs.values():
+        vec.reset()
+        zeros = np.zeros((vec.num_envs, 1), np.float32)
+        for _ in range(3):
+            vec.step(zeros)
+    out = {}
+    for _ in range(2):  # interleaved: the second round is kept
+        for name, vec in vecs.items():
+            out[name] = _median_us(lambda vec=vec: vec.step(zeros), steps, repeats)
+    plain = out["plain VecEnv (default hooks)"]
+    out["recipe fused / plain"] = out["recipe, fused (uav_body + uav_shaped)"] / plain
+    out["recipe hook path / plain"] = out["recipe through the hook path"] / plain
+    return out
+
+
 def _print(title: str, rows: dict[str, float]) -> None:
     print(f"\n{title}\n")
     print("| part | us per step |\n|---|---|")
@@ -157,17 +208,34 @@ def main(argv: Sequence[str] | None = None) -> dict[str, dict[str, float]]:
     parser.add_argument("--envs", type=int, default=4096, help="B of the batched runs")
     parser.add_argument("--steps", type=int, default=30, help="steps per timed run")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--recipe-envs", type=int, default=16, help="B of the recipe's VecEnv")
+    parser.add_argument("--only", choices=("batched", "parallel_env", "vec_env", "recipe"))
     args = parser.parse_args(argv)
     if args.envs < 1 or args.steps < 1 or args.repeats < 1:
         raise SystemExit("--envs, --steps and --repeats must be >= 1")
-    out = {
-        "batched": profile_batched(args.envs, args.steps),
-        "parallel_env": profile_parallel_env(max(args.steps, 1000), args.repeats),
-        "vec_env": profile_vec_env(args.envs, args.steps, args.repeats),
+    runs = {
+        "batched": (
+            lambda: profile_batched(args.envs, args.steps),
+            f"Batched closed loop, B = {args.envs}: time per step by kernel",
+        ),
+        "parallel_env": (
+            lambda: profile_parallel_env(max(args.steps, 1000), args.repeats),
+            "ReconParallelEnv (B = 1, 11 learners): time per step by phase",
+        ),
+        "vec_env": (
+            lambda: profile_vec_env(args.envs, args.steps, args.repeats),
+            f"SB3 VecEnv (uav, n_envs = {args.envs}): time per step by phase",
+        ),
+        "recipe": (
+            lambda: profile_recipe(args.recipe_envs, max(args.steps, 200), args.repeats),
+            f"The SB3 recipe's VecEnv (n_envs = {args.recipe_envs}): time per step",
+        ),
     }
-    _print(f"Batched closed loop, B = {args.envs}: time per step by kernel", out["batched"])
-    _print("ReconParallelEnv (B = 1, 11 learners): time per step by phase", out["parallel_env"])
-    _print(f"SB3 VecEnv (uav, n_envs = {args.envs}): time per step by phase", out["vec_env"])
+    out = {}
+    for name, (run, title) in runs.items():
+        if args.only in (None, name):
+            out[name] = run()
+            _print(title, out[name])
     return out
 
 

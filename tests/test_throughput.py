@@ -170,13 +170,15 @@ def test_profile_script_reports_every_part():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     batched = module.profile_batched(4, 2)
-    assert {"advance_kernel", "ugv_reference_kernel", "uav_reference_kernel"} <= (set(batched))
+    assert {"advance_kernel", "team_outputs_kernel"} <= set(batched)  # the autopilots: fused
     assert batched["total"] > 0 and np.isfinite(list(batched.values())).all()
     pe = module.profile_parallel_env(5, 1)
     assert {"actions (dict -> arrays)", "infos (metrics, 11 dicts)"} <= set(pe)
     assert pe["total env.step"] > 0
     vec = module.profile_vec_env(2, 2, 1)
     assert vec["VecEnv / closed loop"] > 0 and vec["infos (one dict per slot)"] > 0
+    recipe = module.profile_recipe(2, 2, 1)
+    assert recipe["recipe fused / plain"] > 0 and recipe["recipe hook path / plain"] > 0
 
 
 def test_contention_cells_run_as_concurrent_processes():
