@@ -178,6 +178,27 @@ class _PlainTeamReward(TeamReward):
     """The default rewards through the generic hook path (not the exact class)."""
 
 
+def _assert_same_episodes(fused, plain, seed, action_seed):
+    """Run two ParallelEnvs through one episode with the same random actions; every output
+    (observations, rewards, terminations, truncations, infos) bit for bit equal."""
+    out_f, out_p = fused.reset(seed=seed), plain.reset(seed=seed)
+    rng = np.random.default_rng(action_seed)
+    while True:
+        for a, b in zip(out_f, out_p, strict=True):
+            assert a.keys() == b.keys()
+            for agent in a:
+                if isinstance(a[agent], dict):
+                    assert a[agent].keys() == b[agent].keys()
+                    for key in a[agent]:
+                        np.testing.assert_array_equal(a[agent][key], b[agent][key], key)
+                else:
+                    np.testing.assert_array_equal(a[agent], b[agent], agent)
+        if not fused.agents:
+            break
+        acts = {a: fused.action_space(a).sample() * rng.uniform() for a in fused.agents}
+        out_f, out_p = fused.step(acts), plain.step(acts)
+
+
 @pytest.mark.parametrize(
     ("overrides", "learners", "reward"),
     [
@@ -202,22 +223,7 @@ def test_fused_builtin_hooks_equal_the_generic_hook_path(overrides, learners, re
         cfg, learners=learners, observation_fn=_PlainObservation(), reward_fn=plain_reward
     )
     assert fused._team._fused and not plain._team._fused
-    out_f, out_p = fused.reset(seed=3), plain.reset(seed=3)
-    rng = np.random.default_rng(0)
-    while True:
-        for a, b in zip(out_f, out_p, strict=True):
-            assert a.keys() == b.keys()
-            for agent in a:
-                if isinstance(a[agent], dict):
-                    assert a[agent].keys() == b[agent].keys()
-                    for key in a[agent]:
-                        np.testing.assert_array_equal(a[agent][key], b[agent][key], key)
-                else:
-                    np.testing.assert_array_equal(a[agent], b[agent], agent)
-        if not fused.agents:
-            break
-        acts = {a: fused.action_space(a).sample() * rng.uniform() for a in fused.agents}
-        out_f, out_p = fused.step(acts), plain.step(acts)
+    _assert_same_episodes(fused, plain, seed=3, action_seed=0)
 
 
 def test_fused_vec_env_equals_the_generic_hook_path():
@@ -278,20 +284,7 @@ def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
     f = fused._team._flags
     assert fused._team._fused and f[kn.O_UAV_BODY] and f[kn.O_UAV_SHAPED]
     assert not plain._team._flags[kn.O_UAV_BODY] and not plain._team._flags[kn.O_UAV_SHAPED]
-    out_f, out_p = fused.reset(seed=5), plain.reset(seed=5)
-    rng = np.random.default_rng(2)
-    while True:
-        for a, b in zip(out_f, out_p, strict=True):
-            assert a.keys() == b.keys()
-            for agent in a:
-                x, y = a[agent], b[agent]
-                for key in x if isinstance(x, dict) else [None]:
-                    xv, yv = (x, y) if key is None else (x[key], y[key])
-                    np.testing.assert_array_equal(xv, yv, f"{agent} {key}")
-        if not fused.agents:
-            break
-        acts = {a: fused.action_space(a).sample() * rng.uniform() for a in fused.agents}
-        out_f, out_p = fused.step(acts), plain.step(acts)
+    _assert_same_episodes(fused, plain, seed=5, action_seed=2)
 
 
 def test_fused_recipe_vec_env_equals_the_generic_hook_path():
