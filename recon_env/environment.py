@@ -16,7 +16,6 @@ from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import GROUPS, World
 from recon_env.observations import bounds
-from recon_env.rollout import resolve_seed
 from recon_env.team import (
     ACTION_DIM,
     REAL_KINDS,
@@ -25,6 +24,7 @@ from recon_env.team import (
     UnknownAgentError,
     agent_infos,
     check_real,
+    reset_single,
     split_task_keywords,
 )
 
@@ -257,12 +257,7 @@ class ReconParallelEnv(ParallelEnv):
         unknown = set(options) - {"initial_state"}
         if unknown:  # Gymnasium convention: other options are ignored, but not silently
             gymnasium.logger.warn(f"reset options: ignoring unknown keys {sorted(unknown)}")
-        if seed is not None:
-            self._rng = np.random.default_rng(resolve_seed(seed))
-        elif self._rng is None:
-            self._rng = np.random.default_rng(resolve_seed(None))
-        state = options.get("initial_state")
-        self._team.reset([self._rng], None if state is None else [state])
+        self._rng = reset_single(self._team, self._rng, seed, options)
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self._set_agents(list(self.possible_agents))
         self._done = False

@@ -37,7 +37,6 @@ from gymnasium import spaces
 
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
-from recon_env.rollout import resolve_seed
 from recon_env.team import (
     ACTION_DIM,
     INFO_KEYS,
@@ -46,6 +45,7 @@ from recon_env.team import (
     agent_infos,
     check_real,
     info_columns,
+    reset_single,
     split_task_keywords,
 )
 
@@ -132,13 +132,7 @@ class ReconSingleAgentEnv(gymnasium.Env):
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; ``options={"initial_state": {...}}`` as in :func:`simulate`."""
         super().reset(seed=seed)
-        options = dict(options or {})
-        if seed is not None:
-            self._rng = np.random.default_rng(resolve_seed(seed))
-        elif self._rng is None:
-            self._rng = np.random.default_rng(resolve_seed(None))
-        state = options.get("initial_state")
-        self._team.reset([self._rng], None if state is None else [state])
+        self._rng = reset_single(self._team, self._rng, seed, dict(options or {}))
         self._done = False
         return self._obs(), self._info()
 
