@@ -9,7 +9,8 @@ A policy folder holds two files:
   the network's output becomes an action in [-1, 1]), "obs_norm": null or {"mean": [...],
   "var": [...], "clip": 10.0, "epsilon": 1e-8}, "config": {the ReconConfig fields it was
   trained on}, "algorithm": str, "training": {free-form: command, seed, wall_time_s,
-  timesteps, versions}}``;
+  timesteps, versions}}``, and optionally ``"residual": null or {"reference": "analytic",
+  "scale": s, "mode": "add" | "gain"}`` (below);
 - ``weights.safetensors``: tensors ``hidden.0.weight``, ``hidden.0.bias``, ...,
   ``out.weight``, ``out.bias``, weights of shape (out, in) like ``torch.nn.Linear``.
 
@@ -20,6 +21,18 @@ normalization, the MLP in numpy, the output map, and the action scaling (physica
 +-omega_max rad/s for UAVs, +-alpha_max m/s^2 for UGVs, or [-1, 1] with
 ``normalize_actions=True``). A missing, corrupted, truncated or mismatched file raises
 ``ValueError`` naming the file, at load.
+
+Residual policies (``"residual": {"reference": "analytic", "scale": s, "mode": m}``, written
+by ``training.marl`` with ``residual``): the network outputs a correction around the group's
+reference controller. The loader rule: with ``y`` the network's output in [-1, 1] (after the
+output map) and ``r = a_ref / bound`` the reference controller's action computed from the same
+default observation (:func:`recon_env.controllers.ugv_action_from_obs` clipped to
++-alpha_max, or :func:`recon_env.controllers.uav_action_from_obs`) in units of the action
+bound, the action is ``clip(r + s * y, -1, 1)`` for ``"mode": "add"`` (the default when
+``mode`` is absent) and ``clip(r * (1 + s * y), -1, 1)`` for ``"gain"`` (a per-component gain
+around the reference), times the bound in physical units. Without the key (or with null) the
+action is ``y``, as before. A reader that predates the key would ignore it and fly the bare
+correction: this reader is the one to use.
 """
 
 from __future__ import annotations
@@ -51,6 +64,8 @@ WEIGHTS = "weights.safetensors"
 ACT_DIM = {"uav": 1, "ugv": 2}
 ACTIVATIONS = ("tanh", "relu")
 OUTPUTS = ("clip", "tanh")
+RESIDUAL_REFERENCES = ("analytic",)
+RESIDUAL_MODES = ("add", "gain")
 
 
 # ---------------------------------------------------------------------- configuration <-> JSON
@@ -103,8 +118,10 @@ class MLPPolicy(Policy):
         normalize_actions: bool = False,
         metadata: Mapping[str, Any] | None = None,
         name: str = "policy",
+        residual: Mapping[str, Any] | None = None,
     ) -> None:
         self.name = name
+        self.residual = None if residual is None else dict(residual)
         self.layers = [(np.asarray(w), np.asarray(b)) for w, b in layers]
         self.group, self.config = group, config
         self.activation, self.output, self.observation = activation, output, observation
@@ -195,11 +212,12 @@ class MLPPolicy(Policy):
             normalize_actions=normalize_actions,
             metadata=meta,
             name=name,
+            residual=meta.get("residual"),
         )
 
     def _network(self) -> dict[str, Any]:
         """The keywords that describe the network (of the constructor and :func:`save_policy`)."""
-        names = ("layers", "group", "activation", "output", "observation", "obs_norm")
+        names = ("layers", "group", "activation", "output", "observation", "obs_norm", "residual")
         return {name: getattr(self, name) for name in names}
 
     def for_config(
@@ -259,6 +277,9 @@ class MLPPolicy(Policy):
 
     def _actions(self, obs: np.ndarray) -> np.ndarray:
         act = self.forward(self.features(obs)).astype(np.float64)
+        if self.residual is not None:
+            ref = reference_action(self.group, obs, self.config) / self.action_scale
+            act = residual_action(ref, act, self.residual)
         if not self.normalize_actions:
             act = act * self.action_scale
         return act.astype(action_dtype(obs))
@@ -270,6 +291,28 @@ class MLPPolicy(Policy):
             f"observation={self.observation!r}, obs_dim={self.obs_dim}, hidden={hidden}, "
             f"act_dim={self.act_dim})"
         )
+
+
+def residual_action(ref: np.ndarray, y: np.ndarray, residual: Mapping[str, Any]) -> np.ndarray:
+    """The loader rule (module doc): reference ``ref`` and correction ``y`` in units of the
+    action bound -> the action in [-1, 1]."""
+    s = float(residual["scale"])
+    if residual.get("mode", "add") == "gain":
+        return np.clip(ref * (1.0 + s * y), -1.0, 1.0)
+    return np.clip(ref + s * y, -1.0, 1.0)
+
+
+def reference_action(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """The reference controller's physical action (..., act_dim) from default observations
+    (..., D): what a residual policy adds its correction to (UGV accelerations clipped to
+    +-alpha_max, as the reference policy flies them)."""
+    from recon_env.controllers import uav_action_from_obs, ugv_action_from_obs
+
+    obs = np.asarray(obs, dtype=np.float64)
+    if group == "ugv":
+        a = ugv_action_from_obs(obs, config)
+        return np.clip(a, -config.alpha_max, config.alpha_max)
+    return uav_action_from_obs(obs, config)[0][..., None]
 
 
 # ---------------------------------------------------------------------- checks
@@ -346,6 +389,24 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
         _fail(where, '"algorithm" must be a string')
     if not isinstance(meta.get("training", {}), Mapping):
         _fail(where, '"training" must be an object')
+    res = meta.get("residual")
+    if res is not None:
+        scale = res.get("scale") if isinstance(res, Mapping) else None
+        if (
+            not isinstance(res, Mapping)
+            or not {"reference", "scale"} <= set(res) <= {"reference", "scale", "mode"}
+            or res["reference"] not in RESIDUAL_REFERENCES
+            or res.get("mode", "add") not in RESIDUAL_MODES
+            or isinstance(scale, bool)
+            or not isinstance(scale, int | float)
+            or not math.isfinite(scale)
+            or scale <= 0
+        ):
+            _fail(
+                where,
+                f'"residual" must be null or {{"reference": one of {RESIDUAL_REFERENCES}, '
+                f'"scale": a finite number > 0, "mode": one of {RESIDUAL_MODES}}}, got {res!r}',
+            )
 
 
 def _check_layers(
@@ -409,6 +470,7 @@ def _describe(
     config: ReconConfig | Mapping[str, Any] | None = None,
     algorithm: str = "",
     training: Mapping[str, Any] | None = None,
+    residual: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], ReconConfig]:
     """(policy.json contents, checked layers, configuration) of a policy; ValueError names
     ``where``.
@@ -416,7 +478,9 @@ def _describe(
     layers: the hidden layers then the output layer, each (W (out, in), b (out,)); their
     dtype is kept (float32 for torch-trained networks). obs_norm: None or {"mean", "var",
     "clip", "epsilon"} (VecNormalize's statistics). config: the ReconConfig trained on (None:
-    the paper preset).
+    the paper preset). residual: None, or {"reference": "analytic", "scale": s, "mode": "add"
+    | "gain"} for a network trained as a correction around the reference controller (the
+    module doc's loader rule).
     """
     checked = _check_layers(where, layers)
     if isinstance(config, ReconConfig):
@@ -456,6 +520,8 @@ def _describe(
         "algorithm": str(algorithm),
         "training": dict(training or {}),
     }
+    if residual is not None:  # only residual policies carry the key
+        meta["residual"] = dict(residual)
     _check_header(where, meta)
     _check_obs_dim(where, meta, cfg, "its configuration")
     return meta, checked, cfg
@@ -466,7 +532,8 @@ def save_policy(path: str | Path, **fields: Any) -> Path:
 
     fields: the keywords of the policy (``group``, ``layers``, ``activation``, ``output``;
     ``observation="default"``, ``obs_norm=None``, ``config=None``, ``algorithm=""``,
-    ``training=None``), as :meth:`MLPPolicy.from_fields` takes them (:func:`_describe`).
+    ``training=None``, ``residual=None``), as :meth:`MLPPolicy.from_fields` takes them
+    (:func:`_describe`).
     Everything is checked before anything is written, and the files are replaced atomically.
     Returns the folder.
     """
@@ -536,5 +603,7 @@ __all__ = [
     "is_policy_folder",
     "load_policy",
     "read_policy_json",
+    "reference_action",
+    "residual_action",
     "save_policy",
 ]

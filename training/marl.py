@@ -36,6 +36,20 @@ The algorithm
   advantages normalized per minibatch), Adam, gradient-norm clipping; ``n_epochs`` passes
   over one flat batch of ``n_envs x rollout_steps x n`` samples per group in minibatches of
   ``minibatch_size``. Samples of failed agents are dropped.
+- **Residual policies** (``residual``: ``true`` for every learning group, or a list of
+  groups): the network's action ``y`` (the Gaussian sample, clipped into [-1, 1]) is a
+  correction around the group's reference controller computed from the same observation the
+  policy sees (:func:`recon_env.policy_file.reference_action`); the environment receives
+  ``clip(a_ref / bound + s * y, -1, 1)`` with ``s = residual_scale[group]`` (a fraction of the
+  action bound; :data:`RESIDUAL_SCALE` by default), or with ``residual_mode="gain"``
+  ``clip(a_ref / bound * (1 + s * y), -1, 1)`` (a gain around the reference; give the scale,
+  e.g. 1.0: the defaults are for ``add``). PPO's ratio is over ``y`` (the reference is
+  part of the environment). The saved policy records ``"residual": {"reference": "analytic",
+  "scale": s, "mode": m}`` in ``policy.json``, and :func:`recon_env.policy_file.load_policy` (so
+  ``recon-env benchmark``) adds the reference action the same way. The UGV action bound is
+  alpha_max = 1e4 m/s^2 while the reference flies a few m/s^2 (spikes to ~4e3 near
+  collisions): from scratch, a unit-std Gaussian explores at 1e4 m/s^2; the residual explores
+  at ``s`` x 1e4. A residual UAV policy needs the ``default`` observation.
 - **Normalization** (like SB3's VecNormalize): running observation mean/variance (stored in
   the policy file as ``obs_norm``) and rewards scaled by the running std of the discounted
   return.
@@ -72,6 +86,7 @@ import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
+from recon_env.policy_file import reference_action, residual_action
 
 ALGOS = ("ippo", "mappo")
 OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
@@ -80,6 +95,9 @@ EVAL_SEEDS = tuple(range(1000, 1020))
 RESUMABLE = frozenset(
     {"total_frames", "eval_every", "checkpoint_every", "stop_at_on_orbit", "tensorboard"}
 )
+#: default ``residual_scale`` per group (fraction of the action bound): 10 m/s^2 for the UGVs
+#: (alpha_max 1e4), 0.25 omega_max for the UAVs
+RESIDUAL_SCALE = {"ugv": 1e-3, "uav": 0.25}
 
 
 # ---------------------------------------------------------------------- configuration
@@ -99,7 +117,12 @@ class MarlConfig:
     terminate_on_collision, conditions (None, or the fields of a
     :class:`recon_env.conditions.ConditionDistribution`: the batch's conditions are redrawn
     at every episode, from ``episode_seed(seed, seed_offset, episode)``, over the
-    ``env_overrides`` preset; the whole batch shares one draw, see recon_env/conditions.py).
+    ``env_overrides`` preset; the whole batch shares one draw, see recon_env/conditions.py),
+    ugv_reward_weights (:class:`recon_env.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
+    larger ``collision_radius``), residual (False, True = every learning group, or a list of
+    groups: a correction around the reference controller, see the module doc),
+    residual_scale ({group: fraction of the action bound}; :data:`RESIDUAL_SCALE` for the
+    groups not given), residual_mode (``add`` | ``gain``).
     PPO: learning_rate, anneal_lr, gamma, gae_lambda, n_epochs, minibatch_size (samples),
     clip_epsilon, ent_coef, vf_coef, max_grad_norm, hidden (MLP widths), activation,
     log_std_init, normalize_obs, normalize_reward, clip_obs.
@@ -123,8 +146,12 @@ class MarlConfig:
     observation: str = "default"
     reward: str = "default"
     reward_weights: dict[str, float] = field(default_factory=dict)
+    ugv_reward_weights: dict[str, Any] = field(default_factory=dict)
     terminate_on_collision: bool = False
     conditions: dict[str, Any] | None = None
+    residual: Any = False
+    residual_scale: dict[str, float] = field(default_factory=dict)
+    residual_mode: str = "add"
     # PPO
     learning_rate: float = 3e-4
     anneal_lr: bool = False
@@ -222,7 +249,25 @@ class MarlConfig:
         if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
             fail("eval_seeds", f"a non-empty list of seeds >= 0, got {self.eval_seeds!r}")
         object.__setattr__(self, "eval_seeds", seeds)
-        for name in ("env_overrides", "eval_overrides", "reward_weights"):
+        res = self.residual
+        if isinstance(res, bool):
+            res = groups if res else ()
+        elif isinstance(res, str):
+            res = (res,)
+        if not isinstance(res, list | tuple) or any(g not in self.groups for g in res):
+            fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
+        object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
+        if self.residual_mode not in ("add", "gain"):
+            fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
+        if "uav" in self.residual and self.observation != "default":
+            fail("residual", "a residual UAV policy needs observation 'default'")
+        for name in (
+            "env_overrides",
+            "eval_overrides",
+            "reward_weights",
+            "ugv_reward_weights",
+            "residual_scale",
+        ):
             v = getattr(self, name)
             if not isinstance(v, dict):
                 fail(name, f"must be a JSON object, got {type(v).__name__}")
@@ -243,6 +288,9 @@ class MarlConfig:
                 fail("conditions", "the UGV observation's width depends on the graph: a UGV "
                      "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
             object.__setattr__(self, "conditions", dict(self.conditions))
+        for g, v in self.residual_scale.items():
+            if g not in GROUPS or not (isinstance(v, int | float) and 0 < v <= 2):
+                fail("residual_scale", f"{{group: a number in (0, 2]}}, got {g!r}: {v!r}")
         try:
             self.env_config()
             self.eval_config()
@@ -271,14 +319,23 @@ class MarlConfig:
 
     def reward_fn(self) -> Any:
         """The reward hook: the team reward, with the shaped UAV term for ``uav_shaped``."""
-        from recon_env.hooks import TeamReward, UAVOrbitReward
+        from recon_env.hooks import TeamReward, UAVOrbitReward, UGVFlockReward
         from training.rewards import ShapedUAVReward
 
+        parts: dict[str, Any] = {}
         if self.reward == "uav_shaped":
-            return TeamReward(uav=ShapedUAVReward(**self.reward_weights))
-        if self.reward_weights:
-            return TeamReward(uav=UAVOrbitReward(**self.reward_weights))
-        return TeamReward()
+            parts["uav"] = ShapedUAVReward(**self.reward_weights)
+        elif self.reward_weights:
+            parts["uav"] = UAVOrbitReward(**self.reward_weights)
+        if self.ugv_reward_weights:
+            parts["ugv"] = UGVFlockReward(**self.ugv_reward_weights)
+        return TeamReward(**parts)
+
+    def residual_of(self, group: str) -> float | None:
+        """The residual scale of ``group`` (None: not a residual policy)."""
+        if group not in self.residual:
+            return None
+        return float(self.residual_scale.get(group, RESIDUAL_SCALE[group]))
 
     def agent_steps_per_frame(self) -> int:
         cfg = self.env_config()
@@ -290,7 +347,7 @@ class MarlConfig:
     # ------------------------------------------------------------------ I/O
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
-        for key in ("groups", "hidden", "eval_seeds"):
+        for key in ("groups", "hidden", "eval_seeds", "residual"):
             d[key] = list(d[key])
         return d
 
@@ -568,6 +625,10 @@ class Trainer:
         set_threads(tc)
         torch.manual_seed(tc.seed)
         self.tc = tc
+        self.res = {  # the policy files' "residual" entries
+            g: {"reference": "analytic", "scale": tc.residual_of(g), "mode": tc.residual_mode}
+            for g in tc.residual
+        }
         self._seed_offset, self.episode = seed_offset, 0
 
         def make_env(episode: int) -> ReconTorchRLEnv:
@@ -647,13 +708,20 @@ class Trainer:
         norm_obs = {g: lr.normalize(self._obs[g]) for g, lr in self.learners.items()}
         ret_sum, ret_n = 0.0, 0
         for t in range(T):
+            cfg = env.config  # this episode's (conditions redraw it)
+            bound = {"uav": cfg.omega_max, "ugv": cfg.alpha_max}
             t0 = time.perf_counter()
             actions = {}
             with torch.inference_mode():
                 for g, lr in self.learners.items():
                     loc, scale = lr.policy_net(torch.from_numpy(norm_obs[g]))
                     a = (loc + scale * torch.randn_like(loc)).numpy()
-                    actions[g] = a
+                    s = tc.residual_of(g)
+                    if s is None:
+                        actions[g] = a
+                    else:  # the correction around the reference controller (module doc)
+                        ref = reference_action(g, self._obs[g], cfg) / bound[g]
+                        actions[g] = residual_action(ref, np.clip(a, -1.0, 1.0), self.res[g])
                     buf[g]["obs"][t] = norm_obs[g]
                     buf[g]["raw_obs"][t] = self._obs[g]
                     buf[g]["action"][t] = a
@@ -856,6 +924,7 @@ class Trainer:
                 config=self.tc.env_config(),
                 algorithm=f"{self.tc.algo} (training.marl, TorchRL ClipPPOLoss)",
                 training=dict(training or {}),
+                residual=self.res.get(g),
             )
         return paths
 

@@ -1,0 +1,186 @@
+"""Residual policies: training.marl's ``residual`` option and the policy file's loader rule
+(the action is the reference controller's plus ``scale`` x the network's correction)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from recon_env import ReconConfig
+from recon_env.controllers import UGVReferencePolicy
+from recon_env.policy_file import load_policy, reference_action, save_policy
+from recon_env.rollout import run_policies
+from recon_env.team import BatchedTeam
+
+
+def _ugv_obs(cfg, seed=3, steps=5):
+    team = BatchedTeam(cfg, 2, learners=("ugv",), observation_dtype=np.float32)
+    team.reset([np.random.default_rng(seed), np.random.default_rng(seed + 1)])
+    for _ in range(steps):
+        team.step({"ugv": team.reference_actions("ugv")})
+    return team.api_observations()["ugv"]
+
+
+def _layers(rng, dim, out, zero_out=False):
+    w1 = rng.normal(0, 0.3, (8, dim)).astype(np.float32)
+    w2 = rng.normal(0, 0.3, (out, 8)).astype(np.float32)
+    b2 = np.zeros(out, np.float32)
+    if zero_out:
+        w2[:] = 0.0
+    return [(w1, np.zeros(8, np.float32)), (w2, b2)]
+
+
+def test_zero_correction_flies_the_reference_controller(tmp_path):
+    cfg = ReconConfig.paper()
+    obs = _ugv_obs(cfg)
+    dim = obs.shape[-1]
+    folder = save_policy(
+        tmp_path / "p",
+        group="ugv",
+        layers=_layers(np.random.default_rng(0), dim, 2, zero_out=True),
+        activation="tanh",
+        output="clip",
+        config=cfg,
+        residual={"reference": "analytic", "scale": 1e-3},
+    )
+    assert json.loads((folder / "policy.json").read_text())["residual"] == {
+        "reference": "analytic",
+        "scale": 1e-3,
+    }
+    pol = load_policy(folder)
+    ref = UGVReferencePolicy(cfg).predict(obs)[0]
+    np.testing.assert_allclose(pol.predict(obs)[0], ref, rtol=1e-6, atol=1e-6)
+    unit = load_policy(folder, normalize_actions=True)
+    np.testing.assert_allclose(unit.predict(obs)[0], ref / cfg.alpha_max, rtol=1e-6, atol=1e-9)
+    # the same episode as the analytic controllers
+    a, _ = run_policies(cfg, seeds=[7], policies={"ugv": unit}, steps=40)
+    b, _ = run_policies(cfg, seeds=[7], steps=40)
+    np.testing.assert_allclose(a[0].ugv_pos, b[0].ugv_pos, atol=1e-6)
+
+
+def test_residual_rule_and_round_trip(tmp_path):
+    cfg = ReconConfig.paper()
+    obs = _ugv_obs(cfg)
+    rng = np.random.default_rng(1)
+    layers = _layers(rng, obs.shape[-1], 2)
+    plain = save_policy(
+        tmp_path / "plain", group="ugv", layers=layers, activation="tanh", output="clip", config=cfg
+    )
+    res = save_policy(
+        tmp_path / "res",
+        group="ugv",
+        layers=layers,
+        activation="tanh",
+        output="clip",
+        config=cfg,
+        residual={"reference": "analytic", "scale": 0.5},
+    )
+    assert "residual" not in json.loads((plain / "policy.json").read_text())
+    y = load_policy(plain, normalize_actions=True).predict(obs)[0]
+    got = load_policy(res, normalize_actions=True).predict(obs)[0]
+    want = np.clip(reference_action("ugv", obs, cfg) / cfg.alpha_max + 0.5 * y, -1, 1)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-7)
+    again = load_policy(res).save(tmp_path / "again")
+    assert load_policy(again).residual == {"reference": "analytic", "scale": 0.5}
+    assert load_policy(res).for_config(cfg).residual == {"reference": "analytic", "scale": 0.5}
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        {"reference": "analytic"},
+        {"reference": "other", "scale": 1.0},
+        {"reference": "analytic", "scale": 0},
+        {"reference": "analytic", "scale": True},
+        3,
+    ],
+)
+def test_bad_residual_fields_are_refused(tmp_path, bad):
+    cfg = ReconConfig.paper()
+    dim = _ugv_obs(cfg).shape[-1]
+    folder = save_policy(
+        tmp_path / "p",
+        group="ugv",
+        layers=_layers(np.random.default_rng(0), dim, 2),
+        activation="tanh",
+        output="clip",
+        config=cfg,
+    )
+    meta = json.loads((folder / "policy.json").read_text())
+    meta["residual"] = bad
+    (folder / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="residual"):
+        load_policy(folder)
+
+
+def test_marl_residual_option(tmp_path):
+    pytest.importorskip("torchrl")
+    from recon_env import threads
+    from training.marl import RESIDUAL_SCALE, MarlConfig, train
+
+    with pytest.raises(ValueError, match="residual"):
+        MarlConfig(groups=("uav",), residual=True, observation="uav_body")
+    with pytest.raises(ValueError, match="residual"):
+        MarlConfig(groups=("ugv",), residual=["uav"])
+    with pytest.raises(ValueError, match="residual_scale"):
+        MarlConfig(groups=("ugv",), residual=True, residual_scale={"ugv": -1.0})
+    tc = MarlConfig.from_dict({"groups": ["ugv", "uav"], "residual": True})
+    assert tc.residual == ("ugv", "uav") and tc.residual_of("ugv") == RESIDUAL_SCALE["ugv"]
+    assert MarlConfig.from_dict(tc.to_dict()) == tc
+    assert MarlConfig(groups=("ugv",)).residual_of("ugv") is None
+    tiny = MarlConfig.from_dict(
+        {
+            "groups": ["ugv"],
+            "residual": True,
+            "residual_scale": {"ugv": 2e-3},
+            "ugv_reward_weights": {"collision_radius": 0.25},
+            "n_envs": 4,
+            "rollout_steps": 8,
+            "total_frames": 32,
+            "minibatch_size": 64,
+            "n_epochs": 1,
+            "env_overrides": {"episode_steps": 12},
+            "eval_overrides": {"episode_steps": 30},
+            "eval_seeds": [1000],
+            "tensorboard": False,
+        }
+    )
+    try:
+        train(tiny, tmp_path / "run")
+    finally:
+        threads.set_num_threads(None)
+    meta = json.loads((tmp_path / "run" / "policy_ugv" / "policy.json").read_text())
+    assert meta["residual"] == {"reference": "analytic", "scale": 2e-3, "mode": "add"}
+    ev = json.loads((tmp_path / "run" / "evaluation.json").read_text())
+    # a fresh correction (output gain 0.01, scale 2e-3) barely moves the reference flock
+    for key in ("ugv_min_distance", "ugv_velocity_spread_final"):
+        assert ev["learned"][key] == pytest.approx(ev["analytic"][key], rel=0.02, abs=1e-3)
+
+
+def test_gain_mode(tmp_path):
+    cfg = ReconConfig.paper()
+    obs = _ugv_obs(cfg)
+    layers = _layers(np.random.default_rng(2), obs.shape[-1], 2)
+    plain = save_policy(
+        tmp_path / "plain", group="ugv", layers=layers, activation="tanh", output="clip", config=cfg
+    )
+    gain = save_policy(
+        tmp_path / "gain",
+        group="ugv",
+        layers=layers,
+        activation="tanh",
+        output="clip",
+        config=cfg,
+        residual={"reference": "analytic", "scale": 0.5, "mode": "gain"},
+    )
+    y = load_policy(plain, normalize_actions=True).predict(obs)[0]
+    got = load_policy(gain, normalize_actions=True).predict(obs)[0]
+    want = np.clip(reference_action("ugv", obs, cfg) / cfg.alpha_max * (1 + 0.5 * y), -1, 1)
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=1e-9)
+    meta = json.loads((gain / "policy.json").read_text())
+    meta["residual"]["mode"] = "times"
+    (gain / "policy.json").write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="residual"):
+        load_policy(gain)
