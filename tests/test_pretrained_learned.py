@@ -23,6 +23,7 @@ SHIPPED = {
     "team-ugv": {"ugv": "team-ugv", "uav": "team-uav"},
     "team-uav": {"ugv": "team-ugv", "uav": "team-uav"},
     "uav-latency1": {"uav": "uav-latency1"},
+    "uav-robust": {"uav": "uav-robust"},
 }
 SHIPPED = {k: v for k, v in SHIPPED.items() if (ROOT / k / "policy.json").is_file()}
 #: how far a metric may move from the recorded evaluation (the same numpy forward; only the
@@ -64,7 +65,10 @@ def test_shipped_policy_reproduces_its_evaluation(name, monkeypatch):
     policies = _load_all(SHIPPED[name], cfg, monkeypatch)
     assert policies[report["group"]].group == report["group"]
     seeds = report["seeds"][:3]
-    rollouts, _ = run_policies(cfg, seeds=seeds, policies=policies)
+    # a delay-aware policy acts from the "uav_delay" rows, as training.marl.evaluate flies it
+    hooks = {getattr(p, "input_observation", "default") for p in policies.values()}
+    hook = next(iter(hooks - {"default"}), None)
+    rollouts, _ = run_policies(cfg, seeds=seeds, policies=policies, observation_fn=hook)
     recorded = {r["seed"]: r for r in report["learned"]}
     for seed, roll in zip(seeds, rollouts, strict=True):
         got = summarize(roll)
