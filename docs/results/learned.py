@@ -114,8 +114,9 @@ def table(results: dict[str, Any], columns: tuple[str, ...] | None = None) -> st
 
 def trim(results: dict[str, Any]) -> dict[str, Any]:
     """The part of ``results.json`` the tables read (a small file to commit): command, group,
-    policies, seeds, metrics, summary, and the episodes' table columns."""
+    policies, seeds, metrics, summary, and the episodes' per-seed columns (5 decimals)."""
     keep = set(GROUP_COLUMNS[results["group"]]) | {"scenario", "policy", "seed"}
+    ep = (set(WORST) & keep) | {"scenario", "policy", "seed"}  # what the per-seed columns read
     return {
         **{k: results[k] for k in ("command", "group", "policies", "seeds", "metrics")},
         "scenarios": list(results["summary"]),
@@ -123,7 +124,10 @@ def trim(results: dict[str, Any]) -> dict[str, Any]:
             s: {p: {m: v for m, v in by.items() if m in keep} for p, by in bp.items()}
             for s, bp in results["summary"].items()
         },
-        "episodes": [{k: v for k, v in e.items() if k in keep} for e in results["episodes"]],
+        "episodes": [
+            {k: (round(v, 5) if isinstance(v, float) else v) for k, v in e.items() if k in ep}
+            for e in results["episodes"]
+        ],
     }
 
 
@@ -138,19 +142,25 @@ def radius_error_curves(
     specs: list[str], scenario: str, seeds: list[int]
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(time [s], {spec: (K,) mean over seeds and UAVs of |radius error| [m]})."""
-    from recon_env.benchmark.policies import ActorPolicy, probe_observations, resolve_policy
+    from recon_env.benchmark.policies import (
+        ActorPolicy,
+        episode_observation,
+        probe_observations,
+        resolve_policy,
+    )
     from recon_env.benchmark.scenarios import SCENARIOS
     from recon_env.metrics import uav_radius_error
     from recon_env.rollout import run_policies
 
     cfg = SCENARIOS[scenario].config()
-    dims = {g: int(v.shape[-1]) for g, v in probe_observations(cfg).items()}
     curves = {}
-    for spec in specs:
+    for spec in specs:  # flown as recon-env benchmark flies them (its observation hook)
         pol = resolve_policy(spec)
+        hook = episode_observation(pol, cfg, ("uav",))
+        dims = {g: int(v.shape[-1]) for g, v in probe_observations(cfg, hook).items()}
         actor = pol.actor(cfg, "uav", seeds, dims)
         policies = {} if actor is None else {"uav": ActorPolicy(actor)}
-        rollouts, _ = run_policies(cfg, seeds=seeds, policies=policies)
+        rollouts, _ = run_policies(cfg, seeds=seeds, policies=policies, observation_fn=hook)
         errs = np.stack([np.abs(uav_radius_error(r)).mean(axis=-1) for r in rollouts])
         curves[spec] = errs.mean(axis=0)
     K = len(next(iter(curves.values())))
