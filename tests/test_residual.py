@@ -153,6 +153,12 @@ def test_marl_residual_option(tmp_path):
         threads.set_num_threads(None)
     meta = json.loads((tmp_path / "run" / "policy_ugv" / "policy.json").read_text())
     assert meta["residual"] == {"reference": "analytic", "scale": 2e-3, "mode": "add"}
+    from training.marl import ship
+
+    shipped = ship(tmp_path / "run", "ugv", "tiny", root=tmp_path / "pretrained")
+    report = json.loads((shipped / "evaluation.json").read_text())
+    assert report["residual"] == meta["residual"] and report["seeds"] == [1000]
+    assert load_policy(shipped).residual == meta["residual"]
     ev = json.loads((tmp_path / "run" / "evaluation.json").read_text())
     # a fresh correction (output gain 0.01, scale 2e-3) barely moves the reference flock
     for key in ("ugv_min_distance", "ugv_velocity_spread_final"):
