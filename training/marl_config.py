@@ -1,0 +1,295 @@
+"""The typed configuration of :mod:`training.marl` (one frozen dataclass, JSON-loadable)
+and the thread settings of a run."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from recon_env.config import ReconConfig
+from recon_env.hooks import GROUPS
+from training.config import JsonConfig
+
+ALGOS = ("ippo", "mappo")
+OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
+EVAL_SEEDS = tuple(range(1000, 1020))
+#: fields a resumed run may change (the budget, evaluation and logging)
+RESUMABLE = frozenset(
+    {"total_frames", "eval_every", "checkpoint_every", "stop_at_on_orbit", "tensorboard"}
+)
+#: default ``residual_scale`` per group (fraction of the action bound): 10 m/s^2 for the UGVs
+#: (alpha_max 1e4), 0.25 omega_max for the UAVs
+RESIDUAL_SCALE = {"ugv": 1e-3, "uav": 0.25}
+
+
+# ---------------------------------------------------------------------- configuration
+@dataclass(frozen=True)
+class MarlConfig(JsonConfig):
+    """Everything a run depends on (saved as ``config.json``).
+
+    Run: algo (``ippo`` | ``mappo``), groups (learning groups; the others on autopilot),
+    total_frames (environment steps summed over the ``n_envs`` environments; agent-steps are
+    frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads,
+    numba_threads (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
+    None = the project's default; 1 by default, see :func:`set_threads`).
+    Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
+    ``episode_steps``), observation (hook: ``default`` | ``uav_body`` | ``uav_body_delay``, the
+    delay-aware one of :mod:`recon_env.body_frame`), reward (``default`` = the team reward, or
+    ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with reward_weights),
+    terminate_on_collision, conditions (None, or the fields of a
+    :class:`recon_env.conditions.ConditionDistribution`: the batch's conditions are redrawn
+    at every episode, from ``episode_seed(seed, seed_offset, episode)``, over the
+    ``env_overrides`` preset; the whole batch shares one draw, see recon_env/conditions.py),
+    ugv_reward_weights (:class:`recon_env.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
+    larger ``collision_radius``), residual (False, True = every learning group, or a list of
+    groups: a correction around the reference controller, see the module doc),
+    residual_scale ({group: fraction of the action bound}; :data:`RESIDUAL_SCALE` for the
+    groups not given), residual_mode (``add`` | ``gain``).
+    PPO: learning_rate, anneal_lr, gamma, gae_lambda, n_epochs, minibatch_size (samples),
+    clip_epsilon, ent_coef, vf_coef, max_grad_norm, hidden (MLP widths), activation,
+    log_std_init, normalize_obs, normalize_reward, clip_obs.
+    Evaluation and logging: eval_every (frames, 0 = only at the end), eval_seeds (held-out),
+    eval_overrides (ReconConfig fields of the evaluation preset: the paper preset by
+    default), eval_steps (None = the preset's episode), stop_at_on_orbit (None, or stop at the
+    first evaluation with that mean UAV on-orbit fraction), checkpoint_every (frames, 0 = at
+    the end only), tensorboard.
+    """
+
+    algo: str = "mappo"
+    groups: tuple[str, ...] = ("uav",)
+    total_frames: int = 2_000_000
+    n_envs: int = 64
+    rollout_steps: int = 64
+    seed: int = 0
+    torch_threads: int = 1
+    numba_threads: int | None = 1
+    # environment
+    env_overrides: dict[str, Any] = field(default_factory=dict)
+    observation: str = "default"
+    reward: str = "default"
+    reward_weights: dict[str, float] = field(default_factory=dict)
+    ugv_reward_weights: dict[str, Any] = field(default_factory=dict)
+    terminate_on_collision: bool = False
+    conditions: dict[str, Any] | None = None
+    residual: Any = False
+    residual_scale: dict[str, float] = field(default_factory=dict)
+    residual_mode: str = "add"
+    # PPO
+    learning_rate: float = 3e-4
+    anneal_lr: bool = False
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    n_epochs: int = 5
+    minibatch_size: int = 4096
+    clip_epsilon: float = 0.2
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    hidden: tuple[int, ...] = (64, 64)
+    activation: str = "tanh"
+    log_std_init: float = 0.0
+    normalize_obs: bool = True
+    normalize_reward: bool = True
+    clip_obs: float = 10.0
+    # evaluation and logging
+    eval_every: int = 0
+    eval_seeds: tuple[int, ...] = EVAL_SEEDS
+    eval_overrides: dict[str, Any] = field(default_factory=dict)
+    eval_steps: int | None = None
+    stop_at_on_orbit: float | None = None
+    checkpoint_every: int = 0
+    tensorboard: bool = True
+
+    def __post_init__(self) -> None:
+        def fail(name: str, reason: str) -> None:
+            raise ValueError(f"MarlConfig.{name}: {reason}")
+
+        if self.algo not in ALGOS:
+            fail("algo", f"one of {ALGOS}, got {self.algo!r}")
+        groups = (self.groups,) if isinstance(self.groups, str) else tuple(self.groups)
+        if not groups or any(g not in GROUPS for g in groups) or len(set(groups)) != len(groups):
+            fail("groups", f"one or both of {GROUPS}, without repeats, got {self.groups!r}")
+        object.__setattr__(self, "groups", tuple(g for g in GROUPS if g in groups))
+        for name in ("total_frames", "n_envs", "rollout_steps", "torch_threads", "n_epochs"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                fail(name, f"must be an int >= 1, got {v!r}")
+        nt = self.numba_threads
+        if nt is not None and (isinstance(nt, bool) or not isinstance(nt, int) or nt < 1):
+            fail("numba_threads", f"None or an int >= 1, got {nt!r}")
+        for name in ("minibatch_size",):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                fail(name, f"must be an int >= 1, got {v!r}")
+        for name in ("seed", "eval_every", "checkpoint_every"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                fail(name, f"must be an int >= 0, got {v!r}")
+        for name, lo, hi in (
+            ("gamma", 0.0, 1.0),
+            ("gae_lambda", 0.0, 1.0),
+            ("clip_epsilon", 0.0, 1.0),
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and lo < v <= hi):
+                fail(name, f"must be in ({lo}, {hi}], got {v!r}")
+        for name in ("learning_rate", "clip_obs"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+                fail(name, f"must be a finite number > 0, got {v!r}")
+        for name in ("ent_coef", "vf_coef", "max_grad_norm"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
+                fail(name, f"must be a finite number >= 0, got {v!r}")
+        if not math.isfinite(self.log_std_init):
+            fail("log_std_init", f"must be finite, got {self.log_std_init!r}")
+        if self.activation not in ("tanh", "relu"):
+            fail("activation", f"tanh or relu, got {self.activation!r}")
+        if self.observation not in OBSERVATIONS:
+            fail("observation", f"one of {OBSERVATIONS}, got {self.observation!r}")
+        if self.reward not in ("default", "uav_shaped"):
+            fail("reward", f"'default' or 'uav_shaped', got {self.reward!r}")
+        if self.reward == "uav_shaped" and "uav" not in self.groups:
+            fail("reward", "'uav_shaped' shapes the UAV reward: the UAVs must learn")
+        if self.stop_at_on_orbit is not None and not (0.0 < self.stop_at_on_orbit <= 1.0):
+            fail("stop_at_on_orbit", f"None or in (0, 1], got {self.stop_at_on_orbit!r}")
+        if self.stop_at_on_orbit is not None and "uav" not in self.groups:
+            fail("stop_at_on_orbit", "needs the UAVs among the learning groups")
+        if self.eval_steps is not None and (
+            isinstance(self.eval_steps, bool)
+            or not isinstance(self.eval_steps, int)
+            or self.eval_steps < 1
+        ):
+            fail("eval_steps", f"None or an int >= 1, got {self.eval_steps!r}")
+        hidden = tuple(self.hidden) if isinstance(self.hidden, list | tuple) else (self.hidden,)
+        if not hidden or any(
+            isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden
+        ):
+            fail("hidden", f"a list of layer widths >= 1, got {self.hidden!r}")
+        object.__setattr__(self, "hidden", hidden)
+        seeds = tuple(self.eval_seeds) if isinstance(self.eval_seeds, list | tuple) else ()
+        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
+            fail("eval_seeds", f"a non-empty list of seeds >= 0, got {self.eval_seeds!r}")
+        object.__setattr__(self, "eval_seeds", seeds)
+        res = self.residual
+        if isinstance(res, bool):
+            res = groups if res else ()
+        elif isinstance(res, str):
+            res = (res,)
+        if not isinstance(res, list | tuple) or any(g not in self.groups for g in res):
+            fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
+        object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
+        if self.residual_mode not in ("add", "gain"):
+            fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
+        if "uav" in self.residual and self.observation != "default":
+            fail("residual", "a residual UAV policy needs observation 'default'")
+        for name in (
+            "env_overrides",
+            "eval_overrides",
+            "reward_weights",
+            "ugv_reward_weights",
+            "residual_scale",
+        ):
+            v = getattr(self, name)
+            if not isinstance(v, dict):
+                fail(name, f"must be a JSON object, got {type(v).__name__}")
+            object.__setattr__(self, name, dict(v))
+        if self.conditions is not None:
+            from recon_env.conditions import as_distribution
+
+            if not isinstance(self.conditions, dict):
+                fail("conditions", f"None or a JSON object, got {type(self.conditions).__name__}")
+            try:
+                dist = as_distribution(self.conditions)
+            except ValueError as exc:
+                fail("conditions", str(exc))
+            if self.terminate_on_collision:
+                fail("conditions", "needs terminate_on_collision=False (a batch is redrawn "
+                     "when all its episodes end together)")  # fmt: skip
+            if "ugv" in self.groups and len(set(dist.graphs)) > 1:
+                fail("conditions", "the UGV observation's width depends on the graph: a UGV "
+                     "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
+            object.__setattr__(self, "conditions", dict(self.conditions))
+        for g, v in self.residual_scale.items():
+            if g not in GROUPS or not (isinstance(v, int | float) and 0 < v <= 2):
+                fail("residual_scale", f"{{group: a number in (0, 2]}}, got {g!r}: {v!r}")
+        try:
+            self.env_config()
+            self.eval_config()
+            self.reward_fn()
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"MarlConfig: {exc}") from exc
+
+    # ------------------------------------------------------------------ derived
+    def env_config(self) -> ReconConfig:
+        """The ReconConfig trained on (the paper preset with ``env_overrides``)."""
+        return ReconConfig.paper(**_config_fields(self.env_overrides))
+
+    def episode_config(self, seed_offset: int, episode: int) -> ReconConfig:
+        """The ReconConfig of episode ``episode`` of the batch ``seed_offset``:
+        :meth:`env_config`, with the conditions drawn when ``conditions`` is set."""
+        from recon_env.conditions import as_distribution, episode_seed
+
+        dist = as_distribution(self.conditions)
+        if dist is None:
+            return self.env_config()
+        return dist.draw(episode_seed(self.seed, seed_offset, episode), self.env_config())
+
+    def eval_config(self) -> ReconConfig:
+        """The ReconConfig evaluated on (the paper preset with ``eval_overrides``)."""
+        return ReconConfig.paper(**_config_fields(self.eval_overrides))
+
+    def reward_fn(self) -> Any:
+        """The reward hook: the team reward, with the shaped UAV term for ``uav_shaped``."""
+        from recon_env.hooks import TeamReward, UAVOrbitReward, UGVFlockReward
+        from training.rewards import ShapedUAVReward
+
+        parts: dict[str, Any] = {}
+        if self.reward == "uav_shaped":
+            parts["uav"] = ShapedUAVReward(**self.reward_weights)
+        elif self.reward_weights:
+            parts["uav"] = UAVOrbitReward(**self.reward_weights)
+        if self.ugv_reward_weights:
+            parts["ugv"] = UGVFlockReward(**self.ugv_reward_weights)
+        return TeamReward(**parts)
+
+    def residual_of(self, group: str) -> float | None:
+        """The residual scale of ``group`` (None: not a residual policy)."""
+        if group not in self.residual:
+            return None
+        return float(self.residual_scale.get(group, RESIDUAL_SCALE[group]))
+
+    def agent_steps_per_frame(self) -> int:
+        cfg = self.env_config()
+        return sum(cfg.n_uav if g == "uav" else cfg.n_ugv for g in self.groups)
+
+    def run_name(self) -> str:
+        return f"{'_'.join(self.groups)}_{self.algo}_seed{self.seed}"
+
+    # ------------------------------------------------------------------ I/O
+
+
+def _config_fields(overrides: dict[str, Any]) -> dict[str, Any]:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
+
+
+def set_threads(tc: MarlConfig) -> None:
+    """torch's intra-op threads and the simulator's kernel threads, chosen deliberately.
+
+    The networks are small (64x64): one torch thread does a forward and backward pass of a
+    4096-sample minibatch in a few ms; more threads mostly add synchronization. The simulator's
+    threads are :func:`recon_env.threads.set_num_threads` (``numba_threads``; 1 by default:
+    serial kernels, numba's pool never starts; on this 2-core shared machine 64 environments
+    stepped in 6 ms with one thread against 93 ms with the parallel kernels under a load of 10,
+    before issue 14's adaptive dispatch). Collection and update alternate, so they never compete
+    for cores. torch's count is set last: numba's OpenMP layer shares it (measured: a numba
+    thread change left torch on 2 threads, and a 64x64 pass took 25 ms instead of 5).
+    """
+    import torch
+
+    from recon_env import threads
+
+    if tc.numba_threads is not None:
+        threads.set_num_threads(min(tc.numba_threads, threads.numba.config.NUMBA_NUM_THREADS))
+    torch.set_num_threads(tc.torch_threads)
