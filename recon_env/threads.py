@@ -18,11 +18,16 @@ share data. Which one runs is decided here, so that a kernel never loses to one 
   machine as it changes (re-timed every ``REPROBE_MAX_S`` seconds at most). The parallel build
   is first compiled and run only after a kernel has been called ``FIRST_PROBE_CALLS`` times,
   so a short script (a few steps) never compiles it.
-- **Waiting threads sleep.** Before numba's pool starts, ``OMP_WAIT_POLICY=PASSIVE`` and
-  ``KMP_BLOCKTIME=0`` are put in the environment (each only when none of ``OMP_WAIT_POLICY``,
+- **Waiting threads spin briefly, then sleep.** Before numba's pool starts,
+  ``GOMP_SPINCOUNT=1000000`` (GNU OpenMP: a worker spins about a millisecond after a kernel,
+  then sleeps; the default spins 300 times longer) and ``KMP_BLOCKTIME=1`` (the same for Intel's
+  runtime, in ms) are put in the environment (only when none of ``OMP_WAIT_POLICY``,
   ``GOMP_SPINCOUNT``, ``KMP_BLOCKTIME`` is set by the user) and restored right after the pool
-  has read them: OpenMP workers that spin between kernels take the cores another process needs
-  (the collapse measured in issue 14). PyTorch, loaded before or after, keeps its own settings.
+  has read them. Workers that spin for long between kernels take the cores another process
+  needs (the collapse measured in issue 14); workers that always sleep (``PASSIVE``) pay a
+  wake-up per kernel, which at 256 environments made the parallel build lose its probe alone
+  (0.66 M against 1.7 M env steps/s spinning); the short spin keeps both (measured in
+  docs/performance.md). PyTorch, loaded before or after, keeps its own settings.
 
 ``RECON_ENV_THREAD_POLICY=fixed`` restores the behaviour before issue 14 (the parallel build at
 ``B >= PARALLEL_MIN_BATCH`` on numba's default threads, OpenMP defaults untouched), for
@@ -53,7 +58,7 @@ REPROBE_MAX_S = 2.0
 
 # Set before numba's thread pool starts, when the user has set none of them.
 _WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
-_PASSIVE = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
+_WAIT_SETTINGS = {"GOMP_SPINCOUNT": "1000000", "KMP_BLOCKTIME": "1"}
 
 
 # ---------------------------------------------------------------------- CPUs
@@ -221,9 +226,9 @@ def _start_pool() -> None:
 
         saved = {}
         if not _STATE.fixed and not any(v in os.environ for v in _WAIT_VARS):
-            saved = {k: os.environ.get(k) for k in _PASSIVE}
-            os.environ.update(_PASSIVE)
-            _STATE.wait_settings = dict(_PASSIVE)
+            saved = {k: os.environ.get(k) for k in _WAIT_SETTINGS}
+            os.environ.update(_WAIT_SETTINGS)
+            _STATE.wait_settings = dict(_WAIT_SETTINGS)
         try:
             parallel._launch_threads()  # the OpenMP runtime reads its variables when loaded
         finally:
