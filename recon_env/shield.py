@@ -86,8 +86,12 @@ class UAVShield:
     d_safe, tau_h, R_c: the shield's trigger (M16 miss distance [m], horizon [s], sensing
         radius [m]); default the configuration's. ``R_c`` above the configuration's has no
         effect: the observation holds only the UAVs sensed within it.
-    trigger: ``"cpa"`` (M16) or ``"distance"`` (every sensed UAV within R_c); default the
-        configuration's ``avoidance_trigger``.
+    trigger: ``"cpa"`` (M16, the default whatever the configuration's
+        ``avoidance_trigger``) or ``"distance"`` (every sensed UAV within R_c). The shield
+        guards against imminent collisions, so it does not follow the literal distance trigger
+        of the ``distance-trigger`` scenario: on the paper's orbits (never more than
+        d_3 + d_4 = 1.70 m < R_c apart) that trigger is always active and would take the wrapped
+        policy's control away for good.
 
     Attributes: ``normalize_actions`` (the wrapped policy's), ``group = "uav"``,
     ``last_active`` (the (...) bool threat flags of the last :meth:`predict`).
@@ -121,7 +125,7 @@ class UAVShield:
         self.d_safe = cfg.d_safe if d_safe is None else _positive("d_safe", d_safe)
         self.tau_h = cfg.tau_h if tau_h is None else _positive("tau_h", tau_h)
         self.R_c = cfg.R_c if R_c is None else _positive("R_c", R_c)
-        self.trigger = cfg.avoidance_trigger if trigger is None else trigger
+        self.trigger = "cpa" if trigger is None else trigger
         if self.trigger not in ("cpa", "distance"):
             raise ValueError(f"UAVShield.trigger: 'cpa' or 'distance', got {self.trigger!r}")
         self.normalize_actions = bool(getattr(policy, "normalize_actions", False))

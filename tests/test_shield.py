@@ -84,6 +84,17 @@ def test_conservative_trigger_acts_earlier():
     assert wide.threats(obs)[1][:2].all()
 
 
+def test_trigger_is_cpa_even_under_the_distance_trigger_configuration():
+    """The shield guards against imminent collisions: under avoidance_trigger="distance" (the
+    literal trigger, always active on the paper's orbits) it keeps the M16 test unless told."""
+    cfg = ReconConfig.paper(episode_steps=40, avoidance_trigger="distance")
+    state = head_on_state(gap=1.0, offset=0.5)  # within R_c, parallel courses: no CPA threat
+    state["uav_heading"] = np.array([0.0, 0.0, 0.0, 1.0])
+    obs = observations(state, cfg)
+    assert not UAVShield(Straight(cfg)).threats(obs)[1].any()
+    assert UAVShield(Straight(cfg), trigger="distance").threats(obs)[1][:2].all()
+
+
 def test_closed_loop_avoids_then_hands_back():
     state = head_on_state(gap=1.5)  # 15 ms apart: not yet imminent at k = 0
     straight = Straight(CFG)
