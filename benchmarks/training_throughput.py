@@ -225,7 +225,6 @@ def measure_benchmarl(
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models import MlpConfig
 
-    import training.rewards  # noqa: F401  (registers "uav_shaped" for the task)
     from recon_env.benchmarl import ReconTask
     from training.marl import set_threads
 

@@ -116,9 +116,8 @@ class ReconTaskConfig:
 
     def reward_fn(self) -> Any:
         """The team reward; its UAV term is ``UAVOrbitReward(**reward_weights)`` for
-        ``default``, else the registered reward of that name (``uav_shaped`` is registered by
-        ``training.rewards``, which ``python -m recon_env.benchmarl`` cannot import for you:
-        recon_env does not import the layers built on it; ``import training.rewards`` first)."""
+        ``default``, else the registered reward of that name (:data:`recon_env.hooks.REWARDS`,
+        e.g. ``uav_shaped``, the SB3 recipe's :class:`recon_env.hooks.ShapedUAVReward`)."""
         from recon_env.hooks import REWARDS, TeamReward, UAVOrbitReward
 
         if self.reward == "default":
@@ -126,8 +125,7 @@ class ReconTaskConfig:
         if self.reward not in REWARDS:
             raise ValueError(
                 f"ReconTaskConfig.reward: {self.reward!r} is not registered "
-                f"(known: {sorted(REWARDS)}); 'uav_shaped' is registered by importing "
-                "training.rewards"
+                f"(known: {sorted(REWARDS)}; register more with recon_env.hooks.register_reward)"
             )
         return TeamReward(uav=REWARDS[self.reward](**self.reward_weights))
 
