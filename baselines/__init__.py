@@ -1,4 +1,4 @@
-"""Analytic reference controllers of the paper (MODEL.md M4-M7 and M10-M16)."""
+"""Analytic reference controllers of the paper (docs/model.md M4-M7 and M10-M16)."""
 
 from baselines.policies import (
     CoreAutopilot,

@@ -1,5 +1,5 @@
 """Reference UAV controller: feedback-linearizing orbit tracking with gyroscopic collision
-avoidance (MODEL.md M10-M14 and M16).
+avoidance (docs/model.md M10-M14 and M16).
 
 The equations are the compiled scalar functions of :mod:`recon_env.kernels`
 (``tracking_rate1``: M10-M12, ``collision_imminent1``: M16, ``avoidance1``: M13, ``uav_rate1``:

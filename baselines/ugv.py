@@ -1,4 +1,4 @@
-"""Reference UGV controller: velocity alignment plus potential forces (MODEL.md M4-M7).
+"""Reference UGV controller: velocity alignment plus potential forces (docs/model.md M4-M7).
 
 The equations are the compiled scalar functions :func:`recon_env.kernels.pair_force` (M5) and
 :func:`recon_env.kernels.ugv_accel` (M4, M6, M7); the functions here apply them to arrays of

@@ -1,4 +1,4 @@
-"""recon-env: a multi-agent RL environment of a UGV/UAV reconnaissance team (MODEL.md).
+"""recon-env: a multi-agent RL environment of a UGV/UAV reconnaissance team (docs/model.md).
 
 Importing the package registers ``recon_env/Recon-v1`` (the newest version; [-1, 1] action
 boxes) and ``recon_env/Recon-v0`` (physical action boxes by default) with PettingZoo's

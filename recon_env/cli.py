@@ -89,7 +89,7 @@ def _add_episode_arguments(
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="recon-env", description="UGV/UAV reconnaissance team simulator (MODEL.md)."
+        prog="recon-env", description="UGV/UAV reconnaissance team simulator (docs/model.md)."
     )
     parser.add_argument("--version", action="version", version=f"recon-env {recon_env.__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

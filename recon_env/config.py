@@ -1,10 +1,10 @@
-"""Configuration of the reconnaissance team: every parameter and option of MODEL.md.
+"""Configuration of the reconnaissance team: every parameter and option of docs/model.md.
 
-`ReconConfig` is a frozen dataclass; its defaults are the paper preset of MODEL.md section 5,
-so ``ReconConfig()`` and ``ReconConfig.paper()`` are the same configuration. Invalid values are
+`ReconConfig` is a frozen dataclass; its defaults are the paper preset (docs/model.md), so
+``ReconConfig()`` and ``ReconConfig.paper()`` are the same configuration. Invalid values are
 rejected at construction with a :class:`ValueError` that names the field and the reason.
-Derived overrides go through :func:`dataclasses.replace` or :meth:`ReconConfig.replace`
-(which also rejects unknown field names).
+Derived overrides go through :func:`dataclasses.replace` or :meth:`ReconConfig.replace` (which
+also rejects unknown field names).
 """
 
 from __future__ import annotations
@@ -166,9 +166,9 @@ def _range(name: str, value: Any) -> tuple[float, float]:
 
 @dataclass(frozen=True)
 class ReconConfig:
-    """All parameters of the UGV/UAV team (MODEL.md). SI units throughout.
+    """All parameters of the UGV/UAV team (docs/model.md). SI units throughout.
 
-    Team and communication (MODEL.md section 1)
+    Team and communication (docs/model.md, the radio)
     --------------------------------------------
     n_ugv: number N of UGVs (>= 2).
     graph: UGV communication graph: ``"complete"`` (default), ``"ring"`` (cycle i ~ i+-1),
@@ -184,9 +184,9 @@ class ReconConfig:
         s(k) = tdma_order[k mod N].
     delay_compensation: M3 constant-velocity extrapolation of table entries by their age.
     own_state: ``"broadcast"`` (agent i uses its own last broadcast entry, keeps f_ij = -f_ji)
-        or ``"current"`` (agent i uses r_i(k), u_i(k), c_i(k)); MODEL.md section 2.
+        or ``"current"`` (agent i uses r_i(k), u_i(k), c_i(k)); docs/model.md, ground vehicles.
 
-    UGVs (MODEL.md section 2)
+    UGVs (docs/model.md, ground vehicles)
     -------------------------
     T: sampling period [s].
     a: potential gain of V_ij = a (||r_ij|| - r_d)^2 [1/s^2] (>= 0; 0 disables the forces).
@@ -205,7 +205,7 @@ class ReconConfig:
         grows as N^4; above, nothing is checked) and a > 0. Examples, paper preset: T = 1e-3
         s gives 0.981, T = 5e-3 s 0.617, T = 0.01 s 2.27 (refused), T = 0.05 s 2300.
 
-    UAVs (MODEL.md section 3)
+    UAVs (docs/model.md, aerial vehicles)
     -------------------------
     d: orbit radius d_m of each UAV [m]; its length is the number M of UAVs (M >= 0).
     n_uav: number M of UAVs; must equal ``len(d)`` (given for clarity and validation).
@@ -224,7 +224,7 @@ class ReconConfig:
         ``"uav_body_delay"`` observation hook does (recon_env.body_frame).
     avoidance_trigger: ``"cpa"`` (M16) or ``"distance"`` (every UAV within R_c triggers).
 
-    Episode and initial conditions (MODEL.md section 5)
+    Episode and initial conditions (docs/model.md, the paper preset)
     ---------------------------------------------------
     episode_steps: steps K of an episode (>= 1); states k = 0..K.
     ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m].
@@ -246,7 +246,7 @@ class ReconConfig:
     uav_heading_range: theta_m(0) = atan2 of a vector with coordinates uniform in this
         interval [m] (the paper's construction; only its direction matters).
 
-    Faults (docs/faults.md; all off by default, so the model is MODEL.md exactly)
+    Faults (docs/faults.md; all off by default, so the model is docs/model.md exactly)
     ----------------------------------------------------------------------------
     packet_loss: probability that a broadcast is lost [0, 1] (F1); a lost packet updates no
         table, not even the sender's own entry, so ages grow beyond N - 1.
@@ -274,7 +274,7 @@ class ReconConfig:
 
     Version history
     ---------------
-    v0: first release (MODEL.md M1-M16, fault models F1-F6).
+    v0: first release (docs/model.md M1-M16, fault models F1-F6).
     v0 (issue 15): stricter validation (limits, booleans, drawable initial conditions, loop
     stability with ``allow_unstable``); every configuration accepted draws and steps as
     before.
@@ -329,7 +329,7 @@ class ReconConfig:
     # ------------------------------------------------------------------ construction
     @classmethod
     def paper(cls, **overrides: Any) -> ReconConfig:
-        """The paper preset of MODEL.md section 5, with optional keyword overrides."""
+        """The paper preset of docs/model.md, the paper preset, with optional keyword overrides."""
         return cls().replace(**overrides) if overrides else cls()
 
     def replace(self, **overrides: Any) -> ReconConfig:

@@ -1,4 +1,4 @@
-"""Consensus analysis of the TDMA-delayed velocity alignment (MODEL.md M1, M2, M4, M7).
+"""Consensus analysis of the TDMA-delayed velocity alignment (docs/model.md M1, M2, M4, M7).
 
 With no potential forces (a = 0) the reference controller of M7 makes every UGV velocity the
 weighted average of the (delayed) table velocities, u_i(k+1) = u_bar_i (M4). Stacking the last

@@ -2,27 +2,27 @@
 
 :class:`ReconCore` holds the state (every array with a leading environment axis of length B;
 the single environment is B = 1 and there is no second implementation), draws the initial
-conditions (MODEL.md section 5) and the fault draws (docs/faults.md), and runs a step in the
-order of MODEL.md section 4. It holds no equation: M1-M3, M8, M9, the plants and F1-F6 are
-the compiled functions of :mod:`recon_env.kernels` (which holds which:
+conditions (docs/model.md, the paper preset) and the fault draws (docs/faults.md), and runs a
+step in the order of docs/model.md (one step). It holds no equation: M1-M3, M8, M9, the plants
+and F1-F6 are the compiled functions of :mod:`recon_env.kernels` (which holds which:
 :data:`recon_env.equations.EQUATIONS`); the numpy functions here (:func:`compensate`,
-:func:`uav_plant`, :func:`wrap_angle`, :func:`counter_uniform`) are thin wrappers over the
-same functions. Shapes are written in comments with B environments, N UGVs, M UAVs and S
-neighbour slots per UGV.
+:func:`uav_plant`, :func:`wrap_angle`, :func:`counter_uniform`) are thin wrappers over the same
+functions. Shapes are written in comments with B environments, N UGVs, M UAVs and S neighbour
+slots per UGV.
 
 The UGV tables are slot-based, so their size and the work of a step grow with N * S, not
 N^2: ``slot_pos[b, i, 0]`` is UGV i's own entry, ``slot_pos[b, i, 1 + q]`` its entry about
 its q-th neighbour ``nbr[g, i, q]`` (neighbours in increasing index order; g = 0 for a graph
 fixed by the configuration, g = b for ``graph="knearest"``). The dense ``(B, N, N, 2)`` tables
-indexed ``[env, receiver i, subject j, axis]`` of MODEL.md are available as ``tab_pos`` etc.,
+indexed ``[env, receiver i, subject j, axis]`` of docs/model.md are available as ``tab_pos`` etc.,
 built on access (an entry i never heard from j holds j's initial state, stamped 0).
 
 The state held by :class:`ReconCore` is always the state *after* the TDMA broadcast of the
-current step k (MODEL.md section 4, item 1): :meth:`ReconCore.reset` ends with the broadcast of
+current step k (docs/model.md, one step, item 1): :meth:`ReconCore.reset` ends with the broadcast of
 k = 0 and :meth:`ReconCore.advance` (item 3) ends with the broadcast of k + 1. Between the two,
 agents observe through :meth:`ReconCore.ugv_view` and :meth:`ReconCore.uav_view` (item 2).
 
-Choices where MODEL.md is silent (documented here and in the issue notes):
+Choices where docs/model.md is silent (documented here and in the issue notes):
 
 - Initial draws per environment, in this order: UGV positions (redrawn as a whole while some
   pair is closer than ``ugv_min_separation`` or, for ``graph="knearest"``, while the k-nearest
@@ -289,7 +289,7 @@ def check_memory(config: ReconConfig, batch_size: int) -> int:
 
 
 def sample_initial_state(config: ReconConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """Draw one environment's initial condition (MODEL.md section 5).
+    """Draw one environment's initial condition (docs/model.md, the paper preset).
 
     Returns ``ugv_pos`` (N, 2), ``ugv_vel`` (N, 2), ``uav_pos`` (M, 2), ``uav_heading`` (M,)
     and, for ``graph="knearest"``, ``adjacency`` (N, N) bool.
@@ -393,7 +393,7 @@ class ReconCore:
 
     Parameters
     ----------
-    config: the model (MODEL.md).
+    config: the model (docs/model.md).
     batch_size: number B of environments stepped together.
     """
 
@@ -667,7 +667,7 @@ class ReconCore:
 
     # ------------------------------------------------------------ step (plants, M8)
     def advance(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Advance every environment from k to k+1 (MODEL.md section 4, item 3).
+        """Advance every environment from k to k+1 (docs/model.md, one step, item 3).
 
         alpha: (B, N, 2) UGV accelerations [m/s^2]; omega: (B, M) UAV turn rates [rad/s]
         (broadcast to these shapes). Both are clipped by the plants. Returns the applied

@@ -53,14 +53,14 @@ def state_space(cfg: ReconConfig) -> spaces.Box:
 
 
 class ReconParallelEnv(ParallelEnv):
-    """UGV flock and UAV orbiters over a TDMA radio (MODEL.md), as a PettingZoo ParallelEnv.
+    """UGV flock and UAV orbiters over a TDMA radio (docs/model.md), as a PettingZoo ParallelEnv.
 
     ## Description
     N ground vehicles (UGVs) reach velocity consensus and keep their distances with potential
     forces, using only TDMA-delayed tables of their neighbours' states; M aerial vehicles
     (UAVs) fly at constant speed V and must circle the UGVs' centroid, as they estimate it
     from the same broadcasts, at radii d_m, without colliding. One step is T seconds (1 ms on
-    the paper preset); the order of a step is MODEL.md section 4: broadcast, observe and act,
+    the paper preset); the order of a step is docs/model.md, one step: broadcast, observe and act,
     advance.
 
     ## Agents

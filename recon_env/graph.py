@@ -1,4 +1,4 @@
-"""UGV communication graphs (MODEL.md section 1): adjacency builders and connectivity.
+"""UGV communication graphs (docs/model.md, the radio): adjacency builders and connectivity.
 
 All adjacency matrices are bool, symmetric, with a zero diagonal. Builders that depend on
 positions are batched over a leading environment axis.

@@ -1,12 +1,12 @@
 """On-board observations: what each vehicle holds, as batched arrays with named layouts.
 
-The default observation of an agent is exactly its on-board data (MODEL.md sections 1-3),
-translated so that the agent sits at the origin (axes stay world-aligned, so no rotation adds
-rounding). Arrays are built for all environments and agents at once, in float64, by the
-compiled kernels of :mod:`recon_env.kernels` (``ugv_row``, ``uav_row``); the environments cast
-them to their observation dtype. The reference policies
-(:mod:`recon_env.controllers`) act from these arrays alone, and :func:`recon_env.simulate`
-runs them on exactly these arrays, so a policy sees nothing the analytic controller does not.
+The default observation of an agent is exactly its on-board data (docs/model.md: the radio,
+ground and aerial vehicles), translated so that the agent sits at the origin (axes stay
+world-aligned, so no rotation adds rounding). Arrays are built for all environments and agents
+at once, in float64, by the compiled kernels of :mod:`recon_env.kernels` (``ugv_row``,
+``uav_row``); the environments cast them to their observation dtype. The reference policies
+(:mod:`recon_env.controllers`) act from these arrays alone, and :func:`recon_env.simulate` runs
+them on exactly these arrays, so a policy sees nothing the analytic controller does not.
 
 UGV i (S neighbour slots: slot q holds the q-th neighbour of i in the graph A, neighbours in
 increasing index order; S is the largest degree of the graph, so N - 1 slots holding the other

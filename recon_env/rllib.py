@@ -29,7 +29,7 @@ RLLIB_ENV_NAME = "recon_env_multiagent"
 
 
 def group_of(agent_id: str) -> str:
-    """Policy id of an agent: its group, ``"ugv"`` or ``"uav"`` (MODEL.md section 6)."""
+    """Policy id of an agent: its group, ``"ugv"`` or ``"uav"`` (docs/model.md)."""
     return agent_id.split("_", 1)[0]
 
 

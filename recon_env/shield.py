@@ -8,7 +8,7 @@ default observation followed by the commands in flight, :mod:`recon_env.body_fra
 shield reads their default prefix). In ``recon-env benchmark`` a spec ``SPEC+shield`` wraps
 the UAV part of SPEC (:mod:`recon_env.benchmark.policies`); ``baselines.shield`` re-exports
 this module. At every step and for every UAV it
-evaluates the threat set A_m of MODEL.md M13 with the trigger of M16 (closest point of
+evaluates the threat set A_m of docs/model.md M13 with the trigger of M16 (closest point of
 approach within ``tau_h`` seconds closer than ``d_safe``, among the UAVs sensed within
 ``R_c``) from the observation alone:
 

@@ -46,7 +46,7 @@ _EMPTY = {
 
 
 def agent_names(config: ReconConfig) -> dict[str, list[str]]:
-    """Agent names per group: ``ugv_0 .. ugv_{N-1}``, ``uav_0 .. uav_{M-1}`` (MODEL.md 6)."""
+    """Agent names per group: ``ugv_0 .. ugv_{N-1}``, ``uav_0 .. uav_{M-1}`` (docs/model.md 6)."""
     return {
         "ugv": [f"ugv_{i}" for i in range(config.n_ugv)],
         "uav": [f"uav_{m}" for m in range(config.n_uav)],

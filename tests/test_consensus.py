@@ -1,4 +1,4 @@
-"""Consensus analysis of the TDMA-delayed velocity alignment (MODEL.md M7), and its agreement
+"""Consensus analysis of the TDMA-delayed velocity alignment (docs/model.md M7), and its agreement
 with the simulator at a = 0 (no potential forces, u_i(k+1) = u_bar_i)."""
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ OWN = ("broadcast", "current")
 
 # ---------------------------------------------------------------------- 1. worked example
 def test_worked_example_n3_complete():
-    """MODEL.md M7 worked check: N = 3, complete graph, ascending order, broadcast."""
+    """docs/model.md M7 worked check: N = 3, complete graph, ascending order, broadcast."""
     adj = gr.complete(3)
     m = cs.cycle_matrix(adj)
     assert m.shape == (9, 9)

@@ -1,4 +1,4 @@
-"""The paper preset end to end (MODEL.md section 5, the paper's Figs. 2-6), and determinism."""
+"""The paper preset end to end (docs/model.md; the paper's Figs. 2-6), and determinism."""
 
 import dataclasses
 

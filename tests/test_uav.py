@@ -1,4 +1,4 @@
-"""UAV side of MODEL.md: the exact plant, the centroid average (M9), tracking (M10-M12),
+"""UAV side of docs/model.md: the exact plant, the centroid average (M9), tracking (M10-M12),
 avoidance (M13, M16) and switching (M14), on hand-computed cases and an ODE oracle."""
 
 import numpy as np

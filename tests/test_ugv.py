@@ -1,4 +1,4 @@
-"""UGV side of MODEL.md: TDMA tables (M1-M3), the reference controller (M4-M7) and the
+"""UGV side of docs/model.md: TDMA tables (M1-M3), the reference controller (M4-M7) and the
 centroid estimator (M8), on hand-computed cases and against per-agent loop oracles."""
 
 import numpy as np

@@ -63,7 +63,7 @@ def _large_overrides() -> dict[str, Any]:
 _BURST = {"packet_loss": 0.05, "burst_p_enter": 0.01, "burst_p_exit": 0.1, "burst_loss": 0.9}
 
 for _name, _description, _overrides in (
-    ("paper", "the paper preset (MODEL.md section 5)", {}),
+    ("paper", "the paper preset (docs/model.md)", {}),
     ("ring", "ring UGV graph (i ~ i+-1)", {"graph": "ring"}),
     (
         "knearest",

@@ -1,4 +1,4 @@
-"""Compiled kernels: the one implementation of MODEL.md's equations (numba).
+"""Compiled kernels: the one implementation of docs/model.md's equations (numba).
 
 Every equation is written once, as a scalar function compiled by numba
 (:mod:`recon_env.kernels.equations`; which function holds which equation is listed in

@@ -1,4 +1,4 @@
-"""The scalar equations of MODEL.md and docs/faults.md, one compiled function each.
+"""The scalar equations of docs/model.md and docs/faults.md, one compiled function each.
 
 The batched kernels (:mod:`recon_env.kernels.step`, ``rows``, ``outputs``, ``maps``) call these
 and nothing else for the arithmetic of an equation; :mod:`recon_env.equations` lists which

@@ -1,8 +1,9 @@
 """One step of the core: the plants, M8, the TDMA broadcast (M1, M2), F1-F6 and M9.
 
 :func:`step_env` advances environment b from k to k+1, :func:`broadcast_env` runs the
-broadcast of its current step; :data:`advance_kernel` runs both in one pass (MODEL.md section
-4, items 3 and 1) and :data:`broadcast_kernel` the broadcast alone (the reset's k = 0).
+broadcast of its current step; :data:`advance_kernel` runs both in one pass (docs/model.md,
+one step, items 3 and 1) and :data:`broadcast_kernel` the broadcast alone (the reset's
+k = 0).
 The equations are the functions of :mod:`recon_env.kernels.equations`.
 """
 
@@ -182,7 +183,7 @@ def advance_kernel(
     chat_n, chat_prev_view_n,
 ):  # fmt: skip
     """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
-    (:func:`broadcast_env`) on the new state (MODEL.md 4, items 3 and 1), in one pass.
+    (:func:`broadcast_env`) on the new state (docs/model.md 4, items 3 and 1), in one pass.
 
     Arguments: the state, the actions alpha (B, N, 2), omega (B, M), then the arrays of step
     k+1 it fills."""
