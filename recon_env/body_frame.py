@@ -173,17 +173,23 @@ def uav_body_delay_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
     return np.clip(np.concatenate((feats, obs[..., D:]), axis=-1), *uav_body_delay_limits(config))
 
 
+def _uav_hook_spaces(config: ReconConfig, uav_limits: Any) -> dict[str, spaces.Box]:
+    """The spaces of a hook that changes the UAV observation only: the default UGV Box and
+    the Box of ``uav_limits(config)`` for the UAVs (float64, as the hooks return them)."""
+    ulo, uhi = ugv_limits(config)
+    alo, ahi = uav_limits(config)
+    return {
+        "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
+        "uav": spaces.Box(alo, ahi, dtype=np.float64),
+    }
+
+
 class UAVDelayObservation:
     """Observation hook: UAVs see the default observation followed by
     :func:`pending_features` (the commands in flight), UGVs the default observation."""
 
     def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
-        ulo, uhi = ugv_limits(config)
-        alo, ahi = uav_delay_limits(config)
-        return {
-            "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
-            "uav": spaces.Box(alo, ahi, dtype=np.float64),
-        }
+        return _uav_hook_spaces(config, uav_delay_limits)
 
     def __call__(self, world: Any) -> dict[str, np.ndarray]:
         pending = pending_features(world.uav_pending, world.config)
@@ -195,12 +201,7 @@ class UAVBodyDelayObservation:
     :func:`pending_features` (the commands in flight), UGVs the default observation."""
 
     def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
-        ulo, uhi = ugv_limits(config)
-        alo, ahi = uav_body_delay_limits(config)
-        return {
-            "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
-            "uav": spaces.Box(alo, ahi, dtype=np.float64),
-        }
+        return _uav_hook_spaces(config, uav_body_delay_limits)
 
     def __call__(self, world: Any) -> dict[str, np.ndarray]:
         pending = pending_features(world.uav_pending, world.config)

@@ -147,25 +147,12 @@ class GroupLearner:
             loss_critic_type="l2",
             normalize_advantage=True,
         )
-        self.loss.set_keys(
-            action=(g, "action"),
-            sample_log_prob=(g, "action_log_prob"),
-            value=(g, "state_value"),
-            advantage=(g, "advantage"),
-            value_target=(g, "value_target"),
-            reward=(g, "reward"),
-            done=(g, "done"),
-            terminated=(g, "terminated"),
-        )
+        # the keys the loss and the advantage estimator share, in the group's sub-TensorDict
+        shared = {k: (g, k) for k in ("advantage", "value_target", "reward", "done", "terminated")}
+        shared["value"] = (g, "state_value")
+        self.loss.set_keys(action=(g, "action"), sample_log_prob=(g, "action_log_prob"), **shared)
         self.gae = GAE(gamma=tc.gamma, lmbda=tc.gae_lambda, value_network=None)
-        self.gae.set_keys(
-            value=(g, "state_value"),
-            advantage=(g, "advantage"),
-            value_target=(g, "value_target"),
-            reward=(g, "reward"),
-            done=(g, "done"),
-            terminated=(g, "terminated"),
-        )
+        self.gae.set_keys(**shared)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=tc.learning_rate, eps=1e-5)
         self.obs_rms = RunningMeanStd((obs_dim,))
         self.ret_rms = RunningMeanStd(())

@@ -29,15 +29,9 @@ from typing import Any
 
 import numpy as np
 
-GROUP_COLUMNS = {
-    "ugv": ("ugv_convergence_step", "ugv_min_distance", "ugv_velocity_spread_final"),
-    "uav": (
-        "uav_on_orbit_fraction",
-        "uav_radius_error_mean",
-        "uav_min_separation",
-        "uav_near_miss_count",
-    ),
-}
+from training.marl_ship import SHIP_COLUMNS
+
+GROUP_COLUMNS = {**SHIP_COLUMNS}  # the shipped evaluation tables' columns, plus the team's
 GROUP_COLUMNS["both"] = GROUP_COLUMNS["ugv"][:2] + GROUP_COLUMNS["uav"]
 #: per-seed columns beside the means: the median convergence step, the worst seed's distance
 WORST = {
