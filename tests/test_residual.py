@@ -32,19 +32,25 @@ def _layers(rng, dim, out, zero_out=False):
     return [(w1, np.zeros(8, np.float32)), (w2, b2)]
 
 
+def _save_ugv(folder, layers, cfg, residual=None):
+    """A tanh/clip UGV policy of ``layers`` at ``folder`` (residual with ``residual``)."""
+    return save_policy(
+        folder,
+        group="ugv",
+        layers=layers,
+        activation="tanh",
+        output="clip",
+        config=cfg,
+        residual=residual,
+    )
+
+
 def test_zero_correction_flies_the_reference_controller(tmp_path):
     cfg = ReconConfig.paper()
     obs = _ugv_obs(cfg)
     dim = obs.shape[-1]
-    folder = save_policy(
-        tmp_path / "p",
-        group="ugv",
-        layers=_layers(np.random.default_rng(0), dim, 2, zero_out=True),
-        activation="tanh",
-        output="clip",
-        config=cfg,
-        residual={"reference": "analytic", "scale": 1e-3},
-    )
+    layers = _layers(np.random.default_rng(0), dim, 2, zero_out=True)
+    folder = _save_ugv(tmp_path / "p", layers, cfg, {"reference": "analytic", "scale": 1e-3})
     assert json.loads((folder / "policy.json").read_text())["residual"] == {
         "reference": "analytic",
         "scale": 1e-3,
@@ -65,18 +71,8 @@ def test_residual_rule_and_round_trip(tmp_path):
     obs = _ugv_obs(cfg)
     rng = np.random.default_rng(1)
     layers = _layers(rng, obs.shape[-1], 2)
-    plain = save_policy(
-        tmp_path / "plain", group="ugv", layers=layers, activation="tanh", output="clip", config=cfg
-    )
-    res = save_policy(
-        tmp_path / "res",
-        group="ugv",
-        layers=layers,
-        activation="tanh",
-        output="clip",
-        config=cfg,
-        residual={"reference": "analytic", "scale": 0.5},
-    )
+    plain = _save_ugv(tmp_path / "plain", layers, cfg)
+    res = _save_ugv(tmp_path / "res", layers, cfg, {"reference": "analytic", "scale": 0.5})
     assert "residual" not in json.loads((plain / "policy.json").read_text())
     y = load_policy(plain, normalize_actions=True).predict(obs)[0]
     got = load_policy(res, normalize_actions=True).predict(obs)[0]
@@ -100,14 +96,7 @@ def test_residual_rule_and_round_trip(tmp_path):
 def test_bad_residual_fields_are_refused(tmp_path, bad):
     cfg = ReconConfig.paper()
     dim = _ugv_obs(cfg).shape[-1]
-    folder = save_policy(
-        tmp_path / "p",
-        group="ugv",
-        layers=_layers(np.random.default_rng(0), dim, 2),
-        activation="tanh",
-        output="clip",
-        config=cfg,
-    )
+    folder = _save_ugv(tmp_path / "p", _layers(np.random.default_rng(0), dim, 2), cfg)
     meta = json.loads((folder / "policy.json").read_text())
     meta["residual"] = bad
     (folder / "policy.json").write_text(json.dumps(meta))
@@ -169,17 +158,9 @@ def test_gain_mode(tmp_path):
     cfg = ReconConfig.paper()
     obs = _ugv_obs(cfg)
     layers = _layers(np.random.default_rng(2), obs.shape[-1], 2)
-    plain = save_policy(
-        tmp_path / "plain", group="ugv", layers=layers, activation="tanh", output="clip", config=cfg
-    )
-    gain = save_policy(
-        tmp_path / "gain",
-        group="ugv",
-        layers=layers,
-        activation="tanh",
-        output="clip",
-        config=cfg,
-        residual={"reference": "analytic", "scale": 0.5, "mode": "gain"},
+    plain = _save_ugv(tmp_path / "plain", layers, cfg)
+    gain = _save_ugv(
+        tmp_path / "gain", layers, cfg, {"reference": "analytic", "scale": 0.5, "mode": "gain"}
     )
     y = load_policy(plain, normalize_actions=True).predict(obs)[0]
     got = load_policy(gain, normalize_actions=True).predict(obs)[0]
