@@ -39,6 +39,23 @@ def tiny_experiment_config(tmp_path, on_policy: bool = True) -> ExperimentConfig
     return cfg
 
 
+def tiny_experiment(folder, task, algo, **changes):
+    """The task with ``changes`` to its yaml config and a tiny experiment of ``algo`` on it
+    (MLP actor and critic, seed 0, :func:`tiny_experiment_config` saving to ``folder``)."""
+    t = task.get_from_yaml()
+    t.config.update(changes)
+    t = task.get_task(t.config)
+    exp = Experiment(
+        task=t,
+        algorithm_config=algo.get_from_yaml(),
+        model_config=MlpConfig.get_from_yaml(),
+        critic_model_config=MlpConfig.get_from_yaml(),
+        seed=0,
+        config=tiny_experiment_config(folder),
+    )
+    return t, exp
+
+
 def test_tasks_registered_like_benchmarl_tasks():
     for name in ("uav_orbit", "ugv_flock", "team"):
         assert task_config_registry[f"recon/{name}"] is ReconTask[name.upper()]
@@ -61,17 +78,8 @@ def test_tasks_registered_like_benchmarl_tasks():
     ],
 )
 def test_tiny_experiment(tmp_path, task, algo):
-    t = task.get_from_yaml()
-    t.config["episode_steps"] = 3  # episodes end inside the run: partial resets are exercised
-    t = task.get_task(t.config)
-    exp = Experiment(
-        task=t,
-        algorithm_config=algo.get_from_yaml(),
-        model_config=MlpConfig.get_from_yaml(),
-        critic_model_config=MlpConfig.get_from_yaml(),
-        seed=0,
-        config=tiny_experiment_config(tmp_path),
-    )
+    # episodes of 3 steps end inside the run: partial resets are exercised
+    t, exp = tiny_experiment(tmp_path, task, algo, episode_steps=3)
     env = exp.test_env
     assert set(exp.group_map) == set(t.task_config.learners)
     if algo is MappoConfig:
@@ -87,17 +95,9 @@ def test_pettingzoo_backend_is_the_same_task(tmp_path, task):
     SerialEnv slot; the groups, spaces and state are the native env's."""
     specs = {}
     for backend in ("native", "pettingzoo"):
-        t = task.get_from_yaml()
-        t.config.update(episode_steps=3, backend=backend)
-        t = task.get_task(t.config)
         (tmp_path / backend).mkdir()
-        exp = Experiment(
-            task=t,
-            algorithm_config=MappoConfig.get_from_yaml(),
-            model_config=MlpConfig.get_from_yaml(),
-            critic_model_config=MlpConfig.get_from_yaml(),
-            seed=0,
-            config=tiny_experiment_config(tmp_path / backend),
+        t, exp = tiny_experiment(
+            tmp_path / backend, task, MappoConfig, episode_steps=3, backend=backend
         )
         specs[backend] = {
             g: (exp.observation_spec[g, "observation"].shape, exp.action_spec[g, "action"])
