@@ -99,21 +99,40 @@ def uav_body_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-class UAVBodyFrameObservation:
-    """Observation hook: UAVs see :func:`uav_body_features`, UGVs the default observation."""
+class _UAVRowObservation:
+    """Base of the observation hooks that change the UAV row only: UGVs see the default
+    observation, UAVs :meth:`uav_row`, in the Box of :meth:`limits` (float64 spaces, as the
+    hooks return them)."""
+
+    def limits(self, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) of the UAV row."""
+        raise NotImplementedError
+
+    def uav_row(self, world: Any) -> np.ndarray:
+        """The UAV rows (B, M, width) of ``world``."""
+        raise NotImplementedError
 
     def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
         ulo, uhi = ugv_limits(config)
-        alo, ahi = uav_body_limits(config)
+        alo, ahi = self.limits(config)
         return {
             "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
             "uav": spaces.Box(alo, ahi, dtype=np.float64),
         }
 
     def __call__(self, world: Any) -> dict[str, np.ndarray]:
+        return {"ugv": world.ugv_obs, "uav": self.uav_row(world)}
+
+
+class UAVBodyFrameObservation(_UAVRowObservation):
+    """Observation hook: UAVs see :func:`uav_body_features`, UGVs the default observation."""
+
+    def limits(self, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+        return uav_body_limits(config)
+
+    def uav_row(self, world: Any) -> np.ndarray:
         feats = uav_body_features(world.uav_obs, world.config)
-        lo, hi = uav_body_limits(world.config)
-        return {"ugv": world.ugv_obs, "uav": np.clip(feats, lo, hi)}
+        return np.clip(feats, *uav_body_limits(world.config))
 
 
 register_observation("uav_body", UAVBodyFrameObservation)
@@ -173,40 +192,32 @@ def uav_body_delay_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
     return np.clip(np.concatenate((feats, obs[..., D:]), axis=-1), *uav_body_delay_limits(config))
 
 
-def _uav_hook_spaces(config: ReconConfig, uav_limits: Any) -> dict[str, spaces.Box]:
-    """The spaces of a hook that changes the UAV observation only: the default UGV Box and
-    the Box of ``uav_limits(config)`` for the UAVs (float64, as the hooks return them)."""
-    ulo, uhi = ugv_limits(config)
-    alo, ahi = uav_limits(config)
-    return {
-        "ugv": spaces.Box(ulo, uhi, dtype=np.float64),
-        "uav": spaces.Box(alo, ahi, dtype=np.float64),
-    }
+def _delay_row(world: Any) -> np.ndarray:
+    """The ``"uav_delay"`` UAV rows: the default observation, then :func:`pending_features`."""
+    pending = pending_features(world.uav_pending, world.config)
+    return np.concatenate((world.uav_obs, pending), axis=-1)
 
 
-class UAVDelayObservation:
+class UAVDelayObservation(_UAVRowObservation):
     """Observation hook: UAVs see the default observation followed by
     :func:`pending_features` (the commands in flight), UGVs the default observation."""
 
-    def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
-        return _uav_hook_spaces(config, uav_delay_limits)
+    def limits(self, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+        return uav_delay_limits(config)
 
-    def __call__(self, world: Any) -> dict[str, np.ndarray]:
-        pending = pending_features(world.uav_pending, world.config)
-        return {"ugv": world.ugv_obs, "uav": np.concatenate((world.uav_obs, pending), axis=-1)}
+    def uav_row(self, world: Any) -> np.ndarray:
+        return _delay_row(world)
 
 
-class UAVBodyDelayObservation:
+class UAVBodyDelayObservation(_UAVRowObservation):
     """Observation hook: UAVs see :func:`uav_body_features` followed by
     :func:`pending_features` (the commands in flight), UGVs the default observation."""
 
-    def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
-        return _uav_hook_spaces(config, uav_body_delay_limits)
+    def limits(self, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
+        return uav_body_delay_limits(config)
 
-    def __call__(self, world: Any) -> dict[str, np.ndarray]:
-        pending = pending_features(world.uav_pending, world.config)
-        row = np.concatenate((world.uav_obs, pending), axis=-1)
-        return {"ugv": world.ugv_obs, "uav": uav_body_delay_features(row, world.config)}
+    def uav_row(self, world: Any) -> np.ndarray:
+        return uav_body_delay_features(_delay_row(world), world.config)
 
 
 register_observation("uav_delay", UAVDelayObservation)
