@@ -344,36 +344,31 @@ class ReconParallelEnv(ParallelEnv):
             out[g] = group
         return out
 
+    def _by_agent(self, per_group: Iterable[tuple[str, Iterable[Any]]]) -> dict[str, Any]:
+        """{agent: value} of the live agents from (group, a value per agent of the group)."""
+        out: dict[str, Any] = {}
+        for g, values in per_group:
+            out.update(zip(self._names[g], values, strict=True))
+        if len(out) == len(self.agents):
+            return out
+        return {a: out[a] for a in self.agents}
+
     def _agent_obs(self) -> dict[str, np.ndarray]:
         if not self.agents:
             return {}
-        result = {}
-        for g, arr in self._team.api_observations().items():
-            result.update(zip(self._names[g], arr[0], strict=True))
-        if len(result) == len(self.agents):
-            return result
-        return {a: result[a] for a in self.agents}
+        return self._by_agent((g, arr[0]) for g, arr in self._team.api_observations().items())
 
     def _rewards(self) -> dict[str, float]:
         if not self.agents:
             return {}
-        out = {}
-        for g, arr in self._team.rewards().items():
-            out.update(zip(self._names[g], arr[0].tolist(), strict=True))
-        if len(out) == len(self.agents):
-            return out
-        return {a: out[a] for a in self.agents}
+        return self._by_agent((g, arr[0].tolist()) for g, arr in self._team.rewards().items())
 
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
             return {}
         team = self._team
-        metrics, infos = team.metrics(self.learners), {}
-        for g in self.learners:
-            infos.update(zip(self._names[g], agent_infos(team, g, metrics), strict=True))
-        if len(infos) == len(self.agents):
-            return infos
-        return {a: infos[a] for a in self.agents}
+        metrics = team.metrics(self.learners)
+        return self._by_agent((g, agent_infos(team, g, metrics)) for g in self.learners)
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:
