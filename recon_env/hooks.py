@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
@@ -264,8 +264,27 @@ class OnBoardObservation:
 
 
 # ---------------------------------------------------------------------- reward hooks
+class _PackedReward:
+    """Base of the built-in reward hooks: the fields named by ``PARAMS`` are the weights the
+    kernels take, in their order; ``shared`` (a field where a hook has one) pays the group
+    mean."""
+
+    PARAMS: ClassVar[tuple[str, ...]] = ()
+    shared = False
+
+    def weights(self) -> np.ndarray:
+        """The weights packed for the kernels (the fields named by ``PARAMS``)."""
+        return np.array([getattr(self, name) for name in self.PARAMS], dtype=np.float64)
+
+    def finish(self, r: np.ndarray) -> np.ndarray:
+        """The per-agent rewards (B, n) as paid: the group mean with ``shared``."""
+        if self.shared and r.shape[1]:
+            return np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
+        return r
+
+
 @dataclass(frozen=True)
-class UAVOrbitReward:
+class UAVOrbitReward(_PackedReward):
     """UAV reward per step: -(w_radius |radius error| [1/m] + w_near_miss 1[sep < near_miss_radius]
     + w_collision 1[sep < collision_radius] + w_effort |omega| / omega_max).
 
@@ -280,16 +299,7 @@ class UAVOrbitReward:
     near_miss_radius: float = 0.1
     collision_radius: float = 0.02
     shared: bool = False
-
-    def weights(self) -> np.ndarray:
-        """The weights packed for the kernels (:data:`recon_env.kernels.UAV_REWARD_PARAMS`)."""
-        return np.array([getattr(self, name) for name in kn.UAV_REWARD_PARAMS], dtype=np.float64)
-
-    def finish(self, r: np.ndarray) -> np.ndarray:
-        """The per-UAV rewards (B, M) as paid: the group mean with ``shared``."""
-        if self.shared and r.shape[1]:
-            return np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
-        return r
+    PARAMS: ClassVar[tuple[str, ...]] = kn.UAV_REWARD_PARAMS
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         err, sep = world.uav_radius_error(), world.uav_separation()
@@ -303,7 +313,7 @@ class UAVOrbitReward:
 
 
 @dataclass(frozen=True)
-class ShapedUAVReward:
+class ShapedUAVReward(_PackedReward):
     """UAV reward per step with shaping terms (registered reward ``"uav_shaped"``, the one the
     shipped SB3 recipe trains on):
 
@@ -331,14 +341,7 @@ class ShapedUAVReward:
     near_miss_radius: float = 0.1
     collision_radius: float = 0.02
     on_orbit_tolerance: float = 0.05
-
-    def weights(self) -> np.ndarray:
-        """The weights packed for the kernels (:data:`recon_env.kernels.SHAPED_REWARD_PARAMS`)."""
-        return np.array([getattr(self, name) for name in kn.SHAPED_REWARD_PARAMS], dtype=np.float64)
-
-    def finish(self, r: np.ndarray) -> np.ndarray:
-        """The per-UAV rewards (B, M) as paid."""
-        return r
+    PARAMS: ClassVar[tuple[str, ...]] = kn.SHAPED_REWARD_PARAMS
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         cfg = world.config
@@ -354,7 +357,7 @@ class ShapedUAVReward:
 
 
 @dataclass(frozen=True)
-class UGVFlockReward:
+class UGVFlockReward(_PackedReward):
     """UGV reward per step: -(w_velocity ||u_i - mean_{j in N_i} u_j|| [s/m]
     + w_distance mean_{j in N_i} | ||r_i - r_j|| - r_d | [1/m] + w_collision 1[min_j
     ||r_i - r_j|| < collision_radius]), on true states. ``shared=True`` pays the team mean.
@@ -365,16 +368,7 @@ class UGVFlockReward:
     w_collision: float = 10.0
     collision_radius: float = 0.05
     shared: bool = False
-
-    def weights(self) -> np.ndarray:
-        """The weights packed for the kernels (:data:`recon_env.kernels.UGV_REWARD_PARAMS`)."""
-        return np.array([getattr(self, name) for name in kn.UGV_REWARD_PARAMS], dtype=np.float64)
-
-    def finish(self, r: np.ndarray) -> np.ndarray:
-        """The per-UGV rewards (B, N) as paid: the team mean with ``shared``."""
-        if self.shared:
-            return np.broadcast_to(r.mean(axis=1, keepdims=True), r.shape)
-        return r
+    PARAMS: ClassVar[tuple[str, ...]] = kn.UGV_REWARD_PARAMS
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         vel_err, dist_err = world.ugv_flock_errors()
@@ -438,13 +432,18 @@ def register_reward(name: str, factory: Callable[[], Any]) -> None:
     REWARDS[name] = factory
 
 
+def _registered(what: str, registry: Mapping[str, Callable[[], Any]], name: str) -> Any:
+    """``registry[name]()``; ValueError naming ``what`` and the known names when unknown."""
+    if name not in registry:
+        raise ValueError(f"{what}: unknown name {name!r}; known: {sorted(registry)}")
+    return registry[name]()
+
+
 def resolve_observation_fn(obj: Any) -> Any:
     if obj is None:
         return OnBoardObservation()
     if isinstance(obj, str):
-        if obj not in OBSERVATIONS:
-            raise ValueError(f"observation_fn: unknown name {obj!r}; known: {sorted(OBSERVATIONS)}")
-        return OBSERVATIONS[obj]()
+        return _registered("observation_fn", OBSERVATIONS, obj)
     if not (callable(obj) and callable(getattr(obj, "spaces", None))):
         raise TypeError(
             "observation_fn must be a registered name or an object with spaces(config) and "
@@ -457,9 +456,7 @@ def resolve_reward_fn(obj: Any) -> Any:
     if obj is None:
         return TeamReward()
     if isinstance(obj, str):
-        if obj not in REWARDS:
-            raise ValueError(f"reward_fn: unknown name {obj!r}; known: {sorted(REWARDS)}")
-        return REWARDS[obj]()
+        return _registered("reward_fn", REWARDS, obj)
     if not callable(obj):
         raise TypeError(f"reward_fn must be a registered name or a callable, got {obj!r}")
     return obj
