@@ -40,7 +40,7 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from operator import attrgetter
-from typing import ClassVar, NamedTuple
+from typing import ClassVar, NamedTuple, TypeAlias
 
 import numpy as np
 
@@ -388,6 +388,13 @@ class FusedOutputs(NamedTuple):
     uav_w: np.ndarray  # UAV reward weights (recon_env.kernels.UAV_REWARD_PARAMS)
 
 
+#: The arguments of a reset (:meth:`ReconCore.reset`): one generator per environment reset,
+#: optional per-environment initial-state dicts, the environments to reset (None: all).
+Rngs: TypeAlias = Sequence[np.random.Generator]
+InitialStates: TypeAlias = Sequence[Mapping[str, object] | None] | None
+EnvIds: TypeAlias = Sequence[int] | np.ndarray | None
+
+
 class ReconCore:
     """Batched state and dynamics of B independent environments of one configuration.
 
@@ -460,10 +467,7 @@ class ReconCore:
 
     # ------------------------------------------------------------------ reset
     def reset(
-        self,
-        rngs: Sequence[np.random.Generator],
-        initial_states: Sequence[Mapping[str, object] | None] | None = None,
-        env_ids: Sequence[int] | np.ndarray | None = None,
+        self, rngs: Rngs, initial_states: InitialStates = None, env_ids: EnvIds = None
     ) -> None:
         """Draw (or take) the initial state of environments and broadcast their k = 0.
 
@@ -565,7 +569,7 @@ class ReconCore:
         self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
-    def _fault_state(self, rngs: Sequence[np.random.Generator], n: int) -> dict:
+    def _fault_state(self, rngs: Rngs, n: int) -> dict:
         """Per-environment fault draws (docs/faults.md), after the initial-state draws.
 
         Nothing is drawn when every fault is off, so the fault-free model is untouched.

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from recon_env.config import ReconConfig
-from recon_env.core import ReconCore
+from recon_env.core import InitialStates, ReconCore
 
 
 @dataclass(frozen=True)
@@ -136,7 +136,7 @@ def run_policies(
     seeds: Sequence[int | None],
     policies: Mapping[str, Any] | None = None,
     steps: int | None = None,
-    initial_states: Sequence[Mapping[str, object] | None] | None = None,
+    initial_states: InitialStates = None,
     progress: bool | Callable[[int], None] = False,
     reward_fn: Any = None,
     observation_fn: Any = None,
@@ -260,7 +260,7 @@ def simulate_batch(
     *,
     seeds: Sequence[int | None],
     steps: int | None = None,
-    initial_states: Sequence[Mapping[str, object] | None] | None = None,
+    initial_states: InitialStates = None,
     progress: bool | Callable[[int], None] = False,
 ) -> list[Rollout]:
     """Run ``len(seeds)`` reference-controller episodes together (B = len(seeds)).

@@ -23,7 +23,7 @@ from recon_env import kernels as kn
 from recon_env.body_frame import UAVBodyFrameObservation
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
-from recon_env.core import FusedOutputs, ReconCore
+from recon_env.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs
 from recon_env.hooks import (
     GROUPS,
     OnBoardObservation,
@@ -336,10 +336,7 @@ class BatchedTeam:
 
     # ------------------------------------------------------------------ episode
     def reset(
-        self,
-        rngs: Sequence[np.random.Generator],
-        initial_states: Sequence[Mapping[str, object] | None] | None = None,
-        env_ids: Sequence[int] | np.ndarray | None = None,
+        self, rngs: Rngs, initial_states: InitialStates = None, env_ids: EnvIds = None
     ) -> None:
         """Reset all environments, or those in ``env_ids`` (see :meth:`ReconCore.reset`)."""
         B, N, M = self.B, self.config.n_ugv, self.config.n_uav
