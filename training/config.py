@@ -7,7 +7,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, NoReturn, Self
 
 from recon_env.config import ReconConfig
 from recon_env.policy_file import config_from_json
@@ -54,6 +54,18 @@ class JsonConfig:
 
     def replace(self, **changes: Any) -> Self:
         return dataclasses.replace(self, **changes)
+
+    def _fail(self, name: str, reason: str) -> NoReturn:
+        """The ValueError of a bad field: ``Class.name: reason``."""
+        raise ValueError(f"{type(self).__name__}.{name}: {reason}")
+
+    def _check_ints(self, names: tuple[str, ...], minimum: int) -> None:
+        """:meth:`_fail` for the first field of ``names`` that is not an int >= ``minimum``
+        (a bool is not one)."""
+        for name in names:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
+                self._fail(name, f"must be an int >= {minimum}, got {v!r}")
 
 
 def run_fields(config: str | Path | None, resume: str | Path | None) -> dict[str, Any]:
@@ -152,21 +164,13 @@ class TrainConfig(JsonConfig):
     progress_bar: bool = True
 
     def __post_init__(self) -> None:
-        def fail(name: str, reason: str) -> None:
-            raise ValueError(f"TrainConfig.{name}: {reason}")
-
+        fail = self._fail
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}, got {self.algo!r}")
         if self.group not in GROUP_NAMES:
             fail("group", f"one of {GROUP_NAMES}, got {self.group!r}")
-        for name in ("total_timesteps", "n_envs", "torch_threads", "n_steps", "batch_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                fail(name, f"must be an int >= 1, got {v!r}")
-        for name in ("eval_freq", "checkpoint_freq", "seed", "learning_starts"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                fail(name, f"must be an int >= 0, got {v!r}")
+        self._check_ints(("total_timesteps", "n_envs", "torch_threads", "n_steps", "batch_size"), 1)
+        self._check_ints(("eval_freq", "checkpoint_freq", "seed", "learning_starts"), 0)
         if not (0.0 < self.gamma <= 1.0):
             fail("gamma", f"must be in (0, 1], got {self.gamma}")
         if not (math.isfinite(self.learning_rate) and self.learning_rate > 0):

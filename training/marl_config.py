@@ -102,30 +102,21 @@ class MarlConfig(JsonConfig):
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
-        def fail(name: str, reason: str) -> None:
-            raise ValueError(f"MarlConfig.{name}: {reason}")
-
+        fail = self._fail
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}, got {self.algo!r}")
         groups = (self.groups,) if isinstance(self.groups, str) else tuple(self.groups)
         if not groups or any(g not in GROUPS for g in groups) or len(set(groups)) != len(groups):
             fail("groups", f"one or both of {GROUPS}, without repeats, got {self.groups!r}")
         object.__setattr__(self, "groups", tuple(g for g in GROUPS if g in groups))
-        for name in ("total_frames", "n_envs", "rollout_steps", "torch_threads", "n_epochs"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                fail(name, f"must be an int >= 1, got {v!r}")
+        self._check_ints(
+            ("total_frames", "n_envs", "rollout_steps", "torch_threads", "n_epochs"), 1
+        )
         nt = self.numba_threads
         if nt is not None and (isinstance(nt, bool) or not isinstance(nt, int) or nt < 1):
             fail("numba_threads", f"None or an int >= 1, got {nt!r}")
-        for name in ("minibatch_size",):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                fail(name, f"must be an int >= 1, got {v!r}")
-        for name in ("seed", "eval_every", "checkpoint_every"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                fail(name, f"must be an int >= 0, got {v!r}")
+        self._check_ints(("minibatch_size",), 1)
+        self._check_ints(("seed", "eval_every", "checkpoint_every"), 0)
         for name, lo, hi in (
             ("gamma", 0.0, 1.0),
             ("gae_lambda", 0.0, 1.0),
