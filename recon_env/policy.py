@@ -4,7 +4,8 @@ The reference controllers (:mod:`recon_env.controllers`), the trained networks
 (:class:`recon_env.policy_file.MLPPolicy`) and RLlib modules
 (:class:`recon_env.rllib.RLlibModulePolicy`) are all :class:`Policy`: SB3's ``predict``
 signature over one observation (D,) or a batch (..., D), stateless and deterministic, and
-``policy(obs)`` for the actions alone. A subclass writes :meth:`Policy._actions`.
+``policy(obs)`` for the actions alone. A subclass writes :meth:`Policy._actions`, or a
+wrapper :meth:`Policy._predict` (the safety shield :class:`recon_env.shield.UAVShield`).
 """
 
 from __future__ import annotations
@@ -36,20 +37,26 @@ class Policy:
         """Actions (..., A) for the observations (..., D) as an array."""
         raise NotImplementedError
 
+    def _predict(self, obs: np.ndarray, *sb3: Any) -> tuple[np.ndarray, Any]:
+        """(actions, state) for the observations ``obs``; ``sb3`` is (state, episode_start,
+        deterministic), unused here (a wrapper such as :class:`recon_env.shield.UAVShield`
+        hands them to the policy it wraps)."""
+        return self._actions(obs), None
+
     def predict(
         self,
         observation: np.ndarray,
         state: Any = None,
         episode_start: np.ndarray | None = None,
         deterministic: bool = True,
-    ) -> tuple[np.ndarray, None]:
+    ) -> tuple[np.ndarray, Any]:
         """Actions for one observation (D,) or a batch (..., D).
 
         Returns (actions, None), the SB3 convention; ``state``, ``episode_start`` and
         ``deterministic`` are accepted for it and unused (the policy is stateless and
-        deterministic).
+        deterministic; a wrapper returns the wrapped policy's state).
         """
-        return self._actions(np.asarray(observation)), None
+        return self._predict(np.asarray(observation), state, episode_start, deterministic)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.predict(obs)[0]

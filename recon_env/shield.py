@@ -40,6 +40,7 @@ from recon_env.body_frame import DELAY_WIDTH
 from recon_env.config import ReconConfig
 from recon_env.core import broadcast_rows
 from recon_env.observations import uav_layout
+from recon_env.policy import Policy
 
 
 def avoidance(
@@ -74,7 +75,7 @@ def avoidance(
     return omega.reshape(lead), active.reshape(lead)
 
 
-class UAVShield:
+class UAVShield(Policy):
     """``policy`` with the M13/M16 avoidance law switched in while a collision is imminent.
 
     Parameters
@@ -154,21 +155,14 @@ class UAVShield:
             omega_max=cfg.omega_max, tau_h=self.tau_h, d_safe=self.d_safe, trigger=self.trigger,
         )  # fmt: skip
 
-    def predict(
-        self,
-        observation: np.ndarray,
-        state: Any = None,
-        episode_start: np.ndarray | None = None,
-        deterministic: bool = True,
-    ) -> tuple[np.ndarray, Any]:
-        """The wrapped policy's actions, replaced by omega_ca where a collision is imminent.
-
-        Returns (actions (..., 1), the wrapped policy's state)."""
-        obs = np.asarray(observation)
+    def _predict(self, obs: np.ndarray, *sb3: Any) -> tuple[np.ndarray, Any]:
+        """The wrapped policy's actions, replaced by omega_ca where a collision is imminent:
+        (actions (..., 1), the wrapped policy's state); ``sb3`` (state, episode_start,
+        deterministic) goes to the wrapped policy's ``predict``."""
         if callable(getattr(self.policy, "predict", None)):
-            act, state = self.policy.predict(obs, state, episode_start, deterministic)
+            act, state = self.policy.predict(obs, *sb3)
         else:
-            act = self.policy(obs)
+            act, state = self.policy(obs), sb3[0]
         act = np.asarray(act)
         dtype = act.dtype if np.issubdtype(act.dtype, np.floating) else np.float32
         act = act.astype(dtype).reshape(*obs.shape[:-1], 1)
@@ -178,9 +172,6 @@ class UAVShield:
         self.last_active = active
         out = np.where(active[..., None], omega_ca[..., None].astype(dtype), act)
         return out, state
-
-    def __call__(self, observation: np.ndarray) -> np.ndarray:
-        return self.predict(observation)[0]
 
 
 def shielded(policy: Any, config: ReconConfig | None = None, **trigger: Any) -> UAVShield:
