@@ -8,28 +8,8 @@ import math
 import numba
 import numpy as np
 
+from recon_env.kernels import params as kp
 from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
-from recon_env.kernels.params import (
-    I_COMP,
-    I_CPA,
-    I_OWN_CURRENT,
-    O_UAV_BODY,
-    O_UAV_OBS,
-    O_UAV_REWARD,
-    O_UAV_SHAPED,
-    O_UGV_AUTOPILOT,
-    O_UGV_OBS,
-    O_UGV_REWARD,
-    P_OMEGA_MAX,
-    P_RC,
-    P_RD,
-    P_T,
-    P_V,
-    UAV_BODY_OWN,
-    UAV_BODY_SLOT,
-    uav_offsets,
-    ugv_offsets,
-)
 from recon_env.kernels.rows import (
     headings_cs,
     uav_body_row,
@@ -214,14 +194,14 @@ def team_outputs_kernel(
     :func:`uav_terms1`."""
     B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
     S, J, G = in_force.shape[2], max(M - 1, 0), deg.shape[0]
-    o_age = ugv_offsets(S)[3]
-    comp, own_current, cpa = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_CPA] != 0
-    V, R_c, omega_max = prm[P_V], prm[P_RC], prm[P_OMEGA_MAX]
-    step = V * prm[P_T]
-    body, shaped = flags[O_UAV_BODY] != 0, flags[O_UAV_SHAPED] != 0
+    o_age = kp.ugv_offsets(S)[3]
+    comp, own_current, cpa = ip[kp.I_COMP] != 0, ip[kp.I_OWN_CURRENT] != 0, ip[kp.I_CPA] != 0
+    V, R_c, omega_max = prm[kp.P_V], prm[kp.P_RC], prm[kp.P_OMEGA_MAX]
+    step = V * prm[kp.P_T]
+    body, shaped = flags[kp.O_UAV_BODY] != 0, flags[kp.O_UAV_SHAPED] != 0
     for c in numba.prange(_chunks(B)):
-        urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
-        brow = np.empty(UAV_BODY_OWN + UAV_BODY_SLOT * J)
+        urow, arow = np.empty(kp.ugv_offsets(S)[5]), np.empty(kp.uav_offsets(J)[3])
+        brow = np.empty(kp.UAV_BODY_OWN + kp.UAV_BODY_SLOT * J)
         cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
@@ -232,7 +212,7 @@ def team_outputs_kernel(
                     b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
                     mu_f, vv_f, mask, prm, cpa,
                 )  # fmt: skip
-                if flags[O_UAV_OBS]:
+                if flags[kp.O_UAV_OBS]:
                     uav_row(arow, b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
                             d, V, R_c)  # fmt: skip
                     if body:
@@ -240,10 +220,10 @@ def team_outputs_kernel(
                         clip_row(uav_obs[b, m], brow, uav_low, uav_high)
                     else:
                         clip_row(uav_obs[b, m], arow, uav_low, uav_high)
-                if flags[O_UAV_OBS] or flags[O_UAV_REWARD]:
+                if flags[kp.O_UAV_OBS] or flags[kp.O_UAV_REWARD]:
                     err, sep = uav_terms1(uav_pos, chat, d, b, m)
                     uav_terms[0, b, m], uav_terms[1, b, m] = err, sep
-                    if flags[O_UAV_REWARD] and shaped:
+                    if flags[kp.O_UAV_REWARD] and shaped:
                         rate = uav_radial_rate1(
                             uav_pos[b, m, 0] - chat[b, 0], uav_pos[b, m, 1] - chat[b, 1],
                             uav_prev_pos[b, m, 0] - prev_chat[b, 0],
@@ -251,26 +231,26 @@ def team_outputs_kernel(
                         )  # fmt: skip
                         uav_reward[b, m] = uav_shaped_reward1(err, sep, rate, uav_omega[b, m],
                                                               uav_w, omega_max)  # fmt: skip
-                    elif flags[O_UAV_REWARD]:
+                    elif flags[kp.O_UAV_REWARD]:
                         uav_reward[b, m] = uav_orbit_reward1(err, sep, uav_omega[b, m], uav_w,
                                                              omega_max)  # fmt: skip
             tx, ty = team_mean_velocity(vel, b)
             for i in range(N):
-                if flags[O_UGV_AUTOPILOT]:
+                if flags[kp.O_UGV_AUTOPILOT]:
                     ugv_ref[b, i, 0], ugv_ref[b, i, 1] = ugv_accel_state(
                         b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg,
                         own_current, prm, comp,
                     )  # fmt: skip
-                if flags[O_UGV_OBS]:
+                if flags[kp.O_UGV_OBS]:
                     ugv_row(urow, b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp,
                             in_force, deg, own_current)  # fmt: skip
                     for q in range(S):
                         ugv_ages[b, i, q] = np.int64(urow[o_age + q])
                     clip_row(ugv_obs[b, i], urow, ugv_low, ugv_high)
-                if not (flags[O_UGV_OBS] or flags[O_UGV_REWARD]):
+                if not (flags[kp.O_UGV_OBS] or flags[kp.O_UGV_REWARD]):
                     continue
-                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[P_RD], b, gb, i, tx, ty)
+                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[kp.P_RD], b, gb, i, tx, ty)
                 ugv_terms[0, b, i], ugv_terms[1, b, i] = ve, de
                 ugv_terms[2, b, i], ugv_terms[3, b, i] = sep, te
-                if flags[O_UGV_REWARD]:
+                if flags[kp.O_UGV_REWARD]:
                     ugv_reward[b, i] = ugv_flock_reward1(ve, de, sep, ugv_w)
