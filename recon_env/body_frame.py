@@ -151,16 +151,27 @@ def check_delay_window(config: ReconConfig, what: str = "the delay-aware observa
         )
 
 
-def pending_features(pending: np.ndarray, config: ReconConfig) -> np.ndarray:
-    """(..., M, L) commands in flight [rad/s] (``World.uav_pending``) -> (..., M,
+def pending_features(
+    pending: np.ndarray, config: ReconConfig, latency: np.ndarray | None = None
+) -> np.ndarray:
+    """(..., M, W) commands in flight [rad/s] (``World.uav_pending``) -> (..., M,
     :data:`DELAY_WIDTH`): slot j the one flown j steps from now / omega_max (0 for j >= L),
-    then L / DELAY_WINDOW."""
+    then L / DELAY_WINDOW. latency: (...) the latency L of each environment
+    (``World.uav_latency``; columns L..W-1 of ``pending`` hold 0); None: L = W."""
     check_delay_window(config)
     pending = np.asarray(pending, dtype=np.float64)
-    L = pending.shape[-1]
+    W = pending.shape[-1]
+    if W > DELAY_WINDOW:
+        raise ValueError(
+            f"the delay-aware observation: {W} commands in flight (the largest latency) are "
+            f"above the {DELAY_WINDOW} it shows"
+        )
     out = np.zeros((*pending.shape[:-1], DELAY_WIDTH))
-    out[..., :L] = pending / config.omega_max
-    out[..., DELAY_WINDOW] = L / DELAY_WINDOW
+    out[..., :W] = pending / config.omega_max
+    if latency is None:
+        out[..., DELAY_WINDOW] = W / DELAY_WINDOW
+    else:
+        out[..., DELAY_WINDOW] = np.asarray(latency)[..., None] / DELAY_WINDOW
     return out
 
 
@@ -194,7 +205,7 @@ def uav_body_delay_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
 
 def _delay_row(world: Any) -> np.ndarray:
     """The ``"uav_delay"`` UAV rows: the default observation, then :func:`pending_features`."""
-    pending = pending_features(world.uav_pending, world.config)
+    pending = pending_features(world.uav_pending, world.config, world.uav_latency)
     return np.concatenate((world.uav_obs, pending), axis=-1)
 
 

@@ -4,20 +4,31 @@ forgetting), UAV loss and the UGV graph, drawn from a seed like every other draw
 
 :class:`ConditionDistribution` is frozen and validated at construction;
 ``dist.draw(seed, base_config)`` is a pure function of the seed (an int or a
-``numpy.random.SeedSequence``) and returns ``base_config`` with the drawn fields replaced.
+``numpy.random.SeedSequence``) and returns ``base_config`` with the drawn fields replaced
+(``draw_conditions``: all but the graph; ``draw_graph``: the graph alone).
 Sixteen uniforms are drawn in a fixed order whatever the distribution's settings
 (:data:`DRAWS`), so a field's draw never depends on the other fields' probabilities.
-:func:`episode_seed` is the seed of the conditions of episode e of batch b of a training run
-seeded s: ``SeedSequence(s, spawn_key=(CONDITIONS_STREAM, b, e))``.
 
-Limitation: the conditions are drawn **per batch**: the B environments of one
-:class:`recon_env.team.BatchedTeam` share one configuration (the kernels take one packed
-configuration per batch), and a batch is rebuilt with the next draw at an episode boundary
-(``training.marl``'s ``conditions``). What varies inside a batch is what already did: the
-initial states, the fault keys, the failure and loss steps. Environment b of a batch is the
-same as its seed alone in the drawn configuration, bit for bit (tested). Per-environment
-conditions inside one batch would need per-environment packed parameters in the kernels
-(``prm``/``ip`` with a leading axis G = 1 or B, like the graph arrays).
+**Per environment and episode** (:class:`EnvConditions`, given to
+:class:`recon_env.team.BatchedTeam` as ``conditions=``): at every reset of environment b of a
+batch, auto-resets included, the conditions of its episode e (its e-th reset) are drawn from
+:func:`env_episode_seed` ``(s, batch, b, e) = SeedSequence(s, spawn_key=(CONDITIONS_STREAM,
+*batch, b, e))`` and written into its row of the per-environment packed configuration
+(:attr:`recon_env.core.ReconCore.env_prm` / ``env_ip``, read by the step kernels): the
+latency, the loss, the bursts, the jamming, the failures and the UAV loss
+(:data:`CONDITION_FIELDS`) vary inside one batch. Environment b is the same as
+a batch of one in its drawn configuration with the same generator, bit for bit, and for
+every thread count (tested). The commands in flight are sized by the largest latency of the
+distribution (:attr:`EnvConditions.max_latency`; an environment of latency L uses the first L
+columns, ``World.uav_latency`` gives L).
+
+What cannot vary inside one batch varies across batches: the graph (its slot tables and the
+observation widths are the batch's) and the shapes (n_ugv, n_uav). ``training.marl`` draws
+the graph of a batch with :meth:`ConditionDistribution.draw_graph` from
+:func:`episode_seed` ``(s, seed_offset, r) = SeedSequence(s, spawn_key=(CONDITIONS_STREAM,
+seed_offset, r))`` and rebuilds the batch with the next draw r + 1 when all its episodes end
+together (with one graph the batch is never rebuilt). :func:`episode_seed` with ``dist.draw``
+is also the whole draw of one batch per episode (every environment sharing it).
 
 A policy trained across latencies needs an observation of one width for all of them: the
 delay-aware observations of :mod:`recon_env.body_frame` (a fixed window of 5 commands in
@@ -27,8 +38,10 @@ learner trains on one graph (``graphs=("complete",)``).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from operator import attrgetter
 from typing import Any
 
 import numpy as np
@@ -36,6 +49,17 @@ import numpy as np
 from recon_env.config import GRAPHS, MAX_ACTUATION_LATENCY, ReconConfig
 
 CONDITIONS_STREAM = 0x434F4E44  # "COND": spawn key of the conditions' streams
+#: The fields of a configuration that may differ between the environments of one batch: the
+#: actuation latency and the fault models of docs/faults.md, packed per environment
+#: (:attr:`recon_env.core.ReconCore.env_prm`, ``env_ip``) and read by the step kernels only.
+CONDITION_FIELDS = (
+    "actuation_latency", "packet_loss", "burst_p_enter", "burst_p_exit", "burst_loss",
+    "jammed_ugv", "ugv_failure", "ugv_failure_step", "forget_after", "uav_lost", "uav_lost_step",
+)  # fmt: skip
+_MODEL_FIELDS = tuple(
+    f.name for f in dataclasses.fields(ReconConfig) if f.init and f.name not in CONDITION_FIELDS
+)
+_model_key = attrgetter(*_MODEL_FIELDS)  # the fields shared by a batch, in one C call
 #: The uniforms of one draw, in order (one each, drawn whatever the settings).
 DRAWS = (
     "latency", "packet_loss", "burst", "burst_loss", "burst_p_enter", "burst_p_exit",
@@ -183,10 +207,28 @@ class ConditionDistribution:
 
     def draw(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> ReconConfig:
         """``config`` with the conditions drawn from ``seed`` (a pure function of the seed)."""
+        return config.replace(**self._graph_fields(self.overrides(seed, config), config))
+
+    def draw_conditions(
+        self, seed: int | np.random.SeedSequence, config: ReconConfig
+    ) -> ReconConfig:
+        """``config`` with everything but the graph drawn from ``seed`` (the fields that may
+        vary between the environments of a batch, :data:`CONDITION_FIELDS`):
+        :meth:`draw`'s values, ``config``'s graph."""
         over = self.overrides(seed, config)
+        del over["graph"]
+        return config.replace(**over)
+
+    def draw_graph(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> ReconConfig:
+        """``config`` with the graph drawn from ``seed`` (:meth:`draw`'s), the rest kept."""
+        over = self.overrides(seed, config)
+        return config.replace(**self._graph_fields({"graph": over["graph"]}, config))
+
+    @staticmethod
+    def _graph_fields(over: dict, config: ReconConfig) -> dict:
         if over["graph"] == "knearest":
             over["knn_k"] = min(config.knn_k, config.n_ugv - 1)
-        return config.replace(**over)
+        return over
 
 
 def episode_seed(seed: int, batch: int = 0, episode: int = 0) -> np.random.SeedSequence:
@@ -195,6 +237,94 @@ def episode_seed(seed: int, batch: int = 0, episode: int = 0) -> np.random.SeedS
     return np.random.SeedSequence(
         int(seed), spawn_key=(CONDITIONS_STREAM, int(batch), int(episode))
     )
+
+
+def env_episode_seed(
+    seed: int, batch: int | tuple[int, ...], env: int, episode: int
+) -> np.random.SeedSequence:
+    """The seed of the conditions of episode ``episode`` of environment ``env`` of batch
+    ``batch`` (an int or a tuple of ints) of a run seeded ``seed``:
+    ``SeedSequence(seed, spawn_key=(CONDITIONS_STREAM, *batch, env, episode))``."""
+    key = (batch,) if isinstance(batch, int | np.integer) else tuple(batch)
+    return np.random.SeedSequence(
+        int(seed), spawn_key=(CONDITIONS_STREAM, *map(int, key), int(env), int(episode))
+    )
+
+
+@dataclass(frozen=True)
+class EnvConditions:
+    """Conditions drawn per environment and episode inside one batch (see the module doc):
+    :class:`recon_env.team.BatchedTeam` ``(config, B, conditions=EnvConditions(dist, seed,
+    batch))`` draws episode e of environment b from ``env_episode_seed(seed, batch, b, e)``
+    at each of its resets, over ``config`` (whose graph the batch keeps).
+
+    distribution: a :class:`ConditionDistribution` (or a dict of its fields).
+    seed: the run's seed (an int >= 0). batch: an int or a tuple of ints >= 0 naming the
+        batch in the run (two batches of a run with the same key draw the same conditions).
+    """
+
+    distribution: ConditionDistribution
+    seed: int = 0
+    batch: int | tuple[int, ...] = 0
+
+    def __post_init__(self) -> None:
+        dist = as_distribution(self.distribution)
+        if dist is None:
+            raise TypeError("EnvConditions.distribution: a ConditionDistribution, got None")
+        object.__setattr__(self, "distribution", dist)
+        seed = self.seed
+        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+            raise ValueError(f"EnvConditions.seed: must be an int >= 0, got {seed!r}")
+        object.__setattr__(self, "seed", int(seed))
+        key = (self.batch,) if isinstance(self.batch, int | np.integer) else self.batch
+        try:
+            key = tuple(key)
+        except TypeError:
+            key = (None,)
+        if not key or any(
+            isinstance(x, bool) or not isinstance(x, int | np.integer) or x < 0 for x in key
+        ):
+            raise ValueError(
+                f"EnvConditions.batch: an int or a tuple of ints >= 0, got {self.batch!r}"
+            )
+        object.__setattr__(self, "batch", int(key[0]) if len(key) == 1 else tuple(map(int, key)))
+
+    @property
+    def max_latency(self) -> int:
+        """The largest actuation latency drawn (the width of the commands in flight)."""
+        return max(self.distribution.latency)
+
+    def seed_of(self, env: int, episode: int) -> np.random.SeedSequence:
+        """:func:`env_episode_seed` of episode ``episode`` of environment ``env``."""
+        return env_episode_seed(self.seed, self.batch, env, episode)
+
+    def draw(self, env: int, episode: int, config: ReconConfig) -> ReconConfig:
+        """The configuration of episode ``episode`` of environment ``env``: ``config`` with
+        the conditions drawn (:meth:`ConditionDistribution.draw_conditions`)."""
+        return self.distribution.draw_conditions(self.seed_of(env, episode), config)
+
+
+def check_env_config(
+    base: ReconConfig, cfg: ReconConfig, max_latency: int, what: str = "config"
+) -> None:
+    """ValueError unless ``cfg`` is ``base`` with other :data:`CONDITION_FIELDS` only (what
+    may vary inside one batch) and a latency of at most ``max_latency``."""
+    if not isinstance(cfg, ReconConfig):
+        raise TypeError(f"{what} must be a ReconConfig, got {type(cfg).__name__}")
+    if cfg is base or _model_key(cfg) == _model_key(base):
+        if cfg.actuation_latency <= max_latency:
+            return
+        raise ValueError(
+            f"{what}.actuation_latency: {cfg.actuation_latency} is above the batch's "
+            f"max_latency {max_latency}"
+        )
+    for name in _MODEL_FIELDS:
+        if getattr(cfg, name) != getattr(base, name):
+            raise ValueError(
+                f"{what}.{name}: {getattr(cfg, name)!r} differs from the batch's "
+                f"{getattr(base, name)!r}; only {', '.join(CONDITION_FIELDS)} may vary between "
+                "the environments of a batch"
+            )
 
 
 def as_distribution(value: Any) -> ConditionDistribution | None:
@@ -211,8 +341,12 @@ def as_distribution(value: Any) -> ConditionDistribution | None:
 
 __all__ = [
     "CONDITIONS_STREAM",
+    "CONDITION_FIELDS",
     "DRAWS",
     "ConditionDistribution",
+    "EnvConditions",
     "as_distribution",
+    "check_env_config",
+    "env_episode_seed",
     "episode_seed",
 ]

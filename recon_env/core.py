@@ -46,7 +46,8 @@ import numpy as np
 
 from recon_env import graph as _graph
 from recon_env import kernels as kn
-from recon_env.config import ReconConfig
+from recon_env.conditions import check_env_config
+from recon_env.config import MAX_ACTUATION_LATENCY, ReconConfig
 
 _MAX_REDRAWS = 100_000
 
@@ -402,6 +403,12 @@ class ReconCore:
     ----------
     config: the model (docs/model.md).
     batch_size: number B of environments stepped together.
+    per_env_conditions: :meth:`reset` takes each environment's configuration (``configs``:
+        other latency and faults, :mod:`recon_env.conditions`), packed into its row of
+        ``env_prm`` / ``env_ip`` (G = B rows; else G = 1); environment b runs exactly as a
+        batch of one with its configuration (tested).
+    max_latency: the width W >= every latency of the commands in flight ``uav_pending``
+        (B, M, W) (default ``config.actuation_latency``); latency L uses the first L columns.
     """
 
     # Arrays of the state, each with the environment as its leading axis (the graph arrays
@@ -433,28 +440,58 @@ class ReconCore:
     UAV_TABLE = ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp")  # the UAVs' TDMA table
     ACTUATION = ("uav_pending",)  # commands waiting to be applied (actuation_latency)
     FAULTS = ("ugv_alive", "channel_bad", "fault_key", "ugv_fail_at", "uav_lost_at")
-    PARAMS = ("prm", "ip")  # the configuration packed (kernel_params)
+    PARAMS = ("prm", "ip")  # the batch's configuration packed (kernel_params)
+    # the configuration of each environment packed, (G, ...): G = B with per-environment
+    # conditions, else the batch's (G = 1); only the step kernels read the conditions
+    CONDITIONS = ("env_prm", "env_ip")
     KERNEL_ARGS: ClassVar[dict[str, tuple[str, ...]]] = {
         "broadcast": (*TABLES, *GRAPH_SLOTS, *UAV_TABLE, "uav_prev_chat", "uav_alive", *FAULTS,
-                      *PARAMS),
+                      *CONDITIONS),
         "advance": (*TABLES, *GRAPH_SLOTS, "uav_pos", "uav_heading", "chat", "uav_alive",
-                    *UAV_TABLE, *ACTUATION, *FAULTS, *PARAMS),
+                    *UAV_TABLE, *ACTUATION, *FAULTS, *CONDITIONS),
         "outputs": (*TABLES, "nbr", "deg", *UAV, *PARAMS),
         "ugv_obs": (*TABLES, "deg", *PARAMS),
         "ugv_reference": (*TABLES, "deg", *PARAMS),
         "uav": (*UAV, *PARAMS),  # the UAV observations and autopilot
     }  # fmt: skip
 
-    def __init__(self, config: ReconConfig, batch_size: int = 1) -> None:
+    def __init__(
+        self,
+        config: ReconConfig,
+        batch_size: int = 1,
+        *,
+        per_env_conditions: bool = False,
+        max_latency: int | None = None,
+    ) -> None:
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
-        check_memory(config, batch_size)  # before anything is allocated or drawn
+        width = config.actuation_latency if max_latency is None else max_latency
+        if isinstance(width, bool) or not isinstance(width, int | np.integer):
+            raise ValueError(f"max_latency must be an int, got {max_latency!r}")
+        if not config.actuation_latency <= width <= MAX_ACTUATION_LATENCY:
+            raise ValueError(
+                f"max_latency must be in {config.actuation_latency}..{MAX_ACTUATION_LATENCY} "
+                f"(at least the configuration's actuation_latency), got {max_latency!r}"
+            )
+        if width != config.actuation_latency and not per_env_conditions:
+            raise ValueError("max_latency above actuation_latency needs per_env_conditions=True")
+        sized = config if width == config.actuation_latency else config.replace(
+            actuation_latency=int(width)
+        )  # fmt: skip
+        check_memory(sized, batch_size)  # before anything is allocated or drawn
         self.config = config
         self.B = int(batch_size)
         self.N, self.M = config.n_ugv, config.n_uav
         self.S = ugv_slots(config)
         self.order = np.ascontiguousarray(config.order(), dtype=np.int64)  # (N,) TDMA order
         self.prm, self.ip = kernel_params(config)  # the configuration packed for the kernels
+        self.per_env_conditions, self.latency_width = bool(per_env_conditions), int(width)
+        self.env_prm, self.env_ip = self.prm[None], self.ip[None]  # (G, ...) per environment
+        if self.per_env_conditions:
+            self.env_prm = np.repeat(self.env_prm, self.B, axis=0)
+            self.env_ip = np.repeat(self.env_ip, self.B, axis=0)
+        self.env_configs: list[ReconConfig] = [config] * self.B  # each one's, once reset
+        self._condition_rows(self.env_configs)
         self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
         self._args = _ArgCache()
         self._per_env_graph = config.graph == "knearest"
@@ -465,15 +502,28 @@ class ReconCore:
         self._barange = np.arange(self.B)
         self._ready = False
 
+    def _condition_rows(self, configs: Sequence[ReconConfig]) -> None:
+        """Whether some environment can lose a UGV or a UAV (the alive flags are then copied
+        before each broadcast writes them)."""
+        self._any_failure = any(c.ugv_failure is not None for c in configs)
+        self._any_lost = any(c.uav_lost is not None for c in configs)
+
     # ------------------------------------------------------------------ reset
     def reset(
-        self, rngs: Rngs, initial_states: InitialStates = None, env_ids: EnvIds = None
+        self,
+        rngs: Rngs,
+        initial_states: InitialStates = None,
+        env_ids: EnvIds = None,
+        configs: Sequence[ReconConfig] | None = None,
     ) -> None:
         """Draw (or take) the initial state of environments and broadcast their k = 0.
 
         rngs: one ``numpy.random.Generator`` per environment reset.
         initial_states: optional per-environment dicts replacing the random draw.
         env_ids: the environments to reset (default: all B). The others keep their state.
+        configs: with ``per_env_conditions``, the configuration of each reset environment
+            (the batch's with other conditions, :func:`recon_env.conditions.check_env_config`;
+            default: the batch's); its draws follow it, as in a batch of one.
         """
         cfg, N, M, S = self.config, self.N, self.M, self.S
         ids = np.arange(self.B) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
@@ -485,9 +535,18 @@ class ReconCore:
         given = initial_states if initial_states is not None else [None] * n
         if len(given) != n:
             raise ValueError(f"reset needs {n} initial states, got {len(given)}")
+        if configs is None:
+            configs = [cfg] * n
+        elif not self.per_env_conditions:
+            raise ValueError("reset: configs needs a core built with per_env_conditions=True")
+        elif len(configs) != n:
+            raise ValueError(f"reset needs {n} configs, got {len(configs)}")
+        else:
+            for e, c in enumerate(configs):
+                check_env_config(cfg, c, self.latency_width, f"configs[{e}]")
         draws = [
-            sample_initial_state(cfg, rng) if s is None else validate_initial_state(cfg, s)
-            for rng, s in zip(rngs, given, strict=True)
+            sample_initial_state(c, rng) if s is None else validate_initial_state(c, s)
+            for rng, s, c in zip(rngs, given, configs, strict=True)
         ]
         stack = lambda key: np.stack([d[key] for d in draws])  # noqa: E731
         new: dict[str, np.ndarray] = {}
@@ -522,12 +581,24 @@ class ReconCore:
         new["uav_heading"] = wrap_angle(stack("uav_heading").reshape(n, M))  # (n, M)
         new["uav_prev_pos"] = new["uav_pos"].copy()
         new["uav_prev_chat"] = np.zeros((n, 2))  # replaced by c_hat(0) at k = 0
-        # (n, M, L) rates chosen at k-L..k-1, oldest first (L = actuation_latency); 0 for k < L
-        new["uav_pending"] = np.zeros((n, M, cfg.actuation_latency))
+        # (n, M, W) rates chosen at k-L..k-1, oldest first (L = actuation_latency <= W, the
+        # width); 0 for k < L and in the columns L..W-1
+        new["uav_pending"] = np.zeros((n, M, self.latency_width))
         new["chat"] = np.zeros((n, 2))  # set by the broadcast
         new["prev_chat"] = np.zeros((n, 2))
-        new.update(self._fault_state(rngs, n))
+        new.update(self._fault_state(rngs, configs))
         names = self.STATE + (self.GRAPH if self._per_env_graph else ())
+        if self.per_env_conditions:
+            packed = [kernel_params(c) for c in configs]
+            new["env_prm"] = np.stack([p for p, _ in packed])
+            new["env_ip"] = np.stack([i for _, i in packed])
+            names += self.CONDITIONS
+            env_configs = list(configs) if env_ids is None else list(self.env_configs)
+            if env_ids is not None:
+                for e, c in zip(ids.tolist(), configs, strict=True):
+                    env_configs[e] = c
+            self.env_configs = env_configs
+            self._condition_rows(env_configs)
         if env_ids is None:
             for name in names:
                 setattr(self, name, np.ascontiguousarray(new[name]))
@@ -556,11 +627,10 @@ class ReconCore:
 
     def _copy_alive(self) -> None:
         """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
-        cfg = self.config
         self._args = _ArgCache()
-        if cfg.ugv_failure is not None:
+        if self._any_failure:
             self.ugv_alive = self.ugv_alive.copy()
-        if cfg.uav_lost is not None:
+        if self._any_lost:
             self.uav_alive = self.uav_alive.copy()
 
     def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
@@ -569,12 +639,14 @@ class ReconCore:
         self._ugv_view: UGVView | None = None
         self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
 
-    def _fault_state(self, rngs: Rngs, n: int) -> dict:
-        """Per-environment fault draws (docs/faults.md), after the initial-state draws.
+    def _fault_state(self, rngs: Rngs, configs: Sequence[ReconConfig]) -> dict:
+        """Per-environment fault draws (docs/faults.md), after the initial-state draws, each
+        by its environment's configuration.
 
-        Nothing is drawn when every fault is off, so the fault-free model is untouched.
+        Nothing is drawn in an environment whose faults are all off, so the fault-free model
+        is untouched.
         """
-        cfg, never = self.config, np.iinfo(np.int64).max
+        n, never = len(rngs), np.iinfo(np.int64).max
         out = {
             "ugv_alive": np.ones((n, self.N), dtype=bool),
             "uav_alive": np.ones((n, self.M), dtype=bool),
@@ -583,10 +655,10 @@ class ReconCore:
             "channel_bad": np.zeros(n, dtype=bool),
             "fault_key": np.zeros(n, dtype=np.uint64),
         }
-        if not cfg.has_faults:
-            return out
-        high = max(cfg.episode_steps, 2)
-        for e, rng in enumerate(rngs):
+        high = max(self.config.episode_steps, 2)
+        for e, (rng, cfg) in enumerate(zip(rngs, configs, strict=True)):
+            if not cfg.has_faults:
+                continue
             out["fault_key"][e] = rng.integers(0, 2**63, dtype=np.int64)
             if cfg.ugv_failure is not None:
                 step = cfg.ugv_failure_step
@@ -684,7 +756,7 @@ class ReconCore:
         alpha, omega = _as_input(alpha, (B, N, 2)), _as_input(omega, (B, M))
         pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
         alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
-        pending_n, omega_n = np.empty((B, M, self.config.actuation_latency)), np.empty((B, M))
+        pending_n, omega_n = np.empty((B, M, self.latency_width)), np.empty((B, M))
         channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
         chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
         self._copy_alive()

@@ -73,7 +73,8 @@ class StepSource:
 
     def __init__(self, core: ReconCore, observer: OnBoardObserver) -> None:
         self._core, self._observer, self._k = core, observer, core.k
-        self._pending = core.uav_pending  # (B, M, L) of this step (the core replaces it)
+        self._pending = core.uav_pending  # (B, M, W) of this step (the core replaces it)
+        self._latency = core.env_ip  # (G, N_INT_PARAMS) of this step (a reset replaces it)
 
     def _check(self, what: str) -> ReconCore:
         if self._core.k is not self._k:
@@ -95,6 +96,10 @@ class StepSource:
     def uav_pending(self) -> np.ndarray:
         return self._pending
 
+    def uav_latency(self) -> np.ndarray:
+        lat = self._latency[:, kn.I_LATENCY]
+        return np.broadcast_to(lat, (self._pending.shape[0],))
+
 
 @dataclass(frozen=True)
 class World:
@@ -110,9 +115,13 @@ class World:
     ugv_alpha: (B, N, 2) acceleration applied over the last step [m/s^2] (0 after reset).
     uav_omega: (B, M) turn rate applied over the last step [rad/s] (0 after reset).
     uav_avoiding: (B, M) bool, A_m of M13 non-empty now (whoever flies the UAV).
-    uav_pending: (B, M, L) the turn rates chosen but not yet flown [rad/s], L =
-        ``actuation_latency``: those chosen at k-L..k-1, oldest first (the next one flown
-        first; 0 for the steps before k = 0; zero-width for L = 0). Clipped to omega_max.
+    uav_pending: (B, M, W) the turn rates chosen but not yet flown [rad/s]: those chosen at
+        k-L..k-1, oldest first, in the first L columns (the next one flown first; 0 for the
+        steps before k = 0), L = the environment's ``actuation_latency`` (``uav_latency``);
+        W = L (zero-width for L = 0) unless the conditions vary per environment
+        (:class:`recon_env.team.BatchedTeam`'s ``conditions``), where W is the largest
+        latency and the columns L..W-1 hold 0. Clipped to omega_max.
+    uav_latency: (B,) int, each environment's ``actuation_latency`` [steps].
 
     Built on first access during the step (read them in the hook; they raise afterwards):
     ugv_obs, uav_obs: (B, N, D), (B, M, D) the default on-board observations, float64
@@ -181,6 +190,10 @@ class World:
     @property
     def uav_pending(self) -> np.ndarray:
         return self._memo("uav_pending", self.source.uav_pending)
+
+    @property
+    def uav_latency(self) -> np.ndarray:
+        return self._memo("uav_latency", self.source.uav_latency)
 
     def _uav_terms(self) -> tuple[np.ndarray, np.ndarray]:
         def compute() -> tuple[np.ndarray, np.ndarray]:

@@ -21,6 +21,7 @@ from gymnasium import spaces
 
 from recon_env import kernels as kn
 from recon_env.body_frame import UAVBodyFrameObservation
+from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
 from recon_env.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs
@@ -257,6 +258,14 @@ class BatchedTeam:
     options: a :class:`TaskOptions` (hooks, action normalization, collision ends, the dtype
         of :meth:`api_observations`), as the APIs build it; or, without it, its fields as
         keywords over :data:`RAW_TASK_DEFAULTS` (physical actions, float64 observations).
+    conditions: None, or a :class:`recon_env.conditions.EnvConditions`: every reset of
+        environment b (partial resets included) draws the conditions of its next episode e
+        (the latency and the faults, :data:`recon_env.conditions.CONDITION_FIELDS`) from
+        ``conditions.seed_of(b, e)`` over ``config`` (the graph and the rest stay
+        ``config``'s); :attr:`episodes` counts the resets, :attr:`env_configs` holds the
+        drawn configurations. Environment b then runs as a batch of one built with its
+        configuration and reset with the same generator, bit for bit. The observation spaces
+        must not depend on the latency (the delay-aware hooks show a fixed window).
 
     With the built-in hooks (``OnBoardObservation`` or the body-frame
     ``UAVBodyFrameObservation``, ``"uav_body"``; ``TeamReward``, ``UAVOrbitReward``,
@@ -274,11 +283,17 @@ class BatchedTeam:
         *,
         learners: Iterable[str] = GROUPS,
         options: TaskOptions | None = None,
+        conditions: EnvConditions | None = None,
         **option_fields: Any,
     ) -> None:
         if not isinstance(config, ReconConfig):
             raise TypeError(f"config must be a ReconConfig, got {type(config).__name__}")
+        if conditions is not None and not isinstance(conditions, EnvConditions):
+            raise TypeError(
+                f"conditions must be None or an EnvConditions, got {type(conditions).__name__}"
+            )
         self.config = config
+        self.conditions = conditions
         self.learners = check_learners(learners)
         if options is None:
             options = TaskOptions(**{**RAW_TASK_DEFAULTS, **option_fields})
@@ -300,13 +315,25 @@ class BatchedTeam:
         self.scale = {"ugv": config.alpha_max, "uav": config.omega_max}
         self.layouts = {"ugv": ugv_layout(config), "uav": uav_layout(config)}
         self._autopilot = CoreAutopilot(config)
-        self.core = ReconCore(config, batch_size)
+        if conditions is None:
+            self.core = ReconCore(config, batch_size)
+        else:
+            self.core = ReconCore(
+                config,
+                batch_size,
+                per_env_conditions=True,
+                max_latency=max(conditions.max_latency, config.actuation_latency),
+            )
         self.B = self.core.B
+        #: (B,) int64: the resets of each environment so far (its current episode + 1)
+        self.episodes = np.zeros(self.B, dtype=np.int64)
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
         self.world: World | None = None
         self.observation_dtype = options.observation_dtype
         boxes = self.observation_fn.spaces(config)
+        if conditions is not None:
+            _check_spaces_fixed(self.observation_fn, config, boxes, conditions)
         cast = lambda a: np.ascontiguousarray(  # noqa: E731 - the box as the dtype holds it
             np.asarray(a).astype(self.observation_dtype), dtype=np.float64
         )
@@ -338,9 +365,20 @@ class BatchedTeam:
     def reset(
         self, rngs: Rngs, initial_states: InitialStates = None, env_ids: EnvIds = None
     ) -> None:
-        """Reset all environments, or those in ``env_ids`` (see :meth:`ReconCore.reset`)."""
+        """Reset all environments, or those in ``env_ids`` (see :meth:`ReconCore.reset`); with
+        ``conditions``, each one's next episode is drawn (see the class doc)."""
         B, N, M = self.B, self.config.n_ugv, self.config.n_uav
-        self.core.reset(rngs, initial_states, env_ids)
+        configs = None
+        if self.conditions is not None:
+            ids = range(B) if env_ids is None else np.asarray(env_ids, dtype=np.int64).tolist()
+            if len(ids) != len(rngs):  # before anything is drawn or counted
+                raise ValueError(f"reset needs {len(ids)} generators, got {len(rngs)}")
+            draw, episodes = self.conditions.draw, self.episodes
+            configs = [draw(b, int(episodes[b]), self.config) for b in ids]
+        self.core.reset(rngs, initial_states, env_ids, configs)
+        if configs is not None:
+            self.episodes = self.episodes.copy()
+            self.episodes[np.asarray(list(ids), dtype=np.int64)] += 1
         if env_ids is None or self.world is None:
             self._alpha = np.zeros((B, N, 2))
             self._omega = np.zeros((B, M))
@@ -352,6 +390,12 @@ class BatchedTeam:
                 self.clipped[g] = self.clipped[g].copy()
                 self.clipped[g][env_ids] = False
         self._observe()
+
+    @property
+    def env_configs(self) -> list[ReconConfig]:
+        """The configuration of each environment's current episode (``config`` for every
+        environment without ``conditions``)."""
+        return self.core.env_configs
 
     def prepare(self, group: str, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Physical actions (B, n, dim) from a learner group's raw actions of that shape, and
@@ -589,6 +633,29 @@ class BatchedTeam:
         (the values :meth:`api_observations` returns lie in it)."""
         box, dt = self.observation_fn.spaces(self.config)[group], self.observation_dtype
         return spaces.Box(box.low.astype(dt), box.high.astype(dt), dtype=dt)
+
+
+def _check_spaces_fixed(
+    hook: Any, config: ReconConfig, boxes: Mapping[str, spaces.Box], conditions: EnvConditions
+) -> None:
+    """ValueError unless the observation hook's spaces are the same at every latency the
+    conditions draw (per-environment conditions share one observation width)."""
+    for latency in sorted(set(conditions.distribution.latency)):
+        if latency == config.actuation_latency:
+            continue
+        try:
+            other = hook.spaces(config.replace(actuation_latency=latency))
+        except ValueError as exc:
+            raise ValueError(f"conditions: latency {latency}: {exc}") from None
+        for g, box in boxes.items():
+            if other[g].shape != box.shape or not (
+                np.array_equal(other[g].low, box.low) and np.array_equal(other[g].high, box.high)
+            ):
+                raise ValueError(
+                    f"conditions: the {g} observation space changes with the latency "
+                    f"({config.actuation_latency} -> {latency}); per-environment conditions "
+                    "need one space for every latency (e.g. the delay-aware hooks)"
+                )
 
 
 #: Per-agent info keys of every entry point, per group: metric of :meth:`BatchedTeam.metrics`

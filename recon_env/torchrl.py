@@ -60,6 +60,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
+from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 from recon_env.rollout import resolve_seed
@@ -85,6 +86,8 @@ class ReconTorchRLEnv(EnvBase):
     observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
     terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
         :class:`BatchedTeam`.
+    conditions: None, or a :class:`recon_env.conditions.EnvConditions`: each environment's
+        conditions (latency, faults) drawn at each of its resets (:class:`BatchedTeam`).
     device: where the tensors are put (the simulation runs on the CPU).
     """
 
@@ -102,6 +105,7 @@ class ReconTorchRLEnv(EnvBase):
         terminate_on_collision: bool = False,
         ugv_collision_radius: float = 0.05,
         uav_collision_radius: float = 0.02,
+        conditions: EnvConditions | None = None,
         device: Any = "cpu",
         **fields: Any,
     ) -> None:
@@ -124,6 +128,7 @@ class ReconTorchRLEnv(EnvBase):
             ugv_collision_radius=ugv_collision_radius,
             uav_collision_radius=uav_collision_radius,
             observation_dtype=np.float32,
+            conditions=conditions,
         )
         self.learners = self.team.learners
         empty = [g for g in self.learners if not self.team.names[g]]
@@ -134,6 +139,9 @@ class ReconTorchRLEnv(EnvBase):
         self.n_agents = {g: len(names) for g, names in self.group_map.items()}
         self._state_limits = state_limits(self.config)
         self._faults = self.config.ugv_failure is not None or self.config.uav_lost is not None
+        if conditions is not None:  # failures drawn per episode
+            dist = conditions.distribution
+            self._faults = dist.p_ugv_failure > 0 or dist.p_uav_lost > 0
         self._make_specs()
         self.seed = resolve_seed(seed)
         self._rngs = self._make_rngs(self.seed)

@@ -1,16 +1,29 @@
 """Randomized conditions per episode (issue 13, item 1): validated, a pure function of the
-seed, batch-invariant."""
+seed, batch-invariant; per environment inside one batch, each environment of a mixed batch
+equal to its seed alone in its drawn configuration."""
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 
+import numba
 import numpy as np
 import pytest
 
-from recon_env.conditions import ConditionDistribution, as_distribution, episode_seed
+from recon_env import threads
+from recon_env.conditions import (
+    CONDITION_FIELDS,
+    ConditionDistribution,
+    EnvConditions,
+    as_distribution,
+    env_episode_seed,
+    episode_seed,
+)
 from recon_env.config import ReconConfig
+from recon_env.core import ReconCore
 from recon_env.rollout import run_policies
+from recon_env.team import BatchedTeam
 
 BASE = ReconConfig.paper(episode_steps=40)
 FIELDS = ("actuation_latency", "packet_loss", "burst_p_enter", "burst_p_exit", "burst_loss",
@@ -115,7 +128,155 @@ def test_trajectory_reproducible_and_batch_invariant():
             np.testing.assert_array_equal(getattr(batched[b], name), getattr(again[b], name))
 
 
-def test_marl_trainer_redraws_the_conditions_per_episode(tmp_path):
+# ---------------------------------------------------------------------- per environment
+MIXED = ConditionDistribution(latency=(0, 1, 3, 5), p_burst=0.5, p_jammed=0.3, p_ugv_failure=0.5,
+                              p_forget=0.5, forget_after=(5, 20), p_uav_lost=0.5,
+                              graphs=("complete",))  # fmt: skip
+BASE30 = ReconConfig.paper(episode_steps=30)
+
+
+def test_split_draws_and_the_fields_that_vary_per_environment():
+    dist = ConditionDistribution()
+    for e in range(30):
+        s = episode_seed(2, 0, e)
+        over = dist.overrides(s, BASE)
+        assert set(over) - {"graph"} <= set(CONDITION_FIELDS)
+        cond, graph = dist.draw_conditions(s, BASE), dist.draw_graph(s, BASE)
+        assert cond.graph == BASE.graph and _key(cond)[:-1] == _key(dist.draw(s, BASE))[:-1]
+        assert graph == BASE.replace(graph=graph.graph, knn_k=graph.knn_k)
+        assert dist.draw(s, BASE) == dist.draw_conditions(s, graph)
+    a, b = env_episode_seed(1, (0, 2), 3, 4), env_episode_seed(1, (0, 2), 3, 4)
+    assert a.entropy == b.entropy and a.spawn_key == b.spawn_key == (0x434F4E44, 0, 2, 3, 4)
+    assert env_episode_seed(1, 5, 0, 0).spawn_key == (0x434F4E44, 5, 0, 0)
+    for bad in ({"seed": -1}, {"seed": 1.5}, {"batch": ()}, {"batch": (1, -2)}, {"batch": "x"}):
+        with pytest.raises(ValueError, match=r"^EnvConditions\."):
+            EnvConditions(MIXED, **bad)
+
+
+def _record(team, b):
+    core, L = team.core, team.env_configs[b].actuation_latency
+    arrays = [getattr(core, n)[b] for n in ReconCore.STATE if n != "uav_pending"]
+    arrays += [core.uav_pending[b, :, :L], team.world.uav_latency[b]]
+    return [np.array(a) for a in arrays] + [
+        team.api_observations()["uav"][b],
+        team.rewards()["uav"][b],
+    ]
+
+
+def _actions(b, e, t):
+    return np.random.default_rng([b, e, t]).uniform(-1.2, 1.2, (BASE30.n_uav, 1))
+
+
+def _mixed_run(conds, B, steps):
+    """Steps of a mixed batch (UAV learners on the delay-aware observation, UGVs on autopilot)
+    with partial resets: every environment at its episode end, the odd ones also at step 12.
+    Returns the per-environment records, per episode, and the team."""
+    team = BatchedTeam(BASE30, B, learners=("uav",), conditions=conds,
+                       observation_fn="uav_body_delay")  # fmt: skip
+    rngs = [np.random.default_rng(100 + b) for b in range(B)]
+    team.reset(rngs)
+    hist = [[[_record(team, b)]] for b in range(B)]
+    local = np.zeros(B, dtype=int)
+    for step in range(steps):
+        ep = team.episodes - 1
+        team.step({"uav": np.stack([_actions(b, ep[b], local[b]) for b in range(B)])})
+        local += 1
+        for b in range(B):
+            hist[b][-1].append(_record(team, b))
+        done = team.truncated() | ((step == 12) & (np.arange(B) % 2 == 1))
+        ids = np.flatnonzero(done)
+        if len(ids):
+            team.reset([rngs[b] for b in ids], env_ids=ids)
+            local[ids] = 0
+            for b in ids:
+                hist[b].append([_record(team, b)])
+    return hist, team
+
+
+def test_mixed_batch_equals_single_runs_bit_for_bit():
+    conds = EnvConditions(MIXED, seed=7, batch=(0, 1))
+    B = 6
+    hist, team = _mixed_run(conds, B, 75)
+    assert team.episodes.tolist() == [3, 4] * 3
+    drawn = [conds.draw(b, e, BASE30) for b in range(B) for e in range(len(hist[b]))]
+    assert len({c.actuation_latency for c in drawn}) >= 3  # the batch is mixed
+    assert any(c.ugv_failure is not None for c in drawn) and any(c.uav_lost for c in drawn)
+    assert any(c.forget_after for c in drawn) and any(c.burst_p_enter > 0 for c in drawn)
+    assert len({c.packet_loss for c in drawn}) == len(drawn)
+    for b in range(B):
+        rng = np.random.default_rng(100 + b)  # the same generator, continued over episodes
+        for e, episode in enumerate(hist[b]):
+            one = BatchedTeam(conds.draw(b, e, BASE30), 1, learners=("uav",),
+                              observation_fn="uav_body_delay")  # fmt: skip
+            one.reset([rng])
+            alone = [_record(one, 0)]
+            for t in range(len(episode) - 1):
+                one.step({"uav": _actions(b, e, t)[None]})
+                alone.append(_record(one, 0))
+            for t, (x, y) in enumerate(zip(episode, alone, strict=True)):
+                for i, (u, v) in enumerate(zip(x, y, strict=True)):
+                    assert np.array_equal(u, v), (b, e, t, i)
+
+
+def _digest(conds, B, steps=40):
+    hist, team = _mixed_run(conds, B, steps)
+    h = hashlib.sha256()
+    for env in hist:
+        for episode in env:
+            for rec in episode:
+                for a in rec:
+                    h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest(), [tuple(_key(c)) for c in team.env_configs]
+
+
+def test_env_conditions_reproducible_and_thread_invariant():
+    B = threads.PARALLEL_MIN_BATCH + 8  # the parallel builds run at this size
+    conds = EnvConditions(MIXED, seed=3)
+    out = {}
+    try:
+        threads.set_policy("fixed")
+        for n in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            threads.set_num_threads(n)
+            out[n] = _digest(conds, B)
+    finally:
+        threads.set_policy("adaptive")
+        threads.set_num_threads(None)
+    assert len({v[0] for v in out.values()}) == 1  # every thread count: the same bits
+    again = _digest(EnvConditions(MIXED, seed=3), 4, 20)
+    assert again == _digest(conds, 4, 20)  # same seed, same draws and trajectories
+    other = _digest(EnvConditions(MIXED, seed=3, batch=1), 4, 20)
+    assert other[1] != again[1]  # another batch key draws other conditions
+
+
+def test_per_environment_conditions_are_validated():
+    core = ReconCore(BASE30, 2)
+    rngs = [np.random.default_rng(b) for b in range(2)]
+    with pytest.raises(ValueError, match="per_env_conditions"):
+        core.reset(rngs, configs=[BASE30, BASE30])
+    with pytest.raises(ValueError, match="per_env_conditions"):
+        ReconCore(BASE30, 2, max_latency=3)
+    with pytest.raises(ValueError, match="max_latency"):
+        ReconCore(BASE30.replace(actuation_latency=4), 2, per_env_conditions=True, max_latency=3)
+    core = ReconCore(BASE30, 2, per_env_conditions=True, max_latency=2)
+    for bad, match in ((BASE30.replace(graph="ring"), r"configs\[1\]\.graph"),
+                       (BASE30.replace(actuation_latency=3), r"configs\[1\]\.actuation_latency"),
+                       (BASE30.replace(V=40.0), r"configs\[1\]\.V")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            core.reset(rngs, configs=[BASE30, bad])
+    with pytest.raises(ValueError, match="configs"):
+        core.reset(rngs, configs=[BASE30])
+    team = BatchedTeam(BASE30, 2, conditions=EnvConditions(MIXED))
+    with pytest.raises(ValueError, match="generators"):
+        team.reset(rngs[:1])
+    assert team.episodes.tolist() == [0, 0]  # nothing drawn or counted
+    with pytest.raises(ValueError, match="conditions: latency 6"):
+        BatchedTeam(BASE30, 2, learners=("uav",), observation_fn="uav_delay",
+                    conditions=EnvConditions(ConditionDistribution(latency=(0, 6))))  # fmt: skip
+    with pytest.raises(TypeError, match="EnvConditions"):
+        BatchedTeam(BASE30, 2, conditions=MIXED)
+
+
+def test_marl_trainer_draws_the_conditions_per_environment(tmp_path):
     pytest.importorskip("torch")
     pytest.importorskip("torchrl")
     from training.marl import MarlConfig, Trainer, train
@@ -128,14 +289,28 @@ def test_marl_trainer_redraws_the_conditions_per_episode(tmp_path):
     tc = MarlConfig.from_dict(tiny)
     assert MarlConfig.from_dict(tc.to_dict()) == tc
     tr = Trainer(tc)
-    assert tr.env.config == tc.episode_config(0, 0)
-    tr.collect()  # 10 steps of 4-step episodes: two boundaries
-    assert tr.episode == 2 and tr.env.config == tc.episode_config(0, 2)
-    drawn = {tc.episode_config(0, e).actuation_latency for e in range(30)}
+    cfg0, conds = tc.batch_config(0, 0), tc.env_conditions(0, 0)
+    assert tr.env.config == cfg0 and conds == EnvConditions(tc.conditions, tc.seed, (0, 0))
+    assert tr.env.team.env_configs == [conds.draw(b, 0, cfg0) for b in range(2)]
+    tr.collect()  # 10 steps of 4-step episodes: two boundaries, two graph draws
+    assert tr.round == 2 and tr.env.config == tc.batch_config(0, 2)
+    assert tr.env.team.episodes.tolist() == [1, 1]
+    drawn = {conds.draw(b, e, cfg0).actuation_latency for b in range(2) for e in range(15)}
     assert drawn == {0, 2, 5}
+    one = MarlConfig.from_dict({**tiny, "conditions": {"latency": [0, 2, 5],
+                                                      "graphs": ["ring"]}})  # fmt: skip
+    tr1 = Trainer(one)
+    tr1.collect()  # one graph: never rebuilt, every reset draws the next episode
+    assert tr1.round == 0 and tr1.env.team.episodes.tolist() == [3, 3]
+    cfg1 = one.batch_config(0)
+    assert cfg1.graph == "ring" and tr1.env.team.env_configs == [
+        one.env_conditions(0).draw(b, 2, cfg1) for b in range(2)
+    ]
+    MarlConfig.from_dict({**tiny, "conditions": {"graphs": ["ring"]},
+                          "terminate_on_collision": True})  # fmt: skip
     with pytest.raises(ValueError, match=r"MarlConfig\.conditions"):
         MarlConfig.from_dict({**tiny, "conditions": {"latency": [9]}, "groups": ["ugv"]})
-    with pytest.raises(ValueError, match=r"MarlConfig\.conditions"):
+    with pytest.raises(ValueError, match=r"MarlConfig\.conditions.*several graphs"):
         MarlConfig.from_dict({**tiny, "terminate_on_collision": True})
     with pytest.raises(ValueError, match=r"MarlConfig\.conditions.*latency"):
         MarlConfig.from_dict({**tiny, "conditions": {"latency": [99]}})

@@ -109,20 +109,23 @@ class Trainer:
             g: {"reference": "analytic", "scale": tc.residual_of(g), "mode": tc.residual_mode}
             for g in tc.residual
         }
-        self._seed_offset, self.episode = seed_offset, 0
+        #: the batch's graph draw (conditions with several graphs: +1 at each rebuild)
+        self._seed_offset, self.round = seed_offset, 0
+        self._redraws_graph = tc.redraws_graph()
 
-        def make_env(episode: int) -> ReconTorchRLEnv:
+        def make_env(rnd: int) -> ReconTorchRLEnv:
             seed = tc.seed * 100_003 + seed_offset * tc.n_envs
-            if tc.conditions is not None:  # a new batch per episode: seeds from its draw
-                seed = int(np.random.SeedSequence(seed, spawn_key=(episode,)).generate_state(1)[0])
+            if tc.conditions is not None:  # a new batch per graph draw: seeds from its round
+                seed = int(np.random.SeedSequence(seed, spawn_key=(rnd,)).generate_state(1)[0])
             return ReconTorchRLEnv(
                 n_envs=tc.n_envs,
                 learners=tc.groups,
-                config=tc.episode_config(seed_offset, episode),
+                config=tc.batch_config(seed_offset, rnd),
                 seed=seed,
                 observation_fn=tc.observation,
                 reward_fn=tc.reward_fn(),
                 terminate_on_collision=tc.terminate_on_collision,
+                conditions=tc.env_conditions(seed_offset, rnd),
             )
 
         self._make_env = make_env
@@ -148,8 +151,8 @@ class Trainer:
         self._mask = {g: np.ones((tc.n_envs, self.env.n_agents[g]), dtype=bool) for g in tc.groups}
 
     def _redraw(self, old: Any) -> Any:
-        """The environment of the next episode's conditions (same spaces, same timings)."""
-        env = self._make_env(self.episode)
+        """The environment of the next graph draw (same spaces, same timings)."""
+        env = self._make_env(self.round)
         for g in self.tc.groups:
             a, b = (
                 old.full_observation_spec[g, "observation"],
@@ -158,7 +161,7 @@ class Trainer:
             if a.shape != b.shape:
                 raise ValueError(
                     f"MarlConfig.conditions: the {g} observation changed width "
-                    f"({a.shape[-1]} -> {b.shape[-1]}) with the drawn conditions"
+                    f"({a.shape[-1]} -> {b.shape[-1]}) with the drawn graph"
                 )
         env.timings = old.timings
         return env
@@ -188,7 +191,7 @@ class Trainer:
         norm_obs = {g: lr.normalize(self._obs[g]) for g, lr in self.learners.items()}
         ret_sum, ret_n = 0.0, 0
         for t in range(T):
-            cfg = env.config  # this episode's (conditions redraw it)
+            cfg = env.config  # this batch's (a new graph draw rebuilds it)
             bound = {"uav": cfg.omega_max, "ugv": cfg.alpha_max}
             t0 = time.perf_counter()
             actions = {}
@@ -218,8 +221,8 @@ class Trainer:
                 buf[g]["next_mask"][t] = out["mask"][g]
                 buf[g]["next_obs"][t] = lr.normalize(out["observation"][g])
             self.timings["inference"] += time.perf_counter() - t1
-            if tc.conditions is not None and done.all():  # the next draw of the conditions
-                self.episode += 1
+            if self._redraws_graph and done.all():  # the next draw of the batch's graph
+                self.round += 1
                 env = self.env = self._redraw(env)
                 self._obs = env.reset_arrays()
                 self._state = env.state_array()

@@ -38,9 +38,12 @@ class MarlConfig(JsonConfig):
     delay-aware one of :mod:`recon_env.body_frame`), reward (``default`` = the team reward, or
     ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with reward_weights),
     terminate_on_collision, conditions (None, or the fields of a
-    :class:`recon_env.conditions.ConditionDistribution`: the batch's conditions are redrawn
-    at every episode, from ``episode_seed(seed, seed_offset, episode)``, over the
-    ``env_overrides`` preset; the whole batch shares one draw, see recon_env/conditions.py),
+    :class:`recon_env.conditions.ConditionDistribution`, over the ``env_overrides`` preset:
+    each environment draws its latency and faults at each of its resets, episode e of
+    environment b from ``env_episode_seed(seed, (seed_offset, r), b, e)``; the graph is the
+    batch's, drawn from ``episode_seed(seed, seed_offset, r)`` for the batch's round r, and
+    with several graphs the batch is rebuilt with round r + 1 when all its episodes end
+    together; see recon_env/conditions.py),
     ugv_reward_weights (:class:`recon_env.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
     larger ``collision_radius``), residual (False, True = every learning group, or a list of
     groups: a correction around the reference controller, see the module doc),
@@ -195,9 +198,9 @@ class MarlConfig(JsonConfig):
                 dist = as_distribution(self.conditions)
             except ValueError as exc:
                 fail("conditions", str(exc))
-            if self.terminate_on_collision:
-                fail("conditions", "needs terminate_on_collision=False (a batch is redrawn "
-                     "when all its episodes end together)")  # fmt: skip
+            if self.terminate_on_collision and len(set(dist.graphs)) > 1:
+                fail("conditions", "with several graphs needs terminate_on_collision=False (the "
+                     "batch's graph is redrawn when all its episodes end together)")  # fmt: skip
             if "ugv" in self.groups and len(set(dist.graphs)) > 1:
                 fail("conditions", "the UGV observation's width depends on the graph: a UGV "
                      "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
@@ -217,15 +220,32 @@ class MarlConfig(JsonConfig):
         """The ReconConfig trained on (the paper preset with ``env_overrides``)."""
         return ReconConfig.paper(**_config_fields(self.env_overrides))
 
-    def episode_config(self, seed_offset: int, episode: int) -> ReconConfig:
-        """The ReconConfig of episode ``episode`` of the batch ``seed_offset``:
-        :meth:`env_config`, with the conditions drawn when ``conditions`` is set."""
+    def batch_config(self, seed_offset: int, rnd: int = 0) -> ReconConfig:
+        """The ReconConfig of round ``rnd`` of the batch ``seed_offset``: :meth:`env_config`,
+        with the graph drawn when ``conditions`` is set (each environment's latency and
+        faults are drawn at its resets, :meth:`env_conditions`)."""
         from recon_env.conditions import as_distribution, episode_seed
 
         dist = as_distribution(self.conditions)
         if dist is None:
             return self.env_config()
-        return dist.draw(episode_seed(self.seed, seed_offset, episode), self.env_config())
+        return dist.draw_graph(episode_seed(self.seed, seed_offset, rnd), self.env_config())
+
+    def env_conditions(self, seed_offset: int, rnd: int = 0) -> Any:
+        """None, or the :class:`recon_env.conditions.EnvConditions` of round ``rnd`` of the
+        batch ``seed_offset`` (batch key ``(seed_offset, rnd)``)."""
+        from recon_env.conditions import EnvConditions, as_distribution
+
+        dist = as_distribution(self.conditions)
+        return None if dist is None else EnvConditions(dist, self.seed, (seed_offset, rnd))
+
+    def redraws_graph(self) -> bool:
+        """Whether the batch is rebuilt with a new graph draw (``conditions`` with several
+        graphs) when all its episodes end together."""
+        from recon_env.conditions import as_distribution
+
+        dist = as_distribution(self.conditions)
+        return dist is not None and len(set(dist.graphs)) > 1
 
     def eval_config(self) -> ReconConfig:
         """The ReconConfig evaluated on (the paper preset with ``eval_overrides``)."""

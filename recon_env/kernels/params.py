@@ -1,8 +1,13 @@
 """The configuration and the fused pass's switches packed for the kernels, and the row layouts.
 
 Float parameters ``prm`` and integer flags ``ip`` are packed once per configuration by
-:func:`recon_env.core.kernel_params`; the fused outputs of a step take the ``O_*`` switches
-(:data:`N_OUTPUT_FLAGS` int64 values, set by :class:`recon_env.team.BatchedTeam`).
+:func:`recon_env.core.kernel_params`. The step kernels (:mod:`recon_env.kernels.step`) take
+them with a leading axis G (``ReconCore.env_prm`` / ``env_ip``): G = B rows, one per
+environment, when the conditions (the latency and the fault models, the only fields they read
+that may differ, :data:`recon_env.conditions.CONDITION_FIELDS`) vary inside a batch, else
+G = 1; the other kernels take the batch's 1-D vectors (they read none of the conditions).
+The fused outputs of a step take the ``O_*`` switches (:data:`N_OUTPUT_FLAGS` int64 values,
+set by :class:`recon_env.team.BatchedTeam`).
 """
 
 from __future__ import annotations

@@ -31,6 +31,7 @@ from recon_env.kernels.params import (
     I_FORGET,
     I_FORGET_AFTER,
     I_JAMMED,
+    I_LATENCY,
     I_LOST_UAV,
     I_OWN_CURRENT,
     P_ALPHA_MAX,
@@ -55,11 +56,15 @@ def step_env(
     """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
     F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays.
 
-    pending (B, M, L): the rates chosen at k-L..k-1 (oldest first, L = actuation_latency,
-    zeros before anything was chosen); the one chosen at k-L is flown over [k, k+1]."""
+    prm, ip (G, ...): the packed configuration of each environment (G = B) or of all (G = 1).
+    pending (B, M, W): the rates chosen at k-L..k-1 (oldest first, L = the environment's
+    actuation latency <= W, zeros before anything was chosen, zeros in the columns L..W-1);
+    the one chosen at k-L is flown over [k, k+1]."""
     N, M = pos.shape[1], uav_pos.shape[1]
-    T, am, wm = prm[P_T], prm[P_ALPHA_MAX], prm[P_OMEGA_MAX]
-    comp, own_current, faults = ip[I_COMP] != 0, ip[I_OWN_CURRENT] != 0, ip[I_FAULTS] != 0
+    c = graph_index(b, prm.shape[0])
+    T, am, wm = prm[c, P_T], prm[c, P_ALPHA_MAX], prm[c, P_OMEGA_MAX]
+    comp, own_current = ip[c, I_COMP] != 0, ip[c, I_OWN_CURRENT] != 0
+    faults = ip[c, I_FAULTS] != 0
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     for i in range(N):
@@ -77,7 +82,8 @@ def step_env(
         pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
         )
-    L = pending.shape[2]  # ip[I_LATENCY]: the commands in flight, oldest first
+    W = pending.shape[2]  # the commands in flight, oldest first, in the first L columns
+    L = min(ip[c, I_LATENCY], W)
     for m in range(M):
         w = min(max(omega[b, m], -wm), wm)
         if L > 0:  # fly the command chosen at k-L, shift the others, append the new one
@@ -87,18 +93,20 @@ def step_env(
             pending_n[b, m, L - 1] = w
         else:
             applied = w
+        for j in range(L, W):  # the columns beyond this environment's latency stay 0
+            pending_n[b, m, j] = 0.0
         omega_n[b, m] = applied
         if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
             uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
             heading_n[b, m] = heading[b, m]
             continue
         x, y, th = uav_plant1(
-            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[P_V], T
+            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[c, P_V], T
         )
         uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
     if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
         channel_n[b] = channel_next1(
-            channel_bad[b], fault_key[b], kb + 1, prm[P_P_ENTER], prm[P_P_EXIT]
+            channel_bad[b], fault_key[b], kb + 1, prm[c, P_P_ENTER], prm[c, P_P_EXIT]
         )
     else:
         channel_n[b] = channel_bad[b]
@@ -113,22 +121,23 @@ def broadcast_env(
 ):  # fmt: skip
     """The TDMA broadcast of the current step k[b] in environment b (M1, M2), the faults
     F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9 (c_hat and the
-    c_hat(k-1) the UAVs see)."""
+    c_hat(k-1) the UAVs see). prm, ip (G, ...): as for :func:`step_env`."""
     N, S = pos.shape[1], in_force.shape[2]
-    faults, comp, forget = ip[I_FAULTS] != 0, ip[I_COMP] != 0, ip[I_FORGET] != 0
-    horizon = ip[I_FORGET_AFTER]
+    c = graph_index(b, prm.shape[0])
+    faults, comp, forget = ip[c, I_FAULTS] != 0, ip[c, I_COMP] != 0, ip[c, I_FORGET] != 0
+    horizon = ip[c, I_FORGET_AFTER]
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     s = tdma_sender(kb, order)
     delivered = True
     if faults:  # F1-F4, F6 (docs/faults.md)
-        if ip[I_FAIL_UGV] >= 0:  # F4
-            alive_ugv[b, ip[I_FAIL_UGV]] = kb < fail_at[b]
-        if ip[I_LOST_UAV] >= 0:  # F6
-            alive_uav[b, ip[I_LOST_UAV]] = kb < lost_at[b]
-        p_loss = prm[P_BURST_LOSS] if channel_bad[b] else prm[P_LOSS]  # F2
+        if ip[c, I_FAIL_UGV] >= 0:  # F4
+            alive_ugv[b, ip[c, I_FAIL_UGV]] = kb < fail_at[b]
+        if ip[c, I_LOST_UAV] >= 0:  # F6
+            alive_uav[b, ip[c, I_LOST_UAV]] = kb < lost_at[b]
+        p_loss = prm[c, P_BURST_LOSS] if channel_bad[b] else prm[c, P_LOSS]  # F2
         lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
-        if ip[I_JAMMED] >= 0 and s == ip[I_JAMMED]:  # F3
+        if ip[c, I_JAMMED] >= 0 and s == ip[c, I_JAMMED]:  # F3
             lost = True
         delivered = not lost and alive_ugv[b, s]  # F4: a failed UGV broadcasts nothing
     if delivered:
@@ -139,7 +148,7 @@ def broadcast_env(
             for q in range(min(deg[gb, i], S)):
                 in_force[b, i, q] = age1(kb, tstamp[b, i, 1 + q]) <= horizon
     chat[b, 0], chat[b, 1] = uav_centroid(
-        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[P_T], comp, forget, horizon
+        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[c, P_T], comp, forget, horizon
     )
     if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
         chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
