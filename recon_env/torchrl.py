@@ -65,7 +65,7 @@ from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 from recon_env.rollout import resolve_seed
 from recon_env.state import global_state, state_limits
-from recon_env.team import ACTION_DIM, BatchedTeam
+from recon_env.team import ACTION_DIM, BatchedTeam, TaskOptions, split_task_keywords
 
 
 def _bool_spec(*shape: int) -> Categorical:
@@ -80,12 +80,15 @@ class ReconTorchRLEnv(EnvBase):
     n_envs: number of environments stepped together (the batch size).
     learners: groups acting through the ``action`` entries, any of ``("ugv", "uav")``; the
         others fly on their reference controllers inside the team.
-    config: a :class:`ReconConfig` (default: the paper preset); ``**fields`` are applied to
-        it (unknown names raise ``TypeError``).
+    config: a :class:`ReconConfig` (default: the paper preset).
     seed: base seed (environment b uses ``seed + b``); None draws one.
-    observation_fn, reward_fn: hooks or registered names (:mod:`recon_env.hooks`).
-    terminate_on_collision, ugv_collision_radius, uav_collision_radius: as for
-        :class:`BatchedTeam`.
+    options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``), as for the
+        PettingZoo env, the Gymnasium views and the SB3 VecEnv; its ``normalize_actions``
+        must stay True and its ``observation_dtype`` float32 (what the specs declare).
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``,
+        ``terminate_on_collision``, ``ugv_collision_radius``, ``uav_collision_radius``),
+        applied over ``options``, and :class:`ReconConfig` fields, applied over ``config``;
+        any other name raises ``TypeError`` listing the valid ones.
     conditions: None, or a :class:`recon_env.conditions.EnvConditions`: each environment's
         conditions (latency, faults) drawn at each of its resets (:class:`BatchedTeam`).
     device: where the tensors are put (the simulation runs on the CPU).
@@ -100,35 +103,27 @@ class ReconTorchRLEnv(EnvBase):
         config: ReconConfig | None = None,
         seed: int | None = None,
         *,
-        observation_fn: Any = None,
-        reward_fn: Any = None,
-        terminate_on_collision: bool = False,
-        ugv_collision_radius: float = 0.05,
-        uav_collision_radius: float = 0.02,
+        options: TaskOptions | None = None,
         conditions: EnvConditions | None = None,
         device: Any = "cpu",
         **fields: Any,
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
-        cfg = ReconConfig.paper() if config is None else config
-        if not isinstance(cfg, ReconConfig):
-            raise TypeError(f"config must be a ReconConfig, got {type(cfg).__name__}")
-        self.config = cfg.replace(**fields) if fields else cfg
+        own = ("n_envs", "learners", "config", "seed", "options", "conditions", "device")
+        self.config, self.options = split_task_keywords(
+            "ReconTorchRLEnv", config, fields, options, own
+        )
+        for name, value in (("normalize_actions", True), ("observation_dtype", np.float32)):
+            if getattr(self.options, name) != value:
+                raise ValueError(
+                    f"ReconTorchRLEnv: {name} must be {value!r} (the action specs are [-1, 1] "
+                    f"and the observation specs float32), got {getattr(self.options, name)!r}"
+                )
         self.n_envs = int(n_envs)
         super().__init__(device=device, batch_size=torch.Size([self.n_envs]))
         self.team = BatchedTeam(
-            self.config,
-            self.n_envs,
-            learners=learners,
-            observation_fn=observation_fn,
-            reward_fn=reward_fn,
-            normalize_actions=True,
-            terminate_on_collision=terminate_on_collision,
-            ugv_collision_radius=ugv_collision_radius,
-            uav_collision_radius=uav_collision_radius,
-            observation_dtype=np.float32,
-            conditions=conditions,
+            self.config, self.n_envs, learners=learners, options=self.options, conditions=conditions
         )
         self.learners = self.team.learners
         empty = [g for g in self.learners if not self.team.names[g]]
