@@ -54,24 +54,24 @@ def profile_batched(envs: int, steps: int) -> dict[str, float]:
     team = BatchedTeam(ReconConfig.paper(episode_steps=10**9), envs, learners=())
     team.reset([np.random.default_rng(b) for b in range(envs)])
     spent: dict[str, float] = {}
-    original = kn.Kernel.__call__
+    original = kn.Kernel.call  # kernel(batch, *args) and the core's kernel.call(batch, args)
 
-    def timed(self: Any, batch: int, *args: Any) -> Any:
+    def timed(self: Any, batch: int, args: tuple) -> Any:
         t0 = time.perf_counter()
-        out = original(self, batch, *args)
+        out = original(self, batch, args)
         spent[self.__name__] = spent.get(self.__name__, 0.0) + time.perf_counter() - t0
         return out
 
     for _ in range(3):
         team.step({})
-    kn.Kernel.__call__ = timed  # type: ignore[method-assign]
+    kn.Kernel.call = timed  # type: ignore[method-assign]
     try:
         t0 = time.perf_counter()
         for _ in range(steps):
             team.step({})
         total = time.perf_counter() - t0
     finally:
-        kn.Kernel.__call__ = original  # type: ignore[method-assign]
+        kn.Kernel.call = original  # type: ignore[method-assign]
     out = {name: 1e6 * t / steps for name, t in sorted(spent.items(), key=lambda kv: -kv[1])}
     out["rest (Python, numpy)"] = 1e6 * (total - sum(spent.values())) / steps
     out["total"] = 1e6 * total / steps

@@ -627,17 +627,18 @@ class ReconCore:
 
     def _copy_alive(self) -> None:
         """The broadcast updates the alive flags (F4, F6): never in arrays handed out."""
-        self._args = _ArgCache()
         if self._any_failure:
             self.ugv_alive = self.ugv_alive.copy()
+            self._args = _ArgCache()
         if self._any_lost:
             self.uav_alive = self.uav_alive.copy()
+            self._args = _ArgCache()
 
     def _set_views(self, chat: np.ndarray, prev_chat: np.ndarray) -> None:
         self.chat, self.prev_chat = chat, prev_chat
         self._args = _ArgCache()
-        self._ugv_view: UGVView | None = None
-        self._uav_view = UAVView(self.uav_pos, self.uav_prev_pos, self.uav_heading, chat, prev_chat)
+        self._ugv_view: UGVView | None = None  # both built on first access
+        self._uav_view: UAVView | None = None
 
     def _fault_state(self, rngs: Rngs, configs: Sequence[ReconConfig]) -> dict:
         """Per-environment fault draws (docs/faults.md), after the initial-state draws, each
@@ -735,6 +736,10 @@ class ReconCore:
     def uav_view(self) -> UAVView:
         """The UAVs' on-board data at the current step (read-only by convention)."""
         self._check_ready()
+        if self._uav_view is None:
+            self._uav_view = UAVView(
+                self.uav_pos, self.uav_prev_pos, self.uav_heading, self.chat, self.prev_chat
+            )
         return self._uav_view
 
     def _check_ready(self) -> None:
@@ -752,18 +757,20 @@ class ReconCore:
         use step-k values.
         """
         self._check_ready()
-        B, N, M = self.B, self.N, self.M
-        alpha, omega = _as_input(alpha, (B, N, 2)), _as_input(omega, (B, M))
-        pos_n, vel_n, cen_n = np.empty((B, N, 2)), np.empty((B, N, 2)), np.empty((B, N, 2))
-        alpha_n, uav_n, heading_n = np.empty((B, N, 2)), np.empty((B, M, 2)), np.empty((B, M))
-        pending_n, omega_n = np.empty((B, M, self.latency_width)), np.empty((B, M))
-        channel_n, k_n = np.empty(B, dtype=bool), np.empty(B, dtype=np.int64)
-        chat_n, prev_chat_n = np.empty((B, 2)), np.empty((B, 2))
+        B, N, M, e = self.B, self.N, self.M, np.empty
+        bn2, bm, b2 = (B, N, 2), (B, M), (B, 2)
+        alpha, omega = _as_input(alpha, bn2), _as_input(omega, bm)
+        pos_n, vel_n, cen_n, alpha_n = e(bn2), e(bn2), e(bn2), e(bn2)
+        uav_n, heading_n, omega_n = e((B, M, 2)), e(bm), e(bm)
+        pending_n = e((B, M, self.latency_width))
+        channel_n, k_n = e(B, dtype=bool), e(B, dtype=np.int64)
+        chat_n, prev_chat_n = e(b2), e(b2)
         self._copy_alive()
-        kn.advance_kernel(
-            B, *self.kernel_args("advance"), alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n,
-            uav_n, heading_n, pending_n, omega_n, channel_n, chat_n, prev_chat_n,
-        )  # fmt: skip
+        # tuple concatenation: faster than unpacking into a display (0.25 against 0.5 us)
+        kn.advance_kernel.call(B, _ARG_GETTERS["advance"](self) + (  # noqa: RUF005
+            alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n, uav_n, heading_n, pending_n,
+            omega_n, channel_n, chat_n, prev_chat_n,
+        ))  # fmt: skip
         self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
         self.uav_prev_pos, self.uav_prev_chat = self.uav_pos, self.chat
         self.uav_pos, self.uav_heading, self.uav_pending = uav_n, heading_n, pending_n
@@ -784,7 +791,9 @@ class ReconCore:
         """Fill ``out`` with the fused outputs of the current step
         (:data:`recon_env.kernels.team_outputs_kernel`): flags (N_OUTPUT_FLAGS,) int64 say
         what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
-        kn.team_outputs_kernel(self.B, *self.kernel_args("outputs"), uav_omega, flags, *out)
+        self._check_ready()  # the arguments are new each step: built here, not cached
+        args = _ARG_GETTERS["outputs"](self) + (uav_omega, flags) + out  # noqa: RUF005
+        kn.team_outputs_kernel.call(self.B, args)
 
 
 class _ArgCache(dict):

@@ -22,7 +22,7 @@ from recon_env.team import (
     BatchedTeam,
     TaskOptions,
     UnknownAgentError,
-    agent_infos,
+    agent_infos_by_name,
     check_real,
     reset_single,
     split_task_keywords,
@@ -271,19 +271,21 @@ class ReconParallelEnv(ParallelEnv):
         collided = bool(self._team.terminated()[0])
         truncated = bool(self._team.truncated()[0])
         obs, infos = self._agent_obs(), self._infos()
-        if self.config.has_faults:  # a failed UGV or a lost UAV terminates; the others run on
+        faults = self.config.has_faults
+        if faults:  # a failed UGV or a lost UAV terminates; the others run on
             alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
             terminations = {
                 a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
                 for a in self.agents
             }
+            truncations = {a: truncated and not terminations[a] for a in self.agents}
         else:
             terminations = dict.fromkeys(self.agents, collided)
-        truncations = {a: truncated and not terminations[a] for a in self.agents}
+            truncations = dict.fromkeys(self.agents, truncated and not collided)
         if collided or truncated:
             self._done = True
             self._set_agents([])
-        elif self.config.has_faults:
+        elif faults:
             self._set_agents([a for a in self.agents if not terminations[a]])
         if self.render_mode is not None:
             self._trail.append(self.core.uav_pos[0].copy())
@@ -349,6 +351,10 @@ class ReconParallelEnv(ParallelEnv):
         out: dict[str, Any] = {}
         for g, values in per_group:
             out.update(zip(self._names[g], values, strict=True))
+        return self._live(out)
+
+    def _live(self, out: dict[str, Any]) -> dict[str, Any]:
+        """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
         if len(out) == len(self.agents):
             return out
         return {a: out[a] for a in self.agents}
@@ -367,8 +373,7 @@ class ReconParallelEnv(ParallelEnv):
         if not self.agents:
             return {}
         team = self._team
-        metrics = team.metrics(self.learners)
-        return self._by_agent((g, agent_infos(team, g, metrics)) for g in self.learners)
+        return self._live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:

@@ -40,9 +40,12 @@ from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 from recon_env.rollout import resolve_seed
 
 ACTION_DIM = {"ugv": 2, "uav": 1}
-# placeholder arrays for the outputs a fused pass does not produce: {(dtype, ndim): array}
+# placeholder arrays for the outputs a fused pass does not produce (the kernel never writes
+# them; shared, never handed out): {(dtype, ndim): array}
 _EMPTY = {
-    (dt, nd): np.empty((0,) * nd, dtype=dt) for dt in (np.float32, np.float64) for nd in (1, 3)
+    (dt, nd): np.empty((0,) * nd, dtype=dt)
+    for dt in (np.float32, np.float64, np.int64)
+    for nd in (1, 2, 3)
 }
 
 
@@ -295,6 +298,7 @@ class BatchedTeam:
         self.config = config
         self.conditions = conditions
         self.learners = check_learners(learners)
+        self._learner_set = frozenset(self.learners)
         if options is None:
             options = TaskOptions(**{**RAW_TASK_DEFAULTS, **option_fields})
         elif not isinstance(options, TaskOptions):
@@ -327,6 +331,7 @@ class BatchedTeam:
         self.B = self.core.B
         #: (B,) int64: the resets of each environment so far (its current episode + 1)
         self.episodes = np.zeros(self.B, dtype=np.int64)
+        self._clip_shapes = tuple((g, (self.B, len(self.names[g]))) for g in GROUPS)
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
         self.world: World | None = None
@@ -357,9 +362,51 @@ class BatchedTeam:
         self._flags[kn.O_UAV_REWARD] = "uav" in self._fused_rewards
         self._flags[kn.O_UAV_BODY] = body
         self._flags[kn.O_UAV_SHAPED] = type(self._fused_rewards.get("uav")) is ShapedUAVReward
-        self._obs_dims = {g: low.shape[0] for g, (low, _) in self._api_limits.items()}
         self._api_obs: dict[str, np.ndarray] = {}
         self._builtin_out: dict[str, np.ndarray] = {}
+        self._plan_fused_outputs()
+
+    def _plan_fused_outputs(self) -> None:
+        """What :meth:`_fused_outputs` does each step, decided once: the FusedOutputs fields
+        filled in a new array each step (``_out_fresh``: (index, shape, dtype)) and the others
+        (``_out_template``: the box limits, the reward weights and shared placeholders that
+        the kernel never writes)."""
+        f, dt = [bool(x) for x in self._flags], self.observation_dtype
+        B, N, M, S = self.B, self.core.N, self.core.M, self.core.S
+        self._ugv_ref_on, self._ugv_on = f[kn.O_UGV_AUTOPILOT], f[kn.O_UGV_OBS]
+        self._uav_on = f[kn.O_UAV_OBS]
+        self._ugv_terms_on = f[kn.O_UGV_OBS] or f[kn.O_UGV_REWARD]
+        self._uav_terms_on = f[kn.O_UAV_OBS] or f[kn.O_UAV_REWARD]
+        dims = {g: low.shape[0] for g, (low, _) in self._api_limits.items()}
+        fresh = {  # field: (computed, shape, dtype)
+            "ugv_ref": (self._ugv_ref_on, (B, N, 2), np.float64),
+            "uav_ref": (True, (B, M), np.float64),
+            "uav_active": (True, (B, M), np.bool_),
+            "ugv_obs": (self._ugv_on, (B, N, dims.get("ugv", 0)), dt.type),
+            "ugv_ages": (self._ugv_on, (B, N, S), np.int64),
+            "uav_obs": (self._uav_on, (B, M, dims.get("uav", 0)), dt.type),
+            "ugv_terms": (self._ugv_terms_on, (4, B, N), np.float64),
+            "uav_terms": (self._uav_terms_on, (2, B, M), np.float64),
+            "ugv_reward": (f[kn.O_UGV_REWARD], (B, N), np.float64),
+            "uav_reward": (f[kn.O_UAV_REWARD], (B, M), np.float64),
+        }
+        empty1 = _EMPTY[np.float64, 1]
+        fixed = {"ugv_w": self._reward_w.get("ugv", empty1)}
+        fixed["uav_w"] = self._reward_w.get("uav", empty1)
+        for g, on in (("ugv", self._ugv_on), ("uav", self._uav_on)):
+            fixed[f"{g}_low"], fixed[f"{g}_high"] = self._api_limits[g] if on else (empty1,) * 2
+        self._out_template, self._out_fresh = [], []
+        for i, name in enumerate(FusedOutputs._fields):
+            if name in fixed:
+                self._out_template.append(fixed[name])
+                continue
+            on, shape, dtype = fresh[name]
+            self._out_template.append(None if on else _EMPTY[dtype, len(shape)])
+            if on:
+                self._out_fresh.append((i, shape, np.dtype(dtype)))
+        rewards = {"ugv": FusedOutputs._fields.index("ugv_reward")}
+        rewards["uav"] = FusedOutputs._fields.index("uav_reward")
+        self._reward_finish = [(g, rewards[g], h.finish) for g, h in self._fused_rewards.items()]
 
     # ------------------------------------------------------------------ episode
     def reset(
@@ -409,18 +456,16 @@ class BatchedTeam:
         arr = np.asarray(actions, dtype=np.float64)
         if arr.shape != (B, n, dim):
             raise ValueError(f"{group} actions have shape {arr.shape}, expected {(B, n, dim)}")
-        bound = 1.0 if self.normalize_actions else self.scale[group]
-        scale = self.scale[group] if self.normalize_actions else 1.0
-        out, over = np.empty((B, n, dim)), np.empty((B, n), dtype=bool)
+        bound = 1.0 if self.normalize_actions else float(self.scale[group])
+        scale = float(self.scale[group]) if self.normalize_actions else 1.0
+        out, over = np.empty((B * n, dim)), np.empty(B * n, dtype=bool)
         rows = np.ascontiguousarray(arr).reshape(B * n, dim)
-        bad = kn.prepare_kernel(
-            out.reshape(B * n, dim), over.reshape(B * n), rows, float(bound), float(scale)
-        )
+        bad = kn.prepare_kernel(out, over, rows, bound, scale)
         if bad >= 0:
             b, i = divmod(int(bad), n)
             where = f" in environment {b}" if B > 1 else ""
             raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
-        return out, over
+        return out.reshape(B, n, dim), over.reshape(B, n)
 
     def step(self, actions: Mapping[str, np.ndarray]) -> None:
         """Advance every environment one step.
@@ -429,18 +474,23 @@ class BatchedTeam:
         (normalized if ``normalize_actions``). Everything is validated before the state
         changes.
         """
-        missing = [g for g in self.learners if g not in actions]
-        if missing:
-            raise ValueError(f"missing actions for group(s) {missing}")
-        extra = [g for g in actions if g not in self.learners]
-        if extra:
-            raise ValueError(f"group(s) {extra} are not learners here (learners: {self.learners})")
-        prepared = {g: self.prepare(g, actions[g]) for g in self.learners}
+        if actions.keys() != self._learner_set:
+            missing = [g for g in self.learners if g not in actions]
+            if missing:
+                raise ValueError(f"missing actions for group(s) {missing}")
+            extra = [g for g in actions if g not in self.learners]
+            if extra:
+                raise ValueError(
+                    f"group(s) {extra} are not learners here (learners: {self.learners})"
+                )
+        prepared = {}
+        for g in self.learners:
+            prepared[g] = self.prepare(g, actions[g])
         alpha = prepared["ugv"][0] if "ugv" in prepared else self._ref_alpha
         omega = prepared["uav"][0][..., 0] if "uav" in prepared else self._ref_omega
         self._alpha, self._omega = self.core.advance(alpha, omega)
-        for g in GROUPS:
-            self.clipped[g] = prepared[g][1] if g in prepared else np.zeros_like(self.clipped[g])
+        for g, shape in self._clip_shapes:
+            self.clipped[g] = prepared[g][1] if g in prepared else np.zeros(shape, dtype=bool)
         self._observe()
 
     # ------------------------------------------------------------------ results
@@ -479,47 +529,29 @@ class BatchedTeam:
         """One compiled pass for the built-in hooks (:meth:`ReconCore.fused_outputs`): sets the
         autopilots' actions, the API observations and the built-in rewards; returns the
         avoidance flags and the World's derived values (reward terms, table ages) the hooks
-        would compute."""
-        core, f = self.core, self._flags
-        B, N, M, S, dt = core.B, core.N, core.M, core.S, self.observation_dtype
-        ugv_ref_on, ugv_on = f[kn.O_UGV_AUTOPILOT], f[kn.O_UGV_OBS]
-        uav_on, ugv_r_on, uav_r_on = f[kn.O_UAV_OBS], f[kn.O_UGV_REWARD], f[kn.O_UAV_REWARD]
-        empty1 = _EMPTY[np.float64, 1]
-        ugv_lim = self._api_limits["ugv"] if ugv_on else (empty1, empty1)
-        uav_lim = self._api_limits["uav"] if uav_on else (empty1, empty1)
-        out = FusedOutputs(  # positionally: the hot path
-            np.empty((B, N, 2)) if ugv_ref_on else _EMPTY[np.float64, 3],  # ugv_ref
-            np.empty((B, M)),  # uav_ref
-            np.empty((B, M), dtype=bool),  # uav_active
-            np.empty((B, N, self._obs_dims["ugv"]), dt) if ugv_on else _EMPTY[dt.type, 3],
-            *ugv_lim,
-            np.empty((B, N, S) if ugv_on else (0, 0, 0), dtype=np.int64),  # ugv_ages
-            np.empty((B, M, self._obs_dims["uav"]), dt) if uav_on else _EMPTY[dt.type, 3],
-            *uav_lim,
-            np.empty((4, B, N)),  # ugv_terms
-            np.empty((2, B, M)),  # uav_terms
-            np.empty((B, N)),  # ugv_reward
-            self._reward_w.get("ugv", empty1),
-            np.empty((B, M)),  # uav_reward
-            self._reward_w.get("uav", empty1),
-        )
-        core.fused_outputs(f, self._omega, out)
-        self._ref_omega, self._ref_alpha = out.uav_ref, (out.ugv_ref if ugv_ref_on else None)
-        self._api_obs = {}
-        if ugv_on:
-            self._api_obs["ugv"] = out.ugv_obs
-        if uav_on:
-            self._api_obs["uav"] = out.uav_obs
-        rewards = {"ugv": out.ugv_reward, "uav": out.uav_reward}
-        self._builtin_out = {g: hook.finish(rewards[g]) for g, hook in self._fused_rewards.items()}
+        would compute. The arrays are new each step (:meth:`_plan_fused_outputs`)."""
+        fields = self._out_template.copy()
+        for i, shape, dtype in self._out_fresh:
+            fields[i] = np.empty(shape, dtype)
+        out = tuple.__new__(FusedOutputs, fields)  # _make less its length check (by plan)
+        self.core.fused_outputs(self._flags, self._omega, out)
+        self._ref_omega, self._ref_alpha = out.uav_ref, (out.ugv_ref if self._ugv_ref_on else None)
+        self._api_obs = api_obs = {}
         derived: dict[str, Any] = {}
-        for a in (out.ugv_terms, out.uav_terms, out.ugv_ages):
-            a.setflags(write=False)  # owned here: read-only in place (views inherit it)
-        if ugv_on or ugv_r_on:
-            derived["ugv_terms"] = tuple(out.ugv_terms)
-        if ugv_on:
+        if self._ugv_on:
+            api_obs["ugv"] = out.ugv_obs
+            out.ugv_ages.setflags(write=False)  # owned here: read-only in place
             derived["ugv_ages"] = out.ugv_ages
-        if uav_on or uav_r_on:
+        if self._uav_on:
+            api_obs["uav"] = out.uav_obs
+        self._builtin_out = builtin = {}
+        for g, i, finish in self._reward_finish:
+            builtin[g] = finish(out[i])
+        if self._ugv_terms_on:
+            out.ugv_terms.setflags(write=False)  # (views inherit it)
+            derived["ugv_terms"] = tuple(out.ugv_terms)
+        if self._uav_terms_on:
+            out.uav_terms.setflags(write=False)
             derived["uav_terms"] = tuple(out.uav_terms)
         return out.uav_active, derived
 
@@ -554,6 +586,8 @@ class BatchedTeam:
         step, not shared with the state; with the built-in observation hook the same arrays
         for every call during a step)."""
         out = dict(self._api_obs) if self._fused_obs else {}
+        if len(out) == len(self.learners):  # all from the fused pass
+            return out
         missing = [g for g in self.learners if g not in out]
         if missing:
             obs = self.observations()
@@ -713,6 +747,17 @@ def agent_infos(
     return _dict_rows((*keys, *extra))(*values)
 
 
+def agent_infos_by_name(
+    team: BatchedTeam, groups: Sequence[str], metrics: Mapping[str, np.ndarray]
+) -> dict[str, dict[str, Any]]:
+    """``{agent name: info dict}`` for the agents of ``groups`` in a one-environment team, the
+    dicts of :func:`agent_infos` (the ParallelEnv's infos, every step)."""
+    if team.B != 1:
+        raise ValueError(f"agent_infos_by_name: a team of one environment, not {team.B}")
+    rows = _named_info_rows(tuple(groups))
+    return rows(team.names, team.core.k.item(), team.clipped, metrics)
+
+
 #: The keys of an :func:`agent_infos` dict, per group, in order.
 _INFO_ROW_KEYS = {g: ("step", "action_clipped", *keys.values()) for g, keys in INFO_KEYS.items()}
 
@@ -721,16 +766,42 @@ _INFO_ROW_KEYS = {g: ("step", "action_clipped", *keys.values()) for g, keys in I
 def _dict_rows(keys: tuple[str, ...]) -> Callable[..., list[dict[str, Any]]]:
     """``rows(*columns)``: one dict with ``keys`` per row of the columns. Compiled once per key
     tuple, because a dict display is several times faster than ``dict(zip(keys, row))``
-    (measured: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step, and the whole
-    ParallelEnv infos within about 1.5 us of the hand-written dicts they replace)."""
+    (measured: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step)."""
     if not all(isinstance(k, str) and k.isidentifier() for k in keys):
         raise ValueError(f"info keys must be identifiers, got {keys}")
     cols = ", ".join(f"c{i}" for i in range(len(keys)))
     vals = ", ".join(f"v{i}" for i in range(len(keys)))
     display = ", ".join(f"{k!r}: v{i}" for i, k in enumerate(keys))
     src = f"def rows({cols}):\n    return [{{{display}}} for {vals}, in zip({cols}, strict=True)]\n"
+    return _compiled(src, f"<info rows {keys}>")
+
+
+@functools.cache
+def _named_info_rows(groups: tuple[str, ...]) -> Callable[..., dict[str, dict[str, Any]]]:
+    """``rows(names, step, clipped, metrics)``: :func:`agent_infos_by_name` of ``groups``, the
+    columns of :func:`agent_infos` (B = 1) read in straight-line code and the dicts stored by
+    name in one pass (measured on the ParallelEnv's 11 infos, metrics aside: 6.6 us against
+    9.6 us for the lists of :func:`agent_infos` zipped with the names)."""
+    lines = ["def rows(names, step, clipped, metrics):", "    infos = {}"]
+    for group in groups:
+        keys = _INFO_ROW_KEYS[group]
+        lines.append(f"    c1 = clipped[{group!r}][0].tolist()")
+        for i, name in enumerate(INFO_KEYS[group], start=2):
+            lines.append(f"    c{i} = metrics[{name!r}][0]")
+            lines.append(f"    c{i} = c{i}.tolist() if c{i}.ndim == 1 else list(c{i})")
+        rest = range(1, len(keys))
+        cols, vals = ", ".join(f"c{i}" for i in rest), ", ".join(f"v{i}" for i in rest)
+        display = ", ".join([f"{keys[0]!r}: step"] + [f"{keys[i]!r}: v{i}" for i in rest])
+        lines.append(f"    for a, {vals} in zip(names[{group!r}], {cols}, strict=True):")
+        lines.append(f"        infos[a] = {{{display}}}")
+    lines.append("    return infos")
+    return _compiled("\n".join(lines) + "\n", f"<named info rows {groups}>")
+
+
+def _compiled(src: str, name: str) -> Callable[..., Any]:
+    """The function ``rows`` defined by ``src`` (generated here from fixed key names)."""
     namespace: dict[str, Any] = {}
-    exec(compile(src, f"<info rows {keys}>", "exec"), namespace)  # keys checked above
+    exec(compile(src, name, "exec"), namespace)
     return namespace["rows"]
 
 

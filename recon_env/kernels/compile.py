@@ -152,7 +152,8 @@ class Kernel:
     """A batched kernel compiled from one source, serial and parallel over environments.
 
     ``kernel(batch, *args)`` runs the build :class:`recon_env.threads.Dispatch` chooses (the
-    serial one below ``PARALLEL_MIN_BATCH`` environments or with one thread).
+    serial one below ``PARALLEL_MIN_BATCH`` environments or with one thread);
+    ``kernel.call(batch, args)`` is the same with the arguments in one tuple.
     """
 
     def __init__(self, fn: Callable) -> None:
@@ -162,6 +163,12 @@ class Kernel:
         self.dispatch = threads.Dispatch(fn.__name__)
 
     def __call__(self, batch: int, *args: Any) -> Any:
+        return self.call(batch, args)
+
+    def call(self, batch: int, args: tuple) -> Any:
+        """``kernel(batch, *args)``. The simulator's per-step calls use this form: the tuple
+        they build is handed to numba as it is, not packed again (about 0.3 us of a
+        40-argument call, a few percent of a B = 1 step)."""
         if batch < PARALLEL_MIN_BATCH:  # no policy to ask (a B = 1 step pays nothing more)
             return self.serial(*args)
         return self.dispatch(self.serial, self.parallel, batch, args)
