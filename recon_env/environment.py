@@ -351,9 +351,9 @@ class ReconParallelEnv(ParallelEnv):
         out: dict[str, Any] = {}
         for g, values in per_group:
             out.update(zip(self._names[g], values, strict=True))
-        return self._live(out)
+        return self._for_live(out)
 
-    def _live(self, out: dict[str, Any]) -> dict[str, Any]:
+    def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
         """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
         if len(out) == len(self.agents):
             return out
@@ -373,7 +373,7 @@ class ReconParallelEnv(ParallelEnv):
         if not self.agents:
             return {}
         team = self._team
-        return self._live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
+        return self._for_live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:
