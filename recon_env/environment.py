@@ -346,11 +346,12 @@ class ReconParallelEnv(ParallelEnv):
             out[g] = group
         return out
 
-    def _by_agent(self, per_group: Iterable[tuple[str, Iterable[Any]]]) -> dict[str, Any]:
-        """{agent: value} of the live agents from (group, a value per agent of the group)."""
+    def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
+        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row,
+        as a Python scalar with ``scalars`` (a loop, not a generator: every step, twice)."""
         out: dict[str, Any] = {}
-        for g, values in per_group:
-            out.update(zip(self._names[g], values, strict=True))
+        for g, arr in per_group.items():
+            out.update(zip(self._names[g], arr[0].tolist() if scalars else arr[0], strict=True))
         return self._for_live(out)
 
     def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
@@ -362,12 +363,12 @@ class ReconParallelEnv(ParallelEnv):
     def _agent_obs(self) -> dict[str, np.ndarray]:
         if not self.agents:
             return {}
-        return self._by_agent((g, arr[0]) for g, arr in self._team.api_observations().items())
+        return self._by_agent(self._team.api_observations(), scalars=False)
 
     def _rewards(self) -> dict[str, float]:
         if not self.agents:
             return {}
-        return self._by_agent((g, arr[0].tolist()) for g, arr in self._team.rewards().items())
+        return self._by_agent(self._team.rewards(), scalars=True)
 
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
