@@ -306,7 +306,7 @@ class ReconParallelEnv(ParallelEnv):
             out = {}
             for g in self.learners:  # fast path: every agent acts with a well-formed action
                 try:
-                    group = np.array([actions[a] for a in self._names[g]])
+                    group = np.array(list(map(actions.__getitem__, self._names[g])))
                 except (TypeError, ValueError):
                     break
                 if group.dtype.kind not in REAL_KINDS:
