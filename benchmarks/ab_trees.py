@@ -27,47 +27,25 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # _measure, beside this script
 
 CASES = ("b1", "parallel", "b256", "b4096", "vec")
 
 
 def _stepper(case: str) -> tuple[Callable[[], Any], int]:
-    """(one step, environments it advances) for ``case``."""
-    import numpy as np
+    """(one step, environments it advances) for ``case``, built as benchmarks/throughput.py
+    builds it (its builders import recon_env from the tree under test)."""
+    from _measure import build_batched, build_parallel, build_vec, timed_config
 
-    from recon_env import ReconConfig
-
-    cfg = ReconConfig.paper(episode_steps=10**9)
     if case.startswith("b"):
-        from recon_env.team import BatchedTeam
-
-        batch = int(case[1:])
-        team = BatchedTeam(cfg, batch, learners=())
-        team.reset([np.random.default_rng(b) for b in range(batch)])
-        return (lambda: team.step({})), batch
+        return build_batched(timed_config(), int(case[1:])), int(case[1:])
     if case == "parallel":
-        from recon_env import ReconParallelEnv
-
-        env = ReconParallelEnv()
-        env.reset(seed=0)
-        actions = {
-            a: np.zeros(env.action_space(a).shape, env.action_space(a).dtype) for a in env.agents
-        }
-
-        def step() -> None:
-            if not env.agents:
-                env.reset(seed=0)
-            env.step(actions)
-
-        return step, 1
+        return build_parallel(), 1
     if case == "vec":
-        from recon_env.sb3 import make_vec_env
-
-        venv = make_vec_env("uav", n_envs=16, config=cfg, seed=0)
-        venv.reset()
-        zeros = np.zeros((venv.num_envs, 1), dtype=np.float32)
-        return (lambda: venv.step(zeros)), 16
+        return build_vec(timed_config(), 16), 16
     raise ValueError(f"unknown case {case!r}; choose from {CASES}")
 
 
