@@ -43,7 +43,7 @@ def test_check_env_specs(learners):
 def test_bad_arguments():
     with pytest.raises(ValueError, match="n_envs"):
         ReconTorchRLEnv(n_envs=0)
-    with pytest.raises(TypeError, match="unknown keyword.*no_such_field"):
+    with pytest.raises(TypeError, match=r"unknown keyword.*no_such_field"):
         ReconTorchRLEnv(n_envs=1, no_such_field=1)
     with pytest.raises(ValueError, match="normalize_actions"):
         ReconTorchRLEnv(n_envs=1, normalize_actions=False)
