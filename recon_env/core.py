@@ -37,7 +37,6 @@ Choices where docs/model.md is silent (documented here and in the issue notes):
 
 from __future__ import annotations
 
-import os
 from collections.abc import Mapping, Sequence
 from operator import attrgetter
 from typing import ClassVar, NamedTuple, TypeAlias
@@ -48,18 +47,10 @@ from recon_env import graph as _graph
 from recon_env import kernels as kn
 from recon_env.conditions import check_env_config
 from recon_env.config import MAX_ACTUATION_LATENCY, ReconConfig
+from recon_env.graph import ugv_slots
+from recon_env.memory import check_memory
 
 _MAX_REDRAWS = 100_000
-
-
-def ugv_slots(config: ReconConfig) -> int:
-    """S, the neighbour slots per UGV: the largest degree of a graph fixed by the
-    configuration, N - 1 for ``graph="knearest"`` (whose degrees depend on the draw)."""
-    if config.graph in ("knearest", "complete"):
-        return config.n_ugv - 1
-    if config.graph == "ring":
-        return min(2, config.n_ugv - 1)  # N = 2: the single edge
-    return int(config.static_adjacency().sum(axis=1).max(initial=0))
 
 
 def kernel_params(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -215,78 +206,6 @@ def uav_plant(
     out_p, out_th = np.empty_like(p), np.empty(th.shape[0])
     kn.plant_map(out_th.size, out_p, out_th, p, th, w, float(V), float(T))
     return out_p.reshape(*lead, 2), out_th.reshape(lead)
-
-
-MEMORY_LIMIT_ENV = "RECON_ENV_MEMORY_LIMIT"
-
-
-def estimate_memory(config: ReconConfig, batch_size: int) -> int:
-    """Bytes of the state tables of ``ReconCore(config, batch_size)`` (dense views, the
-    observation arrays and temporaries of a step are not counted).
-
-    Slot tables pos/vel/cen B*N*(S+1)*2 float64 and their stamps B*N*(S+1) int64, the
-    in-force mask B*N*S, the neighbour arrays nbr/rev G*N*S int64 and the adjacency G*N*N
-    bool (G = B for ``graph="knearest"``, else 1), the UGV states (pos, vel, cen, initial
-    pos/vel/cen: 6 * B*N*2 float64) and the UAV tables B*N*(2+2+1), the UAV states
-    B*M*(2+2+1+1+1) (B*M*(2+2+1+L+1) with the L = ``actuation_latency`` commands in flight)
-    and the per-environment scalars. S is the slot count of
-    :func:`ugv_slots` (no (N, N) matrix is built for complete or ring graphs).
-    """
-    B, N, M, S = int(batch_size), config.n_ugv, config.n_uav, ugv_slots(config)
-    G = B if config.graph == "knearest" else 1
-    f8 = 8
-    slots = B * N * (S + 1)
-    total = 3 * slots * 2 * f8 + slots * f8  # slot tables and stamps
-    total += B * N * S  # in_force (bool)
-    total += 2 * G * N * S * f8 + G * N * f8 + G * N * N  # nbr, rev, deg, adjacency
-    total += 6 * B * N * 2 * f8 + B * N * (2 + 2 + 1) * f8 + B * N * 2  # UGV states, UAV tables
-    total += B * M * 7 * f8 + B * M * 2  # UAV states, alive flags
-    total += B * M * (config.actuation_latency - 1) * f8  # the (B, M, L) commands in flight
-    total += B * 16 * f8  # k, c_hat, channel, keys, fault steps
-    return int(total)
-
-
-def available_memory() -> tuple[int | None, str]:
-    """(bytes, source) the state tables may use: ``RECON_ENV_MEMORY_LIMIT`` (bytes; "0"
-    disables the check: None) if set, else MemAvailable of /proc/meminfo, else the free
-    physical pages of os.sysconf (None where neither exists)."""
-    env = os.environ.get(MEMORY_LIMIT_ENV)
-    if env is not None:
-        try:
-            limit = int(float(env))
-        except ValueError:
-            raise ValueError(
-                f"{MEMORY_LIMIT_ENV}={env!r}: must be a number of bytes (0 disables the check)"
-            ) from None
-        return (None if limit <= 0 else limit), f"{MEMORY_LIMIT_ENV}"
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024, "MemAvailable of /proc/meminfo"
-    except OSError:
-        pass
-    try:
-        pages = os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
-        return int(pages), "os.sysconf free pages"
-    except (AttributeError, OSError, ValueError):
-        return None, "unknown"
-
-
-def check_memory(config: ReconConfig, batch_size: int) -> int:
-    """Raise MemoryError when :func:`estimate_memory` exceeds :func:`available_memory`;
-    returns the estimate."""
-    need = estimate_memory(config, batch_size)
-    have, source = available_memory()
-    if have is not None and need > have:
-        raise MemoryError(
-            f"ReconCore: the state tables of B = {batch_size} environments with N = "
-            f"{config.n_ugv} UGVs and S = {ugv_slots(config)} neighbour slots need "
-            f"about {need / 2**30:.3g} GiB ({need} bytes), more than the {have / 2**30:.3g} GiB "
-            f"available ({source}); use fewer environments or a sparser graph, or set "
-            f"{MEMORY_LIMIT_ENV} (bytes; 0 disables this check)"
-        )
-    return need
 
 
 def sample_initial_state(config: ReconConfig, rng: np.random.Generator) -> dict[str, np.ndarray]:

@@ -15,6 +15,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
 from recon_env.hooks import GROUPS, World
+from recon_env.infos import agent_infos_by_name
 from recon_env.observations import bounds
 from recon_env.team import (
     ACTION_DIM,
@@ -22,7 +23,6 @@ from recon_env.team import (
     BatchedTeam,
     TaskOptions,
     UnknownAgentError,
-    agent_infos_by_name,
     check_real,
     reset_single,
     split_task_keywords,
@@ -122,7 +122,7 @@ class ReconParallelEnv(ParallelEnv):
         applied over ``config``. Any other name raises ``TypeError`` listing the valid ones.
 
     ## Info
-    :data:`recon_env.team.INFO_KEYS`, built by :func:`recon_env.team.agent_infos` as in the
+    :data:`recon_env.infos.INFO_KEYS`, built by :func:`recon_env.infos.agent_infos` as in the
     Gymnasium views and the SB3 VecEnv. UGV: ``action_clipped``, ``ages`` (of its
     neighbour-slot table entries, steps), ``min_distance`` [m], ``velocity_error`` [m/s] (to
     the team mean). UAV: ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13

@@ -37,14 +37,12 @@ from gymnasium import spaces
 
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
+from recon_env.infos import INFO_KEYS, agent_infos, info_columns
 from recon_env.team import (
     ACTION_DIM,
-    INFO_KEYS,
     BatchedTeam,
     TaskOptions,
-    agent_infos,
     check_real,
-    info_columns,
     reset_single,
     split_task_keywords,
 )
@@ -69,7 +67,7 @@ class ReconSingleAgentEnv(gymnasium.Env):
         ``observation_dtype``) over ``options`` and :class:`ReconConfig` fields over
         ``config``; other names raise ``TypeError`` listing the valid ones.
 
-    ``info``: ``step``, the controlled agent's metrics (:data:`recon_env.team.INFO_KEYS`:
+    ``info``: ``step``, the controlled agent's metrics (:data:`recon_env.infos.INFO_KEYS`:
     ``radius_error``, ``min_separation``, ``avoiding``, ``omega`` for a UAV; ``ages``,
     ``min_distance``, ``velocity_error`` for a UGV; arrays over the group for a team) and
     ``action_clipped``.

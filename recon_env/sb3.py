@@ -38,12 +38,11 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
+from recon_env.infos import INFO_KEYS, agent_infos
 from recon_env.team import (
     ACTION_DIM,
-    INFO_KEYS,
     BatchedTeam,
     TaskOptions,
-    agent_infos,
     check_real,
     split_task_keywords,
 )
@@ -77,7 +76,7 @@ class ReconVecEnv(VecEnv):
     raises ``ValueError`` and nothing steps. Observations are the hook's Box cast to
     ``observation_dtype`` (values clipped into it). With ``info_metrics=True``, ``infos[i]``
     holds ``step``, ``env_index``, ``agent``, ``action_clipped`` and the agent's metrics
-    (:data:`recon_env.team.INFO_KEYS`; UAV: ``radius_error`` [m], ``avoiding``,
+    (:data:`recon_env.infos.INFO_KEYS`; UAV: ``radius_error`` [m], ``avoiding``,
     ``min_separation`` [m], ``omega`` [rad/s]; UGV: ``ages`` [steps], ``min_distance`` [m],
     ``velocity_error`` [m/s]); otherwise an info is empty but at an episode end.
     """

@@ -17,7 +17,8 @@ from recon_env.config import (
     knearest_connect_probability,
     separation_draw_probability,
 )
-from recon_env.core import ReconCore, estimate_memory, sample_initial_state
+from recon_env.core import ReconCore, sample_initial_state
+from recon_env.memory import estimate_memory
 from recon_env.observations import bounds
 
 
