@@ -49,6 +49,7 @@ import numpy as np
 
 from recon_env.body_frame import (
     OBS_TRANSFORMS,
+    default_obs_dim,
     input_obs_dim,
     input_observation,
     observation_limits,
@@ -304,15 +305,17 @@ def residual_action(ref: np.ndarray, y: np.ndarray, residual: Mapping[str, Any])
 
 def reference_action(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
     """The reference controller's physical action (..., act_dim) from default observations
-    (..., D): what a residual policy adds its correction to (UGV accelerations clipped to
-    +-alpha_max, as the reference policy flies them)."""
+    (..., D), or rows that start with them (``"uav_delay"``'s): what a residual policy adds
+    its correction to (UGV accelerations clipped to +-alpha_max, as the reference policy flies
+    them)."""
     from recon_env.controllers import uav_action_from_obs, ugv_action_from_obs
 
     obs = np.asarray(obs, dtype=np.float64)
     if group == "ugv":
         a = ugv_action_from_obs(obs, config)
         return np.clip(a, -config.alpha_max, config.alpha_max)
-    return uav_action_from_obs(obs, config)[0][..., None]
+    D = default_obs_dim("uav", config)  # "uav_delay" rows hold the default layout first
+    return uav_action_from_obs(obs[..., :D], config)[0][..., None]
 
 
 # ---------------------------------------------------------------------- checks

@@ -85,6 +85,7 @@ from typing import Any
 
 import numpy as np
 
+from recon_env.body_frame import OBS_TRANSFORMS, input_observation, transformed_obs_dim
 from recon_env.policy_file import reference_action, residual_action
 from recon_env.versions import versions as _versions
 from training.config import apply_set, run_fields
@@ -112,6 +113,11 @@ class Trainer:
         #: the batch's graph draw (conditions with several graphs: +1 at each rebuild)
         self._seed_offset, self.round = seed_offset, 0
         self._redraws_graph = tc.redraws_graph()
+        # A residual UAV policy on a transformed observation: the env gives the transform's
+        # input rows (the default layout first, recon_env.body_frame), the reference reads
+        # them and the policy sees OBS_TRANSFORMS[observation] of them, as its file acts.
+        self._transform = "uav" in tc.residual and tc.observation != "default"
+        hook = input_observation(tc.observation) if self._transform else tc.observation
 
         def make_env(rnd: int) -> ReconTorchRLEnv:
             seed = tc.seed * 100_003 + seed_offset * tc.n_envs
@@ -122,7 +128,7 @@ class Trainer:
                 learners=tc.groups,
                 config=tc.batch_config(seed_offset, rnd),
                 seed=seed,
-                observation_fn=tc.observation,
+                observation_fn=hook,
                 reward_fn=tc.reward_fn(),
                 terminate_on_collision=tc.terminate_on_collision,
                 conditions=tc.env_conditions(seed_offset, rnd),
@@ -133,11 +139,14 @@ class Trainer:
         self.env.timings = {}
         spec = self.env.full_observation_spec
         state_dim = spec["state"].shape[-1]
+        obs_dim = {g: spec[g, "observation"].shape[-1] for g in tc.groups}
+        if self._transform:
+            obs_dim["uav"] = transformed_obs_dim(tc.observation, "uav", self.env.config)
         self.learners = {
             g: GroupLearner(
                 g,
                 tc,
-                spec[g, "observation"].shape[-1],
+                obs_dim[g],
                 self.env.full_action_spec[g, "action"].shape[-1],
                 state_dim,
             )
@@ -149,6 +158,13 @@ class Trainer:
         self._obs = self.env.reset_arrays()
         self._state = self.env.state_array()
         self._mask = {g: np.ones((tc.n_envs, self.env.n_agents[g]), dtype=bool) for g in tc.groups}
+
+    def features(self, g: str, obs: np.ndarray) -> np.ndarray:
+        """What group ``g``'s policy sees of the env's rows (the transform of a residual UAV
+        policy, else the rows themselves)."""
+        if g != "uav" or not self._transform:
+            return obs
+        return OBS_TRANSFORMS[self.tc.observation](g, obs, self.env.config).astype(np.float32)
 
     def _redraw(self, old: Any) -> Any:
         """The environment of the next graph draw (same spaces, same timings)."""
@@ -188,7 +204,8 @@ class Trainer:
         next_state = np.empty_like(state)
         terminated = np.empty((T, B), bool)
         truncated = np.empty((T, B), bool)
-        norm_obs = {g: lr.normalize(self._obs[g]) for g, lr in self.learners.items()}
+        feat = {g: self.features(g, self._obs[g]) for g in self.learners}
+        norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
         ret_sum, ret_n = 0.0, 0
         for t in range(T):
             cfg = env.config  # this batch's (a new graph draw rebuilds it)
@@ -206,7 +223,7 @@ class Trainer:
                         ref = reference_action(g, self._obs[g], cfg) / bound[g]
                         actions[g] = residual_action(ref, np.clip(a, -1.0, 1.0), self.res[g])
                     buf[g]["obs"][t] = norm_obs[g]
-                    buf[g]["raw_obs"][t] = self._obs[g]
+                    buf[g]["raw_obs"][t] = feat[g]
                     buf[g]["action"][t] = a
                     buf[g]["mask"][t] = self._mask[g]
             self.timings["inference"] += time.perf_counter() - t0
@@ -219,7 +236,7 @@ class Trainer:
             for g, lr in self.learners.items():
                 buf[g]["reward"][t] = out["reward"][g]
                 buf[g]["next_mask"][t] = out["mask"][g]
-                buf[g]["next_obs"][t] = lr.normalize(out["observation"][g])
+                buf[g]["next_obs"][t] = lr.normalize(self.features(g, out["observation"][g]))
             self.timings["inference"] += time.perf_counter() - t1
             if self._redraws_graph and done.all():  # the next draw of the batch's graph
                 self.round += 1
@@ -235,7 +252,8 @@ class Trainer:
             else:
                 self._obs, self._state, self._mask = out["observation"], next_state[t], out["mask"]
             t2 = time.perf_counter()
-            norm_obs = {g: lr.normalize(self._obs[g]) for g, lr in self.learners.items()}
+            feat = {g: self.features(g, self._obs[g]) for g in self.learners}
+            norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
             self.timings["inference"] += time.perf_counter() - t2
             ret_sum += sum(float(out["reward"][g].mean()) for g in self.learners)
             ret_n += 1

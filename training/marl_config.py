@@ -176,8 +176,6 @@ class MarlConfig(JsonConfig):
         object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
         if self.residual_mode not in ("add", "gain"):
             fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
-        if "uav" in self.residual and self.observation != "default":
-            fail("residual", "a residual UAV policy needs observation 'default'")
         for name in (
             "env_overrides",
             "eval_overrides",
