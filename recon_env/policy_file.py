@@ -28,7 +28,11 @@ reference controller. The loader rule: with ``y`` the network's output in [-1, 1
 output map) and ``r = a_ref / bound`` the reference controller's action computed from the same
 default observation (:func:`recon_env.controllers.ugv_action_from_obs` clipped to
 +-alpha_max, or :func:`recon_env.controllers.uav_action_from_obs`) in units of the action
-bound, the action is ``clip(r + s * y, -1, 1)`` for ``"mode": "add"`` (the default when
+bound (the UAV reference under the closest-point-of-approach trigger M16 whatever the
+configuration's ``avoidance_trigger``, the trigger the policies train around: the literal
+distance trigger never releases on the paper's orbits, as :mod:`recon_env.shield` notes; and
+from the default prefix of the ``"uav_delay"`` rows a delay-aware residual policy acts from),
+the action is ``clip(r + s * y, -1, 1)`` for ``"mode": "add"`` (the default when
 ``mode`` is absent) and ``clip(r * (1 + s * y), -1, 1)`` for ``"gain"`` (a per-component gain
 around the reference), times the bound in physical units. Without the key (or with null) the
 action is ``y``, as before. A reader that predates the key would ignore it and fly the bare
@@ -314,6 +318,8 @@ def reference_action(group: str, obs: np.ndarray, config: ReconConfig) -> np.nda
     if group == "ugv":
         a = ugv_action_from_obs(obs, config)
         return np.clip(a, -config.alpha_max, config.alpha_max)
+    if config.avoidance_trigger != "cpa":  # the UAV reference avoids under M16 (module doc)
+        config = config.replace(avoidance_trigger="cpa")
     D = default_obs_dim("uav", config)  # "uav_delay" rows hold the default layout first
     return uav_action_from_obs(obs[..., :D], config)[0][..., None]
 
