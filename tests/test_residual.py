@@ -110,8 +110,6 @@ def test_marl_residual_option(tmp_path):
     from training.marl import RESIDUAL_SCALE, MarlConfig, train
 
     with pytest.raises(ValueError, match="residual"):
-        MarlConfig(groups=("uav",), residual=True, observation="uav_body")
-    with pytest.raises(ValueError, match="residual"):
         MarlConfig(groups=("ugv",), residual=["uav"])
     with pytest.raises(ValueError, match="residual_scale"):
         MarlConfig(groups=("ugv",), residual=True, residual_scale={"ugv": -1.0})
@@ -171,3 +169,50 @@ def test_gain_mode(tmp_path):
     (gain / "policy.json").write_text(json.dumps(meta))
     with pytest.raises(ValueError, match="residual"):
         load_policy(gain)
+
+
+def test_delay_aware_uav_residual(tmp_path):
+    """A residual UAV policy on "uav_body_delay" acts from the "uav_delay" rows: the reference
+    from their default prefix (under the CPA trigger whatever the configuration's), the network
+    on their body-frame features; training.marl trains one the same way."""
+    from recon_env.body_frame import DELAY_WIDTH, OBS_TRANSFORMS, uav_body_dim
+
+    cfg = ReconConfig.paper(actuation_latency=2)
+    rng = np.random.default_rng(4)
+    res = {"reference": "analytic", "scale": 0.25, "mode": "add"}
+    layers = _layers(rng, uav_body_dim(cfg) + DELAY_WIDTH, 1)
+    folder = save_policy(tmp_path / "p", group="uav", layers=layers, activation="tanh",
+                         output="clip", observation="uav_body_delay", config=cfg,
+                         residual=res)  # fmt: skip
+    team = BatchedTeam(cfg, 2, learners=("uav",), observation_fn="uav_delay",
+                       observation_dtype=np.float32)  # fmt: skip
+    team.reset([np.random.default_rng(5), np.random.default_rng(6)])
+    for _ in range(4):
+        team.step({"uav": team.reference_actions("uav")})
+    rows = team.api_observations()["uav"].reshape(-1, team.api_observations()["uav"].shape[-1])
+    D = rows.shape[-1] - DELAY_WIDTH
+    for trigger in ("cpa", "distance"):
+        c = cfg.replace(avoidance_trigger=trigger)
+        got = load_policy(folder, c, normalize_actions=True).predict(rows)[0]
+        x = OBS_TRANSFORMS["uav_body_delay"]("uav", rows, c).astype(np.float32)
+        y = np.clip(np.tanh(x @ layers[0][0].T) @ layers[1][0].T, -1, 1)
+        ref = reference_action("uav", rows[:, :D], cfg) / cfg.omega_max  # the CPA reference
+        np.testing.assert_allclose(got, np.clip(ref + 0.25 * y, -1, 1), rtol=1e-5, atol=1e-6)
+    pytest.importorskip("torchrl")
+    from recon_env import threads
+    from training.marl import MarlConfig, Trainer
+
+    tc = MarlConfig(groups=("uav",), residual=True, observation="uav_body_delay", n_envs=2,
+                    rollout_steps=4, conditions={"latency": [2]}, tensorboard=False)  # fmt: skip
+    try:
+        trainer = Trainer(tc)
+        data = trainer.collect()
+    finally:
+        threads.set_num_threads(None)
+    assert data["groups"]["uav"]["obs"].shape[-1] == uav_body_dim(cfg) + DELAY_WIDTH
+    raw = trainer._obs["uav"]
+    assert raw.shape[-1] == D + DELAY_WIDTH  # the env gives the input rows
+    np.testing.assert_array_equal(
+        trainer.features("uav", raw),
+        OBS_TRANSFORMS["uav_body_delay"]("uav", raw, trainer.env.config).astype(np.float32),
+    )
