@@ -12,6 +12,7 @@ import pytest
 
 from recon_env import ReconConfig
 from recon_env.benchmark.policies import resolve_policy
+from recon_env.body_frame import transformed_obs_dim
 from recon_env.metrics import summarize
 from recon_env.policy_file import load_policy
 from recon_env.rollout import run_policies
@@ -43,6 +44,11 @@ def _load_all(names, config, monkeypatch):
     def forbidden(*a, **k):
         raise AssertionError("a shipped policy must load without unpickling")
 
+    # numba reads its own on-disk kernel cache (index files) with pickle: load the kernels
+    # the observation transforms run before the policy files are read under the ban
+    for n in names.values():
+        meta = json.loads((ROOT / n / "policy.json").read_text())
+        transformed_obs_dim(meta["observation"], meta["group"], config)
     with monkeypatch.context() as m:
         for attr in ("load", "loads", "Unpickler"):
             m.setattr(pickle, attr, forbidden)
@@ -80,18 +86,24 @@ def test_shipped_policy_reproduces_its_evaluation(name, monkeypatch):
     assert (pol.kind, pol.payload.group) == ("learned", report["group"])
 
 
-@pytest.mark.parametrize("name", sorted(n for n in SHIPPED if "ugv" in n))
+def _residual(name: str) -> bool:
+    return json.loads((ROOT / name / "policy.json").read_text()).get("residual") is not None
+
+
+@pytest.mark.parametrize("name", sorted(n for n in SHIPPED if _residual(n)))
 def test_shipped_residual_policy_without_its_reference_fails_the_check(name, monkeypatch):
-    """Negative control: the same weights read without the residual rule fly another flock."""
+    """Negative control: the same weights read without the residual rule fly another flock
+    (or other UAV paths)."""
     report = json.loads((ROOT / name / "evaluation.json").read_text())
-    cfg = ReconConfig.paper()
+    cfg = ReconConfig.paper(**report["eval_overrides"])
     policies = _load_all(SHIPPED[name], cfg, monkeypatch)
-    if policies["ugv"].residual is None:
-        pytest.skip("not a residual policy")
-    policies["ugv"].residual = None
-    rollouts, _ = run_policies(cfg, seeds=report["seeds"][:1], policies=policies, steps=300)
-    assert not np.allclose(
-        rollouts[0].ugv_pos,
-        run_policies(cfg, seeds=report["seeds"][:1], steps=300)[0][0].ugv_pos,
-        atol=1e-2,
-    )
+    g = report["group"]
+    hooks = {getattr(p, "input_observation", "default") for p in policies.values()}
+    hook = next(iter(hooks - {"default"}), None)
+    seeds = report["seeds"][:1]
+    pos = {}
+    for rule in (policies[g].residual, None):
+        policies[g].residual = rule
+        roll = run_policies(cfg, seeds=seeds, policies=policies, steps=300, observation_fn=hook)
+        pos[rule is None] = getattr(roll[0][0], f"{g}_pos")
+    assert not np.allclose(pos[True], pos[False], atol=1e-2)
