@@ -154,13 +154,28 @@ class Kernel:
     ``kernel(batch, *args)`` runs the build :class:`recon_env.threads.Dispatch` chooses (the
     serial one below ``PARALLEL_MIN_BATCH`` environments or with one thread);
     ``kernel.call(batch, args)`` is the same with the arguments in one tuple.
+
+    The serial build of a kernel that allocates nothing is compiled without numba's
+    reference counting (``_nrt=False``): every helper it inlines (:data:`jit_inline`) binds
+    its array arguments to new variables, and numba increments and decrements the count of
+    each, atomically, on every call, which LLVM's pruning cannot remove around the loops of a
+    whole environment's step (about 30 pairs per environment in :data:`advance_kernel`, half
+    its serial time). The parallel build has none: numba passes a ``prange`` body's arrays
+    to its gufunc uncounted. A kernel that allocates scratch arrays (``np.empty``) needs the
+    counts: :meth:`allocating` keeps them. The arithmetic is the same either way.
     """
 
-    def __init__(self, fn: Callable) -> None:
+    def __init__(self, fn: Callable, *, allocates: bool = False) -> None:
         self.__doc__, self.__name__ = fn.__doc__, fn.__name__
-        self.serial = numba.njit(**_OPTIONS)(fn)
+        serial = _OPTIONS if allocates else {**_OPTIONS, "_nrt": False}
+        self.serial = numba.njit(**serial)(fn)
         self.parallel = numba.njit(parallel=True, **_OPTIONS)(_twin(fn))
         self.dispatch = threads.Dispatch(fn.__name__)
+
+    @classmethod
+    def allocating(cls, fn: Callable) -> Kernel:
+        """:class:`Kernel` for a kernel that allocates arrays (reference counting kept)."""
+        return cls(fn, allocates=True)
 
     def __call__(self, batch: int, *args: Any) -> Any:
         return self.call(batch, args)

@@ -168,7 +168,7 @@ def clip_row(out, row, low, high):
         out[c] = min(max(row[c], low[c]), high[c])
 
 
-@Kernel
+@Kernel.allocating
 def team_outputs_kernel(
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     nbr, deg,

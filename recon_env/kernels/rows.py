@@ -283,7 +283,7 @@ def ugv_obs_kernel(
             )  # fmt: skip
 
 
-@Kernel
+@Kernel.allocating
 def uav_obs_kernel(
     out,
     pos, prev_pos, heading, chat, prev_chat, d, alive,
@@ -321,7 +321,7 @@ def ugv_reference_kernel(
             )  # fmt: skip
 
 
-@Kernel
+@Kernel.allocating
 def uav_reference_kernel(
     omega, active,
     pos, prev_pos, heading, chat, prev_chat, d, alive,
@@ -343,7 +343,7 @@ def uav_reference_kernel(
                 )  # fmt: skip
 
 
-@Kernel
+@Kernel.allocating
 def ugv_accel_obs_kernel(out, obs, S, prm, comp):
     """out (P, 2): reference accelerations from P default UGV observation rows (P, D)."""
     P = obs.shape[0]
@@ -355,7 +355,7 @@ def ugv_accel_obs_kernel(out, obs, S, prm, comp):
             out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
 
 
-@Kernel
+@Kernel.allocating
 def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
     """omega, active (P,): reference rates from P default UAV observation rows (P, D)."""
     P = obs.shape[0]
