@@ -16,8 +16,19 @@ approach within ``tau_h`` seconds closer than ``d_safe``, among the UAVs sensed 
   of M13 (the wrapped policy's action is discarded);
 - A_m empty: the wrapped policy's action, unchanged (bit for bit).
 
-The shield keeps no state: it hands control back to the wrapped policy at the first step at
-which the threat set is empty again, exactly like the M14 switch of the analytic controller.
+Hysteresis (a dwell, default :data:`DWELL` steps): once a UAV's avoidance engages it stays
+engaged for ``dwell`` steps after the last step whose threat set is non-empty, flying the
+avoidance rate of that step, then hands control back. Without it the trigger chatters on a
+residual policy that steers back into the threat as soon as it is released (on and off every
+step at +-omega_max, closer passes than without the shield): one avoidance turn moves the CPA
+out of the horizon, so a release margin on ``d_safe`` alone does not hold it. The hold is kept
+per observation row (a batch (B*M, D) of :func:`recon_env.rollout.run_policies` is
+environment-major, one row per (environment, UAV)) and is cleared where ``predict``'s
+``episode_start`` is true (one flag per row or per environment), by :meth:`UAVShield.reset`,
+and when the batch shape changes; a shield reused for a new episode of the same shape needs
+``reset()`` or ``episode_start`` (``recon-env benchmark`` builds a fresh shield for every
+batch). ``dwell=0`` is the stateless shield: it hands control back at the first step at which
+the threat set is empty again, exactly like the M14 switch of the analytic controller.
 Its trigger may be made more conservative than the configuration's (``d_safe``, ``tau_h``
 and ``R_c`` keywords), e.g. to keep a margin under actuation latency, where a command takes
 effect ``actuation_latency`` steps after it is chosen.
@@ -41,6 +52,8 @@ from recon_env.config import ReconConfig
 from recon_env.core import broadcast_rows
 from recon_env.observations import uav_layout
 from recon_env.policy import Policy
+
+DWELL = 5  # the default dwell of UAVShield [steps] (measured: docs/marl.md)
 
 
 def avoidance(
@@ -93,9 +106,13 @@ class UAVShield(Policy):
         of the ``distance-trigger`` scenario: on the paper's orbits (never more than
         d_3 + d_4 = 1.70 m < R_c apart) that trigger is always active and would take the wrapped
         policy's control away for good.
+    dwell: the hysteresis [steps] (>= 0, default :data:`DWELL`): an engaged UAV stays engaged
+        for ``dwell`` steps after the last step whose threat set is non-empty; 0 is the
+        stateless shield.
 
     Attributes: ``normalize_actions`` (the wrapped policy's), ``group = "uav"``,
-    ``last_active`` (the (...) bool threat flags of the last :meth:`predict`).
+    ``last_active`` (the (...) bool engaged flags of the last :meth:`predict`: the threat flags
+    of the stateless shield).
     """
 
     group = "uav"
@@ -109,6 +126,7 @@ class UAVShield(Policy):
         tau_h: float | None = None,
         R_c: float | None = None,
         trigger: str | None = None,
+        dwell: int = DWELL,
     ) -> None:
         if not (callable(getattr(policy, "predict", None)) or callable(policy)):
             raise TypeError(
@@ -129,10 +147,19 @@ class UAVShield(Policy):
         self.trigger = "cpa" if trigger is None else trigger
         if self.trigger not in ("cpa", "distance"):
             raise ValueError(f"UAVShield.trigger: 'cpa' or 'distance', got {self.trigger!r}")
+        if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 0:
+            raise ValueError(f"UAVShield.dwell: an integer >= 0 (steps), got {dwell!r}")
+        self.dwell = int(dwell)
         self.normalize_actions = bool(getattr(policy, "normalize_actions", False))
         self.layout = uav_layout(cfg)
         self.obs_dim = self.layout["other_mask"].stop
         self.last_active: np.ndarray | None = None
+        # the dwell state, per observation row: (steps left, avoidance rate held)
+        self._held: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Forget the hysteresis state (every UAV disengaged), e.g. before a new episode."""
+        self._held = None
 
     def threats(self, observation: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(omega_ca [rad/s], active) of M13 for observations (..., D): the avoidance rate
@@ -152,7 +179,8 @@ class UAVShield(Policy):
         cfg = self.config
         return avoidance(
             mu, vel, mask, heading[..., 0], heading[..., 1], V=cfg.V, R_c=self.R_c,
-            omega_max=cfg.omega_max, tau_h=self.tau_h, d_safe=self.d_safe, trigger=self.trigger,
+            omega_max=cfg.omega_max, tau_h=self.tau_h,
+            d_safe=self.d_safe, trigger=self.trigger,
         )  # fmt: skip
 
     def _predict(self, obs: np.ndarray, *sb3: Any) -> tuple[np.ndarray, Any]:
@@ -167,16 +195,51 @@ class UAVShield(Policy):
         dtype = act.dtype if np.issubdtype(act.dtype, np.floating) else np.float32
         act = act.astype(dtype).reshape(*obs.shape[:-1], 1)
         omega_ca, active = self.threats(obs)
+        if self.dwell > 0:
+            omega_ca, active = self._hold(omega_ca, active, sb3[1] if len(sb3) > 1 else None)
         if self.normalize_actions:
             omega_ca = omega_ca / self.config.omega_max
         self.last_active = active
         out = np.where(active[..., None], omega_ca[..., None].astype(dtype), act)
         return out, state
 
+    def _hold(
+        self, omega_ca: np.ndarray, active: np.ndarray, episode_start: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The dwell: (omega, engaged). A row whose threat set is non-empty engages for
+        ``dwell`` more steps; while held it keeps the avoidance rate of its last threat step."""
+        count, last = self._held if self._held is not None else (None, None)
+        if count is None or count.shape != active.shape:
+            count, last = np.zeros(active.shape, dtype=np.int64), np.zeros(active.shape)
+        if episode_start is not None:
+            count = np.where(_row_flags(episode_start, count.shape), 0, count)
+        held = ~active & (count > 0)
+        omega = np.where(held, last, omega_ca)
+        self._held = (
+            np.where(active, self.dwell, np.maximum(count - 1, 0)),
+            np.where(active, omega_ca, last),
+        )
+        return omega, active | held
+
 
 def shielded(policy: Any, config: ReconConfig | None = None, **trigger: Any) -> UAVShield:
     """``UAVShield(policy, config, **trigger)`` (a factory for benchmark specs)."""
     return UAVShield(policy, config, **trigger)
+
+
+def _row_flags(episode_start: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``episode_start`` as one flag per observation row: a scalar, one per row, or one per
+    environment of an environment-major batch (B,) of rows (B * M,)."""
+    start = np.asarray(episode_start, dtype=bool).reshape(-1)
+    rows = int(np.prod(shape))
+    if start.size == 1 or start.size == rows:
+        return np.broadcast_to(start, (rows,)).reshape(shape)
+    if len(shape) == 1 and start.size and rows % start.size == 0:
+        return np.repeat(start, rows // start.size)
+    raise ValueError(
+        f"UAVShield: episode_start has {start.size} flags, not 1, one per observation row "
+        f"({rows}) or one per environment of the rows"
+    )
 
 
 def _positive(name: str, value: Any) -> float:
@@ -188,4 +251,4 @@ def _positive(name: str, value: Any) -> float:
 
 ShieldFactory = Callable[..., UAVShield]
 
-__all__ = ["UAVShield", "avoidance", "shielded"]
+__all__ = ["DWELL", "UAVShield", "avoidance", "shielded"]

@@ -1,5 +1,6 @@
 """The UAV safety shield: M13/M16 avoidance takes over while a collision is imminent and hands
-control back to the wrapped policy as soon as the threat set is empty."""
+control back to the wrapped policy ``dwell`` steps after the threat set is empty (at once for
+the stateless shield, ``dwell=0``)."""
 
 import numpy as np
 import pytest
@@ -135,6 +136,92 @@ def test_bad_inputs():
         ugv = Straight(CFG)
         ugv.group = "ugv"
         UAVShield(ugv)
+
+
+# ---------------------------------------------------------------- hysteresis (dwell)
+def threat_and_clear():
+    """(threat, clear): UAV observations (M, D) with UAVs 0 and 1 head on, and with nothing
+    sensed (A_m empty for every UAV by construction)."""
+    threat = observations(head_on_state())
+    clear = threat.copy()
+    clear[..., uav_layout(CFG)["other_mask"]] = 0.0
+    return threat, clear
+
+
+def test_dwell_holds_the_avoidance_rate_then_hands_back():
+    threat, clear = threat_and_clear()
+    shield = UAVShield(Straight(CFG), dwell=3)
+    omega_ca = shield.threats(threat)[0]
+    seq = [threat, clear, clear, clear, clear, threat, clear]
+    acts, flags = [], []
+    for obs in seq:
+        acts.append(shield.predict(obs)[0][:, 0])
+        flags.append(shield.last_active.copy())
+    acts, flags = np.array(acts), np.array(flags)
+    # engaged at the trigger and for 3 steps after it cleared, with the rate of the trigger
+    np.testing.assert_array_equal(flags[:, :2].all(axis=1), [1, 1, 1, 1, 0, 1, 1])
+    assert not flags[:, 2:].any()
+    np.testing.assert_array_equal(acts[:4, :2], np.broadcast_to(omega_ca[:2], (4, 2)))
+    np.testing.assert_array_equal(acts[4], np.zeros(4))  # handed back: the wrapped policy
+    np.testing.assert_array_equal(acts[:, 2:], 0.0)
+    np.testing.assert_array_equal(acts[6, :2], omega_ca[:2])  # engaged again, held again
+
+
+def test_dwell_resets_at_episode_start_and_on_reset():
+    threat, clear = threat_and_clear()
+    shield = UAVShield(Straight(CFG), dwell=3)
+    shield.predict(threat)
+    assert shield.predict(clear, None, np.ones(4, dtype=bool))[0].max() == 0.0
+    assert not shield.last_active.any()
+    shield.predict(threat)
+    shield.reset()
+    assert not shield.predict(clear)[0].any()
+    # one flag per environment of an environment-major batch (2 envs x 4 UAVs): env 1 resets
+    shield.predict(np.concatenate([threat, threat]))
+    both = np.concatenate([clear, clear])
+    act = shield.predict(both, None, np.array([False, True]))[0][:, 0]
+    np.testing.assert_array_equal(act != 0.0, [1, 1, 0, 0, 0, 0, 0, 0])
+    shield.predict(both)  # a new batch shape starts from a clear state
+    assert not shield.predict(clear)[0].any()
+    with pytest.raises(ValueError, match="episode_start"):
+        shield.predict(clear, None, np.ones(3, dtype=bool))
+
+
+def test_dwell_is_per_row():
+    """Each (environment, UAV) row keeps its own hold: a batch of environments acts like the
+    environments one at a time."""
+    threat, clear = threat_and_clear()
+    seqs = [[threat, clear, clear], [clear, threat, clear], [clear, clear, clear]]
+    alone = []
+    for seq in seqs:
+        shield = UAVShield(Straight(CFG), dwell=1)
+        alone.append([shield.predict(obs)[0] for obs in seq])
+    shield = UAVShield(Straight(CFG), dwell=1)
+    for k in range(3):
+        batch = np.concatenate([seq[k] for seq in seqs])  # (3 * M, D), environment-major
+        np.testing.assert_array_equal(
+            shield.predict(batch)[0], np.concatenate([a[k] for a in alone])
+        )
+
+
+def test_stateless_shield_is_the_threat_switch():
+    """dwell=0: each step is the M13 switch of that step's observation alone, whatever came
+    before (the shield of before the hysteresis, bit for bit)."""
+    threat, clear = threat_and_clear()
+    rng = np.random.default_rng(3)
+    seq = [threat, clear, threat + rng.normal(0, 1e-3, threat.shape).astype(np.float32), clear]
+    ref = UAVReferencePolicy(CFG)
+    shield = UAVShield(ref, dwell=0)
+    for obs in seq + seq[::-1]:
+        got = shield.predict(obs)[0]
+        omega, active = shield.threats(obs)
+        want = np.where(active[:, None], omega[:, None], ref.predict(obs)[0])
+        np.testing.assert_array_equal(got, want.astype(got.dtype))
+        np.testing.assert_array_equal(shield.last_active, active)
+    with pytest.raises(ValueError, match="dwell"):
+        UAVShield(ref, dwell=-1)
+    with pytest.raises(ValueError, match="dwell"):
+        UAVShield(ref, dwell=1.5)
 
 
 # ---------------------------------------------------------------- recon-env benchmark
