@@ -8,7 +8,8 @@ without running code; a stable-baselines3 ``.zip`` holds pickles and is read onl
 
 ``SPEC+shield`` (``shield`` as a part of an ``A+B`` spec) wraps the UAV actor of the rest of
 the spec in the safety shield :class:`recon_env.shield.UAVShield` (the M13/M16 avoidance law
-takes over while a collision is imminent, under the configuration's trigger); the UGV part is
+takes over while a collision is imminent, under the configuration's trigger, and holds for
+the shield's dwell after; a fresh shield for every batch of episodes); the UGV part is
 unchanged, and ``analytic+shield`` is ``analytic`` (the reference controller switches to the
 same law itself, M14).
 
