@@ -53,7 +53,7 @@ from recon_env.core import broadcast_rows
 from recon_env.observations import uav_layout
 from recon_env.policy import Policy
 
-DWELL = 5  # the default dwell of UAVShield [steps] (measured: docs/marl.md)
+DWELL = 3  # the default dwell of UAVShield [steps] (measured: docs/marl.md)
 
 
 def avoidance(
