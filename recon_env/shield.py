@@ -179,8 +179,7 @@ class UAVShield(Policy):
         cfg = self.config
         return avoidance(
             mu, vel, mask, heading[..., 0], heading[..., 1], V=cfg.V, R_c=self.R_c,
-            omega_max=cfg.omega_max, tau_h=self.tau_h,
-            d_safe=self.d_safe, trigger=self.trigger,
+            omega_max=cfg.omega_max, tau_h=self.tau_h, d_safe=self.d_safe, trigger=self.trigger,
         )  # fmt: skip
 
     def _predict(self, obs: np.ndarray, *sb3: Any) -> tuple[np.ndarray, Any]:
