@@ -197,8 +197,10 @@ def graph_index(b, G):
 
 @jit
 def _chunks(n):
-    """Number of contiguous work chunks over n rows (each allocates its scratch once)."""
-    return min(n, 64)
+    """Number of contiguous work chunks over n rows (each allocates its scratch once): enough
+    for the threads of a parallel build to share the rows, few enough that the scratch
+    allocations stay negligible (64 chunks cost about 10 % of the fused pass at B = 256)."""
+    return min(n, 16)
 
 
 @jit
