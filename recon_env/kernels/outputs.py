@@ -8,7 +8,7 @@ import math
 import numba
 import numpy as np
 
-from recon_env.kernels import params as kp
+import recon_env.kernels.params as kp
 from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
 from recon_env.kernels.rows import (
     headings_cs,
