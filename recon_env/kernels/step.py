@@ -12,6 +12,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+import recon_env.kernels.params as kp
 from recon_env.kernels.compile import Kernel, graph_index, jit, jit_inline
 from recon_env.kernels.equations import (
     age1,
@@ -23,25 +24,6 @@ from recon_env.kernels.equations import (
     uav_plant1,
     ugv_centroid_next,
     ugv_plant1,
-)
-from recon_env.kernels.params import (
-    I_COMP,
-    I_FAIL_UGV,
-    I_FAULTS,
-    I_FORGET,
-    I_FORGET_AFTER,
-    I_JAMMED,
-    I_LATENCY,
-    I_LOST_UAV,
-    I_OWN_CURRENT,
-    P_ALPHA_MAX,
-    P_BURST_LOSS,
-    P_LOSS,
-    P_OMEGA_MAX,
-    P_P_ENTER,
-    P_P_EXIT,
-    P_T,
-    P_V,
 )
 
 
@@ -62,9 +44,9 @@ def step_env(
     the one chosen at k-L is flown over [k, k+1]."""
     N, M = pos.shape[1], uav_pos.shape[1]
     c = graph_index(b, prm.shape[0])
-    T, am, wm = prm[c, P_T], prm[c, P_ALPHA_MAX], prm[c, P_OMEGA_MAX]
-    comp, own_current = ip[c, I_COMP] != 0, ip[c, I_OWN_CURRENT] != 0
-    faults = ip[c, I_FAULTS] != 0
+    T, am, wm = prm[c, kp.P_T], prm[c, kp.P_ALPHA_MAX], prm[c, kp.P_OMEGA_MAX]
+    comp, own_current = ip[c, kp.I_COMP] != 0, ip[c, kp.I_OWN_CURRENT] != 0
+    faults = ip[c, kp.I_FAULTS] != 0
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     for i in range(N):
@@ -83,7 +65,7 @@ def step_env(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
         )
     W = pending.shape[2]  # the commands in flight, oldest first, in the first L columns
-    L = min(ip[c, I_LATENCY], W)
+    L = min(ip[c, kp.I_LATENCY], W)
     for m in range(M):
         w = min(max(omega[b, m], -wm), wm)
         if L > 0:  # fly the command chosen at k-L, shift the others, append the new one
@@ -101,12 +83,12 @@ def step_env(
             heading_n[b, m] = heading[b, m]
             continue
         x, y, th = uav_plant1(
-            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[c, P_V], T
+            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[c, kp.P_V], T
         )
         uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
     if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
         channel_n[b] = channel_next1(
-            channel_bad[b], fault_key[b], kb + 1, prm[c, P_P_ENTER], prm[c, P_P_EXIT]
+            channel_bad[b], fault_key[b], kb + 1, prm[c, kp.P_P_ENTER], prm[c, kp.P_P_EXIT]
         )
     else:
         channel_n[b] = channel_bad[b]
@@ -124,20 +106,20 @@ def broadcast_env(
     c_hat(k-1) the UAVs see). prm, ip (G, ...): as for :func:`step_env`."""
     N, S = pos.shape[1], in_force.shape[2]
     c = graph_index(b, prm.shape[0])
-    faults, comp, forget = ip[c, I_FAULTS] != 0, ip[c, I_COMP] != 0, ip[c, I_FORGET] != 0
-    horizon = ip[c, I_FORGET_AFTER]
+    faults, comp, forget = ip[c, kp.I_FAULTS] != 0, ip[c, kp.I_COMP] != 0, ip[c, kp.I_FORGET] != 0
+    horizon = ip[c, kp.I_FORGET_AFTER]
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     s = tdma_sender(kb, order)
     delivered = True
     if faults:  # F1-F4, F6 (docs/faults.md)
-        if ip[c, I_FAIL_UGV] >= 0:  # F4
-            alive_ugv[b, ip[c, I_FAIL_UGV]] = kb < fail_at[b]
-        if ip[c, I_LOST_UAV] >= 0:  # F6
-            alive_uav[b, ip[c, I_LOST_UAV]] = kb < lost_at[b]
-        p_loss = prm[c, P_BURST_LOSS] if channel_bad[b] else prm[c, P_LOSS]  # F2
+        if ip[c, kp.I_FAIL_UGV] >= 0:  # F4
+            alive_ugv[b, ip[c, kp.I_FAIL_UGV]] = kb < fail_at[b]
+        if ip[c, kp.I_LOST_UAV] >= 0:  # F6
+            alive_uav[b, ip[c, kp.I_LOST_UAV]] = kb < lost_at[b]
+        p_loss = prm[c, kp.P_BURST_LOSS] if channel_bad[b] else prm[c, kp.P_LOSS]  # F2
         lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
-        if ip[c, I_JAMMED] >= 0 and s == ip[c, I_JAMMED]:  # F3
+        if ip[c, kp.I_JAMMED] >= 0 and s == ip[c, kp.I_JAMMED]:  # F3
             lost = True
         delivered = not lost and alive_ugv[b, s]  # F4: a failed UGV broadcasts nothing
     if delivered:
@@ -148,7 +130,7 @@ def broadcast_env(
             for q in range(min(deg[gb, i], S)):
                 in_force[b, i, q] = age1(kb, tstamp[b, i, 1 + q]) <= horizon
     chat[b, 0], chat[b, 1] = uav_centroid(
-        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[c, P_T], comp, forget, horizon
+        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[c, kp.P_T], comp, forget, horizon
     )
     if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
         chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
