@@ -315,6 +315,58 @@ InitialStates: TypeAlias = Sequence[Mapping[str, object] | None] | None
 EnvIds: TypeAlias = Sequence[int] | np.ndarray | None
 
 
+def check_env_ids(env_ids: EnvIds, n_envs: int, what: str = "env_ids") -> np.ndarray | None:
+    """The environments a partial reset names, as an int64 array of distinct ids in 0..B-1
+    (None stays None: every environment).
+
+    ``env_ids`` is either a boolean mask of length B (True: reset; ``[True, False, True]`` is
+    environments 0 and 2, never the ids 1, 0, 1) or a 1-D sequence of integer ids, in the
+    order of the generators that go with them. ``ValueError`` naming ``what`` for anything
+    else: negative ids (no wrapping from the end), ids >= B, repeated ids, non-integer values
+    (floats, strings), a mask of another length, more than one dimension.
+    """
+    if env_ids is None:
+        return None
+    try:
+        arr = np.asarray(env_ids)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{what}: not a sequence of environment ids: {exc}") from None
+    if arr.ndim != 1:
+        raise ValueError(
+            f"{what}: a 1-D sequence of environment ids or a boolean mask of length {n_envs}, "
+            f"got an array of shape {arr.shape}"
+        )
+    if arr.dtype == np.bool_:
+        if arr.shape[0] != n_envs:
+            raise ValueError(
+                f"{what}: a boolean mask must have one entry per environment ({n_envs}), "
+                f"got {arr.shape[0]}"
+            )
+        return np.flatnonzero(arr)
+    if arr.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    if arr.dtype.kind not in "iu":
+        raise ValueError(
+            f"{what}: environment ids must be integers (or a boolean mask), got dtype {arr.dtype}"
+        )
+    bad = (arr < 0) | (arr >= n_envs)
+    if bad.any():
+        raise ValueError(
+            f"{what}: environment id {arr[bad][0]} is out of range 0..{n_envs - 1} "
+            "(negative ids do not count from the end)"
+        )
+    ids = arr.astype(np.int64)
+    if np.unique(ids).size != ids.size:
+        seen, dup = set(), None
+        for b in ids.tolist():
+            if b in seen:
+                dup = b
+                break
+            seen.add(b)
+        raise ValueError(f"{what}: environment {dup} is named more than once")
+    return ids
+
+
 class ReconCore:
     """Batched state and dynamics of B independent environments of one configuration.
 
@@ -439,13 +491,15 @@ class ReconCore:
 
         rngs: one ``numpy.random.Generator`` per environment reset.
         initial_states: optional per-environment dicts replacing the random draw.
-        env_ids: the environments to reset (default: all B). The others keep their state.
+        env_ids: the environments to reset (default: all B): distinct ids or a boolean mask
+            of length B (:func:`check_env_ids`). The others keep their state.
         configs: with ``per_env_conditions``, the configuration of each reset environment
             (the batch's with other conditions, :func:`recon_env.conditions.check_env_config`;
             default: the batch's); its draws follow it, as in a batch of one.
         """
         cfg, N, M, S = self.config, self.N, self.M, self.S
-        ids = np.arange(self.B) if env_ids is None else np.asarray(env_ids, dtype=np.int64)
+        env_ids = check_env_ids(env_ids, self.B)
+        ids = np.arange(self.B) if env_ids is None else env_ids
         n = len(ids)
         if env_ids is not None and not self._ready and n != self.B:
             raise RuntimeError("ReconCore: the first reset must reset every environment")
@@ -463,6 +517,8 @@ class ReconCore:
         else:
             for e, c in enumerate(configs):
                 check_env_config(cfg, c, self.latency_width, f"configs[{e}]")
+        if n == 0:  # no environment named (an empty mask): nothing changes
+            return
         draws = [
             sample_initial_state(c, rng) if s is None else validate_initial_state(c, s)
             for rng, s, c in zip(rngs, given, configs, strict=True)

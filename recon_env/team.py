@@ -23,7 +23,7 @@ from recon_env.body_frame import UAVBodyFrameObservation
 from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
-from recon_env.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs
+from recon_env.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs, check_env_ids
 from recon_env.hooks import (
     GROUPS,
     OnBoardObservation,
@@ -411,17 +411,21 @@ class BatchedTeam:
     def reset(
         self, rngs: Rngs, initial_states: InitialStates = None, env_ids: EnvIds = None
     ) -> None:
-        """Reset all environments, or those in ``env_ids`` (see :meth:`ReconCore.reset`); with
+        """Reset all environments, or those in ``env_ids`` (distinct ids or a boolean mask of
+        length B, :func:`recon_env.core.check_env_ids`; see :meth:`ReconCore.reset`); with
         ``conditions``, each one's next episode is drawn (see the class doc)."""
         B, N, M = self.B, self.config.n_ugv, self.config.n_uav
+        env_ids = check_env_ids(env_ids, B)
         configs = None
         if self.conditions is not None:
-            ids = range(B) if env_ids is None else np.asarray(env_ids, dtype=np.int64).tolist()
+            ids = range(B) if env_ids is None else env_ids.tolist()
             if len(ids) != len(rngs):  # before anything is drawn or counted
                 raise ValueError(f"reset needs {len(ids)} generators, got {len(rngs)}")
             draw, episodes = self.conditions.draw, self.episodes
             configs = [draw(b, int(episodes[b]), self.config) for b in ids]
         self.core.reset(rngs, initial_states, env_ids, configs)
+        if env_ids is not None and env_ids.size == 0:  # nothing was reset
+            return
         if configs is not None:
             self.episodes = self.episodes.copy()
             self.episodes[np.asarray(list(ids), dtype=np.int64)] += 1
@@ -448,13 +452,11 @@ class BatchedTeam:
         the (B, n) flags of the entries that were outside the box and got clipped.
 
         Non-finite entries raise ``ValueError`` naming the agent (and the environment when
-        B > 1).
+        B > 1); a dtype or a shape that :meth:`group_actions` refuses, naming the group.
         """
         names, dim = self.names[group], ACTION_DIM[group]
         B, n = self.B, len(names)
-        arr = np.asarray(actions, dtype=np.float64)
-        if arr.shape != (B, n, dim):
-            raise ValueError(f"{group} actions have shape {arr.shape}, expected {(B, n, dim)}")
+        arr = np.asarray(self.group_actions(group, actions), dtype=np.float64)
         bound = 1.0 if self.normalize_actions else float(self.scale[group])
         scale = float(self.scale[group]) if self.normalize_actions else 1.0
         out, over = np.empty((B * n, dim)), np.empty(B * n, dtype=bool)
@@ -466,13 +468,33 @@ class BatchedTeam:
             raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
         return out.reshape(B, n, dim), over.reshape(B, n)
 
-    def step(self, actions: Mapping[str, np.ndarray]) -> None:
-        """Advance every environment one step.
+    def group_actions(self, group: str, actions: Any) -> np.ndarray:
+        """A learner group's raw actions as an array of exactly (B, n, dim), unconverted.
 
-        actions: for each learner group, raw actions (B, n, dim) as for :meth:`prepare`
-        (normalized if ``normalize_actions``). Everything is validated before the state
-        changes.
+        ``ValueError`` naming the group for a dtype that is not real (:func:`check_real`:
+        complex numbers, strings, objects) or another shape (nothing is broadcast: ``()`` or
+        ``(n, dim)`` is refused, not repeated over the environments). Finiteness is checked
+        by :meth:`prepare`.
         """
+        try:
+            arr = np.asarray(actions)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{group} actions are not numeric: {exc}") from None
+        check_real(arr, f"{group} actions")
+        expected = (self.B, len(self.names[group]), ACTION_DIM[group])
+        if arr.shape != expected:
+            raise ValueError(
+                f"{group} actions have shape {arr.shape}, expected {expected} "
+                "(environments, agents, action dim; nothing is broadcast)"
+            )
+        return arr
+
+    def check_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """{group: (B, n, dim) array} of the learner groups' raw actions, checked as
+        :meth:`step` checks them before anything changes: the groups (missing, not learners),
+        each group's dtype and shape (:meth:`group_actions`)."""
+        if not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict group -> array, got {type(actions).__name__}")
         if actions.keys() != self._learner_set:
             missing = [g for g in self.learners if g not in actions]
             if missing:
@@ -482,6 +504,19 @@ class BatchedTeam:
                 raise ValueError(
                     f"group(s) {extra} are not learners here (learners: {self.learners})"
                 )
+        return {g: self.group_actions(g, actions[g]) for g in self.learners}
+
+    def step(self, actions: Mapping[str, np.ndarray]) -> None:
+        """Advance every environment one step.
+
+        actions: for each learner group, raw actions (B, n, dim) as for :meth:`prepare`
+        (normalized if ``normalize_actions``). Everything is validated before the state
+        changes (:meth:`check_actions`, :meth:`prepare`); before the first :meth:`reset` it
+        raises ``RuntimeError``.
+        """
+        if self.world is None:
+            raise RuntimeError("BatchedTeam: call reset() before step()")
+        actions = self.check_actions(actions)
         prepared = {}
         for g in self.learners:
             prepared[g] = self.prepare(g, actions[g])

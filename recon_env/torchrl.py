@@ -51,7 +51,7 @@ Example::
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any
 
 import numpy as np
@@ -59,17 +59,100 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
+from torchrl.envs.utils import MarlGroupMapType, check_marl_grouping
 
 from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
+from recon_env.core import check_env_ids
 from recon_env.hooks import GROUPS
 from recon_env.rollout import resolve_seed
 from recon_env.state import global_state, state_limits
-from recon_env.team import ACTION_DIM, BatchedTeam, TaskOptions, split_task_keywords
+from recon_env.team import (
+    ACTION_DIM,
+    BatchedTeam,
+    TaskOptions,
+    UnknownAgentError,
+    agent_names,
+    check_learners,
+    check_real,
+    split_task_keywords,
+)
+
+#: the root entries of the tensordicts, which no group may be named
+_ROOT_KEYS = frozenset({"state", "done", "terminated", "truncated", "_reset", "next", "_step"})
+#: torch dtypes with no numpy counterpart, cast to float32 (exactly) before the checks
+_TORCH_ONLY_FLOATS = (torch.bfloat16, torch.float16)
 
 
 def _bool_spec(*shape: int) -> Categorical:
     return Categorical(n=2, shape=torch.Size(shape), dtype=torch.bool)
+
+
+def resolve_group_map(
+    group_map: Any, learners: Iterable[str] | str | None, config: ReconConfig
+) -> tuple[tuple[str, ...], dict[str, list[str]]]:
+    """The learner types and the TorchRL group map {group: [agent names]} of the arguments.
+
+    ``group_map``: None (one group per agent type, ``"ugv"`` and ``"uav"``: VmasEnv's default
+    grouping of names ``<type>_<i>``), :attr:`MarlGroupMapType.ALL_IN_ONE_GROUP` (one group
+    ``"agents"``; the learning agents must be of one type, their observations and actions
+    differ in size between types), :attr:`MarlGroupMapType.ONE_GROUP_PER_AGENT` (a group per
+    agent, named after it), or a dict {group: [agent names]} grouping agents of one type
+    each. ``learners`` None means both types, or with a dict the types of the agents it
+    names. Every agent of a learning type is in exactly one group (TorchRL's
+    ``check_marl_grouping``). ``ValueError`` naming ``group_map`` otherwise.
+    """
+    names = agent_names(config)
+    kind = {a: g for g, agents in names.items() for a in agents}
+    if isinstance(group_map, Mapping) and learners is None:
+        agents = [a for members in group_map.values() if isinstance(members, list | tuple)
+                  for a in members]  # fmt: skip
+        learners = tuple(g for g in GROUPS if any(kind.get(a) == g for a in agents))
+    chosen = check_learners(GROUPS if learners is None else learners)
+    learning = [a for g in chosen for a in names[g]]
+    if group_map is None:
+        return chosen, {g: list(names[g]) for g in chosen}
+    if isinstance(group_map, MarlGroupMapType):
+        if group_map is MarlGroupMapType.ALL_IN_ONE_GROUP and len(chosen) > 1:
+            raise ValueError(
+                "group_map=ALL_IN_ONE_GROUP stacks agents of one type only: the ugv and uav "
+                "observations and actions differ in size; pass learners=('uav',) or "
+                "learners=('ugv',) (the VMAS layout: one group 'agents'), or keep the default "
+                "groups 'ugv' and 'uav'"
+            )
+        return chosen, group_map.get_group_map(learning)
+    if not isinstance(group_map, Mapping):
+        raise ValueError(
+            "group_map must be None, a torchrl MarlGroupMapType or a dict {group: [agent "
+            f"names]}}, got {type(group_map).__name__}"
+        )
+    out: dict[str, list[str]] = {}
+    for group, members in group_map.items():
+        if not isinstance(group, str) or not group or group in _ROOT_KEYS:
+            raise ValueError(
+                f"group_map: group name {group!r} must be a non-empty string other than "
+                f"{sorted(_ROOT_KEYS)}"
+            )
+        if not isinstance(members, list | tuple) or not all(isinstance(a, str) for a in members):
+            raise ValueError(f"group_map[{group!r}]: a list of agent names, got {members!r}")
+        types = {kind.get(a) for a in members}
+        unknown = [a for a in members if a not in kind]
+        if unknown:
+            raise UnknownAgentError(unknown[0], list(kind), f" in group_map[{group!r}]")
+        if len(types) > 1:
+            raise ValueError(
+                f"group_map[{group!r}] mixes ugv and uav agents: a group stacks agents of one "
+                "type (their observations and actions differ in size)"
+            )
+        out[group] = list(members)
+    try:
+        check_marl_grouping(out, learning)
+    except ValueError as exc:
+        raise ValueError(
+            f"group_map: {exc} (the learning agents, learners={chosen}, must each be in "
+            "exactly one group)"
+        ) from None
+    return chosen, out
 
 
 class ReconTorchRLEnv(EnvBase):
@@ -99,10 +182,11 @@ class ReconTorchRLEnv(EnvBase):
     def __init__(
         self,
         n_envs: int = 1,
-        learners: Iterable[str] | str = GROUPS,
+        learners: Iterable[str] | str | None = None,
         config: ReconConfig | None = None,
         seed: int | None = None,
         *,
+        group_map: MarlGroupMapType | Mapping[str, Iterable[str]] | None = None,
         options: TaskOptions | None = None,
         conditions: EnvConditions | None = None,
         device: Any = "cpu",
@@ -110,10 +194,14 @@ class ReconTorchRLEnv(EnvBase):
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
-        own = ("n_envs", "learners", "config", "seed", "options", "conditions", "device")
+        own = (
+            "n_envs", "learners", "config", "seed", "group_map", "options", "conditions",
+            "device",
+        )  # fmt: skip
         self.config, self.options = split_task_keywords(
             "ReconTorchRLEnv", config, fields, options, own
         )
+        learners, group_map = resolve_group_map(group_map, learners, self.config)
         for name, value in (("normalize_actions", True), ("observation_dtype", np.float32)):
             if getattr(self.options, name) != value:
                 raise ValueError(
@@ -130,8 +218,22 @@ class ReconTorchRLEnv(EnvBase):
         if empty:
             raise ValueError(f"learner group(s) {empty} have no agents in this configuration")
         #: group -> agent names (TorchRL's ``group_map`` convention)
-        self.group_map = {g: list(self.team.names[g]) for g in self.learners}
-        self.n_agents = {g: len(names) for g, names in self.group_map.items()}
+        self.group_map = group_map
+        #: the number of learning agents, all groups together (an int, as VmasEnv's); a
+        #: group's agents: ``len(env.group_map[group])``
+        self.n_agents = sum(len(members) for members in group_map.values())
+        index = {a: (g, i) for g in self.learners for i, a in enumerate(self.team.names[g])}
+        #: group -> (agent type, (n,) indices of its agents among the type's)
+        self._members: dict[str, tuple[str, np.ndarray]] = {}
+        for group, members in group_map.items():
+            kind = index[members[0]][0]
+            self._members[group] = (kind, np.array([index[a][1] for a in members], np.int64))
+        # a group that is a whole type in order passes its arrays through, others index them
+        self._whole = {
+            group: len(idx) == len(self.team.names[kind])
+            and bool(np.all(idx == np.arange(len(idx))))
+            for group, (kind, idx) in self._members.items()
+        }
         self._state_limits = state_limits(self.config)
         self._faults = self.config.ugv_failure is not None or self.config.uav_lost is not None
         if conditions is not None:  # failures drawn per episode
@@ -154,8 +256,8 @@ class ReconTorchRLEnv(EnvBase):
         rew: dict[str, Any] = {}
         keys = ("done", "terminated", "truncated")
         done: dict[str, Any] = {key: _bool_spec(B, 1) for key in keys}
-        for g in self.learners:
-            n, box = self.n_agents[g], boxes[g]
+        for group, (kind, idx) in self._members.items():
+            g, n, box = group, len(idx), boxes[kind]
             low = torch.as_tensor(np.asarray(box.low, dtype=np.float32))
             high = torch.as_tensor(np.asarray(box.high, dtype=np.float32))
             obs[g] = Composite(
@@ -166,7 +268,7 @@ class ReconTorchRLEnv(EnvBase):
                 shape=(B, n),
             )
             act[g] = Composite(
-                action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[g]), dtype=torch.float32),
+                action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[kind]), dtype=torch.float32),
                 shape=(B, n),
             )
             rew[g] = Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32), shape=(B, n))
@@ -201,7 +303,7 @@ class ReconTorchRLEnv(EnvBase):
         if tensordict is None:
             return None
         flags = None
-        for key in ("_reset", *((g, "_reset") for g in self.learners)):
+        for key in ("_reset", *((g, "_reset") for g in self.group_map)):
             value = tensordict.get(key, None)
             if value is None:
                 continue
@@ -212,11 +314,43 @@ class ReconTorchRLEnv(EnvBase):
         return np.flatnonzero(flags.cpu().numpy())
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        actions = {g: tensordict.get((g, "action")).detach().cpu().numpy() for g in self.learners}
-        self.step_arrays(actions)
+        self.step_arrays(self._group_actions(tensordict))
         term = torch.from_numpy(self._last["terminated"][:, None])
         trunc = torch.from_numpy(self._last["truncated"][:, None])
         return self._output(term | trunc, term, trunc, self._last["reward"])
+
+    def _group_actions(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
+        """{agent type: (n_envs, n, dim) numpy actions} of the groups' ``action`` entries.
+
+        float16 and bfloat16 are cast to float32 (exact); a dtype that is not real (complex)
+        or another shape raises ``ValueError`` naming the group, before anything changes."""
+        B = self.n_envs
+        out: dict[str, np.ndarray] = {}
+        for group, (kind, idx) in self._members.items():
+            value = tensordict.get((group, "action"), None)
+            if value is None:
+                raise ValueError(f"ReconTorchRLEnv: no ({group!r}, 'action') entry in the input")
+            if not isinstance(value, torch.Tensor):
+                raise ValueError(
+                    f"ReconTorchRLEnv: ({group!r}, 'action') must be a tensor, got "
+                    f"{type(value).__name__}"
+                )
+            value = value.detach()
+            if value.dtype in _TORCH_ONLY_FLOATS:
+                value = value.to(torch.float32)
+            arr = value.cpu().numpy()
+            what = f"ReconTorchRLEnv: the actions of group {group!r}"
+            check_real(arr, what)
+            expected = (B, len(idx), ACTION_DIM[kind])
+            if arr.shape != expected:
+                raise ValueError(f"{what} have shape {arr.shape}, expected {expected}")
+            if self._whole[group]:
+                out[kind] = arr
+                continue
+            if kind not in out:
+                out[kind] = np.zeros((B, len(self.team.names[kind]), ACTION_DIM[kind]))
+            out[kind][:, idx] = arr
+        return out
 
     def step_arrays(self, actions: dict[str, np.ndarray]) -> dict[str, Any]:
         """One step from numpy actions {group: (n_envs, n, dim)} in [-1, 1], without
@@ -227,9 +361,18 @@ class ReconTorchRLEnv(EnvBase):
         is False where ``terminated``). The state is :meth:`state_array`. With
         :attr:`timings` a dict, adds the seconds spent in ``"simulate"`` (the team's step:
         physics, radio, autopilots, fused outputs) and ``"hooks"`` (observation and reward
-        hooks outside the fused pass, clipping, casting)."""
+        hooks outside the fused pass, clipping, casting).
+
+        The arrays are keyed by agent type (``"ugv"``, ``"uav"``) whatever the ``group_map``.
+        Actions of another shape (nothing is broadcast), of a dtype that is not real
+        (complex, strings) or non-finite (an acting agent's) raise ``ValueError`` naming the
+        group or the agent, before anything changes; before :meth:`reset`, ``RuntimeError``.
+        """
         team, timings = self.team, self.timings
         t0 = time.perf_counter() if timings is not None else 0.0
+        if team.world is None:
+            raise RuntimeError("ReconTorchRLEnv: call reset() before step()")
+        actions = team.check_actions(actions)  # groups, dtypes, shapes: before the mask
         if self._faults:  # a failed agent's action (anything) is ignored
             actions = {
                 g: np.where(self._acting[g][..., None], actions[g], 0.0) for g in self.learners
@@ -255,13 +398,16 @@ class ReconTorchRLEnv(EnvBase):
             timings["hooks"] = timings.get("hooks", 0.0) + (t2 - t1)
         return self._last
 
-    def reset_arrays(self, env_ids: np.ndarray | None = None) -> dict[str, np.ndarray]:
-        """Reset all environments (None) or those in ``env_ids``; returns the observations
-        {group: (n_envs, n, D) float32} of every environment (:meth:`reset` underneath)."""
-        if env_ids is None or self.team.world is None:
+    def reset_arrays(self, env_ids: Any = None) -> dict[str, np.ndarray]:
+        """Reset all environments (None) or those in ``env_ids`` (distinct ids in
+        0..n_envs-1, or a boolean mask of length n_envs: :func:`recon_env.core.check_env_ids`,
+        ``ValueError`` otherwise); returns the observations {agent type: (n_envs, n, D)
+        float32} of every environment (:meth:`reset` underneath). The first reset resets
+        every environment."""
+        ids = check_env_ids(env_ids, self.n_envs)
+        if ids is None or self.team.world is None:
             self.team.reset(self._rngs)
-        elif len(env_ids):
-            ids = np.asarray(env_ids, dtype=np.int64)
+        elif len(ids):
             self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
         self._acting = self._alive()
         return self.team.api_observations()
@@ -274,7 +420,8 @@ class ReconTorchRLEnv(EnvBase):
         """{group: (n_envs, n) bool}: the agents acting now (False once failed or lost)."""
         if self._faults:
             return {g: a.copy() for g, a in self._acting.items()}
-        return {g: np.ones((self.n_envs, self.n_agents[g]), dtype=bool) for g in self.learners}
+        B, names = self.n_envs, self.team.names
+        return {g: np.ones((B, len(names[g])), dtype=bool) for g in self.learners}
 
     def _alive(self) -> dict[str, np.ndarray]:
         core = self.team.core
@@ -297,18 +444,20 @@ class ReconTorchRLEnv(EnvBase):
             "terminated": terminated,
             "truncated": truncated,
         }
-        for g in self.learners:
-            n = self.n_agents[g]
+        for group, (kind, idx) in self._members.items():
+            n, whole = len(idx), self._whole[group]
+            sel = slice(None) if whole else idx  # a view of a whole type, else a copy
             entry: dict[str, Any] = {
-                "observation": torch.from_numpy(obs[g]),
-                "mask": torch.from_numpy(mask[g]),
+                "observation": torch.from_numpy(obs[kind][:, sel]),
+                "mask": torch.from_numpy(mask[kind][:, sel]),
                 "done": done.unsqueeze(1).expand(B, n, 1).clone(),
                 "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
                 "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
             }
             if rewards is not None:
-                entry["reward"] = torch.from_numpy(rewards[g].astype(np.float32)).unsqueeze(-1)
-            out[g] = TensorDict(entry, batch_size=(B, n))
+                r = rewards[kind][:, sel].astype(np.float32)
+                entry["reward"] = torch.from_numpy(r).unsqueeze(-1)
+            out[group] = TensorDict(entry, batch_size=(B, n))
         td = TensorDict(out, batch_size=(B,))
         return td if self.device == torch.device("cpu") else td.to(self.device)
 

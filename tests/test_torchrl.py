@@ -33,7 +33,7 @@ def test_check_env_specs(learners):
     check_env_specs(env)
     td = env.reset()
     for g in learners:
-        n = env.n_agents[g]
+        n = len(env.group_map[g])
         assert td[g, "observation"].shape[:2] == (3, n)
         assert td[g, "observation"].dtype == torch.float32
         assert env.full_action_spec[g, "action"].shape == (3, n, 1 if g == "uav" else 2)

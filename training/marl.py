@@ -157,7 +157,9 @@ class Trainer:
         self.timings = {"inference": 0.0, "advantage": 0.0, "update": 0.0}
         self._obs = self.env.reset_arrays()
         self._state = self.env.state_array()
-        self._mask = {g: np.ones((tc.n_envs, self.env.n_agents[g]), dtype=bool) for g in tc.groups}
+        self._mask = {
+            g: np.ones((tc.n_envs, len(self.env.group_map[g])), dtype=bool) for g in tc.groups
+        }
 
     def features(self, g: str, obs: np.ndarray) -> np.ndarray:
         """What group ``g``'s policy sees of the env's rows (the transform of a residual UAV
@@ -190,7 +192,7 @@ class Trainer:
         tc, env, T, B = self.tc, self.env, self.tc.rollout_steps, self.tc.n_envs
         buf: dict[str, dict[str, np.ndarray]] = {}
         for g, lr in self.learners.items():
-            n = env.n_agents[g]
+            n = len(env.group_map[g])
             buf[g] = {
                 "obs": np.empty((T, B, n, lr.obs_dim), np.float32),
                 "next_obs": np.empty((T, B, n, lr.obs_dim), np.float32),
@@ -641,7 +643,7 @@ def random_batch(trainer: Trainer, g: str) -> Any:
     from tensordict import TensorDict
 
     tc, lr = trainer.tc, trainer.learners[g]
-    S = tc.n_envs * tc.rollout_steps * trainer.env.n_agents[g]
+    S = tc.n_envs * tc.rollout_steps * len(trainer.env.group_map[g])
     flat = TensorDict(batch_size=[S])
     flat[g] = TensorDict(
         {
