@@ -19,22 +19,32 @@ key                                         shape                         dtype
 
 - **Observations** are :meth:`BatchedTeam.api_observations` (the observation hook's, made
   finite, clipped into its Box, float32), shared with numpy through ``torch.from_numpy``.
+- **Groups**: by default one group per learning agent type (``"ugv"``, ``"uav"``, as above);
+  ``group_map=`` takes TorchRL's :class:`~torchrl.envs.utils.MarlGroupMapType` values or a
+  dict {group: [agent names]} (:func:`resolve_group_map`): ``ALL_IN_ONE_GROUP`` with one
+  learning type is VmasEnv's layout (one group ``"agents"``, ``env.action_key``).
+  :attr:`n_agents` counts the learning agents (an int, as VmasEnv's).
 - **Actions** are normalized to [-1, 1] (scaled to +-omega_max, +-alpha_max inside the team);
-  finite actions outside are clipped, NaN or inf raise ``ValueError`` naming the agent.
+  finite actions outside are clipped, NaN or inf raise ``ValueError`` naming the agent; a
+  shape other than ``[n_envs, n, dim]`` (nothing is broadcast) or a dtype that is not real
+  (complex) raise ``ValueError`` naming the group (float16 and bfloat16 are cast to float32),
+  all before anything changes. A step before the first reset raises ``RuntimeError``.
 - **state** is :meth:`ReconParallelEnv.state` for every environment
   (:func:`recon_env.state.global_state`), for centralized critics.
 - **mask** is True for an agent that is still acting: False from the step at which a UGV
   fails (``ugv_failure``) or a UAV is lost (``uav_lost``, docs/faults.md). The actions of a
-  masked agent are ignored (anything, NaN included, is accepted and replaced by 0, as the
-  ParallelEnv does for an agent that left), its reward is 0, and its episode goes on with the
-  others: a failure does not end the episode (a TorchRL ``done`` would reset it). Trainers
-  drop masked samples (``training.marl`` does).
+  masked agent are ignored (any value, NaN included, is accepted and replaced by 0, as the
+  ParallelEnv does for an agent that left; the array's shape and dtype are checked first),
+  its reward is 0, and its episode goes on with the others: a failure does not end the
+  episode (a TorchRL ``done`` would reset it). Trainers drop masked samples
+  (``training.marl`` does).
 - **done**: ``truncated`` after ``episode_steps`` steps, ``terminated`` on a collision with
   ``terminate_on_collision=True``; the group entries repeat the environment's for each agent
   (``done = terminated | truncated``; ``truncated`` is False where ``terminated``).
 - **Partial resets**: ``reset(td)`` with a ``"_reset"`` entry (``[n_envs, 1]``, or a group's
   ``[n_envs, n, 1]``, any agent of an environment resetting it) resets those environments
-  only, as TorchRL's collectors and ``rollout(break_when_any_done=False)`` do.
+  only, as TorchRL's collectors and ``rollout(break_when_any_done=False)`` do;
+  :meth:`reset_arrays` takes ids or a boolean mask (:func:`recon_env.core.check_env_ids`).
 - **Seeding**: environment b draws its initial states from ``numpy.random.default_rng(seed +
   b)`` at its first reset and continues that generator at its later resets, so the first
   episode of environment b is ``ReconParallelEnv.reset(seed=seed + b)``'s (the same mapping as
@@ -46,6 +56,9 @@ Example::
     from recon_env.torchrl import ReconTorchRLEnv
     env = ReconTorchRLEnv(n_envs=64, learners=("uav",), seed=0)  # UGVs on autopilot
     td = env.rollout(100)  # random actions, [64, 100]
+    # VmasEnv's layout: one group "agents", env.action_key == ("agents", "action")
+    from torchrl.envs.utils import MarlGroupMapType
+    env = ReconTorchRLEnv(n_envs=64, learners="uav", group_map=MarlGroupMapType.ALL_IN_ONE_GROUP)
 """
 
 from __future__ import annotations
@@ -161,8 +174,12 @@ class ReconTorchRLEnv(EnvBase):
     Parameters
     ----------
     n_envs: number of environments stepped together (the batch size).
-    learners: groups acting through the ``action`` entries, any of ``("ugv", "uav")``; the
-        others fly on their reference controllers inside the team.
+    learners: agent types acting through the ``action`` entries, any of ``("ugv", "uav")``;
+        the others fly on their reference controllers inside the team. None: both, or with a
+        dict ``group_map`` the types of the agents it names.
+    group_map: how the learning agents are grouped in the tensordicts: None (a group per
+        type), a :class:`~torchrl.envs.utils.MarlGroupMapType`, or a dict {group: [agent
+        names]} (:func:`resolve_group_map`).
     config: a :class:`ReconConfig` (default: the paper preset).
     seed: base seed (environment b uses ``seed + b``); None draws one.
     options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``), as for the
@@ -462,4 +479,4 @@ class ReconTorchRLEnv(EnvBase):
         return td if self.device == torch.device("cpu") else td.to(self.device)
 
 
-__all__ = ["ReconTorchRLEnv"]
+__all__ = ["ReconTorchRLEnv", "resolve_group_map"]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -209,3 +211,252 @@ def test_global_state_is_the_parallel_env_state():
     assert s.shape == (1, state_dim(cfg)) and s.dtype == np.float32
     np.testing.assert_array_equal(s[0], pz.state())
     assert pz.state_space.contains(s[0])
+
+
+# ---------------------------------------------------------------- bad actions, refused steps
+FAULTY = {
+    "uav_lost": {"episode_steps": 30, "uav_lost": 1, "uav_lost_step": 2},
+    "conditions": {"episode_steps": 30},
+}
+
+
+def _env_with_failures(kind: str, B: int = 3, learners=("uav",)) -> ReconTorchRLEnv:
+    from recon_env.conditions import ConditionDistribution, EnvConditions
+
+    conditions = None
+    if kind == "conditions":  # UAV losses drawn per episode
+        conditions = EnvConditions(ConditionDistribution(latency=(0,), p_uav_lost=1.0), seed=1)
+    cfg = ReconConfig.paper(**FAULTY[kind])
+    return ReconTorchRLEnv(n_envs=B, learners=learners, config=cfg, seed=2, conditions=conditions)
+
+
+def _bad_arrays(B: int, M: int) -> list[tuple[object, str]]:
+    return [
+        (np.zeros(()), "shape"),  # one scalar for every agent of every environment
+        (np.zeros((M, 1)), "shape"),
+        (np.zeros((1, M, 1)), "shape"),
+        (np.zeros((B, M)), "shape"),
+        (np.zeros((B, M, 1)) + 0.5j, "complex"),
+        (np.full((B, M, 1), "0.5"), "dtype <U3"),
+        ([[["0.5"]] * M] * B, "dtype <U3"),
+        (np.full((B, M, 1), None, dtype=object), "dtype object"),
+        (np.zeros((B, M, 1), dtype="datetime64[ns]"), "datetime64"),
+    ]
+
+
+def _assert_refused_step_changes_nothing(env, twin, step) -> None:
+    """``step`` raised on ``env``: env and its untouched twin still step identically."""
+    np.testing.assert_array_equal(env.state_array(), twin.state_array())
+    np.testing.assert_array_equal(env.team.core.k, twin.team.core.k)
+    good = {"uav": np.full((env.n_envs, 4, 1), 0.25, dtype=np.float32)}
+    a, b = env.step_arrays(good), twin.step_arrays(good)
+    for key in ("terminated", "truncated"):
+        np.testing.assert_array_equal(a[key], b[key])
+    for key in ("observation", "reward", "mask"):
+        np.testing.assert_array_equal(a[key]["uav"], b[key]["uav"])
+    np.testing.assert_array_equal(env.state_array(), twin.state_array())
+
+
+@pytest.mark.parametrize("kind", list(FAULTY))
+def test_step_arrays_refuses_bad_actions_with_failures_possible(kind):
+    env, twin = _env_with_failures(kind), _env_with_failures(kind)
+    env.reset_arrays(), twin.reset_arrays()
+    for _ in range(3):  # past the loss: some agent is masked
+        for e in (env, twin):
+            e.step_arrays({"uav": np.zeros((3, 4, 1))})
+    assert not env.mask_arrays()["uav"].all()
+    for bad, match in _bad_arrays(3, 4):
+        with pytest.raises(ValueError, match=rf"uav actions.*{match}"):
+            env.step_arrays({"uav": bad})
+        _assert_refused_step_changes_nothing(env, twin, None)
+
+
+@pytest.mark.parametrize("kind", list(FAULTY))
+def test_step_refuses_broadcast_and_complex_tensors(kind):
+    env, twin = _env_with_failures(kind), _env_with_failures(kind)
+    env.reset(), twin.reset()
+    cases = [
+        (torch.zeros(3, 1, 1), "shape"),
+        (torch.zeros(3, 4, 2), "shape"),
+        (torch.zeros(3, 4, 1, dtype=torch.complex64) + 0.5j, "complex64"),
+        (torch.zeros(3, 4, 1, dtype=torch.complex128), "complex128"),
+    ]
+    for bad, match in cases:
+        td = TensorDict({}, batch_size=[3])
+        td["uav", "action"] = bad
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # no ComplexWarning: refused, not cast
+            with pytest.raises(ValueError, match=rf"group 'uav'.*{match}"):
+                env.step(td)
+        _assert_refused_step_changes_nothing(env, twin, None)
+
+
+def test_non_finite_action_of_an_acting_agent_refused_state_unchanged():
+    env, twin = _env_with_failures("uav_lost", B=2), _env_with_failures("uav_lost", B=2)
+    env.reset(), twin.reset()
+    td = _random_actions(env, np.random.default_rng(0))
+    td["uav", "action"][0, 3, 0] = float("inf")
+    with pytest.raises(ValueError, match=r"uav_3.*environment 0"):
+        env.step(td)
+    _assert_refused_step_changes_nothing(env, twin, None)
+
+
+@pytest.mark.parametrize("dtype", [torch.bfloat16, torch.float16])
+def test_half_precision_actions_are_cast_exactly(dtype):
+    a = ReconTorchRLEnv(n_envs=2, learners=("uav",), seed=0, **SHORT)
+    b = ReconTorchRLEnv(n_envs=2, learners=("uav",), seed=0, **SHORT)
+    a.reset(), b.reset()
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        act = _random_actions(a, rng)
+        half = act.apply(lambda t: t.to(dtype))
+        exact = half.apply(lambda t: t.to(torch.float32))
+        torch.testing.assert_close(a.step(half)["next"], b.step(exact)["next"], rtol=0, atol=0)
+
+
+def test_step_before_reset_is_a_clear_error():
+    for learners in (("uav",), ("ugv", "uav")):
+        env = ReconTorchRLEnv(n_envs=2, learners=learners, seed=0, **SHORT)
+        with pytest.raises(RuntimeError, match=r"call reset\(\) before step"):
+            env.step(_random_actions(env, np.random.default_rng(0)))
+        with pytest.raises(RuntimeError, match=r"call reset\(\) before step"):
+            env.step_arrays({"uav": np.zeros((2, 4, 1))})
+        env.reset()  # and the env works afterwards
+        env.step(_random_actions(env, np.random.default_rng(0)))
+    env = _env_with_failures("uav_lost")
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step"):
+        env.step_arrays({"uav": np.zeros((3, 4, 1))})
+
+
+def test_team_step_checks_dtypes_shapes_and_reset():
+    from recon_env.team import BatchedTeam
+
+    team = BatchedTeam(ReconConfig.paper(**SHORT), 2, learners=("uav",))
+    with pytest.raises(RuntimeError, match=r"call reset\(\) before step"):
+        team.step({"uav": np.zeros((2, 4, 1))})
+    team.reset([np.random.default_rng(0), np.random.default_rng(1)])
+    k = team.core.k.copy()
+    for bad, match in _bad_arrays(2, 4):
+        with pytest.raises(ValueError, match=rf"uav actions.*{match}"):
+            team.step({"uav": bad})
+    with pytest.raises(ValueError, match="missing actions"):
+        team.step({})
+    with pytest.raises(TypeError, match="dict group"):
+        team.step(np.zeros((2, 4, 1)))
+    np.testing.assert_array_equal(team.core.k, k)
+    team.step({"uav": np.zeros((2, 4, 1), dtype=np.int8)})  # integers and bools are real
+    team.step({"uav": np.zeros((2, 4, 1), dtype=bool)})
+
+
+# ---------------------------------------------------------------- group maps
+def test_all_in_one_group_is_the_vmas_layout():
+    from torchrl.envs.utils import MarlGroupMapType
+
+    env = ReconTorchRLEnv(
+        n_envs=2, learners="uav", group_map=MarlGroupMapType.ALL_IN_ONE_GROUP, seed=0, **SHORT
+    )
+    check_env_specs(env)
+    assert env.group_map == {"agents": [f"uav_{m}" for m in range(4)]}
+    assert env.n_agents == 4 and isinstance(env.n_agents, int)
+    assert env.action_key == ("agents", "action") and env.reward_key == ("agents", "reward")
+    assert env.full_action_spec["agents", "action"].shape == (2, 4, 1)
+    ref = ReconTorchRLEnv(n_envs=2, learners="uav", seed=0, **SHORT)
+    env.set_seed(0)  # check_env_specs drew episodes: restart the generators
+    a, b = env.reset(), ref.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        act = _random_actions(ref, rng)
+        torch.testing.assert_close(a["agents"], b["uav"], rtol=0, atol=0)
+        torch.testing.assert_close(a["state"], b["state"], rtol=0, atol=0)
+        mine = TensorDict({"agents": act["uav"].clone()}, batch_size=[2])
+        a, b = env.step(mine)["next"], ref.step(act)["next"]
+    torch.testing.assert_close(a["agents"], b["uav"], rtol=0, atol=0)
+
+
+def test_default_groups_are_the_types_and_n_agents_counts_all():
+    env = ReconTorchRLEnv(n_envs=1, seed=0, **SHORT)
+    assert env.group_map == {"ugv": [f"ugv_{i}" for i in range(7)], "uav": env.team.names["uav"]}
+    assert env.n_agents == 11
+    with pytest.raises(KeyError):  # several action keys: TorchRL's single-key shortcut refuses
+        _ = env.action_key
+
+
+def test_one_group_per_agent_and_a_reordered_dict_act_on_the_right_agents():
+    from torchrl.envs.utils import MarlGroupMapType
+
+    per_agent = ReconTorchRLEnv(
+        n_envs=2, group_map=MarlGroupMapType.ONE_GROUP_PER_AGENT, seed=3, **SHORT
+    )
+    split = ReconTorchRLEnv(
+        n_envs=2,
+        group_map={"lead": ["uav_3", "uav_0"], "rest": ["uav_2", "uav_1"]},
+        seed=3,
+        **SHORT,
+    )
+    assert split.learners == ("uav",) and split.n_agents == 4  # inferred from the dict
+    assert len(per_agent.group_map) == 11 and per_agent.n_agents == 11
+    check_env_specs(per_agent)
+    check_env_specs(split)
+    per_agent.set_seed(3), split.set_seed(3)
+    ref = ReconTorchRLEnv(n_envs=2, seed=3, **SHORT)
+    ref_uav = ReconTorchRLEnv(n_envs=2, learners="uav", seed=3, **SHORT)
+    tr, tp, ts, tu = ref.reset(), per_agent.reset(), split.reset(), ref_uav.reset()
+    rng = np.random.default_rng(5)
+    order = {"lead": [3, 0], "rest": [2, 1]}
+    for _ in range(4):
+        for g in ("ugv", "uav"):
+            for i, a in enumerate(ref.group_map[g]):
+                torch.testing.assert_close(tp[a, "observation"][:, 0], tr[g, "observation"][:, i])
+        for grp, idx in order.items():
+            torch.testing.assert_close(ts[grp, "observation"], tu["uav", "observation"][:, idx])
+        act = _random_actions(ref, rng)
+        mine = TensorDict({}, batch_size=[2])
+        for g in ("ugv", "uav"):
+            for i, a in enumerate(ref.group_map[g]):
+                mine[a, "action"] = act[g, "action"][:, i : i + 1]
+        theirs = TensorDict({g: act["uav"][:, idx] for g, idx in order.items()}, batch_size=[2])
+        tr, tp = ref.step(act)["next"], per_agent.step(mine)["next"]
+        uav_only = TensorDict({"uav": act["uav"]}, batch_size=[2])
+        tu, ts = ref_uav.step(uav_only)["next"], split.step(theirs)["next"]
+        for g in ("ugv", "uav"):
+            for i, a in enumerate(ref.group_map[g]):
+                torch.testing.assert_close(tp[a, "reward"][:, 0], tr[g, "reward"][:, i])
+        for grp, idx in order.items():
+            torch.testing.assert_close(ts[grp, "reward"], tu["uav", "reward"][:, idx])
+        torch.testing.assert_close(tp["state"], tr["state"], rtol=0, atol=0)
+        torch.testing.assert_close(ts["state"], tu["state"], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"group_map": "agents"}, "group_map must be None"),
+        ({"group_map": ["uav_0"]}, "group_map must be None"),
+        ({"group_map": {"a": ["uav_0", "ugv_0"]}}, "mixes ugv and uav"),
+        ({"group_map": {"a": ["uav_9"]}}, r"unknown agent 'uav_9' in group_map\['a'\]"),
+        ({"group_map": {"a": ["../x"]}}, "unknown agent"),
+        ({"group_map": {"a": "uav_0"}}, "a list of agent names"),
+        ({"group_map": {"a": [0, 1]}}, "a list of agent names"),
+        ({"group_map": {"a": ["uav_0", "uav_1"]}}, "uav_2 wasn't found in any group"),
+        ({"group_map": {"a": ["uav_0", "uav_1", "uav_2", "uav_3", "uav_0"]}}, "more than once"),
+        ({"group_map": {"a": [], "b": ["uav_0"]}}, "is empty"),
+        ({"group_map": {"state": ["uav_0"]}}, "group name 'state'"),
+        ({"group_map": {"": ["uav_0"]}}, "group name ''"),
+        ({"group_map": {("a", "b"): ["uav_0"]}}, "group name"),
+        ({"group_map": {}}, "No agents"),
+        (
+            {"learners": "ugv", "group_map": {"a": [f"uav_{m}" for m in range(4)]}},
+            r"wasn't present.*learners=\('ugv',\)",
+        ),
+    ],
+)
+def test_bad_group_maps_are_refused(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ReconTorchRLEnv(n_envs=1, **SHORT, **kwargs)
+
+
+def test_all_in_one_group_of_two_types_is_refused():
+    from torchrl.envs.utils import MarlGroupMapType
+
+    with pytest.raises(ValueError, match=r"ALL_IN_ONE_GROUP.*learners=\('uav',\)"):
+        ReconTorchRLEnv(n_envs=1, group_map=MarlGroupMapType.ALL_IN_ONE_GROUP, **SHORT)
