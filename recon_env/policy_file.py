@@ -20,7 +20,23 @@ torch) and returns an :class:`MLPPolicy`, which acts, like the reference policie
 normalization, the MLP in numpy, the output map, and the action scaling (physical units:
 +-omega_max rad/s for UAVs, +-alpha_max m/s^2 for UGVs, or [-1, 1] with
 ``normalize_actions=True``). A missing, corrupted, truncated or mismatched file raises
-``ValueError`` naming the file, at load.
+``ValueError`` naming the file, at load; a ``policy.json`` larger than
+:data:`MAX_POLICY_JSON_BYTES` (1 MiB: a policy description is a few kilobytes) is refused
+before it is read.
+
+Names: ``load_policy("uav-robust")`` loads the shipped policy ``baselines/pretrained/uav-robust``
+(:func:`policy_location`; ``"pretrained"`` is ``baselines/pretrained`` itself;
+:func:`shipped_policies` lists them). A bare name that is both a shipped policy and a policy
+folder in the current directory is refused, naming both: write ``./NAME`` or ``path:NAME``
+for the folder, ``pretrained:NAME`` for the shipped policy. ``path:P`` takes ``P`` literally
+(``+``, ``=``, ``:`` included), and a :class:`pathlib.Path` is always a path.
+
+Acting in an environment: a loaded policy knows its group, the observation hook its rows come
+from (:attr:`MLPPolicy.observation_fn`: ``"uav_delay"`` for a policy trained on
+``"uav_body_delay"``) and its action units (:attr:`MLPPolicy.units`: physical by default);
+:meth:`MLPPolicy.for_env` fits it to a PettingZoo env, a Gymnasium view, the SB3 VecEnv or the
+TorchRL env (their configuration, observation hook, action units and, for the team views, the
+joint layout), or raises ``ValueError`` saying what to change.
 
 Residual policies (``"residual": {"reference": "analytic", "scale": s, "mode": m}``, written
 by ``training.marl`` with ``residual``): the network outputs a correction around the group's
@@ -42,9 +58,12 @@ correction: this reader is the one to use.
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import importlib.util
 import json
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -71,6 +90,15 @@ ACTIVATIONS = ("tanh", "relu")
 OUTPUTS = ("clip", "tanh")
 RESIDUAL_REFERENCES = ("analytic",)
 RESIDUAL_MODES = ("add", "gain")
+#: The largest ``policy.json`` read [bytes]: a policy description is a few kilobytes (the
+#: observation statistics of a few dozen inputs and the configuration); anything larger is
+#: refused before it is read.
+MAX_POLICY_JSON_BYTES = 1 << 20
+PRETRAINED = "pretrained"  # baselines/pretrained; another NAME: baselines/pretrained/NAME
+#: What a shipped policy's name looks like (a folder name, never a path).
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+PATH_PREFIX = "path:"  # path:P: P is a path, taken literally
+SHIPPED_PREFIX = "pretrained:"  # pretrained:NAME: the shipped policy NAME, never a path
 
 
 # ---------------------------------------------------------------------- configuration <-> JSON
@@ -147,6 +175,73 @@ class MLPPolicy(Policy):
         self.input_observation = input_observation(observation) if group == "uav" else "default"
         self._lo, self._hi = observation_limits(observation, group, config)
         self.action_scale = action_scale(config, group)
+        #: set by :meth:`for_env`: the number of agents of a joint row (a team view), and the
+        #: agent names :meth:`act` answers for (a PettingZoo env)
+        self.joint: int | None = None
+        self.agents: tuple[str, ...] | None = None
+
+    # ------------------------------------------------------------------ what it needs
+    @property
+    def observation_fn(self) -> str:
+        """The observation hook whose rows this policy acts from (``"default"``, or
+        ``"uav_delay"`` for a policy trained on ``"uav_body_delay"``): build an environment
+        for it with ``observation_fn=policy.observation_fn``."""
+        return self.input_observation
+
+    @property
+    def units(self) -> str:
+        """``"normalized"`` (actions in [-1, 1]) or ``"physical"`` (rad/s, m/s^2)."""
+        return "normalized" if self.normalize_actions else "physical"
+
+    def mismatch(self, config: ReconConfig, group: str, observation_fn: Any = None) -> str | None:
+        """None if this policy can act for ``group`` of ``config`` (from the rows of the
+        observation hook ``observation_fn``, a hook object or registered name; None: the hook
+        it needs, :attr:`observation_fn`), else the reason why not."""
+        if group != self.group:
+            return f"it is a {self.group} policy, not a {group} policy"
+        own = {"observation": self.observation, "group": self.group, "obs_dim": self.obs_dim}
+        try:
+            _check_obs_dim(self.name, own, _as_config(config), "this configuration")
+        except ValueError as exc:
+            return f"{exc} (N = {config.n_ugv} UGVs, M = {config.n_uav} UAVs)"
+        if observation_fn is not None and not _gives_rows(
+            observation_fn, self.input_observation, group
+        ):
+            have = observation_fn if isinstance(observation_fn, str) else _hook_name(observation_fn)
+            return (
+                f"it acts from the {self.input_observation!r} {group} observation, the "
+                f"environment gives {have!r}: build it with "
+                f"observation_fn={self.input_observation!r}"
+            )
+        return None
+
+    def for_env(self, env: Any) -> MLPPolicy:
+        """This policy fitted to ``env``: its configuration, action units
+        (``normalize_actions``) and, for a Gymnasium team view, its joint rows (M observations
+        concatenated in, M actions out). ``env``: a PettingZoo env (``parallel_env``,
+        ``Recon-v0``/``v1``, the AEC form), a Gymnasium view (through ``gymnasium.make``'s
+        wrappers; wrappers that change observations or actions are refused), the SB3
+        :class:`recon_env.sb3.ReconVecEnv` (also under ``VecMonitor``) or the TorchRL env.
+
+        Raises ``ValueError`` saying what to change when the policy cannot act there: its
+        group is not a learner, the environment's observation hook is not the one it acts
+        from (:attr:`observation_fn`), or the observation width differs. For a PettingZoo env
+        :meth:`act` maps the observation dict to the actions of the policy's agents."""
+        fit = _env_fit(env)
+        where = f"{self.name}: cannot act in {fit['what']}"
+        if self.group not in fit["groups"]:
+            raise ValueError(
+                f"{where}: it is a {self.group} policy and the environment's learners are "
+                f"{tuple(fit['groups'])} (build it with learners including {self.group!r})"
+            )
+        reason = self.mismatch(fit["config"], self.group, fit["observation_fn"])
+        if reason is not None:
+            raise ValueError(f"{where}: {reason}")
+        fitted = self.for_config(fit["config"], normalize_actions=fit["normalize_actions"])
+        fitted.joint = fit["joint"]
+        names = fit["agents"].get(self.group)
+        fitted.agents = None if names is None else tuple(names)
+        return fitted
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -281,6 +376,19 @@ class MLPPolicy(Policy):
         return np.tanh(y) if self.output == "tanh" else np.clip(y, -1.0, 1.0)
 
     def _actions(self, obs: np.ndarray) -> np.ndarray:
+        if self.joint is not None:  # a team view's joint row: n observations, n actions
+            n = self.joint
+            if obs.ndim == 0 or obs.shape[-1] != n * self.input_dim:
+                raise ValueError(
+                    f"{self.name}: expects the joint row of {n} {self.group} observations of "
+                    f"width {self.input_dim} ({n * self.input_dim} values) in its last axis, "
+                    f"got shape {obs.shape}"
+                )
+            rows = obs.reshape(*obs.shape[:-1], n, self.input_dim)
+            return self._row_actions(rows).reshape(*obs.shape[:-1], n * self.act_dim)
+        return self._row_actions(obs)
+
+    def _row_actions(self, obs: np.ndarray) -> np.ndarray:
         act = self.forward(self.features(obs)).astype(np.float64)
         if self.residual is not None:
             ref = reference_action(self.group, obs, self.config) / self.action_scale
@@ -289,13 +397,124 @@ class MLPPolicy(Policy):
             act = act * self.action_scale
         return act.astype(action_dtype(obs))
 
+    def act(self, observations: Any) -> Any:
+        """Actions for a PettingZoo observation dict (a dict of the actions of this policy's
+        agents among its keys: those of its group, or the agents :meth:`for_env` found), or
+        for an array (``predict(observations)[0]``)."""
+        if not isinstance(observations, Mapping):
+            return self.predict(observations)[0]
+        mine = [
+            a
+            for a in observations
+            if (a in self.agents if self.agents is not None else a.startswith(f"{self.group}_"))
+        ]
+        if not mine:
+            return {}
+        acts = self.predict(np.stack([np.asarray(observations[a]) for a in mine]))[0]
+        return dict(zip(mine, acts, strict=True))
+
     def __repr__(self) -> str:
         hidden = [int(w.shape[0]) for w, _ in self.layers[:-1]]
         return (
             f"{type(self).__name__}({self.name!r}, group={self.group!r}, "
             f"observation={self.observation!r}, obs_dim={self.obs_dim}, hidden={hidden}, "
-            f"act_dim={self.act_dim})"
+            f"act_dim={self.act_dim}, units={self.units!r})"
         )
+
+
+# ---------------------------------------------------------------------- fitting to environments
+def _hook_name(hook: Any) -> str:
+    """The registered name of an observation hook object (else its class name)."""
+    from recon_env.hooks import OBSERVATIONS
+
+    for name, factory in OBSERVATIONS.items():
+        if isinstance(factory, type) and type(hook) is factory:
+            return name
+    return "default" if type(hook).__name__ == "OnBoardObservation" else type(hook).__name__
+
+
+def _gives_rows(hook: Any, needed: str, group: str) -> bool:
+    """Whether the observation hook ``hook`` (object or name) gives ``group`` the rows of the
+    registered hook ``needed`` (the UAV-row hooks pass the default UGV rows through)."""
+    from recon_env.body_frame import _UAVRowObservation
+    from recon_env.hooks import resolve_observation_fn
+
+    obj = resolve_observation_fn(hook) if isinstance(hook, str) or hook is None else hook
+    want = resolve_observation_fn(needed)
+    if type(obj) is type(want):
+        return True
+    return group == "ugv" and needed == "default" and isinstance(obj, _UAVRowObservation)
+
+
+#: SB3 VecEnv wrappers that change neither observations nor actions
+_VEC_WRAPPERS_KEPT = ("VecMonitor", "VecCheckNan")
+
+
+def _env_fit(env: Any) -> dict[str, Any]:
+    """What :meth:`MLPPolicy.for_env` needs of ``env``: config, learner groups, observation
+    hook, action units, joint width (team views), agent names; ValueError otherwise."""
+    import sys
+
+    from recon_env.environment import ReconParallelEnv
+    from recon_env.gym_envs import ReconSingleAgentEnv
+    from recon_env.team import BatchedTeam
+
+    outer = env
+    import gymnasium
+
+    while isinstance(env, gymnasium.Wrapper):  # gymnasium.make's wrappers, and the user's
+        changed = env.observation_space != env.env.observation_space or (
+            env.action_space != env.env.action_space
+        )
+        if isinstance(env, gymnasium.ObservationWrapper | gymnasium.ActionWrapper) or changed:
+            raise ValueError(
+                f"for_env: the wrapper {type(env).__name__} changes the observations or actions "
+                "the policy sees; fit the policy to the environment inside it, and give it "
+                "that environment's observations"
+            )
+        env = env.env
+    vec = sys.modules.get("recon_env.sb3")
+    if vec is not None:
+        while type(env).__name__ in _VEC_WRAPPERS_KEPT and hasattr(env, "venv"):
+            env = env.venv
+    if hasattr(env, "aec_env") or (
+        not isinstance(env, ReconParallelEnv)
+        and isinstance(getattr(env, "unwrapped", None), ReconParallelEnv)
+    ):
+        env = env.unwrapped  # PettingZoo's AEC form and its order-enforcing wrapper
+    base: dict[str, Any] = {"joint": None, "agents": {}}
+    if isinstance(env, ReconParallelEnv):
+        team, what = env._team, "the PettingZoo env"
+        base["agents"] = {
+            g: [a for a in env.possible_agents if a in team.names[g]] for g in env.learners
+        }
+    elif isinstance(env, ReconSingleAgentEnv):
+        team, what = env._team, f"the Gymnasium {'team ' if env.team else ''}view"
+        if env.team:
+            base["joint"] = env.n_agents
+    elif vec is not None and isinstance(env, vec.ReconVecEnv):
+        team, what = env.team, "the SB3 VecEnv"
+    elif (tr := sys.modules.get("recon_env.torchrl")) is not None and isinstance(
+        env, tr.ReconTorchRLEnv
+    ):
+        team, what = env.team, "the TorchRL env"
+    elif isinstance(env, BatchedTeam):
+        team, what = env, "the BatchedTeam"
+    else:
+        raise ValueError(
+            f"for_env: {type(outer).__name__} is not a recon-env environment (a PettingZoo env, "
+            "a Gymnasium view, the SB3 VecEnv or the TorchRL env); use "
+            "for_config(config, normalize_actions=...) and the observation hook "
+            "policy.observation_fn"
+        )
+    base.update(
+        what=what,
+        config=team.config,
+        groups=tuple(team.learners),
+        observation_fn=team.observation_fn,
+        normalize_actions=bool(team.normalize_actions),
+    )
+    return base
 
 
 def residual_action(ref: np.ndarray, y: np.ndarray, residual: Mapping[str, Any]) -> np.ndarray:
@@ -345,7 +564,8 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
     """Everything in policy.json that does not need the weights or a configuration."""
     if meta.get("format") != FORMAT:
         _fail(where, f'not a recon-env policy file ("format" is {meta.get("format")!r})')
-    if meta.get("version") != VERSION:
+    version = meta.get("version")
+    if type(version) is not int or version != VERSION:  # not true, not 1.0
         _fail(where, f'unsupported "version" {meta.get("version")!r} (this reader: {VERSION})')
     group = meta.get("group")
     if group not in ACT_DIM:
@@ -574,36 +794,152 @@ def is_policy_folder(path: str | Path) -> bool:
 
 
 def read_policy_json(path: str | Path) -> dict[str, Any]:
-    """The checked contents of a policy folder's ``policy.json`` (no weights read)."""
+    """The checked contents of a policy folder's ``policy.json`` (no weights read); a file
+    above :data:`MAX_POLICY_JSON_BYTES` is refused before it is read."""
     p = Path(path)
     file = p if p.name == POLICY_JSON and not p.is_dir() else p / POLICY_JSON
     if not file.is_file():
         what = "is not a policy folder" if p.exists() else "does not exist"
         _fail(p, f"{what} (a policy folder holds {POLICY_JSON} and {WEIGHTS})")
     try:
-        meta = json.loads(file.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        with open(file, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            data = b"" if size > MAX_POLICY_JSON_BYTES else fh.read(MAX_POLICY_JSON_BYTES + 1)
+    except OSError as exc:
         raise ValueError(f"{file}: cannot read the policy description: {exc}") from exc
+    if size > MAX_POLICY_JSON_BYTES or len(data) > MAX_POLICY_JSON_BYTES:
+        _fail(
+            file,
+            f"{max(size, len(data))} bytes; a policy description is at most "
+            f"{MAX_POLICY_JSON_BYTES} bytes (MAX_POLICY_JSON_BYTES)",
+        )
+    try:
+        meta = json.loads(data.decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{file}: cannot read the policy description: {exc}") from exc
+    except RecursionError:
+        _fail(file, "cannot read the policy description: nested too deeply")
     if not isinstance(meta, dict):
         _fail(file, f"must hold a JSON object, got {type(meta).__name__}")
     _check_header(file, meta)
     return meta
 
 
-def load_policy(
-    path: str | Path, config: ReconConfig | None = None, *, normalize_actions: bool = False
-) -> MLPPolicy:
-    """Load a policy folder (or its ``policy.json``) as an :class:`MLPPolicy`.
+def pretrained_root() -> Path | None:
+    """``baselines/pretrained``, found without importing ``baselines``; None without it."""
+    spec = importlib.util.find_spec("baselines")  # a top-level name: located, not imported
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(next(iter(spec.submodule_search_locations))) / PRETRAINED
 
-    config: the configuration to act in (None: the one in the file); its observation must give
-    the width the policy was trained on. Reads JSON and safetensors only.
+
+def pretrained_folder(name: str) -> Path | None:
+    """The shipped policy folder called ``name`` (``"pretrained"``: ``baselines/pretrained``,
+    else ``baselines/pretrained/NAME``); None if there is none or ``name`` is not a name
+    (:data:`NAME_PATTERN`: no path)."""
+    if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
+        return None
+    root = pretrained_root()
+    if root is None:
+        return None
+    folder = root if name == PRETRAINED else root / name
+    return folder if is_policy_folder(folder) else None
+
+
+def shipped_policies() -> list[str]:
+    """The names of the shipped policies (``"pretrained"`` and the policy folders in
+    ``baselines/pretrained/``), sorted."""
+    root = pretrained_root()
+    if root is None or not root.is_dir():
+        return []
+    names = [p.name for p in root.iterdir() if pretrained_folder(p.name) is not None]
+    return sorted(names + ([PRETRAINED] if is_policy_folder(root) else []))
+
+
+def unknown_name_hint(name: str) -> str:
+    """``"shipped: a, b, c"`` and a ``did you mean`` for a misspelt shipped name."""
+    names = shipped_policies()
+    close = difflib.get_close_matches(name, names, n=1, cutoff=0.6)
+    guess = f"; did you mean {close[0]!r}?" if close else ""
+    return f"shipped policies: {', '.join(names) or 'none'}{guess}"
+
+
+def policy_location(spec: str | os.PathLike[str]) -> Path:
+    """The policy folder (or ``policy.json``, or SB3 archive) a name or path stands for.
+
+    A :class:`pathlib.Path` (any ``os.PathLike``) is a path. A string ``path:P`` is the path
+    ``P`` taken literally; ``pretrained:NAME`` the shipped policy ``NAME``; a bare name
+    (:data:`NAME_PATTERN`) the shipped policy of that name, unless a policy folder of that
+    name is in the current directory too: then ``ValueError`` names both. Anything else is a
+    path. A bare name that is neither raises ``ValueError`` listing the shipped policies.
     """
-    return MLPPolicy.from_folder(path, config, normalize_actions=normalize_actions)
+    if isinstance(spec, os.PathLike):
+        return Path(spec)
+    if not isinstance(spec, str):
+        raise TypeError(f"a policy is a name or a path, got {type(spec).__name__}")
+    if not spec.strip():
+        raise ValueError("empty policy name or path")
+    if spec.startswith(PATH_PREFIX):
+        rest = spec[len(PATH_PREFIX) :]
+        if not rest:
+            raise ValueError(f"{spec!r}: {PATH_PREFIX}P needs a path P")
+        return Path(rest)
+    if spec.startswith(SHIPPED_PREFIX):
+        name = spec[len(SHIPPED_PREFIX) :]
+        folder = pretrained_folder(name)
+        if folder is None:
+            raise ValueError(f"{spec!r}: no shipped policy {name!r} ({unknown_name_hint(name)})")
+        return folder
+    if not NAME_PATTERN.fullmatch(spec):
+        return Path(spec)
+    shipped, local = pretrained_folder(spec), Path(spec)
+    here = is_policy_folder(local) or (local.is_dir() and (local / "model.zip").is_file())
+    if shipped is not None and here:
+        raise ValueError(
+            f"{spec!r} is ambiguous: the policy folder {local.absolute()} and the shipped "
+            f"policy {shipped}; write ./{spec} (or {PATH_PREFIX}{spec}) for the folder, "
+            f"{SHIPPED_PREFIX}{spec} for the shipped policy"
+        )
+    if shipped is not None:
+        return shipped
+    if local.exists():
+        return local
+    raise ValueError(
+        f"{spec!r}: no such policy: neither a shipped policy nor a path ({unknown_name_hint(spec)})"
+    )
+
+
+def load_policy(
+    path: str | os.PathLike[str],
+    config: ReconConfig | None = None,
+    *,
+    normalize_actions: bool = False,
+) -> MLPPolicy:
+    """Load a policy folder (or its ``policy.json``), or a shipped policy by name, as an
+    :class:`MLPPolicy`.
+
+    path: a shipped name (``"uav-robust"``: ``baselines/pretrained/uav-robust``), a folder,
+    or ``path:P`` / ``pretrained:NAME`` (:func:`policy_location`). config: the configuration
+    to act in (None: the one in the file); its observation must give the width the policy was
+    trained on. normalize_actions: actions in [-1, 1] (True) or physical units (False, the
+    default); :meth:`MLPPolicy.for_env` sets them (and checks the rest) for an environment.
+    Reads JSON and safetensors only.
+    """
+    folder = policy_location(path)
+    policy = MLPPolicy.from_folder(folder, config, normalize_actions=normalize_actions)
+    if isinstance(path, str) and policy.name == str(folder):  # named by what the user wrote
+        policy.name = path
+    return policy
 
 
 __all__ = [
     "FORMAT",
+    "MAX_POLICY_JSON_BYTES",
+    "NAME_PATTERN",
+    "PATH_PREFIX",
     "POLICY_JSON",
+    "PRETRAINED",
+    "SHIPPED_PREFIX",
     "VERSION",
     "WEIGHTS",
     "MLPPolicy",
@@ -611,8 +947,13 @@ __all__ = [
     "config_to_json",
     "is_policy_folder",
     "load_policy",
+    "policy_location",
+    "pretrained_folder",
+    "pretrained_root",
     "read_policy_json",
     "reference_action",
     "residual_action",
     "save_policy",
+    "shipped_policies",
+    "unknown_name_hint",
 ]
