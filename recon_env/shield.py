@@ -41,6 +41,7 @@ policy has ``normalize_actions = True``, else in rad/s.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -54,6 +55,9 @@ from recon_env.observations import uav_layout
 from recon_env.policy import Policy
 
 DWELL = 3  # the default dwell of UAVShield [steps] (measured: docs/marl.md)
+#: The longest dwell [steps]: 10**9 steps are 11.6 days at the paper's T = 1 ms, longer than
+#: any episode; the hold counters are int64, and a larger dwell is refused at construction.
+MAX_DWELL = 10**9
 
 
 def avoidance(
@@ -145,10 +149,16 @@ class UAVShield(Policy):
         self.tau_h = cfg.tau_h if tau_h is None else _positive("tau_h", tau_h)
         self.R_c = cfg.R_c if R_c is None else _positive("R_c", R_c)
         self.trigger = "cpa" if trigger is None else trigger
-        if self.trigger not in ("cpa", "distance"):
+        if not isinstance(self.trigger, str) or self.trigger not in ("cpa", "distance"):
             raise ValueError(f"UAVShield.trigger: 'cpa' or 'distance', got {self.trigger!r}")
-        if isinstance(dwell, bool) or not isinstance(dwell, (int, np.integer)) or dwell < 0:
-            raise ValueError(f"UAVShield.dwell: an integer >= 0 (steps), got {dwell!r}")
+        if (
+            isinstance(dwell, bool)
+            or not isinstance(dwell, (int, np.integer))
+            or not 0 <= dwell <= MAX_DWELL
+        ):
+            raise ValueError(
+                f"UAVShield.dwell: an integer in 0..{MAX_DWELL} (steps), got {dwell!r}"
+            )
         self.dwell = int(dwell)
         self.normalize_actions = bool(getattr(policy, "normalize_actions", False))
         self.layout = uav_layout(cfg)
@@ -191,8 +201,19 @@ class UAVShield(Policy):
         else:
             act, state = self.policy(obs), sb3[0]
         act = np.asarray(act)
+        want = (*obs.shape[:-1], 1)
+        if act.shape != want:
+            raise ValueError(
+                f"UAVShield: the wrapped policy {_policy_name(self.policy)} returned actions of "
+                f"shape {act.shape} for observations of shape {obs.shape}; expected {want}"
+            )
+        if act.dtype.kind not in "biuf":  # complex, strings, objects: not actions
+            raise ValueError(
+                f"UAVShield: the wrapped policy {_policy_name(self.policy)} returned "
+                f"{act.dtype} actions; real numbers needed"
+            )
         dtype = act.dtype if np.issubdtype(act.dtype, np.floating) else np.float32
-        act = act.astype(dtype).reshape(*obs.shape[:-1], 1)
+        act = act.astype(dtype)
         omega_ca, active = self.threats(obs)
         if self.dwell > 0:
             omega_ca, active = self._hold(omega_ca, active, sb3[1] if len(sb3) > 1 else None)
@@ -242,12 +263,26 @@ def _row_flags(episode_start: Any, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _positive(name: str, value: Any) -> float:
-    v = float(value)
-    if not (np.isfinite(v) and v > 0):
+    """A finite real number > 0 (no booleans, no strings)."""
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.number):
+        raise ValueError(f"UAVShield.{name}: a number (finite, > 0), got {value!r}")
+    if isinstance(value, complex | np.complexfloating):
+        raise ValueError(f"UAVShield.{name}: a real number (finite, > 0), got {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:  # an int beyond float64
+        v = math.inf
+    if not (math.isfinite(v) and v > 0):
         raise ValueError(f"UAVShield.{name}: must be finite and > 0, got {value!r}")
     return v
 
 
+def _policy_name(policy: Any) -> str:
+    """How an error names a wrapped policy."""
+    name = getattr(policy, "name", None)
+    return repr(name) if isinstance(name, str) else type(policy).__name__
+
+
 ShieldFactory = Callable[..., UAVShield]
 
-__all__ = ["DWELL", "UAVShield", "avoidance", "shielded"]
+__all__ = ["DWELL", "MAX_DWELL", "UAVShield", "avoidance", "shielded"]

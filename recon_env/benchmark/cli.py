@@ -39,6 +39,13 @@ def parse_seeds(text: str) -> list[int]:
     return listed if listed is not None else list(range(first, first + count))
 
 
+def _out_dir(text: str) -> Path:
+    """``--out``: a non-empty path (``''`` would be the current directory)."""
+    if not text.strip():
+        raise UsageError("--out '': an empty path; name the results folder")
+    return Path(text)
+
+
 def add_parser(sub: Any) -> Any:
     """Add the ``benchmark`` subcommand to the CLI's subparsers."""
     p = sub.add_parser(
@@ -54,7 +61,10 @@ def add_parser(sub: Any) -> Any:
         default="analytic,zero,random",
         help="comma-separated: analytic, zero, random, pretrained (or NAME of a policy in "
         "baselines/pretrained/), DIR (a policy folder), PATH.zip (SB3, with --trust-pickle), "
-        "module:callable, NAME=SPEC, A+B, SPEC+shield (its UAV actor shielded) "
+        "module:callable, NAME=SPEC, A+B, SPEC+shield (its UAV actor shielded; shield last, "
+        "once). A shipped NAME that is also a policy folder here is refused: write ./NAME for "
+        "the folder, pretrained:NAME for the shipped one; path:P takes the path P literally "
+        "(for paths holding + or =, e.g. path:runs/lr=3e-4, path:run+1+shield) "
         "(default: analytic,zero,random)",
     )
     p.add_argument("--group", choices=GROUP_CHOICES, default="uav", help="(default: uav)")
@@ -78,7 +88,11 @@ def add_parser(sub: Any) -> Any:
         help="override a ReconConfig field in every scenario (repeatable)",
     )
     p.add_argument("--reward", default="default", help="registered reward for the returns")
-    p.add_argument("--out", type=Path, required=True, help="output directory (created)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output directory (created, and checked writable before any episode runs)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--no-plots", action="store_true", help="tables and data files only")
     p.add_argument(
@@ -124,6 +138,7 @@ def command_line(args: Any) -> str:
 
 def cli_main(args: Any) -> int:
     """``recon-env benchmark``: run, write the files, print the table."""
+    args.out = _out_dir(str(args.out))
     check_output_dir(args.out)
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:

@@ -28,8 +28,8 @@ analytic rows reproduce :func:`recon_env.simulate` exactly).
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import inspect
+import os
 import re
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -41,19 +41,27 @@ import numpy as np
 from recon_env.benchmark.errors import BenchmarkError
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
-from recon_env.policy_file import MLPPolicy, is_policy_folder, load_policy
+from recon_env.policy import action_scale
+from recon_env.policy_file import (
+    NAME_PATTERN,
+    PATH_PREFIX,
+    POLICY_JSON,
+    PRETRAINED,
+    SHIPPED_PREFIX,
+    MLPPolicy,
+    is_policy_folder,
+    load_policy,
+    policy_location,
+    pretrained_folder,
+    unknown_name_hint,
+)
 from recon_env.rollout import policy_actions
 from recon_env.team import ACTION_DIM
 
 BUILTIN_POLICIES = ("analytic", "zero", "random")
 # Spawn key of the ``random`` policy's streams: SeedSequence(seed, spawn_key=(key, group)).
 RANDOM_POLICY_STREAM = 0x52414E44  # "RAND"
-PRETRAINED = "pretrained"  # baselines/pretrained; another NAME: baselines/pretrained/NAME
 SHIELD = "shield"  # the part of a spec SPEC+shield: the UAV actor wrapped in recon_env.shield
-
-
-def _scale(config: ReconConfig, group: str) -> float:
-    return config.alpha_max if group == "ugv" else config.omega_max
 
 
 #: A per-batch actor: (B*n, D) float32 API observations -> (B*n, dim) physical actions.
@@ -77,7 +85,10 @@ class ResolvedPolicy:
         if self.kind == "builtin":
             return None
         if self.kind == "learned":
-            return _learned_mismatch(self.payload, config, group)
+            reason, own = self.payload.mismatch(config, group), self.payload.group
+            if reason is not None and own != group:
+                reason += f"; it matches the {own} group (use --group {own})"
+            return reason
         if self.kind == "shielded":
             return self.parts[0].fits(config, group, obs_dims)
         if self.kind == "composite":
@@ -125,7 +136,7 @@ class ResolvedPolicy:
         """The observation hook the episodes of ``group`` run with: ``"default"``, or
         ``"uav_delay"`` for a learned UAV policy that acts from the commands in flight."""
         if self.kind == "learned":
-            return getattr(self.payload, "input_observation", "default")
+            return self.payload.observation_fn
         if self.kind == "shielded":
             return self.parts[0].observation_fn(config, group)
         if self.kind == "composite":
@@ -146,7 +157,10 @@ class ResolvedPolicy:
                 return inner
             from recon_env.shield import UAVShield
 
-            shield = UAVShield(inner, config)  # physical units, like the actor it wraps
+            def rows(obs: np.ndarray) -> np.ndarray:  # the shapes run_policies accepts
+                return policy_actions(inner(obs), obs.shape[0], ACTION_DIM["uav"], "uav")
+
+            shield = UAVShield(rows, config)  # physical units, like the actor it wraps
             return lambda obs: shield.predict(obs)[0]
         if self.kind == "composite":
             for p in self.parts:
@@ -158,7 +172,7 @@ class ResolvedPolicy:
         if self.kind == "learned":
             return _learned_actor(self.payload, config)
         obj = self._instance(config, group)
-        scale = _scale(config, group) if getattr(obj, "normalize_actions", False) else 1.0
+        scale = action_scale(config, group) if getattr(obj, "normalize_actions", False) else 1.0
 
         def act(obs: np.ndarray) -> np.ndarray:
             out = obj.predict(obs)
@@ -172,7 +186,7 @@ class ResolvedPolicy:
 def _builtin_actor(
     name: str, config: ReconConfig, group: str, seeds: Sequence[int]
 ) -> Actor | None:
-    dim, scale = ACTION_DIM[group], _scale(config, group)
+    dim, scale = ACTION_DIM[group], action_scale(config, group)
     if name == "analytic":  # the reference controller, flown by the environment's autopilot
         return None
     if name == "zero":
@@ -193,20 +207,6 @@ def _builtin_actor(
 
 
 # ---------------------------------------------------------------- learned policies
-def pretrained_folder(name: str) -> Path | None:
-    """The shipped policy folder called ``name`` (``pretrained``: ``baselines/pretrained``,
-    else ``baselines/pretrained/NAME``), found without importing ``baselines``; None if there
-    is none."""
-    if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_-]*", name):
-        return None
-    spec = importlib.util.find_spec("baselines")  # a top-level name: located, not imported
-    if spec is None or not spec.submodule_search_locations:
-        return None
-    root = Path(next(iter(spec.submodule_search_locations))) / PRETRAINED
-    folder = root if name == PRETRAINED else root / name
-    return folder if is_policy_folder(folder) else None
-
-
 def load_learned(path: str | Path, *, trust_pickle: bool = False) -> MLPPolicy:
     """A policy folder (no code runs), or an SB3 ``.zip`` / run folder without
     ``policy.json`` (only with ``trust_pickle``). Raises :class:`BenchmarkError`."""
@@ -221,20 +221,6 @@ def load_learned(path: str | Path, *, trust_pickle: bool = False) -> MLPPolicy:
         raise BenchmarkError(f"policy {str(path)!r}: {exc}{hint}") from exc
 
 
-def _learned_mismatch(policy: MLPPolicy, config: ReconConfig, group: str) -> str | None:
-    """None if the policy can act for ``group`` of ``config``, else the reason."""
-    if policy.group != group:
-        return (
-            f"it is a {policy.group} policy; it matches the {policy.group} group "
-            f"(use --group {policy.group})"
-        )
-    try:
-        policy.for_config(config)
-    except ValueError as exc:
-        return f"{exc} (N = {config.n_ugv} UGVs, M = {config.n_uav} UAVs)"
-    return None
-
-
 def _learned_actor(policy: MLPPolicy, config: ReconConfig) -> Actor:
     acting = policy.for_config(config, normalize_actions=False)  # physical units
 
@@ -245,6 +231,81 @@ def _learned_actor(policy: MLPPolicy, config: ReconConfig) -> Actor:
 
 
 # ---------------------------------------------------------------- resolving specs
+_DOTTED = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
+_SPEC_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # NAME of NAME=SPEC
+
+
+def _label(path: str | Path) -> str:
+    """A learned policy's default name: its folder's name (also for ``.../policy.json``), or
+    the stem of a ``.zip``."""
+    p = Path(path)
+    if p.suffix == ".zip":
+        return p.stem
+    folder = p.parent if p.name == POLICY_JSON else p
+    return os.path.basename(os.path.normpath(os.path.abspath(folder)))
+
+
+def _refuse_existing(text: str, reading: str) -> None:
+    """A spec with ``+`` or ``=`` that is also an existing path is ambiguous."""
+    if Path(text).exists():
+        raise BenchmarkError(
+            f"policy {text!r} is ambiguous: the path {Path(text).absolute()} and {reading}; "
+            f"write {PATH_PREFIX}{text} for the path"
+        )
+
+
+def _unknown(text: str, why: str = "unknown policy") -> BenchmarkError:
+    return BenchmarkError(
+        f"{why} {text!r}: use one of {BUILTIN_POLICIES}, a shipped policy ({PRETRAINED!r} or "
+        f"NAME: {unknown_name_hint(text)}), a policy folder (policy.json; {PATH_PREFIX}P for a "
+        "path holding + or =), a PATH.zip SB3 model file (with --trust-pickle), or "
+        "module:callable"
+    )
+
+
+def _resolve_path(text: str, path: Path, name: str | None, trust_pickle: bool) -> ResolvedPolicy:
+    """The learned policy at ``path`` (a policy folder, an SB3 .zip, an older run folder)."""
+    if (
+        is_policy_folder(path)
+        or path.suffix == ".zip"
+        or (path.is_dir() and (path / "model.zip").is_file())
+    ):
+        payload = load_learned(path, trust_pickle=trust_pickle)
+        return ResolvedPolicy(name or _label(path), text, "learned", payload)
+    if path.exists():
+        raise BenchmarkError(
+            f"policy file {text!r}: neither a policy folder (policy.json) nor an SB3 .zip"
+        )
+    raise BenchmarkError(f"policy {text!r}: {path} does not exist")
+
+
+def _resolve_import(text: str, name: str | None) -> ResolvedPolicy:
+    """``module:callable`` (an absolute dotted module name and a dotted attribute)."""
+    module_name, _, attr = text.partition(":")
+    if not _DOTTED.fullmatch(module_name) or not _DOTTED.fullmatch(attr):
+        raise BenchmarkError(
+            f"policy {text!r}: module:callable needs an absolute dotted module name and an "
+            f"attribute name (got module {module_name!r}, attribute {attr!r})"
+        )
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise BenchmarkError(f"policy {text!r}: cannot import {module_name!r}: {exc}") from exc
+    except Exception as exc:  # the module's own code failed
+        raise BenchmarkError(
+            f"policy {text!r}: importing {module_name!r} failed: {type(exc).__name__}: {exc}"
+        ) from exc
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise BenchmarkError(f"policy {text!r}: {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if callable(getattr(obj, "predict", None)) and not inspect.isclass(obj):
+        return ResolvedPolicy(name or attr, text, "object", obj)
+    if not callable(obj):
+        raise BenchmarkError(f"policy {text!r}: {attr!r} is not callable")
+    return ResolvedPolicy(name or attr.rsplit(".", 1)[-1], text, "callable", obj)
+
+
 def resolve_policy(
     spec: Any, name: str | None = None, *, trust_pickle: bool = False
 ) -> ResolvedPolicy:
@@ -265,57 +326,56 @@ def resolve_policy(
     if not text:
         raise BenchmarkError("empty policy spec")
     head, eq, rest = text.partition("=")
-    if eq and head and all(ch.isalnum() or ch in "_-." for ch in head) and name is None:
+    if eq and name is None and _SPEC_NAME.fullmatch(head):
+        _refuse_existing(text, f"the spec NAME=SPEC (the policy {rest!r} named {head!r})")
+        if not rest.strip():
+            raise BenchmarkError(f"policy {text!r}: NAME=SPEC needs a SPEC")
         return resolve_policy(rest, name=head, trust_pickle=trust_pickle)
-    if "+" in text:
-        pieces = [p.strip() for p in text.split("+")]
-        if SHIELD in pieces:
-            rest = [p for p in pieces if p != SHIELD]
-            if not rest:
-                raise BenchmarkError(f"policy {text!r}: {SHIELD!r} wraps a policy (SPEC+shield)")
-            inner = resolve_policy("+".join(rest), trust_pickle=trust_pickle)
-            return ResolvedPolicy(name or f"{inner.name}+{SHIELD}", text, "shielded", parts=[inner])
+    pieces = [p.strip() for p in text.split("+")]
+    if len(pieces) > 1 and pieces[-1] == SHIELD:  # SPEC+shield: shield comes last, once
+        inner_text = text[: text.rindex("+")].strip()
+        if not inner_text.startswith(PATH_PREFIX) and SHIELD in pieces[:-1]:
+            raise BenchmarkError(f"policy {text!r}: {SHIELD!r} comes once, last (SPEC+shield)")
+        if not inner_text:
+            raise BenchmarkError(f"policy {text!r}: {SHIELD!r} wraps a policy (SPEC+shield)")
+        _refuse_existing(text, f"{inner_text!r} with the shield")
+        inner = resolve_policy(inner_text, trust_pickle=trust_pickle)
+        return ResolvedPolicy(name or f"{inner.name}+{SHIELD}", text, "shielded", parts=[inner])
+    if text.startswith(PATH_PREFIX):
+        try:
+            path = policy_location(text)
+        except ValueError as exc:
+            raise BenchmarkError(f"policy {text!r}: {exc}") from None
+        return _resolve_path(text, path, name, trust_pickle)
+    if SHIELD in pieces:
+        raise BenchmarkError(
+            f"policy {text!r}: {SHIELD!r} comes once, last (SPEC+shield: "
+            f"{'+'.join(p for p in pieces if p != SHIELD)}+{SHIELD})"
+        )
+    if len(pieces) > 1:
+        _refuse_existing(text, f"the parts {pieces}")
         parts = [resolve_policy(p, trust_pickle=trust_pickle) for p in pieces]
         return ResolvedPolicy(
             name or "+".join(p.name for p in parts), text, "composite", parts=parts
         )
     if text in BUILTIN_POLICIES:
         return ResolvedPolicy(name or text, text, "builtin", text)
-    shipped = pretrained_folder(text)
-    if shipped is not None:
-        return ResolvedPolicy(name or text, text, "learned", load_learned(shipped))
-    if is_policy_folder(text) or text.endswith(".zip") or Path(text).suffix == ".zip":
-        payload = load_learned(text, trust_pickle=trust_pickle)
-        stem = Path(text).stem if Path(text).suffix == ".zip" else Path(text).name
-        return ResolvedPolicy(name or stem, text, "learned", payload)
-    if ":" in text:
-        module_name, _, attr = text.partition(":")
+    if text.startswith(SHIPPED_PREFIX) or NAME_PATTERN.fullmatch(text):
         try:
-            obj: Any = importlib.import_module(module_name)
-        except ImportError as exc:
-            raise BenchmarkError(f"policy {text!r}: cannot import {module_name!r}: {exc}") from exc
-        for part in attr.split("."):
-            if not hasattr(obj, part):
-                raise BenchmarkError(f"policy {text!r}: {module_name!r} has no attribute {attr!r}")
-            obj = getattr(obj, part)
-        if callable(getattr(obj, "predict", None)) and not inspect.isclass(obj):
-            return ResolvedPolicy(name or attr, text, "object", obj)
-        if not callable(obj):
-            raise BenchmarkError(f"policy {text!r}: {attr!r} is not callable")
-        return ResolvedPolicy(name or attr.rsplit(".", 1)[-1], text, "callable", obj)
-    if Path(text).is_dir() and (Path(text) / "model.zip").is_file():  # an older run folder
-        return ResolvedPolicy(
-            name or Path(text).name, text, "learned", load_learned(text, trust_pickle=trust_pickle)
-        )
-    if Path(text).exists():
-        raise BenchmarkError(
-            f"policy file {text!r}: neither a policy folder (policy.json) nor an SB3 .zip"
-        )
-    raise BenchmarkError(
-        f"unknown policy {text!r}: use one of {BUILTIN_POLICIES}, {PRETRAINED!r} (or the name of "
-        "a policy in baselines/pretrained/), a policy folder (policy.json), a PATH.zip SB3 "
-        "model file (with --trust-pickle), or module:callable"
-    )
+            path = policy_location(text)
+        except ValueError as exc:
+            if "ambiguous" in str(exc) or text.startswith(SHIPPED_PREFIX):
+                raise BenchmarkError(f"policy {exc}") from None
+            raise _unknown(text) from None
+        shipped = pretrained_folder(text.removeprefix(SHIPPED_PREFIX))
+        label = text.removeprefix(SHIPPED_PREFIX) if shipped == path else None
+        return _resolve_path(text, path, name or label, trust_pickle)
+    path = Path(text)
+    if path.exists() or path.suffix == ".zip" or os.sep in text:
+        return _resolve_path(text, path, name, trust_pickle)
+    if ":" in text:
+        return _resolve_import(text, name)
+    raise _unknown(text)
 
 
 class ActorPolicy:
@@ -366,22 +426,23 @@ def check_policies(
         probes = {"default": probe_observations(cfg)}
         for g in groups:
             for pol in policies:
+                if (cfg.n_ugv if g == "ugv" else cfg.n_uav) == 0:
+                    continue
+                cannot = f"policy {pol.name!r} ({pol.spec}) cannot act for the {g} group of "
+                reason = pol.fits(cfg, g, {})  # before any observation is built for it
+                if reason is not None:
+                    raise BenchmarkError(f"{cannot}scenario {scen!r}: {reason}")
+                if pol.kind == "builtin":
+                    continue
                 hook = episode_observation(pol, cfg, groups)
                 if hook not in probes:
-                    probes[hook] = probe_observations(cfg, hook)
+                    try:
+                        probes[hook] = probe_observations(cfg, hook)
+                    except ValueError as exc:
+                        raise BenchmarkError(f"{cannot}scenario {scen!r}: {exc}") from None
                 obs = probes[hook]
                 obs_dims = {h: obs[h].shape[-1] for h in GROUPS}
                 n, dim, obs_dim = obs[g].shape[1], ACTION_DIM[g], obs_dims[g]
-                if n == 0:
-                    continue
-                reason = pol.fits(cfg, g, obs_dims)
-                if reason is not None:
-                    raise BenchmarkError(
-                        f"policy {pol.name!r} ({pol.spec}) cannot act for the {g} group of "
-                        f"scenario {scen!r}: {reason}"
-                    )
-                if pol.kind == "builtin":
-                    continue
                 try:
                     actor = pol.actor(cfg, g, [0], obs_dims)
                     if actor is None:  # the reference controller

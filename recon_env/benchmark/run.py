@@ -7,7 +7,10 @@ package doc, :mod:`recon_env.benchmark`, for fairness and the observation conven
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -111,6 +114,40 @@ def _obs_dims(config: ReconConfig, observation_fn: str = "default") -> dict[str,
 
     spaces = resolve_observation_fn(observation_fn).spaces(config)
     return {g: int(spaces[g].shape[-1]) for g in GROUPS}
+
+
+def prepare_out(out: str | Path | None) -> list[Path]:
+    """Make sure the results can be written to ``out`` before any episode runs: create it
+    (and its missing parents) and write and remove a probe file in it. Returns the folders it
+    created (for :func:`remove_created`); raises :class:`BenchmarkError` naming ``out``."""
+    if out is None:
+        return []
+    if isinstance(out, str) and not out.strip():
+        raise BenchmarkError("out: an empty path; name the results folder")
+    path = Path(out)
+    full = path.absolute()
+    missing = [p for p in (full, *full.parents) if not p.exists()]  # deepest first
+    try:
+        if path.exists() and not path.is_dir():
+            raise NotADirectoryError(f"{path} exists and is not a directory")
+        path.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test-", dir=path)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        remove_created(missing)
+        reason = exc.strerror or str(exc)
+        raise BenchmarkError(
+            f"out {str(out)!r}: cannot write the results there: {reason}"
+        ) from None
+    return missing
+
+
+def remove_created(folders: Sequence[Path]) -> None:
+    """Remove the folders :func:`prepare_out` created, where they are still empty."""
+    for p in folders:  # deepest first
+        with contextlib.suppress(OSError):
+            p.rmdir()
 
 
 class _Plan(NamedTuple):
@@ -239,10 +276,47 @@ def _run_benchmark_ray(
     """The benchmark with each seed a Ray task; the same episodes as the local run (every
     episode depends on its seed alone), merged in the local order."""
     try:
-        import ray
+        import ray  # noqa: F401  (present: the tasks below need it)
     except ImportError:
         raise BenchmarkError("--ray needs Ray: pip install 'recon-env[rllib]'") from None
     plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    created = prepare_out(out)
+    try:
+        return _ray_episodes(
+            plan,
+            policies,
+            group,
+            reward_fn,
+            overrides,
+            trust_pickle,
+            out,
+            progress=progress,
+            plots=plots,
+            command=command,
+            address=address,
+        )
+    except BaseException:
+        remove_created(created)
+        raise
+
+
+def _ray_episodes(
+    plan: _Plan,
+    policies: Any,
+    group: str,
+    reward_fn: Any,
+    overrides: Mapping[str, Any] | None,
+    trust_pickle: bool,
+    out: str | Path | None,
+    *,
+    progress: bool,
+    plots: bool,
+    command: str | None,
+    address: str | None,
+) -> BenchmarkResult:
+    """The Ray tasks of :func:`_run_benchmark_ray`, merged."""
+    import ray
+
     scen_names, seed_list, names = plan.scenarios, plan.seeds, [p.name for p in plan.policies]
     if not ray.is_initialized():
         ray.init(address=address, include_dashboard=False, log_to_driver=False)
@@ -322,6 +396,24 @@ def run_benchmark(
             trust_pickle=trust_pickle,
         )  # fmt: skip
     plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    created = prepare_out(out)  # the results can be written: checked before any episode
+    try:
+        return _local_episodes(plan, group, out, progress, plots=plots, command=command)
+    except BaseException:
+        remove_created(created)
+        raise
+
+
+def _local_episodes(
+    plan: _Plan,
+    group: str,
+    out: str | Path | None,
+    progress: bool,
+    *,
+    plots: bool,
+    command: str | None,
+) -> BenchmarkResult:
+    """The episodes of :func:`run_benchmark` in this process, and the result."""
     scen_names, seed_list, configs, reward, _, resolved = plan
 
     # ------------------------------------------------------------ episodes
