@@ -31,7 +31,7 @@ from recon_env.body_frame import (  # re-exported: the transform lives in recon_
     uav_body_limits,
 )
 from recon_env.config import ReconConfig
-from recon_env.policy_file import MLPPolicy, is_policy_folder
+from recon_env.policy_file import MLPPolicy, is_policy_folder, policy_location
 from recon_env.sb3_run import load_sb3
 
 PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
@@ -50,7 +50,8 @@ class LearnedPolicy(MLPPolicy):
         trust_pickle: bool = False,
     ) -> LearnedPolicy:
         """Load a policy folder (a ``training.train`` run folder is one, as is the output of
-        ``python -m training.export``).
+        ``python -m training.export``) or a shipped policy by name
+        (:func:`recon_env.policy_file.policy_location`).
 
         config: the configuration to act in (None: the one the policy was trained on); its
         observation must have the width the policy was trained on.
@@ -59,7 +60,7 @@ class LearnedPolicy(MLPPolicy):
         :func:`recon_env.sb3_run.load_sb3`). A missing, corrupted or mismatched file raises
         ``ValueError`` naming it.
         """
-        p = Path(path)
+        p = policy_location(path)  # a shipped name, a path, path:P, pretrained:NAME
         if is_policy_folder(p):
             return cls.from_folder(p, config, normalize_actions=normalize_actions)  # type: ignore[return-value]
         if not p.exists():

@@ -244,11 +244,12 @@ def test_shield_suffix_resolves_and_wraps_the_uav_part():
     from recon_env.benchmark.policies import pretrained_folder, probe_observations
     from recon_env.policy_file import load_policy
 
-    for spec in ("analytic+shield", "pretrained+shield", "shield+pretrained"):
+    for spec in ("analytic+shield", "pretrained+shield"):
         pol = resolve_policy(spec)
-        assert pol.kind == "shielded" and pol.name.endswith("+shield")
-    with pytest.raises(BenchmarkError, match="wraps a policy"):
-        resolve_policy("shield+shield")
+        assert pol.kind == "shielded" and pol.name == spec and pol.spec == spec
+    for spec in ("shield+shield", "shield+pretrained", "+shield", "shield"):
+        with pytest.raises(BenchmarkError, match="once, last|wraps a policy"):
+            resolve_policy(spec)
     # analytic+shield: the reference controller, which switches to the same law itself (M14)
     assert resolve_policy("analytic+shield").actor(CFG, "uav", [0], {}) is None
     short = {"episode_steps": 60}

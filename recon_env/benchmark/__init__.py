@@ -36,11 +36,14 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
                   environment's autopilot: the episodes are :func:`recon_env.simulate`'s;
     ``zero``      all-zero actions; ``random``: uniform in the action box;
     ``pretrained`` the shipped UAV policy (``baselines/pretrained``; ``NAME``: the policy
-                  folder ``baselines/pretrained/NAME``);
+                  folder ``baselines/pretrained/NAME``; ``pretrained:NAME`` whatever the
+                  current directory holds; a bare ``NAME`` that is also a policy folder here
+                  is refused, naming both);
     ``DIR``       a policy folder (``policy.json`` + ``weights.safetensors``,
                   :mod:`recon_env.policy_file`; every ``training.train`` run folder is one,
                   ``python -m training.export`` makes one from older runs), read without
-                  running code;
+                  running code (``./NAME`` for one named like a shipped policy;
+                  ``path:P`` takes ``P`` literally, for paths holding ``+`` or ``=``);
     ``PATH.zip``  a stable-baselines3 archive, only with ``trust_pickle=True``
                   (``--trust-pickle``): beside its run's ``config.json`` its weights are read
                   as plain tensors (and a ``vecnormalize.pkl`` with the classes of a
@@ -50,7 +53,8 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
                   it accepts; returns an object with ``predict(obs) -> actions`` (or
                   ``(actions, state)``), physical units unless the object has
                   ``normalize_actions = True``, or a dict ``{group: such object}``;
-    ``A+B``       for ``group="both"``: the first part that fits each group acts for it.
+    ``A+B``       for ``group="both"``: the first part that fits each group acts for it;
+    ``SPEC+shield`` the UAV actor of SPEC in the safety shield (``shield`` once, last).
 
     **Security**: policy folders are JSON and safetensors, loaded without running code. SB3
     archives and ``vecnormalize.pkl`` are pickles, which can run arbitrary code when loaded:
@@ -60,6 +64,8 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
 Every policy is resolved, loaded and checked against every scenario (observation and action
 shapes, one probe call on a real observation) before the first episode runs; a missing file,
 an unknown name or a policy of the wrong group raises :class:`BenchmarkError` with the reason.
+The output folder is created and a probe file written and removed in it before the first
+episode too (and the folders created are removed again if the run fails).
 
 Modules: :mod:`~recon_env.benchmark.scenarios` (the registry), :mod:`~.stats` (mean and
 Student-t interval, quantiles from :func:`scipy.stats.t.ppf`), :mod:`~.metric_specs` (what is

@@ -5,17 +5,28 @@ Learned policies are policy folders (``policy.json`` + ``weights.safetensors``,
 (``pretrained``: ``baselines/pretrained``; ``NAME``: ``baselines/pretrained/NAME``), all read
 without running code; a stable-baselines3 ``.zip`` holds pickles and is read only with
 ``trust_pickle=True`` (``--trust-pickle``), through :func:`recon_env.sb3_run.load_sb3`.
+Names and paths follow :func:`recon_env.policy_file.policy_location`: a shipped ``NAME`` that
+is also a policy folder in the current directory is refused, naming both (``./NAME`` is the
+folder, ``pretrained:NAME`` the shipped policy); ``path:P`` is the path ``P`` taken literally,
+the escape for paths holding ``+`` or ``=`` (``path:runs/lr=3e-4``, ``path:run+1+shield``),
+and a spec holding ``+`` or ``=`` that is also an existing path is refused, naming both
+readings. The built-in names (``analytic``, ``zero``, ``random``) are keywords, never paths.
+A learned policy is labelled by its folder's name (also when named by its ``policy.json``).
 
-``SPEC+shield`` (``shield`` as a part of an ``A+B`` spec) wraps the UAV actor of the rest of
-the spec in the safety shield :class:`recon_env.shield.UAVShield` (the M13/M16 avoidance law
-takes over while a collision is imminent, under the configuration's trigger, and holds for
-the shield's dwell after; a fresh shield for every batch of episodes); the UGV part is
+``SPEC+shield`` (``shield`` once, as the last part: ``A+B+shield``) wraps the UAV actor of
+the rest of the spec in the safety shield :class:`recon_env.shield.UAVShield` (the M13/M16
+avoidance law takes over while a collision is imminent, under the configuration's trigger,
+and holds for the shield's dwell after; a fresh shield for every batch of episodes); the UGV part is
 unchanged, and ``analytic+shield`` is ``analytic`` (the reference controller switches to the
 same law itself, M14).
 
 A learned policy trained on ``"uav_body_delay"`` acts from the ``"uav_delay"`` rows (the
 default observation followed by the commands in flight, :mod:`recon_env.body_frame`):
-:meth:`ResolvedPolicy.observation_fn` names the hook its episodes run with.
+:meth:`ResolvedPolicy.observation_fn` names the hook its episodes run with. What a learned
+policy needs (its group, observation hook and width, action units) is the policy's own
+knowledge (:attr:`recon_env.policy_file.MLPPolicy.observation_fn`,
+:meth:`~recon_env.policy_file.MLPPolicy.mismatch`, ``for_config``), the same that
+:meth:`~recon_env.policy_file.MLPPolicy.for_env` uses for the environments.
 
 A spec resolves to a :class:`ResolvedPolicy` (files are loaded then, so a bad file fails
 before any episode); ``actor(config, group, seeds, obs_dims)`` builds its per-batch actor, a
@@ -222,10 +233,14 @@ def load_learned(path: str | Path, *, trust_pickle: bool = False) -> MLPPolicy:
 
 
 def _learned_actor(policy: MLPPolicy, config: ReconConfig) -> Actor:
-    acting = policy.for_config(config, normalize_actions=False)  # physical units
+    """Physical actions computed as every environment applies a policy's actions: the
+    float32 action in [-1, 1], scaled by the bound in float64 (the same bits as the
+    PettingZoo env, the Gymnasium views, the VecEnv and training's evaluation)."""
+    acting = policy.for_config(config, normalize_actions=True)
+    scale = action_scale(config, policy.group)
 
     def act(obs: np.ndarray) -> np.ndarray:
-        return np.asarray(acting.predict(obs)[0], dtype=np.float64)
+        return np.asarray(acting.predict(obs)[0], dtype=np.float64) * scale
 
     return act
 
@@ -347,6 +362,8 @@ def resolve_policy(
         except ValueError as exc:
             raise BenchmarkError(f"policy {text!r}: {exc}") from None
         return _resolve_path(text, path, name, trust_pickle)
+    if pieces == [SHIELD]:
+        raise BenchmarkError(f"policy {text!r}: {SHIELD!r} wraps a policy (SPEC+shield)")
     if SHIELD in pieces:
         raise BenchmarkError(
             f"policy {text!r}: {SHIELD!r} comes once, last (SPEC+shield: "
