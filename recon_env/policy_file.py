@@ -203,7 +203,8 @@ class MLPPolicy(Policy):
         try:
             _check_obs_dim(self.name, own, _as_config(config), "this configuration")
         except ValueError as exc:
-            return f"{exc} (N = {config.n_ugv} UGVs, M = {config.n_uav} UAVs)"
+            text = str(exc).removeprefix(f"{self.name}: ")
+            return f"{text} (N = {config.n_ugv} UGVs, M = {config.n_uav} UAVs)"
         if observation_fn is not None and not _gives_rows(
             observation_fn, self.input_observation, group
         ):

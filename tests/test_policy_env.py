@@ -1,0 +1,189 @@
+"""A loaded policy knows how to act: shipped names, its observation hook and action units, and
+``for_env`` fitting it to every entry point (or refusing with a clear message)."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+
+import recon_env
+from recon_env.benchmark import resolve_policy
+from recon_env.benchmark.run import _run_episodes
+from recon_env.benchmark.scenarios import SCENARIOS
+from recon_env.policy_file import load_policy, shipped_policies
+
+K, SEED = 120, 1000
+
+
+def _parallel_omega(policy, seed=SEED, **kwargs):
+    """Applied UAV rates (K, M) and the number of clipped actions, in the PettingZoo env."""
+    env = recon_env.parallel_env(
+        learners=("uav",), observation_fn=policy.observation_fn, episode_steps=K, **kwargs
+    )
+    fitted = policy.for_env(env)
+    obs, _ = env.reset(seed=seed)
+    omega, clipped = [], 0
+    while env.agents:
+        obs, _, _, _, infos = env.step(fitted.act(obs))
+        omega.append([infos[a]["omega"] for a in env.possible_agents])
+        clipped += sum(bool(infos[a]["action_clipped"]) for a in infos)
+    return np.array(omega), clipped, fitted
+
+
+@pytest.mark.parametrize("name", ["uav-robust", "uav-latency1"])
+def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
+    """The same rates, to 1e-6 rad/s (in fact bit for bit), through the ParallelEnv
+    (Recon-v1, normalized actions), the Gymnasium team view, the SB3 VecEnv and the benchmark;
+    the hook comes from the policy (``uav_delay`` for a delay-aware one, else the default)."""
+    from recon_env.sb3 import ReconVecEnv
+
+    policy = load_policy(name)
+    assert policy.name == name and policy.units == "physical"
+    want_hook = "uav_delay" if policy.observation == "uav_body_delay" else "default"
+    assert policy.observation_fn == want_hook
+    par, clipped, fitted = _parallel_omega(policy)
+    assert fitted.units == "normalized" and clipped == 0 and par.shape == (K, 4)
+
+    genv = gymnasium.make(
+        "recon_env/UAVTeam-v0", observation_fn=policy.observation_fn, episode_steps=K
+    )
+    g = policy.for_env(genv)
+    obs, _ = genv.reset(seed=SEED)
+    gym, done = [], False
+    while not done:
+        obs, _, term, trunc, info = genv.step(g.predict(obs)[0])
+        gym.append(np.asarray(info["omega"]))
+        done = term or trunc
+    np.testing.assert_allclose(np.array(gym), par, rtol=0, atol=1e-6)
+
+    venv = ReconVecEnv(
+        "uav", n_envs=1, seed=SEED, observation_fn=policy.observation_fn, episode_steps=K,
+        info_metrics=True,
+    )  # fmt: skip
+    v = policy.for_env(venv)
+    obs, vec = venv.reset(), []
+    for _ in range(K):
+        obs, _, _, infos = venv.step(v.predict(obs)[0])
+        vec.append([i["omega"] for i in infos])
+    np.testing.assert_allclose(np.array(vec), par, rtol=0, atol=1e-6)
+
+    cfg = SCENARIOS["paper"].config(episode_steps=K)
+    rollouts, _, _ = _run_episodes(resolve_policy(name), cfg, "uav", [SEED], reward_fn=None)
+    np.testing.assert_allclose(rollouts[0].uav_omega, par, rtol=0, atol=1e-6)
+
+
+def test_physical_units_are_fitted_to_recon_v1_and_v0():
+    """Fed to Recon-v1 unfitted, the physical policy's actions are clipped nearly always; the
+    fitted policy is never clipped, in v1 (normalized) nor in v0 (physical), and its first
+    actions agree between the two (float32 rounding of the physical value aside)."""
+    policy = load_policy("uav-robust")
+    env = recon_env.parallel_env(learners=("uav",), observation_fn="uav_delay", episode_steps=K)
+    obs, _ = env.reset(seed=SEED)
+    clipped = 0
+    while env.agents:  # the mistake for_env prevents: physical actions in a [-1, 1] box
+        obs, _, _, _, infos = env.step(policy.act(obs))
+        clipped += sum(bool(infos[a]["action_clipped"]) for a in infos)
+    assert clipped > K * 4 // 2
+    _, v1_clipped, fitted = _parallel_omega(policy)
+    v0 = recon_env.environment.parallel_env_v0(
+        learners=("uav",), observation_fn="uav_delay", episode_steps=K
+    )
+    physical = policy.for_env(v0)
+    assert (v1_clipped, physical.units, fitted.units) == (0, "physical", "normalized")
+    obs, _ = v0.reset(seed=SEED)
+    a0, a1 = physical.act(obs), fitted.act(obs)
+    for agent in a0:
+        np.testing.assert_allclose(a0[agent], a1[agent] * policy.config.omega_max, rtol=1e-6)
+    clipped = 0
+    while v0.agents:
+        obs, _, _, _, infos = v0.step(physical.act(obs))
+        clipped += sum(bool(infos[a]["action_clipped"]) for a in infos)
+    assert clipped == 0
+
+
+def test_for_env_refuses_with_what_to_change():
+    uav = load_policy("uav-robust")
+    ugv = load_policy("ugv-flock")
+    plain = recon_env.parallel_env(learners=("uav",))
+    with pytest.raises(ValueError, match=r"uav-robust: .*observation_fn='uav_delay'"):
+        uav.for_env(plain)
+    with pytest.raises(ValueError, match=r"ugv policy .*learners are \('uav',\)"):
+        ugv.for_env(plain)
+    # the UAV-row hooks pass the default UGV rows through: a UGV policy acts there
+    both = recon_env.parallel_env(observation_fn="uav_delay")
+    assert ugv.for_env(both).agents == tuple(f"ugv_{i}" for i in range(7))
+    with pytest.raises(ValueError, match=r"observes 57 values.*N = 5 UGVs"):
+        ugv.for_env(recon_env.parallel_env(learners=("ugv",), n_ugv=5))
+    with pytest.raises(ValueError, match=r"observes 32 values.*M = 3 UAVs"):
+        uav.for_env(recon_env.parallel_env(observation_fn="uav_delay", n_uav=3, d=(0.8, 1.0, 1.2)))
+    with pytest.raises(ValueError, match=r"learners are \('ugv',\)"):
+        uav.for_env(gymnasium.make("recon_env/UGVFlock-v0"))
+    view = gymnasium.make("recon_env/UAVOrbit-v0", observation_fn="uav_delay")
+    scaled = gymnasium.wrappers.TransformObservation(view, lambda o: 2 * o, view.observation_space)
+    with pytest.raises(ValueError, match="TransformObservation changes the observations"):
+        uav.for_env(scaled)
+    with pytest.raises(ValueError, match="RescaleAction changes"):
+        uav.for_env(gymnasium.wrappers.RescaleAction(view, -2.0, 2.0))
+    for other in (object(), "Recon-v1", None):
+        with pytest.raises(ValueError, match="not a recon-env environment"):
+            uav.for_env(other)
+
+
+def test_fitted_policies_act_on_each_layout():
+    """Single-agent view: (D,) -> (1,); team view: the joint row; AEC form: per agent; the
+    VecEnv: (slots, D); a dict answers only for the policy's own agents."""
+    uav = load_policy("uav-robust")
+    single = gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, observation_fn="uav_delay")
+    obs, _ = single.reset(seed=3)
+    act = uav.for_env(single).predict(obs)[0]
+    assert act.shape == (1,) and act.dtype == np.float32 and abs(act[0]) <= 1
+    team = gymnasium.make("recon_env/UAVTeam-v0", observation_fn="uav_delay")
+    fitted = uav.for_env(team)
+    obs, _ = team.reset(seed=3)
+    joint = fitted.predict(obs)[0]
+    assert joint.shape == team.action_space.shape == (4,)
+    rows = uav.for_config(uav.config, normalize_actions=True).predict(obs.reshape(4, -1))[0]
+    np.testing.assert_array_equal(joint, rows.reshape(4))
+    with pytest.raises(ValueError, match="joint row of 4 uav observations"):
+        fitted.predict(obs[:-1])
+    aec = recon_env.env(observation_fn="uav_delay")
+    aec.reset(seed=3)
+    a_fit = uav.for_env(aec)
+    assert a_fit.units == "normalized" and a_fit.agents == ("uav_0", "uav_1", "uav_2", "uav_3")
+    par = recon_env.parallel_env(observation_fn="uav_delay")
+    obs, _ = par.reset(seed=3)
+    acts = uav.for_env(par).act(obs)
+    assert sorted(acts) == ["uav_0", "uav_1", "uav_2", "uav_3"]
+    assert uav.for_env(par).act({"ugv_0": obs["ugv_0"]}) == {}
+
+
+def test_for_env_fits_the_torchrl_env():
+    pytest.importorskip("torch")
+    pytest.importorskip("torchrl")
+    from recon_env.torchrl import ReconTorchRLEnv
+
+    uav = load_policy("uav-robust")
+    env = ReconTorchRLEnv(n_envs=2, learners=("uav",), observation_fn="uav_delay", seed=5)
+    fitted = uav.for_env(env)
+    td = env.reset()
+    obs = td["uav", "observation"].numpy()
+    act = fitted.predict(obs)[0]
+    assert fitted.units == "normalized" and act.shape == (2, 4, 1)
+    np.testing.assert_array_equal(
+        act, uav.for_config(env.config, normalize_actions=True).predict(obs)[0]
+    )
+    with pytest.raises(ValueError, match="observation_fn='uav_delay'"):
+        uav.for_env(ReconTorchRLEnv(n_envs=1, learners=("uav",)))
+
+
+def test_shipped_names_and_misspelt_ones():
+    names = shipped_policies()
+    assert {"pretrained", "uav-robust", "ugv-flock"} <= set(names) and names == sorted(names)
+    for typo, guess in (("uav-robst", "uav-robust"), ("ugv_flock", "ugv-flock")):
+        with pytest.raises(ValueError, match=f"did you mean '{guess}'") as err:
+            load_policy(typo)
+        assert all(n in str(err.value) for n in names)
+    with pytest.raises(ValueError, match="shipped policies: pretrained, ") as err:
+        load_policy("zzzzzz")
+    assert "did you mean" not in str(err.value)
