@@ -5,9 +5,12 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import pickle
 import subprocess
 import sys
+import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +24,7 @@ from recon_env.body_frame import (
     transformed_obs_dim,
 )
 from recon_env.policy_file import (
+    MAX_POLICY_JSON_BYTES,
     POLICY_JSON,
     WEIGHTS,
     MLPPolicy,
@@ -204,7 +208,21 @@ def _corrupt_cases(folder: Path) -> dict[str, tuple[Path, callable]]:
         "hidden widths differ": (pj, edit_json(hidden=[16, 9])),
         "bad config field": (pj, edit_json(config={"n_ugv": 7, "warp_drive": 1})),
         "not an object": (pj, lambda: pj.write_text("[1, 2, 3]")),
+        "version true": (pj, edit_json(version=True)),
+        "version 1.0": (pj, edit_json(version=1.0)),
+        "version '1'": (pj, edit_json(version="1")),
+        "nested brackets": (pj, lambda: pj.write_text("[" * 100_000)),
+        "nested objects": (pj, lambda: pj.write_text('{"a": ' * 50_000 + "1" + "}" * 50_000)),
+        "nested in config": (pj, edit_json(config={"d": [[[[[[[[[[[[1.0]]]]]]]]]]]]})),
+        "sparse 1 GiB": (pj, lambda: os.truncate(pj, 1 << 30)),
+        "one byte over the cap": (pj, lambda: _pad(pj, MAX_POLICY_JSON_BYTES + 1)),
     }
+
+
+def _pad(file: Path, size: int) -> None:
+    """A valid policy.json of ``size`` bytes (trailing white space)."""
+    text = file.read_text()
+    file.write_text(text + " " * (size - len(text.encode())))
 
 
 @pytest.mark.parametrize("case", list(_corrupt_cases(Path("x"))))
@@ -217,6 +235,99 @@ def test_bad_files_raise_valueerror_naming_the_file(tmp_path, case):
     assert str(file) in str(err.value) or (
         case == "missing policy.json" and str(folder) in str(err.value)
     )
+
+
+def test_policy_json_size_is_checked_before_reading(tmp_path):
+    """A sparse 1 GiB policy.json is refused at once without reading it; a file of exactly
+    the cap still loads (the cap, 1 MiB, is far above a real policy.json's few kilobytes)."""
+    folder, _ = make_policy(tmp_path, np.random.default_rng(2))
+    pj = folder / POLICY_JSON
+    assert pj.stat().st_size < MAX_POLICY_JSON_BYTES // 50
+    original = pj.read_text()
+    _pad(pj, MAX_POLICY_JSON_BYTES)
+    assert load_policy(folder).obs_dim > 0
+    pj.write_text(original)
+    os.truncate(pj, 1 << 30)
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    with pytest.raises(ValueError, match=rf"{pj}: 1073741824 bytes; .* at most {1 << 20}"):
+        load_policy(folder)
+    elapsed = time.perf_counter() - t0
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert elapsed < 0.5 and peak < 4 << 20, (elapsed, peak)
+
+
+def test_deep_nesting_is_a_valueerror_not_recursionerror(tmp_path):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(2))
+    for text in ("[" * 100_000, '{"a": ' * 100_000, "[" * 5_000 + "]" * 5_000):
+        (folder / POLICY_JSON).write_text(text)
+        with pytest.raises(ValueError, match=str(folder / POLICY_JSON)) as err:
+            load_policy(folder)
+        assert not isinstance(err.value, RecursionError)
+
+
+@pytest.mark.parametrize("version", [True, 1.0, "1", 0, 2, None, [1]])
+def test_only_the_integer_version_1_is_read(tmp_path, version):
+    folder, _ = make_policy(tmp_path, np.random.default_rng(2))
+    pj = folder / POLICY_JSON
+    meta = json.loads(pj.read_text())
+    assert meta["version"] == 1 and type(meta["version"]) is int
+    pj.write_text(json.dumps({**meta, "version": version}))
+    with pytest.raises(ValueError, match='unsupported "version"') as err:
+        load_policy(folder)
+    assert str(err.value).startswith(f'{pj}: unsupported "version" {version!r}')
+
+
+def test_shipped_names_paths_and_their_escapes(tmp_path, monkeypatch):
+    """A bare shipped name loads the shipped folder; a policy folder of the same name in the
+    current directory makes it ambiguous (both named); ./NAME, path:NAME and a Path are the
+    folder, pretrained:NAME the shipped policy; path:P takes + and = literally."""
+    from recon_env.policy_file import policy_location, pretrained_folder
+
+    shipped = pretrained_folder("uav-robust")
+    assert shipped == ROOT / "baselines" / "pretrained" / "uav-robust"
+    monkeypatch.chdir(tmp_path)
+    by_name = load_policy("uav-robust")
+    assert by_name.name == "uav-robust" and policy_location("uav-robust") == shipped
+    mine, _ = make_policy(tmp_path / "own", np.random.default_rng(4))
+    for name in ("uav-robust", "pretrained", "run+1", "lr=3e-4", "2026-01-01T00:00+01:00"):
+        (tmp_path / name).mkdir()
+        for f in (POLICY_JSON, WEIGHTS):
+            (tmp_path / name / f).write_bytes((mine / f).read_bytes())
+    for name in ("uav-robust", "pretrained"):
+        with pytest.raises(ValueError, match="ambiguous") as err:
+            load_policy(name)
+        text = str(err.value)
+        assert str(tmp_path / name) in text and str(pretrained_folder(name)) in text
+        assert f"./{name}" in text and f"pretrained:{name}" in text
+        for spec in (f"./{name}", f"path:{name}", Path(name)):
+            assert load_policy(spec).obs_dim == mine_dim(mine)
+        assert policy_location(f"pretrained:{name}") == pretrained_folder(name)
+    # a folder of the same name that is not a policy folder does not shadow the name
+    (tmp_path / "ugv-flock").mkdir()
+    assert policy_location("ugv-flock") == pretrained_folder("ugv-flock")
+    for name in ("run+1", "lr=3e-4", "2026-01-01T00:00+01:00"):
+        assert load_policy(f"path:{name}").obs_dim == mine_dim(mine)
+        assert load_policy(str(tmp_path / name)).obs_dim == mine_dim(mine)
+    for bad, why in (
+        ("", "empty"),
+        ("   ", "empty"),
+        ("path:", "needs a path"),
+        ("pretrained:", "no shipped policy"),
+        ("pretrained:../uav-robust", "no shipped policy"),
+        ("pretrained:/etc", "no shipped policy"),
+        ("no-such-policy", "neither a shipped policy nor a path"),
+        ("../nowhere", "does not exist"),
+    ):
+        with pytest.raises(ValueError, match=why):
+            load_policy(bad)
+    with pytest.raises(TypeError, match="a name or a path"):
+        load_policy(3)
+
+
+def mine_dim(folder: Path) -> int:
+    return json.loads((folder / POLICY_JSON).read_text())["obs_dim"]
 
 
 def test_mismatched_configuration_is_named(tmp_path):
