@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -528,3 +529,173 @@ def test_the_benchmark_does_not_import_the_cli():
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+# ------------------------------------------------------------------ spec names and paths
+def _one_line_error(capsys, argv):
+    """Run the CLI; returns (exit status, its one stderr line)."""
+    rc = main(["benchmark", *argv])
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    return rc, err
+
+
+def _copy_policy(src: Path, dest: Path) -> Path:
+    dest.mkdir(parents=True)
+    for f in ("policy.json", "weights.safetensors"):
+        (dest / f).write_bytes((src / f).read_bytes())
+    return dest
+
+
+def test_a_shipped_name_shadowed_by_a_folder_here_is_refused(tmp_path, monkeypatch, capsys):
+    """``uav-robust`` with ./uav-robust a policy folder of the user's: refused, both named;
+    ./uav-robust is the folder, pretrained:uav-robust the shipped policy (also for
+    ``pretrained`` itself, and under NAME= and +shield)."""
+    _no_episodes(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    mine = bm.pretrained_folder("ugv-flock")  # another policy, so the two differ
+    for name in ("uav-robust", "pretrained"):
+        _copy_policy(mine, tmp_path / name)
+        for spec in (name, f"x={name}", f"{name}+shield"):
+            with pytest.raises(BenchmarkError, match="ambiguous") as err:
+                bm.resolve_policy(spec)
+            assert str(tmp_path / name) in str(err.value)
+            assert str(bm.pretrained_folder(name)) in str(err.value)
+        assert bm.resolve_policy(f"./{name}").payload.group == "ugv"
+        assert bm.resolve_policy(f"path:{name}").payload.group == "ugv"
+        shipped = bm.resolve_policy(f"pretrained:{name}")
+        assert (shipped.name, shipped.payload.group) == (name, "uav")
+    rc, err = _one_line_error(capsys, ["--policies", "uav-robust", "--out", "o"])
+    assert rc == 2 and "ambiguous" in err and "pretrained:uav-robust" in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_paths_with_plus_and_equals_are_named_with_path_prefix(tmp_path, monkeypatch, capsys):
+    _no_episodes(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    src = bm.pretrained_folder("uav-robust")
+    for name in ("run+1", "lr=3e-4", "runs/2026-01-01T00:00+01:00", "a+b=c"):
+        _copy_policy(src, tmp_path / name)
+        pol = bm.resolve_policy(f"path:{name}")
+        assert (pol.kind, pol.name) == ("learned", Path(name).name)
+        named = bm.resolve_policy(f"mine=path:{name}")
+        assert (named.name, named.kind) == ("mine", "learned")
+        shielded = bm.resolve_policy(f"path:{name}+shield")
+        assert shielded.kind == "shielded" and shielded.parts[0].name == Path(name).name
+        if "/" not in name:  # the bare spelling is ambiguous: refused, naming both
+            with pytest.raises(BenchmarkError, match=rf"ambiguous.*path:{re.escape(name)}"):
+                bm.resolve_policy(name)
+    assert bm.resolve_policy("./lr=3e-4").name == "lr=3e-4"  # a path: not NAME=SPEC
+    with pytest.raises(BenchmarkError, match="does not exist"):
+        bm.resolve_policy("path:run+2")
+    with pytest.raises(BenchmarkError, match="needs a path"):
+        bm.resolve_policy("path:")
+    rc, err = _one_line_error(capsys, ["--policies", "run+1", "--out", "o"])
+    assert rc == 2 and "path:run+1" in err
+
+
+def test_a_policy_json_spec_is_labelled_by_its_folder(tmp_path, monkeypatch):
+    src = bm.pretrained_folder("uav-robust")
+    folder = _copy_policy(src, tmp_path / "runs" / "best")
+    assert bm.resolve_policy(str(folder / "policy.json")).name == "best"
+    assert bm.resolve_policy(str(folder) + "/").name == "best"
+    monkeypatch.chdir(folder)
+    assert bm.resolve_policy("policy.json").name == "best"
+    assert bm.resolve_policy(".").name == "best"
+
+
+def test_shield_comes_once_and_last_and_keeps_the_spec(capsys, tmp_path):
+    for spec in ("x+shield+shield", "analytic+shield+zero", "shield+analytic", "shield"):
+        with pytest.raises(BenchmarkError, match=r"once, last|wraps a policy"):
+            bm.resolve_policy(spec)
+    with pytest.raises(BenchmarkError, match=r"analytic\+zero\+shield"):
+        bm.resolve_policy("analytic+shield+zero")
+    pol = bm.resolve_policy("analytic+zero+shield")
+    assert (pol.name, pol.spec, pol.kind) == ("analytic+zero+shield", "analytic+zero+shield",
+                                             "shielded")  # fmt: skip
+    rc, err = _one_line_error(capsys, ["--policies", "a+shield+zero", "--out", str(tmp_path)])
+    assert rc == 2 and "once, last" in err
+
+
+@pytest.mark.parametrize(
+    "spec", [".x:y", ":y", "x:", "..x:y", "os:", "os:.path", "os:path..join", "a b:c", "1x:y"]
+)
+def test_malformed_module_callable_is_one_line(spec, capsys, tmp_path):
+    with pytest.raises(BenchmarkError, match="module:callable needs an absolute dotted"):
+        bm.resolve_policy(spec)
+    rc, err = _one_line_error(capsys, ["--policies", spec, "--out", str(tmp_path / "o")])
+    assert rc == 2 and "module:callable" in err and not (tmp_path / "o").exists()
+
+
+def test_a_module_that_fails_to_import_is_named(tmp_path, monkeypatch):
+    (tmp_path / "broken_policy_mod.py").write_text("raise RuntimeError('boom at import')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(BenchmarkError, match="importing 'broken_policy_mod' failed: Runtime"):
+        bm.resolve_policy("broken_policy_mod:policy")
+    with pytest.raises(BenchmarkError, match="cannot import 'no_such_mod_xyz'"):
+        bm.resolve_policy("no_such_mod_xyz:policy")
+
+
+def test_a_delay_aware_policy_beyond_its_window_is_refused_by_name(capsys, tmp_path):
+    """actuation_latency 6 (7) is beyond the 5 commands in flight a delay-aware policy sees:
+    "cannot act for the uav group of scenario ..." before any episode, one line."""
+    out = tmp_path / "o"
+    rc, err = _one_line_error(capsys, [
+        "--policies", "uav-robust", "--set", "actuation_latency=6", "--seeds", "1", "--out",
+        str(out),
+    ])  # fmt: skip
+    assert rc == 2 and "cannot act for the uav group of scenario 'paper'" in err
+    assert "actuation_latency 6" in err and not out.exists()
+    with pytest.raises(BenchmarkError, match=r"'uav-robust\+shield'.* scenario 'latency-2'"):
+        run_benchmark(
+            "analytic,uav-robust+shield", seeds=1, scenarios=("latency-2",),
+            overrides={"actuation_latency": 7}, progress=False,
+        )  # fmt: skip
+
+
+@pytest.mark.parametrize("out", ["/proc/self/x", "/proc/self/x/y", "/dev/null/x", ""])
+def test_out_is_checked_writable_before_any_episode(out, monkeypatch, capsys, tmp_path):
+    _no_episodes(monkeypatch)
+    monkeypatch.chdir(tmp_path)
+    rc, err = _one_line_error(capsys, ["--policies", "analytic", "--seeds", "1", "--out", out])
+    assert rc == 2 and ("--out" in err or "out '" in err)
+    assert list(tmp_path.iterdir()) == []  # nothing written here (an empty --out is not '.')
+    if out:
+        with pytest.raises(BenchmarkError, match="cannot write the results there"):
+            run_benchmark("analytic", seeds=1, out=out, progress=False)
+
+
+class _FailsInEpisode:
+    """A UAV policy that answers the probe, then fails at its first episode step."""
+
+    calls = 0
+
+    def predict(self, obs):
+        type(self).calls += 1
+        if type(self).calls > 1:
+            raise RuntimeError("policy failed mid-run")
+        return np.zeros((obs.shape[0], 1))
+
+
+def test_folders_created_for_out_are_removed_when_the_run_fails(tmp_path):
+    out = tmp_path / "new" / "results"
+    with pytest.raises(RuntimeError, match="mid-run"):
+        run_benchmark({"bad": _FailsInEpisode()}, seeds=1, out=out, progress=False,
+                      overrides={"episode_steps": 5})  # fmt: skip
+    assert list(tmp_path.iterdir()) == []
+    existing = tmp_path / "kept"
+    existing.mkdir()
+    _FailsInEpisode.calls = 0
+    with pytest.raises(RuntimeError, match="mid-run"):
+        run_benchmark({"bad": _FailsInEpisode()}, seeds=1, out=existing, progress=False,
+                      overrides={"episode_steps": 5})  # fmt: skip
+    assert existing.is_dir() and list(existing.iterdir()) == []
+
+
+def test_a_misspelt_policy_lists_the_shipped_names(capsys, tmp_path):
+    from recon_env.policy_file import shipped_policies
+
+    for typo, guess in (("uav-robst", "uav-robust"), ("ugv-flok", "ugv-flock")):
+        rc, err = _one_line_error(capsys, ["--policies", typo, "--out", str(tmp_path / "o")])
+        assert rc == 2 and f"did you mean {guess!r}" in err
+        assert all(name in err for name in shipped_policies())

@@ -248,7 +248,7 @@ def test_shield_suffix_resolves_and_wraps_the_uav_part():
         pol = resolve_policy(spec)
         assert pol.kind == "shielded" and pol.name == spec and pol.spec == spec
     for spec in ("shield+shield", "shield+pretrained", "+shield", "shield"):
-        with pytest.raises(BenchmarkError, match="once, last|wraps a policy"):
+        with pytest.raises(BenchmarkError, match=r"once, last|wraps a policy"):
             resolve_policy(spec)
     # analytic+shield: the reference controller, which switches to the same law itself (M14)
     assert resolve_policy("analytic+shield").actor(CFG, "uav", [0], {}) is None
@@ -261,11 +261,89 @@ def test_shield_suffix_resolves_and_wraps_the_uav_part():
     cfg = CFG.replace(**short)
     obs = probe_observations(cfg)["uav"][0]
     actor = resolve_policy("pretrained+shield").actor(cfg, "uav", [0], {})
-    learned = load_policy(pretrained_folder("pretrained"), cfg)
-    want = UAVShield(learned, cfg).predict(obs)[0]
+    # (the benchmark scales the float32 [-1, 1] action in float64, as the environments do)
+    learned = load_policy(pretrained_folder("pretrained"), cfg, normalize_actions=True)
+    want = UAVShield(learned, cfg).predict(obs)[0].astype(np.float64) * cfg.omega_max
     np.testing.assert_array_equal(actor(obs), want)
     # and it runs in the benchmark, under latency too
     res = run_benchmark("pretrained,pretrained+shield", group="uav", seeds=[0], progress=False,
                         overrides=short, scenarios=("paper", "latency-2"), plots=False)  # fmt: skip
     assert len(res.episodes) == 4
     assert all(np.isfinite(r["steps"]) for r in res.episodes)
+
+
+@pytest.mark.parametrize("dwell", [10**30, 10**9 + 1, 2**63, -1, 1.5, 3.0, True, "3", None])
+def test_dwell_out_of_range_or_not_an_integer_is_refused(dwell):
+    with pytest.raises(ValueError, match=r"UAVShield.dwell: an integer in 0..1000000000"):
+        UAVShield(Straight(CFG), dwell=dwell)
+
+
+def test_the_longest_dwell_holds_without_overflow():
+    """dwell = MAX_DWELL (and an int64 one): engaged and held for the whole episode, no
+    overflow of the hold counters."""
+    from recon_env.shield import MAX_DWELL
+
+    for dwell in (MAX_DWELL, np.int64(MAX_DWELL)):
+        shield = UAVShield(Straight(CFG), dwell=dwell)
+        assert shield.dwell == MAX_DWELL
+        rollouts, _ = run_policies(CFG, seeds=[0], policies={"uav": shield})
+        assert np.isfinite(rollouts[0].uav_omega).all()
+        count, _ = shield._held
+        assert count.min() >= 0 and count.max() <= MAX_DWELL
+
+
+@pytest.mark.parametrize("name", ["d_safe", "tau_h", "R_c"])
+@pytest.mark.parametrize("value", [True, "0.5", float("nan"), float("inf"), 10**400, 0, -1e-3, 1j])
+def test_trigger_values_must_be_finite_positive_numbers(name, value):
+    with pytest.raises(ValueError, match=rf"UAVShield\.{name}"):
+        UAVShield(Straight(CFG), **{name: value})
+
+
+def test_trigger_names_must_be_strings():
+    for trigger in (["cpa"], 1, "CPA"):
+        with pytest.raises(ValueError, match=r"UAVShield\.trigger"):
+            UAVShield(Straight(CFG), trigger=trigger)
+    assert UAVShield(Straight(CFG), d_safe=np.float32(0.2), tau_h=1).tau_h == 1.0
+
+
+class _Named:
+    """A UAV policy returning the actions ``make(obs)`` (not the (..., 1) it should)."""
+
+    name = "odd-policy"
+    normalize_actions = False
+
+    def __init__(self, make):
+        self.make = make
+        self.config = CFG
+
+    def predict(self, obs, *args):
+        return self.make(obs), None
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda obs: np.zeros(obs.shape[:-1]),  # (..., ) without the trailing 1
+        lambda obs: np.zeros((*obs.shape[:-1], 2)),  # two components
+        lambda obs: np.zeros((*obs.shape[:-1], 1))[:1],  # too few rows
+        lambda obs: np.float64(0.0),  # a scalar
+    ],
+)
+def test_a_wrapped_policy_of_the_wrong_action_shape_is_named(make):
+    obs = np.zeros((4, UAVShield(Straight(CFG)).obs_dim))
+    shield = UAVShield(_Named(make))
+    with pytest.raises(ValueError, match=r"'odd-policy' returned actions of shape .* for") as err:
+        shield.predict(obs)
+    assert "(4, 1)" in str(err.value)
+    callable_shield = UAVShield(make, CFG)
+    with pytest.raises(ValueError, match="returned actions of shape"):
+        callable_shield.predict(obs)
+
+
+def test_a_wrapped_policy_of_complex_or_string_actions_is_refused():
+    obs = np.zeros((3, UAVShield(Straight(CFG)).obs_dim))
+    for bad in (np.zeros((3, 1), complex), np.full((3, 1), "0.1")):
+        with pytest.raises(ValueError, match="real numbers needed"):
+            UAVShield(_Named(lambda o, b=bad: b)).predict(obs)
+    ints = UAVShield(_Named(lambda o: np.zeros((3, 1), np.int64))).predict(obs)[0]
+    assert ints.dtype == np.float32 and ints.shape == (3, 1)
