@@ -187,3 +187,22 @@ def test_shipped_names_and_misspelt_ones():
     with pytest.raises(ValueError, match="shipped policies: pretrained, ") as err:
         load_policy("zzzzzz")
     assert "did you mean" not in str(err.value)
+
+
+def test_the_documented_example_runs():
+    """The docs/marl.md example of acting with a shipped policy."""
+    import re
+    from pathlib import Path
+
+    page = Path(__file__).resolve().parents[1] / "docs" / "marl.md"
+    blocks = [
+        b
+        for b in re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)
+        if "for_env" in b
+    ]
+    assert blocks
+    for code in blocks:
+        scope: dict = {}
+        exec(compile(code, str(page), "exec"), scope)
+        assert scope["policy"].units == "normalized"
+        assert not any(i["action_clipped"] for i in scope["infos"].values())
