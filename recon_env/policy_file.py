@@ -475,9 +475,14 @@ def _env_fit(env: Any) -> dict[str, Any]:
             )
         env = env.env
     vec = sys.modules.get("recon_env.sb3")
-    if vec is not None:
-        while type(env).__name__ in _VEC_WRAPPERS_KEPT and hasattr(env, "venv"):
-            env = env.venv
+    while hasattr(env, "venv"):  # SB3's VecEnvWrapper: only those that change nothing
+        if type(env).__name__ not in _VEC_WRAPPERS_KEPT:
+            raise ValueError(
+                f"for_env: the wrapper {type(env).__name__} changes the observations or actions "
+                "the policy sees (or may); fit the policy to the VecEnv inside it, and give it "
+                "that VecEnv's observations"
+            )
+        env = env.venv
     if hasattr(env, "aec_env") or (
         not isinstance(env, ReconParallelEnv)
         and isinstance(getattr(env, "unwrapped", None), ReconParallelEnv)

@@ -226,7 +226,7 @@ def test_benchmark_runs_a_delay_aware_policy_from_the_delay_rows(tmp_path):
     # the benchmark's episodes are run_policies' under the "uav_delay" hook
     from recon_env.metrics import summarize
 
-    policy = load_policy(tmp_path / "d", cfg)
+    policy = load_policy(tmp_path / "d", cfg, normalize_actions=True)  # as the envs apply it
     rollouts, _ = run_policies(cfg, seeds=[0, 1], policies={"uav": policy},
                                observation_fn="uav_delay")  # fmt: skip
     bench = [r for r in res.episodes if r["policy"] == "d" and r["scenario"] == "latency-2"]

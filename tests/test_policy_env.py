@@ -62,6 +62,11 @@ def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
         info_metrics=True,
     )  # fmt: skip
     v = policy.for_env(venv)
+    from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
+
+    assert policy.for_env(VecMonitor(venv)).units == "normalized"
+    with pytest.raises(ValueError, match="VecNormalize changes the observations"):
+        policy.for_env(VecNormalize(venv))
     obs, vec = venv.reset(), []
     for _ in range(K):
         obs, _, _, infos = venv.step(v.predict(obs)[0])

@@ -49,9 +49,11 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
                   as plain tensors (and a ``vecnormalize.pkl`` with the classes of a
                   VecNormalize only); without, it is loaded once with the algorithm its
                   ``data`` names (:func:`recon_env.sb3_run.load_sb3`);
-    ``module:callable``  called with the keyword arguments among ``config`` and ``group`` that
-                  it accepts; returns an object with ``predict(obs) -> actions`` (or
-                  ``(actions, state)``), physical units unless the object has
+    ``module:callable``  called with the keyword arguments among ``config`` and ``group``
+                  that it accepts (an absolute dotted module name; ``path:`` and
+                  ``pretrained:`` are prefixes, not modules); returns an object with
+                  ``predict(obs) -> actions`` (or ``(actions, state)``), physical units
+                  unless the object has
                   ``normalize_actions = True``, or a dict ``{group: such object}``;
     ``A+B``       for ``group="both"``: the first part that fits each group acts for it;
     ``SPEC+shield`` the UAV actor of SPEC in the safety shield (``shield`` once, last).
