@@ -211,3 +211,19 @@ def test_the_documented_example_runs():
         exec(compile(code, str(page), "exec"), scope)
         assert scope["policy"].units == "normalized"
         assert not any(i["action_clipped"] for i in scope["infos"].values())
+
+
+def test_a_loaded_policy_object_is_run_by_the_benchmark_as_its_spec():
+    """``run_benchmark({"x": load_policy(...)})`` flies the policy as the spec does: its hook
+    (``uav_delay``) and its actions scaled as the environments scale them, whatever units
+    the object was loaded with."""
+    from recon_env.benchmark import run_benchmark
+
+    kw = {"seeds": [0], "overrides": {"episode_steps": 40}, "plots": False, "progress": False}
+    by_spec = run_benchmark({"x": "uav-robust"}, **kw).episodes
+    for units in (False, True):
+        obj = load_policy("uav-robust", normalize_actions=units)
+        assert resolve_policy(obj).kind == "learned"
+        got = run_benchmark({"x": obj}, **kw).episodes[0]
+        same = {k: v for k, v in got.items() if "wall" not in k}
+        assert same == {k: v for k, v in by_spec[0].items() if "wall" not in k}

@@ -329,6 +329,8 @@ def resolve_policy(
     Files are loaded here (so a bad file fails before any episode). trust_pickle: allow SB3
     ``.zip`` archives (and a ``vecnormalize.pkl`` beside them), which hold pickles.
     """
+    if isinstance(spec, MLPPolicy):  # a loaded policy: what it needs is its own knowledge
+        return ResolvedPolicy(name or spec.name, repr(spec), "learned", spec)
     if not isinstance(spec, str):
         if not callable(getattr(spec, "predict", None)):
             raise BenchmarkError(
