@@ -161,6 +161,10 @@ def test_fitted_policies_act_on_each_layout():
     acts = uav.for_env(par).act(obs)
     assert sorted(acts) == ["uav_0", "uav_1", "uav_2", "uav_3"]
     assert uav.for_env(par).act({"ugv_0": obs["ugv_0"]}) == {}
+    from recon_env.team import BatchedTeam
+
+    team = BatchedTeam(uav.config, 2, learners=("uav",), observation_fn="uav_delay")
+    assert uav.for_env(team).units == "physical"  # a BatchedTeam's raw default
 
 
 def test_for_env_fits_the_torchrl_env():
