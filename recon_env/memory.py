@@ -1,15 +1,31 @@
 """The memory check of :class:`recon_env.core.ReconCore`: the bytes of a batch's state tables
 (:func:`estimate_memory`) against what the machine has (:func:`available_memory`), checked at
-construction before anything is allocated (:func:`check_memory`)."""
+construction before anything is allocated (:func:`check_memory`).
+
+``RECON_ENV_MEMORY_LIMIT`` replaces the machine's figure: bytes (``8e9``), or ``0`` to disable
+the check; any other value (``inf``, ``-1``, ``0.5``, ``abc``, empty) is refused with
+:class:`~recon_env.threads.EnvVarError`, a ``ValueError`` naming the variable, its value and
+what is accepted."""
 
 from __future__ import annotations
 
+import math
 import os
 
 from recon_env.config import ReconConfig
 from recon_env.graph import ugv_slots
+from recon_env.threads import EnvVarError, check_environment, env_error
 
 MEMORY_LIMIT_ENV = "RECON_ENV_MEMORY_LIMIT"
+
+__all__ = [
+    "MEMORY_LIMIT_ENV",
+    "EnvVarError",
+    "available_memory",
+    "check_memory",
+    "estimate_memory",
+    "memory_limit",
+]
 
 
 def estimate_memory(config: ReconConfig, batch_size: int) -> int:
@@ -38,19 +54,38 @@ def estimate_memory(config: ReconConfig, batch_size: int) -> int:
     return int(total)
 
 
+def memory_limit() -> int | None:
+    """``RECON_ENV_MEMORY_LIMIT`` in bytes: None when unset or ``0`` (the check disabled).
+
+    Accepted: ``0``, or a finite number of bytes >= 1 (``8e9``, ``17179869184``; a fraction
+    of a byte is dropped). Anything else raises :class:`~recon_env.threads.EnvVarError`
+    naming the variable and its value: ``inf``/``1e400``/``nan`` (not finite), a negative or
+    fractional value below one byte (``-1``, ``0.5``, ``1e-9``: only ``0`` disables), an empty
+    value or one that is not a number."""
+    raw = os.environ.get(MEMORY_LIMIT_ENV)
+    if raw is None:
+        return None
+    try:
+        value = float(raw.strip())
+    except ValueError:
+        value = math.nan
+    if value == 0:
+        return None
+    if not (math.isfinite(value) and value >= 1):
+        raise env_error(
+            MEMORY_LIMIT_ENV,
+            raw,
+            "a finite number of bytes >= 1 (such as 8e9), or 0 to disable the memory check",
+        )
+    return int(value)
+
+
 def available_memory() -> tuple[int | None, str]:
-    """(bytes, source) the state tables may use: ``RECON_ENV_MEMORY_LIMIT`` (bytes; "0"
-    disables the check: None) if set, else MemAvailable of /proc/meminfo, else the free
-    physical pages of os.sysconf (None where neither exists)."""
-    env = os.environ.get(MEMORY_LIMIT_ENV)
-    if env is not None:
-        try:
-            limit = int(float(env))
-        except ValueError:
-            raise ValueError(
-                f"{MEMORY_LIMIT_ENV}={env!r}: must be a number of bytes (0 disables the check)"
-            ) from None
-        return (None if limit <= 0 else limit), f"{MEMORY_LIMIT_ENV}"
+    """(bytes, source) the state tables may use: ``RECON_ENV_MEMORY_LIMIT`` if set
+    (:func:`memory_limit`; ``0`` disables the check: None), else MemAvailable of
+    /proc/meminfo, else the free physical pages of os.sysconf (None where neither exists)."""
+    if os.environ.get(MEMORY_LIMIT_ENV) is not None:
+        return memory_limit(), MEMORY_LIMIT_ENV
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -67,7 +102,12 @@ def available_memory() -> tuple[int | None, str]:
 
 def check_memory(config: ReconConfig, batch_size: int) -> int:
     """Raise MemoryError when :func:`estimate_memory` exceeds :func:`available_memory`;
-    returns the estimate."""
+    returns the estimate. First refuses the recon-env variables of this process that cannot
+    be used (``RECON_ENV_MEMORY_LIMIT``, and ``RECON_ENV_NUM_THREADS`` and
+    ``RECON_ENV_THREAD_POLICY`` through :func:`recon_env.threads.check_environment`) with
+    :class:`~recon_env.threads.EnvVarError`, so that every ``ReconCore`` refuses them before
+    anything is allocated, whatever its batch size."""
+    check_environment()
     need = estimate_memory(config, batch_size)
     have, source = available_memory()
     if have is not None and need > have:

@@ -1,8 +1,9 @@
-"""How many threads the batched kernels use, and when they go parallel (issue 14).
+"""How many threads the batched kernels use, and when they go parallel.
 
 Every batched kernel (:class:`recon_env.kernels.Kernel`) has a serial build and a parallel one
 (numba ``prange`` over environments); both give the same bits, because environments never
-share data. Which one runs is decided here, so that a kernel never loses to one thread:
+share data (and the work is split into the same chunks whatever the thread count). Which one
+runs is decided here, so that a kernel never loses to one thread:
 
 - **Thread count.** ``RECON_ENV_NUM_THREADS`` if set (:func:`set_num_threads` sets it, so
   subprocesses and Ray workers started afterwards inherit it), else the CPUs this process may
@@ -10,37 +11,58 @@ share data. Which one runs is decided here, so that a kernel never loses to one 
   ``OMP_NUM_THREADS`` when set (Ray sets it in every worker to the CPUs the task or actor
   reserved, 1 by default, as PyTorch and BLAS honour it), never more than numba's pool
   (``NUMBA_NUM_THREADS``). One thread means the serial builds only; the pool never starts.
-- **Adaptive dispatch.** Below ``PARALLEL_MIN_BATCH`` environments the serial build runs.
-  Above, each kernel (per batch size, to a factor of two) times both builds now and then,
-  interleaved, and keeps the parallel one only while it is faster by a margin
-  (``PARALLEL_GAIN``): alone on idle cores it wins, beside another busy process (a second
-  experiment, Ray env runners, torch's threads) the serial one does, and the choice follows the
-  machine as it changes (re-timed every ``REPROBE_MAX_S`` seconds at most). The parallel build
-  is first compiled and run only after a kernel has been called ``FIRST_PROBE_CALLS`` times,
-  so a short script (a few steps) never compiles it.
+- **Dispatch by measurement.** Below ``PARALLEL_MIN_BATCH`` environments the serial build
+  runs. Above, each kernel, per batch size to a factor of two, times its builds on the live
+  workload now and then (a *probe*: ``PROBE_SAMPLES`` calls of each, interleaved) and keeps
+  the fastest (:func:`decide`): a parallel build only while it takes less than
+  ``PARALLEL_GAIN`` times the time of the next cheaper one. Alone on idle cores the parallel
+  build wins; beside another busy process (a second experiment, Ray env runners, torch's
+  threads) its threads wait for cores and the serial build wins. The probe is repeated every
+  ``REPROBE_MIN_S`` seconds, doubling up to ``REPROBE_MAX_S`` while the choice holds, so a
+  process that starts or stops competing is noticed within seconds. The probe tries the
+  thread count that won last and, on machines with 4 threads or more, half of it and the full
+  count, so a machine half taken by others can still use the other half. Nothing is read from
+  ``/proc/loadavg``: on VMs and in containers it counts kernel threads and tasks that do not
+  compete for this process's cores (a 2-core VM showing 2 runnable tasks while idle made a
+  load-based rule run serial alone, at half the parallel rate). :func:`free_cpus` is kept as a
+  diagnostic in :func:`describe` only. The parallel build is first compiled and run only after
+  a kernel has been called ``FIRST_PROBE_CALLS`` times, so a short script (a few steps) never
+  compiles it.
 - **Waiting threads spin briefly, then sleep.** Before numba's pool starts,
   ``GOMP_SPINCOUNT=1000000`` (GNU OpenMP: a worker spins about a millisecond after a kernel,
   then sleeps; the default spins 300 times longer) and ``KMP_BLOCKTIME=1`` (the same for Intel's
   runtime, in ms) are put in the environment (only when none of ``OMP_WAIT_POLICY``,
   ``GOMP_SPINCOUNT``, ``KMP_BLOCKTIME`` is set by the user) and restored right after the pool
   has read them. Workers that spin for long between kernels take the cores another process
-  needs (the collapse measured in issue 14); workers that always sleep (``PASSIVE``) pay a
-  wake-up per kernel, which at 256 environments made the parallel build lose its probe alone
-  (0.66 M against 1.7 M env steps/s spinning); the short spin keeps both (measured in
-  docs/performance.md). PyTorch, loaded before or after, keeps its own settings.
+  needs; workers that always sleep (``PASSIVE``) pay a wake-up per kernel, which at 256
+  environments made the parallel build lose its probe alone (0.66 M against 1.7 M env steps/s
+  spinning); the short spin keeps both (measured in docs/performance.md). PyTorch, loaded
+  before or after, keeps its own settings.
 
-``RECON_ENV_THREAD_POLICY=fixed`` restores the behaviour before issue 14 (the parallel build at
-``B >= PARALLEL_MIN_BATCH`` on numba's default threads, OpenMP defaults untouched), for
-comparisons. docs/performance.md gives the measured trade-off.
+``RECON_ENV_THREAD_POLICY=fixed`` runs the parallel build at every ``B >= PARALLEL_MIN_BATCH``
+on ``RECON_ENV_NUM_THREADS`` threads if set, else numba's whole pool, with OpenMP's defaults
+untouched (the behaviour before the measured dispatch), for comparisons.
+docs/performance.md gives the measured trade-off.
+
+**Variables that cannot be used are refused**, never ignored: ``RECON_ENV_NUM_THREADS`` must
+be a whole number >= 1 (more than numba's pool uses the pool), ``RECON_ENV_THREAD_POLICY``
+``adaptive`` or ``fixed`` (case and surrounding spaces ignored); an empty value is refused too
+(unset the variable for the default). Importing never fails: the variables are read at import
+and a bad one raises :class:`EnvVarError` (a ``ValueError`` naming the variable, its value and
+what is accepted) from :func:`check_environment`, which every ``ReconCore`` calls when it is
+built (:func:`recon_env.memory.check_memory`), and from the first batched kernel call,
+:func:`get_num_threads` and :func:`describe`. :func:`set_num_threads` and :func:`set_policy`
+replace the variable they set.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numba
@@ -50,7 +72,7 @@ ENV_POLICY = "RECON_ENV_THREAD_POLICY"
 POLICIES = ("adaptive", "fixed")
 
 PARALLEL_MIN_BATCH = 32  # below this many environments the serial build always runs
-PARALLEL_GAIN = 0.85  # parallel kept while it takes < 0.85x the serial build's time
+PARALLEL_GAIN = 0.85  # more threads kept while they take < 0.85x the time of fewer
 FIRST_PROBE_CALLS = 8  # calls of a kernel (at one batch size) before its first timing
 PROBE_SAMPLES = 3  # timed calls per build per probe, interleaved
 REPROBE_MIN_S = 0.25  # wall time between probes, doubling while the choice holds
@@ -59,6 +81,48 @@ REPROBE_MAX_S = 2.0
 # Set before numba's thread pool starts, when the user has set none of them.
 _WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
 _WAIT_SETTINGS = {"GOMP_SPINCOUNT": "1000000", "KMP_BLOCKTIME": "1"}
+
+_clock = time.perf_counter  # the probes' clock (tests replace it to simulate timings)
+
+
+# ---------------------------------------------------------------------- variables
+class EnvVarError(ValueError):
+    """An environment variable of recon-env holds a value that cannot be used; the message
+    names the variable, its value and what is accepted (one line, for the CLIs)."""
+
+
+def env_error(name: str, value: str, accepted: str) -> EnvVarError:
+    """The :class:`EnvVarError` for ``name=value`` (a long value is shortened)."""
+    shown = repr(value) if len(value) <= 40 else repr(value[:40]) + f"... ({len(value)} chars)"
+    return EnvVarError(f"environment variable {name}={shown} cannot be used: {accepted}")
+
+
+def env_num_threads() -> int | None:
+    """``RECON_ENV_NUM_THREADS`` as a whole number >= 1, None if unset; refused otherwise."""
+    raw = os.environ.get(ENV_NUM_THREADS)
+    if raw is None:
+        return None
+    text = raw.strip()
+    try:
+        n = int(text) if re.fullmatch(r"[0-9]+", text) else 0
+    except ValueError:  # thousands of digits
+        n = 0
+    if n < 1:
+        raise env_error(
+            ENV_NUM_THREADS, raw, "a whole number of threads >= 1 (unset it for the default)"
+        )
+    return n
+
+
+def env_policy() -> str:
+    """``RECON_ENV_THREAD_POLICY``: ``adaptive`` (also when unset) or ``fixed``."""
+    raw = os.environ.get(ENV_POLICY)
+    if raw is None:
+        return "adaptive"
+    policy = raw.strip().lower()
+    if policy not in POLICIES:
+        raise env_error(ENV_POLICY, raw, "one of adaptive (the default), fixed")
+    return policy
 
 
 # ---------------------------------------------------------------------- CPUs
@@ -94,8 +158,14 @@ def usable_cpus() -> int:
     return max(1, n)
 
 
-_FREE_TTL_S = 0.05  # one reading of /proc serves the probes of every kernel for this long
+_FREE_TTL_S = 0.05  # one reading of /proc serves every caller for this long
 _free_cache = [-1.0, 0]
+
+
+def _read_loadavg() -> str:
+    """The text of ``/proc/loadavg`` (tests replace this reader)."""
+    with open("/proc/loadavg") as f:
+        return f.read()
 
 
 def _own_running() -> int:
@@ -115,15 +185,15 @@ def _own_running() -> int:
 
 
 def free_cpus() -> int | None:
-    """CPUs not taken by other processes right now: usable CPUs minus the runnable threads of
-    other processes (``/proc/loadavg``'s instantaneous count, less this process's own). None
-    where /proc is missing. Host-wide inside a container, so a busy host counts as busy."""
+    """Usable CPUs minus the runnable threads of other processes (``/proc/loadavg``'s
+    instantaneous count, less this process's own); None where it cannot be read. A diagnostic
+    for :func:`describe` only, never a decision: kernel threads and the tasks of other
+    containers or VM guests are counted too (see the module docstring)."""
     now = time.perf_counter()
     if now - _free_cache[0] < _FREE_TTL_S:
         return _free_cache[1]
     try:
-        with open("/proc/loadavg") as f:
-            running = int(f.read().split()[3].split("/")[0])
+        running = int(_read_loadavg().split()[3].split("/")[0])
     except (OSError, ValueError, IndexError):
         return None
     free = max(0, usable_cpus() - max(0, running - _own_running()))
@@ -131,22 +201,22 @@ def free_cpus() -> int | None:
     return free
 
 
-def _positive_int(value: str | None) -> int | None:
-    try:
-        n = int(value) if value is not None else None
-    except ValueError:
-        return None
-    return n if n is not None and n >= 1 else None
+def _omp_threads() -> int | None:
+    """The first level of ``OMP_NUM_THREADS`` (OpenMP's variable, set by Ray), None if unset
+    or not a number (OpenMP's own rules apply to it; it is not refused here)."""
+    first = os.environ.get("OMP_NUM_THREADS", "").split(",")[0].strip()
+    return int(first) if first.isdigit() and 0 < int(first) < 1 << 20 else None
 
 
 def default_num_threads() -> int:
-    """The thread count a process starts with (see the module's docstring)."""
+    """The thread count a process starts with (see the module's docstring); raises
+    :class:`EnvVarError` for a ``RECON_ENV_NUM_THREADS`` that cannot be used."""
     pool = numba.config.NUMBA_NUM_THREADS
-    n = _positive_int(os.environ.get(ENV_NUM_THREADS))
+    n = env_num_threads()
     if n is not None:
         return min(n, pool)
     n = usable_cpus()
-    omp = _positive_int(os.environ.get("OMP_NUM_THREADS"))
+    omp = _omp_threads()
     if omp is not None:
         n = min(n, omp)
     return max(1, min(n, pool))
@@ -154,18 +224,43 @@ def default_num_threads() -> int:
 
 # ---------------------------------------------------------------------- the setting
 class _State:
+    """The policy and thread count in effect, read from the variables (:meth:`load`)."""
+
     def __init__(self) -> None:
-        policy = os.environ.get(ENV_POLICY, "adaptive").strip().lower()
-        self.fixed = policy == "fixed"
-        self.policy = "fixed" if self.fixed else "adaptive"
-        self.threads = numba.config.NUMBA_NUM_THREADS if self.fixed else default_num_threads()
+        self.policy_set: str | None = None  # set_policy's choice; None: the variable's
         self.pool_started = False
         self.wait_settings: dict[str, str] = {}
+        self.load()
+
+    def load(self) -> None:
+        """Read the variables. One that cannot be used is kept as :attr:`error` and the thread
+        count set to 0, which every dispatch checks (:func:`check_environment`)."""
+        self.error: str | None = None
+        try:
+            policy = self.policy_set or env_policy()
+            n = env_num_threads()
+            threads = default_num_threads()
+        except EnvVarError as exc:
+            self.error = str(exc)
+            self.policy, self.fixed, self.threads = "adaptive", False, 0
+            return
+        self.policy, self.fixed = policy, policy == "fixed"
+        if self.fixed and n is None:  # numba's whole pool, as before the measured dispatch
+            threads = numba.config.NUMBA_NUM_THREADS
+        self.threads = threads
 
 
 _STATE = _State()
 _LOCAL = threading.local()
 _LOCK = threading.Lock()
+
+
+def check_environment() -> None:
+    """Raise :class:`EnvVarError` if ``RECON_ENV_NUM_THREADS`` or ``RECON_ENV_THREAD_POLICY``
+    held a value that cannot be used (read at import, or again by :func:`set_num_threads` and
+    :func:`set_policy`)."""
+    if _STATE.error is not None:
+        raise EnvVarError(_STATE.error)
 
 
 def set_num_threads(n: int | None) -> None:
@@ -179,10 +274,7 @@ def set_num_threads(n: int | None) -> None:
     variable) and removes the variable. ``n`` may not exceed numba's pool
     (``NUMBA_NUM_THREADS``, the machine's CPUs by default).
     """
-    if n is None:
-        os.environ.pop(ENV_NUM_THREADS, None)
-        threads = default_num_threads()
-    else:
+    if n is not None:
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise ValueError(f"set_num_threads: n must be an integer >= 1 or None, got {n!r}")
         pool = numba.config.NUMBA_NUM_THREADS
@@ -191,34 +283,40 @@ def set_num_threads(n: int | None) -> None:
                 f"set_num_threads({n}): numba's pool has {pool} threads (NUMBA_NUM_THREADS); "
                 "set NUMBA_NUM_THREADS before the first import of recon_env for more"
             )
-        os.environ[ENV_NUM_THREADS] = str(n)
-        threads = n
     with _LOCK:
-        _STATE.threads = threads
+        if n is None:
+            os.environ.pop(ENV_NUM_THREADS, None)
+        else:
+            os.environ[ENV_NUM_THREADS] = str(n)
+        _STATE.load()
         for d in _DISPATCHERS:
             d.reset()
 
 
 def set_policy(policy: str) -> None:
     """``"adaptive"`` (the default) or ``"fixed"`` (the parallel build at every
-    ``B >= PARALLEL_MIN_BATCH``, the behaviour before issue 14; also what tests use to run the
-    parallel builds for certain), as ``RECON_ENV_THREAD_POLICY`` does at import."""
+    ``B >= PARALLEL_MIN_BATCH``, the behaviour before the measured dispatch; also what tests
+    use to run the parallel builds for certain), as ``RECON_ENV_THREAD_POLICY`` does at
+    import (which this replaces for the rest of the process)."""
     if policy not in POLICIES:
         raise ValueError(f"set_policy: one of {POLICIES}, got {policy!r}")
     with _LOCK:
-        _STATE.policy, _STATE.fixed = policy, policy == "fixed"
+        _STATE.policy_set = policy
+        _STATE.load()
         for d in _DISPATCHERS:
             d.reset()
 
 
 def get_num_threads() -> int:
     """The thread count the batched kernels use at most (:func:`set_num_threads`)."""
+    check_environment()
     return _STATE.threads
 
 
 # ---------------------------------------------------------------------- the pool
 def _start_pool() -> None:
-    """Start numba's thread pool with sleeping (not spinning) waits, restoring the environment."""
+    """Start numba's thread pool with short spins (see the module docstring), restoring the
+    environment."""
     with _LOCK:
         if _STATE.pool_started:
             return
@@ -249,43 +347,72 @@ def _use_threads(n: int) -> None:
         _LOCAL.threads = n
 
 
+# ---------------------------------------------------------------------- the decision
+def probe_candidates(total: int, last: int) -> tuple[int, ...]:
+    """Thread counts a probe times, ascending (1 is the serial build): 1, the full count
+    ``total`` and the count ``last`` that won the previous probe (``total`` at first), and
+    half of ``last`` when that is 2 or more on a machine with at least 4 threads."""
+    counts = {1, total, max(1, min(last, total))}
+    if total >= 4 and last // 2 >= 2:
+        counts.add(last // 2)
+    return tuple(sorted(counts))
+
+
+def decide(times: Mapping[int, Sequence[float]], gain: float = PARALLEL_GAIN) -> int:
+    """The thread count to keep from a probe's timings (seconds per call, by thread count; 1
+    is the serial build): from the fewest threads up, more threads replace the current best
+    only when their mean time is below ``gain`` times the best's, so a tie, or timings lost in
+    noise, keeps fewer threads. A count with no valid timing is skipped."""
+    best, best_s = 1, math.inf
+    for n in sorted(times):
+        t = [x for x in times[n] if x > 0 and math.isfinite(x)]
+        if not t:
+            continue
+        mean = sum(t) / len(t)
+        if best_s == math.inf or mean < gain * best_s:
+            best, best_s = n, mean
+    return best
+
+
 # ---------------------------------------------------------------------- dispatch
 class _Bucket:
-    """Adaptive choice of one kernel at batch sizes [2^(k-1), 2^k)."""
+    """The measured choice of one kernel at batch sizes [2^(k-1), 2^k)."""
 
-    __slots__ = ("calls", "choice", "interval", "next_probe", "probing", "threads", "times")
+    __slots__ = (
+        "calls", "choice", "interval", "last_parallel", "next_probe", "order", "probing", "times"
+    )  # fmt: skip
 
     def __init__(self) -> None:
         self.calls = 0
-        self.choice = 0  # 0 serial, 1 parallel
+        self.choice = 1  # the thread count in use: 1 serial (until the first probe), or more
+        self.last_parallel = 0  # the thread count of the last parallel win (0: none yet)
         self.interval = REPROBE_MIN_S
-        self.next_probe = 0.0  # perf_counter time; the first probe at call FIRST_PROBE_CALLS
-        self.probing = -1  # index into the probe sequence while probing, -1 otherwise
-        self.threads = 1  # threads of the parallel build (cores free at the last probe)
-        self.times: list[list[float]] = [[], []]
-
-
-# Probe: one untimed call of the parallel build (its first call compiles or loads it and
-# starts the pool), then the two builds interleaved.
-_PROBE_ORDER = (1,) + (0, 1) * PROBE_SAMPLES
+        self.next_probe = 0.0  # clock time; the first probe at call FIRST_PROBE_CALLS
+        self.order: tuple[int, ...] = ()  # thread count of each call of the probe running
+        self.probing = -1  # index into order while probing, -1 otherwise
+        self.times: dict[int, list[float]] = {}
 
 
 class Dispatch:
-    """Chooses the serial or the parallel build of one :class:`~recon_env.kernels.Kernel`."""
+    """Chooses the serial or the parallel build of one :class:`~recon_env.kernels.Kernel`, and
+    the parallel build's thread count, by timing them (see the module docstring)."""
 
     def __init__(self, name: str) -> None:
         self.name = name
         self.buckets: dict[int, _Bucket] = {}
+        self.loaded = False  # the parallel build has run once (compiled or loaded)
         with _LOCK:
             _DISPATCHERS.append(self)
 
     def reset(self) -> None:
-        """Forget the timings (the thread count changed)."""
+        """Forget the timings (the thread count or the policy changed)."""
         self.buckets = {}
 
     def __call__(self, serial: Callable, parallel: Callable, batch: int, args: tuple) -> Any:
         st = _STATE
         if batch < PARALLEL_MIN_BATCH or st.threads <= 1:
+            if st.threads < 1:  # a variable that cannot be used
+                check_environment()
             return serial(*args)
         if st.fixed:
             _use_threads(st.threads)
@@ -296,38 +423,41 @@ class Dispatch:
             b = self.buckets[key] = _Bucket()
         if b.probing < 0:
             b.calls += 1
-            if b.calls < FIRST_PROBE_CALLS or b.next_probe > time.perf_counter():
-                if b.choice:
-                    _use_threads(b.threads)
+            if b.calls < FIRST_PROBE_CALLS or b.next_probe > _clock():
+                if b.choice > 1:
+                    _use_threads(b.choice)
                     return parallel(*args)
                 return serial(*args)
-            free = free_cpus()
-            b.threads = min(st.threads, max(1, st.threads if free is None else free))
-            if b.threads <= 1:  # no core free beside this thread: serial, nothing to time
-                self._decide(b, time.perf_counter(), 0)
-                return serial(*args)
-            b.probing, b.times = 0, [[], []]
-            _use_threads(b.threads)
+            counts = probe_candidates(st.threads, b.last_parallel or st.threads)
+            # the first run of the parallel build compiles or loads it and starts the pool:
+            # run once untimed; then every count in turn, PROBE_SAMPLES times
+            b.order = (0,) * (not self.loaded) + counts * PROBE_SAMPLES
+            b.times = {n: [] for n in counts}
+            b.probing = 0
         i = b.probing
-        if i >= len(_PROBE_ORDER):  # another Python thread is finishing this probe
+        if i >= len(b.order):  # another Python thread is finishing this probe
             return serial(*args)
         b.probing = i + 1  # claimed before the kernel releases the GIL
-        which = _PROBE_ORDER[i]
-        t0 = time.perf_counter()
-        out = (parallel if which else serial)(*args)
-        t1 = time.perf_counter()
-        if i > 0:  # the first call loads the parallel build and starts the pool: not timed
-            b.times[which].append(t1 - t0)
-        if i == len(_PROBE_ORDER) - 1:
-            serial_s, parallel_s = (sum(t) / max(1, len(t)) for t in b.times)
-            faster = 0 < parallel_s < PARALLEL_GAIN * serial_s
-            self._decide(b, t1, 1 if faster else 0)
+        n = b.order[i]
+        if n != 1:
+            _use_threads(n or st.threads)
+        t0 = _clock()
+        out = (serial if n == 1 else parallel)(*args)
+        t1 = _clock()
+        if n == 0:
+            self.loaded = True
+        else:
+            b.times[n].append(t1 - t0)
+        if i == len(b.order) - 1:
+            self._decide(b, t1, decide(b.times))
         return out
 
     @staticmethod
     def _decide(b: _Bucket, now: float, choice: int) -> None:
         b.interval = min(2 * b.interval, REPROBE_MAX_S) if choice == b.choice else REPROBE_MIN_S
         b.choice, b.probing = choice, -1
+        if choice > 1:
+            b.last_parallel = choice
         b.next_probe = now + b.interval
 
 
@@ -336,12 +466,13 @@ _DISPATCHERS: list[Dispatch] = []
 
 def describe() -> dict[str, Any]:
     """The policy in effect and each kernel's current choice (for benchmarks and reports)."""
+    check_environment()
     try:
         layer = numba.threading_layer() if _STATE.pool_started else None
     except ValueError:  # pragma: no cover - no parallel region ran yet
         layer = None
     choices = {
-        f"{d.name}@{2 ** (k - 1)}+": f"parallel ({b.threads} threads)" if b.choice else "serial"
+        f"{d.name}@{2 ** (k - 1)}+": f"parallel ({b.choice} threads)" if b.choice > 1 else "serial"
         for d in _DISPATCHERS
         for k, b in d.buckets.items()
         if b.calls >= FIRST_PROBE_CALLS
@@ -354,6 +485,7 @@ def describe() -> dict[str, Any]:
         "pool_started": _STATE.pool_started,
         "threading_layer": layer,
         "wait_settings": dict(_STATE.wait_settings),
+        "free_cpus_by_loadavg": free_cpus(),  # a diagnostic: not used by the decisions
         "choices": choices,
     }
 
@@ -363,9 +495,13 @@ __all__ = [
     "ENV_POLICY",
     "PARALLEL_MIN_BATCH",
     "Dispatch",
+    "EnvVarError",
+    "check_environment",
+    "decide",
     "default_num_threads",
     "describe",
     "get_num_threads",
+    "probe_candidates",
     "set_num_threads",
     "set_policy",
     "usable_cpus",
