@@ -10,27 +10,58 @@ both give the same bits. No ``fastmath``: IEEE arithmetic as numpy's. ``error_mo
 a division by zero gives inf/nan instead of raising (the equations guard every singular
 denominator explicitly).
 
-Compiled code is cached on disk, in the directory :data:`CACHE_DIR` chosen once at import:
+Compiled code is cached on disk, in the directory :data:`CACHE_DIR` chosen once at import
+(:func:`choose_cache_dir`):
 
-1. ``NUMBA_CACHE_DIR`` if the user set it (numba's own convention);
-2. else the package's ``recon_env/kernels/__pycache__`` if it is writable (a checkout, an
-   ordinary install);
-3. else a per-user cache, ``$XDG_CACHE_HOME/recon-env`` (``~/.cache/recon-env`` without
-   ``XDG_CACHE_HOME``), if it can be created and written (a read-only install);
-4. else ``recon-env-<user>`` in the system's temporary directory (:func:`tempfile.gettempdir`);
+1. ``NUMBA_CACHE_DIR/recon_env_kernels_<tag>`` if the user set ``NUMBA_CACHE_DIR`` (numba's
+   own convention; then that is the only candidate);
+2. else the package's ``recon_env/kernels/__pycache__`` (a checkout, an ordinary install);
+3. else a per-user cache, ``$XDG_CACHE_HOME/recon-env/<tag>`` (``~/.cache/recon-env/<tag>``
+   without ``XDG_CACHE_HOME``; a read-only install);
+4. else ``recon-env-<uid>/<tag>`` in the system's temporary directory
+   (:func:`tempfile.gettempdir`);
 5. else nowhere: the kernels are compiled in every process (slow imports, same results).
 
-Importing never fails for want of a writable directory. The cache of a kernel is stale as soon
-as any source file of this package changes (numba alone would only notice a change in the
-file that defines the kernel, not in the equations it inlines from the other modules).
+``<tag>`` is a digest of the package's path (one cache per install).
+
+**Who may write there.** numba's cache files are pickles, and loading one runs whatever it
+was made to run (its index ``*.nbi`` is unpickled on every import of a kernel), so a cache
+directory is trusted like the package's code. A candidate is used only if each directory from
+its root down is safe (:func:`secure_dir`):
+
+- the root (``NUMBA_CACHE_DIR``, the package folder, the cache home, the temporary directory)
+  is a directory owned by this user or root, writable by group or others only with the sticky
+  bit (as ``/tmp``: nobody else can rename or replace what is in it); if it is missing, it is
+  created as below;
+- every directory below it that recon-env creates is made with mode 0700, and every one,
+  whether just made or already there, must be a real directory (``os.lstat``: no symbolic
+  link), owned by this user and writable by nobody else (no group or other write bit);
+- then a file must be creatable in it (a read-only install or file system fails here).
+
+A candidate that fails is skipped (the reason is kept in :data:`CACHE_REFUSED`). A directory
+made beforehand by another user (say a world-writable ``/tmp/recon-env-1000`` holding planted
+index files) is therefore never read; recon-env does not repair or delete it. When a
+candidate was refused for being unsafe and no other one could be used, or when the directory
+``NUMBA_CACHE_DIR`` names is refused, one ``RuntimeWarning`` names the path and the reason,
+and the kernels run uncached. Without ``os.getuid`` (Windows) the ownership rules do not apply.
+
+An index or data file that cannot be read (empty, truncated, garbage, a pickle of another
+type: an interrupted write, a full disk) is a cache miss, not an error: the kernel is
+compiled again and the file overwritten (:class:`_KernelCache`). Importing never fails for
+want of a usable directory. The cache of a kernel is stale as soon as any source file of this
+package changes (numba alone would only notice a change in the file that defines the kernel,
+not in the equations it inlines from the other modules).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
+import stat
 import tempfile
 import types
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -50,39 +81,136 @@ from recon_env import threads  # the policy: which build, how many threads
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
 
+#: Candidates refused by the last :func:`choose_cache_dir`: path -> reason.
+CACHE_REFUSED: dict[str, str] = {}
 
-def _writable(path: Path) -> bool:
-    """Whether ``path`` exists or can be created, and a file can be written in it."""
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        tempfile.TemporaryFile(dir=path).close()
-    except OSError:
-        return False
-    return True
+
+class UnsafeCacheDir(OSError):
+    """A cache directory that another user could write into or replace (or a symbolic link
+    in its place): never used (see the module docstring)."""
+
+
+def _uid() -> int | None:
+    getuid = getattr(os, "getuid", None)
+    return getuid() if getuid is not None else None
+
+
+def _check_root(path: Path) -> None:
+    """The rule for a candidate's root, which recon-env did not create (stat follows a link:
+    ``/tmp`` may be one)."""
+    st = os.stat(path)
+    if not stat.S_ISDIR(st.st_mode):
+        raise NotADirectoryError(f"{path} is not a directory")
+    uid = _uid()
+    if uid is None:
+        return
+    if st.st_uid not in (uid, 0):
+        raise UnsafeCacheDir(f"{path} is owned by uid {st.st_uid}, not by {uid} or root")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH) and not st.st_mode & stat.S_ISVTX:
+        raise UnsafeCacheDir(
+            f"{path} is writable by others without the sticky bit "
+            f"(mode {stat.S_IMODE(st.st_mode):04o}): they could replace its contents"
+        )
+
+
+def _check_own(path: Path) -> None:
+    """The rule for a directory recon-env creates or reuses below a root."""
+    st = os.lstat(path)
+    if stat.S_ISLNK(st.st_mode):
+        raise UnsafeCacheDir(f"{path} is a symbolic link")
+    if not stat.S_ISDIR(st.st_mode):
+        raise NotADirectoryError(f"{path} is not a directory")
+    uid = _uid()
+    if uid is None:
+        return
+    if st.st_uid != uid:
+        raise UnsafeCacheDir(f"{path} is owned by uid {st.st_uid}, not by this user ({uid})")
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise UnsafeCacheDir(
+            f"{path} is writable by group or others (mode {stat.S_IMODE(st.st_mode):04o})"
+        )
+
+
+def _make_own(path: Path) -> None:
+    """``path`` created with mode 0700 if missing, then checked (:func:`_check_own`)."""
+    with contextlib.suppress(FileExistsError):
+        os.mkdir(path, 0o700)
+    _check_own(path)
+
+
+def secure_dir(root: Path, parts: tuple[str, ...], *, create_root: bool = True) -> Path:
+    """``root/parts...`` checked (and created, mode 0700) by the rules of the module
+    docstring, and a file created in it; raises :class:`UnsafeCacheDir` for an unsafe
+    directory and OSError when it cannot be created or written. A missing ``root`` is
+    created below its nearest existing ancestor (``create_root``), each new directory
+    checked as one of recon-env's own."""
+    root = Path(root)
+    missing: list[Path] = []
+    base = root
+    while not os.path.lexists(base):
+        if not create_root or base.parent == base:
+            raise FileNotFoundError(f"{root} does not exist")
+        missing.append(base)
+        base = base.parent
+    _check_root(base)
+    for path in reversed(missing):
+        _make_own(path)
+    path = root
+    for part in parts:
+        path = path / part
+        _make_own(path)
+    tempfile.TemporaryFile(dir=path).close()
+    return path
 
 
 def _user_name() -> str:
-    try:
-        return str(os.getuid())
-    except AttributeError:  # pragma: no cover - Windows
-        return os.environ.get("USERNAME", "user")
+    uid = _uid()
+    return str(uid) if uid is not None else os.environ.get("USERNAME", "user")
 
 
-def choose_cache_dir() -> Path | None:
-    """The directory the compiled kernels are cached in (see the module docstring), or None
-    when no candidate is writable."""
-    tag = hashlib.sha1(str(_PACKAGE_DIR).encode()).hexdigest()[:12]  # one per install
+def _tag(package_dir: Path) -> str:
+    return hashlib.sha1(str(package_dir).encode()).hexdigest()[:12]  # one per install
+
+
+def cache_candidates(package_dir: Path = _PACKAGE_DIR) -> list[tuple[Path, tuple[str, ...], bool]]:
+    """The candidate directories, in order: (root, parts below it, whether the root may be
+    created). Only ``NUMBA_CACHE_DIR`` when it is set."""
+    tag = _tag(package_dir)
     user = os.environ.get("NUMBA_CACHE_DIR")
     if user:
-        return Path(user).expanduser() / f"recon_env_kernels_{tag}"
-    candidates = [_PACKAGE_DIR / "__pycache__"]
+        return [(Path(user).expanduser(), (f"recon_env_kernels_{tag}",), True)]
     xdg = os.environ.get("XDG_CACHE_HOME")
     home = Path(xdg) if xdg else Path("~").expanduser() / ".cache"
-    candidates.append(home / "recon-env" / tag)
-    candidates.append(Path(tempfile.gettempdir()) / f"recon-env-{_user_name()}" / tag)
-    for path in candidates:
-        if _writable(path):
-            return path
+    return [
+        (package_dir, ("__pycache__",), False),
+        (home, ("recon-env", tag), True),
+        (Path(tempfile.gettempdir()), (f"recon-env-{_user_name()}", tag), True),
+    ]
+
+
+def choose_cache_dir(package_dir: Path = _PACKAGE_DIR, *, warn: bool = True) -> Path | None:
+    """The directory the compiled kernels are cached in (see the module docstring), or None
+    when no candidate is safe and writable; the refused ones and why in
+    :data:`CACHE_REFUSED`. ``warn``: one RuntimeWarning when an unsafe candidate leaves the
+    kernels uncached, or when ``NUMBA_CACHE_DIR``'s directory is refused."""
+    CACHE_REFUSED.clear()
+    unsafe = []
+    candidates = cache_candidates(package_dir)
+    for root, parts, create_root in candidates:
+        try:
+            return secure_dir(root, parts, create_root=create_root)
+        except UnsafeCacheDir as exc:
+            CACHE_REFUSED[str(root.joinpath(*parts))] = str(exc)
+            unsafe.append(str(exc))
+        except OSError as exc:  # read-only, missing, a file in the way: not a threat
+            CACHE_REFUSED[str(root.joinpath(*parts))] = f"{root.joinpath(*parts)}: {exc}"
+    if warn and (unsafe or os.environ.get("NUMBA_CACHE_DIR")):
+        warnings.warn(
+            "recon-env: the compiled kernels are not cached (every process compiles them "
+            f"again): {'; '.join(CACHE_REFUSED.values())}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     return None
 
 
@@ -130,11 +258,61 @@ _impl = _caching.CompileResultCacheImpl
 if _KernelCacheLocator not in _impl._locator_classes:
     _impl._locator_classes = [_KernelCacheLocator, *_impl._locator_classes]
 
+
+class _KernelIndexFile(_caching.IndexDataCacheFile):
+    """numba's index and data files of one function, where an index that cannot be read is
+    empty (a miss: the kernel is compiled and the index written anew)."""
+
+    def _load_index(self) -> dict:
+        try:
+            overloads = super()._load_index()
+        except Exception as exc:  # empty, truncated, garbage, a pickle of something else
+            _caching._cache_log("[cache] index %r unreadable, a miss: %r", self._index_path, exc)
+            return {}
+        return overloads if isinstance(overloads, dict) else {}
+
+
+class _KernelCache(_caching.FunctionCache):
+    """numba's cache of a function of this package (:class:`_KernelCacheLocator`), where a
+    file that cannot be read or rebuilt is a miss instead of an error that every later
+    process would hit too (see the module docstring)."""
+
+    def __init__(self, py_func: Callable) -> None:
+        super().__init__(py_func)
+        self._cache_file = _KernelIndexFile(
+            self._cache_path, self._impl.filename_base, self._impl.locator.get_source_stamp()
+        )
+
+    def load_overload(self, sig: Any, target_context: Any) -> Any:
+        try:
+            return super().load_overload(sig, target_context)
+        except Exception as exc:  # a data file truncated or of another type
+            _caching._cache_log("[cache] %s: cached data unreadable, a miss: %r", self._name, exc)
+            return None
+
+
+def njit(**options: Any) -> Callable[[Callable], Any]:
+    """``numba.njit(**options)`` whose dispatchers cache through :class:`_KernelCache` (the
+    one way the functions of this package are compiled)."""
+    decorate = numba.njit(**options)
+
+    def wrap(fn: Callable) -> Any:
+        dispatcher = decorate(fn)
+        cache = getattr(dispatcher, "_cache", None)  # absent under NUMBA_DISABLE_JIT
+        if isinstance(cache, _caching.FunctionCache) and isinstance(
+            cache._impl.locator, _KernelCacheLocator
+        ):
+            dispatcher._cache = _KernelCache(dispatcher.py_func)
+        return dispatcher
+
+    return wrap
+
+
 _OPTIONS: dict[str, Any] = {"cache": CACHE_DIR is not None, "nogil": True, "error_model": "numpy"}
-jit = numba.njit(**_OPTIONS)  # scalar equations (LLVM inlines them into the kernels)
+jit = njit(**_OPTIONS)  # scalar equations (LLVM inlines them into the kernels)
 # Helpers that take arrays are inlined by numba itself: a call with array arguments would
 # pay reference counting on every array, which costs more than the arithmetic here.
-jit_inline = numba.njit(inline="always", **_OPTIONS)
+jit_inline = njit(inline="always", **_OPTIONS)
 
 PARALLEL_MIN_BATCH = threads.PARALLEL_MIN_BATCH  # below this many environments: serial
 
@@ -168,8 +346,8 @@ class Kernel:
     def __init__(self, fn: Callable, *, allocates: bool = False) -> None:
         self.__doc__, self.__name__ = fn.__doc__, fn.__name__
         serial = _OPTIONS if allocates else {**_OPTIONS, "_nrt": False}
-        self.serial = numba.njit(**serial)(fn)
-        self.parallel = numba.njit(parallel=True, **_OPTIONS)(_twin(fn))
+        self.serial = njit(**serial)(fn)
+        self.parallel = njit(parallel=True, **_OPTIONS)(_twin(fn))
         self.dispatch = threads.Dispatch(fn.__name__)
 
     @classmethod
