@@ -352,7 +352,8 @@ def probe_candidates(total: int, last: int) -> tuple[int, ...]:
     """Thread counts a probe times, ascending (1 is the serial build): 1, the full count
     ``total`` and the count ``last`` that won the previous probe (``total`` at first), and
     half of ``last`` when that is 2 or more on a machine with at least 4 threads."""
-    counts = {1, total, max(1, min(last, total))}
+    last = max(1, min(last, total))
+    counts = {1, total, last}
     if total >= 4 and last // 2 >= 2:
         counts.add(last // 2)
     return tuple(sorted(counts))

@@ -1,12 +1,15 @@
-"""The thread policy (recon_env.threads, issue 14): the setting is honoured by the kernels,
-inherited by subprocesses, and results are bit for bit the same for every thread count,
-dispatch policy and numba threading layer."""
+"""The thread policy (recon_env.threads): the setting is honoured by the kernels, inherited
+by subprocesses, the choice between the serial and the parallel builds follows timings (never
+the load average), and results are bit for bit the same for every thread count, dispatch
+policy and numba threading layer."""
 
 import hashlib
 import json
+import math
 import os
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import numba
@@ -140,13 +143,174 @@ def test_adaptive_dispatch_times_both_builds_and_chooses(restore_threads):
     """After FIRST_PROBE_CALLS calls a kernel is timed and a choice recorded per batch size."""
     threads.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
     out = np.zeros((4096, 2), dtype=np.int64)
-    for _ in range(threads.FIRST_PROBE_CALLS + len(threads._PROBE_ORDER) + 1):
+    n = threads.get_num_threads()
+    probe = 1 + len(threads.probe_candidates(n, n)) * threads.PROBE_SAMPLES
+    for _ in range(threads.FIRST_PROBE_CALLS + probe + 1):
         thread_ids(out.shape[0], out)
     choices = threads.describe()["choices"]
     if threads.get_num_threads() > 1:
         assert "thread_ids@4096+" in choices
         assert choices["thread_ids@4096+"].split()[0] in ("serial", "parallel")
     assert np.all(out[:, 1] >= 1)
+
+
+# ---------------------------------------------------------------- the decision, simulated
+class FakeMachine:
+    """A simulated clock and two builds whose calls take the given times (seconds): the
+    dispatcher's decisions are driven by these timings alone."""
+
+    def __init__(self, monkeypatch, threads_total: int = 2) -> None:
+        self.now = 100.0
+        self.serial_s = 0.010
+        self.parallel_s: Callable[[int], float] = lambda n: 0.010 / n
+        self.calls: list[int] = []  # thread count of each call (1: serial)
+        self.current = 1
+        monkeypatch.setattr(threads, "_clock", lambda: self.now)
+        monkeypatch.setattr(threads, "_use_threads", self._use)
+        monkeypatch.setattr(threads._STATE, "threads", threads_total)
+        monkeypatch.setattr(threads._STATE, "fixed", False)
+        monkeypatch.setattr(threads._STATE, "error", None)
+
+    def _use(self, n: int) -> None:
+        self.current = n
+
+    def serial(self) -> str:
+        self.now += self.serial_s
+        self.calls.append(1)
+        return "same bits"
+
+    def parallel(self) -> str:
+        self.now += self.parallel_s(self.current)
+        self.calls.append(self.current)
+        return "same bits"
+
+    def run(self, d: threads.Dispatch, calls: int, batch: int = 4096) -> None:
+        for _ in range(calls):
+            assert d(self.serial, self.parallel, batch, ()) == "same bits"
+
+    def run_for(self, d: threads.Dispatch, seconds: float, batch: int = 4096) -> None:
+        end = self.now + seconds
+        while self.now < end:
+            self.run(d, 1, batch)
+
+
+LOADAVG_BUSY_LOOKING = "1.98 2.01 2.00 7/412 31337\n"  # 7 runnable: kernel threads, a VM
+
+
+def test_a_load_average_showing_background_tasks_does_not_stop_the_parallel_build(monkeypatch):
+    """On a VM whose /proc/loadavg counts tasks that do not compete (kernel threads), a rule
+    based on it saw no free core and ran serial alone, at half the rate. The decision is
+    made by timing: the parallel build, twice as fast here, is chosen whatever it reads."""
+    monkeypatch.setattr(threads, "_read_loadavg", lambda: LOADAVG_BUSY_LOOKING)
+    monkeypatch.setattr(threads, "_free_cache", [-1.0, 0])
+    assert threads.free_cpus() == 0  # what the load average claims
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("simulated")
+    m.run(d, threads.FIRST_PROBE_CALLS - 1)
+    assert set(m.calls) == {1}  # the parallel build is not even compiled before the probe
+    m.run(d, 1 + 1 + len(threads.probe_candidates(2, 2)) * threads.PROBE_SAMPLES)
+    assert d.buckets[(4096).bit_length()].choice == 2
+    m.calls.clear()
+    m.run(d, 50)
+    assert m.calls.count(2) >= 50 - threads.PROBE_SAMPLES  # at most one probe's serial calls
+    info = threads.describe()
+    assert info["choices"]["simulated@4096+"] == "parallel (2 threads)"
+    assert info["free_cpus_by_loadavg"] == 0  # reported, not used
+
+
+def test_a_contending_process_is_noticed_and_its_end_too(monkeypatch):
+    """Alone, parallel wins; when another process takes a core the parallel build's calls
+    wait for it (here 1.5x the serial time) and the next probe, within REPROBE_MAX_S, goes
+    serial; when it leaves, a later probe goes back to parallel."""
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("contended")
+    m.run_for(d, 10.0)
+    b = d.buckets[(4096).bit_length()]
+    assert b.choice == 2 and b.interval == threads.REPROBE_MAX_S
+    m.parallel_s = lambda n: 0.015  # a second busy process: the barrier waits for a core
+    m.run_for(d, threads.REPROBE_MAX_S + 0.1)
+    assert b.choice == 1
+    m.calls.clear()
+    m.run_for(d, 10.0)
+    share = m.calls.count(2) / len(m.calls)
+    assert share < 0.03, share  # serial, but for the short probes
+    m.parallel_s = lambda n: 0.010 / n
+    m.run_for(d, threads.REPROBE_MAX_S + 0.1)
+    assert b.choice == 2
+
+
+@pytest.mark.parametrize(
+    "serial_s, parallel_s, expected",
+    [(10.0, 5.0, 2), (10.0, 8.4, 2), (10.0, 8.6, 1), (10.0, 10.0, 1), (10.0, 30.0, 1)],
+)
+def test_the_parallel_build_must_win_by_the_margin(monkeypatch, serial_s, parallel_s, expected):
+    m = FakeMachine(monkeypatch)
+    m.serial_s, m.parallel_s = serial_s * 1e-3, lambda n: parallel_s * 1e-3
+    d = threads.Dispatch("margin")
+    m.run(d, threads.FIRST_PROBE_CALLS + 1 + 2 * threads.PROBE_SAMPLES)
+    assert d.buckets[(4096).bit_length()].choice == expected
+
+
+def test_the_probes_cost_little_once_the_choice_holds(monkeypatch):
+    """Between probes only the chosen build runs; the interval doubles to REPROBE_MAX_S."""
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("overhead")
+    m.run_for(d, 60.0)
+    lost = m.calls.count(1) * (m.serial_s - m.parallel_s(2))  # time lost to serial samples
+    assert lost / 60.0 < 0.01, lost
+    assert d.buckets[(4096).bit_length()].interval == threads.REPROBE_MAX_S
+
+
+def test_small_batches_and_one_thread_run_serial_without_timing(monkeypatch):
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("small")
+    m.run(d, 100, batch=threads.PARALLEL_MIN_BATCH - 1)
+    assert set(m.calls) == {1} and not d.buckets
+    monkeypatch.setattr(threads._STATE, "threads", 1)
+    m.run(d, 100)
+    assert set(m.calls) == {1} and not d.buckets
+
+
+def test_batch_sizes_are_decided_separately(monkeypatch):
+    """Per batch size to a factor of two: small batches may lose in parallel, large win."""
+    m = FakeMachine(monkeypatch)
+    m.parallel_s = lambda n: 0.012 if m.batch < 1024 else 0.004
+    d = threads.Dispatch("buckets")
+    for batch in (256, 4096):
+        m.batch = batch
+        m.run(d, threads.FIRST_PROBE_CALLS + 1 + 2 * threads.PROBE_SAMPLES, batch)
+    assert d.buckets[(256).bit_length()].choice == 1
+    assert d.buckets[(4096).bit_length()].choice == 2
+
+
+def test_half_the_threads_are_tried_on_larger_machines(monkeypatch):
+    """With 8 threads and half the machine taken by others, 4 threads beat 8 and serial."""
+    m = FakeMachine(monkeypatch, threads_total=8)
+    m.parallel_s = lambda n: {8: 0.009, 4: 0.003}.get(n, 0.010 / n)
+    d = threads.Dispatch("half")
+    m.run_for(d, 1.0)
+    b = d.buckets[(4096).bit_length()]
+    assert b.choice == 4
+    m.parallel_s = lambda n: 0.010 / n  # the others left: the full count wins again
+    m.run_for(d, 3 * threads.REPROBE_MAX_S)
+    assert b.choice == 8
+
+
+def test_probe_candidates_and_decide():
+    assert threads.probe_candidates(1, 1) == (1,)
+    assert threads.probe_candidates(2, 2) == (1, 2)
+    assert threads.probe_candidates(3, 3) == (1, 3)
+    assert threads.probe_candidates(4, 4) == (1, 2, 4)
+    assert threads.probe_candidates(16, 16) == (1, 8, 16)
+    assert threads.probe_candidates(16, 8) == (1, 4, 8, 16)
+    assert threads.probe_candidates(16, 99) == (1, 8, 16)
+    assert threads.decide({1: [10.0], 8: [3.0], 16: [2.9]}) == 8  # 16 not clearly better
+    assert threads.decide({1: [10.0], 8: [3.0], 16: [2.0]}) == 16
+    assert threads.decide({1: [10.0], 8: [12.0], 16: [8.0]}) == 16
+    assert threads.decide({1: [10.0, 10.0], 2: [1.0, 30.0]}) == 1  # the mean, not the best
+    assert threads.decide({1: [10.0], 2: [math.nan, 0.0, -1.0]}) == 1  # invalid: skipped
+    assert threads.decide({1: [], 2: [5.0]}) == 2
+    assert threads.decide({}) == 1
 
 
 def test_subprocesses_inherit_the_setting(restore_threads):
