@@ -181,6 +181,16 @@ def run_contention(
     return out
 
 
+def _choices(row: dict[str, Any]) -> str:
+    """How many of its kernels each default worker ran parallel at the end (alone; two)."""
+    out = []
+    for key in ("alone_default", "two_default"):
+        for w in row.get(key, {}).get("workers", []):
+            ch = list(w.get("choices", {}).values())
+            out.append(f"{sum(c.startswith('parallel') for c in ch)}/{len(ch)}")
+    return " ; ".join(out)
+
+
 def format_contention(c: dict[str, Any]) -> str:
     lines = [
         "Contention (env steps/s per process; paper preset, BatchedTeam(cfg, B, learners=()), "
@@ -189,12 +199,21 @@ def format_contention(c: dict[str, Any]) -> str:
     ]
     keys = [k for k, *_ in CONTENTION_CELLS if any(k in r for r in c["batched"].values())]
     labels = {k: lbl for k, lbl, *_ in CONTENTION_CELLS}
-    lines.append("| B | " + " | ".join(labels[k] for k in keys) + " | two default / alone 1 |")
-    lines.append("|---|" + "---|" * (len(keys) + 1))
+    fixed = any("alone_default_vs_fixed" in r for r in c["batched"].values())
+    ratios = ["two default / alone 1"] + ["alone default / fixed"] * fixed
+    lines.append("| B | " + " | ".join([labels[k] for k in keys] + ratios) + " | choices |")
+    lines.append("|---|" + "---|" * (len(keys) + len(ratios) + 1))
     for batch, row in c["batched"].items():
         cells = [" / ".join(f"{r:,.0f}" for r in row[k]["env_steps_per_s"]) for k in keys]
-        ratio = row["two_default_vs_alone_1_thread"]
-        lines.append(f"| {batch} | " + " | ".join(cells) + f" | {ratio:.2f}x |")
+        cells.append(f"{row['two_default_vs_alone_1_thread']:.2f}x")
+        if fixed:
+            cells.append(f"{row['alone_default_vs_fixed']:.2f}x")
+        lines.append(f"| {batch} | " + " | ".join(cells) + f" | {_choices(row)} |")
+    lines.append("")
+    lines.append(
+        "choices: the thread policy's choice per kernel at the end of each default cell "
+        "(alone; two at once), parallel kernels of all kernels timed"
+    )
     ppo = c["ppo"]
     if "skipped" in ppo:
         lines.append(f"\nSB3 PPO: {ppo['skipped']}")

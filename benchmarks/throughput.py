@@ -50,6 +50,7 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _contention import (
+    CONTENTION_BATCHES,
     CONTENTION_SECONDS,
     CONTENTION_WARMUP_SECONDS,
     format_contention,
@@ -267,6 +268,13 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
     p.add_argument(
         "--no-fixed", action="store_true", help="contention: skip the 'before' (fixed) cells"
     )
+    p.add_argument(
+        "--contention-batches",
+        type=lambda v: tuple(int(x) for x in v.split(",")),
+        default=CONTENTION_BATCHES,
+        help="contention: batch sizes, comma-separated (default 256,4096)",
+    )
+    p.add_argument("--no-ppo", action="store_true", help="contention: skip the SB3 PPO cells")
     return p.parse_args(argv)
 
 
@@ -319,7 +327,12 @@ def contention_main(args: argparse.Namespace) -> dict[str, Any]:
     results["load_before"] = list(os.getloadavg())
     log("contention (each cell in fresh processes):")
     results["contention"] = run_contention(
-        args.contention_seconds, CONTENTION_WARMUP_SECONDS, log, fixed=not args.no_fixed
+        args.contention_seconds,
+        CONTENTION_WARMUP_SECONDS,
+        log,
+        fixed=not args.no_fixed,
+        batches=args.contention_batches,
+        ppo=not args.no_ppo,
     )
     results["load_after"] = list(os.getloadavg())
     results["wall_s"] = time.perf_counter() - t0
