@@ -12,22 +12,34 @@ runs is decided here, so that a kernel never loses to one thread:
   reserved, 1 by default, as PyTorch and BLAS honour it), never more than numba's pool
   (``NUMBA_NUM_THREADS``). One thread means the serial builds only; the pool never starts.
 - **Dispatch by measurement.** Below ``PARALLEL_MIN_BATCH`` environments the serial build
-  runs. Above, each kernel, per batch size to a factor of two, times its builds on the live
-  workload now and then (a *probe*: ``PROBE_SAMPLES`` calls of each, interleaved) and keeps
-  the fastest (:func:`decide`): a parallel build only while it takes less than
-  ``PARALLEL_GAIN`` times the time of the next cheaper one. Alone on idle cores the parallel
-  build wins; beside another busy process (a second experiment, Ray env runners, torch's
-  threads) its threads wait for cores and the serial build wins. The probe is repeated every
-  ``REPROBE_MIN_S`` seconds, doubling up to ``REPROBE_MAX_S`` while the choice holds, so a
-  process that starts or stops competing is noticed within seconds. The probe tries the
-  thread count that won last and, on machines with 4 threads or more, half of it and the full
-  count, so a machine half taken by others can still use the other half. Nothing is read from
-  ``/proc/loadavg``: on VMs and in containers it counts kernel threads and tasks that do not
-  compete for this process's cores (a 2-core VM showing 2 runnable tasks while idle made a
-  load-based rule run serial alone, at half the parallel rate). :func:`free_cpus` is kept as a
-  diagnostic in :func:`describe` only. The parallel build is first compiled and run only after
-  a kernel has been called ``FIRST_PROBE_CALLS`` times, so a short script (a few steps) never
-  compiles it.
+  runs. Above, each kernel, per batch size to a factor of two, measures now and then (a
+  *probe*) and keeps what the measurements favour, with two readings of the live workload:
+
+  1. *Did this process's threads wait for a CPU?* The run delay of its own threads
+     (``/proc/self/task/*/schedstat``: time spent runnable but not running) over the period
+     since the last probe, as the mean number of threads waiting. Above ``CONTENDED`` (0.1)
+     other processes want these cores: the serial build runs, without timing anything, and
+     after a parallel period the next try waits ``backoff`` (doubling up to
+     ``BACKOFF_MAX_S``, reset by a parallel period without waits). This is what sees that a
+     parallel build takes a core from another process: during a probe's few calls a woken
+     worker preempts the other process at once and looks fast; over the following period
+     its threads wait their turn.
+  2. *Which build is faster?* ``PROBE_SAMPLES`` calls of each candidate, interleaved
+     (:func:`probe_candidates`; on machines with 4 threads or more also half the thread
+     count that won last, so a machine half taken by others can use the other half), and
+     :func:`decide`: more threads only while they take less than ``PARALLEL_GAIN`` times
+     the time of fewer.
+
+  The probe is repeated every ``REPROBE_MIN_S`` seconds, doubling up to ``REPROBE_MAX_S``
+  while the choice holds, so a process that starts competing is noticed within about 2 s,
+  and one that stops within ``BACKOFF_MAX_S``. Nothing is read from ``/proc/loadavg``: on VMs
+  and in containers it counts kernel threads and tasks that do not compete for these cores (a
+  2-core VM showing 2 runnable tasks while idle made the earlier load-based rule run serial
+  alone, at half the parallel rate); the run delay counts only waits of this process's own
+  threads. Where it cannot be read (no ``/proc``), the timings alone decide. :func:`free_cpus`
+  (the load-based estimate) is kept as a diagnostic in :func:`describe`. The parallel build
+  is first compiled and run only after a kernel has been called ``FIRST_PROBE_CALLS`` times,
+  so a short script (a few steps) never compiles it.
 - **Waiting threads spin briefly, then sleep.** Before numba's pool starts,
   ``GOMP_SPINCOUNT=1000000`` (GNU OpenMP: a worker spins about a millisecond after a kernel,
   then sleeps; the default spins 300 times longer) and ``KMP_BLOCKTIME=1`` (the same for Intel's
@@ -77,6 +89,8 @@ FIRST_PROBE_CALLS = 8  # calls of a kernel (at one batch size) before its first 
 PROBE_SAMPLES = 3  # timed calls per build per probe, interleaved
 REPROBE_MIN_S = 0.25  # wall time between probes, doubling while the choice holds
 REPROBE_MAX_S = 2.0
+CONTENDED = 0.1  # this process's threads waiting for a CPU, on average, above which cores are taken
+BACKOFF_MAX_S = 16.0  # the longest wait before trying the parallel build again after contention
 
 # Set before numba's thread pool starts, when the user has set none of them.
 _WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
@@ -166,6 +180,25 @@ def _read_loadavg() -> str:
     """The text of ``/proc/loadavg`` (tests replace this reader)."""
     with open("/proc/loadavg") as f:
         return f.read()
+
+
+def _read_run_delay() -> int | None:
+    """Nanoseconds this process's threads have spent runnable but waiting for a CPU, summed
+    over its live threads (``/proc/self/task/*/schedstat``, second field); None where it
+    cannot be read (then only the timings decide). Tests replace this reader."""
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:  # pragma: no cover - no /proc
+        return None
+    total, read = 0, False
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/schedstat", "rb") as f:
+                total += int(f.read().split()[1])
+            read = True
+        except (OSError, ValueError, IndexError):  # the thread ended meanwhile, no schedstat
+            continue
+    return total if read else None
 
 
 def _own_running() -> int:
@@ -380,7 +413,8 @@ class _Bucket:
     """The measured choice of one kernel at batch sizes [2^(k-1), 2^k)."""
 
     __slots__ = (
-        "calls", "choice", "interval", "last_parallel", "next_probe", "order", "probing", "times"
+        "backoff", "calls", "choice", "interval", "last_parallel", "next_probe", "order",
+        "probing", "snap_t", "snap_wait", "times",
     )  # fmt: skip
 
     def __init__(self) -> None:
@@ -392,6 +426,9 @@ class _Bucket:
         self.order: tuple[int, ...] = ()  # thread count of each call of the probe running
         self.probing = -1  # index into order while probing, -1 otherwise
         self.times: dict[int, list[float]] = {}
+        self.backoff = REPROBE_MIN_S  # wait before a parallel retry after contention, doubling
+        self.snap_t = 0.0  # clock time and run delay (ns) at the last probe
+        self.snap_wait: int | None = None
 
 
 class Dispatch:
@@ -429,6 +466,8 @@ class Dispatch:
                     _use_threads(b.choice)
                     return parallel(*args)
                 return serial(*args)
+            if self._contended(b):
+                return serial(*args)
             counts = probe_candidates(st.threads, b.last_parallel or st.threads)
             # the first run of the parallel build compiles or loads it and starts the pool:
             # run once untimed; then every count in turn, PROBE_SAMPLES times
@@ -454,12 +493,38 @@ class Dispatch:
         return out
 
     @staticmethod
+    def _contended(b: _Bucket) -> bool:
+        """At a probe: whether this process's threads waited for a CPU since the last one
+        (more than ``CONTENDED`` of them on average). If so, the cores are taken: serial
+        without timing, and after a parallel period the next try waits ``backoff`` (doubling
+        to ``BACKOFF_MAX_S``). A probe's few calls cannot see that the parallel build takes
+        a core from another process (a woken thread preempts it at once); the wait over the
+        whole period that follows does."""
+        now, wait = _clock(), _read_run_delay()
+        contention = None
+        if wait is not None and b.snap_wait is not None and now > b.snap_t:
+            contention = max(0, wait - b.snap_wait) * 1e-9 / (now - b.snap_t)
+        b.snap_t, b.snap_wait = now, wait
+        if contention is None or contention <= CONTENDED:
+            return False
+        if b.choice > 1:
+            b.backoff = min(2 * b.backoff, BACKOFF_MAX_S)
+            b.choice, b.interval, b.next_probe = 1, REPROBE_MIN_S, now + b.backoff
+        else:
+            b.interval = min(2 * b.interval, REPROBE_MAX_S)
+            b.next_probe = now + b.interval
+        return True
+
+    @staticmethod
     def _decide(b: _Bucket, now: float, choice: int) -> None:
+        if choice > 1 and b.choice > 1:  # a parallel period without contention
+            b.backoff = REPROBE_MIN_S
         b.interval = min(2 * b.interval, REPROBE_MAX_S) if choice == b.choice else REPROBE_MIN_S
         b.choice, b.probing = choice, -1
         if choice > 1:
             b.last_parallel = choice
         b.next_probe = now + b.interval
+        b.snap_t, b.snap_wait = now, _read_run_delay()  # the period starts after the probe
 
 
 _DISPATCHERS: list[Dispatch] = []

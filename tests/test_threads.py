@@ -156,16 +156,21 @@ def test_adaptive_dispatch_times_both_builds_and_chooses(restore_threads):
 
 # ---------------------------------------------------------------- the decision, simulated
 class FakeMachine:
-    """A simulated clock and two builds whose calls take the given times (seconds): the
-    dispatcher's decisions are driven by these timings alone."""
+    """A simulated clock, two builds whose calls take the given times (seconds), and the
+    run delay of this process's threads (``waiting(n)``: how many of them wait for a CPU, on
+    average, while a call on n threads runs): the dispatcher's decisions are driven by these
+    alone."""
 
     def __init__(self, monkeypatch, threads_total: int = 2) -> None:
         self.now = 100.0
         self.serial_s = 0.010
         self.parallel_s: Callable[[int], float] = lambda n: 0.010 / n
+        self.waiting: Callable[[int], float] = lambda n: 0.0
+        self.wait_ns: int | None = 0
         self.calls: list[int] = []  # thread count of each call (1: serial)
         self.current = 1
         monkeypatch.setattr(threads, "_clock", lambda: self.now)
+        monkeypatch.setattr(threads, "_read_run_delay", lambda: self.wait_ns)
         monkeypatch.setattr(threads, "_use_threads", self._use)
         monkeypatch.setattr(threads._STATE, "threads", threads_total)
         monkeypatch.setattr(threads._STATE, "fixed", False)
@@ -174,15 +179,18 @@ class FakeMachine:
     def _use(self, n: int) -> None:
         self.current = n
 
-    def serial(self) -> str:
-        self.now += self.serial_s
-        self.calls.append(1)
+    def _advance(self, n: int, seconds: float) -> str:
+        self.now += seconds
+        if self.wait_ns is not None:
+            self.wait_ns += int(self.waiting(n) * seconds * 1e9)
+        self.calls.append(n)
         return "same bits"
 
+    def serial(self) -> str:
+        return self._advance(1, self.serial_s)
+
     def parallel(self) -> str:
-        self.now += self.parallel_s(self.current)
-        self.calls.append(self.current)
-        return "same bits"
+        return self._advance(self.current, self.parallel_s(self.current))
 
     def run(self, d: threads.Dispatch, calls: int, batch: int = 4096) -> None:
         for _ in range(calls):
@@ -218,25 +226,70 @@ def test_a_load_average_showing_background_tasks_does_not_stop_the_parallel_buil
     assert info["free_cpus_by_loadavg"] == 0  # reported, not used
 
 
-def test_a_contending_process_is_noticed_and_its_end_too(monkeypatch):
+@pytest.mark.parametrize("run_delay", ["readable", "unreadable"])
+def test_a_contending_process_is_noticed_and_its_end_too(monkeypatch, run_delay):
     """Alone, parallel wins; when another process takes a core the parallel build's calls
     wait for it (here 1.5x the serial time) and the next probe, within REPROBE_MAX_S, goes
-    serial; when it leaves, a later probe goes back to parallel."""
+    serial (by the timings alone where the run delay cannot be read); when it leaves, a
+    later probe goes back to parallel."""
     m = FakeMachine(monkeypatch)
+    if run_delay == "unreadable":
+        m.wait_ns = None
     d = threads.Dispatch("contended")
     m.run_for(d, 10.0)
     b = d.buckets[(4096).bit_length()]
     assert b.choice == 2 and b.interval == threads.REPROBE_MAX_S
     m.parallel_s = lambda n: 0.015  # a second busy process: the barrier waits for a core
+    m.waiting = lambda n: 0.7 if n > 1 else 0.0
     m.run_for(d, threads.REPROBE_MAX_S + 0.1)
     assert b.choice == 1
     m.calls.clear()
-    m.run_for(d, 10.0)
+    m.run_for(d, 20.0)
     share = m.calls.count(2) / len(m.calls)
     assert share < 0.03, share  # serial, but for the short probes
-    m.parallel_s = lambda n: 0.010 / n
-    m.run_for(d, threads.REPROBE_MAX_S + 0.1)
+    m.parallel_s, m.waiting = (lambda n: 0.010 / n), (lambda n: 0.0)
+    m.run_for(d, threads.BACKOFF_MAX_S + threads.REPROBE_MAX_S + 0.1)
     assert b.choice == 2
+
+
+def test_a_parallel_build_that_takes_a_core_from_another_process_backs_off(monkeypatch):
+    """Beside another single-threaded process the parallel build wins its short probes (a
+    woken thread preempts the other process at once) but then its threads wait for the core
+    they share: the wait over the period after the probe sends it back to serial, and the
+    retries back off (doubling to BACKOFF_MAX_S), so the other process keeps its core."""
+    m = FakeMachine(monkeypatch)
+    m.parallel_s = lambda n: 0.006
+    m.waiting = lambda n: 0.6 if n > 1 else 0.0  # our worker and theirs share a core
+    d = threads.Dispatch("backoff")
+    m.run_for(d, 5.0)
+    m.calls.clear()
+    start = m.now
+    m.run_for(d, 120.0)
+    parallel_time = m.calls.count(2) * 0.006
+    assert parallel_time / (m.now - start) < 0.05, parallel_time
+    assert d.buckets[(4096).bit_length()].backoff == threads.BACKOFF_MAX_S
+
+
+def test_a_process_whose_serial_thread_waits_stays_serial_without_timing(monkeypatch):
+    """Cores overcommitted by others (our one thread waits for a CPU): serial, and the
+    parallel build is not even tried (a probe would only take more from the others)."""
+    m = FakeMachine(monkeypatch)
+    m.waiting = lambda n: 0.5 * n
+    m.parallel_s = lambda n: 0.004
+    d = threads.Dispatch("overcommitted")
+    m.run_for(d, 1.0)  # the first probe has no period before it to judge: timed, parallel
+    m.calls.clear()
+    m.run_for(d, 30.0)
+    assert m.calls.count(2) / len(m.calls) < 0.02
+    assert d.buckets[(4096).bit_length()].choice == 1
+
+
+def test_the_run_delay_of_this_process_can_be_read():
+    wait = threads._read_run_delay()
+    if Path("/proc/self/task").is_dir():
+        assert isinstance(wait, int) and wait >= 0
+    else:  # pragma: no cover
+        assert wait is None
 
 
 @pytest.mark.parametrize(
