@@ -168,6 +168,21 @@ class Trainer:
             return obs
         return OBS_TRANSFORMS[self.tc.observation](g, obs, self.env.config).astype(np.float32)
 
+    def rollout_bytes(self) -> int:
+        """About the bytes of an iteration's arrays: the rollout buffers of :meth:`collect`
+        and, about as much again, their tensors in :meth:`batch` (with MAPPO the global state
+        repeated per agent)."""
+        T, B = self.tc.rollout_steps, self.tc.n_envs
+        state_dim = self._state.shape[-1]
+        total = 2 * T * B * state_dim * 4
+        for g, lr in self.learners.items():
+            n = self.env.n_agents[g]
+            per_sample = 3 * lr.obs_dim * 4 + lr.act_dim * 4 + 8 + 2
+            total += 2 * T * B * n * per_sample
+            if lr.critic_net.central:
+                total += T * B * n * state_dim * 4
+        return int(total)
+
     def _redraw(self, old: Any) -> Any:
         """The environment of the next graph draw (same spaces, same timings)."""
         env = self._make_env(self.round)
@@ -507,32 +522,95 @@ class _Logger:
             self.tb.close()
 
 
+def load_checkpoint(resume: str | Path, tc: MarlConfig) -> dict[str, Any]:
+    """The checkpoint ``resume`` (``RUN/checkpoints/last.pt``), checked: a file that
+    ``torch.load(..., weights_only=True)`` reads (nothing in it is unpickled as code), with the
+    trainer's entries, written with ``tc``'s configuration but for the :data:`RESUMABLE`
+    fields. ValueError naming ``--resume`` and the reason."""
+    import torch
+
+    p = Path(resume)
+    where = f"--resume {str(p)!r}"
+    if p.is_dir() and (p / "checkpoints" / "last.pt").is_file():
+        raise ValueError(f"{where}: a run folder; resume from its {p / 'checkpoints' / 'last.pt'}")
+    if not p.is_file():
+        what = "not a file" if p.exists() else "no such file"
+        raise ValueError(f"{where}: {what} (a checkpoint is RUN/checkpoints/last.pt)")
+    try:
+        state = torch.load(str(p), map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... here
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+        raise ValueError(
+            f"{where}: not a training.marl checkpoint ({type(exc).__name__}: {first})"
+        ) from None
+    keys = ("frames", "iteration", "learners", "torch_rng", "config")
+    if not isinstance(state, dict) or any(k not in state for k in keys):
+        raise ValueError(f"{where}: not a training.marl checkpoint (no {', '.join(keys)})")
+    theirs, ours = state["config"], tc.to_dict()
+    if not isinstance(theirs, dict):
+        raise ValueError(f"{where}: not a training.marl checkpoint (its config is not a dict)")
+    fields = (set(theirs) | set(ours)) - RESUMABLE
+    changed = sorted(k for k in fields if theirs.get(k) != ours.get(k))
+    if changed:
+        raise ValueError(
+            f"{where}: the checkpoint was written with another configuration "
+            f"(fields {changed} differ; only {sorted(RESUMABLE)} may change)"
+        )
+    for k in ("frames", "iteration"):
+        v = state[k]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"{where}: its {k} must be an int >= 0, got {v!r}")
+    if not isinstance(state["learners"], dict) or set(state["learners"]) != set(tc.groups):
+        raise ValueError(f"{where}: not a checkpoint of the groups {list(tc.groups)}")
+    return state
+
+
+def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
+    """The trainer of a run, with every input checked before anything is written: the
+    checkpoint of ``resume`` (:func:`load_checkpoint`, restored into the trainer), the
+    environments (their state tables are checked against the memory available,
+    :func:`recon_env.memory.check_memory`) and an iteration's arrays
+    (:meth:`Trainer.rollout_bytes`). ValueError or MemoryError, naming the field."""
+    from recon_env.memory import MEMORY_LIMIT_ENV, available_memory
+
+    state = None if resume is None else load_checkpoint(resume, tc)
+    offset = 0 if state is None else int(state["iteration"])
+    trainer = Trainer(tc, seed_offset=offset)
+    need = trainer.rollout_bytes()
+    have, source = available_memory()
+    if have is not None and need > have:
+        raise MemoryError(
+            f"MarlConfig: an iteration of n_envs = {tc.n_envs} x rollout_steps = "
+            f"{tc.rollout_steps} needs about {need / 2**30:.3g} GiB, more than the "
+            f"{have / 2**30:.3g} GiB available ({source}); use fewer environments or steps, "
+            f"or set {MEMORY_LIMIT_ENV} (bytes; 0 disables this check)"
+        )
+    if state is not None:
+        try:
+            trainer.load_state_dict(state)
+        except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+            raise ValueError(f"--resume {str(resume)!r}: cannot be restored: {exc}") from None
+    return trainer
+
+
 def train(
-    tc: MarlConfig, out: str | Path, resume: str | Path | None = None, command: str | None = None
+    tc: MarlConfig,
+    out: str | Path,
+    resume: str | Path | None = None,
+    command: str | None = None,
+    prepared: Trainer | None = None,
 ) -> dict[str, Any]:
-    """Run (or continue) a training; returns ``train_info`` (also saved as JSON)."""
+    """Run (or continue) a training; returns ``train_info`` (also saved as JSON). Nothing is
+    written before the inputs are checked (:func:`prepare`; ``prepared``: its trainer, made
+    beforehand)."""
     import torch
 
     out = Path(out)
+    trainer = prepare(tc, resume) if prepared is None else prepared
     out.mkdir(parents=True, exist_ok=True)
     ckpt_dir = out / "checkpoints"
-    start_state = None
-    if resume is not None:
-        start_state = torch.load(str(resume), map_location="cpu", weights_only=True)
-        theirs, ours = dict(start_state.get("config") or {}), tc.to_dict()
-        fields = (set(theirs) | set(ours)) - RESUMABLE
-        changed = sorted(k for k in fields if theirs.get(k) != ours.get(k))
-        if changed:
-            raise ValueError(
-                f"--resume {resume}: the checkpoint was written with another configuration "
-                f"(fields {changed} differ; only {sorted(RESUMABLE)} may change)"
-            )
-    offset = 0 if start_state is None else int(start_state["iteration"])
-    trainer = Trainer(tc, seed_offset=offset)
-    if start_state is not None:
-        trainer.load_state_dict(start_state)
     start_frames = trainer.frames
-    tc.to_json(out / "config.json")
+    (out / "config.json").write_text(tc.to_text())
     (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
     log = _Logger(out, tc.tensorboard)
     per_frame = tc.agent_steps_per_frame()
@@ -689,25 +767,51 @@ def resolve_config(args: argparse.Namespace) -> MarlConfig:
     return MarlConfig.from_dict(base)
 
 
+def check_out(out: Path, resume: str | Path | None) -> None:
+    """``--out`` can receive a run: a folder (or nothing yet) that does not already hold a run,
+    unless the run continues (``--resume``; the rows are appended to its CSV files)."""
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {str(out)!r}: exists and is not a folder")
+    if resume is None and (out / "config.json").exists():
+        raise ValueError(
+            f"--out {str(out)!r}: already holds a run (config.json); choose another folder, or "
+            f"continue it with --resume {out / 'checkpoints' / 'last.pt'}"
+        )
+
+
+def figure(value: Any) -> str:
+    """A printed figure: a float to 4 significant digits (in full from 10^4 on: 12346, not
+    1.235e+04), an int as it is, n/a for None."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, float):
+        return f"{value:.0f}" if 1e4 <= abs(value) < 1e15 else f"{value:.4g}"
+    return str(value)
+
+
 def main(argv: list[str] | None = None) -> int:
     rest = sys.argv[1:] if argv is None else list(argv)
     if rest[:1] == ["ship"]:  # python -m training.marl ship RUN --group G --name NAME
         return ship_main(rest[1:])
     args = parse_args(argv)
-    try:
+    try:  # every input checked before the run folder is made
         tc = resolve_config(args)
-    except ValueError as exc:
-        raise SystemExit(str(exc)) from None
-    out = Path(args.out) if args.out else Path("runs") / tc.run_name()
-    command = " ".join(["python", "-m", "training.marl", *(sys.argv[1:] if argv is None else argv)])
-    info = train(tc, out, args.resume, command=command)
+        out = Path(args.out) if args.out else Path("runs") / tc.run_name()
+        check_out(out, args.resume)
+        trainer = prepare(tc, args.resume)
+    except (ValueError, MemoryError) as exc:
+        print(f"python -m training.marl: error: {exc}", file=sys.stderr)
+        return 2
+    command = " ".join(["python", "-m", "training.marl", *rest])
+    info = train(tc, out, args.resume, command=command, prepared=trainer)
     ev = json.loads((out / "evaluation.json").read_text())
     print(
-        f"{info['run_name']}: {info['agent_steps']} agent-steps in {info['wall_time_s']} s "
-        f"({info['agent_steps_per_s']} /s); policies in {out}/policy_*"
+        f"{info['run_name']}: {info['agent_steps']} agent-steps in "
+        f"{figure(info['wall_time_s'])} s ({figure(info['agent_steps_per_s'])} /s); "
+        f"policies in {out}/policy_*"
     )
     for key, value in ev["learned"].items():
-        print(f"  {key}: learned {value} / analytic {ev['analytic'][key]}")
+        print(f"  {key}: learned {figure(value)} / analytic {figure(ev['analytic'][key])}")
     return 0
 
 
@@ -721,7 +825,9 @@ __all__ = [
     "MarlConfig",
     "Trainer",
     "evaluate",
+    "load_checkpoint",
     "mean_metrics",
+    "prepare",
     "random_batch",
     "set_threads",
     "ship",

@@ -3,17 +3,17 @@ and the thread settings of a run."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from recon_env.config import ReconConfig
-from recon_env.hooks import GROUPS
-from training.config import JsonConfig
+from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
+from training.config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
 OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
 EVAL_SEEDS = tuple(range(1000, 1020))
+LOG_STD_LIMIT = 20.0  # |log_std_init|: exp(20) is already an action std of 5e8 bounds
 #: fields a resumed run may change (the budget, evaluation and logging)
 RESUMABLE = frozenset(
     {"total_frames", "eval_every", "checkpoint_every", "stop_at_on_orbit", "tensorboard"}
@@ -105,39 +105,39 @@ class MarlConfig(JsonConfig):
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
+        self._check_scalars()  # bool, int, float and str fields hold one (training.config)
         fail = self._fail
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}, got {self.algo!r}")
-        groups = (self.groups,) if isinstance(self.groups, str) else tuple(self.groups)
-        if not groups or any(g not in GROUPS for g in groups) or len(set(groups)) != len(groups):
+        groups = (self.groups,) if isinstance(self.groups, str) else self.groups
+        groups = tuple(groups) if isinstance(groups, list | tuple) else (groups,)
+        if (
+            not groups
+            or any(not isinstance(g, str) or g not in GROUPS for g in groups)
+            or len(set(groups)) != len(groups)
+        ):
             fail("groups", f"one or both of {GROUPS}, without repeats, got {self.groups!r}")
         object.__setattr__(self, "groups", tuple(g for g in GROUPS if g in groups))
-        self._check_ints(
-            ("total_frames", "n_envs", "rollout_steps", "torch_threads", "n_epochs"), 1
-        )
-        nt = self.numba_threads
-        if nt is not None and (isinstance(nt, bool) or not isinstance(nt, int) or nt < 1):
-            fail("numba_threads", f"None or an int >= 1, got {nt!r}")
+        self._check_ints(("total_frames", "n_envs", "rollout_steps", "n_epochs"), 1)
         self._check_ints(("minibatch_size",), 1)
-        self._check_ints(("seed", "eval_every", "checkpoint_every"), 0)
-        for name, lo, hi in (
-            ("gamma", 0.0, 1.0),
-            ("gae_lambda", 0.0, 1.0),
-            ("clip_epsilon", 0.0, 1.0),
-        ):
+        self._check_ints(("torch_threads",), 1, MAX_THREADS)
+        if self.numba_threads is not None:
+            self._check_ints(("numba_threads",), 1, MAX_THREADS)
+        self._check_ints(("seed",), 0, MAX_SEED)
+        self._check_ints(("eval_every", "checkpoint_every"), 0)
+        for name in ("gamma", "gae_lambda", "clip_epsilon"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and lo < v <= hi):
-                fail(name, f"must be in ({lo}, {hi}], got {v!r}")
+            if not 0.0 < v <= 1.0:
+                fail(name, f"must be in (0, 1], got {v!r}")
         for name in ("learning_rate", "clip_obs"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-                fail(name, f"must be a finite number > 0, got {v!r}")
+            if getattr(self, name) <= 0:
+                fail(name, f"must be a finite number > 0, got {getattr(self, name)!r}")
         for name in ("ent_coef", "vf_coef", "max_grad_norm"):
-            v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v >= 0):
-                fail(name, f"must be a finite number >= 0, got {v!r}")
-        if not math.isfinite(self.log_std_init):
-            fail("log_std_init", f"must be finite, got {self.log_std_init!r}")
+            if getattr(self, name) < 0:
+                fail(name, f"must be a finite number >= 0, got {getattr(self, name)!r}")
+        if not -LOG_STD_LIMIT <= self.log_std_init <= LOG_STD_LIMIT:
+            fail("log_std_init", f"must be in [-{LOG_STD_LIMIT}, {LOG_STD_LIMIT}], got "
+                 f"{self.log_std_init!r}")  # fmt: skip
         if self.activation not in ("tanh", "relu"):
             fail("activation", f"tanh or relu, got {self.activation!r}")
         if self.observation not in OBSERVATIONS:
@@ -150,43 +150,29 @@ class MarlConfig(JsonConfig):
             fail("stop_at_on_orbit", f"None or in (0, 1], got {self.stop_at_on_orbit!r}")
         if self.stop_at_on_orbit is not None and "uav" not in self.groups:
             fail("stop_at_on_orbit", "needs the UAVs among the learning groups")
-        if self.eval_steps is not None and (
-            isinstance(self.eval_steps, bool)
-            or not isinstance(self.eval_steps, int)
-            or self.eval_steps < 1
-        ):
+        if self.eval_steps is not None and self.eval_steps < 1:
             fail("eval_steps", f"None or an int >= 1, got {self.eval_steps!r}")
-        hidden = tuple(self.hidden) if isinstance(self.hidden, list | tuple) else (self.hidden,)
-        if not hidden or any(
-            isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in hidden
-        ):
-            fail("hidden", f"a list of layer widths >= 1, got {self.hidden!r}")
-        object.__setattr__(self, "hidden", hidden)
-        seeds = tuple(self.eval_seeds) if isinstance(self.eval_seeds, list | tuple) else ()
-        if not seeds or any(isinstance(s, bool) or not isinstance(s, int) or s < 0 for s in seeds):
-            fail("eval_seeds", f"a non-empty list of seeds >= 0, got {self.eval_seeds!r}")
-        object.__setattr__(self, "eval_seeds", seeds)
+        object.__setattr__(self, "hidden", self._check_widths("hidden"))
+        object.__setattr__(self, "eval_seeds", self._check_seeds("eval_seeds"))
         res = self.residual
         if isinstance(res, bool):
             res = groups if res else ()
         elif isinstance(res, str):
             res = (res,)
-        if not isinstance(res, list | tuple) or any(g not in self.groups for g in res):
+        if not isinstance(res, list | tuple) or any(
+            not isinstance(g, str) or g not in self.groups for g in res
+        ):
             fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
         object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
         if self.residual_mode not in ("add", "gain"):
             fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
-        for name in (
-            "env_overrides",
-            "eval_overrides",
-            "reward_weights",
-            "ugv_reward_weights",
-            "residual_scale",
-        ):
+        for name in ("env_overrides", "eval_overrides", "residual_scale"):
             v = getattr(self, name)
             if not isinstance(v, dict):
                 fail(name, f"must be a JSON object, got {type(v).__name__}")
             object.__setattr__(self, name, dict(v))
+        self._check_weights("reward_weights", self.uav_reward_class())
+        self._check_weights("ugv_reward_weights", UGVFlockReward)
         if self.conditions is not None:
             from recon_env.conditions import as_distribution
 
@@ -204,14 +190,19 @@ class MarlConfig(JsonConfig):
                      "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
             object.__setattr__(self, "conditions", dict(self.conditions))
         for g, v in self.residual_scale.items():
-            if g not in GROUPS or not (isinstance(v, int | float) and 0 < v <= 2):
+            if (
+                g not in GROUPS
+                or isinstance(v, bool)
+                or not (isinstance(v, int | float) and 0 < v <= 2)
+            ):
                 fail("residual_scale", f"{{group: a number in (0, 2]}}, got {g!r}: {v!r}")
         try:
             self.env_config()
             self.eval_config()
             self.reward_fn()
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"MarlConfig: {exc}") from exc
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ValueError(f"MarlConfig: {exc}") from None
+        self._check_json()
 
     # ------------------------------------------------------------------ derived
     def env_config(self) -> ReconConfig:
@@ -249,16 +240,19 @@ class MarlConfig(JsonConfig):
         """The ReconConfig evaluated on (the paper preset with ``eval_overrides``)."""
         return ReconConfig.paper(**_config_fields(self.eval_overrides))
 
-    def reward_fn(self) -> Any:
-        """The reward hook: the team reward, with the shaped UAV term for ``uav_shaped``."""
-        from recon_env.hooks import TeamReward, UAVOrbitReward, UGVFlockReward
+    def uav_reward_class(self) -> type:
+        """The class of the UAV reward term (``reward``; ``reward_weights`` are its fields)."""
         from training.rewards import ShapedUAVReward
 
+        return ShapedUAVReward if self.reward == "uav_shaped" else UAVOrbitReward
+
+    def reward_fn(self) -> Any:
+        """The reward hook: the team reward, with the shaped UAV term for ``uav_shaped``."""
+        from recon_env.hooks import TeamReward
+
         parts: dict[str, Any] = {}
-        if self.reward == "uav_shaped":
-            parts["uav"] = ShapedUAVReward(**self.reward_weights)
-        elif self.reward_weights:
-            parts["uav"] = UAVOrbitReward(**self.reward_weights)
+        if self.reward == "uav_shaped" or self.reward_weights:
+            parts["uav"] = self.uav_reward_class()(**self.reward_weights)
         if self.ugv_reward_weights:
             parts["ugv"] = UGVFlockReward(**self.ugv_reward_weights)
         return TeamReward(**parts)
