@@ -386,7 +386,18 @@ def time_to_orbit(folder: Path) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- main
-def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
+def rllib_skip_reason(quick: bool, no_rllib: bool) -> str | None:
+    """Why RLlib is not measured (None: it is)."""
+    if no_rllib:
+        return "skipped with --no-rllib"
+    if quick:
+        return "not in --quick (Ray start-up); run without --quick"
+    return None
+
+
+def run(
+    quick: bool, with_rllib: bool, with_orbit: bool, rllib_skipped: str | None = None
+) -> dict[str, Any]:
     tc = base_config(quick)
     iterations = 1 if quick else 5
     result: dict[str, Any] = dict.fromkeys(KEYS)
@@ -426,7 +437,8 @@ def run(quick: bool, with_rllib: bool, with_orbit: bool) -> dict[str, Any]:
         if with_rllib:
             runs["rllib"] = lambda: measure_rllib(iterations, tmp_path / "rllib")
         else:
-            result["skipped"]["rllib"] = "not in --quick (Ray start-up); run without --quick"
+            # the caller's reason, else: --quick leaves it out, or it was asked to
+            result["skipped"]["rllib"] = rllib_skipped or rllib_skip_reason(quick, not quick)
         for name, fn in runs.items():
             try:
                 out = fn()
@@ -457,8 +469,9 @@ def main(argv: list[str] | None = None) -> int:
         "--time-to-orbit", action="store_true", help="also train the fast UAV run to on-orbit"
     )
     args = p.parse_args(argv)
+    skipped = rllib_skip_reason(args.quick, args.no_rllib)
     result = run(
-        args.quick, with_rllib=not (args.quick or args.no_rllib), with_orbit=args.time_to_orbit
+        args.quick, with_rllib=skipped is None, with_orbit=args.time_to_orbit, rllib_skipped=skipped
     )
     text = json.dumps(result, indent=2)
     print(text)

@@ -14,6 +14,7 @@ itself (:func:`recon_env.simulate_batch`).
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -141,6 +142,29 @@ def format_table(
     return "\n".join(lines)
 
 
+def parse_seed_list(text: str, what: str = "--seeds") -> list[int]:
+    """``A-B`` (inclusive, A <= B) or ``a,b,c`` (a single number is that one seed) as a list of
+    seeds in [0, :data:`training.config.MAX_SEED`], at most the benchmark's ``MAX_SEEDS``
+    (the parser of ``recon-env benchmark --seeds``); ValueError naming ``what``."""
+    from recon_env.benchmark.cli import parse_seeds
+    from recon_env.benchmark.run import MAX_SEEDS
+    from training.config import MAX_SEED
+
+    text = str(text).strip()
+    try:
+        seeds = parse_seeds(text + "," if text.isdigit() else text)
+    except ValueError:
+        raise ValueError(
+            f"{what} {text!r}: A-B (A <= B) or a,b,c, at most {MAX_SEEDS} seeds"
+        ) from None
+    bad = [s for s in seeds if not 0 <= s <= MAX_SEED]
+    if bad:
+        raise ValueError(f"{what} {text!r}: seeds are in [0, {MAX_SEED}], got {bad[0]}")
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{what} {text!r}: a seed is repeated")
+    return seeds
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m training.evaluate POLICY_DIR [--seeds 1000-1019]``: the comparison table."""
     import argparse
@@ -153,12 +177,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--seeds", default="1000-1019", help="A-B (inclusive) or a,b,c")
     p.add_argument("--steps", type=int, default=None)
     args = p.parse_args(argv)
-    if "-" in args.seeds:
-        lo, hi = (int(x) for x in args.seeds.split("-"))
-        seeds = list(range(lo, hi + 1))
-    else:
-        seeds = [int(x) for x in args.seeds.split(",")]
-    tc = TrainConfig.from_json(f"{args.policy}/config.json")
+    try:
+        seeds = parse_seed_list(args.seeds)
+        tc = TrainConfig.from_json(f"{args.policy}/config.json")
+    except ValueError as exc:
+        print(f"python -m training.evaluate: error: {exc}", file=sys.stderr)
+        return 2
     cfg = tc.eval_config()
     policy = LearnedPolicy.load(args.policy, cfg, normalize_actions=True)
     learned = evaluate_policy_on_seeds(policy, tc.group, seeds, cfg, steps=args.steps)
@@ -178,5 +202,6 @@ __all__ = [
     "evaluate_policy_on_seeds",
     "format_table",
     "main",
+    "parse_seed_list",
     "rollouts_on_seeds",
 ]

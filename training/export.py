@@ -30,7 +30,7 @@ from recon_env.policy_file import MLPPolicy, load_policy, save_policy
 from recon_env.sb3_run import actor_layers, obs_norm_of, sb3_policy_fields, vecnormalize_to_json
 from recon_env.versions import versions
 from training.config import TrainConfig
-from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
+from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table, parse_seed_list
 
 EXPORT_SEEDS = tuple(range(1000, 1020))
 COPIED = ("config.json", "versions.json")
@@ -109,10 +109,15 @@ def save_run_policy(model: Any, venv: Any, tc: TrainConfig, out: Path, **record:
 
 # ---------------------------------------------------------------------- from a saved run
 def export_run(run: str | Path, dest: str | Path, *, trust_pickle: bool = False) -> Path:
-    """Write the policy folder of the run at ``run`` to ``dest`` (see the module doc)."""
+    """Write the policy folder of the run at ``run`` to ``dest`` (see the module doc). Every
+    input is read and checked before anything is written (ValueError naming the file)."""
     run, dest = Path(run), Path(dest)
-    fields = sb3_policy_fields(run, trust_pickle=trust_pickle)
+    if not run.is_dir():
+        raise ValueError(f"run {str(run)!r}: not a folder (a training.train run folder)")
+    if dest.exists() and not dest.is_dir():
+        raise ValueError(f"--out {str(dest)!r}: exists and is not a folder")
     tc = TrainConfig.from_json(run / "config.json")
+    fields = sb3_policy_fields(run, trust_pickle=trust_pickle)
     fields["training"] = training_record(
         run,
         tc,
@@ -156,16 +161,6 @@ def evaluate_export(
     return result
 
 
-def _seeds(text: str) -> list[int]:
-    try:
-        if "-" in text:
-            lo, hi = (int(x) for x in text.split("-"))
-            return list(range(lo, hi + 1))
-        return [int(x) for x in text.split(",")]
-    except ValueError:
-        raise SystemExit(f"--seeds: A-B or a,b,c, got {text!r}") from None
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m training.export", description=__doc__.split("\n")[0]
@@ -180,14 +175,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--evaluate", action="store_true", help="write evaluation.json/.md in --out")
     p.add_argument("--seeds", default="1000-1019", help="evaluation seeds: A-B or a,b,c")
     args = p.parse_args(argv)
-    try:
+    try:  # every option checked before the export is written
+        seeds = parse_seed_list(args.seeds) if args.evaluate else None
         dest = export_run(args.run, args.out, trust_pickle=args.trust_pickle)
-    except ValueError as exc:
+    except (ValueError, OSError) as exc:
         print(f"python -m training.export: error: {exc}", file=sys.stderr)
         return 2
     print(f"wrote {dest / 'policy.json'} and {dest / 'weights.safetensors'}")
-    if args.evaluate:
-        res = evaluate_export(dest, seeds=_seeds(args.seeds))
+    if seeds is not None:
+        res = evaluate_export(dest, seeds=seeds)
         group = TrainConfig.from_json(dest / "config.json").group
         print(format_table(res["learned"], res["analytic"], group))
     return 0

@@ -336,7 +336,11 @@ def export(run: Path, dest: Path, info: dict[str, Any], seeds=EXPORT_SEEDS) -> d
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
-    tc = resolve_config(args)
+    try:
+        tc = resolve_config(args)
+    except ValueError as exc:
+        print(f"python -m training.train: error: {exc}", file=sys.stderr)
+        return 2
     out = Path(args.out) if args.out else Path("runs") / tc.run_name()
     info = train(tc, out, args.resume, trust_pickle=args.trust_pickle)
     print(
