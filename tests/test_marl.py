@@ -171,8 +171,8 @@ def test_command_line(tmp_path, capsys):
     assert main(["--algo", "ippo", "--groups", "uav", "--config", str(cfg), "--out", str(out)]) == 0
     assert json.loads((out / "config.json").read_text())["algo"] == "ippo"
     assert "agent-steps" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="groups"):
-        main(["--groups", "tank", "--config", str(cfg), "--out", str(out)])
+    assert main(["--groups", "tank", "--config", str(cfg), "--out", str(tmp_path / "r2")]) == 2
+    assert "groups" in capsys.readouterr().err and not (tmp_path / "r2").exists()
 
 
 def test_training_throughput_quick(tmp_path):

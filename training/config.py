@@ -197,6 +197,15 @@ class JsonConfig:
             except (TypeError, ValueError) as exc:
                 self._fail(f.name, f"must be plain JSON (finite numbers): {exc}")
 
+    def _check_derived(self, **makers: Any) -> None:
+        """Build what each field makes (``field=callable``: its ReconConfig, its reward), the
+        failure a ValueError naming the field (``Class.field: ReconConfig.x: reason``)."""
+        for name, make in makers.items():
+            try:
+                make()
+            except (TypeError, ValueError, OverflowError) as exc:
+                self._fail(name, str(exc))
+
     def _check_ints(self, names: tuple[str, ...], minimum: int, maximum: int = MAX_INT) -> None:
         """:meth:`_fail` for the first field of ``names`` that is not an int in
         [``minimum``, ``maximum``] (a bool is not one)."""
@@ -385,12 +394,8 @@ class TrainConfig(JsonConfig):
                 fail(name, f"must be a JSON object, got {type(v).__name__}")
             object.__setattr__(self, name, dict(v))
         self._check_weights("reward_weights", self.reward_class())
-        try:
-            self.env_config()  # validates the overrides
-            self.eval_config()
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(f"TrainConfig: {exc}") from None
         self._check_json()
+        self._check_derived(env_overrides=self.env_config, eval_overrides=self.eval_config)
 
     # ------------------------------------------------------------------ derived
     def env_config(self) -> ReconConfig:

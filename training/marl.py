@@ -539,9 +539,9 @@ def load_checkpoint(resume: str | Path, tc: MarlConfig) -> dict[str, Any]:
     try:
         state = torch.load(str(p), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... here
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
         raise ValueError(
-            f"{where}: not a training.marl checkpoint ({type(exc).__name__}: {first})"
+            f"{where}: not a training.marl checkpoint (torch.load(weights_only=True) failed: "
+            f"{type(exc).__name__})"
         ) from None
     keys = ("frames", "iteration", "learners", "torch_rng", "config")
     if not isinstance(state, dict) or any(k not in state for k in keys):

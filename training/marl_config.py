@@ -173,6 +173,7 @@ class MarlConfig(JsonConfig):
             object.__setattr__(self, name, dict(v))
         self._check_weights("reward_weights", self.uav_reward_class())
         self._check_weights("ugv_reward_weights", UGVFlockReward)
+        self._check_json()
         if self.conditions is not None:
             from recon_env.conditions import as_distribution
 
@@ -196,13 +197,9 @@ class MarlConfig(JsonConfig):
                 or not (isinstance(v, int | float) and 0 < v <= 2)
             ):
                 fail("residual_scale", f"{{group: a number in (0, 2]}}, got {g!r}: {v!r}")
-        try:
-            self.env_config()
-            self.eval_config()
-            self.reward_fn()
-        except (TypeError, ValueError, OverflowError) as exc:
-            raise ValueError(f"MarlConfig: {exc}") from None
-        self._check_json()
+        self._check_derived(
+            env_overrides=self.env_config, eval_overrides=self.eval_config, reward=self.reward_fn
+        )
 
     # ------------------------------------------------------------------ derived
     def env_config(self) -> ReconConfig:
