@@ -416,7 +416,7 @@ def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
     # --evaluate with bad seeds: refused before the export is written
     for seeds in ("5-1", "1000-", "-1,3", "7,7", str(MAX_SEED + 1)):
         out = tmp_path / f"out_seeds_{abs(hash(seeds))}"
-        args = ["--out", str(out), "--evaluate", "--seeds", seeds]
+        args = ["--out", str(out), "--evaluate", f"--seeds={seeds}"]
         proc = run_cli("training.export", str(sb3_run), *args)
         assert_usage_error(proc, "--seeds")
         assert not out.exists()

@@ -80,6 +80,7 @@ import json
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -537,7 +538,9 @@ def load_checkpoint(resume: str | Path, tc: MarlConfig) -> dict[str, Any]:
         what = "not a file" if p.exists() else "no such file"
         raise ValueError(f"{where}: {what} (a checkpoint is RUN/checkpoints/last.pt)")
     try:
-        state = torch.load(str(p), map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's warnings about a foreign file's pickle
+            warnings.simplefilter("ignore")
+            state = torch.load(str(p), map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises UnpicklingError, RuntimeError, EOFError, ... here
         raise ValueError(
             f"{where}: not a training.marl checkpoint (torch.load(weights_only=True) failed: "
