@@ -252,8 +252,8 @@ def test_ship_refuses_to_replace_what_is_not_a_policy(uav_run, root):
             ship(uav_run, "uav", name, root=root)
     assert snapshot(root) == before
     with pytest.raises(ValueError, match="not a folder"):
-        ship(uav_run, "uav", "x", root=root / "missing")
-    assert not (root / "missing").exists()
+        ship(uav_run, "uav", "x", root=root / "file")
+    assert snapshot(root) == before
 
 
 # ---------------------------------------------------------------------- the swap

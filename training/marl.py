@@ -3,7 +3,7 @@
     python -m training.marl --algo mappo --groups uav \
         --config training/configs/uav_mappo_fast.json --out runs/uav_mappo \
         [--resume runs/uav_mappo/checkpoints/last.pt] [--set field=value ...]
-    python -m training.marl ship RUN --group ugv --name NAME [--command "..."]
+    python -m training.marl ship RUN --group ugv --name NAME [--command "..."] [--root DIR]
 
 (the second copies a run's policy to ``baselines/pretrained/NAME/`` with its evaluation, see
 :func:`ship`.)
@@ -15,7 +15,10 @@ One file in the spirit of cleanrl and TorchRL's multi-agent PPO tutorial. Preced
 ``checkpoints/last.pt`` (resume with ``--resume``), ``policy_{group}/`` (each group's actor in
 the project's policy format, :func:`recon_env.policy_file.save_policy`: it loads with
 ``load_policy`` as a ``predict(obs)`` policy, e.g. ``recon-env benchmark --policies
-PATH/policy_uav``), ``evaluation.json`` and ``train_info.json``.
+PATH/policy_uav``), ``evaluation.json`` and ``train_info.json``. Every input (the
+configuration, the checkpoint, the memory a run needs) is checked before ``--out`` is created;
+a bad one is one line on stderr and exit status 2. ``--out`` must not hold a run already
+(continue it with ``--resume``).
 
 The algorithm
 -------------

@@ -139,7 +139,7 @@ def ship(
     run, root = Path(run), Path(root)
     if not run.is_dir():
         raise ValueError(f"run {str(run)!r}: not a folder (a training.marl run folder)")
-    if not root.is_dir():
+    if root.exists() and not root.is_dir():
         raise ValueError(f"{root}: not a folder (the shipped policies' folder)")
     dest = root / name
     if (dest.exists() or dest.is_symlink()) and not (dest / POLICY_JSON).is_file():
@@ -194,6 +194,7 @@ def ship(
     }
     if command:
         texts[POLICY_JSON] = json.dumps(meta, indent=2, allow_nan=False) + "\n"
+    root.mkdir(parents=True, exist_ok=True)
     tmp = root / f".{name}.{uuid.uuid4().hex[:12]}.tmp"
     tmp.mkdir()
     try:
