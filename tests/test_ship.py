@@ -253,6 +253,8 @@ def test_ship_refuses_to_replace_what_is_not_a_policy(uav_run, root):
     assert snapshot(root) == before
     with pytest.raises(ValueError, match="not a folder"):
         ship(uav_run, "uav", "x", root=root / "file")
+    assert ship_main([str(uav_run), "--group", "uav", "--name", "x", "--root="]) == 2
+    assert not (Path.cwd() / "x").exists()
     assert snapshot(root) == before
 
 

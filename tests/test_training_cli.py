@@ -253,6 +253,7 @@ MARL_CASES = {
     "resume a fake pickle": (["--resume", "{d}/fake.pt"], ["--resume", "not a training.marl"]),
     "resume a folder": (["--resume", "{d}/folder"], ["--resume", "not a file"]),
     "resume nothing": (["--resume", "{d}/none.pt"], ["--resume", "no such file"]),
+    "empty --out": (["--out="], ["--out ''"]),
 }
 
 
@@ -263,9 +264,11 @@ def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
     args = [a.format(d=bad_inputs) for a in args]
     if "--config" not in args:
         args = ["--config", str(bad_inputs / "tiny.json"), *args]
-    proc = run_cli("training.marl", *args, "--out", str(out))
+    if not any(a.startswith("--out") for a in args):
+        args += ["--out", str(out)]
+    proc = run_cli("training.marl", *args)
     assert_usage_error(proc, *words)
-    assert not out.exists()
+    assert not out.exists() and not (ROOT / "runs" / "uav_mappo_seed0" / "config.json").exists()
 
 
 @pytest.mark.parametrize(
@@ -399,6 +402,10 @@ def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
         proc = run_cli("training.export", str(sb3_run), "--out", str(out))
         assert_usage_error(proc, "--out", "not a folder")
         assert target.read_text() == "mine\n"
+    # --out '' (the working directory): refused
+    proc = run_cli("training.export", str(sb3_run), "--out=")
+    assert_usage_error(proc, "--out ''")
+    assert not (ROOT / "policy.json").exists()
     # a string gamma in the run's config (and a variant: a string boolean)
     strings = (("gamma", {"gamma": "0.99"}), ("normalize_obs", {"normalize_obs": "false"}))
     for name, change in strings:

@@ -111,6 +111,8 @@ def save_run_policy(model: Any, venv: Any, tc: TrainConfig, out: Path, **record:
 def export_run(run: str | Path, dest: str | Path, *, trust_pickle: bool = False) -> Path:
     """Write the policy folder of the run at ``run`` to ``dest`` (see the module doc). Every
     input is read and checked before anything is written (ValueError naming the file)."""
+    if not str(dest).strip():
+        raise ValueError(f"--out {str(dest)!r}: the policy folder to write")
     run, dest = Path(run), Path(dest)
     if not run.is_dir():
         raise ValueError(f"run {str(run)!r}: not a folder (a training.train run folder)")

@@ -802,7 +802,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     try:  # every input checked before the run folder is made
         tc = resolve_config(args)
-        out = Path(args.out) if args.out else Path("runs") / tc.run_name()
+        if args.out is not None and not args.out.strip():
+            raise ValueError(f"--out {args.out!r}: the run folder to write")
+        out = Path("runs") / tc.run_name() if args.out is None else Path(args.out)
         check_out(out, args.resume)
         trainer = prepare(tc, args.resume)
     except (ValueError, MemoryError) as exc:

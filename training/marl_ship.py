@@ -112,7 +112,7 @@ def ship(
     run: str | Path,
     group: str,
     name: str,
-    root: Path = PRETRAINED,
+    root: str | Path = PRETRAINED,
     command: str | None = None,
 ) -> Path:
     """Ship the run's ``policy_<group>`` as ``baselines/pretrained/<name>/``: the policy folder,
@@ -136,6 +136,8 @@ def ship(
     name = check_name(name)
     if group not in SHIP_COLUMNS:
         raise ValueError(f"--group {group!r}: one of {sorted(SHIP_COLUMNS)}")
+    if not str(root).strip():
+        raise ValueError(f"--root {str(root)!r}: the folder of shipped policies")
     run, root = Path(run), Path(root)
     if not run.is_dir():
         raise ValueError(f"run {str(run)!r}: not a folder (a training.marl run folder)")
@@ -283,7 +285,7 @@ def ship_main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     try:
-        dest = ship(args.run, args.group, args.name, root=Path(args.root), command=args.command)
+        dest = ship(args.run, args.group, args.name, root=args.root, command=args.command)
     except (ValueError, OSError) as exc:
         print(f"python -m training.marl ship: error: {exc}", file=sys.stderr)
         return 2
