@@ -180,7 +180,7 @@ class Trainer:
         state_dim = self._state.shape[-1]
         total = 2 * T * B * state_dim * 4
         for g, lr in self.learners.items():
-            n = self.env.n_agents[g]
+            n = len(self.env.group_map[g])
             per_sample = 3 * lr.obs_dim * 4 + lr.act_dim * 4 + 8 + 2
             total += 2 * T * B * n * per_sample
             if lr.critic_net.central:
