@@ -129,7 +129,7 @@ def ship(
     replaces kept until then: a failure leaves ``root`` as it was. ValueError naming the file
     or the option."""
     from recon_env.metrics import json_safe
-    from recon_env.policy_file import POLICY_JSON, WEIGHTS, load_policy
+    from recon_env.policy_file import POLICY_JSON, WEIGHTS, load_policy, read_policy_json
     from training.evaluate import GROUP_METRICS
     from training.marl_config import MarlConfig
 
@@ -169,7 +169,7 @@ def ship(
     if isinstance(wall, bool) or not isinstance(wall, int | float) or not math.isfinite(wall):
         raise ValueError(f"{run / 'train_info.json'}: wall_time_s must be a number, got {wall!r}")
     frames, rows = _final_rows(run, group)
-    meta = dict(policy.metadata)
+    meta = read_policy_json(src)  # the file's own JSON (rewritten with --command)
     training = meta.get("training") if isinstance(meta.get("training"), dict) else {}
     if command:
         training = {**training, "run_command": training.get("command"), "command": command}
