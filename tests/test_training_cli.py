@@ -200,7 +200,10 @@ def test_read_json_names_the_file_and_the_reason(tmp_path):
     (tmp_path / "list.json").write_text("[1, 2]")
     (tmp_path / "bad.json").write_text("{nope")
     (tmp_path / "ok.json").write_text(deep_object(MAX_JSON_DEPTH))
+    with open(tmp_path / "huge.json", "wb") as fh:  # sparse: refused by its size, unread
+        fh.truncate(1 << 30)
     cases = {
+        "huge.json": "more than a configuration file holds",
         "missing.json": "no such file",
         ".": "not a file",
         "deep.json": "nested deeper",
