@@ -635,3 +635,13 @@ class ReconConfig:
         if self.graph == "matrix":
             return np.asarray(self.adjacency, dtype=bool)
         raise ValueError('graph="knearest" is built from the initial positions at reset')
+
+
+def ugv_slots(config: ReconConfig) -> int:
+    """S, the neighbour slots per UGV: the largest degree of a graph fixed by the
+    configuration, N - 1 for ``graph="knearest"`` (whose degrees depend on the draw)."""
+    if config.graph in ("knearest", "complete"):
+        return config.n_ugv - 1
+    if config.graph == "ring":
+        return min(2, config.n_ugv - 1)  # N = 2: the single edge
+    return int(config.static_adjacency().sum(axis=1).max(initial=0))

@@ -46,8 +46,7 @@ import numpy as np
 from recon_env import graph as _graph
 from recon_env import kernels as kn
 from recon_env.conditions import check_env_config
-from recon_env.config import MAX_ACTUATION_LATENCY, ReconConfig
-from recon_env.graph import ugv_slots
+from recon_env.config import MAX_ACTUATION_LATENCY, ReconConfig, ugv_slots
 from recon_env.memory import check_memory
 
 _MAX_REDRAWS = 100_000

@@ -6,12 +6,7 @@ positions are batched over a leading environment axis.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
-
-if TYPE_CHECKING:
-    from recon_env.config import ReconConfig
 
 
 def complete(n: int) -> np.ndarray:
@@ -62,13 +57,3 @@ def is_connected(adj: np.ndarray) -> bool | np.ndarray:
         steps *= 2
     out = np.all(reach[:, 0, :] > 0, axis=-1)
     return bool(out[0]) if single else out
-
-
-def ugv_slots(config: ReconConfig) -> int:
-    """S, the neighbour slots per UGV: the largest degree of a graph fixed by the
-    configuration, N - 1 for ``graph="knearest"`` (whose degrees depend on the draw)."""
-    if config.graph in ("knearest", "complete"):
-        return config.n_ugv - 1
-    if config.graph == "ring":
-        return min(2, config.n_ugv - 1)  # N = 2: the single edge
-    return int(config.static_adjacency().sum(axis=1).max(initial=0))

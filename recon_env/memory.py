@@ -12,8 +12,7 @@ from __future__ import annotations
 import math
 import os
 
-from recon_env.config import ReconConfig
-from recon_env.graph import ugv_slots
+from recon_env.config import ReconConfig, ugv_slots
 from recon_env.threads import EnvVarError, check_environment, env_error
 
 MEMORY_LIMIT_ENV = "RECON_ENV_MEMORY_LIMIT"

@@ -11,7 +11,7 @@ them on exactly these arrays, so a policy sees nothing the analytic controller d
 UGV i (S neighbour slots: slot q holds the q-th neighbour of i in the graph A, neighbours in
 increasing index order; S is the largest degree of the graph, so N - 1 slots holding the other
 UGVs in index order on the complete graph, 2 on a ring, and N - 1 for ``graph="knearest"``,
-whose degrees depend on the draw; see :func:`recon_env.graph.ugv_slots`):
+whose degrees depend on the draw; see :func:`recon_env.config.ugv_slots`):
 
 =============  =========  ======================================================  =======
 name           shape      meaning                                                 unit

@@ -12,6 +12,7 @@ from recon_env.benchmark.errors import BenchmarkError
 from recon_env.benchmark.run import GROUP_CHOICES, check_seed_count, run_benchmark
 from recon_env.benchmark.scenarios import SCENARIOS
 from recon_env.overrides import UsageError, check_output_dir, int_at_least, parse_overrides
+from recon_env.threads import EnvVarError
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -161,7 +162,7 @@ def cli_main(args: Any) -> int:
             ray_address=args.address,
             trust_pickle=args.trust_pickle,
         )
-    except BenchmarkError as exc:
+    except (BenchmarkError, EnvVarError) as exc:
         raise UsageError(str(exc)) from None
     print(result.markdown())
     print(f"wrote {', '.join(p.name for p in result.files)} to {args.out}")
