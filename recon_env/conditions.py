@@ -81,6 +81,35 @@ def _probability(name: str, p: Any) -> float:
     return v
 
 
+def _weights(name: str, w: Any, n: int) -> tuple[float, ...]:
+    """``n`` relative weights: real numbers (not booleans, not strings), finite, >= 0, not
+    all 0; any scale (they are divided by their largest before use, :func:`_cdf`)."""
+    if isinstance(w, str | bytes) or not isinstance(w, tuple | list | np.ndarray):
+        _fail(name, f"must be a sequence of {n} numbers (one per graph), got {w!r}")
+    w = tuple(w)
+    if len(w) != n:
+        _fail(name, f"needs {n} weights (one per graph), got {len(w)}: {w!r}")
+    for x in w:
+        if isinstance(x, bool | np.bool_) or not isinstance(
+            x, int | float | np.integer | np.floating
+        ):
+            _fail(name, f"must hold numbers (not booleans, strings or sequences), got {x!r}")
+    v = tuple(float(x) for x in w)
+    if not all(math.isfinite(x) and x >= 0.0 for x in v):
+        _fail(name, f"must be finite and >= 0, got {w!r}")
+    if max(v) <= 0.0:
+        _fail(name, f"must not be all 0, got {w!r}")
+    return v
+
+
+def _cdf(weights: tuple[float, ...]) -> np.ndarray:
+    """Cumulative probabilities of relative ``weights`` (validated by :func:`_weights`),
+    divided by their largest first so that no sum overflows (``(1e308,) * 3`` is uniform)."""
+    w = np.asarray(weights, dtype=np.float64)
+    w = w / w.max()
+    return np.cumsum(w) / w.sum()
+
+
 def _range(name: str, r: Any, lo: float, hi: float, integer: bool = False) -> tuple:
     try:
         a, b = r
@@ -110,7 +139,9 @@ class ConditionDistribution:
         the int range ``forget_after``.
     p_uav_lost: probability that one UAV is lost (F6) at a step drawn at reset, uniform.
     graphs: the UGV graphs (``complete``, ``ring``, ``knearest``), drawn with
-        ``graph_weights`` (None: uniformly).
+        ``graph_weights`` (None: uniformly): one relative weight per graph, real numbers
+        (booleans and strings are refused), finite, >= 0 and not all 0, of any scale (they
+        are divided by their largest, so ``(1e308,) * 3`` is uniform).
     """
 
     latency: tuple[int, ...] = (0, 1, 2, 3, 4, 5)
@@ -161,12 +192,7 @@ class ConditionDistribution:
                 _fail("graphs", f"unknown graph {g!r}; choose from complete, ring, knearest")
         set_(self, "graphs", graphs)
         if self.graph_weights is not None:
-            w = tuple(float(x) for x in self.graph_weights)
-            if len(w) != len(graphs):
-                _fail("graph_weights", f"needs {len(graphs)} weights (one per graph), got {w}")
-            if not all(math.isfinite(x) and x >= 0 for x in w) or sum(w) <= 0:
-                _fail("graph_weights", f"must be finite, >= 0 and not all 0, got {w}")
-            set_(self, "graph_weights", w)
+            set_(self, "graph_weights", _weights("graph_weights", self.graph_weights, len(graphs)))
 
     # ------------------------------------------------------------------ drawing
     def overrides(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> dict:
@@ -197,8 +223,7 @@ class ConditionDistribution:
                 out["forget_after"] = lo + pick(u["forget_after"], hi - lo + 1)
         if M > 0 and u["uav_lost"] < self.p_uav_lost:
             out["uav_lost"] = pick(u["uav_lost_index"], M)
-        w = self.graph_weights or (1.0,) * len(self.graphs)
-        cum = np.cumsum(w) / sum(w)
+        cum = _cdf(self.graph_weights or (1.0,) * len(self.graphs))
         out["graph"] = self.graphs[min(int(np.searchsorted(cum, u["graph"], side="right")),
                                        len(self.graphs) - 1)]  # fmt: skip
         if out["graph"] == "knearest" and N < 2:

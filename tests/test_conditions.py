@@ -57,6 +57,50 @@ def test_invalid_distributions_are_refused(kwargs, field):
         ConditionDistribution(**kwargs)
 
 
+@pytest.mark.parametrize(
+    "weights",
+    [
+        (True, True, True),  # booleans are not weights
+        (1.0, np.bool_(True), 1.0),
+        (1.0, float("nan"), 1.0),
+        (1.0, float("inf"), 1.0),
+        (1.0, -0.5, 1.0),
+        ("1", "1", "1"),  # numeric strings
+        "111",  # a string is not a sequence of weights
+        ((1.0, 2.0), 1.0, 1.0),  # nested
+        ([1.0], [1.0], [1.0]),
+        (None, 1.0, 1.0),
+        1.0,  # a scalar
+        (0, 0.0, np.float64(0.0)),
+        (1.0, 1.0),  # one per graph
+    ],
+)
+def test_graph_weights_are_validated(weights):
+    with pytest.raises(ValueError, match=r"^ConditionDistribution\.graph_weights: "):
+        ConditionDistribution(graph_weights=weights)
+    with pytest.raises(ValueError, match=r"^ConditionDistribution\.graph_weights: "):
+        as_distribution({"graph_weights": weights})
+
+
+@pytest.mark.parametrize("scale", [1e308, 1.7e308, 1e-300, 5e-324, 1.0])
+def test_graph_weights_of_any_scale_draw_the_same_graphs(scale):
+    """Relative weights: huge ones (whose sum overflows) and tiny ones draw as (1, 1, 1) and
+    (2, 1, 1) do, seed for seed."""
+    for ref_w, w in (((1, 1, 1), (scale,) * 3), ((2, 1, 1), (scale, scale / 2, scale / 2))):
+        if w[1] == 0.0:  # 5e-324 / 2 underflows to 0: not the same weights
+            continue
+        ref, dist = (
+            ConditionDistribution(graph_weights=ref_w),
+            ConditionDistribution(graph_weights=w),
+        )
+        graphs = [dist.draw(episode_seed(0, 0, e), BASE).graph for e in range(300)]
+        assert graphs == [ref.draw(episode_seed(0, 0, e), BASE).graph for e in range(300)]
+        assert set(graphs) == {"complete", "ring", "knearest"}
+    # integer and numpy weights are accepted and stored as floats
+    d = ConditionDistribution(graph_weights=[np.int64(3), 1, np.float32(1.0)])
+    assert d.graph_weights == (3.0, 1.0, 1.0)
+
+
 def test_frozen_and_from_dict():
     dist = ConditionDistribution()
     with pytest.raises(dataclasses.FrozenInstanceError):
