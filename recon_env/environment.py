@@ -30,6 +30,9 @@ from recon_env.team import (
 
 ENV_ID = "recon_env/Recon-v1"  # the newest version: parallel_env() and env() build it
 ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the version history)
+#: ``metadata["name"]`` of each registered id: PettingZoo's style (``pistonball_v6``), no
+#: slash, so that a script saving under the name writes one file, not a folder.
+ENV_NAMES = {ENV_ID: "recon_v1", ENV_ID_V0: "recon_v0"}
 TRAIL = 30  # steps of UAV path kept for rendering
 
 
@@ -50,6 +53,38 @@ def state_space(cfg: ReconConfig) -> spaces.Box:
     low = -high
     low[-1] = 0.0
     return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def reset_options(options: Any, what: str) -> dict[str, Any]:
+    """The ``options`` of a single-environment ``reset`` as a dict: None (no options) or a
+    mapping; ``initial_state``, if given, a mapping of arrays (checked by the core). Anything
+    else raises ``TypeError`` naming ``options``; unknown keys are ignored with a warning
+    (Gymnasium's convention: ignored, but not silently)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"{what}: options must be None or a dict such as {{'initial_state': {{...}}}}, "
+            f"got {type(options).__name__} {_short(options)}"
+        )
+    state = options.get("initial_state")
+    if state is not None and not isinstance(state, Mapping):
+        raise TypeError(
+            f"{what}: options['initial_state'] must be a dict of arrays (ugv_pos, ugv_vel, "
+            f"uav_pos, uav_heading), got {type(state).__name__} {_short(state)}"
+        )
+    unknown = [k for k in options if k != "initial_state"]
+    if unknown:
+        gymnasium.logger.warn(
+            f"{what}: options: ignoring unknown keys {', '.join(sorted(map(repr, unknown)))}"
+        )
+    return dict(options)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (an error message names, not dumps)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ReconParallelEnv(ParallelEnv):
@@ -138,10 +173,15 @@ class ReconParallelEnv(ParallelEnv):
     observation on graphs other than the complete one changed from N - 1 slots (every other
     UGV, zero for non-neighbours) to S neighbour slots; on the complete graph (the paper
     preset) it is unchanged.
+    Metadata (both versions, the dynamics unchanged): ``metadata["name"]`` is PettingZoo's
+    style without a slash, ``"recon_v1"`` (``"recon_v0"``), so that a script saving under
+    the name writes a file, not a folder; it was the registered id ``"recon_env/Recon-v1"``
+    (``"recon_env/Recon-v0"``), which ``metadata["id"]`` keeps (:data:`ENV_NAMES`).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
-        "name": ENV_ID,
+        "name": ENV_NAMES[ENV_ID],
+        "id": ENV_ID,  # the registered id, which metadata["name"] was (see the version history)
         "render_modes": ["human", "rgb_array"],
         "render_fps": 25,
         "is_parallelizable": True,
@@ -253,10 +293,7 @@ class ReconParallelEnv(ParallelEnv):
         With ``seed`` the initial draw is ``numpy.random.default_rng(seed)``'s, the same as
         ``simulate(seed=seed)``; without it the environment's own generator continues.
         """
-        options = dict(options or {})
-        unknown = set(options) - {"initial_state"}
-        if unknown:  # Gymnasium convention: other options are ignored, but not silently
-            gymnasium.logger.warn(f"reset options: ignoring unknown keys {sorted(unknown)}")
+        options = reset_options(options, "ReconParallelEnv.reset")
         self._rng = reset_single(self._team, self._rng, seed, options)
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self._set_agents(list(self.possible_agents))
@@ -441,7 +478,7 @@ def parallel_env_v0(**kwargs: Any) -> ReconParallelEnv:
     if "options" not in kwargs:
         kwargs.setdefault("normalize_actions", False)
     par = ReconParallelEnv(**kwargs)
-    par.metadata = {**par.metadata, "name": ENV_ID_V0}
+    par.metadata = {**par.metadata, "name": ENV_NAMES[ENV_ID_V0], "id": ENV_ID_V0}
     return par
 
 

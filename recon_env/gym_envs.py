@@ -36,6 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env.config import ReconConfig
+from recon_env.environment import reset_options
 from recon_env.hooks import GROUPS
 from recon_env.infos import INFO_KEYS, agent_infos, info_columns
 from recon_env.team import (
@@ -129,8 +130,9 @@ class ReconSingleAgentEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; ``options={"initial_state": {...}}`` as in :func:`simulate`."""
+        options = reset_options(options, "ReconSingleAgentEnv.reset")
         super().reset(seed=seed)
-        self._rng = reset_single(self._team, self._rng, seed, dict(options or {}))
+        self._rng = reset_single(self._team, self._rng, seed, options)
         self._done = False
         return self._obs(), self._info()
 

@@ -212,7 +212,9 @@ def split_task_keywords(
     ``keywords`` may hold :class:`TaskOptions` fields (applied over ``options``, default
     ``TaskOptions()``) and :class:`ReconConfig` fields (applied over ``config``, default the
     paper preset). Anything else raises ``TypeError`` naming it and listing what ``entry``
-    takes: its own arguments ``own``, the task options and the configuration fields.
+    takes: its own arguments ``own``, the task options and the configuration fields; the
+    message starts in Python's own wording, ``ENTRY() got an unexpected keyword argument
+    'x'``, which wrappers read (TorchRL's ``GymEnv`` retries without ``frameskip`` on it).
     """
     cfg = ReconConfig.paper() if config is None else config
     if not isinstance(cfg, ReconConfig):
@@ -224,7 +226,8 @@ def split_task_keywords(
     unknown = [k for k in keywords if k not in opt_names and k not in cfg_names]
     if unknown:
         raise TypeError(
-            f"{entry}: unknown keyword(s) {', '.join(map(repr, unknown))}. Valid: "
+            f"{entry}() got an unexpected keyword argument {unknown[0]!r}; unknown keyword(s) "
+            f"{', '.join(map(repr, unknown))}. Valid: "
             + (f"its arguments {', '.join(own)}; " if own else "")
             + f"task options {', '.join(opt_names)}; "
             + f"ReconConfig fields {', '.join(cfg_names)}"

@@ -4,6 +4,7 @@ import copy
 import dataclasses
 import pickle
 import warnings
+from pathlib import Path
 
 import gymnasium
 import numpy as np
@@ -74,15 +75,23 @@ def test_pettingzoo_render(monkeypatch):
 
 
 def test_registered_with_pettingzoo():
-    for env_id in ("recon_env/Recon-v1", "recon_env/Recon-v0"):
+    """metadata["name"] in PettingZoo's style (no slash: a file name, not a folder), the
+    registered id in metadata["id"], in both forms of both versions."""
+    for env_id, name in (("recon_env/Recon-v1", "recon_v1"), ("recon_env/Recon-v0", "recon_v0")):
         par = pettingzoo.make("parallel", env_id, episode_steps=5)
-        assert isinstance(par, ReconParallelEnv) and par.metadata["name"] == env_id
+        assert isinstance(par, ReconParallelEnv)
+        assert (par.metadata["name"], par.metadata["id"]) == (name, env_id)
         aec = pettingzoo.make("aec", env_id, max_cycles=5)
         aec.reset(seed=0)
         assert aec.unwrapped.config.episode_steps == 5
-        assert aec.unwrapped.metadata["name"] == env_id
-    assert ReconParallelEnv.metadata["name"] == recon_env.ENV_ID == "recon_env/Recon-v1"
+        assert (aec.unwrapped.metadata["name"], aec.unwrapped.metadata["id"]) == (name, env_id)
+        assert "/" not in name and name == Path(name).name and name.isidentifier()
+    assert ReconParallelEnv.metadata["id"] == recon_env.ENV_ID == "recon_env/Recon-v1"
+    assert ReconParallelEnv.metadata["name"] == env_module.ENV_NAMES[recon_env.ENV_ID]
     assert recon_env.ENV_ID_V0 == "recon_env/Recon-v0"
+    # the v0 constructor does not change the class's metadata (one dict per instance)
+    env_module.parallel_env_v0()
+    assert ReconParallelEnv.metadata["name"] == "recon_v1"
 
 
 # ---------------------------------------------------------------------- versions (v1, v0)
@@ -106,7 +115,7 @@ def test_v1_normalizes_actions_and_v0_keeps_physical_boxes():
         assert e.action_space("ugv_0") == spaces.Box(-1, 1, (2,), np.float32)
         assert e.action_space("uav_0") == spaces.Box(-1, 1, (1,), np.float32)
     for e in v0:
-        assert not e.normalize_actions and e.metadata["name"] == "recon_env/Recon-v0"
+        assert not e.normalize_actions and e.metadata["id"] == "recon_env/Recon-v0"
         box = spaces.Box(-cfg.alpha_max, cfg.alpha_max, (2,), np.float32)
         assert e.action_space("ugv_0") == box
         assert e.action_space("uav_0").high[0] == np.float32(cfg.omega_max) == 300.0
@@ -626,3 +635,54 @@ def test_builtin_rewards_prefer_the_reference_controller():
         ref = sum(v for a, v in totals["reference"].items() if a.startswith(group))
         zero = sum(v for a, v in totals["zero"].items() if a.startswith(group))
         assert ref > zero, group
+
+
+# ---------------------------------------------------------------------- reset options
+@pytest.mark.parametrize("options", ["garbage", "", 0, 1.5, ["initial_state"], ("a", "b"), b"x"])
+def test_reset_options_of_the_wrong_type_name_options(options):
+    """Not None and not a dict: a TypeError naming ``options`` in every single-environment
+    entry point, before anything changes."""
+    par = make()
+    par.reset(seed=0)
+    before = par.core.ugv_pos.copy()
+    gym = gymnasium.make("recon_env/UAVOrbit-v0", **SHORT).unwrapped
+    for env, what in ((par, "ReconParallelEnv.reset"), (gym, "ReconSingleAgentEnv.reset")):
+        with pytest.raises(TypeError, match=rf"^{what}: options must be None or a dict"):
+            env.reset(seed=1, options=options)
+    np.testing.assert_array_equal(par.core.ugv_pos, before)
+    par.step({a: par.action_space(a).sample() * 0 for a in par.agents})  # still running
+
+
+@pytest.mark.parametrize("state", ["garbage", 3, [[0.0, 0.0]]])
+def test_reset_initial_state_of_the_wrong_type_names_it(state):
+    for env in (make(), gymnasium.make("recon_env/UAVOrbit-v0", **SHORT).unwrapped):
+        with pytest.raises(TypeError, match=r"options\['initial_state'\] must be a dict"):
+            env.reset(seed=0, options={"initial_state": state})
+
+
+def test_reset_options_unknown_keys_warn_and_none_or_empty_are_accepted():
+    for env in (make(), gymnasium.make("recon_env/UAVOrbit-v0", **SHORT).unwrapped):
+        a = env.reset(seed=3, options=None)[0]
+        b = env.reset(seed=3, options={})[0]
+        with pytest.warns(UserWarning, match=r"options: ignoring unknown keys 'bogus', 7"):
+            c = env.reset(seed=3, options={"bogus": 1, 7: 2})[0]  # mixed key types sort
+        for x in (b, c):
+            if isinstance(a, dict):
+                assert all(np.array_equal(a[k], x[k]) for k in a)
+            else:
+                np.testing.assert_array_equal(a, x)
+
+
+# ---------------------------------------------------------------------- unknown keywords
+@pytest.mark.parametrize("keyword", ["frameskip", "render_fps", "agent_idx"])
+def test_unknown_keywords_raise_in_pythons_wording(keyword):
+    """Wrappers (TorchRL's GymEnv) read Python's own wording of an unknown keyword."""
+    for build, entry in (
+        (lambda: gymnasium.make("recon_env/UAVOrbit-v0", **{keyword: 4}), "ReconSingleAgentEnv"),
+        (lambda: ReconParallelEnv(**{keyword: 4}), "ReconParallelEnv"),
+    ):
+        with pytest.raises(TypeError) as err:
+            build()
+        msg = str(err.value)
+        assert msg.startswith(f"{entry}() got an unexpected keyword argument '{keyword}'")
+        assert "episode_steps" in msg  # and the valid ones are listed
