@@ -9,7 +9,10 @@ Runs one closed-loop episode on the reference controllers, writes the figures of
 the version (:data:`recon_env.__version__`).
 
 Exit codes: 0 success, 2 usage error (unknown option or field, a value that does not parse or
-that ReconConfig rejects, an ``--out`` that cannot be written), reported on one line of stderr.
+that ReconConfig rejects, an ``--out`` that cannot be written) or a batch too large for the
+memory (the core's ``MemoryError``, before anything is written), reported on one line of
+stderr; 1 without a message when the reader of stdout closes it early (``recon-env ... |
+head -1``; the outputs are written in full).
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -58,9 +62,13 @@ def _print_summary(m: dict[str, Any], n_uav: int, out_dir: Path, wall: float, fi
     file = sys.stdout if file is None else file
     if n_uav == 0:  # metrics.uav_centroid_error reports zeros without UAVs; say n/a instead
         m = {**m, "uav_centroid_error_median": None, "uav_centroid_error_final": None}
+    if m["ugv_converged"]:
+        conv = str(m["ugv_convergence_step"])
+    else:  # the step is the episode's last: the spread was still above the threshold
+        conv = f"did not converge within {m['steps']} steps"
     lines = [
         f"seed {m['seed']}, {m['steps']} steps, simulated in {wall:.2f} s",
-        f"  UGV velocity convergence step (spread < 3 % of peak): {m['ugv_convergence_step']}",
+        f"  UGV velocity convergence step (spread < 3 % of peak): {conv}",
         f"  min UGV distance:         {_fmt(m['ugv_min_distance'], '.4f', ' m')}",
         f"  UAV on-orbit fraction:    {_fmt(m['uav_on_orbit_fraction'], '.1%')} "
         "(within 5 cm, last 1000 steps)",
@@ -220,16 +228,44 @@ COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``recon-env``; returns the process exit code."""
+    try:
+        return _main(argv)
+    except BrokenPipeError:  # the reader left (`recon-env ... | head -1`): exit quietly
+        _silence_stdout()
+        return 1
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse exits on --help (0) and on usage errors (2)
+        sys.stdout.flush()  # a closed pipe shows here, inside main's handler
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 2)
     try:
-        return COMMANDS[args.command](args)
+        code = COMMANDS[args.command](args)
+        sys.stdout.flush()
+        return code
     except UsageError as exc:
         print(f"recon-env {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # the core's estimate (or an allocation) exceeds the memory
+        reason = str(exc) or "out of memory"
+        print(f"recon-env {args.command}: error: {reason}", file=sys.stderr)
+        return 2
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null, so that the interpreter's last flush of what is left in
+    its buffer does not fail again (Python's recipe for a closed pipe, docs of the signal
+    module)."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # not a real file (captured, replaced)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
 
 
 if __name__ == "__main__":

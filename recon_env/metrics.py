@@ -5,7 +5,10 @@ Every function takes a :class:`~recon_env.rollout.Rollout` (or its arrays) and r
 arrays or floats in SI units. Definitions:
 
 - velocity spread s(k) = max_i ||u_i(k) - mean_j u_j(k)|| [m/s], k = 0..K;
-  convergence step: the last k with s(k) > 3 % of max_k s(k) (0 if never above).
+  convergence step: the last k with s(k) > 3 % of max_k s(k) (0 if never above). When it is
+  K, the spread is still above at the end: the team did not converge within the episode,
+  ``ugv_converged`` of :func:`summarize` is False, and the step (K, a lower bound) is kept
+  as a number so that means and tables over episodes still read it.
 - inter-UGV distances ||r_i(k) - r_j(k)|| for every pair i < j [m].
 - centroid-estimate error: ||c_hat(k) - mean_j r_j(k)|| for the UAVs' c_hat of M9 [m],
   k = 0..K-1; the UGVs' own estimates: max_i ||c_i(k) - mean_j r_j(k)|| [m], k = 0..K.
@@ -63,6 +66,12 @@ def convergence_step(spread: np.ndarray, fraction: float = CONVERGENCE_FRACTION)
     """Last step at which the spread is above ``fraction`` of its peak (0 if none)."""
     above = np.nonzero(spread > fraction * spread.max())[0]
     return int(above[-1]) if above.size else 0
+
+
+def converged(spread: np.ndarray, fraction: float = CONVERGENCE_FRACTION) -> bool:
+    """Whether the spread ends at or below ``fraction`` of its peak: False when
+    :func:`convergence_step` is the last step (still above when the episode ends)."""
+    return bool(spread[-1] <= fraction * spread.max())
 
 
 def pair_distances(pos: np.ndarray) -> np.ndarray:
@@ -165,6 +174,7 @@ def summarize(rollout: Rollout) -> dict[str, Any]:
         "ugv_velocity_spread_peak": f(spread.max()),
         "ugv_velocity_spread_final": f(spread[-1]),
         "ugv_convergence_step": convergence_step(spread),
+        "ugv_converged": converged(spread),
         "ugv_min_distance": f(dist.min()),
         "ugv_final_min_distance": f(dist[-1].min()),
         "ugv_linked_distance_error_final": f(linked_pair_distance_error(rollout)[-1]),

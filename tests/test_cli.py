@@ -4,6 +4,7 @@ and the usage errors (one line on stderr, exit code 2) of all three commands."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -310,3 +311,103 @@ def test_usage_errors_leave_no_traceback_in_a_process(tmp_path):
         assert proc.returncode == 2, (extra, proc.stderr)
         assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
         assert proc.stdout == ""
+
+
+# ---------------------------------------------------------------------- memory, pipes
+def _cli(*argv: str, env: dict | None = None, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "recon_env", *argv],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env={**os.environ, **(env or {})},
+        **kw,
+    )
+
+
+@pytest.mark.parametrize(
+    ("argv", "env"),
+    [  # the core's memory check: a huge team, and a small memory limit on the paper preset
+        (["--set", "n_ugv=100000", "--set", "ugv_min_separation=0.001",
+          "--set", "ugv_pos_range=-100,100"], {}),
+        ([], {"RECON_ENV_MEMORY_LIMIT": "1000"}),
+    ],
+)  # fmt: skip
+@pytest.mark.parametrize("command", ["simulate", "render"])
+def test_a_batch_too_large_for_the_memory_is_one_line_and_exit_2(tmp_path, argv, env, command):
+    out = tmp_path / ("run" if command == "simulate" else "run.gif")
+    proc = _cli(command, "--steps", "5", "--out", str(out), "--no-progress", *argv, env=env)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in proc.stderr, proc.stderr
+    assert lines[0].startswith(f"recon-env {command}: error: ReconCore: the state tables")
+    assert "RECON_ENV_MEMORY_LIMIT" in lines[0]
+    assert proc.stdout == "" and not out.exists()  # nothing written
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["simulate", "--steps", "30", "--no-progress", "--no-figures", "--out", "{tmp}/a"],
+        ["--help"],
+        ["simulate", "--help"],
+    ],
+)
+def test_a_reader_that_closes_the_pipe_early_ends_quietly(tmp_path, argv):
+    """``recon-env ... | head -1``: no BrokenPipeError, nothing on stderr, exit status 1
+    (Python's recipe), and the outputs written in full."""
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    read, write = os.pipe()
+    os.close(read)  # the reader is gone before the command prints anything
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "recon_env", *argv],
+            stdout=write,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+    finally:
+        os.close(write)
+    assert proc.stderr == ""
+    if "--help" in argv:  # argparse itself ignores a failed write of the help: 0 or 1
+        assert proc.returncode in (0, 1)
+    else:
+        assert proc.returncode == 1
+        assert json.loads((tmp_path / "a" / "summary.json").read_text())["steps"] == 30
+
+
+def test_head_of_a_pipe_reads_the_first_line(tmp_path):
+    """The shell pipeline of the report: the first line arrives, the command ends quietly."""
+    cmd = (
+        f"'{sys.executable}' -m recon_env simulate --steps 30 --no-progress --no-figures "
+        f"--out '{tmp_path / 'b'}' | head -1; echo \"status ${{PIPESTATUS[0]}}\" >&2"
+    )
+    proc = subprocess.run(
+        ["bash", "-c", cmd], capture_output=True, text=True, timeout=300, check=False
+    )
+    assert re.fullmatch(r"seed \d+, 30 steps, simulated in [0-9.]+ s\n", proc.stdout)
+    assert proc.stderr.strip() in ("status 0", "status 1"), proc.stderr  # 0: all fitted in
+
+
+@pytest.mark.parametrize("steps", [20, 60])
+def test_a_team_that_does_not_converge_says_so(tmp_path, capsys, steps):
+    """The convergence step is the episode's last: printed as not converged, flagged in the
+    summary (the step kept as a lower bound for means over episodes)."""
+    rc, out = _run(tmp_path, steps=steps)
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert f"did not converge within {steps} steps" in text
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["ugv_converged"] is False and m["ugv_convergence_step"] == steps
+
+
+def test_a_team_that_converges_prints_its_step(tmp_path, capsys):
+    rc, out = _run(tmp_path, steps=3000)
+    assert rc == 0
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["ugv_converged"] is True and 0 < m["ugv_convergence_step"] < 3000
+    text = capsys.readouterr().out
+    assert f"of peak): {m['ugv_convergence_step']}\n" in text and "did not" not in text
