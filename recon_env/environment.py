@@ -147,7 +147,11 @@ class ReconParallelEnv(ParallelEnv):
     config: a :class:`ReconConfig` (default: the paper preset).
     learners: groups acting through the API, any of ``("ugv", "uav")``.
     options: a :class:`recon_env.team.TaskOptions` (default ``TaskOptions()``).
-    render_mode: None, ``"rgb_array"`` or ``"human"``.
+    render_mode: None, ``"rgb_array"`` (:meth:`render` returns the frame) or ``"human"``
+        (a matplotlib window, drawn by :meth:`step` itself; a warning when there is no
+        display to show it on). Only what changes is redrawn (:mod:`recon_env.render`).
+    render_every: with ``"human"``, draw every ``render_every``-th step (and the last of the
+        episode); the default 1 draws every step. An int >= 1.
     max_cycles: alias of ``episode_steps`` (what ``pettingzoo.make`` passes).
     ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``: hooks or
         registered names of :mod:`recon_env.hooks`; ``normalize_actions`` (default True);
@@ -194,12 +198,13 @@ class ReconParallelEnv(ParallelEnv):
         learners: Iterable[str] = GROUPS,
         options: TaskOptions | None = None,
         render_mode: str | None = None,
+        render_every: int = 1,
         max_cycles: int | None = None,
         **fields: Any,
     ) -> None:
         if max_cycles is not None:
             fields["episode_steps"] = max_cycles
-        own = ("config", "learners", "options", "render_mode", "max_cycles")
+        own = ("config", "learners", "options", "render_mode", "render_every", "max_cycles")
         self.config, self.options = split_task_keywords(
             "ReconParallelEnv", config, fields, options, own
         )
@@ -207,7 +212,14 @@ class ReconParallelEnv(ParallelEnv):
             raise ValueError(
                 f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
             )
+        if (
+            isinstance(render_every, bool)
+            or not isinstance(render_every, int | np.integer)
+            or render_every < 1
+        ):
+            raise ValueError(f"render_every: must be an int >= 1 (steps), got {render_every!r}")
         self.render_mode = render_mode
+        self.render_every = int(render_every)
         self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
         team, cfg = self._team, self.config
         self.learners = team.learners
@@ -326,7 +338,7 @@ class ReconParallelEnv(ParallelEnv):
             self._set_agents([a for a in self.agents if not terminations[a]])
         if self.render_mode is not None:
             self._trail.append(self.core.uav_pos[0].copy())
-            if self.render_mode == "human":
+            if self.render_mode == "human" and (self._done or self.k % self.render_every == 0):
                 self.render()
         return obs, rewards, terminations, truncations, infos
 
@@ -446,8 +458,12 @@ class ReconParallelEnv(ParallelEnv):
             from recon_env.render import Renderer
 
             self._renderer = Renderer(self.config, human=self.render_mode == "human")
-        frame = self._renderer.draw(self.core, self._team.world.uav_avoiding[0], list(self._trail))
-        return frame if self.render_mode == "rgb_array" else None
+        return self._renderer.draw(
+            self.core,
+            self._team.world.uav_avoiding[0],
+            list(self._trail),
+            frame=self.render_mode == "rgb_array",
+        )
 
     def close(self) -> None:
         if self._renderer is not None:
