@@ -24,7 +24,15 @@ terminated on a collision. ``reset(seed=s)`` draws the initial state from
 
 ``gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, episode_steps=500)``: keyword
 arguments are those of :class:`ReconSingleAgentEnv`, the :class:`recon_env.team.TaskOptions`
-fields and any :class:`ReconConfig` field, as for every entry point.
+fields and any :class:`ReconConfig` field, as for every entry point; any other raises
+``TypeError`` in Python's wording ("... got an unexpected keyword argument 'frameskip'"),
+on which TorchRL's ``GymEnv("recon_env/UAVOrbit-v0")`` drops ``frameskip`` and skips frames
+itself.
+
+The ids exist once :mod:`recon_env` is imported (Gymnasium 1.x has no entry-point plugins):
+``gymnasium.make("recon_env:recon_env/UAVOrbit-v0")`` imports it itself, and
+``gymnasium.register_envs(recon_env)`` after ``import recon_env`` keeps the import visibly
+used. Without either Gymnasium raises ``NamespaceNotFound: Namespace recon_env not found``.
 """
 
 from __future__ import annotations
