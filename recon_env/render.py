@@ -183,18 +183,22 @@ class Renderer:
         frame: bool = True,
     ) -> np.ndarray | None:
         """Draw environment 0 of ``core``; ``trail``: recent UAV positions, each (M, 2).
-        Returns the frame (uint8 (H, W, 3)), or None with ``frame=False``."""
+        Returns the frame (uint8 (H, W, 3)), or None with ``frame=False``. Once the user
+        has closed a ``human`` window, nothing is drawn."""
         if trail is None:
             self.trail.append(core.uav_pos[0].copy())
             trail = list(self.trail)
-        self._update(core, avoiding, trail)
-        canvas = self.fig.canvas
-        if self.human and not self._shown:
+        if self.human:
             import matplotlib.pyplot as plt
 
-            self._shown = True
-            if display_problem() is None:
-                plt.show(block=False)
+            if self._shown and not plt.fignum_exists(self.fig.number):
+                return None  # the user closed the window: nothing more to show
+            if not self._shown:
+                self._shown = True
+                if display_problem() is None:
+                    plt.show(block=False)
+        self._update(core, avoiding, trail)
+        canvas = self.fig.canvas
         if self._background is None:
             canvas.draw()  # the static part once (and the draw_event grabs it in a window)
             self._background = canvas.copy_from_bbox(self.fig.bbox)

@@ -105,3 +105,18 @@ def test_render_every_thins_the_human_frames(headless, every, drawn):
 def test_render_every_is_validated(every):
     with pytest.raises(ValueError, match=r"^render_every: must be an int >= 1"):
         ReconParallelEnv(render_mode="human", render_every=every)
+
+
+def test_closing_the_human_window_stops_the_drawing(headless):
+    import matplotlib.pyplot as plt
+
+    env = ReconParallelEnv(learners=(), render_mode="human", **SHORT)
+    env.reset(seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env.step({})
+        plt.close(env._renderer.fig)  # as the user closing the window
+        for _ in range(3):
+            env.step({})
+    assert env._renderer.frames == 1
+    env.close()
