@@ -24,7 +24,15 @@ terminated on a collision. ``reset(seed=s)`` draws the initial state from
 
 ``gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, episode_steps=500)``: keyword
 arguments are those of :class:`ReconSingleAgentEnv`, the :class:`recon_env.team.TaskOptions`
-fields and any :class:`ReconConfig` field, as for every entry point.
+fields and any :class:`ReconConfig` field, as for every entry point; any other raises
+``TypeError`` in Python's wording ("... got an unexpected keyword argument 'frameskip'"),
+on which TorchRL's ``GymEnv("recon_env/UAVOrbit-v0")`` drops ``frameskip`` and skips frames
+itself.
+
+The ids exist once :mod:`recon_env` is imported (Gymnasium 1.x has no entry-point plugins):
+``gymnasium.make("recon_env:recon_env/UAVOrbit-v0")`` imports it itself, and
+``gymnasium.register_envs(recon_env)`` after ``import recon_env`` keeps the import visibly
+used. Without either Gymnasium raises ``NamespaceNotFound: Namespace recon_env not found``.
 """
 
 from __future__ import annotations
@@ -36,6 +44,7 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env.config import ReconConfig
+from recon_env.environment import reset_options
 from recon_env.hooks import GROUPS
 from recon_env.infos import INFO_KEYS, agent_infos, info_columns
 from recon_env.team import (
@@ -129,8 +138,9 @@ class ReconSingleAgentEnv(gymnasium.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         """Start an episode; ``options={"initial_state": {...}}`` as in :func:`simulate`."""
+        options = reset_options(options, "ReconSingleAgentEnv.reset")
         super().reset(seed=seed)
-        self._rng = reset_single(self._team, self._rng, seed, dict(options or {}))
+        self._rng = reset_single(self._team, self._rng, seed, options)
         self._done = False
         return self._obs(), self._info()
 
