@@ -141,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _episode_config(args: argparse.Namespace) -> tuple[ReconConfig, int]:
     """The configuration (--preset, --set, --steps) and the seed (--seed, else fresh) of a
     command that runs an episode."""
-    from recon_env.rollout import resolve_seed
+    from recon_env.seeding import resolve_seed
 
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:

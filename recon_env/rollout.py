@@ -12,6 +12,7 @@ import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.core import InitialStates, ReconCore
+from recon_env.seeding import resolve_seed
 
 
 @dataclass(frozen=True)
@@ -46,15 +47,6 @@ class Rollout:
     @property
     def steps(self) -> int:
         return self.uav_omega.shape[0]
-
-
-def resolve_seed(seed: int | None) -> int:
-    """An explicit seed, or fresh OS entropy turned into a recorded integer seed."""
-    if seed is None:
-        return int(np.random.SeedSequence().entropy)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise ValueError(f"seed must be a non-negative int or None, got {seed!r}")
-    return int(seed)
 
 
 class RolloutRecorder:

@@ -36,7 +36,7 @@ from recon_env.hooks import (
     resolve_reward_fn,
 )
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
-from recon_env.rollout import resolve_seed
+from recon_env.seeding import resolve_seed
 
 ACTION_DIM = {"ugv": 2, "uav": 1}
 # placeholder arrays for the outputs a fused pass does not produce (the kernel never writes

@@ -78,7 +78,7 @@ from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
 from recon_env.core import check_env_ids
 from recon_env.hooks import GROUPS
-from recon_env.rollout import resolve_seed
+from recon_env.seeding import resolve_seed
 from recon_env.state import global_state, state_limits
 from recon_env.team import (
     ACTION_DIM,
