@@ -41,6 +41,7 @@ from recon_env.overrides import (
     parse_overrides,
     parse_value,
 )
+from recon_env.threads import EnvVarError
 
 __all__ = ["COMMANDS", "PRESETS", "UsageError", "build_parser", "main", "parse_value"]
 
@@ -247,6 +248,9 @@ def _main(argv: Sequence[str] | None) -> int:
         sys.stdout.flush()
         return code
     except UsageError as exc:
+        print(f"recon-env {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except EnvVarError as exc:  # an unusable RECON_ENV_* variable, named with its value
         print(f"recon-env {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except MemoryError as exc:  # the core's estimate (or an allocation) exceeds the memory

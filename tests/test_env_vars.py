@@ -165,3 +165,31 @@ def test_a_process_with_a_bad_variable_imports_and_refuses_to_build(var, value):
         line.startswith(f"environment variable {var}=") for line in lines
     )
     assert repr(value) in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("var", "value", "argv"),
+    [("RECON_ENV_NUM_THREADS", "0", ["-m", "recon_env", "simulate", "--preset", "paper"]),
+     ("RECON_ENV_THREAD_POLICY", "adaptiv", ["-m", "recon_env", "simulate", "--preset", "paper"]),
+     ("RECON_ENV_MEMORY_LIMIT", "-inf",
+      ["-m", "recon_env", "benchmark", "--policies", "analytic", "--scenarios", "paper"]),
+     ("RECON_ENV_NUM_THREADS", "1.5",
+      ["-m", "recon_env", "benchmark", "--policies", "analytic", "--scenarios", "paper"]),
+     ("RECON_ENV_MEMORY_LIMIT", "1e400",
+      ["-m", "training.marl", "--config", "training/configs/uav_mappo_fast.json"])],
+)  # fmt: skip
+def test_the_clis_report_a_bad_variable_on_one_line_and_exit_2(tmp_path, var, value, argv):
+    """Every command line refuses the variable before it writes anything: one line on stderr
+    naming it, exit status 2, and no output folder."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RECON_ENV_")}
+    env.update({var: value, "PYTHONPATH": str(ROOT)})
+    out_dir = tmp_path / "out"
+    out = subprocess.run(
+        [sys.executable, *argv, "--out", str(out_dir)],
+        env=env, cwd=ROOT, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert out.returncode == 2, out.stderr[-3000:]
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and var in lines[0] and repr(value) in lines[0], out.stderr
+    assert "Traceback" not in out.stderr
+    assert not out_dir.exists()
