@@ -9,28 +9,40 @@ Three tasks of the task family ``recon`` (:class:`ReconTask`), each with a YAML 
 
 They are registered the way BenchMARL's own task families are (the enum in
 ``benchmarl.environments.tasks``, every task in ``task_config_registry`` as
-``"recon/<task>"``, the config dataclass in ``_task_class_registry``) when this module is
-imported. BenchMARL's standard experiment runs them:
+``"recon/<task>"``, the config dataclass :class:`ReconTaskConfig` where BenchMARL looks a
+task's ``TaskConfig`` up, so that configs are type-checked without a warning) when this module
+is imported. BenchMARL's standard experiment runs them:
 
     python -m recon_env.benchmarl algorithm=mappo task=recon/uav_orbit
     python -m recon_env.benchmarl algorithm=ippo task=recon/ugv_flock
     python -m recon_env.benchmarl algorithm=masac task=recon/team
+    python -m recon_env.benchmarl --help   # the recon tasks, the algorithms, the defaults
 
 (``benchmarl/run.py``'s Hydra entry point with this package's tasks on the search path; every
-BenchMARL override works, e.g. ``experiment.max_n_frames=200000 task.episode_steps=500``), or
-from Python::
+BenchMARL override works, e.g. ``experiment.max_n_frames=3_000_000 task.episode_steps=500``).
+Its defaults (``conf/config.yaml``) differ from BenchMARL's in three places: the CSV logger
+only (BenchMARL's ``[csv, wandb]`` needs wandb; add it with ``experiment.loggers=[csv,wandb]``),
+a short budget of :data:`SHORT_BUDGET` frames with an evaluation every 30,000 (BenchMARL's 3 M:
+``experiment.max_n_frames=3_000_000``), and no evaluation video (``experiment.render=true``
+records one, :func:`recon_env.benchmarl.evaluation.render_frame`, a frame per step). Each
+evaluation logs the domain metrics (:class:`recon_env.benchmarl.evaluation.ReconMetrics`:
+``eval/recon/uav_on_orbit_fraction``, ``uav_radius_error_mean``, ``ugv_convergence_step``,
+``ugv_converged``, ``ugv_min_distance``, ``uav_min_separation``, ``uav_near_miss_count``).
+From Python, with the same defaults::
 
     from benchmarl.algorithms import MappoConfig
-    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.experiment import Experiment
     from benchmarl.models import MlpConfig
-    from recon_env.benchmarl import ReconTask
+    from recon_env.benchmarl import ReconTask, experiment_config
+    from recon_env.benchmarl.evaluation import ReconMetrics
 
     Experiment(
         task=ReconTask.UAV_ORBIT.get_from_yaml(),
         algorithm_config=MappoConfig.get_from_yaml(),
         model_config=MlpConfig.get_from_yaml(),
         seed=0,
-        config=ExperimentConfig.get_from_yaml(),
+        config=experiment_config(),
+        callbacks=[ReconMetrics()],
     ).run()
 
 The environment gives BenchMARL each group's ``observation`` as the model input, the global
@@ -43,12 +55,16 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import sys
+import types
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from benchmarl.environments import Task, TaskClass
+from benchmarl.experiment import ExperimentConfig
 from benchmarl.utils import DEVICE_TYPING, _read_yaml_config
+from tensordict import TensorDictBase
 from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
@@ -58,6 +74,9 @@ from recon_env.hooks import GROUPS
 CONF_DIR = Path(__file__).resolve().parent / "conf"
 BACKENDS = ("native", "pettingzoo")
 ENV_NAME = "recon"
+#: The default budget of ``python -m recon_env.benchmarl`` and :func:`experiment_config`
+#: (``experiment.max_n_frames`` in ``conf/config.yaml``; BenchMARL's own is 3,000,000).
+SHORT_BUDGET = 60_000
 
 
 @dataclass(frozen=True)
@@ -206,7 +225,15 @@ class ReconClass(TaskClass):
         return False
 
     def has_render(self, env: EnvBase) -> bool:
-        return False
+        """True on the native backend: :meth:`render_callback` draws environment 0."""
+        return self._native()
+
+    @staticmethod
+    def render_callback(experiment: Any, env: EnvBase, data: TensorDictBase) -> Any:
+        """One evaluation video frame: :func:`recon_env.benchmarl.evaluation.render_frame`."""
+        from recon_env.benchmarl.evaluation import render_frame
+
+        return render_frame(env)
 
     def max_steps(self, env: EnvBase) -> int:
         return int(env.config.episode_steps)
@@ -265,6 +292,44 @@ class ReconTask(Task):
         return self.get_task(config=_read_yaml_config(path))
 
 
+def experiment_config(**changes: Any) -> ExperimentConfig:
+    """BenchMARL's ``ExperimentConfig.get_from_yaml()`` with the ``experiment`` defaults of
+    this package's ``conf/config.yaml`` (the ones ``python -m recon_env.benchmarl`` uses: CSV
+    logger, :data:`SHORT_BUDGET` frames, no video), then ``changes`` (field -> value; an
+    unknown field raises ``ValueError`` naming it)."""
+    cfg = ExperimentConfig.get_from_yaml()
+    ours = _read_yaml_config(str(CONF_DIR / "config.yaml")).get("experiment", {})
+    valid = {f.name for f in dataclasses.fields(cfg)}
+    for name, value in {**ours, **changes}.items():
+        if name not in valid:
+            raise ValueError(f"experiment_config: unknown field {name!r}")
+        setattr(cfg, name, list(value) if isinstance(value, tuple) else value)
+    return cfg
+
+
+def _task_config_modules() -> None:
+    """BenchMARL type-checks a task's config with the ``TaskConfig`` of the module
+    ``benchmarl.environments.<family>.<task>`` (and warns "TaskConfig python dataclass not
+    found" without one): the recon family's modules are registered, each with
+    :class:`ReconTaskConfig`, as BenchMARL's VMAS family has one file per task."""
+    import benchmarl.environments as envs
+
+    family = f"{envs.__name__}.{ENV_NAME}"
+    pkg = sys.modules.get(family)
+    if pkg is None:
+        pkg = types.ModuleType(family, f"The recon task family ({__name__}).")
+        pkg.__path__ = []  # a namespace for the task modules below
+        sys.modules[family] = pkg
+        setattr(envs, ENV_NAME, pkg)
+    for task in ReconTask:
+        name = f"{family}.{task.name.lower()}"
+        if name not in sys.modules:
+            module = types.ModuleType(name, f"recon/{task.name.lower()} ({__name__}).")
+            module.TaskConfig = ReconTaskConfig
+            sys.modules[name] = module
+            setattr(pkg, task.name.lower(), module)
+
+
 def register() -> None:
     """Add the recon family to BenchMARL's registries (idempotent; done at import)."""
     from benchmarl import environments as envs
@@ -275,8 +340,18 @@ def register() -> None:
         full = f"{ENV_NAME}/{task.name.lower()}"
         envs.task_config_registry[full] = task
         envs._task_class_registry[full.replace("/", "_")] = ReconTaskConfig
+    _task_config_modules()
 
 
 register()
 
-__all__ = ["BACKENDS", "CONF_DIR", "ReconClass", "ReconTask", "ReconTaskConfig", "register"]
+__all__ = [
+    "BACKENDS",
+    "CONF_DIR",
+    "SHORT_BUDGET",
+    "ReconClass",
+    "ReconTask",
+    "ReconTaskConfig",
+    "experiment_config",
+    "register",
+]

@@ -1,5 +1,5 @@
-# recon/uav_orbit: the UAVs learn to orbit the UGVs' centroid; the UGVs fly on their reference
-# controller (autopilot). Fields: recon_env.benchmarl.ReconTaskConfig.
+# recon/uav_orbit: the UAVs learn to orbit the UGVs' centroid (UGVs on autopilot).
+# The UGVs fly their reference controller. Fields: recon_env.benchmarl.ReconTaskConfig.
 learners: [uav]
 episode_steps: 1000
 observation: default

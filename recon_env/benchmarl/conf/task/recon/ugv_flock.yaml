@@ -1,5 +1,5 @@
-# recon/ugv_flock: the UGVs learn velocity consensus and spacing; the UAVs fly on their
-# reference controller (autopilot). Fields: recon_env.benchmarl.ReconTaskConfig.
+# recon/ugv_flock: the UGVs learn velocity consensus and spacing (UAVs on autopilot).
+# The UAVs fly their reference controller. Fields: recon_env.benchmarl.ReconTaskConfig.
 learners: [ugv]
 episode_steps: 1000
 observation: default
