@@ -23,9 +23,17 @@ extensions = [
     "sphinx.ext.autodoc",
     "sphinx.ext.autosummary",
     "sphinx.ext.mathjax",
+    "sphinx.ext.napoleon",
     "sphinx.ext.viewcode",
     "recon_docs",
 ]
+
+# Docstrings: reStructuredText with numpydoc sections ("Parameters" over a dashed line),
+# turned into field lists by napoleon (numpy style only: "Args:" in prose stays prose);
+# recon_docs reads "name: description" entries as numpydoc means them and shows a block that
+# is still not valid reST as written.
+napoleon_numpy_docstring = True
+napoleon_google_docstring = False
 
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 root_doc = "index"

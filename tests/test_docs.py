@@ -179,3 +179,74 @@ def test_getting_started_python_blocks_run(capsys):
         exec(compile(code, str(page), "exec"), {})
     out = capsys.readouterr().out
     assert "uav_0" in out and out.strip().splitlines()[-1].isdigit()
+
+
+RAW_REST = (":class:", ":meth:", ":func:", ":data:", ":attr:", ":mod:", "``", "----------")
+
+
+def test_api_pages_render_docstrings(site):
+    """No docstring shows its reST source: roles, inline literals and numpydoc section
+    underlines are rendered (napoleon and recon_docs) on every API page."""
+    pages = sorted((site / "_api").glob("*.html"))
+    assert len(pages) > 40
+    for page in pages:
+        text = page.read_text(encoding="utf-8")
+        for raw in RAW_REST:
+            assert raw not in text, f"{page.name}: {raw!r} shown as written"
+    for name in ("core", "gym_envs", "sb3", "shield", "team", "torchrl"):
+        html = read(site, f"_api/recon_env.{name}.html")
+        assert 'class="field-list' in html or "rubric" in html, name  # sections rendered
+
+
+def test_api_signatures_are_the_constructors(site):
+    html = read(site, "_api/recon_env.torchrl.html")
+    sig = re.search(r'id="recon_env.torchrl.ReconTorchRLEnv">(.*?)</dt>', html, flags=re.S)
+    text = re.sub(r"<[^>]+>", "", sig.group(1))
+    assert "n_envs=1" in text and "**fields" in text and "*args" not in text, text
+
+
+def test_docstring_pipeline_cases():
+    """recon_docs' docstring handlers on hand cases (no build needed)."""
+    pytest.importorskip("sphinx", reason="the docs extra is not installed")
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    import recon_docs
+    from sphinx.ext.napoleon import Config
+    from sphinx.ext.napoleon.docstring import NumpyDocstring
+
+    doc = ["Summary.", "", "Parameters", "----------", "n_envs: how many.",
+           "seed : int", "    base seed.", "``**fields``: more, see :class:`X`."]  # fmt: skip
+    recon_docs.numpy_entries(None, "class", "x", None, None, doc)
+    assert doc[4:6] == ["n_envs", "    how many."] and doc[6] == "seed : int"
+    assert doc[8:10] == ["**fields", "    more, see :class:`X`."]
+    text = str(NumpyDocstring(doc, Config(napoleon_google_docstring=False)))
+    assert ":param n_envs: how many." in text and "----------" not in text
+    # a section title napoleon does not know becomes a rubric, whatever its underline length
+    lines = ["Intro.", "", "Team and radio", "------", "body text"]
+    recon_docs.robust_docstring(None, "class", "x", None, None, lines)
+    assert lines[2] == ".. rubric:: Team and radio" and "------" not in lines
+    # an invalid block is shown as written, its roles as plain text; the valid one renders
+    lines = ["Fine :class:`A` text.", "", "Broken:", "    indented", "  unindent ``x``"]
+    recon_docs.robust_docstring(None, "class", "x", None, None, lines)
+    assert lines[0] == "Fine :class:`A` text." and "::" in lines
+    assert not any("``" in ln for ln in lines[2:])
+    assert recon_docs._parses_cleanly(":param a: see :meth:`f`")
+    assert not recon_docs._parses_cleanly("Intro.\n\nTitle\n=====\n\nbody")
+
+    class Meta(type):
+        def __call__(cls, *args, **kwargs):
+            return super().__call__(*args, **kwargs)
+
+    class Env(metaclass=Meta):
+        def __init__(self, n_envs: int = 1, *, device: str = "cpu", **fields) -> None:
+            pass
+
+    class App:
+        class config:
+            autodoc_typehints = "description"
+
+    sig, _ = recon_docs.own_signature(App, "class", "Env", Env, {}, "(*args, **kwargs)", None)
+    assert sig == "(n_envs=1, *, device='cpu', **fields)"
+    assert recon_docs.own_signature(App, "class", "E", Env, {}, "(a, b)", None) is None
+    assert (
+        recon_docs.own_signature(App, "function", "f", len, {}, "(*args, **kwargs)", None) is None
+    )

@@ -22,6 +22,7 @@ from __future__ import annotations
 import ast
 import importlib
 import importlib.util
+import inspect
 import os
 import re
 import shutil
@@ -38,6 +39,7 @@ from sphinx.application import Sphinx
 from sphinx.errors import ExtensionError
 from sphinx.util import logging
 from sphinx.util.docutils import SphinxDirective
+from sphinx.util.inspect import stringify_signature
 
 logger = logging.getLogger(__name__)
 
@@ -528,33 +530,86 @@ ROLE = re.compile(r":(?:[a-z]+:)?[a-z]+:`([^`]*)`")
 
 
 def _parses_cleanly(text: str) -> bool:
-    """Whether plain docutils reads the text (Sphinx roles replaced by literals) without a
-    warning and without sections (which autodoc cannot place)."""
-    import io
-
+    """Whether plain docutils reads the text without a warning and without sections (which
+    autodoc cannot place). Sphinx's roles are left as written (their colons decide where a
+    field name ends) and only docutils' "unknown role" reports about them are ignored."""
     from docutils.core import publish_doctree
 
-    stream = io.StringIO()
-    probe = ROLE.sub(lambda m: "``" + m.group(1).strip("~") + "``", text)
     try:
         tree = publish_doctree(
-            probe,
+            text,
             settings_overrides={
-                "report_level": 2,
+                "report_level": 5,  # nothing printed; the messages are read from the tree
                 "halt_level": 5,
-                "warning_stream": stream,
                 "file_insertion_enabled": False,
                 "raw_enabled": False,
             },
         )
     except Exception:  # any failure means: show it as written
         return False
-    return not stream.getvalue() and not any(True for _ in tree.findall(nodes.section))
+    for msg in tree.findall(nodes.system_message):
+        if msg["level"] < 2:
+            continue
+        if "Unknown interpreted text role" in msg.astext():
+            continue
+        return False
+    return not any(True for _ in tree.findall(nodes.section))
+
+
+#: numpydoc sections whose entries are names (``name : type`` in numpydoc; this project
+#: also writes ``name: description`` on one line, which napoleon would read as a type).
+NAMED_SECTIONS = ("Parameters", "Other Parameters", "Attributes", "Keyword Arguments")
+NAMED_ENTRY = re.compile(r"(\s*)((?:``)?\**[A-Za-z_][\w, *]*(?:``)?): (\S.*)")
+
+
+def numpy_entries(app: Sphinx, what, name, obj, options, lines: list[str]) -> None:
+    """Before napoleon: in a numpydoc ``Parameters`` (or Attributes, ...) section, an entry
+    written ``name: description`` becomes ``name`` with the description indented under it
+    (what numpydoc means), so that napoleon does not take the description for a type."""
+    section, indent = None, ""
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        nxt = lines[i + 1] if i + 1 < len(lines) else ""
+        if line.strip() and re.fullmatch(r"\s*-{3,}", nxt) and len(nxt.strip()) >= 3:
+            section = line.strip() if line.strip() in NAMED_SECTIONS else None
+            indent = line[: len(line) - len(line.lstrip())]
+            out += [line, nxt]
+            i += 2
+            continue
+        m = NAMED_ENTRY.fullmatch(line) if section else None
+        if m and m.group(1) == indent and " : " not in line:
+            out += [f"{indent}{m.group(2).strip('`')}", f"{indent}    {m.group(3)}"]
+        else:
+            out.append(line)
+        i += 1
+    lines[:] = out
+
+
+def _chunks(lines: list[str]) -> list[list[str]]:
+    """The top-level blocks of a docstring: a block starts at an unindented line after a
+    blank one and holds everything indented under it (literal blocks, field bodies)."""
+    chunks: list[list[str]] = [[]]
+    for i, line in enumerate(lines):
+        starts = line.strip() and not line[:1].isspace() and (i == 0 or not lines[i - 1].strip())
+        if starts and chunks[-1]:
+            chunks.append([])
+        chunks[-1].append(line)
+    return chunks
+
+
+def _as_text(line: str) -> str:
+    """A line of a block shown as written, its roles and inline literals as plain text."""
+    line = ROLE.sub(lambda m: m.group(1).lstrip("~").split(" <")[0], line)
+    return line.replace("``", "")
 
 
 def robust_docstring(app: Sphinx, what, name, obj, options, lines: list[str]) -> None:
-    """Docstrings of this project are mostly plain text; one that is not valid
-    reStructuredText is shown as written (a literal block) instead of failing the build."""
+    """Docstrings of this project are mostly plain reStructuredText (numpydoc sections are
+    napoleon's, before this); a top-level block that is not valid reST is shown as written
+    (a literal block, its roles and inline literals as plain text) instead of failing the
+    build, and the blocks around it render."""
     if not lines:
         return
     # "## Heading" lines (used by the environment classes) become rubrics.
@@ -564,10 +619,49 @@ def robust_docstring(app: Sphinx, what, name, obj, options, lines: list[str]) ->
             lines[i] = f"{m.group(1)}.. rubric:: {m.group(2)}"
             if i + 1 < len(lines) and lines[i + 1].strip():
                 lines.insert(i + 1, "")
+    # Section titles that napoleon left (not numpydoc's: "Team and communication" over a
+    # dashed line, of any length) become rubrics too: autodoc cannot place sections.
+    i = 0
+    while i + 1 < len(lines):
+        title, under = lines[i].strip(), lines[i + 1].strip()
+        if (
+            title
+            and re.fullmatch(r"([-=~^])\1{2,}", under)
+            and (i == 0 or not lines[i - 1].strip())
+        ):
+            indent = lines[i][: len(lines[i]) - len(lines[i].lstrip())]
+            lines[i : i + 2] = [f"{indent}.. rubric:: {title}", ""]
+        i += 1
     if _parses_cleanly("\n".join(lines)):
         return
-    body = [("    " + line) if line.strip() else "" for line in lines]
-    lines[:] = ["::", "", *body, ""]
+    out: list[str] = []
+    for chunk in _chunks(lines):
+        while chunk and not chunk[-1].strip():
+            chunk = chunk[:-1]
+        if _parses_cleanly("\n".join(chunk)):
+            out += [*chunk, ""]
+        else:
+            body = [("    " + _as_text(line)) if line.strip() else "" for line in chunk]
+            out += ["::", "", *body, ""]
+    lines[:] = out
+
+
+def own_signature(app: Sphinx, what, name, obj, options, signature, return_annotation):
+    """A class whose metaclass defines ``__call__(*args, **kwargs)`` (TorchRL's environments)
+    is shown with the signature of its own ``__init__`` instead."""
+    if what != "class" or signature not in ("(*args, **kwargs)", "(*args: Any, **kwargs: Any)"):
+        return None
+    init = getattr(obj, "__init__", None)
+    if init is None or init is object.__init__:
+        return None
+    try:
+        sig = inspect.signature(init)
+    except (TypeError, ValueError):
+        return None
+    params = list(sig.parameters.values())[1:]  # without self
+    sig = sig.replace(parameters=params, return_annotation=inspect.Signature.empty)
+    show = app.config.autodoc_typehints not in ("none", "description")
+    return stringify_signature(sig, show_annotation=show), return_annotation
 
 
 # ------------------------------------------------------------------------------- MathJax copy
@@ -608,6 +702,8 @@ def setup(app: Sphinx) -> dict[str, Any]:
     app.add_directive("recon-registry", Registry)
     app.add_directive("recon-info-keys", InfoKeys)
     app.connect("builder-inited", check_mathjax)
-    app.connect("autodoc-process-docstring", robust_docstring)
+    app.connect("autodoc-process-docstring", numpy_entries, priority=400)  # before napoleon
+    app.connect("autodoc-process-docstring", robust_docstring, priority=600)  # after it
+    app.connect("autodoc-process-signature", own_signature)
     app.connect("build-finished", copy_mathjax)
     return {"version": "1", "parallel_read_safe": False, "parallel_write_safe": True}
