@@ -1,8 +1,10 @@
 # Two set-up commands on a fresh machine (see README.md):
-#   make demo   creates .venv, installs recon-env, runs the paper scenario, writes figures + summary
-#   make test   creates .venv, installs recon-env with the dev, train, rllib and docs extras (and,
-#               where it can, Debian's chromium for the browser check), runs ruff and the tests,
-#               which build the documentation site and check it in the browser
+#   make demo   creates .venv, installs recon-env, torch (its pin in constraints.txt, first), then
+#               the train and marl extras (what the README's commands use, Ray aside), runs the
+#               paper scenario, writes figures + summary
+#   make test   adds the dev, rllib and docs extras (and, where it can, Debian's chromium for the
+#               browser check), runs ruff and the tests, which build the documentation site,
+#               check it in the browser and run the README's and getting-started's commands
 # Documentation:
 #   make docs        builds the site into out/docs/html (Sphinx, warnings as errors)
 #   make docs-check  builds it and loads pages in headless Chromium (screenshots: out/docs/)
@@ -28,9 +30,16 @@ $(VENV)/.installed: $(VENV)/.created pyproject.toml constraints.txt
 	$(PIP) -e .
 	touch $@
 
-# torch first, pinned (the CPU build on this machine's disk), then the dev, train, rllib and marl extras.
-$(VENV)/.dev: $(VENV)/.installed
-	$(PIP) torch==2.13.0
+# torch first, at its pin in constraints.txt (the CPU build on this machine's disk; alone, so
+# that stable-baselines3 and torchrl do not pull another build), then the train extra
+# (stable-baselines3, tensorboard, rich) and the marl extra (TorchRL, TensorDict, BenchMARL).
+$(VENV)/.train: $(VENV)/.installed
+	$(PIP) torch
+	$(PIP) -e ".[train,marl]"
+	touch $@
+
+# The dev extra (pytest, hypothesis, ruff, SuperSuit) and the rllib extra (Ray RLlib).
+$(VENV)/.dev: $(VENV)/.train
 	$(PIP) -e ".[dev,train,rllib,marl]"
 	touch $@
 
@@ -42,7 +51,7 @@ $(VENV)/.docs: $(VENV)/.dev
 
 venv: $(VENV)/.installed
 
-demo: $(VENV)/.installed
+demo: $(VENV)/.train
 	$(VENV)/bin/recon-env simulate --preset paper --seed $(SEED) --out $(OUT)
 	@echo "Figures and summary.json written to $(OUT)/"
 

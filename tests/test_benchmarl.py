@@ -148,16 +148,7 @@ def test_hydra_entry_point(tmp_path, monkeypatch):
 
 # ---------------------------------------------------------------- the documented command
 
-TINY_OVERRIDES = [  # the budget flags a test adds to the documented command
-    "task.episode_steps=20",
-    "experiment.max_n_frames=80",
-    "experiment.on_policy_collected_frames_per_batch=40",
-    "experiment.on_policy_n_envs_per_worker=2",
-    "experiment.on_policy_minibatch_size=20",
-    "experiment.on_policy_n_minibatch_iters=1",
-    "experiment.evaluation_interval=40",
-    "experiment.evaluation_episodes=2",
-]
+from test_readme import BENCHMARL_TINY as TINY_OVERRIDES  # noqa: E402
 
 
 def run_entry_point(monkeypatch, tmp_path, args):
