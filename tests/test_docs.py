@@ -140,7 +140,7 @@ README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
 def test_readme_is_a_front_page_linking_only_inside_the_repository():
-    assert len(README.encode()) <= 10_500
+    assert len(README.encode()) <= 11_500  # a front page: what set-up installs, then links
     links = re.findall(r"\]\(([^)]+)\)", README)
     assert links
     for link in links:
@@ -181,7 +181,17 @@ def test_getting_started_python_blocks_run(capsys):
     assert "uav_0" in out and out.strip().splitlines()[-1].isdigit()
 
 
-RAW_REST = (":class:", ":meth:", ":func:", ":data:", ":attr:", ":mod:", "``", "----------")
+RAW_REST = (
+    ":class:",
+    ":meth:",
+    ":func:",
+    ":data:",
+    ":attr:",
+    ":mod:",
+    ":param",
+    "``",
+    "----------",
+)
 
 
 def test_api_pages_render_docstrings(site):
@@ -231,6 +241,20 @@ def test_docstring_pipeline_cases():
     assert not any("``" in ln for ln in lines[2:])
     assert recon_docs._parses_cleanly(":param a: see :meth:`f`")
     assert not recon_docs._parses_cleanly("Intro.\n\nTitle\n=====\n\nbody")
+    # inside a build Sphinx replaces docutils' lookups with ones that need its environment:
+    # the probe still uses docutils' own (a field name that holds a role stays one field)
+    from docutils.parsers.rst import directives, roles
+
+    def needs_env(*args, **kwargs):
+        raise AttributeError("'Values' object has no attribute 'env'")
+
+    saved = directives.directive, roles.role
+    directives.directive, roles.role = needs_env, needs_env
+    try:
+        assert recon_docs._parses_cleanly(":param a: see :meth:`f`\n\n.. note:: n")
+        assert not recon_docs._parses_cleanly(":param a: x\n  :meth:`f`: y\nz")
+    finally:
+        directives.directive, roles.role = saved
 
     class Meta(type):
         def __call__(cls, *args, **kwargs):

@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 from docutils import nodes
-from docutils.parsers.rst import directives
+from docutils.parsers.rst import directives, roles
 from sphinx import addnodes
 from sphinx.application import Sphinx
 from sphinx.errors import ExtensionError
@@ -529,12 +529,20 @@ class RunScript(SphinxDirective):
 ROLE = re.compile(r":(?:[a-z]+:)?[a-z]+:`([^`]*)`")
 
 
+# docutils' own directive and role lookups, taken at import (before Sphinx replaces them while
+# it reads a document: its lookups need the document's build environment, which a probe lacks).
+_DOCUTILS_LOOKUPS = (directives.directive, roles.role)
+
+
 def _parses_cleanly(text: str) -> bool:
     """Whether plain docutils reads the text without a warning and without sections (which
     autodoc cannot place). Sphinx's roles are left as written (their colons decide where a
-    field name ends) and only docutils' "unknown role" reports about them are ignored."""
+    field name ends) and only docutils' "unknown role" reports about them are ignored; the
+    parse uses docutils' own lookups, also inside a Sphinx build."""
     from docutils.core import publish_doctree
 
+    sphinx_lookups = (directives.directive, roles.role)
+    directives.directive, roles.role = _DOCUTILS_LOOKUPS
     try:
         tree = publish_doctree(
             text,
@@ -547,10 +555,10 @@ def _parses_cleanly(text: str) -> bool:
         )
     except Exception:  # any failure means: show it as written
         return False
+    finally:
+        directives.directive, roles.role = sphinx_lookups
     for msg in tree.findall(nodes.system_message):
-        if msg["level"] < 2:
-            continue
-        if "Unknown interpreted text role" in msg.astext():
+        if msg["level"] < 2 or "Unknown interpreted text role" in msg.astext():
             continue
         return False
     return not any(True for _ in tree.findall(nodes.section))
