@@ -241,6 +241,7 @@ def test_docstring_pipeline_cases():
     assert not any("``" in ln for ln in lines[2:])
     assert recon_docs._parses_cleanly(":param a: see :meth:`f`")
     assert not recon_docs._parses_cleanly("Intro.\n\nTitle\n=====\n\nbody")
+    assert not recon_docs._parses_cleanly("the |radius error| of M16")  # no substitution
     # inside a build Sphinx replaces docutils' lookups with ones that need its environment:
     # the probe still uses docutils' own (a field name that holds a role stays one field)
     from docutils.parsers.rst import directives, roles

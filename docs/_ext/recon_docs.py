@@ -539,16 +539,20 @@ def _parses_cleanly(text: str) -> bool:
     autodoc cannot place). Sphinx's roles are left as written (their colons decide where a
     field name ends) and only docutils' "unknown role" reports about them are ignored; the
     parse uses docutils' own lookups, also inside a Sphinx build."""
+    import io
+
     from docutils.core import publish_doctree
 
+    stream = io.StringIO()
     sphinx_lookups = (directives.directive, roles.role)
     directives.directive, roles.role = _DOCUTILS_LOOKUPS
     try:
         tree = publish_doctree(
             text,
             settings_overrides={
-                "report_level": 5,  # nothing printed; the messages are read from the tree
+                "report_level": 2,  # parse and transform messages (undefined substitutions)
                 "halt_level": 5,
+                "warning_stream": stream,
                 "file_insertion_enabled": False,
                 "raw_enabled": False,
             },
@@ -557,9 +561,8 @@ def _parses_cleanly(text: str) -> bool:
         return False
     finally:
         directives.directive, roles.role = sphinx_lookups
-    for msg in tree.findall(nodes.system_message):
-        if msg["level"] < 2 or "Unknown interpreted text role" in msg.astext():
-            continue
+    reports = re.findall(r"\((?:WARNING|ERROR|SEVERE)/\d\) (.*)", stream.getvalue())
+    if any(not r.startswith("Unknown interpreted text role") for r in reports):
         return False
     return not any(True for _ in tree.findall(nodes.section))
 
