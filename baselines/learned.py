@@ -46,7 +46,7 @@ class LearnedPolicy(MLPPolicy):
         path: str | Path,
         config: ReconConfig | None = None,
         *,
-        normalize_actions: bool = False,
+        normalize_actions: bool | None = None,
         trust_pickle: bool = False,
     ) -> LearnedPolicy:
         """Load a policy folder (a ``training.train`` run folder is one, as is the output of
@@ -79,7 +79,7 @@ class PretrainedUAVPolicy(LearnedPolicy):
         path: str | Path = PRETRAINED_DIR,
         config: ReconConfig | None = None,
         *,
-        normalize_actions: bool = False,
+        normalize_actions: bool | None = None,
     ) -> PretrainedUAVPolicy:
         """The shipped policy folder (JSON + safetensors; no pickle, no torch)."""
         return cls.from_folder(path, config, normalize_actions=normalize_actions)  # type: ignore[return-value]

@@ -64,6 +64,7 @@ import json
 import math
 import os
 import re
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -148,7 +149,7 @@ class MLPPolicy(Policy):
         output: str,
         observation: str = "default",
         obs_norm: Mapping[str, Any] | None = None,
-        normalize_actions: bool = False,
+        normalize_actions: bool | None = None,
         metadata: Mapping[str, Any] | None = None,
         name: str = "policy",
         residual: Mapping[str, Any] | None = None,
@@ -159,6 +160,10 @@ class MLPPolicy(Policy):
         self.group, self.config = group, config
         self.activation, self.output, self.observation = activation, output, observation
         self.normalize_actions = bool(normalize_actions)
+        #: whether the action units were chosen (normalize_actions given, or for_env); a
+        #: policy whose units nobody chose acts in physical units and warns once
+        self.units_chosen = normalize_actions is not None
+        self._units_warned = False
         self.obs_dim = int(self.layers[0][0].shape[1])
         self.act_dim = int(self.layers[-1][0].shape[0])
         self.metadata = dict(metadata or {})
@@ -247,7 +252,11 @@ class MLPPolicy(Policy):
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_folder(
-        cls, path: str | Path, config: ReconConfig | None = None, *, normalize_actions: bool = False
+        cls,
+        path: str | Path,
+        config: ReconConfig | None = None,
+        *,
+        normalize_actions: bool | None = None,
     ) -> MLPPolicy:
         """:func:`load_policy` (an instance of ``cls``)."""
         from safetensors.numpy import load_file
@@ -287,7 +296,7 @@ class MLPPolicy(Policy):
         fields: Mapping[str, Any],
         config: ReconConfig | None = None,
         *,
-        normalize_actions: bool = False,
+        normalize_actions: bool | None = None,
         name: str = "policy",
     ) -> MLPPolicy:
         """A policy from :func:`save_policy`'s arguments, in memory, with the same checks
@@ -332,7 +341,9 @@ class MLPPolicy(Policy):
             **self._network(),
             config=config,
             normalize_actions=(
-                self.normalize_actions if normalize_actions is None else normalize_actions
+                (self.normalize_actions if self.units_chosen else None)
+                if normalize_actions is None
+                else normalize_actions
             ),
             metadata=self.metadata,
             name=self.name,
@@ -395,6 +406,16 @@ class MLPPolicy(Policy):
             ref = reference_action(self.group, obs, self.config) / self.action_scale
             act = residual_action(ref, act, self.residual)
         if not self.normalize_actions:
+            if not self.units_chosen and not self._units_warned:
+                self._units_warned = True
+                warnings.warn(
+                    f"{self.name}: acting in physical units (rad/s, m/s^2) because no action "
+                    "units were chosen; an environment with actions in [-1, 1] (Recon-v1, the "
+                    "Gymnasium views, the VecEnv, TorchRL) clips them: fit the policy with "
+                    "policy.for_env(env), or load it with normalize_actions=True/False",
+                    UserWarning,
+                    stacklevel=4,
+                )
             act = act * self.action_scale
         return act.astype(action_dtype(obs))
 
@@ -919,7 +940,7 @@ def load_policy(
     path: str | os.PathLike[str],
     config: ReconConfig | None = None,
     *,
-    normalize_actions: bool = False,
+    normalize_actions: bool | None = None,
 ) -> MLPPolicy:
     """Load a policy folder (or its ``policy.json``), or a shipped policy by name, as an
     :class:`MLPPolicy`.
@@ -927,8 +948,9 @@ def load_policy(
     path: a shipped name (``"uav-robust"``: ``baselines/pretrained/uav-robust``), a folder,
     or ``path:P`` / ``pretrained:NAME`` (:func:`policy_location`). config: the configuration
     to act in (None: the one in the file); its observation must give the width the policy was
-    trained on. normalize_actions: actions in [-1, 1] (True) or physical units (False, the
-    default); :meth:`MLPPolicy.for_env` sets them (and checks the rest) for an environment.
+    trained on. normalize_actions: actions in [-1, 1] (True) or physical units (False);
+    left None, the policy acts in physical units and warns once that no units were chosen.
+    :meth:`MLPPolicy.for_env` sets them (and checks the rest) for an environment.
     Reads JSON and safetensors only.
     """
     folder = policy_location(path)

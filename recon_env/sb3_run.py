@@ -435,7 +435,7 @@ def load_sb3(
     path: str | Path,
     config: ReconConfig | None = None,
     *,
-    normalize_actions: bool = False,
+    normalize_actions: bool | None = None,
     trust_pickle: bool = False,
     cls: type[MLPPolicy] = MLPPolicy,
 ) -> MLPPolicy:
@@ -470,7 +470,7 @@ def policy_from_fields(
     fields: Mapping[str, Any],
     config: ReconConfig | None = None,
     *,
-    normalize_actions: bool = False,
+    normalize_actions: bool | None = None,
     name: str = "policy",
     cls: type[MLPPolicy] = MLPPolicy,
 ) -> MLPPolicy:

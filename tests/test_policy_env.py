@@ -86,10 +86,12 @@ def test_physical_units_are_fitted_to_recon_v1_and_v0():
     env = recon_env.parallel_env(learners=("uav",), observation_fn="uav_delay", episode_steps=K)
     obs, _ = env.reset(seed=SEED)
     clipped = 0
-    while env.agents:  # the mistake for_env prevents: physical actions in a [-1, 1] box
-        obs, _, _, _, infos = env.step(policy.act(obs))
-        clipped += sum(bool(infos[a]["action_clipped"]) for a in infos)
-    assert clipped > K * 4 // 2
+    with pytest.warns(UserWarning, match=r"uav-robust: acting in physical units .*for_env") as w:
+        while env.agents:  # the mistake for_env prevents: physical actions in a [-1, 1] box
+            obs, _, _, _, infos = env.step(policy.act(obs))
+            clipped += sum(bool(infos[a]["action_clipped"]) for a in infos)
+    assert clipped > K * 4 // 2  # ... and it is not silent: one warning, not one per step
+    assert sum("acting in physical units" in str(x.message) for x in w) == 1
     _, v1_clipped, fitted = _parallel_omega(policy)
     v0 = recon_env.environment.parallel_env_v0(
         learners=("uav",), observation_fn="uav_delay", episode_steps=K
@@ -231,3 +233,19 @@ def test_a_loaded_policy_object_is_run_by_the_benchmark_as_its_spec():
         got = run_benchmark({"x": obj}, **kw).episodes[0]
         same = {k: v for k, v in got.items() if "wall" not in k}
         assert same == {k: v for k, v in by_spec[0].items() if "wall" not in k}
+
+
+@pytest.mark.parametrize("chosen", [False, True])
+def test_chosen_units_act_without_the_units_warning(chosen, recwarn):
+    """Units chosen at loading (either way), or by for_env, never warn; for_config keeps the
+    choice (or its absence)."""
+    policy = load_policy("uav-robust", normalize_actions=chosen)
+    env = recon_env.parallel_env(learners=("uav",), observation_fn="uav_delay", episode_steps=5)
+    obs, _ = env.reset(seed=SEED)
+    policy.act(obs)
+    policy.for_config(policy.config).act(obs)
+    load_policy("uav-robust").for_env(env).act(obs)
+    assert not [x for x in recwarn if "no action units were chosen" in str(x.message)]
+    unchosen = load_policy("uav-robust").for_config(policy.config)
+    with pytest.warns(UserWarning, match="no action units were chosen"):
+        unchosen.act(obs)
