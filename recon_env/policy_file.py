@@ -271,14 +271,12 @@ class MLPPolicy(Policy):
         return x.astype(np.float32)
 
     def forward(self, x: np.ndarray) -> np.ndarray:
-        """The network on features (..., obs_dim) -> actions in [-1, 1] (..., act_dim)."""
-        x = np.asarray(x, dtype=self.layers[0][0].dtype)
-        for w, b in self.layers[:-1]:
-            x = x @ w.T + b
-            x = np.tanh(x) if self.activation == "tanh" else np.maximum(x, 0)
-        w, b = self.layers[-1]
-        y = x @ w.T + b
-        return np.tanh(y) if self.output == "tanh" else np.clip(y, -1.0, 1.0)
+        """The network on features (..., obs_dim) -> actions in [-1, 1] (..., act_dim): the
+        same bits on every CPU and for every batch shape (a fixed order of arithmetic instead of
+        a BLAS kernel and numpy's SIMD tanh chosen per CPU: :mod:`recon_env.kernels.mlp`)."""
+        from recon_env.kernels.mlp import mlp_forward
+
+        return mlp_forward(x, self.layers, self.activation, self.output)
 
     def _actions(self, obs: np.ndarray) -> np.ndarray:
         act = self.forward(self.features(obs)).astype(np.float64)
