@@ -77,8 +77,10 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     assert state is None and act.shape == (*obs.shape[:2], dim) and act.dtype == np.float32
     bound = cfg.omega_max if group == "uav" else cfg.alpha_max
     assert np.all(np.abs(act) <= bound)
+    # the numpy forward computes every row alone, in a fixed order (recon_env.kernels.mlp): a
+    # row alone, the (2, n, D) batch and the flat (2n, D) one give the same bits
     act1, _ = policy.predict(obs[0, 0])
-    np.testing.assert_allclose(act1, act[0, 0], rtol=1e-5)
+    np.testing.assert_array_equal(act1, act[0, 0])
     # the numpy policy acts like the SB3 model it was saved from (torch, its VecNormalize)
     from recon_env.body_frame import OBS_TRANSFORMS, observation_limits
     from recon_env.sb3_run import read_vecnormalize_json
@@ -95,8 +97,15 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     normed = np.clip((seen - mean) / np.sqrt(var + stats["epsilon"]), -10, 10)
     sb3_act, _ = model.predict(normed.astype(np.float32), deterministic=True)
     unit = LearnedPolicy.load(tmp_path, cfg, normalize_actions=True)
+    # numpy against torch: benchmarks/cpu_spread.py measured max |diff| <= 9e-8 (an ulp or two
+    # of float32) under every CPU dispatch setting it tries (ATEN_CPU_CAPABILITY=default,
+    # MKL_CBWR, MKL_ENABLE_INSTRUCTIONS, NPY_DISABLE_CPU_FEATURES, OPENBLAS_CORETYPE): 2e-6 is
+    # 20 times that, and a wrong normalization or weight moves actions by 1e-2 and more
     np.testing.assert_allclose(unit.predict(flat)[0], sb3_act, atol=2e-6)
-    np.testing.assert_allclose(unit.predict(flat)[0] * bound, act.reshape(-1, dim), rtol=1e-6)
+    # the physical actions are the normalized ones times the bound, in float64, rounded once
+    # to float32 (MLPPolicy._actions), from the same network bits: exactly
+    scaled = (unit.predict(flat)[0].astype(np.float64) * bound).astype(np.float32)
+    np.testing.assert_array_equal(scaled, act.reshape(-1, dim))
 
 
 def test_resume_continues_the_step_counter(tmp_path):
