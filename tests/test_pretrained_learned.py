@@ -24,15 +24,7 @@ from recon_env.body_frame import transformed_obs_dim
 from recon_env.rollout import run_policies
 
 SHIPPED = shipped_names()
-#: how far a metric may move from the recorded evaluation: not at all. The policy forward is
-#: the same bits on every CPU and batch (recon_env.kernels.mlp: no BLAS, no SIMD-dispatched
-#: tanh), the environments of a batch never share data (3 seeds give the bits of the same 3 of
-#: the 20 recorded), and benchmarks/cpu_spread.py measured a spread of exactly 0 for every
-#: metric under OPENBLAS_CORETYPE Haswell/SkylakeX/Sandybridge/Nehalem/Prescott,
-#: NPY_DISABLE_CPU_FEATURES (the AVX2 and AVX-512 targets), ATEN_CPU_CAPABILITY=default, MKL
-#: variants, glibc's libm without its AVX2/FMA variants, and numba compiling for a generic
-#: x86-64 (docs/performance.md, "Reproducibility across CPUs"). Before, with numpy's BLAS
-#: forward, the spread was several millimetres (uav_min_separation) and a near miss.
+#: the metrics compared, per group (the columns of evaluation.md)
 METRICS = {
     "ugv": ("ugv_convergence_step", "ugv_min_distance", "ugv_velocity_spread_final"),
     "uav": (
@@ -41,6 +33,20 @@ METRICS = {
         "uav_min_separation",
         "uav_near_miss_count",
     ),
+}
+#: how far a metric may move from the recorded evaluation, from the spread that
+#: benchmarks/cpu_spread.py measured (docs/performance.md, "Reproducibility across CPUs"): the
+#: policy forward is the same bits on every CPU and batch (recon_env.kernels.mlp: no BLAS, no
+#: SIMD-dispatched tanh; 3 seeds give the bits of the same 3 of the 20 recorded), and under
+#: OPENBLAS_CORETYPE (Haswell, Sandybridge, Nehalem, Prescott), NPY_DISABLE_CPU_FEATURES (the
+#: AVX2 and AVX-512 targets), ATEN_CPU_CAPABILITY=default and the MKL variants every metric
+#: reproduced exactly. Only glibc's libm without its FMA/AVX2 variants (what a CPU without FMA
+#: runs) moved the recorded UAV positions by an ulp (the commands stayed identical, so nothing
+#: is amplified): 1.7e-16 m at most. Hence counts and steps exactly, lengths and fractions to
+#: 1e-12 (6000 times that spread; numpy's BLAS forward spread over 3 mm and failed a 5 mm
+#: tolerance on an AVX2 machine).
+TOLERANCE = {
+    key: 0 if key.endswith(("_count", "_step")) else 1e-12 for g in METRICS.values() for key in g
 }
 
 
@@ -83,7 +89,8 @@ def test_shipped_policy_reproduces_its_evaluation(name, monkeypatch):
     for row in got:
         for key in METRICS[report["group"]]:
             if recorded[row["seed"]].get(key) is not None:
-                assert row[key] == recorded[row["seed"]][key], (name, row["seed"], key)
+                diff = abs(row[key] - recorded[row["seed"]][key])
+                assert diff <= TOLERANCE[key], (name, row["seed"], key, diff)
                 compared += 1
     assert compared >= 3 * len(METRICS[report["group"]]) - 3  # a metric is n/a at most per seed
     # by name in the benchmark's policy specs
@@ -130,7 +137,7 @@ def test_reproduction_fails_for_a_perturbed_recording():
     (row,) = reproduce(report, policies, [seed])
     (rec,) = [r for r in report["learned"] if r["seed"] == seed]
     keys = [k for k in METRICS[report["group"]] if rec.get(k) is not None]
-    assert any(row[k] != rec[k] for k in keys)
+    assert any(abs(row[k] - rec[k]) > TOLERANCE[k] for k in keys)
 
 
 def _residual(name: str) -> bool:
@@ -154,3 +161,73 @@ def test_shipped_residual_policy_without_its_reference_fails_the_check(name, mon
         roll = run_policies(cfg, seeds=seeds, policies=policies, steps=300, observation_fn=hook)
         pos[rule is None] = getattr(roll[0][0], f"{g}_pos")
     assert not np.allclose(pos[True], pos[False], atol=1e-2)
+
+
+def _numbers_close(a, b, path=""):
+    """JSON values equal, floats to the reproduction tolerance (1e-12), the rest exactly."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        assert a.keys() == b.keys(), path
+        for k in a:
+            _numbers_close(a[k], b[k], f"{path}.{k}")
+    elif isinstance(a, list) and isinstance(b, list):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _numbers_close(x, y, f"{path}[{i}]")
+    elif isinstance(a, float) or isinstance(b, float):
+        assert abs(a - b) <= 1e-12, (path, a, b)
+    else:
+        assert a == b, (path, a, b)
+
+
+def test_re_recording_a_shipped_evaluation_gives_the_recorded_one(tmp_path, capsys):
+    """The recorded evaluation (all 20 seeds, learned and analytic) is what the current code
+    produces: ``python -m training.rerecord`` on a copy leaves it as it was."""
+    from training.rerecord import main
+
+    name = "ugv-flock"
+    shutil.copytree(ROOT / name, tmp_path / name)
+    before = {p.name: p.read_bytes() for p in (tmp_path / name).iterdir()}
+    assert main([name], root=tmp_path) == 0
+    assert capsys.readouterr().out.strip() == str(tmp_path / name / "evaluation.json")
+    after = {p.name: p.read_bytes() for p in (tmp_path / name).iterdir()}
+    assert after.keys() == before.keys()  # no staging file left behind
+    for f in before:
+        if f != "evaluation.json":
+            assert after[f] == before[f], f
+    _numbers_close(json.loads(after["evaluation.json"]), json.loads(before["evaluation.json"]))
+
+
+@pytest.mark.parametrize(
+    "names", [["nope"], [".."], [""], ["/etc"], ["ugv-flock+x"], ["ugv-flock", "x"]]
+)
+def test_re_recording_refuses_what_is_not_a_shipped_policy(tmp_path, capsys, names):
+    from training.rerecord import main
+
+    shutil.copytree(ROOT / "ugv-flock", tmp_path / "ugv-flock")
+    before = (tmp_path / "ugv-flock" / "evaluation.json").read_bytes()
+    with pytest.raises(SystemExit) as exc:
+        main(names, root=tmp_path)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "not a shipped policy" in err and "Traceback" not in err
+    assert (tmp_path / "ugv-flock" / "evaluation.json").read_bytes() == before
+
+
+def test_re_recording_changes_nothing_when_a_recorded_field_would_differ(tmp_path, capsys):
+    """evaluation.json's command no longer that of the policy file (or its seed): refused,
+    naming the field, and the files stay as they were."""
+    from training.rerecord import main
+
+    name = "ugv-flock"
+    shutil.copytree(ROOT / name, tmp_path / name)
+    for field, value in (("command", "python -m training.marl --config other.json"), ("seed", 7)):
+        report = read_evaluation(name)
+        report[field] = value
+        (tmp_path / name / "evaluation.json").write_text(json.dumps(report, indent=2) + "\n")
+        before = {p.name: p.read_bytes() for p in (tmp_path / name).iterdir()}
+        with pytest.raises(SystemExit) as exc:
+            main([name], root=tmp_path)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and f"would change ['{field}']" in err
+        assert {p.name: p.read_bytes() for p in (tmp_path / name).iterdir()} == before

@@ -31,63 +31,84 @@ from baselines.reproduce import PRETRAINED, flown_with, read_evaluation, shipped
 RECOMPUTED = ("summary", "learned", "analytic")
 
 
+def _ship(folder: Path, old: dict[str, Any], learned: list, analytic: list, tmp: Path) -> Path:
+    """``ship`` of the shipped files of ``folder`` with these evaluation rows, from a run folder
+    in ``tmp``, into ``tmp/out``; checks that only :data:`RECOMPUTED` fields would change."""
+    from training.marl_ship import ship
+
+    group = old["group"]
+    run = tmp / "run"
+    shutil.rmtree(run, ignore_errors=True)
+    (run / f"policy_{group}").mkdir(parents=True)
+    for f in ("policy.json", "weights.safetensors"):
+        shutil.copy(folder / f, run / f"policy_{group}" / f)
+    for f in ("config.json", "versions.json", "train_info.json"):
+        shutil.copy(folder / f, run / f)
+    rows = [{"frames": old["frames"], "controller": "learned", **r} for r in learned]
+    rows += [{"frames": old["frames"], "controller": "analytic", **r} for r in analytic]
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    with open(run / "evaluations.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
+    dest = ship(run, group, folder.name, root=tmp / "out")
+    new = json.loads((dest / "evaluation.json").read_text())
+    keys = (set(old) | set(new)) - set(RECOMPUTED)
+    changed = sorted(k for k in keys if old.get(k) != new.get(k))
+    if changed:
+        raise ValueError(f"{folder}: re-recording would change {changed}: nothing replaced")
+    for f in ("policy.json", "weights.safetensors", "config.json", "versions.json"):
+        if (dest / f).read_bytes() != (folder / f).read_bytes():
+            raise ValueError(f"{folder}: re-recording would change {f}: nothing replaced")
+    return dest
+
+
 def rerecord(name: str, root: Path = PRETRAINED) -> dict[str, Any]:
     """Evaluate ``root/name`` again and rewrite its ``evaluation.json`` / ``evaluation.md``
     (module doc); returns the new evaluation."""
     from training.marl import evaluate, load_policies
     from training.marl_config import MarlConfig
-    from training.marl_ship import ship
 
     folder = root / name
     old = read_evaluation(name, root)
     tc = MarlConfig.from_json(folder / "config.json")
     flown = flown_with(name, root)
-    learned = evaluate(load_policies({g: root / n for g, n in flown.items()}, tc), tc)
-    analytic = evaluate({}, tc)
-    group = old["group"]
     with tempfile.TemporaryDirectory(prefix="rerecord-") as tmp:
-        run = Path(tmp) / "run"
-        (run / f"policy_{group}").mkdir(parents=True)
-        for f in ("policy.json", "weights.safetensors"):
-            shutil.copy(folder / f, run / f"policy_{group}" / f)
-        for f in ("config.json", "versions.json", "train_info.json"):
-            shutil.copy(folder / f, run / f)
-        rows = [{"frames": old["frames"], "controller": "learned", **r} for r in learned]
-        rows += [{"frames": old["frames"], "controller": "analytic", **r} for r in analytic]
-        fields = list(dict.fromkeys(k for r in rows for k in r))
-        with open(run / "evaluations.csv", "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=fields)
-            w.writeheader()
-            w.writerows(rows)
-        dest = ship(run, group, name, root=Path(tmp) / "out")
-        new = json.loads((dest / "evaluation.json").read_text())
-        changed = sorted(
-            k for k in set(old) | set(new) if k not in RECOMPUTED and old.get(k) != new.get(k)
-        )
-        if changed:
-            raise ValueError(f"{folder}: re-recording would change {changed}: nothing replaced")
-        for f in ("policy.json", "weights.safetensors", "config.json", "versions.json"):
-            if (dest / f).read_bytes() != (folder / f).read_bytes():
-                raise ValueError(f"{folder}: re-recording would change {f}: nothing replaced")
+        _ship(folder, old, old["learned"], old["analytic"], Path(tmp))  # the checks, before
+        learned = evaluate(load_policies({g: root / n for g, n in flown.items()}, tc), tc)
+        analytic = evaluate({}, tc)
+        dest = _ship(folder, old, learned, analytic, Path(tmp))
         for f in ("evaluation.json", "evaluation.md"):
             staged = folder / f".{f}.rerecord"
             shutil.copy(dest / f, staged)
             os.replace(staged, folder / f)
-    return new
+        return json.loads((dest / "evaluation.json").read_text())
 
 
-def main(argv: list[str] | None = None) -> int:
-    names = shipped_names()
-    p = argparse.ArgumentParser(prog="python -m training.rerecord", description=__doc__)
-    p.add_argument("names", nargs="+", choices=names, metavar="NAME", help=f"one of {names}")
+PROG = "python -m training.rerecord"
+
+
+def main(argv: list[str] | None = None, root: Path = PRETRAINED) -> int:
+    """The command line; a bad argument or a failure: one line on stderr, exit status 2."""
+    names = shipped_names(root)
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__)
+    p.add_argument("names", nargs="+", metavar="NAME", help=f"one of {names}")
+
+    def error(message: str) -> None:
+        print(f"{PROG}: error: {message}", file=sys.stderr)
+        sys.exit(2)
+
+    p.error = error  # type: ignore[method-assign]
     args = p.parse_args(argv)
+    unknown = [n for n in args.names if n not in names]
+    if unknown:
+        error(f"not a shipped policy: {', '.join(map(repr, unknown))} (shipped: {names})")
     for n in args.names:
         try:
-            rerecord(n)
-        except (OSError, ValueError) as exc:
-            print(f"python -m training.rerecord: {exc}", file=sys.stderr)
-            return 2
-        print(PRETRAINED / n / "evaluation.json")
+            rerecord(n, root)
+        except (OSError, ValueError, KeyError) as exc:
+            error(str(exc) if not isinstance(exc, KeyError) else f"{root / n}: no field {exc}")
+        print(root / n / "evaluation.json")
     return 0
 
 
