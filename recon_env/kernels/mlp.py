@@ -44,42 +44,36 @@ OUTPUT_CODES = {"tanh": ACT_TANH, "clip": ACT_CLIP}
 _LN2_HI = 6.93147180369123816490e-01
 _LN2_LO = 1.90821492927058770002e-10
 _INV_LN2 = 1.44269504088896338700e00
-#: 1 / n! for n = 22 down to 2: the Taylor polynomial of expm1 (after its first term), for
-#: 0 <= r <= 1.5 (r**22 / 22! < 5e-18 r) and the reduced |r| <= ln(2) / 2
-_EXPM1_TAYLOR = np.array([1.0 / math.factorial(n) for n in range(22, 1, -1)])
-#: below this, expm1(y) is the Taylor polynomial itself (no range reduction: its
-#: reconstruction 2**k (expm1(r) + 1) - 1 cancels digits for small k and negative r)
-_EXPM1_DIRECT = 1.5
-#: from here on tanh(a) rounds to 1.0 in float64 (1 - tanh(a) ~ 2 exp(-2a) < 2**-54)
+#: 1 / n! for n = 17 down to 2: the Taylor polynomial of expm1 after its first term, for the
+#: reduced 0 <= r < ln 2 (r^16 / 17! < 8e-18)
+_EXPM1_TAYLOR = np.array([1.0 / math.factorial(n) for n in range(17, 1, -1)])
+#: tanh(a) for a >= this is 1.0 in float64 (1 - tanh(a) ~ 2 exp(-2a) < 2^-54); the formula
+#: gives it there too, so larger arguments are clamped to it (2^k stays exact)
 _TANH_ONE = 19.5
 
 
 @jit
-def _expm1_taylor(r):
-    """expm1(r) by its Taylor polynomial (Horner, fixed order), for -0.35 <= r <= 1.5."""
+def tanh1(x):
+    """tanh of a float64 from IEEE additions, multiplications and divisions (module doc).
+
+    ``y = 2|x| = k ln 2 + r`` with ``k = floor(y / ln 2)`` and ``0 <= r < ln 2``, ``expm1(r)``
+    by its Taylor polynomial, ``expm1(y) = 2^k expm1(r) + (2^k - 1)`` (no cancellation: both
+    terms are >= 0), ``tanh = expm1(y) / (expm1(y) + 2)`` with the sign of x. Written without
+    branches, so that LLVM can vectorize the loop that calls it (every lane runs the same
+    operations: the same bits as one at a time)."""
+    a = abs(x)
+    a = a if a <= _TANH_ONE else _TANH_ONE  # NaN too: its result is chosen below
+    y = a + a  # exact
+    k = int(y * _INV_LN2)  # 0 <= k <= 56
+    r = (y - k * _LN2_HI) - k * _LN2_LO
     p = 0.0
     for c in _EXPM1_TAYLOR:
         p = c + r * p
-    return r + (r * r) * p
-
-
-@jit
-def tanh1(x):
-    """tanh of a float64 from IEEE additions, multiplications and divisions (module doc)."""
-    if x != x:  # NaN
-        return x
-    a = abs(x)
-    if a >= _TANH_ONE:
-        return math.copysign(1.0, x)
-    y = a + a  # exact
-    if y <= _EXPM1_DIRECT:
-        em = _expm1_taylor(y)
-    else:  # y = k ln 2 + r: expm1(y) = 2**k (expm1(r) + 1) - 1
-        k = int(y * _INV_LN2 + 0.5)  # the nearest integer to y / ln 2, 2 <= k <= 57
-        r = (y - k * _LN2_HI) - k * _LN2_LO
-        s = float(1 << k)  # 2**k, exact
-        em = s * _expm1_taylor(r) + (s - 1.0)
-    return math.copysign(em / (em + 2.0), x)  # odd, and tanh(-0.0) = -0.0
+    em_r = r + (r * r) * p
+    s = float(1 << k)  # 2^k, exact
+    em = s * em_r + (s - 1.0)
+    t = math.copysign(em / (em + 2.0), x)  # odd, and tanh(-0.0) = -0.0
+    return x if x != x else t
 
 
 @jit
@@ -100,18 +94,17 @@ def dense(x, wt, b, act, out):
                 acc[j] += xk * np.float64(wt[k, j])
         for j in range(J):
             out[i, j] = acc[j] + np.float64(b[j])  # the layer's value, rounded to its dtype
-            v = np.float64(out[i, j])
-            if act == ACT_TANH:
-                v = tanh1(v)
-            elif act == ACT_RELU:
-                if v < 0.0:  # NaN passes, as through np.maximum
-                    v = 0.0
-            elif act == ACT_CLIP:
-                if v < -1.0:
-                    v = -1.0
-                elif v > 1.0:
-                    v = 1.0
-            out[i, j] = v
+        if act == ACT_TANH:
+            for j in range(J):
+                out[i, j] = tanh1(np.float64(out[i, j]))
+        elif act == ACT_RELU:
+            for j in range(J):
+                v = np.float64(out[i, j])
+                out[i, j] = 0.0 if v < 0.0 else v  # NaN passes, as through np.maximum
+        elif act == ACT_CLIP:
+            for j in range(J):
+                v = np.float64(out[i, j])
+                out[i, j] = -1.0 if v < -1.0 else (1.0 if v > 1.0 else v)
     return out
 
 
