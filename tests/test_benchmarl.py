@@ -363,7 +363,7 @@ def test_render_frame_draws_env_zero():
         render_frame(env)
     td = env.reset()
     first = render_frame(env)
-    td["uav", "action"] = torch.ones(2, env.n_agents["uav"], 1)
+    td["uav", "action"] = torch.ones(2, len(env.group_map["uav"]), 1)
     for _ in range(5):
         td = env.step(td)["next"].update({("uav", "action"): td["uav", "action"]})
     later = render_frame(env)
