@@ -7,7 +7,8 @@ actions in physical units (or in [-1, 1] with ``normalize_actions=True``).
 :meth:`LearnedPolicy.load` reads a policy folder (``policy.json`` + ``weights.safetensors``;
 every run of ``training.train`` is one) without running code; a stable-baselines3 archive
 (``model.zip``) or an older run folder only with ``trust_pickle=True``.
-:class:`PretrainedUAVPolicy` loads the policy shipped in ``baselines/pretrained/``.
+:class:`PretrainedUAVPolicy` loads the nominal PPO UAV policy shipped in
+``baselines/pretrained/uav-ppo/`` (the shipped policy ``"uav-ppo"``, also ``"pretrained"``).
 
 The body-frame UAV observation (``"uav_body"``) and :data:`OBS_TRANSFORMS` live in
 :mod:`recon_env.body_frame` (registered when :mod:`recon_env` is imported) and are re-exported
@@ -31,10 +32,13 @@ from recon_env.body_frame import (  # re-exported: the transform lives in recon_
     uav_body_limits,
 )
 from recon_env.config import ReconConfig
-from recon_env.policy_file import MLPPolicy, is_policy_folder, policy_location
+from recon_env.policy_file import DEFAULT_POLICY, MLPPolicy, is_policy_folder, policy_location
 from recon_env.sb3_run import load_sb3
 
-PRETRAINED_DIR = Path(__file__).resolve().parent / "pretrained"
+#: the folder of the shipped policies, one folder each
+PRETRAINED_ROOT = Path(__file__).resolve().parent / "pretrained"
+#: the nominal PPO UAV policy's folder (:class:`PretrainedUAVPolicy`'s default)
+PRETRAINED_DIR = PRETRAINED_ROOT / DEFAULT_POLICY
 
 
 class LearnedPolicy(MLPPolicy):
@@ -71,7 +75,7 @@ class LearnedPolicy(MLPPolicy):
 
 
 class PretrainedUAVPolicy(LearnedPolicy):
-    """The pretrained UAV policy of ``baselines/pretrained/`` (see its README section)."""
+    """The nominal PPO UAV policy of ``baselines/pretrained/uav-ppo/`` (docs/training.md)."""
 
     @classmethod
     def load(  # type: ignore[override]
@@ -94,6 +98,7 @@ __all__ = [
     "FINE_SCALE",
     "OBS_TRANSFORMS",
     "PRETRAINED_DIR",
+    "PRETRAINED_ROOT",
     "SLOT_WIDTH",
     "UAV_BODY_FIELDS",
     "LearnedPolicy",

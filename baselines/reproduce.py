@@ -24,11 +24,14 @@ PRETRAINED = Path(__file__).resolve().parent / "pretrained"
 
 def shipped_names(root: Path = PRETRAINED) -> list[str]:
     """The policies shipped by ``training.marl ship``: the sub-folders with a policy file and
-    an evaluation."""
+    an evaluation of that command's format (it names the group; the evaluation of ``uav-ppo``,
+    written by ``training.export --evaluate``, does not: tests/test_training.py re-runs it)."""
     return sorted(
         p.name
         for p in root.iterdir()
-        if (p / "policy.json").is_file() and (p / "evaluation.json").is_file()
+        if (p / "policy.json").is_file()
+        and (p / "evaluation.json").is_file()
+        and "group" in json.loads((p / "evaluation.json").read_text())
     )
 
 

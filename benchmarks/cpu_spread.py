@@ -16,9 +16,11 @@ some machines set ``OPENBLAS_CORETYPE`` themselves, for correctness). Each subpr
 
 - re-runs every shipped policy's evaluation on the first ``--seeds`` seeds as the reproduction
   test does (:func:`baselines.reproduce.reproduce`: the policies flown together in the
-  evaluation, its preset and seeds), and the script reports per setting the largest absolute
-  difference of each recorded metric from the recorded evaluation, over the shipped policies
-  and seeds (the spread);
+  evaluation, its preset and seeds; for the nominal PPO policy ``uav-ppo``, whose evaluation
+  ``training.export --evaluate`` wrote, :func:`training.evaluate.evaluate_policy_on_seeds` on
+  its run's evaluation preset, as ``tests/test_training.py`` re-runs it), and the script
+  reports per setting the largest absolute difference of each recorded metric from the
+  recorded evaluation, over the shipped policies and seeds (the spread);
 - reports which kernels it got (OpenBLAS's core name, numpy's AVX2 target, torch's capability)
   and two digests of the shipped networks on fixed inputs: the policy forward
   (:mod:`recon_env.kernels.mlp`) and a plain numpy forward (``x @ w.T + b``, ``np.tanh``),
@@ -80,6 +82,8 @@ SETTINGS: dict[str, dict[str, str]] = {
         "NUMBA_CPU_NAME": "generic",
     },
 }
+#: the nominal PPO UAV policy (training.export's evaluation, not training.marl ship's)
+NOMINAL = "uav-ppo"
 #: the metrics the reproduction test compares, per group (as training.marl ship records them)
 METRICS = {
     "ugv": ("ugv_convergence_step", "ugv_min_distance", "ugv_velocity_spread_final"),
@@ -212,6 +216,34 @@ def _sb3_differences(folder: Path) -> dict[str, Any]:
     return out
 
 
+def _names() -> list[str]:
+    """The shipped policies re-run: those of ``training.marl ship`` and :data:`NOMINAL`."""
+    from baselines.reproduce import shipped_names
+
+    return [*shipped_names(), NOMINAL]
+
+
+def _group(name: str) -> str:
+    from baselines.reproduce import PRETRAINED
+
+    return json.loads((PRETRAINED / name / "policy.json").read_text())["group"]
+
+
+def _nominal(n_seeds: int) -> list[dict[str, Any]]:
+    """:data:`NOMINAL`'s evaluation re-run on its first ``n_seeds`` seeds, as
+    :func:`training.export.evaluate_export` recorded it."""
+    from baselines.learned import PRETRAINED_ROOT, PretrainedUAVPolicy
+    from baselines.reproduce import read_evaluation
+    from training.config import TrainConfig
+    from training.evaluate import evaluate_policy_on_seeds
+
+    folder = PRETRAINED_ROOT / NOMINAL
+    cfg = TrainConfig.from_json(folder / "config.json").eval_config()
+    policy = PretrainedUAVPolicy.load(folder, cfg, normalize_actions=True)
+    seeds = read_evaluation(NOMINAL)["seeds"][:n_seeds]
+    return evaluate_policy_on_seeds(policy, "uav", seeds, cfg)
+
+
 def _evaluations(n_seeds: int) -> dict[str, list[dict[str, Any]]]:
     from baselines.reproduce import (
         evaluation_config,
@@ -226,13 +258,12 @@ def _evaluations(n_seeds: int) -> dict[str, list[dict[str, Any]]]:
         report = read_evaluation(n)
         policies = load_flown(n, evaluation_config(report))
         metrics[n] = reproduce(report, policies, report["seeds"][:n_seeds])
+    metrics[NOMINAL] = _nominal(n_seeds)
     return metrics
 
 
 def child(n_seeds: int, sb3: str | None, train_sb3: bool, plain: bool) -> dict[str, Any]:
-    from baselines.reproduce import shipped_names
-
-    out: dict[str, Any] = {"kernels": _kernels(), "digests": _forward_digests(shipped_names())}
+    out: dict[str, Any] = {"kernels": _kernels(), "digests": _forward_digests(_names())}
     t0 = time.perf_counter()
     out["metrics"] = _evaluations(n_seeds)
     out["evaluation_s"] = round(time.perf_counter() - t0, 1)
@@ -290,7 +321,7 @@ def spread(
         rec = read_evaluation(name)
         ref = {r["seed"]: r for r in (rec["learned"] if reference is None else reference[name])}
         for row in rows:
-            for key in METRICS[rec["group"]]:
+            for key in METRICS[_group(name)]:
                 if ref[row["seed"]].get(key) is None or row.get(key) is None:
                     continue
                 d = abs(float(row[key]) - float(ref[row["seed"]][key]))

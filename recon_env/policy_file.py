@@ -25,11 +25,12 @@ normalization, the MLP in numpy, the output map, and the action scaling (physica
 before it is read.
 
 Names: ``load_policy("uav-robust")`` loads the shipped policy ``baselines/pretrained/uav-robust``
-(:func:`policy_location`; ``"pretrained"`` is ``baselines/pretrained`` itself;
-:func:`shipped_policies` lists them). A bare name that is both a shipped policy and a policy
-folder in the current directory is refused, naming both: write ``./NAME`` or ``path:NAME``
-for the folder, ``pretrained:NAME`` for the shipped policy. ``path:P`` takes ``P`` literally
-(``+``, ``=``, ``:`` included), and a :class:`pathlib.Path` is always a path.
+(:func:`policy_location`; ``"pretrained"`` is another name of ``"uav-ppo"``, the nominal PPO UAV
+policy, :data:`ALIASES`; :func:`shipped_policies` lists them). A bare name that is both a
+shipped policy and a policy folder in the current directory is refused, naming both: write
+``./NAME`` or ``path:NAME`` for the folder, ``pretrained:NAME`` for the shipped policy.
+``path:P`` takes ``P`` literally (``+``, ``=``, ``:`` included), and a :class:`pathlib.Path` is
+always a path.
 
 Acting in an environment: a loaded policy knows its group, the observation hook its rows come
 from (:attr:`MLPPolicy.observation_fn`: ``"uav_delay"`` for a policy trained on
@@ -95,7 +96,12 @@ RESIDUAL_MODES = ("add", "gain")
 #: observation statistics of a few dozen inputs and the configuration); anything larger is
 #: refused before it is read.
 MAX_POLICY_JSON_BYTES = 1 << 20
-PRETRAINED = "pretrained"  # baselines/pretrained; another NAME: baselines/pretrained/NAME
+PRETRAINED = "pretrained"  # the folder of the shipped policies: baselines/pretrained/NAME
+#: the shipped policy that ``"pretrained"`` names (the nominal PPO UAV policy)
+DEFAULT_POLICY = "uav-ppo"
+#: other names of shipped policies: ``"pretrained"`` (the benchmark's first spelling of the
+#: shipped UAV policy, in the committed results) is ``"uav-ppo"``
+ALIASES = {PRETRAINED: DEFAULT_POLICY}
 #: What a shipped policy's name looks like (a folder name, never a path).
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 PATH_PREFIX = "path:"  # path:P: P is a path, taken literally
@@ -859,26 +865,26 @@ def pretrained_root() -> Path | None:
 
 
 def pretrained_folder(name: str) -> Path | None:
-    """The shipped policy folder called ``name`` (``"pretrained"``: ``baselines/pretrained``,
-    else ``baselines/pretrained/NAME``); None if there is none or ``name`` is not a name
-    (:data:`NAME_PATTERN`: no path)."""
+    """The shipped policy folder called ``name``: ``baselines/pretrained/NAME`` (an alias of
+    :data:`ALIASES` first replaced: ``"pretrained"`` is ``baselines/pretrained/uav-ppo``); None
+    if there is none or ``name`` is not a name (:data:`NAME_PATTERN`: no path)."""
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
         return None
     root = pretrained_root()
     if root is None:
         return None
-    folder = root if name == PRETRAINED else root / name
+    folder = root / ALIASES.get(name, name)
     return folder if is_policy_folder(folder) else None
 
 
 def shipped_policies() -> list[str]:
-    """The names of the shipped policies (``"pretrained"`` and the policy folders in
-    ``baselines/pretrained/``), sorted."""
+    """The names of the shipped policies (the policy folders in ``baselines/pretrained/``, and
+    each alias of :data:`ALIASES` whose policy is there), sorted."""
     root = pretrained_root()
     if root is None or not root.is_dir():
         return []
     names = [p.name for p in root.iterdir() if pretrained_folder(p.name) is not None]
-    return sorted(names + ([PRETRAINED] if is_policy_folder(root) else []))
+    return sorted(names + [a for a, name in ALIASES.items() if name in names])
 
 
 def unknown_name_hint(name: str) -> str:
@@ -959,6 +965,8 @@ def load_policy(
 
 
 __all__ = [
+    "ALIASES",
+    "DEFAULT_POLICY",
     "FORMAT",
     "MAX_POLICY_JSON_BYTES",
     "NAME_PATTERN",

@@ -8,6 +8,9 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
+from test_pretrained_learned import METRICS as SHIPPED_METRICS
+from test_pretrained_learned import TOLERANCE as SHIPPED_TOLERANCE
+
 from baselines import UAVReferencePolicy
 from baselines.learned import LearnedPolicy, PretrainedUAVPolicy, uav_body_features
 from recon_env import ReconConfig, metrics, simulate_batch
@@ -21,7 +24,7 @@ from training.evaluate import (
 )
 
 ROOT = Path(__file__).resolve().parents[1]
-PRETRAINED = ROOT / "baselines" / "pretrained"
+PRETRAINED = ROOT / "baselines" / "pretrained" / "uav-ppo"
 
 TINY = {
     "n_envs": 1,
@@ -202,18 +205,12 @@ def test_body_features_are_rotation_invariant():
 
 
 # ---------------------------------------------------------------------- pretrained policy
-#: How far the shipped policy's metrics may move from its recorded evaluation. It was recorded
-#: with the torch float32 forward; the numpy one differs in the last bits, and that moves
-#: trajectories slightly: on the 20 seeds the largest differences seen were 1.7e-7 m (mean
-#: radius error), 1.4e-7 m (min separation), 0 in the on-orbit fraction and near misses. The
-#: tolerances leave room for other BLAS builds and CPUs (x1000 and more) and still fail for a
-#: wrong transform, normalization or weight (see the negative control below).
-TOLERANCE = {
-    "uav_on_orbit_fraction": 2e-3,  # 24 of the 12,000 UAV-steps of an episode
-    "uav_radius_error_mean": 1e-3,  # 1 mm (recorded 0.06-0.08 m; analytic 0.16-0.63 m)
-    "uav_min_separation": 5e-3,  # 5 mm (near-miss radius: 0.1 m)
-    "uav_near_miss_count": 0,
-}
+#: How far the shipped policy's metrics may move from its recorded evaluation: the rule of the
+#: other shipped policies' reproduction test (tests/test_pretrained_learned.py, from the spread
+#: benchmarks/cpu_spread.py measured, this policy included: docs/performance.md,
+#: "Reproducibility across CPUs"): the policy forward gives the same bits on every x86-64 CPU
+#: (recon_env.kernels.mlp), so counts and steps exactly, lengths and fractions to 1e-12.
+TOLERANCE = {key: SHIPPED_TOLERANCE[key] for key in SHIPPED_METRICS["uav"]}
 
 
 def _max_deviation(runs, recorded):
@@ -253,6 +250,56 @@ def test_pretrained_policy_loads_without_pickle_and_reproduces_its_evaluation(mo
     unit.obs_norm = None
     broken = _max_deviation(evaluate_policy_on_seeds(unit, "uav", seeds, cfg), report["learned"])
     assert any(broken[k] > tol for k, tol in TOLERANCE.items()), broken
+    # and one float32 ulp of one weight moves a metric past the tolerance too
+    unit = PretrainedUAVPolicy.load(config=cfg, normalize_actions=True)
+    w, b = unit.layers[0]
+    w = w.copy()
+    w.flat[0] = np.nextafter(w.flat[0], np.float32(np.inf), dtype=w.dtype)
+    unit.layers = [(w, b), *unit.layers[1:]]
+    nudged = _max_deviation(
+        evaluate_policy_on_seeds(unit, "uav", seeds[:1], cfg), report["learned"]
+    )
+    assert any(nudged[k] > tol for k, tol in TOLERANCE.items()), nudged
+
+
+def test_the_nominal_policy_has_a_folder_of_its_own_found_by_name(tmp_path, monkeypatch):
+    """``uav-ppo`` (and its older name ``pretrained``, the benchmark's spec in the committed
+    results) is ``baselines/pretrained/uav-ppo``, like every shipped policy a folder of its own;
+    nothing of it is left at the root, and near-miss spellings are not names of it."""
+    import baselines.pretrained
+    from baselines.learned import PRETRAINED_DIR
+    from recon_env.benchmark.policies import resolve_policy
+    from recon_env.policy_file import (
+        load_policy,
+        policy_location,
+        pretrained_folder,
+        shipped_policies,
+    )
+
+    root = ROOT / "baselines" / "pretrained"
+    assert PRETRAINED_DIR == PRETRAINED == baselines.pretrained.PATH == root / "uav-ppo"
+    assert not list(root.glob("*.json")) and not list(root.glob("*.safetensors"))
+    for spec in ("uav-ppo", "pretrained", "pretrained:uav-ppo", "pretrained:pretrained"):
+        assert policy_location(spec) == PRETRAINED, spec
+        assert load_policy(spec, normalize_actions=True).metadata["training"]["seed"] == 0
+    assert pretrained_folder("uav-ppo") == pretrained_folder("pretrained") == PRETRAINED
+    assert {"uav-ppo", "pretrained"} <= set(shipped_policies())
+    for spec in ("uav-ppo", "pretrained"):
+        pol = resolve_policy(spec)
+        assert (pol.name, pol.kind, pol.payload.group) == (spec, "learned", "uav")
+    for bad in ("uav-ppo/", "./uav-ppo", "pretrained/uav-ppo", "../pretrained", "Pretrained",
+                "PRETRAINED", " uav-ppo", "uav-ppo ", "uav_ppo", "", "pretrained:"):  # fmt: skip
+        assert pretrained_folder(bad) is None, bad
+    for bad in ("pretrained:uav-ppo/", "pretrained:../uav-ppo", "pretrained:Pretrained"):
+        with pytest.raises(ValueError, match="no shipped policy"):
+            policy_location(bad)
+    # a folder named like the alias in the current directory: the bare name is ambiguous
+    load_policy(PRETRAINED).save(tmp_path / "pretrained")
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(ValueError, match="ambiguous"):
+        policy_location("pretrained")
+    assert policy_location("./pretrained") == Path("./pretrained")
+    assert policy_location("pretrained:pretrained") == PRETRAINED
 
 
 def test_policy_loader_fails_clearly_on_bad_files(tmp_path):

@@ -173,7 +173,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from training.config import TrainConfig
 
     p = argparse.ArgumentParser(prog="python -m training.evaluate")
-    p.add_argument("policy", help="run folder or baselines/pretrained")
+    p.add_argument("policy", help="run folder or policy folder (baselines/pretrained/uav-ppo)")
     p.add_argument("--seeds", default="1000-1019", help="A-B (inclusive) or a,b,c")
     p.add_argument("--steps", type=int, default=None)
     args = p.parse_args(argv)

@@ -3,7 +3,7 @@
     python -m training.train --group uav --algo ppo --total-timesteps N --n-envs K --seed S \
         --out runs/NAME [--config training/configs/uav_ppo_paper.json] \
         [--resume runs/NAME/checkpoints/model_X_steps.zip] [--set field=value ...] \
-        [--export baselines/pretrained]
+        [--export baselines/pretrained/uav-ppo]
 
 Precedence: :class:`training.config.TrainConfig` defaults < ``--config`` JSON < the flags.
 ``--out`` (default ``runs/{group}_{algo}_seed{seed}``) receives:

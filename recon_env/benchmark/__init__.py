@@ -35,10 +35,10 @@ Policies (``--policies`` entries, comma-separated; ``NAME=SPEC`` names one)
     ``analytic``  the reference controllers (:mod:`recon_env.controllers`), flown by the
                   environment's autopilot: the episodes are :func:`recon_env.simulate`'s;
     ``zero``      all-zero actions; ``random``: uniform in the action box;
-    ``pretrained`` the shipped UAV policy (``baselines/pretrained``; ``NAME``: the policy
-                  folder ``baselines/pretrained/NAME``; ``pretrained:NAME`` whatever the
-                  current directory holds; a bare ``NAME`` that is also a policy folder here
-                  is refused, naming both);
+    ``pretrained`` the shipped UAV policy ``uav-ppo`` (``baselines/pretrained/uav-ppo``;
+                  ``NAME``: the policy folder ``baselines/pretrained/NAME``;
+                  ``pretrained:NAME`` whatever the current directory holds; a bare ``NAME``
+                  that is also a policy folder here is refused, naming both);
     ``DIR``       a policy folder (``policy.json`` + ``weights.safetensors``,
                   :mod:`recon_env.policy_file`; every ``training.train`` run folder is one,
                   ``python -m training.export`` makes one from older runs), read without

@@ -60,8 +60,9 @@ def add_parser(sub: Any) -> Any:
     p.add_argument(
         "--policies",
         default="analytic,zero,random",
-        help="comma-separated: analytic, zero, random, pretrained (or NAME of a policy in "
-        "baselines/pretrained/), DIR (a policy folder), PATH.zip (SB3, with --trust-pickle), "
+        help="comma-separated: analytic, zero, random, NAME of a policy in "
+        "baselines/pretrained/ (pretrained: uav-ppo), DIR (a policy folder), PATH.zip (SB3, "
+        "with --trust-pickle), "
         "module:callable, NAME=SPEC, A+B, SPEC+shield (its UAV actor shielded; shield last, "
         "once). A shipped NAME that is also a policy folder here is refused: write ./NAME for "
         "the folder, pretrained:NAME for the shipped one; path:P takes the path P literally "

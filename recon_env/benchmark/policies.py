@@ -2,7 +2,7 @@
 
 Learned policies are policy folders (``policy.json`` + ``weights.safetensors``,
 :mod:`recon_env.policy_file`; a ``training.train`` run folder is one), named shipped policies
-(``pretrained``: ``baselines/pretrained``; ``NAME``: ``baselines/pretrained/NAME``), all read
+(``NAME``: ``baselines/pretrained/NAME``; ``pretrained``: ``uav-ppo``), all read
 without running code; a stable-baselines3 ``.zip`` holds pickles and is read only with
 ``trust_pickle=True`` (``--trust-pickle``), through :func:`recon_env.sb3_run.load_sb3`.
 Names and paths follow :func:`recon_env.policy_file.policy_location`: a shipped ``NAME`` that
