@@ -1,4 +1,4 @@
-"""The safety layer for any UAV policy (issue 13, item 3): :mod:`recon_env.shield`, re-exported
+"""The safety layer for any UAV policy: :mod:`recon_env.shield`, re-exported
 here (the implementation lives in ``recon_env`` so that ``recon-env benchmark``, which never
 imports ``baselines``, can use it: policy specs ``SPEC+shield``)."""
 

@@ -1,4 +1,4 @@
-"""The contention table of benchmarks/throughput.py (issue 14): batched teams alone and two
+"""The contention table of benchmarks/throughput.py: batched teams alone and two
 processes at once, and SB3 PPO beside, each cell in fresh worker processes."""
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ CONTENTION_SECONDS = 4.0
 CONTENTION_WARMUP_SECONDS = 1.5
 PPO_ENVS = 256  # SB3 PPO on make_vec_env("uav", n_envs=256): 1024 slots (agents)
 ONE_THREAD = {"RECON_ENV_NUM_THREADS": "1"}
-# The behaviour before the thread policy (issue 14): parallel builds at B >= 32 on every
+# The behaviour before the thread policy of recon_env.threads: parallel builds at B >= 32 on every
 # thread, numba's and OpenMP's defaults untouched.
 FIXED = {"RECON_ENV_THREAD_POLICY": "fixed"}
 

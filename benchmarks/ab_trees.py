@@ -1,4 +1,4 @@
-"""Per-step throughput of two checkouts of recon-env, measured interleaved (issue 16).
+"""Per-step throughput of two checkouts of recon-env, measured interleaved.
 
 Run as ``python benchmarks/ab_trees.py OLD_TREE NEW_TREE [--rounds 5] [--cases b1,parallel]``.
 Each round runs, for each case, one subprocess per tree (``PYTHONPATH`` set to that tree's

@@ -1,4 +1,4 @@
-"""Cold start of recon-env on a fresh numba cache, per API (issue 14, item 3).
+"""Cold start of recon-env on a fresh numba cache, per API.
 
 Run as ``python benchmarks/cold_start.py [--json PATH] [--warm] [--only STEP ...]``.
 

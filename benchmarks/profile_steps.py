@@ -1,4 +1,4 @@
-"""Where a step's time goes (issue 6): the profiles behind the optimizations.
+"""Where a step's time goes: the profiles behind the optimizations.
 
 Run as ``python benchmarks/profile_steps.py [--envs 4096] [--steps 30]``. Prints, per step:
 

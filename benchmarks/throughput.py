@@ -1,4 +1,4 @@
-"""Throughput of recon-env against an MPE2 baseline, and how its cost grows with the team (issue 6).
+"""Throughput of recon-env against an MPE2 baseline, and how its cost grows with the team.
 
 Run as ``python benchmarks/throughput.py [--quick] [--json PATH]``. Everything is measured in
 this one process: each figure after warm-up steps, as the median over repeats of

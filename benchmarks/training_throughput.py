@@ -1,4 +1,4 @@
-"""Training throughput on one task, all trainers in one run (issue 12).
+"""Training throughput on one task, all trainers in one run.
 
     python benchmarks/training_throughput.py [--quick] [--json FILE] [--time-to-orbit]
 

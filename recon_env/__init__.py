@@ -14,7 +14,7 @@ from recon_env.core import ReconCore, UAVView, UGVView
 from recon_env.environment import ENV_ID, ENV_ID_V0, ReconParallelEnv, env, parallel_env
 from recon_env.rollout import Rollout, simulate, simulate_batch
 from recon_env.team import TaskOptions, UnknownAgentError
-from recon_env.threads import set_num_threads  # issue 14: thread count of the kernels
+from recon_env.threads import set_num_threads  # the thread count of the kernels
 
 __version__ = "0.1.0"
 

@@ -1,4 +1,4 @@
-"""Randomized conditions per episode for training (issue 13, item 1): a distribution over the
+"""Randomized conditions per episode for training: a distribution over the
 actuation latency, packet loss, Gilbert-Elliott bursts, jamming, UGV failure (with or without
 forgetting), UAV loss and the UGV graph, drawn from a seed like every other draw.
 

@@ -1,4 +1,4 @@
-"""Randomized conditions per episode (issue 13, item 1): validated, a pure function of the
+"""Randomized conditions per episode: validated, a pure function of the
 seed, batch-invariant; per environment inside one batch, each environment of a mixed batch
 equal to its seed alone in its drawn configuration."""
 

@@ -1,5 +1,5 @@
-"""Issue 15, items 3, 5, 6, 7, 9 and 10: configurations that cannot be drawn, overflow, loose
-booleans, memory and loop stability are refused at construction, naming the field."""
+"""Configurations that cannot be drawn, overflow, take loose booleans, exceed the memory limit
+or have an unstable loop are refused at construction, naming the field."""
 
 import json
 import math

@@ -1,4 +1,4 @@
-"""The compiled kernels (issue 6): one implementation per equation, exact against the
+"""The compiled kernels: one implementation per equation, exact against the
 observation path, the same bits serial and parallel, slot tables without N^2 work."""
 
 import subprocess
@@ -68,7 +68,7 @@ def test_autopilot_equals_the_policies_acting_from_observations(name):
 
 def test_parallel_kernels_give_the_bits_of_single_environments():
     """B >= PARALLEL_MIN_BATCH runs the prange builds; each environment must still be the
-    single-environment run of its seed, bit for bit (issue 6: batched = B single runs)."""
+    single-environment run of its seed, bit for bit (batched = B single runs)."""
     cfg = ReconConfig.paper(packet_loss=0.2, forget_after=10)
     B = kn.PARALLEL_MIN_BATCH + 3
     batch = simulate_batch(cfg, seeds=list(range(B)), steps=150)
@@ -389,7 +389,7 @@ def _imported_modules(path):
 
 
 def test_recon_env_never_imports_the_layers_built_on_it():
-    """``baselines`` and ``training`` build on ``recon_env`` (issue 16): no import runs back
+    """``baselines`` and ``training`` build on ``recon_env``: no import runs back
     up, at module level or inside a function."""
     from pathlib import Path
 
@@ -406,7 +406,7 @@ def test_recon_env_never_imports_the_layers_built_on_it():
 
 
 def test_read_only_install_imports_and_steps(tmp_path):
-    """Issue 15, item 1: a read-only copy of the package, with HOME and XDG_CACHE_HOME not
+    """A read-only copy of the package, with HOME and XDG_CACHE_HOME not
     writable, imports (compiling its kernels into a temporary directory) and steps.
 
     Besides the permission bits (which root ignores), every cache candidate but the temporary

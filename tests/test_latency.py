@@ -1,4 +1,4 @@
-"""Actuation latency L >= 2 (issue 13, item 1) and the delay-aware observations (item 2).
+"""Actuation latency L >= 2 and the delay-aware observations.
 
 The command chosen at step k is flown over [k+L, k+L+1]; over the first L steps the applied
 rate is 0 (straight flight); the commands in flight are ``World.uav_pending`` (B, M, L),

@@ -427,7 +427,7 @@ def test_loading_imports_neither_torch_nor_sb3(tmp_path):
 
 
 def test_baselines_never_imports_training():
-    """``training`` builds on ``baselines`` (issue 16): the loaders read config.json
+    """``training`` builds on ``baselines``: the loaders read config.json
     themselves."""
     from test_kernels import _imported_modules  # the import walker of the layering test
 

@@ -1,4 +1,4 @@
-"""The learned policies shipped by issue 13 (baselines/pretrained/<name>/): each loads without
+"""The shipped learned policies (baselines/pretrained/<name>/): each loads without
 unpickling, by name in the benchmark, and reproduces its recorded evaluation on 3 seeds."""
 
 from __future__ import annotations

@@ -122,7 +122,7 @@ def test_reduced_soak_run():
     assert res.nonfinite == 0
 
 
-# Issue 15, items 5 and 7: huge-but-finite values of every numeric field. Each is either
+# The limits of ReconConfig: huge-but-finite values of every numeric field. Each is either
 # refused with a ValueError naming a field, or runs with finite observations and rewards.
 REAL_FIELDS = [
     "T", "a", "r_d", "kappa", "alpha_max", "V", "R_c", "q", "omega_max", "tau_h", "d_safe",

@@ -282,9 +282,10 @@ def set_threads(tc: MarlConfig) -> None:
     threads are :func:`recon_env.threads.set_num_threads` (``numba_threads``; 1 by default:
     serial kernels, numba's pool never starts; on this 2-core shared machine 64 environments
     stepped in 6 ms with one thread against 93 ms with the parallel kernels under a load of 10,
-    before issue 14's adaptive dispatch). Collection and update alternate, so they never compete
-    for cores. torch's count is set last: numba's OpenMP layer shares it (measured: a numba
-    thread change left torch on 2 threads, and a 64x64 pass took 25 ms instead of 5).
+    before the adaptive thread dispatch of recon_env.threads). Collection and update
+    alternate, so they never compete for cores. torch's count is set last: numba's OpenMP
+    layer shares it (measured: a numba thread change left torch on 2 threads, and a 64x64 pass
+    took 25 ms instead of 5).
     """
     import torch
 

@@ -1,4 +1,4 @@
-"""Tables and a figure of the learned policies against the analytic controllers (issue 13).
+"""Tables and a figure of the learned policies against the analytic controllers.
 
     python docs/results/learned.py --results uav=RUN/results.json ugv=RUN/results.json \
         team=RUN/results.json [--figure-policies analytic,uav-robust] \
