@@ -1,12 +1,11 @@
 """The per-agent infos of every entry point (the PettingZoo env, the Gymnasium views, the SB3
 VecEnv): one table of keys (:data:`INFO_KEYS`) and the builders of their dicts from a
-:class:`recon_env.team.BatchedTeam`'s metrics, the dict displays generated once per key tuple.
+:class:`recon_env.team.BatchedTeam`'s metrics.
 """
 
 from __future__ import annotations
 
-import functools
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -59,15 +58,18 @@ def agent_infos(
     the values of :func:`info_columns` as Python scalars (``ages``: the agent's row, an
     array), and the per-slot values of ``extra`` (key -> B * n values)."""
     B, n = team.B, len(team.names[group])
-    keys, one = _INFO_ROW_KEYS[group], B == 1  # B = 1: the ParallelEnv's case, every step
+    one = B == 1  # B = 1: the ParallelEnv's case, every step
     values = [team.core.k.tolist() * n if one else np.repeat(team.core.k, n).tolist()]
     for c in (team.clipped[group], *map(metrics.__getitem__, INFO_KEYS[group])):
         c = c[0] if one else c.reshape(B * n, *c.shape[2:])
         values.append(c.tolist() if c.ndim == 1 else list(c))
-    if not extra:
-        return _INFO_ROWS[group](*values)
-    values += extra.values()
-    return _dict_rows((*keys, *extra))(*values)
+    by_slot: dict[int, dict[str, Any]] = {}
+    _ROWS[group](by_slot, range(B * n), *values)
+    rows = list(by_slot.values())
+    for key, column in (extra or {}).items():
+        for row, value in zip(rows, column, strict=True):
+            row[key] = value
+    return rows
 
 
 def agent_infos_by_name(
@@ -77,55 +79,73 @@ def agent_infos_by_name(
     dicts of :func:`agent_infos` (the ParallelEnv's infos, every step)."""
     if team.B != 1:
         raise ValueError(f"agent_infos_by_name: a team of one environment, not {team.B}")
-    rows = _named_info_rows(tuple(groups))
-    return rows(team.names, team.core.k.item(), team.clipped, metrics)
+    step = team.core.k.item()
+    infos: dict[str, dict[str, Any]] = {}
+    for group in groups:
+        names = team.names[group]
+        columns = [_column(metrics[name][0]) for name in INFO_KEYS[group]]
+        _ROWS[group](infos, names, [step] * len(names), team.clipped[group][0].tolist(), *columns)
+    return infos
 
+
+def _column(values: np.ndarray) -> list[Any]:
+    """One agent's value per item: Python scalars of a 1-D column, rows of a 2-D one."""
+    return values.tolist() if values.ndim == 1 else list(values)
+
+
+# The rows of each group, written out as dict displays (several times faster than
+# ``dict(zip(keys, row))``: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step), stored
+# under the agents' names (or slots); their keys are checked against INFO_KEYS below, at import.
+def _ugv_rows(
+    out: dict[Any, dict[str, Any]],
+    names: Iterable[Any],
+    step: Iterable[int],
+    clipped: list[bool],
+    ages: list[Any],
+    dist: list[float],
+    vel: list[float],
+) -> None:
+    for name, k, c, a, d, v in zip(names, step, clipped, ages, dist, vel, strict=True):
+        out[name] = {
+            "step": k,
+            "action_clipped": c,
+            "ages": a,
+            "min_distance": d,
+            "velocity_error": v,
+        }
+
+
+def _uav_rows(
+    out: dict[Any, dict[str, Any]],
+    names: Iterable[Any],
+    step: Iterable[int],
+    clipped: list[bool],
+    radius: list[float],
+    avoiding: list[bool],
+    separation: list[float],
+    omega: list[float],
+) -> None:
+    for name, k, c, r, a, s, w in zip(
+        names, step, clipped, radius, avoiding, separation, omega, strict=True
+    ):
+        out[name] = {
+            "step": k,
+            "action_clipped": c,
+            "radius_error": r,
+            "avoiding": a,
+            "min_separation": s,
+            "omega": w,
+        }
+
+
+_ROWS: dict[str, Callable[..., None]] = {"ugv": _ugv_rows, "uav": _uav_rows}
 
 #: The keys of an :func:`agent_infos` dict, per group, in order.
 _INFO_ROW_KEYS = {g: ("step", "action_clipped", *keys.values()) for g, keys in INFO_KEYS.items()}
 
-
-@functools.cache
-def _dict_rows(keys: tuple[str, ...]) -> Callable[..., list[dict[str, Any]]]:
-    """``rows(*columns)``: one dict with ``keys`` per row of the columns. Compiled once per key
-    tuple, because a dict display is several times faster than ``dict(zip(keys, row))``
-    (measured: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step)."""
-    if not all(isinstance(k, str) and k.isidentifier() for k in keys):
-        raise ValueError(f"info keys must be identifiers, got {keys}")
-    cols = ", ".join(f"c{i}" for i in range(len(keys)))
-    vals = ", ".join(f"v{i}" for i in range(len(keys)))
-    display = ", ".join(f"{k!r}: v{i}" for i, k in enumerate(keys))
-    src = f"def rows({cols}):\n    return [{{{display}}} for {vals}, in zip({cols}, strict=True)]\n"
-    return _compiled(src, f"<info rows {keys}>")
-
-
-@functools.cache
-def _named_info_rows(groups: tuple[str, ...]) -> Callable[..., dict[str, dict[str, Any]]]:
-    """``rows(names, step, clipped, metrics)``: :func:`agent_infos_by_name` of ``groups``, the
-    columns of :func:`agent_infos` (B = 1) read in straight-line code and the dicts stored by
-    name in one pass (measured on the ParallelEnv's 11 infos, metrics aside: 6.6 us against
-    9.6 us for the lists of :func:`agent_infos` zipped with the names)."""
-    lines = ["def rows(names, step, clipped, metrics):", "    infos = {}"]
-    for group in groups:
-        keys = _INFO_ROW_KEYS[group]
-        lines.append(f"    c1 = clipped[{group!r}][0].tolist()")
-        for i, name in enumerate(INFO_KEYS[group], start=2):
-            lines.append(f"    c{i} = metrics[{name!r}][0]")
-            lines.append(f"    c{i} = c{i}.tolist() if c{i}.ndim == 1 else list(c{i})")
-        rest = range(1, len(keys))
-        cols, vals = ", ".join(f"c{i}" for i in rest), ", ".join(f"v{i}" for i in rest)
-        display = ", ".join([f"{keys[0]!r}: step"] + [f"{keys[i]!r}: v{i}" for i in rest])
-        lines.append(f"    for a, {vals} in zip(names[{group!r}], {cols}, strict=True):")
-        lines.append(f"        infos[a] = {{{display}}}")
-    lines.append("    return infos")
-    return _compiled("\n".join(lines) + "\n", f"<named info rows {groups}>")
-
-
-def _compiled(src: str, name: str) -> Callable[..., Any]:
-    """The function ``rows`` defined by ``src`` (generated here from fixed key names)."""
-    namespace: dict[str, Any] = {}
-    exec(compile(src, name, "exec"), namespace)
-    return namespace["rows"]
-
-
-_INFO_ROWS = {g: _dict_rows(keys) for g, keys in _INFO_ROW_KEYS.items()}
+for _group, _keys in _INFO_ROW_KEYS.items():
+    _out: dict[Any, dict[str, Any]] = {}
+    _ROWS[_group](_out, *([0] for _ in range(len(_keys) + 1)))
+    _written = tuple(_out[0])
+    if _written != _keys:  # a key added to INFO_KEYS must be added to its row too
+        raise RuntimeError(f"infos: the {_group} rows write {_written}, INFO_KEYS gives {_keys}")
