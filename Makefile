@@ -3,8 +3,10 @@
 #               the train and marl extras (what the README's commands use, Ray aside), runs the
 #               paper scenario, writes figures + summary
 #   make test   adds the dev, rllib and docs extras (and, where it can, Debian's chromium for the
-#               browser check), runs ruff and the tests, which build the documentation site,
+#               browser check), runs ruff, mypy (the simulator and task layers, configured in
+#               pyproject.toml) and every test; the tests build the documentation site,
 #               check it in the browser and run the README's and getting-started's commands
+#   make test-fast  the tests not marked slow (pytest -m "not slow"; under a minute on 2 cores)
 # Documentation:
 #   make docs        builds the site into out/docs/html (Sphinx, warnings as errors)
 #   make docs-check  builds it and loads pages in headless Chromium (screenshots: out/docs/)
@@ -19,7 +21,7 @@ SEED   ?= 0
 
 DOCS_OUT ?= out/docs
 
-.PHONY: demo test lint format clean venv docs docs-check docs-deps
+.PHONY: demo test test-fast typecheck lint format clean venv docs docs-check docs-deps
 
 $(VENV)/.created:
 	$(PYTHON) -m venv $(VENV)
@@ -58,7 +60,17 @@ demo: $(VENV)/.train
 test: $(VENV)/.docs docs-deps
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
+	$(PY) -m mypy
 	$(PY) -m pytest -q
+
+# The fast lane: every test not marked slow (the slow ones: training runs, subprocesses, the
+# docs build, the bare install), for the edit-test loop; `make test` stays the full check.
+test-fast: $(VENV)/.dev
+	$(PY) -m pytest -q -m "not slow"
+
+# The type check alone (the files and per-module settings: [tool.mypy] in pyproject.toml).
+typecheck: $(VENV)/.dev
+	$(PY) -m mypy
 
 docs: $(VENV)/.docs
 	$(PY) -m sphinx -b html -W --keep-going -q docs $(DOCS_OUT)/html
