@@ -118,6 +118,7 @@ def test_scenarios_registry():
 
 
 # ------------------------------------------------------------------ behaviour
+@pytest.mark.slow
 def test_analytic_beats_zero_and_random_on_paper_preset():
     """Full 3000-step episodes, 3 seeds, both groups flown by each policy."""
     r = run_benchmark(["analytic", "zero", "random"], group="both", seeds=3, progress=False)
@@ -238,6 +239,7 @@ def _strip(episodes):
     return [{k: v for k, v in e.items() if k not in bm.TIMING_COLUMNS} for e in episodes]
 
 
+@pytest.mark.slow
 def test_benchmark_is_deterministic_and_fair():
     kw = {"group": "uav", "progress": False, "overrides": SHORT, "scenarios": ("paper", "latency")}
     a = run_benchmark(["analytic", "zero", "random"], seeds=[4, 7], **kw)
@@ -261,6 +263,7 @@ def test_benchmark_is_deterministic_and_fair():
 
 
 # ------------------------------------------------------------------ outputs
+@pytest.mark.slow
 def test_output_files(tmp_path):
     out = tmp_path / "bench"
     policies, scenarios, seeds = ["analytic", "random"], ["paper", "ring"], [0, 5]
@@ -410,6 +413,7 @@ def _tiny_model(group: str, path: Path, algo: str = "PPO", vecnormalize: bool = 
     return model, vn
 
 
+@pytest.mark.slow
 def test_sb3_model_of_the_wrong_group_fails_before_any_episode(tmp_path, monkeypatch):
     path = tmp_path / "ugv_model.zip"
     _tiny_model("ugv", path)
@@ -428,6 +432,7 @@ def test_sb3_model_of_the_wrong_group_fails_before_any_episode(tmp_path, monkeyp
         )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
     path = tmp_path / "sac" / "model.zip"
     model, vn = _tiny_model("uav", path, algo="SAC", vecnormalize=True)
@@ -518,6 +523,7 @@ def test_actions_of_the_wrong_shape_fail_before_any_episode(monkeypatch):
         run_benchmark({"t": _Transposed()}, group="uav", seeds=2, progress=False)
 
 
+@pytest.mark.slow
 def test_the_benchmark_does_not_import_the_cli():
     """No import cycle: recon_env.cli imports the benchmark's subcommand, never the reverse."""
     import subprocess

@@ -77,6 +77,7 @@ def test_tasks_registered_like_benchmarl_tasks():
         (ReconTask.UAV_ORBIT, MasacConfig),
     ],
 )
+@pytest.mark.slow
 def test_tiny_experiment(tmp_path, task, algo):
     # episodes of 3 steps end inside the run: partial resets are exercised
     t, exp = tiny_experiment(tmp_path, task, algo, episode_steps=3)
@@ -89,6 +90,7 @@ def test_tiny_experiment(tmp_path, task, algo):
     env.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", [ReconTask.UAV_ORBIT, ReconTask.TEAM])
 def test_pettingzoo_backend_is_the_same_task(tmp_path, task):
     """backend=pettingzoo: TorchRL's PettingZooWrapper over ReconParallelEnv, one env per
@@ -119,6 +121,7 @@ def test_pettingzoo_backend_is_the_same_task(tmp_path, task):
         ReconTaskConfig(backend="gym")
 
 
+@pytest.mark.slow
 def test_hydra_entry_point(tmp_path, monkeypatch):
     """The documented command: python -m recon_env.benchmarl algorithm=... task=recon/..."""
     import runpy
@@ -160,6 +163,7 @@ def run_entry_point(monkeypatch, tmp_path, args):
     runpy.run_module("recon_env.benchmarl", run_name="__main__")
 
 
+@pytest.mark.slow
 def test_documented_command_logs_domain_metrics(tmp_path, monkeypatch):
     """The README's command as written (no logger or wandb override), a tiny budget added:
     it runs without the 'without type checks' warning, and every evaluation writes the domain
@@ -192,6 +196,7 @@ def test_documented_command_logs_domain_metrics(tmp_path, monkeypatch):
     assert not list(tmp_path.rglob("wandb"))
 
 
+@pytest.mark.slow
 def test_evaluation_video_through_render(tmp_path, monkeypatch):
     """experiment.render=true: has_render is True and the video is the env's frames."""
     import torch
@@ -210,6 +215,7 @@ def test_evaluation_video_through_render(tmp_path, monkeypatch):
         assert vid.float().std() > 0 and not torch.equal(vid[0, 0], vid[0, -1])
 
 
+@pytest.mark.slow
 def test_help_lists_recon_tasks():
     import subprocess
 

@@ -47,6 +47,7 @@ def _check_pngs(out: Path) -> None:
         assert len(data) > 1024, name
 
 
+@pytest.mark.slow
 def test_simulate_writes_figures_and_summary(tmp_path, capsys):
     rc, out = _run(tmp_path, steps=50, figures=True)
     assert rc == 0
@@ -90,6 +91,7 @@ def test_bad_set_returns_2_and_names_the_key(tmp_path, capsys, setting, key):
     assert not (out / "summary.json").exists()
 
 
+@pytest.mark.slow
 def test_no_uavs_single_step(tmp_path):
     rc, out = _run(tmp_path, "--set", "d=", "--set", "n_uav=0", steps=1, figures=True)
     assert rc == 0
@@ -100,6 +102,7 @@ def test_no_uavs_single_step(tmp_path):
     assert summary["metrics"]["uav_on_orbit_fraction"] is None
 
 
+@pytest.mark.slow
 def test_single_step_figures_with_uavs(tmp_path):
     paths = save_all(simulate(seed=1, steps=1), tmp_path)
     assert [p.name for p in paths] == list(PNGS)
@@ -153,6 +156,7 @@ def test_argparse_errors_return_2(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.slow
 def test_python_dash_m(tmp_path):
     out = tmp_path / "m"
     proc = subprocess.run(
@@ -293,6 +297,7 @@ def test_render_out_must_be_a_writable_file_name(tmp_path, capsys):
     _one_line_error(capsys, "--out", "not a directory")
 
 
+@pytest.mark.slow
 def test_usage_errors_leave_no_traceback_in_a_process(tmp_path):
     """The installed entry point: exit code 2 and one line on stderr, nothing else."""
     (tmp_path / "taken").write_text("")
@@ -326,6 +331,7 @@ def _cli(*argv: str, env: dict | None = None, **kw) -> subprocess.CompletedProce
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("argv", "env"),
     [  # the core's memory check: a huge team, and a small memory limit on the paper preset
@@ -346,6 +352,7 @@ def test_a_batch_too_large_for_the_memory_is_one_line_and_exit_2(tmp_path, argv,
     assert proc.stdout == "" and not out.exists()  # nothing written
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "argv",
     [
@@ -379,6 +386,7 @@ def test_a_reader_that_closes_the_pipe_early_ends_quietly(tmp_path, argv):
         assert json.loads((tmp_path / "a" / "summary.json").read_text())["steps"] == 30
 
 
+@pytest.mark.slow
 def test_head_of_a_pipe_reads_the_first_line(tmp_path):
     """The shell pipeline of the report: the first line arrives, the command ends quietly."""
     cmd = (

@@ -41,6 +41,7 @@ def test_supersuit_vector_env_is_the_parallel_env():
     assert not term.any() and not trunc.any()
 
 
+@pytest.mark.slow
 def test_supersuit_to_sb3_ppo_trains():
     ss = pytest.importorskip("supersuit", reason="the dev extra installs SuperSuit")
     from stable_baselines3 import PPO
@@ -89,6 +90,7 @@ def make_wrapped(env_id: str, gamma: float, **kwargs):
     return thunk
 
 
+@pytest.mark.slow
 def test_cleanrl_style_ppo_on_uav_orbit():
     """A Gymnasium SyncVectorEnv of two wrapped ``recon_env/UAVOrbit-v0`` (reached by the
     ``module:id`` form, no import needed), rollouts of 64 steps, GAE, four clipped-PPO updates:

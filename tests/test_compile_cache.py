@@ -217,6 +217,7 @@ def _run_in_copy(site: Path, env: dict, code: str) -> subprocess.CompletedProces
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_a_planted_index_in_a_foreign_temp_directory_is_never_unpickled(tmp_path):
     """The attack: another user pre-creates <tmp>/recon-env-<uid>/<tag> world-writable with
     an index file for a kernel. A read-only install (no __pycache__, no cache home) falls back
@@ -303,6 +304,7 @@ CORRUPTIONS = [
 ]  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("corruption", CORRUPTIONS)
 def test_an_unreadable_cache_file_is_a_miss_and_is_overwritten(tmp_path, monkeypatch, corruption):
     cache = tmp_path / "cache"
@@ -338,6 +340,7 @@ def test_an_unreadable_cache_file_is_a_miss_and_is_overwritten(tmp_path, monkeyp
     assert sum(third.stats.cache_hits.values()) == 1  # the file was overwritten, readable
 
 
+@pytest.mark.slow
 def test_a_corrupt_index_of_a_real_kernel_does_not_break_later_processes(tmp_path):
     """Every later process used to die with EOFError until the user deleted the file."""
     code = (

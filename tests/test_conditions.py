@@ -273,6 +273,7 @@ def _digest(conds, B, steps=40):
     return h.hexdigest(), [tuple(_key(c)) for c in team.env_configs]
 
 
+@pytest.mark.slow
 def test_env_conditions_reproducible_and_thread_invariant():
     B = threads.PARALLEL_MIN_BATCH + 8  # the parallel builds run at this size
     conds = EnvConditions(MIXED, seed=3)

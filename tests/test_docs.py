@@ -36,6 +36,7 @@ def read(site: Path, page: str) -> str:
     return (site / page).read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_pages_exist(site):
     for page in (
         "index.html",
@@ -59,6 +60,7 @@ def test_pages_exist(site):
         assert (site / page).is_file(), page
 
 
+@pytest.mark.slow
 def test_equation_table_links_every_label_to_code_and_tests(site):
     html = read(site, "model.html")
     table = html[html.index("recon-generated") :]
@@ -89,6 +91,7 @@ def test_equation_table_links_every_label_to_code_and_tests(site):
         assert f'id="{anchor}"' in tests_page, anchor
 
 
+@pytest.mark.slow
 def test_observation_layouts_are_generated_from_the_code(site):
     from recon_env import ReconConfig
     from recon_env.observations import UAV_FIELDS, UGV_FIELDS, uav_layout, ugv_layout
@@ -102,6 +105,7 @@ def test_observation_layouts_are_generated_from_the_code(site):
     assert "recon_env/Recon-v0" in html and "recon_env/UAVOrbit-v0" in html
 
 
+@pytest.mark.slow
 def test_no_page_links_out_of_the_repository(site):
     outside = re.compile(r'(?:href|src)="(?:https?:)?//[^"]*"')
     found = {}
@@ -112,6 +116,7 @@ def test_no_page_links_out_of_the_repository(site):
     assert not found, found
 
 
+@pytest.mark.slow
 def test_tutorials_ran_during_the_build(site):
     html = read(site, "tutorials/hooks.html")
     assert "returns under the custom reward" in html
@@ -121,6 +126,7 @@ def test_tutorials_ran_during_the_build(site):
     assert "Command: " in html and "bars_uav.png" in html
 
 
+@pytest.mark.slow
 def test_pages_in_a_headless_browser(site):
     sys.path.insert(0, str(ROOT / "docs"))
     import check_browser
@@ -194,6 +200,7 @@ RAW_REST = (
 )
 
 
+@pytest.mark.slow
 def test_api_pages_render_docstrings(site):
     """No docstring shows its reST source: roles, inline literals and numpydoc section
     underlines are rendered (napoleon and recon_docs) on every API page."""
@@ -208,6 +215,7 @@ def test_api_pages_render_docstrings(site):
         assert 'class="field-list' in html or "rubric" in html, name  # sections rendered
 
 
+@pytest.mark.slow
 def test_api_signatures_are_the_constructors(site):
     html = read(site, "_api/recon_env.torchrl.html")
     sig = re.search(r'id="recon_env.torchrl.ReconTorchRLEnv">(.*?)</dt>', html, flags=re.S)

@@ -135,6 +135,7 @@ def test_omp_num_threads_is_openmps_and_only_read(clean_threads):
     )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "var, value",
     [("RECON_ENV_MEMORY_LIMIT", "inf"), ("RECON_ENV_MEMORY_LIMIT", "-1"),
@@ -178,6 +179,7 @@ def test_a_process_with_a_bad_variable_imports_and_refuses_to_build(var, value):
      ("RECON_ENV_MEMORY_LIMIT", "1e400",
       ["-m", "training.marl", "--config", "training/configs/uav_mappo_fast.json"])],
 )  # fmt: skip
+@pytest.mark.slow
 def test_the_clis_report_a_bad_variable_on_one_line_and_exit_2(tmp_path, var, value, argv):
     """Every command line refuses the variable before it writes anything: one line on stderr
     naming it, exit status 2, and no output folder."""

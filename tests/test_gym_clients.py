@@ -19,6 +19,7 @@ def _fresh(code: str) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_module_prefixed_id_needs_no_import_and_register_envs_is_a_no_op():
     """``gymnasium.make("recon_env:recon_env/UAVOrbit-v0")`` imports the package itself; the
     plain id without the import is Gymnasium's NamespaceNotFound (the message the docs

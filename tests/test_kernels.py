@@ -226,6 +226,7 @@ def test_fused_builtin_hooks_equal_the_generic_hook_path(overrides, learners, re
     _assert_same_episodes(fused, plain, seed=3, action_seed=0)
 
 
+@pytest.mark.slow
 def test_fused_vec_env_equals_the_generic_hook_path():
     from recon_env.sb3 import make_vec_env
 
@@ -405,6 +406,7 @@ def test_recon_env_never_imports_the_layers_built_on_it():
     assert not offenders, sorted(offenders)
 
 
+@pytest.mark.slow
 def test_read_only_install_imports_and_steps(tmp_path):
     """A read-only copy of the package, with HOME and XDG_CACHE_HOME not
     writable, imports (compiling its kernels into a temporary directory) and steps.

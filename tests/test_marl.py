@@ -56,6 +56,7 @@ def test_config_validation():
     assert MarlConfig.from_dict(tc.to_dict()) == tc
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ippo", "mappo"])
 def test_tiny_run_saves_resumes_and_benchmarks(tmp_path, algo):
     out = tmp_path / algo
@@ -175,6 +176,7 @@ def test_command_line(tmp_path, capsys):
     assert "groups" in capsys.readouterr().err and not (tmp_path / "r2").exists()
 
 
+@pytest.mark.slow
 def test_training_throughput_quick(tmp_path):
     """benchmarks/training_throughput.py --quick: every trainer measured, the documented keys."""
     import subprocess

@@ -31,6 +31,7 @@ def _parallel_omega(policy, seed=SEED, **kwargs):
     return np.array(omega), clipped, fitted
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["uav-robust", "uav-latency1"])
 def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
     """The same rates, to 1e-6 rad/s (in fact bit for bit), through the ParallelEnv

@@ -410,6 +410,7 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
     assert np.isfinite(pol.predict(np.zeros(default_obs_dim("uav", pol.config)))[0]).all()
 
 
+@pytest.mark.slow
 def test_loading_imports_neither_torch_nor_sb3(tmp_path):
     folder, _ = make_policy(tmp_path, np.random.default_rng(6))
     code = (

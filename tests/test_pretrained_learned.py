@@ -57,6 +57,7 @@ def _load_all(names, config, monkeypatch):
         return {g: load_policy(ROOT / n, config, normalize_actions=True) for g, n in names.items()}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(SHIPPED))
 def test_shipped_policy_reproduces_its_evaluation(name, monkeypatch):
     folder = ROOT / name

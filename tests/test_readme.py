@@ -157,6 +157,7 @@ def test_budget_rules_match_the_documented_commands():
     assert commands("a \\\n  --b c  # note\n# only a comment\n") == [["a", "--b", "c"]]
 
 
+@pytest.mark.slow
 def test_readme_runs_in_order(clone, capsys):
     folder, env = clone
     ran = run_page(README, folder, env)
@@ -168,6 +169,7 @@ def test_readme_runs_in_order(clone, capsys):
     assert list(folder.glob("outputs/*/*/mappo_uav_orbit_mlp__*"))  # BenchMARL's Hydra folder
 
 
+@pytest.mark.slow
 def test_getting_started_runs_in_order(clone, capsys):
     folder, env = clone
     ran = run_page(GETTING_STARTED, folder, env)

@@ -88,6 +88,7 @@ def test_no_display_warning_names_the_backend_with_a_display_variable(monkeypatc
         assert render_module.display_problem() is None, backend
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("every", "drawn"), [(1, 40), (7, 6), (40, 1), (10**30, 1)])
 def test_render_every_thins_the_human_frames(headless, every, drawn):
     """Every ``render_every``-th step is drawn, and the last one of the episode."""

@@ -54,6 +54,7 @@ def test_env_config_takes_the_keywords_of_every_entry_point():
     assert "episode_steps" in str(err.value) and "normalize_actions" in str(err.value)
 
 
+@pytest.mark.slow
 def test_tiny_run_trains_both_policies_checkpoints_and_resumes(local_ray, tmp_path):
     cfg = RLlibTrainConfig(
         iterations=1,
@@ -91,6 +92,7 @@ def test_tiny_run_trains_both_policies_checkpoints_and_resumes(local_ray, tmp_pa
     algo.stop()
 
 
+@pytest.mark.slow
 def test_ray_benchmark_equals_local(local_ray):
     from recon_env.benchmark import run_benchmark
 

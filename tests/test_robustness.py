@@ -42,6 +42,7 @@ def configs(draw):
     return ReconConfig.paper(**kw)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cfg=configs(), seed=st.integers(0, 2**31), scale=st.sampled_from([0.0, 1.0, 1e6]))
 def test_random_configs_and_actions_never_produce_nan(cfg, seed, scale):

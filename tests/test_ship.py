@@ -96,6 +96,7 @@ def assert_one_line_error(proc: subprocess.CompletedProcess, *words: str) -> Non
 
 
 # ---------------------------------------------------------------------- names
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["", "ABS", "../../x", "my.policy"])
 def test_ship_refuses_the_reported_names(name, uav_run, root, tmp_path):
     """'' wrote into the folder of the default policy, an absolute path and ../../x outside it,
@@ -148,6 +149,7 @@ def test_ship_refuses_names_the_benchmark_reads_otherwise(name, uav_run, root, c
     assert snapshot(root) == before and entries(root) == ["uav-robust"]
 
 
+@pytest.mark.slow
 def test_a_shipped_name_is_one_the_benchmark_resolves(uav_run, tmp_path):
     """Shipped into a baselines/pretrained of its own, each accepted name is then a learned
     policy of ``recon-env benchmark --policies NAME`` (the benchmark's own resolver)."""
@@ -212,6 +214,7 @@ def _broken_run(run: Path, dest: Path, how: str) -> Path:
     ],
     ids=["no train_info.json", "ugv of a UAV-only run"],
 )
+@pytest.mark.slow
 def test_ship_of_the_reported_runs_leaves_the_shipped_policy(how, group, words, uav_run, root):
     run = uav_run if how is None else _broken_run(uav_run, root.parent / "run", how)
     before = snapshot(root)

@@ -108,6 +108,7 @@ def test_set_num_threads_is_exported_and_validated(restore_threads):
         threads.set_policy("fast")
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="numba's pool has one thread")
 def test_the_kernels_use_the_thread_count_set(restore_threads):
     """The parallel build runs on the threads set and no more; one thread runs serial."""
@@ -139,6 +140,7 @@ def test_cpu_counts_are_within_the_machine():
     assert 1 <= threads.default_num_threads() <= numba.config.NUMBA_NUM_THREADS
 
 
+@pytest.mark.slow
 def test_adaptive_dispatch_times_both_builds_and_chooses(restore_threads):
     """After FIRST_PROBE_CALLS calls a kernel is timed and a choice recorded per batch size."""
     threads.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
@@ -366,6 +368,7 @@ def test_probe_candidates_and_decide():
     assert threads.decide({}) == 1
 
 
+@pytest.mark.slow
 def test_subprocesses_inherit_the_setting(restore_threads):
     code = "import recon_env.threads as t; print(t.get_num_threads(), t.describe()['policy'])"
     threads.set_num_threads(1)
@@ -385,6 +388,7 @@ def test_subprocesses_inherit_the_setting(restore_threads):
     assert proc.stdout.split()[1] == "fixed", proc.stderr
 
 
+@pytest.mark.slow
 def test_ray_workers_get_the_setting_from_runtime_env():
     """As documented: runtime_env={"env_vars": {"RECON_ENV_NUM_THREADS": "1"}}."""
     ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
@@ -408,11 +412,13 @@ def test_ray_workers_get_the_setting_from_runtime_env():
         ray.shutdown()
 
 
+@pytest.mark.slow
 def test_results_are_bit_identical_for_every_thread_count_and_policy():
     digests = digests_by_setting()
     assert len(set(digests.values())) == 1, digests
 
 
+@pytest.mark.slow
 def test_results_are_bit_identical_for_every_threading_layer():
     """Each layer in a fresh process (numba picks its layer once per process), parallel
     builds forced, 2 threads; against the serial single-thread digest of this process."""

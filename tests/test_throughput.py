@@ -41,6 +41,7 @@ def quick(tmp_path_factory):
     return returned, json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_json_has_the_required_keys_and_machine(quick):
     returned, data = quick
     for key in REQUIRED:
@@ -53,6 +54,7 @@ def test_json_has_the_required_keys_and_machine(quick):
     assert json.loads(json.dumps(returned)) == data  # main returns what it wrote
 
 
+@pytest.mark.slow
 def test_measured_numbers_are_positive_and_ratios_consistent(quick):
     _, data = quick
     assert _positive(data["parallel_env_steps_per_s"])
@@ -85,6 +87,7 @@ def test_measured_numbers_are_positive_and_ratios_consistent(quick):
     assert _positive(data["peak_rss_mib"])
 
 
+@pytest.mark.slow
 def test_targets_are_evaluated_from_the_numbers(quick):
     _, data = quick
     t = data["targets"]
@@ -107,6 +110,7 @@ def test_targets_are_evaluated_from_the_numbers(quick):
     assert t["scaling_n200_deg6_vs_n7"]["met"] is None
 
 
+@pytest.mark.slow
 def test_scaling_cells_measured_or_marked_skipped(quick):
     _, data = quick
     cells = data["scaling"]
@@ -139,6 +143,7 @@ def test_scaling_cells_measured_or_marked_skipped(quick):
         assert ratios["50"][str(b)] == pytest.approx(expected)
 
 
+@pytest.mark.slow
 def test_report_is_printed(quick):
     module = _load()
     _, data = quick
@@ -149,6 +154,7 @@ def test_report_is_printed(quick):
         assert "MPE2 is not importable" in text
 
 
+@pytest.mark.slow
 def test_missing_mpe2_is_a_note_not_a_failure(monkeypatch, tmp_path):
     monkeypatch.setitem(sys.modules, "mpe2", None)  # import mpe2 raises ImportError
     out = tmp_path / "r.json"
@@ -181,6 +187,7 @@ def test_profile_script_reports_every_part():
     assert recipe["recipe fused / plain"] > 0 and recipe["recipe hook path / plain"] > 0
 
 
+@pytest.mark.slow
 def test_contention_cells_run_as_concurrent_processes():
     """--contention's machinery with tiny budgets (not its speed): every cell measured, two
     workers per concurrent cell, the ratios from the numbers, the table printed."""

@@ -194,6 +194,7 @@ def test_tutorial_steps_in_the_vmas_layout():
     assert all(seen["moved"])  # every parameter of the policy and the critic was updated
 
 
+@pytest.mark.slow
 def test_tutorial_steps_with_both_groups_learning():
     env = ReconTorchRLEnv(n_envs=N_ENVS, episode_steps=EPISODE, seed=1)
     assert sorted(env.group_map) == ["uav", "ugv"] and env.n_agents == 11

@@ -40,6 +40,7 @@ TINY = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 @pytest.mark.parametrize("group", ["uav", "ugv"])
 def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
@@ -99,6 +100,7 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     np.testing.assert_allclose(unit.predict(flat)[0] * bound, act.reshape(-1, dim), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_resume_continues_the_step_counter(tmp_path):
     tc = TrainConfig(group="uav", algo="ppo", seed=0, **{**TINY, "eval_freq": 0})
     train_mod.train(tc, tmp_path)
@@ -111,6 +113,7 @@ def test_resume_continues_the_step_counter(tmp_path):
     assert (tmp_path / "checkpoints" / "model_2304_steps.zip").exists()
 
 
+@pytest.mark.slow
 def test_cli_main_and_config_files(tmp_path):
     for path in sorted((ROOT / "training" / "configs").glob("*.json")):
         if "mappo" in path.stem or "ippo" in path.stem:  # training.marl's (tests/test_marl.py)
@@ -212,6 +215,7 @@ def _max_deviation(runs, recorded):
     return {k: max(abs(r[k] - by_seed[r["seed"]][k]) for r in runs) for k in TOLERANCE}
 
 
+@pytest.mark.slow
 def test_pretrained_policy_loads_without_pickle_and_reproduces_its_evaluation(monkeypatch):
     import pickle
 

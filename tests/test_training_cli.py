@@ -260,6 +260,7 @@ MARL_CASES = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(MARL_CASES))
 def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
     args, words = MARL_CASES[case]
@@ -274,6 +275,7 @@ def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
     assert not out.exists() and not (ROOT / "runs" / "uav_mappo_seed0" / "config.json").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("items", "words"),
     [
@@ -300,6 +302,7 @@ def significant_digits(text: str) -> int:
     return len(mantissa)
 
 
+@pytest.mark.slow
 def test_marl_cli_prints_rounded_figures_and_keeps_an_existing_run(bad_inputs, tmp_path):
     out = tmp_path / "run"
     proc = run_cli("training.marl", "--config", str(bad_inputs / "tiny.json"), "--out", str(out))
@@ -396,6 +399,7 @@ def _run_copy(run: Path, dest: Path, **config_changes: object) -> Path:
     return dest
 
 
+@pytest.mark.slow
 def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
     # --out an existing file (and a variant: a symlink to one)
     target = tmp_path / "file.txt"
@@ -432,6 +436,7 @@ def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
         assert not out.exists()
 
 
+@pytest.mark.slow
 def test_export_with_good_input_still_exports(sb3_run, tmp_path):
     from recon_env.policy_file import load_policy
 
@@ -442,6 +447,7 @@ def test_export_with_good_input_still_exports(sb3_run, tmp_path):
     assert (out / "config.json").read_bytes() == (sb3_run / "config.json").read_bytes()
 
 
+@pytest.mark.slow
 def test_training_evaluate_and_train_report_bad_input_on_one_line(tmp_path):
     proc = run_cli("training.evaluate", str(tmp_path), "--seeds", "9-3")
     assert_usage_error(proc, "--seeds")
