@@ -100,4 +100,4 @@ format: $(VENV)/.dev
 	$(VENV)/bin/ruff check --fix .
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .ruff_cache docs/_api docs/_generated
+	rm -rf $(VENV) out .pytest_cache .ruff_cache .mypy_cache docs/_api docs/_generated
