@@ -190,6 +190,7 @@ def host_build(tmp_path_factory):
     return _child(tmp_path_factory.mktemp("numba-host"))
 
 
+@pytest.mark.slow
 def test_the_compiled_kernel_has_no_fused_multiply_add_nor_fast_math(host_build):
     r = host_build
     assert r["signatures"] == 2 and r["asm_chars"] > 1000  # compiled here, not read back
@@ -199,6 +200,7 @@ def test_the_compiled_kernel_has_no_fused_multiply_add_nor_fast_math(host_build)
     assert tanh1.targetoptions.get("fastmath") in (None, False)
 
 
+@pytest.mark.slow
 def test_the_forward_in_this_process_is_the_fresh_build(host_build):
     rng = np.random.default_rng(6)  # the child's network and inputs
     layers = [
@@ -209,6 +211,7 @@ def test_the_forward_in_this_process_is_the_fresh_build(host_build):
     assert mlp_forward(x, layers, "tanh", "tanh").tobytes().hex() == host_build["y"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "env",
     [

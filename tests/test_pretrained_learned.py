@@ -180,6 +180,7 @@ def _numbers_close(a, b, path=""):
         assert a == b, (path, a, b)
 
 
+@pytest.mark.slow
 def test_re_recording_a_shipped_evaluation_gives_the_recorded_one(tmp_path, capsys):
     """The recorded evaluation (all 20 seeds, learned and analytic) is what the current code
     produces: ``python -m training.rerecord`` on a copy leaves it as it was."""
