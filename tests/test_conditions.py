@@ -1,4 +1,4 @@
-"""Randomized conditions per episode (issue 13, item 1): validated, a pure function of the
+"""Randomized conditions per episode: validated, a pure function of the
 seed, batch-invariant; per environment inside one batch, each environment of a mixed batch
 equal to its seed alone in its drawn configuration."""
 
@@ -273,6 +273,7 @@ def _digest(conds, B, steps=40):
     return h.hexdigest(), [tuple(_key(c)) for c in team.env_configs]
 
 
+@pytest.mark.slow
 def test_env_conditions_reproducible_and_thread_invariant():
     B = threads.PARALLEL_MIN_BATCH + 8  # the parallel builds run at this size
     conds = EnvConditions(MIXED, seed=3)

@@ -69,6 +69,7 @@ def _load_all(name, config, monkeypatch):
         return load_flown(name, config)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_policy_reproduces_its_evaluation(name, monkeypatch):
     folder = ROOT / name
@@ -179,6 +180,7 @@ def _numbers_close(a, b, path=""):
         assert a == b, (path, a, b)
 
 
+@pytest.mark.slow
 def test_re_recording_a_shipped_evaluation_gives_the_recorded_one(tmp_path, capsys):
     """The recorded evaluation (all 20 seeds, learned and analytic) is what the current code
     produces: ``python -m training.rerecord`` on a copy leaves it as it was."""

@@ -42,6 +42,7 @@ def configs(draw):
     return ReconConfig.paper(**kw)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(cfg=configs(), seed=st.integers(0, 2**31), scale=st.sampled_from([0.0, 1.0, 1e6]))
 def test_random_configs_and_actions_never_produce_nan(cfg, seed, scale):
@@ -122,7 +123,7 @@ def test_reduced_soak_run():
     assert res.nonfinite == 0
 
 
-# Issue 15, items 5 and 7: huge-but-finite values of every numeric field. Each is either
+# The limits of ReconConfig: huge-but-finite values of every numeric field. Each is either
 # refused with a ValueError naming a field, or runs with finite observations and rewards.
 REAL_FIELDS = [
     "T", "a", "r_d", "kappa", "alpha_max", "V", "R_c", "q", "omega_max", "tau_h", "d_safe",
