@@ -31,8 +31,10 @@ summed over :mod:`recon_env.kernels`, both builds of every batched kernel). The 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -43,46 +45,66 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 APIS = ("simulate", "parallel_env", "vec_env", "batched")
-TARGET_S = 10.0
+TARGET_S = 10.0  # import, simulate, a ParallelEnv step, a VecEnv(64) step
+FIRST_STEP_TARGET_S = 5.0  # import and the first ParallelEnv step alone
+TOP_FUNCTIONS = 12  # functions listed by their compile time
 BATCHED_STEPS = 20
 
 
 # ---------------------------------------------------------------------- the child
 def _child(steps: Sequence[str]) -> dict[str, Any]:
-    """Run ``steps`` in order in this process; seconds per step (import first, always)."""
+    """Run ``steps`` in order in this process; seconds per step (import first, always), and
+    the compilation inside each step, per function (:func:`recon_env.kernels.compile_clock`;
+    absent in a tree without it, as a baseline's)."""
     times: dict[str, float] = {}
     cpu: dict[str, float] = {}
+    compile_s: dict[str, float] = {}
+    per_function: dict[str, float] = {}
     t0, c0 = time.perf_counter(), time.process_time()
     import numpy as np
 
     import recon_env
 
     times["import"], cpu["import"] = time.perf_counter() - t0, time.process_time() - c0
+    clock_of = getattr(recon_env.kernels, "compile_clock", None)
     for name in steps:
         t0, c0 = time.perf_counter(), time.process_time()
-        if name == "simulate":
-            recon_env.simulate(steps=10, seed=0)
-        elif name == "parallel_env":
-            env = recon_env.ReconParallelEnv()
-            env.reset(seed=0)
-            env.step({a: env.action_space(a).sample() * 0 for a in env.agents})
-        elif name == "vec_env":
-            from recon_env.sb3 import make_vec_env
-
-            venv = make_vec_env("uav", n_envs=64, seed=0)
-            venv.reset()
-            venv.step(np.zeros((venv.num_envs, 1), dtype=np.float32))
-        elif name == "batched":
-            from recon_env.team import BatchedTeam
-
-            team = BatchedTeam(recon_env.ReconConfig.paper(), 256, learners=())
-            team.reset([np.random.default_rng(b) for b in range(256)])
-            for _ in range(BATCHED_STEPS):
-                team.step({})
-        else:
-            raise SystemExit(f"unknown step {name!r}")
+        with clock_of() if clock_of is not None else contextlib.nullcontext() as clock:
+            _run_step(name, recon_env, np)
         times[name], cpu[name] = time.perf_counter() - t0, time.process_time() - c0
-    return {"times": times, "cpu_times": cpu, "specializations": _specializations()}
+        if clock is not None:
+            compile_s[name] = clock.total_s
+            for fn, sec in clock.per_function.items():
+                per_function[fn] = per_function.get(fn, 0.0) + sec
+    out: dict[str, Any] = {"times": times, "cpu_times": cpu}
+    out["specializations"] = _specializations()
+    if clock_of is not None:
+        out["compile_s"], out["compile_per_function"] = compile_s, per_function
+    return out
+
+
+def _run_step(name: str, recon_env: Any, np: Any) -> None:
+    if name == "simulate":
+        recon_env.simulate(steps=10, seed=0)
+    elif name == "parallel_env":
+        env = recon_env.ReconParallelEnv()
+        env.reset(seed=0)
+        env.step({a: env.action_space(a).sample() * 0 for a in env.agents})
+    elif name == "vec_env":
+        from recon_env.sb3 import make_vec_env
+
+        venv = make_vec_env("uav", n_envs=64, seed=0)
+        venv.reset()
+        venv.step(np.zeros((venv.num_envs, 1), dtype=np.float32))
+    elif name == "batched":
+        from recon_env.team import BatchedTeam
+
+        team = BatchedTeam(recon_env.ReconConfig.paper(), 256, learners=())
+        team.reset([np.random.default_rng(b) for b in range(256)])
+        for _ in range(BATCHED_STEPS):
+            team.step({})
+    else:
+        raise SystemExit(f"unknown step {name!r}")
 
 
 def _specializations() -> dict[str, int]:
@@ -110,11 +132,12 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_child(steps: Sequence[str], cache_dir: str) -> dict[str, Any]:
+def run_child(steps: Sequence[str], cache_dir: str, tree: Path = ROOT) -> dict[str, Any]:
+    """``steps`` in a fresh subprocess importing recon_env from ``tree``, on ``cache_dir``."""
     env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
     if list(steps) == ["batched"]:  # the parallel builds, whatever the load
         env["RECON_ENV_THREAD_POLICY"] = "fixed"
-    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), env.get("PYTHONPATH")]))
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(tree), env.get("PYTHONPATH")]))
     load = os.getloadavg()[0]
     cpu0 = _children_cpu()
     t0 = time.perf_counter()
@@ -137,35 +160,113 @@ def run_child(steps: Sequence[str], cache_dir: str) -> dict[str, Any]:
     return out
 
 
+def median_run(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The run of median ``total_s`` (the lower middle one of an even count), with the
+    totals of all runs and the load average before each beside it."""
+    ordered = sorted(runs, key=lambda r: r["total_s"])
+    out = dict(ordered[(len(ordered) - 1) // 2])
+    out["runs_total_s"] = [r["total_s"] for r in runs]
+    out["runs_load"] = [r["load_before"] for r in runs]
+    out["median_total_s"] = statistics.median(out["runs_total_s"])
+    return out
+
+
+def _fresh_cache(tmp: str, name: str) -> str:
+    """A new directory below ``tmp`` (mode 0700, this user's) for one child's numba cache."""
+    return tempfile.mkdtemp(prefix=name + "-", dir=tmp)
+
+
 def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json", metavar="PATH", help="write all results as JSON to PATH")
     p.add_argument("--warm", action="store_true", help="also time the sequence on a warm cache")
     p.add_argument("--only", nargs="*", choices=APIS, help="per-API runs to make (default all)")
     p.add_argument("--no-sequence", action="store_true", help="skip the four-step sequence")
+    p.add_argument(
+        "--repeat", type=int, default=1, metavar="N", help="runs of each measurement (median)"
+    )
+    p.add_argument(
+        "--base",
+        metavar="TREE",
+        help="another checkout (a baseline) measured the same way, alternating with this one",
+    )
     p.add_argument("--child", nargs="*", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child is not None:
         print(json.dumps(_child(args.child)))
         return {}
-    results: dict[str, Any] = {"cpu_count": os.cpu_count(), "target_s": TARGET_S}
+    if args.repeat < 1:
+        p.error(f"--repeat must be at least 1, not {args.repeat}")
+    if args.base is not None and not (
+        args.base and (Path(args.base) / "recon_env" / "__init__.py").is_file()
+    ):
+        p.error(f"--base {args.base!r}: not a checkout of recon-env (no recon_env/__init__.py)")
+    trees = {"this": ROOT}
+    if args.base is not None:
+        trees = {"base": Path(args.base).resolve(), "this": ROOT}
+    seq_steps = ["simulate", "parallel_env", "vec_env"]
+    apis = APIS if args.only is None else args.only
+    runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {} for t in trees}
     with tempfile.TemporaryDirectory(prefix="recon-cold-") as tmp:
-        if not args.no_sequence:
-            cache = os.path.join(tmp, "sequence")
-            seq = run_child(["simulate", "parallel_env", "vec_env"], cache)
-            seq["met"] = seq["total_s"] <= TARGET_S
-            results["sequence"] = seq
-            if args.warm:
-                results["sequence_warm"] = run_child(["simulate", "parallel_env", "vec_env"], cache)
-        results["alone"] = {}
-        for api in APIS if args.only is None else args.only:
-            results["alone"][api] = run_child([api], os.path.join(tmp, api))
+        for rep in range(args.repeat):
+            order = list(trees.items())
+            if rep % 2:  # alternate which tree goes first
+                order.reverse()
+            for label, tree in order:
+                if not args.no_sequence:
+                    cache = _fresh_cache(tmp, "sequence")
+                    runs[label].setdefault("sequence", []).append(run_child(seq_steps, cache, tree))
+                    if args.warm:
+                        warm = run_child(seq_steps, cache, tree)
+                        runs[label].setdefault("sequence_warm", []).append(warm)
+                for api in apis:
+                    run = run_child([api], _fresh_cache(tmp, api), tree)
+                    runs[label].setdefault(api, []).append(run)
+    results: dict[str, Any] = {"cpu_count": os.cpu_count(), "target_s": TARGET_S}
+    results["first_step_target_s"] = FIRST_STEP_TARGET_S
+    results["repeat"] = args.repeat
+    for label, tree in trees.items():
+        part = results if label == "this" else results.setdefault("base", {"tree": str(tree)})
+        measured = {name: median_run(r) for name, r in runs[label].items()}
+        if "sequence" in measured:
+            part["sequence"] = measured.pop("sequence")
+            part["sequence"]["met"] = part["sequence"]["median_total_s"] <= TARGET_S
+        if "sequence_warm" in measured:
+            part["sequence_warm"] = measured.pop("sequence_warm")
+        part["alone"] = measured
     print(format_report(results))
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
             f.write("\n")
     return results
+
+
+def _row(name: str, r: dict[str, Any]) -> str:
+    t = r["times"]
+    c = r["cpu_times"]
+    comp = r.get("compile_s", {})
+
+    def step(k: str) -> str:
+        extra = f", {comp[k]:.2f} compiling" if k in comp else ""
+        return f"{k} {t[k]:.2f} ({c[k]:.2f} CPU{extra})"
+
+    api = ", ".join(step(k) for k in t if k != "import")
+    total = f"{r['total_s']:.2f}"
+    if len(r.get("runs_total_s", ())) > 1:
+        runs = ", ".join(f"{v:.2f}" for v in r["runs_total_s"])
+        loads = ", ".join(f"{v:.2f}" for v in r["runs_load"])
+        total = f"{r['median_total_s']:.2f} (runs {runs}; loads {loads})"
+    return (
+        f"| {name} | {t['import']:.2f} | {api} | {total} | {r['wall_s']:.2f} "
+        f"| {r['cpu_s']:.2f} | {sum(r['specializations'].values())} | {r['load_before']:.2f} |"
+    )
+
+
+def _first_step(part: dict[str, Any]) -> float | None:
+    """``import recon_env`` plus the first ParallelEnv reset and step, alone (median)."""
+    r = part.get("alone", {}).get("parallel_env")
+    return None if r is None else r.get("median_total_s", r["total_s"])
 
 
 def format_report(results: dict[str, Any]) -> str:
@@ -175,27 +276,45 @@ def format_report(results: dict[str, Any]) -> str:
         "| process CPU [s] | kernels | load |"
     )
     lines.append("|---|---|---|---|---|---|---|---|")
-
-    def row(name: str, r: dict[str, Any]) -> None:
-        t = r["times"]
-        c = r["cpu_times"]
-        api = ", ".join(f"{k} {v:.2f} ({c[k]:.2f} CPU)" for k, v in t.items() if k != "import")
+    parts = [("", results)]
+    if "base" in results:
+        parts.insert(0, ("base: ", results["base"]))
+    for prefix, part in parts:
+        if "sequence" in part:
+            lines.append(_row(prefix + "sequence (cold)", part["sequence"]))
+            if "sequence_warm" in part:
+                lines.append(_row(prefix + "sequence (warm cache)", part["sequence_warm"]))
+        for api, r in part.get("alone", {}).items():
+            lines.append(_row(f"{prefix}{api} alone (cold)", r))
+    seq = results.get("sequence")
+    per_function = (seq or {}).get("compile_per_function")
+    if per_function:
+        lines += ["", "Compilation of the sequence, per function (its callees excluded):", ""]
+        lines += ["| function | compile [s] |", "|---|---|"]
+        ranked = sorted(per_function.items(), key=lambda kv: -kv[1])
+        shown, rest = ranked[:TOP_FUNCTIONS], ranked[TOP_FUNCTIONS:]
+        lines += [f"| {name} | {sec:.2f} |" for name, sec in shown]
+        if rest:
+            lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |")
+        lines.append(f"| all (the outermost compilations) | {sum(seq['compile_s'].values()):.2f} |")
+    if seq is not None:
+        total = seq.get("median_total_s", seq["total_s"])
+        met = "met" if total <= TARGET_S else "**not met**"
+        lines += ["", f"Target: sequence <= {TARGET_S:g} s: {total:.2f} s, {met}"]
+        if "base" in results and "sequence" in results["base"]:
+            b = results["base"]["sequence"]
+            btotal = b.get("median_total_s", b["total_s"])
+            lines.append(f"  base {btotal:.2f} s: this / base = {total / btotal:.2f}")
+    first = _first_step(results)
+    if first is not None:
+        met = "met" if first <= FIRST_STEP_TARGET_S else "**not met**"
         lines.append(
-            f"| {name} | {t['import']:.2f} | {api} | {r['total_s']:.2f} | {r['wall_s']:.2f} "
-            f"| {r['cpu_s']:.2f} | {sum(r['specializations'].values())} | {r['load_before']:.2f} |"
+            f"Target: import + first ParallelEnv step <= {FIRST_STEP_TARGET_S:g} s: "
+            f"{first:.2f} s, {met}"
         )
-
-    if "sequence" in results:
-        row("sequence (cold)", results["sequence"])
-        if "sequence_warm" in results:
-            row("sequence (warm cache)", results["sequence_warm"])
-    for api, r in results.get("alone", {}).items():
-        row(f"{api} alone (cold)", r)
-    if "sequence" in results:
-        seq = results["sequence"]
-        met = "met" if seq["met"] else "**not met**"
-        lines.append("")
-        lines.append(f"Target: sequence <= {TARGET_S:g} s: {seq['total_s']:.2f} s, {met}")
+        base_first = _first_step(results.get("base", {}))
+        if base_first is not None:
+            lines.append(f"  base {base_first:.2f} s: this / base = {first / base_first:.2f}")
     return "\n".join(lines)
 
 

@@ -49,6 +49,7 @@ PRESETS: dict[str, Callable[..., ReconConfig]] = {
     "paper": ReconConfig.paper,
 }
 _seed = int_at_least(0)
+COMPILE_SHOWN_S = 0.05  # less compilation than this (a warm cache) is not reported apart
 _count = int_at_least(1)
 
 
@@ -59,7 +60,26 @@ def _fmt(value: Any, spec: str, unit: str = "") -> str:
     return f"{value:{spec}}{unit}"
 
 
-def _print_summary(m: dict[str, Any], n_uav: int, out_dir: Path, wall: float, file=None) -> None:
+def _timing(wall: float, compile_s: float, cached: bool) -> str:
+    """What the run's time went to: "simulated in Y s", with the kernels' first compilation
+    apart when there was one ("compiled the kernels in X s (cached for later runs), ...")."""
+    if compile_s < COMPILE_SHOWN_S:
+        return f"simulated in {wall:.2f} s"
+    where = "cached for later runs" if cached else "not cached: no usable cache directory"
+    sim = wall - compile_s
+    return f"compiled the kernels in {compile_s:.1f} s ({where}), simulated in {sim:.2f} s"
+
+
+def _print_summary(
+    m: dict[str, Any],
+    n_uav: int,
+    out_dir: Path,
+    wall: float,
+    file=None,
+    *,
+    compile_s: float = 0.0,
+    cached: bool = True,
+) -> None:
     file = sys.stdout if file is None else file
     if n_uav == 0:  # metrics.uav_centroid_error reports zeros without UAVs; say n/a instead
         m = {**m, "uav_centroid_error_median": None, "uav_centroid_error_final": None}
@@ -68,7 +88,7 @@ def _print_summary(m: dict[str, Any], n_uav: int, out_dir: Path, wall: float, fi
     else:  # the step is the episode's last: the spread was still above the threshold
         conv = f"did not converge within {m['steps']} steps"
     lines = [
-        f"seed {m['seed']}, {m['steps']} steps, simulated in {wall:.2f} s",
+        f"seed {m['seed']}, {m['steps']} steps, {_timing(wall, compile_s, cached)}",
         f"  UGV velocity convergence step (spread < 3 % of peak): {conv}",
         f"  min UGV distance:         {_fmt(m['ugv_min_distance'], '.4f', ' m')}",
         f"  UAV on-orbit fraction:    {_fmt(m['uav_on_orbit_fraction'], '.1%')} "
@@ -192,8 +212,11 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     check_output_dir(args.out)
     config, seed = _episode_config(args)
 
+    from recon_env import kernels
+
     t0 = time.perf_counter()
-    rollout = simulate(config, seed=seed, progress=not args.no_progress)
+    with kernels.compile_clock() as clock:  # a fresh cache compiles first: reported apart
+        rollout = simulate(config, seed=seed, progress=not args.no_progress)
     wall = time.perf_counter() - t0
     summary_metrics = metrics.summarize(rollout)
 
@@ -212,11 +235,19 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "metrics": summary_metrics,
         "files": [p.name for p in paths] + ["summary.json"],
         "wall_time_s": wall,
+        "compile_time_s": clock.total_s,
         "plot_time_s": plot_wall,
     }
     text = json.dumps(json_safe(summary), indent=2, allow_nan=False)
     (out_dir / "summary.json").write_text(text + "\n", encoding="utf-8")
-    _print_summary(summary_metrics, config.n_uav, out_dir, wall)
+    _print_summary(
+        summary_metrics,
+        config.n_uav,
+        out_dir,
+        wall,
+        compile_s=clock.total_s,
+        cached=kernels.CACHE_DIR is not None,
+    )
     return 0
 
 

@@ -388,7 +388,8 @@ def test_head_of_a_pipe_reads_the_first_line(tmp_path):
     proc = subprocess.run(
         ["bash", "-c", cmd], capture_output=True, text=True, timeout=300, check=False
     )
-    assert re.fullmatch(r"seed \d+, 30 steps, simulated in [0-9.]+ s\n", proc.stdout)
+    compiled = r"(compiled the kernels in [0-9.]+ s \([^)]*\), )?"  # a fresh cache compiles
+    assert re.fullmatch(rf"seed \d+, 30 steps, {compiled}simulated in [0-9.]+ s\n", proc.stdout)
     assert proc.stderr.strip() in ("status 0", "status 1"), proc.stderr  # 0: all fitted in
 
 

@@ -25,8 +25,10 @@ This package re-exports the names of its modules (``from recon_env import kernel
 from recon_env.kernels.compile import (  # noqa: F401
     CACHE_DIR,
     PARALLEL_MIN_BATCH,
+    CompileClock,
     Kernel,
     choose_cache_dir,
+    compile_clock,
     graph_index,
     jit,
     jit_inline,

@@ -60,14 +60,16 @@ import hashlib
 import os
 import stat
 import tempfile
+import time
 import types
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 try:
     import numba
+    import numba.core.event
     from numba.core import caching as _caching
 except ImportError as exc:  # pragma: no cover - numba is a dependency of the package
     raise ImportError(
@@ -386,3 +388,51 @@ def _chunk(c, n):
     """Rows [start, stop) of chunk c of :func:`_chunks` (n)."""
     nc = _chunks(n)
     return c * n // nc, (c + 1) * n // nc
+
+
+# ---------------------------------------------------------------------- compile time
+class CompileClock(numba.core.event.Listener):
+    """The seconds numba spends compiling while it is installed (:func:`compile_clock`).
+
+    ``total_s``: the wall time of the outermost compilations (a kernel's callees are
+    compiled inside it); ``per_function``: the seconds of each function's own compilation,
+    its callees' excluded, by ``module.qualname`` (the parallel build of a :class:`Kernel`
+    is ``..._parallel``), summed over its signatures; ``count``: how many compilations.
+    Loading a kernel from the disk cache is not a compilation (the time is not counted)."""
+
+    def __init__(self) -> None:
+        self.total_s = 0.0
+        self.per_function: dict[str, float] = {}
+        self.count = 0
+        self._stack: list[list[float]] = []
+
+    @staticmethod
+    def _name(event: numba.core.event.Event) -> str:
+        fn = event.data["dispatcher"].py_func
+        return f"{fn.__module__}.{fn.__qualname__}"
+
+    def on_start(self, event: numba.core.event.Event) -> None:
+        self._stack.append([time.perf_counter(), 0.0])
+
+    def on_end(self, event: numba.core.event.Event) -> None:
+        if not self._stack:  # installed while a compilation was under way
+            return
+        start, callees = self._stack.pop()
+        wall = time.perf_counter() - start
+        name = self._name(event)
+        self.per_function[name] = self.per_function.get(name, 0.0) + wall - callees
+        self.count += 1
+        if self._stack:
+            self._stack[-1][1] += wall
+        else:
+            self.total_s += wall
+
+
+@contextlib.contextmanager
+def compile_clock() -> Iterator[CompileClock]:
+    """``with compile_clock() as clock:`` the compilations in the block, timed
+    (:class:`CompileClock`); compilations are serialised by numba's compiler lock, so one
+    clock sees those of every thread."""
+    clock = CompileClock()
+    with numba.core.event.install_listener("numba:compile", clock):
+        yield clock
