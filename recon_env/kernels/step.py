@@ -13,7 +13,7 @@ import numba
 import numpy as np
 
 import recon_env.kernels.params as kp
-from recon_env.kernels.compile import Kernel, graph_index, jit, jit_inline
+from recon_env.kernels.compile import Kernel, graph_index, jit_inline
 from recon_env.kernels.equations import (
     age1,
     channel_next1,
@@ -193,26 +193,35 @@ def advance_kernel(
 
 
 # ---------------------------------------------------------------------- graphs
-@jit
 def neighbour_slots(adj, S):
-    """Slot form of (G, N, N) bool adjacency: nbr (G, N, S) int64 (neighbours in increasing
-    index, -1 after the last), rev (G, N, S) (the slot of i in nbr[j]), deg (G, N)."""
+    """Slot form of (G, N, N) adjacency (nonzero: an edge): nbr (G, N, S) int64 (the
+    neighbours j != i in increasing index, -1 after the last), rev (G, N, S) (the slot of i
+    in nbr[j], -1 where j does not list i or after the last), deg (G, N) int64. Raises
+    ValueError when a UGV has more neighbours than S slots.
+
+    numpy, not a kernel: it runs once per reset, and compiling it cost a fresh process
+    more (about 0.6 s, its allocations' callees included) than all its calls save."""
+    adj = np.asarray(adj)
+    if adj.ndim != 3 or adj.shape[1] != adj.shape[2]:
+        raise ValueError(f"neighbour_slots: adj must be (G, N, N), not {adj.shape}")
     G, N = adj.shape[0], adj.shape[1]
+    edge = (adj != 0) & ~np.eye(N, dtype=bool)  # (G, N, N): j is a neighbour of i
+    deg = edge.sum(axis=2, dtype=np.int64)
+    if (deg > S).any():
+        raise ValueError("a UGV has more neighbours than table slots")
     nbr = np.full((G, N, S), -1, dtype=np.int64)
     rev = np.full((G, N, S), -1, dtype=np.int64)
-    deg = np.zeros((G, N), dtype=np.int64)
-    for g in range(G):
-        for i in range(N):
-            for j in range(N):
-                if adj[g, i, j] and j != i:
-                    if deg[g, i] >= S:
-                        raise ValueError("a UGV has more neighbours than table slots")
-                    nbr[g, i, deg[g, i]] = j
-                    deg[g, i] += 1
-        for i in range(N):
-            for q in range(deg[g, i]):
-                j = nbr[g, i, q]
-                for r in range(deg[g, j]):
-                    if nbr[g, j, r] == i:
-                        rev[g, i, q] = r
+    w = min(S, N)
+    slot = np.arange(w)
+    used = slot < deg[:, :, None]  # (G, N, w): the slots in use
+    # the neighbours first, each group in increasing index (a stable sort of "not an edge")
+    order = np.argsort(~edge, axis=2, kind="stable")[:, :, :w]
+    nbr[:, :, :w] = np.where(used, order, -1)
+    # the slot of i in nbr[j]: how many neighbours of j have a lower index than i
+    rank = np.cumsum(edge, axis=2, dtype=np.int64) - edge  # (G, N, N): rank[g, j, i]
+    g_ix = np.arange(G)[:, None, None]
+    i_ix = np.arange(N)[None, :, None]
+    j = np.where(used, order, 0)
+    listed = used & edge[g_ix, j, i_ix]  # j lists i
+    rev[:, :, :w] = np.where(listed, rank[g_ix, j, i_ix], -1)
     return nbr, rev, deg
