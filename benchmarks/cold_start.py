@@ -48,6 +48,7 @@ APIS = ("simulate", "parallel_env", "vec_env", "batched")
 TARGET_S = 10.0  # import, simulate, a ParallelEnv step, a VecEnv(64) step
 FIRST_STEP_TARGET_S = 5.0  # import and the first ParallelEnv step alone
 TOP_FUNCTIONS = 12  # functions listed by their compile time
+WAITED = "(waiting for another process's compilation, then loading it)"
 BATCHED_STEPS = 20
 
 
@@ -72,10 +73,12 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
         with clock_of() if clock_of is not None else contextlib.nullcontext() as clock:
             _run_step(name, recon_env, np)
         times[name], cpu[name] = time.perf_counter() - t0, time.process_time() - c0
-        if clock is not None:
-            compile_s[name] = clock.total_s
+        if clock is not None:  # compiling here, or waiting for the helper's compilation
+            compile_s[name] = clock.total_s + clock.waited_s
             for fn, sec in clock.per_function.items():
                 per_function[fn] = per_function.get(fn, 0.0) + sec
+            if clock.waited_s > 0:
+                per_function[WAITED] = per_function.get(WAITED, 0.0) + clock.waited_s
     out: dict[str, Any] = {"times": times, "cpu_times": cpu}
     out["specializations"] = _specializations()
     if clock_of is not None:
@@ -296,7 +299,8 @@ def format_report(results: dict[str, Any]) -> str:
         lines += [f"| {name} | {sec:.2f} |" for name, sec in shown]
         if rest:
             lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |")
-        lines.append(f"| all (the outermost compilations) | {sum(seq['compile_s'].values()):.2f} |")
+        total = sum(seq["compile_s"].values())
+        lines.append(f"| all (the outermost compilations and the waits) | {total:.2f} |")
     if seq is not None:
         total = seq.get("median_total_s", seq["total_s"])
         met = "met" if total <= TARGET_S else "**not met**"

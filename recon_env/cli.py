@@ -235,7 +235,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         "metrics": summary_metrics,
         "files": [p.name for p in paths] + ["summary.json"],
         "wall_time_s": wall,
-        "compile_time_s": clock.total_s,
+        "compile_time_s": clock.total_s + clock.waited_s,  # waits for a helper's included
         "plot_time_s": plot_wall,
     }
     text = json.dumps(json_safe(summary), indent=2, allow_nan=False)
@@ -245,7 +245,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         config.n_uav,
         out_dir,
         wall,
-        compile_s=clock.total_s,
+        compile_s=clock.total_s + clock.waited_s,
         cached=kernels.CACHE_DIR is not None,
     )
     return 0

@@ -60,6 +60,7 @@ import hashlib
 import os
 import stat
 import tempfile
+import threading
 import time
 import types
 import warnings
@@ -70,6 +71,7 @@ from typing import Any
 try:
     import numba
     import numba.core.event
+    import numba.core.sigutils
     from numba.core import caching as _caching
 except ImportError as exc:  # pragma: no cover - numba is a dependency of the package
     raise ImportError(
@@ -78,6 +80,11 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency of the pa
     ) from exc
 
 import numpy as np
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no compile locks (each process compiles)
+    fcntl = None
 
 from recon_env import threads  # the policy: which build, how many threads
 
@@ -293,9 +300,95 @@ class _KernelCache(_caching.FunctionCache):
             return None
 
 
+class _AheadTrigger(numba.core.event.Listener):
+    """Starts the compile-ahead helper (:mod:`recon_env.kernels.ahead`) at the first
+    compilation of a function of this package (once per process)."""
+
+    done = False  # (not unregistered: that would skip the next listener of this event)
+
+    def on_start(self, event: numba.core.event.Event) -> None:
+        if self.done:
+            return
+        module = str(getattr(event.data["dispatcher"].py_func, "__module__", ""))
+        if not module.startswith(__package__ + "."):
+            return
+        from recon_env.kernels import ahead
+
+        ahead.start()  # an unusable RECON_ENV_COMPILE_AHEAD raises, at every compilation
+        self.done = True
+
+    def on_end(self, event: numba.core.event.Event) -> None:
+        pass
+
+
+if CACHE_DIR is not None:
+    numba.core.event.register("numba:compile", _AheadTrigger())
+
+LOCK_WAIT_S = 300.0  # the longest wait for another process's compilation of a function
+_LOCK_WAITS = [0.0]  # seconds this process waited for compile locks outside a compilation
+_LOCK_DEPTH = threading.local()  # .n: the compile locks this thread is inside
+
+
+@contextlib.contextmanager
+def _compile_lock(dispatcher: Any) -> Iterator[None]:
+    """Held while this process loads or compiles ``dispatcher``'s new signature: an
+    exclusive ``flock`` on ``<CACHE_DIR>/<name>-<line>.lock`` (created with mode 0600, no
+    link followed, never read), so that processes sharing a cache compile each function
+    once: the second waits, then loads what the first saved. After :data:`LOCK_WAIT_S`, or
+    where locking is not available, it compiles without the lock (the same code)."""
+    if CACHE_DIR is None or fcntl is None:
+        yield
+        return
+    fn = dispatcher.py_func
+    path = CACHE_DIR / f"{fn.__module__}.{fn.__qualname__}-{fn.__code__.co_firstlineno}.lock"
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o600)
+    except OSError:
+        yield
+        return
+    try:
+        start = time.monotonic()
+        while True:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                if time.monotonic() - start > LOCK_WAIT_S:
+                    break
+                time.sleep(0.01)
+            except OSError:  # a file system without locks
+                break
+        depth = getattr(_LOCK_DEPTH, "n", 0)
+        if depth == 0:  # a wait inside a compilation is part of its time already
+            _LOCK_WAITS[0] += time.monotonic() - start
+        _LOCK_DEPTH.n = depth + 1
+        try:
+            yield
+        finally:
+            _LOCK_DEPTH.n = depth
+    finally:
+        os.close(fd)  # releases the lock
+
+
+def _locked_compile(dispatcher: Any) -> Callable[[Any], Any]:
+    """``dispatcher.compile`` under :func:`_compile_lock` for a signature not yet in this
+    process (a compiled one returns at once, as before)."""
+    compile_ = dispatcher.compile
+
+    def compile(sig: Any) -> Any:
+        args, _ = numba.core.sigutils.normalize_signature(sig)
+        if tuple(args) in dispatcher.overloads:
+            return compile_(sig)
+        with _compile_lock(dispatcher):
+            return compile_(sig)
+
+    return compile
+
+
 def njit(**options: Any) -> Callable[[Callable], Any]:
     """``numba.njit(**options)`` whose dispatchers cache through :class:`_KernelCache` (the
-    one way the functions of this package are compiled)."""
+    one way the functions of this package are compiled), each new signature compiled under
+    :func:`_compile_lock`."""
     decorate = numba.njit(**options)
 
     def wrap(fn: Callable) -> Any:
@@ -305,6 +398,7 @@ def njit(**options: Any) -> Callable[[Callable], Any]:
             cache._impl.locator, _KernelCacheLocator
         ):
             dispatcher._cache = _KernelCache(dispatcher.py_func)
+            dispatcher.compile = _locked_compile(dispatcher)
         return dispatcher
 
     return wrap
@@ -397,11 +491,14 @@ class CompileClock(numba.core.event.Listener):
     ``total_s``: the wall time of the outermost compilations (a kernel's callees are
     compiled inside it); ``per_function``: the seconds of each function's own compilation,
     its callees' excluded, by ``module.qualname`` (the parallel build of a :class:`Kernel`
-    is ``..._parallel``), summed over its signatures; ``count``: how many compilations.
-    Loading a kernel from the disk cache is not a compilation (the time is not counted)."""
+    is ``..._parallel``), summed over its signatures; ``count``: how many compilations;
+    ``waited_s``: the time spent waiting for another process compiling a function this one
+    needs (:func:`_compile_lock`; it then loads it). Loading a kernel from the disk cache is
+    not a compilation (the time is not counted)."""
 
     def __init__(self) -> None:
         self.total_s = 0.0
+        self.waited_s = 0.0
         self.per_function: dict[str, float] = {}
         self.count = 0
         self._stack: list[list[float]] = []
@@ -434,5 +531,9 @@ def compile_clock() -> Iterator[CompileClock]:
     (:class:`CompileClock`); compilations are serialised by numba's compiler lock, so one
     clock sees those of every thread."""
     clock = CompileClock()
-    with numba.core.event.install_listener("numba:compile", clock):
-        yield clock
+    waited = _LOCK_WAITS[0]
+    try:
+        with numba.core.event.install_listener("numba:compile", clock):
+            yield clock
+    finally:
+        clock.waited_s = _LOCK_WAITS[0] - waited
