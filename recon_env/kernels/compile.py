@@ -47,10 +47,13 @@ and the kernels run uncached. Without ``os.getuid`` (Windows) the ownership rule
 
 An index or data file that cannot be read (empty, truncated, garbage, a pickle of another
 type: an interrupted write, a full disk) is a cache miss, not an error: the kernel is
-compiled again and the file overwritten (:class:`_KernelCache`). Importing never fails for
-want of a usable directory. The cache of a kernel is stale as soon as any source file of this
-package changes (numba alone would only notice a change in the file that defines the kernel,
-not in the equations it inlines from the other modules).
+compiled again and the file overwritten (:class:`_KernelCache`). Each compilation of a function of
+the package holds an exclusive lock on an empty ``<module>.<name>-<line>.lock`` file in that
+directory (:func:`_compile_lock`: created with mode 0600, opened without following a link,
+never read), so that processes sharing the cache compile each function once. Importing
+never fails for want of a usable directory. The cache of a kernel is stale as soon as any
+source file of this package changes (numba alone would only notice a change in the file that
+defines the kernel, not in the equations it inlines from the other modules).
 """
 
 from __future__ import annotations
