@@ -210,7 +210,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     seq_steps = ["simulate", "parallel_env", "vec_env"]
     apis = APIS if args.only is None else args.only
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {} for t in trees}
-    with tempfile.TemporaryDirectory(prefix="recon-cold-") as tmp:
+    # a compile-ahead helper may still be writing a cache when the last child ends
+    with tempfile.TemporaryDirectory(prefix="recon-cold-", ignore_cleanup_errors=True) as tmp:
         for rep in range(args.repeat):
             order = list(trees.items())
             if rep % 2:  # alternate which tree goes first

@@ -173,3 +173,51 @@ def test_the_step_compiled_ahead_gives_the_same_bits_and_is_not_compiled_twice(t
     assert want.keys() == got.keys() and len(want) > 2
     for key, value in want.items():
         assert value.tobytes() == got[key].tobytes(), key
+
+
+_THREADS = """
+import threading
+import numpy as np
+from recon_env import kernels as kn
+theta = np.linspace(-9.0, 9.0, 7).astype(np.float32)
+out = np.empty_like(theta)
+errors = []
+def callee():
+    try:
+        kn.wrap_angle1(np.float32(7.0))  # a new signature of the callee
+    except Exception as exc:
+        errors.append(exc)
+def caller():
+    try:
+        kn.wrap_map(theta.size, out, theta)  # compiles the callee's float32 version inside
+    except Exception as exc:
+        errors.append(exc)
+threads = [threading.Thread(target=f) for f in (caller, callee, caller, callee)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join()
+assert not errors, errors
+print(out.tolist())
+"""
+
+
+def test_threads_compiling_a_caller_and_its_callee_at_once_do_not_wait_for_each_other(tmp_path):
+    """numba's compiler lock is taken before a function's file lock, so a thread compiling
+    a caller never waits for a callee's file lock that another thread holds."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=str(tmp_path))
+    env[ahead.ENV] = "0"
+    proc = subprocess.run(
+        [sys.executable, "-c", _THREADS],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=240,  # far below the lock's own limit: a deadlock would fail here
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    theta = np.linspace(-9.0, 9.0, 7).astype(np.float32)
+    got = np.array(json.loads(proc.stdout.splitlines()[-1]))
+    assert np.all(np.abs(got) <= np.pi + 1e-6) and np.allclose(
+        np.cos(got), np.cos(theta), atol=1e-5
+    )

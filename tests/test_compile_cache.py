@@ -347,6 +347,7 @@ def test_a_corrupt_index_of_a_real_kernel_does_not_break_later_processes(tmp_pat
     )
     env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
     env.update(NUMBA_CACHE_DIR=str(tmp_path), PYTHONPATH=str(ROOT))
+    env["RECON_ENV_COMPILE_AHEAD"] = "0"  # no helper process writing the cache meanwhile
 
     def run() -> str:
         out = subprocess.run(

@@ -76,6 +76,7 @@ try:
     import numba.core.event
     import numba.core.sigutils
     from numba.core import caching as _caching
+    from numba.core.compiler_lock import global_compiler_lock
 except ImportError as exc:  # pragma: no cover - numba is a dependency of the package
     raise ImportError(
         "recon-env needs numba (a dependency of the package, pinned in constraints.txt): "
@@ -382,7 +383,10 @@ def _locked_compile(dispatcher: Any) -> Callable[[Any], Any]:
         args, _ = numba.core.sigutils.normalize_signature(sig)
         if tuple(args) in dispatcher.overloads:
             return compile_(sig)
-        with _compile_lock(dispatcher):
+        # numba's lock first, as numba takes it: a thread holding it to compile a caller
+        # never waits for the file lock of a callee that another thread of this process
+        # holds while it waits for numba's lock
+        with global_compiler_lock, _compile_lock(dispatcher):
             return compile_(sig)
 
     return compile
