@@ -49,8 +49,8 @@ PRESETS: dict[str, Callable[..., ReconConfig]] = {
     "paper": ReconConfig.paper,
 }
 _seed = int_at_least(0)
-COMPILE_SHOWN_S = 0.05  # less compilation than this (a warm cache) is not reported apart
 _count = int_at_least(1)
+COMPILE_SHOWN_S = 0.05  # less compilation than this (a warm cache) is not reported apart
 
 
 # ---------------------------------------------------------------------------- output
@@ -206,13 +206,11 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from recon_env import metrics, plots
+    from recon_env import kernels, metrics, plots
     from recon_env.rollout import simulate
 
     check_output_dir(args.out)
     config, seed = _episode_config(args)
-
-    from recon_env import kernels
 
     t0 = time.perf_counter()
     with kernels.compile_clock() as clock:  # a fresh cache compiles first: reported apart
