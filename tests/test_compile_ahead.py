@@ -221,3 +221,21 @@ def test_threads_compiling_a_caller_and_its_callee_at_once_do_not_wait_for_each_
     assert np.all(np.abs(got) <= np.pi + 1e-6) and np.allclose(
         np.cos(got), np.cos(theta), atol=1e-5
     )
+
+
+@pytest.mark.parametrize("call", ["kn.wrap_map(3, out, theta)", "kn.wrap_angle1(7.0)"])
+def test_a_compile_result_numba_will_not_cache_warns_instead_of_failing(tmp_path, call):
+    """Unoptimized code (NUMBA_OPT=0) refers to dynamic globals, which numba refuses to
+    cache: its warning names the function's file, which the package's locator now has."""
+    code = (
+        "import numpy as np\nfrom recon_env import kernels as kn\n"
+        "theta = np.array([7.0, -7.0, 0.5]); out = np.empty(3)\n"
+        f"{call}\nprint('ok')\n"
+    )
+    env = dict(os.environ, PYTHONPATH=str(ROOT), NUMBA_CACHE_DIR=str(tmp_path), NUMBA_OPT="0")
+    env[ahead.ENV] = "0"
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip() == "ok" and "AttributeError" not in proc.stderr

@@ -247,6 +247,7 @@ class _KernelCacheLocator(_caching._CacheLocator):
 
     def __init__(self, py_func: Callable, py_file: str) -> None:
         self._lineno = py_func.__code__.co_firstlineno
+        self._py_file = py_file  # numba's "cannot cache" warning names it
 
     def get_cache_path(self) -> str:
         return str(CACHE_DIR)
