@@ -42,26 +42,24 @@ def test_an_unusable_setting_names_the_variable(monkeypatch, raw):
 def test_helper_wanted_only_with_a_cache_once_and_never_from_a_helper(monkeypatch):
     monkeypatch.setattr(ahead, "_started", [])
     monkeypatch.delenv(ahead._HELPER, raising=False)
-    monkeypatch.setattr(kc, "CACHE_DIR", Path(tempfile.gettempdir()))
+    cache = Path(tempfile.gettempdir())
     monkeypatch.delenv(ahead.ENV, raising=False)
     monkeypatch.setattr(threads, "usable_cpus", lambda: 2)
-    assert ahead.wanted()
+    assert ahead.wanted(cache)
     monkeypatch.setattr(threads, "usable_cpus", lambda: 1)  # one core: nothing to gain
-    assert not ahead.wanted()
+    assert not ahead.wanted(cache)
     monkeypatch.setenv(ahead.ENV, "1")  # asked for: also on one core
-    assert ahead.wanted()
+    assert ahead.wanted(cache)
     monkeypatch.setenv(ahead.ENV, "0")
     monkeypatch.setattr(threads, "usable_cpus", lambda: 8)
-    assert not ahead.wanted()
+    assert not ahead.wanted(cache)
     monkeypatch.setenv(ahead.ENV, "1")
     monkeypatch.setenv(ahead._HELPER, "1")  # the helper itself
-    assert not ahead.wanted()
+    assert not ahead.wanted(cache)
     monkeypatch.delenv(ahead._HELPER)
-    monkeypatch.setattr(kc, "CACHE_DIR", None)  # no cache: the helper's work would be lost
-    assert not ahead.wanted()
-    monkeypatch.setattr(kc, "CACHE_DIR", Path(tempfile.gettempdir()))
+    assert not ahead.wanted(None)  # no cache: the helper's work would be lost
     monkeypatch.setattr(ahead, "_started", [object()])  # once per process
-    assert not ahead.wanted() and ahead.start() is None
+    assert not ahead.wanted(cache) and ahead.start(cache) is None
 
 
 # ---------------------------------------------------------------------- the locks

@@ -4,7 +4,7 @@ A process that starts on a fresh compile cache compiles every kernel its path ca
 after the other, on one core: the reset's broadcast, the fused outputs pass, then the step's
 :data:`~recon_env.kernels.advance_kernel`. When the first kernel of the package has to be
 compiled (not loaded from the cache), :func:`start` launches ``python -m
-recon_env.kernels.ahead``, which resets and advances a small core (:func:`main`), so that the
+recon_env._compile_ahead``, which resets and advances a small core, so that the
 step's kernels are compiled on a second core while this process compiles the others, and
 saved to the same cache (:data:`recon_env.kernels.CACHE_DIR`). The two never compile the same
 function twice: each compilation holds a lock per function in the cache directory
@@ -24,13 +24,15 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from typing import Any
 
 from recon_env import threads
 
 ENV = "RECON_ENV_COMPILE_AHEAD"
 _HELPER = "RECON_ENV_COMPILE_AHEAD_HELPER"  # set in the helper's environment: no second helper
 _started: list[subprocess.Popen] = []
+# what the helper runs: a module that uses the core (started as a process by name, not
+# imported here: the kernels do not depend on the core)
+HELPER_MODULE = "recon_env._compile_ahead"
 
 
 def env_setting() -> bool | None:
@@ -45,26 +47,26 @@ def env_setting() -> bool | None:
     return text == "1"
 
 
-def wanted() -> bool:
-    """Whether a compilation into the cache should start the helper now."""
-    from recon_env.kernels.compile import CACHE_DIR
-
+def wanted(cache_dir: object) -> bool:
+    """Whether a compilation into ``cache_dir`` (the kernels' cache, None: none) should
+    start the helper now."""
     setting = env_setting()
-    if _started or os.environ.get(_HELPER) or CACHE_DIR is None:
+    if _started or os.environ.get(_HELPER) or cache_dir is None:
         return False
     return setting if setting is not None else threads.usable_cpus() >= 2
 
 
-def start() -> subprocess.Popen | None:
-    """Launch the helper (:func:`main`) if :func:`wanted`; the process, or None."""
-    if not wanted():
+def start(cache_dir: object) -> subprocess.Popen | None:
+    """Launch the helper (``python -m`` :data:`HELPER_MODULE`) if :func:`wanted`; the
+    process, or None."""
+    if not wanted(cache_dir):
         return None
     env = dict(os.environ, **{_HELPER: "1", threads.ENV_NUM_THREADS: "1"})
     root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
     try:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "recon_env.kernels.ahead"],
+            [sys.executable, "-m", HELPER_MODULE],
             env=env,
             stdin=subprocess.DEVNULL,
             stdout=subprocess.DEVNULL,
@@ -75,20 +77,3 @@ def start() -> subprocess.Popen | None:
         return None
     _started.append(proc)
     return proc
-
-
-def main() -> Any:
-    """The helper: reset a one-environment core of the paper preset and advance it once
-    (the broadcast and the step's kernels, in the argument types every API passes)."""
-    import numpy as np
-
-    from recon_env.config import ReconConfig
-    from recon_env.core import ReconCore
-
-    core = ReconCore(ReconConfig.paper(), 1)
-    core.reset([np.random.default_rng(0)])
-    return core.advance(np.zeros((1, core.N, 2)), np.zeros((1, core.M)))
-
-
-if __name__ == "__main__":
-    main()

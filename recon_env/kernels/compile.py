@@ -319,7 +319,7 @@ class _AheadTrigger(numba.core.event.Listener):
             return
         from recon_env.kernels import ahead
 
-        ahead.start()  # an unusable RECON_ENV_COMPILE_AHEAD raises, at every compilation
+        ahead.start(CACHE_DIR)  # an unusable RECON_ENV_COMPILE_AHEAD raises, at each compilation
         self.done = True
 
     def on_end(self, event: numba.core.event.Event) -> None:
