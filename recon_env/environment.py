@@ -242,7 +242,13 @@ class ReconParallelEnv(ParallelEnv):
         self._renderer: Any = None
         self.agents: list[str] = []
         self._live: frozenset[str] = frozenset()
+        self._all_live = False
         self._done = True
+        self._faults = cfg.has_faults
+        # per learner group: its agents and the shape of their actions stacked
+        self._gather = tuple(
+            (g, self._names[g], (len(self._names[g]), ACTION_DIM[g])) for g in self.learners
+        )
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -315,13 +321,15 @@ class ReconParallelEnv(ParallelEnv):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._done:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        self._team.step(self._actions(actions))  # validates everything before any change
+        team = self._team
+        # validates everything before any change: the agents, dtypes and shapes here, the
+        # finite check in the team
+        team.step_checked(self._actions(actions))
         rewards = self._rewards()
-        collided = bool(self._team.terminated()[0])
-        truncated = bool(self._team.truncated()[0])
+        collided = team.terminate_on_collision and bool(team.terminated()[0])
+        truncated = bool(team.truncated()[0])
         obs, infos = self._agent_obs(), self._infos()
-        faults = self.config.has_faults
-        if faults:  # a failed UGV or a lost UAV terminates; the others run on
+        if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
             alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
             terminations = {
                 a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
@@ -334,7 +342,7 @@ class ReconParallelEnv(ParallelEnv):
         if collided or truncated:
             self._done = True
             self._set_agents([])
-        elif faults:
+        elif self._faults:
             self._set_agents([a for a in self.agents if not terminations[a]])
         if self.render_mode is not None:
             self._trail.append(self.core.uav_pos[0].copy())
@@ -345,24 +353,25 @@ class ReconParallelEnv(ParallelEnv):
     def _set_agents(self, agents: list[str]) -> None:
         self.agents = agents
         self._live = frozenset(agents)
+        self._all_live = len(agents) == len(self.possible_agents)
 
     # ------------------------------------------------------------------ internals
     def _actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
-        """Group arrays (1, n, dim) from the agents' actions; names the agent on any error."""
+        """Group arrays (1, n, dim) of a real dtype from the agents' actions, the dtypes and
+        shapes checked (what :meth:`BatchedTeam.check_actions` returns; the team checks that
+        they are finite); names the agent on any error."""
         if not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
-        if actions.keys() == self._live and len(self._live) == len(self.possible_agents):
+        if self._all_live and actions.keys() == self._live:
             out = {}
-            for g in self.learners:  # fast path: every agent acts with a well-formed action
+            for g, names, shape in self._gather:  # every agent acts: one array per group
                 try:
-                    group = np.array(list(map(actions.__getitem__, self._names[g])))
+                    group = np.array(list(map(actions.__getitem__, names)))
                 except (TypeError, ValueError):
                     break
-                if group.dtype.kind not in REAL_KINDS:
-                    break
-                if group.shape != (len(self._names[g]), ACTION_DIM[g]):
-                    break
-                out[g] = group[None]  # BatchedTeam.prepare casts to float64 and checks finite
+                if group.dtype.kind not in REAL_KINDS or group.shape != shape:
+                    break  # the checked path below names the agent
+                out[g] = group[None]
             else:
                 return out
         return self._actions_checked(actions)
@@ -397,11 +406,12 @@ class ReconParallelEnv(ParallelEnv):
 
     def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
         """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row,
-        as a Python scalar with ``scalars`` (a loop, not a generator: every step, twice)."""
-        out: dict[str, Any] = {}
-        for g, arr in per_group.items():
-            out.update(zip(self._names[g], arr[0].tolist() if scalars else arr[0], strict=True))
-        return self._for_live(out)
+        as a Python scalar with ``scalars`` (one list of the learner groups' rows zipped with
+        ``possible_agents``, in the same order: every step, twice)."""
+        values: list[Any] = []
+        for g in self.learners:
+            values.extend(per_group[g][0].tolist() if scalars else per_group[g][0])
+        return self._for_live(dict(zip(self.possible_agents, values, strict=True)))
 
     def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
         """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -107,6 +107,23 @@ def reset_single(
     state = options.get("initial_state")
     team.reset([rng], None if state is None else [state])
     return rng
+
+
+def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
+    """The compiled entry point of a numba function for the argument types of ``example``
+    (compiled, or loaded from the cache, now): calling it skips the dispatcher's typing of
+    every argument at every call. For calls whose argument types are fixed by construction
+    only (arrays the caller allocates with the dtypes, dimensions and layouts of
+    ``example``, Python floats where it has floats). Without numba (``NUMBA_DISABLE_JIT``)
+    the function itself."""
+    if not hasattr(dispatcher, "overloads"):
+        return dispatcher
+    return dispatcher.compile(tuple(map(dispatcher.typeof_pyval, example)))
+
+
+#: :func:`compiled_entry` of the kernels this module calls with fixed argument types, by use,
+#: resolved on first use (module state: the entry points do not pickle)
+_ENTRIES: dict[str, Callable[..., Any]] = {}
 
 
 def check_real(values: np.ndarray, what: str) -> None:
@@ -333,10 +350,26 @@ class BatchedTeam:
         self.B = self.core.B
         #: (B,) int64: the resets of each environment so far (its current episode + 1)
         self.episodes = np.zeros(self.B, dtype=np.int64)
-        self._clip_shapes = tuple((g, (self.B, len(self.names[g]))) for g in GROUPS)
+        # the clip flags of a group flown by its autopilot: none (shared, read-only)
+        self._no_clip = {g: np.zeros((self.B, len(self.names[g])), dtype=bool) for g in GROUPS}
+        for flags in self._no_clip.values():
+            flags.setflags(write=False)
+        # per learner group: (agents, action dim, box bound, scale to physical units)
+        self._action_plan = {
+            g: (
+                len(self.names[g]),
+                ACTION_DIM[g],
+                1.0 if self.normalize_actions else float(self.scale[g]),
+                float(self.scale[g]) if self.normalize_actions else 1.0,
+            )
+            for g in GROUPS
+        }
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
-        self.world: World | None = None
+        self._observed = False  # a reset has run: the state, the outputs and the world exist
+        self._world: World | None = None
+        self._out: FusedOutputs | None = None
+        self._avoiding: np.ndarray | None = None
         self.observation_dtype = options.observation_dtype
         boxes = self.observation_fn.spaces(config)
         if conditions is not None:
@@ -432,7 +465,7 @@ class BatchedTeam:
         if configs is not None:
             self.episodes = self.episodes.copy()
             self.episodes[np.asarray(list(ids), dtype=np.int64)] += 1
-        if env_ids is None or self.world is None:
+        if env_ids is None or not self._observed:
             self._alpha = np.zeros((B, N, 2))
             self._omega = np.zeros((B, M))
             self.clipped = {g: np.zeros((B, len(self.names[g])), dtype=bool) for g in GROUPS}
@@ -457,18 +490,32 @@ class BatchedTeam:
         Non-finite entries raise ``ValueError`` naming the agent (and the environment when
         B > 1); a dtype or a shape that :meth:`group_actions` refuses, naming the group.
         """
-        names, dim = self.names[group], ACTION_DIM[group]
-        B, n = self.B, len(names)
-        arr = np.asarray(self.group_actions(group, actions), dtype=np.float64)
-        bound = 1.0 if self.normalize_actions else float(self.scale[group])
-        scale = float(self.scale[group]) if self.normalize_actions else 1.0
+        return self._prepare(group, self.group_actions(group, actions))
+
+    def _prepare(self, group: str, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`prepare` of actions that :meth:`group_actions` has checked (real dtype,
+        shape (B, n, dim)): the one conversion and the compiled clip, scale and finite check.
+
+        The rows are always a new float64 C-contiguous array, so the kernel's argument types
+        are the same at every call, and its compiled entry point is called directly
+        (:func:`compiled_entry`, resolved once per team)."""
+        n, dim, bound, scale = self._action_plan[group]
+        B = self.B
+        rows = np.array(arr, dtype=np.float64, order="C").reshape(B * n, dim)
         out, over = np.empty((B * n, dim)), np.empty(B * n, dtype=bool)
-        rows = np.ascontiguousarray(arr).reshape(B * n, dim)
-        bad = kn.prepare_kernel(out, over, rows, bound, scale)
+        entry = _ENTRIES.get("prepare")
+        if entry is None:
+            entry = _ENTRIES["prepare"] = compiled_entry(
+                kn.prepare_kernel, out, over, rows, bound, scale
+            )
+        bad = entry(out, over, rows, bound, scale)
         if bad >= 0:
             b, i = divmod(int(bad), n)
             where = f" in environment {b}" if B > 1 else ""
-            raise ValueError(f"action of agent {names[i]!r}{where} is not finite: {arr[b, i]}")
+            value = rows[bad]
+            raise ValueError(
+                f"action of agent {self.names[group][i]!r}{where} is not finite: {value}"
+            )
         return out.reshape(B, n, dim), over.reshape(B, n)
 
     def group_actions(self, group: str, actions: Any) -> np.ndarray:
@@ -514,38 +561,75 @@ class BatchedTeam:
 
         actions: for each learner group, raw actions (B, n, dim) as for :meth:`prepare`
         (normalized if ``normalize_actions``). Everything is validated before the state
-        changes (:meth:`check_actions`, :meth:`prepare`); before the first :meth:`reset` it
-        raises ``RuntimeError``.
+        changes (:meth:`check_actions`, then the finite check of :meth:`prepare`); before the
+        first :meth:`reset` it raises ``RuntimeError``.
         """
-        if self.world is None:
+        if not self._observed:
             raise RuntimeError("BatchedTeam: call reset() before step()")
-        actions = self.check_actions(actions)
-        prepared = {}
-        for g in self.learners:
-            prepared[g] = self.prepare(g, actions[g])
-        alpha = prepared["ugv"][0] if "ugv" in prepared else self._ref_alpha
-        omega = prepared["uav"][0][..., 0] if "uav" in prepared else self._ref_omega
+        self.step_checked(self.check_actions(actions))
+
+    def step_checked(self, actions: Mapping[str, np.ndarray]) -> None:
+        """:meth:`step` of actions as :meth:`check_actions` returns them: for each learner
+        group a (B, n, dim) array of a real dtype (the caller has checked the groups, the
+        dtypes and the shapes; entry points that gather the arrays themselves check them
+        there). The finite check still runs here, before the state changes."""
+        if not self._observed:
+            raise RuntimeError("BatchedTeam: call reset() before step()")
+        learners = self._learner_set
+        if "ugv" in learners:
+            alpha, ugv_over = self._prepare("ugv", actions["ugv"])
+        else:
+            alpha, ugv_over = self._ref_alpha, self._no_clip["ugv"]
+        if "uav" in learners:
+            omega, uav_over = self._prepare("uav", actions["uav"])
+            omega = omega.reshape(omega.shape[:2])
+        else:
+            omega, uav_over = self._ref_omega, self._no_clip["uav"]
         self._alpha, self._omega = self.core.advance(alpha, omega)
-        for g, shape in self._clip_shapes:
-            self.clipped[g] = prepared[g][1] if g in prepared else np.zeros(shape, dtype=bool)
+        self.clipped = {"ugv": ugv_over, "uav": uav_over}
         self._observe()
 
     # ------------------------------------------------------------------ results
     def _observe(self) -> None:
-        """The autopilots' next actions and the world view (observations built on demand, or
-        with the built-in hooks in the one pass of :meth:`_fused_outputs`)."""
-        core, cfg = self.core, self.config
+        """The autopilots' next actions after a step or a reset (with the built-in hooks in
+        the one pass of :meth:`_fused_outputs`, which also computes the observations and
+        rewards); the :attr:`world` of the step is built on first access."""
+        core = self.core
         if self._fused:
-            avoiding, derived = self._fused_outputs()
+            self._fused_outputs()
         else:
-            self._ref_omega, avoiding = self._autopilot.uav(core)
+            self._ref_omega, self._avoiding = self._autopilot.uav(core)
             self._ref_alpha = self._autopilot.ugv(core) if "ugv" not in self.learners else None
-            derived = {}
-        ro = read_only
+            self._out = None
+        self._world = None
+        self._observed = True
+
+    @property
+    def world(self) -> World | None:
+        """The read-only :class:`World` of the current step (what the hooks see); None before
+        the first :meth:`reset`. Built on first access during a step from the arrays of that
+        step (the core replaces its arrays at every step, never writes them in place), so a
+        step whose callers never look at it (the ParallelEnv with the built-in hooks) does
+        not build it."""
+        world = self._world
+        if world is None and self._observed:
+            world = self._world = self._make_world()
+        return world
+
+    def _make_world(self) -> World:
+        core, ro, out = self.core, read_only, self._out
         if self._graph_views[0] is not core.nbr:  # new per-environment graphs (knearest)
             self._graph_views = (core.nbr, (ro(core.nbr), ro(core.deg)))
-        self.world = World.make(
-            config=cfg,
+        derived: dict[str, Any] = {}
+        if out is not None:  # what the fused pass computed, by the World's memo names
+            if self._ugv_on:
+                derived["ugv_ages"] = out.ugv_ages
+            if self._ugv_terms_on:
+                derived["ugv_terms"] = tuple(out.ugv_terms)
+            if self._uav_terms_on:
+                derived["uav_terms"] = tuple(out.uav_terms)
+        return World.make(
+            config=self.config,
             k=ro(core.k),
             ugv_pos=ro(core.ugv_pos),
             ugv_vel=ro(core.ugv_vel),
@@ -557,40 +641,40 @@ class BatchedTeam:
             uav_chat=ro(core.chat),
             ugv_alpha=ro(self._alpha),
             uav_omega=ro(self._omega),
-            uav_avoiding=ro(avoiding),
+            uav_avoiding=ro(self._avoiding),
             source=StepSource(core, self._observer),
             derived=derived,
         )
 
-    def _fused_outputs(self) -> tuple[np.ndarray, dict[str, Any]]:
+    def _fused_outputs(self) -> None:
         """One compiled pass for the built-in hooks (:meth:`ReconCore.fused_outputs`): sets the
-        autopilots' actions, the API observations and the built-in rewards; returns the
-        avoidance flags and the World's derived values (reward terms, table ages) the hooks
-        would compute. The arrays are new each step (:meth:`_plan_fused_outputs`)."""
+        autopilots' actions, the API observations, the built-in rewards, the avoidance flags
+        and ``_out``, whose reward terms and table ages the World and :meth:`metrics` hand
+        out instead of computing them again. The arrays are new each step
+        (:meth:`_plan_fused_outputs`); those handed out as they are become read-only."""
         fields = self._out_template.copy()
         for i, shape, dtype in self._out_fresh:
             fields[i] = np.empty(shape, dtype)
         out = tuple.__new__(FusedOutputs, fields)  # _make less its length check (by plan)
         self.core.fused_outputs(self._flags, self._omega, out)
+        self._out = out
         self._ref_omega, self._ref_alpha = out.uav_ref, (out.ugv_ref if self._ugv_ref_on else None)
-        self._api_obs = api_obs = {}
-        derived: dict[str, Any] = {}
+        self._avoiding = avoiding = out.uav_active
+        avoiding.setflags(write=False)  # owned here: read-only in place (never a kernel input)
         if self._ugv_on:
-            api_obs["ugv"] = out.ugv_obs
-            out.ugv_ages.setflags(write=False)  # owned here: read-only in place
-            derived["ugv_ages"] = out.ugv_ages
-        if self._uav_on:
-            api_obs["uav"] = out.uav_obs
+            self._api_obs = {"ugv": out.ugv_obs, "uav": out.uav_obs} if self._uav_on else {
+                "ugv": out.ugv_obs
+            }
+            out.ugv_ages.setflags(write=False)
+        else:
+            self._api_obs = {"uav": out.uav_obs} if self._uav_on else {}
         self._builtin_out = builtin = {}
         for g, i, finish in self._reward_finish:
             builtin[g] = finish(out[i])
         if self._ugv_terms_on:
             out.ugv_terms.setflags(write=False)  # (views inherit it)
-            derived["ugv_terms"] = tuple(out.ugv_terms)
         if self._uav_terms_on:
             out.uav_terms.setflags(write=False)
-            derived["uav_terms"] = tuple(out.uav_terms)
-        return out.uav_active, derived
 
     def reference_actions(self, group: str) -> np.ndarray:
         """(B, n, dim) physical actions of ``group``'s reference controller at the current step
@@ -600,7 +684,7 @@ class BatchedTeam:
         """
         if group not in GROUPS:
             raise ValueError(f"unknown group {group!r}; choose from {GROUPS}")
-        if self.world is None:
+        if not self._observed:
             raise RuntimeError("call reset() before reference_actions()")
         if group == "uav":
             return np.asarray(self._ref_omega, dtype=np.float64)[..., None]
@@ -644,6 +728,8 @@ class BatchedTeam:
 
     def rewards(self) -> dict[str, np.ndarray]:
         """The reward hook's output per learner group, (B, n) float64 (0 where left out)."""
+        if len(self._builtin_out) == len(self.learners):  # all from the fused pass
+            return dict(self._builtin_out)
         r = None
         out = {}
         for g in self.learners:
@@ -680,17 +766,34 @@ class BatchedTeam:
     def metrics(self, groups: Iterable[str] = GROUPS) -> dict[str, np.ndarray]:
         """Per-agent metrics of the current step (the envs' infos,
         :data:`recon_env.infos.INFO_KEYS`), batched: ``{metric: (B, n[, ...]) array}`` for the
-        agents of ``groups``."""
-        w, out = self.world, {}
+        agents of ``groups``; read-only arrays of this step. With the built-in hooks the
+        values of the fused pass (the World's, without building it)."""
+        out: dict[str, np.ndarray] = {}
+        fused = self._out
         if "ugv" in groups:
-            out["ugv_ages"] = w.ugv_ages()
-            out["ugv_min_distance"] = w.ugv_separation()
-            out["ugv_velocity_error"] = w.ugv_velocity_error()
+            if fused is not None and self._ugv_on:
+                terms = fused.ugv_terms
+                out["ugv_ages"] = fused.ugv_ages
+                out["ugv_min_distance"] = terms[2]
+                out["ugv_velocity_error"] = terms[3]
+            else:
+                w = self.world
+                out["ugv_ages"] = w.ugv_ages()
+                out["ugv_min_distance"] = w.ugv_separation()
+                out["ugv_velocity_error"] = w.ugv_velocity_error()
         if "uav" in groups:
-            out["uav_radius_error"] = w.uav_radius_error()
-            out["uav_avoiding"] = np.asarray(w.uav_avoiding)
-            out["uav_min_separation"] = w.uav_separation()
-            out["uav_omega"] = np.asarray(w.uav_omega)
+            if fused is not None and self._uav_terms_on:
+                terms = fused.uav_terms
+                out["uav_radius_error"] = terms[0]
+                out["uav_avoiding"] = self._avoiding
+                out["uav_min_separation"] = terms[1]
+                out["uav_omega"] = read_only(self._omega)
+            else:
+                w = self.world
+                out["uav_radius_error"] = w.uav_radius_error()
+                out["uav_avoiding"] = np.asarray(w.uav_avoiding)
+                out["uav_min_separation"] = w.uav_separation()
+                out["uav_omega"] = np.asarray(w.uav_omega)
         return out
 
     # ------------------------------------------------------------------ spaces
