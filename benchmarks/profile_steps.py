@@ -54,7 +54,9 @@ def profile_batched(envs: int, steps: int) -> dict[str, float]:
     team = BatchedTeam(ReconConfig.paper(episode_steps=10**9), envs, learners=())
     team.reset([np.random.default_rng(b) for b in range(envs)])
     spent: dict[str, float] = {}
-    original = kn.Kernel.call  # kernel(batch, *args) and the core's kernel.call(batch, args)
+    # kernel(batch, *args), kernel.call(batch, args), and the entry points the core keeps
+    # between resets (kernel.entry(batch, args); serial batches)
+    original, original_entry = kn.Kernel.call, kn.Kernel.entry
 
     def timed(self: Any, batch: int, args: tuple) -> Any:
         t0 = time.perf_counter()
@@ -62,9 +64,22 @@ def profile_batched(envs: int, steps: int) -> dict[str, float]:
         spent[self.__name__] = spent.get(self.__name__, 0.0) + time.perf_counter() - t0
         return out
 
+    def timed_entry(self: Any, batch: int, args: tuple) -> Callable[..., Any]:
+        entry, name = original_entry(self, batch, args), self.__name__
+
+        def run(*a: Any) -> Any:
+            t0 = time.perf_counter()
+            out = entry(*a)
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - t0
+            return out
+
+        return run
+
     for _ in range(3):
         team.step({})
     kn.Kernel.call = timed  # type: ignore[method-assign]
+    kn.Kernel.entry = timed_entry  # type: ignore[method-assign]
+    team.core._entries.clear()  # resolved again, through timed_entry
     try:
         t0 = time.perf_counter()
         for _ in range(steps):
@@ -72,6 +87,8 @@ def profile_batched(envs: int, steps: int) -> dict[str, float]:
         total = time.perf_counter() - t0
     finally:
         kn.Kernel.call = original  # type: ignore[method-assign]
+        kn.Kernel.entry = original_entry  # type: ignore[method-assign]
+        team.core._entries.clear()
     out = {name: 1e6 * t / steps for name, t in sorted(spent.items(), key=lambda kv: -kv[1])}
     out["rest (Python, numpy)"] = 1e6 * (total - sum(spent.values())) / steps
     out["total"] = 1e6 * total / steps
@@ -89,7 +106,7 @@ def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
     grouped = env._actions(acts)
 
     def fresh() -> None:
-        team.step(grouped)
+        team.step_checked(grouped)  # as env.step hands them (checked in env._actions)
 
     for _ in range(50):
         env.step(acts)

@@ -37,9 +37,9 @@ Choices where docs/model.md is silent (documented here and in the issue notes):
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from operator import attrgetter
-from typing import ClassVar, NamedTuple, TypeAlias
+from typing import Any, ClassVar, NamedTuple, TypeAlias
 
 import numpy as np
 
@@ -464,6 +464,7 @@ class ReconCore:
         self._condition_rows(self.env_configs)
         self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
         self._args = _ArgCache()
+        self._entries = _ArgCache()  # Kernel.entry by kernel, until the next reset
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
@@ -583,6 +584,7 @@ class ReconCore:
                 setattr(self, name, arr)
         self._ready = True
         self._args = _ArgCache()
+        self._entries = _ArgCache()  # the kernels' argument types are typed again
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -741,10 +743,11 @@ class ReconCore:
         chat_n, prev_chat_n = e(b2), e(b2)
         self._copy_alive()
         # tuple concatenation: faster than unpacking into a display (0.25 against 0.5 us)
-        kn.advance_kernel.call(B, _ARG_GETTERS["advance"](self) + (  # noqa: RUF005
+        args = _ARG_GETTERS["advance"](self) + (  # noqa: RUF005
             alpha, omega, k_n, pos_n, vel_n, cen_n, alpha_n, uav_n, heading_n, pending_n,
             omega_n, channel_n, chat_n, prev_chat_n,
-        ))  # fmt: skip
+        )  # fmt: skip
+        self._entry("advance", kn.advance_kernel, args)(*args)
         self.ugv_pos, self.ugv_vel, self.ugv_cen = pos_n, vel_n, cen_n
         self.uav_prev_pos, self.uav_prev_chat = self.uav_pos, self.chat
         self.uav_pos, self.uav_heading, self.uav_pending = uav_n, heading_n, pending_n
@@ -767,7 +770,16 @@ class ReconCore:
         what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
         self._check_ready()  # the arguments are new each step: built here, not cached
         args = _ARG_GETTERS["outputs"](self) + (uav_omega, flags) + out  # noqa: RUF005
-        kn.team_outputs_kernel.call(self.B, args)
+        self._entry("outputs", kn.team_outputs_kernel, args)(*args)
+
+    def _entry(self, name: str, kernel: kn.Kernel, args: tuple) -> Callable[..., Any]:
+        """``kernel.entry`` for this step's arguments, typed at the first call after a reset
+        and kept until the next (every step's arrays are allocated here with the same
+        dtypes, dimensions and layouts)."""
+        entry = self._entries.get(name)
+        if entry is None:
+            entry = self._entries[name] = kernel.entry(self.B, args)
+        return entry
 
 
 class _ArgCache(dict):

@@ -327,7 +327,7 @@ class ReconParallelEnv(ParallelEnv):
         team.step_checked(self._actions(actions))
         rewards = self._rewards()
         collided = team.terminate_on_collision and bool(team.terminated()[0])
-        truncated = bool(team.truncated()[0])
+        truncated = team.truncated_at(0)
         obs, infos = self._agent_obs(), self._infos()
         if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
             alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
@@ -360,7 +360,7 @@ class ReconParallelEnv(ParallelEnv):
         """Group arrays (1, n, dim) of a real dtype from the agents' actions, the dtypes and
         shapes checked (what :meth:`BatchedTeam.check_actions` returns; the team checks that
         they are finite); names the agent on any error."""
-        if not isinstance(actions, Mapping):
+        if type(actions) is not dict and not isinstance(actions, Mapping):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         if self._all_live and actions.keys() == self._live:
             out = {}

@@ -35,6 +35,7 @@ from recon_env.hooks import (
     resolve_observation_fn,
     resolve_reward_fn,
 )
+from recon_env.kernels.compile import compiled_entry
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
 from recon_env.seeding import resolve_seed
 
@@ -107,18 +108,6 @@ def reset_single(
     state = options.get("initial_state")
     team.reset([rng], None if state is None else [state])
     return rng
-
-
-def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
-    """The compiled entry point of a numba function for the argument types of ``example``
-    (compiled, or loaded from the cache, now): calling it skips the dispatcher's typing of
-    every argument at every call. For calls whose argument types are fixed by construction
-    only (arrays the caller allocates with the dtypes, dimensions and layouts of
-    ``example``, Python floats where it has floats). Without numba (``NUMBA_DISABLE_JIT``)
-    the function itself."""
-    if not hasattr(dispatcher, "overloads"):
-        return dispatcher
-    return dispatcher.compile(tuple(map(dispatcher.typeof_pyval, example)))
 
 
 #: :func:`compiled_entry` of the kernels this module calls with fixed argument types, by use,
@@ -662,9 +651,9 @@ class BatchedTeam:
         self._avoiding = avoiding = out.uav_active
         avoiding.setflags(write=False)  # owned here: read-only in place (never a kernel input)
         if self._ugv_on:
-            self._api_obs = {"ugv": out.ugv_obs, "uav": out.uav_obs} if self._uav_on else {
-                "ugv": out.ugv_obs
-            }
+            self._api_obs = (
+                {"ugv": out.ugv_obs, "uav": out.uav_obs} if self._uav_on else {"ugv": out.ugv_obs}
+            )
             out.ugv_ages.setflags(write=False)
         else:
             self._api_obs = {"uav": out.uav_obs} if self._uav_on else {}
@@ -753,6 +742,11 @@ class BatchedTeam:
     def truncated(self) -> np.ndarray:
         """(B,) bool: the episode length is reached."""
         return self.core.k >= self.config.episode_steps
+
+    def truncated_at(self, b: int) -> bool:
+        """``truncated()[b]`` as a Python bool, without the array comparison (the
+        single-environment APIs ask every step)."""
+        return self.core.k.item(b) >= self.config.episode_steps
 
     def terminated(self) -> np.ndarray:
         """(B,) bool: a collision ended the episode (``terminate_on_collision``)."""

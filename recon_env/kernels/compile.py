@@ -358,6 +358,15 @@ class Kernel:
     def __call__(self, batch: int, *args: Any) -> Any:
         return self.call(batch, args)
 
+    def entry(self, batch: int, args: tuple) -> Callable[..., Any]:
+        """What runs ``kernel(batch, *args)`` for arguments of the types of ``args``: below
+        ``PARALLEL_MIN_BATCH`` the serial build's :func:`compiled_entry`, above it the
+        dispatching :meth:`call`. For callers whose argument types stay the same from call
+        to call (:class:`recon_env.core.ReconCore` keeps it until its next reset)."""
+        if batch < PARALLEL_MIN_BATCH:
+            return compiled_entry(self.serial, *args)
+        return lambda *a: self.call(batch, a)
+
     def call(self, batch: int, args: tuple) -> Any:
         """``kernel(batch, *args)``. The simulator's per-step calls use this form: the tuple
         they build is handed to numba as it is, not packed again (about 0.3 us of a
@@ -365,6 +374,18 @@ class Kernel:
         if batch < PARALLEL_MIN_BATCH:  # no policy to ask (a B = 1 step pays nothing more)
             return self.serial(*args)
         return self.dispatch(self.serial, self.parallel, batch, args)
+
+
+def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
+    """The compiled entry point of a numba function for the argument types of ``example``
+    (compiled, or loaded from the cache, now): calling it skips the dispatcher's typing of
+    every argument at every call (about 30 ns an argument: 1.4 us of a 42-argument kernel).
+    For calls whose argument types are fixed by construction only (arrays with the dtypes,
+    dimensions and layouts of ``example``, Python floats where it has floats). Without
+    numba (``NUMBA_DISABLE_JIT``) the function itself."""
+    if not hasattr(dispatcher, "overloads"):
+        return dispatcher
+    return dispatcher.compile(tuple(map(dispatcher.typeof_pyval, example)))
 
 
 @jit
