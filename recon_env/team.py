@@ -430,7 +430,10 @@ class BatchedTeam:
                 self._out_fresh.append((i, shape, np.dtype(dtype)))
         rewards = {"ugv": FusedOutputs._fields.index("ugv_reward")}
         rewards["uav"] = FusedOutputs._fields.index("uav_reward")
-        self._reward_finish = [(g, rewards[g], h.finish) for g, h in self._fused_rewards.items()]
+        # finish: the group mean of a shared reward; the kernel's array as it is otherwise
+        self._reward_finish = [
+            (g, rewards[g], h.finish if h.shared else None) for g, h in self._fused_rewards.items()
+        ]
 
     # ------------------------------------------------------------------ episode
     def reset(
@@ -659,7 +662,7 @@ class BatchedTeam:
             self._api_obs = {"uav": out.uav_obs} if self._uav_on else {}
         self._builtin_out = builtin = {}
         for g, i, finish in self._reward_finish:
-            builtin[g] = finish(out[i])
+            builtin[g] = out[i] if finish is None else finish(out[i])
         if self._ugv_terms_on:
             out.ugv_terms.setflags(write=False)  # (views inherit it)
         if self._uav_terms_on:
