@@ -173,7 +173,7 @@ class ReconParallelEnv(ParallelEnv):
     the Gymnasium views and the SB3 VecEnv. Everything else is v0's.
     v0 (``recon_env/Recon-v0``, still registered; ``parallel_env_v0()``, ``env_v0()``):
     physical action boxes by default (+-alpha_max m/s^2, +-omega_max rad/s; ``1e4`` and
-    ``300`` on the paper preset). Before the first tagged release (issue 6), the UGV
+    ``300`` on the paper preset). Before the first tagged release, the UGV
     observation on graphs other than the complete one changed from N - 1 slots (every other
     UGV, zero for non-neighbours) to S neighbour slots; on the complete graph (the paper
     preset) it is unchanged.
