@@ -13,7 +13,7 @@ import math
 import numbers
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -571,7 +571,8 @@ class BatchedTeam:
         if "ugv" in learners:
             alpha, ugv_over = self._prepare("ugv", actions["ugv"])
         else:
-            alpha, ugv_over = self._ref_alpha, self._no_clip["ugv"]
+            # set at every reset and step when the UGVs fly their autopilot
+            alpha, ugv_over = cast(np.ndarray, self._ref_alpha), self._no_clip["ugv"]
         if "uav" in learners:
             omega, uav_over = self._prepare("uav", actions["uav"])
             omega = omega.reshape(omega.shape[:2])
@@ -782,7 +783,7 @@ class BatchedTeam:
             if fused is not None and self._uav_terms_on:
                 terms = fused.uav_terms
                 out["uav_radius_error"] = terms[0]
-                out["uav_avoiding"] = self._avoiding
+                out["uav_avoiding"] = cast(np.ndarray, self._avoiding)  # set by the step
                 out["uav_min_separation"] = terms[1]
                 out["uav_omega"] = read_only(self._omega)
             else:
