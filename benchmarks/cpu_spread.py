@@ -84,16 +84,6 @@ SETTINGS: dict[str, dict[str, str]] = {
 }
 #: the nominal PPO UAV policy (training.export's evaluation, not training.marl ship's)
 NOMINAL = "uav-ppo"
-#: the metrics the reproduction test compares, per group (as training.marl ship records them)
-METRICS = {
-    "ugv": ("ugv_convergence_step", "ugv_min_distance", "ugv_velocity_spread_final"),
-    "uav": (
-        "uav_on_orbit_fraction",
-        "uav_radius_error_mean",
-        "uav_min_separation",
-        "uav_near_miss_count",
-    ),
-}
 
 
 # ---------------------------------------------------------------------- the child
@@ -315,6 +305,7 @@ def spread(
     """metric -> max |re-run - reference| over the shipped policies and seeds; the reference
     is the recorded evaluation unless given (another setting's re-run)."""
     from baselines.reproduce import read_evaluation
+    from training.marl_ship import SHIP_COLUMNS as METRICS
 
     out: dict[str, float] = {}
     for name, rows in metrics.items():
@@ -332,6 +323,8 @@ def spread(
 def table(results: dict[str, dict[str, Any]], plain: bool = False) -> str:
     """The spread per setting (vs the recorded evaluation); with ``plain``, that of numpy's
     forward (vs its own re-run under the first setting) below it."""
+    from training.marl_ship import SHIP_COLUMNS as METRICS
+
     keys = [k for g in ("ugv", "uav") for k in METRICS[g]]
     head = ["setting", "kernels", "forward digest", "numpy digest", *keys, "SB3 max |diff|"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]

@@ -22,18 +22,11 @@ from baselines.reproduce import (
 from recon_env.benchmark.policies import resolve_policy
 from recon_env.body_frame import transformed_obs_dim
 from recon_env.rollout import run_policies
+from training.marl_ship import SHIP_COLUMNS
 
 SHIPPED = shipped_names()
 #: the metrics compared, per group (the columns of evaluation.md)
-METRICS = {
-    "ugv": ("ugv_convergence_step", "ugv_min_distance", "ugv_velocity_spread_final"),
-    "uav": (
-        "uav_on_orbit_fraction",
-        "uav_radius_error_mean",
-        "uav_min_separation",
-        "uav_near_miss_count",
-    ),
-}
+METRICS = SHIP_COLUMNS
 #: how far a metric may move from the recorded evaluation, from the spread that
 #: benchmarks/cpu_spread.py measured (docs/performance.md, "Reproducibility across CPUs"): the
 #: policy forward is the same bits on every CPU and batch (recon_env.kernels.mlp: no BLAS, no
