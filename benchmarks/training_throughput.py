@@ -76,9 +76,13 @@ def base_config(quick: bool) -> Any:
 
 
 def instrument_team(team: Any, timings: dict[str, float]) -> None:
-    """Accumulate the team's step (``environment``) and its hooks' outputs (``hooks``)."""
+    """Accumulate the team's step (``environment``) and its hooks' outputs (``hooks``).
+
+    The step is timed as its two parts, ``check_actions`` and ``step_checked`` (``step`` is
+    the one after the other; the ParallelEnv checks its own dicts and calls ``step_checked``)."""
     for name, key in (
-        ("step", "environment"),
+        ("check_actions", "environment"),
+        ("step_checked", "environment"),
         ("reset", "environment"),
         ("api_observations", "hooks"),
         ("rewards", "hooks"),
@@ -96,12 +100,13 @@ def instrument_team(team: Any, timings: dict[str, float]) -> None:
 
 
 def _split(total: float, env: float, hooks: float, update: float) -> dict[str, float]:
+    """Seconds per part, to the microsecond (a --quick run's parts are a few ms or less)."""
     return {
-        "environment": round(env, 3),
-        "hooks": round(hooks, 3),
-        "rollout_inference": round(max(total - env - hooks - update, 0.0), 3),
-        "update": round(update, 3),
-        "total": round(total, 3),
+        "environment": round(env, 6),
+        "hooks": round(hooks, 6),
+        "rollout_inference": round(max(total - env - hooks - update, 0.0), 6),
+        "update": round(update, 6),
+        "total": round(total, 6),
     }
 
 
