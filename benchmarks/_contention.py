@@ -32,7 +32,15 @@ FIXED = {"RECON_ENV_THREAD_POLICY": "fixed"}
 
 
 def _worker_batched(batch: int, seconds: float, warmup: float) -> dict[str, Any]:
+    from recon_env import threads
+
     step = build_batched(timed_config(), batch)
+    # compile (or load) both builds before anything is timed: the thread policy would
+    # otherwise meet the parallel build's first compilation inside the timed window
+    policy = threads.env_policy()
+    threads.set_policy("fixed")
+    step()
+    threads.set_policy(policy)  # the process's own policy, with its timings forgotten
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < warmup:
         step()
