@@ -24,6 +24,7 @@ __all__ = [
     "check_memory",
     "estimate_memory",
     "memory_limit",
+    "require_memory",
 ]
 
 
@@ -108,13 +109,23 @@ def check_memory(config: ReconConfig, batch_size: int) -> int:
     anything is allocated, whatever its batch size."""
     check_environment()
     need = estimate_memory(config, batch_size)
+    require_memory(
+        need,
+        f"ReconCore: the state tables of B = {batch_size} environments with N = "
+        f"{config.n_ugv} UGVs and S = {ugv_slots(config)} neighbour slots need "
+        f"about {need / 2**30:.3g} GiB ({need} bytes)",
+        "fewer environments or a sparser graph",
+    )
+    return need
+
+
+def require_memory(need: int, what: str, fewer: str) -> None:
+    """Raise ``MemoryError`` when ``need`` bytes exceed :func:`available_memory`: the
+    message is ``what``, the memory available and where that figure comes from, and the way
+    out (use ``fewer``, or set ``RECON_ENV_MEMORY_LIMIT``)."""
     have, source = available_memory()
     if have is not None and need > have:
         raise MemoryError(
-            f"ReconCore: the state tables of B = {batch_size} environments with N = "
-            f"{config.n_ugv} UGVs and S = {ugv_slots(config)} neighbour slots need "
-            f"about {need / 2**30:.3g} GiB ({need} bytes), more than the {have / 2**30:.3g} GiB "
-            f"available ({source}); use fewer environments or a sparser graph, or set "
-            f"{MEMORY_LIMIT_ENV} (bytes; 0 disables this check)"
+            f"{what}, more than the {have / 2**30:.3g} GiB available ({source}); use "
+            f"{fewer}, or set {MEMORY_LIMIT_ENV} (bytes; 0 disables this check)"
         )
-    return need

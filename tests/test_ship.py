@@ -19,6 +19,8 @@ import pytest
 pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
+from test_training_cli import TINY_MARL
+
 from recon_env.policy_file import load_policy
 from training import marl_ship
 from training.marl import MarlConfig, train
@@ -26,17 +28,7 @@ from training.marl_ship import check_name, ship, ship_main
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "baselines" / "pretrained"
-TINY = {
-    "n_envs": 4,
-    "rollout_steps": 8,
-    "total_frames": 32,
-    "minibatch_size": 32,
-    "n_epochs": 1,
-    "env_overrides": {"episode_steps": 12},
-    "eval_overrides": {"episode_steps": 20},
-    "eval_seeds": [1000, 1001],
-    "tensorboard": False,
-}
+TINY = TINY_MARL  # the tiny training run of the CLI tests
 
 
 @pytest.fixture(autouse=True)

@@ -577,20 +577,18 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     environments (their state tables are checked against the memory available,
     :func:`recon_env.memory.check_memory`) and an iteration's arrays
     (:meth:`Trainer.rollout_bytes`). ValueError or MemoryError, naming the field."""
-    from recon_env.memory import MEMORY_LIMIT_ENV, available_memory
+    from recon_env.memory import require_memory
 
     state = None if resume is None else load_checkpoint(resume, tc)
     offset = 0 if state is None else int(state["iteration"])
     trainer = Trainer(tc, seed_offset=offset)
     need = trainer.rollout_bytes()
-    have, source = available_memory()
-    if have is not None and need > have:
-        raise MemoryError(
-            f"MarlConfig: an iteration of n_envs = {tc.n_envs} x rollout_steps = "
-            f"{tc.rollout_steps} needs about {need / 2**30:.3g} GiB, more than the "
-            f"{have / 2**30:.3g} GiB available ({source}); use fewer environments or steps, "
-            f"or set {MEMORY_LIMIT_ENV} (bytes; 0 disables this check)"
-        )
+    require_memory(
+        need,
+        f"MarlConfig: an iteration of n_envs = {tc.n_envs} x rollout_steps = "
+        f"{tc.rollout_steps} needs about {need / 2**30:.3g} GiB",
+        "fewer environments or steps",
+    )
     if state is not None:
         try:
             trainer.load_state_dict(state)
