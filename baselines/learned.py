@@ -1,6 +1,6 @@
 """Learned policies with the interface of the reference policies.
 
-:class:`LearnedPolicy` is a :class:`recon_env.policy_file.MLPPolicy`: it acts, like
+:class:`LearnedPolicy` is a :class:`recon_env.policies.policy_file.MLPPolicy`: it acts, like
 :class:`baselines.UAVReferencePolicy`, from the *default* on-board observation:
 ``predict(obs, state=None, episode_start=None, deterministic=True) -> (actions, None)``,
 actions in physical units (or in [-1, 1] with ``normalize_actions=True``).
@@ -11,7 +11,7 @@ every run of ``training.train`` is one) without running code; a stable-baselines
 ``baselines/pretrained/uav-ppo/`` (the shipped policy ``"uav-ppo"``, also ``"pretrained"``).
 
 The body-frame UAV observation (``"uav_body"``) and :data:`OBS_TRANSFORMS` live in
-:mod:`recon_env.body_frame` (registered when :mod:`recon_env` is imported) and are re-exported
+:mod:`recon_env.task.body_frame` (registered when :mod:`recon_env` is imported) and are re-exported
 here.
 """
 
@@ -21,7 +21,15 @@ import json
 from pathlib import Path
 from typing import Any
 
-from recon_env.body_frame import (  # re-exported: the transform lives in recon_env
+from recon_env.policies.policy_file import (
+    DEFAULT_POLICY,
+    MLPPolicy,
+    is_policy_folder,
+    policy_location,
+)
+from recon_env.policies.sb3_run import load_sb3
+from recon_env.sim.config import ReconConfig
+from recon_env.task.body_frame import (  # re-exported: the transform lives in recon_env
     FINE_SCALE,
     OBS_TRANSFORMS,
     SLOT_WIDTH,
@@ -31,9 +39,6 @@ from recon_env.body_frame import (  # re-exported: the transform lives in recon_
     uav_body_features,
     uav_body_limits,
 )
-from recon_env.config import ReconConfig
-from recon_env.policy_file import DEFAULT_POLICY, MLPPolicy, is_policy_folder, policy_location
-from recon_env.sb3_run import load_sb3
 
 #: the folder of the shipped policies, one folder each
 PRETRAINED_ROOT = Path(__file__).resolve().parent / "pretrained"
@@ -42,7 +47,7 @@ PRETRAINED_DIR = PRETRAINED_ROOT / DEFAULT_POLICY
 
 
 class LearnedPolicy(MLPPolicy):
-    """A learned feed-forward policy (see :class:`recon_env.policy_file.MLPPolicy`)."""
+    """A learned feed-forward policy (see :class:`recon_env.policies.policy_file.MLPPolicy`)."""
 
     @classmethod
     def load(
@@ -55,13 +60,13 @@ class LearnedPolicy(MLPPolicy):
     ) -> LearnedPolicy:
         """Load a policy folder (a ``training.train`` run folder is one, as is the output of
         ``python -m training.export``) or a shipped policy by name
-        (:func:`recon_env.policy_file.policy_location`).
+        (:func:`recon_env.policies.policy_file.policy_location`).
 
         config: the configuration to act in (None: the one the policy was trained on); its
         observation must have the width the policy was trained on.
         A stable-baselines3 ``model.zip`` (or a run folder from before the policy file format)
         holds pickles: it is read only with ``trust_pickle=True`` (see
-        :func:`recon_env.sb3_run.load_sb3`). A missing, corrupted or mismatched file raises
+        :func:`recon_env.policies.sb3_run.load_sb3`). A missing, corrupted or mismatched file raises
         ``ValueError`` naming it.
         """
         p = policy_location(path)  # a shipped name, a path, path:P, pretrained:NAME

@@ -1,11 +1,11 @@
 """Re-running a shipped policy's recorded evaluation (``baselines/pretrained/<name>/``).
 
 A policy shipped by ``python -m training.marl ship`` records, in ``evaluation.json``, the
-per-seed metrics (:func:`recon_env.metrics.summarize`) of the final evaluation of its run:
+per-seed metrics (:func:`recon_env.eval.metrics.summarize`) of the final evaluation of its run:
 the policies of the run flying their groups on the held-out seeds of the paper preset with
 the run's ``eval_overrides``, as :func:`training.marl.evaluate` flies them. :func:`reproduce`
 runs that evaluation again from the shipped files. The policy forward is the same bits on every
-CPU and for every batch (:mod:`recon_env.kernels.mlp`), and the simulator's environments never
+CPU and for every batch (:mod:`recon_env.sim.kernels.mlp`), and the simulator's environments never
 share data, so the metrics of a subset of the seeds equal the recorded ones.
 
 Used by ``tests/test_pretrained_learned.py`` (the shipped evaluations reproduce) and
@@ -70,7 +70,7 @@ def flown_with(name: str, root: Path = PRETRAINED) -> dict[str, str]:
 
 def load_flown(name: str, config: Any, root: Path = PRETRAINED) -> dict[str, Any]:
     """The policies of :func:`flown_with` loaded for ``config``, in [-1, 1] as in training."""
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
 
     return {
         g: load_policy(root / n, config, normalize_actions=True)
@@ -94,8 +94,8 @@ def reproduce(
     :func:`load_flown` gives) flown on ``seeds`` (default: all of ``report``'s) of the
     evaluation ``report`` (an ``evaluation.json``), as :func:`training.marl.evaluate` flies
     them (a delay-aware policy acts from the ``"uav_delay"`` rows)."""
-    from recon_env.metrics import summarize
-    from recon_env.rollout import run_policies
+    from recon_env.eval.metrics import summarize
+    from recon_env.eval.rollout import run_policies
 
     seeds = list(report["seeds"] if seeds is None else seeds)
     hooks = {getattr(p, "input_observation", "default") for p in policies.values()}

@@ -1,7 +1,7 @@
 """Reference UAV controller: feedback-linearizing orbit tracking with gyroscopic collision
 avoidance (docs/model.md M10-M14 and M16).
 
-The equations are the compiled scalar functions of :mod:`recon_env.kernels`
+The equations are the compiled scalar functions of :mod:`recon_env.sim.kernels`
 (``tracking_rate1``: M10-M12, ``collision_imminent1``: M16, ``avoidance1``: M13, ``uav_rate1``:
 M14); the functions here apply them to arrays of any leading batch shape ``...`` with J other
 UAVs, for users and tests. The environments' autopilots and :mod:`baselines.policies` run the
@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon_env import kernels as kn
-from recon_env.config import ReconConfig
-from recon_env.core import broadcast_rows, kernel_params
-from recon_env.shield import avoidance  # M13 (the shield's wrapper; re-exported here)
+from recon_env.policies.shield import avoidance  # M13 (the shield's wrapper; re-exported here)
+from recon_env.sim import kernels as kn
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import broadcast_rows, kernel_params
 
 DEN_EPS = kn.DEN_EPS  # M11 guard on |V delta . eta|
 

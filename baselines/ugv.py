@@ -1,7 +1,7 @@
 """Reference UGV controller: velocity alignment plus potential forces (docs/model.md M4-M7).
 
-The equations are the compiled scalar functions :func:`recon_env.kernels.pair_force` (M5) and
-:func:`recon_env.kernels.ugv_accel` (M4, M6, M7); the functions here apply them to arrays of
+The equations are the compiled scalar functions :func:`recon_env.sim.kernels.pair_force` (M5) and
+:func:`recon_env.sim.kernels.ugv_accel` (M4, M6, M7); the functions here apply them to arrays of
 any leading batch shape ``...`` with K table entries per UGV, for users and tests. The
 environments' autopilots and :mod:`baselines.policies` run the same scalar functions on the
 on-board observation rows.
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from recon_env import kernels as kn
-from recon_env.core import broadcast_rows
+from recon_env.sim import kernels as kn
+from recon_env.sim.core import broadcast_rows
 
 
 def _inputs(*arrays: np.ndarray) -> tuple[tuple[int, ...], list[np.ndarray]]:

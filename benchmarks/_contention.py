@@ -26,13 +26,13 @@ CONTENTION_SECONDS = 4.0
 CONTENTION_WARMUP_SECONDS = 1.5
 PPO_ENVS = 256  # SB3 PPO on make_vec_env("uav", n_envs=256): 1024 slots (agents)
 ONE_THREAD = {"RECON_ENV_NUM_THREADS": "1"}
-# The behaviour before the thread policy of recon_env.threads: parallel builds at B >= 32 on every
+# The behaviour before the thread policy of recon_env.sim.threads: parallel builds at B >= 32 on every
 # thread, numba's and OpenMP's defaults untouched.
 FIXED = {"RECON_ENV_THREAD_POLICY": "fixed"}
 
 
 def _worker_batched(batch: int, seconds: float, warmup: float) -> dict[str, Any]:
-    from recon_env import threads
+    from recon_env.sim import threads
 
     step = build_batched(timed_config(), batch)
     # compile (or load) both builds before anything is timed: the thread policy would
@@ -57,7 +57,7 @@ def _worker_ppo(n_envs: int, seconds: float, warmup: float) -> dict[str, Any]:
     import torch
     from stable_baselines3 import PPO
 
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     venv = make_vec_env("uav", n_envs=n_envs, config=timed_config(), seed=0)
     n_steps = 8  # rollout of 8 x 1024 slots, one epoch of 4 minibatches
@@ -82,7 +82,7 @@ def worker_main(argv: Sequence[str]) -> None:
     out = (_worker_batched if job == "batched" else _worker_ppo)(size, seconds, warmup)
     import numba
 
-    from recon_env import threads
+    from recon_env.sim import threads
 
     out.update(threads.describe())
     out["numba_threading_layer"] = _threading_layer(numba)

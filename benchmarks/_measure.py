@@ -167,7 +167,7 @@ def timed_config() -> Any:
 
 
 def build_batched(cfg: Any, batch: int) -> Callable[[], Any]:
-    from recon_env.team import BatchedTeam
+    from recon_env.task.team import BatchedTeam
 
     team = BatchedTeam(cfg, batch, learners=())
     team.reset([np.random.default_rng(b) for b in range(batch)])
@@ -175,7 +175,7 @@ def build_batched(cfg: Any, batch: int) -> Callable[[], Any]:
 
 
 def build_vec(cfg: Any, batch: int) -> Callable[[], Any]:
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     venv = make_vec_env("uav", n_envs=batch, config=cfg, seed=0)
     venv.reset()

@@ -9,7 +9,7 @@ compiled before is reused, and times with ``time.perf_counter``:
 
 - ``sequence``: the issue's four steps in one process, in order, each timed: ``import
   recon_env``, a 10-step ``recon_env.simulate``, one ``ReconParallelEnv`` reset + step, one
-  step of a 64-environment SB3 VecEnv (``recon_env.sb3.make_vec_env("uav", n_envs=64)``),
+  step of a 64-environment SB3 VecEnv (``recon_env.envs.sb3.make_vec_env("uav", n_envs=64)``),
   plus the subprocess's whole wall time (interpreter start included). Target: <= 10 s total.
 - per API alone (``--only`` picks some): each of ``simulate``, ``parallel_env``, ``vec_env``
   and ``batched`` (``BatchedTeam(cfg, 256, learners=())``, 20 ``team.step({})`` with
@@ -24,7 +24,7 @@ compiled before is reused, and times with ``time.perf_counter``:
 The CPU time (user + system) of each child is reported beside its wall time: on shared
 cores compilation waits for the CPU, and the CPU time is what it costs. Each child also
 reports how many kernel specializations it compiled (numba dispatchers' ``signatures``
-summed over :mod:`recon_env.kernels`, both builds of every batched kernel). The load average
+summed over :mod:`recon_env.sim.kernels`, both builds of every batched kernel). The load average
 (``os.getloadavg``) is recorded before each child.
 """
 
@@ -55,7 +55,7 @@ BATCHED_STEPS = 20
 # ---------------------------------------------------------------------- the child
 def _child(steps: Sequence[str]) -> dict[str, Any]:
     """Run ``steps`` in order in this process; seconds per step (import first, always), and
-    the compilation inside each step, per function (:func:`recon_env.kernels.compile_clock`;
+    the compilation inside each step, per function (:func:`recon_env.sim.kernels.compile_clock`;
     absent in a tree without it, as a baseline's)."""
     times: dict[str, float] = {}
     cpu: dict[str, float] = {}
@@ -67,7 +67,7 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
     import recon_env
 
     times["import"], cpu["import"] = time.perf_counter() - t0, time.process_time() - c0
-    clock_of = getattr(recon_env.kernels, "compile_clock", None)
+    clock_of = getattr(recon_env.sim.kernels, "compile_clock", None)
     for name in steps:
         t0, c0 = time.perf_counter(), time.process_time()
         with clock_of() if clock_of is not None else contextlib.nullcontext() as clock:
@@ -94,13 +94,13 @@ def _run_step(name: str, recon_env: Any, np: Any) -> None:
         env.reset(seed=0)
         env.step({a: env.action_space(a).sample() * 0 for a in env.agents})
     elif name == "vec_env":
-        from recon_env.sb3 import make_vec_env
+        from recon_env.envs.sb3 import make_vec_env
 
         venv = make_vec_env("uav", n_envs=64, seed=0)
         venv.reset()
         venv.step(np.zeros((venv.num_envs, 1), dtype=np.float32))
     elif name == "batched":
-        from recon_env.team import BatchedTeam
+        from recon_env.task.team import BatchedTeam
 
         team = BatchedTeam(recon_env.ReconConfig.paper(), 256, learners=())
         team.reset([np.random.default_rng(b) for b in range(256)])
@@ -111,10 +111,10 @@ def _run_step(name: str, recon_env: Any, np: Any) -> None:
 
 
 def _specializations() -> dict[str, int]:
-    """Compiled signatures per numba dispatcher of recon_env.kernels (builds named apart)."""
+    """Compiled signatures per numba dispatcher of recon_env.sim.kernels (builds named apart)."""
     import numba
 
-    from recon_env import kernels as K
+    from recon_env.sim import kernels as K
 
     out: dict[str, int] = {}
     for name, obj in vars(K).items():

@@ -23,7 +23,7 @@ some machines set ``OPENBLAS_CORETYPE`` themselves, for correctness). Each subpr
   recorded evaluation, over the shipped policies and seeds (the spread);
 - reports which kernels it got (OpenBLAS's core name, numpy's AVX2 target, torch's capability)
   and two digests of the shipped networks on fixed inputs: the policy forward
-  (:mod:`recon_env.kernels.mlp`) and a plain numpy forward (``x @ w.T + b``, ``np.tanh``),
+  (:mod:`recon_env.sim.kernels.mlp`) and a plain numpy forward (``x @ w.T + b``, ``np.tanh``),
   which shows whether the setting changed numpy's or OpenBLAS's bits at all;
 - with the SB3 part (default; ``--no-sb3`` skips it): the numpy policies of tiny PPO and SAC
   models of both groups (trained once, by the first subprocess, into a temporary folder)
@@ -31,7 +31,7 @@ some machines set ``OPENBLAS_CORETYPE`` themselves, for correctness). Each subpr
   difference, the quantity ``tests/test_training.py::test_tiny_training_saves_loads_predicts``
   bounds with its ``atol``;
 - with ``--plain-numpy``: the evaluations again with numpy's forward (``x @ w.T + b``,
-  ``np.tanh``, the forward before :mod:`recon_env.kernels.mlp`), compared with their re-run
+  ``np.tanh``, the forward before :mod:`recon_env.sim.kernels.mlp`), compared with their re-run
   under the first setting: the spread that forward had.
 
 The last setting, ``all-down``, sets everything at once, with numba compiling for a generic
@@ -127,7 +127,7 @@ def _kernels() -> dict[str, Any]:
 
 def plain_numpy_forward(policy: Any, x: Any) -> Any:
     """The policy network as numpy computes it (``x @ w.T + b``: OpenBLAS; ``np.tanh``: numpy's
-    SIMD dispatch): the forward before :mod:`recon_env.kernels.mlp`, for comparison."""
+    SIMD dispatch): the forward before :mod:`recon_env.sim.kernels.mlp`, for comparison."""
     import numpy as np
 
     h = np.asarray(x, dtype=policy.layers[0][0].dtype)
@@ -144,8 +144,8 @@ def _forward_digests(names: list[str]) -> dict[str, str]:
     import numpy as np
 
     from baselines.reproduce import PRETRAINED
-    from recon_env.kernels.mlp import mlp_forward
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
+    from recon_env.sim.kernels.mlp import mlp_forward
 
     ours, plain = [], []
     rng = np.random.default_rng(0)
@@ -164,7 +164,7 @@ SB3_MODELS = (("uav", "ppo"), ("uav", "sac"), ("ugv", "ppo"), ("ugv", "sac"))
 def _sb3_models(folder: Path) -> None:
     """Train the tiny SB3 models of :data:`SB3_MODELS` into ``folder/<group>-<algo>``."""
     from training import train as train_mod
-    from training.config import TrainConfig
+    from training.sb3_config import TrainConfig
 
     for group, algo in SB3_MODELS:
         tc = TrainConfig(
@@ -182,9 +182,9 @@ def _sb3_differences(folder: Path) -> dict[str, Any]:
 
     from baselines.learned import LearnedPolicy
     from recon_env import ReconConfig
-    from recon_env.core import ReconCore
-    from recon_env.observations import OnBoardObserver
-    from training.config import load_model
+    from recon_env.sim.core import ReconCore
+    from recon_env.task.observations import OnBoardObserver
+    from training.sb3_config import load_model
 
     cfg = ReconConfig.paper()
     core = ReconCore(cfg, 2)
@@ -224,7 +224,7 @@ def _nominal(n_seeds: int) -> list[dict[str, Any]]:
     :func:`training.export.evaluate_export` recorded it."""
     from baselines.learned import PRETRAINED_ROOT, PretrainedUAVPolicy
     from baselines.reproduce import read_evaluation
-    from training.config import TrainConfig
+    from training.sb3_config import TrainConfig
     from training.evaluate import evaluate_policy_on_seeds
 
     folder = PRETRAINED_ROOT / NOMINAL
@@ -258,7 +258,7 @@ def child(n_seeds: int, sb3: str | None, train_sb3: bool, plain: bool) -> dict[s
     out["metrics"] = _evaluations(n_seeds)
     out["evaluation_s"] = round(time.perf_counter() - t0, 1)
     if plain:  # the same with numpy's forward, for these evaluations only
-        from recon_env.policy_file import MLPPolicy
+        from recon_env.policies.policy_file import MLPPolicy
 
         forward = MLPPolicy.forward
         MLPPolicy.forward = plain_numpy_forward  # type: ignore[method-assign]

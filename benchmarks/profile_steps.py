@@ -15,7 +15,7 @@ Run as ``python benchmarks/profile_steps.py [--envs 4096] [--steps 30]``. Prints
 
 The phases are timed separately, each after a fresh team step. With the built-in hooks the
 observations, reward terms and rewards are computed in the team step's one compiled pass
-(:meth:`recon_env.team.BatchedTeam._fused_outputs`); the later phases only hand them out.
+(:meth:`recon_env.task.team.BatchedTeam._fused_outputs`); the later phases only hand them out.
 Timings are medians of ``--repeats`` runs of ``time.perf_counter``; compare numbers from one
 run only.
 """
@@ -48,8 +48,8 @@ def _median_us(fn: Callable[[], Any], steps: int, repeats: int) -> float:
 def profile_batched(envs: int, steps: int) -> dict[str, float]:
     """us per step in each kernel of the closed loop, and in the rest."""
     from recon_env import ReconConfig
-    from recon_env import kernels as kn
-    from recon_env.team import BatchedTeam
+    from recon_env.sim import kernels as kn
+    from recon_env.task.team import BatchedTeam
 
     team = BatchedTeam(ReconConfig.paper(episode_steps=10**9), envs, learners=())
     team.reset([np.random.default_rng(b) for b in range(envs)])
@@ -141,8 +141,8 @@ def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
 def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
     """us per VecEnv step, by phase, and the batched closed loop at the same B."""
     from recon_env import ReconConfig
-    from recon_env.sb3 import make_vec_env
-    from recon_env.team import BatchedTeam
+    from recon_env.envs.sb3 import make_vec_env
+    from recon_env.task.team import BatchedTeam
 
     cfg = ReconConfig.paper(episode_steps=10**9)
     vec = make_vec_env("uav", n_envs=envs, config=cfg)
@@ -173,9 +173,9 @@ def profile_vec_env(envs: int, steps: int, repeats: int) -> dict[str, float]:
 def profile_recipe(envs: int, steps: int, repeats: int) -> dict[str, float]:
     """us per VecEnv step of the shipped SB3 recipe's environment: fused, hook path, plain."""
     from recon_env import ReconConfig
-    from recon_env.body_frame import UAVBodyFrameObservation
-    from recon_env.hooks import ShapedUAVReward, TeamReward
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
+    from recon_env.task.body_frame import UAVBodyFrameObservation
+    from recon_env.task.hooks import ShapedUAVReward, TeamReward
 
     class HookBody(UAVBodyFrameObservation):  # not the exact class: the generic hook path
         pass

@@ -1,6 +1,6 @@
-"""Soak run of 10^6 batched environment steps (see recon_env/soak.py)."""
+"""Soak run of 10^6 batched environment steps (see recon_env/eval/soak.py)."""
 
-from recon_env.soak import main
+from recon_env.eval.soak import main
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -19,7 +19,7 @@ Measurements (all with fixed valid actions, or the reference controllers):
   the closed loop of core, on-board observations and both reference controllers, on the paper
   preset (with ``episode_steps`` raised so that no environment ends while it is timed; the
   episode length does not change the work of a step). Env steps/s = B * steps / time.
-- ``vec_env_steps_per_s_{B}``: ``recon_env.sb3.make_vec_env("uav", n_envs=B)`` (same config)
+- ``vec_env_steps_per_s_{B}``: ``recon_env.envs.sb3.make_vec_env("uav", n_envs=B)`` (same config)
   stepped with zero actions of shape (num_envs, 1); env steps/s = B * steps / time (each
   environment is 4 slots). Its cost per env step is compared with the batched core's at the
   same B. ``vec_env_steps_per_s`` is the figure at the largest B.

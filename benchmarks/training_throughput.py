@@ -15,10 +15,10 @@ is M agent-steps), collection plus update, after one warm-up iteration:
   TorchRL ClipPPOLoss and epochs on random data of an iteration's size, no environment),
   timed interleaved with the trainer's own iterations (so load changes hit both alike);
 - ``marl_agent_steps_per_s``: ``training.marl`` (MAPPO) end to end;
-- ``sb3_agent_steps_per_s``: stable-baselines3 PPO on :class:`recon_env.sb3.ReconVecEnv`
+- ``sb3_agent_steps_per_s``: stable-baselines3 PPO on :class:`recon_env.envs.sb3.ReconVecEnv`
   with VecNormalize, as ``training.train`` runs it;
 - ``benchmarl_agent_steps_per_s``: BenchMARL's MAPPO experiment on ``recon/uav_orbit``
-  (:mod:`recon_env.benchmarl`, the native batched env);
+  (:mod:`recon_env.envs.benchmarl`, the native batched env);
 - ``benchmarl_pettingzoo_agent_steps_per_s``: the same experiment with the task's
   ``backend=pettingzoo``: TorchRL's ``PettingZooWrapper`` over one ``ReconParallelEnv`` per
   environment, stacked by BenchMARL in a ``SerialEnv`` (the generic route a user without
@@ -154,7 +154,7 @@ def measure_sb3(tc: Any, iterations: int) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecNormalize
 
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
     from training.marl import set_threads
 
     set_threads(tc)  # the same threads for every trainer
@@ -214,7 +214,7 @@ def _teams(env: Any) -> list[Any]:
     """The BatchedTeams under a (possibly serial, wrapped) TorchRL env."""
     while hasattr(env, "base_env"):
         env = env.base_env
-    if hasattr(env, "team"):  # recon_env.torchrl.ReconTorchRLEnv
+    if hasattr(env, "team"):  # recon_env.envs.torchrl.ReconTorchRLEnv
         return [env.team]
     if hasattr(env, "_envs"):  # SerialEnv of PettingZooWrapper(ReconParallelEnv)
         return [t for e in env._envs for t in _teams(e)]
@@ -230,7 +230,7 @@ def measure_benchmarl(
     from benchmarl.experiment import Experiment, ExperimentConfig
     from benchmarl.models import MlpConfig
 
-    from recon_env.benchmarl import ReconTask
+    from recon_env.envs.benchmarl import ReconTask
     from training.marl import set_threads
 
     set_threads(tc)
@@ -344,7 +344,7 @@ def sb3_time_to_orbit(
     builds it) trained in chunks of ``every`` timesteps; after each chunk the policy flies the
     held-out ``seeds`` (3000-step paper episodes, outside the timed training) until the mean
     on-orbit fraction reaches ``target``. Returns the training wall time to that point."""
-    from training.config import TrainConfig
+    from training.sb3_config import TrainConfig
     from training.evaluate import aggregate, evaluate_policy_on_seeds
     from training.export import learned_policy
     from training.train import build_model, make_env

@@ -83,10 +83,10 @@ recon_docs_run_timeout = int(os.environ.get("RECON_DOCS_TIMEOUT", "300"))
 # extensions; document only what this project writes.
 autodoc_inherit_docstrings = False
 
-# ``recon_env.__main__`` and ``recon_env.benchmarl.__main__`` run a CLI when imported;
+# ``recon_env.__main__`` and ``recon_env.envs.benchmarl.__main__`` run a CLI when imported;
 # autosummary's recursive scan imports every submodule, so they get stand-in modules here (the
-# CLIs are documented by recon_env.cli and recon_env.benchmarl).
-for _main in ("recon_env.__main__", "recon_env.benchmarl.__main__"):
+# CLIs are documented by recon_env.cli and recon_env.envs.benchmarl).
+for _main in ("recon_env.__main__", "recon_env.envs.benchmarl.__main__"):
     sys.modules.setdefault(_main, type(sys)(_main))
 
 # The API pages are generated afresh at every build, so a module that was moved or removed

@@ -1,11 +1,11 @@
 """Command line: ``recon-env simulate --preset paper --seed 0 --out DIR``.
 
 Runs one closed-loop episode on the reference controllers, writes the figures of
-:mod:`recon_env.plots` and ``summary.json`` (config, seed, metrics, files, wall time) into
+:mod:`recon_env.eval.plots` and ``summary.json`` (config, seed, metrics, files, wall time) into
 ``--out`` and prints a short summary. ``--set key=value`` (repeatable) overrides any
-:class:`~recon_env.config.ReconConfig` field, parsed by the field's declared type
-(:mod:`recon_env.overrides`). ``recon-env render`` records an episode as a GIF/MP4;
-``recon-env benchmark`` is :mod:`recon_env.benchmark.cli`; ``recon-env --version`` prints
+:class:`~recon_env.sim.config.ReconConfig` field, parsed by the field's declared type
+(:mod:`recon_env.eval.overrides`). ``recon-env render`` records an episode as a GIF/MP4;
+``recon-env benchmark`` is :mod:`recon_env.eval.benchmark.command`; ``recon-env --version`` prints
 the version (:data:`recon_env.__version__`).
 
 Exit codes: 0 success, 2 usage error (unknown option or field, a value that does not parse or
@@ -28,11 +28,10 @@ from pathlib import Path
 from typing import Any
 
 import recon_env
-from recon_env.benchmark.cli import add_parser as add_benchmark_parser
-from recon_env.benchmark.cli import cli_main as benchmark_main
-from recon_env.config import ReconConfig
-from recon_env.metrics import json_safe
-from recon_env.overrides import (
+from recon_env.eval.benchmark.command import add_parser as add_benchmark_parser
+from recon_env.eval.benchmark.command import cli_main as benchmark_main
+from recon_env.eval.metrics import json_safe
+from recon_env.eval.overrides import (
     UsageError,
     build_config,
     check_output_dir,
@@ -41,7 +40,8 @@ from recon_env.overrides import (
     parse_overrides,
     parse_value,
 )
-from recon_env.threads import EnvVarError
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.threads import EnvVarError
 
 __all__ = ["COMMANDS", "PRESETS", "UsageError", "build_parser", "main", "parse_value"]
 
@@ -155,14 +155,14 @@ def build_parser() -> argparse.ArgumentParser:
     ren.add_argument("--fps", type=_count, default=25, help="frames per second")
     ren.add_argument("--out", type=Path, required=True, help="output file, .gif or .mp4")
     ren.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_benchmark_parser(sub)  # recon-env benchmark (recon_env.benchmark)
+    add_benchmark_parser(sub)  # recon-env benchmark (recon_env.eval.benchmark)
     return parser
 
 
 def _episode_config(args: argparse.Namespace) -> tuple[ReconConfig, int]:
     """The configuration (--preset, --set, --steps) and the seed (--seed, else fresh) of a
     command that runs an episode."""
-    from recon_env.seeding import resolve_seed
+    from recon_env.task.seeding import resolve_seed
 
     overrides = parse_overrides(args.overrides)
     if args.steps is not None:
@@ -171,8 +171,8 @@ def _episode_config(args: argparse.Namespace) -> tuple[ReconConfig, int]:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from recon_env.environment import ReconParallelEnv
-    from recon_env.render import save_animation
+    from recon_env.envs.environment import ReconParallelEnv
+    from recon_env.eval.render import save_animation
 
     if args.out.suffix.lower() not in (".gif", ".mp4"):
         raise UsageError(f"--out must end in .gif or .mp4, got {args.out}")
@@ -206,8 +206,9 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from recon_env import kernels, metrics, plots
-    from recon_env.rollout import simulate
+    from recon_env.eval import metrics, plots
+    from recon_env.eval.rollout import simulate
+    from recon_env.sim import kernels
 
     check_output_dir(args.out)
     config, seed = _episode_config(args)

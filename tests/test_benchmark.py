@@ -1,4 +1,4 @@
-"""The benchmark harness (recon_env.benchmark): fairness, determinism, statistics, outputs,
+"""The benchmark harness (recon_env.eval.benchmark): fairness, determinism, statistics, outputs,
 policy loading and its errors."""
 
 from __future__ import annotations
@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recon_env import ReconConfig, metrics, rollout, simulate_batch
-from recon_env import benchmark as bm
-from recon_env.benchmark import BenchmarkError, mean_ci, run_benchmark, t_ppf
+from recon_env import ReconConfig, simulate_batch
 from recon_env.cli import main
+from recon_env.eval import benchmark as bm
+from recon_env.eval import metrics, rollout
+from recon_env.eval.benchmark import BenchmarkError, mean_ci, run_benchmark, t_ppf
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 SHORT = {"episode_steps": 300}
@@ -162,7 +163,7 @@ def test_analytic_reproduces_simulate_exactly():
     # acts from the float32 API observations, the autopilot from float64 ones: the same
     # episodes up to float32 rounding; the UGVs (on autopilot, blind to the UAVs) exactly.
     r2 = run_benchmark(
-        ["recon_env.controllers:UAVReferencePolicy"],
+        ["recon_env.task.controllers:UAVReferencePolicy"],
         group="uav",
         seeds=seeds,
         progress=False,
@@ -193,8 +194,8 @@ class _Recorder:
 
 def test_policies_act_from_the_api_observations():
     """One convention: float32, clipped into the Box, as every API returns them."""
-    from recon_env.hooks import OnBoardObservation
-    from recon_env.team import BatchedTeam
+    from recon_env.task.hooks import OnBoardObservation
+    from recon_env.task.team import BatchedTeam
 
     cfg = ReconConfig.paper(**SHORT)
     rec = _Recorder()
@@ -357,9 +358,9 @@ def test_missing_policy_file_fails_before_any_episode(tmp_path, monkeypatch, cap
         (["analytic"], ("paper", "nowhere"), "unknown scenario"),
         (["analytic", "analytic"], ("paper",), "repeated policy name"),
         (["no_such_module_xyz:make"], ("paper",), "cannot import"),
-        (["recon_env.controllers:Nothing"], ("paper",), "has no attribute"),
+        (["recon_env.task.controllers:Nothing"], ("paper",), "has no attribute"),
         # a UGV policy offered for the UAVs (its .group says so)
-        (["recon_env.controllers:UGVReferencePolicy"], ("paper",), "not a uav policy"),
+        (["recon_env.task.controllers:UGVReferencePolicy"], ("paper",), "not a uav policy"),
     ],
 )
 def test_bad_policies_fail_before_any_episode(monkeypatch, policies, scenarios, message):
@@ -384,7 +385,7 @@ def _tiny_model(group: str, path: Path, algo: str = "PPO", vecnormalize: bool = 
     import stable_baselines3 as sb3
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from recon_env.hooks import OnBoardObservation
+    from recon_env.task.hooks import OnBoardObservation
 
     box = OnBoardObservation().spaces(ReconConfig.paper())[group]
 
@@ -481,7 +482,7 @@ def test_pickles_are_refused_unless_trusted_and_hostile_ones_never_run(
 
 
 def test_policy_folders_and_the_shipped_policy_by_name(tmp_path, capsys):
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
 
     shipped = bm.pretrained_folder("pretrained")
     assert shipped is not None and (shipped / "policy.json").is_file()
@@ -530,7 +531,7 @@ def test_the_benchmark_does_not_import_the_cli():
     import sys
 
     code = (
-        "import sys, recon_env.benchmark, recon_env.overrides; "
+        "import sys, recon_env.eval.benchmark, recon_env.eval.overrides; "
         "assert 'recon_env.cli' not in sys.modules, 'recon_env.cli was imported'"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
@@ -699,7 +700,7 @@ def test_folders_created_for_out_are_removed_when_the_run_fails(tmp_path):
 
 
 def test_a_misspelt_policy_lists_the_shipped_names(capsys, tmp_path):
-    from recon_env.policy_file import shipped_policies
+    from recon_env.policies.policy_file import shipped_policies
 
     for typo, guess in (("uav-robst", "uav-robust"), ("ugv-flok", "ugv-flock")):
         rc, err = _one_line_error(capsys, ["--policies", typo, "--out", str(tmp_path / "o")])

@@ -1,4 +1,4 @@
-"""BenchMARL tasks of recon_env.benchmarl: registration, configs, and a tiny experiment each."""
+"""BenchMARL tasks of recon_env.envs.benchmarl: registration, configs, and a tiny experiment each."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from benchmarl.environments import task_config_registry
 from benchmarl.experiment import Experiment, ExperimentConfig
 from benchmarl.models import MlpConfig
 
-from recon_env.benchmarl import CONF_DIR, ReconTask, ReconTaskConfig
+from recon_env.envs.benchmarl import CONF_DIR, ReconTask, ReconTaskConfig
 
 
 def tiny_experiment_config(tmp_path, on_policy: bool = True) -> ExperimentConfig:
@@ -123,12 +123,12 @@ def test_pettingzoo_backend_is_the_same_task(tmp_path, task):
 
 @pytest.mark.slow
 def test_hydra_entry_point(tmp_path, monkeypatch):
-    """The documented command: python -m recon_env.benchmarl algorithm=... task=recon/..."""
+    """The documented command: python -m recon_env.envs.benchmarl algorithm=... task=recon/..."""
     import runpy
 
     monkeypatch.chdir(tmp_path)
     argv = [
-        "recon_env.benchmarl",
+        "recon_env.envs.benchmarl",
         "algorithm=ippo",
         "task=recon/uav_orbit",
         "task.episode_steps=3",
@@ -144,7 +144,7 @@ def test_hydra_entry_point(tmp_path, monkeypatch):
         f"hydra.run.dir={tmp_path}/hydra",
     ]
     monkeypatch.setattr(sys, "argv", argv)
-    runpy.run_module("recon_env.benchmarl", run_name="__main__")  # raises on any failure
+    runpy.run_module("recon_env.envs.benchmarl", run_name="__main__")  # raises on any failure
     runs = list(tmp_path.glob("ippo_uav_orbit_mlp__*"))
     assert len(runs) == 1 and any(runs[0].rglob("*.csv"))
 
@@ -158,9 +158,9 @@ def run_entry_point(monkeypatch, tmp_path, args):
     import runpy
 
     monkeypatch.chdir(tmp_path)
-    argv = ["recon_env.benchmarl", *args, f"hydra.run.dir={tmp_path}/hydra"]
+    argv = ["recon_env.envs.benchmarl", *args, f"hydra.run.dir={tmp_path}/hydra"]
     monkeypatch.setattr(sys, "argv", argv)
-    runpy.run_module("recon_env.benchmarl", run_name="__main__")
+    runpy.run_module("recon_env.envs.benchmarl", run_name="__main__")
 
 
 @pytest.mark.slow
@@ -174,10 +174,10 @@ def test_documented_command_logs_domain_metrics(tmp_path, monkeypatch):
 
     import numpy as np
 
-    from recon_env.benchmarl.evaluation import METRICS
+    from recon_env.envs.benchmarl.evaluation import METRICS
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
-    line = next(ln for ln in readme.splitlines() if "-m recon_env.benchmarl " in ln)
+    line = next(ln for ln in readme.splitlines() if "-m recon_env.envs.benchmarl " in ln)
     args = re.sub(r"#.*", "", line).split()[3:]
     assert args == ["algorithm=mappo", "task=recon/uav_orbit"]
     with warnings.catch_warnings(record=True) as caught:
@@ -220,7 +220,7 @@ def test_help_lists_recon_tasks():
     import subprocess
 
     out = subprocess.run(
-        [sys.executable, "-m", "recon_env.benchmarl", "--help"],
+        [sys.executable, "-m", "recon_env.envs.benchmarl", "--help"],
         capture_output=True,
         text=True,
         check=False,
@@ -247,14 +247,14 @@ def test_help_lists_recon_tasks():
     ],
 )
 def test_bad_arguments_one_line_exit_2(capsys, args, match):
-    from recon_env.benchmarl.__main__ import main
+    from recon_env.envs.benchmarl.__main__ import main
 
     with pytest.raises(SystemExit) as exc:
         main(args)
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and match in err
-    assert err.startswith("python -m recon_env.benchmarl: ") and "Traceback" not in err
+    assert err.startswith("python -m recon_env.envs.benchmarl: ") and "Traceback" not in err
 
 
 def test_task_config_dataclass_found_like_benchmarl_tasks():
@@ -272,7 +272,7 @@ def test_task_config_dataclass_found_like_benchmarl_tasks():
 
 
 def test_experiment_config_defaults():
-    from recon_env.benchmarl import SHORT_BUDGET, experiment_config
+    from recon_env.envs.benchmarl import SHORT_BUDGET, experiment_config
 
     cfg = experiment_config()
     assert cfg.loggers == ["csv"] and cfg.max_n_frames == SHORT_BUDGET and not cfg.render
@@ -322,8 +322,8 @@ def orbit_states(config, steps, radius_offset=0.0, uav_gap=None):
 def test_episode_metrics_hand_cases():
     import numpy as np
 
-    from recon_env.benchmarl.evaluation import METRICS, episode_metrics
-    from recon_env.config import ReconConfig
+    from recon_env.envs.benchmarl.evaluation import METRICS, episode_metrics
+    from recon_env.sim.config import ReconConfig
 
     cfg = ReconConfig.paper()
     m = episode_metrics(orbit_states(cfg, 40), cfg)
@@ -361,8 +361,8 @@ def test_render_frame_draws_env_zero():
     import numpy as np
     import torch
 
-    from recon_env.benchmarl.evaluation import VIDEO_SIZE_PX, render_frame
-    from recon_env.torchrl import ReconTorchRLEnv
+    from recon_env.envs.benchmarl.evaluation import VIDEO_SIZE_PX, render_frame
+    from recon_env.envs.torchrl import ReconTorchRLEnv
 
     env = ReconTorchRLEnv(n_envs=2, learners=("uav",), seed=0, episode_steps=10)
     with pytest.raises(RuntimeError, match="reset"):

@@ -12,12 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from recon_env import metrics
 from recon_env.cli import main
-from recon_env.config import ReconConfig
-from recon_env.overrides import parse_value
-from recon_env.plots import FIGURES, save_all
-from recon_env.rollout import simulate
+from recon_env.eval import metrics
+from recon_env.eval.overrides import parse_value
+from recon_env.eval.plots import FIGURES, save_all
+from recon_env.eval.rollout import simulate
+from recon_env.sim.config import ReconConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -239,7 +239,8 @@ def test_overflowing_set_value_is_a_usage_error(tmp_path, capsys, command):
 @pytest.mark.parametrize("command", ["simulate", "render", "benchmark"])
 def test_any_config_rejection_is_a_usage_error(tmp_path, capsys, monkeypatch, command, error):
     """Whatever ReconConfig raises of these for a --set value: one line, exit code 2."""
-    from recon_env import benchmark, cli
+    from recon_env import cli
+    from recon_env.eval import benchmark
 
     def reject(**overrides):
         if "T" in overrides:

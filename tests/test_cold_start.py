@@ -14,8 +14,8 @@ from pathlib import Path
 import numba
 import pytest
 
-from recon_env import kernels
 from recon_env.cli import _timing
+from recon_env.sim import kernels
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -135,7 +135,7 @@ def _report_run(total: float, compile_s: float) -> dict:
         "times": {"import": 0.3, "parallel_env": total - 0.3},
         "cpu_times": {"import": 0.3, "parallel_env": total - 0.3},
         "compile_s": {"parallel_env": compile_s},
-        "compile_per_function": {"recon_env.kernels.outputs.team_outputs_kernel": compile_s},
+        "compile_per_function": {"recon_env.sim.kernels.outputs.team_outputs_kernel": compile_s},
         "specializations": {"team_outputs_kernel.serial": 1},
         "wall_s": total + 0.2,
         "cpu_s": total,
@@ -154,7 +154,7 @@ def test_report_gives_the_split_per_function_and_the_ratio_to_the_base():
         "base": {"tree": "/x", "sequence": base, "alone": {"parallel_env": base}},
     }
     text = bench.format_report(results)
-    assert "| recon_env.kernels.outputs.team_outputs_kernel | 3.00 |" in text
+    assert "| recon_env.sim.kernels.outputs.team_outputs_kernel | 3.00 |" in text
     assert "this / base = 0.50" in text
     assert "import + first ParallelEnv step <= 5 s: 4.00 s, met" in text
     assert "base: sequence (cold)" in text and "3.00 compiling" in text

@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recon_env import threads
-from recon_env.kernels import ahead
-from recon_env.kernels import compile as kc
+from recon_env.sim import threads
+from recon_env.sim.kernels import ahead
+from recon_env.sim.kernels import compile as kc
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -65,7 +65,7 @@ def test_helper_wanted_only_with_a_cache_once_and_never_from_a_helper(monkeypatc
 _HOLD = """
 import sys, time
 from pathlib import Path
-from recon_env.kernels import compile as kc
+from recon_env.sim.kernels import compile as kc
 kc.CACHE_DIR = Path(sys.argv[1])
 with kc._compile_lock(kc.graph_index):
     print("held", flush=True)
@@ -92,7 +92,7 @@ def test_a_second_process_waits_for_the_first_ones_compilation(tmp_path, monkeyp
         holder.wait(timeout=60)
     locks = list(tmp_path.glob("*.lock"))
     line = kc.graph_index.py_func.__code__.co_firstlineno
-    assert [p.name for p in locks] == [f"recon_env.kernels.compile.graph_index-{line}.lock"]
+    assert [p.name for p in locks] == [f"recon_env.sim.kernels.compile.graph_index-{line}.lock"]
     assert stat.S_IMODE(locks[0].stat().st_mode) == 0o600
     assert locks[0].read_bytes() == b""  # nothing written, nothing read
 
@@ -100,7 +100,7 @@ def test_a_second_process_waits_for_the_first_ones_compilation(tmp_path, monkeyp
 def test_a_link_in_place_of_a_lock_is_not_followed(tmp_path, monkeypatch):
     monkeypatch.setattr(kc, "CACHE_DIR", tmp_path)
     target = tmp_path / "elsewhere"
-    name = f"recon_env.kernels.compile.graph_index-{kc.graph_index.py_func.__code__.co_firstlineno}"
+    name = f"recon_env.sim.kernels.compile.graph_index-{kc.graph_index.py_func.__code__.co_firstlineno}"
     (tmp_path / f"{name}.lock").symlink_to(target)
     with kc._compile_lock(kc.graph_index):  # compiles unlocked: same code, no wait
         pass
@@ -129,7 +129,7 @@ _STEP = """
 import json, sys
 import numpy as np
 import recon_env
-from recon_env import kernels
+from recon_env.sim import kernels
 with kernels.compile_clock() as clock:
     env = recon_env.ReconParallelEnv()
     obs, _ = env.reset(seed=3)
@@ -164,9 +164,9 @@ def test_the_step_compiled_ahead_gives_the_same_bits_and_is_not_compiled_twice(t
     of a process that compiled everything itself."""
     own, want = _fresh_step(tmp_path, "alone", "0")
     helped, got = _fresh_step(tmp_path, "helped", "1")
-    assert "recon_env.kernels.step.advance_kernel" in own
-    assert "recon_env.kernels.step.advance_kernel" not in helped
-    assert "recon_env.kernels.outputs.team_outputs_kernel" in helped
+    assert "recon_env.sim.kernels.step.advance_kernel" in own
+    assert "recon_env.sim.kernels.step.advance_kernel" not in helped
+    assert "recon_env.sim.kernels.outputs.team_outputs_kernel" in helped
     assert want.keys() == got.keys() and len(want) > 2
     for key, value in want.items():
         assert value.tobytes() == got[key].tobytes(), key
@@ -175,7 +175,7 @@ def test_the_step_compiled_ahead_gives_the_same_bits_and_is_not_compiled_twice(t
 _THREADS = """
 import threading
 import numpy as np
-from recon_env import kernels as kn
+from recon_env.sim import kernels as kn
 theta = np.linspace(-9.0, 9.0, 7).astype(np.float32)
 out = np.empty_like(theta)
 errors = []
@@ -225,7 +225,7 @@ def test_a_compile_result_numba_will_not_cache_warns_instead_of_failing(tmp_path
     """Unoptimized code (NUMBA_OPT=0) refers to dynamic globals, which numba refuses to
     cache: its warning names the function's file, which the package's locator now has."""
     code = (
-        "import numpy as np\nfrom recon_env import kernels as kn\n"
+        "import numpy as np\nfrom recon_env.sim import kernels as kn\n"
         "theta = np.array([7.0, -7.0, 0.5]); out = np.empty(3)\n"
         f"{call}\nprint('ok')\n"
     )

@@ -1,4 +1,4 @@
-"""The compile cache (recon_env.kernels.compile): a directory is used only if nobody else can
+"""The compile cache (recon_env.sim.kernels.compile): a directory is used only if nobody else can
 write into it or replace it, and a cache file that cannot be read is a miss, never an error.
 
 numba unpickles its cache files, so a planted index file is code: every refusal below is
@@ -21,7 +21,7 @@ import numba
 import numpy as np
 import pytest
 
-from recon_env.kernels import compile as kc
+from recon_env.sim.kernels import compile as kc
 
 ROOT = Path(__file__).resolve().parents[1]
 ROOT_ONLY = pytest.mark.skipif(
@@ -250,7 +250,7 @@ def test_a_planted_index_in_a_foreign_temp_directory_is_never_unpickled(tmp_path
     env = {"HOME": str(tmp_path / "home"), "XDG_CACHE_HOME": str(tmp_path / "home" / "c")}
     env["TMPDIR"] = str(tmp)
     code = (
-        "import recon_env.kernels.compile as c\n"
+        "import recon_env.sim.kernels.compile as c\n"
         "assert c.graph_index(3, 2) == 3\n"
         "print(c.CACHE_DIR)\n"
     )
@@ -281,7 +281,7 @@ def cache_probe(x):
 def _fresh_dispatcher(source_file: Path):
     """A new dispatcher of one function of a module inside the package's namespace (so the
     package's locator and cache handle it), compiled on its first call."""
-    ns = {"__name__": "recon_env.kernels.cache_probe"}
+    ns = {"__name__": "recon_env.sim.kernels.cache_probe"}
     exec(compile(_PROBE_SOURCE, str(source_file), "exec"), ns)
     return kc.njit(cache=True, nogil=True)(ns["cache_probe"])
 
@@ -344,7 +344,7 @@ def test_an_unreadable_cache_file_is_a_miss_and_is_overwritten(tmp_path, monkeyp
 def test_a_corrupt_index_of_a_real_kernel_does_not_break_later_processes(tmp_path):
     """Every later process used to die with EOFError until the user deleted the file."""
     code = (
-        "import recon_env.kernels.compile as c\n"
+        "import recon_env.sim.kernels.compile as c\n"
         "assert c.graph_index(3, 2) == 3\n"
         "print(sum(c.graph_index.stats.cache_hits.values()))\n"
     )

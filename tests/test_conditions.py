@@ -11,8 +11,9 @@ import numba
 import numpy as np
 import pytest
 
-from recon_env import threads
-from recon_env.conditions import (
+from recon_env.eval.rollout import run_policies
+from recon_env.sim import threads
+from recon_env.sim.conditions import (
     CONDITION_FIELDS,
     ConditionDistribution,
     EnvConditions,
@@ -20,10 +21,9 @@ from recon_env.conditions import (
     env_episode_seed,
     episode_seed,
 )
-from recon_env.config import ReconConfig
-from recon_env.core import ReconCore
-from recon_env.rollout import run_policies
-from recon_env.team import BatchedTeam
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import ReconCore
+from recon_env.task.team import BatchedTeam
 
 BASE = ReconConfig.paper(episode_steps=40)
 FIELDS = ("actuation_latency", "packet_loss", "burst_p_enter", "burst_p_exit", "burst_loss",

@@ -8,18 +8,19 @@ import time
 import numpy as np
 import pytest
 
-from recon_env import ReconConfig, consensus, simulate
-from recon_env import graph as G
-from recon_env.config import (
+from recon_env import ReconConfig, simulate
+from recon_env.sim import consensus
+from recon_env.sim import graph as G
+from recon_env.sim.config import (
     FLOAT_LIMIT,
     MAX_EXPECTED_DRAWS,
     STATE_LIMIT,
     knearest_connect_probability,
     separation_draw_probability,
 )
-from recon_env.core import ReconCore, sample_initial_state
-from recon_env.memory import estimate_memory
-from recon_env.observations import bounds
+from recon_env.sim.core import ReconCore, sample_initial_state
+from recon_env.sim.memory import estimate_memory
+from recon_env.task.observations import bounds
 
 
 def refused(field, **overrides):
@@ -151,7 +152,7 @@ def test_numpy_booleans_are_booleans(field):
 
 
 def test_booleans_through_a_training_config_json(tmp_path):
-    from training.config import TrainConfig
+    from training.sb3_config import TrainConfig
 
     path = tmp_path / "config.json"
     data = TrainConfig().to_dict()
@@ -218,7 +219,7 @@ def test_unstable_step_sizes_are_refused(T):
 
 
 def test_stable_configurations_are_accepted():
-    from recon_env.benchmark import SCENARIOS
+    from recon_env.eval.benchmark import SCENARIOS
 
     for scenario in SCENARIOS.values():
         scenario.make()

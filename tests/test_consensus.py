@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig, simulate
-from recon_env import consensus as cs
-from recon_env import graph as gr
+from recon_env.sim import consensus as cs
+from recon_env.sim import graph as gr
 
 
 # ---------------------------------------------------------------------- graphs

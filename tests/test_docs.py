@@ -75,7 +75,7 @@ def test_equation_table_links_every_label_to_code_and_tests(site):
         assert re.search(r'href="_api/recon_env[^"]*#recon_env\.', row), row
     expected = {f"M{i}" for i in range(1, 17) if i != 15} | {f"F{i}" for i in range(1, 7)}
     try:
-        from recon_env.equations import EQUATIONS
+        from recon_env.sim.equation_table import EQUATIONS
     except ImportError:  # the fallback table (a scan of docstrings) finds most labels
         assert len(set(labels) & expected) >= 12, sorted(labels)
     else:
@@ -94,7 +94,7 @@ def test_equation_table_links_every_label_to_code_and_tests(site):
 @pytest.mark.slow
 def test_observation_layouts_are_generated_from_the_code(site):
     from recon_env import ReconConfig
-    from recon_env.observations import UAV_FIELDS, UGV_FIELDS, uav_layout, ugv_layout
+    from recon_env.task.observations import UAV_FIELDS, UGV_FIELDS, uav_layout, ugv_layout
 
     html = read(site, "environments.html")
     for name, *_ in UGV_FIELDS + UAV_FIELDS:
@@ -217,8 +217,8 @@ def test_api_pages_render_docstrings(site):
 
 @pytest.mark.slow
 def test_api_signatures_are_the_constructors(site):
-    html = read(site, "_api/recon_env.torchrl.html")
-    sig = re.search(r'id="recon_env.torchrl.ReconTorchRLEnv">(.*?)</dt>', html, flags=re.S)
+    html = read(site, "_api/recon_env.envs.torchrl.html")
+    sig = re.search(r'id="recon_env.envs.torchrl.ReconTorchRLEnv">(.*?)</dt>', html, flags=re.S)
     text = re.sub(r"<[^>]+>", "", sig.group(1))
     assert "n_envs=1" in text and "**fields" in text and "*args" not in text, text
 

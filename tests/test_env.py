@@ -21,12 +21,12 @@ from pettingzoo.test import (
 )
 
 import recon_env
-import recon_env.environment as env_module
+import recon_env.envs.environment as env_module
 from baselines import UAVReferencePolicy, UGVReferencePolicy
 from recon_env import ReconConfig, ReconParallelEnv, TaskOptions, UnknownAgentError, simulate
-from recon_env.hooks import UAVOrbitReward, World
-from recon_env.infos import INFO_KEYS
-from recon_env.team import BatchedTeam
+from recon_env.task.hooks import UAVOrbitReward, World
+from recon_env.task.infos import INFO_KEYS
+from recon_env.task.team import BatchedTeam
 
 SHORT = {"episode_steps": 60}
 GRID = [
@@ -220,8 +220,8 @@ def test_one_options_object_for_every_entry_point():
 
 def test_infos_are_the_same_in_every_entry_point():
     """Same seed, same UAV actions: the ParallelEnv, the Gymnasium views and the VecEnv
-    report the same per-agent infos, from one table (recon_env.infos.INFO_KEYS)."""
-    from recon_env.sb3 import make_vec_env
+    report the same per-agent infos, from one table (recon_env.task.infos.INFO_KEYS)."""
+    from recon_env.envs.sb3 import make_vec_env
 
     zero, orbit_twin = make(learners=("uav",)), make(learners=("uav",))
     orbit = gymnasium.make("recon_env/UAVOrbit-v0", agent_index=2, **SHORT).unwrapped

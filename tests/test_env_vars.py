@@ -11,9 +11,9 @@ from pathlib import Path
 import numba
 import pytest
 
-from recon_env import memory, threads
-from recon_env.config import ReconConfig
-from recon_env.core import ReconCore
+from recon_env.sim import memory, threads
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import ReconCore
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ReconConfig.paper()
@@ -149,7 +149,7 @@ def test_a_process_with_a_bad_variable_imports_and_refuses_to_build(var, value):
     env.update({var: value, "PYTHONPATH": str(ROOT)})
     code = (
         "import recon_env\n"
-        "from recon_env.threads import EnvVarError\n"
+        "from recon_env.sim.threads import EnvVarError\n"
         "for b in (1, 64):\n"
         "    try:\n"
         "        recon_env.ReconCore(recon_env.ReconConfig.paper(), b)\n"

@@ -7,9 +7,9 @@ import pytest
 from scipy import stats
 
 from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
-from recon_env import metrics as mt
-from recon_env.core import counter_uniform
-from recon_env.observations import OnBoardObserver
+from recon_env.eval import metrics as mt
+from recon_env.sim.core import counter_uniform
+from recon_env.task.observations import OnBoardObserver
 
 
 def arrays(r):
@@ -183,7 +183,7 @@ def test_failed_agents_terminate_in_the_parallel_env():
 
 
 def test_fault_scenarios_run_in_the_benchmark():
-    from recon_env.benchmark import FAULT_SCENARIOS, SCENARIOS, run_benchmark
+    from recon_env.eval.benchmark import FAULT_SCENARIOS, SCENARIOS, run_benchmark
 
     assert {"loss-10", "loss-30", "loss-50", "burst", "ugv-failure"} <= set(FAULT_SCENARIOS)
     assert all(SCENARIOS[s].config().has_faults for s in FAULT_SCENARIOS)

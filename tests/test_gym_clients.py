@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from recon_env.gym_envs import ENV_IDS
+from recon_env.envs.gym_envs import ENV_IDS
 
 
 def _fresh(code: str) -> subprocess.CompletedProcess:

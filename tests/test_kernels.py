@@ -9,24 +9,24 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig, ReconCore, ReconParallelEnv, simulate, simulate_batch
-from recon_env import kernels as kn
-from recon_env.body_frame import (
+from recon_env.sim import kernels as kn
+from recon_env.sim.core import ugv_slots
+from recon_env.task.body_frame import (
     SLOT_WIDTH,
     UAV_BODY_FIELDS,
     UAVBodyFrameObservation,
     uav_body_features,
 )
-from recon_env.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
-from recon_env.core import ugv_slots
-from recon_env.hooks import (
+from recon_env.task.controllers import CoreAutopilot, uav_action_from_obs, ugv_action_from_obs
+from recon_env.task.hooks import (
     OnBoardObservation,
     ShapedUAVReward,
     TeamReward,
     UAVOrbitReward,
     UGVFlockReward,
 )
-from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
-from recon_env.team import BatchedTeam
+from recon_env.task.observations import OnBoardObserver, uav_layout, ugv_layout
+from recon_env.task.team import BatchedTeam
 
 CONFIGS = {
     "paper": {},
@@ -152,7 +152,7 @@ def test_dense_tables_are_the_slot_tables_scattered():
 def test_missing_numba_is_a_clear_error():
     code = (
         "import sys; sys.modules['numba'] = None\n"
-        "try:\n    import recon_env.kernels\nexcept ImportError as e:\n    print(e)\n"
+        "try:\n    import recon_env.sim.kernels\nexcept ImportError as e:\n    print(e)\n"
     )
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True
@@ -228,7 +228,7 @@ def test_fused_builtin_hooks_equal_the_generic_hook_path(overrides, learners, re
 
 @pytest.mark.slow
 def test_fused_vec_env_equals_the_generic_hook_path():
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     cfg = ReconConfig.paper(episode_steps=40)
     fused = make_vec_env("uav", n_envs=40, config=cfg, info_metrics=True)
@@ -289,7 +289,7 @@ def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
 
 
 def test_fused_recipe_vec_env_equals_the_generic_hook_path():
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     cfg = ReconConfig.paper(episode_steps=40)
     make = lambda obs, rew: make_vec_env(  # noqa: E731
@@ -443,7 +443,7 @@ def test_read_only_install_imports_and_steps(tmp_path):
     )  # fmt: skip
     code = (
         "import numpy as np, recon_env\n"
-        "from recon_env import kernels as kn\n"
+        "from recon_env.sim import kernels as kn\n"
         "env = recon_env.ReconParallelEnv(episode_steps=50)\n"
         "env.reset(seed=0)\n"
         "for _ in range(3):\n"
@@ -466,13 +466,13 @@ def test_read_only_install_imports_and_steps(tmp_path):
 
 
 def test_equation_table_names_functions_and_tests_that_exist():
-    """recon_env.equations.EQUATIONS (rendered into the docs): every kernel and wrapper
+    """recon_env.sim.equation_table.EQUATIONS (rendered into the docs): every kernel and wrapper
     resolves, every test node id names a test function of its file, every label of the
     model (M1-M14, M16) and of docs/faults.md (F1-F6) is listed once."""
     import ast
     from pathlib import Path
 
-    from recon_env.equations import EQUATIONS, Equation, resolve
+    from recon_env.sim.equation_table import EQUATIONS, Equation, resolve
 
     root = Path(__file__).resolve().parent.parent
     labels = [eq.label for eq in EQUATIONS]

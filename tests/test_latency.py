@@ -10,7 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon_env.body_frame import (
+from recon_env.policies.policy_file import load_policy, save_policy
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import uav_plant
+from recon_env.task.body_frame import (
     DELAY_WIDTH,
     DELAY_WINDOW,
     UAVBodyDelayObservation,
@@ -20,11 +23,8 @@ from recon_env.body_frame import (
     uav_body_features,
     uav_body_limits,
 )
-from recon_env.config import ReconConfig
-from recon_env.core import uav_plant
-from recon_env.observations import uav_limits
-from recon_env.policy_file import load_policy, save_policy
-from recon_env.team import BatchedTeam
+from recon_env.task.observations import uav_limits
+from recon_env.task.team import BatchedTeam
 
 STEPS = 12
 
@@ -207,8 +207,8 @@ def test_policy_file_acts_from_the_delay_rows(tmp_path):
 
 
 def test_benchmark_runs_a_delay_aware_policy_from_the_delay_rows(tmp_path):
-    from recon_env.benchmark import resolve_policy, run_benchmark
-    from recon_env.rollout import run_policies
+    from recon_env.eval.benchmark import resolve_policy, run_benchmark
+    from recon_env.eval.rollout import run_policies
 
     cfg = ReconConfig.paper(actuation_latency=2, episode_steps=30)
     obs_dim = uav_body_dim(cfg) + DELAY_WIDTH
@@ -224,7 +224,7 @@ def test_benchmark_runs_a_delay_aware_policy_from_the_delay_rows(tmp_path):
                         scenarios=("paper", "latency-2", "latency-5"), plots=False)  # fmt: skip
     assert len(res.episodes) == 12
     # the benchmark's episodes are run_policies' under the "uav_delay" hook
-    from recon_env.metrics import summarize
+    from recon_env.eval.metrics import summarize
 
     policy = load_policy(tmp_path / "d", cfg, normalize_actions=True)  # as the envs apply it
     rollouts, _ = run_policies(cfg, seeds=[0, 1], policies={"uav": policy},

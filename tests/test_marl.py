@@ -10,8 +10,8 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
-from recon_env.benchmark import run_benchmark  # noqa: E402
-from recon_env.policy_file import load_policy  # noqa: E402
+from recon_env.eval.benchmark import run_benchmark  # noqa: E402
+from recon_env.policies.policy_file import load_policy  # noqa: E402
 from training.evaluate import GROUP_METRICS  # noqa: E402
 from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 
@@ -20,7 +20,7 @@ from training.marl import MarlConfig, Trainer, main, train  # noqa: E402
 def _default_threads():
     """The trainer sets the process's kernel threads (numba_threads); restore the default."""
     yield
-    from recon_env import threads
+    from recon_env.sim import threads
 
     threads.set_num_threads(None)
 
@@ -106,7 +106,7 @@ def test_tiny_run_saves_resumes_and_benchmarks(tmp_path, algo):
 
 
 def test_threads_are_what_the_config_says():
-    from recon_env import threads
+    from recon_env.sim import threads
     from training.marl import set_threads
 
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon_env import kernels as kn
+from recon_env.sim import kernels as kn
 
 
 def _by_definition(adj, S):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig, simulate, simulate_batch
-from recon_env import metrics as mt
+from recon_env.eval import metrics as mt
 
 SEEDS = list(range(10))
 

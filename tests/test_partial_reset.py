@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon_env.conditions import ConditionDistribution, EnvConditions
-from recon_env.config import ReconConfig
-from recon_env.core import ReconCore, check_env_ids
-from recon_env.team import BatchedTeam
+from recon_env.sim.conditions import ConditionDistribution, EnvConditions
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import ReconCore, check_env_ids
+from recon_env.task.team import BatchedTeam
 
 B = 3
 CFG = ReconConfig.paper(episode_steps=20)
@@ -147,7 +147,7 @@ pytest.importorskip("torchrl")
 
 
 def _torchrl_env():
-    from recon_env.torchrl import ReconTorchRLEnv
+    from recon_env.envs.torchrl import ReconTorchRLEnv
 
     env = ReconTorchRLEnv(n_envs=B, learners=("uav",), config=CFG, seed=4)
     env.reset_arrays()

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import recon_env
-from recon_env.benchmark import resolve_policy
-from recon_env.benchmark.run import _run_episodes
-from recon_env.benchmark.scenarios import SCENARIOS
-from recon_env.policy_file import load_policy, shipped_policies
+from recon_env.eval.benchmark import resolve_policy
+from recon_env.eval.benchmark.run import _run_episodes
+from recon_env.eval.benchmark.scenarios import SCENARIOS
+from recon_env.policies.policy_file import load_policy, shipped_policies
 
 K, SEED = 120, 1000
 
@@ -37,7 +37,7 @@ def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
     """The same rates, to 1e-6 rad/s (in fact bit for bit), through the ParallelEnv
     (Recon-v1, normalized actions), the Gymnasium team view, the SB3 VecEnv and the benchmark;
     the hook comes from the policy (``uav_delay`` for a delay-aware one, else the default)."""
-    from recon_env.sb3 import ReconVecEnv
+    from recon_env.envs.sb3 import ReconVecEnv
 
     policy = load_policy(name)
     assert policy.name == name and policy.units == "physical"
@@ -94,7 +94,7 @@ def test_physical_units_are_fitted_to_recon_v1_and_v0():
     assert clipped > K * 4 // 2  # ... and it is not silent: one warning, not one per step
     assert sum("acting in physical units" in str(x.message) for x in w) == 1
     _, v1_clipped, fitted = _parallel_omega(policy)
-    v0 = recon_env.environment.parallel_env_v0(
+    v0 = recon_env.envs.environment.parallel_env_v0(
         learners=("uav",), observation_fn="uav_delay", episode_steps=K
     )
     physical = policy.for_env(v0)
@@ -164,7 +164,7 @@ def test_fitted_policies_act_on_each_layout():
     acts = uav.for_env(par).act(obs)
     assert sorted(acts) == ["uav_0", "uav_1", "uav_2", "uav_3"]
     assert uav.for_env(par).act({"ugv_0": obs["ugv_0"]}) == {}
-    from recon_env.team import BatchedTeam
+    from recon_env.task.team import BatchedTeam
 
     team = BatchedTeam(uav.config, 2, learners=("uav",), observation_fn="uav_delay")
     assert uav.for_env(team).units == "physical"  # a BatchedTeam's raw default
@@ -173,7 +173,7 @@ def test_fitted_policies_act_on_each_layout():
 def test_for_env_fits_the_torchrl_env():
     pytest.importorskip("torch")
     pytest.importorskip("torchrl")
-    from recon_env.torchrl import ReconTorchRLEnv
+    from recon_env.envs.torchrl import ReconTorchRLEnv
 
     uav = load_policy("uav-robust")
     env = ReconTorchRLEnv(n_envs=2, learners=("uav",), observation_fn="uav_delay", seed=5)
@@ -224,7 +224,7 @@ def test_a_loaded_policy_object_is_run_by_the_benchmark_as_its_spec():
     """``run_benchmark({"x": load_policy(...)})`` flies the policy as the spec does: its hook
     (``uav_delay``) and its actions scaled as the environments scale them, whatever units
     the object was loaded with."""
-    from recon_env.benchmark import run_benchmark
+    from recon_env.eval.benchmark import run_benchmark
 
     kw = {"seeds": [0], "overrides": {"episode_steps": 40}, "plots": False, "progress": False}
     by_spec = run_benchmark({"x": "uav-robust"}, **kw).episodes

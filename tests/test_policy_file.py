@@ -1,4 +1,4 @@
-"""The policy file format (recon_env.policy_file): round trip, errors naming the file, and
+"""The policy file format (recon_env.policies.policy_file): round trip, errors naming the file, and
 loading that never unpickles."""
 
 from __future__ import annotations
@@ -17,13 +17,7 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig
-from recon_env.body_frame import (
-    OBS_TRANSFORMS,
-    default_obs_dim,
-    observation_limits,
-    transformed_obs_dim,
-)
-from recon_env.policy_file import (
+from recon_env.policies.policy_file import (
     MAX_POLICY_JSON_BYTES,
     POLICY_JSON,
     WEIGHTS,
@@ -32,6 +26,12 @@ from recon_env.policy_file import (
     config_to_json,
     load_policy,
     save_policy,
+)
+from recon_env.task.body_frame import (
+    OBS_TRANSFORMS,
+    default_obs_dim,
+    observation_limits,
+    transformed_obs_dim,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -283,7 +283,7 @@ def test_shipped_names_paths_and_their_escapes(tmp_path, monkeypatch):
     """A bare shipped name loads the shipped folder; a policy folder of the same name in the
     current directory makes it ambiguous (both named); ./NAME, path:NAME and a Path are the
     folder, pretrained:NAME the shipped policy; path:P takes + and = literally."""
-    from recon_env.policy_file import policy_location, pretrained_folder
+    from recon_env.policies.policy_file import policy_location, pretrained_folder
 
     shipped = pretrained_folder("uav-robust")
     assert shipped == ROOT / "baselines" / "pretrained" / "uav-robust"
@@ -414,7 +414,7 @@ def test_loading_never_unpickles(tmp_path, monkeypatch):
 def test_loading_imports_neither_torch_nor_sb3(tmp_path):
     folder, _ = make_policy(tmp_path, np.random.default_rng(6))
     code = (
-        "import sys; from recon_env.policy_file import load_policy; "
+        "import sys; from recon_env.policies.policy_file import load_policy; "
         f"p = load_policy({str(folder)!r}); import numpy as np; "
         "a = p.predict(np.zeros(p.input_dim))[0]; "
         "bad = [m for m in ('torch', 'stable_baselines3', 'cloudpickle') if m in sys.modules]; "

@@ -1,4 +1,4 @@
-"""The policy network's forward (recon_env.kernels.mlp): a fixed order of arithmetic, so the
+"""The policy network's forward (recon_env.sim.kernels.mlp): a fixed order of arithmetic, so the
 same bits on every CPU, for every batch shape, under any of numpy's dispatch settings."""
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from recon_env.kernels import mlp
-from recon_env.kernels.mlp import dense, mlp_forward, tanh1
+from recon_env.sim.kernels import mlp
+from recon_env.sim.kernels.mlp import dense, mlp_forward, tanh1
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,7 +143,7 @@ def test_bad_arguments_name_what_is_wrong():
 _CHILD = """
 import json, re
 import numpy as np
-from recon_env.kernels.mlp import dense, mlp_forward, tanh1
+from recon_env.sim.kernels.mlp import dense, mlp_forward, tanh1
 rng = np.random.default_rng(6)
 sizes = [30, 64, 64, 2]
 layers = [
@@ -235,7 +235,7 @@ def test_forward_bits_do_not_depend_on_the_dispatch(env, host_build, tmp_path):
 
 
 def test_a_shipped_policy_acts_through_this_kernel():
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
 
     folder = ROOT / "baselines" / "pretrained" / "uav-latency1"
     p = load_policy(folder, normalize_actions=True)

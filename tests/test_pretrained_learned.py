@@ -19,9 +19,9 @@ from baselines.reproduce import (
     reproduce,
     shipped_names,
 )
-from recon_env.benchmark.policies import resolve_policy
-from recon_env.body_frame import transformed_obs_dim
-from recon_env.rollout import run_policies
+from recon_env.eval.benchmark.policy_specs import resolve_policy
+from recon_env.eval.rollout import run_policies
+from recon_env.task.body_frame import transformed_obs_dim
 from training.marl_ship import SHIP_COLUMNS
 
 SHIPPED = shipped_names()
@@ -29,7 +29,7 @@ SHIPPED = shipped_names()
 METRICS = SHIP_COLUMNS
 #: how far a metric may move from the recorded evaluation, from the spread that
 #: benchmarks/cpu_spread.py measured (docs/performance.md, "Reproducibility across CPUs"): the
-#: policy forward is the same bits on every CPU and batch (recon_env.kernels.mlp: no BLAS, no
+#: policy forward is the same bits on every CPU and batch (recon_env.sim.kernels.mlp: no BLAS, no
 #: SIMD-dispatched tanh; 3 seeds give the bits of the same 3 of the 20 recorded), and under
 #: OPENBLAS_CORETYPE (Haswell, Sandybridge, Nehalem, Prescott), NPY_DISABLE_CPU_FEATURES (the
 #: AVX2 and AVX-512 targets), ATEN_CPU_CAPABILITY=default and the MKL variants every metric

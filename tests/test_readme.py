@@ -48,7 +48,7 @@ BUDGETS: list[tuple[tuple[str, ...], list[str]]] = [
         (".venv/bin/python", "-m", "training.marl"),
         ["--total-frames", "4096", "--set", "eval_seeds=[1000]", "--set", "eval_steps=100"],
     ),
-    ((".venv/bin/python", "-m", "recon_env.benchmarl"), BENCHMARL_TINY),
+    ((".venv/bin/python", "-m", "recon_env.envs.benchmarl"), BENCHMARL_TINY),
     (
         (".venv/bin/python", "-m", "training.train"),
         [

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from recon_env import ReconParallelEnv
-from recon_env import render as render_module
+from recon_env.eval import render as render_module
 
 SHORT = {"episode_steps": 40}
 

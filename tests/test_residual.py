@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig
-from recon_env.controllers import UGVReferencePolicy
-from recon_env.policy_file import load_policy, reference_action, save_policy
-from recon_env.rollout import run_policies
-from recon_env.team import BatchedTeam
+from recon_env.eval.rollout import run_policies
+from recon_env.policies.policy_file import load_policy, reference_action, save_policy
+from recon_env.task.controllers import UGVReferencePolicy
+from recon_env.task.team import BatchedTeam
 
 
 def _ugv_obs(cfg, seed=3, steps=5):
@@ -106,7 +106,7 @@ def test_bad_residual_fields_are_refused(tmp_path, bad):
 
 def test_marl_residual_option(tmp_path):
     pytest.importorskip("torchrl")
-    from recon_env import threads
+    from recon_env.sim import threads
     from training.marl import RESIDUAL_SCALE, MarlConfig, train
 
     with pytest.raises(ValueError, match="residual"):
@@ -175,7 +175,7 @@ def test_delay_aware_uav_residual(tmp_path):
     """A residual UAV policy on "uav_body_delay" acts from the "uav_delay" rows: the reference
     from their default prefix (under the CPA trigger whatever the configuration's), the network
     on their body-frame features; training.marl trains one the same way."""
-    from recon_env.body_frame import DELAY_WIDTH, OBS_TRANSFORMS, uav_body_dim
+    from recon_env.task.body_frame import DELAY_WIDTH, OBS_TRANSFORMS, uav_body_dim
 
     cfg = ReconConfig.paper(actuation_latency=2)
     rng = np.random.default_rng(4)
@@ -199,7 +199,7 @@ def test_delay_aware_uav_residual(tmp_path):
         ref = reference_action("uav", rows[:, :D], cfg) / cfg.omega_max  # the CPA reference
         np.testing.assert_allclose(got, np.clip(ref + 0.25 * y, -1, 1), rtol=1e-5, atol=1e-6)
     pytest.importorskip("torchrl")
-    from recon_env import threads
+    from recon_env.sim import threads
     from training.marl import MarlConfig, Trainer
 
     tc = MarlConfig(groups=("uav",), residual=True, observation="uav_body_delay", n_envs=2,

@@ -9,7 +9,7 @@ import pytest
 ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
 pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
 
-from recon_env.rllib import ReconMultiAgentEnv, RLlibModulePolicy, policy_mapping_fn  # noqa: E402
+from recon_env.envs.rllib import ReconMultiAgentEnv, RLlibModulePolicy, policy_mapping_fn  # noqa: E402
 from training.rllib_train import RLlibTrainConfig, train  # noqa: E402
 
 
@@ -94,7 +94,7 @@ def test_tiny_run_trains_both_policies_checkpoints_and_resumes(local_ray, tmp_pa
 
 @pytest.mark.slow
 def test_ray_benchmark_equals_local(local_ray):
-    from recon_env.benchmark import run_benchmark
+    from recon_env.eval.benchmark import run_benchmark
 
     kw = {"group": "uav", "seeds": [0, 1], "scenarios": ["paper", "ring"], "progress": False}
     kw["overrides"] = {"episode_steps": 120}

@@ -10,8 +10,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from recon_env import ReconConfig, ReconParallelEnv, simulate
-from recon_env.soak import soak
-from recon_env.team import BatchedTeam
+from recon_env.eval.soak import soak
+from recon_env.task.team import BatchedTeam
 
 
 @st.composite

@@ -15,10 +15,10 @@ from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormali
 
 import recon_env  # noqa: F401  (registers the ids)
 from recon_env import ReconConfig, TaskOptions, simulate
-from recon_env.core import sample_initial_state
-from recon_env.gym_envs import ENV_IDS
-from recon_env.sb3 import ReconVecEnv, make_vec_env
-from recon_env.team import BatchedTeam
+from recon_env.envs.gym_envs import ENV_IDS
+from recon_env.envs.sb3 import ReconVecEnv, make_vec_env
+from recon_env.sim.core import sample_initial_state
+from recon_env.task.team import BatchedTeam
 
 SHORT = ReconConfig.paper(episode_steps=8)
 

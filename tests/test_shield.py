@@ -8,9 +8,9 @@ import pytest
 from baselines.policies import UAVReferencePolicy
 from baselines.shield import UAVShield
 from recon_env import ReconConfig
-from recon_env.observations import uav_layout
-from recon_env.rollout import run_policies
-from recon_env.team import BatchedTeam
+from recon_env.eval.rollout import run_policies
+from recon_env.task.observations import uav_layout
+from recon_env.task.team import BatchedTeam
 
 CFG = ReconConfig.paper(episode_steps=40)
 
@@ -228,10 +228,10 @@ def test_stateless_shield_is_the_threat_switch():
 def test_baselines_shield_is_the_recon_env_shield():
     import baselines.shield
     import baselines.uav
-    import recon_env.shield
+    import recon_env.policies.shield
 
-    assert baselines.shield.UAVShield is recon_env.shield.UAVShield
-    assert baselines.uav.avoidance is recon_env.shield.avoidance
+    assert baselines.shield.UAVShield is recon_env.policies.shield.UAVShield
+    assert baselines.uav.avoidance is recon_env.policies.shield.avoidance
 
 
 def _rows(result):
@@ -240,9 +240,9 @@ def _rows(result):
 
 
 def test_shield_suffix_resolves_and_wraps_the_uav_part():
-    from recon_env.benchmark import BenchmarkError, resolve_policy, run_benchmark
-    from recon_env.benchmark.policies import pretrained_folder, probe_observations
-    from recon_env.policy_file import load_policy
+    from recon_env.eval.benchmark import BenchmarkError, resolve_policy, run_benchmark
+    from recon_env.eval.benchmark.policy_specs import pretrained_folder, probe_observations
+    from recon_env.policies.policy_file import load_policy
 
     for spec in ("analytic+shield", "pretrained+shield"):
         pol = resolve_policy(spec)
@@ -281,7 +281,7 @@ def test_dwell_out_of_range_or_not_an_integer_is_refused(dwell):
 def test_the_longest_dwell_holds_without_overflow():
     """dwell = MAX_DWELL (and an int64 one): engaged and held for the whole episode, no
     overflow of the hold counters."""
-    from recon_env.shield import MAX_DWELL
+    from recon_env.policies.shield import MAX_DWELL
 
     for dwell in (MAX_DWELL, np.int64(MAX_DWELL)):
         shield = UAVShield(Straight(CFG), dwell=dwell)

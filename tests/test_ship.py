@@ -21,7 +21,7 @@ pytest.importorskip("torchrl")
 
 from test_training_cli import TINY_MARL
 
-from recon_env.policy_file import load_policy
+from recon_env.policies.policy_file import load_policy
 from training import marl_ship
 from training.marl import MarlConfig, train
 from training.marl_ship import check_name, ship, ship_main
@@ -35,7 +35,7 @@ TINY = TINY_MARL  # the tiny training run of the CLI tests
 def _default_threads():
     """The trainer sets the process's kernel threads (numba_threads); restore the default."""
     yield
-    from recon_env import threads
+    from recon_env.sim import threads
 
     threads.set_num_threads(None)
 
@@ -155,7 +155,7 @@ def test_a_shipped_name_is_one_the_benchmark_resolves(uav_run, tmp_path):
         ship(uav_run, "uav", name, root=pretrained)
     code = (
         "import baselines, sys\n"
-        "from recon_env.benchmark.policies import resolve_policy\n"
+        "from recon_env.eval.benchmark.policy_specs import resolve_policy\n"
         f"assert baselines.__file__.startswith({str(fake)!r}), baselines.__file__\n"
         f"for n in {names!r}:\n"
         "    r = resolve_policy(n)\n"

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from recon_env import ReconConfig, ReconParallelEnv
-from recon_env import kernels as kn
-from recon_env.hooks import OnBoardObservation, TeamReward
-from recon_env.kernels.compile import compiled_entry
-from recon_env.team import BatchedTeam
+from recon_env.sim import kernels as kn
+from recon_env.sim.kernels.compile import compiled_entry
+from recon_env.task.hooks import OnBoardObservation, TeamReward
+from recon_env.task.team import BatchedTeam
 
 CFG = ReconConfig.paper(episode_steps=10**6)
 

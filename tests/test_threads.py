@@ -1,4 +1,4 @@
-"""The thread policy (recon_env.threads): the setting is honoured by the kernels, inherited
+"""The thread policy (recon_env.sim.threads): the setting is honoured by the kernels, inherited
 by subprocesses, the choice between the serial and the parallel builds follows timings (never
 the load average), and results are bit for bit the same for every thread count, dispatch
 policy and numba threading layer."""
@@ -17,10 +17,10 @@ import numpy as np
 import pytest
 
 import recon_env
-from recon_env import threads
-from recon_env.config import ReconConfig
-from recon_env.kernels import Kernel
-from recon_env.team import BatchedTeam
+from recon_env.sim import threads
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.kernels import Kernel
+from recon_env.task.team import BatchedTeam
 
 ROOT = Path(__file__).resolve().parents[1]
 B = threads.PARALLEL_MIN_BATCH + 8  # the parallel builds run at this batch size
@@ -370,7 +370,7 @@ def test_probe_candidates_and_decide():
 
 @pytest.mark.slow
 def test_subprocesses_inherit_the_setting(restore_threads):
-    code = "import recon_env.threads as t; print(t.get_num_threads(), t.describe()['policy'])"
+    code = "import recon_env.sim.threads as t; print(t.get_num_threads(), t.describe()['policy'])"
     threads.set_num_threads(1)
     full = dict(os.environ)
     proc = subprocess.run(
@@ -402,7 +402,7 @@ def test_ray_workers_get_the_setting_from_runtime_env():
 
         @ray.remote(num_cpus=1)
         def worker_threads():
-            from recon_env import threads as t
+            from recon_env.sim import threads as t
 
             return t.get_num_threads(), os.environ.get("OMP_NUM_THREADS")
 

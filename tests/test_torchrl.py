@@ -1,4 +1,4 @@
-"""The native batched TorchRL environment (recon_env.torchrl.ReconTorchRLEnv)."""
+"""The native batched TorchRL environment (recon_env.envs.torchrl.ReconTorchRLEnv)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ from tensordict import TensorDict  # noqa: E402
 from torchrl.envs.utils import check_env_specs  # noqa: E402
 
 from baselines.policies import UAVReferencePolicy, UGVReferencePolicy  # noqa: E402
-from recon_env.config import ReconConfig  # noqa: E402
-from recon_env.environment import ReconParallelEnv  # noqa: E402
-from recon_env.torchrl import ReconTorchRLEnv  # noqa: E402
+from recon_env.envs.environment import ReconParallelEnv  # noqa: E402
+from recon_env.envs.torchrl import ReconTorchRLEnv  # noqa: E402
+from recon_env.sim.config import ReconConfig  # noqa: E402
 
 SHORT = {"episode_steps": 40}
 
@@ -200,7 +200,7 @@ def test_failed_agents_masked_and_actions_ignored():
 
 
 def test_global_state_is_the_parallel_env_state():
-    from recon_env.state import global_state, state_dim
+    from recon_env.task.state import global_state, state_dim
 
     cfg = ReconConfig.paper(**SHORT)
     pz = ReconParallelEnv(cfg)
@@ -221,7 +221,7 @@ FAULTY = {
 
 
 def _env_with_failures(kind: str, B: int = 3, learners=("uav",)) -> ReconTorchRLEnv:
-    from recon_env.conditions import ConditionDistribution, EnvConditions
+    from recon_env.sim.conditions import ConditionDistribution, EnvConditions
 
     conditions = None
     if kind == "conditions":  # UAV losses drawn per episode
@@ -329,7 +329,7 @@ def test_step_before_reset_is_a_clear_error():
 
 
 def test_team_step_checks_dtypes_shapes_and_reset():
-    from recon_env.team import BatchedTeam
+    from recon_env.task.team import BatchedTeam
 
     team = BatchedTeam(ReconConfig.paper(**SHORT), 2, learners=("uav",))
     with pytest.raises(RuntimeError, match=r"call reset\(\) before step"):

@@ -27,7 +27,7 @@ from torchrl.envs.utils import MarlGroupMapType, check_env_specs  # noqa: E402
 from torchrl.modules import MultiAgentMLP, ProbabilisticActor, TanhNormal  # noqa: E402
 from torchrl.objectives import ClipPPOLoss, ValueEstimators  # noqa: E402
 
-from recon_env.torchrl import ReconTorchRLEnv  # noqa: E402
+from recon_env.envs.torchrl import ReconTorchRLEnv  # noqa: E402
 
 N_ENVS, EPISODE, FRAMES, ITERS, MINIBATCH = 4, 6, 40, 2, 20
 

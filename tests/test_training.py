@@ -13,10 +13,11 @@ from test_pretrained_learned import TOLERANCE as SHIPPED_TOLERANCE
 
 from baselines import UAVReferencePolicy
 from baselines.learned import LearnedPolicy, PretrainedUAVPolicy, uav_body_features
-from recon_env import ReconConfig, metrics, simulate_batch
-from recon_env.observations import OnBoardObserver
+from recon_env import ReconConfig, simulate_batch
+from recon_env.eval import metrics
+from recon_env.task.observations import OnBoardObserver
 from training import train as train_mod
-from training.config import TrainConfig
+from training.sb3_config import TrainConfig
 from training.evaluate import (
     aggregate,
     evaluate_policy_on_seeds,
@@ -71,7 +72,7 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     cfg = ReconConfig.paper()
     core_obs = getattr(OnBoardObserver(cfg), group)
     sim = simulate_batch(cfg, seeds=[0], steps=0)  # noqa: F841  (builds nothing heavier)
-    from recon_env.core import ReconCore
+    from recon_env.sim.core import ReconCore
 
     core = ReconCore(cfg, 2)
     core.reset([np.random.default_rng(s) for s in (0, 1)])
@@ -81,14 +82,14 @@ def test_tiny_training_saves_loads_predicts(tmp_path, group, algo):
     assert state is None and act.shape == (*obs.shape[:2], dim) and act.dtype == np.float32
     bound = cfg.omega_max if group == "uav" else cfg.alpha_max
     assert np.all(np.abs(act) <= bound)
-    # the numpy forward computes every row alone, in a fixed order (recon_env.kernels.mlp): a
+    # the numpy forward computes every row alone, in a fixed order (recon_env.sim.kernels.mlp): a
     # row alone, the (2, n, D) batch and the flat (2n, D) one give the same bits
     act1, _ = policy.predict(obs[0, 0])
     np.testing.assert_array_equal(act1, act[0, 0])
     # the numpy policy acts like the SB3 model it was saved from (torch, its VecNormalize)
-    from recon_env.body_frame import OBS_TRANSFORMS, observation_limits
-    from recon_env.sb3_run import read_vecnormalize_json
-    from training.config import load_model
+    from recon_env.policies.sb3_run import read_vecnormalize_json
+    from recon_env.task.body_frame import OBS_TRANSFORMS, observation_limits
+    from training.sb3_config import load_model
 
     model = load_model(algo, tmp_path / "model.zip")  # our own archive, just written
     stats = read_vecnormalize_json(tmp_path / "vecnormalize.json")
@@ -189,7 +190,7 @@ def test_evaluation_matches_metrics_and_reference_policy():
 
 def test_body_features_are_rotation_invariant():
     cfg = ReconConfig.paper()
-    core_cls = __import__("recon_env.core", fromlist=["ReconCore"]).ReconCore
+    core_cls = __import__("recon_env.sim.core", fromlist=["ReconCore"]).ReconCore
     core = core_cls(cfg, 1)
     core.reset([np.random.default_rng(0)])
     obs = OnBoardObserver(cfg).uav(core)
@@ -197,7 +198,7 @@ def test_body_features_are_rotation_invariant():
     # rotate every world vector of the observation by the same angle
     c, s = np.cos(0.7), np.sin(0.7)
     rot = np.array([[c, -s], [s, c]])
-    from recon_env.observations import uav_layout
+    from recon_env.task.observations import uav_layout
 
     lay = uav_layout(cfg)
     r = obs.copy()
@@ -212,7 +213,7 @@ def test_body_features_are_rotation_invariant():
 #: other shipped policies' reproduction test (tests/test_pretrained_learned.py, from the spread
 #: benchmarks/cpu_spread.py measured, this policy included: docs/performance.md,
 #: "Reproducibility across CPUs"): the policy forward gives the same bits on every x86-64 CPU
-#: (recon_env.kernels.mlp), so counts and steps exactly, lengths and fractions to 1e-12.
+#: (recon_env.sim.kernels.mlp), so counts and steps exactly, lengths and fractions to 1e-12.
 TOLERANCE = {key: SHIPPED_TOLERANCE[key] for key in SHIPPED_METRICS["uav"]}
 
 
@@ -272,8 +273,8 @@ def test_the_nominal_policy_has_a_folder_of_its_own_found_by_name(tmp_path, monk
     nothing of it is left at the root, and near-miss spellings are not names of it."""
     import baselines.pretrained
     from baselines.learned import PRETRAINED_DIR
-    from recon_env.benchmark.policies import resolve_policy
-    from recon_env.policy_file import (
+    from recon_env.eval.benchmark.policy_specs import resolve_policy
+    from recon_env.policies.policy_file import (
         load_policy,
         policy_location,
         pretrained_folder,
@@ -332,7 +333,7 @@ def legacy_run(tmp_path_factory):
     config.json and vecnormalize.pkl only (plus the policy folder it wrote now, kept aside)."""
     import shutil
 
-    from recon_env.sb3_run import read_vecnormalize_json, restore_vecnormalize
+    from recon_env.policies.sb3_run import read_vecnormalize_json, restore_vecnormalize
 
     root = tmp_path_factory.mktemp("runs")
     tc = TrainConfig(
@@ -367,7 +368,7 @@ def _copy_run(src, dst):
 
 
 def test_export_of_a_legacy_run_equals_the_policy_the_run_wrote(legacy_run, tmp_path):
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
     from training import export
 
     with pytest.raises(ValueError, match=r"vecnormalize\.pkl: is a pickle"):
@@ -428,7 +429,7 @@ def test_serialized_entries_of_a_model_zip_are_never_deserialized(
     import base64
     import zipfile
 
-    from recon_env.sb3_run import read_sb3_zip
+    from recon_env.policies.sb3_run import read_sb3_zip
     from training import export
 
     run = _copy_run(legacy_run / "legacy", tmp_path / "run")
@@ -487,7 +488,7 @@ def test_non_vecnormalize_and_truncated_files_are_rejected(legacy_run, tmp_path)
 def test_a_foreign_sb3_zip_loads_once_and_only_when_trusted(tmp_path, monkeypatch):
     import stable_baselines3 as sb3
 
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     cfg = ReconConfig.paper(episode_steps=50)
     venv = make_vec_env("ugv", 1, cfg)

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.config import (
+from training.sb3_config import (
     MAX_JSON_DEPTH,
     MAX_SEED,
     TrainConfig,
@@ -438,7 +438,7 @@ def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
 
 @pytest.mark.slow
 def test_export_with_good_input_still_exports(sb3_run, tmp_path):
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
 
     out = tmp_path / "policy"
     proc = run_cli("training.export", str(sb3_run), "--out", str(out))

@@ -12,9 +12,9 @@ from baselines.uav import (
     tracking_rate,
 )
 from recon_env import ReconConfig, ReconCore
-from recon_env.controllers import uav_action_from_obs
-from recon_env.core import uav_plant
-from recon_env.observations import OnBoardObserver
+from recon_env.sim.core import uav_plant
+from recon_env.task.controllers import uav_action_from_obs
+from recon_env.task.observations import OnBoardObserver
 
 V, T = 50.0, 1e-3
 

@@ -6,8 +6,8 @@ import pytest
 
 from baselines.ugv import ugv_pair_forces, ugv_reference_accel
 from recon_env import ReconConfig, ReconCore, simulate
-from recon_env.controllers import ugv_action_from_obs, ugv_inputs_from_obs
-from recon_env.observations import OnBoardObserver
+from recon_env.task.controllers import ugv_action_from_obs, ugv_inputs_from_obs
+from recon_env.task.observations import OnBoardObserver
 
 
 def reference_accel(core: ReconCore, cfg: ReconConfig) -> np.ndarray:
@@ -264,7 +264,7 @@ def test_redraw_keeps_ugvs_apart_and_in_range():
 def test_knearest_graph_is_connected_and_symmetric():
     cfg = ReconConfig.paper(n_ugv=12, graph="knearest", knn_k=1)
     core = make_core(cfg, batch=8)
-    from recon_env.graph import is_connected
+    from recon_env.sim.graph import is_connected
 
     assert np.all(is_connected(core.adjacency))
     np.testing.assert_array_equal(core.adjacency, np.swapaxes(core.adjacency, 1, 2))

@@ -1,10 +1,10 @@
 """Evaluation of a policy, learned or analytic, on held-out seeds, batched.
 
 :func:`evaluate_policy_on_seeds` flies one group with a policy through
-:class:`recon_env.team.BatchedTeam` (B = number of seeds, the other group on autopilot),
-records every episode into a :class:`recon_env.rollout.Rollout` with the loop of
-:func:`recon_env.rollout.run_policies` (the one :func:`recon_env.simulate_batch` uses), and
-returns :func:`recon_env.metrics.summarize` of each (near misses included:
+:class:`recon_env.task.team.BatchedTeam` (B = number of seeds, the other group on autopilot),
+records every episode into a :class:`recon_env.eval.rollout.Rollout` with the loop of
+:func:`recon_env.eval.rollout.run_policies` (the one :func:`recon_env.simulate_batch` uses), and
+returns :func:`recon_env.eval.metrics.summarize` of each (near misses included:
 ``uav_near_miss_count``).
 Environment b starts from ``numpy.random.default_rng(seeds[b])``, the same initial state as
 ``simulate(seed=seeds[b])``, so a learned policy and the analytic controller are compared on
@@ -20,12 +20,12 @@ from typing import Any
 
 import numpy as np
 
-from recon_env import metrics
-from recon_env.config import ReconConfig
-from recon_env.rollout import Rollout, run_policies, simulate_batch
-from recon_env.team import ACTION_DIM
+from recon_env.eval import metrics
+from recon_env.eval.rollout import Rollout, run_policies, simulate_batch
+from recon_env.sim.config import ReconConfig
+from recon_env.task.team import ACTION_DIM
 
-#: The metrics of :func:`recon_env.metrics.summarize` that matter for each group.
+#: The metrics of :func:`recon_env.eval.metrics.summarize` that matter for each group.
 GROUP_METRICS = {
     "uav": (
         "uav_on_orbit_fraction",
@@ -60,7 +60,7 @@ def rollouts_on_seeds(
 
     policy_or_model: anything with SB3's ``predict(obs, deterministic=...)`` taking the
         (B * n, D) float32 observations (clipped into the group's Box, as in
-        :class:`recon_env.sb3.ReconVecEnv`) and returning (B * n, dim) actions, normalized
+        :class:`recon_env.envs.sb3.ReconVecEnv`) and returning (B * n, dim) actions, normalized
         to [-1, 1] unless the object has ``normalize_actions = False`` (then physical
         units); or ``"analytic"`` / None for the analytic controller of both groups.
     """
@@ -77,7 +77,7 @@ def rollouts_on_seeds(
 
 
 def evaluate_policy_on_seeds(*args: Any, **kwargs: Any) -> list[dict[str, Any]]:
-    """:func:`recon_env.metrics.summarize` of each episode of :func:`rollouts_on_seeds` (one
+    """:func:`recon_env.eval.metrics.summarize` of each episode of :func:`rollouts_on_seeds` (one
     dict per seed), which takes the arguments (``policy_or_model, group, seeds, config=None,
     *, steps=None, deterministic=True``)."""
     return [metrics.summarize(r) for r in rollouts_on_seeds(*args, **kwargs)]
@@ -144,11 +144,11 @@ def format_table(
 
 def parse_seed_list(text: str, what: str = "--seeds") -> list[int]:
     """``A-B`` (inclusive, A <= B) or ``a,b,c`` (a single number is that one seed) as a list of
-    seeds in [0, :data:`training.config.MAX_SEED`], at most the benchmark's ``MAX_SEEDS``
+    seeds in [0, :data:`training.sb3_config.MAX_SEED`], at most the benchmark's ``MAX_SEEDS``
     (the parser of ``recon-env benchmark --seeds``); ValueError naming ``what``."""
-    from recon_env.benchmark.cli import parse_seeds
-    from recon_env.benchmark.run import MAX_SEEDS
-    from training.config import MAX_SEED
+    from recon_env.eval.benchmark.command import parse_seeds
+    from recon_env.eval.benchmark.run import MAX_SEEDS
+    from training.sb3_config import MAX_SEED
 
     text = str(text).strip()
     try:
@@ -170,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     import argparse
 
     from baselines.learned import LearnedPolicy
-    from training.config import TrainConfig
+    from training.sb3_config import TrainConfig
 
     p = argparse.ArgumentParser(prog="python -m training.evaluate")
     p.add_argument("policy", help="run folder or policy folder (baselines/pretrained/uav-ppo)")

@@ -4,7 +4,7 @@
 
 RUN_DIR is what :mod:`training.train` writes (``model.zip``, ``config.json``, the observation
 statistics). DEST receives ``policy.json`` + ``weights.safetensors``
-(:mod:`recon_env.policy_file`), and the run's ``config.json`` and ``versions.json``. The
+(:mod:`recon_env.policies.policy_file`), and the run's ``config.json`` and ``versions.json``. The
 archive is read as a zip: the weights through ``torch.load(..., weights_only=True)``, only the
 plain-JSON entries of its ``data``, the architecture from the run's ``config.json``; nothing in
 it is deserialized. Runs written before the policy file format keep their statistics in
@@ -26,10 +26,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from recon_env.policy_file import MLPPolicy, load_policy, save_policy
-from recon_env.sb3_run import actor_layers, obs_norm_of, sb3_policy_fields, vecnormalize_to_json
-from recon_env.versions import versions
-from training.config import TrainConfig
+from recon_env.policies.policy_file import MLPPolicy, load_policy, save_policy
+from recon_env.policies.sb3_run import (
+    actor_layers,
+    obs_norm_of,
+    sb3_policy_fields,
+    vecnormalize_to_json,
+)
+from recon_env.policies.versions import versions
+from training.sb3_config import TrainConfig
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table, parse_seed_list
 
 EXPORT_SEEDS = tuple(range(1000, 1020))
@@ -67,7 +72,7 @@ def training_record(run: Path, tc: TrainConfig, **extra: Any) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- from a live model
 def live_policy_fields(model: Any, venv: Any, tc: TrainConfig) -> dict[str, Any]:
-    """:func:`~recon_env.policy_file.save_policy` arguments of an SB3 model in memory (its
+    """:func:`~recon_env.policies.policy_file.save_policy` arguments of an SB3 model in memory (its
     actor, the current observation statistics of ``venv``), like those of a saved run."""
     from stable_baselines3.common.vec_env import VecNormalize
 

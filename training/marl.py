@@ -13,7 +13,7 @@ One file in the spirit of cleanrl and TorchRL's multi-agent PPO tutorial. Preced
 ``config.json``, ``versions.json``, ``progress.csv`` (one row per iteration), ``tb/``
 (TensorBoard), ``evaluations.csv`` (every evaluation, learned and analytic),
 ``checkpoints/last.pt`` (resume with ``--resume``), ``policy_{group}/`` (each group's actor in
-the project's policy format, :func:`recon_env.policy_file.save_policy`: it loads with
+the project's policy format, :func:`recon_env.policies.policy_file.save_policy`: it loads with
 ``load_policy`` as a ``predict(obs)`` policy, e.g. ``recon-env benchmark --policies
 PATH/policy_uav``), ``evaluation.json`` and ``train_info.json``. Every input (the
 configuration, the checkpoint, the memory a run needs) is checked before ``--out`` is created;
@@ -22,7 +22,7 @@ a bad one is one line on stderr and exit status 2. ``--out`` must not hold a run
 
 The algorithm
 -------------
-- **Collection**: :class:`recon_env.torchrl.ReconTorchRLEnv` with ``n_envs`` environments;
+- **Collection**: :class:`recon_env.envs.torchrl.ReconTorchRLEnv` with ``n_envs`` environments;
   each step every agent of every learning group acts (``n_envs x n`` agent-steps per step).
   The groups not learning fly on their reference controllers (autopilot). The loop keeps its
   own preallocated buffers and calls the env's numpy step (``step_arrays``), so no
@@ -32,7 +32,7 @@ The algorithm
   with ``IndependentNormal``; the environment clips actions into [-1, 1], the saved
   deterministic policy is ``clip(mean)`` (``output="clip"``).
 - **Critic**: IPPO: V(o_i) on the agent's own observation. MAPPO: centralized,
-  V(s, o_i) on the global ``state`` of the env (:func:`recon_env.state.global_state`)
+  V(s, o_i) on the global ``state`` of the env (:func:`recon_env.task.state.global_state`)
   concatenated with the agent's observation (the agent-specific global state of Yu et al.,
   "The surprising effectiveness of PPO in cooperative multi-agent games"), shared in the
   group.
@@ -46,13 +46,13 @@ The algorithm
 - **Residual policies** (``residual``: ``true`` for every learning group, or a list of
   groups): the network's action ``y`` (the Gaussian sample, clipped into [-1, 1]) is a
   correction around the group's reference controller computed from the same observation the
-  policy sees (:func:`recon_env.policy_file.reference_action`); the environment receives
+  policy sees (:func:`recon_env.policies.policy_file.reference_action`); the environment receives
   ``clip(a_ref / bound + s * y, -1, 1)`` with ``s = residual_scale[group]`` (a fraction of the
   action bound; :data:`RESIDUAL_SCALE` by default), or with ``residual_mode="gain"``
   ``clip(a_ref / bound * (1 + s * y), -1, 1)`` (a gain around the reference; give the scale,
   e.g. 1.0: the defaults are for ``add``). PPO's ratio is over ``y`` (the reference is
   part of the environment). The saved policy records ``"residual": {"reference": "analytic",
-  "scale": s, "mode": m}`` in ``policy.json``, and :func:`recon_env.policy_file.load_policy` (so
+  "scale": s, "mode": m}`` in ``policy.json``, and :func:`recon_env.policies.policy_file.load_policy` (so
   ``recon-env benchmark``) adds the reference action the same way. The UGV action bound is
   alpha_max = 1e4 m/s^2 while the reference flies a few m/s^2 (spikes to ~4e3 near
   collisions): from scratch, a unit-std Gaussian explores at 1e4 m/s^2; the residual explores
@@ -63,8 +63,8 @@ The algorithm
 
 Evaluation: every ``eval_every`` frames, at a target and at the end, the saved policies fly
 their groups on the held-out ``eval_seeds`` of the evaluation preset through
-:func:`recon_env.rollout.run_policies` (the other group on autopilot), scored with
-:func:`recon_env.metrics.summarize`, beside the analytic controllers on the
+:func:`recon_env.eval.rollout.run_policies` (the other group on autopilot), scored with
+:func:`recon_env.eval.metrics.summarize`, beside the analytic controllers on the
 same seeds. ``wall_time_s`` is the training time (collection + update), evaluations and
 checkpoints excluded (their time is ``eval_time_s``). With ``stop_at_on_orbit`` the run stops
 at the first evaluation whose mean UAV on-orbit fraction reaches it (``time_to_target_s``).
@@ -89,10 +89,10 @@ from typing import Any
 
 import numpy as np
 
-from recon_env.body_frame import OBS_TRANSFORMS, input_observation, transformed_obs_dim
-from recon_env.policy_file import reference_action, residual_action
-from recon_env.versions import versions as _versions
-from training.config import apply_set, run_fields
+from recon_env.policies.policy_file import reference_action, residual_action
+from recon_env.policies.versions import versions as _versions
+from recon_env.task.body_frame import OBS_TRANSFORMS, input_observation, transformed_obs_dim
+from training.sb3_config import apply_set, run_fields
 from training.marl_config import ALGOS, RESIDUAL_SCALE, RESUMABLE, MarlConfig, set_threads
 from training.marl_nets import GroupLearner
 from training.marl_ship import ship, ship_main
@@ -105,7 +105,7 @@ class Trainer:
     def __init__(self, tc: MarlConfig, seed_offset: int = 0) -> None:
         import torch
 
-        from recon_env.torchrl import ReconTorchRLEnv
+        from recon_env.envs.torchrl import ReconTorchRLEnv
 
         set_threads(tc)
         torch.manual_seed(tc.seed)
@@ -118,7 +118,7 @@ class Trainer:
         self._seed_offset, self.round = seed_offset, 0
         self._redraws_graph = tc.redraws_graph()
         # A residual UAV policy on a transformed observation: the env gives the transform's
-        # input rows (the default layout first, recon_env.body_frame), the reference reads
+        # input rows (the default layout first, recon_env.task.body_frame), the reference reads
         # them and the policy sees OBS_TRANSFORMS[observation] of them, as its file acts.
         self._transform = "uav" in tc.residual and tc.observation != "default"
         hook = input_observation(tc.observation) if self._transform else tc.observation
@@ -431,7 +431,7 @@ class Trainer:
     # -------------------------------------------------------------- policies
     def save_policies(self, out: Path, training: dict[str, Any] | None = None) -> dict[str, Path]:
         """Each group's actor in the policy format (``out/policy_{group}``)."""
-        from recon_env.policy_file import save_policy
+        from recon_env.policies.policy_file import save_policy
 
         paths = {}
         for g, lr in self.learners.items():
@@ -469,13 +469,13 @@ def mean_metrics(results: list[dict[str, Any]], groups: tuple[str, ...]) -> dict
 def evaluate(
     policies: dict[str, Any], tc: MarlConfig, seeds: tuple[int, ...] | None = None
 ) -> list[dict[str, Any]]:
-    """Per seed :func:`recon_env.metrics.summarize` of the policies flying their groups on
+    """Per seed :func:`recon_env.eval.metrics.summarize` of the policies flying their groups on
     the evaluation preset (``{}``: the analytic controllers)."""
-    from recon_env.metrics import summarize
-    from recon_env.rollout import run_policies
+    from recon_env.eval.metrics import summarize
+    from recon_env.eval.rollout import run_policies
 
     seeds = tc.eval_seeds if seeds is None else seeds
-    # a delay-aware policy file acts from the "uav_delay" rows (recon_env.body_frame)
+    # a delay-aware policy file acts from the "uav_delay" rows (recon_env.task.body_frame)
     hooks = {getattr(p, "input_observation", "default") for p in policies.values()}
     hook = next(iter(hooks - {"default"}), None)
     rollouts, _ = run_policies(
@@ -486,14 +486,14 @@ def evaluate(
 
 
 def load_policies(paths: dict[str, Path], tc: MarlConfig) -> dict[str, Any]:
-    from recon_env.policy_file import load_policy
+    from recon_env.policies.policy_file import load_policy
 
     return {g: load_policy(p, tc.eval_config(), normalize_actions=True) for g, p in paths.items()}
 
 
 # ---------------------------------------------------------------------- the run
 def versions() -> dict[str, str]:
-    """:func:`recon_env.versions.versions` with the trainer's own dependencies."""
+    """:func:`recon_env.policies.versions.versions` with the trainer's own dependencies."""
     return _versions("torch", "torchrl", "tensordict")
 
 
@@ -575,9 +575,9 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     """The trainer of a run, with every input checked before anything is written: the
     checkpoint of ``resume`` (:func:`load_checkpoint`, restored into the trainer), the
     environments (their state tables are checked against the memory available,
-    :func:`recon_env.memory.check_memory`) and an iteration's arrays
+    :func:`recon_env.sim.memory.check_memory`) and an iteration's arrays
     (:meth:`Trainer.rollout_bytes`). ValueError or MemoryError, naming the field."""
-    from recon_env.memory import require_memory
+    from recon_env.sim.memory import require_memory
 
     state = None if resume is None else load_checkpoint(resume, tc)
     offset = 0 if state is None else int(state["iteration"])

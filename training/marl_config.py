@@ -6,9 +6,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from recon_env.config import ReconConfig
-from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
-from training.config import MAX_SEED, MAX_THREADS, JsonConfig
+from recon_env.sim.config import ReconConfig
+from recon_env.task.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
+from training.sb3_config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
 OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
@@ -31,20 +31,20 @@ class MarlConfig(JsonConfig):
     Run: algo (``ippo`` | ``mappo``), groups (learning groups; the others on autopilot),
     total_frames (environment steps summed over the ``n_envs`` environments; agent-steps are
     frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads,
-    numba_threads (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
+    numba_threads (threads of the simulator's kernels, :func:`recon_env.sim.threads.set_num_threads`;
     None = the project's default; 1 by default, see :func:`set_threads`).
     Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
     ``episode_steps``), observation (hook: ``default`` | ``uav_body`` | ``uav_body_delay``, the
-    delay-aware one of :mod:`recon_env.body_frame`), reward (``default`` = the team reward, or
+    delay-aware one of :mod:`recon_env.task.body_frame`), reward (``default`` = the team reward, or
     ``uav_shaped`` = :class:`training.rewards.ShapedUAVReward` with reward_weights),
     terminate_on_collision, conditions (None, or the fields of a
-    :class:`recon_env.conditions.ConditionDistribution`, over the ``env_overrides`` preset:
+    :class:`recon_env.sim.conditions.ConditionDistribution`, over the ``env_overrides`` preset:
     each environment draws its latency and faults at each of its resets, episode e of
     environment b from ``env_episode_seed(seed, (seed_offset, r), b, e)``; the graph is the
     batch's, drawn from ``episode_seed(seed, seed_offset, r)`` for the batch's round r, and
     with several graphs the batch is rebuilt with round r + 1 when all its episodes end
-    together; see recon_env/conditions.py),
-    ugv_reward_weights (:class:`recon_env.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
+    together; see recon_env/sim/conditions.py),
+    ugv_reward_weights (:class:`recon_env.task.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
     larger ``collision_radius``), residual (False, True = every learning group, or a list of
     groups: a correction around the reference controller, see the module doc),
     residual_scale ({group: fraction of the action bound}; :data:`RESIDUAL_SCALE` for the
@@ -105,7 +105,7 @@ class MarlConfig(JsonConfig):
     tensorboard: bool = True
 
     def __post_init__(self) -> None:
-        self._check_scalars()  # bool, int, float and str fields hold one (training.config)
+        self._check_scalars()  # bool, int, float and str fields hold one (training.sb3_config)
         fail = self._fail
         if self.algo not in ALGOS:
             fail("algo", f"one of {ALGOS}, got {self.algo!r}")
@@ -175,7 +175,7 @@ class MarlConfig(JsonConfig):
         self._check_weights("ugv_reward_weights", UGVFlockReward)
         self._check_json()
         if self.conditions is not None:
-            from recon_env.conditions import as_distribution
+            from recon_env.sim.conditions import as_distribution
 
             if not isinstance(self.conditions, dict):
                 fail("conditions", f"None or a JSON object, got {type(self.conditions).__name__}")
@@ -210,7 +210,7 @@ class MarlConfig(JsonConfig):
         """The ReconConfig of round ``rnd`` of the batch ``seed_offset``: :meth:`env_config`,
         with the graph drawn when ``conditions`` is set (each environment's latency and
         faults are drawn at its resets, :meth:`env_conditions`)."""
-        from recon_env.conditions import as_distribution, episode_seed
+        from recon_env.sim.conditions import as_distribution, episode_seed
 
         dist = as_distribution(self.conditions)
         if dist is None:
@@ -218,9 +218,9 @@ class MarlConfig(JsonConfig):
         return dist.draw_graph(episode_seed(self.seed, seed_offset, rnd), self.env_config())
 
     def env_conditions(self, seed_offset: int, rnd: int = 0) -> Any:
-        """None, or the :class:`recon_env.conditions.EnvConditions` of round ``rnd`` of the
+        """None, or the :class:`recon_env.sim.conditions.EnvConditions` of round ``rnd`` of the
         batch ``seed_offset`` (batch key ``(seed_offset, rnd)``)."""
-        from recon_env.conditions import EnvConditions, as_distribution
+        from recon_env.sim.conditions import EnvConditions, as_distribution
 
         dist = as_distribution(self.conditions)
         return None if dist is None else EnvConditions(dist, self.seed, (seed_offset, rnd))
@@ -228,7 +228,7 @@ class MarlConfig(JsonConfig):
     def redraws_graph(self) -> bool:
         """Whether the batch is rebuilt with a new graph draw (``conditions`` with several
         graphs) when all its episodes end together."""
-        from recon_env.conditions import as_distribution
+        from recon_env.sim.conditions import as_distribution
 
         dist = as_distribution(self.conditions)
         return dist is not None and len(set(dist.graphs)) > 1
@@ -245,7 +245,7 @@ class MarlConfig(JsonConfig):
 
     def reward_fn(self) -> Any:
         """The reward hook: the team reward, with the shaped UAV term for ``uav_shaped``."""
-        from recon_env.hooks import TeamReward
+        from recon_env.task.hooks import TeamReward
 
         parts: dict[str, Any] = {}
         if self.reward == "uav_shaped" or self.reward_weights:
@@ -279,17 +279,17 @@ def set_threads(tc: MarlConfig) -> None:
 
     The networks are small (64x64): one torch thread does a forward and backward pass of a
     4096-sample minibatch in a few ms; more threads mostly add synchronization. The simulator's
-    threads are :func:`recon_env.threads.set_num_threads` (``numba_threads``; 1 by default:
+    threads are :func:`recon_env.sim.threads.set_num_threads` (``numba_threads``; 1 by default:
     serial kernels, numba's pool never starts; on this 2-core shared machine 64 environments
     stepped in 6 ms with one thread against 93 ms with the parallel kernels under a load of 10,
-    before the adaptive thread dispatch of recon_env.threads). Collection and update
+    before the adaptive thread dispatch of recon_env.sim.threads). Collection and update
     alternate, so they never compete for cores. torch's count is set last: numba's OpenMP
     layer shares it (measured: a numba thread change left torch on 2 threads, and a 64x64 pass
     took 25 ms instead of 5).
     """
     import torch
 
-    from recon_env import threads
+    from recon_env.sim import threads
 
     if tc.numba_threads is not None:
         threads.set_num_threads(min(tc.numba_threads, threads.numba.config.NUMBA_NUM_THREADS))

@@ -16,7 +16,7 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-from training.config import read_json
+from training.sb3_config import read_json
 
 # ---------------------------------------------------------------------- shipping
 PRETRAINED = Path(__file__).resolve().parents[1] / "baselines" / "pretrained"
@@ -37,11 +37,11 @@ SHIP_COLUMNS = {
 
 def check_name(name: Any) -> str:
     """``name`` if the benchmark resolves it as a shipped policy (``--policies NAME``:
-    :data:`recon_env.policy_file.NAME_PATTERN`, not a built-in policy nor a reserved
+    :data:`recon_env.policies.policy_file.NAME_PATTERN`, not a built-in policy nor a reserved
     word, at most :data:`MAX_NAME` characters); ValueError naming ``--name`` otherwise."""
-    from recon_env.benchmark.policies import BUILTIN_POLICIES, SHIELD
-    from recon_env.policy_file import NAME_PATTERN
-    from recon_env.policy_file import PRETRAINED as DEFAULT
+    from recon_env.eval.benchmark.policy_specs import BUILTIN_POLICIES, SHIELD
+    from recon_env.policies.policy_file import NAME_PATTERN
+    from recon_env.policies.policy_file import PRETRAINED as DEFAULT
 
     if not isinstance(name, str) or not NAME_PATTERN.fullmatch(name):
         raise ValueError(
@@ -128,8 +128,8 @@ def ship(
     written beside the target (``root/.NAME.*.tmp``) and renamed into place, the folder it
     replaces kept until then: a failure leaves ``root`` as it was. ValueError naming the file
     or the option."""
-    from recon_env.metrics import json_safe
-    from recon_env.policy_file import POLICY_JSON, WEIGHTS, load_policy, read_policy_json
+    from recon_env.eval.metrics import json_safe
+    from recon_env.policies.policy_file import POLICY_JSON, WEIGHTS, load_policy, read_policy_json
     from training.evaluate import GROUP_METRICS
     from training.marl_config import MarlConfig
 

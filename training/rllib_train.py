@@ -6,13 +6,13 @@
     python -m training.rllib_train --resume runs/rllib_both/checkpoints/final --iterations 40
 
 Agents are mapped to policies by name (``ugv_3`` -> ``ugv``); each group's agents share one
-RLModule. The environment is :class:`recon_env.rllib.ReconMultiAgentEnv` (the PettingZoo
+RLModule. The environment is :class:`recon_env.envs.rllib.ReconMultiAgentEnv` (the PettingZoo
 ParallelEnv with [-1, 1] actions) registered with Ray's registry. Without ``--address`` (and
 without ``RAY_ADDRESS``) a local Ray instance starts on this machine.
 
 Written to ``--out``: ``config.json``, ``versions.json``, ``progress.jsonl`` (one line per
 iteration: sampled steps, per-group episode returns, wall time, and every ``--eval-every``
-iterations the ``recon_env.metrics`` of the learned policies on held-out seeds, beside the
+iterations the ``recon_env.eval.metrics`` of the learned policies on held-out seeds, beside the
 analytic controllers' on the same seeds), and checkpoints in ``checkpoints/``.
 """
 
@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from recon_env.versions import versions as _versions
+from recon_env.policies.versions import versions as _versions
 
 EVAL_KEYS = (
     "ugv_convergence_step",
@@ -85,7 +85,7 @@ def build_algo_config(cfg: RLlibTrainConfig) -> Any:
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from recon_env.rllib import policy_mapping_fn, register
+    from recon_env.envs.rllib import policy_mapping_fn, register
 
     name = register()
     module = RLModuleSpec(model_config={"fcnet_hiddens": list(cfg.hidden)})
@@ -110,12 +110,12 @@ def build_algo_config(cfg: RLlibTrainConfig) -> Any:
 
 
 def evaluate(algo: Any, cfg: RLlibTrainConfig) -> dict[str, Any]:
-    """``recon_env.metrics`` of the learned policies (both groups) and of the analytic
+    """``recon_env.eval.metrics`` of the learned policies (both groups) and of the analytic
     controllers on the held-out seeds (means over seeds)."""
     from recon_env import ReconConfig
-    from recon_env.metrics import summarize
-    from recon_env.rllib import RLlibModulePolicy
-    from recon_env.rollout import run_policies
+    from recon_env.envs.rllib import RLlibModulePolicy
+    from recon_env.eval.metrics import summarize
+    from recon_env.eval.rollout import run_policies
 
     rc = ReconConfig.paper(episode_steps=cfg.eval_steps or cfg.episode_steps)
     learned = {g: RLlibModulePolicy(algo.get_module(g)) for g in ("ugv", "uav")}
@@ -132,7 +132,7 @@ def evaluate(algo: Any, cfg: RLlibTrainConfig) -> dict[str, Any]:
 
 
 def versions() -> dict[str, str]:
-    """:func:`recon_env.versions.versions` of what an RLlib run depends on."""
+    """:func:`recon_env.policies.versions.versions` of what an RLlib run depends on."""
     return _versions("torch", "ray")
 
 
@@ -166,7 +166,7 @@ def train(cfg: RLlibTrainConfig) -> dict[str, Any]:
             ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, log_to_driver=False)
         started = True
     try:
-        from recon_env.rllib import register
+        from recon_env.envs.rllib import register
 
         register()
         if cfg.resume:

@@ -5,17 +5,17 @@
         [--resume runs/NAME/checkpoints/model_X_steps.zip] [--set field=value ...] \
         [--export baselines/pretrained/uav-ppo]
 
-Precedence: :class:`training.config.TrainConfig` defaults < ``--config`` JSON < the flags.
+Precedence: :class:`training.sb3_config.TrainConfig` defaults < ``--config`` JSON < the flags.
 ``--out`` (default ``runs/{group}_{algo}_seed{seed}``) receives:
 
-- ``policy.json`` + ``weights.safetensors``: the final policy (:mod:`recon_env.policy_file`;
-  the run folder is a policy folder, loaded by ``recon_env.policy_file.load_policy``, the
+- ``policy.json`` + ``weights.safetensors``: the final policy (:mod:`recon_env.policies.policy_file`;
+  the run folder is a policy folder, loaded by ``recon_env.policies.policy_file.load_policy``, the
   benchmark and ``baselines.learned.LearnedPolicy.load`` without running code);
 - ``model.zip`` (SB3's archive, for resuming training), ``vecnormalize.json`` (the
   observation/reward statistics), ``config.json`` and ``versions.json``, ``train_info.json``
   (wall time, timesteps);
 - ``tb/``: TensorBoard logs (``tensorboard --logdir runs``), with ``eval_learned/*`` and
-  ``eval_analytic/*``: the :func:`recon_env.metrics.summarize` metrics of the learned policy
+  ``eval_analytic/*``: the :func:`recon_env.eval.metrics.summarize` metrics of the learned policy
   and of the analytic controller on the same held-out seeds;
 - ``evaluations.csv`` and ``evaluations.jsonl``: those evaluations per seed;
 - ``checkpoints/model_{T}_steps.zip`` (+ ``model_vecnormalize_{T}_steps.json``).
@@ -40,13 +40,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from recon_env.sb3_run import (
+from recon_env.policies.sb3_run import (
     read_vecnormalize_json,
     read_vecnormalize_pickle,
     restore_vecnormalize,
     vecnormalize_to_json,
 )
-from training.config import TrainConfig, algo_class, apply_set, load_model, run_fields
+from training.sb3_config import TrainConfig, algo_class, apply_set, load_model, run_fields
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
 from training.export import (
     EXPORT_SEEDS,
@@ -60,11 +60,11 @@ from training.export import (
 
 # ---------------------------------------------------------------------- environment
 def make_env(tc: TrainConfig, seed: int | None = None) -> Any:
-    """The training VecEnv: :class:`recon_env.sb3.ReconVecEnv` (n_envs environments, one slot
+    """The training VecEnv: :class:`recon_env.envs.sb3.ReconVecEnv` (n_envs environments, one slot
     per agent of ``tc.group``) under ``VecMonitor`` and, if enabled, ``VecNormalize``."""
     from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
-    from recon_env.sb3 import make_vec_env
+    from recon_env.envs.sb3 import make_vec_env
 
     venv = make_vec_env(
         tc.group,

@@ -3,12 +3,12 @@
 Directives (usable from MyST as ```{name} ...```):
 
 - ``recon-equations``: the table label -> title -> kernel -> wrapper -> tests, from
-  :data:`recon_env.equations.EQUATIONS`; every function is a cross-reference to its API page
+  :data:`recon_env.sim.equation_table.EQUATIONS`; every function is a cross-reference to its API page
   and every test a link to its source on the page holding ``recon-equation-tests`` (a
   reference that does not resolve fails the build, so the table cannot drift from the code).
 - ``recon-equation-tests``: the source of every test the table cites, one anchor per test.
 - ``recon-obs-layout ugv|uav``: the observation layout of a group, from
-  :data:`recon_env.observations.UGV_FIELDS` / ``UAV_FIELDS`` and the layout functions.
+  :data:`recon_env.task.observations.UGV_FIELDS` / ``UAV_FIELDS`` and the layout functions.
 - ``recon-run SCRIPT``: runs a script with the project's Python during the build (working
   directory ``_generated/run/<name>``), shows its source and output and the figures it
   wrote; a non-zero exit or a timeout fails the build.
@@ -92,7 +92,7 @@ def py_xref(target: str, short: bool = False) -> addnodes.pending_xref:
     )
     text = target
     if short:
-        text = target.removeprefix("recon_env.kernels.equations.").removeprefix("recon_env.")
+        text = target.removeprefix("recon_env.sim.kernels.equations.").removeprefix("recon_env.")
     node += nodes.literal(text, text, classes=["xref", "py", "py-obj"])
     return node
 
@@ -162,11 +162,11 @@ class EqRow:
 def equation_rows() -> tuple[list[EqRow], str]:
     """The rows of the equation table and where they came from."""
     try:
-        eq = importlib.import_module("recon_env.equations")
+        eq = importlib.import_module("recon_env.sim.equation_table")
     except ImportError:
         return _scanned_rows(), "scan"
     rows = [EqRow(e.label, e.title, e.kernel, e.wrapper, e.tests) for e in eq.EQUATIONS]
-    return rows, "recon_env.equations.EQUATIONS"
+    return rows, "recon_env.sim.equation_table.EQUATIONS"
 
 
 LABEL = re.compile(r"\b([MF])(\d{1,2})(?:-[MF]?(\d{1,2}))?\b")
@@ -184,7 +184,7 @@ def _labels(text: str) -> list[str]:
 
 
 def _scanned_rows() -> list[EqRow]:
-    """Fallback without recon_env.equations: for each label, the first function (kernels
+    """Fallback without recon_env.sim.equation_table: for each label, the first function (kernels
     first) whose docstring cites it, and the tests whose name or docstring cites it."""
     import inspect
     import pkgutil
@@ -252,14 +252,14 @@ class EquationTable(SphinxDirective):
             out.insert(
                 0,
                 nodes.paragraph(
-                    text="(recon_env.equations is not in this tree: the table below is a scan "
+                    text="(recon_env.sim.equation_table is not in this tree: the table below is a scan "
                     "of the docstrings and test names that cite each label.)"
                 ),
             )
         self.env.note_dependency(str(ROOT / "recon_env" / "equations.py"))
         out.append(
             nodes.paragraph(
-                text="Kernels without a module are in recon_env.kernels.equations; the other "
+                text="Kernels without a module are in recon_env.sim.kernels.equations; the other "
                 "paths are relative to recon_env (baselines.* is the baselines package)."
             )
         )
@@ -295,13 +295,14 @@ class EquationTests(SphinxDirective):
 
 
 class ObservationLayout(SphinxDirective):
-    """``recon-obs-layout ugv|uav``: fields, widths and slices from recon_env.observations."""
+    """``recon-obs-layout ugv|uav``: fields, widths and slices from recon_env.task.observations."""
 
     required_arguments = 1
     option_spec: ClassVar[dict] = {"graphs": directives.unchanged}
 
     def run(self) -> list[nodes.Node]:
-        from recon_env import ReconConfig, observations
+        from recon_env import ReconConfig
+        from recon_env.task import observations
 
         group = self.arguments[0]
         if group not in ("ugv", "uav"):
@@ -394,7 +395,7 @@ class Registry(SphinxDirective):
             env.close()
         head = ["id", "API, agents", "entry point", "observation", "action space"]
         note = nodes.paragraph(
-            text="Observation boxes have finite per-field bounds (recon_env.observations.bounds)."
+            text="Observation boxes have finite per-field bounds (recon_env.task.observations.bounds)."
         )
         return [_table(head, rows, [14, 14, 18, 12, 22]), note]
 
@@ -403,7 +404,7 @@ class InfoKeys(SphinxDirective):
     """``recon-info-keys``: the per-agent info keys of the Gymnasium views and the VecEnv."""
 
     def run(self) -> list[nodes.Node]:
-        from recon_env.gym_envs import INFO_KEYS
+        from recon_env.envs.gym_envs import INFO_KEYS
 
         rows = [
             [group, nodes.literal(text=key), nodes.literal(text=metric)]

@@ -9,7 +9,7 @@ Inputs are the ``results.json`` files of ``recon-env benchmark`` runs (one per g
 the summary and the table columns of the episodes; rerun on those to regenerate the page). For
 each it writes a Markdown table into
 ``OUT/learned.md``: one row per (scenario, policy), one column per metric of the group, each
-cell the mean over the seeds with its 95 % Student-t half width (``recon_env.benchmark.stats``,
+cell the mean over the seeds with its 95 % Student-t half width (``recon_env.eval.benchmark.stats``,
 as in ``results.json``), the best mean of each scenario and metric in bold (the metric's
 direction from ``results.json``; ties all bold). With ``--figure-policies`` it flies those
 policy specs on ``--figure-scenario`` (the UAV group; the UGVs on their controllers) over
@@ -136,15 +136,15 @@ def radius_error_curves(
     specs: list[str], scenario: str, seeds: list[int]
 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """(time [s], {spec: (K,) mean over seeds and UAVs of |radius error| [m]})."""
-    from recon_env.benchmark.policies import (
+    from recon_env.eval.benchmark.policy_specs import (
         ActorPolicy,
         episode_observation,
         probe_observations,
         resolve_policy,
     )
-    from recon_env.benchmark.scenarios import SCENARIOS
-    from recon_env.metrics import uav_radius_error
-    from recon_env.rollout import run_policies
+    from recon_env.eval.benchmark.scenarios import SCENARIOS
+    from recon_env.eval.metrics import uav_radius_error
+    from recon_env.eval.rollout import run_policies
 
     cfg = SCENARIOS[scenario].config()
     curves = {}

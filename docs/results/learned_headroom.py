@@ -15,11 +15,11 @@ import statistics
 
 import numpy as np
 
-from recon_env.config import ReconConfig
-from recon_env.metrics import summarize
-from recon_env.observations import ugv_layout
-from recon_env.policy_file import reference_action
-from recon_env.rollout import run_policies
+from recon_env.eval.metrics import summarize
+from recon_env.eval.rollout import run_policies
+from recon_env.policies.policy_file import reference_action
+from recon_env.sim.config import ReconConfig
+from recon_env.task.observations import ugv_layout
 
 SEEDS = list(range(1000, 1020))
 

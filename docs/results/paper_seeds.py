@@ -2,7 +2,8 @@
 
 import numpy as np
 
-from recon_env import ReconConfig, metrics, simulate_batch
+from recon_env import ReconConfig, simulate_batch
+from recon_env.eval import metrics
 
 COLUMNS = {
     "ugv_velocity_spread_peak": ("spread peak [m/s]", ".3f"),

@@ -3,8 +3,9 @@
 import json
 from pathlib import Path
 
-from recon_env import ReconConfig, metrics, simulate
-from recon_env.benchmark import SCENARIOS, run_benchmark
+from recon_env import ReconConfig, simulate
+from recon_env.eval import metrics
+from recon_env.eval.benchmark import SCENARIOS, run_benchmark
 
 # One episode with 30 % packet loss and a UGV that fails at step 300, against the fault-free one.
 base = ReconConfig.paper(episode_steps=600)

@@ -5,7 +5,7 @@ from gymnasium import spaces
 
 import recon_env
 from baselines import UAVReferencePolicy
-from recon_env import hooks
+from recon_env.task import hooks
 
 
 class RadiusObservation:

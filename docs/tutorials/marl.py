@@ -6,7 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from recon_env.policy_file import load_policy
+from recon_env.policies.policy_file import load_policy
 
 config = {
     "algo": "mappo",

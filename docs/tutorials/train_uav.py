@@ -6,10 +6,11 @@ from pathlib import Path
 import numpy as np
 
 from baselines.learned import LearnedPolicy
-from recon_env import ReconConfig, metrics
-from recon_env.rollout import run_policies
+from recon_env import ReconConfig
+from recon_env.eval import metrics
+from recon_env.eval.rollout import run_policies
 from training import train as train_mod
-from training.config import TrainConfig
+from training.sb3_config import TrainConfig
 
 tc = TrainConfig(
     group="uav",

@@ -1,0 +1,513 @@
+"""The PettingZoo environments: :class:`ReconParallelEnv` and its AEC form :func:`env`."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable, Mapping
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import ReconCore
+from recon_env.task.hooks import GROUPS, World
+from recon_env.task.infos import agent_infos_by_name
+from recon_env.task.observations import bounds
+from recon_env.task.team import (
+    ACTION_DIM,
+    REAL_KINDS,
+    BatchedTeam,
+    TaskOptions,
+    UnknownAgentError,
+    check_real,
+    reset_single,
+    split_task_keywords,
+)
+
+ENV_ID = "recon_env/Recon-v1"  # the newest version: parallel_env() and env() build it
+ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the version history)
+#: ``metadata["name"]`` of each registered id: PettingZoo's style (``pistonball_v6``), no
+#: slash, so that a script saving under the name writes one file, not a folder.
+ENV_NAMES = {ENV_ID: "recon_v1", ENV_ID_V0: "recon_v0"}
+TRAIL = 30  # steps of UAV path kept for rendering
+
+
+def state_space(cfg: ReconConfig) -> spaces.Box:
+    """Box of :meth:`ReconParallelEnv.state` (float32, finite bounds of :func:`bounds`)."""
+    N, M, b = cfg.n_ugv, cfg.n_uav, bounds(cfg)
+    high = np.concatenate(
+        [
+            np.full(2 * N, b.pos),  # ugv_pos [m]
+            np.full(2 * N, b.vel),  # ugv_vel [m/s]
+            np.full(2 * N, b.pos),  # ugv_cen [m]
+            np.full(2 * M, b.pos),  # uav_pos [m]
+            np.ones(2 * M),  # uav cos, sin
+            np.full(2, b.pos),  # c_hat [m]
+            np.ones(1),  # k / K
+        ]
+    )
+    low = -high
+    low[-1] = 0.0
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+
+
+def reset_options(options: Any, what: str) -> dict[str, Any]:
+    """The ``options`` of a single-environment ``reset`` as a dict: None (no options) or a
+    mapping; ``initial_state``, if given, a mapping of arrays (checked by the core). Anything
+    else raises ``TypeError`` naming ``options``; unknown keys are ignored with a warning
+    (Gymnasium's convention: ignored, but not silently)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"{what}: options must be None or a dict such as {{'initial_state': {{...}}}}, "
+            f"got {type(options).__name__} {_short(options)}"
+        )
+    state = options.get("initial_state")
+    if state is not None and not isinstance(state, Mapping):
+        raise TypeError(
+            f"{what}: options['initial_state'] must be a dict of arrays (ugv_pos, ugv_vel, "
+            f"uav_pos, uav_heading), got {type(state).__name__} {_short(state)}"
+        )
+    unknown = [k for k in options if k != "initial_state"]
+    if unknown:
+        gymnasium.logger.warn(
+            f"{what}: options: ignoring unknown keys {', '.join(sorted(map(repr, unknown)))}"
+        )
+    return dict(options)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (an error message names, not dumps)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+class ReconParallelEnv(ParallelEnv):
+    """UGV flock and UAV orbiters over a TDMA radio (docs/model.md), as a PettingZoo ParallelEnv.
+
+    ## Description
+    N ground vehicles (UGVs) reach velocity consensus and keep their distances with potential
+    forces, using only TDMA-delayed tables of their neighbours' states; M aerial vehicles
+    (UAVs) fly at constant speed V and must circle the UGVs' centroid, as they estimate it
+    from the same broadcasts, at radii d_m, without colliding. One step is T seconds (1 ms on
+    the paper preset); the order of a step is docs/model.md, one step: broadcast, observe and act,
+    advance.
+
+    ## Agents
+    ``ugv_0 .. ugv_{N-1}`` and ``uav_0 .. uav_{M-1}`` of the groups named in ``learners``.
+    A group that is not a learner is flown inside the environment by its reference controller
+    (the paper's analytic controller, acting from the same on-board observation), exactly as in
+    :func:`recon_env.simulate`. With ``learners=()`` there are no agents and ``step({})``
+    replays the reference team.
+
+    ## Action space
+    - UGV: ``Box(-1, 1, (2,), float32)``, acceleration (x, y) scaled to +-alpha_max [m/s^2].
+    - UAV: ``Box(-1, 1, (1,), float32)``, turn rate scaled to +-omega_max [rad/s].
+    With ``normalize_actions=False`` (the default of ``recon_env/Recon-v0``) the boxes are
+    physical: ``Box(-alpha_max, alpha_max, (2,))`` in m/s^2 and ``Box(-omega_max, omega_max,
+    (1,))`` in rad/s. Finite actions outside the box are clipped
+    (``infos[agent]["action_clipped"]``). An action must be real numbers: a float, integer or
+    bool dtype (bool as 0 or 1, as Gymnasium's ``Box.contains`` takes it); NaN or inf,
+    another dtype (complex numbers, strings, dates, objects), a wrong shape or a missing
+    agent raise ``ValueError`` naming the agent, and the state is left unchanged.
+    A name that is not one of ``possible_agents`` raises :class:`recon_env.UnknownAgentError`
+    (a ``KeyError`` and a ``ValueError``). Actions for agents that terminated earlier in the
+    episode (a failed UGV, a lost UAV) are accepted and ignored, as PettingZoo's
+    ``aec_to_parallel`` sends them.
+
+    ## Observation space
+    By default each agent's on-board data, egocentric (translated to the agent, world axes),
+    float32, with finite bounds; the layout is in :mod:`recon_env.task.observations` and by name in
+    :meth:`observation_layout`. UGV (9 + 8 S values): own velocity [m/s], own centroid
+    estimate [m], own table entry [m, m/s, steps], and S neighbour slots (the UGV's neighbours
+    in increasing index; S = N - 1 on the complete graph and for ``graph="knearest"``, the
+    largest degree otherwise, e.g. 2 on a ring), each with the delayed table entry: position
+    [m], velocity [m/s], centroid estimate [m], age [steps], neighbour mask. UAV
+    (9 + 5 (M-1)): p - c_hat now and one step ago [m], heading cos/sin, the c_hat increment
+    [m], its orbit radius [m], and per other UAV its relative position [m], velocity [m/s] and
+    a mask (1 within R_c; slots beyond R_c are zero). ``observation_fn`` replaces it.
+
+    ## Rewards
+    ``reward_fn`` (default ``"default"``: :class:`recon_env.task.hooks.TeamReward`, i.e.
+    ``uav_orbit`` for UAVs and ``ugv_flock`` for UGVs); see :mod:`recon_env.task.hooks`.
+
+    ## Episode end
+    Truncation for every agent after ``episode_steps`` steps (3000 on the paper preset).
+    A UGV that fails (``ugv_failure``) or a UAV that is lost (``uav_lost``) terminates at
+    that step and leaves ``agents``; the others keep running (docs/faults.md).
+    With ``terminate_on_collision=True`` every agent terminates when two UGVs come closer than
+    ``ugv_collision_radius`` or two UAVs closer than ``uav_collision_radius``.
+
+    ## Arguments
+    config: a :class:`ReconConfig` (default: the paper preset).
+    learners: groups acting through the API, any of ``("ugv", "uav")``.
+    options: a :class:`recon_env.task.team.TaskOptions` (default ``TaskOptions()``).
+    render_mode: None, ``"rgb_array"`` (:meth:`render` returns the frame) or ``"human"``
+        (a matplotlib window, drawn by :meth:`step` itself; a warning when there is no
+        display to show it on). Only what changes is redrawn (:mod:`recon_env.eval.render`).
+    render_every: with ``"human"``, draw every ``render_every``-th step (and the last of the
+        episode); the default 1 draws every step. An int >= 1.
+    max_cycles: alias of ``episode_steps`` (what ``pettingzoo.make`` passes).
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``: hooks or
+        registered names of :mod:`recon_env.task.hooks`; ``normalize_actions`` (default True);
+        ``terminate_on_collision``, ``ugv_collision_radius`` [m], ``uav_collision_radius``
+        [m]: see above; ``observation_dtype``: ``numpy.float32`` (default) or
+        ``numpy.float64``), applied over ``options``, and :class:`ReconConfig` fields,
+        applied over ``config``. Any other name raises ``TypeError`` listing the valid ones.
+
+    ## Info
+    :data:`recon_env.task.infos.INFO_KEYS`, built by :func:`recon_env.task.infos.agent_infos` as in the
+    Gymnasium views and the SB3 VecEnv. UGV: ``action_clipped``, ``ages`` (of its
+    neighbour-slot table entries, steps), ``min_distance`` [m], ``velocity_error`` [m/s] (to
+    the team mean). UAV: ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13
+    non-empty), ``min_separation`` [m], ``omega`` applied [rad/s]. Every agent: ``step``.
+
+    ## Version history
+    v1 (``recon_env/Recon-v1``; ``parallel_env()``, ``env()`` and ``ReconParallelEnv(...)``
+    itself): ``normalize_actions`` defaults to True, i.e. [-1, 1] action boxes, the default of
+    the Gymnasium views and the SB3 VecEnv. Everything else is v0's.
+    v0 (``recon_env/Recon-v0``, still registered; ``parallel_env_v0()``, ``env_v0()``):
+    physical action boxes by default (+-alpha_max m/s^2, +-omega_max rad/s; ``1e4`` and
+    ``300`` on the paper preset). Before the first tagged release, the UGV
+    observation on graphs other than the complete one changed from N - 1 slots (every other
+    UGV, zero for non-neighbours) to S neighbour slots; on the complete graph (the paper
+    preset) it is unchanged.
+    Metadata (both versions, the dynamics unchanged): ``metadata["name"]`` is PettingZoo's
+    style without a slash, ``"recon_v1"`` (``"recon_v0"``), so that a script saving under
+    the name writes a file, not a folder; it was the registered id ``"recon_env/Recon-v1"``
+    (``"recon_env/Recon-v0"``), which ``metadata["id"]`` keeps (:data:`ENV_NAMES`).
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": ENV_NAMES[ENV_ID],
+        "id": ENV_ID,  # the registered id, which metadata["name"] was (see the version history)
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 25,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        config: ReconConfig | None = None,
+        *,
+        learners: Iterable[str] = GROUPS,
+        options: TaskOptions | None = None,
+        render_mode: str | None = None,
+        render_every: int = 1,
+        max_cycles: int | None = None,
+        **fields: Any,
+    ) -> None:
+        if max_cycles is not None:
+            fields["episode_steps"] = max_cycles
+        own = ("config", "learners", "options", "render_mode", "render_every", "max_cycles")
+        self.config, self.options = split_task_keywords(
+            "ReconParallelEnv", config, fields, options, own
+        )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode: {render_mode!r} is not one of {self.metadata['render_modes']}"
+            )
+        if (
+            isinstance(render_every, bool)
+            or not isinstance(render_every, int | np.integer)
+            or render_every < 1
+        ):
+            raise ValueError(f"render_every: must be an int >= 1 (steps), got {render_every!r}")
+        self.render_mode = render_mode
+        self.render_every = int(render_every)
+        self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
+        team, cfg = self._team, self.config
+        self.learners = team.learners
+        self.normalize_actions = team.normalize_actions
+        self.observation_dtype = team.observation_dtype
+        self.observation_fn, self.reward_fn = team.observation_fn, team.reward_fn
+        self._names = team.names
+        self.possible_agents = [a for g in self.learners for a in self._names[g]]
+        self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
+        self._possible = frozenset(self.possible_agents)
+        # one Box object per agent (each samples from its own generator)
+        self._obs_spaces: dict[str, spaces.Box] = {}
+        self._act_spaces: dict[str, spaces.Box] = {}
+        for a in self.possible_agents:
+            g = self._agent_index[a][0]
+            self._obs_spaces[a] = team.observation_space(g)
+            self._act_spaces[a] = team.action_space(g)
+        self.state_space = state_space(cfg)
+        self._rng: np.random.Generator | None = None
+        self._renderer: Any = None
+        self.agents: list[str] = []
+        self._live: frozenset[str] = frozenset()
+        self._all_live = False
+        self._done = True
+        self._faults = cfg.has_faults
+        # per learner group: its agents and the shape of their actions stacked
+        self._gather = tuple(
+            (g, self._names[g], (len(self._names[g]), ACTION_DIM[g])) for g in self.learners
+        )
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The agent's observation Box; an unknown name raises :class:`UnknownAgentError`."""
+        try:
+            return self._obs_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown(agent) from None
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The agent's action Box; an unknown name raises :class:`UnknownAgentError`."""
+        try:
+            return self._act_spaces[agent]
+        except (KeyError, TypeError):
+            raise self._unknown(agent) from None
+
+    def observation_layout(self, agent: str) -> dict[str, slice]:
+        """Name -> slice of the agent's observation vector."""
+        group = self._group_of(agent)
+        layout = getattr(self.observation_fn, "layout", None)
+        if layout is None:
+            raise NotImplementedError(
+                f"observation_fn {type(self.observation_fn).__name__} declares no layout"
+            )
+        return layout(group, self.config)
+
+    def _group_of(self, agent: str) -> str:
+        if not isinstance(agent, str) or agent not in self._obs_spaces:
+            raise self._unknown(agent)
+        return self._agent_index[agent][0]
+
+    def _unknown(self, agent: object) -> UnknownAgentError:
+        """The error for a name that is not one of ``possible_agents``."""
+        note = ""
+        if isinstance(agent, str) and agent in self._agent_index:
+            note = f" (its group {self._agent_index[agent][0]!r} is not a learner here)"
+        return UnknownAgentError(agent, self.possible_agents, note)
+
+    @property
+    def k(self) -> int:
+        """Current step k."""
+        return int(self.core.k[0]) if self.core._ready else 0
+
+    @property
+    def core(self) -> ReconCore:
+        """The simulator core (B = 1) holding the state; read it, do not write it."""
+        return self._team.core
+
+    @property
+    def world(self) -> World:
+        """The read-only world view of the current step (what the hooks see)."""
+        return self._team.world
+
+    # ------------------------------------------------------------------ episode
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """Start an episode. ``options={"initial_state": {...}}`` as in :func:`simulate`.
+
+        With ``seed`` the initial draw is ``numpy.random.default_rng(seed)``'s, the same as
+        ``simulate(seed=seed)``; without it the environment's own generator continues.
+        """
+        options = reset_options(options, "ReconParallelEnv.reset")
+        self._rng = reset_single(self._team, self._rng, seed, options)
+        self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
+        self._set_agents(list(self.possible_agents))
+        self._done = False
+        return self._agent_obs(), self._infos()
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if self._done:
+            raise RuntimeError("the episode is over (or not started): call reset()")
+        team = self._team
+        # validates everything before any change: the agents, dtypes and shapes here, the
+        # finite check in the team
+        team.step_checked(self._actions(actions))
+        rewards = self._rewards()
+        collided = team.terminate_on_collision and bool(team.terminated()[0])
+        truncated = team.truncated_at(0)
+        obs, infos = self._agent_obs(), self._infos()
+        if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
+            alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
+            terminations = {
+                a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
+                for a in self.agents
+            }
+            truncations = {a: truncated and not terminations[a] for a in self.agents}
+        else:
+            terminations = dict.fromkeys(self.agents, collided)
+            truncations = dict.fromkeys(self.agents, truncated and not collided)
+        if collided or truncated:
+            self._done = True
+            self._set_agents([])
+        elif self._faults:
+            self._set_agents([a for a in self.agents if not terminations[a]])
+        if self.render_mode is not None:
+            self._trail.append(self.core.uav_pos[0].copy())
+            if self.render_mode == "human" and (self._done or self.k % self.render_every == 0):
+                self.render()
+        return obs, rewards, terminations, truncations, infos
+
+    def _set_agents(self, agents: list[str]) -> None:
+        self.agents = agents
+        self._live = frozenset(agents)
+        self._all_live = len(agents) == len(self.possible_agents)
+
+    # ------------------------------------------------------------------ internals
+    def _actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """Group arrays (1, n, dim) of a real dtype from the agents' actions, the dtypes and
+        shapes checked (what :meth:`BatchedTeam.check_actions` returns; the team checks that
+        they are finite); names the agent on any error."""
+        if type(actions) is not dict and not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        if self._all_live and actions.keys() == self._live:
+            out = {}
+            for g, names, shape in self._gather:  # every agent acts: one array per group
+                try:
+                    group = np.array(list(map(actions.__getitem__, names)))
+                except (TypeError, ValueError):
+                    break
+                if group.dtype.kind not in REAL_KINDS or group.shape != shape:
+                    break  # the checked path below names the agent
+                out[g] = group[None]
+            else:
+                return out
+        return self._actions_checked(actions)
+
+    def _actions_checked(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        for a in actions:
+            if a not in self._possible:
+                raise self._unknown(a)
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing action for agent {missing[0]!r} (missing: {missing})")
+        out = {}
+        for g in self.learners:
+            shape = (ACTION_DIM[g],)
+            group = np.empty((1, len(self._names[g]), shape[0]))
+            for i, a in enumerate(self._names[g]):
+                if a not in self._live:  # terminated in this episode: no action, or ignored
+                    group[0, i] = 0.0
+                    continue
+                try:
+                    act = np.asarray(actions[a])
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"action of agent {a!r} is not numeric: {exc}") from None
+                check_real(act, f"action of agent {a!r}")
+                if act.shape != shape:
+                    raise ValueError(
+                        f"action of agent {a!r} has shape {act.shape}, expected {shape}"
+                    )
+                group[0, i] = act
+            out[g] = group
+        return out
+
+    def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
+        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row,
+        as a Python scalar with ``scalars`` (one list of the learner groups' rows zipped with
+        ``possible_agents``, in the same order: every step, twice)."""
+        values: list[Any] = []
+        for g in self.learners:
+            values.extend(per_group[g][0].tolist() if scalars else per_group[g][0])
+        return self._for_live(dict(zip(self.possible_agents, values, strict=True)))
+
+    def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
+        """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
+        if len(out) == len(self.agents):
+            return out
+        return {a: out[a] for a in self.agents}
+
+    def _agent_obs(self) -> dict[str, np.ndarray]:
+        if not self.agents:
+            return {}
+        return self._by_agent(self._team.api_observations(), scalars=False)
+
+    def _rewards(self) -> dict[str, float]:
+        if not self.agents:
+            return {}
+        return self._by_agent(self._team.rewards(), scalars=True)
+
+    def _infos(self) -> dict[str, dict]:
+        if not self.agents:
+            return {}
+        team = self._team
+        return self._for_live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
+
+    # ------------------------------------------------------------------ global state
+    def state(self) -> np.ndarray:
+        """Global state for centralized critics, float32 in ``state_space``: UGV positions,
+        velocities, centroid estimates (N x 2 each), UAV positions (M x 2), UAV cos/sin
+        headings (M x 2), c_hat (2), k / episode_steps."""
+        if not self.core._ready:
+            raise RuntimeError("call reset() before state()")
+        c = self.core
+        th = c.uav_heading[0]
+        s = np.concatenate(
+            [
+                c.ugv_pos[0].ravel(),
+                c.ugv_vel[0].ravel(),
+                c.ugv_cen[0].ravel(),
+                c.uav_pos[0].ravel(),
+                np.stack((np.cos(th), np.sin(th)), axis=-1).ravel(),
+                c.chat[0],
+                [self.k / self.config.episode_steps],
+            ]
+        )
+        return np.clip(s, self.state_space.low, self.state_space.high).astype(np.float32)
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode; returning None")
+            return None
+        if not self.core._ready:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from recon_env.eval.render import Renderer
+
+            self._renderer = Renderer(self.config, human=self.render_mode == "human")
+        return self._renderer.draw(
+            self.core,
+            self._team.world.uav_avoiding[0],
+            list(self._trail),
+            frame=self.render_mode == "rgb_array",
+        )
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_renderer"] = None  # figures are not part of the simulation
+        return state
+
+
+def parallel_env(**kwargs: Any) -> ReconParallelEnv:
+    """``recon_env/Recon-v1``: ``ReconParallelEnv(**kwargs)`` (PettingZoo's module-level
+    constructor; the newest version)."""
+    return ReconParallelEnv(**kwargs)
+
+
+def env(**kwargs: Any):
+    """The AEC form of ``recon_env/Recon-v1``: PettingZoo's parallel-to-AEC conversion with
+    its order enforcing."""
+    return parallel_to_aec(ReconParallelEnv(**kwargs))
+
+
+def parallel_env_v0(**kwargs: Any) -> ReconParallelEnv:
+    """``recon_env/Recon-v0``: v1 with physical action boxes by default
+    (``normalize_actions=False`` unless given, or unless an ``options`` object decides)."""
+    if "options" not in kwargs:
+        kwargs.setdefault("normalize_actions", False)
+    par = ReconParallelEnv(**kwargs)
+    par.metadata = {**par.metadata, "name": ENV_NAMES[ENV_ID_V0], "id": ENV_ID_V0}
+    return par
+
+
+def env_v0(**kwargs: Any):
+    """The AEC form of ``recon_env/Recon-v0``."""
+    return parallel_to_aec(parallel_env_v0(**kwargs))

@@ -1,0 +1,482 @@
+"""A native batched TorchRL environment over the task layer (:class:`recon_env.task.team.BatchedTeam`).
+
+:class:`ReconTorchRLEnv` is a :class:`torchrl.envs.EnvBase` with ``batch_size=[n_envs]``, laid
+out like TorchRL's ``VmasEnv``: one nested entry per learner group, every tensor of a group
+shaped ``[n_envs, n_agents, ...]``. With N UGVs and M UAVs:
+
+==========================================  ============================  ==================
+key                                         shape                         dtype
+==========================================  ============================  ==================
+``("uav", "observation")``                  ``[n_envs, M, D_uav]``        float32
+``("uav", "action")``                       ``[n_envs, M, 1]`` in [-1, 1]  float32
+``("uav", "reward")``                       ``[n_envs, M, 1]``            float32
+``("uav", "mask")``                         ``[n_envs, M]``               bool
+``("uav", "done" | "terminated" | ...)``    ``[n_envs, M, 1]``            bool
+``("ugv", ...)``                            ``[n_envs, N, ...]``, action 2
+``"state"``                                 ``[n_envs, 6 N + 4 M + 3]``   float32
+``"done"``, ``"terminated"``, ``"truncated"``  ``[n_envs, 1]``             bool
+==========================================  ============================  ==================
+
+- **Observations** are :meth:`BatchedTeam.api_observations` (the observation hook's, made
+  finite, clipped into its Box, float32), shared with numpy through ``torch.from_numpy``.
+- **Groups**: by default one group per learning agent type (``"ugv"``, ``"uav"``, as above);
+  ``group_map=`` takes TorchRL's :class:`~torchrl.envs.utils.MarlGroupMapType` values or a
+  dict {group: [agent names]} (:func:`resolve_group_map`): ``ALL_IN_ONE_GROUP`` with one
+  learning type is VmasEnv's layout (one group ``"agents"``, ``env.action_key``).
+  :attr:`n_agents` counts the learning agents (an int, as VmasEnv's).
+- **Actions** are normalized to [-1, 1] (scaled to +-omega_max, +-alpha_max inside the team);
+  finite actions outside are clipped, NaN or inf raise ``ValueError`` naming the agent; a
+  shape other than ``[n_envs, n, dim]`` (nothing is broadcast) or a dtype that is not real
+  (complex) raise ``ValueError`` naming the group (float16 and bfloat16 are cast to float32),
+  all before anything changes. A step before the first reset raises ``RuntimeError``.
+- **state** is :meth:`ReconParallelEnv.state` for every environment
+  (:func:`recon_env.task.state.global_state`), for centralized critics.
+- **mask** is True for an agent that is still acting: False from the step at which a UGV
+  fails (``ugv_failure``) or a UAV is lost (``uav_lost``, docs/faults.md). The actions of a
+  masked agent are ignored (any value, NaN included, is accepted and replaced by 0, as the
+  ParallelEnv does for an agent that left; the array's shape and dtype are checked first),
+  its reward is 0, and its episode goes on with the others: a failure does not end the
+  episode (a TorchRL ``done`` would reset it). Trainers drop masked samples
+  (``training.marl`` does).
+- **done**: ``truncated`` after ``episode_steps`` steps, ``terminated`` on a collision with
+  ``terminate_on_collision=True``; the group entries repeat the environment's for each agent
+  (``done = terminated | truncated``; ``truncated`` is False where ``terminated``).
+- **Partial resets**: ``reset(td)`` with a ``"_reset"`` entry (``[n_envs, 1]``, or a group's
+  ``[n_envs, n, 1]``, any agent of an environment resetting it) resets those environments
+  only, as TorchRL's collectors and ``rollout(break_when_any_done=False)`` do;
+  :meth:`reset_arrays` takes ids or a boolean mask (:func:`recon_env.sim.core.check_env_ids`).
+- **Seeding**: environment b draws its initial states from ``numpy.random.default_rng(seed +
+  b)`` at its first reset and continues that generator at its later resets, so the first
+  episode of environment b is ``ReconParallelEnv.reset(seed=seed + b)``'s (the same mapping as
+  :class:`recon_env.envs.sb3.ReconVecEnv`). ``set_seed(s)`` replaces the generators for the next
+  reset; ``seed=None`` draws fresh entropy (kept in :attr:`seed`).
+
+Example::
+
+    from recon_env.envs.torchrl import ReconTorchRLEnv
+    env = ReconTorchRLEnv(n_envs=64, learners=("uav",), seed=0)  # UGVs on autopilot
+    td = env.rollout(100)  # random actions, [64, 100]
+    # VmasEnv's layout: one group "agents", env.action_key == ("agents", "action")
+    from torchrl.envs.utils import MarlGroupMapType
+    env = ReconTorchRLEnv(n_envs=64, learners="uav", group_map=MarlGroupMapType.ALL_IN_ONE_GROUP)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+from torchrl.envs.utils import MarlGroupMapType, check_marl_grouping
+
+from recon_env.sim.conditions import EnvConditions
+from recon_env.sim.config import ReconConfig
+from recon_env.sim.core import check_env_ids
+from recon_env.task.hooks import GROUPS
+from recon_env.task.seeding import resolve_seed
+from recon_env.task.state import global_state, state_limits
+from recon_env.task.team import (
+    ACTION_DIM,
+    BatchedTeam,
+    TaskOptions,
+    UnknownAgentError,
+    agent_names,
+    check_learners,
+    check_real,
+    split_task_keywords,
+)
+
+#: the root entries of the tensordicts, which no group may be named
+_ROOT_KEYS = frozenset({"state", "done", "terminated", "truncated", "_reset", "next", "_step"})
+#: torch dtypes with no numpy counterpart, cast to float32 (exactly) before the checks
+_TORCH_ONLY_FLOATS = (torch.bfloat16, torch.float16)
+
+
+def _bool_spec(*shape: int) -> Categorical:
+    return Categorical(n=2, shape=torch.Size(shape), dtype=torch.bool)
+
+
+def resolve_group_map(
+    group_map: Any, learners: Iterable[str] | str | None, config: ReconConfig
+) -> tuple[tuple[str, ...], dict[str, list[str]]]:
+    """The learner types and the TorchRL group map {group: [agent names]} of the arguments.
+
+    ``group_map``: None (one group per agent type, ``"ugv"`` and ``"uav"``: VmasEnv's default
+    grouping of names ``<type>_<i>``), :attr:`MarlGroupMapType.ALL_IN_ONE_GROUP` (one group
+    ``"agents"``; the learning agents must be of one type, their observations and actions
+    differ in size between types), :attr:`MarlGroupMapType.ONE_GROUP_PER_AGENT` (a group per
+    agent, named after it), or a dict {group: [agent names]} grouping agents of one type
+    each. ``learners`` None means both types, or with a dict the types of the agents it
+    names. Every agent of a learning type is in exactly one group (TorchRL's
+    ``check_marl_grouping``). ``ValueError`` naming ``group_map`` otherwise.
+    """
+    names = agent_names(config)
+    kind = {a: g for g, agents in names.items() for a in agents}
+    if isinstance(group_map, Mapping) and learners is None:
+        agents = [a for members in group_map.values() if isinstance(members, list | tuple)
+                  for a in members]  # fmt: skip
+        learners = tuple(g for g in GROUPS if any(kind.get(a) == g for a in agents))
+    chosen = check_learners(GROUPS if learners is None else learners)
+    learning = [a for g in chosen for a in names[g]]
+    if group_map is None:
+        return chosen, {g: list(names[g]) for g in chosen}
+    if isinstance(group_map, MarlGroupMapType):
+        if group_map is MarlGroupMapType.ALL_IN_ONE_GROUP and len(chosen) > 1:
+            raise ValueError(
+                "group_map=ALL_IN_ONE_GROUP stacks agents of one type only: the ugv and uav "
+                "observations and actions differ in size; pass learners=('uav',) or "
+                "learners=('ugv',) (the VMAS layout: one group 'agents'), or keep the default "
+                "groups 'ugv' and 'uav'"
+            )
+        return chosen, group_map.get_group_map(learning)
+    if not isinstance(group_map, Mapping):
+        raise ValueError(
+            "group_map must be None, a torchrl MarlGroupMapType or a dict {group: [agent "
+            f"names]}}, got {type(group_map).__name__}"
+        )
+    out: dict[str, list[str]] = {}
+    for group, members in group_map.items():
+        if not isinstance(group, str) or not group or group in _ROOT_KEYS:
+            raise ValueError(
+                f"group_map: group name {group!r} must be a non-empty string other than "
+                f"{sorted(_ROOT_KEYS)}"
+            )
+        if not isinstance(members, list | tuple) or not all(isinstance(a, str) for a in members):
+            raise ValueError(f"group_map[{group!r}]: a list of agent names, got {members!r}")
+        types = {kind.get(a) for a in members}
+        unknown = [a for a in members if a not in kind]
+        if unknown:
+            raise UnknownAgentError(unknown[0], list(kind), f" in group_map[{group!r}]")
+        if len(types) > 1:
+            raise ValueError(
+                f"group_map[{group!r}] mixes ugv and uav agents: a group stacks agents of one "
+                "type (their observations and actions differ in size)"
+            )
+        out[group] = list(members)
+    try:
+        check_marl_grouping(out, learning)
+    except ValueError as exc:
+        raise ValueError(
+            f"group_map: {exc} (the learning agents, learners={chosen}, must each be in "
+            "exactly one group)"
+        ) from None
+    return chosen, out
+
+
+class ReconTorchRLEnv(EnvBase):
+    """The recon team as a batched TorchRL environment (see the module doc for the layout).
+
+    Parameters
+    ----------
+    n_envs: number of environments stepped together (the batch size).
+    learners: agent types acting through the ``action`` entries, any of ``("ugv", "uav")``;
+        the others fly on their reference controllers inside the team. None: both, or with a
+        dict ``group_map`` the types of the agents it names.
+    group_map: how the learning agents are grouped in the tensordicts: None (a group per
+        type), a :class:`~torchrl.envs.utils.MarlGroupMapType`, or a dict {group: [agent
+        names]} (:func:`resolve_group_map`).
+    config: a :class:`ReconConfig` (default: the paper preset).
+    seed: base seed (environment b uses ``seed + b``); None draws one.
+    options: a :class:`recon_env.task.team.TaskOptions` (default ``TaskOptions()``), as for the
+        PettingZoo env, the Gymnasium views and the SB3 VecEnv; its ``normalize_actions``
+        must stay True and its ``observation_dtype`` float32 (what the specs declare).
+    ``**fields``: :class:`TaskOptions` fields (``observation_fn``, ``reward_fn``,
+        ``terminate_on_collision``, ``ugv_collision_radius``, ``uav_collision_radius``),
+        applied over ``options``, and :class:`ReconConfig` fields, applied over ``config``;
+        any other name raises ``TypeError`` listing the valid ones.
+    conditions: None, or a :class:`recon_env.sim.conditions.EnvConditions`: each environment's
+        conditions (latency, faults) drawn at each of its resets (:class:`BatchedTeam`).
+    device: where the tensors are put (the simulation runs on the CPU).
+    """
+
+    _batch_locked = True
+
+    def __init__(
+        self,
+        n_envs: int = 1,
+        learners: Iterable[str] | str | None = None,
+        config: ReconConfig | None = None,
+        seed: int | None = None,
+        *,
+        group_map: MarlGroupMapType | Mapping[str, Iterable[str]] | None = None,
+        options: TaskOptions | None = None,
+        conditions: EnvConditions | None = None,
+        device: Any = "cpu",
+        **fields: Any,
+    ) -> None:
+        if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
+            raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
+        own = (
+            "n_envs", "learners", "config", "seed", "group_map", "options", "conditions",
+            "device",
+        )  # fmt: skip
+        self.config, self.options = split_task_keywords(
+            "ReconTorchRLEnv", config, fields, options, own
+        )
+        learners, group_map = resolve_group_map(group_map, learners, self.config)
+        for name, value in (("normalize_actions", True), ("observation_dtype", np.float32)):
+            if getattr(self.options, name) != value:
+                raise ValueError(
+                    f"ReconTorchRLEnv: {name} must be {value!r} (the action specs are [-1, 1] "
+                    f"and the observation specs float32), got {getattr(self.options, name)!r}"
+                )
+        self.n_envs = int(n_envs)
+        super().__init__(device=device, batch_size=torch.Size([self.n_envs]))
+        self.team = BatchedTeam(
+            self.config, self.n_envs, learners=learners, options=self.options, conditions=conditions
+        )
+        self.learners = self.team.learners
+        empty = [g for g in self.learners if not self.team.names[g]]
+        if empty:
+            raise ValueError(f"learner group(s) {empty} have no agents in this configuration")
+        #: group -> agent names (TorchRL's ``group_map`` convention)
+        self.group_map = group_map
+        #: the number of learning agents, all groups together (an int, as VmasEnv's); a
+        #: group's agents: ``len(env.group_map[group])``
+        self.n_agents = sum(len(members) for members in group_map.values())
+        index = {a: (g, i) for g in self.learners for i, a in enumerate(self.team.names[g])}
+        #: group -> (agent type, (n,) indices of its agents among the type's)
+        self._members: dict[str, tuple[str, np.ndarray]] = {}
+        for group, members in group_map.items():
+            kind = index[members[0]][0]
+            self._members[group] = (kind, np.array([index[a][1] for a in members], np.int64))
+        # a group that is a whole type in order passes its arrays through, others index them
+        self._whole = {
+            group: len(idx) == len(self.team.names[kind])
+            and bool(np.all(idx == np.arange(len(idx))))
+            for group, (kind, idx) in self._members.items()
+        }
+        self._state_limits = state_limits(self.config)
+        self._faults = self.config.ugv_failure is not None or self.config.uav_lost is not None
+        if conditions is not None:  # failures drawn per episode
+            dist = conditions.distribution
+            self._faults = dist.p_ugv_failure > 0 or dist.p_uav_lost > 0
+        self._make_specs()
+        self.seed = resolve_seed(seed)
+        self._rngs = self._make_rngs(self.seed)
+        self._acting: dict[str, np.ndarray] = {}
+        self._last: dict[str, Any] = {}
+        #: None, or a dict accumulating step_arrays' time split (seconds)
+        self.timings: dict[str, float] | None = None
+
+    # ------------------------------------------------------------------ specs
+    def _make_specs(self) -> None:
+        B = self.n_envs
+        boxes = self.team.observation_fn.spaces(self.config)
+        obs: dict[str, Any] = {}
+        act: dict[str, Any] = {}
+        rew: dict[str, Any] = {}
+        keys = ("done", "terminated", "truncated")
+        done: dict[str, Any] = {key: _bool_spec(B, 1) for key in keys}
+        for group, (kind, idx) in self._members.items():
+            g, n, box = group, len(idx), boxes[kind]
+            low = torch.as_tensor(np.asarray(box.low, dtype=np.float32))
+            high = torch.as_tensor(np.asarray(box.high, dtype=np.float32))
+            obs[g] = Composite(
+                observation=Bounded(
+                    low.expand(B, n, -1), high.expand(B, n, -1), dtype=torch.float32
+                ),
+                mask=_bool_spec(B, n),
+                shape=(B, n),
+            )
+            act[g] = Composite(
+                action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[kind]), dtype=torch.float32),
+                shape=(B, n),
+            )
+            rew[g] = Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32), shape=(B, n))
+            done[g] = Composite(
+                {key: _bool_spec(B, n, 1) for key in keys},
+                shape=(B, n),
+            )
+        s_low, s_high = (torch.as_tensor(a) for a in self._state_limits)
+        obs["state"] = Bounded(s_low.expand(B, -1), s_high.expand(B, -1), dtype=torch.float32)
+        self.full_observation_spec = Composite(obs, shape=(B,))
+        self.full_action_spec = Composite(act, shape=(B,))
+        self.full_reward_spec = Composite(rew, shape=(B,))
+        self.full_done_spec = Composite(done, shape=(B,))
+
+    # ------------------------------------------------------------------ seeding
+    def _make_rngs(self, base: int) -> list[np.random.Generator]:
+        return [np.random.default_rng(base + b) for b in range(self.n_envs)]
+
+    def _set_seed(self, seed: int | None) -> None:
+        self.seed = resolve_seed(seed)
+        self._rngs = self._make_rngs(self.seed)
+
+    # ------------------------------------------------------------------ episode
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
+        self.reset_arrays(self._reset_ids(tensordict))
+        B = self.n_envs
+        zeros = torch.zeros(B, 1, dtype=torch.bool)
+        return self._output(zeros, zeros, zeros, rewards=None)
+
+    def _reset_ids(self, tensordict: TensorDictBase | None) -> np.ndarray | None:
+        """The environments to reset (None: all) from the ``_reset`` entries."""
+        if tensordict is None:
+            return None
+        flags = None
+        for key in ("_reset", *((g, "_reset") for g in self.group_map)):
+            value = tensordict.get(key, None)
+            if value is None:
+                continue
+            v = value.reshape(self.n_envs, -1).any(-1)
+            flags = v if flags is None else flags | v
+        if flags is None:
+            return None
+        return np.flatnonzero(flags.cpu().numpy())
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.step_arrays(self._group_actions(tensordict))
+        term = torch.from_numpy(self._last["terminated"][:, None])
+        trunc = torch.from_numpy(self._last["truncated"][:, None])
+        return self._output(term | trunc, term, trunc, self._last["reward"])
+
+    def _group_actions(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
+        """{agent type: (n_envs, n, dim) numpy actions} of the groups' ``action`` entries.
+
+        float16 and bfloat16 are cast to float32 (exact); a dtype that is not real (complex)
+        or another shape raises ``ValueError`` naming the group, before anything changes."""
+        B = self.n_envs
+        out: dict[str, np.ndarray] = {}
+        for group, (kind, idx) in self._members.items():
+            value = tensordict.get((group, "action"), None)
+            if value is None:
+                raise ValueError(f"ReconTorchRLEnv: no ({group!r}, 'action') entry in the input")
+            if not isinstance(value, torch.Tensor):
+                raise ValueError(
+                    f"ReconTorchRLEnv: ({group!r}, 'action') must be a tensor, got "
+                    f"{type(value).__name__}"
+                )
+            value = value.detach()
+            if value.dtype in _TORCH_ONLY_FLOATS:
+                value = value.to(torch.float32)
+            arr = value.cpu().numpy()
+            what = f"ReconTorchRLEnv: the actions of group {group!r}"
+            check_real(arr, what)
+            expected = (B, len(idx), ACTION_DIM[kind])
+            if arr.shape != expected:
+                raise ValueError(f"{what} have shape {arr.shape}, expected {expected}")
+            if self._whole[group]:
+                out[kind] = arr
+                continue
+            if kind not in out:
+                out[kind] = np.zeros((B, len(self.team.names[kind]), ACTION_DIM[kind]))
+            out[kind][:, idx] = arr
+        return out
+
+    def step_arrays(self, actions: dict[str, np.ndarray]) -> dict[str, Any]:
+        """One step from numpy actions {group: (n_envs, n, dim)} in [-1, 1], without
+        TensorDicts (what :meth:`step` does underneath; trainers that keep their own buffers
+        call it directly). Returns ``{"observation": {group: (n_envs, n, D) float32},
+        "reward": {group: (n_envs, n) float64}, "mask": {group: (n_envs, n) bool},
+        "terminated", "truncated": (n_envs,) bool}`` (the arrays of this step; ``truncated``
+        is False where ``terminated``). The state is :meth:`state_array`. With
+        :attr:`timings` a dict, adds the seconds spent in ``"simulate"`` (the team's step:
+        physics, radio, autopilots, fused outputs) and ``"hooks"`` (observation and reward
+        hooks outside the fused pass, clipping, casting).
+
+        The arrays are keyed by agent type (``"ugv"``, ``"uav"``) whatever the ``group_map``.
+        Actions of another shape (nothing is broadcast), of a dtype that is not real
+        (complex, strings) or non-finite (an acting agent's) raise ``ValueError`` naming the
+        group or the agent, before anything changes; before :meth:`reset`, ``RuntimeError``.
+        """
+        team, timings = self.team, self.timings
+        t0 = time.perf_counter() if timings is not None else 0.0
+        if team.world is None:
+            raise RuntimeError("ReconTorchRLEnv: call reset() before step()")
+        actions = team.check_actions(actions)  # groups, dtypes, shapes: before the mask
+        if self._faults:  # a failed agent's action (anything) is ignored
+            actions = {
+                g: np.where(self._acting[g][..., None], actions[g], 0.0) for g in self.learners
+            }
+        team.step(actions)
+        t1 = time.perf_counter() if timings is not None else 0.0
+        rewards = team.rewards()
+        obs = team.api_observations()
+        if self._faults:  # no reward for an agent that was not acting in this step
+            rewards = {g: np.where(self._acting[g], r, 0.0) for g, r in rewards.items()}
+            self._acting = self._alive()
+        truncated, terminated = team.truncated(), team.terminated()
+        self._last = {
+            "observation": obs,
+            "reward": rewards,
+            "mask": self.mask_arrays(),
+            "terminated": terminated,
+            "truncated": truncated & ~terminated,
+        }
+        if timings is not None:
+            t2 = time.perf_counter()
+            timings["simulate"] = timings.get("simulate", 0.0) + (t1 - t0)
+            timings["hooks"] = timings.get("hooks", 0.0) + (t2 - t1)
+        return self._last
+
+    def reset_arrays(self, env_ids: Any = None) -> dict[str, np.ndarray]:
+        """Reset all environments (None) or those in ``env_ids`` (distinct ids in
+        0..n_envs-1, or a boolean mask of length n_envs: :func:`recon_env.sim.core.check_env_ids`,
+        ``ValueError`` otherwise); returns the observations {agent type: (n_envs, n, D)
+        float32} of every environment (:meth:`reset` underneath). The first reset resets
+        every environment."""
+        ids = check_env_ids(env_ids, self.n_envs)
+        if ids is None or self.team.world is None:
+            self.team.reset(self._rngs)
+        elif len(ids):
+            self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
+        self._acting = self._alive()
+        return self.team.api_observations()
+
+    def state_array(self) -> np.ndarray:
+        """(n_envs, 6 N + 4 M + 3) float32: the global state now (:func:`global_state`)."""
+        return global_state(self.team.core, self.config, self._state_limits)
+
+    def mask_arrays(self) -> dict[str, np.ndarray]:
+        """{group: (n_envs, n) bool}: the agents acting now (False once failed or lost)."""
+        if self._faults:
+            return {g: a.copy() for g, a in self._acting.items()}
+        B, names = self.n_envs, self.team.names
+        return {g: np.ones((B, len(names[g])), dtype=bool) for g in self.learners}
+
+    def _alive(self) -> dict[str, np.ndarray]:
+        core = self.team.core
+        alive = {"ugv": core.ugv_alive, "uav": core.uav_alive}
+        return {g: np.array(alive[g], dtype=bool) for g in self.learners}
+
+    def _output(
+        self,
+        done: torch.Tensor,
+        terminated: torch.Tensor,
+        truncated: torch.Tensor,
+        rewards: dict[str, np.ndarray] | None,
+    ) -> TensorDictBase:
+        B = self.n_envs
+        obs = self.team.api_observations()
+        mask = self.mask_arrays()
+        out: dict[str, Any] = {
+            "state": torch.from_numpy(self.state_array()),
+            "done": done,
+            "terminated": terminated,
+            "truncated": truncated,
+        }
+        for group, (kind, idx) in self._members.items():
+            n, whole = len(idx), self._whole[group]
+            sel = slice(None) if whole else idx  # a view of a whole type, else a copy
+            entry: dict[str, Any] = {
+                "observation": torch.from_numpy(obs[kind][:, sel]),
+                "mask": torch.from_numpy(mask[kind][:, sel]),
+                "done": done.unsqueeze(1).expand(B, n, 1).clone(),
+                "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
+                "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
+            }
+            if rewards is not None:
+                r = rewards[kind][:, sel].astype(np.float32)
+                entry["reward"] = torch.from_numpy(r).unsqueeze(-1)
+            out[group] = TensorDict(entry, batch_size=(B, n))
+        td = TensorDict(out, batch_size=(B,))
+        return td if self.device == torch.device("cpu") else td.to(self.device)
+
+
+__all__ = ["ReconTorchRLEnv", "resolve_group_map"]

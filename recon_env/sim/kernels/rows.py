@@ -1,0 +1,366 @@
+"""Observation rows and the autopilots' from-state paths.
+
+``ugv_row`` / ``uav_row`` write an agent's default observation (:mod:`recon_env.task.observations`);
+``ugv_accel_row`` / ``uav_rate_row`` act from such a row (the reference controllers of
+:mod:`recon_env.task.controllers`); ``ugv_accel_state`` / ``uav_rate_state`` read the same values
+straight from the core's tables, with the same arithmetic in the same order as building the
+row and acting from it, so the autopilot's actions are the policies' bit for bit (tested)
+without materializing the observations. The batched kernels at the end run them over
+environments or over flattened observation rows.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from recon_env.sim.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
+from recon_env.sim.kernels.equations import (
+    age1,
+    compensate2,
+    uav_rate1,
+    ugv_accel,
+    ugv_accel_finish,
+    ugv_pair_term,
+)
+from recon_env.sim.kernels.params import (
+    I_COMP,
+    I_CPA,
+    I_OWN_CURRENT,
+    P_A,
+    P_KAPPA,
+    P_RC,
+    P_RD,
+    P_T,
+    P_V,
+    UAV_BODY_OWN,
+    UAV_BODY_SLOT,
+    uav_offsets,
+    ugv_offsets,
+)
+
+
+# ---------------------------------------------------------------------- UGV
+@jit_inline
+def ugv_row(row, b, i, gb, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg, own_current):
+    """Write UGV i's default observation (recon_env.task.observations) of environment b."""
+    S = in_force.shape[2]
+    o_pos, o_vel, o_cen, o_age, o_mask, _ = ugv_offsets(S)
+    px, py = pos[b, i, 0], pos[b, i, 1]
+    row[0], row[1] = vel[b, i, 0], vel[b, i, 1]
+    row[2], row[3] = cen[b, i, 0] - px, cen[b, i, 1] - py
+    if own_current:
+        row[4], row[5], row[6], row[7], row[8] = 0.0, 0.0, vel[b, i, 0], vel[b, i, 1], 0.0
+    else:
+        row[4], row[5] = tpos[b, i, 0, 0] - px, tpos[b, i, 0, 1] - py
+        row[6], row[7] = tvel[b, i, 0, 0], tvel[b, i, 0, 1]
+        row[8] = age1(k, tstamp[b, i, 0])
+    n = deg[gb, i]
+    for q in range(S):
+        if q < n and in_force[b, i, q]:
+            row[o_pos + 2 * q] = tpos[b, i, 1 + q, 0] - px
+            row[o_pos + 2 * q + 1] = tpos[b, i, 1 + q, 1] - py
+            row[o_vel + 2 * q] = tvel[b, i, 1 + q, 0]
+            row[o_vel + 2 * q + 1] = tvel[b, i, 1 + q, 1]
+            row[o_cen + 2 * q] = tcen[b, i, 1 + q, 0] - px
+            row[o_cen + 2 * q + 1] = tcen[b, i, 1 + q, 1] - py
+            row[o_age + q] = age1(k, tstamp[b, i, 1 + q])
+            row[o_mask + q] = 1.0
+        else:
+            row[o_pos + 2 * q] = row[o_pos + 2 * q + 1] = 0.0
+            row[o_vel + 2 * q] = row[o_vel + 2 * q + 1] = 0.0
+            row[o_cen + 2 * q] = row[o_cen + 2 * q + 1] = 0.0
+            row[o_age + q] = row[o_mask + q] = 0.0
+
+
+@jit_inline
+def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
+    """M3 (the receiver's compensation) then M4-M7 from one default UGV observation row.
+
+    rel, vel: (S, 2) and mask: (S,) scratch arrays.
+    """
+    o_pos, o_vel, _, o_age, o_mask, _ = ugv_offsets(S)
+    own_vx, own_vy = row[6], row[7]
+    own_px, own_py = compensate2(row[4], row[5], own_vx, own_vy, row[8], T, comp)
+    for q in range(S):
+        vx, vy = row[o_vel + 2 * q], row[o_vel + 2 * q + 1]
+        nx, ny = compensate2(
+            row[o_pos + 2 * q], row[o_pos + 2 * q + 1], vx, vy, row[o_age + q], T, comp
+        )
+        rel[q, 0], rel[q, 1] = nx - own_px, ny - own_py
+        vel[q, 0], vel[q, 1] = vx, vy
+        mask[q] = row[o_mask + q]
+    return ugv_accel(rel, vel, mask, own_vx, own_vy, row[0], row[1], T, a, r_d, kappa)
+
+
+@jit_inline
+def ugv_accel_state(
+    b, i, gb, k, pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm, comp
+):
+    """M3-M7 for UGV i of environment b straight from the core's tables: the same arithmetic,
+    in the same order, as :func:`ugv_row` followed by :func:`ugv_accel_row` (so the same
+    bits), without building the row."""
+    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
+    px, py = pos[b, i, 0], pos[b, i, 1]
+    if own_current:
+        opx, opy, ovx, ovy, oage = 0.0, 0.0, vel[b, i, 0], vel[b, i, 1], 0.0
+    else:
+        opx, opy = tpos[b, i, 0, 0] - px, tpos[b, i, 0, 1] - py
+        ovx, ovy = tvel[b, i, 0, 0], tvel[b, i, 0, 1]
+        oage = np.float64(age1(k, tstamp[b, i, 0]))
+    opx, opy = compensate2(opx, opy, ovx, ovy, oage, T, comp)
+    sx, sy, n, fx, fy = ovx, ovy, 0, 0.0, 0.0
+    for q in range(min(deg[gb, i], in_force.shape[2])):
+        if in_force[b, i, q]:
+            vx, vy = tvel[b, i, 1 + q, 0], tvel[b, i, 1 + q, 1]
+            nx, ny = compensate2(
+                tpos[b, i, 1 + q, 0] - px, tpos[b, i, 1 + q, 1] - py, vx, vy,
+                np.float64(age1(k, tstamp[b, i, 1 + q])), T, comp,
+            )  # fmt: skip
+            ux, uy, qx, qy = ugv_pair_term(nx - opx, ny - opy, vx, vy, ovx, ovy, T, a, r_d, kappa)
+            sx, sy, n, fx, fy = sx + ux, sy + uy, n + 1, fx + qx, fy + qy
+    return ugv_accel_finish(sx, sy, np.int64(n), fx, fy, vel[b, i, 0], vel[b, i, 1], T)
+
+
+# ---------------------------------------------------------------------- UAV
+@jit_inline
+def headings_cs(cs, heading, b):
+    """cs (M, 2) = (cos, sin) of environment b's UAV headings."""
+    for m in range(heading.shape[1]):
+        cs[m, 0], cs[m, 1] = math.cos(heading[b, m]), math.sin(heading[b, m])
+
+
+@jit_inline
+def uav_sense(b, m, pos, cs, alive, V, R_c, out_pos, out_vel, out_mask, o_pos, o_vel, o_mask):
+    """What UAV m of environment b senses of the others (index order, itself skipped):
+    p_j - p_m and u_j = V (cos, sin) theta_j where ||p_j - p_m|| <= R_c and j is not lost,
+    zeros elsewhere; slot q goes to out_pos[o_pos + 2q : + 2], out_vel[o_vel + 2q : + 2],
+    out_mask[o_mask + q] (1D arrays: an observation row, or flat scratch arrays)."""
+    px, py = pos[b, m, 0], pos[b, m, 1]
+    q = 0
+    for j in range(pos.shape[1]):
+        if j == m:
+            continue
+        mx, my = pos[b, j, 0] - px, pos[b, j, 1] - py
+        if mx * mx + my * my <= (R_c * R_c) and alive[b, j]:
+            out_pos[o_pos + 2 * q], out_pos[o_pos + 2 * q + 1] = mx, my
+            out_vel[o_vel + 2 * q] = V * cs[j, 0]
+            out_vel[o_vel + 2 * q + 1] = V * cs[j, 1]
+            out_mask[o_mask + q] = 1.0
+        else:
+            out_pos[o_pos + 2 * q] = out_pos[o_pos + 2 * q + 1] = 0.0
+            out_vel[o_vel + 2 * q] = out_vel[o_vel + 2 * q + 1] = 0.0
+            out_mask[o_mask + q] = 0.0
+        q += 1
+
+
+@jit_inline
+def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
+    """Write UAV m's default observation (recon_env.task.observations) of environment b; cs (M, 2)
+    holds the environment's (cos, sin) of the headings (:func:`headings_cs`)."""
+    M = pos.shape[1]
+    o_pos, o_vel, o_mask, _ = uav_offsets(M - 1)
+    px, py = pos[b, m, 0], pos[b, m, 1]
+    cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
+    row[0], row[1] = px - cx, py - cy
+    row[2], row[3] = prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy
+    row[4], row[5] = cs[m, 0], cs[m, 1]
+    row[6], row[7] = cx - qx, cy - qy
+    row[8] = d[m]
+    uav_sense(b, m, pos, cs, alive, V, R_c, row, row, row, o_pos, o_vel, o_mask)
+
+
+@jit_inline
+def uav_scratch(M):
+    """Scratch arrays of the UAV autopilot: cs (M, 2), mu, vel (J, 2), their flat views and
+    mask (J,), J = M - 1 (allocated once per chunk of environments)."""
+    J = max(M - 1, 0)
+    mu_flat, vel_flat = np.empty(2 * J), np.empty(2 * J)
+    return (
+        np.empty((M, 2)), mu_flat.reshape((J, 2)), vel_flat.reshape((J, 2)), mu_flat,
+        vel_flat, np.empty(J),
+    )  # fmt: skip
+
+
+@jit_inline
+def uav_rate_state(
+    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mu_flat, vel_flat, mask, prm,
+    cpa,
+):  # fmt: skip
+    """M10-M16 for UAV m of environment b straight from the state: the same arithmetic as
+    :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
+    (cos, sin) ``cs`` (M, 2) computed once per environment. Scratch: mu, vel (J, 2) and their
+    flat (2J,) views mu_flat, vel_flat (:func:`uav_scratch`), mask (J,)."""
+    uav_sense(b, m, pos, cs, alive, prm[P_V], prm[P_RC], mu_flat, vel_flat, mask, 0, 0, 0)
+    px, py = pos[b, m, 0], pos[b, m, 1]
+    cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
+    return uav_rate1(
+        px - cx, py - cy, prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy, cx - qx, cy - qy,
+        cs[m, 0], cs[m, 1], d[m], mu, vel, mask, prm, cpa,
+    )  # fmt: skip
+
+
+@jit_inline
+def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
+    """M14 from one default UAV observation row: (omega, active); mu, vel (J, 2), mask (J,)
+    scratch arrays."""
+    o_pos, o_vel, o_mask, _ = uav_offsets(J)
+    for q in range(J):
+        mu[q, 0], mu[q, 1] = row[o_pos + 2 * q], row[o_pos + 2 * q + 1]
+        vel[q, 0], vel[q, 1] = row[o_vel + 2 * q], row[o_vel + 2 * q + 1]
+        mask[q] = row[o_mask + q]
+    return uav_rate1(
+        row[0], row[1], row[2], row[3], row[6], row[7], row[4], row[5], row[8], mu, vel, mask,
+        prm, cpa,
+    )  # fmt: skip
+
+
+BODY_FINE_SCALE = 0.1  # m, recon_env.task.body_frame.FINE_SCALE
+
+
+@jit_inline
+def uav_body_row(out, row, J, V, step):
+    """Write the body-frame features (recon_env.task.body_frame, ``"uav_body"``) of one default UAV
+    observation row: axes h (the heading) and eta = (-h_y, h_x); step = V T [m]. The one
+    implementation: the numpy :func:`recon_env.task.body_frame.uav_body_features` runs it over
+    rows (:func:`uav_body_kernel`), the fused pass on the row it has just built."""
+    o_pos, o_vel, o_mask, _ = uav_offsets(J)
+    hx, hy = row[4], row[5]
+    ex, ey = -hy, hx
+    dx, dy = row[0], row[1]
+    rho = math.sqrt(dx * dx + dy * dy)
+    rho_prev = math.sqrt(row[2] * row[2] + row[3] * row[3])
+    ux, uy = (-dx / rho, -dy / rho) if rho > 0.0 else (0.0, 0.0)
+    d = row[8]
+    err = rho - d
+    out[0], out[1], out[2] = err, math.tanh(err / BODY_FINE_SCALE), d
+    out[3], out[4] = ux * hx + uy * hy, ux * ex + uy * ey
+    out[5] = (rho - rho_prev) / step
+    cx, cy = row[6], row[7]
+    out[6], out[7] = (cx * hx + cy * hy) / step, (cx * ex + cy * ey) / step
+    umx, umy = V * hx, V * hy
+    for q in range(J):
+        o = UAV_BODY_OWN + UAV_BODY_SLOT * q
+        mx, my = row[o_pos + 2 * q], row[o_pos + 2 * q + 1]
+        mask = row[o_mask + q]
+        if mask > 0.5:
+            vx, vy = (row[o_vel + 2 * q] - umx) / V, (row[o_vel + 2 * q + 1] - umy) / V
+        else:
+            vx, vy = 0.0, 0.0
+        out[o], out[o + 1] = mx * hx + my * hy, mx * ex + my * ey
+        out[o + 2], out[o + 3] = vx * hx + vy * hy, vx * ex + vy * ey
+        out[o + 4], out[o + 5] = math.sqrt(mx * mx + my * my), mask
+
+
+@jit
+def uav_body_kernel(out, obs, J, V, step):
+    """out (P, 8 + 6 J): :func:`uav_body_row` of P default UAV observation rows (P, D)."""
+    for p in range(obs.shape[0]):
+        uav_body_row(out[p], obs[p], J, V, step)
+
+
+# ---------------------------------------------------------------------- batched kernels
+# The kernels over the core's state take the arrays of recon_env.sim.core.ReconCore.KERNEL_ARGS,
+# in that order.
+@Kernel
+def ugv_obs_kernel(
+    out,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
+    prm, ip,
+):  # fmt: skip
+    """out (B, N, D): the default UGV observations."""
+    B, N = pos.shape[0], pos.shape[1]
+    G = deg.shape[0]
+    own_current = ip[I_OWN_CURRENT] != 0
+    for b in numba.prange(B):
+        gb = graph_index(b, G)
+        for i in range(N):
+            ugv_row(
+                out[b, i], b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+                deg, own_current,
+            )  # fmt: skip
+
+
+@Kernel.allocating
+def uav_obs_kernel(
+    out,
+    pos, prev_pos, heading, chat, prev_chat, d, alive,
+    prm, ip,
+):  # fmt: skip
+    """out (B, M, D): the default UAV observations."""
+    B, M = pos.shape[0], pos.shape[1]
+    V, R_c = prm[P_V], prm[P_RC]
+    for c in numba.prange(_chunks(B)):
+        cs = np.empty((M, 2))
+        start, stop = _chunk(c, B)
+        for b in range(start, stop):
+            headings_cs(cs, heading, b)
+            for m in range(M):
+                uav_row(out[b, m], b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c)
+
+
+@Kernel
+def ugv_reference_kernel(
+    out,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
+    prm, ip,
+):  # fmt: skip
+    """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the
+    default observations (:func:`ugv_accel_state`)."""
+    B, N = pos.shape[0], pos.shape[1]
+    G = deg.shape[0]
+    own_current, comp = ip[I_OWN_CURRENT] != 0, ip[I_COMP] != 0
+    for b in numba.prange(B):
+        gb = graph_index(b, G)
+        for i in range(N):
+            out[b, i, 0], out[b, i, 1] = ugv_accel_state(
+                b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm,
+                comp,
+            )  # fmt: skip
+
+
+@Kernel.allocating
+def uav_reference_kernel(
+    omega, active,
+    pos, prev_pos, heading, chat, prev_chat, d, alive,
+    prm, ip,
+):  # fmt: skip
+    """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
+    computed from the default observations (:func:`uav_rate_state`)."""
+    B, M = pos.shape[0], pos.shape[1]
+    cpa = ip[I_CPA] != 0
+    for c in numba.prange(_chunks(B)):
+        cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
+        start, stop = _chunk(c, B)
+        for b in range(start, stop):
+            headings_cs(cs, heading, b)
+            for m in range(M):
+                omega[b, m], active[b, m] = uav_rate_state(
+                    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mu_f, vv_f,
+                    mask, prm, cpa,
+                )  # fmt: skip
+
+
+@Kernel.allocating
+def ugv_accel_obs_kernel(out, obs, S, prm, comp):
+    """out (P, 2): reference accelerations from P default UGV observation rows (P, D)."""
+    P = obs.shape[0]
+    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
+    for c in numba.prange(_chunks(P)):
+        rel, vv, mask = np.empty((S, 2)), np.empty((S, 2)), np.empty(S)
+        start, stop = _chunk(c, P)
+        for p in range(start, stop):
+            out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
+
+
+@Kernel.allocating
+def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
+    """omega, active (P,): reference rates from P default UAV observation rows (P, D)."""
+    P = obs.shape[0]
+    for c in numba.prange(_chunks(P)):
+        mu, vv, mask = np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
+        start, stop = _chunk(c, P)
+        for p in range(start, stop):
+            omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)

@@ -1,0 +1,227 @@
+"""One step of the core: the plants, M8, the TDMA broadcast (M1, M2), F1-F6 and M9.
+
+:func:`step_env` advances environment b from k to k+1, :func:`broadcast_env` runs the
+broadcast of its current step; :data:`advance_kernel` runs both in one pass (docs/model.md,
+one step, items 3 and 1) and :data:`broadcast_kernel` the broadcast alone (the reset's
+k = 0).
+The equations are the functions of :mod:`recon_env.sim.kernels.equations`.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+import recon_env.sim.kernels.params as kp
+from recon_env.sim.kernels.compile import Kernel, graph_index, jit_inline
+from recon_env.sim.kernels.equations import (
+    age1,
+    channel_next1,
+    packet_lost1,
+    tdma_sender,
+    tdma_write,
+    uav_centroid,
+    uav_plant1,
+    ugv_centroid_next,
+    ugv_plant1,
+)
+
+
+@jit_inline
+def step_env(
+    b,
+    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
+    uav_pos, heading, pending, alive_uav, channel_bad, fault_key,
+    alpha, omega, prm, ip,
+    pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+):  # fmt: skip
+    """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
+    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays.
+
+    prm, ip (G, ...): the packed configuration of each environment (G = B) or of all (G = 1).
+    pending (B, M, W): the rates chosen at k-L..k-1 (oldest first, L = the environment's
+    actuation latency <= W, zeros before anything was chosen, zeros in the columns L..W-1);
+    the one chosen at k-L is flown over [k, k+1]."""
+    N, M = pos.shape[1], uav_pos.shape[1]
+    c = graph_index(b, prm.shape[0])
+    T, am, wm = prm[c, kp.P_T], prm[c, kp.P_ALPHA_MAX], prm[c, kp.P_OMEGA_MAX]
+    comp, own_current = ip[c, kp.I_COMP] != 0, ip[c, kp.I_OWN_CURRENT] != 0
+    faults = ip[c, kp.I_FAULTS] != 0
+    gb = graph_index(b, deg.shape[0])
+    kb = k[b]
+    for i in range(N):
+        ax = min(max(alpha[b, i, 0], -am), am)
+        ay = min(max(alpha[b, i, 1], -am), am)
+        alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
+        if faults and not alive_ugv[b, i]:  # F4: a failed UGV stands still
+            pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
+            vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
+            cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
+            continue
+        cen_n[b, i, 0], cen_n[b, i, 1] = ugv_centroid_next(
+            b, i, gb, kb, cen, vel, tcen, tvel, tstamp, in_force, deg, T, comp, own_current
+        )
+        pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
+            pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
+        )
+    W = pending.shape[2]  # the commands in flight, oldest first, in the first L columns
+    L = min(ip[c, kp.I_LATENCY], W)
+    for m in range(M):
+        w = min(max(omega[b, m], -wm), wm)
+        if L > 0:  # fly the command chosen at k-L, shift the others, append the new one
+            applied = pending[b, m, 0]
+            for j in range(L - 1):
+                pending_n[b, m, j] = pending[b, m, j + 1]
+            pending_n[b, m, L - 1] = w
+        else:
+            applied = w
+        for j in range(L, W):  # the columns beyond this environment's latency stay 0
+            pending_n[b, m, j] = 0.0
+        omega_n[b, m] = applied
+        if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
+            uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
+            heading_n[b, m] = heading[b, m]
+            continue
+        x, y, th = uav_plant1(
+            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[c, kp.P_V], T
+        )
+        uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
+    if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
+        channel_n[b] = channel_next1(
+            channel_bad[b], fault_key[b], kb + 1, prm[c, kp.P_P_ENTER], prm[c, kp.P_P_EXIT]
+        )
+    else:
+        channel_n[b] = channel_bad[b]
+
+
+@jit_inline
+def broadcast_env(
+    b,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+):  # fmt: skip
+    """The TDMA broadcast of the current step k[b] in environment b (M1, M2), the faults
+    F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9 (c_hat and the
+    c_hat(k-1) the UAVs see). prm, ip (G, ...): as for :func:`step_env`."""
+    N, S = pos.shape[1], in_force.shape[2]
+    c = graph_index(b, prm.shape[0])
+    faults, comp, forget = ip[c, kp.I_FAULTS] != 0, ip[c, kp.I_COMP] != 0, ip[c, kp.I_FORGET] != 0
+    horizon = ip[c, kp.I_FORGET_AFTER]
+    gb = graph_index(b, deg.shape[0])
+    kb = k[b]
+    s = tdma_sender(kb, order)
+    delivered = True
+    if faults:  # F1-F4, F6 (docs/faults.md)
+        if ip[c, kp.I_FAIL_UGV] >= 0:  # F4
+            alive_ugv[b, ip[c, kp.I_FAIL_UGV]] = kb < fail_at[b]
+        if ip[c, kp.I_LOST_UAV] >= 0:  # F6
+            alive_uav[b, ip[c, kp.I_LOST_UAV]] = kb < lost_at[b]
+        p_loss = prm[c, kp.P_BURST_LOSS] if channel_bad[b] else prm[c, kp.P_LOSS]  # F2
+        lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
+        if ip[c, kp.I_JAMMED] >= 0 and s == ip[c, kp.I_JAMMED]:  # F3
+            lost = True
+        delivered = not lost and alive_ugv[b, s]  # F4: a failed UGV broadcasts nothing
+    if delivered:
+        tdma_write(b, s, kb, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tvel, uav_tcen,
+                   uav_tstamp, nbr, rev, deg)  # fmt: skip
+    if forget:  # F5: entries older than forget_after leave the neighbour sets
+        for i in range(N):
+            for q in range(min(deg[gb, i], S)):
+                in_force[b, i, q] = age1(kb, tstamp[b, i, 1 + q]) <= horizon
+    chat[b, 0], chat[b, 1] = uav_centroid(
+        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[c, kp.P_T], comp, forget, horizon
+    )
+    if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
+    else:
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
+
+
+# The kernels over the core's state take the arrays of recon_env.sim.core.ReconCore.KERNEL_ARGS,
+# in that order, then their own inputs and outputs.
+@Kernel
+def broadcast_kernel(
+    envs,
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat, alive_uav,
+    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+    chat, chat_prev_view,
+):  # fmt: skip
+    """:func:`broadcast_env` in the environments ``envs`` (int64), then the outputs chat,
+    chat_prev_view (B, 2)."""
+    for e in numba.prange(envs.shape[0]):
+        broadcast_env(
+            envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
+            uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
+            fail_at, lost_at, uav_prev_chat, prm, ip, chat, chat_prev_view,
+        )  # fmt: skip
+
+
+@Kernel
+def advance_kernel(
+    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    nbr, rev, deg, order,
+    uav_pos, heading, chat, alive_uav,
+    uav_tvel, uav_tcen, uav_tstamp,
+    pending,
+    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
+    prm, ip,
+    alpha, omega,
+    k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+    chat_n, chat_prev_view_n,
+):  # fmt: skip
+    """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
+    (:func:`broadcast_env`) on the new state (docs/model.md 4, items 3 and 1), in one pass.
+
+    Arguments: the state, the actions alpha (B, N, 2), omega (B, M), then the arrays of step
+    k+1 it fills."""
+    for b in numba.prange(pos.shape[0]):
+        step_env(
+            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
+            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
+            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+        )  # fmt: skip
+        k_n[b] = k[b] + 1
+        broadcast_env(
+            b, k_n, pos_n, vel_n, cen_n, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg,
+            order, uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_n, fault_key,
+            fail_at, lost_at, chat, prm, ip, chat_n, chat_prev_view_n,
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------- graphs
+def neighbour_slots(adj, S):
+    """Slot form of (G, N, N) adjacency (nonzero: an edge): nbr (G, N, S) int64 (the
+    neighbours j != i in increasing index, -1 after the last), rev (G, N, S) (the slot of i
+    in nbr[j], -1 where j does not list i or after the last), deg (G, N) int64. Raises
+    ValueError when a UGV has more neighbours than S slots.
+
+    numpy, not a kernel: it runs once per reset, and compiling it cost a fresh process
+    more (about 0.6 s, its allocations' callees included) than all its calls save."""
+    adj = np.asarray(adj)
+    if adj.ndim != 3 or adj.shape[1] != adj.shape[2]:
+        raise ValueError(f"neighbour_slots: adj must be (G, N, N), not {adj.shape}")
+    G, N = adj.shape[0], adj.shape[1]
+    edge = (adj != 0) & ~np.eye(N, dtype=bool)  # (G, N, N): j is a neighbour of i
+    deg = edge.sum(axis=2, dtype=np.int64)
+    if (deg > S).any():
+        raise ValueError("a UGV has more neighbours than table slots")
+    nbr = np.full((G, N, S), -1, dtype=np.int64)
+    rev = np.full((G, N, S), -1, dtype=np.int64)
+    w = min(S, N)
+    slot = np.arange(w)
+    used = slot < deg[:, :, None]  # (G, N, w): the slots in use
+    # the neighbours first, each group in increasing index (a stable sort of "not an edge")
+    order = np.argsort(~edge, axis=2, kind="stable")[:, :, :w]
+    nbr[:, :, :w] = np.where(used, order, -1)
+    # the slot of i in nbr[j]: how many neighbours of j have a lower index than i
+    rank = np.cumsum(edge, axis=2, dtype=np.int64) - edge  # (G, N, N): rank[g, j, i]
+    g_ix = np.arange(G)[:, None, None]
+    i_ix = np.arange(N)[None, :, None]
+    j = np.where(used, order, 0)
+    listed = used & edge[g_ix, j, i_ix]  # j lists i
+    rev[:, :, :w] = np.where(listed, rank[g_ix, j, i_ix], -1)
+    return nbr, rev, deg
