@@ -162,9 +162,10 @@ def test_readme_headline_table_is_the_committed_benchmark():
     assert make_results.headline(run) in README
 
 
-def test_readme_layout_names_every_module():
+def test_readme_layout_names_every_module_outside_the_layers():
+    # recon_env's floors and their modules: tests/test_layers.py
     layout = README[README.index("## Layout") :]
-    for package in ("recon_env", "baselines", "training"):
+    for package in ("baselines", "training"):
         assert f"{package}/" in layout
         for path in sorted((ROOT / package).iterdir()):
             name = path.stem
