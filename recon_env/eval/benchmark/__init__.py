@@ -71,8 +71,8 @@ episode too (and the folders created are removed again if the run fails).
 
 Modules: :mod:`~recon_env.eval.benchmark.scenarios` (the registry), :mod:`~.stats` (mean and
 Student-t interval, quantiles from :func:`scipy.stats.t.ppf`), :mod:`~.metric_specs` (what is
-reported), :mod:`~.policies` (specs, built-in actors, learned policy files), :mod:`~.run`
-(local and Ray runners), :mod:`~.report` (Markdown, CSV, JSON, figures), :mod:`~.cli` (the
+reported), :mod:`~.policy_specs` (specs, built-in actors, learned policy files), :mod:`~.run`
+(local and Ray runners), :mod:`~.report` (Markdown, CSV, JSON, figures), :mod:`~.command` (the
 subcommand).
 """
 
