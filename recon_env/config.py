@@ -20,15 +20,10 @@ import numpy as np
 from recon_env import graph as _graph
 from recon_env import validate as _validate
 
-# The limits and options of the fields, and the analyses behind the last checks, live in
-# recon_env.validate and recon_env.feasibility; they are named here too, where readers of the
-# configuration (and its tests) look for them.
-from recon_env.feasibility import (
-    STABILITY_MAX_N,
-    STABILITY_TOL,
-    knearest_connect_probability,
-    separation_draw_probability,
-)
+# The limits and options of the fields live in recon_env.validate (the one place a
+# configuration is checked) and are named here too, where readers of the configuration look
+# for them; the analyses behind the last checks (drawable initial conditions, connectivity,
+# loop stability) are recon_env.feasibility's alone.
 from recon_env.validate import (
     AVOIDANCE_TRIGGERS,
     FLOAT_LIMIT,
@@ -52,13 +47,9 @@ __all__ = [
     "MAX_UAV",
     "MAX_UGV",
     "PAPER_D",
-    "STABILITY_MAX_N",
-    "STABILITY_TOL",
     "STATE_LIMIT",
     "T_MIN",
     "ReconConfig",
-    "knearest_connect_probability",
-    "separation_draw_probability",
     "ugv_slots",
 ]
 

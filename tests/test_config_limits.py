@@ -10,14 +10,9 @@ import pytest
 
 from recon_env import ReconConfig, consensus, simulate
 from recon_env import graph as G
-from recon_env.config import (
-    FLOAT_LIMIT,
-    MAX_EXPECTED_DRAWS,
-    STATE_LIMIT,
-    knearest_connect_probability,
-    separation_draw_probability,
-)
+from recon_env.config import FLOAT_LIMIT, MAX_EXPECTED_DRAWS, STATE_LIMIT
 from recon_env.core import ReconCore, sample_initial_state
+from recon_env.feasibility import knearest_connect_probability, separation_draw_probability
 from recon_env.memory import estimate_memory
 from recon_env.observations import bounds
 
@@ -280,3 +275,33 @@ def test_relative_radius_leaves_out_rigid_motions_only():
     assert consensus.relative_spectral_radius(full, n) < 1.0
     bad = consensus.linearized_cycle_map(G.complete(n), gain=0.04)
     assert consensus.relative_spectral_radius(bad, n) > 2.0
+
+
+def test_configuration_module_holds_parameters_and_calls_validation_once():
+    """The configuration module imports the validation (its one caller, __post_init__) and the
+    fixed-graph builders, never the analyses (stability, connectivity, drawability) itself:
+    every import counted, also those inside functions and under TYPE_CHECKING."""
+    import ast
+    import inspect
+
+    import recon_env.config as config_module
+
+    tree = ast.parse(inspect.getsource(config_module))
+    own = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("recon_env"):
+            own |= (
+                {node.module}
+                if node.module != "recon_env"
+                else {f"recon_env.{a.name}" for a in node.names}
+            )
+        elif isinstance(node, ast.Import):
+            own |= {a.name for a in node.names if a.name.startswith("recon_env")}
+    leaves = {name.rsplit(".", 1)[-1] for name in own}
+    assert leaves <= {"validate", "graph"}, sorted(own)
+    calls = [
+        n for n in ast.walk(tree) if isinstance(n, ast.Attribute) and n.attr == "checked_fields"
+    ]
+    assert len(calls) == 1  # ReconConfig.__post_init__, the one place
+    with pytest.raises(ValueError, match=r"^ReconConfig\.T: "):
+        ReconConfig.paper(T=float("nan"))  # still refused at construction, naming the field
