@@ -9,8 +9,9 @@ A policy folder holds two files:
   the network's output becomes an action in [-1, 1]), "obs_norm": null or {"mean": [...],
   "var": [...], "clip": 10.0, "epsilon": 1e-8}, "config": {the ReconConfig fields it was
   trained on}, "algorithm": str, "training": {free-form: command, seed, wall_time_s,
-  timesteps, versions}}``, and optionally ``"residual": null or {"reference": "analytic",
-  "scale": s, "mode": "add" | "gain"}`` (below);
+  timesteps, versions}, "reference_laws": {"ugv": "ugv-1", "uav": "uav-1"}}``, and optionally
+  ``"residual": null or {"reference": "analytic", "scale": s, "mode": "add" | "gain"}``
+  (below);
 - ``weights.safetensors``: tensors ``hidden.0.weight``, ``hidden.0.bias``, ...,
   ``out.weight``, ``out.bias``, weights of shape (out, in) like ``torch.nn.Linear``.
 
@@ -54,6 +55,18 @@ the action is ``clip(r + s * y, -1, 1)`` for ``"mode": "add"`` (the default when
 around the reference), times the bound in physical units. Without the key (or with null) the
 action is ``y``, as before. A reader that predates the key would ignore it and fly the bare
 correction: this reader is the one to use.
+
+Reference law versions (``"reference_laws"``): every writer (:func:`save_policy`) records the
+version of each group's analytic law (:data:`recon_env.versions.REFERENCE_LAWS`: M3-M7 for the
+UGVs, M10-M14 and M16 for the UAVs) that the code had when the policy was trained. A residual
+policy acts around its group's law, so loading one whose recorded version is not this code's
+raises ``ValueError`` naming both versions (the law changed since it was trained: retrain it,
+or pass ``allow_law_change=True`` to :func:`load_policy` to fly it anyway, with a warning
+naming both). A file without the key (written before versions were recorded) is read as the
+first versions (:data:`recon_env.versions.FIRST_LAW_VERSIONS`, the laws of that time), with a
+warning for a residual policy; saving it again records them. A policy without ``"residual"``
+does not act around a law: the versions are a record of its training environment (the other
+group flew its law), not checked.
 """
 
 from __future__ import annotations
@@ -82,6 +95,7 @@ from recon_env.body_frame import (
 )
 from recon_env.config import ReconConfig
 from recon_env.policy import Policy, action_dtype, action_scale
+from recon_env.versions import FIRST_LAW_VERSIONS, LAW_VERSION_PATTERN, reference_laws
 
 FORMAT = "recon-env-policy"
 VERSION = 1
@@ -200,6 +214,12 @@ class MLPPolicy(Policy):
         return self.input_observation
 
     @property
+    def law_versions(self) -> dict[str, str]:
+        """The reference law versions recorded in the policy file (the first versions for a
+        file that records none: module doc)."""
+        return dict(self.metadata.get("reference_laws") or FIRST_LAW_VERSIONS)
+
+    @property
     def units(self) -> str:
         """``"normalized"`` (actions in [-1, 1]) or ``"physical"`` (rad/s, m/s^2)."""
         return "normalized" if self.normalize_actions else "physical"
@@ -263,6 +283,7 @@ class MLPPolicy(Policy):
         config: ReconConfig | None = None,
         *,
         normalize_actions: bool | None = None,
+        allow_law_change: bool = False,
     ) -> MLPPolicy:
         """:func:`load_policy` (an instance of ``cls``)."""
         from safetensors.numpy import load_file
@@ -294,6 +315,7 @@ class MLPPolicy(Policy):
         widths = [int(w.shape[0]) for w, _ in layers]
         if widths != [*meta["hidden"], meta["act_dim"]]:
             _fail(wfile, f"layer widths {widths} differ from hidden + act_dim in {file}")
+        _check_law(file, meta, allow_law_change)
         return cls._build(meta, layers, cfg, normalize_actions, str(folder))
 
     @classmethod
@@ -304,15 +326,18 @@ class MLPPolicy(Policy):
         *,
         normalize_actions: bool | None = None,
         name: str = "policy",
+        allow_law_change: bool = False,
     ) -> MLPPolicy:
         """A policy from :func:`save_policy`'s arguments, in memory, with the same checks
-        (fields without a configuration take ``config``)."""
+        (fields without a configuration take ``config``; the reference law versions, the
+        module doc)."""
         if config is not None and fields.get("config") is None:
             fields = {**fields, "config": _as_config(config)}
         meta, layers, own = _describe(name, **fields)
         cfg = own if config is None else _as_config(config)
         if config is not None:
             _check_obs_dim(name, meta, cfg, "this configuration")
+        _check_law(name, meta, allow_law_change)
         return cls._build(meta, layers, cfg, normalize_actions, name)
 
     @classmethod
@@ -364,6 +389,7 @@ class MLPPolicy(Policy):
             config=config_from_json(m["config"]) if "config" in m else self.config,
             algorithm=m.get("algorithm", ""),
             training=m.get("training"),
+            reference_laws=self.law_versions,
         )
 
     # ------------------------------------------------------------------ acting
@@ -649,6 +675,10 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
         _fail(where, '"algorithm" must be a string')
     if not isinstance(meta.get("training", {}), Mapping):
         _fail(where, '"training" must be an object')
+    if "reference_laws" in meta:  # absent: an older file (module doc); null is refused
+        if meta["reference_laws"] is None:
+            _fail(where, '"reference_laws" must be an object, got null')
+        reference_laws_of(where, meta["reference_laws"])
     res = meta.get("residual")
     if res is not None:
         scale = res.get("scale") if isinstance(res, Mapping) else None
@@ -667,6 +697,63 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
                 f'"residual" must be null or {{"reference": one of {RESIDUAL_REFERENCES}, '
                 f'"scale": a finite number > 0, "mode": one of {RESIDUAL_MODES}}}, got {res!r}',
             )
+
+
+def reference_laws_of(where: Any, laws: Any) -> dict[str, str]:
+    """The checked ``"reference_laws"`` entry: ``{"ugv": version, "uav": version}``, each a
+    short ASCII name (:data:`recon_env.versions.LAW_VERSION_PATTERN`); None gives this code's
+    versions."""
+    if laws is None:
+        return reference_laws()
+    want = sorted(FIRST_LAW_VERSIONS)
+    if not isinstance(laws, Mapping) or set(laws) != set(want):
+        if isinstance(laws, Mapping):
+            keys = [repr(k)[:40] for k in list(laws)[:5]]
+            got = f"the keys [{', '.join(keys)}{', ...' if len(laws) > 5 else ''}]"
+        else:
+            got = type(laws).__name__
+        _fail(where, f'"reference_laws" must be an object with the keys {want}, got {got}')
+    for group in want:
+        v = laws[group]
+        if not isinstance(v, str) or not LAW_VERSION_PATTERN.fullmatch(v):
+            shown = repr(v) if len(repr(v)) <= 80 else repr(v)[:77] + "..."
+            _fail(
+                where,
+                f'"reference_laws.{group}" must be a version name (letters, digits, ".", "_", '
+                f'"-"; at most 64 characters), got {shown}',
+            )
+    return {g: laws[g] for g in want}
+
+
+def _check_law(where: Any, meta: Mapping[str, Any], allow_law_change: bool) -> None:
+    """A residual policy flies around its group's reference law: refuse (or, with
+    ``allow_law_change``, warn) when the version it records is not this code's."""
+    if meta.get("residual") is None:
+        return
+    group = meta["group"]
+    current = reference_laws()[group]
+    recorded = meta.get("reference_laws")
+    own = (recorded or FIRST_LAW_VERSIONS)[group]
+    assumed = "" if recorded else " (assumed: the file records no reference law versions)"
+    if own == current:
+        if not recorded:
+            warnings.warn(
+                f"{where}: records no reference law versions; read as those of the first "
+                f"record ({group}: {own!r}, this code's); save the policy again to record them",
+                UserWarning,
+                stacklevel=4,
+            )
+        return
+    text = (
+        f"{where}: a residual policy trained around the {group} reference law version "
+        f"{own!r}{assumed}, and this code's law is version {current!r}"
+    )
+    if not allow_law_change:
+        raise ValueError(
+            f"{text}: it would act differently from how it was trained; retrain it, or load "
+            "it with allow_law_change=True to fly it anyway"
+        )
+    warnings.warn(f"{text}; flying it anyway (allow_law_change=True)", UserWarning, stacklevel=4)
 
 
 def _check_layers(
@@ -731,6 +818,7 @@ def _describe(
     algorithm: str = "",
     training: Mapping[str, Any] | None = None,
     residual: Mapping[str, Any] | None = None,
+    reference_laws: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], ReconConfig]:
     """(policy.json contents, checked layers, configuration) of a policy; ValueError names
     ``where``.
@@ -740,7 +828,8 @@ def _describe(
     "clip", "epsilon"} (VecNormalize's statistics). config: the ReconConfig trained on (None:
     the paper preset). residual: None, or {"reference": "analytic", "scale": s, "mode": "add"
     | "gain"} for a network trained as a correction around the reference controller (the
-    module doc's loader rule).
+    module doc's loader rule). reference_laws: the law versions it was trained under (None:
+    this code's, :func:`recon_env.versions.reference_laws`; a re-saved policy keeps its own).
     """
     checked = _check_layers(where, layers)
     if isinstance(config, ReconConfig):
@@ -779,6 +868,7 @@ def _describe(
         "config": config_to_json(cfg),
         "algorithm": str(algorithm),
         "training": dict(training or {}),
+        "reference_laws": reference_laws_of(where, reference_laws),
     }
     if residual is not None:  # only residual policies carry the key
         meta["residual"] = dict(residual)
@@ -792,7 +882,8 @@ def save_policy(path: str | Path, **fields: Any) -> Path:
 
     fields: the keywords of the policy (``group``, ``layers``, ``activation``, ``output``;
     ``observation="default"``, ``obs_norm=None``, ``config=None``, ``algorithm=""``,
-    ``training=None``, ``residual=None``), as :meth:`MLPPolicy.from_fields` takes them
+    ``training=None``, ``residual=None``, ``reference_laws=None``: this code's law versions),
+    as :meth:`MLPPolicy.from_fields` takes them
     (:func:`_describe`).
     Everything is checked before anything is written, and the files are replaced atomically.
     Returns the folder.
@@ -945,6 +1036,7 @@ def load_policy(
     config: ReconConfig | None = None,
     *,
     normalize_actions: bool | None = None,
+    allow_law_change: bool = False,
 ) -> MLPPolicy:
     """Load a policy folder (or its ``policy.json``), or a shipped policy by name, as an
     :class:`MLPPolicy`.
@@ -955,10 +1047,14 @@ def load_policy(
     trained on. normalize_actions: actions in [-1, 1] (True) or physical units (False);
     left None, the policy acts in physical units and warns once that no units were chosen.
     :meth:`MLPPolicy.for_env` sets them (and checks the rest) for an environment.
+    allow_law_change: load a residual policy trained around another version of its group's
+    reference law (module doc) with a warning naming both, instead of refusing.
     Reads JSON and safetensors only.
     """
     folder = policy_location(path)
-    policy = MLPPolicy.from_folder(folder, config, normalize_actions=normalize_actions)
+    policy = MLPPolicy.from_folder(
+        folder, config, normalize_actions=normalize_actions, allow_law_change=allow_law_change
+    )
     if isinstance(path, str) and policy.name == str(folder):  # named by what the user wrote
         policy.name = path
     return policy
@@ -986,6 +1082,7 @@ __all__ = [
     "pretrained_root",
     "read_policy_json",
     "reference_action",
+    "reference_laws_of",
     "residual_action",
     "save_policy",
     "shipped_policies",

@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -216,3 +218,218 @@ def test_delay_aware_uav_residual(tmp_path):
         trainer.features("uav", raw),
         OBS_TRANSFORMS["uav_body_delay"]("uav", raw, trainer.env.config).astype(np.float32),
     )
+
+
+# ---------------------------------------------------------------------- reference law versions
+RES = {"reference": "analytic", "scale": 0.5}
+
+
+def _law_folder(tmp_path, name="p", residual=RES):
+    cfg = ReconConfig.paper()
+    dim = _ugv_obs(cfg, steps=0).shape[-1]
+    return _save_ugv(tmp_path / name, _layers(np.random.default_rng(0), dim, 2), cfg, residual)
+
+
+def _rewrite(folder, **changes):
+    meta = json.loads((folder / "policy.json").read_text())
+    for key, value in changes.items():
+        if value is _DROP:
+            meta.pop(key, None)
+        else:
+            meta[key] = value
+    (folder / "policy.json").write_text(json.dumps(meta))
+
+
+_DROP = object()
+
+
+def test_law_fingerprints_match_the_recorded_ones():
+    """The code of each reference law (its equations' compiled functions, their callees, the
+    readers of the observation rows, the loader's reference action) hashes to the fingerprint
+    recorded with its version. On failure: if what the law computes changed, bump its
+    ``version`` in recon_env.versions.REFERENCE_LAWS (residual policies trained around the old
+    law then refuse to load) and record the new fingerprint; if only its spelling changed,
+    record the new fingerprint under the same version."""
+    from recon_env.versions import REFERENCE_LAWS, law_fingerprint
+
+    for group, law in REFERENCE_LAWS.items():
+        assert law.group == group
+        now = law_fingerprint(group)
+        assert now == law.fingerprint, (
+            f"the {group} reference law's code changed (fingerprint {now}, recorded "
+            f"{law.fingerprint} for version {law.version!r}): bump the version if the law "
+            "changed, else record the new fingerprint"
+        )
+
+
+def test_law_fingerprint_sees_code_and_constants_not_comments(monkeypatch):
+    """A variant of each kind of change: an edited equation and an edited constant change the
+    fingerprint; a comment, a docstring and a reformat do not."""
+    import recon_env.kernels.equations as eq
+    from recon_env import versions as V
+
+    base = V.law_fingerprint("uav")
+    fn = eq.tracking_rate1.py_func
+    src = V._normalized_source(fn)
+
+    def with_source(text):
+        monkeypatch.setattr(V.inspect, "getsource", lambda f: text if f is fn else real(f))
+        return V.law_fingerprint("uav")
+
+    import inspect as _inspect
+
+    real = _inspect.getsource
+    original = real(fn)
+    assert with_source(original) == base
+    commented = original.replace("r_dot = (r - r_prev) / T", "r_dot = (r - r_prev) / T  # M10")
+    assert commented != original and with_source(commented) == base
+    reformatted = original.replace(
+        "r_dot = (r - r_prev) / T", "r_dot = (\n        r - r_prev\n    ) / T"
+    )
+    assert with_source(reformatted) == base
+    redoc = original.replace("omega_trk of M10-M12", "The tracking rate of M10-M12")
+    assert redoc != original and with_source(redoc) == base
+    edited = original.replace("2.0 * q * r_dot", "3.0 * q * r_dot")
+    assert edited != original and with_source(edited) != base
+    monkeypatch.setattr(V.inspect, "getsource", real)
+    assert V._normalized_source(fn) == src
+    monkeypatch.setattr(eq, "DEN_EPS", 1e-8)  # a constant the law reads
+    assert V.law_fingerprint("uav") != base
+    assert V.law_fingerprint("ugv") == V.REFERENCE_LAWS["ugv"].fingerprint  # not the UGVs'
+
+
+def test_every_policy_file_records_the_law_versions(tmp_path):
+    from recon_env.versions import reference_laws
+
+    folder = _law_folder(tmp_path)
+    meta = json.loads((folder / "policy.json").read_text())
+    assert meta["reference_laws"] == reference_laws() == {"ugv": "ugv-1", "uav": "uav-1"}
+    plain = _law_folder(tmp_path, "plain", residual=None)
+    assert json.loads((plain / "policy.json").read_text())["reference_laws"] == reference_laws()
+    assert load_policy(folder).law_versions == reference_laws()
+
+
+def test_shipped_policies_record_this_codes_law_versions():
+    from recon_env.policy_file import pretrained_root, read_policy_json, shipped_policies
+    from recon_env.versions import reference_laws
+
+    names = [n for n in shipped_policies() if n != "pretrained"]
+    assert len(names) == 6
+    for name in names:
+        meta = read_policy_json(pretrained_root() / name)
+        assert meta["reference_laws"] == reference_laws(), name
+    with warnings_as_errors():  # no "records no versions" warning for a shipped policy
+        for name in names:
+            load_policy(name, normalize_actions=True)
+
+
+@contextlib.contextmanager
+def warnings_as_errors():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        yield
+
+
+@pytest.mark.parametrize("group", ["ugv", "uav"])
+def test_residual_policy_under_another_law_version_is_refused_naming_both(tmp_path, group):
+    folder = _law_folder(tmp_path)
+    other = {"ugv": "ugv-1", "uav": "uav-1", group: f"{group}-0"}
+    _rewrite(folder, reference_laws=other)
+    if group == "ugv":  # the policy's own group: refused, both versions named
+        with pytest.raises(ValueError, match=r"'ugv-0'.*'ugv-1'") as info:
+            load_policy(folder)
+        assert str(folder / "policy.json") in str(info.value)
+        assert "allow_law_change=True" in str(info.value)
+        with pytest.warns(UserWarning, match=r"'ugv-0'.*'ugv-1'.*allow_law_change"):
+            pol = load_policy(folder, allow_law_change=True)
+        assert pol.law_versions["ugv"] == "ugv-0"
+        again = pol.save(tmp_path / "again")  # a re-saved policy keeps its own versions
+        assert json.loads((again / "policy.json").read_text())["reference_laws"] == other
+    else:  # another group's law: a record, not checked
+        assert load_policy(folder).law_versions == other
+
+
+def test_plain_policy_under_another_law_version_loads(tmp_path):
+    folder = _law_folder(tmp_path, residual=None)
+    _rewrite(folder, reference_laws={"ugv": "ugv-9", "uav": "uav-9"})
+    with warnings_as_errors():
+        assert load_policy(folder, normalize_actions=True).law_versions["ugv"] == "ugv-9"
+
+
+def test_file_without_law_versions_is_read_as_the_first(tmp_path, monkeypatch):
+    from recon_env import versions as V
+
+    folder = _law_folder(tmp_path)
+    _rewrite(folder, reference_laws=_DROP)
+    with pytest.warns(UserWarning, match="records no reference law versions.*'ugv-1'"):
+        pol = load_policy(folder)
+    assert pol.law_versions == V.FIRST_LAW_VERSIONS
+    again = pol.save(tmp_path / "again")  # saving records what it was read as
+    assert json.loads((again / "policy.json").read_text())["reference_laws"] == {
+        "ugv": "ugv-1",
+        "uav": "uav-1",
+    }
+    # once the law has moved on, the old file is refused, saying the version was assumed
+    law = V.REFERENCE_LAWS["ugv"]
+    monkeypatch.setitem(V.REFERENCE_LAWS, "ugv", type(law)(**{**law.__dict__, "version": "ugv-2"}))
+    with pytest.raises(ValueError, match=r"'ugv-1' \(assumed.*'ugv-2'"):
+        load_policy(folder)
+    with pytest.raises(ValueError, match=r"'ugv-1'.*'ugv-2'"):
+        load_policy(again)  # the re-saved file names the old version itself
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        None,
+        "ugv-1",
+        [],
+        {},
+        {"ugv": "ugv-1"},
+        {"ugv": "ugv-1", "uav": "uav-1", "extra": "x-1"},
+        {"ugv": "", "uav": "uav-1"},
+        {"ugv": 1, "uav": "uav-1"},
+        {"ugv": True, "uav": "uav-1"},
+        {"ugv": None, "uav": "uav-1"},
+        {"ugv": ["ugv-1"], "uav": "uav-1"},
+        {"ugv": "ugv-1", "uav": "x" * 65},
+        {"ugv": "ugv-1", "uav": "x" * 100_000},
+        {"ugv": "ugv-é", "uav": "uav-1"},
+        {"ugv": "ugv\u20121", "uav": "uav-1"},
+        {"ugv": "../ugv-1", "uav": "uav-1"},
+        {"ugv": " ugv-1", "uav": "uav-1"},
+        {"ugv": "ugv-1\n", "uav": "uav-1"},
+        {"ugv": "-1", "uav": "uav-1"},
+        {"ugv": {"v": "ugv-1"}, "uav": "uav-1"},
+    ],
+    ids=lambda b: repr(b)[:40],
+)
+@pytest.mark.parametrize("residual", [RES, None], ids=["residual", "plain"])
+def test_tampered_law_versions_are_refused_naming_the_field(tmp_path, bad, residual):
+    folder = _law_folder(tmp_path, residual=residual)
+    _rewrite(folder, reference_laws=bad)
+    with pytest.raises(ValueError, match=r"policy\.json: \"reference_laws") as info:
+        load_policy(folder)
+    assert len(str(info.value)) < 400  # a huge value is not echoed whole
+
+
+def test_law_versions_given_to_save_are_checked_before_writing(tmp_path):
+    cfg = ReconConfig.paper()
+    dim = _ugv_obs(cfg, steps=0).shape[-1]
+    layers = _layers(np.random.default_rng(0), dim, 2)
+    for bad in ({"ugv": "ugv-1"}, {"ugv": "", "uav": "uav-1"}, {1: "ugv-1", "uav": "uav-1"}):
+        with pytest.raises(ValueError, match="reference_laws"):
+            save_policy(tmp_path / "p", group="ugv", layers=layers, activation="tanh",
+                        output="clip", config=cfg, reference_laws=bad)  # fmt: skip
+        assert not (tmp_path / "p").exists()
+    from recon_env.policy_file import MLPPolicy
+
+    fields = {"group": "ugv", "layers": layers, "activation": "tanh", "output": "clip"}
+    fields["residual"] = RES
+    with pytest.raises(ValueError, match=r"'ugv-0'.*'ugv-1'"):
+        MLPPolicy.from_fields({**fields, "reference_laws": {"ugv": "ugv-0", "uav": "uav-1"}}, cfg)
+    with pytest.warns(UserWarning, match="allow_law_change"):
+        MLPPolicy.from_fields(
+            {**fields, "reference_laws": {"ugv": "ugv-0", "uav": "uav-1"}}, cfg,
+            allow_law_change=True,
+        )  # fmt: skip
