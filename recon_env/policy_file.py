@@ -94,7 +94,7 @@ from recon_env.body_frame import (
     transformed_obs_dim,
 )
 from recon_env.config import ReconConfig
-from recon_env.policy import Policy, action_dtype, action_scale
+from recon_env.policy import Policy, action_dtype, action_scale, predict_actor
 from recon_env.versions import FIRST_LAW_VERSIONS, LAW_VERSION_PATTERN, reference_laws
 
 FORMAT = "recon-env-policy"
@@ -246,6 +246,14 @@ class MLPPolicy(Policy):
                 f"observation_fn={self.input_observation!r}"
             )
         return None
+
+    def actor(self, config: ReconConfig, group: str, seeds: Sequence[int]) -> Any:
+        """The per-batch actor of :meth:`recon_env.policy.Policy.actor`: physical actions
+        computed as every environment applies this policy's actions (the float32 action in
+        [-1, 1], scaled by the bound in float64: the same bits as the PettingZoo env, the
+        Gymnasium views, the VecEnv and training's evaluation), in ``config``."""
+        acting = self.for_config(config, normalize_actions=True)
+        return predict_actor(acting, action_scale(config, self.group))
 
     def for_env(self, env: Any) -> MLPPolicy:
         """This policy fitted to ``env``: its configuration, action units

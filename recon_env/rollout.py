@@ -12,6 +12,7 @@ import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.core import InitialStates, ReconCore
+from recon_env.policy import policy_actions  # the shapes of actions a policy may return
 from recon_env.seeding import resolve_seed
 
 
@@ -103,23 +104,6 @@ class RolloutRecorder:
             )
             for b, seed in enumerate(seeds)
         ]
-
-
-def policy_actions(actions: Any, rows: int, dim: int, group: str) -> np.ndarray:
-    """(rows, dim) float64 actions from a policy's output for ``rows`` observations.
-
-    Accepted: shape (rows, dim), or of that size (rows,), (rows * dim,) or (rows, 1, dim)
-    (rows in C order). Anything else raises ``ValueError`` naming ``group``.
-    """
-    act = np.asarray(actions, dtype=np.float64)
-    if act.shape == (rows, dim):
-        return act
-    if act.size == rows * dim and act.shape in ((rows,), (rows * dim,), (rows, 1, dim)):
-        return act.reshape(rows, dim)
-    raise ValueError(
-        f"the {group} policy returned actions of shape {act.shape} for {rows} observations; "
-        f"expected ({rows}, {dim})"
-    )
 
 
 def run_policies(

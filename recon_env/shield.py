@@ -42,7 +42,7 @@ policy has ``normalize_actions = True``, else in rad/s.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -52,7 +52,7 @@ from recon_env.body_frame import DELAY_WIDTH
 from recon_env.config import ReconConfig
 from recon_env.core import broadcast_rows
 from recon_env.observations import uav_layout
-from recon_env.policy import Policy
+from recon_env.policy import Actor, Policy, policy_actions
 
 DWELL = 3  # the default dwell of UAVShield [steps] (measured: docs/marl.md)
 #: The longest dwell [steps]: 10**9 steps are 11.6 days at the paper's T = 1 ms, longer than
@@ -141,8 +141,8 @@ class UAVShield(Policy):
             raise TypeError(
                 "UAVShield: give config= (the wrapped policy has no ReconConfig .config)"
             )
-        group = getattr(policy, "group", "uav")
-        if group != "uav":
+        group = getattr(policy, "group", None)
+        if group not in (None, "", "uav"):  # a policy that names no group may act for UAVs
             raise ValueError(f"UAVShield: the wrapped policy acts for {group!r}, not 'uav'")
         self.policy, self.config = policy, cfg
         self.d_safe = cfg.d_safe if d_safe is None else _positive("d_safe", d_safe)
@@ -242,6 +242,42 @@ class UAVShield(Policy):
         return omega, active | held
 
 
+class ShieldedPolicy(Policy):
+    """``inner`` with its UAV actor run under a fresh :class:`UAVShield` for every batch of
+    episodes (``recon-env benchmark``'s ``SPEC+shield``, in the configuration's units and
+    trigger): the group it acts for, its observation hook and whether it can act are the
+    wrapped policy's; the reference controller (an actor of None) is its own shield (M14) and
+    a UGV actor is unchanged."""
+
+    def __init__(self, inner: Policy) -> None:
+        self.inner = inner
+
+    @property  # type: ignore[override]
+    def group(self) -> str | None:
+        return self.inner.group
+
+    @property  # type: ignore[override]
+    def observation_fn(self) -> str:
+        return self.inner.observation_fn
+
+    def mismatch(self, config: Any, group: str, observation_fn: Any = None) -> str | None:
+        return self.inner.mismatch(config, group, observation_fn)
+
+    def acting(self, config: Any, group: str) -> Policy:
+        return ShieldedPolicy(self.inner.acting(config, group))
+
+    def actor(self, config: Any, group: str, seeds: Sequence[int]) -> Actor | None:
+        inner = self.inner.actor(config, group, seeds)
+        if inner is None or group != "uav":
+            return inner
+
+        def rows(obs: np.ndarray) -> np.ndarray:  # (rows, 1), whatever shape the actor gives
+            return policy_actions(inner(obs), obs.shape[0], 1, "uav")
+
+        shield = UAVShield(rows, config)  # physical units, like the actor it wraps
+        return lambda obs: shield.predict(obs)[0]
+
+
 def shielded(policy: Any, config: ReconConfig | None = None, **trigger: Any) -> UAVShield:
     """``UAVShield(policy, config, **trigger)`` (a factory for benchmark specs)."""
     return UAVShield(policy, config, **trigger)
@@ -285,4 +321,4 @@ def _policy_name(policy: Any) -> str:
 
 ShieldFactory = Callable[..., UAVShield]
 
-__all__ = ["DWELL", "MAX_DWELL", "UAVShield", "avoidance", "shielded"]
+__all__ = ["DWELL", "MAX_DWELL", "ShieldedPolicy", "UAVShield", "avoidance", "shielded"]

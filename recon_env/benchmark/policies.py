@@ -13,27 +13,22 @@ and a spec holding ``+`` or ``=`` that is also an existing path is refused, nami
 readings. The built-in names (``analytic``, ``zero``, ``random``) are keywords, never paths.
 A learned policy is labelled by its folder's name (also when named by its ``policy.json``).
 
-``SPEC+shield`` (``shield`` once, as the last part: ``A+B+shield``) wraps the UAV actor of
-the rest of the spec in the safety shield :class:`recon_env.shield.UAVShield` (the M13/M16
-avoidance law takes over while a collision is imminent, under the configuration's trigger,
-and holds for the shield's dwell after; a fresh shield for every batch of episodes); the UGV part is
-unchanged, and ``analytic+shield`` is ``analytic`` (the reference controller switches to the
-same law itself, M14).
+``SPEC+shield`` (``shield`` once, last: ``A+B+shield``) runs the UAV actor of the rest under a
+fresh :class:`recon_env.shield.UAVShield` for every batch (:class:`recon_env.shield.ShieldedPolicy`;
+``analytic+shield`` is ``analytic``: the reference controller switches to the same law, M14);
+``A+B`` flies each group with the first part that can act for it.
 
-A learned policy trained on ``"uav_body_delay"`` acts from the ``"uav_delay"`` rows (the
-default observation followed by the commands in flight, :mod:`recon_env.body_frame`):
-:meth:`ResolvedPolicy.observation_fn` names the hook its episodes run with. What a learned
-policy needs (its group, observation hook and width, action units) is the policy's own
-knowledge (:attr:`recon_env.policy_file.MLPPolicy.observation_fn`,
-:meth:`~recon_env.policy_file.MLPPolicy.mismatch`, ``for_config``), the same that
-:meth:`~recon_env.policy_file.MLPPolicy.for_env` uses for the environments.
-
-A spec resolves to a :class:`ResolvedPolicy` (files are loaded then, so a bad file fails
-before any episode); ``actor(config, group, seeds, obs_dims)`` builds its per-batch actor, a
-function from the (B * n, D) float32 API observations of the group (clipped into its Box, as
-:func:`recon_env.rollout.run_policies` gives them) to (B * n, dim) physical actions, or None
-for ``analytic``: the group then flies its reference controller (the autopilot itself, so the
-analytic rows reproduce :func:`recon_env.simulate` exactly).
+Resolving is parsing: a spec becomes a :class:`ResolvedPolicy`, a label around a
+:class:`recon_env.policy.Policy` that answers for itself what acting needs (the group it
+acts for, the observation hook its rows come from, :meth:`~recon_env.policy.Policy.mismatch`
+and the per-batch :meth:`~recon_env.policy.Policy.actor`, physical actions or None for the
+group's reference controller, the autopilot itself, so the analytic rows reproduce
+:func:`recon_env.simulate` exactly). A learned policy answers from its file
+(:class:`recon_env.policy_file.MLPPolicy`: a policy trained on ``"uav_body_delay"`` acts from
+the ``"uav_delay"`` rows); the built-in words and an object that is not a
+:class:`~recon_env.policy.Policy` (``module:callable``, a factory or a dict per group) are
+answered here. Files are loaded while resolving, so a bad file fails before any episode;
+:func:`resolve` (:func:`resolve_policy`) is the one entry point.
 """
 
 from __future__ import annotations
@@ -42,7 +37,7 @@ import importlib
 import inspect
 import os
 import re
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -52,7 +47,7 @@ import numpy as np
 from recon_env.benchmark.errors import BenchmarkError
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
-from recon_env.policy import action_scale
+from recon_env.policy import Actor, Policy, action_scale, policy_actions, predict_actor
 from recon_env.policy_file import (
     NAME_PATTERN,
     PATH_PREFIX,
@@ -63,10 +58,10 @@ from recon_env.policy_file import (
     is_policy_folder,
     load_policy,
     policy_location,
-    pretrained_folder,
+    pretrained_folder,  # noqa: F401  (re-exported: recon_env.benchmark.pretrained_folder)
     unknown_name_hint,
 )
-from recon_env.rollout import policy_actions
+from recon_env.shield import ShieldedPolicy
 from recon_env.team import ACTION_DIM
 
 BUILTIN_POLICIES = ("analytic", "zero", "random")
@@ -75,59 +70,135 @@ RANDOM_POLICY_STREAM = 0x52414E44  # "RAND"
 SHIELD = "shield"  # the part of a spec SPEC+shield: the UAV actor wrapped in recon_env.shield
 
 
-#: A per-batch actor: (B*n, D) float32 API observations -> (B*n, dim) physical actions.
-Actor = Callable[[np.ndarray], np.ndarray]
-
-
 @dataclass
 class ResolvedPolicy:
-    """A resolved policy spec; ``actor(config, group, seeds, obs_dims)`` builds a fresh
-    per-batch actor (None: the group flies its reference controller)."""
+    """A resolved policy spec: its ``name`` (the results' label), the ``spec`` text, its
+    ``kind`` (builtin, learned, callable, object, composite, shielded) and the ``policy`` it
+    stands for, which answers for itself (:class:`recon_env.policy.Policy`: the group it acts
+    for, its observation hook, its per-batch actor); ``parts``: the resolved parts of an
+    ``A+B`` or ``SPEC+shield`` spec."""
 
     name: str
     spec: str
-    kind: str  # builtin, learned, callable, object, composite, shielded
-    payload: Any = None
+    kind: str
+    policy: Policy
     parts: list[ResolvedPolicy] = field(default_factory=list)
 
-    # ---------------------------------------------------------------- building
-    def fits(self, config: ReconConfig, group: str, obs_dims: Mapping[str, int]) -> str | None:
+    @property
+    def payload(self) -> Any:
+        """The policy object (for a learned policy, its :class:`MLPPolicy`)."""
+        return self.policy
+
+    def fits(self, config: ReconConfig, group: str, obs_dims: Any = None) -> str | None:
         """None if this policy can act for ``group``, else the reason why not."""
-        if self.kind == "builtin":
+        own = self.policy.group
+        if own not in (None, "", *GROUPS):
+            return f"its .group is {own!r}, not one of {GROUPS} (or None: either group)"
+        reason = self.policy.mismatch(config, group)
+        if reason is not None and own in GROUPS and own != group:
+            reason = f"{reason}; it matches the {own} group (use --group {own})"
+        return None if reason is None else str(reason)
+
+    def acting(self, config: ReconConfig, group: str) -> Policy:
+        """The policy that acts for ``group`` (an ``A+B`` spec's first part that fits)."""
+        acting = self.policy.acting(config, group)
+        if not isinstance(acting, Policy):
+            raise BenchmarkError(
+                f"policy {self.spec!r}: acting() gave {type(acting).__name__}, not a Policy"
+            )
+        return acting
+
+    def observation_fn(self, config: ReconConfig, group: str) -> str:
+        """The observation hook the episodes of ``group`` run with (the acting policy's)."""
+        hook = self.acting(config, group).observation_fn
+        if not isinstance(hook, str):
+            raise BenchmarkError(
+                f"policy {self.spec!r}: its observation_fn is {type(hook).__name__}, not the "
+                "name of a registered observation hook"
+            )
+        return hook
+
+    def actor(
+        self, config: ReconConfig, group: str, seeds: Sequence[int], obs_dims: Any = None
+    ) -> Actor | None:
+        """A fresh actor of ``group`` for a batch of ``seeds`` (None: the group flies its
+        reference controller)."""
+        return self.acting(config, group).actor(config, group, seeds)
+
+
+# ---------------------------------------------------------------- the spec's own policies
+class BuiltinPolicy(Policy):
+    """``analytic`` (the group flies its reference controller, the environment's autopilot,
+    so the rows reproduce :func:`recon_env.simulate` exactly), ``zero`` or ``random`` (uniform
+    in the action box, one generator per (seed, group): common random numbers)."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+    def actor(self, config: ReconConfig, group: str, seeds: Sequence[int]) -> Actor | None:
+        dim, scale = ACTION_DIM[group], action_scale(config, group)
+        if self.name == "analytic":
             return None
-        if self.kind == "learned":
-            reason, own = self.payload.mismatch(config, group), self.payload.group
-            if reason is not None and own != group:
-                reason += f"; it matches the {own} group (use --group {own})"
-            return reason
-        if self.kind == "shielded":
-            return self.parts[0].fits(config, group, obs_dims)
-        if self.kind == "composite":
-            reasons = [p.fits(config, group, obs_dims) for p in self.parts]
-            if any(r is None for r in reasons):
-                return None
-            return "; ".join(f"{p.spec}: {r}" for p, r in zip(self.parts, reasons, strict=True))
-        obj = self._instance(config, group)
-        g = getattr(obj, "group", None)
-        if isinstance(g, str) and g in GROUPS and g != group:
-            return f"it is a {g} policy (its .group is {g!r}), not a {group} policy"
-        return None
+        if self.name == "zero":
+            return lambda obs: np.zeros((obs.shape[0], dim))
+        gi = GROUPS.index(group)
+        rngs = [
+            np.random.default_rng(np.random.SeedSequence(s, spawn_key=(RANDOM_POLICY_STREAM, gi)))
+            for s in seeds
+        ]
+        n = config.n_ugv if group == "ugv" else config.n_uav
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            draws = [rng.uniform(-1.0, 1.0, size=(n, dim)) for rng in rngs]
+            return scale * np.concatenate(draws, axis=0)
+
+        return act
+
+
+class FirstFitPolicy(Policy):
+    """``A+B``: for each group, the first part that can act for it."""
+
+    def __init__(self, spec: str, parts: Sequence[ResolvedPolicy]) -> None:
+        self.spec, self.parts = spec, list(parts)
+
+    def mismatch(self, config: Any, group: str, observation_fn: Any = None) -> str | None:
+        reasons = [p.fits(config, group) for p in self.parts]
+        if any(r is None for r in reasons):
+            return None
+        return "; ".join(f"{p.spec}: {r}" for p, r in zip(self.parts, reasons, strict=True))
+
+    def acting(self, config: Any, group: str) -> Policy:
+        for p in self.parts:
+            if p.fits(config, group) is None:
+                return p.policy.acting(config, group)
+        return self
+
+    def actor(self, config: ReconConfig, group: str, seeds: Sequence[int]) -> Actor | None:
+        raise BenchmarkError(f"policy {self.spec!r}: no part acts for group {group!r}")
+
+
+class ForeignPolicy(Policy):
+    """An object with ``predict`` that is not a :class:`recon_env.policy.Policy` (or a
+    factory of one, called with the ``config`` and ``group`` it takes for every batch, or a
+    dict group -> object): it acts from the default observation, in physical units unless it
+    has ``normalize_actions = True``, and its ``.group`` (if any) says which group it flies."""
+
+    def __init__(self, spec: str, payload: Any, *, factory: bool) -> None:
+        self.spec, self.payload, self.factory = spec, payload, factory
 
     def _instance(self, config: ReconConfig, group: str) -> Any:
-        if self.kind == "object":
-            obj = self.payload
-        else:  # callable factory
-            factory = self.payload
+        obj = self.payload
+        if self.factory:
             try:
-                params = inspect.signature(factory).parameters
+                params = inspect.signature(obj).parameters
             except (TypeError, ValueError):
                 params = {}
             kwargs = {k: v for k, v in (("config", config), ("group", group)) if k in params}
             try:
-                obj = factory(**kwargs)
+                obj = obj(**kwargs)
             except Exception as exc:
                 raise BenchmarkError(
-                    f"policy {self.spec!r}: calling {getattr(factory, '__name__', factory)}"
+                    f"policy {self.spec!r}: calling {getattr(self.payload, '__name__', obj)}"
                     f"({', '.join(kwargs)}) failed: {type(exc).__name__}: {exc}"
                 ) from exc
         if isinstance(obj, Mapping):
@@ -143,78 +214,16 @@ class ResolvedPolicy:
             )
         return obj
 
-    def observation_fn(self, config: ReconConfig, group: str) -> str:
-        """The observation hook the episodes of ``group`` run with: ``"default"``, or
-        ``"uav_delay"`` for a learned UAV policy that acts from the commands in flight."""
-        if self.kind == "learned":
-            return self.payload.observation_fn
-        if self.kind == "shielded":
-            return self.parts[0].observation_fn(config, group)
-        if self.kind == "composite":
-            for p in self.parts:
-                if p.fits(config, group, {}) is None:
-                    return p.observation_fn(config, group)
-        return "default"
-
-    def actor(
-        self, config: ReconConfig, group: str, seeds: Sequence[int], obs_dims: Mapping[str, int]
-    ) -> Actor | None:
-        """The actor of ``group`` for a batch of ``seeds``; None for ``analytic`` (the group
-        flies its reference controller); for an ``A+B`` spec, that of the first part that
-        fits."""
-        if self.kind == "shielded":
-            inner = self.parts[0].actor(config, group, seeds, obs_dims)
-            if inner is None or group != "uav":  # the reference controller is its own shield
-                return inner
-            from recon_env.shield import UAVShield
-
-            def rows(obs: np.ndarray) -> np.ndarray:  # the shapes run_policies accepts
-                return policy_actions(inner(obs), obs.shape[0], ACTION_DIM["uav"], "uav")
-
-            shield = UAVShield(rows, config)  # physical units, like the actor it wraps
-            return lambda obs: shield.predict(obs)[0]
-        if self.kind == "composite":
-            for p in self.parts:
-                if p.fits(config, group, obs_dims) is None:
-                    return p.actor(config, group, seeds, obs_dims)
-            raise BenchmarkError(f"policy {self.spec!r}: no part acts for group {group!r}")
-        if self.kind == "builtin":
-            return _builtin_actor(self.payload, config, group, seeds)
-        if self.kind == "learned":
-            return _learned_actor(self.payload, config)
-        obj = self._instance(config, group)
-        scale = action_scale(config, group) if getattr(obj, "normalize_actions", False) else 1.0
-
-        def act(obs: np.ndarray) -> np.ndarray:
-            out = obj.predict(obs)
-            if isinstance(out, tuple):
-                out = out[0]
-            return np.asarray(out, dtype=np.float64) * scale
-
-        return act
-
-
-def _builtin_actor(
-    name: str, config: ReconConfig, group: str, seeds: Sequence[int]
-) -> Actor | None:
-    dim, scale = ACTION_DIM[group], action_scale(config, group)
-    if name == "analytic":  # the reference controller, flown by the environment's autopilot
+    def mismatch(self, config: Any, group: str, observation_fn: Any = None) -> str | None:
+        g = getattr(self._instance(config, group), "group", None)
+        if isinstance(g, str) and g in GROUPS and g != group:
+            return f"it is a {g} policy (its .group is {g!r}), not a {group} policy"
         return None
-    if name == "zero":
-        return lambda obs: np.zeros((obs.shape[0], dim))
-    # random: uniform in the action box, one generator per (seed, group), common numbers.
-    gi = GROUPS.index(group)
-    rngs = [
-        np.random.default_rng(np.random.SeedSequence(s, spawn_key=(RANDOM_POLICY_STREAM, gi)))
-        for s in seeds
-    ]
-    n = config.n_ugv if group == "ugv" else config.n_uav
 
-    def act(obs: np.ndarray) -> np.ndarray:
-        draws = [rng.uniform(-1.0, 1.0, size=(n, dim)) for rng in rngs]
-        return scale * np.concatenate(draws, axis=0)
-
-    return act
+    def actor(self, config: ReconConfig, group: str, seeds: Sequence[int]) -> Actor | None:
+        obj = self._instance(config, group)
+        normalized = getattr(obj, "normalize_actions", False)
+        return predict_actor(obj, action_scale(config, group) if normalized else 1.0)
 
 
 # ---------------------------------------------------------------- learned policies
@@ -230,19 +239,6 @@ def load_learned(path: str | Path, *, trust_pickle: bool = False) -> MLPPolicy:
     except ValueError as exc:
         hint = " (--trust-pickle)" if "trust_pickle" in str(exc) else ""
         raise BenchmarkError(f"policy {str(path)!r}: {exc}{hint}") from exc
-
-
-def _learned_actor(policy: MLPPolicy, config: ReconConfig) -> Actor:
-    """Physical actions computed as every environment applies a policy's actions: the
-    float32 action in [-1, 1], scaled by the bound in float64 (the same bits as the
-    PettingZoo env, the Gymnasium views, the VecEnv and training's evaluation)."""
-    acting = policy.for_config(config, normalize_actions=True)
-    scale = action_scale(config, policy.group)
-
-    def act(obs: np.ndarray) -> np.ndarray:
-        return np.asarray(acting.predict(obs)[0], dtype=np.float64) * scale
-
-    return act
 
 
 # ---------------------------------------------------------------- resolving specs
@@ -315,10 +311,17 @@ def _resolve_import(text: str, name: str | None) -> ResolvedPolicy:
             raise BenchmarkError(f"policy {text!r}: {module_name!r} has no attribute {attr!r}")
         obj = getattr(obj, part)
     if callable(getattr(obj, "predict", None)) and not inspect.isclass(obj):
-        return ResolvedPolicy(name or attr, text, "object", obj)
+        return ResolvedPolicy(name or attr, text, "object", _answering(text, obj))
     if not callable(obj):
         raise BenchmarkError(f"policy {text!r}: {attr!r} is not callable")
-    return ResolvedPolicy(name or attr.rsplit(".", 1)[-1], text, "callable", obj)
+    policy = ForeignPolicy(text, obj, factory=True)
+    return ResolvedPolicy(name or attr.rsplit(".", 1)[-1], text, "callable", policy)
+
+
+def _answering(spec: str, obj: Any) -> Policy:
+    """An object with ``predict`` as a policy that answers for itself (a
+    :class:`recon_env.policy.Policy` is one)."""
+    return obj if isinstance(obj, Policy) else ForeignPolicy(spec, obj, factory=False)
 
 
 def resolve_policy(
@@ -336,9 +339,8 @@ def resolve_policy(
             raise BenchmarkError(
                 f"policy {spec!r} is neither a spec string nor an object with predict()"
             )
-        return ResolvedPolicy(
-            name or getattr(spec, "name", type(spec).__name__), repr(spec), "object", spec
-        )
+        label = name or getattr(spec, "name", type(spec).__name__)
+        return ResolvedPolicy(label, repr(spec), "object", _answering(repr(spec), spec))
     text = spec.strip()
     if not text:
         raise BenchmarkError("empty policy spec")
@@ -357,7 +359,8 @@ def resolve_policy(
             raise BenchmarkError(f"policy {text!r}: {SHIELD!r} wraps a policy (SPEC+shield)")
         _refuse_existing(text, f"{inner_text!r} with the shield")
         inner = resolve_policy(inner_text, trust_pickle=trust_pickle)
-        return ResolvedPolicy(name or f"{inner.name}+{SHIELD}", text, "shielded", parts=[inner])
+        label = name or f"{inner.name}+{SHIELD}"
+        return ResolvedPolicy(label, text, "shielded", ShieldedPolicy(inner.policy), [inner])
     if text.startswith(PATH_PREFIX):
         try:
             path = policy_location(text)
@@ -374,11 +377,10 @@ def resolve_policy(
     if len(pieces) > 1:
         _refuse_existing(text, f"the parts {pieces}")
         parts = [resolve_policy(p, trust_pickle=trust_pickle) for p in pieces]
-        return ResolvedPolicy(
-            name or "+".join(p.name for p in parts), text, "composite", parts=parts
-        )
+        label = name or "+".join(p.name for p in parts)
+        return ResolvedPolicy(label, text, "composite", FirstFitPolicy(text, parts), parts)
     if text in BUILTIN_POLICIES:
-        return ResolvedPolicy(name or text, text, "builtin", text)
+        return ResolvedPolicy(name or text, text, "builtin", BuiltinPolicy(text))
     if text.startswith(SHIPPED_PREFIX) or NAME_PATTERN.fullmatch(text):
         try:
             path = policy_location(text)
@@ -386,15 +388,37 @@ def resolve_policy(
             if "ambiguous" in str(exc) or text.startswith(SHIPPED_PREFIX):
                 raise BenchmarkError(f"policy {exc}") from None
             raise _unknown(text) from None
-        shipped = pretrained_folder(text.removeprefix(SHIPPED_PREFIX))
-        label = text.removeprefix(SHIPPED_PREFIX) if shipped == path else None
-        return _resolve_path(text, path, name or label, trust_pickle)
+        # labelled by the name written (an alias too: "pretrained"), a local folder's name
+        return _resolve_path(text, path, name or text.removeprefix(SHIPPED_PREFIX), trust_pickle)
     path = Path(text)
     if path.exists() or path.suffix == ".zip" or os.sep in text:
         return _resolve_path(text, path, name, trust_pickle)
     if ":" in text:
         return _resolve_import(text, name)
     raise _unknown(text)
+
+
+#: The entry point: a spec (or an object with ``predict``) -> :class:`ResolvedPolicy`.
+resolve = resolve_policy
+
+
+def resolve_policies(
+    policies: str | Sequence[Any] | Mapping[str, Any], *, trust_pickle: bool = False
+) -> list[ResolvedPolicy]:
+    """Every policy of a benchmark: a comma-separated string of specs, a sequence of specs or
+    objects, or a dict name -> spec/object; at least one, no name twice (BenchmarkError)."""
+    if isinstance(policies, str):
+        policies = [p for p in policies.split(",") if p.strip()]
+    if isinstance(policies, Mapping):
+        items = [resolve(v, name=k, trust_pickle=trust_pickle) for k, v in policies.items()]
+    else:
+        items = [resolve(p, trust_pickle=trust_pickle) for p in policies]
+    if not items:
+        raise BenchmarkError("no policies given")
+    names = [p.name for p in items]
+    if len(set(names)) != len(names):
+        raise BenchmarkError(f"repeated policy name in {names}; name them with NAME=SPEC")
+    return items
 
 
 class ActorPolicy:
@@ -457,7 +481,7 @@ def check_policies(
                 if hook not in probes:
                     try:
                         probes[hook] = probe_observations(cfg, hook)
-                    except ValueError as exc:
+                    except (TypeError, ValueError) as exc:
                         raise BenchmarkError(f"{cannot}scenario {scen!r}: {exc}") from None
                 obs = probes[hook]
                 obs_dims = {h: obs[h].shape[-1] for h in GROUPS}
