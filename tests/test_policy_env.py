@@ -250,3 +250,165 @@ def test_chosen_units_act_without_the_units_warning(chosen, recwarn):
     unchosen = load_policy("uav-robust").for_config(policy.config)
     with pytest.warns(UserWarning, match="no action units were chosen"):
         unchosen.act(obs)
+
+
+# ---------------------------------------------------------------------- a policy answers
+class _Answering(recon_env.policy.Policy):
+    """A policy that answers for itself, as a user would write one: it flies the UAVs at a
+    fixed normalized rate, from the rows of the hook it names."""
+
+    normalize_actions = True
+
+    def __init__(self, group="uav", observation_fn="default", rate=0.25):
+        self.group, self.observation_fn, self.rate = group, observation_fn, rate
+
+    def _actions(self, obs):
+        return np.full((*obs.shape[:-1], 1), self.rate)
+
+
+def _bench(policies, **kw):
+    from recon_env.benchmark import run_benchmark
+
+    args = {"seeds": [0], "overrides": {"episode_steps": 30}, "plots": False, "progress": False}
+    return run_benchmark(policies, **{**args, **kw})
+
+
+def test_the_benchmark_asks_the_policy_for_its_hook_group_and_units():
+    """What the episodes are built with comes from the policy object: the hook it names (the
+    ``uav_delay`` rows are wider: the actor sees them), its units (normalized, scaled by the
+    bound like the environments do) and its group."""
+    from recon_env.benchmark.policies import probe_observations
+
+    cfg = SCENARIOS["paper"].config(episode_steps=30)
+    seen = {}
+
+    class Recording(_Answering):
+        def _actions(self, obs):
+            seen[self.observation_fn] = obs.shape[-1]
+            return super()._actions(obs)
+
+    widths = {h: probe_observations(cfg, h)["uav"].shape[-1] for h in ("default", "uav_delay")}
+    assert widths["uav_delay"] > widths["default"]
+    for hook in ("default", "uav_delay"):
+        pol = resolve_policy(Recording(observation_fn=hook))
+        assert pol.kind == "object" and pol.observation_fn(cfg, "uav") == hook
+        rollouts, _, _ = _run_episodes(pol, cfg, "uav", [0], reward_fn=None)
+        assert seen[hook] == widths[hook]
+        np.testing.assert_array_equal(rollouts[0].uav_omega[0], 0.25 * cfg.omega_max)
+    with pytest.raises(recon_env.benchmark.BenchmarkError, match="not a uav policy"):
+        _bench({"x": _Answering(group="ugv")}, group="uav")
+
+
+def test_a_policy_whose_actor_is_none_flies_the_reference_controller():
+    class Reference(_Answering):
+        def actor(self, config, group, seeds):
+            return None
+
+    a = _bench({"x": Reference()}).episodes[0]
+    b = _bench({"x": "analytic"}).episodes[0]
+    assert {k: v for k, v in a.items() if "wall" not in k and k != "policy"} == {
+        k: v for k, v in b.items() if "wall" not in k and k != "policy"
+    }
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"group": 5}, r"its \.group is 5, not one of"),
+        ({"group": "team"}, r"its \.group is 'team'"),
+        ({"observation_fn": "no_such_hook"}, "no_such_hook"),
+        ({"observation_fn": ""}, "observation"),
+        ({"observation_fn": ["default"]}, "observation_fn is list, not the name"),
+        ({"observation_fn": None}, "observation_fn is NoneType"),
+        ({"rate": float("nan")}, "non-finite uav actions"),
+        ({"rate": float("inf")}, "non-finite uav actions"),
+    ],
+    ids=lambda v: repr(v)[:30],
+)
+def test_a_policy_answering_badly_is_refused_before_any_episode(monkeypatch, change, message):
+    """A wrong answer (a group that is not one, an unknown or non-string hook, non-finite
+    actions) is a BenchmarkError naming it, raised before any episode runs."""
+    import recon_env.rollout as rollout
+
+    def no_episodes(*a, **k):
+        raise AssertionError("an episode ran")
+
+    monkeypatch.setattr(rollout, "run_policies", no_episodes)
+    pol = _Answering()
+    for key, value in change.items():
+        setattr(pol, key, value)
+    with pytest.raises(recon_env.benchmark.BenchmarkError, match=message):
+        _bench({"x": pol})
+
+
+def test_a_policy_whose_actor_misbehaves_is_named():
+    class WrongShape(_Answering):
+        def actor(self, config, group, seeds):
+            return lambda obs: np.zeros((obs.shape[0] + 1, 1))
+
+    class Raises(_Answering):
+        def actor(self, config, group, seeds):
+            def act(obs):
+                raise RuntimeError("boom")
+
+            return act
+
+    class NotAPolicy(_Answering):
+        def acting(self, config, group):
+            return object()
+
+    with pytest.raises(recon_env.benchmark.BenchmarkError, match=r"'x'.*shape \(5, 1\)"):
+        _bench({"x": WrongShape()})
+    with pytest.raises(recon_env.benchmark.BenchmarkError, match="RuntimeError: boom"):
+        _bench({"x": Raises()})
+    with pytest.raises(recon_env.benchmark.BenchmarkError, match="acting\\(\\) gave object"):
+        _bench({"x": NotAPolicy()})
+
+
+def test_shielded_policy_answers_with_the_wrapped_policy():
+    """SPEC+shield keeps the wrapped policy's hook and group, and a policy object under the
+    shield is shielded (its actions replaced where a collision is imminent)."""
+    from recon_env.shield import ShieldedPolicy
+
+    cfg = SCENARIOS["paper"].config(episode_steps=30)
+    inner = load_policy("uav-robust")
+    wrapped = ShieldedPolicy(inner)
+    assert (wrapped.group, wrapped.observation_fn) == ("uav", "uav_delay")
+    assert wrapped.mismatch(cfg, "ugv") == inner.mismatch(cfg, "ugv") is not None
+    assert wrapped.acting(cfg, "uav").inner is inner
+    assert ShieldedPolicy(_Answering()).actor(cfg, "ugv", [0]) is not None  # UGVs: unchanged
+    resolved = resolve_policy("uav-robust+shield")
+    assert resolved.observation_fn(cfg, "uav") == "uav_delay"
+    assert isinstance(resolved.policy, ShieldedPolicy)
+
+
+@pytest.mark.parametrize(
+    ("policies", "message"),
+    [
+        ("", "no policies given"),
+        (" , ,", "no policies given"),
+        ([], "no policies given"),
+        ({}, "no policies given"),
+        ("analytic,analytic", "repeated policy name"),
+        ({"a": "analytic", "b": "nope-not-shipped"}, "nope-not-shipped"),
+        (["analytic", 3], "neither a spec string nor an object with predict"),
+    ],
+    ids=lambda v: repr(v)[:30],
+)
+def test_resolve_policies_refuses_bad_sets(policies, message):
+    from recon_env.benchmark import BenchmarkError
+    from recon_env.benchmark.policies import resolve_policies
+
+    with pytest.raises(BenchmarkError, match=message):
+        resolve_policies(policies)
+
+
+def test_resolve_policies_names_and_order():
+    from recon_env.benchmark.policies import resolve, resolve_policies
+
+    got = resolve_policies("analytic, zero,uav-robust+shield")
+    assert [p.name for p in got] == ["analytic", "zero", "uav-robust+shield"]
+    assert [p.kind for p in got] == ["builtin", "builtin", "shielded"]
+    named = resolve_policies({"ref": "analytic", "mine": _Answering()})
+    assert [(p.name, p.kind) for p in named] == [("ref", "builtin"), ("mine", "object")]
+    assert resolve("uav-robust").policy.group == "uav"
