@@ -98,7 +98,7 @@ def reproduce(
     from recon_env.rollout import run_policies
 
     seeds = list(report["seeds"] if seeds is None else seeds)
-    hooks = {getattr(p, "input_observation", "default") for p in policies.values()}
+    hooks = {getattr(p, "observation_fn", "default") for p in policies.values()}  # its own
     hook = next(iter(hooks - {"default"}), None)
     rollouts, _ = run_policies(
         evaluation_config(report), seeds=seeds, policies=dict(policies), observation_fn=hook
