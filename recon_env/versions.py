@@ -78,7 +78,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.kernels.rows.ugv_accel_row",
             "recon_env.policy_file.reference_action",
         ),
-        fingerprint="5a8b1719d84de5c9",
+        fingerprint="dc169137dfef3021",
     ),
     "uav": ReferenceLaw(
         group="uav",
@@ -88,14 +88,15 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.kernels.rows.uav_rate_row",
             "recon_env.policy_file.reference_action",
         ),
-        fingerprint="0fb48684f3c7d50e",
+        fingerprint="a48e57bb5ddb5a0e",
     ),
 }
 
 #: What a law version looks like: a short ASCII name (``"uav-1"``, ``"ugv-2"``).
 LAW_VERSION_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
-#: The modules whose functions a law's code follows into (the equations and their readers).
-_LAW_MODULES = ("recon_env.kernels.equations", "recon_env.kernels.rows", "recon_env.kernels.params")
+#: The modules (by their last name, so that moving them changes nothing) whose functions a
+#: law's code follows into: the scalar equations, the row readers and the layout offsets.
+_LAW_MODULES = ("equations", "rows", "params")
 #: the numba options that change what a function computes (the others: caching, the GIL,
 #: bounds checks, which numba versions spell differently, do not)
 _ARITHMETIC_OPTIONS = ("fastmath", "error_model")
@@ -159,7 +160,7 @@ def _law_code(group: str) -> dict[str, str]:
     while todo:
         obj = todo.pop()
         fn = getattr(obj, "py_func", obj)
-        key = f"{fn.__module__}.{fn.__qualname__}"
+        key = fn.__qualname__  # not the module: a move of the file changes nothing
         if key in seen:
             continue
         options = getattr(obj, "targetoptions", {})
@@ -168,7 +169,12 @@ def _law_code(group: str) -> dict[str, str]:
         for name in sorted(_code_names(fn.__code__)):
             value = fn.__globals__.get(name)
             target = getattr(value, "py_func", value)
-            if isinstance(target, types.FunctionType) and target.__module__ in _LAW_MODULES:
+            module = getattr(target, "__module__", None) or ""
+            if (
+                isinstance(target, types.FunctionType)
+                and module.startswith("recon_env.")
+                and module.rsplit(".", 1)[-1] in _LAW_MODULES
+            ):
                 todo.append(value)
             elif isinstance(value, bool | int | float | str) and not name.startswith("__"):
                 consts.append(f"{name}={value!r}")
