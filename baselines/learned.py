@@ -52,6 +52,7 @@ class LearnedPolicy(MLPPolicy):
         *,
         normalize_actions: bool | None = None,
         trust_pickle: bool = False,
+        allow_law_change: bool = False,
     ) -> LearnedPolicy:
         """Load a policy folder (a ``training.train`` run folder is one, as is the output of
         ``python -m training.export``) or a shipped policy by name
@@ -62,11 +63,15 @@ class LearnedPolicy(MLPPolicy):
         A stable-baselines3 ``model.zip`` (or a run folder from before the policy file format)
         holds pickles: it is read only with ``trust_pickle=True`` (see
         :func:`recon_env.sb3_run.load_sb3`). A missing, corrupted or mismatched file raises
-        ``ValueError`` naming it.
+        ``ValueError`` naming it, as does a residual policy trained around another version
+        of its group's reference law unless ``allow_law_change`` (then it warns, naming both:
+        :mod:`recon_env.policy_file`).
         """
         p = policy_location(path)  # a shipped name, a path, path:P, pretrained:NAME
         if is_policy_folder(p):
-            return cls.from_folder(p, config, normalize_actions=normalize_actions)  # type: ignore[return-value]
+            return cls.from_folder(  # type: ignore[return-value]
+                p, config, normalize_actions=normalize_actions, allow_law_change=allow_law_change
+            )
         if not p.exists():
             raise ValueError(f"{p}: does not exist")
         return load_sb3(  # type: ignore[return-value]
