@@ -264,7 +264,7 @@ def test_law_fingerprints_match_the_recorded_ones():
 
 def test_law_fingerprint_sees_code_and_constants_not_comments(monkeypatch):
     """A variant of each kind of change: an edited equation and an edited constant change the
-    fingerprint; a comment, a docstring and a reformat do not."""
+    fingerprint; a comment, a docstring, a reformat and a moved module of an import do not."""
     import recon_env.sim.kernels.equations as eq
     from recon_env.policies import versions as V
 
@@ -289,6 +289,12 @@ def test_law_fingerprint_sees_code_and_constants_not_comments(monkeypatch):
     assert with_source(reformatted) == base
     redoc = original.replace("omega_trk of M10-M12", "The tracking rate of M10-M12")
     assert redoc != original and with_source(redoc) == base
+    moved = original.replace(
+        "    r_dot = (r - r_prev) / T",
+        "    from recon_env.sim.kernels.elsewhere import nothing  # noqa\n    r_dot = (r - r_prev) / T",
+    )
+    moved_again = moved.replace("recon_env.sim.kernels.elsewhere", "recon_env.kernels")
+    assert moved != original and with_source(moved) == with_source(moved_again)  # a move
     edited = original.replace("2.0 * q * r_dot", "3.0 * q * r_dot")
     assert edited != original and with_source(edited) != base
     monkeypatch.setattr(V.inspect, "getsource", real)

@@ -78,7 +78,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.sim.kernels.rows.ugv_accel_row",
             "recon_env.policies.policy_file.reference_action",
         ),
-        fingerprint="dc169137dfef3021",
+        fingerprint="acca2c44d1c4ab92",
     ),
     "uav": ReferenceLaw(
         group="uav",
@@ -88,7 +88,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.sim.kernels.rows.uav_rate_row",
             "recon_env.policies.policy_file.reference_action",
         ),
-        fingerprint="a48e57bb5ddb5a0e",
+        fingerprint="cc3c1ba6c5d5cec8",
     ),
 }
 
@@ -111,6 +111,8 @@ def _normalized_source(fn: Any) -> str:
     """The tokens of ``fn``'s source without comments, blank lines and docstrings (so a
     comment or a reformat does not change the fingerprint; any code change does)."""
     src = textwrap.dedent(inspect.getsource(fn))
+    # where an imported name lives is not the law: a module moved to another folder leaves it
+    src = re.sub(r"\bfrom\s+[\w.]+\s+import\b", "from _ import", src)
     docs = set()
     for node in ast.walk(ast.parse(src)):
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef) and node.body:
