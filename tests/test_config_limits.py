@@ -291,10 +291,10 @@ def test_configuration_module_holds_parameters_and_calls_validation_once():
     own = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("recon_env"):
-            own |= (
+            own |= (  # `from recon_env.sim import graph` names the module graph
                 {node.module}
-                if node.module != "recon_env"
-                else {f"recon_env.{a.name}" for a in node.names}
+                if node.module not in ("recon_env", "recon_env.sim")
+                else {f"{node.module}.{a.name}" for a in node.names}
             )
         elif isinstance(node, ast.Import):
             own |= {a.name for a in node.names if a.name.startswith("recon_env")}
