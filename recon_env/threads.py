@@ -17,13 +17,19 @@ runs is decided here, so that a kernel never loses to one thread:
 
   1. *Did this process's threads wait for a CPU?* The run delay of its own threads
      (``/proc/self/task/*/schedstat``: time spent runnable but not running) over the period
-     since the last probe, as the mean number of threads waiting. Above ``CONTENDED`` (0.1)
-     other processes want these cores: the serial build runs, without timing anything, and
-     after a parallel period the next try waits ``backoff`` (doubling up to
-     ``BACKOFF_MAX_S``, reset by a parallel period without waits). This is what sees that a
-     parallel build takes a core from another process: during a probe's few calls a woken
-     worker preempts the other process at once and looks fast; over the following period
-     its threads wait their turn.
+     since the last probe, as the mean number of threads waiting. Above ``CONTENDED``
+     (0.25) other processes want these cores: the serial build runs, without timing
+     anything, and after a parallel period the next try waits ``backoff``
+     (``BACKOFF_MIN_S``, 1 s, doubling up to ``BACKOFF_MAX_S``, reset by a parallel period
+     without waits). This is what sees that a parallel build takes a core from another
+     process: during a probe's few calls a woken worker preempts the other process at once
+     and looks fast; over the following period its threads wait their turn. A new parallel
+     period (after a serial one) is checked after ``TRIAL_S`` (0.1 s) without timing, so a
+     retry beside a busy process costs both little. The threshold leaves room for a quiet
+     machine's own tasks: they take a core now and then, mostly from the worker spinning
+     between kernels (at 0.1, such periods sent the parallel build back to serial alone,
+     13 % of its rate at B = 4096); a busy process beside ours makes 0.5 or more (three
+     runnable threads on two cores: 0.67 of ours waiting).
   2. *Which build is faster?* ``PROBE_SAMPLES`` calls of each candidate, interleaved
      (:func:`probe_candidates`; on machines with 4 threads or more also half the thread
      count that won last, so a machine half taken by others can use the other half), and
@@ -51,6 +57,11 @@ runs is decided here, so that a kernel never loses to one thread:
   spinning); the short spin keeps both (measured in docs/performance.md). PyTorch, loaded
   before or after, keeps its own settings.
 
+``RECON_ENV_THREAD_DEBUG=1`` writes each decision (probe timings and choice, trial checks,
+contended periods) as one line on stderr; :func:`describe` counts them per kernel and batch
+size either way (``stats``: probes, switches, contended periods, fallbacks, trials, the
+seconds on each build).
+
 ``RECON_ENV_THREAD_POLICY=fixed`` runs the parallel build at every ``B >= PARALLEL_MIN_BATCH``
 on ``RECON_ENV_NUM_THREADS`` threads if set, else numba's whole pool, with OpenMP's defaults
 untouched (the behaviour before the measured dispatch), for comparisons.
@@ -58,7 +69,8 @@ docs/performance.md gives the measured trade-off.
 
 **Variables that cannot be used are refused**, never ignored: ``RECON_ENV_NUM_THREADS`` must
 be a whole number >= 1 (more than numba's pool uses the pool), ``RECON_ENV_THREAD_POLICY``
-``adaptive`` or ``fixed`` (case and surrounding spaces ignored); an empty value is refused too
+``adaptive`` or ``fixed`` (case and surrounding spaces ignored), ``RECON_ENV_THREAD_DEBUG``
+``0`` or ``1``; an empty value is refused too
 (unset the variable for the default). Importing never fails: the variables are read at import
 and a bad one raises :class:`EnvVarError` (a ``ValueError`` naming the variable, its value and
 what is accepted) from :func:`check_environment`, which every ``ReconCore`` calls when it is
@@ -72,6 +84,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import sys
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -89,8 +102,13 @@ FIRST_PROBE_CALLS = 8  # calls of a kernel (at one batch size) before its first 
 PROBE_SAMPLES = 3  # timed calls per build per probe, interleaved
 REPROBE_MIN_S = 0.25  # wall time between probes, doubling while the choice holds
 REPROBE_MAX_S = 2.0
-CONTENDED = 0.1  # this process's threads waiting for a CPU, on average, above which cores are taken
+CONTENDED = (
+    0.25  # this process's threads waiting for a CPU, on average, above which cores are taken
+)
+TRIAL_S = 0.1  # a parallel period after a serial one is checked for contention this soon
+BACKOFF_MIN_S = 1.0  # the first wait before trying the parallel build again after contention
 BACKOFF_MAX_S = 16.0  # the longest wait before trying the parallel build again after contention
+ENV_DEBUG = "RECON_ENV_THREAD_DEBUG"  # 1: each decision as one line on stderr
 
 # Set before numba's thread pool starts, when the user has set none of them.
 _WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
@@ -137,6 +155,18 @@ def env_policy() -> str:
     if policy not in POLICIES:
         raise env_error(ENV_POLICY, raw, "one of adaptive (the default), fixed")
     return policy
+
+
+def env_debug() -> bool:
+    """``RECON_ENV_THREAD_DEBUG``: ``1`` writes each decision of the dispatch as one line on
+    stderr (:func:`describe` gives the counts either way), ``0`` or unset nothing; refused
+    otherwise."""
+    raw = os.environ.get(ENV_DEBUG)
+    if raw is None:
+        return False
+    if raw.strip() not in ("0", "1"):
+        raise env_error(ENV_DEBUG, raw, "0 or 1 (1: each decision on stderr; unset it for none)")
+    return raw.strip() == "1"
 
 
 # ---------------------------------------------------------------------- CPUs
@@ -273,9 +303,10 @@ class _State:
             policy = self.policy_set or env_policy()
             n = env_num_threads()
             threads = default_num_threads()
+            self.debug = env_debug()
         except EnvVarError as exc:
             self.error = str(exc)
-            self.policy, self.fixed, self.threads = "adaptive", False, 0
+            self.policy, self.fixed, self.threads, self.debug = "adaptive", False, 0, False
             return
         self.policy, self.fixed = policy, policy == "fixed"
         if self.fixed and n is None:  # numba's whole pool, as before the measured dispatch
@@ -347,6 +378,15 @@ def get_num_threads() -> int:
 
 
 # ---------------------------------------------------------------------- the pool
+def start_pool() -> None:
+    """Start numba's thread pool now, with the waiting settings of the policy in effect (the
+    short spin of the measured dispatch, OpenMP's defaults for ``fixed``); it otherwise starts
+    at the first parallel kernel. The settings hold for the process: a benchmark that runs a
+    parallel build under ``fixed`` first, to compile it, calls this before."""
+    check_environment()
+    _start_pool()
+
+
 def _start_pool() -> None:
     """Start numba's thread pool with short spins (see the module docstring), restoring the
     environment."""
@@ -409,26 +449,50 @@ def decide(times: Mapping[int, Sequence[float]], gain: float = PARALLEL_GAIN) ->
 
 
 # ---------------------------------------------------------------------- dispatch
+STAT_KEYS = ("probes", "switches", "contended", "fallbacks", "trials")
+
+
 class _Bucket:
     """The measured choice of one kernel at batch sizes [2^(k-1), 2^k)."""
 
     __slots__ = (
         "backoff", "calls", "choice", "interval", "last_parallel", "next_probe", "order",
-        "probing", "snap_t", "snap_wait", "times",
+        "probe_at", "probing", "since", "snap_t", "snap_wait", "stats", "times", "trial",
     )  # fmt: skip
 
-    def __init__(self) -> None:
+    def __init__(self, now: float, wait: int | None) -> None:
         self.calls = 0
         self.choice = 1  # the thread count in use: 1 serial (until the first probe), or more
         self.last_parallel = 0  # the thread count of the last parallel win (0: none yet)
         self.interval = REPROBE_MIN_S
         self.next_probe = 0.0  # clock time; the first probe at call FIRST_PROBE_CALLS
+        self.probe_at = 0.0  # the probe due after a trial's check (clock time)
+        self.trial = False  # next_probe is the contention check of a new parallel period
         self.order: tuple[int, ...] = ()  # thread count of each call of the probe running
         self.probing = -1  # index into order while probing, -1 otherwise
         self.times: dict[int, list[float]] = {}
-        self.backoff = REPROBE_MIN_S  # wait before a parallel retry after contention, doubling
-        self.snap_t = 0.0  # clock time and run delay (ns) at the last probe
-        self.snap_wait: int | None = None
+        self.backoff = 0.0  # the last wait before a parallel retry after contention (0: none)
+        # clock time and run delay (ns) at the start of the period the next check judges: the
+        # first call, so that the first probe can see the cores taken already
+        self.snap_t, self.snap_wait = now, wait
+        self.since = now  # clock time of the last change of choice
+        # counts (STAT_KEYS) and the seconds spent on each choice, for describe()
+        self.stats: dict[str, float] = dict.fromkeys(STAT_KEYS, 0)
+        self.stats.update(parallel_s=0.0, serial_s=0.0)
+
+    def set_choice(self, now: float, choice: int) -> None:
+        """Use ``choice`` threads from ``now`` on, adding the time since the last change to
+        the time share of the choice it ends."""
+        self.stats["parallel_s" if self.choice > 1 else "serial_s"] += max(0.0, now - self.since)
+        self.since, self.choice = now, choice
+
+    def shares(self, now: float) -> dict[str, float]:
+        """The counts and time shares up to ``now`` (the open period included)."""
+        out = dict(self.stats)
+        out["parallel_s" if self.choice > 1 else "serial_s"] += max(0.0, now - self.since)
+        total = out["parallel_s"] + out["serial_s"]
+        out["parallel_share"] = out["parallel_s"] / total if total > 0 else 0.0
+        return out
 
 
 class Dispatch:
@@ -458,7 +522,7 @@ class Dispatch:
         key = int(batch).bit_length()
         b = self.buckets.get(key)
         if b is None:
-            b = self.buckets[key] = _Bucket()
+            b = self.buckets[key] = _Bucket(_clock(), _read_run_delay())
         if b.probing < 0:
             b.calls += 1
             if b.calls < FIRST_PROBE_CALLS or b.next_probe > _clock():
@@ -466,14 +530,19 @@ class Dispatch:
                     _use_threads(b.choice)
                     return parallel(*args)
                 return serial(*args)
-            if self._contended(b):
+            if self._contended(b, key):
                 return serial(*args)
+            if b.trial:  # a new parallel period that did not wait: on to the probe due
+                b.trial, b.next_probe = False, b.probe_at
+                _use_threads(b.choice)
+                return parallel(*args)
             counts = probe_candidates(st.threads, b.last_parallel or st.threads)
             # the first run of the parallel build compiles or loads it and starts the pool:
             # run once untimed; then every count in turn, PROBE_SAMPLES times
             b.order = (0,) * (not self.loaded) + counts * PROBE_SAMPLES
             b.times = {n: [] for n in counts}
             b.probing = 0
+            b.stats["probes"] += 1
         i = b.probing
         if i >= len(b.order):  # another Python thread is finishing this probe
             return serial(*args)
@@ -489,42 +558,84 @@ class Dispatch:
         else:
             b.times[n].append(t1 - t0)
         if i == len(b.order) - 1:
-            self._decide(b, t1, decide(b.times))
+            self._decide(b, key, t1, decide(b.times))
         return out
 
-    @staticmethod
-    def _contended(b: _Bucket) -> bool:
-        """At a probe: whether this process's threads waited for a CPU since the last one
-        (more than ``CONTENDED`` of them on average). If so, the cores are taken: serial
-        without timing, and after a parallel period the next try waits ``backoff`` (doubling
-        to ``BACKOFF_MAX_S``). A probe's few calls cannot see that the parallel build takes
-        a core from another process (a woken thread preempts it at once); the wait over the
-        whole period that follows does."""
+    def _contended(self, b: _Bucket, key: int) -> bool:
+        """At a probe, or at the end of a new parallel period's trial: whether this process's
+        threads waited for a CPU since the last check (more than ``CONTENDED`` of them on
+        average). If so, the cores are taken: serial without timing, and after a parallel
+        period the next try waits ``backoff`` (``BACKOFF_MIN_S``, doubling to
+        ``BACKOFF_MAX_S``). A probe's few calls cannot see that the parallel build takes a
+        core from another process (a woken thread preempts it at once); the wait over the
+        period that follows does, and a new parallel period is checked after ``TRIAL_S``, so a
+        retry beside a busy process costs both little."""
         now, wait = _clock(), _read_run_delay()
         contention = None
         if wait is not None and b.snap_wait is not None and now > b.snap_t:
             contention = max(0, wait - b.snap_wait) * 1e-9 / (now - b.snap_t)
         b.snap_t, b.snap_wait = now, wait
         if contention is None or contention <= CONTENDED:
+            if _STATE.debug and b.trial:
+                seen = "unknown" if contention is None else f"{contention:.3f}"
+                self._log(key, f"trial passed: {seen} threads waiting", now)
             return False
+        b.stats["contended"] += 1
+        was = b.choice
+        b.trial = False
         if b.choice > 1:
-            b.backoff = min(2 * b.backoff, BACKOFF_MAX_S)
-            b.choice, b.interval, b.next_probe = 1, REPROBE_MIN_S, now + b.backoff
+            b.stats["fallbacks"] += 1
+            b.backoff = BACKOFF_MIN_S if b.backoff == 0 else min(2 * b.backoff, BACKOFF_MAX_S)
+            b.set_choice(now, 1)
+            b.interval, b.next_probe = REPROBE_MIN_S, now + b.backoff
         else:
             b.interval = min(2 * b.interval, REPROBE_MAX_S)
             b.next_probe = now + b.interval
+        if _STATE.debug:
+            self._log(
+                key,
+                f"contended: {contention:.3f} threads waiting "
+                + (f"(on {was} threads) -> serial" if was > 1 else "(serial) -> serial")
+                + f", next try in {b.next_probe - now:.3g} s",
+                now,
+            )
         return True
 
-    @staticmethod
-    def _decide(b: _Bucket, now: float, choice: int) -> None:
+    def _decide(self, b: _Bucket, key: int, now: float, choice: int) -> None:
         if choice > 1 and b.choice > 1:  # a parallel period without contention
-            b.backoff = REPROBE_MIN_S
+            b.backoff = 0.0
         b.interval = min(2 * b.interval, REPROBE_MAX_S) if choice == b.choice else REPROBE_MIN_S
-        b.choice, b.probing = choice, -1
+        b.probing = -1
+        b.probe_at = b.next_probe = now + b.interval
+        b.trial = choice > 1 and b.choice == 1  # a new parallel period: checked soon
+        if b.trial:
+            b.stats["trials"] += 1
+            b.next_probe = now + min(TRIAL_S, b.interval)
+        if choice != b.choice:
+            b.stats["switches"] += 1
+            b.set_choice(now, choice)
         if choice > 1:
             b.last_parallel = choice
-        b.next_probe = now + b.interval
         b.snap_t, b.snap_wait = now, _read_run_delay()  # the period starts after the probe
+        if _STATE.debug:
+            timed = ", ".join(
+                f"{n}: {1e3 * sum(t) / len(t):.3g} ms" if t else f"{n}: n/a"
+                for n, t in sorted(b.times.items())
+            )
+            self._log(
+                key,
+                f"probe ({timed} per call) -> {choice} thread{'s' * (choice > 1)}, "
+                f"next {'check' if b.trial else 'probe'} in {b.next_probe - now:.3g} s",
+                now,
+            )
+
+    def _log(self, key: int, text: str, now: float) -> None:
+        print(
+            f"recon_env.threads: pid {os.getpid()} t={now:.3f} {self.name}@{2 ** (key - 1)}+ "
+            + text,
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 _DISPATCHERS: list[Dispatch] = []
@@ -543,6 +654,13 @@ def describe() -> dict[str, Any]:
         for k, b in d.buckets.items()
         if b.calls >= FIRST_PROBE_CALLS
     }
+    now = _clock()
+    stats = {
+        f"{d.name}@{2 ** (k - 1)}+": b.shares(now)
+        for d in _DISPATCHERS
+        for k, b in d.buckets.items()
+        if b.calls >= FIRST_PROBE_CALLS
+    }
     return {
         "policy": _STATE.policy,
         "num_threads": _STATE.threads,
@@ -553,10 +671,12 @@ def describe() -> dict[str, Any]:
         "wait_settings": dict(_STATE.wait_settings),
         "free_cpus_by_loadavg": free_cpus(),  # a diagnostic: not used by the decisions
         "choices": choices,
+        "stats": stats,  # per kernel and batch size: probes, switches, contended periods ...
     }
 
 
 __all__ = [
+    "ENV_DEBUG",
     "ENV_NUM_THREADS",
     "ENV_POLICY",
     "PARALLEL_MIN_BATCH",
@@ -570,5 +690,6 @@ __all__ = [
     "probe_candidates",
     "set_num_threads",
     "set_policy",
+    "start_pool",
     "usable_cpus",
 ]

@@ -7,6 +7,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 from collections.abc import Callable
@@ -279,11 +280,148 @@ def test_a_process_whose_serial_thread_waits_stays_serial_without_timing(monkeyp
     m.waiting = lambda n: 0.5 * n
     m.parallel_s = lambda n: 0.004
     d = threads.Dispatch("overcommitted")
-    m.run_for(d, 1.0)  # the first probe has no period before it to judge: timed, parallel
+    m.run_for(d, 1.0)  # the first probe judges the period since the first call
+    assert set(m.calls) == {1}  # the parallel build never ran
     m.calls.clear()
     m.run_for(d, 30.0)
     assert m.calls.count(2) / len(m.calls) < 0.02
     assert d.buckets[(4096).bit_length()].choice == 1
+
+
+@pytest.mark.parametrize("background", [0.05, 0.2])
+def test_light_background_load_on_a_quiet_machine_keeps_the_parallel_build(monkeypatch, background):
+    """Alone on a quiet machine, other tasks (kernel threads, a shell, the benchmark's parent)
+    now and then take a core from one of the two threads, most often the worker spinning
+    between kernels: a run delay of a fraction of a thread. Falling back to serial for that
+    cost the parallel build about 13 % alone at B = 4096 (one backoff of serial calls at a
+    third of the speed); it stays parallel, whatever /proc/loadavg shows."""
+    monkeypatch.setattr(threads, "_read_loadavg", lambda: LOADAVG_BUSY_LOOKING)
+    monkeypatch.setattr(threads, "_free_cache", [-1.0, 0])
+    m = FakeMachine(monkeypatch)
+    m.parallel_s = lambda n: 0.010 / 2.7
+    m.waiting = lambda n: background
+    d = threads.Dispatch("quiet")
+    m.run_for(d, 60.0)
+    b = d.buckets[(4096).bit_length()]
+    stats = b.shares(m.now)
+    assert stats["fallbacks"] == 0 and stats["contended"] == 0
+    assert stats["parallel_share"] > 0.99, stats
+    assert b.interval == threads.REPROBE_MAX_S
+    assert threads.describe()["stats"]["quiet@4096+"]["parallel_share"] > 0.99
+
+
+def test_a_short_burst_of_load_does_not_cost_a_backoff(monkeypatch):
+    """A burst of 50 ms in which both threads wait (another task woke) within a probe interval
+    of 2 s averages out below CONTENDED: no fallback."""
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("burst")
+    m.run_for(d, 10.0)
+    b = d.buckets[(4096).bit_length()]
+    assert b.choice == 2 and b.interval == threads.REPROBE_MAX_S
+    m.waiting = lambda n: 2.0
+    m.run_for(d, 0.05)
+    m.waiting = lambda n: 0.0
+    m.run_for(d, 10.0)
+    assert b.stats["fallbacks"] == 0 and b.choice == 2
+
+
+@pytest.mark.parametrize("life_s", [5.5, 30.0])
+def test_retries_beside_a_busy_process_cost_it_little(monkeypatch, life_s):
+    """Beside another single-threaded process (two benchmark processes at once), each try of
+    the parallel build takes a core from it until the next check. A new parallel period is
+    checked after TRIAL_S and the first backoff is BACKOFF_MIN_S, so over the life of one
+    benchmark cell (1.5 s of warm-up, 4 s timed) the parallel build runs under 8 % of the
+    time (with checks at 0.25 s and backoffs from 0.5 s it ran about 18 %), and over 30 s
+    under 3 %."""
+    m = FakeMachine(monkeypatch)
+    m.parallel_s = lambda n: 0.006  # looks fast: the woken worker preempts the other process
+    m.waiting = lambda n: 0.67 if n > 1 else 0.0  # three threads on two cores
+    d = threads.Dispatch("beside")
+    start = m.now
+    m.run_for(d, life_s)
+    parallel_time = m.calls.count(2) * 0.006
+    assert parallel_time / (m.now - start) < (0.08 if life_s < 10 else 0.03), parallel_time
+    stats = d.buckets[(4096).bit_length()].shares(m.now)
+    assert stats["fallbacks"] >= 1 and stats["trials"] == stats["fallbacks"]
+
+
+def test_a_trial_that_does_not_wait_goes_on_to_the_probe_due(monkeypatch):
+    """A new parallel period passes its check after TRIAL_S without timing anything and runs
+    parallel until the probe due REPROBE_MIN_S after the switch."""
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("trial")
+    m.run(d, threads.FIRST_PROBE_CALLS + 1 + 2 * threads.PROBE_SAMPLES)
+    b = d.buckets[(4096).bit_length()]
+    assert b.choice == 2 and b.trial
+    assert b.next_probe == pytest.approx(b.probe_at - threads.REPROBE_MIN_S + threads.TRIAL_S)
+    probes = b.stats["probes"]
+    m.calls.clear()
+    m.run_for(d, threads.REPROBE_MIN_S - 0.01)
+    assert set(m.calls) == {2} and not b.trial and b.stats["probes"] == probes
+    assert b.next_probe == b.probe_at
+
+
+def test_debug_lines_name_each_decision(monkeypatch, capsys):
+    """RECON_ENV_THREAD_DEBUG=1: a line on stderr per probe, trial check and contended
+    period, naming the kernel, the batch size and the choice."""
+    monkeypatch.setattr(threads._STATE, "debug", True)
+    m = FakeMachine(monkeypatch)
+    d = threads.Dispatch("logged")
+    m.run_for(d, 1.0)
+    m.waiting = lambda n: 1.0
+    m.run_for(d, 3.0)
+    err = capsys.readouterr().err.splitlines()
+    assert err and all(line.startswith("recon_env.threads: pid ") for line in err)
+    assert any("logged@4096+ probe (1: 10 ms, 2: 5 ms per call) -> 2 threads" in x for x in err)
+    assert any("trial passed" in x for x in err)
+    assert any(
+        re.search(r"contended: 0\.9\d+ threads waiting \(on 2 threads\) -> serial", x) for x in err
+    )
+    assert any("contended: 1.000 threads waiting (serial) -> serial, next try in" in x for x in err)
+    monkeypatch.setattr(threads._STATE, "debug", False)
+    m.run_for(d, 20.0)
+    assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("value, expected", [("1", True), (" 1 ", True), ("0", False)])
+def test_the_debug_variable_is_read(monkeypatch, value, expected):
+    monkeypatch.setenv(threads.ENV_DEBUG, value)
+    assert threads.env_debug() is expected
+    monkeypatch.delenv(threads.ENV_DEBUG)
+    assert threads.env_debug() is False
+
+
+@pytest.mark.parametrize("value", ["", "yes", "true", "2", "-1", "1.0", "1\t0", "+1", "1" * 500])
+def test_a_debug_variable_that_cannot_be_used_is_refused(monkeypatch, value):
+    monkeypatch.setenv(threads.ENV_DEBUG, value)
+    with pytest.raises(threads.EnvVarError, match=threads.ENV_DEBUG) as err:
+        threads.env_debug()
+    assert "\n" not in str(err.value)
+    try:
+        threads._STATE.load()
+        with pytest.raises(threads.EnvVarError, match=threads.ENV_DEBUG):
+            threads.check_environment()
+    finally:
+        monkeypatch.delenv(threads.ENV_DEBUG)
+        threads._STATE.load()
+    threads.check_environment()
+
+
+@pytest.mark.slow
+def test_start_pool_uses_the_policy_in_effect():
+    """A benchmark that compiles the parallel build under ``fixed`` starts the pool first, so
+    that the default policy's process keeps the short spin; ``fixed`` keeps OpenMP's own."""
+    code = (
+        "import json; from recon_env import threads as t; t.start_pool(); "
+        "t.set_policy('fixed'); print(json.dumps(t.describe()['wait_settings']))"
+    )
+    proc = _run(code)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(proc.stdout) == threads._WAIT_SETTINGS
+    proc = _run(code, RECON_ENV_THREAD_POLICY="fixed")
+    assert json.loads(proc.stdout) == {}
+    proc = _run(code, GOMP_SPINCOUNT="10")  # the user's own setting is respected
+    assert json.loads(proc.stdout) == {}
 
 
 def test_the_run_delay_of_this_process_can_be_read():
