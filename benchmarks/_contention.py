@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
@@ -36,7 +37,10 @@ def _worker_batched(batch: int, seconds: float, warmup: float) -> dict[str, Any]
 
     step = build_batched(timed_config(), batch)
     # compile (or load) both builds before anything is timed: the thread policy would
-    # otherwise meet the parallel build's first compilation inside the timed window
+    # otherwise meet the parallel build's first compilation inside the timed window. The pool
+    # starts first, with the waiting settings of the process's own policy (started under
+    # "fixed", a default cell would run with OpenMP's spin instead of the policy's short one)
+    threads.start_pool()
     policy = threads.env_policy()
     threads.set_policy("fixed")
     step()
@@ -139,6 +143,25 @@ CONTENTION_CELLS = (
     ("alone_fixed", "alone, before (fixed dispatch)", FIXED, 1),
     ("two_fixed", "each of two at once, before (fixed dispatch)", FIXED, 2),
 )
+CONTENTION_ROUNDS = 3
+#: The thread policy's targets, per batch size: (ratio key, text, threshold); each ratio is
+#: taken within one round (the cells of a round run one after the other) and its median over
+#: the rounds is compared.
+CONTENTION_TARGETS = (
+    ("alone_default_vs_fixed", "alone, default >= 0.95x the fixed parallel build", 0.95),
+    ("two_default_vs_alone_1_thread", "each of two at once >= 0.8x alone, 1 thread", 0.8),
+)
+RATIOS = {
+    # ratio key: (numerator cell, denominator cell); the numerator is a cell's slowest process
+    "alone_default_vs_fixed": ("alone_default", "alone_fixed"),
+    "two_default_vs_alone_1_thread": ("two_default", "alone_1_thread"),
+    "alone_default_vs_alone_1_thread": ("alone_default", "alone_1_thread"),
+    "two_fixed_vs_alone_1_thread": ("two_fixed", "alone_1_thread"),
+}
+
+
+def _median(xs: Sequence[float]) -> float:
+    return float(statistics.median(xs))
 
 
 def run_contention(
@@ -148,27 +171,43 @@ def run_contention(
     fixed: bool = True,
     batches: Sequence[int] = CONTENTION_BATCHES,
     ppo: bool = True,
+    rounds: int = CONTENTION_ROUNDS,
 ) -> dict[str, Any]:
     """The contention table: B = 256 and 4096, alone and two at once, and SB3 PPO beside
-    (``fixed``: also the behaviour before the thread policy, for comparison)."""
-    out: dict[str, Any] = {"seconds": seconds, "batched": {}, "ppo": {}}
+    (``fixed``: also the behaviour before the thread policy, for comparison). Every cell runs
+    once per round, the rounds interleaved (round r starts its cells at the r-th, so that no
+    cell always runs first or last); a cell reports the median over the rounds of each of its
+    processes (slowest first) and the spread, a ratio the median of the rounds' ratios."""
+    if rounds < 1:
+        raise ValueError(f"rounds must be >= 1, got {rounds}")
+    out: dict[str, Any] = {"seconds": seconds, "rounds": rounds, "batched": {}, "ppo": {}}
     cells = [c for c in CONTENTION_CELLS if fixed or FIXED is not c[2]]
-    for batch in batches:
-        row: dict[str, Any] = {}
-        for key, label, env, copies in cells:
-            res = run_workers("batched", batch, env, copies, seconds, warmup)
-            rates = [r["env_steps_per_s"] for r in res]
-            row[key] = {"label": label, "env_steps_per_s": rates, "workers": res}
-            log(f"  B={batch} {label}: " + ", ".join(f"{r:,.0f}" for r in rates))
-        one = row["alone_1_thread"]["env_steps_per_s"][0]
-        row["two_default_vs_alone_1_thread"] = min(row["two_default"]["env_steps_per_s"]) / one
-        row["alone_default_vs_alone_1_thread"] = row["alone_default"]["env_steps_per_s"][0] / one
-        if "alone_fixed" in row:
-            row["alone_default_vs_fixed"] = (
-                row["alone_default"]["env_steps_per_s"][0]
-                / row["alone_fixed"]["env_steps_per_s"][0]
-            )
+    rows: dict[int, dict[str, Any]] = {
+        b: {k: {"label": lbl, "rounds": [], "workers": []} for k, lbl, *_ in cells} for b in batches
+    }
+    for r in range(rounds):
+        for batch in batches:
+            for key, label, env, copies in cells[r % len(cells) :] + cells[: r % len(cells)]:
+                res = run_workers("batched", batch, env, copies, seconds, warmup)
+                rates = sorted(w["env_steps_per_s"] for w in res)
+                rows[batch][key]["rounds"].append(rates)
+                rows[batch][key]["workers"] += res
+                log(f"  round {r + 1}/{rounds} B={batch} {label}: " + ", ".join(
+                    f"{x:,.0f}" for x in rates))  # fmt: skip
+    for batch, row in rows.items():
+        for cell in row.values():
+            per = list(zip(*cell["rounds"], strict=True))  # per process rank: its rounds
+            cell["env_steps_per_s"] = [_median(x) for x in per]
+            cell["spread"] = [min(min(x) for x in per), max(max(x) for x in per)]
+        for name, (num, den) in RATIOS.items():
+            if num in row and den in row:
+                per_round = [
+                    a[0] / b[0] for a, b in zip(row[num]["rounds"], row[den]["rounds"], strict=True)
+                ]
+                row[name] = _median(per_round)
+                row[name + "_rounds"] = per_round
         out["batched"][str(batch)] = row
+    out["targets"] = contention_targets(out)
     if not ppo:
         return out
     try:
@@ -189,20 +228,45 @@ def run_contention(
     return out
 
 
+def contention_targets(c: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each target at each batch size measured: the median ratio, its rounds, met or not
+    (None where the cells were not run)."""
+    out = []
+    for key, text, threshold in CONTENTION_TARGETS:
+        for batch, row in c["batched"].items():
+            value = row.get(key)
+            out.append({
+                "batch": int(batch), "key": key, "target": text, "threshold": threshold,
+                "value": value, "rounds": row.get(key + "_rounds"),
+                "met": None if value is None else bool(value >= threshold),
+            })  # fmt: skip
+    return out
+
+
 def _choices(row: dict[str, Any]) -> str:
-    """How many of its kernels each default worker ran parallel at the end (alone; two)."""
+    """Per default process (alone; two at once, every round): the share of the kernels' time
+    on the parallel build and the fallbacks for contention (thread policy's counts)."""
     out = []
     for key in ("alone_default", "two_default"):
+        parts = []
         for w in row.get(key, {}).get("workers", []):
-            ch = list(w.get("choices", {}).values())
-            out.append(f"{sum(c.startswith('parallel') for c in ch)}/{len(ch)}")
+            stats = list(w.get("stats", {}).values())
+            if not stats:
+                parts.append("n/a")
+                continue
+            share = sum(s["parallel_share"] for s in stats) / len(stats)
+            falls = sum(int(s["fallbacks"]) for s in stats)
+            parts.append(f"{100 * share:.0f}%/{falls}")
+        out.append(" ".join(parts))
     return " ; ".join(out)
 
 
 def format_contention(c: dict[str, Any]) -> str:
+    rounds = c.get("rounds", 1)
     lines = [
         "Contention (env steps/s per process; paper preset, BatchedTeam(cfg, B, learners=()), "
-        f"team.step({{}}), {c['seconds']:g} s each):",
+        f"team.step({{}}), {c['seconds']:g} s each, median of {rounds} interleaved rounds, "
+        "[min - max] over all of them):",
         "",
     ]
     keys = [k for k, *_ in CONTENTION_CELLS if any(k in r for r in c["batched"].values())]
@@ -212,16 +276,22 @@ def format_contention(c: dict[str, Any]) -> str:
     lines.append("| B | " + " | ".join([labels[k] for k in keys] + ratios) + " | choices |")
     lines.append("|---|" + "---|" * (len(keys) + len(ratios) + 1))
     for batch, row in c["batched"].items():
-        cells = [" / ".join(f"{r:,.0f}" for r in row[k]["env_steps_per_s"]) for k in keys]
-        cells.append(f"{row['two_default_vs_alone_1_thread']:.2f}x")
-        if fixed:
-            cells.append(f"{row['alone_default_vs_fixed']:.2f}x")
+        cells = [
+            " / ".join(f"{r:,.0f}" for r in row[k]["env_steps_per_s"])
+            + f" [{row[k]['spread'][0]:,.0f} - {row[k]['spread'][1]:,.0f}]"
+            for k in keys
+        ]
+        for name in ("two_default_vs_alone_1_thread",) + ("alone_default_vs_fixed",) * fixed:
+            per = row[name + "_rounds"]
+            cells.append(f"{row[name]:.2f}x [{min(per):.2f} - {max(per):.2f}]")
         lines.append(f"| {batch} | " + " | ".join(cells) + f" | {_choices(row)} |")
     lines.append("")
     lines.append(
-        "choices: the thread policy's choice per kernel at the end of each default cell "
-        "(alone; two at once), parallel kernels of all kernels timed"
+        "choices: per default process (alone ; two at once, every round), the kernels' mean "
+        "share of time on the parallel build / fallbacks to serial for contention"
     )
+    lines.append("")
+    lines += format_targets(c["targets"])
     ppo = c["ppo"]
     if "skipped" in ppo:
         lines.append(f"\nSB3 PPO: {ppo['skipped']}")
@@ -237,3 +307,21 @@ def format_contention(c: dict[str, Any]) -> str:
                 f"| {r['load_at_start']:.2f} |"
             )
     return "\n".join(lines)
+
+
+def format_targets(targets: list[dict[str, Any]]) -> list[str]:
+    """One PASS / FAIL line per target and batch size, and the verdict."""
+    lines = ["Thread policy targets (median of the rounds' ratios; [min - max]):"]
+    for t in targets:
+        if t["value"] is None:
+            lines.append(f"- n/a  B={t['batch']}: {t['target']} (not measured)")
+            continue
+        verdict = "PASS" if t["met"] else "FAIL"
+        lines.append(
+            f"- {verdict} B={t['batch']}: {t['target']}: {t['value']:.3f}x "
+            f"[{min(t['rounds']):.3f} - {max(t['rounds']):.3f}]"
+        )
+    met = [t["met"] for t in targets]
+    overall = "FAIL" if False in met else "INCOMPLETE" if None in met or not met else "PASS"
+    lines.append(f"Thread policy overall: {overall} (PASS needs every target met)")
+    return lines

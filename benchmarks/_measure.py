@@ -35,6 +35,8 @@ class Settings:
     batch_sizes: tuple[int, ...]
     scaling_n: tuple[int, ...]
     scaling_batch_sizes: tuple[int, ...]
+    team_n: tuple[int, ...]
+    team_batch_sizes: tuple[int, ...]
     memory_limit_gib: float
 
 
@@ -50,6 +52,8 @@ MODES: dict[str, tuple[Any, Any]] = {
     "batch_sizes": ((1, 256, 4096), (1, 256)),
     "scaling_n": ((7, 50, 200, 1000), (7, 50)),
     "scaling_batch_sizes": ((1, 256, 4096), (1, 256)),
+    "team_n": ((7, 16, 32, 64), (7, 16)),
+    "team_batch_sizes": ((256, 4096), (64,)),
     "memory_limit_gib": (6.0, 4.0),
 }
 FULL = Settings(**{k: full for k, (full, _) in MODES.items()})
@@ -191,9 +195,18 @@ def machine_info() -> dict[str, Any]:
                 model = line.split(":", 1)[1].strip()
                 break
     model = model or platform.processor() or platform.machine()
+    import numba
+
     import recon_env
 
+    try:
+        load: list[float] | None = [round(x, 2) for x in os.getloadavg()]
+    except OSError:  # pragma: no cover - no load average
+        load = None
     return {
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        "load_avg_at_start": load,
+        "numba": numba.__version__,
         "processor": platform.processor(),
         "cpu_model": model,
         "cpu_count": os.cpu_count(),

@@ -30,6 +30,15 @@ Measurements (all with fixed valid actions, or the reference controllers):
   Combinations whose tables would need more than ``--memory-limit-gib`` (estimated as
   B * N * (S + 1) * 56 bytes * 3, S the degree, from the measured peaks) are marked
   "skipped (memory)".
+- Team size (``team_scaling``): N = 7, 16, 32, 64 UGVs and M = round(4N/7) UAVs (orbit radii
+  the paper's four, then on at their spacing), on the complete and the k-nearest graph (k = 3),
+  the ParallelEnv (B = 1, all agents learners) and the batched closed loop (B = 256, 4096),
+  with ``recon_env.memory.estimate_memory``, the traced peak and the RSS growth over building
+  and one step (the C heap trimmed first); ``team_scaling_fit`` is the log-log slope of env
+  steps/s against N per graph and API (0: flat; -1: a constant cost per agent).
+
+``python benchmarks/make_tables.py PATH.json`` writes the tables of README.md and
+docs/performance.md from the JSON of one run.
 """
 
 from __future__ import annotations
@@ -51,6 +60,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _contention import (
     CONTENTION_BATCHES,
+    CONTENTION_ROUNDS,
     CONTENTION_SECONDS,
     CONTENTION_WARMUP_SECONDS,
     format_contention,
@@ -74,7 +84,7 @@ from _measure import (
     timed_config,
     warm_up,
 )
-from _scaling import format_scaling, run_scaling
+from _scaling import format_scaling, format_team_scaling, run_scaling, run_team_scaling
 
 TARGETS = {
     "parallel_env_vs_mpe2": ("ParallelEnv >= 50x MPE2 env steps/s", 50.0, ">="),
@@ -198,20 +208,13 @@ def evaluate_targets(results: dict[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- printing
-def format_report(results: dict[str, Any]) -> str:
-    lines = []
-    mach = results["machine"]
-    lines.append(
-        f"Machine: {mach['cpu_model']} ({mach['cpu_count']} CPUs), Python {mach['python']}, "
-        f"numpy {mach['numpy']}; mode: {results['mode']}; "
-        f"{results['settings']['repeats']} repeats (median)"
-    )
-    lines.append("")
-    lines.append(
+def format_throughput_table(results: dict[str, Any]) -> list[str]:
+    """The lines of the throughput table (one row per measurement)."""
+    lines = [
         "| measurement | envs | env steps/s | agent steps/s | us per env step | vs MPE2 "
-        "| cost vs core | peak MiB | MiB per env |"
-    )
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+        "| cost vs core | peak MiB | MiB per env |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results["throughput"]:
         lines.append(
             f"| {r['name']} | {r['n_envs']} | {_fmt(r['env_steps_per_s'])} "
@@ -219,14 +222,32 @@ def format_report(results: dict[str, Any]) -> str:
             f"| {_fmt(r['vs_mpe2'], '.2f')} | {_fmt(r.get('cost_vs_batched'), '.2f')} "
             f"| {_fmt(r['peak_mib'])} | {_fmt(r['mib_per_env'], '.3g')} |"
         )
-    lines.append("")
-    lines.append("| target | measured | met |")
-    lines.append("|---|---|---|")
+    return lines
+
+
+def format_targets_table(results: dict[str, Any]) -> list[str]:
+    """The lines of the targets table (target, measured, met)."""
+    lines = ["| target | measured | met |", "|---|---|---|"]
     for t in results["targets"].values():
         met = {True: "yes", False: "**no**", None: "n/a"}[t["met"]]
         lines.append(f"| {t['target']} | {_fmt(t['value'])} | {met} |")
+    return lines
+
+
+def format_report(results: dict[str, Any]) -> str:
+    mach = results["machine"]
+    lines = [
+        f"Machine: {mach['cpu_model']} ({mach['cpu_count']} CPUs), Python {mach['python']}, "
+        f"numpy {mach['numpy']}; mode: {results['mode']}; "
+        f"{results['settings']['repeats']} repeats (median)",
+        "",
+    ]
+    lines += format_throughput_table(results)
+    lines.append("")
+    lines += format_targets_table(results)
     lines.append("")
     lines += format_scaling(results)
+    lines += format_team_scaling(results)
     for note in results["notes"]:
         lines.append(f"Note: {note}")
     lines.append(f"Peak RSS of the process: {_fmt(results['peak_rss_mib'], '.0f')} MiB")
@@ -257,6 +278,7 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         "--memory-limit-gib", type=float, help="skip scaling cells above this estimate [GiB]"
     )
     p.add_argument("--no-scaling", action="store_true", help="skip the scaling table")
+    p.add_argument("--no-team", action="store_true", help="skip the team-size table")
     p.add_argument(
         "--contention",
         action="store_true",
@@ -275,6 +297,12 @@ def parse_args(argv: Sequence[str] | None) -> argparse.Namespace:
         help="contention: batch sizes, comma-separated (default 256,4096)",
     )
     p.add_argument("--no-ppo", action="store_true", help="contention: skip the SB3 PPO cells")
+    p.add_argument(
+        "--contention-rounds",
+        type=int,
+        default=CONTENTION_ROUNDS,
+        help="contention: rounds of every cell, interleaved (medians reported; default 3)",
+    )
     return p.parse_args(argv)
 
 
@@ -313,6 +341,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     else:
         log("scaling:")
         run_scaling(s, results, log)
+    if args.no_team:
+        results["team_scaling"], results["team_scaling_fit"] = [], {}
+    else:
+        log("team size:")
+        run_team_scaling(s, results, log)
     results["targets"] = evaluate_targets(results)
     results["peak_rss_mib"] = peak_rss_mib()
     results["wall_s"] = time.perf_counter() - t0
@@ -322,6 +355,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
 
 
 def contention_main(args: argparse.Namespace) -> dict[str, Any]:
+    if args.contention_rounds < 1 or args.contention_seconds <= 0:
+        raise SystemExit("--contention-rounds must be >= 1 and --contention-seconds > 0")
     t0 = time.perf_counter()
     results: dict[str, Any] = {"mode": "contention", "machine": machine_info()}
     results["load_before"] = list(os.getloadavg())
@@ -333,6 +368,7 @@ def contention_main(args: argparse.Namespace) -> dict[str, Any]:
         fixed=not args.no_fixed,
         batches=args.contention_batches,
         ppo=not args.no_ppo,
+        rounds=args.contention_rounds,
     )
     results["load_after"] = list(os.getloadavg())
     results["wall_s"] = time.perf_counter() - t0
