@@ -47,8 +47,11 @@ runs is decided here, so that a kernel never loses to one thread:
   is first compiled and run only after a kernel has been called ``FIRST_PROBE_CALLS`` times,
   so a short script (a few steps) never compiles it.
 - **Waiting threads spin briefly, then sleep.** Before numba's pool starts,
-  ``GOMP_SPINCOUNT=1000000`` (GNU OpenMP: a worker spins about a millisecond after a kernel,
-  then sleeps; the default spins 300 times longer) and ``KMP_BLOCKTIME=1`` (the same for Intel's
+  ``GOMP_SPINCOUNT=100000`` (GNU OpenMP: a worker spins about 1.6 ms of CPU after a kernel,
+  then sleeps; libgomp's default of 300,000 spins about 5 ms, and the 1,000,000 set before
+  about 25 ms, measured on the 2-core EPYC: a worker spinning that long after each step took
+  the CPU torch or another process wanted, and was exposed to every other task's wake-up,
+  which the run delay counts) and ``KMP_BLOCKTIME=1`` (the same for Intel's
   runtime, in ms) are put in the environment (only when none of ``OMP_WAIT_POLICY``,
   ``GOMP_SPINCOUNT``, ``KMP_BLOCKTIME`` is set by the user) and restored right after the pool
   has read them. Workers that spin for long between kernels take the cores another process
@@ -112,7 +115,7 @@ ENV_DEBUG = "RECON_ENV_THREAD_DEBUG"  # 1: each decision as one line on stderr
 
 # Set before numba's thread pool starts, when the user has set none of them.
 _WAIT_VARS = ("OMP_WAIT_POLICY", "GOMP_SPINCOUNT", "KMP_BLOCKTIME")
-_WAIT_SETTINGS = {"GOMP_SPINCOUNT": "1000000", "KMP_BLOCKTIME": "1"}
+_WAIT_SETTINGS = {"GOMP_SPINCOUNT": "100000", "KMP_BLOCKTIME": "1"}
 
 _clock = time.perf_counter  # the probes' clock (tests replace it to simulate timings)
 

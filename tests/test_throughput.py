@@ -217,7 +217,7 @@ def test_contention_cells_run_as_concurrent_processes():
     assert {w["num_threads"] for w in row["alone_1_thread"]["workers"]} == {1}
     # the default cells' pool started with the policy's short spin, not under "fixed"
     for w in row["alone_default"]["workers"] + row["two_default"]["workers"]:
-        assert w["wait_settings"] == {"GOMP_SPINCOUNT": "1000000", "KMP_BLOCKTIME": "1"}
+        assert w["wait_settings"] == {"GOMP_SPINCOUNT": "100000", "KMP_BLOCKTIME": "1"}
     # each ratio is the median of its rounds' ratios, the slowest process of a cell counted
     per_round = [
         min(a) / b[0]
