@@ -323,5 +323,5 @@ def format_targets(targets: list[dict[str, Any]]) -> list[str]:
         )
     met = [t["met"] for t in targets]
     overall = "FAIL" if False in met else "INCOMPLETE" if None in met or not met else "PASS"
-    lines.append(f"Thread policy overall: {overall} (PASS needs every target met)")
+    lines += ["", f"Thread policy overall: {overall} (PASS needs every target met)"]
     return lines

@@ -81,9 +81,17 @@ def machine_line(mach: dict[str, Any], command: str, load: Any = None) -> str:
     load = mach.get("load_avg_at_start") if load is None else load
     shown = f", load average {load[0]:.2f} at the start" if isinstance(load, list) and load else ""
     numba = f", numba {mach['numba']}" if mach.get("numba") else ""
+    busy = ""
+    cpus = mach["cpu_count"]
+    if isinstance(load, list) and load and isinstance(cpus, int) and load[0] > cpus:
+        busy = (
+            " The machine was busy with other work (load above its CPU count): compare "
+            "figures within this table, not with a quiet run's."
+        )
     return (
-        f"Measured by `{command}` on {mach['cpu_model']} ({mach['cpu_count']} CPUs), "
-        f"{mach['date_utc']} UTC{shown}; Python {mach['python']}, numpy {mach['numpy']}{numba}."
+        f"Measured by `{command}` on {mach['cpu_model']} ({cpus} CPUs), "
+        f"{mach['date_utc']} UTC{shown}; Python {mach['python']}, numpy {mach['numpy']}"
+        f"{numba}.{busy}"
     )
 
 
@@ -150,11 +158,14 @@ def _readme_throughput_block(t: dict[str, Any]) -> list[str]:
         f"| {_fmt(vec, '.2f')}x the batched loop's cost per env step "
         f"(target <= 1.5x: {met('vec_env_cost_vs_batched')}) |"
     )
-    lines.append(
-        f"| `ReconParallelEnv` | {_fmt(t['parallel_env_steps_per_s'])} "
-        f"| {_fmt(t['parallel_env_vs_mpe2'], '.1f')}x MPE2's `simple_spread_v3` "
-        f"({_fmt(t['mpe2_steps_per_s'])} steps/s; target 50x: {met('parallel_env_vs_mpe2')}) |"
-    )
+    if t["mpe2_steps_per_s"] is None:
+        versus = "MPE2 was not installed in this run (the `bench` extra): target 50x MPE2 n/a"
+    else:
+        versus = (
+            f"{_fmt(t['parallel_env_vs_mpe2'], '.1f')}x MPE2's `simple_spread_v3` "
+            f"({_fmt(t['mpe2_steps_per_s'])} steps/s; target 50x: {met('parallel_env_vs_mpe2')})"
+        )
+    lines.append(f"| `ReconParallelEnv` | {_fmt(t['parallel_env_steps_per_s'])} | {versus} |")
     return lines
 
 
@@ -181,7 +192,7 @@ def _readme_contention_block(c: dict[str, Any]) -> list[str]:
             f"| {_fmt(row.get('alone_default_vs_fixed'), '.2f')}x |"
         )
     verdicts = [
-        f"B = {t['batch']}: {t['target']} {'met' if t['met'] else 'not met'}"
+        f"{t['target']} at B = {t['batch']}: {'met' if t['met'] else '**not met**'}"
         for t in cont["targets"]
         if t["met"] is not None
     ]

@@ -27,9 +27,10 @@ runs is decided here, so that a kernel never loses to one thread:
      period (after a serial one) is checked after ``TRIAL_S`` (0.1 s) without timing, so a
      retry beside a busy process costs both little. The threshold leaves room for a quiet
      machine's own tasks: they take a core now and then, mostly from the worker spinning
-     between kernels (at 0.1, such periods sent the parallel build back to serial alone,
-     13 % of its rate at B = 4096); a busy process beside ours makes 0.5 or more (three
-     runnable threads on two cores: 0.67 of ours waiting).
+     between kernels (at 0.1, such a period could send the parallel build back to serial
+     alone for a backoff, the likely cause of a 13 % loss alone at B = 4096 on a quiet
+     machine); a busy process beside ours makes 0.5 or more (three runnable threads on two
+     cores: 0.67 of ours waiting).
   2. *Which build is faster?* ``PROBE_SAMPLES`` calls of each candidate, interleaved
      (:func:`probe_candidates`; on machines with 4 threads or more also half the thread
      count that won last, so a machine half taken by others can use the other half), and
@@ -105,9 +106,7 @@ FIRST_PROBE_CALLS = 8  # calls of a kernel (at one batch size) before its first 
 PROBE_SAMPLES = 3  # timed calls per build per probe, interleaved
 REPROBE_MIN_S = 0.25  # wall time between probes, doubling while the choice holds
 REPROBE_MAX_S = 2.0
-CONTENDED = (
-    0.25  # this process's threads waiting for a CPU, on average, above which cores are taken
-)
+CONTENDED = 0.25  # this process's threads waiting for a CPU, on average: cores taken above
 TRIAL_S = 0.1  # a parallel period after a serial one is checked for contention this soon
 BACKOFF_MIN_S = 1.0  # the first wait before trying the parallel build again after contention
 BACKOFF_MAX_S = 16.0  # the longest wait before trying the parallel build again after contention

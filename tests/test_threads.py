@@ -292,9 +292,9 @@ def test_a_process_whose_serial_thread_waits_stays_serial_without_timing(monkeyp
 def test_light_background_load_on_a_quiet_machine_keeps_the_parallel_build(monkeypatch, background):
     """Alone on a quiet machine, other tasks (kernel threads, a shell, the benchmark's parent)
     now and then take a core from one of the two threads, most often the worker spinning
-    between kernels: a run delay of a fraction of a thread. Falling back to serial for that
-    cost the parallel build about 13 % alone at B = 4096 (one backoff of serial calls at a
-    third of the speed); it stays parallel, whatever /proc/loadavg shows."""
+    between kernels: a run delay of a fraction of a thread. A fallback to serial for that
+    costs a backoff of serial calls at a third of the speed at B = 4096 (the likely cause of
+    a loss of 13 % alone measured there); it stays parallel, whatever /proc/loadavg shows."""
     monkeypatch.setattr(threads, "_read_loadavg", lambda: LOADAVG_BUSY_LOOKING)
     monkeypatch.setattr(threads, "_free_cache", [-1.0, 0])
     m = FakeMachine(monkeypatch)

@@ -473,7 +473,6 @@ def test_json_that_cannot_be_used_is_refused_and_nothing_is_written(
         (lambda t: t.replace("<!-- end: scaling -->\n", ""), "has no '<!-- end: scaling -->'"),
         (lambda t: re.sub(r"<!-- begin: contention .*?-->\n", "", t), "no block 'contention'"),
         (lambda t: t + "\n<!-- begin: scaling -->\n<!-- end: scaling -->\n", "appears twice"),
-        (lambda t: t + "\n<!-- begin: ../etc -->\n", "no block"),  # not a name: ignored, and
         (lambda t: t + "\n<!-- begin: extra-table -->\n<!-- end: extra-table -->\n",
          "'extra-table' is not one make_tables.py writes"),
     ],
@@ -481,10 +480,7 @@ def test_json_that_cannot_be_used_is_refused_and_nothing_is_written(
 def test_markers_missing_repeated_or_unclosed_are_refused(tree, capsys, edit, message):
     mt = _tables()
     perf = tree / DOCS[1]
-    text = edit(perf.read_text())
-    if "../etc" in text:  # a begin marker whose name is not a block name is no marker:
-        text = re.sub(r"<!-- begin: team-scaling .*?-->\n", "", text)  # the real one missing
-    perf.write_text(text)
+    perf.write_text(edit(perf.read_text()))
     before = _texts(tree)
     assert mt.main(["--root", str(tree)]) == 2
     err = capsys.readouterr().err
@@ -503,3 +499,12 @@ def test_the_cli_reports_one_line_and_status_2(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "cannot be read" in proc.stderr
     assert "Traceback" not in proc.stderr and str(missing) in proc.stderr
+
+
+def test_a_comment_that_names_no_block_is_left_alone():
+    mt = _tables()
+    text = (
+        "a\n<!-- begin: ../etc -->\n<!-- begin: -->\nb\n<!-- begin: x -->\nold\n<!-- end: x -->\n"
+    )
+    out = mt.replace_blocks(text, {"x": "new"}, Path("doc.md"))
+    assert out == text.replace("old", "new")
