@@ -293,7 +293,7 @@ def test_law_fingerprint_sees_code_and_constants_not_comments(monkeypatch):
         "    r_dot = (r - r_prev) / T",
         "    from recon_env.sim.kernels.elsewhere import nothing  # noqa\n    r_dot = (r - r_prev) / T",
     )
-    moved_again = moved.replace("recon_env.sim.kernels.elsewhere", "recon_env.kernels")
+    moved_again = moved.replace("recon_env.sim.kernels.elsewhere", "recon_env.sim.kernels")
     assert moved != original and with_source(moved) == with_source(moved_again)  # a move
     edited = original.replace("2.0 * q * r_dot", "3.0 * q * r_dot")
     assert edited != original and with_source(edited) != base
