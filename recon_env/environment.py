@@ -14,9 +14,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
+from recon_env.episode import Episodes, state_space
 from recon_env.hooks import GROUPS, World
-from recon_env.infos import agent_infos_by_name
-from recon_env.observations import bounds
 from recon_env.team import (
     ACTION_DIM,
     REAL_KINDS,
@@ -24,7 +23,6 @@ from recon_env.team import (
     TaskOptions,
     UnknownAgentError,
     check_real,
-    reset_single,
     split_task_keywords,
 )
 
@@ -34,25 +32,6 @@ ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the ve
 #: slash, so that a script saving under the name writes one file, not a folder.
 ENV_NAMES = {ENV_ID: "recon_v1", ENV_ID_V0: "recon_v0"}
 TRAIL = 30  # steps of UAV path kept for rendering
-
-
-def state_space(cfg: ReconConfig) -> spaces.Box:
-    """Box of :meth:`ReconParallelEnv.state` (float32, finite bounds of :func:`bounds`)."""
-    N, M, b = cfg.n_ugv, cfg.n_uav, bounds(cfg)
-    high = np.concatenate(
-        [
-            np.full(2 * N, b.pos),  # ugv_pos [m]
-            np.full(2 * N, b.vel),  # ugv_vel [m/s]
-            np.full(2 * N, b.pos),  # ugv_cen [m]
-            np.full(2 * M, b.pos),  # uav_pos [m]
-            np.ones(2 * M),  # uav cos, sin
-            np.full(2, b.pos),  # c_hat [m]
-            np.ones(1),  # k / K
-        ]
-    )
-    low = -high
-    low[-1] = 0.0
-    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
 
 
 def reset_options(options: Any, what: str) -> dict[str, Any]:
@@ -221,6 +200,7 @@ class ReconParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         self.render_every = int(render_every)
         self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
+        self._episodes = Episodes(self._team, mask_inactive=True)
         team, cfg = self._team, self.config
         self.learners = team.learners
         self.normalize_actions = team.normalize_actions
@@ -238,13 +218,12 @@ class ReconParallelEnv(ParallelEnv):
             self._obs_spaces[a] = team.observation_space(g)
             self._act_spaces[a] = team.action_space(g)
         self.state_space = state_space(cfg)
-        self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self.agents: list[str] = []
         self._live: frozenset[str] = frozenset()
         self._all_live = False
         self._done = True
-        self._faults = cfg.has_faults
+        self._faults = self._episodes.faults
         # per learner group: its agents and the shape of their actions stacked
         self._gather = tuple(
             (g, self._names[g], (len(self._names[g]), ACTION_DIM[g])) for g in self.learners
@@ -312,7 +291,7 @@ class ReconParallelEnv(ParallelEnv):
         ``simulate(seed=seed)``; without it the environment's own generator continues.
         """
         options = reset_options(options, "ReconParallelEnv.reset")
-        self._rng = reset_single(self._team, self._rng, seed, options)
+        self._episodes.reset_single(seed, options)
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self._set_agents(list(self.possible_agents))
         self._done = False
@@ -321,24 +300,18 @@ class ReconParallelEnv(ParallelEnv):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._done:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        team = self._team
         # validates everything before any change: the agents, dtypes and shapes here, the
         # finite check in the team
-        team.step_checked(self._actions(actions))
-        rewards = self._rewards()
-        collided = team.terminate_on_collision and bool(team.terminated()[0])
-        truncated = team.truncated_at(0)
+        rewards, collided, truncated = self._episodes.step_single(self._actions(actions))
+        rewards = self._by_agent(rewards, scalars=True) if self.agents else {}
         obs, infos = self._agent_obs(), self._infos()
         if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
-            alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
-            terminations = {
-                a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
-                for a in self.agents
-            }
-            truncations = {a: truncated and not terminations[a] for a in self.agents}
+            ends = self._episodes.agent_ends(np.array([collided]), np.array([truncated]))
+            terminations = self._by_agent({g: t for g, (t, _) in ends.items()}, scalars=True)
+            truncations = self._by_agent({g: t for g, (_, t) in ends.items()}, scalars=True)
         else:
             terminations = dict.fromkeys(self.agents, collided)
-            truncations = dict.fromkeys(self.agents, truncated and not collided)
+            truncations = dict.fromkeys(self.agents, truncated)
         if collided or truncated:
             self._done = True
             self._set_agents([])
@@ -424,16 +397,10 @@ class ReconParallelEnv(ParallelEnv):
             return {}
         return self._by_agent(self._team.api_observations(), scalars=False)
 
-    def _rewards(self) -> dict[str, float]:
-        if not self.agents:
-            return {}
-        return self._by_agent(self._team.rewards(), scalars=True)
-
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
             return {}
-        team = self._team
-        return self._for_live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
+        return self._for_live(self._episodes.infos_by_name())
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:
@@ -442,20 +409,7 @@ class ReconParallelEnv(ParallelEnv):
         headings (M x 2), c_hat (2), k / episode_steps."""
         if not self.core._ready:
             raise RuntimeError("call reset() before state()")
-        c = self.core
-        th = c.uav_heading[0]
-        s = np.concatenate(
-            [
-                c.ugv_pos[0].ravel(),
-                c.ugv_vel[0].ravel(),
-                c.ugv_cen[0].ravel(),
-                c.uav_pos[0].ravel(),
-                np.stack((np.cos(th), np.sin(th)), axis=-1).ravel(),
-                c.chat[0],
-                [self.k / self.config.episode_steps],
-            ]
-        )
-        return np.clip(s, self.state_space.low, self.state_space.high).astype(np.float32)
+        return self._episodes.state()[0]
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:

@@ -45,16 +45,10 @@ from gymnasium import spaces
 
 from recon_env.config import ReconConfig
 from recon_env.environment import reset_options
+from recon_env.episode import Episodes
 from recon_env.hooks import GROUPS
-from recon_env.infos import INFO_KEYS, agent_infos, info_columns
-from recon_env.team import (
-    ACTION_DIM,
-    BatchedTeam,
-    TaskOptions,
-    check_real,
-    reset_single,
-    split_task_keywords,
-)
+from recon_env.infos import INFO_KEYS
+from recon_env.team import ACTION_DIM, BatchedTeam, TaskOptions, check_real, split_task_keywords
 
 __all__ = ["ENV_IDS", "INFO_KEYS", "ReconSingleAgentEnv", "register_gym_envs"]
 
@@ -105,6 +99,7 @@ class ReconSingleAgentEnv(gymnasium.Env):
             raise ValueError(f"render_mode: None or 'rgb_array', got {render_mode!r}")
         self.render_mode = render_mode
         self._team = BatchedTeam(self.config, 1, learners=(group,), options=self.options)
+        self._episodes = Episodes(self._team)
         self.group, self.team = group, bool(team)
         self.normalize_actions = self._team.normalize_actions
         n = len(self._team.names[group])
@@ -123,7 +118,6 @@ class ReconSingleAgentEnv(gymnasium.Env):
                 for b in (obs_box, act_box)
             )
         self.observation_space, self.action_space = obs_box, act_box
-        self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self._done = True
 
@@ -140,7 +134,7 @@ class ReconSingleAgentEnv(gymnasium.Env):
         """Start an episode; ``options={"initial_state": {...}}`` as in :func:`simulate`."""
         options = reset_options(options, "ReconSingleAgentEnv.reset")
         super().reset(seed=seed)
-        self._rng = reset_single(self._team, self._rng, seed, options)
+        self._episodes.reset_single(seed, options)
         self._done = False
         return self._obs(), self._info()
 
@@ -161,11 +155,10 @@ class ReconSingleAgentEnv(gymnasium.Env):
             bound = float(self.action_space.high[0])
             group_act = np.clip(ref, -bound, bound)
             group_act[0, self.agent_index] = act
-        team.step({self.group: group_act})
-        r = team.rewards()[self.group][0]
+        checked = team.check_actions({self.group: group_act})
+        rewards, terminated, truncated = self._episodes.step_single(checked)
+        r = rewards[self.group][0]
         reward = float(r.mean() if self.team else r[self.agent_index])
-        terminated = bool(team.terminated()[0])
-        truncated = bool(team.truncated()[0]) and not terminated
         self._done = terminated or truncated
         return self._obs(), reward, terminated, truncated, self._info()
 
@@ -174,15 +167,9 @@ class ReconSingleAgentEnv(gymnasium.Env):
         return arr.reshape(-1) if self.team else arr[self.agent_index]
 
     def _info(self) -> dict[str, Any]:
-        team = self._team
-        metrics = team.metrics((self.group,))
-        if not self.team:
-            return agent_infos(team, self.group, metrics)[self.agent_index]
-        info: dict[str, Any] = {"step": int(team.core.k[0])}
-        for key, col in info_columns(team, self.group, metrics).items():
-            if key != "step":
-                info[key] = np.array(col[0])  # arrays over the group (copies)
-        return info
+        if self.team:  # arrays over the group (copies)
+            return self._episodes.group_infos(self.group)[0]
+        return self._episodes.slot_infos(self.group)[self.agent_index]
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -1,6 +1,6 @@
 """The per-agent infos of every entry point (the PettingZoo env, the Gymnasium views, the SB3
-VecEnv): one table of keys (:data:`INFO_KEYS`) and the builders of their dicts from a
-:class:`recon_env.team.BatchedTeam`'s metrics.
+VecEnv, through :class:`recon_env.episode.Episodes`): one table of keys (:data:`INFO_KEYS`)
+and the builders of their dicts from a :class:`recon_env.team.BatchedTeam`'s metrics.
 """
 
 from __future__ import annotations
@@ -86,6 +86,19 @@ def agent_infos_by_name(
         columns = [_column(metrics[name][0]) for name in INFO_KEYS[group]]
         _ROWS[group](infos, names, [step] * len(names), team.clipped[group][0].tolist(), *columns)
     return infos
+
+
+def group_infos(
+    team: BatchedTeam, group: str, metrics: Mapping[str, np.ndarray]
+) -> list[dict[str, Any]]:
+    """Per environment the info of ``group``'s agents as one joint agent: ``step`` (an int)
+    and each :func:`info_columns` value as an array over the group (a copy)."""
+    cols = info_columns(team, group, metrics)
+    del cols["step"]
+    return [
+        {"step": int(k), **{key: np.array(col[b]) for key, col in cols.items()}}
+        for b, k in enumerate(team.core.k)
+    ]
 
 
 def _column(values: np.ndarray) -> list[Any]:

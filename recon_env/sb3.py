@@ -37,15 +37,10 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from recon_env.config import ReconConfig
+from recon_env.episode import Episodes
 from recon_env.hooks import GROUPS
-from recon_env.infos import INFO_KEYS, agent_infos
-from recon_env.team import (
-    ACTION_DIM,
-    BatchedTeam,
-    TaskOptions,
-    check_real,
-    split_task_keywords,
-)
+from recon_env.infos import INFO_KEYS
+from recon_env.team import ACTION_DIM, BatchedTeam, TaskOptions, check_real, split_task_keywords
 
 
 class ReconVecEnv(VecEnv):
@@ -116,8 +111,7 @@ class ReconVecEnv(VecEnv):
         self.dim = ACTION_DIM[group]
         obs_space = self.team.observation_space(group)
         act_space = self.team.action_space(group)
-        self._seed_base = self._check_seed(seed)
-        self._rngs = self._make_rngs(self._seed_base)
+        self.episodes = Episodes(self.team, seed=self._check_seed(seed))
         self._actions: np.ndarray | None = None
         self._started = False
         self._renderers: list[Any] | None = None
@@ -132,22 +126,18 @@ class ReconVecEnv(VecEnv):
             raise ValueError(f"seed must be a non-negative int, got {seed!r}")
         return int(seed)
 
-    def _make_rngs(self, base: int) -> list[np.random.Generator]:
-        return [np.random.default_rng(base + b) for b in range(self.n_envs)]
-
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Re-seed: at the next :meth:`reset`, environment b starts from
         ``default_rng(seed + b)``. Returns the seed of each slot's environment."""
         if seed is None:
             seed = int(np.random.SeedSequence().entropy % (2**32))
-        self._seed_base = self._check_seed(seed)
-        self._rngs = self._make_rngs(self._seed_base)
-        return [self._seed_base + int(b) for b in self._slot_env]
+        base = self.episodes.set_seed(self._check_seed(seed))
+        return [base + int(b) for b in self._slot_env]
 
     # ------------------------------------------------------------------ episode
     def reset(self) -> np.ndarray:
         """Reset every environment (continuing each one's generator) and return (num_envs, D)."""
-        self.team.reset(self._rngs)
+        self.episodes.reset()
         self._started = True
         self._reset_seeds()
         self._reset_options()
@@ -179,32 +169,33 @@ class ReconVecEnv(VecEnv):
         if self._actions is None:
             raise RuntimeError("ReconVecEnv: step_wait() without step_async()")
         acts, self._actions = self._actions, None
-        team = self.team
-        team.step({self.group: acts})
-        rewards = team.rewards()[self.group].reshape(-1).astype(np.float32)
-        obs = self._obs()
-        truncated, terminated = team.truncated(), team.terminated()
-        ended = truncated | terminated
-        infos = self._infos()
-        dones = np.repeat(ended, self.n_agents)
-        if ended.any():
-            ids = np.flatnonzero(ended)
-            time_limit = np.repeat(truncated & ~terminated, self.n_agents)
+        info_group = self.group if self.info_metrics else None
+        step = self.episodes.step({self.group: acts}, infos=info_group, info_extra=self._extra())
+        rewards = step.rewards[self.group].reshape(-1).astype(np.float32)
+        infos = step.infos if self.info_metrics else [{} for _ in range(self.num_envs)]
+        dones = np.repeat(step.done, self.n_agents)
+        if step.done.any():
+            obs = self._obs(step.observations)
+            time_limit = np.repeat(step.truncated, self.n_agents)
             for i in np.flatnonzero(dones):
                 infos[i]["terminal_observation"] = obs[i].copy()
                 infos[i]["TimeLimit.truncated"] = bool(time_limit[i])
-            team.reset([self._rngs[b] for b in ids], env_ids=ids)
-            obs = self._obs()
-        return obs, rewards, dones, infos
+            self.episodes.reset_done(step)
+        return self._obs(step.observations), rewards, dones, infos
 
-    def _obs(self) -> np.ndarray:
-        return self.team.api_observations()[self.group].reshape(self.num_envs, -1)
+    def _obs(self, observations: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        obs = self.team.api_observations() if observations is None else observations
+        return obs[self.group].reshape(self.num_envs, -1)
+
+    def _extra(self) -> dict[str, list[Any]] | None:
+        if not self.info_metrics:
+            return None
+        return {"env_index": self._slot_env.tolist(), "agent": self._slot_names}
 
     def _infos(self) -> list[dict[str, Any]]:
         if not self.info_metrics:
             return [{} for _ in range(self.num_envs)]
-        extra = {"env_index": self._slot_env.tolist(), "agent": self._slot_names}
-        return agent_infos(self.team, self.group, self.team.metrics((self.group,)), extra)
+        return self.episodes.slot_infos(self.group, self._extra())
 
     def close(self) -> None:
         if self._renderers is not None:

@@ -14,6 +14,7 @@ import numpy as np
 
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
+from recon_env.episode import Episodes
 from recon_env.team import BatchedTeam
 
 
@@ -44,12 +45,12 @@ def soak(
         packet_loss=0.2, burst_p_enter=0.01, burst_p_exit=0.2, ugv_failure=0, uav_lost=1
     )
     team = BatchedTeam(cfg, envs, normalize_actions=True)
-    rngs = [np.random.default_rng([seed, b]) for b in range(envs)]
-    team.reset(rngs)
+    episodes = Episodes(team, rngs=[np.random.default_rng([seed, b]) for b in range(envs)])
+    episodes.reset()
     act_rng = np.random.default_rng([seed, 2**31])
     t0, resets, max_obs = time.perf_counter(), 0, 0.0
     for _ in range(steps):
-        team.step(
+        step = episodes.step(
             {
                 "ugv": act_rng.uniform(-1, 1, (envs, cfg.n_ugv, 2)),
                 "uav": act_rng.uniform(-1, 1, (envs, cfg.n_uav, 1)),
@@ -63,13 +64,11 @@ def soak(
         for g, obs in team.observations().items():
             _check(f"{g} observations", obs)
             max_obs = max(max_obs, float(np.abs(obs).max(initial=0.0)))
-        for g, r in team.rewards().items():
+        for g, r in step.rewards.items():
             _check(f"{g} rewards", r)
-        done = team.truncated() | team.terminated()
-        if done.any():
-            ids = np.nonzero(done)[0]
-            team.reset([rngs[b] for b in ids], env_ids=ids)
-            resets += len(ids)
+        episodes.reset_done(step)  # the environments whose episode ended
+        if step.reset_ids is not None:
+            resets += len(step.reset_ids)
     return SoakResult(envs * steps, resets, time.perf_counter() - t0, max_obs, 0)
 
 

@@ -37,7 +37,6 @@ from recon_env.hooks import (
 )
 from recon_env.kernels.compile import compiled_entry
 from recon_env.observations import OnBoardObserver, uav_layout, ugv_layout
-from recon_env.seeding import resolve_seed
 
 ACTION_DIM = {"ugv": 2, "uav": 1}
 # placeholder arrays for the outputs a fused pass does not produce (the kernel never writes
@@ -89,25 +88,6 @@ def _name_ranges(names: Sequence[str]) -> str:
 #: Complex numbers, strings, dates, durations and objects are rejected: numpy would drop an
 #: imaginary part, parse a string or count nanoseconds.
 REAL_KINDS = frozenset("biuf")
-
-
-def reset_single(
-    team: BatchedTeam,
-    rng: np.random.Generator | None,
-    seed: int | None,
-    options: Mapping[str, Any],
-) -> np.random.Generator:
-    """Reset a one-environment team as the single-environment APIs do (``reset(seed=...,
-    options={"initial_state": ...})``): a new generator from ``seed``, else the running one
-    (created from fresh entropy the first time). Returns the generator the episode draws
-    from."""
-    if seed is not None:
-        rng = np.random.default_rng(resolve_seed(seed))
-    elif rng is None:
-        rng = np.random.default_rng(resolve_seed(None))
-    state = options.get("initial_state")
-    team.reset([rng], None if state is None else [state])
-    return rng
 
 
 #: :func:`compiled_entry` of the kernels this module calls with fixed argument types, by use,

@@ -30,7 +30,7 @@ key                                         shape                         dtype
   (complex) raise ``ValueError`` naming the group (float16 and bfloat16 are cast to float32),
   all before anything changes. A step before the first reset raises ``RuntimeError``.
 - **state** is :meth:`ReconParallelEnv.state` for every environment
-  (:func:`recon_env.state.global_state`), for centralized critics.
+  (:func:`recon_env.episode.global_state`), for centralized critics.
 - **mask** is True for an agent that is still acting: False from the step at which a UGV
   fails (``ugv_failure``) or a UAV is lost (``uav_lost``, docs/faults.md). The actions of a
   masked agent are ignored (any value, NaN included, is accepted and replaced by 0, as the
@@ -63,7 +63,6 @@ Example::
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterable, Mapping
 from typing import Any
 
@@ -76,10 +75,8 @@ from torchrl.envs.utils import MarlGroupMapType, check_marl_grouping
 
 from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
-from recon_env.core import check_env_ids
+from recon_env.episode import Episodes
 from recon_env.hooks import GROUPS
-from recon_env.seeding import resolve_seed
-from recon_env.state import global_state, state_limits
 from recon_env.team import (
     ACTION_DIM,
     BatchedTeam,
@@ -251,15 +248,10 @@ class ReconTorchRLEnv(EnvBase):
             and bool(np.all(idx == np.arange(len(idx))))
             for group, (kind, idx) in self._members.items()
         }
-        self._state_limits = state_limits(self.config)
-        self._faults = self.config.ugv_failure is not None or self.config.uav_lost is not None
-        if conditions is not None:  # failures drawn per episode
-            dist = conditions.distribution
-            self._faults = dist.p_ugv_failure > 0 or dist.p_uav_lost > 0
+        #: the episode rules (seeding, resets, ends, masks, the global state)
+        self.episodes = Episodes(self.team, mask_inactive=True)
         self._make_specs()
-        self.seed = resolve_seed(seed)
-        self._rngs = self._make_rngs(self.seed)
-        self._acting: dict[str, np.ndarray] = {}
+        self.seed = self.episodes.set_seed(seed)
         self._last: dict[str, Any] = {}
         #: None, or a dict accumulating step_arrays' time split (seconds)
         self.timings: dict[str, float] | None = None
@@ -293,7 +285,7 @@ class ReconTorchRLEnv(EnvBase):
                 {key: _bool_spec(B, n, 1) for key in keys},
                 shape=(B, n),
             )
-        s_low, s_high = (torch.as_tensor(a) for a in self._state_limits)
+        s_low, s_high = (torch.as_tensor(a) for a in self.episodes.state_limits)
         obs["state"] = Bounded(s_low.expand(B, -1), s_high.expand(B, -1), dtype=torch.float32)
         self.full_observation_spec = Composite(obs, shape=(B,))
         self.full_action_spec = Composite(act, shape=(B,))
@@ -301,12 +293,8 @@ class ReconTorchRLEnv(EnvBase):
         self.full_done_spec = Composite(done, shape=(B,))
 
     # ------------------------------------------------------------------ seeding
-    def _make_rngs(self, base: int) -> list[np.random.Generator]:
-        return [np.random.default_rng(base + b) for b in range(self.n_envs)]
-
     def _set_seed(self, seed: int | None) -> None:
-        self.seed = resolve_seed(seed)
-        self._rngs = self._make_rngs(self.seed)
+        self.seed = self.episodes.set_seed(seed)
 
     # ------------------------------------------------------------------ episode
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
@@ -385,34 +373,16 @@ class ReconTorchRLEnv(EnvBase):
         (complex, strings) or non-finite (an acting agent's) raise ``ValueError`` naming the
         group or the agent, before anything changes; before :meth:`reset`, ``RuntimeError``.
         """
-        team, timings = self.team, self.timings
-        t0 = time.perf_counter() if timings is not None else 0.0
-        if team.world is None:
+        if not self.episodes.started:
             raise RuntimeError("ReconTorchRLEnv: call reset() before step()")
-        actions = team.check_actions(actions)  # groups, dtypes, shapes: before the mask
-        if self._faults:  # a failed agent's action (anything) is ignored
-            actions = {
-                g: np.where(self._acting[g][..., None], actions[g], 0.0) for g in self.learners
-            }
-        team.step(actions)
-        t1 = time.perf_counter() if timings is not None else 0.0
-        rewards = team.rewards()
-        obs = team.api_observations()
-        if self._faults:  # no reward for an agent that was not acting in this step
-            rewards = {g: np.where(self._acting[g], r, 0.0) for g, r in rewards.items()}
-            self._acting = self._alive()
-        truncated, terminated = team.truncated(), team.terminated()
+        step = self.episodes.step(actions, timings=self.timings)
         self._last = {
-            "observation": obs,
-            "reward": rewards,
+            "observation": step.observations,
+            "reward": step.rewards,
             "mask": self.mask_arrays(),
-            "terminated": terminated,
-            "truncated": truncated & ~terminated,
+            "terminated": step.terminated,
+            "truncated": step.truncated,
         }
-        if timings is not None:
-            t2 = time.perf_counter()
-            timings["simulate"] = timings.get("simulate", 0.0) + (t1 - t0)
-            timings["hooks"] = timings.get("hooks", 0.0) + (t2 - t1)
         return self._last
 
     def reset_arrays(self, env_ids: Any = None) -> dict[str, np.ndarray]:
@@ -421,29 +391,17 @@ class ReconTorchRLEnv(EnvBase):
         ``ValueError`` otherwise); returns the observations {agent type: (n_envs, n, D)
         float32} of every environment (:meth:`reset` underneath). The first reset resets
         every environment."""
-        ids = check_env_ids(env_ids, self.n_envs)
-        if ids is None or self.team.world is None:
-            self.team.reset(self._rngs)
-        elif len(ids):
-            self.team.reset([self._rngs[b] for b in ids], env_ids=ids)
-        self._acting = self._alive()
+        self.episodes.reset(env_ids)
         return self.team.api_observations()
 
     def state_array(self) -> np.ndarray:
-        """(n_envs, 6 N + 4 M + 3) float32: the global state now (:func:`global_state`)."""
-        return global_state(self.team.core, self.config, self._state_limits)
+        """(n_envs, 6 N + 4 M + 3) float32: the global state now
+        (:func:`recon_env.episode.global_state`)."""
+        return self.episodes.state()
 
     def mask_arrays(self) -> dict[str, np.ndarray]:
         """{group: (n_envs, n) bool}: the agents acting now (False once failed or lost)."""
-        if self._faults:
-            return {g: a.copy() for g, a in self._acting.items()}
-        B, names = self.n_envs, self.team.names
-        return {g: np.ones((B, len(names[g])), dtype=bool) for g in self.learners}
-
-    def _alive(self) -> dict[str, np.ndarray]:
-        core = self.team.core
-        alive = {"ugv": core.ugv_alive, "uav": core.uav_alive}
-        return {g: np.array(alive[g], dtype=bool) for g in self.learners}
+        return self.episodes.mask()
 
     def _output(
         self,
