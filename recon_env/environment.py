@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Mapping
+from itertools import chain
 from typing import Any, ClassVar
 
 import gymnasium
@@ -210,6 +211,8 @@ class ReconParallelEnv(ParallelEnv):
         self.possible_agents = [a for g in self.learners for a in self._names[g]]
         self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
         self._possible = frozenset(self.possible_agents)
+        self._agent_names = tuple(self.possible_agents)  # zipped with the values every step
+        self._no_ends = dict.fromkeys(self._agent_names, False)  # copied while none ends
         # one Box object per agent (each samples from its own generator)
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._act_spaces: dict[str, spaces.Box] = {}
@@ -309,6 +312,8 @@ class ReconParallelEnv(ParallelEnv):
             ends = self._episodes.agent_ends(np.array([collided]), np.array([truncated]))
             terminations = self._by_agent({g: t for g, (t, _) in ends.items()}, scalars=True)
             truncations = self._by_agent({g: t for g, (_, t) in ends.items()}, scalars=True)
+        elif self._all_live and not (collided or truncated):
+            terminations, truncations = self._no_ends.copy(), self._no_ends.copy()
         else:
             terminations = dict.fromkeys(self.agents, collided)
             truncations = dict.fromkeys(self.agents, truncated)
@@ -378,17 +383,19 @@ class ReconParallelEnv(ParallelEnv):
         return out
 
     def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
-        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row,
-        as a Python scalar with ``scalars`` (one list of the learner groups' rows zipped with
-        ``possible_agents``, in the same order: every step, twice)."""
-        values: list[Any] = []
-        for g in self.learners:
-            values.extend(per_group[g][0].tolist() if scalars else per_group[g][0])
-        return self._for_live(dict(zip(self.possible_agents, values, strict=True)))
+        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row
+        (a view), or as a Python scalar with ``scalars`` (one list of the learner groups'
+        rows zipped with the agent names, in the same order: every step, twice)."""
+        if scalars:
+            rows = [per_group[g].tolist()[0] for g in self.learners]
+        else:
+            rows = [per_group[g][0] for g in self.learners]
+        # the groups' rows are the agents' by construction (team.names)
+        return self._for_live(dict(zip(self._agent_names, chain.from_iterable(rows), strict=False)))
 
     def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
         """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
-        if len(out) == len(self.agents):
+        if self._all_live:
             return out
         return {a: out[a] for a in self.agents}
 

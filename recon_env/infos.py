@@ -58,16 +58,20 @@ def agent_infos(
     the values of :func:`info_columns` as Python scalars (``ages``: the agent's row, an
     array), and the per-slot values of ``extra`` (key -> B * n values)."""
     B, n = team.B, len(team.names[group])
-    one = B == 1  # B = 1: the ParallelEnv's case, every step
-    values = [team.core.k.tolist() * n if one else np.repeat(team.core.k, n).tolist()]
-    for c in (team.clipped[group], *map(metrics.__getitem__, INFO_KEYS[group])):
-        c = c[0] if one else c.reshape(B * n, *c.shape[2:])
-        values.append(c.tolist() if c.ndim == 1 else list(c))
+    if B == 1:  # the single-environment APIs, every step
+        steps, column = [team.core.k.item()] * n, _first_row
+    else:
+        steps = np.repeat(team.core.k, n).tolist()
+
+        def column(c: np.ndarray) -> list[Any]:
+            c = c.reshape(B * n, *c.shape[2:])
+            return c.tolist() if c.ndim == 1 else list(c)
+
     by_slot: dict[int, dict[str, Any]] = {}
-    _ROWS[group](by_slot, range(B * n), *values)
+    _ROWS[group](by_slot, range(B * n), steps, column(team.clipped[group]), metrics, column)
     rows = list(by_slot.values())
-    for key, column in (extra or {}).items():
-        for row, value in zip(rows, column, strict=True):
+    for key, values in (extra or {}).items():
+        for row, value in zip(rows, values, strict=True):
             row[key] = value
     return rows
 
@@ -81,10 +85,11 @@ def agent_infos_by_name(
         raise ValueError(f"agent_infos_by_name: a team of one environment, not {team.B}")
     step = team.core.k.item()
     infos: dict[str, dict[str, Any]] = {}
+    clipped = team.clipped
     for group in groups:
         names = team.names[group]
-        columns = [_column(metrics[name][0]) for name in INFO_KEYS[group]]
-        _ROWS[group](infos, names, [step] * len(names), team.clipped[group][0].tolist(), *columns)
+        steps = [step] * len(names)
+        _ROWS[group](infos, names, steps, clipped[group].tolist()[0], metrics, _first_row)
     return infos
 
 
@@ -101,25 +106,27 @@ def group_infos(
     ]
 
 
-def _column(values: np.ndarray) -> list[Any]:
-    """One agent's value per item: Python scalars of a 1-D column, rows of a 2-D one."""
-    return values.tolist() if values.ndim == 1 else list(values)
+def _first_row(values: np.ndarray) -> list[Any]:
+    """Per agent of a one-environment column (1, n[, ...]): a Python scalar, or its row."""
+    return values.tolist()[0] if values.ndim == 2 else list(values[0])
 
 
-# The rows of each group, written out as dict displays (several times faster than
-# ``dict(zip(keys, row))``: 1.5 against 7 us for the 7 UGV infos of a ParallelEnv step), stored
-# under the agents' names (or slots); their keys are checked against INFO_KEYS below, at import.
+# The rows of each group as plain dict displays (several times faster than
+# ``dict(zip(keys, row))``), stored under the agents' names (or slots): ``column`` turns a
+# metric of :meth:`BatchedTeam.metrics` into one value per agent. Their keys are checked
+# against INFO_KEYS below, at import.
 def _ugv_rows(
     out: dict[Any, dict[str, Any]],
-    names: Iterable[Any],
-    step: Iterable[int],
+    keys: Iterable[Any],
+    steps: list[int],
     clipped: list[bool],
-    ages: list[Any],
-    dist: list[float],
-    vel: list[float],
+    m: Mapping[str, np.ndarray],
+    column: Callable[[np.ndarray], list[Any]],
 ) -> None:
-    for name, k, c, a, d, v in zip(names, step, clipped, ages, dist, vel, strict=True):
-        out[name] = {
+    ages, dist = column(m["ugv_ages"]), column(m["ugv_min_distance"])
+    vel = column(m["ugv_velocity_error"])
+    for key, k, c, a, d, v in zip(keys, steps, clipped, ages, dist, vel, strict=True):
+        out[key] = {
             "step": k,
             "action_clipped": c,
             "ages": a,
@@ -130,18 +137,18 @@ def _ugv_rows(
 
 def _uav_rows(
     out: dict[Any, dict[str, Any]],
-    names: Iterable[Any],
-    step: Iterable[int],
+    keys: Iterable[Any],
+    steps: list[int],
     clipped: list[bool],
-    radius: list[float],
-    avoiding: list[bool],
-    separation: list[float],
-    omega: list[float],
+    m: Mapping[str, np.ndarray],
+    column: Callable[[np.ndarray], list[Any]],
 ) -> None:
-    for name, k, c, r, a, s, w in zip(
-        names, step, clipped, radius, avoiding, separation, omega, strict=True
+    radius, avoiding = column(m["uav_radius_error"]), column(m["uav_avoiding"])
+    sep, omega = column(m["uav_min_separation"]), column(m["uav_omega"])
+    for key, k, c, r, a, s, w in zip(
+        keys, steps, clipped, radius, avoiding, sep, omega, strict=True
     ):
-        out[name] = {
+        out[key] = {
             "step": k,
             "action_clipped": c,
             "radius_error": r,
@@ -158,7 +165,8 @@ _INFO_ROW_KEYS = {g: ("step", "action_clipped", *keys.values()) for g, keys in I
 
 for _group, _keys in _INFO_ROW_KEYS.items():
     _out: dict[Any, dict[str, Any]] = {}
-    _ROWS[_group](_out, *([0] for _ in range(len(_keys) + 1)))
+    _metrics = {name: np.zeros((1, 1)) for name in INFO_KEYS[_group]}
+    _ROWS[_group](_out, [0], [0], [False], _metrics, _first_row)
     _written = tuple(_out[0])
     if _written != _keys:  # a key added to INFO_KEYS must be added to its row too
         raise RuntimeError(f"infos: the {_group} rows write {_written}, INFO_KEYS gives {_keys}")
