@@ -15,7 +15,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore
-from recon_env.episode import Episodes, state_space
+from recon_env.episode import Episodes, reset_options, state_space
 from recon_env.hooks import GROUPS, World
 from recon_env.team import (
     ACTION_DIM,
@@ -33,38 +33,6 @@ ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the ve
 #: slash, so that a script saving under the name writes one file, not a folder.
 ENV_NAMES = {ENV_ID: "recon_v1", ENV_ID_V0: "recon_v0"}
 TRAIL = 30  # steps of UAV path kept for rendering
-
-
-def reset_options(options: Any, what: str) -> dict[str, Any]:
-    """The ``options`` of a single-environment ``reset`` as a dict: None (no options) or a
-    mapping; ``initial_state``, if given, a mapping of arrays (checked by the core). Anything
-    else raises ``TypeError`` naming ``options``; unknown keys are ignored with a warning
-    (Gymnasium's convention: ignored, but not silently)."""
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping):
-        raise TypeError(
-            f"{what}: options must be None or a dict such as {{'initial_state': {{...}}}}, "
-            f"got {type(options).__name__} {_short(options)}"
-        )
-    state = options.get("initial_state")
-    if state is not None and not isinstance(state, Mapping):
-        raise TypeError(
-            f"{what}: options['initial_state'] must be a dict of arrays (ugv_pos, ugv_vel, "
-            f"uav_pos, uav_heading), got {type(state).__name__} {_short(state)}"
-        )
-    unknown = [k for k in options if k != "initial_state"]
-    if unknown:
-        gymnasium.logger.warn(
-            f"{what}: options: ignoring unknown keys {', '.join(sorted(map(repr, unknown)))}"
-        )
-    return dict(options)
-
-
-def _short(value: Any, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters (an error message names, not dumps)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ReconParallelEnv(ParallelEnv):
@@ -293,8 +261,7 @@ class ReconParallelEnv(ParallelEnv):
         With ``seed`` the initial draw is ``numpy.random.default_rng(seed)``'s, the same as
         ``simulate(seed=seed)``; without it the environment's own generator continues.
         """
-        options = reset_options(options, "ReconParallelEnv.reset")
-        self._episodes.reset_single(seed, options)
+        self._episodes.reset_single(seed, reset_options(options, "ReconParallelEnv.reset"))
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self._set_agents(list(self.possible_agents))
         self._done = False

@@ -43,6 +43,7 @@ import time
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
 
@@ -58,6 +59,38 @@ from recon_env.team import BatchedTeam
 def env_generators(seed: int, n: int) -> list[np.random.Generator]:
     """The generators of ``n`` environments from one base seed: ``default_rng(seed + b)``."""
     return [np.random.default_rng(seed + b) for b in range(n)]
+
+
+def reset_options(options: Any, what: str) -> dict[str, Any]:
+    """The ``options`` of a single-environment ``reset`` as a dict: None (no options) or a
+    mapping; ``initial_state``, if given, a mapping of arrays (checked by the core). Anything
+    else raises ``TypeError`` naming ``options``; unknown keys are ignored with a warning
+    (Gymnasium's convention: ignored, but not silently)."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(
+            f"{what}: options must be None or a dict such as {{'initial_state': {{...}}}}, "
+            f"got {type(options).__name__} {_short(options)}"
+        )
+    state = options.get("initial_state")
+    if state is not None and not isinstance(state, Mapping):
+        raise TypeError(
+            f"{what}: options['initial_state'] must be a dict of arrays (ugv_pos, ugv_vel, "
+            f"uav_pos, uav_heading), got {type(state).__name__} {_short(state)}"
+        )
+    unknown = [k for k in options if k != "initial_state"]
+    if unknown:
+        gymnasium.logger.warn(
+            f"{what}: options: ignoring unknown keys {', '.join(sorted(map(repr, unknown)))}"
+        )
+    return dict(options)
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters (an error message names, not dumps)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 # ---------------------------------------------------------------------- global state
@@ -238,7 +271,8 @@ class Episodes:
     def reset_single(self, seed: int | None, options: Mapping[str, Any]) -> None:
         """The reset of a single-environment API (``reset(seed=..., options=...)``, B = 1):
         with ``seed`` a new generator ``default_rng(seed)``, else the running one;
-        ``options["initial_state"]`` as :func:`recon_env.simulate` takes it."""
+        ``options`` as :func:`reset_options` returns them (``initial_state`` as
+        :func:`recon_env.simulate` takes it)."""
         if seed is not None:
             self.set_seed(seed)
         state = options.get("initial_state")
@@ -400,6 +434,7 @@ __all__ = [
     "Episodes",
     "env_generators",
     "global_state",
+    "reset_options",
     "state_dim",
     "state_limits",
     "state_space",

@@ -44,8 +44,7 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env.config import ReconConfig
-from recon_env.environment import reset_options
-from recon_env.episode import Episodes
+from recon_env.episode import Episodes, reset_options
 from recon_env.hooks import GROUPS
 from recon_env.infos import INFO_KEYS
 from recon_env.team import ACTION_DIM, BatchedTeam, TaskOptions, check_real, split_task_keywords

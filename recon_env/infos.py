@@ -58,14 +58,17 @@ def agent_infos(
     the values of :func:`info_columns` as Python scalars (``ages``: the agent's row, an
     array), and the per-slot values of ``extra`` (key -> B * n values)."""
     B, n = team.B, len(team.names[group])
+    column: Callable[[np.ndarray], list[Any]]
     if B == 1:  # the single-environment APIs, every step
         steps, column = [team.core.k.item()] * n, _first_row
     else:
         steps = np.repeat(team.core.k, n).tolist()
 
-        def column(c: np.ndarray) -> list[Any]:
+        def by_slot_column(c: np.ndarray) -> list[Any]:
             c = c.reshape(B * n, *c.shape[2:])
             return c.tolist() if c.ndim == 1 else list(c)
+
+        column = by_slot_column
 
     by_slot: dict[int, dict[str, Any]] = {}
     _ROWS[group](by_slot, range(B * n), steps, column(team.clipped[group]), metrics, column)
