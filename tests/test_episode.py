@@ -287,3 +287,28 @@ def test_inactive_agents_actions_are_ignored_and_earn_nothing():
     assert step.rewards["uav"][0, 1] == 0.0 and np.all(step.rewards["uav"][0, [0, 2, 3]] != 0)
     term, trunc = episodes.agent_ends(step.terminated, step.truncated)["uav"]
     assert term.tolist() == [[False, True, False, False]] and not trunc.any()
+
+
+def test_infos_of_an_auto_reset_step_are_the_last_step_of_the_episode():
+    """The slot infos asked of a step are built before its auto-reset: at an episode end they
+    describe step K of the ended episode, while the observations are the new episode's."""
+    episodes = _episodes(PLAIN, {}, 2, ("uav",), 3)
+    extra = {"env_index": [0] * 4 + [1] * 4}
+    for _ in range(K):
+        step = episodes.step({"uav": np.zeros((2, 4, 1))}, infos="uav", info_extra=extra)
+        episodes.reset_done(step)
+    assert step.reset_ids.tolist() == [0, 1]
+    assert [i["step"] for i in step.infos] == [K] * 8
+    assert [i["env_index"] for i in step.infos] == extra["env_index"]
+    np.testing.assert_array_equal(episodes.team.core.k, [0, 0])
+    first = _episodes(PLAIN, {}, 2, ("uav",), 3)  # the second episodes continue the generators
+    assert step.observations["uav"].tobytes() != first.team.api_observations()["uav"].tobytes()
+    assert step.terminal_observations["uav"].shape == step.observations["uav"].shape
+
+
+def test_timings_split_the_step_into_simulation_and_hooks():
+    episodes = _episodes(PLAIN, {}, 2, ("uav",), 0)
+    timings: dict[str, float] = {}
+    for _ in range(3):
+        episodes.step({"uav": np.zeros((2, 4, 1))}, timings=timings)
+    assert set(timings) == {"simulate", "hooks"} and all(v > 0 for v in timings.values())
