@@ -34,7 +34,8 @@ The rules:
 An RLlib or other batched runner steps ``Episodes(BatchedTeam(config, B, ...), seed=s,
 mask_inactive=True)``: :meth:`Episodes.reset`, then per step :meth:`Episodes.step` with
 ``{group: (B, n, dim)}`` actions and ``auto_reset=True``; the result holds everything a
-transition needs (:class:`EpisodeStep`).
+transition needs (:class:`EpisodeStep`; the agents' own ends:
+``agent_ends(step.terminated, step.truncated, step.alive)``).
 """
 
 from __future__ import annotations
@@ -164,10 +165,13 @@ class EpisodeStep:
     environments reset by the auto-reset (None without it or when none ended);
     terminal_observations: their observations of the last step, every environment's rows
     ({group: (B, n, D)}, None when none was reset). infos: what ``infos=`` asked for,
-    built before the auto-reset (None otherwise).
+    built before the auto-reset (None otherwise). alive: {group: (B, n) bool} the agents
+    whose vehicle runs after the step, before any auto-reset (None without failures: every
+    agent), for :meth:`Episodes.agent_ends`.
     """
 
     __slots__ = (
+        "alive",
         "done",
         "infos",
         "observations",
@@ -191,6 +195,7 @@ class EpisodeStep:
         self.reset_ids: np.ndarray | None = None
         self.terminal_observations: dict[str, np.ndarray] | None = None
         self.infos: Any = None
+        self.alive: dict[str, np.ndarray] | None = None
 
 
 class Episodes:
@@ -235,7 +240,6 @@ class Episodes:
             self.set_seed(seed)
         #: {group: (B, n) bool} the agents acting now (with ``faults``; else every agent)
         self.acting: dict[str, np.ndarray] = {}
-        self._steps = cfg.episode_steps
         self._collisions = team.terminate_on_collision
 
     # ------------------------------------------------------------------ seeding
@@ -316,18 +320,11 @@ class Episodes:
             raise RuntimeError("call reset() before step()")
         if not checked:
             actions = team.check_actions(actions)
-        masking = self.faults and self.mask_inactive
-        if masking:  # an agent that is not acting: its action (anything) is ignored
-            acting = self.acting
-            actions = {g: np.where(acting[g][..., None], actions[g], 0.0) for g in self.learners}
-        team.step_checked(actions)
+        acting = self._advance(actions)
         t1 = time.perf_counter() if timings is not None else 0.0
-        rewards = team.rewards()
-        if masking:  # no reward for an agent that was not acting in this step
-            rewards = {g: np.where(acting[g], r, 0.0) for g, r in rewards.items()}
+        out = EpisodeStep(team.api_observations(), self._rewards(acting), *self.ends())
         if self.faults:
-            self.acting = self.alive()
-        out = EpisodeStep(team.api_observations(), rewards, *self.ends())
+            out.alive = self.acting  # replaced, never written, by the next step or reset
         if timings is not None:
             t2 = time.perf_counter()
             timings["simulate"] = timings.get("simulate", 0.0) + (t1 - t0)
@@ -344,39 +341,43 @@ class Episodes:
         {group: (1, n)}, terminated and truncated as Python bools (the rules of :meth:`ends`);
         the observations are the team's :meth:`BatchedTeam.api_observations`."""
         team = self.team
-        masking = self.faults and self.mask_inactive
-        if masking:
-            acting = self.acting
-            actions = {g: np.where(acting[g][..., None], actions[g], 0.0) for g in self.learners}
-        team.step_checked(actions)
-        rewards = team.rewards()
-        if masking:
-            rewards = {g: np.where(acting[g], r, 0.0) for g, r in rewards.items()}
-        if self.faults:
-            self.acting = self.alive()
+        rewards = self._rewards(self._advance(actions))
         terminated = self._collisions and bool(team.terminated()[0])
-        return rewards, terminated, not terminated and team.core.k.item(0) >= self._steps
+        return rewards, terminated, not terminated and team.truncated_at(0)
+
+    def _advance(self, actions: Mapping[str, np.ndarray]) -> dict[str, np.ndarray] | None:
+        """The team's step from checked actions under the acting rule; returns the agents
+        that were acting in it with ``mask_inactive`` (None: every agent counts)."""
+        team = self.team
+        if not (self.faults and self.mask_inactive):
+            team.step_checked(actions)
+            if self.faults:
+                self.acting = self.alive()
+            return None
+        acting = self.acting  # an agent that is not acting: its action (anything) is ignored
+        team.step_checked(
+            {g: np.where(acting[g][..., None], actions[g], 0.0) for g in self.learners}
+        )
+        self.acting = self.alive()
+        return acting
+
+    def _rewards(self, acting: dict[str, np.ndarray] | None) -> dict[str, np.ndarray]:
+        """The step's rewards, 0 for the agents that were not ``acting`` in it."""
+        rewards = self.team.rewards()
+        if acting is None:
+            return rewards
+        return {g: np.where(acting[g], r, 0.0) for g, r in rewards.items()}
 
     def ends(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(terminated, truncated, done) of every environment now, (B,) bool each:
         terminated on a collision (``terminate_on_collision``), truncated at
         ``episode_steps`` unless terminated, done if either."""
-        truncated = self.team.core.k >= self._steps
+        truncated = self.team.truncated()
         if not self._collisions:
             return np.zeros(self.B, dtype=bool), truncated, truncated
         terminated = self.team.terminated()
         truncated &= ~terminated
         return terminated, truncated, terminated | truncated
-
-    def truncated_at(self, b: int) -> bool:
-        """Whether environment b reached ``episode_steps`` (a Python bool, without arrays:
-        the single-environment APIs ask every step)."""
-        return self.team.core.k.item(b) >= self._steps
-
-    def terminated_at(self, b: int) -> bool:
-        """Whether environment b ended on a collision (False without
-        ``terminate_on_collision``)."""
-        return self._collisions and bool(self.team.terminated()[b])
 
     def alive(self) -> dict[str, np.ndarray]:
         """{learner group: (B, n) bool} the agents whose vehicle runs (a copy)."""
@@ -392,14 +393,18 @@ class Episodes:
         return {g: np.ones((self.B, len(names[g])), dtype=bool) for g in self.learners}
 
     def agent_ends(
-        self, terminated: np.ndarray, truncated: np.ndarray
+        self,
+        terminated: np.ndarray,
+        truncated: np.ndarray,
+        alive: Mapping[str, np.ndarray] | None = None,
     ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
         """{learner group: ((B, n) terminated, (B, n) truncated)} of each agent from the
         environments' ends: an agent whose vehicle is down terminates, the others end with
-        their environment."""
+        their environment. ``alive``: the agents running (default: now; after an auto-reset
+        pass the step's :attr:`EpisodeStep.alive`)."""
         out = {}
-        for g, alive in self.alive().items():
-            term = terminated[:, None] | ~alive
+        for g, up in (self.alive() if alive is None else alive).items():
+            term = terminated[:, None] | ~up
             out[g] = term, truncated[:, None] & ~term
         return out
 

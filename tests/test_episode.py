@@ -57,24 +57,26 @@ def test_parallel_env_is_the_task_layer(case):
                     assert obs[a].tobytes() == ref.team.api_observations()[g][0, i].tobytes()
         act = {a: acts[g][0, i] for g in acts for i, a in enumerate(names[g]) if a in live}
         obs, rew, term, trunc, _ = env.step(act)
-        step = ref.step(acts)
-        agent = ref.agent_ends(step.terminated, step.truncated)
+        state = env.state()
+        step = ref.step(acts, auto_reset=True)
+        agent = ref.agent_ends(step.terminated, step.truncated, step.alive)
+        last = step.observations if step.reset_ids is None else step.terminal_observations
         assert set(rew) == set(live)
         for g in ("ugv", "uav"):
             for i, a in enumerate(names[g]):
                 if a not in live:
                     continue
                 assert rew[a] == step.rewards[g][0, i]
-                assert obs[a].tobytes() == step.observations[g][0, i].tobytes()
+                assert obs[a].tobytes() == last[g][0, i].tobytes()
                 assert term[a] == agent[g][0][0, i] and trunc[a] == agent[g][1][0, i]
-        assert env.state().tobytes() == ref.state()[0].tobytes()
         assert (not env.agents) == bool(step.done[0])
         if step.done[0]:
             ends += 1
             kinds.add("terminated" if step.terminated[0] else "truncated")
-            ref.reset_done(step)
             obs, _ = env.reset()  # the environment's generator continues, as the task layer's
             assert step.reset_ids.tolist() == [0]
+        else:
+            assert state.tobytes() == ref.state()[0].tobytes()
     assert ends >= 2
     assert kinds == {"terminated" if opts else "truncated"}
     assert fewest == (9 if case == "faults" else 11)  # a UGV and a UAV left their episodes
