@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Mapping
+from itertools import chain
 from typing import Any, ClassVar
 
 import gymnasium
@@ -14,9 +15,8 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from recon_env.sim.config import ReconConfig
 from recon_env.sim.core import ReconCore
+from recon_env.task.episode import Episodes, reset_options, state_space
 from recon_env.task.hooks import GROUPS, World
-from recon_env.task.infos import agent_infos_by_name
-from recon_env.task.observations import bounds
 from recon_env.task.team import (
     ACTION_DIM,
     REAL_KINDS,
@@ -24,7 +24,6 @@ from recon_env.task.team import (
     TaskOptions,
     UnknownAgentError,
     check_real,
-    reset_single,
     split_task_keywords,
 )
 
@@ -34,57 +33,6 @@ ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the ve
 #: slash, so that a script saving under the name writes one file, not a folder.
 ENV_NAMES = {ENV_ID: "recon_v1", ENV_ID_V0: "recon_v0"}
 TRAIL = 30  # steps of UAV path kept for rendering
-
-
-def state_space(cfg: ReconConfig) -> spaces.Box:
-    """Box of :meth:`ReconParallelEnv.state` (float32, finite bounds of :func:`bounds`)."""
-    N, M, b = cfg.n_ugv, cfg.n_uav, bounds(cfg)
-    high = np.concatenate(
-        [
-            np.full(2 * N, b.pos),  # ugv_pos [m]
-            np.full(2 * N, b.vel),  # ugv_vel [m/s]
-            np.full(2 * N, b.pos),  # ugv_cen [m]
-            np.full(2 * M, b.pos),  # uav_pos [m]
-            np.ones(2 * M),  # uav cos, sin
-            np.full(2, b.pos),  # c_hat [m]
-            np.ones(1),  # k / K
-        ]
-    )
-    low = -high
-    low[-1] = 0.0
-    return spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
-
-
-def reset_options(options: Any, what: str) -> dict[str, Any]:
-    """The ``options`` of a single-environment ``reset`` as a dict: None (no options) or a
-    mapping; ``initial_state``, if given, a mapping of arrays (checked by the core). Anything
-    else raises ``TypeError`` naming ``options``; unknown keys are ignored with a warning
-    (Gymnasium's convention: ignored, but not silently)."""
-    if options is None:
-        return {}
-    if not isinstance(options, Mapping):
-        raise TypeError(
-            f"{what}: options must be None or a dict such as {{'initial_state': {{...}}}}, "
-            f"got {type(options).__name__} {_short(options)}"
-        )
-    state = options.get("initial_state")
-    if state is not None and not isinstance(state, Mapping):
-        raise TypeError(
-            f"{what}: options['initial_state'] must be a dict of arrays (ugv_pos, ugv_vel, "
-            f"uav_pos, uav_heading), got {type(state).__name__} {_short(state)}"
-        )
-    unknown = [k for k in options if k != "initial_state"]
-    if unknown:
-        gymnasium.logger.warn(
-            f"{what}: options: ignoring unknown keys {', '.join(sorted(map(repr, unknown)))}"
-        )
-    return dict(options)
-
-
-def _short(value: Any, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters (an error message names, not dumps)."""
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 class ReconParallelEnv(ParallelEnv):
@@ -221,6 +169,7 @@ class ReconParallelEnv(ParallelEnv):
         self.render_mode = render_mode
         self.render_every = int(render_every)
         self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
+        self._episodes = Episodes(self._team, mask_inactive=True)
         team, cfg = self._team, self.config
         self.learners = team.learners
         self.normalize_actions = team.normalize_actions
@@ -230,6 +179,8 @@ class ReconParallelEnv(ParallelEnv):
         self.possible_agents = [a for g in self.learners for a in self._names[g]]
         self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
         self._possible = frozenset(self.possible_agents)
+        self._agent_names = tuple(self.possible_agents)  # zipped with the values every step
+        self._no_ends = dict.fromkeys(self._agent_names, False)  # copied while none ends
         # one Box object per agent (each samples from its own generator)
         self._obs_spaces: dict[str, spaces.Box] = {}
         self._act_spaces: dict[str, spaces.Box] = {}
@@ -238,13 +189,12 @@ class ReconParallelEnv(ParallelEnv):
             self._obs_spaces[a] = team.observation_space(g)
             self._act_spaces[a] = team.action_space(g)
         self.state_space = state_space(cfg)
-        self._rng: np.random.Generator | None = None
         self._renderer: Any = None
         self.agents: list[str] = []
         self._live: frozenset[str] = frozenset()
         self._all_live = False
         self._done = True
-        self._faults = cfg.has_faults
+        self._faults = self._episodes.faults
         # per learner group: its agents and the shape of their actions stacked
         self._gather = tuple(
             (g, self._names[g], (len(self._names[g]), ACTION_DIM[g])) for g in self.learners
@@ -311,8 +261,7 @@ class ReconParallelEnv(ParallelEnv):
         With ``seed`` the initial draw is ``numpy.random.default_rng(seed)``'s, the same as
         ``simulate(seed=seed)``; without it the environment's own generator continues.
         """
-        options = reset_options(options, "ReconParallelEnv.reset")
-        self._rng = reset_single(self._team, self._rng, seed, options)
+        self._episodes.reset_single(seed, reset_options(options, "ReconParallelEnv.reset"))
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
         self._set_agents(list(self.possible_agents))
         self._done = False
@@ -321,24 +270,20 @@ class ReconParallelEnv(ParallelEnv):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         if self._done:
             raise RuntimeError("the episode is over (or not started): call reset()")
-        team = self._team
         # validates everything before any change: the agents, dtypes and shapes here, the
         # finite check in the team
-        team.step_checked(self._actions(actions))
-        rewards = self._rewards()
-        collided = team.terminate_on_collision and bool(team.terminated()[0])
-        truncated = team.truncated_at(0)
+        rewards, collided, truncated = self._episodes.step_single(self._actions(actions))
+        rewards = self._by_agent(rewards, scalars=True) if self.agents else {}
         obs, infos = self._agent_obs(), self._infos()
         if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
-            alive = {"ugv": self.core.ugv_alive[0].tolist(), "uav": self.core.uav_alive[0].tolist()}
-            terminations = {
-                a: collided or not alive[self._agent_index[a][0]][self._agent_index[a][1]]
-                for a in self.agents
-            }
-            truncations = {a: truncated and not terminations[a] for a in self.agents}
+            ends = self._episodes.agent_ends(np.array([collided]), np.array([truncated]))
+            terminations = self._by_agent({g: t for g, (t, _) in ends.items()}, scalars=True)
+            truncations = self._by_agent({g: t for g, (_, t) in ends.items()}, scalars=True)
+        elif self._all_live and not (collided or truncated):
+            terminations, truncations = self._no_ends.copy(), self._no_ends.copy()
         else:
             terminations = dict.fromkeys(self.agents, collided)
-            truncations = dict.fromkeys(self.agents, truncated and not collided)
+            truncations = dict.fromkeys(self.agents, truncated)
         if collided or truncated:
             self._done = True
             self._set_agents([])
@@ -405,17 +350,19 @@ class ReconParallelEnv(ParallelEnv):
         return out
 
     def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
-        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row,
-        as a Python scalar with ``scalars`` (one list of the learner groups' rows zipped with
-        ``possible_agents``, in the same order: every step, twice)."""
-        values: list[Any] = []
-        for g in self.learners:
-            values.extend(per_group[g][0].tolist() if scalars else per_group[g][0])
-        return self._for_live(dict(zip(self.possible_agents, values, strict=True)))
+        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row
+        (a view), or as a Python scalar with ``scalars`` (one list of the learner groups'
+        rows zipped with the agent names, in the same order: every step, twice)."""
+        if scalars:
+            rows = [per_group[g].tolist()[0] for g in self.learners]
+        else:
+            rows = [per_group[g][0] for g in self.learners]
+        # the groups' rows are the agents' by construction (team.names)
+        return self._for_live(dict(zip(self._agent_names, chain.from_iterable(rows), strict=False)))
 
     def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
         """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
-        if len(out) == len(self.agents):
+        if self._all_live:
             return out
         return {a: out[a] for a in self.agents}
 
@@ -424,16 +371,10 @@ class ReconParallelEnv(ParallelEnv):
             return {}
         return self._by_agent(self._team.api_observations(), scalars=False)
 
-    def _rewards(self) -> dict[str, float]:
-        if not self.agents:
-            return {}
-        return self._by_agent(self._team.rewards(), scalars=True)
-
     def _infos(self) -> dict[str, dict]:
         if not self.agents:
             return {}
-        team = self._team
-        return self._for_live(agent_infos_by_name(team, self.learners, team.metrics(self.learners)))
+        return self._for_live(self._episodes.infos_by_name())
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:
@@ -442,20 +383,7 @@ class ReconParallelEnv(ParallelEnv):
         headings (M x 2), c_hat (2), k / episode_steps."""
         if not self.core._ready:
             raise RuntimeError("call reset() before state()")
-        c = self.core
-        th = c.uav_heading[0]
-        s = np.concatenate(
-            [
-                c.ugv_pos[0].ravel(),
-                c.ugv_vel[0].ravel(),
-                c.ugv_cen[0].ravel(),
-                c.uav_pos[0].ravel(),
-                np.stack((np.cos(th), np.sin(th)), axis=-1).ravel(),
-                c.chat[0],
-                [self.k / self.config.episode_steps],
-            ]
-        )
-        return np.clip(s, self.state_space.low, self.state_space.high).astype(np.float32)
+        return self._episodes.state()[0]
 
     # ------------------------------------------------------------------ rendering
     def render(self) -> np.ndarray | None:
