@@ -403,6 +403,13 @@ class ReconParallelEnv(ParallelEnv):
             frame=self.render_mode == "rgb_array",
         )
 
+    def policy_fit(self) -> dict:
+        """What a policy fitted to this env needs (``MLPPolicy.for_env``): the batched team,
+        how to name this env in a message, the learners' agent names and the joint width."""
+        team = self._team
+        agents = {g: [a for a in self.possible_agents if a in team.names[g]] for g in self.learners}
+        return {"team": team, "what": "the PettingZoo env", "agents": agents, "joint": None}
+
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()

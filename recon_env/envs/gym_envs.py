@@ -188,6 +188,13 @@ class ReconSingleAgentEnv(gymnasium.Env):
             self._renderer = Renderer(self.config)
         return self._renderer.draw(self._team.core, self._team.world.uav_avoiding[0])
 
+    def policy_fit(self) -> dict:
+        """What a policy fitted to this env needs (``MLPPolicy.for_env``): the batched team,
+        how to name this env in a message, the learners' agent names and the joint width."""
+        what = f"the Gymnasium {'team ' if self.team else ''}view"
+        joint = self.n_agents if self.team else None
+        return {"team": self._team, "what": what, "agents": {}, "joint": joint}
+
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()

@@ -203,6 +203,11 @@ class ReconVecEnv(VecEnv):
             return [{} for _ in range(self.num_envs)]
         return self.episodes.slot_infos(self.group, self._extra())
 
+    def policy_fit(self) -> dict:
+        """What a policy fitted to this env needs (``MLPPolicy.for_env``): the batched team,
+        how to name this env in a message, the learners' agent names and the joint width."""
+        return {"team": self.team, "what": "the SB3 VecEnv", "agents": {}, "joint": None}
+
     def close(self) -> None:
         if self._renderers is not None:
             for r in self._renderers:

@@ -293,6 +293,11 @@ class ReconTorchRLEnv(EnvBase):
         self.full_done_spec = Composite(done, shape=(B,))
 
     # ------------------------------------------------------------------ seeding
+    def policy_fit(self) -> dict:
+        """What a policy fitted to this env needs (``MLPPolicy.for_env``): the batched team,
+        how to name this env in a message, the learners' agent names and the joint width."""
+        return {"team": self.team, "what": "the TorchRL env", "agents": {}, "joint": None}
+
     def _set_seed(self, seed: int | None) -> None:
         self.seed = self.episodes.set_seed(seed)
 

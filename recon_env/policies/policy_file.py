@@ -512,11 +512,9 @@ _VEC_WRAPPERS_KEPT = ("VecMonitor", "VecCheckNan")
 
 def _env_fit(env: Any) -> dict[str, Any]:
     """What :meth:`MLPPolicy.for_env` needs of ``env``: config, learner groups, observation
-    hook, action units, joint width (team views), agent names; ValueError otherwise."""
-    import sys
-
-    from recon_env.envs.environment import ReconParallelEnv
-    from recon_env.envs.gym_envs import ReconSingleAgentEnv
+    hook, action units, joint width (team views), agent names; ValueError otherwise. Every
+    entry point answers through its ``policy_fit()``; the wrappers that change nothing are
+    looked through."""
     from recon_env.task.team import BatchedTeam
 
     outer = env
@@ -533,7 +531,6 @@ def _env_fit(env: Any) -> dict[str, Any]:
                 "that environment's observations"
             )
         env = env.env
-    vec = sys.modules.get("recon_env.envs.sb3")
     while hasattr(env, "venv"):  # SB3's VecEnvWrapper: only those that change nothing
         if type(env).__name__ not in _VEC_WRAPPERS_KEPT:
             raise ValueError(
@@ -542,29 +539,14 @@ def _env_fit(env: Any) -> dict[str, Any]:
                 "that VecEnv's observations"
             )
         env = env.venv
-    if hasattr(env, "aec_env") or (
-        not isinstance(env, ReconParallelEnv)
-        and isinstance(getattr(env, "unwrapped", None), ReconParallelEnv)
+    if not callable(getattr(env, "policy_fit", None)) and callable(
+        getattr(getattr(env, "unwrapped", None), "policy_fit", None)
     ):
         env = env.unwrapped  # PettingZoo's AEC form and its order-enforcing wrapper
-    base: dict[str, Any] = {"joint": None, "agents": {}}
-    if isinstance(env, ReconParallelEnv):
-        team, what = env._team, "the PettingZoo env"
-        base["agents"] = {
-            g: [a for a in env.possible_agents if a in team.names[g]] for g in env.learners
-        }
-    elif isinstance(env, ReconSingleAgentEnv):
-        team, what = env._team, f"the Gymnasium {'team ' if env.team else ''}view"
-        if env.team:
-            base["joint"] = env.n_agents
-    elif vec is not None and isinstance(env, vec.ReconVecEnv):
-        team, what = env.team, "the SB3 VecEnv"
-    elif (tr := sys.modules.get("recon_env.envs.torchrl")) is not None and isinstance(
-        env, tr.ReconTorchRLEnv
-    ):
-        team, what = env.team, "the TorchRL env"
-    elif isinstance(env, BatchedTeam):
-        team, what = env, "the BatchedTeam"
+    if isinstance(env, BatchedTeam):
+        fit = {"team": env, "what": "the BatchedTeam", "agents": {}, "joint": None}
+    elif callable(getattr(env, "policy_fit", None)):
+        fit = env.policy_fit()
     else:
         raise ValueError(
             f"for_env: {type(outer).__name__} is not a recon-env environment (a PettingZoo env, "
@@ -572,8 +554,10 @@ def _env_fit(env: Any) -> dict[str, Any]:
             "for_config(config, normalize_actions=...) and the observation hook "
             "policy.observation_fn"
         )
+    team = fit["team"]
+    base: dict[str, Any] = {"joint": fit["joint"], "agents": fit["agents"]}
     base.update(
-        what=what,
+        what=fit["what"],
         config=team.config,
         groups=tuple(team.learners),
         observation_fn=team.observation_fn,
