@@ -94,13 +94,43 @@ from recon_env.policy_file import reference_action, residual_action
 from recon_env.versions import versions as _versions
 from training.config import apply_set, run_fields
 from training.marl_config import ALGOS, RESIDUAL_SCALE, RESUMABLE, MarlConfig, set_threads
-from training.marl_nets import GroupLearner
+from training.marl_nets import LOG_SQRT_2PI, GroupLearner, gae, ppo_loss
 from training.marl_ship import ship, ship_main
 
 
 # ---------------------------------------------------------------------- the trainer
+class _Block:
+    """Environments of consecutive runs of the batch stepped as one ``ReconTorchRLEnv``:
+    runs ``k0 .. k0 + count - 1``, each with its ``n_envs`` environments (all the runs in one
+    block without ``conditions``, one run per block with them: a run's graph draws and
+    conditions are its own)."""
+
+    def __init__(self, env: Any, k0: int, count: int, n_envs: int) -> None:
+        self.env, self.k0, self.count, self.round = env, k0, count, 0
+        self.rows = slice(k0 * n_envs, (k0 + count) * n_envs)  # its rows in the (K B) arrays
+        self.obs: dict[str, np.ndarray] = {}
+        self.state = np.empty(0)
+        self.mask: dict[str, np.ndarray] = {}
+
+    def reset(self, ids: Any = None) -> None:
+        self.obs = self.env.reset_arrays(ids)
+        self.state = self.env.state_array()
+        self.mask = self.env.mask_arrays()
+
+
+def _cat(parts: list[np.ndarray]) -> np.ndarray:
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
 class Trainer:
-    """Collection, advantages and PPO updates for the learning groups (see the module doc)."""
+    """Collection, advantages and PPO updates of the learning groups for the batch's K runs
+    (``tc.seeds``; K = 1 is one run, see the module doc).
+
+    Run k (seed ``tc.seed + k``) has its own environments (environment b of run k seeded as
+    its run alone seeds it), parameters, optimizer state, normalization statistics and torch
+    generator (network initialization, action noise, minibatch order), so it equals its run
+    alone bit for bit. The arrays of a step are ``(K n_envs, ...)``, run-major; the rollout
+    buffers ``(K, T, n_envs, ...)``; the networks see ``(K, N, ...)``."""
 
     def __init__(self, tc: MarlConfig, seed_offset: int = 0) -> None:
         import torch
@@ -108,88 +138,128 @@ class Trainer:
         from recon_env.torchrl import ReconTorchRLEnv
 
         set_threads(tc)
-        torch.manual_seed(tc.seed)
-        self.tc = tc
+        self.tc, self.K = tc, tc.seeds
+        self.run_configs = [tc.seed_config(k) for k in range(self.K)]
+        #: run k's torch generator (initialization, action noise, minibatch order)
+        self.generators = [torch.Generator().manual_seed(s) for s in tc.run_seeds()]
         self.res = {  # the policy files' "residual" entries
             g: {"reference": "analytic", "scale": tc.residual_of(g), "mode": tc.residual_mode}
             for g in tc.residual
         }
-        #: the batch's graph draw (conditions with several graphs: +1 at each rebuild)
-        self._seed_offset, self.round = seed_offset, 0
+        self._seed_offset = seed_offset
         self._redraws_graph = tc.redraws_graph()
         # A residual UAV policy on a transformed observation: the env gives the transform's
         # input rows (the default layout first, recon_env.body_frame), the reference reads
         # them and the policy sees OBS_TRANSFORMS[observation] of them, as its file acts.
         self._transform = "uav" in tc.residual and tc.observation != "default"
         hook = input_observation(tc.observation) if self._transform else tc.observation
+        B = tc.n_envs
 
-        def make_env(rnd: int) -> ReconTorchRLEnv:
-            seed = tc.seed * 100_003 + seed_offset * tc.n_envs
+        def env_seed(k: int, rnd: int) -> int:
+            seed = self.run_configs[k].seed * 100_003 + seed_offset * B
             if tc.conditions is not None:  # a new batch per graph draw: seeds from its round
                 seed = int(np.random.SeedSequence(seed, spawn_key=(rnd,)).generate_state(1)[0])
-            return ReconTorchRLEnv(
-                n_envs=tc.n_envs,
+            return seed
+
+        def make_env(k0: int, count: int, rnd: int) -> ReconTorchRLEnv:
+            rc = self.run_configs[k0]
+            env = ReconTorchRLEnv(
+                n_envs=count * B,
                 learners=tc.groups,
-                config=tc.batch_config(seed_offset, rnd),
-                seed=seed,
+                config=rc.batch_config(seed_offset, rnd),
+                seed=env_seed(k0, rnd),
                 observation_fn=hook,
                 reward_fn=tc.reward_fn(),
                 terminate_on_collision=tc.terminate_on_collision,
-                conditions=tc.env_conditions(seed_offset, rnd),
+                conditions=rc.env_conditions(seed_offset, rnd),
             )
+            if count > 1:  # environment b of run k: seeded as run k alone seeds it
+                env._rngs = [
+                    np.random.default_rng(env_seed(k, rnd) + b)
+                    for k in range(k0, k0 + count)
+                    for b in range(B)
+                ]
+            env.timings = self.env_timings
+            return env
 
         self._make_env = make_env
-        self.env = make_env(0)
-        self.env.timings = {}
-        spec = self.env.full_observation_spec
+        #: the environments' time split (``ReconTorchRLEnv.timings``), all blocks together
+        self.env_timings: dict[str, float] = {}
+        per_run = tc.conditions is not None
+        spans = [(k, 1) for k in range(self.K)] if per_run else [(0, self.K)]
+        self.blocks = [_Block(make_env(k0, n, 0), k0, n, B) for k0, n in spans]
+        env = self.env
+        spec = env.full_observation_spec
         state_dim = spec["state"].shape[-1]
         obs_dim = {g: spec[g, "observation"].shape[-1] for g in tc.groups}
         if self._transform:
-            obs_dim["uav"] = transformed_obs_dim(tc.observation, "uav", self.env.config)
+            obs_dim["uav"] = transformed_obs_dim(tc.observation, "uav", env.config)
+        self.n_agents = {g: len(env.group_map[g]) for g in tc.groups}
         self.learners = {
             g: GroupLearner(
                 g,
                 tc,
                 obs_dim[g],
-                self.env.full_action_spec[g, "action"].shape[-1],
+                env.full_action_spec[g, "action"].shape[-1],
                 state_dim,
+                self.generators,
             )
             for g in tc.groups
         }
         self.frames = 0
         self.iteration = 0
         self.timings = {"inference": 0.0, "advantage": 0.0, "update": 0.0}
-        self._obs = self.env.reset_arrays()
-        self._state = self.env.state_array()
-        self._mask = {
-            g: np.ones((tc.n_envs, len(self.env.group_map[g])), dtype=bool) for g in tc.groups
-        }
+        for blk in self.blocks:
+            blk.obs = blk.env.reset_arrays()
+            blk.state = blk.env.state_array()
+            blk.mask = {g: np.ones((blk.env.n_envs, self.n_agents[g]), bool) for g in tc.groups}
+        self._gather()
+
+    @property
+    def env(self) -> Any:
+        """The (first block's) environment."""
+        return self.blocks[0].env
+
+    @property
+    def round(self) -> int:
+        """The first block's graph draw (+1 at each rebuild with several graphs)."""
+        return self.blocks[0].round
+
+    def _gather(self) -> None:
+        """The blocks' current arrays as the batch's ``(K n_envs, ...)`` ones."""
+        bl = self.blocks
+        self._obs = {g: _cat([b.obs[g] for b in bl]) for g in self.tc.groups}
+        self._state = _cat([b.state for b in bl])
+        self._mask = {g: _cat([b.mask[g] for b in bl]) for g in self.tc.groups}
 
     def features(self, g: str, obs: np.ndarray) -> np.ndarray:
-        """What group ``g``'s policy sees of the env's rows (the transform of a residual UAV
-        policy, else the rows themselves)."""
+        """What group ``g``'s policy sees of the env's rows ``(K n_envs, n, D)`` (the
+        transform of a residual UAV policy, each block's with its own config, else the rows
+        themselves)."""
         if g != "uav" or not self._transform:
             return obs
-        return OBS_TRANSFORMS[self.tc.observation](g, obs, self.env.config).astype(np.float32)
+        f = OBS_TRANSFORMS[self.tc.observation]
+        return _cat([f(g, obs[b.rows], b.env.config).astype(np.float32) for b in self.blocks])
 
     def rollout_bytes(self) -> int:
         """About the bytes of an iteration's arrays: the rollout buffers of :meth:`collect`
         and, about as much again, their tensors in :meth:`batch` (with MAPPO the global state
-        repeated per agent)."""
-        T, B = self.tc.rollout_steps, self.tc.n_envs
+        repeated per agent), for the K runs."""
+        T, B = self.tc.rollout_steps, self.tc.n_envs * self.K
         state_dim = self._state.shape[-1]
         total = 2 * T * B * state_dim * 4
         for g, lr in self.learners.items():
-            n = len(self.env.group_map[g])
+            n = self.n_agents[g]
             per_sample = 3 * lr.obs_dim * 4 + lr.act_dim * 4 + 8 + 2
             total += 2 * T * B * n * per_sample
             if lr.critic_net.central:
-                total += T * B * n * state_dim * 4
+                total += 2 * T * B * n * state_dim * 4
         return int(total)
 
-    def _redraw(self, old: Any) -> Any:
-        """The environment of the next graph draw (same spaces, same timings)."""
-        env = self._make_env(self.round)
+    def _redraw(self, blk: _Block) -> Any:
+        """The block's environment of its next graph draw (same spaces, same timings)."""
+        old = blk.env
+        env = self._make_env(blk.k0, blk.count, blk.round)
         for g in self.tc.groups:
             a, b = (
                 old.full_observation_spec[g, "observation"],
@@ -200,87 +270,104 @@ class Trainer:
                     f"MarlConfig.conditions: the {g} observation changed width "
                     f"({a.shape[-1]} -> {b.shape[-1]}) with the drawn graph"
                 )
-        env.timings = old.timings
         return env
 
     # -------------------------------------------------------------- collection
     def collect(self) -> dict[str, Any]:
-        """``rollout_steps`` steps of every environment; returns the raw arrays per group."""
+        """``rollout_steps`` steps of every environment of every run; returns the raw arrays
+        per group, ``(K, T, n_envs, ...)``."""
         import torch
 
-        tc, env, T, B = self.tc, self.env, self.tc.rollout_steps, self.tc.n_envs
+        tc, K, T, B = self.tc, self.K, self.tc.rollout_steps, self.tc.n_envs
         buf: dict[str, dict[str, np.ndarray]] = {}
+        noise = {}
         for g, lr in self.learners.items():
-            n = len(env.group_map[g])
+            n, D, A = self.n_agents[g], lr.obs_dim, lr.act_dim
             buf[g] = {
-                "obs": np.empty((T, B, n, lr.obs_dim), np.float32),
-                "next_obs": np.empty((T, B, n, lr.obs_dim), np.float32),
-                "raw_obs": np.empty((T, B, n, lr.obs_dim), np.float32),
-                "action": np.empty((T, B, n, lr.act_dim), np.float32),
-                "reward": np.empty((T, B, n)),
-                "mask": np.empty((T, B, n), bool),
-                "next_mask": np.empty((T, B, n), bool),
+                "obs": np.empty((K, T, B, n, D), np.float32),
+                "next_obs": np.empty((K, T, B, n, D), np.float32),
+                "raw_obs": np.empty((K, T, B, n, D), np.float32),
+                "action": np.empty((K, T, B, n, A), np.float32),
+                "reward": np.empty((K, T, B, n)),
+                "mask": np.empty((K, T, B, n), bool),
+                "next_mask": np.empty((K, T, B, n), bool),
             }
-        state = np.empty((T, B, self._state.shape[-1]), np.float32)
+            # each run's action noise of the iteration from its own generator
+            noise[g] = torch.stack(
+                [torch.randn((T, B * n, A), generator=gen) for gen in self.generators]
+            )
+        Ds = self._state.shape[-1]
+        state = np.empty((K, T, B, Ds), np.float32)
         next_state = np.empty_like(state)
-        terminated = np.empty((T, B), bool)
-        truncated = np.empty((T, B), bool)
-        feat = {g: self.features(g, self._obs[g]) for g in self.learners}
+        terminated = np.empty((K, T, B), bool)
+        truncated = np.empty((K, T, B), bool)
+        shape = {g: (K, B, self.n_agents[g], -1) for g in self.learners}
+        feat = {g: self.features(g, self._obs[g]).reshape(shape[g]) for g in self.learners}
         norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
-        ret_sum, ret_n = 0.0, 0
+        ret_sum, ret_n = np.zeros(K), 0
         for t in range(T):
-            cfg = env.config  # this batch's (a new graph draw rebuilds it)
-            bound = {"uav": cfg.omega_max, "ugv": cfg.alpha_max}
             t0 = time.perf_counter()
             actions = {}
             with torch.inference_mode():
                 for g, lr in self.learners.items():
-                    loc, scale = lr.policy_net(torch.from_numpy(norm_obs[g]))
-                    a = (loc + scale * torch.randn_like(loc)).numpy()
+                    n = self.n_agents[g]
+                    x = torch.from_numpy(norm_obs[g]).view(K, B * n, -1)
+                    loc, std = lr.policy_net(x)
+                    a = (loc + std * noise[g][:, t]).numpy().reshape(K, B, n, -1)
+                    buf[g]["obs"][:, t] = norm_obs[g]
+                    buf[g]["raw_obs"][:, t] = feat[g]
+                    buf[g]["action"][:, t] = a
+                    buf[g]["mask"][:, t] = self._mask[g].reshape(K, B, n)
+                    actions[g] = a.reshape(K * B, n, -1)
+            self.timings["inference"] += time.perf_counter() - t0
+            outs = []
+            for blk in self.blocks:
+                cfg = blk.env.config  # this block's batch (a new graph draw rebuilds it)
+                acts = {}
+                for g, a in actions.items():
                     s = tc.residual_of(g)
                     if s is None:
-                        actions[g] = a
+                        acts[g] = a[blk.rows]
                     else:  # the correction around the reference controller (module doc)
-                        ref = reference_action(g, self._obs[g], cfg) / bound[g]
-                        actions[g] = residual_action(ref, np.clip(a, -1.0, 1.0), self.res[g])
-                    buf[g]["obs"][t] = norm_obs[g]
-                    buf[g]["raw_obs"][t] = feat[g]
-                    buf[g]["action"][t] = a
-                    buf[g]["mask"][t] = self._mask[g]
-            self.timings["inference"] += time.perf_counter() - t0
-            out = env.step_arrays(actions)
-            state[t] = self._state
-            next_state[t] = env.state_array()
-            terminated[t], truncated[t] = out["terminated"], out["truncated"]
-            done = out["terminated"] | out["truncated"]
+                        bound = cfg.omega_max if g == "uav" else cfg.alpha_max
+                        ref = reference_action(g, blk.obs[g], cfg) / bound
+                        acts[g] = residual_action(ref, np.clip(a[blk.rows], -1.0, 1.0), self.res[g])
+                out = blk.env.step_arrays(acts)
+                outs.append((out, blk.env.state_array()))
+            state[:, t] = self._state.reshape(K, B, Ds)
+            next_state[:, t] = _cat([ns for _, ns in outs]).reshape(K, B, Ds)
+            term = _cat([o["terminated"] for o, _ in outs])
+            trunc = _cat([o["truncated"] for o, _ in outs])
+            terminated[:, t], truncated[:, t] = term.reshape(K, B), trunc.reshape(K, B)
             t1 = time.perf_counter()
             for g, lr in self.learners.items():
-                buf[g]["reward"][t] = out["reward"][g]
-                buf[g]["next_mask"][t] = out["mask"][g]
-                buf[g]["next_obs"][t] = lr.normalize(self.features(g, out["observation"][g]))
+                n = self.n_agents[g]
+                rew = _cat([o["reward"][g] for o, _ in outs]).reshape(K, B, n)
+                buf[g]["reward"][:, t] = rew
+                buf[g]["next_mask"][:, t] = _cat([o["mask"][g] for o, _ in outs]).reshape(K, B, n)
+                nxt = self.features(g, _cat([o["observation"][g] for o, _ in outs]))
+                buf[g]["next_obs"][:, t] = lr.normalize(nxt.reshape(shape[g]))
+                ret_sum += [float(rew[k].mean()) for k in range(K)]
             self.timings["inference"] += time.perf_counter() - t1
-            if self._redraws_graph and done.all():  # the next draw of the batch's graph
-                self.round += 1
-                env = self.env = self._redraw(env)
-                self._obs = env.reset_arrays()
-                self._state = env.state_array()
-                self._mask = env.mask_arrays()
-            elif done.any():
-                ids = np.flatnonzero(done)
-                self._obs = env.reset_arrays(ids)
-                self._state = env.state_array()
-                self._mask = env.mask_arrays()
-            else:
-                self._obs, self._state, self._mask = out["observation"], next_state[t], out["mask"]
+            for blk, (out, ns) in zip(self.blocks, outs, strict=True):
+                done = out["terminated"] | out["truncated"]
+                if self._redraws_graph and done.all():  # the next draw of the block's graph
+                    blk.round += 1
+                    blk.env = self._redraw(blk)
+                    blk.reset()
+                elif done.any():
+                    blk.reset(np.flatnonzero(done))
+                else:
+                    blk.obs, blk.state, blk.mask = out["observation"], ns, out["mask"]
+            self._gather()
             t2 = time.perf_counter()
-            feat = {g: self.features(g, self._obs[g]) for g in self.learners}
+            feat = {g: self.features(g, self._obs[g]).reshape(shape[g]) for g in self.learners}
             norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
             self.timings["inference"] += time.perf_counter() - t2
-            ret_sum += sum(float(out["reward"][g].mean()) for g in self.learners)
             ret_n += 1
         for g, lr in self.learners.items():  # statistics for the next rollout (VecNormalize's)
             if tc.normalize_obs:
-                lr.obs_rms.update(buf[g]["raw_obs"])
+                lr.update_obs_stats(buf[g]["raw_obs"])
         self.frames += T * B
         return {
             "groups": buf,
@@ -292,145 +379,155 @@ class Trainer:
         }
 
     # -------------------------------------------------------------- advantages and update
-    def batch(self, g: str, data: dict[str, Any]) -> Any:
-        """One group's data as a TensorDict [B, T] with GAE's advantages, flattened to the
-        samples of acting agents: [S] with S <= B T n."""
+    def batch(self, g: str, data: dict[str, Any]) -> dict[str, Any]:
+        """One group's update batch: per run the ``S = T n_envs n`` samples with GAE's
+        advantages, packed in one ``(K, S, F)`` tensor (``"packed"``; the column spans in
+        ``"cols"``: ``critic`` (the critic's input: MAPPO's global state, then the
+        observation), ``actor`` (the observation), ``action``, ``logp``, ``advantage``,
+        ``value_target``, ``weight`` (1 for an acting agent's sample, 0 for a failed
+        agent's: left out of the update))."""
         import torch
-        from tensordict import TensorDict
 
         lr, b = self.learners[g], data["groups"][g]
-        T, B, n = b["reward"].shape
+        K, T, B, n = b["reward"].shape
+        S, D, A = T * B * n, lr.obs_dim, lr.act_dim
         term, done = data["terminated"], data["terminated"] | data["truncated"]
-        rewards = lr.scale_rewards(b["reward"], np.broadcast_to(done[..., None], (T, B, n)))
+        rewards = lr.scale_rewards(b["reward"], np.broadcast_to(done[..., None], (K, T, B, n)))
         # a failed agent's last transition ends its episode: no bootstrap past it
         agent_term = term[..., None] | (b["mask"] & ~b["next_mask"])
         agent_done = done[..., None] | agent_term
+        obs = torch.from_numpy(b["obs"]).view(K, S, D)
+        next_obs = torch.from_numpy(b["next_obs"]).view(K, S, D)
+        central = lr.critic_net.central
 
-        def bt(x: np.ndarray) -> torch.Tensor:  # (T, B, ...) -> (B, T, ...)
-            return torch.from_numpy(np.ascontiguousarray(np.swapaxes(x, 0, 1)))
+        def agents_state(x: np.ndarray) -> Any:  # (K, T, B, Ds) -> (K, S, Ds)
+            s = torch.from_numpy(x).view(K, T * B, 1, -1)
+            return s.expand(K, T * B, n, s.shape[-1]).reshape(K, S, -1)
 
-        obs, next_obs = bt(b["obs"]), bt(b["next_obs"])
-        state, next_state = bt(data["state"]), bt(data["next_state"])
         with torch.no_grad():
-            value = lr.critic_net(obs, state)
-            next_value = lr.critic_net(next_obs, next_state)
-            loc, scale = lr.policy_net(obs)
-            action = bt(b["action"])
-            logp = torch.distributions.Normal(loc, scale).log_prob(action).sum(-1)
-        td = TensorDict(
-            {
-                g: {
-                    "observation": obs,
-                    "action": action,
-                    "action_log_prob": logp,
-                    "state_value": value,
-                    "mask": bt(b["mask"]),
-                },
-                "state": state,
-                "next": {
-                    g: {
-                        "reward": bt(rewards.astype(np.float32)[..., None]),
-                        "done": bt(agent_done[..., None]),
-                        "terminated": bt(agent_term[..., None]),
-                        "state_value": next_value,
-                    },
-                },
-            },
-            batch_size=[B, T],
+            if central:
+                critic_in = lr.critic_input(obs, agents_state(data["state"]))
+                next_in = lr.critic_input(next_obs, agents_state(data["next_state"]))
+            else:
+                critic_in, next_in = obs, next_obs
+            value = lr.critic_net(critic_in)[..., 0]
+            next_value = lr.critic_net(next_in)[..., 0]
+            loc, std = lr.policy_net(obs)
+            action = torch.from_numpy(b["action"]).view(K, S, A)
+            z = (action - loc) / std
+            logp = (-0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI).sum(-1)
+        M = B * n
+        adv = gae(
+            rewards.reshape(K, T, M),
+            value.view(K, T, M).numpy(),
+            next_value.view(K, T, M).numpy(),
+            agent_done.reshape(K, T, M),
+            agent_term.reshape(K, T, M),
+            self.tc.gamma,
+            self.tc.gae_lambda,
         )
-        with torch.no_grad():
-            lr.gae(td)
-        S = B * T * n
-        keys = ("observation", "action", "action_log_prob", "advantage", "value_target")
-        gtd = td[g]
-        flat_td = TensorDict(
-            {g: {k: gtd[k].reshape(S, *gtd[k].shape[3:]) for k in keys}}, batch_size=[S]
-        )
-        if lr.critic_net.central:
-            flat_td["state"] = state.unsqueeze(2).expand(B, T, n, state.shape[-1]).reshape(S, -1)
-        mask = td[g, "mask"].reshape(-1)
-        return flat_td if bool(mask.all()) else flat_td[mask]
+        adv_t = torch.from_numpy(adv).view(K, S)
+        weight = torch.from_numpy(b["mask"].reshape(K, S)).float()
+        parts = [critic_in, action, logp, adv_t, adv_t + value, weight]
+        packed = torch.cat([p if p.dim() == 3 else p[..., None] for p in parts], -1)
+        Dc = critic_in.shape[-1]
+        cols = {"critic": (0, Dc), "actor": (Dc - D, Dc), "action": (Dc, Dc + A)}
+        for i, key in enumerate(("logp", "advantage", "value_target", "weight")):
+            cols[key] = (Dc + A + i, Dc + A + i + 1)
+        return {"packed": packed, "cols": cols}
 
-    def update(self, g: str, flat: Any, generator: Any = None) -> dict[str, float]:
-        """``n_epochs`` passes of ClipPPOLoss over ``flat`` in minibatches; returns the means."""
+    def update(self, g: str, batch: dict[str, Any]) -> dict[str, np.ndarray]:
+        """``n_epochs`` passes over each run's samples in minibatches of ``minibatch_size``
+        (each run's order from its generator), all runs' minibatches in one pass; returns the
+        per-run means ``(K,)`` of the loss terms."""
         import torch
 
         lr, tc = self.learners[g], self.tc
-        S = flat.batch_size[0]
+        packed, cols = batch["packed"], batch["cols"]
+        K, S, _ = packed.shape
         mb = min(tc.minibatch_size, S)
-        stats = {
-            "loss_objective": 0.0,
-            "loss_critic": 0.0,
-            "loss_entropy": 0.0,
-            "clip_fraction": 0.0,
-        }
+        rows = torch.arange(K)[:, None]
+        keys = ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction")
+        stats = {k: torch.zeros(K) for k in keys}
         count = 0
-        for _ in range(tc.n_epochs):
-            perm = torch.randperm(S, generator=generator)
-            for start in range(0, S - mb + 1, mb):
-                sub = flat[perm[start : start + mb]]
-                out = lr.loss(sub)
-                loss = out["loss_objective"] + out["loss_critic"]
-                if "loss_entropy" in out:
-                    loss = loss + out["loss_entropy"]
-                lr.optim.zero_grad(set_to_none=True)
-                loss.backward()
-                if tc.max_grad_norm > 0:
-                    torch.nn.utils.clip_grad_norm_(lr.loss.parameters(), tc.max_grad_norm)
-                lr.optim.step()
-                for key in stats:
-                    if key in out:
-                        stats[key] += float(out[key].detach())
-                count += 1
-        return {k: v / max(count, 1) for k, v in stats.items()}
 
-    def iterate(self) -> dict[str, Any]:
-        """One iteration: collect, advantages, update every group; returns the log row."""
+        def col(m: Any, key: str) -> Any:
+            a, b = cols[key]
+            return m[..., a:b] if key in ("critic", "actor", "action") else m[..., a]
+
+        for _ in range(tc.n_epochs):
+            perm = torch.stack([torch.randperm(S, generator=gen) for gen in self.generators])
+            for start in range(0, S - mb + 1, mb):
+                m = packed[rows, perm[:, start : start + mb]]
+                loss, terms = ppo_loss(
+                    tc,
+                    lr.policy_net,
+                    lr.critic_net,
+                    col(m, "actor"),
+                    col(m, "critic"),
+                    col(m, "action"),
+                    col(m, "logp"),
+                    col(m, "advantage"),
+                    col(m, "value_target"),
+                    col(m, "weight"),
+                )
+                grads = torch.autograd.grad(loss, lr.params)
+                lr.optim.step(grads, tc.max_grad_norm)
+                for key, v in terms.items():
+                    stats[key] += v
+                count += 1
+        return {k: (v / max(count, 1)).numpy() for k, v in stats.items()}
+
+    def iterate(self) -> list[dict[str, Any]]:
+        """One iteration: collect, advantages, update every group; returns the log row of
+        each run."""
         tc = self.tc
         if tc.anneal_lr:
             frac = max(1.0 - self.frames / tc.total_frames, 0.05)
             for lr in self.learners.values():
-                for pg in lr.optim.param_groups:
-                    pg["lr"] = frac * tc.learning_rate
+                lr.optim.lr = frac * tc.learning_rate
         data = self.collect()
-        row: dict[str, Any] = {"iteration": self.iteration, "frames": self.frames}
-        for g in self.learners:
+        rows: list[dict[str, Any]] = [
+            {"iteration": self.iteration, "frames": self.frames} for _ in range(self.K)
+        ]
+        for g, lr in self.learners.items():
             t0 = time.perf_counter()
-            flat = self.batch(g, data)
+            batch = self.batch(g, data)
             t1 = time.perf_counter()
-            stats = self.update(g, flat)
+            stats = self.update(g, batch)
             t2 = time.perf_counter()
             self.timings["advantage"] += t1 - t0
             self.timings["update"] += t2 - t1
-            row.update({f"{g}/{k}": v for k, v in stats.items()})
-            row[f"{g}/reward_mean"] = float(data["groups"][g]["reward"].mean())
-            row[f"{g}/std"] = float(self.learners[g].policy_net.log_std.detach().exp().mean())
+            reward, std = data["groups"][g]["reward"], lr.std()
+            for k, row in enumerate(rows):
+                row.update({f"{g}/{key}": float(v[k]) for key, v in stats.items()})
+                row[f"{g}/reward_mean"] = float(reward[k].mean())
+                row[f"{g}/std"] = float(std[k])
         self.iteration += 1
-        return row
+        return rows
 
     # -------------------------------------------------------------- checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        import torch
-
+    def state_dict(self, k: int = 0) -> dict[str, Any]:
+        """Run k's checkpoint (that of its run alone)."""
         return {
             "frames": self.frames,
             "iteration": self.iteration,
-            "learners": {g: lr.state_dict() for g, lr in self.learners.items()},
-            "torch_rng": torch.get_rng_state(),
-            "config": self.tc.to_dict(),
+            "learners": {g: lr.state_dict(k) for g, lr in self.learners.items()},
+            "torch_rng": self.generators[k].get_state(),
+            "config": self.run_configs[k].to_dict(),
         }
 
-    def load_state_dict(self, d: dict[str, Any]) -> None:
-        import torch
-
+    def load_state_dict(self, d: dict[str, Any], k: int = 0) -> None:
         self.frames, self.iteration = int(d["frames"]), int(d["iteration"])
         for g, lr in self.learners.items():
-            lr.load_state_dict(d["learners"][g])
-        torch.set_rng_state(d["torch_rng"])
+            lr.load_state_dict(d["learners"][g], k)
+        self.generators[k].set_state(d["torch_rng"])
 
     # -------------------------------------------------------------- policies
-    def save_policies(self, out: Path, training: dict[str, Any] | None = None) -> dict[str, Path]:
-        """Each group's actor in the policy format (``out/policy_{group}``)."""
+    def save_policies(
+        self, out: Path, training: dict[str, Any] | None = None, k: int = 0
+    ) -> dict[str, Path]:
+        """Run k's actor of each group in the policy format (``out/policy_{group}``)."""
         from recon_env.policy_file import save_policy
 
         paths = {}
@@ -438,13 +535,13 @@ class Trainer:
             paths[g] = save_policy(
                 out / f"policy_{g}",
                 group=g,
-                layers=lr.layers(),
+                layers=lr.layers(k),
                 activation=self.tc.activation,
                 output="clip",
                 observation=self.tc.observation if g == "uav" else "default",
-                obs_norm=lr.obs_norm(),
+                obs_norm=lr.obs_norm(k),
                 config=self.tc.env_config(),
-                algorithm=f"{self.tc.algo} (training.marl, TorchRL ClipPPOLoss)",
+                algorithm=f"{self.tc.algo} (training.marl, clipped PPO)",
                 training=dict(training or {}),
                 residual=self.res.get(g),
             )
@@ -579,6 +676,11 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     (:meth:`Trainer.rollout_bytes`). ValueError or MemoryError, naming the field."""
     from recon_env.memory import require_memory
 
+    if resume is not None and tc.seeds != 1:
+        raise ValueError(
+            f"--resume {str(resume)!r}: continues one run; with seeds = {tc.seeds} resume each "
+            f"run from its own folder (RUN/seed{{s}}/checkpoints/last.pt) with --seeds 1"
+        )
     state = None if resume is None else load_checkpoint(resume, tc)
     offset = 0 if state is None else int(state["iteration"])
     trainer = Trainer(tc, seed_offset=offset)
@@ -586,8 +688,8 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     require_memory(
         need,
         f"MarlConfig: an iteration of n_envs = {tc.n_envs} x rollout_steps = "
-        f"{tc.rollout_steps} needs about {need / 2**30:.3g} GiB",
-        "fewer environments or steps",
+        f"{tc.rollout_steps} x seeds = {tc.seeds} needs about {need / 2**30:.3g} GiB",
+        "fewer environments, steps or seeds",
     )
     if state is not None:
         try:
@@ -597,6 +699,146 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     return trainer
 
 
+class _Run:
+    """The outputs of run k of a batch in its folder (those of its run alone): logs,
+    evaluations, checkpoints, policies, ``evaluation.json`` and ``train_info.json``."""
+
+    def __init__(
+        self, trainer: Trainer, k: int, out: Path, command: str | None, shared: dict[str, Any]
+    ) -> None:
+        self.trainer, self.k, self.out = trainer, k, out
+        self.tc = trainer.run_configs[k]
+        self.shared = shared  # the analytic evaluation, the same for every run
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(self.tc.to_text())
+        (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
+        self.log = _Logger(out, self.tc.tensorboard)
+        self.start_frames = trainer.frames
+        self.last_eval, self.last_ckpt = trainer.frames, trainer.frames
+        self.history: list[dict[str, Any]] = []
+        self.wall, self.eval_time, self.time_to_target = 0.0, 0.0, None
+        self.reached = False
+        self.info: dict[str, Any] | None = None
+        self.training_info: dict[str, Any] = {"command": command or "", "seed": self.tc.seed}
+        self.per_frame = self.tc.agent_steps_per_frame()
+
+    @property
+    def active(self) -> bool:
+        return self.info is None
+
+    def run_eval(self) -> dict[str, Any]:
+        tc, tr, log = self.tc, self.trainer, self.log
+        self.training_info.update(frames=tr.frames, wall_time_s=round(self.wall, 3))
+        paths = tr.save_policies(self.out, self.training_info, self.k)
+        learned = evaluate(load_policies(paths, tc), tc)
+        if "analytic" not in self.shared:
+            self.shared["analytic"] = evaluate({}, tc)
+        analytic = self.shared["analytic"]
+        for name, res in (("learned", learned), ("analytic", analytic)):
+            for r in res:
+                log.row("evaluations.csv", {"frames": tr.frames, "controller": name, **r}, 0)
+        entry = {
+            "frames": tr.frames,
+            "wall_time_s": round(self.wall, 3),
+            "learned": mean_metrics(learned, tc.groups),
+            "analytic": mean_metrics(analytic, tc.groups),
+        }
+        if log.tb is not None:
+            for name in ("learned", "analytic"):
+                for key, v in entry[name].items():
+                    if v is not None:
+                        log.tb.add_scalar(f"eval_{name}/{key}", v, tr.frames)
+        self.history.append(entry)
+        return entry
+
+    def checkpoint(self) -> None:
+        import torch
+
+        ckpt_dir = self.out / "checkpoints"
+        ckpt_dir.mkdir(exist_ok=True)
+        tmp = ckpt_dir / "last.pt.tmp"
+        torch.save(self.trainer.state_dict(self.k), str(tmp))
+        tmp.replace(ckpt_dir / "last.pt")
+
+    def after_iteration(self, row: dict[str, Any], wall: float) -> None:
+        """Log the iteration's row; evaluate, checkpoint and stop as the run alone would."""
+        tc, tr = self.tc, self.trainer
+        self.wall = wall
+        row["wall_time_s"] = round(wall, 3)
+        row["agent_steps_per_s"] = round((tr.frames - self.start_frames) * self.per_frame / wall, 1)
+        self.log.row("progress.csv", row, tr.frames, prefix="train/")
+        t1 = time.perf_counter()
+        if tc.eval_every and tr.frames - self.last_eval >= tc.eval_every:
+            entry = self.run_eval()
+            self.last_eval = tr.frames
+            orbit = entry["learned"].get("uav_on_orbit_fraction")
+            target = tc.stop_at_on_orbit
+            if target is not None and orbit is not None and orbit >= target:
+                self.reached, self.time_to_target = True, wall
+        if tc.checkpoint_every and tr.frames - self.last_ckpt >= tc.checkpoint_every:
+            self.checkpoint()
+            self.last_ckpt = tr.frames
+        self.eval_time += time.perf_counter() - t1
+        if self.reached or tr.frames >= tc.total_frames:
+            self.finish()
+
+    def finish(self) -> None:
+        tc, tr, out = self.tc, self.trainer, self.out
+        t1 = time.perf_counter()
+        self.checkpoint()
+        last = self.history[-1] if self.history else None
+        final = last if last is not None and last["frames"] == tr.frames else self.run_eval()
+        self.eval_time += time.perf_counter() - t1
+        evaluation = {
+            "seeds": list(tc.eval_seeds),
+            "frames": tr.frames,
+            "learned": final["learned"],
+            "analytic": final["analytic"],
+        }
+        (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2) + "\n")
+        env_t = tr.env_timings
+        wall = self.wall
+        info = {
+            "run_name": tc.run_name(),
+            "algo": tc.algo,
+            "groups": list(tc.groups),
+            "frames": tr.frames,
+            "agent_steps": tr.frames * self.per_frame,
+            "start_frames": self.start_frames,
+            "resumed_from": self.shared.get("resume"),
+            "wall_time_s": round(wall, 3),
+            "agent_steps_per_s": round(
+                (tr.frames - self.start_frames) * self.per_frame / max(wall, 1e-9), 1
+            ),
+            "eval_time_s": round(self.eval_time, 3),
+            "time_to_target_s": None
+            if self.time_to_target is None
+            else round(self.time_to_target, 3),
+            "time_split_s": {
+                "environment": round(env_t.get("simulate", 0.0), 3),
+                "hooks": round(env_t.get("hooks", 0.0), 3),
+                "rollout_inference": round(tr.timings["inference"], 3),
+                "advantage": round(tr.timings["advantage"], 3),
+                "update": round(tr.timings["update"], 3),
+            },
+            "batch_runs": tr.K,
+            "torch_threads": tc.torch_threads,
+            "numba_threads": tc.numba_threads,
+            "command": self.training_info["command"],
+            "evaluations": self.history,
+        }
+        (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
+        self.log.close()
+        self.info = info
+
+
+def run_folders(tc: MarlConfig, out: str | Path) -> list[Path]:
+    """The run folders of the batch: ``out`` for one run, ``out/seed{s}`` for each seed of
+    several (each a run folder of its own: ``training.marl ship out/seed{s}``)."""
+    out = Path(out)
+    return [out] if tc.seeds == 1 else [out / f"seed{s}" for s in tc.run_seeds()]
+
+
 def train(
     tc: MarlConfig,
     out: str | Path,
@@ -604,142 +846,54 @@ def train(
     command: str | None = None,
     prepared: Trainer | None = None,
 ) -> dict[str, Any]:
-    """Run (or continue) a training; returns ``train_info`` (also saved as JSON). Nothing is
-    written before the inputs are checked (:func:`prepare`; ``prepared``: its trainer, made
-    beforehand)."""
-    import torch
-
-    out = Path(out)
+    """Run (or continue) a training; returns ``train_info`` (also saved as JSON in the run
+    folder). With ``tc.seeds = K > 1`` the K runs train as one batch into
+    :func:`run_folders` and the result is ``{"runs": [each run's train_info], "wall_time_s":
+    the batch's training time}``. Nothing is written before the inputs are checked
+    (:func:`prepare`; ``prepared``: its trainer, made beforehand)."""
     trainer = prepare(tc, resume) if prepared is None else prepared
-    out.mkdir(parents=True, exist_ok=True)
-    ckpt_dir = out / "checkpoints"
-    start_frames = trainer.frames
-    (out / "config.json").write_text(tc.to_text())
-    (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
-    log = _Logger(out, tc.tensorboard)
-    per_frame = tc.agent_steps_per_frame()
-    analytic: list[dict[str, Any]] | None = None
-    history: list[dict[str, Any]] = []
-    wall, eval_time, time_to_target = 0.0, 0.0, None
-    last_eval, last_ckpt = trainer.frames, trainer.frames
-    training_info: dict[str, Any] = {"command": command or "", "seed": tc.seed}
-
-    def run_eval() -> dict[str, Any]:
-        nonlocal analytic
-        training_info.update(frames=trainer.frames, wall_time_s=round(wall, 3))
-        paths = trainer.save_policies(out, training_info)
-        learned = evaluate(load_policies(paths, tc), tc)
-        if analytic is None:
-            analytic = evaluate({}, tc)
-        for name, res in (("learned", learned), ("analytic", analytic)):
-            for r in res:
-                log.row("evaluations.csv", {"frames": trainer.frames, "controller": name, **r}, 0)
-        entry = {
-            "frames": trainer.frames,
-            "wall_time_s": round(wall, 3),
-            "learned": mean_metrics(learned, tc.groups),
-            "analytic": mean_metrics(analytic, tc.groups),
-        }
-        if log.tb is not None:
-            for name in ("learned", "analytic"):
-                for k, v in entry[name].items():
-                    if v is not None:
-                        log.tb.add_scalar(f"eval_{name}/{k}", v, trainer.frames)
-        history.append(entry)
-        return entry
-
-    def checkpoint() -> None:
-        ckpt_dir.mkdir(exist_ok=True)
-        tmp = ckpt_dir / "last.pt.tmp"
-        torch.save(trainer.state_dict(), str(tmp))
-        tmp.replace(ckpt_dir / "last.pt")
-
-    reached = False
-    while trainer.frames < tc.total_frames and not reached:
+    shared: dict[str, Any] = {"resume": None if resume is None else str(resume)}
+    runs = [
+        _Run(trainer, k, folder, command, shared) for k, folder in enumerate(run_folders(tc, out))
+    ]
+    wall = 0.0
+    while any(r.active for r in runs):
         t0 = time.perf_counter()
-        row = trainer.iterate()
+        rows = trainer.iterate()
         wall += time.perf_counter() - t0
-        row["wall_time_s"] = round(wall, 3)
-        row["agent_steps_per_s"] = round((trainer.frames - start_frames) * per_frame / wall, 1)
-        log.row("progress.csv", row, trainer.frames, prefix="train/")
-        t1 = time.perf_counter()
-        if tc.eval_every and trainer.frames - last_eval >= tc.eval_every:
-            entry = run_eval()
-            last_eval = trainer.frames
-            orbit = entry["learned"].get("uav_on_orbit_fraction")
-            target = tc.stop_at_on_orbit
-            if target is not None and orbit is not None and orbit >= target:
-                reached, time_to_target = True, wall
-        if tc.checkpoint_every and trainer.frames - last_ckpt >= tc.checkpoint_every:
-            checkpoint()
-            last_ckpt = trainer.frames
-        eval_time += time.perf_counter() - t1
-    t1 = time.perf_counter()
-    checkpoint()
-    final = history[-1] if history and history[-1]["frames"] == trainer.frames else run_eval()
-    eval_time += time.perf_counter() - t1
-    evaluation = {
-        "seeds": list(tc.eval_seeds),
-        "frames": trainer.frames,
-        "learned": final["learned"],
-        "analytic": final["analytic"],
-    }
-    (out / "evaluation.json").write_text(json.dumps(evaluation, indent=2) + "\n")
-    env_t = trainer.env.timings
-    info = {
-        "run_name": tc.run_name(),
-        "algo": tc.algo,
-        "groups": list(tc.groups),
-        "frames": trainer.frames,
-        "agent_steps": trainer.frames * per_frame,
-        "start_frames": start_frames,
-        "resumed_from": None if resume is None else str(resume),
-        "wall_time_s": round(wall, 3),
-        "agent_steps_per_s": round(
-            (trainer.frames - start_frames) * per_frame / max(wall, 1e-9), 1
-        ),
-        "eval_time_s": round(eval_time, 3),
-        "time_to_target_s": None if time_to_target is None else round(time_to_target, 3),
-        "time_split_s": {
-            "environment": round(env_t.get("simulate", 0.0), 3),
-            "hooks": round(env_t.get("hooks", 0.0), 3),
-            "rollout_inference": round(trainer.timings["inference"], 3),
-            "advantage": round(trainer.timings["advantage"], 3),
-            "update": round(trainer.timings["update"], 3),
-        },
-        "torch_threads": tc.torch_threads,
-        "numba_threads": tc.numba_threads,
-        "command": command or "",
-        "evaluations": history,
-    }
-    (out / "train_info.json").write_text(json.dumps(info, indent=2) + "\n")
-    log.close()
-    return info
+        for r in runs:
+            if r.active:
+                r.after_iteration(rows[r.k], wall)
+    infos = [r.info for r in runs]
+    if tc.seeds == 1:
+        return infos[0]
+    return {"runs": infos, "wall_time_s": round(wall, 3)}
 
 
-def random_batch(trainer: Trainer, g: str) -> Any:
-    """A flat update batch of group ``g`` of an iteration's size (``n_envs x rollout_steps x
-    n`` samples) filled with random data (the update ceiling of
-    ``benchmarks/training_throughput.py`` trains on it)."""
+def random_batch(trainer: Trainer, g: str) -> dict[str, Any]:
+    """An update batch of group ``g`` of an iteration's size (``n_envs x rollout_steps x n``
+    samples per run) filled with random data, in :meth:`Trainer.batch`'s layout (the update
+    ceiling of ``benchmarks/training_throughput.py`` trains on it)."""
     import torch
-    from tensordict import TensorDict
 
     tc, lr = trainer.tc, trainer.learners[g]
-    S = tc.n_envs * tc.rollout_steps * len(trainer.env.group_map[g])
-    flat = TensorDict(batch_size=[S])
-    flat[g] = TensorDict(
-        {
-            "observation": torch.randn(S, lr.obs_dim),
-            "action": torch.randn(S, lr.act_dim),
-            "action_log_prob": torch.randn(S) - 1.0,
-            "advantage": torch.randn(S, 1),
-            "value_target": torch.randn(S, 1),
-        },
-        batch_size=[S],
+    S = tc.n_envs * tc.rollout_steps * trainer.n_agents[g]
+    Dc = lr.obs_dim + (lr.state_dim if lr.critic_net.central else 0)
+    A, D = lr.act_dim, lr.obs_dim
+    K = trainer.K
+    packed = torch.cat(
+        [
+            torch.randn(K, S, Dc + A),
+            torch.randn(K, S, 1) - 1.0,  # log-probabilities
+            torch.randn(K, S, 2),  # advantages, value targets
+            torch.ones(K, S, 1),  # weights
+        ],
+        -1,
     )
-    if tc.algo == "mappo":
-        flat["state"] = torch.randn(S, trainer.env.full_observation_spec["state"].shape[-1])
-    return flat
+    cols = {"critic": (0, Dc), "actor": (Dc - D, Dc), "action": (Dc, Dc + A)}
+    for i, key in enumerate(("logp", "advantage", "value_target", "weight")):
+        cols[key] = (Dc + A + i, Dc + A + i + 1)
+    return {"packed": packed, "cols": cols}
 
 
 # ---------------------------------------------------------------------- command line
@@ -750,6 +904,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--config", help="MarlConfig JSON (training/configs/*mappo*.json)")
     p.add_argument("--out", help="run folder (default runs/{groups}_{algo}_seed{seed})")
     p.add_argument("--seed", type=int)
+    p.add_argument(
+        "--seeds",
+        type=int,
+        help="K runs (seeds seed .. seed+K-1) in one process as one batch, into OUT/seed{s}",
+    )
     p.add_argument("--total-frames", type=int)
     p.add_argument("--resume", help="checkpoint to continue from (DIR/checkpoints/last.pt)")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
@@ -763,6 +922,7 @@ def resolve_config(args: argparse.Namespace) -> MarlConfig:
     for key, value in (
         ("algo", args.algo),
         ("seed", args.seed),
+        ("seeds", args.seeds),
         ("total_frames", args.total_frames),
     ):
         if value is not None:
@@ -803,21 +963,24 @@ def main(argv: list[str] | None = None) -> int:
         if args.out is not None and not args.out.strip():
             raise ValueError(f"--out {args.out!r}: the run folder to write")
         out = Path("runs") / tc.run_name() if args.out is None else Path(args.out)
-        check_out(out, args.resume)
+        for folder in run_folders(tc, out):
+            check_out(folder, args.resume)
         trainer = prepare(tc, args.resume)
     except (ValueError, MemoryError) as exc:
         print(f"python -m training.marl: error: {exc}", file=sys.stderr)
         return 2
     command = " ".join(["python", "-m", "training.marl", *rest])
-    info = train(tc, out, args.resume, command=command, prepared=trainer)
-    ev = json.loads((out / "evaluation.json").read_text())
-    print(
-        f"{info['run_name']}: {info['agent_steps']} agent-steps in "
-        f"{figure(info['wall_time_s'])} s ({figure(info['agent_steps_per_s'])} /s); "
-        f"policies in {out}/policy_*"
-    )
-    for key, value in ev["learned"].items():
-        print(f"  {key}: learned {figure(value)} / analytic {figure(ev['analytic'][key])}")
+    result = train(tc, out, args.resume, command=command, prepared=trainer)
+    infos = [result] if tc.seeds == 1 else result["runs"]
+    for info, folder in zip(infos, run_folders(tc, out), strict=True):
+        ev = json.loads((folder / "evaluation.json").read_text())
+        print(
+            f"{info['run_name']}: {info['agent_steps']} agent-steps in "
+            f"{figure(info['wall_time_s'])} s ({figure(info['agent_steps_per_s'])} /s); "
+            f"policies in {folder}/policy_*"
+        )
+        for key, value in ev["learned"].items():
+            print(f"  {key}: learned {figure(value)} / analytic {figure(ev['analytic'][key])}")
     return 0
 
 
@@ -835,6 +998,7 @@ __all__ = [
     "mean_metrics",
     "prepare",
     "random_batch",
+    "run_folders",
     "set_threads",
     "ship",
     "train",

@@ -13,6 +13,7 @@ from training.config import MAX_SEED, MAX_THREADS, JsonConfig
 ALGOS = ("ippo", "mappo")
 OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
 EVAL_SEEDS = tuple(range(1000, 1020))
+MAX_SEEDS = 1024  # runs in one batch
 LOG_STD_LIMIT = 20.0  # |log_std_init|: exp(20) is already an action std of 5e8 bounds
 #: fields a resumed run may change (the budget, evaluation and logging)
 RESUMABLE = frozenset(
@@ -31,7 +32,9 @@ class MarlConfig(JsonConfig):
     Run: algo (``ippo`` | ``mappo``), groups (learning groups; the others on autopilot),
     total_frames (environment steps summed over the ``n_envs`` environments; agent-steps are
     frames x agents), n_envs, rollout_steps (steps per iteration), seed, torch_threads,
-    numba_threads (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
+    seeds (K independent runs in one process as one batch: seeds ``seed .. seed + K - 1``,
+    each bit-identical to its own run with ``seeds = 1``; :mod:`training.marl`), numba_threads
+    (threads of the simulator's kernels, :func:`recon_env.threads.set_num_threads`;
     None = the project's default; 1 by default, see :func:`set_threads`).
     Environment: env_overrides (ReconConfig fields of the training preset, e.g. shorter
     ``episode_steps``), observation (hook: ``default`` | ``uav_body`` | ``uav_body_delay``, the
@@ -65,6 +68,7 @@ class MarlConfig(JsonConfig):
     n_envs: int = 64
     rollout_steps: int = 64
     seed: int = 0
+    seeds: int = 1
     torch_threads: int = 1
     numba_threads: int | None = 1
     # environment
@@ -124,6 +128,10 @@ class MarlConfig(JsonConfig):
         if self.numba_threads is not None:
             self._check_ints(("numba_threads",), 1, MAX_THREADS)
         self._check_ints(("seed",), 0, MAX_SEED)
+        self._check_ints(("seeds",), 1, MAX_SEEDS)
+        if self.seed + self.seeds - 1 > MAX_SEED:
+            fail("seeds", f"seed + seeds - 1 must be <= {MAX_SEED}, got {self.seed} + "
+                 f"{self.seeds} - 1")  # fmt: skip
         self._check_ints(("eval_every", "checkpoint_every"), 0)
         for name in ("gamma", "gae_lambda", "clip_epsilon"):
             v = getattr(self, name)
@@ -265,7 +273,18 @@ class MarlConfig(JsonConfig):
         return sum(cfg.n_uav if g == "uav" else cfg.n_ugv for g in self.groups)
 
     def run_name(self) -> str:
-        return f"{'_'.join(self.groups)}_{self.algo}_seed{self.seed}"
+        base = f"{'_'.join(self.groups)}_{self.algo}"
+        if self.seeds == 1:
+            return f"{base}_seed{self.seed}"
+        return f"{base}_seeds{self.seed}-{self.seed + self.seeds - 1}"
+
+    def run_seeds(self) -> list[int]:
+        """The seeds of the batch's runs."""
+        return [self.seed + k for k in range(self.seeds)]
+
+    def seed_config(self, k: int) -> MarlConfig:
+        """The configuration of the batch's run k alone (``seed + k``, ``seeds = 1``)."""
+        return self.replace(seed=self.seed + k, seeds=1)
 
     # ------------------------------------------------------------------ I/O
 
