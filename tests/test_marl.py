@@ -143,12 +143,26 @@ def test_failed_agents_left_out_of_the_update():
     )
     tr = Trainer(tc)
     data = tr.collect()
-    flat = tr.batch("ugv", data)
+    batch = tr.batch("ugv", data)
+    packed, cols = batch["packed"], batch["cols"]
     B, T, N = tc.n_envs, tc.rollout_steps, 7
+    assert packed.shape[:2] == (1, B * T * N)
+    weight = packed[..., cols["weight"][0]]
     # UGV 1 acts in steps 0 and 1 (its mask turns False once it has failed at step 2)
-    assert flat.batch_size[0] == B * T * N - B * (T - 2)
-    assert torch.isfinite(flat["ugv", "advantage"]).all()
-    tr.update("ugv", flat)
+    assert int(weight.sum()) == B * T * N - B * (T - 2)
+    assert torch.isfinite(packed).all()
+    before = [p.detach().clone() for p in tr.learners["ugv"].params]
+    # a failed agent's samples carry no gradient: any advantage there changes nothing
+    poisoned = packed.clone()
+    a = cols["advantage"][0]
+    poisoned[..., a] = torch.where(weight > 0, packed[..., a], torch.full_like(weight, 1e6))
+    tr2 = Trainer(tc)
+    tr2.collect()
+    tr.update("ugv", batch)
+    tr2.update("ugv", {"packed": poisoned, "cols": cols})
+    after = tr.learners["ugv"].params
+    assert any(not torch.equal(x, y) for x, y in zip(before, after, strict=True))
+    assert all(torch.equal(x, y) for x, y in zip(after, tr2.learners["ugv"].params, strict=True))
 
 
 def test_shipped_configs():
@@ -207,3 +221,116 @@ def test_training_throughput_quick(tmp_path):
         assert set(split) == {"environment", "hooks", "rollout_inference", "update", "total"}
         assert split["update"] > 0 and split["environment"] > 0
     assert res["marl_over_ceiling"] > 0
+
+
+# ---------------------------------------------------------------------- runs in one batch
+TIMING_COLUMNS = {"wall_time_s", "agent_steps_per_s"}
+
+
+def _progress(folder):
+    import csv
+
+    with open(folder / "progress.csv") as fh:
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(fh)]
+
+
+def _assert_same_run(batched, alone):
+    """Every parameter, optimizer moment and generator state equal (torch.equal), the logged
+    rows (but the timings) and the evaluations equal."""
+    a = torch.load(batched / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(alone / "checkpoints" / "last.pt", weights_only=True)
+    assert a["config"] == b["config"] and a["frames"] == b["frames"]
+    assert torch.equal(a["torch_rng"], b["torch_rng"])
+    for g in b["learners"]:
+        la, lb = a["learners"][g], b["learners"][g]
+        tensors = list(zip(la["params"], lb["params"], strict=True))
+        for key in ("exp_avg", "exp_avg_sq"):
+            tensors += list(zip(la["optim"][key], lb["optim"][key], strict=True))
+        assert tensors and all(torch.equal(x, y) for x, y in tensors)
+        assert la["obs_rms"] == lb["obs_rms"] and la["ret_rms"] == lb["ret_rms"]
+    assert _progress(batched) == _progress(alone)
+    for name in ("evaluation.json",):
+        assert json.loads((batched / name).read_text()) == json.loads((alone / name).read_text())
+    ea = (batched / "evaluations.csv").read_text()
+    assert ea == (alone / "evaluations.csv").read_text()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"algo": "mappo", "groups": ["uav", "ugv"]},  # one batch of K n_envs environments
+        {  # one block of environments per run: each draws its own conditions
+            "algo": "ippo",
+            "groups": ["uav"],
+            "observation": "uav_body_delay",
+            "conditions": {"latency": [0, 2]},
+            "minibatch_size": 40,
+        },
+    ],
+    ids=["mappo-both-groups", "ippo-conditions"],
+)
+def test_seeds_in_one_batch_equal_their_runs_alone_bit_for_bit(tmp_path, changes):
+    tc = MarlConfig.from_dict({**TINY, **changes, "seed": 3, "seeds": 3})
+    result = train(tc, tmp_path / "batch")
+    assert [r["run_name"].rsplit("_", 1)[1] for r in result["runs"]] == [
+        "seed3",
+        "seed4",
+        "seed5",
+    ]
+    for k, s in enumerate((3, 4, 5)):
+        alone = tmp_path / f"alone{s}"
+        info = train(tc.replace(seed=s, seeds=1), alone)
+        batched = tmp_path / "batch" / f"seed{s}"
+        assert json.loads((batched / "config.json").read_text())["seed"] == s
+        assert json.loads((batched / "config.json").read_text())["seeds"] == 1
+        _assert_same_run(batched, alone)
+        assert result["runs"][k]["frames"] == info["frames"]
+    # the runs differ from each other (independent seeds)
+    assert _progress(tmp_path / "batch" / "seed3") != _progress(tmp_path / "batch" / "seed4")
+
+
+def test_a_run_of_the_batch_resumes_and_ships_alone(tmp_path):
+    from training.marl_ship import ship
+
+    tc = MarlConfig.from_dict({**TINY, "groups": ["uav"], "seeds": 2})
+    train(tc, tmp_path / "batch")
+    run = tmp_path / "batch" / "seed1"
+    ckpt = run / "checkpoints" / "last.pt"
+    with pytest.raises(ValueError, match=r"--resume.*seeds = 2"):
+        train(tc.replace(total_frames=96), run, resume=ckpt)
+    info = train(tc.replace(seed=1, seeds=1, total_frames=96), run, resume=ckpt)
+    assert info["start_frames"] == 64 and info["frames"] == 96
+    dest = ship(run, "uav", "batch-seed1", root=tmp_path / "shipped")
+    assert json.loads((dest / "policy.json").read_text())["training"]["seed"] == 1
+
+
+def test_seeds_field_is_checked():
+    for bad in (0, -1, True, "2", 1.5, 10**9):
+        with pytest.raises(ValueError, match=r"MarlConfig\.seeds"):
+            MarlConfig.from_dict({"seeds": bad})
+    from training.config import MAX_SEED
+
+    with pytest.raises(ValueError, match=r"seed \+ seeds - 1"):
+        MarlConfig.from_dict({"seed": MAX_SEED, "seeds": 2})
+    tc = MarlConfig.from_dict({"seed": 7, "seeds": 3})
+    assert tc.run_seeds() == [7, 8, 9] and tc.run_name() == "uav_mappo_seeds7-9"
+    assert tc.seed_config(2) == MarlConfig.from_dict({"seed": 9})
+
+
+def test_gae_scan_matches_the_recursion():
+    from training.marl_nets import gae
+
+    rng = np.random.default_rng(0)
+    K, T, M = 2, 7, 3
+    r, v, nv = (rng.normal(size=(K, T, M)).astype(np.float32) for _ in range(3))
+    done = rng.random((K, T, M)) < 0.3
+    term = done & (rng.random((K, T, M)) < 0.5)
+    got = gae(r, v, nv, done, term, 0.9, 0.8)
+    want = np.zeros((K, T, M))
+    last = np.zeros((K, M))
+    for t in reversed(range(T)):
+        delta = r[:, t] + 0.9 * nv[:, t] * ~term[:, t] - v[:, t]
+        last = delta + 0.9 * 0.8 * ~done[:, t] * last
+        want[:, t] = last
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    assert got.dtype == np.float32 and got.shape == (K, T, M)

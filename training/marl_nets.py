@@ -36,8 +36,10 @@ def _stacked_mlp_class() -> Any:
     class StackedMLP(nn.Module):
         """K independent MLPs (one per seed): ``(K, N, in) -> (K, N, out)``.
 
-        ``weight{i}``: ``(K, in, out)``, ``bias{i}``: ``(K, 1, out)``; ``activation`` between
-        the layers, none after the last."""
+        ``weights[i]``: ``(K, in, out)``, ``biases[i]``: ``(K, 1, out)``; ``activation``
+        between the layers, none after the last. A layer of one output is a product and a
+        sum over its inputs (torch's batched product of one column takes another kernel for
+        one matrix than for several, so seed k's value would depend on K)."""
 
         def __init__(self, sizes: list[int], activation: str, K: int) -> None:
             super().__init__()
@@ -63,7 +65,10 @@ def _stacked_mlp_class() -> Any:
         def forward(self, x: torch.Tensor) -> torch.Tensor:
             n = len(self.weights)
             for i, (w, b) in enumerate(zip(self.weights, self.biases, strict=True)):
-                x = torch.baddbmm(b, x, w)
+                if w.shape[2] == 1:  # a matrix-vector product: the same arithmetic for any K
+                    x = (x * w.transpose(1, 2)).sum(-1, keepdim=True) + b
+                else:
+                    x = torch.baddbmm(b, x, w)
                 if i < n - 1:
                     x = self.act(x)
             return x
