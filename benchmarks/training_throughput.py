@@ -26,6 +26,14 @@ is M agent-steps), collection plus update, after one warm-up iteration:
 - ``rllib_agent_steps_per_s``: RLlib PPO (``training.rllib_train``: both groups learn, its only
   mode; per agent-step of all 11 agents), not in ``--quick``.
 
+- ``jaxmarl_agent_steps_per_s``: an IPPO on JaxMARL's MPE ``simple_spread`` (jax CPU,
+  :func:`measure_jaxmarl`, written after JaxMARL's ``ippo_ff_mpe.py``, one jit-compiled
+  update; its compile time apart in ``jaxmarl_match``), with the peer's sizes
+  (:data:`JAX_MATCH`: 16 environments x 128 steps, 4 epochs, 4 minibatches, 64x64 tanh
+  actor and critic), and in the same run ``marl_ippo_agent_steps_per_s``: ``training.marl
+  --algo ippo`` on the UAV group with the same sizes; ``marl_over_jaxmarl`` their ratio.
+  Needs the ``bench`` extra (jax[cpu], jaxmarl, optax); skipped with the reason otherwise.
+
 ``null`` where not run (and ``skipped`` says why). ``split_s`` gives for every trainer where its
 wall time went: ``environment`` (the team's step: physics, radio, autopilots, the fused
 outputs), ``hooks`` (observation and reward hooks outside the fused pass, clipping and
@@ -49,6 +57,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
@@ -62,6 +72,8 @@ KEYS = (
     "benchmarl_agent_steps_per_s",
     "rllib_agent_steps_per_s",
     "benchmarl_pettingzoo_agent_steps_per_s",
+    "jaxmarl_agent_steps_per_s",
+    "marl_ippo_agent_steps_per_s",
 )
 
 
@@ -122,7 +134,7 @@ def measure_marl(tc: Any, iterations: int) -> dict[str, dict[str, Any]]:
     batches = {g: random_batch(tr, g) for g in tr.learners}
     for g, flat in batches.items():
         tr.update(g, flat)
-    tr.env.timings.clear()
+    tr.env_timings.clear()
     for k in tr.timings:
         tr.timings[k] = 0.0
     wall, ceiling_wall, frames = 0.0, 0.0, 0
@@ -136,8 +148,9 @@ def measure_marl(tc: Any, iterations: int) -> dict[str, dict[str, Any]]:
             tr.update(g, flat)
         ceiling_wall += time.perf_counter() - t1
     agent_steps = frames * tc.agent_steps_per_frame()
-    samples = sum(int(flat.batch_size[0]) for flat in batches.values()) * iterations
-    env_t = tr.env.timings
+    samples = sum(int(b["packed"].shape[0] * b["packed"].shape[1]) for b in batches.values())
+    samples *= iterations
+    env_t = tr.env_timings
     update = tr.timings["advantage"] + tr.timings["update"]
     return {
         "marl": {
@@ -390,6 +403,210 @@ def time_to_orbit(folder: Path) -> dict[str, Any]:
     }
 
 
+# ---------------------------------------------------------------------- JaxMARL's IPPO
+#: the peer's settings, matched by ``training.marl --algo ippo`` in the same run
+JAX_MATCH = {"n_envs": 16, "rollout_steps": 128, "n_epochs": 4, "n_minibatches": 4}
+
+
+def jaxmarl_skip_reason() -> str | None:
+    """Why the JaxMARL column is not measured (None: jax, jaxmarl and optax import)."""
+    import importlib.util
+
+    missing = [m for m in ("jax", "jaxmarl", "optax") if importlib.util.find_spec(m) is None]
+    if missing:
+        return (
+            f"not installed: {', '.join(missing)} (pip install -e '.[bench]' adds jax[cpu], "
+            "jaxmarl and optax)"
+        )
+    return None
+
+
+def measure_jaxmarl(
+    n_envs: int, rollout_steps: int, n_epochs: int, n_minibatches: int, hidden: list[int],
+    updates: int, seed: int = 0,
+) -> dict[str, Any]:  # fmt: skip
+    """IPPO on JaxMARL's MPE ``simple_spread`` (3 agents, discrete actions), written after
+    JaxMARL's ``baselines/IPPO/ippo_ff_mpe.py``: one policy and one critic MLP (``hidden``,
+    tanh, orthogonal initialization) shared by the agents, ``n_envs`` environments x
+    ``rollout_steps`` steps per update, GAE (gamma 0.99, lambda 0.95), ``n_epochs`` epochs of
+    ``n_minibatches`` minibatches, clipped objective (0.2), value loss 0.5, entropy 0.01, Adam
+    (2.5e-4, eps 1e-5) after gradient-norm clipping to 0.5. Collection and update are one
+    ``jax.jit``-compiled function (``lax.scan`` over the steps, ``vmap`` over the
+    environments); its compilation is timed apart (``compile_s``), then ``updates`` updates
+    are timed."""
+    import jax
+    import jax.numpy as jnp
+    import jaxmarl
+    import optax
+
+    env = jaxmarl.make("MPE_simple_spread_v3")
+    agents = env.agents
+    A = len(agents)
+    obs_dim = env.observation_space(agents[0]).shape[0]
+    n_act = env.action_space(agents[0]).n
+    batch = n_envs * A  # one row per agent of each environment
+    gamma, lam, clip, vf, ent = 0.99, 0.95, 0.2, 0.5, 0.01
+
+    def init_mlp(key: Any, sizes: list[int], last_gain: float) -> list[Any]:
+        layers = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            key, sub = jax.random.split(key)
+            gain = float(np.sqrt(2)) if i < len(sizes) - 2 else last_gain
+            w = jax.nn.initializers.orthogonal(gain)(sub, (a, b), jnp.float32)
+            layers.append((w, jnp.zeros(b, jnp.float32)))
+        return layers
+
+    def mlp(layers: list[Any], x: Any) -> Any:
+        for i, (w, b) in enumerate(layers):
+            x = x @ w + b
+            if i < len(layers) - 1:
+                x = jnp.tanh(x)
+        return x
+
+    def forward(params: Any, obs: Any) -> tuple[Any, Any]:
+        return mlp(params["actor"], obs), mlp(params["critic"], obs)[..., 0]
+
+    opt = optax.chain(optax.clip_by_global_norm(0.5), optax.adam(2.5e-4, eps=1e-5))
+    k_actor, k_critic, k_env, k_run = jax.random.split(jax.random.PRNGKey(seed), 4)
+    params = {
+        "actor": init_mlp(k_actor, [obs_dim, *hidden, n_act], 0.01),
+        "critic": init_mlp(k_critic, [obs_dim, *hidden, 1], 1.0),
+    }
+    obs, env_state = jax.vmap(env.reset)(jax.random.split(k_env, n_envs))
+
+    def rows(d: Any) -> Any:  # {agent: (n_envs, ...)} -> (A n_envs, ...)
+        return jnp.concatenate([d[a] for a in agents])
+
+    def env_step(carry: Any, _: Any) -> tuple[Any, Any]:
+        params, env_state, obs, key = carry
+        key, k_act, k_step = jax.random.split(key, 3)
+        x = rows(obs)
+        logits, value = forward(params, x)
+        action = jax.random.categorical(k_act, logits)
+        logp = jax.nn.log_softmax(logits)[jnp.arange(batch), action]
+        acts = {a: action[i * n_envs : (i + 1) * n_envs] for i, a in enumerate(agents)}
+        obs2, env_state, reward, done, _ = jax.vmap(env.step)(
+            jax.random.split(k_step, n_envs), env_state, acts
+        )
+        step = (x, action, logp, value, rows(reward), rows(done))
+        return (params, env_state, obs2, key), step
+
+    def loss_fn(params: Any, mb: Any) -> Any:
+        x, action, old_logp, old_value, adv, target = mb
+        logits, value = forward(params, x)
+        logp_all = jax.nn.log_softmax(logits)
+        logp = logp_all[jnp.arange(x.shape[0]), action]
+        v_clip = old_value + jnp.clip(value - old_value, -clip, clip)
+        v_loss = 0.5 * jnp.maximum((value - target) ** 2, (v_clip - target) ** 2).mean()
+        ratio = jnp.exp(logp - old_logp)
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        pg = -jnp.minimum(ratio * adv, jnp.clip(ratio, 1 - clip, 1 + clip) * adv).mean()
+        entropy = -(jnp.exp(logp_all) * logp_all).sum(-1).mean()
+        return pg + vf * v_loss - ent * entropy
+
+    def update(carry: Any, _: Any) -> tuple[Any, Any]:
+        params, opt_state, env_state, obs, key = carry
+        (params, env_state, obs, key), traj = jax.lax.scan(
+            env_step, (params, env_state, obs, key), None, rollout_steps
+        )
+        x, action, logp, value, reward, done = traj
+        _, last_value = forward(params, rows(obs))
+
+        def gae_step(carry: Any, t: Any) -> tuple[Any, Any]:
+            adv, next_value = carry
+            r, v, d = t
+            delta = r + gamma * next_value * (1 - d) - v
+            adv = delta + gamma * lam * (1 - d) * adv
+            return (adv, v), adv
+
+        _, adv = jax.lax.scan(
+            gae_step, (jnp.zeros_like(last_value), last_value), (reward, value, done),
+            reverse=True,
+        )  # fmt: skip
+        data = (x, action, logp, value, adv, adv + value)
+        flat = jax.tree.map(lambda a: a.reshape(rollout_steps * batch, *a.shape[2:]), data)
+
+        def epoch(carry: Any, _: Any) -> tuple[Any, Any]:
+            params, opt_state, key = carry
+            key, sub = jax.random.split(key)
+            perm = jax.random.permutation(sub, rollout_steps * batch)
+            mbs = jax.tree.map(lambda a: a[perm].reshape(n_minibatches, -1, *a.shape[1:]), flat)
+
+            def minibatch(carry: Any, mb: Any) -> tuple[Any, Any]:
+                params, opt_state = carry
+                loss, grads = jax.value_and_grad(loss_fn)(params, mb)
+                step, opt_state = opt.update(grads, opt_state)
+                return (optax.apply_updates(params, step), opt_state), loss
+
+            (params, opt_state), losses = jax.lax.scan(minibatch, (params, opt_state), mbs)
+            return (params, opt_state, key), losses
+
+        (params, opt_state, key), losses = jax.lax.scan(
+            epoch, (params, opt_state, key), None, n_epochs
+        )
+        return (params, opt_state, env_state, obs, key), losses.mean()
+
+    @jax.jit
+    def run(carry: Any) -> tuple[Any, Any]:
+        return update(carry, None)
+
+    carry = (params, opt.init(params), env_state, obs, k_run)
+    t0 = time.perf_counter()
+    carry, loss = run(carry)  # compiles, then runs one update (the warm-up)
+    jax.block_until_ready(loss)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(updates):
+        carry, loss = run(carry)
+    jax.block_until_ready(loss)
+    wall = time.perf_counter() - t0
+    agent_steps = updates * rollout_steps * batch
+    if not np.isfinite(float(loss)):
+        raise RuntimeError("JaxMARL IPPO: the loss is not finite")
+    return {
+        "agent_steps_per_s": round(agent_steps / wall, 1),
+        "agent_steps": agent_steps,
+        "compile_s": round(compile_s, 2),
+        "wall_s": round(wall, 3),
+        "versions": {m: __import__(m).__version__ for m in ("jax", "jaxlib", "jaxmarl", "optax")},
+        "task": "MPE simple_spread_v3, 3 agents, discrete actions",
+    }
+
+
+def measure_match(quick: bool) -> dict[str, Any]:
+    """``training.marl --algo ippo`` on the UAV group against the JaxMARL IPPO column with the
+    same sizes (:data:`JAX_MATCH`, 64x64 tanh, minibatches of a quarter of the iteration),
+    one after the other in this run (the JaxMARL one skipped with its reason when absent)."""
+    m = dict(JAX_MATCH)
+    if quick:
+        m.update(n_envs=4, rollout_steps=16, n_epochs=2)
+    updates = 1 if quick else 40
+    tc = base_config(False)
+    per_iter = m["n_envs"] * m["rollout_steps"] * tc.agent_steps_per_frame()
+    tc = tc.replace(
+        algo="ippo",
+        n_envs=m["n_envs"],
+        rollout_steps=m["rollout_steps"],
+        n_epochs=m["n_epochs"],
+        minibatch_size=per_iter // m["n_minibatches"],
+    )
+    out: dict[str, Any] = {"settings": {**m, "hidden": list(tc.hidden)}}
+    marl = measure_marl(tc, 1 if quick else 10)["marl"]
+    out["marl_ippo"] = marl
+    reason = jaxmarl_skip_reason()
+    if reason is None:
+        jx = measure_jaxmarl(
+            m["n_envs"], m["rollout_steps"], m["n_epochs"], m["n_minibatches"],
+            list(tc.hidden), updates,
+        )  # fmt: skip
+        out["jaxmarl"] = jx
+        out["marl_over_jaxmarl"] = round(marl["agent_steps_per_s"] / jx["agent_steps_per_s"], 3)
+    else:
+        out["jaxmarl"] = None
+        out["skipped"] = reason
+    return out
+
+
 # ---------------------------------------------------------------------- main
 def rllib_skip_reason(quick: bool, no_rllib: bool) -> str | None:
     """Why RLlib is not measured (None: it is)."""
@@ -456,6 +673,15 @@ def run(
                     result["split_s"][key] = res["split_s"]
                 if "note" in res:
                     result["skipped"][f"{key}_note"] = res["note"]
+        match = measure_match(quick)
+        result["jaxmarl_match"] = match
+        if match["jaxmarl"] is None:
+            result["skipped"]["jaxmarl"] = match["skipped"]
+        else:
+            result["jaxmarl_agent_steps_per_s"] = match["jaxmarl"]["agent_steps_per_s"]
+        result["marl_ippo_agent_steps_per_s"] = match["marl_ippo"]["agent_steps_per_s"]
+        result["split_s"]["marl_ippo"] = match["marl_ippo"]["split_s"]
+        result["marl_over_jaxmarl"] = match.get("marl_over_jaxmarl")
         if with_orbit:
             result["time_to_on_orbit_s"] = time_to_orbit(tmp_path / "orbit")
     ceiling, marl = result["update_ceiling_agent_steps_per_s"], result["marl_agent_steps_per_s"]
