@@ -49,6 +49,7 @@ the same run (``sb3_recipe_s``: evaluated every 262,144 timesteps, evaluations n
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import sys
@@ -449,7 +450,7 @@ def measure_jaxmarl(
 
     def init_mlp(key: Any, sizes: list[int], last_gain: float) -> list[Any]:
         layers = []
-        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        for i, (a, b) in enumerate(itertools.pairwise(sizes)):
             key, sub = jax.random.split(key)
             gain = float(np.sqrt(2)) if i < len(sizes) - 2 else last_gain
             w = jax.nn.initializers.orthogonal(gain)(sub, (a, b), jnp.float32)
