@@ -2,13 +2,14 @@
 
     python -m training.marl --algo mappo --groups uav \
         --config training/configs/uav_mappo_fast.json --out runs/uav_mappo \
-        [--resume runs/uav_mappo/checkpoints/last.pt] [--set field=value ...]
+        [--seeds K] [--resume runs/uav_mappo/checkpoints/last.pt] [--set field=value ...]
     python -m training.marl ship RUN --group ugv --name NAME [--command "..."] [--root DIR]
 
 (the second copies a run's policy to ``baselines/pretrained/NAME/`` with its evaluation, see
 :func:`ship`.)
 
-One file in the spirit of cleanrl and TorchRL's multi-agent PPO tutorial. Precedence:
+One file in the spirit of cleanrl (the networks, loss and optimizer in
+:mod:`training.marl_nets`). Precedence:
 :class:`MarlConfig` defaults < ``--config`` JSON < the flags. ``--out`` receives
 ``config.json``, ``versions.json``, ``progress.csv`` (one row per iteration), ``tb/``
 (TensorBoard), ``evaluations.csv`` (every evaluation, learned and analytic),
@@ -20,29 +21,47 @@ configuration, the checkpoint, the memory a run needs) is checked before ``--out
 a bad one is one line on stderr and exit status 2. ``--out`` must not hold a run already
 (continue it with ``--resume``).
 
+Seeds in one batch: ``--seeds K`` (``MarlConfig.seeds``) trains the K runs of seeds
+``seed .. seed + K - 1`` in one process as one batch, into ``--out/seed{s}/`` (each a run
+folder of its own, as the run alone writes it: ``training.marl ship OUT/seed3 ...``; resume
+one with ``--seeds 1 --resume OUT/seed3/checkpoints/last.pt``). Every parameter has a leading
+seed axis and each layer is one batched matrix product for all the runs; each run has its
+own environments (environment b of run k seeded as run k alone seeds it; without
+``conditions`` the K x ``n_envs`` environments step as one batch), optimizer state,
+normalization statistics and torch generator (initialization, action noise, minibatch order),
+so run k equals its run alone (``--seeds 1 --seed s``) bit for bit, parameters, logs and
+evaluations (``tests/test_marl.py``). One run is the case K = 1 of the same code. A run that
+reaches ``stop_at_on_orbit`` is finished then (its files written); the batch goes on for the
+others.
+
 The algorithm
 -------------
-- **Collection**: :class:`recon_env.torchrl.ReconTorchRLEnv` with ``n_envs`` environments;
+- **Collection**: :class:`recon_env.torchrl.ReconTorchRLEnv` with ``n_envs`` environments
+  per run;
   each step every agent of every learning group acts (``n_envs x n`` agent-steps per step).
   The groups not learning fly on their reference controllers (autopilot). The loop keeps its
   own preallocated buffers and calls the env's numpy step (``step_arrays``), so no
-  TensorDict is built per step; the policy runs under ``torch.inference_mode``.
+  TensorDict is built per step; the policy runs under ``torch.inference_mode``, the action
+  noise of an iteration is drawn at its start (:meth:`Trainer.collect`).
 - **Policy** per group, shared by its agents (parameter sharing): MLP -> mean of a Gaussian
-  with a state-independent log std (SB3's and cleanrl's), a TorchRL ``ProbabilisticActor``
-  with ``IndependentNormal``; the environment clips actions into [-1, 1], the saved
+  with a state-independent log std (SB3's and cleanrl's), independent per action dimension;
+  the environment clips actions into [-1, 1], the saved
   deterministic policy is ``clip(mean)`` (``output="clip"``).
 - **Critic**: IPPO: V(o_i) on the agent's own observation. MAPPO: centralized,
   V(s, o_i) on the global ``state`` of the env (:func:`recon_env.state.global_state`)
   concatenated with the agent's observation (the agent-specific global state of Yu et al.,
   "The surprising effectiveness of PPO in cooperative multi-agent games"), shared in the
   group.
-- **Advantages**: TorchRL's ``GAE`` (values computed once per batch); time limits bootstrap
-  from the value of the last observation (``truncated``), collisions and failed agents
-  (``mask``) do not.
-- **Update**: TorchRL's ``ClipPPOLoss`` (clipped objective, value loss, entropy bonus,
-  advantages normalized per minibatch), Adam, gradient-norm clipping; ``n_epochs`` passes
-  over one flat batch of ``n_envs x rollout_steps x n`` samples per group in minibatches of
-  ``minibatch_size``. Samples of failed agents are dropped.
+- **Advantages**: GAE (:func:`training.marl_nets.gae`, a compiled reverse scan; values
+  computed once per batch); time limits bootstrap from the value of the last observation
+  (``truncated``), collisions and failed agents (``mask``) do not (:meth:`Trainer.batch`).
+- **Update** (:meth:`Trainer.update`): the clipped objective, the squared-error value loss
+  and the entropy bonus (:func:`training.marl_nets.ppo_loss`, advantages normalized per
+  minibatch), Adam with gradient-norm clipping per run
+  (:class:`training.marl_nets.StackedAdam`); ``n_epochs`` passes over one packed batch of
+  ``n_envs x rollout_steps x n`` samples per group and run, in minibatches of
+  ``minibatch_size`` (one gather per minibatch). Samples of failed agents weigh 0 (out of
+  every mean and gradient).
 - **Residual policies** (``residual``: ``true`` for every learning group, or a list of
   groups): the network's action ``y`` (the Gaussian sample, clipped into [-1, 1]) is a
   correction around the group's reference controller computed from the same observation the
