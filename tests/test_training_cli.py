@@ -257,6 +257,15 @@ MARL_CASES = {
     "resume a folder": (["--resume", "{d}/folder"], ["--resume", "not a file"]),
     "resume nothing": (["--resume", "{d}/none.pt"], ["--resume", "no such file"]),
     "empty --out": (["--out="], ["--out ''"]),
+    "seeds 0": (["--seeds", "0"], ["seeds", "[1, 1024]"]),
+    "seeds -3": (["--seeds", "-3"], ["seeds"]),
+    "seeds=true": (["--set", "seeds=true"], ["seeds", "not a boolean"]),
+    "seeds=1.5": (["--set", "seeds=1.5"], ["seeds"]),
+    "seeds past the last seed": (["--seed", str(MAX_SEED), "--seeds", "2"], ["seed + seeds - 1"]),
+    "seeds with --resume": (
+        ["--seeds", "2", "--resume", "{d}/notes.txt"],
+        ["--resume", "continues one run"],
+    ),
 }
 
 
@@ -281,8 +290,9 @@ def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
     [
         (["n_envs=1000000000"], ["B = 1000000000", "GiB"]),  # the simulator's state tables
         (["rollout_steps=100000000", "n_envs=1000"], ["rollout_steps = 100000000", "GiB"]),
+        (["rollout_steps=10000000", "n_envs=100", "seeds=1000"], ["seeds = 1000", "GiB"]),
     ],
-    ids=["n_envs", "rollout_steps"],
+    ids=["n_envs", "rollout_steps", "seeds"],
 )
 def test_marl_cli_refuses_a_run_larger_than_memory(items, words, bad_inputs, tmp_path):
     out = tmp_path / "run"
