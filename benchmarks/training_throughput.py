@@ -594,7 +594,8 @@ def measure_match(quick: bool) -> dict[str, Any]:
     out: dict[str, Any] = {"settings": {**m, "hidden": list(tc.hidden)}}
     marl = measure_marl(tc, 1 if quick else 10)["marl"]
     out["marl_ippo"] = marl
-    reason = jaxmarl_skip_reason()
+    reason = "not in --quick (XLA compile); run without --quick" if quick else None
+    reason = reason or jaxmarl_skip_reason()
     if reason is None:
         jx = measure_jaxmarl(
             m["n_envs"], m["rollout_steps"], m["n_epochs"], m["n_minibatches"],

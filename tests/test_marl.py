@@ -334,3 +334,38 @@ def test_gae_scan_matches_the_recursion():
         want[:, t] = last
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
     assert got.dtype == np.float32 and got.shape == (K, T, M)
+
+
+def _throughput():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parent.parent / "benchmarks" / "training_throughput.py"
+    spec = importlib.util.spec_from_file_location("training_throughput", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_jaxmarl_column_says_why_it_is_skipped(monkeypatch):
+    import importlib.util
+
+    tt = _throughput()
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "jaxmarl" else real(name, *a)
+    )
+    reason = tt.jaxmarl_skip_reason()
+    assert "jaxmarl" in reason and "[bench]" in reason
+
+
+@pytest.mark.slow
+def test_jaxmarl_ippo_column_runs():
+    pytest.importorskip("jax")
+    pytest.importorskip("jaxmarl")
+    pytest.importorskip("optax")
+    tt = _throughput()
+    res = tt.measure_jaxmarl(2, 8, 1, 2, [8], updates=2)
+    assert res["agent_steps"] == 2 * 8 * 2 * 3  # updates x steps x envs x agents
+    assert res["agent_steps_per_s"] > 0 and res["compile_s"] > 0
+    assert set(res["versions"]) == {"jax", "jaxlib", "jaxmarl", "optax"}
