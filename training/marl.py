@@ -359,17 +359,21 @@ class Trainer:
             trunc = _cat([o["truncated"] for o, _ in outs])
             terminated[:, t], truncated[:, t] = term.reshape(K, B), trunc.reshape(K, B)
             t1 = time.perf_counter()
+            nxt_feat: dict[str, np.ndarray] = {}
             for g, lr in self.learners.items():
                 n = self.n_agents[g]
                 rew = _cat([o["reward"][g] for o, _ in outs]).reshape(K, B, n)
                 buf[g]["reward"][:, t] = rew
                 buf[g]["next_mask"][:, t] = _cat([o["mask"][g] for o, _ in outs]).reshape(K, B, n)
                 nxt = self.features(g, _cat([o["observation"][g] for o, _ in outs]))
-                buf[g]["next_obs"][:, t] = lr.normalize(nxt.reshape(shape[g]))
+                nxt_feat[g] = nxt.reshape(shape[g])
+                buf[g]["next_obs"][:, t] = lr.normalize(nxt_feat[g])
                 ret_sum += [float(rew[k].mean()) for k in range(K)]
             self.timings["inference"] += time.perf_counter() - t1
+            reset = False
             for blk, (out, ns) in zip(self.blocks, outs, strict=True):
                 done = out["terminated"] | out["truncated"]
+                reset = reset or bool(done.any())
                 if self._redraws_graph and done.all():  # the next draw of the block's graph
                     blk.round += 1
                     blk.env = self._redraw(blk)
@@ -380,8 +384,12 @@ class Trainer:
                     blk.obs, blk.state, blk.mask = out["observation"], ns, out["mask"]
             self._gather()
             t2 = time.perf_counter()
-            feat = {g: self.features(g, self._obs[g]).reshape(shape[g]) for g in self.learners}
-            norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
+            if reset:  # the reset environments' first observations
+                feat = {g: self.features(g, self._obs[g]).reshape(shape[g]) for g in self.learners}
+                norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
+            else:  # the step's next observations, as normalized for the buffer
+                feat = {g: nxt_feat[g] for g in self.learners}
+                norm_obs = {g: buf[g]["next_obs"][:, t] for g in self.learners}
             self.timings["inference"] += time.perf_counter() - t2
             ret_n += 1
         for g, lr in self.learners.items():  # statistics for the next rollout (VecNormalize's)
