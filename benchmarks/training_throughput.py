@@ -32,7 +32,8 @@ is M agent-steps), collection plus update, after one warm-up iteration:
   (:data:`JAX_MATCH`: 16 environments x 128 steps, 4 epochs, 4 minibatches, 64x64 tanh
   actor and critic), and in the same run ``marl_ippo_agent_steps_per_s``: ``training.marl
   --algo ippo`` on the UAV group with the same sizes; ``marl_over_jaxmarl`` their ratio.
-  Needs the ``bench`` extra (jax[cpu], jaxmarl, optax); skipped with the reason otherwise.
+  Needs the ``bench`` extra (jax[cpu], jaxmarl, optax); skipped with the reason otherwise,
+  and in ``--quick`` (its XLA compile takes longer than the rest).
 
 ``null`` where not run (and ``skipped`` says why). ``split_s`` gives for every trainer where its
 wall time went: ``environment`` (the team's step: physics, radio, autopilots, the fused
