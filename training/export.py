@@ -34,8 +34,8 @@ from recon_env.policies.sb3_run import (
     vecnormalize_to_json,
 )
 from recon_env.policies.versions import versions
-from training.sb3_config import TrainConfig
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table, parse_seed_list
+from training.sb3_config import TrainConfig
 
 EXPORT_SEEDS = tuple(range(1000, 1020))
 COPIED = ("config.json", "versions.json")

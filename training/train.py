@@ -46,7 +46,6 @@ from recon_env.policies.sb3_run import (
     restore_vecnormalize,
     vecnormalize_to_json,
 )
-from training.sb3_config import TrainConfig, algo_class, apply_set, load_model, run_fields
 from training.evaluate import aggregate, evaluate_policy_on_seeds, format_table
 from training.export import (
     EXPORT_SEEDS,
@@ -56,6 +55,7 @@ from training.export import (
     save_run_policy,
     sb3_versions,
 )
+from training.sb3_config import TrainConfig, algo_class, apply_set, load_model, run_fields
 
 
 # ---------------------------------------------------------------------- environment
