@@ -10,7 +10,8 @@ from typing import Any
 
 from recon_env.benchmark.errors import BenchmarkError
 from recon_env.benchmark.run import GROUP_CHOICES, check_seed_count, run_benchmark
-from recon_env.benchmark.scenarios import SCENARIOS
+from recon_env.benchmark.scenarios import SCENARIOS, SUITES
+from recon_env.benchmark.stats import DEFAULT_REPS
 from recon_env.overrides import UsageError, check_output_dir, int_at_least, parse_overrides
 from recon_env.threads import EnvVarError
 
@@ -64,19 +65,49 @@ def add_parser(sub: Any) -> Any:
         "baselines/pretrained/ (pretrained: uav-ppo), DIR (a policy folder), PATH.zip (SB3, "
         "with --trust-pickle), "
         "module:callable, NAME=SPEC, A+B, SPEC+shield (its UAV actor shielded; shield last, "
-        "once). A shipped NAME that is also a policy folder here is refused: write ./NAME for "
-        "the folder, pretrained:NAME for the shipped one; path:P takes the path P literally "
+        "once); a set of policies, the training seeds of one recipe: NAME=A|B|C (each member "
+        "a spec) or NAME=glob:PATTERN (the policy folders matching it, natural order; "
+        "NAME=glob:PATTERN+shield shields each), reported with rliable's IQM and probability "
+        "of improvement across the set. A shipped NAME that is also a policy folder here is "
+        "refused: write ./NAME for the folder, pretrained:NAME for the shipped one; path:P "
+        "takes the path P literally "
         "(for paths holding + or =, e.g. path:runs/lr=3e-4, path:run+1+shield) "
         "(default: analytic,zero,random)",
     )
     p.add_argument("--group", choices=GROUP_CHOICES, default="uav", help="(default: uav)")
+    p.add_argument(
+        "--baseline",
+        default="analytic",
+        help="the policy the probability of improvement is over (default: analytic)",
+    )
+    stats = p.add_mutually_exclusive_group()
+    stats.add_argument(
+        "--stats",
+        dest="stats",
+        action="store_const",
+        const=True,
+        default=None,
+        help="the statistics across training seeds (rliable; the stats extra) also when every "
+        "policy is a single one (K=1: intervals over the environment seeds only); default: on "
+        "when a policy is a set",
+    )
+    stats.add_argument(
+        "--no-stats", dest="stats", action="store_const", const=False, help="no rliable statistics"
+    )
+    p.add_argument(
+        "--reps",
+        type=int_at_least(1),
+        default=DEFAULT_REPS,
+        help=f"bootstrap replications of the intervals (default: {DEFAULT_REPS})",
+    )
     p.add_argument(
         "--seeds", default="20", help="a count (20 = seeds 0..19), a list 3,5,8 or a range 100-119"
     )
     p.add_argument(
         "--scenarios",
         default="paper",
-        help=f"comma-separated, from: {', '.join(SCENARIOS)} (default: paper)",
+        help=f"comma-separated, from: {', '.join(SCENARIOS)}; or a suite: "
+        f"{', '.join(SUITES)} (default: paper)",
     )
     p.add_argument(
         "--steps", type=int_at_least(1), default=None, help="episode length K for every scenario"
@@ -127,6 +158,13 @@ def command_line(args: Any) -> str:
     ]
     if args.steps is not None:
         parts.append(f"--steps {args.steps}")
+    if getattr(args, "baseline", "analytic") != "analytic":
+        parts.append(f"--baseline {args.baseline}")
+    stats = getattr(args, "stats", None)
+    if stats is not None:
+        parts.append("--stats" if stats else "--no-stats")
+    if getattr(args, "reps", DEFAULT_REPS) != DEFAULT_REPS:
+        parts.append(f"--reps {args.reps}")
     parts += [f"--set {o}" for o in args.overrides]
     if args.reward != "default":
         parts.append(f"--reward {args.reward}")
@@ -162,6 +200,9 @@ def cli_main(args: Any) -> int:
             use_ray=args.ray,
             ray_address=args.address,
             trust_pickle=args.trust_pickle,
+            baseline=args.baseline,
+            stats=args.stats,
+            reps=args.reps,
         )
     except (BenchmarkError, EnvVarError) as exc:
         raise UsageError(str(exc)) from None

@@ -55,6 +55,8 @@ METRICS: dict[str, MetricSpec] = {
 }
 EPISODE_COLUMNS = (
     "policy",
+    "run",  # the member of the policy's set (0..K-1; 0 for a single policy)
+    "training_seed",  # the member's training seed, where its policy.json records it
     "scenario",
     "seed",
     "group",

@@ -8,11 +8,14 @@ package doc, :mod:`recon_env.benchmark`, for fairness and the observation conven
 from __future__ import annotations
 
 import contextlib
+import glob
 import math
 import os
+import re
 import tempfile
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -30,7 +33,7 @@ from recon_env.benchmark.policies import (
 )
 from recon_env.benchmark.report import BenchmarkResult
 from recon_env.benchmark.scenarios import SCENARIOS, resolve_scenarios
-from recon_env.benchmark.stats import Stat
+from recon_env.benchmark.stats import DEFAULT_REPS, SeedStat, Stat, across_seeds, require_rliable
 from recon_env.config import ReconConfig
 from recon_env.hooks import GROUPS
 from recon_env.overrides import CONFIG_ERRORS, config_error_text
@@ -150,6 +153,191 @@ def remove_created(folders: Sequence[Path]) -> None:
             p.rmdir()
 
 
+# ---------------------------------------------------------------- sets of policies
+#: Separates the members of a set of policies (``NAME=A|B|C``).
+SET_SEPARATOR = "|"
+#: A set of the policy folders matching a pattern (``NAME=glob:PATTERN``, ``+shield`` after).
+GLOB_PREFIX = "glob:"
+#: The most members one set holds.
+MAX_SET = 1000
+_SET_NAME = re.compile(r"[A-Za-z0-9_.-]+")  # NAME of NAME=..., as resolve_policy's NAME=SPEC
+
+
+@dataclass
+class PolicySet:
+    """The policies benchmarked under one name: the K training seeds of one recipe (a set,
+    ``NAME=A|B|C`` or ``NAME=glob:PATTERN``), or one policy (K = 1). ``runs`` describes each
+    member (its spec, label, training seed and frames where its policy file records them)."""
+
+    name: str
+    spec: str
+    members: list[ResolvedPolicy]
+
+    @property
+    def runs(self) -> list[dict[str, Any]]:
+        return [_run_info(m) for m in self.members]
+
+
+def _run_info(member: ResolvedPolicy) -> dict[str, Any]:
+    """A member's spec and label, and the training seed and frames its policy.json records."""
+    info: dict[str, Any] = {"spec": member.spec, "label": member.name}
+    inner = member
+    while inner.kind == "shielded":
+        inner = inner.parts[0]
+    training = {}
+    if inner.kind == "learned":
+        meta = getattr(inner.payload, "metadata", None) or {}
+        training = meta.get("training") if isinstance(meta.get("training"), dict) else {}
+    for key in ("seed", "frames"):
+        v = training.get(key)
+        info[f"training_{key}"] = v if isinstance(v, int) and not isinstance(v, bool) else None
+    return info
+
+
+def _natural(text: str) -> list[Any]:
+    """Sort key: digit runs compared as numbers (``s2`` before ``s10``)."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text)]
+
+
+def _glob_members(text: str, name: str) -> list[str]:
+    """The member specs of ``glob:PATTERN[+shield]``: the policy folders matching PATTERN,
+    in natural order, each with the ``+shield`` suffix if given."""
+    from recon_env.benchmark.policies import SHIELD
+    from recon_env.policy_file import is_policy_folder
+
+    pattern = text.removeprefix(GLOB_PREFIX).strip()
+    suffix = ""
+    if pattern.endswith(f"+{SHIELD}"):
+        pattern, suffix = pattern[: -len(SHIELD) - 1].rstrip(), f"+{SHIELD}"
+    if not pattern:
+        raise BenchmarkError(f"policy set {name!r}: {GLOB_PREFIX} needs a pattern")
+    matches = sorted(glob.glob(pattern), key=_natural)
+    if not matches:
+        raise BenchmarkError(f"policy set {name!r}: {GLOB_PREFIX}{pattern} matches nothing")
+    bad = [m for m in matches if not is_policy_folder(m)]
+    if bad:
+        raise BenchmarkError(
+            f"policy set {name!r}: {GLOB_PREFIX}{pattern} matches {bad[0]!r}, not a policy "
+            f"folder (policy.json); narrow the pattern ({len(bad)} of {len(matches)} are not)"
+        )
+    # path: keeps every match literal (a folder named like a shipped policy, or holding + or =)
+    return [f"path:{m}{suffix}" for m in matches]
+
+
+def _set_members(name: str, value: Any) -> list[Any] | None:
+    """The member specs of a set entry, or None if ``value`` names one policy."""
+    if isinstance(value, list | tuple):
+        return list(value)
+    if not isinstance(value, str):
+        return None
+    text = value.strip()
+    if text.startswith(GLOB_PREFIX):
+        return _glob_members(text, name)
+    if SET_SEPARATOR in text:
+        return [p.strip() for p in text.split(SET_SEPARATOR)]
+    return None
+
+
+def _split_named(entry: str) -> tuple[str | None, str]:
+    """``NAME=REST`` -> (NAME, REST) where NAME is a set name; else (None, entry)."""
+    head, eq, rest = entry.strip().partition("=")
+    if eq and _SET_NAME.fullmatch(head):
+        return head, rest
+    return None, entry
+
+
+def resolve_policy_sets(policies: Any, *, trust_pickle: bool = False) -> list[PolicySet]:
+    """Policy entries -> :class:`PolicySet` s (raises :class:`BenchmarkError`).
+
+    ``policies``: a comma-separated string, a sequence of specs or objects, or a mapping
+    name -> spec, object, or list of specs (a set). A set is ``NAME=A|B|C`` (each member a
+    policy spec, ``+shield`` included) or ``NAME=glob:PATTERN`` (the policy folders
+    matching the pattern, in natural order; ``NAME=glob:PATTERN+shield`` shields each); it
+    needs its NAME, at least one member, no empty member, no repeated member or training
+    seed, at most :data:`MAX_SET` members. A path holding ``|`` is matched with ``glob:``
+    (``[|]``)."""
+    if isinstance(policies, str):
+        policies = [p for p in policies.split(",") if p.strip()]
+    if isinstance(policies, Mapping):
+        entries = [(str(k), v) for k, v in policies.items()]
+    else:
+        entries = []
+        for p in policies:
+            if isinstance(p, str):
+                name, rest = _split_named(p)
+                members = _set_members(name or "", rest)
+                if members is not None and name is None:
+                    raise BenchmarkError(
+                        f"policy set {p.strip()!r} needs a name: NAME={p.strip()} (the name "
+                        "of the recipe whose training seeds it holds)"
+                    )
+                entries.append((name, rest) if members is not None else (None, p))
+            else:
+                entries.append((None, p))
+    out = []
+    for name, value in entries:
+        members = _set_members(name or "", value)
+        if members is None:
+            r = resolve_policy(value, name=name, trust_pickle=trust_pickle)
+            out.append(PolicySet(r.name, r.spec, [r]))
+            continue
+        if name is None or not _SET_NAME.fullmatch(name):
+            raise BenchmarkError(
+                f"policy set name {name!r}: letters, digits, '_', '.' and '-' (NAME=A|B)"
+            )
+        shown = value if isinstance(value, str) else SET_SEPARATOR.join(map(str, members))
+        if not members or any(isinstance(m, str) and not m.strip() for m in members):
+            raise BenchmarkError(
+                f"policy set {name!r} ({shown!r}): an empty member; write NAME=A|B|C"
+            )
+        if len(members) > MAX_SET:
+            raise BenchmarkError(
+                f"policy set {name!r}: {len(members)} members, more than {MAX_SET}"
+            )
+        resolved = []
+        for i, m in enumerate(members):
+            if not isinstance(m, str):
+                raise BenchmarkError(
+                    f"policy set {name!r}: member {i} is a {type(m).__name__}, not a spec"
+                )
+            if SET_SEPARATOR in m or m.strip().startswith(GLOB_PREFIX):
+                raise BenchmarkError(f"policy set {name!r}: member {m!r} is itself a set")
+            resolved.append(resolve_policy(m, trust_pickle=trust_pickle))
+        _check_independent(name, resolved)
+        out.append(PolicySet(name, str(shown), resolved))
+    return out
+
+
+def _check_independent(name: str, members: Sequence[ResolvedPolicy]) -> None:
+    """The members of a set are distinct runs: no member twice (same spec, or the same folder
+    under two spellings), no training seed twice."""
+    seen: dict[str, str] = {}
+    seeds: dict[int, str] = {}
+    for m in members:
+        key = m.spec.strip()
+        with contextlib.suppress(OSError, ValueError):
+            from recon_env.policy_file import policy_location
+
+            inner = key.removesuffix("+shield")
+            path = policy_location(inner)
+            if path.exists():
+                key = os.path.realpath(path) + ("+shield" if inner != key else "")
+        if key in seen:
+            raise BenchmarkError(
+                f"policy set {name!r}: {m.spec!r} and {seen[key]!r} are the same policy "
+                "(a set holds independent training runs)"
+            )
+        seen[key] = m.spec
+        seed = _run_info(m)["training_seed"]
+        if seed is not None:
+            if seed in seeds:
+                raise BenchmarkError(
+                    f"policy set {name!r}: {m.spec!r} and {seeds[seed]!r} were both trained "
+                    f"with seed {seed} (a set holds independent training runs)"
+                )
+            seeds[seed] = m.spec
+
+
 class _Plan(NamedTuple):
     """What :func:`_prepare` resolved and checked before any episode runs."""
 
@@ -158,7 +346,10 @@ class _Plan(NamedTuple):
     configs: dict[str, ReconConfig]
     reward: Any
     reward_name: str
-    policies: list[ResolvedPolicy]
+    policies: list[PolicySet]
+    baseline: str | None
+    stats: bool
+    reps: int
 
     def finish(
         self,
@@ -171,11 +362,20 @@ class _Plan(NamedTuple):
         out: str | Path | None,
         plots: bool,
     ) -> BenchmarkResult:
-        """The benchmark's result, written to ``out`` unless None."""
+        """The benchmark's result (with the statistics across training seeds when planned),
+        written to ``out`` unless None."""
         result = BenchmarkResult(
             group=group,
             policies=[p.name for p in self.policies],
             policy_specs=[p.spec for p in self.policies],
+            policy_runs={p.name: p.runs for p in self.policies},
+            baseline=self.baseline,
+            seed_stats=seed_statistics(
+                episodes, self.policies, self.scenarios, group, self.baseline, self.reps
+            )
+            if self.stats
+            else None,
+            reps=self.reps if self.stats else None,
             scenarios=self.scenarios,
             seeds=self.seeds,
             configs=self.configs,
@@ -198,6 +398,9 @@ def _prepare(
     reward_fn: Any,
     overrides: Mapping[str, Any] | None,
     trust_pickle: bool = False,
+    baseline: str | None = "analytic",
+    stats: bool | None = None,
+    reps: int = DEFAULT_REPS,
 ) -> _Plan:
     """Resolve and check everything before any episode runs (errors: BenchmarkError)."""
     from recon_env.hooks import resolve_reward_fn
@@ -225,21 +428,87 @@ def _prepare(
         else type(reward).__name__
     )
 
-    if isinstance(policies, str):
-        policies = [p for p in policies.split(",") if p.strip()]
-    if isinstance(policies, Mapping):
-        resolved = [
-            resolve_policy(v, name=k, trust_pickle=trust_pickle) for k, v in policies.items()
-        ]
-    else:
-        resolved = [resolve_policy(p, trust_pickle=trust_pickle) for p in policies]
-    if not resolved:
+    sets = resolve_policy_sets(policies, trust_pickle=trust_pickle)
+    if not sets:
         raise BenchmarkError("no policies given")
-    names = [p.name for p in resolved]
+    names = [p.name for p in sets]
     if len(set(names)) != len(names):
         raise BenchmarkError(f"repeated policy name in {names}; name them with NAME=SPEC")
-    check_policies(resolved, configs, group)
-    return _Plan(scen_names, seed_list, configs, reward, str(reward_name), resolved)
+    check_policies([m for p in sets for m in p.members], configs, group)
+    if isinstance(reps, bool) or not isinstance(reps, int | np.integer) or reps < 1:
+        raise BenchmarkError(f"reps: bootstrap replications, an int >= 1, got {reps!r}")
+    if stats is None:  # on for a set of training seeds, off for single policies
+        stats = any(len(p.members) > 1 for p in sets)
+    if baseline is not None and baseline not in names:
+        if stats and baseline != "analytic":
+            raise BenchmarkError(f"baseline {baseline!r} is not among the policies {names}")
+        baseline = None  # the default: the analytic controller, where it is benchmarked
+    if stats:
+        require_rliable()  # before any episode
+    return _Plan(
+        scen_names, seed_list, configs, reward, str(reward_name), sets, baseline, bool(stats),
+        int(reps),
+    )  # fmt: skip
+
+
+def seed_statistics(
+    episodes: Sequence[Mapping[str, Any]],
+    sets: Sequence[PolicySet],
+    scenarios: Sequence[str],
+    group: str,
+    baseline: str | None,
+    reps: int = DEFAULT_REPS,
+) -> dict[str, dict[str, dict[str, SeedStat | None]]]:
+    """``[scenario][policy][metric]`` -> :class:`~recon_env.benchmark.stats.SeedStat` of the
+    table metrics (IQM, probability of improvement over ``baseline``, both with rliable's
+    intervals; see :func:`~recon_env.benchmark.stats.across_seeds`), None where an episode of
+    the policy or the baseline lacks the metric. The baseline's own entries carry no
+    probability of improvement."""
+    from recon_env.benchmark.metric_specs import METRICS, table_metrics
+
+    out: dict[str, dict[str, dict[str, SeedStat | None]]] = {}
+    for scen in scenarios:
+        out[scen] = {}
+        mats = {p.name: _episode_matrix(episodes, scen, p) for p in sets}
+        for p in sets:
+            out[scen][p.name] = {}
+            for metric in table_metrics(group):
+                spec = METRICS[metric]
+                if not spec.interval:  # wall times
+                    continue
+                x = mats[p.name].get(metric)
+                base = mats[baseline].get(metric) if baseline else None
+                if x is None or (baseline and base is None and spec.direction):
+                    out[scen][p.name][metric] = None
+                    continue
+                compare = spec.direction if p.name != baseline else None
+                out[scen][p.name][metric] = across_seeds(x, base, compare, reps=reps)
+    return out
+
+
+def _episode_matrix(
+    episodes: Sequence[Mapping[str, Any]], scenario: str, pset: PolicySet
+) -> dict[str, np.ndarray | None]:
+    """``{metric: (K, n)}`` of a set's episodes on ``scenario`` (row k: run k, columns the
+    environment seeds in order); None for a metric missing in any episode."""
+    from recon_env.benchmark.metric_specs import METRICS
+
+    rows = [e for e in episodes if e["scenario"] == scenario and e["policy"] == pset.name]
+    K = len(pset.members)
+    by_run: dict[int, list[Mapping[str, Any]]] = {k: [] for k in range(K)}
+    for r in rows:
+        by_run[int(r["run"])].append(r)
+    for v in by_run.values():
+        v.sort(key=lambda r: r["seed"])
+    out: dict[str, np.ndarray | None] = {}
+    for metric in METRICS:
+        vals = [[r[metric] for r in by_run[k]] for k in range(K)]
+        if any(v is None for row in vals for v in row) or not vals[0]:
+            out[metric] = None
+            continue
+        x = np.asarray(vals, dtype=np.float64)
+        out[metric] = x if np.isfinite(x).all() else None
+    return out
 
 
 def _seed_task(
@@ -254,7 +523,7 @@ def _seed_task(
     """One seed of a Ray benchmark sweep (runs in a Ray worker)."""
     return run_benchmark(
         policies, group, [seed], scenarios, None, reward_fn, False, overrides=overrides,
-        plots=False, trust_pickle=trust_pickle,
+        plots=False, trust_pickle=trust_pickle, stats=False,
     )  # fmt: skip
 
 
@@ -272,6 +541,9 @@ def _run_benchmark_ray(
     command: str | None,
     address: str | None,
     trust_pickle: bool = False,
+    baseline: str | None = "analytic",
+    stats: bool | None = None,
+    reps: int = DEFAULT_REPS,
 ) -> BenchmarkResult:
     """The benchmark with each seed a Ray task; the same episodes as the local run (every
     episode depends on its seed alone), merged in the local order."""
@@ -279,7 +551,10 @@ def _run_benchmark_ray(
         import ray  # noqa: F401  (present: the tasks below need it)
     except ImportError:
         raise BenchmarkError("--ray needs Ray: pip install 'recon-env[rllib]'") from None
-    plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    plan = _prepare(
+        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle, baseline, stats,
+        reps,
+    )  # fmt: skip
     created = prepare_out(out)
     try:
         return _ray_episodes(
@@ -350,6 +625,7 @@ def _ray_episodes(
                 for row in part.episodes
                 if row["scenario"] == scen and row["policy"] == pol
             ]
+            rows.sort(key=lambda r: (r["run"], seed_list.index(r["seed"])))  # the local order
             episodes += rows
             summary[scen][pol] = summarize_rows(rows)
     return plan.finish(
@@ -372,6 +648,9 @@ def run_benchmark(
     use_ray: bool = False,
     ray_address: str | None = None,
     trust_pickle: bool = False,
+    baseline: str | None = "analytic",
+    stats: bool | None = None,
+    reps: int = DEFAULT_REPS,
 ) -> BenchmarkResult:
     """Run every policy on every scenario for every seed; see the module doc.
 
@@ -388,14 +667,22 @@ def run_benchmark(
     use_ray: run each seed as a Ray task (local Ray, or the cluster at ``ray_address`` /
         ``RAY_ADDRESS``); the results equal the local run's, wall times aside.
     trust_pickle: allow SB3 ``.zip`` archives (pickles, which can run code when loaded).
+    baseline: the policy the probability of improvement is over (default ``"analytic"``,
+        where it is among the policies).
+    stats: the statistics across training seeds (rliable: IQM, probability of improvement,
+        performance profiles); None: on when a policy is a set of K > 1 (``NAME=A|B``,
+        ``NAME=glob:PATTERN``, or a list in the mapping). reps: bootstrap replications.
     """
     if use_ray:
         return _run_benchmark_ray(
             policies, group, seeds, scenarios, out, reward_fn, progress,
             overrides=overrides, plots=plots, command=command, address=ray_address,
-            trust_pickle=trust_pickle,
+            trust_pickle=trust_pickle, baseline=baseline, stats=stats, reps=reps,
         )  # fmt: skip
-    plan = _prepare(policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle)
+    plan = _prepare(
+        policies, group, seeds, scenarios, reward_fn, overrides, trust_pickle, baseline, stats,
+        reps,
+    )  # fmt: skip
     created = prepare_out(out)  # the results can be written: checked before any episode
     try:
         return _local_episodes(plan, group, out, progress, plots=plots, command=command)
@@ -414,10 +701,16 @@ def _local_episodes(
     command: str | None,
 ) -> BenchmarkResult:
     """The episodes of :func:`run_benchmark` in this process, and the result."""
-    scen_names, seed_list, configs, reward, _, resolved = plan
+    scen_names, seed_list, configs, reward, resolved = (
+        plan.scenarios,
+        plan.seeds,
+        plan.configs,
+        plan.reward,
+        plan.policies,
+    )
 
     # ------------------------------------------------------------ episodes
-    total = len(resolved) * len(scen_names) * len(seed_list)
+    total = sum(len(p.members) for p in resolved) * len(scen_names) * len(seed_list)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -438,50 +731,57 @@ def _local_episodes(
         cfg = configs[scen]
         K = cfg.episode_steps
         summary[scen], timeseries[scen] = {}, {}
-        for pol in resolved:
-            on_step = None
-            if bar is not None:
-                bar.set_postfix_str(f"{pol.name} on {scen}")
-                every = max(1, K // 100)
-
-                def on_step(k: int, _every: int = every, _K: int = K, _done: int = done) -> None:
-                    if k % _every == 0 or k == _K:
-                        bar.update(_done + B * k / _K - bar.n)
-
-            rollouts, returns, wall = _run_episodes(
-                pol, cfg, group, seed_list, reward_fn=reward, on_step=on_step
-            )
-            done += B
+        for pset in resolved:
             rows = []
-            for b, ro in enumerate(rollouts):
-                m = episode_metrics(ro)
-                row = {
-                    "policy": pol.name,
-                    "scenario": scen,
-                    "seed": seed_list[b],
-                    "group": group,
-                    "steps": ro.steps,
-                }
-                row.update({k: m.get(k) for k in EPISODE_COLUMNS if k in m})
-                for g in GROUPS:
-                    v = float(returns[g][b])
-                    row[f"return_{g}"] = v if math.isfinite(v) else None
-                row["wall_time_s"] = wall / B
-                row["batch_size"] = B
-                row["batch_wall_time_s"] = wall
-                rows.append({k: row.get(k) for k in EPISODE_COLUMNS})
+            for run, pol in enumerate(pset.members):
+                on_step = None
+                if bar is not None:
+                    bar.set_postfix_str(f"{pol.name} on {scen}")
+                    every = max(1, K // 100)
+
+                    def on_step(
+                        k: int, _every: int = every, _K: int = K, _done: int = done
+                    ) -> None:
+                        if k % _every == 0 or k == _K:
+                            bar.update(_done + B * k / _K - bar.n)
+
+                rollouts, returns, wall = _run_episodes(
+                    pol, cfg, group, seed_list, reward_fn=reward, on_step=on_step
+                )
+                done += B
+                training_seed = _run_info(pol)["training_seed"]
+                for b, ro in enumerate(rollouts):
+                    m = episode_metrics(ro)
+                    row = {
+                        "policy": pset.name,
+                        "run": run,
+                        "training_seed": training_seed,
+                        "scenario": scen,
+                        "seed": seed_list[b],
+                        "group": group,
+                        "steps": ro.steps,
+                    }
+                    row.update({k: m.get(k) for k in EPISODE_COLUMNS if k in m})
+                    for g in GROUPS:
+                        v = float(returns[g][b])
+                        row[f"return_{g}"] = v if math.isfinite(v) else None
+                    row["wall_time_s"] = wall / B
+                    row["batch_size"] = B
+                    row["batch_wall_time_s"] = wall
+                    rows.append({k: row.get(k) for k in EPISODE_COLUMNS})
+                if run == 0:  # the time series of the set's first run
+                    first = rollouts[0]
+                    timeseries[scen][pset.name] = {
+                        "uav_radius_error": (
+                            np.abs(metrics.uav_radius_error(first)).mean(axis=1)
+                            if first.uav_pos.shape[1]
+                            else np.full(first.steps, np.nan)
+                        ),
+                        "ugv_velocity_spread": metrics.velocity_spread(first.ugv_vel),
+                    }
+                del rollouts
             episodes += rows
-            summary[scen][pol.name] = summarize_rows(rows)
-            first = rollouts[0]
-            timeseries[scen][pol.name] = {
-                "uav_radius_error": (
-                    np.abs(metrics.uav_radius_error(first)).mean(axis=1)
-                    if first.uav_pos.shape[1]
-                    else np.full(first.steps, np.nan)
-                ),
-                "ugv_velocity_spread": metrics.velocity_spread(first.ugv_vel),
-            }
-            del rollouts
+            summary[scen][pset.name] = summarize_rows(rows)
     if bar is not None:
         bar.n = total
         bar.refresh()

@@ -3,6 +3,15 @@
 ``SCENARIOS[name].config(**overrides)`` builds the scenario's
 :class:`~recon_env.config.ReconConfig`; :func:`register_scenario` adds one. The fault scenarios
 of docs/faults.md are listed in :data:`FAULT_SCENARIOS`.
+
+The held-out grid (:data:`HELDOUT_GRID`, data in :data:`HELDOUT_AXES`): actuation latency 1-5
+combined with one fault each (packet loss, Gilbert-Elliott bursts, a jammed slot, a UGV
+failure, with parameters none of the other scenarios uses) on each of the three UGV graphs,
+60 scenarios flagged ``held_out``: no training configuration, no evaluation during training
+and no choice of the shipped seed reads them (the robust recipes' randomized training
+conditions, :class:`recon_env.conditions.ConditionDistribution`, span similar ranges; these
+exact conditions are never drawn by name). ``--scenarios heldout`` runs them all
+(:data:`SUITES`).
 """
 
 from __future__ import annotations
@@ -24,21 +33,29 @@ class Scenario:
     name: str
     description: str
     make: Callable[..., ReconConfig]
+    held_out: bool = False  # in the held-out grid: never used in training or selection
 
     def config(self, **overrides: Any) -> ReconConfig:
         return self.make(**overrides)
 
 
 SCENARIOS: dict[str, Scenario] = {}
+#: Named lists of scenarios that ``--scenarios`` expands (filled below).
+SUITES: dict[str, tuple[str, ...]] = {}
 
 
 def register_scenario(
     name: str,
     description: str,
     overrides: Mapping[str, Any] | Callable[..., ReconConfig],
+    *,
+    held_out: bool = False,
 ) -> Scenario:
     """Add a scenario: ``overrides`` of the paper preset, or a factory ``(**overrides) ->
-    ReconConfig``. Returns it; a name already registered is replaced."""
+    ReconConfig``. Returns it; a name already registered is replaced (a suite's name,
+    :data:`SUITES`, is refused). ``held_out``: never used in training or selection."""
+    if name in SUITES:
+        raise BenchmarkError(f"scenario name {name!r} is a suite's ({sorted(SUITES)})")
     if callable(overrides):
         make = overrides
     else:
@@ -47,7 +64,7 @@ def register_scenario(
         def make(**extra: Any) -> ReconConfig:
             return ReconConfig.paper(**{**fixed, **extra})
 
-    SCENARIOS[name] = Scenario(name, description, make)
+    SCENARIOS[name] = Scenario(name, description, make, held_out)
     return SCENARIOS[name]
 
 
@@ -118,9 +135,61 @@ LATENCY_SCENARIOS = ("latency", "latency-2", "latency-5", "latency-2-loss-30-rin
                      "latency-5-burst")  # fmt: skip
 
 
+# ---------------------------------------------------------------- the held-out grid
+#: The axes of the held-out grid, as data: latencies, faults (name -> (description, overrides
+#: of the paper preset)) and UGV graphs (name -> overrides).
+HELDOUT_AXES: dict[str, Any] = {
+    "latency": (1, 2, 3, 4, 5),
+    "faults": {
+        "loss20": ("20 % packet loss (F1)", {"packet_loss": 0.2}),
+        "bursts": (
+            "Gilbert-Elliott bursts: 2 % loss good, 80 % bad, enter 0.02, exit 0.15 (F2)",
+            {
+                "packet_loss": 0.02,
+                "burst_p_enter": 0.02,
+                "burst_p_exit": 0.15,
+                "burst_loss": 0.8,
+            },
+        ),
+        "jam4": ("the slot of UGV 4 jammed (F3)", {"jammed_ugv": 4}),
+        "fail1": ("UGV 1 fails at a random step (F4)", {"ugv_failure": 1}),
+    },
+    "graphs": {
+        "complete": {"graph": "complete"},
+        "ring": {"graph": "ring"},
+        "knearest": {"graph": "knearest", "knn_k": 3},
+    },
+}
+
+
+def _heldout_grid() -> tuple[str, ...]:
+    names = []
+    for lat in HELDOUT_AXES["latency"]:
+        for fault, (text, fault_overrides) in HELDOUT_AXES["faults"].items():
+            for graph, graph_overrides in HELDOUT_AXES["graphs"].items():
+                name = f"heldout-lat{lat}-{fault}-{graph}"
+                register_scenario(
+                    name,
+                    f"held out: actuation latency of {lat} steps, {text}, {graph} UGV graph",
+                    {"actuation_latency": lat, **fault_overrides, **graph_overrides},
+                    held_out=True,
+                )
+                names.append(name)
+    return tuple(names)
+
+
+#: The held-out grid's scenario names (latency x fault x graph: 5 x 4 x 3).
+HELDOUT_GRID = _heldout_grid()
+SUITES["heldout"] = HELDOUT_GRID
+#: The registry's scenarios outside the held-out grid.
+SUITES["standard"] = tuple(n for n, s in SCENARIOS.items() if not s.held_out)
+
+
 def resolve_scenarios(names: str | Sequence[str]) -> list[str]:
-    """Scenario names checked against :data:`SCENARIOS` (raises :class:`BenchmarkError`)."""
+    """Scenario names checked against :data:`SCENARIOS`, a suite's name (:data:`SUITES`)
+    standing for its scenarios (raises :class:`BenchmarkError`)."""
     names = [names] if isinstance(names, str) else list(names)
+    names = [m for n in names for m in (SUITES.get(n, (n,)) if isinstance(n, str) else (n,))]
     if not names:
         raise BenchmarkError("no scenarios given")
     unknown = [n for n in names if n not in SCENARIOS]

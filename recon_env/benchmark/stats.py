@@ -1,10 +1,17 @@
-"""Means with Student-t confidence intervals over the seeds of a benchmark."""
+"""Statistics of a benchmark: means with Student-t confidence intervals over the environment
+seeds (:func:`mean_ci`), and across the training seeds of a recipe the interquartile mean and
+the probability of improvement with stratified-bootstrap intervals computed by rliable
+(:func:`across_seeds`, :func:`performance_profiles`; the ``stats`` extra)."""
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import math
-from collections.abc import Iterable
+import threading
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -57,3 +64,232 @@ def mean_ci(values: Iterable[float | None], confidence: float = 0.95) -> Stat:
     std = float(x.std(ddof=1))
     t = t_ppf(0.5 + 0.5 * confidence, n - 1)
     return Stat(mean, std, t * std / math.sqrt(n), n)
+
+
+# ---------------------------------------------------------------- across training seeds
+#: The one-line hint where rliable (the statistics across training seeds) is missing. rliable
+#: 1.2.0 pins arch < 8, whose releases do not import under pandas 3: the ``stats`` extra
+#: brings arch 8 and the rest of rliable's dependencies, rliable itself goes in without them.
+RLIABLE_HINT = (
+    "the statistics across training seeds need rliable: pip install 'recon-env[stats]' "
+    "&& pip install --no-deps rliable==1.2.0"
+)
+#: Bootstrap replications of the intervals (rliable's default for performance profiles).
+DEFAULT_REPS = 2000
+#: The seed of numpy's global generator while rliable resamples (its StratifiedBootstrap
+#: draws from ``np.random``); the caller's global state is restored after.
+BOOTSTRAP_SEED = 0
+#: Verdicts of the probability of improvement P over the baseline: won where the interval's
+#: lower end is above 0.5, lost where its upper end is below 0.5, else no difference.
+WON, LOST, TIE = "won", "lost", "no difference"
+#: What a :class:`SeedStat`'s interval is over: the training seeds (K > 1: each seed's mean
+#: over the environment seeds is one run), or the environment seeds (K = 1).
+OVER_TRAINING = "training seeds"
+OVER_EPISODES = "environment seeds only (one policy: not across training seeds)"
+
+
+def require_rliable() -> tuple[Any, Any]:
+    """rliable's ``library`` and ``metrics`` modules; :class:`BenchmarkError` with
+    :data:`RLIABLE_HINT` where it (or arch, its bootstrap) is missing or does not import."""
+    from recon_env.benchmark.errors import BenchmarkError
+
+    try:
+        from rliable import library, metrics
+    except Exception as exc:  # ImportError, or arch failing at import under its pandas
+        raise BenchmarkError(f"{RLIABLE_HINT} ({type(exc).__name__}: {exc})") from None
+    return library, metrics
+
+
+def _bootstraps(library: Any) -> tuple[type, type]:
+    """rliable's two stratified bootstraps, taking arch's own seed argument: rliable 1.2.0
+    passes ``random_state`` to arch, which arch 8 no longer accepts (it would read it as
+    data). The classes are rliable's (their resampling); only that argument is dropped
+    (rliable resamples from ``np.random``, seeded by :func:`_global_seed`)."""
+    import arch.bootstrap as arch_bs
+
+    class _IID(arch_bs.IIDBootstrap):
+        def __init__(self, *args: Any, random_state: Any = None, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+
+    class _Independent(arch_bs.IndependentSamplesBootstrap):
+        def __init__(self, *args: Any, random_state: Any = None, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+
+    class Stratified(library.StratifiedBootstrap, _IID):
+        pass
+
+    class StratifiedIndependent(library.StratifiedIndependentBootstrap, _Independent):
+        pass
+
+    return Stratified, StratifiedIndependent
+
+
+_RNG_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _global_seed(seed: int) -> Iterator[None]:
+    """numpy's global generator seeded with ``seed`` (rliable draws from it), restored after."""
+    with _RNG_LOCK:
+        state = np.random.get_state()  # noqa: NPY002 (rliable draws from the global one)
+        np.random.seed(seed)  # noqa: NPY002
+        try:
+            yield
+        finally:
+            np.random.set_state(state)  # noqa: NPY002
+
+
+def interval_estimate(
+    func: Callable[..., np.ndarray],
+    *scores: np.ndarray,
+    reps: int = DEFAULT_REPS,
+    seed: int = BOOTSTRAP_SEED,
+) -> tuple[np.ndarray, np.ndarray]:
+    """``func(*scores)`` and its 95 % percentile interval under rliable's stratified bootstrap
+    (:func:`rliable.library.get_interval_estimates`: one score matrix of shape (runs, tasks)
+    resampled by ``StratifiedBootstrap``, several by ``StratifiedIndependentBootstrap``, each
+    resampled on its own), ``reps`` replications, deterministic in ``seed``. Returns (point
+    (P,), interval (2, P)); ValueError if either is not finite."""
+    library, _ = require_rliable()
+    stratified, independent = _bootstraps(library)
+    if reps < 1:
+        raise ValueError(f"reps must be >= 1, got {reps}")
+    arrays = [np.asarray(s, dtype=np.float64) for s in scores]
+    for a in arrays:
+        if a.ndim != 2 or not a.size or not np.isfinite(a).all():
+            raise ValueError(f"scores must be finite (runs, tasks) matrices, got {a.shape}")
+    with _global_seed(seed):
+        point = np.asarray(func(*arrays), dtype=np.float64)
+        bs = stratified(arrays[0]) if len(arrays) == 1 else independent(*arrays)
+        ci = np.asarray(bs.conf_int(func, reps=reps, size=0.95, method="percentile"))
+    if not (np.isfinite(point).all() and np.isfinite(ci).all()):
+        raise ValueError(f"non-finite bootstrap estimate {point} {ci}")
+    return point, ci
+
+
+@dataclass(frozen=True)
+class SeedStat:
+    """The statistics of one metric of a set of K policies (the training seeds of a recipe)
+    on one scenario, with rliable (:func:`across_seeds`).
+
+    iqm, iqm_low, iqm_high: the interquartile mean and its 95 % stratified-bootstrap interval
+        (in the metric's unit); poi, poi_low, poi_high: the probability of improvement over the
+        baseline (improvement in the metric's direction) and its interval, None where the
+        metric has no direction or there is no baseline; verdict: :data:`WON`, :data:`LOST`,
+        :data:`TIE` or None; runs: K; episodes: the episodes per run; over: what the intervals
+        are over (:data:`OVER_TRAINING` or :data:`OVER_EPISODES`).
+    """
+
+    iqm: float
+    iqm_low: float
+    iqm_high: float
+    poi: float | None
+    poi_low: float | None
+    poi_high: float | None
+    verdict: str | None
+    runs: int
+    episodes: int
+    over: str
+
+    def to_json(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+def verdict(poi_low: float, poi_high: float) -> str:
+    """:data:`WON` if ``poi_low`` > 0.5, :data:`LOST` if ``poi_high`` < 0.5, else :data:`TIE`."""
+    if poi_low > 0.5:
+        return WON
+    if poi_high < 0.5:
+        return LOST
+    return TIE
+
+
+def run_scores(x: np.ndarray, k: int) -> np.ndarray:
+    """The (runs, 1) score matrix of a (K, n) matrix of episode values: each training seed's
+    mean over its n environment seeds when ``k`` (the K of the set compared) > 1, else the n
+    episodes as the runs."""
+    x = np.asarray(x, dtype=np.float64)
+    return x.mean(axis=1, keepdims=True) if k > 1 else x.reshape(-1, 1)
+
+
+def across_seeds(
+    x: np.ndarray,
+    baseline: np.ndarray | None,
+    direction: str | None,
+    *,
+    reps: int = DEFAULT_REPS,
+    seed: int = BOOTSTRAP_SEED,
+) -> SeedStat:
+    """IQM and probability of improvement of a set of K policies with rliable.
+
+    x: (K, n) finite episode values (K training seeds, the same n environment seeds each);
+    baseline: (M, n) of the baseline on the same environment seeds (the analytic controller:
+    M = 1), or None; direction: "higher"/"lower" is better, or None (IQM only).
+
+    With K > 1 each training seed is one run scored by its mean over the n environment seeds
+    (rliable's protocol: runs x one task, the scenario), and the baseline's runs likewise; the
+    intervals are over the training seeds (:data:`OVER_TRAINING`). With K = 1 the n episodes
+    are the runs and the intervals are over the environment seeds only
+    (:data:`OVER_EPISODES`). IQM: :func:`rliable.metrics.aggregate_iqm`; probability of
+    improvement: :func:`rliable.metrics.probability_of_improvement` of the scores signed so
+    that larger is better (ties count one half); intervals :func:`interval_estimate`.
+    """
+    _, metrics = require_rliable()
+    x = np.asarray(x, dtype=np.float64)
+    if x.ndim != 2 or not x.size:
+        raise ValueError(f"x must be a (K, n) matrix, got shape {x.shape}")
+    K, n = x.shape
+    scores = run_scores(x, K)
+    (iqm,), ((lo,), (hi,)) = interval_estimate(
+        lambda s: np.array([metrics.aggregate_iqm(s)]), scores, reps=reps, seed=seed
+    )
+    poi = poi_lo = poi_hi = call = None
+    if direction is not None and baseline is not None:
+        if direction not in ("higher", "lower"):
+            raise ValueError(f"direction must be 'higher', 'lower' or None, got {direction!r}")
+        base = np.asarray(baseline, dtype=np.float64)
+        if base.ndim != 2 or base.shape[1] != n:
+            raise ValueError(f"baseline must be (M, {n}) like x's {x.shape}, got {base.shape}")
+        sign = 1.0 if direction == "higher" else -1.0
+        (poi,), ((poi_lo,), (poi_hi,)) = interval_estimate(
+            lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
+            sign * scores,
+            sign * run_scores(base, K),
+            reps=reps,
+            seed=seed,
+        )
+        call = verdict(poi_lo, poi_hi)
+    return SeedStat(
+        float(iqm), float(lo), float(hi),
+        None if poi is None else float(poi),
+        None if poi_lo is None else float(poi_lo),
+        None if poi_hi is None else float(poi_hi),
+        call, K, n, OVER_TRAINING if K > 1 else OVER_EPISODES,
+    )  # fmt: skip
+
+
+def performance_profiles(
+    scores: Mapping[str, np.ndarray],
+    taus: np.ndarray,
+    direction: str,
+    *,
+    reps: int = DEFAULT_REPS,
+    seed: int = BOOTSTRAP_SEED,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Score-distribution performance profiles (rliable, Agarwal et al. 2021) of (runs, tasks)
+    episode matrices: per threshold tau the fraction of episodes better than tau (score > tau
+    for "higher", < tau for "lower": :func:`rliable.library.score_distributions` of the
+    signed scores), with the 95 % interval of :func:`interval_estimate`. Returns (profiles
+    {name: (T,)}, intervals {name: (2, T)})."""
+    library, _ = require_rliable()
+    sign = {"higher": 1.0, "lower": -1.0}[direction]
+    taus = np.asarray(taus, dtype=np.float64)
+    profiles, cis = {}, {}
+    for name, x in scores.items():
+        profiles[name], cis[name] = interval_estimate(
+            lambda s: library.score_distributions(sign * s, sign * taus),
+            np.asarray(x, dtype=np.float64),
+            reps=reps,
+            seed=seed,
+        )
+    return profiles, cis
