@@ -1,6 +1,9 @@
 """Shipping a :mod:`training.marl` run: ``python -m training.marl ship RUN --group G --name
 NAME`` copies a group's policy folder to ``baselines/pretrained/NAME/`` with its evaluation
-(see :func:`ship`)."""
+(see :func:`ship`). Given the K runs of one recipe (``ship RUN1 RUN2 ... RUNK``), it ships the
+median seed by :data:`SHIP_CRITERION` (:func:`median_run`; never the best), its rank recorded,
+and ``evaluation.json`` carries the statistics across the K seeds (:func:`across_seed_block`,
+rliable). :func:`marl_eval_from_run` gives a run's evaluations in the marl-eval layout."""
 
 from __future__ import annotations
 
@@ -32,6 +35,16 @@ SHIP_COLUMNS = {
         "uav_min_separation",
         "uav_near_miss_count",
     ),
+}
+
+
+#: Which of K runs ships: the median by this metric of the run's final evaluation (the mean over
+#: its held-out seeds of the learned policy) and its direction. Ranked best first, ties broken
+#: by the smaller training seed, the run at rank K // 2 + 1 ships: the median for odd K, the
+#: worse of the two middle runs for even K (for K >= 2 never the best).
+SHIP_CRITERION = {
+    "uav": ("uav_radius_error_mean", "lower"),
+    "ugv": ("ugv_convergence_step", "lower"),
 }
 
 
@@ -108,12 +121,194 @@ def _seed_summary(rows: list[dict[str, Any]], key: str) -> dict[str, Any]:
     }
 
 
+def _run_frames(run: Path, group: str) -> list[tuple[int, dict[str, list[dict[str, Any]]]]]:
+    """Every evaluation of ``evaluations.csv``: (frames, {controller: rows}) in frame order;
+    ValueError naming the file as :func:`_final_rows`."""
+    from training.evaluate import GROUP_METRICS
+
+    _final_rows(run, group)  # the file's checks
+    with open(run / "evaluations.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    keys = ("seed", *GROUP_METRICS[group])
+    by: dict[int, dict[str, list[dict[str, Any]]]] = {}
+    for r in rows:
+        if r.get("controller") in ("learned", "analytic"):
+            d = by.setdefault(int(r["frames"]), {"learned": [], "analytic": []})
+            d[r["controller"]].append({k: _num(r[k]) for k in keys if k in r})
+    return sorted(by.items())
+
+
+def marl_eval_from_run(
+    run: str | Path,
+    group: str,
+    *,
+    algorithm: str | None = None,
+    environment: str = "recon_env",
+    task: str | None = None,
+) -> dict[str, Any]:
+    """A :mod:`training.marl` run's evaluations in marl-eval's layout
+    (:func:`recon_env.benchmark.report.marl_eval_data`): one step per evaluation of the
+    learned policy (``step_count`` its frames; each metric of the group the list over the
+    held-out seeds), the final one as ``absolute_metrics``; the run ``seed_<seed>`` (as
+    BenchMARL names them), the algorithm the config's ``algo`` unless given, the task
+    ``paper`` with the evaluation overrides (``paper_actuation_latency=2``). Metrics missing
+    in an evaluation are left out of the whole run. ValueError naming the file."""
+    from recon_env.benchmark.report import marl_eval_data
+    from training.evaluate import GROUP_METRICS
+    from training.marl_config import MarlConfig
+
+    run = Path(run)
+    cfg = MarlConfig.from_dict(read_json(run / "config.json", "the run's config.json"))
+    evals = _run_frames(run, group)
+    keep = [
+        k
+        for k in GROUP_METRICS[group]
+        if all(
+            isinstance(r.get(k), int | float) and math.isfinite(r[k])
+            for _, d in evals
+            for r in d["learned"]
+        )
+    ]
+    if not keep:
+        raise ValueError(f"{run / 'evaluations.csv'}: no {group} metric in every evaluation")
+    steps = [(frames, {k: [r[k] for r in d["learned"]] for k in keep}) for frames, d in evals]
+    overrides = "".join(f"_{k}={v}" for k, v in sorted(cfg.eval_overrides.items()))
+    return marl_eval_data(
+        environment,
+        task or f"paper{overrides}",
+        algorithm or cfg.algo,
+        f"seed_{cfg.seed}",
+        steps,
+    )
+
+
+def median_run(runs: list[str | Path], group: str) -> tuple[int, list[dict[str, Any]]]:
+    """The run that ships among K runs of one recipe (:data:`SHIP_CRITERION`): (its index,
+    the ranking: one dict per run, best first, with ``run``, ``seed``, ``score``, ``rank``).
+    ValueError naming the file where a run lacks the metric."""
+    from training.marl_config import MarlConfig
+
+    metric, direction = SHIP_CRITERION[group]
+    scored = []
+    for i, run in enumerate(runs):
+        run = Path(run)
+        _, rows = _final_rows(run, group)
+        vals = [r.get(metric) for r in rows["learned"]]
+        if any(not isinstance(v, int | float) or not math.isfinite(v) for v in vals):
+            raise ValueError(f"{run / 'evaluations.csv'}: {metric} missing or not finite")
+        seed = MarlConfig.from_dict(read_json(run / "config.json", "the run's config.json")).seed
+        score = statistics.fmean(vals)
+        scored.append({"index": i, "run": str(run), "seed": seed, "score": score})
+    sign = 1.0 if direction == "lower" else -1.0
+    scored.sort(key=lambda d: (sign * d["score"], d["seed"]))
+    for rank, d in enumerate(scored, 1):
+        d["rank"] = rank
+    chosen = scored[len(scored) // 2]
+    return chosen["index"], [{k: v for k, v in d.items() if k != "index"} for d in scored]
+
+
+def across_seed_block(
+    runs: list[str | Path], group: str, chosen: int, ranking: list[dict[str, Any]], reps: int
+) -> dict[str, Any]:
+    """``evaluation.json``'s ``across_seeds``: the criterion, the ranking and the shipped
+    run's rank, and per metric of the group rliable's IQM and probability of improvement over
+    the analytic controller with their 95 % intervals
+    (:func:`recon_env.benchmark.stats.across_seeds`) over the K runs' final evaluations on
+    their common held-out seeds. The runs must be one recipe (their config.json equal but
+    for the seed and the output folder) evaluated on the same seeds with the same analytic
+    episodes; ValueError naming the run otherwise."""
+    import numpy as np
+
+    from recon_env.benchmark.metric_specs import METRICS
+    from recon_env.benchmark.stats import OVER_TRAINING, across_seeds
+    from training.evaluate import GROUP_METRICS
+
+    paths = [Path(r) for r in runs]
+    configs = [read_json(p / "config.json", "the run's config.json") for p in paths]
+    strip = ("seed", "out", "resume")
+    first = {k: v for k, v in configs[0].items() if k not in strip}
+    for p, c in zip(paths[1:], configs[1:], strict=True):
+        other = {k: v for k, v in c.items() if k not in strip}
+        if other != first:
+            diff = sorted(k for k in set(first) | set(other) if first.get(k) != other.get(k))
+            raise ValueError(f"{p / 'config.json'}: not the recipe of {paths[0]} ({diff})")
+    finals = [_final_rows(p, group)[1] for p in paths]
+    seeds = [r["seed"] for r in finals[0]["learned"]]
+    for p, f in zip(paths, finals, strict=True):
+        if [r["seed"] for r in f["learned"]] != seeds:
+            raise ValueError(f"{p / 'evaluations.csv'}: evaluated on other seeds than {seeds}")
+        if f["analytic"] != finals[0]["analytic"]:
+            raise ValueError(f"{p / 'evaluations.csv'}: analytic episodes differ from {paths[0]}")
+    stats: dict[str, Any] = {}
+    for metric in GROUP_METRICS[group]:
+        x = [[r.get(metric) for r in f["learned"]] for f in finals]
+        base = [[r.get(metric) for r in finals[0]["analytic"]]]
+        if any(
+            not isinstance(v, int | float) or not math.isfinite(v) for row in x + base for v in row
+        ):
+            stats[metric] = None
+            continue
+        st = across_seeds(
+            np.asarray(x, dtype=np.float64),
+            np.asarray(base, dtype=np.float64),
+            METRICS[metric].direction if metric in METRICS else None,
+            reps=reps,
+        )
+        stats[metric] = st.to_json()
+    metric, direction = SHIP_CRITERION[group]
+    return {
+        "criterion": f"the median run by the mean of {metric} ({direction} is better) over its "
+        "final evaluation; ranked best first, ties by the smaller seed; rank K // 2 + 1 ships",
+        "runs": len(paths),
+        "shipped_rank": next(d["rank"] for d in ranking if d["run"] == str(paths[chosen])),
+        "ranking": ranking,
+        "eval_seeds": seeds,
+        "baseline": "analytic",
+        "over": OVER_TRAINING,
+        "reps": reps,
+        "statistics": stats,
+    }
+
+
+def ship_seeds(
+    runs: list[str | Path],
+    group: str,
+    name: str,
+    root: str | Path = PRETRAINED,
+    command: str | None = None,
+    reps: int | None = None,
+) -> Path:
+    """Ship the median of K runs of one recipe (:func:`median_run`) with :func:`ship`, its
+    ``evaluation.json`` carrying :func:`across_seed_block` (rliable: the ``stats`` extra);
+    one run ships as :func:`ship` does. Everything is checked before anything is written."""
+    from recon_env.benchmark.stats import DEFAULT_REPS
+
+    if not runs:
+        raise ValueError("no runs to ship")
+    if len(runs) == 1:
+        return ship(runs[0], group, name, root=root, command=command)
+    if len({os.path.realpath(r) for r in runs}) != len(runs):
+        raise ValueError(f"runs {[str(r) for r in runs]}: a run given twice")
+    if group not in SHIP_COLUMNS:
+        raise ValueError(f"--group {group!r}: one of {sorted(SHIP_COLUMNS)}")
+    for r in runs:
+        if not Path(r).is_dir():
+            raise ValueError(f"run {str(r)!r}: not a folder (a training.marl run folder)")
+    chosen, ranking = median_run(list(runs), group)
+    seeds = [d["seed"] for d in ranking]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"runs {[d['run'] for d in ranking]}: a training seed twice ({seeds})")
+    block = across_seed_block(list(runs), group, chosen, ranking, reps or DEFAULT_REPS)
+    return ship(runs[chosen], group, name, root=root, command=command, across_seeds=block)
+
+
 def ship(
     run: str | Path,
     group: str,
     name: str,
     root: str | Path = PRETRAINED,
     command: str | None = None,
+    across_seeds: dict[str, Any] | None = None,
 ) -> Path:
     """Ship the run's ``policy_<group>`` as ``baselines/pretrained/<name>/``: the policy folder,
     ``evaluation.json`` (the run's final evaluation per seed, learned and analytic, from
@@ -127,7 +322,8 @@ def ship(
     Every input is checked first (the name, :func:`check_name`; the run's files); the folder is
     written beside the target (``root/.NAME.*.tmp``) and renamed into place, the folder it
     replaces kept until then: a failure leaves ``root`` as it was. ValueError naming the file
-    or the option."""
+    or the option. ``across_seeds``: the statistics across the recipe's training seeds
+    (:func:`ship_seeds`), kept as ``evaluation.json``'s ``across_seeds`` (absent: one run)."""
     from recon_env.metrics import json_safe
     from recon_env.policy_file import POLICY_JSON, WEIGHTS, load_policy, read_policy_json
     from training.evaluate import GROUP_METRICS
@@ -190,6 +386,8 @@ def ship(
         "learned": rows["learned"],
         "analytic": rows["analytic"],
     }
+    if across_seeds is not None:
+        evaluation["across_seeds"] = across_seeds
     texts = {
         "evaluation.json": json.dumps(json_safe(evaluation), indent=2, allow_nan=False) + "\n",
         "evaluation.md": _evaluation_md(name, group, evaluation, rows),
@@ -247,6 +445,7 @@ def _evaluation_md(
         f" {evaluation['eval_overrides'] or ''}\n",
         f"Command: `{evaluation['command']}` (seed {evaluation['seed']}, "
         f"{evaluation['frames']} frames, {evaluation['wall_time_s']} s of training).\n",
+        *_rank_lines(evaluation.get("across_seeds")),
         "| seed | " + " | ".join(f"{c} (learned / analytic)" for c in cols) + " |",
         "|---|" + "---|" * len(cols),
     ]
@@ -269,11 +468,39 @@ def _evaluation_md(
     return "\n".join(lines) + "\n"
 
 
+def _rank_lines(block: dict[str, Any] | None) -> list[str]:
+    """evaluation.md's lines on which of K runs shipped and the statistics across them."""
+    if not block:
+        return []
+    lines = [
+        f"Shipped: rank {block['shipped_rank']} of {block['runs']} training runs "
+        f"({block['criterion']}).\n",
+        "| metric | IQM [95 %] | P(better than analytic) [95 %] | verdict |",
+        "|---|---|---|---|",
+    ]
+    for metric, st in block["statistics"].items():
+        if st is None:
+            lines.append(f"| {metric} | n/a | n/a | |")
+            continue
+        poi = (
+            ""
+            if st["poi"] is None
+            else f"{st['poi']:.2f} [{st['poi_low']:.2f}, {st['poi_high']:.2f}]"
+        )
+        lines.append(
+            f"| {metric} | {st['iqm']:.4g} [{st['iqm_low']:.4g}, {st['iqm_high']:.4g}] | {poi} | "
+            f"{st['verdict'] or ''} |"
+        )
+    return [*lines, ""]
+
+
 def ship_main(argv: list[str] | None = None) -> int:
-    """``python -m training.marl ship RUN --group G --name NAME [--command ...] [--root DIR]``;
-    a bad input: one line on stderr, exit status 2, nothing written."""
+    """``python -m training.marl ship RUN [RUN ...] --group G --name NAME [--command ...]
+    [--root DIR] [--reps N]``: one run ships as it is, K runs of one recipe ship their median
+    (:func:`ship_seeds`); a bad input: one line on stderr, exit status 2, nothing written."""
     p = argparse.ArgumentParser(prog="python -m training.marl ship", description=ship.__doc__)
-    p.add_argument("run")
+    p.add_argument("run", nargs="+", help="the run folder, or the K runs of one recipe")
+    p.add_argument("--reps", type=int, default=None, help="bootstrap replications (K runs)")
     p.add_argument("--group", required=True, choices=("uav", "ugv"))
     p.add_argument("--name", required=True, help="the shipped name (letters, digits, _ and -)")
     p.add_argument("--command", help="the repository command that reproduces the run")
@@ -285,7 +512,11 @@ def ship_main(argv: list[str] | None = None) -> int:
     )
     args = p.parse_args(argv)
     try:
-        dest = ship(args.run, args.group, args.name, root=args.root, command=args.command)
+        if args.reps is not None and args.reps < 1:
+            raise ValueError(f"--reps {args.reps}: at least 1")
+        dest = ship_seeds(
+            args.run, args.group, args.name, root=args.root, command=args.command, reps=args.reps
+        )
     except (ValueError, OSError) as exc:
         print(f"python -m training.marl ship: error: {exc}", file=sys.stderr)
         return 2

@@ -207,5 +207,8 @@ def cli_main(args: Any) -> int:
     except (BenchmarkError, EnvVarError) as exc:
         raise UsageError(str(exc)) from None
     print(result.markdown())
-    print(f"wrote {', '.join(p.name for p in result.files)} to {args.out}")
+    top = [p.name for p in result.files if p.parent == Path(args.out)]
+    runs = len(result.files) - len(top)
+    extra = f" and {runs} marl-eval run files in marl_eval/" if runs else ""
+    print(f"wrote {', '.join(top)}{extra} to {args.out}")
     return 0
