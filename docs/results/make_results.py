@@ -1,11 +1,20 @@
 """Tables and figures of the results page, generated from a benchmark run's results.json.
 
     python docs/results/make_results.py RESULTS.json [...]
+    python docs/results/make_results.py --readme README.md [RESULTS.json]
 
 prints Markdown (one table per scenario: metrics as rows, policies as columns, mean ± 95 %
-confidence half-width over the seeds, as the run computed them) and writes one bar chart per
-run (``bars_<group>.png``) into the working directory. It reads nothing but the files it is
-given, so the page shows exactly what the run measured.
+confidence half-width over the seeds, as the run computed them; where the run computed the
+statistics across training seeds, a second table per scenario with rliable's IQM and the
+probability of improvement over the baseline, each with its 95 % interval, and the verdict)
+and writes one bar chart per run (``bars_<group>.png``) into the working directory. It reads
+nothing but the files it is given, so the page shows exactly what the run measured.
+
+The verdicts: **won** only where the lower end of the probability-of-improvement interval is
+above 0.5, **lost** where its upper end is below 0.5, otherwise "no difference"
+(:func:`recon_env.benchmark.stats.verdict`, computed by the run). ``--headline`` prints the
+README's headline table, ``--readme README.md`` rewrites it in place between the markers
+:data:`BEGIN` and :data:`END` (default run: ``benchmark_uav.json`` beside this script).
 """
 
 from __future__ import annotations
@@ -13,7 +22,12 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from pathlib import Path
+
+#: The README's headline table lies between these two lines (written by ``--readme``).
+BEGIN = "<!-- headline: python docs/results/make_results.py --readme README.md -->"
+END = "<!-- headline end -->"
 
 ARROWS = {"higher": "↑", "lower": "↓", None: "·"}
 HEADLINE = {
@@ -78,12 +92,109 @@ def tables(run: dict) -> str:
             label = spec["label"] + unit
             out.append(f"| {label} | {ARROWS[spec['direction']]} | " + " | ".join(cells) + " |")
         out.append("")
+        if run.get("seed_stats"):
+            out += seed_table(run, scen)
     return "\n".join(out)
 
 
+def _seed_stat(d: dict | None):
+    from recon_env.benchmark.stats import SeedStat
+
+    return None if d is None else SeedStat(**d)
+
+
+def seed_table(run: dict, scen: str) -> list[str]:
+    """The statistics across training seeds of one scenario (the run's, rliable)."""
+    from recon_env.benchmark.report import seed_cell
+
+    block, policies = run["seed_stats"], list(run["policies"])
+    ks = {p: len(run.get("runs", {}).get(p) or [None]) for p in policies}
+    single = [p for p in policies if ks[p] == 1 and p != run.get("baseline")]
+    text = (
+        f"Across training seeds ({', '.join(f'{p}: K={k}' for p, k in ks.items())}; rliable, "
+        f"{block['reps']} bootstrap replications): IQM [95 %]; P(better than "
+        f"{run.get('baseline')}) [95 %] and the verdict (won: lower end > 0.5; lost: upper end "
+        "< 0.5; else no difference)."
+    )
+    if single:
+        text += f" K=1 ({', '.join(single)}): intervals over the environment seeds only."
+    out = [text, "", "| metric | | " + " | ".join(policies) + " |"]
+    out.append("|---|---|" + "---|" * len(policies))
+    stats = block["scenarios"][scen]
+    for name in group_metrics(run):
+        if name == "wall_time_s" or name not in stats[policies[0]]:
+            continue
+        spec = run["metrics"][name]
+        fmt_ = ".0f" if "step" in name else ".3g"
+        cells = [seed_cell(_seed_stat(stats[p].get(name)), fmt_) for p in policies]
+        unit = f" [{spec['unit']}]" if spec["unit"] else ""
+        out.append(
+            f"| {spec['label']}{unit} | {ARROWS[spec['direction']]} | " + " | ".join(cells) + " |"
+        )
+    out.append("")
+    return out
+
+
+def headline_stats(run: dict, policy: str | None = None) -> str:
+    """The README's headline table from a run with the statistics across training seeds:
+    one row per scenario; per headline metric the baseline's IQM, the policy's IQM and its
+    probability of improvement over the baseline with the 95 % interval and the verdict."""
+    policies = [p for p in run["policies"] if p != run["baseline"]]
+    policy = policy or policies[-1]
+    base = run["baseline"]
+    k = len(run.get("runs", {}).get(policy) or [None])
+    names = [n for n in HEADLINE[run["group"]] if n in run["metrics"]]
+    head, rule = ["scenario"], ["---"]
+    for name in names:
+        spec = run["metrics"][name]
+        unit = f" [{spec['unit']}]" if spec["unit"] else ""
+        head.append(f"{spec['label']}{unit} {ARROWS[spec['direction']]}: {base} / {policy}, P")
+        rule.append("---")
+    lines = [
+        f"`{policy}` (K={k}) against `{base}`, {len(run['seeds'])} seeds: IQM of each, "
+        f"P = probability of improvement [95 %] (rliable); won: lower end > 0.5, lost: upper "
+        "end < 0.5"
+        + (", intervals over the environment seeds (one training seed)" if k == 1 else "")
+        + f". Command: `{run['command']}`",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "|".join(rule) + "|",
+    ]
+    stats = run["seed_stats"]["scenarios"]
+    for scen in run["scenarios"]:
+        cells = [scen]
+        for name in names:
+            b, s = stats[scen][base].get(name), stats[scen][policy].get(name)
+            if b is None or s is None or s["poi"] is None:
+                cells.append("n/a")
+                continue
+            call = f"**{s['verdict']}**" if s["verdict"] in ("won", "lost") else s["verdict"]
+            cells.append(
+                f"{fmt(b['iqm'])} / {fmt(s['iqm'])}, {s['poi']:.2f} "
+                f"[{s['poi_low']:.2f}, {s['poi_high']:.2f}] {call}"
+            )
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def rewrite_readme(readme: Path, run: dict) -> None:
+    """Replace the README's text between :data:`BEGIN` and :data:`END` by the headline table
+    of ``run``; SystemExit naming the file where a marker is missing."""
+    text = readme.read_text(encoding="utf-8")
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        sys.exit(f"{readme}: needs one {BEGIN!r} line and one {END!r} line after it")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    readme.write_text(f"{head}{BEGIN}\n{headline(run)}\n{END}{tail}", encoding="utf-8")
+
+
 def headline(run: dict, policies: tuple[str, ...] = ("analytic", "pretrained")) -> str:
-    """The README's results table: the headline metrics of the group for two policies, one row
-    per scenario (tests/test_docs.py checks that the README shows exactly this)."""
+    """The README's results table: with the statistics across training seeds,
+    :func:`headline_stats`; for an older run, the headline metrics of the group for two
+    policies, one row per scenario, mean ± 95 % half width (tests/test_docs.py checks that
+    the README shows exactly this)."""
+    if run.get("seed_stats") and run.get("baseline"):
+        return headline_stats(run)
     names = [n for n in HEADLINE[run["group"]] if n in run["metrics"]]
     head, rule = ["scenario"], ["---"]
     for name in names:
@@ -144,7 +255,12 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("results", nargs="*", type=Path, help="results.json of benchmark runs")
     p.add_argument("--headline", action="store_true", help="only the README's headline table")
+    p.add_argument("--readme", type=Path, help="rewrite this README's headline table in place")
     args = p.parse_args(argv)
+    if args.readme is not None:
+        path = args.results[0] if args.results else Path("benchmark_uav.json")
+        rewrite_readme(args.readme, json.loads(find(path).read_text()))
+        return
     for path in args.results:
         run = json.loads(find(path).read_text())
         if args.headline:

@@ -447,7 +447,7 @@ def marl_eval_data(
         return out
 
     for i, (frames, metrics) in enumerate(steps):
-        if isinstance(frames, bool) or not isinstance(frames, int) or frames < last:
+        if isinstance(frames, bool) or not isinstance(frames, int) or frames < max(last, 0):
             raise ValueError(
                 f"marl-eval run {run!r} step {i}: step_count {frames!r} must be an int >= "
                 f"{max(last, 0)}"

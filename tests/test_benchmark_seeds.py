@@ -1,0 +1,417 @@
+"""Claims across training seeds: sets of policies per name, rliable's IQM and probability of
+improvement with their intervals and verdicts, the marl-eval JSON, the median seed that ships,
+the held-out grid, and the results page's headline generated from a run."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from recon_env.benchmark import BenchmarkError, run_benchmark
+from recon_env.benchmark import run as bench_run
+from recon_env.benchmark.report import marl_eval_data, merge_marl_eval
+from recon_env.benchmark.run import resolve_policy_sets
+from recon_env.benchmark.scenarios import (
+    HELDOUT_AXES,
+    HELDOUT_GRID,
+    SCENARIOS,
+    SUITES,
+    register_scenario,
+    resolve_scenarios,
+)
+from recon_env.benchmark.stats import (
+    LOST,
+    OVER_EPISODES,
+    OVER_TRAINING,
+    TIE,
+    WON,
+    across_seeds,
+    interval_estimate,
+    performance_profiles,
+    verdict,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+SHIPPED = ROOT / "baselines" / "pretrained"
+rliable = pytest.importorskip("rliable")
+
+
+def policy_copy(dest: Path, seed: int | None, source: str = "uav-ppo") -> Path:
+    """A copy of a shipped policy folder whose policy.json records training seed ``seed``."""
+    shutil.copytree(SHIPPED / source, dest)
+    meta = json.loads((dest / "policy.json").read_text())
+    meta.setdefault("training", {})["seed"] = seed
+    (dest / "policy.json").write_text(json.dumps(meta))
+    return dest
+
+
+# ---------------------------------------------------------------- the set syntax
+def test_a_set_names_its_members_in_order(tmp_path):
+    for s in (0, 1):
+        policy_copy(tmp_path / f"s{s}", s)
+    (sets,) = resolve_policy_sets(f"fast={tmp_path / 's0'}|{tmp_path / 's1'}")
+    assert sets.name == "fast" and len(sets.members) == 2
+    assert [r["training_seed"] for r in sets.runs] == [0, 1]
+
+
+def test_glob_members_follow_natural_order_and_take_the_shield(tmp_path):
+    for s in (10, 2, 1):
+        policy_copy(tmp_path / f"run_s{s}" / "policy_uav", s)
+    (sets,) = resolve_policy_sets([f"fast=glob:{tmp_path}/run_s*/policy_uav+shield"])
+    assert [r["training_seed"] for r in sets.runs] == [1, 2, 10]
+    assert all(m.kind == "shielded" for m in sets.members)
+    assert all(r["spec"].endswith("+shield") for r in sets.runs)
+
+
+def test_glob_members_are_literal_paths(tmp_path, monkeypatch):
+    """A matched folder holding '=' or '+', or named like a shipped policy, is that folder."""
+    policy_copy(tmp_path / "lr=3e-4+a" / "uav-ppo", 0)
+    policy_copy(tmp_path / "lr=1e-3+b" / "uav-ppo", 1)
+    monkeypatch.chdir(tmp_path)
+    (sets,) = resolve_policy_sets(["lr=glob:lr=*/uav-ppo"])
+    assert [r["training_seed"] for r in sets.runs] == [1, 0]  # "1e-3" sorts before "3e-4"
+
+
+@pytest.mark.parametrize(
+    ("entry", "words"),
+    [
+        ("analytic|zero", ["needs a name", "NAME=analytic|zero"]),
+        ("a+b=analytic|zero", ["needs a name"]),
+        ("fast=analytic||zero", ["empty member"]),
+        ("fast=|", ["empty member"]),
+        ("fast=analytic|", ["empty member"]),
+        ("fast=glob:", ["needs a pattern"]),
+        ("fast=glob:+shield", ["needs a pattern"]),
+        ("fast=glob:/nonexistent-folder/*", ["matches nothing"]),
+        ("fast=analytic|analytic", ["the same policy"]),
+        ("fast=zero| zero ", ["the same policy"]),
+        ("fast=analytic|glob:x*", ["is itself a set"]),
+        ("fast=analytic|nonexistent_policy_x", ["unknown policy"]),
+    ],
+)
+def test_bad_sets_are_refused_naming_the_reason(entry, words):
+    with pytest.raises(BenchmarkError) as exc:
+        resolve_policy_sets([entry])
+    assert "\n" not in str(exc.value)
+    for w in words:
+        assert w in str(exc.value)
+
+
+def test_a_glob_matching_a_non_policy_folder_is_refused(tmp_path):
+    policy_copy(tmp_path / "s0", 0)
+    (tmp_path / "s1").mkdir()  # an unfinished run: no policy.json
+    with pytest.raises(BenchmarkError, match=r"s1.*not a policy folder"):
+        resolve_policy_sets([f"fast=glob:{tmp_path}/s*"])
+
+
+def test_the_same_folder_under_two_spellings_is_one_member(tmp_path):
+    policy_copy(tmp_path / "s0", 0)
+    with pytest.raises(BenchmarkError, match="the same policy"):
+        resolve_policy_sets([f"fast={tmp_path / 's0'}|{tmp_path}/./s0"])
+
+
+def test_two_members_trained_with_one_seed_are_refused(tmp_path):
+    policy_copy(tmp_path / "a", 3)
+    policy_copy(tmp_path / "b", 3)
+    with pytest.raises(BenchmarkError, match="both trained with seed 3"):
+        resolve_policy_sets([f"fast={tmp_path / 'a'}|{tmp_path / 'b'}"])
+
+
+@pytest.mark.parametrize(
+    ("value", "words"),
+    [([], "empty member"), (["zero", 3], "member 1 is a int"), (["zero", ""], "empty member")],
+)
+def test_bad_sets_in_a_mapping_are_refused(value, words):
+    with pytest.raises(BenchmarkError, match=words):
+        resolve_policy_sets({"fast": value})
+
+
+def test_a_set_has_at_most_max_set_members(monkeypatch):
+    monkeypatch.setattr(bench_run, "MAX_SET", 1)
+    with pytest.raises(BenchmarkError, match="more than 1"):
+        resolve_policy_sets({"fast": ["zero", "random"]})
+
+
+def test_plain_specs_are_single_policies():
+    sets = resolve_policy_sets("analytic,z=zero")
+    assert [(s.name, len(s.members)) for s in sets] == [("analytic", 1), ("z", 1)]
+
+
+# ---------------------------------------------------------------- rliable statistics
+def test_a_set_better_on_every_seed_wins_and_the_reverse_loses():
+    rng = np.random.default_rng(0)
+    x = 1.0 + 0.1 * rng.random((4, 6))
+    base = 0.1 * rng.random((1, 6))
+    up = across_seeds(x, base, "higher", reps=200)
+    assert (up.poi, up.verdict, up.runs, up.over) == (1.0, WON, 4, OVER_TRAINING)
+    down = across_seeds(x, base, "lower", reps=200)
+    assert (down.poi, down.verdict) == (0.0, LOST)
+    assert down.iqm == up.iqm and down.iqm_low <= down.iqm <= down.iqm_high
+
+
+def test_a_set_equal_to_the_baseline_is_no_difference():
+    x = np.tile(np.linspace(0.0, 1.0, 6), (3, 1))
+    st = across_seeds(x, x[:1], "higher", reps=200)
+    assert (st.poi, st.verdict) == (0.5, TIE)
+
+
+def test_one_policy_gets_intervals_over_the_environment_seeds():
+    rng = np.random.default_rng(1)
+    st = across_seeds(rng.random((1, 20)), rng.random((1, 20)), "higher", reps=200)
+    assert st.runs == 1 and st.episodes == 20 and st.over == OVER_EPISODES
+    assert st.poi_low < st.poi < st.poi_high  # a real interval over the 20 episodes
+    assert st.verdict == verdict(st.poi_low, st.poi_high)
+
+
+@pytest.mark.parametrize(
+    ("low", "high", "call"),
+    [(0.51, 0.9, WON), (0.5, 0.9, TIE), (0.1, 0.5, TIE), (0.1, 0.49, LOST), (0.0, 1.0, TIE)],
+)
+def test_the_verdict_needs_the_whole_interval_past_one_half(low, high, call):
+    assert verdict(low, high) == call
+
+
+def test_the_bootstrap_is_deterministic_and_leaves_numpys_global_state():
+    rng = np.random.default_rng(2)
+    x, base = rng.random((5, 8)), rng.random((1, 8))
+    np.random.seed(123)  # noqa: NPY002 (the caller's global state)
+    expected = np.random.random()  # noqa: NPY002
+    np.random.seed(123)  # noqa: NPY002
+    a = across_seeds(x, base, "higher", reps=100)
+    assert np.random.random() == expected  # noqa: NPY002
+    b = across_seeds(x, base, "higher", reps=100)
+    assert a == b
+    c = across_seeds(x, base, "higher", reps=100, seed=1)
+    assert (c.iqm_low, c.iqm_high) != (a.iqm_low, a.iqm_high)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_scores_are_refused(bad):
+    x = np.ones((2, 3))
+    x[1, 2] = bad
+    with pytest.raises(ValueError, match="finite"):
+        interval_estimate(lambda s: np.array([s.mean()]), x, reps=10)
+
+
+@pytest.mark.parametrize("reps", [0, -1])
+def test_reps_must_be_positive(reps):
+    with pytest.raises(ValueError, match="reps"):
+        interval_estimate(lambda s: np.array([s.mean()]), np.ones((2, 2)), reps=reps)
+
+
+def test_the_baseline_must_share_the_environment_seeds():
+    with pytest.raises(ValueError, match="baseline"):
+        across_seeds(np.ones((2, 4)), np.ones((1, 5)), "higher", reps=10)
+    with pytest.raises(ValueError, match="direction"):
+        across_seeds(np.ones((2, 4)), np.ones((1, 4)), "up", reps=10)
+
+
+def test_performance_profiles_count_the_better_episodes():
+    x = np.array([[0.1, 0.2, 0.3, 0.4]])
+    taus = np.array([0.0, 0.25, 0.5])
+    prof, _ = performance_profiles({"p": x}, taus, "higher", reps=20)
+    np.testing.assert_allclose(prof["p"], [1.0, 0.5, 0.0])
+    prof, _ = performance_profiles({"p": x}, taus, "lower", reps=20)
+    np.testing.assert_allclose(prof["p"], [0.0, 0.5, 1.0])
+
+
+def test_without_rliable_the_error_is_one_line_naming_the_extra(monkeypatch):
+    monkeypatch.setitem(sys.modules, "rliable", None)
+    with pytest.raises(BenchmarkError) as exc:
+        run_benchmark({"z": ["zero", "random"]}, seeds=2, scenarios="paper", progress=False)
+    text = str(exc.value)
+    assert "\n" not in text and "recon-env[stats]" in text and "rliable" in text
+
+
+def test_the_cli_refuses_without_rliable_before_any_episode(monkeypatch, tmp_path, capsys):
+    from recon_env import cli
+
+    monkeypatch.setitem(sys.modules, "rliable", None)
+    out = tmp_path / "out"
+    code = cli.main(
+        ["benchmark", "--policies", "analytic,z=zero|random", "--seeds", "2", "--out", str(out)]
+    )
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "recon-env[stats]" in err[0]
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [
+        (["--reps", "0"], "--reps"),
+        (["--reps", "nan"], "--reps"),
+        (["--stats", "--no-stats"], "not allowed with"),
+        (["--baseline", "nobody"], "baseline 'nobody'"),
+    ],
+)
+def test_bad_statistics_options_exit_2_with_one_line(args, words, tmp_path, capsys):
+    from recon_env import cli
+
+    out = tmp_path / "out"
+    argv = ["benchmark", "--policies", "analytic,z=zero|random", "--seeds", "2", "--out", str(out)]
+    try:
+        code = cli.main(argv + args)
+    except SystemExit as exc:  # argparse
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and words in err[-1]
+    assert not (out / "results.json").exists()
+
+
+# ---------------------------------------------------------------- marl-eval JSON
+def test_marl_eval_data_has_the_documented_layout():
+    d = marl_eval_data(
+        "env", "task", "algo", "seed_0", [(0, {"r": [1.0, 2.0]}), (10, {"r": [3, 4]})]
+    )
+    run = d["env"]["task"]["algo"]["seed_0"]
+    assert list(run) == ["step_0", "step_1", "absolute_metrics"]
+    assert run["step_1"] == {"step_count": 10, "r": [3.0, 4.0]}
+    assert run["absolute_metrics"] == {"r": [3.0, 4.0]}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "words"),
+    [
+        ({"algorithm": "a,b"}, "no commas"),
+        ({"algorithm": ""}, "non-empty"),
+        ({"run": " "}, "non-empty"),
+        ({"steps": []}, "no evaluation steps"),
+        ({"steps": [(0, {"r": [float("nan")]})]}, "non-finite"),
+        ({"steps": [(0, {"r": [float("inf")]})]}, "non-finite"),
+        ({"steps": [(0, {"r": [True]})]}, "non-finite or non-number"),
+        ({"steps": [(0, {"r": ["1.0"]})]}, "non-finite or non-number"),
+        ({"steps": [(0, {"r": "12"})]}, "non-empty list"),
+        ({"steps": [(0, {"r": []})]}, "non-empty list"),
+        ({"steps": [(0, {"r": [1.0], "s": [1.0, 2.0]})]}, "has 2 values"),
+        ({"steps": [(0, {"R": [1.0], "r": [1.0]})]}, "equal up to case"),
+        ({"steps": [(0, {"step_count": [1.0]})]}, "bad metric name"),
+        ({"steps": [(5, {"r": [1.0]}), (4, {"r": [1.0]})]}, "step_count 4"),
+        ({"steps": [(True, {"r": [1.0]})]}, "step_count True"),
+        ({"steps": [(-1, {"r": [1.0]})]}, "step_count -1"),
+    ],
+)
+def test_bad_marl_eval_data_is_refused(kwargs, words):
+    args = {"environment": "e", "task": "t", "algorithm": "a", "run": "r"}
+    args.update({k: v for k, v in kwargs.items() if k != "steps"})
+    with pytest.raises(ValueError, match=words):
+        marl_eval_data(**args, steps=kwargs.get("steps", [(0, {"r": [1.0]})]))
+
+
+def test_merging_refuses_a_run_twice_and_keys_equal_up_to_case():
+    a = marl_eval_data("e", "t", "a", "run_0", [(0, {"r": [1.0]})])
+    with pytest.raises(ValueError, match="twice"):
+        merge_marl_eval([a, a])
+    b = marl_eval_data("e", "T", "a", "run_1", [(0, {"r": [1.0]})])
+    with pytest.raises(ValueError, match="'T'"):
+        merge_marl_eval([a, b])
+
+
+# ---------------------------------------------------------------- the held-out grid
+def test_the_held_out_grid_is_every_combination_flagged():
+    axes = HELDOUT_AXES
+    assert len(HELDOUT_GRID) == len(axes["latency"]) * len(axes["faults"]) * len(axes["graphs"])
+    assert set(axes["latency"]) == {1, 2, 3, 4, 5}
+    assert resolve_scenarios("heldout") == list(HELDOUT_GRID)
+    seen = set()
+    for name in HELDOUT_GRID:
+        sc = SCENARIOS[name]
+        assert sc.held_out and name not in SUITES["standard"]
+        cfg = sc.config()
+        assert 1 <= cfg.actuation_latency <= 5
+        faults = (cfg.packet_loss > 0, cfg.burst_p_enter > 0, cfg.jammed_ugv >= 0,
+                  cfg.ugv_failure >= 0)  # fmt: skip
+        assert sum(faults) >= 1
+        seen.add((cfg.actuation_latency, cfg.graph, faults))
+    assert {g for _, g, _ in seen} == {"complete", "ring", "knearest"}
+    assert len(seen) == len(HELDOUT_GRID)  # no two alike
+    standard = [SCENARIOS[n].config() for n in SUITES["standard"]]
+    assert all(s.config() not in standard for s in map(SCENARIOS.get, HELDOUT_GRID))
+
+
+def test_no_training_configuration_reads_the_held_out_grid():
+    for path in (ROOT / "training" / "configs").glob("*.json"):
+        assert "heldout" not in path.read_text(), path
+    for path in (ROOT / "training").glob("*.py"):
+        assert "heldout" not in path.read_text().lower() or path.name == "marl_ship.py", path
+
+
+def test_a_scenario_cannot_take_a_suites_name():
+    with pytest.raises(BenchmarkError, match="suite"):
+        register_scenario("heldout", "x", {})
+    assert "heldout" not in SCENARIOS
+
+
+# ---------------------------------------------------------------- end to end
+def test_a_set_against_analytic_end_to_end(tmp_path):
+    """Set of policies -> IQM and probability of improvement -> marl-eval JSON -> the page's
+    marking and headline, on tiny sizes."""
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import make_results
+
+    out = tmp_path / "out"
+    r = run_benchmark(
+        {"analytic": "analytic", "straight": ["zero", "random"]},
+        seeds=3,
+        scenarios=["paper", "heldout-lat2-jam4-ring"],
+        out=out,
+        progress=False,
+        overrides={"episode_steps": 60},
+        reps=50,
+    )
+    data = json.loads((out / "results.json").read_text())
+    assert [x["spec"] for x in data["runs"]["straight"]] == ["zero", "random"]
+    stats = data["seed_stats"]["scenarios"]
+    for scen in ("paper", "heldout-lat2-jam4-ring"):
+        base = stats[scen]["analytic"]["uav_radius_error_mean"]
+        st = stats[scen]["straight"]["uav_radius_error_mean"]
+        assert base["poi"] is None and st["runs"] == 2 and st["over"] == OVER_TRAINING
+        assert st["verdict"] == verdict(st["poi_low"], st["poi_high"])
+        # the IQM over K = 2 runs is their mean of the per-run means
+        rows = [e for e in data["episodes"] if e["scenario"] == scen and e["policy"] == "straight"]
+        assert st["iqm"] == pytest.approx(np.mean([e["uav_radius_error_mean"] for e in rows]))
+    # flying straight (zero) or at random never beats the analytic orbit law on radius error
+    assert stats["paper"]["straight"]["uav_radius_error_mean"]["verdict"] == LOST
+    md = r.markdown()
+    assert "Across training seeds (analytic: K=1, straight: K=2" in md and "**lost**" in md
+    # marl-eval: one merged file and one file per task, algorithm and run
+    me = json.loads((out / "marl_eval.json").read_text())
+    runs = me["recon_env_uav"]["paper"]
+    assert sorted(runs) == ["analytic", "straight"]
+    assert sorted(runs["straight"]) == sorted(runs["analytic"]) == ["run_0", "run_1"]
+    assert len(runs["straight"]["run_0"]["step_0"]["uav_radius_error_mean"]) == 3
+    assert len(list((out / "marl_eval").glob("*.json"))) == 2 * 2 * 2
+    assert (out / "profile_paper.png").stat().st_size > 0
+    # the page's tables and headline come from the run
+    page = make_results.tables(data)
+    assert "P(better than analytic)" in page and "**lost**" in page
+    head = make_results.headline(data)
+    assert head.count("\n") == 2 + 2 + 1 and "`straight` (K=2) against `analytic`" in head
+    marl_eval = pytest.importorskip("marl_eval.utils.data_processing_utils")
+    processed = marl_eval.data_process_pipeline(raw_data=me, metrics_to_normalize=[])
+    matrices, _ = marl_eval.create_matrices_for_rliable(
+        data_dictionary=processed, environment_name="recon_env_uav", metrics_to_normalize=[]
+    )
+    assert matrices["mean_uav_radius_error_mean"]["straight"].shape == (2, 2)  # runs x tasks
+
+
+def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import make_results
+
+    run = json.loads((ROOT / "docs/results/benchmark_uav.json").read_text())
+    readme = tmp_path / "README.md"
+    readme.write_text(f"top\n{make_results.BEGIN}\nold table\n{make_results.END}\nbottom\n")
+    make_results.rewrite_readme(readme, run)
+    text = readme.read_text()
+    assert "old table" not in text and make_results.headline(run) in text
+    assert text.startswith("top\n") and text.endswith(f"{make_results.END}\nbottom\n")
+    readme.write_text("no markers\n")
+    with pytest.raises(SystemExit, match="needs one"):
+        make_results.rewrite_readme(readme, run)
+    assert readme.read_text() == "no markers\n"
