@@ -415,3 +415,105 @@ def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
     with pytest.raises(SystemExit, match="needs one"):
         make_results.rewrite_readme(readme, run)
     assert readme.read_text() == "no markers\n"
+
+
+# ---------------------------------------------------------------- which seed ships
+@pytest.fixture(scope="module")
+def three_runs(tmp_path_factory):
+    """Three tiny UAV runs of one recipe, seeds 0, 1, 2 (trained separately)."""
+    pytest.importorskip("torch")
+    pytest.importorskip("torchrl")
+    from test_training_cli import TINY_MARL
+
+    from recon_env import threads
+    from training.marl import MarlConfig, train
+
+    base = tmp_path_factory.mktemp("seeds")
+    runs = []
+    try:
+        for seed in (0, 1, 2):
+            out = base / f"run_s{seed}"
+            train(MarlConfig.from_dict({**TINY_MARL, "groups": ["uav"], "seed": seed}), out)
+            runs.append(out)
+    finally:
+        threads.set_num_threads(None)
+    return runs
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+@pytest.mark.slow
+def test_the_median_seed_ships_with_the_statistics_across_seeds(three_runs, tmp_path):
+    from training.marl_ship import SHIP_CRITERION, _final_rows, ship_main
+
+    metric, _ = SHIP_CRITERION["uav"]
+    scores = {}
+    for i, run in enumerate(three_runs):
+        _, rows = _final_rows(run, "uav")
+        scores[i] = float(np.mean([r[metric] for r in rows["learned"]]))
+    order = sorted(scores, key=lambda i: (scores[i], i))  # lower is better, ties by seed
+    root = tmp_path / "pretrained"
+    argv = [*map(str, three_runs), "--group", "uav", "--name", "tiny-median", "--root", str(root)]
+    assert ship_main([*argv, "--reps", "50"]) == 0
+    ev = json.loads((root / "tiny-median" / "evaluation.json").read_text())
+    block = ev["across_seeds"]
+    assert ev["seed"] == order[1] and block["shipped_rank"] == 2 and block["runs"] == 3
+    assert [d["seed"] for d in block["ranking"]] == order  # best first, never the best shipped
+    st = block["statistics"]["uav_on_orbit_fraction"]
+    assert st["runs"] == 3 and st["verdict"] == verdict(st["poi_low"], st["poi_high"])
+    assert "rank 2 of 3" in (root / "tiny-median" / "evaluation.md").read_text()
+
+
+@pytest.mark.slow
+def test_shipping_seeds_checks_every_run_before_writing(three_runs, tmp_path, capsys):
+    from training.marl_ship import ship_main
+
+    root = tmp_path / "pretrained"
+    policy_copy(root / "uav-ppo", 0)
+    before = _snapshot(root)
+    other = tmp_path / "other"
+    shutil.copytree(three_runs[2], other)
+    cfg = json.loads((other / "config.json").read_text())
+    cfg["learning_rate"] = cfg["learning_rate"] * 2  # another recipe
+    (other / "config.json").write_text(json.dumps(cfg))
+    cases = [
+        ([three_runs[0], three_runs[0]], "given twice"),
+        ([three_runs[0], three_runs[1], other], "not the recipe"),
+        ([three_runs[0], tmp_path / "missing"], "not a folder"),
+    ]
+    for runs, words in cases:
+        code = ship_main([*map(str, runs), "--group", "uav", "--name", "x", "--root", str(root)])
+        err = capsys.readouterr().err.strip().splitlines()
+        assert code == 2 and len(err) == 1 and words in err[0], err
+        assert _snapshot(root) == before
+    code = ship_main([*map(str, three_runs), "--group", "uav", "--name", "x", "--root", str(root),
+                      "--reps", "0"])  # fmt: skip
+    assert code == 2 and _snapshot(root) == before
+
+
+@pytest.mark.slow
+def test_a_training_run_in_marl_eval_layout_reads_in_marl_eval(three_runs):
+    import csv
+
+    from training.marl_ship import marl_eval_from_run
+
+    parts = [marl_eval_from_run(r, "uav", algorithm="mappo-tiny") for r in three_runs]
+    data = merge_marl_eval(parts)
+    runs = data["recon_env"]["paper_episode_steps=20"]["mappo-tiny"]
+    assert sorted(runs) == ["seed_0", "seed_1", "seed_2"]
+    with open(three_runs[0] / "evaluations.csv", newline="") as fh:
+        frames = sorted({int(r["frames"]) for r in csv.DictReader(fh)})
+    steps = [k for k in runs["seed_0"] if k != "absolute_metrics"]
+    assert [runs["seed_0"][k]["step_count"] for k in steps] == frames
+    assert runs["seed_0"]["absolute_metrics"] == {
+        k: v for k, v in runs["seed_0"][steps[-1]].items() if k != "step_count"
+    }
+    marl_eval = pytest.importorskip("marl_eval.utils.data_processing_utils")
+    processed = marl_eval.data_process_pipeline(raw_data=data, metrics_to_normalize=[])
+    assert processed["extra"]["number_of_runs"] == 3
+    matrices, _ = marl_eval.create_matrices_for_rliable(
+        data_dictionary=processed, environment_name="recon_env", metrics_to_normalize=[]
+    )
+    assert matrices["mean_uav_on_orbit_fraction"]["mappo-tiny"].shape == (3, 1)
