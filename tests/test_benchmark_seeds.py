@@ -338,7 +338,7 @@ def test_no_training_configuration_reads_the_held_out_grid():
     for path in (ROOT / "training" / "configs").glob("*.json"):
         assert "heldout" not in path.read_text(), path
     for path in (ROOT / "training").glob("*.py"):
-        assert "heldout" not in path.read_text().lower() or path.name == "marl_ship.py", path
+        assert "heldout" not in path.read_text().lower(), path
 
 
 def test_a_scenario_cannot_take_a_suites_name():
