@@ -517,3 +517,21 @@ def test_a_training_run_in_marl_eval_layout_reads_in_marl_eval(three_runs):
         data_dictionary=processed, environment_name="recon_env", metrics_to_normalize=[]
     )
     assert matrices["mean_uav_on_orbit_fraction"]["mappo-tiny"].shape == (3, 1)
+
+
+@pytest.mark.parametrize("shape", [((3, 1), (1, 1)), ((20, 1), (20, 1)), ((4, 5), (2, 5))])
+def test_the_resample_statistics_equal_rliables(shape):
+    from rliable import metrics
+
+    from recon_env.benchmark.stats import iqm, probability_of_improvement
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        x = rng.integers(0, 4, size=shape[0]).astype(float)  # ties on purpose
+        y = rng.integers(0, 4, size=shape[1]).astype(float)
+        assert iqm(x) == pytest.approx(metrics.aggregate_iqm(x), abs=1e-12)
+        assert probability_of_improvement(x, y) == pytest.approx(
+            metrics.probability_of_improvement(x, y), abs=1e-12
+        )
+    x = rng.random(shape[0])
+    assert probability_of_improvement(x, x) == metrics.probability_of_improvement(x, x) == 0.5

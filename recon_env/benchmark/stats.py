@@ -204,6 +204,37 @@ def verdict(poi_low: float, poi_high: float) -> str:
     return TIE
 
 
+def iqm(scores: np.ndarray) -> float:
+    """:func:`rliable.metrics.aggregate_iqm` (``scipy.stats.trim_mean(scores, 0.25,
+    axis=None)``) in numpy: the mean of the sorted scores without ``int(0.25 n)`` at each
+    end. The bootstrap evaluates it on every resample (scipy's call costs about 1 ms there);
+    :func:`across_seeds` checks it against rliable's on the data itself."""
+    x = np.sort(np.asarray(scores, dtype=np.float64), axis=None)
+    cut = int(0.25 * x.size)
+    return float(x[cut : x.size - cut].mean())
+
+
+def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
+    """:func:`rliable.metrics.probability_of_improvement` in numpy: per task (column) the
+    Mann-Whitney statistic U / (n m) = P(x > y) + P(x = y) / 2 over the pairs of runs, 0.5
+    where both columns are equal, averaged over the tasks. The bootstrap evaluates it on every
+    resample (scipy's ``mannwhitneyu`` costs about 5 ms there); :func:`across_seeds` checks it
+    against rliable's on the data itself."""
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    gt = (x[:, None, :] > y[None, :, :]).mean(axis=(0, 1))
+    eq = (x[:, None, :] == y[None, :, :]).mean(axis=(0, 1))
+    p = gt + 0.5 * eq
+    if x.shape == y.shape:  # rliable's np.array_equal of the two columns
+        p = np.where(np.all(x == y, axis=0), 0.5, p)
+    return float(p.mean())
+
+
+def _same(ours: float, theirs: float, what: str) -> None:
+    """Our evaluation of a statistic equals rliable's on the data (else RuntimeError)."""
+    if not math.isclose(ours, float(theirs), rel_tol=1e-9, abs_tol=1e-12):
+        raise RuntimeError(f"{what}: {ours} here, {float(theirs)} by rliable")
+
+
 def run_scores(x: np.ndarray, k: int) -> np.ndarray:
     """The (runs, 1) score matrix of a (K, n) matrix of episode values: each training seed's
     mean over its n environment seeds when ``k`` (the K of the set compared) > 1, else the n
@@ -240,9 +271,10 @@ def across_seeds(
         raise ValueError(f"x must be a (K, n) matrix, got shape {x.shape}")
     K, n = x.shape
     scores = run_scores(x, K)
-    (iqm,), ((lo,), (hi,)) = interval_estimate(
-        lambda s: np.array([metrics.aggregate_iqm(s)]), scores, reps=reps, seed=seed
+    (point,), ((lo,), (hi,)) = interval_estimate(
+        lambda s: np.array([iqm(s)]), scores, reps=reps, seed=seed
     )
+    _same(point, metrics.aggregate_iqm(scores), "IQM")
     poi = poi_lo = poi_hi = call = None
     if direction is not None and baseline is not None:
         if direction not in ("higher", "lower"):
@@ -251,16 +283,14 @@ def across_seeds(
         if base.ndim != 2 or base.shape[1] != n:
             raise ValueError(f"baseline must be (M, {n}) like x's {x.shape}, got {base.shape}")
         sign = 1.0 if direction == "higher" else -1.0
+        a, b = sign * scores, sign * run_scores(base, K)
         (poi,), ((poi_lo,), (poi_hi,)) = interval_estimate(
-            lambda a, b: np.array([metrics.probability_of_improvement(a, b)]),
-            sign * scores,
-            sign * run_scores(base, K),
-            reps=reps,
-            seed=seed,
+            lambda u, v: np.array([probability_of_improvement(u, v)]), a, b, reps=reps, seed=seed
         )
+        _same(poi, metrics.probability_of_improvement(a, b), "probability of improvement")
         call = verdict(poi_lo, poi_hi)
     return SeedStat(
-        float(iqm), float(lo), float(hi),
+        float(point), float(lo), float(hi),
         None if poi is None else float(poi),
         None if poi_lo is None else float(poi_lo),
         None if poi_hi is None else float(poi_hi),
@@ -279,17 +309,21 @@ def performance_profiles(
     """Score-distribution performance profiles (rliable, Agarwal et al. 2021) of (runs, tasks)
     episode matrices: per threshold tau the fraction of episodes better than tau (score > tau
     for "higher", < tau for "lower": :func:`rliable.library.score_distributions` of the
-    signed scores), with the 95 % interval of :func:`interval_estimate`. Returns (profiles
-    {name: (T,)}, intervals {name: (2, T)})."""
+    signed scores), with the 95 % interval of :func:`interval_estimate` (each resample counted
+    in numpy, checked against rliable's on the data). Returns (profiles {name: (T,)},
+    intervals {name: (2, T)})."""
     library, _ = require_rliable()
     sign = {"higher": 1.0, "lower": -1.0}[direction]
     taus = np.asarray(taus, dtype=np.float64)
+
+    def better(s: np.ndarray) -> np.ndarray:
+        return (sign * s.reshape(1, -1) > sign * taus[:, None]).mean(axis=1)
+
     profiles, cis = {}, {}
     for name, x in scores.items():
-        profiles[name], cis[name] = interval_estimate(
-            lambda s: library.score_distributions(sign * s, sign * taus),
-            np.asarray(x, dtype=np.float64),
-            reps=reps,
-            seed=seed,
-        )
+        x = np.asarray(x, dtype=np.float64)
+        profiles[name], cis[name] = interval_estimate(better, x, reps=reps, seed=seed)
+        theirs = np.asarray(library.score_distributions(sign * x, sign * taus))
+        if not np.allclose(profiles[name], theirs, rtol=0, atol=1e-12):
+            raise RuntimeError(f"performance profile of {name}: differs from rliable's")
     return profiles, cis
