@@ -207,6 +207,20 @@ def test_reps_must_be_positive(reps):
 def test_the_baseline_must_share_the_environment_seeds():
     with pytest.raises(ValueError, match="baseline"):
         across_seeds(np.ones((2, 4)), np.ones((1, 5)), "higher", reps=10)
+    with pytest.raises(ValueError, match="baseline"):  # M runs: 1 or K
+        across_seeds(np.ones((2, 4)), np.ones((3, 4)), "higher", reps=10)
+
+
+def test_the_comparison_is_paired_by_environment_seed():
+    """Each run beats the baseline on its own environment seed by a hair, while the baseline
+    spreads widely over the seeds: the probability of improvement is 1 (paired), and an
+    unpaired reading would have called it a coin flip."""
+    base = np.linspace(0.0, 10.0, 12)[None, :]
+    x = base + np.array([[0.01], [0.02], [0.03]])
+    st = across_seeds(x, base, "higher", reps=200)
+    assert (st.poi, st.poi_low, st.verdict) == (1.0, 1.0, WON)
+    shuffled = across_seeds(x[:, ::-1], base, "higher", reps=200)  # seeds mismatched
+    assert shuffled.verdict == TIE
     with pytest.raises(ValueError, match="direction"):
         across_seeds(np.ones((2, 4)), np.ones((1, 4)), "up", reps=10)
 
@@ -324,8 +338,8 @@ def test_the_held_out_grid_is_every_combination_flagged():
         assert sc.held_out and name not in SUITES["standard"]
         cfg = sc.config()
         assert 1 <= cfg.actuation_latency <= 5
-        faults = (cfg.packet_loss > 0, cfg.burst_p_enter > 0, cfg.jammed_ugv >= 0,
-                  cfg.ugv_failure >= 0)  # fmt: skip
+        faults = (cfg.packet_loss > 0, cfg.burst_p_enter > 0, cfg.jammed_ugv is not None,
+                  cfg.ugv_failure is not None)  # fmt: skip
         assert sum(faults) >= 1
         seen.add((cfg.actuation_latency, cfg.graph, faults))
     assert {g for _, g, _ in seen} == {"complete", "ring", "knearest"}
@@ -372,9 +386,10 @@ def test_a_set_against_analytic_end_to_end(tmp_path):
         st = stats[scen]["straight"]["uav_radius_error_mean"]
         assert base["poi"] is None and st["runs"] == 2 and st["over"] == OVER_TRAINING
         assert st["verdict"] == verdict(st["poi_low"], st["poi_high"])
-        # the IQM over K = 2 runs is their mean of the per-run means
+        # the IQM over the K x n = 2 x 3 episodes: the mean of the middle four
         rows = [e for e in data["episodes"] if e["scenario"] == scen and e["policy"] == "straight"]
-        assert st["iqm"] == pytest.approx(np.mean([e["uav_radius_error_mean"] for e in rows]))
+        vals = sorted(e["uav_radius_error_mean"] for e in rows)
+        assert len(vals) == 6 and st["iqm"] == pytest.approx(np.mean(vals[1:5]))
     # flying straight (zero) or at random never beats the analytic orbit law on radius error
     assert stats["paper"]["straight"]["uav_radius_error_mean"]["verdict"] == LOST
     md = r.markdown()

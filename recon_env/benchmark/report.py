@@ -515,7 +515,7 @@ def save_profiles(result: BenchmarkResult, out: str | Path, taus: int = 41) -> l
     """Per scenario, ``profile_<scenario>.png``: the score-distribution performance profile
     (:func:`recon_env.benchmark.stats.performance_profiles`, rliable) of each directional
     metric, one curve per policy over its episodes (runs x environment seeds), with the 95 %
-    band across training seeds (no band for K = 1)."""
+    band over the training and the environment seeds (the environment seeds only for K = 1)."""
     from matplotlib.figure import Figure
 
     from recon_env.benchmark.stats import performance_profiles
@@ -554,8 +554,7 @@ def save_profiles(result: BenchmarkResult, out: str | Path, taus: int = 41) -> l
             )
             for i, (p, prof) in enumerate(profiles.items()):
                 line = ax.plot(grid, prof, linestyle=styles[i % len(styles)], label=p)[0]
-                if result.runs(p) > 1:
-                    ax.fill_between(grid, cis[p][0], cis[p][1], alpha=0.2, color=line.get_color())
+                ax.fill_between(grid, cis[p][0], cis[p][1], alpha=0.2, color=line.get_color())
             rel = "<" if spec.direction == "lower" else ">"
             unit = f" [{spec.unit}]" if spec.unit else ""
             ax.set(
@@ -569,7 +568,8 @@ def save_profiles(result: BenchmarkResult, out: str | Path, taus: int = 41) -> l
             ax.set_visible(False)
         ks = ", ".join(f"{p} K={result.runs(p)}" for p in result.policies)
         fig.suptitle(
-            f"{scen}: performance profiles ({ks}; bands: 95 % across training seeds)",
+            f"{scen}: performance profiles ({ks}; bands: 95 % over the training and the "
+            "environment seeds, the environment seeds only for K=1)",
             fontsize=10,
         )
         path = out / f"profile_{scen}.png"

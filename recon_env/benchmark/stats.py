@@ -82,9 +82,9 @@ BOOTSTRAP_SEED = 0
 #: Verdicts of the probability of improvement P over the baseline: won where the interval's
 #: lower end is above 0.5, lost where its upper end is below 0.5, else no difference.
 WON, LOST, TIE = "won", "lost", "no difference"
-#: What a :class:`SeedStat`'s interval is over: the training seeds (K > 1: each seed's mean
-#: over the environment seeds is one run), or the environment seeds (K = 1).
-OVER_TRAINING = "training seeds"
+#: What a :class:`SeedStat`'s interval is over: the training seeds and the environment seeds
+#: (K > 1), or the environment seeds only (K = 1).
+OVER_TRAINING = "training seeds and environment seeds"
 OVER_EPISODES = "environment seeds only (one policy: not across training seeds)"
 
 
@@ -144,10 +144,12 @@ def interval_estimate(
     *scores: np.ndarray,
     reps: int = DEFAULT_REPS,
     seed: int = BOOTSTRAP_SEED,
+    task_bootstrap: bool = False,
 ) -> tuple[np.ndarray, np.ndarray]:
     """``func(*scores)`` and its 95 % percentile interval under rliable's stratified bootstrap
-    (:func:`rliable.library.get_interval_estimates`: one score matrix of shape (runs, tasks)
-    resampled by ``StratifiedBootstrap``, several by ``StratifiedIndependentBootstrap``, each
+    (as :func:`rliable.library.get_interval_estimates`: one score array of shape (runs, tasks,
+    ...) resampled by ``StratifiedBootstrap``, the runs within each task and, with
+    ``task_bootstrap``, the tasks too; several by ``StratifiedIndependentBootstrap``, each
     resampled on its own), ``reps`` replications, deterministic in ``seed``. Returns (point
     (P,), interval (2, P)); ValueError if either is not finite."""
     library, _ = require_rliable()
@@ -156,11 +158,14 @@ def interval_estimate(
         raise ValueError(f"reps must be >= 1, got {reps}")
     arrays = [np.asarray(s, dtype=np.float64) for s in scores]
     for a in arrays:
-        if a.ndim != 2 or not a.size or not np.isfinite(a).all():
-            raise ValueError(f"scores must be finite (runs, tasks) matrices, got {a.shape}")
+        if a.ndim < 2 or not a.size or not np.isfinite(a).all():
+            raise ValueError(f"scores must be finite (runs, tasks, ...) arrays, got {a.shape}")
     with _global_seed(seed):
         point = np.asarray(func(*arrays), dtype=np.float64)
-        bs = stratified(arrays[0]) if len(arrays) == 1 else independent(*arrays)
+        if len(arrays) == 1:
+            bs = stratified(arrays[0], task_bootstrap=task_bootstrap)
+        else:
+            bs = independent(*arrays)
         ci = np.asarray(bs.conf_int(func, reps=reps, size=0.95, method="percentile"))
     if not (np.isfinite(point).all() and np.isfinite(ci).all()):
         raise ValueError(f"non-finite bootstrap estimate {point} {ci}")
@@ -235,14 +240,6 @@ def _same(ours: float, theirs: float, what: str) -> None:
         raise RuntimeError(f"{what}: {ours} here, {float(theirs)} by rliable")
 
 
-def run_scores(x: np.ndarray, k: int) -> np.ndarray:
-    """The (runs, 1) score matrix of a (K, n) matrix of episode values: each training seed's
-    mean over its n environment seeds when ``k`` (the K of the set compared) > 1, else the n
-    episodes as the runs."""
-    x = np.asarray(x, dtype=np.float64)
-    return x.mean(axis=1, keepdims=True) if k > 1 else x.reshape(-1, 1)
-
-
 def across_seeds(
     x: np.ndarray,
     baseline: np.ndarray | None,
@@ -270,22 +267,28 @@ def across_seeds(
     if x.ndim != 2 or not x.size:
         raise ValueError(f"x must be a (K, n) matrix, got shape {x.shape}")
     K, n = x.shape
-    scores = run_scores(x, K)
     (point,), ((lo,), (hi,)) = interval_estimate(
-        lambda s: np.array([iqm(s)]), scores, reps=reps, seed=seed
+        lambda s: np.array([iqm(s)]), x, reps=reps, seed=seed, task_bootstrap=True
     )
-    _same(point, metrics.aggregate_iqm(scores), "IQM")
+    _same(point, metrics.aggregate_iqm(x), "IQM")
     poi = poi_lo = poi_hi = call = None
     if direction is not None and baseline is not None:
         if direction not in ("higher", "lower"):
             raise ValueError(f"direction must be 'higher', 'lower' or None, got {direction!r}")
         base = np.asarray(baseline, dtype=np.float64)
-        if base.ndim != 2 or base.shape[1] != n:
-            raise ValueError(f"baseline must be (M, {n}) like x's {x.shape}, got {base.shape}")
+        if base.ndim != 2 or base.shape[1] != n or base.shape[0] not in (1, K):
+            raise ValueError(
+                f"baseline must be (1, {n}) or ({K}, {n}) like x's {x.shape}, got {base.shape}"
+            )
         sign = 1.0 if direction == "higher" else -1.0
-        a, b = sign * scores, sign * run_scores(base, K)
+        a, b = sign * x, sign * base
+        z = np.stack([a, np.repeat(b, K // b.shape[0], axis=0)], axis=-1)  # (K, n, 2)
         (poi,), ((poi_lo,), (poi_hi,)) = interval_estimate(
-            lambda u, v: np.array([probability_of_improvement(u, v)]), a, b, reps=reps, seed=seed
+            lambda s: np.array([probability_of_improvement(s[..., 0], s[..., 1])]),
+            z,
+            reps=reps,
+            seed=seed,
+            task_bootstrap=True,
         )
         _same(poi, metrics.probability_of_improvement(a, b), "probability of improvement")
         call = verdict(poi_lo, poi_hi)
@@ -307,7 +310,8 @@ def performance_profiles(
     seed: int = BOOTSTRAP_SEED,
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """Score-distribution performance profiles (rliable, Agarwal et al. 2021) of (runs, tasks)
-    episode matrices: per threshold tau the fraction of episodes better than tau (score > tau
+    episode matrices (training seeds x environment seeds; both resampled for the intervals):
+    per threshold tau the fraction of episodes better than tau (score > tau
     for "higher", < tau for "lower": :func:`rliable.library.score_distributions` of the
     signed scores), with the 95 % interval of :func:`interval_estimate` (each resample counted
     in numpy, checked against rliable's on the data). Returns (profiles {name: (T,)},
@@ -322,7 +326,9 @@ def performance_profiles(
     profiles, cis = {}, {}
     for name, x in scores.items():
         x = np.asarray(x, dtype=np.float64)
-        profiles[name], cis[name] = interval_estimate(better, x, reps=reps, seed=seed)
+        profiles[name], cis[name] = interval_estimate(
+            better, x, reps=reps, seed=seed, task_bootstrap=True
+        )
         theirs = np.asarray(library.score_distributions(sign * x, sign * taus))
         if not np.allclose(profiles[name], theirs, rtol=0, atol=1e-12):
             raise RuntimeError(f"performance profile of {name}: differs from rliable's")
