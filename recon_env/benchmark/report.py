@@ -568,8 +568,8 @@ def save_profiles(result: BenchmarkResult, out: str | Path, taus: int = 41) -> l
             ax.set_visible(False)
         ks = ", ".join(f"{p} K={result.runs(p)}" for p in result.policies)
         fig.suptitle(
-            f"{scen}: performance profiles ({ks}; bands: 95 % over the training and the "
-            "environment seeds, the environment seeds only for K=1)",
+            f"{scen}: performance profiles ({ks})\nbands: 95 % over the training and the "
+            "environment seeds (the environment seeds only for K=1)",
             fontsize=10,
         )
         path = out / f"profile_{scen}.png"
