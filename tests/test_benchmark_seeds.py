@@ -355,6 +355,25 @@ def test_no_training_configuration_reads_the_held_out_grid():
         assert "heldout" not in path.read_text().lower(), path
 
 
+@pytest.mark.slow
+def test_one_command_runs_the_held_out_grid(tmp_path):
+    import subprocess
+
+    out = tmp_path / "grid"
+    proc = subprocess.run(
+        [sys.executable, "-m", "recon_env.cli", "benchmark", "--policies", "analytic,zero",
+         "--scenarios", "heldout", "--steps", "5", "--seeds", "1", "--no-plots",
+         "--no-progress", "--out", str(out)],
+        cwd=tmp_path, env={**__import__("os").environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads((out / "results.json").read_text())
+    assert list(data["scenarios"]) == list(HELDOUT_GRID)
+    assert all(s["held_out"] for s in data["scenarios"].values())
+    assert proc.stdout.count("### heldout-") == len(HELDOUT_GRID)
+
+
 def test_a_scenario_cannot_take_a_suites_name():
     with pytest.raises(BenchmarkError, match="suite"):
         register_scenario("heldout", "x", {})

@@ -166,6 +166,7 @@ class BenchmarkResult:
                 "scenarios": {
                     s: {
                         "description": SCENARIOS[s].description,
+                        "held_out": SCENARIOS[s].held_out,  # never used in training/selection
                         "config": dataclasses.asdict(self.configs[s]),
                     }
                     for s in self.scenarios
