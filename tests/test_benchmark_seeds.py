@@ -4,6 +4,7 @@ the held-out grid, and the results page's headline generated from a run."""
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 import sys
@@ -38,7 +39,10 @@ from recon_env.benchmark.stats import (
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "baselines" / "pretrained"
-rliable = pytest.importorskip("rliable")
+#: rliable (the stats extra) is needed by the statistics; the rest runs without it
+needs_rliable = pytest.mark.skipif(
+    importlib.util.find_spec("rliable") is None, reason="rliable (the stats extra) is absent"
+)
 
 
 def policy_copy(dest: Path, seed: int | None, source: str = "uav-ppo") -> Path:
@@ -143,6 +147,7 @@ def test_plain_specs_are_single_policies():
 
 
 # ---------------------------------------------------------------- rliable statistics
+@needs_rliable
 def test_a_set_better_on_every_seed_wins_and_the_reverse_loses():
     rng = np.random.default_rng(0)
     x = 1.0 + 0.1 * rng.random((4, 6))
@@ -154,12 +159,14 @@ def test_a_set_better_on_every_seed_wins_and_the_reverse_loses():
     assert down.iqm == up.iqm and down.iqm_low <= down.iqm <= down.iqm_high
 
 
+@needs_rliable
 def test_a_set_equal_to_the_baseline_is_no_difference():
     x = np.tile(np.linspace(0.0, 1.0, 6), (3, 1))
     st = across_seeds(x, x[:1], "higher", reps=200)
     assert (st.poi, st.verdict) == (0.5, TIE)
 
 
+@needs_rliable
 def test_one_policy_gets_intervals_over_the_environment_seeds():
     rng = np.random.default_rng(1)
     st = across_seeds(rng.random((1, 20)), rng.random((1, 20)), "higher", reps=200)
@@ -176,6 +183,7 @@ def test_the_verdict_needs_the_whole_interval_past_one_half(low, high, call):
     assert verdict(low, high) == call
 
 
+@needs_rliable
 def test_the_bootstrap_is_deterministic_and_leaves_numpys_global_state():
     rng = np.random.default_rng(2)
     x, base = rng.random((5, 8)), rng.random((1, 8))
@@ -190,6 +198,7 @@ def test_the_bootstrap_is_deterministic_and_leaves_numpys_global_state():
     assert (c.iqm_low, c.iqm_high) != (a.iqm_low, a.iqm_high)
 
 
+@needs_rliable
 @pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
 def test_non_finite_scores_are_refused(bad):
     x = np.ones((2, 3))
@@ -198,12 +207,14 @@ def test_non_finite_scores_are_refused(bad):
         interval_estimate(lambda s: np.array([s.mean()]), x, reps=10)
 
 
+@needs_rliable
 @pytest.mark.parametrize("reps", [0, -1])
 def test_reps_must_be_positive(reps):
     with pytest.raises(ValueError, match="reps"):
         interval_estimate(lambda s: np.array([s.mean()]), np.ones((2, 2)), reps=reps)
 
 
+@needs_rliable
 def test_the_baseline_must_share_the_environment_seeds():
     with pytest.raises(ValueError, match="baseline"):
         across_seeds(np.ones((2, 4)), np.ones((1, 5)), "higher", reps=10)
@@ -211,6 +222,7 @@ def test_the_baseline_must_share_the_environment_seeds():
         across_seeds(np.ones((2, 4)), np.ones((3, 4)), "higher", reps=10)
 
 
+@needs_rliable
 def test_the_comparison_is_paired_by_environment_seed():
     """Each run beats the baseline on its own environment seed by a hair, while the baseline
     spreads widely over the seeds: the probability of improvement is 1 (paired), and an
@@ -225,6 +237,7 @@ def test_the_comparison_is_paired_by_environment_seed():
         across_seeds(np.ones((2, 4)), np.ones((1, 4)), "up", reps=10)
 
 
+@needs_rliable
 def test_performance_profiles_count_the_better_episodes():
     x = np.array([[0.1, 0.2, 0.3, 0.4]])
     taus = np.array([0.0, 0.25, 0.5])
@@ -255,6 +268,7 @@ def test_the_cli_refuses_without_rliable_before_any_episode(monkeypatch, tmp_pat
     assert not out.exists()
 
 
+@needs_rliable
 @pytest.mark.parametrize(
     ("args", "words"),
     [
@@ -381,6 +395,8 @@ def test_a_scenario_cannot_take_a_suites_name():
 
 
 # ---------------------------------------------------------------- end to end
+@needs_rliable
+@pytest.mark.slow
 def test_a_set_against_analytic_end_to_end(tmp_path):
     """Set of policies -> IQM and probability of improvement -> marl-eval JSON -> the page's
     marking and headline, on tiny sizes."""
@@ -478,6 +494,7 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
 
 
+@needs_rliable
 @pytest.mark.slow
 def test_the_median_seed_ships_with_the_statistics_across_seeds(three_runs, tmp_path):
     from training.marl_ship import SHIP_CRITERION, _final_rows, ship_main
@@ -500,6 +517,7 @@ def test_the_median_seed_ships_with_the_statistics_across_seeds(three_runs, tmp_
     assert "rank 2 of 3" in (root / "tiny-median" / "evaluation.md").read_text()
 
 
+@needs_rliable
 @pytest.mark.slow
 def test_shipping_seeds_checks_every_run_before_writing(three_runs, tmp_path, capsys):
     from training.marl_ship import ship_main
@@ -553,6 +571,7 @@ def test_a_training_run_in_marl_eval_layout_reads_in_marl_eval(three_runs):
     assert matrices["mean_uav_on_orbit_fraction"]["mappo-tiny"].shape == (3, 1)
 
 
+@needs_rliable
 @pytest.mark.parametrize("shape", [((3, 1), (1, 1)), ((20, 1), (20, 1)), ((4, 5), (2, 5))])
 def test_the_resample_statistics_equal_rliables(shape):
     from rliable import metrics
