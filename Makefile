@@ -40,9 +40,14 @@ $(VENV)/.train: $(VENV)/.installed
 	$(PIP) -e ".[train,marl]"
 	touch $@
 
-# The dev extra (pytest, hypothesis, ruff, SuperSuit) and the rllib extra (Ray RLlib).
+# The dev extra (pytest, hypothesis, ruff, SuperSuit), the rllib extra (Ray RLlib), the stats
+# extra (the statistics across training seeds) and the bench extra (MPE2 and JaxMARL, the
+# peers of the benchmarks). rliable 1.2.0 pins arch < 8, which does not import under pandas 3,
+# and id-marl-eval pins pandas 1.4.4: both go in without their pins (their other dependencies
+# are in the stats extra and constraints.txt).
 $(VENV)/.dev: $(VENV)/.train
-	$(PIP) -e ".[dev,train,rllib,marl]"
+	$(PIP) -e ".[dev,train,rllib,marl,stats,bench]"
+	$(PIP) --no-deps rliable==1.2.0 id-marl-eval==0.0.4 colorcet==3.2.1 colorama==0.4.6
 	touch $@
 
 # The docs extra: Sphinx, furo, MyST, MathJax (served from the site) and playwright (drives
