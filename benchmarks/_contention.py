@@ -27,8 +27,8 @@ CONTENTION_SECONDS = 4.0
 CONTENTION_WARMUP_SECONDS = 1.5
 PPO_ENVS = 256  # SB3 PPO on make_vec_env("uav", n_envs=256): 1024 slots (agents)
 ONE_THREAD = {"RECON_ENV_NUM_THREADS": "1"}
-# The behaviour before the thread policy of recon_env.sim.threads: parallel builds at B >= 32 on every
-# thread, numba's and OpenMP's defaults untouched.
+# The behaviour before the thread policy of recon_env.sim.threads: parallel builds at B >= 32 on
+# every thread, numba's and OpenMP's defaults untouched.
 FIXED = {"RECON_ENV_THREAD_POLICY": "fixed"}
 
 

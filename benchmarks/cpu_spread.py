@@ -224,8 +224,8 @@ def _nominal(n_seeds: int) -> list[dict[str, Any]]:
     :func:`training.export.evaluate_export` recorded it."""
     from baselines.learned import PRETRAINED_ROOT, PretrainedUAVPolicy
     from baselines.reproduce import read_evaluation
-    from training.sb3_config import TrainConfig
     from training.evaluate import evaluate_policy_on_seeds
+    from training.sb3_config import TrainConfig
 
     folder = PRETRAINED_ROOT / NOMINAL
     cfg = TrainConfig.from_json(folder / "config.json").eval_config()

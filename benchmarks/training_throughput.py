@@ -359,9 +359,9 @@ def sb3_time_to_orbit(
     builds it) trained in chunks of ``every`` timesteps; after each chunk the policy flies the
     held-out ``seeds`` (3000-step paper episodes, outside the timed training) until the mean
     on-orbit fraction reaches ``target``. Returns the training wall time to that point."""
-    from training.sb3_config import TrainConfig
     from training.evaluate import aggregate, evaluate_policy_on_seeds
     from training.export import learned_policy
+    from training.sb3_config import TrainConfig
     from training.train import build_model, make_env
 
     tc = TrainConfig.from_json(SB3_RECIPE).replace(eval_freq=0, tensorboard=False)

@@ -100,7 +100,8 @@ def test_a_second_process_waits_for_the_first_ones_compilation(tmp_path, monkeyp
 def test_a_link_in_place_of_a_lock_is_not_followed(tmp_path, monkeypatch):
     monkeypatch.setattr(kc, "CACHE_DIR", tmp_path)
     target = tmp_path / "elsewhere"
-    name = f"recon_env.sim.kernels.compile.graph_index-{kc.graph_index.py_func.__code__.co_firstlineno}"
+    line = kc.graph_index.py_func.__code__.co_firstlineno
+    name = f"recon_env.sim.kernels.compile.graph_index-{line}"
     (tmp_path / f"{name}.lock").symlink_to(target)
     with kc._compile_lock(kc.graph_index):  # compiles unlocked: same code, no wait
         pass

@@ -9,10 +9,10 @@ import pickle
 import numpy as np
 import pytest
 
-from recon_env.sim.config import ReconConfig
 from recon_env.envs.environment import ReconParallelEnv
-from recon_env.task.episode import Episodes, env_generators, global_state, state_dim, state_space
 from recon_env.envs.gym_envs import ReconSingleAgentEnv
+from recon_env.sim.config import ReconConfig
+from recon_env.task.episode import Episodes, env_generators, global_state, state_dim, state_space
 from recon_env.task.team import ACTION_DIM, BatchedTeam, TaskOptions
 
 K = 9  # steps per episode: every run below crosses several episode ends

@@ -247,8 +247,8 @@ def test_law_fingerprints_match_the_recorded_ones():
     """The code of each reference law (its equations' compiled functions, their callees, the
     readers of the observation rows, the loader's reference action) hashes to the fingerprint
     recorded with its version. On failure: if what the law computes changed, bump its
-    ``version`` in recon_env.policies.versions.REFERENCE_LAWS (residual policies trained around the old
-    law then refuse to load) and record the new fingerprint; if only its spelling changed,
+    ``version`` in recon_env.policies.versions.REFERENCE_LAWS (residual policies trained around
+    the old law then refuse to load) and record the new fingerprint; if only its spelling changed,
     record the new fingerprint under the same version."""
     from recon_env.policies.versions import REFERENCE_LAWS, law_fingerprint
 
@@ -291,7 +291,8 @@ def test_law_fingerprint_sees_code_and_constants_not_comments(monkeypatch):
     assert redoc != original and with_source(redoc) == base
     moved = original.replace(
         "    r_dot = (r - r_prev) / T",
-        "    from recon_env.sim.kernels.elsewhere import nothing  # noqa\n    r_dot = (r - r_prev) / T",
+        "    from recon_env.sim.kernels.elsewhere import nothing  # noqa\n"
+        "    r_dot = (r - r_prev) / T",
     )
     moved_again = moved.replace("recon_env.sim.kernels.elsewhere", "recon_env.sim.kernels")
     assert moved != original and with_source(moved) == with_source(moved_again)  # a move

@@ -17,12 +17,12 @@ from recon_env import ReconConfig, simulate_batch
 from recon_env.eval import metrics
 from recon_env.task.observations import OnBoardObserver
 from training import train as train_mod
-from training.sb3_config import TrainConfig
 from training.evaluate import (
     aggregate,
     evaluate_policy_on_seeds,
     format_table,
 )
+from training.sb3_config import TrainConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 PRETRAINED = ROOT / "baselines" / "pretrained" / "uav-ppo"

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from training.marl_config import MarlConfig
 from training.sb3_config import (
     MAX_JSON_DEPTH,
     MAX_SEED,
@@ -26,7 +27,6 @@ from training.sb3_config import (
     json_depth,
     read_json,
 )
-from training.marl_config import MarlConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY_MARL = {

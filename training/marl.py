@@ -71,11 +71,11 @@ The algorithm
   ``clip(a_ref / bound * (1 + s * y), -1, 1)`` (a gain around the reference; give the scale,
   e.g. 1.0: the defaults are for ``add``). PPO's ratio is over ``y`` (the reference is
   part of the environment). The saved policy records ``"residual": {"reference": "analytic",
-  "scale": s, "mode": m}`` in ``policy.json``, and :func:`recon_env.policies.policy_file.load_policy` (so
-  ``recon-env benchmark``) adds the reference action the same way. The UGV action bound is
-  alpha_max = 1e4 m/s^2 while the reference flies a few m/s^2 (spikes to ~4e3 near
-  collisions): from scratch, a unit-std Gaussian explores at 1e4 m/s^2; the residual explores
-  at ``s`` x 1e4. A residual UAV policy needs the ``default`` observation.
+  "scale": s, "mode": m}`` in ``policy.json``, and
+  :func:`recon_env.policies.policy_file.load_policy` (so ``recon-env benchmark``) adds the reference
+  action the same way. The UGV action bound is alpha_max = 1e4 m/s^2 while the reference flies a few
+  m/s^2 (spikes to ~4e3 near collisions): from scratch, a unit-std Gaussian explores at 1e4 m/s^2;
+  the residual explores at ``s`` x 1e4. A residual UAV policy needs the ``default`` observation.
 - **Normalization** (like SB3's VecNormalize): running observation mean/variance (stored in
   the policy file as ``obs_norm``) and rewards scaled by the running std of the discounted
   return.

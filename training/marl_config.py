@@ -47,8 +47,8 @@ class MarlConfig(JsonConfig):
     batch's, drawn from ``episode_seed(seed, seed_offset, r)`` for the batch's round r, and
     with several graphs the batch is rebuilt with round r + 1 when all its episodes end
     together; see recon_env/sim/conditions.py),
-    ugv_reward_weights (:class:`recon_env.task.hooks.UGVFlockReward` fields of the UGV reward, e.g. a
-    larger ``collision_radius``), residual (False, True = every learning group, or a list of
+    ugv_reward_weights (:class:`recon_env.task.hooks.UGVFlockReward` fields of the UGV reward, e.g.
+    a larger ``collision_radius``), residual (False, True = every learning group, or a list of
     groups: a correction around the reference controller, see the module doc),
     residual_scale ({group: fraction of the action bound}; :data:`RESIDUAL_SCALE` for the
     groups not given), residual_mode (``add`` | ``gain``).

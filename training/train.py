@@ -8,7 +8,8 @@
 Precedence: :class:`training.sb3_config.TrainConfig` defaults < ``--config`` JSON < the flags.
 ``--out`` (default ``runs/{group}_{algo}_seed{seed}``) receives:
 
-- ``policy.json`` + ``weights.safetensors``: the final policy (:mod:`recon_env.policies.policy_file`;
+- ``policy.json`` + ``weights.safetensors``: the final policy
+(:mod:`recon_env.policies.policy_file`;
   the run folder is a policy folder, loaded by ``recon_env.policies.policy_file.load_policy``, the
   benchmark and ``baselines.learned.LearnedPolicy.load`` without running code);
 - ``model.zip`` (SB3's archive, for resuming training), ``vecnormalize.json`` (the

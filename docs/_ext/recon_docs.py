@@ -3,8 +3,8 @@
 Directives (usable from MyST as ```{name} ...```):
 
 - ``recon-equations``: the table label -> title -> kernel -> wrapper -> tests, from
-  :data:`recon_env.sim.equation_table.EQUATIONS`; every function is a cross-reference to its API page
-  and every test a link to its source on the page holding ``recon-equation-tests`` (a
+  :data:`recon_env.sim.equation_table.EQUATIONS`; every function is a cross-reference to its API
+  page and every test a link to its source on the page holding ``recon-equation-tests`` (a
   reference that does not resolve fails the build, so the table cannot drift from the code).
 - ``recon-equation-tests``: the source of every test the table cites, one anchor per test.
 - ``recon-obs-layout ugv|uav``: the observation layout of a group, from
@@ -252,11 +252,11 @@ class EquationTable(SphinxDirective):
             out.insert(
                 0,
                 nodes.paragraph(
-                    text="(recon_env.sim.equation_table is not in this tree: the table below is a scan "
-                    "of the docstrings and test names that cite each label.)"
+                    text="(recon_env.sim.equation_table is not in this tree: the table below is "
+                    "a scan of the docstrings and test names that cite each label.)"
                 ),
             )
-        self.env.note_dependency(str(ROOT / "recon_env" / "equations.py"))
+        self.env.note_dependency(str(ROOT / "recon_env" / "sim" / "equation_table.py"))
         out.append(
             nodes.paragraph(
                 text="Kernels without a module are in recon_env.sim.kernels.equations; the other "
@@ -395,7 +395,8 @@ class Registry(SphinxDirective):
             env.close()
         head = ["id", "API, agents", "entry point", "observation", "action space"]
         note = nodes.paragraph(
-            text="Observation boxes have finite per-field bounds (recon_env.task.observations.bounds)."
+            text="Observation boxes have finite per-field bounds "
+            "(recon_env.task.observations.bounds)."
         )
         return [_table(head, rows, [14, 14, 18, 12, 22]), note]
 

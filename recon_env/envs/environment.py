@@ -109,8 +109,8 @@ class ReconParallelEnv(ParallelEnv):
         applied over ``config``. Any other name raises ``TypeError`` listing the valid ones.
 
     ## Info
-    :data:`recon_env.task.infos.INFO_KEYS`, built by :func:`recon_env.task.infos.agent_infos` as in the
-    Gymnasium views and the SB3 VecEnv. UGV: ``action_clipped``, ``ages`` (of its
+    :data:`recon_env.task.infos.INFO_KEYS`, built by :func:`recon_env.task.infos.agent_infos` as in
+    the Gymnasium views and the SB3 VecEnv. UGV: ``action_clipped``, ``ages`` (of its
     neighbour-slot table entries, steps), ``min_distance`` [m], ``velocity_error`` [m/s] (to
     the team mean). UAV: ``action_clipped``, ``radius_error`` [m], ``avoiding`` (A_m of M13
     non-empty), ``min_separation`` [m], ``omega`` applied [rad/s]. Every agent: ``step``.

@@ -1,4 +1,5 @@
-"""A stable-baselines3 VecEnv over the batched task layer (:class:`recon_env.task.team.BatchedTeam`).
+"""A stable-baselines3 VecEnv over the batched task layer
+(:class:`recon_env.task.team.BatchedTeam`).
 
 Every agent of the learning group in every simulated environment is one VecEnv slot, and all
 slots share one policy: with ``n_envs`` environments of M UAVs, ``num_envs = n_envs * M`` and

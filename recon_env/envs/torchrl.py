@@ -1,4 +1,5 @@
-"""A native batched TorchRL environment over the task layer (:class:`recon_env.task.team.BatchedTeam`).
+"""A native batched TorchRL environment over the task layer
+(:class:`recon_env.task.team.BatchedTeam`).
 
 :class:`ReconTorchRLEnv` is a :class:`torchrl.envs.EnvBase` with ``batch_size=[n_envs]``, laid
 out like TorchRL's ``VmasEnv``: one nested entry per learner group, every tensor of a group

@@ -211,7 +211,8 @@ def run_policies(
 
 def _reference_rewards(team: Any, groups: Sequence[str]) -> dict[str, np.ndarray]:
     """The reward hook's (B, n) rewards of the ``groups`` it pays that fly on their reference
-    controllers (the team's :meth:`~recon_env.task.team.BatchedTeam.rewards` covers its learners)."""
+    controllers (the team's :meth:`~recon_env.task.team.BatchedTeam.rewards` covers its
+    learners)."""
     out = team.reward_fn(team.world)
     paid = {}
     for g in groups:

@@ -48,8 +48,8 @@ default observation (:func:`recon_env.task.controllers.ugv_action_from_obs` clip
 +-alpha_max, or :func:`recon_env.task.controllers.uav_action_from_obs`) in units of the action
 bound (the UAV reference under the closest-point-of-approach trigger M16 whatever the
 configuration's ``avoidance_trigger``, the trigger the policies train around: the literal
-distance trigger never releases on the paper's orbits, as :mod:`recon_env.policies.shield` notes; and
-from the default prefix of the ``"uav_delay"`` rows a delay-aware residual policy acts from),
+distance trigger never releases on the paper's orbits, as :mod:`recon_env.policies.shield` notes;
+and from the default prefix of the ``"uav_delay"`` rows a delay-aware residual policy acts from),
 the action is ``clip(r + s * y, -1, 1)`` for ``"mode": "add"`` (the default when
 ``mode`` is absent) and ``clip(r * (1 + s * y), -1, 1)`` for ``"gain"`` (a per-component gain
 around the reference), times the bound in physical units. Without the key (or with null) the
@@ -57,14 +57,14 @@ action is ``y``, as before. A reader that predates the key would ignore it and f
 correction: this reader is the one to use.
 
 Reference law versions (``"reference_laws"``): every writer (:func:`save_policy`) records the
-version of each group's analytic law (:data:`recon_env.policies.versions.REFERENCE_LAWS`: M3-M7 for the
-UGVs, M10-M14 and M16 for the UAVs) that the code had when the policy was trained. A residual
+version of each group's analytic law (:data:`recon_env.policies.versions.REFERENCE_LAWS`: M3-M7 for
+the UGVs, M10-M14 and M16 for the UAVs) that the code had when the policy was trained. A residual
 policy acts around its group's law, so loading one whose recorded version is not this code's
 raises ``ValueError`` naming both versions (the law changed since it was trained: retrain it,
 or pass ``allow_law_change=True`` to :func:`load_policy` to fly it anyway, with a warning
 naming both). A file without the key (written before versions were recorded) is read as the
-first versions (:data:`recon_env.policies.versions.FIRST_LAW_VERSIONS`, the laws of that time), with a
-warning for a residual policy; saving it again records them. A policy without ``"residual"``
+first versions (:data:`recon_env.policies.versions.FIRST_LAW_VERSIONS`, the laws of that time), with
+a warning for a residual policy; saving it again records them. A policy without ``"residual"``
 does not act around a law: the versions are a record of its training environment (the other
 group flew its law), not checked.
 """
@@ -693,8 +693,8 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
 
 def reference_laws_of(where: Any, laws: Any) -> dict[str, str]:
     """The checked ``"reference_laws"`` entry: ``{"ugv": version, "uav": version}``, each a
-    short ASCII name (:data:`recon_env.policies.versions.LAW_VERSION_PATTERN`); None gives this code's
-    versions."""
+    short ASCII name (:data:`recon_env.policies.versions.LAW_VERSION_PATTERN`); None gives this
+    code's versions."""
     if laws is None:
         return reference_laws()
     want = sorted(FIRST_LAW_VERSIONS)
@@ -821,7 +821,8 @@ def _describe(
     the paper preset). residual: None, or {"reference": "analytic", "scale": s, "mode": "add"
     | "gain"} for a network trained as a correction around the reference controller (the
     module doc's loader rule). reference_laws: the law versions it was trained under (None:
-    this code's, :func:`recon_env.policies.versions.reference_laws`; a re-saved policy keeps its own).
+    this code's, :func:`recon_env.policies.versions.reference_laws`; a re-saved policy keeps its
+    own).
     """
     checked = _check_layers(where, layers)
     if isinstance(config, ReconConfig):

@@ -440,8 +440,8 @@ def load_sb3(
     cls: type[MLPPolicy] = MLPPolicy,
 ) -> MLPPolicy:
     """A policy from an SB3 run folder or ``model.zip`` (not a policy folder), as an
-    :class:`~recon_env.policies.policy_file.MLPPolicy`. Only with ``trust_pickle=True``: an SB3 archive
-    and a ``vecnormalize.pkl`` are pickles. With the run's ``config.json`` beside it the
+    :class:`~recon_env.policies.policy_file.MLPPolicy`. Only with ``trust_pickle=True``: an SB3
+    archive and a ``vecnormalize.pkl`` are pickles. With the run's ``config.json`` beside it the
     archive is read as a zip (nothing deserialized); without, ``ALGO.load`` runs once."""
     folder, zip_path = _locate(path)
     if is_policy_folder(folder) and Path(path).is_dir():

@@ -1,8 +1,8 @@
 """A safety layer for any UAV policy: the paper's avoidance law takes over near a collision.
 
 :class:`UAVShield` wraps a policy that acts from the default on-board UAV observation (a
-reference policy, a learned policy loaded with :func:`recon_env.policies.policy_file.load_policy`, an
-SB3 model wrapped by :class:`baselines.learned.LearnedPolicy`, a TorchRL actor exported to the
+reference policy, a learned policy loaded with :func:`recon_env.policies.policy_file.load_policy`,
+an SB3 model wrapped by :class:`baselines.learned.LearnedPolicy`, a TorchRL actor exported to the
 policy format, or any callable ``obs -> actions``), or from the ``"uav_delay"`` rows (the
 default observation followed by the commands in flight, :mod:`recon_env.task.body_frame`; the
 shield reads their default prefix). In ``recon-env benchmark`` a spec ``SPEC+shield`` wraps
@@ -34,9 +34,9 @@ and ``R_c`` keywords), e.g. to keep a margin under actuation latency, where a co
 effect ``actuation_latency`` steps after it is chosen.
 
 Shapes: observations (..., D) with D the default UAV observation width
-(:func:`recon_env.task.observations.uav_layout`), or (..., D + :data:`recon_env.task.body_frame.DELAY_WIDTH`)
-``"uav_delay"`` rows; actions (..., 1), in [-1, 1] when the wrapped
-policy has ``normalize_actions = True``, else in rad/s.
+(:func:`recon_env.task.observations.uav_layout`), or (..., D +
+:data:`recon_env.task.body_frame.DELAY_WIDTH`) ``"uav_delay"`` rows; actions (..., 1), in [-1, 1]
+when the wrapped policy has ``normalize_actions = True``, else in rad/s.
 """
 
 from __future__ import annotations

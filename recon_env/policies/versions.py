@@ -48,13 +48,13 @@ class ReferenceLaw:
 
     ``version``: the name a policy file records (``"reference_laws"`` of ``policy.json``);
     bumped by hand when what the law computes changes. ``labels``: the equations of
-    docs/model.md it is made of (their compiled functions: :data:`recon_env.sim.equation_table.EQUATIONS`).
-    ``roots``: further dotted functions of the law (the readers of the observation rows, the
-    loader's reference action). ``fingerprint``: :func:`law_fingerprint` of that code when
-    ``version`` was set; ``tests/test_residual.py`` recomputes it, so a change to the code of
-    the law cannot pass unnoticed: either the law changed (bump ``version``: residual
-    policies trained around the old one then refuse to load) or only its spelling did
-    (record the new fingerprint, same version).
+    docs/model.md it is made of (their compiled functions:
+    :data:`recon_env.sim.equation_table.EQUATIONS`). ``roots``: further dotted functions of the law
+    (the readers of the observation rows, the loader's reference action). ``fingerprint``:
+    :func:`law_fingerprint` of that code when ``version`` was set; ``tests/test_residual.py``
+    recomputes it, so a change to the code of the law cannot pass unnoticed: either the law changed
+    (bump ``version``: residual policies trained around the old one then refuse to load) or only its
+    spelling did (record the new fingerprint, same version).
     """
 
     group: str

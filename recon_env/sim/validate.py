@@ -99,7 +99,8 @@ def state_bounds(
     uav_pos_range: tuple[float, float],
 ) -> tuple[float, float, float]:
     """Worst-case (position [m], velocity [m/s], age [steps]) bounds over an episode for any
-    admissible actions (``ReconConfig.state_bounds``; used by ``recon_env.task.observations.bounds``).
+    admissible actions (``ReconConfig.state_bounds``; used by
+    ``recon_env.task.observations.bounds``).
 
     |u| <= max|u(0)| + alpha_max T K per axis; a position moves at most K T max(|u|, V) from
     its initial range, and a difference of two positions is at most twice that.

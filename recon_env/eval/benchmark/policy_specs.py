@@ -1,12 +1,12 @@
 """Benchmark policies: resolving the specs, the built-in actors and learned policy files.
 
 Learned policies are policy folders (``policy.json`` + ``weights.safetensors``,
-:mod:`recon_env.policies.policy_file`; a ``training.train`` run folder is one), named shipped policies
-(``NAME``: ``baselines/pretrained/NAME``; ``pretrained``: ``uav-ppo``), all read
+:mod:`recon_env.policies.policy_file`; a ``training.train`` run folder is one), named shipped
+policies (``NAME``: ``baselines/pretrained/NAME``; ``pretrained``: ``uav-ppo``), all read
 without running code; a stable-baselines3 ``.zip`` holds pickles and is read only with
 ``trust_pickle=True`` (``--trust-pickle``), through :func:`recon_env.policies.sb3_run.load_sb3`.
-Names and paths follow :func:`recon_env.policies.policy_file.policy_location`: a shipped ``NAME`` that
-is also a policy folder in the current directory is refused, naming both (``./NAME`` is the
+Names and paths follow :func:`recon_env.policies.policy_file.policy_location`: a shipped ``NAME``
+that is also a policy folder in the current directory is refused, naming both (``./NAME`` is the
 folder, ``pretrained:NAME`` the shipped policy); ``path:P`` is the path ``P`` taken literally,
 the escape for paths holding ``+`` or ``=`` (``path:runs/lr=3e-4``, ``path:run+1+shield``),
 and a spec holding ``+`` or ``=`` that is also an existing path is refused, naming both
@@ -14,9 +14,10 @@ readings. The built-in names (``analytic``, ``zero``, ``random``) are keywords, 
 A learned policy is labelled by its folder's name (also when named by its ``policy.json``).
 
 ``SPEC+shield`` (``shield`` once, last: ``A+B+shield``) runs the UAV actor of the rest under a
-fresh :class:`recon_env.policies.shield.UAVShield` for every batch (:class:`recon_env.policies.shield.ShieldedPolicy`;
-``analytic+shield`` is ``analytic``: the reference controller switches to the same law, M14);
-``A+B`` flies each group with the first part that can act for it.
+fresh :class:`recon_env.policies.shield.UAVShield` for every batch
+(:class:`recon_env.policies.shield.ShieldedPolicy`; ``analytic+shield`` is ``analytic``: the
+reference controller switches to the same law, M14); ``A+B`` flies each group with the first part
+that can act for it.
 
 Resolving is parsing: a spec becomes a :class:`ResolvedPolicy`, a label around a
 :class:`recon_env.task.policy.Policy` that answers for itself what acting needs (the group it
@@ -24,8 +25,8 @@ acts for, the observation hook its rows come from, :meth:`~recon_env.task.policy
 and the per-batch :meth:`~recon_env.task.policy.Policy.actor`, physical actions or None for the
 group's reference controller, the autopilot itself, so the analytic rows reproduce
 :func:`recon_env.simulate` exactly). A learned policy answers from its file
-(:class:`recon_env.policies.policy_file.MLPPolicy`: a policy trained on ``"uav_body_delay"`` acts from
-the ``"uav_delay"`` rows); the built-in words and an object that is not a
+(:class:`recon_env.policies.policy_file.MLPPolicy`: a policy trained on ``"uav_body_delay"`` acts
+from the ``"uav_delay"`` rows); the built-in words and an object that is not a
 :class:`~recon_env.task.policy.Policy` (``module:callable``, a factory or a dict per group) are
 answered here. Files are loaded while resolving, so a bad file fails before any episode;
 :func:`resolve` (:func:`resolve_policy`) is the one entry point.
