@@ -6,8 +6,8 @@ NAME``).
 trained with PPO (MLP 64x64, body-frame observation). Its files: ``policy.json`` +
 ``weights.safetensors`` (the policy, :mod:`recon_env.policies.policy_file`: architecture,
 observation statistics, the configuration it was trained on, and the command, seed, wall time,
-timesteps and versions of its training), ``config.json`` (the ``training.sb3_config.TrainConfig`` it was
-trained with), ``versions.json``, ``evaluation.json`` / ``evaluation.md`` (20 held-out seeds of
+timesteps and versions of its training), ``config.json`` (the ``training.sb3_config.TrainConfig`` it
+was trained with), ``versions.json``, ``evaluation.json`` / ``evaluation.md`` (20 held-out seeds of
 the paper preset against the analytic controller). Produced by the command in
 docs/training.md, then converted with ``python -m training.export``.
 
