@@ -10,12 +10,27 @@ spaces behind one Dict. Requires the optional extra ``rllib`` (``pip install
 
 from __future__ import annotations
 
+import json
+import os
+import time
 from typing import Any
 
 import numpy as np
 
 try:
     from ray.rllib.env.multi_agent_env import MultiAgentEnv
+    from ray.rllib.env.multi_agent_env_runner import MultiAgentEnvRunner
+    from ray.rllib.env.vector.vector_multi_agent_env import VectorMultiAgentEnv
+    from ray.rllib.utils.metrics import (
+        NUM_AGENT_STEPS_SAMPLED,
+        NUM_AGENT_STEPS_SAMPLED_LIFETIME,
+        NUM_ENV_STEPS_SAMPLED,
+        NUM_ENV_STEPS_SAMPLED_LIFETIME,
+        NUM_EPISODES,
+        NUM_EPISODES_LIFETIME,
+        NUM_MODULE_STEPS_SAMPLED,
+        NUM_MODULE_STEPS_SAMPLED_LIFETIME,
+    )
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
         "recon_env.rllib needs Ray RLlib: pip install 'recon-env[rllib]' "
@@ -24,6 +39,7 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 
 from recon_env.environment import ReconParallelEnv
 from recon_env.policy import Policy
+from recon_env.team import ACTION_DIM
 
 RLLIB_ENV_NAME = "recon_env_multiagent"
 
@@ -109,3 +125,527 @@ class RLlibModulePolicy(Policy):
         mean = dist[..., : dist.shape[-1] // 2]  # TorchDiagGaussian: [mean, log_std]
         act = np.clip(mean, -1.0, 1.0).astype(np.float32)
         return act[0] if single else act.reshape(*obs.shape[:-1], -1)
+
+
+# ====================================================================== the batched runner
+# RLlib on the batched core: a VectorMultiAgentEnv over one BatchedTeam of B environments and
+# an EnvRunner that steps it with arrays (one forward pass per group and step for all B x n
+# agents), handing the learner one SingleAgentEpisode per agent and episode chunk. The
+# per-agent dicts of RLlib's MultiAgentEnvRunner (a MultiAgentEpisode step per environment)
+# cost more than the simulation itself (docs/ray.md); here nothing per agent runs per step.
+
+#: env_config keys of the batched runner (besides ReconParallelEnv's, which it does not take)
+BATCHED_KEYS = (
+    "config",  # a ReconConfig (default: the paper preset)
+    "learners",  # groups acting through the policies, default both
+    "options",  # a TaskOptions (observation and reward hooks); normalize_actions stays True
+    "seed",  # base seed: environment b of runner w draws from default_rng([seed, w, b])
+    "residual",  # {group: {"reference": "analytic", "scale": s, "mode": "add" | "gain"}}
+    "obs_norm",  # {group: {"mean", "var", "clip", "epsilon"}}: fixed, as policy files hold it
+    "reward_scale",  # {group: float > 0}: rewards are divided by it for the learner
+    "ledger",  # None or a folder: every batch handed out is recorded there (a JSON line)
+)
+
+
+def batched_env_config(env_config: Any) -> dict[str, Any]:
+    """The checked env_config of :class:`ReconVectorEnv` (keys :data:`BATCHED_KEYS`);
+    ``ValueError``/``TypeError`` naming the key otherwise."""
+    import math
+
+    from recon_env.config import ReconConfig
+    from recon_env.team import TaskOptions, check_learners
+
+    cfg = dict(env_config or {})
+    unknown = sorted(set(cfg) - set(BATCHED_KEYS))
+    if unknown:
+        raise TypeError(
+            f"ReconVectorEnv env_config: unknown key(s) {', '.join(map(repr, unknown))}; "
+            f"valid: {', '.join(BATCHED_KEYS)}"
+        )
+    config = cfg.get("config") or ReconConfig.paper()
+    if not isinstance(config, ReconConfig):
+        raise TypeError(f"env_config['config']: a ReconConfig, got {type(config).__name__}")
+    if config.ugv_failure is not None or config.uav_lost is not None:
+        raise ValueError(
+            "env_config['config']: ugv_failure / uav_lost are not supported by the batched "
+            "runner (an agent leaving mid-episode); use ReconMultiAgentEnv"
+        )
+    learners = check_learners(cfg.get("learners") or ("ugv", "uav"))
+    options = cfg.get("options") or TaskOptions()
+    if not isinstance(options, TaskOptions):
+        raise TypeError(f"env_config['options']: a TaskOptions, got {type(options).__name__}")
+    if not options.normalize_actions or options.observation_dtype != np.float32:
+        raise ValueError(
+            "env_config['options']: normalize_actions must be True and observation_dtype "
+            "float32 (the RLlib action spaces are [-1, 1])"
+        )
+    seed = cfg.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"env_config['seed']: an int >= 0, got {seed!r}")
+    residual = dict(cfg.get("residual") or {})
+    for g, res in residual.items():
+        if g not in learners:
+            raise ValueError(f"env_config['residual']: {g!r} is not a learner ({learners})")
+        scale = res.get("scale") if isinstance(res, dict) else None
+        if (
+            not isinstance(res, dict)
+            or res.get("reference") != "analytic"
+            or res.get("mode", "add") not in ("add", "gain")
+            or isinstance(scale, bool)
+            or not isinstance(scale, int | float)
+            or not (math.isfinite(scale) and scale > 0)
+        ):
+            raise ValueError(
+                f"env_config['residual'][{g!r}]: {{'reference': 'analytic', 'scale': s > 0, "
+                f"'mode': 'add' | 'gain'}}, got {res!r}"
+            )
+    norm = dict(cfg.get("obs_norm") or {})
+    for g, st in norm.items():
+        if g not in learners or not isinstance(st, dict) or not {"mean", "var"} <= set(st):
+            raise ValueError(
+                f"env_config['obs_norm'][{g!r}]: a learner's {{'mean', 'var'}}, got {st!r}"
+            )
+        for key in ("mean", "var"):
+            arr = np.asarray(st[key], dtype=np.float64)
+            if not np.all(np.isfinite(arr)) or (key == "var" and np.any(arr < 0)):
+                raise ValueError(f"env_config['obs_norm'][{g!r}][{key!r}]: finite (var >= 0)")
+    scales = dict(cfg.get("reward_scale") or {})
+    for g, s in scales.items():
+        if (
+            g not in learners
+            or isinstance(s, bool)
+            or not isinstance(s, int | float)
+            or not (math.isfinite(s) and s > 0)
+        ):
+            raise ValueError(f"env_config['reward_scale'][{g!r}]: a finite number > 0, got {s!r}")
+    return {
+        "config": config,
+        "learners": learners,
+        "options": options,
+        "seed": int(seed),
+        "residual": residual,
+        "obs_norm": norm,
+        "reward_scale": scales,
+        "ledger": cfg.get("ledger"),
+    }
+
+
+class ReconVectorEnv(VectorMultiAgentEnv):
+    """B environments of one :class:`recon_env.team.BatchedTeam` as RLlib's
+    ``VectorMultiAgentEnv``: per-agent spaces (``single_observation_spaces``), and arrays
+    per group through :meth:`reset_arrays` / :meth:`step_arrays` (what
+    :class:`ReconEnvRunner` drives); :meth:`reset` / :meth:`step` give the per-environment
+    dicts of RLlib's vector API (same-step auto-reset: the final observation of an ended
+    environment is in its infos under ``"final_observation"``).
+
+    Observations are normalized with the fixed ``obs_norm`` statistics (clipped to
+    +-clip), as a policy file with ``obs_norm`` normalizes them; actions are the network's
+    outputs clipped to [-1, 1], made residual around the analytic controller for the groups
+    in ``residual`` (:func:`recon_env.policy_file.residual_action`, the policy files' rule).
+    """
+
+    def __init__(self, env_config: Any = None, num_envs: int = 1, worker_index: int = 0):
+        from gymnasium import spaces
+
+        from recon_env.team import BatchedTeam
+
+        super().__init__()
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"ReconVectorEnv: num_envs must be an int >= 1, got {num_envs!r}")
+        self.spec_ = batched_env_config(env_config)
+        self.config = self.spec_["config"]
+        self.learners = self.spec_["learners"]
+        self.num_envs = num_envs
+        self.worker_index = int(worker_index or 0)
+        self.team = BatchedTeam(
+            self.config, num_envs, learners=self.learners, options=self.spec_["options"]
+        )
+        self.names = {g: self.team.names[g] for g in self.learners}
+        self.possible_agents = [a for g in self.learners for a in self.names[g]]
+        self._norm = {}
+        for g, st in self.spec_["obs_norm"].items():
+            eps, clip = float(st.get("epsilon", 1e-8)), float(st.get("clip", 10.0))
+            mean = np.asarray(st["mean"], dtype=np.float32)
+            inv = (1.0 / np.sqrt(np.asarray(st["var"], dtype=np.float64) + eps)).astype(np.float32)
+            self._norm[g] = (mean, inv, clip)
+        boxes = {}
+        for g in self.learners:
+            box = self.team.observation_space(g)
+            if g in self._norm:
+                clip = self._norm[g][2]
+                box = spaces.Box(-clip, clip, box.shape, np.float32)
+            boxes[g] = box
+        self.group_observation_spaces = boxes
+        self.group_action_spaces = {g: self.team.action_space(g) for g in self.learners}
+        self.single_observation_spaces = {a: boxes[g] for g in self.learners for a in self.names[g]}
+        self.single_action_spaces = {
+            a: self.group_action_spaces[g] for g in self.learners for a in self.names[g]
+        }
+        self.single_observation_space = spaces.Dict(self.single_observation_spaces)
+        self.single_action_space = spaces.Dict(self.single_action_spaces)
+        self.observation_space = self.single_observation_space
+        self.action_space = self.single_action_space
+        self._bound = {"ugv": self.config.alpha_max, "uav": self.config.omega_max}
+        self._obs: dict[str, np.ndarray] = {}
+        self._rngs: list[np.random.Generator] = []
+
+    # ---------------------------------------------------------------- episode rules
+    # (auto-reset, done flags, seeding: the block to switch to the shared task layer)
+    def _seed_rngs(self, seed: int) -> None:
+        w = self.worker_index
+        self._rngs = [np.random.default_rng([seed, w, b]) for b in range(self.num_envs)]
+
+    def reset_arrays(self, seed: int | None = None) -> dict[str, np.ndarray]:
+        """Reset every environment; environment b of runner w draws from
+        ``default_rng([seed, w, b])`` (``seed`` default: env_config's). Returns the
+        normalized observations {group: (B, n, D) float32}."""
+        self._seed_rngs(self.spec_["seed"] if seed is None else int(seed))
+        self.team.reset(self._rngs)
+        self._raw = self.team.api_observations()
+        self._obs = self._normalize(self._raw)
+        return self._obs
+
+    def step_arrays(self, actions: dict[str, np.ndarray]) -> dict[str, Any]:
+        """One step of all B environments from the networks' outputs {group: (B, n, dim)}
+        (clipped to [-1, 1], residual where configured; NaN or inf raise ``ValueError``
+        naming the agent before anything changes). Environments whose episode ended
+        (truncated at ``episode_steps`` or terminated on a collision) are reset in the same
+        step. Returns ``{"obs": {group: (B, n, D)} after the resets, "reward": {group: (B, n)
+        float32, divided by reward_scale}, "raw_reward": {group: (B, n) float64},
+        "terminated", "truncated": (B,) bool, "final_obs": {group: (B, n, D)} before the
+        resets (the observations the ended episodes end on)}``."""
+        team = self.team
+        if not self._obs:
+            raise RuntimeError("ReconVectorEnv: call reset() before step()")
+        checked = team.check_actions(actions)
+        env_actions = {}
+        for g in self.learners:
+            a = checked[g]
+            for where in np.argwhere(~np.isfinite(a).all(axis=-1))[:1]:
+                raise ValueError(
+                    f"ReconVectorEnv: non-finite action {a[tuple(where)].tolist()} for agent "
+                    f"{self.names[g][where[1]]!r} of environment {where[0]}"
+                )
+            a = np.clip(a, -1.0, 1.0)
+            res = self.spec_["residual"].get(g)
+            if res is not None:
+                from recon_env.policy_file import reference_action, residual_action
+
+                ref = reference_action(g, self._raw[g], self.config) / self._bound[g]
+                a = residual_action(ref, a, res)
+            env_actions[g] = a
+        team.step_checked(env_actions)
+        raw = team.api_observations()
+        rewards = team.rewards()
+        terminated = team.terminated()
+        truncated = team.truncated() & ~terminated
+        obs = self._normalize(raw)
+        scale = self.spec_["reward_scale"]
+        out = {
+            "raw_reward": rewards,
+            "reward": {g: (r / scale.get(g, 1.0)).astype(np.float32) for g, r in rewards.items()},
+            "terminated": terminated,
+            "truncated": truncated,
+            "final_obs": obs,
+        }
+        done = terminated | truncated
+        if done.any():
+            ids = np.flatnonzero(done)
+            team.reset([self._rngs[b] for b in ids], env_ids=ids)
+            raw = team.api_observations()
+            obs = self._normalize(raw)
+        self._raw, self._obs = raw, obs
+        out["obs"] = obs
+        return out
+
+    # ---------------------------------------------------------------- helpers
+    def _normalize(self, raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        out = {}
+        for g in self.learners:
+            if g in self._norm:
+                mean, inv, clip = self._norm[g]
+                out[g] = np.clip((raw[g] - mean) * inv, -clip, clip).astype(np.float32)
+            else:
+                out[g] = raw[g]
+        return out
+
+    # ---------------------------------------------------------------- RLlib's vector API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        obs = self.reset_arrays(seed)
+        return self._dicts(obs), [{} for _ in range(self.num_envs)]
+
+    def step(self, actions: list[dict[str, np.ndarray]]):
+        if len(actions) != self.num_envs:
+            raise ValueError(
+                f"ReconVectorEnv.step: {len(actions)} action dicts for {self.num_envs}"
+            )
+        arrays = {}
+        for g in self.learners:
+            try:
+                arrays[g] = np.stack(
+                    [
+                        np.stack([np.asarray(d[a], np.float32) for a in self.names[g]])
+                        for d in actions
+                    ]
+                )
+            except KeyError as exc:
+                raise ValueError(
+                    f"ReconVectorEnv.step: no action for agent {exc.args[0]!r}"
+                ) from None
+        out = self.step_arrays(arrays)
+        obs = self._dicts(out["obs"])
+        rewards = self._dicts(out["reward"])
+        terms, truncs, infos = [], [], []
+        final = self._dicts(out["final_obs"])
+        for b in range(self.num_envs):
+            t, u = bool(out["terminated"][b]), bool(out["truncated"][b])
+            terms.append({**dict.fromkeys(self.possible_agents, t), "__all__": t})
+            truncs.append({**dict.fromkeys(self.possible_agents, u), "__all__": u})
+            infos.append({"final_observation": final[b]} if t or u else {})
+        return obs, rewards, terms, truncs, infos
+
+    def _dicts(self, arrays: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+        return [
+            {a: arrays[g][b, i] for g in self.learners for i, a in enumerate(self.names[g])}
+            for b in range(self.num_envs)
+        ]
+
+
+class ReconEnvRunner(MultiAgentEnvRunner):
+    """An RLlib env runner on :class:`ReconVectorEnv`: ``num_envs_per_env_runner``
+    environments of one batched team, stepped with arrays.
+
+    Use it with ``config.env_runners(env_runner_cls=ReconEnvRunner)`` and
+    ``config.environment(env_config=...)`` holding :data:`BATCHED_KEYS` (the env name is not
+    used). Each :meth:`sample` runs ``rollout_fragment_length`` steps of every environment,
+    one forward pass per group and step for all its agents (the group's module of the
+    MultiRLModule, RLlib's exploration distribution), and returns one
+    ``SingleAgentEpisode`` per agent and episode chunk (``agent_id``, ``module_id`` = its
+    group), with the action log-probabilities and distribution inputs the PPO loss reads.
+    The env-to-module and module-to-env connector pipelines are not run (observations are
+    normalized by the env, actions clipped there). Metrics: RLlib's sampled env, agent and
+    module steps, and per ended episode its length and returns (of the raw rewards, before
+    ``reward_scale``), summed over agents and per module.
+
+    Every batch gets an id, ``<runner uid>:<batch number>``, the prefix of its episodes'
+    ids (:func:`batch_id_of`); with ``ledger`` set in env_config each runner appends a line
+    per batch to ``ledger/runner-<uid>.jsonl`` before handing it out.
+    """
+
+    def make_env(self) -> None:
+        import uuid
+
+        if self.env is not None:
+            self.env.close()
+        self.env = ReconVectorEnv(
+            self.config.env_config,
+            num_envs=self.config.num_envs_per_env_runner,
+            worker_index=self.worker_index or 0,
+        )
+        self.num_envs = self.env.num_envs
+        self._needs_initial_reset = True
+        self._uid = f"w{self.worker_index or 0}-{os.getpid()}-{uuid.uuid4().hex[:6]}"
+        self._batches = 0
+
+    def assert_healthy(self) -> None:
+        assert self.env is not None and self.module is not None
+
+    def sample(
+        self,
+        *,
+        num_timesteps: int | None = None,
+        num_episodes: int | None = None,
+        explore: bool | None = None,
+        random_actions: bool = False,
+        force_reset: bool = False,
+    ) -> list[Any]:
+        import torch
+
+        if num_episodes is not None:
+            raise NotImplementedError(
+                "ReconEnvRunner samples fixed-length chunks of all its environments "
+                "(num_timesteps or rollout_fragment_length), not whole episodes"
+            )
+        env = self.env
+        B = env.num_envs
+        T = (
+            -(-int(num_timesteps) // B)
+            if num_timesteps is not None
+            else self.config.get_rollout_fragment_length(self.worker_index or 0)
+        )
+        explore = self.config.explore if explore is None else explore
+        if force_reset or self._needs_initial_reset:
+            self._reset_episodes()
+        groups = env.learners
+        n = {g: len(env.names[g]) for g in groups}
+        obs_buf = {
+            g: np.empty((T + 1, B, n[g], env.group_observation_spaces[g].shape[0]), np.float32)
+            for g in groups
+        }
+        act_buf = {g: np.empty((T, B, n[g], ACTION_DIM[g]), np.float32) for g in groups}
+        logp_buf = {g: np.empty((T, B, n[g]), np.float32) for g in groups}
+        dist_buf = {g: np.empty((T, B, n[g], 2 * ACTION_DIM[g]), np.float32) for g in groups}
+        rew_buf = {g: np.empty((T, B, n[g]), np.float32) for g in groups}
+        ends: list[tuple[int, int, bool, dict[str, np.ndarray]]] = []
+        obs = env._obs
+        t_start = self._episode_t.copy()
+        for t in range(T):
+            actions = {}
+            with torch.no_grad():
+                for g in groups:
+                    x = obs[g]
+                    obs_buf[g][t] = x
+                    module = self.module[g]
+                    batch = {"obs": torch.from_numpy(x.reshape(B * n[g], -1))}
+                    if explore:
+                        out = module.forward_exploration(batch)
+                        inputs = out["action_dist_inputs"]
+                        dist = module.get_exploration_action_dist_cls().from_logits(inputs)
+                        if random_actions:
+                            a = torch.empty_like(inputs[:, : ACTION_DIM[g]]).uniform_(-1, 1)
+                        else:
+                            a = dist.sample()
+                        lp = dist.logp(a)
+                    else:
+                        out = module.forward_inference(batch)
+                        inputs = out["action_dist_inputs"]
+                        a = inputs[:, : ACTION_DIM[g]]  # the Gaussian's mean
+                        lp = torch.zeros(a.shape[0])
+                    a_np = a.numpy().reshape(B, n[g], ACTION_DIM[g])
+                    act_buf[g][t] = a_np
+                    logp_buf[g][t] = lp.numpy().reshape(B, n[g])
+                    dist_buf[g][t] = inputs.numpy().reshape(B, n[g], -1)
+                    actions[g] = a_np
+            res = env.step_arrays(actions)
+            done = res["terminated"] | res["truncated"]
+            for g in groups:
+                rew_buf[g][t] = res["reward"][g]
+                self._returns[g] += res["raw_reward"][g]
+            self._episode_t += 1
+            for b in np.flatnonzero(done).tolist():
+                final = {g: res["final_obs"][g][b].copy() for g in groups}
+                ends.append((t, b, bool(res["terminated"][b]), final))
+                self._log_ended_episode(b)
+            obs = res["obs"]
+        for g in groups:
+            obs_buf[g][T] = obs[g]
+        episodes = self._episodes(
+            T, B, obs_buf, act_buf, logp_buf, dist_buf, rew_buf, ends, t_start
+        )
+        self._count(T, B, n)
+        return episodes
+
+    # ------------------------------------------------------------------ helpers
+    def _reset_episodes(self) -> None:
+        env = self.env
+        env.reset_arrays()
+        B = env.num_envs
+        self._returns = {g: np.zeros((B, len(env.names[g]))) for g in env.learners}
+        self._episode_t = np.zeros(B, dtype=np.int64)
+        self._episode_start = [time.perf_counter()] * B
+        self._needs_initial_reset = False
+
+    def _episodes(self, T, B, obs_buf, act_buf, logp_buf, dist_buf, rew_buf, ends, t_start):
+        from ray.rllib.core.columns import Columns
+        from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+        env, batch = self.env, f"{self._uid}:{self._batches}"
+        by_env: dict[int, list[tuple[int, bool, dict[str, np.ndarray]]]] = {}
+        for t, b, term, final in ends:
+            by_env.setdefault(b, []).append((t, term, final))
+        out = []
+        for b in range(B):
+            start, t0 = 0, int(t_start[b])
+            segments = [(t + 1, term, final) for t, term, final in by_env.get(b, [])]
+            if not segments or segments[-1][0] < T:
+                segments.append((T, False, None))
+            for k, (stop, term, final) in enumerate(segments):
+                ended = final is not None
+                for g in env.learners:
+                    space_o = env.group_observation_spaces[g]
+                    space_a = env.group_action_spaces[g]
+                    for i, aid in enumerate(env.names[g]):
+                        last = final[g][i][None] if ended else obs_buf[g][stop, b, i][None]
+                        observations = np.concatenate([obs_buf[g][start:stop, b, i], last])
+                        L = stop - start
+                        out.append(
+                            SingleAgentEpisode(
+                                id_=f"{batch}:{b}:{k}:{aid}",
+                                observations=observations,
+                                observation_space=space_o,
+                                infos=[{} for _ in range(L + 1)],
+                                actions=act_buf[g][start:stop, b, i],
+                                action_space=space_a,
+                                rewards=rew_buf[g][start:stop, b, i],
+                                extra_model_outputs={
+                                    Columns.ACTION_LOGP: logp_buf[g][start:stop, b, i],
+                                    Columns.ACTION_DIST_INPUTS: dist_buf[g][start:stop, b, i],
+                                },
+                                terminated=ended and term,
+                                truncated=ended and not term,
+                                t_started=t0,
+                                len_lookback_buffer=0,
+                                agent_id=aid,
+                                module_id=g,
+                            )
+                        )
+                start, t0 = stop, 0
+        return out
+
+    def _log_ended_episode(self, b: int) -> None:
+        env = self.env
+        agents = {
+            a: float(self._returns[g][b, i])
+            for g in env.learners
+            for i, a in enumerate(env.names[g])
+        }
+        modules = {g: float(self._returns[g][b].sum()) for g in env.learners}
+        length = int(self._episode_t[b])
+        now = time.perf_counter()
+        self._log_episode_metrics(
+            length,
+            sum(modules.values()),
+            now - self._episode_start[b],
+            agents,
+            modules,
+            dict.fromkeys(agents, length),
+        )
+        self.metrics.log_value(NUM_EPISODES, 1, reduce="sum")
+        self.metrics.log_value(NUM_EPISODES_LIFETIME, 1, reduce="lifetime_sum")
+        for g in env.learners:
+            self._returns[g][b] = 0.0
+        self._episode_t[b] = 0
+        self._episode_start[b] = now
+
+    def _count(self, T: int, B: int, n: dict[str, int]) -> None:
+        """RLlib's sampled-step metrics, this batch's id and the ledger line."""
+        m, steps = self.metrics, T * B
+        m.log_value(NUM_ENV_STEPS_SAMPLED, steps, reduce="sum")
+        m.log_value(
+            NUM_ENV_STEPS_SAMPLED_LIFETIME, steps, reduce="lifetime_sum", with_throughput=True
+        )
+        self.num_env_steps_sampled_lifetime += steps
+        for g, count in n.items():
+            for aid in self.env.names[g]:
+                m.log_value((NUM_AGENT_STEPS_SAMPLED, aid), steps, reduce="sum")
+                m.log_value((NUM_AGENT_STEPS_SAMPLED_LIFETIME, aid), steps, reduce="lifetime_sum")
+            m.log_value((NUM_MODULE_STEPS_SAMPLED, g), steps * count, reduce="sum")
+            m.log_value(
+                (NUM_MODULE_STEPS_SAMPLED_LIFETIME, g), steps * count, reduce="lifetime_sum"
+            )
+        ledger = self.env.spec_["ledger"]
+        if ledger:
+            line = {"batch": f"{self._uid}:{self._batches}", "pid": os.getpid(), "env_steps": steps}
+            path = os.path.join(str(ledger), f"runner-{self._uid}.jsonl")
+            with open(path, "a") as f:
+                f.write(json.dumps(line) + "\n")
+        self._batches += 1
+
+    def get_metrics(self) -> dict[str, Any]:
+        return self.metrics.reduce()
+
+
+def batch_id_of(episode: Any) -> str:
+    """The id of the batch an episode of :class:`ReconEnvRunner` came in:
+    ``<runner uid>:<batch number>``."""
+    return ":".join(str(episode.id_).split(":")[:2])

@@ -1,19 +1,36 @@
-"""Multi-agent PPO on Ray RLlib: one policy per group (``ugv``, ``uav``), learned together.
+"""Multi-agent PPO on Ray RLlib over the batched core: one policy per group, learned together.
 
-    python -m training.rllib_train --iterations 20 --out runs/rllib_both
-    python -m training.rllib_train --address auto ...      # an existing Ray cluster
-    RAY_ADDRESS=ray://head:10001 python -m training.rllib_train ...
-    python -m training.rllib_train --resume runs/rllib_both/checkpoints/final --iterations 40
+    python -m training.rllib_train --out runs/rllib_team
+    python -m training.rllib_train --config training/configs/ugv_uav_mappo_team.json \\
+        --num-env-runners 2 --out runs/rllib_team2
+    python -m training.rllib_train --address auto --num-env-runners 32 --out runs/big
+    python -m training.rllib_train --resume runs/rllib_team --out runs/rllib_team
 
-Agents are mapped to policies by name (``ugv_3`` -> ``ugv``); each group's agents share one
-RLModule. The environment is :class:`recon_env.rllib.ReconMultiAgentEnv` (the PettingZoo
-ParallelEnv with [-1, 1] actions) registered with Ray's registry. Without ``--address`` (and
-without ``RAY_ADDRESS``) a local Ray instance starts on this machine.
+The task is a ``training.marl`` configuration (``--config``, default the team run
+``training/configs/ugv_uav_mappo_team.json``; ``--set FIELD=VALUE`` as for ``training.marl``):
+its groups, environment overrides, observation and reward hooks, residual groups, PPO settings
+(learning rate, gamma, GAE lambda, epochs, minibatch size, clip, value and entropy
+coefficients, gradient clipping, network sizes, activation) and evaluation seeds. Each Ray env
+runner (:class:`recon_env.rllib.ReconEnvRunner`) steps ``n_envs`` environments of one batched
+team for ``rollout_steps`` steps per iteration; an iteration trains on ``max(1,
+num_env_runners) x n_envs x rollout_steps`` environment steps (frames). With
+``--num-env-runners 0`` the driver samples itself.
 
-Written to ``--out``: ``config.json``, ``versions.json``, ``progress.jsonl`` (one line per
-iteration: sampled steps, per-group episode returns, wall time, and every ``--eval-every``
-iterations the ``recon_env.metrics`` of the learned policies on held-out seeds, beside the
-analytic controllers' on the same seeds), and checkpoints in ``checkpoints/``.
+Observations are normalized with fixed statistics and rewards divided by a fixed scale, both
+measured once before training on a rollout of the analytic controllers (``stats_steps`` steps
+of ``n_envs`` environments, seed ``seed``; saved in ``stats.json``): every runner and the
+exported policy files use the same numbers.
+
+Written to ``--out``: ``config.json`` (this script's settings), ``task.json`` (the
+``training.marl`` configuration), ``stats.json``, ``versions.json``, ``progress.jsonl`` (per
+iteration: frames, agent-steps, wall time, per-group mean episode return, and at evaluations
+the metrics of the learned policies and of the analytic controllers on the held-out seeds),
+``policy_ugv`` / ``policy_uav`` (the learned actors as policy files, loadable by
+``recon_env.policy_file.load_policy``), ``checkpoints/last`` (RLlib's checkpoint with
+``trainer_state.json``: iteration, frames, wall time) and ``ledger/`` (with ``--ledger``: one
+line per batch sampled by each runner, ``runner-*.jsonl``, and per batch trained by the
+learner, ``learner.jsonl``). ``--resume OUT`` continues from ``OUT/checkpoints/last``: the
+iteration and frame counters go on.
 """
 
 from __future__ import annotations
@@ -21,9 +38,11 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
+import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,105 +51,247 @@ import numpy as np
 
 from recon_env.versions import versions as _versions
 
-EVAL_KEYS = (
-    "ugv_convergence_step",
-    "ugv_velocity_spread_final",
-    "ugv_min_distance",
-    "uav_radius_error_mean",
-    "uav_on_orbit_fraction",
-    "uav_min_separation",
-)
+ROOT = Path(__file__).resolve().parent.parent
+TEAM_CONFIG = ROOT / "training" / "configs" / "ugv_uav_mappo_team.json"
 
 
 @dataclass(frozen=True)
 class RLlibTrainConfig:
-    """Settings of a multi-agent PPO run (all groups learn; one policy per group)."""
+    """Settings of an RLlib run besides its task (``config``: a ``training.marl`` JSON)."""
 
-    iterations: int = 20
-    episode_steps: int = 3000  # ReconConfig.episode_steps of the training episodes
-    num_env_runners: int = 1  # Ray actors sampling episodes (0: sample in the driver)
-    envs_per_runner: int = 1
-    train_batch_size: int = 4000  # env steps per iteration and learner
-    minibatch_size: int = 500
-    num_epochs: int = 5
-    lr: float = 3e-4
-    gamma: float = 0.99
-    hidden: tuple[int, ...] = (64, 64)
-    seed: int = 0
-    checkpoint_every: int = 10
-    eval_every: int = 5  # 0: no evaluation
-    eval_seeds: tuple[int, ...] = (1000, 1001, 1002)
-    eval_steps: int | None = None  # default: episode_steps
+    config: str = str(TEAM_CONFIG)
+    set: tuple[str, ...] = ()  # FIELD=VALUE overrides of the task configuration
+    total_frames: int | None = None  # default: the task's total_frames
+    num_env_runners: int = 0  # Ray actors sampling (0: the driver samples)
+    envs_per_runner: int | None = None  # default: the task's n_envs
+    stats_steps: int = 200  # steps of the analytic rollout measuring the normalization
+    eval_every: int = 0  # evaluate every this many iterations (0: at the end only)
+    stop_at_on_orbit: float | None = None  # default: the task's stop_at_on_orbit
+    checkpoint_every: int = 1  # iterations between checkpoints
+    ledger: bool = False  # record every sampled and trained batch (out/ledger)
     num_cpus: int | None = None  # local Ray only
     address: str | None = None  # Ray cluster ("auto", "ray://..."); default RAY_ADDRESS
     out: str = "runs/rllib"
-    resume: str | None = None
+    resume: str | None = None  # a previous --out to continue
 
     def __post_init__(self) -> None:
-        positive = ("iterations", "episode_steps", "envs_per_runner", "train_batch_size")
-        for name in (*positive, "minibatch_size", "num_epochs"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"RLlibTrainConfig.{name}: must be >= 1")
-        if self.num_env_runners < 0:
-            raise ValueError("RLlibTrainConfig.num_env_runners: must be >= 0")
-        if self.minibatch_size > self.train_batch_size:
-            raise ValueError("RLlibTrainConfig.minibatch_size: must be <= train_batch_size")
-        if not (self.lr > 0 and 0 < self.gamma <= 1):
-            raise ValueError("RLlibTrainConfig: lr must be > 0 and gamma in (0, 1]")
+        def fail(name: str, why: str) -> None:
+            raise ValueError(f"RLlibTrainConfig.{name}: {why}")
+
+        for name in ("total_frames", "envs_per_runner"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                fail(name, f"an integer >= 1, got {v!r}")
+        for name, low in (
+            ("num_env_runners", 0),
+            ("stats_steps", 1),
+            ("eval_every", 0),
+            ("checkpoint_every", 0),
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < low:
+                fail(name, f"an integer >= {low}, got {v!r}")
+        v = self.stop_at_on_orbit
+        if v is not None and not (isinstance(v, float | int) and 0 < v <= 1):
+            fail("stop_at_on_orbit", f"a number in (0, 1], got {v!r}")
+        if self.num_cpus is not None and (not isinstance(self.num_cpus, int) or self.num_cpus < 1):
+            fail("num_cpus", f"an integer >= 1, got {self.num_cpus!r}")
+        if not isinstance(self.out, str) or not self.out.strip():
+            fail("out", "a non-empty path")
+
+    def task(self) -> Any:
+        """The ``training.marl`` configuration of the run (``config`` with ``set``)."""
+        from training.config import apply_set, read_json
+        from training.marl_config import MarlConfig
+
+        fields = read_json(self.config, "--config")
+        apply_set(fields, list(self.set))
+        return MarlConfig.from_dict(fields)
 
 
-def build_algo_config(cfg: RLlibTrainConfig) -> Any:
-    """The RLlib ``PPOConfig`` of a run."""
+# ---------------------------------------------------------------------- the task
+def env_config(tc: Any, stats: dict[str, Any] | None = None, ledger: str | None = None) -> dict:
+    """The env_config of :class:`recon_env.rllib.ReconVectorEnv` for a ``training.marl``
+    configuration (its environment, hooks and residual groups), with the normalization
+    ``stats`` (:func:`analytic_statistics`)."""
+    from recon_env.team import TaskOptions
+
+    if tc.conditions is not None:
+        raise ValueError("the RLlib runner does not take MarlConfig.conditions (per-episode draws)")
+    if "uav" in tc.residual and tc.observation != "default":
+        raise ValueError(
+            "the RLlib runner's residual UAV policy acts from the default observation; "
+            f"got observation={tc.observation!r}"
+        )
+    res = {
+        g: {"reference": "analytic", "scale": tc.residual_of(g), "mode": tc.residual_mode}
+        for g in tc.residual
+    }
+    stats = stats or {}
+    return {
+        "config": tc.env_config(),
+        "learners": tuple(tc.groups),
+        "options": TaskOptions(
+            observation_fn=tc.observation,
+            reward_fn=tc.reward_fn(),
+            terminate_on_collision=tc.terminate_on_collision,
+        ),
+        "seed": int(tc.seed),
+        "residual": res,
+        "obs_norm": stats.get("obs_norm", {}),
+        "reward_scale": stats.get("reward_scale", {}),
+        "ledger": ledger,
+    }
+
+
+def analytic_statistics(tc: Any, steps: int) -> dict[str, Any]:
+    """Observation mean and variance and the reward scale (the standard deviation of the
+    discounted return, as VecNormalize divides by) per group, over ``steps`` steps of
+    ``n_envs`` environments flown by the analytic controllers (residual groups: the
+    network's output 0; others: the reference action in units of the bound). Deterministic
+    in ``tc.seed``."""
+    from recon_env.rllib import ReconVectorEnv
+
+    cfg = env_config(tc)
+    env = ReconVectorEnv(cfg, num_envs=tc.n_envs, worker_index=10**6)
+    obs = env.reset_arrays()
+    bound = {"ugv": env.config.alpha_max, "uav": env.config.omega_max}
+    sums = {g: [] for g in env.learners}
+    ret = {g: np.zeros(obs[g].shape[:2]) for g in env.learners}
+    rets = {g: [] for g in env.learners}
+    for _ in range(steps):
+        for g in env.learners:
+            sums[g].append(obs[g].reshape(-1, obs[g].shape[-1]).astype(np.float64))
+        actions = {
+            g: np.zeros_like(env.team.reference_actions(g))
+            if g in cfg["residual"]
+            else np.clip(env.team.reference_actions(g) / bound[g], -1, 1)
+            for g in env.learners
+        }
+        out = env.step_arrays(actions)
+        done = out["terminated"] | out["truncated"]
+        for g in env.learners:
+            ret[g] = ret[g] * tc.gamma + out["raw_reward"][g]
+            rets[g].append(ret[g].ravel().copy())
+            ret[g][done] = 0.0
+        obs = out["obs"]
+    stats: dict[str, Any] = {"obs_norm": {}, "reward_scale": {}, "steps": steps}
+    for g in env.learners:
+        x = np.concatenate(sums[g])
+        stats["obs_norm"][g] = {
+            "mean": x.mean(0).tolist(),
+            "var": x.var(0).tolist(),
+            "clip": 10.0,
+            "epsilon": 1e-8,
+        }
+        std = float(np.concatenate(rets[g]).std()) if tc.normalize_reward else 1.0
+        stats["reward_scale"][g] = std if math.isfinite(std) and std > 1e-8 else 1.0
+    if not tc.normalize_obs:
+        stats["obs_norm"] = {}
+    return stats
+
+
+def build_algo_config(cfg: RLlibTrainConfig, tc: Any, env_cfg: dict[str, Any]) -> Any:
+    """The RLlib ``PPOConfig`` of a run: :class:`recon_env.rllib.ReconEnvRunner`, one
+    module per group (separate actor and critic MLPs, a state-independent log std starting
+    at ``log_std_init`` 0), the task's PPO settings; failed env runners are restarted."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from recon_env.rllib import policy_mapping_fn, register
+    from recon_env.rllib import ReconEnvRunner, policy_mapping_fn
 
-    name = register()
-    module = RLModuleSpec(model_config={"fcnet_hiddens": list(cfg.hidden)})
+    if tc.log_std_init != 0.0:
+        raise ValueError("the RLlib run starts the log std at 0 (MarlConfig.log_std_init = 0)")
+    B = cfg.envs_per_runner or tc.n_envs
+    batch = max(1, cfg.num_env_runners) * B * tc.rollout_steps
+    model = {
+        "fcnet_hiddens": list(tc.hidden),
+        "fcnet_activation": tc.activation,
+        "vf_share_layers": False,
+        "free_log_std": True,
+    }
+    specs = {g: RLModuleSpec(model_config=model) for g in tc.groups}
     return (
         PPOConfig()
-        .environment(name, env_config={"episode_steps": cfg.episode_steps})
+        .environment("recon_batched", env_config=env_cfg, disable_env_checking=True)
         .env_runners(
+            env_runner_cls=ReconEnvRunner,
             num_env_runners=cfg.num_env_runners,
-            num_envs_per_env_runner=cfg.envs_per_runner,
+            num_envs_per_env_runner=B,
+            rollout_fragment_length=tc.rollout_steps,
+            num_cpus_per_env_runner=1,
+            sample_timeout_s=600.0,
         )
-        .multi_agent(policies={"ugv", "uav"}, policy_mapping_fn=policy_mapping_fn)
-        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs={"ugv": module, "uav": module}))
+        .multi_agent(policies=set(tc.groups), policy_mapping_fn=policy_mapping_fn)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs=specs))
         .training(
-            train_batch_size_per_learner=cfg.train_batch_size,
-            minibatch_size=cfg.minibatch_size,
-            num_epochs=cfg.num_epochs,
-            lr=cfg.lr,
-            gamma=cfg.gamma,
+            train_batch_size_per_learner=batch,
+            minibatch_size=min(tc.minibatch_size, batch),
+            num_epochs=tc.n_epochs,
+            lr=tc.learning_rate,
+            gamma=tc.gamma,
+            lambda_=tc.gae_lambda,
+            clip_param=tc.clip_epsilon,
+            vf_loss_coeff=tc.vf_coef,
+            entropy_coeff=tc.ent_coef,
+            grad_clip=tc.max_grad_norm,
+            grad_clip_by="global_norm",
+            use_kl_loss=False,
+            vf_clip_param=1e6,
         )
-        .debugging(seed=cfg.seed)
+        .fault_tolerance(
+            restart_failed_env_runners=True,
+            max_num_env_runner_restarts=100,
+            env_runner_restore_timeout_s=120.0,
+        )
+        .debugging(seed=tc.seed)
     )
 
 
-def evaluate(algo: Any, cfg: RLlibTrainConfig) -> dict[str, Any]:
-    """``recon_env.metrics`` of the learned policies (both groups) and of the analytic
-    controllers on the held-out seeds (means over seeds)."""
-    from recon_env import ReconConfig
-    from recon_env.metrics import summarize
-    from recon_env.rllib import RLlibModulePolicy
-    from recon_env.rollout import run_policies
+# ---------------------------------------------------------------------- policies
+def actor_layers(module: Any) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The (W, b) of the actor's Linear layers of an RLlib PPO module: its actor encoder,
+    then the policy head (the mean; the log std is a free parameter)."""
+    import torch
 
-    rc = ReconConfig.paper(episode_steps=cfg.eval_steps or cfg.episode_steps)
-    learned = {g: RLlibModulePolicy(algo.get_module(g)) for g in ("ugv", "uav")}
-    out = {}
-    for name, policies in (("learned", learned), ("analytic", {})):
-        runs, _ = run_policies(rc, seeds=list(cfg.eval_seeds), policies=policies)
-        rows = [summarize(r) for r in runs]
-        out[name] = {
-            k: float(np.mean([r[k] for r in rows if r[k] is not None]))
-            for k in EVAL_KEYS
-            if any(r[k] is not None for r in rows)
-        }
-    return out
+    encoder = module.encoder
+    actor = getattr(encoder, "actor_encoder", None) or encoder.encoder
+    return [
+        (m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy())
+        for part in (actor, module.pi)
+        for m in part.modules()
+        if isinstance(m, torch.nn.Linear)
+    ]
 
 
+def save_policies(
+    algo: Any, tc: Any, stats: dict[str, Any], out: Path, training: dict[str, Any]
+) -> dict[str, Path]:
+    """Each group's learned actor as a policy file (``out/policy_{group}``), with the run's
+    observation normalization and residual rule."""
+    from recon_env.policy_file import save_policy
+
+    env_cfg = env_config(tc, stats)
+    paths = {}
+    for g in tc.groups:
+        paths[g] = save_policy(
+            out / f"policy_{g}",
+            group=g,
+            layers=actor_layers(algo.get_module(g)),
+            activation=tc.activation,
+            output="clip",
+            observation=tc.observation if g == "uav" else "default",
+            obs_norm=stats["obs_norm"].get(g),
+            config=tc.env_config(),
+            algorithm="PPO (Ray RLlib, training.rllib_train, recon_env.rllib.ReconEnvRunner)",
+            training=training,
+            residual=env_cfg["residual"].get(g),
+        )
+    return paths
+
+
+# ---------------------------------------------------------------------- the run
 def versions() -> dict[str, str]:
     """:func:`recon_env.versions.versions` of what an RLlib run depends on."""
     return _versions("torch", "ray")
@@ -141,62 +302,175 @@ def _returns(result: dict[str, Any]) -> dict[str, float]:
     return {g: float(v) for g, v in means.items()}
 
 
-def _trained_steps(result: dict[str, Any]) -> dict[str, int]:
-    learners = result.get("learners", {})
-    return {
-        g: int(learners[g].get("num_module_steps_trained_lifetime", 0))
-        for g in ("ugv", "uav")
-        if g in learners
-    }
+class BatchLedger:
+    """Counts what the learner trains on: wraps ``learner_group.update`` and records, per
+    call, the ids and env steps of the batches in it (:func:`recon_env.rllib.batch_id_of`);
+    with a folder, appends them to ``learner.jsonl`` there."""
+
+    def __init__(self, algo: Any, folder: Path | None) -> None:
+        from recon_env.rllib import batch_id_of
+
+        self.frames = 0
+        self.batches: list[str] = []
+        self.folder = folder
+        group = algo.learner_group
+        orig = group.update
+
+        def update(*args: Any, episodes: Any = None, **kwargs: Any) -> Any:
+            steps: dict[str, int] = {}
+            for e in episodes or []:
+                key = batch_id_of(e)
+                if e.agent_id == _first_agent(e, tc_groups):
+                    steps[key] = steps.get(key, 0) + len(e)
+            result = orig(*args, episodes=episodes, **kwargs)
+            self.batches.extend(steps)
+            self.frames += sum(steps.values())
+            if self.folder is not None:
+                with (self.folder / "learner.jsonl").open("a") as f:
+                    f.write(json.dumps({"batches": steps}) + "\n")
+            return result
+
+        tc_groups = list(algo.config.policies)
+        group.update = update
 
 
-def train(cfg: RLlibTrainConfig) -> dict[str, Any]:
-    """Run (or resume) a training; returns the last iteration's record."""
-    import ray
-    from ray.rllib.algorithms.algorithm import Algorithm
+def _first_agent(episode: Any, groups: Sequence[str]) -> str:
+    """The agent whose chunks count the environment steps of a batch: ``<group>_0`` of the
+    first learning group (every agent acts at every step)."""
+    first = "ugv" if "ugv" in groups else "uav"
+    return f"{first}_0"
 
+
+def check_out(cfg: RLlibTrainConfig) -> None:
+    """ValueError unless ``out`` is fresh (no progress) or ``resume`` is that same run."""
     out = Path(cfg.out)
-    (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+    if cfg.resume is None and (out / "progress.jsonl").exists():
+        raise ValueError(f"--out {out}: holds a run already (progress.jsonl); use --resume {out}")
+    if cfg.resume is not None:
+        ckpt = Path(cfg.resume) / "checkpoints" / "last" / "trainer_state.json"
+        if not ckpt.is_file():
+            raise ValueError(f"--resume {cfg.resume}: no checkpoint ({ckpt} is missing)")
+
+
+def train(
+    cfg: RLlibTrainConfig,
+    on_iteration: Callable[[Any, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) a training; returns the last iteration's record (with ``final``:
+    the evaluation at the end, and ``policies``). ``on_iteration(algo, record)`` is called
+    after each iteration (the tests kill runners there)."""
+    import ray
+    import torch
+
+    from training.marl import evaluate, load_policies, mean_metrics
+    from training.marl_config import set_threads
+
+    tc = cfg.task()
+    check_out(cfg)
+    out = Path(cfg.out)
+    total = cfg.total_frames or tc.total_frames
+    target = tc.stop_at_on_orbit if cfg.stop_at_on_orbit is None else cfg.stop_at_on_orbit
+    set_threads(tc)
+    torch.manual_seed(tc.seed)
+    if cfg.resume:
+        stats = json.loads((Path(cfg.resume) / "stats.json").read_text())
+    else:
+        stats = analytic_statistics(tc, cfg.stats_steps)
+    out.mkdir(parents=True, exist_ok=True)
+    ledger = out / "ledger" if cfg.ledger else None
+    if ledger is not None:
+        ledger.mkdir(exist_ok=True)
+    env_cfg = env_config(tc, stats, None if ledger is None else str(ledger.resolve()))
     address = cfg.address or os.environ.get("RAY_ADDRESS")
     started = False
     if not ray.is_initialized():
-        if address:
+        if address:  # the cluster's workers have recon-env installed (docs/ray.md)
             ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=cfg.num_cpus, include_dashboard=False, log_to_driver=False)
+        else:  # local workers import this checkout (recon_env, training) as the driver does
+            path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
+            ray.init(
+                num_cpus=cfg.num_cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                runtime_env={"env_vars": {"PYTHONPATH": path}},
+            )
         started = True
     try:
-        from recon_env.rllib import register
-
-        register()
+        state = {"iteration": 0, "frames": 0, "wall_s": 0.0}
+        algo = build_algo_config(cfg, tc, env_cfg).build_algo()
         if cfg.resume:
-            algo = Algorithm.from_checkpoint(str(Path(cfg.resume).resolve()))
-        else:
-            algo = build_algo_config(cfg).build_algo()
+            last = Path(cfg.resume).resolve() / "checkpoints" / "last"
+            algo.restore_from_path(str(last))
+            state = json.loads((last / "trainer_state.json").read_text())
         (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
+        (out / "task.json").write_text(tc.to_text())
+        (out / "stats.json").write_text(json.dumps(stats) + "\n")
         (out / "versions.json").write_text(json.dumps(versions(), indent=2) + "\n")
+        counter = BatchLedger(algo, ledger)
+        counter.frames = state["frames"]
+        per_frame = tc.agent_steps_per_frame()
+        analytic: dict[str, Any] | None = None
+        wall0 = state["wall_s"]
         record: dict[str, Any] = {}
+
+        def run_eval() -> dict[str, Any]:
+            nonlocal analytic
+            training = {"frames": counter.frames, "wall_time_s": record.get("wall_s")}
+            paths = save_policies(algo, tc, stats, out, training)
+            learned = mean_metrics(evaluate(load_policies(paths, tc), tc), tc.groups)
+            if analytic is None:
+                analytic = mean_metrics(evaluate({}, tc), tc.groups)
+            return {"learned": learned, "analytic": analytic}
+
+        def checkpoint() -> None:
+            tmp = (out / "checkpoints" / "last.tmp").resolve()
+            if tmp.exists():
+                import shutil
+
+                shutil.rmtree(tmp)
+            algo.save_to_path(str(tmp))
+            (tmp / "trainer_state.json").write_text(json.dumps(state) + "\n")
+            final = (out / "checkpoints" / "last").resolve()
+            if final.exists():
+                import shutil
+
+                shutil.rmtree(final)
+            tmp.rename(final)
+
         t0 = time.perf_counter()
+        reached = False
         with (out / "progress.jsonl").open("a") as log:
-            while algo.iteration < cfg.iterations:
+            while counter.frames < total and not reached:
                 result = algo.train()
-                it = algo.iteration
+                state["iteration"] += 1
+                state["frames"] = counter.frames
+                state["wall_s"] = round(wall0 + time.perf_counter() - t0, 3)
                 record = {
-                    "iteration": it,
-                    "env_steps": int(result.get("num_env_steps_sampled_lifetime", 0)),
+                    "iteration": state["iteration"],
+                    "frames": counter.frames,
+                    "agent_steps": counter.frames * per_frame,
                     "episode_return_mean": _returns(result),
-                    "module_steps_trained": _trained_steps(result),
-                    "wall_s": round(time.perf_counter() - t0, 2),
+                    "wall_s": state["wall_s"],
                 }
-                if cfg.eval_every and (it % cfg.eval_every == 0 or it == cfg.iterations):
-                    record["eval"] = evaluate(algo, cfg)
-                if cfg.checkpoint_every and it % cfg.checkpoint_every == 0:
-                    algo.save_to_path(str((out / "checkpoints" / f"iter_{it:05d}").resolve()))
+                if cfg.eval_every and state["iteration"] % cfg.eval_every == 0:
+                    t_eval = time.perf_counter()
+                    record["eval"] = run_eval()
+                    t0 += time.perf_counter() - t_eval  # evaluations are not training time
+                    orbit = record["eval"]["learned"].get("uav_on_orbit_fraction")
+                    reached = target is not None and orbit is not None and orbit >= target
+                if cfg.checkpoint_every and state["iteration"] % cfg.checkpoint_every == 0:
+                    checkpoint()
                 log.write(json.dumps(record) + "\n")
                 log.flush()
-                print(json.dumps(record))
-        record["checkpoint"] = str((out / "checkpoints" / "final").resolve())
-        algo.save_to_path(record["checkpoint"])
+                print(json.dumps(record), flush=True)
+                if on_iteration is not None:
+                    on_iteration(algo, record)
+        checkpoint()
+        record["final"] = record.get("eval") or run_eval()
+        record["policies"] = {g: str(out / f"policy_{g}") for g in tc.groups}
+        (out / "evaluation.json").write_text(
+            json.dumps({"seeds": list(tc.eval_seeds), **record}, indent=2) + "\n"
+        )
         algo.stop()
         return record
     finally:
@@ -207,25 +481,35 @@ def train(cfg: RLlibTrainConfig) -> dict[str, Any]:
 def parse_args(argv: Sequence[str] | None = None) -> RLlibTrainConfig:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     defaults = RLlibTrainConfig()
+    p.add_argument("--config", default=defaults.config, help="a training.marl JSON")
+    p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE")
     for f in dataclasses.fields(RLlibTrainConfig):
+        if f.name in ("config", "set"):
+            continue
         flag = "--" + f.name.replace("_", "-")
         value = getattr(defaults, f.name)
-        if isinstance(value, tuple):
-            p.add_argument(flag, type=int, nargs="+", default=list(value))
-        elif f.name in ("eval_steps", "num_cpus"):
+        if isinstance(value, bool):
+            p.add_argument(flag, action="store_true")
+        elif f.name == "stop_at_on_orbit":
+            p.add_argument(flag, type=float, default=value)
+        elif f.name in ("total_frames", "envs_per_runner", "num_cpus") or isinstance(value, int):
             p.add_argument(flag, type=int, default=value)
-        elif f.name in ("address", "resume"):
-            p.add_argument(flag, type=str, default=value)
         else:
-            p.add_argument(flag, type=type(value), default=value)
+            p.add_argument(flag, type=str, default=value)
     args = vars(p.parse_args(argv))
-    for key in ("hidden", "eval_seeds"):
-        args[key] = tuple(args[key])
+    args["set"] = tuple(args["set"])
     return RLlibTrainConfig(**args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    train(parse_args(argv))
+    try:
+        cfg = parse_args(argv)
+        cfg.task()  # a bad task configuration fails here, before Ray starts
+        check_out(cfg)
+    except (ValueError, TypeError, OSError) as exc:
+        print(f"training.rllib_train: {exc}", file=sys.stderr)
+        return 2
+    train(cfg)
     return 0
 
 
