@@ -23,8 +23,9 @@ is M agent-steps), collection plus update, after one warm-up iteration:
   ``backend=pettingzoo``: TorchRL's ``PettingZooWrapper`` over one ``ReconParallelEnv`` per
   environment, stacked by BenchMARL in a ``SerialEnv`` (the generic route a user without
   the native env takes);
-- ``rllib_agent_steps_per_s``: RLlib PPO (``training.rllib_train``: both groups learn, its only
-  mode; per agent-step of all 11 agents), not in ``--quick``.
+- ``rllib_agent_steps_per_s``: RLlib PPO on the same task through the batched env runner
+  (:class:`recon_env.rllib.ReconEnvRunner`, ``training.rllib_train.throughput``), not in
+  ``--quick``.
 
 ``null`` where not run (and ``skipped`` says why). ``split_s`` gives for every trainer where its
 wall time went: ``environment`` (the team's step: physics, radio, autopilots, the fused
@@ -309,31 +310,17 @@ def measure_benchmarl(
     }
 
 
-def measure_rllib(iterations: int, folder: Path) -> dict[str, Any]:
-    from training.rllib_train import RLlibTrainConfig, train
+# ---------------------------------------------------------------------- RLlib
+def measure_rllib(tc: Any, iterations: int) -> dict[str, Any]:
+    """RLlib PPO on the batched runner (:func:`training.rllib_train.throughput`): the same
+    task, sizes and PPO settings, the runner in this process."""
+    from training.rllib_train import throughput
 
-    cfg = RLlibTrainConfig(
-        iterations=iterations + 1,
-        episode_steps=1000,
-        num_env_runners=0,
-        train_batch_size=4096,
-        minibatch_size=512,
-        num_epochs=5,
-        eval_every=0,
-        checkpoint_every=0,
-        num_cpus=2,
-        out=str(folder),
-    )
-    train(cfg)
-    lines = [json.loads(x) for x in (folder / "progress.jsonl").read_text().splitlines()]
-    first, last = lines[0], lines[-1]
-    env_steps = last["env_steps"] - first["env_steps"]
-    wall = last["wall_s"] - first["wall_s"]
-    agents = 11  # both groups of the paper preset act at every step
+    r = throughput(tc, iterations, instrument_team)
     return {
-        "agent_steps_per_s": round(env_steps * agents / wall, 1),
-        "agent_steps": env_steps * agents,
-        "note": "both groups learn (training.rllib_train's only mode); split not instrumented",
+        "agent_steps_per_s": r["agent_steps_per_s"],
+        "agent_steps": r["agent_steps"],
+        "split_s": _split(r["total"], r["environment"], r["hooks"], r["update"]),
     }
 
 
@@ -440,7 +427,7 @@ def run(
             ),
         }
         if with_rllib:
-            runs["rllib"] = lambda: measure_rllib(iterations, tmp_path / "rllib")
+            runs["rllib"] = lambda: measure_rllib(tc, iterations)
         else:
             # the caller's reason, else: --quick leaves it out, or it was asked to
             result["skipped"]["rllib"] = rllib_skipped or rllib_skip_reason(quick, not quick)

@@ -515,3 +515,63 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 if __name__ == "__main__":
     raise SystemExit(main())
+
+
+# ---------------------------------------------------------------------- throughput
+def throughput(
+    tc: Any, iterations: int, instrument: Callable[[Any, dict[str, float]], None] | None = None
+) -> dict[str, Any]:
+    """RLlib PPO on the batched runner, end to end, on the task ``tc`` (a ``training.marl``
+    configuration: its groups, sizes and PPO settings): one warm-up iteration, then
+    ``iterations`` timed. The runner samples in the driver (``num_env_runners=0``), as
+    ``training.marl`` runs in one process. ``instrument(team, timings)`` may wrap the team's
+    methods to accumulate the environment's share (``benchmarks/training_throughput.py``'s).
+    Returns agent-steps/s, the agent-steps timed and the seconds of the update (the
+    learner's ``update`` call: GAE, batching, the epochs), the environment and the hooks
+    (what ``instrument`` accumulated) and the total."""
+    import ray
+
+    from training.marl_config import set_threads
+
+    set_threads(tc)
+    started = not ray.is_initialized()
+    if started:
+        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    try:
+        cfg = RLlibTrainConfig(num_env_runners=0)
+        stats = analytic_statistics(tc, 20)
+        algo = build_algo_config(cfg, tc, env_config(tc, stats)).build_algo()
+        timings: dict[str, float] = {}
+        if instrument is not None:
+            instrument(algo.env_runner.env.team, timings)
+        update = {"s": 0.0}
+        orig = algo.learner_group.update
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = time.perf_counter()
+            try:
+                return orig(*args, **kwargs)
+            finally:
+                update["s"] += time.perf_counter() - t0
+
+        algo.learner_group.update = timed
+        algo.train()  # warm-up
+        timings.clear()
+        update["s"] = 0.0
+        t0 = time.perf_counter()
+        for _ in range(iterations):
+            algo.train()
+        wall = time.perf_counter() - t0
+        algo.stop()
+    finally:
+        if started:
+            ray.shutdown()
+    agent_steps = iterations * tc.n_envs * tc.rollout_steps * tc.agent_steps_per_frame()
+    return {
+        "agent_steps_per_s": round(agent_steps / wall, 1),
+        "agent_steps": agent_steps,
+        "environment": timings.get("environment", 0.0),
+        "hooks": timings.get("hooks", 0.0),
+        "update": update["s"],
+        "total": wall,
+    }
