@@ -1,7 +1,12 @@
-"""Ray RLlib: multi-agent PPO with a policy per group, checkpoint and resume, and the
-Ray-backed benchmark. Skipped with a reason when the ``rllib`` extra is not installed."""
+"""Ray RLlib: the ParallelEnv wrapper, the batched vector env and env runner, multi-agent PPO
+with a policy per group (checkpoint, resume, exported policies), and its CLI. Skipped with a
+reason when the ``rllib`` extra is not installed."""
 
 import json
+import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,17 +14,28 @@ import pytest
 ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
 pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
 
-from recon_env.rllib import ReconMultiAgentEnv, RLlibModulePolicy, policy_mapping_fn  # noqa: E402
-from training.rllib_train import RLlibTrainConfig, train  # noqa: E402
+from recon_env import ReconConfig  # noqa: E402
+from recon_env.rllib import (  # noqa: E402
+    ReconMultiAgentEnv,
+    ReconVectorEnv,
+    RLlibModulePolicy,
+    batched_env_config,
+    policy_mapping_fn,
+)
+from recon_env.team import BatchedTeam, TaskOptions  # noqa: E402
+from training.rllib_train import (  # noqa: E402
+    RLlibTrainConfig,
+    analytic_statistics,
+    env_config,
+    main,
+    train,
+)
+
+ROOT = Path(__file__).resolve().parent.parent
+SMALL = ReconConfig.paper(episode_steps=5)
 
 
-@pytest.fixture(scope="module")
-def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
-
-
+# ---------------------------------------------------------------------- the ParallelEnv wrapper
 def test_multi_agent_env_wrapper():
     env = ReconMultiAgentEnv({"episode_steps": 5, "ugv_failure": 1, "ugv_failure_step": 2})
     obs, _ = env.reset(seed=0)
@@ -37,8 +53,6 @@ def test_multi_agent_env_wrapper():
 def test_env_config_takes_the_keywords_of_every_entry_point():
     """env_config holds ReconParallelEnv's keywords: task options and ReconConfig fields;
     actions are normalized by default (Recon-v1's default), unknown names are a TypeError."""
-    from recon_env import TaskOptions
-
     env = ReconMultiAgentEnv({"episode_steps": 5, "learners": ("uav",)})
     assert env.par_env.config.episode_steps == 5 and env.possible_agents == [
         "uav_0",
@@ -54,40 +68,298 @@ def test_env_config_takes_the_keywords_of_every_entry_point():
     assert "episode_steps" in str(err.value) and "normalize_actions" in str(err.value)
 
 
+# ---------------------------------------------------------------------- the batched vector env
+def _zeros(env):
+    return {
+        g: np.zeros((env.num_envs, len(env.names[g]), 2 if g == "ugv" else 1)) for g in env.learners
+    }
+
+
+def test_vector_env_spaces_shapes_auto_reset_and_seeding():
+    env = ReconVectorEnv({"config": SMALL, "seed": 3}, num_envs=3, worker_index=1)
+    assert env.possible_agents[:2] == ["ugv_0", "ugv_1"] and len(env.possible_agents) == 11
+    assert set(env.single_observation_space.spaces) == set(env.possible_agents)
+    assert env.single_action_spaces["ugv_0"].shape == (2,)
+    assert env.single_action_spaces["uav_3"].high[0] == 1.0
+    obs = env.reset_arrays()
+    assert obs["ugv"].shape[:2] == (3, 7) and obs["uav"].shape[:2] == (3, 4)
+    assert obs["uav"].dtype == np.float32
+    first = {g: o.copy() for g, o in obs.items()}
+    for k in range(5):
+        out = env.step_arrays(_zeros(env))
+        ended = k == 4
+        assert out["truncated"].tolist() == [ended] * 3 and not out["terminated"].any()
+    # the episode ended at episode_steps: the envs were reset in the same step, the final
+    # observations are the last ones before the reset
+    assert env.team.core.k.tolist() == [0, 0, 0]
+    assert not np.array_equal(out["final_obs"]["ugv"], out["obs"]["ugv"])
+    # environment b of runner w draws from default_rng([seed, w, b]): the same for a twin,
+    # other initial states for another runner or another environment
+    twin = ReconVectorEnv({"config": SMALL, "seed": 3}, num_envs=3, worker_index=1)
+    other = ReconVectorEnv({"config": SMALL, "seed": 3}, num_envs=3, worker_index=2)
+    assert np.array_equal(twin.reset_arrays()["ugv"], first["ugv"])
+    assert not np.array_equal(other.reset_arrays()["ugv"], first["ugv"])
+    assert not np.array_equal(first["ugv"][0], first["ugv"][1])
+    # the second episode continues each environment's generator (not its first draw again)
+    assert not np.array_equal(out["obs"]["ugv"], first["ugv"])
+
+
+def test_vector_env_bad_actions_name_the_agent_and_change_nothing():
+    env = ReconVectorEnv({"config": SMALL}, num_envs=2)
+    env.reset_arrays()
+    before = env.team.core.ugv_pos.copy()
+    acts = _zeros(env)
+    acts["uav"][1, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="'uav_2' of environment 1"):
+        env.step_arrays(acts)
+    acts["uav"][1, 2, 0] = -np.inf
+    with pytest.raises(ValueError, match="uav_2"):
+        env.step_arrays(acts)
+    with pytest.raises(ValueError, match="ugv"):
+        env.step_arrays({**_zeros(env), "ugv": np.zeros((2, 7, 3))})
+    with pytest.raises(ValueError, match="missing actions"):
+        env.step_arrays({"uav": _zeros(env)["uav"]})
+    assert np.array_equal(env.team.core.ugv_pos, before) and env.team.core.k.tolist() == [0, 0]
+    # finite actions outside [-1, 1] are clipped (as every entry point does)
+    big = {g: a + 50.0 for g, a in _zeros(env).items()}
+    one = {g: a + 1.0 for g, a in _zeros(env).items()}
+    twin = ReconVectorEnv({"config": SMALL}, num_envs=2)
+    twin.reset_arrays()
+    assert np.array_equal(env.step_arrays(big)["obs"]["ugv"], twin.step_arrays(one)["obs"]["ugv"])
+    with pytest.raises(RuntimeError, match="reset"):
+        ReconVectorEnv({"config": SMALL}).step_arrays(_zeros(env))
+
+
+def test_vector_env_dict_api_matches_the_arrays():
+    a = ReconVectorEnv({"config": SMALL, "seed": 1}, num_envs=2)
+    b = ReconVectorEnv({"config": SMALL, "seed": 1}, num_envs=2)
+    obs_list, infos = a.reset()
+    arrays = b.reset_arrays()
+    assert len(obs_list) == 2 and infos == [{}, {}]
+    assert np.array_equal(obs_list[1]["uav_3"], arrays["uav"][1, 3])
+    rng = np.random.default_rng(0)
+    for k in range(5):
+        acts = {g: rng.uniform(-1, 1, x.shape).astype(np.float32) for g, x in _zeros(a).items()}
+        dicts = [
+            {n: acts[g][e, i] for g in a.learners for i, n in enumerate(a.names[g])}
+            for e in range(2)
+        ]
+        obs, rew, term, trunc, info = a.step(dicts)
+        out = b.step_arrays(acts)
+        assert np.array_equal(obs[0]["ugv_6"], out["obs"]["ugv"][0, 6])
+        assert rew[1]["uav_0"] == out["reward"]["uav"][1, 0]
+        assert trunc[0]["__all__"] is (k == 4) and term[0]["__all__"] is False
+    assert np.array_equal(info[0]["final_observation"]["ugv_0"], out["final_obs"]["ugv"][0, 0])
+    with pytest.raises(ValueError, match="no action for agent 'uav_3'"):
+        a.step([{k: v for k, v in d.items() if k != "uav_3"} for d in dicts])
+    with pytest.raises(ValueError, match="1 action dicts for 2"):
+        a.step(dicts[:1])
+
+
+def test_residual_with_zero_output_flies_the_analytic_controllers():
+    """A residual group whose network outputs 0 flies its reference controller: the UGVs in
+    gain mode, the UAVs in add mode: the closed loop of the analytic team, to the float32
+    rounding of the observations the reference reads (as for a residual policy file)."""
+    res = {
+        "ugv": {"reference": "analytic", "scale": 1.0, "mode": "gain"},
+        "uav": {"reference": "analytic", "scale": 0.25, "mode": "add"},
+    }
+    cfg = ReconConfig.paper(episode_steps=50)
+    env = ReconVectorEnv({"config": cfg, "residual": res, "seed": 2}, num_envs=2)
+    env.reset_arrays()
+    closed = BatchedTeam(cfg.replace(avoidance_trigger="cpa"), 2, learners=())
+    closed.reset([np.random.default_rng([2, 0, b]) for b in range(2)])
+    for _ in range(20):
+        env.step_arrays(_zeros(env))
+        closed.step({})
+    assert np.allclose(env.team.core.ugv_vel, closed.core.ugv_vel, rtol=1e-5, atol=1e-6)
+    assert np.allclose(env.team.core.uav_pos, closed.core.uav_pos, rtol=1e-5, atol=1e-6)
+    assert not np.allclose(env.team.core.ugv_vel[0], env.team.core.ugv_vel[1])
+
+
+@pytest.mark.parametrize(
+    ("changes", "error", "match"),
+    [
+        ({"bogus": 1}, TypeError, "unknown key.*'bogus'"),
+        ({"config": {"episode_steps": 5}}, TypeError, "ReconConfig"),
+        ({"config": ReconConfig.paper(ugv_failure=1)}, ValueError, "ugv_failure"),
+        ({"learners": ("ufo",)}, ValueError, "ufo"),
+        ({"options": TaskOptions(normalize_actions=False)}, ValueError, "normalize_actions"),
+        ({"seed": -1}, ValueError, "seed"),
+        ({"seed": True}, ValueError, "seed"),
+        ({"seed": "3"}, ValueError, "seed"),
+        ({"residual": {"ugv": {"reference": "analytic", "scale": "1"}}}, ValueError, "scale"),
+        ({"residual": {"ugv": {"reference": "analytic", "scale": math.nan}}}, ValueError, "ugv"),
+        ({"residual": {"ugv": {"reference": "analytic", "scale": True}}}, ValueError, "ugv"),
+        ({"residual": {"ugv": {"reference": "learned", "scale": 1.0}}}, ValueError, "ugv"),
+        (
+            {"residual": {"uav": {"reference": "analytic", "scale": 1.0, "mode": "x"}}},
+            ValueError,
+            "uav",
+        ),
+        (
+            {"learners": ("uav",), "residual": {"ugv": {"reference": "analytic", "scale": 1}}},
+            ValueError,
+            "not a learner",
+        ),
+        ({"obs_norm": {"uav": {"mean": [0.0]}}}, ValueError, "obs_norm"),
+        ({"obs_norm": {"uav": {"mean": [0.0], "var": [-1.0]}}}, ValueError, "var"),
+        ({"obs_norm": {"uav": {"mean": [math.inf], "var": [1.0]}}}, ValueError, "mean"),
+        ({"reward_scale": {"uav": 0}}, ValueError, "reward_scale"),
+        ({"reward_scale": {"uav": math.inf}}, ValueError, "reward_scale"),
+        ({"reward_scale": {"uav": "2"}}, ValueError, "reward_scale"),
+    ],
+)
+def test_batched_env_config_refuses_bad_values_naming_them(changes, error, match):
+    with pytest.raises(error, match=match):
+        batched_env_config({"config": SMALL, **changes})
+
+
+def test_vector_env_refuses_bad_sizes():
+    for n in (0, -1, True, 2.0, "4"):
+        with pytest.raises(ValueError, match="num_envs"):
+            ReconVectorEnv({"config": SMALL}, num_envs=n)
+
+
+# ---------------------------------------------------------------------- the training task
+def _tiny_task(tmp_path, **extra):
+    """A tiny team task: both groups (UGVs residual), 4 envs x 8 steps."""
+    fields = json.loads((ROOT / "training/configs/ugv_uav_mappo_team.json").read_text())
+    fields.update(
+        n_envs=4,
+        rollout_steps=8,
+        minibatch_size=64,
+        n_epochs=1,
+        total_frames=64,
+        env_overrides={"episode_steps": 12},
+        eval_seeds=[1000],
+        eval_steps=20,
+        **extra,
+    )
+    path = tmp_path / "task.json"
+    path.write_text(json.dumps(fields))
+    return str(path)
+
+
+def test_statistics_are_deterministic_and_finite(tmp_path):
+    cfg = RLlibTrainConfig(config=_tiny_task(tmp_path))
+    tc = cfg.task()
+    a, b = analytic_statistics(tc, 6), analytic_statistics(tc, 6)
+    assert a == b and set(a["obs_norm"]) == {"ugv", "uav"}
+    for g in ("ugv", "uav"):
+        assert np.all(np.isfinite(a["obs_norm"][g]["var"])) and a["reward_scale"][g] > 0
+    spec = batched_env_config(env_config(tc, a))
+    assert spec["residual"]["ugv"]["mode"] == "gain" and "uav" not in spec["residual"]
+    env = ReconVectorEnv(env_config(tc, a), num_envs=2)
+    assert env.single_observation_spaces["ugv_0"].high[0] == 10.0  # normalized and clipped
+    assert np.abs(env.reset_arrays()["uav"]).max() <= 10.0
+
+
+def test_workers_get_the_tasks_kernel_threads(tmp_path):
+    from training.rllib_train import worker_env_vars
+
+    assert worker_env_vars(RLlibTrainConfig(config=_tiny_task(tmp_path)).task()) == {
+        "RECON_ENV_NUM_THREADS": "1"
+    }
+    none = RLlibTrainConfig(config=_tiny_task(tmp_path, numba_threads=None)).task()
+    assert worker_env_vars(none) == {}
+
+
+def test_residual_uav_needs_the_default_observation(tmp_path):
+    cfg = RLlibTrainConfig(config=_tiny_task(tmp_path, residual=["ugv", "uav"]))
+    with pytest.raises(ValueError, match="default observation"):
+        env_config(cfg.task())
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--config", "nowhere.json"], "no such file"),
+        (["--set", "n_envs"], "FIELD=VALUE"),
+        (["--set", "n_envs=0"], "n_envs"),
+        (["--set", "bogus=1"], "bogus"),
+        (["--num-env-runners", "-1"], "num_env_runners"),
+        (["--total-frames", "0"], "total_frames"),
+        (["--stop-at-on-orbit", "nan"], "stop_at_on_orbit"),
+        (["--stop-at-on-orbit", "1.5"], "stop_at_on_orbit"),
+        (["--out", ""], "out"),
+        (["--resume", "nowhere"], "no checkpoint"),
+    ],
+)
+def test_cli_refuses_bad_arguments_with_one_line(argv, match, tmp_path, capsys):
+    assert main([*argv] if "--out" in argv else [*argv, "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err
+    assert not (tmp_path / "o").exists()  # nothing written
+
+
+def test_cli_refuses_to_overwrite_a_run(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "progress.jsonl").write_text("{}\n")
+    assert main(["--out", str(out)]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert (out / "progress.jsonl").read_text() == "{}\n"
+
+
+# ---------------------------------------------------------------------- training
+@pytest.fixture(scope="module")
+def local_ray():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
 @pytest.mark.slow
-def test_tiny_run_trains_both_policies_checkpoints_and_resumes(local_ray, tmp_path):
-    cfg = RLlibTrainConfig(
-        iterations=1,
-        episode_steps=40,
-        train_batch_size=160,
-        minibatch_size=80,
-        num_epochs=1,
-        num_env_runners=1,
-        eval_every=1,
-        eval_seeds=(1000,),
-        eval_steps=30,
-        out=str(tmp_path / "run"),
-    )
+def test_tiny_run_trains_both_groups_exports_and_resumes(local_ray, tmp_path):
+    """The documented command in small: both modules train on their agents' chunks, every
+    sampled batch is trained once (the ledger), the policies load as policy files, and a
+    resumed run goes on from the checkpoint's frame counter."""
+    from recon_env.policy_file import load_policy
+
+    task = _tiny_task(tmp_path)
+    out = tmp_path / "run"
+    cfg = RLlibTrainConfig(config=task, out=str(out), stats_steps=5, ledger=True)
     first = train(cfg)
-    assert first["iteration"] == 1
-    # both policies got experience from their own agents (7 UGVs, 4 UAVs per env step)
-    trained = first["module_steps_trained"]
-    assert trained["ugv"] > 0 and trained["uav"] > 0
-    assert set(first["episode_return_mean"]) == {"ugv", "uav"}
-    assert set(first["eval"]) == {"learned", "analytic"}
-    assert (tmp_path / "run" / "versions.json").exists()
+    assert first["iteration"] == 2 and first["frames"] == 64 and first["agent_steps"] == 64 * 11
+    assert set(first["final"]) == {"learned", "analytic"}
+    assert "uav_on_orbit_fraction" in first["final"]["learned"]
+    # one batch per iteration, each trained once
+    sampled = [
+        json.loads(x)["batch"]
+        for f in sorted((out / "ledger").glob("runner-*.jsonl"))
+        for x in f.read_text().splitlines()
+    ]
+    trained = [
+        b
+        for x in (out / "ledger/learner.jsonl").read_text().splitlines()
+        for b in json.loads(x)["batches"]
+    ]
+    assert len(sampled) == 2 and sorted(sampled) == sorted(trained)
+    pol = load_policy(out / "policy_ugv", normalize_actions=True)
+    assert pol.metadata["residual"]["mode"] == "gain" and pol.metadata["obs_norm"] is not None
     resumed = train(
-        RLlibTrainConfig(**{**cfg.__dict__, "iterations": 2, "resume": first["checkpoint"]})
+        RLlibTrainConfig(config=task, out=str(out), resume=str(out), total_frames=96, stats_steps=5)
     )
-    assert resumed["iteration"] == 2 and resumed["env_steps"] > first["env_steps"]
-    lines = (tmp_path / "run" / "progress.jsonl").read_text().splitlines()
-    assert [json.loads(x)["iteration"] for x in lines] == [1, 2]
-    # the restored modules act as policies through the reference-policy interface
+    assert resumed["iteration"] == 3 and resumed["frames"] == 96
+    lines = [json.loads(x) for x in (out / "progress.jsonl").read_text().splitlines()]
+    assert [x["iteration"] for x in lines] == [1, 2, 3]
+    assert [x["frames"] for x in lines] == [32, 64, 96]
+
+
+@pytest.mark.slow
+def test_module_policy_acts_through_the_reference_interface(local_ray, tmp_path):
     from ray.rllib.algorithms.algorithm import Algorithm
 
-    algo = Algorithm.from_checkpoint(resumed["checkpoint"])
+    out = tmp_path / "run"
+    train(
+        RLlibTrainConfig(config=_tiny_task(tmp_path, total_frames=32), out=str(out), stats_steps=5)
+    )
+    algo = Algorithm.from_checkpoint(str(out / "checkpoints" / "last"))
     pol = RLlibModulePolicy(algo.get_module("uav"))
-    act, _ = pol.predict(np.zeros((3, 24), np.float32))
+    act, _ = pol.predict(
+        np.zeros((3, algo.get_module("uav").observation_space.shape[0]), np.float32)
+    )
     assert act.shape == (3, 1) and np.all(np.abs(act) <= 1)
     algo.stop()
 
@@ -103,3 +375,116 @@ def test_ray_benchmark_equals_local(local_ray):
     drop = {"wall_time_s", "batch_size", "batch_wall_time_s"}
     strip = [{k: v for k, v in row.items() if k not in drop} for row in local.episodes]
     assert strip == [{k: v for k, v in row.items() if k not in drop} for row in remote.episodes]
+
+
+def test_cli_runs_in_a_subprocess_help():
+    out = subprocess.run(
+        [sys.executable, "-m", "training.rllib_train", "--help"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
+    assert out.returncode == 0 and "--num-env-runners" in out.stdout
+
+
+# ---------------------------------------------------------------------- faults
+def _ledgers(out):
+    sampled = {}
+    for f in sorted((out / "ledger").glob("runner-*.jsonl")):
+        for x in f.read_text().splitlines():
+            row = json.loads(x)
+            sampled[row["batch"]] = row
+    trained = [
+        (b, steps)
+        for x in (out / "ledger/learner.jsonl").read_text().splitlines()
+        for b, steps in json.loads(x)["batches"].items()
+    ]
+    return sampled, trained
+
+
+@pytest.mark.slow
+def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local_ray, tmp_path):
+    """An env runner killed (SIGKILL of its process) after the first iteration: Ray restarts
+    it, the run goes on with two healthy runners, and every batch a runner handed out was
+    trained on exactly once (counted by the runners' and the learner's ledgers)."""
+    import os
+    import signal
+
+    killed, healthy, threads = [], [], []
+
+    def on_iteration(algo, record):
+        group = algo.env_runner_group
+        pids = group.foreach_env_runner(lambda w: os.getpid(), local_env_runner=False)
+        healthy.append((record["iteration"], group.num_healthy_remote_workers(), sorted(pids)))
+        threads.extend(
+            group.foreach_env_runner(
+                lambda w: os.environ.get("RECON_ENV_NUM_THREADS"), local_env_runner=False
+            )
+        )
+        if record["iteration"] == 1:
+            killed.append(pids[0])
+            os.kill(pids[0], signal.SIGKILL)
+
+    out = tmp_path / "run"
+    task = _tiny_task(tmp_path, total_frames=4 * 64)  # 2 runners x 4 envs x 8 steps a round
+    cfg = RLlibTrainConfig(
+        config=task,
+        out=str(out),
+        num_env_runners=2,
+        stats_steps=5,
+        ledger=True,
+        checkpoint_every=0,
+    )
+    record = train(cfg, on_iteration)
+    assert killed and record["frames"] >= 4 * 64
+    _, n_healthy, pids = healthy[-1]
+    assert n_healthy == 2 and killed[0] not in pids  # restarted: a new process
+    assert set(threads) == {"1"}  # the task's numba_threads in every runner, restarted too
+    sampled, trained = _ledgers(out)
+    ids = [b for b, _ in trained]
+    assert len(ids) == len(set(ids))  # nothing trained twice
+    assert set(ids) == set(sampled)  # nothing handed out and not trained
+    assert {row["pid"] for row in sampled.values()} >= {killed[0], *pids}
+    assert sum(steps for _, steps in trained) == record["frames"]
+    assert all(sampled[b]["env_steps"] == steps for b, steps in trained)
+
+
+@pytest.mark.slow
+def test_killed_learner_resumes_from_its_checkpoint_with_the_frame_counter(tmp_path):
+    """The driver (learner) killed mid-run: ``--resume`` goes on from the last checkpoint;
+    the iterations and frames of progress.jsonl go on from there, each iteration once."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "run"
+    task = _tiny_task(tmp_path, total_frames=10**6)
+    cmd = [sys.executable, "-m", "training.rllib_train", "--config", task, "--out", str(out)]
+    cmd += ["--stats-steps", "5", "--num-cpus", "1"]
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    progress = out / "progress.jsonl"
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        if progress.exists() and len(progress.read_text().splitlines()) >= 3:
+            break
+        assert proc.poll() is None, "the run ended before it was killed"
+        time.sleep(0.5)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=60)
+    state = json.loads((out / "checkpoints/last/trainer_state.json").read_text())
+    done = [json.loads(x) for x in progress.read_text().splitlines()]
+    assert state["iteration"] >= 3 and state["frames"] == 32 * state["iteration"]
+    target = 32 * (state["iteration"] + 2)
+    cmd += ["--resume", str(out), "--total-frames", str(target)]
+    assert subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, timeout=600).returncode == 0
+    lines = [json.loads(x) for x in progress.read_text().splitlines()]
+    after = lines[len(done) :]
+    assert [x["iteration"] for x in after] == [state["iteration"] + 1, state["iteration"] + 2]
+    assert [x["frames"] for x in after] == [32 * x["iteration"] for x in after]
+    assert all(x["frames"] == 32 * x["iteration"] for x in lines)
+    its = [x["iteration"] for x in lines]
+    assert its == sorted(set(its))  # no iteration counted twice

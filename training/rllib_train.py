@@ -298,8 +298,10 @@ def versions() -> dict[str, str]:
 
 
 def _returns(result: dict[str, Any]) -> dict[str, float]:
+    """Per group the mean return of the episodes that ended lately (RLlib's window; None
+    while none has ended: RLlib reports NaN then)."""
     means = result.get("env_runners", {}).get("module_episode_returns_mean", {}) or {}
-    return {g: float(v) for g, v in means.items()}
+    return {g: (float(v) if math.isfinite(float(v)) else None) for g, v in means.items()}
 
 
 class BatchLedger:
@@ -339,6 +341,14 @@ def _first_agent(episode: Any, groups: Sequence[str]) -> str:
     first learning group (every agent acts at every step)."""
     first = "ugv" if "ugv" in groups else "uav"
     return f"{first}_0"
+
+
+def worker_env_vars(tc: Any) -> dict[str, str]:
+    """The environment variables of the Ray workers of a run: ``RECON_ENV_NUM_THREADS`` =
+    the task's ``numba_threads`` (when set), the simulator's kernel threads per worker."""
+    from recon_env.threads import ENV_NUM_THREADS
+
+    return {} if tc.numba_threads is None else {ENV_NUM_THREADS: str(tc.numba_threads)}
 
 
 def check_out(cfg: RLlibTrainConfig) -> None:
@@ -384,15 +394,18 @@ def train(
     address = cfg.address or os.environ.get("RAY_ADDRESS")
     started = False
     if not ray.is_initialized():
+        # every worker runs the simulator's kernels on the task's numba_threads (Ray's
+        # OMP_NUM_THREADS, the actor's CPUs, sets torch's): recon_env.threads
+        env_vars = worker_env_vars(tc)
         if address:  # the cluster's workers have recon-env installed (docs/ray.md)
-            ray.init(address=address, log_to_driver=False)
+            ray.init(address=address, log_to_driver=False, runtime_env={"env_vars": env_vars})
         else:  # local workers import this checkout (recon_env, training) as the driver does
             path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
             ray.init(
                 num_cpus=cfg.num_cpus,
                 include_dashboard=False,
                 log_to_driver=False,
-                runtime_env={"env_vars": {"PYTHONPATH": path}},
+                runtime_env={"env_vars": {**env_vars, "PYTHONPATH": path}},
             )
         started = True
     try:
