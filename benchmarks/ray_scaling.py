@@ -41,6 +41,7 @@ def measure(nodes: int, envs: int, steps: int, rounds: int) -> dict[str, Any]:
     import ray
     from ray.cluster_utils import Cluster
 
+    from training.marl_config import set_threads
     from training.rllib_train import (
         RLlibTrainConfig,
         analytic_statistics,
@@ -54,6 +55,7 @@ def measure(nodes: int, envs: int, steps: int, rounds: int) -> dict[str, Any]:
         envs_per_runner=envs,
     )
     tc = cfg.task()
+    set_threads(tc)  # the learner's torch threads, as training.rllib_train sets them
     stats = analytic_statistics(tc, 20)
     cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
     for _ in range(nodes - 1):
