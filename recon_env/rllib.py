@@ -144,6 +144,7 @@ BATCHED_KEYS = (
     "obs_norm",  # {group: {"mean", "var", "clip", "epsilon"}}: fixed, as policy files hold it
     "reward_scale",  # {group: float > 0}: rewards are divided by it for the learner
     "ledger",  # None or a folder: every batch handed out is recorded there (a JSON line)
+    "num_threads",  # None or the simulator's kernel threads in each runner (recon_env.threads)
 )
 
 
@@ -218,7 +219,13 @@ def batched_env_config(env_config: Any) -> dict[str, Any]:
             or not (math.isfinite(s) and s > 0)
         ):
             raise ValueError(f"env_config['reward_scale'][{g!r}]: a finite number > 0, got {s!r}")
+    threads = cfg.get("num_threads")
+    if threads is not None and (
+        isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
+    ):
+        raise ValueError(f"env_config['num_threads']: None or an int >= 1, got {threads!r}")
     return {
+        "num_threads": None if threads is None else int(threads),
         "config": config,
         "learners": learners,
         "options": options,
@@ -427,6 +434,10 @@ class ReconEnvRunner(MultiAgentEnvRunner):
     module steps, and per ended episode its length and returns (of the raw rewards, before
     ``reward_scale``), summed over agents and per module.
 
+    With ``num_threads`` in env_config the runner sets the simulator's kernel threads
+    (:func:`recon_env.threads.set_num_threads`, which also sets ``RECON_ENV_NUM_THREADS``)
+    before it builds its environments, wherever Ray starts it.
+
     Every batch gets an id, ``<runner uid>:<batch number>``, the prefix of its episodes'
     ids (:func:`batch_id_of`); with ``ledger`` set in env_config each runner appends a line
     per batch to ``ledger/runner-<uid>.jsonl`` before handing it out.
@@ -435,8 +446,13 @@ class ReconEnvRunner(MultiAgentEnvRunner):
     def make_env(self) -> None:
         import uuid
 
+        from recon_env import threads
+
         if self.env is not None:
             self.env.close()
+        n_threads = batched_env_config(self.config.env_config)["num_threads"]
+        if n_threads is not None:  # this runner's kernel threads (and its subprocesses')
+            threads.set_num_threads(min(n_threads, threads.numba.config.NUMBA_NUM_THREADS))
         self.env = ReconVectorEnv(
             self.config.env_config,
             num_envs=self.config.num_envs_per_env_runner,

@@ -208,6 +208,9 @@ def test_residual_with_zero_output_flies_the_analytic_controllers():
         ({"reward_scale": {"uav": 0}}, ValueError, "reward_scale"),
         ({"reward_scale": {"uav": math.inf}}, ValueError, "reward_scale"),
         ({"reward_scale": {"uav": "2"}}, ValueError, "reward_scale"),
+        ({"num_threads": 0}, ValueError, "num_threads"),
+        ({"num_threads": "2"}, ValueError, "num_threads"),
+        ({"num_threads": True}, ValueError, "num_threads"),
     ],
 )
 def test_batched_env_config_refuses_bad_values_naming_them(changes, error, match):
@@ -234,8 +237,8 @@ def _tiny_task(tmp_path, **extra):
         env_overrides={"episode_steps": 12},
         eval_seeds=[1000],
         eval_steps=20,
-        **extra,
     )
+    fields.update(extra)
     path = tmp_path / "task.json"
     path.write_text(json.dumps(fields))
     return str(path)
@@ -405,16 +408,23 @@ def _ledgers(out):
 
 @pytest.mark.slow
 def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local_ray, tmp_path):
-    """An env runner killed (SIGKILL of its process) after the first iteration: Ray restarts
-    it, the run goes on with two healthy runners, and every batch a runner handed out was
-    trained on exactly once (counted by the runners' and the learner's ledgers)."""
+    """An env runner killed (SIGKILL of its process) after the first iteration: the run goes
+    on with the other runner, Ray restarts the killed one (a new process that samples for the
+    last iterations), and every batch a runner handed out was trained on exactly once
+    (counted by the runners' and the learner's ledgers)."""
     import os
     import signal
+    import time
 
     killed, healthy, threads = [], [], []
 
     def on_iteration(algo, record):
         group = algo.env_runner_group
+        if record["iteration"] == 3:  # Ray restarts the actor; wait for it (slow under load)
+            deadline = time.monotonic() + 300
+            while group.num_healthy_remote_workers() < 2 and time.monotonic() < deadline:
+                algo.restore_env_runners(group)  # what each iteration's start does
+                time.sleep(1.0)
         pids = group.foreach_env_runner(lambda w: os.getpid(), local_env_runner=False)
         healthy.append((record["iteration"], group.num_healthy_remote_workers(), sorted(pids)))
         threads.extend(
@@ -427,7 +437,7 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
             os.kill(pids[0], signal.SIGKILL)
 
     out = tmp_path / "run"
-    task = _tiny_task(tmp_path, total_frames=4 * 64)  # 2 runners x 4 envs x 8 steps a round
+    task = _tiny_task(tmp_path, total_frames=6 * 64)  # 2 runners x 4 envs x 8 steps a round
     cfg = RLlibTrainConfig(
         config=task,
         out=str(out),
@@ -437,7 +447,7 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
         checkpoint_every=0,
     )
     record = train(cfg, on_iteration)
-    assert killed and record["frames"] >= 4 * 64
+    assert killed and record["frames"] >= 6 * 64
     _, n_healthy, pids = healthy[-1]
     assert n_healthy == 2 and killed[0] not in pids  # restarted: a new process
     assert set(threads) == {"1"}  # the task's numba_threads in every runner, restarted too
@@ -446,6 +456,8 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
     assert len(ids) == len(set(ids))  # nothing trained twice
     assert set(ids) == set(sampled)  # nothing handed out and not trained
     assert {row["pid"] for row in sampled.values()} >= {killed[0], *pids}
+    new = set(pids) - {p for _, _, before in healthy[:1] for p in before}
+    assert any(row["pid"] in new for row in sampled.values())  # the restarted one sampled
     assert sum(steps for _, steps in trained) == record["frames"]
     assert all(sampled[b]["env_steps"] == steps for b, steps in trained)
 

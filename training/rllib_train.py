@@ -141,6 +141,7 @@ def env_config(tc: Any, stats: dict[str, Any] | None = None, ledger: str | None 
         "obs_norm": stats.get("obs_norm", {}),
         "reward_scale": stats.get("reward_scale", {}),
         "ledger": ledger,
+        "num_threads": tc.numba_threads,
     }
 
 
