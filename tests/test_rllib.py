@@ -308,7 +308,7 @@ def test_cli_refuses_to_overwrite_a_run(tmp_path, capsys):
 # ---------------------------------------------------------------------- training
 @pytest.fixture(scope="module")
 def local_ray():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     yield
     ray.shutdown()
 
@@ -500,3 +500,49 @@ def test_killed_learner_resumes_from_its_checkpoint_with_the_frame_counter(tmp_p
     assert all(x["frames"] == 32 * x["iteration"] for x in lines)
     its = [x["iteration"] for x in lines]
     assert its == sorted(set(its))  # no iteration counted twice
+
+
+# ---------------------------------------------------------------------- training.marl on Ray
+@pytest.mark.slow
+def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp_path):
+    """training.marl_ray: two collector actors, one killed (SIGKILL) after the first
+    iteration; Ray restarts it, its batch is asked again, and every iteration trains on one
+    batch of each collector (ids distinct), the frames counted once."""
+    import os
+    import signal
+
+    from training.marl_config import MarlConfig
+    from training.marl_ray import train as marl_ray_train
+
+    fields = json.loads((ROOT / "training/configs/uav_mappo_fast.json").read_text())
+    fields.update(
+        n_envs=4,
+        rollout_steps=8,
+        minibatch_size=32,
+        n_epochs=1,
+        total_frames=4 * 64,
+        env_overrides={"episode_steps": 12},
+        eval_seeds=[1000],
+        eval_steps=20,
+        eval_every=0,
+        stop_at_on_orbit=None,
+        tensorboard=False,
+    )
+    tc = MarlConfig.from_dict(fields)
+    killed = []
+
+    def on_iteration(actors, row):
+        if row["iteration"] == 0:
+            pid = ray.get(actors[1].pid.remote())
+            killed.append(pid)
+            os.kill(pid, signal.SIGKILL)
+
+    record = marl_ray_train(tc, tmp_path / "run", collectors=2, on_iteration=on_iteration)
+    lines = [json.loads(x) for x in (tmp_path / "run/progress.jsonl").read_text().splitlines()]
+    assert [x["frames"] for x in lines] == [64, 128, 192, 256]
+    ids = [b for x in lines for b in x["batches"]]
+    assert len(ids) == 8 and len(set(ids)) == 8
+    assert all([b.split(":")[0] for b in x["batches"]] == ["0", "1"] for x in lines)
+    later = {b.split(":")[1] for x in lines[1:] for b in x["batches"] if b.startswith("1:")}
+    assert str(killed[0]) not in later and len(later) == 1  # a new process, after the kill
+    assert "uav_on_orbit_fraction" in record["learned"]

@@ -403,6 +403,7 @@ def train(
         else:  # local workers import this checkout (recon_env, training) as the driver does
             path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH")) if p)
             ray.init(
+                address="local",  # a new instance, not another job's cluster on this machine
                 num_cpus=cfg.num_cpus,
                 include_dashboard=False,
                 log_to_driver=False,
@@ -550,7 +551,7 @@ def throughput(
     set_threads(tc)
     started = not ray.is_initialized()
     if started:
-        ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+        ray.init(address="local", num_cpus=1, include_dashboard=False, log_to_driver=False)
     try:
         cfg = RLlibTrainConfig(num_env_runners=0)
         stats = analytic_statistics(tc, 20)
