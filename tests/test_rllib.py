@@ -546,3 +546,24 @@ def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp
     later = {b.split(":")[1] for x in lines[1:] for b in x["batches"] if b.startswith("1:")}
     assert str(killed[0]) not in later and len(later) == 1  # a new process, after the kill
     assert "uav_on_orbit_fraction" in record["learned"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "match"),
+    [
+        (["--collectors", "0"], "--collectors"),
+        (["--collectors", "-2"], "--collectors"),
+        (["--set", "n_envs=0"], "n_envs"),
+        (["--set", "bogus=1"], "bogus"),
+    ],
+)
+def test_marl_ray_cli_refuses_bad_arguments_with_one_line(argv, match, tmp_path, capsys):
+    from training.marl_ray import main as marl_ray_main
+
+    config = str(ROOT / "training/configs/uav_mappo_fast.json")
+    out = tmp_path / "o"
+    assert marl_ray_main(["--config", config, "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and match in err and not out.exists()
+    assert marl_ray_main(["--config", str(tmp_path / "none.json"), "--out", str(out)]) == 2
+    assert "no such file" in capsys.readouterr().err
