@@ -567,3 +567,21 @@ def test_marl_ray_cli_refuses_bad_arguments_with_one_line(argv, match, tmp_path,
     assert len(err.splitlines()) == 1 and match in err and not out.exists()
     assert marl_ray_main(["--config", str(tmp_path / "none.json"), "--out", str(out)]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_throughput_column_measures_the_batched_runner(local_ray):
+    """benchmarks/training_throughput.py's RLlib column: the same task and sizes as
+    training.marl's (--quick's: 8 envs x 8 steps x 4 UAVs), the team's step instrumented."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "training_throughput", ROOT / "benchmarks/training_throughput.py"
+    )
+    tt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tt)
+    res = tt.measure_rllib(tt.base_config(True), 1)
+    assert res["agent_steps"] == 8 * 8 * 4 and res["agent_steps_per_s"] > 0
+    split = res["split_s"]
+    assert split["environment"] > 0 and split["update"] > 0
+    assert split["total"] >= split["environment"] + split["update"]
