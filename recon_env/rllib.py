@@ -219,6 +219,11 @@ def batched_env_config(env_config: Any) -> dict[str, Any]:
             or not (math.isfinite(s) and s > 0)
         ):
             raise ValueError(f"env_config['reward_scale'][{g!r}]: a finite number > 0, got {s!r}")
+    ledger = cfg.get("ledger")
+    if ledger is not None and (
+        not isinstance(ledger, str | os.PathLike) or not os.path.isdir(ledger)
+    ):
+        raise ValueError(f"env_config['ledger']: None or an existing folder, got {ledger!r}")
     threads = cfg.get("num_threads")
     if threads is not None and (
         isinstance(threads, bool) or not isinstance(threads, int | np.integer) or threads < 1
@@ -233,7 +238,7 @@ def batched_env_config(env_config: Any) -> dict[str, Any]:
         "residual": residual,
         "obs_norm": norm,
         "reward_scale": scales,
-        "ledger": cfg.get("ledger"),
+        "ledger": None if ledger is None else os.fspath(ledger),
     }
 
 
