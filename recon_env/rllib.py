@@ -1,5 +1,8 @@
-"""Ray RLlib adapter: the ParallelEnv as an RLlib ``MultiAgentEnv``, and RLlib modules as
-policies with the reference policies' ``predict`` interface.
+"""Ray RLlib adapter: the batched team as RLlib's vectorized multi-agent env with an env
+runner of its own (:class:`ReconVectorEnv`, :class:`ReconEnvRunner`: what
+``training.rllib_train`` trains on, docs/ray.md), the ParallelEnv as an RLlib
+``MultiAgentEnv`` (:class:`ReconMultiAgentEnv`, for RLlib's stock runners), and RLlib modules
+as policies with the reference policies' ``predict`` interface.
 
 RLlib ships ``ParallelPettingZooEnv``; this thin wrapper is used instead because that one
 keeps ``agents`` at its initial list (a failed UGV or lost UAV of docs/faults.md would stay
