@@ -39,7 +39,7 @@ def fake_install(tmp_path, monkeypatch):
     """A package folder whose __pycache__ cannot be made (a file in its place: root ignores
     permission bits), a cache home that cannot be made either, and a private temporary
     directory as the last candidate; returns (package dir, temp dir, the tag)."""
-    package = tmp_path / "site" / "recon_env" / "kernels"
+    package = tmp_path / "site" / "recon_env" / "sim" / "kernels"
     package.mkdir(parents=True)
     (package / "__pycache__").write_text("")
     (tmp_path / "home").write_text("")
@@ -231,7 +231,7 @@ def test_a_planted_index_in_a_foreign_temp_directory_is_never_unpickled(tmp_path
         Path(recon_env.__file__).parent, site / "recon_env",
         ignore=shutil.ignore_patterns("__pycache__"),
     )  # fmt: skip
-    kernels = (site / "recon_env" / "kernels").resolve()
+    kernels = (site / "recon_env" / "sim" / "kernels").resolve()
     (kernels / "__pycache__").write_text("")
     (tmp_path / "home").write_text("")
     tmp = tmp_path / "tmp"

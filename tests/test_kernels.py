@@ -426,7 +426,7 @@ def test_read_only_install_imports_and_steps(tmp_path):
         Path(recon_env.__file__).parent, site / "recon_env",
         ignore=shutil.ignore_patterns("__pycache__"),
     )  # fmt: skip
-    (site / "recon_env" / "kernels" / "__pycache__").write_text("")
+    (site / "recon_env" / "sim" / "kernels" / "__pycache__").write_text("")
     home = tmp_path / "home"
     home.mkdir()
     (home / ".cache").write_text("")
