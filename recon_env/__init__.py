@@ -8,7 +8,10 @@ history of :class:`ReconParallelEnv`) and the Gymnasium single-agent views
 (:mod:`recon_env.gym_envs`).
 """
 
-from recon_env import body_frame  # noqa: F401  (registers the "uav_body" observation)
+from recon_env import (
+    body_frame,  # noqa: F401  (registers the "uav_body" observation)
+    set_observations,  # noqa: F401  (registers the "set" observation)
+)
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, UAVView, UGVView
 from recon_env.environment import ENV_ID, ENV_ID_V0, ReconParallelEnv, env, parallel_env

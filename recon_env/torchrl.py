@@ -284,6 +284,13 @@ class ReconTorchRLEnv(EnvBase):
                 mask=_bool_spec(B, n),
                 shape=(B, n),
             )
+            if hasattr(self.team.observation_fn, "tensor_spaces"):  # a masked-set hook
+                for key, (lo, hi) in self.team.observation_fn.tensor_spaces(kind, self.config):
+                    if hi is None:  # a bool entry of shape lo
+                        obs[g][key] = _bool_spec(B, n, *lo)
+                        continue
+                    lo, hi = (torch.as_tensor(np.asarray(a, np.float32)) for a in (lo, hi))
+                    obs[g][key] = Bounded(lo.expand(B, n, *lo.shape), hi.expand(B, n, *hi.shape))
             act[g] = Composite(
                 action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[kind]), dtype=torch.float32),
                 shape=(B, n),
@@ -471,6 +478,9 @@ class ReconTorchRLEnv(EnvBase):
                 "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
                 "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
             }
+            if hasattr(self.team.observation_fn, "tensor_entries"):  # a masked-set hook
+                for key, v in self.team.observation_fn.tensor_entries(kind, obs[kind]).items():
+                    entry[key] = torch.from_numpy(v[:, sel])
             if rewards is not None:
                 r = rewards[kind][:, sel].astype(np.float32)
                 entry["reward"] = torch.from_numpy(r).unsqueeze(-1)
