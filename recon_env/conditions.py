@@ -6,8 +6,10 @@ forgetting), UAV loss and the UGV graph, drawn from a seed like every other draw
 ``dist.draw(seed, base_config)`` is a pure function of the seed (an int or a
 ``numpy.random.SeedSequence``) and returns ``base_config`` with the drawn fields replaced
 (``draw_conditions``: all but the graph; ``draw_graph``: the graph alone).
-Sixteen uniforms are drawn in a fixed order whatever the distribution's settings
-(:data:`DRAWS`), so a field's draw never depends on the other fields' probabilities.
+Eighteen uniforms are drawn in a fixed order whatever the distribution's settings
+(:data:`DRAWS`), so a field's draw never depends on the other fields' probabilities (the
+last two, the team sizes, were appended: the first sixteen, and so every draw of a
+distribution without sizes, are what they were).
 
 **Per environment and episode** (:class:`EnvConditions`, given to
 :class:`recon_env.team.BatchedTeam` as ``conditions=``): at every reset of environment b of a
@@ -30,6 +32,18 @@ seed_offset, r))`` and rebuilds the batch with the next draw r + 1 when all its 
 together (with one graph the batch is never rebuilt). :func:`episode_seed` with ``dist.draw``
 is also the whole draw of one batch per episode (every environment sharing it).
 
+**Team sizes** (``n_ugv``, ``n_uav`` ranges) are drawn per batch with the graph, by
+:meth:`ConditionDistribution.draw_graph` (a batch with sizes to draw is rebuilt at each
+round like one with several graphs). Not per environment with padding: the TDMA schedule
+s(k) = k mod N, the slot tables (N, S) and the UAV centroid over N are the dynamics
+themselves, so an environment padded to N_max with idle UGVs is not the smaller team (its
+broadcasts would come every N_max steps instead of every N); padding would need the step
+kernels to skip the phantom slots, and every environment would pay the N_max cost (a batch
+of N = 4..16 padded to 16 steps at the cost of 16 everywhere, about 1.6 times the per-batch
+mean cost when the step cost grows as N, more for the complete graph's N^2 tables). The
+size-invariant observation (:mod:`recon_env.set_observations`) gives one width for every
+drawn team, so a policy trains across batches of different sizes.
+
 A policy trained across latencies needs an observation of one width for all of them: the
 delay-aware observations of :mod:`recon_env.body_frame` (a fixed window of 5 commands in
 flight). The UGV observation's width depends on the graph (its neighbour slots), so a UGV
@@ -46,7 +60,15 @@ from typing import Any
 
 import numpy as np
 
-from recon_env.config import GRAPHS, MAX_ACTUATION_LATENCY, ReconConfig
+from recon_env.config import (
+    GRAPHS,
+    MAX_ACTUATION_LATENCY,
+    MAX_UAV,
+    MAX_UGV,
+    ReconConfig,
+    uav_radii,
+    ugv_pos_range_for,
+)
 
 CONDITIONS_STREAM = 0x434F4E44  # "COND": spawn key of the conditions' streams
 #: The fields of a configuration that may differ between the environments of one batch: the
@@ -64,8 +86,11 @@ _model_key = attrgetter(*_MODEL_FIELDS)  # the fields shared by a batch, in one 
 DRAWS = (
     "latency", "packet_loss", "burst", "burst_loss", "burst_p_enter", "burst_p_exit",
     "jammed", "jammed_ugv", "ugv_failure", "ugv_failure_index", "forget", "forget_after",
-    "uav_lost", "uav_lost_index", "graph", "spare",
+    "uav_lost", "uav_lost_index", "graph", "spare", "n_ugv", "n_uav",
 )  # fmt: skip
+#: the fields of a configuration that a size draw sets (:attr:`ConditionDistribution.n_ugv`,
+#: ``n_uav``): per batch, like the graph
+SIZE_FIELDS = ("n_ugv", "ugv_pos_range", "n_uav", "d")
 
 
 def _fail(name: str, reason: str) -> None:
@@ -138,6 +163,11 @@ class ConditionDistribution:
         uniform; p_forget: probability, given a failure, of ``forget_after`` (F5) uniform in
         the int range ``forget_after``.
     p_uav_lost: probability that one UAV is lost (F6) at a step drawn at reset, uniform.
+    n_ugv, n_uav: None (the configuration's team), or an int range (low, high), inclusive,
+        of the number of UGVs (2..1e6) and UAVs (0..1e4), drawn uniformly per batch with the
+        graph (:meth:`sizes`, :meth:`draw_graph`): N with the size-aware initial square,
+        M with the size-aware radii (docs/model.md); the drawn indices of the faults are
+        bounded by the drawn team.
     graphs: the UGV graphs (``complete``, ``ring``, ``knearest``), drawn with
         ``graph_weights`` (None: uniformly): one relative weight per graph, real numbers
         (booleans and strings are refused), finite, >= 0 and not all 0, of any scale (they
@@ -157,6 +187,8 @@ class ConditionDistribution:
     p_uav_lost: float = 0.1
     graphs: tuple[str, ...] = ("complete", "ring", "knearest")
     graph_weights: tuple[float, ...] | None = None
+    n_ugv: tuple[int, int] | None = None
+    n_uav: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -193,15 +225,50 @@ class ConditionDistribution:
         set_(self, "graphs", graphs)
         if self.graph_weights is not None:
             set_(self, "graph_weights", _weights("graph_weights", self.graph_weights, len(graphs)))
+        if self.n_ugv is not None:
+            set_(self, "n_ugv", _range("n_ugv", self.n_ugv, 2, MAX_UGV, True))
+        if self.n_uav is not None:
+            set_(self, "n_uav", _range("n_uav", self.n_uav, 0, MAX_UAV, True))
+
+    @property
+    def draws_sizes(self) -> bool:
+        """Whether the team sizes are drawn (``n_ugv`` or ``n_uav`` set)."""
+        return self.n_ugv is not None or self.n_uav is not None
+
+    def sizes(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> dict:
+        """The size fields (:data:`SIZE_FIELDS`) drawn from ``seed`` over ``config`` ({} when
+        no size is drawn): N uniform in the int range ``n_ugv`` with the size-aware square
+        :func:`recon_env.config.ugv_pos_range_for` scaled from ``config``'s square and team
+        (kept when N is not above ``config.n_ugv``), M uniform in ``n_uav`` with the radii
+        :func:`recon_env.config.uav_radii`."""
+        if not self.draws_sizes:
+            return {}
+        u = self._uniforms(seed)
+        out: dict[str, Any] = {}
+        if self.n_ugv is not None:
+            lo, hi = self.n_ugv
+            n = lo + _pick(u["n_ugv"], hi - lo + 1)
+            out["n_ugv"] = n
+            out["ugv_pos_range"] = ugv_pos_range_for(
+                n, config.ugv_min_separation, config.ugv_pos_range, config.n_ugv
+            )
+        if self.n_uav is not None:
+            lo, hi = self.n_uav
+            m = lo + _pick(u["n_uav"], hi - lo + 1)
+            out["n_uav"], out["d"] = m, uav_radii(m)
+        return out
+
+    def _uniforms(self, seed: int | np.random.SeedSequence) -> dict[str, float]:
+        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
+        return dict(zip(DRAWS, np.random.default_rng(ss).random(len(DRAWS)), strict=True))
 
     # ------------------------------------------------------------------ drawing
     def overrides(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> dict:
         """The :class:`ReconConfig` fields drawn from ``seed`` for ``config`` (its N and M
         bound the drawn indices)."""
-        ss = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        u = dict(zip(DRAWS, np.random.default_rng(ss).random(len(DRAWS)), strict=True))
+        u = self._uniforms(seed)
         N, M = config.n_ugv, config.n_uav
-        pick = lambda x, n: min(int(x * n), n - 1)  # noqa: E731 - uniform index from U[0, 1)
+        pick = _pick
         between = lambda x, r: r[0] + x * (r[1] - r[0])  # noqa: E731
         out: dict[str, Any] = {
             "actuation_latency": self.latency[pick(u["latency"], len(self.latency))],
@@ -231,8 +298,22 @@ class ConditionDistribution:
         return out
 
     def draw(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> ReconConfig:
-        """``config`` with the conditions drawn from ``seed`` (a pure function of the seed)."""
+        """``config`` with the conditions drawn from ``seed`` (a pure function of the seed):
+        the sizes first (:meth:`sizes`), then the rest over the drawn team."""
+        config = self._sized(seed, config)
         return config.replace(**self._graph_fields(self.overrides(seed, config), config))
+
+    def _sized(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> ReconConfig:
+        sizes = self.sizes(seed, config)
+        if not sizes:
+            return config
+        try:
+            return config.replace(**sizes)
+        except ValueError as exc:
+            raise ValueError(
+                f"ConditionDistribution: the drawn team (N = {sizes.get('n_ugv', config.n_ugv)}"
+                f", M = {sizes.get('n_uav', config.n_uav)}) is not a valid configuration: {exc}"
+            ) from None
 
     def draw_conditions(
         self, seed: int | np.random.SeedSequence, config: ReconConfig
@@ -245,7 +326,9 @@ class ConditionDistribution:
         return config.replace(**over)
 
     def draw_graph(self, seed: int | np.random.SeedSequence, config: ReconConfig) -> ReconConfig:
-        """``config`` with the graph drawn from ``seed`` (:meth:`draw`'s), the rest kept."""
+        """``config`` with what one batch shares drawn from ``seed`` (:meth:`draw`'s): the
+        team sizes when they are drawn (:meth:`sizes`) and the graph; the rest kept."""
+        config = self._sized(seed, config)
         over = self.overrides(seed, config)
         return config.replace(**self._graph_fields({"graph": over["graph"]}, config))
 
@@ -254,6 +337,11 @@ class ConditionDistribution:
         if over["graph"] == "knearest":
             over["knn_k"] = min(config.knn_k, config.n_ugv - 1)
         return over
+
+
+def _pick(x: float, n: int) -> int:
+    """A uniform index in 0..n-1 from x in U[0, 1)."""
+    return min(int(x * n), n - 1)
 
 
 def episode_seed(seed: int, batch: int = 0, episode: int = 0) -> np.random.SeedSequence:
@@ -368,6 +456,7 @@ __all__ = [
     "CONDITIONS_STREAM",
     "CONDITION_FIELDS",
     "DRAWS",
+    "SIZE_FIELDS",
     "ConditionDistribution",
     "EnvConditions",
     "as_distribution",

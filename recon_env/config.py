@@ -12,6 +12,7 @@ also rejects unknown field names).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,17 +53,93 @@ __all__ = [
     "MAX_UAV",
     "MAX_UGV",
     "PAPER_D",
+    "PAPER_D_SPACING",
+    "PAPER_N_UGV",
+    "PAPER_UGV_POS_RANGE",
     "STABILITY_MAX_N",
     "STABILITY_TOL",
     "STATE_LIMIT",
     "T_MIN",
+    "UGV_DRAW_FLOOR",
     "ReconConfig",
     "knearest_connect_probability",
     "separation_draw_probability",
+    "uav_radii",
+    "ugv_pos_range_for",
     "ugv_slots",
 ]
 
 PAPER_D = (0.2432, 0.4865, 0.7297, 0.9730)
+#: the spacing of the paper's orbit radii: d_m = m x 0.97297 / 4 m, rounded to 0.1 mm
+PAPER_D_SPACING = 0.97297 / 4
+PAPER_N_UGV = 7  # the paper's team: 7 UGVs in ugv_pos_range (-1.7, 1.7), separation 0.2 m
+PAPER_UGV_POS_RANGE = (-1.7, 1.7)
+#: the least probability that one whole draw of the size-aware square succeeds
+UGV_DRAW_FLOOR = 0.01
+
+
+def uav_radii(n_uav: int) -> tuple[float, ...]:
+    """The orbit radii of ``n_uav`` UAVs when only M is given: the paper's equally spaced
+    radii continued, d_m = m x 0.97297 / 4 m (m = 1..M) rounded to 0.1 mm, so M = 4 gives
+    :data:`PAPER_D` exactly, the innermost orbit (the one omega_max >= V / min(d) bounds) stays
+    the paper's for every M and neighbouring orbits stay 0.243 m apart (docs/model.md, the
+    size-aware defaults). ValueError naming ``n_uav`` for anything but an int in 0..1e4."""
+    if isinstance(n_uav, bool) or not isinstance(n_uav, int | np.integer):
+        raise ValueError(f"ReconConfig.n_uav: must be an int in 0..{MAX_UAV}, got {n_uav!r}")
+    if not 0 <= int(n_uav) <= MAX_UAV:
+        raise ValueError(f"ReconConfig.n_uav: must be in 0..{MAX_UAV}, got {n_uav!r}")
+    return tuple(round(m * PAPER_D_SPACING, 4) for m in range(1, int(n_uav) + 1))
+
+
+def ugv_pos_range_for(
+    n_ugv: int,
+    min_separation: float = 0.2,
+    base: tuple[float, float] = PAPER_UGV_POS_RANGE,
+    n_base: int = PAPER_N_UGV,
+) -> tuple[float, float]:
+    """The square of the initial UGV positions for ``n_ugv`` UGVs, scaled from ``base`` (the
+    square of ``n_base`` UGVs; the paper's by default) so that the minimum separation stays
+    drawable (docs/model.md, the size-aware defaults): ``base`` itself for n_ugv <= n_base;
+    above, ``base`` widened about its centre to side_base sqrt(n_ugv / n_base) (the base
+    team's density), or wider where needed so that one whole draw keeps every pair
+    ``min_separation`` apart with probability >= :data:`UGV_DRAW_FLOOR` (0.01: at most 100
+    expected redraws; :func:`separation_draw_probability`), the smallest such side found by
+    bisection to 1e-9 of the side. The paper's density holds up to N = 120 (separation
+    0.2 m); beyond, the side grows about as N. Ends are rounded outward to 1e-6 m. ValueError
+    naming the argument for a bad one."""
+    for name, v in (("n_ugv", n_ugv), ("n_base", n_base)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 2 <= v <= MAX_UGV:
+            raise ValueError(f"ReconConfig.{name}: must be an int in 2..{MAX_UGV}, got {v!r}")
+    if isinstance(min_separation, bool) or not isinstance(
+        min_separation, int | float | np.integer | np.floating
+    ):
+        raise ValueError(f"ReconConfig.ugv_min_separation: a number, got {min_separation!r}")
+    sep = float(min_separation)
+    if not (math.isfinite(sep) and 0.0 <= sep <= FLOAT_LIMIT):
+        raise ValueError(f"ReconConfig.ugv_min_separation: finite and >= 0, got {sep!r}")
+    try:
+        lo, hi = (float(x) for x in base)
+    except (TypeError, ValueError):
+        raise ValueError(f"ReconConfig.ugv_pos_range: a (low, high) pair, got {base!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"ReconConfig.ugv_pos_range: finite with low < high, got {base!r}")
+    if n_ugv <= n_base:
+        return (lo, hi)
+    n = int(n_ugv)
+    side = (hi - lo) * math.sqrt(n / n_base)
+    if separation_draw_probability(n, sep, side) < UGV_DRAW_FLOOR:
+        low, high = side, 2.0 * side
+        while separation_draw_probability(n, sep, high) < UGV_DRAW_FLOOR:
+            low, high = high, 2.0 * high
+        while high - low > 1e-9 * high:
+            mid = 0.5 * (low + high)
+            if separation_draw_probability(n, sep, mid) >= UGV_DRAW_FLOOR:
+                high = mid
+            else:
+                low = mid
+        side = high
+    centre = 0.5 * (lo + hi)
+    return (math.floor((centre - side / 2) * 1e6) / 1e6, math.ceil((centre + side / 2) * 1e6) / 1e6)
 
 
 @dataclass(frozen=True)
@@ -109,7 +186,9 @@ class ReconConfig:
     UAVs (docs/model.md, aerial vehicles)
     -------------------------
     d: orbit radius d_m of each UAV [m]; its length is the number M of UAVs (M >= 0).
-    n_uav: number M of UAVs; must equal ``len(d)`` (given for clarity and validation).
+    n_uav: number M of UAVs; must equal ``len(d)`` (given for clarity and validation). Given
+        with the paper's four radii left as they are, ``d`` becomes :func:`uav_radii`
+        ``(n_uav)`` (the paper's spacing continued: docs/model.md, size-aware defaults).
     V: UAV airspeed [m/s].
     R_c: collision-avoidance sensing radius [m].
     q: tracking gain of M11 [1/s].
@@ -128,7 +207,10 @@ class ReconConfig:
     Episode and initial conditions (docs/model.md, the paper preset)
     ---------------------------------------------------
     episode_steps: steps K of an episode (>= 1); states k = 0..K.
-    ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m].
+    ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m]; None: the
+        size-aware square :func:`ugv_pos_range_for` ``(n_ugv, ugv_min_separation)`` (the
+        paper's for N <= 7, widened with N so that the separation stays drawable; the
+        configuration stores the resulting pair). :meth:`for_team` uses it.
     ugv_vel_range: each coordinate of u_i(0) uniform in this interval [m/s].
     ugv_min_separation: UGV positions are redrawn while some pair is closer than this [m]
         (0 disables the redraw). A configuration whose redraw cannot succeed quickly is
@@ -211,7 +293,7 @@ class ReconConfig:
     avoidance_trigger: str = "cpa"
     # episode and initial conditions
     episode_steps: int = 3000
-    ugv_pos_range: tuple[float, float] = (-1.7, 1.7)
+    ugv_pos_range: tuple[float, float] = PAPER_UGV_POS_RANGE  # None: ugv_pos_range_for(N)
     ugv_vel_range: tuple[float, float] = (-1.0, 1.0)
     ugv_min_separation: float = 0.2
     uav_pos_range: tuple[float, float] = (-4.89, 2.89)
@@ -233,6 +315,16 @@ class ReconConfig:
     def paper(cls, **overrides: Any) -> ReconConfig:
         """The paper preset of docs/model.md, the paper preset, with optional keyword overrides."""
         return cls().replace(**overrides) if overrides else cls()
+
+    @classmethod
+    def for_team(cls, n_ugv: int = PAPER_N_UGV, n_uav: int = 4, **overrides: Any) -> ReconConfig:
+        """The paper preset for a team of ``n_ugv`` UGVs and ``n_uav`` UAVs with the
+        size-aware defaults (docs/model.md): ``d = uav_radii(n_uav)`` and ``ugv_pos_range =
+        ugv_pos_range_for(n_ugv, ugv_min_separation)``, unless ``overrides`` give them. The
+        paper's team (7, 4) is the paper preset exactly."""
+        overrides.setdefault("d", uav_radii(n_uav))
+        overrides.setdefault("ugv_pos_range", None)
+        return cls.paper(n_ugv=n_ugv, n_uav=n_uav, **overrides)
 
     def replace(self, **overrides: Any) -> ReconConfig:
         """`dataclasses.replace` that names unknown fields in its error.
@@ -258,6 +350,7 @@ class ReconConfig:
         one place a configuration is validated); raises ``ValueError("ReconConfig.<field>:
         <reason>")``."""
         raw = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        _size_aware_defaults(raw)
         for name, value in _validate.checked_fields(raw).items():
             object.__setattr__(self, name, value)
 
@@ -324,3 +417,26 @@ def ugv_slots(config: ReconConfig) -> int:
     if config.graph == "ring":
         return min(2, config.n_ugv - 1)  # N = 2: the single edge
     return int(config.static_adjacency().sum(axis=1).max(initial=0))
+
+
+def _size_aware_defaults(raw: dict[str, Any]) -> None:
+    """Fill in the size-aware defaults (docs/model.md) before the checks: ``d`` from
+    ``n_uav`` when M is given with the paper's radii of another count (which was refused
+    before: no accepted configuration changes), and ``ugv_pos_range=None``, the square scaled
+    with N (:func:`ugv_pos_range_for`)."""
+    m = raw["n_uav"]
+    if (
+        m is not None
+        and isinstance(m, int | np.integer)
+        and not isinstance(m, bool)
+        and 0 <= m <= MAX_UAV
+        and m != len(PAPER_D)
+        and isinstance(raw["d"], tuple | list)
+        and tuple(raw["d"]) == PAPER_D
+    ):
+        raw["d"] = uav_radii(int(m))
+    if raw["ugv_pos_range"] is None:
+        n, sep = raw["n_ugv"], raw["ugv_min_separation"]
+        if isinstance(n, int | np.integer) and not isinstance(n, bool) and n < 2:
+            raise ValueError(f"ReconConfig.n_ugv: needs at least 2 UGVs, got {n}")
+        raw["ugv_pos_range"] = ugv_pos_range_for(n, sep)

@@ -123,9 +123,9 @@ def test_set_rows_are_deterministic():
 
 @pytest.mark.parametrize("bad", [0, -1, True, "8", 1.5, math.nan, 10**9, None, [4]])
 def test_bad_slot_counts_are_refused_naming_the_field(bad):
-    with pytest.raises(ValueError, match="SetObservation.ugv_slots"):
+    with pytest.raises(ValueError, match=r"SetObservation\.ugv_slots"):
         SetObservation(ugv_slots=bad)
-    with pytest.raises(ValueError, match="SetObservation.uav_slots"):
+    with pytest.raises(ValueError, match=r"SetObservation\.uav_slots"):
         SetObservation(uav_slots=bad)
 
 
@@ -151,9 +151,163 @@ def test_torchrl_masked_tensors():
     assert spec["uav", "neighbour_mask"].shape == (2, 4, 6)
     check_env_specs(env)
     td = env.reset()
-    own, nbr, mask = SetObservation().split("ugv", td["ugv", "observation"].numpy())
+    _, nbr, mask = SetObservation().split("ugv", td["ugv", "observation"].numpy())
     np.testing.assert_array_equal(td["ugv", "neighbours"].numpy(), nbr)
     np.testing.assert_array_equal(td["ugv", "neighbour_mask"].numpy(), mask > 0.5)
     # the default observation keeps its spec (no extra entries)
     plain = ReconTorchRLEnv(n_envs=2, learners=("uav",), seed=0)
-    assert "neighbours" not in plain.full_observation_spec["uav"].keys()
+    assert "neighbours" not in plain.full_observation_spec["uav"].keys(True)
+
+
+# ---------------------------------------------------------------------- sizes and defaults
+from recon_env.conditions import (  # noqa: E402
+    DRAWS,
+    ConditionDistribution,
+    EnvConditions,
+    episode_seed,
+)
+from recon_env.config import (  # noqa: E402
+    PAPER_D,
+    UGV_DRAW_FLOOR,
+    separation_draw_probability,
+    uav_radii,
+    ugv_pos_range_for,
+)
+
+
+def test_uav_radii_continue_the_paper_spacing():
+    assert uav_radii(4) == PAPER_D
+    assert uav_radii(0) == () and uav_radii(1) == PAPER_D[:1] and uav_radii(3) == PAPER_D[:3]
+    d = uav_radii(16)
+    assert len(d) == 16 and d[:4] == PAPER_D
+    np.testing.assert_allclose(np.diff(d), 0.97297 / 4, atol=1.1e-4)
+    cfg = ReconConfig.paper(n_uav=12)  # only M given: the size-aware radii
+    assert cfg.d == uav_radii(12) and cfg.n_uav == 12
+    assert ReconConfig.paper(n_uav=4).d == PAPER_D
+    with pytest.raises(ValueError, match="len\\(d\\) = 2 must equal n_uav = 5"):
+        ReconConfig.paper(d=(0.3, 0.5), n_uav=5)  # radii given: still checked
+
+
+@pytest.mark.parametrize("n", [8, 16, 24, 40, 64, 121, 400])
+def test_size_aware_square_keeps_the_separation_drawable(n):
+    lo, hi = ugv_pos_range_for(n)
+    side = hi - lo
+    assert lo == -hi
+    assert side >= 3.4 * math.sqrt(n / 7) - 1e-6  # never denser than the paper's team
+    assert separation_draw_probability(n, 0.2, side) >= UGV_DRAW_FLOOR
+    smaller = (side - 1e-6 * side) if side > 3.4 * math.sqrt(n / 7) + 1e-3 else None
+    if smaller is not None:  # the smallest such square (up to the bisection's tolerance)
+        assert separation_draw_probability(n, 0.2, smaller) < UGV_DRAW_FLOOR * 1.001
+    cfg = ReconConfig.for_team(n, 4, graph="ring")  # 40 UGVs do not fit the paper's square
+    assert cfg.ugv_pos_range == (lo, hi)
+
+
+def test_size_aware_defaults_keep_the_paper_and_accepted_configurations():
+    assert ReconConfig.for_team() == ReconConfig.paper()
+    assert ugv_pos_range_for(7) == (-1.7, 1.7) and ugv_pos_range_for(3) == (-1.7, 1.7)
+    assert ReconConfig.paper(n_ugv=12).ugv_pos_range == (-1.7, 1.7)  # given: unchanged
+    assert ReconConfig.paper(n_ugv=12, ugv_pos_range=None).ugv_pos_range == ugv_pos_range_for(12)
+    with pytest.raises(ValueError, match="ugv_min_separation"):
+        ReconConfig.paper(n_ugv=40)  # the paper's square still refuses 40 UGVs
+    assert ReconConfig.paper(n_ugv=40, ugv_pos_range=None).n_ugv == 40
+
+
+@pytest.mark.parametrize(
+    "kw,field",
+    [({"n_ugv": 1}, "n_ugv"), ({"n_ugv": 0}, "n_ugv"), ({"n_ugv": 10**7}, "n_ugv"),
+     ({"n_ugv": "40"}, "n_ugv"), ({"n_ugv": True}, "n_ugv"), ({"n_ugv": math.nan}, "n_ugv"),
+     ({"n_ugv": 40, "min_separation": math.nan}, "ugv_min_separation"),
+     ({"n_ugv": 40, "min_separation": "0.2"}, "ugv_min_separation"),
+     ({"n_ugv": 40, "base": (1.0, 1.0)}, "ugv_pos_range"),
+     ({"n_ugv": 40, "base": "ab"}, "ugv_pos_range")],
+)  # fmt: skip
+def test_size_aware_square_refuses_bad_arguments(kw, field):
+    with pytest.raises(ValueError, match=rf"ReconConfig\.{field}"):
+        ugv_pos_range_for(**kw)
+
+
+@pytest.mark.parametrize("bad", [-1, 10**5, "8", True, math.nan, 2.5])
+def test_uav_radii_refuses_bad_counts(bad):
+    with pytest.raises(ValueError, match=r"ReconConfig\.n_uav"):
+        uav_radii(bad)
+
+
+def test_config_with_size_aware_square_refuses_bad_n():
+    for bad in (1, 0, "12"):
+        with pytest.raises(ValueError, match=r"ReconConfig\.n_ugv"):
+            ReconConfig.paper(n_ugv=bad, ugv_pos_range=None)
+
+
+def test_sizes_are_drawn_per_batch_with_the_graph():
+    dist = ConditionDistribution(n_ugv=(4, 16), n_uav=(2, 8), graphs=("complete", "ring"))
+    base = ReconConfig.paper(episode_steps=50)
+    seen = set()
+    for r in range(40):
+        cfg = dist.draw_graph(episode_seed(3, 0, r), base)
+        assert 4 <= cfg.n_ugv <= 16 and 2 <= cfg.n_uav <= 8
+        assert cfg.d == uav_radii(cfg.n_uav)
+        assert cfg.ugv_pos_range == ugv_pos_range_for(cfg.n_ugv)  # the paper's up to N = 7
+        seen.add((cfg.n_ugv, cfg.n_uav))
+        again = dist.draw_graph(episode_seed(3, 0, r), base)
+        assert again == cfg  # a pure function of the seed
+        # the per-environment draw keeps the batch's team; its fault indices fit it
+        env = EnvConditions(
+            ConditionDistribution(n_ugv=(4, 16), p_ugv_failure=1.0, p_jammed=1.0), 3, (0, r)
+        )
+        for e in range(3):
+            ce = env.draw(e, 0, cfg)
+            assert ce.n_ugv == cfg.n_ugv and 0 <= ce.ugv_failure < cfg.n_ugv
+            assert 0 <= ce.jammed_ugv < cfg.n_ugv
+    assert len(seen) > 10
+
+
+def test_size_draw_leaves_the_other_draws_unchanged():
+    assert DRAWS[-2:] == ("n_ugv", "n_uav") and len(DRAWS) == 18
+    ss = np.random.SeedSequence(11)
+    np.testing.assert_array_equal(
+        np.random.default_rng(ss).random(18)[:16], np.random.default_rng(ss).random(16)
+    )
+    base = ReconConfig.paper()
+    plain = ConditionDistribution()
+    sized = ConditionDistribution(n_ugv=(7, 7), n_uav=(4, 4))
+    for s in range(20):
+        assert plain.draw(s, base) == sized.draw(s, base)  # the same team: the same draw
+
+
+def test_team_batches_run_at_drawn_sizes():
+    dist = ConditionDistribution(n_ugv=(4, 16), n_uav=(2, 8), graphs=("complete", "ring"))
+    widths = set()
+    for r in range(3):
+        cfg = dist.draw_graph(episode_seed(0, 0, r), ReconConfig.paper(episode_steps=20))
+        team = _team(cfg, B=2, steps=2)
+        obs = team.api_observations()
+        widths.add((obs["ugv"].shape[-1], obs["uav"].shape[-1]))
+        assert obs["ugv"].shape[1] == cfg.n_ugv
+    assert widths == {(73, 39)}
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{"n_ugv": (1, 4)}, {"n_ugv": (0, 4)}, {"n_ugv": (4, 10**7)}, {"n_ugv": (8, 4)},
+     {"n_ugv": ("4", 8)}, {"n_ugv": (4.0, 8)}, {"n_ugv": (True, 8)}, {"n_ugv": 8},
+     {"n_ugv": (math.nan, 8)}, {"n_uav": (-1, 3)}, {"n_uav": (0, 10**5)}, {"n_uav": "2-8"},
+     {"n_ugv": (4, 8, 12)}],
+)  # fmt: skip
+def test_size_ranges_are_checked(kw):
+    (name,) = kw
+    with pytest.raises(ValueError, match=rf"ConditionDistribution\.{name}"):
+        ConditionDistribution(**kw)
+
+
+def test_size_ranges_from_json_dicts():
+    from recon_env.conditions import as_distribution
+
+    dist = as_distribution({"n_ugv": [4, 16], "n_uav": [2, 8]})
+    assert dist.n_ugv == (4, 16) and dist.n_uav == (2, 8) and dist.draws_sizes
+    assert not ConditionDistribution().draws_sizes
+
+
+def test_drawn_team_that_is_not_valid_names_the_draw():
+    dist = ConditionDistribution(n_ugv=(60, 60), graphs=("complete",))
+    with pytest.raises(ValueError, match=r"the drawn team \(N = 60.*ReconConfig\.T"):
+        dist.draw_graph(0, ReconConfig.paper())  # the complete graph is unstable at N = 60
