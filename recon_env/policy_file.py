@@ -285,11 +285,14 @@ class MLPPolicy(Policy):
             tensors = load_file(str(wfile))
         except Exception as exc:  # SafetensorError, OSError, ...: a truncated or foreign file
             raise ValueError(f"{wfile}: cannot read the weights: {exc}") from exc
-        names = _layer_names(len(meta["hidden"]))
+        names = _tensor_names(meta)
         expected = {n for pair in names for n in pair}
         if set(tensors) != expected:
             missing, extra = sorted(expected - set(tensors)), sorted(set(tensors) - expected)
             _fail(wfile, f"tensors do not match {file} (missing {missing}, unexpected {extra})")
+        if meta.get("network") is not None:  # a set policy (the set-layer part below)
+            layers = _check_set_layers(wfile, meta, [(tensors[w], tensors[b]) for w, b in names])
+            return SetPolicy._build(meta, layers, cfg, normalize_actions, str(folder))
         layers = _check_layers(wfile, [(tensors[w], tensors[b]) for w, b in names], meta["obs_dim"])
         widths = [int(w.shape[0]) for w, _ in layers]
         if widths != [*meta["hidden"], meta["act_dim"]]:
@@ -313,7 +316,8 @@ class MLPPolicy(Policy):
         cfg = own if config is None else _as_config(config)
         if config is not None:
             _check_obs_dim(name, meta, cfg, "this configuration")
-        return cls._build(meta, layers, cfg, normalize_actions, name)
+        kind = SetPolicy if meta.get("network") is not None else cls
+        return kind._build(meta, layers, cfg, normalize_actions, name)
 
     @classmethod
     def _build(cls, meta, layers, cfg, normalize_actions, name) -> MLPPolicy:
@@ -446,6 +450,246 @@ class MLPPolicy(Policy):
             f"observation={self.observation!r}, obs_dim={self.obs_dim}, hidden={hidden}, "
             f"act_dim={self.act_dim}, units={self.units!r})"
         )
+
+
+# ---------------------------------------------------------------------- set policies
+#: the observation hook a set policy acts from (recon_env.set_observations) and its layer kinds
+SET_OBSERVATION = "set"
+SET_KINDS = ("deepsets",)
+SET_POOLS = ("mean",)
+
+
+class SetPolicy(MLPPolicy):
+    """A permutation-invariant policy acting from the size-invariant ``"set"`` observation
+    (:mod:`recon_env.set_observations`), so one file acts for any N, M and graph.
+
+    ``policy.json`` carries ``"observation": "set"`` and ``"network": {"kind": "deepsets",
+    "pool": "mean", "own_dim": A, "slot_dim": F, "slots": K, "phi": [widths]}``; the weights
+    file holds ``phi.<i>.weight``/``.bias`` (each slot's F features through these layers,
+    every one followed by ``activation``) besides the MLP's ``hidden.<i>`` and ``out`` (rho,
+    on the own features and the masked mean of phi over the slots). ``obs_norm``, when
+    present, must be tied: the same statistics for every slot, and the mask columns left as
+    they are (mean 0, var 1), so that the normalization keeps the invariance. The forward is
+    :func:`recon_env.kernels.mlp.set_forward` (the same bits on every CPU, exactly invariant
+    under permutations of the slots; padded slots change nothing). Attributes as
+    :class:`MLPPolicy`, plus ``phi`` ([(W, b), ...]) and ``network`` (the description).
+    """
+
+    def __init__(
+        self,
+        layers: Sequence[tuple[np.ndarray, np.ndarray]],
+        *,
+        phi: Sequence[tuple[np.ndarray, np.ndarray]],
+        network: Mapping[str, Any],
+        **fields: Any,
+    ) -> None:
+        from recon_env.set_observations import SetObservation
+
+        if fields.get("residual") is not None:
+            raise ValueError(f"{fields.get('name', 'policy')}: a set policy has no residual")
+        super().__init__(layers, **fields)
+        self.phi = [(np.asarray(w), np.asarray(b)) for w, b in phi]
+        self.network = dict(network)
+        net = self.network
+        self.dims = (int(net["own_dim"]), int(net["slot_dim"]), int(net["slots"]))
+        self.obs_dim = self.input_dim = _set_width(net)
+        self.input_observation = SET_OBSERVATION
+        other = "uav" if self.group == "ugv" else "ugv"
+        self._hook = SetObservation(
+            **{f"{self.group}_slots": self.dims[2], f"{other}_slots": _default_slots(other)}
+        )
+        box = self._hook.spaces(self.config)[self.group]
+        self._lo, self._hi = box.low, box.high
+
+    @classmethod
+    def _build(cls, meta, layers, cfg, normalize_actions, name) -> SetPolicy:
+        n_phi = len(meta["network"]["phi"])
+        return cls(
+            layers[n_phi:],
+            phi=layers[:n_phi],
+            network=meta["network"],
+            group=meta["group"],
+            config=cfg,
+            activation=meta["activation"],
+            output=meta["output"],
+            observation=meta["observation"],
+            obs_norm=meta["obs_norm"],
+            normalize_actions=normalize_actions,
+            metadata=meta,
+            name=name,
+        )
+
+    @property
+    def observation_fn(self) -> Any:
+        """The hook this policy acts from: ``"set"`` (or a
+        :class:`recon_env.set_observations.SetObservation` with its slot count, when that is
+        not the default)."""
+        K = self.dims[2]
+        return SET_OBSERVATION if _default_slots(self.group) == K else self._hook
+
+    def _network(self) -> dict[str, Any]:
+        out = super()._network()
+        out.update(phi=self.phi, network=self.network)
+        return out
+
+    def mismatch(self, config: ReconConfig, group: str, observation_fn: Any = None) -> str | None:
+        """None if this policy can act for ``group`` (any configuration: the width does not
+        depend on it) from the rows of ``observation_fn``, else the reason why not."""
+        from recon_env.hooks import resolve_observation_fn
+        from recon_env.set_observations import SetObservation
+
+        if group != self.group:
+            return f"it is a {self.group} policy, not a {group} policy"
+        _as_config(config)
+        if observation_fn is None:
+            return None
+        hook = (
+            resolve_observation_fn(observation_fn)
+            if isinstance(observation_fn, str)
+            else (observation_fn)
+        )
+        K = self.dims[2]
+        if not isinstance(hook, SetObservation) or hook.slots[group] != K:
+            have = observation_fn if isinstance(observation_fn, str) else _hook_name(hook)
+            return (
+                f"it acts from the set observation with {K} {group} slots, the environment "
+                f"gives {have!r}: build it with observation_fn=SetObservation({group}_slots={K})"
+                + (' (or "set")' if _default_slots(group) == K else "")
+            )
+        return None
+
+    def for_config(
+        self, config: ReconConfig, *, normalize_actions: bool | None = None
+    ) -> SetPolicy:
+        """The same network acting in ``config`` (any team size)."""
+        return type(self)(
+            **self._network(),
+            config=_as_config(config),
+            normalize_actions=(
+                (self.normalize_actions if self.units_chosen else None)
+                if normalize_actions is None
+                else normalize_actions
+            ),
+            metadata=self.metadata,
+            name=self.name,
+        )
+
+    def features(self, observation: np.ndarray) -> np.ndarray:
+        """Set rows (..., A + K F + K) -> what the network sees: clipped into the hook's Box
+        (as the environments clip) and normalized, float32."""
+        obs = np.asarray(observation)
+        if obs.ndim == 0 or obs.shape[-1] != self.input_dim:
+            raise ValueError(
+                f"{self.name}: expects the set {self.group} observation of width "
+                f"{self.input_dim} in its last axis, got shape {obs.shape}"
+            )
+        x = np.clip(np.asarray(obs, dtype=np.float64), self._lo, self._hi)
+        if self.obs_norm is not None:
+            x = np.clip((x - self._mean) / self._scale, -self._clip, self._clip)
+        return x.astype(np.float32)
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """The set network on features (..., obs_dim) -> actions in [-1, 1] (..., act_dim)
+        (:func:`recon_env.kernels.mlp.set_forward`)."""
+        from recon_env.kernels.mlp import set_forward
+
+        return set_forward(x, *self.dims, self.phi, self.layers, self.activation, self.output)
+
+    def __repr__(self) -> str:
+        return (
+            f"SetPolicy({self.name!r}, group={self.group!r}, slots={self.dims[2]}, "
+            f"phi={[int(w.shape[0]) for w, _ in self.phi]}, "
+            f"rho={[int(w.shape[0]) for w, _ in self.layers[:-1]]}, units={self.units!r})"
+        )
+
+
+def _default_slots(group: str) -> int:
+    from recon_env.set_observations import DEFAULT_SLOTS
+
+    return DEFAULT_SLOTS[group]
+
+
+def _set_width(net: Mapping[str, Any]) -> int:
+    return int(net["own_dim"]) + int(net["slots"]) * (int(net["slot_dim"]) + 1)
+
+
+def _tensor_names(meta: Mapping[str, Any]) -> list[tuple[str, str]]:
+    """The weight file's tensor names, in the order of the layers: a set policy's phi
+    layers first, then the MLP's (:func:`_layer_names`)."""
+    net = meta.get("network")
+    phi = (
+        []
+        if net is None
+        else [(f"phi.{i}.weight", f"phi.{i}.bias") for i in range(len(net["phi"]))]
+    )
+    return phi + _layer_names(len(meta["hidden"]))
+
+
+def _network_json(network: Mapping[str, Any], phi: Sequence[tuple[np.ndarray, np.ndarray]]) -> dict:
+    """The ``"network"`` entry of a set policy from its description and phi's layers."""
+    if not isinstance(network, Mapping):
+        raise ValueError(f"network must be a mapping, got {type(network).__name__}")
+    keys = ("kind", "pool", "own_dim", "slot_dim", "slots")
+    return {**{k: network.get(k) for k in keys}, "phi": [int(w.shape[0]) for w, _ in phi]}
+
+
+def _check_network(where: Any, meta: Mapping[str, Any]) -> None:
+    """A set policy's ``"network"`` entry and its agreement with the rest of policy.json."""
+    from recon_env.set_observations import MAX_SLOTS, set_dims
+
+    net, group = meta.get("network"), meta["group"]
+    if meta.get("observation") != SET_OBSERVATION:
+        _fail(where, f'a "network" entry needs "observation": "{SET_OBSERVATION}"')
+    if not isinstance(net, Mapping) or set(net) != {"kind", "pool", "own_dim", "slot_dim",
+                                                    "slots", "phi"}:  # fmt: skip
+        _fail(where, '"network" must be {"kind", "pool", "own_dim", "slot_dim", "slots", "phi"}')
+    if net["kind"] not in SET_KINDS:
+        _fail(where, f'"network.kind" must be one of {SET_KINDS}, got {net["kind"]!r}')
+    if net["pool"] not in SET_POOLS:
+        _fail(where, f'"network.pool" must be one of {SET_POOLS}, got {net["pool"]!r}')
+    K = _int(where, "network.slots", net["slots"])
+    if K > MAX_SLOTS:
+        _fail(where, f'"network.slots" must be at most {MAX_SLOTS}, got {K}')
+    A, F, _ = set_dims(group, K)
+    if (
+        net["own_dim"] != A
+        or net["slot_dim"] != F
+        or type(net["own_dim"]) is not int
+        or (type(net["slot_dim"]) is not int)
+    ):
+        _fail(where, f'"network" own_dim/slot_dim must be {A}/{F} for the {group} set rows, '
+              f"got {net['own_dim']!r}/{net['slot_dim']!r}")  # fmt: skip
+    if not isinstance(net["phi"], list) or not net["phi"]:
+        _fail(where, '"network.phi" must be a non-empty list of layer widths')
+    for h in net["phi"]:
+        _int(where, "network.phi", h)
+    width = _set_width(net)
+    if meta["obs_dim"] != width:
+        _fail(where, f'"obs_dim" is {meta["obs_dim"]}, the set rows have {width} values')
+    norm = meta.get("obs_norm")
+    if norm is not None:  # tied statistics keep the invariance
+        for key, neutral in (("mean", 0.0), ("var", 1.0)):
+            v = np.asarray(norm[key], dtype=np.float64)
+            slots = v[A : A + K * F].reshape(K, F)
+            if not (slots == slots[:1]).all():
+                _fail(where, f'"obs_norm.{key}" must be the same for every slot (tied)')
+            if not (v[A + K * F :] == neutral).all():
+                _fail(where, f'"obs_norm.{key}" of the mask columns must be {neutral}')
+
+
+def _check_set_layers(
+    where: Any, meta: Mapping[str, Any], layers: Sequence[tuple[Any, Any]]
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """A set policy's layers (phi's, then rho's) against its ``"network"`` entry."""
+    net = meta["network"]
+    n_phi = len(net["phi"])
+    phi = _check_layers(where, layers[:n_phi], net["slot_dim"])
+    rho = _check_layers(where, layers[n_phi:], net["own_dim"] + net["phi"][-1])
+    if [int(w.shape[0]) for w, _ in phi] != net["phi"]:
+        _fail(where, f"phi layer widths differ from network.phi {net['phi']}")
+    if [int(w.shape[0]) for w, _ in rho] != [*meta["hidden"], meta["act_dim"]]:
+        _fail(where, "rho layer widths differ from hidden + act_dim")
+    return [*phi, *rho]
 
 
 # ---------------------------------------------------------------------- fitting to environments
@@ -601,7 +845,7 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
     group = meta.get("group")
     if group not in ACT_DIM:
         _fail(where, f'"group" must be one of {sorted(ACT_DIM)}, got {group!r}')
-    if meta.get("observation") not in OBS_TRANSFORMS:
+    if meta.get("observation") not in OBS_TRANSFORMS and "network" not in meta:
         _fail(
             where,
             f'"observation" must be one of {sorted(OBS_TRANSFORMS)}, '
@@ -649,6 +893,8 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
         _fail(where, '"algorithm" must be a string')
     if not isinstance(meta.get("training", {}), Mapping):
         _fail(where, '"training" must be an object')
+    if "network" in meta or meta.get("observation") == SET_OBSERVATION:
+        _check_network(where, meta)
     res = meta.get("residual")
     if res is not None:
         scale = res.get("scale") if isinstance(res, Mapping) else None
@@ -705,6 +951,8 @@ def _layer_names(n_hidden: int) -> list[tuple[str, str]]:
 
 
 def _check_obs_dim(where: Any, meta: Mapping[str, Any], config: ReconConfig, whose: str) -> None:
+    if meta.get("network") is not None:
+        return  # a set policy's width is that of its network at every size (_check_network)
     try:
         seen = transformed_obs_dim(meta["observation"], meta["group"], config)
     except Exception as exc:  # a transform that cannot run on this configuration
@@ -731,6 +979,8 @@ def _describe(
     algorithm: str = "",
     training: Mapping[str, Any] | None = None,
     residual: Mapping[str, Any] | None = None,
+    phi: Sequence[tuple[np.ndarray, np.ndarray]] | None = None,
+    network: Mapping[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[tuple[np.ndarray, np.ndarray]], ReconConfig]:
     """(policy.json contents, checked layers, configuration) of a policy; ValueError names
     ``where``.
@@ -742,6 +992,8 @@ def _describe(
     | "gain"} for a network trained as a correction around the reference controller (the
     module doc's loader rule).
     """
+    if (phi is None) != (network is None):
+        _fail(where, "a set policy needs both phi (its slot layers) and network")
     checked = _check_layers(where, layers)
     if isinstance(config, ReconConfig):
         cfg = config
@@ -782,6 +1034,12 @@ def _describe(
     }
     if residual is not None:  # only residual policies carry the key
         meta["residual"] = dict(residual)
+    if network is not None:  # a set policy: phi's layers first, then rho's (the MLP's)
+        checked_phi = _check_layers(where, phi)
+        meta["network"] = _network_json(network, checked_phi)
+        meta["obs_dim"] = _set_width(meta["network"])
+        _check_header(where, meta)
+        return meta, _check_set_layers(where, meta, [*checked_phi, *checked]), cfg
     _check_header(where, meta)
     _check_obs_dim(where, meta, cfg, "its configuration")
     return meta, checked, cfg
@@ -802,7 +1060,7 @@ def save_policy(path: str | Path, **fields: Any) -> Path:
     path = Path(path)
     meta, checked, _ = _describe(f"save_policy({path})", **fields)
     tensors: dict[str, np.ndarray] = {}
-    for (wn, bn), (w, b) in zip(_layer_names(len(checked) - 1), checked, strict=True):
+    for (wn, bn), (w, b) in zip(_tensor_names(meta), checked, strict=True):
         tensors[wn], tensors[bn] = np.ascontiguousarray(w), np.ascontiguousarray(b)
     text = json.dumps(meta, indent=2, allow_nan=False) + "\n"
     path.mkdir(parents=True, exist_ok=True)
@@ -973,10 +1231,12 @@ __all__ = [
     "PATH_PREFIX",
     "POLICY_JSON",
     "PRETRAINED",
+    "SET_OBSERVATION",
     "SHIPPED_PREFIX",
     "VERSION",
     "WEIGHTS",
     "MLPPolicy",
+    "SetPolicy",
     "config_from_json",
     "config_to_json",
     "is_policy_folder",

@@ -435,13 +435,14 @@ class Trainer:
 
         paths = {}
         for g, lr in self.learners.items():
+            net = {"layers": lr.layers()} if lr.set_net is None else lr.policy_net.net.export()
             paths[g] = save_policy(
                 out / f"policy_{g}",
                 group=g,
-                layers=lr.layers(),
+                **net,
                 activation=self.tc.activation,
                 output="clip",
-                observation=self.tc.observation if g == "uav" else "default",
+                observation=self.tc.observation if g == "uav" or lr.set_net else "default",
                 obs_norm=lr.obs_norm(),
                 config=self.tc.env_config(),
                 algorithm=f"{self.tc.algo} (training.marl, TorchRL ClipPPOLoss)",

@@ -11,7 +11,8 @@ from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
 from training.config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
-OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
+OBSERVATIONS = ("default", "uav_body", "uav_body_delay", "set")  # the hooks a run may train on
+NETWORKS = ("mlp", "deepsets")  # the policy networks (training.set_nets: "deepsets")
 EVAL_SEEDS = tuple(range(1000, 1020))
 LOG_STD_LIMIT = 20.0  # |log_std_init|: exp(20) is already an action std of 5e8 bounds
 #: fields a resumed run may change (the budget, evaluation and logging)
@@ -90,6 +91,8 @@ class MarlConfig(JsonConfig):
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
     hidden: tuple[int, ...] = (64, 64)
+    network: str = "mlp"
+    set_phi: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     log_std_init: float = 0.0
     normalize_obs: bool = True
@@ -153,6 +156,11 @@ class MarlConfig(JsonConfig):
         if self.eval_steps is not None and self.eval_steps < 1:
             fail("eval_steps", f"None or an int >= 1, got {self.eval_steps!r}")
         object.__setattr__(self, "hidden", self._check_widths("hidden"))
+        object.__setattr__(self, "set_phi", self._check_widths("set_phi"))
+        if self.network not in NETWORKS:
+            fail("network", f"one of {NETWORKS}, got {self.network!r}")
+        if (self.network == "deepsets") != (self.observation == "set"):
+            fail("network", "'deepsets' reads the 'set' observation, and only it: set both")
         object.__setattr__(self, "eval_seeds", self._check_seeds("eval_seeds"))
         res = self.residual
         if isinstance(res, bool):
@@ -164,6 +172,9 @@ class MarlConfig(JsonConfig):
         ):
             fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
         object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
+        if self.residual and self.observation == "set":
+            fail("residual", "the reference controller reads the default observation, not the "
+                 "'set' rows: a set policy is not residual")  # fmt: skip
         if self.residual_mode not in ("add", "gain"):
             fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
         for name in ("env_overrides", "eval_overrides", "residual_scale"):
@@ -186,7 +197,15 @@ class MarlConfig(JsonConfig):
             if self.terminate_on_collision and len(set(dist.graphs)) > 1:
                 fail("conditions", "with several graphs needs terminate_on_collision=False (the "
                      "batch's graph is redrawn when all its episodes end together)")  # fmt: skip
-            if "ugv" in self.groups and len(set(dist.graphs)) > 1:
+            if dist.draws_sizes and (self.algo != "ippo" or self.observation != "set"):
+                fail("conditions", "team sizes drawn per batch need algo='ippo' (the global "
+                     "state grows with the team) and observation='set'")  # fmt: skip
+            steps = self.env_config().episode_steps
+            if dist.draws_sizes and (steps % self.rollout_steps or self.terminate_on_collision):
+                fail("conditions", "team sizes drawn per batch need episodes that end together "
+                     "at the end of a rollout: episode_steps a multiple of rollout_steps, "
+                     "terminate_on_collision=False")  # fmt: skip
+            if "ugv" in self.groups and len(set(dist.graphs)) > 1 and self.observation != "set":
                 fail("conditions", "the UGV observation's width depends on the graph: a UGV "
                      "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
             object.__setattr__(self, "conditions", dict(self.conditions))
@@ -231,7 +250,7 @@ class MarlConfig(JsonConfig):
         from recon_env.conditions import as_distribution
 
         dist = as_distribution(self.conditions)
-        return dist is not None and len(set(dist.graphs)) > 1
+        return dist is not None and (len(set(dist.graphs)) > 1 or dist.draws_sizes)
 
     def eval_config(self) -> ReconConfig:
         """The ReconConfig evaluated on (the paper preset with ``eval_overrides``)."""

@@ -114,8 +114,13 @@ class GroupLearner:
         g = self.group = group
         self.tc, self.obs_dim, self.act_dim = tc, obs_dim, act_dim
         central = tc.algo == "mappo"
+        from training.set_nets import set_network  # the set networks (tc.network)
+
+        self.set_net = set_network(tc, g, obs_dim, RunningMeanStd)
         self.policy_net = _policy_net_class()(
-            _init(mlp([obs_dim, *tc.hidden, act_dim], tc.activation), 0.01),
+            _init(mlp([obs_dim, *tc.hidden, act_dim], tc.activation), 0.01)
+            if self.set_net is None
+            else self.set_net.policy(act_dim),
             act_dim,
             tc.log_std_init,
         )
@@ -154,7 +159,9 @@ class GroupLearner:
         self.gae = GAE(gamma=tc.gamma, lmbda=tc.gae_lambda, value_network=None)
         self.gae.set_keys(**shared)
         self.optim = torch.optim.Adam(self.loss.parameters(), lr=tc.learning_rate, eps=1e-5)
-        self.obs_rms = RunningMeanStd((obs_dim,))
+        self.obs_rms = (
+            RunningMeanStd((obs_dim,)) if self.set_net is None else self.set_net.running_stats()
+        )
         self.ret_rms = RunningMeanStd(())
         self.ret = None  # (B, n) discounted returns for the reward scale
 

@@ -150,3 +150,91 @@ def mlp_forward(
         )
         h = out if kd == dtype else out.astype(dtype)
     return h.reshape(*lead, h.shape[1])
+
+
+# ---------------------------------------------------------------------- set pooling
+@jit
+def masked_mean_pool(h, mask, out):
+    """``out[r, j]`` = the mean of ``h[r, q, j]`` over the slots q with ``mask[r, q] > 0.5``
+    (0 where no slot is), for h (R, K, J) and out (R, J) of h's dtype; mask (R, K) float64.
+
+    Exactly invariant under any permutation of the slots: per output j the K values (a
+    padded slot's as +0.0, whatever it holds, NaN included) are sorted and summed in float64
+    in that order (adding +0.0 to a partial sum changes no bit), then divided by the count
+    and rounded once to out's dtype. No fastmath, no contraction (module doc)."""
+    R, K, J = h.shape
+    buf = np.empty(K, dtype=np.float64)
+    for r in range(R):
+        count = 0
+        for q in range(K):
+            if mask[r, q] > 0.5:
+                count += 1
+        for j in range(J):
+            for q in range(K):
+                buf[q] = np.float64(h[r, q, j]) if mask[r, q] > 0.5 else 0.0
+            srt = np.sort(buf)
+            acc = 0.0
+            for q in range(K):
+                acc += srt[q]
+            out[r, j] = acc / count if count > 0 else 0.0
+    return out
+
+
+def set_forward(
+    x: np.ndarray,
+    own_dim: int,
+    slot_dim: int,
+    slots: int,
+    phi: Sequence[tuple[np.ndarray, np.ndarray]],
+    rho: Sequence[tuple[np.ndarray, np.ndarray]],
+    activation: str,
+    output: str,
+) -> np.ndarray:
+    """A DeepSets network on flat set rows (..., A + K F + K) (``own | slots | mask``,
+    :mod:`recon_env.set_observations`): each slot's F features through ``phi`` (every layer
+    followed by ``activation``), the masked mean over the slots (:func:`masked_mean_pool`:
+    exactly invariant under permutations of the slots; padded slots change nothing), then
+    ``rho`` (an MLP, :func:`mlp_forward`, its last layer mapped by ``output``) on
+    ``own | pooled``. The same determinism rules as :func:`mlp_forward`: every row alone, a
+    fixed order of arithmetic, the same bits on every CPU; (..., out) in the layers' dtype."""
+    if activation not in ACTIVATION_CODES:
+        raise ValueError(
+            f"activation must be one of {sorted(ACTIVATION_CODES)}, got {activation!r}"
+        )
+    if not phi or not rho:
+        raise ValueError("a set network needs at least one phi layer and one rho layer")
+    width = own_dim + slots * slot_dim + slots
+    x = np.asarray(x, dtype=phi[0][0].dtype)
+    if x.ndim == 0 or x.shape[-1] != width:
+        raise ValueError(
+            f"the input needs a last axis of width {width} (own {own_dim} + {slots} slots x "
+            f"{slot_dim} + mask {slots}), got shape {x.shape}"
+        )
+    lead = x.shape[:-1]
+    rows = x.reshape(-1, width)
+    R = rows.shape[0]
+    h = rows[:, own_dim : own_dim + slots * slot_dim].reshape(R * slots, slot_dim)
+    code = ACTIVATION_CODES[activation]
+    for n, (w, b) in enumerate(phi):
+        if h.shape[1] != w.shape[1]:
+            raise ValueError(f"phi layer {n} has {w.shape[1]} inputs, got {h.shape[1]}")
+        dtype = np.result_type(h, w, b)
+        kd = _kernel_dtype(dtype)
+        out = np.empty((h.shape[0], w.shape[0]), dtype=kd)
+        dense(
+            np.ascontiguousarray(h, dtype=kd),
+            np.ascontiguousarray(np.asarray(w).T, dtype=kd),
+            np.ascontiguousarray(b, dtype=kd),
+            code,
+            out,
+        )
+        h = out if kd == dtype else out.astype(dtype)
+    J = h.shape[1]
+    kd = _kernel_dtype(h.dtype)
+    pooled = np.empty((R, J), dtype=kd)
+    mask = np.ascontiguousarray(rows[:, own_dim + slots * slot_dim :], dtype=np.float64)
+    masked_mean_pool(np.ascontiguousarray(h.reshape(R, slots, J), dtype=kd), mask, pooled)
+    pooled = pooled if kd == h.dtype else pooled.astype(h.dtype)
+    z = np.concatenate((rows[:, :own_dim].astype(pooled.dtype), pooled), axis=1)
+    y = mlp_forward(z, rho, activation, output)
+    return y.reshape(*lead, y.shape[1])
