@@ -845,6 +845,9 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
     group = meta.get("group")
     if group not in ACT_DIM:
         _fail(where, f'"group" must be one of {sorted(ACT_DIM)}, got {group!r}')
+    if meta.get("observation") == SET_OBSERVATION and "network" not in meta:
+        _fail(where, f'"observation": "{SET_OBSERVATION}" needs a "network" entry (a set policy: '
+              "its phi layers and network description)")  # fmt: skip
     if meta.get("observation") not in OBS_TRANSFORMS and "network" not in meta:
         _fail(
             where,

@@ -311,3 +311,267 @@ def test_drawn_team_that_is_not_valid_names_the_draw():
     dist = ConditionDistribution(n_ugv=(60, 60), graphs=("complete",))
     with pytest.raises(ValueError, match=r"the drawn team \(N = 60.*ReconConfig\.T"):
         dist.draw_graph(0, ReconConfig.paper())  # the complete graph is unstable at N = 60
+
+
+# ---------------------------------------------------------------------- set policies
+torch = pytest.importorskip("torch")
+
+from recon_env.kernels.mlp import masked_mean_pool  # noqa: E402
+from recon_env.policy_file import (  # noqa: E402
+    POLICY_JSON,
+    WEIGHTS,
+    SetPolicy,
+    load_policy,
+    read_policy_json,
+    save_policy,
+)
+from training.marl_nets import RunningMeanStd  # noqa: E402
+from training.set_nets import TiedRunningMeanStd, deepsets_net  # noqa: E402
+
+U32 = 2.0**-24  # float32 unit roundoff
+
+
+def _net(group="ugv", slots=8, seed=0, activation="tanh"):
+    torch.manual_seed(seed)
+    net = deepsets_net(group, slots, (32, 24), (48, 40), 2 if group == "ugv" else 1,
+                       activation, 1.0)  # fmt: skip
+    with torch.no_grad():  # biases away from 0, so that they matter
+        for m in net.modules():
+            if isinstance(m, torch.nn.Linear):
+                m.bias.uniform_(-0.5, 0.5)
+    return net
+
+
+def _rows(group, slots, n, seed=0, p=0.6):
+    from recon_env.set_observations import set_dims
+
+    A, F, K = set_dims(group, slots)
+    rng = np.random.default_rng(seed)
+    x = rng.normal(size=(n, A + K * F + K)).astype(np.float32)
+    mask = rng.random((n, K)) < p
+    mask[0] = False  # no neighbour at all
+    mask[1] = True  # every slot
+    x[:, A + K * F :] = mask
+    return x, (A, F, K)
+
+
+def _policy(net, group="ugv", obs_norm=None, tmp=None):
+    fields = dict(group=group, activation="tanh", output="clip", observation="set",
+                  config=ReconConfig.paper(), obs_norm=obs_norm, **net.export())  # fmt: skip
+    if tmp is None:
+        return SetPolicy.from_fields(fields, normalize_actions=True)
+    return load_policy(save_policy(tmp, **fields), normalize_actions=True)
+
+
+@pytest.mark.parametrize("group,slots", [("ugv", 8), ("uav", 6), ("ugv", 3)])
+def test_set_forward_is_exactly_invariant_under_slot_permutations(group, slots):
+    net = _net(group, slots)
+    pol = _policy(net, group)
+    x, (A, F, K) = _rows(group, slots, 64)
+    base = pol.forward(x)
+    with torch.no_grad():
+        tbase = net(torch.from_numpy(x)).numpy()
+    rng = np.random.default_rng(5)
+    for _ in range(5):
+        perm = rng.permutation(K)
+        y = x.copy()
+        y[:, A : A + K * F] = x[:, A : A + K * F].reshape(-1, K, F)[:, perm].reshape(-1, K * F)
+        y[:, A + K * F :] = x[:, A + K * F :][:, perm]
+        assert pol.forward(y).tobytes() == base.tobytes()
+        with torch.no_grad():
+            assert net(torch.from_numpy(y)).numpy().tobytes() == tbase.tobytes()
+    assert not np.array_equal(base[0], base[1])  # the set matters (not a constant network)
+
+
+def test_padded_slots_change_nothing():
+    net = _net()
+    pol = _policy(net)
+    x, (A, F, K) = _rows("ugv", 8, 64)
+    base = pol.forward(x)
+    with torch.no_grad():
+        tbase = net(torch.from_numpy(x)).numpy()
+    slots = x[:, A : A + K * F].reshape(-1, K, F)
+    pad = x[:, A + K * F :] < 0.5
+    for fill in (1e6, -3.0, np.nan, np.inf):
+        y = x.copy()
+        s = y[:, A : A + K * F].reshape(-1, K, F)
+        s[pad] = fill
+        assert pol.forward(y).tobytes() == base.tobytes()
+        with torch.no_grad():
+            assert net(torch.from_numpy(y)).numpy().tobytes() == tbase.tobytes()
+    y = x.copy()  # a held slot does change the action
+    y[:, A : A + K * F].reshape(-1, K, F)[~pad] = slots[~pad] + 0.5
+    assert not np.array_equal(pol.forward(y)[1], base[1])
+
+
+def test_masked_mean_pool_values():
+    h = np.array([[[1.0, 10.0], [2.0, 20.0], [4.0, np.nan]]])
+    out = np.empty((1, 2))
+    masked_mean_pool(h, np.array([[1.0, 1.0, 0.0]]), out)
+    assert out.tolist() == [[1.5, 15.0]]
+    masked_mean_pool(h, np.zeros((1, 3)), out)
+    assert out.tolist() == [[0.0, 0.0]]
+
+
+def _forward_bound(pol, x):
+    """A first-order bound on |numpy forward - torch float32 forward| per output: each dense
+    layer of fan-in n adds (n + 2) u (|W| |h| + |b|) (float32 sums in any order, one rounding of
+    the output and of the activation) and passes on the error before it times ||W||_inf
+    (tanh and the clip are 1-Lipschitz); the pooled mean adds (K + 1) u max |phi|."""
+    A, F, K = pol.dims
+    rows = x.astype(np.float64)
+
+    def run(h, layers, err, last_act):
+        for i, (w, b) in enumerate(layers):
+            w, b = w.astype(np.float64), b.astype(np.float64)
+            mag = np.abs(h) @ np.abs(w).T + np.abs(b)
+            new = (w.shape[1] + 2) * U32 * mag.max(axis=-1, keepdims=True)
+            err = err * np.abs(w).sum(axis=1).max() + new
+            h = h @ w.T + b
+            if i < len(layers) - 1 or last_act:
+                h = np.tanh(h)
+        return h, err
+
+    slots = rows[:, A : A + K * F].reshape(-1, F)
+    h, e = run(slots, pol.phi, np.zeros((slots.shape[0], 1)), True)
+    h, e = h.reshape(-1, K, h.shape[-1]), e.reshape(-1, K, 1)
+    e_pool = e.max(axis=1) + (K + 1) * U32 * np.abs(h).max(axis=(1, 2))[:, None]
+    mask = rows[:, A + K * F :] > 0.5
+    pooled = (h * mask[..., None]).sum(1) / np.maximum(mask.sum(1), 1)[:, None]
+    z = np.concatenate((rows[:, :A], pooled), axis=1)
+    _, e_out = run(z, pol.layers, e_pool, False)
+    return e_out
+
+
+@pytest.mark.parametrize("group,slots", [("ugv", 8), ("uav", 6)])
+def test_numpy_forward_equals_torch_within_the_derived_bound(group, slots):
+    net = _net(group, slots, seed=3)
+    pol = _policy(net, group)
+    x, _ = _rows(group, slots, 256, seed=1)
+    with torch.no_grad():
+        t = net(torch.from_numpy(x)).clamp(-1.0, 1.0).numpy().astype(np.float64)
+    y = pol.forward(x).astype(np.float64)
+    bound = _forward_bound(pol, x)
+    assert (np.abs(y - t) <= bound).all(), (np.abs(y - t).max(), bound.min())
+    assert bound.max() < 0.02  # a bound that means something for actions in [-1, 1]
+
+
+def test_export_round_trips(tmp_path):
+    net = _net()
+    stats = TiedRunningMeanStd(9, 7, 8, RunningMeanStd)
+    x, _ = _rows("ugv", 8, 200, seed=4)
+    stats.update(x)
+    norm = {"mean": stats.mean, "var": stats.var, "clip": 10.0, "epsilon": 1e-8}
+    pol = _policy(net, obs_norm=norm, tmp=tmp_path / "p")
+    mem = _policy(net, obs_norm=norm)
+    assert isinstance(pol, SetPolicy)
+    ex = net.export()
+    for (w, b), (w2, b2) in zip(ex["phi"] + ex["layers"], pol.phi + pol.layers, strict=True):
+        assert w.tobytes() == w2.tobytes() and b.tobytes() == b2.tobytes()
+    assert pol.predict(x)[0].tobytes() == mem.predict(x)[0].tobytes()
+    again = pol.save(tmp_path / "q")
+    for name in (POLICY_JSON, WEIGHTS):
+        assert (again / name).read_bytes() == (tmp_path / "p" / name).read_bytes()
+    meta = read_policy_json(tmp_path / "p")
+    assert meta["network"] == {"kind": "deepsets", "pool": "mean", "own_dim": 9, "slot_dim": 7,
+                               "slots": 8, "phi": [32, 24]}  # fmt: skip
+    assert meta["hidden"] == [48, 40] and meta["obs_dim"] == 73
+
+
+def test_tied_statistics_ignore_padding_and_slot_order():
+    x, (A, F, K) = _rows("ugv", 8, 300, seed=2)
+    a = TiedRunningMeanStd(A, F, K, RunningMeanStd)
+    a.update(x)
+    slots = a.mean[A : A + K * F].reshape(K, F)
+    assert (slots == slots[0]).all() and (a.mean[A + K * F :] == 0).all()
+    assert (a.var[A + K * F :] == 1).all()
+    held = x[:, A + K * F :] > 0.5
+    want = x[:, A : A + K * F].reshape(-1, K, F)[held].astype(np.float64).mean(0)
+    np.testing.assert_allclose(slots[0], want, rtol=1e-6, atol=1e-6)
+    b = TiedRunningMeanStd(A, F, K, RunningMeanStd)
+    b.load_state_dict(a.state_dict())
+    assert b.mean.tobytes() == a.mean.tobytes() and b.var.tobytes() == a.var.tobytes()
+
+
+def test_set_policy_acts_unchanged_at_any_size():
+    pol = _policy(_net())
+    acts = {}
+    for n, m, graph in ((7, 4, "complete"), (32, 12, "ring"), (64, 16, "ring")):
+        cfg = ReconConfig.for_team(n, m, graph=graph)
+        fitted = pol.for_config(cfg)
+        team = BatchedTeam(cfg, 2, learners=("ugv",), observation_fn="set",
+                           normalize_actions=True)  # fmt: skip
+        team.reset([np.random.default_rng(i) for i in range(2)])
+        a = fitted.predict(team.api_observations()["ugv"])[0]
+        assert a.shape == (2, n, 2) and np.isfinite(a).all()
+        team.step({"ugv": a})
+        acts[n] = a
+        assert fitted.mismatch(cfg, "ugv", team.observation_fn) is None
+    assert "set observation" in pol.mismatch(ReconConfig.paper(), "ugv", "default")
+    assert "uav policy" in _policy(_net("uav", 6), "uav").mismatch(ReconConfig.paper(), "ugv")
+
+
+def _bad_meta(tmp_path, change):
+    import json
+
+    folder = save_policy(tmp_path / "p", group="ugv", activation="tanh", output="clip",
+                         observation="set", **_net().export())  # fmt: skip
+    meta = json.loads((folder / POLICY_JSON).read_text())
+    change(meta)
+    (folder / POLICY_JSON).write_text(json.dumps(meta))
+    return folder
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [(lambda m: m["network"].update(kind="gnn"), "network.kind"),
+     (lambda m: m["network"].update(pool="max"), "network.pool"),
+     (lambda m: m["network"].update(slots="8"), "network.slots"),
+     (lambda m: m["network"].update(slots=True), "network.slots"),
+     (lambda m: m["network"].update(slots=10**6), "network.slots"),
+     (lambda m: m["network"].update(own_dim=8), "own_dim/slot_dim"),
+     (lambda m: m["network"].update(slot_dim=7.0), "own_dim/slot_dim"),
+     (lambda m: m["network"].update(phi=[]), "network.phi"),
+     (lambda m: m["network"].update(phi=[32, "24"]), "network.phi"),
+     (lambda m: m["network"].update(extra=1), '"network" must be'),
+     (lambda m: m.update(network=None), "network"),
+     (lambda m: m.update(observation="default"), '"observation": "set"'),
+     (lambda m: m.update(obs_dim=72), '"obs_dim" is 72'),
+     (lambda m: m.pop("network"), 'needs a "network" entry'),
+     (lambda m: m["network"].update(phi=[32, 25]), "phi layer widths|tensors|inputs"),
+     (lambda m: m.update(obs_norm={"mean": [0.0] * 9 + [1.0] + [0.0] * 63, "var": [1.0] * 73,
+                                   "clip": 10.0, "epsilon": 1e-8}), "same for every slot"),
+     (lambda m: m.update(obs_norm={"mean": [0.0] * 72 + [0.5], "var": [1.0] * 73,
+                                   "clip": 10.0, "epsilon": 1e-8}), "mask columns")],
+)  # fmt: skip
+def test_bad_set_policy_files_are_refused_naming_the_file(tmp_path, change, match):
+    folder = _bad_meta(tmp_path, change)
+    with pytest.raises(ValueError, match=match) as info:
+        load_policy(folder)
+    assert str(folder) in str(info.value)
+
+
+def test_set_policy_file_weights_must_match(tmp_path):
+    from safetensors.numpy import load_file, save_file
+
+    folder = save_policy(tmp_path / "p", group="ugv", activation="tanh", output="clip",
+                         observation="set", **_net().export())  # fmt: skip
+    tensors = load_file(str(folder / WEIGHTS))
+    del tensors["phi.1.bias"]
+    save_file(tensors, str(folder / WEIGHTS))
+    with pytest.raises(ValueError, match=r"missing \['phi\.1\.bias'\]"):
+        load_policy(folder)
+    with pytest.raises(ValueError, match='needs a "network" entry'):
+        save_policy(tmp_path / "q", group="ugv", activation="tanh", output="clip",
+                    observation="set", layers=_net().export()["layers"])  # fmt: skip
+    assert not (tmp_path / "q").exists()
+
+
+def test_set_policy_files_load_without_pickle(tmp_path, hostile_pickle):
+    folder = save_policy(tmp_path / "p", group="uav", activation="tanh", output="clip",
+                         observation="set", **_net("uav", 6).export())  # fmt: skip
+    marker = tmp_path / "ran"
+    (folder / WEIGHTS).write_bytes(hostile_pickle(marker))
+    with pytest.raises(ValueError, match="cannot read the weights"):
+        load_policy(folder)
+    assert not marker.exists()
