@@ -195,7 +195,7 @@ class Trainer:
                 old.full_observation_spec[g, "observation"],
                 env.full_observation_spec[g, "observation"],
             )
-            if a.shape != b.shape:
+            if a.shape[-1] != b.shape[-1]:  # the width (a size draw changes the agents)
                 raise ValueError(
                     f"MarlConfig.conditions: the {g} observation changed width "
                     f"({a.shape[-1]} -> {b.shape[-1]}) with the drawn graph"
