@@ -575,3 +575,47 @@ def test_set_policy_files_load_without_pickle(tmp_path, hostile_pickle):
     with pytest.raises(ValueError, match="cannot read the weights"):
         load_policy(folder)
     assert not marker.exists()
+
+
+# ---------------------------------------------------------------------- BenchMARL
+@pytest.mark.slow
+@pytest.mark.parametrize("task_name", ["UAV_ANY", "UGV_ANY"])
+def test_benchmarl_deepsets_trains_through_the_masked_set(tmp_path, task_name):
+    pytest.importorskip("benchmarl")
+    from benchmarl.algorithms import IppoConfig
+    from benchmarl.experiment import Experiment, ExperimentConfig
+    from benchmarl.models import DeepsetsConfig
+
+    from recon_env.benchmarl import ReconTask
+
+    task = getattr(ReconTask, task_name)
+    t = task.get_from_yaml()
+    t.config.update(episode_steps=8)
+    t = task.get_task(t.config)
+    cfg = ExperimentConfig.get_from_yaml()
+    for name, value in dict(
+        max_n_frames=16, on_policy_collected_frames_per_batch=8, on_policy_n_envs_per_worker=2,
+        on_policy_n_minibatch_iters=1, on_policy_minibatch_size=8, evaluation=False,
+        render=False, loggers=["csv"], create_json=False, save_folder=str(tmp_path),
+        checkpoint_at_end=False,
+    ).items():  # fmt: skip
+        setattr(cfg, name, value)
+    exp = Experiment(
+        task=t,
+        algorithm_config=IppoConfig.get_from_yaml(),
+        model_config=DeepsetsConfig.get_from_yaml(),
+        critic_model_config=DeepsetsConfig.get_from_yaml(),
+        seed=0,
+        config=cfg,
+    )
+    group = "uav" if task_name == "UAV_ANY" else "ugv"
+    spec = t.observation_spec(exp.test_env)
+    K = DEFAULT_SLOTS[group]
+    assert spec[group, "neighbours"].shape[-2:] == (K, 4 if group == "uav" else 7)
+    policy = exp.policy
+    before = [p.detach().clone() for p in exp.algorithm.get_parameters(group)["loss_objective"]]
+    exp.run()
+    after = list(exp.algorithm.get_parameters(group)["loss_objective"])
+    assert exp.total_frames >= 16
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))  # it learned
+    assert policy is exp.policy

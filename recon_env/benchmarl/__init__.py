@@ -5,7 +5,11 @@ Three tasks of the task family ``recon`` (:class:`ReconTask`), each with a YAML 
 
 - ``recon/uav_orbit`` (:attr:`ReconTask.UAV_ORBIT`): the UAVs learn, the UGVs fly on autopilot;
 - ``recon/ugv_flock`` (:attr:`ReconTask.UGV_FLOCK`): the UGVs learn, the UAVs on autopilot;
-- ``recon/team`` (:attr:`ReconTask.TEAM`): both groups learn (BenchMARL groups ``ugv``, ``uav``).
+- ``recon/team`` (:attr:`ReconTask.TEAM`): both groups learn (BenchMARL groups ``ugv``, ``uav``);
+- ``recon/uav_any``, ``recon/ugv_any`` (:attr:`ReconTask.UAV_ANY`, ``UGV_ANY``): the same
+  tasks on the size-invariant ``set`` observation (:mod:`recon_env.set_observations`): each
+  group's ``observation`` (own | slots | mask) and its ``neighbours`` [n, K, F], the set input
+  of BenchMARL's ``Deepsets`` model (``model=layers/deepsets``).
 
 They are registered the way BenchMARL's own task families are (the enum in
 ``benchmarl.environments.tasks``, every task in ``task_config_registry`` as
@@ -77,6 +81,9 @@ ENV_NAME = "recon"
 #: The default budget of ``python -m recon_env.benchmarl`` and :func:`experiment_config`
 #: (``experiment.max_n_frames`` in ``conf/config.yaml``; BenchMARL's own is 3,000,000).
 SHORT_BUDGET = 60_000
+#: the observation hooks a task may use; ``set`` (recon_env.set_observations) also gives the
+#: models each group's ``neighbours`` [n, K, F] (a set input of BenchMARL's Deepsets)
+OBSERVATIONS = ("default", "uav_body", "set")
 
 
 @dataclass(frozen=True)
@@ -105,9 +112,9 @@ class ReconTaskConfig:
         if not learners or any(g not in GROUPS for g in learners):
             raise ValueError(f"ReconTaskConfig.learners: groups of {GROUPS}, got {self.learners!r}")
         object.__setattr__(self, "learners", tuple(g for g in GROUPS if g in learners))
-        if self.observation not in ("default", "uav_body"):
+        if self.observation not in OBSERVATIONS:
             raise ValueError(
-                f"ReconTaskConfig.observation: 'default' or 'uav_body', got {self.observation!r}"
+                f"ReconTaskConfig.observation: one of {OBSERVATIONS}, got {self.observation!r}"
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"ReconTaskConfig.backend: one of {BACKENDS}, got {self.backend!r}")
@@ -241,19 +248,23 @@ class ReconClass(TaskClass):
     def group_map(self, env: EnvBase) -> dict[str, list[str]]:
         return env.group_map
 
-    def _group_entries(self, env: EnvBase, keep: str) -> Composite:
-        """The observation spec with only the entry ``keep`` of every group, no state."""
+    def _group_entries(self, env: EnvBase, *keep: str) -> Composite:
+        """The observation spec with only the entries ``keep`` of every group, no state."""
         spec = (
             env.full_observation_spec_unbatched if self._native() else env.observation_spec
         ).clone()
         del spec["state"]
         for g in self.group_map(env):
             for key in list(spec[g].keys()):
-                if key != keep:
+                if key not in keep:
                     del spec[(g, key)]
         return spec
 
     def observation_spec(self, env: EnvBase) -> Composite:
+        """Each group's ``observation``; with the ``set`` observation on the native backend
+        also its ``neighbours`` (the masked set, for set models such as Deepsets)."""
+        if self.task_config.observation == "set" and self._native():
+            return self._group_entries(env, "observation", "neighbours")
         return self._group_entries(env, "observation")
 
     def info_spec(self, env: EnvBase) -> Composite | None:
@@ -280,6 +291,8 @@ class ReconTask(Task):
     UAV_ORBIT = None
     UGV_FLOCK = None
     TEAM = None
+    UAV_ANY = None
+    UGV_ANY = None
 
     @staticmethod
     def associated_class() -> type[ReconClass]:
@@ -348,6 +361,7 @@ register()
 __all__ = [
     "BACKENDS",
     "CONF_DIR",
+    "OBSERVATIONS",
     "SHORT_BUDGET",
     "ReconClass",
     "ReconTask",
