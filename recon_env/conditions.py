@@ -38,9 +38,10 @@ round like one with several graphs). Not per environment with padding: the TDMA 
 s(k) = k mod N, the slot tables (N, S) and the UAV centroid over N are the dynamics
 themselves, so an environment padded to N_max with idle UGVs is not the smaller team (its
 broadcasts would come every N_max steps instead of every N); padding would need the step
-kernels to skip the phantom slots, and every environment would pay the N_max cost (a batch
-of N = 4..16 padded to 16 steps at the cost of 16 everywhere, about 1.6 times the per-batch
-mean cost when the step cost grows as N, more for the complete graph's N^2 tables). The
+kernels to skip the phantom slots, and every environment would pay the N_max cost at least:
+measured by ``benchmarks/size_padding.py`` (the closed loop with the set observation, B =
+64, N in 4..16 and M in 2..8), a step of the largest team (16, 8) takes 1.28 times the mean
+over the drawn sizes (4.61 ms against 3.60 ms on the 2-core development machine). The
 size-invariant observation (:mod:`recon_env.set_observations`) gives one width for every
 drawn team, so a policy trains across batches of different sizes.
 

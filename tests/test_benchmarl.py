@@ -61,7 +61,8 @@ def test_tasks_registered_like_benchmarl_tasks():
         assert task_config_registry[f"recon/{name}"] is ReconTask[name.upper()]
         assert (CONF_DIR / "task" / "recon" / f"{name}.yaml").is_file()
     learners = {t: ReconTask[t].get_from_yaml().task_config.learners for t in ReconTask.__members__}
-    assert learners == {"UAV_ORBIT": ("uav",), "UGV_FLOCK": ("ugv",), "TEAM": ("ugv", "uav")}
+    assert learners == {"UAV_ORBIT": ("uav",), "UGV_FLOCK": ("ugv",), "TEAM": ("ugv", "uav"),
+                        "UAV_ANY": ("uav",), "UGV_ANY": ("ugv",)}  # fmt: skip
     with pytest.raises(ValueError, match="unknown fields"):
         ReconTask.UAV_ORBIT.get_task({"learners": ["uav"], "episode_step": 3})
     with pytest.raises(ValueError, match="learners"):
