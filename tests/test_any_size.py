@@ -593,12 +593,13 @@ def test_benchmarl_deepsets_trains_through_the_masked_set(tmp_path, task_name):
     t.config.update(episode_steps=8)
     t = task.get_task(t.config)
     cfg = ExperimentConfig.get_from_yaml()
-    for name, value in dict(
-        max_n_frames=16, on_policy_collected_frames_per_batch=8, on_policy_n_envs_per_worker=2,
-        on_policy_n_minibatch_iters=1, on_policy_minibatch_size=8, evaluation=False,
-        render=False, loggers=["csv"], create_json=False, save_folder=str(tmp_path),
-        checkpoint_at_end=False,
-    ).items():  # fmt: skip
+    tiny = {
+        "max_n_frames": 16, "on_policy_collected_frames_per_batch": 8,
+        "on_policy_n_envs_per_worker": 2, "on_policy_n_minibatch_iters": 1,
+        "on_policy_minibatch_size": 8, "evaluation": False, "render": False, "loggers": ["csv"],
+        "create_json": False, "save_folder": str(tmp_path), "checkpoint_at_end": False,
+    }  # fmt: skip
+    for name, value in tiny.items():
         setattr(cfg, name, value)
     exp = Experiment(
         task=t,
@@ -619,3 +620,57 @@ def test_benchmarl_deepsets_trains_through_the_masked_set(tmp_path, task_name):
     assert exp.total_frames >= 16
     assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))  # it learned
     assert policy is exp.policy
+
+
+# ---------------------------------------------------------------------- training.marl
+def _marl(**changes):
+    from training.marl_config import MarlConfig
+
+    base = {
+        "algo": "ippo", "groups": ["uav"], "n_envs": 2, "rollout_steps": 8, "total_frames": 64,
+        "env_overrides": {"episode_steps": 8}, "observation": "set", "network": "deepsets",
+        "set_phi": [8], "hidden": [8], "minibatch_size": 16, "eval_steps": 8,
+        "eval_seeds": [1000], "tensorboard": False,
+        "conditions": {"n_ugv": [4, 16], "n_uav": [2, 8], "latency": [0],
+                       "packet_loss": [0.0, 0.0], "p_burst": 0.0, "p_jammed": 0.0,
+                       "p_ugv_failure": 0.0, "p_uav_lost": 0.0},
+    }  # fmt: skip
+    return MarlConfig.from_dict({**base, **changes})
+
+
+@pytest.mark.parametrize(
+    "changes,field",
+    [({"network": "gnn"}, "network"), ({"network": "deepsets", "observation": "default",
+                                        "conditions": None}, "network"),
+     ({"network": "mlp"}, "network"), ({"algo": "mappo"}, "conditions"),
+     ({"env_overrides": {"episode_steps": 12}}, "conditions"),
+     ({"terminate_on_collision": True}, "conditions"), ({"residual": True}, "residual"),
+     ({"set_phi": [0]}, "set_phi"), ({"set_phi": ["8"]}, "set_phi"),
+     ({"conditions": {"n_ugv": [1, 4]}}, "conditions")],
+)  # fmt: skip
+def test_marl_config_refuses_bad_set_network_settings(changes, field):
+    with pytest.raises(ValueError, match=rf"MarlConfig\.{field}"):
+        _marl(**changes)
+
+
+@pytest.mark.slow
+def test_marl_trains_one_set_policy_across_team_sizes(tmp_path):
+    from training.marl import Trainer
+
+    tc = _marl()
+    tr = Trainer(tc)
+    sizes = set()
+    for _ in range(4):  # every rollout ends the batch's episodes: a new team each time
+        sizes.add((len(tr.env.group_map["uav"]), tr.env.config.n_ugv))
+        tr.iterate()
+    assert len(sizes) >= 2 and tr.learners["uav"].obs_dim == 39
+    paths = tr.save_policies(tmp_path)
+    pol = load_policy(paths["uav"], normalize_actions=True)
+    assert isinstance(pol, SetPolicy)
+    lr = tr.learners["uav"]
+    x, _ = _rows("uav", 6, 32, seed=9)
+    feats = pol.features(x)
+    np.testing.assert_array_equal(feats, lr.normalize(np.clip(x, pol._lo, pol._hi)))
+    with torch.no_grad():
+        loc, _ = lr.policy_net(torch.from_numpy(feats))
+    np.testing.assert_allclose(pol.forward(feats), loc.clamp(-1, 1).numpy(), atol=1e-5)

@@ -187,7 +187,7 @@ class GroupLearner:
         if not self.tc.normalize_reward:
             return rewards
         T = rewards.shape[0]
-        if self.ret is None:
+        if self.ret is None or self.ret.shape != rewards.shape[1:]:  # a new team: all ended
             self.ret = np.zeros(rewards.shape[1:])
         rets = np.empty_like(rewards)
         for t in range(T):
