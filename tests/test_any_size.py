@@ -674,3 +674,72 @@ def test_marl_trains_one_set_policy_across_team_sizes(tmp_path):
     with torch.no_grad():
         loc, _ = lr.policy_net(torch.from_numpy(feats))
     np.testing.assert_allclose(pol.forward(feats), loc.clamp(-1, 1).numpy(), atol=1e-5)
+
+
+# ---------------------------------------------------------------------- the size table
+@pytest.fixture
+def set_policy_folder(tmp_path):
+    return save_policy(tmp_path / "uav_set", group="uav", activation="tanh", output="clip",
+                       observation="set", **_net("uav", 6).export())  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    "args,match",
+    [(["--uav-sizes", "0"], "--uav-sizes"), (["--uav-sizes", "a,b"], "--uav-sizes"),
+     (["--uav-sizes", "10,300"], "--uav-sizes"), (["--ugv-sizes", "1"], "--ugv-sizes"),
+     (["--scenarios", "paper,../etc"], "--scenarios"), (["--seeds", "5-1"], "--seeds"),
+     (["--steps", "0"], "--steps"), (["--uav", "baselines-missing/none"], "does not exist"),
+     (["--uav", "pretrained:uav-ppo"], "not a uav set policy"), (["--uav", None], "give --uav")],
+)  # fmt: skip
+def test_size_table_cli_refuses_bad_arguments(tmp_path, capsys, set_policy_folder, args, match):
+    from training.eval_any_size import main
+
+    argv = ["--uav", str(set_policy_folder), "--out", str(tmp_path / "out")]
+    if args[0] == "--uav":
+        argv = argv[2:] + ([] if args[1] is None else args)
+    else:
+        argv += args
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_size_table_cli_refuses_a_file_as_out(tmp_path, capsys, set_policy_folder):
+    from training.eval_any_size import main
+
+    (tmp_path / "f").write_text("keep")
+    assert main(["--uav", str(set_policy_folder), "--out", str(tmp_path / "f")]) == 2
+    assert "not a folder" in capsys.readouterr().err
+    assert (tmp_path / "f").read_text() == "keep"
+
+
+def test_size_table_writes_json_and_markdown(tmp_path, set_policy_folder):
+    import json
+
+    from training.eval_any_size import main
+
+    out = tmp_path / "out"
+    argv = ["--uav", str(set_policy_folder), "--out", str(out), "--steps", "20", "--seeds",
+            "1000,1001", "--scenarios", "paper,latency-2", "--uav-sizes", "10"]  # fmt: skip
+    assert main(argv) == 0
+    result = json.loads((out / "any_size.json").read_text())
+    rows = result["rows"]
+    assert [(r["scenario"], r["n_ugv"], r["n_uav"]) for r in rows] == [
+        ("paper", 7, 10), ("latency-2", 7, 10)]  # fmt: skip
+    for r in rows:
+        assert set(r["learned"]) == set(r["analytic"]) and r["meets"] in (True, False)
+    table = (out / "any_size.md").read_text()
+    assert "| latency-2 | 7 | 10 |" in table and "on-orbit" in table
+
+
+def test_size_table_cells_keep_the_scenario_and_scale_the_team():
+    from training.eval_any_size import team_config
+
+    cfg = team_config("uav", 12, "latency-2", "ring", None)
+    assert (cfg.n_ugv, cfg.n_uav, cfg.actuation_latency, cfg.episode_steps) == (7, 12, 2, 3000)
+    assert cfg.d == uav_radii(12)
+    cfg = team_config("ugv", 48, "jammed", "ring", 100)
+    assert (cfg.n_ugv, cfg.jammed_ugv, cfg.graph, cfg.episode_steps) == (48, 2, "ring", 100)
+    assert cfg.ugv_pos_range == ugv_pos_range_for(48)
+    assert team_config("ugv", 32, "ugv-failure", "ring", None).ugv_failure == 3
