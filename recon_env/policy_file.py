@@ -455,6 +455,8 @@ class MLPPolicy(Policy):
 # ---------------------------------------------------------------------- set policies
 #: the observation hook a set policy acts from (recon_env.set_observations) and its layer kinds
 SET_OBSERVATION = "set"
+#: the set observations by the frame of their UAV rows (the network's "frame")
+SET_OBSERVATIONS = {"world": "set", "body": "set_body"}
 SET_KINDS = ("deepsets",)
 SET_POOLS = ("mean",)
 
@@ -493,10 +495,11 @@ class SetPolicy(MLPPolicy):
         net = self.network
         self.dims = (int(net["own_dim"]), int(net["slot_dim"]), int(net["slots"]))
         self.obs_dim = self.input_dim = _set_width(net)
-        self.input_observation = SET_OBSERVATION
+        self.input_observation = SET_OBSERVATIONS[net["frame"]]
         other = "uav" if self.group == "ugv" else "ugv"
         self._hook = SetObservation(
-            **{f"{self.group}_slots": self.dims[2], f"{other}_slots": _default_slots(other)}
+            **{f"{self.group}_slots": self.dims[2], f"{other}_slots": _default_slots(other)},
+            uav_frame=net["frame"],
         )
         box = self._hook.spaces(self.config)[self.group]
         self._lo, self._hi = box.low, box.high
@@ -525,7 +528,7 @@ class SetPolicy(MLPPolicy):
         :class:`recon_env.set_observations.SetObservation` with its slot count, when that is
         not the default)."""
         K = self.dims[2]
-        return SET_OBSERVATION if _default_slots(self.group) == K else self._hook
+        return self.input_observation if _default_slots(self.group) == K else self._hook
 
     def _network(self) -> dict[str, Any]:
         out = super()._network()
@@ -549,7 +552,12 @@ class SetPolicy(MLPPolicy):
             else (observation_fn)
         )
         K = self.dims[2]
-        if not isinstance(hook, SetObservation) or hook.slots[group] != K:
+        frame = self.network["frame"]
+        if (
+            not isinstance(hook, SetObservation)
+            or hook.slots[group] != K
+            or (group == "uav" and hook.uav_frame != frame)
+        ):
             have = observation_fn if isinstance(observation_fn, str) else _hook_name(hook)
             return (
                 f"it acts from the set observation with {K} {group} slots, the environment "
@@ -629,7 +637,7 @@ def _network_json(network: Mapping[str, Any], phi: Sequence[tuple[np.ndarray, np
     """The ``"network"`` entry of a set policy from its description and phi's layers."""
     if not isinstance(network, Mapping):
         raise ValueError(f"network must be a mapping, got {type(network).__name__}")
-    keys = ("kind", "pool", "own_dim", "slot_dim", "slots")
+    keys = ("kind", "pool", "frame", "own_dim", "slot_dim", "slots")
     return {**{k: network.get(k) for k in keys}, "phi": [int(w.shape[0]) for w, _ in phi]}
 
 
@@ -638,11 +646,15 @@ def _check_network(where: Any, meta: Mapping[str, Any]) -> None:
     from recon_env.set_observations import MAX_SLOTS, set_dims
 
     net, group = meta.get("network"), meta["group"]
-    if meta.get("observation") != SET_OBSERVATION:
-        _fail(where, f'a "network" entry needs "observation": "{SET_OBSERVATION}"')
-    if not isinstance(net, Mapping) or set(net) != {"kind", "pool", "own_dim", "slot_dim",
-                                                    "slots", "phi"}:  # fmt: skip
-        _fail(where, '"network" must be {"kind", "pool", "own_dim", "slot_dim", "slots", "phi"}')
+    keys = {"kind", "pool", "frame", "own_dim", "slot_dim", "slots", "phi"}
+    if not isinstance(net, Mapping) or set(net) != keys:
+        _fail(where, f'"network" must be {{{", ".join(sorted(keys))}}}')
+    if net["frame"] not in SET_OBSERVATIONS:
+        _fail(where, f'"network.frame" must be one of {sorted(SET_OBSERVATIONS)}, got '
+              f"{net['frame']!r}")  # fmt: skip
+    want = SET_OBSERVATIONS[net["frame"]]
+    if meta.get("observation") != want:
+        _fail(where, f'a "network" of frame {net["frame"]!r} needs "observation": "{want}"')
     if net["kind"] not in SET_KINDS:
         _fail(where, f'"network.kind" must be one of {SET_KINDS}, got {net["kind"]!r}')
     if net["pool"] not in SET_POOLS:
@@ -650,7 +662,7 @@ def _check_network(where: Any, meta: Mapping[str, Any]) -> None:
     K = _int(where, "network.slots", net["slots"])
     if K > MAX_SLOTS:
         _fail(where, f'"network.slots" must be at most {MAX_SLOTS}, got {K}')
-    A, F, _ = set_dims(group, K)
+    A, F, _ = set_dims(group, K, net["frame"])
     if (
         net["own_dim"] != A
         or net["slot_dim"] != F
@@ -845,9 +857,9 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
     group = meta.get("group")
     if group not in ACT_DIM:
         _fail(where, f'"group" must be one of {sorted(ACT_DIM)}, got {group!r}')
-    if meta.get("observation") == SET_OBSERVATION and "network" not in meta:
-        _fail(where, f'"observation": "{SET_OBSERVATION}" needs a "network" entry (a set policy: '
-              "its phi layers and network description)")  # fmt: skip
+    if meta.get("observation") in SET_OBSERVATIONS.values() and "network" not in meta:
+        _fail(where, f'"observation": {meta["observation"]!r} needs a "network" entry (a set '
+              "policy: its phi layers and network description)")  # fmt: skip
     if meta.get("observation") not in OBS_TRANSFORMS and "network" not in meta:
         _fail(
             where,
@@ -896,7 +908,7 @@ def _check_header(where: Any, meta: Mapping[str, Any]) -> None:
         _fail(where, '"algorithm" must be a string')
     if not isinstance(meta.get("training", {}), Mapping):
         _fail(where, '"training" must be an object')
-    if "network" in meta or meta.get("observation") == SET_OBSERVATION:
+    if "network" in meta:
         _check_network(where, meta)
     res = meta.get("residual")
     if res is not None:

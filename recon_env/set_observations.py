@@ -49,7 +49,8 @@ from collections.abc import Mapping
 import numpy as np
 from gymnasium import spaces
 
-from recon_env.config import ReconConfig, ugv_slots
+from recon_env.body_frame import UAV_BODY_FIELDS, uav_body_features, uav_body_limits
+from recon_env.config import ReconConfig, uav_radii, ugv_slots
 from recon_env.hooks import LazyGroups, World, register_observation
 from recon_env.observations import bounds, uav_layout, uav_limits, ugv_layout, ugv_limits
 
@@ -58,8 +59,14 @@ UGV_OWN = (("vel", 2), ("cen", 2), ("own_pos", 2), ("own_vel", 2), ("own_age", 1
 UGV_SLOT = (("pos", 2), ("vel", 2), ("cen", 2), ("age", 1))
 UAV_OWN = (("delta", 2), ("delta_prev", 2), ("heading", 2), ("dc", 2), ("radius", 1))
 UAV_SLOT = (("pos", 2), ("vel", 2))
-OWN = {"ugv": UGV_OWN, "uav": UAV_OWN}
-SLOT = {"ugv": UGV_SLOT, "uav": UAV_SLOT}
+#: the UAV rows in the UAV's body frame (``uav_frame="body"``, hook ``"set_body"``): the own
+#: features of :data:`recon_env.body_frame.UAV_BODY_FIELDS` and per slot the other UAV's
+#: position and velocity relative to this one in body axes (velocity / V) and its distance
+UAV_BODY_OWN = tuple((name, 1) for name in UAV_BODY_FIELDS)
+UAV_BODY_SLOT = (("pos", 2), ("vel", 2), ("dist", 1))
+OWN = {"ugv": UGV_OWN, "uav": UAV_OWN, "uav_body": UAV_BODY_OWN}
+SLOT = {"ugv": UGV_SLOT, "uav": UAV_SLOT, "uav_body": UAV_BODY_SLOT}
+FRAMES = ("world", "body")
 #: the default neighbour counts of the registered hook
 DEFAULT_SLOTS = {"ugv": 8, "uav": 6}
 MAX_SLOTS = 1024
@@ -69,10 +76,11 @@ def _width(fields: tuple[tuple[str, int], ...]) -> int:
     return sum(w for _, w in fields)
 
 
-def set_dims(group: str, slots: int) -> tuple[int, int, int]:
-    """(A, F, K): the own width, the per-slot width and the slot count of ``group``'s rows;
-    a row has A + K F + K values."""
-    return _width(OWN[group]), _width(SLOT[group]), slots
+def set_dims(group: str, slots: int, frame: str = "world") -> tuple[int, int, int]:
+    """(A, F, K): the own width, the per-slot width and the slot count of ``group``'s rows
+    (UAV rows in ``frame``, ``"world"`` or ``"body"``); a row has A + K F + K values."""
+    key = "uav_body" if group == "uav" and frame == "body" else group
+    return _width(OWN[key]), _width(SLOT[key]), slots
 
 
 def split_rows(
@@ -159,29 +167,59 @@ def uav_set_rows(obs: np.ndarray, config: ReconConfig, slots: int) -> np.ndarray
     return _gather(own, [pos, part("other_vel", 2)], order, mask)
 
 
+def uav_body_set_rows(obs: np.ndarray, config: ReconConfig, slots: int) -> np.ndarray:
+    """The body-frame UAV set rows (B, M, 8 + 6 K) from default UAV observations: the
+    body-frame features of :func:`recon_env.body_frame.uav_body_features` (the compiled rows
+    the ``"uav_body"`` hook computes), their other-UAV slots sorted nearest first."""
+    B, M = obs.shape[:2]
+    S = max(config.n_uav - 1, 0)
+    feats = uav_body_features(obs, config)
+    A = len(UAV_BODY_FIELDS)
+    sl = feats[..., A:].reshape(B, M, S, 6)  # pos (2), vel (2), distance, mask
+    order, mask = nearest_slots(sl[..., 0:2], sl[..., 5] > 0.5, slots)
+    return _gather(feats[..., :A], [sl[..., 0:2], sl[..., 2:4], sl[..., 4:5]], order, mask)
+
+
 class SetObservation:
     """The size-invariant observation (module doc): ``ugv_slots`` K_ugv graph neighbours per
     UGV and ``uav_slots`` K_uav sensed UAVs per UAV (ints in 1..1024; defaults 8 and 6,
-    :data:`DEFAULT_SLOTS`). Registered as ``observation_fn="set"``."""
+    :data:`DEFAULT_SLOTS`); ``uav_frame``: ``"world"`` (the default layout's axes) or
+    ``"body"`` (the UAV rows in the UAV's body frame, :data:`UAV_BODY_OWN`,
+    :data:`UAV_BODY_SLOT`). Registered as ``observation_fn="set"`` and, with the body frame,
+    ``"set_body"``."""
 
     def __init__(
-        self, ugv_slots: int = DEFAULT_SLOTS["ugv"], uav_slots: int = DEFAULT_SLOTS["uav"]
+        self,
+        ugv_slots: int = DEFAULT_SLOTS["ugv"],
+        uav_slots: int = DEFAULT_SLOTS["uav"],
+        uav_frame: str = "world",
     ) -> None:
         self.slots = {
             "ugv": _check_slots("ugv_slots", ugv_slots),
             "uav": _check_slots("uav_slots", uav_slots),
         }
+        if not isinstance(uav_frame, str) or uav_frame not in FRAMES:
+            raise ValueError(f"SetObservation.uav_frame: one of {FRAMES}, got {uav_frame!r}")
+        self.uav_frame = uav_frame
+
+    @property
+    def name(self) -> str:
+        """The registered name of this frame's hook (``"set"`` or ``"set_body"``)."""
+        return "set" if self.uav_frame == "world" else "set_body"
+
+    def _key(self, group: str) -> str:
+        return "uav_body" if group == "uav" and self.uav_frame == "body" else group
 
     def dims(self, group: str) -> tuple[int, int, int]:
         """(A, F, K) of ``group`` (:func:`set_dims`)."""
-        return set_dims(group, self.slots[group])
+        return set_dims(group, self.slots[group], self.uav_frame)
 
     def layout(self, group: str, config: ReconConfig | None = None) -> dict[str, slice]:
         """Name -> slice of a flat row: ``own``, ``slots``, ``mask``, each own feature by
         name, and ``slot_<q>`` for each slot q (its F values)."""
         A, F, K = self.dims(group)
         out, start = {}, 0
-        for name, w in OWN[group]:
+        for name, w in OWN[self._key(group)]:
             out[name] = slice(start, start + w)
             start += w
         out["own"] = slice(0, A)
@@ -218,14 +256,30 @@ class SetObservation:
             lo_all = np.concatenate((olo, slo, np.zeros(K)))
             hi_all = np.concatenate((ohi, shi, np.ones(K)))
             out[g] = spaces.Box(low=lo_all, high=hi_all, dtype=np.float64)
+        if self.uav_frame == "body":
+            out["uav"] = self._body_space(config)
         return out
+
+    def _body_space(self, config: ReconConfig) -> spaces.Box:
+        A, _, K = self.dims("uav")
+        low, high = uav_body_limits(config)
+        # the slot bounds of a team with other UAVs (M = 1 has no slot to take them from)
+        ref = config if config.n_uav >= 2 else config.replace(d=uav_radii(2))
+        slo, shi = (a[A : A + 5] for a in uav_body_limits(ref))
+        return spaces.Box(
+            low=np.concatenate((low[:A], np.tile(slo, K), np.zeros(K))),
+            high=np.concatenate((high[:A], np.tile(shi, K), np.ones(K))),
+            dtype=np.float64,
+        )
 
     def __call__(self, world: World) -> Mapping[str, np.ndarray]:
         cfg = world.config
         return LazyGroups(
             {
                 "ugv": lambda: ugv_set_rows(world.ugv_obs, cfg, self.slots["ugv"]),
-                "uav": lambda: uav_set_rows(world.uav_obs, cfg, self.slots["uav"]),
+                "uav": lambda: (uav_set_rows if self.uav_frame == "world" else uav_body_set_rows)(
+                    world.uav_obs, cfg, self.slots["uav"]
+                ),
             }
         )
 
@@ -251,20 +305,35 @@ class SetObservation:
         ]
 
     def __repr__(self) -> str:
-        return f"SetObservation(ugv_slots={self.slots['ugv']}, uav_slots={self.slots['uav']})"
+        return (
+            f"SetObservation(ugv_slots={self.slots['ugv']}, uav_slots={self.slots['uav']}, "
+            f"uav_frame={self.uav_frame!r})"
+        )
+
+
+class SetBodyObservation(SetObservation):
+    """:class:`SetObservation` with the UAV rows in the body frame (``"set_body"``)."""
+
+    def __init__(
+        self, ugv_slots: int = DEFAULT_SLOTS["ugv"], uav_slots: int = DEFAULT_SLOTS["uav"]
+    ) -> None:
+        super().__init__(ugv_slots, uav_slots, uav_frame="body")
 
 
 register_observation("set", SetObservation)
+register_observation("set_body", SetBodyObservation)
 
 __all__ = [
     "DEFAULT_SLOTS",
     "MAX_SLOTS",
     "OWN",
     "SLOT",
+    "SetBodyObservation",
     "SetObservation",
     "nearest_slots",
     "set_dims",
     "split_rows",
+    "uav_body_set_rows",
     "uav_set_rows",
     "ugv_set_rows",
 ]

@@ -473,8 +473,9 @@ def test_export_round_trips(tmp_path):
     for name in (POLICY_JSON, WEIGHTS):
         assert (again / name).read_bytes() == (tmp_path / "p" / name).read_bytes()
     meta = read_policy_json(tmp_path / "p")
-    assert meta["network"] == {"kind": "deepsets", "pool": "mean", "own_dim": 9, "slot_dim": 7,
-                               "slots": 8, "phi": [32, 24]}  # fmt: skip
+    want = {"kind": "deepsets", "pool": "mean", "frame": "world", "own_dim": 9, "slot_dim": 7,
+            "slots": 8, "phi": [32, 24]}  # fmt: skip
+    assert meta["network"] == want
     assert meta["hidden"] == [48, 40] and meta["obs_dim"] == 73
 
 
@@ -743,3 +744,55 @@ def test_size_table_cells_keep_the_scenario_and_scale_the_team():
     assert (cfg.n_ugv, cfg.jammed_ugv, cfg.graph, cfg.episode_steps) == (48, 2, "ring", 100)
     assert cfg.ugv_pos_range == ugv_pos_range_for(48)
     assert team_config("ugv", 32, "ugv-failure", "ring", None).ugv_failure == 3
+
+
+def test_body_frame_set_rows_are_the_body_features_sorted():
+    from recon_env.body_frame import uav_body_features
+    from recon_env.set_observations import SetBodyObservation
+
+    cfg = ReconConfig.paper(d=(0.3, 0.35, 0.4, 0.45, 0.5, 0.55, 0.6, 0.65, 0.7))
+    team = BatchedTeam(cfg, 2, learners=("uav",), observation_fn="set_body")
+    team.reset([np.random.default_rng(100), np.random.default_rng(101)])
+    for _ in range(200):
+        team.step({"uav": np.zeros((2, 9, 1))})
+    rows = team.observations()["uav"]
+    hook = SetBodyObservation()
+    assert rows.shape == (2, 9, 8 + 6 * 6) and hook.name == "set_body"
+    assert all(hook.spaces(cfg)["uav"].contains(r) for r in rows.reshape(-1, rows.shape[-1]))
+    body = uav_body_features(np.asarray(team.world.uav_obs), cfg)
+    own, nbr, _ = hook.split("uav", rows)
+    np.testing.assert_array_equal(own, body[..., :8])
+    sl = body[..., 8:].reshape(2, 9, 8, 6)
+    seen = 0
+    for b in range(2):
+        for m in range(9):
+            valid = sl[b, m, :, 5] > 0.5
+            dist = np.where(valid, np.hypot(*sl[b, m, :, :2].T), np.inf)
+            want = [q for q in np.argsort(dist, kind="stable") if valid[q]][:6]
+            seen += len(want)
+            np.testing.assert_array_equal(nbr[b, m, : len(want), :4], sl[b, m, want, :4])
+            np.testing.assert_array_equal(nbr[b, m, : len(want), 4], sl[b, m, want, 4])
+            np.testing.assert_array_equal(nbr[b, m, len(want) :], 0.0)
+    assert seen > 0
+    one = ReconConfig.paper(d=(0.5,))  # M = 1: no other UAV, the space is still complete
+    assert SetBodyObservation().spaces(one)["uav"].shape == (44,)
+    with pytest.raises(ValueError, match=r"SetObservation\.uav_frame"):
+        SetObservation(uav_frame="polar")
+
+
+def test_body_frame_set_policy_round_trips(tmp_path):
+    torch.manual_seed(1)
+    net = deepsets_net("uav", 6, (16,), (16,), 1, "tanh", 1.0, "body")
+    folder = save_policy(tmp_path / "p", group="uav", activation="tanh", output="clip",
+                         observation="set_body", **net.export())  # fmt: skip
+    pol = load_policy(folder, normalize_actions=True)
+    assert pol.observation_fn == "set_body" and pol.dims == (8, 5, 6)
+    x, _ = _rows("uav", 6, 16)
+    x = np.concatenate((x[:, :8], np.zeros((16, 6)), x[:, 9:]), axis=1)[:, : 8 + 36]
+    x[:, 8 + 30 :] = np.random.default_rng(0).random((16, 6)) < 0.5
+    x = x.astype(np.float32)
+    with torch.no_grad():
+        t = net(torch.from_numpy(x)).clamp(-1, 1).numpy()
+    np.testing.assert_allclose(pol.forward(x), t, atol=1e-5)
+    assert "set observation" in pol.mismatch(ReconConfig.paper(), "uav", "set")
+    assert pol.mismatch(ReconConfig.paper(), "uav", "set_body") is None

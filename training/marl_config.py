@@ -11,7 +11,11 @@ from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
 from training.config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
-OBSERVATIONS = ("default", "uav_body", "uav_body_delay", "set")  # the hooks a run may train on
+OBSERVATIONS = ("default", "uav_body", "uav_body_delay", "set", "set_body")
+SET_OBSERVATIONS = (
+    "set",
+    "set_body",
+)  # the size-invariant ones (recon_env.set_observations)  # the hooks a run may train on
 NETWORKS = ("mlp", "deepsets")  # the policy networks (training.set_nets: "deepsets")
 EVAL_SEEDS = tuple(range(1000, 1020))
 LOG_STD_LIMIT = 20.0  # |log_std_init|: exp(20) is already an action std of 5e8 bounds
@@ -159,8 +163,8 @@ class MarlConfig(JsonConfig):
         object.__setattr__(self, "set_phi", self._check_widths("set_phi"))
         if self.network not in NETWORKS:
             fail("network", f"one of {NETWORKS}, got {self.network!r}")
-        if (self.network == "deepsets") != (self.observation == "set"):
-            fail("network", "'deepsets' reads the 'set' observation, and only it: set both")
+        if (self.network == "deepsets") != (self.observation in SET_OBSERVATIONS):
+            fail("network", f"'deepsets' reads the {SET_OBSERVATIONS} observations, and only it")
         object.__setattr__(self, "eval_seeds", self._check_seeds("eval_seeds"))
         res = self.residual
         if isinstance(res, bool):
@@ -172,7 +176,7 @@ class MarlConfig(JsonConfig):
         ):
             fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
         object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
-        if self.residual and self.observation == "set":
+        if self.residual and self.observation in SET_OBSERVATIONS:
             fail("residual", "the reference controller reads the default observation, not the "
                  "'set' rows: a set policy is not residual")  # fmt: skip
         if self.residual_mode not in ("add", "gain"):
@@ -197,7 +201,9 @@ class MarlConfig(JsonConfig):
             if self.terminate_on_collision and len(set(dist.graphs)) > 1:
                 fail("conditions", "with several graphs needs terminate_on_collision=False (the "
                      "batch's graph is redrawn when all its episodes end together)")  # fmt: skip
-            if dist.draws_sizes and (self.algo != "ippo" or self.observation != "set"):
+            if dist.draws_sizes and (
+                self.algo != "ippo" or self.observation not in SET_OBSERVATIONS
+            ):
                 fail("conditions", "team sizes drawn per batch need algo='ippo' (the global "
                      "state grows with the team) and observation='set'")  # fmt: skip
             steps = self.env_config().episode_steps
@@ -205,7 +211,11 @@ class MarlConfig(JsonConfig):
                 fail("conditions", "team sizes drawn per batch need episodes that end together "
                      "at the end of a rollout: episode_steps a multiple of rollout_steps, "
                      "terminate_on_collision=False")  # fmt: skip
-            if "ugv" in self.groups and len(set(dist.graphs)) > 1 and self.observation != "set":
+            if (
+                "ugv" in self.groups
+                and len(set(dist.graphs)) > 1
+                and self.observation not in SET_OBSERVATIONS
+            ):
                 fail("conditions", "the UGV observation's width depends on the graph: a UGV "
                      "learner trains on one graph (graphs=[...] with one name)")  # fmt: skip
             object.__setattr__(self, "conditions", dict(self.conditions))

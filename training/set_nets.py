@@ -48,9 +48,11 @@ def _deepsets_class() -> Any:
             out_dim: int,
             activation: str,
             last_gain: float,
+            frame: str = "world",
         ) -> None:
             super().__init__()
             self.own_dim, self.slot_dim, self.slots = own_dim, slot_dim, slots
+            self.frame = frame
             act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
             layers: list[Any] = []
             width = slot_dim
@@ -104,6 +106,7 @@ def _deepsets_class() -> Any:
                 "network": {
                     "kind": "deepsets",
                     "pool": "mean",
+                    "frame": self.frame,
                     "own_dim": self.own_dim,
                     "slot_dim": self.slot_dim,
                     "slots": self.slots,
@@ -121,10 +124,12 @@ def deepsets_net(
     out_dim: int,
     activation: str,
     last_gain: float,
+    frame: str = "world",
 ) -> Any:
-    """A :class:`DeepSetsNet` for ``group``'s set rows with ``slots`` slots."""
-    A, F, K = set_dims(group, slots)
-    return _deepsets_class()(A, F, K, tuple(phi), tuple(rho), out_dim, activation, last_gain)
+    """A :class:`DeepSetsNet` for ``group``'s set rows with ``slots`` slots (UAV rows in
+    ``frame``: ``"world"``, the ``"set"`` observation, or ``"body"``, ``"set_body"``)."""
+    A, F, K = set_dims(group, slots, frame)
+    return _deepsets_class()(A, F, K, tuple(phi), tuple(rho), out_dim, activation, last_gain, frame)
 
 
 class TiedRunningMeanStd:
@@ -174,11 +179,12 @@ class SetNetwork:
 
     def __init__(self, group: str, tc: Any, obs_dim: int, stats: type) -> None:
         slots = DEFAULT_SLOTS[group]
-        A, F, K = set_dims(group, slots)
+        self.frame = "body" if tc.observation == "set_body" else "world"
+        A, F, K = set_dims(group, slots, self.frame)
         if obs_dim != A + K * F + K:
             raise ValueError(
                 f"MarlConfig.network: {tc.network!r} reads the {group} set rows of width "
-                f"{A + K * F + K}; the environment gives {obs_dim} (observation='set')"
+                f"{A + K * F + K}; the environment gives {obs_dim} (observation={tc.observation!r})"
             )
         self.group, self.tc, self.dims, self.stats = group, tc, (A, F, K), stats
 
@@ -186,8 +192,9 @@ class SetNetwork:
         """The policy body: set rows -> action means (last layer's gain 0.01, cleanrl's)."""
         tc = self.tc
         return deepsets_net(
-            self.group, self.dims[2], tc.set_phi, tc.hidden, act_dim, tc.activation, 0.01
-        )
+            self.group, self.dims[2], tc.set_phi, tc.hidden, act_dim, tc.activation, 0.01,
+            self.frame,
+        )  # fmt: skip
 
     def running_stats(self) -> TiedRunningMeanStd:
         return TiedRunningMeanStd(*self.dims, self.stats)
