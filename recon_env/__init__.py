@@ -14,7 +14,10 @@ from recon_env.eval.rollout import Rollout, simulate, simulate_batch
 from recon_env.sim.config import ReconConfig
 from recon_env.sim.core import ReconCore, UAVView, UGVView
 from recon_env.sim.threads import set_num_threads  # the thread count of the kernels
-from recon_env.task import body_frame  # noqa: F401  (registers the "uav_body" observation)
+from recon_env.task import (
+    body_frame,  # noqa: F401  (registers the "uav_body" observation)
+    set_observations,  # noqa: F401  (registers the "set" observation)
+)
 from recon_env.task.team import TaskOptions, UnknownAgentError
 
 

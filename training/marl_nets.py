@@ -374,8 +374,8 @@ class GroupLearner:
         if not self.tc.normalize_reward:
             return rewards
         T = rewards.shape[1]
-        if self.ret is None:
-            self.ret = np.zeros((rewards.shape[0], *rewards.shape[2:]))
+        if self.ret is None or self.ret.shape != (rewards.shape[0], *rewards.shape[2:]):
+            self.ret = np.zeros((rewards.shape[0], *rewards.shape[2:]))  # a new team: all ended
         rets = np.empty_like(rewards)
         for t in range(T):
             self.ret = self.ret * self.tc.gamma + rewards[:, t]

@@ -169,8 +169,8 @@ def train(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from training.sb3_config import apply_set, read_json
     from training.marl_config import MarlConfig
+    from training.sb3_config import apply_set, read_json
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--config", required=True, help="a training.marl JSON")

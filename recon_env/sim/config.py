@@ -33,8 +33,15 @@ from recon_env.sim.validate import (
     MAX_STEPS,
     MAX_UAV,
     MAX_UGV,
+    PAPER_D,
+    PAPER_D_SPACING,
+    PAPER_N_UGV,
+    PAPER_UGV_POS_RANGE,
     STATE_LIMIT,
     T_MIN,
+    UGV_DRAW_FLOOR,
+    uav_radii,
+    ugv_pos_range_for,
 )
 
 __all__ = [
@@ -47,13 +54,17 @@ __all__ = [
     "MAX_UAV",
     "MAX_UGV",
     "PAPER_D",
+    "PAPER_D_SPACING",
+    "PAPER_N_UGV",
+    "PAPER_UGV_POS_RANGE",
     "STATE_LIMIT",
     "T_MIN",
+    "UGV_DRAW_FLOOR",
     "ReconConfig",
+    "uav_radii",
+    "ugv_pos_range_for",
     "ugv_slots",
 ]
-
-PAPER_D = (0.2432, 0.4865, 0.7297, 0.9730)
 
 
 @dataclass(frozen=True)
@@ -100,7 +111,9 @@ class ReconConfig:
     UAVs (docs/model.md, aerial vehicles)
     -------------------------
     d: orbit radius d_m of each UAV [m]; its length is the number M of UAVs (M >= 0).
-    n_uav: number M of UAVs; must equal ``len(d)`` (given for clarity and validation).
+    n_uav: number M of UAVs; must equal ``len(d)`` (given for clarity and validation). Given
+        with the paper's four radii left as they are, ``d`` becomes :func:`uav_radii`
+        ``(n_uav)`` (the paper's spacing continued: docs/model.md, size-aware defaults).
     V: UAV airspeed [m/s].
     R_c: collision-avoidance sensing radius [m].
     q: tracking gain of M11 [1/s].
@@ -119,7 +132,10 @@ class ReconConfig:
     Episode and initial conditions (docs/model.md, the paper preset)
     ---------------------------------------------------
     episode_steps: steps K of an episode (>= 1); states k = 0..K.
-    ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m].
+    ugv_pos_range: each coordinate of r_i(0) uniform in this interval [m]; None: the
+        size-aware square :func:`ugv_pos_range_for` ``(n_ugv, ugv_min_separation)`` (the
+        paper's for N <= 7, widened with N so that the separation stays drawable; the
+        configuration stores the resulting pair). :meth:`for_team` uses it.
     ugv_vel_range: each coordinate of u_i(0) uniform in this interval [m/s].
     ugv_min_separation: UGV positions are redrawn while some pair is closer than this [m]
         (0 disables the redraw). A configuration whose redraw cannot succeed quickly is
@@ -202,7 +218,7 @@ class ReconConfig:
     avoidance_trigger: str = "cpa"
     # episode and initial conditions
     episode_steps: int = 3000
-    ugv_pos_range: tuple[float, float] = (-1.7, 1.7)
+    ugv_pos_range: tuple[float, float] = PAPER_UGV_POS_RANGE  # None: ugv_pos_range_for(N)
     ugv_vel_range: tuple[float, float] = (-1.0, 1.0)
     ugv_min_separation: float = 0.2
     uav_pos_range: tuple[float, float] = (-4.89, 2.89)
@@ -224,6 +240,16 @@ class ReconConfig:
     def paper(cls, **overrides: Any) -> ReconConfig:
         """The paper preset of docs/model.md, the paper preset, with optional keyword overrides."""
         return cls().replace(**overrides) if overrides else cls()
+
+    @classmethod
+    def for_team(cls, n_ugv: int = PAPER_N_UGV, n_uav: int = 4, **overrides: Any) -> ReconConfig:
+        """The paper preset for a team of ``n_ugv`` UGVs and ``n_uav`` UAVs with the
+        size-aware defaults (docs/model.md): ``d = uav_radii(n_uav)`` and ``ugv_pos_range =
+        ugv_pos_range_for(n_ugv, ugv_min_separation)``, unless ``overrides`` give them. The
+        paper's team (7, 4) is the paper preset exactly."""
+        overrides.setdefault("d", uav_radii(n_uav))
+        overrides.setdefault("ugv_pos_range", None)
+        return cls.paper(n_ugv=n_ugv, n_uav=n_uav, **overrides)
 
     def replace(self, **overrides: Any) -> ReconConfig:
         """`dataclasses.replace` that names unknown fields in its error.

@@ -124,12 +124,110 @@ def _bounds_of(v: Mapping[str, Any]) -> tuple[float, float, float]:
     )
 
 
+PAPER_D = (0.2432, 0.4865, 0.7297, 0.9730)
+#: the spacing of the paper's orbit radii: d_m = m x 0.97297 / 4 m, rounded to 0.1 mm
+PAPER_D_SPACING = 0.97297 / 4
+PAPER_N_UGV = 7  # the paper's team: 7 UGVs in ugv_pos_range (-1.7, 1.7), separation 0.2 m
+PAPER_UGV_POS_RANGE = (-1.7, 1.7)
+#: the least probability that one whole draw of the size-aware square succeeds
+UGV_DRAW_FLOOR = 0.01
+
+
+def uav_radii(n_uav: int) -> tuple[float, ...]:
+    """The orbit radii of ``n_uav`` UAVs when only M is given: the paper's equally spaced
+    radii continued, d_m = m x 0.97297 / 4 m (m = 1..M) rounded to 0.1 mm, so M = 4 gives
+    :data:`PAPER_D` exactly, the innermost orbit (the one omega_max >= V / min(d) bounds) stays
+    the paper's for every M and neighbouring orbits stay 0.243 m apart (docs/model.md, the
+    size-aware defaults). ValueError naming ``n_uav`` for anything but an int in 0..1e4."""
+    if isinstance(n_uav, bool) or not isinstance(n_uav, int | np.integer):
+        raise ValueError(f"ReconConfig.n_uav: must be an int in 0..{MAX_UAV}, got {n_uav!r}")
+    if not 0 <= int(n_uav) <= MAX_UAV:
+        raise ValueError(f"ReconConfig.n_uav: must be in 0..{MAX_UAV}, got {n_uav!r}")
+    return tuple(round(m * PAPER_D_SPACING, 4) for m in range(1, int(n_uav) + 1))
+
+
+def ugv_pos_range_for(
+    n_ugv: int,
+    min_separation: float = 0.2,
+    base: tuple[float, float] = PAPER_UGV_POS_RANGE,
+    n_base: int = PAPER_N_UGV,
+) -> tuple[float, float]:
+    """The square of the initial UGV positions for ``n_ugv`` UGVs, scaled from ``base`` (the
+    square of ``n_base`` UGVs; the paper's by default) so that the minimum separation stays
+    drawable (docs/model.md, the size-aware defaults): ``base`` itself for n_ugv <= n_base;
+    above, ``base`` widened about its centre to side_base sqrt(n_ugv / n_base) (the base
+    team's density), or wider where needed so that one whole draw keeps every pair
+    ``min_separation`` apart with probability >= :data:`UGV_DRAW_FLOOR` (0.01: at most 100
+    expected redraws; :func:`recon_env.sim.feasibility.separation_draw_probability`), the smallest
+    such side found by bisection to 1e-9 of the side. The paper's density holds up to N = 120
+    (separation
+    0.2 m); beyond, the side grows about as N. Ends are rounded outward to 1e-6 m. ValueError
+    naming the argument for a bad one."""
+    for name, v in (("n_ugv", n_ugv), ("n_base", n_base)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or not 2 <= v <= MAX_UGV:
+            raise ValueError(f"ReconConfig.{name}: must be an int in 2..{MAX_UGV}, got {v!r}")
+    if isinstance(min_separation, bool) or not isinstance(
+        min_separation, int | float | np.integer | np.floating
+    ):
+        raise ValueError(f"ReconConfig.ugv_min_separation: a number, got {min_separation!r}")
+    sep = float(min_separation)
+    if not (math.isfinite(sep) and 0.0 <= sep <= FLOAT_LIMIT):
+        raise ValueError(f"ReconConfig.ugv_min_separation: finite and >= 0, got {sep!r}")
+    try:
+        lo, hi = (float(x) for x in base)
+    except (TypeError, ValueError):
+        raise ValueError(f"ReconConfig.ugv_pos_range: a (low, high) pair, got {base!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"ReconConfig.ugv_pos_range: finite with low < high, got {base!r}")
+    if n_ugv <= n_base:
+        return (lo, hi)
+    n = int(n_ugv)
+    side = (hi - lo) * math.sqrt(n / n_base)
+    if _feasibility.separation_draw_probability(n, sep, side) < UGV_DRAW_FLOOR:
+        low, high = side, 2.0 * side
+        while _feasibility.separation_draw_probability(n, sep, high) < UGV_DRAW_FLOOR:
+            low, high = high, 2.0 * high
+        while high - low > 1e-9 * high:
+            mid = 0.5 * (low + high)
+            if _feasibility.separation_draw_probability(n, sep, mid) >= UGV_DRAW_FLOOR:
+                high = mid
+            else:
+                low = mid
+        side = high
+    centre = 0.5 * (lo + hi)
+    return (math.floor((centre - side / 2) * 1e6) / 1e6, math.ceil((centre + side / 2) * 1e6) / 1e6)
+
+
+def _size_aware_defaults(raw: dict[str, Any]) -> None:
+    """Fill in the size-aware defaults (docs/model.md) before the checks: ``d`` from
+    ``n_uav`` when M is given with the paper's radii of another count (which was refused
+    before: no accepted configuration changes), and ``ugv_pos_range=None``, the square scaled
+    with N (:func:`ugv_pos_range_for`)."""
+    m = raw["n_uav"]
+    if (
+        m is not None
+        and isinstance(m, int | np.integer)
+        and not isinstance(m, bool)
+        and 0 <= m <= MAX_UAV
+        and m != len(PAPER_D)
+        and isinstance(raw["d"], tuple | list)
+        and tuple(raw["d"]) == PAPER_D
+    ):
+        raw["d"] = uav_radii(int(m))
+    if raw["ugv_pos_range"] is None:
+        n, sep = raw["n_ugv"], raw["ugv_min_separation"]
+        if isinstance(n, int | np.integer) and not isinstance(n, bool) and n < 2:
+            raise ValueError(f"ReconConfig.n_ugv: needs at least 2 UGVs, got {n}")
+        raw["ugv_pos_range"] = ugv_pos_range_for(n, sep)
+
+
 def checked_fields(values: Mapping[str, Any]) -> dict[str, Any]:
     """The fields of a configuration, checked and normalized (ints as int, reals as float,
     sequences as tuples, ``n_uav`` filled in); raises ``ValueError("ReconConfig.<field>:
     <reason>")`` at the first refusal. The checks run in the order of the fields (team,
     UGVs, UAVs, episode, faults), then the state bounds and the loop stability."""
     v = dict(values)
+    _size_aware_defaults(v)  # d from n_uav alone; ugv_pos_range None: the size-aware square
     # --- team
     n = _int("n_ugv", v["n_ugv"], MAX_UGV)
     if n < 2:
