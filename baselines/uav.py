@@ -84,6 +84,6 @@ def uav_reference_rate(
     prm, ip = kernel_params(config)
     omega, active = np.empty(c.shape[0]), np.empty(c.shape[0], dtype=bool)
     kn.uav_rate_map(
-        omega.size, omega, active, dl, pr, c_, c, s, dd, m, v, k, prm, bool(ip[kn.I_CPA])
+        omega.size, omega, active, dl, pr, c_, c, s, dd, m, v, k, prm, bool(ip[kn.I.cpa])
     )
     return omega.reshape(lead), active.reshape(lead)

@@ -40,7 +40,7 @@ the policy builds the environment with ``observation_fn=input_observation(...)``
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -48,25 +48,17 @@ from gymnasium import spaces
 
 from recon_env import kernels as kn
 from recon_env.config import ReconConfig
-from recon_env.hooks import register_observation
+from recon_env.hooks import OBSERVATIONS, Compiled, _Compilable, register_observation
 from recon_env.observations import bounds, uav_limits, ugv_limits
 
-UAV_BODY_FIELDS = (
-    "radius_error",
-    "radius_error_fine",
-    "radius",
-    "bearing_h",
-    "bearing_eta",
-    "radial_rate",
-    "dc_h",
-    "dc_eta",
-)
-SLOT_WIDTH = 6  # other_pos (2), other_vel (2), distance, mask
+# declared once with the kernels that write them (recon_env.kernels.params.UAV_BODY)
+UAV_BODY_FIELDS = tuple(f.name for f in kn.UAV_BODY.own_fields)
+SLOT_WIDTH = kn.UAV_BODY.slot_width  # rel_pos (2), rel_vel (2), distance, mask
 FINE_SCALE = 0.1  # m
 
 
 def uav_body_dim(config: ReconConfig) -> int:
-    return len(UAV_BODY_FIELDS) + SLOT_WIDTH * max(config.n_uav - 1, 0)
+    return kn.UAV_BODY.dim(max(config.n_uav - 1, 0))
 
 
 def uav_body_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
@@ -99,7 +91,7 @@ def uav_body_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-class _UAVRowObservation:
+class _UAVRowObservation(_Compilable):
     """Base of the observation hooks that change the UAV row only: UGVs see the default
     observation, UAVs :meth:`uav_row`, in the Box of :meth:`limits` (float64 spaces, as the
     hooks return them)."""
@@ -127,6 +119,9 @@ class _UAVRowObservation:
 class UAVBodyFrameObservation(_UAVRowObservation):
     """Observation hook: UAVs see :func:`uav_body_features`, UGVs the default observation."""
 
+    def compiled(self) -> dict[str, Compiled] | None:
+        return {"ugv": Compiled("default"), "uav": Compiled("uav_body")}
+
     def limits(self, config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
         return uav_body_limits(config)
 
@@ -135,7 +130,14 @@ class UAVBodyFrameObservation(_UAVRowObservation):
         return np.clip(feats, *uav_body_limits(world.config))
 
 
-register_observation("uav_body", UAVBodyFrameObservation)
+def _body_transform(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """What a policy trained on "uav_body" sees, from the default observation."""
+    if group != "uav":
+        return np.asarray(obs, dtype=np.float64)
+    return np.clip(uav_body_features(obs, config), *uav_body_limits(config))
+
+
+register_observation("uav_body", UAVBodyFrameObservation, transform=_body_transform)
 
 
 DELAY_WINDOW = 5  # steps of commands in flight the delay-aware observations show
@@ -231,30 +233,55 @@ class UAVBodyDelayObservation(_UAVRowObservation):
         return uav_body_delay_features(_delay_row(world), world.config)
 
 
+def _body_delay_transform(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """What a policy trained on "uav_body_delay" sees, from the "uav_delay" rows."""
+    if group != "uav":
+        return np.asarray(obs, dtype=np.float64)
+    return uav_body_delay_features(obs, config)
+
+
 register_observation("uav_delay", UAVDelayObservation)
-register_observation("uav_body_delay", UAVBodyDelayObservation)
+register_observation(
+    "uav_body_delay", UAVBodyDelayObservation, transform=_body_delay_transform, input="uav_delay"
+)
+
+
+class _RegistryView(Mapping):
+    """A read-only view of :data:`recon_env.hooks.OBSERVATIONS`: name -> ``value(entry)`` for
+    the entries ``keep(entry)`` selects (read at each access, so a hook registered later is
+    in it)."""
+
+    def __init__(self, keep: Callable[[Any], bool], value: Callable[[Any], Any]) -> None:
+        self._keep, self._value = keep, value
+
+    def __getitem__(self, name: str) -> Any:
+        entry = OBSERVATIONS.get(name) if isinstance(name, str) else None
+        if entry is None or not self._keep(entry):
+            raise KeyError(name)
+        return self._value(entry)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter([n for n, e in OBSERVATIONS.items() if self._keep(e)])
+
+    def __len__(self) -> int:
+        return sum(1 for e in OBSERVATIONS.values() if self._keep(e))
+
 
 #: Observation transforms a learned policy can be trained on: name -> f(group, obs, config),
 #: from the observation of the group named by :data:`INPUT_OBSERVATIONS` (the default
-#: on-board observation (..., D) unless named there) to what the policy sees.
-OBS_TRANSFORMS: dict[str, Callable[[str, np.ndarray, ReconConfig], np.ndarray]] = {
-    "default": lambda group, obs, config: np.asarray(obs, dtype=np.float64),
-    "uav_body": lambda group, obs, config: (
-        np.clip(uav_body_features(obs, config), *uav_body_limits(config))
-        if group == "uav"
-        else np.asarray(obs, dtype=np.float64)
-    ),
-    "uav_body_delay": lambda group, obs, config: (
-        uav_body_delay_features(obs, config)
-        if group == "uav"
-        else np.asarray(obs, dtype=np.float64)
-    ),
-}
+#: on-board observation (..., D) unless named there) to what the policy sees; a view of the
+#: registry (recon_env.hooks.OBSERVATIONS, the entries registered with a transform).
+OBS_TRANSFORMS: Mapping[str, Callable[[str, np.ndarray, ReconConfig], np.ndarray]] = _RegistryView(
+    lambda e: e.transform is not None, lambda e: e.transform
+)
 
 #: The observation hook a transform of :data:`OBS_TRANSFORMS` acts from, where it is not the
 #: default one: "uav_body_delay" needs the commands in flight, which the default observation
-#: does not hold, so it takes the ``"uav_delay"`` rows (default + pending) of the UAVs.
-INPUT_OBSERVATIONS: dict[str, str] = {"uav_body_delay": "uav_delay"}
+#: does not hold, so it takes the ``"uav_delay"`` rows (default + pending) of the UAVs (a
+#: view of the registry too).
+INPUT_OBSERVATIONS: Mapping[str, str] = _RegistryView(
+    lambda e: e.transform is not None and e.input != "default", lambda e: e.input
+)
 
 
 def input_observation(observation: str) -> str:

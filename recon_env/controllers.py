@@ -61,7 +61,7 @@ def ugv_action_from_obs(
     rows = _rows(obs, kn.ugv_offsets(S)[5], "UGV")
     prm, ip = kernel_params(config)
     out = np.empty((rows.shape[0], 2))
-    kn.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, bool(ip[kn.I_COMP]))
+    kn.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, bool(ip[kn.I.delay_compensation]))
     return out.reshape(*np.shape(obs)[:-1], 2)
 
 
@@ -74,7 +74,7 @@ def uav_action_from_obs(
     rows = _rows(obs, kn.uav_offsets(J)[3], "UAV")
     prm, ip = kernel_params(config)
     omega, active = np.empty(rows.shape[0]), np.empty(rows.shape[0], dtype=bool)
-    kn.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[kn.I_CPA]))
+    kn.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[kn.I.cpa]))
     lead = np.shape(obs)[:-1]
     return omega.reshape(lead), active.reshape(lead)
 

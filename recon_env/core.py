@@ -53,26 +53,9 @@ _MAX_REDRAWS = 100_000
 
 
 def kernel_params(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The configuration packed for the kernels: (float parameters, integer flags)."""
-    prm = np.zeros(kn.N_FLOAT_PARAMS)
-    prm[kn.P_T], prm[kn.P_V], prm[kn.P_Q], prm[kn.P_A] = config.T, config.V, config.q, config.a
-    prm[kn.P_RD], prm[kn.P_KAPPA] = config.r_d, config.kappa
-    prm[kn.P_ALPHA_MAX], prm[kn.P_OMEGA_MAX] = config.alpha_max, config.omega_max
-    prm[kn.P_RC], prm[kn.P_TAU_H], prm[kn.P_D_SAFE] = config.R_c, config.tau_h, config.d_safe
-    prm[kn.P_LOSS], prm[kn.P_BURST_LOSS] = config.packet_loss, config.burst_loss
-    prm[kn.P_P_ENTER], prm[kn.P_P_EXIT] = config.burst_p_enter, config.burst_p_exit
-    ip = np.zeros(kn.N_INT_PARAMS, dtype=np.int64)
-    ip[kn.I_COMP] = config.delay_compensation
-    ip[kn.I_OWN_CURRENT] = config.own_state == "current"
-    ip[kn.I_LATENCY] = config.actuation_latency
-    ip[kn.I_CPA] = config.avoidance_trigger == "cpa"
-    ip[kn.I_FAULTS] = config.has_faults
-    none = lambda v: -1 if v is None else int(v)  # noqa: E731
-    ip[kn.I_FAIL_UGV], ip[kn.I_LOST_UAV] = none(config.ugv_failure), none(config.uav_lost)
-    ip[kn.I_JAMMED] = none(config.jammed_ugv)
-    ip[kn.I_FORGET] = config.forget_after is not None
-    ip[kn.I_FORGET_AFTER] = config.forget_after or 0
-    return prm, ip
+    """The configuration packed for the kernels: (float parameters, integer flags), by the
+    declarations :data:`recon_env.kernels.params.FLOAT_PARAMS` / ``INT_PARAMS``."""
+    return kn.pack_params(config)
 
 
 def broadcast_rows(*arrays: np.ndarray, trailing: Sequence[int]) -> tuple[tuple[int, ...], list]:
@@ -390,40 +373,26 @@ class ReconCore:
         "ugv_alive", "uav_alive", "ugv_fail_at", "uav_lost_at", "channel_bad", "fault_key",
     )  # fmt: skip
     GRAPH = ("nbr", "rev", "deg", "_adjacency")
-    # The state each kernel takes, by attribute name, in the order of its parameters
-    # (recon_env.kernels): built from these groups of the state, once per step and kernel
-    # (kernel_args), and passed positionally: numba dispatches a namedtuple of arrays about
-    # twice as slowly as the same arrays given one by one (22 us against 10 us for 40).
-    TABLES = (
-        "k",
-        "ugv_pos",
-        "ugv_vel",
-        "ugv_cen",
-        "slot_pos",
-        "slot_vel",
-        "slot_cen",
-        "slot_stamp",
-        "in_force",
-    )  # the UGVs' TDMA tables and true state
-    GRAPH_SLOTS = ("nbr", "rev", "deg", "order")  # the graph in slot form, the TDMA order
-    UAV = ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat", "d", "uav_alive")
-    UAV_TABLE = ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp")  # the UAVs' TDMA table
-    ACTUATION = ("uav_pending",)  # commands waiting to be applied (actuation_latency)
-    FAULTS = ("ugv_alive", "channel_bad", "fault_key", "ugv_fail_at", "uav_lost_at")
-    PARAMS = ("prm", "ip")  # the batch's configuration packed (kernel_params)
+    # The state each kernel takes: the block of its parameters named as the state tables of
+    # recon_env.kernels.params.TABLES (the names of this class's attributes), read off the
+    # kernel's signature (recon_env.kernels.state_block), so a kernel gets each table by name
+    # whatever the order of its parameters. Built once per step and kernel (kernel_args) and
+    # passed positionally: numba dispatches a namedtuple of arrays about twice as slowly as the
+    # same arrays given one by one (22 us against 10 us for 40).
+    KERNELS: ClassVar[dict[str, kn.Kernel]] = {
+        "broadcast": kn.broadcast_kernel,
+        "advance": kn.advance_kernel,
+        "outputs": kn.team_outputs_kernel,
+        "ugv_obs": kn.ugv_obs_kernel,
+        "ugv_reference": kn.ugv_reference_kernel,
+        "uav": kn.uav_obs_kernel,  # the UAV observations and autopilot
+    }
+    KERNEL_ARGS: ClassVar[dict[str, tuple[str, ...]]] = {
+        name: kn.state_block(kernel) for name, kernel in KERNELS.items()
+    }
     # the configuration of each environment packed, (G, ...): G = B with per-environment
     # conditions, else the batch's (G = 1); only the step kernels read the conditions
     CONDITIONS = ("env_prm", "env_ip")
-    KERNEL_ARGS: ClassVar[dict[str, tuple[str, ...]]] = {
-        "broadcast": (*TABLES, *GRAPH_SLOTS, *UAV_TABLE, "uav_prev_chat", "uav_alive", *FAULTS,
-                      *CONDITIONS),
-        "advance": (*TABLES, *GRAPH_SLOTS, "uav_pos", "uav_heading", "chat", "uav_alive",
-                    *UAV_TABLE, *ACTUATION, *FAULTS, *CONDITIONS),
-        "outputs": (*TABLES, "nbr", "deg", *UAV, *PARAMS),
-        "ugv_obs": (*TABLES, "deg", *PARAMS),
-        "ugv_reference": (*TABLES, "deg", *PARAMS),
-        "uav": (*UAV, *PARAMS),  # the UAV observations and autopilot
-    }  # fmt: skip
 
     def __init__(
         self,
@@ -767,7 +736,8 @@ class ReconCore:
     def fused_outputs(self, flags: np.ndarray, uav_omega: np.ndarray, out: FusedOutputs) -> None:
         """Fill ``out`` with the fused outputs of the current step
         (:data:`recon_env.kernels.team_outputs_kernel`): flags (N_OUTPUT_FLAGS,) int64 say
-        what (``kn.O_*``); uav_omega (B, M) is the rate applied over the last step [rad/s]."""
+        what (indexed by ``kn.O``); uav_omega (B, M) is the rate applied over the last step
+        [rad/s]."""
         self._check_ready()  # the arguments are new each step: built here, not cached
         args = _ARG_GETTERS["outputs"](self) + (uav_omega, flags) + out  # noqa: RUF005
         self._entry("outputs", kn.team_outputs_kernel, args)(*args)
@@ -792,3 +762,5 @@ class _ArgCache(dict):
 
 # one C-level getter per kernel, returning the tuple of its arrays
 _ARG_GETTERS = {name: attrgetter(*names) for name, names in ReconCore.KERNEL_ARGS.items()}
+if kn.state_block(kn.uav_reference_kernel) != ReconCore.KERNEL_ARGS["uav"]:  # pragma: no cover
+    raise TypeError("uav_reference_kernel must take the tables of uav_obs_kernel")

@@ -10,14 +10,26 @@ the ParallelEnv) after a step, and returns per-group arrays:
   (a group it leaves out is paid 0).
 
 Hooks may be given as objects or by registered name (:data:`OBSERVATIONS`, :data:`REWARDS`,
-extended with :func:`register_observation` and :func:`register_reward`).
+extended with :func:`register_observation` and :func:`register_reward`). :data:`OBSERVATIONS`
+is the one registry of observation names: the hook factory, and for a hook a policy can be
+trained on, the transform a policy file applies (:class:`ObservationEntry`); every consumer
+(the environments, the policy files, the trainers, BenchMARL) reads it
+(:func:`observation_names`).
+
+**The compiled form of a hook.** A hook whose computation the fused pass of a step does
+(:data:`recon_env.kernels.team_outputs_kernel`) says so: ``hook.compiled()`` returns
+{group: :class:`Compiled`} (the kernel's name of what it computes for that group, and the
+packed weights of a reward), or None. The built-in hooks declare theirs; a subclass, which may
+compute anything, is not compiled unless it declares its own ``compiled`` (:class:`_Compilable`).
+The task layer reads :func:`compiled_form` and never the hook's class.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Protocol, runtime_checkable
+from typing import Any, ClassVar, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 from gymnasium import spaces
@@ -97,7 +109,7 @@ class StepSource:
         return self._pending
 
     def uav_latency(self) -> np.ndarray:
-        lat = self._latency[:, kn.I_LATENCY]
+        lat = self._latency[:, kn.I.actuation_latency]
         return np.broadcast_to(lat, (self._pending.shape[0],))
 
 
@@ -259,8 +271,64 @@ class ObservationFn(Protocol):
     def __call__(self, world: World) -> dict[str, np.ndarray]: ...
 
 
-class OnBoardObservation:
+# ---------------------------------------------------------------------- compiled forms
+class Compiled(NamedTuple):
+    """What the fused pass computes for one group of a hook: ``kernel`` (one of
+    :data:`recon_env.kernels.params.COMPILED_OBSERVATIONS` / ``COMPILED_REWARDS`` for the
+    group) and, for a reward, its packed ``weights`` and ``finish`` (applied to the kernel's
+    (B, n) rewards, as the hook pays them: the group mean of a shared reward; None: as they
+    are)."""
+
+    kernel: str
+    weights: np.ndarray | None = None
+    finish: Callable[[np.ndarray], np.ndarray] | None = None
+
+
+def _not_compiled(self: Any) -> None:
+    return None
+
+
+class _Compilable:
+    """Base of the built-in hooks with a compiled form: a subclass that does not define
+    ``compiled`` in its own body is not compiled (it may compute something else)."""
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "compiled" not in cls.__dict__:
+            cls.compiled = _not_compiled  # type: ignore[method-assign]
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        return None
+
+
+def compiled_form(hook: Any, what: str) -> dict[str, Compiled]:
+    """The compiled form ``hook.compiled()`` declares ({} for none, or for a hook without
+    the method), checked: each group's kernel must be one the fused pass has for it
+    (``what`` is "observation" or "reward"); ValueError naming the hook otherwise."""
+    method = getattr(hook, "compiled", None)
+    form = method() if callable(method) else None
+    if form is None:
+        return {}
+    known = kn.COMPILED_OBSERVATIONS if what == "observation" else kn.COMPILED_REWARDS
+    if not isinstance(form, Mapping):
+        raise ValueError(
+            f"{type(hook).__name__}.compiled(): a mapping group -> Compiled or None, got "
+            f"{type(form).__name__}"
+        )
+    for group, c in form.items():
+        if group not in known or not isinstance(c, Compiled) or c.kernel not in known[group]:
+            raise ValueError(
+                f"{type(hook).__name__}.compiled(): {group!r}: {c!r} is not a compiled "
+                f"{what} of the fused pass (known: {known})"
+            )
+    return dict(form)
+
+
+class OnBoardObservation(_Compilable):
     """The default observation: each agent's on-board data (:mod:`recon_env.observations`)."""
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        return {"ugv": Compiled("default"), "uav": Compiled("default")}
 
     def spaces(self, config: ReconConfig) -> dict[str, spaces.Box]:
         out = {}
@@ -277,13 +345,19 @@ class OnBoardObservation:
 
 
 # ---------------------------------------------------------------------- reward hooks
-class _PackedReward:
+class _PackedReward(_Compilable):
     """Base of the built-in reward hooks: the fields named by ``PARAMS`` are the weights the
     kernels take, in their order; ``shared`` (a field where a hook has one) pays the group
-    mean."""
+    mean; ``GROUP`` and ``KERNEL``: the group it pays and the fused pass's reward for it."""
 
     PARAMS: ClassVar[tuple[str, ...]] = ()
+    GROUP: ClassVar[str] = ""
+    KERNEL: ClassVar[str] = ""
     shared = False
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        finish = self.finish if self.shared else None
+        return {self.GROUP: Compiled(self.KERNEL, self.weights(), finish)}
 
     def weights(self) -> np.ndarray:
         """The weights packed for the kernels (the fields named by ``PARAMS``)."""
@@ -313,6 +387,10 @@ class UAVOrbitReward(_PackedReward):
     collision_radius: float = 0.02
     shared: bool = False
     PARAMS: ClassVar[tuple[str, ...]] = kn.UAV_REWARD_PARAMS
+    GROUP, KERNEL = "uav", "uav_orbit"
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        return _PackedReward.compiled(self)
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         err, sep = world.uav_radius_error(), world.uav_separation()
@@ -355,6 +433,10 @@ class ShapedUAVReward(_PackedReward):
     collision_radius: float = 0.02
     on_orbit_tolerance: float = 0.05
     PARAMS: ClassVar[tuple[str, ...]] = kn.SHAPED_REWARD_PARAMS
+    GROUP, KERNEL = "uav", "uav_shaped"
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        return _PackedReward.compiled(self)
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         cfg = world.config
@@ -382,6 +464,10 @@ class UGVFlockReward(_PackedReward):
     collision_radius: float = 0.05
     shared: bool = False
     PARAMS: ClassVar[tuple[str, ...]] = kn.UGV_REWARD_PARAMS
+    GROUP, KERNEL = "ugv", "ugv_flock"
+
+    def compiled(self) -> dict[str, Compiled] | None:
+        return _PackedReward.compiled(self)
 
     def __call__(self, world: World) -> dict[str, np.ndarray]:
         vel_err, dist_err = world.ugv_flock_errors()
@@ -394,7 +480,7 @@ class UGVFlockReward(_PackedReward):
 
 
 @dataclass(frozen=True)
-class TeamReward:
+class TeamReward(_Compilable):
     """Both groups' rewards: ``uav`` for the UAVs and ``ugv`` for the UGVs (the default)."""
 
     uav: Callable[[World], dict[str, np.ndarray]] = field(default_factory=UAVOrbitReward)
@@ -405,28 +491,38 @@ class TeamReward:
             {"ugv": lambda: self.ugv(world)["ugv"], "uav": lambda: self.uav(world)["uav"]}
         )
 
-
-def builtin_rewards(reward_fn: Any) -> dict[str, Any]:
-    """The built-in per-group reward objects a reward hook is made of ({} if it is not one of
-    :class:`TeamReward` of the built-in classes, :class:`UAVOrbitReward`,
-    :class:`ShapedUAVReward` or :class:`UGVFlockReward`, exactly: a subclass may compute
-    anything)."""
-    kind = type(reward_fn)
-    if kind in _BUILTIN_UAV:
-        return {"uav": reward_fn}
-    if kind is UGVFlockReward:
-        return {"ugv": reward_fn}
-    if (
-        kind is TeamReward
-        and type(reward_fn.uav) in _BUILTIN_UAV
-        and type(reward_fn.ugv) is UGVFlockReward
-    ):
-        return {"uav": reward_fn.uav, "ugv": reward_fn.ugv}
-    return {}
+    def compiled(self) -> dict[str, Compiled] | None:
+        """Compiled when both parts are, each for its own group."""
+        uav, ugv = compiled_form(self.uav, "reward"), compiled_form(self.ugv, "reward")
+        if set(uav) != {"uav"} or set(ugv) != {"ugv"}:
+            return None
+        return {"uav": uav["uav"], "ugv": ugv["ugv"]}
 
 
-_BUILTIN_UAV = (UAVOrbitReward, ShapedUAVReward)  # the UAV rewards of the fused pass
-OBSERVATIONS: dict[str, Callable[[], Any]] = {"default": OnBoardObservation}
+# ---------------------------------------------------------------------- registries
+_NAME = re.compile(r"[a-z][a-z0-9_]{0,63}")
+
+
+def _identity_transform(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    return np.asarray(obs, dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class ObservationEntry:
+    """A registered observation: ``factory()`` builds the hook; ``transform(group, rows,
+    config)``, where a policy can be trained on it, turns the rows of the hook ``input``
+    (the default observation unless named) into what the policy sees (None: no policy file
+    is trained on it)."""
+
+    name: str
+    factory: Callable[[], Any]
+    transform: Callable[[str, np.ndarray, ReconConfig], np.ndarray] | None = None
+    input: str = "default"
+
+
+OBSERVATIONS: dict[str, ObservationEntry] = {
+    "default": ObservationEntry("default", OnBoardObservation, _identity_transform)
+}
 REWARDS: dict[str, Callable[[], Any]] = {
     "default": TeamReward,
     "uav_orbit": UAVOrbitReward,
@@ -435,9 +531,49 @@ REWARDS: dict[str, Callable[[], Any]] = {
 }
 
 
-def register_observation(name: str, factory: Callable[[], Any]) -> None:
-    """Make ``observation_fn=name`` build ``factory()``."""
-    OBSERVATIONS[name] = factory
+def register_observation(
+    name: str,
+    factory: Callable[[], Any],
+    *,
+    transform: Callable[[str, np.ndarray, ReconConfig], np.ndarray] | None = None,
+    input: str = "default",
+) -> None:
+    """Make ``observation_fn=name`` build ``factory()``; with ``transform`` a policy file can
+    be trained on ``name`` (acting from the rows of the registered hook ``input``).
+    ValueError for a name that is not lower-case letters, digits and ``_`` (starting with a
+    letter, at most 64), a name already registered with another factory, a factory or
+    transform that is not callable, or an ``input`` that is not registered."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise ValueError(
+            f"register_observation: name {name!r} must be lower-case letters, digits and '_', "
+            "starting with a letter (at most 64 characters)"
+        )
+    if not callable(factory):
+        raise ValueError(f"register_observation({name!r}): factory is not callable")
+    if transform is not None and not callable(transform):
+        raise ValueError(f"register_observation({name!r}): transform is not callable")
+    if input not in OBSERVATIONS and input != name:
+        raise ValueError(
+            f"register_observation({name!r}): input {input!r} is not a registered observation"
+        )
+    old = OBSERVATIONS.get(name)
+    if old is not None and old.factory is not factory:
+        raise ValueError(
+            f"register_observation: {name!r} is already registered (to {old.factory!r})"
+        )
+    OBSERVATIONS[name] = ObservationEntry(name, factory, transform, input)
+
+
+def observation_names(*, policy: bool = False, input: str | None = None) -> tuple[str, ...]:
+    """The registered observation names, sorted; ``policy``: only those a policy can be
+    trained on (with a transform); ``input``: only those acting from that hook's rows."""
+    return tuple(
+        sorted(
+            name
+            for name, e in OBSERVATIONS.items()
+            if (not policy or e.transform is not None) and (input is None or e.input == input)
+        )
+    )
 
 
 def register_reward(name: str, factory: Callable[[], Any]) -> None:
@@ -456,7 +592,9 @@ def resolve_observation_fn(obj: Any) -> Any:
     if obj is None:
         return OnBoardObservation()
     if isinstance(obj, str):
-        return _registered("observation_fn", OBSERVATIONS, obj)
+        if obj not in OBSERVATIONS:
+            raise ValueError(f"observation_fn: unknown name {obj!r}; known: {sorted(OBSERVATIONS)}")
+        return OBSERVATIONS[obj].factory()
     if not (callable(obj) and callable(getattr(obj, "spaces", None))):
         raise TypeError(
             "observation_fn must be a registered name or an object with spaces(config) and "

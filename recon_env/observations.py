@@ -63,48 +63,24 @@ from recon_env import kernels as kn
 from recon_env.config import ReconConfig
 from recon_env.core import ReconCore, ugv_slots
 
-UGV_FIELDS: tuple[tuple[str, int, str], ...] = (
-    # name, width per slot, kind ("own" or "slot")
-    ("vel", 2, "own"),
-    ("cen", 2, "own"),
-    ("own_pos", 2, "own"),
-    ("own_vel", 2, "own"),
-    ("own_age", 1, "own"),
-    ("nbr_pos", 2, "slot"),
-    ("nbr_vel", 2, "slot"),
-    ("nbr_cen", 2, "slot"),
-    ("nbr_age", 1, "slot"),
-    ("nbr_mask", 1, "slot"),
+# The layouts are declared once (recon_env.kernels.params.UGV_OBS / UAV_OBS, which the row
+# writers read too); these are their (name, width per slot, "own" | "slot") triples.
+UGV_FIELDS: tuple[tuple[str, int, str], ...] = tuple(
+    (f.name, f.width, f.kind) for f in kn.UGV_OBS.fields
 )
-UAV_FIELDS: tuple[tuple[str, int, str], ...] = (
-    ("delta", 2, "own"),
-    ("delta_prev", 2, "own"),
-    ("heading", 2, "own"),
-    ("dc", 2, "own"),
-    ("radius", 1, "own"),
-    ("other_pos", 2, "slot"),
-    ("other_vel", 2, "slot"),
-    ("other_mask", 1, "slot"),
+UAV_FIELDS: tuple[tuple[str, int, str], ...] = tuple(
+    (f.name, f.width, f.kind) for f in kn.UAV_OBS.fields
 )
-
-
-def _layout(fields: tuple[tuple[str, int, str], ...], slots: int) -> dict[str, slice]:
-    out, start = {}, 0
-    for name, width, kind in fields:
-        size = width * (slots if kind == "slot" else 1)
-        out[name] = slice(start, start + size)
-        start += size
-    return out
 
 
 def ugv_layout(config: ReconConfig) -> dict[str, slice]:
     """Name -> slice of the default UGV observation (length 9 + 8 S, S = ugv_slots)."""
-    return _layout(UGV_FIELDS, ugv_slots(config))
+    return kn.UGV_OBS.slices(ugv_slots(config))
 
 
 def uav_layout(config: ReconConfig) -> dict[str, slice]:
     """Name -> slice of the default UAV observation (length 9 + 5 (M - 1))."""
-    return _layout(UAV_FIELDS, max(config.n_uav - 1, 0))
+    return kn.UAV_OBS.slices(max(config.n_uav - 1, 0))
 
 
 @dataclass(frozen=True)
@@ -130,24 +106,22 @@ def bounds(config: ReconConfig) -> Bounds:
 
 
 def _limits(
-    fields: tuple[tuple[str, int, str], ...], slots: int, b: Bounds, config: ReconConfig
+    layout: kn.Layout, slots: int, b: Bounds, config: ReconConfig
 ) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of a row of ``layout``, each field by the kind of bound it declares."""
     kinds = {
+        "pos": (-b.pos, b.pos),
         "vel": (-b.vel, b.vel),
-        "own_vel": (-b.vel, b.vel),
-        "nbr_vel": (-b.vel, b.vel),
-        "own_age": (0.0, b.age),
-        "nbr_age": (0.0, b.age),
-        "nbr_mask": (0.0, 1.0),
-        "other_mask": (0.0, 1.0),
-        "heading": (-1.0, 1.0),
+        "age": (0.0, b.age),
+        "mask": (0.0, 1.0),
+        "unit": (-1.0, 1.0),
         "radius": (0.0, max(config.d, default=1.0)),
-        "other_vel": (-config.V, config.V),
+        "speed": (-config.V, config.V),
     }
     lo, hi = [], []
-    for name, width, kind in fields:
-        size = width * (slots if kind == "slot" else 1)
-        low, high = kinds.get(name, (-b.pos, b.pos))
+    for f in layout.fields:
+        size = f.width * (slots if f.kind == "slot" else 1)
+        low, high = kinds[f.bound]
         lo.append(np.full(size, low))
         hi.append(np.full(size, high))
     return np.concatenate(lo), np.concatenate(hi)
@@ -155,12 +129,12 @@ def _limits(
 
 def ugv_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the default UGV observation, float64 arrays."""
-    return _limits(UGV_FIELDS, ugv_slots(config), bounds(config), config)
+    return _limits(kn.UGV_OBS, ugv_slots(config), bounds(config), config)
 
 
 def uav_limits(config: ReconConfig) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of the default UAV observation, float64 arrays."""
-    return _limits(UAV_FIELDS, max(config.n_uav - 1, 0), bounds(config), config)
+    return _limits(kn.UAV_OBS, max(config.n_uav - 1, 0), bounds(config), config)
 
 
 class OnBoardObserver:

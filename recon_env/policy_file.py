@@ -453,8 +453,8 @@ def _hook_name(hook: Any) -> str:
     """The registered name of an observation hook object (else its class name)."""
     from recon_env.hooks import OBSERVATIONS
 
-    for name, factory in OBSERVATIONS.items():
-        if isinstance(factory, type) and type(hook) is factory:
+    for name, entry in OBSERVATIONS.items():
+        if isinstance(entry.factory, type) and type(hook) is entry.factory:
             return name
     return "default" if type(hook).__name__ == "OnBoardObservation" else type(hook).__name__
 

@@ -19,18 +19,15 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env import kernels as kn
-from recon_env.body_frame import UAVBodyFrameObservation
 from recon_env.conditions import EnvConditions
 from recon_env.config import ReconConfig
 from recon_env.controllers import CoreAutopilot
 from recon_env.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs, check_env_ids
 from recon_env.hooks import (
     GROUPS,
-    OnBoardObservation,
-    ShapedUAVReward,
     StepSource,
     World,
-    builtin_rewards,
+    compiled_form,
     read_only,
     resolve_observation_fn,
     resolve_reward_fn,
@@ -278,9 +275,10 @@ class BatchedTeam:
         configuration and reset with the same generator, bit for bit. The observation spaces
         must not depend on the latency (the delay-aware hooks show a fixed window).
 
-    With the built-in hooks (``OnBoardObservation`` or the body-frame
-    ``UAVBodyFrameObservation``, ``"uav_body"``; ``TeamReward``, ``UAVOrbitReward``,
-    ``ShapedUAVReward``, ``UGVFlockReward``, exactly those classes) one compiled pass after
+    With hooks that declare a compiled form (``hook.compiled()``,
+    :func:`recon_env.hooks.compiled_form`: the built-in ``OnBoardObservation``, the body-frame
+    ``"uav_body"``, ``TeamReward``, ``UAVOrbitReward``, ``ShapedUAVReward``,
+    ``UGVFlockReward``; not their subclasses unless they declare their own) one compiled pass after
     each step computes the autopilots, the learners' observations as the APIs return them,
     the reward terms and the rewards (:data:`recon_env.kernels.team_outputs_kernel`), with the
     same functions the hooks call, so the results are the hooks' bit for bit (tested); other
@@ -368,24 +366,26 @@ class BatchedTeam:
         )
         self._api_limits = {g: (cast(boxes[g].low), cast(boxes[g].high)) for g in self.learners}
         # the built-in hooks computed in one compiled pass (see the class docstring)
-        obs_kind = type(self.observation_fn)
-        body = obs_kind is UAVBodyFrameObservation and "uav" in self.learners
-        self._fused_obs = obs_kind is OnBoardObservation or obs_kind is UAVBodyFrameObservation
+        # (each hook says what it is compiled to: hook.compiled(), recon_env.hooks)
+        obs_form = compiled_form(self.observation_fn, "observation")
+        body = "uav" in self.learners and obs_form.get("uav", (None,))[0] == "uav_body"
+        self._fused_obs = set(obs_form) == set(GROUPS)
         self._fused_rewards = {
-            g: hook for g, hook in builtin_rewards(self.reward_fn).items() if g in self.learners
+            g: c for g, c in compiled_form(self.reward_fn, "reward").items() if g in self.learners
         }
-        self._reward_w = {g: hook.weights() for g, hook in self._fused_rewards.items()}
+        self._reward_w = {g: c.weights for g, c in self._fused_rewards.items()}
         # with no learners (the closed loop) the pass computes the autopilots alone: the same
         # bits as recon_env.controllers.CoreAutopilot, and one kernel compiled for every API
         self._fused = not self.learners or self._fused_obs or bool(self._fused_rewards)
         self._flags = np.zeros(kn.N_OUTPUT_FLAGS, dtype=np.int64)  # what the fused pass computes
-        self._flags[kn.O_UGV_AUTOPILOT] = "ugv" not in self.learners
-        self._flags[kn.O_UGV_OBS] = self._fused_obs and "ugv" in self.learners
-        self._flags[kn.O_UAV_OBS] = self._fused_obs and "uav" in self.learners
-        self._flags[kn.O_UGV_REWARD] = "ugv" in self._fused_rewards
-        self._flags[kn.O_UAV_REWARD] = "uav" in self._fused_rewards
-        self._flags[kn.O_UAV_BODY] = body
-        self._flags[kn.O_UAV_SHAPED] = type(self._fused_rewards.get("uav")) is ShapedUAVReward
+        self._flags[kn.O.ugv_autopilot] = "ugv" not in self.learners
+        self._flags[kn.O.ugv_obs] = self._fused_obs and "ugv" in self.learners
+        self._flags[kn.O.uav_obs] = self._fused_obs and "uav" in self.learners
+        self._flags[kn.O.ugv_reward] = "ugv" in self._fused_rewards
+        self._flags[kn.O.uav_reward] = "uav" in self._fused_rewards
+        self._flags[kn.O.uav_body] = body
+        uav_reward = self._fused_rewards.get("uav")
+        self._flags[kn.O.uav_shaped] = uav_reward is not None and uav_reward.kernel == "uav_shaped"
         self._api_obs: dict[str, np.ndarray] = {}
         self._builtin_out: dict[str, np.ndarray] = {}
         self._plan_fused_outputs()
@@ -397,10 +397,10 @@ class BatchedTeam:
         the kernel never writes)."""
         f, dt = [bool(x) for x in self._flags], self.observation_dtype
         B, N, M, S = self.B, self.core.N, self.core.M, self.core.S
-        self._ugv_ref_on, self._ugv_on = f[kn.O_UGV_AUTOPILOT], f[kn.O_UGV_OBS]
-        self._uav_on = f[kn.O_UAV_OBS]
-        self._ugv_terms_on = f[kn.O_UGV_OBS] or f[kn.O_UGV_REWARD]
-        self._uav_terms_on = f[kn.O_UAV_OBS] or f[kn.O_UAV_REWARD]
+        self._ugv_ref_on, self._ugv_on = f[kn.O.ugv_autopilot], f[kn.O.ugv_obs]
+        self._uav_on = f[kn.O.uav_obs]
+        self._ugv_terms_on = f[kn.O.ugv_obs] or f[kn.O.ugv_reward]
+        self._uav_terms_on = f[kn.O.uav_obs] or f[kn.O.uav_reward]
         dims = {g: low.shape[0] for g, (low, _) in self._api_limits.items()}
         fresh = {  # field: (computed, shape, dtype)
             "ugv_ref": (self._ugv_ref_on, (B, N, 2), np.float64),
@@ -411,8 +411,8 @@ class BatchedTeam:
             "uav_obs": (self._uav_on, (B, M, dims.get("uav", 0)), dt.type),
             "ugv_terms": (self._ugv_terms_on, (4, B, N), np.float64),
             "uav_terms": (self._uav_terms_on, (2, B, M), np.float64),
-            "ugv_reward": (f[kn.O_UGV_REWARD], (B, N), np.float64),
-            "uav_reward": (f[kn.O_UAV_REWARD], (B, M), np.float64),
+            "ugv_reward": (f[kn.O.ugv_reward], (B, N), np.float64),
+            "uav_reward": (f[kn.O.uav_reward], (B, M), np.float64),
         }
         empty1 = _EMPTY[np.float64, 1]
         fixed = {"ugv_w": self._reward_w.get("ugv", empty1)}
@@ -431,9 +431,7 @@ class BatchedTeam:
         rewards = {"ugv": FusedOutputs._fields.index("ugv_reward")}
         rewards["uav"] = FusedOutputs._fields.index("uav_reward")
         # finish: the group mean of a shared reward; the kernel's array as it is otherwise
-        self._reward_finish = [
-            (g, rewards[g], h.finish if h.shared else None) for g, h in self._fused_rewards.items()
-        ]
+        self._reward_finish = [(g, rewards[g], c.finish) for g, c in self._fused_rewards.items()]
 
     # ------------------------------------------------------------------ episode
     def reset(

@@ -283,8 +283,8 @@ def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
         reward_fn=TeamReward(uav=_PlainShaped(**weights)),
     )  # fmt: skip
     f = fused._team._flags
-    assert fused._team._fused and f[kn.O_UAV_BODY] and f[kn.O_UAV_SHAPED]
-    assert not plain._team._flags[kn.O_UAV_BODY] and not plain._team._flags[kn.O_UAV_SHAPED]
+    assert fused._team._fused and f[kn.O.uav_body] and f[kn.O.uav_shaped]
+    assert not plain._team._flags[kn.O.uav_body] and not plain._team._flags[kn.O.uav_shaped]
     _assert_same_episodes(fused, plain, seed=5, action_seed=2)
 
 
@@ -297,7 +297,7 @@ def test_fused_recipe_vec_env_equals_the_generic_hook_path():
         reward_fn=TeamReward(uav=rew(**RECIPE_WEIGHTS)),
     )  # fmt: skip
     fused, plain = make("uav_body", ShapedUAVReward), make(_PlainBody(), _PlainShaped)
-    assert fused.team._flags[kn.O_UAV_BODY] and fused.team._flags[kn.O_UAV_SHAPED]
+    assert fused.team._flags[kn.O.uav_body] and fused.team._flags[kn.O.uav_shaped]
     np.testing.assert_array_equal(fused.reset(), plain.reset())
     rng = np.random.default_rng(3)
     for _ in range(50):

@@ -7,11 +7,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from recon_env.config import ReconConfig
-from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
+from recon_env.hooks import GROUPS, UAVOrbitReward, UGVFlockReward, observation_names
 from training.config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
-OBSERVATIONS = ("default", "uav_body", "uav_body_delay")  # the hooks a run may train on
 EVAL_SEEDS = tuple(range(1000, 1020))
 LOG_STD_LIMIT = 20.0  # |log_std_init|: exp(20) is already an action std of 5e8 bounds
 #: fields a resumed run may change (the budget, evaluation and logging)
@@ -140,8 +139,9 @@ class MarlConfig(JsonConfig):
                  f"{self.log_std_init!r}")  # fmt: skip
         if self.activation not in ("tanh", "relu"):
             fail("activation", f"tanh or relu, got {self.activation!r}")
-        if self.observation not in OBSERVATIONS:
-            fail("observation", f"one of {OBSERVATIONS}, got {self.observation!r}")
+        trainable = observation_names(policy=True)  # the hooks a run may train on
+        if self.observation not in trainable:
+            fail("observation", f"one of {trainable}, got {self.observation!r}")
         if self.reward not in ("default", "uav_shaped"):
             fail("reward", f"'default' or 'uav_shaped', got {self.reward!r}")
         if self.reward == "uav_shaped" and "uav" not in self.groups:

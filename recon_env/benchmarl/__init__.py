@@ -69,7 +69,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 from recon_env.config import ReconConfig
-from recon_env.hooks import GROUPS
+from recon_env.hooks import GROUPS, observation_names
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
 BACKENDS = ("native", "pettingzoo")
@@ -105,9 +105,11 @@ class ReconTaskConfig:
         if not learners or any(g not in GROUPS for g in learners):
             raise ValueError(f"ReconTaskConfig.learners: groups of {GROUPS}, got {self.learners!r}")
         object.__setattr__(self, "learners", tuple(g for g in GROUPS if g in learners))
-        if self.observation not in ("default", "uav_body"):
+        # the registered hooks whose policy acts from the default observation
+        names = observation_names(policy=True, input="default")
+        if self.observation not in names:
             raise ValueError(
-                f"ReconTaskConfig.observation: 'default' or 'uav_body', got {self.observation!r}"
+                f"ReconTaskConfig.observation: one of {names}, got {self.observation!r}"
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"ReconTaskConfig.backend: one of {BACKENDS}, got {self.backend!r}")

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import inspect
 import os
 import stat
 import tempfile
@@ -449,6 +450,8 @@ class Kernel:
 
     def __init__(self, fn: Callable, *, allocates: bool = False) -> None:
         self.__doc__, self.__name__ = fn.__doc__, fn.__name__
+        #: the parameter names, in order (the state tables among them: params.state_block)
+        self.params = tuple(inspect.signature(fn).parameters)
         serial = _OPTIONS if allocates else {**_OPTIONS, "_nrt": False}
         self.serial = njit(**serial)(fn)
         self.parallel = njit(parallel=True, **_OPTIONS)(_twin(fn))

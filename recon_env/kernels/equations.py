@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from recon_env.kernels.compile import jit, jit_inline
-from recon_env.kernels.params import P_D_SAFE, P_OMEGA_MAX, P_Q, P_RC, P_T, P_TAU_H, P_V
+from recon_env.kernels.params import P
 
 
 # ---------------------------------------------------------------------- TDMA (M1-M3)
@@ -77,7 +77,7 @@ def compensate2(x, y, ux, uy, age, T, comp):
     return x, y
 
 
-# ---------------------------------------------------------------------- faults (F1, F2)
+# ---------------------------------------------------------------------- faults (F1-F6)
 @jit
 def splitmix_uniform(key, k, stream):
     """Uniform [0, 1) as a pure function of (key, k, stream): splitmix64 of the counter."""
@@ -104,6 +104,34 @@ def channel_next1(bad, key, k_next, p_enter, p_exit):
     U_1(k+1) >= p_exit if bad, else U_1(k+1) < p_enter."""
     u = splitmix_uniform(key, k_next, np.int64(1))
     return (u >= p_exit) if bad else (u < p_enter)
+
+
+@jit
+def jammed1(sender, jammed_ugv):
+    """F3: the broadcast of UGV ``sender`` is lost to the jammer: its slot is the jammed one
+    (``jammed_ugv``: that UGV's index, -1 for none)."""
+    return jammed_ugv >= 0 and sender == jammed_ugv
+
+
+@jit
+def ugv_alive1(k, ugv_fail_at):
+    """F4: the failing UGV still works at step k (k < f, f = ``ugv_fail_at``); from step f it
+    broadcasts nothing and stands still (u = 0, r and c held)."""
+    return k < ugv_fail_at
+
+
+@jit
+def in_force1(age, forget_after):
+    """F5: a neighbour entry of age tau [steps] stays in the neighbour set: tau <= T_f
+    (``forget_after``)."""
+    return age <= forget_after
+
+
+@jit
+def uav_alive1(k, uav_lost_at):
+    """F6: the lost UAV still flies at step k (k < f, f = ``uav_lost_at``); from step f it is
+    frozen where it was lost and no other UAV senses it."""
+    return k < uav_lost_at
 
 
 # ---------------------------------------------------------------------- plants
@@ -226,12 +254,12 @@ def uav_centroid(b, k, uav_tcen, uav_tvel, uav_tstamp, T, comp, forget, horizon)
     n_fresh = 0
     if forget:
         for j in range(N):
-            if age1(k, uav_tstamp[b, j]) <= horizon:
+            if in_force1(age1(k, uav_tstamp[b, j]), horizon):
                 n_fresh += 1
     sx, sy, n = 0.0, 0.0, 0
     for j in range(N):
         age = age1(k, uav_tstamp[b, j])
-        if forget and n_fresh > 0 and not age <= horizon:
+        if forget and n_fresh > 0 and not in_force1(age, horizon):
             continue
         cx, cy = compensate2(
             uav_tcen[b, j, 0], uav_tcen[b, j, 1], uav_tvel[b, j, 0], uav_tvel[b, j, 1],
@@ -308,10 +336,10 @@ def avoidance1(mu, vel_other, mask, c, s, V, R_c, omega_max, tau_h, d_safe, cpa)
 def uav_rate1(dx, dy, px, py, cx, cy, c, s, d, mu, vel, mask, prm, cpa):
     """M14 switching: (omega_ca, True) while A_m is non-empty (M13), else (omega_trk, False)
     (M10-M12). Arguments as :func:`tracking_rate1` and :func:`avoidance1`."""
-    V, omega_max = prm[P_V], prm[P_OMEGA_MAX]
+    V, omega_max = prm[P.V], prm[P.omega_max]
     omega_ca, active = avoidance1(
-        mu, vel, mask, c, s, V, prm[P_RC], omega_max, prm[P_TAU_H], prm[P_D_SAFE], cpa
+        mu, vel, mask, c, s, V, prm[P.R_c], omega_max, prm[P.tau_h], prm[P.d_safe], cpa
     )
     if active:
         return omega_ca, True
-    return tracking_rate1(dx, dy, px, py, cx, cy, c, s, d, V, prm[P_Q], prm[P_T], omega_max), False
+    return tracking_rate1(dx, dy, px, py, cx, cy, c, s, d, V, prm[P.q], prm[P.T], omega_max), False

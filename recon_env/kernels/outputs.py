@@ -8,8 +8,20 @@ import math
 import numba
 import numpy as np
 
-import recon_env.kernels.params as kp
 from recon_env.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
+from recon_env.kernels.params import (
+    SHAPED_W,
+    UAV_BODY_OWN,
+    UAV_BODY_SLOT,
+    UAV_OWN,
+    UAV_W,
+    UGV_W,
+    I,
+    O,
+    P,
+    uav_offsets,
+    ugv_offsets,
+)
 from recon_env.kernels.rows import (
     headings_cs,
     uav_body_row,
@@ -98,10 +110,10 @@ def uav_orbit_reward1(err, sep, omega, w, omega_max):
     """UAVOrbitReward: -(w_radius |err| + w_near 1[sep < r_near] + w_coll 1[sep < r_coll]
     + w_effort |omega| / omega_max), w as :data:`UAV_REWARD_PARAMS`."""
     return -(
-        w[0] * abs(err)
-        + w[1] * (1.0 if sep < w[2] else 0.0)
-        + w[3] * (1.0 if sep < w[4] else 0.0)
-        + w[5] * (abs(omega) / omega_max)
+        w[UAV_W.w_radius] * abs(err)
+        + w[UAV_W.w_near_miss] * (1.0 if sep < w[UAV_W.near_miss_radius] else 0.0)
+        + w[UAV_W.w_collision] * (1.0 if sep < w[UAV_W.collision_radius] else 0.0)
+        + w[UAV_W.w_effort] * (abs(omega) / omega_max)
     )
 
 
@@ -109,7 +121,11 @@ def uav_orbit_reward1(err, sep, omega, w, omega_max):
 def ugv_flock_reward1(vel_err, dist_err, sep, w):
     """UGVFlockReward: -(w_velocity vel_err + w_distance dist_err + w_coll 1[sep < r_coll]),
     w as :data:`UGV_REWARD_PARAMS`."""
-    return -(w[0] * vel_err + w[1] * dist_err + w[2] * (1.0 if sep < w[3] else 0.0))
+    return -(
+        w[UGV_W.w_velocity] * vel_err
+        + w[UGV_W.w_distance] * dist_err
+        + w[UGV_W.w_collision] * (1.0 if sep < w[UGV_W.collision_radius] else 0.0)
+    )
 
 
 @jit
@@ -139,16 +155,16 @@ def uav_shaped_reward1(err, sep, rate, omega, w, omega_max):
     + w_near 1[sep < r_near] + w_coll 1[sep < r_coll] + w_prox max(0, 1 - sep / r_prox)^2
     + w_effort |omega| / omega_max) + w_on_orbit 1[|err| < tol], w as
     :data:`SHAPED_REWARD_PARAMS`, rate of :func:`uav_radial_rate1`."""
-    e = abs(err)
-    prox = max(0.0, 1.0 - sep / w[8])
+    e, clip = abs(err), w[SHAPED_W.radius_clip]
+    prox = max(0.0, 1.0 - sep / w[SHAPED_W.proximity_radius])
     return -(
-        w[0] * (e if not e > w[1] else w[1])
-        + w[2] * rate
-        + w[4] * (1.0 if sep < w[9] else 0.0)
-        + w[5] * (1.0 if sep < w[10] else 0.0)
-        + w[7] * (prox * prox)
-        + w[6] * (abs(omega) / omega_max)
-    ) + w[3] * (1.0 if e < w[11] else 0.0)
+        w[SHAPED_W.w_radius] * (e if not e > clip else clip)
+        + w[SHAPED_W.w_rate] * rate
+        + w[SHAPED_W.w_near_miss] * (1.0 if sep < w[SHAPED_W.near_miss_radius] else 0.0)
+        + w[SHAPED_W.w_collision] * (1.0 if sep < w[SHAPED_W.collision_radius] else 0.0)
+        + w[SHAPED_W.w_proximity] * (prox * prox)
+        + w[SHAPED_W.w_effort] * (abs(omega) / omega_max)
+    ) + w[SHAPED_W.w_on_orbit] * (1.0 if e < w[SHAPED_W.on_orbit_tolerance] else 0.0)
 
 
 @jit
@@ -156,7 +172,9 @@ def uav_shaped_reward_kernel(out, err, sep, obs, omega, w, omega_max, step):
     """:func:`uav_shaped_reward1` over (P,) arrays, the rate from P default UAV observation
     rows (P, D) (delta 0:2, delta_prev 2:4)."""
     for p in range(out.shape[0]):
-        rate = uav_radial_rate1(obs[p, 0], obs[p, 1], obs[p, 2], obs[p, 3], step)
+        dx, dy = obs[p, UAV_OWN.delta], obs[p, UAV_OWN.delta + 1]
+        qx, qy = obs[p, UAV_OWN.delta_prev], obs[p, UAV_OWN.delta_prev + 1]
+        rate = uav_radial_rate1(dx, dy, qx, qy, step)
         out[p] = uav_shaped_reward1(err[p], sep[p], rate, omega[p], w, omega_max)
 
 
@@ -170,9 +188,9 @@ def clip_row(out, row, low, high):
 
 @Kernel.allocating
 def team_outputs_kernel(
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
     nbr, deg,
-    uav_pos, uav_prev_pos, heading, chat, prev_chat, d, uav_alive,
+    uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive,
     prm, ip,
     uav_omega, flags,
     ugv_ref, uav_ref, uav_active,
@@ -181,38 +199,40 @@ def team_outputs_kernel(
 ):  # fmt: skip
     """Everything a step of the APIs needs with the built-in hooks, in one pass, from the
     core's state (``recon_env.core.ReconCore.KERNEL_ARGS["outputs"]``);
-    ``flags`` (:data:`N_OUTPUT_FLAGS` int64, named ``O_*`` in
-    :mod:`recon_env.kernels.params`) say what; with O_UAV_BODY the UAV observations are the
-    body-frame features of their default rows (:func:`uav_body_row`), with O_UAV_SHAPED the
-    UAV reward is :func:`uav_shaped_reward1`. The autopilots (:data:`ugv_reference_kernel`
-    if O_UGV_AUTOPILOT; the UAV rates and avoidance flags always), the default observations
-    of the groups asked (O_UGV_OBS, O_UAV_OBS) clipped into their boxes and cast (the same
-    rows as :data:`ugv_obs_kernel` / :data:`uav_obs_kernel`), with the UGV rows the table
-    ages (B, N, S), the built-in rewards (O_UGV_REWARD, O_UAV_REWARD; uav_omega is the rate
-    applied over the last step) and, for a group whose observations or rewards are computed,
-    its reward terms: ugv_terms (4, B, N) of :func:`ugv_terms1`, uav_terms (2, B, M) of
-    :func:`uav_terms1`."""
+    ``flags`` (:data:`N_OUTPUT_FLAGS` int64, indexed by :data:`recon_env.kernels.params.O`)
+    say what; with ``O.uav_body`` the UAV observations are the body-frame features of their
+    default rows (:func:`uav_body_row`), with ``O.uav_shaped`` the UAV reward is
+    :func:`uav_shaped_reward1`. The autopilots (:data:`ugv_reference_kernel` with
+    ``O.ugv_autopilot``; the UAV rates and avoidance flags always), the default observations
+    of the groups asked (``O.ugv_obs``, ``O.uav_obs``) clipped into their boxes and cast (the
+    same rows as :data:`ugv_obs_kernel` / :data:`uav_obs_kernel`), with the UGV rows the table
+    ages (B, N, S), the built-in rewards (``O.ugv_reward``, ``O.uav_reward``; uav_omega is the
+    rate applied over the last step) and, for a group whose observations or rewards are
+    computed, its reward terms: ugv_terms (4, B, N) of :func:`ugv_terms1`, uav_terms
+    (2, B, M) of :func:`uav_terms1`."""
+    pos, vel = ugv_pos, ugv_vel
     B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
     S, J, G = in_force.shape[2], max(M - 1, 0), deg.shape[0]
-    o_age = kp.ugv_offsets(S)[3]
-    comp, own_current, cpa = ip[kp.I_COMP] != 0, ip[kp.I_OWN_CURRENT] != 0, ip[kp.I_CPA] != 0
-    V, R_c, omega_max = prm[kp.P_V], prm[kp.P_RC], prm[kp.P_OMEGA_MAX]
-    step = V * prm[kp.P_T]
-    body, shaped = flags[kp.O_UAV_BODY] != 0, flags[kp.O_UAV_SHAPED] != 0
+    o_age = ugv_offsets(S)[3]
+    comp, own_current = ip[I.delay_compensation] != 0, ip[I.own_current] != 0
+    cpa = ip[I.cpa] != 0
+    V, R_c, omega_max = prm[P.V], prm[P.R_c], prm[P.omega_max]
+    step = V * prm[P.T]
+    body, shaped = flags[O.uav_body] != 0, flags[O.uav_shaped] != 0
     for c in numba.prange(_chunks(B)):
-        urow, arow = np.empty(kp.ugv_offsets(S)[5]), np.empty(kp.uav_offsets(J)[3])
-        brow = np.empty(kp.UAV_BODY_OWN + kp.UAV_BODY_SLOT * J)
+        urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
+        brow = np.empty(UAV_BODY_OWN + UAV_BODY_SLOT * J)
         cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
             gb = graph_index(b, G)
-            headings_cs(cs, heading, b)
+            headings_cs(cs, uav_heading, b)
             for m in range(M):
                 uav_ref[b, m], uav_active[b, m] = uav_rate_state(
                     b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
                     mu_f, vv_f, mask, prm, cpa,
                 )  # fmt: skip
-                if flags[kp.O_UAV_OBS]:
+                if flags[O.uav_obs]:
                     uav_row(arow, b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
                             d, V, R_c)  # fmt: skip
                     if body:
@@ -220,10 +240,10 @@ def team_outputs_kernel(
                         clip_row(uav_obs[b, m], brow, uav_low, uav_high)
                     else:
                         clip_row(uav_obs[b, m], arow, uav_low, uav_high)
-                if flags[kp.O_UAV_OBS] or flags[kp.O_UAV_REWARD]:
+                if flags[O.uav_obs] or flags[O.uav_reward]:
                     err, sep = uav_terms1(uav_pos, chat, d, b, m)
                     uav_terms[0, b, m], uav_terms[1, b, m] = err, sep
-                    if flags[kp.O_UAV_REWARD] and shaped:
+                    if flags[O.uav_reward] and shaped:
                         rate = uav_radial_rate1(
                             uav_pos[b, m, 0] - chat[b, 0], uav_pos[b, m, 1] - chat[b, 1],
                             uav_prev_pos[b, m, 0] - prev_chat[b, 0],
@@ -231,26 +251,26 @@ def team_outputs_kernel(
                         )  # fmt: skip
                         uav_reward[b, m] = uav_shaped_reward1(err, sep, rate, uav_omega[b, m],
                                                               uav_w, omega_max)  # fmt: skip
-                    elif flags[kp.O_UAV_REWARD]:
+                    elif flags[O.uav_reward]:
                         uav_reward[b, m] = uav_orbit_reward1(err, sep, uav_omega[b, m], uav_w,
                                                              omega_max)  # fmt: skip
             tx, ty = team_mean_velocity(vel, b)
             for i in range(N):
-                if flags[kp.O_UGV_AUTOPILOT]:
+                if flags[O.ugv_autopilot]:
                     ugv_ref[b, i, 0], ugv_ref[b, i, 1] = ugv_accel_state(
-                        b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg,
+                        b, i, gb, k[b], pos, vel, slot_pos, slot_vel, slot_stamp, in_force, deg,
                         own_current, prm, comp,
                     )  # fmt: skip
-                if flags[kp.O_UGV_OBS]:
-                    ugv_row(urow, b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp,
-                            in_force, deg, own_current)  # fmt: skip
+                if flags[O.ugv_obs]:
+                    ugv_row(urow, b, i, gb, k[b], pos, vel, ugv_cen, slot_pos, slot_vel,
+                            slot_cen, slot_stamp, in_force, deg, own_current)  # fmt: skip
                     for q in range(S):
                         ugv_ages[b, i, q] = np.int64(urow[o_age + q])
                     clip_row(ugv_obs[b, i], urow, ugv_low, ugv_high)
-                if not (flags[kp.O_UGV_OBS] or flags[kp.O_UGV_REWARD]):
+                if not (flags[O.ugv_obs] or flags[O.ugv_reward]):
                     continue
-                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[kp.P_RD], b, gb, i, tx, ty)
+                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[P.r_d], b, gb, i, tx, ty)
                 ugv_terms[0, b, i], ugv_terms[1, b, i] = ve, de
                 ugv_terms[2, b, i], ugv_terms[3, b, i] = sep, te
-                if flags[kp.O_UGV_REWARD]:
+                if flags[O.ugv_reward]:
                     ugv_reward[b, i] = ugv_flock_reward1(ve, de, sep, ugv_w)

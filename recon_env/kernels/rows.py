@@ -26,20 +26,25 @@ from recon_env.kernels.equations import (
     ugv_pair_term,
 )
 from recon_env.kernels.params import (
-    I_COMP,
-    I_CPA,
-    I_OWN_CURRENT,
-    P_A,
-    P_KAPPA,
-    P_RC,
-    P_RD,
-    P_T,
-    P_V,
+    BODY_OWN,
+    BODY_SLOT,
     UAV_BODY_OWN,
     UAV_BODY_SLOT,
+    UAV_OWN,
+    UGV_OWN,
+    I,
+    P,
     uav_offsets,
     ugv_offsets,
 )
+
+# The own part of the rows, by name (recon_env.kernels.params.UGV_OBS / UAV_OBS / UAV_BODY).
+_VEL, _CEN, _OPOS, _OVEL, _OAGE = (
+    UGV_OWN.vel, UGV_OWN.cen, UGV_OWN.own_pos, UGV_OWN.own_vel, UGV_OWN.own_age,
+)  # fmt: skip
+_DELTA, _DPREV, _HEAD, _DC, _RAD = (
+    UAV_OWN.delta, UAV_OWN.delta_prev, UAV_OWN.heading, UAV_OWN.dc, UAV_OWN.radius,
+)  # fmt: skip
 
 
 # ---------------------------------------------------------------------- UGV
@@ -49,14 +54,15 @@ def ugv_row(row, b, i, gb, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
     S = in_force.shape[2]
     o_pos, o_vel, o_cen, o_age, o_mask, _ = ugv_offsets(S)
     px, py = pos[b, i, 0], pos[b, i, 1]
-    row[0], row[1] = vel[b, i, 0], vel[b, i, 1]
-    row[2], row[3] = cen[b, i, 0] - px, cen[b, i, 1] - py
+    row[_VEL], row[_VEL + 1] = vel[b, i, 0], vel[b, i, 1]
+    row[_CEN], row[_CEN + 1] = cen[b, i, 0] - px, cen[b, i, 1] - py
     if own_current:
-        row[4], row[5], row[6], row[7], row[8] = 0.0, 0.0, vel[b, i, 0], vel[b, i, 1], 0.0
+        row[_OPOS], row[_OPOS + 1] = 0.0, 0.0
+        row[_OVEL], row[_OVEL + 1], row[_OAGE] = vel[b, i, 0], vel[b, i, 1], 0.0
     else:
-        row[4], row[5] = tpos[b, i, 0, 0] - px, tpos[b, i, 0, 1] - py
-        row[6], row[7] = tvel[b, i, 0, 0], tvel[b, i, 0, 1]
-        row[8] = age1(k, tstamp[b, i, 0])
+        row[_OPOS], row[_OPOS + 1] = tpos[b, i, 0, 0] - px, tpos[b, i, 0, 1] - py
+        row[_OVEL], row[_OVEL + 1] = tvel[b, i, 0, 0], tvel[b, i, 0, 1]
+        row[_OAGE] = age1(k, tstamp[b, i, 0])
     n = deg[gb, i]
     for q in range(S):
         if q < n and in_force[b, i, q]:
@@ -82,8 +88,8 @@ def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
     rel, vel: (S, 2) and mask: (S,) scratch arrays.
     """
     o_pos, o_vel, _, o_age, o_mask, _ = ugv_offsets(S)
-    own_vx, own_vy = row[6], row[7]
-    own_px, own_py = compensate2(row[4], row[5], own_vx, own_vy, row[8], T, comp)
+    own_vx, own_vy = row[_OVEL], row[_OVEL + 1]
+    own_px, own_py = compensate2(row[_OPOS], row[_OPOS + 1], own_vx, own_vy, row[_OAGE], T, comp)
     for q in range(S):
         vx, vy = row[o_vel + 2 * q], row[o_vel + 2 * q + 1]
         nx, ny = compensate2(
@@ -92,7 +98,7 @@ def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
         rel[q, 0], rel[q, 1] = nx - own_px, ny - own_py
         vel[q, 0], vel[q, 1] = vx, vy
         mask[q] = row[o_mask + q]
-    return ugv_accel(rel, vel, mask, own_vx, own_vy, row[0], row[1], T, a, r_d, kappa)
+    return ugv_accel(rel, vel, mask, own_vx, own_vy, row[_VEL], row[_VEL + 1], T, a, r_d, kappa)
 
 
 @jit_inline
@@ -102,7 +108,7 @@ def ugv_accel_state(
     """M3-M7 for UGV i of environment b straight from the core's tables: the same arithmetic,
     in the same order, as :func:`ugv_row` followed by :func:`ugv_accel_row` (so the same
     bits), without building the row."""
-    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
+    T, a, r_d, kappa = prm[P.T], prm[P.a], prm[P.r_d], prm[P.kappa]
     px, py = pos[b, i, 0], pos[b, i, 1]
     if own_current:
         opx, opy, ovx, ovy, oage = 0.0, 0.0, vel[b, i, 0], vel[b, i, 1], 0.0
@@ -164,11 +170,11 @@ def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
     o_pos, o_vel, o_mask, _ = uav_offsets(M - 1)
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
-    row[0], row[1] = px - cx, py - cy
-    row[2], row[3] = prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy
-    row[4], row[5] = cs[m, 0], cs[m, 1]
-    row[6], row[7] = cx - qx, cy - qy
-    row[8] = d[m]
+    row[_DELTA], row[_DELTA + 1] = px - cx, py - cy
+    row[_DPREV], row[_DPREV + 1] = prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy
+    row[_HEAD], row[_HEAD + 1] = cs[m, 0], cs[m, 1]
+    row[_DC], row[_DC + 1] = cx - qx, cy - qy
+    row[_RAD] = d[m]
     uav_sense(b, m, pos, cs, alive, V, R_c, row, row, row, o_pos, o_vel, o_mask)
 
 
@@ -193,7 +199,7 @@ def uav_rate_state(
     :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
     (cos, sin) ``cs`` (M, 2) computed once per environment. Scratch: mu, vel (J, 2) and their
     flat (2J,) views mu_flat, vel_flat (:func:`uav_scratch`), mask (J,)."""
-    uav_sense(b, m, pos, cs, alive, prm[P_V], prm[P_RC], mu_flat, vel_flat, mask, 0, 0, 0)
+    uav_sense(b, m, pos, cs, alive, prm[P.V], prm[P.R_c], mu_flat, vel_flat, mask, 0, 0, 0)
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
     return uav_rate1(
@@ -212,8 +218,8 @@ def uav_rate_row(row, J, mu, vel, mask, prm, cpa):
         vel[q, 0], vel[q, 1] = row[o_vel + 2 * q], row[o_vel + 2 * q + 1]
         mask[q] = row[o_mask + q]
     return uav_rate1(
-        row[0], row[1], row[2], row[3], row[6], row[7], row[4], row[5], row[8], mu, vel, mask,
-        prm, cpa,
+        row[_DELTA], row[_DELTA + 1], row[_DPREV], row[_DPREV + 1], row[_DC], row[_DC + 1],
+        row[_HEAD], row[_HEAD + 1], row[_RAD], mu, vel, mask, prm, cpa,
     )  # fmt: skip
 
 
@@ -227,19 +233,24 @@ def uav_body_row(out, row, J, V, step):
     implementation: the numpy :func:`recon_env.body_frame.uav_body_features` runs it over
     rows (:func:`uav_body_kernel`), the fused pass on the row it has just built."""
     o_pos, o_vel, o_mask, _ = uav_offsets(J)
-    hx, hy = row[4], row[5]
+    hx, hy = row[_HEAD], row[_HEAD + 1]
     ex, ey = -hy, hx
-    dx, dy = row[0], row[1]
+    dx, dy = row[_DELTA], row[_DELTA + 1]
     rho = math.sqrt(dx * dx + dy * dy)
-    rho_prev = math.sqrt(row[2] * row[2] + row[3] * row[3])
+    qx, qy = row[_DPREV], row[_DPREV + 1]
+    rho_prev = math.sqrt(qx * qx + qy * qy)
     ux, uy = (-dx / rho, -dy / rho) if rho > 0.0 else (0.0, 0.0)
-    d = row[8]
+    d = row[_RAD]
     err = rho - d
-    out[0], out[1], out[2] = err, math.tanh(err / BODY_FINE_SCALE), d
-    out[3], out[4] = ux * hx + uy * hy, ux * ex + uy * ey
-    out[5] = (rho - rho_prev) / step
-    cx, cy = row[6], row[7]
-    out[6], out[7] = (cx * hx + cy * hy) / step, (cx * ex + cy * ey) / step
+    out[BODY_OWN.radius_error] = err
+    out[BODY_OWN.radius_error_fine] = math.tanh(err / BODY_FINE_SCALE)
+    out[BODY_OWN.radius] = d
+    out[BODY_OWN.bearing_h] = ux * hx + uy * hy
+    out[BODY_OWN.bearing_eta] = ux * ex + uy * ey
+    out[BODY_OWN.radial_rate] = (rho - rho_prev) / step
+    cx, cy = row[_DC], row[_DC + 1]
+    out[BODY_OWN.dc_h] = (cx * hx + cy * hy) / step
+    out[BODY_OWN.dc_eta] = (cx * ex + cy * ey) / step
     umx, umy = V * hx, V * hy
     for q in range(J):
         o = UAV_BODY_OWN + UAV_BODY_SLOT * q
@@ -249,9 +260,11 @@ def uav_body_row(out, row, J, V, step):
             vx, vy = (row[o_vel + 2 * q] - umx) / V, (row[o_vel + 2 * q + 1] - umy) / V
         else:
             vx, vy = 0.0, 0.0
-        out[o], out[o + 1] = mx * hx + my * hy, mx * ex + my * ey
-        out[o + 2], out[o + 3] = vx * hx + vy * hy, vx * ex + vy * ey
-        out[o + 4], out[o + 5] = math.sqrt(mx * mx + my * my), mask
+        p, v = o + BODY_SLOT.rel_pos, o + BODY_SLOT.rel_vel
+        out[p], out[p + 1] = mx * hx + my * hy, mx * ex + my * ey
+        out[v], out[v + 1] = vx * hx + vy * hy, vx * ex + vy * ey
+        out[o + BODY_SLOT.distance] = math.sqrt(mx * mx + my * my)
+        out[o + BODY_SLOT.mask] = mask
 
 
 @jit
@@ -262,95 +275,96 @@ def uav_body_kernel(out, obs, J, V, step):
 
 
 # ---------------------------------------------------------------------- batched kernels
-# The kernels over the core's state take the arrays of recon_env.core.ReconCore.KERNEL_ARGS,
-# in that order.
+# The kernels over the core's state name their tables as recon_env.kernels.params.TABLES does
+# (the core hands them over by these names: recon_env.core.ReconCore.KERNEL_ARGS).
 @Kernel
 def ugv_obs_kernel(
     out,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
+    k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force, deg,
     prm, ip,
 ):  # fmt: skip
     """out (B, N, D): the default UGV observations."""
-    B, N = pos.shape[0], pos.shape[1]
+    B, N = ugv_pos.shape[0], ugv_pos.shape[1]
     G = deg.shape[0]
-    own_current = ip[I_OWN_CURRENT] != 0
+    own_current = ip[I.own_current] != 0
     for b in numba.prange(B):
         gb = graph_index(b, G)
         for i in range(N):
             ugv_row(
-                out[b, i], b, i, gb, k[b], pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
-                deg, own_current,
+                out[b, i], b, i, gb, k[b], ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel,
+                slot_cen, slot_stamp, in_force, deg, own_current,
             )  # fmt: skip
 
 
 @Kernel.allocating
 def uav_obs_kernel(
     out,
-    pos, prev_pos, heading, chat, prev_chat, d, alive,
+    uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive,
     prm, ip,
 ):  # fmt: skip
     """out (B, M, D): the default UAV observations."""
-    B, M = pos.shape[0], pos.shape[1]
-    V, R_c = prm[P_V], prm[P_RC]
+    B, M = uav_pos.shape[0], uav_pos.shape[1]
+    V, R_c = prm[P.V], prm[P.R_c]
     for c in numba.prange(_chunks(B)):
         cs = np.empty((M, 2))
         start, stop = _chunk(c, B)
         for b in range(start, stop):
-            headings_cs(cs, heading, b)
+            headings_cs(cs, uav_heading, b)
             for m in range(M):
-                uav_row(out[b, m], b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c)
+                uav_row(out[b, m], b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
+                        d, V, R_c)  # fmt: skip
 
 
 @Kernel
 def ugv_reference_kernel(
     out,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg,
+    k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force, deg,
     prm, ip,
 ):  # fmt: skip
     """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the
     default observations (:func:`ugv_accel_state`)."""
-    B, N = pos.shape[0], pos.shape[1]
+    B, N = ugv_pos.shape[0], ugv_pos.shape[1]
     G = deg.shape[0]
-    own_current, comp = ip[I_OWN_CURRENT] != 0, ip[I_COMP] != 0
+    own_current, comp = ip[I.own_current] != 0, ip[I.delay_compensation] != 0
     for b in numba.prange(B):
         gb = graph_index(b, G)
         for i in range(N):
             out[b, i, 0], out[b, i, 1] = ugv_accel_state(
-                b, i, gb, k[b], pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm,
-                comp,
+                b, i, gb, k[b], ugv_pos, ugv_vel, slot_pos, slot_vel, slot_stamp, in_force, deg,
+                own_current, prm, comp,
             )  # fmt: skip
 
 
 @Kernel.allocating
 def uav_reference_kernel(
     omega, active,
-    pos, prev_pos, heading, chat, prev_chat, d, alive,
+    uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive,
     prm, ip,
 ):  # fmt: skip
     """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
     computed from the default observations (:func:`uav_rate_state`)."""
-    B, M = pos.shape[0], pos.shape[1]
-    cpa = ip[I_CPA] != 0
+    B, M = uav_pos.shape[0], uav_pos.shape[1]
+    cpa = ip[I.cpa] != 0
     for c in numba.prange(_chunks(B)):
         cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
-            headings_cs(cs, heading, b)
+            headings_cs(cs, uav_heading, b)
             for m in range(M):
                 omega[b, m], active[b, m] = uav_rate_state(
-                    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vv, mu_f, vv_f,
-                    mask, prm, cpa,
+                    b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
+                    mu_f, vv_f, mask, prm, cpa,
                 )  # fmt: skip
 
 
 @Kernel.allocating
 def ugv_accel_obs_kernel(out, obs, S, prm, comp):
     """out (P, 2): reference accelerations from P default UGV observation rows (P, D)."""
-    P = obs.shape[0]
-    T, a, r_d, kappa = prm[P_T], prm[P_A], prm[P_RD], prm[P_KAPPA]
-    for c in numba.prange(_chunks(P)):
+    n_rows = obs.shape[0]
+    T, a, r_d, kappa = prm[P.T], prm[P.a], prm[P.r_d], prm[P.kappa]
+    for c in numba.prange(_chunks(n_rows)):
         rel, vv, mask = np.empty((S, 2)), np.empty((S, 2)), np.empty(S)
-        start, stop = _chunk(c, P)
+        start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
 
@@ -358,9 +372,9 @@ def ugv_accel_obs_kernel(out, obs, S, prm, comp):
 @Kernel.allocating
 def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
     """omega, active (P,): reference rates from P default UAV observation rows (P, D)."""
-    P = obs.shape[0]
-    for c in numba.prange(_chunks(P)):
+    n_rows = obs.shape[0]
+    for c in numba.prange(_chunks(n_rows)):
         mu, vv, mask = np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
-        start, stop = _chunk(c, P)
+        start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)

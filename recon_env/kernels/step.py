@@ -12,48 +12,53 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-import recon_env.kernels.params as kp
 from recon_env.kernels.compile import Kernel, graph_index, jit_inline
 from recon_env.kernels.equations import (
     age1,
     channel_next1,
+    in_force1,
+    jammed1,
     packet_lost1,
     tdma_sender,
     tdma_write,
+    uav_alive1,
     uav_centroid,
     uav_plant1,
+    ugv_alive1,
     ugv_centroid_next,
     ugv_plant1,
 )
+from recon_env.kernels.params import I, P
 
 
 @jit_inline
 def step_env(
     b,
-    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv,
-    uav_pos, heading, pending, alive_uav, channel_bad, fault_key,
-    alpha, omega, prm, ip,
+    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, ugv_alive,
+    uav_pos, uav_heading, uav_pending, uav_alive, channel_bad, fault_key,
+    alpha, omega, env_prm, env_ip,
     pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
 ):  # fmt: skip
     """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
-    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays.
+    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays. The UGV
+    tables (pos = ugv_pos, tvel = slot_vel, ...) as :data:`advance_kernel` names them.
 
-    prm, ip (G, ...): the packed configuration of each environment (G = B) or of all (G = 1).
-    pending (B, M, W): the rates chosen at k-L..k-1 (oldest first, L = the environment's
-    actuation latency <= W, zeros before anything was chosen, zeros in the columns L..W-1);
-    the one chosen at k-L is flown over [k, k+1]."""
+    env_prm, env_ip (G, ...): the packed configuration of each environment (G = B) or of all
+    (G = 1). uav_pending (B, M, W): the rates chosen at k-L..k-1 (oldest first, L = the
+    environment's actuation latency <= W, zeros before anything was chosen, zeros in the
+    columns L..W-1); the one chosen at k-L is flown over [k, k+1]."""
     N, M = pos.shape[1], uav_pos.shape[1]
-    c = graph_index(b, prm.shape[0])
-    T, am, wm = prm[c, kp.P_T], prm[c, kp.P_ALPHA_MAX], prm[c, kp.P_OMEGA_MAX]
-    comp, own_current = ip[c, kp.I_COMP] != 0, ip[c, kp.I_OWN_CURRENT] != 0
-    faults = ip[c, kp.I_FAULTS] != 0
+    c = graph_index(b, env_prm.shape[0])
+    T, am, wm = env_prm[c, P.T], env_prm[c, P.alpha_max], env_prm[c, P.omega_max]
+    comp, own_current = env_ip[c, I.delay_compensation] != 0, env_ip[c, I.own_current] != 0
+    faults = env_ip[c, I.has_faults] != 0
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     for i in range(N):
         ax = min(max(alpha[b, i, 0], -am), am)
         ay = min(max(alpha[b, i, 1], -am), am)
         alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
-        if faults and not alive_ugv[b, i]:  # F4: a failed UGV stands still
+        if faults and not ugv_alive[b, i]:  # F4: a failed UGV stands still
             pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
             vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
             cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
@@ -64,32 +69,33 @@ def step_env(
         pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
         )
-    W = pending.shape[2]  # the commands in flight, oldest first, in the first L columns
-    L = min(ip[c, kp.I_LATENCY], W)
+    W = uav_pending.shape[2]  # the commands in flight, oldest first, in the first L columns
+    L = min(env_ip[c, I.actuation_latency], W)
     for m in range(M):
         w = min(max(omega[b, m], -wm), wm)
         if L > 0:  # fly the command chosen at k-L, shift the others, append the new one
-            applied = pending[b, m, 0]
+            applied = uav_pending[b, m, 0]
             for j in range(L - 1):
-                pending_n[b, m, j] = pending[b, m, j + 1]
+                pending_n[b, m, j] = uav_pending[b, m, j + 1]
             pending_n[b, m, L - 1] = w
         else:
             applied = w
         for j in range(L, W):  # the columns beyond this environment's latency stay 0
             pending_n[b, m, j] = 0.0
         omega_n[b, m] = applied
-        if faults and not alive_uav[b, m]:  # F6: a lost UAV is frozen where it was lost
+        if faults and not uav_alive[b, m]:  # F6: a lost UAV is frozen where it was lost
             uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
-            heading_n[b, m] = heading[b, m]
+            heading_n[b, m] = uav_heading[b, m]
             continue
         x, y, th = uav_plant1(
-            uav_pos[b, m, 0], uav_pos[b, m, 1], heading[b, m], applied, prm[c, kp.P_V], T
+            uav_pos[b, m, 0], uav_pos[b, m, 1], uav_heading[b, m], applied, env_prm[c, P.V], T
         )
         uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
     if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
         channel_n[b] = channel_next1(
-            channel_bad[b], fault_key[b], kb + 1, prm[c, kp.P_P_ENTER], prm[c, kp.P_P_EXIT]
-        )
+            channel_bad[b], fault_key[b], kb + 1, env_prm[c, P.burst_p_enter],
+            env_prm[c, P.burst_p_exit],
+        )  # fmt: skip
     else:
         channel_n[b] = channel_bad[b]
 
@@ -98,77 +104,80 @@ def step_env(
 def broadcast_env(
     b,
     k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
-    uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
-    fail_at, lost_at, prev_chat, prm, ip, chat, chat_prev_view,
+    uav_tab_vel, uav_tab_cen, uav_tab_stamp, ugv_alive, uav_alive, channel_bad, fault_key,
+    ugv_fail_at, uav_lost_at, uav_prev_chat, env_prm, env_ip, chat, chat_prev_view,
 ):  # fmt: skip
     """The TDMA broadcast of the current step k[b] in environment b (M1, M2), the faults
     F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9 (c_hat and the
-    c_hat(k-1) the UAVs see). prm, ip (G, ...): as for :func:`step_env`."""
+    c_hat(k-1) the UAVs see). env_prm, env_ip (G, ...): as for :func:`step_env`."""
     N, S = pos.shape[1], in_force.shape[2]
-    c = graph_index(b, prm.shape[0])
-    faults, comp, forget = ip[c, kp.I_FAULTS] != 0, ip[c, kp.I_COMP] != 0, ip[c, kp.I_FORGET] != 0
-    horizon = ip[c, kp.I_FORGET_AFTER]
+    c = graph_index(b, env_prm.shape[0])
+    faults, comp = env_ip[c, I.has_faults] != 0, env_ip[c, I.delay_compensation] != 0
+    forget, forget_after = env_ip[c, I.forget] != 0, env_ip[c, I.forget_after]
     gb = graph_index(b, deg.shape[0])
     kb = k[b]
     s = tdma_sender(kb, order)
     delivered = True
     if faults:  # F1-F4, F6 (docs/faults.md)
-        if ip[c, kp.I_FAIL_UGV] >= 0:  # F4
-            alive_ugv[b, ip[c, kp.I_FAIL_UGV]] = kb < fail_at[b]
-        if ip[c, kp.I_LOST_UAV] >= 0:  # F6
-            alive_uav[b, ip[c, kp.I_LOST_UAV]] = kb < lost_at[b]
-        p_loss = prm[c, kp.P_BURST_LOSS] if channel_bad[b] else prm[c, kp.P_LOSS]  # F2
+        if env_ip[c, I.ugv_failure] >= 0:  # F4
+            ugv_alive[b, env_ip[c, I.ugv_failure]] = ugv_alive1(kb, ugv_fail_at[b])
+        if env_ip[c, I.uav_lost] >= 0:  # F6
+            uav_alive[b, env_ip[c, I.uav_lost]] = uav_alive1(kb, uav_lost_at[b])
+        bad = channel_bad[b]  # F2
+        p_loss = env_prm[c, P.burst_loss] if bad else env_prm[c, P.packet_loss]
         lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
-        if ip[c, kp.I_JAMMED] >= 0 and s == ip[c, kp.I_JAMMED]:  # F3
+        if jammed1(s, env_ip[c, I.jammed_ugv]):  # F3
             lost = True
-        delivered = not lost and alive_ugv[b, s]  # F4: a failed UGV broadcasts nothing
+        delivered = not lost and ugv_alive[b, s]  # F4: a failed UGV broadcasts nothing
     if delivered:
-        tdma_write(b, s, kb, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tvel, uav_tcen,
-                   uav_tstamp, nbr, rev, deg)  # fmt: skip
+        tdma_write(b, s, kb, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tab_vel,
+                   uav_tab_cen, uav_tab_stamp, nbr, rev, deg)  # fmt: skip
     if forget:  # F5: entries older than forget_after leave the neighbour sets
         for i in range(N):
             for q in range(min(deg[gb, i], S)):
-                in_force[b, i, q] = age1(kb, tstamp[b, i, 1 + q]) <= horizon
+                in_force[b, i, q] = in_force1(age1(kb, tstamp[b, i, 1 + q]), forget_after)
     chat[b, 0], chat[b, 1] = uav_centroid(
-        b, kb, uav_tcen, uav_tvel, uav_tstamp, prm[c, kp.P_T], comp, forget, horizon
-    )
+        b, kb, uav_tab_cen, uav_tab_vel, uav_tab_stamp, env_prm[c, P.T], comp, forget,
+        forget_after,
+    )  # fmt: skip
     if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
         chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
     else:
-        chat_prev_view[b, 0], chat_prev_view[b, 1] = prev_chat[b, 0], prev_chat[b, 1]
+        chat_prev_view[b, 0], chat_prev_view[b, 1] = uav_prev_chat[b, 0], uav_prev_chat[b, 1]
 
 
-# The kernels over the core's state take the arrays of recon_env.core.ReconCore.KERNEL_ARGS,
-# in that order, then their own inputs and outputs.
+# The kernels over the core's state name their tables as recon_env.kernels.params.TABLES does
+# (the core hands them over by these names: recon_env.core.ReconCore.KERNEL_ARGS).
 @Kernel
 def broadcast_kernel(
     envs,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
     nbr, rev, deg, order,
-    uav_tvel, uav_tcen, uav_tstamp, uav_prev_chat, alive_uav,
-    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
-    prm, ip,
-    chat, chat_prev_view,
+    uav_tab_vel, uav_tab_cen, uav_tab_stamp, uav_prev_chat, uav_alive,
+    ugv_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
+    env_prm, env_ip,
+    chat_out, chat_prev_out,
 ):  # fmt: skip
-    """:func:`broadcast_env` in the environments ``envs`` (int64), then the outputs chat,
-    chat_prev_view (B, 2)."""
+    """:func:`broadcast_env` in the environments ``envs`` (int64), then the outputs
+    c_hat (chat_out) and the c_hat(k-1) the UAVs see (chat_prev_out), (B, 2)."""
     for e in numba.prange(envs.shape[0]):
         broadcast_env(
-            envs[e], k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
-            uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_bad, fault_key,
-            fail_at, lost_at, uav_prev_chat, prm, ip, chat, chat_prev_view,
+            envs[e], k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp,
+            in_force, nbr, rev, deg, order, uav_tab_vel, uav_tab_cen, uav_tab_stamp,
+            ugv_alive, uav_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
+            uav_prev_chat, env_prm, env_ip, chat_out, chat_prev_out,
         )  # fmt: skip
 
 
 @Kernel
 def advance_kernel(
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force,
+    k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
     nbr, rev, deg, order,
-    uav_pos, heading, chat, alive_uav,
-    uav_tvel, uav_tcen, uav_tstamp,
-    pending,
-    alive_ugv, channel_bad, fault_key, fail_at, lost_at,
-    prm, ip,
+    uav_pos, uav_heading, chat, uav_alive,
+    uav_tab_vel, uav_tab_cen, uav_tab_stamp,
+    uav_pending,
+    ugv_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
+    env_prm, env_ip,
     alpha, omega,
     k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
     chat_n, chat_prev_view_n,
@@ -178,17 +187,19 @@ def advance_kernel(
 
     Arguments: the state, the actions alpha (B, N, 2), omega (B, M), then the arrays of step
     k+1 it fills."""
-    for b in numba.prange(pos.shape[0]):
+    for b in numba.prange(ugv_pos.shape[0]):
         step_env(
-            b, k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, alive_ugv, uav_pos,
-            heading, pending, alive_uav, channel_bad, fault_key, alpha, omega, prm, ip, pos_n,
-            vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
+            b, k, ugv_pos, ugv_vel, ugv_cen, slot_vel, slot_cen, slot_stamp, in_force, deg,
+            ugv_alive, uav_pos, uav_heading, uav_pending, uav_alive, channel_bad, fault_key,
+            alpha, omega, env_prm, env_ip, pos_n, vel_n, cen_n, alpha_n, uav_pos_n,
+            heading_n, pending_n, omega_n, channel_n,
         )  # fmt: skip
         k_n[b] = k[b] + 1
         broadcast_env(
-            b, k_n, pos_n, vel_n, cen_n, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg,
-            order, uav_tvel, uav_tcen, uav_tstamp, alive_ugv, alive_uav, channel_n, fault_key,
-            fail_at, lost_at, chat, prm, ip, chat_n, chat_prev_view_n,
+            b, k_n, pos_n, vel_n, cen_n, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
+            nbr, rev, deg, order, uav_tab_vel, uav_tab_cen, uav_tab_stamp, ugv_alive,
+            uav_alive, channel_n, fault_key, ugv_fail_at, uav_lost_at, chat, env_prm, env_ip,
+            chat_n, chat_prev_view_n,
         )  # fmt: skip
 
 
