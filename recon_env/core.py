@@ -377,8 +377,10 @@ class ReconCore:
     # recon_env.kernels.params.TABLES (the names of this class's attributes), read off the
     # kernel's signature (recon_env.kernels.state_block), so a kernel gets each table by name
     # whatever the order of its parameters. Built once per step and kernel (kernel_args) and
-    # passed positionally: numba dispatches a namedtuple of arrays about twice as slowly as the
-    # same arrays given one by one (22 us against 10 us for 40).
+    # passed positionally: numba's dispatcher types a namedtuple of arrays about twice as
+    # slowly as the same arrays given one by one (44 against 20 us for 28 arrays on a loaded
+    # machine; the same through the compiled entry point, 14 against 15 us), and the batches
+    # on the parallel build go through the dispatcher (recon_env.threads.Dispatch).
     KERNELS: ClassVar[dict[str, kn.Kernel]] = {
         "broadcast": kn.broadcast_kernel,
         "advance": kn.advance_kernel,

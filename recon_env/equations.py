@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from typing import Any
 
 _EQ = "recon_env.kernels.equations."
-_STEP = "recon_env.kernels.step."
 _UGV_TESTS = "tests/test_ugv.py::"
 _UAV_TESTS = "tests/test_uav.py::"
 _FAULT_TESTS = "tests/test_faults.py::"
@@ -150,23 +149,24 @@ EQUATIONS: tuple[Equation, ...] = (
         (_FAULT_TESTS + "test_gilbert_elliott_channel_statistics",),
     ),
     Equation(
-        "F3", "Jammed slot: every broadcast of UGV j is lost", _STEP + "broadcast_env",
-        None, (_FAULT_TESTS + "test_jammed_slot_never_arrives",),
+        "F3", "Jammed slot: every broadcast of UGV j is lost", _EQ + "jammed1",
+        None, (_FAULT_TESTS + "test_jammed_slot_never_arrives",
+               "tests/test_kernels.py::test_fault_equations_hand_cases"),
     ),
     Equation(
-        "F4", "UGV failure: silent and standing still from step f",
-        _STEP + "step_env", None,
-        (_FAULT_TESTS + "test_failed_ugv_stops_and_falls_silent",),
+        "F4", "UGV failure: silent and standing still from step f", _EQ + "ugv_alive1", None,
+        (_FAULT_TESTS + "test_failed_ugv_stops_and_falls_silent",
+         "tests/test_kernels.py::test_fault_equations_hand_cases"),
     ),
     Equation(
-        "F5", "Forgetting: neighbours in force have tau_ij <= T_f",
-        _STEP + "broadcast_env", None,
-        (_FAULT_TESTS + "test_forgetting_drops_stale_neighbours",),
+        "F5", "Forgetting: neighbours in force have tau_ij <= T_f", _EQ + "in_force1", None,
+        (_FAULT_TESTS + "test_forgetting_drops_stale_neighbours",
+         "tests/test_kernels.py::test_fault_equations_hand_cases"),
     ),
     Equation(
-        "F6", "Lost UAV: frozen and no longer sensed from step f",
-        _STEP + "step_env", None,
-        (_FAULT_TESTS + "test_lost_uav_is_frozen_and_not_sensed",),
+        "F6", "Lost UAV: frozen and no longer sensed from step f", _EQ + "uav_alive1", None,
+        (_FAULT_TESTS + "test_lost_uav_is_frozen_and_not_sensed",
+         "tests/test_kernels.py::test_fault_equations_hand_cases"),
     ),
 )  # fmt: skip
 

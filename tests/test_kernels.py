@@ -520,3 +520,15 @@ def test_named_equations_hand_cases():
     # F5 with horizon 1: the entry of age 5 is left out; horizon -1: none is fresh, all count
     assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, 1) == (1.5, 0.0)
     assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, -1) == (2.0, 1.0)
+
+
+def test_fault_equations_hand_cases():
+    """F3-F6 as the kernels call them: the jammed slot, the UGV failure and UAV loss from step
+    f on (k < f still works), the F5 horizon (an entry exactly T_f old stays in force)."""
+    assert kn.jammed1(np.int64(2), np.int64(2)) and not kn.jammed1(np.int64(1), np.int64(2))
+    assert not kn.jammed1(np.int64(0), np.int64(-1))  # -1: no jammed slot, UGV 0 included
+    for alive1 in (kn.ugv_alive1, kn.uav_alive1):
+        assert alive1(np.int64(6), np.int64(7)) and not alive1(np.int64(7), np.int64(7))
+        assert alive1(np.int64(10**6), np.int64(np.iinfo(np.int64).max))  # never drawn
+    assert kn.in_force1(np.int64(6), np.int64(6)) and not kn.in_force1(np.int64(7), np.int64(6))
+    assert not kn.in_force1(np.int64(0), np.int64(-1))
