@@ -101,15 +101,27 @@ def test_the_core_hands_each_kernel_its_tables_by_name():
     assert out.tolist() == [core.ugv_pos[1, 0, 0], core.ugv_vel[1, 0, 0], core.k[1]]
 
 
-@pytest.mark.parametrize("stray", ["fail_at", "pos", "ugv_pos_"])
-def test_a_kernel_whose_tables_are_split_by_another_name_is_refused(stray):
+def _split_by_fail_at(k, fail_at, ugv_fail_at, out):  # the old name at the boundary
+    out[0] = k[0]
+
+
+def _split_by_pos(k, pos, ugv_fail_at, out):  # a table under a kernel-local name
+    out[0] = k[0]
+
+
+def _split_by_typo(k, ugv_pos_, ugv_fail_at, out):  # a misspelt table
+    out[0] = k[0]
+
+
+@pytest.mark.parametrize(
+    ("fn", "stray"),
+    [(_split_by_fail_at, "fail_at"), (_split_by_pos, "pos"), (_split_by_typo, "ugv_pos_")],
+)
+def test_a_kernel_whose_tables_are_split_by_another_name_is_refused(fn, stray):
     """A misnamed (or swapped-in) parameter inside the block of tables cannot be bound."""
-    ns = {}
-    exec(  # a kernel source with the stray name between two tables
-        f"def bad(k, {stray}, ugv_fail_at, out):\n    out[0] = k[0]\n", ns
-    )
-    with pytest.raises(TypeError, match=rf"bad: .*{stray!r}"):
-        kn.state_block(kn.Kernel(ns["bad"]))
+    kernel = kn.Kernel(fn)
+    with pytest.raises(TypeError, match=rf"{fn.__name__}: .*{stray!r}"):
+        kn.state_block(kernel)
 
 
 def test_a_table_named_twice_is_refused():

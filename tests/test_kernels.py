@@ -484,6 +484,8 @@ def test_equation_table_names_functions_and_tests_that_exist():
         assert isinstance(eq, Equation) and eq.title and eq.tests
         kernel = resolve(eq.kernel)
         assert isinstance(kernel, (kn.Kernel, numba.core.registry.CPUDispatcher)), eq.kernel
+        # every labelled equation, the faults included, is a named scalar function
+        assert eq.kernel.startswith("recon_env.kernels.equations."), eq.label
         if eq.wrapper is not None:
             assert callable(resolve(eq.wrapper)) or isinstance(resolve(eq.wrapper), property)
         for node in eq.tests:
