@@ -273,6 +273,42 @@ def _first_step(part: dict[str, Any]) -> float | None:
     return None if r is None else r.get("median_total_s", r["total_s"])
 
 
+def _base_run(base: dict[str, Any], title: str) -> dict[str, Any] | None:
+    if title == "the sequence":
+        return base.get("sequence")
+    return base.get("alone", {}).get(title.removesuffix(" alone"))
+
+
+def _per_function_lines(
+    title: str, run: dict[str, Any] | None, base: dict[str, Any], key: str
+) -> list[str]:
+    """The compile time of ``run`` per function (its callees excluded), the largest first,
+    with the base's beside it when one was measured."""
+    per_function = (run or {}).get("compile_per_function")
+    if not per_function:
+        return []
+    other = (_base_run(base, key) or {}).get("compile_per_function")
+    head = "| function | compile [s] |" + (" base [s] |" if other is not None else "")
+    lines = ["", f"Compilation of {title}, per function (its callees excluded):", "", head]
+    lines.append("|---|---|" + ("---|" if other is not None else ""))
+    ranked = sorted(per_function.items(), key=lambda kv: -kv[1])
+    shown, rest = ranked[:TOP_FUNCTIONS], ranked[TOP_FUNCTIONS:]
+
+    def cell(name: str) -> str:
+        return "" if other is None else f" {other.get(name, 0.0):.2f} |"
+
+    lines += [f"| {name} | {sec:.2f} |{cell(name)}" for name, sec in shown]
+    if rest:
+        names = {n for n, _ in rest}
+        tail = "" if other is None else f" {sum(v for n, v in other.items() if n in names):.2f} |"
+        lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |{tail}")
+    total = sum(run["compile_s"].values())
+    base_total = (_base_run(base, key) or {}).get("compile_s")
+    tail = "" if other is None else f" {sum((base_total or {}).values()):.2f} |"
+    lines.append(f"| all (the outermost compilations and the waits) | {total:.2f} |{tail}")
+    return lines
+
+
 def format_report(results: dict[str, Any]) -> str:
     lines = [f"Cold start on a fresh numba cache ({results['cpu_count']} CPUs)", ""]
     lines.append(
@@ -291,17 +327,11 @@ def format_report(results: dict[str, Any]) -> str:
         for api, r in part.get("alone", {}).items():
             lines.append(_row(f"{prefix}{api} alone (cold)", r))
     seq = results.get("sequence")
-    per_function = (seq or {}).get("compile_per_function")
-    if per_function:
-        lines += ["", "Compilation of the sequence, per function (its callees excluded):", ""]
-        lines += ["| function | compile [s] |", "|---|---|"]
-        ranked = sorted(per_function.items(), key=lambda kv: -kv[1])
-        shown, rest = ranked[:TOP_FUNCTIONS], ranked[TOP_FUNCTIONS:]
-        lines += [f"| {name} | {sec:.2f} |" for name, sec in shown]
-        if rest:
-            lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |")
-        total = sum(seq["compile_s"].values())
-        lines.append(f"| all (the outermost compilations and the waits) | {total:.2f} |")
+    measured = [("the sequence", seq)] + [
+        (f"{api} alone", r) for api, r in results.get("alone", {}).items()
+    ]
+    for title, run in measured:  # the split per kernel of every run of this tree
+        lines += _per_function_lines(title, run, results.get("base", {}), title)
     if seq is not None:
         total = seq.get("median_total_s", seq["total_s"])
         met = "met" if total <= TARGET_S else "**not met**"
