@@ -53,6 +53,44 @@ BATCHED_STEPS = 20
 
 
 # ---------------------------------------------------------------------- the child
+class _CpuClock:
+    """The CPU seconds (``time.process_time``) of each function's own compilation, its
+    callees' excluded, by ``module.qualname``: the compile time a busy machine distorts less
+    than wall time (numba compiles on one thread, under its compiler lock)."""
+
+    def __init__(self) -> None:
+        self.per_function: dict[str, float] = {}
+        self._stack: list[list[float]] = []
+
+    def on_start(self, event: Any) -> None:
+        self._stack.append([time.process_time(), 0.0])
+
+    def on_end(self, event: Any) -> None:
+        if not self._stack:
+            return
+        start, callees = self._stack.pop()
+        spent = time.process_time() - start
+        fn = event.data["dispatcher"].py_func
+        name = f"{fn.__module__}.{fn.__qualname__}"
+        self.per_function[name] = self.per_function.get(name, 0.0) + spent - callees
+        if self._stack:
+            self._stack[-1][1] += spent
+
+    def listener(self) -> Any:
+        import numba.core.event
+
+        clock = self
+
+        class Listener(numba.core.event.Listener):
+            def on_start(self, event: Any) -> None:
+                clock.on_start(event)
+
+            def on_end(self, event: Any) -> None:
+                clock.on_end(event)
+
+        return Listener()
+
+
 def _child(steps: Sequence[str]) -> dict[str, Any]:
     """Run ``steps`` in order in this process; seconds per step (import first, always), and
     the compilation inside each step, per function (:func:`recon_env.kernels.compile_clock`;
@@ -68,6 +106,10 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
 
     times["import"], cpu["import"] = time.perf_counter() - t0, time.process_time() - c0
     clock_of = getattr(recon_env.kernels, "compile_clock", None)
+    import numba.core.event
+
+    cpu_clock = _CpuClock()
+    numba.core.event.register("numba:compile", cpu_clock.listener())
     for name in steps:
         t0, c0 = time.perf_counter(), time.process_time()
         with clock_of() if clock_of is not None else contextlib.nullcontext() as clock:
@@ -81,6 +123,7 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
                 per_function[WAITED] = per_function.get(WAITED, 0.0) + clock.waited_s
     out: dict[str, Any] = {"times": times, "cpu_times": cpu}
     out["specializations"] = _specializations()
+    out["compile_cpu_per_function"] = cpu_clock.per_function
     if clock_of is not None:
         out["compile_s"], out["compile_per_function"] = compile_s, per_function
     return out
@@ -288,23 +331,32 @@ def _per_function_lines(
     if not per_function:
         return []
     other = (_base_run(base, key) or {}).get("compile_per_function")
-    head = "| function | compile [s] |" + (" base [s] |" if other is not None else "")
+    cpu = run.get("compile_cpu_per_function", {})
+    base_cpu = (_base_run(base, key) or {}).get("compile_cpu_per_function", {})
+    head = "| function | compile [s] | CPU [s] |" + (
+        " base [s] | base CPU [s] |" if other is not None else ""
+    )
     lines = ["", f"Compilation of {title}, per function (its callees excluded):", "", head]
-    lines.append("|---|---|" + ("---|" if other is not None else ""))
+    lines.append("|---|---|---|" + ("---|---|" if other is not None else ""))
     ranked = sorted(per_function.items(), key=lambda kv: -kv[1])
     shown, rest = ranked[:TOP_FUNCTIONS], ranked[TOP_FUNCTIONS:]
 
-    def cell(name: str) -> str:
-        return "" if other is None else f" {other.get(name, 0.0):.2f} |"
+    def cells(names: set[str]) -> str:
+        own = f" {sum(cpu.get(n, 0.0) for n in names):.2f} |"
+        if other is None:
+            return own
+        wall = sum(v for n, v in other.items() if n in names)
+        return own + f" {wall:.2f} | {sum(base_cpu.get(n, 0.0) for n in names):.2f} |"
 
-    lines += [f"| {name} | {sec:.2f} |{cell(name)}" for name, sec in shown]
+    lines += [f"| {name} | {sec:.2f} |{cells({name})}" for name, sec in shown]
     if rest:
         names = {n for n, _ in rest}
-        tail = "" if other is None else f" {sum(v for n, v in other.items() if n in names):.2f} |"
-        lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |{tail}")
+        lines.append(f"| {len(rest)} others | {sum(sec for _, sec in rest):.2f} |{cells(names)}")
     total = sum(run["compile_s"].values())
     base_total = (_base_run(base, key) or {}).get("compile_s")
-    tail = "" if other is None else f" {sum((base_total or {}).values()):.2f} |"
+    tail = f" {sum(cpu.values()):.2f} |"
+    if other is not None:
+        tail += f" {sum((base_total or {}).values()):.2f} | {sum(base_cpu.values()):.2f} |"
     lines.append(f"| all (the outermost compilations and the waits) | {total:.2f} |{tail}")
     return lines
 

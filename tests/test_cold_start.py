@@ -190,3 +190,22 @@ def test_benchmark_refuses_bad_arguments_in_one_line(argv, message, tmp_path):
     assert proc.returncode == 2
     assert message in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "o").exists()  # nothing written
+
+
+def test_report_splits_each_run_per_function_in_wall_and_cpu_time_beside_the_base():
+    bench = _bench()
+    name = "recon_env.kernels.outputs.team_outputs_kernel"
+    this, base = _report_run(4.0, 3.0), _report_run(8.0, 7.0)
+    this["compile_cpu_per_function"] = {name: 1.5}
+    base["compile_cpu_per_function"] = {name: 3.5}
+    results = {"cpu_count": 2, "alone": {"parallel_env": this}}
+    results["base"] = {"tree": "/x", "alone": {"parallel_env": base}}
+    text = bench.format_report(results)
+    assert "Compilation of parallel_env alone, per function" in text  # not the sequence only
+    assert f"| {name} | 3.00 | 1.50 | 7.00 | 3.50 |" in text
+    assert "| all (the outermost compilations and the waits) | 3.00 | 1.50 | 7.00 | 3.50 |" in text
+    alone = bench.format_report({"cpu_count": 2, "alone": {"parallel_env": this}})
+    assert f"| {name} | 3.00 | 1.50 |\n" in alone  # no base: no base columns
+    old = dict(this)
+    del old["compile_cpu_per_function"]  # a baseline's child without the CPU clock
+    assert f"| {name} | 3.00 | 0.00 |" in bench.format_report({"cpu_count": 2, "alone": {"x": old}})
