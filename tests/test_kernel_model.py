@@ -227,6 +227,15 @@ def test_one_registry_feeds_every_consumer():
         BatchedTeam(ReconConfig.paper(), 1, observation_fn="test_plain")
         assert '"activation"' in header_error("test_twice")  # the observation passed
         assert '"observation"' in header_error("test_plain")
+        from training.marl_config import MarlConfig
+
+        assert MarlConfig(observation="test_twice").observation == "test_twice"
+        with pytest.raises(ValueError, match="observation"):
+            MarlConfig(observation="test_plain")  # no transform: no policy is trained on it
+        benchmarl = pytest.importorskip("recon_env.benchmarl")
+        assert benchmarl.ReconTaskConfig(observation="test_twice").observation == "test_twice"
+        with pytest.raises(ValueError, match="observation"):
+            benchmarl.ReconTaskConfig(observation="uav_body_delay")  # acts from another hook
     finally:
         OBSERVATIONS.pop("test_twice", None)
         OBSERVATIONS.pop("test_plain", None)
