@@ -368,7 +368,8 @@ class BatchedTeam:
         # the built-in hooks computed in one compiled pass (see the class docstring)
         # (each hook says what it is compiled to: hook.compiled(), recon_env.hooks)
         obs_form = compiled_form(self.observation_fn, "observation")
-        body = "uav" in self.learners and obs_form.get("uav", (None,))[0] == "uav_body"
+        uav_rows = obs_form.get("uav")
+        body = "uav" in self.learners and uav_rows is not None and uav_rows.kernel == "uav_body"
         self._fused_obs = set(obs_form) == set(GROUPS)
         self._fused_rewards = {
             g: c for g, c in compiled_form(self.reward_fn, "reward").items() if g in self.learners
