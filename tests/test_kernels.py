@@ -283,8 +283,8 @@ def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
         reward_fn=TeamReward(uav=_PlainShaped(**weights)),
     )  # fmt: skip
     f = fused._team._flags
-    assert fused._team._fused and f[kn.O_UAV_BODY] and f[kn.O_UAV_SHAPED]
-    assert not plain._team._flags[kn.O_UAV_BODY] and not plain._team._flags[kn.O_UAV_SHAPED]
+    assert fused._team._fused and f[kn.O.uav_body] and f[kn.O.uav_shaped]
+    assert not plain._team._flags[kn.O.uav_body] and not plain._team._flags[kn.O.uav_shaped]
     _assert_same_episodes(fused, plain, seed=5, action_seed=2)
 
 
@@ -297,7 +297,7 @@ def test_fused_recipe_vec_env_equals_the_generic_hook_path():
         reward_fn=TeamReward(uav=rew(**RECIPE_WEIGHTS)),
     )  # fmt: skip
     fused, plain = make("uav_body", ShapedUAVReward), make(_PlainBody(), _PlainShaped)
-    assert fused.team._flags[kn.O_UAV_BODY] and fused.team._flags[kn.O_UAV_SHAPED]
+    assert fused.team._flags[kn.O.uav_body] and fused.team._flags[kn.O.uav_shaped]
     np.testing.assert_array_equal(fused.reset(), plain.reset())
     rng = np.random.default_rng(3)
     for _ in range(50):
@@ -484,6 +484,8 @@ def test_equation_table_names_functions_and_tests_that_exist():
         assert isinstance(eq, Equation) and eq.title and eq.tests
         kernel = resolve(eq.kernel)
         assert isinstance(kernel, (kn.Kernel, numba.core.registry.CPUDispatcher)), eq.kernel
+        # every labelled equation, the faults included, is a named scalar function
+        assert eq.kernel.startswith("recon_env.sim.kernels.equations."), eq.label
         if eq.wrapper is not None:
             assert callable(resolve(eq.wrapper)) or isinstance(resolve(eq.wrapper), property)
         for node in eq.tests:
@@ -520,3 +522,15 @@ def test_named_equations_hand_cases():
     # F5 with horizon 1: the entry of age 5 is left out; horizon -1: none is fresh, all count
     assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, 1) == (1.5, 0.0)
     assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, -1) == (2.0, 1.0)
+
+
+def test_fault_equations_hand_cases():
+    """F3-F6 as the kernels call them: the jammed slot, the UGV failure and UAV loss from step
+    f on (k < f still works), the F5 horizon (an entry exactly T_f old stays in force)."""
+    assert kn.jammed1(np.int64(2), np.int64(2)) and not kn.jammed1(np.int64(1), np.int64(2))
+    assert not kn.jammed1(np.int64(0), np.int64(-1))  # -1: no jammed slot, UGV 0 included
+    for alive1 in (kn.ugv_alive1, kn.uav_alive1):
+        assert alive1(np.int64(6), np.int64(7)) and not alive1(np.int64(7), np.int64(7))
+        assert alive1(np.int64(10**6), np.int64(np.iinfo(np.int64).max))  # never drawn
+    assert kn.in_force1(np.int64(6), np.int64(6)) and not kn.in_force1(np.int64(7), np.int64(6))
+    assert not kn.in_force1(np.int64(0), np.int64(-1))

@@ -7,15 +7,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from recon_env.sim.config import ReconConfig
-from recon_env.task.hooks import GROUPS, UAVOrbitReward, UGVFlockReward
+from recon_env.task.hooks import GROUPS, UAVOrbitReward, UGVFlockReward, observation_names
 from training.sb3_config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
-OBSERVATIONS = ("default", "uav_body", "uav_body_delay", "set", "set_body")
-SET_OBSERVATIONS = (
-    "set",
-    "set_body",
-)  # the size-invariant ones (recon_env.task.set_observations)  # the hooks a run may train on
+#: the size-invariant observations (recon_env.task.set_observations), read from the registry
+SET_OBSERVATIONS = observation_names(masked_set=True)
 NETWORKS = ("mlp", "deepsets")  # the policy networks (training.set_nets: "deepsets")
 EVAL_SEEDS = tuple(range(1000, 1020))
 MAX_SEEDS = 1024  # runs in one batch
@@ -155,8 +152,9 @@ class MarlConfig(JsonConfig):
                  f"{self.log_std_init!r}")  # fmt: skip
         if self.activation not in ("tanh", "relu"):
             fail("activation", f"tanh or relu, got {self.activation!r}")
-        if self.observation not in OBSERVATIONS:
-            fail("observation", f"one of {OBSERVATIONS}, got {self.observation!r}")
+        trainable = (*observation_names(policy=True), *SET_OBSERVATIONS)  # what a run trains on
+        if self.observation not in trainable:
+            fail("observation", f"one of {trainable}, got {self.observation!r}")
         if self.reward not in ("default", "uav_shaped"):
             fail("reward", f"'default' or 'uav_shaped', got {self.reward!r}")
         if self.reward == "uav_shaped" and "uav" not in self.groups:

@@ -73,7 +73,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase
 
 from recon_env.sim.config import ReconConfig
-from recon_env.task.hooks import GROUPS
+from recon_env.task.hooks import GROUPS, observation_names
 
 CONF_DIR = Path(__file__).resolve().parent / "conf"
 BACKENDS = ("native", "pettingzoo")
@@ -81,9 +81,6 @@ ENV_NAME = "recon"
 #: The default budget of ``python -m recon_env.envs.benchmarl`` and :func:`experiment_config`
 #: (``experiment.max_n_frames`` in ``conf/config.yaml``; BenchMARL's own is 3,000,000).
 SHORT_BUDGET = 60_000
-#: the observation hooks a task may use; ``set`` (recon_env.task.set_observations) also gives the
-#: models each group's ``neighbours`` [n, K, F] (a set input of BenchMARL's Deepsets)
-OBSERVATIONS = ("default", "uav_body", "set")
 
 
 @dataclass(frozen=True)
@@ -112,9 +109,15 @@ class ReconTaskConfig:
         if not learners or any(g not in GROUPS for g in learners):
             raise ValueError(f"ReconTaskConfig.learners: groups of {GROUPS}, got {self.learners!r}")
         object.__setattr__(self, "learners", tuple(g for g in GROUPS if g in learners))
-        if self.observation not in OBSERVATIONS:
+        # the registered hooks whose policy acts from the default observation, and the
+        # masked-set ones (the set models' input)
+        names = (
+            *observation_names(policy=True, input="default"),
+            *observation_names(masked_set=True),
+        )
+        if self.observation not in names:
             raise ValueError(
-                f"ReconTaskConfig.observation: one of {OBSERVATIONS}, got {self.observation!r}"
+                f"ReconTaskConfig.observation: one of {names}, got {self.observation!r}"
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"ReconTaskConfig.backend: one of {BACKENDS}, got {self.backend!r}")
@@ -264,7 +267,7 @@ class ReconClass(TaskClass):
     def observation_spec(self, env: EnvBase) -> Composite:
         """Each group's ``observation``; with the ``set`` observation on the native backend
         also its ``neighbours`` (the masked set, for set models such as Deepsets)."""
-        if self.task_config.observation == "set" and self._native():
+        if self.task_config.observation in observation_names(masked_set=True) and self._native():
             return self._group_entries(env, "observation", "neighbours")
         return self._group_entries(env, "observation")
 
@@ -362,7 +365,6 @@ register()
 __all__ = [
     "BACKENDS",
     "CONF_DIR",
-    "OBSERVATIONS",
     "SHORT_BUDGET",
     "ReconClass",
     "ReconTask",

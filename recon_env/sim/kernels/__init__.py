@@ -12,14 +12,15 @@ numpy-facing functions of :mod:`recon_env.sim.core`, :mod:`recon_env.task.contro
 policy acting from an observation and the core's autopilot run the same machine code.
 
 How they are compiled and cached, and :class:`Kernel` (a serial and a parallel build from one
-source, chosen by batch size): :mod:`recon_env.sim.kernels.compile`. The packed parameters
-(``P_*``, ``I_*``, ``O_*``) and the observation row offsets: :mod:`recon_env.sim.kernels.params`.
+source, chosen by batch size): :mod:`recon_env.sim.kernels.compile`. The kernel data model
+(the packed parameters ``P``, ``I``, the output switches ``O``, the observation rows and the
+state tables, each declared once): :mod:`recon_env.sim.kernels.params`.
 
 Shapes: B environments, N UGVs, M UAVs, S neighbour slots per UGV, J = M - 1 other UAVs.
 Neighbour tables are slot-based: entry 0 of a UGV's table is its own, entry 1 + q the one of
 its q-th neighbour (neighbours in increasing index order). Graph arrays have a leading axis of
 length G, 1 for a graph fixed by the configuration (shared by all environments) or B.
-This package re-exports the names of its modules (``from recon_env.sim import kernels as kn``).
+This package re-exports the names of its modules (``from recon_env import kernels as kn``).
 """
 
 from recon_env.sim.kernels.compile import (  # noqa: F401
@@ -42,17 +43,21 @@ from recon_env.sim.kernels.equations import (  # noqa: F401
     collision_imminent1,
     compensate1,
     compensate2,
+    in_force1,
+    jammed1,
     packet_lost1,
     pair_force,
     splitmix_uniform,
     tdma_sender,
     tdma_write,
     tracking_rate1,
+    uav_alive1,
     uav_centroid,
     uav_plant1,
     uav_rate1,
     ugv_accel,
     ugv_accel_finish,
+    ugv_alive1,
     ugv_centroid_next,
     ugv_pair_term,
     ugv_plant1,
@@ -92,46 +97,40 @@ from recon_env.sim.kernels.outputs import (  # noqa: F401
     ugv_terms_kernel,
 )
 from recon_env.sim.kernels.params import (  # noqa: F401
-    I_COMP,
-    I_CPA,
-    I_FAIL_UGV,
-    I_FAULTS,
-    I_FORGET,
-    I_FORGET_AFTER,
-    I_JAMMED,
-    I_LATENCY,
-    I_LOST_UAV,
-    I_OWN_CURRENT,
+    BODY_OWN,
+    BODY_SLOT,
+    COMPILED_OBSERVATIONS,
+    COMPILED_REWARDS,
+    FLOAT_PARAMS,
+    INT_PARAMS,
     N_FLOAT_PARAMS,
     N_INT_PARAMS,
     N_OUTPUT_FLAGS,
-    O_UAV_BODY,
-    O_UAV_OBS,
-    O_UAV_REWARD,
-    O_UAV_SHAPED,
-    O_UGV_AUTOPILOT,
-    O_UGV_OBS,
-    O_UGV_REWARD,
-    P_A,
-    P_ALPHA_MAX,
-    P_BURST_LOSS,
-    P_D_SAFE,
-    P_KAPPA,
-    P_LOSS,
-    P_OMEGA_MAX,
-    P_P_ENTER,
-    P_P_EXIT,
-    P_Q,
-    P_RC,
-    P_RD,
-    P_T,
-    P_TAU_H,
-    P_V,
+    OUTPUT_FLAGS,
     SHAPED_REWARD_PARAMS,
+    SHAPED_W,
+    TABLE_NAMES,
+    TABLES,
+    UAV_BODY,
     UAV_BODY_OWN,
     UAV_BODY_SLOT,
+    UAV_OBS,
+    UAV_OWN,
     UAV_REWARD_PARAMS,
+    UAV_W,
+    UGV_OBS,
+    UGV_OWN,
     UGV_REWARD_PARAMS,
+    UGV_W,
+    I,
+    Layout,
+    O,
+    ObsField,
+    P,
+    Param,
+    Table,
+    pack_params,
+    state_block,
     uav_offsets,
     ugv_offsets,
 )
