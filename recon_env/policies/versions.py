@@ -78,7 +78,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.sim.kernels.rows.ugv_accel_row",
             "recon_env.policies.policy_file.reference_action",
         ),
-        fingerprint="acca2c44d1c4ab92",
+        fingerprint="1c165664fef3c9d6",
     ),
     "uav": ReferenceLaw(
         group="uav",
@@ -88,7 +88,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.sim.kernels.rows.uav_rate_row",
             "recon_env.policies.policy_file.reference_action",
         ),
-        fingerprint="cc3c1ba6c5d5cec8",
+        fingerprint="8fd619a6c9f714ff",
     ),
 }
 
