@@ -231,3 +231,30 @@ def test_the_readme_layout_lists_each_folder_with_its_modules():
                 for path in sub.glob("*.py"):
                     if not path.stem.startswith("_"):
                         assert re.search(rf"\b{path.stem}\b", text), f"{sub.name}/{path.name}"
+
+
+def test_the_contributor_page_names_files_that_exist_and_counts_them():
+    """CONTRIBUTING.md, "Where a change goes": each recipe's count is its number of steps, and
+    every file it names (other than the NAME placeholders) exists, with the functions named
+    beside them."""
+    page = (ROOT / "CONTRIBUTING.md").read_text()
+    part = page[page.index("## Where a change goes") : page.index("## The standards")]
+    recipes = re.findall(r"\*\*A new ([a-z ]+): (\d+) files\*\*(.*?)(?=\*\*A new |\Z)", part, re.S)
+    assert [r[0] for r in recipes] == ["observation hook", "fault model", "entry point"]
+    for what, count, body in recipes:
+        steps = re.findall(r"^(\d+)\. ", body, re.M)
+        assert len(steps) == int(count), what
+        for path in re.findall(r"`((?:recon_env|tests|docs)/[\w/.]+)`", body):
+            if "NAME" not in path:
+                assert (ROOT / path).is_file(), f"{what}: {path}"
+    for name, module in (
+        ("register_observation", "recon_env/task/hooks.py"),
+        ("observation_names", "recon_env/task/hooks.py"),
+        ("compiled_form", "recon_env/task/hooks.py"),
+        ("checked_fields", "recon_env/sim/validate.py"),
+        ("_fault_state", "recon_env/sim/core.py"),
+        ("jammed1", "recon_env/sim/kernels/equations.py"),
+        ("class Episodes", "recon_env/task/episode.py"),
+        ("def policy_fit", "recon_env/envs/environment.py"),
+    ):
+        assert name in (ROOT / module).read_text(), (name, module)
