@@ -325,8 +325,8 @@ from recon_env.policies.policy_file import (  # noqa: E402
     save_policy,
 )
 from recon_env.sim.kernels.mlp import masked_mean_pool  # noqa: E402
-from training.marl_nets import RunningMeanStd  # noqa: E402
-from training.set_nets import TiedRunningMeanStd, deepsets_net  # noqa: E402
+from training.marl_nets import RunningMeanStd, deepsets_net  # noqa: E402
+from training.set_nets import TiedRunningMeanStd  # noqa: E402
 
 U32 = 2.0**-24  # float32 unit roundoff
 
@@ -336,9 +336,8 @@ def _net(group="ugv", slots=8, seed=0, activation="tanh"):
     net = deepsets_net(group, slots, (32, 24), (48, 40), 2 if group == "ugv" else 1,
                        activation, 1.0)  # fmt: skip
     with torch.no_grad():  # biases away from 0, so that they matter
-        for m in net.modules():
-            if isinstance(m, torch.nn.Linear):
-                m.bias.uniform_(-0.5, 0.5)
+        for b in [*net.phi.biases, *net.rho.biases]:
+            b.uniform_(-0.5, 0.5)
     return net
 
 
@@ -673,8 +672,12 @@ def test_marl_trains_one_set_policy_across_team_sizes(tmp_path):
     feats = pol.features(x)
     np.testing.assert_array_equal(feats, lr.normalize(np.clip(x, pol._lo, pol._hi)))
     with torch.no_grad():
-        loc, _ = lr.policy_net(torch.from_numpy(feats))
-    np.testing.assert_allclose(pol.forward(feats), loc.clamp(-1, 1).numpy(), atol=1e-5)
+        loc, _ = lr.policy_net(torch.from_numpy(feats)[None])
+    np.testing.assert_allclose(pol.forward(feats), loc[0].clamp(-1, 1).numpy(), atol=1e-5)
+    ex = lr.export(0)  # the file holds the trainer's seed-0 DeepSets, bit for bit
+    for (w, b), (w2, b2) in zip(ex["phi"] + ex["layers"], pol.phi + pol.layers, strict=True):
+        assert w.tobytes() == w2.tobytes() and b.tobytes() == b2.tobytes()
+    assert read_policy_json(paths["uav"])["observation"] == "set"
 
 
 # ---------------------------------------------------------------------- the size table

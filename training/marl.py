@@ -298,6 +298,8 @@ class Trainer:
         import torch
 
         tc, K, T, B = self.tc, self.K, self.tc.rollout_steps, self.tc.n_envs
+        # the team of this rollout (a size draw changes it between rollouts, never within)
+        self.n_agents = {g: self._obs[g].shape[1] for g in tc.groups}
         buf: dict[str, dict[str, np.ndarray]] = {}
         noise = {}
         for g, lr in self.learners.items():
@@ -384,8 +386,11 @@ class Trainer:
                     blk.obs, blk.state, blk.mask = out["observation"], ns, out["mask"]
             self._gather()
             t2 = time.perf_counter()
-            if reset:  # the reset environments' first observations
-                feat = {g: self.features(g, self._obs[g]).reshape(shape[g]) for g in self.learners}
+            if reset:  # the reset environments' first observations (a redrawn team's, too)
+                feat = {
+                    g: self.features(g, self._obs[g]).reshape(K, B, self._obs[g].shape[1], -1)
+                    for g in self.learners
+                }
                 norm_obs = {g: lr.normalize(feat[g]) for g, lr in self.learners.items()}
             else:  # the step's next observations, as normalized for the buffer
                 feat = {g: nxt_feat[g] for g in self.learners}
@@ -562,10 +567,10 @@ class Trainer:
             paths[g] = save_policy(
                 out / f"policy_{g}",
                 group=g,
-                layers=lr.layers(k),
+                **lr.export(k),
                 activation=self.tc.activation,
                 output="clip",
-                observation=self.tc.observation if g == "uav" else "default",
+                observation=self.tc.observation if g == "uav" or lr.set_net else "default",
                 obs_norm=lr.obs_norm(k),
                 config=self.tc.env_config(),
                 algorithm=f"{self.tc.algo} (training.marl, clipped PPO)",

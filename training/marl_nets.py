@@ -37,13 +37,15 @@ def _stacked_mlp_class() -> Any:
         """K independent MLPs (one per seed): ``(K, N, in) -> (K, N, out)``.
 
         ``weights[i]``: ``(K, in, out)``, ``biases[i]``: ``(K, 1, out)``; ``activation``
-        between the layers, none after the last. A layer of one output is a product and a
+        between the layers, after the last too with ``last_activation``. A layer of one output is a product and a
         sum over its inputs (torch's batched product of one column takes another kernel for
         one matrix than for several, so seed k's value would depend on K)."""
 
-        def __init__(self, sizes: list[int], activation: str, K: int) -> None:
+        def __init__(
+            self, sizes: list[int], activation: str, K: int, last_activation: bool = False
+        ) -> None:
             super().__init__()
-            self.sizes, self.K = list(sizes), K
+            self.sizes, self.K, self.last_activation = list(sizes), K, last_activation
             self.act = {"tanh": torch.tanh, "relu": torch.relu}[activation]
             self.weights = nn.ParameterList(
                 [nn.Parameter(torch.zeros(K, a, b)) for a, b in itertools.pairwise(sizes)]
@@ -69,7 +71,7 @@ def _stacked_mlp_class() -> Any:
                     x = (x * w.transpose(1, 2)).sum(-1, keepdim=True) + b
                 else:
                     x = torch.baddbmm(b, x, w)
-                if i < n - 1:
+                if i < n - 1 or self.last_activation:
                     x = self.act(x)
             return x
 
@@ -122,22 +124,58 @@ def _critic_net_class() -> Any:
 
 
 def make_networks(
-    tc: MarlConfig, obs_dim: int, act_dim: int, state_dim: int, generators: list[Any]
+    tc: MarlConfig,
+    obs_dim: int,
+    act_dim: int,
+    state_dim: int,
+    generators: list[Any],
+    set_net: Any = None,
 ) -> tuple[Any, Any]:
     """One group's (policy, critic) for ``len(generators)`` seeds, seed k initialized from
-    ``generators[k]`` (the policy first, then the critic)."""
+    ``generators[k]`` (the policy first, then the critic). The policy body is an MLP, or with
+    ``set_net`` (:func:`training.set_nets.set_network`, ``MarlConfig.network = "deepsets"``)
+    the stacked DeepSets of :mod:`training.set_nets`; the critic is an MLP either way (V(o_i)
+    of the set rows for IPPO)."""
     K = len(generators)
     mlp = _stacked_mlp_class()
     central = tc.algo == "mappo"
-    policy = _policy_net_class()(
-        mlp([obs_dim, *tc.hidden, act_dim], tc.activation, K), act_dim, tc.log_std_init, K
+    body = (
+        mlp([obs_dim, *tc.hidden, act_dim], tc.activation, K)
+        if set_net is None
+        else set_net.policy(mlp, act_dim, K)
     )
+    policy = _policy_net_class()(body, act_dim, tc.log_std_init, K)
     critic_in = obs_dim + (state_dim if central else 0)
     critic = _critic_net_class()(mlp([critic_in, *tc.hidden, 1], tc.activation, K), central)
     for k, gen in enumerate(generators):
         policy.net.init_seed(k, 0.01, gen)
         critic.net.init_seed(k, 1.0, gen)
     return policy, critic
+
+
+def deepsets_net(
+    group: str,
+    slots: int,
+    phi: tuple[int, ...],
+    rho: tuple[int, ...],
+    out_dim: int,
+    activation: str,
+    last_gain: float,
+    frame: str = "world",
+    generators: list[Any] | None = None,
+) -> Any:
+    """A stacked DeepSets (:func:`training.set_nets.stacked_deepsets`) with the stacked MLPs
+    of this module, one seed per generator (default: one seed from torch's global generator),
+    initialized as :func:`make_networks` initializes a policy body (output gain
+    ``last_gain``)."""
+    from training.set_nets import stacked_deepsets
+
+    gens = [None] if generators is None else list(generators)
+    net = stacked_deepsets(_stacked_mlp_class(), group, slots, phi, rho, out_dim, activation,
+                           len(gens), frame)  # fmt: skip
+    for k, gen in enumerate(gens):
+        net.init_seed(k, last_gain, gen)
+    return net
 
 
 # ---------------------------------------------------------------------- optimizer
@@ -328,12 +366,19 @@ class GroupLearner:
         self.group = group
         self.tc, self.obs_dim, self.act_dim, self.state_dim = tc, obs_dim, act_dim, state_dim
         self.K = len(generators)
+        from training.set_nets import set_network
+
+        #: the set rows' layout of ``MarlConfig.network = "deepsets"``, None for the MLP
+        self.set_net = set_network(tc, group, obs_dim, RunningMeanStd)
         self.policy_net, self.critic_net = make_networks(
-            tc, obs_dim, act_dim, state_dim, generators
+            tc, obs_dim, act_dim, state_dim, generators, self.set_net
         )
         self.params = list(self.policy_net.parameters()) + list(self.critic_net.parameters())
         self.optim = StackedAdam(self.params, tc.learning_rate)
-        self.obs_rms = [RunningMeanStd((obs_dim,)) for _ in range(self.K)]
+        self.obs_rms = [  # a set policy's tied across the slots (training.set_nets)
+            RunningMeanStd((obs_dim,)) if self.set_net is None else self.set_net.running_stats()
+            for _ in range(self.K)
+        ]
         self.ret_rms = [RunningMeanStd(()) for _ in range(self.K)]
         self.ret: np.ndarray | None = None  # (K, B, n) discounted returns for the reward scale
         self._norm: tuple[np.ndarray, np.ndarray] | None = None
@@ -398,6 +443,14 @@ class GroupLearner:
     def layers(self, k: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
         """Seed k's policy layers (weight (out, in), bias), the policy file's."""
         return self.policy_net.net.layers(k)
+
+    def export(self, k: int = 0) -> dict[str, Any]:
+        """Seed k's policy network as the keywords of
+        :func:`recon_env.policies.policy_file.save_policy` (``layers``; a set policy's
+        ``phi`` and ``network`` too)."""
+        if self.set_net is None:
+            return {"layers": self.layers(k)}
+        return self.policy_net.net.export(k)
 
     def std(self) -> np.ndarray:
         """(K,) mean action std per seed."""

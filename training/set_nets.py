@@ -1,21 +1,26 @@
 """Permutation-invariant policy networks for :mod:`training.marl`: DeepSets over the masked
 neighbour set of the ``"set"`` observation (:mod:`recon_env.task.set_observations`).
 
-:class:`DeepSetsNet` (torch) reads flat set rows ``own | slots | mask`` (..., A + K F + K):
-each slot's F features through ``phi`` (Linear + activation per layer), the masked mean over
-the slots (sorted before the sum, so a permutation of the slots gives the same bits; padded
-slots are replaced by 0 before the sort and not counted, so they change nothing), then
-``rho`` (an MLP) on ``own | pooled`` -> the action mean. Exported to the safe policy format
-as a :class:`recon_env.policies.policy_file.SetPolicy` (``phi.<i>``, ``hidden.<i>``, ``out``), whose
-numpy forward (:func:`recon_env.sim.kernels.mlp.set_forward`) computes the same function.
+:class:`StackedDeepSets` (torch, K seeds stacked as :mod:`training.marl_nets`' MLPs) reads
+flat set rows ``own | slots | mask`` (..., A + S F + S): each slot's F features through
+``phi`` (a layer and the activation, per layer), the masked mean over the slots (sorted
+before the sum, so a permutation of the slots gives the same bits; padded slots are replaced
+by 0 before the sort and not counted, so they change nothing), then ``rho`` (an MLP) on
+``own | pooled`` -> the action mean. Seed k exports to the safe policy format as a
+:class:`recon_env.policies.policy_file.SetPolicy` (``phi.<i>``, ``hidden.<i>``, ``out``),
+whose numpy forward (:func:`recon_env.sim.kernels.mlp.set_forward`) computes the same
+function.
 
 :class:`TiedRunningMeanStd`: the observation statistics of a set policy, tied across the
 slots (one mean and variance per slot feature, over the slots that hold a neighbour) with the
 mask columns left as they are (mean 0, var 1), so that the normalization keeps the
 invariance and leaves the mask readable.
 
-Selected by ``MarlConfig.network = "deepsets"`` (with ``observation = "set"``) through
-:func:`set_network`, the one hook in :class:`training.marl_nets.GroupLearner`.
+Selected by ``MarlConfig.network = "deepsets"`` (with ``observation = "set"`` or
+``"set_body"``) through :func:`set_network`, read by :func:`training.marl_nets.make_networks`
+(the one place that builds the networks) and :class:`training.marl_nets.GroupLearner` (the
+statistics). This module imports nothing of :mod:`training.marl_nets`: the stacked MLP class
+and the statistics class come in as arguments.
 """
 
 from __future__ import annotations
@@ -30,79 +35,78 @@ from recon_env.task.set_observations import DEFAULT_SLOTS, set_dims
 NETWORKS = ("mlp", "deepsets")
 
 
-def _deepsets_class() -> Any:
+def _stacked_deepsets_class() -> Any:
     import torch
     import torch.nn as nn
 
-    class DeepSetsNet(nn.Module):
-        """flat set rows (..., A + K F + K) -> (..., out): rho(own | mean_{q in mask}
-        phi(slot_q)) (module doc)."""
+    class StackedDeepSets(nn.Module):
+        """K independent DeepSets (one per seed, as :class:`training.marl_nets`' stacked
+        MLPs): flat set rows ``(K, N, A + S F + S)`` -> ``(K, N, out)``, rho(own |
+        mean_{q in mask} phi(slot_q)) (module doc). ``phi`` and ``rho`` are stacked MLPs
+        (``mlp``: the class of :mod:`training.marl_nets`; phi with the activation after its
+        last layer too). The pooled sum runs over the sorted slots in a fixed order, one add
+        per slot, so that a seed's bits depend neither on the slots' order nor on K. With
+        K = 1, rows ``(..., A + S F + S)`` of any leading shape are read too."""
 
         def __init__(
             self,
-            own_dim: int,
-            slot_dim: int,
-            slots: int,
+            mlp: Any,
+            dims: tuple[int, int, int],
             phi: tuple[int, ...],
             rho: tuple[int, ...],
             out_dim: int,
             activation: str,
-            last_gain: float,
+            K: int,
             frame: str = "world",
         ) -> None:
             super().__init__()
-            self.own_dim, self.slot_dim, self.slots = own_dim, slot_dim, slots
-            self.frame = frame
-            act = {"tanh": nn.Tanh, "relu": nn.ReLU}[activation]
-            layers: list[Any] = []
-            width = slot_dim
-            for h in phi:
-                layers += [nn.Linear(width, h), act()]
-                width = h
-            self.phi = nn.Sequential(*layers)
-            sizes = [own_dim + width, *rho, out_dim]
-            layers = []
-            for i in range(len(sizes) - 1):
-                layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-                if i < len(sizes) - 2:
-                    layers.append(act())
-            self.rho = nn.Sequential(*layers)
-            for seq, gain in ((self.phi, None), (self.rho, last_gain)):
-                linears = [m for m in seq if isinstance(m, nn.Linear)]
-                for i, m in enumerate(linears):
-                    last = gain is not None and i == len(linears) - 1
-                    nn.init.orthogonal_(m.weight, gain if last else math.sqrt(2))
-                    nn.init.zeros_(m.bias)
+            self.own_dim, self.slot_dim, self.slots = dims
+            self.K, self.frame = K, frame
+            self.width = self.own_dim + self.slots * (self.slot_dim + 1)
+            self.phi = mlp([self.slot_dim, *phi], activation, K, last_activation=True)
+            self.rho = mlp([self.own_dim + phi[-1], *rho, out_dim], activation, K)
+
+        def init_seed(self, k: int, last_gain: float, generator: Any) -> None:
+            """Seed k's orthogonal initialization from its own generator: phi's layers gain
+            sqrt(2), rho's hidden sqrt(2) and its output ``last_gain``; zero biases."""
+            self.phi.init_seed(k, math.sqrt(2), generator)
+            self.rho.init_seed(k, last_gain, generator)
 
         def pooled(self, x: torch.Tensor) -> torch.Tensor:
-            """(..., H): the masked mean of phi over the slots of rows x (..., width)."""
-            A, F, K = self.own_dim, self.slot_dim, self.slots
-            slots = x[..., A : A + K * F].reshape(*x.shape[:-1], K, F)
-            mask = x[..., A + K * F : A + K * F + K] > 0.5
-            h = self.phi(slots)
+            """(K, N, H): the masked mean of phi over the slots of rows x (K, N, width)."""
+            A, F, S = self.own_dim, self.slot_dim, self.slots
+            K, N = x.shape[0], x.shape[1]
+            h = self.phi(x[..., A : A + S * F].reshape(K, N * S, F)).reshape(K, N, S, -1)
+            mask = x[..., A + S * F : A + S * F + S] > 0.5
             h = torch.where(mask.unsqueeze(-1), h, torch.zeros((), dtype=h.dtype))
-            total = torch.sort(h, dim=-2).values.sum(dim=-2)  # order-free: sorted first
+            h = torch.sort(h, dim=-2).values  # order-free: sorted first
+            total = h[..., 0, :]
+            for q in range(1, S):  # a fixed order of adds
+                total = total + h[..., q, :]
             count = mask.sum(dim=-1, keepdim=True).clamp(min=1).to(h.dtype)
             return total / count
 
         def forward(self, x: torch.Tensor) -> torch.Tensor:
-            own = x[..., : self.own_dim]
-            return self.rho(torch.cat((own, self.pooled(x)), dim=-1))
+            if x.shape[-1] != self.width:
+                raise ValueError(f"set rows of width {self.width} expected, got {tuple(x.shape)}")
+            lead = x.shape[:-1]
+            if x.dim() != 3 or x.shape[0] != self.K:
+                if self.K != 1:
+                    raise ValueError(f"{self.K} seeds read (K, N, width) rows")
+                x = x.reshape(1, -1, self.width)
+            out = self.rho(torch.cat((x[..., : self.own_dim], self.pooled(x)), dim=-1))
+            return out if len(lead) == 2 else out.reshape(*lead, out.shape[-1])
 
-        def export(self) -> dict[str, Any]:
-            """The keywords of :func:`recon_env.policies.policy_file.save_policy` that describe the
-            network: ``layers`` (rho), ``phi`` and ``network``."""
+        def layers(self, k: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
+            """Seed k's rho layers (weight (out, in), bias), the policy file's ``layers``."""
+            return self.rho.layers(k)
 
-            def pairs(seq: Any) -> list[tuple[np.ndarray, np.ndarray]]:
-                return [
-                    (m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy())
-                    for m in seq
-                    if isinstance(m, nn.Linear)
-                ]
-
+        def export(self, k: int = 0) -> dict[str, Any]:
+            """Seed k's keywords of :func:`recon_env.policies.policy_file.save_policy` that
+            describe the network: ``layers`` (rho), ``phi`` and ``network``."""
             return {
-                "layers": pairs(self.rho),
-                "phi": pairs(self.phi),
+                "layers": self.rho.layers(k),
+                "phi": self.phi.layers(k),
                 "network": {
                     "kind": "deepsets",
                     "pool": "mean",
@@ -113,23 +117,26 @@ def _deepsets_class() -> Any:
                 },
             }
 
-    return DeepSetsNet
+    return StackedDeepSets
 
 
-def deepsets_net(
+def stacked_deepsets(
+    mlp: Any,
     group: str,
     slots: int,
     phi: tuple[int, ...],
     rho: tuple[int, ...],
     out_dim: int,
     activation: str,
-    last_gain: float,
+    K: int,
     frame: str = "world",
 ) -> Any:
-    """A :class:`DeepSetsNet` for ``group``'s set rows with ``slots`` slots (UAV rows in
-    ``frame``: ``"world"``, the ``"set"`` observation, or ``"body"``, ``"set_body"``)."""
-    A, F, K = set_dims(group, slots, frame)
-    return _deepsets_class()(A, F, K, tuple(phi), tuple(rho), out_dim, activation, last_gain, frame)
+    """A :class:`StackedDeepSets` of K seeds (uninitialized: ``init_seed``) for ``group``'s
+    set rows with ``slots`` slots (UAV rows in ``frame``: ``"world"``, the ``"set"``
+    observation, or ``"body"``, ``"set_body"``); ``mlp``: the stacked MLP class."""
+    dims = set_dims(group, slots, frame)
+    return _stacked_deepsets_class()(mlp, dims, tuple(phi), tuple(rho), out_dim, activation, K,
+                                     frame)  # fmt: skip
 
 
 class TiedRunningMeanStd:
@@ -174,8 +181,9 @@ class TiedRunningMeanStd:
 
 
 class SetNetwork:
-    """What :class:`training.marl_nets.GroupLearner` takes from a set network choice: the
-    policy body and the running statistics of one group (:func:`set_network`)."""
+    """What :mod:`training.marl_nets` takes from a set network choice: one group's row layout
+    (``dims``, ``slots``, ``frame``), the policy body (:meth:`policy`) and the running
+    statistics (:meth:`running_stats`) (:func:`set_network`)."""
 
     def __init__(self, group: str, tc: Any, obs_dim: int, stats: type) -> None:
         slots = DEFAULT_SLOTS[group]
@@ -187,14 +195,13 @@ class SetNetwork:
                 f"{A + K * F + K}; the environment gives {obs_dim} (observation={tc.observation!r})"
             )
         self.group, self.tc, self.dims, self.stats = group, tc, (A, F, K), stats
+        self.slots = slots
 
-    def policy(self, act_dim: int) -> Any:
-        """The policy body: set rows -> action means (last layer's gain 0.01, cleanrl's)."""
+    def policy(self, mlp: Any, act_dim: int, K: int) -> Any:
+        """The policy body of K seeds: set rows -> action means (``init_seed`` each)."""
         tc = self.tc
-        return deepsets_net(
-            self.group, self.dims[2], tc.set_phi, tc.hidden, act_dim, tc.activation, 0.01,
-            self.frame,
-        )  # fmt: skip
+        return stacked_deepsets(mlp, self.group, self.slots, tc.set_phi, tc.hidden, act_dim,
+                                tc.activation, K, self.frame)  # fmt: skip
 
     def running_stats(self) -> TiedRunningMeanStd:
         return TiedRunningMeanStd(*self.dims, self.stats)
@@ -212,6 +219,6 @@ __all__ = [
     "NETWORKS",
     "SetNetwork",
     "TiedRunningMeanStd",
-    "deepsets_net",
     "set_network",
+    "stacked_deepsets",
 ]

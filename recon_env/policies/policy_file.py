@@ -975,7 +975,7 @@ def reference_laws_of(where: Any, laws: Any) -> dict[str, str]:
                 f'"reference_laws.{group}" must be a version name (letters, digits, ".", "_", '
                 f'"-"; at most 64 characters), got {shown}',
             )
-    return {g: laws[g] for g in want}
+    return {g: laws[g] for g in reference_laws()}  # the order of a fresh file: re-saves equal
 
 
 def _check_law(where: Any, meta: Mapping[str, Any], allow_law_change: bool) -> None:
