@@ -266,8 +266,16 @@ def _assert_same_run(batched, alone):
             "conditions": {"latency": [0, 2]},
             "minibatch_size": 40,
         },
+        {  # the stacked DeepSets policies on the set rows, a MAPPO critic beside them
+            "algo": "mappo",
+            "groups": ["uav", "ugv"],
+            "observation": "set",
+            "network": "deepsets",
+            "set_phi": [8, 6],
+            "hidden": [16],
+        },
     ],
-    ids=["mappo-both-groups", "ippo-conditions"],
+    ids=["mappo-both-groups", "ippo-conditions", "mappo-deepsets"],
 )
 def test_seeds_in_one_batch_equal_their_runs_alone_bit_for_bit(tmp_path, changes):
     tc = MarlConfig.from_dict({**TINY, **changes, "seed": 3, "seeds": 3})

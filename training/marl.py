@@ -193,7 +193,7 @@ class Trainer:
                 conditions=rc.env_conditions(seed_offset, rnd),
             )
             if count > 1:  # environment b of run k: seeded as run k alone seeds it
-                env._rngs = [
+                env.episodes.rngs = [
                     np.random.default_rng(env_seed(k, rnd) + b)
                     for k in range(k0, k0 + count)
                     for b in range(B)
