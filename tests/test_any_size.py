@@ -646,7 +646,8 @@ def _marl(**changes):
      ({"env_overrides": {"episode_steps": 12}}, "conditions"),
      ({"terminate_on_collision": True}, "conditions"), ({"residual": True}, "residual"),
      ({"set_phi": [0]}, "set_phi"), ({"set_phi": ["8"]}, "set_phi"),
-     ({"conditions": {"n_ugv": [1, 4]}}, "conditions")],
+     ({"conditions": {"n_ugv": [1, 4]}}, "conditions"), ({"seeds": 2}, "seeds"),
+     ({"seeds": 5, "set_phi": [4]}, "seeds")],
 )  # fmt: skip
 def test_marl_config_refuses_bad_set_network_settings(changes, field):
     with pytest.raises(ValueError, match=rf"MarlConfig\.{field}"):
@@ -678,6 +679,40 @@ def test_marl_trains_one_set_policy_across_team_sizes(tmp_path):
     for (w, b), (w2, b2) in zip(ex["phi"] + ex["layers"], pol.phi + pol.layers, strict=True):
         assert w.tobytes() == w2.tobytes() and b.tobytes() == b2.tobytes()
     assert read_policy_json(paths["uav"])["observation"] == "set"
+
+
+def test_marl_set_policies_of_a_batch_of_seeds_export_each_seed(tmp_path):
+    """K = 2 seeds of DeepSets on both groups (a fixed team): seed k's file holds seed k's
+    phi and rho and its own tied statistics, and every group's file reads the set rows."""
+    from recon_env.task.set_observations import set_dims
+    from training.marl import Trainer
+
+    tc = _marl(conditions=None, seeds=2, groups=["uav", "ugv"])
+    tr = Trainer(tc)
+    tr.iterate()
+    files = [tr.save_policies(tmp_path / f"k{k}", k=k) for k in range(2)]
+    for g, lr in tr.learners.items():
+        A, F, S = set_dims(g, DEFAULT_SLOTS[g])
+        pols = [load_policy(f[g], normalize_actions=True) for f in files]
+        for k, pol in enumerate(pols):
+            assert (
+                isinstance(pol, SetPolicy) and read_policy_json(files[k][g])["observation"] == "set"
+            )
+            ex = lr.export(k)
+            for (w, b), (w2, b2) in zip(
+                ex["phi"] + ex["layers"], pol.phi + pol.layers, strict=True
+            ):
+                assert w.tobytes() == w2.tobytes() and b.tobytes() == b2.tobytes()
+            rms = lr.obs_rms[k]  # tied: every slot the same statistics, the mask left as it is
+            slot_mean = rms.mean[A : A + S * F].reshape(S, F)
+            assert (slot_mean == slot_mean[0]).all() and not (slot_mean == 0).all()
+            assert (rms.mean[A + S * F :] == 0).all() and (rms.var[A + S * F :] == 1).all()
+            np.testing.assert_array_equal(
+                pol.features(np.zeros((1, A + S * F + S)))[0, :A],
+                lr.normalize(np.zeros((2, 1, A + S * F + S)))[k, 0, :A],
+            )
+        assert pols[0].phi[0][0].tobytes() != pols[1].phi[0][0].tobytes()  # the seeds differ
+        assert lr.obs_rms[0].mean.tolist() != lr.obs_rms[1].mean.tolist()
 
 
 # ---------------------------------------------------------------------- the size table

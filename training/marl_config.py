@@ -219,6 +219,10 @@ class MarlConfig(JsonConfig):
                 fail("conditions", "team sizes drawn per batch need episodes that end together "
                      "at the end of a rollout: episode_steps a multiple of rollout_steps, "
                      "terminate_on_collision=False")  # fmt: skip
+            if dist.draws_sizes and self.seeds > 1:
+                fail("seeds", f"{self.seeds} with team sizes drawn per batch: the runs of a "
+                     "batch stack their teams, and each run draws its own; train seeds = 1 "
+                     "per run")  # fmt: skip
             if (
                 "ugv" in self.groups
                 and len(set(dist.graphs)) > 1

@@ -37,9 +37,10 @@ def _stacked_mlp_class() -> Any:
         """K independent MLPs (one per seed): ``(K, N, in) -> (K, N, out)``.
 
         ``weights[i]``: ``(K, in, out)``, ``biases[i]``: ``(K, 1, out)``; ``activation``
-        between the layers, after the last too with ``last_activation``. A layer of one output is a product and a
-        sum over its inputs (torch's batched product of one column takes another kernel for
-        one matrix than for several, so seed k's value would depend on K)."""
+        between the layers, after the last too with ``last_activation``. A layer of one
+        output is a product and a sum over its inputs (torch's batched product of one column
+        takes another kernel for one matrix than for several, so seed k's value would depend
+        on K)."""
 
         def __init__(
             self, sizes: list[int], activation: str, K: int, last_activation: bool = False
