@@ -7,11 +7,12 @@ kernel per layer instead of K. Nothing mixes the seeds: every operation is per s
 matrix products, reductions over a seed's own samples), so seed k's arithmetic is the one of
 its own run, bit for bit (``tests/test_marl.py`` checks it against separate runs).
 
-Here: the policy (a Gaussian with an MLP mean and a state-independent log std) and the critic
-(V(o_i) for IPPO, V(s, o_i) for MAPPO) of one group (:func:`make_networks`, the one place that
-builds them), the PPO loss (:func:`ppo_loss`), a stacked Adam (:class:`StackedAdam`), GAE
-(:func:`gae`, a compiled reverse scan), the running normalization statistics and one group's
-learner (:class:`GroupLearner`).
+Here: the policy (a Gaussian with an MLP mean, or with ``MarlConfig.network = "deepsets"`` the
+stacked DeepSets of :mod:`training.set_nets` on the set rows, and a state-independent log std)
+and the critic (V(o_i) for IPPO, V(s, o_i) for MAPPO) of one group (:func:`make_networks`, the
+one place that builds them), the PPO loss (:func:`ppo_loss`), a stacked Adam
+(:class:`StackedAdam`), GAE (:func:`gae`, a compiled reverse scan), the running normalization
+statistics and one group's learner (:class:`GroupLearner`).
 """
 
 from __future__ import annotations
