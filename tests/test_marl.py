@@ -377,3 +377,19 @@ def test_jaxmarl_ippo_column_runs():
     assert res["agent_steps"] == 2 * 8 * 2 * 3  # updates x steps x envs x agents
     assert res["agent_steps_per_s"] > 0 and res["compile_s"] > 0
     assert set(res["versions"]) == {"jax", "jaxlib", "jaxmarl", "optax"}
+
+
+@pytest.mark.parametrize("seeds,k", [(2, 1), (3, 2)])
+def test_a_batch_starts_each_run_from_its_run_alone_states(seeds, k):
+    """One environment block of K runs: run k's environments draw their initial states from
+    the generators of run k alone (the environment's own per-environment generators)."""
+    from training.marl import Trainer
+
+    tc = MarlConfig.from_dict({**TINY, "seed": 3, "seeds": seeds})
+    batch, alone = Trainer(tc), Trainer(tc.replace(seed=3 + k, seeds=1))
+    B = tc.n_envs
+    assert len(batch.blocks) == 1  # no conditions: all the runs in one environment
+    np.testing.assert_array_equal(batch._state[k * B : (k + 1) * B], alone._state)
+    for g in tc.groups:
+        np.testing.assert_array_equal(batch._obs[g][k * B : (k + 1) * B], alone._obs[g])
+    assert not np.array_equal(batch._state[:B], alone._state)
