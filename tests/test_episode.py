@@ -23,6 +23,7 @@ FAULTS = PLAIN.replace(uav_lost=1, uav_lost_step=3, ugv_failure=2, ugv_failure_s
 COLLIDE = {"terminate_on_collision": True, "uav_collision_radius": 300.0}
 CASES = {"plain": (PLAIN, {}), "faults": (FAULTS, {}), "collisions": (PLAIN, COLLIDE)}
 STEPS = 2 * K + 3
+GROUPS = ("ugv", "uav")
 
 
 def _actions(rng: np.random.Generator, B: int, cfg: ReconConfig, groups) -> dict:
@@ -182,6 +183,63 @@ def test_soak_resets_the_environments_the_task_layer_ends():
         step = ref.step(_actions(act_rng, 3, cfg, ("ugv", "uav")), auto_reset=True)
         resets += 0 if step.reset_ids is None else len(step.reset_ids)
     assert result.resets == resets == 6
+
+
+@pytest.mark.parametrize("case", ["plain", "collisions"])
+def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
+    pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
+    from recon_env.envs.rllib import ReconVectorEnv
+
+    cfg, opts = CASES[case]
+    B, seed, w = 3, 6, 2
+    options = TaskOptions(normalize_actions=True, **opts)
+    env_config = {"config": cfg, "options": options, "seed": seed}
+    env = ReconVectorEnv(env_config, num_envs=B, worker_index=w)
+    dicts = ReconVectorEnv(env_config, num_envs=B, worker_index=w)  # RLlib's dict API
+    obs = env.reset_arrays()
+    dict_obs, _ = dicts.reset()
+    team = BatchedTeam(cfg, B, options=options)
+    ref = Episodes(team, rngs=[np.random.default_rng([seed, w, b]) for b in range(B)])
+    ref.reset()
+    names = ref.team.names
+    rng = np.random.default_rng(3)
+    ends = 0
+    for _ in range(STEPS):
+        for g in ("ugv", "uav"):
+            now = ref.team.api_observations()[g]
+            assert obs[g].tobytes() == now.tobytes()
+            for b in range(B):
+                for i, a in enumerate(names[g]):
+                    assert dict_obs[b][a].tobytes() == now[b, i].tobytes()
+        acts = {g: a.astype(np.float32) for g, a in _actions(rng, B, cfg, GROUPS).items()}
+        out = env.step_arrays(acts)
+        per_env = [
+            {a: acts[g][b, i] for g in GROUPS for i, a in enumerate(names[g])} for b in range(B)
+        ]
+        dict_obs, dict_rew, terms, truncs, infos = dicts.step(per_env)
+        step = ref.step({g: np.clip(a, -1.0, 1.0) for g, a in acts.items()}, auto_reset=True)
+        agent = ref.agent_ends(step.terminated, step.truncated, step.alive)
+        last = step.observations if step.reset_ids is None else step.terminal_observations
+        for g in GROUPS:
+            assert out["raw_reward"][g].tobytes() == step.rewards[g].tobytes()
+            assert out["reward"][g].tobytes() == step.rewards[g].astype(np.float32).tobytes()
+            assert out["obs"][g].tobytes() == step.observations[g].tobytes()
+            assert out["final_obs"][g].tobytes() == last[g].tobytes()
+            for b in range(B):
+                assert terms[b]["__all__"] == step.terminated[b]
+                assert truncs[b]["__all__"] == step.truncated[b]
+                for i, a in enumerate(names[g]):
+                    assert dict_rew[b][a] == np.float32(step.rewards[g][b, i])
+                    assert terms[b][a] == agent[g][0][b, i] and truncs[b][a] == agent[g][1][b, i]
+                    if step.done[b]:
+                        final = infos[b]["final_observation"][a]
+                        assert final.tobytes() == last[g][b, i].tobytes()
+        np.testing.assert_array_equal(out["terminated"], step.terminated)
+        np.testing.assert_array_equal(out["truncated"], step.truncated)
+        obs = out["obs"]
+        ends += 0 if step.reset_ids is None else len(step.reset_ids)
+    assert ends >= 2 * B
+    assert env.team.core.k.tobytes() == ref.team.core.k.tobytes()
 
 
 # ---------------------------------------------------------------------- the rules themselves

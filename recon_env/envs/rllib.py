@@ -256,12 +256,14 @@ class ReconVectorEnv(VectorMultiAgentEnv):
     Observations are normalized with the fixed ``obs_norm`` statistics (clipped to
     +-clip), as a policy file with ``obs_norm`` normalizes them; actions are the network's
     outputs clipped to [-1, 1], made residual around the analytic controller for the groups
-    in ``residual`` (:func:`recon_env.policies.policy_file.residual_action`, the policy files' rule).
+    in ``residual`` (:func:`recon_env.policies.policy_file.residual_action`, the policy files'
+    rule).
     """
 
     def __init__(self, env_config: Any = None, num_envs: int = 1, worker_index: int = 0):
         from gymnasium import spaces
 
+        from recon_env.task.episode import Episodes
         from recon_env.task.team import BatchedTeam
 
         super().__init__()
@@ -272,9 +274,13 @@ class ReconVectorEnv(VectorMultiAgentEnv):
         self.learners = self.spec_["learners"]
         self.num_envs = num_envs
         self.worker_index = int(worker_index or 0)
-        self.team = BatchedTeam(
-            self.config, num_envs, learners=self.learners, options=self.spec_["options"]
+        self.episodes = Episodes(
+            BatchedTeam(
+                self.config, num_envs, learners=self.learners, options=self.spec_["options"]
+            ),
+            mask_inactive=True,
         )
+        self.team = self.episodes.team
         self.names = {g: self.team.names[g] for g in self.learners}
         self.possible_agents = [a for g in self.learners for a in self.names[g]]
         self._norm = {}
@@ -302,20 +308,16 @@ class ReconVectorEnv(VectorMultiAgentEnv):
         self.action_space = self.single_action_space
         self._bound = {"ugv": self.config.alpha_max, "uav": self.config.omega_max}
         self._obs: dict[str, np.ndarray] = {}
-        self._rngs: list[np.random.Generator] = []
 
-    # ---------------------------------------------------------------- episode rules
-    # (auto-reset, done flags, seeding: the block to switch to the shared task layer)
-    def _seed_rngs(self, seed: int) -> None:
-        w = self.worker_index
-        self._rngs = [np.random.default_rng([seed, w, b]) for b in range(self.num_envs)]
-
+    # ---------------------------------------------------------------- the task layer's episodes
     def reset_arrays(self, seed: int | None = None) -> dict[str, np.ndarray]:
         """Reset every environment; environment b of runner w draws from
         ``default_rng([seed, w, b])`` (``seed`` default: env_config's). Returns the
         normalized observations {group: (B, n, D) float32}."""
-        self._seed_rngs(self.spec_["seed"] if seed is None else int(seed))
-        self.team.reset(self._rngs)
+        seed = self.spec_["seed"] if seed is None else int(seed)
+        w = self.worker_index
+        self.episodes.set_rngs([np.random.default_rng([seed, w, b]) for b in range(self.num_envs)])
+        self.episodes.reset()
         self._raw = self.team.api_observations()
         self._obs = self._normalize(self._raw)
         return self._obs
@@ -349,29 +351,22 @@ class ReconVectorEnv(VectorMultiAgentEnv):
                 ref = reference_action(g, self._raw[g], self.config) / self._bound[g]
                 a = residual_action(ref, a, res)
             env_actions[g] = a
-        team.step_checked(env_actions)
-        raw = team.api_observations()
-        rewards = team.rewards()
-        terminated = team.terminated()
-        truncated = team.truncated() & ~terminated
-        obs = self._normalize(raw)
+        step = self.episodes.step(env_actions, checked=True, auto_reset=True)
         scale = self.spec_["reward_scale"]
-        out = {
-            "raw_reward": rewards,
-            "reward": {g: (r / scale.get(g, 1.0)).astype(np.float32) for g, r in rewards.items()},
-            "terminated": terminated,
-            "truncated": truncated,
-            "final_obs": obs,
-        }
-        done = terminated | truncated
-        if done.any():
-            ids = np.flatnonzero(done)
-            team.reset([self._rngs[b] for b in ids], env_ids=ids)
-            raw = team.api_observations()
-            obs = self._normalize(raw)
+        raw = step.observations
+        obs = self._normalize(raw)
+        final = step.terminal_observations
         self._raw, self._obs = raw, obs
-        out["obs"] = obs
-        return out
+        return {
+            "obs": obs,
+            "reward": {
+                g: (r / scale.get(g, 1.0)).astype(np.float32) for g, r in step.rewards.items()
+            },
+            "raw_reward": step.rewards,
+            "terminated": step.terminated,
+            "truncated": step.truncated,
+            "final_obs": obs if final is None else self._normalize(final),
+        }
 
     # ---------------------------------------------------------------- helpers
     def _normalize(self, raw: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

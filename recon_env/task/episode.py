@@ -233,9 +233,7 @@ class Episodes:
         self.seed: int | None = None
         self.rngs: list[np.random.Generator] | None = None
         if rngs is not None:
-            if len(rngs) != self.B:
-                raise ValueError(f"Episodes: rngs: {self.B} generators, got {len(rngs)}")
-            self.rngs = list(rngs)
+            self.set_rngs(rngs)
         elif seed is not None:
             self.set_seed(seed)
         #: {group: (B, n) bool} the agents acting now (with ``faults``; else every agent)
@@ -249,6 +247,19 @@ class Episodes:
         self.seed = resolve_seed(seed)
         self.rngs = env_generators(self.seed, self.B)
         return self.seed
+
+    def set_rngs(self, rngs: Sequence[np.random.Generator]) -> None:
+        """One generator per environment for the next resets, instead of a base seed (a
+        caller with its own seeding: the soak run, RLlib's runners); ``seed`` becomes None."""
+        rngs = list(rngs)
+        if len(rngs) != self.B:
+            raise ValueError(f"Episodes: rngs: {self.B} generators, got {len(rngs)}")
+        for b, rng in enumerate(rngs):
+            if not isinstance(rng, np.random.Generator):
+                raise TypeError(
+                    f"Episodes: rngs[{b}]: a numpy.random.Generator, got {type(rng).__name__}"
+                )
+        self.seed, self.rngs = None, rngs
 
     # ------------------------------------------------------------------ resets
     @property
