@@ -185,7 +185,7 @@ def test_soak_resets_the_environments_the_task_layer_ends():
     assert result.resets == resets == 6
 
 
-@pytest.mark.parametrize("case", ["plain", "collisions"])
+@pytest.mark.parametrize("case", CASES)
 def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
     pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
     from recon_env.envs.rllib import ReconVectorEnv
@@ -199,9 +199,12 @@ def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
     obs = env.reset_arrays()
     dict_obs, _ = dicts.reset()
     team = BatchedTeam(cfg, B, options=options)
-    ref = Episodes(team, rngs=[np.random.default_rng([seed, w, b]) for b in range(B)])
+    ref = Episodes(
+        team, rngs=[np.random.default_rng([seed, w, b]) for b in range(B)], mask_inactive=True
+    )
     ref.reset()
     names = ref.team.names
+    left = 0
     rng = np.random.default_rng(3)
     ends = 0
     for _ in range(STEPS):
@@ -210,11 +213,14 @@ def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
             assert obs[g].tobytes() == now.tobytes()
             for b in range(B):
                 for i, a in enumerate(names[g]):
-                    assert dict_obs[b][a].tobytes() == now[b, i].tobytes()
+                    if a in dict_obs[b]:
+                        assert dict_obs[b][a].tobytes() == now[b, i].tobytes()
         acts = {g: a.astype(np.float32) for g, a in _actions(rng, B, cfg, GROUPS).items()}
+        acting = ref.mask()
         out = env.step_arrays(acts)
-        per_env = [
-            {a: acts[g][b, i] for g in GROUPS for i, a in enumerate(names[g])} for b in range(B)
+        per_env = [  # RLlib sends actions of the acting agents only
+            {a: acts[g][b, i] for g in GROUPS for i, a in enumerate(names[g]) if acting[g][b, i]}
+            for b in range(B)
         ]
         dict_obs, dict_rew, terms, truncs, infos = dicts.step(per_env)
         step = ref.step({g: np.clip(a, -1.0, 1.0) for g, a in acts.items()}, auto_reset=True)
@@ -229,6 +235,17 @@ def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
                 assert terms[b]["__all__"] == step.terminated[b]
                 assert truncs[b]["__all__"] == step.truncated[b]
                 for i, a in enumerate(names[g]):
+                    # an agent that was not acting in the step is absent from its results
+                    assert (a in dict_rew[b]) == (a in terms[b]) == bool(acting[g][b, i])
+                    # the observations: of the agents acting next, and the last one of an
+                    # agent that just ended (its vehicle went down)
+                    nxt = ref.mask()[g][b, i] if step.done[b] else acting[g][b, i]
+                    assert (a in dict_obs[b]) == bool(nxt)
+                    if a in dict_obs[b]:
+                        assert dict_obs[b][a].tobytes() == step.observations[g][b, i].tobytes()
+                    if not acting[g][b, i]:
+                        continue
+                    left += bool(agent[g][0][b, i] and not step.done[b])
                     assert dict_rew[b][a] == np.float32(step.rewards[g][b, i])
                     assert terms[b][a] == agent[g][0][b, i] and truncs[b][a] == agent[g][1][b, i]
                     if step.done[b]:
@@ -239,6 +256,8 @@ def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
         obs = out["obs"]
         ends += 0 if step.reset_ids is None else len(step.reset_ids)
     assert ends >= 2 * B
+    # per environment the lost UAV (step 3) leaves 3 episodes, the failed UGV (step 5) 2
+    assert left == (5 * B if case == "faults" else 0)
     assert env.team.core.k.tobytes() == ref.team.core.k.tobytes()
 
 

@@ -182,7 +182,6 @@ def test_residual_with_zero_output_flies_the_analytic_controllers():
     [
         ({"bogus": 1}, TypeError, "unknown key.*'bogus'"),
         ({"config": {"episode_steps": 5}}, TypeError, "ReconConfig"),
-        ({"config": ReconConfig.paper(ugv_failure=1)}, ValueError, "ugv_failure"),
         ({"learners": ("ufo",)}, ValueError, "ufo"),
         ({"options": TaskOptions(normalize_actions=False)}, ValueError, "normalize_actions"),
         ({"seed": -1}, ValueError, "seed"),
@@ -225,6 +224,56 @@ def test_vector_env_refuses_bad_sizes():
     for n in (0, -1, True, 2.0, "4"):
         with pytest.raises(ValueError, match="num_envs"):
             ReconVectorEnv({"config": SMALL}, num_envs=n)
+
+
+def test_runner_ends_the_episode_of_an_agent_that_leaves_and_restarts_it_with_the_next():
+    from ray.rllib.algorithms.ppo import PPOConfig
+    from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
+    from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+    from ray.rllib.utils.metrics import NUM_AGENT_STEPS_SAMPLED
+
+    from recon_env.envs.rllib import ReconEnvRunner
+
+    # ugv_1 fails after 2 steps, uav_0 is lost after 4, episodes of 6 steps; 2 chunks of 9
+    cfg = ReconConfig.paper(
+        episode_steps=6, ugv_failure=1, ugv_failure_step=2, uav_lost=0, uav_lost_step=4
+    )
+    specs = {g: RLModuleSpec(model_config={"fcnet_hiddens": [8]}) for g in ("ugv", "uav")}
+    config = (
+        PPOConfig()
+        .environment("recon_batched", env_config={"config": cfg, "seed": 1})
+        .env_runners(
+            env_runner_cls=ReconEnvRunner,
+            num_env_runners=0,
+            num_envs_per_env_runner=2,
+            rollout_fragment_length=9,
+        )
+        .multi_agent(policies={"ugv", "uav"}, policy_mapping_fn=policy_mapping_fn)
+        .rl_module(rl_module_spec=MultiRLModuleSpec(rl_module_specs=specs))
+    )
+    runner = ReconEnvRunner(config=config)
+    chunks = [runner.sample(), runner.sample()]
+    metrics = runner.get_metrics()
+    # (t_started, length, terminated, truncated) of each agent's chunks per environment
+    shape = {}
+    for c, episodes in enumerate(chunks):
+        for e in episodes:
+            b = int(e.id_.split(":")[2])
+            shape.setdefault((c, b, e.agent_id), []).append(
+                (e.t_started, len(e), e.is_terminated, e.is_truncated)
+            )
+            assert len(e.observations) == len(e) + 1 and np.isfinite(e.get_rewards()).all()
+    for b in (0, 1):
+        # steps 0-5: the first episode; 6-8 and 9-11: the second; 12-17: the third
+        assert shape[(0, b, "ugv_0")] == [(0, 6, False, True), (0, 3, False, False)]
+        assert shape[(1, b, "ugv_0")] == [(3, 3, False, True), (0, 6, False, True)]
+        assert shape[(0, b, "ugv_1")] == [(0, 2, True, False), (0, 2, True, False)]
+        assert shape[(1, b, "ugv_1")] == [(0, 2, True, False)]  # no chunk while it is down
+        assert shape[(0, b, "uav_0")] == [(0, 4, True, False), (0, 3, False, False)]
+        assert shape[(1, b, "uav_0")] == [(3, 1, True, False), (0, 4, True, False)]
+    # the sampled agent steps count the steps each agent acted in (2 chunks x 2 envs)
+    steps = {a: v.peek() for a, v in metrics[NUM_AGENT_STEPS_SAMPLED].items()}
+    assert (steps["ugv_0"], steps["ugv_1"], steps["uav_0"]) == (36, 2 * 6, 2 * 12)
 
 
 # ---------------------------------------------------------------------- the training task

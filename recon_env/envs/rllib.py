@@ -169,11 +169,6 @@ def batched_env_config(env_config: Any) -> dict[str, Any]:
     config = cfg.get("config") or ReconConfig.paper()
     if not isinstance(config, ReconConfig):
         raise TypeError(f"env_config['config']: a ReconConfig, got {type(config).__name__}")
-    if config.ugv_failure is not None or config.uav_lost is not None:
-        raise ValueError(
-            "env_config['config']: ugv_failure / uav_lost are not supported by the batched "
-            "runner (an agent leaving mid-episode); use ReconMultiAgentEnv"
-        )
     learners = check_learners(cfg.get("learners") or ("ugv", "uav"))
     options = cfg.get("options") or TaskOptions()
     if not isinstance(options, TaskOptions):
@@ -253,6 +248,13 @@ class ReconVectorEnv(VectorMultiAgentEnv):
     dicts of RLlib's vector API (same-step auto-reset: the final observation of an ended
     environment is in its infos under ``"final_observation"``).
 
+    The episode rules are the task layer's (:class:`recon_env.task.episode.Episodes`, with
+    ``mask_inactive``): seeding, auto-reset, ``terminated``/``truncated``, the terminal
+    observations and the agents' own ends. With ``ugv_failure`` / ``uav_lost`` an agent whose
+    vehicle went down ends its episode (terminated) at that step and acts again with its
+    environment's next episode; the dict API then lists only the agents acting (and, at the
+    step it ends, the agent that left), and asks no action of the others.
+
     Observations are normalized with the fixed ``obs_norm`` statistics (clipped to
     +-clip), as a policy file with ``obs_norm`` normalizes them; actions are the network's
     outputs clipped to [-1, 1], made residual around the analytic controller for the groups
@@ -330,7 +332,12 @@ class ReconVectorEnv(VectorMultiAgentEnv):
         step. Returns ``{"obs": {group: (B, n, D)} after the resets, "reward": {group: (B, n)
         float32, divided by reward_scale}, "raw_reward": {group: (B, n) float64},
         "terminated", "truncated": (B,) bool, "final_obs": {group: (B, n, D)} before the
-        resets (the observations the ended episodes end on)}``."""
+        resets (the observations the ended episodes end on), "acting": {group: (B, n) bool}
+        the agents whose transition this step is, "alive": {group: (B, n) bool} those whose
+        vehicle runs after it, before the resets (both None without ``ugv_failure`` /
+        ``uav_lost``: every agent)}``. An agent whose vehicle failed or was lost ends its
+        episode (terminated) at that step; its later actions are ignored and its rewards are
+        0 until its environment is reset (the task layer's acting agents)."""
         team = self.team
         if not self._obs:
             raise RuntimeError("ReconVectorEnv: call reset() before step()")
@@ -351,6 +358,7 @@ class ReconVectorEnv(VectorMultiAgentEnv):
                 ref = reference_action(g, self._raw[g], self.config) / self._bound[g]
                 a = residual_action(ref, a, res)
             env_actions[g] = a
+        acting = self.episodes.acting if self.episodes.faults else None  # replaced, not written
         step = self.episodes.step(env_actions, checked=True, auto_reset=True)
         scale = self.spec_["reward_scale"]
         raw = step.observations
@@ -366,6 +374,8 @@ class ReconVectorEnv(VectorMultiAgentEnv):
             "terminated": step.terminated,
             "truncated": step.truncated,
             "final_obs": obs if final is None else self._normalize(final),
+            "acting": acting,
+            "alive": step.alive,
         }
 
     # ---------------------------------------------------------------- helpers
@@ -382,41 +392,63 @@ class ReconVectorEnv(VectorMultiAgentEnv):
     # ---------------------------------------------------------------- RLlib's vector API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs = self.reset_arrays(seed)
-        return self._dicts(obs), [{} for _ in range(self.num_envs)]
+        return self._dicts(obs, self._acting()), [{} for _ in range(self.num_envs)]
 
     def step(self, actions: list[dict[str, np.ndarray]]):
         if len(actions) != self.num_envs:
             raise ValueError(
                 f"ReconVectorEnv.step: {len(actions)} action dicts for {self.num_envs}"
             )
+        acting = self._acting()
         arrays = {}
         for g in self.learners:
-            try:
-                arrays[g] = np.stack(
-                    [
-                        np.stack([np.asarray(d[a], np.float32) for a in self.names[g]])
-                        for d in actions
-                    ]
-                )
-            except KeyError as exc:
-                raise ValueError(
-                    f"ReconVectorEnv.step: no action for agent {exc.args[0]!r}"
-                ) from None
+            zero = np.zeros(ACTION_DIM[g], np.float32)
+            rows = []
+            for b, d in enumerate(actions):
+                row = []
+                for i, a in enumerate(self.names[g]):
+                    if a in d:
+                        row.append(np.asarray(d[a], np.float32))
+                    elif acting is None or acting[g][b, i]:
+                        raise ValueError(f"ReconVectorEnv.step: no action for agent {a!r}")
+                    else:  # an agent that is not acting: no action needed (ignored)
+                        row.append(zero)
+                rows.append(np.stack(row))
+            arrays[g] = np.stack(rows)
         out = self.step_arrays(arrays)
-        obs = self._dicts(out["obs"])
-        rewards = self._dicts(out["reward"])
+        ends = self.episodes.agent_ends(out["terminated"], out["truncated"], out["alive"])
+        now = self._acting()
+        if now is not None:  # an agent that just ended gets its last observation, as RLlib's
+            done = (out["terminated"] | out["truncated"])[:, None]
+            now = {g: np.where(done, now[g], acting[g]) for g in now}
+        obs = self._dicts(out["obs"], now)
+        rewards = self._dicts(out["reward"], acting)
+        term = self._dicts({g: e[0] for g, e in ends.items()}, acting)
+        trunc = self._dicts({g: e[1] for g, e in ends.items()}, acting)
+        final = self._dicts(out["final_obs"], acting)
         terms, truncs, infos = [], [], []
-        final = self._dicts(out["final_obs"])
         for b in range(self.num_envs):
             t, u = bool(out["terminated"][b]), bool(out["truncated"][b])
-            terms.append({**dict.fromkeys(self.possible_agents, t), "__all__": t})
-            truncs.append({**dict.fromkeys(self.possible_agents, u), "__all__": u})
+            terms.append({**{a: bool(v) for a, v in term[b].items()}, "__all__": t})
+            truncs.append({**{a: bool(v) for a, v in trunc[b].items()}, "__all__": u})
             infos.append({"final_observation": final[b]} if t or u else {})
         return obs, rewards, terms, truncs, infos
 
-    def _dicts(self, arrays: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    def _acting(self) -> dict[str, np.ndarray] | None:
+        """{group: (B, n) bool} the agents acting now (None without faults: every agent)."""
+        return self.episodes.mask() if self.episodes.faults else None
+
+    def _dicts(
+        self, arrays: dict[str, np.ndarray], acting: dict[str, np.ndarray] | None = None
+    ) -> list[dict[str, Any]]:
+        """Per environment {agent: its row} of the agents in ``acting`` (None: every one)."""
         return [
-            {a: arrays[g][b, i] for g in self.learners for i, a in enumerate(self.names[g])}
+            {
+                a: arrays[g][b, i]
+                for g in self.learners
+                for i, a in enumerate(self.names[g])
+                if acting is None or acting[g][b, i]
+            }
             for b in range(self.num_envs)
         ]
 
@@ -506,6 +538,10 @@ class ReconEnvRunner(MultiAgentEnvRunner):
         dist_buf = {g: np.empty((T, B, n[g], 2 * ACTION_DIM[g]), np.float32) for g in groups}
         rew_buf = {g: np.empty((T, B, n[g]), np.float32) for g in groups}
         ends: list[tuple[int, int, bool, dict[str, np.ndarray]]] = []
+        # with faults: the agents acting in each step and those still up after it
+        faults = env.episodes.faults
+        acting_buf = {g: np.empty((T, B, n[g]), bool) for g in groups} if faults else None
+        alive_buf = {g: np.empty((T, B, n[g]), bool) for g in groups} if faults else None
         obs = env._obs
         t_start = self._episode_t.copy()
         for t in range(T):
@@ -540,6 +576,9 @@ class ReconEnvRunner(MultiAgentEnvRunner):
             for g in groups:
                 rew_buf[g][t] = res["reward"][g]
                 self._returns[g] += res["raw_reward"][g]
+                if faults:
+                    acting_buf[g][t] = res["acting"][g]
+                    alive_buf[g][t] = res["alive"][g]
             self._episode_t += 1
             for b in np.flatnonzero(done).tolist():
                 final = {g: res["final_obs"][g][b].copy() for g in groups}
@@ -549,9 +588,19 @@ class ReconEnvRunner(MultiAgentEnvRunner):
         for g in groups:
             obs_buf[g][T] = obs[g]
         episodes = self._episodes(
-            T, B, obs_buf, act_buf, logp_buf, dist_buf, rew_buf, ends, t_start
+            T,
+            B,
+            obs_buf,
+            act_buf,
+            logp_buf,
+            dist_buf,
+            rew_buf,
+            ends,
+            t_start,
+            acting_buf,
+            alive_buf,
         )
-        self._count(T, B, n)
+        self._count(T, B, n, acting_buf)
         return episodes
 
     # ------------------------------------------------------------------ helpers
@@ -564,51 +613,69 @@ class ReconEnvRunner(MultiAgentEnvRunner):
         self._episode_start = [time.perf_counter()] * B
         self._needs_initial_reset = False
 
-    def _episodes(self, T, B, obs_buf, act_buf, logp_buf, dist_buf, rew_buf, ends, t_start):
+    def _episodes(
+        self, T, B, obs_buf, act_buf, logp_buf, dist_buf, rew_buf, ends, t_start, acting, alive
+    ):
+        """One SingleAgentEpisode per agent and episode chunk. An agent's chunk ends with its
+        environment's episode or, with faults (``acting``/``alive``: {group: (T, B, n)}), at
+        the step its vehicle went down (terminated); it restarts with the next episode."""
         from ray.rllib.core.columns import Columns
         from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 
         env, batch = self.env, f"{self._uid}:{self._batches}"
-        by_env: dict[int, list[tuple[int, bool, dict[str, np.ndarray]]]] = {}
+        env_end: dict[tuple[int, int], tuple[bool, dict[str, np.ndarray]]] = {}
+        done = np.zeros((T, B), dtype=bool)
         for t, b, term, final in ends:
-            by_env.setdefault(b, []).append((t, term, final))
+            env_end[(t, b)] = term, final
+            done[t, b] = True
+        every = np.ones(T, dtype=bool)
         out = []
-        for b in range(B):
-            start, t0 = 0, int(t_start[b])
-            segments = [(t + 1, term, final) for t, term, final in by_env.get(b, [])]
-            if not segments or segments[-1][0] < T:
-                segments.append((T, False, None))
-            for k, (stop, term, final) in enumerate(segments):
-                ended = final is not None
-                for g in env.learners:
-                    space_o = env.group_observation_spaces[g]
-                    space_a = env.group_action_spaces[g]
-                    for i, aid in enumerate(env.names[g]):
-                        last = final[g][i][None] if ended else obs_buf[g][stop, b, i][None]
-                        observations = np.concatenate([obs_buf[g][start:stop, b, i], last])
-                        L = stop - start
+        for g in env.learners:
+            space_o, space_a = env.group_observation_spaces[g], env.group_action_spaces[g]
+            for b in range(B):
+                for i, aid in enumerate(env.names[g]):
+                    act = every if acting is None else acting[g][:, b, i]
+                    up = every if alive is None else alive[g][:, b, i]
+                    stop = act & (done[:, b] | ~up)  # the agent's chunk ends at these steps
+                    first = act & np.concatenate(([True], stop[:-1] | ~act[:-1]))
+                    stops = np.flatnonzero(stop).tolist()
+                    for k, start in enumerate(np.flatnonzero(first).tolist()):
+                        while stops and stops[0] < start:
+                            stops.pop(0)
+                        ended = bool(stops)
+                        end = stops[0] + 1 if ended else T
+                        term = False
+                        if ended:
+                            t = end - 1
+                            env_term, final = env_end.get((t, b), (False, None))
+                            term = env_term or not up[t]
+                            last = (final[g][i] if final is not None else obs_buf[g][end, b, i])[
+                                None
+                            ]
+                        else:
+                            last = obs_buf[g][T, b, i][None]
+                        sl = slice(start, end)
                         out.append(
                             SingleAgentEpisode(
                                 id_=f"{batch}:{b}:{k}:{aid}",
-                                observations=observations,
+                                observations=np.concatenate([obs_buf[g][sl, b, i], last]),
                                 observation_space=space_o,
-                                infos=[{} for _ in range(L + 1)],
-                                actions=act_buf[g][start:stop, b, i],
+                                infos=[{} for _ in range(end - start + 1)],
+                                actions=act_buf[g][sl, b, i],
                                 action_space=space_a,
-                                rewards=rew_buf[g][start:stop, b, i],
+                                rewards=rew_buf[g][sl, b, i],
                                 extra_model_outputs={
-                                    Columns.ACTION_LOGP: logp_buf[g][start:stop, b, i],
-                                    Columns.ACTION_DIST_INPUTS: dist_buf[g][start:stop, b, i],
+                                    Columns.ACTION_LOGP: logp_buf[g][sl, b, i],
+                                    Columns.ACTION_DIST_INPUTS: dist_buf[g][sl, b, i],
                                 },
                                 terminated=ended and term,
                                 truncated=ended and not term,
-                                t_started=t0,
+                                t_started=int(t_start[b]) if start == 0 else 0,
                                 len_lookback_buffer=0,
                                 agent_id=aid,
                                 module_id=g,
                             )
                         )
-                start, t0 = stop, 0
         return out
 
     def _log_ended_episode(self, b: int) -> None:
@@ -636,21 +703,23 @@ class ReconEnvRunner(MultiAgentEnvRunner):
         self._episode_t[b] = 0
         self._episode_start[b] = now
 
-    def _count(self, T: int, B: int, n: dict[str, int]) -> None:
-        """RLlib's sampled-step metrics, this batch's id and the ledger line."""
+    def _count(self, T: int, B: int, n: dict[str, int], acting: Any = None) -> None:
+        """RLlib's sampled-step metrics (agent steps: the steps each agent acted in,
+        ``acting`` {group: (T, B, n)} with faults), this batch's id and the ledger line."""
         m, steps = self.metrics, T * B
         m.log_value(NUM_ENV_STEPS_SAMPLED, steps, reduce="sum")
         m.log_value(
             NUM_ENV_STEPS_SAMPLED_LIFETIME, steps, reduce="lifetime_sum", with_throughput=True
         )
         self.num_env_steps_sampled_lifetime += steps
-        for g, count in n.items():
-            for aid in self.env.names[g]:
-                m.log_value((NUM_AGENT_STEPS_SAMPLED, aid), steps, reduce="sum")
-                m.log_value((NUM_AGENT_STEPS_SAMPLED_LIFETIME, aid), steps, reduce="lifetime_sum")
-            m.log_value((NUM_MODULE_STEPS_SAMPLED, g), steps * count, reduce="sum")
+        for g in n:
+            per_agent = [steps] * n[g] if acting is None else acting[g].sum(axis=(0, 1)).tolist()
+            for aid, k in zip(self.env.names[g], per_agent, strict=True):
+                m.log_value((NUM_AGENT_STEPS_SAMPLED, aid), k, reduce="sum")
+                m.log_value((NUM_AGENT_STEPS_SAMPLED_LIFETIME, aid), k, reduce="lifetime_sum")
+            m.log_value((NUM_MODULE_STEPS_SAMPLED, g), sum(per_agent), reduce="sum")
             m.log_value(
-                (NUM_MODULE_STEPS_SAMPLED_LIFETIME, g), steps * count, reduce="lifetime_sum"
+                (NUM_MODULE_STEPS_SAMPLED_LIFETIME, g), sum(per_agent), reduce="lifetime_sum"
             )
         ledger = self.env.spec_["ledger"]
         if ledger:
