@@ -314,6 +314,34 @@ def test_refuses_a_generator_count_other_than_the_batch(n):
         Episodes(BatchedTeam(PLAIN, 2), rngs=[np.random.default_rng(0)] * n)
 
 
+@pytest.mark.parametrize("bad", [0, None, "rng", np.random.RandomState(0), np.random.PCG64(0)])
+def test_refuses_generators_that_are_not_generators_naming_the_slot(bad):
+    with pytest.raises(TypeError, match=r"rngs\[1\]: a numpy.random.Generator"):
+        Episodes(BatchedTeam(PLAIN, 2), rngs=[np.random.default_rng(0), bad])
+    episodes = _episodes(PLAIN, {}, 2, ("uav",), 4)
+    rngs, before = episodes.rngs, episodes.team.core.uav_pos.copy()
+    for generators in ([np.random.default_rng(0), bad], [np.random.default_rng(0)] * 3):
+        with pytest.raises((TypeError, ValueError), match="rngs"):
+            episodes.set_rngs(generators)
+        assert episodes.rngs is rngs and episodes.seed == 4  # nothing changed
+    episodes.reset()
+    again = _episodes(PLAIN, {}, 2, ("uav",), 4)
+    again.reset()
+    assert episodes.team.core.uav_pos.tobytes() == again.team.core.uav_pos.tobytes()
+    assert not np.array_equal(episodes.team.core.uav_pos, before)
+
+
+def test_set_rngs_reseeds_the_next_resets_with_the_given_generators():
+    episodes = _episodes(PLAIN, {}, 3, ("uav",), 4)
+    episodes.set_rngs([np.random.default_rng([9, b]) for b in range(3)])
+    assert episodes.seed is None
+    episodes.reset([1])  # a partial reset draws from its own environment's generator
+    ref = Episodes(BatchedTeam(PLAIN, 3), rngs=[np.random.default_rng([9, b]) for b in range(3)])
+    ref.reset()
+    assert episodes.team.core.uav_pos[1].tobytes() == ref.team.core.uav_pos[1].tobytes()
+    assert not np.array_equal(episodes.team.core.uav_pos[0], ref.team.core.uav_pos[0])
+
+
 @pytest.mark.parametrize("seed", [-1, 1.5, "3", True, [1], float("nan"), 2.0])
 def test_refuses_bad_seeds_naming_the_seed(seed):
     episodes = Episodes(BatchedTeam(PLAIN, 2), seed=4)
