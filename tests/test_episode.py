@@ -23,6 +23,7 @@ FAULTS = PLAIN.replace(uav_lost=1, uav_lost_step=3, ugv_failure=2, ugv_failure_s
 COLLIDE = {"terminate_on_collision": True, "uav_collision_radius": 300.0}
 CASES = {"plain": (PLAIN, {}), "faults": (FAULTS, {}), "collisions": (PLAIN, COLLIDE)}
 STEPS = 2 * K + 3
+GROUPS = ("ugv", "uav")
 
 
 def _actions(rng: np.random.Generator, B: int, cfg: ReconConfig, groups) -> dict:
@@ -184,6 +185,82 @@ def test_soak_resets_the_environments_the_task_layer_ends():
     assert result.resets == resets == 6
 
 
+@pytest.mark.parametrize("case", CASES)
+def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
+    pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
+    from recon_env.envs.rllib import ReconVectorEnv
+
+    cfg, opts = CASES[case]
+    B, seed, w = 3, 6, 2
+    options = TaskOptions(normalize_actions=True, **opts)
+    env_config = {"config": cfg, "options": options, "seed": seed}
+    env = ReconVectorEnv(env_config, num_envs=B, worker_index=w)
+    dicts = ReconVectorEnv(env_config, num_envs=B, worker_index=w)  # RLlib's dict API
+    obs = env.reset_arrays()
+    dict_obs, _ = dicts.reset()
+    team = BatchedTeam(cfg, B, options=options)
+    ref = Episodes(
+        team, rngs=[np.random.default_rng([seed, w, b]) for b in range(B)], mask_inactive=True
+    )
+    ref.reset()
+    names = ref.team.names
+    left = 0
+    rng = np.random.default_rng(3)
+    ends = 0
+    for _ in range(STEPS):
+        for g in ("ugv", "uav"):
+            now = ref.team.api_observations()[g]
+            assert obs[g].tobytes() == now.tobytes()
+            for b in range(B):
+                for i, a in enumerate(names[g]):
+                    if a in dict_obs[b]:
+                        assert dict_obs[b][a].tobytes() == now[b, i].tobytes()
+        acts = {g: a.astype(np.float32) for g, a in _actions(rng, B, cfg, GROUPS).items()}
+        acting = ref.mask()
+        out = env.step_arrays(acts)
+        per_env = [  # RLlib sends actions of the acting agents only
+            {a: acts[g][b, i] for g in GROUPS for i, a in enumerate(names[g]) if acting[g][b, i]}
+            for b in range(B)
+        ]
+        dict_obs, dict_rew, terms, truncs, infos = dicts.step(per_env)
+        step = ref.step({g: np.clip(a, -1.0, 1.0) for g, a in acts.items()}, auto_reset=True)
+        agent = ref.agent_ends(step.terminated, step.truncated, step.alive)
+        last = step.observations if step.reset_ids is None else step.terminal_observations
+        for g in GROUPS:
+            assert out["raw_reward"][g].tobytes() == step.rewards[g].tobytes()
+            assert out["reward"][g].tobytes() == step.rewards[g].astype(np.float32).tobytes()
+            assert out["obs"][g].tobytes() == step.observations[g].tobytes()
+            assert out["final_obs"][g].tobytes() == last[g].tobytes()
+            for b in range(B):
+                assert terms[b]["__all__"] == step.terminated[b]
+                assert truncs[b]["__all__"] == step.truncated[b]
+                for i, a in enumerate(names[g]):
+                    # an agent that was not acting in the step is absent from its results
+                    assert (a in dict_rew[b]) == (a in terms[b]) == bool(acting[g][b, i])
+                    # the observations: of the agents acting next, and the last one of an
+                    # agent that just ended (its vehicle went down)
+                    nxt = ref.mask()[g][b, i] if step.done[b] else acting[g][b, i]
+                    assert (a in dict_obs[b]) == bool(nxt)
+                    if a in dict_obs[b]:
+                        assert dict_obs[b][a].tobytes() == step.observations[g][b, i].tobytes()
+                    if not acting[g][b, i]:
+                        continue
+                    left += bool(agent[g][0][b, i] and not step.done[b])
+                    assert dict_rew[b][a] == np.float32(step.rewards[g][b, i])
+                    assert terms[b][a] == agent[g][0][b, i] and truncs[b][a] == agent[g][1][b, i]
+                    if step.done[b]:
+                        final = infos[b]["final_observation"][a]
+                        assert final.tobytes() == last[g][b, i].tobytes()
+        np.testing.assert_array_equal(out["terminated"], step.terminated)
+        np.testing.assert_array_equal(out["truncated"], step.truncated)
+        obs = out["obs"]
+        ends += 0 if step.reset_ids is None else len(step.reset_ids)
+    assert ends >= 2 * B
+    # per environment the lost UAV (step 3) leaves 3 episodes, the failed UGV (step 5) 2
+    assert left == (5 * B if case == "faults" else 0)
+    assert env.team.core.k.tobytes() == ref.team.core.k.tobytes()
+
+
 # ---------------------------------------------------------------------- the rules themselves
 def test_seeding_is_one_generator_per_environment_from_the_base_seed():
     ref = [np.random.default_rng(10 + b).random() for b in range(3)]
@@ -235,6 +312,34 @@ def test_refuses_a_team_that_is_not_a_batched_team():
 def test_refuses_a_generator_count_other_than_the_batch(n):
     with pytest.raises(ValueError, match=f"rngs: 2 generators, got {n}"):
         Episodes(BatchedTeam(PLAIN, 2), rngs=[np.random.default_rng(0)] * n)
+
+
+@pytest.mark.parametrize("bad", [0, None, "rng", np.random.RandomState(0), np.random.PCG64(0)])
+def test_refuses_generators_that_are_not_generators_naming_the_slot(bad):
+    with pytest.raises(TypeError, match=r"rngs\[1\]: a numpy.random.Generator"):
+        Episodes(BatchedTeam(PLAIN, 2), rngs=[np.random.default_rng(0), bad])
+    episodes = _episodes(PLAIN, {}, 2, ("uav",), 4)
+    rngs, before = episodes.rngs, episodes.team.core.uav_pos.copy()
+    for generators in ([np.random.default_rng(0), bad], [np.random.default_rng(0)] * 3):
+        with pytest.raises((TypeError, ValueError), match="rngs"):
+            episodes.set_rngs(generators)
+        assert episodes.rngs is rngs and episodes.seed == 4  # nothing changed
+    episodes.reset()
+    again = _episodes(PLAIN, {}, 2, ("uav",), 4)
+    again.reset()
+    assert episodes.team.core.uav_pos.tobytes() == again.team.core.uav_pos.tobytes()
+    assert not np.array_equal(episodes.team.core.uav_pos, before)
+
+
+def test_set_rngs_reseeds_the_next_resets_with_the_given_generators():
+    episodes = _episodes(PLAIN, {}, 3, ("uav",), 4)
+    episodes.set_rngs([np.random.default_rng([9, b]) for b in range(3)])
+    assert episodes.seed is None
+    episodes.reset([1])  # a partial reset draws from its own environment's generator
+    ref = Episodes(BatchedTeam(PLAIN, 3), rngs=[np.random.default_rng([9, b]) for b in range(3)])
+    ref.reset()
+    assert episodes.team.core.uav_pos[1].tobytes() == ref.team.core.uav_pos[1].tobytes()
+    assert not np.array_equal(episodes.team.core.uav_pos[0], ref.team.core.uav_pos[0])
 
 
 @pytest.mark.parametrize("seed", [-1, 1.5, "3", True, [1], float("nan"), 2.0])
