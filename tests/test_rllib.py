@@ -607,6 +607,7 @@ def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp
         (["--collectors", "-2"], "--collectors"),
         (["--set", "n_envs=0"], "n_envs"),
         (["--set", "bogus=1"], "bogus"),
+        (["--set", "seeds=2"], "seeds"),
     ],
 )
 def test_marl_ray_cli_refuses_bad_arguments_with_one_line(argv, match, tmp_path, capsys):

@@ -56,7 +56,7 @@ class Collector:
         for g, (policy, rms) in weights.items():
             lr = self.trainer.learners[g]
             lr.policy_net.load_state_dict({k: torch.as_tensor(v) for k, v in policy.items()})
-            lr.obs_rms.load_state_dict(rms)
+            lr.obs_rms[0].load_state_dict(rms)  # one run per collector (seeds = 1)
         data = self.trainer.collect()
         data["batch"] = f"{self.index}:{os.getpid()}:{self.batches}"
         self.batches += 1
@@ -67,14 +67,14 @@ class Collector:
 
 
 def join(parts: list[dict[str, Any]]) -> dict[str, Any]:
-    """The collectors' ``Trainer.collect`` arrays as one batch: (T, B, ...) arrays joined
-    along B in collector order."""
+    """The collectors' ``Trainer.collect`` arrays as one batch: (K, T, B, ...) arrays (K = 1)
+    joined along B in collector order."""
     out: dict[str, Any] = {"groups": {}}
     for key in ("state", "next_state", "terminated", "truncated"):
-        out[key] = np.concatenate([p[key] for p in parts], axis=1)
+        out[key] = np.concatenate([p[key] for p in parts], axis=2)
     for g in parts[0]["groups"]:
         out["groups"][g] = {
-            k: np.concatenate([p["groups"][g][k] for p in parts], axis=1)
+            k: np.concatenate([p["groups"][g][k] for p in parts], axis=2)
             for k in parts[0]["groups"][g]
         }
     out["mean_reward"] = float(np.mean([p["mean_reward"] for p in parts]))
@@ -85,7 +85,7 @@ def weights_of(trainer: Any) -> dict[str, Any]:
     return {
         g: (
             {k: v.detach().numpy().copy() for k, v in lr.policy_net.state_dict().items()},
-            lr.obs_rms.state_dict(),
+            lr.obs_rms[0].state_dict(),
         )
         for g, lr in trainer.learners.items()
     }
@@ -143,9 +143,10 @@ def train(
                 for g, lr in learner.learners.items():
                     if tc.normalize_obs:
                         for p in parts:
-                            lr.obs_rms.update(p["groups"][g]["raw_obs"])
+                            lr.update_obs_stats(p["groups"][g]["raw_obs"])
                     stats = learner.update(g, learner.batch(g, data))
-                    row.update({f"{g}/{k}": v for k, v in stats.items()})
+                    # the update's statistics per run, (K,) with K = 1
+                    row.update({f"{g}/{k}": float(np.ravel(v)[0]) for k, v in stats.items()})
                 learner.frames += data["terminated"].size
                 learner.iteration += 1
                 row.update(
@@ -187,6 +188,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         tc = MarlConfig.from_dict(fields)
         if tc.conditions is not None:
             raise ValueError("--config: conditions (per-episode draws) are not supported here")
+        if tc.seeds != 1:
+            raise ValueError(f"--config: seeds must be 1 here (one run, its batches collected "
+                             f"by the actors), got {tc.seeds}")  # fmt: skip
         if (Path(args.out) / "progress.jsonl").exists():
             raise ValueError(f"--out {args.out}: holds a run already (progress.jsonl)")
     except (ValueError, TypeError, OSError) as exc:
