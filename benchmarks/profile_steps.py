@@ -116,7 +116,10 @@ def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
         "team step (advance kernel; fused pass: autopilot, observations, rewards; World)": base,
     }
     sequence = [
-        ("rewards (hand-out as dict)", env._rewards),
+        (
+            "rewards (hand-out as dict)",
+            lambda: env._by_agent(env._episodes._rewards(None), scalars=True),
+        ),
         ("observations (hand-out as dict)", env._agent_obs),
         ("infos (metrics, 11 dicts)", env._infos),
     ]

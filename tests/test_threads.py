@@ -412,7 +412,7 @@ def test_start_pool_uses_the_policy_in_effect():
     """A benchmark that compiles the parallel build under ``fixed`` starts the pool first, so
     that the default policy's process keeps the short spin; ``fixed`` keeps OpenMP's own."""
     code = (
-        "import json; from recon_env import threads as t; t.start_pool(); "
+        "import json; from recon_env.sim import threads as t; t.start_pool(); "
         "t.set_policy('fixed'); print(json.dumps(t.describe()['wait_settings']))"
     )
     proc = _run(code)

@@ -495,6 +495,9 @@ def test_training_throughput_says_why_rllib_was_skipped(monkeypatch, tmp_path):
     monkeypatch.setattr(tt, "measure_sb3", measured)
     monkeypatch.setattr(tt, "measure_benchmarl", measured)
     monkeypatch.setattr(tt, "measure_rllib", never)
+    match = {"jaxmarl": None, "skipped": "not measured here", "marl_over_jaxmarl": None}
+    match["marl_ippo"] = {"agent_steps_per_s": 1.0, "split_s": {}}
+    monkeypatch.setattr(tt, "measure_match", lambda quick: match)  # the JaxMARL pair
     out = tmp_path / "tt.json"
     assert tt.main(["--no-rllib", "--json", str(out)]) == 0
     skipped = json.loads(out.read_text())["skipped"]

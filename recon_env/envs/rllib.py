@@ -329,14 +329,14 @@ class ReconVectorEnv(VectorMultiAgentEnv):
         (clipped to [-1, 1], residual where configured; NaN or inf raise ``ValueError``
         naming the agent before anything changes). Environments whose episode ended
         (truncated at ``episode_steps`` or terminated on a collision) are reset in the same
-        step. Returns ``{"obs": {group: (B, n, D)} after the resets, "reward": {group: (B, n)
-        float32, divided by reward_scale}, "raw_reward": {group: (B, n) float64},
-        "terminated", "truncated": (B,) bool, "final_obs": {group: (B, n, D)} before the
-        resets (the observations the ended episodes end on), "acting": {group: (B, n) bool}
-        the agents whose transition this step is, "alive": {group: (B, n) bool} those whose
-        vehicle runs after it, before the resets (both None without ``ugv_failure`` /
-        ``uav_lost``: every agent)}``. An agent whose vehicle failed or was lost ends its
-        episode (terminated) at that step; its later actions are ignored and its rewards are
+        step. Returns a dict: ``obs`` {group: (B, n, D)} after the resets, ``reward``
+        {group: (B, n) float32, divided by reward_scale}, ``raw_reward`` {group: (B, n)
+        float64}, ``terminated`` and ``truncated`` (B,) bool, ``final_obs`` {group: (B, n, D)}
+        before the resets (the observations the ended episodes end on), ``acting`` {group:
+        (B, n) bool} the agents whose transition this step is, ``alive`` {group: (B, n) bool}
+        those whose vehicle runs after it, before the resets (both None without
+        ``ugv_failure`` / ``uav_lost``: every agent). An agent whose vehicle failed or was lost ends
+        its episode (terminated) at that step; its later actions are ignored and its rewards are
         0 until its environment is reset (the task layer's acting agents)."""
         team = self.team
         if not self._obs:
