@@ -217,7 +217,7 @@ class Layout:
 
 _OBS = ObsField
 #: UGV i, S neighbour slots (the q-th neighbour of i in A in slot q); see
-#recon_env.task.observations.
+# recon_env.task.observations.
 UGV_OBS = Layout("UGVObs", (
     _OBS("vel", 2, "own", "m/s", "u_i(k), own current velocity", "vel"),
     _OBS("cen", 2, "own", "m", "c_i(k) - r_i(k), own centroid estimate (M8)"),
