@@ -12,6 +12,7 @@ import time
 import tracemalloc
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,14 @@ MODES: dict[str, tuple[Any, Any]] = {
 }
 FULL = Settings(**{k: full for k, (full, _) in MODES.items()})
 QUICK = Settings(**{k: quick for k, (_, quick) in MODES.items()})
+
+
+def _layer_folders() -> bool:
+    """Whether the recon_env imported is a tree with the layer folders (the package's own
+    folder is looked at: an editable install's finder would map a missing module elsewhere)."""
+    import recon_env
+
+    return (Path(recon_env.__file__).parent / "task").is_dir()
 
 
 # ---------------------------------------------------------------------- measuring
@@ -171,7 +180,10 @@ def timed_config() -> Any:
 
 
 def build_batched(cfg: Any, batch: int) -> Callable[[], Any]:
-    from recon_env.task.team import BatchedTeam
+    if _layer_folders():
+        from recon_env.task.team import BatchedTeam
+    else:  # a tree before the layers (benchmarks/ab_trees.py compares one)
+        from recon_env.team import BatchedTeam  # type: ignore[no-redef]
 
     team = BatchedTeam(cfg, batch, learners=())
     team.reset([np.random.default_rng(b) for b in range(batch)])
@@ -179,7 +191,10 @@ def build_batched(cfg: Any, batch: int) -> Callable[[], Any]:
 
 
 def build_vec(cfg: Any, batch: int) -> Callable[[], Any]:
-    from recon_env.envs.sb3 import make_vec_env
+    if _layer_folders():
+        from recon_env.envs.sb3 import make_vec_env
+    else:  # a tree before the layers (benchmarks/ab_trees.py compares one)
+        from recon_env.sb3 import make_vec_env  # type: ignore[no-redef]
 
     venv = make_vec_env("uav", n_envs=batch, config=cfg, seed=0)
     venv.reset()

@@ -32,6 +32,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path("benchmarks") / "results"
 DEFAULT_THROUGHPUT = RESULTS / "throughput.json"
 DEFAULT_CONTENTION = RESULTS / "contention.json"
+#: the team-size table's run (benchmarks/throughput.py; it may be another run than the
+#: throughput table's: the team sizes take the longest, and each table names its machine)
+DEFAULT_TEAM = RESULTS / "team_scaling.json"
 README = Path("README.md")
 PERFORMANCE = Path("docs") / "performance.md"
 
@@ -207,16 +210,17 @@ BLOCKS: dict[str, tuple[Path, str, Callable[[dict[str, Any]], list[str]]]] = {
     "readme-contention": (README, "contention", _readme_contention_block),
     "throughput": (PERFORMANCE, "throughput", _throughput_block),
     "scaling": (PERFORMANCE, "throughput", _scaling_block),
-    "team-scaling": (PERFORMANCE, "throughput", _team_block),
+    "team-scaling": (PERFORMANCE, "team", _team_block),
     "contention": (PERFORMANCE, "contention", _contention_block),
 }
 REQUIRED = {
     "throughput": (
         "throughput", "targets", "scaling", "scaling_deg6_cost_per_ugv_step_vs_n7",
-        "team_scaling", "team_scaling_fit", "vec_env_cost_vs_batched", "vec_env_n_envs",
+        "vec_env_cost_vs_batched", "vec_env_n_envs",
         "parallel_env_steps_per_s", "parallel_env_vs_mpe2", "mpe2_steps_per_s",
     ),
     "contention": ("contention",),
+    "team": ("team_scaling", "team_scaling_fit"),
 }  # fmt: skip
 _BEGIN = re.compile(r"<!-- begin: ([A-Za-z0-9-]+)[^\n]*?-->\n")
 
@@ -282,12 +286,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--throughput", type=Path, help=f"default: {DEFAULT_THROUGHPUT}")
     p.add_argument("--contention", type=Path, help=f"default: {DEFAULT_CONTENTION}")
+    p.add_argument("--team", type=Path, help=f"default: {DEFAULT_TEAM}")
     p.add_argument("--root", type=Path, default=ROOT, help="the checkout (default: this one)")
     p.add_argument("--check", action="store_true", help="write nothing; status 1 if stale")
     args = p.parse_args(argv)
     inputs = {
         "throughput": args.throughput or args.root / DEFAULT_THROUGHPUT,
         "contention": args.contention or args.root / DEFAULT_CONTENTION,
+        "team": args.team or args.root / DEFAULT_TEAM,
     }
     try:
         docs = render(args.root, inputs)

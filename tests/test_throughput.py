@@ -389,7 +389,8 @@ def test_committed_tables_are_what_the_script_makes_of_the_committed_json(capsys
 def tree(tmp_path):
     """A copy of the two documents and the committed JSON under tmp_path."""
     for rel in (*DOCS, Path("benchmarks/results/throughput.json"),
-                Path("benchmarks/results/contention.json")):  # fmt: skip
+                Path("benchmarks/results/contention.json"),
+                Path("benchmarks/results/team_scaling.json")):  # fmt: skip
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_bytes((ROOT / rel).read_bytes())
     return tmp_path
@@ -450,6 +451,7 @@ BAD_JSON = [
     ("contention.json", lambda t: "[1, 2]", "must hold an object"),
     ("contention.json", lambda t: t[: len(t) // 2], "not valid JSON"),
     ("contention.json", lambda t: "", "not valid JSON"),
+    ("team_scaling.json", _rename('"team_scaling_fit"', '"fit"', -1), "'team_scaling_fit' is"),
     ("throughput.json", _rename('"throughput": [', '"throughput": [{"n": 1}, '), "cannot be made"),
 ]  # fmt: skip
 
