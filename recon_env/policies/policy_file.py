@@ -149,6 +149,23 @@ def config_from_json(fields: Mapping[str, Any]) -> ReconConfig:
 
 
 # ---------------------------------------------------------------------- the policy
+
+
+def _built_from(meta: Mapping[str, Any], cfg: Any, normalize_actions: Any, name: Any) -> dict:
+    """The constructor keywords every policy read from a file shares (its checked header)."""
+    return {
+        "group": meta["group"],
+        "config": cfg,
+        "activation": meta["activation"],
+        "output": meta["output"],
+        "observation": meta["observation"],
+        "obs_norm": meta["obs_norm"],
+        "normalize_actions": normalize_actions,
+        "metadata": meta,
+        "name": name,
+    }
+
+
 class MLPPolicy(Policy):
     """A feed-forward policy acting from the default on-board observation of its group.
 
@@ -354,19 +371,8 @@ class MLPPolicy(Policy):
 
     @classmethod
     def _build(cls, meta, layers, cfg, normalize_actions, name) -> MLPPolicy:
-        return cls(
-            layers,
-            group=meta["group"],
-            config=cfg,
-            activation=meta["activation"],
-            output=meta["output"],
-            observation=meta["observation"],
-            obs_norm=meta["obs_norm"],
-            normalize_actions=normalize_actions,
-            metadata=meta,
-            name=name,
-            residual=meta.get("residual"),
-        )
+        kw = _built_from(meta, cfg, normalize_actions, name)
+        return cls(layers, residual=meta.get("residual"), **kw)
 
     def _network(self) -> dict[str, Any]:
         """The keywords that describe the network (of the constructor and :func:`save_policy`)."""
@@ -541,20 +547,8 @@ class SetPolicy(MLPPolicy):
     @classmethod
     def _build(cls, meta, layers, cfg, normalize_actions, name) -> SetPolicy:
         n_phi = len(meta["network"]["phi"])
-        return cls(
-            layers[n_phi:],
-            phi=layers[:n_phi],
-            network=meta["network"],
-            group=meta["group"],
-            config=cfg,
-            activation=meta["activation"],
-            output=meta["output"],
-            observation=meta["observation"],
-            obs_norm=meta["obs_norm"],
-            normalize_actions=normalize_actions,
-            metadata=meta,
-            name=name,
-        )
+        kw = _built_from(meta, cfg, normalize_actions, name)
+        return cls(layers[n_phi:], phi=layers[:n_phi], network=meta["network"], **kw)
 
     @property
     def observation_fn(self) -> Any:
