@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,6 +113,22 @@ def _kernel_dtype(dtype: np.dtype) -> np.dtype:
     return dtype if dtype in (np.float32, np.float64) else np.dtype(np.float64)
 
 
+def _dense_layer(h: np.ndarray, w: Any, b: Any, code: int) -> np.ndarray:
+    """One layer of the fixed-order forward: ``dense`` (the kernel above) on (S, I) rows in
+    the kernel's dtype, the result in the inputs' common dtype."""
+    dtype = np.result_type(h, w, b)
+    kd = _kernel_dtype(dtype)
+    out = np.empty((h.shape[0], w.shape[0]), dtype=kd)
+    dense(
+        np.ascontiguousarray(h, dtype=kd),
+        np.ascontiguousarray(np.asarray(w).T, dtype=kd),
+        np.ascontiguousarray(b, dtype=kd),
+        code,
+        out,
+    )
+    return out if kd == dtype else out.astype(dtype)
+
+
 def mlp_forward(
     x: np.ndarray,
     layers: Sequence[tuple[np.ndarray, np.ndarray]],
@@ -137,18 +154,8 @@ def mlp_forward(
     for n, (w, b) in enumerate(layers):
         if h.shape[1] != w.shape[1]:
             raise ValueError(f"layer {n} has {w.shape[1]} inputs, got {h.shape[1]}")
-        dtype = np.result_type(h, w, b)
-        kd = _kernel_dtype(dtype)
         code = OUTPUT_CODES[output] if n == last else ACTIVATION_CODES[activation]
-        out = np.empty((h.shape[0], w.shape[0]), dtype=kd)
-        dense(
-            np.ascontiguousarray(h, dtype=kd),
-            np.ascontiguousarray(np.asarray(w).T, dtype=kd),
-            np.ascontiguousarray(b, dtype=kd),
-            code,
-            out,
-        )
-        h = out if kd == dtype else out.astype(dtype)
+        h = _dense_layer(h, w, b, code)
     return h.reshape(*lead, h.shape[1])
 
 
@@ -218,17 +225,7 @@ def set_forward(
     for n, (w, b) in enumerate(phi):
         if h.shape[1] != w.shape[1]:
             raise ValueError(f"phi layer {n} has {w.shape[1]} inputs, got {h.shape[1]}")
-        dtype = np.result_type(h, w, b)
-        kd = _kernel_dtype(dtype)
-        out = np.empty((h.shape[0], w.shape[0]), dtype=kd)
-        dense(
-            np.ascontiguousarray(h, dtype=kd),
-            np.ascontiguousarray(np.asarray(w).T, dtype=kd),
-            np.ascontiguousarray(b, dtype=kd),
-            code,
-            out,
-        )
-        h = out if kd == dtype else out.astype(dtype)
+        h = _dense_layer(h, w, b, code)
     J = h.shape[1]
     kd = _kernel_dtype(h.dtype)
     pooled = np.empty((R, J), dtype=kd)
