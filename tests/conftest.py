@@ -1,8 +1,12 @@
 """Fixtures shared by the test modules."""
 
+import builtins
 import pickle
 
 import pytest
+
+
+_PRINT = builtins.print  # as the session started
 
 
 class _Payload:
@@ -20,3 +24,13 @@ def hostile_pickle():
     """``hostile_pickle(marker)``: the bytes of a pickle that writes the file ``marker`` when
     it is loaded."""
     return lambda marker: pickle.dumps(_Payload(marker))
+
+
+@pytest.fixture(autouse=True)
+def _builtins_print_kept():
+    """Ray's progress bars replace ``builtins.print`` in the process that shows them
+    (ray.experimental.tqdm_ray, RAY_TQDM_PATCH_PRINT), and numba cannot compile a kernel that
+    reaches a Python-level ``print`` (numba.get_num_threads has one): a Ray test must not
+    change what later tests compile. Restored after every test."""
+    yield
+    builtins.print = _PRINT

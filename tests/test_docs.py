@@ -211,7 +211,8 @@ def test_api_pages_render_docstrings(site):
         text = page.read_text(encoding="utf-8")
         for raw in RAW_REST:
             assert raw not in text, f"{page.name}: {raw!r} shown as written"
-    for name in ("core", "gym_envs", "sb3", "shield", "team", "torchrl"):
+    for name in ("sim.core", "envs.gym_envs", "envs.sb3", "policies.shield", "task.team",
+                 "envs.torchrl"):  # fmt: skip
         html = read(site, f"_api/recon_env.{name}.html")
         assert 'class="field-list' in html or "rubric" in html, name  # sections rendered
 

@@ -416,10 +416,11 @@ def test_a_hand_edit_inside_a_block_is_found_and_rewritten_alone(tree, capsys):
 
 def test_the_blocks_state_the_machine_and_only_they_change(tree):
     mt = _tables()
-    data = json.loads((tree / "benchmarks/results/throughput.json").read_text())
-    data["machine"]["cpu_model"] = "Test CPU 9000"
-    data["machine"]["date_utc"] = "2031-01-02 03:04"
-    (tree / "benchmarks/results/throughput.json").write_text(json.dumps(data))
+    for name in ("throughput.json", "team_scaling.json"):  # the team table has its own run
+        data = json.loads((tree / "benchmarks/results" / name).read_text())
+        data["machine"]["cpu_model"] = "Test CPU 9000"
+        data["machine"]["date_utc"] = "2031-01-02 03:04"
+        (tree / "benchmarks/results" / name).write_text(json.dumps(data))
     before = _texts(tree)
     assert mt.main(["--root", str(tree)]) == 0
     after = _texts(tree)
