@@ -5,7 +5,6 @@ import pickle
 
 import pytest
 
-
 _PRINT = builtins.print  # as the session started
 
 
