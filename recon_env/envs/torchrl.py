@@ -22,8 +22,9 @@ key                                         shape                         dtype
   finite, clipped into its Box, float32), shared with numpy through ``torch.from_numpy``.
 - **Groups**: by default one group per learning agent type (``"ugv"``, ``"uav"``, as above);
   ``group_map=`` takes TorchRL's :class:`~torchrl.envs.utils.MarlGroupMapType` values or a
-  dict {group: [agent names]} (:func:`resolve_group_map`): ``ALL_IN_ONE_GROUP`` with one
-  learning type is VmasEnv's layout (one group ``"agents"``, ``env.action_key``).
+  dict {group: [agent names]} (:func:`recon_env.envs.torchrl_layout.resolve_group_map`):
+  ``ALL_IN_ONE_GROUP`` with one learning type is VmasEnv's layout (one group ``"agents"``,
+  ``env.action_key``).
   :attr:`n_agents` counts the learning agents (an int, as VmasEnv's).
 - **Actions** are normalized to [-1, 1] (scaled to +-omega_max, +-alpha_max inside the team);
   finite actions outside are clipped, NaN or inf raise ``ValueError`` naming the agent; a
@@ -69,101 +70,17 @@ from typing import Any
 
 import numpy as np
 import torch
-from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from tensordict import TensorDictBase
 from torchrl.envs import EnvBase
-from torchrl.envs.utils import MarlGroupMapType, check_marl_grouping
+from torchrl.envs.utils import MarlGroupMapType
 
+from recon_env.envs.torchrl_layout import GroupLayout, resolve_group_map
 from recon_env.sim.conditions import EnvConditions
 from recon_env.sim.config import ReconConfig
 from recon_env.task.episode import Episodes
-from recon_env.task.hooks import GROUPS
-from recon_env.task.team import (
-    ACTION_DIM,
-    BatchedTeam,
-    TaskOptions,
-    UnknownAgentError,
-    agent_names,
-    check_learners,
-    check_real,
-    split_task_keywords,
-)
+from recon_env.task.team import BatchedTeam, TaskOptions, split_task_keywords
 
-#: the root entries of the tensordicts, which no group may be named
-_ROOT_KEYS = frozenset({"state", "done", "terminated", "truncated", "_reset", "next", "_step"})
-#: torch dtypes with no numpy counterpart, cast to float32 (exactly) before the checks
-_TORCH_ONLY_FLOATS = (torch.bfloat16, torch.float16)
-
-
-def _bool_spec(*shape: int) -> Categorical:
-    return Categorical(n=2, shape=torch.Size(shape), dtype=torch.bool)
-
-
-def resolve_group_map(
-    group_map: Any, learners: Iterable[str] | str | None, config: ReconConfig
-) -> tuple[tuple[str, ...], dict[str, list[str]]]:
-    """The learner types and the TorchRL group map {group: [agent names]} of the arguments.
-
-    ``group_map``: None (one group per agent type, ``"ugv"`` and ``"uav"``: VmasEnv's default
-    grouping of names ``<type>_<i>``), :attr:`MarlGroupMapType.ALL_IN_ONE_GROUP` (one group
-    ``"agents"``; the learning agents must be of one type, their observations and actions
-    differ in size between types), :attr:`MarlGroupMapType.ONE_GROUP_PER_AGENT` (a group per
-    agent, named after it), or a dict {group: [agent names]} grouping agents of one type
-    each. ``learners`` None means both types, or with a dict the types of the agents it
-    names. Every agent of a learning type is in exactly one group (TorchRL's
-    ``check_marl_grouping``). ``ValueError`` naming ``group_map`` otherwise.
-    """
-    names = agent_names(config)
-    kind = {a: g for g, agents in names.items() for a in agents}
-    if isinstance(group_map, Mapping) and learners is None:
-        agents = [a for members in group_map.values() if isinstance(members, list | tuple)
-                  for a in members]  # fmt: skip
-        learners = tuple(g for g in GROUPS if any(kind.get(a) == g for a in agents))
-    chosen = check_learners(GROUPS if learners is None else learners)
-    learning = [a for g in chosen for a in names[g]]
-    if group_map is None:
-        return chosen, {g: list(names[g]) for g in chosen}
-    if isinstance(group_map, MarlGroupMapType):
-        if group_map is MarlGroupMapType.ALL_IN_ONE_GROUP and len(chosen) > 1:
-            raise ValueError(
-                "group_map=ALL_IN_ONE_GROUP stacks agents of one type only: the ugv and uav "
-                "observations and actions differ in size; pass learners=('uav',) or "
-                "learners=('ugv',) (the VMAS layout: one group 'agents'), or keep the default "
-                "groups 'ugv' and 'uav'"
-            )
-        return chosen, group_map.get_group_map(learning)
-    if not isinstance(group_map, Mapping):
-        raise ValueError(
-            "group_map must be None, a torchrl MarlGroupMapType or a dict {group: [agent "
-            f"names]}}, got {type(group_map).__name__}"
-        )
-    out: dict[str, list[str]] = {}
-    for group, members in group_map.items():
-        if not isinstance(group, str) or not group or group in _ROOT_KEYS:
-            raise ValueError(
-                f"group_map: group name {group!r} must be a non-empty string other than "
-                f"{sorted(_ROOT_KEYS)}"
-            )
-        if not isinstance(members, list | tuple) or not all(isinstance(a, str) for a in members):
-            raise ValueError(f"group_map[{group!r}]: a list of agent names, got {members!r}")
-        types = {kind.get(a) for a in members}
-        unknown = [a for a in members if a not in kind]
-        if unknown:
-            raise UnknownAgentError(unknown[0], list(kind), f" in group_map[{group!r}]")
-        if len(types) > 1:
-            raise ValueError(
-                f"group_map[{group!r}] mixes ugv and uav agents: a group stacks agents of one "
-                "type (their observations and actions differ in size)"
-            )
-        out[group] = list(members)
-    try:
-        check_marl_grouping(out, learning)
-    except ValueError as exc:
-        raise ValueError(
-            f"group_map: {exc} (the learning agents, learners={chosen}, must each be in "
-            "exactly one group)"
-        ) from None
-    return chosen, out
+_OWN = ("n_envs", "learners", "config", "seed", "group_map", "options", "conditions", "device")
 
 
 class ReconTorchRLEnv(EnvBase):
@@ -177,7 +94,7 @@ class ReconTorchRLEnv(EnvBase):
         dict ``group_map`` the types of the agents it names.
     group_map: how the learning agents are grouped in the tensordicts: None (a group per
         type), a :class:`~torchrl.envs.utils.MarlGroupMapType`, or a dict {group: [agent
-        names]} (:func:`resolve_group_map`).
+        names]} (:func:`recon_env.envs.torchrl_layout.resolve_group_map`).
     config: a :class:`ReconConfig` (default: the paper preset).
     seed: base seed (environment b uses ``seed + b``); None draws one.
     options: a :class:`recon_env.task.team.TaskOptions` (default ``TaskOptions()``), as for the
@@ -209,12 +126,8 @@ class ReconTorchRLEnv(EnvBase):
     ) -> None:
         if isinstance(n_envs, bool) or not isinstance(n_envs, int | np.integer) or n_envs < 1:
             raise ValueError(f"n_envs must be an int >= 1, got {n_envs!r}")
-        own = (
-            "n_envs", "learners", "config", "seed", "group_map", "options", "conditions",
-            "device",
-        )  # fmt: skip
         self.config, self.options = split_task_keywords(
-            "ReconTorchRLEnv", config, fields, options, own
+            "ReconTorchRLEnv", config, fields, options, _OWN
         )
         learners, group_map = resolve_group_map(group_map, learners, self.config)
         for name, value in (("normalize_actions", True), ("observation_dtype", np.float32)):
@@ -237,70 +150,20 @@ class ReconTorchRLEnv(EnvBase):
         #: the number of learning agents, all groups together (an int, as VmasEnv's); a
         #: group's agents: ``len(env.group_map[group])``
         self.n_agents = sum(len(members) for members in group_map.values())
-        index = {a: (g, i) for g in self.learners for i, a in enumerate(self.team.names[g])}
-        #: group -> (agent type, (n,) indices of its agents among the type's)
-        self._members: dict[str, tuple[str, np.ndarray]] = {}
-        for group, members in group_map.items():
-            kind = index[members[0]][0]
-            self._members[group] = (kind, np.array([index[a][1] for a in members], np.int64))
-        # a group that is a whole type in order passes its arrays through, others index them
-        self._whole = {
-            group: len(idx) == len(self.team.names[kind])
-            and bool(np.all(idx == np.arange(len(idx))))
-            for group, (kind, idx) in self._members.items()
-        }
+        #: the groups' specs and tensors (:class:`recon_env.envs.torchrl_layout.GroupLayout`)
+        self.layout = GroupLayout(self.team, group_map, self.n_envs)
         #: the episode rules (seeding, resets, ends, masks, the global state)
         self.episodes = Episodes(self.team, mask_inactive=True)
-        self._make_specs()
+        specs = self.layout.specs(self.episodes.state_limits)
+        self.full_observation_spec = specs["observation"]
+        self.full_action_spec = specs["action"]
+        self.full_reward_spec = specs["reward"]
+        self.full_done_spec = specs["done"]
         self.seed = self.episodes.set_seed(seed)
         self._last: dict[str, Any] = {}
         #: None, or a dict accumulating step_arrays' time split (seconds)
         self.timings: dict[str, float] | None = None
 
-    # ------------------------------------------------------------------ specs
-    def _make_specs(self) -> None:
-        B = self.n_envs
-        boxes = self.team.observation_fn.spaces(self.config)
-        obs: dict[str, Any] = {}
-        act: dict[str, Any] = {}
-        rew: dict[str, Any] = {}
-        keys = ("done", "terminated", "truncated")
-        done: dict[str, Any] = {key: _bool_spec(B, 1) for key in keys}
-        for group, (kind, idx) in self._members.items():
-            g, n, box = group, len(idx), boxes[kind]
-            low = torch.as_tensor(np.asarray(box.low, dtype=np.float32))
-            high = torch.as_tensor(np.asarray(box.high, dtype=np.float32))
-            obs[g] = Composite(
-                observation=Bounded(
-                    low.expand(B, n, -1), high.expand(B, n, -1), dtype=torch.float32
-                ),
-                mask=_bool_spec(B, n),
-                shape=(B, n),
-            )
-            if hasattr(self.team.observation_fn, "tensor_spaces"):  # a masked-set hook
-                for key, (lo, hi) in self.team.observation_fn.tensor_spaces(kind, self.config):
-                    if hi is None:  # a bool entry of shape lo
-                        obs[g][key] = _bool_spec(B, n, *lo)
-                        continue
-                    lo, hi = (torch.as_tensor(np.asarray(a, np.float32)) for a in (lo, hi))
-                    obs[g][key] = Bounded(lo.expand(B, n, *lo.shape), hi.expand(B, n, *hi.shape))
-            act[g] = Composite(
-                action=Bounded(-1.0, 1.0, shape=(B, n, ACTION_DIM[kind]), dtype=torch.float32),
-                shape=(B, n),
-            )
-            rew[g] = Composite(reward=Unbounded(shape=(B, n, 1), dtype=torch.float32), shape=(B, n))
-            done[g] = Composite(
-                {key: _bool_spec(B, n, 1) for key in keys},
-                shape=(B, n),
-            )
-        s_low, s_high = (torch.as_tensor(a) for a in self.episodes.state_limits)
-        obs["state"] = Bounded(s_low.expand(B, -1), s_high.expand(B, -1), dtype=torch.float32)
-        self.full_observation_spec = Composite(obs, shape=(B,))
-        self.full_action_spec = Composite(act, shape=(B,))
-        self.full_reward_spec = Composite(rew, shape=(B,))
-        self.full_done_spec = Composite(done, shape=(B,))
-
-    # ------------------------------------------------------------------ seeding
     def policy_fit(self) -> dict:
         """What a policy fitted to this env needs (``MLPPolicy.for_env``): the batched team,
         how to name this env in a message, the learners' agent names and the joint width."""
@@ -309,66 +172,20 @@ class ReconTorchRLEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         self.seed = self.episodes.set_seed(seed)
 
-    # ------------------------------------------------------------------ episode
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs: Any) -> TensorDictBase:
-        self.reset_arrays(self._reset_ids(tensordict))
-        B = self.n_envs
-        zeros = torch.zeros(B, 1, dtype=torch.bool)
-        return self._output(zeros, zeros, zeros, rewards=None)
-
-    def _reset_ids(self, tensordict: TensorDictBase | None) -> np.ndarray | None:
-        """The environments to reset (None: all) from the ``_reset`` entries."""
-        if tensordict is None:
-            return None
-        flags = None
-        for key in ("_reset", *((g, "_reset") for g in self.group_map)):
-            value = tensordict.get(key, None)
-            if value is None:
-                continue
-            v = value.reshape(self.n_envs, -1).any(-1)
-            flags = v if flags is None else flags | v
-        if flags is None:
-            return None
-        return np.flatnonzero(flags.cpu().numpy())
+        self.reset_arrays(self.layout.reset_ids(tensordict))
+        zeros = torch.zeros(self.n_envs, 1, dtype=torch.bool)
+        return self._output((zeros, zeros, zeros), rewards=None)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
-        self.step_arrays(self._group_actions(tensordict))
+        self.step_arrays(self.layout.actions(tensordict, "ReconTorchRLEnv"))
         term = torch.from_numpy(self._last["terminated"][:, None])
         trunc = torch.from_numpy(self._last["truncated"][:, None])
-        return self._output(term | trunc, term, trunc, self._last["reward"])
+        return self._output((term | trunc, term, trunc), self._last["reward"])
 
-    def _group_actions(self, tensordict: TensorDictBase) -> dict[str, np.ndarray]:
-        """{agent type: (n_envs, n, dim) numpy actions} of the groups' ``action`` entries.
-
-        float16 and bfloat16 are cast to float32 (exact); a dtype that is not real (complex)
-        or another shape raises ``ValueError`` naming the group, before anything changes."""
-        B = self.n_envs
-        out: dict[str, np.ndarray] = {}
-        for group, (kind, idx) in self._members.items():
-            value = tensordict.get((group, "action"), None)
-            if value is None:
-                raise ValueError(f"ReconTorchRLEnv: no ({group!r}, 'action') entry in the input")
-            if not isinstance(value, torch.Tensor):
-                raise ValueError(
-                    f"ReconTorchRLEnv: ({group!r}, 'action') must be a tensor, got "
-                    f"{type(value).__name__}"
-                )
-            value = value.detach()
-            if value.dtype in _TORCH_ONLY_FLOATS:
-                value = value.to(torch.float32)
-            arr = value.cpu().numpy()
-            what = f"ReconTorchRLEnv: the actions of group {group!r}"
-            check_real(arr, what)
-            expected = (B, len(idx), ACTION_DIM[kind])
-            if arr.shape != expected:
-                raise ValueError(f"{what} have shape {arr.shape}, expected {expected}")
-            if self._whole[group]:
-                out[kind] = arr
-                continue
-            if kind not in out:
-                out[kind] = np.zeros((B, len(self.team.names[kind]), ACTION_DIM[kind]))
-            out[kind][:, idx] = arr
-        return out
+    def _output(self, ends: tuple, rewards: dict[str, np.ndarray] | None) -> TensorDictBase:
+        td = self.layout.tensordict(self.state_array(), ends, rewards, self.mask_arrays())
+        return td if self.device == torch.device("cpu") else td.to(self.device)
 
     def step_arrays(self, actions: dict[str, np.ndarray]) -> dict[str, Any]:
         """One step from numpy actions {group: (n_envs, n, dim)} in [-1, 1], without
@@ -415,42 +232,6 @@ class ReconTorchRLEnv(EnvBase):
     def mask_arrays(self) -> dict[str, np.ndarray]:
         """{group: (n_envs, n) bool}: the agents acting now (False once failed or lost)."""
         return self.episodes.mask()
-
-    def _output(
-        self,
-        done: torch.Tensor,
-        terminated: torch.Tensor,
-        truncated: torch.Tensor,
-        rewards: dict[str, np.ndarray] | None,
-    ) -> TensorDictBase:
-        B = self.n_envs
-        obs = self.team.api_observations()
-        mask = self.mask_arrays()
-        out: dict[str, Any] = {
-            "state": torch.from_numpy(self.state_array()),
-            "done": done,
-            "terminated": terminated,
-            "truncated": truncated,
-        }
-        for group, (kind, idx) in self._members.items():
-            n, whole = len(idx), self._whole[group]
-            sel = slice(None) if whole else idx  # a view of a whole type, else a copy
-            entry: dict[str, Any] = {
-                "observation": torch.from_numpy(obs[kind][:, sel]),
-                "mask": torch.from_numpy(mask[kind][:, sel]),
-                "done": done.unsqueeze(1).expand(B, n, 1).clone(),
-                "terminated": terminated.unsqueeze(1).expand(B, n, 1).clone(),
-                "truncated": truncated.unsqueeze(1).expand(B, n, 1).clone(),
-            }
-            if hasattr(self.team.observation_fn, "tensor_entries"):  # a masked-set hook
-                for key, v in self.team.observation_fn.tensor_entries(kind, obs[kind]).items():
-                    entry[key] = torch.from_numpy(v[:, sel])
-            if rewards is not None:
-                r = rewards[kind][:, sel].astype(np.float32)
-                entry["reward"] = torch.from_numpy(r).unsqueeze(-1)
-            out[group] = TensorDict(entry, batch_size=(B, n))
-        td = TensorDict(out, batch_size=(B,))
-        return td if self.device == torch.device("cpu") else td.to(self.device)
 
 
 __all__ = ["ReconTorchRLEnv", "resolve_group_map"]

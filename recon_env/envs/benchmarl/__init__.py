@@ -206,6 +206,7 @@ class ReconClass(TaskClass):
             from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 
             from recon_env.envs.environment import ReconParallelEnv
+            from recon_env.envs.torchrl_layout import resolve_group_map
 
             env = ReconParallelEnv(
                 tc.recon_config(),
@@ -214,11 +215,10 @@ class ReconClass(TaskClass):
                 reward_fn=tc.reward_fn(),
                 terminate_on_collision=tc.terminate_on_collision,
             )
-            groups = {g: [a for a in env.possible_agents if a.startswith(g)] for g in tc.learners}
             return PettingZooWrapper(
                 env,
                 return_state=True,
-                group_map=groups,
+                group_map=resolve_group_map(None, tc.learners, env.config)[1],
                 categorical_actions=False,
                 seed=seed,
                 device=device,
