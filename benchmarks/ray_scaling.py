@@ -5,8 +5,8 @@ collectors (env runners), and the parallel efficiency.
 
 For each count n a local multi-node Ray cluster (``ray.cluster_utils.Cluster``: n nodes of
 one CPU each, separate raylet processes on this machine) runs ``training.rllib_train``'s
-PPO with n env runners (:class:`recon_env.envs.rllib.ReconEnvRunner`, one CPU each, so one per
-node), each stepping ``--envs`` environments of the team task (both groups, the
+PPO with n env runners (:class:`recon_env.envs.rllib_runner.ReconEnvRunner`, one CPU each, so one
+per node), each stepping ``--envs`` environments of the team task (both groups, the
 ``training/configs/ugv_uav_mappo_team.json`` task) for ``--steps`` steps per batch. Measured
 after one warm-up iteration:
 

@@ -24,7 +24,7 @@ is M agent-steps), collection plus update, after one warm-up iteration:
   environment, stacked by BenchMARL in a ``SerialEnv`` (the generic route a user without
   the native env takes);
 - ``rllib_agent_steps_per_s``: RLlib PPO on the same task through the batched env runner
-  (:class:`recon_env.envs.rllib.ReconEnvRunner`, ``training.rllib_train.throughput``), not in
+  (:class:`recon_env.envs.rllib_runner.ReconEnvRunner`, ``training.rllib_train.throughput``), not in
   ``--quick``.
 
 - ``jaxmarl_agent_steps_per_s``: an IPPO on JaxMARL's MPE ``simple_spread`` (jax CPU,

@@ -19,9 +19,9 @@ from recon_env.envs.rllib import (  # noqa: E402
     ReconMultiAgentEnv,
     ReconVectorEnv,
     RLlibModulePolicy,
-    batched_env_config,
     policy_mapping_fn,
 )
+from recon_env.envs.rllib_config import batched_env_config  # noqa: E402
 from recon_env.task.team import BatchedTeam, TaskOptions  # noqa: E402
 from training.rllib_train import (  # noqa: E402
     RLlibTrainConfig,
@@ -232,7 +232,7 @@ def test_runner_ends_the_episode_of_an_agent_that_leaves_and_restarts_it_with_th
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
     from ray.rllib.utils.metrics import NUM_AGENT_STEPS_SAMPLED
 
-    from recon_env.envs.rllib import ReconEnvRunner
+    from recon_env.envs.rllib_runner import ReconEnvRunner
 
     # ugv_1 fails after 2 steps, uav_0 is lost after 4, episodes of 6 steps; 2 chunks of 9
     cfg = ReconConfig.paper(

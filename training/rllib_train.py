@@ -11,8 +11,8 @@ The task is a ``training.marl`` configuration (``--config``, default the team ru
 its groups, environment overrides, observation and reward hooks, residual groups, PPO settings
 (learning rate, gamma, GAE lambda, epochs, minibatch size, clip, value and entropy
 coefficients, gradient clipping, network sizes, activation) and evaluation seeds. Each Ray env
-runner (:class:`recon_env.envs.rllib.ReconEnvRunner`) steps ``n_envs`` environments of one batched
-team for ``rollout_steps`` steps per iteration; an iteration trains on ``max(1,
+runner (:class:`recon_env.envs.rllib_runner.ReconEnvRunner`) steps ``n_envs`` environments of one
+batched team for ``rollout_steps`` steps per iteration; an iteration trains on ``max(1,
 num_env_runners) x n_envs x rollout_steps`` environment steps (frames). With
 ``--num-env-runners 0`` the driver samples itself.
 
@@ -193,14 +193,15 @@ def analytic_statistics(tc: Any, steps: int) -> dict[str, Any]:
 
 
 def build_algo_config(cfg: RLlibTrainConfig, tc: Any, env_cfg: dict[str, Any]) -> Any:
-    """The RLlib ``PPOConfig`` of a run: :class:`recon_env.envs.rllib.ReconEnvRunner`, one
+    """The RLlib ``PPOConfig`` of a run: :class:`recon_env.envs.rllib_runner.ReconEnvRunner`, one
     module per group (separate actor and critic MLPs, a state-independent log std starting
     at ``log_std_init`` 0), the task's PPO settings; failed env runners are restarted."""
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
     from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
-    from recon_env.envs.rllib import ReconEnvRunner, policy_mapping_fn
+    from recon_env.envs.rllib import policy_mapping_fn
+    from recon_env.envs.rllib_runner import ReconEnvRunner
 
     if tc.log_std_init != 0.0:
         raise ValueError("the RLlib run starts the log std at 0 (MarlConfig.log_std_init = 0)")
@@ -285,7 +286,9 @@ def save_policies(
             observation=tc.observation if g == "uav" else "default",
             obs_norm=stats["obs_norm"].get(g),
             config=tc.env_config(),
-            algorithm="PPO (Ray RLlib, training.rllib_train, recon_env.envs.rllib.ReconEnvRunner)",
+            algorithm=(
+                "PPO (Ray RLlib, training.rllib_train, recon_env.envs.rllib_runner.ReconEnvRunner)"
+            ),
             training=training,
             residual=env_cfg["residual"].get(g),
         )
@@ -307,11 +310,12 @@ def _returns(result: dict[str, Any]) -> dict[str, float]:
 
 class BatchLedger:
     """Counts what the learner trains on: wraps ``learner_group.update`` and records, per
-    call, the ids and env steps of the batches in it (:func:`recon_env.envs.rllib.batch_id_of`);
-    with a folder, appends them to ``learner.jsonl`` there."""
+    call, the ids and env steps of the batches in it
+    (:func:`recon_env.envs.rllib_runner.batch_id_of`); with a folder, appends them to
+    ``learner.jsonl`` there."""
 
     def __init__(self, algo: Any, folder: Path | None) -> None:
-        from recon_env.envs.rllib import batch_id_of
+        from recon_env.envs.rllib_runner import batch_id_of
 
         self.frames = 0
         self.batches: list[str] = []
