@@ -460,3 +460,60 @@ def test_all_in_one_group_of_two_types_is_refused():
 
     with pytest.raises(ValueError, match=r"ALL_IN_ONE_GROUP.*learners=\('uav',\)"):
         ReconTorchRLEnv(n_envs=1, group_map=MarlGroupMapType.ALL_IN_ONE_GROUP, **SHORT)
+
+
+# ---------------------------------------------------------------------- the layout module
+def _split_env() -> ReconTorchRLEnv:
+    return ReconTorchRLEnv(
+        n_envs=3,
+        group_map={"lead": ["uav_3", "uav_0"], "rest": ["uav_2", "uav_1"]},
+        seed=0,
+        **SHORT,
+    )
+
+
+def test_layout_reads_the_reset_entries_of_the_root_and_of_each_group():
+    layout = _split_env().layout
+    assert layout.reset_ids(None) is None
+    assert layout.reset_ids(TensorDict({}, batch_size=[3])) is None  # no _reset: all
+    root = TensorDict({"_reset": torch.tensor([[False], [True], [False]])}, batch_size=[3])
+    assert layout.reset_ids(root).tolist() == [1]
+    flags = torch.zeros(3, 2, 1, dtype=torch.bool)
+    flags[2, 1] = True  # one agent of environment 2 resets its environment
+    group = TensorDict({"lead": TensorDict({"_reset": flags}, batch_size=[3, 2])}, [3])
+    assert layout.reset_ids(group).tolist() == [2]
+    both = root.clone()
+    both["lead"] = TensorDict({"_reset": flags}, batch_size=[3, 2])
+    assert layout.reset_ids(both).tolist() == [1, 2]
+    none = TensorDict({"_reset": torch.zeros(3, 1, dtype=torch.bool)}, batch_size=[3])
+    assert layout.reset_ids(none).tolist() == []
+
+
+def test_layout_scatters_reordered_groups_into_the_rows_of_their_type():
+    layout = _split_env().layout
+    lead = torch.arange(3 * 2, dtype=torch.float32).reshape(3, 2, 1) / 10
+    rest = -lead
+    td = TensorDict({"lead": {"action": lead}, "rest": {"action": rest}}, batch_size=[3])
+    uav = layout.actions(td, "the env")["uav"]
+    assert uav.shape == (3, 4, 1)
+    assert np.array_equal(uav[:, [3, 0]], lead.numpy()) and np.array_equal(
+        uav[:, [2, 1]], rest.numpy()
+    )
+
+
+@pytest.mark.parametrize(
+    "entry, match",
+    [
+        (None, r"the env: no \('rest', 'action'\) entry"),
+        (TensorDict({"x": torch.zeros(3, 2, 1)}, batch_size=[3, 2]), "must be a tensor, got"),
+        (torch.zeros(3, 2, 1, dtype=torch.complex64), "group 'rest'"),
+        (torch.zeros(3, 1, 1), r"group 'rest' have shape \(3, 1, 1\), expected \(3, 2, 1\)"),
+    ],
+)
+def test_layout_refuses_a_bad_action_entry_naming_the_group(entry, match):
+    layout = _split_env().layout
+    td = TensorDict({"lead": {"action": torch.zeros(3, 2, 1)}}, batch_size=[3])
+    if entry is not None:
+        td["rest", "action"] = entry
+    with pytest.raises(ValueError, match=match):
+        layout.actions(td, "the env")
