@@ -220,6 +220,37 @@ def test_batched_env_config_refuses_bad_values_naming_them(changes, error, match
         batched_env_config({"config": SMALL, **changes})
 
 
+def test_batched_env_config_takes_numpy_ints_and_extreme_scales_and_returns_plain_values():
+    spec = batched_env_config(
+        {
+            "config": SMALL,
+            "seed": np.int64(7),
+            "num_threads": np.int32(2),
+            "reward_scale": {"uav": 1e308},
+            "residual": {"ugv": {"reference": "analytic", "scale": 1}},
+        }
+    )
+    assert type(spec["seed"]) is int and type(spec["num_threads"]) is int
+    assert (spec["seed"], spec["num_threads"], spec["reward_scale"]) == (7, 2, {"uav": 1e308})
+    assert spec["learners"] == ("ugv", "uav") and spec["ledger"] is None
+    for bad in ({"uav": -1e-300}, {"uav": np.nan}, {"uav": None}):
+        with pytest.raises(ValueError, match=r"reward_scale.*'uav'"):
+            batched_env_config({"config": SMALL, "reward_scale": bad})
+
+
+def test_batched_env_config_is_checked_without_importing_ray():
+    code = (
+        "import sys\n"
+        "from recon_env.envs.rllib_config import batched_env_config\n"
+        "batched_env_config({'seed': 3})\n"
+        "assert not [m for m in sys.modules if m == 'ray' or m.startswith('ray.')]\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+
+
 def test_vector_env_refuses_bad_sizes():
     for n in (0, -1, True, 2.0, "4"):
         with pytest.raises(ValueError, match="num_envs"):
