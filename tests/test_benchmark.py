@@ -444,7 +444,7 @@ def test_sb3_model_runs_with_its_algorithm_and_vecnormalize(tmp_path):
     assert pol.payload.obs_norm is not None
     cfg = ReconConfig.paper(**SHORT)
     obs = np.random.default_rng(0).uniform(-1, 1, size=(6, 24))
-    act = pol.actor(cfg, "uav", [0], {"ugv": 57, "uav": 24})(obs)
+    act = pol.actor(cfg, "uav", [0])(obs)
     space = model.observation_space  # the actor clips into it, as the environments do
     seen = np.clip(obs, space.low, space.high).astype(np.float32)
     expected, _ = model.predict(vn.normalize_obs(seen), deterministic=True)
@@ -494,12 +494,11 @@ def test_policy_folders_and_the_shipped_policy_by_name(tmp_path, capsys):
     assert copy.name == "mine" and copy.kind == "learned"
     cfg = ReconConfig.paper(**SHORT)
     obs = np.random.default_rng(0).uniform(-1, 1, size=(8, 24)).astype(np.float32)
-    dims = {"ugv": 57, "uav": 24}
-    a, b = pol.actor(cfg, "uav", [0], dims)(obs), copy.actor(cfg, "uav", [0], dims)(obs)
+    a, b = pol.actor(cfg, "uav", [0])(obs), copy.actor(cfg, "uav", [0])(obs)
     np.testing.assert_array_equal(a, b)
     assert np.abs(a).max() <= cfg.omega_max and a.shape == (8, 1)
-    assert "use --group uav" in pol.fits(cfg, "ugv", dims)
-    assert pol.fits(cfg, "uav", dims) is None
+    assert "use --group uav" in pol.fits(cfg, "ugv")
+    assert pol.fits(cfg, "uav") is None
     out = tmp_path / "out"
     rc = main([
         "benchmark", "--policies", f"analytic,pretrained,mine={folder}", "--seeds", "1",

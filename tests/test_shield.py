@@ -251,7 +251,7 @@ def test_shield_suffix_resolves_and_wraps_the_uav_part():
         with pytest.raises(BenchmarkError, match=r"once, last|wraps a policy"):
             resolve_policy(spec)
     # analytic+shield: the reference controller, which switches to the same law itself (M14)
-    assert resolve_policy("analytic+shield").actor(CFG, "uav", [0], {}) is None
+    assert resolve_policy("analytic+shield").actor(CFG, "uav", [0]) is None
     short = {"episode_steps": 60}
     res = run_benchmark("analytic,analytic+shield", group="uav", seeds=[0, 1], progress=False,
                         overrides=short, plots=False)  # fmt: skip
@@ -260,7 +260,7 @@ def test_shield_suffix_resolves_and_wraps_the_uav_part():
     # pretrained+shield: the learned UAV actor, wrapped in UAVShield (physical units)
     cfg = CFG.replace(**short)
     obs = probe_observations(cfg)["uav"][0]
-    actor = resolve_policy("pretrained+shield").actor(cfg, "uav", [0], {})
+    actor = resolve_policy("pretrained+shield").actor(cfg, "uav", [0])
     # (the benchmark scales the float32 [-1, 1] action in float64, as the environments do)
     learned = load_policy(pretrained_folder("pretrained"), cfg, normalize_actions=True)
     want = UAVShield(learned, cfg).predict(obs)[0].astype(np.float64) * cfg.omega_max

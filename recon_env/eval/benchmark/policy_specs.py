@@ -68,9 +68,8 @@ from recon_env.task.team import ACTION_DIM
 BUILTIN_POLICIES = ("analytic", "zero", "random")
 # Spawn key of the ``random`` policy's streams: SeedSequence(seed, spawn_key=(key, group)).
 RANDOM_POLICY_STREAM = 0x52414E44  # "RAND"
-SHIELD = (
-    "shield"  # the part of a spec SPEC+shield: the UAV actor wrapped in recon_env.policies.shield
-)
+#: the part of a spec SPEC+shield: the UAV actor wrapped in recon_env.policies.shield
+SHIELD = "shield"
 
 
 @dataclass
@@ -92,7 +91,7 @@ class ResolvedPolicy:
         """The policy object (for a learned policy, its :class:`MLPPolicy`)."""
         return self.policy
 
-    def fits(self, config: ReconConfig, group: str, obs_dims: Any = None) -> str | None:
+    def fits(self, config: ReconConfig, group: str) -> str | None:
         """None if this policy can act for ``group``, else the reason why not."""
         own = self.policy.group
         if own not in (None, "", *GROUPS):
@@ -121,11 +120,9 @@ class ResolvedPolicy:
             )
         return hook
 
-    def actor(
-        self, config: ReconConfig, group: str, seeds: Sequence[int], obs_dims: Any = None
-    ) -> Actor | None:
+    def actor(self, config: ReconConfig, group: str, seeds: Sequence[int]) -> Actor | None:
         """A fresh actor of ``group`` for a batch of ``seeds`` (None: the group flies its
-        reference controller)."""
+        reference controller); its observation width, units and group are the policy's."""
         return self.acting(config, group).actor(config, group, seeds)
 
 
@@ -475,7 +472,7 @@ def check_policies(
                 if (cfg.n_ugv if g == "ugv" else cfg.n_uav) == 0:
                     continue
                 cannot = f"policy {pol.name!r} ({pol.spec}) cannot act for the {g} group of "
-                reason = pol.fits(cfg, g, {})  # before any observation is built for it
+                reason = pol.fits(cfg, g)  # before any observation is built for it
                 if reason is not None:
                     raise BenchmarkError(f"{cannot}scenario {scen!r}: {reason}")
                 if pol.kind == "builtin":
@@ -487,10 +484,9 @@ def check_policies(
                     except (TypeError, ValueError) as exc:
                         raise BenchmarkError(f"{cannot}scenario {scen!r}: {exc}") from None
                 obs = probes[hook]
-                obs_dims = {h: obs[h].shape[-1] for h in GROUPS}
-                n, dim, obs_dim = obs[g].shape[1], ACTION_DIM[g], obs_dims[g]
+                n, dim, obs_dim = obs[g].shape[1], ACTION_DIM[g], obs[g].shape[-1]
                 try:
-                    actor = pol.actor(cfg, g, [0], obs_dims)
+                    actor = pol.actor(cfg, g, [0])
                     if actor is None:  # the reference controller
                         continue
                     act = policy_actions(actor(obs[g].reshape(n, obs_dim)), n, dim, g)

@@ -98,10 +98,9 @@ def _run_episodes(
     t0 = time.perf_counter()
     groups = GROUPS if group == "both" else (group,)
     hook = episode_observation(policy, config, groups)  # "uav_delay" for delay-aware UAVs
-    obs_dims = _obs_dims(config, hook)
     policies = {}
     for g in groups:
-        actor = policy.actor(config, g, seeds, obs_dims)
+        actor = policy.actor(config, g, seeds)
         if actor is not None:  # None: the group flies its reference controller
             policies[g] = ActorPolicy(actor)
     rollouts, returns = rollout.run_policies(
@@ -115,14 +114,6 @@ def _run_episodes(
         r = returns.get(g)
         means[g] = r.mean(axis=1) if r is not None and r.shape[1] else np.full(B, np.nan)
     return rollouts, means, wall
-
-
-def _obs_dims(config: ReconConfig, observation_fn: str = "default") -> dict[str, int]:
-    """Observation width D per group under the observation hook ``observation_fn``."""
-    from recon_env.task.hooks import resolve_observation_fn
-
-    spaces = resolve_observation_fn(observation_fn).spaces(config)
-    return {g: int(spaces[g].shape[-1]) for g in GROUPS}
 
 
 def prepare_out(out: str | Path | None) -> list[Path]:
