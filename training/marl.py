@@ -116,8 +116,12 @@ from training.marl_nets import LOG_SQRT_2PI, GroupLearner, gae, ppo_loss
 from training.marl_ship import ship, ship_main
 from training.sb3_config import apply_set, run_fields
 
-
 # ---------------------------------------------------------------------- the trainer
+#: rows per run of one forward pass of :meth:`Trainer.batch` (values, next values,
+#: log-probabilities): chunks that stay in the cache, the same for any number of runs
+BATCH_ROWS = 2048
+
+
 class _Block:
     """Environments of consecutive runs of the batch stepped as one ``ReconTorchRLEnv``:
     runs ``k0 .. k0 + count - 1``, each with its ``n_envs`` environments (all the runs in one
@@ -428,26 +432,36 @@ class Trainer:
         # a failed agent's last transition ends its episode: no bootstrap past it
         agent_term = term[..., None] | (b["mask"] & ~b["next_mask"])
         agent_done = done[..., None] | agent_term
+        central = lr.critic_net.central
+        Ds = data["state"].shape[-1] if central else 0
+        Dc = Ds + D  # the critic's input: MAPPO's global state, then the observation
+        packed = torch.empty(K, S, Dc + A + 4)
+        value, next_value = torch.empty(K, S), torch.empty(K, S)
         obs = torch.from_numpy(b["obs"]).view(K, S, D)
         next_obs = torch.from_numpy(b["next_obs"]).view(K, S, D)
-        central = lr.critic_net.central
-
-        def agents_state(x: np.ndarray) -> Any:  # (K, T, B, Ds) -> (K, S, Ds)
-            s = torch.from_numpy(x).view(K, T * B, 1, -1)
-            return s.expand(K, T * B, n, s.shape[-1]).reshape(K, S, -1)
-
+        packed[..., Ds:Dc] = obs
+        packed[..., Dc : Dc + A] = torch.from_numpy(b["action"]).view(K, S, A)
+        C = min(BATCH_ROWS, S)
+        next_in = torch.empty(K, C, Dc)
         with torch.no_grad():
-            if central:
-                critic_in = lr.critic_input(obs, agents_state(data["state"]))
-                next_in = lr.critic_input(next_obs, agents_state(data["next_state"]))
-            else:
-                critic_in, next_in = obs, next_obs
-            value = lr.critic_net(critic_in)[..., 0]
-            next_value = lr.critic_net(next_in)[..., 0]
-            loc, std = lr.policy_net(obs)
-            action = torch.from_numpy(b["action"]).view(K, S, A)
-            z = (action - loc) / std
-            logp = (-0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI).sum(-1)
+            # sample s = (t B + b) n + i reads the global state of row s // n (MAPPO)
+            state = torch.from_numpy(data["state"]).view(K, T * B, -1)
+            next_state = torch.from_numpy(data["next_state"]).view(K, T * B, -1)
+            for s0 in range(0, S, C):  # the same chunks of rows per run for any K
+                s1 = min(s0 + C, S)
+                nin = next_in[:, : s1 - s0]
+                if central:
+                    rows = torch.arange(s0, s1) // n
+                    packed[:, s0:s1, :Ds] = state[:, rows]
+                    nin[..., :Ds] = next_state[:, rows]
+                nin[..., Ds:] = next_obs[:, s0:s1]
+                value[:, s0:s1] = lr.critic_net(packed[:, s0:s1, :Dc])[..., 0]
+                next_value[:, s0:s1] = lr.critic_net(nin)[..., 0]
+                loc, std = lr.policy_net(obs[:, s0:s1])
+                z = (packed[:, s0:s1, Dc : Dc + A] - loc) / std
+                packed[:, s0:s1, Dc + A] = (
+                    -0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI
+                ).sum(-1)
         M = B * n
         adv = gae(
             rewards.reshape(K, T, M),
@@ -459,11 +473,10 @@ class Trainer:
             self.tc.gae_lambda,
         )
         adv_t = torch.from_numpy(adv).view(K, S)
-        weight = torch.from_numpy(b["mask"].reshape(K, S)).float()
-        parts = [critic_in, action, logp, adv_t, adv_t + value, weight]
-        packed = torch.cat([p if p.dim() == 3 else p[..., None] for p in parts], -1)
-        Dc = critic_in.shape[-1]
-        cols = {"critic": (0, Dc), "actor": (Dc - D, Dc), "action": (Dc, Dc + A)}
+        packed[..., Dc + A + 1] = adv_t
+        packed[..., Dc + A + 2] = adv_t + value
+        packed[..., Dc + A + 3] = torch.from_numpy(b["mask"].reshape(K, S))
+        cols = {"critic": (0, Dc), "actor": (Ds, Dc), "action": (Dc, Dc + A)}
         for i, key in enumerate(("logp", "advantage", "value_target", "weight")):
             cols[key] = (Dc + A + i, Dc + A + i + 1)
         return {"packed": packed, "cols": cols}
@@ -478,7 +491,11 @@ class Trainer:
         packed, cols = batch["packed"], batch["cols"]
         K, S, _ = packed.shape
         mb = min(tc.minibatch_size, S)
-        rows = torch.arange(K)[:, None]
+        # one gather per minibatch for all the runs, into one buffer reused by every minibatch
+        # (each minibatch's graph is freed by its autograd.grad before the next gather)
+        flat = packed.reshape(K * S, packed.shape[-1])
+        offsets = (torch.arange(K) * S)[:, None]
+        m = torch.empty(K, mb, packed.shape[-1])
         keys = ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction")
         stats = {k: torch.zeros(K) for k in keys}
         count = 0
@@ -489,8 +506,11 @@ class Trainer:
 
         for _ in range(tc.n_epochs):
             perm = torch.stack([torch.randperm(S, generator=gen) for gen in self.generators])
+            perm += offsets
             for start in range(0, S - mb + 1, mb):
-                m = packed[rows, perm[:, start : start + mb]]
+                torch.index_select(
+                    flat, 0, perm[:, start : start + mb].reshape(-1), out=m.view(K * mb, -1)
+                )
                 loss, terms = ppo_loss(
                     tc,
                     lr.policy_net,

@@ -113,7 +113,7 @@ def _critic_net_class() -> Any:
     class CriticNet(nn.Module):
         """V(o_i) (IPPO) or V(s, o_i) (MAPPO, the global state beside the agent's
         observation): ``(K, N, D_in) -> (K, N, 1)`` of the prepared input
-        (:meth:`GroupLearner.critic_input`)."""
+        (:meth:`training.marl.Trainer.batch`'s ``critic`` columns)."""
 
         def __init__(self, net: Any, central: bool) -> None:
             super().__init__()
@@ -433,13 +433,6 @@ class GroupLearner:
             rms.update(rets[k])
             out[k] = np.clip(rewards[k] / np.sqrt(rms.var + 1e-8), -10.0, 10.0)
         return out
-
-    def critic_input(self, obs: Any, state: Any) -> Any:
-        """The critic's input ``(K, N, D_in)`` of observations ``(K, N, D)`` and, for MAPPO,
-        the agents' global states ``(K, N, D_s)`` (state first)."""
-        import torch
-
-        return torch.cat((state, obs), -1) if self.critic_net.central else obs
 
     # -------------------------------------------------------------- export
     def layers(self, k: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:
