@@ -393,3 +393,37 @@ def test_a_batch_starts_each_run_from_its_run_alone_states(seeds, k):
     for g in tc.groups:
         np.testing.assert_array_equal(batch._obs[g][k * B : (k + 1) * B], alone._obs[g])
     assert not np.array_equal(batch._state[:B], alone._state)
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_seeds_in_one_batch_equal_their_runs_alone_for_any_thread_count(threads):
+    """With torch_threads > 1, run k of a batch equals its run alone with the same
+    torch_threads, bit for bit (parameters, optimizer moments, normalization statistics,
+    logged rows), at sizes where torch's kernels split their work between the threads
+    (minibatches of 2 x 512 x 64 activations). (A run's bits depend on its thread count,
+    a field of its configuration: torch's kernels split a product differently.)"""
+    sizes = {**TINY, "n_envs": 8, "rollout_steps": 16, "minibatch_size": 512, "n_epochs": 2}
+    sizes["env_overrides"] = {"episode_steps": 20}  # resets inside the second rollout
+    before = torch.get_num_threads()
+    try:
+        tc = MarlConfig.from_dict({**sizes, "seed": 5, "seeds": 2, "torch_threads": threads})
+        batch = Trainer(tc)
+        rows = [batch.iterate() for _ in range(2)]
+        assert torch.get_num_threads() == threads
+        for k in range(2):
+            alone = Trainer(tc.replace(seed=5 + k, seeds=1))
+            assert torch.get_num_threads() == threads
+            alone_rows = [alone.iterate()[0] for _ in range(2)]
+            assert [r[k] for r in rows] == alone_rows
+            a, b = batch.state_dict(k), alone.state_dict(0)
+            assert torch.equal(a["torch_rng"], b["torch_rng"])
+            for g in tc.groups:
+                la, lb = a["learners"][g], b["learners"][g]
+                pairs = list(zip(la["params"], lb["params"], strict=True))
+                for key in ("exp_avg", "exp_avg_sq"):
+                    pairs += list(zip(la["optim"][key], lb["optim"][key], strict=True))
+                assert pairs and all(torch.equal(x, y) for x, y in pairs)
+                assert la["obs_rms"] == lb["obs_rms"] and la["ret_rms"] == lb["ret_rms"]
+        assert rows[-1][0] != rows[-1][1]  # the runs are independent
+    finally:
+        torch.set_num_threads(before)

@@ -141,6 +141,11 @@ class _Block:
         self.mask = self.env.mask_arrays()
 
 
+def _chunks(S: int) -> list[tuple[int, int]]:
+    """The row spans ``[s0, s1)`` of :data:`BATCH_ROWS` (the last shorter) of ``S`` rows."""
+    return [(s0, min(s0 + BATCH_ROWS, S)) for s0 in range(0, S, BATCH_ROWS)]
+
+
 def _cat(parts: list[np.ndarray]) -> np.ndarray:
     return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
@@ -321,6 +326,11 @@ class Trainer:
             noise[g] = torch.stack(
                 [torch.randn((T, B * n, A), generator=gen) for gen in self.generators]
             )
+            # the log-probability of each action under the policy that drew it: the Gaussian
+            # at its mean, of the standard normal draw z (the log std is the same all the rollout)
+            with torch.inference_mode():
+                logp = -0.5 * noise[g].square() - lr.policy_net.log_std[:, None] - LOG_SQRT_2PI
+                buf[g]["logp"] = logp.sum(-1).numpy().reshape(K, T, B, n)
         Ds = self._state.shape[-1]
         state = np.empty((K, T, B, Ds), np.float32)
         next_state = np.empty_like(state)
@@ -436,32 +446,46 @@ class Trainer:
         Ds = data["state"].shape[-1] if central else 0
         Dc = Ds + D  # the critic's input: MAPPO's global state, then the observation
         packed = torch.empty(K, S, Dc + A + 4)
-        value, next_value = torch.empty(K, S), torch.empty(K, S)
+        value = torch.empty(K, S)
         obs = torch.from_numpy(b["obs"]).view(K, S, D)
         next_obs = torch.from_numpy(b["next_obs"]).view(K, S, D)
         packed[..., Ds:Dc] = obs
         packed[..., Dc : Dc + A] = torch.from_numpy(b["action"]).view(K, S, A)
-        C = min(BATCH_ROWS, S)
-        next_in = torch.empty(K, C, Dc)
+        state = torch.from_numpy(data["state"]).view(K, T * B, -1)
+        next_state = torch.from_numpy(data["next_state"]).view(K, T * B, -1)
         with torch.no_grad():
-            # sample s = (t B + b) n + i reads the global state of row s // n (MAPPO)
-            state = torch.from_numpy(data["state"]).view(K, T * B, -1)
-            next_state = torch.from_numpy(data["next_state"]).view(K, T * B, -1)
-            for s0 in range(0, S, C):  # the same chunks of rows per run for any K
-                s1 = min(s0 + C, S)
-                nin = next_in[:, : s1 - s0]
-                if central:
-                    rows = torch.arange(s0, s1) // n
-                    packed[:, s0:s1, :Ds] = state[:, rows]
-                    nin[..., :Ds] = next_state[:, rows]
-                nin[..., Ds:] = next_obs[:, s0:s1]
+            if central:  # sample s = (t B + b) n + i reads the global state of row s // n
+                packed[..., :Ds].view(K, T * B, n, Ds).copy_(state[:, :, None])
+            for s0, s1 in _chunks(S):  # the same chunks of rows per run for any K
                 value[:, s0:s1] = lr.critic_net(packed[:, s0:s1, :Dc])[..., 0]
-                next_value[:, s0:s1] = lr.critic_net(nin)[..., 0]
-                loc, std = lr.policy_net(obs[:, s0:s1])
-                z = (packed[:, s0:s1, Dc : Dc + A] - loc) / std
-                packed[:, s0:s1, Dc + A] = (
-                    -0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI
-                ).sum(-1)
+            # a sample's next value is the value of its environment's next sample where that
+            # sample's input is its next input (no reset in between: the same bits), else a
+            # pass over its next input (the rollout's last step, resets, redrawn teams)
+            same = np.zeros((K, T, B, n), bool)
+            same[:, :-1] = (b["obs"][:, 1:] == b["next_obs"][:, :-1]).all(-1)
+            if central:
+                st, nst = data["state"], data["next_state"]
+                same[:, :-1] &= (st[:, 1:] == nst[:, :-1]).all(-1)[..., None]
+            next_value = torch.empty(K, T, B * n)
+            next_value[:, :-1] = value.view(K, T, B * n)[:, 1:]
+            next_value = next_value.view(K, S)
+            need = [np.flatnonzero(~row) for row in same.reshape(K, S)]
+            R = max(len(r) for r in need)
+            idx = torch.zeros(K, R, dtype=torch.long)  # padded with sample 0 (unused)
+            for k, r in enumerate(need):
+                idx[k, : len(r)] = torch.from_numpy(r)
+            next_in = torch.empty(K, R, Dc)
+            if central:
+                next_in[..., :Ds] = torch.gather(
+                    next_state, 1, (idx // n)[..., None].expand(K, R, Ds)
+                )
+            next_in[..., Ds:] = torch.gather(next_obs, 1, idx[..., None].expand(K, R, D))
+            nv = torch.empty(K, R)
+            for s0, s1 in _chunks(R):
+                nv[:, s0:s1] = lr.critic_net(next_in[:, s0:s1])[..., 0]
+            for k, r in enumerate(need):
+                next_value[k, torch.from_numpy(r)] = nv[k, : len(r)]
+        packed[..., Dc + A] = torch.from_numpy(b["logp"]).view(K, S)
         M = B * n
         adv = gae(
             rewards.reshape(K, T, M),
