@@ -1,6 +1,7 @@
 """Training throughput on one task, all trainers in one run.
 
     python benchmarks/training_throughput.py [--quick] [--json FILE] [--time-to-orbit]
+    python benchmarks/training_throughput.py --seeds K [--iterations N] [--quick] [--json FILE]
 
 Task: the UAV group of the paper preset (M = 4 UAVs, UGVs on autopilot), 1000-step training
 episodes, the SB3 recipe's body-frame observation and shaped reward
@@ -46,6 +47,16 @@ wall time to an on-orbit fraction >= 0.95 on the 20 held-out seeds (``time_to_on
 and the shipped SB3 recipe's (``training/configs/uav_ppo_paper.json``) to the same result in
 the same run (``sb3_recipe_s``: evaluated every 262,144 timesteps, evaluations not timed).
 ``--quick`` (tiny sizes, a test runs it) finishes in well under a minute.
+
+``--seeds K`` measures only ``training.marl --seeds K`` against one seed (:func:`measure_seeds`):
+the same frames per seed, one iteration of one seed then one of K seeds, ``--iterations``
+times (so load changes hit both alike), after a warm-up iteration of each. Reported per
+seed count: the wall and CPU time (user + system, all threads) per iteration and the
+trainer's split (``environment``, ``rollout_inference``, ``advantage``, ``update``, seconds
+per iteration); ``wall_ratio`` and ``cpu_ratio`` (K seeds over one), the load averages, and
+the roofline of the K seeds (:func:`roofline`): the dense-layer FLOPs of an iteration, the
+FLOP/s torch reaches on this CPU in plain products of the layers' shapes and the tanh rate,
+and the time those alone take for K seeds.
 """
 
 from __future__ import annotations
@@ -163,6 +174,129 @@ def measure_marl(tc: Any, iterations: int) -> dict[str, dict[str, Any]]:
         },
         "update_ceiling": {"agent_steps_per_s": round(samples / ceiling_wall, 1)},
     }
+
+
+def _cpu_s() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _layer_shapes(tr: Any) -> list[tuple[str, list[tuple[int, int]]]]:
+    """Per learning group of trainer ``tr``: its actor's and critic's (in, out) layer shapes."""
+    out = []
+    for g, lr in tr.learners.items():
+        for net in (lr.policy_net.net, lr.critic_net.net):
+            sizes = getattr(net, "sizes", None)
+            if sizes is None:  # a set policy: its rho (phi runs per slot; not in the roofline)
+                sizes = net.rho.sizes
+            out.append((g, list(itertools.pairwise(sizes))))
+    return out
+
+
+def roofline(tr: Any, K: int, reps: int = 20) -> dict[str, Any]:
+    """The dense-layer arithmetic of one iteration of K seeds of trainer ``tr``'s sizes and
+    the time it takes at the rates torch reaches on this CPU (one thread, as the trainer's
+    default): per sample and network, a forward pass is 2 in out FLOPs per layer; the update
+    does ``n_epochs`` forward and backward passes (the backward: the weight gradients of
+    every layer and the input gradients of all but the first, 2x the forward but the first
+    layer's input product) over the samples, the batch a critic pass over every sample (one
+    per next sample, about, at resets and the rollout's last step) and the rollout an actor
+    pass; every hidden unit of a forward pass is one tanh (the backward's derivatives, the
+    environment, the loss and the optimizer left out: the floor is a lower bound).
+    ``matmul_gflops``: the best of ``torch.baddbmm`` of K matrices of (minibatch, in) x (in,
+    out) over the layers' shapes; ``tanh_per_s``: ``torch.tanh`` of (K, minibatch, 64)."""
+    import torch
+
+    tc = tr.tc
+    mb = tc.minibatch_size
+    flops = {"update": 0.0, "batch": 0.0, "rollout": 0.0}
+    tanh = 0.0
+    samples = tc.n_envs * tc.rollout_steps
+    shapes = _layer_shapes(tr)
+    for i, (g, layers) in enumerate(shapes):
+        S = samples * tr.n_agents[g]
+        fwd = sum(2.0 * a * b for a, b in layers)
+        bwd = fwd + sum(2.0 * a * b for a, b in layers[1:])
+        hidden = sum(b for _, b in layers[:-1])
+        actor = i % 2 == 0
+        flops["update"] += K * tc.n_epochs * S * (fwd + bwd)
+        flops["batch" if not actor else "rollout"] += K * S * fwd
+        tanh += K * S * hidden * (tc.n_epochs + 1)
+    best = 0.0
+    for _, layers in shapes:
+        for a, b in layers:
+            x, w, bias = torch.randn(K, mb, a), torch.randn(K, a, b), torch.randn(K, 1, b)
+            torch.baddbmm(bias, x, w)
+            t0 = time.perf_counter()
+            for _ in range(reps):
+                torch.baddbmm(bias, x, w)
+            best = max(best, reps * 2.0 * K * mb * a * b / (time.perf_counter() - t0))
+    h = torch.randn(K, mb, 64)
+    torch.tanh(h)
+    t0 = time.perf_counter()
+    for _ in range(reps):
+        torch.tanh(h)
+    tanh_rate = reps * h.numel() / (time.perf_counter() - t0)
+    total = sum(flops.values())
+    return {
+        "gflop_per_iteration": {k: round(v / 1e9, 3) for k, v in flops.items()},
+        "tanh_per_iteration": int(tanh),
+        "matmul_gflops": round(best / 1e9, 2),
+        "tanh_per_s": round(tanh_rate, 1),
+        "floor_s_per_iteration": round(total / best + tanh / tanh_rate, 4),
+    }
+
+
+def measure_seeds(tc: Any, K: int, iterations: int) -> dict[str, Any]:
+    """``training.marl`` with K seeds in one batch against one seed (``tc.seeds = 1``), the
+    same frames per seed, interleaved iteration by iteration (module doc)."""
+    import torch
+
+    from training.marl import Trainer
+
+    if isinstance(K, bool) or not isinstance(K, int) or K < 2:
+        raise ValueError(f"--seeds {K!r}: the seeds of the batch, an int >= 2")
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise ValueError(f"--iterations {iterations!r}: an int >= 1")
+    trainers = {1: Trainer(tc.replace(seeds=1)), K: Trainer(tc.replace(seeds=K))}
+    totals = {k: [0.0, 0.0] for k in trainers}
+    loads = [os.getloadavg()[0]]
+
+    def one(k: int) -> tuple[float, float]:
+        tr = trainers[k]
+        torch.set_num_threads(tr.tc.torch_threads)
+        c0, t0 = _cpu_s(), time.perf_counter()
+        tr.iterate()
+        return time.perf_counter() - t0, _cpu_s() - c0
+
+    for k, tr in trainers.items():  # warm-up, then the counters from zero
+        one(k)
+        tr.env_timings.clear()
+        tr.timings.update(dict.fromkeys(tr.timings, 0.0))
+    for _ in range(iterations):
+        for k in trainers:
+            wall, cpu = one(k)
+            totals[k][0] += wall
+            totals[k][1] += cpu
+        loads.append(os.getloadavg()[0])
+    out: dict[str, Any] = {"seeds": K, "iterations": iterations}
+    for k, tr in trainers.items():
+        split = {"environment": tr.env_timings.get("simulate", 0.0)}
+        split.update(tr.timings)
+        out[f"seeds_{k}"] = {
+            "wall_s_per_iteration": round(totals[k][0] / iterations, 4),
+            "cpu_s_per_iteration": round(totals[k][1] / iterations, 4),
+            "split_s_per_iteration": {n: round(v / iterations, 4) for n, v in split.items()},
+        }
+    out["wall_ratio"] = round(totals[K][0] / totals[1][0], 3)
+    out["cpu_ratio"] = round(totals[K][1] / totals[1][1], 3)
+    out["load_average_min_max"] = [min(loads), max(loads)]
+    out["roofline"] = roofline(trainers[K], K)
+    floor = out["roofline"]["floor_s_per_iteration"]
+    out["roofline"]["floor_over_one_seed_cpu"] = round(floor / (totals[1][1] / iterations), 3)
+    return out
 
 
 def measure_sb3(tc: Any, iterations: int) -> dict[str, Any]:
@@ -689,7 +823,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--time-to-orbit", action="store_true", help="also train the fast UAV run to on-orbit"
     )
+    p.add_argument("--seeds", type=int, help="only K seeds in one batch against one seed")
+    p.add_argument("--iterations", type=int, default=3, help="with --seeds: timed iterations")
     args = p.parse_args(argv)
+    if args.seeds is not None:
+        try:
+            result = measure_seeds(base_config(args.quick), args.seeds, args.iterations)
+        except ValueError as exc:
+            print(f"training_throughput.py: error: {exc}", file=sys.stderr)
+            return 2
+        text = json.dumps(result, indent=2)
+        print(text)
+        if args.json:
+            Path(args.json).write_text(text + "\n")
+        return 0
     skipped = rllib_skip_reason(args.quick, args.no_rllib)
     result = run(
         args.quick, with_rllib=skipped is None, with_orbit=args.time_to_orbit, rllib_skipped=skipped

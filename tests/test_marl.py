@@ -427,3 +427,49 @@ def test_seeds_in_one_batch_equal_their_runs_alone_for_any_thread_count(threads)
         assert rows[-1][0] != rows[-1][1]  # the runs are independent
     finally:
         torch.set_num_threads(before)
+
+
+def test_training_throughput_seeds_mode(tmp_path):
+    """benchmarks/training_throughput.py --seeds K: one seed and K seeds interleaved, their
+    ratio and the roofline; bad counts are one line and exit status 2, nothing written."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    script = str(root / "benchmarks" / "training_throughput.py")
+    out = tmp_path / "seeds.json"
+    cmd = [sys.executable, script, "--quick", "--seeds", "2", "--iterations", "1"]
+    subprocess.run([*cmd, "--json", str(out)], check=True, cwd=root, capture_output=True)
+    res = json.loads(out.read_text())
+    assert res["seeds"] == 2 and res["iterations"] == 1
+    for k in (1, 2):
+        per = res[f"seeds_{k}"]
+        assert per["wall_s_per_iteration"] > 0 and per["cpu_s_per_iteration"] > 0
+        assert set(per["split_s_per_iteration"]) == {
+            "environment",
+            "inference",
+            "advantage",
+            "update",
+        }
+    assert res["wall_ratio"] > 0 and res["cpu_ratio"] > 0
+    roof = res["roofline"]
+    assert roof["gflop_per_iteration"]["update"] > roof["gflop_per_iteration"]["batch"] > 0
+    assert roof["matmul_gflops"] > 0 and roof["tanh_per_s"] > 0
+    # a lower bound: the layers' arithmetic alone, below what the iteration took
+    assert 0 < roof["floor_s_per_iteration"] < res["seeds_2"]["cpu_s_per_iteration"]
+    for bad in (
+        ["--seeds", "1"],
+        ["--seeds", "0"],
+        ["--seeds", "-3"],
+        ["--seeds", "2", "--iterations", "0"],
+    ):
+        bad_out = tmp_path / "bad.json"
+        r = subprocess.run(
+            [sys.executable, script, "--quick", *bad, "--json", str(bad_out)],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 2, bad
+        assert r.stderr.count("\n") == 1 and "error: --" in r.stderr and not bad_out.exists()
