@@ -206,7 +206,9 @@ def roofline(tr: Any, K: int, reps: int = 20) -> dict[str, Any]:
     pass; every hidden unit of a forward pass is one tanh (the backward's derivatives, the
     environment, the loss and the optimizer left out: the floor is a lower bound).
     ``matmul_gflops``: the best of ``torch.baddbmm`` of K matrices of (minibatch, in) x (in,
-    out) over the layers' shapes; ``tanh_per_s``: ``torch.tanh`` of (K, minibatch, 64)."""
+    out) over the layers' shapes; ``tanh_per_s``: ``torch.tanh`` of (K, minibatch, 64); both
+    per second of this process's CPU time (a loaded machine's wall time would count the
+    other processes' turns), so the floor is CPU seconds, as ``cpu_s_per_iteration``."""
     import torch
 
     tc = tr.tc
@@ -229,16 +231,16 @@ def roofline(tr: Any, K: int, reps: int = 20) -> dict[str, Any]:
         for a, b in layers:
             x, w, bias = torch.randn(K, mb, a), torch.randn(K, a, b), torch.randn(K, 1, b)
             torch.baddbmm(bias, x, w)
-            t0 = time.perf_counter()
+            t0 = _cpu_s()
             for _ in range(reps):
                 torch.baddbmm(bias, x, w)
-            best = max(best, reps * 2.0 * K * mb * a * b / (time.perf_counter() - t0))
+            best = max(best, reps * 2.0 * K * mb * a * b / max(_cpu_s() - t0, 1e-6))
     h = torch.randn(K, mb, 64)
     torch.tanh(h)
-    t0 = time.perf_counter()
+    t0 = _cpu_s()
     for _ in range(reps):
         torch.tanh(h)
-    tanh_rate = reps * h.numel() / (time.perf_counter() - t0)
+    tanh_rate = reps * h.numel() / max(_cpu_s() - t0, 1e-6)
     total = sum(flops.values())
     return {
         "gflop_per_iteration": {k: round(v / 1e9, 3) for k, v in flops.items()},
