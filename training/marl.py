@@ -53,7 +53,11 @@ The algorithm
   "The surprising effectiveness of PPO in cooperative multi-agent games"), shared in the
   group.
 - **Advantages**: GAE (:func:`training.marl_nets.gae`, a compiled reverse scan; values
-  computed once per batch); time limits bootstrap from the value of the last observation
+  computed once per batch, in chunks of :data:`BATCH_ROWS` rows per run; a sample's next
+  value is its environment's next sample's value where that sample's input is bit for bit
+  its next input, a critic pass over the others: the rollout's last step, resets); the old
+  log-probabilities are those of the rollout's own normal draws (the policy that acted);
+  time limits bootstrap from the value of the last observation
   (``truncated``), collisions and failed agents (``mask``) do not (:meth:`Trainer.batch`).
 - **Update** (:meth:`Trainer.update`): the clipped objective, the squared-error value loss
   and the entropy bonus (:func:`training.marl_nets.ppo_loss`, advantages normalized per
@@ -117,8 +121,8 @@ from training.marl_ship import ship, ship_main
 from training.sb3_config import apply_set, run_fields
 
 # ---------------------------------------------------------------------- the trainer
-#: rows per run of one forward pass of :meth:`Trainer.batch` (values, next values,
-#: log-probabilities): chunks that stay in the cache, the same for any number of runs
+#: rows per run of one forward pass of :meth:`Trainer.batch` (values, next values): chunks
+#: that stay in the cache, the same for any number of runs
 BATCH_ROWS = 2048
 
 

@@ -336,6 +336,14 @@ def set_threads(tc: MarlConfig) -> None:
     alternate, so they never compete for cores. torch's count is set last: numba's OpenMP
     layer shares it (measured: a numba thread change left torch on 2 threads, and a 64x64 pass
     took 25 ms instead of 5).
+
+    With ``seeds`` = K > 1 the count stays the configuration's (no rule of its own): a run's
+    bits depend on its torch_threads (torch's kernels split a product differently), and run
+    k of a batch equals its run alone with the same torch_threads for any count
+    (``tests/test_marl.py``). Measured on this 2-core machine shared with other jobs (load
+    12-22), 8 seeds of ``uav_mappo_fast`` with 2 torch threads took 4x the CPU per iteration
+    (OpenMP's spinning threads) and, with ``OMP_WAIT_POLICY=PASSIVE``, no less wall time
+    than with one: a second thread helps only where a core is free.
     """
     import torch
 
