@@ -307,7 +307,9 @@ class Trainer:
     # -------------------------------------------------------------- collection
     def collect(self) -> dict[str, Any]:
         """``rollout_steps`` steps of every environment of every run; returns the raw arrays
-        per group, ``(K, T, n_envs, ...)``."""
+        per group, ``(K, T, n_envs, ...)`` (``obs``, ``next_obs``, ``raw_obs``, ``action``,
+        ``logp``: each action's log-probability under the policy that drew it, ``reward``,
+        ``mask``, ``next_mask``)."""
         import torch
 
         tc, K, T, B = self.tc, self.K, self.tc.rollout_steps, self.tc.n_envs
