@@ -473,3 +473,71 @@ def test_training_throughput_seeds_mode(tmp_path):
         )
         assert r.returncode == 2, bad
         assert r.stderr.count("\n") == 1 and "error: --" in r.stderr and not bad_out.exists()
+
+
+def _check_batch_against_full_passes(tr, g, data):
+    import copy
+
+    from training.marl_nets import LOG_SQRT_2PI, gae
+
+    lr, b, tc = tr.learners[g], data["groups"][g], tr.tc
+    K, T, B, n = b["reward"].shape
+    S = T * B * n
+    before = copy.deepcopy((lr.ret, lr.ret_rms))  # the reward scale batch() starts from
+    batch = tr.batch(g, data)
+    packed, cols = batch["packed"], batch["cols"]
+
+    def col(key):
+        a, z = cols[key]
+        return packed[..., a:z]
+
+    def critic_in(o, key):
+        if not lr.critic_net.central:
+            return o
+        s = torch.from_numpy(data[key]).view(K, T * B, 1, -1).expand(K, T * B, n, -1)
+        return torch.cat((s.reshape(K, S, -1), o), -1)
+
+    obs = torch.from_numpy(b["obs"]).view(K, S, -1)
+    next_obs = torch.from_numpy(b["next_obs"]).view(K, S, -1)
+    np.testing.assert_array_equal(col("actor").numpy(), obs.numpy())
+    np.testing.assert_array_equal(col("critic").numpy(), critic_in(obs, "state").numpy())
+    with torch.no_grad():
+        loc, std = lr.policy_net(obs)
+        z = (col("action") - loc) / std
+        logp = (-0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI).sum(-1)
+        value = lr.critic_net(critic_in(obs, "state"))[..., 0]
+        next_value = lr.critic_net(critic_in(next_obs, "next_state"))[..., 0]
+    np.testing.assert_allclose(col("logp")[..., 0], logp, rtol=1e-5, atol=1e-5)
+    lr.ret, lr.ret_rms = before
+    done = data["terminated"] | data["truncated"]
+    rewards = lr.scale_rewards(b["reward"], np.broadcast_to(done[..., None], (K, T, B, n)))
+    term = data["terminated"][..., None] | (b["mask"] & ~b["next_mask"])
+    M = B * n
+    adv = gae(
+        rewards.reshape(K, T, M),
+        value.view(K, T, M).numpy(),
+        next_value.view(K, T, M).numpy(),
+        (done[..., None] | term).reshape(K, T, M),
+        term.reshape(K, T, M),
+        tc.gamma,
+        tc.gae_lambda,
+    ).reshape(K, S)
+    np.testing.assert_allclose(col("advantage")[..., 0], adv, rtol=1e-4, atol=1e-5)
+    target = col("value_target")[..., 0] - col("advantage")[..., 0]
+    np.testing.assert_allclose(target, value, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("changes", [{"algo": "mappo"}, {"algo": "ippo", "groups": ["uav", "ugv"]}])
+def test_batch_values_and_log_probabilities_are_those_of_full_passes(changes):
+    """Trainer.batch's shortcuts against full passes over an iteration with resets: the old
+    log-probabilities (from the rollout's normal draws) are the policy's of the stored
+    actions, the next values (the next sample's value where its input is the next input)
+    the critic's of every next input (through the advantages), and the value targets
+    advantage + value."""
+    tc = MarlConfig.from_dict({**TINY, **changes, "seed": 2, "seeds": 2})
+    tr = Trainer(tc)
+    tr.iterate()
+    data = tr.collect()  # the second rollout: episodes of 12 steps end inside it
+    assert (data["terminated"] | data["truncated"]).any()
+    for g in tr.learners:
+        _check_batch_against_full_passes(tr, g, data)
