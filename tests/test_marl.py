@@ -393,3 +393,151 @@ def test_a_batch_starts_each_run_from_its_run_alone_states(seeds, k):
     for g in tc.groups:
         np.testing.assert_array_equal(batch._obs[g][k * B : (k + 1) * B], alone._obs[g])
     assert not np.array_equal(batch._state[:B], alone._state)
+
+
+@pytest.mark.parametrize("threads", [2, 3])
+def test_seeds_in_one_batch_equal_their_runs_alone_for_any_thread_count(threads):
+    """With torch_threads > 1, run k of a batch equals its run alone with the same
+    torch_threads, bit for bit (parameters, optimizer moments, normalization statistics,
+    logged rows), at sizes where torch's kernels split their work between the threads
+    (minibatches of 2 x 512 x 64 activations). (A run's bits depend on its thread count,
+    a field of its configuration: torch's kernels split a product differently.)"""
+    sizes = {**TINY, "n_envs": 8, "rollout_steps": 16, "minibatch_size": 512, "n_epochs": 2}
+    sizes["env_overrides"] = {"episode_steps": 20}  # resets inside the second rollout
+    before = torch.get_num_threads()
+    try:
+        tc = MarlConfig.from_dict({**sizes, "seed": 5, "seeds": 2, "torch_threads": threads})
+        batch = Trainer(tc)
+        rows = [batch.iterate() for _ in range(2)]
+        assert torch.get_num_threads() == threads
+        for k in range(2):
+            alone = Trainer(tc.replace(seed=5 + k, seeds=1))
+            assert torch.get_num_threads() == threads
+            alone_rows = [alone.iterate()[0] for _ in range(2)]
+            assert [r[k] for r in rows] == alone_rows
+            a, b = batch.state_dict(k), alone.state_dict(0)
+            assert torch.equal(a["torch_rng"], b["torch_rng"])
+            for g in tc.groups:
+                la, lb = a["learners"][g], b["learners"][g]
+                pairs = list(zip(la["params"], lb["params"], strict=True))
+                for key in ("exp_avg", "exp_avg_sq"):
+                    pairs += list(zip(la["optim"][key], lb["optim"][key], strict=True))
+                assert pairs and all(torch.equal(x, y) for x, y in pairs)
+                assert la["obs_rms"] == lb["obs_rms"] and la["ret_rms"] == lb["ret_rms"]
+        assert rows[-1][0] != rows[-1][1]  # the runs are independent
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_training_throughput_seeds_mode(tmp_path):
+    """benchmarks/training_throughput.py --seeds K: one seed and K seeds interleaved, their
+    ratio and the roofline; bad counts are one line and exit status 2, nothing written."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    script = str(root / "benchmarks" / "training_throughput.py")
+    out = tmp_path / "seeds.json"
+    cmd = [sys.executable, script, "--quick", "--seeds", "2", "--iterations", "1"]
+    subprocess.run([*cmd, "--json", str(out)], check=True, cwd=root, capture_output=True)
+    res = json.loads(out.read_text())
+    assert res["seeds"] == 2 and res["iterations"] == 1
+    for k in (1, 2):
+        per = res[f"seeds_{k}"]
+        assert per["wall_s_per_iteration"] > 0 and per["cpu_s_per_iteration"] > 0
+        assert set(per["split_s_per_iteration"]) == {
+            "environment",
+            "inference",
+            "advantage",
+            "update",
+        }
+    assert res["wall_ratio"] > 0 and res["cpu_ratio"] > 0
+    roof = res["roofline"]
+    assert roof["gflop_per_iteration"]["update"] > roof["gflop_per_iteration"]["batch"] > 0
+    assert roof["matmul_gflops"] > 0 and roof["tanh_per_s"] > 0
+    # a lower bound: the layers' arithmetic alone, below what the iteration took
+    assert 0 < roof["floor_s_per_iteration"] < res["seeds_2"]["cpu_s_per_iteration"]
+    for bad in (
+        ["--seeds", "1"],
+        ["--seeds", "0"],
+        ["--seeds", "-3"],
+        ["--seeds", "2", "--iterations", "0"],
+    ):
+        bad_out = tmp_path / "bad.json"
+        r = subprocess.run(
+            [sys.executable, script, "--quick", *bad, "--json", str(bad_out)],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        )
+        assert r.returncode == 2, bad
+        assert r.stderr.count("\n") == 1 and "error: --" in r.stderr and not bad_out.exists()
+
+
+def _check_batch_against_full_passes(tr, g, data):
+    import copy
+
+    from training.marl_nets import LOG_SQRT_2PI, gae
+
+    lr, b, tc = tr.learners[g], data["groups"][g], tr.tc
+    K, T, B, n = b["reward"].shape
+    S = T * B * n
+    before = copy.deepcopy((lr.ret, lr.ret_rms))  # the reward scale batch() starts from
+    batch = tr.batch(g, data)
+    packed, cols = batch["packed"], batch["cols"]
+
+    def col(key):
+        a, z = cols[key]
+        return packed[..., a:z]
+
+    def critic_in(o, key):
+        if not lr.critic_net.central:
+            return o
+        s = torch.from_numpy(data[key]).view(K, T * B, 1, -1).expand(K, T * B, n, -1)
+        return torch.cat((s.reshape(K, S, -1), o), -1)
+
+    obs = torch.from_numpy(b["obs"]).view(K, S, -1)
+    next_obs = torch.from_numpy(b["next_obs"]).view(K, S, -1)
+    np.testing.assert_array_equal(col("actor").numpy(), obs.numpy())
+    np.testing.assert_array_equal(col("critic").numpy(), critic_in(obs, "state").numpy())
+    with torch.no_grad():
+        loc, std = lr.policy_net(obs)
+        z = (col("action") - loc) / std
+        logp = (-0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI).sum(-1)
+        value = lr.critic_net(critic_in(obs, "state"))[..., 0]
+        next_value = lr.critic_net(critic_in(next_obs, "next_state"))[..., 0]
+    np.testing.assert_allclose(col("logp")[..., 0], logp, rtol=1e-5, atol=1e-5)
+    lr.ret, lr.ret_rms = before
+    done = data["terminated"] | data["truncated"]
+    rewards = lr.scale_rewards(b["reward"], np.broadcast_to(done[..., None], (K, T, B, n)))
+    term = data["terminated"][..., None] | (b["mask"] & ~b["next_mask"])
+    M = B * n
+    adv = gae(
+        rewards.reshape(K, T, M),
+        value.view(K, T, M).numpy(),
+        next_value.view(K, T, M).numpy(),
+        (done[..., None] | term).reshape(K, T, M),
+        term.reshape(K, T, M),
+        tc.gamma,
+        tc.gae_lambda,
+    ).reshape(K, S)
+    np.testing.assert_allclose(col("advantage")[..., 0], adv, rtol=1e-4, atol=1e-5)
+    target = col("value_target")[..., 0] - col("advantage")[..., 0]
+    np.testing.assert_allclose(target, value, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("changes", [{"algo": "mappo"}, {"algo": "ippo", "groups": ["uav", "ugv"]}])
+def test_batch_values_and_log_probabilities_are_those_of_full_passes(changes):
+    """Trainer.batch's shortcuts against full passes over an iteration with resets: the old
+    log-probabilities (from the rollout's normal draws) are the policy's of the stored
+    actions, the next values (the next sample's value where its input is the next input)
+    the critic's of every next input (through the advantages), and the value targets
+    advantage + value."""
+    tc = MarlConfig.from_dict({**TINY, **changes, "seed": 2, "seeds": 2})
+    tr = Trainer(tc)
+    tr.iterate()
+    data = tr.collect()  # the second rollout: episodes of 12 steps end inside it
+    assert (data["terminated"] | data["truncated"]).any()
+    for g in tr.learners:
+        _check_batch_against_full_passes(tr, g, data)

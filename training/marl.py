@@ -53,7 +53,11 @@ The algorithm
   "The surprising effectiveness of PPO in cooperative multi-agent games"), shared in the
   group.
 - **Advantages**: GAE (:func:`training.marl_nets.gae`, a compiled reverse scan; values
-  computed once per batch); time limits bootstrap from the value of the last observation
+  computed once per batch, in chunks of :data:`BATCH_ROWS` rows per run; a sample's next
+  value is its environment's next sample's value where that sample's input is bit for bit
+  its next input, a critic pass over the others: the rollout's last step, resets); the old
+  log-probabilities are those of the rollout's own normal draws (the policy that acted);
+  time limits bootstrap from the value of the last observation
   (``truncated``), collisions and failed agents (``mask``) do not (:meth:`Trainer.batch`).
 - **Update** (:meth:`Trainer.update`): the clipped objective, the squared-error value loss
   and the entropy bonus (:func:`training.marl_nets.ppo_loss`, advantages normalized per
@@ -116,8 +120,12 @@ from training.marl_nets import LOG_SQRT_2PI, GroupLearner, gae, ppo_loss
 from training.marl_ship import ship, ship_main
 from training.sb3_config import apply_set, run_fields
 
-
 # ---------------------------------------------------------------------- the trainer
+#: rows per run of one forward pass of :meth:`Trainer.batch` (values, next values): chunks
+#: that stay in the cache, the same for any number of runs
+BATCH_ROWS = 2048
+
+
 class _Block:
     """Environments of consecutive runs of the batch stepped as one ``ReconTorchRLEnv``:
     runs ``k0 .. k0 + count - 1``, each with its ``n_envs`` environments (all the runs in one
@@ -135,6 +143,11 @@ class _Block:
         self.obs = self.env.reset_arrays(ids)
         self.state = self.env.state_array()
         self.mask = self.env.mask_arrays()
+
+
+def _chunks(S: int) -> list[tuple[int, int]]:
+    """The row spans ``[s0, s1)`` of :data:`BATCH_ROWS` (the last shorter) of ``S`` rows."""
+    return [(s0, min(s0 + BATCH_ROWS, S)) for s0 in range(0, S, BATCH_ROWS)]
 
 
 def _cat(parts: list[np.ndarray]) -> np.ndarray:
@@ -294,7 +307,9 @@ class Trainer:
     # -------------------------------------------------------------- collection
     def collect(self) -> dict[str, Any]:
         """``rollout_steps`` steps of every environment of every run; returns the raw arrays
-        per group, ``(K, T, n_envs, ...)``."""
+        per group, ``(K, T, n_envs, ...)`` (``obs``, ``next_obs``, ``raw_obs``, ``action``,
+        ``logp``: each action's log-probability under the policy that drew it, ``reward``,
+        ``mask``, ``next_mask``)."""
         import torch
 
         tc, K, T, B = self.tc, self.K, self.tc.rollout_steps, self.tc.n_envs
@@ -317,6 +332,11 @@ class Trainer:
             noise[g] = torch.stack(
                 [torch.randn((T, B * n, A), generator=gen) for gen in self.generators]
             )
+            # the log-probability of each action under the policy that drew it: the Gaussian
+            # at its mean, of the standard normal draw z (the log std is the same all the rollout)
+            with torch.inference_mode():
+                logp = -0.5 * noise[g].square() - lr.policy_net.log_std[:, None] - LOG_SQRT_2PI
+                buf[g]["logp"] = logp.sum(-1).numpy().reshape(K, T, B, n)
         Ds = self._state.shape[-1]
         state = np.empty((K, T, B, Ds), np.float32)
         next_state = np.empty_like(state)
@@ -428,26 +448,50 @@ class Trainer:
         # a failed agent's last transition ends its episode: no bootstrap past it
         agent_term = term[..., None] | (b["mask"] & ~b["next_mask"])
         agent_done = done[..., None] | agent_term
+        central = lr.critic_net.central
+        Ds = data["state"].shape[-1] if central else 0
+        Dc = Ds + D  # the critic's input: MAPPO's global state, then the observation
+        packed = torch.empty(K, S, Dc + A + 4)
+        value = torch.empty(K, S)
         obs = torch.from_numpy(b["obs"]).view(K, S, D)
         next_obs = torch.from_numpy(b["next_obs"]).view(K, S, D)
-        central = lr.critic_net.central
-
-        def agents_state(x: np.ndarray) -> Any:  # (K, T, B, Ds) -> (K, S, Ds)
-            s = torch.from_numpy(x).view(K, T * B, 1, -1)
-            return s.expand(K, T * B, n, s.shape[-1]).reshape(K, S, -1)
-
+        packed[..., Ds:Dc] = obs
+        packed[..., Dc : Dc + A] = torch.from_numpy(b["action"]).view(K, S, A)
+        state = torch.from_numpy(data["state"]).view(K, T * B, -1)
+        next_state = torch.from_numpy(data["next_state"]).view(K, T * B, -1)
         with torch.no_grad():
+            if central:  # sample s = (t B + b) n + i reads the global state of row s // n
+                packed[..., :Ds].view(K, T * B, n, Ds).copy_(state[:, :, None])
+            for s0, s1 in _chunks(S):  # the same chunks of rows per run for any K
+                value[:, s0:s1] = lr.critic_net(packed[:, s0:s1, :Dc])[..., 0]
+            # a sample's next value is the value of its environment's next sample where that
+            # sample's input is its next input (no reset in between: the same bits), else a
+            # pass over its next input (the rollout's last step, resets, redrawn teams)
+            same = np.zeros((K, T, B, n), bool)
+            same[:, :-1] = (b["obs"][:, 1:] == b["next_obs"][:, :-1]).all(-1)
             if central:
-                critic_in = lr.critic_input(obs, agents_state(data["state"]))
-                next_in = lr.critic_input(next_obs, agents_state(data["next_state"]))
-            else:
-                critic_in, next_in = obs, next_obs
-            value = lr.critic_net(critic_in)[..., 0]
-            next_value = lr.critic_net(next_in)[..., 0]
-            loc, std = lr.policy_net(obs)
-            action = torch.from_numpy(b["action"]).view(K, S, A)
-            z = (action - loc) / std
-            logp = (-0.5 * z.square() - lr.policy_net.log_std - LOG_SQRT_2PI).sum(-1)
+                st, nst = data["state"], data["next_state"]
+                same[:, :-1] &= (st[:, 1:] == nst[:, :-1]).all(-1)[..., None]
+            next_value = torch.empty(K, T, B * n)
+            next_value[:, :-1] = value.view(K, T, B * n)[:, 1:]
+            next_value = next_value.view(K, S)
+            need = [np.flatnonzero(~row) for row in same.reshape(K, S)]
+            R = max(len(r) for r in need)
+            idx = torch.zeros(K, R, dtype=torch.long)  # padded with sample 0 (unused)
+            for k, r in enumerate(need):
+                idx[k, : len(r)] = torch.from_numpy(r)
+            next_in = torch.empty(K, R, Dc)
+            if central:
+                next_in[..., :Ds] = torch.gather(
+                    next_state, 1, (idx // n)[..., None].expand(K, R, Ds)
+                )
+            next_in[..., Ds:] = torch.gather(next_obs, 1, idx[..., None].expand(K, R, D))
+            nv = torch.empty(K, R)
+            for s0, s1 in _chunks(R):
+                nv[:, s0:s1] = lr.critic_net(next_in[:, s0:s1])[..., 0]
+            for k, r in enumerate(need):
+                next_value[k, torch.from_numpy(r)] = nv[k, : len(r)]
+        packed[..., Dc + A] = torch.from_numpy(b["logp"]).view(K, S)
         M = B * n
         adv = gae(
             rewards.reshape(K, T, M),
@@ -459,11 +503,10 @@ class Trainer:
             self.tc.gae_lambda,
         )
         adv_t = torch.from_numpy(adv).view(K, S)
-        weight = torch.from_numpy(b["mask"].reshape(K, S)).float()
-        parts = [critic_in, action, logp, adv_t, adv_t + value, weight]
-        packed = torch.cat([p if p.dim() == 3 else p[..., None] for p in parts], -1)
-        Dc = critic_in.shape[-1]
-        cols = {"critic": (0, Dc), "actor": (Dc - D, Dc), "action": (Dc, Dc + A)}
+        packed[..., Dc + A + 1] = adv_t
+        packed[..., Dc + A + 2] = adv_t + value
+        packed[..., Dc + A + 3] = torch.from_numpy(b["mask"].reshape(K, S))
+        cols = {"critic": (0, Dc), "actor": (Ds, Dc), "action": (Dc, Dc + A)}
         for i, key in enumerate(("logp", "advantage", "value_target", "weight")):
             cols[key] = (Dc + A + i, Dc + A + i + 1)
         return {"packed": packed, "cols": cols}
@@ -478,7 +521,11 @@ class Trainer:
         packed, cols = batch["packed"], batch["cols"]
         K, S, _ = packed.shape
         mb = min(tc.minibatch_size, S)
-        rows = torch.arange(K)[:, None]
+        # one gather per minibatch for all the runs, into one buffer reused by every minibatch
+        # (each minibatch's graph is freed by its autograd.grad before the next gather)
+        flat = packed.reshape(K * S, packed.shape[-1])
+        offsets = (torch.arange(K) * S)[:, None]
+        m = torch.empty(K, mb, packed.shape[-1])
         keys = ("loss_objective", "loss_critic", "loss_entropy", "clip_fraction")
         stats = {k: torch.zeros(K) for k in keys}
         count = 0
@@ -489,8 +536,11 @@ class Trainer:
 
         for _ in range(tc.n_epochs):
             perm = torch.stack([torch.randperm(S, generator=gen) for gen in self.generators])
+            perm += offsets
             for start in range(0, S - mb + 1, mb):
-                m = packed[rows, perm[:, start : start + mb]]
+                torch.index_select(
+                    flat, 0, perm[:, start : start + mb].reshape(-1), out=m.view(K * mb, -1)
+                )
                 loss, terms = ppo_loss(
                     tc,
                     lr.policy_net,
