@@ -1,16 +1,20 @@
 """The kernel data model: layouts, packed parameters and state tables declared once
 (recon_env.sim.kernels.params), the kernels' tables handed over by name, the hooks' compiled
-forms, the one registry of observation names, and trajectories bit for bit as recorded."""
+forms, the one registry of observation names, and trajectories: bit for bit across builds and
+batches in one process, to a tolerance of the recorded ones on any CPU."""
 
 import dataclasses
 import hashlib
+import math
 from operator import attrgetter
 
+import numba
 import numpy as np
 import pytest
 
 from recon_env import ReconConfig, ReconCore
 from recon_env.sim import kernels as kn
+from recon_env.sim import threads
 from recon_env.sim.conditions import ConditionDistribution, EnvConditions
 from recon_env.sim.core import kernel_params, ugv_slots
 from recon_env.task.body_frame import INPUT_OBSERVATIONS, OBS_TRANSFORMS, UAVBodyFrameObservation
@@ -253,43 +257,164 @@ FAULTS = {
 MIXED = ConditionDistribution(latency=(0, 1, 3, 5), p_burst=0.5, p_jammed=0.3,
                               p_ugv_failure=0.5, p_forget=0.5, forget_after=(5, 20),
                               p_uav_lost=0.5, graphs=("complete",))  # fmt: skip
+#: case -> (the team for a batch of B, B, steps)
 CASES = {
-    "closed_loop": lambda: (BatchedTeam(ReconConfig.paper(), 3, learners=()), 30),
-    "faults_both": lambda: (BatchedTeam(ReconConfig.paper(**FAULTS), 3), 30),
-    "latency_body_shaped": lambda: (BatchedTeam(ReconConfig.paper(actuation_latency=2), 2,
-        learners=("uav",), observation_fn="uav_body", reward_fn="uav_shaped"), 30),
-    "knearest_ugv": lambda: (BatchedTeam(ReconConfig.paper(graph="knearest", knn_k=2), 3,
-        learners=("ugv",)), 30),
-    "conditions": lambda: (BatchedTeam(ReconConfig.paper(episode_steps=30), 4,
+    "closed_loop": (lambda B: BatchedTeam(ReconConfig.paper(), B, learners=()), 3, 30),
+    "faults_both": (lambda B: BatchedTeam(ReconConfig.paper(**FAULTS), B), 3, 30),
+    "latency_body_shaped": (lambda B: BatchedTeam(ReconConfig.paper(actuation_latency=2), B,
+        learners=("uav",), observation_fn="uav_body", reward_fn="uav_shaped"), 2, 30),
+    "knearest_ugv": (lambda B: BatchedTeam(ReconConfig.paper(graph="knearest", knn_k=2), B,
+        learners=("ugv",)), 3, 30),
+    "conditions": (lambda B: BatchedTeam(ReconConfig.paper(episode_steps=30), B,
         learners=("uav",), observation_fn="uav_body_delay",
-        conditions=EnvConditions(MIXED, seed=3)), 40),
-    "b300": lambda: (BatchedTeam(ReconConfig.paper(**FAULTS), 300, learners=()), 12),
+        conditions=EnvConditions(MIXED, seed=3)), 4, 40),
+    "b300": (lambda B: BatchedTeam(ReconConfig.paper(**FAULTS), B, learners=()), 300, 12),
 }  # fmt: skip
-# sha256 of the runs below, recorded with the tree before the kernel data model (the
-# positional kernels): the declarations changed no bit of any trajectory.
+#: What the runs below ended with: per case, a weighted sum of every float table of the core
+#: at the end, the sum over the run of each group's rewards (:func:`_summary`), and the integer
+#: and boolean tables exactly (sha256). Recorded from runs whose every step still had the
+#: sha256 (every table, observation and reward) recorded with the tree before the kernel data
+#: model (the positional kernels): the declarations changed no bit of any trajectory.
 RECORDED = {
-    "closed_loop": "b0609a8eb12d1ebaf082436d02dd63db4c2320bf3f57d7a7dce360e5b0a431ea",
-    "faults_both": "08cdd4324c216ea4c1c50289fb2eb28ede4dbd4b20c7f3724383d70c8d5dc0c2",
-    "latency_body_shaped": "b2aa80ad4718854856b6b48fb32a70f8ad4febd11c297dbeaf9b62e797fa64bd",
-    "knearest_ugv": "bb26aabaa912c1c127da3f1b933b50efce478ae5c9b9fda2920bf036a0bba39c",
-    "conditions": "948fa1e430ed7868e40105056c3c5ca336f6fcb69843802a59a6fbdcfeac6f81",
-    "b300": "14e475119c525136c6fadb59d7ab0a82f793cfd11f5a7f1c455ede7b0bd214e0",
-}
+    "closed_loop": {
+        "floats": {
+            "chat": 0.29896105503761056, "d": 2.4853305826247194, "env_prm": 5695.733215977249,
+            "prev_chat": 0.5568784146864909, "prm": 12638.078738495327,
+            "slot_cen": 13.467631357778206, "slot_pos": -12.250931746150608,
+            "slot_vel": 52.38056970331134, "uav_heading": -4.714713043556453, "uav_pending": 0.0,
+            "uav_pos": -21.32410717545683, "uav_prev_chat": 0.19112781447652752,
+            "uav_prev_pos": -18.872397708859854, "uav_tab_cen": 1.1904860425781416,
+            "uav_tab_vel": 8.323399910381477, "ugv_cen": 1.7304310427336684,
+            "ugv_init": 1.395453996665834, "ugv_pos": 3.831812769755657,
+            "ugv_vel": 8.460382307616504,
+        },
+        "rewards": {},
+        "discrete": "d1ca402b61a9a776913ac6791c2529d7a85386b3144abeaf872ca80b062b3abe",
+    },
+    "faults_both": {
+        "floats": {
+            "chat": -0.14749841725631166, "d": 2.4853305826247194, "env_prm": 5695.204737990221,
+            "prev_chat": 0.30985320611872624, "prm": 12638.023319128668,
+            "slot_cen": -4.723137967307694, "slot_pos": -13.08700281119132,
+            "slot_vel": 35.98118644895979, "uav_heading": -4.294175563834562, "uav_pending": 0.0,
+            "uav_pos": -21.847858046862868, "uav_prev_chat": 0.10675596927735831,
+            "uav_prev_pos": -17.630641095608038, "uav_tab_cen": -0.6144025714300936,
+            "uav_tab_vel": 4.500432904811422, "ugv_cen": -0.8188121142058836,
+            "ugv_init": 1.395453996665834, "ugv_pos": 3.8228233885486484,
+            "ugv_vel": 3.8192160761134084,
+        },
+        "rewards": {"ugv": -1329.5808983666136, "uav": -890.1205466421104},
+        "discrete": "a72c223cc52dafa70972cfa78c80db63f0e347bce2365f767366b3673dce6792",
+    },
+    "latency_body_shaped": {
+        "floats": {
+            "chat": 0.8289236420319339, "d": 2.4853305826247194, "env_prm": 5695.733215977249,
+            "prev_chat": 1.334854883198115, "prm": 12638.078738495327,
+            "slot_cen": 46.79606637994397, "slot_pos": 21.6943261460297,
+            "slot_vel": 47.1603953888268, "uav_heading": -3.5959449302848125,
+            "uav_pending": -225.83823189208866, "uav_pos": -11.774554483155452,
+            "uav_prev_chat": 1.0345046813790497, "uav_prev_pos": -9.173710951585253,
+            "uav_tab_cen": 6.849043098950593, "uav_tab_vel": 8.002988295495095,
+            "ugv_cen": 6.872166477837018, "ugv_init": 6.92784808773483,
+            "ugv_pos": 6.224658068637593, "ugv_vel": 6.524954936421524,
+        },
+        "rewards": {"uav": -596.9136685242139},
+        "discrete": "078bb26efd075ebe5d821ea6ccb01f0ea7407777a3d34bb01e88c50246e95d5f",
+    },
+    "knearest_ugv": {
+        "floats": {
+            "chat": 1.0201062245764918, "d": 2.4853305826247194, "env_prm": 5695.733215977249,
+            "prev_chat": 1.4332733830048745, "prm": 12638.078738495327,
+            "slot_cen": 31.133967129572852, "slot_pos": 27.630234236873594,
+            "slot_vel": 15.74276002355958, "uav_heading": 1.450037835321049, "uav_pending": 0.0,
+            "uav_pos": -23.850281377752186, "uav_prev_chat": 1.226756315463109,
+            "uav_prev_pos": -18.10288306433924, "uav_tab_cen": 8.853518041214171,
+            "uav_tab_vel": 4.5498415679331385, "ugv_cen": 7.7426033383962185,
+            "ugv_init": 17.12875120080965, "ugv_pos": 10.907795272008673,
+            "ugv_vel": 3.633296342185652,
+        },
+        "rewards": {"ugv": -511.1473529098655},
+        "discrete": "c5e1e91b03df26fd95fb6d21d46fb1879b31ef6a78828a5b2cca08ccb650eaba",
+    },
+    "conditions": {
+        "floats": {
+            "chat": -1.160566759807863, "d": 2.4853305826247194, "env_prm": 33407.42076779463,
+            "prev_chat": -1.068346816357361, "prm": 12638.078738495327,
+            "slot_cen": -52.6073192519931, "slot_pos": -43.90281890836435,
+            "slot_vel": 41.940043649676, "uav_heading": -5.84658602438133,
+            "uav_pending": 446.50224863480275, "uav_pos": -23.938718211632988,
+            "uav_prev_chat": -0.9078175832582168, "uav_prev_pos": -26.270547614392232,
+            "uav_tab_cen": -9.563898461303816, "uav_tab_vel": 6.8081683138351075,
+            "ugv_cen": -8.927622555461983, "ugv_init": -5.7333188674358295,
+            "ugv_pos": -0.25631835547944315, "ugv_vel": 4.5492881614849185,
+        },
+        "rewards": {"uav": -1625.1443119934297},
+        "discrete": "72367bb0b28abb1318a9749459aeac760ca649dd0c1ceb1745a375b45f3bd2ba",
+    },
+    "b300": {
+        "floats": {
+            "chat": 10.522704605892894, "d": 2.4853305826247194, "env_prm": 5695.204737990221,
+            "prev_chat": 7.120802242356179, "prm": 12638.023319128668,
+            "slot_cen": 120.34145646321014, "slot_pos": 436.18285005292654,
+            "slot_vel": -86.84103628951051, "uav_heading": 139.284962521752, "uav_pending": 0.0,
+            "uav_pos": -2700.1044992560173, "uav_prev_chat": 10.068488927207747,
+            "uav_prev_pos": -2732.827928698418, "uav_tab_cen": 6.535567099753276,
+            "uav_tab_vel": 20.353683558659526, "ugv_cen": 34.23095345246018,
+            "ugv_init": 152.20042305221097, "ugv_pos": 92.30010072537101,
+            "ugv_vel": -26.028632469249168,
+        },
+        "rewards": {},
+        "discrete": "8c91e42d4ab08e57ff15d164493696efd1d35494d5e4c3789c87dac3cb734a4b",
+    },
+}  # fmt: skip
+#: How far a recorded float may move, relative to max(1, |value|). The kernels call glibc's libm
+#: (sin, cos, exp, atan2), whose FMA/AVX2 variants differ from the generic ones by an ulp on
+#: about 0.08 % of inputs (GLIBC_TUNABLES=glibc.cpu.hwcaps=-AVX2,-FMA on the 2-core EPYC), and
+#: another glibc or CPU may round others. Measured: under that setting, with
+#: NPY_DISABLE_CPU_FEATURES (numpy's AVX2 and AVX-512 targets) and with numba compiling for a
+#: generic x86-64 (NUMBA_CPU_NAME=generic, a fresh cache), every case gave the same bits as
+#: the default; a 1-ulp change of every position, velocity and heading after the reset moved
+#: the end state by 2.0e-12 at most (b300's headings) and the reward sums by 4.6e-13, and
+#: changed no integer or boolean table. 1e-9 is 500 times that amplification; a change of the
+#: equations moves the sums by far more.
+TOLERANCE = 1e-9
 
 
-def _digest(team, steps, seed=123):
-    rng = np.random.default_rng(seed)
-    h = hashlib.sha256()
+def _run(team, steps, envs, own_noise=False):
+    """Reset ``team`` with the generators of ``envs`` and step it ``steps`` times with the
+    reference actions, perturbed every 5th step: by one generator over the batch (the recorded
+    runs), or with ``own_noise`` by each environment's own (so that an environment gets the
+    same actions in a batch and alone). Yields after each step."""
+    team.reset([np.random.default_rng(b) for b in envs])
+    rng = np.random.default_rng(123)
+    rngs = [np.random.default_rng(1000 + b) for b in envs]
     for k in range(steps):
         actions = {g: team.reference_actions(g) for g in team.learners}
-        if k % 5 == 0:
+        if k % 5 == 0 and own_noise:
+            actions = {
+                g: a + np.stack([r.normal(0, 0.1, a.shape[1:]) for r in rngs])
+                for g, a in actions.items()
+            }  # fmt: skip
+        elif k % 5 == 0:
             actions = {g: a + rng.normal(0, 0.1, a.shape) for g, a in actions.items()}
         team.step(actions)
-        for name in sorted(vars(team.core)):
-            v = getattr(team.core, name)
-            if isinstance(v, np.ndarray):
-                h.update(name.encode())
-                h.update(np.ascontiguousarray(v).tobytes())
+        yield k
+
+
+def _tables(team):
+    return {n: v for n, v in sorted(vars(team.core).items()) if isinstance(v, np.ndarray)}
+
+
+def _digest(case, B=None):
+    """sha256 of every table of the core, the API observations and the rewards after every
+    step of ``case`` (for two runs compared in one process, bit for bit)."""
+    make, b0, steps = CASES[case]
+    team = make(B or b0)
+    h = hashlib.sha256()
+    for _ in _run(team, steps, range(team.B)):
+        for name, v in _tables(team).items():
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(v).tobytes())
         if team.learners:
             for out in (team.api_observations(), team.rewards()):
                 for g in sorted(out):
@@ -297,10 +422,82 @@ def _digest(team, steps, seed=123):
     return h.hexdigest()
 
 
+def _summary(case):
+    """What :data:`RECORDED` holds for ``case``: a weighted sum of each float table at the end
+    (weights drawn once per table; the products rounded once and summed exactly by math.fsum,
+    so no CPU's summation order enters), the reward sums per group, the other tables' sha256."""
+    make, B, steps = CASES[case]
+    team = make(B)
+    rewards = dict.fromkeys(team.learners, 0.0)
+    for _ in _run(team, steps, range(B)):
+        for g, r in team.rewards().items():
+            rewards[g] = math.fsum([rewards[g], *np.ravel(r)])
+    floats, h = {}, hashlib.sha256()
+    for i, (name, v) in enumerate(_tables(team).items()):
+        if v.dtype.kind == "f":
+            w = np.random.default_rng(i).uniform(0.5, 1.5, v.size)
+            floats[name] = math.fsum(np.ravel(v) * w)
+        else:
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(v).tobytes())
+    return {"floats": floats, "rewards": rewards, "discrete": h.hexdigest()}
+
+
 @pytest.mark.parametrize("case", CASES)
-def test_trajectories_are_bit_for_bit_the_recorded_ones(case):
+def test_trajectories_end_where_the_recorded_ones_did(case):
     """Closed loop, every fault, latency with the body frame and the shaped reward, a
-    per-environment graph, per-environment conditions, and a batch on the parallel build."""
-    team, steps = CASES[case]()
-    team.reset([np.random.default_rng(b) for b in range(team.B)])
-    assert _digest(team, steps) == RECORDED[case]
+    per-environment graph, per-environment conditions, and a batch on the parallel build: the
+    end state and the rewards are the recorded ones to :data:`TOLERANCE` (a NaN fails), the
+    discrete tables exactly."""
+    now, rec = _summary(case), RECORDED[case]
+    assert now["discrete"] == rec["discrete"]
+    for part in ("floats", "rewards"):
+        assert now[part].keys() == rec[part].keys()
+        for name, value in now[part].items():
+            want = rec[part][name]
+            assert abs(value - want) <= TOLERANCE * max(1.0, abs(want)), (part, name, value, want)
+
+
+def test_the_parallel_build_gives_the_serial_bits():
+    """The batch of 300 with every fault on one thread (the serial builds) and on two (the
+    parallel builds), compared bit for bit in this process."""
+    out = {}
+    try:
+        threads.set_policy("fixed")
+        for n in sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)}):
+            threads.set_num_threads(n)
+            out[n] = _digest("b300")
+    finally:
+        threads.set_policy("adaptive")
+        threads.set_num_threads(None)
+    assert len(set(out.values())) == 1, out
+
+
+def _rows(case, envs):
+    """Per step: the per-environment tables of the core, the API observations, the rewards."""
+    make, _, steps = CASES[case]
+    team = make(len(envs))
+    out = []
+    for _ in _run(team, steps, envs, own_noise=True):
+        per_env = {n: v.copy() for n, v in _tables(team).items() if v.shape[:1] == (team.B,)}
+        per_env.pop("_barange")  # the index of each environment in its batch
+        if team.learners:
+            per_env |= {f"obs/{g}": o.copy() for g, o in team.api_observations().items()}
+            per_env |= {f"reward/{g}": r.copy() for g, r in team.rewards().items()}
+        out.append(per_env)
+    return out
+
+
+@pytest.mark.parametrize("case", ["closed_loop", "faults_both", "latency_body_shaped",
+                                  "knearest_ugv"])  # fmt: skip
+def test_each_environment_of_a_batch_gets_the_bits_of_its_batch_of_one(case):
+    """Every per-environment table, API observation and reward of environment b, after every
+    step, is what a batch of one reset with b's generator gives, bit for bit (the conditions
+    case draws each environment's configuration by its index: tests/test_conditions.py
+    compares those with their batch of one)."""
+    B = CASES[case][1]
+    batch = _rows(case, list(range(B)))
+    for b in range(B):
+        for k, (many, one) in enumerate(zip(batch, _rows(case, [b]), strict=True)):
+            for name, v in many.items():
+                assert np.array_equal(v[b], one[name][0]), (b, k, name)
