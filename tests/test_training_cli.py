@@ -57,6 +57,31 @@ def run_cli(
     )
 
 
+def run_main(module: str, *args: str, env: dict[str, str] | None = None):
+    """``python -m MODULE ARGS`` as ``MODULE.main(ARGS)`` in this process, from the repository
+    root: the status main returns (or argparse's SystemExit) and what it printed, as the
+    CompletedProcess of :func:`run_cli` (a subprocess per case costs seconds of imports; the
+    process itself is checked by the tests that keep :func:`run_cli`)."""
+    import contextlib
+    import importlib
+    import io
+    from unittest import mock
+
+    main = importlib.import_module(module).main
+    out, err = io.StringIO(), io.StringIO()
+    with (
+        contextlib.chdir(ROOT),
+        mock.patch.dict(os.environ, env or {}),
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+    ):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:
+            code = exc.code
+    return subprocess.CompletedProcess([module, *args], code, out.getvalue(), err.getvalue())
+
+
 def assert_usage_error(proc: subprocess.CompletedProcess, *words: str) -> str:
     """Exit status 2, one line on stderr naming ``words``, no traceback."""
     err = proc.stderr
@@ -269,9 +294,7 @@ MARL_CASES = {
 }
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("case", list(MARL_CASES))
-def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
+def _marl_case(case, bad_inputs, run):
     args, words = MARL_CASES[case]
     out = bad_inputs / f"run_{abs(hash(case))}"
     args = [a.format(d=bad_inputs) for a in args]
@@ -279,12 +302,23 @@ def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
         args = ["--config", str(bad_inputs / "tiny.json"), *args]
     if not any(a.startswith("--out") for a in args):
         args += ["--out", str(out)]
-    proc = run_cli("training.marl", *args)
-    assert_usage_error(proc, *words)
+    assert_usage_error(run("training.marl", *args), *words)
     assert not out.exists() and not (ROOT / "runs" / "uav_mappo_seed0" / "config.json").exists()
 
 
+@pytest.mark.parametrize("case", list(MARL_CASES))
+def test_marl_cli_refuses_bad_input_before_creating_the_run(case, bad_inputs):
+    _marl_case(case, bad_inputs, run_main)
+
+
 @pytest.mark.slow
+@pytest.mark.parametrize("case", ["missing config", "log_std_init=NaN", "seeds -3"])
+def test_marl_cli_refuses_bad_input_in_a_process(case, bad_inputs):
+    """The same from ``python -m training.marl``: the status and the one line of the process
+    itself (a warning or a traceback printed at exit would show here)."""
+    _marl_case(case, bad_inputs, run_cli)
+
+
 @pytest.mark.parametrize(
     ("items", "words"),
     [
@@ -299,7 +333,7 @@ def test_marl_cli_refuses_a_run_larger_than_memory(items, words, bad_inputs, tmp
     sets = [a for item in items for a in ("--set", item)]
     cfg = str(bad_inputs / "tiny.json")
     limit = {"RECON_ENV_MEMORY_LIMIT": str(8 * 2**30)}  # whatever the machine has free
-    proc = run_cli("training.marl", "--config", cfg, *sets, "--out", str(out), env=limit)
+    proc = run_main("training.marl", "--config", cfg, *sets, "--out", str(out), env=limit)
     assert_usage_error(proc, *words)
     assert not out.exists()
 
@@ -340,18 +374,18 @@ def test_marl_cli_prints_rounded_figures_and_keeps_an_existing_run(bad_inputs, t
 
     # a second run into the same folder: refused, the run left as it was
     before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    again = run_cli("training.marl", "--config", str(bad_inputs / "tiny.json"), "--out", str(out))
+    again = run_main("training.marl", "--config", str(bad_inputs / "tiny.json"), "--out", str(out))
     assert_usage_error(again, "--out", "already holds a run", "--resume")
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     # --out an existing file: refused, the file kept
     (tmp_path / "file").write_text("mine\n")
-    proc = run_cli(
+    proc = run_main(
         "training.marl", "--config", str(bad_inputs / "tiny.json"), "--out", str(tmp_path / "file")
     )
     assert_usage_error(proc, "--out", "not a folder")
     assert (tmp_path / "file").read_text() == "mine\n"
     # --resume with a changed field: refused before anything is written
-    proc = run_cli(
+    proc = run_main(
         "training.marl",
         "--resume",
         str(out / "checkpoints" / "last.pt"),
@@ -415,33 +449,33 @@ def test_export_refuses_bad_input_and_writes_nothing(sb3_run, tmp_path):
     target = tmp_path / "file.txt"
     target.write_text("mine\n")
     (tmp_path / "link").symlink_to(target)
-    for out in (target, tmp_path / "link"):
-        proc = run_cli("training.export", str(sb3_run), "--out", str(out))
+    for run, out in ((run_cli, target), (run_main, tmp_path / "link")):  # one in a process
+        proc = run("training.export", str(sb3_run), "--out", str(out))
         assert_usage_error(proc, "--out", "not a folder")
         assert target.read_text() == "mine\n"
     # --out '' (the working directory): refused
-    proc = run_cli("training.export", str(sb3_run), "--out=")
+    proc = run_main("training.export", str(sb3_run), "--out=")
     assert_usage_error(proc, "--out ''")
     assert not (ROOT / "policy.json").exists()
     # a string gamma in the run's config (and a variant: a string boolean)
     strings = (("gamma", {"gamma": "0.99"}), ("normalize_obs", {"normalize_obs": "false"}))
     for name, change in strings:
         run = _run_copy(sb3_run, tmp_path / f"run_{name}", **change)
-        proc = run_cli("training.export", str(run), "--out", str(tmp_path / f"out_{name}"))
+        proc = run_main("training.export", str(run), "--out", str(tmp_path / f"out_{name}"))
         assert_usage_error(proc, "config.json", f"TrainConfig.{name}")
         assert not (tmp_path / f"out_{name}").exists()
     # a deeply nested config.json (a list, and a variant: an object)
     for name, text in (("list", deep_list(100_000)), ("object", deep_object(60))):
         run = _run_copy(sb3_run, tmp_path / f"deep_{name}")
         (run / "config.json").write_text(text)
-        proc = run_cli("training.export", str(run), "--out", str(tmp_path / f"out_{name}"))
+        proc = run_main("training.export", str(run), "--out", str(tmp_path / f"out_{name}"))
         assert_usage_error(proc, "config.json", "nested deeper")
         assert not (tmp_path / f"out_{name}").exists()
     # --evaluate with bad seeds: refused before the export is written
     for seeds in ("5-1", "1000-", "-1,3", "7,7", str(MAX_SEED + 1)):
         out = tmp_path / f"out_seeds_{abs(hash(seeds))}"
         args = ["--out", str(out), "--evaluate", f"--seeds={seeds}"]
-        proc = run_cli("training.export", str(sb3_run), *args)
+        proc = run_main("training.export", str(sb3_run), *args)
         assert_usage_error(proc, "--seeds")
         assert not out.exists()
 
