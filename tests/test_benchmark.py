@@ -150,6 +150,7 @@ def test_analytic_beats_zero_and_random_on_paper_preset():
     assert "analytic" in r.best("paper", "uav_on_orbit_fraction")
 
 
+@pytest.mark.slow
 def test_analytic_reproduces_simulate_exactly():
     cfg = ReconConfig.paper(**SHORT)
     seeds = [2, 11]

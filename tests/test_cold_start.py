@@ -54,6 +54,7 @@ def test_compile_clock_times_each_function_apart_from_its_callees():
     assert clock.total_s == pytest.approx(sum(clock.per_function.values()), rel=1e-6)
 
 
+@pytest.mark.slow
 def test_compile_clock_counts_nothing_for_compiled_code_and_after_the_block():
     inner, outer = _fresh_pair()
     outer(1.0)  # compiled before the clock
@@ -96,6 +97,7 @@ def _simulate(out: Path, cache: str) -> tuple[str, dict]:
     return proc.stdout.splitlines()[0], json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_simulate_on_a_fresh_cache_reports_compile_time_then_a_warm_run_does_not(tmp_path):
     """The reported case: a fresh cache printed one time for both; the second process on the
     same cache loads the kernels and reports the simulation alone."""

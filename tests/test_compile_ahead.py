@@ -73,6 +73,7 @@ with kc._compile_lock(kc.graph_index):
 """
 
 
+@pytest.mark.slow
 def test_a_second_process_waits_for_the_first_ones_compilation(tmp_path, monkeypatch):
     env = dict(os.environ, PYTHONPATH=str(ROOT), RECON_ENV_COMPILE_AHEAD="0")
     holder = subprocess.Popen(
@@ -108,6 +109,7 @@ def test_a_link_in_place_of_a_lock_is_not_followed(tmp_path, monkeypatch):
     assert not target.exists()
 
 
+@pytest.mark.slow
 def test_a_wait_ends_after_the_limit(tmp_path, monkeypatch):
     env = dict(os.environ, PYTHONPATH=str(ROOT), RECON_ENV_COMPILE_AHEAD="0")
     holder = subprocess.Popen(
@@ -159,6 +161,7 @@ def _fresh_step(tmp_path: Path, name: str, setting: str) -> tuple[list[str], dic
     return json.loads(proc.stdout.splitlines()[-1]), arrays
 
 
+@pytest.mark.slow
 def test_the_step_compiled_ahead_gives_the_same_bits_and_is_not_compiled_twice(tmp_path):
     """With the helper, the first ParallelEnv step finds the step's kernel compiled by the
     helper (this process compiles the others meanwhile); its results are bit for bit those
@@ -200,6 +203,7 @@ print(out.tolist())
 """
 
 
+@pytest.mark.slow
 def test_threads_compiling_a_caller_and_its_callee_at_once_do_not_wait_for_each_other(tmp_path):
     """numba's compiler lock is taken before a function's file lock, so a thread compiling
     a caller never waits for a callee's file lock that another thread holds."""
@@ -222,6 +226,7 @@ def test_threads_compiling_a_caller_and_its_callee_at_once_do_not_wait_for_each_
 
 
 @pytest.mark.parametrize("call", ["kn.wrap_map(3, out, theta)", "kn.wrap_angle1(7.0)"])
+@pytest.mark.slow
 def test_a_compile_result_numba_will_not_cache_warns_instead_of_failing(tmp_path, call):
     """Unoptimized code (NUMBA_OPT=0) refers to dynamic globals, which numba refuses to
     cache: its warning names the function's file, which the package's locator now has."""

@@ -237,6 +237,7 @@ def _mixed_run(conds, B, steps):
     return hist, team
 
 
+@pytest.mark.slow
 def test_mixed_batch_equals_single_runs_bit_for_bit():
     conds = EnvConditions(MIXED, seed=7, batch=(0, 1))
     B = 6
@@ -321,6 +322,7 @@ def test_per_environment_conditions_are_validated():
         BatchedTeam(BASE30, 2, conditions=MIXED)
 
 
+@pytest.mark.slow
 def test_marl_trainer_draws_the_conditions_per_environment(tmp_path):
     pytest.importorskip("torch")
     pytest.importorskip("torchrl")

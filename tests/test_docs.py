@@ -178,6 +178,7 @@ def test_readme_layout_names_every_module_outside_the_layers():
             assert re.search(rf"\b{name}\b", layout), f"{package}/{path.name} is not in the layout"
 
 
+@pytest.mark.slow
 def test_getting_started_python_blocks_run(capsys):
     page = ROOT / "docs" / "getting-started.md"
     blocks = re.findall(r"```python\n(.*?)```", page.read_text(), flags=re.S)

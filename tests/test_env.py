@@ -63,6 +63,7 @@ def test_pettingzoo_max_cycles_and_state():
     state_test(recon_env.env(**SHORT), make())
 
 
+@pytest.mark.slow
 def test_pettingzoo_render(monkeypatch):
     monkeypatch.setenv("MPLBACKEND", "Agg")
     render_test(lambda render_mode=None: recon_env.env(render_mode=render_mode, **SHORT))
@@ -95,6 +96,7 @@ def test_registered_with_pettingzoo():
 
 
 # ---------------------------------------------------------------------- versions (v1, v0)
+@pytest.mark.slow
 def test_v1_normalizes_actions_and_v0_keeps_physical_boxes():
     """v1 (ReconParallelEnv itself, parallel_env(), env()) defaults to [-1, 1] boxes, the
     default of the Gymnasium views and the VecEnv; v0 keeps its physical boxes."""
@@ -125,6 +127,7 @@ def test_v1_normalizes_actions_and_v0_keeps_physical_boxes():
     assert env_module.parallel_env_v0(options=TaskOptions()).normalize_actions
 
 
+@pytest.mark.slow
 def test_v0_and_v1_fly_the_same_team():
     """The same physical actions through v0's boxes and scaled through v1's give the same
     trajectory; the reference policies read the box from the env (from_env)."""
@@ -428,6 +431,7 @@ def reference_driver(e):
     "overrides",
     [{}, {"graph": "ring", "own_state": "current"}, {"delay_compensation": False}],
 )
+@pytest.mark.slow
 def test_reference_policies_reproduce_simulate(overrides):
     cfg = ReconConfig.paper(episode_steps=1500, **overrides)
     e = ReconParallelEnv(cfg, observation_dtype=np.float64, normalize_actions=True)
@@ -456,6 +460,7 @@ def test_autopilot_group_is_the_reference_controller():
     np.testing.assert_allclose(e.core.uav_pos[0], ref.uav_pos[-1], rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_float32_reference_rollout_stays_close():
     e = make(episode_steps=3000)
     drive = reference_driver(e)
@@ -545,6 +550,7 @@ def test_out_of_bounds_actions_are_clipped_and_flagged():
     np.testing.assert_allclose(e.world.ugv_alpha[0, 4], [0.5e4, -1e4])
 
 
+@pytest.mark.slow
 def test_pickle_and_deepcopy_continue_identically():
     e = make(episode_steps=120)
     rng = np.random.default_rng(0)
@@ -582,6 +588,7 @@ def test_truncation_and_collision_termination():
     assert all(term.values()) and not any(trunc.values()) and c.agents == []
 
 
+@pytest.mark.slow
 def test_hooks_custom_observation_and_reward():
     from gymnasium import spaces
 
@@ -616,6 +623,7 @@ def test_hooks_custom_observation_and_reward():
     assert len(set(rew.values())) == 1 and rew["uav_0"] < 0
 
 
+@pytest.mark.slow
 def test_builtin_rewards_prefer_the_reference_controller():
     """The analytic controllers earn more than doing nothing under the built-in rewards."""
     totals = {}

@@ -136,6 +136,7 @@ def test_sb3_vec_env_is_the_task_layer_with_auto_reset(case):
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow
 def test_torchrl_rollout_with_partial_resets_is_the_task_layer(case):
     torch = pytest.importorskip("torch")
     pytest.importorskip("torchrl")
@@ -186,6 +187,7 @@ def test_soak_resets_the_environments_the_task_layer_ends():
 
 
 @pytest.mark.parametrize("case", CASES)
+@pytest.mark.slow
 def test_rllib_vector_env_is_the_task_layer_with_auto_reset(case):
     pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
     from recon_env.envs.rllib import ReconVectorEnv

@@ -37,6 +37,7 @@ def test_inert_faults_are_bit_identical_to_the_fault_free_model(inert):
         np.testing.assert_array_equal(arr, getattr(faulty, name), err_msg=name)
 
 
+@pytest.mark.slow
 def test_counter_uniform_is_uniform_and_pure():
     keys = np.random.default_rng(0).integers(0, 2**63, 64, dtype=np.int64).astype(np.uint64)
     ks = np.arange(2000)
@@ -182,6 +183,7 @@ def test_failed_agents_terminate_in_the_parallel_env():
     assert e.k == 40 and all(trunc.values()) and len(trunc) == 9
 
 
+@pytest.mark.slow
 def test_fault_scenarios_run_in_the_benchmark():
     from recon_env.eval.benchmark import FAULT_SCENARIOS, SCENARIOS, run_benchmark
 

@@ -168,6 +168,7 @@ def test_hooks_declare_their_compiled_form():
         compiled_form(UGVFlockReward(), "observation")  # a reward kernel is no observation
 
 
+@pytest.mark.slow
 def test_the_team_fuses_what_the_hooks_declare_and_nothing_else():
     cfg = ReconConfig.paper()
     fused = BatchedTeam(cfg, 1, observation_fn=_SubDeclared())

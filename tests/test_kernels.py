@@ -107,6 +107,7 @@ def test_kernel_offsets_match_the_documented_layouts():
         ]
 
 
+@pytest.mark.slow
 def test_sparse_graphs_have_slot_tables_not_n_squared():
     """N = 200 on a degree-6 circulant graph: tables and observations grow with N * 6."""
     n = 200
@@ -149,6 +150,7 @@ def test_dense_tables_are_the_slot_tables_scattered():
     assert (core.tab_stamp[:, 0, 3] == 0).all()
 
 
+@pytest.mark.slow
 def test_missing_numba_is_a_clear_error():
     code = (
         "import sys; sys.modules['numba'] = None\n"
@@ -209,6 +211,7 @@ def _assert_same_episodes(fused, plain, seed, action_seed):
         ({}, ("ugv", "uav"), "shared"),
     ],
 )  # fmt: skip
+@pytest.mark.slow
 def test_fused_builtin_hooks_equal_the_generic_hook_path(overrides, learners, reward):
     """With the built-in hooks a step's outputs come from one compiled pass; they must be bit
     for bit what the hooks compute when called (observations, rewards, infos, episode ends)."""
@@ -268,6 +271,7 @@ SHAPED_ALL = {"w_rate": 0.5, "w_on_orbit": 0.3, "radius_clip": 0.4, "w_proximity
         ({"uav_lost": 1, "uav_lost_step": 30}, ("ugv", "uav"), SHAPED_ALL),
     ],
 )  # fmt: skip
+@pytest.mark.slow
 def test_fused_body_frame_and_shaped_reward_equal_the_generic_hook_path(
     overrides, learners, weights
 ):
@@ -389,6 +393,7 @@ def _imported_modules(path):
             yield node.module
 
 
+@pytest.mark.slow
 def test_recon_env_never_imports_the_layers_built_on_it():
     """``baselines`` and ``training`` build on ``recon_env``: no import runs back
     up, at module level or inside a function."""
@@ -496,6 +501,7 @@ def test_equation_table_names_functions_and_tests_that_exist():
             assert name in tests[path], node
 
 
+@pytest.mark.slow
 def test_named_equations_hand_cases():
     """M1, M2, M3 (switchable), M8, M9 and the UGV plant as the kernels call them."""
     order = np.array([2, 0, 1], dtype=np.int64)

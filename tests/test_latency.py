@@ -79,6 +79,7 @@ def test_command_applied_at_k_is_the_one_chosen_at_k_minus_L(L):
 
 
 @pytest.mark.parametrize("L", [2, 3, 5])
+@pytest.mark.slow
 def test_trajectory_is_the_plant_driven_by_the_shifted_sequence(L):
     team = _team(L)
     team.reset([np.random.default_rng(1)])
@@ -206,6 +207,7 @@ def test_policy_file_acts_from_the_delay_rows(tmp_path):
     np.testing.assert_allclose(policy.predict(rows)[0], expect, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_benchmark_runs_a_delay_aware_policy_from_the_delay_rows(tmp_path):
     from recon_env.eval.benchmark import resolve_policy, run_benchmark
     from recon_env.eval.rollout import run_policies

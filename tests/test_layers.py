@@ -157,6 +157,7 @@ def _folders(graph: dict[str, set[str]]) -> dict[str, set[str]]:
 
 
 @pytest.mark.parametrize("grain", ["files", "folders"])
+@pytest.mark.slow
 def test_no_import_cycles(grain):
     graph = _graph()
     if grain == "folders":

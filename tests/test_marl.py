@@ -116,6 +116,7 @@ def test_threads_are_what_the_config_says():
         threads.set_num_threads(None)
 
 
+@pytest.mark.slow
 def test_same_seed_same_run():
     tc = MarlConfig.from_dict({**TINY, "groups": ["uav"], "total_frames": 32})
 
@@ -132,6 +133,7 @@ def test_same_seed_same_run():
     assert not np.array_equal(other.learners["uav"].layers()[0][0], a[0])
 
 
+@pytest.mark.slow
 def test_failed_agents_left_out_of_the_update():
     tc = MarlConfig.from_dict(
         {
@@ -179,6 +181,7 @@ def test_shipped_configs():
     assert fast.eval_seeds == tuple(range(1000, 1020)) and fast.eval_config().episode_steps == 3000
 
 
+@pytest.mark.slow
 def test_command_line(tmp_path, capsys):
     cfg = tmp_path / "cfg.json"
     cfg.write_text(json.dumps({**TINY, "total_frames": 32}))
@@ -277,6 +280,7 @@ def _assert_same_run(batched, alone):
     ],
     ids=["mappo-both-groups", "ippo-conditions", "mappo-deepsets"],
 )
+@pytest.mark.slow
 def test_seeds_in_one_batch_equal_their_runs_alone_bit_for_bit(tmp_path, changes):
     tc = MarlConfig.from_dict({**TINY, **changes, "seed": 3, "seeds": 3})
     result = train(tc, tmp_path / "batch")
@@ -297,6 +301,7 @@ def test_seeds_in_one_batch_equal_their_runs_alone_bit_for_bit(tmp_path, changes
     assert _progress(tmp_path / "batch" / "seed3") != _progress(tmp_path / "batch" / "seed4")
 
 
+@pytest.mark.slow
 def test_a_run_of_the_batch_resumes_and_ships_alone(tmp_path):
     from training.marl_ship import ship
 

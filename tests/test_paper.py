@@ -21,6 +21,7 @@ def paper_summaries(paper_runs):
     return [mt.summarize(r) for r in paper_runs]
 
 
+@pytest.mark.slow
 def test_rollout_shapes(paper_runs):
     r = paper_runs[0]
     K, N, M = 3000, 7, 4
@@ -55,6 +56,7 @@ def test_uavs_orbit_the_centroid_estimate(paper_summaries):
     assert min(s["uav_min_separation"] for s in paper_summaries) > 0.0
 
 
+@pytest.mark.slow
 def test_centroid_error_grows_without_delay_compensation(paper_runs):
     cfg = ReconConfig.paper(delay_compensation=False)
     runs = simulate_batch(cfg, seeds=SEEDS[:5])

@@ -79,6 +79,7 @@ def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
     np.testing.assert_allclose(rollouts[0].uav_omega, par, rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_physical_units_are_fitted_to_recon_v1_and_v0():
     """Fed to Recon-v1 unfitted, the physical policy's actions are clipped nearly always; the
     fitted policy is never clipped, in v1 (normalized) nor in v0 (physical), and its first

@@ -116,6 +116,7 @@ def test_a_team_policy_without_its_partner_cannot_be_re_run(tmp_path):
         flown_with("team-uav", root)
 
 
+@pytest.mark.slow
 def test_reproduction_fails_for_a_perturbed_recording():
     """Negative control of the exact comparison: one float32 ulp of one weight changes the
     trajectory, and a metric of the recorded evaluation no longer matches."""
@@ -139,6 +140,7 @@ def _residual(name: str) -> bool:
 
 
 @pytest.mark.parametrize("name", [n for n in SHIPPED if _residual(n)])
+@pytest.mark.slow
 def test_shipped_residual_policy_without_its_reference_fails_the_check(name, monkeypatch):
     """Negative control: the same weights read without the residual rule fly another flock
     (or other UAV paths)."""

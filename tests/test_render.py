@@ -30,6 +30,7 @@ def _frames_at(steps, **kw):
 
 
 @pytest.mark.parametrize("kw", [{}, {"graph": "knearest", "knn_k": 2}, {"n_uav": 0, "d": ()}])
+@pytest.mark.slow
 def test_incremental_frames_equal_a_fresh_draw_and_change(kw):
     """Frame after frame on one canvas (background restored, artists updated) is pixel for
     pixel the frame a new renderer draws of the same state: nothing of an earlier frame is
@@ -61,6 +62,7 @@ def headless(monkeypatch):
     monkeypatch.setattr(matplotlib, "get_backend", lambda *a, **k: "agg")
 
 
+@pytest.mark.slow
 def test_human_without_a_display_warns_once_and_still_draws(headless):
     env = ReconParallelEnv(learners=(), render_mode="human", **SHORT)
     env.reset(seed=0)

@@ -226,6 +226,7 @@ def test_vector_env_refuses_bad_sizes():
             ReconVectorEnv({"config": SMALL}, num_envs=n)
 
 
+@pytest.mark.slow
 def test_runner_ends_the_episode_of_an_agent_that_leaves_and_restarts_it_with_the_next():
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.rllib.core.rl_module.multi_rl_module import MultiRLModuleSpec
@@ -432,6 +433,7 @@ def test_ray_benchmark_equals_local(local_ray):
     assert strip == [{k: v for k, v in row.items() if k not in drop} for row in remote.episodes]
 
 
+@pytest.mark.slow
 def test_cli_runs_in_a_subprocess_help():
     out = subprocess.run(
         [sys.executable, "-m", "training.rllib_train", "--help"],

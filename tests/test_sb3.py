@@ -184,6 +184,7 @@ def test_wrappers_and_vecenv_methods():
     wrapped.close()
 
 
+@pytest.mark.slow
 def test_rgb_array_images():
     venv = make_vec_env("uav", n_envs=2, config=SHORT, seed=0, render_mode="rgb_array")
     venv.reset()
@@ -250,6 +251,7 @@ def test_non_finite_action_names_slot_agent_and_environment():
 
 
 @pytest.mark.parametrize("algo", ["PPO", "A2C", "SAC"])
+@pytest.mark.slow
 def test_sb3_algorithms_step_the_vec_env(algo):
     """What SB3's algorithms pass for Box actions, (num_envs, dim), is what is accepted."""
     import stable_baselines3 as sb3

@@ -239,6 +239,7 @@ def _rows(result):
     return [{k: v for k, v in r.items() if k not in drop} for r in result.episodes]
 
 
+@pytest.mark.slow
 def test_shield_suffix_resolves_and_wraps_the_uav_part():
     from recon_env.eval.benchmark import BenchmarkError, resolve_policy, run_benchmark
     from recon_env.eval.benchmark.policy_specs import pretrained_folder, probe_observations

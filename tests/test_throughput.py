@@ -288,6 +288,7 @@ def _scaling_module():
     return _bench_module("_scaling")
 
 
+@pytest.mark.slow
 def test_team_sizes_radii_and_configs_are_valid():
     from recon_env.sim.config import PAPER_D
 

@@ -76,6 +76,7 @@ def test_batched_equals_single():
         torch.testing.assert_close(tb[b], ts[b][0], rtol=0, atol=0)
 
 
+@pytest.mark.slow
 def test_reference_rollout_equals_parallel_env():
     """The reference controllers through the TorchRL env and through ReconParallelEnv."""
     B, seed, steps = 2, 21, SHORT["episode_steps"]  # to the end of the episode
@@ -381,6 +382,7 @@ def test_default_groups_are_the_types_and_n_agents_counts_all():
         _ = env.action_key
 
 
+@pytest.mark.slow
 def test_one_group_per_agent_and_a_reordered_dict_act_on_the_right_agents():
     from torchrl.envs.utils import MarlGroupMapType
 

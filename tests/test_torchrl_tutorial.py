@@ -175,6 +175,7 @@ def _train(env, groups: list[str]) -> dict[str, dict]:
     return seen
 
 
+@pytest.mark.slow
 def test_tutorial_steps_in_the_vmas_layout():
     env = ReconTorchRLEnv(
         n_envs=N_ENVS,

@@ -367,6 +367,7 @@ def _copy_run(src, dst):
     return dst
 
 
+@pytest.mark.slow
 def test_export_of_a_legacy_run_equals_the_policy_the_run_wrote(legacy_run, tmp_path):
     from recon_env.policies.policy_file import load_policy
     from training import export

@@ -328,6 +328,7 @@ def test_marl_cli_refuses_bad_input_in_a_process(case, bad_inputs):
     ],
     ids=["n_envs", "rollout_steps", "seeds"],
 )
+@pytest.mark.slow
 def test_marl_cli_refuses_a_run_larger_than_memory(items, words, bad_inputs, tmp_path):
     out = tmp_path / "run"
     sets = [a for item in items for a in ("--set", item)]

@@ -172,6 +172,7 @@ def test_m16_closest_point_of_approach(mu, u_m, u_j, imminent):
 AVOID = {"V": V, "R_c": 1.7513, "omega_max": 300.0, "tau_h": 0.01, "d_safe": 0.1}
 
 
+@pytest.mark.slow
 def test_m13_head_on_both_turn_apart():
     # UAV 0 at the origin flying +x, UAV 1 at (.5, 0) flying -x (the paper's example)
     pos = np.array([[0.0, 0.0], [0.5, 0.0]])

@@ -261,6 +261,7 @@ def test_redraw_keeps_ugvs_apart_and_in_range():
     assert np.all((core.uav_pos >= -4.89) & (core.uav_pos <= 2.89))
 
 
+@pytest.mark.slow
 def test_knearest_graph_is_connected_and_symmetric():
     cfg = ReconConfig.paper(n_ugv=12, graph="knearest", knn_k=1)
     core = make_core(cfg, batch=8)
