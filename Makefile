@@ -6,7 +6,8 @@
 #               browser check), runs ruff, mypy (the simulator and task layers, configured in
 #               pyproject.toml) and every test; the tests build the documentation site,
 #               check it in the browser and run the README's and getting-started's commands
-#   make test-fast  the tests not marked slow (pytest -m "not slow"; under a minute on 2 cores)
+#   make test-fast  the tests not marked slow (pytest -m "not slow"; under a minute on 2 cores
+#               with a warm numba cache: a test over about half a second is marked slow)
 # Documentation:
 #   make docs        builds the site into out/docs/html (Sphinx, warnings as errors)
 #   make docs-check  builds it and loads pages in headless Chromium (screenshots: out/docs/)
@@ -68,8 +69,11 @@ test: $(VENV)/.docs docs-deps
 	$(PY) -m mypy
 	$(PY) -m pytest -q
 
-# The fast lane: every test not marked slow (the slow ones: training runs, subprocesses, the
-# docs build, the bare install), for the edit-test loop; `make test` stays the full check.
+# The fast lane: every test not marked slow (the slow ones: over about half a second with a
+# warm numba cache: training runs, subprocesses, fresh compiles, Ray, the docs build, the bare
+# install), for the edit-test loop; a representative test of each area stays in it (the
+# equations, the core, each entry point's API check, config validation). `make test` stays the
+# full check.
 test-fast: $(VENV)/.dev
 	$(PY) -m pytest -q -m "not slow"
 
