@@ -197,14 +197,15 @@ def test_split_draws_and_the_fields_that_vary_per_environment():
             EnvConditions(MIXED, **bad)
 
 
-def _record(team, b):
+def _record(team, b, obs=None, rewards=None):
+    """Environment b's state tables, delays, API observation and reward (``obs`` and
+    ``rewards``: the batch's, computed once per step by the caller of many records)."""
     core, L = team.core, team.env_configs[b].actuation_latency
     arrays = [getattr(core, n)[b] for n in ReconCore.STATE if n != "uav_pending"]
     arrays += [core.uav_pending[b, :, :L], team.world.uav_latency[b]]
-    return [np.array(a) for a in arrays] + [
-        team.api_observations()["uav"][b],
-        team.rewards()["uav"][b],
-    ]
+    obs = team.api_observations()["uav"] if obs is None else obs
+    rewards = team.rewards()["uav"] if rewards is None else rewards
+    return [np.array(a) for a in [*arrays, obs[b], rewards[b]]]
 
 
 def _actions(b, e, t):
@@ -219,21 +220,24 @@ def _mixed_run(conds, B, steps):
                        observation_fn="uav_body_delay")  # fmt: skip
     rngs = [np.random.default_rng(100 + b) for b in range(B)]
     team.reset(rngs)
-    hist = [[[_record(team, b)]] for b in range(B)]
+    obs, rew = team.api_observations()["uav"], team.rewards()["uav"]
+    hist = [[[_record(team, b, obs, rew)]] for b in range(B)]
     local = np.zeros(B, dtype=int)
     for step in range(steps):
         ep = team.episodes - 1
         team.step({"uav": np.stack([_actions(b, ep[b], local[b]) for b in range(B)])})
         local += 1
+        obs, rew = team.api_observations()["uav"], team.rewards()["uav"]
         for b in range(B):
-            hist[b][-1].append(_record(team, b))
+            hist[b][-1].append(_record(team, b, obs, rew))
         done = team.truncated() | ((step == 12) & (np.arange(B) % 2 == 1))
         ids = np.flatnonzero(done)
         if len(ids):
             team.reset([rngs[b] for b in ids], env_ids=ids)
             local[ids] = 0
+            obs, rew = team.api_observations()["uav"], team.rewards()["uav"]
             for b in ids:
-                hist[b].append([_record(team, b)])
+                hist[b].append([_record(team, b, obs, rew)])
     return hist, team
 
 
