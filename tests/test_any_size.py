@@ -189,6 +189,7 @@ def test_uav_radii_continue_the_paper_spacing():
 
 
 @pytest.mark.parametrize("n", [8, 16, 24, 40, 64, 121, 400])
+@pytest.mark.slow
 def test_size_aware_square_keeps_the_separation_drawable(n):
     lo, hi = ugv_pos_range_for(n)
     side = hi - lo
@@ -307,6 +308,7 @@ def test_size_ranges_from_json_dicts():
     assert not ConditionDistribution().draws_sizes
 
 
+@pytest.mark.slow
 def test_drawn_team_that_is_not_valid_names_the_draw():
     dist = ConditionDistribution(n_ugv=(60, 60), graphs=("complete",))
     with pytest.raises(ValueError, match=r"the drawn team \(N = 60.*ReconConfig\.T"):
@@ -493,6 +495,7 @@ def test_tied_statistics_ignore_padding_and_slot_order():
     assert b.mean.tobytes() == a.mean.tobytes() and b.var.tobytes() == a.var.tobytes()
 
 
+@pytest.mark.slow
 def test_set_policy_acts_unchanged_at_any_size():
     pol = _policy(_net())
     acts = {}
@@ -772,6 +775,7 @@ def test_size_table_writes_json_and_markdown(tmp_path, set_policy_folder):
     assert "| latency-2 | 7 | 10 |" in table and "on-orbit" in table
 
 
+@pytest.mark.slow
 def test_size_table_cells_keep_the_scenario_and_scale_the_team():
     from training.eval_any_size import team_config
 

@@ -128,6 +128,7 @@ def test_draw_is_a_pure_function_of_the_seed():
             y.actuation_latency, y.packet_loss, y.graph)  # fmt: skip
 
 
+@pytest.mark.slow
 def test_draws_cover_the_distribution():
     dist = ConditionDistribution(graph_weights=(2.0, 1.0, 1.0))
     cfgs = [dist.draw(episode_seed(0, 0, e), BASE) for e in range(800)]

@@ -66,6 +66,7 @@ def test_autopilot_equals_the_policies_acting_from_observations(name):
         core.advance(alpha, omega)
 
 
+@pytest.mark.slow
 def test_parallel_kernels_give_the_bits_of_single_environments():
     """B >= PARALLEL_MIN_BATCH runs the prange builds; each environment must still be the
     single-environment run of its seed, bit for bit (batched = B single runs)."""

@@ -166,6 +166,7 @@ FIELD_NAMES = {f.name for f in dataclasses.fields(ReconConfig)}
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(overrides=huge_overrides())
+@pytest.mark.slow
 def test_huge_values_are_refused_by_name_or_run_finite(overrides):
     try:
         cfg = ReconConfig.paper(**overrides)

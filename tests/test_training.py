@@ -399,6 +399,7 @@ def test_export_of_a_legacy_run_equals_the_policy_the_run_wrote(legacy_run, tmp_
         LearnedPolicy.load(legacy_run / "new" / "model.zip")
 
 
+@pytest.mark.slow
 def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path, hostile_pickle):
     from training import export
 
@@ -424,6 +425,7 @@ def test_a_hostile_pickle_beside_a_model_never_runs(legacy_run, tmp_path, hostil
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_serialized_entries_of_a_model_zip_are_never_deserialized(
     legacy_run, tmp_path, hostile_pickle
 ):
@@ -452,6 +454,7 @@ def test_serialized_entries_of_a_model_zip_are_never_deserialized(
     assert not marker.exists()
 
 
+@pytest.mark.slow
 def test_non_vecnormalize_and_truncated_files_are_rejected(legacy_run, tmp_path):
     import collections
     import pickle
