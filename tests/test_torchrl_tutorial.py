@@ -14,6 +14,9 @@ import warnings
 
 import pytest
 
+# every test trains (a PPO loop): the fast lane does not even import the module
+pytestmark = pytest.mark.slow
+
 torch = pytest.importorskip("torch")
 pytest.importorskip("torchrl")
 
@@ -175,7 +178,6 @@ def _train(env, groups: list[str]) -> dict[str, dict]:
     return seen
 
 
-@pytest.mark.slow
 def test_tutorial_steps_in_the_vmas_layout():
     env = ReconTorchRLEnv(
         n_envs=N_ENVS,
@@ -195,7 +197,6 @@ def test_tutorial_steps_in_the_vmas_layout():
     assert all(seen["moved"])  # every parameter of the policy and the critic was updated
 
 
-@pytest.mark.slow
 def test_tutorial_steps_with_both_groups_learning():
     env = ReconTorchRLEnv(n_envs=N_ENVS, episode_steps=EPISODE, seed=1)
     assert sorted(env.group_map) == ["uav", "ugv"] and env.n_agents == 11
