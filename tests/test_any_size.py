@@ -834,3 +834,196 @@ def test_body_frame_set_policy_round_trips(tmp_path):
     np.testing.assert_allclose(pol.forward(x), t, atol=1e-5)
     assert "set observation" in pol.mismatch(ReconConfig.paper(), "uav", "set")
     assert pol.mismatch(ReconConfig.paper(), "uav", "set_body") is None
+
+
+# ---------------------------------------------------------------------- the residual rows
+def _ref_team(cfg: ReconConfig, B: int = 2, steps: int = 150, latency: int | None = None):
+    from recon_env.sim.conditions import ConditionDistribution, EnvConditions
+
+    cond = None
+    if latency is not None:
+        dist = ConditionDistribution(latency=(latency,), packet_loss=(0.0, 0.0), p_burst=0.0,
+                                     p_jammed=0.0, p_ugv_failure=0.0, p_uav_lost=0.0)  # fmt: skip
+        cond = EnvConditions(dist, 0, (0, 0))
+    team = BatchedTeam(cfg, B, learners=("uav",), observation_fn="set_body_ref",
+                       conditions=cond)  # fmt: skip
+    team.reset([np.random.default_rng(300 + b) for b in range(B)])
+    rng = np.random.default_rng(5)
+    for _ in range(steps):  # random turn rates: commands in flight that differ per UAV
+        team.step({"uav": rng.uniform(-1, 1, (B, cfg.n_uav, 1)) * cfg.omega_max})
+    return team
+
+
+@pytest.mark.parametrize("m,latency", [(4, None), (9, 2), (12, 3)])
+def test_reference_rows_carry_the_analytic_rate_and_the_commands_in_flight(m, latency):
+    """The "set_body_ref" UAV rows: the "set_body" rows of the same world, with the analytic
+    turn rate / omega_max (CPA trigger) and the commands in flight after the own features."""
+    from recon_env.task.body_frame import pending_features
+    from recon_env.task.set_observations import (
+        SetBodyRefObservation,
+        set_reference,
+        uav_body_set_rows,
+        uav_reference_rate,
+    )
+
+    cfg = ReconConfig.for_team(7, m)
+    team = _ref_team(cfg, latency=latency)
+    world = team.world
+    rows = np.asarray(team.observations()["uav"])
+    hook = SetBodyRefObservation()
+    A, F, K = hook.dims("uav")
+    assert (A, F, K) == (15, 5, 6) and rows.shape == (2, m, 15 + 6 * 6)
+    assert hook.name == "set_body_ref" and resolve_observation_fn("set_body_ref").uav_frame == (
+        "body_ref"
+    )
+    assert all(hook.spaces(cfg)["uav"].contains(r) for r in rows.reshape(-1, rows.shape[-1]))
+    body = uav_body_set_rows(np.asarray(world.uav_obs), cfg, K)
+    lay = hook.layout("uav")
+    np.testing.assert_array_equal(rows[..., :8], body[..., :8])
+    np.testing.assert_array_equal(rows[..., 15:], body[..., 8:])  # slots and mask unchanged
+    ref = uav_reference_rate(np.asarray(world.uav_obs), cfg) / cfg.omega_max
+    np.testing.assert_array_equal(rows[..., lay["ref"]][..., 0], ref)
+    np.testing.assert_array_equal(set_reference("uav", rows, "body_ref", K)[..., 0], ref)
+    assert np.abs(ref).max() > 0
+    pend = pending_features(world.uav_pending, cfg, world.uav_latency)
+    np.testing.assert_array_equal(rows[..., lay["pending"]], pend[..., :5])
+    np.testing.assert_array_equal(rows[..., lay["latency"]][..., 0], (latency or 0) / 5)
+    if latency:  # the commands in flight are the ones sent, per UAV
+        assert (np.abs(rows[..., lay["pending"]][..., :latency]) > 0).all()
+        assert (rows[..., lay["pending"]][..., latency:] == 0).all()
+
+
+def test_reference_rate_ignores_the_configured_trigger():
+    """The reference flies the CPA trigger (M16) whatever the configuration's trigger."""
+    from recon_env.task.controllers import uav_action_from_obs
+    from recon_env.task.set_observations import uav_reference_rate
+
+    cfg = ReconConfig.for_team(7, 9)
+    obs = np.asarray(_ref_team(cfg).world.uav_obs)
+    want = uav_action_from_obs(obs, cfg.replace(avoidance_trigger="cpa"))[0]
+    dist = cfg.replace(avoidance_trigger="distance")
+    np.testing.assert_array_equal(uav_reference_rate(obs, dist), want)
+    np.testing.assert_array_equal(uav_reference_rate(obs, cfg), want)
+
+
+@pytest.mark.parametrize(
+    "group,frame,width,match",
+    [("ugv", "body_ref", 51, "ugv group"), ("uav", "body", 44, "frame 'body'"),
+     ("uav", "world", 39, "frame 'world'"), ("uav", "body_ref", 50, "51 values"),
+     ("uav", "polar", 51, "frame")],
+)  # fmt: skip
+def test_set_reference_refuses_rows_without_one(group, frame, width, match):
+    from recon_env.task.set_observations import set_reference
+
+    with pytest.raises(ValueError, match=match):
+        set_reference(group, np.zeros((2, width)), frame, 6)
+
+
+def test_reference_rows_refuse_latencies_beyond_the_window():
+    from recon_env.task.set_observations import SetBodyRefObservation
+
+    with pytest.raises(ValueError, match=r"set_body_ref.*actuation_latency 6"):
+        SetBodyRefObservation().spaces(ReconConfig.paper(actuation_latency=6))
+    assert SetBodyRefObservation().spaces(ReconConfig.paper(actuation_latency=5))["uav"].shape == (
+        51,
+    )
+
+
+def _residual_policy(tmp_path, zero: bool, scale: float = 0.25, **kw):
+    torch.manual_seed(2)
+    net = deepsets_net("uav", 6, (16,), (16,), 1, "tanh", 1.0, "body_ref")
+    if zero:  # the correction is 0: the policy flies the reference
+        with torch.no_grad():
+            net.rho.weights[-1].zero_()
+            net.rho.biases[-1].zero_()
+    fields = dict(group="uav", activation="tanh", output="clip", observation="set_body_ref",
+                  residual={"reference": "analytic", "scale": scale, "mode": "add"},
+                  **net.export())  # fmt: skip
+    fields.update(kw)
+    return load_policy(save_policy(tmp_path / "p", **fields), normalize_actions=True), net
+
+
+@pytest.mark.parametrize("m", [3, 10, 16])
+def test_residual_set_policy_adds_its_bounded_correction_to_the_reference(tmp_path, m):
+    """A residual set policy acts clip(ref + s y) at any team size, ref the analytic rate of
+    its rows; with y = 0 it flies the analytic law."""
+    from recon_env.task.set_observations import set_reference
+
+    cfg = ReconConfig.for_team(7, m)
+    rows = np.asarray(_ref_team(cfg, steps=60).observations()["uav"])
+    ref = set_reference("uav", rows, "body_ref", 6)
+    zero, _ = _residual_policy(tmp_path / "z", zero=True)
+    fitted = zero.for_config(cfg)
+    assert fitted.observation_fn == "set_body_ref"
+    assert fitted.mismatch(cfg, "uav", "set_body_ref") is None
+    assert "set_body" in zero.mismatch(cfg, "uav", "set_body")
+    np.testing.assert_array_equal(fitted.predict(rows)[0], np.clip(ref, -1, 1))
+    pol, net = _residual_policy(tmp_path / "r", zero=False)
+    fitted = pol.for_config(cfg)
+    y = fitted.forward(fitted.features(rows)).astype(np.float64)
+    assert np.abs(y).max() > 0.01
+    np.testing.assert_array_equal(fitted.predict(rows)[0], np.clip(ref + 0.25 * y, -1, 1))
+    with torch.no_grad():
+        x = torch.from_numpy(rows.reshape(1, -1, rows.shape[-1]).astype(np.float32))
+        t = net(x).clamp(-1, 1).numpy().reshape(y.shape)
+    np.testing.assert_allclose(y, t, atol=1e-5)
+
+
+@pytest.mark.parametrize("kw", [{"observation": "set_body"}, {"group": "ugv"}])
+def test_residual_set_policies_need_rows_that_carry_the_reference(tmp_path, kw):
+    torch.manual_seed(2)
+    frame = "body" if kw.get("observation") == "set_body" else "body_ref"
+    group = kw.get("group", "uav")
+    net = deepsets_net(group, 6 if group == "uav" else 8, (8,), (8,), 1 if group == "uav" else 2,
+                       "tanh", 1.0, frame)  # fmt: skip
+    fields = dict(group=group, activation="tanh", output="clip",
+                  observation={"body": "set_body", "body_ref": "set_body_ref"}[frame],
+                  residual={"reference": "analytic", "scale": 0.25}, **net.export())  # fmt: skip
+    with pytest.raises(ValueError, match="residual set policy"):
+        SetPolicy.from_fields(fields, normalize_actions=True)
+    with pytest.raises(ValueError, match="residual set policy") as info:
+        load_policy(save_policy(tmp_path / "p", **fields))
+    assert str(tmp_path / "p") in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "changes,ok",
+    [({"observation": "set_body_ref", "residual": True}, True),
+     ({"observation": "set_body_ref", "residual": ["uav"]}, True),
+     ({"observation": "set_body", "residual": True}, False),
+     ({"observation": "set", "residual": ["uav"]}, False),
+     ({"observation": "set_body_ref", "residual": True, "groups": ["uav", "ugv"]}, False),
+     ({"observation": "set_body_ref", "residual": ["ugv"], "groups": ["uav", "ugv"]}, False)],
+)  # fmt: skip
+def test_marl_residual_set_policy_only_on_the_reference_rows(changes, ok):
+    if ok:
+        assert _marl(**changes).residual == ("uav",)
+    else:
+        with pytest.raises(ValueError, match=r"MarlConfig\.residual.*set_body_ref"):
+            _marl(**changes)
+
+
+@pytest.mark.slow
+def test_marl_trains_a_residual_set_policy_across_team_sizes(tmp_path):
+    """The trainer flies clip(ref + s y) from the rows' reference, and the file it writes acts
+    the same: the saved policy's actions are the reference plus its bounded correction."""
+    from recon_env.task.set_observations import set_reference
+    from training.marl import Trainer
+
+    tc = _marl(observation="set_body_ref", residual=True, residual_scale={"uav": 0.1},
+               conditions={"n_ugv": [4, 8], "n_uav": [2, 8], "latency": [0, 2],
+                           "p_uav_lost": 0.0})  # fmt: skip
+    tr = Trainer(tc)
+    sizes = set()
+    for _ in range(3):
+        sizes.add(len(tr.env.group_map["uav"]))
+        tr.iterate()
+    assert len(sizes) >= 2 and tr.learners["uav"].obs_dim == 51
+    path = tr.save_policies(tmp_path)["uav"]
+    meta = read_policy_json(path)
+    assert meta["observation"] == "set_body_ref" and meta["residual"]["scale"] == 0.1
+    pol = load_policy(path, normalize_actions=True)
+    rows = np.asarray(_ref_team(ReconConfig.for_team(7, 14), steps=40).observations()["uav"])
+    y = pol.forward(pol.features(rows)).astype(np.float64)
+    ref = set_reference("uav", rows, "body_ref", 6)
+    np.testing.assert_array_equal(pol.predict(rows)[0], np.clip(ref + 0.1 * y, -1, 1))

@@ -8,6 +8,7 @@ from typing import Any
 
 from recon_env.sim.config import ReconConfig
 from recon_env.task.hooks import GROUPS, UAVOrbitReward, UGVFlockReward, observation_names
+from recon_env.task.set_observations import FRAME_OF, HOOKS, REFERENCE_FRAMES
 from training.sb3_config import MAX_SEED, MAX_THREADS, JsonConfig
 
 ALGOS = ("ippo", "mappo")
@@ -182,9 +183,14 @@ class MarlConfig(JsonConfig):
         ):
             fail("residual", f"a bool or a list of learning groups, got {self.residual!r}")
         object.__setattr__(self, "residual", tuple(g for g in GROUPS if g in res))
-        if self.residual and self.observation in SET_OBSERVATIONS:
-            fail("residual", "the reference controller reads the default observation, not the "
-                 "'set' rows: a set policy is not residual")  # fmt: skip
+        if (
+            self.residual
+            and self.observation in SET_OBSERVATIONS
+            and (self.residual != ("uav",) or FRAME_OF[self.observation] not in REFERENCE_FRAMES)
+        ):
+            fail("residual", "the reference controller reads the default observation: a set "
+                 "policy is residual only for the UAVs on the set rows that carry the "
+                 f"reference ({[HOOKS[f] for f in REFERENCE_FRAMES]})")  # fmt: skip
         if self.residual_mode not in ("add", "gain"):
             fail("residual_mode", f"'add' or 'gain', got {self.residual_mode!r}")
         for name in ("env_overrides", "eval_overrides", "residual_scale"):

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from recon_env.task.set_observations import DEFAULT_SLOTS, set_dims
+from recon_env.task.set_observations import DEFAULT_SLOTS, FRAME_OF, set_dims
 
 NETWORKS = ("mlp", "deepsets")
 
@@ -187,7 +187,7 @@ class SetNetwork:
 
     def __init__(self, group: str, tc: Any, obs_dim: int, stats: type) -> None:
         slots = DEFAULT_SLOTS[group]
-        self.frame = "body" if tc.observation == "set_body" else "world"
+        self.frame = FRAME_OF[tc.observation]
         A, F, K = set_dims(group, slots, self.frame)
         if obs_dim != A + K * F + K:
             raise ValueError(

@@ -96,6 +96,7 @@ from recon_env.task.body_frame import (
     transformed_obs_dim,
 )
 from recon_env.task.policy import Policy, action_dtype, action_scale, predict_actor
+from recon_env.task.set_observations import HOOKS, REFERENCE_FRAMES, set_reference
 
 FORMAT = "recon-env-policy"
 VERSION = 1
@@ -451,8 +452,7 @@ class MLPPolicy(Policy):
     def _row_actions(self, obs: np.ndarray) -> np.ndarray:
         act = self.forward(self.features(obs)).astype(np.float64)
         if self.residual is not None:
-            ref = reference_action(self.group, obs, self.config) / self.action_scale
-            act = residual_action(ref, act, self.residual)
+            act = residual_action(self._reference(obs), act, self.residual)
         if not self.normalize_actions:
             if not self.units_chosen and not self._units_warned:
                 self._units_warned = True
@@ -466,6 +466,10 @@ class MLPPolicy(Policy):
                 )
             act = act * self.action_scale
         return act.astype(action_dtype(obs))
+
+    def _reference(self, obs: np.ndarray) -> np.ndarray:
+        """The reference action of a residual policy in units of the action bound."""
+        return reference_action(self.group, obs, self.config) / self.action_scale
 
     def act(self, observations: Any) -> Any:
         """Actions for a PettingZoo observation dict (a dict of the actions of this policy's
@@ -496,7 +500,7 @@ class MLPPolicy(Policy):
 #: the observation hook a set policy acts from (recon_env.task.set_observations) and its layer kinds
 SET_OBSERVATION = "set"
 #: the set observations by the frame of their UAV rows (the network's "frame")
-SET_OBSERVATIONS = {"world": "set", "body": "set_body"}
+SET_OBSERVATIONS = dict(HOOKS)
 SET_KINDS = ("deepsets",)
 SET_POOLS = ("mean",)
 
@@ -527,8 +531,15 @@ class SetPolicy(MLPPolicy):
     ) -> None:
         from recon_env.task.set_observations import SetObservation
 
-        if fields.get("residual") is not None:
-            raise ValueError(f"{fields.get('name', 'policy')}: a set policy has no residual")
+        frame = network.get("frame") if isinstance(network, Mapping) else None
+        if fields.get("residual") is not None and (
+            fields.get("group") != "uav" or frame not in REFERENCE_FRAMES
+        ):
+            raise ValueError(
+                f"{fields.get('name', 'policy')}: a residual set policy is a UAV policy on the "
+                f"frames {REFERENCE_FRAMES} (their rows carry the reference), got group "
+                f"{fields.get('group')!r} and frame {frame!r}"
+            )
         super().__init__(layers, **fields)
         self.phi = [(np.asarray(w), np.asarray(b)) for w, b in phi]
         self.network = dict(network)
@@ -548,7 +559,8 @@ class SetPolicy(MLPPolicy):
     def _build(cls, meta, layers, cfg, normalize_actions, name) -> SetPolicy:
         n_phi = len(meta["network"]["phi"])
         kw = _built_from(meta, cfg, normalize_actions, name)
-        return cls(layers[n_phi:], phi=layers[:n_phi], network=meta["network"], **kw)
+        return cls(layers[n_phi:], phi=layers[:n_phi], network=meta["network"],
+                   residual=meta.get("residual"), **kw)  # fmt: skip
 
     @property
     def observation_fn(self) -> Any:
@@ -623,6 +635,10 @@ class SetPolicy(MLPPolicy):
         if self.obs_norm is not None:
             x = np.clip((x - self._mean) / self._scale, -self._clip, self._clip)
         return x.astype(np.float32)
+
+    def _reference(self, obs: np.ndarray) -> np.ndarray:
+        """The reference of a residual set policy: the ``ref`` column of its rows."""
+        return set_reference(self.group, obs, self.network["frame"], self.dims[2])
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """The set network on features (..., obs_dim) -> actions in [-1, 1] (..., act_dim)
@@ -830,16 +846,15 @@ def reference_action(group: str, obs: np.ndarray, config: ReconConfig) -> np.nda
     (..., D), or rows that start with them (``"uav_delay"``'s): what a residual policy adds
     its correction to (UGV accelerations clipped to +-alpha_max, as the reference policy flies
     them)."""
-    from recon_env.task.controllers import uav_action_from_obs, ugv_action_from_obs
+    from recon_env.task.controllers import ugv_action_from_obs
+    from recon_env.task.set_observations import uav_reference_rate
 
     obs = np.asarray(obs, dtype=np.float64)
     if group == "ugv":
         a = ugv_action_from_obs(obs, config)
         return np.clip(a, -config.alpha_max, config.alpha_max)
-    if config.avoidance_trigger != "cpa":  # the UAV reference avoids under M16 (module doc)
-        config = config.replace(avoidance_trigger="cpa")
     D = default_obs_dim("uav", config)  # "uav_delay" rows hold the default layout first
-    return uav_action_from_obs(obs[..., :D], config)[0][..., None]
+    return uav_reference_rate(obs[..., :D], config)[..., None]  # the CPA trigger (module doc)
 
 
 # ---------------------------------------------------------------------- checks

@@ -50,7 +50,16 @@ import numpy as np
 from gymnasium import spaces
 
 from recon_env.sim.config import ReconConfig, uav_radii, ugv_slots
-from recon_env.task.body_frame import UAV_BODY_FIELDS, uav_body_features, uav_body_limits
+from recon_env.task.body_frame import (
+    DELAY_WIDTH,
+    DELAY_WINDOW,
+    UAV_BODY_FIELDS,
+    check_delay_window,
+    pending_features,
+    uav_body_features,
+    uav_body_limits,
+)
+from recon_env.task.controllers import uav_action_from_obs
 from recon_env.task.hooks import LazyGroups, World, register_observation
 from recon_env.task.observations import bounds, uav_layout, uav_limits, ugv_layout, ugv_limits
 
@@ -64,9 +73,21 @@ UAV_SLOT = (("pos", 2), ("vel", 2))
 #: position and velocity relative to this one in body axes (velocity / V) and its distance
 UAV_BODY_OWN = tuple((name, 1) for name in UAV_BODY_FIELDS)
 UAV_BODY_SLOT = (("pos", 2), ("vel", 2), ("dist", 1))
-OWN = {"ugv": UGV_OWN, "uav": UAV_OWN, "uav_body": UAV_BODY_OWN}
-SLOT = {"ugv": UGV_SLOT, "uav": UAV_SLOT, "uav_body": UAV_BODY_SLOT}
-FRAMES = ("world", "body")
+#: the body-frame UAV rows of a residual policy (``uav_frame="body_ref"``, hook
+#: ``"set_body_ref"``): the body-frame own features, then ``ref`` the analytic law's turn rate
+#: / omega_max (:func:`uav_reference_rate`, what the residual corrects), ``pending`` the
+#: commands in flight / omega_max (5) and ``latency`` L / 5
+#: (:func:`recon_env.task.body_frame.pending_features`); the slots as ``"set_body"``'s
+UAV_BODY_REF_OWN = (*UAV_BODY_OWN, ("ref", 1), ("pending", DELAY_WINDOW), ("latency", 1))
+OWN = {"ugv": UGV_OWN, "uav": UAV_OWN, "uav_body": UAV_BODY_OWN, "uav_body_ref": UAV_BODY_REF_OWN}
+SLOT = {"ugv": UGV_SLOT, "uav": UAV_SLOT, "uav_body": UAV_BODY_SLOT,
+        "uav_body_ref": UAV_BODY_SLOT}  # fmt: skip
+FRAMES = ("world", "body", "body_ref")
+#: the registered hook of each frame of the UAV rows, and the frame of each hook
+HOOKS = {"world": "set", "body": "set_body", "body_ref": "set_body_ref"}
+FRAME_OF = {hook: frame for frame, hook in HOOKS.items()}
+#: the frames whose UAV rows carry the analytic reference (a residual set policy acts on them)
+REFERENCE_FRAMES = ("body_ref",)
 #: the default neighbour counts of the registered hook
 DEFAULT_SLOTS = {"ugv": 8, "uav": 6}
 MAX_SLOTS = 1024
@@ -76,11 +97,40 @@ def _width(fields: tuple[tuple[str, int], ...]) -> int:
     return sum(w for _, w in fields)
 
 
+def _row_key(group: str, frame: str) -> str:
+    if frame not in FRAMES:
+        raise ValueError(f"set observation frame: one of {FRAMES}, got {frame!r}")
+    return group if group == "ugv" or frame == "world" else f"uav_{frame}"
+
+
 def set_dims(group: str, slots: int, frame: str = "world") -> tuple[int, int, int]:
     """(A, F, K): the own width, the per-slot width and the slot count of ``group``'s rows
-    (UAV rows in ``frame``, ``"world"`` or ``"body"``); a row has A + K F + K values."""
-    key = "uav_body" if group == "uav" and frame == "body" else group
+    (UAV rows in ``frame``, one of :data:`FRAMES`); a row has A + K F + K values."""
+    key = _row_key(group, frame)
     return _width(OWN[key]), _width(SLOT[key]), slots
+
+
+def uav_reference_rate(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
+    """The analytic UAV law's turn rate (...) [rad/s] from default UAV observations (..., D),
+    under the M16 CPA trigger whatever ``config.avoidance_trigger`` says: the reference a
+    residual UAV policy corrects (:func:`recon_env.policies.policy_file.reference_action`)."""
+    if config.avoidance_trigger != "cpa":
+        config = config.replace(avoidance_trigger="cpa")
+    return uav_action_from_obs(np.asarray(obs, dtype=np.float64), config)[0]
+
+
+def set_reference(group: str, rows: np.ndarray, frame: str, slots: int) -> np.ndarray:
+    """The reference action (..., 1) in units of the action bound that set rows (..., A + K F
+    + K) of a frame in :data:`REFERENCE_FRAMES` carry (their ``ref`` column); ValueError for a
+    group or frame without one, or rows of another width."""
+    if group != "uav" or frame not in REFERENCE_FRAMES:
+        raise ValueError(
+            f"set rows of the {group} group in frame {frame!r} carry no reference action "
+            f"(the UAV rows of {REFERENCE_FRAMES} do)"
+        )
+    own, _, _ = split_rows(rows, *set_dims(group, slots, frame))
+    i = _width(UAV_BODY_OWN)
+    return own[..., i : i + 1]
 
 
 def split_rows(
@@ -180,13 +230,28 @@ def uav_body_set_rows(obs: np.ndarray, config: ReconConfig, slots: int) -> np.nd
     return _gather(feats[..., :A], [sl[..., 0:2], sl[..., 2:4], sl[..., 4:5]], order, mask)
 
 
+def uav_body_ref_set_rows(
+    obs: np.ndarray, pending: np.ndarray, config: ReconConfig, slots: int
+) -> np.ndarray:
+    """The UAV rows of frame ``"body_ref"`` (B, M, 15 + 6 K): those of
+    :func:`uav_body_set_rows`, with the analytic turn rate / omega_max and ``pending`` (B, M,
+    6), the :func:`recon_env.task.body_frame.pending_features` of the commands in flight,
+    after the own features."""
+    rows = uav_body_set_rows(obs, config, slots)
+    A = len(UAV_BODY_FIELDS)
+    ref = uav_reference_rate(obs, config)[..., None] / config.omega_max
+    return np.concatenate((rows[..., :A], ref, pending, rows[..., A:]), axis=-1)
+
+
 class SetObservation:
     """The size-invariant observation (module doc): ``ugv_slots`` K_ugv graph neighbours per
     UGV and ``uav_slots`` K_uav sensed UAVs per UAV (ints in 1..1024; defaults 8 and 6,
     :data:`DEFAULT_SLOTS`); ``uav_frame``: ``"world"`` (the default layout's axes) or
     ``"body"`` (the UAV rows in the UAV's body frame, :data:`UAV_BODY_OWN`,
-    :data:`UAV_BODY_SLOT`). Registered as ``observation_fn="set"`` and, with the body frame,
-    ``"set_body"``."""
+    :data:`UAV_BODY_SLOT`) or ``"body_ref"`` (those with the analytic reference and the
+    commands in flight, :data:`UAV_BODY_REF_OWN`; actuation latency at most 5 steps).
+    Registered as ``observation_fn="set"`` and, with the body frames, ``"set_body"`` and
+    ``"set_body_ref"`` (:data:`HOOKS`)."""
 
     def __init__(
         self,
@@ -204,11 +269,11 @@ class SetObservation:
 
     @property
     def name(self) -> str:
-        """The registered name of this frame's hook (``"set"`` or ``"set_body"``)."""
-        return "set" if self.uav_frame == "world" else "set_body"
+        """The registered name of this frame's hook (:data:`HOOKS`)."""
+        return HOOKS[self.uav_frame]
 
     def _key(self, group: str) -> str:
-        return "uav_body" if group == "uav" and self.uav_frame == "body" else group
+        return _row_key(group, self.uav_frame)
 
     def dims(self, group: str) -> tuple[int, int, int]:
         """(A, F, K) of ``group`` (:func:`set_dims`)."""
@@ -256,30 +321,44 @@ class SetObservation:
             lo_all = np.concatenate((olo, slo, np.zeros(K)))
             hi_all = np.concatenate((ohi, shi, np.ones(K)))
             out[g] = spaces.Box(low=lo_all, high=hi_all, dtype=np.float64)
-        if self.uav_frame == "body":
+        if self.uav_frame != "world":
             out["uav"] = self._body_space(config)
         return out
 
     def _body_space(self, config: ReconConfig) -> spaces.Box:
-        A, _, K = self.dims("uav")
+        A = len(UAV_BODY_FIELDS)
+        K = self.slots["uav"]
         low, high = uav_body_limits(config)
         # the slot bounds of a team with other UAVs (M = 1 has no slot to take them from)
         ref = config if config.n_uav >= 2 else config.replace(d=uav_radii(2))
         slo, shi = (a[A : A + 5] for a in uav_body_limits(ref))
+        olo, ohi = low[:A], high[:A]
+        if self.uav_frame == "body_ref":  # the reference, the commands in flight, L / 5
+            check_delay_window(config, f"observation_fn={self.name!r}")
+            extra_lo = np.concatenate(([-1.0], np.full(DELAY_WINDOW, -1.0), [0.0]))
+            olo = np.concatenate((olo, extra_lo))
+            ohi = np.concatenate((ohi, np.ones(DELAY_WIDTH + 1)))
         return spaces.Box(
-            low=np.concatenate((low[:A], np.tile(slo, K), np.zeros(K))),
-            high=np.concatenate((high[:A], np.tile(shi, K), np.ones(K))),
+            low=np.concatenate((olo, np.tile(slo, K), np.zeros(K))),
+            high=np.concatenate((ohi, np.tile(shi, K), np.ones(K))),
             dtype=np.float64,
         )
+
+    def _uav_rows(self, world: World) -> np.ndarray:
+        cfg, K = world.config, self.slots["uav"]
+        if self.uav_frame == "world":
+            return uav_set_rows(world.uav_obs, cfg, K)
+        if self.uav_frame == "body":
+            return uav_body_set_rows(world.uav_obs, cfg, K)
+        pending = pending_features(world.uav_pending, cfg, world.uav_latency)
+        return uav_body_ref_set_rows(world.uav_obs, pending, cfg, K)
 
     def __call__(self, world: World) -> Mapping[str, np.ndarray]:
         cfg = world.config
         return LazyGroups(
             {
                 "ugv": lambda: ugv_set_rows(world.ugv_obs, cfg, self.slots["ugv"]),
-                "uav": lambda: (uav_set_rows if self.uav_frame == "world" else uav_body_set_rows)(
-                    world.uav_obs, cfg, self.slots["uav"]
-                ),
+                "uav": lambda: self._uav_rows(world),
             }
         )
 
@@ -321,19 +400,40 @@ class SetBodyObservation(SetObservation):
 
 
 register_observation("set", SetObservation)
+
+
+class SetBodyRefObservation(SetObservation):
+    """:class:`SetObservation` with the UAV rows of frame ``"body_ref"``
+    (``"set_body_ref"``)."""
+
+    def __init__(
+        self, ugv_slots: int = DEFAULT_SLOTS["ugv"], uav_slots: int = DEFAULT_SLOTS["uav"]
+    ) -> None:
+        super().__init__(ugv_slots, uav_slots, uav_frame="body_ref")
+
+
 register_observation("set_body", SetBodyObservation)
+register_observation("set_body_ref", SetBodyRefObservation)
 
 __all__ = [
     "DEFAULT_SLOTS",
+    "FRAMES",
+    "FRAME_OF",
+    "HOOKS",
     "MAX_SLOTS",
     "OWN",
+    "REFERENCE_FRAMES",
     "SLOT",
     "SetBodyObservation",
+    "SetBodyRefObservation",
     "SetObservation",
     "nearest_slots",
     "set_dims",
+    "set_reference",
     "split_rows",
+    "uav_body_ref_set_rows",
     "uav_body_set_rows",
+    "uav_reference_rate",
     "uav_set_rows",
     "ugv_set_rows",
 ]
