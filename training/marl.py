@@ -111,6 +111,7 @@ import numpy as np
 from recon_env.policies.policy_file import reference_action, residual_action
 from recon_env.policies.versions import versions as _versions
 from recon_env.task.body_frame import OBS_TRANSFORMS, input_observation, transformed_obs_dim
+from recon_env.task.set_observations import DEFAULT_SLOTS, FRAME_OF, set_reference
 from training.marl_config import ALGOS, RESIDUAL_SCALE, RESUMABLE, MarlConfig, set_threads
 from training.marl_nets import LOG_SQRT_2PI, GroupLearner, gae, ppo_loss
 from training.marl_ship import ship, ship_main
@@ -170,7 +171,7 @@ class Trainer:
         # A residual UAV policy on a transformed observation: the env gives the transform's
         # input rows (the default layout first, recon_env.task.body_frame), the reference reads
         # them and the policy sees OBS_TRANSFORMS[observation] of them, as its file acts.
-        self._transform = "uav" in tc.residual and tc.observation != "default"
+        self._transform = "uav" in tc.residual and tc.observation not in ("default", *FRAME_OF)
         hook = input_observation(tc.observation) if self._transform else tc.observation
         B = tc.n_envs
 
@@ -351,7 +352,11 @@ class Trainer:
                         acts[g] = a[blk.rows]
                     else:  # the correction around the reference controller (module doc)
                         bound = cfg.omega_max if g == "uav" else cfg.alpha_max
-                        ref = reference_action(g, blk.obs[g], cfg) / bound
+                        if tc.observation in FRAME_OF:  # set rows carry their reference
+                            frame = FRAME_OF[tc.observation]
+                            ref = set_reference(g, blk.obs[g], frame, DEFAULT_SLOTS[g])
+                        else:
+                            ref = reference_action(g, blk.obs[g], cfg) / bound
                         acts[g] = residual_action(ref, np.clip(a[blk.rows], -1.0, 1.0), self.res[g])
                 out = blk.env.step_arrays(acts)
                 outs.append((out, blk.env.state_array()))
