@@ -770,6 +770,61 @@ def test_size_table_writes_json_and_markdown(tmp_path, set_policy_folder):
         assert set(r["learned"]) == set(r["analytic"]) and r["meets"] in (True, False)
     table = (out / "any_size.md").read_text()
     assert "| latency-2 | 7 | 10 |" in table and "on-orbit" in table
+    assert (out / "any_size.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = tmp_path / "again"  # --from: the same table and a figure, nothing run
+    assert main(["--from", str(out / "any_size.json"), "--out", str(again)]) == 0
+    assert (again / "any_size.md").read_text() == table
+    assert json.loads((again / "any_size.json").read_text()) == result
+    assert (again / "any_size.png").stat().st_size > 1000
+
+
+def _table_file(tmp_path, change):
+    import json
+
+    cell = {"uav_on_orbit_fraction": 0.9, "uav_radius_error_mean": 0.1, "uav_min_separation": 0.2}
+    row = {"group": "uav", "scenario": "paper", "n_ugv": 7, "n_uav": 10, "graph": "complete",
+           "learned": dict(cell), "analytic": dict(cell), "meets": False}  # fmt: skip
+    result = {"rows": [row]}
+    text = change(result)
+    f = tmp_path / "t.json"
+    f.write_text(text if isinstance(text, str) else json.dumps(result))
+    return f
+
+
+@pytest.mark.parametrize(
+    "change,match",
+    [(lambda r: "{not json", "not a readable JSON"), (lambda r: r.update(rows=[]), "'rows'"),
+     (lambda r: r["rows"][0].pop("meets"), "'rows'"),
+     (lambda r: r["rows"][0].update(group="ufo"), "'rows'"),
+     (lambda r: r["rows"][0].update(learned=[1]), "'rows'"),
+     (lambda r: '{"rows": [{"group": "uav", "scenario": "paper", "n_ugv": 7, "n_uav": 10, '
+                '"learned": {"uav_min_separation": NaN}, "analytic": {}, "meets": false}]}',
+      "learned uav_min_separation of paper M=10 N=7 is nan"),
+     (lambda r: r["rows"][0]["analytic"].update(uav_on_orbit_fraction="0.9"), "not a finite"),
+     (lambda r: r["rows"][0]["analytic"].update(uav_on_orbit_fraction=True), "not a finite"),
+     (lambda r: "[1, 2]", "'rows'")],
+)  # fmt: skip
+def test_size_table_from_refuses_bad_tables(tmp_path, capsys, change, match):
+    from training.eval_any_size import main
+
+    f = _table_file(tmp_path, change)
+    assert main(["--from", str(f), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert match in err and str(f) in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "out").exists()
+
+
+def test_size_table_from_refuses_a_missing_file_and_a_file_as_out(tmp_path, capsys):
+    from training.eval_any_size import main
+
+    assert main(["--from", str(tmp_path / "none.json"), "--out", str(tmp_path / "o")]) == 2
+    assert "not a readable JSON" in capsys.readouterr().err
+    good = _table_file(tmp_path, lambda r: None)
+    (tmp_path / "f").write_text("keep")
+    assert main(["--from", str(good), "--out", str(tmp_path / "f")]) == 2
+    assert "not a folder" in capsys.readouterr().err and (tmp_path / "f").read_text() == "keep"
+    assert main(["--from", str(good), "--out", str(tmp_path / "o")]) == 0
+    assert (tmp_path / "o" / "any_size.png").exists() and not (tmp_path / "none.json").exists()
 
 
 def test_size_table_cells_keep_the_scenario_and_scale_the_team():

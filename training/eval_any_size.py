@@ -11,8 +11,11 @@ controllers; :func:`recon_env.eval.metrics.summarize` per seed, aggregated as
 ``--ugv-sizes`` (M = 4), on ``--ugv-graph`` (the ring by default: the complete graph's loop
 check refuses N >= 48 at T = 1e-3 s, docs/model.md). The targets of the table (``meets``):
 UAV on-orbit fraction >= 0.95 and no worse than the analytic's; UGV convergence no later
-and minimum distance no smaller than the analytic's. Writes ``DIR/any_size.json`` and
-``DIR/any_size.md``; a bad argument prints one line and exits 2 before anything runs.
+and minimum distance no smaller than the analytic's. Writes ``DIR/any_size.json``,
+``DIR/any_size.md`` and the figure over team size ``DIR/any_size.png`` (:func:`figure`: per
+scenario the learned policy solid, the analytic controllers dashed). ``--from FILE`` writes
+the table and the figure of an earlier ``any_size.json`` into ``--out`` without running
+anything. A bad argument prints one line and exits 2 before anything runs or is written.
 """
 
 from __future__ import annotations
@@ -20,11 +23,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 DEFAULT_SCENARIOS = ("paper", "latency-2", "loss-50", "jammed", "ugv-failure")
 UAV_SIZES = (10, 12, 16)
@@ -121,6 +127,94 @@ def markdown(rows: list[dict[str, Any]]) -> str:
     return "\n".join(out)
 
 
+#: the panels of the figure per group: (metric, axis label)
+PANELS = {
+    "uav": (("uav_on_orbit_fraction", "on-orbit fraction"),
+            ("uav_radius_error_mean", "mean radius error [m]"),
+            ("uav_min_separation", "min separation [m]")),
+    "ugv": (("ugv_convergence_step", "convergence step"), ("ugv_min_distance", "min distance [m]")),
+}  # fmt: skip
+
+
+def figure(rows: list[dict[str, Any]], path: Path) -> Path:
+    """The figure over team size (M for the UAV rows, N for the UGV rows) of the table's
+    ``rows``: one panel per metric of :data:`PANELS`, one colour per scenario, the learned
+    policy solid with dots and the analytic controllers dashed; the on-orbit panel draws
+    the 0.95 target. Written as a PNG at ``path`` (matplotlib without pyplot)."""
+    from matplotlib.figure import Figure
+
+    groups = [g for g in ("uav", "ugv") if any(r["group"] == g for r in rows)]
+    ncols = max(len(PANELS[g]) for g in groups)
+    fig = Figure(figsize=(4.2 * ncols, 3.4 * len(groups)), layout="constrained")
+    axes = fig.subplots(len(groups), ncols, squeeze=False)
+    for i, g in enumerate(groups):
+        mine = [r for r in rows if r["group"] == g]
+        size = "n_uav" if g == "uav" else "n_ugv"
+        scenarios = list(dict.fromkeys(r["scenario"] for r in mine))
+        for j, (key, label) in enumerate(PANELS[g]):
+            ax = axes[i, j]
+            for c, scenario in enumerate(scenarios):
+                cells = sorted((r for r in mine if r["scenario"] == scenario),
+                               key=lambda r: r[size])  # fmt: skip
+                x = [r[size] for r in cells]
+                for who, style in (("learned", "-o"), ("analytic", "--")):
+                    y = [np.nan if r[who][key] is None else r[who][key] for r in cells]
+                    ax.plot(x, y, style, color=f"C{c}", markersize=4,
+                            label=f"{scenario} ({who})")  # fmt: skip
+            if key == "uav_on_orbit_fraction":
+                ax.axhline(0.95, color="k", linewidth=0.8, linestyle=":")
+            ax.set_xlabel("M (UAVs)" if g == "uav" else "N (UGVs)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        for j in range(len(PANELS[g]), ncols):
+            axes[i, j].set_axis_off()
+        axes[i, 0].legend(fontsize=6, ncols=2)
+    fig.suptitle("any-size policies against the analytic controllers (dashed)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    return path
+
+
+def _write(out: Path, result: dict[str, Any]) -> None:
+    """The table (JSON, markdown) and the figure of ``result`` in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "any_size.json").write_text(json.dumps(result, indent=2, allow_nan=False) + "\n")
+    (out / "any_size.md").write_text(markdown(result["rows"]))
+    figure(result["rows"], out / "any_size.png")
+    print(f"wrote {out / 'any_size.json'}, {out / 'any_size.md'} and {out / 'any_size.png'}")
+
+
+def _read_table(path: str) -> dict[str, Any]:
+    """An earlier ``any_size.json``: ValueError naming the file when it is not one."""
+    file = Path(path)
+    try:
+        result = json.loads(file.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"--from {path}: not a readable JSON file ({exc})") from None
+    rows = result.get("rows") if isinstance(result, dict) else None
+    need = {"group", "scenario", "n_ugv", "n_uav", "learned", "analytic", "meets"}
+    if (
+        not isinstance(rows, list)
+        or not rows
+        or any(not isinstance(r, dict) or not need <= set(r) for r in rows)
+        or any(r["group"] not in PANELS for r in rows)
+        or any(not isinstance(r[w], dict) for r in rows for w in ("learned", "analytic"))
+    ):
+        raise ValueError(f"--from {path}: not an any_size.json table (a non-empty 'rows' list "
+                         f"of cells with {sorted(need)})")  # fmt: skip
+    for r in rows:
+        for key, _ in PANELS[r["group"]]:
+            for who in ("learned", "analytic"):
+                v = r[who].get(key)
+                if v is not None and (
+                    isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v)
+                ):
+                    raise ValueError(f"--from {path}: {who} {key} of {r['scenario']} "
+                                     f"M={r['n_uav']} N={r['n_ugv']} is {v!r}, not a finite "
+                                     "number or null")  # fmt: skip
+    return result
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "python -m training.eval_any_size"
     p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
@@ -133,7 +227,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--ugv-graph", default="ring", choices=("complete", "ring", "knearest"))
     p.add_argument("--seeds", default="1000-1003", help="A-B (inclusive) or a,b,c")
     p.add_argument("--steps", type=int, default=None, help="episode steps (default: 3000)")
+    p.add_argument("--from", dest="table", help="an earlier any_size.json: write its table and "
+                   "figure into --out, run nothing")  # fmt: skip
     args = p.parse_args(argv)
+    if args.table is not None:
+        try:
+            result = _read_table(args.table)
+            out = Path(args.out)
+            if out.exists() and not out.is_dir():
+                raise ValueError(f"--out {out}: exists and is not a folder")
+        except ValueError as exc:
+            print(f"{prog}: error: {exc}", file=sys.stderr)
+            return 2
+        _write(out, result)
+        return 0
     try:
         from recon_env.eval.benchmark.scenarios import SCENARIOS
         from recon_env.policies.policy_file import SetPolicy, load_policy
@@ -183,10 +290,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "all_meet": all(r["meets"] for r in rows),
         "rows": rows,
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "any_size.json").write_text(json.dumps(result, indent=2, allow_nan=False) + "\n")
-    (out / "any_size.md").write_text(markdown(rows))
-    print(f"wrote {out / 'any_size.json'} and {out / 'any_size.md'}")
+    _write(out, result)
     return 0
 
 

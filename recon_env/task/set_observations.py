@@ -32,6 +32,16 @@ UAV (A = 9, F = 4): own ``delta`` (2), ``delta_prev`` (2), ``heading`` (2), ``dc
 ``radius`` (1) as the default observation; per slot ``pos`` (2) p_j - p_m [m], ``vel`` (2)
 u_j [m/s].
 
+Residual rows (``uav_frame="body_ref"``, hook ``"set_body_ref"``, A = 15, F = 5): the body-frame
+rows with, after the 8 own body features, ``ref`` the analytic law's turn rate / omega_max
+(:func:`uav_reference_rate`: M10-M16 with the CPA trigger, from the same default
+observation), ``pending`` (5) the commands in flight / omega_max and ``latency`` L / 5
+(:func:`recon_env.task.body_frame.pending_features`; latencies above 5 steps are refused).
+A residual UAV set policy (``"residual"`` in its file,
+:class:`recon_env.policies.policy_file.SetPolicy`) flies ``clip(ref + s y, -1, 1)`` with ``ref`` read back from its own rows
+(:func:`set_reference`), so the reference needs no default observation of the team's width,
+and with y = 0 it is the analytic law at every team size.
+
 Padded slots are all zero and a consumer must read the mask: the set policies of
 :mod:`training.set_nets` (and :func:`recon_env.sim.kernels.mlp.set_forward`) ignore a padded
 slot whatever it holds. The values are the default observation's, regrouped and sorted, so
