@@ -38,9 +38,9 @@ rows with, after the 8 own body features, ``ref`` the analytic law's turn rate /
 observation), ``pending`` (5) the commands in flight / omega_max and ``latency`` L / 5
 (:func:`recon_env.task.body_frame.pending_features`; latencies above 5 steps are refused).
 A residual UAV set policy (``"residual"`` in its file,
-:class:`recon_env.policies.policy_file.SetPolicy`) flies ``clip(ref + s y, -1, 1)`` with ``ref`` read back from its own rows
-(:func:`set_reference`), so the reference needs no default observation of the team's width,
-and with y = 0 it is the analytic law at every team size.
+:class:`recon_env.policies.policy_file.SetPolicy`) flies ``clip(ref + s y, -1, 1)`` with
+``ref`` read back from its own rows (:func:`set_reference`), so the reference needs no default
+observation of the team's width, and with y = 0 it is the analytic law at every team size.
 
 Padded slots are all zero and a consumer must read the mask: the set policies of
 :mod:`training.set_nets` (and :func:`recon_env.sim.kernels.mlp.set_forward`) ignore a padded
