@@ -1082,3 +1082,27 @@ def test_marl_trains_a_residual_set_policy_across_team_sizes(tmp_path):
     y = pol.forward(pol.features(rows)).astype(np.float64)
     ref = set_reference("uav", rows, "body_ref", 6)
     np.testing.assert_array_equal(pol.predict(rows)[0], np.clip(ref + 0.1 * y, -1, 1))
+
+
+def test_size_figure_draws_both_groups_and_missing_values(tmp_path):
+    """The figure takes UAV and UGV rows together, and a metric that is null (a team that
+    never converged) leaves a gap instead of failing."""
+    from matplotlib.image import imread
+
+    from training.eval_any_size import figure
+
+    rows = []
+    for m in (4, 10, 16):
+        cell = {"uav_on_orbit_fraction": 1.0 - m / 100, "uav_radius_error_mean": 0.1,
+                "uav_min_separation": None if m == 10 else 0.05}  # fmt: skip
+        rows.append({"group": "uav", "scenario": "paper", "n_ugv": 7, "n_uav": m,
+                     "learned": cell, "analytic": cell, "meets": True})  # fmt: skip
+    for n in (24, 32):
+        cell = {"ugv_convergence_step": None if n == 32 else 900, "ugv_min_distance": 0.3}
+        rows.append({"group": "ugv", "scenario": "jammed", "n_ugv": n, "n_uav": 4,
+                     "learned": cell, "analytic": cell, "meets": False})  # fmt: skip
+    path = figure(rows, tmp_path / "deep" / "f.png")
+    img = imread(path)
+    assert img.shape[0] > img.shape[1] / 3 and img.shape[2] in (3, 4)
+    uav_only = imread(figure(rows[:3], tmp_path / "u.png"))
+    assert uav_only.shape[0] < img.shape[0]  # one row of panels
