@@ -78,7 +78,7 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
             "recon_env.sim.kernels.rows.ugv_accel_row",
             "recon_env.policies.policy_file.reference_action",
         ),
-        fingerprint="1c165664fef3c9d6",
+        fingerprint="04d9e3d7afef1873",
     ),
     "uav": ReferenceLaw(
         group="uav",
@@ -87,8 +87,9 @@ REFERENCE_LAWS: dict[str, ReferenceLaw] = {
         roots=(
             "recon_env.sim.kernels.rows.uav_rate_row",
             "recon_env.policies.policy_file.reference_action",
+            "recon_env.task.set_observations.uav_reference_rate",
         ),
-        fingerprint="8fd619a6c9f714ff",
+        fingerprint="4332c546d7a1b285",
     ),
 }
 
