@@ -102,26 +102,29 @@ def profile_parallel_env(steps: int, repeats: int) -> dict[str, float]:
     env = recon_env.ReconParallelEnv(episode_steps=10**9)
     env.reset(seed=0)
     acts = {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.possible_agents}
-    team = env._team
-    grouped = env._actions(acts)
+    team, episode = env._team, env._episode
+    grouped = episode.actions(acts)
 
     def fresh() -> None:
-        team.step_checked(grouped)  # as env.step hands them (checked in env._actions)
+        team.step_checked(grouped)  # as env.step hands them (checked in episode.actions)
 
     for _ in range(50):
         env.step(acts)
     base = _median_us(fresh, steps, repeats)
     phases = {
-        "actions (dict -> arrays)": _median_us(lambda: env._actions(acts), steps, repeats),
+        "actions (dict -> arrays)": _median_us(lambda: episode.actions(acts), steps, repeats),
         "team step (advance kernel; fused pass: autopilot, observations, rewards; World)": base,
     }
     sequence = [
         (
             "rewards (hand-out as dict)",
-            lambda: env._by_agent(env._episodes._rewards(None), scalars=True),
+            lambda: episode._by_name(env._episodes._rewards(None), True),
         ),
-        ("observations (hand-out as dict)", env._agent_obs),
-        ("infos (metrics, 11 dicts)", env._infos),
+        (
+            "observations (hand-out as dict)",
+            lambda: episode._by_name(team.api_observations(), False),
+        ),
+        ("infos (metrics, 11 dicts)", episode.infos),
     ]
     previous = base
     for n, (name, _) in enumerate(sequence):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable, Mapping
-from itertools import chain
 from typing import Any, ClassVar
 
 import gymnasium
@@ -15,17 +14,9 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from recon_env.sim.config import ReconConfig
 from recon_env.sim.core import ReconCore
-from recon_env.task.episode import Episodes, reset_options, state_space
+from recon_env.task.episode import AgentEpisode, reset_options, state_space
 from recon_env.task.hooks import GROUPS, World
-from recon_env.task.team import (
-    ACTION_DIM,
-    REAL_KINDS,
-    BatchedTeam,
-    TaskOptions,
-    UnknownAgentError,
-    check_real,
-    split_task_keywords,
-)
+from recon_env.task.team import BatchedTeam, TaskOptions, split_task_keywords
 
 ENV_ID = "recon_env/Recon-v1"  # the newest version: parallel_env() and env() build it
 ENV_ID_V0 = "recon_env/Recon-v0"  # physical action boxes by default (see the version history)
@@ -166,76 +157,46 @@ class ReconParallelEnv(ParallelEnv):
             or render_every < 1
         ):
             raise ValueError(f"render_every: must be an int >= 1 (steps), got {render_every!r}")
-        self.render_mode = render_mode
-        self.render_every = int(render_every)
-        self._team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
-        self._episodes = Episodes(self._team, mask_inactive=True)
-        team, cfg = self._team, self.config
-        self.learners = team.learners
-        self.normalize_actions = team.normalize_actions
+        self.render_mode, self.render_every = render_mode, int(render_every)
+        self._team = team = BatchedTeam(self.config, 1, learners=learners, options=self.options)
+        self._episode = AgentEpisode(team)
+        self._episodes = self._episode.episodes
+        self.learners, self.normalize_actions = team.learners, team.normalize_actions
         self.observation_dtype = team.observation_dtype
         self.observation_fn, self.reward_fn = team.observation_fn, team.reward_fn
-        self._names = team.names
-        self.possible_agents = [a for g in self.learners for a in self._names[g]]
-        self._agent_index = {a: (g, i) for g in GROUPS for i, a in enumerate(self._names[g])}
-        self._possible = frozenset(self.possible_agents)
-        self._agent_names = tuple(self.possible_agents)  # zipped with the values every step
-        self._no_ends = dict.fromkeys(self._agent_names, False)  # copied while none ends
-        # one Box object per agent (each samples from its own generator)
-        self._obs_spaces: dict[str, spaces.Box] = {}
-        self._act_spaces: dict[str, spaces.Box] = {}
-        for a in self.possible_agents:
-            g = self._agent_index[a][0]
-            self._obs_spaces[a] = team.observation_space(g)
-            self._act_spaces[a] = team.action_space(g)
-        self.state_space = state_space(cfg)
-        self._renderer: Any = None
+        self.possible_agents = self._episode.possible_agents
         self.agents: list[str] = []
-        self._live: frozenset[str] = frozenset()
-        self._all_live = False
-        self._done = True
-        self._faults = self._episodes.faults
-        # per learner group: its agents and the shape of their actions stacked
-        self._gather = tuple(
-            (g, self._names[g], (len(self._names[g]), ACTION_DIM[g])) for g in self.learners
-        )
+        # one Box object per agent (each samples from its own generator)
+        groups = {a: g for g in self.learners for a in team.names[g]}
+        self._obs_spaces = {a: team.observation_space(g) for a, g in groups.items()}
+        self._act_spaces = {a: team.action_space(g) for a, g in groups.items()}
+        self.state_space = state_space(self.config)
+        self._renderer: Any = None
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
         """The agent's observation Box; an unknown name raises :class:`UnknownAgentError`."""
-        try:
-            return self._obs_spaces[agent]
-        except (KeyError, TypeError):
-            raise self._unknown(agent) from None
+        return self._space(self._obs_spaces, agent)
 
     def action_space(self, agent: str) -> spaces.Box:
         """The agent's action Box; an unknown name raises :class:`UnknownAgentError`."""
+        return self._space(self._act_spaces, agent)
+
+    def _space(self, boxes: dict[str, spaces.Box], agent: str) -> spaces.Box:
         try:
-            return self._act_spaces[agent]
+            return boxes[agent]
         except (KeyError, TypeError):
-            raise self._unknown(agent) from None
+            raise self._episode.unknown(agent) from None
 
     def observation_layout(self, agent: str) -> dict[str, slice]:
         """Name -> slice of the agent's observation vector."""
-        group = self._group_of(agent)
+        self._space(self._obs_spaces, agent)
         layout = getattr(self.observation_fn, "layout", None)
         if layout is None:
             raise NotImplementedError(
                 f"observation_fn {type(self.observation_fn).__name__} declares no layout"
             )
-        return layout(group, self.config)
-
-    def _group_of(self, agent: str) -> str:
-        if not isinstance(agent, str) or agent not in self._obs_spaces:
-            raise self._unknown(agent)
-        return self._agent_index[agent][0]
-
-    def _unknown(self, agent: object) -> UnknownAgentError:
-        """The error for a name that is not one of ``possible_agents``."""
-        note = ""
-        if isinstance(agent, str) and agent in self._agent_index:
-            note = f" (its group {self._agent_index[agent][0]!r} is not a learner here)"
-        return UnknownAgentError(agent, self.possible_agents, note)
+        return layout("ugv" if agent in self._team.names["ugv"] else "uav", self.config)
 
     @property
     def k(self) -> int:
@@ -261,120 +222,22 @@ class ReconParallelEnv(ParallelEnv):
         With ``seed`` the initial draw is ``numpy.random.default_rng(seed)``'s, the same as
         ``simulate(seed=seed)``; without it the environment's own generator continues.
         """
-        self._episodes.reset_single(seed, reset_options(options, "ReconParallelEnv.reset"))
+        out = self._episode.reset(seed, reset_options(options, "ReconParallelEnv.reset"))
         self._trail = deque([self.core.uav_pos[0].copy()], maxlen=TRAIL)
-        self._set_agents(list(self.possible_agents))
-        self._done = False
-        return self._agent_obs(), self._infos()
-
-    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        if self._done:
-            raise RuntimeError("the episode is over (or not started): call reset()")
-        # validates everything before any change: the agents, dtypes and shapes here, the
-        # finite check in the team
-        rewards, collided, truncated = self._episodes.step_single(self._actions(actions))
-        rewards = self._by_agent(rewards, scalars=True) if self.agents else {}
-        obs, infos = self._agent_obs(), self._infos()
-        if self._faults:  # a failed UGV or a lost UAV terminates; the others run on
-            ends = self._episodes.agent_ends(np.array([collided]), np.array([truncated]))
-            terminations = self._by_agent({g: t for g, (t, _) in ends.items()}, scalars=True)
-            truncations = self._by_agent({g: t for g, (_, t) in ends.items()}, scalars=True)
-        elif self._all_live and not (collided or truncated):
-            terminations, truncations = self._no_ends.copy(), self._no_ends.copy()
-        else:
-            terminations = dict.fromkeys(self.agents, collided)
-            truncations = dict.fromkeys(self.agents, truncated)
-        if collided or truncated:
-            self._done = True
-            self._set_agents([])
-        elif self._faults:
-            self._set_agents([a for a in self.agents if not terminations[a]])
-        if self.render_mode is not None:
-            self._trail.append(self.core.uav_pos[0].copy())
-            if self.render_mode == "human" and (self._done or self.k % self.render_every == 0):
-                self.render()
-        return obs, rewards, terminations, truncations, infos
-
-    def _set_agents(self, agents: list[str]) -> None:
-        self.agents = agents
-        self._live = frozenset(agents)
-        self._all_live = len(agents) == len(self.possible_agents)
-
-    # ------------------------------------------------------------------ internals
-    def _actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
-        """Group arrays (1, n, dim) of a real dtype from the agents' actions, the dtypes and
-        shapes checked (what :meth:`BatchedTeam.check_actions` returns; the team checks that
-        they are finite); names the agent on any error."""
-        if type(actions) is not dict and not isinstance(actions, Mapping):
-            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
-        if self._all_live and actions.keys() == self._live:
-            out = {}
-            for g, names, shape in self._gather:  # every agent acts: one array per group
-                try:
-                    group = np.array(list(map(actions.__getitem__, names)))
-                except (TypeError, ValueError):
-                    break
-                if group.dtype.kind not in REAL_KINDS or group.shape != shape:
-                    break  # the checked path below names the agent
-                out[g] = group[None]
-            else:
-                return out
-        return self._actions_checked(actions)
-
-    def _actions_checked(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
-        for a in actions:
-            if a not in self._possible:
-                raise self._unknown(a)
-        missing = [a for a in self.agents if a not in actions]
-        if missing:
-            raise ValueError(f"missing action for agent {missing[0]!r} (missing: {missing})")
-        out = {}
-        for g in self.learners:
-            shape = (ACTION_DIM[g],)
-            group = np.empty((1, len(self._names[g]), shape[0]))
-            for i, a in enumerate(self._names[g]):
-                if a not in self._live:  # terminated in this episode: no action, or ignored
-                    group[0, i] = 0.0
-                    continue
-                try:
-                    act = np.asarray(actions[a])
-                except (TypeError, ValueError) as exc:
-                    raise ValueError(f"action of agent {a!r} is not numeric: {exc}") from None
-                check_real(act, f"action of agent {a!r}")
-                if act.shape != shape:
-                    raise ValueError(
-                        f"action of agent {a!r} has shape {act.shape}, expected {shape}"
-                    )
-                group[0, i] = act
-            out[g] = group
+        self.agents = self._episode.agents
         return out
 
-    def _by_agent(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
-        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's row
-        (a view), or as a Python scalar with ``scalars`` (one list of the learner groups'
-        rows zipped with the agent names, in the same order: every step, twice)."""
-        if scalars:
-            rows = [per_group[g].tolist()[0] for g in self.learners]
-        else:
-            rows = [per_group[g][0] for g in self.learners]
-        # the groups' rows are the agents' by construction (team.names)
-        return self._for_live(dict(zip(self._agent_names, chain.from_iterable(rows), strict=False)))
-
-    def _for_live(self, out: dict[str, Any]) -> dict[str, Any]:
-        """``out`` ({agent: value} of every agent of the learner groups) for the live agents."""
-        if self._all_live:
-            return out
-        return {a: out[a] for a in self.agents}
-
-    def _agent_obs(self) -> dict[str, np.ndarray]:
-        if not self.agents:
-            return {}
-        return self._by_agent(self._team.api_observations(), scalars=False)
-
-    def _infos(self) -> dict[str, dict]:
-        if not self.agents:
-            return {}
-        return self._for_live(self._episodes.infos_by_name())
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        # validates everything before any change (:meth:`AgentEpisode.actions`, the team)
+        out = self._episode.step(actions)
+        self.agents = self._episode.agents
+        if self.render_mode is not None:
+            self._trail.append(self.core.uav_pos[0].copy())
+            if self.render_mode == "human" and (
+                self._episode.done or self.k % self.render_every == 0
+            ):
+                self.render()
+        return out
 
     # ------------------------------------------------------------------ global state
     def state(self) -> np.ndarray:

@@ -53,7 +53,7 @@ from recon_env.sim.core import EnvIds, InitialStates, ReconCore, check_env_ids
 from recon_env.task.infos import agent_infos, agent_infos_by_name, group_infos
 from recon_env.task.observations import bounds
 from recon_env.task.seeding import resolve_seed
-from recon_env.task.team import BatchedTeam
+from recon_env.task.team import ACTION_DIM, REAL_KINDS, BatchedTeam, UnknownAgentError, check_real
 
 
 # ---------------------------------------------------------------------- seeding
@@ -445,7 +445,147 @@ class Episodes:
         return group_infos(team, group, team.metrics((group,)))
 
 
+class AgentEpisode:
+    """One environment's episodes by agent name (the PettingZoo ParallelEnv's rules):
+    :class:`Episodes` of a one-environment team with ``mask_inactive``, whose actions and
+    results are ``{agent name: value}`` dicts of the live agents.
+
+    ``possible_agents``: the learners' agents (:attr:`BatchedTeam.names` order); ``agents``:
+    those still running in the episode (none before :meth:`reset` and after its end), a new
+    list whenever it changes. Every dict a step returns is new, and so are the arrays in it
+    (the observations are rows of the step's arrays, which no later step writes).
+    """
+
+    def __init__(self, team: BatchedTeam) -> None:
+        if team.B != 1:
+            raise ValueError(f"AgentEpisode: a team of one environment, not {team.B}")
+        self.episodes = episodes = Episodes(team, mask_inactive=True)
+        self.team, self.learners, self.faults = team, team.learners, episodes.faults
+        names = team.names
+        self.possible_agents = [a for g in self.learners for a in names[g]]
+        self._possible = frozenset(self.possible_agents)
+        self._group = {a: g for g, group in names.items() for a in group}
+        # per learner group: its agents and the shape of their actions stacked
+        self._gather = tuple((g, names[g], (len(names[g]), ACTION_DIM[g])) for g in self.learners)
+        self._no_ends = dict.fromkeys(self.possible_agents, False)  # copied while none ends
+        self.done = True  # no episode running: step() raises until reset()
+        self._set_agents([])
+
+    def unknown(self, agent: object) -> UnknownAgentError:
+        """The error for a name that is not one of ``possible_agents``."""
+        group = self._group.get(agent) if isinstance(agent, str) else None
+        note = f" (its group {group!r} is not a learner here)" if group else ""
+        return UnknownAgentError(agent, self.possible_agents, note)
+
+    def _set_agents(self, agents: list[str]) -> None:
+        self.agents, self._live = agents, frozenset(agents)
+        self._all_live = len(agents) == len(self.possible_agents)
+
+    def reset(self, seed: int | None, options: Mapping[str, Any]) -> tuple[dict, dict]:
+        """:meth:`Episodes.reset_single`; returns the observations and infos by name."""
+        self.episodes.reset_single(seed, options)
+        self._set_agents(list(self.possible_agents))
+        self.done = False
+        return self._by_name(self.team.api_observations(), False), self.infos()
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        """One step from ``{agent: action}``, checked before anything changes
+        (:meth:`actions`); returns PettingZoo's (observations, rewards, terminations,
+        truncations, infos) of the agents live before it; then updates ``agents``."""
+        if self.done:
+            raise RuntimeError("the episode is over (or not started): call reset()")
+        grouped = self.actions(actions)
+        rewards, collided, truncated = self.episodes.step_single(grouped)
+        if not self.agents:  # learners=(): the reference team alone
+            out: tuple[dict, ...] = ({}, {}, {}, {}, {})
+        elif self.faults:  # a failed UGV or a lost UAV terminates; the others run on
+            ends = self.episodes.agent_ends(np.array([collided]), np.array([truncated]))
+            terms = self._by_name({g: t for g, (t, _) in ends.items()}, True)
+            truncs = self._by_name({g: t for g, (_, t) in ends.items()}, True)
+            out = self._results(rewards, terms, truncs)
+        elif self._all_live and not (collided or truncated):
+            out = self._results(rewards, self._no_ends.copy(), self._no_ends.copy())
+        else:
+            ends = dict.fromkeys(self.agents, collided), dict.fromkeys(self.agents, truncated)
+            out = self._results(rewards, *ends)
+        if collided or truncated:
+            self.done = True
+            self._set_agents([])
+        elif self.faults:
+            self._set_agents([a for a in self.agents if not out[2][a]])
+        return out
+
+    def _results(self, rewards: dict, terms: dict, truncs: dict) -> tuple[dict, ...]:
+        obs = self._by_name(self.team.api_observations(), False)
+        return obs, self._by_name(rewards, True), terms, truncs, self.infos()
+
+    def actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """``{group: (1, n, dim)}`` arrays of a real dtype from ``{agent: action}``, the
+        names, dtypes and shapes checked (the team checks that they are finite); any error
+        names the agent. Agents that are not live (terminated earlier in the episode) may
+        be given any action of the right shape and dtype, or none: it is ignored."""
+        if type(actions) is not dict and not isinstance(actions, Mapping):
+            raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+        if self._all_live and actions.keys() == self._live:
+            out = {}
+            for g, names, shape in self._gather:  # every agent acts: one array per group
+                try:
+                    group = np.array(list(map(actions.__getitem__, names)))
+                except (TypeError, ValueError):
+                    break
+                if group.dtype.kind not in REAL_KINDS or group.shape != shape:
+                    break  # the checked path below names the agent
+                out[g] = group[None]
+            else:
+                return out
+        return self._checked_actions(actions)
+
+    def _checked_actions(self, actions: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        for a in actions:
+            if a not in self._possible:
+                raise self.unknown(a)
+        missing = [a for a in self.agents if a not in actions]
+        if missing:
+            raise ValueError(f"missing action for agent {missing[0]!r} (missing: {missing})")
+        out = {}
+        for g, names, shape in self._gather:
+            group = np.zeros((1, *shape))  # terminated agents: no action, or ignored
+            for i, a in enumerate(names):
+                if a not in self._live:  # terminated in this episode: no action, or ignored
+                    continue
+                try:
+                    act = np.asarray(actions[a])
+                except (TypeError, ValueError) as exc:
+                    raise ValueError(f"action of agent {a!r} is not numeric: {exc}") from None
+                check_real(act, f"action of agent {a!r}")
+                if act.shape != shape[1:]:
+                    raise ValueError(
+                        f"action of agent {a!r} has shape {act.shape}, expected {shape[1:]}"
+                    )
+                group[0, i] = act
+            out[g] = group
+        return out
+
+    def _by_name(self, per_group: Mapping[str, np.ndarray], scalars: bool) -> dict[str, Any]:
+        """{agent: value} of the live agents from {group: (1, n, ...) array}: each agent's
+        row (a view), or with ``scalars`` a Python scalar; the groups' rows are the agents'
+        in ``possible_agents`` order by construction (:attr:`BatchedTeam.names`)."""
+        values: list[Any] = []
+        for g in self.learners:
+            values.extend(per_group[g].tolist()[0] if scalars else per_group[g][0])
+        out = dict(zip(self.possible_agents, values, strict=True))
+        return out if self._all_live else {a: out[a] for a in self.agents}
+
+    def infos(self) -> dict[str, dict[str, Any]]:
+        """{agent: info dict} of the live agents (:func:`agent_infos_by_name`)."""
+        if not self.agents:
+            return {}
+        out = self.episodes.infos_by_name()
+        return out if self._all_live else {a: out[a] for a in self.agents}
+
+
 __all__ = [
+    "AgentEpisode",
     "EpisodeStep",
     "Episodes",
     "env_generators",
