@@ -686,3 +686,80 @@ def test_unknown_keywords_raise_in_pythons_wording(keyword):
         msg = str(err.value)
         assert msg.startswith(f"{entry}() got an unexpected keyword argument '{keyword}'")
         assert "episode_steps" in msg  # and the valid ones are listed
+
+
+def _zero_actions(env):
+    return {a: np.zeros(env.action_space(a).shape, np.float32) for a in env.agents}
+
+
+@pytest.mark.parametrize("kw", [{}, {"learners": ("uav",)}, GRID[-1]])
+def test_arrays_handed_out_are_never_written_by_later_steps(kw):
+    """The step's outputs are recycled only where nothing refers to them: what a caller
+    keeps (returned observations, state arrays of the core, a World, a view) stays as it
+    was, whatever the later steps, and the run is the same as one keeping nothing."""
+    env, ref = ReconParallelEnv(**kw, **SHORT), ReconParallelEnv(**kw, **SHORT)
+    env.reset(seed=3)
+    ref.reset(seed=3)
+    kept = []
+    for k in range(12):
+        obs = env.step(_zero_actions(env))[0]
+        ref_obs = ref.step(_zero_actions(ref))[0]
+        core, world = env.core, env.world
+        held = {
+            "obs": obs,
+            "ugv_pos": core.ugv_pos,
+            "uav_view": core.uav_pos[0],  # a view: its base is referred to
+            "chat": core.chat,
+            "world_alpha": world.ugv_alpha,
+            "avoiding": world.uav_avoiding,
+        }
+        if k % 3 == 0:
+            kept.append((held, copy.deepcopy(held)))
+        for a in obs:  # the same bits as a run whose caller keeps nothing
+            np.testing.assert_array_equal(obs[a], ref_obs[a])
+    for held, snapshot in kept:
+        for name, value in held.items():
+            if name == "obs":
+                for a in value:
+                    np.testing.assert_array_equal(value[a], snapshot[name][a], err_msg=a)
+            else:
+                np.testing.assert_array_equal(value, snapshot[name], err_msg=name)
+
+
+def test_a_steady_loop_recycles_the_step_arrays():
+    """With nothing kept, the core's and the fused pass's outputs of step k are the arrays
+    of step k - 2 (no allocation in a steady loop); a kept one is replaced by a new one."""
+    env = ReconParallelEnv(**SHORT)
+    env.reset(seed=0)
+    acts = _zero_actions(env)
+    ids = []
+    for _ in range(6):
+        env.step(acts)
+        ids.append((id(env.core.ugv_pos), id(env._team._out.ugv_obs)))
+    assert ids[2] == ids[0] and ids[3] == ids[1] and ids[4] == ids[2]
+    assert ids[0] != ids[1]
+    held = env.core.ugv_pos, env._team._out.ugv_obs  # kept: never reused
+    env.step(acts)
+    env.step(acts)
+    assert env.core.ugv_pos is not held[0] and env._team._out.ugv_obs is not held[1]
+
+
+def test_array_pool_pickles_empty_and_never_hands_out_a_referenced_array():
+    from recon_env.sim.core import ArrayPool
+
+    plan = (((3, 2), np.dtype(np.float64)), ((3,), np.dtype(np.bool_)))
+    pool = ArrayPool()
+    first = pool.take(plan)
+    pool.take(plan)
+    again = pool.take(plan)  # `first` is still referred to: new arrays
+    assert all(a is not b for a, b in zip(first, again, strict=True))
+    assert [(a.shape, a.dtype) for a in again] == list(plan)
+    view = again[0][1:]  # a view keeps its base from being recycled
+    free_id = id(again[1])  # alive in the pool: the id stays its own
+    del again
+    pool.take(plan)  # the second take's arrays, free: recycled
+    third = pool.take(plan)  # the third's: one kept by the view, one free
+    assert third[0] is not view.base and id(third[1]) == free_id
+    clone = pickle.loads(pickle.dumps(pool))
+    assert clone._spare == () and clone._last == ()
+    assert copy.deepcopy(pool)._last == ()

@@ -37,6 +37,7 @@ Choices where docs/model.md is silent (documented here and in the issue notes):
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Mapping, Sequence
 from operator import attrgetter
 from typing import Any, ClassVar, NamedTuple, TypeAlias
@@ -436,12 +437,14 @@ class ReconCore:
         self.d = np.asarray(config.d, dtype=np.float64).reshape(self.M)  # (M,) radii [m]
         self._args = _ArgCache()
         self._entries = _ArgCache()  # Kernel.entry by kernel, until the next reset
+        self._pool = ArrayPool()  # the outputs of advance(), recycled once unreferenced
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
             self.nbr, self.rev, self.deg = kn.neighbour_slots(adj[None], self.S)  # (1, N, S)
             self._adjacency = adj[None]  # (1, N, N)
         self._barange = np.arange(self.B)
+        self._advance_plan: tuple | None = None  # (shape, dtype) of advance()'s outputs
         self._ready = False
 
     def _condition_rows(self, configs: Sequence[ReconConfig]) -> None:
@@ -556,6 +559,7 @@ class ReconCore:
         self._ready = True
         self._args = _ArgCache()
         self._entries = _ArgCache()  # the kernels' argument types are typed again
+        self._pool = ArrayPool()
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -704,14 +708,20 @@ class ReconCore:
         use step-k values.
         """
         self._check_ready()
-        B, N, M, e = self.B, self.N, self.M, np.empty
-        bn2, bm, b2 = (B, N, 2), (B, M), (B, 2)
+        B, N, M = self.B, self.N, self.M
+        bn2, bm = (B, N, 2), (B, M)
         alpha, omega = _as_input(alpha, bn2), _as_input(omega, bm)
-        pos_n, vel_n, cen_n, alpha_n = e(bn2), e(bn2), e(bn2), e(bn2)
-        uav_n, heading_n, omega_n = e((B, M, 2)), e(bm), e(bm)
-        pending_n = e((B, M, self.latency_width))
-        channel_n, k_n = e(B, dtype=bool), e(B, dtype=np.int64)
-        chat_n, prev_chat_n = e(b2), e(b2)
+        plan = self._advance_plan
+        if plan is None:
+            f8, b2 = np.dtype(np.float64), (B, 2)
+            plan = self._advance_plan = (
+                ((B,), np.dtype(np.int64)), (bn2, f8), (bn2, f8), (bn2, f8), (bn2, f8),
+                ((B, M, 2), f8), (bm, f8), ((B, M, self.latency_width), f8), (bm, f8),
+                ((B,), np.dtype(np.bool_)), (b2, f8), (b2, f8),
+            )  # fmt: skip
+        outs = self._pool.take(plan)
+        k_n, pos_n, vel_n, cen_n, alpha_n, uav_n, heading_n, pending_n = outs[:8]
+        omega_n, channel_n, chat_n, prev_chat_n = outs[8:]
         self._copy_alive()
         # tuple concatenation: faster than unpacking into a display (0.25 against 0.5 us)
         args = _ARG_GETTERS["advance"](self) + (  # noqa: RUF005
@@ -761,6 +771,62 @@ class _ArgCache(dict):
     def __reduce__(self) -> tuple:
         return (_ArgCache, ())
 
+
+class ArrayPool:
+    """New output arrays for a step, recycled: :meth:`take` returns, for each (shape, dtype)
+    of a plan, an array of it whose contents are undefined (as ``numpy.empty``'s), taken
+    from the arrays it returned two calls before where nothing else refers to one any more
+    (``sys.getrefcount``: no attribute, view, World, returned dict or user variable holds
+    it, so no one can see it written), else newly allocated. The caller writes every element
+    (the kernels fill their outputs). Not state: it pickles and copies as an empty pool.
+
+    This keeps the promise that an array handed out is never written later (the state's
+    arrays are replaced at each step, never written in place) while a steady loop whose
+    caller keeps nothing allocates nothing."""
+
+    __slots__ = ("_last", "_spare")
+
+    #: references of a free spare array inside :meth:`take`: the spare tuple, the loop's
+    #: variable and ``getrefcount``'s argument
+    FREE = 3
+
+    def __init__(self) -> None:
+        self._last: tuple = ()  # what the last take returned (the caller's now)
+        self._spare: tuple = ()  # what the take before returned: free unless referred to
+
+    def take(self, plan: tuple[tuple[tuple[int, ...], np.dtype], ...]) -> list[np.ndarray]:
+        """One array per (shape, dtype) of ``plan`` (the same plan at every call)."""
+        spare, refs, free, empty = self._spare, sys.getrefcount, self.FREE, np.empty
+        out = []
+        if len(spare) == len(plan):
+            for i, (shape, dtype) in enumerate(plan):
+                a = spare[i]
+                out.append(a if refs(a) == free else empty(shape, dtype))
+        else:
+            for shape, dtype in plan:
+                out.append(empty(shape, dtype))
+        # the pool keeps its own tuple: a caller holding the list holds each array
+        self._spare, self._last = self._last, tuple(out)
+        return out
+
+    def __reduce__(self) -> tuple:
+        return (ArrayPool, ())
+
+
+def _check_pool() -> None:
+    """:class:`ArrayPool` recycles a free array and never one referred to elsewhere, with
+    this interpreter's reference counts; if not, it never recycles (always safe)."""
+    plan = (((2,), np.dtype(np.float64)),)
+    pool = ArrayPool()
+    first = pool.take(plan)[0]
+    second = id(pool.take(plan)[0])  # kept alive by the pool alone
+    held = pool.take(plan)[0] is first  # `first` is referred to here: must not be reused
+    reused = id(pool.take(plan)[0]) == second  # the second array was free: reused
+    if held or not reused:  # pragma: no cover - another interpreter's reference counts
+        ArrayPool.FREE = -1  # never recycle
+
+
+_check_pool()
 
 # one C-level getter per kernel, returning the tuple of its arrays
 _ARG_GETTERS = {name: attrgetter(*names) for name, names in ReconCore.KERNEL_ARGS.items()}

@@ -21,7 +21,15 @@ from gymnasium import spaces
 from recon_env.sim import kernels as kn
 from recon_env.sim.conditions import EnvConditions
 from recon_env.sim.config import ReconConfig
-from recon_env.sim.core import EnvIds, FusedOutputs, InitialStates, ReconCore, Rngs, check_env_ids
+from recon_env.sim.core import (
+    ArrayPool,
+    EnvIds,
+    FusedOutputs,
+    InitialStates,
+    ReconCore,
+    Rngs,
+    check_env_ids,
+)
 from recon_env.sim.kernels.compile import compiled_entry
 from recon_env.task.controllers import CoreAutopilot
 from recon_env.task.hooks import (
@@ -373,7 +381,9 @@ class BatchedTeam:
 
     def _plan_fused_outputs(self) -> None:
         """What :meth:`_fused_outputs` does each step, decided once: the FusedOutputs fields
-        filled in a new array each step (``_out_fresh``: (index, shape, dtype)) and the others
+        filled in a new array each step (``_out_fresh``: (shape, dtype) of the fields at
+        ``_out_index``, taken from ``_out_pool``: recycled where nothing refers to them any
+        more, :class:`recon_env.sim.core.ArrayPool`) and the others
         (``_out_template``: the box limits, the reward weights and shared placeholders that
         the kernel never writes)."""
         f, dt = [bool(x) for x in self._flags], self.observation_dtype
@@ -400,7 +410,7 @@ class BatchedTeam:
         fixed["uav_w"] = self._reward_w.get("uav", empty1)
         for g, on in (("ugv", self._ugv_on), ("uav", self._uav_on)):
             fixed[f"{g}_low"], fixed[f"{g}_high"] = self._api_limits[g] if on else (empty1,) * 2
-        self._out_template, self._out_fresh = [], []
+        self._out_template, self._out_fresh, self._out_index = [], [], []
         for i, name in enumerate(FusedOutputs._fields):
             if name in fixed:
                 self._out_template.append(fixed[name])
@@ -408,7 +418,13 @@ class BatchedTeam:
             on, shape, dtype = fresh[name]
             self._out_template.append(None if on else _EMPTY[dtype, len(shape)])
             if on:
-                self._out_fresh.append((i, shape, np.dtype(dtype)))
+                self._out_fresh.append((shape, np.dtype(dtype)))
+                self._out_index.append(i)
+        self._out_fresh = tuple(self._out_fresh)
+        # the fields set read-only below (recycled arrays are made writable for the kernel)
+        locked = ["uav_active", "ugv_ages", "ugv_terms", "uav_terms"]
+        self._out_locked = tuple(i for i in self._out_index if FusedOutputs._fields[i] in locked)
+        self._out_pool = ArrayPool()  # the fresh fields, recycled once unreferenced
         rewards = {"ugv": FusedOutputs._fields.index("ugv_reward")}
         rewards["uav"] = FusedOutputs._fields.index("uav_reward")
         # finish: the group mean of a shared reward; the kernel's array as it is otherwise
@@ -622,11 +638,14 @@ class BatchedTeam:
         """One compiled pass for the built-in hooks (:meth:`ReconCore.fused_outputs`): sets the
         autopilots' actions, the API observations, the built-in rewards, the avoidance flags
         and ``_out``, whose reward terms and table ages the World and :meth:`metrics` hand
-        out instead of computing them again. The arrays are new each step
-        (:meth:`_plan_fused_outputs`); those handed out as they are become read-only."""
+        out instead of computing them again. The arrays are new each step or
+        recycled ones that nothing refers to any more (:meth:`_plan_fused_outputs`): never
+        one handed out before; those handed out as they are become read-only."""
         fields = self._out_template.copy()
-        for i, shape, dtype in self._out_fresh:
-            fields[i] = np.empty(shape, dtype)
+        for i, a in zip(self._out_index, self._out_pool.take(self._out_fresh), strict=True):
+            fields[i] = a
+        for i in self._out_locked:  # made read-only at a step before, now free again
+            fields[i].setflags(write=True)
         out = tuple.__new__(FusedOutputs, fields)  # _make less its length check (by plan)
         self.core.fused_outputs(self._flags, self._omega, out)
         self._out = out
