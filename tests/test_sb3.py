@@ -372,3 +372,25 @@ def test_views_reject_bad_actions_and_keywords():
     with pytest.raises(TypeError, match="agent_idx") as err:
         gymnasium.make("recon_env/UGVFlock-v0", agent_idx=2)
     assert "agent_index" in str(err.value) and "normalize_actions" in str(err.value)
+
+
+def test_infos_are_new_distinct_dicts_at_every_step():
+    """Without info_metrics every slot's info is its own new empty dict (a caller writing
+    into one changes no other slot and no later step); at an episode end only the slots of
+    the ended environments get the end keys."""
+    venv = make_vec_env("uav", n_envs=3, config=ReconConfig.paper(episode_steps=3), seed=0)
+    venv.reset()
+    assert venv.reset_infos == [{}] * 12
+    assert len({id(i) for i in venv.reset_infos}) == 12
+    acts = np.zeros((12, 1), np.float32)
+    seen = []
+    for _ in range(2):
+        *_, infos = venv.step(acts)
+        assert infos == [{}] * 12 and len({id(i) for i in infos}) == 12
+        infos[0]["episode"] = {"r": 1.0}  # as VecMonitor would write (into a copy)
+        seen.append(infos)
+    assert all(info == {} for info in seen[0][1:]) and seen[1][0] == {"episode": {"r": 1.0}}
+    *_, dones, infos = venv.step(acts)  # the third step ends every environment
+    assert dones.all() and all("terminal_observation" in i for i in infos)
+    *_, infos = venv.step(acts)
+    assert infos == [{}] * 12
