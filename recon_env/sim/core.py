@@ -705,7 +705,9 @@ class ReconCore:
         (broadcast to these shapes). Both are clipped by the plants. Returns the applied
         (alpha, omega): omega is the rate flown over [k, k+1], which with
         ``actuation_latency=L`` is the one chosen at k-L (0 for k < L). All right-hand sides
-        use step-k values.
+        use step-k values. The new state replaces the arrays of step k, never writes them:
+        its arrays are new, or those of step k - 1 that nothing refers to any more
+        (:class:`ArrayPool`).
         """
         self._check_ready()
         B, N, M = self.B, self.N, self.M

@@ -30,6 +30,10 @@ The rules:
   the last step of their episode are kept in ``terminal_observations``.
 - **Global state**: :func:`global_state`, in the Box :func:`state_space`.
 - **Infos**: the dicts of :mod:`recon_env.task.infos` (:data:`recon_env.task.infos.INFO_KEYS`).
+- **By agent name** (:class:`AgentEpisode`, the PettingZoo ParallelEnv): one environment
+  whose actions and results are ``{agent: value}`` dicts of the agents still running;
+  actions are checked by name (unknown names, missing agents, dtypes, shapes) before
+  anything changes, and an agent leaves ``agents`` at the step its vehicle fails.
 
 An RLlib or other batched runner steps ``Episodes(BatchedTeam(config, B, ...), seed=s,
 mask_inactive=True)``: :meth:`Episodes.reset`, then per step :meth:`Episodes.step` with

@@ -339,6 +339,14 @@ class BatchedTeam:
             )
             for g in GROUPS
         }
+        # the prepared actions and clip flags of each group: new or recycled arrays
+        self._prepare_pools = {
+            g: (
+                ArrayPool(),
+                (((self.B * n, dim), np.dtype(np.float64)), ((self.B * n,), np.dtype(np.bool_))),
+            )
+            for g, (n, dim, _, _) in self._action_plan.items()
+        }
         self._observer = OnBoardObserver(config)
         self._graph_views: tuple[Any, Any] = (None, None)
         self._observed = False  # a reset has run: the state, the outputs and the world exist
@@ -489,7 +497,8 @@ class BatchedTeam:
         n, dim, bound, scale = self._action_plan[group]
         B = self.B
         rows = np.array(arr, dtype=np.float64, order="C").reshape(B * n, dim)
-        out, over = np.empty((B * n, dim)), np.empty(B * n, dtype=bool)
+        pool, plan = self._prepare_pools[group]
+        out, over = pool.take(plan)  # recycled once nothing refers to them (ArrayPool)
         entry = _ENTRIES.get("prepare")
         if entry is None:
             entry = _ENTRIES["prepare"] = compiled_entry(
