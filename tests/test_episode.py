@@ -419,3 +419,43 @@ def test_timings_split_the_step_into_simulation_and_hooks():
     for _ in range(3):
         episodes.step({"uav": np.zeros((2, 4, 1))}, timings=timings)
     assert set(timings) == {"simulate", "hooks"} and all(v > 0 for v in timings.values())
+
+
+def test_agent_episode_is_one_environment_by_name_and_refuses_bad_use():
+    """AgentEpisode (the ParallelEnv's rules): a team of one environment only; no step
+    before a reset or after the end; an unknown, missing or malformed action raises naming
+    the agent with nothing changed; the returned dicts are new at every step."""
+    from recon_env.task.episode import AgentEpisode
+
+    with pytest.raises(ValueError, match="one environment, not 2"):
+        AgentEpisode(BatchedTeam(PLAIN, 2, options=TaskOptions()))
+    episode = AgentEpisode(BatchedTeam(PLAIN, 1, learners=("uav",), options=TaskOptions()))
+    assert episode.possible_agents == ["uav_0", "uav_1", "uav_2", "uav_3"]
+    with pytest.raises(RuntimeError, match="call reset"):
+        episode.step({})
+    obs, infos = episode.reset(0, {})
+    assert list(obs) == list(infos) == episode.agents == episode.possible_agents
+    zeros = {a: np.zeros(1, np.float32) for a in episode.agents}
+    before = pickle.dumps(episode.team.core.__dict__)
+    bad_cases = [
+        ({**zeros, "ugv_0": np.zeros(2)}, "'ugv_0' \\(its group 'ugv' is not a learner"),
+        ({**zeros, "": np.zeros(1)}, "unknown agent ''"),
+        ({k: v for k, v in zeros.items() if k != "uav_2"}, "missing action for agent 'uav_2'"),
+        ({**zeros, "uav_1": np.zeros(2)}, "'uav_1' has shape \\(2,\\)"),
+        ({**zeros, "uav_3": np.array(["0.5"])}, "'uav_3' has dtype"),
+        ({**zeros, "uav_0": np.array([np.nan])}, "'uav_0' is not finite"),
+    ]
+    for bad, message in bad_cases:
+        with pytest.raises(ValueError, match=message):
+            episode.step(bad)
+        assert pickle.dumps(episode.team.core.__dict__) == before
+    first = episode.step(zeros)
+    second = episode.step(zeros)
+    for a, b in zip(first, second, strict=True):
+        assert a is not b and a.keys() == b.keys()
+    assert all(first[0][a] is not second[0][a] for a in episode.agents)
+    for _ in range(K - 2):
+        *_, truncations, _ = episode.step(zeros)
+    assert all(truncations.values()) and episode.agents == [] and episode.done
+    with pytest.raises(RuntimeError, match="episode is over"):
+        episode.step(zeros)
