@@ -492,7 +492,7 @@ class AgentEpisode:
         self.done = False
         return self._by_name(self.team.api_observations(), False), self.infos()
 
-    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, ...]:
         """One step from ``{agent: action}``, checked before anything changes
         (:meth:`actions`); returns PettingZoo's (observations, rewards, terminations,
         truncations, infos) of the agents live before it; then updates ``agents``."""
@@ -510,8 +510,9 @@ class AgentEpisode:
         elif self._all_live and not (collided or truncated):
             out = self._results(rewards, self._no_ends.copy(), self._no_ends.copy())
         else:
-            ends = dict.fromkeys(self.agents, collided), dict.fromkeys(self.agents, truncated)
-            out = self._results(rewards, *ends)
+            out = self._results(
+                rewards, dict.fromkeys(self.agents, collided), dict.fromkeys(self.agents, truncated)
+            )
         if collided or truncated:
             self.done = True
             self._set_agents([])

@@ -418,7 +418,7 @@ class BatchedTeam:
         fixed["uav_w"] = self._reward_w.get("uav", empty1)
         for g, on in (("ugv", self._ugv_on), ("uav", self._uav_on)):
             fixed[f"{g}_low"], fixed[f"{g}_high"] = self._api_limits[g] if on else (empty1,) * 2
-        self._out_template, self._out_fresh, self._out_index = [], [], []
+        self._out_template, fresh_fields, self._out_index = [], [], []
         for i, name in enumerate(FusedOutputs._fields):
             if name in fixed:
                 self._out_template.append(fixed[name])
@@ -426,9 +426,9 @@ class BatchedTeam:
             on, shape, dtype = fresh[name]
             self._out_template.append(None if on else _EMPTY[dtype, len(shape)])
             if on:
-                self._out_fresh.append((shape, np.dtype(dtype)))
+                fresh_fields.append((shape, np.dtype(dtype)))
                 self._out_index.append(i)
-        self._out_fresh = tuple(self._out_fresh)
+        self._out_fresh = tuple(fresh_fields)
         # the fields set read-only below (recycled arrays are made writable for the kernel)
         locked = ["uav_active", "ugv_ages", "ugv_terms", "uav_terms"]
         self._out_locked = tuple(i for i in self._out_index if FusedOutputs._fields[i] in locked)
