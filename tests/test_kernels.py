@@ -516,12 +516,13 @@ def test_named_equations_hand_cases():
     tvel = np.array([[[0.0, 0.0], [10.0, 0.0], [0.0, -1.0]]])
     stamp = np.array([[5, 4, 0]], dtype=np.int64)
     k = np.int64(5)
+    tab = kn.UAVTables(tvel, tcen, stamp)  # the UAVs' table, fields by name
     # compensated: (1, 0), (2 + 1 * .1 * 10, 0) = (3, 0), (3, 3 - 5 * .1) = (3, 2.5)
-    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, True, False, 0) == (7 / 3, 2.5 / 3)
-    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, False, 0) == (2.0, 1.0)
+    assert kn.uav_centroid(0, k, tab, 0.1, True, False, 0) == (7 / 3, 2.5 / 3)
+    assert kn.uav_centroid(0, k, tab, 0.1, False, False, 0) == (2.0, 1.0)
     # F5 with horizon 1: the entry of age 5 is left out; horizon -1: none is fresh, all count
-    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, 1) == (1.5, 0.0)
-    assert kn.uav_centroid(0, k, tcen, tvel, stamp, 0.1, False, True, -1) == (2.0, 1.0)
+    assert kn.uav_centroid(0, k, tab, 0.1, False, True, 1) == (1.5, 0.0)
+    assert kn.uav_centroid(0, k, tab, 0.1, False, True, -1) == (2.0, 1.0)
 
 
 def test_fault_equations_hand_cases():

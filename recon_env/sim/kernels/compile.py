@@ -68,6 +68,7 @@ import threading
 import time
 import types
 import warnings
+from collections import namedtuple
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,7 @@ from typing import Any
 try:
     import numba
     import numba.core.event
+    import numba.core.ir_utils
     import numba.core.sigutils
     from numba.core import caching as _caching
     from numba.core.compiler_lock import global_compiler_lock
@@ -493,6 +495,25 @@ def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
     if not hasattr(dispatcher, "overloads"):
         return dispatcher
     return dispatcher.compile(tuple(map(dispatcher.typeof_pyval, example)))
+
+
+# ---------------------------------------------------------------------- named structures
+def _alias_fields(lhs: str, args: list, alias_map: dict, arg_aliases: set) -> None:
+    """numba's alias analysis for a call of a structure's class: the structure aliases each
+    array it holds (numba otherwise takes a write through ``group.field[...]`` inside a
+    ``prange`` body for a write into a temporary, and drops it as dead code)."""
+    for arg in args:
+        numba.core.ir_utils._add_alias(lhs, arg.name, alias_map, arg_aliases)
+
+
+def structure(typename: str, fields: tuple[str, ...], module: str) -> type:
+    """A namedtuple class ``typename`` of ``fields`` that the kernels build (positionally:
+    numba's alias analysis sees only positional arguments) and pass to their helpers; a
+    write into one of its arrays inside a parallel kernel's ``prange`` body reaches the
+    array (:func:`_alias_fields`)."""
+    cls = namedtuple(typename, fields, module=module)
+    numba.core.ir_utils.alias_func_extensions[(typename, module)] = _alias_fields
+    return cls
 
 
 @jit

@@ -29,11 +29,17 @@ def tdma_sender(k, order):
 
 
 @jit_inline
-def tdma_write(b, s, k, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tvel, uav_tcen,
-               uav_tstamp, nbr, rev, deg):  # fmt: skip
+def tdma_write(b, s, gb, ugv, slots, uav_tab, graph):
     """M1, the table write: in environment b, UGV s's packet (r_s, u_s, c_s)(k) [m, m/s, m]
-    overwrites s's own entry, the entry about s of each of its neighbours (slot 1 + rev) and
-    the UAVs' entry about s, each stamped sigma = k (M2)."""
+    (``ugv``: :data:`~recon_env.sim.kernels.params.UGVState` at step k) overwrites s's own
+    entry, the entry about s of each of its neighbours (slot 1 + rev) in ``slots``
+    (:data:`~recon_env.sim.kernels.params.SlotTables`) and the UAVs' entry about s in
+    ``uav_tab`` (:data:`~recon_env.sim.kernels.params.UAVTables`), each stamped sigma = k
+    (M2); gb: the row of ``graph`` (:data:`~recon_env.sim.kernels.params.Graph`)."""
+    pos, vel, cen, k = ugv.ugv_pos, ugv.ugv_vel, ugv.ugv_cen, ugv.k[b]
+    tpos, tvel, tcen, tstamp = slots.slot_pos, slots.slot_vel, slots.slot_cen, slots.slot_stamp
+    uav_tvel, uav_tcen = uav_tab.uav_tab_vel, uav_tab.uav_tab_cen
+    nbr, rev, deg = graph.nbr, graph.rev, graph.deg
     S = tstamp.shape[2] - 1
     for c in range(2):
         tpos[b, s, 0, c], tvel[b, s, 0, c], tcen[b, s, 0, c] = (
@@ -43,7 +49,7 @@ def tdma_write(b, s, k, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tvel, u
         )
         uav_tvel[b, s, c], uav_tcen[b, s, c] = vel[b, s, c], cen[b, s, c]
     tstamp[b, s, 0] = k
-    uav_tstamp[b, s] = k
+    uav_tab.uav_tab_stamp[b, s] = k
     for q in range(min(deg[gb, s], S)):
         j, r = nbr[gb, s, q], 1 + rev[gb, s, q]
         for c in range(2):
@@ -220,11 +226,14 @@ def centroid_step1(sx, sy, n, ux, uy, T):
 
 
 @jit_inline
-def ugv_centroid_next(b, i, gb, k, cen, vel, tcen, tvel, tstamp, in_force, deg, T, comp,
-                      own_current):  # fmt: skip
-    """M8 for UGV i of environment b straight from its table at step k: the own entry
-    (c_i(k) itself with ``own_state="current"``) and the neighbours in force (F5), compensated
-    by M3, summed own entry first then in slot order."""
+def ugv_centroid_next(b, i, gb, ugv, slots, deg, T, comp, own_current):
+    """M8 for UGV i of environment b straight from its table ``slots``
+    (:data:`~recon_env.sim.kernels.params.SlotTables`) at step k (``ugv``:
+    :data:`~recon_env.sim.kernels.params.UGVState`): the own entry (c_i(k) itself with
+    ``own_state="current"``) and the neighbours in force (F5), compensated by M3, summed own
+    entry first then in slot order."""
+    k, cen, vel = ugv.k[b], ugv.ugv_cen, ugv.ugv_vel
+    tcen, tvel, tstamp, in_force = slots.slot_cen, slots.slot_vel, slots.slot_stamp, slots.in_force
     if own_current:
         sx, sy = cen[b, i, 0], cen[b, i, 1]
     else:
@@ -246,10 +255,12 @@ def ugv_centroid_next(b, i, gb, k, cen, vel, tcen, tvel, tstamp, in_force, deg, 
 
 
 @jit_inline
-def uav_centroid(b, k, uav_tcen, uav_tvel, uav_tstamp, T, comp, forget, horizon):
+def uav_centroid(b, k, uav_tab, T, comp, forget, horizon):
     """M9: c_hat(k) [m] = mean over the UGVs j of the UAVs' compensated table entries c^_j
-    (index order). F5: with ``forget`` only the entries with tau_j <= horizon, or all of them
-    if none is that fresh."""
+    (index order; ``uav_tab``: :data:`~recon_env.sim.kernels.params.UAVTables`). F5: with
+    ``forget`` only the entries with tau_j <= horizon, or all of them if none is that
+    fresh."""
+    uav_tcen, uav_tvel, uav_tstamp = uav_tab.uav_tab_cen, uav_tab.uav_tab_vel, uav_tab.uav_tab_stamp
     N = uav_tstamp.shape[1]
     n_fresh = 0
     if forget:

@@ -37,13 +37,16 @@ its test and its entry in docs/model.md.
 
 from __future__ import annotations
 
+import ast
+import inspect
+import textwrap
 from collections import namedtuple
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
 
-from recon_env.sim.kernels.compile import jit
+from recon_env.sim.kernels.compile import jit, structure
 
 
 # ---------------------------------------------------------------------- packed parameters
@@ -339,6 +342,99 @@ TABLES: tuple[Table, ...] = (
     Table("env_ip", f"(G, {N_INT_PARAMS})", "int64", "each environment's integer flags"),
 )
 TABLE_NAMES = frozenset(t.name for t in TABLES)
+
+
+# ---------------------------------------------------------------------- named structures
+class Structure(NamedTuple):
+    """A named structure the batched kernels build from their flat parameters and hand to
+    their helpers (``step_env(b, ugv, slots, ...)``, ``ugv.ugv_pos[b, i, 0]``): ``name`` (the
+    namedtuple type), ``fields`` (each a table of :data:`TABLES` under its name, another
+    structure, or one of the ``inputs``: arrays that are not the core's state) and
+    ``meaning``."""
+
+    name: str
+    fields: tuple[str, ...]
+    meaning: str
+    inputs: tuple[str, ...] = ()
+
+
+STRUCTURES: tuple[Structure, ...] = (
+    Structure("UGVState", ("k", "ugv_pos", "ugv_vel", "ugv_cen"),
+              "the step and the UGVs' true state at it"),
+    Structure("SlotTables", ("slot_pos", "slot_vel", "slot_cen", "slot_stamp", "in_force"),
+              "the UGVs' neighbour tables (M1, M2) and the slots in force (F5)"),
+    Structure("Graph", ("nbr", "rev", "deg", "order"),
+              "the neighbour slots of the graph and the TDMA order (M1)"),
+    Structure("UAVPlant", ("uav_pos", "uav_heading", "uav_pending"),
+              "the UAVs' plant state and the rates in flight (actuation latency)"),
+    Structure("UAVTables", ("uav_tab_vel", "uav_tab_cen", "uav_tab_stamp"),
+              "the UAVs' table of the UGVs' packets (M1, M9)"),
+    Structure("FaultState", ("ugv_alive", "uav_alive", "channel_bad", "fault_key",
+                             "ugv_fail_at", "uav_lost_at"), "the fault models' state (F1-F6)"),
+    Structure("Conditions", ("env_prm", "env_ip"),
+              "the packed configuration, one row per environment or one for all (G)"),
+    Structure("Actions", ("alpha", "omega"), "UGV accelerations (B, N, 2), UAV rates (B, M)",
+              inputs=("alpha", "omega")),
+    Structure("StepNext", ("ugv", "uav", "channel_bad", "alpha", "omega"),
+              "the step-(k+1) arrays a step fills: UGVState, UAVPlant, the F2 channel, the "
+              "applied actions", inputs=("ugv", "uav", "alpha", "omega")),
+    Structure("Centroids", ("chat", "prev_chat"), "M9's c_hat(k) and the c_hat(k-1) the UAVs "
+              "see (M10), (B, 2) each"),
+    Structure("UAVSensing", ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat",
+                             "d", "uav_alive"), "what the UAVs' rows and autopilot read"),
+    Structure("UAVScratch", ("cs", "mu", "vel", "mu_flat", "vel_flat", "mask"),
+              "the UAV autopilot's scratch arrays (recon_env.sim.kernels.rows.uav_scratch)",
+              inputs=("cs", "mu", "vel", "mu_flat", "vel_flat", "mask")),
+)  # fmt: skip
+STRUCTURE_NAMES = frozenset(s.name for s in STRUCTURES)
+for _s in STRUCTURES:
+    _odd = [f for f in _s.fields if f not in TABLE_NAMES and f not in _s.inputs]
+    if _odd:  # pragma: no cover - a declaration error, found at import
+        raise TypeError(f"structure {_s.name}: {_odd} are neither tables nor declared inputs")
+
+# The classes, by name (numba reads module globals); a kernel builds them positionally.
+UGVState, SlotTables, Graph, UAVPlant, UAVTables, FaultState, Conditions, Actions = (
+    structure(s.name, s.fields, __name__) for s in STRUCTURES[:8]
+)
+StepNext, Centroids, UAVSensing, UAVScratch = (
+    structure(s.name, s.fields, __name__) for s in STRUCTURES[8:]
+)
+_BY_NAME = {s.name: s for s in STRUCTURES}
+#: the suffix of a kernel parameter that holds a table's step-(k+1) or output value
+NEXT_SUFFIX = "_n"
+
+
+def check_structures(kernel: Any) -> Any:
+    """``kernel`` (a :class:`recon_env.sim.kernels.compile.Kernel` or a function), after
+    checking that every structure it builds (``UGVState(k, ugv_pos, ...)``) is given, in the
+    order of the declaration (:data:`STRUCTURES`), the parameters named as its fields, or as
+    its fields with :data:`NEXT_SUFFIX` (the step-(k+1) arrays), or a structure built in
+    place; TypeError naming the kernel,
+    the structure and the field otherwise (so a swapped pair of arrays cannot be built)."""
+    fn = kernel.serial.py_func if hasattr(kernel, "serial") else kernel
+    name = getattr(kernel, "__name__", repr(kernel))
+    tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
+    for node in ast.walk(tree):
+        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)):
+            continue
+        decl = _BY_NAME.get(node.func.id)
+        if decl is None:
+            continue
+        if node.keywords or len(node.args) != len(decl.fields):
+            raise TypeError(
+                f"kernel {name}: {decl.name} takes its {len(decl.fields)} fields "
+                f"{decl.fields} positionally, in that order"
+            )
+        for field, arg in zip(decl.fields, node.args, strict=True):
+            if isinstance(arg, ast.Call) and getattr(arg.func, "id", None) in _BY_NAME:
+                continue  # a structure built in place (checked as a call of its own)
+            given = arg.id if isinstance(arg, ast.Name) else ast.unparse(arg)
+            if given not in (field, field + NEXT_SUFFIX):
+                raise TypeError(
+                    f"kernel {name}: {decl.name}.{field} is given {given!r}; a field takes "
+                    f"the parameter of its name ({field!r} or {field + NEXT_SUFFIX!r})"
+                )
+    return kernel
 
 
 def state_block(kernel: Any) -> tuple[str, ...]:

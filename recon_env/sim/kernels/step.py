@@ -28,43 +28,59 @@ from recon_env.sim.kernels.equations import (
     ugv_centroid_next,
     ugv_plant1,
 )
-from recon_env.sim.kernels.params import I, P
+from recon_env.sim.kernels.params import (
+    Actions,
+    Centroids,
+    Conditions,
+    FaultState,
+    Graph,
+    I,
+    P,
+    SlotTables,
+    StepNext,
+    UAVPlant,
+    UAVTables,
+    UGVState,
+    check_structures,
+)
 
 
 @jit_inline
-def step_env(
-    b,
-    k, pos, vel, cen, tvel, tcen, tstamp, in_force, deg, ugv_alive,
-    uav_pos, uav_heading, uav_pending, uav_alive, channel_bad, fault_key,
-    alpha, omega, env_prm, env_ip,
-    pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
-):  # fmt: skip
+def step_env(b, ugv, slots, graph, uav, faults, act, conf, nxt):
     """M8, the UGV plant, the UAV plant with the actuation latency, the F4/F6 freezes and the
-    F2 channel for environment b: the step-(k+1) state into the ``*_n`` arrays. The UGV
-    tables (pos = ugv_pos, tvel = slot_vel, ...) as :data:`advance_kernel` names them.
+    F2 channel for environment b: the step-(k+1) state into ``nxt`` (:data:`StepNext`).
 
-    env_prm, env_ip (G, ...): the packed configuration of each environment (G = B) or of all
-    (G = 1). uav_pending (B, M, W): the rates chosen at k-L..k-1 (oldest first, L = the
-    environment's actuation latency <= W, zeros before anything was chosen, zeros in the
-    columns L..W-1); the one chosen at k-L is flown over [k, k+1]."""
+    ugv (:data:`UGVState`), slots (:data:`SlotTables`), graph (:data:`Graph`), uav
+    (:data:`UAVPlant`), faults (:data:`FaultState`): step k; act (:data:`Actions`): the
+    actions chosen at k; conf (:data:`Conditions`): the packed configuration of each
+    environment (G = B) or of all (G = 1). uav.uav_pending (B, M, W): the rates chosen at
+    k-L..k-1 (oldest first, L = the environment's actuation latency <= W, zeros before
+    anything was chosen, zeros in the columns L..W-1); the one chosen at k-L is flown over
+    [k, k+1]."""
+    pos, vel, cen = ugv.ugv_pos, ugv.ugv_vel, ugv.ugv_cen
+    pos_n, vel_n, cen_n = nxt.ugv.ugv_pos, nxt.ugv.ugv_vel, nxt.ugv.ugv_cen
+    alpha, alpha_n, omega, omega_n = act.alpha, nxt.alpha, act.omega, nxt.omega
+    uav_pos, uav_heading, uav_pending = uav.uav_pos, uav.uav_heading, uav.uav_pending
+    uav_pos_n, heading_n, pending_n = nxt.uav.uav_pos, nxt.uav.uav_heading, nxt.uav.uav_pending
+    env_prm, env_ip = conf.env_prm, conf.env_ip
     N, M = pos.shape[1], uav_pos.shape[1]
     c = graph_index(b, env_prm.shape[0])
     T, am, wm = env_prm[c, P.T], env_prm[c, P.alpha_max], env_prm[c, P.omega_max]
     comp, own_current = env_ip[c, I.delay_compensation] != 0, env_ip[c, I.own_current] != 0
-    faults = env_ip[c, I.has_faults] != 0
-    gb = graph_index(b, deg.shape[0])
-    kb = k[b]
+    has_faults = env_ip[c, I.has_faults] != 0
+    gb = graph_index(b, graph.deg.shape[0])
+    kb = ugv.k[b]
     for i in range(N):
         ax = min(max(alpha[b, i, 0], -am), am)
         ay = min(max(alpha[b, i, 1], -am), am)
         alpha_n[b, i, 0], alpha_n[b, i, 1] = ax, ay
-        if faults and not ugv_alive[b, i]:  # F4: a failed UGV stands still
+        if has_faults and not faults.ugv_alive[b, i]:  # F4: a failed UGV stands still
             pos_n[b, i, 0], pos_n[b, i, 1] = pos[b, i, 0], pos[b, i, 1]
             vel_n[b, i, 0] = vel_n[b, i, 1] = 0.0
             cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
             continue
         cen_n[b, i, 0], cen_n[b, i, 1] = ugv_centroid_next(
-            b, i, gb, kb, cen, vel, tcen, tvel, tstamp, in_force, deg, T, comp, own_current
+            b, i, gb, ugv, slots, graph.deg, T, comp, own_current
         )
         pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
@@ -83,7 +99,7 @@ def step_env(
         for j in range(L, W):  # the columns beyond this environment's latency stay 0
             pending_n[b, m, j] = 0.0
         omega_n[b, m] = applied
-        if faults and not uav_alive[b, m]:  # F6: a lost UAV is frozen where it was lost
+        if has_faults and not faults.uav_alive[b, m]:  # F6: a lost UAV is frozen where it was
             uav_pos_n[b, m, 0], uav_pos_n[b, m, 1] = uav_pos[b, m, 0], uav_pos[b, m, 1]
             heading_n[b, m] = uav_heading[b, m]
             continue
@@ -91,63 +107,63 @@ def step_env(
             uav_pos[b, m, 0], uav_pos[b, m, 1], uav_heading[b, m], applied, env_prm[c, P.V], T
         )
         uav_pos_n[b, m, 0], uav_pos_n[b, m, 1], heading_n[b, m] = x, y, th
-    if faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
-        channel_n[b] = channel_next1(
-            channel_bad[b], fault_key[b], kb + 1, env_prm[c, P.burst_p_enter],
+    if has_faults:  # F2: the Gilbert-Elliott channel moves to its state of step k+1
+        nxt.channel_bad[b] = channel_next1(
+            faults.channel_bad[b], faults.fault_key[b], kb + 1, env_prm[c, P.burst_p_enter],
             env_prm[c, P.burst_p_exit],
         )  # fmt: skip
     else:
-        channel_n[b] = channel_bad[b]
+        nxt.channel_bad[b] = faults.channel_bad[b]
 
 
 @jit_inline
-def broadcast_env(
-    b,
-    k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, nbr, rev, deg, order,
-    uav_tab_vel, uav_tab_cen, uav_tab_stamp, ugv_alive, uav_alive, channel_bad, fault_key,
-    ugv_fail_at, uav_lost_at, uav_prev_chat, env_prm, env_ip, chat, chat_prev_view,
-):  # fmt: skip
-    """The TDMA broadcast of the current step k[b] in environment b (M1, M2), the faults
-    F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9 (c_hat and the
-    c_hat(k-1) the UAVs see). env_prm, env_ip (G, ...): as for :func:`step_env`."""
-    N, S = pos.shape[1], in_force.shape[2]
+def broadcast_env(b, ugv, slots, graph, uav_tab, faults, conf, uav_prev_chat, out):
+    """The TDMA broadcast of the current step ugv.k[b] in environment b (M1, M2), the faults
+    F1-F4 and F6 of the step, the F5 neighbour sets in force, and M9: c_hat and the c_hat(k-1)
+    the UAVs see (uav_prev_chat at k > 0) into ``out`` (:data:`Centroids`). The structures as
+    for :func:`step_env`; uav_tab: :data:`UAVTables`."""
+    in_force, tstamp, deg = slots.in_force, slots.slot_stamp, graph.deg
+    env_prm, env_ip = conf.env_prm, conf.env_ip
+    N, S = ugv.ugv_pos.shape[1], in_force.shape[2]
     c = graph_index(b, env_prm.shape[0])
-    faults, comp = env_ip[c, I.has_faults] != 0, env_ip[c, I.delay_compensation] != 0
+    has_faults, comp = env_ip[c, I.has_faults] != 0, env_ip[c, I.delay_compensation] != 0
     forget, forget_after = env_ip[c, I.forget] != 0, env_ip[c, I.forget_after]
     gb = graph_index(b, deg.shape[0])
-    kb = k[b]
-    s = tdma_sender(kb, order)
+    kb = ugv.k[b]
+    s = tdma_sender(kb, graph.order)
     delivered = True
-    if faults:  # F1-F4, F6 (docs/faults.md)
+    if has_faults:  # F1-F4, F6 (docs/faults.md)
         if env_ip[c, I.ugv_failure] >= 0:  # F4
-            ugv_alive[b, env_ip[c, I.ugv_failure]] = ugv_alive1(kb, ugv_fail_at[b])
+            faults.ugv_alive[b, env_ip[c, I.ugv_failure]] = ugv_alive1(kb, faults.ugv_fail_at[b])
         if env_ip[c, I.uav_lost] >= 0:  # F6
-            uav_alive[b, env_ip[c, I.uav_lost]] = uav_alive1(kb, uav_lost_at[b])
-        bad = channel_bad[b]  # F2
+            faults.uav_alive[b, env_ip[c, I.uav_lost]] = uav_alive1(kb, faults.uav_lost_at[b])
+        bad = faults.channel_bad[b]  # F2
         p_loss = env_prm[c, P.burst_loss] if bad else env_prm[c, P.packet_loss]
-        lost = packet_lost1(fault_key[b], kb, p_loss)  # F1
+        lost = packet_lost1(faults.fault_key[b], kb, p_loss)  # F1
         if jammed1(s, env_ip[c, I.jammed_ugv]):  # F3
             lost = True
-        delivered = not lost and ugv_alive[b, s]  # F4: a failed UGV broadcasts nothing
+        delivered = not lost and faults.ugv_alive[b, s]  # F4: a failed UGV broadcasts nothing
     if delivered:
-        tdma_write(b, s, kb, gb, pos, vel, cen, tpos, tvel, tcen, tstamp, uav_tab_vel,
-                   uav_tab_cen, uav_tab_stamp, nbr, rev, deg)  # fmt: skip
+        tdma_write(b, s, gb, ugv, slots, uav_tab, graph)
     if forget:  # F5: entries older than forget_after leave the neighbour sets
         for i in range(N):
             for q in range(min(deg[gb, i], S)):
                 in_force[b, i, q] = in_force1(age1(kb, tstamp[b, i, 1 + q]), forget_after)
+    chat, chat_prev_view = out.chat, out.prev_chat
     chat[b, 0], chat[b, 1] = uav_centroid(
-        b, kb, uav_tab_cen, uav_tab_vel, uav_tab_stamp, env_prm[c, P.T], comp, forget,
-        forget_after,
-    )  # fmt: skip
+        b, kb, uav_tab, env_prm[c, P.T], comp, forget, forget_after
+    )
     if kb == 0:  # M10: at k = 0 the k-1 values are the k = 0 values
         chat_prev_view[b, 0], chat_prev_view[b, 1] = chat[b, 0], chat[b, 1]
     else:
         chat_prev_view[b, 0], chat_prev_view[b, 1] = uav_prev_chat[b, 0], uav_prev_chat[b, 1]
 
 
-# The kernels over the core's state name their tables as recon_env.sim.kernels.params.TABLES does
-# (the core hands them over by these names: recon_env.sim.core.ReconCore.KERNEL_ARGS).
+# The kernels over the core's state name their tables as recon_env.sim.kernels.params.TABLES
+# does (the core hands them over by these names: recon_env.sim.core.ReconCore.KERNEL_ARGS),
+# and build the structures of recon_env.sim.kernels.params.STRUCTURES from them, each field
+# from the parameter of its name (check_structures), inside the prange body (numba hands a
+# structure to a parallel loop's body only as a value it cannot write through).
 @Kernel
 def broadcast_kernel(
     envs,
@@ -156,17 +172,22 @@ def broadcast_kernel(
     uav_tab_vel, uav_tab_cen, uav_tab_stamp, uav_prev_chat, uav_alive,
     ugv_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
     env_prm, env_ip,
-    chat_out, chat_prev_out,
+    chat_n, prev_chat_n,
 ):  # fmt: skip
     """:func:`broadcast_env` in the environments ``envs`` (int64), then the outputs
-    c_hat (chat_out) and the c_hat(k-1) the UAVs see (chat_prev_out), (B, 2)."""
+    c_hat (chat_n) and the c_hat(k-1) the UAVs see (prev_chat_n), (B, 2)."""
     for e in numba.prange(envs.shape[0]):
         broadcast_env(
-            envs[e], k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp,
-            in_force, nbr, rev, deg, order, uav_tab_vel, uav_tab_cen, uav_tab_stamp,
-            ugv_alive, uav_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
-            uav_prev_chat, env_prm, env_ip, chat_out, chat_prev_out,
-        )  # fmt: skip
+            envs[e],
+            UGVState(k, ugv_pos, ugv_vel, ugv_cen),
+            SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force),
+            Graph(nbr, rev, deg, order),
+            UAVTables(uav_tab_vel, uav_tab_cen, uav_tab_stamp),
+            FaultState(ugv_alive, uav_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at),
+            Conditions(env_prm, env_ip),
+            uav_prev_chat,
+            Centroids(chat_n, prev_chat_n),
+        )
 
 
 @Kernel
@@ -179,28 +200,47 @@ def advance_kernel(
     ugv_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at,
     env_prm, env_ip,
     alpha, omega,
-    k_n, pos_n, vel_n, cen_n, alpha_n, uav_pos_n, heading_n, pending_n, omega_n, channel_n,
-    chat_n, chat_prev_view_n,
+    k_n, ugv_pos_n, ugv_vel_n, ugv_cen_n, alpha_n, uav_pos_n, uav_heading_n, uav_pending_n,
+    omega_n, channel_bad_n, chat_n, prev_chat_n,
 ):  # fmt: skip
     """One step of every environment, k to k+1: :func:`step_env`, then the broadcast of k+1
     (:func:`broadcast_env`) on the new state (docs/model.md 4, items 3 and 1), in one pass.
 
     Arguments: the state, the actions alpha (B, N, 2), omega (B, M), then the arrays of step
-    k+1 it fills."""
+    k+1 it fills (``*_n``)."""
     for b in numba.prange(ugv_pos.shape[0]):
+        slots = SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force)
+        graph = Graph(nbr, rev, deg, order)
+        conf = Conditions(env_prm, env_ip)
+        ugv_n = UGVState(k_n, ugv_pos_n, ugv_vel_n, ugv_cen_n)
         step_env(
-            b, k, ugv_pos, ugv_vel, ugv_cen, slot_vel, slot_cen, slot_stamp, in_force, deg,
-            ugv_alive, uav_pos, uav_heading, uav_pending, uav_alive, channel_bad, fault_key,
-            alpha, omega, env_prm, env_ip, pos_n, vel_n, cen_n, alpha_n, uav_pos_n,
-            heading_n, pending_n, omega_n, channel_n,
+            b,
+            UGVState(k, ugv_pos, ugv_vel, ugv_cen),
+            slots,
+            graph,
+            UAVPlant(uav_pos, uav_heading, uav_pending),
+            FaultState(ugv_alive, uav_alive, channel_bad, fault_key, ugv_fail_at, uav_lost_at),
+            Actions(alpha, omega),
+            conf,
+            StepNext(ugv_n, UAVPlant(uav_pos_n, uav_heading_n, uav_pending_n), channel_bad_n,
+                     alpha_n, omega_n),
         )  # fmt: skip
         k_n[b] = k[b] + 1
         broadcast_env(
-            b, k_n, pos_n, vel_n, cen_n, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
-            nbr, rev, deg, order, uav_tab_vel, uav_tab_cen, uav_tab_stamp, ugv_alive,
-            uav_alive, channel_n, fault_key, ugv_fail_at, uav_lost_at, chat, env_prm, env_ip,
-            chat_n, chat_prev_view_n,
-        )  # fmt: skip
+            b,
+            ugv_n,
+            slots,
+            graph,
+            UAVTables(uav_tab_vel, uav_tab_cen, uav_tab_stamp),
+            FaultState(ugv_alive, uav_alive, channel_bad_n, fault_key, ugv_fail_at, uav_lost_at),
+            conf,
+            chat,
+            Centroids(chat_n, prev_chat_n),
+        )
+
+
+check_structures(broadcast_kernel)
+check_structures(advance_kernel)
 
 
 # ---------------------------------------------------------------------- graphs
