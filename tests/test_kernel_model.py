@@ -304,3 +304,121 @@ def test_trajectories_are_bit_for_bit_the_recorded_ones(case):
     team, steps = CASES[case]()
     team.reset([np.random.default_rng(b) for b in range(team.B)])
     assert _digest(team, steps) == RECORDED[case]
+
+
+# ---------------------------------------------------------------------- named structures
+def test_structures_are_declared_once_under_the_core_names():
+    for decl in kn.STRUCTURES:
+        cls = getattr(kn, decl.name)
+        assert cls._fields == decl.fields, decl.name  # the class is the declaration
+        for field in decl.fields:  # a table under the core's name, or a declared input
+            assert field in kn.TABLE_NAMES or field in decl.inputs, (decl.name, field)
+    assert len(kn.STRUCTURE_NAMES) == len(kn.STRUCTURES)
+    # the step-(k+1) state has the structure of step k's, field for field
+    assert kn.StepNext._fields[:2] == ("ugv", "uav")
+
+
+@pytest.mark.parametrize(
+    "helper",
+    ["step_env", "broadcast_env", "tdma_write", "ugv_centroid_next", "uav_centroid", "ugv_row",
+     "ugv_accel_state", "uav_row", "uav_rate_state", "uav_sense", "ugv_terms1"],
+)  # fmt: skip
+def test_inner_helpers_take_a_few_structures_not_dozens_of_arrays(helper):
+    import inspect
+
+    params = inspect.signature(getattr(kn, helper).py_func).parameters
+    assert len(params) <= 9, (helper, list(params))
+
+
+def _swapped(k, ugv_pos, ugv_vel, ugv_cen):
+    return kn.UGVState(k, ugv_vel, ugv_pos, ugv_cen)  # vel and pos swapped
+
+
+def _by_keyword(k, ugv_pos, ugv_vel, ugv_cen):
+    return kn.UGVState(k=k, ugv_pos=ugv_pos, ugv_vel=ugv_vel, ugv_cen=ugv_cen)
+
+
+def _short(k, ugv_pos, ugv_vel):
+    return kn.UGVState(k, ugv_pos, ugv_vel)
+
+
+def _expression(k, ugv_pos, ugv_vel, ugv_cen):
+    return kn.UGVState(k, ugv_pos[:1], ugv_vel, ugv_cen)
+
+
+def _other_name(k, pos, ugv_vel, ugv_cen):
+    return kn.UGVState(k, pos, ugv_vel, ugv_cen)
+
+
+@pytest.mark.parametrize(
+    ("fn", "match"),
+    [(_swapped, r"UGVState\.ugv_pos is given 'ugv_vel'"), (_by_keyword, "positionally"),
+     (_short, "positionally"), (_expression, r"ugv_pos is given 'ugv_pos\[:1\]'"),
+     (_other_name, "ugv_pos is given 'pos'")],
+)  # fmt: skip
+def test_a_structure_built_from_a_swapped_or_misnamed_array_is_refused(fn, match):
+    with pytest.raises(TypeError, match=f"kernel {fn.__name__}: .*{match}"):
+        kn.check_structures(fn)
+
+
+def _next_state(k_n, ugv_pos_n, ugv_vel_n, ugv_cen_n, uav_pos, uav_heading, uav_pending,
+                channel_bad_n, alpha_n, omega_n):  # fmt: skip
+    return kn.StepNext(
+        kn.UGVState(k_n, ugv_pos_n, ugv_vel_n, ugv_cen_n),
+        kn.UAVPlant(uav_pos, uav_heading, uav_pending), channel_bad_n, alpha_n, omega_n,
+    )  # fmt: skip
+
+
+def test_step_k_plus_1_arrays_and_nested_structures_are_accepted_and_still_checked():
+    assert kn.check_structures(_next_state) is _next_state
+    assert kn.check_structures(kn.advance_kernel) is kn.advance_kernel  # a Kernel: its source
+
+    def nested_swap(ugv, uav_pos, uav_heading, uav_pending, channel_bad, alpha, omega):
+        return kn.StepNext(ugv, kn.UAVPlant(uav_heading, uav_pos, uav_pending), channel_bad,
+                           alpha, omega)  # fmt: skip
+
+    with pytest.raises(TypeError, match=r"UAVPlant\.uav_pos is given 'uav_heading'"):
+        kn.check_structures(nested_swap)
+
+
+def _state_and_outputs(core, kernel, outputs):
+    """Copies of the core's tables for ``kernel`` (it writes into some), and NaN-filled
+    outputs: a write that does not happen shows."""
+    state = tuple(np.copy(getattr(core, n)) for n in ReconCore.KERNEL_ARGS[kernel])
+    return state, tuple(np.full_like(o, np.nan) if o.dtype.kind == "f" else o for o in outputs)
+
+
+@pytest.mark.parametrize("steps", [0, 7])
+def test_parallel_builds_write_through_the_structures_as_the_serial_ones(steps):
+    """numba drops a write through a structure's array inside a prange body unless told
+    that the structure aliases its arrays: both builds must fill every output and table."""
+    cfg = ReconConfig.paper(packet_loss=0.2, forget_after=4, ugv_failure=1, ugv_failure_step=3,
+                            uav_lost=0, uav_lost_step=5, jammed_ugv=2)  # fmt: skip
+    B = 3
+    core = ReconCore(cfg, B)
+    core.reset([np.random.default_rng(b) for b in range(B)])
+    rng = np.random.default_rng(5)
+    for _ in range(steps):
+        core.advance(rng.normal(0, 1, (B, core.N, 2)), rng.normal(0, 0.3, (B, core.M)))
+    alpha, omega = rng.normal(0, 1, (B, core.N, 2)), rng.normal(0, 0.3, (B, core.M))
+    N, M, W = core.N, core.M, core.latency_width
+    outs = (np.zeros(B, np.int64), *(np.zeros((B, N, 2)) for _ in range(4)),
+            np.zeros((B, M, 2)), np.zeros((B, M)), np.zeros((B, M, W)), np.zeros((B, M)),
+            np.zeros(B, bool), np.zeros((B, 2)), np.zeros((B, 2)))  # fmt: skip
+    runs = []
+    for build in (kn.advance_kernel.serial, kn.advance_kernel.parallel):
+        state, out = _state_and_outputs(core, "advance", outs)
+        build(*state, alpha, omega, *out)
+        runs.append(state + out)
+    for name, a, b in zip(ReconCore.KERNEL_ARGS["advance"] + ("out",) * 12, *runs, strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    assert not any(np.isnan(o).any() for o in runs[1][-12:] if o.dtype.kind == "f")
+    envs = np.arange(B, dtype=np.int64)
+    runs = []
+    for build in (kn.broadcast_kernel.serial, kn.broadcast_kernel.parallel):
+        state, out = _state_and_outputs(core, "broadcast", (np.zeros((B, 2)), np.zeros((B, 2))))
+        build(envs, *state, *out)
+        runs.append(state + out)
+    for a, b in zip(*runs, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert not np.isnan(runs[1][-1]).any()

@@ -76,6 +76,7 @@ from typing import Any
 try:
     import numba
     import numba.core.event
+    import numba.core.ir
     import numba.core.ir_utils
     import numba.core.sigutils
     from numba.core import caching as _caching
@@ -498,21 +499,49 @@ def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
 
 
 # ---------------------------------------------------------------------- named structures
-def _alias_fields(lhs: str, args: list, alias_map: dict, arg_aliases: set) -> None:
-    """numba's alias analysis for a call of a structure's class: the structure aliases each
-    array it holds (numba otherwise takes a write through ``group.field[...]`` inside a
-    ``prange`` body for a write into a temporary, and drops it as dead code)."""
-    for arg in args:
-        numba.core.ir_utils._add_alias(lhs, arg.name, alias_map, arg_aliases)
+_STRUCTURES: set[type] = set()  # the classes structure() made
+
+
+def _is_structure(typ: Any) -> bool:
+    return isinstance(typ, numba.types.BaseNamedTuple) and typ.instance_class in _STRUCTURES
+
+
+def _alias_structures(instr: Any, args: Any, typemap: Any, *rest: Any) -> None:
+    """numba's alias analysis (``ir_utils.alias_analysis_extensions``, run on every
+    assignment before numba's own rules): an array taken out of a structure
+    (``ugv.ugv_pos``, ``nxt.ugv``) may be an argument's. numba's own rule sees that only when
+    it has already met the structure's construction, which in a ``prange`` body depends on
+    the order of the blocks; without it a write through ``group.field[...]`` inside a
+    parallel loop is taken for a write into a temporary and dropped as dead code. Then the
+    previous extension, if another package registered one."""
+    arg_aliases = rest[-1]  # a dict where a parfor's dead-code pass re-runs the analysis
+    expr = instr.value
+    if (
+        isinstance(arg_aliases, set)
+        and typemap is not None
+        and isinstance(expr, numba.core.ir.Expr)
+        and expr.op == "getattr"
+        and _is_structure(typemap.get(expr.value.name))
+        and not numba.core.ir_utils.is_immutable_type(instr.target.name, typemap)
+    ):
+        arg_aliases.add(instr.target.name)
+    if _PREVIOUS_ALIAS is not None:
+        _PREVIOUS_ALIAS(instr, args, typemap, *rest)
+
+
+_EXTENSIONS = numba.core.ir_utils.alias_analysis_extensions
+_PREVIOUS_ALIAS = _EXTENSIONS.get(numba.core.ir.Assign)
+if getattr(_PREVIOUS_ALIAS, "__name__", "") == "_alias_structures":  # pragma: no cover - reload
+    _PREVIOUS_ALIAS = None
+_EXTENSIONS[numba.core.ir.Assign] = _alias_structures
 
 
 def structure(typename: str, fields: tuple[str, ...], module: str) -> type:
-    """A namedtuple class ``typename`` of ``fields`` that the kernels build (positionally:
-    numba's alias analysis sees only positional arguments) and pass to their helpers; a
-    write into one of its arrays inside a parallel kernel's ``prange`` body reaches the
-    array (:func:`_alias_fields`)."""
+    """A namedtuple class ``typename`` of ``fields`` that the kernels build and pass to their
+    helpers; a write into one of its arrays inside a parallel kernel's ``prange`` body
+    reaches the array (:func:`_alias_structures`)."""
     cls = namedtuple(typename, fields, module=module)
-    numba.core.ir_utils.alias_func_extensions[(typename, module)] = _alias_fields
+    _STRUCTURES.add(cls)
     return cls
 
 

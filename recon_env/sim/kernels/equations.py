@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 
-from recon_env.sim.kernels.compile import jit, jit_inline
+from recon_env.sim.kernels.compile import graph_index, jit, jit_inline
 from recon_env.sim.kernels.params import P
 
 
@@ -226,13 +226,13 @@ def centroid_step1(sx, sy, n, ux, uy, T):
 
 
 @jit_inline
-def ugv_centroid_next(b, i, gb, ugv, slots, deg, T, comp, own_current):
+def ugv_centroid_next(b, i, ugv, slots, deg, T, comp, own_current):
     """M8 for UGV i of environment b straight from its table ``slots``
     (:data:`~recon_env.sim.kernels.params.SlotTables`) at step k (``ugv``:
     :data:`~recon_env.sim.kernels.params.UGVState`): the own entry (c_i(k) itself with
     ``own_state="current"``) and the neighbours in force (F5), compensated by M3, summed own
-    entry first then in slot order."""
-    k, cen, vel = ugv.k[b], ugv.ugv_cen, ugv.ugv_vel
+    entry first then in slot order; deg (G, N): the degrees."""
+    k, cen, vel, gb = ugv.k[b], ugv.ugv_cen, ugv.ugv_vel, graph_index(b, deg.shape[0])
     tcen, tvel, tstamp, in_force = slots.slot_cen, slots.slot_vel, slots.slot_stamp, slots.in_force
     if own_current:
         sx, sy = cen[b, i, 0], cen[b, i, 1]

@@ -19,6 +19,10 @@ from recon_env.sim.kernels.params import (
     I,
     O,
     P,
+    SlotTables,
+    UAVSensing,
+    UGVState,
+    check_structures,
     uav_offsets,
     ugv_offsets,
 )
@@ -64,10 +68,12 @@ def team_mean_velocity(vel, b):
 
 
 @jit_inline
-def ugv_terms1(pos, vel, nbr, deg, r_d, b, gb, i, tx, ty):
+def ugv_terms1(pos, vel, nbr, deg, r_d, b, i, team):
     """UGV i of env b on true states: (||u_i - mean_{j in N_i} u_j||, mean_{j in N_i}
-    | ||r_i - r_j|| - r_d |, nearest other UGV, ||u_i - team mean (tx, ty)||); an isolated
-    UGV has mean velocity 0 and distance error 0."""
+    | ||r_i - r_j|| - r_d |, nearest other UGV, ||u_i - team mean (tx, ty) = team||); an
+    isolated UGV has mean velocity 0 and distance error 0."""
+    tx, ty = team
+    gb = graph_index(b, deg.shape[0])
     n = deg[gb, i]
     mx, my, de = 0.0, 0.0, 0.0
     for q in range(n):
@@ -94,13 +100,11 @@ def uav_terms_kernel(radius_err, separation, pos, chat, d):
 @Kernel
 def ugv_terms_kernel(vel_err, dist_err, separation, team_err, pos, vel, nbr, deg, r_d):
     """Per UGV (B, N), :func:`ugv_terms1`: vel_err, dist_err, separation, team_err."""
-    G = deg.shape[0]
     for b in numba.prange(pos.shape[0]):
-        gb = graph_index(b, G)
-        tx, ty = team_mean_velocity(vel, b)
+        team = team_mean_velocity(vel, b)
         for i in range(pos.shape[1]):
             vel_err[b, i], dist_err[b, i], separation[b, i], team_err[b, i] = ugv_terms1(
-                pos, vel, nbr, deg, r_d, b, gb, i, tx, ty
+                pos, vel, nbr, deg, r_d, b, i, team
             )
 
 
@@ -212,7 +216,7 @@ def team_outputs_kernel(
     (2, B, M) of :func:`uav_terms1`."""
     pos, vel = ugv_pos, ugv_vel
     B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
-    S, J, G = in_force.shape[2], max(M - 1, 0), deg.shape[0]
+    S, J = in_force.shape[2], max(M - 1, 0)
     o_age = ugv_offsets(S)[3]
     comp, own_current = ip[I.delay_compensation] != 0, ip[I.own_current] != 0
     cpa = ip[I.cpa] != 0
@@ -222,19 +226,17 @@ def team_outputs_kernel(
     for c in numba.prange(_chunks(B)):
         urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
         brow = np.empty(UAV_BODY_OWN + UAV_BODY_SLOT * J)
-        cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
+        sc = uav_scratch(M)
+        ugv = UGVState(k, ugv_pos, ugv_vel, ugv_cen)
+        slots = SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force)
+        uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
-            gb = graph_index(b, G)
-            headings_cs(cs, uav_heading, b)
+            headings_cs(sc.cs, uav_heading, b)
             for m in range(M):
-                uav_ref[b, m], uav_active[b, m] = uav_rate_state(
-                    b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
-                    mu_f, vv_f, mask, prm, cpa,
-                )  # fmt: skip
+                uav_ref[b, m], uav_active[b, m] = uav_rate_state(b, m, uavs, sc, prm, cpa)
                 if flags[O.uav_obs]:
-                    uav_row(arow, b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
-                            d, V, R_c)  # fmt: skip
+                    uav_row(arow, b, m, uavs, sc.cs, V, R_c)
                     if body:
                         uav_body_row(brow, arow, J, V, step)
                         clip_row(uav_obs[b, m], brow, uav_low, uav_high)
@@ -254,23 +256,24 @@ def team_outputs_kernel(
                     elif flags[O.uav_reward]:
                         uav_reward[b, m] = uav_orbit_reward1(err, sep, uav_omega[b, m], uav_w,
                                                              omega_max)  # fmt: skip
-            tx, ty = team_mean_velocity(vel, b)
+            team = team_mean_velocity(vel, b)
             for i in range(N):
                 if flags[O.ugv_autopilot]:
                     ugv_ref[b, i, 0], ugv_ref[b, i, 1] = ugv_accel_state(
-                        b, i, gb, k[b], pos, vel, slot_pos, slot_vel, slot_stamp, in_force, deg,
-                        own_current, prm, comp,
-                    )  # fmt: skip
+                        b, i, ugv, slots, deg, own_current, prm, comp
+                    )
                 if flags[O.ugv_obs]:
-                    ugv_row(urow, b, i, gb, k[b], pos, vel, ugv_cen, slot_pos, slot_vel,
-                            slot_cen, slot_stamp, in_force, deg, own_current)  # fmt: skip
+                    ugv_row(urow, b, i, ugv, slots, deg, own_current)
                     for q in range(S):
                         ugv_ages[b, i, q] = np.int64(urow[o_age + q])
                     clip_row(ugv_obs[b, i], urow, ugv_low, ugv_high)
                 if not (flags[O.ugv_obs] or flags[O.ugv_reward]):
                     continue
-                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[P.r_d], b, gb, i, tx, ty)
+                ve, de, sep, te = ugv_terms1(pos, vel, nbr, deg, prm[P.r_d], b, i, team)
                 ugv_terms[0, b, i], ugv_terms[1, b, i] = ve, de
                 ugv_terms[2, b, i], ugv_terms[3, b, i] = sep, te
                 if flags[O.ugv_reward]:
                     ugv_reward[b, i] = ugv_flock_reward1(ve, de, sep, ugv_w)
+
+
+check_structures(team_outputs_kernel)

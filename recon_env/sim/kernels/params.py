@@ -382,9 +382,9 @@ STRUCTURES: tuple[Structure, ...] = (
               "see (M10), (B, 2) each"),
     Structure("UAVSensing", ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat",
                              "d", "uav_alive"), "what the UAVs' rows and autopilot read"),
-    Structure("UAVScratch", ("cs", "mu", "vel", "mu_flat", "vel_flat", "mask"),
+    Structure("UAVScratch", ("cs", "sensed", "mu", "vel", "mask"),
               "the UAV autopilot's scratch arrays (recon_env.sim.kernels.rows.uav_scratch)",
-              inputs=("cs", "mu", "vel", "mu_flat", "vel_flat", "mask")),
+              inputs=("cs", "sensed", "mu", "vel", "mask")),
 )  # fmt: skip
 STRUCTURE_NAMES = frozenset(s.name for s in STRUCTURES)
 for _s in STRUCTURES:
@@ -404,6 +404,13 @@ _BY_NAME = {s.name: s for s in STRUCTURES}
 NEXT_SUFFIX = "_n"
 
 
+def _called(func: ast.expr) -> str | None:
+    """The name a call calls: ``UGVState(...)`` and ``params.UGVState(...)`` alike."""
+    if isinstance(func, ast.Name):
+        return func.id
+    return func.attr if isinstance(func, ast.Attribute) else None
+
+
 def check_structures(kernel: Any) -> Any:
     """``kernel`` (a :class:`recon_env.sim.kernels.compile.Kernel` or a function), after
     checking that every structure it builds (``UGVState(k, ugv_pos, ...)``) is given, in the
@@ -411,13 +418,13 @@ def check_structures(kernel: Any) -> Any:
     its fields with :data:`NEXT_SUFFIX` (the step-(k+1) arrays), or a structure built in
     place; TypeError naming the kernel,
     the structure and the field otherwise (so a swapped pair of arrays cannot be built)."""
-    fn = kernel.serial.py_func if hasattr(kernel, "serial") else kernel
+    fn = kernel.serial.py_func if hasattr(kernel, "serial") else getattr(kernel, "py_func", kernel)
     name = getattr(kernel, "__name__", repr(kernel))
     tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
     for node in ast.walk(tree):
-        if not (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)):
+        if not isinstance(node, ast.Call):
             continue
-        decl = _BY_NAME.get(node.func.id)
+        decl = _BY_NAME.get(_called(node.func))
         if decl is None:
             continue
         if node.keywords or len(node.args) != len(decl.fields):
@@ -426,7 +433,7 @@ def check_structures(kernel: Any) -> Any:
                 f"{decl.fields} positionally, in that order"
             )
         for field, arg in zip(decl.fields, node.args, strict=True):
-            if isinstance(arg, ast.Call) and getattr(arg.func, "id", None) in _BY_NAME:
+            if isinstance(arg, ast.Call) and _called(arg.func) in _BY_NAME:
                 continue  # a structure built in place (checked as a call of its own)
             given = arg.id if isinstance(arg, ast.Name) else ast.unparse(arg)
             if given not in (field, field + NEXT_SUFFIX):

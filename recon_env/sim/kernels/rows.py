@@ -34,6 +34,11 @@ from recon_env.sim.kernels.params import (
     UGV_OWN,
     I,
     P,
+    SlotTables,
+    UAVScratch,
+    UAVSensing,
+    UGVState,
+    check_structures,
     uav_offsets,
     ugv_offsets,
 )
@@ -49,8 +54,13 @@ _DELTA, _DPREV, _HEAD, _DC, _RAD = (
 
 # ---------------------------------------------------------------------- UGV
 @jit_inline
-def ugv_row(row, b, i, gb, k, pos, vel, cen, tpos, tvel, tcen, tstamp, in_force, deg, own_current):
-    """Write UGV i's default observation (recon_env.task.observations) of environment b."""
+def ugv_row(row, b, i, ugv, slots, deg, own_current):
+    """Write UGV i's default observation (recon_env.task.observations) of environment b from
+    ``ugv`` (:data:`~recon_env.sim.kernels.params.UGVState`), its table ``slots``
+    (:data:`~recon_env.sim.kernels.params.SlotTables`) and the degrees ``deg`` (G, N)."""
+    k, pos, vel, cen = ugv.k[b], ugv.ugv_pos, ugv.ugv_vel, ugv.ugv_cen
+    tpos, tvel, tcen, tstamp = slots.slot_pos, slots.slot_vel, slots.slot_cen, slots.slot_stamp
+    in_force, gb = slots.in_force, graph_index(b, deg.shape[0])
     S = in_force.shape[2]
     o_pos, o_vel, o_cen, o_age, o_mask, _ = ugv_offsets(S)
     px, py = pos[b, i, 0], pos[b, i, 1]
@@ -102,12 +112,13 @@ def ugv_accel_row(row, S, rel, vel, mask, T, a, r_d, kappa, comp):
 
 
 @jit_inline
-def ugv_accel_state(
-    b, i, gb, k, pos, vel, tpos, tvel, tstamp, in_force, deg, own_current, prm, comp
-):
-    """M3-M7 for UGV i of environment b straight from the core's tables: the same arithmetic,
-    in the same order, as :func:`ugv_row` followed by :func:`ugv_accel_row` (so the same
-    bits), without building the row."""
+def ugv_accel_state(b, i, ugv, slots, deg, own_current, prm, comp):
+    """M3-M7 for UGV i of environment b straight from the core's tables (the arguments as
+    :func:`ugv_row`'s): the same arithmetic, in the same order, as :func:`ugv_row` followed
+    by :func:`ugv_accel_row` (so the same bits), without building the row."""
+    k, pos, vel = ugv.k[b], ugv.ugv_pos, ugv.ugv_vel
+    tpos, tvel, tstamp, in_force = slots.slot_pos, slots.slot_vel, slots.slot_stamp, slots.in_force
+    gb = graph_index(b, deg.shape[0])
     T, a, r_d, kappa = prm[P.T], prm[P.a], prm[P.r_d], prm[P.kappa]
     px, py = pos[b, i, 0], pos[b, i, 1]
     if own_current:
@@ -139,11 +150,15 @@ def headings_cs(cs, heading, b):
 
 
 @jit_inline
-def uav_sense(b, m, pos, cs, alive, V, R_c, out_pos, out_vel, out_mask, o_pos, o_vel, o_mask):
-    """What UAV m of environment b senses of the others (index order, itself skipped):
-    p_j - p_m and u_j = V (cos, sin) theta_j where ||p_j - p_m|| <= R_c and j is not lost,
-    zeros elsewhere; slot q goes to out_pos[o_pos + 2q : + 2], out_vel[o_vel + 2q : + 2],
-    out_mask[o_mask + q] (1D arrays: an observation row, or flat scratch arrays)."""
+def uav_sense(b, m, uavs, cs, V, R_c, out, offsets):
+    """What UAV m of environment b senses of the others (index order, itself skipped; uavs:
+    :data:`~recon_env.sim.kernels.params.UAVSensing`): p_j - p_m and u_j = V (cos, sin)
+    theta_j where ||p_j - p_m|| <= R_c and j is not lost, zeros elsewhere; slot q goes to
+    out[o_pos + 2q : + 2], out[o_vel + 2q : + 2], out[o_mask + q] with (o_pos, o_vel, o_mask)
+    = offsets (out 1D: an observation row, or the flat scratch ``UAVScratch.sensed``)."""
+    pos, alive = uavs.uav_pos, uavs.uav_alive
+    out_pos = out_vel = out_mask = out
+    o_pos, o_vel, o_mask = offsets
     px, py = pos[b, m, 0], pos[b, m, 1]
     q = 0
     for j in range(pos.shape[1]):
@@ -163,9 +178,12 @@ def uav_sense(b, m, pos, cs, alive, V, R_c, out_pos, out_vel, out_mask, o_pos, o
 
 
 @jit_inline
-def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
-    """Write UAV m's default observation (recon_env.task.observations) of environment b; cs (M, 2)
-    holds the environment's (cos, sin) of the headings (:func:`headings_cs`)."""
+def uav_row(row, b, m, uavs, cs, V, R_c):
+    """Write UAV m's default observation (recon_env.task.observations) of environment b from
+    ``uavs`` (:data:`~recon_env.sim.kernels.params.UAVSensing`); cs (M, 2) holds the
+    environment's (cos, sin) of the headings (:func:`headings_cs`)."""
+    pos, prev_pos, chat, prev_chat = uavs.uav_pos, uavs.uav_prev_pos, uavs.chat, uavs.prev_chat
+    d = uavs.d
     M = pos.shape[1]
     o_pos, o_vel, o_mask, _ = uav_offsets(M - 1)
     px, py = pos[b, m, 0], pos[b, m, 1]
@@ -175,36 +193,38 @@ def uav_row(row, b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, V, R_c):
     row[_HEAD], row[_HEAD + 1] = cs[m, 0], cs[m, 1]
     row[_DC], row[_DC + 1] = cx - qx, cy - qy
     row[_RAD] = d[m]
-    uav_sense(b, m, pos, cs, alive, V, R_c, row, row, row, o_pos, o_vel, o_mask)
+    uav_sense(b, m, uavs, cs, V, R_c, row, (o_pos, o_vel, o_mask))
 
 
 @jit_inline
 def uav_scratch(M):
-    """Scratch arrays of the UAV autopilot: cs (M, 2), mu, vel (J, 2), their flat views and
-    mask (J,), J = M - 1 (allocated once per chunk of environments)."""
+    """The UAV autopilot's scratch (:data:`~recon_env.sim.kernels.params.UAVScratch`): cs
+    (M, 2), sensed (5J,) = mu (J, 2), vel (J, 2) and mask (J,) one after the other (mu, vel,
+    mask are views of it), J = M - 1 (allocated once per chunk of environments)."""
     J = max(M - 1, 0)
-    mu_flat, vel_flat = np.empty(2 * J), np.empty(2 * J)
-    return (
-        np.empty((M, 2)), mu_flat.reshape((J, 2)), vel_flat.reshape((J, 2)), mu_flat,
-        vel_flat, np.empty(J),
-    )  # fmt: skip
+    cs, sensed = np.empty((M, 2)), np.empty(5 * J)
+    mu, vel, mask = (
+        sensed[: 2 * J].reshape((J, 2)),
+        sensed[2 * J : 4 * J].reshape((J, 2)),
+        sensed[4 * J :],
+    )
+    return UAVScratch(cs, sensed, mu, vel, mask)
 
 
 @jit_inline
-def uav_rate_state(
-    b, m, pos, prev_pos, cs, chat, prev_chat, alive, d, mu, vel, mu_flat, vel_flat, mask, prm,
-    cpa,
-):  # fmt: skip
-    """M10-M16 for UAV m of environment b straight from the state: the same arithmetic as
-    :func:`uav_row` followed by :func:`uav_rate_row` (so the same bits), with the headings'
-    (cos, sin) ``cs`` (M, 2) computed once per environment. Scratch: mu, vel (J, 2) and their
-    flat (2J,) views mu_flat, vel_flat (:func:`uav_scratch`), mask (J,)."""
-    uav_sense(b, m, pos, cs, alive, prm[P.V], prm[P.R_c], mu_flat, vel_flat, mask, 0, 0, 0)
+def uav_rate_state(b, m, uavs, sc, prm, cpa):
+    """M10-M16 for UAV m of environment b straight from the state (uavs:
+    :data:`~recon_env.sim.kernels.params.UAVSensing`): the same arithmetic as :func:`uav_row`
+    followed by :func:`uav_rate_row` (so the same bits), with the headings' (cos, sin)
+    ``sc.cs`` (M, 2) computed once per environment; sc: :func:`uav_scratch`."""
+    J = sc.mask.shape[0]
+    uav_sense(b, m, uavs, sc.cs, prm[P.V], prm[P.R_c], sc.sensed, (0, 2 * J, 4 * J))
+    pos, prev_pos, chat, prev_chat = uavs.uav_pos, uavs.uav_prev_pos, uavs.chat, uavs.prev_chat
     px, py = pos[b, m, 0], pos[b, m, 1]
     cx, cy, qx, qy = chat[b, 0], chat[b, 1], prev_chat[b, 0], prev_chat[b, 1]
     return uav_rate1(
         px - cx, py - cy, prev_pos[b, m, 0] - qx, prev_pos[b, m, 1] - qy, cx - qx, cy - qy,
-        cs[m, 0], cs[m, 1], d[m], mu, vel, mask, prm, cpa,
+        sc.cs[m, 0], sc.cs[m, 1], uavs.d[m], sc.mu, sc.vel, sc.mask, prm, cpa,
     )  # fmt: skip
 
 
@@ -285,15 +305,12 @@ def ugv_obs_kernel(
 ):  # fmt: skip
     """out (B, N, D): the default UGV observations."""
     B, N = ugv_pos.shape[0], ugv_pos.shape[1]
-    G = deg.shape[0]
     own_current = ip[I.own_current] != 0
     for b in numba.prange(B):
-        gb = graph_index(b, G)
+        ugv = UGVState(k, ugv_pos, ugv_vel, ugv_cen)
+        slots = SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force)
         for i in range(N):
-            ugv_row(
-                out[b, i], b, i, gb, k[b], ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel,
-                slot_cen, slot_stamp, in_force, deg, own_current,
-            )  # fmt: skip
+            ugv_row(out[b, i], b, i, ugv, slots, deg, own_current)
 
 
 @Kernel.allocating
@@ -308,11 +325,11 @@ def uav_obs_kernel(
     for c in numba.prange(_chunks(B)):
         cs = np.empty((M, 2))
         start, stop = _chunk(c, B)
+        uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
         for b in range(start, stop):
             headings_cs(cs, uav_heading, b)
             for m in range(M):
-                uav_row(out[b, m], b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive,
-                        d, V, R_c)  # fmt: skip
+                uav_row(out[b, m], b, m, uavs, cs, V, R_c)
 
 
 @Kernel
@@ -324,15 +341,14 @@ def ugv_reference_kernel(
     """out (B, N, 2): reference accelerations (M3-M7), bit for bit those computed from the
     default observations (:func:`ugv_accel_state`)."""
     B, N = ugv_pos.shape[0], ugv_pos.shape[1]
-    G = deg.shape[0]
     own_current, comp = ip[I.own_current] != 0, ip[I.delay_compensation] != 0
     for b in numba.prange(B):
-        gb = graph_index(b, G)
+        ugv = UGVState(k, ugv_pos, ugv_vel, ugv_cen)
+        slots = SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force)
         for i in range(N):
             out[b, i, 0], out[b, i, 1] = ugv_accel_state(
-                b, i, gb, k[b], ugv_pos, ugv_vel, slot_pos, slot_vel, slot_stamp, in_force, deg,
-                own_current, prm, comp,
-            )  # fmt: skip
+                b, i, ugv, slots, deg, own_current, prm, comp
+            )
 
 
 @Kernel.allocating
@@ -346,15 +362,13 @@ def uav_reference_kernel(
     B, M = uav_pos.shape[0], uav_pos.shape[1]
     cpa = ip[I.cpa] != 0
     for c in numba.prange(_chunks(B)):
-        cs, mu, vv, mu_f, vv_f, mask = uav_scratch(M)
+        sc = uav_scratch(M)
+        uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
-            headings_cs(cs, uav_heading, b)
+            headings_cs(sc.cs, uav_heading, b)
             for m in range(M):
-                omega[b, m], active[b, m] = uav_rate_state(
-                    b, m, uav_pos, uav_prev_pos, cs, chat, prev_chat, uav_alive, d, mu, vv,
-                    mu_f, vv_f, mask, prm, cpa,
-                )  # fmt: skip
+                omega[b, m], active[b, m] = uav_rate_state(b, m, uavs, sc, prm, cpa)
 
 
 @Kernel.allocating
@@ -378,3 +392,13 @@ def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
         start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)
+
+
+for _kernel in (
+    uav_scratch,
+    ugv_obs_kernel,
+    uav_obs_kernel,
+    ugv_reference_kernel,
+    uav_reference_kernel,
+):
+    check_structures(_kernel)

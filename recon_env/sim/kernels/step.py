@@ -68,7 +68,6 @@ def step_env(b, ugv, slots, graph, uav, faults, act, conf, nxt):
     T, am, wm = env_prm[c, P.T], env_prm[c, P.alpha_max], env_prm[c, P.omega_max]
     comp, own_current = env_ip[c, I.delay_compensation] != 0, env_ip[c, I.own_current] != 0
     has_faults = env_ip[c, I.has_faults] != 0
-    gb = graph_index(b, graph.deg.shape[0])
     kb = ugv.k[b]
     for i in range(N):
         ax = min(max(alpha[b, i, 0], -am), am)
@@ -80,7 +79,7 @@ def step_env(b, ugv, slots, graph, uav, faults, act, conf, nxt):
             cen_n[b, i, 0], cen_n[b, i, 1] = cen[b, i, 0], cen[b, i, 1]
             continue
         cen_n[b, i, 0], cen_n[b, i, 1] = ugv_centroid_next(
-            b, i, gb, ugv, slots, graph.deg, T, comp, own_current
+            b, i, ugv, slots, graph.deg, T, comp, own_current
         )
         pos_n[b, i, 0], pos_n[b, i, 1], vel_n[b, i, 0], vel_n[b, i, 1] = ugv_plant1(
             pos[b, i, 0], pos[b, i, 1], vel[b, i, 0], vel[b, i, 1], ax, ay, T
