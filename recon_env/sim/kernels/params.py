@@ -1,7 +1,7 @@
 """The kernel data model: one declaration per layout, everything else derived from it.
 
-Three kinds of layout cross the boundary between Python and the compiled kernels, each
-declared once here:
+Three kinds of layout cross the boundary between Python and the compiled kernels, and one
+lives inside them, each declared once here:
 
 - **Packed parameters** (:data:`FLOAT_PARAMS`, :data:`INT_PARAMS`): the configuration as the
   kernels read it, one :class:`Param` each, named as the :class:`recon_env.sim.config.ReconConfig`
@@ -29,10 +29,25 @@ declared once here:
   (``ReconCore.KERNEL_ARGS`` is read off the kernels' signatures), so the order of a
   kernel's parameters is its own business and a parameter cannot receive another table.
 
+- **Named structures** (:data:`STRUCTURES`): inside a kernel the arrays travel in a few
+  namedtuples (the UGV state :data:`UGVState`, the neighbour tables :data:`SlotTables`, the
+  graph :data:`Graph`, the UAV plant :data:`UAVPlant`, the UAVs' table :data:`UAVTables`, the
+  fault state :data:`FaultState`, the packed configuration :data:`Conditions`, the actions,
+  the step-(k+1) arrays :data:`StepNext`, the centroids; for the rows and outputs
+  :data:`UAVSensing` and the autopilot's scratch), each field a table under its
+  :data:`TABLES` name (``faults.ugv_fail_at[b]``), so that no helper takes more than about
+  eight arguments. The kernels' own parameters stay flat (numba's dispatcher types a
+  namedtuple argument on every call: an earlier form that passed them in measured 44 us a
+  call against 20 us for 28 flat arrays at B = 1); a kernel builds each structure from its parameters of the fields' names, in the
+  declared order (:func:`check_structures` refuses anything else at import, so two arrays
+  cannot be swapped on the way in), inside its ``prange`` body
+  (:func:`recon_env.sim.kernels.compile.structure`: numba's parallel build then keeps the
+  writes through it).
+
 A new gain or fault model is one entry in :data:`FLOAT_PARAMS` or :data:`INT_PARAMS` (and in
-:data:`TABLES` if it draws a per-environment state), its scalar function in
-:mod:`recon_env.sim.kernels.equations`, its line in :data:`recon_env.sim.equation_table.EQUATIONS`,
-its test and its entry in docs/model.md.
+:data:`TABLES` and :data:`FaultState` if it draws a per-environment state), its scalar
+function in :mod:`recon_env.sim.kernels.equations`, its line in
+:data:`recon_env.sim.equation_table.EQUATIONS`, its test and its entry in docs/model.md.
 """
 
 from __future__ import annotations
