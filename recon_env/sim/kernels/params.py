@@ -38,9 +38,10 @@ lives inside them, each declared once here:
   :data:`TABLES` name (``faults.ugv_fail_at[b]``), so that no helper takes more than about
   eight arguments. The kernels' own parameters stay flat (numba's dispatcher types a
   namedtuple argument on every call: an earlier form that passed them in measured 44 us a
-  call against 20 us for 28 flat arrays at B = 1); a kernel builds each structure from its parameters of the fields' names, in the
-  declared order (:func:`check_structures` refuses anything else at import, so two arrays
-  cannot be swapped on the way in), inside its ``prange`` body
+  call against 20 us for 28 flat arrays at B = 1); a kernel builds each structure from its
+  parameters of the fields' names, in the declared order (:func:`check_structures` refuses
+  anything else at import, so two arrays cannot be swapped on the way in), inside its
+  ``prange`` body
   (:func:`recon_env.sim.kernels.compile.structure`: numba's parallel build then keeps the
   writes through it).
 
