@@ -434,7 +434,8 @@ def check_structures(kernel: Any) -> Any:
     its fields with :data:`NEXT_SUFFIX` (the step-(k+1) arrays), or a structure built in
     place; TypeError naming the kernel,
     the structure and the field otherwise (so a swapped pair of arrays cannot be built)."""
-    fn = kernel.serial.py_func if hasattr(kernel, "serial") else getattr(kernel, "py_func", kernel)
+    fn = getattr(kernel, "serial", kernel)  # a Kernel: its source (either build's)
+    fn = getattr(fn, "py_func", fn)  # a dispatcher (not under NUMBA_DISABLE_JIT)
     name = getattr(kernel, "__name__", repr(kernel))
     tree = ast.parse(textwrap.dedent(inspect.getsource(fn)))
     for node in ast.walk(tree):
