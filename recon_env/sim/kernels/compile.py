@@ -68,6 +68,7 @@ import threading
 import time
 import types
 import warnings
+from collections import namedtuple
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,8 @@ from typing import Any
 try:
     import numba
     import numba.core.event
+    import numba.core.ir
+    import numba.core.ir_utils
     import numba.core.sigutils
     from numba.core import caching as _caching
     from numba.core.compiler_lock import global_compiler_lock
@@ -493,6 +496,53 @@ def compiled_entry(dispatcher: Any, *example: Any) -> Callable[..., Any]:
     if not hasattr(dispatcher, "overloads"):
         return dispatcher
     return dispatcher.compile(tuple(map(dispatcher.typeof_pyval, example)))
+
+
+# ---------------------------------------------------------------------- named structures
+_STRUCTURES: set[type] = set()  # the classes structure() made
+
+
+def _is_structure(typ: Any) -> bool:
+    return isinstance(typ, numba.types.BaseNamedTuple) and typ.instance_class in _STRUCTURES
+
+
+def _alias_structures(instr: Any, args: Any, typemap: Any, *rest: Any) -> None:
+    """numba's alias analysis (``ir_utils.alias_analysis_extensions``, run on every
+    assignment before numba's own rules): an array taken out of a structure
+    (``ugv.ugv_pos``, ``nxt.ugv``) may be an argument's. numba's own rule sees that only when
+    it has already met the structure's construction, which in a ``prange`` body depends on
+    the order of the blocks; without it a write through ``group.field[...]`` inside a
+    parallel loop is taken for a write into a temporary and dropped as dead code. Then the
+    previous extension, if another package registered one."""
+    arg_aliases = rest[-1]  # a dict where a parfor's dead-code pass re-runs the analysis
+    expr = instr.value
+    if (
+        isinstance(arg_aliases, set)
+        and typemap is not None
+        and isinstance(expr, numba.core.ir.Expr)
+        and expr.op == "getattr"
+        and _is_structure(typemap.get(expr.value.name))
+        and not numba.core.ir_utils.is_immutable_type(instr.target.name, typemap)
+    ):
+        arg_aliases.add(instr.target.name)
+    if _PREVIOUS_ALIAS is not None:
+        _PREVIOUS_ALIAS(instr, args, typemap, *rest)
+
+
+_EXTENSIONS = numba.core.ir_utils.alias_analysis_extensions
+_PREVIOUS_ALIAS = _EXTENSIONS.get(numba.core.ir.Assign)
+if getattr(_PREVIOUS_ALIAS, "__name__", "") == "_alias_structures":  # pragma: no cover - reload
+    _PREVIOUS_ALIAS = None
+_EXTENSIONS[numba.core.ir.Assign] = _alias_structures
+
+
+def structure(typename: str, fields: tuple[str, ...], module: str) -> type:
+    """A namedtuple class ``typename`` of ``fields`` that the kernels build and pass to their
+    helpers; a write into one of its arrays inside a parallel kernel's ``prange`` body
+    reaches the array (:func:`_alias_structures`)."""
+    cls = namedtuple(typename, fields, module=module)
+    _STRUCTURES.add(cls)
+    return cls
 
 
 @jit
