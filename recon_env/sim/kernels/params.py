@@ -441,7 +441,8 @@ def check_structures(kernel: Any) -> Any:
     for node in ast.walk(tree):
         if not isinstance(node, ast.Call):
             continue
-        decl = _BY_NAME.get(_called(node.func))
+        called = _called(node.func)
+        decl = None if called is None else _BY_NAME.get(called)
         if decl is None:
             continue
         if node.keywords or len(node.args) != len(decl.fields):
