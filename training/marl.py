@@ -151,7 +151,9 @@ class Trainer:
     alone bit for bit. The arrays of a step are ``(K n_envs, ...)``, run-major; the rollout
     buffers ``(K, T, n_envs, ...)``; the networks see ``(K, N, ...)``."""
 
-    def __init__(self, tc: MarlConfig, seed_offset: int = 0) -> None:
+    def __init__(self, tc: MarlConfig, seed_offset: int = 0, first_env: int = 0) -> None:
+        # first_env: environment b is seeded as environment first_env + b of the batch (a
+        # slice of a larger batch: training.marl_ray's collectors)
         import torch
 
         from recon_env.envs.torchrl import ReconTorchRLEnv
@@ -175,7 +177,7 @@ class Trainer:
         B = tc.n_envs
 
         def env_seed(k: int, rnd: int) -> int:
-            seed = self.run_configs[k].seed * 100_003 + seed_offset * B
+            seed = self.run_configs[k].seed * 100_003 + seed_offset * B + first_env
             if tc.conditions is not None:  # a new batch per graph draw: seeds from its round
                 seed = int(np.random.SeedSequence(seed, spawn_key=(rnd,)).generate_state(1)[0])
             return seed
@@ -292,16 +294,31 @@ class Trainer:
         return env
 
     # -------------------------------------------------------------- collection
-    def collect(self) -> dict[str, Any]:
+    def action_noise(self) -> dict[str, Any]:
+        """The iteration's action noise per group, ``(K, T, n_envs n, A)``, each run's from its
+        own generator (what :meth:`collect` draws at its start)."""
+        import torch
+
+        T, B = self.tc.rollout_steps, self.tc.n_envs
+        return {
+            g: torch.stack(
+                [torch.randn((T, B * self.n_agents[g], lr.act_dim), generator=gen)
+                 for gen in self.generators]
+            )
+            for g, lr in self.learners.items()
+        }  # fmt: skip
+
+    def collect(self, noise: dict[str, Any] | None = None) -> dict[str, Any]:
         """``rollout_steps`` steps of every environment of every run; returns the raw arrays
-        per group, ``(K, T, n_envs, ...)``."""
+        per group, ``(K, T, n_envs, ...)``. ``noise``: the action noise to use (as
+        :meth:`action_noise` gives it), else drawn from the runs' generators."""
         import torch
 
         tc, K, T, B = self.tc, self.K, self.tc.rollout_steps, self.tc.n_envs
         # the team of this rollout (a size draw changes it between rollouts, never within)
         self.n_agents = {g: self._obs[g].shape[1] for g in tc.groups}
+        noise = self.action_noise() if noise is None else noise
         buf: dict[str, dict[str, np.ndarray]] = {}
-        noise = {}
         for g, lr in self.learners.items():
             n, D, A = self.n_agents[g], lr.obs_dim, lr.act_dim
             buf[g] = {
@@ -313,10 +330,6 @@ class Trainer:
                 "mask": np.empty((K, T, B, n), bool),
                 "next_mask": np.empty((K, T, B, n), bool),
             }
-            # each run's action noise of the iteration from its own generator
-            noise[g] = torch.stack(
-                [torch.randn((T, B * n, A), generator=gen) for gen in self.generators]
-            )
         Ds = self._state.shape[-1]
         state = np.empty((K, T, B, Ds), np.float32)
         next_state = np.empty_like(state)
