@@ -1,10 +1,14 @@
 """Write the performance tables of README.md and docs/performance.md from benchmark JSON.
 
-Run as ``python benchmarks/make_tables.py [--throughput PATH] [--contention PATH] [--check]``.
+Run as ``python benchmarks/make_tables.py [--throughput PATH] [--contention PATH] [--team PATH]
+[--ray-marl PATH] [--check]``.
 The inputs are the JSON files of one run each of ``benchmarks/throughput.py --json PATH``
 (throughput, the UGV scaling and the team-size tables) and of ``benchmarks/throughput.py
---contention --json PATH`` (the thread policy's table); by default the committed ones,
-``benchmarks/results/throughput.json`` and ``benchmarks/results/contention.json``. Each
+--contention --json PATH`` (the thread policy's table), and of
+``benchmarks/marl_ray_scaling.py --json PATH`` (``training.marl_ray``'s scaling table in
+docs/ray.md); by default the committed ones, ``benchmarks/results/throughput.json``,
+``benchmarks/results/contention.json``, ``benchmarks/results/team_scaling.json`` and
+``benchmarks/results/ray_marl_scaling.json``. Each
 table goes between the markers ``<!-- begin: NAME ... -->`` and ``<!-- end: NAME -->`` of the
 documents (:data:`BLOCKS` names which block of which file each one fills) and says which machine
 it ran on (CPU model, CPU count, date, load average). Nothing else of the documents changes.
@@ -35,8 +39,10 @@ DEFAULT_CONTENTION = RESULTS / "contention.json"
 #: the team-size table's run (benchmarks/throughput.py; it may be another run than the
 #: throughput table's: the team sizes take the longest, and each table names its machine)
 DEFAULT_TEAM = RESULTS / "team_scaling.json"
+DEFAULT_RAY_MARL = RESULTS / "ray_marl_scaling.json"
 README = Path("README.md")
 PERFORMANCE = Path("docs") / "performance.md"
+RAY = Path("docs") / "ray.md"
 
 
 class TableError(Exception):
@@ -204,6 +210,60 @@ def _readme_contention_block(c: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _range(cell: dict[str, Any], spec: str = ".3g") -> str:
+    """``median (min-max)`` of a summary cell, n/a when no run gave the figure."""
+    if cell["median"] is None:
+        return "n/a"
+    if cell["min"] == cell["max"]:
+        return _fmt(cell["median"], spec)
+    return f"{_fmt(cell['median'], spec)} ({_fmt(cell['min'], spec)}-{_fmt(cell['max'], spec)})"
+
+
+def _ray_marl_block(r: dict[str, Any]) -> list[str]:
+    """benchmarks/marl_ray_scaling.py's tables: per collector count, then per run."""
+    target = r["target_on_orbit"]
+    seeds = {row["collectors"]: len(row["seeds"]) for row in r["summary"]}
+    lines = [machine_line(r["machine"], r["command"]), ""]
+    if not r["complete"]:
+        lines += [
+            f"Interrupted after {len(r['runs'])} of {len(r['nodes']) * len(r['seeds'])} runs "
+            "(the runs below are those it finished).",
+            "",
+        ]
+    yes = {True: "yes", False: "**no**", None: "n/a"}
+    lines += [
+        f"| collectors (one-CPU nodes) | runs at on-orbit >= {target} | frames to target "
+        "| time to target [s] | parallel efficiency | iteration agent-steps/s "
+        "| throughput ratio | collection agent-steps/s | update share "
+        "| same policy as 1 collector |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in r["summary"]:
+        c = row["collectors"]
+        lines.append(
+            f"| {c} | {row['reached']} of {seeds[c]} | {_range(row['frames_to_target'])} "
+            f"| {_range(row['time_to_target_s'])} | {_fmt(row['efficiency'], '.2f')} "
+            f"| {_range(row['agent_steps_per_s'])} | {_fmt(row['throughput_ratio'], '.2f')} "
+            f"| {_range(row['collect_agent_steps_per_s'])} | {_range(row['update_share'], '.2f')} "
+            f"| {yes[row['same_policy_as_1']]} |"
+        )
+    lines += [
+        "",
+        "| collectors | seed | frames to target | time to target [s] | iteration agent-steps/s "
+        "| collection agent-steps/s | update share | load average before -> after |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for run in r["runs"]:
+        load = f"{run['load_average_before'][0]:.1f} -> {run['load_average_after'][0]:.1f}"
+        lines.append(
+            f"| {run['collectors']} | {run['seed']} | {_fmt(run['frames_to_target'])} "
+            f"| {_fmt(run['time_to_target_s'])} | {_fmt(run['agent_steps_per_s'])} "
+            f"| {_fmt(run['collect_agent_steps_per_s'])} | {_fmt(run['update_share'], '.2f')} "
+            f"| {load} |"
+        )
+    return lines
+
+
 #: block name -> (document, input, the block's lines from that input's JSON)
 BLOCKS: dict[str, tuple[Path, str, Callable[[dict[str, Any]], list[str]]]] = {
     "readme-throughput": (README, "throughput", _readme_throughput_block),
@@ -212,6 +272,7 @@ BLOCKS: dict[str, tuple[Path, str, Callable[[dict[str, Any]], list[str]]]] = {
     "scaling": (PERFORMANCE, "throughput", _scaling_block),
     "team-scaling": (PERFORMANCE, "team", _team_block),
     "contention": (PERFORMANCE, "contention", _contention_block),
+    "ray-marl-scaling": (RAY, "ray_marl", _ray_marl_block),
 }
 REQUIRED = {
     "throughput": (
@@ -221,6 +282,7 @@ REQUIRED = {
     ),
     "contention": ("contention",),
     "team": ("team_scaling", "team_scaling_fit"),
+    "ray_marl": ("command", "target_on_orbit", "nodes", "seeds", "runs", "summary", "complete"),
 }  # fmt: skip
 _BEGIN = re.compile(r"<!-- begin: ([A-Za-z0-9-]+)[^\n]*?-->\n")
 
@@ -287,6 +349,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--throughput", type=Path, help=f"default: {DEFAULT_THROUGHPUT}")
     p.add_argument("--contention", type=Path, help=f"default: {DEFAULT_CONTENTION}")
     p.add_argument("--team", type=Path, help=f"default: {DEFAULT_TEAM}")
+    p.add_argument("--ray-marl", type=Path, help=f"default: {DEFAULT_RAY_MARL}")
     p.add_argument("--root", type=Path, default=ROOT, help="the checkout (default: this one)")
     p.add_argument("--check", action="store_true", help="write nothing; status 1 if stale")
     args = p.parse_args(argv)
@@ -294,6 +357,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "throughput": args.throughput or args.root / DEFAULT_THROUGHPUT,
         "contention": args.contention or args.root / DEFAULT_CONTENTION,
         "team": args.team or args.root / DEFAULT_TEAM,
+        "ray_marl": args.ray_marl or args.root / DEFAULT_RAY_MARL,
     }
     try:
         docs = render(args.root, inputs)

@@ -589,7 +589,9 @@ def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp
             killed.append(pid)
             os.kill(pid, signal.SIGKILL)
 
-    record = marl_ray_train(tc, tmp_path / "run", collectors=2, on_iteration=on_iteration)
+    record = marl_ray_train(
+        tc, tmp_path / "run", collectors=2, on_iteration=on_iteration, mode="replicate"
+    )
     lines = [json.loads(x) for x in (tmp_path / "run/progress.jsonl").read_text().splitlines()]
     assert [x["frames"] for x in lines] == [64, 128, 192, 256]
     ids = [b for x in lines for b in x["batches"]]

@@ -367,7 +367,7 @@ def test_team_cells_above_the_memory_limit_are_skipped(monkeypatch):
 # ---------------------------------------------------------------- tables by script
 ROOT = SCRIPT.parents[1]
 TABLES = ROOT / "benchmarks" / "make_tables.py"
-DOCS = (Path("README.md"), Path("docs") / "performance.md")
+DOCS = (Path("README.md"), Path("docs") / "performance.md", Path("docs") / "ray.md")
 
 
 def _tables():
@@ -390,7 +390,8 @@ def tree(tmp_path):
     """A copy of the two documents and the committed JSON under tmp_path."""
     for rel in (*DOCS, Path("benchmarks/results/throughput.json"),
                 Path("benchmarks/results/contention.json"),
-                Path("benchmarks/results/team_scaling.json")):  # fmt: skip
+                Path("benchmarks/results/team_scaling.json"),
+                Path("benchmarks/results/ray_marl_scaling.json")):  # fmt: skip
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_bytes((ROOT / rel).read_bytes())
     return tmp_path
