@@ -85,6 +85,43 @@ def test_more_collectors_than_environments_is_refused_naming_the_flag(n, c):
         marl_ray.env_slices(n, c)
 
 
+def test_replicate_collectors_draw_noise_of_their_own_and_the_same_again():
+    """Each replicate collector's action noise comes from a generator of (seed, collector):
+    collectors 0, 1 and 2 draw different noise (before, every collector drew the run seed's
+    sequence), and a collector rebuilt (a restart) draws its sequence again."""
+    import torch
+
+    config = tiny().to_dict()
+    noise = [marl_ray.Collector(config, i).trainer.action_noise()["uav"] for i in (0, 1, 2, 1)]
+    assert noise[0].shape == (1, 8, 4 * 4, 1)
+    assert not torch.equal(noise[0], noise[1]) and not torch.equal(noise[1], noise[2])
+    assert not torch.equal(noise[0], noise[2]) and torch.equal(noise[1], noise[3])
+    other = marl_ray.Collector({**config, "seed": 1}, 1).trainer.action_noise()["uav"]
+    assert not torch.equal(other, noise[1])  # the seed counts too
+
+
+def test_split_collectors_draw_no_noise_of_their_own():
+    """A split collector steps with the noise the learner sends: its generator is not used
+    (two collectors of the same slice given the same noise and weights collect the same)."""
+    import torch
+
+    tc = tiny()
+    config = tc.to_dict()
+    learner = marl.Trainer(tc)
+    weights = marl_ray.weights_of(learner)
+    noise = {"uav": learner.action_noise()["uav"][:, :, 4:8].numpy().copy()}  # environment 1
+    a, b = (marl_ray.Collector(config, 1, (1, 2)) for _ in range(2))
+    b.trainer.action_noise()  # its generator moved on: not used
+    da, db = a.collect(weights, noise), b.collect(weights, noise)
+    assert all(
+        torch.equal(
+            torch.from_numpy(da["groups"]["uav"][k]), torch.from_numpy(db["groups"]["uav"][k])
+        )
+        for k in da["groups"]["uav"]
+    )
+    assert da["batch"].startswith("1:") and da["timings"]["collect"] > 0
+
+
 # ---------------------------------------------------------------------- bit for bit
 @pytest.mark.slow
 def test_split_collectors_learn_what_training_marl_alone_learns_bit_for_bit(ray3, tmp_path):
@@ -300,3 +337,33 @@ def test_the_benchmark_writes_runs_and_summary_for_1_and_2_nodes(tmp_path):
     assert one["efficiency"] is None and two["efficiency"] is None
     assert set(data["machine"]) >= {"cpu_model", "cpu_count", "date_utc", "python", "numpy"}
     assert not (tmp_path / "scaling.json.tmp").exists()
+
+
+def test_the_docs_table_is_made_from_the_json_incomplete_runs_said_so():
+    """benchmarks/make_tables.py's block of docs/ray.md: a row per collector count and per
+    run, n/a where no run reached the target, an interrupted benchmark said to be one."""
+    spec = importlib.util.spec_from_file_location("make_tables", ROOT / "benchmarks/make_tables.py")
+    mt = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mt)
+    runs = [_run(1, 0, 12.5, 1000.0), _run(2, 0, None, 1500.0, sha="b")]
+    for r in runs:
+        r.update(load_average_before=[3.0, 2.0, 1.0], load_average_after=[4.25, 2.0, 1.0])
+    data = {
+        "command": "python benchmarks/marl_ray_scaling.py --nodes 1 2 4",
+        "target_on_orbit": 0.95,
+        "nodes": [1, 2, 4],
+        "seeds": [0, 1, 2],
+        "runs": runs,
+        "summary": _bench().summarize(runs),
+        "complete": False,
+        "machine": {"cpu_model": "Test CPU", "cpu_count": 2, "date_utc": "2031-01-02 03:04",
+                    "python": "3.11", "numpy": "2", "load_avg_at_start": [3.0, 2.0, 1.0]},
+    }  # fmt: skip
+    text = "\n".join(mt._ray_marl_block(data))
+    assert "Test CPU (2 CPUs), 2031-01-02 03:04 UTC" in text
+    assert "Interrupted after 2 of 9 runs" in text
+    assert "| 1 | 1 of 1 | 32 | 12.5 | 1.00 | 1,000 | 1.00 |" in text
+    assert "| 2 | 0 of 1 | n/a | n/a | n/a | 1,500 | 1.50 |" in text and "| **no** |" in text
+    assert "| 2 | 0 | n/a | n/a | 1,500 | 3,000 | 0.50 | 3.0 -> 4.2 |" in text
+    data["complete"] = True
+    assert "Interrupted" not in "\n".join(mt._ray_marl_block(data))

@@ -33,7 +33,8 @@ group: the functions of ``training.marl``. Two modes:
   ``n_envs`` environments, seeds ``seed * 100003 + i * n_envs + b``), so an iteration is
   ``collectors x n_envs x rollout_steps`` frames and more collectors mean a larger batch per
   update (another learning curve); the learner updates its observation statistics with the
-  batches in collector order. ``--out`` receives ``config.json``, ``progress.jsonl``
+  batches in collector order; collector i draws its action noise from a generator of its
+  own (seeded from ``(seed, i)``). ``--out`` receives ``config.json``, ``progress.jsonl``
   (frames, wall time, the PPO statistics per group, the batch ids), ``policy_{group}`` and
   ``evaluation.json``.
 
@@ -99,7 +100,12 @@ class Collector:
 
         self.index = index
         if envs is None:
+            import torch
+
             self.trainer = Trainer(MarlConfig.from_dict(config), seed_offset=index)
+            tc = self.trainer.tc  # its own action noise: a generator of (seed, index)
+            seed = int(np.random.SeedSequence((tc.seed, index)).generate_state(1)[0])
+            self.trainer.generators = [torch.Generator().manual_seed(seed)]
         else:
             lo, hi = envs
             tc = MarlConfig.from_dict({**config, "n_envs": hi - lo})
