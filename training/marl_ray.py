@@ -43,6 +43,11 @@ A collector that dies (its process killed, its node lost) is restarted by Ray
 collector, counted (the ``batches`` ids: collector, process, number). A restarted collector
 builds its environments anew from their seeds (new episodes), so from then on a ``split`` run
 no longer equals ``training.marl`` alone; it goes on reproducibly from the restart.
+
+Ray: with ``--ray-address`` (or a Ray instance already initialized by the caller) the
+collectors need as many CPUs in that cluster (more are refused with one line, status 2:
+they would wait forever); without, a local instance with one CPU per collector is started
+(at least the machine's CPU count; collectors beyond the cores share them).
 """
 
 from __future__ import annotations
@@ -277,6 +282,8 @@ def train(
         else:
             ray.init(
                 address="local",  # a new instance, not another job's cluster on this machine
+                # one CPU per collector even where the machine has fewer cores (they share)
+                num_cpus=max(os.cpu_count() or 1, collectors),
                 include_dashboard=False,
                 log_to_driver=False,
                 runtime_env=runtime_env(tc),
