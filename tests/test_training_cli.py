@@ -328,7 +328,6 @@ def test_marl_cli_refuses_bad_input_in_a_process(case, bad_inputs):
     ],
     ids=["n_envs", "rollout_steps", "seeds"],
 )
-@pytest.mark.slow
 def test_marl_cli_refuses_a_run_larger_than_memory(items, words, bad_inputs, tmp_path):
     out = tmp_path / "run"
     sets = [a for item in items for a in ("--set", item)]
@@ -337,6 +336,50 @@ def test_marl_cli_refuses_a_run_larger_than_memory(items, words, bad_inputs, tmp
     proc = run_main("training.marl", "--config", cfg, *sets, "--out", str(out), env=limit)
     assert_usage_error(proc, *words)
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("fields", "words"),
+    [
+        ({"rollout_steps": 10_000_000, "n_envs": 100, "seeds": 1000}, ["seeds = 1000", "GiB"]),
+        ({"rollout_steps": 1_000_000, "n_envs": 3000, "seeds": 300}, ["seeds = 300", "GiB"]),
+        ({"n_envs": 1_000_000_000, "seeds": 2}, ["B = 2000000000", "GiB"]),
+    ],
+    ids=["seeds-1000", "seeds-300", "state-tables"],
+)
+def test_marl_prepare_refuses_before_building_the_run(fields, words, monkeypatch):
+    """A run larger than memory is refused from the estimate before its environments and
+    networks are built: the only trainer built is one of one environment of one run (none
+    when the state tables alone are too large)."""
+    import training.marl as marl
+
+    built: list[tuple[int, int]] = []
+    real = marl.Trainer
+
+    class Recording(real):
+        def __init__(self, tc, seed_offset=0):
+            built.append((tc.seeds, tc.n_envs))
+            super().__init__(tc, seed_offset)
+
+    monkeypatch.setattr(marl, "Trainer", Recording)
+    monkeypatch.setenv("RECON_ENV_MEMORY_LIMIT", str(8 * 2**30))
+    tc = MarlConfig(**TINY_MARL).replace(**fields)
+    with pytest.raises(MemoryError) as info:
+        marl.prepare(tc)
+    for word in words:
+        assert word in str(info.value)
+    assert built == ([] if "B = " in words[0] else [(1, 1)])
+
+
+def test_marl_rollout_estimate_grows_as_environments_times_seeds():
+    """What the early refusal relies on: an iteration's arrays of K runs of B environments
+    are K x B times those of one environment of run 0."""
+    from training.marl import Trainer
+
+    tc = MarlConfig(**TINY_MARL).replace(n_envs=3, seeds=2)
+    one = Trainer(tc.seed_config(0).replace(n_envs=1)).rollout_bytes()
+    assert one > 0
+    assert Trainer(tc).rollout_bytes() == 6 * one
 
 
 FIGURE = re.compile(r"-?\d+(?:\.\d+)?(?:e[+-]\d+)?")

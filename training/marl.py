@@ -756,7 +756,7 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
     environments (their state tables are checked against the memory available,
     :func:`recon_env.sim.memory.check_memory`) and an iteration's arrays
     (:meth:`Trainer.rollout_bytes`). ValueError or MemoryError, naming the field."""
-    from recon_env.sim.memory import require_memory
+    from recon_env.sim.memory import check_memory, require_memory
 
     if resume is not None and tc.seeds != 1:
         raise ValueError(
@@ -765,14 +765,21 @@ def prepare(tc: MarlConfig, resume: str | Path | None = None) -> Trainer:
         )
     state = None if resume is None else load_checkpoint(resume, tc)
     offset = 0 if state is None else int(state["iteration"])
-    trainer = Trainer(tc, seed_offset=offset)
-    need = trainer.rollout_bytes()
+    # Refused before the environments and networks of the run are built: the state tables of
+    # the first block (all the runs' environments, or one run's with conditions), then an
+    # iteration's arrays, which grow as n_envs x seeds: those of one environment of run 0.
+    batch = tc.n_envs * (1 if tc.conditions is not None else tc.seeds)
+    check_memory(tc.seed_config(0).batch_config(offset, 0), batch)
+    one = Trainer(tc.seed_config(0).replace(n_envs=1), seed_offset=offset)
+    need = one.rollout_bytes() * tc.n_envs * tc.seeds
+    del one
     require_memory(
         need,
         f"MarlConfig: an iteration of n_envs = {tc.n_envs} x rollout_steps = "
         f"{tc.rollout_steps} x seeds = {tc.seeds} needs about {need / 2**30:.3g} GiB",
         "fewer environments, steps or seeds",
     )
+    trainer = Trainer(tc, seed_offset=offset)
     if state is not None:
         try:
             trainer.load_state_dict(state)
