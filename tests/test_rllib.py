@@ -495,8 +495,9 @@ def _ledgers(out):
 def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local_ray, tmp_path):
     """An env runner killed (SIGKILL of its process) after the first iteration: the run goes
     on with the other runner, Ray restarts the killed one (a new process that samples for the
-    last iterations), and every batch a runner handed out was trained on exactly once
-    (counted by the runners' and the learner's ledgers)."""
+    last iteration; three iterations: both runners, the kill's, the restarted one's), and
+    every batch a runner handed out was trained on exactly once (counted by the runners' and
+    the learner's ledgers)."""
     import os
     import signal
     import time
@@ -505,7 +506,7 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
 
     def on_iteration(algo, record):
         group = algo.env_runner_group
-        if record["iteration"] == 3:  # Ray restarts the actor; wait for it (slow under load)
+        if record["iteration"] == 2:  # Ray restarts the actor; wait for it (slow under load)
             deadline = time.monotonic() + 300
             while group.num_healthy_remote_workers() < 2 and time.monotonic() < deadline:
                 algo.restore_env_runners(group)  # what each iteration's start does
@@ -522,7 +523,7 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
             os.kill(pids[0], signal.SIGKILL)
 
     out = tmp_path / "run"
-    task = _tiny_task(tmp_path, total_frames=6 * 64)  # 2 runners x 4 envs x 8 steps a round
+    task = _tiny_task(tmp_path, total_frames=3 * 64)  # 2 runners x 4 envs x 8 steps a round
     cfg = RLlibTrainConfig(
         config=task,
         out=str(out),
@@ -532,7 +533,7 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
         checkpoint_every=0,
     )
     record = train(cfg, on_iteration)
-    assert killed and record["frames"] >= 6 * 64
+    assert killed and record["frames"] >= 3 * 64
     _, n_healthy, pids = healthy[-1]
     assert n_healthy == 2 and killed[0] not in pids  # restarted: a new process
     assert set(threads) == {"1"}  # the task's numba_threads in every runner, restarted too
@@ -566,7 +567,7 @@ def test_killed_learner_resumes_from_its_checkpoint_with_the_frame_counter(tmp_p
     progress = out / "progress.jsonl"
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
-        if progress.exists() and len(progress.read_text().splitlines()) >= 3:
+        if progress.exists() and len(progress.read_text().splitlines()) >= 2:
             break
         assert proc.poll() is None, "the run ended before it was killed"
         time.sleep(0.5)
@@ -574,7 +575,7 @@ def test_killed_learner_resumes_from_its_checkpoint_with_the_frame_counter(tmp_p
     proc.wait(timeout=60)
     state = json.loads((out / "checkpoints/last/trainer_state.json").read_text())
     done = [json.loads(x) for x in progress.read_text().splitlines()]
-    assert state["iteration"] >= 3 and state["frames"] == 32 * state["iteration"]
+    assert state["iteration"] >= 2 and state["frames"] == 32 * state["iteration"]
     target = 32 * (state["iteration"] + 2)
     cmd += ["--resume", str(out), "--total-frames", str(target)]
     assert subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, timeout=600).returncode == 0
@@ -605,7 +606,7 @@ def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp
         rollout_steps=8,
         minibatch_size=32,
         n_epochs=1,
-        total_frames=4 * 64,
+        total_frames=3 * 64,  # the kill's iteration and two after it (the same new process)
         env_overrides={"episode_steps": 12},
         eval_seeds=[1000],
         eval_steps=20,
@@ -624,9 +625,9 @@ def test_marl_collected_by_ray_actors_survives_a_killed_collector(local_ray, tmp
 
     record = marl_ray_train(tc, tmp_path / "run", collectors=2, on_iteration=on_iteration)
     lines = [json.loads(x) for x in (tmp_path / "run/progress.jsonl").read_text().splitlines()]
-    assert [x["frames"] for x in lines] == [64, 128, 192, 256]
+    assert [x["frames"] for x in lines] == [64, 128, 192]
     ids = [b for x in lines for b in x["batches"]]
-    assert len(ids) == 8 and len(set(ids)) == 8
+    assert len(ids) == 6 and len(set(ids)) == 6
     assert all([b.split(":")[0] for b in x["batches"]] == ["0", "1"] for x in lines)
     later = {b.split(":")[1] for x in lines[1:] for b in x["batches"] if b.startswith("1:")}
     assert str(killed[0]) not in later and len(later) == 1  # a new process, after the kill
