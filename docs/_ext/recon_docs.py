@@ -719,4 +719,7 @@ def setup(app: Sphinx) -> dict[str, Any]:
     app.connect("autodoc-process-docstring", robust_docstring, priority=600)  # after it
     app.connect("autodoc-process-signature", own_signature)
     app.connect("build-finished", copy_mathjax)
+    # Not parallel_read_safe: recon-run shares one run of a script and arguments between the
+    # pages of a build through this process's _RUNS (index.md and results.md both show
+    # paper_figures.py); forked readers would each run it, into the same working directory.
     return {"version": "1", "parallel_read_safe": False, "parallel_write_safe": True}
