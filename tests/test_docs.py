@@ -226,6 +226,50 @@ def test_api_signatures_are_the_constructors(site):
     assert "n_envs=1" in text and "**fields" in text and "*args" not in text, text
 
 
+def test_recon_run_scripts_start_once_per_script_and_arguments(tmp_path):
+    """The build starts each distinct (script, arguments) of the pages once, before reading
+    them (a script on two pages runs once); paths are the page's (``/`` from the source
+    folder); a missing script or a bad timeout is left to the directive to report."""
+    import types
+
+    sys.path.insert(0, str(ROOT / "docs" / "_ext"))
+    import recon_docs
+
+    src = tmp_path / "src"
+    (src / "sub").mkdir(parents=True)
+    count = tmp_path / "count.txt"
+    script = f"import sys\nopen({str(count)!r}, 'a').write('x')\nprint(' '.join(sys.argv[1:]))\n"
+    (src / "sub" / "s.py").write_text(script)
+    block = "```{{recon-run}} {}\n{}:hide-code:\n```\n"
+    (src / "sub" / "a.md").write_text(
+        block.format("s.py", ":args: one  +=..\n")
+        + block.format("s.py", "")
+        + block.format("missing.py", "")
+        + block.format("s.py", ":timeout: soon\n:args: bad\n")
+    )
+    (src / "b.md").write_text(block.format("/sub/s.py", ":args: one  +=..\n"))
+    app = types.SimpleNamespace(
+        config=types.SimpleNamespace(
+            recon_docs_generated=str(tmp_path / "gen"), recon_docs_run_timeout=60
+        )
+    )
+    env = types.SimpleNamespace(srcdir=str(src), doc2path=lambda d: str(src / f"{d}.md"))
+    before = set(recon_docs._RUNS)
+    try:
+        recon_docs.start_runs(app, env, ["sub/a", "b", "nothing"])
+        new = {k: v for k, v in recon_docs._RUNS.items() if k not in before}
+        path = str((src / "sub" / "s.py").resolve())
+        assert set(new) == {(path, ("one", "+=.."), id(app)), (path, (), id(app))}
+        outs = sorted(run.result()[0].stdout for run in new.values())
+        assert outs == ["\n", "one +=..\n"]
+        assert count.read_text() == "xx"  # the script of two pages ran once
+        dirs = sorted(p.name for p in (tmp_path / "gen" / "run").iterdir())
+        assert dirs == ["s", "s-one"]
+    finally:
+        for k in set(recon_docs._RUNS) - before:
+            del recon_docs._RUNS[k]
+
+
 def test_docstring_pipeline_cases():
     """recon_docs' docstring handlers on hand cases (no build needed)."""
     pytest.importorskip("sphinx", reason="the docs extra is not installed")

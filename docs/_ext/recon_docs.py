@@ -415,7 +415,68 @@ class InfoKeys(SphinxDirective):
         return [_table(["group", "info key", "from the World metric"], rows)]
 
 
-_RUNS: dict[tuple, tuple] = {}
+_RUNS: dict[tuple, Any] = {}  # (script, args, build) -> its run: a Future, or (proc, wall)
+RUN_BLOCK = re.compile(r"^```\{recon-run\}[ \t]+(\S+)[ \t]*\n((?::[a-z-]+:.*\n)*)", re.M)
+
+
+def _run_place(app: Sphinx, script: Path, args: list[str]) -> tuple[tuple, Path]:
+    """The key of a script's run in this build and its working directory (one per script and
+    arguments)."""
+    tag = re.sub(r"[^A-Za-z0-9]+", "-", " ".join(args)).strip("-")
+    workdir = (
+        Path(app.config.recon_docs_generated) / "run" / (script.stem + (f"-{tag}" if tag else ""))
+    )
+    return (str(script), tuple(args), id(app)), workdir
+
+
+def _run_script(script: Path, args: list[str], workdir: Path, timeout: int):
+    """Run ``python SCRIPT ARGS`` in a fresh ``workdir``: (CompletedProcess, wall seconds);
+    subprocess.TimeoutExpired past ``timeout``."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    env.setdefault("MPLBACKEND", "Agg")
+    env["RECON_DOCS_ROOT"] = str(ROOT)
+    shutil.rmtree(workdir, ignore_errors=True)
+    workdir.mkdir(parents=True)
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, str(script), *args],
+        cwd=workdir,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+    return proc, time.perf_counter() - t0
+
+
+def start_runs(app: Sphinx, env: Any, docnames: list[str]) -> None:
+    """Start the recon-run scripts of the pages about to be read, two at a time, each
+    distinct script and arguments once (a page's directive then waits for its run): the
+    scripts run while Sphinx reads the other pages."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    pool = None
+    for doc in docnames:
+        path = Path(env.doc2path(doc))
+        if path.suffix != ".md" or not path.is_file():
+            continue
+        for m in RUN_BLOCK.finditer(path.read_text(encoding="utf-8")):
+            opts = dict(re.findall(r"^:([a-z-]+):[ \t]*(.*)$", m.group(2), re.M))
+            name = m.group(1)
+            base = Path(env.srcdir) if name.startswith("/") else path.parent
+            script = (base / name.lstrip("/")).resolve()
+            if not script.is_file() or not (opts.get("timeout") or "0").isdigit():
+                continue  # the directive reports it
+            args = (opts.get("args") or "").split()
+            key, workdir = _run_place(app, script, args)
+            if key in _RUNS:
+                continue
+            timeout = int(opts.get("timeout") or app.config.recon_docs_run_timeout)
+            pool = pool or ThreadPoolExecutor(max_workers=2, thread_name_prefix="recon-run")
+            _RUNS[key] = pool.submit(_run_script, script, args, workdir, timeout)
+    if pool is not None:
+        pool.shutdown(wait=False)
 
 
 class RunScript(SphinxDirective):
@@ -433,49 +494,32 @@ class RunScript(SphinxDirective):
     }
 
     def run(self) -> list[nodes.Node]:
+        from concurrent.futures import Future
+
         rel, script = self.env.relfn2path(self.arguments[0])
-        script = Path(script)
+        script = Path(script).resolve()
         if not script.is_file():
             raise self.error(f"recon-run: no script {rel}")
         self.env.note_dependency(str(script))
-        cfg = self.env.config
-        gen = Path(cfg.recon_docs_generated)
         args = (self.options.get("args") or "").split()
-        # one working directory per script and arguments (a script may run twice per build)
-        tag = re.sub(r"[^A-Za-z0-9]+", "-", " ".join(args)).strip("-")
-        workdir = gen / "run" / (script.stem + (f"-{tag}" if tag else ""))
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")]).rstrip(
-            os.pathsep
-        )
-        env.setdefault("MPLBACKEND", "Agg")
-        env["RECON_DOCS_ROOT"] = str(ROOT)
-        timeout = self.options.get("timeout", cfg.recon_docs_run_timeout)
-        key = (str(script), tuple(args), id(self.env.app))
-        if key in _RUNS:  # the same script twice in one build (e.g. a figure on two pages)
-            proc, wall = _RUNS[key]
-            return self._nodes(rel, script, args, proc, wall, workdir)
-        shutil.rmtree(workdir, ignore_errors=True)
-        workdir.mkdir(parents=True)
-        t0 = time.perf_counter()
+        key, workdir = _run_place(self.env.app, script, args)
+        timeout = self.options.get("timeout", self.env.config.recon_docs_run_timeout)
+        run = _RUNS.get(key)
         try:
-            proc = subprocess.run(
-                [sys.executable, str(script), *args],
-                cwd=workdir,
-                env=env,
-                capture_output=True,
-                text=True,
-                timeout=timeout,
-            )
+            if isinstance(run, Future):  # started before the pages were read
+                run = run.result()
+            elif run is None:
+                run = _run_script(script, args, workdir, timeout)
         except subprocess.TimeoutExpired as exc:
             raise self.error(f"recon-run: {rel} ran past {timeout} s") from exc
-        wall = time.perf_counter() - t0
-        logger.info(f"recon-run: {rel} {wall:.1f} s")
+        proc, wall = run
+        if _RUNS.get(key) is not run:
+            logger.info(f"recon-run: {rel} {wall:.1f} s")
+            _RUNS[key] = run  # the same script twice in one build (e.g. a figure on two pages)
         if proc.returncode != 0:
             raise self.error(
                 f"recon-run: {rel} exited with {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
             )
-        _RUNS[key] = (proc, wall)
         return self._nodes(rel, script, args, proc, wall, workdir)
 
     def _nodes(self, rel, script, args, proc, wall, workdir) -> list[nodes.Node]:
@@ -715,6 +759,7 @@ def setup(app: Sphinx) -> dict[str, Any]:
     app.add_directive("recon-registry", Registry)
     app.add_directive("recon-info-keys", InfoKeys)
     app.connect("builder-inited", check_mathjax)
+    app.connect("env-before-read-docs", start_runs)
     app.connect("autodoc-process-docstring", numpy_entries, priority=400)  # before napoleon
     app.connect("autodoc-process-docstring", robust_docstring, priority=600)  # after it
     app.connect("autodoc-process-signature", own_signature)
