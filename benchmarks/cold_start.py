@@ -19,7 +19,13 @@ compiled before is reused, and times with ``time.perf_counter``:
   only that API pays.
 - per step, its wall time and (in parentheses) the process's CPU time during it;
 - ``--warm``: the sequence again on the cache the first sequence filled (what every later
-  process pays).
+  process pays);
+- ``--ahead``: every measurement of this tree also with ``RECON_ENV_COMPILE_AHEAD=1`` (the
+  helper process of :mod:`recon_env.sim.kernels.ahead` compiling the step's kernels
+  meanwhile), alternated with the runs without it (``RECON_ENV_COMPILE_AHEAD=0``, also the
+  base's); the time waited for the helper's compilations is part of each step's time, and
+  the child waits for its helper after the last step (not timed) and reports the helper's
+  CPU time (``helper_cpu_s``), so that the next child starts on the same machine load.
 
 The CPU time (user + system) of each child is reported beside its wall time: on shared
 cores compilation waits for the CPU, and the CPU time is what it costs. Each child also
@@ -122,11 +128,29 @@ def _child(steps: Sequence[str]) -> dict[str, Any]:
             if clock.waited_s > 0:
                 per_function[WAITED] = per_function.get(WAITED, 0.0) + clock.waited_s
     out: dict[str, Any] = {"times": times, "cpu_times": cpu}
+    out["helper_cpu_s"] = _wait_for_helper()
     out["specializations"] = _specializations()
     out["compile_cpu_per_function"] = cpu_clock.per_function
     if clock_of is not None:
         out["compile_s"], out["compile_per_function"] = compile_s, per_function
     return out
+
+
+def _wait_for_helper() -> float | None:
+    """Wait for the compile-ahead helper this process started, if any (after the timed
+    steps); its CPU seconds, or None without one."""
+    import resource
+
+    ahead = getattr(
+        getattr(sys.modules.get("recon_env.sim.kernels"), "ahead", None), "_started", []
+    )
+    if not ahead:
+        return None
+    for proc in ahead:
+        with contextlib.suppress(Exception):
+            proc.wait(timeout=600)
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _run_step(name: str, recon_env: Any, np: Any) -> None:
@@ -178,9 +202,12 @@ def _children_cpu() -> float:
     return r.ru_utime + r.ru_stime
 
 
-def run_child(steps: Sequence[str], cache_dir: str, tree: Path = ROOT) -> dict[str, Any]:
-    """``steps`` in a fresh subprocess importing recon_env from ``tree``, on ``cache_dir``."""
-    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+def run_child(
+    steps: Sequence[str], cache_dir: str, tree: Path = ROOT, ahead: bool = False
+) -> dict[str, Any]:
+    """``steps`` in a fresh subprocess importing recon_env from ``tree``, on ``cache_dir``,
+    with the compile-ahead helper (``ahead``) or without."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir, RECON_ENV_COMPILE_AHEAD="01"[ahead])
     if list(steps) == ["batched"]:  # the parallel builds, whatever the load
         env["RECON_ENV_THREAD_POLICY"] = "fixed"
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(tree), env.get("PYTHONPATH")]))
@@ -236,6 +263,11 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         metavar="TREE",
         help="another checkout (a baseline) measured the same way, alternating with this one",
     )
+    p.add_argument(
+        "--ahead",
+        action="store_true",
+        help="also measure this tree with RECON_ENV_COMPILE_AHEAD=1, alternated",
+    )
     p.add_argument("--child", nargs="*", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child is not None:
@@ -250,6 +282,8 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     trees = {"this": ROOT}
     if args.base is not None:
         trees = {"base": Path(args.base).resolve(), "this": ROOT}
+    if args.ahead:
+        trees["ahead"] = ROOT
     seq_steps = ["simulate", "parallel_env", "vec_env"]
     apis = APIS if args.only is None else args.only
     runs: dict[str, dict[str, list[dict[str, Any]]]] = {t: {} for t in trees}
@@ -260,20 +294,22 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
             if rep % 2:  # alternate which tree goes first
                 order.reverse()
             for label, tree in order:
+                ahead = label == "ahead"
                 if not args.no_sequence:
                     cache = _fresh_cache(tmp, "sequence")
-                    runs[label].setdefault("sequence", []).append(run_child(seq_steps, cache, tree))
+                    run = run_child(seq_steps, cache, tree, ahead)
+                    runs[label].setdefault("sequence", []).append(run)
                     if args.warm:
-                        warm = run_child(seq_steps, cache, tree)
+                        warm = run_child(seq_steps, cache, tree, ahead)
                         runs[label].setdefault("sequence_warm", []).append(warm)
                 for api in apis:
-                    run = run_child([api], _fresh_cache(tmp, api), tree)
+                    run = run_child([api], _fresh_cache(tmp, api), tree, ahead)
                     runs[label].setdefault(api, []).append(run)
     results: dict[str, Any] = {"cpu_count": os.cpu_count(), "target_s": TARGET_S}
     results["first_step_target_s"] = FIRST_STEP_TARGET_S
     results["repeat"] = args.repeat
     for label, tree in trees.items():
-        part = results if label == "this" else results.setdefault("base", {"tree": str(tree)})
+        part = results if label == "this" else results.setdefault(label, {"tree": str(tree)})
         measured = {name: median_run(r) for name, r in runs[label].items()}
         if "sequence" in measured:
             part["sequence"] = measured.pop("sequence")
@@ -371,6 +407,8 @@ def format_report(results: dict[str, Any]) -> str:
     parts = [("", results)]
     if "base" in results:
         parts.insert(0, ("base: ", results["base"]))
+    if "ahead" in results:
+        parts.append(("ahead: ", results["ahead"]))
     for prefix, part in parts:
         if "sequence" in part:
             lines.append(_row(prefix + "sequence (cold)", part["sequence"]))
@@ -402,7 +440,35 @@ def format_report(results: dict[str, Any]) -> str:
         base_first = _first_step(results.get("base", {}))
         if base_first is not None:
             lines.append(f"  base {base_first:.2f} s: this / base = {first / base_first:.2f}")
+    lines += _ahead_lines(results)
     return "\n".join(lines)
+
+
+def _ahead_lines(results: dict[str, Any]) -> list[str]:
+    """Each measurement with the compile-ahead helper against the same without it (wall and
+    CPU time in the process; the helper's CPU time beside)."""
+    ahead = results.get("ahead")
+    if not ahead:
+        return []
+    pairs = [("sequence", results.get("sequence"), ahead.get("sequence"))]
+    pairs += [
+        (api, r, ahead.get("alone", {}).get(api)) for api, r in results.get("alone", {}).items()
+    ]
+    lines = ["", "Compiling ahead (RECON_ENV_COMPILE_AHEAD=1) against without:"]
+    for name, off, on in pairs:
+        if not off or not on:
+            continue
+        t_off = off.get("median_total_s", off["total_s"])
+        t_on = on.get("median_total_s", on["total_s"])
+        helper = on.get("helper_cpu_s")
+        helper_text = "no helper started" if helper is None else f"helper CPU {helper:.2f} s"
+        lines.append(
+            f"  {name}: {t_on:.2f} s against {t_off:.2f} s (ahead / without = "
+            f"{t_on / t_off:.2f}); CPU {on['cpu_s']:.2f} s (the helper's included) against "
+            f"{off['cpu_s']:.2f} s, "
+            f"{helper_text}; loads {on['load_before']:.2f} / {off['load_before']:.2f}"
+        )
+    return lines
 
 
 if __name__ == "__main__":

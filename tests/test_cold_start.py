@@ -209,3 +209,42 @@ def test_report_splits_each_run_per_function_in_wall_and_cpu_time_beside_the_bas
     old = dict(this)
     del old["compile_cpu_per_function"]  # a baseline's child without the CPU clock
     assert f"| {name} | 3.00 | 0.00 |" in bench.format_report({"cpu_count": 2, "alone": {"x": old}})
+
+
+def test_report_sets_each_run_with_the_compile_ahead_helper_beside_the_same_without():
+    bench = _bench()
+    off, on = _report_run(8.0, 7.0), _report_run(6.0, 5.0)
+    on["helper_cpu_s"], on["cpu_s"] = 4.25, 10.0
+    results = {"cpu_count": 2, "sequence": off, "alone": {"parallel_env": off}}
+    results["ahead"] = {"tree": "/x", "sequence": on, "alone": {"parallel_env": on}}
+    text = bench.format_report(results)
+    assert "ahead: sequence (cold)" in text and "ahead: parallel_env alone (cold)" in text
+    assert "  sequence: 6.00 s against 8.00 s (ahead / without = 0.75)" in text
+    assert "  parallel_env: 6.00 s against 8.00 s (ahead / without = 0.75)" in text
+    assert "CPU 10.00 s (the helper's included) against 8.00 s, helper CPU 4.25 s" in text
+    on["helper_cpu_s"] = None  # the cache was usable but no kernel had to be compiled
+    assert "no helper started" in bench.format_report(results)
+    del results["ahead"]["alone"]  # a measurement without its pair is left out, not a 0
+    text = bench.format_report(results)
+    assert "  sequence: 6.00" in text and "  parallel_env:" not in text
+    assert "Compiling ahead" not in bench.format_report({"cpu_count": 2, "sequence": off})
+
+
+@pytest.mark.parametrize("ahead, value", [(True, "1"), (False, "0")])
+def test_benchmark_children_set_the_compile_ahead_switch_whatever_the_callers(
+    ahead, value, monkeypatch, tmp_path
+):
+    bench = _bench()
+    seen = {}
+
+    def fake_run(cmd, env, **kwargs):
+        seen.update(env)
+        line = json.dumps({"times": {"import": 0.1}, "cpu_times": {"import": 0.1}})
+        return subprocess.CompletedProcess(cmd, 0, stdout=line + "\n", stderr="")
+
+    monkeypatch.setenv("RECON_ENV_COMPILE_AHEAD", "yes")  # the caller's, even an invalid one
+    monkeypatch.setattr(bench.subprocess, "run", fake_run)
+    out = bench.run_child(["simulate"], str(tmp_path), ahead=ahead)
+    assert seen["RECON_ENV_COMPILE_AHEAD"] == value
+    assert seen["NUMBA_CACHE_DIR"] == str(tmp_path)
+    assert out["total_s"] == pytest.approx(0.1)
