@@ -316,6 +316,8 @@ def test_the_benchmark_writes_runs_and_summary_for_1_and_2_nodes(tmp_path):
     not reach on-orbit; the target's arithmetic is the summary's tests above): per run the
     frames, the rates, the nodes used and the load; the two runs learn the same policy; the
     summary's throughput ratio, no efficiency without a time to target."""
+    if ray.is_initialized():  # the module's local instance (ray3): the benchmark starts clusters
+        ray.shutdown()
     out = tmp_path / "scaling.json"
     argv = ["--nodes", "1", "2", "--seeds", "0", "--json", str(out)]
     for k, v in TINY.items():
