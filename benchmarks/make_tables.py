@@ -1,14 +1,16 @@
 """Write the performance tables of README.md and docs/performance.md from benchmark JSON.
 
 Run as ``python benchmarks/make_tables.py [--throughput PATH] [--contention PATH] [--team PATH]
-[--ray-marl PATH] [--check]``.
+[--ray-marl PATH] [--training PATH] [--check]``.
 The inputs are the JSON files of one run each of ``benchmarks/throughput.py --json PATH``
-(throughput, the UGV scaling and the team-size tables) and of ``benchmarks/throughput.py
---contention --json PATH`` (the thread policy's table), and of
+(throughput, the UGV scaling and the team-size tables), of ``benchmarks/throughput.py
+--contention --json PATH`` (the thread policy's table), of
 ``benchmarks/marl_ray_scaling.py --json PATH`` (``training.marl_ray``'s scaling table in
-docs/ray.md); by default the committed ones, ``benchmarks/results/throughput.json``,
-``benchmarks/results/contention.json``, ``benchmarks/results/team_scaling.json`` and
-``benchmarks/results/ray_marl_scaling.json``. Each
+docs/ray.md) and of ``benchmarks/training_throughput.py --time-to-orbit --json PATH`` (the
+README's training table); by default the committed ones, ``benchmarks/results/throughput.json``,
+``benchmarks/results/contention.json``, ``benchmarks/results/team_scaling.json``,
+``benchmarks/results/ray_marl_scaling.json`` and
+``benchmarks/results/training_throughput.json``. Each
 table goes between the markers ``<!-- begin: NAME ... -->`` and ``<!-- end: NAME -->`` of the
 documents (:data:`BLOCKS` names which block of which file each one fills) and says which machine
 it ran on (CPU model, CPU count, date, load average). Nothing else of the documents changes.
@@ -40,6 +42,7 @@ DEFAULT_CONTENTION = RESULTS / "contention.json"
 #: throughput table's: the team sizes take the longest, and each table names its machine)
 DEFAULT_TEAM = RESULTS / "team_scaling.json"
 DEFAULT_RAY_MARL = RESULTS / "ray_marl_scaling.json"
+DEFAULT_TRAINING = RESULTS / "training_throughput.json"
 README = Path("README.md")
 PERFORMANCE = Path("docs") / "performance.md"
 RAY = Path("docs") / "ray.md"
@@ -200,13 +203,15 @@ def _readme_contention_block(c: dict[str, Any]) -> list[str]:
             f"| {_fmt(row.get('two_default_vs_alone_1_thread'), '.2f')}x "
             f"| {_fmt(row.get('alone_default_vs_fixed'), '.2f')}x |"
         )
-    verdicts = [
-        f"{t['target']} at B = {t['batch']}: {'met' if t['met'] else '**not met**'}"
-        for t in cont["targets"]
-        if t["met"] is not None
-    ]
+    verdicts: dict[str, list[str]] = {}  # per target, in order: its verdict per batch size
+    for t in cont["targets"]:
+        if t["met"] is not None:
+            verdicts.setdefault(t["target"], []).append(
+                f"B = {t['batch']} {'met' if t['met'] else '**not met**'}"
+            )
     if verdicts:
-        lines += ["", "Targets: " + "; ".join(verdicts) + "."]
+        lines += ["", "Targets: " + "; ".join(f"{k}: {', '.join(v)}" for k, v in verdicts.items())]
+        lines[-1] += "."
     return lines
 
 
@@ -264,6 +269,47 @@ def _ray_marl_block(r: dict[str, Any]) -> list[str]:
     return lines
 
 
+def _readme_training_block(r: dict[str, Any]) -> list[str]:
+    """benchmarks/training_throughput.py's run: agent-steps/s of every trainer on the UAV
+    task, the time to on-orbit, and the IPPO pair at JaxMARL's sizes."""
+
+    def rate(key: str) -> str:
+        return _fmt(r.get(f"{key}_agent_steps_per_s"))
+
+    def ratio(x: Any, y: Any) -> str:
+        return f" ({x / y:.2f}x)" if x and y else ""
+
+    marl, rllib = r.get("marl_agent_steps_per_s"), r.get("rllib_agent_steps_per_s")
+    orbit = r.get("time_to_on_orbit_s") or {}
+    to_orbit = (
+        f"{_fmt(orbit.get('marl_s'))} s / {_fmt(orbit.get('sb3_recipe_s'))} s" if orbit else "n/a"
+    )
+    command = "benchmarks/training_throughput.py" + " --time-to-orbit" * bool(orbit)
+    lines = [
+        machine_line(r["machine"], command, r.get("load_average_before"))
+        + " UAV group, paper preset, MLP 64x64, same batch sizes; agent-steps/s end to end;"
+        " training time to on-orbit >= 0.95 on 20 held-out seeds ([docs/marl.md](docs/marl.md)):",
+        "",
+        "| update ceiling | training.marl | SB3 PPO | BenchMARL MAPPO "
+        "| BenchMARL over PettingZooWrapper | RLlib PPO "
+        "| to on-orbit: training.marl / SB3 recipe |",
+        "|---|---|---|---|---|---|---|",
+        f"| {rate('update_ceiling')} | {rate('marl')}"
+        f"{ratio(marl, r.get('update_ceiling_agent_steps_per_s'))} | {rate('sb3')} "
+        f"| {rate('benchmarl')} | {rate('benchmarl_pettingzoo')} | {rate('rllib')}"
+        f"{ratio(rllib, marl)} | {to_orbit} |",
+    ]
+    jax, ippo = r.get("jaxmarl_agent_steps_per_s"), r.get("marl_ippo_agent_steps_per_s")
+    if jax and ippo:
+        lines += [
+            "",
+            f"IPPO at JaxMARL's sizes: `training.marl --algo ippo` {_fmt(ippo)} agent-steps/s, "
+            f"JaxMARL's on MPE `simple_spread` {_fmt(jax)}: {ippo / jax:.2f}x "
+            f"(target 1.0x: {'met' if ippo >= jax else 'not met'}).",
+        ]
+    return lines
+
+
 #: block name -> (document, input, the block's lines from that input's JSON)
 BLOCKS: dict[str, tuple[Path, str, Callable[[dict[str, Any]], list[str]]]] = {
     "readme-throughput": (README, "throughput", _readme_throughput_block),
@@ -273,6 +319,7 @@ BLOCKS: dict[str, tuple[Path, str, Callable[[dict[str, Any]], list[str]]]] = {
     "team-scaling": (PERFORMANCE, "team", _team_block),
     "contention": (PERFORMANCE, "contention", _contention_block),
     "ray-marl-scaling": (RAY, "ray_marl", _ray_marl_block),
+    "readme-training": (README, "training", _readme_training_block),
 }
 REQUIRED = {
     "throughput": (
@@ -283,6 +330,7 @@ REQUIRED = {
     "contention": ("contention",),
     "team": ("team_scaling", "team_scaling_fit"),
     "ray_marl": ("command", "target_on_orbit", "nodes", "seeds", "runs", "summary", "complete"),
+    "training": ("update_ceiling_agent_steps_per_s", "marl_agent_steps_per_s", "settings"),
 }  # fmt: skip
 _BEGIN = re.compile(r"<!-- begin: ([A-Za-z0-9-]+)[^\n]*?-->\n")
 
@@ -350,6 +398,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--contention", type=Path, help=f"default: {DEFAULT_CONTENTION}")
     p.add_argument("--team", type=Path, help=f"default: {DEFAULT_TEAM}")
     p.add_argument("--ray-marl", type=Path, help=f"default: {DEFAULT_RAY_MARL}")
+    p.add_argument("--training", type=Path, help=f"default: {DEFAULT_TRAINING}")
     p.add_argument("--root", type=Path, default=ROOT, help="the checkout (default: this one)")
     p.add_argument("--check", action="store_true", help="write nothing; status 1 if stale")
     args = p.parse_args(argv)
@@ -358,6 +407,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "contention": args.contention or args.root / DEFAULT_CONTENTION,
         "team": args.team or args.root / DEFAULT_TEAM,
         "ray_marl": args.ray_marl or args.root / DEFAULT_RAY_MARL,
+        "training": args.training or args.root / DEFAULT_TRAINING,
     }
     try:
         docs = render(args.root, inputs)

@@ -746,6 +746,9 @@ def rllib_skip_reason(quick: bool, no_rllib: bool) -> str | None:
 def run(
     quick: bool, with_rllib: bool, with_orbit: bool, rllib_skipped: str | None = None
 ) -> dict[str, Any]:
+    sys.path.insert(0, str(ROOT / "benchmarks"))  # _measure, beside this script
+    from _measure import machine_info
+
     tc = base_config(quick)
     iterations = 1 if quick else 5
     result: dict[str, Any] = dict.fromkeys(KEYS)
@@ -769,6 +772,7 @@ def run(
             "skipped": {},
             "time_to_on_orbit_s": None,
             "load_average_before": list(os.getloadavg()),
+            "machine": machine_info(),
         }
     )
     t_start = time.perf_counter()

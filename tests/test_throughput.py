@@ -392,7 +392,8 @@ def tree(tmp_path):
     for rel in (*DOCS, Path("benchmarks/results/throughput.json"),
                 Path("benchmarks/results/contention.json"),
                 Path("benchmarks/results/team_scaling.json"),
-                Path("benchmarks/results/ray_marl_scaling.json")):  # fmt: skip
+                Path("benchmarks/results/ray_marl_scaling.json"),
+                Path("benchmarks/results/training_throughput.json")):  # fmt: skip
         (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / rel).write_bytes((ROOT / rel).read_bytes())
     return tmp_path
@@ -437,6 +438,33 @@ def test_the_blocks_state_the_machine_and_only_they_change(tree):
     assert "Test CPU 9000 (" in after[DOCS[0]]
 
 
+def test_the_training_table_gives_each_trainer_its_rate_and_the_ratios():
+    """README's training block (benchmarks/training_throughput.py's JSON): the rates, the
+    trainer over its update ceiling, RLlib over training.marl, the time to on-orbit of both
+    recipes, the IPPO pair against JaxMARL with its verdict; n/a where a figure is absent."""
+    mt = _tables()
+    mach = {"cpu_model": "Test CPU", "cpu_count": 2, "date_utc": "2031-01-02 03:04",
+            "python": "3.11", "numpy": "2"}  # fmt: skip
+    run = {
+        "machine": mach, "load_average_before": [0.5, 0.4, 0.3], "settings": {},
+        "update_ceiling_agent_steps_per_s": 80000.0, "marl_agent_steps_per_s": 60000.0,
+        "sb3_agent_steps_per_s": 50000.0, "benchmarl_agent_steps_per_s": 10000.0,
+        "benchmarl_pettingzoo_agent_steps_per_s": 1000.0, "rllib_agent_steps_per_s": 36000.0,
+        "jaxmarl_agent_steps_per_s": 100000.0, "marl_ippo_agent_steps_per_s": 40000.0,
+        "time_to_on_orbit_s": {"marl_s": 13.5, "sb3_recipe_s": 25.9},
+    }  # fmt: skip
+    text = "\n".join(mt._readme_training_block(run))
+    assert "Test CPU (2 CPUs), 2031-01-02 03:04 UTC, load average 0.50" in text
+    assert "--time-to-orbit" in text
+    assert "| 80,000 | 60,000 (0.75x) | 50,000 | 10,000 | 1,000 | 36,000 (0.60x) " in text
+    assert "| 13.5 s / 25.9 s |" in text
+    assert "40,000 agent-steps/s" in text and "0.40x (target 1.0x: not met)" in text
+    bare = dict(run, time_to_on_orbit_s=None, rllib_agent_steps_per_s=None,
+                jaxmarl_agent_steps_per_s=None)  # fmt: skip
+    text = "\n".join(mt._readme_training_block(bare))
+    assert "| n/a | n/a |" in text and "JaxMARL" not in text and "--time-to-orbit" not in text
+
+
 def _corrupt_json(tree, name, edit):
     path = tree / "benchmarks/results" / name
     path.write_text(edit(path.read_text()))
@@ -456,6 +484,11 @@ BAD_JSON = [
     ("contention.json", lambda t: "", "not valid JSON"),
     ("team_scaling.json", _rename('"team_scaling_fit"', '"fit"', -1), "'team_scaling_fit' is"),
     ("throughput.json", _rename('"throughput": [', '"throughput": [{"n": 1}, '), "cannot be made"),
+    ("training_throughput.json", _rename('"marl_agent_steps_per_s"', '"marl"'),
+     "'marl_agent_steps_per_s' is missing"),
+    ("training_throughput.json", _rename('"cpu_model"', '"cpu"'), "machine.cpu_model is missing"),
+    ("training_throughput.json",
+     _rename('"time_to_on_orbit_s": {', '"time_to_on_orbit_s": "fast", "x": {'), "cannot be made"),
 ]  # fmt: skip
 
 
