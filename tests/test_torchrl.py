@@ -17,6 +17,7 @@ from baselines.policies import UAVReferencePolicy, UGVReferencePolicy  # noqa: E
 from recon_env.envs.environment import ReconParallelEnv  # noqa: E402
 from recon_env.envs.torchrl import ReconTorchRLEnv  # noqa: E402
 from recon_env.sim.config import ReconConfig  # noqa: E402
+from recon_env.task.team import agent_names  # noqa: E402
 
 SHORT = {"episode_steps": 40}
 
@@ -87,13 +88,14 @@ def test_reference_rollout_equals_parallel_env():
         "uav": UAVReferencePolicy(cfg, normalize_actions=True),
     }
     pz = [ReconParallelEnv(cfg, normalize_actions=True) for _ in range(B)]
+    names = agent_names(cfg)  # the agents of each group, in index order
     pz_obs = [p.reset(seed=seed + b)[0] for b, p in enumerate(pz)]
     td = env.reset()
     for _ in range(steps):
         for b, p in enumerate(pz):
             for g in ("ugv", "uav"):
                 mine = td[g, "observation"][b].numpy()
-                theirs = np.stack([pz_obs[b][a] for a in p._names[g]])
+                theirs = np.stack([pz_obs[b][a] for a in names[g]])
                 np.testing.assert_allclose(mine, theirs, rtol=1e-6, atol=1e-6)
             np.testing.assert_allclose(td["state"][b].numpy(), p.state(), rtol=1e-6, atol=1e-6)
         act = TensorDict({}, batch_size=[B])
@@ -105,13 +107,13 @@ def test_reference_rollout_equals_parallel_env():
             actions = {
                 a: act[g, "action"][b, i].numpy()
                 for g in ("ugv", "uav")
-                for i, a in enumerate(p._names[g])
+                for i, a in enumerate(names[g])
             }
             pz_obs[b], rew, term, trunc, _ = p.step(actions)
             for g in ("ugv", "uav"):
-                theirs = np.array([rew[a] for a in p._names[g]], dtype=np.float32)
+                theirs = np.array([rew[a] for a in names[g]], dtype=np.float32)
                 np.testing.assert_allclose(nxt[g, "reward"][b, :, 0].numpy(), theirs, rtol=1e-6)
-                dones = np.array([term[a] or trunc[a] for a in p._names[g]])
+                dones = np.array([term[a] or trunc[a] for a in names[g]])
                 np.testing.assert_array_equal(nxt[g, "done"][b, :, 0].numpy(), dones)
         td = nxt
     assert td["done"].all() and all(not p.agents for p in pz)
