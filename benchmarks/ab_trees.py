@@ -12,9 +12,12 @@ is not counted), and the ratio new / old of each; and the load average before an
 Only the APIs both trees share are used (``BatchedTeam(cfg, B, learners=())``,
 ``ReconParallelEnv``, ``make_vec_env``).
 
-Cases: ``b1``, ``b256``, ``b4096`` (the closed loop ``team.step({})`` at B environments),
-``parallel`` (``ReconParallelEnv()``, zero actions, 11 learners), ``vec`` (the SB3 VecEnv of
-the UAV task, 16 environments). Compare numbers from one run only.
+Cases: ``b1``, ``b256``, ``b4096`` (the closed loop ``team.step({})`` at B environments; any
+``bB`` with B >= 1), ``parallel`` (``ReconParallelEnv()``, zero actions, 11 learners), ``vec``
+(the SB3 VecEnv of the UAV task, 16 environments). ``bBxT`` (``b256x2``, ``b4096x2``) is the
+closed loop on T threads with the parallel builds forced (``RECON_ENV_NUM_THREADS=T``,
+``RECON_ENV_THREAD_POLICY=fixed``): the one-thread cases never run a parallel build, so a
+change that slows only those is seen here alone. Compare numbers from one run only.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -32,7 +36,22 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # _measure, beside this script
 
-CASES = ("b1", "parallel", "b256", "b4096", "vec")
+CASES = ("b1", "parallel", "b256", "b4096", "vec", "b256x2", "b4096x2")
+_BATCHED = re.compile(r"b([1-9][0-9]*)(?:x([1-9][0-9]*))?")
+
+
+def parse_case(case: str) -> tuple[str, int, int]:
+    """(kind, environments, threads) of a case name: ``("batched", B, T)`` for ``bB`` (T = 1)
+    and ``bBxT``, ``("parallel", 1, 1)``, ``("vec", 16, 1)``; ValueError for anything else."""
+    if case in ("parallel", "vec"):
+        return case, 1 if case == "parallel" else 16, 1
+    m = _BATCHED.fullmatch(case)
+    if m is None:
+        raise ValueError(
+            f"unknown case {case!r}: choose from parallel, vec, bB or bBxT (B environments "
+            f"on T threads, whole numbers >= 1), for example {', '.join(CASES)}"
+        )
+    return "batched", int(m.group(1)), int(m.group(2) or 1)
 
 
 def _stepper(case: str) -> tuple[Callable[[], Any], int]:
@@ -40,13 +59,12 @@ def _stepper(case: str) -> tuple[Callable[[], Any], int]:
     builds it (its builders import recon_env from the tree under test)."""
     from _measure import build_batched, build_parallel, build_vec, timed_config
 
-    if case.startswith("b"):
-        return build_batched(timed_config(), int(case[1:])), int(case[1:])
-    if case == "parallel":
+    kind, batch, _ = parse_case(case)
+    if kind == "batched":
+        return build_batched(timed_config(), batch), batch
+    if kind == "parallel":
         return build_parallel(), 1
-    if case == "vec":
-        return build_vec(timed_config(), 16), 16
-    raise ValueError(f"unknown case {case!r}; choose from {CASES}")
+    return build_vec(timed_config(), batch), batch
 
 
 def child(case: str, seconds: float, repeats: int) -> None:
@@ -72,7 +90,11 @@ def child(case: str, seconds: float, repeats: int) -> None:
 
 def _run(tree: str, case: str, seconds: float, repeats: int) -> dict[str, float]:
     env = dict(os.environ, PYTHONPATH=os.path.abspath(tree))
-    env.setdefault("RECON_ENV_NUM_THREADS", "1")
+    threads = parse_case(case)[2]
+    if threads > 1:  # the parallel builds forced on that many threads
+        env.update(RECON_ENV_NUM_THREADS=str(threads), RECON_ENV_THREAD_POLICY="fixed")
+    else:
+        env.setdefault("RECON_ENV_NUM_THREADS", "1")
     cmd = [sys.executable, os.path.abspath(__file__), "--child", case]
     cmd += ["--seconds", str(seconds), "--repeats", str(repeats)]
     out = subprocess.run(cmd, env=env, cwd=tree, capture_output=True, text=True, check=True)
@@ -100,6 +122,12 @@ def main() -> None:
     if not (a.old and a.new):
         ap.error("give the two trees: OLD_TREE NEW_TREE")
     cases = a.cases.split(",")
+    for case in cases:
+        try:
+            parse_case(case)
+        except ValueError as exc:  # one line, status 2
+            print(f"ab_trees.py: error: {exc}", file=sys.stderr)
+            raise SystemExit(2) from None
     for tree in (a.old, a.new):  # compile or load every kernel once, untimed
         for case in cases:
             _run(tree, case, 0.05, 1)
