@@ -74,8 +74,9 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
+for _path in (ROOT, ROOT / "benchmarks"):  # training/, recon_env; _measure beside this script
+    if str(_path) not in sys.path:
+        sys.path.insert(0, str(_path))
 
 FAST_CONFIG = ROOT / "training" / "configs" / "uav_mappo_fast.json"
 SB3_RECIPE = ROOT / "training" / "configs" / "uav_ppo_paper.json"
@@ -746,7 +747,6 @@ def rllib_skip_reason(quick: bool, no_rllib: bool) -> str | None:
 def run(
     quick: bool, with_rllib: bool, with_orbit: bool, rllib_skipped: str | None = None
 ) -> dict[str, Any]:
-    sys.path.insert(0, str(ROOT / "benchmarks"))  # _measure, beside this script
     from _measure import machine_info
 
     tc = base_config(quick)

@@ -215,6 +215,14 @@ def _read_table(path: str) -> dict[str, Any]:
     return result
 
 
+def _out_folder(path: str) -> Path:
+    """``--out``: a folder, or a path where none exists yet (ValueError otherwise)."""
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: exists and is not a folder")
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     prog = "python -m training.eval_any_size"
     p = argparse.ArgumentParser(prog=prog, description=__doc__.splitlines()[0])
@@ -233,9 +241,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.table is not None:
         try:
             result = _read_table(args.table)
-            out = Path(args.out)
-            if out.exists() and not out.is_dir():
-                raise ValueError(f"--out {out}: exists and is not a folder")
+            out = _out_folder(args.out)
         except ValueError as exc:
             print(f"{prog}: error: {exc}", file=sys.stderr)
             return 2
@@ -265,9 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             policies[g] = pol
         if not policies:
             raise ValueError("give --uav and/or --ugv")
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {out}: exists and is not a folder")
+        out = _out_folder(args.out)
     except ValueError as exc:
         print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
