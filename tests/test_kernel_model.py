@@ -474,6 +474,37 @@ def test_the_parallel_build_gives_the_serial_bits():
     assert len(set(out.values())) == 1, out
 
 
+def _kernels():
+    """Every :class:`Kernel` of the package's kernel modules, by name."""
+    import importlib
+    import pkgutil
+
+    found = {}
+    for info in pkgutil.iter_modules(kn.__path__):
+        module = importlib.import_module(f"{kn.__name__}.{info.name}")
+        found |= {
+            f"{info.name}.{n}": v for n, v in vars(module).items() if isinstance(v, kn.Kernel)
+        }
+    return found
+
+
+def test_both_builds_of_a_kernel_count_references_alike():
+    """A kernel that allocates nothing is compiled without reference counting in its parallel
+    build too: there each count is an atomic on a meminfo both threads share, which made the
+    parallel advance_kernel slower than its serial build on two threads (222 us against 112 us
+    a call at B = 256 with the counts, 64 us without)."""
+    kernels = _kernels()
+    assert {"step.advance_kernel", "step.broadcast_kernel", "outputs.team_outputs_kernel"} <= set(
+        kernels
+    )
+    for name, kernel in kernels.items():
+        want = None if kernel.allocates else False
+        assert kernel.serial.targetoptions.get("_nrt") is want, name
+        assert kernel.parallel.targetoptions.get("_nrt") is want, name
+        assert kernel.parallel.targetoptions.get("parallel") is True, name
+    assert not kernels["step.advance_kernel"].allocates
+
+
 def _rows(case, envs):
     """Per step: the per-environment tables of the core, the API observations, the rewards."""
     make, _, steps = CASES[case]

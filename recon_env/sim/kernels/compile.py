@@ -446,18 +446,26 @@ class Kernel:
     its array arguments to new variables, and numba increments and decrements the count of
     each, atomically, on every call, which LLVM's pruning cannot remove around the loops of a
     whole environment's step (about 30 pairs per environment in :data:`advance_kernel`, half
-    its serial time). The parallel build has none: numba passes a ``prange`` body's arrays
-    to its gufunc uncounted. A kernel that allocates scratch arrays (``np.empty``) needs the
-    counts: :meth:`allocating` keeps them. The arithmetic is the same either way.
+    its serial time). The parallel build is compiled the same way: inside the ``prange``
+    body every array taken out of a structure (:func:`structure`) is counted the same, and
+    there the counts are atomics on the meminfo all threads share, so each increment moves a
+    cache line between the cores (measured in :data:`recon_env.sim.kernels.step.advance_kernel`
+    at B = 256: 222 us a call on one thread and 200 us on two with the counts, 117 us and
+    64 us without; its serial build 97-112 us). A kernel that allocates scratch arrays
+    (``np.empty``), or whose ``prange`` loop is a reduction (numba allocates the partial
+    results), needs the counts: :meth:`allocating` keeps them in both builds. The
+    arithmetic is the same either way.
     """
 
     def __init__(self, fn: Callable, *, allocates: bool = False) -> None:
         self.__doc__, self.__name__ = fn.__doc__, fn.__name__
         #: the parameter names, in order (the state tables among them: params.state_block)
         self.params = tuple(inspect.signature(fn).parameters)
-        serial = _OPTIONS if allocates else {**_OPTIONS, "_nrt": False}
-        self.serial = njit(**serial)(fn)
-        self.parallel = njit(parallel=True, **_OPTIONS)(_twin(fn))
+        #: whether the builds keep numba's reference counting (:meth:`allocating`)
+        self.allocates = allocates
+        options = _OPTIONS if allocates else {**_OPTIONS, "_nrt": False}
+        self.serial = njit(**options)(fn)
+        self.parallel = njit(parallel=True, **options)(_twin(fn))
         self.dispatch = threads.Dispatch(fn.__name__)
 
     @classmethod

@@ -134,9 +134,10 @@ def prepare_kernel(out, over, raw, bound, scale):
     return -1
 
 
-@Kernel
+@Kernel.allocating
 def count_nonfinite(x):
-    """Number of NaN or inf entries of a flat float array."""
+    """Number of NaN or inf entries of a flat float array (allocating: the parallel build's
+    reduction over ``prange`` keeps its partial sums in an array numba allocates)."""
     bad = 0
     for p in numba.prange(x.shape[0]):
         if not math.isfinite(x[p]):
