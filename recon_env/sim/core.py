@@ -438,6 +438,7 @@ class ReconCore:
         self._args = _ArgCache()
         self._entries = _ArgCache()  # Kernel.entry by kernel, until the next reset
         self._pool = ArrayPool()  # the outputs of advance(), recycled once unreferenced
+        self._scratch = _ArgCache()  # a kernel's scratch rows by kernel, until the next reset
         self._per_env_graph = config.graph == "knearest"
         if not self._per_env_graph:
             adj = config.static_adjacency()
@@ -560,6 +561,7 @@ class ReconCore:
         self._args = _ArgCache()
         self._entries = _ArgCache()  # the kernels' argument types are typed again
         self._pool = ArrayPool()
+        self._scratch = _ArgCache()
         self._broadcast(ids)
 
     # ------------------------------------------------------------ broadcast (M1, M2, M9)
@@ -753,7 +755,11 @@ class ReconCore:
         what (indexed by ``kn.O``); uav_omega (B, M) is the rate applied over the last step
         [rad/s]."""
         self._check_ready()  # the arguments are new each step: built here, not cached
-        args = _ARG_GETTERS["outputs"](self) + (uav_omega, flags) + out  # noqa: RUF005
+        scratch = self._scratch.get("outputs")
+        if scratch is None:  # the rows the pass builds, one per chunk of environments
+            scratch = kn.outputs_scratch_array(self.B, self.S, self.M)
+            self._scratch["outputs"] = scratch
+        args = (*_ARG_GETTERS["outputs"](self), uav_omega, flags, *out, scratch)
         self._entry("outputs", kn.team_outputs_kernel, args)(*args)
 
     def _entry(self, name: str, kernel: kn.Kernel, args: tuple) -> Callable[..., Any]:

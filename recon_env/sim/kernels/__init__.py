@@ -83,6 +83,8 @@ from recon_env.sim.kernels.maps import (  # noqa: F401
 from recon_env.sim.kernels.outputs import (  # noqa: F401
     clip_row,
     nearest1,
+    outputs_scratch,
+    outputs_scratch_array,
     team_mean_velocity,
     team_outputs_kernel,
     uav_orbit_reward1,
@@ -163,6 +165,8 @@ from recon_env.sim.kernels.rows import (  # noqa: F401
     uav_reference_kernel,
     uav_row,
     uav_scratch,
+    uav_scratch_in,
+    uav_scratch_width,
     uav_sense,
     ugv_accel_obs_kernel,
     ugv_accel_row,

@@ -31,7 +31,8 @@ from recon_env.sim.kernels.rows import (
     uav_body_row,
     uav_rate_state,
     uav_row,
-    uav_scratch,
+    uav_scratch_in,
+    uav_scratch_width,
     ugv_accel_state,
     ugv_row,
 )
@@ -190,7 +191,23 @@ def clip_row(out, row, low, high):
         out[c] = min(max(row[c], low[c]), high[c])
 
 
-@Kernel.allocating
+@jit
+def outputs_scratch(S, M):
+    """The layout of a row of :data:`team_outputs_kernel`'s scratch for S slots and M UAVs:
+    (UGV row, UAV row, body-frame row, UAV autopilot scratch, width), each an offset into
+    the row, the last its length in floats."""
+    urow = ugv_offsets(S)[5]
+    arow = urow + uav_offsets(max(M - 1, 0))[3]
+    brow = arow + UAV_BODY_OWN + UAV_BODY_SLOT * max(M - 1, 0)
+    return 0, urow, arow, brow, brow + uav_scratch_width(M)
+
+
+def outputs_scratch_array(B: int, S: int, M: int) -> np.ndarray:
+    """A ``scratch`` for :data:`team_outputs_kernel` at B environments, S slots, M UAVs."""
+    return np.empty((_chunks(B), outputs_scratch(S, M)[4]))
+
+
+@Kernel
 def team_outputs_kernel(
     k, ugv_pos, ugv_vel, ugv_cen, slot_pos, slot_vel, slot_cen, slot_stamp, in_force,
     nbr, deg,
@@ -200,6 +217,7 @@ def team_outputs_kernel(
     ugv_ref, uav_ref, uav_active,
     ugv_obs, ugv_low, ugv_high, ugv_ages, uav_obs, uav_low, uav_high,
     ugv_terms, uav_terms, ugv_reward, ugv_w, uav_reward, uav_w,
+    scratch,
 ):  # fmt: skip
     """Everything a step of the APIs needs with the built-in hooks, in one pass, from the
     core's state (``recon_env.sim.core.ReconCore.KERNEL_ARGS["outputs"]``);
@@ -213,7 +231,10 @@ def team_outputs_kernel(
     ages (B, N, S), the built-in rewards (``O.ugv_reward``, ``O.uav_reward``; uav_omega is the
     rate applied over the last step) and, for a group whose observations or rewards are
     computed, its reward terms: ugv_terms (4, B, N) of :func:`ugv_terms1`, uav_terms
-    (2, B, M) of :func:`uav_terms1`."""
+    (2, B, M) of :func:`uav_terms1`. ``scratch`` (at least ``_chunks(B)`` rows of
+    :func:`outputs_scratch` floats, contents undefined): the rows the pass builds, one row of
+    it per chunk of environments, so that the kernel allocates nothing (compiled without
+    reference counting, :class:`~recon_env.sim.kernels.compile.Kernel`)."""
     pos, vel = ugv_pos, ugv_vel
     B, N, M = pos.shape[0], pos.shape[1], uav_pos.shape[1]
     S, J = in_force.shape[2], max(M - 1, 0)
@@ -223,10 +244,11 @@ def team_outputs_kernel(
     V, R_c, omega_max = prm[P.V], prm[P.R_c], prm[P.omega_max]
     step = V * prm[P.T]
     body, shaped = flags[O.uav_body] != 0, flags[O.uav_shaped] != 0
+    o_u, o_a, o_b, o_sc, width = outputs_scratch(S, M)
     for c in numba.prange(_chunks(B)):
-        urow, arow = np.empty(ugv_offsets(S)[5]), np.empty(uav_offsets(J)[3])
-        brow = np.empty(UAV_BODY_OWN + UAV_BODY_SLOT * J)
-        sc = uav_scratch(M)
+        row = scratch[c]
+        urow, arow, brow = row[o_u:o_a], row[o_a:o_b], row[o_b:o_sc]
+        sc = uav_scratch_in(row[o_sc:width], M)
         ugv = UGVState(k, ugv_pos, ugv_vel, ugv_cen)
         slots = SlotTables(slot_pos, slot_vel, slot_cen, slot_stamp, in_force)
         uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)

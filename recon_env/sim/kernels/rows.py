@@ -196,19 +196,32 @@ def uav_row(row, b, m, uavs, cs, V, R_c):
     uav_sense(b, m, uavs, cs, V, R_c, row, (o_pos, o_vel, o_mask))
 
 
+@jit
+def uav_scratch_width(M):
+    """Floats of the UAV autopilot's scratch (:func:`uav_scratch_in`) for M UAVs."""
+    return 2 * M + 5 * max(M - 1, 0)
+
+
 @jit_inline
-def uav_scratch(M):
-    """The UAV autopilot's scratch (:data:`~recon_env.sim.kernels.params.UAVScratch`): cs
-    (M, 2), sensed (5J,) = mu (J, 2), vel (J, 2) and mask (J,) one after the other (mu, vel,
-    mask are views of it), J = M - 1 (allocated once per chunk of environments)."""
+def uav_scratch_in(buf, M):
+    """The UAV autopilot's scratch (:data:`~recon_env.sim.kernels.params.UAVScratch`) as
+    views of the first :func:`uav_scratch_width` floats of buf (1-D, contiguous): cs (M, 2),
+    sensed (5J,) = mu (J, 2), vel (J, 2) and mask (J,) one after the other (mu, vel, mask
+    are views of it), J = M - 1. Its contents are undefined until written."""
     J = max(M - 1, 0)
-    cs, sensed = np.empty((M, 2)), np.empty(5 * J)
+    cs, sensed = buf[: 2 * M].reshape((M, 2)), buf[2 * M : 2 * M + 5 * J]
     mu, vel, mask = (
         sensed[: 2 * J].reshape((J, 2)),
         sensed[2 * J : 4 * J].reshape((J, 2)),
         sensed[4 * J :],
     )
     return UAVScratch(cs, sensed, mu, vel, mask)
+
+
+@jit_inline
+def uav_scratch(M):
+    """:func:`uav_scratch_in` of a new array (allocated once per chunk of environments)."""
+    return uav_scratch_in(np.empty(uav_scratch_width(M)), M)
 
 
 @jit_inline
@@ -395,7 +408,7 @@ def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
 
 
 for _kernel in (
-    uav_scratch,
+    uav_scratch_in,
     ugv_obs_kernel,
     uav_obs_kernel,
     ugv_reference_kernel,
