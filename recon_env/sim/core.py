@@ -794,9 +794,9 @@ class ArrayPool:
 
     __slots__ = ("_last", "_spare")
 
-    #: references of a free spare array inside :meth:`take`: the spare tuple, the loop's
-    #: variable and ``getrefcount``'s argument
-    FREE = 3
+    #: references of a free spare array as ``map(sys.getrefcount, spare)`` in :meth:`take`
+    #: sees it: the spare tuple and the map's own (measured at import: :func:`_check_pool`)
+    FREE = 2
 
     def __init__(self) -> None:
         self._last: tuple = ()  # what the last take returned (the caller's now)
@@ -804,15 +804,16 @@ class ArrayPool:
 
     def take(self, plan: tuple[tuple[tuple[int, ...], np.dtype], ...]) -> list[np.ndarray]:
         """One array per (shape, dtype) of ``plan`` (the same plan at every call)."""
-        spare, refs, free, empty = self._spare, sys.getrefcount, self.FREE, np.empty
-        out = []
-        if len(spare) == len(plan):
-            for i, (shape, dtype) in enumerate(plan):
-                a = spare[i]
-                out.append(a if refs(a) == free else empty(shape, dtype))
+        spare = self._spare
+        if len(spare) != len(plan):
+            out = [np.empty(shape, dtype) for shape, dtype in plan]
         else:
-            for shape, dtype in plan:
-                out.append(empty(shape, dtype))
+            counts = list(map(sys.getrefcount, spare))  # one C loop over the arrays
+            free, out = self.FREE, list(spare)
+            if counts.count(free) != len(counts):  # some are referred to: new ones instead
+                for i, n in enumerate(counts):
+                    if n != free:
+                        out[i] = np.empty(*plan[i])
         # the pool keeps its own tuple: a caller holding the list holds each array
         self._spare, self._last = self._last, tuple(out)
         return out
@@ -823,8 +824,13 @@ class ArrayPool:
 
 def _check_pool() -> None:
     """:class:`ArrayPool` recycles a free array and never one referred to elsewhere, with
-    this interpreter's reference counts; if not, it never recycles (always safe)."""
+    this interpreter's reference counts (the count of a free spare measured here); if not,
+    it never recycles (always safe)."""
     plan = (((2,), np.dtype(np.float64)),)
+    pool = ArrayPool()
+    pool.take(plan)
+    pool.take(plan)  # the first array is now the spare, held by the pool alone
+    ArrayPool.FREE = next(map(sys.getrefcount, pool._spare))
     pool = ArrayPool()
     first = pool.take(plan)[0]
     second = id(pool.take(plan)[0])  # kept alive by the pool alone
