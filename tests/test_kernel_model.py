@@ -502,7 +502,9 @@ def test_both_builds_of_a_kernel_count_references_alike():
         assert kernel.serial.targetoptions.get("_nrt") is want, name
         assert kernel.parallel.targetoptions.get("_nrt") is want, name
         assert kernel.parallel.targetoptions.get("parallel") is True, name
-    assert not kernels["step.advance_kernel"].allocates
+    # the rows and scratch of the chunked kernels are handed in (kernels.scratch_rows): only
+    # a prange reduction allocates
+    assert {n for n, k in kernels.items() if k.allocates} == {"maps.count_nonfinite"}
 
 
 def _rows(case, envs):

@@ -61,7 +61,8 @@ def ugv_action_from_obs(
     rows = _rows(obs, kn.ugv_offsets(S)[5], "UGV")
     prm, ip = kernel_params(config)
     out = np.empty((rows.shape[0], 2))
-    kn.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, bool(ip[kn.I.delay_compensation]))
+    comp, scratch = bool(ip[kn.I.delay_compensation]), kn.scratch_rows(rows.shape[0], 5 * S)
+    kn.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, comp, scratch)
     return out.reshape(*np.shape(obs)[:-1], 2)
 
 
@@ -74,7 +75,8 @@ def uav_action_from_obs(
     rows = _rows(obs, kn.uav_offsets(J)[3], "UAV")
     prm, ip = kernel_params(config)
     omega, active = np.empty(rows.shape[0]), np.empty(rows.shape[0], dtype=bool)
-    kn.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[kn.I.cpa]))
+    scratch = kn.scratch_rows(rows.shape[0], 5 * J)
+    kn.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[kn.I.cpa]), scratch)
     lead = np.shape(obs)[:-1]
     return omega.reshape(lead), active.reshape(lead)
 
@@ -101,7 +103,8 @@ class CoreAutopilot:
     def uav(self, core: ReconCore) -> tuple[np.ndarray, np.ndarray]:
         """(B, M) reference rates [rad/s] (M10-M16) and (B, M) bool A_m non-empty."""
         omega, active = np.empty((core.B, core.M)), np.empty((core.B, core.M), dtype=bool)
-        kn.uav_reference_kernel(core.B, omega, active, *core.kernel_args("uav"))
+        scratch = kn.scratch_rows(core.B, kn.uav_scratch_width(core.M))
+        kn.uav_reference_kernel(core.B, omega, active, *core.kernel_args("uav"), scratch)
         return omega, active
 
 

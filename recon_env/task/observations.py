@@ -160,5 +160,7 @@ class OnBoardObserver:
     def uav(self, core: ReconCore) -> np.ndarray:
         """(B, M, 9 + 5 (M-1)) float64 default UAV observations."""
         obs = np.empty((core.B, core.M, self.uav_dim))
-        kn.uav_obs_kernel(core.B, obs, *core.kernel_args("uav"))
+        kn.uav_obs_kernel(
+            core.B, obs, *core.kernel_args("uav"), kn.scratch_rows(core.B, 2 * core.M)
+        )
         return obs

@@ -33,6 +33,7 @@ from recon_env.sim.kernels.compile import (  # noqa: F401
     graph_index,
     jit,
     jit_inline,
+    scratch_rows,
     structure,
 )
 from recon_env.sim.kernels.equations import (  # noqa: F401
@@ -164,7 +165,6 @@ from recon_env.sim.kernels.rows import (  # noqa: F401
     uav_rate_state,
     uav_reference_kernel,
     uav_row,
-    uav_scratch,
     uav_scratch_in,
     uav_scratch_width,
     uav_sense,

@@ -567,6 +567,12 @@ def _chunks(n):
     return min(n, 16)
 
 
+def scratch_rows(n: int, width: int) -> np.ndarray:
+    """Scratch for a kernel that works in :func:`_chunks` (n) chunks: one row of ``width``
+    floats per chunk (contents undefined), so that the kernel allocates nothing itself."""
+    return np.empty((_chunks(n), width))
+
+
 @jit
 def _chunk(c, n):
     """Rows [start, stop) of chunk c of :func:`_chunks` (n)."""

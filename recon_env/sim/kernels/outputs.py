@@ -8,7 +8,15 @@ import math
 import numba
 import numpy as np
 
-from recon_env.sim.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
+from recon_env.sim.kernels.compile import (
+    Kernel,
+    _chunk,
+    _chunks,
+    graph_index,
+    jit,
+    jit_inline,
+    scratch_rows,
+)
 from recon_env.sim.kernels.params import (
     SHAPED_W,
     UAV_BODY_OWN,
@@ -204,7 +212,7 @@ def outputs_scratch(S, M):
 
 def outputs_scratch_array(B: int, S: int, M: int) -> np.ndarray:
     """A ``scratch`` for :data:`team_outputs_kernel` at B environments, S slots, M UAVs."""
-    return np.empty((_chunks(B), outputs_scratch(S, M)[4]))
+    return scratch_rows(B, outputs_scratch(S, M)[4])
 
 
 @Kernel

@@ -399,7 +399,7 @@ STRUCTURES: tuple[Structure, ...] = (
     Structure("UAVSensing", ("uav_pos", "uav_prev_pos", "uav_heading", "chat", "prev_chat",
                              "d", "uav_alive"), "what the UAVs' rows and autopilot read"),
     Structure("UAVScratch", ("cs", "sensed", "mu", "vel", "mask"),
-              "the UAV autopilot's scratch arrays (recon_env.sim.kernels.rows.uav_scratch)",
+              "the UAV autopilot's scratch arrays (recon_env.sim.kernels.rows.uav_scratch_in)",
               inputs=("cs", "sensed", "mu", "vel", "mask")),
 )  # fmt: skip
 STRUCTURE_NAMES = frozenset(s.name for s in STRUCTURES)

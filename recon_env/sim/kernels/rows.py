@@ -219,12 +219,6 @@ def uav_scratch_in(buf, M):
 
 
 @jit_inline
-def uav_scratch(M):
-    """:func:`uav_scratch_in` of a new array (allocated once per chunk of environments)."""
-    return uav_scratch_in(np.empty(uav_scratch_width(M)), M)
-
-
-@jit_inline
 def uav_rate_state(b, m, uavs, sc, prm, cpa):
     """M10-M16 for UAV m of environment b straight from the state (uavs:
     :data:`~recon_env.sim.kernels.params.UAVSensing`): the same arithmetic as :func:`uav_row`
@@ -326,17 +320,18 @@ def ugv_obs_kernel(
             ugv_row(out[b, i], b, i, ugv, slots, deg, own_current)
 
 
-@Kernel.allocating
+@Kernel
 def uav_obs_kernel(
     out,
     uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive,
     prm, ip,
+    scratch,
 ):  # fmt: skip
-    """out (B, M, D): the default UAV observations."""
+    """out (B, M, D): the default UAV observations; scratch: ``scratch_rows(B, 2 M)``."""
     B, M = uav_pos.shape[0], uav_pos.shape[1]
     V, R_c = prm[P.V], prm[P.R_c]
     for c in numba.prange(_chunks(B)):
-        cs = np.empty((M, 2))
+        cs = scratch[c][: 2 * M].reshape((M, 2))
         start, stop = _chunk(c, B)
         uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
         for b in range(start, stop):
@@ -364,18 +359,20 @@ def ugv_reference_kernel(
             )
 
 
-@Kernel.allocating
+@Kernel
 def uav_reference_kernel(
     omega, active,
     uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive,
     prm, ip,
+    scratch,
 ):  # fmt: skip
     """omega, active (B, M): reference rates (M10-M16) and A_m non-empty, bit for bit those
-    computed from the default observations (:func:`uav_rate_state`)."""
+    computed from the default observations (:func:`uav_rate_state`); scratch:
+    ``scratch_rows(B, uav_scratch_width(M))``."""
     B, M = uav_pos.shape[0], uav_pos.shape[1]
     cpa = ip[I.cpa] != 0
     for c in numba.prange(_chunks(B)):
-        sc = uav_scratch(M)
+        sc = uav_scratch_in(scratch[c], M)
         uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
         start, stop = _chunk(c, B)
         for b in range(start, stop):
@@ -384,24 +381,30 @@ def uav_reference_kernel(
                 omega[b, m], active[b, m] = uav_rate_state(b, m, uavs, sc, prm, cpa)
 
 
-@Kernel.allocating
-def ugv_accel_obs_kernel(out, obs, S, prm, comp):
-    """out (P, 2): reference accelerations from P default UGV observation rows (P, D)."""
+@Kernel
+def ugv_accel_obs_kernel(out, obs, S, prm, comp, scratch):
+    """out (P, 2): reference accelerations from P default UGV observation rows (P, D);
+    scratch: ``scratch_rows(P, 5 S)``."""
     n_rows = obs.shape[0]
     T, a, r_d, kappa = prm[P.T], prm[P.a], prm[P.r_d], prm[P.kappa]
     for c in numba.prange(_chunks(n_rows)):
-        rel, vv, mask = np.empty((S, 2)), np.empty((S, 2)), np.empty(S)
+        row = scratch[c]
+        rel, vv = row[: 2 * S].reshape((S, 2)), row[2 * S : 4 * S].reshape((S, 2))
+        mask = row[4 * S : 5 * S]
         start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
 
 
-@Kernel.allocating
-def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa):
-    """omega, active (P,): reference rates from P default UAV observation rows (P, D)."""
+@Kernel
+def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa, scratch):
+    """omega, active (P,): reference rates from P default UAV observation rows (P, D);
+    scratch: ``scratch_rows(P, 5 J)``."""
     n_rows = obs.shape[0]
     for c in numba.prange(_chunks(n_rows)):
-        mu, vv, mask = np.empty((J, 2)), np.empty((J, 2)), np.empty(J)
+        row = scratch[c]
+        mu, vv = row[: 2 * J].reshape((J, 2)), row[2 * J : 4 * J].reshape((J, 2))
+        mask = row[4 * J : 5 * J]
         start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)
