@@ -91,6 +91,44 @@ def test_step_checked_refuses_non_finite_naming_the_agent(value):
         assert pickle.dumps(team.core.__dict__) == before
 
 
+def _layouts(a: np.ndarray) -> dict[str, np.ndarray]:
+    """The same float64 values (B, n, dim) in the dtypes and layouts prepare reads as they
+    are, and in those it converts first."""
+    f32 = a.astype(np.float32)
+    swapped = f32.astype(f32.dtype.newbyteorder())
+    strided = np.empty((*f32.shape[:2], 2 * f32.shape[2]), np.float32)[..., ::2]
+    strided[...] = f32
+    readonly = f32.copy()
+    readonly.setflags(write=False)
+    unaligned = np.frombuffer(b"\0" + f32.tobytes(), np.float32, offset=1).reshape(f32.shape)
+    return {
+        "float32": f32, "float64": f32.astype(np.float64), "float16": f32.astype(np.float16),
+        "int64": np.rint(f32).astype(np.int64), "big-endian": swapped, "strided": strided,
+        "read-only": readonly, "unaligned": unaligned, "fortran": np.asfortranarray(f32),
+    }  # fmt: skip
+
+
+def test_prepare_reads_every_dtype_and_layout_as_its_float64_conversion():
+    """prepare reads writable, aligned, C-contiguous float32 and float64 arrays without a
+    copy and converts anything else first: the clipped, scaled actions and the clip flags
+    are the bits of the float64 conversion either way, and a non-finite entry is named."""
+    team = _team(batch=3)
+    for group in team.learners:
+        raw = _actions(team, np.random.default_rng(5), scale=2.0)[group]
+        for name, arr in _layouts(raw).items():
+            want = team.prepare(group, np.array(arr, dtype=np.float64))
+            got = team.prepare(group, arr)
+            assert got[0].dtype == np.float64 and got[0].shape == raw.shape, name
+            np.testing.assert_array_equal(got[0], want[0], err_msg=name)
+            np.testing.assert_array_equal(got[1], want[1], err_msg=name)
+            assert got[1].any() and not got[1].all(), name  # some clipped, some not
+        bad = raw.astype(np.float32)
+        bad[2, 1, 0] = np.nan
+        agent = team.names[group][1]
+        with pytest.raises(ValueError, match=f"agent '{agent}' in environment 2 is not finite"):
+            team.prepare(group, bad)
+
+
 def test_world_is_built_on_access_from_its_own_step():
     team = _team()
     rng = np.random.default_rng(3)

@@ -98,6 +98,8 @@ REAL_KINDS = frozenset("biuf")
 #: :func:`compiled_entry` of the kernels this module calls with fixed argument types, by use,
 #: resolved on first use (module state: the entry points do not pickle)
 _ENTRIES: dict[str, Callable[..., Any]] = {}
+#: action dtypes (native byte order) that prepare_kernel reads without a conversion first
+_READ_AS_IS = (np.dtype(np.float32), np.dtype(np.float64))
 
 
 def check_real(values: np.ndarray, what: str) -> None:
@@ -343,7 +345,7 @@ class BatchedTeam:
         self._prepare_pools = {
             g: (
                 ArrayPool(),
-                (((self.B * n, dim), np.dtype(np.float64)), ((self.B * n,), np.dtype(np.bool_))),
+                (((self.B, n, dim), np.dtype(np.float64)), ((self.B, n), np.dtype(np.bool_))),
             )
             for g, (n, dim, _, _) in self._action_plan.items()
         }
@@ -489,30 +491,37 @@ class BatchedTeam:
 
     def _prepare(self, group: str, arr: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`prepare` of actions that :meth:`group_actions` has checked (real dtype,
-        shape (B, n, dim)): the one conversion and the compiled clip, scale and finite check.
+        shape (B, n, dim)): the compiled clip, scale and finite check, into new or recycled
+        (B, n, dim) float64 and (B, n) arrays.
 
-        The rows are always a new float64 C-contiguous array, so the kernel's argument types
-        are the same at every call, and its compiled entry point is called directly
-        (:func:`compiled_entry`, resolved once per team)."""
-        n, dim, bound, scale = self._action_plan[group]
-        B = self.B
-        rows = np.array(arr, dtype=np.float64, order="C").reshape(B * n, dim)
+        The kernel reads writable, aligned, C-contiguous float32 and float64 arrays as they
+        are (as float64: the same bits as converting first); any other dtype, byte order or
+        layout is converted to a new float64 C-contiguous array first. So its argument types
+        are one of two at every call, and its compiled entry point for each is called
+        directly (:func:`compiled_entry`, resolved once per process). The ParallelEnv's
+        float32 actions: 4.5 against 2.3 us a group per step with the copy."""
+        _, _, bound, scale = self._action_plan[group]
+        flags = arr.flags
+        if arr.dtype not in _READ_AS_IS or not (
+            flags.c_contiguous and flags.aligned and flags.writeable
+        ):  # the two types of the entry points: anything else becomes a new float64 array
+            arr = np.array(arr, dtype=np.float64, order="C")
         pool, plan = self._prepare_pools[group]
         out, over = pool.take(plan)  # recycled once nothing refers to them (ArrayPool)
-        entry = _ENTRIES.get("prepare")
+        entry = _ENTRIES.get(arr.dtype.char)
         if entry is None:
-            entry = _ENTRIES["prepare"] = compiled_entry(
-                kn.prepare_kernel, out, over, rows, bound, scale
+            entry = _ENTRIES[arr.dtype.char] = compiled_entry(
+                kn.prepare_kernel, out, over, arr, bound, scale
             )
-        bad = entry(out, over, rows, bound, scale)
+        bad = entry(out, over, arr, bound, scale)
         if bad >= 0:
-            b, i = divmod(int(bad), n)
-            where = f" in environment {b}" if B > 1 else ""
-            value = rows[bad]
+            b, i = divmod(int(bad), arr.shape[1])
+            where = f" in environment {b}" if self.B > 1 else ""
+            value = np.asarray(arr[b, i], dtype=np.float64)
             raise ValueError(
                 f"action of agent {self.names[group][i]!r}{where} is not finite: {value}"
             )
-        return out.reshape(B, n, dim), over.reshape(B, n)
+        return out, over
 
     def group_actions(self, group: str, actions: Any) -> np.ndarray:
         """A learner group's raw actions as an array of exactly (B, n, dim), unconverted.

@@ -117,20 +117,21 @@ def uniform_map(out, key, k, stream):
 # ---------------------------------------------------------------------- array utilities
 @jit
 def prepare_kernel(out, over, raw, bound, scale):
-    """Learner actions: out = clip(raw, -bound, bound) * scale, over (P,) = some entry of the
-    row was outside the box; raw, out (P, dim). Returns the first row with a non-finite
-    entry, or -1 (then out is complete)."""
-    P, dim = raw.shape[0], raw.shape[1]
-    for p in range(P):
-        flag = False
-        for c in range(dim):
-            x = raw[p, c]
-            if not math.isfinite(x):
-                return p
-            if abs(x) > bound:
-                flag = True
-            out[p, c] = min(max(x, -bound), bound) * scale
-        over[p] = flag
+    """Learner actions: out = clip(raw, -bound, bound) * scale (raw read as float64), over
+    (B, n) = some entry of the agent's action was outside the box; raw, out (B, n, dim).
+    Returns the first agent b n + i with a non-finite entry, or -1 (then out is complete)."""
+    B, n, dim = raw.shape[0], raw.shape[1], raw.shape[2]
+    for b in range(B):
+        for i in range(n):
+            flag = False
+            for c in range(dim):
+                x = np.float64(raw[b, i, c])
+                if not math.isfinite(x):
+                    return b * n + i
+                if abs(x) > bound:
+                    flag = True
+                out[b, i, c] = min(max(x, -bound), bound) * scale
+            over[b, i] = flag
     return -1
 
 
