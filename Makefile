@@ -4,8 +4,10 @@
 #               paper scenario, writes figures + summary
 #   make test   adds the dev, rllib and docs extras (and, where it can, Debian's chromium for the
 #               browser check), runs ruff, mypy (the simulator and task layers, configured in
-#               pyproject.toml) and every test; the tests build the documentation site,
-#               check it in the browser and run the README's and getting-started's commands
+#               pyproject.toml) and every test, on two pytest-xdist workers (tests that share a
+#               module's fixture, and the Ray tests, each in one worker: tests/conftest.py);
+#               the tests build the documentation site, check it in the browser and run the
+#               README's and getting-started's commands
 #   make test-fast  the tests not marked slow (pytest -m "not slow"; under a minute on 2 cores
 #               with a warm numba cache: a test over about half a second is marked slow)
 # Documentation:
@@ -41,11 +43,11 @@ $(VENV)/.train: $(VENV)/.installed
 	$(PIP) -e ".[train,marl]"
 	touch $@
 
-# The dev extra (pytest, hypothesis, ruff, SuperSuit), the rllib extra (Ray RLlib), the stats
-# extra (the statistics across training seeds) and the bench extra (MPE2 and JaxMARL, the
-# peers of the benchmarks). rliable 1.2.0 pins arch < 8, which does not import under pandas 3,
-# and id-marl-eval pins pandas 1.4.4: both go in without their pins (their other dependencies
-# are in the stats extra and constraints.txt).
+# The dev extra (pytest, pytest-xdist, hypothesis, ruff, SuperSuit, mypy), the rllib extra
+# (Ray RLlib), the stats extra (the statistics across training seeds) and the bench extra
+# (MPE2 and JaxMARL, the peers of the benchmarks). rliable 1.2.0 pins arch < 8, which does
+# not import under pandas 3, and id-marl-eval pins pandas 1.4.4: both go in without their
+# pins (their other dependencies are in the stats extra and constraints.txt).
 $(VENV)/.dev: $(VENV)/.train
 	$(PIP) -e ".[dev,train,rllib,marl,stats,bench]"
 	$(PIP) --no-deps rliable==1.2.0 id-marl-eval==0.0.4 colorcet==3.2.1 colorama==0.4.6
@@ -67,7 +69,7 @@ test: $(VENV)/.docs docs-deps
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 # The fast lane: every test not marked slow (the slow ones: over about half a second with a
 # warm numba cache: training runs, subprocesses, fresh compiles, Ray, the docs build, the bare

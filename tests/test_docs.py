@@ -13,6 +13,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+# the build runs docs/tutorials/ray_benchmark.py, whose ray.init(num_cpus=2) has no address:
+# beside a Ray Cluster of another test it fails (tests/conftest.py: ray tests one at a time)
+pytestmark = pytest.mark.ray
 
 
 @pytest.fixture(scope="module")

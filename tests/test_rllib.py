@@ -13,6 +13,7 @@ import pytest
 
 ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
 pytest.importorskip("ray.rllib", reason="the rllib extra (ray[rllib]) is not installed")
+pytestmark = pytest.mark.ray  # Ray instances: one at a time (tests/conftest.py)
 
 from recon_env import ReconConfig  # noqa: E402
 from recon_env.envs.rllib import (  # noqa: E402

@@ -527,6 +527,7 @@ def test_subprocesses_inherit_the_setting(restore_threads):
 
 
 @pytest.mark.slow
+@pytest.mark.ray
 def test_ray_workers_get_the_setting_from_runtime_env():
     """As documented: runtime_env={"env_vars": {"RECON_ENV_NUM_THREADS": "1"}}."""
     ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
