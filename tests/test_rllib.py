@@ -549,6 +549,34 @@ def test_killed_env_runner_is_restarted_and_no_batch_is_lost_or_duplicated(local
     assert all(sampled[b]["env_steps"] == steps for b, steps in trained)
 
 
+@pytest.mark.parametrize(
+    ("folders", "found"),
+    [
+        ({"last": True, "last.tmp": True, "last.old": True}, "last"),  # after the renames
+        ({"last.tmp": True, "last.old": True}, "last.tmp"),  # killed between the renames
+        ({"last.tmp": False, "last.old": True}, "last.old"),  # a first rename, tmp unfinished
+        ({"last.tmp": False}, None),  # no complete checkpoint
+    ],
+)
+def test_the_last_checkpoint_survives_a_kill_at_any_point_of_its_replacement(
+    tmp_path, folders, found
+):
+    """checkpoint() writes last.tmp (its trainer state last), renames last to last.old and
+    last.tmp to last: a run killed between the two renames resumes from the complete one."""
+    from training.rllib_train import last_checkpoint
+
+    for name, complete in folders.items():
+        (tmp_path / "checkpoints" / name).mkdir(parents=True)
+        if complete:
+            (tmp_path / "checkpoints" / name / "trainer_state.json").write_text(json.dumps(name))
+    last = last_checkpoint(tmp_path)
+    assert last == tmp_path / "checkpoints" / "last"
+    if found is None:
+        assert not last.exists()
+    else:
+        assert json.loads((last / "trainer_state.json").read_text()) == found
+
+
 @pytest.mark.slow
 def test_killed_learner_resumes_from_its_checkpoint_with_the_frame_counter(tmp_path):
     """The driver (learner) killed mid-run: ``--resume`` goes on from the last checkpoint;

@@ -356,13 +356,33 @@ def worker_env_vars(tc: Any) -> dict[str, str]:
     return {} if tc.numba_threads is None else {ENV_NUM_THREADS: str(tc.numba_threads)}
 
 
+#: what a checkpoint folder holds last, once it is complete
+_STATE_FILE = "trainer_state.json"
+
+
+def last_checkpoint(run: str | Path) -> Path:
+    """``run/checkpoints/last``, the run's newest complete checkpoint. A checkpoint is
+    written as ``last.tmp`` (its trainer state last), then ``last`` becomes ``last.old`` and
+    ``last.tmp`` becomes ``last`` (two renames), then ``last.old`` goes. A run killed between
+    the renames has no ``last``: the complete ``last.tmp`` (or else ``last.old``) is renamed
+    to ``last`` here, so a resume never loses the checkpoint."""
+    folder = Path(run) / "checkpoints"
+    last = folder / "last"
+    if not last.exists():
+        for name in ("last.tmp", "last.old"):
+            if (folder / name / _STATE_FILE).is_file():
+                (folder / name).rename(last)
+                break
+    return last
+
+
 def check_out(cfg: RLlibTrainConfig) -> None:
     """ValueError unless ``out`` is fresh (no progress) or ``resume`` is that same run."""
     out = Path(cfg.out)
     if cfg.resume is None and (out / "progress.jsonl").exists():
         raise ValueError(f"--out {out}: holds a run already (progress.jsonl); use --resume {out}")
     if cfg.resume is not None:
-        ckpt = Path(cfg.resume) / "checkpoints" / "last" / "trainer_state.json"
+        ckpt = last_checkpoint(cfg.resume) / _STATE_FILE
         if not ckpt.is_file():
             raise ValueError(f"--resume {cfg.resume}: no checkpoint ({ckpt} is missing)")
 
@@ -418,9 +438,9 @@ def train(
         state = {"iteration": 0, "frames": 0, "wall_s": 0.0}
         algo = build_algo_config(cfg, tc, env_cfg).build_algo()
         if cfg.resume:
-            last = Path(cfg.resume).resolve() / "checkpoints" / "last"
+            last = last_checkpoint(Path(cfg.resume).resolve())
             algo.restore_from_path(str(last))
-            state = json.loads((last / "trainer_state.json").read_text())
+            state = json.loads((last / _STATE_FILE).read_text())
         (out / "config.json").write_text(json.dumps(dataclasses.asdict(cfg), indent=2) + "\n")
         (out / "task.json").write_text(tc.to_text())
         (out / "stats.json").write_text(json.dumps(stats) + "\n")
@@ -441,20 +461,21 @@ def train(
                 analytic = mean_metrics(evaluate({}, tc), tc.groups)
             return {"learned": learned, "analytic": analytic}
 
-        def checkpoint() -> None:
-            tmp = (out / "checkpoints" / "last.tmp").resolve()
-            if tmp.exists():
-                import shutil
+        def checkpoint() -> None:  # complete before it replaces the last (last_checkpoint)
+            import shutil
 
-                shutil.rmtree(tmp)
+            folder = (out / "checkpoints").resolve()
+            tmp, final, old = folder / "last.tmp", folder / "last", folder / "last.old"
+            for stale in (tmp, old):
+                if stale.exists():
+                    shutil.rmtree(stale)
             algo.save_to_path(str(tmp))
-            (tmp / "trainer_state.json").write_text(json.dumps(state) + "\n")
-            final = (out / "checkpoints" / "last").resolve()
+            (tmp / _STATE_FILE).write_text(json.dumps(state) + "\n")
             if final.exists():
-                import shutil
-
-                shutil.rmtree(final)
+                final.rename(old)
             tmp.rename(final)
+            if old.exists():
+                shutil.rmtree(old)
 
         t0 = time.perf_counter()
         reached = False
