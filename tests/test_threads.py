@@ -532,6 +532,7 @@ def test_ray_workers_get_the_setting_from_runtime_env():
     """As documented: runtime_env={"env_vars": {"RECON_ENV_NUM_THREADS": "1"}}."""
     ray = pytest.importorskip("ray", reason="the rllib extra (ray[rllib]) is not installed")
     ray.init(
+        address="local",  # a new instance, not a cluster another job runs on this machine
         num_cpus=1,
         include_dashboard=False,
         log_to_driver=False,

@@ -12,8 +12,12 @@ except ImportError:
     sys.exit(0)
 
 # Start a local head node the way a cluster is started, then attach to it with --address.
+# address="local": a new instance, never another job's cluster already running here.
 try:
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+    ray.init(
+        address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+        _node_ip_address="127.0.0.1",
+    )  # fmt: skip
 except Exception as exc:  # a machine where Ray cannot start
     print(f"SKIPPED: Ray could not start here ({type(exc).__name__}: {exc})")
     sys.exit(0)
