@@ -163,14 +163,19 @@ def test_missing_numba_is_a_clear_error():
     assert "recon-env needs numba" in out and "pip install" in out
 
 
-def test_prepare_kernel_names_the_first_bad_row():
-    out, over = np.empty((3, 2)), np.empty(3, dtype=bool)
-    raw = np.array([[0.5, -2.0], [np.nan, 0.0], [1.0, 1.0]])
-    assert kn.prepare_kernel(out, over, raw, 1.0, 3.0) == 1
-    raw[1, 0] = 0.25
-    assert kn.prepare_kernel(out, over, raw, 1.0, 3.0) == -1
-    np.testing.assert_array_equal(out, [[1.5, -3.0], [0.75, 0.0], [3.0, 3.0]])
-    np.testing.assert_array_equal(over, [True, False, False])
+def test_prepare_kernel_names_the_first_bad_agent():
+    """(B, n, dim) actions: the first non-finite agent as b n + i, else the clipped, scaled
+    actions and the clip flags, from float64 and from float32 alike."""
+    out, over = np.empty((2, 3, 2)), np.empty((2, 3), dtype=bool)
+    raw = np.array([[[0.5, -2.0], [0.0, 0.0], [1.0, 1.0]], [[0.0, 0.0], [np.nan, 0.0], [1.0, 1.0]]])
+    assert kn.prepare_kernel(out, over, raw, 1.0, 3.0) == 4  # environment 1, agent 1
+    raw[1, 1, 0] = 0.25
+    for arr in (raw, raw.astype(np.float32)):
+        assert kn.prepare_kernel(out, over, arr, 1.0, 3.0) == -1
+        np.testing.assert_array_equal(
+            out, [[[1.5, -3.0], [0.0, 0.0], [3.0, 3.0]], [[0.0, 0.0], [0.75, 0.0], [3.0, 3.0]]]
+        )
+        np.testing.assert_array_equal(over, [[True, False, False], [False, False, False]])
 
 
 class _PlainObservation(OnBoardObservation):
