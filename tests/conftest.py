@@ -91,8 +91,10 @@ def xdist_groups(items) -> dict[str, str]:
     - The tests marked ``ray`` (they start a Ray instance or run something that does) are
       one group, ``ray``, with every test that shares a fixture with one of them: while a
       ``ray.cluster_utils.Cluster`` is up (the Ray scaling benchmark's test), a Ray instance
-      started without an address joins it instead, and ``ray.init(num_cpus=...)`` (the Ray
-      tutorial of the docs, a thread test) then fails: no two of them may overlap.
+      started without an address joins it instead, and ``ray.init(num_cpus=...)`` then
+      fails (the docs' Ray tutorial and the Ray thread test now pass ``address="local"``;
+      the group keeps that true for any Ray test, and keeps two instances from competing
+      for the two cores): no two of them may overlap.
 
     Tests joined through a chain of shared fixtures are one group."""
     parent: dict[tuple, tuple] = {}

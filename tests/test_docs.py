@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-# the build runs docs/tutorials/ray_benchmark.py, whose ray.init(num_cpus=2) has no address:
-# beside a Ray Cluster of another test it fails (tests/conftest.py: ray tests one at a time)
+# the build runs docs/tutorials/ray_benchmark.py, which starts a Ray instance of 2 CPUs: one
+# Ray test at a time (tests/conftest.py), so that no two instances compete for the cores
 pytestmark = pytest.mark.ray
 
 

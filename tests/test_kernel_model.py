@@ -507,6 +507,25 @@ def test_both_builds_of_a_kernel_count_references_alike():
     assert {n for n, k in kernels.items() if k.allocates} == {"maps.count_nonfinite"}
 
 
+@pytest.mark.parametrize("shrink", ["rows", "floats"])
+def test_a_kernel_refuses_a_scratch_smaller_than_it_needs(shrink):
+    """The kernels that take their scratch from the caller run without bounds checks: a
+    scratch with fewer rows than their chunks or fewer floats than a row needs is refused
+    before anything is written (serial and parallel builds alike)."""
+    core = ReconCore(ReconConfig.paper(), 40)
+    core.reset([np.random.default_rng(b) for b in range(40)])
+    args = core.kernel_args("uav")
+    good = kn.scratch_rows(40, kn.uav_scratch_width(core.M))
+    small = good[:-1] if shrink == "rows" else good[:, :-1]
+    for build in (kn.uav_reference_kernel.serial, kn.uav_reference_kernel.parallel):
+        omega = np.full((40, core.M), 7.0)
+        with pytest.raises(ValueError, match="scratch: fewer rows or floats"):
+            build(omega, np.zeros((40, core.M), bool), *args, np.ascontiguousarray(small))
+        assert (omega == 7.0).all()
+        build(omega, np.zeros((40, core.M), bool), *args, good)
+        assert np.isfinite(omega).all() and not (omega == 7.0).all()
+
+
 def _rows(case, envs):
     """Per step: the per-environment tables of the core, the API observations, the rewards."""
     make, _, steps = CASES[case]

@@ -61,7 +61,8 @@ def ugv_action_from_obs(
     rows = _rows(obs, kn.ugv_offsets(S)[5], "UGV")
     prm, ip = kernel_params(config)
     out = np.empty((rows.shape[0], 2))
-    comp, scratch = bool(ip[kn.I.delay_compensation]), kn.scratch_rows(rows.shape[0], 5 * S)
+    comp = bool(ip[kn.I.delay_compensation])
+    scratch = kn.scratch_rows(rows.shape[0], kn.sensed_width(S))
     kn.ugv_accel_obs_kernel(rows.shape[0], out, rows, S, prm, comp, scratch)
     return out.reshape(*np.shape(obs)[:-1], 2)
 
@@ -75,7 +76,7 @@ def uav_action_from_obs(
     rows = _rows(obs, kn.uav_offsets(J)[3], "UAV")
     prm, ip = kernel_params(config)
     omega, active = np.empty(rows.shape[0]), np.empty(rows.shape[0], dtype=bool)
-    scratch = kn.scratch_rows(rows.shape[0], 5 * J)
+    scratch = kn.scratch_rows(rows.shape[0], kn.sensed_width(J))
     kn.uav_rate_obs_kernel(rows.shape[0], omega, active, rows, J, prm, bool(ip[kn.I.cpa]), scratch)
     lead = np.shape(obs)[:-1]
     return omega.reshape(lead), active.reshape(lead)

@@ -95,11 +95,11 @@ def _name_ranges(names: Sequence[str]) -> str:
 REAL_KINDS = frozenset("biuf")
 
 
-#: :func:`compiled_entry` of the kernels this module calls with fixed argument types, by use,
-#: resolved on first use (module state: the entry points do not pickle)
-_ENTRIES: dict[str, Callable[..., Any]] = {}
 #: action dtypes (native byte order) that prepare_kernel reads without a conversion first
 _READ_AS_IS = (np.dtype(np.float32), np.dtype(np.float64))
+#: :func:`compiled_entry` of prepare_kernel for actions of each dtype of _READ_AS_IS, resolved
+#: on first use (module state: the entry points do not pickle)
+_PREPARE_ENTRIES: dict[np.dtype, Callable[..., Any]] = {}
 
 
 def check_real(values: np.ndarray, what: str) -> None:
@@ -499,7 +499,7 @@ class BatchedTeam:
         layout is converted to a new float64 C-contiguous array first. So its argument types
         are one of two at every call, and its compiled entry point for each is called
         directly (:func:`compiled_entry`, resolved once per process). The ParallelEnv's
-        float32 actions: 4.5 against 2.3 us a group per step with the copy."""
+        float32 actions: 2.3 us a group per step, 4.5 us with the copy and reshapes."""
         _, _, bound, scale = self._action_plan[group]
         flags = arr.flags
         if arr.dtype not in _READ_AS_IS or not (
@@ -508,9 +508,9 @@ class BatchedTeam:
             arr = np.array(arr, dtype=np.float64, order="C")
         pool, plan = self._prepare_pools[group]
         out, over = pool.take(plan)  # recycled once nothing refers to them (ArrayPool)
-        entry = _ENTRIES.get(arr.dtype.char)
+        entry = _PREPARE_ENTRIES.get(arr.dtype)
         if entry is None:
-            entry = _ENTRIES[arr.dtype.char] = compiled_entry(
+            entry = _PREPARE_ENTRIES[arr.dtype] = compiled_entry(
                 kn.prepare_kernel, out, over, arr, bound, scale
             )
         bad = entry(out, over, arr, bound, scale)

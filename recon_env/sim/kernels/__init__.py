@@ -28,6 +28,7 @@ from recon_env.sim.kernels.compile import (  # noqa: F401
     PARALLEL_MIN_BATCH,
     CompileClock,
     Kernel,
+    check_scratch,
     choose_cache_dir,
     compile_clock,
     graph_index,
@@ -157,6 +158,8 @@ from recon_env.sim.kernels.params import (  # noqa: F401
 )
 from recon_env.sim.kernels.rows import (  # noqa: F401
     headings_cs,
+    sensed_views,
+    sensed_width,
     uav_body_kernel,
     uav_body_row,
     uav_obs_kernel,

@@ -574,6 +574,15 @@ def scratch_rows(n: int, width: int) -> np.ndarray:
 
 
 @jit
+def check_scratch(scratch, n, width):
+    """ValueError unless ``scratch`` has the rows and floats of :func:`scratch_rows` (n,
+    width): a kernel's first statement, before its loop writes into it (the kernels run
+    without bounds checks)."""
+    if scratch.shape[0] < _chunks(n) or scratch.shape[1] < width:
+        raise ValueError("scratch: fewer rows or floats than scratch_rows(n, width) gives")
+
+
+@jit
 def _chunk(c, n):
     """Rows [start, stop) of chunk c of :func:`_chunks` (n)."""
     nc = _chunks(n)

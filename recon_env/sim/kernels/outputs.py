@@ -12,6 +12,7 @@ from recon_env.sim.kernels.compile import (
     Kernel,
     _chunk,
     _chunks,
+    check_scratch,
     graph_index,
     jit,
     jit_inline,
@@ -253,6 +254,7 @@ def team_outputs_kernel(
     step = V * prm[P.T]
     body, shaped = flags[O.uav_body] != 0, flags[O.uav_shaped] != 0
     o_u, o_a, o_b, o_sc, width = outputs_scratch(S, M)
+    check_scratch(scratch, B, width)
     for c in numba.prange(_chunks(B)):
         row = scratch[c]
         urow, arow, brow = row[o_u:o_a], row[o_a:o_b], row[o_b:o_sc]

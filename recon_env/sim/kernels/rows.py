@@ -16,7 +16,15 @@ import math
 import numba
 import numpy as np
 
-from recon_env.sim.kernels.compile import Kernel, _chunk, _chunks, graph_index, jit, jit_inline
+from recon_env.sim.kernels.compile import (
+    Kernel,
+    _chunk,
+    _chunks,
+    check_scratch,
+    graph_index,
+    jit,
+    jit_inline,
+)
 from recon_env.sim.kernels.equations import (
     age1,
     compensate2,
@@ -197,24 +205,38 @@ def uav_row(row, b, m, uavs, cs, V, R_c):
 
 
 @jit
+def sensed_width(K):
+    """Floats of :func:`sensed_views` for K others (neighbour slots or other UAVs)."""
+    return 5 * K
+
+
+@jit_inline
+def sensed_views(buf, K):
+    """(pos (K, 2), vel (K, 2), mask (K,)): the scratch of the autopilots' sensed others as
+    views of the first :func:`sensed_width` floats of buf (1-D, contiguous), one after the
+    other; their contents are undefined until written."""
+    return (
+        buf[: 2 * K].reshape((K, 2)),
+        buf[2 * K : 4 * K].reshape((K, 2)),
+        buf[4 * K : 5 * K],
+    )
+
+
+@jit
 def uav_scratch_width(M):
     """Floats of the UAV autopilot's scratch (:func:`uav_scratch_in`) for M UAVs."""
-    return 2 * M + 5 * max(M - 1, 0)
+    return 2 * M + sensed_width(max(M - 1, 0))
 
 
 @jit_inline
 def uav_scratch_in(buf, M):
     """The UAV autopilot's scratch (:data:`~recon_env.sim.kernels.params.UAVScratch`) as
     views of the first :func:`uav_scratch_width` floats of buf (1-D, contiguous): cs (M, 2),
-    sensed (5J,) = mu (J, 2), vel (J, 2) and mask (J,) one after the other (mu, vel, mask
-    are views of it), J = M - 1. Its contents are undefined until written."""
+    sensed (5J,) = mu (J, 2), vel (J, 2) and mask (J,) one after the other
+    (:func:`sensed_views`), J = M - 1. Its contents are undefined until written."""
     J = max(M - 1, 0)
-    cs, sensed = buf[: 2 * M].reshape((M, 2)), buf[2 * M : 2 * M + 5 * J]
-    mu, vel, mask = (
-        sensed[: 2 * J].reshape((J, 2)),
-        sensed[2 * J : 4 * J].reshape((J, 2)),
-        sensed[4 * J :],
-    )
+    cs, sensed = buf[: 2 * M].reshape((M, 2)), buf[2 * M : 2 * M + sensed_width(J)]
+    mu, vel, mask = sensed_views(sensed, J)
     return UAVScratch(cs, sensed, mu, vel, mask)
 
 
@@ -330,6 +352,7 @@ def uav_obs_kernel(
     """out (B, M, D): the default UAV observations; scratch: ``scratch_rows(B, 2 M)``."""
     B, M = uav_pos.shape[0], uav_pos.shape[1]
     V, R_c = prm[P.V], prm[P.R_c]
+    check_scratch(scratch, B, 2 * M)
     for c in numba.prange(_chunks(B)):
         cs = scratch[c][: 2 * M].reshape((M, 2))
         start, stop = _chunk(c, B)
@@ -371,6 +394,7 @@ def uav_reference_kernel(
     ``scratch_rows(B, uav_scratch_width(M))``."""
     B, M = uav_pos.shape[0], uav_pos.shape[1]
     cpa = ip[I.cpa] != 0
+    check_scratch(scratch, B, uav_scratch_width(M))
     for c in numba.prange(_chunks(B)):
         sc = uav_scratch_in(scratch[c], M)
         uavs = UAVSensing(uav_pos, uav_prev_pos, uav_heading, chat, prev_chat, d, uav_alive)
@@ -384,13 +408,12 @@ def uav_reference_kernel(
 @Kernel
 def ugv_accel_obs_kernel(out, obs, S, prm, comp, scratch):
     """out (P, 2): reference accelerations from P default UGV observation rows (P, D);
-    scratch: ``scratch_rows(P, 5 S)``."""
+    scratch: ``scratch_rows(P, sensed_width(S))``."""
     n_rows = obs.shape[0]
     T, a, r_d, kappa = prm[P.T], prm[P.a], prm[P.r_d], prm[P.kappa]
+    check_scratch(scratch, n_rows, sensed_width(S))
     for c in numba.prange(_chunks(n_rows)):
-        row = scratch[c]
-        rel, vv = row[: 2 * S].reshape((S, 2)), row[2 * S : 4 * S].reshape((S, 2))
-        mask = row[4 * S : 5 * S]
+        rel, vv, mask = sensed_views(scratch[c], S)
         start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             out[p, 0], out[p, 1] = ugv_accel_row(obs[p], S, rel, vv, mask, T, a, r_d, kappa, comp)
@@ -399,12 +422,11 @@ def ugv_accel_obs_kernel(out, obs, S, prm, comp, scratch):
 @Kernel
 def uav_rate_obs_kernel(omega, active, obs, J, prm, cpa, scratch):
     """omega, active (P,): reference rates from P default UAV observation rows (P, D);
-    scratch: ``scratch_rows(P, 5 J)``."""
+    scratch: ``scratch_rows(P, sensed_width(J))``."""
     n_rows = obs.shape[0]
+    check_scratch(scratch, n_rows, sensed_width(J))
     for c in numba.prange(_chunks(n_rows)):
-        row = scratch[c]
-        mu, vv = row[: 2 * J].reshape((J, 2)), row[2 * J : 4 * J].reshape((J, 2))
-        mask = row[4 * J : 5 * J]
+        mu, vv, mask = sensed_views(scratch[c], J)
         start, stop = _chunk(c, n_rows)
         for p in range(start, stop):
             omega[p], active[p] = uav_rate_row(obs[p], J, mu, vv, mask, prm, cpa)
