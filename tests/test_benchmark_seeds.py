@@ -394,6 +394,48 @@ def test_a_scenario_cannot_take_a_suites_name():
     assert "heldout" not in SCENARIOS
 
 
+# ---------------------------------------------------------------- one batch per set
+def _rows_without_wall(result):
+    skip = {"wall_time_s", "batch_size", "batch_wall_time_s", "policy", "run"}
+    return [{k: v for k, v in e.items() if k not in skip} for e in result.episodes]
+
+
+@pytest.mark.parametrize("max_envs", [256, 4, 1])
+def test_a_sets_members_in_one_batch_equal_their_runs_alone(tmp_path, monkeypatch, max_envs):
+    """The members of a set run as one batch of K x B environments (at most MAX_BATCH_ENVS,
+    at least one member a batch); each member's episodes equal its run alone bit for bit:
+    learned members (shielded: the shield's state is per member), built-in ones, and one
+    flying its group on the reference controller, which runs in a batch of its own."""
+    monkeypatch.setattr(bench_run, "MAX_BATCH_ENVS", max_envs)
+    a = policy_copy(tmp_path / "a", 0, "uav-robust")
+    b = policy_copy(tmp_path / "b", 1, "team-uav")  # the same rows, other weights
+    members = [f"{a}+shield", f"{b}+shield", "zero", "random", "analytic"]
+    kw = {
+        "seeds": [3, 5],
+        "scenarios": ["latency-2"],
+        "progress": False,
+        "plots": False,
+        "overrides": {"episode_steps": 40},
+        "stats": False,
+    }
+    together = run_benchmark({"s": members}, **kw)
+    resolved = resolve_policy_sets({"s": members})[0].members
+    cfg = SCENARIOS["latency-2"].config(episode_steps=40)
+    batches = bench_run.member_batches(resolved, cfg, "uav", [3, 5])
+    # the learned pair share the uav_delay rows, zero and random the default ones; analytic
+    # leaves the UAVs on their reference controller
+    assert batches == ([[0, 1], [2, 3], [4]] if max_envs >= 4 else [[i] for i in range(5)])
+    rows = _rows_without_wall(together)
+    for run, spec in enumerate(members):
+        alone = _rows_without_wall(run_benchmark({"one": spec}, **kw))
+        mine = [r for r, e in zip(rows, together.episodes, strict=True) if e["run"] == run]
+        assert mine == alone, spec
+    sizes = {e["run"]: e["batch_size"] for e in together.episodes}
+    assert sizes == (
+        {0: 4, 1: 4, 2: 4, 3: 4, 4: 2} if max_envs >= 4 else dict.fromkeys(range(5), 2)
+    )
+
+
 # ---------------------------------------------------------------- end to end
 @needs_rliable
 @pytest.mark.slow

@@ -75,7 +75,7 @@ def test_a_policy_by_name_acts_identically_in_every_entry_point(name):
     np.testing.assert_allclose(np.array(vec), par, rtol=0, atol=1e-6)
 
     cfg = SCENARIOS["paper"].config(episode_steps=K)
-    rollouts, _, _ = _run_episodes(resolve_policy(name), cfg, "uav", [SEED], reward_fn=None)
+    rollouts = _run_episodes([resolve_policy(name)], cfg, "uav", [SEED], reward_fn=None)[0].rollouts
     np.testing.assert_allclose(rollouts[0].uav_omega, par, rtol=0, atol=1e-6)
 
 
@@ -293,7 +293,7 @@ def test_the_benchmark_asks_the_policy_for_its_hook_group_and_units():
     for hook in ("default", "uav_delay"):
         pol = resolve_policy(Recording(observation_fn=hook))
         assert pol.kind == "object" and pol.observation_fn(cfg, "uav") == hook
-        rollouts, _, _ = _run_episodes(pol, cfg, "uav", [0], reward_fn=None)
+        rollouts = _run_episodes([pol], cfg, "uav", [0], reward_fn=None)[0].rollouts
         assert seen[hook] == widths[hook]
         np.testing.assert_array_equal(rollouts[0].uav_omega[0], 0.25 * cfg.omega_max)
     with pytest.raises(recon_env.eval.benchmark.BenchmarkError, match="not a uav policy"):

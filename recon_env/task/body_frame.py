@@ -40,6 +40,7 @@ the policy builds the environment with ``observation_fn=input_observation(...)``
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
@@ -127,14 +128,14 @@ class UAVBodyFrameObservation(_UAVRowObservation):
 
     def uav_row(self, world: Any) -> np.ndarray:
         feats = uav_body_features(world.uav_obs, world.config)
-        return np.clip(feats, *uav_body_limits(world.config))
+        return np.clip(feats, *_clip_limits(world.config, False))
 
 
 def _body_transform(group: str, obs: np.ndarray, config: ReconConfig) -> np.ndarray:
     """What a policy trained on "uav_body" sees, from the default observation."""
     if group != "uav":
         return np.asarray(obs, dtype=np.float64)
-    return np.clip(uav_body_features(obs, config), *uav_body_limits(config))
+    return np.clip(uav_body_features(obs, config), *_clip_limits(config, False))
 
 
 register_observation("uav_body", UAVBodyFrameObservation, transform=_body_transform)
@@ -201,8 +202,19 @@ def uav_body_delay_features(obs: np.ndarray, config: ReconConfig) -> np.ndarray:
     DELAY_WIDTH), clipped into :func:`uav_body_delay_limits`."""
     obs = np.asarray(obs, dtype=np.float64)
     D = default_obs_dim("uav", config)
-    feats = np.clip(uav_body_features(obs[..., :D], config), *uav_body_limits(config))
-    return np.clip(np.concatenate((feats, obs[..., D:]), axis=-1), *uav_body_delay_limits(config))
+    feats = np.clip(uav_body_features(obs[..., :D], config), *_clip_limits(config, False))
+    return np.clip(np.concatenate((feats, obs[..., D:]), axis=-1), *_clip_limits(config, True))
+
+
+@functools.lru_cache(maxsize=32)
+def _clip_limits(config: ReconConfig, delay: bool) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`uav_body_limits` (``delay``: :func:`uav_body_delay_limits`) of ``config``
+    (frozen, so hashable), computed once per configuration and read-only: the clip of every
+    step's features reads them (building them took longer than the features)."""
+    lo, hi = (uav_body_delay_limits if delay else uav_body_limits)(config)
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
 
 
 def _delay_row(world: Any) -> np.ndarray:
@@ -290,8 +302,10 @@ def input_observation(observation: str) -> str:
     return INPUT_OBSERVATIONS.get(observation, "default")
 
 
+@functools.lru_cache(maxsize=64)
 def default_obs_dim(group: str, config: ReconConfig) -> int:
-    """Width of the default on-board observation of ``group`` ("uav" | "ugv")."""
+    """Width of the default on-board observation of ``group`` ("uav" | "ugv"), once per
+    configuration (the features of every step ask)."""
     limits = uav_limits if group == "uav" else ugv_limits
     return int(limits(config)[0].size)
 

@@ -80,40 +80,113 @@ def check_seed_count(n: int, what: str = "seeds") -> None:
         )
 
 
+#: The most environments one batch of a set's members holds (K members x B seeds); a larger
+#: set runs in several batches. Each environment's rollout is kept until its metrics are read.
+MAX_BATCH_ENVS = 256
+
+
+class _MemberSlices:
+    """One actor per member of a set, each on its own rows of a batch of the K members' B
+    environments, member k's environments ``k B .. (k+1) B - 1`` (the rows are
+    environment-major, so member k's are the k-th of K equal blocks). Each member's actor is
+    called on exactly the rows it would get in a batch of its own, so its actions have the
+    same bits."""
+
+    def __init__(self, actors: Sequence[Any]) -> None:
+        self.actors = list(actors)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        K = len(self.actors)
+        rows = obs.shape[0] // K
+        parts = [
+            np.asarray(a(obs[k * rows : (k + 1) * rows])).reshape(rows, -1)
+            for k, a in enumerate(self.actors)
+        ]
+        return np.concatenate(parts, axis=0)
+
+
+class _Episodes(NamedTuple):
+    """One member's episodes of a batch: its rollouts, its returns per group ((B,) summed over
+    steps, mean over agents; NaN for a group the reward does not pay or that has no agents),
+    the batch's wall time [s] and how many environments the batch held."""
+
+    rollouts: list[Rollout]
+    returns: dict[str, np.ndarray]
+    batch_wall_s: float
+    batch_size: int
+
+
+def _batch_key(
+    policy: ResolvedPolicy, config: ReconConfig, groups: Sequence[str], seeds: Sequence[int]
+) -> Any:
+    """What members must share to run in one batch: the observation hook and the groups they
+    fly (an actor that is None leaves its group on the reference controller)."""
+    flies = tuple(policy.actor(config, g, seeds) is not None for g in groups)
+    return episode_observation(policy, config, groups), flies
+
+
+def member_batches(
+    members: Sequence[ResolvedPolicy], config: ReconConfig, group: str, seeds: Sequence[int]
+) -> list[list[int]]:
+    """The members of a set (indices, in order) that run together: consecutive members with
+    the same :func:`_batch_key`, at most :data:`MAX_BATCH_ENVS` environments a batch (and
+    at least one member)."""
+    groups = GROUPS if group == "both" else (group,)
+    per = max(1, MAX_BATCH_ENVS // max(1, len(seeds)))
+    batches: list[list[int]] = []
+    last = None
+    for i, m in enumerate(members):
+        key = _batch_key(m, config, groups, seeds) if len(members) > 1 else None
+        if batches and key == last and len(batches[-1]) < per:
+            batches[-1].append(i)
+        else:
+            batches.append([i])
+        last = key
+    return batches
+
+
 def _run_episodes(
-    policy: ResolvedPolicy,
+    members: Sequence[ResolvedPolicy],
     config: ReconConfig,
     group: str,
     seeds: Sequence[int],
     *,
     reward_fn: Any,
     on_step: Callable[[int], None] | None = None,
-) -> tuple[list[Rollout], dict[str, np.ndarray], float]:
-    """The episodes of ``seeds`` for one policy and scenario, in one batch of
-    :func:`recon_env.eval.rollout.run_policies`.
-
-    Returns the rollouts, the returns per group ((B,) summed over steps, mean over agents;
-    NaN for a group the reward does not pay or that has no agents) and the batch wall time [s].
-    """
+) -> list[_Episodes]:
+    """The episodes of ``seeds`` for the K ``members`` (one policy, or members of one set that
+    :func:`member_batches` put together) and one scenario, in one batch of K x B environments
+    of :func:`recon_env.eval.rollout.run_policies` (member k's episodes are environments
+    ``k B .. (k+1) B - 1``, seeded as in a batch of their own, so each equals its own run bit
+    for bit: an environment's result does not depend on its batch). One entry per member."""
     t0 = time.perf_counter()
     groups = GROUPS if group == "both" else (group,)
-    hook = episode_observation(policy, config, groups)  # "uav_delay" for delay-aware UAVs
+    hooks = {episode_observation(m, config, groups) for m in members}
+    if len(hooks) != 1:  # member_batches never groups them so
+        raise BenchmarkError(f"members acting from {sorted(hooks)} cannot share a batch")
+    K, B = len(members), len(seeds)
     policies = {}
     for g in groups:
-        actor = policy.actor(config, g, seeds)
-        if actor is not None:  # None: the group flies its reference controller
-            policies[g] = ActorPolicy(actor)
+        actors = [m.actor(config, g, seeds) for m in members]
+        if all(a is None for a in actors):  # the group flies its reference controller
+            continue
+        if any(a is None for a in actors):
+            raise BenchmarkError(f"members flying {g} differently cannot share a batch")
+        policies[g] = ActorPolicy(actors[0] if K == 1 else _MemberSlices(actors))
     rollouts, returns = rollout.run_policies(
-        config, seeds=seeds, policies=policies, reward_fn=reward_fn, progress=on_step or False,
-        observation_fn=hook,
+        config, seeds=list(seeds) * K, policies=policies, reward_fn=reward_fn,
+        progress=on_step or False, observation_fn=hooks.pop(),
     )  # fmt: skip
     wall = time.perf_counter() - t0
-    B = len(seeds)
-    means = {}
-    for g in GROUPS:
-        r = returns.get(g)
-        means[g] = r.mean(axis=1) if r is not None and r.shape[1] else np.full(B, np.nan)
-    return rollouts, means, wall
+    out = []
+    for k in range(K):
+        means = {}
+        for g in GROUPS:
+            r = returns.get(g)
+            r = r[k * B : (k + 1) * B] if r is not None else None
+            means[g] = r.mean(axis=1) if r is not None and r.shape[1] else np.full(B, np.nan)
+        out.append(_Episodes(rollouts[k * B : (k + 1) * B], means, wall, K * B))
+    return out
 
 
 def prepare_out(out: str | Path | None) -> list[Path]:
@@ -688,6 +761,41 @@ def run_benchmark(
         raise
 
 
+def _episode_rows(
+    name: str,
+    run: int,
+    pol: ResolvedPolicy,
+    scen: str,
+    seed_list: Sequence[int],
+    group: str,
+    eps: _Episodes,
+) -> list[dict[str, Any]]:
+    """The result rows (:data:`EPISODE_COLUMNS`) of one member's episodes of a scenario;
+    ``wall_time_s`` is the batch's wall time over its environments."""
+    training_seed = _run_info(pol)["training_seed"]
+    rows = []
+    for b, ro in enumerate(eps.rollouts):
+        m = episode_metrics(ro)
+        row = {
+            "policy": name,
+            "run": run,
+            "training_seed": training_seed,
+            "scenario": scen,
+            "seed": seed_list[b],
+            "group": group,
+            "steps": ro.steps,
+        }
+        row.update({k: m.get(k) for k in EPISODE_COLUMNS if k in m})
+        for g in GROUPS:
+            v = float(eps.returns[g][b])
+            row[f"return_{g}"] = v if math.isfinite(v) else None
+        row["wall_time_s"] = eps.batch_wall_s / eps.batch_size
+        row["batch_size"] = eps.batch_size
+        row["batch_wall_time_s"] = eps.batch_wall_s
+        rows.append({k: row.get(k) for k in EPISODE_COLUMNS})
+    return rows
+
+
 def _local_episodes(
     plan: _Plan,
     group: str,
@@ -730,53 +838,36 @@ def _local_episodes(
         summary[scen], timeseries[scen] = {}, {}
         for pset in resolved:
             rows = []
-            for run, pol in enumerate(pset.members):
+            for batch in member_batches(pset.members, cfg, group, seed_list):
+                pols = [pset.members[i] for i in batch]
                 on_step = None
                 if bar is not None:
-                    bar.set_postfix_str(f"{pol.name} on {scen}")
+                    bar.set_postfix_str(f"{pols[0].name} on {scen}")
                     every = max(1, K // 100)
+                    n_env = B * len(pols)
 
                     def on_step(
-                        k: int, _every: int = every, _K: int = K, _done: int = done
-                    ) -> None:
+                        k: int, _every: int = every, _K: int = K, _done: int = done,
+                        _n: int = n_env,
+                    ) -> None:  # fmt: skip
                         if k % _every == 0 or k == _K:
-                            bar.update(_done + B * k / _K - bar.n)
+                            bar.update(_done + _n * k / _K - bar.n)
 
-                rollouts, returns, wall = _run_episodes(
-                    pol, cfg, group, seed_list, reward_fn=reward, on_step=on_step
-                )
-                done += B
-                training_seed = _run_info(pol)["training_seed"]
-                for b, ro in enumerate(rollouts):
-                    m = episode_metrics(ro)
-                    row = {
-                        "policy": pset.name,
-                        "run": run,
-                        "training_seed": training_seed,
-                        "scenario": scen,
-                        "seed": seed_list[b],
-                        "group": group,
-                        "steps": ro.steps,
-                    }
-                    row.update({k: m.get(k) for k in EPISODE_COLUMNS if k in m})
-                    for g in GROUPS:
-                        v = float(returns[g][b])
-                        row[f"return_{g}"] = v if math.isfinite(v) else None
-                    row["wall_time_s"] = wall / B
-                    row["batch_size"] = B
-                    row["batch_wall_time_s"] = wall
-                    rows.append({k: row.get(k) for k in EPISODE_COLUMNS})
-                if run == 0:  # the time series of the set's first run
-                    first = rollouts[0]
-                    timeseries[scen][pset.name] = {
-                        "uav_radius_error": (
-                            np.abs(metrics.uav_radius_error(first)).mean(axis=1)
-                            if first.uav_pos.shape[1]
-                            else np.full(first.steps, np.nan)
-                        ),
-                        "ugv_velocity_spread": metrics.velocity_spread(first.ugv_vel),
-                    }
-                del rollouts
+                ran = _run_episodes(pols, cfg, group, seed_list, reward_fn=reward, on_step=on_step)
+                done += B * len(pols)
+                for run, pol, eps in zip(batch, pols, ran, strict=True):
+                    rows += _episode_rows(pset.name, run, pol, scen, seed_list, group, eps)
+                    if run == 0:  # the time series of the set's first run
+                        first = eps.rollouts[0]
+                        timeseries[scen][pset.name] = {
+                            "uav_radius_error": (
+                                np.abs(metrics.uav_radius_error(first)).mean(axis=1)
+                                if first.uav_pos.shape[1]
+                                else np.full(first.steps, np.nan)
+                            ),
+                            "ugv_velocity_spread": metrics.velocity_spread(first.ugv_vel),
+                        }
+                del ran
             episodes += rows
             summary[scen][pset.name] = summarize_rows(rows)
     if bar is not None:
