@@ -10,6 +10,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -163,6 +164,28 @@ def test_readme_headline_table_is_the_committed_benchmark():
 
     run = json.loads((ROOT / "docs/results/benchmark_uav.json").read_text())
     assert make_results.headline(run) in README
+
+
+def test_the_learned_page_figure_flies_policies_as_the_benchmark_does():
+    """docs/results/learned.py's radius-error curves (the figure of the learned page) from the
+    policies as ``recon-env benchmark`` flies them: with one seed, each curve is the
+    benchmark's time series of that seed (the mean over UAVs of |radius error|)."""
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import learned
+
+    from recon_env.eval.benchmark import run_benchmark
+
+    specs = ["analytic", "uav-robust+shield"]
+    t, curves = learned.radius_error_curves(specs, "latency-2", [1000])
+    bench = run_benchmark(
+        {s: s for s in specs}, seeds=[1000], scenarios=["latency-2"], progress=False,
+        plots=False, stats=False,
+    )  # fmt: skip
+    for spec in specs:
+        np.testing.assert_array_equal(
+            curves[spec], bench.timeseries["latency-2"][spec]["uav_radius_error"]
+        )
+    assert len(t) == len(curves["analytic"]) and not np.array_equal(*curves.values())
 
 
 def test_readme_layout_names_every_module_outside_the_layers():

@@ -10,7 +10,9 @@ evaluation preset, and of the analytic controllers. When the code that flies the
 files through :func:`training.marl_ship.ship` (the same format), from a temporary run folder
 holding the shipped files. Nothing else is written: the policy, its weights, ``config.json``
 and ``versions.json`` stay as trained, and every field of ``evaluation.json`` but the per-seed
-rows and their summaries must come out as recorded (else nothing is replaced).
+rows and their summaries must come out as recorded (else nothing is replaced). The statistics
+across the recipe's training seeds (``across_seeds``, of a policy shipped as the median of K
+runs) are kept as recorded: they come from the K runs, which one shipped policy cannot re-run.
 """
 
 from __future__ import annotations
@@ -51,7 +53,9 @@ def _ship(folder: Path, old: dict[str, Any], learned: list, analytic: list, tmp:
         w = csv.DictWriter(fh, fieldnames=fields)
         w.writeheader()
         w.writerows(rows)
-    dest = ship(run, group, folder.name, root=tmp / "out")
+    # the statistics across the recipe's training seeds come from its K runs, which one
+    # shipped policy cannot re-run: kept as recorded
+    dest = ship(run, group, folder.name, root=tmp / "out", across_seeds=old.get("across_seeds"))
     new = json.loads((dest / "evaluation.json").read_text())
     keys = (set(old) | set(new)) - set(RECOMPUTED)
     changed = sorted(k for k in keys if old.get(k) != new.get(k))

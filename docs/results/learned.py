@@ -139,7 +139,6 @@ def radius_error_curves(
     from recon_env.eval.benchmark.policy_specs import (
         ActorPolicy,
         episode_observation,
-        probe_observations,
         resolve_policy,
     )
     from recon_env.eval.benchmark.scenarios import SCENARIOS
@@ -151,8 +150,7 @@ def radius_error_curves(
     for spec in specs:  # flown as recon-env benchmark flies them (its observation hook)
         pol = resolve_policy(spec)
         hook = episode_observation(pol, cfg, ("uav",))
-        dims = {g: int(v.shape[-1]) for g, v in probe_observations(cfg, hook).items()}
-        actor = pol.actor(cfg, "uav", seeds, dims)
+        actor = pol.actor(cfg, "uav", seeds)
         policies = {} if actor is None else {"uav": ActorPolicy(actor)}
         rollouts, _ = run_policies(cfg, seeds=seeds, policies=policies, observation_fn=hook)
         errs = np.stack([np.abs(uav_radius_error(r)).mean(axis=-1) for r in rollouts])

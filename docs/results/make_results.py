@@ -135,15 +135,18 @@ def seed_table(run: dict, scen: str) -> list[str]:
     return out
 
 
-def headline_stats(run: dict, policy: str | None = None) -> str:
+def headline_stats(
+    run: dict, policy: str | None = None, metrics: tuple[str, ...] | None = None
+) -> str:
     """The README's headline table from a run with the statistics across training seeds:
-    one row per scenario; per headline metric the baseline's IQM, the policy's IQM and its
-    probability of improvement over the baseline with the 95 % interval and the verdict."""
+    one row per scenario; per headline metric (or per one of ``metrics``) the baseline's IQM,
+    the policy's IQM and its probability of improvement over the baseline with the 95 %
+    interval and the verdict."""
     policies = [p for p in run["policies"] if p != run["baseline"]]
     policy = policy or policies[-1]
     base = run["baseline"]
     k = len(run.get("runs", {}).get(policy) or [None])
-    names = [n for n in HEADLINE[run["group"]] if n in run["metrics"]]
+    names = [n for n in (metrics or HEADLINE[run["group"]]) if n in run["metrics"]]
     head, rule = ["scenario"], ["---"]
     for name in names:
         spec = run["metrics"][name]
@@ -175,6 +178,80 @@ def headline_stats(run: dict, policy: str | None = None) -> str:
             )
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+#: The metrics of the verdict tables (:func:`verdicts`): the headline ones and the closest pass.
+VERDICT_METRICS = {
+    "uav": (*HEADLINE["uav"], "uav_near_miss_count"),
+    "ugv": ("ugv_convergence_step", "ugv_velocity_spread_final", "ugv_min_distance"),
+}
+#: The safety metrics whose worst episode :func:`compact` keeps: (metric, the worse end).
+WORST = {"uav": ("uav_min_separation", min), "ugv": ("ugv_min_distance", min)}
+
+
+def compact(run: dict) -> dict:
+    """A run's results without its episodes and marl-eval data (a small file to commit, which
+    :func:`tables`, :func:`headline` and :func:`verdicts` read), with ``worst``: per
+    scenario and policy the worst episode of the group's safety metric (:data:`WORST`) over
+    all its runs and seeds."""
+    out = {k: v for k, v in run.items() if k not in ("episodes", "marl_eval")}
+    groups = ("uav", "ugv") if run["group"] == "both" else (run["group"],)
+    worst: dict = {}
+    for e in run.get("episodes", []):
+        for g in groups:
+            name, pick = WORST[g]
+            v = e.get(name)
+            if v is None or not math.isfinite(v):
+                continue
+            cell = worst.setdefault(e["scenario"], {}).setdefault(e["policy"], {})
+            cell[name] = v if name not in cell else pick(cell[name], v)
+    out["worst"] = worst
+    return out
+
+
+def verdicts(run: dict) -> str:
+    """Per policy of a run with the statistics across training seeds: the count of won, lost
+    and "no difference" cells over its scenarios and :data:`VERDICT_METRICS`, the table of
+    IQMs and probabilities of improvement (:func:`headline_stats`) and, where the run kept
+    it (:func:`compact`), the worst episode of each safety metric against the baseline's."""
+    base = run["baseline"]
+    group = run["group"]
+    metrics = VERDICT_METRICS.get(group, (*VERDICT_METRICS["uav"], *VERDICT_METRICS["ugv"]))
+    stats = run["seed_stats"]["scenarios"]
+    out = []
+    for policy in [p for p in run["policies"] if p != base]:
+        tally = {"won": 0, "lost": 0, "no difference": 0}
+        for scen in run["scenarios"]:
+            for name in metrics:
+                s = stats[scen][policy].get(name)
+                if s is not None and s.get("poi") is not None:
+                    tally[s["verdict"]] = tally.get(s["verdict"], 0) + 1
+        out += [
+            f"**`{policy}` against `{base}`**, {len(run['scenarios'])} scenarios x "
+            f"{len(metrics)} metrics: won {tally['won']}, no difference "
+            f"{tally['no difference']}, lost {tally['lost']}.",
+            "",
+            headline_stats(run, policy, metrics),
+            "",
+        ]
+    worst = run.get("worst")
+    if worst:
+        names = [n for g, (n, _) in WORST.items() if group in (g, "both")]
+        policies = list(run["policies"])
+        for name in names:
+            spec = run["metrics"][name]
+            unit = f" [{spec['unit']}]" if spec["unit"] else ""
+            out += [
+                f"Worst episode of {spec['label']}{unit} over every run and seed:",
+                "",
+                "| scenario | " + " | ".join(policies) + " |",
+                "|---|" + "---|" * len(policies),
+            ]
+            for scen in run["scenarios"]:
+                cells = [fmt(worst.get(scen, {}).get(p, {}).get(name)) for p in policies]
+                out.append(f"| {scen} | " + " | ".join(cells) + " |")
+            out.append("")
+    return "\n".join(out)
 
 
 def rewrite_readme(readme: Path, run: dict) -> None:
@@ -256,7 +333,17 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("results", nargs="*", type=Path, help="results.json of benchmark runs")
     p.add_argument("--headline", action="store_true", help="only the README's headline table")
     p.add_argument("--readme", type=Path, help="rewrite this README's headline table in place")
+    p.add_argument("--verdicts", action="store_true", help="only the verdict tables per policy")
+    p.add_argument(
+        "--compact", type=Path, metavar="OUT", help="write the run (one) without its episodes"
+    )
     args = p.parse_args(argv)
+    if args.compact is not None:
+        if len(args.results) != 1:
+            sys.exit("--compact takes one results.json")
+        run = json.loads(find(args.results[0]).read_text())
+        args.compact.write_text(json.dumps(compact(run), indent=1) + "\n")
+        return
     if args.readme is not None:
         path = args.results[0] if args.results else Path("benchmark_uav.json")
         rewrite_readme(args.readme, json.loads(find(path).read_text()))
@@ -265,6 +352,9 @@ def main(argv: list[str] | None = None) -> None:
         run = json.loads(find(path).read_text())
         if args.headline:
             print(headline(run))
+            continue
+        if args.verdicts:
+            print(verdicts(run))
             continue
         print(tables(run))
         bars(run, Path(f"bars_{run['group']}.png"))
