@@ -509,6 +509,61 @@ def test_the_readme_headline_is_rewritten_between_its_markers(tmp_path):
     assert readme.read_text() == "no markers\n"
 
 
+def test_the_compact_run_keeps_the_statistics_and_each_policys_worst_episode(tmp_path):
+    """make_results --compact: the run without its episodes and marl-eval data, and per
+    scenario and policy the minimum of the safety metric over every run and seed; the verdict
+    tables count every cell with a probability of improvement, once."""
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import make_results
+
+    src = ROOT / "docs/results/seeds_uav_fast_tiny.json"
+    run = json.loads(src.read_text())
+    out = tmp_path / "c.json"
+    make_results.main(["--compact", str(out), str(src)])
+    small = json.loads(out.read_text())
+    assert "episodes" not in small and "marl_eval" not in small
+    assert {k: v for k, v in small.items() if k != "worst"} == {
+        k: v for k, v in run.items() if k not in ("episodes", "marl_eval")
+    }
+    for scen in run["scenarios"]:
+        for pol in run["policies"]:
+            vals = [
+                e["uav_min_separation"]
+                for e in run["episodes"]
+                if e["scenario"] == scen and e["policy"] == pol
+            ]
+            assert small["worst"][scen][pol]["uav_min_separation"] == min(vals)
+    assert make_results.tables(small) == make_results.tables(run)
+    text = make_results.verdicts(small)
+    stats = small["seed_stats"]["scenarios"]
+    cells = [
+        stats[scen]["uav-fast-tiny"][m]["verdict"]
+        for scen in small["scenarios"]
+        for m in make_results.VERDICT_METRICS["uav"]
+        if stats[scen]["uav-fast-tiny"].get(m, {}).get("poi") is not None
+    ]
+    assert (
+        cells
+        and (
+            f"won {cells.count('won')}, no difference {cells.count('no difference')}, "
+            f"lost {cells.count('lost')}."
+        )
+        in text
+    )
+    assert "Worst episode of UAV min separation" in text
+
+
+@pytest.mark.parametrize("args", [["--compact", "x.json"], ["--compact", "x.json", "a", "b"]])
+def test_compact_takes_one_run(args, tmp_path, monkeypatch):
+    sys.path.insert(0, str(ROOT / "docs" / "results"))
+    import make_results
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit, match=r"one results\.json"):
+        make_results.main(args)
+    assert not (tmp_path / "x.json").exists()
+
+
 # ---------------------------------------------------------------- which seed ships
 @pytest.fixture(scope="module")
 def three_runs(tmp_path_factory):

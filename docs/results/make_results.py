@@ -342,7 +342,7 @@ def main(argv: list[str] | None = None) -> None:
         if len(args.results) != 1:
             sys.exit("--compact takes one results.json")
         run = json.loads(find(args.results[0]).read_text())
-        args.compact.write_text(json.dumps(compact(run), indent=1) + "\n")
+        args.compact.write_text(json.dumps(compact(run), separators=(",", ":")) + "\n")
         return
     if args.readme is not None:
         path = args.results[0] if args.results else Path("benchmark_uav.json")
