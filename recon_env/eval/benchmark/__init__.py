@@ -15,8 +15,11 @@ Batching
     All seeds of one (policy, scenario) run together in one batch of B = number of seeds
     through :func:`recon_env.eval.rollout.run_policies`, the package's one episode loop; a policy
     is called once per step on the stacked ``(B * n, D)`` observations of its group. The group
-    not under test flies its reference controller. The wall time of an episode is the batch's
-    wall time divided by B.
+    not under test flies its reference controller. The members of a set that act from the same
+    rows share one batch of K x B environments (at most ``run.MAX_BATCH_ENVS``), each member's
+    actor called on its own environments' rows, so each member's episodes are those of its
+    batch alone, bit for bit. The wall time of an episode is the batch's wall time divided by
+    its number of environments.
 
 Observations
     Every policy acts from the observations every API returns

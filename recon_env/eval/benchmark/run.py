@@ -1,7 +1,8 @@
 """Running a benchmark: every policy on every scenario for every seed, locally or on Ray.
 
 The episodes of one (policy, scenario) run together in one batch of B = number of seeds
-through :func:`recon_env.eval.rollout.run_policies`, the package's one episode loop (see the
+through :func:`recon_env.eval.rollout.run_policies`, the package's one episode loop, those of a
+set's members acting from the same rows in one batch of K x B (:func:`member_batches`; see the
 package doc, :mod:`recon_env.eval.benchmark`, for fairness and the observation convention).
 """
 
