@@ -86,6 +86,9 @@ def test_glob_members_are_literal_paths(tmp_path, monkeypatch):
     [
         ("analytic|zero", ["needs a name", "NAME=analytic|zero"]),
         ("a+b=analytic|zero", ["needs a name"]),
+        ("a+shield=glob:x*", ["policy set name 'a+shield'", "NAME=glob:PATTERN"]),
+        ("=glob:x*+shield", ["policy set name ''"]),
+        ("a b=glob:x*", ["policy set name 'a b'"]),
         ("fast=analytic||zero", ["empty member"]),
         ("fast=|", ["empty member"]),
         ("fast=analytic|", ["empty member"]),

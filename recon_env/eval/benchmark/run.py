@@ -336,6 +336,12 @@ def resolve_policy_sets(policies: Any, *, trust_pickle: bool = False) -> list[Po
         for p in policies:
             if isinstance(p, str):
                 name, rest = _split_named(p)
+                head, eq, tail = p.strip().partition("=")
+                if name is None and eq and tail.strip().startswith(GLOB_PREFIX):
+                    raise BenchmarkError(
+                        f"policy set name {head!r}: letters, digits, '_', '.' and '-' "
+                        "(NAME=glob:PATTERN)"
+                    )
                 members = _set_members(name or "", rest)
                 if members is not None and name is None:
                     raise BenchmarkError(
