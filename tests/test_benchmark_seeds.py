@@ -81,6 +81,17 @@ def test_glob_members_are_literal_paths(tmp_path, monkeypatch):
     assert [r["training_seed"] for r in sets.runs] == [1, 0]  # "1e-3" sorts before "3e-4"
 
 
+def test_a_literal_path_holding_eq_glob_is_one_policy_not_a_set(tmp_path, monkeypatch):
+    """path:P is P as it is, also where P reads like NAME=glob:PATTERN (a badly named set is
+    refused only without the path: prefix)."""
+    policy_copy(tmp_path / "x=glob:y", 0)
+    monkeypatch.chdir(tmp_path)
+    (one,) = resolve_policy_sets(["path:x=glob:y"])
+    assert len(one.members) == 1 and one.members[0].kind == "learned"
+    with pytest.raises(BenchmarkError, match="glob:y matches nothing"):
+        resolve_policy_sets(["x=glob:y"])  # without the prefix: the set x of the pattern y
+
+
 @pytest.mark.parametrize(
     ("entry", "words"),
     [

@@ -43,6 +43,7 @@ from recon_env.eval.benchmark.stats import (
 )
 from recon_env.eval.overrides import CONFIG_ERRORS, config_error_text
 from recon_env.eval.rollout import Rollout
+from recon_env.policies.policy_file import PATH_PREFIX
 from recon_env.sim.config import ReconConfig
 from recon_env.task.hooks import GROUPS
 
@@ -337,7 +338,8 @@ def resolve_policy_sets(policies: Any, *, trust_pickle: bool = False) -> list[Po
             if isinstance(p, str):
                 name, rest = _split_named(p)
                 head, eq, tail = p.strip().partition("=")
-                if name is None and eq and tail.strip().startswith(GLOB_PREFIX):
+                literal = head.startswith(PATH_PREFIX)  # path:P takes P as it is
+                if name is None and eq and not literal and tail.strip().startswith(GLOB_PREFIX):
                     raise BenchmarkError(
                         f"policy set name {head!r}: letters, digits, '_', '.' and '-' "
                         "(NAME=glob:PATTERN)"
