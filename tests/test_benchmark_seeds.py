@@ -435,7 +435,7 @@ def test_a_sets_members_in_one_batch_equal_their_runs_alone(tmp_path, monkeypatc
     together = run_benchmark({"s": members}, **kw)
     resolved = resolve_policy_sets({"s": members})[0].members
     cfg = SCENARIOS["latency-2"].config(episode_steps=40)
-    batches = bench_run.member_batches(resolved, cfg, "uav", [3, 5])
+    batches = [[m.index for m in b] for b in bench_run.member_batches(resolved, cfg, "uav", [3, 5])]
     # the learned pair share the uav_delay rows, zero and random the default ones; analytic
     # leaves the UAVs on their reference controller
     assert batches == ([[0, 1], [2, 3], [4]] if max_envs >= 4 else [[i] for i in range(5)])

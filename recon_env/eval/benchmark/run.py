@@ -46,6 +46,7 @@ from recon_env.eval.rollout import Rollout
 from recon_env.policies.policy_file import PATH_PREFIX
 from recon_env.sim.config import ReconConfig
 from recon_env.task.hooks import GROUPS
+from recon_env.task.policy import Actor
 
 GROUP_CHOICES = ("ugv", "uav", "both")
 #: The most seeds one benchmark runs (all seeds of a policy and scenario are one batch).
@@ -118,31 +119,31 @@ class _Episodes(NamedTuple):
     batch_size: int
 
 
-def _batch_key(
-    policy: ResolvedPolicy, config: ReconConfig, groups: Sequence[str], seeds: Sequence[int]
-) -> Any:
-    """What members must share to run in one batch: the observation hook and the groups they
-    fly (an actor that is None leaves its group on the reference controller)."""
-    flies = tuple(policy.actor(config, g, seeds) is not None for g in groups)
-    return episode_observation(policy, config, groups), flies
+class BatchMember(NamedTuple):
+    """A member of a set in :func:`member_batches`: its index in the set and its fresh actor
+    per group (None: the group flies its reference controller), built once for its batch."""
+
+    index: int
+    actors: dict[str, Actor | None]
 
 
 def member_batches(
     members: Sequence[ResolvedPolicy], config: ReconConfig, group: str, seeds: Sequence[int]
-) -> list[list[int]]:
-    """The members of a set (indices, in order) that run together: consecutive members with
-    the same :func:`_batch_key`, at most :data:`MAX_BATCH_ENVS` environments a batch (and
-    at least one member)."""
+) -> list[list[BatchMember]]:
+    """The members of a set (in order) that run together: consecutive members acting from the
+    same observation hook and flying the same groups, at most :data:`MAX_BATCH_ENVS`
+    environments a batch (and at least one member), each with the actors its batch runs."""
     groups = GROUPS if group == "both" else (group,)
     per = max(1, MAX_BATCH_ENVS // max(1, len(seeds)))
-    batches: list[list[int]] = []
+    batches: list[list[BatchMember]] = []
     last = None
     for i, m in enumerate(members):
-        key = _batch_key(m, config, groups, seeds) if len(members) > 1 else None
+        actors = {g: m.actor(config, g, seeds) for g in groups}
+        key = episode_observation(m, config, groups), tuple(a is not None for a in actors.values())
         if batches and key == last and len(batches[-1]) < per:
-            batches[-1].append(i)
+            batches[-1].append(BatchMember(i, actors))
         else:
-            batches.append([i])
+            batches.append([BatchMember(i, actors)])
         last = key
     return batches
 
@@ -155,12 +156,14 @@ def _run_episodes(
     *,
     reward_fn: Any,
     on_step: Callable[[int], None] | None = None,
+    actors: Sequence[Mapping[str, Actor | None]] | None = None,
 ) -> list[_Episodes]:
     """The episodes of ``seeds`` for the K ``members`` (one policy, or members of one set that
     :func:`member_batches` put together) and one scenario, in one batch of K x B environments
     of :func:`recon_env.eval.rollout.run_policies` (member k's episodes are environments
     ``k B .. (k+1) B - 1``, seeded as in a batch of their own, so each equals its own run bit
-    for bit: an environment's result does not depend on its batch). One entry per member."""
+    for bit: an environment's result does not depend on its batch). ``actors``: each member's
+    actors per group (:class:`BatchMember`), else built here. One entry per member."""
     t0 = time.perf_counter()
     groups = GROUPS if group == "both" else (group,)
     hooks = {episode_observation(m, config, groups) for m in members}
@@ -168,13 +171,15 @@ def _run_episodes(
         raise BenchmarkError(f"members acting from {sorted(hooks)} cannot share a batch")
     K, B = len(members), len(seeds)
     policies = {}
+    if actors is None:
+        actors = [{g: m.actor(config, g, seeds) for g in groups} for m in members]
     for g in groups:
-        actors = [m.actor(config, g, seeds) for m in members]
-        if all(a is None for a in actors):  # the group flies its reference controller
+        mine = [a[g] for a in actors]
+        if all(a is None for a in mine):  # the group flies its reference controller
             continue
-        if any(a is None for a in actors):
+        if any(a is None for a in mine):
             raise BenchmarkError(f"members flying {g} differently cannot share a batch")
-        policies[g] = ActorPolicy(actors[0] if K == 1 else _MemberSlices(actors))
+        policies[g] = ActorPolicy(mine[0] if K == 1 else _MemberSlices(mine))
     rollouts, returns = rollout.run_policies(
         config, seeds=list(seeds) * K, policies=policies, reward_fn=reward_fn,
         progress=on_step or False, observation_fn=hooks.pop(),
@@ -848,7 +853,7 @@ def _local_episodes(
         for pset in resolved:
             rows = []
             for batch in member_batches(pset.members, cfg, group, seed_list):
-                pols = [pset.members[i] for i in batch]
+                pols = [pset.members[m.index] for m in batch]
                 on_step = None
                 if bar is not None:
                     bar.set_postfix_str(f"{pols[0].name} on {scen}")
@@ -862,9 +867,12 @@ def _local_episodes(
                         if k % _every == 0 or k == _K:
                             bar.update(_done + _n * k / _K - bar.n)
 
-                ran = _run_episodes(pols, cfg, group, seed_list, reward_fn=reward, on_step=on_step)
+                ran = _run_episodes(
+                    pols, cfg, group, seed_list, reward_fn=reward, on_step=on_step,
+                    actors=[m.actors for m in batch],
+                )  # fmt: skip
                 done += B * len(pols)
-                for run, pol, eps in zip(batch, pols, ran, strict=True):
+                for run, pol, eps in zip((m.index for m in batch), pols, ran, strict=True):
                     rows += _episode_rows(pset.name, run, pol, scen, seed_list, group, eps)
                     if run == 0:  # the time series of the set's first run
                         first = eps.rollouts[0]
